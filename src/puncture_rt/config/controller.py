@@ -1,0 +1,127 @@
+"""Controller gains and impedance parameters (paper section III, IV-C).
+
+All gains are in the paper's working units: position µm, force µN, voltage V, time s
+(READING-NOTES §1). Every rule the paper states is enforced here.
+"""
+
+from __future__ import annotations
+
+import math
+from enum import Enum
+
+from pydantic import Field, model_validator
+
+from puncture_rt.config._base import Model
+
+
+class ControllerName(str, Enum):
+    """The four controllers of the paper (section IV-C)."""
+
+    TDIC = "tdic"
+    ARTDIC = "artdic"
+    ARETDIC_I = "aretdic_i"
+    ARETDIC = "aretdic"
+
+
+class FilterKind(str, Enum):
+    """Low-pass used on a numerically differentiated signal."""
+
+    NONE = "none"
+    LOWPASS1 = "lowpass1"  # first-order, exact (matched) discretization
+    LOWPASS2 = "lowpass2"  # two cascaded first-order sections, same cutoff
+
+
+class DerivativeFilter(Model):
+    """Filter on a numerical derivative (READING-NOTES §4: raw ẍ amplifies noise by √6·σ/Δt²)."""
+
+    kind: FilterKind = Field(FilterKind.LOWPASS2, description="filter type")
+    cutoff_hz: float = Field(1000.0, gt=0.0, description="cutoff frequency, Hz")
+
+
+class Gains(Model):
+    """Control parameters (section IV-C). Units: µm, µN, V, s."""
+
+    dt_s: float = Field(1e-4, gt=0.0, description="Δt, sample period and TDE delay, s (must be > 0)")
+    M_tilde: float = Field(0.105e-5, gt=0.0, description="M̃, TDE gain, V·s²/µm (> 0)")
+    alpha: float = Field(0.3, ge=0.0, description="α, ETDC adjustment (eq. 22), dimensionless (≥ 0)")
+    c1: float = Field(1.6, gt=0.0, description="c1, manifold gain (eq. 17), 1/s (> 0)")
+    c2: float = Field(1.7, gt=0.0, description="c2, manifold gain (eq. 17) (> 0)")
+    rho: float = Field(0.4, gt=0.0, lt=1.0, description="ρ, manifold exponent (eq. 17), 0 < ρ < 1")
+    p: float = Field(1.3, gt=1.0, description="p, reaching-law exponent (eq. 18), p > 1")
+    k1: float = Field(30.0, gt=0.0, description="k1, reaching law (eq. 18) (> 0)")
+    k2: float = Field(2.6, gt=0.0, description="k2, reaching law (eq. 18) (> 0)")
+    k3: float = Field(54.0, gt=0.0, description="k3, reaching law (eq. 18) (> 0)")
+    gamma: float = Field(0.06, gt=0.0, description="γ, adaptive-gain rate (eq. 27), µm/s³ (> 0)")
+    mu: float = Field(0.005, gt=0.0, description="μ, adaptive-gain threshold on |s| (eq. 27) (> 0)")
+    k_m: float = Field(3.5, gt=0.0, description="k_m, adaptive-gain floor (eq. 27), µm/s² (> 0)")
+    k_hat0: float | None = Field(None, gt=0.0, description="k̂(0), µm/s²; default k_m (READING-NOTES §3)")
+    accel_filter: DerivativeFilter = Field(
+        default_factory=DerivativeFilter, description="filter on ẍ(t−Δt) used by TDE (eq. 16)"
+    )
+    velocity_filter: DerivativeFilter = Field(
+        default_factory=lambda: DerivativeFilter(kind=FilterKind.LOWPASS1, cutoff_hz=2000.0),
+        description="filter on ẋ used for ė_p",
+    )
+
+    @property
+    def k_hat_initial(self) -> float:
+        """k̂(0): ``k_hat0`` if set, else the floor ``k_m``."""
+        return self.k_m if self.k_hat0 is None else self.k_hat0
+
+
+class Impedance(Model):
+    """Target impedance m_d·ë_p + b_d·ė_p + k_d·e_p = −k_f·e_f (eq. 2), in µm/µN/s units.
+
+    ``k_f = 0`` turns the controller into a position controller (section IV-E).
+    """
+
+    m_d: float = Field(0.0015, gt=0.0, description="m_d, desired inertia, µN·s²/µm (> 0)")
+    b_d: float = Field(300.0, gt=0.0, description="b_d, desired damping, µN·s/µm (> 0)")
+    k_d: float = Field(500.0, gt=0.0, description="k_d, desired stiffness, µN/µm (> 0)")
+    k_f: float = Field(10000.0, ge=0.0, description="k_f, force-error weight, dimensionless (≥ 0)")
+
+    @model_validator(mode="after")
+    def _note2(self) -> "Impedance":
+        if self.b_d**2 < 4.0 * self.m_d * self.k_d:
+            raise ValueError(
+                f"b_d² ≥ 4·m_d·k_d is required (Note 2, eq. 13): "
+                f"b_d²={self.b_d**2:g} < 4·m_d·k_d={4 * self.m_d * self.k_d:g}"
+            )
+        return self
+
+    def roots(self) -> tuple[float, float]:
+        """(Υ, Ω) of eq. 14, Υ the small root (READING-NOTES §2), both 1/s.
+
+        Computed in the cancellation-free form: Υ = K_d / Ω.
+        """
+        bd = self.b_d / self.m_d
+        kd = self.k_d / self.m_d
+        disc = math.sqrt(max(bd * bd - 4.0 * kd, 0.0))
+        omega = 0.5 * (bd + disc)
+        return kd / omega, omega
+
+
+class ImpedanceOverride(Model):
+    """Partial impedance change applied when a phase starts; unset fields keep their value."""
+
+    m_d: float | None = Field(None, gt=0.0, description="m_d, µN·s²/µm")
+    b_d: float | None = Field(None, gt=0.0, description="b_d, µN·s/µm")
+    k_d: float | None = Field(None, gt=0.0, description="k_d, µN/µm")
+    k_f: float | None = Field(None, ge=0.0, description="k_f, dimensionless")
+
+    def apply(self, base: Impedance) -> Impedance:
+        """Return ``base`` with the set fields replaced (Note 2 is re-checked)."""
+        upd = {k: v for k, v in self.model_dump().items() if v is not None}
+        return Impedance.model_validate({**base.model_dump(), **upd})
+
+
+class Environment(Model):
+    """Hunt–Crossley environment parameters for the steady-state calculator (eqs. 4–7).
+
+    f_e = k_e·δⁿ + b_e·δⁿ·ẋ with δ = x − x_e (µm), f in µN.
+    """
+
+    k_e: float = Field(..., gt=0.0, description="k_e, HC stiffness, µN/µmⁿ (> 0)")
+    b_e: float = Field(0.0, ge=0.0, description="b_e, HC damping, µN·s/µmⁿ⁺¹ (≥ 0)")
+    n: float = Field(..., gt=0.0, description="n, HC exponent (> 0)")
+    x_e_um: float = Field(0.0, description="x_e, environment equilibrium (contact) position, µm")

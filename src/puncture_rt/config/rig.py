@@ -1,0 +1,84 @@
+"""The rig description (``hal/*.toml``): which hardware is attached and how it is calibrated.
+
+The model's defaults describe the embedded simulated rig; ``hal/sim.toml`` spells the same
+values out with their sources, and a test keeps the two equal.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+
+from pydantic import Field, model_validator
+
+from puncture_rt.config._base import Model
+from puncture_rt.config.sim import SimPhysics
+
+
+class Backend(str, Enum):
+    """HAL backend."""
+
+    SIM = "sim"
+    NIDAQ = "nidaq"
+
+
+class Channels(Model):
+    """Physical DAQ channel names (NI-DAQmx style for ``nidaq``; labels only for ``sim``)."""
+
+    device: str = Field("Dev1", description="DAQ device name")
+    force_ai: str = Field("ai0", description="analog input wired to the AE081 conditioner")
+    position_ai: str = Field("ai1", description="analog input wired to the LK-H022 analog out")
+    command_ao: str = Field("ao0", description="analog output wired to the amplifier input")
+    position_invalid_di: str | None = Field(None, description="digital input for the LK-H022 alarm (None: voltage test)")
+    ai_range_V: float = Field(10.0, gt=0.0, description="analog input range ±, V")
+    ao_range_V: float = Field(10.0, gt=0.0, description="analog output range ±, V")
+    adc_bits: int = Field(16, ge=8, le=24, description="converter resolution, bits")
+
+
+class ForceSensor(Model):
+    """AE081 (AE801) silicon micro-force sensor with its signal conditioner."""
+
+    uN_per_V: float = Field(200.0, gt=0.0, description="calibration, µN/V")
+    offset_V: float = Field(0.0, description="conditioner output at zero force, V")
+    range_uN: float = Field(2000.0, gt=0.0, description="measurement range ±, µN")
+
+
+class PositionSensor(Model):
+    """Keyence LK-H022 laser displacement sensor, analog output."""
+
+    um_per_V: float = Field(25.0, gt=0.0, description="analog scale, µm/V")
+    offset_V: float = Field(0.0, description="analog output at the zero position, V")
+    range_um: float = Field(240.0, gt=0.0, description="usable range ±, µm (beyond it: invalid)")
+    invalid_V: float = Field(10.8, description="analog output the head drives when the reading is invalid, V")
+
+
+class Amplifier(Model):
+    """Piezo voltage amplifier: DAQ volts in, piezo volts out."""
+
+    gain: float = Field(15.0, gt=0.0, description="voltage gain, V/V")
+    out_min_V: float = Field(-20.0, description="lowest output, V")
+    out_max_V: float = Field(150.0, description="highest output, V")
+
+    @model_validator(mode="after")
+    def _range(self) -> "Amplifier":
+        if self.out_min_V >= self.out_max_V:
+            raise ValueError("out_min_V must be below out_max_V")
+        return self
+
+
+class RigConfig(Model):
+    """A rig: backend, channels, driver calibrations and, for ``sim``, the physics."""
+
+    schema_version: int = Field(1, ge=1, le=1, description="rig-file format version")
+    name: str = Field("sim", pattern=r"^[A-Za-z0-9_\-]+$", description="rig name, used in telemetry keys")
+    backend: Backend = Field(Backend.SIM, description="HAL backend")
+    channels: Channels = Field(default_factory=Channels, description="DAQ channels")
+    force_sensor: ForceSensor = Field(default_factory=ForceSensor, description="AE081 calibration")
+    position_sensor: PositionSensor = Field(default_factory=PositionSensor, description="LK-H022 calibration")
+    amplifier: Amplifier = Field(default_factory=Amplifier, description="voltage amplifier")
+    sim: SimPhysics | None = Field(default_factory=SimPhysics, description="physics of the simulated rig")
+
+    @model_validator(mode="after")
+    def _sim_needs_physics(self) -> "RigConfig":
+        if self.backend is Backend.SIM and self.sim is None:
+            raise ValueError("backend 'sim' needs a [sim] table")
+        return self

@@ -1,0 +1,151 @@
+"""The run configuration (``configs/*.toml``): what to do on a rig.
+
+The model's defaults are the embedded default run: ARETDIC with the paper's gains on
+the cosine force trajectory (``configs/paper-cosine.toml`` spells the same values out;
+a test keeps the two equal).
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from puncture_rt.config._base import Model
+from puncture_rt.config.controller import ControllerName, Environment, Gains, Impedance
+from puncture_rt.config.scenario import Cosine, Phase, Scenario
+
+
+class OverrunPolicy(str, Enum):
+    """What the fixed-rate loop does when a tick starts after its deadline."""
+
+    SKIP = "skip"                     # keep phase: skip the missed periods and count them
+    CATCH_UP = "catch_up"             # run the missed ticks back to back
+    HARDWARE_PACED = "hardware_paced"  # the DAQ sample clock paces the loop
+
+
+class LoopSettings(Model):
+    """Fixed-rate loop settings (the rate is 1/gains.dt_s)."""
+
+    overrun: OverrunPolicy = Field(OverrunPolicy.SKIP, description="overrun policy")
+    busy_wait_ns: int = Field(150_000, ge=0, description="final part of each wait spent spinning, ns")
+    cpu: int | None = Field(None, ge=0, description="CPU to pin the loop process to (None: last CPU)")
+    priority: int = Field(80, ge=1, le=99, description="SCHED_FIFO priority if allowed")
+    ring_capacity: int = Field(65536, ge=1024, description="shared-memory ring size, samples")
+
+
+class SupervisorLimits(Model):
+    """Per-tick safety checks (issue 4). Voltage limits also come from the rig file."""
+
+    force_max_uN: float = Field(1500.0, gt=0.0, description="|f| above this trips the run, µN")
+    position_min_um: float = Field(-50.0, description="position envelope lower bound, µm")
+    position_max_um: float = Field(200.0, description="position envelope upper bound, µm")
+    slew_max_V_per_s: float = Field(2.0e6, gt=0.0, description="command slew limit, V/s")
+    stuck_samples: int = Field(0, ge=0, description="trip when a sensor repeats exactly N times (0: off)")
+    missed_deadlines_max: int = Field(20, ge=1, description="trip after N consecutive missed deadlines")
+    success_window: int = Field(100, ge=10, description="ticks in the deadline success-rate window")
+    success_min: float = Field(0.5, ge=0.0, le=1.0, description="minimum on-time fraction in the window")
+    blackbox_samples: int = Field(2000, ge=0, description="samples kept before a fault, for the record")
+    safe_voltage_V: float = Field(0.0, description="output in armed/stopping/fault, V")
+    stop_slew_V_per_s: float = Field(500.0, gt=0.0, description="ramp rate to the safe voltage, V/s")
+
+    @model_validator(mode="after")
+    def _envelope(self) -> "SupervisorLimits":
+        if self.position_min_um >= self.position_max_um:
+            raise ValueError("position_min_um must be below position_max_um")
+        return self
+
+
+class Compression(str, Enum):
+    """MCAP chunk compression."""
+
+    ZSTD = "zstd"
+    LZ4 = "lz4"
+    NONE = "none"
+
+
+class Recording(Model):
+    """MCAP recording settings."""
+
+    enabled: bool = Field(True, description="record every sample to MCAP")
+    out_dir: str = Field("runs", description="folder for timestamped files when --out is not given")
+    compression: Compression = Field(Compression.ZSTD, description="chunk compression")
+    chunk_size_bytes: int = Field(1 << 20, ge=4096, description="target chunk size, bytes")
+
+
+class Telemetry(Model):
+    """Zenoh telemetry settings (issue 5)."""
+
+    enabled: bool = Field(True, description="publish live telemetry on Zenoh in `run`")
+    rig_name: str | None = Field(None, pattern=r"^[A-Za-z0-9_\-]+$", description="overrides the rig file's name")
+    batch_ms: float = Field(10.0, gt=0.0, le=1000.0, description="sample batch period, ms")
+    status_hz: float = Field(10.0, gt=0.0, le=100.0, description="status publish rate, Hz")
+    commands_enabled: bool = Field(False, description="accept remote cmd/* (needs access control)")
+
+
+class FaultKind(str, Enum):
+    """Faults the rig or loop can inject, for the fault-injection suite."""
+
+    FORCE_NAN = "force_nan"
+    POSITION_NAN = "position_nan"
+    FORCE_STUCK = "force_stuck"
+    POSITION_INVALID = "position_invalid"
+    FORCE_OFFSET = "force_offset"
+    LATE_TICK = "late_tick"
+    READ_ERROR = "read_error"
+    WRITE_ERROR = "write_error"
+
+
+class FaultInjection(Model):
+    """One injected fault: active from ``at_s`` for ``duration_s``."""
+
+    kind: FaultKind = Field(..., description="what to inject")
+    at_s: float = Field(..., ge=0.0, description="start time from run start, s")
+    duration_s: float = Field(0.01, gt=0.0, description="how long it lasts, s")
+    value: float = Field(0.0, description="magnitude: µN for force_offset, ms for late_tick")
+
+
+class RunConfig(Model):
+    """A whole run: controller, impedance, scenario, loop, supervisor, recording, faults."""
+
+    schema_version: Literal[1] = Field(1, description="run-file format version")
+    rig: str | None = Field(None, description="rig file, relative to this file; None: embedded sim rig")
+    controller: ControllerName = Field(ControllerName.ARETDIC, description="controller name")
+    seed: int = Field(0, ge=0, description="random seed of the simulated rig")
+    gains: Gains = Field(default_factory=Gains, description="control parameters (section IV-C)")
+    impedance: Impedance = Field(default_factory=Impedance, description="initial impedance (eq. 2)")
+    environment: Environment | None = Field(
+        default_factory=lambda: Environment(k_e=0.5, b_e=1e-4, n=1.5),
+        description="assumed HC environment for `analyze steady-state` (eqs. 5–7)",
+    )
+    scenario: Scenario = Field(
+        default_factory=lambda: Scenario(
+            name="cosine",
+            phases=[Phase(name="track", duration_s=6.0,
+                          force=Cosine(offset=250.0, amplitude=250.0, period_s=2.0),
+                          position=Cosine(offset=50.0, amplitude=50.0, period_s=2.0))],
+        ),
+        description="reference phases",
+    )
+    loop: LoopSettings = Field(default_factory=LoopSettings, description="fixed-rate loop settings")
+    supervisor: SupervisorLimits = Field(default_factory=SupervisorLimits, description="safety limits")
+    recording: Recording = Field(default_factory=Recording, description="MCAP recording")
+    telemetry: Telemetry = Field(default_factory=Telemetry, description="Zenoh telemetry")
+    faults: list[FaultInjection] = Field(default_factory=list, description="injected faults (off by default)")
+
+    @property
+    def rate_hz(self) -> float:
+        """Loop rate, Hz (1/Δt)."""
+        return 1.0 / self.gains.dt_s
+
+    def rig_path(self, run_file: Path | None) -> Path | None:
+        """The rig file this run names, resolved against the run file's folder."""
+        if self.rig is None:
+            return None
+        p = Path(self.rig)
+        if not p.is_absolute() and run_file is not None:
+            p = run_file.parent / p
+        return p
+

@@ -1,0 +1,121 @@
+"""Reference trajectories and phase sequences (section IV; shapes chosen by us, READING-NOTES §7).
+
+Every trajectory is a function of the time since its phase started. Values are µm for
+position and µN for force.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+from typing import Annotated, Literal
+
+from pydantic import Field, model_validator
+
+from puncture_rt.config._base import Model
+from puncture_rt.config.controller import ImpedanceOverride
+
+
+class Constant(Model):
+    """r(t) = value."""
+
+    kind: Literal["constant"] = "constant"
+    value: float = Field(0.0, description="value, µm or µN")
+
+
+class Step(Model):
+    """r(t) = initial for t < t_step_s, final afterwards (derivatives taken as zero)."""
+
+    kind: Literal["step"] = "step"
+    initial: float = Field(0.0, description="value before the step, µm or µN")
+    final: float = Field(..., description="value after the step, µm or µN")
+    t_step_s: float = Field(0.0, ge=0.0, description="step time from phase start, s")
+
+
+class Cosine(Model):
+    """r(t) = offset − amplitude·cos(2π·t/period_s): starts at offset − amplitude with zero slope."""
+
+    kind: Literal["cosine"] = "cosine"
+    offset: float = Field(..., description="mean value, µm or µN")
+    amplitude: float = Field(..., description="amplitude, µm or µN")
+    period_s: float = Field(..., gt=0.0, description="period, s (> 0)")
+
+
+class Compound(Model):
+    """r(t) = offset − Σ amplitudes[i]·cos(2π·t/periods_s[i]): a compound-frequency trajectory."""
+
+    kind: Literal["compound"] = "compound"
+    offset: float = Field(..., description="mean value, µm or µN")
+    amplitudes: list[float] = Field(..., min_length=1, description="component amplitudes, µm or µN")
+    periods_s: list[float] = Field(..., min_length=1, description="component periods, s (each > 0)")
+
+    @model_validator(mode="after")
+    def _same_length(self) -> "Compound":
+        if len(self.amplitudes) != len(self.periods_s):
+            raise ValueError("amplitudes and periods_s must have the same length")
+        if any(p <= 0.0 for p in self.periods_s):
+            raise ValueError("every period must be > 0 s")
+        return self
+
+
+class Quadratic(Model):
+    """r(t) = start + (end − start)·(t/duration_s)², then end: the puncture force ramp."""
+
+    kind: Literal["quadratic"] = "quadratic"
+    start: float = Field(0.0, description="value at phase start, µm or µN")
+    end: float = Field(..., description="value at t = duration_s, µm or µN")
+    duration_s: float = Field(..., gt=0.0, description="ramp duration, s (> 0)")
+
+
+class Hold(Model):
+    """r(t) = the measured value latched when the phase starts (e.g. hold position for injection)."""
+
+    kind: Literal["hold"] = "hold"
+
+
+class Move(Model):
+    """Quintic (minimum-jerk) move from the value latched at phase start to ``target``."""
+
+    kind: Literal["move"] = "move"
+    target: float = Field(..., description="end value, µm or µN")
+    duration_s: float = Field(..., gt=0.0, description="move duration, s (> 0)")
+
+
+Trajectory = Annotated[
+    Constant | Step | Cosine | Compound | Quadratic | Hold | Move, Field(discriminator="kind")
+]
+
+
+class PhaseEnd(str, Enum):
+    """What ends a phase besides its duration."""
+
+    DURATION = "duration"
+
+
+class Phase(Model):
+    """One phase of a scenario: references, an optional impedance change, a duration."""
+
+    name: str = Field(..., min_length=1, max_length=32, pattern=r"^[A-Za-z0-9_\-]+$",
+                      description="phase name, recorded with every sample")
+    duration_s: float = Field(..., gt=0.0, description="phase duration, s (> 0)")
+    force: Trajectory = Field(default_factory=Constant, description="desired force f_d, µN")
+    position: Trajectory = Field(default_factory=Constant, description="desired position x_d, µm")
+    impedance: ImpedanceOverride | None = Field(None, description="impedance change at phase start")
+
+
+class Scenario(Model):
+    """A sequence of phases run back to back."""
+
+    name: str = Field("scenario", description="scenario name")
+    phases: list[Phase] = Field(..., min_length=1, description="phases, in order")
+
+    @model_validator(mode="after")
+    def _unique(self) -> "Scenario":
+        names = [p.name for p in self.phases]
+        if len(set(names)) != len(names):
+            raise ValueError(f"phase names must be unique, got {names}")
+        return self
+
+    @property
+    def duration_s(self) -> float:
+        """Total duration, s."""
+        return sum(p.duration_s for p in self.phases)

@@ -1,0 +1,72 @@
+#!/usr/bin/env python3
+"""Set up and run puncture-rt with nothing but Python 3.11+.
+
+    python3 tasks.py demo [ARGS...]   create .venv, install, run `puncture-rt simulate ARGS`
+    python3 tasks.py test [PYTEST ARGS...]   create .venv, install with test extras, run the suite
+    python3 tasks.py shell            print the venv's activate command
+
+Each step is skipped when already done (the install is redone when pyproject.toml changes).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+import venv
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+VENV = Path(os.environ.get("PUNCTURE_RT_VENV", ROOT / ".venv"))
+BIN = VENV / ("Scripts" if os.name == "nt" else "bin")
+PY = BIN / "python"
+
+
+def _say(msg: str) -> None:
+    print(f"[tasks] {msg}", file=sys.stderr, flush=True)
+
+
+def _ensure_venv(extras: str) -> None:
+    if sys.version_info < (3, 11):
+        sys.exit(f"puncture-rt needs Python 3.11 or newer; this is {sys.version.split()[0]}")
+    if not PY.exists():
+        _say(f"creating virtual environment in {VENV}")
+        venv.EnvBuilder(with_pip=True, clear=False).create(VENV)
+    stamp = VENV / f".installed-{extras or 'base'}"
+    want = hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()
+    if stamp.exists() and stamp.read_text() == want:
+        return
+    target = f"{ROOT}[{extras}]" if extras else str(ROOT)
+    _say(f"installing puncture-rt ({extras or 'runtime only'}) into {VENV}")
+    subprocess.run([str(PY), "-m", "pip", "install", "--quiet", "--disable-pip-version-check",
+                    "-e", target], check=True)
+    stamp.write_text(want)
+
+
+def main(argv: list[str]) -> int:
+    """Dispatch a task."""
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(__doc__)
+        return 0
+    task, rest = argv[0], argv[1:]
+    if task == "demo":
+        _ensure_venv("plot")
+        return subprocess.run([str(BIN / "puncture-rt"), "simulate", *rest]).returncode
+    if task == "test":
+        _ensure_venv("test")
+        rc = subprocess.run([str(PY), "-m", "pytest", "-q", *rest], cwd=ROOT).returncode
+        if rc == 0:
+            _say("type check (mypy)")
+            rc = subprocess.run([str(PY), "-m", "mypy", "src/puncture_rt"], cwd=ROOT).returncode
+        return rc
+    if task == "shell":
+        _ensure_venv("test")
+        print(f"source {BIN / 'activate'}")
+        return 0
+    print(f"unknown task {task!r}; try: demo, test, shell", file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
