@@ -1,0 +1,111 @@
+"""The four controllers of the paper, each composed from the shared pieces.
+
+=============  ============  =======================  ===============  =========
+controller     TDE           manifold variable        ż(t−Δt) in Q     equation
+=============  ============  =======================  ===============  =========
+``tdic``       plain (α=0)   impedance, ṡ = −k̂sign s   no               29
+``artdic``     plain (α=0)   z (traditional ITSM)      no               30
+``aretdic_i``  enhanced (α)  z (traditional ITSM)      no               31
+``aretdic``    enhanced (α)  σ = z + z(t−Δt) (eq. 17)  yes              24, 26
+=============  ============  =======================  ===============  =========
+
+Reading decisions are listed in ``docs/controllers.md``.
+"""
+
+from __future__ import annotations
+
+from puncture_rt.config.controller import ControllerName, Gains, Impedance
+from puncture_rt.controllers.base import Controller
+from puncture_rt.controllers.impedance import ImpedanceFilter
+from puncture_rt.controllers.manifolds import ImpedanceManifold, ItsmManifold
+from puncture_rt.controllers.reaching import SuperTwistingReachingLaw
+
+
+class TDIC(Controller):
+    """Eq. 29: u = −M̃·Ĥ + M̃·(ẍ_d − m_d⁻¹(b_d·ė_p + k_d·e_p + k_f·e_f)) − M̃·k̂·sign(s).
+
+    "ẋ(t−Δt)" in eq. 29 is read as ẍ(t−Δt); the manifold is the impedance model,
+    s = ė_p + m_d⁻¹∫(b_d·ė_p + k_d·e_p + k_f·e_f), with ṡ = −k̂·sign(s).
+    """
+
+    name = ControllerName.TDIC
+    uses_alpha = False
+
+    def __init__(self, gains: Gains, impedance: Impedance) -> None:
+        self.manifold = ImpedanceManifold(m_d=impedance.m_d, b_d=impedance.b_d, k_d=impedance.k_d,
+                                          k_f=impedance.k_f, dt_s=gains.dt_s)
+        super().__init__(gains, impedance)
+
+    def _set_impedance(self, impedance: Impedance) -> None:
+        self.manifold.set_impedance(m_d=impedance.m_d, b_d=impedance.b_d, k_d=impedance.k_d, k_f=impedance.k_f)
+
+    def _law(self, e_p: float, e_p_dot: float, e_f: float, xd_ddot: float) -> tuple[float, float, float]:
+        s = self.manifold.update(e_p, e_p_dot, e_f)
+        return xd_ddot - self.manifold.drive, s, e_p_dot
+
+
+class _ZController(Controller):
+    """Shared composition of the z-based controllers: z filter, ITSM, super-twisting law."""
+
+    proposed_manifold: bool = False
+
+    def __init__(self, gains: Gains, impedance: Impedance) -> None:
+        dt = gains.dt_s
+        self.zf = ImpedanceFilter(impedance, dt)
+        self.manifold = ItsmManifold(c1=gains.c1, c2=gains.c2, rho=gains.rho, dt_s=dt)
+        self.reach = SuperTwistingReachingLaw(k1=gains.k1, k2=gains.k2, k3=gains.k3, p=gains.p, dt_s=dt)
+        super().__init__(gains, impedance)
+
+    def _set_impedance(self, impedance: Impedance) -> None:
+        self.zf.set_impedance(impedance)
+
+    def _law(self, e_p: float, e_p_dot: float, e_f: float, xd_ddot: float) -> tuple[float, float, float]:
+        zf = self.zf
+        z = zf.update(e_p, e_p_dot, e_f)
+        q = xd_ddot - zf.upsilon * e_p_dot - zf.e_fl_dot
+        if self.proposed_manifold:
+            v = z + zf.z_prev          # σ = z + z(t−Δt)
+            q -= zf.z_dot_prev         # −ż(t−Δt), eq. 20
+        else:
+            v = z
+        s = self.manifold.update(v)
+        q += self.reach.update(s) - self.manifold.drive
+        return q, s, v
+
+
+class ARTDIC(_ZController):
+    """Eq. 30: plain TDE, traditional ITSM on z, FSTA reaching law, adaptive gain.
+
+    The garbled brackets of eq. 30 are read with every Q term scaled by M̃, "ė_f" as
+    ė_fl, and the reaching-law exponent p (eq. 18) where eq. 30 prints ρ. α is not used.
+    """
+
+    name = ControllerName.ARTDIC
+    uses_alpha = False
+
+
+class ARETDIC_I(_ZController):  # noqa: N801 - the paper's name
+    """Eq. 31: ARTDIC with the enhanced estimate −(1+α)·M̃·Ĥ + α·M̃·Ĥ(t−Δt)."""
+
+    name = ControllerName.ARETDIC_I
+
+
+class ARETDIC(_ZController):
+    """Eqs. 24 and 26: u = −M̃(Ĥ + αΞ(t−Δt)) + M̃·Q − M̃·k̂·sign(s), σ = z + z(t−Δt).
+
+    Q = ẍ_d − Υė_p − ė_fl − ż(t−Δt) − c1σ − c1c2·sig(σ)^ρ − k1·sig(s)^½ − k2·sig(s)^p
+    − (k3/2)∫sign(s).
+    """
+
+    name = ControllerName.ARETDIC
+    proposed_manifold = True
+
+
+_REGISTRY: dict[ControllerName, type[Controller]] = {
+    c.name: c for c in (TDIC, ARTDIC, ARETDIC_I, ARETDIC)
+}
+
+
+def make_controller(name: ControllerName | str, gains: Gains, impedance: Impedance) -> Controller:
+    """Build a controller by its config name (``tdic``, ``artdic``, ``aretdic_i``, ``aretdic``)."""
+    return _REGISTRY[ControllerName(name)](gains, impedance)
