@@ -1,0 +1,84 @@
+"""The HAL contract, written once.
+
+Two layers, as in ros2_control's hardware interfaces:
+
+* :class:`DaqBackend` speaks volts: two analog inputs (force, position), one analog
+  output (amplifier command) and a sample clock. ``sim`` and ``nidaq`` implement it.
+* :class:`puncture_rt.hal.rig.Rig` wraps a backend with the device drivers (AE081,
+  LK-H022, amplifier) and speaks µN, µm and piezo volts. The loop talks only to a Rig.
+
+``read`` and ``write`` are called every cycle and return a :class:`Status`; they never
+raise. ``open`` (setup) raises :class:`~puncture_rt.errors.HardwareError`. The loop, not
+the backend, decides how to react to an ERROR.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from enum import IntEnum
+
+
+class Status(IntEnum):
+    """Result of a per-cycle HAL call."""
+
+    OK = 0
+    ERROR = 1
+
+
+@dataclass(slots=True)
+class AnalogIn:
+    """Raw analog-input sample, volts; mutated in place by :meth:`DaqBackend.read`."""
+
+    force_V: float = math.nan
+    position_V: float = math.nan
+    position_alarm: bool = False  # LK-H022 alarm line, where wired
+    t_ns: int = 0                 # sample time on the backend's clock
+
+
+@dataclass(slots=True)
+class Measurement:
+    """Converted sample in physical units; mutated in place by ``Rig.read``."""
+
+    f_uN: float = math.nan
+    x_um: float = math.nan
+    x_valid: bool = False   # False: LK-H022 invalid / out of range
+    f_valid: bool = False   # False: outside the AE081 range or NaN
+    t_ns: int = 0
+
+
+class DaqBackend(ABC):
+    """A DAQ in volts. One instance per run; not thread-safe.
+
+    Attributes
+    ----------
+    hardware_paced
+        True when :meth:`wait_sample` blocks on a hardware sample clock.
+    """
+
+    hardware_paced: bool = False
+
+    @abstractmethod
+    def open(self) -> None:
+        """Acquire the device and configure channels. Raises HardwareError."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Release the device; safe to call twice."""
+
+    @abstractmethod
+    def read(self, t_ns: int, out: AnalogIn) -> Status:
+        """Sample both analog inputs at time ``t_ns`` (ns since the run's t0) into ``out``.
+
+        A simulated backend first advances its physics to ``t_ns`` holding the last
+        written output; a hardware backend reads the latest converted sample.
+        """
+
+    @abstractmethod
+    def write(self, volts: float) -> Status:
+        """Write the analog output, volts (DAQ side, before the amplifier)."""
+
+    def wait_sample(self) -> Status:
+        """Block until the next hardware sample-clock tick (hardware-paced mode only)."""
+        return Status.OK

@@ -1,0 +1,170 @@
+"""The Rig (backend + drivers in physical units), its factory and the shipped rig files."""
+
+from __future__ import annotations
+
+import math
+import sys
+import timeit
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from puncture_rt.config.rig import Backend, RigConfig
+from puncture_rt.config.run import FaultKind
+from puncture_rt.config.sim import Embryo, SensorModel, SimPhysics
+from puncture_rt.errors import HardwareError
+from puncture_rt.hal.base import Measurement, Status
+from puncture_rt.hal.rig import Rig, make_rig, open_rig
+from puncture_rt.hal.sim import SimDaq
+
+ROOT = Path(__file__).resolve().parents[1]
+HAL = ROOT / "hal"
+PERIOD_NS = 100_000
+
+
+# ---------------------------------------------------------------------- rig files
+def test_sim_toml_equals_the_defaults() -> None:
+    with (HAL / "sim.toml").open("rb") as fh:
+        assert RigConfig.model_validate(tomllib.load(fh)) == RigConfig()
+
+
+@pytest.mark.parametrize("path", sorted(HAL.glob("*.toml")), ids=lambda p: p.name)
+def test_every_rig_file_validates(path: Path) -> None:
+    with path.open("rb") as fh:
+        rig = RigConfig.model_validate(tomllib.load(fh))
+    assert rig.backend is Backend.SIM and rig.sim is not None
+    r = open_rig(rig, seed=0)
+    m = Measurement()
+    for k in range(1, 101):
+        assert r.read(k * PERIOD_NS, m) is Status.OK
+        assert r.write(30.0) is Status.OK
+    assert m.x_valid and m.f_valid
+    r.close()
+
+
+def test_shipped_variants() -> None:
+    def load(name: str) -> RigConfig:
+        with (HAL / name).open("rb") as fh:
+            return RigConfig.model_validate(tomllib.load(fh))
+
+    assert isinstance(load("sim-embryo.toml").sim.environment, Embryo)  # type: ignore[union-attr]
+    const = load("sim-load-constant.toml").sim
+    assert const is not None and const.load.kind.value == "constant" and const.load.mass_kg == 0.022
+    inc = load("sim-load-increasing.toml").sim
+    assert inc is not None and inc.load.kind.value == "increasing"
+    assert (inc.load.start_kg, inc.load.end_kg, inc.load.ramp_s) == (0.005, 0.011, 6.0)
+    assert not const.load.gravity_axis and not inc.load.gravity_axis
+
+
+def test_true_M_against_the_paper() -> None:
+    stage = RigConfig().sim.stage  # type: ignore[union-attr]
+    M = stage.M_true()
+    assert M == pytest.approx(9.89e-7, rel=1e-3)
+    assert 0.105e-5 / M == pytest.approx(1.061, abs=1e-3)
+    r = make_rig(RigConfig())
+    assert isinstance(r.backend, SimDaq)
+    assert r.backend.physics.M_true() == pytest.approx(M)
+
+
+# ---------------------------------------------------------------------- Rig
+def _quiet() -> RigConfig:
+    sens = dict(bandwidth_hz=1e12, delay_samples=0, noise_rms=0.0)
+    return RigConfig(sim=SimPhysics(quantize=False, force_sensor=SensorModel(**sens),  # type: ignore[arg-type]
+                                    position_sensor=SensorModel(**sens)))  # type: ignore[arg-type]
+
+
+def test_read_write_in_physical_units() -> None:
+    r = open_rig(_quiet(), seed=0)
+    m = Measurement()
+    assert r.write(60.0) is Status.OK
+    assert r.applied_u_V == 60.0
+    for k in range(1, 5001):
+        r.read(k * PERIOD_NS, m)
+    ph = r.backend.physics  # type: ignore[attr-defined]
+    assert m.t_ns == 5000 * PERIOD_NS
+    assert m.x_um == pytest.approx(ph.x_um, abs=1e-9)
+    assert m.f_uN == pytest.approx(ph.f_contact_uN, abs=1e-9)
+    assert m.x_valid and m.f_valid
+    assert ph.u_target_V == pytest.approx(60.0)
+
+
+def test_write_clamps_and_records_the_applied_voltage() -> None:
+    r = open_rig(RigConfig(), seed=0)
+    assert r.write(400.0) is Status.OK and r.applied_u_V == 150.0
+    assert r.backend.last_write_V == pytest.approx(10.0, abs=1e-3)  # type: ignore[attr-defined]
+    assert r.write(-90.0) is Status.OK and r.applied_u_V == -20.0
+    assert r.write(math.nan) is Status.OK and r.applied_u_V == 0.0
+    lsb = 20.0 / 65536
+    r.write(33.3)
+    assert abs(r.backend.last_write_V * 15.0 - 33.3) <= 0.5 * lsb * 15.0 + 1e-12  # type: ignore[attr-defined]
+
+
+def test_tare_removes_the_sensor_bias() -> None:
+    rig = RigConfig(sim=SimPhysics(force_sensor=SensorModel(bandwidth_hz=5000.0, noise_rms=0.5, bias=12.0)))
+    r = open_rig(rig, seed=4)
+    m = Measurement()
+    r.read(PERIOD_NS, m)
+    assert m.f_uN == pytest.approx(12.0, abs=3.0)
+    assert r.tare(400) is Status.OK
+    assert r.force.tare_uN == pytest.approx(12.0, abs=0.2)
+    fs = []
+    for k in range(2, 402):
+        r.read(k * PERIOD_NS, m)
+        fs.append(m.f_uN)
+    assert sum(fs) / len(fs) == pytest.approx(0.0, abs=0.2)
+
+
+def test_read_error_and_invalid_flags() -> None:
+    r = open_rig(RigConfig(), seed=0)
+    daq = r.backend
+    assert isinstance(daq, SimDaq)
+    m = Measurement()
+    daq.inject(FaultKind.READ_ERROR)
+    assert r.read(PERIOD_NS, m) is Status.ERROR
+    assert math.isnan(m.f_uN) and math.isnan(m.x_um) and not m.f_valid and not m.x_valid
+    assert r.tare(10) is Status.ERROR
+    daq.inject(FaultKind.POSITION_INVALID)
+    assert r.read(2 * PERIOD_NS, m) is Status.OK and not m.x_valid and m.f_valid
+    daq.inject(FaultKind.FORCE_NAN)
+    assert r.read(3 * PERIOD_NS, m) is Status.OK and not m.f_valid and m.x_valid
+    daq.inject(FaultKind.FORCE_OFFSET, 5000.0)
+    assert r.read(4 * PERIOD_NS, m) is Status.OK and not m.f_valid  # 5 mN: beyond the ±2 mN range
+    daq.inject(FaultKind.WRITE_ERROR)
+    r.write(10.0)
+    applied = r.applied_u_V
+    assert r.write(20.0) is Status.ERROR and r.applied_u_V == applied
+    daq.inject(None)
+    assert r.read(5 * PERIOD_NS, m) is Status.OK and m.f_valid and m.x_valid
+    assert r.write(20.0) is Status.OK and r.applied_u_V == 20.0
+
+
+def test_rig_properties_and_context_manager() -> None:
+    with make_rig(RigConfig(), seed=1) as r:
+        assert isinstance(r, Rig)
+        assert r.hardware_paced is False
+        assert r.wait_sample() is Status.OK
+    r.close()  # twice is fine
+
+
+def test_nidaq_missing_raises_hardware_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "puncture_rt.hal.nidaq", None)  # makes the import fail
+    with pytest.raises(HardwareError, match="nidaq"):
+        make_rig(RigConfig(backend=Backend.NIDAQ, sim=None))
+
+
+def test_tick_cost_is_small() -> None:
+    """A full tick (read + write) on the default sim, 4 substeps: well under 10 µs on a
+    desktop CPU; the bound here is loose so that a loaded CI machine does not flake."""
+    r = open_rig(RigConfig(), seed=0)
+    m = Measurement()
+    t = [0]
+
+    def tick() -> None:
+        t[0] += PERIOD_NS
+        r.read(t[0], m)
+        r.write(50.0)
+
+    n = 20_000
+    best = min(timeit.repeat(tick, number=n, repeat=3)) / n
+    assert best < 50e-6

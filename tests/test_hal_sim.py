@@ -1,0 +1,320 @@
+"""The simulated plant and the virtual DAQ: integrator accuracy, physics, determinism, timing."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from puncture_rt.config.rig import RigConfig
+from puncture_rt.config.sim import (
+    AmplifierDynamics, BoucWen, Embryo, Load, LoadKind, Membrane, SensorModel, SimPhysics,
+)
+from puncture_rt.hal.base import AnalogIn, Status
+from puncture_rt.hal.sim import Plant, SimDaq
+from puncture_rt.hal.sim.physics import expm, zoh
+
+PERIOD_NS = 100_000
+DT_S = 1e-4
+
+
+def _linear_phys(**kw: object) -> SimPhysics:
+    """Physics with every nonlinear part off: ideal amplifier, no hysteresis, no contact."""
+    args: dict[str, object] = dict(hysteresis=BoucWen(enabled=False), amplifier=AmplifierDynamics(enabled=False),
+                                   environment=Membrane(x_e_um=1e9))
+    args.update(kw)
+    return SimPhysics(**args)  # type: ignore[arg-type]
+
+
+def _plant(phys: SimPhysics, substeps: int | None = None) -> Plant:
+    s = phys.substeps if substeps is None else substeps
+    return Plant(phys, out_min_V=-20.0, out_max_V=150.0, gain=15.0, dt_s=DT_S / s)
+
+
+def _step_response(t: float, U: float, G: float, wn: float, zeta: float) -> float:
+    """Analytic x(t) of m·ẍ + b·ẋ + k·x = T_em·U from rest, µm."""
+    wd = wn * math.sqrt(1.0 - zeta * zeta)
+    return G * U * (1.0 - math.exp(-zeta * wn * t) * (math.cos(wd * t) + zeta * wn / wd * math.sin(wd * t)))
+
+
+# ---------------------------------------------------------------------- expm / ZOH
+def test_expm_matches_closed_forms() -> None:
+    a = np.array([[0.0, 2.0], [-2.0, 0.0]])  # rotation: exp = [[cos 2, sin 2], [-sin 2, cos 2]]
+    e = expm(a)
+    assert np.allclose(e, [[math.cos(2), math.sin(2)], [-math.sin(2), math.cos(2)]], rtol=0, atol=1e-14)
+    d = np.diag([1.0, -3.0, 0.5]) * 7.0  # large norm: exercises the squaring
+    assert np.allclose(expm(d), np.diag(np.exp(np.diag(d))), rtol=1e-13, atol=0)
+
+
+def test_zoh_static_gain() -> None:
+    # at steady state x = Γ0/(1-Φ00...) ⇒ check the fixed point of the map equals F/k
+    p00, p01, p10, p11, g0, g1 = zoh(0.1, 10.0, 1.0e5, 25e-6)
+    A = np.array([[p00, p01], [p10, p11]])
+    xs = np.linalg.solve(np.eye(2) - A, np.array([g0, g1]) * 1.0e5)
+    assert xs[0] == pytest.approx(1.0, rel=1e-12) and abs(xs[1]) < 1e-8
+
+
+# ---------------------------------------------------------------------- integrator accuracy
+@pytest.mark.parametrize("substeps", [1, 4, 7])
+def test_free_stage_step_is_exact(substeps: int) -> None:
+    phys = _linear_phys(substeps=substeps)
+    st = phys.stage
+    p = _plant(phys)
+    U = 60.0
+    p.set_amp_input(U / 15.0)
+    wn = 2 * math.pi * st.resonance_hz
+    worst = 0.0
+    for k in range(1, 301):  # 30 ms ≈ 5 periods of the resonance, checked every sample
+        p.step(substeps)
+        t = k * DT_S
+        ref = _step_response(t, U, st.static_gain_um_per_V, wn, st.damping_ratio)
+        worst = max(worst, abs(p.x_um - ref) / (st.static_gain_um_per_V * U))
+    assert worst < 1e-9
+    assert p.t_s == pytest.approx(300 * DT_S, rel=1e-12)
+
+
+def test_constant_load_uses_the_loaded_mass() -> None:
+    phys = _linear_phys(load=Load(kind=LoadKind.CONSTANT, mass_kg=0.022))
+    st = phys.stage
+    p = _plant(phys)
+    assert p.mass_kg == pytest.approx(0.122)
+    assert p.M_true() == pytest.approx(0.122 / st.T_em_uN_per_V)
+    U = 30.0
+    p.set_amp_input(U / 15.0)
+    p.step(4 * 200)
+    wn = math.sqrt(st.k_uN_per_um / 0.122)
+    zeta = st.b_uN_s_per_um / (2 * math.sqrt(st.k_uN_per_um * 0.122))
+    ref = _step_response(200 * DT_S, U, st.static_gain_um_per_V, wn, zeta)
+    assert abs(p.x_um - ref) < 1e-9 * U
+
+
+def test_increasing_load_recomputes_zoh() -> None:
+    phys = _linear_phys(load=Load(kind=LoadKind.INCREASING, start_kg=0.005, end_kg=0.011, ramp_s=6.0))
+    p = _plant(phys)
+    assert p.mass_kg == pytest.approx(0.105)
+    p.advance(3.0)
+    m_true = 0.1 + 0.008
+    assert abs(p.mass_kg - m_true) <= 1.1e-3 * m_true
+    p.advance(4.0)
+    assert p.mass_kg == pytest.approx(0.111, rel=1.1e-3)
+
+
+def _nonlinear_run(substeps: int) -> tuple[float, float]:
+    phys = SimPhysics(substeps=substeps, environment=Membrane(x_e_um=20.0, k_e=0.5, b_e=1e-3, n=1.5))
+    p = _plant(phys)
+    for k in range(400):  # 40 ms: a fast ramp to 100 V through the contact, then hold
+        u = min(100.0, 100.0 * k / 100)
+        p.set_amp_input(u / 15.0)
+        p.step(substeps)
+    return p.x_um, p.f_contact_uN
+
+
+def test_nonlinear_integrator_converges_with_substeps() -> None:
+    x_ref, f_ref = _nonlinear_run(96)
+    errs = [abs(_nonlinear_run(s)[0] - x_ref) for s in (1, 2, 4, 8, 16)]
+    for coarse, fine in zip(errs, errs[1:]):
+        assert fine < 0.75 * coarse
+    assert errs[2] < 5e-3  # the default 4 substeps: a few nm against the reference (noise: 20 nm)
+    assert abs(_nonlinear_run(4)[1] - f_ref) < 2e-3 * f_ref  # µN: the b_e·δⁿ·ẋ term carries the ẋ error
+
+
+# ---------------------------------------------------------------------- physics
+def test_amplifier_first_order_slew_and_saturation() -> None:
+    phys = SimPhysics(hysteresis=BoucWen(enabled=False), environment=Membrane(x_e_um=1e9))
+    p = _plant(phys)
+    p.set_amp_input(1.0 / 15.0)  # 1 V step: far below the slew limit
+    p.step(1)
+    wa = 2 * math.pi * phys.amplifier.bandwidth_hz
+    assert p.u_piezo_V == pytest.approx(1.0 - math.exp(-wa * 25e-6), rel=1e-12)
+    p.reset()
+    p.set_amp_input(10.0)  # 150 V step: slew limited at first
+    p.step(2)
+    assert p.u_piezo_V == pytest.approx(2 * phys.amplifier.slew_V_per_s * 25e-6, rel=1e-12)
+    p.set_amp_input(20.0)  # 300 V asked: saturates at out_max
+    p.advance(0.01)
+    assert p.u_target_V == 150.0 and p.u_piezo_V == pytest.approx(150.0, abs=1e-9)
+
+
+def test_bouc_wen_loop_width_is_about_ten_percent() -> None:
+    phys = SimPhysics(amplifier=AmplifierDynamics(enabled=False), environment=Membrane(x_e_um=1e9))
+    p = Plant(phys, out_min_V=-20.0, out_max_V=150.0, gain=15.0, dt_s=DT_S)
+    up: dict[int, float] = {}
+    dn: dict[int, float] = {}
+    n = 3000
+    for cyc in range(3):
+        for i in range(n):
+            frac = i / n
+            u = 150.0 * (2 * frac if frac < 0.5 else 2 - 2 * frac)
+            p.set_amp_input(u / 15.0)
+            p.step(1)
+            if cyc == 2:
+                (up if frac < 0.5 else dn)[round(u)] = p.x_um
+    width = max(dn[k] - up[k] for k in up if k in dn)
+    stroke = max(up.values()) - min(up.values())
+    assert 0.09 < width / stroke < 0.15
+    assert abs(p.h_V) <= 0.3 / (0.02 + 0.01) + 1e-9  # |h| ≤ A/(β+γ)
+
+
+def test_membrane_hunt_crossley_force() -> None:
+    phys = _linear_phys(environment=Membrane(x_e_um=10.0, k_e=0.5, b_e=0.0, n=1.5))
+    p = _plant(phys)
+    p.set_amp_input(80.0 / 15.0)
+    p.advance(1.0)  # settled (50 time constants)
+    d = p.x_um - 10.0
+    assert d > 0
+    assert p.f_contact_uN == pytest.approx(0.5 * d ** 1.5, rel=1e-6)
+    # static balance k·x = T_em·u − f_e
+    st = phys.stage
+    assert st.k_uN_per_um * p.x_um == pytest.approx(st.T_em_uN_per_V * 80.0 - p.f_contact_uN, rel=1e-6)
+
+
+def test_embryo_puncture_latches_and_force_drops() -> None:
+    env = Embryo()
+    phys = SimPhysics(environment=env)
+    p = _plant(phys)
+    f_before = 0.0
+    u = 0.0
+    for k in range(20_000):  # slow ramp (75 V/s) until the chorion gives way, then hold
+        if not p.punctured:
+            u = min(150.0, 150.0 * k / 20_000)
+            f_before = p.f_contact_uN
+        p.set_amp_input(u / 15.0)
+        p.step(4)
+        if p.punctured and k < 19_999 and f_before > 0:
+            f_after = p.f_contact_uN
+            break
+    assert p.punctured
+    assert 0.0 < p.puncture_t_s < 2.0
+    assert f_before >= 0.99 * env.puncture_force_uN
+    assert f_after < 0.5 * f_before  # the force drops at the puncture
+    d = p.x_um - env.x_e_um
+    assert d >= env.puncture_depth_min_um
+    # held at the puncture voltage: settles on the residual HC force (no friction at rest)
+    p.advance(0.5)
+    d = p.x_um - env.x_e_um
+    assert abs(p.v_um_s) < 1e-3
+    assert p.f_contact_uN == pytest.approx(env.residual_fraction * env.k_e * d ** env.n, rel=1e-3)
+    assert p.f_contact_uN < 0.5 * env.puncture_force_uN
+    # slow retraction: still punctured, friction pulls the needle along (negative force) ...
+    t0 = p.t_s
+    for k in range(1, 2001):
+        p.set_amp_input(max(0.0, u - 0.02 * k) / 15.0)
+        p.step(4)
+        if p.x_um - env.x_e_um > 0:
+            f_retract = p.f_contact_uN
+    assert p.punctured and p.puncture_t_s < t0
+    # ... and once out (−20 V: below the hysteresis offset), zero force
+    p.set_amp_input(-20.0 / 15.0)
+    p.advance(0.5)
+    assert p.punctured and p.f_contact_uN == 0.0
+    assert f_retract < env.residual_fraction * env.k_e * d ** env.n
+
+
+def test_no_puncture_below_force() -> None:
+    phys = SimPhysics(environment=Embryo(puncture_force_uN=5000.0))
+    p = _plant(phys)
+    for k in range(5000):  # slow ramp to 100 V: ~1.1 mN, below the 5 mN threshold
+        p.set_amp_input(min(100.0, 100.0 * k / 4000) / 15.0)
+        p.step(4)
+    assert p.f_contact_uN > 1000.0
+    assert not p.punctured and math.isnan(p.puncture_t_s)
+
+
+# ---------------------------------------------------------------------- virtual DAQ
+def _quiet_rig(**sim_kw: object) -> RigConfig:
+    """Default rig with noise-free, unquantized, wide-band sensors."""
+    sens = dict(bandwidth_hz=1e12, delay_samples=0, noise_rms=0.0)
+    kw: dict[str, object] = dict(quantize=False, force_sensor=SensorModel(**sens),  # type: ignore[arg-type]
+                                 position_sensor=SensorModel(**sens))  # type: ignore[arg-type]
+    kw.update(sim_kw)
+    return RigConfig(sim=SimPhysics(**kw))  # type: ignore[arg-type]
+
+
+def test_daq_is_deterministic_for_a_seed() -> None:
+    def run(seed: int) -> list[tuple[float, float]]:
+        d = SimDaq(RigConfig(), PERIOD_NS, seed)
+        a = AnalogIn()
+        out = []
+        for k in range(1, 5001):
+            d.write(3.0 if k > 100 else 0.0)
+            d.read(k * PERIOD_NS, a)
+            out.append((a.force_V, a.position_V))
+        return out
+
+    assert run(7) == run(7)
+    assert run(7) != run(8)
+
+
+def test_daq_advances_by_elapsed_time_holding_the_last_voltage() -> None:
+    rig = _quiet_rig()
+    d = SimDaq(rig, PERIOD_NS, 0)
+    a = AnalogIn()
+    d.write(2.0)
+    # an arbitrary wall-clock gap: 1.23456 ms = 49 substeps of 25 µs + 9.56 µs
+    assert d.read(1_234_560, a) is Status.OK
+    assert d.t_ns == 49 * 25_000 and a.t_ns == 49 * 25_000
+    ref = Plant(rig.sim, out_min_V=-20.0, out_max_V=150.0, gain=15.0, dt_s=25e-6)  # type: ignore[arg-type]
+    ref.set_amp_input(2.0)
+    ref.step(49)
+    assert d.physics.x_um == ref.x_um and d.physics.u_piezo_V == ref.u_piezo_V
+    # the remainder is carried, not lost: 15.44 µs more completes one more substep
+    d.read(1_234_560 + 15_440, a)
+    assert d.t_ns == 50 * 25_000
+    # a read at an unchanged time does not advance the plant
+    x = d.physics.x_um
+    d.read(1_250_000, a)
+    assert d.physics.x_um == x
+    # a large gap (10 ms) holding the same command
+    d.read(11_250_000, a)
+    ref.step(1 + 400)
+    assert d.physics.x_um == pytest.approx(ref.x_um, rel=1e-12)
+    assert a.position_V == pytest.approx(ref.x_um / rig.position_sensor.um_per_V, rel=1e-12)
+
+
+def test_position_delay_is_one_sample() -> None:
+    sens = dict(bandwidth_hz=1e12, noise_rms=0.0)
+    rig = _quiet_rig(position_sensor=SensorModel(delay_samples=1, **sens))  # type: ignore[arg-type]
+    d = SimDaq(rig, PERIOD_NS, 0)
+    a = AnalogIn()
+    d.write(4.0)
+    xs = []
+    for k in range(1, 30):
+        d.read(k * PERIOD_NS, a)
+        xs.append(d.physics.x_um)
+        if k >= 2:
+            assert a.position_V * 25.0 == pytest.approx(xs[-2], rel=1e-12)
+
+
+def test_sensor_noise_and_quantization() -> None:
+    d = SimDaq(RigConfig(), PERIOD_NS, 3)
+    a = AnalogIn()
+    fs, xs = [], []
+    for k in range(1, 20_001):
+        d.read(k * PERIOD_NS, a)
+        fs.append(a.force_V * 200.0)
+        xs.append(a.position_V * 25.0)
+    lsb = 20.0 / 65536
+    assert all(abs(v / 200.0 / lsb - round(v / 200.0 / lsb)) < 1e-6 for v in fs[:100])
+    assert np.std(fs) == pytest.approx(0.5, rel=0.05)
+    assert np.std(xs) == pytest.approx(0.02, rel=0.1)
+
+
+def test_position_out_of_range_raises_alarm() -> None:
+    rig = _quiet_rig(stage=SimPhysics().stage.model_copy(update={"static_gain_um_per_V": 2.0}))
+    d = SimDaq(rig, PERIOD_NS, 0)
+    a = AnalogIn()
+    d.write(10.0)  # 150 V × 2 µm/V = 300 µm > 240 µm range
+    d.read(50_000_000, a)
+    assert d.physics.x_um > 240.0
+    assert a.position_alarm and a.position_V == pytest.approx(10.0, abs=1e-3)  # invalid_V clipped at the rail
+
+
+def test_write_quantizes_the_output() -> None:
+    d = SimDaq(RigConfig(), PERIOD_NS, 0)
+    lsb = 20.0 / 65536
+    d.write(1.00001)
+    assert d.last_write_V == pytest.approx(round(1.00001 / lsb) * lsb, abs=1e-15)
+    d.write(12.0)
+    assert d.last_write_V == pytest.approx(10.0 - lsb)
+    assert d.write(math.nan) is Status.ERROR
