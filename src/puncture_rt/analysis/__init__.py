@@ -1,0 +1,1 @@
+"""Metrics (RMSE, MAX) and steady-state analysis (eqs. 5–7)."""

@@ -1,0 +1,518 @@
+"""MCAP recorder: every sample as a ROS 2 (CDR) message, events as JSON, run metadata.
+
+Layout of a recording (see ``docs/recording.md``)::
+
+    magic, Header(profile="ros2")
+    Schema 1  puncture_rt/msg/Sample  (ros2msg)     Channel 1  /puncture/sample  (cdr)
+    Schema 2  puncture_rt/msg/Event   (jsonschema)  Channel 2  /puncture/event   (json)
+    Metadata "run"
+    Chunk, MessageIndex(1), MessageIndex(2), Chunk, MessageIndex ...   (flushed per chunk)
+    Metadata "summary"
+    DataEnd, summary section (schemas, channels, statistics, chunk/metadata indexes,
+    summary offsets), Footer, magic
+
+Messages are not written through :meth:`mcap.writer.Writer.add_message` (about 10 µs
+per message in Python). A block of records is laid out as MCAP Message records with one
+numpy structured array per run of equal phase (the CDR body is the record's packed
+bytes), so the per-message cost is a few hundred ns. The records around the messages
+(header, schemas, channels, chunks, indexes, footer) are serialised by ``mcap.records``,
+so the file is a plain, fully indexed MCAP file that any MCAP reader opens.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import time
+import zlib
+from collections.abc import Mapping
+from datetime import datetime, timezone
+from io import BufferedWriter
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Final
+
+import numpy as np
+
+from puncture_rt.config.run import Compression
+from puncture_rt.errors import RecordingError
+from puncture_rt.recording.schema import CDR_HEADER, ROS2MSG, SAMPLE_DTYPE, SCHEMA_NAME, cdr_string
+
+SAMPLE_TOPIC: Final = "/puncture/sample"
+EVENT_TOPIC: Final = "/puncture/event"
+EVENT_SCHEMA_NAME: Final = "puncture_rt/msg/Event"
+PROFILE: Final = "ros2"
+MCAP_MAGIC: Final = b"\x89MCAP0\r\n"
+
+#: JSON schema of ``/puncture/event`` messages.
+EVENT_JSONSCHEMA: Final[str] = json.dumps(
+    {
+        "title": EVENT_SCHEMA_NAME,
+        "type": "object",
+        "properties": {
+            "t_ns": {"type": "integer", "description": "event time, ns since run start"},
+            "seq": {"type": "integer", "description": "tick index at the event"},
+            "kind": {"type": "string", "description": "event kind, e.g. 'transition', 'fault'"},
+            "detail": {"type": "object", "description": "free-form detail"},
+        },
+        "required": ["t_ns", "seq", "kind", "detail"],
+    },
+    indent=None,
+)
+
+_MSG_OPCODE: Final = 0x05
+_REC_SIZE: Final = SAMPLE_DTYPE.itemsize
+
+
+class _PhaseLayout:
+    """Precomputed message layout for one phase name (dtype and a filled template)."""
+
+    __slots__ = ("dtype", "template")
+
+    def __init__(self, name: str, channel_id: int) -> None:
+        encoded = cdr_string(name)
+        # one MCAP Message record: opcode, length, channel_id, sequence, log/publish time, data
+        self.dtype = np.dtype([
+            ("opcode", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
+            ("log_time", "<u8"), ("publish_time", "<u8"), ("cdr_header", f"V{len(CDR_HEADER)}"),
+            ("record", f"V{_REC_SIZE}"), ("phase_name", f"V{len(encoded)}"),
+        ])
+        tmpl = np.zeros(1, dtype=self.dtype)
+        tmpl["opcode"] = _MSG_OPCODE
+        tmpl["length"] = self.dtype.itemsize - 9
+        tmpl["channel"] = channel_id
+        tmpl["cdr_header"] = np.void(CDR_HEADER)
+        tmpl["phase_name"] = np.void(encoded)
+        self.template = tmpl
+
+
+def _compression_name(compression: Compression | str) -> str:
+    value = Compression(compression)
+    return "" if value is Compression.NONE else value.value
+
+
+class McapRecorder:
+    """Write a run to an MCAP file.
+
+    Parameters
+    ----------
+    path
+        Output file (created or overwritten).
+    t0_ns
+        Wall-clock time of the run start, ns since the Unix epoch. Each sample's MCAP
+        ``log_time`` and ``publish_time`` are ``t0_ns + t_ns`` so that viewers show real
+        dates. Default: now.
+    compression
+        Chunk compression (``zstd``, ``lz4`` or ``none``).
+    chunk_size
+        Target uncompressed chunk size, bytes. A chunk is written (and the file flushed)
+        when it reaches this size, so a killed process loses at most about one chunk.
+    zstd_level
+        zstd compression level.
+
+    Raises
+    ------
+    RecordingError
+        The file cannot be created or the compression library is missing.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        t0_ns: int | None = None,
+        compression: Compression | str = Compression.ZSTD,
+        chunk_size: int = 1 << 20,
+        zstd_level: int = 3,
+    ) -> None:
+        self.path = Path(path)
+        self.t0_ns: int = time.time_ns() if t0_ns is None else int(t0_ns)
+        self._compression = _compression_name(compression)
+        self._compress = self._make_compressor(self.path, self._compression, zstd_level)
+        self._chunk_size = max(int(chunk_size), 1024)
+        try:
+            self._stream: BufferedWriter = open(self.path, "wb")  # noqa: SIM115
+        except OSError as exc:
+            raise RecordingError(path=self.path, reason=f"cannot create file: {exc.strerror or exc}") from exc
+        self._closed = False
+        self._layouts: dict[str, _PhaseLayout] = {}
+        # current chunk
+        self._pieces: list[bytes] = []
+        self._chunk_len = 0
+        self._chunk_times: list[np.ndarray] = []
+        self._chunk_offsets: list[np.ndarray] = []
+        self._event_index: list[tuple[int, int]] = []
+        self._chunk_start_time: int | None = None
+        self._chunk_end_time = 0
+        # summary material
+        self._schemas: list[Any] = []
+        self._channels: list[Any] = []
+        self._chunk_indexes: list[Any] = []
+        self._metadata_indexes: list[Any] = []
+        self._counts: dict[int, int] = {}
+        self._start_time: int | None = None
+        self._end_time = 0
+        self._chunk_count = 0
+        self._metadata_count = 0
+        self._start()
+
+    # ------------------------------------------------------------------ setup
+    @staticmethod
+    def _make_compressor(path: Path, name: str, level: int) -> Any:
+        if name == "zstd":
+            try:
+                import zstandard
+            except ImportError as exc:
+                raise RecordingError(path=path, reason="zstd compression needs 'zstandard'") from exc
+            return zstandard.ZstdCompressor(level=level).compress
+        if name == "lz4":
+            try:
+                import lz4.frame
+            except ImportError as exc:
+                raise RecordingError(path=path, reason="lz4 compression needs 'pip install lz4'") from exc
+            return lz4.frame.compress
+        return None
+
+    def _start(self) -> None:
+        from puncture_rt import __version__
+        from mcap.records import Channel, Header, Schema
+
+        self._write_record(Header(profile=PROFILE, library=f"puncture-rt/{__version__}"), magic=True)
+        self._schemas = [
+            Schema(id=1, name=SCHEMA_NAME, encoding="ros2msg", data=ROS2MSG.encode()),
+            Schema(id=2, name=EVENT_SCHEMA_NAME, encoding="jsonschema", data=EVENT_JSONSCHEMA.encode()),
+        ]
+        self._channels = [
+            Channel(id=1, topic=SAMPLE_TOPIC, message_encoding="cdr", schema_id=1, metadata={}),
+            Channel(id=2, topic=EVENT_TOPIC, message_encoding="json", schema_id=2, metadata={}),
+        ]
+        self._counts = {1: 0, 2: 0}
+        for rec in (*self._schemas, *self._channels):
+            self._write_record(rec)
+        self._stream.flush()
+
+    def _write_record(self, record: Any, *, magic: bool = False) -> tuple[int, int]:
+        """Serialise one mcap record to the file; returns (offset, length)."""
+        from mcap.data_stream import RecordBuilder
+
+        builder = RecordBuilder()
+        record.write(builder)
+        data = builder.end()
+        try:
+            if magic:
+                self._stream.write(MCAP_MAGIC)
+            offset = self._stream.tell()
+            self._stream.write(data)
+        except OSError as exc:
+            raise RecordingError(path=self.path, reason=f"write failed: {exc.strerror or exc}") from exc
+        return offset, len(data)
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RecordingError(path=self.path, reason="recorder is closed")
+
+    # --------------------------------------------------------------- messages
+    def _layout(self, name: str) -> _PhaseLayout:
+        layout = self._layouts.get(name)
+        if layout is None:
+            layout = _PhaseLayout(name, channel_id=1)
+            self._layouts[name] = layout
+        return layout
+
+    def write_samples(self, records: np.ndarray, phase_names: list[str]) -> None:
+        """Write a block of samples, one ``/puncture/sample`` message each.
+
+        Parameters
+        ----------
+        records
+            1-D array of :data:`~puncture_rt.recording.schema.SAMPLE_DTYPE` records in
+            time order. ``log_time = publish_time = t0_ns + t_ns`` (ns) and the MCAP
+            ``sequence`` is ``seq`` modulo 2**32.
+        phase_names
+            Phase names indexed by the records' ``phase`` field.
+
+        Raises
+        ------
+        RecordingError
+            The recorder is closed, a record's phase has no name, or the write fails.
+        """
+        self._check_open()
+        n = len(records)
+        if n == 0:
+            return
+        if records.dtype != SAMPLE_DTYPE:
+            raise RecordingError(path=self.path, reason=f"records have dtype {records.dtype}, expected SAMPLE_DTYPE")
+        recs = np.ascontiguousarray(records)
+        phase = recs["phase"]
+        if int(phase.max()) >= len(phase_names):
+            raise RecordingError(
+                path=self.path, reason=f"phase index {int(phase.max())} has no name (names: {phase_names})"
+            )
+        log_time = recs["t_ns"].astype("<u8") + np.uint64(self.t0_ns)
+        body = recs.view(f"V{_REC_SIZE}")
+        seq32 = (recs["seq"] & np.uint64(0xFFFFFFFF)).astype("<u4")
+        cuts = np.flatnonzero(phase[1:] != phase[:-1]) + 1
+        bounds = np.concatenate(([0], cuts, [n]))
+        sizes = np.empty(n, dtype=np.int64)
+        parts: list[bytes] = []
+        for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
+            layout = self._layout(phase_names[int(phase[a])])
+            msgs = np.repeat(layout.template, b - a)
+            msgs["sequence"] = seq32[a:b]
+            msgs["log_time"] = log_time[a:b]
+            msgs["publish_time"] = log_time[a:b]
+            msgs["record"] = body[a:b]
+            parts.append(msgs.tobytes())
+            sizes[a:b] = layout.dtype.itemsize
+        blob = parts[0] if len(parts) == 1 else b"".join(parts)
+        ends = np.cumsum(sizes)
+        starts = ends - sizes
+        self._counts[1] += n
+        t_lo, t_hi = int(log_time.min()), int(log_time.max())
+        self._start_time = t_lo if self._start_time is None else min(self._start_time, t_lo)
+        self._end_time = max(self._end_time, t_hi)
+        # split the block over chunks of about chunk_size bytes
+        i = 0
+        while i < n:
+            room = self._chunk_size - self._chunk_len
+            base = int(starts[i])
+            k = int(np.searchsorted(ends[i:] - base, room, side="left")) + 1
+            j = min(n, i + k)
+            lo, hi = base, int(ends[j - 1])
+            self._add_to_chunk(blob[lo:hi], starts[i:j] - base, log_time[i:j])
+            if self._chunk_len >= self._chunk_size:
+                self._finish_chunk()
+            i = j
+
+    def _add_to_chunk(self, data: bytes, rel_offsets: np.ndarray, log_time: np.ndarray) -> None:
+        self._chunk_offsets.append(rel_offsets.astype("<u8") + np.uint64(self._chunk_len))
+        self._chunk_times.append(log_time)
+        self._pieces.append(data)
+        self._chunk_len += len(data)
+        t_lo, t_hi = int(log_time[0]), int(log_time[-1])
+        self._chunk_start_time = t_lo if self._chunk_start_time is None else min(self._chunk_start_time, t_lo)
+        self._chunk_end_time = max(self._chunk_end_time, t_hi)
+
+    def write_event(self, t_ns: int, seq: int, kind: str, detail: Mapping[str, Any] | None = None) -> None:
+        """Write one ``/puncture/event`` JSON message.
+
+        Parameters
+        ----------
+        t_ns
+            Event time, ns since run start (``log_time = t0_ns + t_ns``).
+        seq
+            Tick index at the event.
+        kind
+            Event kind, e.g. ``"transition"``, ``"fault"``, ``"overrun"``.
+        detail
+            Free-form JSON-ready detail.
+        """
+        self._check_open()
+        from mcap.data_stream import RecordBuilder
+        from mcap.records import Message
+
+        payload = {"t_ns": int(t_ns), "seq": int(seq), "kind": str(kind), "detail": dict(detail or {})}
+        data = json.dumps(payload, default=str, separators=(",", ":")).encode()
+        log_time = self.t0_ns + int(t_ns)
+        builder = RecordBuilder()
+        Message(channel_id=2, log_time=log_time, publish_time=log_time, sequence=int(seq) & 0xFFFFFFFF,
+                data=data).write(builder)
+        raw = builder.end()
+        self._event_index.append((log_time, self._chunk_len))
+        self._pieces.append(raw)
+        self._chunk_len += len(raw)
+        self._counts[2] += 1
+        self._chunk_start_time = log_time if self._chunk_start_time is None else min(self._chunk_start_time, log_time)
+        self._chunk_end_time = max(self._chunk_end_time, log_time)
+        self._start_time = log_time if self._start_time is None else min(self._start_time, log_time)
+        self._end_time = max(self._end_time, log_time)
+        if self._chunk_len >= self._chunk_size:
+            self._finish_chunk()
+
+    def _finish_chunk(self) -> None:
+        """Compress and write the current chunk and its message indexes, then flush."""
+        if not self._pieces:
+            return
+        from mcap.records import Chunk, ChunkIndex
+
+        raw = b"".join(self._pieces)
+        data = self._compress(raw) if self._compress is not None else raw
+        chunk = Chunk(
+            compression=self._compression,
+            data=data,
+            message_start_time=self._chunk_start_time or 0,
+            message_end_time=self._chunk_end_time,
+            uncompressed_crc=zlib.crc32(raw),
+            uncompressed_size=len(raw),
+        )
+        chunk_offset, chunk_length = self._write_record(chunk)
+        index_offsets: dict[int, int] = {}
+        index_start = self._stream.tell()
+        if self._chunk_times:
+            entries = np.empty((sum(len(t) for t in self._chunk_times), 2), dtype="<u8")
+            entries[:, 0] = np.concatenate(self._chunk_times)
+            entries[:, 1] = np.concatenate(self._chunk_offsets)
+            index_offsets[1] = self._stream.tell()
+            self._write_message_index(1, entries.tobytes())
+        if self._event_index:
+            index_offsets[2] = self._stream.tell()
+            self._write_message_index(2, np.asarray(self._event_index, dtype="<u8").tobytes())
+        self._chunk_indexes.append(
+            ChunkIndex(
+                message_start_time=chunk.message_start_time,
+                message_end_time=chunk.message_end_time,
+                chunk_start_offset=chunk_offset,
+                chunk_length=chunk_length,
+                message_index_offsets=index_offsets,
+                message_index_length=self._stream.tell() - index_start,
+                compression=self._compression,
+                compressed_size=len(data),
+                uncompressed_size=len(raw),
+            )
+        )
+        self._chunk_count += 1
+        self._pieces, self._chunk_times, self._chunk_offsets, self._event_index = [], [], [], []
+        self._chunk_len, self._chunk_start_time, self._chunk_end_time = 0, None, 0
+        self._stream.flush()
+
+    def _write_message_index(self, channel_id: int, entries: bytes) -> None:
+        head = struct.pack("<BQHI", 0x07, 2 + 4 + len(entries), channel_id, len(entries))
+        self._stream.write(head)
+        self._stream.write(entries)
+
+    def flush(self) -> None:
+        """Write the chunk in progress (if any) and flush the file to the OS."""
+        self._check_open()
+        self._finish_chunk()
+        self._stream.flush()
+
+    # --------------------------------------------------------------- metadata
+    def add_metadata(self, name: str, data: Mapping[str, Any]) -> None:
+        """Write one MCAP Metadata record.
+
+        Parameters
+        ----------
+        name
+            Metadata name, e.g. ``"run"`` or ``"summary"``.
+        data
+            Key → JSON-ready value. Every value is stored as its JSON text (MCAP metadata
+            values are strings); :func:`~puncture_rt.recording.reader.read_recording`
+            decodes them back.
+        """
+        self._check_open()
+        from mcap.records import Metadata, MetadataIndex
+
+        strings = {str(k): json.dumps(v, default=str) for k, v in data.items()}
+        offset, length = self._write_record(Metadata(name=name, metadata=strings))
+        self._metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
+        self._metadata_count += 1
+        self._stream.flush()
+
+    def write_run_metadata(
+        self, config: Mapping[str, Any], phase_names: list[str], extra: Mapping[str, Any] | None = None
+    ) -> None:
+        """Write metadata ``"run"``: config, software version, phase names, start time.
+
+        Parameters
+        ----------
+        config
+            The resolved configuration, JSON-ready (``LoadedConfig.to_dict()``).
+        phase_names
+            Phase names, indexed by the samples' ``phase`` field.
+        extra
+            More JSON-ready entries (e.g. ``{"command": "simulate", "seed": 0}``).
+        """
+        from puncture_rt import __version__
+
+        start = datetime.fromtimestamp(self.t0_ns / 1e9, tz=timezone.utc)
+        data: dict[str, Any] = {
+            "config": dict(config),
+            "software_version": __version__,
+            "phase_names": list(phase_names),
+            "start_time_ns": self.t0_ns,
+            "start_time": start.isoformat(),
+        }
+        data.update(extra or {})
+        self.add_metadata("run", data)
+
+    # ------------------------------------------------------------------ close
+    def close(self, summary: Mapping[str, Any] | None = None) -> None:
+        """Write the last chunk, metadata ``"summary"`` (if given) and the MCAP summary.
+
+        Parameters
+        ----------
+        summary
+            The run's final summary (JSON-ready), stored as metadata ``"summary"``.
+        """
+        if self._closed:
+            return
+        from mcap.data_stream import RecordBuilder
+        from mcap.opcode import Opcode
+        from mcap.records import DataEnd, Footer, Statistics, SummaryOffset
+
+        self._finish_chunk()
+        if summary is not None:
+            self.add_metadata("summary", summary)
+        self._write_record(DataEnd(data_section_crc=0))
+        summary_start = self._stream.tell()
+        builder = RecordBuilder()
+        stats = Statistics(
+            message_count=sum(self._counts.values()),
+            schema_count=len(self._schemas),
+            channel_count=len(self._channels),
+            attachment_count=0,
+            metadata_count=self._metadata_count,
+            chunk_count=self._chunk_count,
+            message_start_time=self._start_time or 0,
+            message_end_time=self._end_time,
+            channel_message_counts=dict(self._counts),
+        )
+        groups = (
+            (Opcode.SCHEMA, self._schemas),
+            (Opcode.CHANNEL, self._channels),
+            (Opcode.STATISTICS, [stats]),
+            (Opcode.CHUNK_INDEX, self._chunk_indexes),
+            (Opcode.METADATA_INDEX, self._metadata_indexes),
+        )
+        offsets: list[SummaryOffset] = []
+        for opcode, records in groups:
+            group_start = builder.count
+            for rec in records:
+                rec.write(builder)
+            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + group_start,
+                                         group_length=builder.count - group_start))
+        summary_offset_start = summary_start + builder.count
+        for off in offsets:
+            off.write(builder)
+        summary_data = builder.end()
+        crc = zlib.crc32(summary_data)
+        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start), crc)
+        try:
+            self._stream.write(summary_data)
+        except OSError as exc:
+            raise RecordingError(path=self.path, reason=f"write failed: {exc.strerror or exc}") from exc
+        self._write_record(Footer(summary_start=summary_start, summary_offset_start=summary_offset_start,
+                                  summary_crc=crc))
+        self._stream.write(MCAP_MAGIC)
+        self._stream.close()
+        self._closed = True
+
+    def abort(self) -> None:
+        """Flush what was written and close the file without a summary (like a crash)."""
+        if not self._closed:
+            self._finish_chunk()
+            self._stream.close()
+            self._closed = True
+
+    @property
+    def message_count(self) -> int:
+        """Messages written so far (both channels)."""
+        return sum(self._counts.values())
+
+    def __enter__(self) -> "McapRecorder":
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()

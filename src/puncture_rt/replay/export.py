@@ -1,0 +1,67 @@
+"""``replay export``: a recording as CSV (one row per sample, streamed)."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import Any
+
+
+from puncture_rt.errors import RecordingError
+from puncture_rt.recording.reader import read_recording
+from puncture_rt.recording.schema import FIELD_NAMES
+
+_BLOCK = 4096
+
+
+def export_csv(path: str | Path, out: str | Path) -> dict[str, Any]:
+    """Write every sample of a recording to a CSV file.
+
+    The header row is the sample field names (``seq``, ``t_ns``, ..., ``pad``) plus
+    ``phase_name``. Rows are written in blocks, so memory does not grow with the file.
+    Floats are written with ``repr`` precision (round-trip exact).
+
+    Parameters
+    ----------
+    path
+        The ``.mcap`` recording.
+    out
+        The CSV file to write.
+
+    Returns
+    -------
+    dict
+        JSON-ready: ``{"path", "out", "rows", "columns", "truncated", "warning"}``.
+
+    Raises
+    ------
+    RecordingError
+        The recording cannot be read or the CSV cannot be written.
+    """
+    rec = read_recording(path)
+    s = rec.samples
+    names = list(rec.phase_names)
+    header = [*FIELD_NAMES, "phase_name"]
+    try:
+        with open(out, "w", newline="", encoding="utf-8") as f:
+            w = csv.writer(f)
+            w.writerow(header)
+            for a in range(0, len(s), _BLOCK):
+                block = s[a:a + _BLOCK]
+                cols = [block[name].tolist() for name in FIELD_NAMES]
+                phase = block["phase"].tolist()
+                cols.append([names[p] if p < len(names) else f"phase{p}" for p in phase])
+                w.writerows(zip(*cols))
+    except OSError as exc:
+        raise RecordingError(path=out, reason=f"cannot write CSV: {exc.strerror or exc}") from exc
+    return {
+        "path": str(path),
+        "out": str(out),
+        "rows": int(len(s)),
+        "columns": header,
+        "truncated": rec.truncated,
+        "warning": rec.warning,
+    }
+
+
+__all__ = ["export_csv"]

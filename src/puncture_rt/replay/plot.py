@@ -1,0 +1,116 @@
+"""``replay plot``: the paper's tracking figure (Figs. 5/7) from a recording, as PNG.
+
+Four stacked panels sharing the time axis: force and its reference (µN), force error
+(µN), position and its reference (µm), position error (µm); phases are shaded and named.
+matplotlib is imported only here (the ``plot`` extra).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from puncture_rt.errors import PunctureError, RecordingError
+from puncture_rt.recording.reader import read_recording
+
+
+class PlotUnavailableError(PunctureError, ImportError):
+    """matplotlib is not installed."""
+
+    exit_code = 3
+
+    def __init__(self) -> None:
+        super().__init__("plotting needs matplotlib: install the 'plot' extra: pip install 'puncture-rt[plot]'")
+
+
+def _pyplot() -> Any:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg", force=False)
+        import matplotlib.pyplot as plt
+    except ImportError as exc:
+        raise PlotUnavailableError() from exc
+    return plt
+
+
+def _phase_spans(phase: np.ndarray, t: np.ndarray) -> list[tuple[int, float, float]]:
+    """Contiguous runs of one phase index: (index, t_start_s, t_end_s)."""
+    if len(phase) == 0:
+        return []
+    cuts = np.flatnonzero(phase[1:] != phase[:-1]) + 1
+    starts = np.concatenate(([0], cuts))
+    ends = np.concatenate((cuts, [len(phase)]))
+    return [(int(phase[a]), float(t[a]), float(t[b - 1])) for a, b in zip(starts.tolist(), ends.tolist())]
+
+
+def plot(path: str | Path, out: str | Path, *, title: str | None = None, dpi: int = 120) -> dict[str, Any]:
+    """Plot force/position tracking of a recording to a PNG file.
+
+    Parameters
+    ----------
+    path
+        The ``.mcap`` recording.
+    out
+        The PNG file to write.
+    title
+        Figure title (default: controller and file name).
+    dpi
+        Resolution, dots per inch.
+
+    Returns
+    -------
+    dict
+        JSON-ready: ``{"path", "out", "samples", "truncated", "warning"}``.
+
+    Raises
+    ------
+    PlotUnavailableError
+        matplotlib is not installed.
+    RecordingError
+        The recording cannot be read.
+    """
+    plt = _pyplot()
+    rec = read_recording(path)
+    s = rec.samples
+    t = s["t_s"]
+    fig, axes = plt.subplots(4, 1, sharex=True, figsize=(9.0, 9.0), constrained_layout=True)
+    try:
+        ax_f, ax_ef, ax_x, ax_ex = axes
+        ax_f.plot(t, s["f_ref_uN"], "k--", lw=1.0, label="$f_d$ (reference)")
+        ax_f.plot(t, s["f_uN"], "C0", lw=0.8, label="$f$ (measured)")
+        ax_f.set_ylabel("force (µN)")
+        ax_ef.plot(t, s["f_uN"] - s["f_ref_uN"], "C3", lw=0.8)
+        ax_ef.set_ylabel("$e_f$ (µN)")
+        ax_x.plot(t, s["x_ref_um"], "k--", lw=1.0, label="$x_d$ (reference)")
+        ax_x.plot(t, s["x_um"], "C2", lw=0.8, label="$x$ (measured)")
+        ax_x.set_ylabel("position (µm)")
+        ax_ex.plot(t, s["x_um"] - s["x_ref_um"], "C1", lw=0.8)
+        ax_ex.set_ylabel("$e_p$ (µm)")
+        ax_ex.set_xlabel("time (s)")
+        for ax in (ax_f, ax_x):
+            ax.legend(loc="upper right", fontsize="small")
+        for k, (idx, t0, t1) in enumerate(_phase_spans(s["phase"], t)):
+            name = rec.phase_names[idx] if idx < len(rec.phase_names) else f"phase{idx}"
+            for ax in axes:
+                ax.axvspan(t0, t1, color=f"C{idx % 10}", alpha=0.08 if k % 2 else 0.14, lw=0)
+            ax_f.text((t0 + t1) / 2, 1.01, name, transform=ax_f.get_xaxis_transform(),
+                      ha="center", va="bottom", fontsize="small")
+        for ax in axes:
+            ax.grid(True, lw=0.3)
+        controller = rec.metadata.get("run", {}).get("config", {})
+        controller = controller.get("run", controller).get("controller") if isinstance(controller, dict) else None
+        label = title or f"{controller or 'run'} — {Path(path).name}"
+        if rec.truncated:
+            label += " (truncated)"
+        fig.suptitle(label)
+        try:
+            fig.savefig(out, dpi=dpi)
+        except OSError as exc:
+            raise RecordingError(path=out, reason=f"cannot write plot: {exc.strerror or exc}") from exc
+    finally:
+        plt.close(fig)
+    return {"path": str(path), "out": str(out), "samples": int(len(s)),
+            "truncated": rec.truncated, "warning": rec.warning}

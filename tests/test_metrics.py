@@ -1,0 +1,97 @@
+"""Tracking metrics against values computed by hand."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from puncture_rt.analysis.metrics import running_samples, summarize
+from puncture_rt.loop.lifecycle import State
+from puncture_rt.recording.schema import SAMPLE_DTYPE
+from puncture_rt.recording.writer import McapRecorder
+from puncture_rt.replay.metrics import metrics
+
+
+def tiny() -> np.ndarray:
+    """4 samples, 2 phases, known errors: e_f = [3, -4, 1, 2] µN, e_p = [0.5, -0.5, 2, 0] µm."""
+    r = np.zeros(4, dtype=SAMPLE_DTYPE)
+    r["seq"] = [0, 1, 2, 3]
+    r["t_ns"] = [0, 100_000, 200_000, 300_000]
+    r["t_s"] = r["t_ns"] * 1e-9
+    r["f_ref_uN"] = [100.0, 100.0, 200.0, 200.0]
+    r["f_uN"] = [103.0, 96.0, 201.0, 202.0]
+    r["x_ref_um"] = [10.0, 10.0, 20.0, 20.0]
+    r["x_um"] = [10.5, 9.5, 22.0, 20.0]
+    r["phase"] = [0, 0, 1, 1]
+    r["state"] = int(State.RUNNING)
+    return r
+
+
+def test_hand_computed() -> None:
+    m = summarize(tiny(), ["approach", "track"])
+    o = m["overall"]
+    assert o["samples"] == 4
+    assert math.isclose(o["duration_s"], 300e-6)
+    assert math.isclose(o["force"]["rmse_uN"], math.sqrt((9 + 16 + 1 + 4) / 4))
+    assert o["force"]["max_uN"] == 4.0
+    assert math.isclose(o["force"]["rmse_mN"], math.sqrt(30 / 4) * 1e-3)
+    assert math.isclose(o["force"]["max_mN"], 4e-3)
+    assert math.isclose(o["position"]["rmse_um"], math.sqrt((0.25 + 0.25 + 4 + 0) / 4))
+    assert o["position"]["max_um"] == 2.0
+    a, t = m["phases"]["approach"], m["phases"]["track"]
+    assert a["samples"] == 2 and t["samples"] == 2
+    assert math.isclose(a["force"]["rmse_uN"], math.sqrt((9 + 16) / 2))
+    assert a["force"]["max_uN"] == 4.0
+    assert math.isclose(t["force"]["rmse_uN"], math.sqrt((1 + 4) / 2))
+    assert t["force"]["max_uN"] == 2.0
+    assert math.isclose(a["position"]["rmse_um"], 0.5)
+    assert math.isclose(t["position"]["rmse_um"], math.sqrt(4 / 2))
+    json.dumps(m)  # JSON-ready
+
+
+def test_window_and_nan() -> None:
+    r = tiny()
+    r["f_uN"][1] = np.nan
+    m = summarize(r, ["approach", "track"], position_window={"late": (150e-6, 1.0)})
+    assert m["overall"]["force"]["non_finite"] == 1
+    assert math.isclose(m["overall"]["force"]["rmse_uN"], math.sqrt((9 + 1 + 4) / 3))
+    w = m["windows"]["late"]
+    assert w["samples"] == 2 and w["position"]["max_um"] == 2.0
+
+
+def test_empty() -> None:
+    m = summarize(np.zeros(0, dtype=SAMPLE_DTYPE), [])
+    assert m["overall"]["samples"] == 0 and m["overall"]["force"]["rmse_uN"] is None
+    json.dumps(m)
+
+
+def test_replay_metrics_equals_summarize(tmp_path: Path) -> None:
+    r = tiny()
+    p = tmp_path / "tiny.mcap"
+    rec = McapRecorder(p, t0_ns=0)
+    rec.write_run_metadata({}, ["approach", "track"], {})
+    rec.write_samples(r, ["approach", "track"])
+    rec.close(summarize(r, ["approach", "track"]))
+    m = metrics(p)
+    direct = summarize(r, ["approach", "track"])
+    assert {k: m[k] for k in direct} == direct
+    assert m["truncated"] is False
+
+
+def test_replay_metrics_cover_running_samples_only(tmp_path: Path) -> None:
+    """Armed and stop-ramp samples are recorded but, as in `simulate`, not scored."""
+    r = np.concatenate([tiny(), tiny()[:1]])
+    r["seq"][-1] = 4
+    r["f_uN"][-1] = 1e6             # a huge error while stopping
+    r["state"][-1] = int(State.STOPPING)
+    p = tmp_path / "stop.mcap"
+    rec = McapRecorder(p, t0_ns=0)
+    rec.write_run_metadata({}, ["approach", "track"], {})
+    rec.write_samples(r, ["approach", "track"])
+    rec.close(None)
+    m = metrics(p)
+    assert m["overall"]["samples"] == 4
+    assert m["overall"] == summarize(running_samples(r), ["approach", "track"])["overall"]

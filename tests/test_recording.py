@@ -1,0 +1,218 @@
+"""MCAP recording: round trip, independent decoding, index, compression, truncation."""
+
+from __future__ import annotations
+
+import json
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from puncture_rt.errors import RecordingError
+from puncture_rt.recording.reader import read_recording
+from puncture_rt.recording.schema import FIELD_NAMES, ROS2MSG, SAMPLE_DTYPE, SCHEMA_NAME
+from puncture_rt.recording.writer import EVENT_TOPIC, SAMPLE_TOPIC, McapRecorder
+
+T0_NS = 1_765_000_000_000_000_000
+PHASES = ["approach", "puncture", "retract"]
+
+
+def make_samples(n: int, seed: int = 0) -> np.ndarray:
+    """n synthetic 10 kHz samples in three phases, random floats in every float field."""
+    rng = np.random.default_rng(seed)
+    r = np.zeros(n, dtype=SAMPLE_DTYPE)
+    r["seq"] = np.arange(n, dtype=np.uint64)
+    r["t_ns"] = np.arange(n, dtype=np.int64) * 100_000
+    r["lateness_ns"] = rng.integers(0, 5000, n)
+    r["t_s"] = r["t_ns"] * 1e-9
+    for name in FIELD_NAMES:
+        if SAMPLE_DTYPE[name] == np.dtype("<f8") and name != "t_s":
+            r[name] = rng.normal(0.0, 100.0, n)
+    r["phase"] = np.minimum(np.arange(n) * 3 // max(n, 1), 2)
+    r["state"] = 2
+    r["flags"] = rng.integers(0, 32, n)
+    return r
+
+
+def write(path: Path, samples: np.ndarray, *, block: int = 1000, **kw: object) -> None:
+    rec = McapRecorder(path, t0_ns=T0_NS, **kw)  # type: ignore[arg-type]
+    rec.write_run_metadata({"run": {"controller": "aretdic"}}, PHASES, {"command": "test"})
+    rec.write_event(0, 0, "transition", {"from": "armed", "to": "running"})
+    for a in range(0, len(samples), block):
+        rec.write_samples(samples[a:a + block], PHASES)
+    rec.write_event(int(samples["t_ns"][-1]), int(samples["seq"][-1]), "transition", {"to": "finished"})
+    rec.close({"ok": True, "samples": len(samples)})
+
+
+def test_round_trip_bit_equal(tmp_path: Path) -> None:
+    s = make_samples(12_345)
+    p = tmp_path / "run.mcap"
+    write(p, s, block=777, chunk_size=64 * 1024)
+    r = read_recording(p)
+    assert not r.truncated and r.warning is None
+    assert np.array_equal(r.samples["seq"], np.arange(len(s)))
+    assert r.samples.tobytes() == s.tobytes()  # bit-equal, NaN-safe
+    assert r.phase_names == PHASES
+    assert [e["kind"] for e in r.events] == ["transition", "transition"]
+    assert r.events[1]["detail"] == {"to": "finished"}
+    assert r.metadata["run"]["phase_names"] == PHASES
+    assert r.metadata["run"]["config"]["run"]["controller"] == "aretdic"
+    assert r.metadata["run"]["start_time_ns"] == T0_NS
+    assert r.metadata["summary"] == {"ok": True, "samples": len(s)}
+
+
+def test_nan_and_phase_alternation_round_trip(tmp_path: Path) -> None:
+    s = make_samples(500)
+    s["phase"] = np.arange(500) % 3  # worst case: every message changes phase
+    s["f_uN"][::7] = np.nan
+    p = tmp_path / "alt.mcap"
+    write(p, s, block=64, chunk_size=4096)
+    r = read_recording(p)
+    assert r.samples.tobytes() == s.tobytes()
+
+
+def _independent_cdr(data: bytes, msgdef: str) -> dict[str, object]:
+    """A tiny CDR (little-endian) parser driven only by the ROS 2 .msg text."""
+    fmt = {"uint64": "Q", "int64": "q", "float64": "d", "uint8": "B", "uint32": "I", "int32": "i"}
+    assert data[:4] == b"\x00\x01\x00\x00"
+    body, off, out = data[4:], 0, {}
+    for line in msgdef.strip().splitlines():
+        typ, name = line.split()
+        if typ == "string":
+            off = (off + 3) // 4 * 4
+            (n,) = struct.unpack_from("<I", body, off)
+            out[name] = body[off + 4:off + 4 + n - 1].decode()
+            assert body[off + 4 + n - 1] == 0
+            off += 4 + n
+        else:
+            size = struct.calcsize("<" + fmt[typ])
+            off = (off + size - 1) // size * size
+            (out[name],) = struct.unpack_from("<" + fmt[typ], body, off)
+            off += size
+    assert off == len(body)
+    return out
+
+
+def test_decodable_without_project_code(tmp_path: Path) -> None:
+    from mcap.reader import make_reader
+
+    s = make_samples(3000)
+    p = tmp_path / "ind.mcap"
+    write(p, s)
+    with open(p, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        schema = next(sc for sc in summary.schemas.values() if sc.name == SCHEMA_NAME)
+        assert schema.encoding == "ros2msg"
+        msgs = [(ch, m) for _, ch, m in reader.iter_messages(topics=[SAMPLE_TOPIC])]
+    ch, m = msgs[2100]
+    assert ch.message_encoding == "cdr"
+    got = _independent_cdr(m.data, schema.data.decode())
+    want = s[2100]
+    for name in FIELD_NAMES:
+        assert got[name] == want[name].item(), name
+    assert got["phase_name"] == PHASES[int(want["phase"])]
+    assert m.log_time == m.publish_time == T0_NS + int(want["t_ns"])
+    assert m.sequence == int(want["seq"])
+    assert schema.data.decode() == ROS2MSG
+
+
+def test_mcap_index_and_summary(tmp_path: Path) -> None:
+    from mcap.reader import make_reader
+
+    s = make_samples(20_000)
+    p = tmp_path / "idx.mcap"
+    write(p, s, chunk_size=128 * 1024)
+    with open(p, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        topics = {c.topic: c for c in summary.channels.values()}
+        assert set(topics) == {SAMPLE_TOPIC, EVENT_TOPIC}
+        assert topics[EVENT_TOPIC].message_encoding == "json"
+        assert summary.statistics.channel_message_counts[topics[SAMPLE_TOPIC].id] == len(s)
+        assert summary.statistics.message_count == len(s) + 2
+        assert len(summary.chunk_indexes) > 3
+        assert all(ci.message_index_offsets for ci in summary.chunk_indexes)
+        seqs = [m.sequence for _, _, m in reader.iter_messages(topics=[SAMPLE_TOPIC])]
+        assert seqs == list(range(len(s)))
+        events = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=[EVENT_TOPIC])]
+        assert events[0]["kind"] == "transition"
+        names = {md.name for md in reader.iter_metadata()}
+        assert names == {"run", "summary"}
+        assert reader.get_header().profile == "ros2"
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_compression_applies(tmp_path: Path, compression: str) -> None:
+    from mcap.reader import make_reader
+
+    if compression == "lz4":
+        pytest.importorskip("lz4.frame")
+    s = make_samples(5000)
+    p = tmp_path / f"{compression}.mcap"
+    write(p, s, compression=compression, chunk_size=64 * 1024)
+    with open(p, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    want = "" if compression == "none" else compression
+    assert {ci.compression for ci in summary.chunk_indexes} == {want}
+    assert read_recording(p).samples.tobytes() == s.tobytes()
+
+
+def test_stream_reader_validates_crcs(tmp_path: Path) -> None:
+    from mcap.stream_reader import StreamReader
+
+    p = tmp_path / "crc.mcap"
+    write(p, make_samples(4000), chunk_size=32 * 1024)
+    with open(p, "rb") as f:
+        n = sum(1 for _ in StreamReader(f, validate_crcs=True).records)
+    assert n > 4000
+
+
+def test_truncated_file_reads_prefix(tmp_path: Path) -> None:
+    s = make_samples(30_000)
+    p = tmp_path / "full.mcap"
+    write(p, s, chunk_size=256 * 1024)
+    data = p.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    r = read_recording(cut)
+    assert r.truncated
+    assert r.warning and "summary" in r.warning and "bytes after the last complete record" in r.warning
+    n = len(r.samples)
+    assert 0.3 * len(s) < n < 0.65 * len(s)
+    assert r.samples.tobytes() == s[:n].tobytes()  # an exact prefix
+    assert r.phase_names[: int(r.samples["phase"].max()) + 1] == PHASES[: int(r.samples["phase"].max()) + 1]
+    assert "run" in r.metadata and "summary" not in r.metadata
+
+
+def test_killed_writer_without_close(tmp_path: Path) -> None:
+    s = make_samples(5000)
+    p = tmp_path / "abort.mcap"
+    rec = McapRecorder(p, t0_ns=T0_NS, chunk_size=16 * 1024)
+    rec.write_run_metadata({}, PHASES, {})
+    rec.write_samples(s, PHASES)
+    rec.abort()
+    r = read_recording(p)
+    assert r.truncated and r.samples.tobytes() == s.tobytes()
+
+
+def test_not_mcap_and_missing(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.mcap"
+    bad.write_text("not an mcap file")
+    with pytest.raises(RecordingError, match="not an MCAP file"):
+        read_recording(bad)
+    with pytest.raises(RecordingError, match="no such file"):
+        read_recording(tmp_path / "missing.mcap")
+
+
+def test_bad_phase_index_rejected(tmp_path: Path) -> None:
+    s = make_samples(10)
+    s["phase"][3] = 9
+    rec = McapRecorder(tmp_path / "x.mcap", t0_ns=T0_NS)
+    with pytest.raises(RecordingError, match="phase index 9"):
+        rec.write_samples(s, PHASES)
+    rec.close()

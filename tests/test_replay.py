@@ -1,0 +1,109 @@
+"""replay info / export / plot on synthetic recordings."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from puncture_rt.recording.schema import FIELD_NAMES, SAMPLE_DTYPE
+from puncture_rt.recording.writer import McapRecorder
+from puncture_rt.replay.export import export_csv
+from puncture_rt.replay.info import info, seq_gaps
+
+PHASES = ["approach", "track"]
+CONFIG = {
+    "run_source": "<embedded>",
+    "rig_source": "<embedded>",
+    "run": {"controller": "aretdic", "scenario": {"name": "cosine"}},
+    "rig": {"name": "sim", "backend": "sim"},
+}
+
+
+def make(n: int) -> np.ndarray:
+    r = np.zeros(n, dtype=SAMPLE_DTYPE)
+    r["seq"] = np.arange(n)
+    r["t_ns"] = np.arange(n) * 100_000
+    r["t_s"] = r["t_ns"] * 1e-9
+    t = r["t_s"]
+    r["f_ref_uN"] = 250 - 250 * np.cos(np.pi * t)
+    r["f_uN"] = r["f_ref_uN"] + np.sin(50 * t)
+    r["x_ref_um"] = 50 - 50 * np.cos(np.pi * t)
+    r["x_um"] = r["x_ref_um"] + 0.1 * np.cos(30 * t)
+    r["phase"] = (np.arange(n) >= n // 2).astype(np.uint8)
+    return r
+
+
+def record(path: Path, samples: np.ndarray) -> Path:
+    rec = McapRecorder(path, t0_ns=1_765_000_000_000_000_000, chunk_size=64 * 1024)
+    rec.write_run_metadata(CONFIG, PHASES, {})
+    rec.write_event(0, 0, "transition", {"to": "running"})
+    rec.write_samples(samples, PHASES)
+    rec.close({"ok": True})
+    return path
+
+
+def test_info_reports_injected_gap(tmp_path: Path) -> None:
+    s = make(10_000)
+    keep = np.ones(len(s), bool)
+    keep[4000:4025] = False  # 25 missing after seq 3999
+    keep[7000] = False  # 1 missing after seq 6999
+    p = record(tmp_path / "gap.mcap", s[keep])
+    out = info(p)
+    assert out["gaps"] == [[3999, 25], [6999, 1]]
+    assert out["missing_total"] == 26
+    assert out["samples"] == 10_000 - 26
+    assert out["rate_hz"] == pytest.approx(10_000.0)
+    assert out["duration_s"] == pytest.approx(9999 * 1e-4)
+    assert out["config"]["controller"] == "aretdic"
+    assert out["config"]["scenario"] == "cosine"
+    assert out["config"]["rig_name"] == "sim" and out["config"]["backend"] == "sim"
+    assert out["events"][0]["kind"] == "transition"
+    assert out["truncated"] is False and out["warning"] is None
+    assert set(out["phases"]) == set(PHASES)
+    json.dumps(out)
+
+
+def test_seq_gaps_none() -> None:
+    assert seq_gaps(np.arange(10, dtype=np.uint64)) == []
+
+
+def test_export_csv(tmp_path: Path) -> None:
+    s = make(3000)
+    p = record(tmp_path / "e.mcap", s)
+    out_csv = tmp_path / "e.csv"
+    res = export_csv(p, out_csv)
+    assert res["rows"] == 3000
+    with open(out_csv, newline="") as f:
+        rows = list(csv.reader(f))
+    assert rows[0] == [*FIELD_NAMES, "phase_name"]
+    assert len(rows) == 3001
+    assert rows[1][-1] == "approach" and rows[-1][-1] == "track"
+    assert float(rows[1234][FIELD_NAMES.index("f_uN")]) == s["f_uN"][1233]
+    json.dumps(res)
+
+
+def test_plot_writes_png(tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")
+    from puncture_rt.replay.plot import plot
+
+    p = record(tmp_path / "pl.mcap", make(5000))
+    png = tmp_path / "pl.png"
+    res = plot(p, png)
+    data = png.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    assert res["samples"] == 5000
+
+
+def test_plot_without_matplotlib(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+
+    from puncture_rt.errors import PunctureError
+    from puncture_rt.replay import plot as plot_mod
+
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    with pytest.raises(PunctureError, match=r"pip install 'puncture-rt\[plot\]'"):
+        plot_mod.plot(tmp_path / "x.mcap", tmp_path / "x.png")
