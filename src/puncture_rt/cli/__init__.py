@@ -1,0 +1,1 @@
+"""puncture_rt.cli."""

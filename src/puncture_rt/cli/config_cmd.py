@@ -1,0 +1,77 @@
+"""``puncture-rt config``: validate files, print the JSON Schema."""
+
+from __future__ import annotations
+
+import json
+from enum import Enum
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from puncture_rt.cli._common import err_console, handled, out_console, print_json
+from puncture_rt.config._base import read_toml
+from puncture_rt.config.loading import load_rig, load_run
+from puncture_rt.config.rig import RigConfig
+from puncture_rt.config.run import RunConfig
+from puncture_rt.errors import ConfigError
+
+app = typer.Typer(help="Validate configuration files and print their schema.", no_args_is_help=True)
+
+
+class Kind(str, Enum):
+    """Which file format."""
+
+    RUN = "run"
+    RIG = "rig"
+
+
+def _kind_of(path: Path) -> Kind:
+    data = read_toml(path)
+    return Kind.RIG if "backend" in data or path.parent.name == "hal" else Kind.RUN
+
+
+@app.command("check")
+def check(
+    files: Annotated[list[Path], typer.Argument(help="Run (configs/*.toml) or rig (hal/*.toml) files.")],
+    json_out: Annotated[bool, typer.Option("--json", help="Print results as JSON.")] = False,
+) -> None:
+    """Validate files; a run file's rig file is validated too. Exit 2 on the first bad file."""
+    results: list[dict[str, str]] = []
+    failed: ConfigError | None = None
+    for f in files:
+        try:
+            kind = _kind_of(f)
+            if kind is Kind.RIG:
+                load_rig(f)
+            else:
+                run = load_run(f)
+                rig_path = run.rig_path(f)
+                if rig_path is not None:
+                    load_rig(rig_path)
+            results.append({"file": str(f), "kind": kind.value, "status": "ok"})
+        except ConfigError as exc:
+            results.append({"file": str(f), "status": "error", "error": str(exc)})
+            failed = failed or exc
+    if json_out:
+        print_json(results)
+    else:
+        for r in results:
+            if r["status"] == "ok":
+                out_console.print(f"ok     {r['file']} ({r['kind']})")
+    if failed is not None:
+        if not json_out:
+            for r in results:
+                if r["status"] == "error":
+                    err_console.print(f"[bold red]error:[/] {r['error']}", soft_wrap=True)
+        raise typer.Exit(2)
+
+
+@app.command("schema")
+def schema(
+    kind: Annotated[Kind, typer.Option("--kind", help="run (configs/*.toml) or rig (hal/*.toml).")] = Kind.RUN,
+) -> None:
+    """Print the JSON Schema of run or rig files (for editor completion)."""
+    with handled():
+        model = RunConfig if kind is Kind.RUN else RigConfig
+        print(json.dumps(model.model_json_schema(), indent=2, ensure_ascii=False))

@@ -1,0 +1,39 @@
+"""The ``puncture-rt`` command. Nothing imports this module."""
+
+from __future__ import annotations
+
+import typer
+
+from puncture_rt import __version__
+from puncture_rt.cli import analyze_cmd, config_cmd, replay_cmd
+from puncture_rt.cli.simulate_cmd import simulate_cmd
+
+app = typer.Typer(
+    name="puncture-rt",
+    help="Real-time force/position impedance control (ARETDIC) for piezo cell puncture.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+app.add_typer(config_cmd.app, name="config")
+app.add_typer(analyze_cmd.app, name="analyze")
+app.add_typer(replay_cmd.app, name="replay")
+app.command("simulate")(simulate_cmd)
+
+
+def _version(value: bool) -> None:
+    if value:
+        print(__version__)
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version."),
+) -> None:
+    """Real-time force/position impedance control (ARETDIC) for piezo cell puncture."""
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app()

@@ -1,0 +1,92 @@
+"""``puncture-rt replay``: offline info, metrics, plots and export of a recording."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from puncture_rt.cli._common import err_console, handled, out_console, print_json
+
+app = typer.Typer(help="Inspect, measure, plot, export and re-publish MCAP recordings.", no_args_is_help=True)
+
+FileArg = Annotated[Path, typer.Argument(help="An .mcap recording.")]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print as JSON.")]
+
+
+def _warn(result: dict[str, Any]) -> None:
+    if result.get("warning"):
+        err_console.print(f"[yellow]warning:[/] {result['warning']}", soft_wrap=True)
+
+
+@app.command("info")
+def info_cmd(file: FileArg, json_out: JsonOpt = False) -> None:
+    """Duration, sample count, rate, gaps in seq, config summary and events."""
+    from puncture_rt.replay.info import info
+
+    with handled():
+        res = info(file)
+        _warn(res)
+        if json_out:
+            print_json(res)
+            return
+        for key in ("path", "duration_s", "samples", "rate_hz", "seq_first", "seq_last", "missing_total"):
+            if key in res:
+                out_console.print(f"{key:14s} {res[key]}")
+        gaps = res.get("gaps") or []
+        out_console.print(f"{'gaps':14s} {len(gaps)}" + (f"  first: {gaps[:5]}" if gaps else ""))
+        for k, v in (res.get("config") or {}).items():
+            out_console.print(f"{k:14s} {v}")
+        events = res.get("events") or []
+        out_console.print(f"events         {len(events)}")
+        for ev in events[:50]:
+            out_console.print(f"  t={ev.get('t_ns', 0) / 1e9:9.4f}s seq={ev.get('seq')} {ev.get('kind')} {ev.get('detail')}")
+
+
+@app.command("metrics")
+def metrics_cmd(file: FileArg, json_out: JsonOpt = False) -> None:
+    """The simulate/run summary (force and position RMSE and MAX per phase), recomputed from the file."""
+    from puncture_rt.cli.simulate_cmd import print_summary
+    from puncture_rt.replay.metrics import metrics
+
+    with handled():
+        res = metrics(file)
+        _warn(res)
+        if json_out:
+            print_json(res)
+        else:
+            print_summary(res)
+
+
+@app.command("plot")
+def plot_cmd(
+    file: FileArg,
+    out: Annotated[Path, typer.Option("--out", "-o", help="PNG file to write.")],
+    title: Annotated[str | None, typer.Option("--title", help="Figure title.")] = None,
+) -> None:
+    """Force and reference, force error, position and reference (like the paper's Figs. 5 and 7)."""
+    from puncture_rt.replay.plot import plot
+
+    with handled():
+        res = plot(file, out, title=title)
+        _warn(res)
+        out_console.print(f"wrote {out}")
+
+
+@app.command("export")
+def export_cmd(
+    file: FileArg,
+    csv: Annotated[Path, typer.Option("--csv", help="CSV file to write.")],
+    json_out: JsonOpt = False,
+) -> None:
+    """Export every sample to CSV (one row per sample, header of field names)."""
+    from puncture_rt.replay.export import export_csv
+
+    with handled():
+        res = export_csv(file, csv)
+        _warn(res)
+        if json_out:
+            print_json(res)
+        else:
+            out_console.print(f"wrote {res.get('rows', '?')} rows to {csv}")

@@ -1,0 +1,86 @@
+"""``puncture-rt simulate``: a lockstep run on the simulated rig, recorded to MCAP."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from puncture_rt.cli._common import handled, out_console, print_json, progress_bar
+from puncture_rt.config.controller import ControllerName
+from puncture_rt.config.loading import resolve
+from puncture_rt.config.rig import Backend
+from puncture_rt.errors import ConfigError, UsageError
+
+ConfigArg = Annotated[Path | None, typer.Argument(help="Run configuration (default: embedded paper cosine run).")]
+ControllerOpt = Annotated[ControllerName | None, typer.Option("--controller", "-c", help="Override the controller.")]
+RigOpt = Annotated[Path | None, typer.Option("--rig", help="Rig file (default: the run file's, else embedded sim).")]
+SetOpt = Annotated[list[str] | None, typer.Option("--set", help="Override a run field: key.path=value (repeatable).")]
+
+
+def print_summary(summary: dict[str, Any]) -> None:
+    """Human-readable run summary: per phase and overall force/position RMSE and MAX."""
+    out_console.print(f"controller {summary.get('controller')}  scenario {summary.get('scenario')}  "
+                      f"rig {summary.get('rig')}  final state {summary.get('final_state')}")
+    if summary.get("fault"):
+        f = summary["fault"]
+        out_console.print(f"[bold red]FAULT[/] {f['check']}: value {f['value']} limit {f['limit']} "
+                          f"at seq {f['seq']}")
+    rows = [("overall", summary.get("overall") or {})] + list((summary.get("phases") or {}).items())
+    rows += [(f"window {k}", v) for k, v in (summary.get("windows") or {}).items()]
+    out_console.print(f"{'':18s} {'f RMSE µN':>10s} {'f MAX µN':>10s} {'x RMSE µm':>10s} {'x MAX µm':>10s} "
+                      f"{'samples':>8s}")
+
+    def _f(v: object) -> str:
+        return f"{v:10.4g}" if isinstance(v, float | int) else f"{'-':>10s}"
+
+    for name, m in rows:
+        if not m:
+            continue
+        f, p = m.get("force") or {}, m.get("position") or {}
+        out_console.print(f"{name:18s} {_f(f.get('rmse_uN'))} {_f(f.get('max_uN'))} {_f(p.get('rmse_um'))} "
+                          f"{_f(p.get('max_um'))} {m.get('samples', 0):8d}")
+    if summary.get("realtime_factor"):
+        out_console.print(f"{summary['realtime_factor']:.1f}× real time ({summary['wall_s']:.2f} s wall)")
+
+
+def simulate_cmd(
+    config: ConfigArg = None,
+    controller: ControllerOpt = None,
+    rig: RigOpt = None,
+    seed: Annotated[int | None, typer.Option("--seed", min=0, help="Random seed of the simulated rig.")] = None,
+    duration: Annotated[float | None, typer.Option("--duration", help="Run length, s (default: the scenario's).")] = None,
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="MCAP file to record every sample to.")] = None,
+    set_: SetOpt = None,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+) -> None:
+    """Run a scenario in lockstep on the simulated rig (deterministic for a seed) and summarize it."""
+    from puncture_rt.loop.lockstep import simulate
+
+    with handled():
+        overrides = list(set_ or [])
+        if seed is not None:
+            overrides.append(f"seed={seed}")
+        cfg = resolve(config, rig_path=rig, overrides=overrides)
+        if cfg.rig.backend is not Backend.SIM:
+            raise ConfigError(source=cfg.rig_source, field="backend",
+                              rule=f"simulate needs the 'sim' backend, got {cfg.rig.backend.value!r}; use `run`")
+        if duration is not None and not duration > 0:
+            raise UsageError(option="--duration", value=duration, rule="must be > 0 s")
+        if out is not None and out.exists() and out.is_dir():
+            raise UsageError(option="--out", value=str(out), rule="is a directory")
+        total_s = duration if duration is not None else cfg.run.scenario.duration_s
+        with progress_bar("simulating", total=int(total_s * cfg.run.rate_hz)) as update:
+            res = simulate(cfg, controller=controller, duration_s=duration, out_path=out, progress=update)
+        summary = dict(res.summary)
+        if out is not None:
+            summary["out"] = str(out)
+        if json_out:
+            print_json(summary)
+        else:
+            print_summary(summary)
+            if out is not None:
+                out_console.print(f"recorded {summary['samples_recorded']} samples to {out}")
+        if summary.get("fault"):
+            raise typer.Exit(4)

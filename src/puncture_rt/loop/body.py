@@ -1,0 +1,191 @@
+"""The loop body, written once for both clocks (lockstep simulation and fixed-rate run).
+
+    HAL.read → faults → supervisor.check → reference(t) → controller.step
+      → supervisor.limit(u) → HAL.write(u) → controller.applied(u) → emit(sample)
+
+The body owns the lifecycle. It does no I/O of its own: samples and events go to a
+:class:`Sink` (a block buffer for MCAP in lockstep, the shared-memory ring in ``run``).
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+from puncture_rt.controllers.base import Controller
+from puncture_rt.hal.base import Measurement, Status
+from puncture_rt.loop.faults import FaultInjector
+from puncture_rt.loop.lifecycle import Command, Lifecycle, State
+from puncture_rt.loop.supervisor import Fault, Supervisor
+from puncture_rt.recording.schema import FLAG_F_VALID, FLAG_LIMITED, FLAG_READ_ERROR, FLAG_WRITE_ERROR, FLAG_X_VALID
+from puncture_rt.references.sequence import PhaseSequence
+
+
+class RigPort(Protocol):
+    """What the body needs of a rig (see :class:`puncture_rt.hal.rig.Rig`)."""
+
+    applied_u_V: float
+
+    def open(self) -> None: ...
+    def close(self) -> None: ...
+    def read(self, t_ns: int, m: Measurement) -> Status: ...
+    def write(self, u_V: float) -> Status: ...
+
+
+class Sink(Protocol):
+    """Where the body hands samples (tuples in FIELD_NAMES order) and events."""
+
+    def emit(self, rec: tuple[int | float, ...]) -> None: ...
+    def event(self, t_ns: int, seq: int, kind: str, detail: dict[str, object]) -> None: ...
+
+
+class LoopBody:
+    """One control tick, any clock.
+
+    Parameters
+    ----------
+    rig
+        The HAL rig (physical units).
+    controller
+        One of the four controllers.
+    sequence
+        The scenario's phases.
+    supervisor
+        Safety checks and output limits.
+    faults
+        Configured fault injection (empty: off).
+    sink
+        Receives every sample and event.
+    safe_voltage_V, stop_slew_V_per_s, dt_s
+        Safe output, stop-ramp rate and control period.
+    """
+
+    def __init__(self, *, rig: RigPort, controller: Controller, sequence: PhaseSequence,
+                 supervisor: Supervisor, faults: FaultInjector, sink: Sink,
+                 safe_voltage_V: float, stop_slew_V_per_s: float, dt_s: float) -> None:
+        self.rig = rig
+        self.ctl = controller
+        self.seqn = sequence
+        self.sup = supervisor
+        self.faults = faults
+        self.sink = sink
+        self.safe_V = safe_voltage_V
+        self._stop_step = stop_slew_V_per_s * dt_s
+        self.lifecycle = Lifecycle()
+        self.m = Measurement()
+        self.fault: Fault | None = None
+        self.u_V = safe_voltage_V
+        self._t_run0 = 0
+        self._k_f = sequence.phases[0].impedance.k_f
+        self._stop_reason = ""
+        self.last_seq = -1
+        self.last_t_ns = 0
+
+    # --- lifecycle -------------------------------------------------------------------
+    @property
+    def state(self) -> State:
+        """Current lifecycle state."""
+        return self.lifecycle.state
+
+    def command(self, cmd: Command, *, t_ns: int, seq: int, reason: str = "") -> None:
+        """Apply a lifecycle command (raises LifecycleError out of order) and record it."""
+        old, new = self.lifecycle.apply(cmd)
+        if new is State.RUNNING:
+            self._t_run0 = t_ns
+            self.seqn.index = -1
+        if new is State.ARMED:
+            self.fault = None
+            self.sup.reset_output(self.u_V)
+        if cmd is Command.STOP:
+            self._stop_reason = reason or "stop"
+        detail: dict[str, object] = {"from": old.name.lower(), "to": new.name.lower(), "command": cmd.value}
+        if reason:
+            detail["reason"] = reason
+        self.sink.event(t_ns, seq, "transition", detail)
+
+    def _trip(self, fault: Fault) -> None:
+        self.fault = fault
+        self.lifecycle.apply(Command.TRIP)
+        self.sink.event(fault.t_ns, fault.seq, "fault", fault.to_dict())
+
+    # --- one tick ------------------------------------------------------------------
+    def tick(self, seq: int, t_ns: int, lateness_ns: int = 0, missed: int = 0) -> State:
+        """Run one tick at time t_ns (ns since t0). Returns the state after the tick."""
+        m = self.m
+        rig = self.rig
+        status = rig.read(t_ns, m)
+        m.t_ns = t_ns
+        if self.faults.enabled:
+            status = self.faults.on_read(t_ns, m, status)
+        state = self.lifecycle.state
+        sup = self.sup
+        fault: Fault | None = None
+        if state is State.RUNNING or state is State.STOPPING:
+            fault = sup.check_timing(missed, seq, t_ns)
+        if fault is None and (state is State.RUNNING or state is State.STOPPING or state is State.ARMED):
+            fault = sup.check_inputs(m, status, seq)
+        if fault is not None:
+            self._trip(fault)
+            state = State.FAULT
+
+        ctl_out = self.ctl.out
+        xr = fr = 0.0
+        u_raw = self.safe_V
+        limited = False
+        phase = max(self.seqn.index, 0)
+        if state is State.RUNNING:
+            t_run = t_ns - self._t_run0
+            if t_run >= self.seqn.duration_ns:
+                self.command(Command.STOP, t_ns=t_ns, seq=seq, reason="scenario complete")
+                state = State.STOPPING
+            else:
+                seqn = self.seqn
+                idx = seqn.phase_at(t_run)
+                if idx != seqn.index:
+                    ph = seqn.enter(idx, x_um=m.x_um, f_uN=m.f_uN)
+                    self.ctl.set_impedance(ph.impedance)
+                    self._k_f = ph.impedance.k_f
+                    self.sink.event(t_ns, seq, "phase", {"index": idx, "name": ph.name,
+                                                         "impedance": ph.impedance.model_dump()})
+                ph = seqn.phases[idx]
+                phase = idx
+                tau = (t_run - ph.start_ns) * 1e-9
+                xr, xrd, xrdd = ph.position.at(tau)
+                fr, _, _ = ph.force.at(tau)
+                ctl_out = self.ctl.step(m.x_um, m.f_uN, xr, xrd, xrdd, fr)
+                u_raw = ctl_out.u_V
+                self.u_V, limited = sup.limit(u_raw)
+        if state is State.STOPPING:
+            u = self.u_V
+            d = self.safe_V - u
+            step = self._stop_step
+            u = self.safe_V if abs(d) <= step else u + (step if d > 0 else -step)
+            self.u_V = u
+            u_raw = u
+            if u == self.safe_V:
+                self.lifecycle.apply(Command.FINISH)
+                self.sink.event(t_ns, seq, "transition",
+                                {"from": "stopping", "to": "finished", "command": "finish",
+                                 "reason": self._stop_reason})
+                state = State.FINISHED
+        elif state is not State.RUNNING:
+            self.u_V = self.safe_V
+
+        wst = rig.write(self.u_V)
+        if self.faults.enabled and self.faults.write_fails(t_ns):
+            wst = Status.ERROR
+        applied = rig.applied_u_V
+        if state is State.RUNNING:
+            self.ctl.applied(applied)
+            if wst is not Status.OK:
+                self._trip(Fault("hal_write_error", float(wst), 0.0, t_ns, seq))
+                rig.write(self.safe_V)
+                state = State.FAULT
+        flags = ((FLAG_X_VALID if m.x_valid else 0) | (FLAG_F_VALID if m.f_valid else 0)
+                 | (FLAG_READ_ERROR if status is not Status.OK else 0)
+                 | (FLAG_WRITE_ERROR if wst is not Status.OK else 0) | (FLAG_LIMITED if limited else 0))
+        self.sink.emit((seq, t_ns, lateness_ns, t_ns * 1e-9, m.x_um, m.f_uN, xr, fr, applied, u_raw,
+                        ctl_out.s, ctl_out.sigma, ctl_out.k_hat, ctl_out.H_hat, ctl_out.Xi, self._k_f,
+                        phase, int(state), flags, 0))
+        self.last_seq = seq
+        self.last_t_ns = t_ns
+        return state

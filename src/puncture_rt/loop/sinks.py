@@ -1,0 +1,57 @@
+"""Sinks the loop body emits into: a block buffer (lockstep) that hands numpy blocks on."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from puncture_rt.recording.schema import SAMPLE_DTYPE
+
+BlockFn = Callable[[np.ndarray], None]
+EventFn = Callable[[int, int, str, dict[str, object]], None]
+
+
+class BlockSink:
+    """Buffers samples in a preallocated structured array and flushes full blocks.
+
+    Parameters
+    ----------
+    on_block
+        Called with a copy of each full (or final partial) block of SAMPLE_DTYPE records.
+    on_event
+        Called with (t_ns, seq, kind, detail) for every event, in order with the
+        samples (pending samples are flushed first).
+    block
+        Records per block.
+    """
+
+    __slots__ = ("_buf", "_n", "_on_block", "_on_event", "count")
+
+    def __init__(self, on_block: BlockFn, on_event: EventFn, *, block: int = 4096) -> None:
+        self._buf = np.zeros(block, dtype=SAMPLE_DTYPE)
+        self._n = 0
+        self._on_block = on_block
+        self._on_event = on_event
+        self.count = 0
+
+    def emit(self, rec: tuple[int | float, ...]) -> None:
+        """Store one sample."""
+        n = self._n
+        self._buf[n] = rec
+        n += 1
+        self.count += 1
+        if n == len(self._buf):
+            self._on_block(self._buf.copy())
+            n = 0
+        self._n = n
+
+    def event(self, t_ns: int, seq: int, kind: str, detail: dict[str, object]) -> None:
+        """Forward an event."""
+        self._on_event(t_ns, seq, kind, detail)
+
+    def flush(self) -> None:
+        """Hand on the partial block."""
+        if self._n:
+            self._on_block(self._buf[: self._n].copy())
+            self._n = 0

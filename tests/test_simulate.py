@@ -1,0 +1,117 @@
+"""simulate → record → replay: nothing lost, deterministic, summaries agree; the CLI."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from puncture_rt.analysis.metrics import running_samples
+from puncture_rt.cli.main import app
+from puncture_rt.config.controller import ControllerName
+from puncture_rt.config.loading import resolve
+from puncture_rt.loop.lifecycle import State
+from puncture_rt.loop.lockstep import simulate
+from puncture_rt.recording.reader import read_recording
+from puncture_rt.replay.metrics import metrics
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def puncture_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[object, Path]:
+    root = Path(__file__).resolve().parent.parent
+    out = tmp_path_factory.mktemp("sim") / "puncture.mcap"
+    cfg = resolve(root / "configs" / "cell-puncture.toml")
+    return simulate(cfg, controller=ControllerName.ARETDIC_I, out_path=out), out
+
+
+def test_round_trip_loses_nothing(puncture_run: tuple[object, Path]) -> None:
+    res, out = puncture_run
+    rec = read_recording(out)
+    assert not rec.truncated
+    s = rec.samples
+    assert len(s) == res.summary["samples_recorded"] == len(res.samples)
+    assert np.array_equal(s["seq"], np.arange(len(s)))                  # every seq present
+    assert s.tobytes() == res.samples.tobytes()                           # values bit-equal
+    assert rec.phase_names == ["penetration", "injection", "retraction"]
+    n_running = int(np.sum(s["state"] == int(State.RUNNING)))
+    assert n_running == round(4.5 * 10_000)                               # rate × duration
+    assert np.all(np.diff(s["t_ns"]) == 100_000)                          # lockstep: exactly Δt
+
+
+def test_recording_holds_config_events_and_summary(puncture_run: tuple[object, Path]) -> None:
+    res, out = puncture_run
+    rec = read_recording(out)
+    run_md = rec.metadata["run"]
+    assert json.dumps(run_md)  # JSON-decoded metadata
+    flat = json.dumps(run_md)
+    assert "aretdic_i" in flat and "embryo" in flat                      # resolved run + rig
+    kinds = [e["kind"] for e in rec.events]
+    assert kinds.count("phase") == 3
+    assert "transition" in kinds
+    assert rec.metadata["summary"]["overall"] == res.summary["overall"]
+
+
+def test_phase_change_sets_position_control(puncture_run: tuple[object, Path]) -> None:
+    res, _ = puncture_run
+    s = running_samples(res.samples)
+    inj = s[s["phase"] == 1]
+    assert np.all(inj["k_f"] == 0.0)                                     # k_f → 0 for injection
+    assert np.all(inj["x_ref_um"] == inj["x_ref_um"][0])                 # position held
+    assert np.all(s[s["phase"] == 0]["k_f"] == 10000.0)
+
+
+def test_replay_metrics_equal_simulate_summary(puncture_run: tuple[object, Path]) -> None:
+    res, out = puncture_run
+    m = metrics(out)
+    assert m["overall"] == res.summary["overall"]
+    assert m["phases"] == res.summary["phases"]
+
+
+def test_deterministic_for_a_seed() -> None:
+    cfg = resolve(None)
+    a = simulate(cfg, duration_s=0.2, controller=ControllerName.ARTDIC).samples
+    b = simulate(cfg, duration_s=0.2, controller=ControllerName.ARTDIC).samples
+    c = simulate(resolve(None, overrides=["seed=7"]), duration_s=0.2, controller=ControllerName.ARTDIC).samples
+    assert a.tobytes() == b.tobytes()
+    assert not np.array_equal(a["f_uN"], c["f_uN"])
+
+
+@pytest.mark.parametrize("name", list(ControllerName))
+def test_every_controller_runs_on_the_sim_rig(name: ControllerName) -> None:
+    res = simulate(resolve(None), controller=name, duration_s=0.1)
+    assert res.summary["controller"] == name.value
+    assert res.summary["overall"]["samples"] == 1000
+
+
+def test_cli_simulate_json(tmp_path: Path) -> None:
+    out = tmp_path / "r.mcap"
+    r = runner.invoke(app, ["simulate", "--controller", "artdic", "--duration", "0.2", "--out", str(out), "--json"])
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.stdout)
+    assert d["overall"]["samples"] == 2000 and d["controller"] == "artdic"
+    r = runner.invoke(app, ["replay", "metrics", str(out), "--json"])
+    assert r.exit_code == 0 and json.loads(r.stdout)["overall"] == d["overall"]
+    r = runner.invoke(app, ["replay", "info", str(out), "--json"])
+    assert r.exit_code == 0 and json.loads(r.stdout)["samples"] >= 2000
+    csv = tmp_path / "r.csv"
+    r = runner.invoke(app, ["replay", "export", str(out), "--csv", str(csv)])
+    assert r.exit_code == 0 and csv.read_text().count("\n") >= 2001
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["simulate", "--controller", "pid"], "pid"),
+    (["simulate", "--duration", "-1"], "--duration"),
+    (["simulate", "--set", "gains.rho=2"], "gains.rho"),
+    (["simulate", "nope.toml"], "file not found"),
+    (["replay", "info", "nope.mcap"], "nope.mcap"),
+])
+def test_cli_bad_input_exit_2_no_traceback(args: list[str], needle: str) -> None:
+    r = runner.invoke(app, args)
+    assert r.exit_code == 2, r.output
+    assert needle in r.output
+    assert "Traceback" not in r.output
