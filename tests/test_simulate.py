@@ -39,7 +39,8 @@ def test_round_trip_loses_nothing(puncture_run: tuple[object, Path]) -> None:
     assert s.tobytes() == res.samples.tobytes()                           # values bit-equal
     assert rec.phase_names == ["penetration", "injection", "retraction"]
     n_running = int(np.sum(s["state"] == int(State.RUNNING)))
-    assert n_running == round(4.5 * 10_000)                               # rate × duration
+    stop = next(e for e in rec.events if e["kind"] == "transition" and e["detail"]["to"] == "stopping")
+    assert n_running == stop["t_ns"] // 100_000                          # rate × running time
     assert np.all(np.diff(s["t_ns"]) == 100_000)                          # lockstep: exactly Δt
 
 
@@ -52,6 +53,8 @@ def test_recording_holds_config_events_and_summary(puncture_run: tuple[object, P
     assert "aretdic_i" in flat and "embryo" in flat                      # resolved run + rig
     kinds = [e["kind"] for e in rec.events]
     assert kinds.count("phase") == 3
+    ends = [e["detail"]["reason"] for e in rec.events if e["kind"] == "phase_end"]
+    assert ends == ["force_drop", "duration"]                            # the chorion gave way
     assert "transition" in kinds
     assert rec.metadata["summary"]["overall"] == res.summary["overall"]
 
@@ -70,6 +73,26 @@ def test_replay_metrics_equal_simulate_summary(puncture_run: tuple[object, Path]
     m = metrics(out)
     assert m["overall"] == res.summary["overall"]
     assert m["phases"] == res.summary["phases"]
+
+
+def test_puncture_is_detected_before_the_ramp_ends(puncture_run: tuple[object, Path]) -> None:
+    res, _ = puncture_run
+    pen = running_samples(res.samples)
+    pen = pen[pen["phase"] == 0]
+    assert len(pen) < 15_000                                              # ended before 1.5 s
+    assert pen["f_uN"].max() > 600.0                                      # near the 650 µN chorion
+    assert res.summary["phases"]["penetration"]["force"]["rmse_uN"] < 50.0
+
+
+def test_duration_caps_the_run() -> None:
+    res = simulate(resolve(None), controller=ControllerName.ARTDIC, duration_s=0.05)
+    assert int(np.sum(res.samples["state"] == int(State.RUNNING))) == 500
+    longer = simulate(resolve(root_cfg("paper-step-kf")), controller=ControllerName.ARTDIC, duration_s=3.2)
+    assert int(np.sum(longer.samples["state"] == int(State.RUNNING))) == 32_000   # last phase runs on
+
+
+def root_cfg(name: str) -> Path:
+    return Path(__file__).resolve().parent.parent / "configs" / f"{name}.toml"
 
 
 def test_deterministic_for_a_seed() -> None:

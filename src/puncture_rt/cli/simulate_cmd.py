@@ -55,7 +55,11 @@ def simulate_cmd(
     set_: SetOpt = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
 ) -> None:
-    """Run a scenario in lockstep on the simulated rig (deterministic for a seed) and summarize it."""
+    """Run a scenario in lockstep on the simulated rig (deterministic for a seed) and summarize it.
+
+    A supervisor fault is a result of the simulation: it is reported in the summary
+    (``final_state``, ``fault``) and the command still exits 0.
+    """
     from puncture_rt.loop.lockstep import simulate
 
     with handled():
@@ -82,5 +86,3 @@ def simulate_cmd(
             print_summary(summary)
             if out is not None:
                 out_console.print(f"recorded {summary['samples_recorded']} samples to {out}")
-        if summary.get("fault"):
-            raise typer.Exit(4)

@@ -6,7 +6,6 @@ position and µN for force.
 
 from __future__ import annotations
 
-from enum import Enum
 from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
@@ -85,12 +84,6 @@ Trajectory = Annotated[
 ]
 
 
-class PhaseEnd(str, Enum):
-    """What ends a phase besides its duration."""
-
-    DURATION = "duration"
-
-
 class Phase(Model):
     """One phase of a scenario: references, an optional impedance change, a duration."""
 
@@ -100,6 +93,11 @@ class Phase(Model):
     force: Trajectory = Field(default_factory=Constant, description="desired force f_d, µN")
     position: Trajectory = Field(default_factory=Constant, description="desired position x_d, µm")
     impedance: ImpedanceOverride | None = Field(None, description="impedance change at phase start")
+    end_on_force_drop_uN: float | None = Field(
+        None, gt=0.0,
+        description="end the phase early when the measured force falls this far below its peak "
+                    "in the phase, µN (puncture detection)",
+    )
 
 
 class Scenario(Model):

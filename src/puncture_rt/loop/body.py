@@ -91,7 +91,7 @@ class LoopBody:
         old, new = self.lifecycle.apply(cmd)
         if new is State.RUNNING:
             self._t_run0 = t_ns
-            self.seqn.index = -1
+            self.seqn.reset()
         if new is State.ARMED:
             self.fault = None
             self.sup.reset_output(self.u_V)
@@ -134,21 +134,27 @@ class LoopBody:
         phase = max(self.seqn.index, 0)
         if state is State.RUNNING:
             t_run = t_ns - self._t_run0
-            if t_run >= self.seqn.duration_ns:
-                self.command(Command.STOP, t_ns=t_ns, seq=seq, reason="scenario complete")
-                state = State.STOPPING
-            else:
-                seqn = self.seqn
-                idx = seqn.phase_at(t_run)
-                if idx != seqn.index:
-                    ph = seqn.enter(idx, x_um=m.x_um, f_uN=m.f_uN)
+            seqn = self.seqn
+            idx = seqn.index
+            if seqn.due(t_run, m.f_uN):
+                idx += 1
+                if idx < len(seqn.phases):
+                    if idx > 0:
+                        self.sink.event(t_ns, seq, "phase_end", {"index": idx - 1, "name": seqn.names[idx - 1],
+                                                                 "reason": seqn.end_reason})
+                    ph = seqn.enter(idx, t_run_ns=t_run, x_um=m.x_um, f_uN=m.f_uN)
                     self.ctl.set_impedance(ph.impedance)
                     self._k_f = ph.impedance.k_f
                     self.sink.event(t_ns, seq, "phase", {"index": idx, "name": ph.name,
                                                          "impedance": ph.impedance.model_dump()})
+            limit = seqn.limit_ns
+            if idx >= len(seqn.phases) or (limit is not None and t_run >= limit):
+                self.command(Command.STOP, t_ns=t_ns, seq=seq, reason="scenario complete")
+                state = State.STOPPING
+            else:
                 ph = seqn.phases[idx]
                 phase = idx
-                tau = (t_run - ph.start_ns) * 1e-9
+                tau = (t_run - seqn.entered_ns) * 1e-9
                 xr, xrd, xrdd = ph.position.at(tau)
                 fr, _, _ = ph.force.at(tau)
                 ctl_out = self.ctl.step(m.x_um, m.f_uN, xr, xrd, xrdd, fr)

@@ -90,9 +90,9 @@ def simulate(
     body: LoopBody = build_body(cfg, sink, controller=name)
     phase_names = body.seqn.names
     if duration_s is not None:
-        body.seqn.duration_ns = round(duration_s * 1e9)
+        body.seqn.limit_ns = round(duration_s * 1e9)
     dt_ns = round(run.gains.dt_s * 1e9)
-    total = body.seqn.duration_ns // dt_ns
+    total = (body.seqn.limit_ns if duration_s is not None else body.seqn.nominal_ns) // dt_ns
     resolved = cfg.to_dict()
     resolved["run"]["controller"] = name.value if isinstance(name, ControllerName) else str(name)
     if recorder is not None:
@@ -133,7 +133,7 @@ def simulate(
         "samples_recorded": sink.count,
         "limited_ticks": body.sup.limited_count,
         "wall_s": wall,
-        "realtime_factor": (total * run.gains.dt_s) / wall if wall > 0 else None,
+        "realtime_factor": (seq * run.gains.dt_s) / wall if wall > 0 else None,
     })
     if recorder is not None:
         recorder.close(summary)
