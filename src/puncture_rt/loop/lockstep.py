@@ -89,10 +89,11 @@ def simulate(
     sink = BlockSink(on_block, on_event)
     body: LoopBody = build_body(cfg, sink, controller=name)
     phase_names = body.seqn.names
+    run_ns = body.seqn.nominal_ns
     if duration_s is not None:
-        body.seqn.limit_ns = round(duration_s * 1e9)
+        run_ns = body.seqn.limit_ns = round(duration_s * 1e9)
     dt_ns = round(run.gains.dt_s * 1e9)
-    total = (body.seqn.limit_ns if duration_s is not None else body.seqn.nominal_ns) // dt_ns
+    total = run_ns // dt_ns
     resolved = cfg.to_dict()
     resolved["run"]["controller"] = name.value if isinstance(name, ControllerName) else str(name)
     if recorder is not None:
