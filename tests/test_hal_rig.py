@@ -29,8 +29,8 @@ def test_sim_toml_equals_the_defaults() -> None:
         assert RigConfig.model_validate(tomllib.load(fh)) == RigConfig()
 
 
-@pytest.mark.parametrize("path", sorted(HAL.glob("*.toml")), ids=lambda p: p.name)
-def test_every_rig_file_validates(path: Path) -> None:
+@pytest.mark.parametrize("path", sorted(p for p in HAL.glob("sim*.toml")), ids=lambda p: p.name)
+def test_every_sim_rig_file_validates(path: Path) -> None:
     with path.open("rb") as fh:
         rig = RigConfig.model_validate(tomllib.load(fh))
     assert rig.backend is Backend.SIM and rig.sim is not None

@@ -6,6 +6,7 @@ import typer
 
 from puncture_rt import __version__
 from puncture_rt.cli import analyze_cmd, config_cmd, replay_cmd
+from puncture_rt.cli.run_cmd import latency_test_cmd, run_cmd
 from puncture_rt.cli.simulate_cmd import simulate_cmd
 
 app = typer.Typer(
@@ -19,6 +20,8 @@ app.add_typer(config_cmd.app, name="config")
 app.add_typer(analyze_cmd.app, name="analyze")
 app.add_typer(replay_cmd.app, name="replay")
 app.command("simulate")(simulate_cmd)
+app.command("run")(run_cmd)
+app.command("latency-test")(latency_test_cmd)
 
 
 def _version(value: bool) -> None:
@@ -37,3 +40,7 @@ def _root(
 def main() -> None:
     """Console-script entry point."""
     app()
+
+
+if __name__ == "__main__":
+    main()

@@ -27,6 +27,13 @@ def print_summary(summary: dict[str, Any]) -> None:
         f = summary["fault"]
         out_console.print(f"[bold red]FAULT[/] {f['check']}: value {f['value']} limit {f['limit']} "
                           f"at seq {f['seq']}")
+    print_metrics_table(summary)
+    if summary.get("realtime_factor"):
+        out_console.print(f"{summary['realtime_factor']:.1f}× real time ({summary['wall_s']:.2f} s wall)")
+
+
+def print_metrics_table(summary: dict[str, Any]) -> None:
+    """Force and position RMSE/MAX, overall, per phase and per window."""
     rows = [("overall", summary.get("overall") or {})] + list((summary.get("phases") or {}).items())
     rows += [(f"window {k}", v) for k, v in (summary.get("windows") or {}).items()]
     out_console.print(f"{'':18s} {'f RMSE µN':>10s} {'f MAX µN':>10s} {'x RMSE µm':>10s} {'x MAX µm':>10s} "
@@ -41,8 +48,6 @@ def print_summary(summary: dict[str, Any]) -> None:
         f, p = m.get("force") or {}, m.get("position") or {}
         out_console.print(f"{name:18s} {_f(f.get('rmse_uN'))} {_f(f.get('max_uN'))} {_f(p.get('rmse_um'))} "
                           f"{_f(p.get('max_um'))} {m.get('samples', 0):8d}")
-    if summary.get("realtime_factor"):
-        out_console.print(f"{summary['realtime_factor']:.1f}× real time ({summary['wall_s']:.2f} s wall)")
 
 
 def simulate_cmd(

@@ -1,0 +1,132 @@
+"""``puncture-rt run`` (the fixed-rate real-time loop) and ``puncture-rt latency-test``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from puncture_rt.cli._common import err_console, handled, out_console, print_json
+from puncture_rt.cli.simulate_cmd import print_metrics_table
+from puncture_rt.config.controller import ControllerName
+from puncture_rt.config.loading import resolve
+from puncture_rt.errors import UsageError
+
+ConfigArg = Annotated[Path | None, typer.Argument(help="Run configuration (default: embedded paper cosine run).")]
+ControllerOpt = Annotated[ControllerName | None, typer.Option("--controller", "-c", help="Override the controller.")]
+RigOpt = Annotated[Path | None, typer.Option("--rig", help="Rig file (default: the run file's, else embedded sim).")]
+SetOpt = Annotated[list[str] | None, typer.Option("--set", help="Override a run field: key.path=value (repeatable).")]
+RateOpt = Annotated[float | None, typer.Option("--rate", help="Loop rate, Hz (default 1/gains.dt_s; sets gains.dt_s).")]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")]
+RequireOpt = Annotated[bool, typer.Option("--require-rt", help="Refuse to start unless every real-time step succeeds.")]
+NoRtOpt = Annotated[bool, typer.Option("--no-rt", help="Skip the real-time setup (affinity, SCHED_FIFO, mlockall, gc).")]
+
+
+def _us(v: object) -> str:
+    return f"{v:8.2f}" if isinstance(v, float | int) else f"{'-':>8s}"
+
+
+def _print_timing(t: dict[str, Any]) -> None:
+    out_console.print(f"lateness µs: p50 {_us(t.get('lateness_p50_us'))}  p99 {_us(t.get('lateness_p99_us'))}  "
+                      f"p99.9 {_us(t.get('lateness_p999_us'))}  max {_us(t.get('lateness_max_us'))}")
+    out_console.print(f"ticks {t.get('ticks')}  missed periods {t.get('missed_periods')}  "
+                      f"late ticks {t.get('late_ticks')}")
+
+
+def _print_rt(report: list[dict[str, Any]]) -> None:
+    for r in report:
+        mark = "[green]ok[/]" if r["ok"] else "[yellow]refused[/]"
+        out_console.print(f"rt {r['step']:10s} {mark}  {r['detail']}")
+
+
+def _print_run(s: dict[str, Any]) -> None:
+    out_console.print(f"controller {s.get('controller')}  scenario {s.get('scenario')}  rig {s.get('rig')}  "
+                      f"{s.get('rate_hz', 0):.0f} Hz ({s.get('overrun')})  final state {s.get('final_state')}"
+                      + (f"  ({s['stop_reason']})" if s.get("stop_reason") else ""))
+    if s.get("fault"):
+        f = s["fault"]
+        out_console.print(f"[bold red]FAULT[/] {f['check']}: value {f['value']} limit {f['limit']} at seq {f['seq']}")
+    print_metrics_table(s)
+    _print_timing(s.get("timing") or {})
+    for name, p in (s.get("parts") or {}).items():
+        out_console.print(f"  {name:8s} mean {_us(p['mean_us'])} µs  max {_us(p['max_us'])} µs  "
+                          f"last {_us(p['last_us'])} µs")
+    ring = s.get("ring") or {}
+    out_console.print(f"samples {ring.get('samples_written')}  drops {ring.get('sample_drops')}  "
+                      f"recording complete {s.get('recording_complete')}")
+    tel = s.get("telemetry") or {}
+    if tel.get("enabled") and not tel.get("ok"):
+        out_console.print(f"[yellow]telemetry off:[/] {tel.get('error')}")
+    for note in s.get("notes") or []:
+        out_console.print(f"note: {note}")
+    _print_rt(s.get("rt_setup") or [])
+    if s.get("out"):
+        out_console.print(f"recorded to {s['out']}")
+
+
+def run_cmd(
+    config: ConfigArg = None,
+    rig: RigOpt = None,
+    controller: ControllerOpt = None,
+    duration: Annotated[float | None, typer.Option("--duration", help="Run length, s (default: the scenario's).")] = None,
+    rate: RateOpt = None,
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="MCAP file (default: timestamped under runs/).")] = None,
+    set_: SetOpt = None,
+    zenoh_config: Annotated[Path | None, typer.Option("--zenoh-config", help="Zenoh JSON5 config for telemetry.")] = None,
+    json_out: JsonOpt = False,
+    require_rt: RequireOpt = False,
+    no_rt: NoRtOpt = False,
+) -> None:
+    """Run the scenario in real time (fixed-rate clock) on the rig, recording every sample.
+
+    SIGINT/SIGTERM stop it in order (stop ramp, finalized file). Exit code 4 after a fault.
+    """
+    from puncture_rt.loop.realtime import run
+
+    with handled():
+        if duration is not None and not duration > 0:
+            raise UsageError(option="--duration", value=duration, rule="must be > 0 s")
+        if out is not None and out.exists() and out.is_dir():
+            raise UsageError(option="--out", value=str(out), rule="is a directory")
+        if require_rt and no_rt:
+            raise UsageError(option="--no-rt", value=True, rule="cannot be combined with --require-rt")
+        cfg = resolve(config, rig_path=rig, overrides=list(set_ or []))
+        def started(info: dict[str, Any]) -> None:
+            if not json_out:
+                err_console.print(f"running at {info['rate_hz']:.0f} Hz, recording to {info['out']} "
+                                  "(Ctrl-C stops in order) ...")
+
+        summary = run(cfg, controller=controller, duration_s=duration, rate_hz=rate, out_path=out,
+                      rt=not no_rt, require_rt=require_rt,
+                      zenoh_config=str(zenoh_config) if zenoh_config is not None else None, on_start=started)
+        if json_out:
+            print_json(summary)
+        else:
+            _print_run(summary)
+        if summary.get("fault"):
+            raise typer.Exit(4)
+
+
+def latency_test_cmd(
+    rate: Annotated[float, typer.Option("--rate", help="Loop rate, Hz.")] = 10_000.0,
+    duration: Annotated[float, typer.Option("--duration", help="Length, s.")] = 10.0,
+    busy_wait_us: Annotated[float, typer.Option("--busy-wait-us", help="Spin before each deadline, µs.")] = 150.0,
+    json_out: JsonOpt = False,
+    require_rt: RequireOpt = False,
+    no_rt: NoRtOpt = False,
+) -> None:
+    """Measure the timing this machine holds: the fixed-rate clock with an empty body."""
+    from puncture_rt.loop.latency import latency_test
+
+    with handled():
+        if require_rt and no_rt:
+            raise UsageError(option="--no-rt", value=True, rule="cannot be combined with --require-rt")
+        res = latency_test(rate, duration, busy_wait_ns=round(busy_wait_us * 1e3), rt=not no_rt,
+                           require_rt=require_rt)
+        if json_out:
+            print_json(res)
+        else:
+            out_console.print(f"{res['rate_hz']:.0f} Hz for {res['duration_s']:.1f} s")
+            _print_timing(res)
+            _print_rt(res["rt_setup"])

@@ -1,0 +1,290 @@
+"""The fixed-rate clock: absolute deadlines t0 + k·Δt, hybrid sleep/spin wait, overrun policy.
+
+Deadline k is ``t0 + k·period``. Before each tick the clock sleeps (``time.sleep``)
+until ``busy_wait_ns`` before the deadline and then spins on ``time.monotonic_ns``.
+A tick that starts at ``now`` has lateness ``now − deadline``.
+
+Overrun policies (:class:`~puncture_rt.config.run.OverrunPolicy`):
+
+``skip``
+    Keep phase. When a tick wakes one or more whole periods late, the passed deadlines
+    are skipped and counted (``missed``); the tick runs as the latest passed deadline, so
+    every executed tick has ``0 ≤ lateness < period`` (plus wait jitter).
+``catch_up``
+    Every deadline gets a tick; late ticks run back to back until the loop is on time
+    again. A backlog of more than ``max_backlog`` periods is skipped (and counted).
+``hardware_paced``
+    ``pace()`` (the DAQ's ``wait_sample``) blocks until the next sample clock edge instead
+    of the software wait. Lateness is measured against the software deadline grid.
+
+Also here: :class:`TimingStats` (lateness percentiles) and :class:`PartTimer` (cheap
+per-part ``perf_counter_ns`` stamps around read, control, write and hand-off).
+"""
+
+from __future__ import annotations
+
+import time
+from array import array
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from puncture_rt.config.run import OverrunPolicy
+from puncture_rt.hal.base import Measurement, Status
+
+#: tick(seq, k, t_ns, lateness_ns, missed) -> keep going
+TickFn = Callable[[int, int, int, int, int], bool]
+
+
+def spin_ns(duration_ns: int) -> None:
+    """Busy-wait ``duration_ns`` (used by the ``late_tick`` fault), ns."""
+    end = time.perf_counter_ns() + duration_ns
+    while time.perf_counter_ns() < end:
+        pass
+
+
+class TimingStats:
+    """Lateness of the executed ticks (the last ``capacity`` kept) and skip bookkeeping.
+
+    Parameters
+    ----------
+    capacity
+        Ticks kept for percentiles (preallocated; older ticks are overwritten).
+    """
+
+    __slots__ = ("lateness", "capacity", "n", "max_ns", "missed", "late_ticks", "skips", "_skips_max")
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = max(int(capacity), 1)
+        self.lateness = array("q", bytes(8 * self.capacity))
+        self.n = 0
+        self.max_ns = 0
+        self.missed = 0
+        self.late_ticks = 0
+        self.skips: list[tuple[int, int]] = []
+        self._skips_max = 100_000
+
+    def add_skip(self, k: int, n: int) -> None:
+        """Record that deadlines k..k+n−1 were skipped."""
+        self.missed += n
+        if len(self.skips) < self._skips_max:
+            self.skips.append((k, n))
+
+    def missed_in(self, k0: int, k1: int) -> int:
+        """Skipped deadlines with index in [k0, k1)."""
+        return sum(max(0, min(k + n, k1) - max(k, k0)) for k, n in self.skips)
+
+    def summary(self) -> dict[str, Any]:
+        """Lateness percentiles p50/p99/p99.9 and max (µs), ticks, missed periods, late ticks."""
+        n = min(self.n, self.capacity)
+        out: dict[str, Any] = {"ticks": self.n, "missed_periods": self.missed, "late_ticks": self.late_ticks,
+                               "lateness_max_us": self.max_ns / 1e3}
+        if n:
+            a = np.frombuffer(self.lateness, dtype=np.int64, count=n)
+            p = np.percentile(a, [50.0, 99.0, 99.9])
+            out.update({"lateness_p50_us": float(p[0]) / 1e3, "lateness_p99_us": float(p[1]) / 1e3,
+                        "lateness_p999_us": float(p[2]) / 1e3, "lateness_mean_us": float(a.mean()) / 1e3,
+                        "percentile_ticks": n})
+        return out
+
+
+class FixedRateClock:
+    """Run a tick function at absolute deadlines.
+
+    Parameters
+    ----------
+    period_ns
+        Δt, ns.
+    policy
+        Overrun policy.
+    busy_wait_ns
+        Spin this long before each deadline instead of sleeping, ns.
+    stats_capacity
+        Ticks kept for lateness percentiles.
+    pace
+        For ``hardware_paced``: blocks until the next hardware sample (``Rig.wait_sample``).
+    max_backlog
+        ``catch_up`` skips a backlog longer than this many periods.
+    """
+
+    def __init__(self, period_ns: int, *, policy: OverrunPolicy = OverrunPolicy.SKIP, busy_wait_ns: int = 150_000,
+                 stats_capacity: int = 1 << 20, pace: Callable[[], Status] | None = None,
+                 max_backlog: int = 1000) -> None:
+        if period_ns <= 0:
+            raise ValueError(f"period_ns must be positive, got {period_ns}")
+        if policy is OverrunPolicy.HARDWARE_PACED and pace is None:
+            raise ValueError("hardware_paced needs a pace() function")
+        self.period_ns = int(period_ns)
+        self.policy = OverrunPolicy(policy)
+        self.busy_wait_ns = int(busy_wait_ns)
+        self.pace = pace
+        self.max_backlog = int(max_backlog)
+        self.stats = TimingStats(stats_capacity)
+        self.t0_ns = 0
+        self.ticks = 0
+
+    def run(self, tick: TickFn, *, start_delay_ns: int = 1_000_000, max_ticks: int | None = None) -> None:
+        """Tick until ``tick`` returns False (or ``max_ticks`` ticks ran).
+
+        Parameters
+        ----------
+        tick
+            ``tick(seq, k, t_ns, lateness_ns, missed)``: seq is the executed-tick index
+            (contiguous), k the deadline index, t_ns the actual start time since t0 (ns),
+            missed the deadlines skipped just before this tick.
+        start_delay_ns
+            t0 is this long after the call, ns.
+        max_ticks
+            Stop after this many ticks.
+        """
+        mono = time.monotonic_ns
+        sleep = time.sleep
+        period = self.period_ns
+        busy = self.busy_wait_ns
+        st = self.stats
+        lat_arr = st.lateness
+        cap = st.capacity
+        skip = self.policy is OverrunPolicy.SKIP
+        paced = self.policy is OverrunPolicy.HARDWARE_PACED
+        pace = self.pace
+        backlog = self.max_backlog
+        limit = max_ticks if max_ticks is not None else (1 << 62)
+        t0 = mono() + start_delay_ns
+        self.t0_ns = t0
+        k = 0
+        seq = 0
+        while seq < limit:
+            deadline = t0 + k * period
+            if paced:
+                pace()  # type: ignore[misc]
+                now = mono()
+            else:
+                now = mono()
+                rem = deadline - now
+                if rem > busy:
+                    sleep((rem - busy) * 1e-9)
+                    now = mono()
+                while now < deadline:
+                    now = mono()
+            late = now - deadline
+            missed = 0
+            if late >= period:
+                st.late_ticks += 1
+                if skip or late >= backlog * period:
+                    missed = late // period
+                    st.add_skip(k, missed)
+                    k += missed
+                    late -= missed * period
+            if late > st.max_ns:
+                st.max_ns = late
+            lat_arr[st.n % cap] = late
+            st.n += 1
+            keep = tick(seq, k, now - t0, late, missed)
+            seq += 1
+            k += 1
+            if not keep:
+                break
+        self.ticks = seq
+
+
+class PartTimer:
+    """Accumulates last/mean/max of named tick parts from ``perf_counter_ns`` stamps, ns."""
+
+    __slots__ = ("names", "last", "total", "max", "count")
+
+    def __init__(self, names: tuple[str, ...]) -> None:
+        self.names = names
+        self.last = [0] * len(names)
+        self.total = [0] * len(names)
+        self.max = [0] * len(names)
+        self.count = [0] * len(names)
+
+    def add(self, i: int, dt_ns: int) -> None:
+        """Record one duration of part ``i``, ns."""
+        self.last[i] = dt_ns
+        self.total[i] += dt_ns
+        self.count[i] += 1
+        if dt_ns > self.max[i]:
+            self.max[i] = dt_ns
+
+    def summary(self) -> dict[str, dict[str, float]]:
+        """{part: {last_us, mean_us, max_us}}."""
+        out: dict[str, dict[str, float]] = {}
+        for i, name in enumerate(self.names):
+            c = self.count[i]
+            out[name] = {"last_us": self.last[i] / 1e3, "mean_us": (self.total[i] / c / 1e3) if c else 0.0,
+                         "max_us": self.max[i] / 1e3, "count": c}
+        return out
+
+
+PART_NAMES = ("read", "control", "write", "handoff", "tick")
+_READ, _CONTROL, _WRITE, _HANDOFF, _TICK = range(5)
+
+
+class TimedRig:
+    """Proxy in front of a rig that stamps read and write times into a :class:`PartTimer`.
+
+    ``control`` is the time from the end of the read to the start of the write (faults,
+    supervisor, references, controller, limits).
+    """
+
+    __slots__ = ("_rig", "_timer", "_clock", "t_read_end", "t_start")
+
+    def __init__(self, rig: Any, timer: PartTimer) -> None:
+        self._rig = rig
+        self._timer = timer
+        self._clock = time.perf_counter_ns
+        self.t_read_end = 0
+        self.t_start = 0
+
+    @property
+    def applied_u_V(self) -> float:
+        """The wrapped rig's last applied voltage, V."""
+        return float(self._rig.applied_u_V)
+
+    def read(self, t_ns: int, m: Measurement) -> Status:
+        """Timed ``Rig.read``; the caller sets :attr:`t_start` (perf_counter_ns) at the tick start."""
+        st = self._rig.read(t_ns, m)
+        t = self._clock()
+        self._timer.add(_READ, t - self.t_start)
+        self.t_read_end = t
+        return st
+
+    def write(self, u_V: float) -> Status:
+        """Timed ``Rig.write`` (the control part ends where the first write of the tick starts)."""
+        t = self._clock()
+        st = self._rig.write(u_V)
+        t2 = self._clock()
+        if self.t_read_end:
+            self._timer.add(_CONTROL, t - self.t_read_end)
+            self.t_read_end = 0
+        self._timer.add(_WRITE, t2 - t)
+        return st
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._rig, name)
+
+
+class TimedSink:
+    """Proxy in front of a sink that times the sample hand-off (``emit``)."""
+
+    __slots__ = ("_sink", "_timer", "_clock", "emit_end")
+
+    def __init__(self, sink: Any, timer: PartTimer) -> None:
+        self._sink = sink
+        self._timer = timer
+        self._clock = time.perf_counter_ns
+        self.emit_end = 0
+
+    def emit(self, rec: tuple[int | float, ...]) -> None:
+        """Timed emit."""
+        t = self._clock()
+        self._sink.emit(rec)
+        t2 = self._clock()
+        self._timer.add(_HANDOFF, t2 - t)
+        self.emit_end = t2
+
+    def event(self, t_ns: int, seq: int, kind: str, detail: dict[str, object]) -> None:
+        """Forward an event (not timed)."""
+        self._sink.event(t_ns, seq, kind, detail)

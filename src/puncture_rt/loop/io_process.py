@@ -1,0 +1,269 @@
+"""The I/O process of ``run``: drains the shared-memory ring into MCAP and Zenoh.
+
+It is started (``multiprocessing``, spawn) before the loop process goes real-time. It:
+
+1. attaches to the ring, opens the :class:`~puncture_rt.recording.writer.McapRecorder`
+   and writes metadata ``"run"``; reports ready (or the error) on its pipe;
+2. opens the Zenoh telemetry if enabled (best effort: a failure is reported and the
+   recording goes on), with a :class:`~puncture_rt.telemetry.commands.CommandListener`
+   that forwards valid remote commands to the loop through the ring's mailbox;
+3. drains samples and events until the loop sets ``LOOP_DONE`` and the ring is empty,
+   writing every sample, publishing batches, events and a status at ``status_hz``;
+4. waits for the loop's summary, adds the tracking metrics and its own counters,
+   closes the file with metadata ``"summary"`` and sends the merged summary back.
+
+SIGINT is ignored (the loop process stops the run; this process finishes draining);
+SIGTERM asks the loop to stop (``STOP_REQ``) and keeps draining. If the loop process
+disappears, the file is closed with what arrived (summary marks it ``loop_lost``).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
+from types import FrameType
+from typing import Any
+
+import numpy as np
+
+from puncture_rt.errors import PunctureError
+from puncture_rt.loop import ring as R
+
+_IDLE_S = 0.002
+_STATE_NAMES = ("configured", "armed", "running", "stopping", "finished", "fault")
+
+
+@dataclass
+class IoArgs:
+    """Everything the I/O process needs (picklable).
+
+    Attributes
+    ----------
+    spec
+        The ring to attach to.
+    out_path
+        MCAP file; None: do not record.
+    t0_wall_ns
+        Wall-clock run start, ns since the epoch.
+    compression, chunk_size
+        Recorder settings.
+    config
+        The resolved configuration (metadata ``"run"``).
+    phase_names
+        Names indexed by the samples' ``phase``.
+    run_extra
+        More metadata ``"run"`` entries.
+    telemetry
+        None: off. Else ``rig_name``, ``batch_ms``, ``status_hz``, ``commands_enabled``,
+        ``zenoh_config`` (path or None), ``zenoh_overrides`` (dict or None).
+    cpus
+        CPUs to run on (None: leave as is).
+    keep_max
+        Keep at most this many samples in memory for the tracking metrics.
+    parent_pid
+        The loop process.
+    """
+
+    spec: R.RingSpec
+    out_path: str | None
+    t0_wall_ns: int
+    compression: str
+    chunk_size: int
+    config: dict[str, Any]
+    phase_names: list[str]
+    run_extra: dict[str, Any] = field(default_factory=dict)
+    telemetry: dict[str, Any] | None = None
+    cpus: set[int] | None = None
+    keep_max: int = 1 << 21
+    parent_pid: int = 0
+
+
+class _Telemetry:
+    """Publisher, command listener and status pacing; every call is best effort."""
+
+    def __init__(self, cfg: dict[str, Any], ring: R.SharedRing, phase_names: list[str]) -> None:
+        from puncture_rt.telemetry.commands import CommandListener
+        from puncture_rt.telemetry.publisher import TelemetryPublisher, software_info
+        from puncture_rt.telemetry.session import open_session
+
+        self.session = open_session(cfg.get("zenoh_config"), overrides=cfg.get("zenoh_overrides"))
+        self.pub = TelemetryPublisher(self.session, cfg["rig_name"], batch_ms=cfg["batch_ms"])
+        self.listener = CommandListener(self.session, cfg["rig_name"], enabled=cfg["commands_enabled"],
+                                        publish_event=self.pub.publish_event)
+        self.pub.set_info({"software": software_info(), "phase_names": phase_names, "clock": "fixed_rate"})
+        self._ring = ring
+        self._names = phase_names
+        self._status_dt = 1.0 / cfg["status_hz"]
+        self._next_status = 0.0
+        self._cmd_seq = 0
+        self._waiting: dict[int, Any] = {}
+
+    def samples(self, block: np.ndarray) -> None:
+        self.pub.publish_samples(block, self._names)
+
+    def event(self, ev: dict[str, Any]) -> None:
+        self.pub.publish_event(ev)
+
+    def tick(self, written: int) -> None:
+        hdr = self._ring.hdr
+        self.pub.poll()
+        now = time.monotonic()
+        if now >= self._next_status:
+            self._next_status = now + self._status_dt
+            st = hdr[R.STATE]
+            self.pub.publish_status({"state": _STATE_NAMES[st] if 0 <= st < len(_STATE_NAMES) else st,
+                                     "seq": hdr[R.LAST_SEQ], "samples": written,
+                                     "drops": hdr[R.S_DROPS]})
+        ack = hdr[R.CMD_ACK_SEQ]
+        if ack in self._waiting:
+            cmd = self._waiting.pop(ack)
+            state = _STATE_NAMES[hdr[R.STATE]] if 0 <= hdr[R.STATE] < len(_STATE_NAMES) else None
+            if hdr[R.CMD_RESULT] == 1:
+                self.listener.accept(cmd, state=state)
+            else:
+                self.listener.refuse(cmd, "not allowed in the current state", state=state)
+        if not self._waiting:
+            cmd = self.listener.get(0)
+            if cmd is not None and cmd.name in R.CMD_NAMES:
+                self._cmd_seq += 1
+                hdr[R.CMD_CODE] = R.CMD_NAMES[cmd.name]
+                hdr[R.CMD_SEQ] = self._cmd_seq
+                self._waiting[self._cmd_seq] = cmd
+
+    def close(self) -> None:
+        for closer in (self.listener.close, self.pub.close, self.session.close):
+            try:
+                closer()
+            except Exception:  # noqa: BLE001 - shutting down a best-effort side channel
+                pass
+
+
+def _on_sigterm(ring: R.SharedRing) -> Any:
+    def handler(_sig: int, _frame: FrameType | None) -> None:
+        if not ring.hdr[R.STOP_REQ]:
+            ring.hdr[R.STOP_REQ] = R.STOP_IO_SIGTERM
+    return handler
+
+
+def io_main(args: IoArgs, conn: Connection) -> None:
+    """Entry point of the I/O process (see the module docstring)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if args.cpus:
+        try:
+            os.sched_setaffinity(0, args.cpus)
+        except OSError:
+            pass  # not pinned: still correct, only noisier
+    ring = R.SharedRing.attach(args.spec)
+    signal.signal(signal.SIGTERM, _on_sigterm(ring))
+    try:
+        _serve(args, ring, conn)
+    except PunctureError as exc:  # process boundary: report to the loop process instead of a traceback
+        try:
+            conn.send({"ok": False, "error": str(exc)})
+        except OSError:
+            pass  # loop process gone
+        raise SystemExit(2) from None
+    finally:
+        ring.close()
+
+
+def _serve(args: IoArgs, ring: R.SharedRing, conn: Connection) -> None:
+    recorder = None
+    if args.out_path is not None:
+        from puncture_rt.recording.writer import McapRecorder
+
+        recorder = McapRecorder(args.out_path, t0_ns=args.t0_wall_ns, compression=args.compression,
+                                chunk_size=args.chunk_size)
+        recorder.write_run_metadata(args.config, args.phase_names, args.run_extra)
+    telem: _Telemetry | None = None
+    telem_report: dict[str, Any] = {"enabled": args.telemetry is not None, "ok": False, "error": None}
+    if args.telemetry is not None:
+        try:
+            telem = _Telemetry(args.telemetry, ring, args.phase_names)
+            telem_report["ok"] = True
+        except Exception as exc:  # noqa: BLE001 - Zenoh failing must not stop the recording
+            telem_report["error"] = f"{type(exc).__name__}: {exc}"
+    ring.hdr[R.IO_HEARTBEAT_NS] = time.monotonic_ns()
+    ring.hdr[R.IO_READY] = 1
+    conn.send({"ok": True, "telemetry": telem_report, "pid": os.getpid()})
+
+    kept: list[np.ndarray] = []
+    n_kept = 0
+    written = 0
+    n_events = 0
+    gaps = 0
+    last_seq = -1
+    loop_lost = False
+    telem_errors = 0
+    hdr = ring.hdr
+    while True:
+        hdr[R.IO_HEARTBEAT_NS] = time.monotonic_ns()
+        done = hdr[R.LOOP_DONE] == 1
+        block = ring.read_samples()
+        n = len(block)
+        if n:
+            seqs = block["seq"]
+            first = int(seqs[0])
+            if last_seq >= 0 and first != last_seq + 1:
+                gaps += 1
+            gaps += int(np.count_nonzero(np.diff(seqs.astype(np.int64)) != 1))
+            last_seq = int(seqs[-1])
+            if recorder is not None:
+                recorder.write_samples(block, args.phase_names)
+            if n_kept + n <= args.keep_max:
+                kept.append(block)
+                n_kept += n
+            written += n
+        events = ring.read_events()
+        for ev in events:
+            if recorder is not None:
+                recorder.write_event(ev["t_ns"], ev["seq"], ev["kind"], ev["detail"])
+            n_events += 1
+        if telem is not None:
+            try:
+                if n:
+                    telem.samples(block)
+                for ev in events:
+                    telem.event(ev)
+                telem.tick(written)
+            except Exception as exc:  # noqa: BLE001 - telemetry is best effort
+                telem_errors += 1
+                telem_report["error"] = f"{type(exc).__name__}: {exc}"
+        if done and ring.pending() == 0 and hdr[R.E_HEAD] == hdr[R.E_TAIL]:
+            break
+        if args.parent_pid and os.getppid() != args.parent_pid:
+            loop_lost = True
+            break
+        if n < 256 and not events:
+            time.sleep(_IDLE_S)
+
+    summary: dict[str, Any] = {}
+    if not loop_lost and conn.poll(30.0):
+        msg = conn.recv()
+        summary = dict(msg.get("summary") or {})
+    else:
+        summary["loop_lost"] = True
+    io_stats = {"samples_written": written, "events_written": n_events, "seq_gaps": gaps,
+                "metrics_samples": n_kept, "telemetry": {**telem_report, "errors": telem_errors,
+                                                         "stats": dict(telem.pub.stats) if telem else None}}
+    metrics: dict[str, Any] = {}
+    if n_kept and n_kept == written:
+        from puncture_rt.analysis.metrics import running_samples, summarize
+
+        samples = np.concatenate(kept) if len(kept) > 1 else kept[0]
+        metrics = summarize(running_samples(samples), args.phase_names)
+    elif written:
+        metrics = {"note": f"metrics skipped: more than {args.keep_max} samples"}
+    del kept
+    if telem is not None:
+        telem.close()
+    final = {**metrics, **summary, "io": io_stats,
+             "recording_complete": (not loop_lost and gaps == 0 and hdr[R.S_DROPS] == 0
+                                    and written == hdr[R.S_HEAD] and args.out_path is not None)}
+    if recorder is not None:
+        recorder.close(final)
+    conn.send({"ok": True, "summary": final})
+

@@ -1,0 +1,429 @@
+"""``run``: the loop body on the fixed-rate clock, with the ring, the I/O process and signals.
+
+Order of a run (each step can fail cleanly before the next starts):
+
+1. build and open the rig (a missing NI driver or device raises HardwareError here,
+   before any file or process exists); with ``require_rt`` probe the real-time steps;
+2. create the shared-memory ring and start the I/O process (spawn), which opens the
+   MCAP file and Zenoh and reports ready;
+3. real-time setup of this process (affinity, SCHED_FIFO, mlockall, gc), each step
+   reported; SIGINT/SIGTERM handlers that request an orderly stop;
+4. the clock: arm (sensors read, safe output) for ``arm_s``, start, run the scenario,
+   stop ramp, finished, or fault (latched, the run ends);
+5. undo the real-time setup, hand the summary to the I/O process, which drains the
+   ring, closes the file with the summary and sends the merged summary back.
+
+In the loop process nothing touches files, sockets or logging while the clock runs.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import signal
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from puncture_rt import __version__
+from puncture_rt.config.controller import ControllerName
+from puncture_rt.config.loading import LoadedConfig
+from puncture_rt.config.run import OverrunPolicy
+from puncture_rt.errors import RecordingError, UsageError
+from puncture_rt.hal.rig import Rig, make_rig
+from puncture_rt.loop import ring as R
+from puncture_rt.loop.fixed_rate import PART_NAMES, FixedRateClock, PartTimer, TimedRig, TimedSink, spin_ns
+from puncture_rt.loop.io_process import IoArgs, io_main
+from puncture_rt.loop.lifecycle import Command, State
+from puncture_rt.loop.rt_setup import RealtimeSetup, other_cpus, spin_budget_ns
+from puncture_rt.loop.wiring import build_body
+
+_CMDS = {R.CMD_STOP: Command.STOP, R.CMD_ARM: Command.ARM, R.CMD_START: Command.START,
+         R.CMD_RECOVER: Command.RECOVER}
+_HEARTBEAT_STALE_NS = 3_000_000_000
+_POLL_MASK = 63
+
+
+def with_rate(cfg: LoadedConfig, rate_hz: float) -> LoadedConfig:
+    """The configuration with ``gains.dt_s = 1/rate_hz`` (``--rate``).
+
+    Raises
+    ------
+    UsageError
+        The rate is not positive or its period is not a whole number of ns.
+    """
+    if not rate_hz > 0:
+        raise UsageError(option="--rate", value=rate_hz, rule="must be > 0 Hz")
+    period = 1e9 / rate_hz
+    if abs(period - round(period)) > 1e-6 or round(period) < 1000:
+        raise UsageError(option="--rate", value=rate_hz, rule="period must be a whole number of ns, ≥ 1 µs")
+    gains = cfg.run.gains.model_copy(update={"dt_s": round(period) * 1e-9})
+    run = cfg.run.model_copy(update={"gains": gains})
+    return LoadedConfig(run=run, rig=cfg.rig, run_source=cfg.run_source, rig_source=cfg.rig_source)
+
+
+def default_out_path(cfg: LoadedConfig, controller: str) -> Path:
+    """``<recording.out_dir>/<YYYYmmdd-HHMMSS>-<controller>-<scenario>.mcap``."""
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    return Path(cfg.run.recording.out_dir) / f"{stamp}-{controller}-{cfg.run.scenario.name}.mcap"
+
+
+@dataclass
+class _Ctl:
+    """Mutable state shared by the tick closure and the signal handlers."""
+
+    stop_reason: str | None = None
+    stop_handled: bool = False
+    k_start: int = -1
+    running_ticks: int = 0
+    cmd_seq: int = 0
+    io_dead: str | None = None
+    commands: int = 0
+
+
+def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration_s: float | None = None,
+        rate_hz: float | None = None, out_path: Path | None = None, record: bool = True,
+        rt: bool = True, require_rt: bool = False, zenoh_config: str | None = None,
+        zenoh_overrides: dict[str, Any] | None = None, arm_s: float = 0.05,
+        timing: bool = True, install_signals: bool = True, start_method: str = "spawn",
+        on_start: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    """Run the scenario in real time and return the summary.
+
+    Parameters
+    ----------
+    cfg
+        Resolved run + rig configuration.
+    controller
+        Overrides the run's controller.
+    duration_s
+        Scenario length override, s.
+    rate_hz
+        Loop rate override, Hz (sets gains.dt_s).
+    out_path
+        MCAP file; None with ``record``: a timestamped file under recording.out_dir.
+    record
+        Record to MCAP (also needs ``recording.enabled``).
+    rt
+        Try the real-time setup steps (best effort).
+    require_rt
+        Refuse to start unless every real-time step succeeds.
+    zenoh_config
+        Zenoh JSON5 config file for telemetry.
+    zenoh_overrides
+        ``{"dotted/key": value}`` applied on top of it (see ``telemetry.session.load_config``).
+    arm_s
+        Time spent armed (sensors read, output safe) before the start, s.
+    timing
+        Stamp per-part times (read, control, write, hand-off).
+    install_signals
+        SIGINT/SIGTERM request an orderly stop (main thread only).
+    on_start
+        Called once everything is open, just before the clock starts, with
+        ``{"out", "telemetry", "rate_hz"}`` (the CLI prints a line).
+    start_method
+        multiprocessing start method of the I/O process (``spawn``: the caller's main
+        module must be import-safe, i.e. guarded by ``if __name__ == "__main__"``).
+
+    Raises
+    ------
+    HardwareError
+        The rig cannot be opened.
+    RealtimeSetupError
+        ``require_rt`` and a step was refused.
+    RecordingError
+        The I/O process could not open the recording.
+    ConfigError
+        ``telemetry.commands_enabled`` without Zenoh access control / authentication.
+    UsageError
+        Bad rate or duration.
+    """
+    if rate_hz is not None:
+        cfg = with_rate(cfg, rate_hz)
+    if duration_s is not None and not duration_s > 0:
+        raise UsageError(option="--duration", value=duration_s, rule="must be > 0 s")
+    run_cfg = cfg.run
+    name = controller or run_cfg.controller
+    name_s = name.value if isinstance(name, ControllerName) else str(name)
+    period_ns = round(run_cfg.gains.dt_s * 1e9)
+    loop = run_cfg.loop
+
+    rig: Rig = make_rig(cfg.rig, seed=run_cfg.seed, period_ns=period_ns)
+    rig.open()
+    ring: R.SharedRing | None = None
+    proc: Any = None
+    conn: Any = None
+    try:
+        if require_rt:
+            probe = RealtimeSetup(cpu=loop.cpu, priority=loop.priority, require=True)
+            probe.apply()
+            probe.undo()
+        policy = loop.overrun
+        notes: list[str] = []
+        if policy is OverrunPolicy.HARDWARE_PACED and not rig.hardware_paced:
+            notes.append("overrun=hardware_paced but the rig has no hardware sample clock: using skip")
+            policy = OverrunPolicy.SKIP
+        elif rig.hardware_paced and policy is not OverrunPolicy.HARDWARE_PACED:
+            notes.append(f"rig is hardware-timed: overrun={policy.value} replaced by hardware_paced")
+            policy = OverrunPolicy.HARDWARE_PACED
+
+        ring = R.SharedRing.create(loop.ring_capacity, 256)
+        ring.blackbox_samples = run_cfg.supervisor.blackbox_samples
+        timer = PartTimer(PART_NAMES)
+        trig = TimedRig(rig, timer) if timing else None
+        sink: Any = TimedSink(ring, timer) if timing else ring
+        body = build_body(cfg, sink, controller=name, rig=trig if trig is not None else rig)  # type: ignore[arg-type]
+        if duration_s is not None:
+            body.seqn.limit_ns = round(duration_s * 1e9)
+        phase_names = body.seqn.names
+        resolved = cfg.to_dict()
+        resolved["run"]["controller"] = name_s
+
+        path: Path | None = None
+        if record and run_cfg.recording.enabled:
+            path = Path(out_path) if out_path is not None else default_out_path(cfg, name_s)
+            if path.exists() and path.is_dir():
+                raise UsageError(option="--out", value=str(path), rule="is a directory")
+            path.parent.mkdir(parents=True, exist_ok=True)
+        tel = run_cfg.telemetry
+        telemetry = None
+        if tel.enabled and tel.commands_enabled:
+            _check_commands(zenoh_config, zenoh_overrides)
+        if tel.enabled:
+            telemetry = {"rig_name": tel.rig_name or cfg.rig.name, "batch_ms": tel.batch_ms,
+                         "status_hz": tel.status_hz, "commands_enabled": tel.commands_enabled,
+                         "zenoh_config": zenoh_config, "zenoh_overrides": zenoh_overrides}
+        loop_cpu = loop.cpu if loop.cpu is not None else max(os.sched_getaffinity(0))
+        t0_wall = time.time_ns()
+        args = IoArgs(spec=ring.spec, out_path=str(path) if path else None, t0_wall_ns=t0_wall,
+                      compression=run_cfg.recording.compression.value,
+                      chunk_size=run_cfg.recording.chunk_size_bytes, config=resolved, phase_names=phase_names,
+                      run_extra={"clock": "fixed_rate", "version": __version__, "rate_hz": 1e9 / period_ns,
+                                 "overrun": policy.value, "command": "run"},
+                      telemetry=telemetry, cpus=other_cpus(loop_cpu) if rt else None, parent_pid=os.getpid())
+        ctx: Any = mp.get_context(start_method)
+        conn, child = ctx.Pipe()
+        proc = ctx.Process(target=io_main, args=(args, child), name="puncture-rt-io", daemon=True)
+        proc.start()
+        child.close()
+        ready = _wait_ready(conn, proc, path)
+        if on_start is not None:
+            on_start({"out": str(path) if path else None, "telemetry": ready.get("telemetry"),
+                      "rate_hz": 1e9 / period_ns})
+
+        summary = _run_clock(cfg, body, rig, trig, timer if timing else None, ring, proc, policy, period_ns,
+                             arm_s, rt, require_rt, install_signals)
+        summary.update({"controller": name_s, "scenario": run_cfg.scenario.name, "rig": cfg.rig.name,
+                        "backend": cfg.rig.backend.value, "notes": notes, "out": str(path) if path else None,
+                        "telemetry": ready.get("telemetry"), "start_time_ns": t0_wall})
+        return _finish(summary, ring, proc, conn)
+    finally:
+        rig.close()
+        if ring is not None and proc is not None and not ring.hdr[R.LOOP_DONE]:
+            # interrupted before or during the clock: let the I/O process close the file
+            ring.hdr[R.LOOP_DONE] = 1
+            try:
+                conn.send({"summary": {"aborted": True}})
+            except OSError:
+                pass  # I/O process already gone
+        if proc is not None and proc.is_alive():
+            proc.join(timeout=5.0)
+            if proc.is_alive():
+                proc.terminate()
+                proc.join(timeout=5.0)
+        if conn is not None:
+            conn.close()
+        if ring is not None:
+            ring.close()
+
+
+def _check_commands(zenoh_config: str | None, overrides: dict[str, Any] | None) -> None:
+    """Remote commands need Zenoh access control and authentication (raises ConfigError)."""
+    from puncture_rt.telemetry.session import check_command_config, load_config
+
+    check_command_config(load_config(zenoh_config, overrides=overrides), source=zenoh_config or "<zenoh defaults>")
+
+
+def _wait_ready(conn: Any, proc: Any, path: Path | None) -> dict[str, Any]:
+    deadline = time.monotonic() + 120.0
+    while time.monotonic() < deadline:
+        if conn.poll(0.05):
+            try:
+                msg: dict[str, Any] = conn.recv()
+            except EOFError:
+                break
+            if not msg.get("ok"):
+                raise RecordingError(path=path or "<none>", reason=f"I/O process failed: {msg.get('error')}")
+            return msg
+        if not proc.is_alive():
+            break
+    proc.join(timeout=1.0)
+    raise RecordingError(path=path or "<none>", reason=f"I/O process did not start (exit code {proc.exitcode}); "
+                                                       "a script calling run() needs an `if __name__ == '__main__':` guard")
+
+
+def _finish(summary: dict[str, Any], ring: R.SharedRing, proc: Any, conn: Any) -> dict[str, Any]:
+    """Hand the summary to the I/O process and return what it wrote (merged)."""
+    summary["ring"] = ring.counters()
+    if summary.get("io_dead"):
+        summary["recording_complete"] = False
+        return summary
+    try:
+        conn.send({"summary": summary})
+    except OSError:
+        summary["recording_complete"] = False
+        return summary
+    deadline = time.monotonic() + 120.0
+    while time.monotonic() < deadline:
+        if conn.poll(0.1):
+            try:
+                msg = conn.recv()
+            except EOFError:
+                break
+            if msg.get("ok"):
+                final: dict[str, Any] = dict(msg["summary"])
+                return final
+            summary["io_error"] = msg.get("error")
+            break
+        if not proc.is_alive():
+            summary["io_error"] = f"I/O process exited (code {proc.exitcode}) before closing the file"
+            break
+    summary["recording_complete"] = False
+    return summary
+
+
+def _run_ns(body: Any) -> int:
+    """Planned running time: the ``--duration`` cap, else the phases' nominal total, ns."""
+    limit = body.seqn.limit_ns
+    return int(limit if limit is not None else body.seqn.nominal_ns)
+
+
+def _run_clock(cfg: LoadedConfig, body: Any, rig: Rig, trig: TimedRig | None, timer: PartTimer | None,
+               ring: R.SharedRing, proc: Any, policy: OverrunPolicy, period_ns: int, arm_s: float, rt: bool,
+               require_rt: bool, install_signals: bool) -> dict[str, Any]:
+    """Real-time part: set up, tick until finished/fault, undo. No I/O in here."""
+    loop = cfg.run.loop
+    clock = FixedRateClock(period_ns, policy=policy, busy_wait_ns=loop.busy_wait_ns,
+                           stats_capacity=min(1 << 22, _run_ns(body) // period_ns + 200_000),
+                           pace=rig.wait_sample if policy is OverrunPolicy.HARDWARE_PACED else None)
+    c = _Ctl()
+    hdr = ring.hdr
+    n_run = _run_ns(body) // period_ns
+    arm_k = max(1, round(arm_s * 1e9 / period_ns))
+    body_tick = body.tick
+    faults = body.faults
+    faults_on = faults.enabled
+    pc = time.perf_counter_ns
+    RUNNING, ARMED, FINISHED, FAULT = State.RUNNING, State.ARMED, State.FINISHED, State.FAULT
+
+    def poll(seq: int, t_ns: int, state: State) -> None:
+        hdr[R.STATE] = int(state)
+        hdr[R.LAST_SEQ] = seq
+        if c.io_dead is None:
+            code = proc.exitcode
+            stale = time.monotonic_ns() - hdr[R.IO_HEARTBEAT_NS] > _HEARTBEAT_STALE_NS
+            if code is not None or stale:
+                c.io_dead = f"I/O process died (exit code {code})" if code is not None else \
+                    "I/O process stopped responding"
+                c.stop_reason = c.stop_reason or c.io_dead
+        req = hdr[R.STOP_REQ]
+        if req and c.stop_reason is None:
+            c.stop_reason = R.STOP_REASONS.get(req, "stop requested")
+        if hdr[R.CMD_SEQ] != c.cmd_seq:
+            c.cmd_seq = hdr[R.CMD_SEQ]
+            cmd = _CMDS.get(hdr[R.CMD_CODE])
+            ok = cmd is not None and body.lifecycle.allowed(cmd)
+            if ok:
+                c.commands += 1
+                if cmd is Command.STOP and c.stop_reason is None:
+                    c.stop_reason = "remote stop"
+                    c.stop_handled = True
+                body.command(cmd, t_ns=t_ns, seq=seq, reason="remote")
+                if cmd is Command.START:
+                    c.k_start = -2  # remote start: window bookkeeping not exact
+            hdr[R.CMD_RESULT] = 1 if ok else 0
+            hdr[R.CMD_ACK_SEQ] = c.cmd_seq
+
+    def tick(seq: int, k: int, t_ns: int, late: int, missed: int) -> bool:
+        if trig is not None:
+            t = pc()
+            trig.t_start = t
+            state = body_tick(seq, t_ns, late, missed)
+            timer.add(4, pc() - t)  # type: ignore[union-attr]
+        else:
+            state = body_tick(seq, t_ns, late, missed)
+        if faults_on:
+            d = faults.extra_delay_ns(t_ns)
+            if d:
+                spin_ns(d)
+        if state is RUNNING:
+            c.running_ticks += 1
+        if seq & _POLL_MASK == 0:
+            poll(seq, t_ns, state)
+            state = body.state
+        if c.stop_reason is not None and not c.stop_handled:
+            if state is RUNNING or state is ARMED:
+                c.stop_handled = True
+                body.command(Command.STOP, t_ns=t_ns, seq=seq, reason=c.stop_reason)
+                state = body.state
+            elif state is not State.STOPPING:
+                c.stop_handled = True
+        if seq == 0 and state is State.CONFIGURED:
+            body.command(Command.ARM, t_ns=t_ns, seq=seq)
+        elif state is ARMED and c.k_start == -1 and k + 1 >= arm_k and c.stop_reason is None:
+            c.k_start = k + 1
+            body.command(Command.START, t_ns=(k + 1) * period_ns, seq=seq)
+        return state is not FINISHED and state is not FAULT
+
+    setup = RealtimeSetup(cpu=loop.cpu, priority=loop.priority, require=require_rt) if rt else None
+    old: dict[int, Any] = {}
+    signals_on = install_signals and threading.current_thread() is threading.main_thread()
+
+    def on_signal(sig: int, _frame: FrameType | None) -> None:
+        if c.stop_reason is None:
+            c.stop_reason = signal.Signals(sig).name
+
+    try:
+        if signals_on:
+            for s in (signal.SIGINT, signal.SIGTERM):
+                old[s] = signal.signal(s, on_signal)
+        if setup is not None:
+            setup.apply()
+            clock.busy_wait_ns = spin_budget_ns(clock.busy_wait_ns, period_ns, setup.ok("sched_fifo"))
+        clock.run(tick)
+    finally:
+        if setup is not None:
+            setup.undo()
+        hdr[R.STATE] = int(body.state)
+        hdr[R.LAST_SEQ] = body.last_seq
+        hdr[R.LOOP_DONE] = 1
+        for signum, handler in old.items():
+            signal.signal(signum, handler)
+    timing_summary = clock.stats.summary()
+    if c.k_start >= 0:
+        timing_summary["running_missed_periods"] = clock.stats.missed_in(c.k_start, c.k_start + n_run)
+    timing_summary["running_ticks"] = c.running_ticks
+    timing_summary["period_ns"] = period_ns
+    timing_summary["busy_wait_ns"] = clock.busy_wait_ns
+    st = body.state
+    return {
+        "clock": "fixed_rate",
+        "rate_hz": 1e9 / period_ns,
+        "overrun": policy.value,
+        "duration_s": _run_ns(body) * 1e-9,
+        "final_state": st.name.lower(),
+        "fault": body.fault.to_dict() if body.fault is not None else None,
+        "stop_reason": c.stop_reason or ("scenario complete" if st is FINISHED else None),
+        "io_dead": c.io_dead,
+        "remote_commands": c.commands,
+        "timing": timing_summary,
+        "parts": timer.summary() if timer is not None else None,
+        "rt_setup": setup.report if setup is not None else [],
+        "samples_emitted": ring.written,
+        "limited_ticks": body.sup.limited_count,
+        "ticks": clock.ticks,
+    }

@@ -1,0 +1,270 @@
+"""The shared-memory ring between the loop process and the I/O process.
+
+One producer (the loop), one consumer (the I/O process), fixed-size records, no locks,
+no blocking. One :class:`multiprocessing.shared_memory.SharedMemory` block holds:
+
+* a header of int64 slots (head/tail counters on their own cache lines, drop counters
+  and a small control block: stop request, command mailbox, loop state, heartbeat);
+* the sample ring: ``capacity`` records of :data:`~puncture_rt.recording.schema.SAMPLE_DTYPE`
+  (a power of two, so the index is ``counter & mask``);
+* the event ring: ``event_capacity`` fixed records of :data:`EVENT_RECORD_BYTES` bytes
+  (t_ns, seq, kind, JSON detail).
+
+Counters only grow (int64: no wrap in practice). The producer writes a record and then
+publishes it by storing ``head + 1``; the consumer copies records and then stores the new
+tail. A full ring drops the record and counts it; the producer never waits.
+
+Memory ordering: CPython performs the record write and the counter store as separate
+C calls, in program order; on x86-64 (TSO) stores are seen in that order by the other
+core. Weakly ordered CPUs (ARM) would need a barrier here; that is not handled.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from dataclasses import dataclass
+from multiprocessing import shared_memory
+from typing import Any, Final
+
+import numpy as np
+
+from puncture_rt.recording.schema import FIELDS, SAMPLE_DTYPE
+
+# ---- header slots (int64 each); head and tail counters sit on separate 64-byte lines
+S_HEAD: Final = 0
+S_TAIL: Final = 8
+E_HEAD: Final = 16
+E_TAIL: Final = 24
+S_DROPS: Final = 32
+E_DROPS: Final = 33
+IO_HEARTBEAT_NS: Final = 34   # time.monotonic_ns() of the I/O process's last pass
+LOOP_DONE: Final = 35         # 1 when the loop has emitted its last record
+STOP_REQ: Final = 36          # nonzero: the I/O process asks the loop to stop (a STOP_* code)
+CMD_SEQ: Final = 37           # remote command mailbox: sequence number ...
+CMD_CODE: Final = 38          # ... and command code (CMD_*)
+CMD_ACK_SEQ: Final = 39       # last command the loop handled ...
+CMD_RESULT: Final = 40        # ... 1 accepted, 0 refused
+STATE: Final = 41             # lifecycle state (int), updated by the loop now and then
+LAST_SEQ: Final = 42          # last executed tick
+IO_READY: Final = 43          # 1 when the I/O process has opened its outputs
+HEADER_SLOTS: Final = 64
+HEADER_BYTES: Final = HEADER_SLOTS * 8
+
+STOP_IO_SIGTERM: Final = 1
+STOP_REMOTE: Final = 2
+STOP_REASONS: Final[dict[int, str]] = {STOP_IO_SIGTERM: "SIGTERM (I/O process)", STOP_REMOTE: "remote stop"}
+
+CMD_STOP: Final = 1
+CMD_ARM: Final = 2
+CMD_START: Final = 3
+CMD_RECOVER: Final = 4
+CMD_NAMES: Final[dict[str, int]] = {"stop": CMD_STOP, "arm": CMD_ARM, "start": CMD_START, "recover": CMD_RECOVER}
+
+#: One event record: t_ns, seq, kind (32 bytes), detail length, detail JSON.
+EVENT_RECORD_BYTES: Final = 2048
+_EVENT_HEAD = struct.Struct("<qq32sI")
+_EVENT_MAX_DETAIL: Final = EVENT_RECORD_BYTES - _EVENT_HEAD.size
+
+_STRUCT_CODES: Final = {"<u8": "Q", "<i8": "q", "<f8": "d", "u1": "B"}
+#: struct layout equal to SAMPLE_DTYPE's packed bytes (checked at import).
+SAMPLE_STRUCT: Final = struct.Struct("<" + "".join(_STRUCT_CODES[t] for _, t, _, _ in FIELDS))
+if SAMPLE_STRUCT.size != SAMPLE_DTYPE.itemsize:  # pragma: no cover - guards a schema change
+    raise AssertionError("SAMPLE_STRUCT does not match SAMPLE_DTYPE")
+
+
+def _pow2(n: int) -> int:
+    return 1 << max(int(n) - 1, 1).bit_length()
+
+
+@dataclass(frozen=True, slots=True)
+class RingSpec:
+    """What a process needs to attach to a ring (picklable).
+
+    Attributes
+    ----------
+    name
+        Shared-memory block name.
+    capacity
+        Sample records (power of two).
+    event_capacity
+        Event records (power of two).
+    """
+
+    name: str
+    capacity: int
+    event_capacity: int
+
+    @property
+    def nbytes(self) -> int:
+        """Size of the shared-memory block, bytes."""
+        return HEADER_BYTES + self.capacity * SAMPLE_DTYPE.itemsize + self.event_capacity * EVENT_RECORD_BYTES
+
+
+class SharedRing:
+    """Both ends of the ring over one shared-memory block.
+
+    Create it in the loop process with :meth:`create`, attach in the I/O process with
+    :meth:`attach`. The producer side (:meth:`emit`, :meth:`event`) is a loop-body
+    :class:`~puncture_rt.loop.body.Sink`; the consumer side is :meth:`read_samples` /
+    :meth:`read_events`.
+
+    Parameters
+    ----------
+    shm
+        The shared-memory block.
+    spec
+        Its layout.
+    owner
+        True in the creating process (which unlinks the block on :meth:`close`).
+    """
+
+    __slots__ = ("spec", "_shm", "_owner", "hdr", "_hdr_raw", "_buf", "_samples", "_mask", "_emask", "_off_s",
+                 "_off_e", "_head", "_tail_cache", "_ehead", "_etail_cache", "_pack", "_size",
+                 "blackbox_samples", "drops", "event_drops")
+
+    def __init__(self, shm: shared_memory.SharedMemory, spec: RingSpec, *, owner: bool) -> None:
+        self.spec = spec
+        self._shm = shm
+        self._owner = owner
+        buf: memoryview = shm.buf  # type: ignore[assignment]  # typeshed: memoryview | None
+        self._buf: memoryview = buf
+        self._hdr_raw = buf[:HEADER_BYTES]
+        self.hdr = self._hdr_raw.cast("q")
+        self._off_s = HEADER_BYTES
+        self._off_e = HEADER_BYTES + spec.capacity * SAMPLE_DTYPE.itemsize
+        self._samples = np.frombuffer(buf, dtype=SAMPLE_DTYPE, count=spec.capacity, offset=self._off_s)
+        self._mask = spec.capacity - 1
+        self._emask = spec.event_capacity - 1
+        self._size = SAMPLE_DTYPE.itemsize
+        self._pack = SAMPLE_STRUCT.pack_into
+        self._head = self.hdr[S_HEAD]
+        self._tail_cache = self.hdr[S_TAIL]
+        self._ehead = self.hdr[E_HEAD]
+        self._etail_cache = self.hdr[E_TAIL]
+        self.blackbox_samples = 0
+        self.drops = 0
+        self.event_drops = 0
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def create(cls, capacity: int, event_capacity: int = 256) -> "SharedRing":
+        """Allocate a zeroed ring (capacity rounded up to a power of two), owned by this process."""
+        cap = _pow2(capacity)
+        ecap = _pow2(event_capacity)
+        size = HEADER_BYTES + cap * SAMPLE_DTYPE.itemsize + ecap * EVENT_RECORD_BYTES
+        shm = shared_memory.SharedMemory(create=True, size=size)
+        # a new POSIX shared-memory object is zero-filled (ftruncate): counters start at 0
+        return cls(shm, RingSpec(shm.name, cap, ecap), owner=True)
+
+    @classmethod
+    def attach(cls, spec: RingSpec) -> "SharedRing":
+        """Attach to a ring created by another process."""
+        return cls(shared_memory.SharedMemory(name=spec.name), spec, owner=False)
+
+    def close(self) -> None:
+        """Release the mapping; the owner also unlinks the block. Safe to call twice."""
+        if self._shm is None:
+            return
+        self.hdr.release()
+        self._hdr_raw.release()
+        self._samples = None  # type: ignore[assignment]
+        self._buf = None  # type: ignore[assignment]
+        shm = self._shm
+        self._shm = None  # type: ignore[assignment]
+        shm.close()
+        if self._owner:
+            try:
+                shm.unlink()
+            except FileNotFoundError:
+                pass  # already unlinked
+
+    # ------------------------------------------------------------------ producer (loop)
+    def emit(self, rec: tuple[int | float, ...]) -> None:
+        """Write one sample (FIELD_NAMES order); count a drop if the ring is full. Never blocks."""
+        h = self._head
+        if h - self._tail_cache > self._mask:
+            self._tail_cache = self.hdr[S_TAIL]
+            if h - self._tail_cache > self._mask:
+                self.drops += 1
+                self.hdr[S_DROPS] = self.drops
+                return
+        self._pack(self._buf, self._off_s + (h & self._mask) * self._size, *rec)
+        h += 1
+        self._head = h
+        self.hdr[S_HEAD] = h
+
+    def event(self, t_ns: int, seq: int, kind: str, detail: dict[str, object]) -> None:
+        """Write one event record (detail as JSON, truncated to fit). Never blocks.
+
+        A ``fault`` event gets ``blackbox``: the seq range of the samples kept before it
+        (:attr:`blackbox_samples`); every sample is recorded, so the range is in the file.
+        """
+        if kind == "fault" and self.blackbox_samples:
+            detail = {**detail, "blackbox": {"first_seq": max(0, seq - self.blackbox_samples), "last_seq": seq,
+                                             "samples": min(seq, self.blackbox_samples) + 1}}
+        h = self._ehead
+        if h - self._etail_cache > self._emask:
+            self._etail_cache = self.hdr[E_TAIL]
+            if h - self._etail_cache > self._emask:
+                self.event_drops += 1
+                self.hdr[E_DROPS] = self.event_drops
+                return
+        raw = json.dumps(detail, default=str).encode()
+        if len(raw) > _EVENT_MAX_DETAIL:
+            raw = json.dumps({"truncated": True, "bytes": len(raw)}).encode()
+        off = self._off_e + (h & self._emask) * EVENT_RECORD_BYTES
+        _EVENT_HEAD.pack_into(self._buf, off, int(t_ns), int(seq), kind.encode()[:32], len(raw))
+        start = off + _EVENT_HEAD.size
+        self._buf[start:start + len(raw)] = raw
+        h += 1
+        self._ehead = h
+        self.hdr[E_HEAD] = h
+
+    # ------------------------------------------------------------------ consumer (I/O)
+    def pending(self) -> int:
+        """Samples written and not yet read."""
+        return self.hdr[S_HEAD] - self.hdr[S_TAIL]
+
+    def read_samples(self, max_n: int = 1 << 16) -> np.ndarray:
+        """Copy out up to ``max_n`` pending samples (oldest first) and free their slots."""
+        tail = self.hdr[S_TAIL]
+        n = min(self.hdr[S_HEAD] - tail, max_n)
+        if n <= 0:
+            return np.zeros(0, dtype=SAMPLE_DTYPE)
+        cap = self.spec.capacity
+        i = tail & self._mask
+        first = min(n, cap - i)
+        if first == n:
+            out = self._samples[i:i + n].copy()
+        else:
+            out = np.concatenate((self._samples[i:cap], self._samples[:n - first]))
+        self.hdr[S_TAIL] = tail + n
+        return out
+
+    def read_events(self) -> list[dict[str, Any]]:
+        """Decode and free every pending event (``t_ns``, ``seq``, ``kind``, ``detail``)."""
+        tail = self.hdr[E_TAIL]
+        head = self.hdr[E_HEAD]
+        out: list[dict[str, Any]] = []
+        for j in range(tail, head):
+            off = self._off_e + (j & self._emask) * EVENT_RECORD_BYTES
+            t_ns, seq, kind, n = _EVENT_HEAD.unpack_from(self._buf, off)
+            start = off + _EVENT_HEAD.size
+            detail = json.loads(bytes(self._buf[start:start + n]))
+            out.append({"t_ns": t_ns, "seq": seq, "kind": kind.rstrip(b"\x00").decode(), "detail": detail})
+        self.hdr[E_TAIL] = head
+        return out
+
+    # ------------------------------------------------------------------ counters
+    @property
+    def written(self) -> int:
+        """Samples written by the producer."""
+        return self.hdr[S_HEAD]
+
+    def counters(self) -> dict[str, int]:
+        """Head/tail/drop counters, for reports."""
+        h = self.hdr
+        return {"samples_written": h[S_HEAD], "samples_read": h[S_TAIL], "sample_drops": h[S_DROPS],
+                "events_written": h[E_HEAD], "events_read": h[E_TAIL], "event_drops": h[E_DROPS],
+                "capacity": self.spec.capacity, "event_capacity": self.spec.event_capacity}

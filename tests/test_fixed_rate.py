@@ -1,0 +1,243 @@
+"""The fixed-rate clock and real-time runs on the simulated rig.
+
+No latency numbers are asserted (the test machine is shared and noisy): only counts,
+contiguity and the overrun policies' bookkeeping.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from pathlib import Path
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from puncture_rt.config.controller import ControllerName
+from puncture_rt.config.loading import resolve
+from puncture_rt.config.run import OverrunPolicy
+from puncture_rt.hal.base import Status
+from puncture_rt.loop.fixed_rate import FixedRateClock, TimingStats
+from puncture_rt.loop.lifecycle import State
+from puncture_rt.loop.realtime import run, with_rate
+from puncture_rt.recording.reader import read_recording
+
+#: Watchdogs and limits opened wide: a shared 2-core machine stalls now and then, and
+#: the controllers do not all survive many missed periods. These tests check the
+#: clock's bookkeeping; test_supervisor checks the supervisor itself.
+QUIET = ["telemetry.enabled=false", "supervisor.missed_deadlines_max=100000000", "supervisor.success_min=0.0",
+         "supervisor.force_max_uN=1e9", "supervisor.position_min_um=-1e6", "supervisor.position_max_um=1e6"]
+
+
+@pytest.fixture()
+def tolerant_rig(tmp_path):
+    """The sim rig with a position range beyond the AI rails (never 'invalid')."""
+    text = open("hal/sim.toml").read().replace("\nrange_um = 240.0", "\nrange_um = 1000.0")
+    p = tmp_path / "tolerant.toml"
+    p.write_text(text)
+    return p
+
+
+def _cfg(*extra: str, rig=None):
+    return resolve("configs/paper-cosine.toml", rig_path=rig, overrides=[*QUIET, *extra])
+
+
+def _collect(clock: FixedRateClock, n: int, delay_at: int | None = None, delay_s: float = 0.002):
+    ks: list[int] = []
+    seqs: list[int] = []
+    missed: list[int] = []
+
+    def tick(seq: int, k: int, t_ns: int, late: int, m: int) -> bool:
+        seqs.append(seq)
+        ks.append(k)
+        missed.append(m)
+        if delay_at is not None and seq == delay_at:
+            time.sleep(delay_s)
+        return k < n - 1
+
+    clock.run(tick)
+    return seqs, ks, missed
+
+
+def test_skip_keeps_phase_and_counts_missed() -> None:
+    clock = FixedRateClock(100_000, policy=OverrunPolicy.SKIP, busy_wait_ns=50_000)
+    seqs, ks, missed = _collect(clock, 3000, delay_at=500)
+    assert seqs == list(range(len(seqs)))
+    assert all(b > a for a, b in zip(ks, ks[1:]))
+    # every deadline index is either executed or counted as missed
+    assert len(ks) + clock.stats.missed == ks[-1] + 1
+    assert ks[-1] >= 2999  # a skip right at the end may overshoot the last index
+    assert sum(missed) == clock.stats.missed
+    assert missed[501] >= 10  # the 2 ms stall skipped at least ~19 periods
+    assert clock.stats.missed_in(0, ks[-1] + 1) == clock.stats.missed
+
+
+def test_catch_up_runs_every_deadline() -> None:
+    clock = FixedRateClock(100_000, policy=OverrunPolicy.CATCH_UP, busy_wait_ns=50_000, max_backlog=10**9)
+    _, ks, missed = _collect(clock, 2000, delay_at=300)
+    assert ks == list(range(2000))
+    assert clock.stats.missed == 0 and sum(missed) == 0
+    assert clock.stats.late_ticks >= 10
+
+
+def test_hardware_paced_uses_pace() -> None:
+    calls = [0]
+
+    def pace() -> Status:
+        calls[0] += 1
+        time.sleep(0.0001)
+        return Status.OK
+
+    clock = FixedRateClock(100_000, policy=OverrunPolicy.HARDWARE_PACED, pace=pace)
+    clock.run(lambda *a: True, max_ticks=200)
+    assert calls[0] == 200 and clock.ticks == 200
+
+
+def test_hardware_paced_needs_pace() -> None:
+    with pytest.raises(ValueError):
+        FixedRateClock(100_000, policy=OverrunPolicy.HARDWARE_PACED)
+
+
+def test_timing_stats_summary_and_window() -> None:
+    st = TimingStats(4)
+    for v in (10, 20, 30, 40, 50):
+        st.lateness[st.n % st.capacity] = v
+        st.n += 1
+    st.add_skip(10, 5)
+    st.add_skip(100, 3)
+    s = st.summary()
+    assert s["ticks"] == 5 and s["percentile_ticks"] == 4 and s["missed_periods"] == 8
+    assert st.missed_in(12, 101) == 3 + 1
+    for key in ("lateness_p50_us", "lateness_p99_us", "lateness_p999_us", "lateness_max_us"):
+        assert key in s
+
+
+def test_with_rate_sets_dt() -> None:
+    cfg = with_rate(_cfg(), 20_000.0)
+    assert cfg.run.gains.dt_s == pytest.approx(5e-5)
+
+
+def _check_recording(path, summary, rate_hz: float, duration_s: float) -> None:
+    rec = read_recording(path)
+    assert rec.truncated is False
+    s = rec.samples
+    assert len(s) == summary["ticks"] == summary["samples_emitted"]
+    assert s["seq"].tolist() == list(range(len(s)))  # every executed tick, contiguous
+    assert summary["ring"]["sample_drops"] == 0 and summary["io"]["seq_gaps"] == 0
+    running = int(np.count_nonzero(s["state"] == int(State.RUNNING)))
+    t = summary["timing"]
+    assert running == t["running_ticks"]
+    assert running + t["running_missed_periods"] == round(rate_hz * duration_s)
+    assert (s["lateness_ns"] >= 0).all()
+    meta = rec.metadata["summary"]
+    assert "lateness_p99_us" in meta["timing"] and "read" in meta["parts"]
+    assert rec.metadata["run"]["clock"] == "fixed_rate"
+    assert summary["recording_complete"] is True
+
+
+def test_realtime_run_records_every_tick(tmp_path, tolerant_rig) -> None:
+    out = tmp_path / "rt.mcap"
+    summary = run(_cfg(rig=tolerant_rig), controller=ControllerName("artdic"), duration_s=2.0, out_path=out, rt=False)
+    assert summary["final_state"] == "finished", summary.get("fault")
+    _check_recording(out, summary, 10_000.0, 2.0)
+    for part in ("read", "control", "write", "handoff"):
+        assert set(summary["parts"][part]) >= {"last_us", "mean_us", "max_us"}
+
+
+def test_realtime_run_20khz(tmp_path, tolerant_rig) -> None:
+    out = tmp_path / "rt20.mcap"
+    summary = run(_cfg(rig=tolerant_rig), controller=ControllerName("artdic"), duration_s=1.0, rate_hz=20_000.0,
+                  out_path=out, rt=False)
+    assert summary["rate_hz"] == pytest.approx(20_000.0)
+    assert summary["final_state"] == "finished", summary.get("fault")
+    _check_recording(out, summary, 20_000.0, 1.0)
+
+
+def test_late_tick_fault_trips_the_watchdog(tmp_path) -> None:
+    out = tmp_path / "late.mcap"
+    cfg = resolve("configs/paper-cosine.toml", overrides=[
+        "telemetry.enabled=false", "supervisor.blackbox_samples=500",
+        'faults=[{kind="late_tick", at_s=0.4, duration_s=0.0002, value=5.0}]'])
+    summary = run(cfg, controller=ControllerName("artdic"), duration_s=1.0, out_path=out, rt=False)
+    assert summary["final_state"] == "fault"
+    assert summary["fault"]["check"] == "watchdog_missed_deadlines"
+    assert summary["fault"]["value"] >= summary["fault"]["limit"]
+    rec = read_recording(out)
+    fault = [e for e in rec.events if e["kind"] == "fault"][0]
+    bb = fault["detail"]["blackbox"]
+    assert bb["last_seq"] == fault["seq"] and bb["last_seq"] - bb["first_seq"] == 500
+    seqs = set(rec.samples["seq"].tolist())
+    assert all(q in seqs for q in range(bb["first_seq"], bb["last_seq"] + 1))
+    assert rec.samples["state"][-1] == int(State.FAULT)
+
+
+def test_io_process_death_stops_the_loop_safely(tmp_path, tolerant_rig) -> None:
+    out = tmp_path / "dead.mcap"
+
+    def killer() -> None:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            kids = [p for p in mp.active_children() if p.name == "puncture-rt-io"]
+            if kids and out.exists():
+                time.sleep(0.5)
+                kids[0].kill()
+                return
+            time.sleep(0.05)
+
+    th = threading.Thread(target=killer, daemon=True)
+    th.start()
+    summary = run(_cfg(rig=tolerant_rig), controller=ControllerName("artdic"), duration_s=5.0, out_path=out,
+                  rt=False)
+    th.join(timeout=5)
+    assert summary["final_state"] == "finished"
+    assert "I/O process died" in summary["stop_reason"]
+    assert summary["recording_complete"] is False
+    assert summary["timing"]["running_ticks"] < 5.0 * 10_000
+
+
+def test_remote_stop_over_zenoh_with_access_control(tmp_path, tolerant_rig) -> None:
+    import socket
+
+    from puncture_rt.telemetry.commands import send_command
+    from puncture_rt.telemetry.session import open_session
+
+    configs = Path(__file__).resolve().parents[1] / "configs"
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = int(sock.getsockname()[1])
+    overrides = {"listen/endpoints": [f"tcp/127.0.0.1:{port}"],
+                 "transport/auth/usrpwd/dictionary_file": str(configs / "zenoh-users-example.txt")}
+    cfg = _cfg("telemetry.enabled=true", "telemetry.commands_enabled=true", "telemetry.rig_name=rtcmd",
+               rig=tolerant_rig)
+    assert cfg.run.telemetry.enabled  # the later override wins over QUIET's
+    out = tmp_path / "remote.mcap"
+
+    def operator() -> None:
+        time.sleep(1.0)
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not out.exists():
+            time.sleep(0.1)
+        time.sleep(1.5)
+        sess = open_session(configs / "zenoh-client-operator-example.json5",
+                            overrides={"connect/endpoints": [f"tcp/127.0.0.1:{port}"], "connect/timeout_ms": 5000})
+        try:
+            for _ in range(20):  # until the loop reacts (declarations take a moment to propagate)
+                send_command(sess, "rtcmd", "stop", request_id="t1", sender="test")
+                time.sleep(0.25)
+                if not any(p.name == "puncture-rt-io" for p in mp.active_children()):
+                    break
+        finally:
+            sess.close()
+
+    th = threading.Thread(target=operator, daemon=True)
+    th.start()
+    summary = run(cfg, controller=ControllerName("artdic"), duration_s=20.0, out_path=out, rt=False,
+                  zenoh_config=str(configs / "zenoh-acl-example.json5"), zenoh_overrides=overrides)
+    th.join(timeout=10)
+    assert summary["telemetry"]["ok"] is True, summary["telemetry"]
+    assert summary["stop_reason"] == "remote stop"
+    assert summary["final_state"] == "finished" and summary["remote_commands"] == 1
+    rec = read_recording(out)
+    stops = [e for e in rec.events if e["kind"] == "transition" and e["detail"].get("to") == "stopping"]
+    assert stops and stops[0]["detail"]["reason"] == "remote"

@@ -1,0 +1,192 @@
+"""``puncture-rt run`` / ``latency-test`` end to end: signals, finalized files, JSON, --require-rt.
+
+The commands are driven through ``python -m puncture_rt.cli.main`` (the same typer
+functions the main CLI registers). No latency number is asserted.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from puncture_rt.cli.main import app as _app
+from puncture_rt.loop.lifecycle import State
+from puncture_rt.recording.reader import read_recording
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = str(REPO / "configs" / "paper-cosine.toml")
+QUIET = ["telemetry.enabled=false", "supervisor.missed_deadlines_max=100000000", "supervisor.success_min=0.0",
+         "supervisor.force_max_uN=1e9", "supervisor.position_min_um=-1e6", "supervisor.position_max_um=1e6"]
+
+
+@pytest.fixture()
+def tolerant_rig(tmp_path: Path) -> Path:
+    """The sim rig with a position range beyond the AI rails (never 'invalid')."""
+    text = (REPO / "hal" / "sim.toml").read_text().replace("\nrange_um = 240.0", "\nrange_um = 1000.0")
+    p = tmp_path / "tolerant.toml"
+    p.write_text(text)
+    return p
+
+
+def _cmd(*args: str) -> list[str]:
+    sets: list[str] = []
+    for s in QUIET:
+        sets += ["--set", s]
+    return [sys.executable, "-m", "puncture_rt.cli.main", *args, *sets]
+
+
+def _env() -> dict[str, str]:
+    return {**os.environ, "PYTHONPATH": str(REPO / "src")}
+
+
+def _wait_for_line(proc: subprocess.Popen[str], text: str, timeout: float) -> str:
+    deadline = time.monotonic() + timeout
+    buf = ""
+    assert proc.stderr is not None
+    while time.monotonic() < deadline:
+        r, _, _ = select.select([proc.stderr], [], [], 0.2)
+        if r:
+            line = proc.stderr.readline()
+            buf += line
+            if text in line:
+                return buf
+        if proc.poll() is not None:
+            break
+    raise AssertionError(f"no {text!r} on stderr: {buf}")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_signal_mid_run_gives_finalized_file(tmp_path: Path, tolerant_rig: Path, sig: signal.Signals) -> None:
+    out = tmp_path / "sig.mcap"
+    proc = subprocess.Popen(_cmd("run", CONFIG, "--rig", str(tolerant_rig), "--controller", "artdic",
+                                 "--duration", "30", "--out", str(out), "--no-rt"),
+                            cwd=tmp_path, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        _wait_for_line(proc, "running at", 120)
+        time.sleep(1.0)
+        # Ctrl-C reaches the whole process group (loop and I/O process); SIGTERM only the loop.
+        if sig is signal.SIGINT:
+            os.killpg(proc.pid, sig)
+        else:
+            proc.send_signal(sig)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 0, stderr
+    rec = read_recording(out)
+    assert rec.truncated is False
+    summary = rec.metadata["summary"]
+    assert summary["final_state"] == "finished"
+    assert summary["stop_reason"] == sig.name
+    assert summary["recording_complete"] is True
+    s = rec.samples
+    assert s["seq"].tolist() == list(range(len(s)))
+    assert int(s["state"][-1]) == int(State.FINISHED) and s["u_V"][-1] == pytest.approx(0.0)
+    kinds = [(e["detail"].get("from"), e["detail"].get("to")) for e in rec.events if e["kind"] == "transition"]
+    assert ("running", "stopping") in kinds and ("stopping", "finished") in kinds
+    assert "recorded to" in stdout
+
+
+def test_default_out_under_runs_and_json(tmp_path: Path, tolerant_rig: Path) -> None:
+    proc = subprocess.run(_cmd("run", CONFIG, "--rig", str(tolerant_rig), "--controller", "artdic",
+                               "--duration", "0.3", "--json", "--no-rt"),
+                          cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    files = list((tmp_path / "runs").glob("*.mcap"))
+    assert len(files) == 1 and Path(summary["out"]).name == files[0].name
+    assert summary["final_state"] == "finished" and summary["stop_reason"] == "scenario complete"
+    for key in ("lateness_p50_us", "lateness_p99_us", "lateness_p999_us", "lateness_max_us", "missed_periods"):
+        assert key in summary["timing"]
+    assert {r["step"] for r in summary["rt_setup"]} == set()  # --no-rt
+    assert read_recording(files[0]).truncated is False
+
+
+def test_latency_test_json() -> None:
+    proc = subprocess.run(_cmd_plain("latency-test", "--duration", "0.3", "--rate", "20000", "--json", "--no-rt"),
+                          env=_env(), capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    res = json.loads(proc.stdout)
+    assert res["rate_hz"] == 20000.0
+    assert res["ticks"] + res["missed_periods"] >= 6000  # the last tick may follow a skip past the end
+    for key in ("lateness_p50_us", "lateness_p99_us", "lateness_p999_us", "lateness_max_us"):
+        assert key in res
+
+
+def _cmd_plain(*args: str) -> list[str]:
+    return [sys.executable, "-m", "puncture_rt.cli.main", *args]
+
+
+def test_require_rt_refuses_when_a_step_is_refused(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    def refuse(*_a: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    out = tmp_path / "never.mcap"
+    res = CliRunner().invoke(_app, ["run", CONFIG, "--require-rt", "--out", str(out),
+                                            "--set", "telemetry.enabled=false"])
+    assert res.exit_code == 3, res.output
+    assert "sched_fifo" in res.output
+    assert not out.exists()
+    res = CliRunner().invoke(_app, ["latency-test", "--require-rt", "--duration", "0.1"])
+    assert res.exit_code == 3
+
+
+def test_bad_rate_is_a_usage_error(tmp_path: Path) -> None:
+    res = CliRunner().invoke(_app, ["run", CONFIG, "--rate", "-5", "--out", str(tmp_path / "x.mcap"),
+                                            "--set", "telemetry.enabled=false"])
+    assert res.exit_code == 2
+
+
+def _io_child(pid: int) -> int:
+    """The spawned I/O process among the children of ``pid``."""
+    kids = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    for k in kids:
+        cmd = Path(f"/proc/{k}/cmdline").read_bytes().replace(b"\0", b" ")
+        if b"spawn_main" in cmd:
+            return int(k)
+    raise AssertionError(f"no I/O child among {kids}")
+
+
+def test_sigterm_to_io_process_stops_the_run_in_order(tmp_path: Path, tolerant_rig: Path) -> None:
+    out = tmp_path / "ioterm.mcap"
+    proc = subprocess.Popen(_cmd("run", CONFIG, "--rig", str(tolerant_rig), "--controller", "artdic",
+                                 "--duration", "30", "--out", str(out), "--no-rt", "--json"),
+                            cwd=tmp_path, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not out.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(1.5)
+        os.kill(_io_child(proc.pid), signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 0, stderr
+    summary = json.loads(stdout)
+    assert summary["stop_reason"] == "SIGTERM (I/O process)"
+    assert summary["final_state"] == "finished" and summary["recording_complete"] is True
+    rec = read_recording(out)
+    assert rec.truncated is False and len(rec.samples) == summary["ticks"]
+
+
+def test_commands_enabled_without_access_control_refuses_to_start(tmp_path: Path) -> None:
+    out = tmp_path / "cmd.mcap"
+    res = CliRunner().invoke(_app, ["run", CONFIG, "--out", str(out), "--no-rt",
+                                            "--set", "telemetry.commands_enabled=true"])
+    assert res.exit_code == 2, res.output
+    assert "access control" in res.output
+    assert not out.exists()

@@ -1,0 +1,119 @@
+"""Each supervisor check trips on its injected fault, naming check, value and limit.
+
+Input checks run in lockstep (``loop.lockstep.simulate`` with ``[[faults]]`` in the
+config: the same body as in real time). The deadline watchdogs are driven directly
+through ``Supervisor.check_timing`` (and, in test_fixed_rate, through the real-time
+clock with a ``late_tick`` fault).
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from puncture_rt.config.controller import ControllerName
+from puncture_rt.config.loading import resolve
+from puncture_rt.config.rig import RigConfig
+from puncture_rt.config.run import SupervisorLimits
+from puncture_rt.hal.base import Measurement, Status
+from puncture_rt.loop.lockstep import simulate
+from puncture_rt.loop.supervisor import Supervisor
+
+
+def _sim(*overrides: str, duration_s: float = 0.6):
+    cfg = resolve("configs/paper-cosine.toml", overrides=["telemetry.enabled=false", *overrides])
+    return simulate(cfg, controller=ControllerName("artdic"), duration_s=duration_s)
+
+
+def _fault(kind: str, at_s: float = 0.2, duration_s: float = 0.05, value: float = 0.0) -> str:
+    return f'faults=[{{kind="{kind}", at_s={at_s}, duration_s={duration_s}, value={value}}}]'
+
+
+def test_no_fault_baseline() -> None:
+    res = _sim()
+    assert res.summary["final_state"] == "finished" and res.summary["fault"] is None
+
+
+@pytest.mark.parametrize(("kind", "value", "extra", "check"), [
+    ("force_nan", 0.0, [], "force_nan"),
+    ("position_nan", 0.0, [], "position_nan"),
+    ("position_invalid", 0.0, [], "position_invalid"),
+    ("force_offset", 5000.0, [], "force_limit"),
+    ("force_stuck", 0.0, ["supervisor.stuck_samples=50"], "force_stuck"),
+    ("read_error", 0.0, [], "hal_read_error"),
+    ("write_error", 0.0, [], "hal_write_error"),
+])
+def test_injected_fault_trips_its_check(kind: str, value: float, extra: list[str], check: str) -> None:
+    res = _sim(_fault(kind, value=value), *extra)
+    s = res.summary
+    assert s["final_state"] == "fault"
+    f = s["fault"]
+    assert f["check"] == check
+    assert f["t_ns"] >= round(0.2e9)  # not before the fault started
+    faults = [e for e in res.events if e["kind"] == "fault"]
+    assert len(faults) == 1
+    d = faults[0]["detail"]
+    assert {"check", "value", "limit", "t_ns", "seq"} <= set(d)
+    assert d["check"] == check
+    # the sample of the tripping tick is recorded in state FAULT, output at the safe voltage
+    # (after a write error the safe voltage is written after the sample's u_V was taken)
+    last = res.samples[-1]
+    assert int(last["state"]) == 5
+    if kind != "write_error":
+        assert last["u_V"] == pytest.approx(0.0)
+
+
+def test_position_envelope_trips() -> None:
+    res = _sim("supervisor.position_max_um=20.0")
+    assert res.summary["fault"]["check"] == "position_envelope"
+    assert res.summary["fault"]["limit"] == 20.0
+    assert res.summary["fault"]["value"] > 20.0
+
+
+def test_force_limit_value_and_limit() -> None:
+    res = _sim(_fault("force_offset", value=1800.0))
+    f = res.summary["fault"]
+    assert f["check"] == "force_limit" and f["limit"] == 1500.0 and abs(f["value"]) > 1500.0
+
+
+def _sup(**limits: object) -> Supervisor:
+    return Supervisor(SupervisorLimits(**limits), RigConfig(), 1e-4)  # type: ignore[arg-type]
+
+
+def test_watchdog_consecutive_missed() -> None:
+    sup = _sup(missed_deadlines_max=20)
+    assert sup.check_timing(5, 1, 100) is None
+    assert sup.check_timing(0, 2, 200) is None   # an on-time tick resets the run
+    assert sup.check_timing(10, 3, 300) is None
+    f = sup.check_timing(10, 4, 400)
+    assert f is not None and f.check == "watchdog_missed_deadlines" and f.value == 20.0 and f.limit == 20.0
+
+
+def test_watchdog_success_rate() -> None:
+    sup = _sup(missed_deadlines_max=10_000, success_window=100, success_min=0.9)
+    fault = None
+    for seq in range(300):
+        fault = sup.check_timing(1 if seq % 2 else 0, seq, seq * 100_000)
+        if fault is not None:
+            break
+    assert fault is not None and fault.check == "watchdog_success_rate"
+    assert fault.value < 0.9 and fault.limit == 0.9
+
+
+def test_output_limits() -> None:
+    sup = _sup(slew_max_V_per_s=1e5)  # 10 V per 100 µs tick
+    u, limited = sup.limit(1000.0)
+    assert limited and u == pytest.approx(10.0)
+    for _ in range(30):
+        u, _ = sup.limit(1000.0)
+    assert u == pytest.approx(150.0)  # amplifier out_max_V
+    u2, limited = sup.limit(math.nan)
+    assert limited and u2 == pytest.approx(150.0)  # NaN holds the last output
+
+
+def test_check_inputs_direct() -> None:
+    sup = _sup()
+    m = Measurement(f_uN=10.0, x_um=5.0, x_valid=True, f_valid=True, t_ns=1)
+    assert sup.check_inputs(m, Status.OK, 0) is None
+    assert sup.check_inputs(m, Status.ERROR, 1).check == "hal_read_error"  # type: ignore[union-attr]
