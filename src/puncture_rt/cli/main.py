@@ -8,6 +8,7 @@ from puncture_rt import __version__
 from puncture_rt.cli import analyze_cmd, config_cmd, replay_cmd
 from puncture_rt.cli.run_cmd import latency_test_cmd, run_cmd
 from puncture_rt.cli.simulate_cmd import simulate_cmd
+from puncture_rt.cli.telemetry_cmd import foxglove_cmd, monitor_cmd, stop_cmd
 
 app = typer.Typer(
     name="puncture-rt",
@@ -22,6 +23,9 @@ app.add_typer(replay_cmd.app, name="replay")
 app.command("simulate")(simulate_cmd)
 app.command("run")(run_cmd)
 app.command("latency-test")(latency_test_cmd)
+app.command("monitor")(monitor_cmd)
+app.command("stop")(stop_cmd)
+app.command("foxglove")(foxglove_cmd)
 
 
 def _version(value: bool) -> None:

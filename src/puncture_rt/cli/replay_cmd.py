@@ -90,3 +90,30 @@ def export_cmd(
             print_json(res)
         else:
             out_console.print(f"wrote {res.get('rows', '?')} rows to {csv}")
+
+
+@app.command("publish")
+def publish_cmd(
+    file: FileArg,
+    speed: Annotated[float, typer.Option("--speed", help="Playback speed (1 = recorded pace).")] = 1.0,
+    loop: Annotated[bool, typer.Option("--loop", help="Start again at the end, until Ctrl-C.")] = False,
+    rig: Annotated[str | None, typer.Option("--rig", help="Publish as this rig (default: the recorded rig name).")] = None,
+    zenoh_config: Annotated[Path | None, typer.Option("--zenoh-config", help="Zenoh JSON5 config.")] = None,
+    json_out: JsonOpt = False,
+) -> None:
+    """Publish a recording on the same Zenoh keys as a live rig (for dashboards and the monitor)."""
+    from puncture_rt.errors import UsageError
+    from puncture_rt.telemetry.replay_publish import replay_publish
+
+    with handled():
+        if not speed > 0:
+            raise UsageError(option="--speed", value=speed, rule="must be > 0")
+        try:
+            res = replay_publish(file, speed=speed, loop=loop, rig_name=rig, zenoh_config=zenoh_config)
+        except KeyboardInterrupt:
+            return
+        _warn(res)
+        if json_out:
+            print_json(res)
+        else:
+            out_console.print(f"published {res.get('samples', '?')} samples from {file}")

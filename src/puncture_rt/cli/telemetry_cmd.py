@@ -1,0 +1,97 @@
+"""``puncture-rt monitor``, ``stop`` and ``foxglove``: the remote operator's side of Zenoh telemetry."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from puncture_rt.cli._common import err_console, handled, out_console, print_json
+from puncture_rt.errors import UsageError
+
+RigOpt = Annotated[str | None, typer.Option("--rig", help="Rig name (default: the first rig seen).")]
+ZenohOpt = Annotated[Path | None, typer.Option("--zenoh-config", help="Zenoh JSON5 config (endpoints, TLS, credentials).")]
+
+
+def monitor_cmd(
+    rig: RigOpt = None,
+    zenoh_config: ZenohOpt = None,
+    duration: Annotated[float | None, typer.Option("--duration", help="Stop after this long, s.")] = None,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the stream as JSON lines instead of the live view.")] = False,
+    full: Annotated[bool, typer.Option("--full", help="With --json: every record of each batch.")] = False,
+) -> None:
+    """Live view of a rig's telemetry: force, position, references, errors, timing, state, events."""
+    from puncture_rt.telemetry.monitor import run_monitor
+
+    with handled():
+        if duration is not None and not duration > 0:
+            raise UsageError(option="--duration", value=duration, rule="must be > 0 s")
+        try:
+            run_monitor(rig, zenoh_config, json_output=json_out, full_samples=full, duration_s=duration)
+        except KeyboardInterrupt:
+            pass
+
+
+def stop_cmd(
+    rig: Annotated[str, typer.Option("--rig", help="Rig to stop.")],
+    zenoh_config: ZenohOpt = None,
+    reason: Annotated[str | None, typer.Option("--reason", help="Recorded with the stop event.")] = None,
+    timeout: Annotated[float, typer.Option("--timeout", help="Wait this long for the rig's answer, s.")] = 3.0,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the outcome as JSON.")] = False,
+) -> None:
+    """Send the stop command to a rig (needs an operator identity when the rig uses access control)."""
+    from puncture_rt.telemetry.commands import send_command
+    from puncture_rt.telemetry.keys import check_rig_name
+    from puncture_rt.telemetry.session import open_session
+
+    with handled():
+        check_rig_name(rig)
+        session = open_session(zenoh_config)
+        try:
+            res = send_command(session, rig, "stop", reason=reason, sender="puncture-rt stop",
+                               outcome_timeout=timeout)
+        finally:
+            session.close()
+        if json_out:
+            print_json(res)
+        outcome = res.get("outcome")
+        if not res.get("matched"):
+            err_console.print(f"[bold red]error:[/] no rig {rig!r} is listening for commands "
+                              "(not running, commands disabled, or not reachable)")
+            raise typer.Exit(1)
+        if outcome is None:
+            err_console.print(f"[yellow]no answer from {rig!r} within {timeout:g} s "
+                              "(with access control, this identity may not be allowed to send commands)[/]")
+            raise typer.Exit(1)
+        if outcome.get("kind") == "command_refused":
+            err_console.print(f"[bold red]refused:[/] {outcome.get('reason')}")
+            raise typer.Exit(1)
+        if not json_out:
+            out_console.print(f"stop accepted by {rig}")
+
+
+def foxglove_cmd(
+    rig: RigOpt = None,
+    zenoh_config: ZenohOpt = None,
+    host: Annotated[str, typer.Option("--host", help="WebSocket listen address.")] = "127.0.0.1",
+    port: Annotated[int, typer.Option("--port", min=0, max=65535, help="WebSocket port.")] = 8765,
+    duration: Annotated[float | None, typer.Option("--duration", help="Stop after this long, s.")] = None,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the forwarded counts as JSON at the end.")] = False,
+) -> None:
+    """Serve live Zenoh telemetry to the Foxglove app (connect to ws://HOST:PORT); one message per sample."""
+    from puncture_rt.telemetry.foxglove_bridge import run_foxglove_bridge
+
+    with handled():
+        if not json_out:
+            out_console.print(f"Foxglove: open a connection to ws://{host}:{port} "
+                              "(Foxglove WebSocket); Ctrl-C stops")
+        try:
+            res = run_foxglove_bridge(rig_name=rig, zenoh_config=zenoh_config, host=host, port=port,
+                                      duration_s=duration)
+        except KeyboardInterrupt:
+            return
+        if json_out:
+            print_json(res)
+        else:
+            out_console.print(f"forwarded {res['sample_messages']} samples, {res['other_messages']} status/events")

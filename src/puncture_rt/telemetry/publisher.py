@@ -1,0 +1,261 @@
+"""The I/O process's Zenoh publisher: batched samples, status, events, info queryable.
+
+Runs in the I/O process, never in the loop. Every put uses ``CongestionControl.DROP``: when a
+subscriber is slow or gone, Zenoh drops the message instead of blocking the caller, so the
+I/O process keeps draining the ring (the subscriber sees the loss as a seq gap).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from puncture_rt.recording.schema import SAMPLE_DTYPE
+from puncture_rt.telemetry.keys import RigKeys
+from puncture_rt.telemetry.payloads import JSON_ENCODING, SAMPLES_ENCODING, encode_json, encode_samples
+
+#: Upper bound on records in one batch (~0.5 MB), whatever batch_ms says.
+MAX_BATCH_RECORDS = 4096
+
+
+class TelemetryPublisher:
+    """Publish one rig's telemetry on ``puncture/<rig>/...``.
+
+    Parameters
+    ----------
+    session
+        Open Zenoh session (owned by the caller).
+    rig_name
+        Rig name used in the keys.
+    batch_ms
+        Sample batch period: buffered records go out once the oldest has waited this long.
+    max_batch
+        Largest batch, records.
+    clock
+        Monotonic clock in seconds (injectable for tests).
+
+    Notes
+    -----
+    Call :meth:`publish_samples` with every block drained from the ring and :meth:`poll`
+    when there is nothing new, so a partial batch still leaves on time. The sample
+    methods (:meth:`publish_samples`, :meth:`poll`, :meth:`flush`) belong to one thread;
+    :meth:`publish_status`, :meth:`publish_event` and :meth:`set_info` may be called from
+    any thread (e.g. a :class:`~puncture_rt.telemetry.commands.CommandListener` callback).
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        rig_name: str,
+        *,
+        batch_ms: float = 10.0,
+        max_batch: int = MAX_BATCH_RECORDS,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.keys = RigKeys(rig_name)
+        self._session = session
+        self._batch_s = batch_ms / 1000.0
+        self._max_batch = max(1, int(max_batch))
+        self._clock = clock
+        drop = zenoh.CongestionControl.DROP
+        self._samples = session.declare_publisher(
+            self.keys.samples, encoding=zenoh.Encoding(SAMPLES_ENCODING), congestion_control=drop,
+            priority=zenoh.Priority.DATA,
+        )
+        self._status = session.declare_publisher(
+            self.keys.status, encoding=zenoh.Encoding(JSON_ENCODING), congestion_control=drop,
+            priority=zenoh.Priority.DATA_HIGH,
+        )
+        self._events = session.declare_publisher(
+            self.keys.events, encoding=zenoh.Encoding(JSON_ENCODING), congestion_control=drop,
+            priority=zenoh.Priority.INTERACTIVE_HIGH,
+        )
+        self._pending: list[np.ndarray] = []
+        self._pending_n = 0
+        self._pending_since = 0.0
+        self._phase_names: tuple[str, ...] = ()
+        self._event_seq = 0
+        self._info_lock = threading.Lock()
+        # puts may come from several threads (events from CommandListener on Zenoh's threads);
+        # zenoh-python raises "Already borrowed" if undeclare races a put, so serialize them.
+        self._put_lock = threading.Lock()
+        self._info: bytes | None = None
+        self._queryable: zenoh.Queryable[None] | None = None
+        self.stats: dict[str, int] = {
+            "batches": 0, "samples": 0, "status": 0, "events": 0, "put_errors": 0, "info_queries": 0,
+        }
+
+    # ----------------------------------------------------------------------------- samples
+    def publish_samples(self, records: np.ndarray, phase_names: list[str] | tuple[str, ...]) -> int:
+        """Buffer a block of records; send the batch when it is due.
+
+        Parameters
+        ----------
+        records
+            SAMPLE_DTYPE array (any length, may contain seq gaps: batches split at gaps).
+        phase_names
+            Names indexed by ``records["phase"]``; a change flushes the buffer first.
+
+        Returns
+        -------
+        int
+            Number of batches sent by this call.
+        """
+        if records.dtype != SAMPLE_DTYPE:
+            raise TypeError(f"records have dtype {records.dtype}, expected SAMPLE_DTYPE")
+        sent = 0
+        names = tuple(phase_names)
+        if names != self._phase_names:
+            sent += self.flush()
+            self._phase_names = names
+        if records.shape[0] == 0:
+            return sent + self.poll()
+        if not self._pending:
+            self._pending_since = self._clock()
+        self._pending.append(np.array(records, copy=True))
+        self._pending_n += int(records.shape[0])
+        return sent + self.poll()
+
+    def poll(self) -> int:
+        """Send the buffered batch if its oldest record has waited ``batch_ms`` (or it is full).
+
+        Returns
+        -------
+        int
+            Number of batches sent.
+        """
+        if self._pending and (
+            self._pending_n >= self._max_batch or self._clock() - self._pending_since >= self._batch_s
+        ):
+            return self.flush()
+        return 0
+
+    def flush(self) -> int:
+        """Send everything buffered now, split into contiguous batches.
+
+        Returns
+        -------
+        int
+            Number of batches sent.
+        """
+        if not self._pending:
+            return 0
+        block = self._pending[0] if len(self._pending) == 1 else np.concatenate(self._pending)
+        self._pending.clear()
+        self._pending_n = 0
+        sent = 0
+        for run in _contiguous_runs(block, self._max_batch):
+            if self._put(self._samples, encode_samples(run, self._phase_names)):
+                sent += 1
+                self.stats["samples"] += int(run.shape[0])
+        self.stats["batches"] += sent
+        return sent
+
+    # ----------------------------------------------------------------------------- JSON
+    def publish_status(self, status: dict[str, Any]) -> None:
+        """Publish a status dict (see docs/telemetry.md); adds ``rig`` and ``wall_time_s``."""
+        msg = {"rig": self.keys.rig, "wall_time_s": time.time(), **status}
+        if self._put(self._status, encode_json(msg)):
+            self.stats["status"] += 1
+
+    def publish_event(self, event: dict[str, Any]) -> None:
+        """Publish an event dict; adds ``rig``, ``wall_time_s`` and a per-publisher ``event_seq``."""
+        with self._put_lock:
+            self._event_seq += 1
+            seq = self._event_seq
+        msg = {"rig": self.keys.rig, "wall_time_s": time.time(), "event_seq": seq, **event}
+        if self._put(self._events, encode_json(msg)):
+            self.stats["events"] += 1
+
+    def set_info(self, info: dict[str, Any]) -> None:
+        """Set (or replace) what the ``puncture/<rig>/info`` queryable answers.
+
+        The first call declares the queryable.
+        """
+        payload = encode_json({"rig": self.keys.rig, **info})
+        with self._info_lock:
+            self._info = payload
+        if self._queryable is None:
+            self._queryable = self._session.declare_queryable(self.keys.info, self._on_query, complete=True)
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        with self._info_lock:
+            payload = self._info
+        self.stats["info_queries"] += 1
+        if payload is not None:
+            query.reply(self.keys.info, payload, encoding=zenoh.Encoding(JSON_ENCODING))
+
+    def has_subscribers(self) -> bool:
+        """Whether any subscriber currently matches the samples key (Zenoh matching status)."""
+        try:
+            return is_matching(self._samples)
+        except zenoh.ZError:
+            return False
+
+    # ----------------------------------------------------------------------------- lifetime
+    def close(self) -> None:
+        """Flush pending samples and undeclare everything (the session stays open)."""
+        self.flush()
+        for ent in (self._samples, self._status, self._events, self._queryable):
+            if ent is not None:
+                try:
+                    with self._put_lock:
+                        ent.undeclare()
+                except zenoh.ZError:
+                    pass  # session already closed
+        self._queryable = None
+
+    def __enter__(self) -> "TelemetryPublisher":
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    def _put(self, publisher: zenoh.Publisher, payload: bytes) -> bool:
+        try:
+            with self._put_lock:
+                publisher.put(payload)
+        except zenoh.ZError:
+            self.stats["put_errors"] += 1
+            return False
+        return True
+
+
+def _contiguous_runs(block: np.ndarray, max_len: int) -> list[np.ndarray]:
+    """Split a record block where ``seq`` does not step by one, and into pieces of ``max_len``."""
+    seq = block["seq"].astype(np.int64, copy=False)
+    breaks = np.flatnonzero(np.diff(seq) != 1) + 1
+    runs = []
+    for part in np.split(block, breaks):
+        for i in range(0, part.shape[0], max_len):
+            runs.append(part[i:i + max_len])
+    return runs
+
+
+def software_info() -> dict[str, Any]:
+    """``{"software", "version", "python", "zenoh"}`` for the info queryable."""
+    import platform
+    from importlib.metadata import PackageNotFoundError, version
+
+    from puncture_rt import __version__
+
+    try:
+        zv = version("eclipse-zenoh")
+    except PackageNotFoundError:
+        zv = "unknown"
+    return {"software": "puncture-rt", "version": __version__, "python": platform.python_version(), "zenoh": zv}
+
+
+def is_matching(publisher: zenoh.Publisher) -> bool:
+    """Whether a Zenoh publisher has a matching subscriber.
+
+    zenoh-python 1.10's stub says ``matching_status`` is a bool, but at run time it is a
+    ``MatchingStatus`` object (always truthy) whose ``.matching`` holds the answer.
+    """
+    status: Any = publisher.matching_status
+    return bool(getattr(status, "matching", status))

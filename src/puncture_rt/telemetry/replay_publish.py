@@ -1,0 +1,235 @@
+"""``replay publish FILE``: publish a recording on the same keys as a live rig.
+
+Samples go out at their recorded pace divided by ``speed`` (batched like a live rig),
+events at their recorded time, and a status message at ``status_hz`` built from the
+replayed samples; the ``info`` queryable answers the recording's metadata.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from puncture_rt.errors import UsageError
+from puncture_rt.recording.schema import SAMPLE_DTYPE
+from puncture_rt.telemetry.keys import RIG_NAME_RE
+from puncture_rt.telemetry.publisher import TelemetryPublisher, software_info
+from puncture_rt.telemetry.session import open_session
+
+#: Pacing step of the replay loop, s.
+_STEP_S = 0.001
+
+
+def state_name(value: int) -> str:
+    """Name of a lifecycle state value (``"state_7"`` if unknown)."""
+    try:
+        from puncture_rt.loop.lifecycle import State
+    except ImportError:  # lifecycle module not available in this build
+        return f"state_{value}"
+    try:
+        return State(int(value)).name.lower()
+    except ValueError:
+        return f"state_{value}"
+
+
+def publish_records(
+    publisher: TelemetryPublisher,
+    samples: np.ndarray,
+    phase_names: Sequence[str],
+    events: Sequence[dict[str, Any]] = (),
+    *,
+    speed: float = 1.0,
+    loop: bool = False,
+    max_loops: int | None = None,
+    status_hz: float = 10.0,
+    stop: threading.Event | None = None,
+    clock: Callable[[], float] = time.monotonic,
+    sleep: Callable[[float], None] = time.sleep,
+) -> dict[str, Any]:
+    """Publish a block of records (and events) paced by their ``t_ns``.
+
+    Parameters
+    ----------
+    publisher
+        Where to publish.
+    samples
+        SAMPLE_DTYPE records in time order.
+    phase_names
+        Names indexed by ``samples["phase"]``.
+    events
+        Recorded events (``t_ns``, ``seq``, ``kind``, ``detail``), published at ``t_ns``.
+    speed
+        Replay speed factor (``inf``: as fast as possible; batches then fill to the size cap).
+    loop
+        Start over at the end (until ``stop`` is set or ``max_loops`` passes are done).
+    max_loops
+        Number of passes when ``loop`` is true (``None``: unlimited).
+    status_hz
+        Rate of the synthesized status messages.
+    stop
+        Set it to end the replay early.
+
+    Returns
+    -------
+    dict
+        JSON-ready summary: ``samples``, ``events``, ``passes``, ``wall_s``, ``stopped``.
+
+    Raises
+    ------
+    UsageError
+        If ``speed`` is not positive or the records are not SAMPLE_DTYPE.
+    """
+    if not speed > 0:
+        raise UsageError(option="--speed", value=speed, rule="must be > 0")
+    if samples.dtype != SAMPLE_DTYPE:
+        raise UsageError(option="FILE", value=str(samples.dtype), rule="samples are not SAMPLE_DTYPE")
+    names = list(phase_names)
+    evs = sorted(events, key=lambda e: int(e.get("t_ns", 0)))
+    ev_t = np.asarray([int(e.get("t_ns", 0)) for e in evs], dtype=np.int64)
+    n = int(samples.shape[0])
+    t = samples["t_ns"].astype(np.int64) if n else np.zeros(0, np.int64)
+    t0 = int(t[0]) if n else (int(ev_t[0]) if len(ev_t) else 0)
+    rel = (t - t0).astype(np.float64) / 1e9 / speed if np.isfinite(speed) else np.zeros(n)
+    ev_rel = (ev_t - t0).astype(np.float64) / 1e9 / speed if np.isfinite(speed) else np.zeros(len(ev_t))
+    # running RMSE over the pass, from cumulative sums
+    ef2 = np.cumsum((samples["f_uN"] - samples["f_ref_uN"]) ** 2) if n else np.zeros(0)
+    ex2 = np.cumsum((samples["x_um"] - samples["x_ref_um"]) ** 2) if n else np.zeros(0)
+    status_period = 1.0 / status_hz
+    out: dict[str, Any] = {"samples": 0, "events": 0, "passes": 0, "stopped": False}
+    start_wall = clock()
+    stopped = False
+    while not stopped:
+        pass_start = clock()
+        pos = 0
+        epos = 0
+        next_status = pass_start
+        while pos < n or epos < len(evs):
+            if stop is not None and stop.is_set():
+                stopped = True
+                break
+            now = clock() - pass_start
+            due = n if not np.isfinite(speed) else int(np.searchsorted(rel, now, side="right"))
+            due_ev = len(evs) if not np.isfinite(speed) else int(np.searchsorted(ev_rel, now, side="right"))
+            while epos < due_ev:
+                ev_end = int(np.searchsorted(t, ev_t[epos], side="right"))
+                if ev_end > pos:  # samples before the event go out first
+                    publisher.publish_samples(samples[pos:ev_end], names)
+                    out["samples"] += ev_end - pos
+                    pos = ev_end
+                publisher.flush()
+                publisher.publish_event({**evs[epos], "replay": True})
+                out["events"] += 1
+                epos += 1
+            if due > pos:
+                publisher.publish_samples(samples[pos:due], names)
+                out["samples"] += due - pos
+                pos = due
+            else:
+                publisher.poll()
+            if pos > 0 and clock() >= next_status:
+                publisher.publish_status(_status(samples[pos - 1], names, pos, ef2, ex2, out["passes"], speed))
+                next_status = clock() + status_period
+            if pos < n or epos < len(evs):
+                sleep(_STEP_S)
+        publisher.flush()
+        if n and not stopped:
+            publisher.publish_status(_status(samples[n - 1], names, n, ef2, ex2, out["passes"], speed))
+        out["passes"] += 1
+        if not loop or (max_loops is not None and out["passes"] >= max_loops):
+            break
+    out["stopped"] = stopped
+    out["wall_s"] = clock() - start_wall
+    return out
+
+
+def _status(rec: np.void, names: list[str], count: int, ef2: np.ndarray, ex2: np.ndarray,
+            passes: int, speed: float) -> dict[str, Any]:
+    ph = int(rec["phase"])
+    return {
+        "state": state_name(int(rec["state"])),
+        "state_value": int(rec["state"]),
+        "phase": names[ph] if 0 <= ph < len(names) else None,
+        "phase_index": ph,
+        "seq": int(rec["seq"]),
+        "t_s": float(rec["t_s"]),
+        "f_uN": float(rec["f_uN"]), "f_ref_uN": float(rec["f_ref_uN"]),
+        "x_um": float(rec["x_um"]), "x_ref_um": float(rec["x_ref_um"]), "u_V": float(rec["u_V"]),
+        "rmse": {"force_uN": float(np.sqrt(ef2[count - 1] / count)),
+                 "position_um": float(np.sqrt(ex2[count - 1] / count))},
+        "replay": {"pass": passes, "speed": speed},
+    }
+
+
+def rig_name_from_metadata(metadata: dict[str, dict[str, Any]], default: str = "replay") -> str:
+    """Find the recorded rig name in a recording's metadata (``default`` if absent)."""
+    for section in ("run", "rig", "summary"):
+        meta = metadata.get(section) or {}
+        for key in ("rig_name", "rig"):
+            val = meta.get(key)
+            if isinstance(val, dict):
+                val = val.get("name")
+            if isinstance(val, str) and RIG_NAME_RE.match(val):
+                return val
+    return default
+
+
+def replay_publish(
+    path: str | Path,
+    *,
+    speed: float = 1.0,
+    loop: bool = False,
+    rig_name: str | None = None,
+    zenoh_config: str | Path | None = None,
+    batch_ms: float = 10.0,
+    max_loops: int | None = None,
+    session: zenoh.Session | None = None,
+    stop: threading.Event | None = None,
+) -> dict[str, Any]:
+    """Publish a recording on ``puncture/<rig>/...`` (``replay publish FILE``).
+
+    Parameters
+    ----------
+    path
+        MCAP recording.
+    speed, loop, max_loops, stop
+        See :func:`publish_records`.
+    rig_name
+        Rig name in the keys; default: the recorded rig, else ``"replay"``.
+    zenoh_config
+        Zenoh JSON5 config file (ignored when ``session`` is given).
+    batch_ms
+        Sample batch period.
+    session
+        An open session to use (kept open); by default one is opened and closed here.
+
+    Returns
+    -------
+    dict
+        Summary from :func:`publish_records` plus ``file`` and ``rig``.
+    """
+    from puncture_rt.recording.reader import read_recording
+
+    rec = read_recording(path)
+    rig = rig_name or rig_name_from_metadata(rec.metadata)
+    own = session is None
+    sess = open_session(zenoh_config) if session is None else session
+    try:
+        with TelemetryPublisher(sess, rig, batch_ms=batch_ms) as pub:
+            pub.set_info({
+                "source": "replay", "file": str(path), "speed": speed, "loop": loop,
+                "truncated": bool(getattr(rec, "truncated", False)),
+                "metadata": rec.metadata, "phase_names": list(rec.phase_names),
+                "start_wall_s": time.time(), **software_info(),
+            })
+            summary = publish_records(pub, rec.samples, rec.phase_names, rec.events,
+                                      speed=speed, loop=loop, max_loops=max_loops, stop=stop)
+    finally:
+        if own:
+            sess.close()
+    return {"file": str(path), "rig": rig, **summary}

@@ -1,0 +1,436 @@
+"""Zenoh telemetry with real sessions on loopback (no mocks).
+
+Every session is a peer with multicast scouting and gossip off and explicit
+``tcp/127.0.0.1:<free port>`` endpoints, so tests do not see each other or the LAN.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from puncture_rt.errors import ConfigError
+from puncture_rt.recording.schema import FIELD_NAMES, FIELDS, SAMPLE_DTYPE
+from puncture_rt.telemetry.commands import CommandListener, RemoteCommand, parse_command, send_command
+from puncture_rt.telemetry.keys import RigKeys, split_key
+from puncture_rt.telemetry.payloads import decode_samples, encode_json, encode_samples
+from puncture_rt.telemetry.publisher import TelemetryPublisher
+from puncture_rt.telemetry.replay_publish import publish_records, replay_publish
+from puncture_rt.telemetry.session import (
+    check_command_config,
+    load_config,
+    loopback_overrides,
+    open_config,
+    open_session,
+)
+from puncture_rt.telemetry.subscriber import TelemetrySubscriber, query_info
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIGS = REPO / "configs"
+PHASES = ["approach", "puncture"]
+
+
+# ------------------------------------------------------------------------------ helpers
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _records(n: int, first: int = 0) -> np.ndarray:
+    r = np.zeros(n, dtype=SAMPLE_DTYPE)
+    seq = np.arange(first, first + n, dtype=np.uint64)
+    r["seq"] = seq
+    r["t_ns"] = seq.astype(np.int64) * 100_000
+    r["t_s"] = r["t_ns"] / 1e9
+    r["x_um"] = np.sin(r["t_s"]) * 50
+    r["x_ref_um"] = r["x_um"] + 0.1
+    r["f_uN"] = np.cos(r["t_s"]) * 250
+    r["f_ref_uN"] = r["f_uN"] - 1.0
+    r["u_V"] = seq.astype(np.float64) * 1e-3
+    r["phase"] = (seq >= first + n // 2).astype(np.uint8)
+    r["state"] = 2
+    r["flags"] = 3
+    return r
+
+
+def _wait(pred: Callable[[], bool], timeout: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.01)
+    return bool(pred())
+
+
+@pytest.fixture()
+def pair() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
+    """(rig session listening on a free port, remote session connected to it)."""
+    port = _free_port()
+    rig = open_session(overrides=loopback_overrides(listen=[port]))
+    remote = open_session(overrides=loopback_overrides(connect=[port]))
+    yield rig, remote
+    remote.close()
+    rig.close()
+
+
+def _ready(pub: TelemetryPublisher, sub: TelemetrySubscriber) -> None:
+    # wait until the subscriber's declarations reached the publisher side
+    assert _wait(pub.has_subscribers), "subscriber never matched"
+    time.sleep(0.05)
+
+
+# ------------------------------------------------------------------------------ payloads
+def test_samples_payload_roundtrip_and_layout() -> None:
+    recs = _records(7, first=100)
+    data = encode_samples(recs, PHASES)
+    header, body = data.split(b"\n", 1)
+    h = json.loads(header)
+    assert h["first_seq"] == 100 and h["count"] == 7
+    assert [n for n, _ in h["dtype"]] == list(FIELD_NAMES)
+    assert len(body) == 7 * SAMPLE_DTYPE.itemsize == 7 * h["itemsize"]
+    batch = decode_samples(data)
+    assert batch.records.tobytes() == recs.tobytes() and batch.phase_names == tuple(PHASES)
+    assert json.loads(encode_json({"x": float("nan"), "y": np.float64(2.0)})) == {"x": None, "y": 2.0}
+    assert split_key("puncture/r1/cmd/stop") == ("r1", "cmd/stop")
+    assert RigKeys("r1").cmd("stop") == "puncture/r1/cmd/stop"
+
+
+def test_session_config_errors_name_the_file(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ mode: 'peer', nonsense_key: 1 }")
+    with pytest.raises(ConfigError, match="bad.json5"):
+        load_config(bad)
+    with pytest.raises(ConfigError, match="not found"):
+        load_config(tmp_path / "missing.json5")
+    with pytest.raises(ConfigError, match="access control"):
+        check_command_config(load_config(), source="<defaults>")
+    check_command_config(load_config(CONFIGS / "zenoh-acl-example.json5"))
+
+
+# ------------------------------------------------------------------------------ streaming
+def test_every_seq_of_20000_samples_arrives(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
+    rig, remote = pair
+    recs = _records(20_000)
+    with TelemetryPublisher(rig, "bench-1", batch_ms=10.0) as pub, \
+            TelemetrySubscriber(remote, "bench-1", collect=True) as sub:
+        _ready(pub, sub)
+        # 10 kHz producer drained every ~1 ms in blocks of 10, like the I/O process
+        t0 = time.monotonic()
+        for i in range(0, len(recs), 10):
+            pub.publish_samples(recs[i:i + 10], PHASES)
+            lag = t0 + (i + 10) * 1e-4 - time.monotonic()
+            if lag > 0:
+                time.sleep(lag)
+        pub.flush()
+        ok = sub.wait_for(lambda s: s.samples_received >= len(recs), timeout=10)
+        assert ok, (sub.snapshot(), pub.stats)
+        got = sub.records()
+        sizes = [b.count for b in sub.batches()]
+    assert sub.gaps == []
+    assert got.tobytes() == recs.tobytes()
+    # ~10 ms batches at 10 kHz: about 100 records each
+    assert 50 <= float(np.median(sizes)) <= 200, sizes[:20]
+
+
+def test_gap_is_reported(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
+    rig, remote = pair
+    recs = np.concatenate([_records(50), _records(50, first=80)])  # 30 samples lost in the ring
+    with TelemetryPublisher(rig, "r", batch_ms=10.0) as pub, TelemetrySubscriber(remote, "r") as sub:
+        _ready(pub, sub)
+        pub.publish_samples(recs, PHASES)
+        pub.flush()
+        assert sub.wait_for(lambda s: s.samples_received == 100, timeout=5)
+        gaps = sub.gaps
+    assert [(g.expected, g.got, g.lost) for g in gaps] == [(50, 80, 30)]
+
+
+def test_status_events_and_info(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
+    rig, remote = pair
+    with TelemetryPublisher(rig, "r2") as pub, TelemetrySubscriber(remote, None) as sub:
+        pub.set_info({"config": {"controller": "aretdic", "gains": {"rho": 0.5}}, "start_wall_s": 1.0})
+        _ready(pub, sub)
+        pub.publish_status({"state": "running", "phase": "approach", "ring_fill": 0.01,
+                            "loop": {"lateness_p99_us": 12.5}, "fault": None})
+        pub.publish_event({"kind": "transition", "from": "armed", "to": "running"})
+        assert sub.wait_for(lambda s: s.status is not None and len(s.events()) == 1, timeout=5)
+        assert sub.rig == "r2"
+        status = sub.status
+        assert status is not None and status["phase"] == "approach" and status["rig"] == "r2"
+        assert sub.events()[0]["to"] == "running" and sub.events()[0]["event_seq"] == 1
+        info = query_info(remote, "r2", timeout=3)
+    assert info is not None and info["config"]["gains"]["rho"] == 0.5 and info["rig"] == "r2"
+
+
+# ------------------------------------------------------------------------------ commands
+def test_parse_command() -> None:
+    assert parse_command("puncture/r/cmd/stop", b"").name == "stop"
+    cmd = parse_command("puncture/r/cmd/arm", b'{"cmd": "arm", "id": "42", "from": "ui"}')
+    assert (cmd.name, cmd.request_id, cmd.sender) == ("arm", "42", "ui")
+    for key, payload in [("puncture/r/cmd/reboot", b""), ("puncture/r/cmd/stop", b"{not json"),
+                         ("puncture/r/cmd/stop", b"[1]"), ("puncture/r/cmd/stop", b'{"cmd": "start"}'),
+                         ("puncture/r/cmd/stop", b'{"volts": "9"}')]:
+        with pytest.raises(ValueError):
+            parse_command(key, payload)
+
+
+def _acl_sessions(tmp_path: Path) -> tuple[int, zenoh.Config]:
+    port = _free_port()
+    rig_cfg = load_config(CONFIGS / "zenoh-acl-example.json5", overrides={
+        "listen/endpoints": [f"tcp/127.0.0.1:{port}"],
+        "transport/auth/usrpwd/dictionary_file": str(CONFIGS / "zenoh-users-example.txt"),
+    })
+    return port, rig_cfg
+
+
+def _client(name: str, port: int, **extra: object) -> zenoh.Session:
+    ov: dict[str, object] = {"connect/endpoints": [f"tcp/127.0.0.1:{port}"], "connect/timeout_ms": 1000}
+    ov.update(extra)
+    return open_session(CONFIGS / f"zenoh-client-{name}-example.json5", overrides=ov)
+
+
+def test_acl_viewer_cannot_command_operator_can(tmp_path: Path) -> None:
+    port, rig_cfg = _acl_sessions(tmp_path)
+    check_command_config(rig_cfg)
+    rig = open_config(rig_cfg)
+    viewer = _client("viewer", port)
+    operator = _client("operator", port)
+    try:
+        received: list[RemoteCommand] = []
+        got = threading.Event()
+
+        def on_cmd(cmd: RemoteCommand) -> None:
+            received.append(cmd)
+            got.set()
+
+        with TelemetryPublisher(rig, "acl") as pub, \
+                CommandListener(rig, "acl", enabled=True, publish_event=pub.publish_event, callback=on_cmd), \
+                TelemetrySubscriber(viewer, "acl") as vsub, TelemetrySubscriber(operator, "acl") as osub:
+            pub.set_info({"x": 1})
+            _ready(pub, vsub)
+            # telemetry reaches both identities
+            pub.publish_status({"state": "running"})
+            assert vsub.wait_for(lambda s: s.status is not None, 5)
+            assert osub.wait_for(lambda s: s.status is not None, 5)
+            assert query_info(viewer, "acl", timeout=3) is not None
+            # the viewer's stop is dropped by access control: never delivered
+            send_command(viewer, "acl", "stop", request_id="v1")
+            assert not got.wait(1.0)
+            assert received == []
+            # the operator's stop goes through
+            send_command(operator, "acl", "stop", request_id="o1", sender="test")
+            assert got.wait(5.0)
+            assert [(c.name, c.request_id) for c in received] == [("stop", "o1")]
+            # malformed from the operator: refused, reported as an event, not delivered
+            operator.put(RigKeys("acl").cmd("arm"), b"{broken")
+            assert vsub.wait_for(lambda s: any(e["kind"] == "command_refused" for e in s.events()), 5)
+            assert len(received) == 1
+            kinds = [e["kind"] for e in vsub.events()]
+            assert "command_received" in kinds and "command_refused" in kinds
+    finally:
+        operator.close()
+        viewer.close()
+        rig.close()
+
+
+def test_acl_wrong_or_unknown_credentials_cannot_connect(tmp_path: Path) -> None:
+    port, rig_cfg = _acl_sessions(tmp_path)
+    rig = open_config(rig_cfg)
+    try:
+        with pytest.raises(ConfigError, match="cannot open Zenoh session"):
+            _client("viewer", port, **{"transport/auth/usrpwd/password": "wrong"})
+        with pytest.raises(ConfigError, match="cannot open Zenoh session"):
+            _client("viewer", port, **{"transport/auth/usrpwd/user": "mallory"})
+    finally:
+        rig.close()
+
+
+def test_disabled_commands_refused_with_event(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
+    rig, remote = pair
+    with TelemetryPublisher(rig, "off") as pub, TelemetrySubscriber(remote, "off") as sub, \
+            CommandListener(rig, "off", enabled=False, publish_event=pub.publish_event) as lis:
+        _ready(pub, sub)
+        res = send_command(remote, "off", "start", request_id="d1", outcome_timeout=3.0)
+        assert res["matched"] and res["outcome"] is not None and res["outcome"]["kind"] == "command_refused"
+        assert sub.wait_for(lambda s: len(s.events()) >= 1, 5)
+        ev = sub.events()[0]
+        assert ev["kind"] == "command_refused" and "disabled" in ev["reason"] and ev["cmd"] == "start"
+        assert lis.get(timeout=0) is None
+
+
+def test_wrong_state_refusal_path(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
+    rig, remote = pair
+    with TelemetryPublisher(rig, "st") as pub, TelemetrySubscriber(remote, "st") as sub, \
+            CommandListener(rig, "st", enabled=True, publish_event=pub.publish_event) as lis:
+        _ready(pub, sub)
+        send_command(remote, "st", "recover", request_id="r9")
+        cmd = lis.get(timeout=5)
+        assert cmd is not None and cmd.name == "recover"
+        lis.refuse(cmd, "command 'recover' not allowed in state 'running'", state="running")
+        assert sub.wait_for(lambda s: any(e["kind"] == "command_refused" for e in s.events()), 5)
+        ev = [e for e in sub.events() if e["kind"] == "command_refused"][0]
+        assert ev["id"] == "r9" and ev["state"] == "running"
+
+
+# ------------------------------------------------------------------------------ replay
+def test_replay_publish_reproduces_records(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
+    rig, remote = pair
+    recs = _records(5_000, first=1_000)  # 0.5 s of data
+    events = [{"t_ns": int(recs["t_ns"][2500]), "seq": 3500, "kind": "phase", "detail": {"to": "puncture"}}]
+    with TelemetryPublisher(rig, "rp", batch_ms=10.0) as pub, \
+            TelemetrySubscriber(remote, "rp", collect=True) as sub:
+        _ready(pub, sub)
+        summary = publish_records(pub, recs, PHASES, events, speed=5.0)
+        assert sub.wait_for(lambda s: s.samples_received >= len(recs) and bool(s.events()), timeout=5)
+        got = sub.records()
+        # the last status (sent after the last batch) names the last phase
+        assert sub.wait_for(lambda s: (s.status or {}).get("seq") == int(recs["seq"][-1]), timeout=5)
+        assert sub.status is not None and sub.status["phase"] == "puncture"
+        assert sub.events()[0]["detail"] == {"to": "puncture"}
+    assert summary["samples"] == 5_000 and summary["events"] == 1 and summary["wall_s"] < 1.0
+    assert sub.gaps == []
+    assert got.tobytes() == recs.tobytes()
+
+
+def test_replay_publish_from_mcap_file(tmp_path: Path, pair: tuple[zenoh.Session, zenoh.Session]) -> None:
+    writer_mod = pytest.importorskip("puncture_rt.recording.writer")
+    pytest.importorskip("puncture_rt.recording.reader")
+    rig, remote = pair
+    recs = _records(2_000)
+    path = tmp_path / "run.mcap"
+    with writer_mod.McapRecorder(path, t0_ns=0) as w:
+        w.write_samples(recs, PHASES)
+    with TelemetrySubscriber(remote, "fromfile", collect=True) as sub:
+        time.sleep(0.2)
+        out = replay_publish(path, speed=10.0, rig_name="fromfile", session=rig)
+        assert sub.wait_for(lambda s: s.samples_received >= len(recs), timeout=5)
+        got = sub.records()
+        info = query_info(remote, "fromfile", timeout=0.5)
+    assert out["samples"] == 2_000 and out["rig"] == "fromfile"
+    # nobody listens on cmd/* here: the command is reported as not delivered
+    assert send_command(remote, "fromfile", "stop", match_timeout=0.2)["matched"] is False
+    assert got.tobytes() == recs.tobytes()
+    assert info is None  # the queryable is gone once the replay has finished
+
+
+def test_replay_loop_counts_restart_not_gap(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
+    rig, remote = pair
+    recs = _records(500)
+    with TelemetryPublisher(rig, "lp") as pub, TelemetrySubscriber(remote, "lp") as sub:
+        _ready(pub, sub)
+        out = publish_records(pub, recs, PHASES, speed=10.0, loop=True, max_loops=2)
+        assert sub.wait_for(lambda s: s.samples_received >= 1000, 5)
+        snap = sub.snapshot()
+    assert out["passes"] == 2 and snap["restarts"] == 1 and snap["gaps"] == 0
+
+
+# ------------------------------------------------------------------------------ non-blocking
+def test_slow_subscriber_does_not_block_publisher(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
+    rig, remote = pair
+    release = threading.Event()
+
+    def slow(kind: str, _rig: str, payload: object) -> None:
+        if kind == "samples":
+            release.wait(0.2)  # a subscriber that cannot keep up (until the test ends)
+
+    with TelemetryPublisher(rig, "slow", batch_ms=10.0) as pub, \
+            TelemetrySubscriber(remote, "slow", on_message=slow) as sub:
+        _ready(pub, sub)
+        recs = _records(400 * 1000)
+        t0 = time.monotonic()
+        for i in range(0, recs.shape[0], 1000):  # 400 batches of 1000 records (~53 MB)
+            pub.publish_samples(recs[i:i + 1000], PHASES)
+            pub.flush()
+        elapsed = time.monotonic() - t0
+        time.sleep(0.3)
+        snap = sub.snapshot()
+        release.set()
+    assert pub.stats["batches"] == 400
+    assert elapsed < 5.0, f"publishing blocked for {elapsed:.2f} s"
+    assert snap["samples"] < recs.shape[0]  # the slow subscriber lost batches instead
+
+
+def test_vanished_subscriber_does_not_block_publisher() -> None:
+    port = _free_port()
+    rig = open_session(overrides=loopback_overrides(listen=[port]))
+    remote = open_session(overrides=loopback_overrides(connect=[port]))
+    try:
+        with TelemetryPublisher(rig, "gone") as pub:
+            sub = TelemetrySubscriber(remote, "gone")
+            _ready(pub, sub)
+            recs = _records(200 * 100)
+            for i in range(0, 10_000, 100):
+                pub.publish_samples(recs[i:i + 100], PHASES)
+                pub.flush()
+            sub.close()
+            remote.close()  # the subscriber vanishes mid-stream
+            t0 = time.monotonic()
+            for i in range(10_000, 20_000, 100):
+                pub.publish_samples(recs[i:i + 100], PHASES)
+                pub.flush()
+                pub.publish_status({"state": "running"})
+            elapsed = time.monotonic() - t0
+        assert pub.stats["batches"] == 200 and pub.stats["put_errors"] == 0
+        assert elapsed < 1.0, f"publishing took {elapsed:.2f} s after the subscriber vanished"
+    finally:
+        remote.close()
+        rig.close()
+
+
+# ------------------------------------------------------------------------------ monitor & docs
+def test_monitor_json_and_view(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
+    import io
+
+    from rich.console import Console
+
+    from puncture_rt.telemetry.monitor import render, run_monitor
+
+    rig, remote = pair
+    with TelemetrySubscriber(remote, None, keep_samples=500) as view:
+        console = Console(width=100, record=True, file=io.StringIO())
+        console.print(render(view, rig=None))
+        assert "no rig seen" in console.export_text()
+        out = io.StringIO()
+        with TelemetryPublisher(rig, "mon", batch_ms=10.0) as pub:
+            recs = np.concatenate([_records(300), _records(200, first=400)])
+            done = threading.Event()
+
+            def feed() -> None:
+                time.sleep(0.3)
+                publish_records(pub, recs, PHASES, [{"t_ns": 0, "seq": 0, "kind": "transition",
+                                                     "detail": {"to": "running"}}], speed=1.0)
+                done.set()
+
+            th = threading.Thread(target=feed)
+            th.start()
+            snap = run_monitor("mon", session=remote, json_output=True, duration_s=0.9, out=out)
+            th.join()
+        lines = [json.loads(x) for x in out.getvalue().splitlines()]
+        console = Console(width=100, record=True, file=io.StringIO())
+        console.print(render(view, rig=None))
+        text = console.export_text()
+    assert done.is_set()
+    kinds = {x["type"] for x in lines}
+    assert {"samples", "status", "event"} <= kinds
+    assert sum(x["count"] for x in lines if x["type"] == "samples") == 500
+    assert sum(x["lost_before"] for x in lines if x["type"] == "samples") == 100
+    assert snap["gaps"] == 1 and snap["lost"] == 100 and snap["rig"] == "mon"
+    assert "rig mon" in text and "gaps 1 (lost 100)" in text and "transition" in text
+
+
+def test_docs_layout_table_matches_schema() -> None:
+    doc = (REPO / "docs" / "telemetry.md").read_text()
+    fields = SAMPLE_DTYPE.fields
+    assert fields is not None
+    for name, typ, ros, _ in FIELDS:
+        off = fields[name][1]
+        assert f"| {off} | `{name}` | `{typ}` | {ros} |" in doc, name
+    assert f"`itemsize` {SAMPLE_DTYPE.itemsize} bytes" in doc
