@@ -11,10 +11,13 @@ clocks agree on one host.
 
     .venv/bin/python scripts/bench_telemetry.py --duration 5
 
-TODO(loop-lateness): ``--loop-lateness`` should run the real fixed-rate loop (loop
-process + I/O process publishing) with ``--subscribers N`` remote subscribers and report
-the loop's tick lateness p50/p99/max per N. That needs the real-time loop runner, which is
-not wired yet; until then the flag reports ``"not_implemented"`` instead of numbers.
+``--loop-lateness`` runs the real service instead (``puncture_rt.loop.realtime.run``:
+loop process, ring, I/O process publishing on Zenoh) for ``--duration`` s at 10 kHz with
+0, 1 and 10 remote subscriber processes, interleaved over ``--repeat`` rounds, and reports
+the median of the loop's lateness p99 for each N and its ratio to N = 0 (the target is
+that it grows by no more than 10 %).
+
+    .venv/bin/python scripts/bench_telemetry.py --loop-lateness --duration 10 --repeat 3
 """
 
 from __future__ import annotations
@@ -51,7 +54,7 @@ def _percentiles(lat_ns: np.ndarray) -> dict[str, float | int | None]:
             "max_ms": float(ms.max()), "min_ms": float(ms.min())}
 
 
-def _run_subscriber(port: int, duration: float) -> dict[str, Any]:
+def _run_subscriber(port: int, duration: float, rig: str = RIG) -> dict[str, Any]:
     lat_parts: list[np.ndarray] = []
     batch_lat: list[int] = []
 
@@ -65,7 +68,7 @@ def _run_subscriber(port: int, duration: float) -> dict[str, Any]:
 
     session = open_session(overrides=loopback_overrides(connect=[port], timeout_ms=5000))
     try:
-        with TelemetrySubscriber(session, RIG, on_message=on_message) as sub:
+        with TelemetrySubscriber(session, rig, on_message=on_message) as sub:
             print("ready", flush=True)
             sub.wait_for(lambda s: (s.snapshot()["age_s"] or 0) > 1.0, timeout=duration + 10)
             snap = sub.snapshot()
@@ -133,7 +136,67 @@ def _run_publisher(args: argparse.Namespace) -> dict[str, Any]:
         "rate_hz": args.rate_hz, "batch_ms": args.batch_ms, "drain_ms": args.drain_ms,
         "duration_s": args.duration, "subscribers": args.subscribers,
         "publisher": stats, "results": results,
-        "loop_lateness": "not_implemented (TODO: needs the real-time loop runner)" if args.loop_lateness else None,
+    }
+
+
+# A run that is not stopped by this VM's scheduling stalls (the bench measures timing, not safety).
+_OPEN_LIMITS = ["supervisor.missed_deadlines_max=100000000", "supervisor.success_min=0.0",
+                "supervisor.force_max_uN=1e9", "supervisor.position_min_um=-1e6", "supervisor.position_max_um=1e6",
+                "telemetry.enabled=true"]
+
+
+def _loop_lateness(args: argparse.Namespace) -> dict[str, Any]:
+    import statistics
+    import tempfile
+    from pathlib import Path
+
+    from puncture_rt.config.controller import ControllerName
+    from puncture_rt.config.loading import resolve
+    from puncture_rt.loop.realtime import run
+
+    repo = Path(__file__).resolve().parents[1]
+    counts = [int(c) for c in args.subscriber_counts.split(",")]
+    rows: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        rig = Path(tmp) / "rig.toml"  # the LK-H022 range widened so a stall cannot end the run
+        rig.write_text((repo / "hal" / "sim.toml").read_text().replace("\nrange_um = 240.0", "\nrange_um = 1000.0"))
+        cfg = resolve(repo / "configs" / "paper-cosine.toml", rig_path=rig, overrides=_OPEN_LIMITS)
+        rig_name = cfg.rig.name
+        for rep in range(args.repeat):
+            for n in counts:
+                port = _free_port()
+                subs = [subprocess.Popen([sys.executable, __file__, "--role", "sub", "--port", str(port),
+                                          "--rig", rig_name, "--duration", str(args.duration)],
+                                         stdout=subprocess.PIPE, text=True) for _ in range(n)]
+                try:
+                    summary = run(cfg, controller=ControllerName.ARTDIC, duration_s=args.duration,
+                                  out_path=Path(tmp) / f"r{rep}-{n}.mcap",
+                                  zenoh_overrides=loopback_overrides(listen=[port]), install_signals=False)
+                    received = []
+                    for p in subs:
+                        out, _ = p.communicate(timeout=args.duration + 30)
+                        received.append(json.loads(out.strip().splitlines()[-1])["samples"])
+                finally:
+                    for p in subs:
+                        if p.poll() is None:
+                            p.kill()
+                t = summary["timing"]
+                rows.append({"round": rep, "subscribers": n, "lateness_p50_us": t.get("lateness_p50_us"),
+                             "lateness_p99_us": t.get("lateness_p99_us"), "lateness_max_us": t.get("lateness_max_us"),
+                             "missed_periods": t.get("missed_periods"), "ticks": t.get("ticks"),
+                             "telemetry_ok": (summary.get("telemetry") or {}).get("ok"),
+                             "samples_per_subscriber": received})
+                print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
+    med = {n: statistics.median(r["lateness_p99_us"] for r in rows if r["subscribers"] == n) for n in counts}
+    missed = {n: statistics.median(r["missed_periods"] for r in rows if r["subscribers"] == n) for n in counts}
+    base = med[counts[0]]
+    return {
+        "benchmark": "loop_lateness_vs_subscribers", "duration_s": args.duration, "repeat": args.repeat,
+        "median_lateness_p99_us": {str(n): v for n, v in med.items()},
+        "median_missed_periods": {str(n): v for n, v in missed.items()},
+        "p99_ratio_to_no_subscribers": {str(n): (v / base if base else None) for n, v in med.items()},
+        "target": "p99 grows by no more than 10 % (ratio <= 1.10)",
+        "rows": rows,
     }
 
 
@@ -148,12 +211,15 @@ def main() -> None:
     ap.add_argument("--drain-ms", type=float, default=1.0, help="how often the I/O side hands records over")
     ap.add_argument("--subscribers", type=int, default=1, help="remote subscriber processes")
     ap.add_argument("--loop-lateness", action="store_true",
-                    help="TODO: measure loop tick lateness with N subscribers (needs the RT loop; not implemented)")
+                    help="measure the real loop's tick lateness with 0, 1 and 10 subscribers")
+    ap.add_argument("--subscriber-counts", default="0,1,10", help="with --loop-lateness: N values")
+    ap.add_argument("--repeat", type=int, default=3, help="with --loop-lateness: interleaved rounds")
+    ap.add_argument("--rig", default=RIG, help="(sub role) rig name to follow")
     args = ap.parse_args()
     if args.role == "sub":
-        print(json.dumps(_run_subscriber(args.port, args.duration)), flush=True)
+        print(json.dumps(_run_subscriber(args.port, args.duration, args.rig)), flush=True)
         return
-    print(json.dumps(_run_publisher(args), indent=2))
+    print(json.dumps(_loop_lateness(args) if args.loop_lateness else _run_publisher(args), indent=2))
 
 
 if __name__ == "__main__":

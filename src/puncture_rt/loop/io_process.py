@@ -81,10 +81,17 @@ class IoArgs:
     parent_pid: int = 0
 
 
+def _iso(t_ns: int) -> str:
+    from datetime import datetime, timezone
+
+    return datetime.fromtimestamp(t_ns / 1e9, tz=timezone.utc).isoformat()
+
+
 class _Telemetry:
     """Publisher, command listener and status pacing; every call is best effort."""
 
-    def __init__(self, cfg: dict[str, Any], ring: R.SharedRing, phase_names: list[str]) -> None:
+    def __init__(self, cfg: dict[str, Any], ring: R.SharedRing, phase_names: list[str], *,
+                 config: dict[str, Any], start_time_ns: int) -> None:
         from puncture_rt.telemetry.commands import CommandListener
         from puncture_rt.telemetry.publisher import TelemetryPublisher, software_info
         from puncture_rt.telemetry.session import open_session
@@ -93,7 +100,10 @@ class _Telemetry:
         self.pub = TelemetryPublisher(self.session, cfg["rig_name"], batch_ms=cfg["batch_ms"])
         self.listener = CommandListener(self.session, cfg["rig_name"], enabled=cfg["commands_enabled"],
                                         publish_event=self.pub.publish_event)
-        self.pub.set_info({"software": software_info(), "phase_names": phase_names, "clock": "fixed_rate"})
+        # the resolved run + rig, the software version and the start time (wall clock, ns)
+        self.pub.set_info({"source": "run", "software": software_info(), "phase_names": phase_names,
+                           "clock": "fixed_rate", "config": config, "start_wall_s": start_time_ns / 1e9,
+                           "start_time_ns": start_time_ns, "start_time_iso": _iso(start_time_ns)})
         self._ring = ring
         self._names = phase_names
         self._status_dt = 1.0 / cfg["status_hz"]
@@ -182,7 +192,8 @@ def _serve(args: IoArgs, ring: R.SharedRing, conn: Connection) -> None:
     telem_report: dict[str, Any] = {"enabled": args.telemetry is not None, "ok": False, "error": None}
     if args.telemetry is not None:
         try:
-            telem = _Telemetry(args.telemetry, ring, args.phase_names)
+            telem = _Telemetry(args.telemetry, ring, args.phase_names, config=args.config,
+                               start_time_ns=args.t0_wall_ns)
             telem_report["ok"] = True
         except Exception as exc:  # noqa: BLE001 - Zenoh failing must not stop the recording
             telem_report["error"] = f"{type(exc).__name__}: {exc}"

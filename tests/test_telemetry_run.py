@@ -1,0 +1,82 @@
+"""A real 2 s `run` seen from a remote Zenoh subscriber on loopback: samples, status, events, info."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from puncture_rt.config.controller import ControllerName
+from puncture_rt.config.loading import resolve
+from puncture_rt.loop.lifecycle import State
+from puncture_rt.loop.realtime import run
+from puncture_rt.recording.reader import read_recording
+from puncture_rt.telemetry.session import loopback_overrides, open_session
+from puncture_rt.telemetry.subscriber import TelemetrySubscriber, query_info
+
+REPO = Path(__file__).resolve().parents[1]
+# timing limits opened: this test is about telemetry, and the shared VM stalls
+OPEN = ["telemetry.enabled=true", "supervisor.missed_deadlines_max=100000000", "supervisor.success_min=0.0",
+        "supervisor.force_max_uN=1e9", "supervisor.position_min_um=-1e6", "supervisor.position_max_um=1e6"]
+
+
+@pytest.fixture()
+def tolerant_rig(tmp_path: Path) -> Path:
+    p = tmp_path / "rig.toml"
+    p.write_text((REPO / "hal" / "sim.toml").read_text().replace("\nrange_um = 240.0", "\nrange_um = 1000.0"))
+    return p
+
+
+def test_subscriber_sees_every_running_seq_status_events_and_info(tmp_path: Path, tolerant_rig: Path) -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = int(s.getsockname()[1])
+    remote = open_session(overrides=loopback_overrides(listen=[port]))
+    info: dict[str, Any] = {}
+
+    def ask_info() -> None:
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and not info:
+            got = query_info(remote, "sim", timeout=1.0)
+            if got:
+                info.update(got)
+            time.sleep(0.2)
+
+    cfg = resolve(REPO / "configs" / "paper-cosine.toml", rig_path=tolerant_rig, overrides=OPEN)
+    out = tmp_path / "live.mcap"
+    try:
+        with TelemetrySubscriber(remote, "sim", collect=True, keep_events=500) as sub:
+            asker = threading.Thread(target=ask_info, daemon=True)
+            asker.start()
+            # arm for 1 s so the routes exist before the scenario starts
+            summary = run(cfg, controller=ControllerName.ARTDIC, duration_s=2.0, out_path=out, rt=False,
+                          zenoh_overrides=loopback_overrides(connect=[port], timeout_ms=5000), arm_s=1.0,
+                          install_signals=False)
+            rec = read_recording(out)
+            assert sub.wait_for(lambda s: s.samples_received >= len(rec.samples) - 50, timeout=10.0)
+            time.sleep(0.5)
+            got = sub.records()
+            snap = sub.snapshot()
+            status = sub.status
+            events = sub.events()
+            asker.join(timeout=5)
+    finally:
+        remote.close()
+    assert summary["telemetry"]["ok"] is True, summary["telemetry"]
+    running = rec.samples[rec.samples["state"] == int(State.RUNNING)]["seq"]
+    seen = set(got["seq"].tolist())
+    assert len(running) > 10_000
+    assert set(running.tolist()) <= seen                                   # every running seq arrived
+    assert np.array_equal(np.unique(got["seq"]), np.arange(got["seq"].min(), got["seq"].max() + 1))  # no gaps
+    assert snap["gaps"] == 0
+    assert status is not None and status.get("state") in {s.name.lower() for s in State}, status
+    kinds = {e.get("kind") for e in events}
+    assert "transition" in kinds
+    assert info, "the info queryable did not answer"
+    assert info["source"] == "run" and info["software"]["version"] and info["start_wall_s"] > 0
+    assert info["config"]["run"]["controller"] == "artdic" and info["config"]["rig"]["name"] == "sim"
