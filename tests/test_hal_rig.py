@@ -168,3 +168,41 @@ def test_tick_cost_is_small() -> None:
     n = 20_000
     best = min(timeit.repeat(tick, number=n, repeat=3)) / n
     assert best < 50e-6
+
+
+class _RailDaq:
+    """A backend that returns fixed volts, to drive the rig's saturation check."""
+
+    hardware_paced = False
+
+    def __init__(self, force_V: float, position_V: float) -> None:
+        self.force_V, self.position_V = force_V, position_V
+
+    def open(self) -> None: ...
+    def close(self) -> None: ...
+
+    def read(self, t_ns: int, out) -> Status:  # type: ignore[no-untyped-def]
+        out.force_V, out.position_V, out.position_alarm, out.t_ns = self.force_V, self.position_V, False, t_ns
+        return Status.OK
+
+    def write(self, volts: float) -> Status:
+        return Status.OK
+
+    def wait_sample(self) -> Status:
+        return Status.OK
+
+
+@pytest.mark.parametrize("force_V,position_V,f_ok,x_ok", [
+    (9.0, 1.0, True, True),
+    (9.99969, 1.0, False, True),       # the ±10 V converter's top code: saturated, value unknown
+    (-10.0, 1.0, False, True),
+    (1.0, 9.99969, True, False),       # position at the rail
+    (1.0, -10.0, True, False),
+])
+def test_saturated_inputs_are_not_valid(force_V: float, position_V: float, f_ok: bool, x_ok: bool) -> None:
+    # with a 2.2 mN sensor range the rail (2.0 mN at 10 V) is inside the range: only saturation can flag it
+    cfg = RigConfig.model_validate({"force_sensor": {"range_uN": 2200.0}, "position_sensor": {"range_um": 300.0}})
+    rig = Rig(_RailDaq(force_V, position_V), cfg)  # type: ignore[arg-type]
+    m = Measurement()
+    assert rig.read(0, m) is Status.OK
+    assert (m.f_valid, m.x_valid) == (f_ok, x_ok)

@@ -49,7 +49,7 @@ class Rig:
         Time of the last :meth:`read`, ns.
     """
 
-    __slots__ = ("backend", "cfg", "force", "position", "amplifier", "applied_u_V", "last_t_ns", "_ain")
+    __slots__ = ("backend", "cfg", "force", "position", "amplifier", "applied_u_V", "last_t_ns", "_ain", "_rail_V")
 
     def __init__(self, backend: DaqBackend, cfg: RigConfig) -> None:
         self.backend = backend
@@ -60,6 +60,9 @@ class Rig:
         self.applied_u_V = 0.0
         self.last_t_ns = 0
         self._ain = AnalogIn()
+        # An input within 1.5 LSB of the converter's rail is saturated: the true value is unknown.
+        ch = cfg.channels
+        self._rail_V = ch.ai_range_V - 1.5 * (2.0 * ch.ai_range_V / 2.0**ch.adc_bits)
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> None:
@@ -108,11 +111,13 @@ class Rig:
         fd = self.force
         f = fd.to_uN(ain.force_V)
         m.f_uN = f
-        m.f_valid = fd.in_range(f)
+        rail = self._rail_V
+        fv = ain.force_V
+        m.f_valid = fd.in_range(f) and -rail < fv < rail
         pv = ain.position_V
         pd = self.position
         m.x_um = pd.to_um(pv)
-        m.x_valid = pd.valid(pv, ain.position_alarm)
+        m.x_valid = pd.valid(pv, ain.position_alarm) and -rail < pv < rail
         m.t_ns = ain.t_ns
         return Status.OK
 
