@@ -27,7 +27,7 @@ import numpy as np
 
 from puncture_rt.errors import RecordingError
 from puncture_rt.recording.schema import CDR_HEADER, SAMPLE_DTYPE
-from puncture_rt.recording.writer import EVENT_TOPIC, MCAP_MAGIC, SAMPLE_TOPIC
+from puncture_rt.recording.layout import EVENT_TOPIC, MCAP_MAGIC, SAMPLE_TOPIC
 
 _OP_CHUNK: Final = 0x06
 _OP_FOOTER: Final = 0x02

@@ -36,55 +36,9 @@ import numpy as np
 
 from puncture_rt.config.run import Compression
 from puncture_rt.errors import RecordingError
-from puncture_rt.recording.schema import CDR_HEADER, ROS2MSG, SAMPLE_DTYPE, SCHEMA_NAME, cdr_string
-
-SAMPLE_TOPIC: Final = "/puncture/sample"
-EVENT_TOPIC: Final = "/puncture/event"
-EVENT_SCHEMA_NAME: Final = "puncture_rt/msg/Event"
-PROFILE: Final = "ros2"
-MCAP_MAGIC: Final = b"\x89MCAP0\r\n"
-
-#: JSON schema of ``/puncture/event`` messages.
-EVENT_JSONSCHEMA: Final[str] = json.dumps(
-    {
-        "title": EVENT_SCHEMA_NAME,
-        "type": "object",
-        "properties": {
-            "t_ns": {"type": "integer", "description": "event time, ns since run start"},
-            "seq": {"type": "integer", "description": "tick index at the event"},
-            "kind": {"type": "string", "description": "event kind, e.g. 'transition', 'fault'"},
-            "detail": {"type": "object", "description": "free-form detail"},
-        },
-        "required": ["t_ns", "seq", "kind", "detail"],
-    },
-    indent=None,
-)
-
-_MSG_OPCODE: Final = 0x05
-_REC_SIZE: Final = SAMPLE_DTYPE.itemsize
-
-
-class _PhaseLayout:
-    """Precomputed message layout for one phase name (dtype and a filled template)."""
-
-    __slots__ = ("dtype", "template")
-
-    def __init__(self, name: str, channel_id: int) -> None:
-        encoded = cdr_string(name)
-        # one MCAP Message record: opcode, length, channel_id, sequence, log/publish time, data
-        self.dtype = np.dtype([
-            ("opcode", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
-            ("log_time", "<u8"), ("publish_time", "<u8"), ("cdr_header", f"V{len(CDR_HEADER)}"),
-            ("record", f"V{_REC_SIZE}"), ("phase_name", f"V{len(encoded)}"),
-        ])
-        tmpl = np.zeros(1, dtype=self.dtype)
-        tmpl["opcode"] = _MSG_OPCODE
-        tmpl["length"] = self.dtype.itemsize - 9
-        tmpl["channel"] = channel_id
-        tmpl["cdr_header"] = np.void(CDR_HEADER)
-        tmpl["phase_name"] = np.void(encoded)
-        self.template = tmpl
-
+from puncture_rt.recording.layout import (EVENT_JSONSCHEMA, EVENT_SCHEMA_NAME, EVENT_TOPIC, MCAP_MAGIC,
+                                          MSG_OPCODE, PROFILE, REC_SIZE, SAMPLE_TOPIC, PhaseLayout)
+from puncture_rt.recording.schema import ROS2MSG, SAMPLE_DTYPE, SCHEMA_NAME
 
 def _compression_name(compression: Compression | str) -> str:
     value = Compression(compression)
@@ -135,7 +89,7 @@ class McapRecorder:
         except OSError as exc:
             raise RecordingError(path=self.path, reason=f"cannot create file: {exc.strerror or exc}") from exc
         self._closed = False
-        self._layouts: dict[str, _PhaseLayout] = {}
+        self._layouts: dict[str, PhaseLayout] = {}
         # current chunk
         self._pieces: list[bytes] = []
         self._chunk_len = 0
@@ -212,10 +166,10 @@ class McapRecorder:
             raise RecordingError(path=self.path, reason="recorder is closed")
 
     # --------------------------------------------------------------- messages
-    def _layout(self, name: str) -> _PhaseLayout:
+    def _layout(self, name: str) -> PhaseLayout:
         layout = self._layouts.get(name)
         if layout is None:
-            layout = _PhaseLayout(name, channel_id=1)
+            layout = PhaseLayout(name, channel_id=1)
             self._layouts[name] = layout
         return layout
 
@@ -249,7 +203,7 @@ class McapRecorder:
                 path=self.path, reason=f"phase index {int(phase.max())} has no name (names: {phase_names})"
             )
         log_time = recs["t_ns"].astype("<u8") + np.uint64(self.t0_ns)
-        body = recs.view(f"V{_REC_SIZE}")
+        body = recs.view(f"V{REC_SIZE}")
         seq32 = (recs["seq"] & np.uint64(0xFFFFFFFF)).astype("<u4")
         cuts = np.flatnonzero(phase[1:] != phase[:-1]) + 1
         bounds = np.concatenate(([0], cuts, [n]))
