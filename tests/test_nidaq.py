@@ -72,7 +72,7 @@ def _fake_nidaqmx(devices: list[str], *, fail: Exception | None = None) -> dict[
             self.kind = kind
 
         def add_ai_voltage_chan(self, name: str, **kw: object) -> None:
-            log.append(("ai", name, kw["min_val"], kw["max_val"]))
+            log.append(("ai", name, kw["min_val"], kw["max_val"], kw["terminal_config"]))
 
         def add_ao_voltage_chan(self, name: str, **kw: object) -> None:
             log.append(("ao", name, kw["min_val"], kw["max_val"]))
@@ -133,6 +133,8 @@ def _fake_nidaqmx(devices: list[str], *, fail: Exception | None = None) -> dict[
     errors.DaqNotFoundError = _FakeNotFound  # type: ignore[attr-defined]
     constants = types.ModuleType("nidaqmx.constants")
     constants.AcquisitionType = types.SimpleNamespace(HW_TIMED_SINGLE_POINT="HWTSP")  # type: ignore[attr-defined]
+    constants.TerminalConfiguration = types.SimpleNamespace(  # type: ignore[attr-defined]
+        DEFAULT="T_DEFAULT", RSE="T_RSE", NRSE="T_NRSE", DIFF="T_DIFF", PSEUDO_DIFF="T_PSEUDO_DIFF")
     readers = types.ModuleType("nidaqmx.stream_readers")
     readers.AnalogMultiChannelReader = AnalogMultiChannelReader  # type: ignore[attr-defined]
     writers = types.ModuleType("nidaqmx.stream_writers")
@@ -152,7 +154,8 @@ def test_fake_driver_task_setup_and_io(monkeypatch: pytest.MonkeyPatch) -> None:
     be = NidaqBackend(load_rig(EXAMPLE), period_ns=100_000)
     be.open()
     log = mods["nidaqmx"].log  # type: ignore[attr-defined]
-    assert ("ai", "Dev1/ai0", -10.0, 10.0) in log and ("ai", "Dev1/ai1", -10.0, 10.0) in log
+    # the example wires both inputs differentially: the terminal configuration reaches DAQmx
+    assert ("ai", "Dev1/ai0", -10.0, 10.0, "T_DIFF") in log and ("ai", "Dev1/ai1", -10.0, 10.0, "T_DIFF") in log
     assert ("ao", "Dev1/ao0", -10.0, 10.0) in log and ("di", "Dev1/port0/line0") in log
     assert ("timing", 10_000.0, "HWTSP", None) in log
     assert ("timing", 10_000.0, "HWTSP", "/Dev1/ai/SampleClock") in log

@@ -21,6 +21,16 @@ class Backend(str, Enum):
     NIDAQ = "nidaq"
 
 
+class TerminalConfig(str, Enum):
+    """Analog-input terminal configuration (NI-DAQmx ``TerminalConfiguration``)."""
+
+    DEFAULT = "default"          # the device's own default (differential on many NI boards)
+    RSE = "rse"                  # referenced single-ended
+    NRSE = "nrse"                # non-referenced single-ended
+    DIFFERENTIAL = "differential"
+    PSEUDO_DIFFERENTIAL = "pseudo_differential"
+
+
 class Channels(Model):
     """Physical DAQ channel names (NI-DAQmx style for ``nidaq``; labels only for ``sim``)."""
 
@@ -30,6 +40,8 @@ class Channels(Model):
     command_ao: str = Field("ao0", description="analog output wired to the amplifier input")
     position_invalid_di: str | None = Field(None, description="digital input for the LK-H022 alarm (None: voltage test)")
     ai_range_V: float = Field(10.0, gt=0.0, description="analog input range ±, V")
+    ai_terminal: TerminalConfig = Field(TerminalConfig.DEFAULT,
+                                        description="AI terminal configuration; must match the wiring")
     ao_range_V: float = Field(10.0, gt=0.0, description="analog output range ±, V")
     adc_bits: int = Field(16, ge=8, le=24, description="converter resolution, bits")
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from puncture_rt.config.rig import RigConfig
+from puncture_rt.config.rig import RigConfig, TerminalConfig
 from puncture_rt.errors import HardwareError
 from puncture_rt.hal.base import AnalogIn, DaqBackend, Status
 
@@ -67,6 +67,12 @@ def _one_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
     return text[0] if text else type(exc).__name__
 
+
+#: our TerminalConfig → the nidaqmx.constants.TerminalConfiguration member name
+_NI_TERMINAL: dict[TerminalConfig, str] = {
+    TerminalConfig.DEFAULT: "DEFAULT", TerminalConfig.RSE: "RSE", TerminalConfig.NRSE: "NRSE",
+    TerminalConfig.DIFFERENTIAL: "DIFF", TerminalConfig.PSEUDO_DIFFERENTIAL: "PSEUDO_DIFF",
+}
 
 class NidaqBackend(DaqBackend):
     """NI-DAQmx DAQ in volts, paced by the AI sample clock.
@@ -141,8 +147,10 @@ class NidaqBackend(DaqBackend):
         single = const.AcquisitionType.HW_TIMED_SINGLE_POINT
         ai = nidaqmx.Task("puncture-rt-ai")
         self._ai = ai
+        terminal = getattr(const.TerminalConfiguration, _NI_TERMINAL[ch.ai_terminal])
         for key in ("force", "position"):
-            ai.ai_channels.add_ai_voltage_chan(self.channels[key], min_val=-ch.ai_range_V, max_val=ch.ai_range_V)
+            ai.ai_channels.add_ai_voltage_chan(self.channels[key], terminal_config=terminal,
+                                               min_val=-ch.ai_range_V, max_val=ch.ai_range_V)
         ai.timing.cfg_samp_clk_timing(self.rate_hz, sample_mode=single)
         ao = nidaqmx.Task("puncture-rt-ao")
         self._ao = ao
