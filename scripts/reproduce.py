@@ -67,12 +67,12 @@ def _jobs(only: str | None) -> list[dict[str, Any]]:
     if only in (None, "table2"):
         for load, rig in (("none", "sim.toml"), ("increasing", "sim-load-increasing.toml"),
                           ("constant", "sim-load-constant.toml")):
-            for c in ("aretdic", "aretdic_i"):
+            for c in ("aretdic", "aretdic_nozdot", "aretdic_i"):
                 jobs.append({"figure": "table2", "load": load, "controller": c,
                              "config": str(CFG / "paper-cosine.toml"), "rig": str(HAL / rig)})
     if only in (None, "fig4"):
         for kf in (1, 10000):
-            for c in ("aretdic", "aretdic_i"):
+            for c in ("aretdic", "aretdic_nozdot", "aretdic_i"):
                 jobs.append({"figure": "fig4", "k_f": kf, "controller": c, "config": str(CFG / "paper-step-kf.toml"),
                              "set": [f"impedance.k_f={kf}"], "steady_window_s": 1.0})
     if only in (None, "puncture"):
@@ -93,6 +93,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", choices=["table1", "table2", "fig4", "puncture"])
     ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--markdown", type=Path, help="also write the tables as Markdown to this file")
     args = ap.parse_args()
     jobs = _jobs(args.only)
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
@@ -103,7 +104,7 @@ def main() -> int:
         fig = r["figure"]
         if fig == "table1":
             rm, mx = _rmse_max(r["overall"], "force")
-            p = PAPER_TABLE1[r["controller"]][r["trajectory"]]
+            p = PAPER_TABLE1.get(r["controller"], {}).get(r["trajectory"], (None, None))  # variant: none
             report[fig].append({"controller": r["controller"], "trajectory": r["trajectory"], "fault": r["fault"],
                                 "force_rmse_uN": rm, "force_max_uN": mx,
                                 "paper_force_rmse_uN": p[0], "paper_force_max_uN": p[1]})
@@ -133,7 +134,66 @@ def main() -> int:
                                 "injection_position_rmse_um": prm, "injection_position_max_um": pmx,
                                 "paper": PAPER_PUNCTURE})
     print(json.dumps({k: v for k, v in report.items() if v or k == "note"}, indent=2))
+    if args.markdown is not None:
+        args.markdown.write_text(_markdown(report))
     return 0
+
+
+def _cell(r: dict[str, Any], a: str = "force_rmse_uN", b: str = "force_max_uN") -> str:
+    return f"{r[a]:.1f} / {r[b]:.0f}" + (f" ({r['fault']})" if r["fault"] else "")
+
+
+def _name(r: dict[str, Any]) -> str:
+    return r["controller"] + (f" ({r['fault']})" if r["fault"] else "")
+
+
+def _paper(r: dict[str, Any]) -> str:
+    return "—" if r["paper_force_rmse_uN"] is None else f"{r['paper_force_rmse_uN']} / {r['paper_force_max_uN']}"
+
+
+def _markdown(rep: dict[str, Any]) -> str:
+    """The report as the tables of docs/reproduction.md."""
+    out = ["# Reproducing the paper on the simulated rig\n",
+           "Written by `.venv/bin/python scripts/reproduce.py --markdown docs/reproduction.md`. Every number comes",
+           "from a lockstep run of a shipped config on the simulated rig. Our plant, trajectories and sensors are our",
+           "own choices (READING-NOTES §7), and the simulation is **not tuned to the paper**, so only orderings and",
+           "ratios are comparable. A named check means the supervisor stopped the run. `aretdic_nozdot` is not in the",
+           "paper (see docs/controllers.md). Units: µN and µm. What the differences mean is discussed in",
+           "docs/controllers.md (Findings).\n"]
+    if rep["table1"]:
+        out += ["## Table I: force tracking, RMSE / MAX (µN)\n",
+                "| controller | cosine (ours) | cosine (paper) | compound (ours) | compound (paper) |",
+                "|---|---|---|---|---|"]
+        t1 = {(r["controller"], r["trajectory"]): r for r in rep["table1"]}
+        for c in dict.fromkeys(r["controller"] for r in rep["table1"]):
+            a, b = t1[(c, "cosine")], t1[(c, "compound")]
+            out.append(f"| {c} | {_cell(a)} | {_paper(a)} | {_cell(b)} | {_paper(b)} |")
+        out.append("")
+    if rep["table2"]:
+        out += ["## Table II: robustness to load, cosine, RMSE / MAX (µN)\n",
+                "| load | " + " | ".join(dict.fromkeys(r["controller"] for r in rep["table2"])) + " | paper (aretdic) |",
+                "|---|" + "---|" * (len(dict.fromkeys(r["controller"] for r in rep["table2"])) + 1)]
+        for load in dict.fromkeys(r["load"] for r in rep["table2"]):
+            rows = [r for r in rep["table2"] if r["load"] == load]
+            out.append(f"| {load} | " + " | ".join(_cell(r) for r in rows) + f" | {_paper(rows[0])} |")
+        out.append("")
+    if rep["fig4"]:
+        out += ["## Fig. 4: the k_f study (steps of 0.5 mN and 60 µm; mean over the last 1 s of 3 s)\n",
+                "| controller | k_f | force (µN) | position (µm) | eqs. 5–6 force / position | paper force / position |",
+                "|---|---|---|---|---|---|"]
+        for r in rep["fig4"]:
+            p = r["paper"]
+            out.append(f"| {_name(r)} | {r['k_f']} | {r['steady_force_uN']:.1f} | {r['steady_position_um']:.2f} "
+                       f"| {r['eq5_6_force_uN']:.1f} / {r['eq5_6_position_um']:.2f} | {p['force_uN']} / {p['position_um']} |")
+        out.append("")
+    if rep["puncture"]:
+        out += ["## Cell puncture (section IV-E)\n",
+                "| controller | penetration force RMSE / MAX (µN) | injection position RMSE / MAX (µm) |", "|---|---|---|"]
+        for r in rep["puncture"]:
+            out.append(f"| {_name(r)} | {r['penetration_force_rmse_uN']:.1f} / {r['penetration_force_max_uN']:.1f} "
+                       f"| {r['injection_position_rmse_um']:.2f} / {r['injection_position_max_um']:.2f} |")
+        out += ["| paper (ARETDIC) | 12.4 / 36.5 | 0.224 / 1.006 |", ""]
+    return "\n".join(out) + "\n"
 
 
 if __name__ == "__main__":

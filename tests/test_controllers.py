@@ -166,7 +166,7 @@ def _reference_u_series(name: ControllerName, g: Gains, imp: Impedance, inputs: 
     Kf = imp.k_f / imp.m_d
     a = math.exp(-om * g.dt_s)
     dt = g.dt_s
-    alpha = g.alpha if name in (ControllerName.ARETDIC, ControllerName.ARETDIC_I) else 0.0
+    alpha = g.alpha if name in (ControllerName.ARETDIC, ControllerName.ARETDIC_I, ControllerName.ARETDIC_NOZDOT) else 0.0
     xs: list[float] = []
     e_fl = None
     zs: list[float] = []
@@ -202,6 +202,8 @@ def _reference_u_series(name: ControllerName, g: Gains, imp: Impedance, inputs: 
             if name is ControllerName.ARETDIC:
                 var = z + z1
                 zdot_prev = (z1 - z2) / dt
+            elif name is ControllerName.ARETDIC_NOZDOT:
+                var, zdot_prev = z + z1, 0.0
             else:
                 var, zdot_prev = z, 0.0
             inner = var + g.c2 * sig(var, g.rho)
@@ -249,6 +251,7 @@ CASES = [
     (ControllerName.ARTDIC, Impedance(), RAW, 0.02),
     (ControllerName.ARETDIC_I, Impedance(), RAW, 0.02),
     (ControllerName.ARETDIC, Impedance(), Gains(), 0.10),  # needs its (default) derivative filter
+    (ControllerName.ARETDIC_NOZDOT, Impedance(), RAW, 0.02),
 ]
 
 

@@ -15,12 +15,14 @@ from puncture_rt.config._base import Model
 
 
 class ControllerName(str, Enum):
-    """The four controllers of the paper (section IV-C)."""
+    """The four controllers of the paper (section IV-C), and one documented variant."""
 
     TDIC = "tdic"
     ARTDIC = "artdic"
     ARETDIC_I = "aretdic_i"
     ARETDIC = "aretdic"
+    #: not the paper's: ARETDIC without the −ż(t−Δt) term of Q (docs/controllers.md, READING-NOTES §3)
+    ARETDIC_NOZDOT = "aretdic_nozdot"
 
 
 class FilterKind(str, Enum):

@@ -48,6 +48,7 @@ class _ZController(Controller):
     """Shared composition of the z-based controllers: z filter, ITSM, super-twisting law."""
 
     proposed_manifold: bool = False
+    zdot_term: bool = True  # −ż(t−Δt) in Q, with the proposed manifold (eq. 20)
 
     def __init__(self, gains: Gains, impedance: Impedance) -> None:
         dt = gains.dt_s
@@ -65,7 +66,8 @@ class _ZController(Controller):
         q = xd_ddot - zf.upsilon * e_p_dot - zf.e_fl_dot
         if self.proposed_manifold:
             v = z + zf.z_prev          # σ = z + z(t−Δt)
-            q -= zf.z_dot_prev         # −ż(t−Δt), eq. 20
+            if self.zdot_term:
+                q -= zf.z_dot_prev     # −ż(t−Δt), eq. 20
         else:
             v = z
         s = self.manifold.update(v)
@@ -101,8 +103,22 @@ class ARETDIC(_ZController):
     proposed_manifold = True
 
 
+class ARETDIC_NoZdot(ARETDIC):  # noqa: N801
+    """**Not in the paper.** ARETDIC with the −ż(t−Δt) term of Q removed; everything else as eq. 24/26.
+
+    READING-NOTES §3 offers the term as the suspect for ARETDIC's high-frequency limit
+    cycle. With σ = z + z(t−Δt), the closed loop then imposes ż_k ≈ −ż_(k−1) + ..., a
+    mode at Nyquist that σ (zero at Nyquist) cannot see. Dropping the term removes that
+    recursion, and ṡ then no longer equals the reaching law exactly. The evidence is in
+    docs/controllers.md and ``scripts/study_aretdic.py``.
+    """
+
+    name = ControllerName.ARETDIC_NOZDOT
+    zdot_term = False
+
+
 _REGISTRY: dict[ControllerName, type[Controller]] = {
-    c.name: c for c in (TDIC, ARTDIC, ARETDIC_I, ARETDIC)
+    c.name: c for c in (TDIC, ARTDIC, ARETDIC_I, ARETDIC, ARETDIC_NoZdot)
 }
 
 
