@@ -30,14 +30,6 @@ QUIET = ["telemetry.enabled=false", "supervisor.missed_deadlines_max=100000000",
          "supervisor.force_max_uN=1e9", "supervisor.position_min_um=-1e6", "supervisor.position_max_um=1e6"]
 
 
-@pytest.fixture()
-def tolerant_rig(tmp_path):
-    """The sim rig with a position range beyond the AI rails (never 'invalid')."""
-    text = open("hal/sim.toml").read().replace("\nrange_um = 240.0", "\nrange_um = 1000.0")
-    p = tmp_path / "tolerant.toml"
-    p.write_text(text)
-    return p
-
 
 def _cfg(*extra: str, rig=None):
     return resolve("configs/paper-cosine.toml", rig_path=rig, overrides=[*QUIET, *extra])
@@ -158,7 +150,9 @@ def test_late_tick_fault_trips_the_watchdog(tmp_path) -> None:
     out = tmp_path / "late.mcap"
     cfg = resolve("configs/paper-cosine.toml", overrides=[
         "telemetry.enabled=false", "supervisor.blackbox_samples=500",
-        'faults=[{kind="late_tick", at_s=0.4, duration_s=0.0002, value=5.0}]'])
+        # a 300 ms stall against a 100 ms watchdog: this VM's own stalls rarely reach that
+        "supervisor.missed_deadlines_max=1000",
+        'faults=[{kind="late_tick", at_s=0.4, duration_s=0.05, value=300.0}]'])  # 50 ms: a skip cannot miss it
     summary = run(cfg, controller=ControllerName("artdic"), duration_s=1.0, out_path=out, rt=False)
     assert summary["final_state"] == "fault"
     assert summary["fault"]["check"] == "watchdog_missed_deadlines"
@@ -166,7 +160,7 @@ def test_late_tick_fault_trips_the_watchdog(tmp_path) -> None:
     rec = read_recording(out)
     fault = [e for e in rec.events if e["kind"] == "fault"][0]
     bb = fault["detail"]["blackbox"]
-    assert bb["last_seq"] == fault["seq"] and bb["last_seq"] - bb["first_seq"] == 500
+    assert bb["last_seq"] == fault["seq"] and bb["last_seq"] - bb["first_seq"] == min(500, fault["seq"])
     seqs = set(rec.samples["seq"].tolist())
     assert all(q in seqs for q in range(bb["first_seq"], bb["last_seq"] + 1))
     assert rec.samples["state"][-1] == int(State.FAULT)

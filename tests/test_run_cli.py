@@ -28,14 +28,6 @@ QUIET = ["telemetry.enabled=false", "supervisor.missed_deadlines_max=100000000",
          "supervisor.force_max_uN=1e9", "supervisor.position_min_um=-1e6", "supervisor.position_max_um=1e6"]
 
 
-@pytest.fixture()
-def tolerant_rig(tmp_path: Path) -> Path:
-    """The sim rig with a position range beyond the AI rails (never 'invalid')."""
-    text = (REPO / "hal" / "sim.toml").read_text().replace("\nrange_um = 240.0", "\nrange_um = 1000.0")
-    p = tmp_path / "tolerant.toml"
-    p.write_text(text)
-    return p
-
 
 def _cmd(*args: str) -> list[str]:
     sets: list[str] = []

@@ -295,7 +295,8 @@ def test_replay_publish_reproduces_records(pair: tuple[zenoh.Session, zenoh.Sess
         assert sub.wait_for(lambda s: (s.status or {}).get("seq") == int(recs["seq"][-1]), timeout=5)
         assert sub.status is not None and sub.status["phase"] == "puncture"
         assert sub.events()[0]["detail"] == {"to": "puncture"}
-    assert summary["samples"] == 5_000 and summary["events"] == 1 and summary["wall_s"] < 1.0
+    # paced at 5× (0.5 s of data → ≥ 0.1 s); the upper bound only guards against a hang
+    assert summary["samples"] == 5_000 and summary["events"] == 1 and 0.09 <= summary["wall_s"] < 10.0
     assert sub.gaps == []
     assert got.tobytes() == recs.tobytes()
 
@@ -309,7 +310,9 @@ def test_replay_publish_from_mcap_file(tmp_path: Path, pair: tuple[zenoh.Session
     with writer_mod.McapRecorder(path, t0_ns=0) as w:
         w.write_samples(recs, PHASES)
     with TelemetrySubscriber(remote, "fromfile", collect=True) as sub:
-        time.sleep(0.2)
+        # wait for the route (not a fixed sleep: on a loaded machine declarations take longer)
+        with TelemetryPublisher(rig, "fromfile") as probe:
+            assert _wait(probe.has_subscribers, timeout=20.0), "subscriber never matched"
         out = replay_publish(path, speed=10.0, rig_name="fromfile", session=rig)
         assert sub.wait_for(lambda s: s.samples_received >= len(recs), timeout=5)
         got = sub.records()

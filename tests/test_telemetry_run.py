@@ -25,12 +25,6 @@ OPEN = ["telemetry.enabled=true", "supervisor.missed_deadlines_max=100000000", "
         "supervisor.force_max_uN=1e9", "supervisor.position_min_um=-1e6", "supervisor.position_max_um=1e6"]
 
 
-@pytest.fixture()
-def tolerant_rig(tmp_path: Path) -> Path:
-    p = tmp_path / "rig.toml"
-    p.write_text((REPO / "hal" / "sim.toml").read_text().replace("\nrange_um = 240.0", "\nrange_um = 1000.0"))
-    return p
-
 
 def test_subscriber_sees_every_running_seq_status_events_and_info(tmp_path: Path, tolerant_rig: Path) -> None:
     with socket.socket() as s:
@@ -70,7 +64,8 @@ def test_subscriber_sees_every_running_seq_status_events_and_info(tmp_path: Path
     assert summary["telemetry"]["ok"] is True, summary["telemetry"]
     running = rec.samples[rec.samples["state"] == int(State.RUNNING)]["seq"]
     seen = set(got["seq"].tolist())
-    assert len(running) > 10_000
+    t = summary["timing"]
+    assert len(running) == t["running_ticks"] and len(running) + t["running_missed_periods"] == 20_000
     assert set(running.tolist()) <= seen                                   # every running seq arrived
     assert np.array_equal(np.unique(got["seq"]), np.arange(got["seq"].min(), got["seq"].max() + 1))  # no gaps
     assert snap["gaps"] == 0
