@@ -226,3 +226,17 @@ def test_hardware_open_read_write() -> None:  # pragma: no cover - needs the rig
             assert rig.backend.write(0.0) is Status.OK
     finally:
         rig.close()
+
+
+def test_cli_error_shows_the_extra_to_install_verbatim(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The one-line error keeps "[nidaq]" (rich markup once swallowed it) and creates no file."""
+    from typer.testing import CliRunner
+
+    from puncture_rt.cli.main import app
+
+    monkeypatch.setitem(sys.modules, "nidaqmx", None)  # as if not installed
+    monkeypatch.chdir(tmp_path)
+    res = CliRunner().invoke(app, ["run", str(REPO / "configs" / "paper-cosine.toml"), "--rig", str(EXAMPLE)])
+    assert res.exit_code == 3, res.output
+    assert "puncture-rt[nidaq]" in res.output and "Traceback" not in res.output
+    assert not (tmp_path / "runs").exists()

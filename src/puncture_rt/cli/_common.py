@@ -11,12 +11,14 @@ from typing import Any
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
 from puncture_rt.errors import PunctureError
 
 err_console = Console(stderr=True, highlight=False)
-out_console = Console(highlight=False)
+#: results on stdout; markup off so that data (paths, event details, "[...]") prints as is
+out_console = Console(highlight=False, markup=False)
 
 
 @contextmanager
@@ -25,7 +27,7 @@ def handled() -> Iterator[None]:
     try:
         yield
     except PunctureError as exc:
-        err_console.print(f"[bold red]error:[/] {exc}", markup=True, soft_wrap=True)
+        err_console.print(f"[bold red]error:[/] {escape(str(exc))}", soft_wrap=True)
         raise typer.Exit(exc.exit_code) from None
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 
 from puncture_rt.cli._common import err_console, handled, out_console, print_json
 from puncture_rt.config._base import read_toml
@@ -63,7 +64,7 @@ def check(
         if not json_out:
             for r in results:
                 if r["status"] == "error":
-                    err_console.print(f"[bold red]error:[/] {r['error']}", soft_wrap=True)
+                    err_console.print(f"[bold red]error:[/] {escape(r['error'])}", soft_wrap=True)
         raise typer.Exit(2)
 
 

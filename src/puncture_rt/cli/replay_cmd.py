@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+from rich.markup import escape
 
 from puncture_rt.cli._common import err_console, handled, out_console, print_json
 
@@ -17,7 +18,7 @@ JsonOpt = Annotated[bool, typer.Option("--json", help="Print as JSON.")]
 
 def _warn(result: dict[str, Any]) -> None:
     if result.get("warning"):
-        err_console.print(f"[yellow]warning:[/] {result['warning']}", soft_wrap=True)
+        err_console.print(f"[yellow]warning:[/] {escape(str(result['warning']))}", soft_wrap=True)
 
 
 @app.command("info")

@@ -36,8 +36,8 @@ def _print_timing(t: dict[str, Any]) -> None:
 
 def _print_rt(report: list[dict[str, Any]]) -> None:
     for r in report:
-        mark = "[green]ok[/]" if r["ok"] else "[yellow]refused[/]"
-        out_console.print(f"rt {r['step']:10s} {mark}  {r['detail']}")
+        out_console.print(f"rt {r['step']:10s} {'ok' if r['ok'] else 'refused':7s} {r['detail']}",
+                          style=None if r["ok"] else "yellow")
 
 
 def _print_run(s: dict[str, Any]) -> None:
@@ -46,7 +46,7 @@ def _print_run(s: dict[str, Any]) -> None:
                       + (f"  ({s['stop_reason']})" if s.get("stop_reason") else ""))
     if s.get("fault"):
         f = s["fault"]
-        out_console.print(f"[bold red]FAULT[/] {f['check']}: value {f['value']} limit {f['limit']} at seq {f['seq']}")
+        out_console.print(f"FAULT {f['check']}: value {f['value']} limit {f['limit']} at seq {f['seq']}", style="bold red")
     print_metrics_table(s)
     _print_timing(s.get("timing") or {})
     for name, p in (s.get("parts") or {}).items():
@@ -57,7 +57,7 @@ def _print_run(s: dict[str, Any]) -> None:
                       f"recording complete {s.get('recording_complete')}")
     tel = s.get("telemetry") or {}
     if tel.get("enabled") and not tel.get("ok"):
-        out_console.print(f"[yellow]telemetry off:[/] {tel.get('error')}")
+        out_console.print(f"telemetry off: {tel.get('error')}", style="yellow")
     for note in s.get("notes") or []:
         out_console.print(f"note: {note}")
     _print_rt(s.get("rt_setup") or [])

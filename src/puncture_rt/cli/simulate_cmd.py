@@ -25,8 +25,8 @@ def print_summary(summary: dict[str, Any]) -> None:
                       f"rig {summary.get('rig')}  final state {summary.get('final_state')}")
     if summary.get("fault"):
         f = summary["fault"]
-        out_console.print(f"[bold red]FAULT[/] {f['check']}: value {f['value']} limit {f['limit']} "
-                          f"at seq {f['seq']}")
+        out_console.print(f"FAULT {f['check']}: value {f['value']} limit {f['limit']} at seq {f['seq']}",
+                          style="bold red")
     print_metrics_table(summary)
     if summary.get("realtime_factor"):
         out_console.print(f"{summary['realtime_factor']:.1f}× real time ({summary['wall_s']:.2f} s wall)")

@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 
 from puncture_rt.cli._common import err_console, handled, out_console, print_json
 from puncture_rt.errors import UsageError
@@ -65,7 +66,7 @@ def stop_cmd(
                               "(with access control, this identity may not be allowed to send commands)[/]")
             raise typer.Exit(1)
         if outcome.get("kind") == "command_refused":
-            err_console.print(f"[bold red]refused:[/] {outcome.get('reason')}")
+            err_console.print(f"[bold red]refused:[/] {escape(str(outcome.get('reason')))}")
             raise typer.Exit(1)
         if not json_out:
             out_console.print(f"stop accepted by {rig}")
