@@ -110,6 +110,7 @@ def run_loop(rate_hz: float, duration_s: float, controller: str, out_dir: Path, 
                         "p999": t.get("lateness_p999_us"), "max": t.get("lateness_max_us"),
                         "mean": t.get("lateness_mean_us")},
         "ticks": t["ticks"], "missed_deadlines": t["missed_periods"], "late_ticks": t["late_ticks"],
+        "missed_fraction": t["missed_periods"] / max(1, t["ticks"] + t["missed_periods"]),
         "tick_compute_us": parts.get("tick"), "parts_us": {k: v for k, v in parts.items() if k != "tick"},
         "samples_recorded": (s.get("io") or {}).get("samples_written"), "ring_drops": s["ring"]["sample_drops"],
         "recording_complete": s.get("recording_complete"), "rt_setup": s["rt_setup"],
@@ -143,6 +144,17 @@ def main(argv: list[str] | None = None) -> int:
                 p99 = ours["lateness_us"]["p99"]
                 ct99 = ct.get("p99_us")
                 entry["p99_ratio_ours_to_cyclictest"] = (p99 / ct99) if p99 is not None and ct99 else None
+            if rate == 10_000.0:  # the targets at 10 kHz
+                tick = ours["tick_compute_us"] or {}
+                ratio = entry.get("p99_ratio_ours_to_cyclictest")
+                entry["targets_10kHz"] = {
+                    "missed_fraction": {"value": ours["missed_fraction"], "target": 1e-4,
+                                        "met": ours["missed_fraction"] <= 1e-4},
+                    "median_tick_compute_us": {"value": tick.get("median_us"), "target": 15.0,
+                                               "met": (tick.get("median_us") or 1e9) <= 15.0},
+                    "p99_ratio_to_cyclictest": {"value": ratio, "target": 2.0,
+                                                "met": ratio is not None and ratio <= 2.0},
+                }
             results["runs"].append(entry)
     json.dump(results, sys.stdout, indent=2, default=str)
     sys.stdout.write("\n")

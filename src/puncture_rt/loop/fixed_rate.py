@@ -188,10 +188,18 @@ class FixedRateClock:
         self.ticks = seq
 
 
-class PartTimer:
-    """Accumulates last/mean/max of named tick parts from ``perf_counter_ns`` stamps, ns."""
+_HIST_BINS = 2000  # 0.5 µs bins up to 1 ms; longer durations land in the last bin
+_HIST_NS = 500
 
-    __slots__ = ("names", "last", "total", "max", "count")
+
+class PartTimer:
+    """Accumulates last/mean/max and a histogram of named tick parts from ``perf_counter_ns`` stamps, ns.
+
+    The histogram (preallocated, 0.5 µs bins up to 1 ms) gives the median and p99 without
+    storing every duration: a host stall of 100 ms moves the mean but not the median.
+    """
+
+    __slots__ = ("names", "last", "total", "max", "count", "hist")
 
     def __init__(self, names: tuple[str, ...]) -> None:
         self.names = names
@@ -199,6 +207,7 @@ class PartTimer:
         self.total = [0] * len(names)
         self.max = [0] * len(names)
         self.count = [0] * len(names)
+        self.hist = [[0] * _HIST_BINS for _ in names]
 
     def add(self, i: int, dt_ns: int) -> None:
         """Record one duration of part ``i``, ns."""
@@ -207,13 +216,26 @@ class PartTimer:
         self.count[i] += 1
         if dt_ns > self.max[i]:
             self.max[i] = dt_ns
+        b = dt_ns // _HIST_NS
+        self.hist[i][b if b < _HIST_BINS else _HIST_BINS - 1] += 1
+
+    def _quantile_us(self, i: int, q: float) -> float:
+        target = q * self.count[i]
+        acc = 0
+        for b, n in enumerate(self.hist[i]):
+            acc += n
+            if acc >= target:
+                return (b + 0.5) * _HIST_NS / 1e3  # bin centre
+        return self.max[i] / 1e3
 
     def summary(self) -> dict[str, dict[str, float]]:
-        """{part: {last_us, mean_us, max_us}}."""
+        """{part: {last_us, mean_us, median_us, p99_us, max_us, count}} (median/p99 to ±0.25 µs)."""
         out: dict[str, dict[str, float]] = {}
         for i, name in enumerate(self.names):
             c = self.count[i]
             out[name] = {"last_us": self.last[i] / 1e3, "mean_us": (self.total[i] / c / 1e3) if c else 0.0,
+                         "median_us": self._quantile_us(i, 0.5) if c else 0.0,
+                         "p99_us": self._quantile_us(i, 0.99) if c else 0.0,
                          "max_us": self.max[i] / 1e3, "count": c}
         return out
 
