@@ -95,7 +95,7 @@ def run_loop(rate_hz: float, duration_s: float, controller: str, out_dir: Path, 
     from puncture_rt.loop.realtime import run
 
     rig = out_dir / "bench-sim.toml"
-    rig.write_text((REPO / "hal" / "sim.toml").read_text().replace("\nrange_um = 240.0", "\nrange_um = 1000.0")
+    rig.write_text((REPO / "hal" / "sim.toml").read_text().replace("\nrange_um = 240.0", "\nrange_um = 1000.0").replace("\num_per_V = 25.0", "\num_per_V = 100.0")
                    .replace("\nuN_per_V = 200.0", "\nuN_per_V = 5000.0").replace("\nrange_uN = 2000.0", "\nrange_uN = 50000.0"))
     cfg = resolve(REPO / "configs" / "paper-cosine.toml", rig_path=rig, overrides=_WIDE)
     out = out_dir / f"bench-{int(rate_hz)}.mcap"

@@ -159,7 +159,7 @@ def _loop_lateness(args: argparse.Namespace) -> dict[str, Any]:
     rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
         rig = Path(tmp) / "rig.toml"  # the LK-H022 range widened so a stall cannot end the run
-        rig.write_text((repo / "hal" / "sim.toml").read_text().replace("\nrange_um = 240.0", "\nrange_um = 1000.0")
+        rig.write_text((repo / "hal" / "sim.toml").read_text().replace("\nrange_um = 240.0", "\nrange_um = 1000.0").replace("\num_per_V = 25.0", "\num_per_V = 100.0")
                    .replace("\nuN_per_V = 200.0", "\nuN_per_V = 5000.0").replace("\nrange_uN = 2000.0", "\nrange_uN = 50000.0"))
         cfg = resolve(repo / "configs" / "paper-cosine.toml", rig_path=rig, overrides=_OPEN_LIMITS)
         rig_name = cfg.rig.name

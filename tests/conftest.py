@@ -33,11 +33,12 @@ def tolerant_rig_text() -> str:
     """hal/sim.toml with sensor headroom: for tests of timing, signals and recording, not control.
 
     This shared VM stalls for 1–100 ms, and each stall makes the force spike. Here the
-    LK-H022 range and the AE081 scale are widened so that no stall can flag a reading
-    invalid and end the run.
+    LK-H022 range and scale and the AE081 scale are widened, so that no stall can flag
+    a reading invalid (out of range or at the converter rail) and end the run.
     """
     text = (ROOT / "hal" / "sim.toml").read_text()
-    for old, new in (("\nrange_um = 240.0", "\nrange_um = 1000.0"), ("\nuN_per_V = 200.0", "\nuN_per_V = 5000.0"),
+    for old, new in (("\nrange_um = 240.0", "\nrange_um = 1000.0"), ("\num_per_V = 25.0", "\num_per_V = 100.0"),
+                     ("\nuN_per_V = 200.0", "\nuN_per_V = 5000.0"),
                      ("\nrange_uN = 2000.0", "\nrange_uN = 50000.0")):
         assert old in text, old
         text = text.replace(old, new)
