@@ -25,13 +25,15 @@ from __future__ import annotations
 
 import time
 from array import array
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
 
 from puncture_rt.config.run import OverrunPolicy
 from puncture_rt.hal.base import Measurement, Status
+from puncture_rt.loop.rt_setup import RealtimeSetup, spin_budget_ns
 
 #: tick(seq, k, t_ns, lateness_ns, missed) -> keep going
 TickFn = Callable[[int, int, int, int, int], bool]
@@ -310,3 +312,20 @@ class TimedSink:
     def event(self, t_ns: int, seq: int, kind: str, detail: dict[str, object]) -> None:
         """Forward an event (not timed)."""
         self._sink.event(t_ns, seq, kind, detail)
+
+
+@contextmanager
+def realtime_section(clock: FixedRateClock, setup: RealtimeSetup | None) -> Iterator[None]:
+    """Hold the real-time setup for one clock run, and undo it afterwards, even on error.
+
+    With SCHED_FIFO granted under RT throttling, the busy-wait is capped (see
+    :func:`~puncture_rt.loop.rt_setup.spin_budget_ns`).
+    """
+    try:
+        if setup is not None:
+            setup.apply()
+            clock.busy_wait_ns = spin_budget_ns(clock.busy_wait_ns, clock.period_ns, setup.ok("sched_fifo"))
+        yield
+    finally:
+        if setup is not None:
+            setup.undo()

@@ -13,8 +13,8 @@ from typing import Any
 
 from puncture_rt.config.run import OverrunPolicy
 from puncture_rt.errors import UsageError
-from puncture_rt.loop.fixed_rate import FixedRateClock
-from puncture_rt.loop.rt_setup import RealtimeSetup, spin_budget_ns
+from puncture_rt.loop.fixed_rate import FixedRateClock, realtime_section
+from puncture_rt.loop.rt_setup import RealtimeSetup
 
 
 def latency_test(rate_hz: float = 10_000.0, duration_s: float = 10.0, *, busy_wait_ns: int = 150_000,
@@ -70,13 +70,9 @@ def latency_test(rate_hz: float = 10_000.0, duration_s: float = 10.0, *, busy_wa
     if threading.current_thread() is threading.main_thread():
         old = signal.signal(signal.SIGINT, on_signal)
     try:
-        if setup is not None:
-            setup.apply()
-            clock.busy_wait_ns = spin_budget_ns(clock.busy_wait_ns, period_ns, setup.ok("sched_fifo"))
-        clock.run(tick)
+        with realtime_section(clock, setup):
+            clock.run(tick)
     finally:
-        if setup is not None:
-            setup.undo()
         if old is not None:
             signal.signal(signal.SIGINT, old)
     out: dict[str, Any] = {"rate_hz": 1e9 / period_ns, "period_us": period_ns / 1e3,

@@ -37,10 +37,11 @@ from puncture_rt.config.run import OverrunPolicy
 from puncture_rt.errors import RecordingError, UsageError
 from puncture_rt.hal.rig import Rig, make_rig
 from puncture_rt.loop import ring as R
-from puncture_rt.loop.fixed_rate import PART_NAMES, FixedRateClock, PartTimer, TimedRig, TimedSink, spin_ns
+from puncture_rt.loop.fixed_rate import (PART_NAMES, FixedRateClock, PartTimer, TimedRig, TimedSink, realtime_section,
+                                         spin_ns)
 from puncture_rt.loop.io_process import IoArgs, io_main
 from puncture_rt.loop.lifecycle import Command, State
-from puncture_rt.loop.rt_setup import RealtimeSetup, other_cpus, spin_budget_ns
+from puncture_rt.loop.rt_setup import RealtimeSetup, other_cpus
 from puncture_rt.loop.wiring import build_body
 
 _CMDS = {R.CMD_STOP: Command.STOP, R.CMD_ARM: Command.ARM, R.CMD_START: Command.START,
@@ -391,13 +392,9 @@ def _run_clock(cfg: LoadedConfig, body: Any, rig: Rig, trig: TimedRig | None, ti
         if signals_on:
             for s in (signal.SIGINT, signal.SIGTERM):
                 old[s] = signal.signal(s, on_signal)
-        if setup is not None:
-            setup.apply()
-            clock.busy_wait_ns = spin_budget_ns(clock.busy_wait_ns, period_ns, setup.ok("sched_fifo"))
-        clock.run(tick)
+        with realtime_section(clock, setup):
+            clock.run(tick)
     finally:
-        if setup is not None:
-            setup.undo()
         hdr[R.STATE] = int(body.state)
         hdr[R.LAST_SEQ] = body.last_seq
         hdr[R.LOOP_DONE] = 1
