@@ -132,3 +132,12 @@ def test_schema_command_prints_json_schema() -> None:
     assert "gains" in schema["properties"]
     res = runner.invoke(app, ["config", "schema", "--kind", "rig"])
     assert "backend" in json.loads(res.output)["properties"]
+
+
+def test_config_check_tells_rig_files_by_content(tmp_path: Path, root: Path) -> None:
+    """A rig file is a rig file wherever it lives (its rig-only tables say so)."""
+    rig = tmp_path / "my-rig.toml"
+    rig.write_text((root / "hal" / "sim.toml").read_text().replace('backend = "sim"', ""))
+    res = runner.invoke(app, ["config", "check", "--json", str(rig)])
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.output)[0]["kind"] == "rig"

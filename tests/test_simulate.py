@@ -138,3 +138,29 @@ def test_cli_bad_input_exit_2_no_traceback(args: list[str], needle: str) -> None
     assert r.exit_code == 2, r.output
     assert needle in r.output
     assert "Traceback" not in r.output
+
+
+def test_sigint_during_simulate_stops_in_order_with_a_finalized_file(tmp_path: Path) -> None:
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "int.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "puncture_rt.cli.main", "simulate", "--duration", "600",
+                             "-c", "artdic", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    deadline = time.monotonic() + 60
+    while not out.exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    rec = read_recording(out)
+    assert not rec.truncated
+    assert rec.metadata["summary"]["interrupted"] is True
+    assert np.array_equal(rec.samples["seq"], np.arange(len(rec.samples)))
+    assert int(rec.samples["state"][-1]) == int(State.FINISHED)
+    reasons = [e["detail"].get("reason") for e in rec.events if e["kind"] == "transition"]
+    assert "SIGINT" in reasons

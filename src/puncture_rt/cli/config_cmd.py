@@ -27,9 +27,13 @@ class Kind(str, Enum):
     RIG = "rig"
 
 
+_RIG_ONLY = frozenset(RigConfig.model_fields) - frozenset(RunConfig.model_fields)
+
+
 def _kind_of(path: Path) -> Kind:
+    """A rig file has a rig-only table or key (backend, channels, sensors, sim, ...)."""
     data = read_toml(path)
-    return Kind.RIG if "backend" in data or path.parent.name == "hal" else Kind.RUN
+    return Kind.RIG if _RIG_ONLY & data.keys() else Kind.RUN
 
 
 @app.command("check")

@@ -91,3 +91,5 @@ def simulate_cmd(
             print_summary(summary)
             if out is not None:
                 out_console.print(f"recorded {summary['samples_recorded']} samples to {out}")
+        if summary.get("interrupted"):
+            raise typer.Exit(130)

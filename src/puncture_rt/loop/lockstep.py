@@ -5,6 +5,8 @@ Used by ``simulate``, the tests, and later sweeps and tuning. Deterministic for 
 
 from __future__ import annotations
 
+import signal
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -100,6 +102,15 @@ def simulate(
         recorder.write_run_metadata(resolved, phase_names, {"clock": "lockstep", "version": __version__,
                                                              "start_time_ns": t0_wall_ns})
     wall0 = time.perf_counter()
+    interrupted = False
+    # Ctrl-C stops in order between ticks (stop ramp recorded, file finalized), as `run` does.
+    stop_requested = [False]
+    old_handler = None
+    if threading.current_thread() is threading.main_thread():
+        def _on_sigint(_sig: int, _frame: object) -> None:
+            stop_requested[0] = True
+
+        old_handler = signal.signal(signal.SIGINT, _on_sigint)
     body.rig.open()
     try:
         body.command(Command.ARM, t_ns=0, seq=0)
@@ -111,6 +122,10 @@ def simulate(
         # Running ticks, then the bounded stop ramp (a fault ends it at once).
         limit = total + 10 * total + 100_000
         while seq < limit:
+            if stop_requested[0] and not interrupted:
+                interrupted = True
+                if body.state is State.RUNNING:
+                    body.command(Command.STOP, t_ns=seq * dt_ns, seq=seq, reason="SIGINT")
             state = tick(seq, seq * dt_ns)
             seq += 1
             if state is State.FINISHED or state is State.FAULT:
@@ -122,6 +137,8 @@ def simulate(
             progress(total, total)
     finally:
         body.rig.close()
+        if old_handler is not None:
+            signal.signal(signal.SIGINT, old_handler)
     wall = time.perf_counter() - wall0
     samples = np.concatenate(blocks) if blocks else np.zeros(0, dtype=SAMPLE_DTYPE)
     summary = summarize(running_samples(samples), phase_names) if keep_samples else {}
@@ -135,6 +152,7 @@ def simulate(
         "limited_ticks": body.sup.limited_count,
         "wall_s": wall,
         "realtime_factor": (seq * run.gains.dt_s) / wall if wall > 0 else None,
+        "interrupted": interrupted,
     })
     if recorder is not None:
         recorder.close(summary)
