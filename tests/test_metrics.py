@@ -95,3 +95,40 @@ def test_replay_metrics_cover_running_samples_only(tmp_path: Path) -> None:
     m = metrics(p)
     assert m["overall"]["samples"] == 4
     assert m["overall"] == summarize(running_samples(r), ["approach", "track"])["overall"]
+
+
+def test_streaming_accumulator_equals_summarize() -> None:
+    """The I/O process's constant-memory metrics equal summarize() on the same samples."""
+    from puncture_rt.analysis.metrics import MetricsAccumulator
+
+    rng = np.random.default_rng(3)
+    n = 50_000
+    r = np.zeros(n, dtype=SAMPLE_DTYPE)
+    r["seq"] = np.arange(n)
+    r["t_s"] = np.arange(n) * 1e-4
+    r["f_uN"] = rng.normal(200.0, 15.0, n)
+    r["f_ref_uN"] = 200.0
+    r["x_um"] = rng.normal(50.0, 2.0, n)
+    r["x_ref_um"] = 50.0
+    r["phase"] = (np.arange(n) >= 30_000).astype(np.uint8) + (np.arange(n) >= 45_000)
+    r["state"] = int(State.RUNNING)
+    r["state"][:100] = int(State.ARMED)          # not scored
+    r["state"][-50:] = int(State.STOPPING)       # not scored
+    r["f_uN"][777] = np.nan                      # counted as non-finite
+    acc = MetricsAccumulator()
+    for i in range(0, n, 4096):                  # as the ring is drained
+        acc.add(r[i:i + 4096])
+    got = acc.result(["a", "b", "c"])
+    want = summarize(running_samples(r), ["a", "b", "c"])
+
+    def close(a: object, b: object) -> None:
+        if isinstance(a, dict):
+            assert isinstance(b, dict) and a.keys() == b.keys()
+            for k in a:
+                close(a[k], b[k])
+        elif isinstance(a, float):
+            assert math.isclose(a, b, rel_tol=1e-12), (a, b)  # type: ignore[arg-type]
+        else:
+            assert a == b
+
+    close(got, want)

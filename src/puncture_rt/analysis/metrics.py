@@ -111,3 +111,84 @@ def summarize(
             windows[name] = block
         out["windows"] = windows
     return out
+
+
+class _Acc:
+    """Running sums for one block (overall or one phase)."""
+
+    __slots__ = ("n", "t0", "t1", "sf", "nf", "mf", "sp", "np_", "mp")
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.t0 = self.t1 = 0.0
+        self.sf = self.sp = 0.0       # Σe²
+        self.nf = self.np_ = 0        # finite count
+        self.mf = self.mp = 0.0       # max |e|
+
+    def add(self, s: np.ndarray) -> None:
+        n = len(s)
+        if not n:
+            return
+        if not self.n:
+            self.t0 = float(s["t_s"][0])
+        self.t1 = float(s["t_s"][-1])
+        self.n += n
+        for kind, e in (("f", s["f_uN"] - s["f_ref_uN"]), ("p", s["x_um"] - s["x_ref_um"])):
+            fin = e[np.isfinite(e)]
+            if not fin.size:
+                continue
+            sq, mx = float(np.dot(fin, fin)), float(np.max(np.abs(fin)))
+            if kind == "f":
+                self.sf += sq
+                self.nf += int(fin.size)
+                self.mf = max(self.mf, mx)
+            else:
+                self.sp += sq
+                self.np_ += int(fin.size)
+                self.mp = max(self.mp, mx)
+
+    def block(self) -> dict[str, Any]:
+        n = self.n
+        rf = (self.sf / self.nf) ** 0.5 if self.nf else None
+        mf = self.mf if self.nf else None
+        return {
+            "samples": n,
+            "duration_s": self.t1 - self.t0 if n > 1 else 0.0,
+            "t_start_s": self.t0 if n else None,
+            "t_end_s": self.t1 if n else None,
+            "force": {"rmse_uN": rf, "max_uN": mf, "rmse_mN": None if rf is None else rf * 1e-3,
+                      "max_mN": None if mf is None else mf * 1e-3, "non_finite": n - self.nf},
+            "position": {"rmse_um": (self.sp / self.np_) ** 0.5 if self.np_ else None,
+                         "max_um": self.mp if self.np_ else None, "non_finite": n - self.np_},
+        }
+
+
+class MetricsAccumulator:
+    """The :func:`summarize` result built block by block, in constant memory.
+
+    For runs too long to keep in memory (the I/O process of ``run``). Only RUNNING
+    samples count, as in :func:`running_samples`. The values equal :func:`summarize`'s up
+    to floating-point summation order (relative 1e-12).
+    """
+
+    def __init__(self) -> None:
+        self._overall = _Acc()
+        self._phases: dict[int, _Acc] = {}
+
+    def add(self, block: np.ndarray) -> None:
+        """Add a block of recorded samples (any states)."""
+        s = running_samples(block)
+        if not len(s):
+            return
+        self._overall.add(s)
+        phase = s["phase"]
+        for idx in np.unique(phase).tolist():
+            self._phases.setdefault(int(idx), _Acc()).add(s[phase == idx])
+
+    def result(self, phase_names: list[str]) -> dict[str, Any]:
+        """The summary, as :func:`summarize` returns it (no windows)."""
+        phases: dict[str, Any] = {}
+        for idx in sorted(self._phases):
+            name = phase_names[idx] if idx < len(phase_names) else f"phase{idx}"
+            phases[name] = {**self._phases[idx].block(), "index": idx}
+        return {"overall": self._overall.block(), "phases": phases}

@@ -61,8 +61,6 @@ class IoArgs:
         ``zenoh_config`` (path or None), ``zenoh_overrides`` (dict or None).
     cpus
         CPUs to run on (None: leave as is).
-    keep_max
-        Keep at most this many samples in memory for the tracking metrics.
     parent_pid
         The loop process.
     """
@@ -77,7 +75,6 @@ class IoArgs:
     run_extra: dict[str, Any] = field(default_factory=dict)
     telemetry: dict[str, Any] | None = None
     cpus: set[int] | None = None
-    keep_max: int = 1 << 21
     parent_pid: int = 0
 
 
@@ -201,8 +198,9 @@ def _serve(args: IoArgs, ring: R.SharedRing, conn: Connection) -> None:
     ring.hdr[R.IO_READY] = 1
     conn.send({"ok": True, "telemetry": telem_report, "pid": os.getpid()})
 
-    kept: list[np.ndarray] = []
-    n_kept = 0
+    from puncture_rt.analysis.metrics import MetricsAccumulator
+
+    metrics_acc = MetricsAccumulator()  # constant memory, any run length
     written = 0
     n_events = 0
     gaps = 0
@@ -224,9 +222,7 @@ def _serve(args: IoArgs, ring: R.SharedRing, conn: Connection) -> None:
             last_seq = int(seqs[-1])
             if recorder is not None:
                 recorder.write_samples(block, args.phase_names)
-            if n_kept + n <= args.keep_max:
-                kept.append(block)
-                n_kept += n
+            metrics_acc.add(block)
             written += n
         events = ring.read_events()
         for ev in events:
@@ -258,17 +254,9 @@ def _serve(args: IoArgs, ring: R.SharedRing, conn: Connection) -> None:
     else:
         summary["loop_lost"] = True
     io_stats = {"samples_written": written, "events_written": n_events, "seq_gaps": gaps,
-                "metrics_samples": n_kept, "telemetry": {**telem_report, "errors": telem_errors,
+                "telemetry": {**telem_report, "errors": telem_errors,
                                                          "stats": dict(telem.pub.stats) if telem else None}}
-    metrics: dict[str, Any] = {}
-    if n_kept and n_kept == written:
-        from puncture_rt.analysis.metrics import running_samples, summarize
-
-        samples = np.concatenate(kept) if len(kept) > 1 else kept[0]
-        metrics = summarize(running_samples(samples), args.phase_names)
-    elif written:
-        metrics = {"note": f"metrics skipped: more than {args.keep_max} samples"}
-    del kept
+    metrics = metrics_acc.result(args.phase_names) if written else {}
     if telem is not None:
         telem.close()
     final = {**metrics, **summary, "io": io_stats,
