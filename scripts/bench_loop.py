@@ -20,6 +20,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import re
 import shutil
@@ -92,12 +93,11 @@ def run_loop(rate_hz: float, duration_s: float, controller: str, out_dir: Path, 
     """One real-time run on the (widened) sim rig with recording; the timing part of its summary."""
     from puncture_rt.config.controller import ControllerName
     from puncture_rt.config.loading import resolve
+    from puncture_rt.config.rig import with_sensor_headroom
     from puncture_rt.loop.realtime import run
 
-    rig = out_dir / "bench-sim.toml"
-    rig.write_text((REPO / "hal" / "sim.toml").read_text().replace("\nrange_um = 240.0", "\nrange_um = 1000.0").replace("\num_per_V = 25.0", "\num_per_V = 100.0")
-                   .replace("\nuN_per_V = 200.0", "\nuN_per_V = 5000.0").replace("\nrange_uN = 2000.0", "\nrange_uN = 50000.0"))
-    cfg = resolve(REPO / "configs" / "paper-cosine.toml", rig_path=rig, overrides=_WIDE)
+    cfg = resolve(REPO / "configs" / "paper-cosine.toml", overrides=_WIDE)
+    cfg = dataclasses.replace(cfg, rig=with_sensor_headroom(cfg.rig), rig_source="sim rig with sensor headroom")
     out = out_dir / f"bench-{int(rate_hz)}.mcap"
     s = run(cfg, controller=ControllerName(controller), duration_s=duration_s, rate_hz=rate_hz, out_path=out,
             rt=rt)

@@ -23,6 +23,7 @@ that it grows by no more than 10 %).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import socket
 import subprocess
@@ -152,16 +153,16 @@ def _loop_lateness(args: argparse.Namespace) -> dict[str, Any]:
 
     from puncture_rt.config.controller import ControllerName
     from puncture_rt.config.loading import resolve
+    from puncture_rt.config.rig import with_sensor_headroom
     from puncture_rt.loop.realtime import run
 
     repo = Path(__file__).resolve().parents[1]
     counts = [int(c) for c in args.subscriber_counts.split(",")]
     rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
-        rig = Path(tmp) / "rig.toml"  # the LK-H022 range widened so a stall cannot end the run
-        rig.write_text((repo / "hal" / "sim.toml").read_text().replace("\nrange_um = 240.0", "\nrange_um = 1000.0").replace("\num_per_V = 25.0", "\num_per_V = 100.0")
-                   .replace("\nuN_per_V = 200.0", "\nuN_per_V = 5000.0").replace("\nrange_uN = 2000.0", "\nrange_uN = 50000.0"))
-        cfg = resolve(repo / "configs" / "paper-cosine.toml", rig_path=rig, overrides=_OPEN_LIMITS)
+        cfg = resolve(repo / "configs" / "paper-cosine.toml", overrides=_OPEN_LIMITS)
+        # wide sensor ranges, so that a host stall cannot end the run
+        cfg = dataclasses.replace(cfg, rig=with_sensor_headroom(cfg.rig), rig_source="sim rig with sensor headroom")
         rig_name = cfg.rig.name
         for rep in range(args.repeat):
             for n in counts:

@@ -13,6 +13,7 @@ memory growth and drops with the limits given on the command line.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -26,6 +27,7 @@ import numpy as np
 
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import resolve
+from puncture_rt.config.rig import with_sensor_headroom
 from puncture_rt.loop.realtime import run
 from puncture_rt.recording.reader import read_recording
 
@@ -68,9 +70,6 @@ def main() -> int:
                          "the safe voltage) for the whole soak, then runs 1 s of the scenario; control: the scenario "
                          "runs throughout (on a host that stalls, TDE can diverge and end it early)")
     args = ap.parse_args()
-    rig_text = ((REPO / "hal" / "sim.toml").read_text().replace("\nrange_um = 240.0", "\nrange_um = 1000.0")
-                .replace("\num_per_V = 25.0", "\num_per_V = 100.0").replace("\nuN_per_V = 200.0", "\nuN_per_V = 5000.0")
-                .replace("\nrange_uN = 2000.0", "\nrange_uN = 50000.0"))
     samples: list[dict[str, Any]] = []
     done = threading.Event()
     t0 = time.monotonic()
@@ -83,11 +82,10 @@ def main() -> int:
                             "rss_kib": {str(p): r for p, r in procs.items() if r is not None}})
 
     with tempfile.TemporaryDirectory() as tmp:
-        rig = Path(tmp) / "rig.toml"
-        rig.write_text(rig_text)
         out = Path(tmp) / "soak.mcap"
-        cfg = resolve(REPO / "configs" / "paper-cosine.toml", rig_path=rig,
+        cfg = resolve(REPO / "configs" / "paper-cosine.toml",
                       overrides=[*_OPEN, f"telemetry.enabled={'false' if args.no_telemetry else 'true'}"])
+        cfg = dataclasses.replace(cfg, rig=with_sensor_headroom(cfg.rig), rig_source="sim rig with sensor headroom")
         watcher = threading.Thread(target=watch, daemon=True)
         watcher.start()
         soak_s = args.minutes * 60.0

@@ -30,7 +30,9 @@ def root() -> Path:
 
 
 def tolerant_rig_text() -> str:
-    """hal/sim.toml with sensor headroom: for tests of timing, signals and recording, not control.
+    """hal/sim.toml with sensor headroom (:func:`~puncture_rt.config.rig.with_sensor_headroom`), as a file.
+
+    For tests of timing, signals and recording, not control; the CLI tests need a file.
 
     This shared VM stalls for 1–100 ms, and each stall makes the force spike. Here the
     LK-H022 range and scale and the AE081 scale are widened, so that no stall can flag
@@ -42,6 +44,12 @@ def tolerant_rig_text() -> str:
                      ("\nrange_uN = 2000.0", "\nrange_uN = 50000.0")):
         assert old in text, old
         text = text.replace(old, new)
+    # one source for the values: the file must describe exactly with_sensor_headroom(the sim rig)
+    import tomllib
+
+    from puncture_rt.config.rig import RigConfig, with_sensor_headroom
+
+    assert RigConfig.model_validate(tomllib.loads(text)) == with_sensor_headroom(RigConfig())
     return text
 
 

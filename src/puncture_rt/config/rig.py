@@ -94,3 +94,18 @@ class RigConfig(Model):
         if self.backend is Backend.SIM and self.sim is None:
             raise ValueError("backend 'sim' needs a [sim] table")
         return self
+
+
+def with_sensor_headroom(rig: RigConfig) -> RigConfig:
+    """The rig with wide sensor ranges, for timing benchmarks and tests on hosts that stall.
+
+    A stall of a few ms lets the plant run on under a held voltage and can spike the force
+    or position past the AE081/LK-H022 range or the converter rail, which flags the reading
+    invalid and ends the run. Benchmarks of timing, recording and signals are not about
+    that, so this widens both sensors: LK-H022 100 µm/V and ±1000 µm, AE081 5000 µN/V and
+    ±50 mN. Not for control studies: the coarser scales change quantization.
+    """
+    return rig.model_copy(update={
+        "position_sensor": rig.position_sensor.model_copy(update={"um_per_V": 100.0, "range_um": 1000.0}),
+        "force_sensor": rig.force_sensor.model_copy(update={"uN_per_V": 5000.0, "range_uN": 50000.0}),
+    })
