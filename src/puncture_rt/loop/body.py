@@ -168,10 +168,7 @@ class LoopBody:
             self.u_V = u
             u_raw = u
             if u == self.safe_V:
-                self.lifecycle.apply(Command.FINISH)
-                self.sink.event(t_ns, seq, "transition",
-                                {"from": "stopping", "to": "finished", "command": "finish",
-                                 "reason": self._stop_reason})
+                self.command(Command.FINISH, t_ns=t_ns, seq=seq, reason=self._stop_reason)
                 state = State.FINISHED
         elif state is not State.RUNNING:
             self.u_V = self.safe_V
