@@ -24,38 +24,11 @@ def running_samples(samples: np.ndarray) -> np.ndarray:
     return samples[samples["state"] == int(State.RUNNING)]
 
 
-def _err_stats(e: np.ndarray) -> dict[str, float | None]:
-    """RMSE and MAX (max |e|) of an error vector, ignoring NaN; None if empty."""
-    finite = e[np.isfinite(e)]
-    if finite.size == 0:
-        return {"rmse": None, "max": None}
-    return {"rmse": float(np.sqrt(np.mean(finite * finite))), "max": float(np.max(np.abs(finite)))}
-
-
 def _block(samples: np.ndarray) -> dict[str, Any]:
     """Metrics of one set of samples (a phase, a window, or the whole run)."""
-    n = int(len(samples))
-    duration = float(samples["t_s"][-1] - samples["t_s"][0]) if n > 1 else 0.0
-    e_f = samples["f_uN"] - samples["f_ref_uN"]
-    e_p = samples["x_um"] - samples["x_ref_um"]
-    f = _err_stats(e_f)
-    p = _err_stats(e_p)
-    nan_f = int(np.count_nonzero(~np.isfinite(e_f)))
-    nan_p = int(np.count_nonzero(~np.isfinite(e_p)))
-    return {
-        "samples": n,
-        "duration_s": duration,
-        "t_start_s": float(samples["t_s"][0]) if n else None,
-        "t_end_s": float(samples["t_s"][-1]) if n else None,
-        "force": {
-            "rmse_uN": f["rmse"],
-            "max_uN": f["max"],
-            "rmse_mN": None if f["rmse"] is None else f["rmse"] * 1e-3,
-            "max_mN": None if f["max"] is None else f["max"] * 1e-3,
-            "non_finite": nan_f,
-        },
-        "position": {"rmse_um": p["rmse"], "max_um": p["max"], "non_finite": nan_p},
-    }
+    acc = _Acc()
+    acc.add(samples)
+    return acc.block()
 
 
 def summarize(
@@ -114,7 +87,10 @@ def summarize(
 
 
 class _Acc:
-    """Running sums for one block (overall or one phase)."""
+    """Running sums for one block (overall, a phase or a window); also what :func:`summarize` uses.
+
+    RMSE = sqrt(Σe²/n) and MAX = max |e| over the finite errors; non-finite ones are counted.
+    """
 
     __slots__ = ("n", "t0", "t1", "sf", "nf", "mf", "sp", "np_", "mp")
 
@@ -167,8 +143,8 @@ class MetricsAccumulator:
     """The :func:`summarize` result built block by block, in constant memory.
 
     For runs too long to keep in memory (the I/O process of ``run``). Only RUNNING
-    samples count, as in :func:`running_samples`. The values equal :func:`summarize`'s up
-    to floating-point summation order (relative 1e-12).
+    samples count, as in :func:`running_samples`. It shares :func:`summarize`'s block
+    arithmetic; the values differ only by summation order across blocks (relative 1e-12).
     """
 
     def __init__(self) -> None:
