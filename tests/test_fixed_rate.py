@@ -191,15 +191,12 @@ def test_io_process_death_stops_the_loop_safely(tmp_path, tolerant_rig) -> None:
 
 
 def test_remote_stop_over_zenoh_with_access_control(tmp_path, tolerant_rig) -> None:
-    import socket
-
+    from _net import free_port
     from puncture_rt.telemetry.commands import send_command
     from puncture_rt.telemetry.session import open_session
 
     configs = Path(__file__).resolve().parents[1] / "configs"
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        port = int(sock.getsockname()[1])
+    port = free_port()
     overrides = {"listen/endpoints": [f"tcp/127.0.0.1:{port}"],
                  "transport/auth/usrpwd/dictionary_file": str(configs / "zenoh-users-example.txt")}
     cfg = _cfg("telemetry.enabled=true", "telemetry.commands_enabled=true", "telemetry.rig_name=rtcmd",

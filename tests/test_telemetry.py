@@ -7,7 +7,6 @@ Every session is a peer with multicast scouting and gossip off and explicit
 from __future__ import annotations
 
 import json
-import socket
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -17,6 +16,7 @@ import numpy as np
 import pytest
 import zenoh
 
+from _net import free_port
 from puncture_rt.errors import ConfigError
 from puncture_rt.recording.schema import FIELD_NAMES, FIELDS, SAMPLE_DTYPE
 from puncture_rt.telemetry.commands import CommandListener, RemoteCommand, parse_command, send_command
@@ -39,11 +39,6 @@ PHASES = ["approach", "puncture"]
 
 
 # ------------------------------------------------------------------------------ helpers
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
 
 def _records(n: int, first: int = 0) -> np.ndarray:
     r = np.zeros(n, dtype=SAMPLE_DTYPE)
@@ -74,7 +69,7 @@ def _wait(pred: Callable[[], bool], timeout: float = 5.0) -> bool:
 @pytest.fixture()
 def pair() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
     """(rig session listening on a free port, remote session connected to it)."""
-    port = _free_port()
+    port = free_port()
     rig = open_session(overrides=loopback_overrides(listen=[port]))
     remote = open_session(overrides=loopback_overrides(connect=[port]))
     yield rig, remote
@@ -183,7 +178,7 @@ def test_parse_command() -> None:
 
 
 def _acl_sessions(tmp_path: Path) -> tuple[int, zenoh.Config]:
-    port = _free_port()
+    port = free_port()
     rig_cfg = load_config(CONFIGS / "zenoh-acl-example.json5", overrides={
         "listen/endpoints": [f"tcp/127.0.0.1:{port}"],
         "transport/auth/usrpwd/dictionary_file": str(CONFIGS / "zenoh-users-example.txt"),
@@ -362,7 +357,7 @@ def test_slow_subscriber_does_not_block_publisher(pair: tuple[zenoh.Session, zen
 
 
 def test_vanished_subscriber_does_not_block_publisher() -> None:
-    port = _free_port()
+    port = free_port()
     rig = open_session(overrides=loopback_overrides(listen=[port]))
     remote = open_session(overrides=loopback_overrides(connect=[port]))
     try:

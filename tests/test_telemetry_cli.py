@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 import time
@@ -13,6 +12,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from _net import free_port
 from puncture_rt.cli.main import app
 from puncture_rt.config.loading import resolve
 from puncture_rt.loop.lockstep import simulate
@@ -21,11 +21,6 @@ from puncture_rt.telemetry.subscriber import TelemetrySubscriber
 
 REPO = Path(__file__).resolve().parents[1]
 
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _zenoh_file(tmp: Path, name: str, *, listen: int | None = None, connect: int | None = None) -> Path:
@@ -42,7 +37,7 @@ def _zenoh_file(tmp: Path, name: str, *, listen: int | None = None, connect: int
 def test_replay_publish_cli_reaches_a_subscriber(tmp_path: Path) -> None:
     rec = tmp_path / "r.mcap"
     res = simulate(resolve(None), duration_s=0.3, out_path=rec)
-    port = _free_port()
+    port = free_port()
     sub_session = open_session(_zenoh_file(tmp_path, "sub.json5", listen=port))
     try:
         with TelemetrySubscriber(sub_session, "sim", collect=True) as sub:
@@ -61,7 +56,7 @@ def test_replay_publish_cli_reaches_a_subscriber(tmp_path: Path) -> None:
 
 
 def test_stop_with_no_rig_listening_says_so(tmp_path: Path) -> None:
-    cfg = _zenoh_file(tmp_path, "lonely.json5", listen=_free_port())
+    cfg = _zenoh_file(tmp_path, "lonely.json5", listen=free_port())
     t0 = time.monotonic()
     r = CliRunner().invoke(app, ["stop", "--rig", "nosuchrig", "--zenoh-config", str(cfg), "--timeout", "0.5"])
     assert r.exit_code == 1

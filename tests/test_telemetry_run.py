@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import socket
 import threading
 import time
 from pathlib import Path
@@ -11,6 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from _net import free_port
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import resolve
 from puncture_rt.loop.lifecycle import State
@@ -27,9 +27,7 @@ OPEN = ["telemetry.enabled=true", "supervisor.missed_deadlines_max=100000000", "
 
 
 def test_subscriber_sees_every_running_seq_status_events_and_info(tmp_path: Path, tolerant_rig: Path) -> None:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = int(s.getsockname()[1])
+    port = free_port()
     remote = open_session(overrides=loopback_overrides(listen=[port]))
     info: dict[str, Any] = {}
 
