@@ -67,7 +67,7 @@ def simulate(
     from puncture_rt.recording.writer import McapRecorder
 
     run = cfg.run
-    name = controller or run.controller
+    name = ControllerName(controller or run.controller)  # a plain string works too
     blocks: list[np.ndarray] = []
     events: list[dict[str, Any]] = []
     recorder: McapRecorder | None = None
@@ -97,7 +97,7 @@ def simulate(
     dt_ns = round(run.gains.dt_s * 1e9)
     total = run_ns // dt_ns
     resolved = cfg.to_dict()
-    resolved["run"]["controller"] = name.value if isinstance(name, ControllerName) else str(name)
+    resolved["run"]["controller"] = name.value
     if recorder is not None:
         recorder.write_run_metadata(resolved, phase_names, {"clock": "lockstep", "version": __version__,
                                                              "start_time_ns": t0_wall_ns})

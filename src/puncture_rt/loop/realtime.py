@@ -148,8 +148,8 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
     if duration_s is not None and not duration_s > 0:
         raise UsageError(option="--duration", value=duration_s, rule="must be > 0 s")
     run_cfg = cfg.run
-    name = controller or run_cfg.controller
-    name_s = name.value if isinstance(name, ControllerName) else str(name)
+    name = ControllerName(controller or run_cfg.controller)  # a plain string works too
+    name_s = name.value
     period_ns = round(run_cfg.gains.dt_s * 1e9)
     loop = run_cfg.loop
 
