@@ -164,3 +164,14 @@ def test_sigint_during_simulate_stops_in_order_with_a_finalized_file(tmp_path: P
     assert int(rec.samples["state"][-1]) == int(State.FINISHED)
     reasons = [e["detail"].get("reason") for e in rec.events if e["kind"] == "transition"]
     assert "SIGINT" in reasons
+
+
+def test_a_slow_stop_ramp_runs_to_the_end() -> None:
+    """The lockstep loop's bound is derived from the ramp; a fixed bound once cut a slow ramp short."""
+    # ~90 V at the stop, ramped at 5 V/s: ~18 s, more than the old fixed bound of 11·ticks + 100 000
+    cfg = resolve(root_cfg("paper-step-kf"), overrides=["supervisor.stop_slew_V_per_s=5.0"])
+    res = simulate(cfg, controller=ControllerName.ARTDIC, duration_s=0.1)
+    s = res.samples
+    assert int(np.sum(s["state"] == int(State.STOPPING))) > 11 * 1_000 + 100_000
+    assert res.summary["final_state"] == "finished"
+    assert int(s["state"][-1]) == int(State.FINISHED) and s["u_V"][-1] == pytest.approx(0.0)

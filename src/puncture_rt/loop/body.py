@@ -9,6 +9,7 @@ The body owns the lifecycle. It does no I/O of its own: samples and events go to
 
 from __future__ import annotations
 
+import math
 from typing import Protocol
 
 from puncture_rt.controllers.base import Controller
@@ -81,6 +82,12 @@ class LoopBody:
         self.last_t_ns = 0
 
     # --- lifecycle -------------------------------------------------------------------
+    @property
+    def stop_ramp_ticks_max(self) -> int:
+        """The most ticks the stop ramp can take: the full voltage range at the stop slew."""
+        span = self.sup.u_max - self.sup.u_min
+        return math.ceil(span / self._stop_step) + 1
+
     @property
     def state(self) -> State:
         """Current lifecycle state."""

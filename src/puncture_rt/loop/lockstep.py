@@ -119,8 +119,9 @@ def simulate(
         tick = body.tick
         report = max(total // 100, 1)
         state = State.RUNNING
-        # Running ticks, then the bounded stop ramp (a fault ends it at once).
-        limit = total + 10 * total + 100_000
+        # The running ticks (+1 for the tick that stops), then at most the full stop ramp
+        # (a fault ends the run at once).
+        limit = total + 1 + body.stop_ramp_ticks_max
         while seq < limit:
             if stop_requested[0] and not interrupted:
                 interrupted = True
