@@ -30,9 +30,11 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from puncture_rt.config.run import SUPERVISOR_OFF_OVERRIDES
+
 REPO = Path(__file__).resolve().parents[1]
-_WIDE = ["telemetry.enabled=false", "supervisor.missed_deadlines_max=1000000000", "supervisor.success_min=0.0",
-         "supervisor.force_max_uN=1e9", "supervisor.position_min_um=-1e6", "supervisor.position_max_um=1e6"]
+
+_WIDE = ["telemetry.enabled=false", *SUPERVISOR_OFF_OVERRIDES]
 
 
 def _percentiles_from_hist(hist: dict[int, int], overflows: int, total: int) -> dict[str, float | None]:

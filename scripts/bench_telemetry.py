@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from puncture_rt.config.run import SUPERVISOR_OFF_OVERRIDES
 from puncture_rt.recording.schema import SAMPLE_DTYPE
 from puncture_rt.telemetry.publisher import TelemetryPublisher
 from puncture_rt.telemetry.session import loopback_overrides, open_session
@@ -141,9 +142,7 @@ def _run_publisher(args: argparse.Namespace) -> dict[str, Any]:
 
 
 # A run that is not stopped by this VM's scheduling stalls (the bench measures timing, not safety).
-_OPEN_LIMITS = ["supervisor.missed_deadlines_max=100000000", "supervisor.success_min=0.0",
-                "supervisor.force_max_uN=1e9", "supervisor.position_min_um=-1e6", "supervisor.position_max_um=1e6",
-                "telemetry.enabled=true"]
+_OPEN_LIMITS = [*SUPERVISOR_OFF_OVERRIDES, "telemetry.enabled=true"]
 
 
 def _loop_lateness(args: argparse.Namespace) -> dict[str, Any]:

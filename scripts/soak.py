@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from puncture_rt.config.run import SUPERVISOR_OFF_OVERRIDES
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import resolve
 from puncture_rt.config.rig import with_sensor_headroom
@@ -33,8 +34,7 @@ from puncture_rt.recording.reader import read_recording
 
 REPO = Path(__file__).resolve().parents[1]
 # timing limits opened: the soak measures endurance, and this VM stalls for milliseconds
-_OPEN = ["supervisor.missed_deadlines_max=1000000000", "supervisor.success_min=0.0",
-         "supervisor.force_max_uN=1e9", "supervisor.position_min_um=-1e6", "supervisor.position_max_um=1e6"]
+_OPEN = list(SUPERVISOR_OFF_OVERRIDES)
 
 
 def _rss_kib(pid: int) -> int | None:

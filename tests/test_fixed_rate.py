@@ -14,6 +14,7 @@ import time
 import numpy as np
 import pytest
 
+from puncture_rt.config.run import SUPERVISOR_OFF_OVERRIDES
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import resolve
 from puncture_rt.config.run import OverrunPolicy
@@ -26,8 +27,7 @@ from puncture_rt.recording.reader import read_recording
 #: Watchdogs and limits opened wide: a shared 2-core machine stalls now and then, and
 #: the controllers do not all survive many missed periods. These tests check the
 #: clock's bookkeeping; test_supervisor checks the supervisor itself.
-QUIET = ["telemetry.enabled=false", "supervisor.missed_deadlines_max=100000000", "supervisor.success_min=0.0",
-         "supervisor.force_max_uN=1e9", "supervisor.position_min_um=-1e6", "supervisor.position_max_um=1e6"]
+QUIET = ["telemetry.enabled=false", *SUPERVISOR_OFF_OVERRIDES]
 
 
 

@@ -18,14 +18,14 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from puncture_rt.config.run import SUPERVISOR_OFF_OVERRIDES
 from puncture_rt.cli.main import app as _app
 from puncture_rt.loop.lifecycle import State
 from puncture_rt.recording.reader import read_recording
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = str(REPO / "configs" / "paper-cosine.toml")
-QUIET = ["telemetry.enabled=false", "supervisor.missed_deadlines_max=100000000", "supervisor.success_min=0.0",
-         "supervisor.force_max_uN=1e9", "supervisor.position_min_um=-1e6", "supervisor.position_max_um=1e6"]
+QUIET = ["telemetry.enabled=false", *SUPERVISOR_OFF_OVERRIDES]
 
 
 

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from _net import free_port
+from puncture_rt.config.run import SUPERVISOR_OFF_OVERRIDES
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import resolve
 from puncture_rt.loop.lifecycle import State
@@ -21,8 +22,7 @@ from puncture_rt.telemetry.subscriber import TelemetrySubscriber, query_info
 
 REPO = Path(__file__).resolve().parents[1]
 # timing limits opened: this test is about telemetry, and the shared VM stalls
-OPEN = ["telemetry.enabled=true", "supervisor.missed_deadlines_max=100000000", "supervisor.success_min=0.0",
-        "supervisor.force_max_uN=1e9", "supervisor.position_min_um=-1e6", "supervisor.position_max_um=1e6"]
+OPEN = ["telemetry.enabled=true", *SUPERVISOR_OFF_OVERRIDES]
 
 
 

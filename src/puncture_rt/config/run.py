@@ -107,6 +107,15 @@ class FaultInjection(Model):
     value: float = Field(0.0, description="magnitude: µN for force_offset, ms for late_tick")
 
 
+#: ``--set`` overrides that switch the supervisor's watchdogs and limits off. For benchmarks
+#: and tests of timing, recording and telemetry on hosts that stall; never for a real cell.
+#: Pair with :func:`puncture_rt.config.rig.with_sensor_headroom`.
+SUPERVISOR_OFF_OVERRIDES: tuple[str, ...] = (
+    "supervisor.missed_deadlines_max=1000000000", "supervisor.success_min=0.0",
+    "supervisor.force_max_uN=1e9", "supervisor.position_min_um=-1e6", "supervisor.position_max_um=1e6",
+)
+
+
 class RunConfig(Model):
     """A whole run: controller, impedance, scenario, loop, supervisor, recording, faults."""
 
