@@ -52,7 +52,7 @@ def _run(job: dict[str, Any]) -> dict[str, Any]:
     if job.get("steady_window_s"):
         t = s["t_s"]
         w = s[t >= t[-1] - job["steady_window_s"]]
-        out["steady"] = {"force_uN": float(np.mean(w["f_uN"])), "position_um": float(np.mean(w["x_um"])),
+        out["steady"] = {"force_uN": float(np.mean(w["f_un"])), "position_um": float(np.mean(w["x_um"])),
                          **summarize(w, res.phase_names)["overall"]}
     return out
 

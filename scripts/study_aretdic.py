@@ -46,7 +46,7 @@ def _one(job: tuple[str, str, bool, float]) -> dict[str, Any]:
     cfg = LoadedConfig(run=base.run, rig=_rig(ideal), run_source=base.run_source, rig_source="study")
     res = simulate(cfg, controller=ControllerName(controller), duration_s=duration)
     s = running_samples(res.samples)
-    u = s["u_V"][len(s) // 5:]  # past the start transient
+    u = s["u_v"][len(s) // 5:]  # past the start transient
     du = u - u.mean()
     spec = np.abs(np.fft.rfft(du)) / len(du)
     freq = np.fft.rfftfreq(len(du), cfg.run.gains.dt_s)

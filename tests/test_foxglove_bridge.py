@@ -17,7 +17,7 @@ def _records(n: int) -> np.ndarray:
     r = np.zeros(n, dtype=SAMPLE_DTYPE)
     r["seq"] = np.arange(n)
     r["t_ns"] = np.arange(n) * 100_000
-    r["f_uN"] = np.linspace(0, 500, n)
+    r["f_un"] = np.linspace(0, 500, n)
     r["x_um"] = np.linspace(0, 100, n)
     r["phase"] = (np.arange(n) >= n // 2).astype(np.uint8)
     return r

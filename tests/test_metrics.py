@@ -21,8 +21,8 @@ def tiny() -> np.ndarray:
     r["seq"] = [0, 1, 2, 3]
     r["t_ns"] = [0, 100_000, 200_000, 300_000]
     r["t_s"] = r["t_ns"] * 1e-9
-    r["f_ref_uN"] = [100.0, 100.0, 200.0, 200.0]
-    r["f_uN"] = [103.0, 96.0, 201.0, 202.0]
+    r["f_ref_un"] = [100.0, 100.0, 200.0, 200.0]
+    r["f_un"] = [103.0, 96.0, 201.0, 202.0]
     r["x_ref_um"] = [10.0, 10.0, 20.0, 20.0]
     r["x_um"] = [10.5, 9.5, 22.0, 20.0]
     r["phase"] = [0, 0, 1, 1]
@@ -54,7 +54,7 @@ def test_hand_computed() -> None:
 
 def test_window_and_nan() -> None:
     r = tiny()
-    r["f_uN"][1] = np.nan
+    r["f_un"][1] = np.nan
     m = summarize(r, ["approach", "track"], position_window={"late": (150e-6, 1.0)})
     assert m["overall"]["force"]["non_finite"] == 1
     assert math.isclose(m["overall"]["force"]["rmse_uN"], math.sqrt((9 + 1 + 4) / 3))
@@ -85,7 +85,7 @@ def test_replay_metrics_cover_running_samples_only(tmp_path: Path) -> None:
     """Armed and stop-ramp samples are recorded but, as in `simulate`, not scored."""
     r = np.concatenate([tiny(), tiny()[:1]])
     r["seq"][-1] = 4
-    r["f_uN"][-1] = 1e6             # a huge error while stopping
+    r["f_un"][-1] = 1e6             # a huge error while stopping
     r["state"][-1] = int(State.STOPPING)
     p = tmp_path / "stop.mcap"
     rec = McapRecorder(p, t0_ns=0)
@@ -106,15 +106,15 @@ def test_streaming_accumulator_equals_summarize() -> None:
     r = np.zeros(n, dtype=SAMPLE_DTYPE)
     r["seq"] = np.arange(n)
     r["t_s"] = np.arange(n) * 1e-4
-    r["f_uN"] = rng.normal(200.0, 15.0, n)
-    r["f_ref_uN"] = 200.0
+    r["f_un"] = rng.normal(200.0, 15.0, n)
+    r["f_ref_un"] = 200.0
     r["x_um"] = rng.normal(50.0, 2.0, n)
     r["x_ref_um"] = 50.0
     r["phase"] = (np.arange(n) >= 30_000).astype(np.uint8) + (np.arange(n) >= 45_000)
     r["state"] = int(State.RUNNING)
     r["state"][:100] = int(State.ARMED)          # not scored
     r["state"][-50:] = int(State.STOPPING)       # not scored
-    r["f_uN"][777] = np.nan                      # counted as non-finite
+    r["f_un"][777] = np.nan                      # counted as non-finite
     acc = MetricsAccumulator()
     for i in range(0, n, 4096):                  # as the ring is drained
         acc.add(r[i:i + 4096])

@@ -65,7 +65,7 @@ def test_round_trip_bit_equal(tmp_path: Path) -> None:
 def test_nan_and_phase_alternation_round_trip(tmp_path: Path) -> None:
     s = make_samples(500)
     s["phase"] = np.arange(500) % 3  # worst case: every message changes phase
-    s["f_uN"][::7] = np.nan
+    s["f_un"][::7] = np.nan
     p = tmp_path / "alt.mcap"
     write(p, s, block=64, chunk_size=4096)
     r = read_recording(p)

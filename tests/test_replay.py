@@ -29,8 +29,8 @@ def make(n: int) -> np.ndarray:
     r["t_ns"] = np.arange(n) * 100_000
     r["t_s"] = r["t_ns"] * 1e-9
     t = r["t_s"]
-    r["f_ref_uN"] = 250 - 250 * np.cos(np.pi * t)
-    r["f_uN"] = r["f_ref_uN"] + np.sin(50 * t)
+    r["f_ref_un"] = 250 - 250 * np.cos(np.pi * t)
+    r["f_un"] = r["f_ref_un"] + np.sin(50 * t)
     r["x_ref_um"] = 50 - 50 * np.cos(np.pi * t)
     r["x_um"] = r["x_ref_um"] + 0.1 * np.cos(30 * t)
     r["phase"] = (np.arange(n) >= n // 2).astype(np.uint8)
@@ -82,7 +82,7 @@ def test_export_csv(tmp_path: Path) -> None:
     assert rows[0] == [*FIELD_NAMES, "phase_name"]
     assert len(rows) == 3001
     assert rows[1][-1] == "approach" and rows[-1][-1] == "track"
-    assert float(rows[1234][FIELD_NAMES.index("f_uN")]) == s["f_uN"][1233]
+    assert float(rows[1234][FIELD_NAMES.index("f_un")]) == s["f_un"][1233]
     json.dumps(res)
 
 

@@ -84,7 +84,7 @@ def test_signal_mid_run_gives_finalized_file(tmp_path: Path, tolerant_rig: Path,
     assert summary["recording_complete"] is True
     s = rec.samples
     assert s["seq"].tolist() == list(range(len(s)))
-    assert int(s["state"][-1]) == int(State.FINISHED) and s["u_V"][-1] == pytest.approx(0.0)
+    assert int(s["state"][-1]) == int(State.FINISHED) and s["u_v"][-1] == pytest.approx(0.0)
     kinds = [(e["detail"].get("from"), e["detail"].get("to")) for e in rec.events if e["kind"] == "transition"]
     assert ("running", "stopping") in kinds and ("stopping", "finished") in kinds
     assert "recorded to" in stdout

@@ -80,7 +80,7 @@ def test_puncture_is_detected_before_the_ramp_ends(puncture_run: tuple[object, P
     pen = running_samples(res.samples)
     pen = pen[pen["phase"] == 0]
     assert len(pen) < 15_000                                              # ended before 1.5 s
-    assert pen["f_uN"].max() > 600.0                                      # near the 650 µN chorion
+    assert pen["f_un"].max() > 600.0                                      # near the 650 µN chorion
     assert res.summary["phases"]["penetration"]["force"]["rmse_uN"] < 50.0
 
 
@@ -101,7 +101,7 @@ def test_deterministic_for_a_seed() -> None:
     b = simulate(cfg, duration_s=0.2, controller=ControllerName.ARTDIC).samples
     c = simulate(resolve(None, overrides=["seed=7"]), duration_s=0.2, controller=ControllerName.ARTDIC).samples
     assert a.tobytes() == b.tobytes()
-    assert not np.array_equal(a["f_uN"], c["f_uN"])
+    assert not np.array_equal(a["f_un"], c["f_un"])
 
 
 @pytest.mark.parametrize("name", list(ControllerName))
@@ -174,4 +174,4 @@ def test_a_slow_stop_ramp_runs_to_the_end() -> None:
     s = res.samples
     assert int(np.sum(s["state"] == int(State.STOPPING))) > 11 * 1_000 + 100_000
     assert res.summary["final_state"] == "finished"
-    assert int(s["state"][-1]) == int(State.FINISHED) and s["u_V"][-1] == pytest.approx(0.0)
+    assert int(s["state"][-1]) == int(State.FINISHED) and s["u_v"][-1] == pytest.approx(0.0)

@@ -61,7 +61,7 @@ def test_injected_fault_trips_its_check(kind: str, value: float, extra: list[str
     last = res.samples[-1]
     assert int(last["state"]) == 5
     if kind != "write_error":
-        assert last["u_V"] == pytest.approx(0.0)
+        assert last["u_v"] == pytest.approx(0.0)
 
 
 def test_position_envelope_trips() -> None:

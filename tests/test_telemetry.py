@@ -48,9 +48,9 @@ def _records(n: int, first: int = 0) -> np.ndarray:
     r["t_s"] = r["t_ns"] / 1e9
     r["x_um"] = np.sin(r["t_s"]) * 50
     r["x_ref_um"] = r["x_um"] + 0.1
-    r["f_uN"] = np.cos(r["t_s"]) * 250
-    r["f_ref_uN"] = r["f_uN"] - 1.0
-    r["u_V"] = seq.astype(np.float64) * 1e-3
+    r["f_un"] = np.cos(r["t_s"]) * 250
+    r["f_ref_un"] = r["f_un"] - 1.0
+    r["u_v"] = seq.astype(np.float64) * 1e-3
     r["phase"] = (seq >= first + n // 2).astype(np.uint8)
     r["state"] = 2
     r["flags"] = 3

@@ -109,7 +109,7 @@ class _Acc:
             self.t0 = float(s["t_s"][0])
         self.t1 = float(s["t_s"][-1])
         self.n += n
-        for kind, e in (("f", s["f_uN"] - s["f_ref_uN"]), ("p", s["x_um"] - s["x_ref_um"])):
+        for kind, e in (("f", s["f_un"] - s["f_ref_un"]), ("p", s["x_um"] - s["x_ref_um"])):
             fin = e[np.isfinite(e)]
             if not fin.size:
                 continue

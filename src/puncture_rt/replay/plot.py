@@ -79,10 +79,10 @@ def plot(path: str | Path, out: str | Path, *, title: str | None = None, dpi: in
     fig, axes = plt.subplots(4, 1, sharex=True, figsize=(9.0, 9.0), constrained_layout=True)
     try:
         ax_f, ax_ef, ax_x, ax_ex = axes
-        ax_f.plot(t, s["f_ref_uN"], "k--", lw=1.0, label="$f_d$ (reference)")
-        ax_f.plot(t, s["f_uN"], "C0", lw=0.8, label="$f$ (measured)")
+        ax_f.plot(t, s["f_ref_un"], "k--", lw=1.0, label="$f_d$ (reference)")
+        ax_f.plot(t, s["f_un"], "C0", lw=0.8, label="$f$ (measured)")
         ax_f.set_ylabel("force (µN)")
-        ax_ef.plot(t, s["f_uN"] - s["f_ref_uN"], "C3", lw=0.8)
+        ax_ef.plot(t, s["f_un"] - s["f_ref_un"], "C3", lw=0.8)
         ax_ef.set_ylabel("$e_f$ (µN)")
         ax_x.plot(t, s["x_ref_um"], "k--", lw=1.0, label="$x_d$ (reference)")
         ax_x.plot(t, s["x_um"], "C2", lw=0.8, label="$x$ (measured)")

@@ -79,11 +79,11 @@ def render(sub: TelemetrySubscriber, *, rig: str | None, width: int = 64) -> Any
     now.add_column(justify="right")
     now.add_row("", "measured", "reference", "error")
     if last is not None:
-        now.add_row("force µN", _fmt(float(last["f_uN"])), _fmt(float(last["f_ref_uN"])),
-                    _fmt(float(last["f_uN"] - last["f_ref_uN"])))
+        now.add_row("force µN", _fmt(float(last["f_un"])), _fmt(float(last["f_ref_un"])),
+                    _fmt(float(last["f_un"] - last["f_ref_un"])))
         now.add_row("position µm", _fmt(float(last["x_um"]), ".3f"), _fmt(float(last["x_ref_um"]), ".3f"),
                     _fmt(float(last["x_um"] - last["x_ref_um"]), ".3f"))
-        now.add_row("command V", _fmt(float(last["u_V"]), ".3f"), "", "")
+        now.add_row("command V", _fmt(float(last["u_v"]), ".3f"), "", "")
 
     st = Table.grid(padding=(0, 2))
     st.add_column(style="bold")
@@ -121,7 +121,7 @@ def render(sub: TelemetrySubscriber, *, rig: str | None, width: int = 64) -> Any
 
     parts: list[Any] = [now, st]
     if trace is not None and trace.shape[0] > 1:
-        f, fr = trace["f_uN"], trace["f_ref_uN"]
+        f, fr = trace["f_un"], trace["f_ref_un"]
         both = np.concatenate([f, fr])
         both = both[np.isfinite(both)]
         lo, hi = (float(both.min()), float(both.max())) if both.size else (0.0, 1.0)

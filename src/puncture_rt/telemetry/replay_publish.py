@@ -98,7 +98,7 @@ def publish_records(
     rel = (t - t0).astype(np.float64) / 1e9 / speed if np.isfinite(speed) else np.zeros(n)
     ev_rel = (ev_t - t0).astype(np.float64) / 1e9 / speed if np.isfinite(speed) else np.zeros(len(ev_t))
     # running RMSE over the pass, from cumulative sums
-    ef2 = np.cumsum((samples["f_uN"] - samples["f_ref_uN"]) ** 2) if n else np.zeros(0)
+    ef2 = np.cumsum((samples["f_un"] - samples["f_ref_un"]) ** 2) if n else np.zeros(0)
     ex2 = np.cumsum((samples["x_um"] - samples["x_ref_um"]) ** 2) if n else np.zeros(0)
     status_period = 1.0 / status_hz
     out: dict[str, Any] = {"samples": 0, "events": 0, "passes": 0, "stopped": False}
@@ -158,8 +158,8 @@ def _status(rec: np.void, names: list[str], count: int, ef2: np.ndarray, ex2: np
         "phase_index": ph,
         "seq": int(rec["seq"]),
         "t_s": float(rec["t_s"]),
-        "f_uN": float(rec["f_uN"]), "f_ref_uN": float(rec["f_ref_uN"]),
-        "x_um": float(rec["x_um"]), "x_ref_um": float(rec["x_ref_um"]), "u_V": float(rec["u_V"]),
+        "f_un": float(rec["f_un"]), "f_ref_un": float(rec["f_ref_un"]),
+        "x_um": float(rec["x_um"]), "x_ref_um": float(rec["x_ref_um"]), "u_v": float(rec["u_v"]),
         "rmse": {"force_uN": float(np.sqrt(ef2[count - 1] / count)),
                  "position_um": float(np.sqrt(ex2[count - 1] / count))},
         "replay": {"pass": passes, "speed": speed},
