@@ -52,7 +52,7 @@ BAD: list[tuple[str, str, str, str]] = [
     ("unknown trajectory", GOOD.replace('kind = "cosine", offset = 250.0', 'kind = "sawtooth", offset = 250.0'),
      "scenario.phases[0].force", "sawtooth"),
     ("negative period", GOOD.replace("amplitude = 250.0, period_s = 2.0", "amplitude = 250.0, period_s = -2.0"),
-     "scenario.phases[0].force.cosine.period_s", "greater than 0"),
+     "scenario.phases[0].force.cosine.period_s", "greater than or equal to 0.000001"),
     ("no phases", GOOD[: GOOD.index("[[scenario.phases]]")], "scenario.phases", "required"),
     ("bad filter", GOOD.replace('kind = "lowpass2"', 'kind = "kalman"'), "gains.accel_filter.kind", "lowpass"),
     ("invalid TOML", GOOD.replace("c1 = 1.6", "c1 = = 1.6"), "", "invalid TOML"),

@@ -1,12 +1,15 @@
-"""Shared CLI plumbing: error mapping, JSON printing, progress bars."""
+"""Shared CLI plumbing: error mapping, JSON printing, progress bars, input and output checks."""
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import sys
-from collections.abc import Iterator
+import tempfile
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import typer
@@ -14,7 +17,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-from puncture_rt.errors import PunctureError
+from puncture_rt.errors import PunctureError, UsageError
 
 err_console = Console(stderr=True, highlight=False)
 #: results on stdout; markup off so that data (paths, event details, "[...]") prints as is
@@ -29,6 +32,10 @@ def handled() -> Iterator[None]:
     except PunctureError as exc:
         err_console.print(f"[bold red]error:[/] {escape(str(exc))}", soft_wrap=True)
         raise typer.Exit(exc.exit_code) from None
+    except OSError as exc:  # a file-system failure no check foresaw: still one line, no traceback
+        where = f"{exc.filename}: " if exc.filename else ""
+        err_console.print(f"[bold red]error:[/] {escape(where + (exc.strerror or str(exc)))}", soft_wrap=True)
+        raise typer.Exit(1) from None
 
 
 def _clean(obj: Any) -> Any:
@@ -60,3 +67,86 @@ def progress_bar(description: str, *, total: int) -> Iterator[Any]:
 
     with prog:
         yield update
+
+
+# --------------------------------------------------------------------------- input checks
+def check_duration(duration_s: float | None, *, option: str = "--duration") -> None:
+    """``--duration``: finite, > 0 and at most DURATION_MAX_S (24 h)."""
+    from puncture_rt.config.scenario import DURATION_MAX_S
+
+    if duration_s is None:
+        return
+    if not (math.isfinite(duration_s) and 0.0 < duration_s <= DURATION_MAX_S):
+        raise UsageError(option=option, value=duration_s, rule=f"must be > 0 s and ≤ {DURATION_MAX_S:g} s (24 h)")
+
+
+def check_rate(rate_hz: float | None, *, option: str = "--rate") -> None:
+    """``--rate``: within RATE_MIN_HZ … RATE_MAX_HZ, with a period of whole ns."""
+    from puncture_rt.config.controller import RATE_MAX_HZ, RATE_MIN_HZ, period_problem
+
+    if rate_hz is None:
+        return
+    if not (math.isfinite(rate_hz) and RATE_MIN_HZ <= rate_hz <= RATE_MAX_HZ):
+        raise UsageError(option=option, value=rate_hz,
+                         rule=f"must be between {RATE_MIN_HZ:g} Hz and {RATE_MAX_HZ:g} Hz")
+    why = period_problem(round(1e9 / rate_hz) * 1e-9)
+    if why is not None or abs(1e9 / rate_hz - round(1e9 / rate_hz)) > 1e-6:
+        raise UsageError(option=option, value=rate_hz, rule="its period must be a whole number of ns")
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+        return a.resolve() == b.resolve()
+    except (OSError, ValueError):
+        return False
+
+
+def output_problem(path: Path, *, force: bool, inputs: Iterable[str | Path | None] = ()) -> str | None:
+    """Why ``path`` must not be written (None: it may), creating its folder if needed.
+
+    An input of the command is never overwritten, not even with ``force``; an existing
+    file is overwritten only with ``force``; the folder must be creatable and writable
+    (a probe file is created and removed, which also refuses /proc and read-only mounts).
+    """
+    for inp in inputs:
+        if inp is not None and _same_file(path, Path(inp)):
+            return f"is an input of this command ({inp}); refusing to overwrite it, even with --force"
+    if path.is_dir():
+        return "is a directory"
+    if path.exists() or path.is_symlink():
+        if not force:
+            return "exists; pass --force to overwrite it"
+        if not path.is_file():
+            return "exists and is not a regular file"
+    parent = path.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=parent, prefix=".puncture-rt-probe-"):
+            pass
+    except (OSError, ValueError) as exc:
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        return f"cannot write in folder {str(parent)!r}: {reason}"
+    return None
+
+
+def check_output(path: Path | None, *, option: str, force: bool,
+                 inputs: Iterable[str | Path | None] = ()) -> None:
+    """Raise UsageError naming ``option`` when ``path`` must not be written (see :func:`output_problem`)."""
+    if path is None:
+        return
+    why = output_problem(path, force=force, inputs=inputs)
+    if why is not None:
+        raise UsageError(option=option, value=str(path), rule=why)
+
+
+def unique_path(path: Path) -> Path:
+    """``path``, or ``stem-2.ext``, ``stem-3.ext``, ... when it exists (timestamped default names)."""
+    if not path.exists():
+        return path
+    for k in range(2, 10_000):
+        cand = path.with_name(f"{path.stem}-{k}{path.suffix}")
+        if not cand.exists():
+            return cand
+    return path

@@ -11,7 +11,7 @@ from puncture_rt.analysis.steady_state import steady_state
 from puncture_rt.cli._common import handled, out_console, print_json
 from puncture_rt.config.loading import load_run
 from puncture_rt.config.scenario import Constant, Step
-from puncture_rt.errors import ConfigError
+from puncture_rt.errors import ConfigError, UsageError
 
 app = typer.Typer(help="Offline analysis of a configuration.", no_args_is_help=True)
 
@@ -42,6 +42,9 @@ def steady_state_cmd(
         if fd is None or xd is None:
             raise ConfigError(source=config, field="scenario.phases[0]",
                               rule="references are not constant; give --f-d and --x-d")
+        for opt, v in (("--f-d", f_d), ("--x-d", x_d)):
+            if v is not None and not abs(v) <= 1e6:
+                raise UsageError(option=opt, value=v, rule="must be finite, |value| ≤ 1e6")
         if fd <= 0.0:
             raise ConfigError(source=config, field="f_d", rule=f"must be > 0 µN for eqs. 5–6, got {fd}")
         res = steady_state(run.impedance, run.environment, f_d_uN=fd, x_d_um=xd)

@@ -12,7 +12,7 @@ from rich.markup import escape
 
 from puncture_rt.cli._common import err_console, handled, out_console, print_json
 from puncture_rt.config._base import read_toml
-from puncture_rt.config.loading import load_rig, load_run
+from puncture_rt.config.loading import check_run_on_rig, load_rig, load_run
 from puncture_rt.config.rig import RigConfig
 from puncture_rt.config.run import RunConfig
 from puncture_rt.errors import ConfigError
@@ -51,9 +51,7 @@ def check(
                 load_rig(f)
             else:
                 run = load_run(f)
-                rig_path = run.rig_path(f)
-                if rig_path is not None:
-                    load_rig(rig_path)
+                check_run_on_rig(run, load_rig(run.rig_path(f)), run_source=f)
             results.append({"file": str(f), "kind": kind.value, "status": "ok"})
         except ConfigError as exc:
             results.append({"file": str(f), "status": "error", "error": str(exc)})

@@ -8,12 +8,13 @@ from typing import Annotated, Any
 import typer
 from rich.markup import escape
 
-from puncture_rt.cli._common import err_console, handled, out_console, print_json
+from puncture_rt.cli._common import check_output, err_console, handled, out_console, print_json
 
 app = typer.Typer(help="Inspect, measure, plot, export and re-publish MCAP recordings.", no_args_is_help=True)
 
 FileArg = Annotated[Path, typer.Argument(help="An .mcap recording.")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print as JSON.")]
+ForceOpt = Annotated[bool, typer.Option("--force", help="Overwrite an existing output file (never the recording).")]
 
 
 def _warn(result: dict[str, Any]) -> None:
@@ -65,11 +66,13 @@ def plot_cmd(
     file: FileArg,
     out: Annotated[Path, typer.Option("--out", "-o", help="PNG file to write.")],
     title: Annotated[str | None, typer.Option("--title", help="Figure title.")] = None,
+    force: ForceOpt = False,
 ) -> None:
     """Force and reference, force error, position and reference (like the paper's Figs. 5 and 7)."""
     from puncture_rt.replay.plot import plot
 
     with handled():
+        check_output(out, option="--out", force=force, inputs=[file])
         res = plot(file, out, title=title)
         _warn(res)
         out_console.print(f"wrote {out}")
@@ -80,11 +83,13 @@ def export_cmd(
     file: FileArg,
     csv: Annotated[Path, typer.Option("--csv", help="CSV file to write.")],
     json_out: JsonOpt = False,
+    force: ForceOpt = False,
 ) -> None:
     """Export every sample to CSV (one row per sample, header of field names)."""
     from puncture_rt.replay.export import export_csv
 
     with handled():
+        check_output(csv, option="--csv", force=force, inputs=[file])
         res = export_csv(file, csv)
         _warn(res)
         if json_out:
@@ -107,8 +112,8 @@ def publish_cmd(
     from puncture_rt.telemetry.replay_publish import replay_publish
 
     with handled():
-        if not speed > 0:
-            raise UsageError(option="--speed", value=speed, rule="must be > 0")
+        if not 0 < speed <= 1000:
+            raise UsageError(option="--speed", value=speed, rule="must be > 0 and ≤ 1000")
         try:
             res = replay_publish(file, speed=speed, loop=loop, rig_name=rig, zenoh_config=zenoh_config)
         except KeyboardInterrupt:

@@ -7,17 +7,18 @@ from typing import Annotated, Any
 
 import typer
 
-from puncture_rt.cli._common import err_console, handled, out_console, print_json
+from puncture_rt.cli._common import (check_duration, check_output, check_rate, err_console, handled, out_console,
+                                     print_json, unique_path)
 from puncture_rt.cli.simulate_cmd import print_metrics_table
 from puncture_rt.config.controller import ControllerName
-from puncture_rt.config.loading import resolve
+from puncture_rt.config.loading import EMBEDDED, resolve
 from puncture_rt.errors import UsageError
 
 ConfigArg = Annotated[Path | None, typer.Argument(help="Run configuration (default: embedded paper cosine run).")]
 ControllerOpt = Annotated[ControllerName | None, typer.Option("--controller", "-c", help="Override the controller.")]
 RigOpt = Annotated[Path | None, typer.Option("--rig", help="Rig file (default: the run file's, else embedded sim).")]
 SetOpt = Annotated[list[str] | None, typer.Option("--set", help="Override a run field: key.path=value (repeatable).")]
-RateOpt = Annotated[float | None, typer.Option("--rate", help="Loop rate, Hz (default 1/gains.dt_s; sets gains.dt_s).")]
+RateOpt = Annotated[float | None, typer.Option("--rate", help="Loop rate, 100 … 100000 Hz (default 1/gains.dt_s; sets gains.dt_s).")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")]
 RequireOpt = Annotated[bool, typer.Option("--require-rt", help="Refuse to start unless every real-time step succeeds.")]
 NoRtOpt = Annotated[bool, typer.Option("--no-rt", help="Skip the real-time setup (affinity, SCHED_FIFO, mlockall, gc).")]
@@ -77,6 +78,7 @@ def run_cmd(
     json_out: JsonOpt = False,
     require_rt: RequireOpt = False,
     no_rt: NoRtOpt = False,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite an existing --out file (never an input).")] = False,
 ) -> None:
     """Run the scenario in real time (fixed-rate clock) on the rig, recording every sample.
 
@@ -85,13 +87,19 @@ def run_cmd(
     from puncture_rt.loop.realtime import run
 
     with handled():
-        if duration is not None and not duration > 0:
-            raise UsageError(option="--duration", value=duration, rule="must be > 0 s")
-        if out is not None and out.exists() and out.is_dir():
-            raise UsageError(option="--out", value=str(out), rule="is a directory")
+        check_duration(duration)
+        check_rate(rate)
         if require_rt and no_rt:
             raise UsageError(option="--no-rt", value=True, rule="cannot be combined with --require-rt")
         cfg = resolve(config, rig_path=rig, overrides=list(set_ or []))
+        inputs = [config, None if cfg.rig_source == EMBEDDED else cfg.rig_source, zenoh_config]
+        if out is not None:
+            check_output(out, option="--out", force=force, inputs=inputs)
+        elif cfg.run.recording.enabled:
+            from puncture_rt.loop.realtime import default_out_path
+
+            out = unique_path(default_out_path(cfg, (controller or cfg.run.controller).value))
+            check_output(out, option="recording.out_dir", force=False, inputs=inputs)
         def started(info: dict[str, Any]) -> None:
             if not json_out:
                 err_console.print(f"running at {info['rate_hz']:.0f} Hz, recording to {info['out']} "
@@ -120,6 +128,10 @@ def latency_test_cmd(
     from puncture_rt.loop.latency import latency_test
 
     with handled():
+        check_rate(rate)
+        check_duration(duration)
+        if not (0.0 <= busy_wait_us <= 10_000.0):
+            raise UsageError(option="--busy-wait-us", value=busy_wait_us, rule="must be 0 … 10000 µs")
         if require_rt and no_rt:
             raise UsageError(option="--no-rt", value=True, rule="cannot be combined with --require-rt")
         res = latency_test(rate, duration, busy_wait_ns=round(busy_wait_us * 1e3), rt=not no_rt,

@@ -7,11 +7,11 @@ from typing import Annotated, Any
 
 import typer
 
-from puncture_rt.cli._common import handled, out_console, print_json, progress_bar
+from puncture_rt.cli._common import check_duration, check_output, handled, out_console, print_json, progress_bar
 from puncture_rt.config.controller import ControllerName
-from puncture_rt.config.loading import resolve
+from puncture_rt.config.loading import EMBEDDED, resolve
 from puncture_rt.config.rig import Backend
-from puncture_rt.errors import ConfigError, UsageError
+from puncture_rt.errors import ConfigError
 
 ConfigArg = Annotated[Path | None, typer.Argument(help="Run configuration (default: embedded paper cosine run).")]
 ControllerOpt = Annotated[ControllerName | None, typer.Option("--controller", "-c", help="Override the controller.")]
@@ -59,6 +59,7 @@ def simulate_cmd(
     out: Annotated[Path | None, typer.Option("--out", "-o", help="MCAP file to record every sample to.")] = None,
     set_: SetOpt = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite an existing --out file (never an input).")] = False,
 ) -> None:
     """Run a scenario in lockstep on the simulated rig (deterministic for a seed) and summarize it.
 
@@ -75,10 +76,9 @@ def simulate_cmd(
         if cfg.rig.backend is not Backend.SIM:
             raise ConfigError(source=cfg.rig_source, field="backend",
                               rule=f"simulate needs the 'sim' backend, got {cfg.rig.backend.value!r}; use `run`")
-        if duration is not None and not duration > 0:
-            raise UsageError(option="--duration", value=duration, rule="must be > 0 s")
-        if out is not None and out.exists() and out.is_dir():
-            raise UsageError(option="--out", value=str(out), rule="is a directory")
+        check_duration(duration)
+        check_output(out, option="--out", force=force,
+                     inputs=[config, None if cfg.rig_source == EMBEDDED else cfg.rig_source])
         total_s = duration if duration is not None else cfg.run.scenario.duration_s
         with progress_bar("simulating", total=int(total_s * cfg.run.rate_hz)) as update:
             res = simulate(cfg, controller=controller, duration_s=duration, out_path=out, progress=update)

@@ -8,8 +8,7 @@ from typing import Annotated
 import typer
 from rich.markup import escape
 
-from puncture_rt.cli._common import err_console, handled, out_console, print_json
-from puncture_rt.errors import UsageError
+from puncture_rt.cli._common import check_duration, err_console, handled, out_console, print_json
 
 RigOpt = Annotated[str | None, typer.Option("--rig", help="Rig name (default: the first rig seen).")]
 ZenohOpt = Annotated[Path | None, typer.Option("--zenoh-config", help="Zenoh JSON5 config (endpoints, TLS, credentials).")]
@@ -26,8 +25,7 @@ def monitor_cmd(
     from puncture_rt.telemetry.monitor import run_monitor
 
     with handled():
-        if duration is not None and not duration > 0:
-            raise UsageError(option="--duration", value=duration, rule="must be > 0 s")
+        check_duration(duration)
         try:
             run_monitor(rig, zenoh_config, json_output=json_out, full_samples=full, duration_s=duration)
         except KeyboardInterrupt:
@@ -47,6 +45,7 @@ def stop_cmd(
     from puncture_rt.telemetry.session import open_session
 
     with handled():
+        check_duration(timeout, option="--timeout")
         check_rig_name(rig)
         session = open_session(zenoh_config)
         try:
@@ -84,6 +83,7 @@ def foxglove_cmd(
     from puncture_rt.telemetry.foxglove_bridge import run_foxglove_bridge
 
     with handled():
+        check_duration(duration)
         if not json_out:
             out_console.print(f"Foxglove: open a connection to ws://{host}:{port} "
                               "(Foxglove WebSocket); Ctrl-C stops")

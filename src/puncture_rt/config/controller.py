@@ -11,7 +11,28 @@ from enum import Enum
 
 from pydantic import Field, model_validator
 
-from puncture_rt.config._base import Model
+from puncture_rt.config._base import LocatedValueError, Model
+
+#: Loop-rate range the stack supports, Hz: ``gains.dt_s`` (and ``--rate``) must lie in it.
+#: Below 100 Hz a piezo stage is not under control (and Ctrl-C waits a whole period);
+#: above 100 kHz no host keeps the deadlines (docs/realtime.md).
+RATE_MIN_HZ: float = 100.0
+RATE_MAX_HZ: float = 100_000.0
+
+
+def period_problem(dt_s: float) -> str | None:
+    """Why ``dt_s`` is not a usable control period (None: it is).
+
+    The period must lie in 1/RATE_MAX_HZ … 1/RATE_MIN_HZ and be a whole number of ns,
+    because the clocks count integer ns.
+    """
+    if not math.isfinite(dt_s) or not 1.0 / RATE_MAX_HZ <= dt_s <= 1.0 / RATE_MIN_HZ:
+        return (f"must be between {1.0 / RATE_MAX_HZ:g} s and {1.0 / RATE_MIN_HZ:g} s "
+                f"(a {RATE_MIN_HZ:g} Hz … {RATE_MAX_HZ:g} Hz loop)")
+    ns = dt_s * 1e9
+    if abs(ns - round(ns)) > 1e-3:
+        return "must be a whole number of ns"
+    return None
 
 
 class ControllerName(str, Enum):
@@ -43,7 +64,8 @@ class DerivativeFilter(Model):
 class Gains(Model):
     """Control parameters (section IV-C). Units: µm, µN, V, s."""
 
-    dt_s: float = Field(1e-4, gt=0.0, description="Δt, sample period and TDE delay, s (must be > 0)")
+    dt_s: float = Field(1e-4, gt=0.0, description="Δt, sample period and TDE delay, s "
+                        "(1e-5 … 1e-2 s, i.e. 100 Hz … 100 kHz, a whole number of ns)")
     M_tilde: float = Field(0.105e-5, gt=0.0, description="M̃, TDE gain, V·s²/µm (> 0)")
     alpha: float = Field(0.3, ge=0.0, description="α, ETDC adjustment (eq. 22), dimensionless (≥ 0)")
     c1: float = Field(1.6, gt=0.0, description="c1, manifold gain (eq. 17), 1/s (> 0)")
@@ -64,6 +86,13 @@ class Gains(Model):
         default_factory=lambda: DerivativeFilter(kind=FilterKind.LOWPASS1, cutoff_hz=2000.0),
         description="filter on ẋ used for ė_p",
     )
+
+    @model_validator(mode="after")
+    def _period(self) -> "Gains":
+        why = period_problem(self.dt_s)
+        if why is not None:
+            raise LocatedValueError("dt_s", f"{why} (got {self.dt_s!r})")
+        return self
 
     @property
     def k_hat_initial(self) -> float:

@@ -9,6 +9,7 @@ from typing import Any
 from puncture_rt.config._base import apply_overrides, read_toml, validate
 from puncture_rt.config.rig import RigConfig
 from puncture_rt.config.run import RunConfig
+from puncture_rt.errors import ConfigError
 
 EMBEDDED = "<embedded defaults>"
 
@@ -36,8 +37,25 @@ def load_run(path: str | Path | None, *, overrides: list[str] | None = None) -> 
     """Load a run file (None: the embedded defaults), with ``key=value`` overrides."""
     source = EMBEDDED if path is None else str(path)
     data: dict[str, Any] = {} if path is None else read_toml(path)
-    apply_overrides(data, overrides or [], source=source)
+    if overrides:
+        apply_overrides(data, overrides, source=source, defaults=RunConfig().model_dump(mode="json"))
     return validate(RunConfig, data, source=source)
+
+
+def check_run_on_rig(run: RunConfig, rig: RigConfig, *, run_source: str | Path) -> None:
+    """The rules that need both files: the supervisor's outputs must be ones the rig can command.
+
+    Raises
+    ------
+    ConfigError
+        ``supervisor.safe_voltage_V`` lies outside the rig's commandable range (the
+        amplifier's output range ∩ ±ao_range_V·gain).
+    """
+    lo, hi = rig.output_range_V
+    safe = run.supervisor.safe_voltage_V
+    if not lo <= safe <= hi:
+        raise ConfigError(source=run_source, field="supervisor.safe_voltage_V",
+                          rule=f"{safe:g} V is outside the rig's commandable range [{lo:g}, {hi:g}] V")
 
 
 def load_rig(path: str | Path | None) -> RigConfig:
@@ -59,6 +77,7 @@ def resolve(
         Path(run_path) if run_path is not None else None
     )
     rig = load_rig(chosen)
+    check_run_on_rig(run, rig, run_source=EMBEDDED if run_path is None else str(run_path))
     return LoadedConfig(
         run=run,
         rig=rig,

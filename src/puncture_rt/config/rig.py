@@ -39,10 +39,10 @@ class Channels(Model):
     position_ai: str = Field("ai1", description="analog input wired to the LK-H022 analog out")
     command_ao: str = Field("ao0", description="analog output wired to the amplifier input")
     position_invalid_di: str | None = Field(None, description="digital input for the LK-H022 alarm (None: voltage test)")
-    ai_range_V: float = Field(10.0, gt=0.0, description="analog input range ±, V")
+    ai_range_V: float = Field(10.0, gt=0.0, le=100.0, description="analog input range ±, V")
     ai_terminal: TerminalConfig = Field(TerminalConfig.DEFAULT,
                                         description="AI terminal configuration; must match the wiring")
-    ao_range_V: float = Field(10.0, gt=0.0, description="analog output range ±, V")
+    ao_range_V: float = Field(10.0, gt=0.0, le=100.0, description="analog output range ±, V")
     adc_bits: int = Field(16, ge=8, le=24, description="converter resolution, bits")
 
 
@@ -66,15 +66,19 @@ class PositionSensor(Model):
 class Amplifier(Model):
     """Piezo voltage amplifier: DAQ volts in, piezo volts out."""
 
-    gain: float = Field(15.0, gt=0.0, description="voltage gain, V/V")
-    out_min_V: float = Field(-20.0, description="lowest output, V")
-    out_max_V: float = Field(150.0, description="highest output, V")
+    gain: float = Field(15.0, gt=0.0, le=10_000.0, description="voltage gain, V/V")
+    out_min_V: float = Field(-20.0, ge=-10_000.0, le=10_000.0, description="lowest output, V")
+    out_max_V: float = Field(150.0, ge=-10_000.0, le=10_000.0, description="highest output, V")
 
     @model_validator(mode="after")
     def _range(self) -> "Amplifier":
         if self.out_min_V >= self.out_max_V:
             raise ValueError("out_min_V must be below out_max_V")
         return self
+
+    def commandable_V(self, ao_range_V: float) -> tuple[float, float]:
+        """The piezo voltages the rig can command, V: [out_min_V, out_max_V] ∩ ±ao_range_V·gain."""
+        return (max(self.out_min_V, -ao_range_V * self.gain), min(self.out_max_V, ao_range_V * self.gain))
 
 
 class RigConfig(Model):
@@ -89,10 +93,19 @@ class RigConfig(Model):
     amplifier: Amplifier = Field(default_factory=Amplifier, description="voltage amplifier")
     sim: SimPhysics | None = Field(default_factory=SimPhysics, description="physics of the simulated rig")
 
+    @property
+    def output_range_V(self) -> tuple[float, float]:
+        """The piezo voltages this rig can command, V (see :meth:`Amplifier.commandable_V`)."""
+        return self.amplifier.commandable_V(self.channels.ao_range_V)
+
     @model_validator(mode="after")
     def _sim_needs_physics(self) -> "RigConfig":
         if self.backend is Backend.SIM and self.sim is None:
             raise ValueError("backend 'sim' needs a [sim] table")
+        lo, hi = self.output_range_V
+        if lo >= hi:
+            raise ValueError(f"no voltage is commandable: amplifier range ∩ ±ao_range_V·gain is "
+                             f"[{lo:g}, {hi:g}] V")
         return self
 
 

@@ -11,11 +11,18 @@ from enum import Enum
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
-from puncture_rt.config._base import Model
+from puncture_rt.config._base import LocatedValueError, Model, safe_path_string
 from puncture_rt.config.controller import ControllerName, Environment, Gains, Impedance
-from puncture_rt.config.scenario import Cosine, Phase, Scenario
+from puncture_rt.config.scenario import DURATION_MAX_S, Cosine, Phase, Scenario
+
+#: Largest shared-memory ring, samples (2^22 × 132 B ≈ 550 MB of /dev/shm, 7 min at 10 kHz).
+RING_CAPACITY_MAX: int = 1 << 22
+#: Largest MCAP chunk, bytes (64 MiB): a chunk is built in memory before it is written.
+CHUNK_SIZE_MAX: int = 1 << 26
+#: Longest injected late tick, ms.
+LATE_TICK_MAX_MS: float = 1000.0
 
 
 class OverrunPolicy(str, Enum):
@@ -30,26 +37,29 @@ class LoopSettings(Model):
     """Fixed-rate loop settings (the rate is 1/gains.dt_s)."""
 
     overrun: OverrunPolicy = Field(OverrunPolicy.SKIP, description="overrun policy")
-    busy_wait_ns: int = Field(150_000, ge=0, description="final part of each wait spent spinning, ns")
-    cpu: int | None = Field(None, ge=0, description="CPU to pin the loop process to (None: last CPU)")
+    busy_wait_ns: int = Field(150_000, ge=0, le=10_000_000, description="final part of each wait spent spinning, ns")
+    cpu: int | None = Field(None, ge=0, le=4095, description="CPU to pin the loop process to (None: last CPU)")
     priority: int = Field(80, ge=1, le=99, description="SCHED_FIFO priority if allowed")
-    ring_capacity: int = Field(65536, ge=1024, description="shared-memory ring size, samples")
+    ring_capacity: int = Field(65536, ge=1024, le=RING_CAPACITY_MAX,
+                               description="shared-memory ring size, samples (1024 … 2^22)")
 
 
 class SupervisorLimits(Model):
     """Per-tick safety checks (issue 4). Voltage limits also come from the rig file."""
 
-    force_max_uN: float = Field(1500.0, gt=0.0, description="|f| above this trips the run, µN")
-    position_min_um: float = Field(-50.0, description="position envelope lower bound, µm")
-    position_max_um: float = Field(200.0, description="position envelope upper bound, µm")
-    slew_max_V_per_s: float = Field(2.0e6, gt=0.0, description="command slew limit, V/s")
-    stuck_samples: int = Field(0, ge=0, description="trip when a sensor repeats exactly N times (0: off)")
-    missed_deadlines_max: int = Field(20, ge=1, description="trip after N consecutive missed deadlines")
-    success_window: int = Field(100, ge=10, description="ticks in the deadline success-rate window")
+    force_max_uN: float = Field(1500.0, gt=0.0, le=1e9, description="|f| above this trips the run, µN")
+    position_min_um: float = Field(-50.0, ge=-1e6, le=1e6, description="position envelope lower bound, µm")
+    position_max_um: float = Field(200.0, ge=-1e6, le=1e6, description="position envelope upper bound, µm")
+    slew_max_V_per_s: float = Field(2.0e6, gt=0.0, le=1e9, description="command slew limit, V/s")
+    stuck_samples: int = Field(0, ge=0, le=1_000_000_000, description="trip when a sensor repeats exactly N times (0: off)")
+    missed_deadlines_max: int = Field(20, ge=1, le=1_000_000_000, description="trip after N consecutive missed deadlines")
+    success_window: int = Field(100, ge=10, le=1_000_000, description="ticks in the deadline success-rate window")
     success_min: float = Field(0.5, ge=0.0, le=1.0, description="minimum on-time fraction in the window")
-    blackbox_samples: int = Field(2000, ge=0, description="samples kept before a fault, for the record")
-    safe_voltage_V: float = Field(0.0, description="output in armed/stopping/fault, V")
-    stop_slew_V_per_s: float = Field(500.0, gt=0.0, description="ramp rate to the safe voltage, V/s")
+    blackbox_samples: int = Field(2000, ge=0, le=RING_CAPACITY_MAX, description="samples kept before a fault, for the record")
+    safe_voltage_V: float = Field(0.0, description="output in armed/stopping/fault, V; must lie in the rig's "
+                                                   "commandable range (amplifier range ∩ ±ao_range_V·gain)")
+    stop_slew_V_per_s: float = Field(500.0, ge=1.0, le=1e9,
+                                     description="ramp rate to the safe voltage, V/s (≥ 1, so a stop ends)")
 
     @model_validator(mode="after")
     def _envelope(self) -> "SupervisorLimits":
@@ -70,9 +80,14 @@ class Recording(Model):
     """MCAP recording settings."""
 
     enabled: bool = Field(True, description="record every sample to MCAP")
-    out_dir: str = Field("runs", description="folder for timestamped files when --out is not given")
+    out_dir: str = Field("runs", min_length=1, description="folder for timestamped files when --out is not given")
     compression: Compression = Field(Compression.ZSTD, description="chunk compression")
-    chunk_size_bytes: int = Field(1 << 20, ge=4096, description="target chunk size, bytes")
+    chunk_size_bytes: int = Field(1 << 20, ge=4096, le=CHUNK_SIZE_MAX, description="target chunk size, bytes (4 KiB … 64 MiB)")
+
+    @field_validator("out_dir")
+    @classmethod
+    def _out_dir(cls, v: str) -> str:
+        return safe_path_string(v, what="out_dir")
 
 
 class Telemetry(Model):
@@ -102,9 +117,15 @@ class FaultInjection(Model):
     """One injected fault: active from ``at_s`` for ``duration_s``."""
 
     kind: FaultKind = Field(..., description="what to inject")
-    at_s: float = Field(..., ge=0.0, description="start time from run start, s")
-    duration_s: float = Field(0.01, gt=0.0, description="how long it lasts, s")
-    value: float = Field(0.0, description="magnitude: µN for force_offset, ms for late_tick")
+    at_s: float = Field(..., ge=0.0, le=DURATION_MAX_S, description="start time from run start, s")
+    duration_s: float = Field(0.01, gt=0.0, le=DURATION_MAX_S, description="how long it lasts, s")
+    value: float = Field(0.0, ge=-1e9, le=1e9, description="magnitude: µN for force_offset, ms for late_tick")
+
+    @model_validator(mode="after")
+    def _late_tick(self) -> "FaultInjection":
+        if self.kind is FaultKind.LATE_TICK and not 0.0 <= self.value <= LATE_TICK_MAX_MS:
+            raise LocatedValueError("value", f"a late_tick lasts 0 … {LATE_TICK_MAX_MS:g} ms (got {self.value!r})")
+        return self
 
 
 #: ``--set`` overrides that switch the supervisor's watchdogs and limits off. For benchmarks
@@ -120,9 +141,9 @@ class RunConfig(Model):
     """A whole run: controller, impedance, scenario, loop, supervisor, recording, faults."""
 
     schema_version: Literal[1] = Field(1, description="run-file format version")
-    rig: str | None = Field(None, description="rig file, relative to this file; None: embedded sim rig")
+    rig: str | None = Field(None, min_length=1, description="rig file, relative to this file; None: embedded sim rig")
     controller: ControllerName = Field(ControllerName.ARETDIC, description="controller name")
-    seed: int = Field(0, ge=0, description="random seed of the simulated rig")
+    seed: int = Field(0, ge=0, le=2**63 - 1, description="random seed of the simulated rig")
     gains: Gains = Field(default_factory=Gains, description="control parameters (section IV-C)")
     impedance: Impedance = Field(default_factory=Impedance, description="initial impedance (eq. 2)")
     environment: Environment | None = Field(
@@ -142,7 +163,22 @@ class RunConfig(Model):
     supervisor: SupervisorLimits = Field(default_factory=SupervisorLimits, description="safety limits")
     recording: Recording = Field(default_factory=Recording, description="MCAP recording")
     telemetry: Telemetry = Field(default_factory=Telemetry, description="Zenoh telemetry")
-    faults: list[FaultInjection] = Field(default_factory=list, description="injected faults (off by default)")
+    faults: list[FaultInjection] = Field(default_factory=list, max_length=1000,
+                                         description="injected faults (off by default)")
+
+    @field_validator("rig")
+    @classmethod
+    def _rig_path(cls, v: str | None) -> str | None:
+        return None if v is None else safe_path_string(v, what="rig")
+
+    @model_validator(mode="after")
+    def _merged_phases(self) -> "RunConfig":
+        """Check each phase's impedance as it is in force, merged with the ones before it."""
+        try:
+            self.scenario.impedances(self.impedance)
+        except LocatedValueError as exc:
+            raise LocatedValueError(f"scenario.{exc.field}", exc.rule) from None
+        return self
 
     @property
     def rate_hz(self) -> float:

@@ -8,44 +8,55 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
-from puncture_rt.config._base import Model
-from puncture_rt.config.controller import ImpedanceOverride
+from puncture_rt.config._base import LocatedValueError, Model, safe_name
+from puncture_rt.config.controller import Impedance, ImpedanceOverride
+
+#: Longest phase or run, s (24 h): longer is a typo, and its tick count overflows buffers.
+DURATION_MAX_S: float = 86_400.0
+#: Largest reference value, µm or µN (1 m, 1 N): far outside any cell rig, still finite
+#: after the sums and derivatives of any trajectory.
+REFERENCE_MAX: float = 1e6
+#: Shortest trajectory time constant (period, ramp or move duration), s.
+TIME_CONSTANT_MIN_S: float = 1e-6
+
 
 
 class Constant(Model):
     """r(t) = value."""
 
     kind: Literal["constant"] = "constant"
-    value: float = Field(0.0, description="value, µm or µN")
+    value: float = Field(0.0, ge=-REFERENCE_MAX, le=REFERENCE_MAX, description="value, µm or µN")
 
 
 class Step(Model):
     """r(t) = initial for t < t_step_s, final afterwards (derivatives taken as zero)."""
 
     kind: Literal["step"] = "step"
-    initial: float = Field(0.0, description="value before the step, µm or µN")
-    final: float = Field(..., description="value after the step, µm or µN")
-    t_step_s: float = Field(0.0, ge=0.0, description="step time from phase start, s")
+    initial: float = Field(0.0, ge=-REFERENCE_MAX, le=REFERENCE_MAX, description="value before the step, µm or µN")
+    final: float = Field(..., ge=-REFERENCE_MAX, le=REFERENCE_MAX, description="value after the step, µm or µN")
+    t_step_s: float = Field(0.0, ge=0.0, le=DURATION_MAX_S, description="step time from phase start, s")
 
 
 class Cosine(Model):
     """r(t) = offset − amplitude·cos(2π·t/period_s): starts at offset − amplitude with zero slope."""
 
     kind: Literal["cosine"] = "cosine"
-    offset: float = Field(..., description="mean value, µm or µN")
-    amplitude: float = Field(..., description="amplitude, µm or µN")
-    period_s: float = Field(..., gt=0.0, description="period, s (> 0)")
+    offset: float = Field(..., ge=-REFERENCE_MAX, le=REFERENCE_MAX, description="mean value, µm or µN")
+    amplitude: float = Field(..., ge=-REFERENCE_MAX, le=REFERENCE_MAX, description="amplitude, µm or µN")
+    period_s: float = Field(..., ge=TIME_CONSTANT_MIN_S, le=DURATION_MAX_S, description="period, s (≥ 1 µs)")
 
 
 class Compound(Model):
     """r(t) = offset − Σ amplitudes[i]·cos(2π·t/periods_s[i]): a compound-frequency trajectory."""
 
     kind: Literal["compound"] = "compound"
-    offset: float = Field(..., description="mean value, µm or µN")
-    amplitudes: list[float] = Field(..., min_length=1, description="component amplitudes, µm or µN")
-    periods_s: list[float] = Field(..., min_length=1, description="component periods, s (each > 0)")
+    offset: float = Field(..., ge=-REFERENCE_MAX, le=REFERENCE_MAX, description="mean value, µm or µN")
+    amplitudes: list[Annotated[float, Field(ge=-REFERENCE_MAX, le=REFERENCE_MAX)]] = Field(
+        ..., min_length=1, max_length=64, description="component amplitudes, µm or µN")
+    periods_s: list[Annotated[float, Field(ge=TIME_CONSTANT_MIN_S, le=DURATION_MAX_S)]] = Field(
+        ..., min_length=1, max_length=64, description="component periods, s (each ≥ 1 µs)")
 
     @model_validator(mode="after")
     def _same_length(self) -> "Compound":
@@ -60,9 +71,9 @@ class Quadratic(Model):
     """r(t) = start + (end − start)·(t/duration_s)², then end: the puncture force ramp."""
 
     kind: Literal["quadratic"] = "quadratic"
-    start: float = Field(0.0, description="value at phase start, µm or µN")
-    end: float = Field(..., description="value at t = duration_s, µm or µN")
-    duration_s: float = Field(..., gt=0.0, description="ramp duration, s (> 0)")
+    start: float = Field(0.0, ge=-REFERENCE_MAX, le=REFERENCE_MAX, description="value at phase start, µm or µN")
+    end: float = Field(..., ge=-REFERENCE_MAX, le=REFERENCE_MAX, description="value at t = duration_s, µm or µN")
+    duration_s: float = Field(..., ge=TIME_CONSTANT_MIN_S, le=DURATION_MAX_S, description="ramp duration, s (≥ 1 µs)")
 
 
 class Hold(Model):
@@ -75,8 +86,8 @@ class Move(Model):
     """Quintic (minimum-jerk) move from the value latched at phase start to ``target``."""
 
     kind: Literal["move"] = "move"
-    target: float = Field(..., description="end value, µm or µN")
-    duration_s: float = Field(..., gt=0.0, description="move duration, s (> 0)")
+    target: float = Field(..., ge=-REFERENCE_MAX, le=REFERENCE_MAX, description="end value, µm or µN")
+    duration_s: float = Field(..., ge=TIME_CONSTANT_MIN_S, le=DURATION_MAX_S, description="move duration, s (≥ 1 µs)")
 
 
 Trajectory = Annotated[
@@ -89,12 +100,12 @@ class Phase(Model):
 
     name: str = Field(..., min_length=1, max_length=32, pattern=r"^[A-Za-z0-9_\-]+$",
                       description="phase name, recorded with every sample")
-    duration_s: float = Field(..., gt=0.0, description="phase duration, s (> 0)")
+    duration_s: float = Field(..., gt=0.0, le=DURATION_MAX_S, description="phase duration, s (> 0, ≤ 24 h)")
     force: Trajectory = Field(default_factory=Constant, description="desired force f_d, µN")
     position: Trajectory = Field(default_factory=Constant, description="desired position x_d, µm")
     impedance: ImpedanceOverride | None = Field(None, description="impedance change at phase start")
     end_on_force_drop_uN: float | None = Field(
-        None, gt=0.0,
+        None, gt=0.0, le=REFERENCE_MAX,
         description="end the phase early when the measured force falls this far below its peak "
                     "in the phase, µN (puncture detection)",
     )
@@ -103,15 +114,46 @@ class Phase(Model):
 class Scenario(Model):
     """A sequence of phases run back to back."""
 
-    name: str = Field("scenario", description="scenario name")
-    phases: list[Phase] = Field(..., min_length=1, description="phases, in order")
+    name: str = Field("scenario",
+                      description="scenario name, part of the default recording file name: letters, digits, "
+                                  "'_', '-', '.', at most 64, not starting with '.'")
+    phases: list[Phase] = Field(..., min_length=1, max_length=1000, description="phases, in order")
+
+    @field_validator("name")
+    @classmethod
+    def _safe_name(cls, v: str) -> str:
+        return safe_name(v, what="the scenario name")
 
     @model_validator(mode="after")
     def _unique(self) -> "Scenario":
         names = [p.name for p in self.phases]
         if len(set(names)) != len(names):
             raise ValueError(f"phase names must be unique, got {names}")
+        if self.duration_s > DURATION_MAX_S:
+            raise LocatedValueError("phases", f"the phases last {self.duration_s:g} s in all, "
+                                              f"more than {DURATION_MAX_S:g} s (24 h)")
         return self
+
+    def impedances(self, base: Impedance) -> list[Impedance]:
+        """The impedance in force in each phase: each override applies on top of the one before.
+
+        Raises
+        ------
+        LocatedValueError
+            A merged impedance breaks a rule (Note 2); ``field`` names the phase.
+        """
+        out: list[Impedance] = []
+        imp = base
+        for i, p in enumerate(self.phases):
+            if p.impedance is not None:
+                try:
+                    imp = p.impedance.apply(imp)
+                except ValidationError as exc:
+                    rule = str(exc.errors(include_url=False)[0]["msg"]).removeprefix("Value error, ")
+                    raise LocatedValueError(f"phases[{i}].impedance",
+                                            f"merged with the impedance before it: {rule}") from None
+            out.append(imp)
+        return out
 
     @property
     def duration_s(self) -> float:

@@ -19,9 +19,9 @@ from puncture_rt.config._base import Model
 class Stage(Model):
     """Piezo stage, eq. (1): m·ẍ + b·ẋ + k·x = T_em·(u − h) − f_e − g_load."""
 
-    mass_kg: float = Field(0.1, gt=0.0, description="moving mass m, kg (the 0.1 kg device)")
+    mass_kg: float = Field(0.1, gt=0.0, le=1e3, description="moving mass m, kg (the 0.1 kg device)")
     static_gain_um_per_V: float = Field(1.0, gt=0.0, description="G = T_em/k, µm per piezo volt")
-    resonance_hz: float = Field(160.0, gt=0.0, description="first resonance with the device mounted, Hz")
+    resonance_hz: float = Field(160.0, gt=0.0, le=1e6, description="first resonance with the device mounted, Hz")
     damping_ratio: float = Field(0.05, gt=0.0, lt=1.0, description="ζ of the first mode")
 
     @property

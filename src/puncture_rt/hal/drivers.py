@@ -152,8 +152,9 @@ class AmplifierDriver:
         self.cfg = cfg
         self._g = float(cfg.gain)
         self._inv_g = 1.0 / self._g
-        self.lo_V = max(float(cfg.out_min_V), -float(ao_range_V) * self._g)
-        self.hi_V = min(float(cfg.out_max_V), float(ao_range_V) * self._g)
+        lo, hi = cfg.commandable_V(float(ao_range_V))
+        self.lo_V = float(lo)
+        self.hi_V = float(hi)
         self._safe_V = min(self.hi_V, max(self.lo_V, 0.0))
 
     def clamp(self, u_V: float) -> float:

@@ -50,7 +50,7 @@ class Supervisor:
     """
 
     __slots__ = ("lim", "u_min", "u_max", "du_max", "_last_u", "_last_f", "_last_x", "_same_f",
-                 "_same_x", "_missed_run", "_window", "_wi", "_late_in_window", "limited_count")
+                 "_same_x", "_missed_run", "_window", "_wi", "_late_in_window", "limited_count", "_bad_u")
 
     def __init__(self, limits: SupervisorLimits, rig: RigConfig, dt_s: float) -> None:
         self.lim = limits
@@ -67,10 +67,13 @@ class Supervisor:
         self._wi = 0
         self._late_in_window = 0
         self.limited_count = 0
+        #: a non-finite command seen by :meth:`limit`; :meth:`check_inputs` trips on it next tick
+        self._bad_u: float | None = None
 
     def reset_output(self, u_V: float) -> None:
-        """Tell the slew limiter what the output currently is."""
+        """Tell the slew limiter what the output currently is (and forget a bad command)."""
         self._last_u = u_V
+        self._bad_u = None
 
     def check_timing(self, missed: int, seq: int, t_ns: int) -> Fault | None:
         """Deadline watchdogs: N consecutive missed ticks, and the on-time rate in a window."""
@@ -92,6 +95,8 @@ class Supervisor:
     def check_inputs(self, m: Measurement, status: Status, seq: int) -> Fault | None:
         """Sensor validity, force limit and position envelope."""
         t = m.t_ns
+        if self._bad_u is not None:  # the controller's last command was NaN or ±inf
+            return Fault("command_nonfinite", self._bad_u, 0.0, t, seq)
         if status is not Status.OK:
             return Fault("hal_read_error", float(status), 0.0, t, seq)
         f = m.f_uN
@@ -126,7 +131,8 @@ class Supervisor:
     def limit(self, u_V: float) -> tuple[float, bool]:
         """Apply the voltage range and slew limit; return (u, limited)."""
         u = u_V
-        if u != u:  # NaN command: hold the last output
+        if not math.isfinite(u):  # NaN/inf command: hold the last output, trip at the next check
+            self._bad_u = u
             u = self._last_u
         lo = self._last_u - self.du_max
         hi = self._last_u + self.du_max

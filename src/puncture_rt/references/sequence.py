@@ -41,10 +41,7 @@ class PhaseSequence:
 
     def __init__(self, scenario: Scenario, impedance: Impedance) -> None:
         phases: list[CompiledPhase] = []
-        imp = impedance
-        for i, p in enumerate(scenario.phases):
-            if p.impedance is not None:
-                imp = p.impedance.apply(imp)
+        for i, (p, imp) in enumerate(zip(scenario.phases, scenario.impedances(impedance))):
             phases.append(CompiledPhase(i, p.name, round(p.duration_s * 1e9), compile_trajectory(p.force),
                                         compile_trajectory(p.position), imp, p.end_on_force_drop_uN))
         self.phases: tuple[CompiledPhase, ...] = tuple(phases)
