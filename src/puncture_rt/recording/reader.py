@@ -11,11 +11,22 @@ flagged ``truncated`` with a warning saying what is missing.
 Samples are decoded without a per-message Python object: each ``/puncture/sample``
 message is ``CDR_HEADER + packed SAMPLE_DTYPE record + CDR string``, so the fixed parts
 are joined into one buffer and viewed with ``np.frombuffer``.
+
+Damage is read around, as ``mcap recover`` does: every chunk is decoded on its own, and
+a chunk that cannot be decompressed, fails its CRC, or breaks the record framing is
+reported in :attr:`Recording.problems` while the good chunks are read. A chunk whose CRC
+is zero (not computed) is checked for plausibility instead (``t_s`` must equal
+``t_ns``·1e-9, ``seq`` must rise, state/flags/pad must be valid values, floats must not
+be astronomically large); the implausible samples are dropped and reported. A record
+with an invalid opcode in a complete file is skipped to the next well-formed chunk.
+Channels on our topics with another schema, and metadata of the wrong shape, are
+ignored with a problem entry, never a traceback.
 """
 
 from __future__ import annotations
 
 import json
+import mmap
 import struct
 import zlib
 from dataclasses import dataclass, field
@@ -26,9 +37,11 @@ from typing import IO, Any, Final
 import numpy as np
 
 from puncture_rt.errors import RecordingError
-from puncture_rt.recording.schema import CDR_HEADER, SAMPLE_DTYPE
-from puncture_rt.recording.layout import EVENT_TOPIC, MCAP_MAGIC, SAMPLE_TOPIC
+from puncture_rt.recording import schema as _schema
+from puncture_rt.recording.schema import CDR_HEADER, SAMPLE_DTYPE, SCHEMA_NAME
+from puncture_rt.recording.layout import EVENT_SCHEMA_NAME, EVENT_TOPIC, MCAP_MAGIC, SAMPLE_TOPIC
 
+_OP_SCHEMA: Final = 0x03
 _OP_CHUNK: Final = 0x06
 _OP_FOOTER: Final = 0x02
 _OP_MESSAGE: Final = 0x05
@@ -39,6 +52,49 @@ _REC_SIZE: Final = SAMPLE_DTYPE.itemsize
 #: offset of the CDR body inside a Message record: opcode+length (9) + fixed fields (22)
 _DATA_OFF: Final = 9 + 22
 _BODY_OFF: Final = _DATA_OFF + len(CDR_HEADER)
+#: the shortest sample Message record: header, CDR header, record, string length, NUL
+_SAMPLE_MIN: Final = _BODY_OFF + _REC_SIZE + 4 + 1
+#: MCAP opcodes 0x01–0x0F are defined, 0x80–0xFF are private; anything else is damage
+_VALID_OPCODES: Final = frozenset(range(0x01, 0x10)) | frozenset(range(0x80, 0x100))
+_COMPRESSIONS: Final = ("", "zstd", "lz4")
+#: largest chunk the reader decompresses, bytes (the writer's chunks are ≤ 64 MiB)
+_CHUNK_MAX: Final = 1 << 28
+_FLAGS_ALL: Final = (_schema.FLAG_X_VALID | _schema.FLAG_F_VALID | _schema.FLAG_READ_ERROR
+                     | _schema.FLAG_WRITE_ERROR | _schema.FLAG_LIMITED)
+#: lifecycle states are 0 … 5 (puncture_rt.loop.lifecycle.State; recording does not import loop)
+_STATE_MAX: Final = 5
+#: a recorded float beyond this is a flipped exponent bit, not a measurement
+_FLOAT_MAX: Final = 1e30
+
+
+@dataclass(frozen=True, slots=True)
+class Problem:
+    """Damage found while reading, and what was done about it.
+
+    Attributes
+    ----------
+    offset
+        File offset of the record concerned, bytes.
+    kind
+        ``chunk`` (a chunk skipped or partly read), ``record`` (framing), ``channel``,
+        ``schema``, ``metadata`` or ``samples`` (implausible samples dropped).
+    reason
+        What was wrong, in words.
+    samples_lost
+        Samples known to be lost (None: unknown, e.g. an undecodable chunk).
+    """
+
+    offset: int
+    kind: str
+    reason: str
+    samples_lost: int | None = None
+
+    def __str__(self) -> str:
+        return f"{self.kind} at offset {self.offset}: {self.reason}"
+
+
+class _ChunkDamage(ValueError):
+    """A decompressed chunk's record framing is broken (raised inside the collector)."""
 
 
 @dataclass
@@ -58,7 +114,10 @@ class Recording:
     truncated
         True when the file has no footer (summary absent; the tail was lost).
     warning
-        What is missing, for a truncated file; None otherwise.
+        What is missing or damaged (truncation and :attr:`problems`), one line; None for
+        a sound file.
+    problems
+        Every damaged record found, in file order (empty for a sound file).
     path
         The file read.
     """
@@ -70,6 +129,7 @@ class Recording:
     truncated: bool = False
     warning: str | None = None
     path: str = ""
+    problems: list[Problem] = field(default_factory=list)
 
 
 @dataclass
@@ -85,6 +145,7 @@ class _Frame:
     chunks: int = 0
     wanted: list[tuple[int, int, int]] = field(default_factory=list)
     data_end: bool = False
+    problems: list[Problem] = field(default_factory=list)
 
 
 def _walk_frames(f: IO[bytes], size: int) -> _Frame:
@@ -96,7 +157,9 @@ def _walk_frames(f: IO[bytes], size: int) -> _Frame:
     """
     pos = len(MCAP_MAGIC)
     frame = _Frame(pos, size, False)
-    wanted = (_OP_CHANNEL, _OP_CHUNK, _OP_METADATA)
+    wanted = (_OP_SCHEMA, _OP_CHANNEL, _OP_CHUNK, _OP_METADATA)
+    f.seek(max(size - len(MCAP_MAGIC), 0))
+    complete = size > 2 * len(MCAP_MAGIC) and f.read(len(MCAP_MAGIC)) == MCAP_MAGIC
     while pos < size:
         f.seek(pos)
         head = f.read(9)
@@ -105,6 +168,19 @@ def _walk_frames(f: IO[bytes], size: int) -> _Frame:
             break
         opcode, length = struct.unpack("<BQ", head)
         end = pos + 9 + length
+        if opcode not in _VALID_OPCODES or (end > size and complete):
+            # damage, not a cut-short tail: skip to the next well-formed chunk, as `mcap recover` does
+            nxt = _resync(f, pos + 1, size)
+            what = f"invalid opcode 0x{opcode:02x}" if opcode not in _VALID_OPCODES else \
+                f"record length {length} runs past the end of the file"
+            skipped = (nxt if nxt is not None else size) - pos
+            frame.problems.append(Problem(pos, "record", f"{what}; {skipped} bytes skipped"
+                                          + ("" if nxt is not None else " (no readable chunk after it)")))
+            if nxt is None:
+                pos = size
+                break
+            pos = nxt
+            continue
         if end > size:
             frame.partial_opcode, frame.partial_have, frame.partial_need = opcode, size - pos, 9 + length
             break
@@ -123,18 +199,58 @@ def _walk_frames(f: IO[bytes], size: int) -> _Frame:
     return frame
 
 
+def _chunk_header_ok(buf: bytes | mmap.mmap, pos: int, size: int) -> bool:
+    """Whether a well-formed Chunk record starts at ``pos`` (used to resynchronise)."""
+    if pos + 9 + 40 > size or buf[pos] != _OP_CHUNK:
+        return False
+    (length,) = struct.unpack_from("<Q", buf, pos + 1)
+    if pos + 9 + length > size:
+        return False
+    body = pos + 9
+    (usize,) = struct.unpack_from("<Q", buf, body + 16)
+    (clen,) = struct.unpack_from("<I", buf, body + 28)
+    if clen > 4 or usize > _CHUNK_MAX or body + 32 + clen + 8 > size:
+        return False
+    if bytes(buf[body + 32:body + 32 + clen]).decode("ascii", "replace") not in _COMPRESSIONS:
+        return False
+    (dlen,) = struct.unpack_from("<Q", buf, body + 32 + clen)
+    return 32 + clen + 8 + dlen == length
+
+
+def _resync(f: IO[bytes], start: int, size: int) -> int | None:
+    """Offset of the next well-formed Chunk record at or after ``start`` (None: none)."""
+    try:
+        mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+    except (OSError, ValueError):
+        return None
+    with mm:
+        pos = start
+        while True:
+            pos = mm.find(bytes([_OP_CHUNK]), pos, size)
+            if pos < 0:
+                return None
+            if _chunk_header_ok(mm, pos, size):
+                return pos
+            pos += 1
+
+
 def _in_summary(opcode: int, frame: _Frame) -> bool:
     """Records after DataEnd are summary repeats (channels): not needed again."""
     return frame.data_end
 
 
 def _decompress(compression: str, data: bytes, size: int) -> bytes:
+    if size > _CHUNK_MAX:
+        raise ValueError(f"implausible uncompressed size {size} bytes")
     if compression == "":
         return data
     if compression == "zstd":
         import zstandard
 
-        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+        try:
+            return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+        except zstandard.ZstdError as exc:
+            raise ValueError(f"zstd: {exc}") from None
     if compression == "lz4":
         import lz4.frame
 
@@ -160,8 +276,25 @@ class _Collector:
         self.bodies: list[np.ndarray] = []
         self.names: dict[int, str] = {}
         self.events: list[dict[str, Any]] = []
+        #: schema id → (name, encoding)
+        self.schemas: dict[int, tuple[str, str]] = {}
+        #: channels on our topics whose schema is not ours: id → why they are skipped
+        self.foreign: dict[int, str] = {}
 
-    def channel(self, channel_id: int, topic: str) -> None:
+    def schema(self, schema_id: int, name: str, encoding: str) -> None:
+        self.schemas[schema_id] = (name, encoding)
+
+    def channel(self, channel_id: int, topic: str, schema_id: int | None = None,
+                message_encoding: str | None = None) -> None:
+        """Register a channel; one on our topic with another schema is skipped (recorded in ``foreign``)."""
+        want = {SAMPLE_TOPIC: (SCHEMA_NAME, "cdr"), EVENT_TOPIC: (EVENT_SCHEMA_NAME, "json")}.get(topic)
+        if want is not None and schema_id is not None:
+            name = self.schemas.get(schema_id, ("?", "?"))[0]
+            if (name, message_encoding) != want:
+                self.foreign[channel_id] = (f"channel {channel_id} on {topic} has schema {name!r} and encoding "
+                                            f"{message_encoding!r}, not {want[0]!r}/{want[1]!r}: its messages are skipped")
+                self.topics.pop(channel_id, None)
+                return
         self.topics[channel_id] = topic
 
     def chunk(self, raw: bytes) -> None:
@@ -174,7 +307,12 @@ class _Collector:
         while pos + 11 <= n:
             opcode, length, channel_id = unpack(raw, pos)
             end = pos + 9 + length
+            if end > n:
+                raise _ChunkDamage(f"a record at byte {pos} of the chunk runs past its end")
             if opcode == _OP_MESSAGE and channel_id in sample_ids:
+                if 9 + length < _SAMPLE_MIN:
+                    raise _ChunkDamage(f"a sample message at byte {pos} of the chunk is {9 + length} bytes, "
+                                       f"shorter than the {_SAMPLE_MIN} of one sample")
                 # a run of same-size sample messages is a strided 2-D view of the chunk
                 k = self._run_length(raw, buf, pos, 9 + length, channel_id)
                 slab = np.lib.stride_tricks.as_strided(
@@ -186,12 +324,18 @@ class _Collector:
                 end = pos + k * (9 + length)
             elif opcode == _OP_MESSAGE and channel_id in event_ids:
                 try:
-                    self.events.append(json.loads(raw[pos + _DATA_OFF:end]))
-                except ValueError:
-                    self.events.append({"kind": "undecodable", "raw": raw[pos + _DATA_OFF:end].hex()})
+                    ev = json.loads(raw[pos + _DATA_OFF:end])
+                except (ValueError, RecursionError):
+                    ev = None
+                self.events.append(ev if isinstance(ev, dict) else
+                                   {"kind": "undecodable", "raw": raw[pos + _DATA_OFF:end].hex()})
             elif opcode == _OP_CHANNEL:
                 self._inner_channel(raw[pos + 9:end])
                 sample_ids, event_ids = self._ids()
+            elif opcode == _OP_SCHEMA:
+                self._inner_schema(raw[pos + 9:end])
+            elif opcode not in _VALID_OPCODES:
+                raise _ChunkDamage(f"invalid opcode 0x{opcode:02x} at byte {pos} of the chunk")
             pos = end
 
     def _ids(self) -> tuple[set[int], set[int]]:
@@ -215,16 +359,32 @@ class _Collector:
         for ph in np.unique(phases).tolist():
             if ph in self.names:
                 continue
-            first = pos + int(np.argmax(phases == ph)) * size + _BODY_OFF + _REC_SIZE
+            k = int(np.argmax(phases == ph))
+            first = pos + k * size + _BODY_OFF + _REC_SIZE
             slen = int.from_bytes(raw[first:first + 4], "little")
+            if first + 4 + slen > pos + (k + 1) * size:
+                raise _ChunkDamage(f"a phase-name string at byte {first} of the chunk runs past its message")
             self.names[ph] = raw[first + 4:first + 4 + max(slen - 1, 0)].decode(errors="replace")
 
     def _inner_channel(self, payload: bytes) -> None:
         from mcap.data_stream import ReadDataStream
         from mcap.records import Channel
 
-        ch = Channel.read(ReadDataStream(BytesIO(payload)))
-        self.channel(ch.id, ch.topic)
+        try:
+            ch = Channel.read(ReadDataStream(BytesIO(payload)))
+        except _PARSE_ERRORS as exc:
+            raise _ChunkDamage(f"a channel record in the chunk cannot be parsed: {exc}") from None
+        self.channel(ch.id, ch.topic, ch.schema_id, ch.message_encoding)
+
+    def _inner_schema(self, payload: bytes) -> None:
+        from mcap.data_stream import ReadDataStream
+        from mcap.records import Schema
+
+        try:
+            sc = Schema.read(ReadDataStream(BytesIO(payload)))
+        except _PARSE_ERRORS as exc:
+            raise _ChunkDamage(f"a schema record in the chunk cannot be parsed: {exc}") from None
+        self.schema(sc.id, sc.name, sc.encoding)
 
 
 def _check_phase_layout() -> None:
@@ -248,72 +408,175 @@ def read_recording(path: str | Path) -> Recording:
     -------
     Recording
         Samples, phase names, events and metadata; ``truncated``/``warning`` set when the
-        file was cut short (read up to its last complete chunk).
+        file was cut short (read up to its last complete chunk); ``problems`` lists the
+        damaged records that were skipped (the good chunks are still read).
 
     Raises
     ------
     RecordingError
-        The file is missing, unreadable, not MCAP, or a chunk cannot be decoded.
+        The file is missing, unreadable or not MCAP.
     """
     p = Path(path)
     try:
         f = open(p, "rb")  # noqa: SIM115
     except FileNotFoundError as exc:
         raise RecordingError(path=p, reason="no such file") from exc
+    except IsADirectoryError as exc:
+        raise RecordingError(path=p, reason="is a directory, expected an .mcap file") from exc
     except OSError as exc:
         raise RecordingError(path=p, reason=f"cannot open: {exc.strerror or exc}") from exc
     with f:
-        size = p.stat().st_size
-        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
-            raise RecordingError(path=p, reason="not an MCAP file (bad magic)")
-        frame = _walk_frames(f, size)
-        col, metadata = _read_records(p, f, frame.wanted)
+        try:
+            size = p.stat().st_size
+            if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+                raise RecordingError(path=p, reason="not an MCAP file (bad magic)")
+            frame = _walk_frames(f, size)
+            col, metadata, problems = _read_records(f, frame.wanted)
+        except OSError as exc:
+            raise RecordingError(path=p, reason=f"read failed: {exc.strerror or exc}") from exc
+    problems = sorted([*frame.problems, *problems], key=lambda pr: pr.offset)
     if col.bodies:
         samples = np.concatenate(col.bodies).reshape(-1).view(SAMPLE_DTYPE)
     else:
         samples = np.zeros(0, dtype=SAMPLE_DTYPE)
     names = _phase_names(metadata, col.names)
-    warning = None if frame.has_footer else _truncation_warning(frame, len(samples), samples)
+    parts = [] if frame.has_footer else [_truncation_warning(frame, len(samples), samples)]
+    if problems:
+        parts.append(_problems_warning(problems, frame.chunks))
     return Recording(
         samples=samples,
         phase_names=names,
         events=col.events,
         metadata=metadata,
         truncated=not frame.has_footer,
-        warning=warning,
+        warning="; ".join(parts) if parts else None,
         path=str(p),
+        problems=problems,
     )
 
 
-def _read_records(p: Path, f: IO[bytes], records: list[tuple[int, int, int]]) -> tuple[_Collector, dict[str, dict[str, Any]]]:
-    """Parse the wanted top-level records (offset, opcode, length) with ``mcap.records``."""
+#: what mcap's record parsers raise on damaged bytes
+_PARSE_ERRORS: Final = (ValueError, struct.error, UnicodeDecodeError, EOFError, IndexError, OverflowError)
+
+
+def _read_records(f: IO[bytes], records: list[tuple[int, int, int]]
+                  ) -> tuple[_Collector, dict[str, dict[str, Any]], list[Problem]]:
+    """Parse the wanted top-level records (offset, opcode, length); damage is captured per record."""
     from mcap.data_stream import ReadDataStream
     from mcap.exceptions import McapError
-    from mcap.records import Channel, Chunk, Metadata
+    from mcap.records import Channel, Chunk, Metadata, Schema
 
     col = _Collector()
     metadata: dict[str, dict[str, Any]] = {}
-    parsers = {_OP_CHANNEL: Channel.read, _OP_CHUNK: Chunk.read, _OP_METADATA: Metadata.read}
+    problems: list[Problem] = []
+    parsers = {_OP_SCHEMA: Schema.read, _OP_CHANNEL: Channel.read, _OP_CHUNK: Chunk.read,
+               _OP_METADATA: Metadata.read}
+    kinds = {_OP_SCHEMA: "schema", _OP_CHANNEL: "channel", _OP_CHUNK: "chunk", _OP_METADATA: "metadata"}
     for offset, opcode, length in records:
         f.seek(offset + 9)
         payload = f.read(length)
         try:
             rec = parsers[opcode](ReadDataStream(BytesIO(payload)))
-        except (McapError, struct.error, UnicodeDecodeError) as exc:
-            raise RecordingError(path=p, reason=f"invalid MCAP record at offset {offset}: {exc}") from exc
-        if isinstance(rec, Channel):
-            col.channel(rec.id, rec.topic)
+        except (McapError, *_PARSE_ERRORS) as exc:
+            problems.append(Problem(offset, kinds[opcode], f"record cannot be parsed ({exc or type(exc).__name__}); skipped"))
+            continue
+        if isinstance(rec, Schema):
+            col.schema(rec.id, rec.name, rec.encoding)
+        elif isinstance(rec, Channel):
+            col.channel(rec.id, rec.topic, rec.schema_id, rec.message_encoding)
+            if rec.id in col.foreign:
+                problems.append(Problem(offset, "channel", col.foreign[rec.id]))
         elif isinstance(rec, Chunk):
-            try:
-                raw = _decompress(rec.compression, rec.data, rec.uncompressed_size)
-            except (ValueError, RuntimeError, OSError) as exc:
-                raise RecordingError(path=p, reason=f"chunk at offset {offset} cannot be decompressed: {exc}") from exc
-            if rec.uncompressed_crc and zlib.crc32(raw) != rec.uncompressed_crc:
-                raise RecordingError(path=p, reason=f"chunk at offset {offset}: CRC mismatch (file corrupt)")
-            col.chunk(raw)
+            problems.extend(_read_chunk(col, rec, offset, length))
         elif isinstance(rec, Metadata):
-            metadata[rec.name] = _decode_metadata(rec.metadata)
-    return col, metadata
+            meta, why = _checked_metadata(rec.name, _decode_metadata(rec.metadata))
+            metadata[rec.name] = meta
+            problems.extend(Problem(offset, "metadata", w) for w in why)
+    return col, metadata, problems
+
+
+def _read_chunk(col: _Collector, rec: Any, offset: int, length: int) -> list[Problem]:
+    """Decode one chunk into ``col``; returns what was wrong with it (empty: nothing)."""
+    if 32 + len(rec.compression.encode()) + 8 + len(rec.data) != length:
+        return [Problem(offset, "chunk", "chunk record shorter than its declared data; skipped")]
+    try:
+        raw = _decompress(rec.compression, rec.data, rec.uncompressed_size)
+    except (ValueError, RuntimeError, OSError, MemoryError) as exc:
+        return [Problem(offset, "chunk", f"cannot be decompressed ({exc}); skipped")]
+    if len(raw) != rec.uncompressed_size:
+        return [Problem(offset, "chunk", f"decompresses to {len(raw)} bytes, not the declared "
+                                         f"{rec.uncompressed_size}; skipped")]
+    if rec.uncompressed_crc and zlib.crc32(raw) != rec.uncompressed_crc:
+        return [Problem(offset, "chunk", "CRC mismatch (data corrupt); skipped")]
+    first = len(col.bodies)
+    foreign = set(col.foreign)
+    out: list[Problem] = []
+    try:
+        col.chunk(raw)
+    except (_ChunkDamage, struct.error, IndexError, ValueError) as exc:
+        kept = sum(len(b) for b in col.bodies[first:])
+        out.append(Problem(offset, "chunk", f"{exc}; the {kept} samples before it were kept, the rest of "
+                                            "the chunk skipped"))
+    out.extend(Problem(offset, "channel", col.foreign[cid]) for cid in col.foreign if cid not in foreign)
+    if rec.uncompressed_crc == 0 and len(col.bodies) > first:
+        # no CRC to trust: drop what the writer cannot have written
+        block = np.concatenate(col.bodies[first:]).reshape(-1).view(SAMPLE_DTYPE)
+        bad = _implausible(block)
+        n_bad = int(bad.sum())
+        if n_bad:
+            del col.bodies[first:]
+            if n_bad < len(block):
+                col.bodies.append(block[~bad].view(np.uint8).reshape(-1, _REC_SIZE))
+            out.append(Problem(offset, "samples", f"chunk has no CRC and {n_bad} of {len(block)} samples are "
+                                                  "implausible (corrupt data); they were dropped",
+                               samples_lost=n_bad))
+    return out
+
+
+def _implausible(s: np.ndarray) -> np.ndarray:
+    """Samples the writer cannot have written (for chunks without a CRC)."""
+    bad = s["t_s"] != s["t_ns"].astype(np.float64) * 1e-9
+    bad |= (s["state"] > _STATE_MAX) | ((s["flags"] & np.uint8(0xFF ^ _FLAGS_ALL)) != 0) | (s["pad"] != 0)
+    if len(s) > 1:
+        seq = s["seq"].astype(np.int64)
+        bad[1:] |= np.diff(seq) <= 0
+    names = SAMPLE_DTYPE.names or ()
+    with np.errstate(invalid="ignore"):
+        for name in names:
+            col = s[name]
+            if col.dtype.kind == "f":
+                bad |= np.abs(col) > _FLOAT_MAX  # NaN compares False: a NaN sensor is a real reading
+    return bad
+
+
+def _checked_metadata(name: str, meta: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
+    """Drop metadata entries of the wrong shape (so that no reader of ``metadata`` trips on them)."""
+    if name != "run":
+        return meta, []
+    why: list[str] = []
+    cfg = meta.get("config")
+    if cfg is not None and not (isinstance(cfg, dict) and all(
+            isinstance(cfg.get(k), dict) for k in ("run", "rig") if k in cfg)):
+        why.append("metadata 'run': 'config' is not an object with 'run' and 'rig' objects; ignored")
+        meta = {k: v for k, v in meta.items() if k != "config"}
+    names = meta.get("phase_names")
+    if names is not None and not (isinstance(names, list) and all(isinstance(n, str) for n in names)):
+        why.append("metadata 'run': 'phase_names' is not a list of strings; ignored")
+        meta = {k: v for k, v in meta.items() if k != "phase_names"}
+    return meta, why
+
+
+def _problems_warning(problems: list[Problem], chunks: int) -> str:
+    bad_chunks = sum(1 for p in problems if p.kind == "chunk")
+    lost = sum(p.samples_lost or 0 for p in problems)
+    head = f"{len(problems)} damaged record{'s' if len(problems) != 1 else ''}"
+    if bad_chunks:
+        head += f" ({bad_chunks} of {chunks} chunks)"
+    if lost:
+        head += f", {lost} implausible samples dropped"
+    shown = "; ".join(str(p) for p in problems[:3])
+    more = f"; and {len(problems) - 3} more" if len(problems) > 3 else ""
+    return f"{head}, the rest was read: {shown}{more}"
 
 
 def _phase_names(metadata: dict[str, dict[str, Any]], seen: dict[int, str]) -> list[str]:
