@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+import copy
 import json
+import math
 import tomllib
 from pathlib import Path
+from typing import Any
 
 import pytest
 from typer.testing import CliRunner
 
 from puncture_rt.cli.main import app
 from puncture_rt.config import RigConfig, RunConfig, load_run, resolve
+from puncture_rt.config._base import apply_overrides, validate
 from puncture_rt.errors import ConfigError
 
 runner = CliRunner()
@@ -78,8 +82,154 @@ def test_bad_config_one_clear_error(tmp_path: Path, name: str, text: str, field:
     assert str(f) in res.output
 
 
-def test_bad_table_has_at_least_15_entries() -> None:
-    assert len(BAD) >= 15
+def _numeric_leaves(node: object, path: str = "") -> list[tuple[str, object]]:
+    """Every number in a model dump, with its override path (``a.b[0].c``)."""
+    out: list[tuple[str, object]] = []
+    if isinstance(node, dict):
+        for k, v in node.items():
+            out += _numeric_leaves(v, f"{path}.{k}" if path else k)
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            out += _numeric_leaves(v, f"{path}[{i}]")
+    elif isinstance(node, int | float) and not isinstance(node, bool):
+        out.append((path, node))
+    return out
+
+
+def _names_field(reported: str, path: str) -> bool:
+    """``reported`` is ``path``, perhaps with a union tag (``force.cosine.offset``) in between."""
+    parts = [p for p in reported.replace("[", ".[").split(".") if p]
+    want = [p for p in path.replace("[", ".[").split(".") if p]
+    it = iter(parts)
+    return all(any(w == p for p in it) for w in want)
+
+
+RUN_NUMBERS = _numeric_leaves(RunConfig().model_dump(mode="json"))
+RIG_NUMBERS = _numeric_leaves(RigConfig().model_dump(mode="json"))
+
+
+def test_the_walk_finds_the_fields_of_every_table() -> None:
+    """The field walk below covers every table (so a new field is covered by itself)."""
+    run_tables = {p.split(".")[0].split("[")[0] for p, _ in RUN_NUMBERS}
+    assert {"gains", "impedance", "environment", "scenario", "loop", "supervisor", "recording", "telemetry",
+            "seed"} <= run_tables
+    rig_tables = {p.split(".")[0] for p, _ in RIG_NUMBERS}
+    assert {"channels", "force_sensor", "position_sensor", "amplifier", "sim"} <= rig_tables
+
+
+@pytest.mark.parametrize("bad", ["nan", "inf", "-inf", "true", '"1.0"'])
+def test_every_run_number_refuses_nonfinite_bool_and_string(bad: str) -> None:
+    """Every number of the run file, through the real loader and `--set` (issue 10: k1 = true, nan, inf)."""
+    for path, _ in RUN_NUMBERS:
+        with pytest.raises(ConfigError) as info:
+            load_run(None, overrides=[f"{path}={bad}"])
+        assert _names_field(info.value.field, path), (path, str(info.value))
+        assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, True])
+def test_every_rig_number_refuses_nonfinite_and_bool(bad: object) -> None:
+    """Every number of the rig file (amplifier gain = inf, invalid_V = nan, resonance_hz = inf, ...)."""
+    base = RigConfig().model_dump(mode="json")
+    for path, _ in RIG_NUMBERS:
+        data = copy.deepcopy(base)
+        apply_overrides(data, [f"{path}=0"], source="rig.toml")  # walk to the leaf
+        node: Any = data
+        keys = path.split(".")
+        for k in keys[:-1]:
+            node = node[k]
+        node[keys[-1]] = bad
+        with pytest.raises(ConfigError) as info:
+            validate(RigConfig, data, source="rig.toml")
+        assert _names_field(info.value.field, path), (path, str(info.value))
+
+
+def test_bad_cases_fail_because_of_their_change(tmp_path: Path, root: Path) -> None:
+    """Replaces a test that only counted this table: the unchanged file passes the real
+    `config check`, and every bad case differs from it, so each failure above is caused
+    by its own edit and not by something else in the file."""
+    f = tmp_path / "good.toml"
+    f.write_text(GOOD.replace('rig = "../hal/sim.toml"', f'rig = "{root / "hal" / "sim.toml"}"'))
+    res = runner.invoke(app, ["config", "check", str(f)])
+    assert res.exit_code == 0, res.output
+    for name, text, _, _ in BAD:
+        assert text != GOOD, name
+
+
+# (name, --set override, field named, words of the rule): the issue-10 probe's values
+UNSAFE: list[tuple[str, str, str, str]] = [
+    ("safe voltage nan", "supervisor.safe_voltage_V=nan", "supervisor.safe_voltage_V", "finite"),
+    ("safe voltage 1000", "supervisor.safe_voltage_V=1000", "supervisor.safe_voltage_V", "commandable range"),
+    ("safe voltage below range", "supervisor.safe_voltage_V=-21", "supervisor.safe_voltage_V", "commandable range"),
+    ("force limit inf", "supervisor.force_max_uN=inf", "supervisor.force_max_uN", "finite"),
+    ("position min nan", "supervisor.position_min_um=nan", "supervisor.position_min_um", "finite"),
+    ("M tilde inf", "gains.M_tilde=inf", "gains.M_tilde", "finite"),
+    ("k1 true", "gains.k1=true", "gains.k1", "not a boolean"),
+    ("chunk 4.6 EB", "recording.chunk_size_bytes=4611686018427387904", "recording.chunk_size_bytes", "less than"),
+    ("ring 2^40", "loop.ring_capacity=1099511627776", "loop.ring_capacity", "less than"),
+    ("dt 1e-12", "gains.dt_s=1e-12", "gains.dt_s", "100 Hz"),
+    ("dt not whole ns", "gains.dt_s=1.00000005e-4", "gains.dt_s", "whole number of ns"),
+    ("phase 1e300 s", "scenario.phases[0].duration_s=1e300", "scenario.phases[0].duration_s", "less than"),
+    ("scenario name escapes", 'scenario.name="x/../../../escaped"', "scenario.name", "file name"),
+    ("scenario name dot", 'scenario.name=".."', "scenario.name", "file name"),
+    ("merged Note 2", "scenario.phases[0].impedance={b_d=1}", "scenario.phases[0].impedance", "Note 2"),
+    ("late tick forever", 'faults=[{kind="late_tick", at_s=0.1, value=1e9}]', "faults[0].value", "late_tick"),
+    ("stop ramp never ends", "supervisor.stop_slew_V_per_s=1e-300", "supervisor.stop_slew_V_per_s", "greater"),
+    ("reference 1e300", "scenario.phases[0].force.offset=1e300", "scenario.phases[0].force", "less than"),
+    ("nested arrays", "gains.k1=" + "[" * 3000 + "]" * 3000, "gains.k1", "nested too deeply"),
+    ("NUL in out_dir", 'recording.out_dir="a\\u0000b"', "recording.out_dir", "NUL"),
+]
+
+
+@pytest.mark.parametrize("name,override,field,rule", UNSAFE, ids=[u[0] for u in UNSAFE])
+def test_unsafe_values_fail_check_simulate_and_run(tmp_path: Path, name: str, override: str, field: str,
+                                                    rule: str) -> None:
+    """`simulate` and `run` (and `config check` of the same file) exit 2 with one line naming the field."""
+    with pytest.raises(ConfigError) as info:
+        resolve(None, overrides=[override])
+    assert field in info.value.field or info.value.field.startswith(field), str(info.value)
+    assert rule in str(info.value), str(info.value)
+    for cmd in (["simulate", "--duration", "0.01"], ["run", "--duration", "0.01", "--no-rt"]):
+        res = runner.invoke(app, [*cmd, "--set", override])
+        assert res.exit_code == 2, (cmd, res.output)
+        assert "Traceback" not in res.output and len(res.output.strip().splitlines()) == 1, res.output
+        assert field.split("[")[0] in res.output
+
+
+def test_config_check_merges_phase_impedance(tmp_path: Path, root: Path) -> None:
+    """A phase's partial impedance is checked merged with the one before it (Note 2)."""
+    text = (root / "configs" / "cell-puncture.toml").read_text().replace("impedance = { k_f = 0.0 }",
+                                                                          "impedance = { b_d = 0.1 }")
+    f = tmp_path / "cp.toml"
+    f.write_text(text.replace('rig = "../hal/sim-embryo.toml"', f'rig = "{root / "hal" / "sim-embryo.toml"}"'))
+    res = runner.invoke(app, ["config", "check", str(f)])
+    assert res.exit_code == 2, res.output
+    assert "scenario.phases[1].impedance" in res.output and "Note 2" in res.output
+
+
+def test_config_check_checks_safe_voltage_against_the_rig(tmp_path: Path, root: Path) -> None:
+    f = tmp_path / "run.toml"
+    assert "[supervisor]" not in GOOD
+    f.write_text(GOOD.replace('rig = "../hal/sim.toml"', f'rig = "{root / "hal" / "sim.toml"}"')
+                 + "\n[supervisor]\nsafe_voltage_V = 1000.0\n")
+    res = runner.invoke(app, ["config", "check", str(f)])
+    assert res.exit_code == 2, res.output
+    assert "supervisor.safe_voltage_V" in res.output and "[-20, 150]" in res.output
+
+
+def test_deeply_nested_toml_is_one_line(tmp_path: Path) -> None:
+    f = tmp_path / "deep.toml"
+    f.write_text("[gains]\nk1 = " + "[" * 5000 + "]" * 5000 + "\n")
+    res = runner.invoke(app, ["config", "check", str(f)])
+    assert res.exit_code == 2 and "nested too deeply" in res.output and "Traceback" not in res.output
+
+
+def test_set_fills_missing_tables_from_defaults_and_takes_indexes() -> None:
+    run = load_run(None, overrides=["scenario.name=probe", "scenario.phases[0].duration_s=0.5"])
+    assert run.scenario.name == "probe" and run.scenario.phases[0].duration_s == 0.5
+    assert run.scenario.phases[0].force == RunConfig().scenario.phases[0].force
+    with pytest.raises(ConfigError, match="out of range"):
+        load_run(None, overrides=["scenario.phases[3].duration_s=1"])
 
 
 def test_missing_file_is_a_config_error(tmp_path: Path) -> None:

@@ -117,3 +117,36 @@ def test_check_inputs_direct() -> None:
     m = Measurement(f_uN=10.0, x_um=5.0, x_valid=True, f_valid=True, t_ns=1)
     assert sup.check_inputs(m, Status.OK, 0) is None
     assert sup.check_inputs(m, Status.ERROR, 1).check == "hal_read_error"  # type: ignore[union-attr]
+
+
+def test_nonfinite_command_trips_instead_of_holding(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A reference (hence a command) that goes NaN at run time faults the run (issue 10).
+
+    Config can no longer give a NaN reference, so the trajectory is patched to turn NaN
+    50 ms into the phase; before, the NaN command was held at the last output every
+    tick and the run reported "finished".
+    """
+    from puncture_rt.references import trajectory
+
+    real_at = trajectory._Constant.at
+
+    def nan_later(self: trajectory._Constant, tau: float) -> tuple[float, float, float]:
+        return (math.nan, 0.0, 0.0) if tau > 0.05 else real_at(self, tau)
+
+    monkeypatch.setattr(trajectory._Constant, "at", nan_later)
+    res = _sim('scenario.phases[0].position={kind="constant", value=50.0}', duration_s=0.2)
+    assert res.summary["final_state"] == "fault", res.summary
+    assert res.summary["fault"]["check"] == "command_nonfinite"
+    assert res.summary["fault"]["seq"] <= 0.05 / 1e-4 + 3
+
+
+def test_supervisor_flags_inf_command_at_next_check() -> None:
+    sup = Supervisor(SupervisorLimits(), RigConfig(), 1e-4)
+    u, limited = sup.limit(math.inf)
+    assert math.isfinite(u) and limited
+    m = Measurement()
+    m.f_uN, m.x_um, m.x_valid, m.f_valid = 0.0, 0.0, True, True
+    fault = sup.check_inputs(m, Status.OK, 7)
+    assert fault is not None and fault.check == "command_nonfinite" and fault.value == math.inf
+    sup.reset_output(0.0)
+    assert sup.check_inputs(m, Status.OK, 8) is None

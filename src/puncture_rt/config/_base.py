@@ -45,6 +45,9 @@ def _is_number_type(tp: Any) -> bool:
     if tp in (int, float):
         return True
     origin = typing.get_origin(tp)
+    if origin is typing.Literal:  # schema_version: Literal[1] would take True == 1
+        args = typing.get_args(tp)
+        return bool(args) and all(isinstance(a, int | float) and not isinstance(a, bool) for a in args)
     if origin is typing.Annotated:
         return _is_number_type(typing.get_args(tp)[0])
     if origin in (typing.Union, types.UnionType):

@@ -1,0 +1,91 @@
+"""Command-line inputs (issue 10): durations, rates, output files and folders.
+
+Each bad input gets exit 2 and one line naming the option and value; no output file
+is overwritten without --force, and no input ever.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from puncture_rt.cli.main import app
+
+runner = CliRunner()
+QUICK = ["--duration", "0.01"]
+
+
+def _one_line_exit_2(args: list[str], *words: str) -> str:
+    res = runner.invoke(app, args)
+    assert res.exit_code == 2, (args, res.output)
+    assert "Traceback" not in res.output and len(res.output.strip().splitlines()) == 1, res.output
+    for w in words:
+        assert w in res.output, (w, res.output)
+    return res.output
+
+
+@pytest.mark.parametrize("value", ["inf", "1e300", "nan", "0", "-1", "86401"])
+@pytest.mark.parametrize("cmd", [["simulate"], ["run", "--no-rt"], ["latency-test"]])
+def test_duration_bounds(cmd: list[str], value: str) -> None:
+    _one_line_exit_2([*cmd, "--duration", value], "--duration")
+
+
+@pytest.mark.parametrize("value", ["1e-3", "99", "100001", "inf", "nan", "0", "3"])
+@pytest.mark.parametrize("cmd", [["run", "--no-rt", *QUICK], ["latency-test", "--duration", "0.01"]])
+def test_rate_bounds(cmd: list[str], value: str) -> None:
+    _one_line_exit_2([*cmd, "--rate", value], "--rate")
+
+
+def test_simulate_out_refuses_existing_file_without_force(tmp_path: Path) -> None:
+    out = tmp_path / "a.mcap"
+    out.write_bytes(b"precious")
+    _one_line_exit_2(["simulate", *QUICK, "--out", str(out)], "exists", "--force")
+    assert out.read_bytes() == b"precious"
+    res = runner.invoke(app, ["simulate", *QUICK, "--out", str(out), "--force"])
+    assert res.exit_code == 0, res.output
+    assert out.read_bytes()[:8] == b"\x89MCAP0\r\n"
+
+
+def test_simulate_never_overwrites_its_config_or_rig(tmp_path: Path, root: Path) -> None:
+    (tmp_path / "configs").mkdir()
+    (tmp_path / "hal").mkdir()
+    cfg = tmp_path / "configs" / "paper-cosine.toml"
+    shutil.copy(root / "configs" / "paper-cosine.toml", cfg)
+    shutil.copy(root / "hal" / "sim.toml", tmp_path / "hal" / "sim.toml")
+    before = cfg.read_bytes(), (tmp_path / "hal" / "sim.toml").read_bytes()
+    for target in (cfg, tmp_path / "hal" / "sim.toml", tmp_path / "configs" / ".." / "hal" / "sim.toml"):
+        _one_line_exit_2(["simulate", str(cfg), *QUICK, "--out", str(target), "--force"], "input")
+    assert (cfg.read_bytes(), (tmp_path / "hal" / "sim.toml").read_bytes()) == before
+
+
+def test_replay_export_never_overwrites_the_recording(tmp_path: Path) -> None:
+    rec = tmp_path / "x.mcap"
+    assert runner.invoke(app, ["simulate", *QUICK, "--out", str(rec)]).exit_code == 0
+    before = rec.read_bytes()
+    _one_line_exit_2(["replay", "export", str(rec), "--csv", str(rec), "--force"], "input")
+    link = tmp_path / "link.csv"
+    link.symlink_to(rec)
+    _one_line_exit_2(["replay", "export", str(rec), "--csv", str(link), "--force"], "input")
+    _one_line_exit_2(["replay", "plot", str(rec), "--out", str(rec), "--force"], "input")
+    assert rec.read_bytes() == before
+    csv = tmp_path / "x.csv"
+    assert runner.invoke(app, ["replay", "export", str(rec), "--csv", str(csv)]).exit_code == 0
+    _one_line_exit_2(["replay", "export", str(rec), "--csv", str(csv)], "exists")
+    assert runner.invoke(app, ["replay", "export", str(rec), "--csv", str(csv), "--force"]).exit_code == 0
+
+
+@pytest.mark.parametrize("cmd", [["simulate", *QUICK, "--out", "/proc/puncture-rt-test/x.mcap"],
+                                 ["run", "--no-rt", *QUICK, "--set", 'recording.out_dir="/proc/puncture-rt-test"']])
+def test_out_dir_under_proc_is_one_line(cmd: list[str]) -> None:
+    _one_line_exit_2(cmd, "/proc/puncture-rt-test", "cannot write")
+
+
+def test_scenario_name_cannot_escape_out_dir(tmp_path: Path) -> None:
+    out_dir = tmp_path / "runs"
+    _one_line_exit_2(["run", "--no-rt", *QUICK, "--set", f'recording.out_dir="{out_dir}"',
+                      "--set", 'scenario.name="x/../../../escaped"'], "scenario.name")
+    assert not out_dir.exists() or not any(out_dir.iterdir())
+    assert not (tmp_path.parent / "escaped").exists()
