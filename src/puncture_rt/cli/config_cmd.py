@@ -51,7 +51,7 @@ def check(
                 load_rig(f)
             else:
                 run = load_run(f)
-                check_run_on_rig(run, load_rig(run.rig_path(f)), run_source=f)
+                check_run_on_rig(run, load_rig(run.rig_path(f), named_by=f), run_source=f)
             results.append({"file": str(f), "kind": kind.value, "status": "ok"})
         except ConfigError as exc:
             results.append({"file": str(f), "status": "error", "error": str(exc)})

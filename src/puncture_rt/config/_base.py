@@ -187,6 +187,8 @@ def validate(model: type[M], data: dict[str, Any], *, source: str | Path) -> M:
         raise config_error_from_validation(exc, source=source) from None
     except RecursionError:
         raise ConfigError(source=source, field="", rule="values nested too deeply") from None
+    except (OverflowError, ZeroDivisionError) as exc:  # a rule's arithmetic on extreme (finite) values
+        raise ConfigError(source=source, field="", rule=f"values too extreme to check ({exc})") from None
 
 
 _KEY_PART = re.compile(r"^([A-Za-z0-9_\-]+)((?:\[\d+\])*)$")

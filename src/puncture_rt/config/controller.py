@@ -106,17 +106,18 @@ class Impedance(Model):
     ``k_f = 0`` turns the controller into a position controller (section IV-E).
     """
 
-    m_d: float = Field(0.0015, gt=0.0, description="m_d, desired inertia, µN·s²/µm (> 0)")
-    b_d: float = Field(300.0, gt=0.0, description="b_d, desired damping, µN·s/µm (> 0)")
-    k_d: float = Field(500.0, gt=0.0, description="k_d, desired stiffness, µN/µm (> 0)")
-    k_f: float = Field(10000.0, ge=0.0, description="k_f, force-error weight, dimensionless (≥ 0)")
+    m_d: float = Field(0.0015, gt=0.0, le=1e9, description="m_d, desired inertia, µN·s²/µm (> 0)")
+    b_d: float = Field(300.0, gt=0.0, le=1e9, description="b_d, desired damping, µN·s/µm (> 0)")
+    k_d: float = Field(500.0, gt=0.0, le=1e9, description="k_d, desired stiffness, µN/µm (> 0)")
+    k_f: float = Field(10000.0, ge=0.0, le=1e9, description="k_f, force-error weight, dimensionless (≥ 0)")
 
     @model_validator(mode="after")
     def _note2(self) -> "Impedance":
-        if self.b_d**2 < 4.0 * self.m_d * self.k_d:
+        b2 = self.b_d * self.b_d  # not b_d**2: float ** raises OverflowError where * gives inf
+        if b2 < 4.0 * self.m_d * self.k_d:
             raise ValueError(
                 f"b_d² ≥ 4·m_d·k_d is required (Note 2, eq. 13): "
-                f"b_d²={self.b_d**2:g} < 4·m_d·k_d={4 * self.m_d * self.k_d:g}"
+                f"b_d²={b2:g} < 4·m_d·k_d={4 * self.m_d * self.k_d:g}"
             )
         return self
 

@@ -58,10 +58,16 @@ def check_run_on_rig(run: RunConfig, rig: RigConfig, *, run_source: str | Path) 
                           rule=f"{safe:g} V is outside the rig's commandable range [{lo:g}, {hi:g}] V")
 
 
-def load_rig(path: str | Path | None) -> RigConfig:
-    """Load a rig file (None: the embedded simulated rig)."""
+def load_rig(path: str | Path | None, *, named_by: str | Path | None = None) -> RigConfig:
+    """Load a rig file (None: the embedded simulated rig).
+
+    ``named_by`` is the run file whose ``rig`` key gave ``path``: a missing rig file is
+    then reported against that key, where the user has to fix it.
+    """
     if path is None:
         return RigConfig()
+    if named_by is not None and not Path(path).exists():
+        raise ConfigError(source=named_by, field="rig", rule=f"rig file not found: {path}")
     return validate(RigConfig, read_toml(path), source=path)
 
 
@@ -76,7 +82,7 @@ def resolve(
     chosen = Path(rig_path) if rig_path is not None else run.rig_path(
         Path(run_path) if run_path is not None else None
     )
-    rig = load_rig(chosen)
+    rig = load_rig(chosen, named_by=run_path if rig_path is None else None)
     check_run_on_rig(run, rig, run_source=EMBEDDED if run_path is None else str(run_path))
     return LoadedConfig(
         run=run,
