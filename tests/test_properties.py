@@ -44,7 +44,7 @@ settings.register_profile("ci", derandomize=True)
 if os.environ.get("CI"):
     settings.load_profile("ci")
 _SCALE = max(1, int(os.environ.get("PUNCTURE_RT_PROPERTY_SCALE", "1")))
-SETTINGS = settings(max_examples=30 * _SCALE, deadline=None, database=None,
+SETTINGS = settings(max_examples=50 * _SCALE, deadline=None, database=None,
                     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 HANG_S = 30
 
@@ -148,29 +148,18 @@ RIG_TEXT = (ROOT / "hal" / "sim.toml").read_text()
 
 
 @SETTINGS
-@given(line_no=st.integers(min_value=0, max_value=10_000), value=toml_values)
-def test_run_file_values(tmp_path: Path, line_no: int, value: str) -> None:
-    f = tmp_path / "run.toml"
-    f.write_text(_mutate(RUN_TEXT, line_no, value), encoding="utf-8")
+@given(kind=st.sampled_from(["run", "rig"]), line_no=st.integers(min_value=0, max_value=10_000), value=toml_values)
+def test_file_values(tmp_path: Path, kind: str, line_no: int, value: str) -> None:
+    """One value of a run file (cell-puncture.toml) or rig file (sim.toml) replaced, through `config check`."""
+    f = tmp_path / f"{kind}.toml"
+    f.write_text(_mutate(RUN_TEXT if kind == "run" else RIG_TEXT, line_no, value), encoding="utf-8")
     args = ["config", "check", str(f)]
     res = _invoke(args)
     _assert_exit_0_or_one_line_2(res, args)
     if res.exit_code == 2:
         assert str(f) in res.output
-    else:
+    elif kind == "run":
         _accepted_correctly(f, None)
-
-
-@SETTINGS
-@given(line_no=st.integers(min_value=0, max_value=10_000), value=toml_values)
-def test_rig_file_values(tmp_path: Path, line_no: int, value: str) -> None:
-    f = tmp_path / "rig.toml"
-    f.write_text(_mutate(RIG_TEXT, line_no, value), encoding="utf-8")
-    args = ["config", "check", str(f)]
-    res = _invoke(args)
-    _assert_exit_0_or_one_line_2(res, args)
-    if res.exit_code == 2:
-        assert str(f) in res.output
     else:
         _accepted_correctly(None, f)
 
@@ -203,7 +192,7 @@ def test_set_values(key: str, value: str) -> None:
     res = _invoke(args)
     _assert_exit_0_or_one_line_2(res, args)
     if res.exit_code == 0:
-        _accepted_correctly(None, None, [override])
+        _accepted_correctly(None, None, [override, "telemetry.enabled=false"])
 
 
 # --------------------------------------------------------------------------- MCAP bytes

@@ -103,12 +103,16 @@ def _same_file(a: Path, b: Path) -> bool:
         return False
 
 
-def output_problem(path: Path, *, force: bool, inputs: Iterable[str | Path | None] = ()) -> str | None:
-    """Why ``path`` must not be written (None: it may), creating its folder if needed.
+def output_problem(path: Path, *, force: bool, inputs: Iterable[str | Path | None] = (),
+                   create: bool = False) -> str | None:
+    """Why ``path`` must not be written (None: it may).
 
     An input of the command is never overwritten, not even with ``force``; an existing
-    file is overwritten only with ``force``; the folder must be creatable and writable
-    (a probe file is created and removed, which also refuses /proc and read-only mounts).
+    file is overwritten only with ``force``; the folder (or, when it does not exist yet,
+    its nearest existing ancestor) must be writable: a probe file is created there and
+    removed, which also refuses /proc and read-only mounts. With ``create`` the folder
+    is created; otherwise nothing is left behind (``run`` creates it only once the rig
+    has opened).
     """
     for inp in inputs:
         if inp is not None and _same_file(path, Path(inp)):
@@ -120,23 +124,29 @@ def output_problem(path: Path, *, force: bool, inputs: Iterable[str | Path | Non
             return "exists; pass --force to overwrite it"
         if not path.is_file():
             return "exists and is not a regular file"
-    parent = path.parent
+    folder = path.parent
     try:
-        parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=parent, prefix=".puncture-rt-probe-"):
+        if create:
+            folder.mkdir(parents=True, exist_ok=True)
+        probe_dir = folder
+        while not probe_dir.exists() and probe_dir != probe_dir.parent:
+            probe_dir = probe_dir.parent
+        if not probe_dir.is_dir():
+            return f"cannot write in folder {str(folder)!r}: {str(probe_dir)!r} is not a folder"
+        with tempfile.NamedTemporaryFile(dir=probe_dir, prefix=".puncture-rt-probe-"):
             pass
     except (OSError, ValueError) as exc:
         reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
-        return f"cannot write in folder {str(parent)!r}: {reason}"
+        return f"cannot write in folder {str(folder)!r}: {reason}"
     return None
 
 
 def check_output(path: Path | None, *, option: str, force: bool,
-                 inputs: Iterable[str | Path | None] = ()) -> None:
+                 inputs: Iterable[str | Path | None] = (), create: bool = False) -> None:
     """Raise UsageError naming ``option`` when ``path`` must not be written (see :func:`output_problem`)."""
     if path is None:
         return
-    why = output_problem(path, force=force, inputs=inputs)
+    why = output_problem(path, force=force, inputs=inputs, create=create)
     if why is not None:
         raise UsageError(option=option, value=str(path), rule=why)
 

@@ -72,7 +72,7 @@ def plot_cmd(
     from puncture_rt.replay.plot import plot
 
     with handled():
-        check_output(out, option="--out", force=force, inputs=[file])
+        check_output(out, option="--out", force=force, inputs=[file], create=True)
         res = plot(file, out, title=title)
         _warn(res)
         out_console.print(f"wrote {out}")
@@ -89,7 +89,7 @@ def export_cmd(
     from puncture_rt.replay.export import export_csv
 
     with handled():
-        check_output(csv, option="--csv", force=force, inputs=[file])
+        check_output(csv, option="--csv", force=force, inputs=[file], create=True)
         res = export_csv(file, csv)
         _warn(res)
         if json_out:

@@ -77,7 +77,7 @@ def simulate_cmd(
             raise ConfigError(source=cfg.rig_source, field="backend",
                               rule=f"simulate needs the 'sim' backend, got {cfg.rig.backend.value!r}; use `run`")
         check_duration(duration)
-        check_output(out, option="--out", force=force,
+        check_output(out, option="--out", force=force, create=True,
                      inputs=[config, None if cfg.rig_source == EMBEDDED else cfg.rig_source])
         total_s = duration if duration is not None else cfg.run.scenario.duration_s
         with progress_bar("simulating", total=int(total_s * cfg.run.rate_hz)) as update:
