@@ -46,16 +46,16 @@ def _is_number_type(tp: Any) -> bool:
         return True
     origin = typing.get_origin(tp)
     if origin is typing.Literal:  # schema_version: Literal[1] would take True == 1
-        args = typing.get_args(tp)
-        return bool(args) and all(isinstance(a, int | float) and not isinstance(a, bool) for a in args)
+        values = typing.get_args(tp)
+        return bool(values) and all(isinstance(a, int | float) and not isinstance(a, bool) for a in values)
     if origin is typing.Annotated:
         return _is_number_type(typing.get_args(tp)[0])
     if origin in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
-        return bool(args) and all(_is_number_type(a) for a in args)
+        members = [a for a in typing.get_args(tp) if a is not type(None)]
+        return bool(members) and all(_is_number_type(a) for a in members)
     if origin in (list, tuple):
-        args = [a for a in typing.get_args(tp) if a is not Ellipsis]
-        return bool(args) and all(_is_number_type(a) for a in args)
+        items = [a for a in typing.get_args(tp) if a is not Ellipsis]
+        return bool(items) and all(_is_number_type(a) for a in items)
     return False
 
 
