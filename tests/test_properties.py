@@ -158,10 +158,14 @@ def test_file_values(tmp_path: Path, kind: str, line_no: int, value: str) -> Non
     _assert_exit_0_or_one_line_2(res, args)
     if res.exit_code == 2:
         assert str(f) in res.output
-    elif kind == "run":
-        _accepted_correctly(f, None)
     else:
-        _accepted_correctly(None, f)
+        run_file, rig_file = (f, None) if kind == "run" else (None, f)
+        _accepted_correctly(run_file, rig_file)
+        if kind == "run" or "nidaq" not in f.read_text():
+            sim = ["simulate", *([str(run_file)] if run_file else []), *(["--rig", str(rig_file)] if rig_file else []),
+                   "--duration", "0.005"]
+            res = _invoke(sim)
+            _assert_exit_0_or_one_line_2(res, sim)
 
 
 def _set_keys() -> list[str]:

@@ -71,7 +71,8 @@ class Gains(Model):
     c1: float = Field(1.6, gt=0.0, description="c1, manifold gain (eq. 17), 1/s (> 0)")
     c2: float = Field(1.7, gt=0.0, description="c2, manifold gain (eq. 17) (> 0)")
     rho: float = Field(0.4, gt=0.0, lt=1.0, description="ρ, manifold exponent (eq. 17), 0 < ρ < 1")
-    p: float = Field(1.3, gt=1.0, description="p, reaching-law exponent (eq. 18), p > 1")
+    p: float = Field(1.3, gt=1.0, le=5.0, description="p, reaching-law exponent (eq. 18), 1 < p ≤ 5 "
+                   "(|s|^p overflows a float past that)")
     k1: float = Field(30.0, gt=0.0, description="k1, reaching law (eq. 18) (> 0)")
     k2: float = Field(2.6, gt=0.0, description="k2, reaching law (eq. 18) (> 0)")
     k3: float = Field(54.0, gt=0.0, description="k3, reaching law (eq. 18) (> 0)")
@@ -153,7 +154,7 @@ class Environment(Model):
     f_e = k_e·δⁿ + b_e·δⁿ·ẋ with δ = x − x_e (µm), f in µN.
     """
 
-    k_e: float = Field(..., gt=0.0, description="k_e, HC stiffness, µN/µmⁿ (> 0)")
+    k_e: float = Field(..., gt=0.0, le=1e6, description="k_e, HC stiffness, µN/µmⁿ (> 0)")
     b_e: float = Field(0.0, ge=0.0, description="b_e, HC damping, µN·s/µmⁿ⁺¹ (≥ 0)")
-    n: float = Field(..., gt=0.0, description="n, HC exponent (> 0)")
+    n: float = Field(..., gt=0.0, le=5.0, description="n, HC exponent (0 < n ≤ 5)")
     x_e_um: float = Field(0.0, description="x_e, environment equilibrium (contact) position, µm")

@@ -65,9 +65,9 @@ class Membrane(Model):
     """Hunt–Crossley contact, eq. (4): f = k_e·δⁿ + b_e·δⁿ·ẋ for δ = x − x_e > 0, else 0."""
 
     kind: Literal["membrane"] = "membrane"
-    k_e: float = Field(0.5, gt=0.0, description="k_e, µN/µmⁿ")
+    k_e: float = Field(0.5, gt=0.0, le=1e6, description="k_e, µN/µmⁿ")
     b_e: float = Field(1.0e-4, ge=0.0, description="b_e, µN·s/µmⁿ⁺¹")
-    n: float = Field(1.5, gt=0.0, description="n")
+    n: float = Field(1.5, gt=0.0, le=5.0, description="n (0 < n ≤ 5: δⁿ must stay a float)")
     x_e_um: float = Field(0.0, description="contact (equilibrium) position x_e, µm")
 
 
@@ -75,9 +75,9 @@ class Embryo(Model):
     """Zebrafish embryo: HC contact on the chorion, which gives way at a puncture force."""
 
     kind: Literal["embryo"] = "embryo"
-    k_e: float = Field(1.4, gt=0.0, description="chorion k_e, µN/µmⁿ")
+    k_e: float = Field(1.4, gt=0.0, le=1e6, description="chorion k_e, µN/µmⁿ")
     b_e: float = Field(2.0e-4, ge=0.0, description="chorion b_e, µN·s/µmⁿ⁺¹")
-    n: float = Field(1.5, gt=0.0, description="n")
+    n: float = Field(1.5, gt=0.0, le=5.0, description="n (0 < n ≤ 5: δⁿ must stay a float)")
     x_e_um: float = Field(0.0, description="contact position x_e, µm")
     puncture_force_uN: float = Field(650.0, gt=0.0, description="chorion gives way above this force, µN")
     puncture_depth_min_um: float = Field(20.0, ge=0.0, description="and only past this depth, µm")
