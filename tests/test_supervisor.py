@@ -150,3 +150,11 @@ def test_supervisor_flags_inf_command_at_next_check() -> None:
     assert fault is not None and fault.check == "command_nonfinite" and fault.value == math.inf
     sup.reset_output(0.0)
     assert sup.check_inputs(m, Status.OK, 8) is None
+
+
+def test_overflowing_power_reaches_the_supervisor_as_inf() -> None:
+    """float ** raises OverflowError; sig() turns it into ±inf, which the supervisor trips on."""
+    from puncture_rt.controllers.manifolds import sig
+
+    assert sig(1e300, 5.0) == math.inf and sig(-1e300, 5.0) == -math.inf and sig(0.0, 5.0) == 0.0
+    assert sig(4.0, 0.5) == 2.0

@@ -58,7 +58,7 @@ class DerivativeFilter(Model):
     """Filter on a numerical derivative (READING-NOTES §4: raw ẍ amplifies noise by √6·σ/Δt²)."""
 
     kind: FilterKind = Field(FilterKind.LOWPASS2, description="filter type")
-    cutoff_hz: float = Field(1000.0, gt=0.0, description="cutoff frequency, Hz")
+    cutoff_hz: float = Field(1000.0, gt=0.0, le=1e9, description="cutoff frequency, Hz")
 
 
 class Gains(Model):
@@ -66,20 +66,20 @@ class Gains(Model):
 
     dt_s: float = Field(1e-4, gt=0.0, description="Δt, sample period and TDE delay, s "
                         "(1e-5 … 1e-2 s, i.e. 100 Hz … 100 kHz, a whole number of ns)")
-    M_tilde: float = Field(0.105e-5, gt=0.0, description="M̃, TDE gain, V·s²/µm (> 0)")
-    alpha: float = Field(0.3, ge=0.0, description="α, ETDC adjustment (eq. 22), dimensionless (≥ 0)")
-    c1: float = Field(1.6, gt=0.0, description="c1, manifold gain (eq. 17), 1/s (> 0)")
-    c2: float = Field(1.7, gt=0.0, description="c2, manifold gain (eq. 17) (> 0)")
+    M_tilde: float = Field(0.105e-5, gt=0.0, le=1e9, description="M̃, TDE gain, V·s²/µm (> 0)")
+    alpha: float = Field(0.3, ge=0.0, le=1e9, description="α, ETDC adjustment (eq. 22), dimensionless (≥ 0)")
+    c1: float = Field(1.6, gt=0.0, le=1e9, description="c1, manifold gain (eq. 17), 1/s (> 0)")
+    c2: float = Field(1.7, gt=0.0, le=1e9, description="c2, manifold gain (eq. 17) (> 0)")
     rho: float = Field(0.4, gt=0.0, lt=1.0, description="ρ, manifold exponent (eq. 17), 0 < ρ < 1")
     p: float = Field(1.3, gt=1.0, le=5.0, description="p, reaching-law exponent (eq. 18), 1 < p ≤ 5 "
                    "(|s|^p overflows a float past that)")
-    k1: float = Field(30.0, gt=0.0, description="k1, reaching law (eq. 18) (> 0)")
-    k2: float = Field(2.6, gt=0.0, description="k2, reaching law (eq. 18) (> 0)")
-    k3: float = Field(54.0, gt=0.0, description="k3, reaching law (eq. 18) (> 0)")
-    gamma: float = Field(0.06, gt=0.0, description="γ, adaptive-gain rate (eq. 27), µm/s³ (> 0)")
-    mu: float = Field(0.005, gt=0.0, description="μ, adaptive-gain threshold on |s| (eq. 27) (> 0)")
-    k_m: float = Field(3.5, gt=0.0, description="k_m, adaptive-gain floor (eq. 27), µm/s² (> 0)")
-    k_hat0: float | None = Field(None, gt=0.0, description="k̂(0), µm/s²; default k_m (READING-NOTES §3)")
+    k1: float = Field(30.0, gt=0.0, le=1e9, description="k1, reaching law (eq. 18) (> 0)")
+    k2: float = Field(2.6, gt=0.0, le=1e9, description="k2, reaching law (eq. 18) (> 0)")
+    k3: float = Field(54.0, gt=0.0, le=1e9, description="k3, reaching law (eq. 18) (> 0)")
+    gamma: float = Field(0.06, gt=0.0, le=1e9, description="γ, adaptive-gain rate (eq. 27), µm/s³ (> 0)")
+    mu: float = Field(0.005, gt=0.0, le=1e9, description="μ, adaptive-gain threshold on |s| (eq. 27) (> 0)")
+    k_m: float = Field(3.5, gt=0.0, le=1e9, description="k_m, adaptive-gain floor (eq. 27), µm/s² (> 0)")
+    k_hat0: float | None = Field(None, gt=0.0, le=1e9, description="k̂(0), µm/s²; default k_m (READING-NOTES §3)")
     accel_filter: DerivativeFilter = Field(
         default_factory=DerivativeFilter, description="filter on ẍ(t−Δt) used by TDE (eq. 16)"
     )

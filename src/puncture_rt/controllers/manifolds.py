@@ -6,11 +6,19 @@ import math
 
 
 def sig(v: float, a: float) -> float:
-    """sig(v)^a = |v|^a · sign(v)."""
-    if v > 0.0:
-        return v**a
-    if v < 0.0:
-        return -((-v) ** a)
+    """sig(v)^a = |v|^a · sign(v); ±inf where the power overflows a float.
+
+    Python's float ``**`` raises OverflowError instead of returning inf; a diverging
+    state must reach the supervisor as a non-finite command, not end the run with a
+    traceback.
+    """
+    try:
+        if v > 0.0:
+            return v**a
+        if v < 0.0:
+            return -((-v) ** a)
+    except OverflowError:
+        return math.inf if v > 0.0 else -math.inf
     return 0.0
 
 
