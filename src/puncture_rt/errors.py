@@ -59,6 +59,28 @@ class HardwareError(PunctureError, RuntimeError):
         super().__init__(f"{backend} backend: {reason}")
 
 
+class DaqError(HardwareError):
+    """A DAQmx call failed while setting up the NI backend; keeps the DAQmx status code.
+
+    Parameters
+    ----------
+    backend
+        Backend name (``"nidaq"``).
+    reason
+        What failed, one line.
+    code
+        DAQmx status code (negative: error), or None when no DAQmx call failed.
+    """
+
+    def __init__(self, *, backend: str, reason: str, code: int | None = None) -> None:
+        self.code = code
+        super().__init__(backend=backend, reason=f"DAQmx {code}: {reason}" if code is not None else reason)
+
+
+class DaqNotFoundError(DaqError):
+    """The NI-DAQmx driver (C library) is not installed or cannot be loaded."""
+
+
 class RealtimeSetupError(PunctureError, RuntimeError):
     """``--require-rt`` was given and a real-time setup step was refused."""
 

@@ -7,6 +7,7 @@ values out with their sources, and a test keeps the two equal.
 from __future__ import annotations
 
 from enum import Enum
+from typing import Literal
 
 from pydantic import Field, model_validator
 
@@ -44,6 +45,39 @@ class Channels(Model):
                                         description="AI terminal configuration; must match the wiring")
     ao_range_V: float = Field(10.0, gt=0.0, description="analog output range ±, V")
     adc_bits: int = Field(16, ge=8, le=24, description="converter resolution, bits")
+
+
+class WaitMode(str, Enum):
+    """How DAQmx waits for the next sample clock (``DAQmx_RealTime_WaitForNextSampClkWaitMode``)."""
+
+    WAIT_FOR_INTERRUPT = "wait_for_interrupt"  # sleeps until the clock's interrupt: least CPU, more latency
+    POLL = "poll"                              # spins on the device: lowest latency, one core busy
+    YIELD = "yield"                            # spins but yields to other threads
+    SLEEP = "sleep"                            # checks once per the driver's sleep time
+
+
+class Failsafe(Model):
+    """Digital fail-safe line into the amplifier's enable/inhibit input, held by a DAQmx watchdog.
+
+    While the loop runs, the line sits at ``enable_level``. The device's watchdog timer is
+    reset from the loop; if the process dies, hangs or is killed, the timer expires after
+    ``watchdog_timeout_s`` and the device drives the line to the other level (amplifier
+    inhibited). X-series watchdogs cover DIO/PFI lines only, not AO: without this line a
+    killed process leaves the last AO voltage on the amplifier.
+    """
+
+    line: str = Field(description="digital output line wired to the amplifier's enable input, e.g. 'port0/line1'")
+    enable_level: Literal["high", "low"] = Field("high", description="level that enables the amplifier")
+    watchdog_timeout_s: float = Field(0.05, gt=0.0, le=10.0,
+                                      description="watchdog expiration time, s (the loop resets it every few ms)")
+
+
+class NidaqOptions(Model):
+    """NI-DAQmx settings (``[nidaq]``; ignored by the sim backend)."""
+
+    wait_mode: WaitMode = Field(WaitMode.WAIT_FOR_INTERRUPT, description="DAQmx wait-for-next-sample-clock mode")
+    timeout_s: float = Field(0.01, gt=0.0, le=10.0, description="timeout of each per-cycle wait/read/write, s")
+    failsafe: Failsafe | None = Field(None, description="watchdog-held enable line (off unless configured)")
 
 
 class ForceSensor(Model):
@@ -87,6 +121,7 @@ class RigConfig(Model):
     force_sensor: ForceSensor = Field(default_factory=ForceSensor, description="AE081 calibration")
     position_sensor: PositionSensor = Field(default_factory=PositionSensor, description="LK-H022 calibration")
     amplifier: Amplifier = Field(default_factory=Amplifier, description="voltage amplifier")
+    nidaq: NidaqOptions = Field(default_factory=NidaqOptions, description="NI-DAQmx settings (backend 'nidaq')")
     sim: SimPhysics | None = Field(default_factory=SimPhysics, description="physics of the simulated rig")
 
     @model_validator(mode="after")

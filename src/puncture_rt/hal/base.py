@@ -55,9 +55,13 @@ class DaqBackend(ABC):
     ----------
     hardware_paced
         True when :meth:`wait_sample` blocks on a hardware sample clock.
+    missed_clocks
+        Sample clocks that passed unserved before the edge the last :meth:`wait_sample`
+        returned on (0 when on time); the clock turns them into missed periods.
     """
 
     hardware_paced: bool = False
+    missed_clocks: int = 0
 
     @abstractmethod
     def open(self) -> None:
@@ -80,5 +84,9 @@ class DaqBackend(ABC):
         """Write the analog output, volts (DAQ side, before the amplifier)."""
 
     def wait_sample(self) -> Status:
-        """Block until the next hardware sample-clock tick (hardware-paced mode only)."""
+        """Block until the next hardware sample-clock tick (hardware-paced mode only).
+
+        Sets :attr:`missed_clocks`; returns ERROR when no clock came (timeout, driver
+        error, closed backend), never raises.
+        """
         return Status.OK

@@ -15,7 +15,14 @@ Overrun policies (:class:`~puncture_rt.config.run.OverrunPolicy`):
     again. A backlog of more than ``max_backlog`` periods is skipped (and counted).
 ``hardware_paced``
     ``pace()`` (the DAQ's ``wait_sample``) blocks until the next sample clock edge instead
-    of the software wait. Lateness is measured against the software deadline grid.
+    of the software wait. The hardware clock is the time base: ``pace_missed()`` (the
+    backend's ``missed_clocks``) says how many edges passed unserved, and those become
+    missed periods (skipped deadlines, seen by the deadline watchdog); a failed wait counts
+    as one. Lateness is measured against the edge grid anchored on the first wake and
+    re-anchored on the earliest wake (a wake before its estimated edge moves the grid;
+    every 1024 ticks the grid moves by the window's minimum lateness), so the host/DAQ
+    clock drift does not accumulate. The tick's time is the sample's time on the DAQ clock,
+    ``k·period`` since the first edge, so a run lasts a whole number of hardware periods.
 
 Also here: :class:`TimingStats` (lateness percentiles) and :class:`PartTimer` (cheap
 per-part ``perf_counter_ns`` stamps around read, control, write and hand-off).
@@ -55,7 +62,7 @@ class TimingStats:
         Ticks kept for percentiles (preallocated; older ticks are overwritten).
     """
 
-    __slots__ = ("lateness", "capacity", "n", "max_ns", "missed", "late_ticks", "skips", "_skips_max")
+    __slots__ = ("lateness", "capacity", "n", "max_ns", "missed", "late_ticks", "pace_errors", "skips", "_skips_max")
 
     def __init__(self, capacity: int) -> None:
         self.capacity = max(int(capacity), 1)
@@ -64,6 +71,7 @@ class TimingStats:
         self.max_ns = 0
         self.missed = 0
         self.late_ticks = 0
+        self.pace_errors = 0
         self.skips: list[tuple[int, int]] = []
         self._skips_max = 100_000
 
@@ -81,7 +89,7 @@ class TimingStats:
         """Lateness percentiles p50/p99/p99.9 and max (µs), ticks, missed periods, late ticks."""
         n = min(self.n, self.capacity)
         out: dict[str, Any] = {"ticks": self.n, "missed_periods": self.missed, "late_ticks": self.late_ticks,
-                               "lateness_max_us": self.max_ns / 1e3}
+                               "pace_errors": self.pace_errors, "lateness_max_us": self.max_ns / 1e3}
         if n:
             a = np.frombuffer(self.lateness, dtype=np.int64, count=n)
             p = np.percentile(a, [50.0, 99.0, 99.9])
@@ -106,13 +114,16 @@ class FixedRateClock:
         Ticks kept for lateness percentiles.
     pace
         For ``hardware_paced``: blocks until the next hardware sample (``Rig.wait_sample``).
+    pace_missed
+        For ``hardware_paced``: clocks missed before the edge the last ``pace()`` returned on
+        (``DaqBackend.missed_clocks``); None: the backend reports none.
     max_backlog
         ``catch_up`` skips a backlog longer than this many periods.
     """
 
     def __init__(self, period_ns: int, *, policy: OverrunPolicy = OverrunPolicy.SKIP, busy_wait_ns: int = 150_000,
                  stats_capacity: int = 1 << 20, pace: Callable[[], Status] | None = None,
-                 max_backlog: int = 1000) -> None:
+                 max_backlog: int = 1000, pace_missed: Callable[[], int] | None = None) -> None:
         if period_ns <= 0:
             raise ValueError(f"period_ns must be positive, got {period_ns}")
         if policy is OverrunPolicy.HARDWARE_PACED and pace is None:
@@ -121,6 +132,7 @@ class FixedRateClock:
         self.policy = OverrunPolicy(policy)
         self.busy_wait_ns = int(busy_wait_ns)
         self.pace = pace
+        self.pace_missed = pace_missed
         self.max_backlog = int(max_backlog)
         self.stats = TimingStats(stats_capacity)
         self.t0_ns = 0
@@ -133,7 +145,8 @@ class FixedRateClock:
         ----------
         tick
             ``tick(seq, k, t_ns, lateness_ns, missed)``: seq is the executed-tick index
-            (contiguous), k the deadline index, t_ns the actual start time since t0 (ns),
+            (contiguous), k the deadline index, t_ns the actual start time since t0 (ns;
+            ``hardware_paced``: the edge's time ``k·period``),
             missed the deadlines skipped just before this tick.
         start_delay_ns
             t0 is this long after the call, ns.
@@ -150,6 +163,9 @@ class FixedRateClock:
         skip = self.policy is OverrunPolicy.SKIP
         paced = self.policy is OverrunPolicy.HARDWARE_PACED
         pace = self.pace
+        pace_missed = self.pace_missed
+        win_min = 1 << 62
+        win_n = 0
         backlog = self.max_backlog
         limit = max_ticks if max_ticks is not None else (1 << 62)
         t0 = mono() + start_delay_ns
@@ -157,11 +173,35 @@ class FixedRateClock:
         k = 0
         seq = 0
         while seq < limit:
-            deadline = t0 + k * period
             if paced:
-                pace()  # type: ignore[misc]
+                ok = pace() is Status.OK  # type: ignore[misc]
                 now = mono()
+                missed = pace_missed() if pace_missed is not None else 0
+                if not ok:
+                    st.pace_errors += 1
+                    if missed < 1:
+                        missed = 1  # no clock came on time
+                if seq == 0:
+                    t0 = now
+                    self.t0_ns = now
+                if missed:
+                    st.late_ticks += 1
+                    st.add_skip(k, missed)
+                    k += missed
+                late = now - (t0 + k * period)
+                if late < 0:  # woke before the estimated edge: the grid was late, move it
+                    t0 += late
+                    late = 0
+                if late < win_min:
+                    win_min = late
+                win_n += 1
+                if win_n == 1024:  # drift the other way: move the grid by the window's minimum
+                    t0 += win_min
+                    win_min = 1 << 62
+                    win_n = 0
+                t_tick = k * period  # the sample's time on the DAQ clock
             else:
+                deadline = t0 + k * period
                 now = mono()
                 rem = deadline - now
                 if rem > busy:
@@ -169,20 +209,21 @@ class FixedRateClock:
                     now = mono()
                 while now < deadline:
                     now = mono()
-            late = now - deadline
-            missed = 0
-            if late >= period:
-                st.late_ticks += 1
-                if skip or late >= backlog * period:
-                    missed = late // period
-                    st.add_skip(k, missed)
-                    k += missed
-                    late -= missed * period
+                late = now - deadline
+                missed = 0
+                if late >= period:
+                    st.late_ticks += 1
+                    if skip or late >= backlog * period:
+                        missed = late // period
+                        st.add_skip(k, missed)
+                        k += missed
+                        late -= missed * period
+                t_tick = now - t0
             if late > st.max_ns:
                 st.max_ns = late
             lat_arr[st.n % cap] = late
             st.n += 1
-            keep = tick(seq, k, now - t0, late, missed)
+            keep = tick(seq, k, t_tick, late, missed)
             seq += 1
             k += 1
             if not keep:
