@@ -54,7 +54,7 @@ def _kinds() -> dict[str, Any]:
     return _K
 
 
-_ARRAY_DTYPES = {"f64[]": np.float64, "bool[]": np.bool_, "u8[]": np.uint8, "i32[]": np.int32}
+_ARRAY_DTYPES = {"f64[]": np.float64, "bool[]": np.bool_, "i32[]": np.int32}
 
 
 def _matches(kind: str, argtype: Any) -> bool:
@@ -88,7 +88,8 @@ PROTOTYPES: dict[str, tuple[str, ...]] = {
     "DAQmxReadAnalogF64": ("task", "i32", "f64", "i32", "f64[]", "u32", "*i32", "*bool32"),
     "DAQmxReadDigitalLines": ("task", "i32", "f64", "i32", "bool[]", "u32", "*i32", "*i32", "*bool32"),
     "DAQmxWriteAnalogScalarF64": ("task", "bool32", "f64", "f64", "*bool32"),
-    "DAQmxWriteDigitalLines": ("task", "i32", "bool32", "f64", "i32", "u8[]", "*i32", "*bool32"),
+    # const uInt8 writeArray[]: nidaqmx passes a numpy bool array, one byte per line like uInt8
+    "DAQmxWriteDigitalLines": ("task", "i32", "bool32", "f64", "i32", "bool[]", "*i32", "*bool32"),
     "DAQmxCreateWatchdogTimerTaskEx": ("str", "str", "*task", "f64"),
     "DAQmxCfgWatchdogDOExpirStates": ("task", "str", "i32[]", "u32"),
     "DAQmxControlWatchdogTask": ("task", "i32"),
@@ -140,6 +141,7 @@ class _Task:
     name: str
     kind: str = ""  # ai, ao, di, do, wdt
     chans: list[str] = field(default_factory=list)
+    config: list[tuple[Any, ...]] = field(default_factory=list)  # per channel: (terminal, min, max) as passed
     timed: bool = False
     rate: float = 0.0
     source: str = ""
@@ -423,7 +425,7 @@ class StubLib:
         _out(out).value = h
         return 0
 
-    def _add_chan(self, h: Any, kind: str, phys: Any) -> int:
+    def _add_chan(self, h: Any, kind: str, phys: Any, *config: Any) -> int:
         t = self._task(h)
         if t is None:
             return self._err("INVALID_TASK", f"create {kind} channel")
@@ -432,14 +434,15 @@ class StubLib:
             return self._err("PHYSICAL_CHAN_DOES_NOT_EXIST", ch)
         t.kind = kind
         t.chans.append(ch)
+        t.config.append(config)
         return 0
 
     def _CreateAIVoltageChan(self, h: Any, phys: Any, _n: Any, _term: int, lo: float, hi: float, _u: int,
                              _s: Any) -> int:
-        return self._add_chan(h, "ai", phys)
+        return self._add_chan(h, "ai", phys, int(_term), float(lo), float(hi))
 
     def _CreateAOVoltageChan(self, h: Any, phys: Any, _n: Any, lo: float, hi: float, _u: int, _s: Any) -> int:
-        return self._add_chan(h, "ao", phys)
+        return self._add_chan(h, "ao", phys, float(lo), float(hi))
 
     def _CreateDIChan(self, h: Any, lines: Any, _n: Any, _g: int) -> int:
         return self._add_chan(h, "di", lines)
