@@ -86,6 +86,33 @@ def test_hardware_paced_uses_pace() -> None:
     assert calls[0] == 200 and clock.ticks == 200
 
 
+def test_hardware_paced_missed_clocks_become_missed_periods() -> None:
+    """Clocks the DAQ reports missed skip deadlines (watchdog input); a failed wait counts one; t is k·period."""
+    script = {10: (Status.OK, 3), 20: (Status.ERROR, 0), 30: (Status.OK, 25)}
+    state = {"n": 0, "missed": 0}
+
+    def pace() -> Status:
+        st, state["missed"] = script.get(state["n"], (Status.OK, 0))
+        state["n"] += 1
+        return st
+
+    seen: list[tuple[int, int, int]] = []
+
+    def tick(seq: int, k: int, t_ns: int, late: int, missed: int) -> bool:
+        seen.append((k, t_ns, missed))
+        return True
+
+    clock = FixedRateClock(100_000, policy=OverrunPolicy.HARDWARE_PACED, pace=pace,
+                           pace_missed=lambda: state["missed"])
+    clock.run(tick, max_ticks=40)
+    missed = {seq: m for seq, (_, _, m) in enumerate(seen) if m}
+    assert missed == {10: 3, 20: 1, 30: 25}
+    assert clock.stats.missed == 29 and clock.stats.late_ticks == 3 and clock.stats.pace_errors == 1
+    assert [k for k, _, _ in seen] == sorted({k for k, _, _ in seen}) and seen[-1][0] == 39 + 29
+    assert all(t == k * 100_000 for k, t, _ in seen)  # the DAQ clock's time, not the host's
+    assert clock.stats.missed_in(0, 1000) == 29
+
+
 def test_hardware_paced_needs_pace() -> None:
     with pytest.raises(ValueError):
         FixedRateClock(100_000, policy=OverrunPolicy.HARDWARE_PACED)
