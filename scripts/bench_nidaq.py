@@ -3,24 +3,18 @@
 
 Opens :class:`puncture_rt.hal.nidaq.NidaqBackend` on ``hal/nidaq-example.toml`` through
 the real ``nidaqmx`` Python layer over the C-library stub of ``tests/nidaq_stub.py`` (no
-NI driver needed), then times ``--cycles`` cycles of what the loop calls each tick:
-``wait_sample`` (DAQmxWaitForNextSampleClock), ``read`` (one AI sample of two channels,
-and the alarm line when wired) and ``write`` (one AO sample), in ``--blocks`` blocks.
+NI driver needed). Then the four C functions of a tick (DAQmxWaitForNextSampleClock,
+DAQmxReadAnalogF64, DAQmxReadDigitalLines, DAQmxWriteAnalogScalarF64) are swapped for a
+native shared library whose functions return 0 at once (built here with ``cc``), and
+``--cycles`` cycles of what the loop calls each tick are timed in ``--blocks`` blocks:
+``wait_sample``, ``read`` (two AI channels, and the alarm line when wired) and ``write``.
+That is the real ctypes path (our code, nidaqmx-python's layer, ctypes' argument
+conversion) with a C side that costs nothing.
 
-Two ways to take the C side out, both printed:
-
-``native_noop``
-    The four per-cycle C functions are swapped for a native shared library whose
-    functions return 0 at once (built here with ``cc``; skipped when there is none). This
-    is the real ctypes path: nidaqmx-python's Python code, ctypes' argument conversion,
-    a C call that costs nothing. The headline figure.
-``stub_minus_self``
-    The stub stays underneath and its own time (prototype checks, device model) is
-    subtracted. It also removes nothing of ctypes' conversion, but counts Python-level
-    conversion calls that ctypes makes in C, so it reads higher.
-
-Medians over the blocks, beside the period. Not measured: the driver's own time inside
-the C calls and the PCIe round trip to the board (no hardware here).
+Medians over the blocks, beside the period, as this thread's CPU time (``cpu_us``, the
+cost; it does not count time other jobs take the CPU away) and wall time (``wall_us``,
+what a loaded host adds). Not measured: the driver's own time inside the C calls and the
+PCIe round trip to the board (no hardware here).
 
 Usage::
 
@@ -33,6 +27,7 @@ import argparse
 import ctypes
 import gc
 import json
+import os
 import shutil
 import statistics
 import subprocess
@@ -62,31 +57,31 @@ def _noop_library(tmp: Path) -> Any | None:
     return ctypes.CDLL(str(so))
 
 
-def _time_cycles(be: Any, cycles: int, blocks: int, lib: Any, *, stub_self: bool) -> list[float]:
+def _time_cycles(be: Any, cycles: int, blocks: int) -> tuple[list[float], list[float]]:
+    """Per-cycle CPU time of this thread and wall time, µs, one value per block."""
     from puncture_rt.hal.base import AnalogIn
 
     ain = AnalogIn()
     wait, read, write = be.wait_sample, be.read, be.write
-    out: list[float] = []
+    cpu: list[float] = []
+    wall: list[float] = []
     gc.disable()
     try:
         for _ in range(blocks):
-            lib.stub_ns = 0
-            lib.timed = stub_self
-            t0 = time.perf_counter_ns()
+            c0, t0 = time.thread_time_ns(), time.perf_counter_ns()
             for k in range(cycles):
                 wait()
                 read(k, ain)
                 write(1e-4 * (k & 1023))
-            t1 = time.perf_counter_ns()
-            lib.timed = False
-            out.append((t1 - t0 - (lib.stub_ns if stub_self else 0)) / cycles / 1e3)
+            c1, t1 = time.thread_time_ns(), time.perf_counter_ns()
+            cpu.append((c1 - c0) / cycles / 1e3)
+            wall.append((t1 - t0) / cycles / 1e3)
     finally:
         gc.enable()
-    return out
+    return cpu, wall
 
 
-def _measure(rig: Any, period_ns: int, cycles: int, blocks: int, noop: Any | None) -> dict[str, Any]:
+def _measure(rig: Any, period_ns: int, cycles: int, blocks: int, noop: Any) -> dict[str, Any]:
     from nidaq_stub import StubLib, installed
     from nidaqmx._lib import DaqFunctionImporter, lib_importer
 
@@ -104,23 +99,25 @@ def _measure(rig: Any, period_ns: int, cycles: int, blocks: int, noop: Any | Non
             be.read(0, ain)
             be.write(0.0)
         n0 = len(lib.calls)
-        stub = _time_cycles(be, cycles, blocks, lib, stub_self=True)
-        res["c_calls_per_cycle"] = (len(lib.calls) - n0) / (cycles * blocks)
-        res["stub_minus_self_us"] = statistics.median(stub)
-        if noop is not None:
-            saved = (lib_importer._windll, lib_importer._cdll)
-            wait_fn = be._wait._fn
-            lib_importer._windll = lib_importer._cdll = DaqFunctionImporter(noop)
-            be._wait._fn = noop.DAQmxWaitForNextSampleClock
-            be._wait._fn.argtypes = wait_fn.argtypes
-            try:
-                native = _time_cycles(be, cycles, blocks, lib, stub_self=False)
-            finally:
-                lib_importer._windll, lib_importer._cdll = saved
-                be._wait._fn = wait_fn
-            res["native_noop_us"] = statistics.median(native)
-            res["native_noop_us_blocks"] = native
-            res["native_noop_share_of_period"] = res["native_noop_us"] / res["period_us"]
+        for k in range(100):
+            be.wait_sample()
+            be.read(k, ain)
+            be.write(0.0)
+        res["c_calls_per_cycle"] = (len(lib.calls) - n0) / 100
+        saved = (lib_importer._windll, lib_importer._cdll)
+        wait_fn = be._wait._fn
+        lib_importer._windll = lib_importer._cdll = DaqFunctionImporter(noop)
+        be._wait._fn = noop.DAQmxWaitForNextSampleClock
+        be._wait._fn.argtypes = wait_fn.argtypes
+        try:
+            cpu, wall = _time_cycles(be, cycles, blocks)
+        finally:
+            lib_importer._windll, lib_importer._cdll = saved
+            be._wait._fn = wait_fn
+        res["cpu_us"] = statistics.median(cpu)
+        res["cpu_us_blocks"] = [round(v, 2) for v in cpu]
+        res["wall_us"] = statistics.median(wall)
+        res["cpu_share_of_period"] = res["cpu_us"] / res["period_us"]
         be.close()
         assert not lib.violations, lib.violations
         assert be.errors == 0, be.last_error
@@ -141,11 +138,14 @@ def main() -> None:
     rig = load_rig(REPO / "hal" / "nidaq-example.toml")
     no_alarm = rig.model_copy(update={"channels": rig.channels.model_copy(update={"position_invalid_di": None})})
     period_ns = round(1e9 / a.rate)
+    load1 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         noop = _noop_library(Path(tmp))
+        if noop is None:
+            sys.exit("bench_nidaq: needs a C compiler (cc) to build the no-op DAQmx library")
         out = {"what": "per-cycle Python cost of NidaqBackend (wait + read + write), no NI hardware",
                "nidaqmx": version("nidaqmx"), "python": sys.version.split()[0], "cycles": a.cycles,
-               "blocks": a.blocks, "native_noop_available": noop is not None,
+               "blocks": a.blocks, "load_average_1min": load1, "cpus": os.cpu_count(),
                "with_alarm_line": _measure(rig, period_ns, a.cycles, a.blocks, noop),
                "without_alarm_line": _measure(no_alarm, period_ns, a.cycles, a.blocks, noop),
                "not_measured": "driver time inside the C calls and the PCIe round trip (no hardware here)"}

@@ -168,15 +168,6 @@ class _CFunc:
         self.restype: Any = ctypes.c_int32
 
     def __call__(self, *args: Any) -> int:
-        if self.lib.timed:
-            t = time.perf_counter_ns()
-            try:
-                return self._call(args)
-            finally:
-                self.lib.stub_ns += time.perf_counter_ns() - t
-        return self._call(args)
-
-    def _call(self, args: tuple[Any, ...]) -> int:
         lib = self.lib
         proto = PROTOTYPES[self.name]
         fixed = [k for k in proto if k != "..."]
@@ -190,15 +181,12 @@ class _CFunc:
         elif len(args) < len(fixed):
             problem = f"{len(args)} arguments, prototype has {len(fixed)} fixed"
         else:
-            t_conv = time.perf_counter_ns() if lib.timed else 0
             for i, (t, a) in enumerate(zip(self.argtypes, args)):
                 try:
                     t.from_param(a)
                 except Exception as exc:  # noqa: BLE001 - ctypes raises TypeError/ArgumentError
                     problem = f"argument {i + 1} ({a!r}) does not convert to {t}: {exc}"
                     break
-            if lib.timed:  # ctypes converts the arguments of a real C call too: not the stub's own time
-                lib.stub_ns -= time.perf_counter_ns() - t_conv
         lib.calls.append(self.name)
         if problem:
             lib.violations.append(f"{self.name}: {problem}")
@@ -238,8 +226,6 @@ class StubLib:
         self.devices = {d.name: d for d in (devices if devices is not None else [StubDevice()])}
         self.ai_fn = ai or (lambda ch, edge, ao: 0.0)
         self.calls: list[str] = []
-        self.timed = False  # accumulate the stub's own time (not ctypes' argument conversion) in stub_ns
-        self.stub_ns = 0
         self.violations: list[str] = []
         self.tasks: dict[int, _Task] = {}
         self.ao: dict[str, float] = {}
