@@ -485,3 +485,22 @@ def test_hardware_open_pace_read_write_close() -> None:  # pragma: no cover - ne
     finally:
         rig.close()
     assert be.errors == 0
+
+
+def test_late_warnings_from_read_and_write_do_not_print_from_the_loop(stub: StubLib) -> None:
+    """209800/209801 come back from read/write under ConvertLateErrorsToWarnings; the wait counts lateness."""
+    import warnings
+
+    be = NidaqBackend(load_rig(EXAMPLE))
+    be.open()
+    ain = AnalogIn()
+    be.wait_sample()
+    with warnings.catch_warnings(record=True) as seen:
+        stub.fail_next("DAQmxReadAnalogF64", 209800)
+        assert be.read(0, ain) is Status.OK
+        stub.fail_next("DAQmxWriteAnalogScalarF64", 209801)
+        assert be.write(0.1) is Status.OK
+        stub.fail_next("DAQmxWriteAnalogScalarF64", 200015)  # any other warning still reaches the user
+        assert be.write(0.1) is Status.OK
+    assert [w.category.__name__ for w in seen] == ["DaqWarning"]
+    be.close()
