@@ -291,8 +291,11 @@ class NidaqBackend(DaqBackend):
         if device not in names:
             raise DaqError(backend=_BACKEND, reason=f"device {device!r} not found (devices: {', '.join(names) or 'none'})")
         dev = nidaqmx.system.Device(device)
-        ai_modes = {m.value for m in dev.ai_samp_modes}
-        ao_modes = {m.value for m in dev.ao_samp_modes}
+        try:
+            ai_modes = {m.value for m in dev.ai_samp_modes}
+            ao_modes = {m.value for m in dev.ao_samp_modes}
+        except Exception:  # noqa: BLE001 - an older driver without these properties: the commit decides
+            return ""
         missing = [k for k, modes in (("AI", ai_modes), ("AO", ao_modes)) if _HWTSP not in modes]
         if not missing:
             return ""
