@@ -383,6 +383,19 @@ def test_run_on_the_example_rig_late_clock_then_missed_clocks_trip_the_watchdog(
     assert out.exists()
 
 
+def test_run_that_finishes_ramps_to_safe_and_closes(stub: StubLib, tmp_path: Path) -> None:
+    stub.late(1200, 2)  # two clocks lost while running: counted, below the watchdog
+    s = _run_run(_run_cfg(), tmp_path / "ok.mcap", 0.2)
+    assert s["final_state"] == "finished" and s["fault"] is None
+    assert s["timing"]["missed_periods"] == 2 and s["timing"]["running_missed_periods"] == 2
+    log = _ao_values(stub)
+    # the wait for edge 1200 found 1200..1202 passed: the pending command went out at 1200, the
+    # two lost edges repeat it, and the next command comes at 1203
+    assert [e for e, _ in log if 1199 < e < 1204] == [1200, 1203]
+    assert any(v != 0.0 for e, v in log if e > 1203)
+    _check_amplifier(stub, arm_edges=500)
+
+
 def test_run_daq_error_faults_to_safe(stub: StubLib, tmp_path: Path) -> None:
     reads = [0]
 
