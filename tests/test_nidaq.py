@@ -227,6 +227,9 @@ def test_open_error_keeps_the_status_code_and_closes_everything(stub: StubLib) -
 def test_first_wait_starts_ao_then_ai_and_latches_the_safe_output(stub: StubLib) -> None:
     be = NidaqBackend(load_rig(EXAMPLE))
     be.open()
+    # before the first tick nothing starts implicitly: read and write are refused
+    assert be.read(0, AnalogIn()) is Status.ERROR and be.write(1.0) is Status.ERROR
+    assert not _task(stub, "puncture-rt-ai").started and _task(stub, "puncture-rt-ao").pending == 0.0
     n0 = len(stub.calls)
     assert be.wait_sample() is Status.OK
     starts = [c for c in stub.calls[n0:] if c == "DAQmxStartTask"]

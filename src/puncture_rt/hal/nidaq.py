@@ -467,8 +467,13 @@ class NidaqBackend(DaqBackend):
         return Status.OK
 
     def read(self, t_ns: int, out: AnalogIn) -> Status:
-        """Read the latest force and position voltages and the alarm line (t_ns is the loop's time)."""
+        """Read the latest force and position voltages and the alarm line (t_ns is the loop's time).
+
+        ERROR before the first :meth:`wait_sample` (a read must not start the AI task implicitly).
+        """
         try:
+            if not self._started:
+                raise RuntimeError("read before the first wait_sample (tasks not started)")
             buf = self._buf
             self._reader.read_one_sample(buf, timeout=self.timeout_s)
             if self._di_reader is not None:
@@ -486,8 +491,10 @@ class NidaqBackend(DaqBackend):
         return Status.OK
 
     def write(self, volts: float) -> Status:
-        """Write the amplifier command, DAQ V (output at the next sample clock)."""
+        """Write the amplifier command, DAQ V (output at the next sample clock; ERROR before the first wait)."""
         try:
+            if not self._started:
+                raise RuntimeError("write before the first wait_sample (tasks not started)")
             self._writer.write_one_sample(float(volts), timeout=self.timeout_s)
         except Exception as exc:  # noqa: BLE001 - the per-cycle contract: a status, never an exception
             self.errors += 1
