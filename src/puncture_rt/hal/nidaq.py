@@ -18,7 +18,7 @@ The 10 kHz cycle, as an NI application engineer would set it up:
   clock), the watchdog, and enable the amplifier. So the clock starts just before the
   first tick, not seconds earlier while the recorder starts.
 * **each tick**: ``DAQmxWaitForNextSampleClock`` (not wrapped by nidaqmx-python; called
-  through nidaqmx's own library loader, :class:`_ClockWait`); a late wait is a counted
+  through nidaqmx's own library loader, :class:`~puncture_rt.hal._nidaq_c.ClockWait`); a late wait is a counted
   warning and the clocks it missed are counted from ``TotalSampPerChanAcquired`` into
   :attr:`NidaqBackend.missed_clocks`, which the fixed-rate clock turns into missed
   periods (the deadline watchdog sees them). Then one AI read
@@ -50,8 +50,9 @@ import time
 import warnings
 from typing import Any
 
-from puncture_rt.config.rig import RigConfig, TerminalConfig, WaitMode
+from puncture_rt.config.rig import RigConfig, TerminalConfig
 from puncture_rt.errors import DaqError, DaqNotFoundError, HardwareError
+from puncture_rt.hal import _nidaq_c as C
 from puncture_rt.hal.base import AnalogIn, DaqBackend, Status
 from puncture_rt.hal.drivers import AmplifierDriver
 
@@ -62,15 +63,6 @@ _LOCAL_PREFIXES = ("ai", "ao", "port", "ctr", "pfi")
 #: ``Task._interpreter`` and ``nidaqmx._lib.lib_importer``, which are private).
 SUPPORTED_NIDAQMX = ((1, 0), (1, 8))
 
-# NIDAQmx.h attribute ids and values for the calls nidaqmx-python does not wrap.
-_RT_CONV_LATE_ERRORS_TO_WARNINGS = 0x22EE
-_RT_WAIT_FOR_NEXT_SAMP_CLK_WAIT_MODE = 0x22EF
-_RT_REPORT_MISSED_SAMP = 0x2319
-_WAIT_MODE_VALUE = {WaitMode.WAIT_FOR_INTERRUPT: 12523, WaitMode.POLL: 12524, WaitMode.YIELD: 12525,
-                    WaitMode.SLEEP: 12547}
-#: DAQmx "missed sample clock" status: 209802 (warning, after conversion), −209802/−209803 (errors)
-_LATE_CODES = frozenset({209802, -209802, -209803})
-_HWTSP = 12522  # DAQmx_Val_HWTimedSinglePoint
 #: late warnings the read/write calls return under ConvLateErrorsToWarnings; counted by the wait,
 #: so nidaqmx's warnings.warn must not print them from the loop thread
 _LATE_WARNING_RE = r"\s*Warning (209800|209801|209802) occurred"
@@ -149,48 +141,6 @@ _NI_TERMINAL: dict[TerminalConfig, str] = {
 }
 
 
-class _ClockWait:
-    """``DAQmxWaitForNextSampleClock(TaskHandle, float64 timeout, bool32 *isLate)`` via nidaqmx's loader.
-
-    nidaqmx-python wraps neither this call nor the real-time properties, so both go
-    through ``nidaqmx._lib.lib_importer`` with ``argtypes`` declared as the generated
-    interpreter declares its own calls. ``__call__`` returns the DAQmx status code and
-    leaves ``isLate`` in :attr:`is_late`; it allocates nothing.
-    """
-
-    __slots__ = ("_fn", "_handle", "_timeout", "_late", "_late_p")
-
-    def __init__(self, task: Any, timeout_s: float) -> None:
-        lib = importlib.import_module("nidaqmx._lib")
-        fn = lib.lib_importer.windll.DAQmxWaitForNextSampleClock
-        with fn.arg_lock:
-            if fn.argtypes is None:
-                fn.argtypes = [lib.lib_importer.task_handle, ctypes.c_double, ctypes.POINTER(lib.c_bool32)]
-        self._fn = fn
-        self._handle = task._handle
-        self._timeout = float(timeout_s)
-        self._late = lib.c_bool32()
-        self._late_p = ctypes.pointer(self._late)
-
-    @property
-    def is_late(self) -> bool:
-        """``isLate`` of the last call."""
-        return bool(self._late.value)
-
-    def __call__(self) -> int:
-        return int(self._fn(self._handle, self._timeout, self._late_p))
-
-
-def _set_real_time(task: Any, attribute: int, value: ctypes._SimpleCData) -> None:
-    """``DAQmxSetRealTimeAttribute(task, attribute, value)`` (variadic), checked like nidaqmx's own setters."""
-    lib = importlib.import_module("nidaqmx._lib")
-    fn = lib.lib_importer.cdll.DAQmxSetRealTimeAttribute
-    with fn.arg_lock:
-        if fn.argtypes is None:
-            fn.argtypes = [lib.lib_importer.task_handle, ctypes.c_int32]
-    task._interpreter.check_for_error(fn(task._handle, attribute, value))
-
-
 class NidaqBackend(DaqBackend):
     """NI-DAQmx DAQ in volts, paced by the AI sample clock.
 
@@ -250,7 +200,7 @@ class NidaqBackend(DaqBackend):
         self._writer: Any = None
         self._di_reader: Any = None
         self._do_writer: Any = None
-        self._wait: _ClockWait | None = None
+        self._wait: C.ClockWait | None = None
         self._buf: Any = None
         self._alarm: Any = None
         self._clocks = 0
@@ -296,7 +246,7 @@ class NidaqBackend(DaqBackend):
             ao_modes = {m.value for m in dev.ao_samp_modes}
         except Exception:  # noqa: BLE001 - an older driver without these properties: the commit decides
             return ""
-        missing = [k for k, modes in (("AI", ai_modes), ("AO", ao_modes)) if _HWTSP not in modes]
+        missing = [k for k, modes in (("AI", ai_modes), ("AO", ao_modes)) if C.HWTSP not in modes]
         if not missing:
             return ""
         return (f"device {device!r} ({dev.product_type}) has no hardware-timed single point on "
@@ -319,9 +269,9 @@ class NidaqBackend(DaqBackend):
                                                min_val=-ch.ai_range_V, max_val=ch.ai_range_V)
         ai.timing.cfg_samp_clk_timing(self.rate_hz, sample_mode=single)
         true = importlib.import_module("nidaqmx._lib").c_bool32(True)  # bool32, as nidaqmx's own bool setters pass
-        _set_real_time(ai, _RT_CONV_LATE_ERRORS_TO_WARNINGS, true)
-        _set_real_time(ai, _RT_REPORT_MISSED_SAMP, true)
-        _set_real_time(ai, _RT_WAIT_FOR_NEXT_SAMP_CLK_WAIT_MODE, ctypes.c_int32(_WAIT_MODE_VALUE[opts.wait_mode]))
+        C.set_real_time(ai, C.RT_CONV_LATE_ERRORS_TO_WARNINGS, true)
+        C.set_real_time(ai, C.RT_REPORT_MISSED_SAMP, true)
+        C.set_real_time(ai, C.RT_WAIT_FOR_NEXT_SAMP_CLK_WAIT_MODE, ctypes.c_int32(C.WAIT_MODE_VALUE[opts.wait_mode]))
         ai.control(const.TaskMode.TASK_COMMIT)
         accepted = float(ai.timing.samp_clk_rate)
         self.accepted_rate_hz = accepted
@@ -333,7 +283,7 @@ class NidaqBackend(DaqBackend):
         self._ao = ao
         ao.ao_channels.add_ao_voltage_chan(self.channels["command"], min_val=-ch.ao_range_V, max_val=ch.ao_range_V)
         ao.timing.cfg_samp_clk_timing(accepted, source=clock_term, sample_mode=single)
-        _set_real_time(ao, _RT_CONV_LATE_ERRORS_TO_WARNINGS, true)
+        C.set_real_time(ao, C.RT_CONV_LATE_ERRORS_TO_WARNINGS, true)
         ao.control(const.TaskMode.TASK_COMMIT)
         self._writer = writers.AnalogSingleChannelWriter(ao.out_stream, auto_start=False)
         self._writer.write_one_sample(self.safe_V, timeout=self.timeout_s)  # latched by the first AI clock
@@ -351,7 +301,7 @@ class NidaqBackend(DaqBackend):
         fs = opts.failsafe
         if fs is not None:
             self._setup_failsafe(nidaqmx, const, writers, fs.enable_level == "high", fs.watchdog_timeout_s)
-        self._wait = _ClockWait(ai, self.timeout_s)
+        self._wait = C.ClockWait(ai, self.timeout_s)
 
     def _setup_failsafe(self, nidaqmx: Any, const: Any, writers: Any, enable_high: bool, timeout_s: float) -> None:
         """DO task holding the amplifier's enable line (inhibited until start) and its watchdog."""
@@ -437,14 +387,14 @@ class NidaqBackend(DaqBackend):
                 self._start()
             wait = self._wait
             code = wait()  # type: ignore[misc]
-            if code < 0 and code not in _LATE_CODES:
+            if code < 0 and code not in C.LATE_CODES:
                 self.missed_clocks = 0
                 self.errors += 1
                 self.last_error = DaqError(backend=_BACKEND, reason="DAQmxWaitForNextSampleClock failed", code=code)
                 return Status.ERROR
             self._clocks += 1
             missed = 0
-            if code in _LATE_CODES or wait.is_late:  # type: ignore[union-attr]
+            if code in C.LATE_CODES or wait.is_late:  # type: ignore[union-attr]
                 self.late_cycles += 1
                 try:  # the AI clock's own count says how many edges passed unserved
                     acquired = int(self._ai.in_stream.total_samp_per_chan_acquired)
