@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import ctypes
 import importlib
+import threading
 from typing import Any
 
 from puncture_rt.config.rig import WaitMode
@@ -25,6 +26,9 @@ WAIT_MODE_VALUE = {WaitMode.WAIT_FOR_INTERRUPT: 12523, WaitMode.POLL: 12524, Wai
 #: DAQmx "missed sample clock" status: 209802 (warning, after conversion), −209802/−209803 (errors)
 LATE_CODES = frozenset({209802, -209802, -209803})
 HWTSP = 12522  # DAQmx_Val_HWTimedSinglePoint
+
+# our own lock: nidaqmx names the per-function one ``arglock`` (1.0) or ``arg_lock`` (1.7)
+_ARGTYPES_LOCK = threading.Lock()
 
 
 class ClockWait:
@@ -41,7 +45,7 @@ class ClockWait:
     def __init__(self, task: Any, timeout_s: float) -> None:
         lib = importlib.import_module("nidaqmx._lib")
         fn = lib.lib_importer.windll.DAQmxWaitForNextSampleClock
-        with fn.arg_lock:
+        with _ARGTYPES_LOCK:
             if fn.argtypes is None:
                 fn.argtypes = [lib.lib_importer.task_handle, ctypes.c_double, ctypes.POINTER(lib.c_bool32)]
         self._fn = fn
@@ -63,7 +67,7 @@ def set_real_time(task: Any, attribute: int, value: ctypes._SimpleCData) -> None
     """``DAQmxSetRealTimeAttribute(task, attribute, value)`` (variadic), checked like nidaqmx's own setters."""
     lib = importlib.import_module("nidaqmx._lib")
     fn = lib.lib_importer.cdll.DAQmxSetRealTimeAttribute
-    with fn.arg_lock:
+    with _ARGTYPES_LOCK:
         if fn.argtypes is None:
             fn.argtypes = [lib.lib_importer.task_handle, ctypes.c_int32]
     task._interpreter.check_for_error(fn(task._handle, attribute, value))
