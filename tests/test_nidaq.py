@@ -520,3 +520,16 @@ def test_late_warnings_from_read_and_write_do_not_print_from_the_loop(stub: Stub
         assert be.write(0.1) is Status.OK
     assert [w.category.__name__ for w in seen] == ["DaqWarning"]
     be.close()
+
+
+def test_the_example_failsafe_block_is_valid_when_uncommented(tmp_path: Path) -> None:
+    """The rig file documents [nidaq.failsafe] commented out; uncommented, it loads as written."""
+    lines = EXAMPLE.read_text().splitlines()
+    start = lines.index("# [nidaq.failsafe]")
+    block = [ln[2:] for ln in lines[start:start + 4]]
+    rig_file = tmp_path / "fs.toml"
+    rig_file.write_text("\n".join(lines[:start] + block + lines[start + 4:]) + "\n")
+    rig = load_rig(rig_file)
+    assert rig.nidaq.failsafe is not None
+    assert (rig.nidaq.failsafe.line, rig.nidaq.failsafe.enable_level, rig.nidaq.failsafe.watchdog_timeout_s) == \
+        ("port0/line1", "high", 0.05)
