@@ -146,13 +146,13 @@ def test_realtime_run_20khz(tmp_path, tolerant_rig) -> None:
     _check_recording(out, summary, 20_000.0, 1.0)
 
 
-def test_late_tick_fault_trips_the_watchdog(tmp_path) -> None:
+def test_late_tick_fault_trips_the_watchdog(tmp_path, tolerant_rig) -> None:
     out = tmp_path / "late.mcap"
-    cfg = resolve("configs/paper-cosine.toml", overrides=[
-        "telemetry.enabled=false", "supervisor.blackbox_samples=500",
+    # the other checks opened wide (a loaded host's own stalls once tripped the force limit first)
+    cfg = _cfg("supervisor.blackbox_samples=500", "supervisor.success_min=0.0",
         # a 300 ms stall against a 100 ms watchdog: this VM's own stalls rarely reach that
         "supervisor.missed_deadlines_max=1000",
-        'faults=[{kind="late_tick", at_s=0.4, duration_s=0.05, value=300.0}]'])  # 50 ms: a skip cannot miss it
+        'faults=[{kind="late_tick", at_s=0.4, duration_s=0.05, value=300.0}]', rig=tolerant_rig)  # 50 ms: a skip cannot miss it
     summary = run(cfg, controller=ControllerName("artdic"), duration_s=1.0, out_path=out, rt=False)
     assert summary["final_state"] == "fault"
     assert summary["fault"]["check"] == "watchdog_missed_deadlines"

@@ -48,7 +48,7 @@ def info_cmd(file: FileArg, json_out: JsonOpt = False) -> None:
 @app.command("metrics")
 def metrics_cmd(file: FileArg, json_out: JsonOpt = False) -> None:
     """The simulate/run summary (force and position RMSE and MAX per phase), recomputed from the file."""
-    from puncture_rt.cli.simulate_cmd import print_summary
+    from puncture_rt.cli.simulate_cmd import print_metrics
     from puncture_rt.replay.metrics import metrics
 
     with handled():
@@ -57,7 +57,7 @@ def metrics_cmd(file: FileArg, json_out: JsonOpt = False) -> None:
         if json_out:
             print_json(res)
         else:
-            print_summary(res)
+            print_metrics(res)
 
 
 @app.command("plot")

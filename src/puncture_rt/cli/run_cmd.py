@@ -8,10 +8,11 @@ from typing import Annotated, Any
 import typer
 
 from puncture_rt.cli._common import err_console, handled, out_console, print_json
-from puncture_rt.cli.simulate_cmd import print_metrics_table
+from puncture_rt.cli.simulate_cmd import print_fault, print_metrics_table
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import resolve
 from puncture_rt.errors import UsageError
+from puncture_rt.loop.summary import RunSummary
 
 ConfigArg = Annotated[Path | None, typer.Argument(help="Run configuration (default: embedded paper cosine run).")]
 ControllerOpt = Annotated[ControllerName | None, typer.Option("--controller", "-c", help="Override the controller.")]
@@ -40,29 +41,30 @@ def _print_rt(report: list[dict[str, Any]]) -> None:
                           style=None if r["ok"] else "yellow")
 
 
-def _print_run(s: dict[str, Any]) -> None:
-    out_console.print(f"controller {s.get('controller')}  scenario {s.get('scenario')}  rig {s.get('rig')}  "
-                      f"{s.get('rate_hz', 0):.0f} Hz ({s.get('overrun')})  final state {s.get('final_state')}"
-                      + (f"  ({s['stop_reason']})" if s.get("stop_reason") else ""))
-    if s.get("fault"):
-        f = s["fault"]
-        out_console.print(f"FAULT {f['check']}: value {f['value']} limit {f['limit']} at seq {f['seq']}", style="bold red")
+def _print_run(s: RunSummary) -> None:
+    rt = s.realtime
+    rate = f"{rt.rate_hz:.0f} Hz ({rt.overrun})  " if rt is not None else ""
+    out_console.print(f"controller {s.controller}  scenario {s.scenario}  rig {s.rig}  {rate}"
+                      f"final state {s.final_state}" + (f"  ({s.stop_reason})" if s.stop_reason else ""))
+    print_fault(s)
     print_metrics_table(s)
-    _print_timing(s.get("timing") or {})
-    for name, p in (s.get("parts") or {}).items():
-        out_console.print(f"  {name:8s} mean {_us(p['mean_us'])} µs  max {_us(p['max_us'])} µs  "
-                          f"last {_us(p['last_us'])} µs")
-    ring = s.get("ring") or {}
-    out_console.print(f"samples {ring.get('samples_written')}  drops {ring.get('sample_drops')}  "
-                      f"recording complete {s.get('recording_complete')}")
-    tel = s.get("telemetry") or {}
-    if tel.get("enabled") and not tel.get("ok"):
-        out_console.print(f"telemetry off: {tel.get('error')}", style="yellow")
-    for note in s.get("notes") or []:
-        out_console.print(f"note: {note}")
-    _print_rt(s.get("rt_setup") or [])
-    if s.get("out"):
-        out_console.print(f"recorded to {s['out']}")
+    if s.remote_commands:
+        out_console.print(f"remote commands accepted {s.remote_commands}")
+    if rt is not None:
+        _print_timing(rt.timing)
+        for name, p in (rt.parts or {}).items():
+            out_console.print(f"  {name:8s} mean {_us(p['mean_us'])} µs  max {_us(p['max_us'])} µs  "
+                              f"last {_us(p['last_us'])} µs")
+        out_console.print(f"samples {rt.ring.get('samples_written')}  drops {rt.ring.get('sample_drops')}  "
+                          f"recording complete {rt.recording_complete}")
+        tel = rt.telemetry or {}
+        if tel.get("enabled") and not tel.get("ok"):
+            out_console.print(f"telemetry off: {tel.get('error')}", style="yellow")
+        for note in rt.notes:
+            out_console.print(f"note: {note}")
+        _print_rt(rt.rt_setup)
+    if s.out:
+        out_console.print(f"recorded to {s.out}")
 
 
 def run_cmd(
@@ -77,10 +79,16 @@ def run_cmd(
     json_out: JsonOpt = False,
     require_rt: RequireOpt = False,
     no_rt: NoRtOpt = False,
+    wait_for_start: Annotated[bool, typer.Option(
+        "--wait-for-start", help="Stay up ARMED for a remote start; after a fault wait for a remote recover "
+                                 "(needs telemetry.commands_enabled).")] = False,
 ) -> None:
     """Run the scenario in real time (fixed-rate clock) on the rig, recording every sample.
 
     SIGINT/SIGTERM stop it in order (stop ramp, finalized file). Exit code 4 after a fault.
+    With --wait-for-start the service stays up ARMED until a remote operator sends
+    ``start`` (``puncture-rt telemetry`` commands), and after a fault until ``recover``;
+    a stop (Ctrl-C, SIGTERM or a remote ``stop``) ends it.
     """
     from puncture_rt.loop.realtime import run
 
@@ -94,17 +102,19 @@ def run_cmd(
         cfg = resolve(config, rig_path=rig, overrides=list(set_ or []))
         def started(info: dict[str, Any]) -> None:
             if not json_out:
-                err_console.print(f"running at {info['rate_hz']:.0f} Hz, recording to {info['out']} "
+                what = "armed, waiting for a remote start" if wait_for_start else "running"
+                err_console.print(f"{what} at {info['rate_hz']:.0f} Hz, recording to {info['out']} "
                                   "(Ctrl-C stops in order) ...")
 
         summary = run(cfg, controller=controller, duration_s=duration, rate_hz=rate, out_path=out,
                       rt=not no_rt, require_rt=require_rt,
-                      zenoh_config=str(zenoh_config) if zenoh_config is not None else None, on_start=started)
+                      zenoh_config=str(zenoh_config) if zenoh_config is not None else None, on_start=started,
+                      wait_for_start=wait_for_start)
         if json_out:
-            print_json(summary)
+            print_json(summary.to_dict())
         else:
             _print_run(summary)
-        if summary.get("fault"):
+        if summary.ended_in_fault:
             raise typer.Exit(4)
 
 

@@ -12,6 +12,7 @@ from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import resolve
 from puncture_rt.config.rig import Backend
 from puncture_rt.errors import ConfigError, UsageError
+from puncture_rt.loop.summary import MetricsBlock, RunSummary
 
 ConfigArg = Annotated[Path | None, typer.Argument(help="Run configuration (default: embedded paper cosine run).")]
 ControllerOpt = Annotated[ControllerName | None, typer.Option("--controller", "-c", help="Override the controller.")]
@@ -19,35 +20,52 @@ RigOpt = Annotated[Path | None, typer.Option("--rig", help="Rig file (default: t
 SetOpt = Annotated[list[str] | None, typer.Option("--set", help="Override a run field: key.path=value (repeatable).")]
 
 
-def print_summary(summary: dict[str, Any]) -> None:
+def print_summary(summary: RunSummary) -> None:
     """Human-readable run summary: per phase and overall force/position RMSE and MAX."""
-    out_console.print(f"controller {summary.get('controller')}  scenario {summary.get('scenario')}  "
-                      f"rig {summary.get('rig')}  final state {summary.get('final_state')}")
-    if summary.get("fault"):
-        f = summary["fault"]
-        out_console.print(f"FAULT {f['check']}: value {f['value']} limit {f['limit']} at seq {f['seq']}",
-                          style="bold red")
+    out_console.print(f"controller {summary.controller}  scenario {summary.scenario}  "
+                      f"rig {summary.rig}  final state {summary.final_state}")
+    print_fault(summary)
     print_metrics_table(summary)
-    if summary.get("realtime_factor"):
-        out_console.print(f"{summary['realtime_factor']:.1f}× real time ({summary['wall_s']:.2f} s wall)")
+    if summary.realtime_factor:
+        out_console.print(f"{summary.realtime_factor:.1f}× real time ({summary.wall_s:.2f} s wall)")
 
 
-def print_metrics_table(summary: dict[str, Any]) -> None:
+def print_fault(summary: RunSummary) -> None:
+    """The latched fault, and a warning when the output was not left at the safe voltage."""
+    f = summary.fault
+    if f is not None:
+        out_console.print(f"FAULT {f.check}: value {f.value} limit {f.limit} at seq {f.seq}", style="bold red")
+    if not summary.output_safe:
+        out_console.print("WARNING: the last write did not leave the output at the safe voltage", style="bold red")
+
+
+def print_metrics_table(summary: RunSummary) -> None:
     """Force and position RMSE/MAX, overall, per phase and per window."""
-    rows = [("overall", summary.get("overall") or {})] + list((summary.get("phases") or {}).items())
-    rows += [(f"window {k}", v) for k, v in (summary.get("windows") or {}).items()]
+    rows: list[tuple[str, MetricsBlock]] = [("overall", summary.overall)] if summary.overall is not None else []
+    rows += list(summary.phases.items())
+    rows += [(f"window {k}", v) for k, v in (summary.windows or {}).items()]
+    _table(rows)
+
+
+def print_metrics(metrics: dict[str, Any]) -> None:
+    """The table of :func:`~puncture_rt.analysis.metrics.summarize`'s result (``replay metrics``)."""
+    rows = [("overall", MetricsBlock.model_validate(metrics["overall"]))] if metrics.get("overall") else []
+    rows += [(k, MetricsBlock.model_validate(v)) for k, v in (metrics.get("phases") or {}).items()]
+    rows += [(f"window {k}", MetricsBlock.model_validate(v)) for k, v in (metrics.get("windows") or {}).items()]
+    _table(rows)
+
+
+def _table(rows: list[tuple[str, MetricsBlock]]) -> None:
     out_console.print(f"{'':18s} {'f RMSE µN':>10s} {'f MAX µN':>10s} {'x RMSE µm':>10s} {'x MAX µm':>10s} "
                       f"{'samples':>8s}")
 
-    def _f(v: object) -> str:
-        return f"{v:10.4g}" if isinstance(v, float | int) else f"{'-':>10s}"
+    def _f(v: float | None) -> str:
+        return f"{v:10.4g}" if v is not None else f"{'-':>10s}"
 
     for name, m in rows:
-        if not m:
-            continue
-        f, p = m.get("force") or {}, m.get("position") or {}
-        out_console.print(f"{name:18s} {_f(f.get('rmse_uN'))} {_f(f.get('max_uN'))} {_f(p.get('rmse_um'))} "
-                          f"{_f(p.get('max_um'))} {m.get('samples', 0):8d}")
+        f, p = m.force, m.position
+        out_console.print(f"{name:18s} {_f(f.rmse_uN)} {_f(f.max_uN)} {_f(p.rmse_um)} {_f(p.max_um)} "
+                          f"{m.samples:8d}")
 
 
 def simulate_cmd(
@@ -82,14 +100,12 @@ def simulate_cmd(
         total_s = duration if duration is not None else cfg.run.scenario.duration_s
         with progress_bar("simulating", total=int(total_s * cfg.run.rate_hz)) as update:
             res = simulate(cfg, controller=controller, duration_s=duration, out_path=out, progress=update)
-        summary = dict(res.summary)
-        if out is not None:
-            summary["out"] = str(out)
+        summary = res.summary
         if json_out:
-            print_json(summary)
+            print_json(summary.to_dict())
         else:
             print_summary(summary)
             if out is not None:
-                out_console.print(f"recorded {summary['samples_recorded']} samples to {out}")
-        if summary.get("interrupted"):
+                out_console.print(f"recorded {summary.samples_recorded} samples to {out}")
+        if summary.interrupted:
             raise typer.Exit(130)

@@ -26,6 +26,13 @@ class OverrunPolicy(str, Enum):
     HARDWARE_PACED = "hardware_paced"  # the DAQ sample clock paces the loop
 
 
+class GapPolicy(str, Enum):
+    """What the controller does on a tick that follows missed periods (see Controller.on_gap)."""
+
+    HOLD = "hold"  # hold Ĥ, re-prime the derivative histories, u continuous
+    OFF = "off"    # feed the samples as if Δt were constant (the paper's assumption)
+
+
 class LoopSettings(Model):
     """Fixed-rate loop settings (the rate is 1/gains.dt_s)."""
 
@@ -34,6 +41,7 @@ class LoopSettings(Model):
     cpu: int | None = Field(None, ge=0, description="CPU to pin the loop process to (None: last CPU)")
     priority: int = Field(80, ge=1, le=99, description="SCHED_FIFO priority if allowed")
     ring_capacity: int = Field(65536, ge=1024, description="shared-memory ring size, samples")
+    gap_policy: GapPolicy = Field(GapPolicy.HOLD, description="controller reaction to missed periods")
 
 
 class SupervisorLimits(Model):

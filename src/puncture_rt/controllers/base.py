@@ -73,6 +73,63 @@ class Controller(ABC):
         )
         self.gain = AdaptiveGain(gamma=gains.gamma, mu=gains.mu, k_m=gains.k_m, k0=gains.k_hat_initial, dt_s=dt)
         self.out = ControlOutput(k_hat=self.gain.k_hat)
+        self.active = False
+
+    # ------------------------------------------------------------------ lifecycle hooks
+    def on_activate(self, u_V: float) -> None:
+        """Lifecycle hook (START): begin from the state of a newly built controller.
+
+        Integrators (manifold, reaching law) are zero, k̂ = k̂(0) (k_m unless
+        ``gains.k_hat0``), and the derivative, z and TDE histories are primed: from the
+        first sample of the run, and from ``u_V``, the voltage applied now (the
+        TDE's u(t−Δt), eq. 16). The state is rebuilt by the constructors themselves, so
+        any state a controller adds is reset too; :attr:`out` keeps its identity.
+
+        Parameters
+        ----------
+        u_V
+            Voltage at the plant when the controller takes over (the safe voltage), V.
+        """
+        out = self.out
+        type(self).__init__(self, self.gains, self.impedance)
+        fresh = self.out
+        out.u_V, out.s, out.sigma, out.k_hat, out.H_hat, out.Xi = (
+            fresh.u_V, fresh.s, fresh.sigma, fresh.k_hat, fresh.H_hat, fresh.Xi)
+        self.out = out
+        self.tde.applied(u_V)
+        self.active = True
+
+    def on_deactivate(self) -> None:
+        """Lifecycle hook (STOP, fault): the controller no longer commands the output.
+
+        Its state is kept for inspection; the next :meth:`on_activate` starts afresh.
+        """
+        self.active = False
+
+    def on_gap(self, missed: int) -> None:
+        """Gap policy: the next :meth:`step` follows ``missed`` skipped periods.
+
+        The equations assume a constant Δt. Across a gap the finite differences of
+        eq. 16 would mix samples (missed + 1)·Δt apart, and TDE would read the jump as a
+        huge ẍ(t−Δt), so Ĥ (and u) would spike. Instead:
+
+        * the derivative histories are re-primed: the differences restart from the
+          first sample after the gap, the velocity is held for that sample and ẍ until
+          three samples Δt apart exist again (:meth:`Differentiator.reprime`);
+        * Ĥ is held (Ξ = 0) over the same samples (:meth:`TimeDelayEstimator.hold`);
+        * u stays continuous: it is computed as usual from the held estimates, so only
+          the measured errors (e_p, e_f) move it, never a derivative of the gap.
+
+        Integrators advance by Δt, as at every step. Called by the loop body before
+        :meth:`step` when ``loop.gap_policy = "hold"``.
+
+        Parameters
+        ----------
+        missed
+            Periods skipped just before this step (≥ 1).
+        """
+        self.diff.reprime()
+        self.tde.hold(self.diff.settle_samples)
 
     def set_impedance(self, impedance: Impedance) -> None:
         """Change the target impedance at a phase boundary (the states carry over)."""

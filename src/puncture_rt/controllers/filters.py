@@ -64,7 +64,10 @@ class Differentiator:
     derivatives start at zero instead of a spike.
     """
 
-    __slots__ = ("_dt", "_inv_dt", "_inv_dt2", "_x1", "_x2", "_started", "_vf", "_af")
+    __slots__ = ("_dt", "_inv_dt", "_inv_dt2", "_x1", "_x2", "_started", "_vf", "_af", "_hold", "_v", "_a")
+
+    #: samples after a (re)start before ẍ(t−Δt) is again a difference of samples Δt apart
+    settle_samples = 2
 
     def __init__(self, dt_s: float, *, velocity: DerivativeFilter, accel: DerivativeFilter) -> None:
         self._dt = dt_s
@@ -75,16 +78,38 @@ class Differentiator:
         self._started = False
         self._vf = LowPass(velocity, dt_s)
         self._af = LowPass(accel, dt_s)
+        self._hold = 0   # samples whose differences span a gap: outputs held
+        self._v = 0.0
+        self._a = 0.0
+
+    def reprime(self) -> None:
+        """A gap in the samples: restart the differences from the next sample (gap policy).
+
+        The next sample becomes x_(k−1) = x_(k−2); for it the filtered velocity is held,
+        and ẍ for it and the one after (the first two differences would span the gap).
+        The filters keep their state.
+        """
+        self._started = False
+        self._hold = self.settle_samples
 
     def update(self, x: float) -> tuple[float, float]:
         """Push x_k; return (ẋ_k, ẍ_(k−1)), µm/s and µm/s², both filtered."""
         if not self._started:
             self._x1 = self._x2 = x
             self._started = True
-            self._vf.reset(0.0)
-            self._af.reset(0.0)
+            if not self._hold:
+                self._vf.reset(0.0)
+                self._af.reset(0.0)
         v = (x - self._x1) * self._inv_dt
         a = (x - 2.0 * self._x1 + self._x2) * self._inv_dt2
         self._x2 = self._x1
         self._x1 = x
-        return self._vf(v), self._af(a)
+        hold = self._hold
+        if hold:
+            self._hold = hold - 1
+            if hold < self.settle_samples:  # the velocity is a difference Δt apart again
+                self._v = self._vf(v)
+            return self._v, self._a
+        self._v = self._vf(v)
+        self._a = self._af(a)
+        return self._v, self._a

@@ -27,7 +27,7 @@ class TimeDelayEstimator:
         The filter applied to ẍ, mirrored on u.
     """
 
-    __slots__ = ("M_tilde", "alpha", "_inv_M", "_uf", "_u_prev", "H_hat", "H_hat_prev", "Xi", "_started")
+    __slots__ = ("M_tilde", "alpha", "_inv_M", "_uf", "_u_prev", "H_hat", "H_hat_prev", "Xi", "_started", "_hold")
 
     def __init__(self, M_tilde: float, alpha: float, *, accel_filter: DerivativeFilter, dt_s: float) -> None:
         self.M_tilde = M_tilde
@@ -39,6 +39,14 @@ class TimeDelayEstimator:
         self.H_hat_prev = 0.0
         self.Xi = 0.0
         self._started = False
+        self._hold = 0
+
+    def hold(self, n: int) -> None:
+        """Hold Ĥ for the next ``n`` updates (Ξ = 0): their ẍ spans a gap (gap policy).
+
+        The u(t−Δt) filter keeps tracking the applied voltage meanwhile.
+        """
+        self._hold = max(self._hold, n)
 
     def applied(self, u_V: float) -> None:
         """Record the voltage that reached the plant this step (used next step as u(t−Δt))."""
@@ -50,6 +58,9 @@ class TimeDelayEstimator:
             self._uf.reset(self._u_prev)
             self._started = True
         h = xdd_prev - self._uf(self._u_prev) * self._inv_M
+        if self._hold:
+            self._hold -= 1
+            h = self.H_hat
         self.H_hat_prev = self.H_hat
         self.H_hat = h
         xi = h - self.H_hat_prev

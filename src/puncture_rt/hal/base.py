@@ -8,7 +8,9 @@ Two layers, as in ros2_control's hardware interfaces:
   LK-H022, amplifier) and speaks µN, µm and piezo volts. The loop talks only to a Rig.
 
 ``read`` and ``write`` are called every cycle and return a :class:`Status`; they never
-raise. ``open`` (setup) raises :class:`~puncture_rt.errors.HardwareError`. The loop, not
+raise. ``open`` (setup) raises :class:`~puncture_rt.errors.HardwareError`. The lifecycle
+hooks ``activate`` / ``deactivate`` (as ros2_control's hardware components have) bracket
+a run between ``open`` and ``close`` and return a Status. The loop, not
 the backend, decides how to react to an ERROR.
 """
 
@@ -81,4 +83,19 @@ class DaqBackend(ABC):
 
     def wait_sample(self) -> Status:
         """Block until the next hardware sample-clock tick (hardware-paced mode only)."""
+        return Status.OK
+
+    def activate(self) -> Status:
+        """Lifecycle hook (ros2_control's on_activate): start streaming; called after :meth:`open`.
+
+        The default has nothing to start (a backend whose tasks run from ``open``).
+        The rig writes the safe output right after this. Never raises.
+        """
+        return Status.OK
+
+    def deactivate(self) -> Status:
+        """Lifecycle hook (on_deactivate): stop streaming; called after the safe output is written.
+
+        The default has nothing to stop. Safe to call twice; never raises.
+        """
         return Status.OK

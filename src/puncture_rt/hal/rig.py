@@ -73,6 +73,25 @@ class Rig:
         """Close the backend; safe to call twice."""
         self.backend.close()
 
+    def activate(self, safe_u_V: float) -> Status:
+        """Lifecycle hook (on_activate): start the backend, then write the safe output ``safe_u_V``, V.
+
+        Returns ERROR when either step failed (the loop decides; the supervisor trips on
+        the write status every tick).
+        """
+        st = self.backend.activate()
+        wst = self.write(safe_u_V)
+        return Status.OK if st is Status.OK and wst is Status.OK else Status.ERROR
+
+    def deactivate(self, safe_u_V: float) -> Status:
+        """Lifecycle hook (on_deactivate): write the safe output ``safe_u_V`` (V), then stop the backend.
+
+        What holds the output afterwards is the backend's (the simulated rig keeps it).
+        """
+        wst = self.write(safe_u_V)
+        st = self.backend.deactivate()
+        return Status.OK if st is Status.OK and wst is Status.OK else Status.ERROR
+
     def __enter__(self) -> "Rig":
         self.open()
         return self

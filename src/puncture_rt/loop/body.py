@@ -16,7 +16,7 @@ from puncture_rt.controllers.base import Controller
 from puncture_rt.hal.base import Measurement, Status
 from puncture_rt.loop.faults import FaultInjector
 from puncture_rt.loop.lifecycle import Command, Lifecycle, State
-from puncture_rt.loop.supervisor import Fault, Supervisor
+from puncture_rt.loop.supervisor import Fault, Supervisor, blackbox_range
 from puncture_rt.recording.schema import FLAG_F_VALID, FLAG_LIMITED, FLAG_READ_ERROR, FLAG_WRITE_ERROR, FLAG_X_VALID
 from puncture_rt.references.sequence import PhaseSequence
 
@@ -28,6 +28,8 @@ class RigPort(Protocol):
 
     def open(self) -> None: ...
     def close(self) -> None: ...
+    def activate(self, safe_u_V: float) -> Status: ...
+    def deactivate(self, safe_u_V: float) -> Status: ...
     def read(self, t_ns: int, m: Measurement) -> Status: ...
     def write(self, u_V: float) -> Status: ...
 
@@ -58,11 +60,20 @@ class LoopBody:
         Receives every sample and event.
     safe_voltage_V, stop_slew_V_per_s, dt_s
         Safe output, stop-ramp rate and control period.
+    gap_policy
+        Call :meth:`Controller.on_gap` on a running tick that follows missed periods
+        (``loop.gap_policy = "hold"``); False feeds the controller as if Δt were constant.
+
+    Lifecycle hooks (ros2_control's on_activate / on_deactivate): :meth:`activate` and
+    :meth:`deactivate` bracket a run (the rig's output goes live at the safe voltage and
+    is left there); START activates the controller (a fresh state: clean integrators,
+    k̂ = k̂(0), primed histories) and the supervisor (watchdogs, slew limiter); leaving
+    RUNNING deactivates the controller; ARM and RECOVER re-activate the supervisor.
     """
 
     def __init__(self, *, rig: RigPort, controller: Controller, sequence: PhaseSequence,
                  supervisor: Supervisor, faults: FaultInjector, sink: Sink,
-                 safe_voltage_V: float, stop_slew_V_per_s: float, dt_s: float) -> None:
+                 safe_voltage_V: float, stop_slew_V_per_s: float, dt_s: float, gap_policy: bool = True) -> None:
         self.rig = rig
         self.ctl = controller
         self.seqn = sequence
@@ -80,6 +91,8 @@ class LoopBody:
         self._stop_reason = ""
         self.last_seq = -1
         self.last_t_ns = 0
+        self.gap_policy = gap_policy
+        self._last_wst = Status.OK
 
     # --- lifecycle -------------------------------------------------------------------
     @property
@@ -93,15 +106,29 @@ class LoopBody:
         """Current lifecycle state."""
         return self.lifecycle.state
 
+    @property
+    def output_safe(self) -> bool:
+        """The last write succeeded and the rig's output is the safe voltage."""
+        return self._last_wst is Status.OK and abs(self.rig.applied_u_V - self.safe_V) <= 1e-9
+
+    def activate(self) -> Status:
+        """Rig on_activate: the output goes live at the safe voltage (the rig is already open)."""
+        self._last_wst = self.rig.activate(self.safe_V)
+        self.u_V = self.safe_V
+        return self._last_wst
+
+    def deactivate(self) -> Status:
+        """Rig on_deactivate: leave the output at the safe voltage; safe to call twice."""
+        self._last_wst = self.rig.deactivate(self.safe_V)
+        return self._last_wst
+
     def command(self, cmd: Command, *, t_ns: int, seq: int, reason: str = "") -> None:
         """Apply a lifecycle command (raises LifecycleError out of order) and record it."""
         old, new = self.lifecycle.apply(cmd)
+        self._hooks(old, new)
         if new is State.RUNNING:
             self._t_run0 = t_ns
             self.seqn.reset()
-        if new is State.ARMED:
-            self.fault = None
-            self.sup.reset_output(self.u_V)
         if cmd is Command.STOP:
             self._stop_reason = reason or "stop"
         detail: dict[str, object] = {"from": old.name.lower(), "to": new.name.lower(), "command": cmd.value}
@@ -109,10 +136,35 @@ class LoopBody:
             detail["reason"] = reason
         self.sink.event(t_ns, seq, "transition", detail)
 
+    def _hooks(self, old: State, new: State) -> None:
+        """The components' activate/deactivate hooks for one transition."""
+        if new is State.RUNNING:
+            self.ctl.on_activate(self.rig.applied_u_V)
+            self.sup.on_activate(self.u_V)
+        elif old is State.RUNNING:
+            self.ctl.on_deactivate()
+        if new is State.ARMED:
+            self.fault = None
+            self.sup.on_activate(self.u_V)
+
     def _trip(self, fault: Fault) -> None:
         self.fault = fault
-        self.lifecycle.apply(Command.TRIP)
-        self.sink.event(fault.t_ns, fault.seq, "fault", fault.to_dict())
+        old, new = self.lifecycle.apply(Command.TRIP)
+        self._hooks(old, new)
+        detail = fault.to_dict()
+        n = self.sup.lim.blackbox_samples
+        if n:  # every sample is recorded: the range before the fault is in the file
+            detail["blackbox"] = blackbox_range(fault.seq, n)
+        self.sink.event(fault.t_ns, fault.seq, "fault", detail)
+
+    def _write(self, u_V: float, t_ns: int) -> Status:
+        """One HAL write; an injected write error keeps the write from reaching the DAQ."""
+        if self.faults.enabled and self.faults.write_fails(t_ns):
+            st = Status.ERROR
+        else:
+            st = self.rig.write(u_V)
+        self._last_wst = st
+        return st
 
     # --- one tick ------------------------------------------------------------------
     def tick(self, seq: int, t_ns: int, lateness_ns: int = 0, missed: int = 0) -> State:
@@ -164,6 +216,8 @@ class LoopBody:
                 tau = (t_run - seqn.entered_ns) * 1e-9
                 xr, xrd, xrdd = ph.position.at(tau)
                 fr, _, _ = ph.force.at(tau)
+                if missed and self.gap_policy:
+                    self.ctl.on_gap(missed)
                 ctl_out = self.ctl.step(m.x_um, m.f_uN, xr, xrd, xrdd, fr)
                 u_raw = ctl_out.u_V
                 self.u_V, limited = sup.limit(u_raw)
@@ -180,16 +234,19 @@ class LoopBody:
         elif state is not State.RUNNING:
             self.u_V = self.safe_V
 
-        wst = rig.write(self.u_V)
-        if self.faults.enabled and self.faults.write_fails(t_ns):
-            wst = Status.ERROR
+        wst = self._write(self.u_V, t_ns)
         applied = rig.applied_u_V
         if state is State.RUNNING:
             self.ctl.applied(applied)
-            if wst is not Status.OK:
-                self._trip(Fault("hal_write_error", float(wst), 0.0, t_ns, seq))
-                rig.write(self.safe_V)
-                state = State.FAULT
+        if wst is not Status.OK and (state is State.RUNNING or state is State.STOPPING or state is State.ARMED):
+            self._trip(Fault("hal_write_error", float(wst), 0.0, t_ns, seq))
+            state = State.FAULT
+            self.u_V = self.safe_V
+            # the safe write is checked and recorded: this tick's sample shows what it left
+            self._write(self.safe_V, t_ns)
+            applied = rig.applied_u_V
+        if self._last_wst is not Status.OK:
+            wst = self._last_wst
         flags = ((FLAG_X_VALID if m.x_valid else 0) | (FLAG_F_VALID if m.f_valid else 0)
                  | (FLAG_READ_ERROR if status is not Status.OK else 0)
                  | (FLAG_WRITE_ERROR if wst is not Status.OK else 0) | (FLAG_LIMITED if limited else 0))

@@ -7,12 +7,11 @@ and reports lateness percentiles, the maximum and the missed periods.
 from __future__ import annotations
 
 import signal
-import threading
-from types import FrameType
 from typing import Any
 
 from puncture_rt.config.run import OverrunPolicy
 from puncture_rt.errors import UsageError
+from puncture_rt.loop.driver import stop_signals
 from puncture_rt.loop.fixed_rate import FixedRateClock, realtime_section
 from puncture_rt.loop.rt_setup import RealtimeSetup
 
@@ -62,19 +61,12 @@ def latency_test(rate_hz: float = 10_000.0, duration_s: float = 10.0, *, busy_wa
     def tick(_seq: int, k: int, _t: int, _late: int, _missed: int) -> bool:
         return k + 1 < n and not stop[0]
 
-    def on_signal(_sig: int, _frame: FrameType | None) -> None:
+    def on_signal(_name: str) -> None:
         stop[0] = True
 
     setup = RealtimeSetup(cpu=cpu, priority=priority, require=require_rt) if rt else None
-    old = None
-    if threading.current_thread() is threading.main_thread():
-        old = signal.signal(signal.SIGINT, on_signal)
-    try:
-        with realtime_section(clock, setup):
-            clock.run(tick)
-    finally:
-        if old is not None:
-            signal.signal(signal.SIGINT, old)
+    with stop_signals(on_signal, (signal.SIGINT,)), realtime_section(clock, setup):
+        clock.run(tick)
     out: dict[str, Any] = {"rate_hz": 1e9 / period_ns, "period_us": period_ns / 1e3,
                            "duration_s": (clock.ticks + clock.stats.missed) * period_ns / 1e9, "policy": policy.value,
                            "busy_wait_us": clock.busy_wait_ns / 1e3, "interrupted": stop[0]}

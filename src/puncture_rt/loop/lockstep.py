@@ -1,38 +1,189 @@
 """The lockstep clock: simulated time advances by exactly Δt per tick, as fast as the CPU allows.
 
-Used by ``simulate``, the tests, and later sweeps and tuning. Deterministic for a seed.
+Used by ``simulate``, the tests, sweeps and tuning. Deterministic for a seed.
+
+Two clocks live here, both :class:`~puncture_rt.loop.driver.Clock`:
+
+* :class:`LockstepClock`: tick k at k·Δt. A stall (the ``late_tick`` fault) moves the
+  simulated time on, so the following deadlines are skipped and reported as ``missed``
+  exactly as the fixed-rate clock's ``skip`` policy reports them.
+* :class:`ReplayClock`: the tick times of a recorded run (or any schedule), replayed in
+  lockstep: the method of docs/realtime.md for host stalls. After the schedule it goes on
+  at Δt.
 """
 
 from __future__ import annotations
 
-import signal
-import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from puncture_rt import __version__
 from puncture_rt.analysis.metrics import running_samples, summarize
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig
-from puncture_rt.loop.body import LoopBody
-from puncture_rt.loop.lifecycle import Command, State
+from puncture_rt.loop.driver import Clock, Run, TickFn, run_metadata
 from puncture_rt.loop.sinks import BlockSink
+from puncture_rt.loop.summary import RunSummary
 from puncture_rt.loop.wiring import build_body
 from puncture_rt.recording.schema import SAMPLE_DTYPE
 
 Progress = Callable[[int, int], None]
 
 
+class LockstepClock:
+    """Tick k at t = k·Δt, as fast as the CPU allows.
+
+    Parameters
+    ----------
+    period_ns
+        Δt, ns.
+    max_ticks
+        Executed ticks at most.
+    progress, progress_total
+        Called every ``progress_total // 100`` ticks with (ticks, total).
+    """
+
+    name = "lockstep"
+
+    def __init__(self, period_ns: int, *, max_ticks: int, progress: Progress | None = None,
+                 progress_total: int = 0) -> None:
+        self.period_ns = int(period_ns)
+        self.max_ticks = int(max_ticks)
+        self.progress = progress
+        self.progress_total = progress_total
+        self._stall_ns = 0
+
+    def stall(self, duration_ns: int) -> None:
+        """The current tick takes ``duration_ns`` longer: the simulated time moves on."""
+        self._stall_ns += int(duration_ns)
+
+    def run(self, tick: TickFn) -> None:
+        """Tick until ``tick`` returns False or ``max_ticks`` ran (see :class:`~puncture_rt.loop.driver.Clock`)."""
+        period = self.period_ns
+        progress = self.progress
+        total = self.progress_total
+        report = max(total // 100, 1)
+        k = 0
+        late = 0
+        missed = 0
+        seq = 0
+        while seq < self.max_ticks:
+            keep = tick(seq, k, k * period + late, late, missed)
+            seq += 1
+            if not keep:
+                break
+            k += 1
+            late = missed = 0
+            if self._stall_ns:
+                # the next tick starts at the end of the stall; passed deadlines are skipped (policy skip)
+                missed, late = divmod(self._stall_ns, period)
+                k += missed
+                self._stall_ns = 0
+            if progress is not None and seq % report == 0:
+                progress(min(seq, total), total)
+        if progress is not None:
+            progress(total, total)
+
+
+@dataclass(frozen=True, slots=True)
+class TickTime:
+    """One recorded tick: start time since t0 (ns), lateness (ns) and periods skipped before it."""
+
+    t_ns: int
+    lateness_ns: int
+    missed: int
+
+
+class ReplayClock:
+    """Replay recorded tick times in lockstep, then go on at Δt.
+
+    Parameters
+    ----------
+    period_ns
+        Δt, ns.
+    times
+        The schedule, in order (e.g. :func:`tick_times` of a recording).
+    max_ticks
+        Executed ticks at most (schedule included).
+    """
+
+    name = "replay"
+
+    def __init__(self, period_ns: int, times: Sequence[TickTime], *, max_ticks: int) -> None:
+        self.period_ns = int(period_ns)
+        self.times = list(times)
+        self.max_ticks = int(max_ticks)
+
+    def stall(self, duration_ns: int) -> None:
+        """Replayed times already hold the stalls that happened; injected ones are not added."""
+
+    def run(self, tick: TickFn) -> None:
+        """Tick through the schedule, then at Δt, until ``tick`` returns False."""
+        period = self.period_ns
+        seq = 0
+        k = 0
+        t = 0
+        for tt in self.times:
+            if seq >= self.max_ticks:
+                return
+            k = (tt.t_ns - tt.lateness_ns) // period
+            t = tt.t_ns
+            if not tick(seq, k, t, tt.lateness_ns, tt.missed):
+                return
+            seq += 1
+        k += 1
+        while seq < self.max_ticks:
+            if not tick(seq, k, k * period, 0, 0):
+                return
+            seq += 1
+            k += 1
+
+
+def tick_times(samples: np.ndarray, period_ns: int) -> list[TickTime]:
+    """The tick schedule of recorded samples: times, lateness and the periods skipped before each.
+
+    The deadline index of a tick is (t_ns − lateness_ns)/Δt; the gap to the previous
+    tick's index, minus one, is what the fixed-rate clock reported as ``missed``.
+    """
+    t = samples["t_ns"].astype(np.int64)
+    late = samples["lateness_ns"].astype(np.int64)
+    k = (t - late + period_ns // 2) // period_ns
+    missed = np.zeros(len(k), dtype=np.int64)
+    if len(k) > 1:
+        missed[1:] = np.maximum(np.diff(k) - 1, 0)
+    return [TickTime(int(a), int(b), int(c)) for a, b, c in zip(t.tolist(), late.tolist(), missed.tolist())]
+
+
+def stall_schedule(period_ns: int, n_ticks: int, stalls: dict[int, int]) -> list[TickTime]:
+    """A synthetic schedule of ``n_ticks`` ticks: after tick i a stall of ``stalls[i]`` ns.
+
+    The tick after a stall starts at its end, with the passed deadlines skipped, as the
+    fixed-rate clock's ``skip`` policy runs it.
+    """
+    out: list[TickTime] = []
+    k = 0
+    late = 0
+    missed = 0
+    for i in range(n_ticks):
+        out.append(TickTime(k * period_ns + late, late, missed))
+        k += 1
+        late = missed = 0
+        d = stalls.get(i, 0)
+        if d:
+            missed, late = divmod(d, period_ns)
+            k += missed
+    return out
+
+
 @dataclass
 class SimResult:
     """What a lockstep run produced."""
 
-    summary: dict[str, Any]
+    summary: RunSummary
     samples: np.ndarray
     phase_names: list[str]
     events: list[dict[str, Any]] = field(default_factory=list)
@@ -48,6 +199,7 @@ def simulate(
     out_path: Path | None = None,
     progress: Progress | None = None,
     keep_samples: bool = True,
+    tick_schedule: Sequence[TickTime] | None = None,
 ) -> SimResult:
     """Run the configured scenario on the simulated rig in lockstep.
 
@@ -63,6 +215,16 @@ def simulate(
         MCAP file to record every sample to; None records nothing.
     progress
         Called now and then with (ticks done, ticks total).
+    keep_samples
+        Keep the samples in memory (``SimResult.samples``) and compute the tracking
+        metrics; False for long runs that only record.
+    tick_schedule
+        Replay these tick times (:class:`ReplayClock`) instead of k·Δt.
+
+    Returns
+    -------
+    SimResult
+        ``summary`` is the typed :class:`~puncture_rt.loop.summary.RunSummary`.
     """
     from puncture_rt.recording.writer import McapRecorder
 
@@ -89,73 +251,37 @@ def simulate(
             recorder.write_event(t_ns, seq, kind, detail)
 
     sink = BlockSink(on_block, on_event)
-    body: LoopBody = build_body(cfg, sink, controller=name)
+    body = build_body(cfg, sink, controller=name)
     phase_names = body.seqn.names
     run_ns = body.seqn.nominal_ns
     if duration_s is not None:
         run_ns = body.seqn.limit_ns = round(duration_s * 1e9)
     dt_ns = round(run.gains.dt_s * 1e9)
     total = run_ns // dt_ns
-    resolved = cfg.to_dict()
-    resolved["run"]["controller"] = name.value
+    # the running ticks (+1 for the tick that stops), the longest stop ramp, and the
+    # longest wait for a safe write after a fault
+    limit = total + 1 + body.stop_ramp_ticks_max
+    clock: Clock
+    if tick_schedule is not None:
+        clock = ReplayClock(dt_ns, tick_schedule, max_ticks=limit + 10_000)
+    else:
+        clock = LockstepClock(dt_ns, max_ticks=limit + 10_000, progress=progress, progress_total=total)
+    resolved, extra = run_metadata(cfg, name, clock.name, start_time_ns=t0_wall_ns)
     if recorder is not None:
-        recorder.write_run_metadata(resolved, phase_names, {"clock": "lockstep", "version": __version__,
-                                                             "start_time_ns": t0_wall_ns})
-    wall0 = time.perf_counter()
-    interrupted = False
-    # Ctrl-C stops in order between ticks (stop ramp recorded, file finalized), as `run` does.
-    stop_requested = [False]
-    old_handler = None
-    if threading.current_thread() is threading.main_thread():
-        def _on_sigint(_sig: int, _frame: object) -> None:
-            stop_requested[0] = True
-
-        old_handler = signal.signal(signal.SIGINT, _on_sigint)
+        recorder.write_run_metadata(resolved, phase_names, extra)
+    run_obj = Run(body, clock)
     body.rig.open()
     try:
-        body.command(Command.ARM, t_ns=0, seq=0)
-        body.command(Command.START, t_ns=0, seq=0)
-        seq = 0
-        tick = body.tick
-        report = max(total // 100, 1)
-        state = State.RUNNING
-        # The running ticks (+1 for the tick that stops), then at most the full stop ramp
-        # (a fault ends the run at once).
-        limit = total + 1 + body.stop_ramp_ticks_max
-        while seq < limit:
-            if stop_requested[0] and not interrupted:
-                interrupted = True
-                if body.state is State.RUNNING:
-                    body.command(Command.STOP, t_ns=seq * dt_ns, seq=seq, reason="SIGINT")
-            state = tick(seq, seq * dt_ns)
-            seq += 1
-            if state is State.FINISHED or state is State.FAULT:
-                break
-            if progress is not None and seq % report == 0:
-                progress(min(seq, total), total)
+        run_obj.execute()
         sink.flush()
-        if progress is not None:
-            progress(total, total)
     finally:
         body.rig.close()
-        if old_handler is not None:
-            signal.signal(signal.SIGINT, old_handler)
-    wall = time.perf_counter() - wall0
     samples = np.concatenate(blocks) if blocks else np.zeros(0, dtype=SAMPLE_DTYPE)
-    summary = summarize(running_samples(samples), phase_names) if keep_samples else {}
-    summary.update({
-        "controller": resolved["run"]["controller"],
-        "scenario": run.scenario.name,
-        "rig": cfg.rig.name,
-        "final_state": state.name.lower(),
-        "fault": body.fault.to_dict() if body.fault is not None else None,
-        "samples_recorded": sink.count,
-        "limited_ticks": body.sup.limited_count,
-        "wall_s": wall,
-        "realtime_factor": (seq * run.gains.dt_s) / wall if wall > 0 else None,
-        "interrupted": interrupted,
-    })
+    summary = run_obj.summary(controller=name, scenario=run.scenario.name, rig=cfg.rig.name,
+                              samples_recorded=sink.count, out=str(out_path) if out_path is not None else None)
+    if keep_samples:
+        summary = summary.with_metrics(summarize(running_samples(samples), phase_names))
     if recorder is not None:
-        recorder.close(summary)
+        recorder.close(summary.to_dict())
     return SimResult(summary=summary, samples=samples, phase_names=phase_names, events=events,
-                     out_path=out_path, wall_s=wall)
+                     out_path=out_path, wall_s=run_obj.wall_s)

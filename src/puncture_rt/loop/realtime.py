@@ -8,8 +8,10 @@ Order of a run (each step can fail cleanly before the next starts):
    MCAP file and Zenoh and reports ready;
 3. real-time setup of this process (affinity, SCHED_FIFO, mlockall, gc), each step
    reported; SIGINT/SIGTERM handlers that request an orderly stop;
-4. the clock: arm (sensors read, safe output) for ``arm_s``, start, run the scenario,
-   stop ramp, finished, or fault (latched, the run ends);
+4. the run driver (:class:`~puncture_rt.loop.driver.Run`) on the fixed-rate clock: arm
+   (sensors read, safe output) for ``arm_s``, start (or wait for a remote start), run
+   the scenario, stop ramp, finished, or fault (latched: the run ends, or with
+   ``wait_for_start`` waits for a remote recover);
 5. undo the real-time setup, hand the summary to the I/O process, which drains the
    ring, closes the file with the summary and sends the merged summary back.
 
@@ -20,34 +22,30 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
-import signal
-import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
-from puncture_rt import __version__
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig
 from puncture_rt.config.run import OverrunPolicy
 from puncture_rt.errors import RecordingError, UsageError
 from puncture_rt.hal.rig import Rig, make_rig
 from puncture_rt.loop import ring as R
+from puncture_rt.loop.driver import Run, TickFn, run_metadata
 from puncture_rt.loop.fixed_rate import (PART_NAMES, FixedRateClock, PartTimer, TimedRig, TimedSink, realtime_section,
                                          spin_ns)
 from puncture_rt.loop.io_process import IoArgs, io_main
 from puncture_rt.loop.lifecycle import Command, State
 from puncture_rt.loop.rt_setup import RealtimeSetup, other_cpus
+from puncture_rt.loop.summary import RunSummary
 from puncture_rt.loop.wiring import build_body
 
 _CMDS = {R.CMD_STOP: Command.STOP, R.CMD_ARM: Command.ARM, R.CMD_START: Command.START,
          R.CMD_RECOVER: Command.RECOVER}
 _HEARTBEAT_STALE_NS = 3_000_000_000
-_POLL_MASK = 63
 
 
 def with_rate(cfg: LoadedConfig, rate_hz: float) -> LoadedConfig:
@@ -74,26 +72,13 @@ def default_out_path(cfg: LoadedConfig, controller: str) -> Path:
     return Path(cfg.run.recording.out_dir) / f"{stamp}-{controller}-{cfg.run.scenario.name}.mcap"
 
 
-@dataclass
-class _Ctl:
-    """Mutable state shared by the tick closure and the signal handlers."""
-
-    stop_reason: str | None = None
-    stop_handled: bool = False
-    k_start: int = -1
-    running_ticks: int = 0
-    cmd_seq: int = 0
-    io_dead: str | None = None
-    commands: int = 0
-
-
 def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration_s: float | None = None,
         rate_hz: float | None = None, out_path: Path | None = None, record: bool = True,
         rt: bool = True, require_rt: bool = False, zenoh_config: str | None = None,
         zenoh_overrides: dict[str, Any] | None = None, arm_s: float = 0.05,
         timing: bool = True, install_signals: bool = True, start_method: str = "spawn",
-        on_start: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
-    """Run the scenario in real time and return the summary.
+        on_start: Callable[[dict[str, Any]], None] | None = None, wait_for_start: bool = False) -> RunSummary:
+    """Run the scenario in real time and return the typed summary.
 
     Parameters
     ----------
@@ -126,6 +111,10 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
     on_start
         Called once everything is open, just before the clock starts, with
         ``{"out", "telemetry", "rate_hz"}`` (the CLI prints a line).
+    wait_for_start
+        Stay ARMED (sensors read, output safe, recorded and published) until a remote
+        ``start``; after a fault stay up, latched, for a remote ``recover``. Only a stop
+        (SIGINT/SIGTERM, remote ``stop``, the I/O process) ends the run.
     start_method
         multiprocessing start method of the I/O process (``spawn``: the caller's main
         module must be import-safe, i.e. guarded by ``if __name__ == "__main__"``).
@@ -150,6 +139,9 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
     run_cfg = cfg.run
     name = ControllerName(controller or run_cfg.controller)  # a plain string works too
     name_s = name.value
+    if wait_for_start and not (run_cfg.telemetry.enabled and run_cfg.telemetry.commands_enabled):
+        raise UsageError(option="wait_for_start", value=True,
+                         rule="needs telemetry.enabled and telemetry.commands_enabled (remote start)")
     period_ns = round(run_cfg.gains.dt_s * 1e9)
     loop = run_cfg.loop
 
@@ -172,8 +164,7 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
             notes.append(f"rig is hardware-timed: overrun={policy.value} replaced by hardware_paced")
             policy = OverrunPolicy.HARDWARE_PACED
 
-        ring = R.SharedRing.create(loop.ring_capacity, 256)
-        ring.blackbox_samples = run_cfg.supervisor.blackbox_samples
+        ring = R.SharedRing.create(loop.ring_capacity, 256)  # the body adds the fault's black box
         timer = PartTimer(PART_NAMES)
         trig = TimedRig(rig, timer) if timing else None
         sink: Any = TimedSink(ring, timer) if timing else ring
@@ -181,8 +172,6 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
         if duration_s is not None:
             body.seqn.limit_ns = round(duration_s * 1e9)
         phase_names = body.seqn.names
-        resolved = cfg.to_dict()
-        resolved["run"]["controller"] = name_s
 
         path: Path | None = None
         if record and run_cfg.recording.enabled:
@@ -200,11 +189,13 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
                          "zenoh_config": zenoh_config, "zenoh_overrides": zenoh_overrides}
         loop_cpu = loop.cpu if loop.cpu is not None else max(os.sched_getaffinity(0))
         t0_wall = time.time_ns()
+        resolved, run_extra = run_metadata(cfg, name, _FixedRate.name, rate_hz=1e9 / period_ns,
+                                           overrun=policy.value, command="run", start_time_ns=t0_wall,
+                                           wait_for_start=wait_for_start)
         args = IoArgs(spec=ring.spec, out_path=str(path) if path else None, t0_wall_ns=t0_wall,
                       compression=run_cfg.recording.compression.value,
                       chunk_size=run_cfg.recording.chunk_size_bytes, config=resolved, phase_names=phase_names,
-                      run_extra={"clock": "fixed_rate", "version": __version__, "rate_hz": 1e9 / period_ns,
-                                 "overrun": policy.value, "command": "run"},
+                      run_extra=run_extra,
                       telemetry=telemetry, cpus=other_cpus(loop_cpu) if rt else None, parent_pid=os.getpid())
         ctx: Any = mp.get_context(start_method)
         conn, child = ctx.Pipe()
@@ -216,12 +207,13 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
             on_start({"out": str(path) if path else None, "telemetry": ready.get("telemetry"),
                       "rate_hz": 1e9 / period_ns})
 
-        summary = _run_clock(cfg, body, rig, trig, timer if timing else None, ring, proc, policy, period_ns,
-                             arm_s, rt, require_rt, install_signals)
-        summary.update({"controller": name_s, "scenario": run_cfg.scenario.name, "rig": cfg.rig.name,
-                        "backend": cfg.rig.backend.value, "notes": notes, "out": str(path) if path else None,
-                        "telemetry": ready.get("telemetry"), "start_time_ns": t0_wall})
-        return _finish(summary, ring, proc, conn)
+        run_obj, report = _run_clock(cfg, body, rig, trig, timer if timing else None, ring, proc, policy,
+                                     period_ns, arm_s, rt, require_rt, install_signals, wait_for_start)
+        core = run_obj.summary(controller=name, scenario=run_cfg.scenario.name, rig=cfg.rig.name,
+                               samples_recorded=ring.written, out=str(path) if path else None)
+        report.update({"backend": cfg.rig.backend.value, "notes": notes, "telemetry": ready.get("telemetry"),
+                       "start_time_ns": t0_wall})
+        return RunSummary.from_dict(_finish({**core.to_dict(), **report}, ring, proc, conn))
     finally:
         rig.close()
         if ring is not None and proc is not None and not ring.hdr[R.LOOP_DONE]:
@@ -303,124 +295,110 @@ def _run_ns(body: Any) -> int:
     return int(limit if limit is not None else body.seqn.nominal_ns)
 
 
+class _RingCommands:
+    """The loop's side of the ring's control block (a :class:`~puncture_rt.loop.driver.CommandPort`).
+
+    Publishes the state and last seq, watches the I/O process (exit code, heartbeat),
+    takes its stop requests and the remote-command mailbox; only header reads/writes
+    and a ``waitpid(WNOHANG)``.
+    """
+
+    def __init__(self, ring: R.SharedRing, proc: Any) -> None:
+        self.hdr = ring.hdr
+        self.proc = proc
+        self.cmd_seq = 0
+        self.io_dead: str | None = None
+
+    def poll(self, run: Run, seq: int, t_ns: int, state: State) -> None:
+        hdr = self.hdr
+        hdr[R.STATE] = int(state)
+        hdr[R.LAST_SEQ] = seq
+        if self.io_dead is None:
+            code = self.proc.exitcode
+            stale = time.monotonic_ns() - hdr[R.IO_HEARTBEAT_NS] > _HEARTBEAT_STALE_NS
+            if code is not None or stale:
+                self.io_dead = f"I/O process died (exit code {code})" if code is not None else \
+                    "I/O process stopped responding"
+                run.request_stop(self.io_dead)
+        req = hdr[R.STOP_REQ]
+        if req:
+            run.request_stop(R.STOP_REASONS.get(req, "stop requested"))
+        if hdr[R.CMD_SEQ] != self.cmd_seq:
+            self.cmd_seq = hdr[R.CMD_SEQ]
+            cmd = _CMDS.get(hdr[R.CMD_CODE])
+            ok = cmd is not None and run.remote(cmd, seq=seq, t_ns=t_ns)
+            hdr[R.STATE] = int(run.body.state)
+            hdr[R.CMD_RESULT] = 1 if ok else 0
+            hdr[R.CMD_ACK_SEQ] = self.cmd_seq
+
+
+class _FixedRate:
+    """The fixed-rate clock as a driver :class:`~puncture_rt.loop.driver.Clock`, with part timing."""
+
+    name = "fixed_rate"
+
+    def __init__(self, clock: FixedRateClock, trig: TimedRig | None, timer: PartTimer | None) -> None:
+        self.clock = clock
+        self.period_ns = clock.period_ns
+        self.trig = trig
+        self.timer = timer
+
+    def stall(self, duration_ns: int) -> None:
+        spin_ns(duration_ns)
+
+    def run(self, tick: TickFn) -> None:
+        trig = self.trig
+        timer = self.timer
+        if trig is None or timer is None:
+            self.clock.run(tick)
+            return
+        pc = time.perf_counter_ns
+
+        def timed(seq: int, k: int, t_ns: int, late: int, missed: int) -> bool:
+            t = pc()
+            trig.t_start = t
+            keep = tick(seq, k, t_ns, late, missed)
+            timer.add(4, pc() - t)
+            return keep
+
+        self.clock.run(timed)
+
+
 def _run_clock(cfg: LoadedConfig, body: Any, rig: Rig, trig: TimedRig | None, timer: PartTimer | None,
                ring: R.SharedRing, proc: Any, policy: OverrunPolicy, period_ns: int, arm_s: float, rt: bool,
-               require_rt: bool, install_signals: bool) -> dict[str, Any]:
+               require_rt: bool, install_signals: bool, wait_for_start: bool) -> tuple[Run, dict[str, Any]]:
     """Real-time part: set up, tick until finished/fault, undo. No I/O in here."""
     loop = cfg.run.loop
     clock = FixedRateClock(period_ns, policy=policy, busy_wait_ns=loop.busy_wait_ns,
                            stats_capacity=min(1 << 22, _run_ns(body) // period_ns + 200_000),
                            pace=rig.wait_sample if policy is OverrunPolicy.HARDWARE_PACED else None)
-    c = _Ctl()
     hdr = ring.hdr
     n_run = _run_ns(body) // period_ns
-    arm_k = max(1, round(arm_s * 1e9 / period_ns))
-    body_tick = body.tick
-    faults = body.faults
-    faults_on = faults.enabled
-    pc = time.perf_counter_ns
-    RUNNING, ARMED, FINISHED, FAULT = State.RUNNING, State.ARMED, State.FINISHED, State.FAULT
-
-    def poll(seq: int, t_ns: int, state: State) -> None:
-        hdr[R.STATE] = int(state)
-        hdr[R.LAST_SEQ] = seq
-        if c.io_dead is None:
-            code = proc.exitcode
-            stale = time.monotonic_ns() - hdr[R.IO_HEARTBEAT_NS] > _HEARTBEAT_STALE_NS
-            if code is not None or stale:
-                c.io_dead = f"I/O process died (exit code {code})" if code is not None else \
-                    "I/O process stopped responding"
-                c.stop_reason = c.stop_reason or c.io_dead
-        req = hdr[R.STOP_REQ]
-        if req and c.stop_reason is None:
-            c.stop_reason = R.STOP_REASONS.get(req, "stop requested")
-        if hdr[R.CMD_SEQ] != c.cmd_seq:
-            c.cmd_seq = hdr[R.CMD_SEQ]
-            cmd = _CMDS.get(hdr[R.CMD_CODE])
-            ok = cmd is not None and body.lifecycle.allowed(cmd)
-            if ok:
-                c.commands += 1
-                if cmd is Command.STOP and c.stop_reason is None:
-                    c.stop_reason = "remote stop"
-                    c.stop_handled = True
-                body.command(cmd, t_ns=t_ns, seq=seq, reason="remote")
-                if cmd is Command.START:
-                    c.k_start = -2  # remote start: window bookkeeping not exact
-            hdr[R.CMD_RESULT] = 1 if ok else 0
-            hdr[R.CMD_ACK_SEQ] = c.cmd_seq
-
-    def tick(seq: int, k: int, t_ns: int, late: int, missed: int) -> bool:
-        if trig is not None:
-            t = pc()
-            trig.t_start = t
-            state = body_tick(seq, t_ns, late, missed)
-            timer.add(4, pc() - t)  # type: ignore[union-attr]
-        else:
-            state = body_tick(seq, t_ns, late, missed)
-        if faults_on:
-            d = faults.extra_delay_ns(t_ns)
-            if d:
-                spin_ns(d)
-        if state is RUNNING:
-            c.running_ticks += 1
-        if seq & _POLL_MASK == 0:
-            poll(seq, t_ns, state)
-            state = body.state
-        if c.stop_reason is not None and not c.stop_handled:
-            if state is RUNNING or state is ARMED:
-                c.stop_handled = True
-                body.command(Command.STOP, t_ns=t_ns, seq=seq, reason=c.stop_reason)
-                state = body.state
-            elif state is not State.STOPPING:
-                c.stop_handled = True
-        if seq == 0 and state is State.CONFIGURED:
-            body.command(Command.ARM, t_ns=t_ns, seq=seq)
-        elif state is ARMED and c.k_start == -1 and k + 1 >= arm_k and c.stop_reason is None:
-            c.k_start = k + 1
-            body.command(Command.START, t_ns=(k + 1) * period_ns, seq=seq)
-        return state is not FINISHED and state is not FAULT
-
+    commands = _RingCommands(ring, proc)
+    run_obj = Run(body, _FixedRate(clock, trig, timer), arm_ticks=max(1, round(arm_s * 1e9 / period_ns)),
+                  wait_for_start=wait_for_start, commands=commands)
     setup = RealtimeSetup(cpu=loop.cpu, priority=loop.priority, require=require_rt) if rt else None
-    old: dict[int, Any] = {}
-    signals_on = install_signals and threading.current_thread() is threading.main_thread()
-
-    def on_signal(sig: int, _frame: FrameType | None) -> None:
-        if c.stop_reason is None:
-            c.stop_reason = signal.Signals(sig).name
-
     try:
-        if signals_on:
-            for s in (signal.SIGINT, signal.SIGTERM):
-                old[s] = signal.signal(s, on_signal)
         with realtime_section(clock, setup):
-            clock.run(tick)
+            run_obj.execute(signals=install_signals)
     finally:
         hdr[R.STATE] = int(body.state)
         hdr[R.LAST_SEQ] = body.last_seq
         hdr[R.LOOP_DONE] = 1
-        for signum, handler in old.items():
-            signal.signal(signum, handler)
     timing_summary = clock.stats.summary()
-    if c.k_start >= 0:
-        timing_summary["running_missed_periods"] = clock.stats.missed_in(c.k_start, c.k_start + n_run)
-    timing_summary["running_ticks"] = c.running_ticks
+    if run_obj.k_start >= 0:
+        timing_summary["running_missed_periods"] = clock.stats.missed_in(run_obj.k_start, run_obj.k_start + n_run)
+    timing_summary["running_ticks"] = run_obj.running_ticks
     timing_summary["period_ns"] = period_ns
     timing_summary["busy_wait_ns"] = clock.busy_wait_ns
-    st = body.state
-    return {
-        "clock": "fixed_rate",
+    report = {
         "rate_hz": 1e9 / period_ns,
         "overrun": policy.value,
         "duration_s": _run_ns(body) * 1e-9,
-        "final_state": st.name.lower(),
-        "fault": body.fault.to_dict() if body.fault is not None else None,
-        "stop_reason": c.stop_reason or ("scenario complete" if st is FINISHED else None),
-        "io_dead": c.io_dead,
-        "remote_commands": c.commands,
+        "io_dead": commands.io_dead,
         "timing": timing_summary,
         "parts": timer.summary() if timer is not None else None,
         "rt_setup": setup.report if setup is not None else [],
         "samples_emitted": ring.written,
-        "limited_ticks": body.sup.limited_count,
-        "ticks": clock.ticks,
     }
+    return run_obj, report

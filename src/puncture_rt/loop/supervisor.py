@@ -36,6 +36,11 @@ class Fault:
         }
 
 
+def blackbox_range(seq: int, samples: int) -> dict[str, int]:
+    """The seq range of the last ``samples`` samples up to the fault at ``seq`` (the black box)."""
+    return {"first_seq": max(0, seq - samples), "last_seq": seq, "samples": min(seq, samples) + 1}
+
+
 class Supervisor:
     """Checks run in a fixed order every tick; the first failing one trips.
 
@@ -50,7 +55,7 @@ class Supervisor:
     """
 
     __slots__ = ("lim", "u_min", "u_max", "du_max", "_last_u", "_last_f", "_last_x", "_same_f",
-                 "_same_x", "_missed_run", "_window", "_wi", "_late_in_window", "limited_count")
+                 "_same_x", "_missed_run", "_window", "_wi", "_late_in_window", "limited_count", "_seq0")
 
     def __init__(self, limits: SupervisorLimits, rig: RigConfig, dt_s: float) -> None:
         self.lim = limits
@@ -67,10 +72,29 @@ class Supervisor:
         self._wi = 0
         self._late_in_window = 0
         self.limited_count = 0
+        self._seq0 = -1
 
     def reset_output(self, u_V: float) -> None:
         """Tell the slew limiter what the output currently is."""
         self._last_u = u_V
+
+    def on_activate(self, u_V: float) -> None:
+        """Lifecycle hook (ARM, START, RECOVER): start the checks afresh from output ``u_V``, V.
+
+        The slew limiter starts from ``u_V``; the deadline watchdogs (consecutive misses,
+        the success-rate window) and the stuck-sensor counters forget the previous run.
+        The limits and ``limited_count`` (a run total) are kept.
+        """
+        self._last_u = u_V
+        self._last_f = math.nan
+        self._last_x = math.nan
+        self._same_f = 0
+        self._same_x = 0
+        self._missed_run = 0
+        self._window[:] = bytes(len(self._window))
+        self._wi = 0
+        self._late_in_window = 0
+        self._seq0 = -1
 
     def check_timing(self, missed: int, seq: int, t_ns: int) -> Fault | None:
         """Deadline watchdogs: N consecutive missed ticks, and the on-time rate in a window."""
@@ -83,7 +107,9 @@ class Supervisor:
         if self._missed_run >= self.lim.missed_deadlines_max:
             return Fault("watchdog_missed_deadlines", float(self._missed_run),
                          float(self.lim.missed_deadlines_max), t_ns, seq)
-        if seq >= len(w):
+        if self._seq0 < 0:
+            self._seq0 = seq
+        if seq - self._seq0 >= len(w):
             ok = 1.0 - self._late_in_window / len(w)
             if ok < self.lim.success_min:
                 return Fault("watchdog_success_rate", ok, self.lim.success_min, t_ns, seq)

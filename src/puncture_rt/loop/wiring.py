@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig
+from puncture_rt.config.run import GapPolicy
 from puncture_rt.controllers import make_controller
 from puncture_rt.hal.rig import Rig, make_rig
 from puncture_rt.loop.body import LoopBody, Sink
@@ -33,4 +34,5 @@ def build_body(cfg: LoadedConfig, sink: Sink, *, controller: ControllerName | No
         safe_voltage_V=run.supervisor.safe_voltage_V,
         stop_slew_V_per_s=run.supervisor.stop_slew_V_per_s,
         dt_s=run.gains.dt_s,
+        gap_policy=run.loop.gap_policy is GapPolicy.HOLD,
     )
