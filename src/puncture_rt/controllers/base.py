@@ -114,8 +114,9 @@ class Controller(ABC):
         huge ẍ(t−Δt), so Ĥ (and u) would spike. Instead:
 
         * the derivative histories are re-primed: the differences restart from the
-          first sample after the gap, the velocity is held for that sample and ẍ until
-          three samples Δt apart exist again (:meth:`Differentiator.reprime`);
+          first sample measured after the gap (a sensor's transport delay of one sample
+          is allowed for); the velocity is held until then and ẍ until three samples
+          Δt apart exist again (:meth:`Differentiator.reprime`);
         * Ĥ is held (Ξ = 0) over the same samples (:meth:`TimeDelayEstimator.hold`);
         * u stays continuous: it is computed as usual from the held estimates, so only
           the measured errors (e_p, e_f) move it, never a derivative of the gap.
@@ -129,7 +130,7 @@ class Controller(ABC):
             Periods skipped just before this step (≥ 1).
         """
         self.diff.reprime()
-        self.tde.hold(self.diff.settle_samples)
+        self.tde.hold(self.diff.gap_samples)
 
     def set_impedance(self, impedance: Impedance) -> None:
         """Change the target impedance at a phase boundary (the states carry over)."""

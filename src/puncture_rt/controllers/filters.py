@@ -68,6 +68,9 @@ class Differentiator:
 
     #: samples after a (re)start before ẍ(t−Δt) is again a difference of samples Δt apart
     settle_samples = 2
+    #: samples a gap takes to reach the measurement (a sensor's transport delay, e.g. the
+    #: LK-H022's processing: one sample); a restart after a gap waits this long
+    gap_lag_samples = 1
 
     def __init__(self, dt_s: float, *, velocity: DerivativeFilter, accel: DerivativeFilter) -> None:
         self._dt = dt_s
@@ -82,34 +85,42 @@ class Differentiator:
         self._v = 0.0
         self._a = 0.0
 
-    def reprime(self) -> None:
-        """A gap in the samples: restart the differences from the next sample (gap policy).
+    @property
+    def gap_samples(self) -> int:
+        """Samples after a gap whose ẍ(t−Δt) would span it: ``gap_lag_samples + settle_samples``."""
+        return self.gap_lag_samples + self.settle_samples
 
-        The next sample becomes x_(k−1) = x_(k−2); for it the filtered velocity is held,
-        and ẍ for it and the one after (the first two differences would span the gap).
-        The filters keep their state.
+    def reprime(self) -> None:
+        """A gap in the samples: restart the differences after it (gap policy).
+
+        The next ``gap_lag_samples`` samples may still be measured before the gap (a
+        sensor's transport delay); the sample after them becomes x_(k−1) = x_(k−2). Until
+        then the filtered velocity is held, and ẍ until two differences Δt apart exist
+        (:attr:`gap_samples` samples in all). The filters keep their state.
         """
-        self._started = False
-        self._hold = self.settle_samples
+        self._hold = self.gap_samples
 
     def update(self, x: float) -> tuple[float, float]:
         """Push x_k; return (ẋ_k, ẍ_(k−1)), µm/s and µm/s², both filtered."""
+        hold = self._hold
+        if hold:
+            self._hold = hold - 1
+            if hold == self.settle_samples:  # the first sample measured after the gap: restart here
+                self._x1 = self._x2 = x
+                return self._v, self._a
         if not self._started:
             self._x1 = self._x2 = x
             self._started = True
-            if not self._hold:
-                self._vf.reset(0.0)
-                self._af.reset(0.0)
+            self._vf.reset(0.0)
+            self._af.reset(0.0)
         v = (x - self._x1) * self._inv_dt
         a = (x - 2.0 * self._x1 + self._x2) * self._inv_dt2
         self._x2 = self._x1
         self._x1 = x
-        hold = self._hold
-        if hold:
-            self._hold = hold - 1
-            if hold < self.settle_samples:  # the velocity is a difference Δt apart again
-                self._v = self._vf(v)
+        if hold > self.settle_samples:   # still measured across the gap: nothing valid
             return self._v, self._a
         self._v = self._vf(v)
+        if hold:                          # the velocity is valid again, ẍ not yet
+            return self._v, self._a
         self._a = self._af(a)
         return self._v, self._a
