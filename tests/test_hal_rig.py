@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import sys
-import timeit
 import tomllib
 from pathlib import Path
 
@@ -153,21 +152,67 @@ def test_nidaq_missing_raises_hardware_error(monkeypatch: pytest.MonkeyPatch) ->
         make_rig(RigConfig(backend=Backend.NIDAQ, sim=None))
 
 
-def test_tick_cost_is_small() -> None:
-    """A full tick (read + write) on the default sim, 4 substeps: well under 10 µs on a
-    desktop CPU; the bound here is loose so that a loaded CI machine does not flake."""
+def test_many_ticks_of_the_real_read_write_path() -> None:
+    """The per-cycle path a run takes (read, write, read back), over many ticks.
+
+    Its cost is measured by scripts/bench_sim.py and bench_loop.py, not here: the
+    machines are shared and a timing bound only flakes.
+    """
     r = open_rig(RigConfig(), seed=0)
     m = Measurement()
-    t = [0]
+    try:
+        assert r.activate(0.0) is Status.OK and r.applied_u_V == 0.0
+        for k in range(1, 20_001):
+            u = 50.0 + 20.0 * math.sin(k * 1e-3)
+            assert r.read(k * PERIOD_NS, m) is Status.OK
+            assert m.f_valid and m.x_valid and math.isfinite(m.f_uN) and math.isfinite(m.x_um)
+            assert r.write(u) is Status.OK and r.applied_u_V == u
+        assert r.backend.t_ns == 20_000 * PERIOD_NS  # type: ignore[attr-defined]
+        assert m.x_um > 1.0                          # the stage moved under the written voltage
+        assert r.deactivate(0.0) is Status.OK and r.applied_u_V == 0.0
+    finally:
+        r.close()
 
-    def tick() -> None:
-        t[0] += PERIOD_NS
-        r.read(t[0], m)
-        r.write(50.0)
 
-    n = 20_000
-    best = min(timeit.repeat(tick, number=n, repeat=3)) / n
-    assert best < 50e-6
+class _HookDaq:
+    """A backend that logs the lifecycle calls."""
+
+    hardware_paced = False
+
+    def __init__(self, fail: str = "") -> None:
+        self.calls: list[str] = []
+        self.fail = fail
+
+    def open(self) -> None: ...
+    def close(self) -> None: ...
+    def read(self, t_ns: int, out) -> Status:  # type: ignore[no-untyped-def]
+        return Status.OK
+
+    def write(self, volts: float) -> Status:
+        self.calls.append(f"write {volts:g}")
+        return Status.ERROR if self.fail == "write" else Status.OK
+
+    def activate(self) -> Status:
+        self.calls.append("activate")
+        return Status.ERROR if self.fail == "activate" else Status.OK
+
+    def deactivate(self) -> Status:
+        self.calls.append("deactivate")
+        return Status.OK
+
+    def wait_sample(self) -> Status:
+        return Status.OK
+
+
+@pytest.mark.parametrize("fail", ["", "write", "activate"])
+def test_rig_lifecycle_hooks_start_and_leave_the_output_safe(fail: str) -> None:
+    daq = _HookDaq(fail)
+    rig = Rig(daq, RigConfig())  # type: ignore[arg-type]
+    expect = Status.ERROR if fail else Status.OK
+    assert rig.activate(0.0) is expect
+    assert rig.deactivate(0.0) is (Status.ERROR if fail == "write" else Status.OK)
+    # the backend starts before the safe output is written, and stops after it is written again
+    assert daq.calls == ["activate", "write 0", "write 0", "deactivate"]
 
 
 class _RailDaq:

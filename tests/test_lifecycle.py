@@ -107,3 +107,142 @@ def test_stop_ramp_is_bounded_by_slew() -> None:
         assert n == pytest.approx(5.0 / step, abs=2)
     finally:
         body.rig.close()
+
+
+# --- the components' lifecycle hooks -------------------------------------------------------
+
+def _drive(ctl, n: int, seed: int, u_feedback: bool = True) -> list[tuple[float, ...]]:
+    """Step ``ctl`` with a noisy contact-like input; the outputs (u, s, k̂, Ĥ, Ξ) of every step."""
+    import math
+    import random
+
+    rng = random.Random(seed)
+    outs = []
+    for k in range(n):
+        t = k * 1e-4
+        x = 50.0 + 2.0 * math.sin(40.0 * t) + rng.gauss(0.0, 0.02)
+        f = 300.0 + 80.0 * math.sin(25.0 * t) + rng.gauss(0.0, 0.5)
+        o = ctl.step(x, f, 50.0, 0.0, 0.0, 250.0)
+        if u_feedback:
+            ctl.applied(max(-20.0, min(150.0, o.u_V)))
+        outs.append((o.u_V, o.s, o.k_hat, o.H_hat, o.Xi))
+    return outs
+
+
+@pytest.mark.parametrize("name", list(ControllerName))
+def test_controller_on_activate_starts_from_a_fresh_state(name: ControllerName) -> None:
+    """START must not carry integrators, k̂ or the TDE history over from the last run."""
+    from puncture_rt.config.run import RunConfig
+    from puncture_rt.controllers import make_controller
+
+    run = RunConfig()
+    imp = run.scenario.phases[0].impedance or run.impedance
+    used = make_controller(name, run.gains, imp)
+    first = _drive(used, 3000, seed=1)
+    assert first[-1][2] != run.gains.k_hat_initial or first[-1][1] != first[0][1]  # state did build up
+    out_obj = used.out
+    used.on_activate(0.0)
+    assert used.out is out_obj and used.out.k_hat == run.gains.k_hat_initial
+    fresh = make_controller(name, run.gains, imp)
+    fresh.tde.applied(0.0)
+    assert _drive(used, 500, seed=2) == _drive(fresh, 500, seed=2)  # bit-equal to a new controller
+
+
+def test_start_after_recover_runs_a_fresh_controller_and_supervisor() -> None:
+    events: list[tuple[str, dict[str, object]]] = []
+    sink = BlockSink(lambda b: None, lambda t, s, k, d: events.append((k, d)))
+    cfg = resolve("configs/paper-cosine.toml", overrides=[
+        "telemetry.enabled=false", 'faults=[{kind="read_error", at_s=0.2, duration_s=0.0002}]'])
+    body = build_body(cfg, sink, controller=ControllerName("artdic"))
+    ctl = body.ctl
+    gains = cfg.run.gains
+    body.rig.open()
+    try:
+        body.activate()
+        body.command(Command.ARM, t_ns=0, seq=0)
+        body.command(Command.START, t_ns=0, seq=0)
+        seq = 0
+        while body.state is State.RUNNING:
+            body.tick(seq, seq * 100_000)
+            seq += 1
+        assert body.state is State.FAULT and body.fault is not None and body.fault.check == "hal_read_error"
+        assert ctl.manifold.integral != 0.0 and ctl.tde.H_hat != 0.0  # type: ignore[attr-defined]
+        for _ in range(10):  # latched: START is refused, the output stays safe
+            body.tick(seq, seq * 100_000)
+            seq += 1
+            assert body.state is State.FAULT and body.u_V == body.safe_V
+        body.command(Command.RECOVER, t_ns=seq * 100_000, seq=seq, reason="test")
+        assert body.fault is None and body.state is State.ARMED
+        body.command(Command.START, t_ns=seq * 100_000, seq=seq)
+        assert ctl.manifold.integral == 0.0 and ctl.reach.sign_integral == 0.0  # type: ignore[attr-defined]
+        assert ctl.gain.k_hat == gains.k_hat_initial and ctl.tde.H_hat == 0.0
+        assert body.sup._missed_run == 0 and body.sup._late_in_window == 0
+        for _ in range(2000):
+            body.tick(seq, seq * 100_000)
+            seq += 1
+        assert body.state is State.RUNNING
+    finally:
+        body.deactivate()
+        body.rig.close()
+    transitions = [(d["from"], d["to"]) for k, d in events if k == "transition"]
+    assert transitions == [("configured", "armed"), ("armed", "running"), ("fault", "armed"), ("armed", "running")]
+
+
+class _Operator:
+    """A scripted remote operator: {tick: command}, applied through the driver's mailbox path."""
+
+    def __init__(self, script: dict[int, Command]) -> None:
+        self.script = script
+        self.results: list[tuple[int, str, bool]] = []
+
+    def poll(self, run, seq: int, t_ns: int, state: State) -> None:  # type: ignore[no-untyped-def]
+        for at, cmd in list(self.script.items()):
+            if seq >= at:
+                del self.script[at]
+                self.results.append((seq, cmd.value, run.remote(cmd, seq=seq, t_ns=t_ns)))
+
+
+def test_wait_for_start_stays_armed_and_up_in_fault_for_a_remote_recover() -> None:
+    from puncture_rt.loop.driver import Run
+    from puncture_rt.loop.lockstep import LockstepClock
+
+    events: list[tuple[str, dict[str, object]]] = []
+    sink = BlockSink(lambda b: None, lambda t, s, k, d: events.append((k, d)))
+    # the fault hits while the operator has the rig running; the scenario is 0.3 s
+    cfg = resolve("configs/paper-cosine.toml", overrides=[
+        "telemetry.enabled=false", 'faults=[{kind="position_nan", at_s=0.1, duration_s=0.0001}]'])
+    body = build_body(cfg, sink, controller=ControllerName("artdic"))
+    body.seqn.limit_ns = 300_000_000
+    op = _Operator({640: Command.START, 1280: Command.START, 1920: Command.RECOVER, 2560: Command.START})
+    run = Run(body, LockstepClock(100_000, max_ticks=100_000), wait_for_start=True, commands=op)
+    body.rig.open()
+    try:
+        run.execute(signals=False)
+    finally:
+        body.rig.close()
+    assert op.results == [(640, "start", True), (1280, "start", False), (1920, "recover", True),
+                          (2560, "start", True)]
+    transitions = [(d["from"], d["to"], d.get("reason")) for k, d in events if k == "transition"]
+    assert transitions == [("configured", "armed", None), ("armed", "running", "remote"),
+                           ("fault", "armed", "remote"), ("armed", "running", "remote"),
+                           ("running", "stopping", "scenario complete"), ("stopping", "finished", "scenario complete")]
+    s = run.summary(controller=ControllerName("artdic"), scenario="cosine", rig="sim", samples_recorded=0)
+    assert s.final_state == "finished" and s.remote_commands == 3 and s.fault is None
+
+
+def test_without_wait_for_start_a_fault_ends_the_run_once_the_output_is_safe() -> None:
+    from puncture_rt.loop.driver import Run
+    from puncture_rt.loop.lockstep import LockstepClock
+
+    sink = BlockSink(lambda b: None, lambda t, s, k, d: None)
+    cfg = resolve("configs/paper-cosine.toml", overrides=[
+        "telemetry.enabled=false", 'faults=[{kind="position_nan", at_s=0.1, duration_s=0.0001}]'])
+    body = build_body(cfg, sink, controller=ControllerName("artdic"))
+    run = Run(body, LockstepClock(100_000, max_ticks=100_000), arm_ticks=10)
+    body.rig.open()
+    try:
+        run.execute(signals=False)
+    finally:
+        body.rig.close()
+    assert body.state is State.FAULT and body.output_safe
+    assert run.ticks == 1001  # ticks 0..1000: the fault at 0.1 s ends the run at once

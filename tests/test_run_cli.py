@@ -182,3 +182,74 @@ def test_commands_enabled_without_access_control_refuses_to_start(tmp_path: Path
     assert res.exit_code == 2, res.output
     assert "access control" in res.output
     assert not out.exists()
+
+
+def test_wait_for_start_needs_remote_commands(tmp_path: Path) -> None:
+    res = CliRunner().invoke(_app, ["run", CONFIG, "--wait-for-start", "--no-rt", "--out", str(tmp_path / "w.mcap"),
+                                    "--set", "telemetry.enabled=false"])
+    assert res.exit_code == 2, res.output
+    assert "wait_for_start" in res.output and "commands_enabled" in res.output
+    assert "Traceback" not in res.output and not (tmp_path / "w.mcap").exists()
+
+
+def test_wait_for_start_remote_operator_recovers_and_starts(tmp_path: Path, tolerant_rig: Path) -> None:
+    """The service stays up ARMED, stays up latched in FAULT, and a remote recover + start run the scenario."""
+    import multiprocessing as mp
+    import threading
+
+    from _net import free_port
+    from puncture_rt.config.controller import ControllerName
+    from puncture_rt.config.loading import resolve
+    from puncture_rt.loop.realtime import run
+    from puncture_rt.telemetry.commands import send_command
+    from puncture_rt.telemetry.session import open_session
+
+    configs = REPO / "configs"
+    port = free_port()
+    overrides = {"listen/endpoints": [f"tcp/127.0.0.1:{port}"],
+                 "transport/auth/usrpwd/dictionary_file": str(configs / "zenoh-users-example.txt")}
+    # armed from t0; at 1 s a bad position reading trips the (armed) supervisor: FAULT, latched
+    cfg = resolve(CONFIG, rig_path=tolerant_rig, overrides=[
+        *QUIET, "telemetry.enabled=true", "telemetry.commands_enabled=true", "telemetry.rig_name=waitrig",
+        'faults=[{kind="position_nan", at_s=1.0, duration_s=0.001}]'])
+    out = tmp_path / "wait.mcap"
+    outcomes: list[tuple[str, str | None]] = []
+
+    def operator() -> None:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not out.exists():
+            time.sleep(0.1)
+        time.sleep(2.0)  # past the fault
+        sess = open_session(configs / "zenoh-client-operator-example.json5",
+                            overrides={"connect/endpoints": [f"tcp/127.0.0.1:{port}"], "connect/timeout_ms": 5000})
+        try:
+            for cmd in ("start", "recover", "start"):
+                for attempt in range(20):  # until the rig answers (routes take a moment to propagate)
+                    r = send_command(sess, "waitrig", cmd, request_id=f"{cmd}{attempt}", sender="test",
+                                     outcome_timeout=1.0)
+                    if r["outcome"] is not None:
+                        outcomes.append((cmd, r["outcome"].get("kind")))
+                        break
+        finally:
+            sess.close()
+
+    th = threading.Thread(target=operator, daemon=True)
+    th.start()
+    summary = run(cfg, controller=ControllerName("artdic"), duration_s=0.5, out_path=out, rt=False,
+                  zenoh_config=str(configs / "zenoh-acl-example.json5"), zenoh_overrides=overrides,
+                  wait_for_start=True)
+    th.join(timeout=10)
+    assert not any(p.name == "puncture-rt-io" for p in mp.active_children())
+    # START is refused while the fault is latched; recover, then start, are accepted
+    assert outcomes == [("start", "command_refused"), ("recover", "command_accepted"),
+                        ("start", "command_accepted")], outcomes
+    assert summary.final_state == "finished" and summary.fault is None and summary.remote_commands == 2
+    assert summary.stop_reason == "scenario complete"
+    rec = read_recording(out)
+    tr = [(e["detail"]["from"], e["detail"]["to"]) for e in rec.events if e["kind"] == "transition"]
+    assert tr == [("configured", "armed"), ("fault", "armed"), ("armed", "running"), ("running", "stopping"),
+                  ("stopping", "finished")]  # the trip itself is the "fault" event
+    assert [e["kind"] for e in rec.events].count("fault") == 1
+    s = rec.samples
+    running = s[s["state"] == int(State.RUNNING)]
+    assert 0 < len(running) <= 5000 and int(s["state"][-1]) == int(State.FINISHED)

@@ -175,3 +175,103 @@ def test_a_slow_stop_ramp_runs_to_the_end() -> None:
     assert int(np.sum(s["state"] == int(State.STOPPING))) > 11 * 1_000 + 100_000
     assert res.summary["final_state"] == "finished"
     assert int(s["state"][-1]) == int(State.FINISHED) and s["u_v"][-1] == pytest.approx(0.0)
+
+
+# --- faults in the loop, as simulate sees them ----------------------------------------------
+
+def _sim_faulted(*overrides: str, duration_s: float = 0.6):
+    cfg = resolve(root_cfg("paper-cosine"), overrides=["telemetry.enabled=false", *overrides])
+    return simulate(cfg, controller=ControllerName.ARTDIC, duration_s=duration_s)
+
+
+def test_late_tick_stalls_the_lockstep_clock_and_trips_the_watchdog() -> None:
+    """simulate used to ignore late_tick; now the stall skips deadlines as the fixed-rate clock does."""
+    res = _sim_faulted("supervisor.blackbox_samples=500",
+                       'faults=[{kind="late_tick", at_s=0.3, duration_s=0.0001, value=5.0}]')
+    s = res.summary
+    assert s.final_state == "fault" and s.fault is not None
+    assert s.fault.check == "watchdog_missed_deadlines" and s.fault.value == 50.0  # 5 ms at 10 kHz
+    assert s.missed_periods == 50
+    t = res.samples["t_ns"]
+    assert int(np.max(np.diff(t))) == 51 * 100_000                        # the gap is in the record
+    fault = next(e for e in res.events if e["kind"] == "fault")
+    bb = fault["detail"]["blackbox"]                                     # the black box, as in `run`
+    assert bb == {"first_seq": fault["seq"] - 500, "last_seq": fault["seq"], "samples": 501}
+    seqs = set(res.samples["seq"].tolist())
+    assert all(q in seqs for q in range(bb["first_seq"], bb["last_seq"] + 1))
+
+
+def test_write_error_leaves_the_output_safe_and_records_the_safe_write() -> None:
+    """After a write error the run used to end with its last sample at ~100 V in FAULT."""
+    from puncture_rt.recording.schema import FLAG_WRITE_ERROR
+
+    res = _sim_faulted('faults=[{kind="write_error", at_s=0.3, duration_s=0.02}]')
+    s = res.summary
+    assert s.fault is not None and s.fault.check == "hal_write_error"
+    smp = res.samples
+    fault = smp[smp["state"] == int(State.FAULT)]
+    before = smp[smp["state"] == int(State.RUNNING)]["u_v"][-1]
+    assert abs(before) > 1.0                                             # the output was live
+    # while the DAQ refuses writes the output holds, and every such sample says so
+    failing = fault[(fault["flags"] & FLAG_WRITE_ERROR) != 0]
+    assert len(failing) == 200 and np.all(failing["u_v"] == before)
+    # then the safe write goes through, is recorded, and the run ends there
+    assert fault["u_v"][-1] == pytest.approx(0.0) and (int(fault["flags"][-1]) & FLAG_WRITE_ERROR) == 0
+    assert s.output_safe and len(fault) == 201
+
+
+def test_summary_is_typed_and_its_json_form_round_trips() -> None:
+    from puncture_rt.loop.summary import RunSummary
+
+    res = simulate(resolve(None), controller=ControllerName.ARTDIC, duration_s=0.05)
+    s = res.summary
+    assert isinstance(s, RunSummary) and s.clock == "lockstep" and s.overall is not None
+    assert s.overall.samples == 500 and s.phases["track"].index == 0
+    d = s.to_dict()
+    assert json.loads(json.dumps(d)) == d
+    assert RunSummary.from_dict(d) == s
+    assert d["overall"] == s["overall"] and "index" not in d["overall"]  # the flat JSON shape
+
+
+# --- host stalls: the gap policy -------------------------------------------------------------
+
+#: a burst of four host stalls of 1.1–2.5 ms within 8 ticks at 0.5 s (10 kHz), the pattern
+#: that destabilized a recorded run (docs/realtime.md)
+_BURST = {5000: 1_100_000, 5002: 2_500_000, 5005: 1_800_000, 5007: 2_200_000}
+
+
+@pytest.mark.parametrize("policy,survives", [("off", False), ("hold", True)])
+def test_a_stall_burst_replayed_in_lockstep(policy: str, survives: bool) -> None:
+    from puncture_rt.loop.lockstep import stall_schedule
+
+    cfg = resolve(root_cfg("paper-cosine"), overrides=["telemetry.enabled=false", f"loop.gap_policy={policy}",
+                                                        "supervisor.missed_deadlines_max=120"])
+    res = simulate(cfg, controller=ControllerName.ARTDIC, duration_s=0.8,
+                   tick_schedule=stall_schedule(100_000, 8010, _BURST))
+    s = res.summary
+    assert s.clock == "replay" and s.gap_ticks >= 1
+    assert (s.final_state == "finished") is survives, s.fault
+    if survives:
+        assert s.missed_periods == 11 + 25 + 18 + 22 and s.gap_ticks == 4
+        run = running_samples(res.samples)
+        after = run[run["t_s"] > 0.55]
+        assert np.sqrt(np.mean((after["f_un"] - after["f_ref_un"]) ** 2)) < 50.0
+    else:
+        assert s.fault is not None and 0.5 < s.fault.t_ns * 1e-9 < 0.52  # within the burst's aftermath
+
+
+def test_tick_times_of_a_recording_give_back_its_schedule() -> None:
+    from puncture_rt.loop.lockstep import stall_schedule, tick_times
+
+    sched = stall_schedule(100_000, 100, {10: 350_000, 11: 100_000, 50: 1_000_000})
+    arr = np.zeros(len(sched), dtype=res_dtype())
+    arr["t_ns"] = [t.t_ns for t in sched]
+    arr["lateness_ns"] = [t.lateness_ns for t in sched]
+    assert tick_times(arr, 100_000) == sched
+    assert [t.missed for t in sched if t.missed] == [3, 1, 10]
+
+
+def res_dtype():  # type: ignore[no-untyped-def]
+    from puncture_rt.recording.schema import SAMPLE_DTYPE
+
+    return SAMPLE_DTYPE
