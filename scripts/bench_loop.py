@@ -102,7 +102,7 @@ def run_loop(rate_hz: float, duration_s: float, controller: str, out_dir: Path, 
     cfg = dataclasses.replace(cfg, rig=with_sensor_headroom(cfg.rig), rig_source="sim rig with sensor headroom")
     out = out_dir / f"bench-{int(rate_hz)}.mcap"
     s = run(cfg, controller=ControllerName(controller), duration_s=duration_s, rate_hz=rate_hz, out_path=out,
-            rt=rt)
+            rt=rt).to_dict()
     t = s["timing"]
     parts = s.get("parts") or {}
     return {

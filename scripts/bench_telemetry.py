@@ -172,7 +172,7 @@ def _loop_lateness(args: argparse.Namespace) -> dict[str, Any]:
                 try:
                     summary = run(cfg, controller=ControllerName.ARTDIC, duration_s=args.duration,
                                   out_path=Path(tmp) / f"r{rep}-{n}.mcap",
-                                  zenoh_overrides=loopback_overrides(listen=[port]), install_signals=False)
+                                  zenoh_overrides=loopback_overrides(listen=[port]), install_signals=False).to_dict()
                     received = []
                     for p in subs:
                         out, _ = p.communicate(timeout=args.duration + 30)

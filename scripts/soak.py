@@ -91,10 +91,10 @@ def main() -> int:
         soak_s = args.minutes * 60.0
         if args.mode == "armed":
             summary = run(cfg, controller=ControllerName(args.controller), duration_s=1.0, out_path=out,
-                          install_signals=False, arm_s=soak_s)
+                          install_signals=False, arm_s=soak_s).to_dict()
         else:
             summary = run(cfg, controller=ControllerName(args.controller), duration_s=soak_s, out_path=out,
-                          install_signals=False)
+                          install_signals=False).to_dict()
         done.set()
         rec = read_recording(out)
         seq = rec.samples["seq"]

@@ -15,7 +15,7 @@ Schedules:
 * ``--recording FILE.mcap``: the tick times of a recorded ``run`` (its ``t_ns``,
   ``lateness_ns`` and the deadlines skipped between ticks).
 
-The missed-deadline watchdog is set to ``--watchdog`` periods (default 120, i.e. 12 ms at
+The missed-deadline watchdog is set to ``--watchdog-ms`` (default 12 ms: 120 periods at
 10 kHz, more than a whole burst of back-to-back stalls) so that the controller, not the
 watchdog, is what is measured; every other supervisor limit is the run file's (the
 1.5 mN force limit, the sensors' ranges).
@@ -97,7 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stalls", type=int, default=4, help="stalls per burst (within 8 ticks; default 4)")
     ap.add_argument("--min-ms", type=float, default=1.0, help="shortest stall, ms (default 1)")
     ap.add_argument("--max-ms", type=float, default=2.5, help="longest stall, ms (default 2.5)")
-    ap.add_argument("--watchdog", type=int, default=120, help="missed_deadlines_max, periods (default 120)")
+    ap.add_argument("--watchdog-ms", type=float, default=12.0,
+                    help="missed-deadline watchdog, ms of consecutive misses (default 12)")
     ap.add_argument("--seed", type=int, default=1, help="seed of the burst times and lengths")
     ap.add_argument("--recording", type=Path, default=None, help="replay this recording's tick times instead")
     args = ap.parse_args(argv)
@@ -107,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     from puncture_rt.loop.lockstep import stall_schedule, tick_times
 
     period_ns = round(1e9 / args.rate)
+    watchdog = max(1, round(args.watchdog_ms * 1e-3 * args.rate))
     n_ticks = round(args.duration * args.rate) + 10
     runs: list[tuple[Any, float | None, dict[str, Any]]] = []
     if args.recording is not None:
@@ -131,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         for sched, t_s, info in runs:
             row = dict(info)
             for p in POLICIES:
-                r = one_run(args.config, ctl, p, args.rate, args.duration, args.watchdog, sched, t_s)
+                r = one_run(args.config, ctl, p, args.rate, args.duration, watchdog, sched, t_s)
                 per[p].append(r)
                 row[p] = r
             trials.append(row)
@@ -141,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps({"method": "recorded tick times replayed in lockstep" if args.recording else
                       "synthetic stall bursts replayed in lockstep",
                       "config": str(args.config.relative_to(REPO) if args.config.is_relative_to(REPO) else args.config),
-                      "rate_hz": args.rate, "duration_s": args.duration, "watchdog_periods": args.watchdog,
+                      "rate_hz": args.rate, "duration_s": args.duration, "watchdog_periods": watchdog,
                       "stalls_per_burst": args.stalls, "stall_ms": [args.min_ms, args.max_ms], "seed": args.seed,
                       "controllers": results}, indent=2))
     return 0

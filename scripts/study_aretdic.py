@@ -53,10 +53,11 @@ def _one(job: tuple[str, str, bool, float]) -> dict[str, Any]:
     hi = freq > 500.0
     # rms of the part of u above 500 Hz (Parseval on the one-sided spectrum)
     hf_rms = float(np.sqrt(2.0 * np.sum(spec[hi] ** 2))) if hi.any() else 0.0
-    o = res.summary["overall"]
+    o = res.summary.overall
+    fault = res.summary.fault
     return {"controller": controller, "scenario": scenario, "rig": "ideal" if ideal else "default",
-            "force_rmse_uN": o["force"]["rmse_uN"], "force_max_uN": o["force"]["max_uN"],
-            "fault": (res.summary["fault"] or {}).get("check"),
+            "force_rmse_uN": o.force.rmse_uN if o else None, "force_max_uN": o.force.max_uN if o else None,
+            "fault": fault.check if fault else None,
             "u_peak_hz": float(freq[1:][spec[1:].argmax()]), "u_above_500Hz_rms_V": hf_rms}
 
 

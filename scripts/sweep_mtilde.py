@@ -36,13 +36,14 @@ def main() -> int:
         for ratio in (float(r) for r in args.ratios.split(",")):
             cfg = resolve(args.config, overrides=[f"gains.M_tilde={ratio * M!r}"])
             res = simulate(cfg, controller=ControllerName(name), duration_s=args.duration)
-            o = res.summary["overall"]
+            sm = res.summary
+            o = sm.overall
             rows.append({
                 "controller": name, "M_tilde_over_M": ratio, "M_tilde": ratio * M,
-                "force_rmse_uN": o["force"]["rmse_uN"], "force_max_uN": o["force"]["max_uN"],
-                "position_rmse_um": o["position"]["rmse_um"],
-                "fault": (res.summary["fault"] or {}).get("check"),
-                "limited_ticks": res.summary["limited_ticks"],
+                "force_rmse_uN": o.force.rmse_uN if o else None, "force_max_uN": o.force.max_uN if o else None,
+                "position_rmse_um": o.position.rmse_um if o else None,
+                "fault": sm.fault.check if sm.fault else None,
+                "limited_ticks": sm.limited_ticks,
             })
             print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
     print(json.dumps({"config": args.config, "duration_s": args.duration, "M_true": M,

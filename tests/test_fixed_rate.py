@@ -131,7 +131,7 @@ def _check_recording(path, summary, rate_hz: float, duration_s: float) -> None:
 def test_realtime_run_records_every_tick(tmp_path, tolerant_rig) -> None:
     out = tmp_path / "rt.mcap"
     summary = run(_cfg(rig=tolerant_rig), controller=ControllerName("artdic"), duration_s=2.0, out_path=out, rt=False)
-    assert summary["final_state"] == "finished", summary.get("fault")
+    assert summary.final_state == "finished", summary.fault
     _check_recording(out, summary, 10_000.0, 2.0)
     for part in ("read", "control", "write", "handoff"):
         assert set(summary["parts"][part]) >= {"last_us", "mean_us", "max_us"}
@@ -142,7 +142,7 @@ def test_realtime_run_20khz(tmp_path, tolerant_rig) -> None:
     summary = run(_cfg(rig=tolerant_rig), controller=ControllerName("artdic"), duration_s=1.0, rate_hz=20_000.0,
                   out_path=out, rt=False)
     assert summary["rate_hz"] == pytest.approx(20_000.0)
-    assert summary["final_state"] == "finished", summary.get("fault")
+    assert summary.final_state == "finished", summary.fault
     _check_recording(out, summary, 20_000.0, 1.0)
 
 
