@@ -246,3 +246,24 @@ def test_without_wait_for_start_a_fault_ends_the_run_once_the_output_is_safe() -
         body.rig.close()
     assert body.state is State.FAULT and body.output_safe
     assert run.ticks == 1001  # ticks 0..1000: the fault at 0.1 s ends the run at once
+
+
+def test_wait_for_start_a_remote_stop_ends_a_latched_fault() -> None:
+    from puncture_rt.loop.driver import Run
+    from puncture_rt.loop.lockstep import LockstepClock
+
+    sink = BlockSink(lambda b: None, lambda t, s, k, d: None)
+    cfg = resolve("configs/paper-cosine.toml", overrides=[
+        "telemetry.enabled=false", 'faults=[{kind="read_error", at_s=0.05, duration_s=0.0001}]'])
+    body = build_body(cfg, sink, controller=ControllerName("artdic"))
+    op = _Operator({1024: Command.START, 2048: Command.STOP})
+    run = Run(body, LockstepClock(100_000, max_ticks=100_000), wait_for_start=True, commands=op)
+    body.rig.open()
+    try:
+        run.execute(signals=False)
+    finally:
+        body.rig.close()
+    # the fault hit while armed; start is refused while latched; stop ends the run at once, output safe
+    assert op.results == [(1024, "start", False), (2048, "stop", True)]
+    assert body.state is State.FAULT and body.output_safe and run.ticks == 2049
+    assert run.stop_reason == "remote stop"

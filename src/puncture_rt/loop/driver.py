@@ -168,8 +168,16 @@ class Run:
         self.request_stop(name)
 
     def remote(self, cmd: Command, *, seq: int, t_ns: int) -> bool:
-        """Apply a remote command if the lifecycle allows it now; return whether it was accepted."""
+        """Apply a remote command if the lifecycle allows it now; return whether it was accepted.
+
+        A ``stop`` in FAULT is accepted too: it ends a run that waits for a recover.
+        """
         body = self.body
+        if cmd is Command.STOP and body.state is State.FAULT:
+            # nothing to ramp: the output is already held safe; the stop ends the latched run
+            self.remote_commands += 1
+            self.request_stop("remote stop")
+            return True
         if not body.lifecycle.allowed(cmd):
             return False
         self.remote_commands += 1
