@@ -202,24 +202,34 @@ class _Operator:
                 self.results.append((seq, cmd.value, run.remote(cmd, seq=seq, t_ns=t_ns)))
 
 
-def test_wait_for_start_stays_armed_and_up_in_fault_for_a_remote_recover() -> None:
+def _lockstep_run(fault: str, *, script: dict[int, Command] | None = None, wait_for_start: bool = False,
+                  arm_ticks: int = 0, limit_s: float | None = None):  # type: ignore[no-untyped-def]
+    """A driver Run of the cosine run in lockstep with one injected fault and a scripted operator."""
     from puncture_rt.loop.driver import Run
     from puncture_rt.loop.lockstep import LockstepClock
 
     events: list[tuple[str, dict[str, object]]] = []
     sink = BlockSink(lambda b: None, lambda t, s, k, d: events.append((k, d)))
-    # the fault hits while the operator has the rig running; the scenario is 0.3 s
-    cfg = resolve("configs/paper-cosine.toml", overrides=[
-        "telemetry.enabled=false", 'faults=[{kind="position_nan", at_s=0.1, duration_s=0.0001}]'])
+    cfg = resolve("configs/paper-cosine.toml", overrides=["telemetry.enabled=false", f"faults=[{fault}]"])
     body = build_body(cfg, sink, controller=ControllerName("artdic"))
-    body.seqn.limit_ns = 300_000_000
-    op = _Operator({640: Command.START, 1280: Command.START, 1920: Command.RECOVER, 2560: Command.START})
-    run = Run(body, LockstepClock(100_000, max_ticks=100_000), wait_for_start=True, commands=op)
+    if limit_s is not None:
+        body.seqn.limit_ns = round(limit_s * 1e9)
+    op = _Operator(script or {})
+    run = Run(body, LockstepClock(100_000, max_ticks=100_000), arm_ticks=arm_ticks, wait_for_start=wait_for_start,
+              commands=op)
     body.rig.open()
     try:
         run.execute(signals=False)
     finally:
         body.rig.close()
+    return run, op, events
+
+
+def test_wait_for_start_stays_armed_and_up_in_fault_for_a_remote_recover() -> None:
+    # the fault hits while the operator has the rig running; the scenario is 0.3 s
+    run, op, events = _lockstep_run('{kind="position_nan", at_s=0.1, duration_s=0.0001}', wait_for_start=True,
+                                    script={640: Command.START, 1280: Command.START, 1920: Command.RECOVER,
+                                            2560: Command.START}, limit_s=0.3)
     assert op.results == [(640, "start", True), (1280, "start", False), (1920, "recover", True),
                           (2560, "start", True)]
     transitions = [(d["from"], d["to"], d.get("reason")) for k, d in events if k == "transition"]
@@ -231,39 +241,15 @@ def test_wait_for_start_stays_armed_and_up_in_fault_for_a_remote_recover() -> No
 
 
 def test_without_wait_for_start_a_fault_ends_the_run_once_the_output_is_safe() -> None:
-    from puncture_rt.loop.driver import Run
-    from puncture_rt.loop.lockstep import LockstepClock
-
-    sink = BlockSink(lambda b: None, lambda t, s, k, d: None)
-    cfg = resolve("configs/paper-cosine.toml", overrides=[
-        "telemetry.enabled=false", 'faults=[{kind="position_nan", at_s=0.1, duration_s=0.0001}]'])
-    body = build_body(cfg, sink, controller=ControllerName("artdic"))
-    run = Run(body, LockstepClock(100_000, max_ticks=100_000), arm_ticks=10)
-    body.rig.open()
-    try:
-        run.execute(signals=False)
-    finally:
-        body.rig.close()
-    assert body.state is State.FAULT and body.output_safe
+    run, _, _ = _lockstep_run('{kind="position_nan", at_s=0.1, duration_s=0.0001}', arm_ticks=10)
+    assert run.body.state is State.FAULT and run.body.output_safe
     assert run.ticks == 1001  # ticks 0..1000: the fault at 0.1 s ends the run at once
 
 
 def test_wait_for_start_a_remote_stop_ends_a_latched_fault() -> None:
-    from puncture_rt.loop.driver import Run
-    from puncture_rt.loop.lockstep import LockstepClock
-
-    sink = BlockSink(lambda b: None, lambda t, s, k, d: None)
-    cfg = resolve("configs/paper-cosine.toml", overrides=[
-        "telemetry.enabled=false", 'faults=[{kind="read_error", at_s=0.05, duration_s=0.0001}]'])
-    body = build_body(cfg, sink, controller=ControllerName("artdic"))
-    op = _Operator({1024: Command.START, 2048: Command.STOP})
-    run = Run(body, LockstepClock(100_000, max_ticks=100_000), wait_for_start=True, commands=op)
-    body.rig.open()
-    try:
-        run.execute(signals=False)
-    finally:
-        body.rig.close()
+    run, op, _ = _lockstep_run('{kind="read_error", at_s=0.05, duration_s=0.0001}', wait_for_start=True,
+                               script={1024: Command.START, 2048: Command.STOP})
     # the fault hit while armed; start is refused while latched; stop ends the run at once, output safe
     assert op.results == [(1024, "start", False), (2048, "stop", True)]
-    assert body.state is State.FAULT and body.output_safe and run.ticks == 2049
+    assert run.body.state is State.FAULT and run.body.output_safe and run.ticks == 2049
     assert run.stop_reason == "remote stop"
