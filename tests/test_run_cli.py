@@ -193,7 +193,10 @@ def test_wait_for_start_needs_remote_commands(tmp_path: Path) -> None:
 
 
 def test_wait_for_start_remote_operator_recovers_and_starts(tmp_path: Path, tolerant_rig: Path) -> None:
-    """The service stays up ARMED, stays up latched in FAULT, and a remote recover + start run the scenario."""
+    """The service stays up ARMED, stays up latched in FAULT, and a remote recover + start run the scenario.
+
+    (That START is refused while the fault is latched is tested in lockstep, in test_lifecycle.)
+    """
     import multiprocessing as mp
     import threading
 
@@ -211,7 +214,7 @@ def test_wait_for_start_remote_operator_recovers_and_starts(tmp_path: Path, tole
     # armed from t0; at 1 s a bad position reading trips the (armed) supervisor: FAULT, latched
     cfg = resolve(CONFIG, rig_path=tolerant_rig, overrides=[
         *QUIET, "telemetry.enabled=true", "telemetry.commands_enabled=true", "telemetry.rig_name=waitrig",
-        'faults=[{kind="position_nan", at_s=1.0, duration_s=0.001}]'])
+        'faults=[{kind="position_nan", at_s=1.0, duration_s=0.02}]'])  # 200 periods: no host stall skips them all
     out = tmp_path / "wait.mcap"
     outcomes: list[tuple[str, str | None]] = []
 
@@ -219,17 +222,21 @@ def test_wait_for_start_remote_operator_recovers_and_starts(tmp_path: Path, tole
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and not out.exists():
             time.sleep(0.1)
-        time.sleep(2.0)  # past the fault
         sess = open_session(configs / "zenoh-client-operator-example.json5",
                             overrides={"connect/endpoints": [f"tcp/127.0.0.1:{port}"], "connect/timeout_ms": 5000})
         try:
-            for cmd in ("start", "recover", "start"):
-                for attempt in range(20):  # until the rig answers (routes take a moment to propagate)
+            # recover is refused until the fault has latched (when depends on the host's load), then accepted
+            for cmd, want in (("recover", "command_accepted"), ("start", "command_accepted")):
+                for attempt in range(120):  # also until the rig answers (routes take a moment to propagate)
                     r = send_command(sess, "waitrig", cmd, request_id=f"{cmd}{attempt}", sender="test",
                                      outcome_timeout=1.0)
-                    if r["outcome"] is not None:
-                        outcomes.append((cmd, r["outcome"].get("kind")))
+                    kind = r["outcome"].get("kind") if r["outcome"] is not None else None
+                    if kind is not None and (not outcomes or outcomes[-1] != (cmd, kind)):
+                        outcomes.append((cmd, kind))
+                    if kind == want:
+                        time.sleep(0.5)
                         break
+                    time.sleep(0.25)
         finally:
             sess.close()
 
@@ -240,9 +247,9 @@ def test_wait_for_start_remote_operator_recovers_and_starts(tmp_path: Path, tole
                   wait_for_start=True)
     th.join(timeout=10)
     assert not any(p.name == "puncture-rt-io" for p in mp.active_children())
-    # START is refused while the fault is latched; recover, then start, are accepted
-    assert outcomes == [("start", "command_refused"), ("recover", "command_accepted"),
-                        ("start", "command_accepted")], outcomes
+    # recover is refused while armed, accepted once the fault latched; then start is accepted
+    assert outcomes in ([("recover", "command_refused"), ("recover", "command_accepted"), ("start", "command_accepted")],
+                        [("recover", "command_accepted"), ("start", "command_accepted")]), outcomes
     assert summary.final_state == "finished" and summary.fault is None and summary.remote_commands == 2
     assert summary.stop_reason == "scenario complete"
     rec = read_recording(out)

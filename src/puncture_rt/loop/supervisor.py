@@ -85,7 +85,7 @@ class Supervisor:
         the success-rate window) and the stuck-sensor counters forget the previous run.
         The limits and ``limited_count`` (a run total) are kept.
         """
-        self._last_u = u_V
+        self.reset_output(u_V)
         self._last_f = math.nan
         self._last_x = math.nan
         self._same_f = 0
