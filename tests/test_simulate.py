@@ -184,11 +184,19 @@ def _sim_faulted(*overrides: str, duration_s: float = 0.6):
     return simulate(cfg, controller=ControllerName.ARTDIC, duration_s=duration_s)
 
 
-def test_late_tick_stalls_the_lockstep_clock_and_trips_the_watchdog() -> None:
-    """simulate used to ignore late_tick; now the stall skips deadlines as the fixed-rate clock does."""
-    res = _sim_faulted("supervisor.blackbox_samples=500",
-                       'faults=[{kind="late_tick", at_s=0.3, duration_s=0.0001, value=5.0}]')
+@pytest.mark.parametrize("replay", [False, True])
+def test_late_tick_stalls_the_lockstep_clock_and_trips_the_watchdog(replay: bool) -> None:
+    """simulate used to ignore late_tick; now the stall skips deadlines as the fixed-rate clock does
+    (on the lockstep clock, and on top of a replayed schedule)."""
+    from puncture_rt.loop.lockstep import stall_schedule
+
+    cfg = resolve(root_cfg("paper-cosine"), overrides=[
+        "telemetry.enabled=false", "supervisor.blackbox_samples=500",
+        'faults=[{kind="late_tick", at_s=0.3, duration_s=0.0001, value=5.0}]'])
+    res = simulate(cfg, controller=ControllerName.ARTDIC, duration_s=0.6,
+                   tick_schedule=stall_schedule(100_000, 4000, {}) if replay else None)
     s = res.summary
+    assert s.clock == ("replay" if replay else "lockstep")
     assert s.final_state == "fault" and s.fault is not None
     assert s.fault.check == "watchdog_missed_deadlines" and s.fault.value == 50.0  # 5 ms at 10 kHz
     assert s.missed_periods == 50

@@ -117,27 +117,41 @@ class ReplayClock:
         self.period_ns = int(period_ns)
         self.times = list(times)
         self.max_ticks = int(max_ticks)
+        self._stall_ns = 0
 
     def stall(self, duration_ns: int) -> None:
-        """Replayed times already hold the stalls that happened; injected ones are not added."""
+        """An injected stall on top of the recorded ones: the rest of the schedule moves later."""
+        self._stall_ns += int(duration_ns)
 
     def run(self, tick: TickFn) -> None:
         """Tick through the schedule, then at Δt, until ``tick`` returns False."""
         period = self.period_ns
         seq = 0
         k = 0
-        t = 0
+        shift_k = 0      # whole periods the injected stalls moved the schedule by
         for tt in self.times:
             if seq >= self.max_ticks:
                 return
-            k = (tt.t_ns - tt.lateness_ns) // period
-            t = tt.t_ns
-            if not tick(seq, k, t, tt.lateness_ns, tt.missed):
+            late = tt.lateness_ns
+            missed = tt.missed
+            if self._stall_ns:
+                add, rem = divmod(self._stall_ns + late, period)
+                shift_k += add
+                missed += add
+                late = rem
+                self._stall_ns = 0
+            k = (tt.t_ns - tt.lateness_ns) // period + shift_k
+            if not tick(seq, k, k * period + late, late, missed):
                 return
             seq += 1
         k += 1
         while seq < self.max_ticks:
-            if not tick(seq, k, k * period, 0, 0):
+            late = missed = 0
+            if self._stall_ns:
+                missed, late = divmod(self._stall_ns, period)
+                k += missed
+                self._stall_ns = 0
+            if not tick(seq, k, k * period + late, late, missed):
                 return
             seq += 1
             k += 1
