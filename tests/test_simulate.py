@@ -283,3 +283,12 @@ def res_dtype():  # type: ignore[no-untyped-def]
     from puncture_rt.recording.schema import SAMPLE_DTYPE
 
     return SAMPLE_DTYPE
+
+
+def test_a_write_error_that_outlasts_the_wait_is_reported_not_hidden() -> None:
+    res = _sim_faulted('faults=[{kind="write_error", at_s=0.3, duration_s=5.0}]')
+    s = res.summary
+    assert s.fault is not None and s.fault.check == "hal_write_error"
+    assert s.output_safe is False and s.to_dict()["output_safe"] is False
+    last = res.samples[-1]
+    assert int(last["state"]) == int(State.FAULT) and abs(last["u_v"]) > 1.0  # the held output, as it is

@@ -118,8 +118,15 @@ class LoopBody:
         return self._last_wst
 
     def deactivate(self) -> Status:
-        """Rig on_deactivate: leave the output at the safe voltage; safe to call twice."""
-        self._last_wst = self.rig.deactivate(self.safe_V)
+        """Rig on_deactivate: leave the output at the safe voltage; safe to call twice.
+
+        While an injected write error is active the rig is not touched (the write would
+        fail), and :attr:`output_safe` stays false.
+        """
+        if self.faults.enabled and self.faults.write_fails(self.last_t_ns):
+            self._last_wst = Status.ERROR
+        else:
+            self._last_wst = self.rig.deactivate(self.safe_V)
         return self._last_wst
 
     def command(self, cmd: Command, *, t_ns: int, seq: int, reason: str = "") -> None:
