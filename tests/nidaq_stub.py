@@ -498,10 +498,20 @@ class StubLib:
             self.period_s = 1.0 / t.rate
         return 0
 
+    def _latch_if_a_clock_passed(self, t: _Task) -> None:
+        """A stop or clear of an HWTSP AO task: if the AI clock ran for a period in real time since
+        the write, an edge latched it (the stub's edges otherwise advance only on waits)."""
+        if (t.kind == "ao" and t.started and t.pending is not None and self.clock_running
+                and time.monotonic() - t.pending_since >= self.period_s):
+            for ch in t.chans:
+                self._set_ao(ch, t.pending)
+            t.pending = None
+
     def _StopTask(self, h: Any) -> int:
         t = self._task(h)
         if t is None:
             return self._err("INVALID_TASK", "stop")
+        self._latch_if_a_clock_passed(t)
         t.started = False
         if t.kind == "ai" and t.timed:
             self.clock_running = False
@@ -511,10 +521,7 @@ class StubLib:
         t = self.tasks.pop(_hval(h), None)
         if t is None:
             return self._err("INVALID_TASK", "clear")
-        if (t.kind == "ao" and t.started and t.pending is not None and self.clock_running
-                and time.monotonic() - t.pending_since >= self.period_s):
-            for ch in t.chans:  # the AI clock kept running in real time: an edge latched the write
-                self._set_ao(ch, t.pending)
+        self._latch_if_a_clock_passed(t)
         if t.kind == "ai" and t.timed:
             self.clock_running = False
         return 0

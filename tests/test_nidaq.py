@@ -238,6 +238,30 @@ def test_first_wait_starts_ao_then_ai_and_latches_the_safe_output(stub: StubLib)
     be.close()
 
 
+def test_lifecycle_hooks_start_and_stop_around_the_ticks(stub: StubLib) -> None:
+    """Rig.activate (just before the first tick) starts AO then AI and writes safe; deactivate stops them."""
+    rig = make_rig(load_rig(EXAMPLE), period_ns=100_000)
+    be = rig.backend
+    assert isinstance(be, NidaqBackend)
+    rig.open()
+    n0 = len(stub.calls)
+    assert rig.activate(0.0) is Status.OK  # the supervisor's safe voltage, piezo V
+    starts = [c for c in stub.calls[n0:] if c == "DAQmxStartTask"]
+    assert len(starts) == 2 and _task(stub, "puncture-rt-ai").started and _task(stub, "puncture-rt-ao").started
+    for _ in range(3):
+        assert rig.wait_sample() is Status.OK
+        assert rig.write(30.0) is Status.OK  # piezo V: 2 V at the DAQ (gain 15)
+    assert rig.wait_sample() is Status.OK and stub.ao[AO] == pytest.approx(2.0)
+    assert rig.deactivate(0.0) is Status.OK
+    assert stub.ao[AO] == 0.0  # latched by the AI clock during the one-period wait
+    assert not _task(stub, "puncture-rt-ai").started and not _task(stub, "puncture-rt-ao").started
+    assert rig.wait_sample() is Status.ERROR  # stopped: no lazy restart
+    assert be.deactivate() is Status.OK  # twice (a write into the stopped task is an ERROR: nothing to latch it)
+    assert rig.activate(0.0) is Status.OK and rig.wait_sample() is Status.OK  # on_activate again
+    rig.close()
+    assert stub.tasks == {} and stub.ao[AO] == 0.0
+
+
 def test_cycle_read_write_and_what_the_amplifier_sees(stub: StubLib) -> None:
     stub.ai_fn = lambda ch, edge, ao: (0.5 if ch.endswith("ai0") else -0.25) + 1e-3 * edge
     stub.di["Dev1/port0/line0"] = True

@@ -14,9 +14,10 @@ The 10 kHz cycle, as an NI application engineer would set it up:
   own sample-clock terminal (read from the AI task, not built from the device name);
   commit both; write the safe voltage to the AO before anything starts; start the
   alarm-line DI task; arm the optional fail-safe line and its watchdog task.
-* **first** :meth:`NidaqBackend.wait_sample`: start AO, then AI (the AO waits for the AI
-  clock), the watchdog, and enable the amplifier. So the clock starts just before the
-  first tick, not seconds earlier while the recorder starts.
+* **activate** (the lifecycle hook the run driver calls just before the first tick; the
+  first :meth:`NidaqBackend.wait_sample` does it when nobody did): start AO, then AI (the
+  AO waits for the AI clock), the watchdog, and enable the amplifier. So the clock starts
+  just before the first tick, not seconds earlier while the recorder starts.
 * **each tick**: ``DAQmxWaitForNextSampleClock`` (not wrapped by nidaqmx-python; called
   through nidaqmx's own library loader, :class:`~puncture_rt.hal._nidaq_c.ClockWait`); a late wait is a counted
   warning and the clocks it missed are counted from ``TotalSampPerChanAcquired`` into
@@ -25,10 +26,11 @@ The 10 kHz cycle, as an NI application engineer would set it up:
   (``AnalogMultiChannelReader``, shape checks off), the alarm line
   (``DigitalSingleChannelReader`` on a started task, preallocated buffer) and one AO
   write (``AnalogSingleChannelWriter``, no auto-start).
-* **close** (also after an exception; safe twice): write the safe voltage, wait one
-  period so the AI clock latches it, drive the fail-safe line to "inhibit", close AO,
-  then AI, DI, DO and the watchdog, then an on-demand safe write in a new task as a
-  backstop.
+* **deactivate** (after the rig wrote the safe output): wait one period so the AI clock
+  latches it, drive the fail-safe line to "inhibit", stop AO, then AI and the watchdog.
+* **close** (also after an exception; safe twice): the same if still running (writing the
+  safe voltage first), then close AO, then AI, DI, DO and the watchdog, then an on-demand
+  safe write in a new task as a backstop.
 
 ``read``/``write``/``wait_sample`` never raise (any exception, also after ``close``, is
 an ERROR status; the last one is kept in :attr:`NidaqBackend.last_error`).
@@ -205,6 +207,7 @@ class NidaqBackend(DaqBackend):
         self._alarm: Any = None
         self._clocks = 0
         self._started = False
+        self._ever_started = False
         self._open = False
         self._wdt_every = 1
         self._wdt_count = 0
@@ -325,11 +328,54 @@ class NidaqBackend(DaqBackend):
 
     def _start(self) -> None:
         self._started = True
+        self._ever_started = True
+        self._clocks = 0  # a (re)started AI task counts its samples from 0
         self._ao.start()
         self._ai.start()
         if self._wdt is not None:
             self._wdt.start()
             self._do_writer.write_one_sample_one_line(self._enable, timeout=self.timeout_s)
+
+    def activate(self) -> Status:
+        """Lifecycle hook (on_activate), just before the first tick: start AO, then AI, the watchdog,
+        and enable the amplifier. The rig writes the safe output right after. Never raises."""
+        if self._started:
+            return Status.OK
+        if not self._open:
+            return Status.ERROR
+        try:
+            self._start()
+        except Exception as exc:  # noqa: BLE001 - a hook returns a status
+            self.errors += 1
+            self.last_error = exc
+            return Status.ERROR
+        return Status.OK
+
+    def deactivate(self) -> Status:
+        """Lifecycle hook (on_deactivate), after the rig wrote the safe output: one period for the AI
+        clock to latch it, inhibit the amplifier, stop AO then AI. Safe to call twice; never raises."""
+        return Status.OK if self._safe_stop(write=False) else Status.ERROR
+
+    def _safe_stop(self, *, write: bool) -> bool:
+        """(Write the safe output,) wait one period, inhibit, stop AO, AI and the watchdog; True if all went."""
+        if not self._started:
+            return True
+        self._started = False
+        ok = True
+        steps: list[Any] = []
+        if write and self._writer is not None:
+            steps.append(lambda: self._writer.write_one_sample(self.safe_V, timeout=self.timeout_s))
+        steps.append(lambda: time.sleep(self.period_ns * 1e-9))  # the next AI clock latches it
+        if self._do_writer is not None:
+            steps.append(lambda: self._do_writer.write_one_sample_one_line(not self._enable, timeout=self.timeout_s))
+        steps += [task.stop for task in (self._ao, self._ai, self._wdt) if task is not None]
+        for step in steps:
+            try:
+                step()
+            except Exception as exc:  # noqa: BLE001 - each step is best effort; the next still runs
+                ok = False
+                self.last_error = exc
+        return ok
 
     def close(self) -> None:
         """Safe output, one period for it to latch, inhibit, close AO then AI (DI, DO, watchdog), backstop.
@@ -338,13 +384,8 @@ class NidaqBackend(DaqBackend):
         """
         was_open = self._open or self._ai is not None or self._ao is not None
         self._open = False
-        if self._writer is not None and self._started:
-            try:
-                self._writer.write_one_sample(self.safe_V, timeout=self.timeout_s)
-                time.sleep(self.period_ns * 1e-9)  # the next AI clock latches it
-            except Exception:  # noqa: BLE001 - best effort; the backstop below writes again
-                pass
-        if self._do_writer is not None:
+        self._safe_stop(write=True)
+        if self._do_writer is not None:  # also when the tasks never started
             try:
                 self._do_writer.write_one_sample_one_line(not self._enable, timeout=self.timeout_s)
             except Exception:  # noqa: BLE001 - the watchdog expires on its own if this fails
@@ -359,7 +400,6 @@ class NidaqBackend(DaqBackend):
             except Exception:  # noqa: BLE001 - closing is best effort; the driver frees the task anyway
                 pass
         self._reader = self._writer = self._di_reader = self._do_writer = self._wait = None
-        self._started = False
         if was_open and self._nidaqmx is not None:
             self._backstop()
 
@@ -380,11 +420,11 @@ class NidaqBackend(DaqBackend):
         """Block until the next AI sample clock; a late clock sets :attr:`missed_clocks` (never raises)."""
         try:
             if not self._started:
-                if not self._open:
+                if not self._open or self._ever_started:  # closed, or stopped by deactivate
                     self.missed_clocks = 0
                     self.errors += 1
                     return Status.ERROR
-                self._start()
+                self._start()  # no activate() before the first tick: start here
             wait = self._wait
             code = wait()  # type: ignore[misc]
             if code < 0 and code not in C.LATE_CODES:
