@@ -113,8 +113,8 @@ def _as_daq_error(exc: BaseException, context: str = "") -> HardwareError:
     code = getattr(exc, "error_code", None)
     prefix = f"{context}: " if context else ""
     if isinstance(exc, importlib.import_module("nidaqmx.errors").DaqNotFoundError):
-        return DaqNotFoundError(backend=_BACKEND, reason="the NI-DAQmx driver is not installed "
-                                                         "(nidaqmx found no NI-DAQmx C library)")
+        return DaqNotFoundError(backend=_BACKEND, reason="the NI-DAQmx driver is not installed (nidaqmx found "
+                                                         "no NI-DAQmx C library; python -m nidaqmx installdriver)")
     return DaqError(backend=_BACKEND, reason=prefix + _one_line(exc), code=int(code) if code is not None else None)
 
 
