@@ -11,7 +11,7 @@ import pytest
 
 from puncture_rt.errors import RecordingError
 from puncture_rt.recording.reader import read_recording
-from puncture_rt.recording.schema import FIELD_NAMES, ROS2MSG, SAMPLE_DTYPE, SCHEMA_NAME
+from puncture_rt.recording.schema import FIELD_NAMES, ROS2MSG, SAMPLE_DTYPE, SCHEMA_NAME, SCHEMA_VERSION, decode_event_cdr
 from puncture_rt.recording.writer import EVENT_TOPIC, SAMPLE_TOPIC, McapRecorder
 
 T0_NS = 1_765_000_000_000_000_000
@@ -78,7 +78,10 @@ def _independent_cdr(data: bytes, msgdef: str) -> dict[str, object]:
     assert data[:4] == b"\x00\x01\x00\x00"
     body, off, out = data[4:], 0, {}
     for line in msgdef.strip().splitlines():
-        typ, name = line.split()
+        code = line.split("#", 1)[0].split()
+        if not code:
+            continue  # a comment line
+        typ, name = code
         if typ == "string":
             off = (off + 3) // 4 * 4
             (n,) = struct.unpack_from("<I", body, off)
@@ -131,15 +134,16 @@ def test_mcap_index_and_summary(tmp_path: Path) -> None:
         assert summary is not None and summary.statistics is not None
         topics = {c.topic: c for c in summary.channels.values()}
         assert set(topics) == {SAMPLE_TOPIC, EVENT_TOPIC}
-        assert topics[EVENT_TOPIC].message_encoding == "json"
+        assert topics[EVENT_TOPIC].message_encoding == "cdr"
+        assert all("offered_qos_profiles" in c.metadata for c in topics.values())
         assert summary.statistics.channel_message_counts[topics[SAMPLE_TOPIC].id] == len(s)
         assert summary.statistics.message_count == len(s) + 2
         assert len(summary.chunk_indexes) > 3
         assert all(ci.message_index_offsets for ci in summary.chunk_indexes)
         seqs = [m.sequence for _, _, m in reader.iter_messages(topics=[SAMPLE_TOPIC])]
         assert seqs == list(range(len(s)))
-        events = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=[EVENT_TOPIC])]
-        assert events[0]["kind"] == "transition"
+        events = [decode_event_cdr(m.data) for _, _, m in reader.iter_messages(topics=[EVENT_TOPIC])]
+        assert events[0][2] == "transition" and json.loads(events[0][3]) == {"from": "armed", "to": "running"}
         names = {md.name for md in reader.iter_metadata()}
         assert names == {"run", "summary"}
         assert reader.get_header().profile == "ros2"
@@ -216,3 +220,41 @@ def test_bad_phase_index_rejected(tmp_path: Path) -> None:
     with pytest.raises(RecordingError, match="phase index 9"):
         rec.write_samples(s, PHASES)
     rec.close()
+
+
+def test_version_1_file_is_read_with_current_names(tmp_path: Path) -> None:
+    from _legacy import V1_ROS2MSG, write_v1
+
+    s = make_samples(2000)
+    ev = {"t_ns": 0, "seq": 0, "kind": "transition", "detail": {"from": "armed", "to": "running"}}
+    p = write_v1(tmp_path / "v1.mcap", s, PHASES, [ev], {"run": {"controller": "tdic"}})
+    assert "f_uN" in V1_ROS2MSG
+    r = read_recording(p)
+    assert r.schema_version == 1
+    assert r.samples.tobytes() == s.tobytes()
+    assert np.array_equal(r.samples["f_un"], s["f_un"]) and np.array_equal(r.samples["h_hat"], s["h_hat"])
+    assert r.events == [ev]
+
+
+def test_current_file_carries_schema_version(tmp_path: Path) -> None:
+    p = tmp_path / "v2.mcap"
+    write(p, make_samples(100))
+    r = read_recording(p)
+    assert r.schema_version == SCHEMA_VERSION == 2
+    assert r.metadata["run"]["schema_version"] == SCHEMA_VERSION
+    assert r.events[0] == {"t_ns": 0, "seq": 0, "kind": "transition", "detail": {"from": "armed", "to": "running"}}
+
+
+def test_unknown_sample_schema_is_refused(tmp_path: Path) -> None:
+    from mcap.writer import Writer
+
+    p = tmp_path / "other.mcap"
+    with open(p, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2")
+        sid = w.register_schema(SCHEMA_NAME, "ros2msg", b"float64 something_else\n")
+        cid = w.register_channel(SAMPLE_TOPIC, "cdr", sid)
+        w.add_message(cid, 1, b"\x00\x01\x00\x00" + bytes(8), 1)
+        w.finish()
+    with pytest.raises(RecordingError, match="unknown sample fields"):
+        read_recording(p)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from typing import Final
 
 import numpy as np
@@ -11,25 +10,27 @@ from puncture_rt.recording.schema import CDR_HEADER, SAMPLE_DTYPE, cdr_string
 
 SAMPLE_TOPIC: Final = "/puncture/sample"
 EVENT_TOPIC: Final = "/puncture/event"
-EVENT_SCHEMA_NAME: Final = "puncture_rt/msg/Event"
 PROFILE: Final = "ros2"
 MCAP_MAGIC: Final = b"\x89MCAP0\r\n"
 
-#: JSON schema of ``/puncture/event`` messages.
-EVENT_JSONSCHEMA: Final[str] = json.dumps(
-    {
-        "title": EVENT_SCHEMA_NAME,
-        "type": "object",
-        "properties": {
-            "t_ns": {"type": "integer", "description": "event time, ns since run start"},
-            "seq": {"type": "integer", "description": "tick index at the event"},
-            "kind": {"type": "string", "description": "event kind, e.g. 'transition', 'fault'"},
-            "detail": {"type": "object", "description": "free-form detail"},
-        },
-        "required": ["t_ns", "seq", "kind", "detail"],
-    },
-    indent=None,
-)
+
+def offered_qos_profiles(depth: int) -> str:
+    """Channel metadata ``offered_qos_profiles`` as rosbag2 writes it (a YAML list, as text).
+
+    Reliable, volatile, keep-last ``depth``, no deadline/lifespan (rosbag2 writes
+    "infinite" as ``sec: 2147483647, nsec: 4294967295``), automatic liveliness. The
+    numbers are rmw's enums: history 1 keep_last, reliability 1 reliable, durability 2
+    volatile, liveliness 1 automatic. ``ros2 bag play`` offers these again.
+    """
+    inf = "\n    sec: 2147483647\n    nsec: 4294967295"
+    return (f"- history: 1\n  depth: {int(depth)}\n  reliability: 1\n  durability: 2\n"
+            f"  deadline:{inf}\n  lifespan:{inf}\n  liveliness: 1\n  liveliness_lease_duration:{inf}\n"
+            "  avoid_ros_namespace_conventions: false")
+
+
+#: channel metadata of /puncture/sample and /puncture/event
+SAMPLE_CHANNEL_METADATA: Final[dict[str, str]] = {"offered_qos_profiles": offered_qos_profiles(1000)}
+EVENT_CHANNEL_METADATA: Final[dict[str, str]] = {"offered_qos_profiles": offered_qos_profiles(100)}
 
 MSG_OPCODE: Final = 0x05
 REC_SIZE: Final = SAMPLE_DTYPE.itemsize

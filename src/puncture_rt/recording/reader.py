@@ -8,6 +8,10 @@ message in ``mcap``) are skipped; channels, chunks and metadata are parsed with
 (the process was killed, or the disk filled) is read up to its last complete chunk and
 flagged ``truncated`` with a warning saying what is missing.
 
+Old files: a version-1 recording (field names f_uN, u_V, H_hat, Xi, ...; JSON events)
+has the same sample byte layout, so it is read with the current names; JSON events are
+decoded as JSON, CDR ``puncture_rt/msg/Event`` messages from their ``detail_json``.
+
 Samples are decoded without a per-message Python object: each ``/puncture/sample``
 message is ``CDR_HEADER + packed SAMPLE_DTYPE record + CDR string``, so the fixed parts
 are joined into one buffer and viewed with ``np.frombuffer``.
@@ -26,13 +30,15 @@ from typing import IO, Any, Final
 import numpy as np
 
 from puncture_rt.errors import RecordingError
-from puncture_rt.recording.schema import CDR_HEADER, SAMPLE_DTYPE
+from puncture_rt.recording.schema import (CDR_HEADER, SAMPLE_DTYPE, SCHEMA_NAME, SCHEMA_VERSION, decode_event_cdr,
+                                          sample_schema_version)
 from puncture_rt.recording.layout import EVENT_TOPIC, MCAP_MAGIC, SAMPLE_TOPIC
 
 _OP_CHUNK: Final = 0x06
 _OP_FOOTER: Final = 0x02
 _OP_MESSAGE: Final = 0x05
 _OP_CHANNEL: Final = 0x04
+_OP_SCHEMA: Final = 0x03
 _OP_METADATA: Final = 0x0C
 _OP_DATA_END: Final = 0x0F
 _REC_SIZE: Final = SAMPLE_DTYPE.itemsize
@@ -61,6 +67,9 @@ class Recording:
         What is missing, for a truncated file; None otherwise.
     path
         The file read.
+    schema_version
+        Version of the file's sample schema (:data:`~puncture_rt.recording.schema.SCHEMA_VERSION`
+        for current files, 1 for files with the old field names).
     """
 
     samples: np.ndarray
@@ -70,6 +79,7 @@ class Recording:
     truncated: bool = False
     warning: str | None = None
     path: str = ""
+    schema_version: int = SCHEMA_VERSION
 
 
 @dataclass
@@ -96,7 +106,7 @@ def _walk_frames(f: IO[bytes], size: int) -> _Frame:
     """
     pos = len(MCAP_MAGIC)
     frame = _Frame(pos, size, False)
-    wanted = (_OP_CHANNEL, _OP_CHUNK, _OP_METADATA)
+    wanted = (_OP_SCHEMA, _OP_CHANNEL, _OP_CHUNK, _OP_METADATA)
     while pos < size:
         f.seek(pos)
         head = f.read(9)
@@ -152,17 +162,35 @@ def _decode_metadata(values: dict[str, str]) -> dict[str, Any]:
     return out
 
 
+class _SchemaMismatch(ValueError):
+    """The file's sample schema is not one this reader knows."""
+
+
 class _Collector:
     """Accumulates decoded chunk contents."""
 
     def __init__(self) -> None:
         self.topics: dict[int, str] = {}
+        self.encodings: dict[int, str] = {}
+        self.schema_version = SCHEMA_VERSION
         self.bodies: list[np.ndarray] = []
         self.names: dict[int, str] = {}
         self.events: list[dict[str, Any]] = []
 
-    def channel(self, channel_id: int, topic: str) -> None:
+    def channel(self, channel_id: int, topic: str, message_encoding: str = "") -> None:
         self.topics[channel_id] = topic
+        self.encodings[channel_id] = message_encoding
+
+    def event(self, channel_id: int, data: bytes) -> None:
+        """Decode one event: CDR ``puncture_rt/msg/Event`` or (version 1 files) JSON."""
+        try:
+            if self.encodings.get(channel_id) == "cdr":
+                t_ns, seq, kind, detail = decode_event_cdr(data)
+                self.events.append({"t_ns": t_ns, "seq": seq, "kind": kind, "detail": json.loads(detail)})
+            else:
+                self.events.append(json.loads(data))
+        except (ValueError, UnicodeDecodeError):
+            self.events.append({"kind": "undecodable", "raw": data.hex()})
 
     def chunk(self, raw: bytes) -> None:
         """Walk one decompressed chunk and collect its samples and events."""
@@ -185,13 +213,12 @@ class _Collector:
                 self._learn_names(raw, pos, 9 + length, body[:, _REC_SIZE - 4])
                 end = pos + k * (9 + length)
             elif opcode == _OP_MESSAGE and channel_id in event_ids:
-                try:
-                    self.events.append(json.loads(raw[pos + _DATA_OFF:end]))
-                except ValueError:
-                    self.events.append({"kind": "undecodable", "raw": raw[pos + _DATA_OFF:end].hex()})
+                self.event(channel_id, raw[pos + _DATA_OFF:end])
             elif opcode == _OP_CHANNEL:
                 self._inner_channel(raw[pos + 9:end])
                 sample_ids, event_ids = self._ids()
+            elif opcode == _OP_SCHEMA:
+                self._inner_schema(raw[pos + 9:end])
             pos = end
 
     def _ids(self) -> tuple[set[int], set[int]]:
@@ -219,12 +246,33 @@ class _Collector:
             slen = int.from_bytes(raw[first:first + 4], "little")
             self.names[ph] = raw[first + 4:first + 4 + max(slen - 1, 0)].decode(errors="replace")
 
+    def schema(self, name: str, data: bytes) -> None:
+        """Learn the sample schema's version before any sample is decoded.
+
+        Raises
+        ------
+        _SchemaMismatch
+            The sample fields are not a known version's.
+        """
+        if name == SCHEMA_NAME:
+            try:
+                self.schema_version = sample_schema_version(data.decode(errors="replace"))
+            except ValueError as exc:
+                raise _SchemaMismatch(f"schema {SCHEMA_NAME}: {exc}") from exc
+
+    def _inner_schema(self, payload: bytes) -> None:
+        from mcap.data_stream import ReadDataStream
+        from mcap.records import Schema
+
+        sc = Schema.read(ReadDataStream(BytesIO(payload)))
+        self.schema(sc.name, sc.data)
+
     def _inner_channel(self, payload: bytes) -> None:
         from mcap.data_stream import ReadDataStream
         from mcap.records import Channel
 
         ch = Channel.read(ReadDataStream(BytesIO(payload)))
-        self.channel(ch.id, ch.topic)
+        self.channel(ch.id, ch.topic, ch.message_encoding)
 
 
 def _check_phase_layout() -> None:
@@ -282,6 +330,7 @@ def read_recording(path: str | Path) -> Recording:
         truncated=not frame.has_footer,
         warning=warning,
         path=str(p),
+        schema_version=col.schema_version,
     )
 
 
@@ -289,11 +338,11 @@ def _read_records(p: Path, f: IO[bytes], records: list[tuple[int, int, int]]) ->
     """Parse the wanted top-level records (offset, opcode, length) with ``mcap.records``."""
     from mcap.data_stream import ReadDataStream
     from mcap.exceptions import McapError
-    from mcap.records import Channel, Chunk, Metadata
+    from mcap.records import Channel, Chunk, Metadata, Schema
 
     col = _Collector()
     metadata: dict[str, dict[str, Any]] = {}
-    parsers = {_OP_CHANNEL: Channel.read, _OP_CHUNK: Chunk.read, _OP_METADATA: Metadata.read}
+    parsers = {_OP_SCHEMA: Schema.read, _OP_CHANNEL: Channel.read, _OP_CHUNK: Chunk.read, _OP_METADATA: Metadata.read}
     for offset, opcode, length in records:
         f.seek(offset + 9)
         payload = f.read(length)
@@ -301,8 +350,13 @@ def _read_records(p: Path, f: IO[bytes], records: list[tuple[int, int, int]]) ->
             rec = parsers[opcode](ReadDataStream(BytesIO(payload)))
         except (McapError, struct.error, UnicodeDecodeError) as exc:
             raise RecordingError(path=p, reason=f"invalid MCAP record at offset {offset}: {exc}") from exc
-        if isinstance(rec, Channel):
-            col.channel(rec.id, rec.topic)
+        if isinstance(rec, Schema):
+            try:
+                col.schema(rec.name, rec.data)
+            except _SchemaMismatch as exc:
+                raise RecordingError(path=p, reason=str(exc)) from exc
+        elif isinstance(rec, Channel):
+            col.channel(rec.id, rec.topic, rec.message_encoding)
         elif isinstance(rec, Chunk):
             try:
                 raw = _decompress(rec.compression, rec.data, rec.uncompressed_size)
@@ -310,7 +364,10 @@ def _read_records(p: Path, f: IO[bytes], records: list[tuple[int, int, int]]) ->
                 raise RecordingError(path=p, reason=f"chunk at offset {offset} cannot be decompressed: {exc}") from exc
             if rec.uncompressed_crc and zlib.crc32(raw) != rec.uncompressed_crc:
                 raise RecordingError(path=p, reason=f"chunk at offset {offset}: CRC mismatch (file corrupt)")
-            col.chunk(raw)
+            try:
+                col.chunk(raw)
+            except _SchemaMismatch as exc:
+                raise RecordingError(path=p, reason=str(exc)) from exc
         elif isinstance(rec, Metadata):
             metadata[rec.name] = _decode_metadata(rec.metadata)
     return col, metadata

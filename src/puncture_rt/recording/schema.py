@@ -1,7 +1,10 @@
-"""The sample record, defined once.
+"""The sample record and the event message, defined once.
 
 One numpy structured dtype gives the shared-memory ring's record, the MCAP message
-(ROS 2 ``.msg`` schema, CDR encoded) and the Zenoh batch layout.
+(ROS 2 ``.msg`` schema, CDR encoded) and the Zenoh batch layout. Field names follow
+ROS 2's rule ``^[a-z](?:_?[a-z0-9]+)*$``; each field's unit is in its name's suffix
+(``_un`` µN, ``_um`` µm, ``_v`` V, ``_ns``, ``_s``) and, spelled out, in the ``.msg``
+comment generated from :data:`FIELDS`.
 
 CDR of a struct of fixed-size primitives is a 4-byte encapsulation header followed by
 the fields in order, each aligned to its own size relative to the end of the header.
@@ -49,9 +52,69 @@ FLAG_READ_ERROR: Final = 4
 FLAG_WRITE_ERROR: Final = 8
 FLAG_LIMITED: Final = 16
 
+#: Version of the sample schema, stored in metadata ``"run"`` as ``schema_version``.
+#: 1: field names with upper-case unit letters (f_uN, u_V, H_hat, Xi, ...), up to 0.1.0
+#: before the ROS 2 rename; 2: ROS 2-valid names, unit in the comment. The byte layout
+#: is the same in both, so a version-1 file is read by renaming its fields.
+SCHEMA_VERSION: Final = 2
+#: version-1 name -> current name, for reading old recordings
+LEGACY_NAMES: Final[dict[str, str]] = {
+    "f_uN": "f_un", "f_ref_uN": "f_ref_un", "u_V": "u_v", "u_raw_V": "u_raw_v", "H_hat": "h_hat", "Xi": "xi",
+}
+
+
+def sample_schema_version(msg_text: str) -> int:
+    """The version of a recorded ``puncture_rt/msg/Sample`` definition (1 or 2).
+
+    Parameters
+    ----------
+    msg_text
+        The ``.msg`` text from the file's Schema record.
+
+    Raises
+    ------
+    ValueError
+        The fields are neither version 1's nor version 2's (another layout).
+    """
+    names = []
+    for line in msg_text.splitlines():
+        code = line.split("#", 1)[0].split()
+        if len(code) >= 2:
+            names.append(code[1])
+    want = [*FIELD_NAMES, "phase_name"]
+    if names == want:
+        return SCHEMA_VERSION
+    if [LEGACY_NAMES.get(n, n) for n in names] == want and any(n in LEGACY_NAMES for n in names):
+        return 1
+    raise ValueError(f"unknown sample fields {names[:4]}... (expected {want[:4]}...)")
+
+
+def _msg_text(title: str, fields: list[tuple[str, str, str]]) -> str:
+    """A ROS 2 ``.msg`` definition: one ``type name  # comment`` line per field."""
+    width = max(len(f"{rt} {n}") for rt, n, _ in fields)
+    lines = [f"# {title}"]
+    lines += [f"{f'{rt} {n}':<{width}}  # {c}" for rt, n, c in fields]
+    return "\n".join(lines) + "\n"
+
+
 #: ROS 2 message definition of ``puncture_rt/msg/Sample`` (what Foxglove and `mcap cat` decode).
 SCHEMA_NAME: Final = "puncture_rt/msg/Sample"
-ROS2MSG: Final[str] = "\n".join(f"{rt} {n}" for n, _, rt, _ in FIELDS) + "\nstring phase_name\n"
+ROS2MSG: Final[str] = _msg_text(
+    f"puncture_rt/msg/Sample, schema version {SCHEMA_VERSION}: one loop tick of puncture-rt",
+    [(rt, n, c) for n, _, rt, c in FIELDS] + [("string", "phase_name", "phase name (same as phase, for viewers)")],
+)
+
+#: ROS 2 message definition of ``puncture_rt/msg/Event`` (lifecycle transitions, faults, phases).
+EVENT_SCHEMA_NAME: Final = "puncture_rt/msg/Event"
+EVENT_ROS2MSG: Final[str] = _msg_text(
+    f"puncture_rt/msg/Event, schema version {SCHEMA_VERSION}: a lifecycle event of puncture-rt",
+    [
+        ("int64", "t_ns", "event time, ns since run start (monotonic)"),
+        ("int64", "seq", "tick index at the event"),
+        ("string", "kind", "event kind: transition, fault, phase_end, overrun, ..."),
+        ("string", "detail_json", "the event's detail as a JSON object, e.g. {\"from\":\"armed\",\"to\":\"running\"}"),
+    ],
+)
 
 CDR_HEADER: Final = b"\x00\x01\x00\x00"  # CDR little-endian, no options
 
@@ -97,3 +160,35 @@ def decode_cdr(data: bytes | memoryview) -> tuple[np.void, str]:
     n = int.from_bytes(body[size:size + 4], "little")
     name = bytes(body[size + 4:size + 4 + n - 1]).decode()
     return rec, name
+
+
+def encode_event_cdr(t_ns: int, seq: int, kind: str, detail_json: str) -> bytes:
+    """CDR encoding of one ``puncture_rt/msg/Event`` (:data:`EVENT_ROS2MSG`)."""
+    body = int(t_ns).to_bytes(8, "little", signed=True) + int(seq).to_bytes(8, "little", signed=True)
+    body += cdr_string(kind)
+    body += b"\x00" * (-len(body) % 4)  # the next string's uint32 length is 4-byte aligned
+    body += cdr_string(detail_json)
+    return CDR_HEADER + body
+
+
+def decode_event_cdr(data: bytes | memoryview) -> tuple[int, int, str, str]:
+    """Decode one ``puncture_rt/msg/Event`` CDR message into (t_ns, seq, kind, detail_json).
+
+    Raises
+    ------
+    ValueError
+        The message is shorter than its strings say.
+    """
+    body = bytes(memoryview(data)[4:])
+    t_ns = int.from_bytes(body[0:8], "little", signed=True)
+    seq = int.from_bytes(body[8:16], "little", signed=True)
+    pos = 16
+    out: list[str] = []
+    for _ in range(2):
+        pos += -pos % 4
+        n = int.from_bytes(body[pos:pos + 4], "little")
+        if n < 1 or pos + 4 + n > len(body):
+            raise ValueError("event message is truncated")
+        out.append(body[pos + 4:pos + 4 + n - 1].decode())
+        pos += 4 + n
+    return t_ns, seq, out[0], out[1]

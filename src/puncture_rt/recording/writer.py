@@ -1,10 +1,10 @@
-"""MCAP recorder: every sample as a ROS 2 (CDR) message, events as JSON, run metadata.
+"""MCAP recorder: every sample and event as a ROS 2 (CDR) message, run metadata.
 
 Layout of a recording (see ``docs/recording.md``)::
 
     magic, Header(profile="ros2")
     Schema 1  puncture_rt/msg/Sample  (ros2msg)     Channel 1  /puncture/sample  (cdr)
-    Schema 2  puncture_rt/msg/Event   (jsonschema)  Channel 2  /puncture/event   (json)
+    Schema 2  puncture_rt/msg/Event   (ros2msg)     Channel 2  /puncture/event   (cdr)
     Metadata "run"
     Chunk, MessageIndex(1), MessageIndex(2), Chunk, MessageIndex ...   (flushed per chunk)
     Metadata "summary"
@@ -36,9 +36,21 @@ import numpy as np
 
 from puncture_rt.config.run import Compression
 from puncture_rt.errors import RecordingError
-from puncture_rt.recording.layout import (EVENT_JSONSCHEMA, EVENT_SCHEMA_NAME, EVENT_TOPIC, MCAP_MAGIC,
-                                          MSG_OPCODE, PROFILE, REC_SIZE, SAMPLE_TOPIC, PhaseLayout)
-from puncture_rt.recording.schema import ROS2MSG, SAMPLE_DTYPE, SCHEMA_NAME
+from puncture_rt.recording.layout import (EVENT_CHANNEL_METADATA, EVENT_TOPIC, MCAP_MAGIC, MSG_OPCODE, PROFILE,
+                                          REC_SIZE, SAMPLE_CHANNEL_METADATA, SAMPLE_TOPIC, PhaseLayout)
+from puncture_rt.recording.schema import (EVENT_ROS2MSG, EVENT_SCHEMA_NAME, ROS2MSG, SAMPLE_DTYPE, SCHEMA_NAME,
+                                          SCHEMA_VERSION, encode_event_cdr)
+
+def _json_ready(obj: Any) -> Any:
+    """NaN and ±inf as null, so that any JSON parser (JavaScript's too) reads the detail."""
+    if isinstance(obj, float):
+        return obj if obj == obj and obj not in (float("inf"), float("-inf")) else None
+    if isinstance(obj, dict):
+        return {str(k): _json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_ready(v) for v in obj]
+    return obj
+
 
 def _compression_name(compression: Compression | str) -> str:
     value = Compression(compression)
@@ -134,11 +146,13 @@ class McapRecorder:
         self._write_record(Header(profile=PROFILE, library=f"puncture-rt/{__version__}"), magic=True)
         self._schemas = [
             Schema(id=1, name=SCHEMA_NAME, encoding="ros2msg", data=ROS2MSG.encode()),
-            Schema(id=2, name=EVENT_SCHEMA_NAME, encoding="jsonschema", data=EVENT_JSONSCHEMA.encode()),
+            Schema(id=2, name=EVENT_SCHEMA_NAME, encoding="ros2msg", data=EVENT_ROS2MSG.encode()),
         ]
         self._channels = [
-            Channel(id=1, topic=SAMPLE_TOPIC, message_encoding="cdr", schema_id=1, metadata={}),
-            Channel(id=2, topic=EVENT_TOPIC, message_encoding="json", schema_id=2, metadata={}),
+            Channel(id=1, topic=SAMPLE_TOPIC, message_encoding="cdr", schema_id=1,
+                    metadata=dict(SAMPLE_CHANNEL_METADATA)),
+            Channel(id=2, topic=EVENT_TOPIC, message_encoding="cdr", schema_id=2,
+                    metadata=dict(EVENT_CHANNEL_METADATA)),
         ]
         self._counts = {1: 0, 2: 0}
         for rec in (*self._schemas, *self._channels):
@@ -248,7 +262,7 @@ class McapRecorder:
         self._chunk_end_time = max(self._chunk_end_time, t_hi)
 
     def write_event(self, t_ns: int, seq: int, kind: str, detail: Mapping[str, Any] | None = None) -> None:
-        """Write one ``/puncture/event`` JSON message.
+        """Write one ``/puncture/event`` message (``puncture_rt/msg/Event``, detail as JSON text).
 
         Parameters
         ----------
@@ -265,8 +279,8 @@ class McapRecorder:
         from mcap.data_stream import RecordBuilder
         from mcap.records import Message
 
-        payload = {"t_ns": int(t_ns), "seq": int(seq), "kind": str(kind), "detail": dict(detail or {})}
-        data = json.dumps(payload, default=str, separators=(",", ":")).encode()
+        detail_json = json.dumps(_json_ready(dict(detail or {})), default=str, separators=(",", ":"), allow_nan=False)
+        data = encode_event_cdr(int(t_ns), int(seq), str(kind), detail_json)
         log_time = self.t0_ns + int(t_ns)
         builder = RecordBuilder()
         Message(channel_id=2, log_time=log_time, publish_time=log_time, sequence=int(seq) & 0xFFFFFFFF,
@@ -365,7 +379,7 @@ class McapRecorder:
     def write_run_metadata(
         self, config: Mapping[str, Any], phase_names: list[str], extra: Mapping[str, Any] | None = None
     ) -> None:
-        """Write metadata ``"run"``: config, software version, phase names, start time.
+        """Write metadata ``"run"``: config, software and schema version, phase names, start time.
 
         Parameters
         ----------
@@ -383,6 +397,7 @@ class McapRecorder:
             "config": dict(config),
             "software_version": __version__,
             "phase_names": list(phase_names),
+            "schema_version": SCHEMA_VERSION,
             "start_time_ns": self.t0_ns,
             "start_time": start.isoformat(),
         }
