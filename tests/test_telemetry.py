@@ -289,7 +289,7 @@ def test_replay_publish_reproduces_records(pair: tuple[zenoh.Session, zenoh.Sess
         # the last status (sent after the last batch) names the last phase
         assert sub.wait_for(lambda s: (s.status or {}).get("seq") == int(recs["seq"][-1]), timeout=5)
         assert sub.status is not None and sub.status["phase"] == "puncture"
-        assert sub.events()[0]["detail"] == {"to": "puncture"}
+        assert sub.events()[0]["to"] == "puncture"  # the detail is flattened on the wire
     # paced at 5× (0.5 s of data → ≥ 0.1 s); the upper bound only guards against a hang
     assert summary["samples"] == 5_000 and summary["events"] == 1 and 0.09 <= summary["wall_s"] < 10.0
     assert sub.gaps == []

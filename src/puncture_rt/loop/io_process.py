@@ -88,10 +88,11 @@ class _Telemetry:
     """Publisher, command listener and status pacing; every call is best effort."""
 
     def __init__(self, cfg: dict[str, Any], ring: R.SharedRing, phase_names: list[str], *,
-                 config: dict[str, Any], start_time_ns: int) -> None:
+                 config: dict[str, Any], start_time_ns: int, rate_hz: float | None = None) -> None:
         from puncture_rt.telemetry.commands import CommandListener
         from puncture_rt.telemetry.publisher import TelemetryPublisher, software_info
         from puncture_rt.telemetry.session import open_session
+        from puncture_rt.telemetry.status import LiveStatus
 
         self.session = open_session(cfg.get("zenoh_config"), overrides=cfg.get("zenoh_overrides"))
         self.pub = TelemetryPublisher(self.session, cfg["rig_name"], batch_ms=cfg["batch_ms"])
@@ -107,12 +108,30 @@ class _Telemetry:
         self._next_status = 0.0
         self._cmd_seq = 0
         self._waiting: dict[int, Any] = {}
+        self.status = LiveStatus(phase_names, controller=(config.get("run") or {}).get("controller"), rate_hz=rate_hz)
+        self._urgent = False
 
     def samples(self, block: np.ndarray) -> None:
+        self.status.add(block)
         self.pub.publish_samples(block, self._names)
 
     def event(self, ev: dict[str, Any]) -> None:
         self.pub.publish_event(ev)
+        if self.status.event(ev):  # a fault or transition: status now, not at the next 10 Hz slot
+            self._urgent = True
+            self._next_status = 0.0
+
+    def _publish_status(self, *, final: bool = False) -> None:
+        hdr = self._ring.hdr
+        state = None if self._urgent and not final else int(hdr[R.STATE])
+        self._urgent = False
+        self.pub.publish_status(self.status.build(state=state, drops_ring=int(hdr[R.S_DROPS]), final=final,
+                                                  telemetry_put_errors=self.pub.stats["put_errors"]))
+
+    def finish(self) -> None:
+        """The terminal status (``final: true``), after the last sample was drained."""
+        self.pub.flush()
+        self._publish_status(final=True)
 
     def tick(self, written: int) -> None:
         hdr = self._ring.hdr
@@ -120,10 +139,7 @@ class _Telemetry:
         now = time.monotonic()
         if now >= self._next_status:
             self._next_status = now + self._status_dt
-            st = hdr[R.STATE]
-            self.pub.publish_status({"state": _STATE_NAMES[st] if 0 <= st < len(_STATE_NAMES) else st,
-                                     "seq": hdr[R.LAST_SEQ], "samples": written,
-                                     "drops": hdr[R.S_DROPS]})
+            self._publish_status()
         ack = hdr[R.CMD_ACK_SEQ]
         if ack in self._waiting:
             cmd = self._waiting.pop(ack)
@@ -190,7 +206,7 @@ def _serve(args: IoArgs, ring: R.SharedRing, conn: Connection) -> None:
     if args.telemetry is not None:
         try:
             telem = _Telemetry(args.telemetry, ring, args.phase_names, config=args.config,
-                               start_time_ns=args.t0_wall_ns)
+                               start_time_ns=args.t0_wall_ns, rate_hz=args.run_extra.get("rate_hz"))
             telem_report["ok"] = True
         except Exception as exc:  # noqa: BLE001 - Zenoh failing must not stop the recording
             telem_report["error"] = f"{type(exc).__name__}: {exc}"
@@ -258,6 +274,10 @@ def _serve(args: IoArgs, ring: R.SharedRing, conn: Connection) -> None:
                                                          "stats": dict(telem.pub.stats) if telem else None}}
     metrics = metrics_acc.result(args.phase_names) if written else {}
     if telem is not None:
+        try:
+            telem.finish()
+        except Exception:  # noqa: BLE001 - telemetry is best effort
+            telem_errors += 1
         telem.close()
     final = {**metrics, **summary, "io": io_stats,
              "recording_complete": (not loop_lost and gaps == 0 and hdr[R.S_DROPS] == 0

@@ -14,7 +14,10 @@ any language can compute the offsets from the list. ``seq`` of record ``i`` is `
 (a batch is always contiguous); a subscriber that sees ``first_seq`` ahead of the next expected
 seq has lost the difference. ``phase`` indexes ``phase_names``.
 
-Status, events and info are UTF-8 JSON objects (``application/json``).
+Status, events and info are UTF-8 JSON objects (``application/json``); their JSON Schemas
+are in :mod:`puncture_rt.telemetry.schemas` and ``docs/schemas/``. An event is flat: the
+recorded event's ``detail`` fields sit beside ``kind``, ``t_ns`` and ``seq``
+(:func:`flatten_event`).
 """
 
 from __future__ import annotations
@@ -203,6 +206,30 @@ def decode_json(data: bytes | bytearray | memoryview, *, key: str = "<payload>")
     if not isinstance(obj, dict):
         raise PayloadError(key=key, reason=f"expected a JSON object, got {type(obj).__name__}")
     return obj
+
+
+def flatten_event(event: dict[str, Any]) -> dict[str, Any]:
+    """An event as it goes on the wire: the ``detail`` object's fields lifted beside ``kind``.
+
+    ``{"kind": "transition", "t_ns": 5, "seq": 0, "detail": {"from": "armed", "to": "running"}}``
+    becomes ``{"kind": "transition", "t_ns": 5, "seq": 0, "from": "armed", "to": "running"}``.
+    A detail field whose name is taken by a different top-level value stays under ``detail``.
+    """
+    out = {k: v for k, v in event.items() if k != "detail"}
+    detail = event.get("detail")
+    if not isinstance(detail, dict):
+        if detail is not None:
+            out["detail"] = detail
+        return out
+    rest: dict[str, Any] = {}
+    for k, v in detail.items():
+        if k in out and out[k] != v:
+            rest[k] = v
+        else:
+            out[k] = v
+    if rest:
+        out["detail"] = rest
+    return out
 
 
 def records_to_dicts(records: np.ndarray, phase_names: tuple[str, ...] | list[str]) -> list[dict[str, Any]]:

@@ -17,7 +17,8 @@ import zenoh
 
 from puncture_rt.recording.schema import SAMPLE_DTYPE
 from puncture_rt.telemetry.keys import RigKeys
-from puncture_rt.telemetry.payloads import JSON_ENCODING, SAMPLES_ENCODING, encode_json, encode_samples
+from puncture_rt.telemetry.payloads import (JSON_ENCODING, SAMPLES_ENCODING, encode_json, encode_samples,
+                                            flatten_event)
 
 #: Upper bound on records in one batch (~0.5 MB), whatever batch_ms says.
 MAX_BATCH_RECORDS = 4096
@@ -164,11 +165,15 @@ class TelemetryPublisher:
             self.stats["status"] += 1
 
     def publish_event(self, event: dict[str, Any]) -> None:
-        """Publish an event dict; adds ``rig``, ``wall_time_s`` and a per-publisher ``event_seq``."""
+        """Publish an event dict; adds ``rig``, ``wall_time_s`` and a per-publisher ``event_seq``.
+
+        A recorded-style event (``kind``, ``t_ns``, ``seq``, ``detail``) is flattened
+        (:func:`~puncture_rt.telemetry.payloads.flatten_event`).
+        """
         with self._put_lock:
             self._event_seq += 1
             seq = self._event_seq
-        msg = {"rig": self.keys.rig, "wall_time_s": time.time(), "event_seq": seq, **event}
+        msg = {"rig": self.keys.rig, "wall_time_s": time.time(), "event_seq": seq, **flatten_event(event)}
         if self._put(self._events, encode_json(msg)):
             self.stats["events"] += 1
 

@@ -21,21 +21,11 @@ from puncture_rt.recording.schema import SAMPLE_DTYPE
 from puncture_rt.telemetry.keys import RIG_NAME_RE
 from puncture_rt.telemetry.publisher import TelemetryPublisher, software_info
 from puncture_rt.telemetry.session import open_session
+from puncture_rt.telemetry.status import LiveStatus
+from puncture_rt.telemetry.status import state_name as state_name
 
 #: Pacing step of the replay loop, s.
 _STEP_S = 0.001
-
-
-def state_name(value: int) -> str:
-    """Name of a lifecycle state value (``"state_7"`` if unknown)."""
-    try:
-        from puncture_rt.loop.lifecycle import State
-    except ImportError:  # lifecycle module not available in this build
-        return f"state_{value}"
-    try:
-        return State(int(value)).name.lower()
-    except ValueError:
-        return f"state_{value}"
 
 
 def publish_records(
@@ -51,6 +41,8 @@ def publish_records(
     stop: threading.Event | None = None,
     clock: Callable[[], float] = time.monotonic,
     sleep: Callable[[float], None] = time.sleep,
+    controller: str | None = None,
+    rate_hz: float | None = None,
 ) -> dict[str, Any]:
     """Publish a block of records (and events) paced by their ``t_ns``.
 
@@ -74,6 +66,8 @@ def publish_records(
         Rate of the synthesized status messages.
     stop
         Set it to end the replay early.
+    controller, rate_hz
+        The recorded controller and loop rate, for the status (rate: missed deadlines).
 
     Returns
     -------
@@ -97,9 +91,11 @@ def publish_records(
     t0 = int(t[0]) if n else (int(ev_t[0]) if len(ev_t) else 0)
     rel = (t - t0).astype(np.float64) / 1e9 / speed if np.isfinite(speed) else np.zeros(n)
     ev_rel = (ev_t - t0).astype(np.float64) / 1e9 / speed if np.isfinite(speed) else np.zeros(len(ev_t))
-    # running RMSE over the pass, from cumulative sums
-    ef2 = np.cumsum((samples["f_un"] - samples["f_ref_un"]) ** 2) if n else np.zeros(0)
-    ex2 = np.cumsum((samples["x_um"] - samples["x_ref_um"]) ** 2) if n else np.zeros(0)
+    live = LiveStatus(names, controller=controller, rate_hz=rate_hz, source="replay")
+
+    def status(final: bool = False) -> None:
+        publisher.publish_status({**live.build(final=final), "replay": {"pass": out["passes"], "speed": speed}})
+
     status_period = 1.0 / status_hz
     out: dict[str, Any] = {"samples": 0, "events": 0, "passes": 0, "stopped": False}
     start_wall = clock()
@@ -109,6 +105,7 @@ def publish_records(
         pos = 0
         epos = 0
         next_status = pass_start
+        live.reset()
         while pos < n or epos < len(evs):
             if stop is not None and stop.is_set():
                 stopped = True
@@ -119,51 +116,58 @@ def publish_records(
             while epos < due_ev:
                 ev_end = int(np.searchsorted(t, ev_t[epos], side="right"))
                 if ev_end > pos:  # samples before the event go out first
+                    live.add(samples[pos:ev_end])
                     publisher.publish_samples(samples[pos:ev_end], names)
                     out["samples"] += ev_end - pos
                     pos = ev_end
                 publisher.flush()
                 publisher.publish_event({**evs[epos], "replay": True})
+                if live.event(evs[epos]):
+                    status()
                 out["events"] += 1
                 epos += 1
             if due > pos:
+                live.add(samples[pos:due])
                 publisher.publish_samples(samples[pos:due], names)
                 out["samples"] += due - pos
                 pos = due
             else:
                 publisher.poll()
             if pos > 0 and clock() >= next_status:
-                publisher.publish_status(_status(samples[pos - 1], names, pos, ef2, ex2, out["passes"], speed))
+                status()
                 next_status = clock() + status_period
             if pos < n or epos < len(evs):
                 sleep(_STEP_S)
         publisher.flush()
+        last = not loop or (max_loops is not None and out["passes"] + 1 >= max_loops)
         if n and not stopped:
-            publisher.publish_status(_status(samples[n - 1], names, n, ef2, ex2, out["passes"], speed))
+            status(final=last)
         out["passes"] += 1
-        if not loop or (max_loops is not None and out["passes"] >= max_loops):
+        if last:
             break
     out["stopped"] = stopped
     out["wall_s"] = clock() - start_wall
     return out
 
 
-def _status(rec: np.void, names: list[str], count: int, ef2: np.ndarray, ex2: np.ndarray,
-            passes: int, speed: float) -> dict[str, Any]:
-    ph = int(rec["phase"])
-    return {
-        "state": state_name(int(rec["state"])),
-        "state_value": int(rec["state"]),
-        "phase": names[ph] if 0 <= ph < len(names) else None,
-        "phase_index": ph,
-        "seq": int(rec["seq"]),
-        "t_s": float(rec["t_s"]),
-        "f_un": float(rec["f_un"]), "f_ref_un": float(rec["f_ref_un"]),
-        "x_um": float(rec["x_um"]), "x_ref_um": float(rec["x_ref_um"]), "u_v": float(rec["u_v"]),
-        "rmse": {"force_uN": float(np.sqrt(ef2[count - 1] / count)),
-                 "position_um": float(np.sqrt(ex2[count - 1] / count))},
-        "replay": {"pass": passes, "speed": speed},
-    }
+def _recorded(metadata: dict[str, dict[str, Any]], key: str) -> str | None:
+    """A run-config entry of the recording (``config.run.<key>``), or None."""
+    cfg = (metadata.get("run") or {}).get("config")
+    run = cfg.get("run", cfg) if isinstance(cfg, dict) else None
+    val = run.get(key) if isinstance(run, dict) else None
+    return str(val) if val is not None else None
+
+
+def _recorded_rate(metadata: dict[str, dict[str, Any]], samples: np.ndarray) -> float | None:
+    """The loop rate, Hz: metadata ``run.rate_hz`` (``run``), else the median sample step."""
+    rate = (metadata.get("run") or {}).get("rate_hz")
+    if isinstance(rate, int | float) and rate > 0:
+        return float(rate)
+    if samples.shape[0] < 2:
+        return None
+    d = np.diff((samples["t_ns"].astype(np.int64) - samples["lateness_ns"].astype(np.int64)))
+    step = float(np.median(d))
+    return 1e9 / step if step > 0 else None
 
 
 def rig_name_from_metadata(metadata: dict[str, dict[str, Any]], default: str = "replay") -> str:
@@ -225,10 +229,12 @@ def replay_publish(
                 "source": "replay", "file": str(path), "speed": speed, "loop": loop,
                 "truncated": bool(getattr(rec, "truncated", False)),
                 "metadata": rec.metadata, "phase_names": list(rec.phase_names),
-                "start_wall_s": time.time(), **software_info(),
+                "start_wall_s": time.time(), "software": software_info(),
             })
             summary = publish_records(pub, rec.samples, rec.phase_names, rec.events,
-                                      speed=speed, loop=loop, max_loops=max_loops, stop=stop)
+                                      speed=speed, loop=loop, max_loops=max_loops, stop=stop,
+                                      controller=_recorded(rec.metadata, "controller"),
+                                      rate_hz=_recorded_rate(rec.metadata, rec.samples))
     finally:
         if own:
             sess.close()

@@ -1,0 +1,169 @@
+"""The status payload (``puncture/<rig>/status``): what a remote operator needs at a glance.
+
+:class:`LiveStatus` is fed every sample block and event that passes through the I/O
+process of ``run`` (or ``replay publish``) and builds the status dict that
+:meth:`~puncture_rt.telemetry.publisher.TelemetryPublisher.publish_status` sends. Its
+JSON Schema is :data:`puncture_rt.telemetry.schemas.STATUS_SCHEMA` (docs/schemas/).
+
+Missed deadlines are counted from the samples themselves: a tick's deadline is
+``t_ns - lateness_ns`` (a whole number of periods since start), so two consecutive ticks
+whose deadlines are ``m + 1`` periods apart mean ``m`` deadlines were skipped.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any, Final
+
+import numpy as np
+
+#: Lifecycle state names, indexed by the samples' ``state`` value (puncture_rt.loop.lifecycle.State).
+STATE_NAMES: Final[tuple[str, ...]] = ("configured", "armed", "running", "stopping", "finished", "fault")
+_RUNNING: Final = 2
+
+
+def state_name(value: int) -> str:
+    """Name of a lifecycle state value (``"state_7"`` if unknown)."""
+    return STATE_NAMES[value] if 0 <= value < len(STATE_NAMES) else f"state_{value}"
+
+
+def _num(v: float) -> float | None:
+    return float(v) if math.isfinite(v) else None
+
+
+class LiveStatus:
+    """Accumulates what the status reports, in constant memory.
+
+    Parameters
+    ----------
+    phase_names
+        Names indexed by the samples' ``phase``.
+    controller
+        Controller name (``"aretdic"``, ...), or None when unknown.
+    rate_hz
+        Loop rate, Hz (None: missed deadlines are not counted).
+    source
+        ``"run"`` or ``"replay"``.
+    """
+
+    def __init__(self, phase_names: Sequence[str], *, controller: str | None, rate_hz: float | None,
+                 source: str = "run") -> None:
+        self.phase_names = list(phase_names)
+        self.controller = controller
+        self.rate_hz = rate_hz
+        self.source = source
+        self._period_ns = int(round(1e9 / rate_hz)) if rate_hz else 0
+        self.samples = 0
+        self.missed = 0
+        self._last: np.void | None = None
+        self._last_deadline: int | None = None
+        self._last_seq: int | None = None
+        self._late_max_ns = 0
+        self._ef2 = 0.0
+        self._ex2 = 0.0
+        self._n_running = 0
+        self.fault: dict[str, Any] | None = None
+        self._transition: tuple[int, str] | None = None  # (seq, state it went to)
+
+    def add(self, block: np.ndarray) -> None:
+        """Take a block of SAMPLE_DTYPE records (in seq order)."""
+        n = int(block.shape[0])
+        if n == 0:
+            return
+        self.samples += n
+        self._last = block[-1].copy()
+        late = block["lateness_ns"].astype(np.int64)
+        self._late_max_ns = max(self._late_max_ns, int(late.max()))
+        if self._period_ns:
+            deadline = block["t_ns"].astype(np.int64) - late
+            seq = block["seq"].astype(np.int64)
+            if self._last_deadline is not None and self._last_seq is not None:
+                deadline = np.concatenate(([self._last_deadline], deadline))
+                seq = np.concatenate(([self._last_seq], seq))
+            steps = np.rint(np.diff(deadline) / self._period_ns).astype(np.int64) - np.diff(seq)
+            self.missed += int(steps[steps > 0].sum())
+            self._last_deadline, self._last_seq = int(deadline[-1]), int(seq[-1])
+        run = block[block["state"] == _RUNNING]
+        if run.shape[0]:
+            ef = run["f_un"] - run["f_ref_un"]
+            ex = run["x_um"] - run["x_ref_um"]
+            ok = np.isfinite(ef) & np.isfinite(ex)
+            self._ef2 += float(np.sum(ef[ok] ** 2))
+            self._ex2 += float(np.sum(ex[ok] ** 2))
+            self._n_running += int(np.count_nonzero(ok))
+
+    def reset(self) -> None:
+        """Forget the counts (a replay starting its next pass)."""
+        self.__init__(self.phase_names, controller=self.controller, rate_hz=self.rate_hz,  # type: ignore[misc]
+                      source=self.source)
+
+    def event(self, ev: dict[str, Any]) -> bool:
+        """Take an event (``kind``, ``t_ns``, ``seq``, ``detail``); True when a status should go out now.
+
+        A fault is kept for every later status, and a fault or a lifecycle transition asks
+        for an immediate status so that a remote operator sees it at once.
+        """
+        kind = ev.get("kind")
+        detail = ev.get("detail") if isinstance(ev.get("detail"), dict) else {}
+        if kind == "fault":
+            self.fault = {"check": str(detail.get("check", detail.get("fault", "unknown"))),
+                          "value": detail.get("value"), "limit": detail.get("limit"),
+                          "seq": ev.get("seq"), "t_ns": ev.get("t_ns")}
+            return True
+        if kind == "transition":
+            to = detail.get("to")
+            if isinstance(to, str):
+                self._transition = (int(ev.get("seq") or 0), to)
+            return True
+        return False
+
+    def build(self, *, state: int | str | None = None, drops_ring: int = 0, telemetry_put_errors: int = 0,
+              final: bool = False) -> dict[str, Any]:
+        """The status dict (see docs/telemetry.md and docs/schemas/status.schema.json).
+
+        Parameters
+        ----------
+        state
+            Lifecycle state (value or name) from the loop; default: the last sample's, or
+            the last transition seen.
+        drops_ring
+            Records the loop could not put in the full ring.
+        telemetry_put_errors
+            Zenoh puts that failed.
+        final
+            True for the terminal status, sent once when the run has ended.
+        """
+        last = self._last
+        if isinstance(state, int):
+            st = state_name(state)
+        elif isinstance(state, str):
+            st = state
+        elif self._transition is not None and (last is None or self._transition[0] >= int(last["seq"])):
+            st = self._transition[1]  # newer than the last sample
+        else:
+            st = state_name(int(last["state"])) if last is not None else "configured"
+        out: dict[str, Any] = {
+            "source": self.source, "state": st, "controller": self.controller,
+            "phase": None, "phase_index": None, "seq": None, "t_s": None, "samples": self.samples,
+            "force": None, "position": None, "u_v": None,
+        }
+        if last is not None:
+            ph = int(last["phase"])
+            f, fr, x, xr = (float(last[k]) for k in ("f_un", "f_ref_un", "x_um", "x_ref_um"))
+            out.update({
+                "phase": self.phase_names[ph] if ph < len(self.phase_names) else f"phase{ph}",
+                "phase_index": ph, "seq": int(last["seq"]), "t_s": _num(float(last["t_s"])),
+                "force": {"f_un": _num(f), "f_ref_un": _num(fr), "error_un": _num(f - fr)},
+                "position": {"x_um": _num(x), "x_ref_um": _num(xr), "error_um": _num(x - xr)},
+                "u_v": _num(float(last["u_v"])),
+            })
+        n = self._n_running
+        out["rmse"] = {"force_un": math.sqrt(self._ef2 / n) if n else None,
+                       "position_um": math.sqrt(self._ex2 / n) if n else None, "samples": n}
+        out["loop"] = {"rate_hz": self.rate_hz, "missed_deadlines": self.missed if self._period_ns else None,
+                       "lateness_max_us": self._late_max_ns / 1e3}
+        out["drops"] = {"ring": int(drops_ring), "telemetry_put_errors": int(telemetry_put_errors)}
+        out["fault"] = self.fault
+        out["final"] = bool(final)
+        return out
