@@ -48,3 +48,125 @@ def test_forwarder_one_message_per_sample(tmp_path: Path) -> None:
     assert rec.tobytes() == recs[1234].tobytes() and phase == "b"
     times = [m.log_time for _, m in got]
     assert times == sorted(times) and times[1] - times[0] == 100_000
+
+
+# ------------------------------------------------------------------ the bridge as a client sees it
+import json  # noqa: E402
+import socket  # noqa: E402
+import subprocess  # noqa: E402
+import threading  # noqa: E402
+import time  # noqa: E402
+from typing import Any  # noqa: E402
+
+from typer.testing import CliRunner  # noqa: E402
+
+from _net import free_port  # noqa: E402
+from _node import require_node_packages  # noqa: E402
+from puncture_rt.recording.schema import FIELD_NAMES  # noqa: E402
+from puncture_rt.telemetry.foxglove_relay import LEGACY, SDK, rewrite_request, rewrite_response  # noqa: E402
+
+
+def test_handshake_rewrite() -> None:
+    req = (b"GET / HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nSec-WebSocket-Protocol: " + LEGACY.encode()
+           + b"\r\nSec-WebSocket-Key: abc\r\n\r\n")
+    new, legacy = rewrite_request(req)
+    assert legacy and SDK.encode() in new and LEGACY.encode() not in new and new.endswith(b"\r\n\r\n")
+    assert b"Sec-WebSocket-Key: abc\r\n" in new
+    both = req.replace(LEGACY.encode(), f"{SDK}, {LEGACY}".encode())
+    assert rewrite_request(both) == (both, False)  # a client offering the new name goes through untouched
+    resp = b"HTTP/1.1 101 Switching Protocols\r\nsec-websocket-protocol: foxglove.sdk.v1\r\nX: y\r\n\r\n"
+    assert rewrite_response(resp) == resp.replace(b"sec-websocket-protocol: foxglove.sdk.v1",
+                                                  f"Sec-WebSocket-Protocol: {LEGACY}".encode())
+
+
+def test_busy_port_is_one_line_exit_2() -> None:
+    from puncture_rt.cli.main import app
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        res = CliRunner().invoke(app, ["foxglove", "--port", str(port), "--duration", "1"])
+    assert res.exit_code == 2, res.output
+    err = [ln for ln in res.output.splitlines() if ln.startswith("error:")]
+    assert len(err) == 1 and f"ws://127.0.0.1:{port}" in err[0] and "in use" in err[0], res.output
+    assert "Traceback" not in res.output
+
+
+@pytest.mark.parametrize("subprotocol", ["legacy", SDK])
+def test_official_js_client_connects_and_decodes(subprotocol: str, tmp_path: Path) -> None:
+    """@foxglove/ws-protocol 0.8 (foxglove.websocket.v1) and a foxglove.sdk.v1 client, live."""
+    import jsonschema
+
+    from puncture_rt.telemetry.foxglove_bridge import run_foxglove_bridge
+    from puncture_rt.telemetry.publisher import TelemetryPublisher
+    from puncture_rt.telemetry.schemas import EVENT_SCHEMA, STATUS_SCHEMA
+    from puncture_rt.telemetry.session import loopback_overrides, open_session
+    from puncture_rt.telemetry.status import LiveStatus
+
+    js = require_node_packages()
+    zport = free_port()
+    rig = open_session(overrides=loopback_overrides(listen=[zport]))
+    stop = threading.Event()
+    ready: dict[str, Any] = {}
+    result: dict[str, Any] = {}
+    bridge = threading.Thread(target=lambda: result.update(run_foxglove_bridge(
+        rig_name="fx", zenoh_config=None, port=0, stop=stop, on_ready=ready.update,
+        zenoh_overrides=loopback_overrides(connect=[zport], timeout_ms=5000))), daemon=True)
+    bridge.start()
+    sent: list[np.ndarray] = []
+    try:
+        deadline = time.monotonic() + 20
+        while not ready and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert ready, "the bridge did not start"
+        out_file = (tmp_path / "client.json").open("w")  # a file, not a pipe nobody reads yet
+        client = subprocess.Popen(["node", str(js / "ws_client.mjs"), f"ws://127.0.0.1:{ready['port']}",
+                                   subprotocol, "500", "20000"], stdout=out_file, stderr=subprocess.PIPE,
+                                  text=True)
+        live = LiveStatus(["a", "b"], controller="artdic", rate_hz=10_000.0)
+        with TelemetryPublisher(rig, "fx", batch_ms=5.0) as pub:
+            first = 0
+            while client.poll() is None and time.monotonic() < deadline:
+                recs = _records(first + 100)[first:]
+                live.add(recs)
+                pub.publish_samples(recs, ["a", "b"])
+                pub.flush()
+                sent.append(recs)
+                pub.publish_status(live.build(state=2))
+                pub.publish_event({"kind": "phase", "t_ns": int(recs["t_ns"][0]), "seq": first,
+                                   "detail": {"from": "a", "to": "b"}})
+                first += 100
+                time.sleep(0.05)
+        _, err_text = client.communicate(timeout=30)
+        out_file.close()
+        out_text = (tmp_path / "client.json").read_text()
+    finally:
+        stop.set()
+        bridge.join(10)
+        rig.close()
+    assert out_text.startswith("{"), err_text
+    out = json.loads(out_text)
+    assert client.returncode == 0, (out.get("error"), err_text)
+    want = SDK if subprotocol == SDK else LEGACY
+    assert out["subprotocol"] == want and out["negotiated"] == want
+    assert out["serverInfo"]["name"] == "puncture-rt"
+    schemas = {c["topic"]: (c["schemaName"], c["encoding"], c["schemaEncoding"]) for c in out["channels"]}
+    assert schemas == {"/puncture/sample": ("puncture_rt/msg/Sample", "cdr", "ros2msg"),
+                       "/puncture/status": ("puncture_rt/Status", "json", "jsonschema"),
+                       "/puncture/event": ("puncture_rt/Event", "json", "jsonschema")}
+    allrecs = np.concatenate(sent)
+    by_seq = {int(r["seq"]): r for r in allrecs}
+    mismatches = 0
+    for m in out["samples"]:
+        r = by_seq[m["seq"]]
+        mismatches += sum(m[n] != r[n].item() for n in FIELD_NAMES)
+        mismatches += m["phase_name"] != ["a", "b"][int(r["phase"])]
+    assert len(out["samples"]) >= 500 and mismatches == 0
+    for st in out["status"]:
+        jsonschema.validate(st, STATUS_SCHEMA)
+    for ev in out["events"]:
+        jsonschema.validate(ev, EVENT_SCHEMA)
+        assert ev["to"] == "b"
+    assert result["connections"] >= 1
+    assert result["legacy_connections"] == (1 if subprotocol == "legacy" else 0)

@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -24,14 +22,13 @@ from typing import Any
 import numpy as np
 import pytest
 
+from _node import require_node_packages
 from puncture_rt.config.loading import resolve
 from puncture_rt.loop.lockstep import simulate
 from puncture_rt.recording.layout import EVENT_TOPIC, SAMPLE_TOPIC
 from puncture_rt.recording.reader import Recording, read_recording
 from puncture_rt.recording.schema import FIELD_NAMES, SAMPLE_DTYPE
 from puncture_rt.recording.writer import McapRecorder
-
-JS_DIR = Path(__file__).resolve().parent / "js"
 
 
 @pytest.fixture(scope="module")
@@ -136,27 +133,9 @@ def test_rosbags_reads_it_as_a_ros2_bag(recording: tuple[Path, Recording]) -> No
     assert _same_events(events, rec)
 
 
-def _npm_ready() -> str | None:
-    """Install tests/js's locked packages once (node_modules is git-ignored); None when ready."""
-    if shutil.which("node") is None or shutil.which("npm") is None:
-        return "node/npm not installed: the Foxglove JavaScript decoder check does not run"
-    stamp = JS_DIR / "node_modules" / ".package-lock.json"
-    if not stamp.exists() or stamp.stat().st_mtime < (JS_DIR / "package-lock.json").stat().st_mtime:
-        done = subprocess.run(["npm", "ci", "--no-audit", "--no-fund", "--loglevel=error"], cwd=JS_DIR,
-                              capture_output=True, text=True, timeout=300)
-        if done.returncode != 0:
-            return f"npm ci failed in tests/js (registry unreachable?): {done.stderr.strip()[-300:]}"
-    return None
-
-
 @pytest.fixture(scope="session")
 def node_packages() -> Path:
-    why = _npm_ready()
-    if why is not None:
-        if os.environ.get("PUNCTURE_RT_REQUIRE_NODE") == "1":
-            pytest.fail(why)
-        pytest.skip(why)
-    return JS_DIR
+    return require_node_packages()
 
 
 def test_foxglove_js_decoders(recording: tuple[Path, Recording], node_packages: Path) -> None:
