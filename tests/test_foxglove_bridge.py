@@ -170,3 +170,22 @@ def test_official_js_client_connects_and_decodes(subprotocol: str, tmp_path: Pat
         assert ev["to"] == "b"
     assert result["connections"] >= 1
     assert result["legacy_connections"] == (1 if subprotocol == "legacy" else 0)
+
+
+def test_shipped_layout_names_real_fields() -> None:
+    """docs/foxglove-layout.json: every panel is placed, every message path exists in our schemas."""
+    root = Path(__file__).resolve().parents[1]
+    doc = json.loads((root / "docs" / "foxglove-layout.json").read_text(encoding="utf-8"))
+
+    def leaves(node: Any) -> list[str]:
+        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
+
+    placed = leaves(doc["layout"])
+    assert sorted(placed) == sorted(doc["configById"])
+    fields = {*FIELD_NAMES, "phase_name"}
+    paths = [p["value"] for cfg in doc["configById"].values() for p in cfg.get("paths", [])]
+    assert paths and all(p.startswith("/puncture/sample.") and p.split(".", 1)[1] in fields for p in paths), paths
+    for want in ("f_un", "f_ref_un", "x_um", "x_ref_um", "u_v", "s", "k_hat"):
+        assert f"/puncture/sample.{want}" in paths
+    raw = {cfg["topicPath"] for cfg in doc["configById"].values() if "topicPath" in cfg}
+    assert raw == {"/puncture/event", "/puncture/status"}

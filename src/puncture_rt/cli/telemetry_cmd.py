@@ -83,13 +83,15 @@ def foxglove_cmd(
     """Serve live Zenoh telemetry to the Foxglove app (connect to ws://HOST:PORT); one message per sample."""
     from puncture_rt.telemetry.foxglove_bridge import run_foxglove_bridge
 
-    with handled():
+    def ready(where: dict[str, object]) -> None:
         if not json_out:
-            out_console.print(f"Foxglove: open a connection to ws://{host}:{port} "
-                              "(Foxglove WebSocket); Ctrl-C stops")
+            out_console.print(f"Foxglove: open a Foxglove WebSocket connection to ws://{where['host']}:{where['port']} "
+                              "(layout: docs/foxglove-layout.json); Ctrl-C stops")
+
+    with handled():
         try:
             res = run_foxglove_bridge(rig_name=rig, zenoh_config=zenoh_config, host=host, port=port,
-                                      duration_s=duration)
+                                      duration_s=duration, on_ready=ready)
         except KeyboardInterrupt:
             return
         if json_out:

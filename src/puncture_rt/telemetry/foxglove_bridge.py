@@ -17,6 +17,8 @@ older Foxglove Studio), are served: see :mod:`puncture_rt.telemetry.foxglove_rel
 
 from __future__ import annotations
 
+import errno
+import os
 import threading
 import time
 from pathlib import Path
@@ -166,7 +168,10 @@ def run_foxglove_bridge(
     try:  # the public port first: a busy port is a one-line error before anything starts
         relay = SubprotocolRelay(host, port)
     except OSError as exc:
-        raise BridgeListenError(host=host, port=port, reason=exc.strerror or str(exc)) from None
+        reason = os.strerror(exc.errno) if exc.errno else str(exc)
+        if exc.errno == errno.EADDRINUSE:
+            reason += " (another Foxglove bridge or server listens there; choose another port)"
+        raise BridgeListenError(host=host, port=port, reason=reason) from None
     ctx = fg.Context()
     fwd = FoxgloveForwarder(context=ctx)
     writer = None
