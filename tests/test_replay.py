@@ -107,3 +107,66 @@ def test_plot_without_matplotlib(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
     monkeypatch.setitem(sys.modules, "matplotlib", None)
     with pytest.raises(PunctureError, match=r"pip install 'puncture-rt\[plot\]'"):
         plot_mod.plot(tmp_path / "x.mcap", tmp_path / "x.png")
+
+
+def test_export_csv_uses_lf_line_endings(tmp_path: Path) -> None:
+    p = record(tmp_path / "lf.mcap", make(50))
+    out_csv = tmp_path / "lf.csv"
+    export_csv(p, out_csv)
+    data = out_csv.read_bytes()
+    assert b"\r" not in data and data.count(b"\n") == 51
+
+
+def test_plot_has_a_u_panel(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    pytest.importorskip("matplotlib")
+    import matplotlib.pyplot as plt
+
+    from puncture_rt.replay import plot as plot_mod
+
+    seen: list[list[str]] = []
+    real_close = plt.close
+
+    def spy(fig: object) -> None:
+        seen.append([ax.get_ylabel() for ax in fig.axes])  # type: ignore[attr-defined]
+        real_close(fig)
+
+    monkeypatch.setattr(plt, "close", spy)
+    plot_mod.plot(record(tmp_path / "u.mcap", make(500)), tmp_path / "u.png")
+    assert seen and seen[0][-1] == "$u$ (V)" and len(seen[0]) == 5
+
+
+def test_metrics_name_the_run(tmp_path: Path) -> None:
+    from puncture_rt.replay.metrics import metrics
+
+    s = make(2000)
+    s["state"] = 2
+    res = metrics(record(tmp_path / "m.mcap", s))
+    assert (res["controller"], res["scenario"], res["rig"]) == ("aretdic", "cosine", "sim")
+    assert res["final_state"] == "running"  # no final_state in this summary: the last sample's state
+
+
+def test_replay_commands_read_a_version_1_file(tmp_path: Path) -> None:
+    """A recording made before the ROS 2 rename (f_uN, u_V, H_hat, Xi; JSON events) still replays."""
+    from _legacy import write_v1
+    from typer.testing import CliRunner
+
+    from puncture_rt.cli.main import app
+    from puncture_rt.replay.metrics import metrics
+
+    s = make(3000)
+    s["state"] = 2
+    ev = {"t_ns": 0, "seq": 0, "kind": "transition", "detail": {"from": "armed", "to": "running"}}
+    p = write_v1(tmp_path / "old.mcap", s, PHASES, [ev], CONFIG)
+    out = info(p)
+    assert out["schema_version"] == 1 and out["samples"] == 3000 and out["events"] == [ev]
+    m = metrics(p)
+    new = metrics(record(tmp_path / "new.mcap", s))
+    assert m["overall"] == new["overall"] and m["controller"] == "aretdic"
+    res = CliRunner().invoke(app, ["replay", "export", str(p), "--csv", str(tmp_path / "old.csv")])
+    assert res.exit_code == 0, res.output
+    with open(tmp_path / "old.csv", newline="") as f:
+        rows = list(csv.reader(f))
+    assert rows[0][:6] == ["seq", "t_ns", "lateness_ns", "t_s", "x_um", "f_un"]
+    assert float(rows[100][FIELD_NAMES.index("f_un")]) == s["f_un"][99]
+    res = CliRunner().invoke(app, ["replay", "metrics", str(p)])
+    assert res.exit_code == 0 and "controller aretdic  scenario cosine  rig sim" in res.output, res.output

@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 from rich.markup import escape
 
-from puncture_rt.cli._common import err_console, handled, out_console, print_json
+from puncture_rt.cli._common import err_console, handled, out_console, print_json, progress_bar
+
+#: files from this size on (about 100,000 samples) get a progress bar while they are read
+_BIG_BYTES = 8 << 20
 
 app = typer.Typer(help="Inspect, measure, plot, export and re-publish MCAP recordings.", no_args_is_help=True)
 
@@ -21,13 +26,30 @@ def _warn(result: dict[str, Any]) -> None:
         err_console.print(f"[yellow]warning:[/] {escape(str(result['warning']))}", soft_wrap=True)
 
 
+@contextmanager
+def _reading(file: Path, what: str = "reading") -> Iterator[Callable[[int, int], None] | None]:
+    """A progress bar over the bytes of a big recording (None for a small or missing file)."""
+    size = file.stat().st_size if file.is_file() else 0
+    if size < _BIG_BYTES:
+        yield None
+        return
+    with progress_bar(f"{what} {file.name}", total=size) as update:
+        yield update
+
+
+@contextmanager
+def _none() -> Iterator[None]:
+    yield None
+
+
 @app.command("info")
 def info_cmd(file: FileArg, json_out: JsonOpt = False) -> None:
     """Duration, sample count, rate, gaps in seq, config summary and events."""
     from puncture_rt.replay.info import info
 
     with handled():
-        res = info(file)
+        with _reading(file) as bar:
+            res = info(file, progress=bar)
         _warn(res)
         if json_out:
             print_json(res)
@@ -52,7 +74,8 @@ def metrics_cmd(file: FileArg, json_out: JsonOpt = False) -> None:
     from puncture_rt.replay.metrics import metrics
 
     with handled():
-        res = metrics(file)
+        with _reading(file) as bar:
+            res = metrics(file, progress=bar)
         _warn(res)
         if json_out:
             print_json(res)
@@ -66,11 +89,12 @@ def plot_cmd(
     out: Annotated[Path, typer.Option("--out", "-o", help="PNG file to write.")],
     title: Annotated[str | None, typer.Option("--title", help="Figure title.")] = None,
 ) -> None:
-    """Force and reference, force error, position and reference (like the paper's Figs. 5 and 7)."""
+    """Force and reference, force error, position and its error, and the command u (like the paper's Figs. 5 and 7)."""
     from puncture_rt.replay.plot import plot
 
     with handled():
-        res = plot(file, out, title=title)
+        with _reading(file) as bar:
+            res = plot(file, out, title=title, progress=bar)
         _warn(res)
         out_console.print(f"wrote {out}")
 
@@ -85,7 +109,9 @@ def export_cmd(
     from puncture_rt.replay.export import export_csv
 
     with handled():
-        res = export_csv(file, csv)
+        big = file.is_file() and file.stat().st_size >= _BIG_BYTES
+        with _reading(file) as bar, progress_bar(f"writing {csv.name}", total=1) if big else _none() as rows:
+            res = export_csv(file, csv, read_progress=bar, write_progress=rows)
         _warn(res)
         if json_out:
             print_json(res)
@@ -110,7 +136,9 @@ def publish_cmd(
         if not speed > 0:
             raise UsageError(option="--speed", value=speed, rule="must be > 0")
         try:
-            res = replay_publish(file, speed=speed, loop=loop, rig_name=rig, zenoh_config=zenoh_config)
+            with progress_bar(f"publishing {file.name}", total=1) as bar:
+                res = replay_publish(file, speed=speed, loop=loop, rig_name=rig, zenoh_config=zenoh_config,
+                                     progress=bar)
         except KeyboardInterrupt:
             return
         _warn(res)

@@ -50,6 +50,17 @@ def print_metrics_table(summary: dict[str, Any]) -> None:
                           f"{_f(p.get('max_um'))} {m.get('samples', 0):8d}")
 
 
+def recorded_line(summary: dict[str, Any], out: Path) -> str:
+    """"recorded N samples to FILE", saying why N exceeds the table's running samples."""
+    n = int(summary.get("samples_recorded") or 0)
+    running = int((summary.get("overall") or {}).get("samples") or 0)
+    line = f"recorded {n} samples to {out}"
+    if running and n > running:
+        line += (f" ({running} while running, the table's count, and {n - running} of the stop ramp "
+                 "to the safe voltage after it)")
+    return line
+
+
 def simulate_cmd(
     config: ConfigArg = None,
     controller: ControllerOpt = None,
@@ -90,6 +101,6 @@ def simulate_cmd(
         else:
             print_summary(summary)
             if out is not None:
-                out_console.print(f"recorded {summary['samples_recorded']} samples to {out}")
+                out_console.print(recorded_line(summary, out))
         if summary.get("interrupted"):
             raise typer.Exit(130)

@@ -25,6 +25,7 @@ import zlib
 from dataclasses import dataclass, field
 from io import BytesIO
 from pathlib import Path
+from collections.abc import Callable
 from typing import IO, Any, Final
 
 import numpy as np
@@ -284,13 +285,15 @@ def _check_phase_layout() -> None:
 _check_phase_layout()
 
 
-def read_recording(path: str | Path) -> Recording:
+def read_recording(path: str | Path, *, progress: Callable[[int, int], None] | None = None) -> Recording:
     """Read an MCAP recording written by :class:`~puncture_rt.recording.writer.McapRecorder`.
 
     Parameters
     ----------
     path
         The ``.mcap`` file.
+    progress
+        Called with (bytes read, file size) after each chunk (for a progress bar).
 
     Returns
     -------
@@ -315,7 +318,7 @@ def read_recording(path: str | Path) -> Recording:
         if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
             raise RecordingError(path=p, reason="not an MCAP file (bad magic)")
         frame = _walk_frames(f, size)
-        col, metadata = _read_records(p, f, frame.wanted)
+        col, metadata = _read_records(p, f, frame.wanted, progress=progress, size=size)
     if col.bodies:
         samples = np.concatenate(col.bodies).reshape(-1).view(SAMPLE_DTYPE)
     else:
@@ -334,7 +337,9 @@ def read_recording(path: str | Path) -> Recording:
     )
 
 
-def _read_records(p: Path, f: IO[bytes], records: list[tuple[int, int, int]]) -> tuple[_Collector, dict[str, dict[str, Any]]]:
+def _read_records(p: Path, f: IO[bytes], records: list[tuple[int, int, int]], *,
+                  progress: Callable[[int, int], None] | None = None,
+                  size: int = 0) -> tuple[_Collector, dict[str, dict[str, Any]]]:
     """Parse the wanted top-level records (offset, opcode, length) with ``mcap.records``."""
     from mcap.data_stream import ReadDataStream
     from mcap.exceptions import McapError
@@ -368,6 +373,8 @@ def _read_records(p: Path, f: IO[bytes], records: list[tuple[int, int, int]]) ->
                 col.chunk(raw)
             except _SchemaMismatch as exc:
                 raise RecordingError(path=p, reason=str(exc)) from exc
+            if progress is not None:
+                progress(offset + 9 + length, size)
         elif isinstance(rec, Metadata):
             metadata[rec.name] = _decode_metadata(rec.metadata)
     return col, metadata

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -14,12 +15,14 @@ from puncture_rt.recording.schema import FIELD_NAMES
 _BLOCK = 4096
 
 
-def export_csv(path: str | Path, out: str | Path) -> dict[str, Any]:
+def export_csv(path: str | Path, out: str | Path, *, read_progress: Callable[[int, int], None] | None = None,
+               write_progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """Write every sample of a recording to a CSV file.
 
     The header row is the sample field names (``seq``, ``t_ns``, ..., ``pad``) plus
     ``phase_name``. Rows are written in blocks, so memory does not grow with the file.
-    Floats are written with ``repr`` precision (round-trip exact).
+    Floats are written with ``repr`` precision (round-trip exact); lines end with LF
+    (``\n``), as Unix tools and pandas expect, on every platform.
 
     Parameters
     ----------
@@ -27,6 +30,8 @@ def export_csv(path: str | Path, out: str | Path) -> dict[str, Any]:
         The ``.mcap`` recording.
     out
         The CSV file to write.
+    read_progress, write_progress
+        Called with (bytes read, file size) while reading and (rows written, rows) while writing.
 
     Returns
     -------
@@ -38,13 +43,13 @@ def export_csv(path: str | Path, out: str | Path) -> dict[str, Any]:
     RecordingError
         The recording cannot be read or the CSV cannot be written.
     """
-    rec = read_recording(path)
+    rec = read_recording(path, progress=read_progress)
     s = rec.samples
     names = list(rec.phase_names)
     header = [*FIELD_NAMES, "phase_name"]
     try:
         with open(out, "w", newline="", encoding="utf-8") as f:
-            w = csv.writer(f)
+            w = csv.writer(f, lineterminator="\n")
             w.writerow(header)
             for a in range(0, len(s), _BLOCK):
                 block = s[a:a + _BLOCK]
@@ -52,6 +57,8 @@ def export_csv(path: str | Path, out: str | Path) -> dict[str, Any]:
                 phase = block["phase"].tolist()
                 cols.append([names[p] if p < len(names) else f"phase{p}" for p in phase])
                 w.writerows(zip(*cols))
+                if write_progress is not None:
+                    write_progress(a + len(block), len(s))
     except OSError as exc:
         raise RecordingError(path=out, reason=f"cannot write CSV: {exc.strerror or exc}") from exc
     return {

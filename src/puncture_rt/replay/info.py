@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -39,7 +40,8 @@ def _get(d: Any, *keys: str) -> Any:
     return d
 
 
-def _config_summary(rec: Recording) -> dict[str, Any]:
+def config_summary(rec: Recording) -> dict[str, Any]:
+    """Controller, scenario, rig name/backend, sources, software version and start time from metadata ``"run"``."""
     run_meta = rec.metadata.get("run", {})
     cfg = run_meta.get("config", {}) if isinstance(run_meta, dict) else {}
     run = cfg.get("run", cfg) if isinstance(cfg, dict) else {}
@@ -56,13 +58,15 @@ def _config_summary(rec: Recording) -> dict[str, Any]:
     }
 
 
-def info(path: str | Path) -> dict[str, Any]:
+def info(path: str | Path, *, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """Describe a recording.
 
     Parameters
     ----------
     path
         The ``.mcap`` recording.
+    progress
+        Called with (bytes read, file size) while reading.
 
     Returns
     -------
@@ -78,7 +82,7 @@ def info(path: str | Path) -> dict[str, Any]:
     RecordingError
         The file cannot be read.
     """
-    rec = read_recording(path)
+    rec = read_recording(path, progress=progress)
     s = rec.samples
     n = len(s)
     t_ns = s["t_ns"].astype(np.int64)
@@ -100,9 +104,10 @@ def info(path: str | Path) -> dict[str, Any]:
         "missing_total": int(sum(m for _, m in gaps)),
         "phase_names": rec.phase_names,
         "phases": phases,
-        "config": _config_summary(rec),
+        "config": config_summary(rec),
         "events": rec.events,
         "metadata_names": sorted(rec.metadata),
+        "schema_version": rec.schema_version,
         "truncated": rec.truncated,
         "warning": rec.warning,
     }

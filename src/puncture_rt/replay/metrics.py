@@ -2,15 +2,39 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from puncture_rt.analysis.metrics import running_samples, summarize
-from puncture_rt.recording.reader import read_recording
+from puncture_rt.recording.reader import Recording, read_recording
+from puncture_rt.replay.info import config_summary
+from puncture_rt.telemetry.status import state_name
+
+
+def run_identity(rec: Recording) -> dict[str, Any]:
+    """Controller, scenario, rig, final state and fault of a recording.
+
+    From metadata ``"summary"`` (what the run itself reported) where present, else from
+    metadata ``"run"``'s config; the final state of a file without a summary (cut short)
+    is the last sample's lifecycle state.
+    """
+    done = rec.metadata.get("summary") or {}
+    cfg = config_summary(rec)
+    last_state = state_name(int(rec.samples["state"][-1])) if len(rec.samples) else None
+    return {
+        "controller": done.get("controller") or cfg["controller"],
+        "scenario": done.get("scenario") or cfg["scenario"],
+        "rig": done.get("rig") or cfg["rig_name"],
+        "final_state": done.get("final_state") or last_state,
+        "fault": done.get("fault"),
+        "samples_recorded": int(len(rec.samples)),
+    }
 
 
 def metrics(
-    path: str | Path, *, position_window: dict[str, tuple[float, float]] | None = None
+    path: str | Path, *, position_window: dict[str, tuple[float, float]] | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> dict[str, Any]:
     """RMSE and MAX of force (µN, mN) and position (µm) errors of a recording.
 
@@ -20,20 +44,24 @@ def metrics(
         The ``.mcap`` recording.
     position_window
         Optional named time windows, s (see :func:`puncture_rt.analysis.metrics.summarize`).
+    progress
+        Called with (bytes read, file size) while reading.
 
     Returns
     -------
     dict
         JSON-ready: :func:`~puncture_rt.analysis.metrics.summarize`'s result plus
-        ``"path"``, ``"truncated"`` and ``"warning"``.
+        :func:`run_identity` (``controller``, ``scenario``, ``rig``, ``final_state``,
+        ``fault``, ``samples_recorded``), ``"path"``, ``"truncated"`` and ``"warning"``.
 
     Raises
     ------
     RecordingError
         The file cannot be read.
     """
-    rec = read_recording(path)
+    rec = read_recording(path, progress=progress)
     out = summarize(running_samples(rec.samples), rec.phase_names, position_window=position_window)
+    out.update(run_identity(rec))
     out["path"] = str(path)
     out["truncated"] = rec.truncated
     out["warning"] = rec.warning

@@ -1,12 +1,14 @@
 """``replay plot``: the paper's tracking figure (Figs. 5/7) from a recording, as PNG.
 
-Four stacked panels sharing the time axis: force and its reference (µN), force error
-(µN), position and its reference (µm), position error (µm); phases are shaded and named.
+Five stacked panels sharing the time axis: force and its reference (µN), force error
+(µN), position and its reference (µm), position error (µm), and the piezo command u (V,
+with the controller's output before limits dashed); phases are shaded and named.
 matplotlib is imported only here (the ``plot`` extra).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +48,8 @@ def _phase_spans(phase: np.ndarray, t: np.ndarray) -> list[tuple[int, float, flo
     return [(int(phase[a]), float(t[a]), float(t[b - 1])) for a, b in zip(starts.tolist(), ends.tolist())]
 
 
-def plot(path: str | Path, out: str | Path, *, title: str | None = None, dpi: int = 120) -> dict[str, Any]:
+def plot(path: str | Path, out: str | Path, *, title: str | None = None, dpi: int = 120,
+         progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """Plot force/position tracking of a recording to a PNG file.
 
     Parameters
@@ -59,6 +62,8 @@ def plot(path: str | Path, out: str | Path, *, title: str | None = None, dpi: in
         Figure title (default: controller and file name).
     dpi
         Resolution, dots per inch.
+    progress
+        Called with (bytes read, file size) while reading.
 
     Returns
     -------
@@ -73,12 +78,12 @@ def plot(path: str | Path, out: str | Path, *, title: str | None = None, dpi: in
         The recording cannot be read.
     """
     plt = _pyplot()
-    rec = read_recording(path)
+    rec = read_recording(path, progress=progress)
     s = rec.samples
     t = s["t_s"]
-    fig, axes = plt.subplots(4, 1, sharex=True, figsize=(9.0, 9.0), constrained_layout=True)
+    fig, axes = plt.subplots(5, 1, sharex=True, figsize=(9.0, 11.0), constrained_layout=True)
     try:
-        ax_f, ax_ef, ax_x, ax_ex = axes
+        ax_f, ax_ef, ax_x, ax_ex, ax_u = axes
         ax_f.plot(t, s["f_ref_un"], "k--", lw=1.0, label="$f_d$ (reference)")
         ax_f.plot(t, s["f_un"], "C0", lw=0.8, label="$f$ (measured)")
         ax_f.set_ylabel("force (µN)")
@@ -89,15 +94,30 @@ def plot(path: str | Path, out: str | Path, *, title: str | None = None, dpi: in
         ax_x.set_ylabel("position (µm)")
         ax_ex.plot(t, s["x_um"] - s["x_ref_um"], "C1", lw=0.8)
         ax_ex.set_ylabel("$e_p$ (µm)")
-        ax_ex.set_xlabel("time (s)")
-        for ax in (ax_f, ax_x):
-            ax.legend(loc="upper right", fontsize="small")
+        ax_u.plot(t, s["u_raw_v"], color="C4", ls="--", lw=0.6, label="controller output (before limits)")
+        ax_u.plot(t, s["u_v"], "C4", lw=0.8, label="$u$ (written)")
+        u_fin = s["u_v"][np.isfinite(s["u_v"])]
+        if u_fin.size:  # scale to what was written; an unlimited output would flatten it
+            lo, hi = float(u_fin.min()), float(u_fin.max())
+            pad = 0.1 * (hi - lo) or 1.0
+            ax_u.set_ylim(lo - pad, hi + pad)
+        ax_u.set_ylabel("$u$ (V)")
+        ax_u.set_xlabel("time (s)")
+        for ax in (ax_f, ax_x, ax_u):
+            ax.legend(loc="upper left", fontsize="small")
         for k, (idx, t0, t1) in enumerate(_phase_spans(s["phase"], t)):
             name = rec.phase_names[idx] if idx < len(rec.phase_names) else f"phase{idx}"
             for ax in axes:
                 ax.axvspan(t0, t1, color=f"C{idx % 10}", alpha=0.08 if k % 2 else 0.14, lw=0)
             ax_f.text((t0 + t1) / 2, 1.01, name, transform=ax_f.get_xaxis_transform(),
                       ha="center", va="bottom", fontsize="small")
+        after = np.flatnonzero(s["state"] >= 3)  # stopping, finished, fault: the stop ramp and after
+        if after.size:
+            t_stop = float(t[after[0]])
+            for ax in axes:
+                ax.axvspan(t_stop, float(t[-1]), facecolor="none", edgecolor="0.5", hatch="//", lw=0)
+            ax_f.text(t_stop, 0.98, " stop ramp", transform=ax_f.get_xaxis_transform(), ha="left", va="top",
+                      fontsize="small", color="0.3")
         for ax in axes:
             ax.grid(True, lw=0.3)
         controller = rec.metadata.get("run", {}).get("config", {})

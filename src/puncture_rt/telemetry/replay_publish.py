@@ -43,6 +43,7 @@ def publish_records(
     sleep: Callable[[float], None] = time.sleep,
     controller: str | None = None,
     rate_hz: float | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> dict[str, Any]:
     """Publish a block of records (and events) paced by their ``t_ns``.
 
@@ -68,6 +69,8 @@ def publish_records(
         Set it to end the replay early.
     controller, rate_hz
         The recorded controller and loop rate, for the status (rate: missed deadlines).
+    progress
+        Called with (samples published in this pass, samples) as the replay goes.
 
     Returns
     -------
@@ -136,6 +139,8 @@ def publish_records(
             if pos > 0 and clock() >= next_status:
                 status()
                 next_status = clock() + status_period
+            if progress is not None:
+                progress(pos, n)
             if pos < n or epos < len(evs):
                 sleep(_STEP_S)
         publisher.flush()
@@ -194,6 +199,7 @@ def replay_publish(
     max_loops: int | None = None,
     session: zenoh.Session | None = None,
     stop: threading.Event | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> dict[str, Any]:
     """Publish a recording on ``puncture/<rig>/...`` (``replay publish FILE``).
 
@@ -201,7 +207,7 @@ def replay_publish(
     ----------
     path
         MCAP recording.
-    speed, loop, max_loops, stop
+    speed, loop, max_loops, stop, progress
         See :func:`publish_records`.
     rig_name
         Rig name in the keys; default: the recorded rig, else ``"replay"``.
@@ -234,7 +240,7 @@ def replay_publish(
             summary = publish_records(pub, rec.samples, rec.phase_names, rec.events,
                                       speed=speed, loop=loop, max_loops=max_loops, stop=stop,
                                       controller=_recorded(rec.metadata, "controller"),
-                                      rate_hz=_recorded_rate(rec.metadata, rec.samples))
+                                      rate_hz=_recorded_rate(rec.metadata, rec.samples), progress=progress)
     finally:
         if own:
             sess.close()
