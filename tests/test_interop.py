@@ -57,7 +57,7 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Recording
     return out, back
 
 
-def _mismatches(columns: dict[str, list[Any] | np.ndarray], rec: Recording) -> int:
+def mismatches(columns: dict[str, list[Any] | np.ndarray], rec: Recording) -> int:
     """Number of (message, field) pairs where a decoder disagrees with our reader."""
     s = rec.samples
     bad = 0
@@ -75,7 +75,7 @@ def _mismatches(columns: dict[str, list[Any] | np.ndarray], rec: Recording) -> i
     return bad
 
 
-def _same_events(decoded: list[dict[str, Any]], rec: Recording) -> bool:
+def same_events(decoded: list[dict[str, Any]], rec: Recording) -> bool:
     """Equal as values (JavaScript prints 300.0 as 300, so compare parsed, not text)."""
     def fin(obj: Any) -> Any:  # NaN is stored as null in the JSON detail
         if isinstance(obj, float) and not math.isfinite(obj):
@@ -87,12 +87,16 @@ def _same_events(decoded: list[dict[str, Any]], rec: Recording) -> bool:
     return decoded == [fin(e) for e in rec.events]
 
 
-def test_mcap_ros2_support_decodes_every_message(recording: tuple[Path, Recording]) -> None:
+def _columns() -> dict[str, list[Any]]:
+    return {n: [] for n in (*FIELD_NAMES, "phase_name")}
+
+
+def decode_mcap_ros2(path: Path) -> tuple[dict[str, list[Any]], list[dict[str, Any]]]:
+    """Every message through ``mcap_ros2.decoder.DecoderFactory``: sample columns and events."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    path, rec = recording
-    cols: dict[str, list[Any]] = {n: [] for n in (*FIELD_NAMES, "phase_name")}
+    cols = _columns()
     events: list[dict[str, Any]] = []
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
@@ -104,16 +108,14 @@ def test_mcap_ros2_support_decodes_every_message(recording: tuple[Path, Recordin
                 assert channel.topic == EVENT_TOPIC
                 events.append({"t_ns": decoded.t_ns, "seq": decoded.seq, "kind": decoded.kind,
                                "detail": json.loads(decoded.detail_json)})
-    assert len(cols["seq"]) == len(rec.samples) and len(events) == len(rec.events)
-    assert _mismatches(cols, rec) == 0
-    assert _same_events(events, rec)
+    return cols, events
 
 
-def test_rosbags_reads_it_as_a_ros2_bag(recording: tuple[Path, Recording]) -> None:
+def decode_rosbags(path: Path) -> tuple[dict[str, list[Any]], list[dict[str, Any]]]:
+    """The file read as a ROS 2 bag by ``rosbags.highlevel.AnyReader`` (types and QoS checked)."""
     from rosbags.highlevel import AnyReader
 
-    path, rec = recording
-    cols: dict[str, list[Any]] = {n: [] for n in (*FIELD_NAMES, "phase_name")}
+    cols = _columns()
     events: list[dict[str, Any]] = []
     with AnyReader([path]) as reader:
         conns = {c.topic: c for c in reader.connections}
@@ -129,8 +131,43 @@ def test_rosbags_reads_it_as_a_ros2_bag(recording: tuple[Path, Recording]) -> No
             else:
                 events.append({"t_ns": msg.t_ns, "seq": msg.seq, "kind": msg.kind,
                                "detail": json.loads(msg.detail_json)})
-    assert _mismatches(cols, rec) == 0
-    assert _same_events(events, rec)
+    return cols, events
+
+
+def decode_foxglove_js(path: Path, js_dir: Path) -> tuple[dict[str, list[Any]], list[dict[str, Any]], dict[str, Any]]:
+    """``tests/js/decode_mcap.mjs``: @mcap/core + @foxglove/rosmsg + @foxglove/rosmsg2-serialization."""
+    done = subprocess.run(["node", str(js_dir / "decode_mcap.mjs"), str(path)], capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout)
+    return out["sample"], out["events"], out
+
+
+def mcap_doctor(path: Path) -> dict[str, Any]:
+    """``pymcap-cli doctor --strict-message-order``: its summary line plus the non-info findings."""
+    exe = Path(sys.executable).parent / "pymcap-cli"
+    done = subprocess.run([str(exe), "doctor", str(path), "--strict-message-order", "--format", "jsonl"],
+                          capture_output=True, text=True, timeout=300)
+    lines = [json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")]
+    summary = next(x for x in lines if x.get("type") == "summary")
+    findings = [x for x in lines if x.get("type") == "finding" and x.get("severity") != "info"]
+    return {**summary, "returncode": done.returncode, "findings": findings}
+
+
+def test_mcap_ros2_support_decodes_every_message(recording: tuple[Path, Recording]) -> None:
+    path, rec = recording
+    cols, events = decode_mcap_ros2(path)
+    assert len(cols["seq"]) == len(rec.samples) and len(events) == len(rec.events)
+    assert mismatches(cols, rec) == 0
+    assert same_events(events, rec)
+
+
+def test_rosbags_reads_it_as_a_ros2_bag(recording: tuple[Path, Recording]) -> None:
+    path, rec = recording
+    cols, events = decode_rosbags(path)
+    assert len(cols["seq"]) == len(rec.samples)
+    assert mismatches(cols, rec) == 0
+    assert same_events(events, rec)
 
 
 @pytest.fixture(scope="session")
@@ -140,24 +177,16 @@ def node_packages() -> Path:
 
 def test_foxglove_js_decoders(recording: tuple[Path, Recording], node_packages: Path) -> None:
     path, rec = recording
-    done = subprocess.run(["node", str(node_packages / "decode_mcap.mjs"), str(path)], capture_output=True,
-                          text=True, timeout=120)
-    assert done.returncode == 0, done.stderr
-    out = json.loads(done.stdout)
+    cols, events, out = decode_foxglove_js(path, node_packages)
     assert out["profile"] == "ros2"
     assert out["schemas"] == {"puncture_rt/msg/Sample": "ros2msg", "puncture_rt/msg/Event": "ros2msg"}
     assert out["counts"] == {SAMPLE_TOPIC: len(rec.samples), EVENT_TOPIC: len(rec.events)}
-    assert _mismatches(out["sample"], rec) == 0
-    assert _same_events(out["events"], rec)
+    assert mismatches(cols, rec) == 0
+    assert same_events(events, rec)
 
 
 def test_mcap_doctor(recording: tuple[Path, Recording]) -> None:
     path, _ = recording
-    exe = Path(sys.executable).parent / "pymcap-cli"
-    done = subprocess.run([str(exe), "doctor", str(path), "--strict-message-order", "--format", "jsonl"],
-                          capture_output=True, text=True, timeout=120)
-    lines = [json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")]
-    summary = next(x for x in lines if x.get("type") == "summary")
-    findings = [x for x in lines if x.get("type") == "finding" and x.get("severity") != "info"]
-    assert done.returncode == 0 and summary["errors"] == 0 and summary["warnings"] == 0, findings
-    assert summary["complete"] and summary["messages"] > 0
+    res = mcap_doctor(path)
+    assert res["returncode"] == 0 and res["errors"] == 0 and res["warnings"] == 0, res["findings"]
+    assert res["complete"] and res["messages"] > 0

@@ -107,6 +107,8 @@ def render(sub: TelemetrySubscriber, *, rig: str | None, width: int = 64) -> Any
         st.add_row("drops", json.dumps(drops))
     if status.get("fault"):
         st.add_row("fault", Text(json.dumps(status["fault"]), style="red"))
+    if status.get("final"):
+        st.add_row("run", Text("ended (terminal status)", style="bold"))
 
     tel = Text()
     age = snap["age_s"]

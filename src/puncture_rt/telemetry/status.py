@@ -105,7 +105,8 @@ class LiveStatus:
         for an immediate status so that a remote operator sees it at once.
         """
         kind = ev.get("kind")
-        detail = ev.get("detail") if isinstance(ev.get("detail"), dict) else {}
+        raw = ev.get("detail")
+        detail: dict[str, Any] = raw if isinstance(raw, dict) else {}
         if kind == "fault":
             self.fault = {"check": str(detail.get("check", detail.get("fault", "unknown"))),
                           "value": detail.get("value"), "limit": detail.get("limit"),
