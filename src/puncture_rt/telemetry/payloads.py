@@ -9,7 +9,7 @@ One UTF-8 JSON header line, a single ``\\n`` byte, then ``count`` raw records::
     <count * itemsize bytes: little-endian packed records of SAMPLE_DTYPE>
 
 The header's ``dtype`` lists the fields in order with numpy type strings (``<u8`` = uint64 LE,
-``<i8`` int64, ``<f8`` float64, ``u1`` uint8); fields are packed without padding, so a reader in
+``<i8`` int64, ``<f8`` float64, ``|u1`` uint8); fields are packed without padding, so a reader in
 any language can compute the offsets from the list. ``seq`` of record ``i`` is ``first_seq + i``
 (a batch is always contiguous); a subscriber that sees ``first_seq`` ahead of the next expected
 seq has lost the difference. ``phase`` indexes ``phase_names``.
