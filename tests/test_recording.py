@@ -258,3 +258,13 @@ def test_unknown_sample_schema_is_refused(tmp_path: Path) -> None:
         w.finish()
     with pytest.raises(RecordingError, match="unknown sample fields"):
         read_recording(p)
+
+
+def test_read_reports_progress_up_to_the_file_size(tmp_path: Path) -> None:
+    p = tmp_path / "prog.mcap"
+    write(p, make_samples(20_000), chunk_size=64 * 1024)
+    seen: list[tuple[int, int]] = []
+    read_recording(p, progress=lambda done, total: seen.append((done, total)))
+    size = p.stat().st_size
+    assert len(seen) > 3 and all(t == size for _, t in seen)
+    assert [d for d, _ in seen] == sorted(d for d, _ in seen) and size * 0.8 < seen[-1][0] <= size

@@ -54,7 +54,8 @@ def info_cmd(file: FileArg, json_out: JsonOpt = False) -> None:
         if json_out:
             print_json(res)
             return
-        for key in ("path", "duration_s", "samples", "rate_hz", "seq_first", "seq_last", "missing_total"):
+        for key in ("path", "duration_s", "samples", "rate_hz", "first_seq", "last_seq", "missing_total",
+                    "schema_version"):
             if key in res:
                 out_console.print(f"{key:14s} {res[key]}")
         gaps = res.get("gaps") or []
