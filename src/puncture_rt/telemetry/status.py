@@ -18,9 +18,13 @@ from typing import Any, Final
 
 import numpy as np
 
+from puncture_rt.recording.schema import SAMPLE_DTYPE
+
 #: Lifecycle state names, indexed by the samples' ``state`` value (puncture_rt.loop.lifecycle.State).
 STATE_NAMES: Final[tuple[str, ...]] = ("configured", "armed", "running", "stopping", "finished", "fault")
 _RUNNING: Final = 2
+#: queued records that force a fold even when no status is built
+_FOLD_AT: Final = 8192
 
 
 def state_name(value: int) -> str:
@@ -57,6 +61,8 @@ class LiveStatus:
         self.samples = 0
         self.missed = 0
         self._last: np.void | None = None
+        self._pending: list[np.ndarray] = []
+        self._pending_n = 0
         self._last_deadline: int | None = None
         self._last_seq: int | None = None
         self._late_max_ns = 0
@@ -67,23 +73,41 @@ class LiveStatus:
         self._transition: tuple[int, str] | None = None  # (seq, state it went to)
 
     def add(self, block: np.ndarray) -> None:
-        """Take a block of SAMPLE_DTYPE records (in seq order)."""
+        """Take a block of SAMPLE_DTYPE records (in seq order; not modified afterwards).
+
+        Blocks are only queued here (the I/O process calls this ~500 times a second) and
+        folded into the counts once per status, in one pass of vector operations.
+        """
         n = int(block.shape[0])
         if n == 0:
             return
         self.samples += n
-        self._last = block[-1].copy()
-        late = block["lateness_ns"].astype(np.int64)
+        self._pending.append(block)
+        self._pending_n += n
+        if self._pending_n >= _FOLD_AT:
+            self._fold()
+
+    def _fold(self) -> None:
+        if not self._pending:
+            return
+        # joined as bytes: np.concatenate promotes structured dtypes field by field, 100× slower
+        block = (self._pending[0] if len(self._pending) == 1 else
+                 np.frombuffer(b"".join(b.tobytes() for b in self._pending), dtype=SAMPLE_DTYPE))
+        self._pending, self._pending_n = [], 0
+        last = block[-1]
+        self._last = last
+        late = block["lateness_ns"]
         self._late_max_ns = max(self._late_max_ns, int(late.max()))
         if self._period_ns:
-            deadline = block["t_ns"].astype(np.int64) - late
-            seq = block["seq"].astype(np.int64)
-            if self._last_deadline is not None and self._last_seq is not None:
-                deadline = np.concatenate(([self._last_deadline], deadline))
-                seq = np.concatenate(([self._last_seq], seq))
-            steps = np.rint(np.diff(deadline) / self._period_ns).astype(np.int64) - np.diff(seq)
-            self.missed += int(steps[steps > 0].sum())
-            self._last_deadline, self._last_seq = int(deadline[-1]), int(seq[-1])
+            # the loop's deadlines are whole periods, so the missed count telescopes:
+            # deadlines spanned minus ticks executed, from the previous fold's last tick
+            d_last, s_last = int(last["t_ns"]) - int(late[-1]), int(last["seq"])
+            if self._last_deadline is None or self._last_seq is None:
+                d_prev, s_prev = int(block["t_ns"][0]) - int(late[0]), int(block["seq"][0])
+            else:
+                d_prev, s_prev = self._last_deadline, self._last_seq
+            self.missed += max(0, round((d_last - d_prev) / self._period_ns) - (s_last - s_prev))
+            self._last_deadline, self._last_seq = d_last, s_last
         run = block[block["state"] == _RUNNING]
         if run.shape[0]:
             ef = run["f_un"] - run["f_ref_un"]
@@ -135,6 +159,7 @@ class LiveStatus:
         final
             True for the terminal status, sent once when the run has ended.
         """
+        self._fold()
         last = self._last
         if isinstance(state, int):
             st = state_name(state)
