@@ -7,7 +7,8 @@ JSON Schema is :data:`puncture_rt.telemetry.schemas.STATUS_SCHEMA` (docs/schemas
 
 Missed deadlines are counted from the samples themselves: a tick's deadline is
 ``t_ns - lateness_ns`` (a whole number of periods since start), so two consecutive ticks
-whose deadlines are ``m + 1`` periods apart mean ``m`` deadlines were skipped.
+whose deadlines are ``m + 1`` periods apart mean ``m`` deadlines were skipped (and a
+first tick ``k`` periods after the start means ``k - seq`` skipped before it).
 """
 
 from __future__ import annotations
@@ -103,7 +104,8 @@ class LiveStatus:
             # deadlines spanned minus ticks executed, from the previous fold's last tick
             d_last, s_last = int(last["t_ns"]) - int(late[-1]), int(last["seq"])
             if self._last_deadline is None or self._last_seq is None:
-                d_prev, s_prev = int(block["t_ns"][0]) - int(late[0]), int(block["seq"][0])
+                # a virtual tick -1 at deadline -1 period: deadlines skipped before tick 0 count too
+                d_prev, s_prev = -self._period_ns, -1
             else:
                 d_prev, s_prev = self._last_deadline, self._last_seq
             self.missed += max(0, round((d_last - d_prev) / self._period_ns) - (s_last - s_prev))
