@@ -68,6 +68,17 @@ def _table(rows: list[tuple[str, MetricsBlock]]) -> None:
                           f"{m.samples:8d}")
 
 
+def recorded_line(summary: RunSummary, out: Path) -> str:
+    """"recorded N samples to FILE", saying why N exceeds the table's running samples."""
+    n = summary.samples_recorded
+    running = summary.overall.samples if summary.overall is not None else 0
+    line = f"recorded {n} samples to {out}"
+    if running and n > running:
+        line += (f" ({running} while running, the table's count, and {n - running} of the stop ramp "
+                 "to the safe voltage after it)")
+    return line
+
+
 def simulate_cmd(
     config: ConfigArg = None,
     controller: ControllerOpt = None,
@@ -106,6 +117,6 @@ def simulate_cmd(
         else:
             print_summary(summary)
             if out is not None:
-                out_console.print(f"recorded {summary.samples_recorded} samples to {out}")
+                out_console.print(recorded_line(summary, out))
         if summary.interrupted:
             raise typer.Exit(130)
