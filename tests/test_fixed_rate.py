@@ -86,6 +86,33 @@ def test_hardware_paced_uses_pace() -> None:
     assert calls[0] == 200 and clock.ticks == 200
 
 
+def test_hardware_paced_missed_clocks_become_missed_periods() -> None:
+    """Clocks the DAQ reports missed skip deadlines (watchdog input); a failed wait counts one; t is k·period."""
+    script = {10: (Status.OK, 3), 20: (Status.ERROR, 0), 30: (Status.OK, 25)}
+    state = {"n": 0, "missed": 0}
+
+    def pace() -> Status:
+        st, state["missed"] = script.get(state["n"], (Status.OK, 0))
+        state["n"] += 1
+        return st
+
+    seen: list[tuple[int, int, int]] = []
+
+    def tick(seq: int, k: int, t_ns: int, late: int, missed: int) -> bool:
+        seen.append((k, t_ns, missed))
+        return True
+
+    clock = FixedRateClock(100_000, policy=OverrunPolicy.HARDWARE_PACED, pace=pace,
+                           pace_missed=lambda: state["missed"])
+    clock.run(tick, max_ticks=40)
+    missed = {seq: m for seq, (_, _, m) in enumerate(seen) if m}
+    assert missed == {10: 3, 20: 1, 30: 25}
+    assert clock.stats.missed == 29 and clock.stats.late_ticks == 3 and clock.stats.pace_errors == 1
+    assert [k for k, _, _ in seen] == sorted({k for k, _, _ in seen}) and seen[-1][0] == 39 + 29
+    assert all(t == k * 100_000 for k, t, _ in seen)  # the DAQ clock's time, not the host's
+    assert clock.stats.missed_in(0, 1000) == 29
+
+
 def test_hardware_paced_needs_pace() -> None:
     with pytest.raises(ValueError):
         FixedRateClock(100_000, policy=OverrunPolicy.HARDWARE_PACED)
@@ -131,7 +158,7 @@ def _check_recording(path, summary, rate_hz: float, duration_s: float) -> None:
 def test_realtime_run_records_every_tick(tmp_path, tolerant_rig) -> None:
     out = tmp_path / "rt.mcap"
     summary = run(_cfg(rig=tolerant_rig), controller=ControllerName("artdic"), duration_s=2.0, out_path=out, rt=False)
-    assert summary["final_state"] == "finished", summary.get("fault")
+    assert summary.final_state == "finished", summary.fault
     _check_recording(out, summary, 10_000.0, 2.0)
     for part in ("read", "control", "write", "handoff"):
         assert set(summary["parts"][part]) >= {"last_us", "mean_us", "max_us"}
@@ -142,17 +169,17 @@ def test_realtime_run_20khz(tmp_path, tolerant_rig) -> None:
     summary = run(_cfg(rig=tolerant_rig), controller=ControllerName("artdic"), duration_s=1.0, rate_hz=20_000.0,
                   out_path=out, rt=False)
     assert summary["rate_hz"] == pytest.approx(20_000.0)
-    assert summary["final_state"] == "finished", summary.get("fault")
+    assert summary.final_state == "finished", summary.fault
     _check_recording(out, summary, 20_000.0, 1.0)
 
 
-def test_late_tick_fault_trips_the_watchdog(tmp_path) -> None:
+def test_late_tick_fault_trips_the_watchdog(tmp_path, tolerant_rig) -> None:
     out = tmp_path / "late.mcap"
-    cfg = resolve("configs/paper-cosine.toml", overrides=[
-        "telemetry.enabled=false", "supervisor.blackbox_samples=500",
+    # the other checks opened wide (a loaded host's own stalls once tripped the force limit first)
+    cfg = _cfg("supervisor.blackbox_samples=500", "supervisor.success_min=0.0",
         # a 300 ms stall against a 100 ms watchdog: this VM's own stalls rarely reach that
         "supervisor.missed_deadlines_max=1000",
-        'faults=[{kind="late_tick", at_s=0.4, duration_s=0.05, value=300.0}]'])  # 50 ms: a skip cannot miss it
+        'faults=[{kind="late_tick", at_s=0.4, duration_s=0.05, value=300.0}]', rig=tolerant_rig)  # 50 ms: a skip cannot miss it
     summary = run(cfg, controller=ControllerName("artdic"), duration_s=1.0, out_path=out, rt=False)
     assert summary["final_state"] == "fault"
     assert summary["fault"]["check"] == "watchdog_missed_deadlines"

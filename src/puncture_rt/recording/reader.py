@@ -8,6 +8,10 @@ message in ``mcap``) are skipped; channels, chunks and metadata are parsed with
 (the process was killed, or the disk filled) is read up to its last complete chunk and
 flagged ``truncated`` with a warning saying what is missing.
 
+Old files: a version-1 recording (field names f_uN, u_V, H_hat, Xi, ...; JSON events)
+has the same sample byte layout, so it is read with the current names; JSON events are
+decoded as JSON, CDR ``puncture_rt/msg/Event`` messages from their ``detail_json``.
+
 Samples are decoded without a per-message Python object: each ``/puncture/sample``
 message is ``CDR_HEADER + packed SAMPLE_DTYPE record + CDR string``, so the fixed parts
 are joined into one buffer and viewed with ``np.frombuffer``.
@@ -32,14 +36,16 @@ import zlib
 from dataclasses import dataclass, field
 from io import BytesIO
 from pathlib import Path
+from collections.abc import Callable
 from typing import IO, Any, Final
 
 import numpy as np
 
 from puncture_rt.errors import RecordingError
 from puncture_rt.recording import schema as _schema
-from puncture_rt.recording.schema import CDR_HEADER, SAMPLE_DTYPE, SCHEMA_NAME
-from puncture_rt.recording.layout import EVENT_SCHEMA_NAME, EVENT_TOPIC, MCAP_MAGIC, SAMPLE_TOPIC
+from puncture_rt.recording.schema import (CDR_HEADER, EVENT_SCHEMA_NAME, SAMPLE_DTYPE, SCHEMA_NAME, SCHEMA_VERSION,
+                                          decode_event_cdr, sample_schema_version)
+from puncture_rt.recording.layout import EVENT_TOPIC, MCAP_MAGIC, SAMPLE_TOPIC
 
 _OP_SCHEMA: Final = 0x03
 _OP_CHUNK: Final = 0x06
@@ -120,6 +126,9 @@ class Recording:
         Every damaged record found, in file order (empty for a sound file).
     path
         The file read.
+    schema_version
+        Version of the file's sample schema (:data:`~puncture_rt.recording.schema.SCHEMA_VERSION`
+        for current files, 1 for files with the old field names).
     """
 
     samples: np.ndarray
@@ -130,6 +139,7 @@ class Recording:
     warning: str | None = None
     path: str = ""
     problems: list[Problem] = field(default_factory=list)
+    schema_version: int = SCHEMA_VERSION
 
 
 @dataclass
@@ -268,11 +278,17 @@ def _decode_metadata(values: dict[str, str]) -> dict[str, Any]:
     return out
 
 
+class _SchemaMismatch(ValueError):
+    """The file's sample schema is not one this reader knows."""
+
+
 class _Collector:
     """Accumulates decoded chunk contents."""
 
     def __init__(self) -> None:
         self.topics: dict[int, str] = {}
+        self.encodings: dict[int, str] = {}
+        self.schema_version = SCHEMA_VERSION
         self.bodies: list[np.ndarray] = []
         self.names: dict[int, str] = {}
         self.events: list[dict[str, Any]] = []
@@ -281,21 +297,48 @@ class _Collector:
         #: channels on our topics whose schema is not ours: id → why they are skipped
         self.foreign: dict[int, str] = {}
 
-    def schema(self, schema_id: int, name: str, encoding: str) -> None:
+    def schema(self, schema_id: int, name: str, encoding: str, data: bytes = b"") -> None:
+        """Learn a schema, and the sample schema's version before any sample is decoded.
+
+        Raises
+        ------
+        _SchemaMismatch
+            The sample fields are not a known version's.
+        """
         self.schemas[schema_id] = (name, encoding)
+        if name == SCHEMA_NAME:
+            try:
+                self.schema_version = sample_schema_version(data.decode(errors="replace"))
+            except ValueError as exc:
+                raise _SchemaMismatch(f"schema {SCHEMA_NAME}: {exc}") from exc
 
     def channel(self, channel_id: int, topic: str, schema_id: int | None = None,
                 message_encoding: str | None = None) -> None:
         """Register a channel; one on our topic with another schema is skipped (recorded in ``foreign``)."""
-        want = {SAMPLE_TOPIC: (SCHEMA_NAME, "cdr"), EVENT_TOPIC: (EVENT_SCHEMA_NAME, "json")}.get(topic)
+        # events: CDR since schema version 2, JSON in version-1 files
+        want = {SAMPLE_TOPIC: (SCHEMA_NAME, ("cdr",)), EVENT_TOPIC: (EVENT_SCHEMA_NAME, ("cdr", "json"))}.get(topic)
         if want is not None and schema_id is not None:
             name = self.schemas.get(schema_id, ("?", "?"))[0]
-            if (name, message_encoding) != want:
+            if name != want[0] or message_encoding not in want[1]:
                 self.foreign[channel_id] = (f"channel {channel_id} on {topic} has schema {name!r} and encoding "
-                                            f"{message_encoding!r}, not {want[0]!r}/{want[1]!r}: its messages are skipped")
+                                            f"{message_encoding!r}, not {want[0]!r}/{'|'.join(want[1])!r}: "
+                                            "its messages are skipped")
                 self.topics.pop(channel_id, None)
                 return
         self.topics[channel_id] = topic
+        self.encodings[channel_id] = message_encoding or ""
+
+    def event(self, channel_id: int, data: bytes) -> None:
+        """Decode one event: CDR ``puncture_rt/msg/Event`` or (version 1 files) JSON."""
+        try:
+            if self.encodings.get(channel_id) == "cdr":
+                t_ns, seq, kind, detail = decode_event_cdr(data)
+                ev: Any = {"t_ns": t_ns, "seq": seq, "kind": kind, "detail": json.loads(detail)}
+            else:
+                ev = json.loads(data)
+        except (ValueError, UnicodeDecodeError, RecursionError, struct.error, IndexError):
+            ev = None
+        self.events.append(ev if isinstance(ev, dict) else {"kind": "undecodable", "raw": data.hex()})
 
     def chunk(self, raw: bytes) -> None:
         """Walk one decompressed chunk and collect its samples and events."""
@@ -323,12 +366,7 @@ class _Collector:
                 self._learn_names(raw, pos, 9 + length, body[:, _REC_SIZE - 4])
                 end = pos + k * (9 + length)
             elif opcode == _OP_MESSAGE and channel_id in event_ids:
-                try:
-                    ev = json.loads(raw[pos + _DATA_OFF:end])
-                except (ValueError, RecursionError):
-                    ev = None
-                self.events.append(ev if isinstance(ev, dict) else
-                                   {"kind": "undecodable", "raw": raw[pos + _DATA_OFF:end].hex()})
+                self.event(channel_id, raw[pos + _DATA_OFF:end])
             elif opcode == _OP_CHANNEL:
                 self._inner_channel(raw[pos + 9:end])
                 sample_ids, event_ids = self._ids()
@@ -384,7 +422,7 @@ class _Collector:
             sc = Schema.read(ReadDataStream(BytesIO(payload)))
         except _PARSE_ERRORS as exc:
             raise _ChunkDamage(f"a schema record in the chunk cannot be parsed: {exc}") from None
-        self.schema(sc.id, sc.name, sc.encoding)
+        self.schema(sc.id, sc.name, sc.encoding, sc.data)
 
 
 def _check_phase_layout() -> None:
@@ -396,13 +434,15 @@ def _check_phase_layout() -> None:
 _check_phase_layout()
 
 
-def read_recording(path: str | Path) -> Recording:
+def read_recording(path: str | Path, *, progress: Callable[[int, int], None] | None = None) -> Recording:
     """Read an MCAP recording written by :class:`~puncture_rt.recording.writer.McapRecorder`.
 
     Parameters
     ----------
     path
         The ``.mcap`` file.
+    progress
+        Called with (bytes read, file size) after each chunk (for a progress bar).
 
     Returns
     -------
@@ -414,7 +454,7 @@ def read_recording(path: str | Path) -> Recording:
     Raises
     ------
     RecordingError
-        The file is missing, unreadable or not MCAP.
+        The file is missing, unreadable or not MCAP, or its sample schema is not a known version.
     """
     p = Path(path)
     try:
@@ -431,7 +471,9 @@ def read_recording(path: str | Path) -> Recording:
             if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
                 raise RecordingError(path=p, reason="not an MCAP file (bad magic)")
             frame = _walk_frames(f, size)
-            col, metadata, problems = _read_records(f, frame.wanted)
+            col, metadata, problems = _read_records(f, frame.wanted, progress=progress, size=size)
+        except _SchemaMismatch as exc:
+            raise RecordingError(path=p, reason=str(exc)) from exc
         except OSError as exc:
             raise RecordingError(path=p, reason=f"read failed: {exc.strerror or exc}") from exc
     problems = sorted([*frame.problems, *problems], key=lambda pr: pr.offset)
@@ -452,6 +494,7 @@ def read_recording(path: str | Path) -> Recording:
         warning="; ".join(parts) if parts else None,
         path=str(p),
         problems=problems,
+        schema_version=col.schema_version,
     )
 
 
@@ -459,7 +502,8 @@ def read_recording(path: str | Path) -> Recording:
 _PARSE_ERRORS: Final = (ValueError, struct.error, UnicodeDecodeError, EOFError, IndexError, OverflowError)
 
 
-def _read_records(f: IO[bytes], records: list[tuple[int, int, int]]
+def _read_records(f: IO[bytes], records: list[tuple[int, int, int]], *,
+                  progress: Callable[[int, int], None] | None = None, size: int = 0
                   ) -> tuple[_Collector, dict[str, dict[str, Any]], list[Problem]]:
     """Parse the wanted top-level records (offset, opcode, length); damage is captured per record."""
     from mcap.data_stream import ReadDataStream
@@ -481,13 +525,15 @@ def _read_records(f: IO[bytes], records: list[tuple[int, int, int]]
             problems.append(Problem(offset, kinds[opcode], f"record cannot be parsed ({exc or type(exc).__name__}); skipped"))
             continue
         if isinstance(rec, Schema):
-            col.schema(rec.id, rec.name, rec.encoding)
+            col.schema(rec.id, rec.name, rec.encoding, rec.data)
         elif isinstance(rec, Channel):
             col.channel(rec.id, rec.topic, rec.schema_id, rec.message_encoding)
             if rec.id in col.foreign:
                 problems.append(Problem(offset, "channel", col.foreign[rec.id]))
         elif isinstance(rec, Chunk):
             problems.extend(_read_chunk(col, rec, offset, length))
+            if progress is not None:
+                progress(offset + 9 + length, size)
         elif isinstance(rec, Metadata):
             meta, why = _checked_metadata(rec.name, _decode_metadata(rec.metadata))
             metadata[rec.name] = meta
@@ -513,6 +559,8 @@ def _read_chunk(col: _Collector, rec: Any, offset: int, length: int) -> list[Pro
     out: list[Problem] = []
     try:
         col.chunk(raw)
+    except _SchemaMismatch:
+        raise
     except (_ChunkDamage, struct.error, IndexError, ValueError) as exc:
         kept = sum(len(b) for b in col.bodies[first:])
         out.append(Problem(offset, "chunk", f"{exc}; the {kept} samples before it were kept, the rest of "
