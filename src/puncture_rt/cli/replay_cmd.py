@@ -71,7 +71,8 @@ def info_cmd(file: FileArg, json_out: JsonOpt = False) -> None:
 @app.command("metrics")
 def metrics_cmd(file: FileArg, json_out: JsonOpt = False) -> None:
     """The simulate/run summary (force and position RMSE and MAX per phase), recomputed from the file."""
-    from puncture_rt.cli.simulate_cmd import print_metrics
+    from puncture_rt.cli.simulate_cmd import print_fault, print_identity, print_metrics
+    from puncture_rt.loop.summary import FaultReport
     from puncture_rt.replay.metrics import metrics
 
     with handled():
@@ -81,6 +82,8 @@ def metrics_cmd(file: FileArg, json_out: JsonOpt = False) -> None:
         if json_out:
             print_json(res)
         else:
+            print_identity(res["controller"], res["scenario"], res["rig"], res["final_state"])
+            print_fault(FaultReport.model_validate(res["fault"]) if res["fault"] else None)
             print_metrics(res)
 
 

@@ -8,7 +8,7 @@ from typing import Annotated, Any
 import typer
 
 from puncture_rt.cli._common import err_console, handled, out_console, print_json
-from puncture_rt.cli.simulate_cmd import print_fault, print_metrics_table
+from puncture_rt.cli.simulate_cmd import print_outcome, print_metrics_table
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import resolve
 from puncture_rt.errors import UsageError
@@ -46,7 +46,7 @@ def _print_run(s: RunSummary) -> None:
     rate = f"{rt.rate_hz:.0f} Hz ({rt.overrun})  " if rt is not None else ""
     out_console.print(f"controller {s.controller}  scenario {s.scenario}  rig {s.rig}  {rate}"
                       f"final state {s.final_state}" + (f"  ({s.stop_reason})" if s.stop_reason else ""))
-    print_fault(s)
+    print_outcome(s)
     print_metrics_table(s)
     if s.remote_commands:
         out_console.print(f"remote commands accepted {s.remote_commands}")

@@ -12,7 +12,7 @@ from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import resolve
 from puncture_rt.config.rig import Backend
 from puncture_rt.errors import ConfigError, UsageError
-from puncture_rt.loop.summary import MetricsBlock, RunSummary
+from puncture_rt.loop.summary import FaultReport, MetricsBlock, RunSummary
 
 ConfigArg = Annotated[Path | None, typer.Argument(help="Run configuration (default: embedded paper cosine run).")]
 ControllerOpt = Annotated[ControllerName | None, typer.Option("--controller", "-c", help="Override the controller.")]
@@ -22,21 +22,29 @@ SetOpt = Annotated[list[str] | None, typer.Option("--set", help="Override a run 
 
 def print_summary(summary: RunSummary) -> None:
     """Human-readable run summary: per phase and overall force/position RMSE and MAX."""
-    out_console.print(f"controller {summary.controller}  scenario {summary.scenario}  "
-                      f"rig {summary.rig}  final state {summary.final_state}")
-    print_fault(summary)
+    print_identity(summary.controller, summary.scenario, summary.rig, summary.final_state)
+    print_outcome(summary)
     print_metrics_table(summary)
     if summary.realtime_factor:
         out_console.print(f"{summary.realtime_factor:.1f}× real time ({summary.wall_s:.2f} s wall)")
 
 
-def print_fault(summary: RunSummary) -> None:
+def print_identity(controller: str | None, scenario: str | None, rig: str | None, final_state: str | None) -> None:
+    """The line that says which run this is: controller, scenario, rig and final state."""
+    out_console.print(f"controller {controller}  scenario {scenario}  rig {rig}  final state {final_state}")
+
+
+def print_outcome(summary: RunSummary) -> None:
     """The latched fault, and a warning when the output was not left at the safe voltage."""
-    f = summary.fault
-    if f is not None:
-        out_console.print(f"FAULT {f.check}: value {f.value} limit {f.limit} at seq {f.seq}", style="bold red")
+    print_fault(summary.fault)
     if not summary.output_safe:
         out_console.print("WARNING: the last write did not leave the output at the safe voltage", style="bold red")
+
+
+def print_fault(f: FaultReport | None) -> None:
+    """The latched fault, if any."""
+    if f is not None:
+        out_console.print(f"FAULT {f.check}: value {f.value} limit {f.limit} at seq {f.seq}", style="bold red")
 
 
 def print_metrics_table(summary: RunSummary) -> None:
