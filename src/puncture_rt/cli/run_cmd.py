@@ -7,14 +7,9 @@ from typing import Annotated, Any
 
 import typer
 
-<<<<<<< HEAD
 from puncture_rt.cli._common import (check_duration, check_output, check_rate, err_console, handled, out_console,
                                      print_json, unique_path)
-from puncture_rt.cli.simulate_cmd import print_fault, print_metrics_table
-=======
-from puncture_rt.cli._common import err_console, handled, out_console, print_json
-from puncture_rt.cli.simulate_cmd import print_outcome, print_metrics_table
->>>>>>> main
+from puncture_rt.cli.simulate_cmd import print_metrics_table, print_outcome
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import EMBEDDED, resolve
 from puncture_rt.errors import UsageError
