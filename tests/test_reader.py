@@ -201,3 +201,27 @@ def test_not_mcap_and_directory_are_one_line_errors(tmp_path: Path) -> None:
         res = runner.invoke(app, ["replay", "info", str(target)])
         assert res.exit_code == 2, res.output
         assert "Traceback" not in res.output and len(res.output.strip().splitlines()) == 1
+
+
+def test_short_channel_record_inside_a_chunk_is_chunk_damage(tmp_path: Path) -> None:
+    """A channel record cut short inside an uncompressed, CRC-less chunk: mcap's EndOfFile is caught."""
+    from mcap.writer import CompressionType, Writer
+
+    p = tmp_path / "short.mcap"
+    with p.open("wb") as f:
+        w = Writer(f, compression=CompressionType.NONE, enable_crcs=False)
+        w.start()
+        sid = w.register_schema("x", "jsonschema", b"{}")
+        cid = w.register_channel("/other", "json", sid)
+        w.add_message(cid, 0, b"{}", 0)
+        w.finish()
+    b = bytearray(p.read_bytes())
+    at = _chunks(bytes(b))[0]
+    body = at + 9 + 32 + 0 + 8  # chunk fields, empty compression string, records length
+    inner = body
+    while b[inner] != 0x04:  # the channel record inside the chunk
+        inner += 9 + struct.unpack_from("<Q", b, inner + 1)[0]
+    struct.pack_into("<Q", b, inner + 1, 2)  # a channel record of 2 bytes: mcap raises EndOfFile
+    p.write_bytes(bytes(b))
+    rec = read_recording(p)
+    assert any(pr.kind == "chunk" for pr in rec.problems), rec.problems

@@ -405,24 +405,27 @@ class _Collector:
             self.names[ph] = raw[first + 4:first + 4 + max(slen - 1, 0)].decode(errors="replace")
 
     def _inner_channel(self, payload: bytes) -> None:
-        from mcap.data_stream import ReadDataStream
         from mcap.records import Channel
 
-        try:
-            ch = Channel.read(ReadDataStream(BytesIO(payload)))
-        except _PARSE_ERRORS as exc:
-            raise _ChunkDamage(f"a channel record in the chunk cannot be parsed: {exc}") from None
+        ch = _parse_inner(Channel.read, payload, "channel")
         self.channel(ch.id, ch.topic, ch.schema_id, ch.message_encoding)
 
     def _inner_schema(self, payload: bytes) -> None:
-        from mcap.data_stream import ReadDataStream
         from mcap.records import Schema
 
-        try:
-            sc = Schema.read(ReadDataStream(BytesIO(payload)))
-        except _PARSE_ERRORS as exc:
-            raise _ChunkDamage(f"a schema record in the chunk cannot be parsed: {exc}") from None
+        sc = _parse_inner(Schema.read, payload, "schema")
         self.schema(sc.id, sc.name, sc.encoding, sc.data)
+
+
+def _parse_inner(read: Callable[[Any], Any], payload: bytes, what: str) -> Any:
+    """Parse a record found inside a chunk; damage becomes :class:`_ChunkDamage`."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.exceptions import McapError
+
+    try:
+        return read(ReadDataStream(BytesIO(payload)))
+    except (McapError, *_PARSE_ERRORS) as exc:
+        raise _ChunkDamage(f"a {what} record in the chunk cannot be parsed: {exc}") from None
 
 
 def _check_phase_layout() -> None:
