@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -9,6 +10,7 @@ from typing import Any
 from puncture_rt.config._base import apply_overrides, read_toml, validate
 from puncture_rt.config.rig import RigConfig
 from puncture_rt.config.run import RunConfig
+from puncture_rt.errors import ConfigError
 
 EMBEDDED = "<embedded defaults>"
 
@@ -32,10 +34,43 @@ class LoadedConfig:
         }
 
 
+def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    """Tables merge key by key; any other value in ``top`` replaces the one in ``base``."""
+    out = dict(base)
+    for k, v in top.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def read_run_data(path: str | Path, _seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """A run file's table with its ``include = [...]`` files merged in.
+
+    Included files (relative to the including file) apply in order, later ones over
+    earlier ones, and the including file's own keys over all of them; so
+    ``include = ["paper-cosine.toml", "tuned/aretdic.toml"]`` is the paper run with the
+    tuned gains patch. A ``rig`` path in an included file stays relative to that file.
+    """
+    p = Path(path)
+    data = read_toml(p)
+    inc = data.pop("include", [])
+    if not isinstance(inc, list) or not all(isinstance(i, str) for i in inc):
+        raise ConfigError(source=p, field="include", rule="must be a list of file names")
+    merged: dict[str, Any] = {}
+    for name in inc:
+        q = p.parent / name
+        if q.resolve() in _seen or q.resolve() == p.resolve():
+            raise ConfigError(source=p, field="include", rule=f"{name!r} includes itself")
+        sub = read_run_data(q, (*_seen, p.resolve()))
+        if isinstance(sub.get("rig"), str) and not Path(sub["rig"]).is_absolute():
+            sub["rig"] = os.path.relpath(q.parent / sub["rig"], p.parent)
+        merged = _merge(merged, sub)
+    return _merge(merged, data)
+
+
 def load_run(path: str | Path | None, *, overrides: list[str] | None = None) -> RunConfig:
-    """Load a run file (None: the embedded defaults), with ``key=value`` overrides."""
+    """Load a run file (None: the embedded defaults), with its includes and ``key=value`` overrides."""
     source = EMBEDDED if path is None else str(path)
-    data: dict[str, Any] = {} if path is None else read_toml(path)
+    data: dict[str, Any] = {} if path is None else read_run_data(path)
     apply_overrides(data, overrides or [], source=source)
     return validate(RunConfig, data, source=source)
 

@@ -1,0 +1,238 @@
+"""Run many lockstep simulations on a local process pool.
+
+A :class:`Task` is plain picklable data (run and rig tables, a patch, seed, controller,
+duration), so the same task can go to another executor (a Ray backend is planned) and
+come back as the same typed :class:`Outcome`. :func:`run_task` is the one place that
+turns a task into a simulation and its measurements.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from puncture_rt.analysis.metrics import running_samples
+from puncture_rt.analysis.spectrum import band_rms
+from puncture_rt.config._base import validate
+from puncture_rt.config.controller import ControllerName
+from puncture_rt.config.loading import LoadedConfig
+from puncture_rt.config.rig import RigConfig
+from puncture_rt.config.run import RunConfig
+from puncture_rt.errors import ConfigError
+
+#: Called after each task with the number of tasks the runner has finished so far.
+Progress = Callable[[int], None]
+
+#: Fraction of the run skipped before the chattering is measured (the start transient).
+TRANSIENT_FRACTION: float = 0.2
+
+
+@dataclass(frozen=True, slots=True)
+class Task:
+    """One lockstep simulation, as picklable data.
+
+    Attributes
+    ----------
+    run
+        The run table (a run file's content, or ``RunConfig.model_dump(mode="json")``).
+    rig
+        The rig table (a rig file's content, or ``RigConfig.model_dump(mode="json")``).
+    patch
+        ``{"gains.M_tilde": 5e-7, ...}``: dotted run keys set over ``run``.
+    seed
+        Seed of the simulated rig (replaces the run's).
+    controller
+        Controller name; None keeps the run's.
+    duration_s
+        Stops the scenario early, s; None runs all of it.
+    rig_source
+        Where the rig table came from (a label for the outcome).
+    key
+        The caller's identifier, returned in the outcome.
+    """
+
+    run: Mapping[str, Any]
+    rig: Mapping[str, Any]
+    patch: Mapping[str, float] = field(default_factory=dict)
+    seed: int = 0
+    controller: str | None = None
+    duration_s: float | None = None
+    rig_source: str = ""
+    key: int = 0
+
+    def resolved(self) -> LoadedConfig:
+        """The task's configuration, validated (raises ConfigError for a bad patch)."""
+        data = _nested(dict(self.run), self.patch)
+        data["seed"] = self.seed
+        if self.controller is not None:
+            data["controller"] = self.controller
+        run = validate(RunConfig, data, source="<sweep task>")
+        rig = validate(RigConfig, dict(self.rig), source=self.rig_source or "<sweep task rig>")
+        return LoadedConfig(run=run, rig=rig, run_source="<sweep task>", rig_source=self.rig_source)
+
+
+@dataclass(frozen=True, slots=True)
+class Outcome:
+    """What one task measured.
+
+    Attributes
+    ----------
+    key, rig_source, seed, controller
+        Copied from the task.
+    force_rmse_uN, force_max_uN
+        RMSE and MAX of f − f_d over the running samples, µN (NaN with no samples).
+    position_rmse_um
+        RMSE of x − x_d, µm.
+    u_hf_rms_V
+        rms of the applied command above 500 Hz, past the first 20 % (the chattering), V.
+    fault
+        The supervisor check that stopped the run, or None.
+    fault_t_s
+        When it tripped, s from the start; None without a fault.
+    ran_s, planned_s
+        Simulated time that ran under control, and that was planned, s.
+    wall_s
+        Wall time of the simulation, s.
+    error
+        Why the task could not run (an invalid candidate), or None.
+    """
+
+    key: int
+    rig_source: str
+    seed: int
+    controller: str
+    force_rmse_uN: float
+    force_max_uN: float
+    position_rmse_um: float
+    u_hf_rms_V: float
+    fault: str | None
+    fault_t_s: float | None
+    ran_s: float
+    planned_s: float
+    wall_s: float
+    error: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        """Ran to the end without a fault or an error."""
+        return self.fault is None and self.error is None
+
+
+def _nested(data: dict[str, Any], patch: Mapping[str, Any]) -> dict[str, Any]:
+    """``data`` with each dotted key of ``patch`` set (tables copied, not shared)."""
+    out = dict(data)
+    for key, value in patch.items():
+        node = out
+        parts = key.split(".")
+        for part in parts[:-1]:
+            child = node.get(part)
+            node[part] = dict(child) if isinstance(child, Mapping) else {}
+            node = node[part]
+        node[parts[-1]] = value
+    return out
+
+
+def measure(samples: Any, dt_s: float) -> tuple[float, float, float, float, float]:
+    """(force RMSE µN, force MAX µN, position RMSE µm, u above 500 Hz V, running time s)."""
+    import numpy as np
+
+    s = running_samples(samples)
+    if len(s) == 0:
+        nan = math.nan
+        return nan, nan, nan, 0.0, 0.0
+    ef = s["f_un"] - s["f_ref_un"]
+    ep = s["x_um"] - s["x_ref_um"]
+    u = s["u_v"][int(len(s) * TRANSIENT_FRACTION):]
+    return (float(np.sqrt(np.mean(ef * ef))), float(np.max(np.abs(ef))), float(np.sqrt(np.mean(ep * ep))),
+            band_rms(u, dt_s), len(s) * dt_s)
+
+
+def run_task(task: Task) -> Outcome:
+    """Simulate one task in lockstep and measure it (never raises for a bad candidate)."""
+    from puncture_rt.loop.lockstep import simulate
+
+    name = str(task.controller or task.run.get("controller", ControllerName.ARETDIC.value))
+    try:
+        cfg = task.resolved()
+    except ConfigError as exc:
+        nan = math.nan
+        return Outcome(task.key, task.rig_source, task.seed, name, nan, nan, nan, nan, None, None, 0.0,
+                       task.duration_s or 0.0, 0.0, error=str(exc))
+    planned = task.duration_s if task.duration_s is not None else cfg.run.scenario.duration_s
+    t0 = time.perf_counter()
+    res = simulate(cfg, duration_s=task.duration_s)
+    wall = time.perf_counter() - t0
+    rmse, fmax, prmse, hf, ran = measure(res.samples, cfg.run.gains.dt_s)
+    fault = res.summary.get("fault")
+    return Outcome(task.key, task.rig_source, task.seed, cfg.run.controller.value, rmse, fmax, prmse, hf,
+                   str(fault["check"]) if fault else None,
+                   int(fault["t_ns"]) * 1e-9 if fault else None, ran, planned, wall)
+
+
+class Runner(Protocol):
+    """Runs tasks somewhere and returns their outcomes in task order."""
+
+    def map(self, tasks: Sequence[Task], progress: Progress | None = None) -> list[Outcome]: ...
+
+    def close(self) -> None: ...
+
+
+class LocalRunner:
+    """A process pool on this machine (``workers=1`` runs in this process, for tests).
+
+    Parameters
+    ----------
+    workers
+        Worker processes; None: one per CPU.
+    """
+
+    def __init__(self, workers: int | None = None) -> None:
+        self.workers = max(1, workers if workers is not None else (os.cpu_count() or 1))
+        self._pool: Executor | None = None
+        self.done = 0
+
+    def __enter__(self) -> "LocalRunner":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def map(self, tasks: Sequence[Task], progress: Progress | None = None) -> list[Outcome]:
+        """Run ``tasks``; ``progress`` hears after each one (counted over this runner's life)."""
+        out: list[Outcome | None] = [None] * len(tasks)
+        if self.workers == 1 or len(tasks) == 1:
+            for i, t in enumerate(tasks):
+                out[i] = run_task(t)
+                self._tick(progress)
+        else:
+            if self._pool is None:
+                self._pool = ProcessPoolExecutor(max_workers=self.workers)
+            futs = {self._pool.submit(run_task, t): i for i, t in enumerate(tasks)}
+            for fut in as_completed(futs):
+                out[futs[fut]] = fut.result()
+                self._tick(progress)
+        return [o for o in out if o is not None]
+
+    def _tick(self, progress: Progress | None) -> None:
+        self.done += 1
+        if progress is not None:
+            progress(self.done)
+
+    def close(self) -> None:
+        """Shut the pool down."""
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+            self._pool = None
+
+
+def tasks_for(run: Mapping[str, Any], rigs: Iterable[tuple[str, Mapping[str, Any]]], seeds: Iterable[int],
+              patch: Mapping[str, float], *, controller: str | None, duration_s: float | None,
+              key: int = 0) -> list[Task]:
+    """One task per (rig, seed) for one patch."""
+    return [Task(run=run, rig=rig, patch=dict(patch), seed=seed, controller=controller, duration_s=duration_s,
+                 rig_source=src, key=key) for src, rig in rigs for seed in seeds]
