@@ -118,3 +118,42 @@ def publish_cmd(
             print_json(res)
         else:
             out_console.print(f"published {res.get('samples', '?')} samples from {file}")
+
+
+@app.command("resimulate")
+def resimulate_cmd(
+    file: FileArg,
+    controller: Annotated[str | None, typer.Option("--controller", "-c", help="Re-run with this controller.")] = None,
+    set_: Annotated[list[str] | None, typer.Option("--set", help="Override a run field: key.path=value.")] = None,
+    rig: Annotated[Path | None, typer.Option("--rig", help="Simulated rig file (default: the recorded rig).")] = None,
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="MCAP file for the re-simulation.")] = None,
+    plot: Annotated[Path | None, typer.Option("--plot", help="PNG: recorded and re-simulated on one figure.")] = None,
+    json_out: JsonOpt = False,
+) -> None:
+    """Re-run the recorded config and seed on the simulated rig (another controller, other gains)."""
+    from puncture_rt.cli.resim_table import print_side_by_side
+    from puncture_rt.config.controller import ControllerName
+    from puncture_rt.errors import UsageError
+    from puncture_rt.replay.resim import plot_both, resimulate
+
+    with handled():
+        try:
+            name = ControllerName(controller) if controller is not None else None
+        except ValueError:
+            raise UsageError(option="--controller", value=controller,
+                             rule="must be one of " + ", ".join(c.value for c in ControllerName)) from None
+        if out is not None and out.exists() and out.resolve() == file.resolve():
+            raise UsageError(option="--out", value=str(out), rule="is the recording being re-simulated")
+        res = resimulate(file, controller=name, overrides=list(set_ or []), rig_path=rig, out_path=out)
+        if plot is not None:
+            plot_both(res, plot)
+        if json_out:
+            d = res.to_dict()
+            d.update({"out": str(out) if out else None, "plot": str(plot) if plot else None})
+            print_json(d)
+            return
+        print_side_by_side(res)
+        if out is not None:
+            out_console.print(f"recorded the re-simulation to {out}")
+        if plot is not None:
+            out_console.print(f"wrote {plot}")

@@ -67,7 +67,7 @@ class Task:
 
     def resolved(self) -> LoadedConfig:
         """The task's configuration, validated (raises ConfigError for a bad patch)."""
-        data = _nested(dict(self.run), self.patch)
+        data = apply_patch(dict(self.run), self.patch)
         data["seed"] = self.seed
         if self.controller is not None:
             data["controller"] = self.controller
@@ -123,7 +123,7 @@ class Outcome:
         return self.fault is None and self.error is None
 
 
-def _nested(data: dict[str, Any], patch: Mapping[str, Any]) -> dict[str, Any]:
+def apply_patch(data: Mapping[str, Any], patch: Mapping[str, Any]) -> dict[str, Any]:
     """``data`` with each dotted key of ``patch`` set (tables copied, not shared)."""
     out = dict(data)
     for key, value in patch.items():

@@ -12,7 +12,8 @@ Note 4, as the paper writes it, for the controllers that have each parameter:
 (7) α goes up from 0.
 
 Each staircase walks its rungs in order and stops at the first rung whose cost is worse
-than the best so far by more than ``tol``; the parameter keeps its best rung. Rungs are
+than the best so far by more than ``tol``; the parameter keeps its best rung, or, when
+that worse rung faulted (an edge of stability), one kept rung short of it (our margin). Rungs are
 scored a batch at a time so the pool stays busy (a batch may run past the stop; those
 runs are wasted, not used). "0" is :data:`~puncture_rt.tuning.space.ZERO` where the
 schema needs a positive value. The ladders are ours (the paper gives none):
@@ -141,11 +142,15 @@ def note4_start(controller: ControllerName | str, base: Mapping[str, float], *, 
 
 
 def walk(stairs: Sequence[Stair], start: Patch, evaluator: Evaluator, *, budget: int, batch: int = 2,
-         tol: float = 0.02, base: Mapping[str, float] | None = None) -> tuple[Patch, Score, list[Trial]]:
+         tol: float = 0.02, backoff: int = 1,
+         base: Mapping[str, float] | None = None) -> tuple[Patch, Score, list[Trial]]:
     """Walk every staircase in order from ``start``; stop early when ``budget`` candidates are used.
 
-    Returns the best patch, its score and every scored rung. ``base`` supplies the
-    impedance values Note 2 is checked with (rungs that break it are skipped).
+    Returns the patch walked to, its score and every scored rung. ``base`` supplies the
+    impedance values Note 2 is checked with (rungs that break it are skipped). When the
+    rung that stopped a staircase faulted (a stability edge rather than a slow rise),
+    the parameter steps back ``backoff`` kept rungs from its best, so the next
+    staircases do not start on the edge.
     """
     cur = dict(start)
     best = evaluator.score([cur])[0]
@@ -172,6 +177,7 @@ def walk(stairs: Sequence[Stair], start: Patch, evaluator: Evaluator, *, budget:
         else:
             ladder = ladders[0]
         ladder = [v for v in ladder if note2_ok({**cur, key: v}, ref)]
+        kept: list[tuple[float, Score]] = [(cur[key], best)]
         i = 0
         stop = False
         while i < len(ladder) and not stop and evaluator.count < budget:
@@ -181,14 +187,19 @@ def walk(stairs: Sequence[Stair], start: Patch, evaluator: Evaluator, *, budget:
                 if sc.cost < best.cost:
                     best = sc
                     cur[key] = v
+                    kept.append((v, sc))
                     trials.append(Trial(st.note, key, v, sc.cost, _fault(sc), True))
                     continue
                 trials.append(Trial(st.note, key, v, sc.cost, _fault(sc), False))
                 if sc.cost > best.cost * (1.0 + tol):
                     stop = True   # degradation observed: the paper's stop
+                    if backoff and sc.faulted and len(kept) > backoff:
+                        # a cliff, not a slope: keep a margin of `backoff` rungs from the edge
+                        cur[key], best = kept[-1 - backoff]
+                        trials.append(Trial(st.note, key, cur[key], best.cost, _fault(best), True))
                     break
             i += len(chunk)
-        # only the last kept rung of this staircase is the value; earlier "kept" were steps on the way
+        # the last kept trial of a staircase is its value; the earlier ones were steps on the way
         ref = {**ref, **cur}
     return cur, best, trials
 

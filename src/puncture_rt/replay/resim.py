@@ -1,0 +1,262 @@
+"""``replay resimulate``: run a recording's resolved config and seed again, on the simulated rig.
+
+With another controller or other gains (``--set``), this answers "what would X have done
+on this run?". A ``simulate`` recording (lockstep clock) is re-run through
+:func:`~puncture_rt.loop.lockstep.simulate`; with nothing changed its samples come out
+identical. A ``run`` recording (fixed-rate clock) is re-run on its recorded tick times:
+each recorded (seq, t_ns, lateness) goes to the same loop body in order, missed periods
+inferred from the gaps between deadlines, the arm and start commands at the recorded
+ticks (the lockstep replay of docs/realtime.md). Ticks past the end of the recording
+(when the new run lasts longer) follow at the nominal period.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from puncture_rt.analysis.metrics import running_samples, summarize
+from puncture_rt.config._base import apply_overrides, validate
+from puncture_rt.config.controller import ControllerName
+from puncture_rt.config.loading import LoadedConfig, load_rig
+from puncture_rt.config.rig import Backend, RigConfig
+from puncture_rt.config.run import RunConfig
+from puncture_rt.errors import ConfigError, RecordingError
+from puncture_rt.recording.reader import Recording, read_recording
+from puncture_rt.recording.schema import SAMPLE_DTYPE
+
+
+@dataclass(frozen=True, slots=True)
+class Resimulation:
+    """The recorded run and its re-simulation.
+
+    Attributes
+    ----------
+    original, resimulated
+        Metric summaries (``summarize`` form, plus ``controller`` and ``fault``).
+    clock
+        ``"lockstep"`` or ``"recorded ticks"``.
+    identical
+        Whether the re-simulated samples equal the recorded ones exactly (every field).
+    samples
+        The re-simulated samples.
+    changes
+        What differs from the recording: the controller and each ``--set`` override.
+    """
+
+    original: dict[str, Any]
+    resimulated: dict[str, Any]
+    clock: str
+    identical: bool
+    samples: np.ndarray
+    recorded: np.ndarray
+    phase_names: list[str]
+    changes: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (without the samples)."""
+        return {"original": self.original, "resimulated": self.resimulated, "clock": self.clock,
+                "identical": self.identical, "changes": self.changes, "notes": self.notes}
+
+
+def _config(rec: Recording, path: Path) -> tuple[dict[str, Any], dict[str, Any], str]:
+    meta = rec.metadata.get("run") or {}
+    conf = meta.get("config")
+    if not isinstance(conf, dict) or not isinstance(conf.get("run"), dict) or not isinstance(conf.get("rig"), dict):
+        raise RecordingError(path=path, reason="has no resolved run configuration in its metadata")
+    return copy.deepcopy(conf["run"]), copy.deepcopy(conf["rig"]), str(meta.get("clock", "lockstep"))
+
+
+def _fault_of(rec: Recording) -> dict[str, Any] | None:
+    for ev in rec.events:
+        if ev.get("kind") == "fault":
+            d = ev.get("detail")
+            return d if isinstance(d, dict) else {"check": str(d)}
+    return None
+
+
+def _summary(samples: np.ndarray, phase_names: list[str], controller: str,
+             fault: dict[str, Any] | None) -> dict[str, Any]:
+    out = summarize(running_samples(samples), phase_names)
+    out["controller"] = controller
+    out["fault"] = fault
+    return out
+
+
+def resimulate(path: str | Path, *, controller: ControllerName | None = None, overrides: list[str] | None = None,
+               rig_path: Path | None = None, out_path: Path | None = None) -> Resimulation:
+    """Re-run a recording with the same config and seed, or with the changes given.
+
+    Parameters
+    ----------
+    path
+        The ``.mcap`` recording.
+    controller
+        Run this controller instead of the recorded one.
+    overrides
+        ``key.path=value`` run-field overrides (gains, impedance, ...).
+    rig_path
+        Simulated rig file to use instead of the recorded rig (needed when the recording
+        was made on a real rig).
+    out_path
+        MCAP file to record the re-simulation to.
+
+    Raises
+    ------
+    RecordingError
+        The file cannot be read or has no resolved configuration.
+    ConfigError
+        An override is invalid, or the rig is not a simulated one.
+    """
+    p = Path(path)
+    rec = read_recording(p)
+    run_d, rig_d, clock = _config(rec, p)
+    changes: list[str] = []
+    if controller is not None and controller.value != run_d.get("controller"):
+        changes.append(f"controller={controller.value}")
+        run_d["controller"] = controller.value
+    for o in overrides or []:
+        changes.append(o)
+    apply_overrides(run_d, list(overrides or []), source=str(p))
+    run = validate(RunConfig, run_d, source=f"{p} (recorded run config)")
+    rig = load_rig(rig_path) if rig_path is not None else validate(RigConfig, rig_d, source=f"{p} (recorded rig)")
+    if rig.backend is not Backend.SIM:
+        raise ConfigError(source=rig_path or p, field="backend",
+                          rule=f"the recorded rig is {rig.backend.value!r}; re-simulation needs a simulated rig file")
+    if rig_path is not None:
+        changes.append(f"rig={rig_path}")
+    cfg = LoadedConfig(run=run, rig=rig, run_source=f"{p} (recorded)", rig_source=str(rig_path or f"{p} (recorded)"))
+    recorded = rec.samples
+    dt = run.gains.dt_s
+    notes: list[str] = []
+    orig_fault = _fault_of(rec)
+    running = running_samples(recorded)
+    duration: float | None = None
+    if orig_fault is None and len(running) and abs(len(running) * dt - run.scenario.duration_s) > 0.5 * dt:
+        duration = len(running) * dt   # the recorded length (simulate --duration / run --duration)
+    if rec.truncated:
+        notes.append(f"the recording is truncated ({rec.warning}); its config is re-run in full")
+        duration = None
+    if clock == "lockstep":
+        from puncture_rt.loop.lockstep import simulate
+
+        res = simulate(cfg, duration_s=duration, out_path=out_path)
+        samples = res.samples
+        fault = res.summary.get("fault")
+        clock_name = "lockstep"
+    else:
+        samples, fault = _replay_ticks(cfg, rec, duration, out_path)
+        clock_name = "recorded ticks"
+    identical = samples.shape == recorded.shape and samples.tobytes() == recorded.tobytes()
+    recorded_controller = str(_config(rec, p)[0].get("controller"))
+    return Resimulation(original=_summary(recorded, rec.phase_names, recorded_controller, orig_fault),
+                        resimulated=_summary(samples, rec.phase_names, run.controller.value, fault),
+                        clock=clock_name, identical=identical, samples=samples, recorded=recorded,
+                        phase_names=rec.phase_names, changes=changes, notes=notes)
+
+
+def _replay_ticks(cfg: LoadedConfig, rec: Recording, duration_s: float | None,
+                  out_path: Path | None) -> tuple[np.ndarray, dict[str, Any] | None]:
+    """Drive the loop body with the recording's tick times (see the module docstring)."""
+    from puncture_rt.loop.lifecycle import Command, State
+    from puncture_rt.loop.sinks import BlockSink
+    from puncture_rt.loop.wiring import build_body
+    from puncture_rt.recording.writer import McapRecorder
+
+    s = rec.samples
+    period = round(cfg.run.gains.dt_s * 1e9)
+    start = next((ev for ev in rec.events if ev.get("kind") == "transition"
+                  and (ev.get("detail") or {}).get("to") == "running"), None)
+    blocks: list[np.ndarray] = []
+    recorder = McapRecorder(out_path) if out_path is not None else None
+
+    def on_block(b: np.ndarray) -> None:
+        blocks.append(b)
+        if recorder is not None:
+            recorder.write_samples(b, body.seqn.names)
+
+    def on_event(t_ns: int, seq: int, kind: str, detail: dict[str, object]) -> None:
+        sink.flush()
+        if recorder is not None:
+            recorder.write_event(t_ns, seq, kind, detail)
+
+    sink = BlockSink(on_block, on_event)
+    body = build_body(cfg, sink)
+    if duration_s is not None:
+        body.seqn.limit_ns = round(duration_s * 1e9)
+    if recorder is not None:
+        recorder.write_run_metadata(cfg.to_dict(), body.seqn.names, {"clock": "recorded ticks",
+                                                                     "replayed_from": rec.path})
+    start_seq = int(start["seq"]) if start is not None else 0
+    start_t = int(start["t_ns"]) if start is not None else 0
+    seqs = s["seq"].astype(np.int64)
+    t_ns = s["t_ns"].astype(np.int64)
+    late = s["lateness_ns"].astype(np.int64)
+    deadline = t_ns - late
+    missed = np.zeros(len(s), dtype=np.int64)
+    if len(s) > 1:
+        missed[1:] = np.maximum(np.rint(np.diff(deadline) / period).astype(np.int64) - 1, 0)
+    limit = (body.seqn.limit_ns or body.seqn.nominal_ns) // period + body.stop_ramp_ticks_max + len(s) + 2
+    state = body.state
+    body.rig.open()
+    try:
+        i = 0
+        seq, t, lt, ms = 0, 0, 0, 0
+        while i < limit:
+            if i < len(s):
+                seq, t, lt, ms = int(seqs[i]), int(t_ns[i]), int(late[i]), int(missed[i])
+            else:   # past the recording: nominal ticks
+                seq, t, lt, ms = seq + 1, t + period, 0, 0
+            state = body.tick(seq, t, lt, ms)
+            i += 1
+            if state is State.FINISHED or state is State.FAULT:
+                break
+            if state is State.CONFIGURED:
+                body.command(Command.ARM, t_ns=t, seq=seq)
+            elif state is State.ARMED and seq >= start_seq:
+                body.command(Command.START, t_ns=max(start_t, t), seq=seq)
+        sink.flush()
+    finally:
+        body.rig.close()
+        if recorder is not None:
+            recorder.close(None)
+    samples = np.concatenate(blocks) if blocks else np.zeros(0, dtype=SAMPLE_DTYPE)
+    return samples, body.fault.to_dict() if body.fault is not None else None
+
+
+def plot_both(res: Resimulation, out: Path, *, title: str = "") -> None:
+    """Force, force error and position of the recording and the re-simulation on one figure."""
+    from puncture_rt.replay.plot import _pyplot
+
+    plt = _pyplot()
+    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(9.0, 7.5), constrained_layout=True)
+    try:
+        ax_f, ax_e, ax_x = axes
+        for s, label, style in ((res.recorded, f"recorded ({res.original['controller']})", "C0"),
+                                (res.samples, f"re-simulated ({res.resimulated['controller']})", "C3")):
+            r = running_samples(s)
+            ax_f.plot(r["t_s"], r["f_un"], style, lw=0.8, label=label)
+            ax_e.plot(r["t_s"], r["f_un"] - r["f_ref_un"], style, lw=0.8, label=label)
+            ax_x.plot(r["t_s"], r["x_um"], style, lw=0.8, label=label)
+        r0 = running_samples(res.recorded)
+        ax_f.plot(r0["t_s"], r0["f_ref_un"], "k--", lw=1.0, label="$f_d$")
+        ax_x.plot(r0["t_s"], r0["x_ref_um"], "k--", lw=1.0, label="$x_d$")
+        ax_f.set_ylabel("force (µN)")
+        ax_e.set_ylabel("$e_f$ (µN)")
+        ax_x.set_ylabel("position (µm)")
+        ax_x.set_xlabel("time (s)")
+        for ax in axes:
+            ax.grid(True, lw=0.3)
+            ax.legend(loc="upper right", fontsize="small")
+        fig.suptitle(title or "recorded vs re-simulated" + (f" ({', '.join(res.changes)})" if res.changes else ""))
+        try:
+            fig.savefig(out, dpi=120)
+        except OSError as exc:
+            raise RecordingError(path=out, reason=f"cannot write plot: {exc.strerror or exc}") from exc
+    finally:
+        plt.close(fig)
