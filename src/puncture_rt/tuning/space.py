@@ -91,7 +91,10 @@ def uses_p(controller: ControllerName | str) -> bool:
 
 
 def note2_ok(patch: Mapping[str, float], base: Mapping[str, float]) -> bool:
-    """Note 2 (eq. 13): b_d² ≥ 4·m_d·k_d, with unset values taken from ``base``."""
+    """Note 2 (eq. 13): b_d² ≥ 4·m_d·k_d, with unset values taken from ``base`` (True if unknown)."""
+    if any(k not in patch and k not in base for k in (B_D.key, M_D.key, K_D.key)):
+        return True
+
     def get(k: str) -> float:
         return float(patch.get(k, base[k]))
 

@@ -102,7 +102,7 @@ def note4_stairs(controller: ControllerName | str, *, m_tilde0: float, m_true: f
     def n(k: int) -> int:
         return k if not conservative else 2 * k
 
-    steps = max(1, math.ceil(math.log(2.0 * m_true / m_tilde0) / math.log(ratio(2 ** (1 / 3)))))
+    steps = max(1, math.floor(math.log(2.0 * m_true / m_tilde0) / math.log(ratio(2 ** (1 / 3))) + 1e-9))
     uses = set(params_for(controller))
     stairs = [
         Stair("(2)", M_TILDE, Direction.UP, _geom(m_tilde0, ratio(2 ** (1 / 3)), steps + 1)[1:]),

@@ -1,0 +1,55 @@
+"""The local process-pool runner: picklable tasks, typed outcomes, order and determinism."""
+
+from __future__ import annotations
+
+import math
+import pickle
+
+import numpy as np
+import pytest
+
+from puncture_rt.analysis.spectrum import band_rms
+from puncture_rt.config.rig import RigConfig
+from puncture_rt.config.run import RunConfig
+from puncture_rt.sweep.runner import LocalRunner, Outcome, Task, run_task, tasks_for
+
+RUN = RunConfig().model_dump(mode="json")
+RIG = RigConfig().model_dump(mode="json")
+
+
+def test_task_is_picklable_and_outcome_is_typed() -> None:
+    t = Task(run=RUN, rig=RIG, patch={"gains.M_tilde": 4e-7}, seed=1, controller="aretdic_i", duration_s=0.2)
+    t2 = pickle.loads(pickle.dumps(t))
+    assert t2 == t
+    o = run_task(t2)
+    assert isinstance(o, Outcome) and o.ok and o.controller == "aretdic_i" and o.seed == 1
+    assert math.isfinite(o.force_rmse_uN) and o.force_max_uN >= o.force_rmse_uN
+    assert o.ran_s == pytest.approx(0.2, abs=2e-4)
+    assert t2.resolved().run.gains.M_tilde == 4e-7
+
+
+def test_invalid_candidate_is_an_error_outcome_not_an_exception() -> None:
+    o = run_task(Task(run=RUN, rig=RIG, patch={"gains.rho": 1.5}, duration_s=0.1))
+    assert not o.ok and o.error is not None and "gains.rho" in o.error
+
+
+def test_pool_keeps_task_order_and_matches_in_process_runs() -> None:
+    tasks = tasks_for(RUN, [("a", RIG)], [0, 1], {"gains.M_tilde": 3e-7}, controller="artdic", duration_s=0.15)
+    tasks += tasks_for(RUN, [("b", RIG)], [0], {"gains.M_tilde": 5e-7}, controller="artdic", duration_s=0.15, key=1)
+    seen: list[int] = []
+    with LocalRunner(2) as pool:
+        par = pool.map(tasks, seen.append)
+    serial = LocalRunner(1).map(tasks)
+    assert seen == [1, 2, 3]
+    assert [(o.rig_source, o.seed, o.key) for o in par] == [("a", 0, 0), ("a", 1, 0), ("b", 0, 1)]
+    assert [o.force_rmse_uN for o in par] == [o.force_rmse_uN for o in serial]  # deterministic per seed
+
+
+def test_band_rms_counts_only_content_above_the_cutoff() -> None:
+    dt = 1e-4
+    t = np.arange(20000) * dt
+    hi = 2.0 * np.sin(2 * np.pi * 1000 * t)
+    lo = 50.0 * np.sin(2 * np.pi * 5 * t)
+    assert band_rms(hi, dt) == pytest.approx(2.0 / math.sqrt(2), rel=1e-3)
+    assert band_rms(lo, dt) < 1e-6
+    assert band_rms(hi + lo, dt) == pytest.approx(2.0 / math.sqrt(2), rel=1e-3)
