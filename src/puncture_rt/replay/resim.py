@@ -137,8 +137,11 @@ def resimulate(path: str | Path, *, controller: ControllerName | None = None, ov
     orig_fault = _fault_of(rec)
     running = running_samples(recorded)
     duration: float | None = None
-    if orig_fault is None and len(running) and abs(len(running) * dt - run.scenario.duration_s) > 0.5 * dt:
-        duration = len(running) * dt   # the recorded length (simulate --duration / run --duration)
+    if orig_fault is None and len(running) and clock == "lockstep":
+        if abs(len(running) * dt - run.scenario.duration_s) > 0.5 * dt:
+            duration = len(running) * dt   # the recorded length (simulate --duration)
+    elif orig_fault is None and len(running):
+        duration = _recorded_limit_s(rec)  # run --duration: the stop came on the same tick
     if rec.truncated:
         notes.append(f"the recording is truncated ({rec.warning}); its config is re-run in full")
         duration = None
@@ -160,6 +163,23 @@ def resimulate(path: str | Path, *, controller: ControllerName | None = None, ov
                         phase_names=rec.phase_names, changes=changes, notes=notes)
 
 
+def _recorded_limit_s(rec: Recording) -> float | None:
+    """The scenario length that stops a re-run on the recorded stop tick (fixed-rate clock), s."""
+    start = _start_event(rec)
+    st = rec.samples["state"]
+    from puncture_rt.loop.lifecycle import State
+
+    run_idx = np.nonzero(st == int(State.RUNNING))[0]
+    if start is None or len(run_idx) == 0 or run_idx[-1] + 1 >= len(st):
+        return None
+    return (int(rec.samples["t_ns"][run_idx[-1] + 1]) - int(start["t_ns"])) * 1e-9
+
+
+def _start_event(rec: Recording) -> dict[str, Any] | None:
+    return next((ev for ev in rec.events if ev.get("kind") == "transition"
+                 and (ev.get("detail") or {}).get("to") == "running"), None)
+
+
 def _replay_ticks(cfg: LoadedConfig, rec: Recording, duration_s: float | None,
                   out_path: Path | None) -> tuple[np.ndarray, dict[str, Any] | None]:
     """Drive the loop body with the recording's tick times (see the module docstring)."""
@@ -170,8 +190,7 @@ def _replay_ticks(cfg: LoadedConfig, rec: Recording, duration_s: float | None,
 
     s = rec.samples
     period = round(cfg.run.gains.dt_s * 1e9)
-    start = next((ev for ev in rec.events if ev.get("kind") == "transition"
-                  and (ev.get("detail") or {}).get("to") == "running"), None)
+    start = _start_event(rec)
     blocks: list[np.ndarray] = []
     recorder = McapRecorder(out_path) if out_path is not None else None
 
