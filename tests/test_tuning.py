@@ -181,3 +181,10 @@ def test_hardware_tune_runs_through_run_and_stops_on_fault(tmp_path: Path) -> No
                                  "--duration", "1", "--budget", "6", "--out", str(tmp_path / "hw.toml"), "--json"])
     assert r.exit_code in (0, 4), r.output
     assert list((tmp_path / "hw-runs").glob("tune-*.mcap"))
+
+
+def test_staircase_ends_on_a_plateau() -> None:
+    ev = FakeEvaluator(lambda p: _o(5.0))
+    stair = Stair("(4)", Param("x", "x"), Direction.UP, tuple(2.0 ** k for k in range(1, 20)))
+    walk([stair], {"x": 1.0}, ev, budget=100, batch=1, patience=4)
+    assert ev.count == 1 + 4

@@ -34,6 +34,10 @@ from puncture_rt.tuning.space import (ALPHA, B_D, C1, C2, GAMMA, K1, K2, K3, K_D
                                       Param, Patch, note2_ok, params_for)
 
 
+#: A rung "improves" only when it lowers the cost by more than this fraction (else: plateau).
+MIN_GAIN: float = 0.002
+
+
 class Direction(str, Enum):
     """Which way a staircase walks."""
 
@@ -142,7 +146,7 @@ def note4_start(controller: ControllerName | str, base: Mapping[str, float], *, 
 
 
 def walk(stairs: Sequence[Stair], start: Patch, evaluator: Evaluator, *, budget: int, batch: int = 2,
-         tol: float = 0.02, backoff: int = 1,
+         tol: float = 0.02, backoff: int = 1, patience: int = 4,
          base: Mapping[str, float] | None = None) -> tuple[Patch, Score, list[Trial]]:
     """Walk every staircase in order from ``start``; stop early when ``budget`` candidates are used.
 
@@ -150,7 +154,8 @@ def walk(stairs: Sequence[Stair], start: Patch, evaluator: Evaluator, *, budget:
     impedance values Note 2 is checked with (rungs that break it are skipped). When the
     rung that stopped a staircase faulted (a stability edge rather than a slow rise),
     the parameter steps back ``backoff`` kept rungs from its best, so the next
-    staircases do not start on the edge.
+    staircases do not start on the edge. A staircase also ends after ``patience``
+    rungs in a row that gain less than :data:`MIN_GAIN` (a plateau), to save budget.
     """
     cur = dict(start)
     best = evaluator.score([cur])[0]
@@ -179,24 +184,30 @@ def walk(stairs: Sequence[Stair], start: Patch, evaluator: Evaluator, *, budget:
         ladder = [v for v in ladder if note2_ok({**cur, key: v}, ref)]
         kept: list[tuple[float, Score]] = [(cur[key], best)]
         i = 0
+        flat = 0
         stop = False
         while i < len(ladder) and not stop and evaluator.count < budget:
             chunk = ladder[i:i + min(batch, budget - evaluator.count)]
             scores = evaluator.score([{**cur, key: v} for v in chunk])
             for v, sc in zip(chunk, scores):
                 if sc.cost < best.cost:
+                    flat = flat + 1 if sc.cost > best.cost * (1.0 - MIN_GAIN) else 0
                     best = sc
                     cur[key] = v
                     kept.append((v, sc))
                     trials.append(Trial(st.note, key, v, sc.cost, _fault(sc), True))
-                    continue
-                trials.append(Trial(st.note, key, v, sc.cost, _fault(sc), False))
-                if sc.cost > best.cost * (1.0 + tol):
-                    stop = True   # degradation observed: the paper's stop
-                    if backoff and sc.faulted and len(kept) > backoff:
-                        # a cliff, not a slope: keep a margin of `backoff` rungs from the edge
-                        cur[key], best = kept[-1 - backoff]
-                        trials.append(Trial(st.note, key, cur[key], best.cost, _fault(best), True))
+                else:
+                    flat += 1
+                    trials.append(Trial(st.note, key, v, sc.cost, _fault(sc), False))
+                    if sc.cost > best.cost * (1.0 + tol):
+                        stop = True   # degradation observed: the paper's stop
+                        if backoff and sc.faulted and len(kept) > backoff:
+                            # a cliff, not a slope: keep a margin of `backoff` rungs from the edge
+                            cur[key], best = kept[-1 - backoff]
+                            trials.append(Trial(st.note, key, cur[key], best.cost, _fault(best), True))
+                        break
+                if flat >= patience:
+                    stop = True   # a plateau: the parameter no longer matters here
                     break
             i += len(chunk)
         # the last kept trial of a staircase is its value; the earlier ones were steps on the way
