@@ -60,8 +60,8 @@ def test_shipped_variants() -> None:
 def test_true_M_against_the_paper() -> None:
     stage = RigConfig().sim.stage  # type: ignore[union-attr]
     M = stage.M_true()
-    assert M == pytest.approx(9.89e-7, rel=1e-3)
-    assert 0.105e-5 / M == pytest.approx(1.061, abs=1e-3)
+    assert M == pytest.approx(2.533e-6, rel=1e-3)  # 1/(G·ωn²), G = 1 µm/V, 100 Hz (docs/sim.md)
+    assert 0.105e-5 / M == pytest.approx(0.4145, abs=1e-3)
     r = make_rig(RigConfig())
     assert isinstance(r.backend, SimDaq)
     assert r.backend.physics.M_true() == pytest.approx(M)

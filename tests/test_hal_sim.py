@@ -100,23 +100,30 @@ def test_increasing_load_recomputes_zoh() -> None:
     assert p.mass_kg == pytest.approx(0.111, rel=1.1e-3)
 
 
-def _nonlinear_run(substeps: int) -> tuple[float, float]:
+def _nonlinear_run(substeps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Position (µm) and contact force (µN) at every control sample of a ramp through a membrane."""
     phys = SimPhysics(substeps=substeps, environment=Membrane(x_e_um=20.0, k_e=0.5, b_e=1e-3, n=1.5))
     p = _plant(phys)
+    xs, fs = np.empty(400), np.empty(400)
     for k in range(400):  # 40 ms: a fast ramp to 100 V through the contact, then hold
         u = min(100.0, 100.0 * k / 100)
         p.set_amp_input(u / 15.0)
         p.step(substeps)
-    return p.x_um, p.f_contact_uN
+        xs[k], fs[k] = p.x_um, p.f_contact_uN
+    return xs, fs
 
 
 def test_nonlinear_integrator_converges_with_substeps() -> None:
+    # The error is the worst over the whole trajectory, not at one instant: at a single
+    # instant the error terms of different order can cancel (on the 100 Hz stage the
+    # end-point error changes sign between 2 and 4 substeps), which says nothing about accuracy.
     x_ref, f_ref = _nonlinear_run(96)
-    errs = [abs(_nonlinear_run(s)[0] - x_ref) for s in (1, 2, 4, 8, 16)]
+    errs = [float(np.max(np.abs(_nonlinear_run(s)[0] - x_ref))) for s in (1, 2, 4, 8, 16)]
     for coarse, fine in zip(errs, errs[1:]):
         assert fine < 0.75 * coarse
-    assert errs[2] < 5e-3  # the default 4 substeps: a few nm against the reference (noise: 20 nm)
-    assert abs(_nonlinear_run(4)[1] - f_ref) < 2e-3 * f_ref  # µN: the b_e·δⁿ·ẋ term carries the ẋ error
+    assert errs[2] < 1e-2  # the default 4 substeps: worst ~5.5 nm over the run, below the 20 nm noise
+    f4 = _nonlinear_run(4)[1]
+    assert float(np.max(np.abs(f4 - f_ref))) < 2e-3 * float(np.max(f_ref))  # µN: the b_e·δⁿ·ẋ term carries the ẋ error
 
 
 # ---------------------------------------------------------------------- physics
@@ -304,8 +311,8 @@ def test_position_out_of_range_raises_alarm() -> None:
     rig = _quiet_rig(stage=SimPhysics().stage.model_copy(update={"static_gain_um_per_V": 2.0}))
     d = SimDaq(rig, PERIOD_NS, 0)
     a = AnalogIn()
-    d.write(10.0)  # 150 V × 2 µm/V = 300 µm > 240 µm range
-    d.read(50_000_000, a)
+    d.write(10.0)  # 150 V × 2 µm/V = 300 µm (less up to 10 V of hysteresis: ≥ 280 µm) > 240 µm range
+    d.read(400_000_000, a)  # settled: e^(−ζ·ωn·t) < 1e-5 at 100 Hz, ζ = 0.05
     assert d.physics.x_um > 240.0
     assert a.position_alarm and a.position_V == pytest.approx(10.0, abs=1e-3)  # invalid_V clipped at the rail
 
@@ -318,3 +325,17 @@ def test_write_quantizes_the_output() -> None:
     d.write(12.0)
     assert d.last_write_V == pytest.approx(10.0 - lsb)
     assert d.write(math.nan) is Status.ERROR
+
+
+def test_stiff_rig_is_the_default_with_a_160hz_stage() -> None:
+    """hal/sim-stiff.toml differs from the default rig only in its name and resonance (docs/sim.md)."""
+    import tomllib
+    from pathlib import Path
+
+    with (Path(__file__).resolve().parent.parent / "hal" / "sim-stiff.toml").open("rb") as fh:
+        stiff = RigConfig.model_validate(tomllib.load(fh))
+    assert stiff.sim is not None and stiff.sim.stage.resonance_hz == 160.0
+    same = RigConfig().model_copy(update={"name": stiff.name, "sim": RigConfig().sim.model_copy(  # type: ignore[union-attr]
+        update={"stage": stiff.sim.stage})})
+    assert stiff == same
+    assert 0.105e-5 / stiff.sim.stage.M_true() == pytest.approx(1.061, abs=1e-3)

@@ -21,7 +21,7 @@ class Stage(Model):
 
     mass_kg: float = Field(0.1, gt=0.0, description="moving mass m, kg (the 0.1 kg device)")
     static_gain_um_per_V: float = Field(1.0, gt=0.0, description="G = T_em/k, µm per piezo volt")
-    resonance_hz: float = Field(160.0, gt=0.0, description="first resonance with the device mounted, Hz")
+    resonance_hz: float = Field(100.0, gt=0.0, description="first resonance with the device mounted, Hz (docs/sim.md)")
     damping_ratio: float = Field(0.05, gt=0.0, lt=1.0, description="ζ of the first mode")
 
     @property
@@ -40,7 +40,7 @@ class Stage(Model):
         return self.k_uN_per_um * self.static_gain_um_per_V
 
     def M_true(self, extra_mass_kg: float = 0.0) -> float:
-        """The plant's true M = m/T_em, V·s²/µm, to compare with M̃ (READING-NOTES §1)."""
+        """The plant's true M = m/T_em, V·s²/µm, to compare with M̃ (docs/reading-decisions.md §1)."""
         return (self.mass_kg + extra_mass_kg) / self.T_em_uN_per_V
 
 
