@@ -1,0 +1,91 @@
+#!/usr/bin/env python3
+"""Tuned gains (configs/tuned/<controller>.toml) against the paper's, on both trajectories and rigs.
+
+For each controller, trajectory (paper-cosine, paper-compound), rig file and seed, one
+full-length lockstep run with the paper's gains and one with the tuned patch. Prints
+JSON: per cell the mean and spread (min, max) over seeds of force RMSE and MAX (µN) and
+of the rms of u above 500 Hz (V, the chattering), the faults, and the RMSE reduction of
+tuned against paper.
+
+    .venv/bin/python scripts/tuned_vs_paper.py --seeds 3 > tuned.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from puncture_rt.config.loading import resolve
+from puncture_rt.sweep.runner import LocalRunner, Outcome, Task
+
+ROOT = Path(__file__).resolve().parent.parent
+CONTROLLERS = ("tdic", "artdic", "aretdic_i", "aretdic", "aretdic_nozdot")
+
+
+def tuned_patch(path: Path) -> dict[str, float]:
+    """The dotted ``{gains.x: v, impedance.y: v}`` patch of a tuned file."""
+    with path.open("rb") as fh:
+        data = tomllib.load(fh)
+    return {f"{t}.{k}": float(v) for t in ("gains", "impedance") for k, v in data.get(t, {}).items()}
+
+
+def _stats(xs: list[float]) -> dict[str, float]:
+    return {"mean": statistics.fmean(xs), "min": min(xs), "max": max(xs)}
+
+
+def _cell(outs: list[Outcome]) -> dict[str, Any]:
+    return {"force_rmse_uN": _stats([o.force_rmse_uN for o in outs]),
+            "force_max_uN": _stats([o.force_max_uN for o in outs]),
+            "u_above_500Hz_rms_V": _stats([o.u_hf_rms_V for o in outs]),
+            "faults": [o.fault for o in outs if o.fault]}
+
+
+def main() -> int:
+    """Run the comparison and print JSON."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--rigs", default="hal/sim.toml,hal/sim-stiff.toml")
+    ap.add_argument("--controllers", default=",".join(CONTROLLERS))
+    ap.add_argument("--tuned-dir", default="configs/tuned")
+    ap.add_argument("--duration", type=float, default=None, help="seconds per run (default: the scenario's)")
+    args = ap.parse_args()
+    rigs = [r for r in args.rigs.split(",") if (ROOT / r).exists()]
+    tasks: list[Task] = []
+    labels: list[tuple[str, str, str, str]] = []
+    for c in args.controllers.split(","):
+        patch_file = ROOT / args.tuned_dir / f"{c}.toml"
+        if not patch_file.exists():
+            continue
+        tuned = tuned_patch(patch_file)
+        for scen in ("cosine", "compound"):
+            for rig in rigs:
+                cfg = resolve(ROOT / "configs" / f"paper-{scen}.toml", rig_path=ROOT / rig)
+                run, rig_d = cfg.run.model_dump(mode="json"), cfg.rig.model_dump(mode="json")
+                for gains, patch in (("paper", {}), ("tuned", tuned)):
+                    for seed in range(args.seeds):
+                        tasks.append(Task(run=run, rig=rig_d, patch=patch, seed=seed, controller=c,
+                                          duration_s=args.duration, rig_source=rig, key=len(labels)))
+                    labels.append((c, scen, rig, gains))
+    with LocalRunner() as pool:
+        outs = pool.map(tasks)
+    groups: dict[int, list[Outcome]] = {}
+    for o in outs:
+        groups.setdefault(o.key, []).append(o)
+    rows: list[dict[str, Any]] = []
+    for i in range(0, len(labels), 2):
+        c, scen, rig, _ = labels[i]
+        paper, tuned = _cell(groups[i]), _cell(groups[i + 1])
+        p, t = paper["force_rmse_uN"]["mean"], tuned["force_rmse_uN"]["mean"]
+        rows.append({"controller": c, "scenario": scen, "rig": rig, "paper": paper, "tuned": tuned,
+                     "rmse_reduction": (p - t) / p if p > 0 else None})
+    print(json.dumps({"seeds": args.seeds, "duration_s": args.duration, "rows": rows}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
