@@ -7,7 +7,10 @@ JSON: per cell the mean and spread (min, max) over seeds of force RMSE and MAX (
 of the rms of u above 500 Hz (V, the chattering), the faults, and the RMSE reduction of
 tuned against paper.
 
-    .venv/bin/python scripts/tuned_vs_paper.py --seeds 3 > tuned.json
+    .venv/bin/python scripts/tuned_vs_paper.py --seeds 3 --docs docs/tuning.md > tuned.json
+
+With ``--docs``, the table between the ``<!-- tuned-vs-paper -->`` markers of that file is
+rewritten from this run (never typed by hand).
 """
 
 from __future__ import annotations
@@ -45,6 +48,32 @@ def _cell(outs: list[Outcome]) -> dict[str, Any]:
             "faults": [o.fault for o in outs if o.fault]}
 
 
+MARK_BEGIN, MARK_END = "<!-- tuned-vs-paper -->", "<!-- /tuned-vs-paper -->"
+
+
+def _ms(c: dict[str, Any], key: str) -> str:
+    st = c[key]
+    return f"{st['mean']:.3g} ({st['min']:.3g}–{st['max']:.3g})"
+
+
+def markdown(rows: list[dict[str, Any]], seeds: int, command: str) -> str:
+    """The results table: paper vs tuned, mean (min–max) over seeds."""
+    out = [MARK_BEGIN, "", f"Measured with `{command}`: full-length runs, seeds 0–{seeds - 1}; "
+           "mean (min–max) over the seeds. Force in µN; u > 500 Hz is the chattering, V.", "",
+           "| controller | trajectory | rig | paper: f RMSE | tuned: f RMSE | RMSE reduction | paper: f MAX "
+           "| tuned: f MAX | paper: u > 500 Hz | tuned: u > 500 Hz | faults (paper / tuned) |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        p, t = r["paper"], r["tuned"]
+        red = f"{100 * r['rmse_reduction']:.0f} %" if r["rmse_reduction"] is not None else "-"
+        out.append(f"| {r['controller']} | {r['scenario']} | {r['rig']} | {_ms(p, 'force_rmse_uN')} | "
+                   f"{_ms(t, 'force_rmse_uN')} | {red} | {_ms(p, 'force_max_uN')} | {_ms(t, 'force_max_uN')} | "
+                   f"{_ms(p, 'u_above_500Hz_rms_V')} | {_ms(t, 'u_above_500Hz_rms_V')} | "
+                   f"{len(p['faults'])} / {len(t['faults'])} |")
+    out += ["", MARK_END]
+    return "\n".join(out)
+
+
 def main() -> int:
     """Run the comparison and print JSON."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -53,6 +82,7 @@ def main() -> int:
     ap.add_argument("--controllers", default=",".join(CONTROLLERS))
     ap.add_argument("--tuned-dir", default="configs/tuned")
     ap.add_argument("--duration", type=float, default=None, help="seconds per run (default: the scenario's)")
+    ap.add_argument("--docs", default=None, help="markdown file whose marked table to rewrite")
     args = ap.parse_args()
     rigs = [r for r in args.rigs.split(",") if (ROOT / r).exists()]
     tasks: list[Task] = []
@@ -84,6 +114,16 @@ def main() -> int:
         rows.append({"controller": c, "scenario": scen, "rig": rig, "paper": paper, "tuned": tuned,
                      "rmse_reduction": (p - t) / p if p > 0 else None})
     print(json.dumps({"seeds": args.seeds, "duration_s": args.duration, "rows": rows}, indent=2))
+    if args.docs:
+        doc = Path(args.docs)
+        text = doc.read_text()
+        if MARK_BEGIN not in text or MARK_END not in text:
+            print(f"error: {doc}: no {MARK_BEGIN} ... {MARK_END} block", file=sys.stderr)
+            return 2
+        command = "python scripts/tuned_vs_paper.py " + " ".join(sys.argv[1:])
+        head, rest = text.split(MARK_BEGIN, 1)
+        tail = rest.split(MARK_END, 1)[1]
+        doc.write_text(head + markdown(rows, args.seeds, command) + tail)
     return 0
 
 

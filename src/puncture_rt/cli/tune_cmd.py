@@ -25,17 +25,17 @@ def _fmt(v: float) -> str:
 def print_tune(res: Any) -> None:
     """Parameters and per-run metrics, before and after."""
     out_console.print(f"controller {res.controller}: {res.candidates} candidates, "
-                      f"M identified {res.m_identified:.4g}, M̃ started at {res.m_tilde_start:.4g}")
+                      f"M identified {res.m_identified:.4g}, M̃ started at {res.m_tilde_start:.4g}", soft_wrap=True)
     out_console.print(f"{'parameter':18s} {'before':>12s} {'after':>12s}")
     for k in res.before:
-        out_console.print(f"{k:18s} {res.before[k]:12.5g} {res.after[k]:12.5g}")
+        out_console.print(f"{k:18s} {res.before[k]:12.5g} {res.after[k]:12.5g}", soft_wrap=True)
     out_console.print(f"{'run':34s} {'':6s} {'f RMSE µN':>10s} {'f MAX µN':>10s} {'u>500Hz V':>10s}  fault")
     for label, sc in (("before", res.before_score), ("after", res.after_score)):
         for o in sc.outcomes:
             out_console.print(f"{o.rig_source[-26:]:26s} seed {o.seed:<3d} {label:6s} {_fmt(o.force_rmse_uN)} "
-                              f"{_fmt(o.force_max_uN)} {_fmt(o.u_hf_rms_V)}  {o.fault or o.error or '-'}")
+                              f"{_fmt(o.force_max_uN)} {_fmt(o.u_hf_rms_V)}  {o.fault or o.error or '-'}", soft_wrap=True)
     out_console.print(f"cost (worst case) before {res.before_score.cost:.4g}  stage 1 {res.stage1_score.cost:.4g}  "
-                      f"after {res.after_score.cost:.4g}  ({100 * res.improvement:+.1f} %)")
+                      f"after {res.after_score.cost:.4g}  ({100 * res.improvement:+.1f} %)", soft_wrap=True)
 
 
 def tune_cmd(
