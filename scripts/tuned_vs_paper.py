@@ -87,10 +87,12 @@ def main() -> int:
     rigs = [r for r in args.rigs.split(",") if (ROOT / r).exists()]
     tasks: list[Task] = []
     labels: list[tuple[str, str, str, str]] = []
-    for c in args.controllers.split(","):
-        patch_file = ROOT / args.tuned_dir / f"{c}.toml"
-        if not patch_file.exists():
-            continue
+    wanted = args.controllers.split(",")
+    # <controller>.toml, and variants such as <controller>-robust.toml
+    files = sorted((f for f in (ROOT / args.tuned_dir).glob("*.toml") if f.stem.split("-")[0] in wanted),
+                   key=lambda f: (wanted.index(f.stem.split("-")[0]), f.stem))
+    for patch_file in files:
+        c, label = patch_file.stem.split("-")[0], patch_file.stem
         tuned = tuned_patch(patch_file)
         for scen in ("cosine", "compound"):
             for rig in rigs:
@@ -100,7 +102,7 @@ def main() -> int:
                     for seed in range(args.seeds):
                         tasks.append(Task(run=run, rig=rig_d, patch=patch, seed=seed, controller=c,
                                           duration_s=args.duration, rig_source=rig, key=len(labels)))
-                    labels.append((c, scen, rig, gains))
+                    labels.append((label, scen, rig, gains))
     with LocalRunner() as pool:
         outs = pool.map(tasks)
     groups: dict[int, list[Outcome]] = {}
@@ -108,7 +110,7 @@ def main() -> int:
         groups.setdefault(o.key, []).append(o)
     rows: list[dict[str, Any]] = []
     for i in range(0, len(labels), 2):
-        c, scen, rig, _ = labels[i]
+        c, scen, rig, _ = labels[i]   # c: the patch's name (controller, or controller-variant)
         paper, tuned = _cell(groups[i]), _cell(groups[i + 1])
         p, t = paper["force_rmse_uN"]["mean"], tuned["force_rmse_uN"]["mean"]
         rows.append({"controller": c, "scenario": scen, "rig": rig, "paper": paper, "tuned": tuned,
