@@ -83,13 +83,15 @@ def main() -> int:
     ap.add_argument("--tuned-dir", default="configs/tuned")
     ap.add_argument("--duration", type=float, default=None, help="seconds per run (default: the scenario's)")
     ap.add_argument("--docs", default=None, help="markdown file whose marked table to rewrite")
+    ap.add_argument("--variants", action="store_true", help="also <controller>-<variant>.toml patches")
     args = ap.parse_args()
     rigs = [r for r in args.rigs.split(",") if (ROOT / r).exists()]
     tasks: list[Task] = []
     labels: list[tuple[str, str, str, str]] = []
     wanted = args.controllers.split(",")
     # <controller>.toml, and variants such as <controller>-robust.toml
-    files = sorted((f for f in (ROOT / args.tuned_dir).glob("*.toml") if f.stem.split("-")[0] in wanted),
+    files = sorted((f for f in (ROOT / args.tuned_dir).glob("*.toml") if f.stem.split("-")[0] in wanted
+                    and (args.variants or "-" not in f.stem)),
                    key=lambda f: (wanted.index(f.stem.split("-")[0]), f.stem))
     for patch_file in files:
         c, label = patch_file.stem.split("-")[0], patch_file.stem
