@@ -214,6 +214,7 @@ def simulate(
     progress: Progress | None = None,
     keep_samples: bool = True,
     tick_schedule: Sequence[TickTime] | None = None,
+    arm_ticks: int = 0,
 ) -> SimResult:
     """Run the configured scenario on the simulated rig in lockstep.
 
@@ -234,6 +235,9 @@ def simulate(
         metrics; False for long runs that only record.
     tick_schedule
         Replay these tick times (:class:`ReplayClock`) instead of k·Δt.
+    arm_ticks
+        Stay ARMED until deadline index ``arm_ticks`` before the automatic START, as
+        ``run`` does for its ``arm_s`` (0: start on the first tick).
 
     Returns
     -------
@@ -283,7 +287,7 @@ def simulate(
     resolved, extra = run_metadata(cfg, name, clock.name, start_time_ns=t0_wall_ns)
     if recorder is not None:
         recorder.write_run_metadata(resolved, phase_names, extra)
-    run_obj = Run(body, clock)
+    run_obj = Run(body, clock, arm_ticks=arm_ticks)
     body.rig.open()
     try:
         run_obj.execute()
