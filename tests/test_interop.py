@@ -35,7 +35,9 @@ from puncture_rt.recording.writer import McapRecorder
 def recording(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Recording]:
     tmp = tmp_path_factory.mktemp("interop")
     src = tmp / "run.mcap"
-    res = simulate(resolve(None), duration_s=0.4, out_path=src)
+    # the paper's ARETDIC on the stiff stage limit-cycles into a fault: events of every kind
+    stiff = Path(__file__).resolve().parents[1] / "hal" / "sim-stiff.toml"
+    res = simulate(resolve(None, rig_path=stiff), duration_s=0.4, out_path=src)
     assert res.summary["samples_recorded"] > 0
     # one more file with a NaN in a float field, rewritten through our writer
     rec = read_recording(src)
