@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+from rich.markup import escape
 
 from puncture_rt.cli._common import err_console, handled, out_console, print_json
 from puncture_rt.cli.simulate_cmd import print_metrics_table
@@ -61,8 +62,20 @@ def _print_run(s: dict[str, Any]) -> None:
     for note in s.get("notes") or []:
         out_console.print(f"note: {note}")
     _print_rt(s.get("rt_setup") or [])
-    if s.get("out"):
+    if s.get("out") and recording_lost(s) is None:
         out_console.print(f"recorded to {s['out']}")
+
+
+#: Exit code of a run whose recording was lost part-way (I/O process died, disk full).
+EXIT_RECORDING_LOST = 5
+
+
+def recording_lost(s: dict[str, Any]) -> str | None:
+    """Why the recording of a run is incomplete (the I/O process or its disk failed), or None."""
+    for key in ("recording_error", "io_dead", "io_error"):
+        if s.get(key):
+            return str(s[key])
+    return None
 
 
 def run_cmd(
@@ -104,8 +117,16 @@ def run_cmd(
             print_json(summary)
         else:
             _print_run(summary)
+        lost = recording_lost(summary)
+        if lost is not None:
+            kept = summary.get("samples_kept")
+            err_console.print(f"[bold red]error:[/] recording incomplete: {escape(lost)}; "
+                              f"{kept if kept is not None else 'no'} of {summary.get('samples_emitted')} samples "
+                              f"kept in {escape(str(summary.get('out')))}", soft_wrap=True)
         if summary.get("fault"):
             raise typer.Exit(4)
+        if lost is not None:
+            raise typer.Exit(EXIT_RECORDING_LOST)
 
 
 def latency_test_cmd(

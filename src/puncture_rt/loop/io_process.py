@@ -6,19 +6,29 @@ It is started (``multiprocessing``, spawn) before the loop process goes real-tim
    and writes metadata ``"run"``; reports ready (or the error) on its pipe;
 2. opens the Zenoh telemetry if enabled (best effort: a failure is reported and the
    recording goes on), with a :class:`~puncture_rt.telemetry.commands.CommandListener`
-   that forwards valid remote commands to the loop through the ring's mailbox;
+   that forwards valid remote commands to the loop: ``stop`` through the ring's
+   ``STOP_REQ`` slot (first, always), the others through the bounded mailbox;
 3. drains samples and events until the loop sets ``LOOP_DONE`` and the ring is empty,
    writing every sample, publishing batches, events and a status at ``status_hz``;
-4. waits for the loop's summary, adds the tracking metrics and its own counters,
+4. waits (bounded) for the loop's summary, adds the tracking metrics and its own counters,
    closes the file with metadata ``"summary"`` and sends the merged summary back.
 
-SIGINT is ignored (the loop process stops the run; this process finishes draining);
-SIGTERM asks the loop to stop (``STOP_REQ``) and keeps draining. If the loop process
-disappears, the file is closed with what arrived (summary marks it ``loop_lost``).
+Faults and how this process reacts (docs/reliability.md lists them all):
+
+* SIGINT is ignored (the loop process stops the run; this process finishes draining);
+  SIGTERM asks the loop to stop (``STOP_REQ``) and keeps draining.
+* A write error (ENOSPC, EIO, ...): the recording is abandoned where it stands (the
+  chunks already written stay readable), ``IO_ERROR`` and ``STOP_REQ`` ask the loop to
+  stop, draining goes on (samples are counted, not written) and the summary says
+  ``recording_error`` and how many samples the file kept.
+* The loop process disappears (``kill -9``): the ring is drained to the last sample
+  the loop published, the file is closed (summary ``loop_lost``), the shared-memory
+  block is unlinked, and the process exits 0 without a traceback.
 """
 
 from __future__ import annotations
 
+import errno as _errno
 import os
 import signal
 import time
@@ -34,6 +44,8 @@ from puncture_rt.loop import ring as R
 
 _IDLE_S = 0.002
 _STATE_NAMES = ("configured", "armed", "running", "stopping", "finished", "fault")
+#: Longest wait for the loop's summary once the loop is done, s (the loop sends it at once).
+SUMMARY_TIMEOUT_S = 30.0
 
 
 @dataclass
@@ -91,9 +103,9 @@ class _Telemetry:
                  config: dict[str, Any], start_time_ns: int) -> None:
         from puncture_rt.telemetry.commands import CommandListener
         from puncture_rt.telemetry.publisher import TelemetryPublisher, software_info
-        from puncture_rt.telemetry.session import open_session
+        from puncture_rt.telemetry.session import open_service
 
-        self.session = open_session(cfg.get("zenoh_config"), overrides=cfg.get("zenoh_overrides"))
+        self.session, self.endpoints = open_service(cfg.get("zenoh_config"), overrides=cfg.get("zenoh_overrides"))
         self.pub = TelemetryPublisher(self.session, cfg["rig_name"], batch_ms=cfg["batch_ms"])
         self.listener = CommandListener(self.session, cfg["rig_name"], enabled=cfg["commands_enabled"],
                                         publish_event=self.pub.publish_event)
@@ -105,8 +117,8 @@ class _Telemetry:
         self._names = phase_names
         self._status_dt = 1.0 / cfg["status_hz"]
         self._next_status = 0.0
-        self._cmd_seq = 0
         self._waiting: dict[int, Any] = {}
+        self._stops: list[Any] = []
 
     def samples(self, block: np.ndarray) -> None:
         self.pub.publish_samples(block, self._names)
@@ -120,25 +132,48 @@ class _Telemetry:
         now = time.monotonic()
         if now >= self._next_status:
             self._next_status = now + self._status_dt
-            st = hdr[R.STATE]
-            self.pub.publish_status({"state": _STATE_NAMES[st] if 0 <= st < len(_STATE_NAMES) else st,
-                                     "seq": hdr[R.LAST_SEQ], "samples": written,
+            self.pub.publish_status({"state": _state_name(hdr[R.STATE]), "seq": hdr[R.LAST_SEQ], "samples": written,
                                      "drops": hdr[R.S_DROPS]})
-        ack = hdr[R.CMD_ACK_SEQ]
-        if ack in self._waiting:
-            cmd = self._waiting.pop(ack)
-            state = _STATE_NAMES[hdr[R.STATE]] if 0 <= hdr[R.STATE] < len(_STATE_NAMES) else None
-            if hdr[R.CMD_RESULT] == 1:
+        self._commands()
+
+    def _commands(self) -> None:
+        """Forward remote commands: every pending stop first, then the mailbox (bounded)."""
+        hdr = self._ring.hdr
+        for cmd in self.listener.take_stops():
+            if not hdr[R.STOP_REQ]:
+                hdr[R.STOP_REQ] = R.STOP_REMOTE
+            self._stops.append(cmd)
+        if self._stops and hdr[R.STOP_ACK]:
+            state = _state_name(hdr[R.STATE])
+            for cmd in self._stops:
+                self.listener.accept(cmd, state=state)
+            self._stops.clear()
+        for seq in list(self._waiting):
+            res = self._ring.command_result(seq)
+            if res is None:
+                continue
+            cmd = self._waiting.pop(seq)
+            state = _state_name(hdr[R.STATE])
+            if res:
                 self.listener.accept(cmd, state=state)
             else:
-                self.listener.refuse(cmd, "not allowed in the current state", state=state)
-        if not self._waiting:
-            cmd = self.listener.get(0)
-            if cmd is not None and cmd.name in R.CMD_NAMES:
-                self._cmd_seq += 1
-                hdr[R.CMD_CODE] = R.CMD_NAMES[cmd.name]
-                hdr[R.CMD_SEQ] = self._cmd_seq
-                self._waiting[self._cmd_seq] = cmd
+                from puncture_rt.errors import LifecycleError
+
+                self.listener.refuse(cmd, str(LifecycleError(command=cmd.name, state=str(state))), state=state)
+        while len(self._waiting) < R.MAILBOX_SLOTS:
+            nxt = self.listener.get(0)
+            if nxt is None:
+                break
+            if nxt.name == "stop":  # arrived after take_stops(): same path
+                if not hdr[R.STOP_REQ]:
+                    hdr[R.STOP_REQ] = R.STOP_REMOTE
+                self._stops.append(nxt)
+                continue
+            posted = self._ring.post_command(R.CMD_NAMES[nxt.name])
+            if posted is None:  # the loop has not drained the mailbox: refuse rather than queue without end
+                self.listener.refuse(nxt, "command mailbox full", state=_state_name(hdr[R.STATE]))
+                break
+            self._waiting[posted] = nxt
 
     def close(self) -> None:
         for closer in (self.listener.close, self.pub.close, self.session.close):
@@ -146,6 +181,10 @@ class _Telemetry:
                 closer()
             except Exception:  # noqa: BLE001 - shutting down a best-effort side channel
                 pass
+
+
+def _state_name(st: int) -> str:
+    return _STATE_NAMES[st] if 0 <= st < len(_STATE_NAMES) else str(st)
 
 
 def _on_sigterm(ring: R.SharedRing) -> Any:
@@ -168,13 +207,63 @@ def io_main(args: IoArgs, conn: Connection) -> None:
     try:
         _serve(args, ring, conn)
     except PunctureError as exc:  # process boundary: report to the loop process instead of a traceback
-        try:
-            conn.send({"ok": False, "error": str(exc)})
-        except OSError:
-            pass  # loop process gone
+        _send(conn, {"ok": False, "error": str(exc)})
         raise SystemExit(2) from None
     finally:
+        if _parent_gone(args):
+            ring.unlink()  # nobody else will: the creator is dead
         ring.close()
+
+
+def _parent_gone(args: IoArgs) -> bool:
+    return bool(args.parent_pid) and os.getppid() != args.parent_pid
+
+
+def _send(conn: Connection, msg: dict[str, Any]) -> bool:
+    """Send to the loop process; False (quietly) when it is gone."""
+    try:
+        conn.send(msg)
+    except OSError:  # BrokenPipeError, ConnectionResetError: the loop process died
+        return False
+    return True
+
+
+def _wait_summary(args: IoArgs, conn: Connection, hdr: memoryview) -> dict[str, Any] | None:
+    """The loop's summary, or None if the loop process dies or stays silent (bounded)."""
+    deadline = time.monotonic() + SUMMARY_TIMEOUT_S
+    while time.monotonic() < deadline:
+        hdr[R.IO_HEARTBEAT_NS] = time.monotonic_ns()
+        try:
+            if conn.poll(0.1):
+                msg = conn.recv()
+                return dict(msg.get("summary") or {})
+        except (EOFError, OSError):
+            return None
+        if _parent_gone(args):
+            return None
+    return None
+
+
+def _write_error(exc: BaseException) -> tuple[int, str]:
+    """(errno or -1, one-line reason) of a failed recorder write."""
+    cause: BaseException | None = exc
+    while cause is not None and not (isinstance(cause, OSError) and cause.errno):
+        cause = cause.__cause__
+    if isinstance(cause, OSError) and cause.errno:
+        return cause.errno, f"{os.strerror(cause.errno)} ({_errno.errorcode.get(cause.errno, cause.errno)})"
+    return -1, str(exc)
+
+
+def count_kept(path: str | None) -> int | None:
+    """Samples a recording on disk holds (read as ``replay`` reads it), or None if unreadable."""
+    if path is None or not os.path.exists(path):
+        return None
+    from puncture_rt.recording.reader import read_recording
+
+    try:
+        return len(read_recording(path).samples)
+    except (PunctureError, OSError, ValueError):
+        return None
 
 
 def _serve(args: IoArgs, ring: R.SharedRing, conn: Connection) -> None:
@@ -192,11 +281,13 @@ def _serve(args: IoArgs, ring: R.SharedRing, conn: Connection) -> None:
             telem = _Telemetry(args.telemetry, ring, args.phase_names, config=args.config,
                                start_time_ns=args.t0_wall_ns)
             telem_report["ok"] = True
+            telem_report["endpoints"] = telem.endpoints
         except Exception as exc:  # noqa: BLE001 - Zenoh failing must not stop the recording
             telem_report["error"] = f"{type(exc).__name__}: {exc}"
     ring.hdr[R.IO_HEARTBEAT_NS] = time.monotonic_ns()
     ring.hdr[R.IO_READY] = 1
-    conn.send({"ok": True, "telemetry": telem_report, "pid": os.getpid()})
+    if not _send(conn, {"ok": True, "telemetry": telem_report, "pid": os.getpid()}):
+        pass  # loop process already gone: drain what it left and close the file below
 
     from puncture_rt.analysis.metrics import MetricsAccumulator
 
@@ -207,7 +298,21 @@ def _serve(args: IoArgs, ring: R.SharedRing, conn: Connection) -> None:
     last_seq = -1
     loop_lost = False
     telem_errors = 0
+    rec_error: str | None = None
     hdr = ring.hdr
+
+    def lose_recording(exc: BaseException) -> None:
+        # a full disk or an I/O error: keep what is on disk, ask the loop to stop, go on draining
+        nonlocal recorder, rec_error
+        code, rec_error = _write_error(exc)
+        hdr[R.IO_ERROR] = code
+        if not hdr[R.STOP_REQ]:
+            hdr[R.STOP_REQ] = R.STOP_IO_ERROR
+        bad = recorder
+        recorder = None
+        if bad is not None:
+            bad.abort()
+
     while True:
         hdr[R.IO_HEARTBEAT_NS] = time.monotonic_ns()
         done = hdr[R.LOOP_DONE] == 1
@@ -221,13 +326,19 @@ def _serve(args: IoArgs, ring: R.SharedRing, conn: Connection) -> None:
             gaps += int(np.count_nonzero(np.diff(seqs.astype(np.int64)) != 1))
             last_seq = int(seqs[-1])
             if recorder is not None:
-                recorder.write_samples(block, args.phase_names)
+                try:
+                    recorder.write_samples(block, args.phase_names)
+                except OSError as exc:  # RecordingError is an OSError
+                    lose_recording(exc)
             metrics_acc.add(block)
             written += n
         events = ring.read_events()
         for ev in events:
             if recorder is not None:
-                recorder.write_event(ev["t_ns"], ev["seq"], ev["kind"], ev["detail"])
+                try:
+                    recorder.write_event(ev["t_ns"], ev["seq"], ev["kind"], ev["detail"])
+                except OSError as exc:
+                    lose_recording(exc)
             n_events += 1
         if telem is not None:
             try:
@@ -241,28 +352,40 @@ def _serve(args: IoArgs, ring: R.SharedRing, conn: Connection) -> None:
                 telem_report["error"] = f"{type(exc).__name__}: {exc}"
         if done and ring.pending() == 0 and hdr[R.E_HEAD] == hdr[R.E_TAIL]:
             break
-        if args.parent_pid and os.getppid() != args.parent_pid:
+        if _parent_gone(args):
+            # the loop process died: what it published is in the ring; take it all, then close
             loop_lost = True
-            break
+            if ring.pending() == 0 and hdr[R.E_HEAD] == hdr[R.E_TAIL]:
+                break
+            continue
         if n < 256 and not events:
             time.sleep(_IDLE_S)
 
     summary: dict[str, Any] = {}
-    if not loop_lost and conn.poll(30.0):
-        msg = conn.recv()
-        summary = dict(msg.get("summary") or {})
-    else:
+    got = None if loop_lost else _wait_summary(args, conn, hdr)
+    if got is None:
+        loop_lost = True
         summary["loop_lost"] = True
+    else:
+        summary = got
     io_stats = {"samples_written": written, "events_written": n_events, "seq_gaps": gaps,
                 "telemetry": {**telem_report, "errors": telem_errors,
-                                                         "stats": dict(telem.pub.stats) if telem else None}}
+                              "stats": dict(telem.pub.stats) if telem else None}}
     metrics = metrics_acc.result(args.phase_names) if written else {}
     if telem is not None:
         telem.close()
     final = {**metrics, **summary, "io": io_stats,
-             "recording_complete": (not loop_lost and gaps == 0 and hdr[R.S_DROPS] == 0
+             "recording_complete": (not loop_lost and rec_error is None and gaps == 0 and hdr[R.S_DROPS] == 0
                                     and written == hdr[R.S_HEAD] and args.out_path is not None)}
+    hdr[R.IO_HEARTBEAT_NS] = time.monotonic_ns()
     if recorder is not None:
-        recorder.close(final)
-    conn.send({"ok": True, "summary": final})
-
+        try:
+            recorder.close(final)
+        except OSError as exc:  # the disk filled while writing the last chunk or the summary
+            lose_recording(exc)
+    if rec_error is not None:
+        final["recording_complete"] = False
+        final["recording_error"] = rec_error
+        final["samples_kept"] = count_kept(args.out_path)
+    hdr[R.IO_HEARTBEAT_NS] = time.monotonic_ns()
+    _send(conn, {"ok": True, "summary": final})

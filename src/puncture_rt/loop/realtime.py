@@ -39,7 +39,7 @@ from puncture_rt.hal.rig import Rig, make_rig
 from puncture_rt.loop import ring as R
 from puncture_rt.loop.fixed_rate import (PART_NAMES, FixedRateClock, PartTimer, TimedRig, TimedSink, realtime_section,
                                          spin_ns)
-from puncture_rt.loop.io_process import IoArgs, io_main
+from puncture_rt.loop.io_process import IoArgs, count_kept, io_main
 from puncture_rt.loop.lifecycle import Command, State
 from puncture_rt.loop.rt_setup import RealtimeSetup, other_cpus
 from puncture_rt.loop.wiring import build_body
@@ -47,6 +47,7 @@ from puncture_rt.loop.wiring import build_body
 _CMDS = {R.CMD_STOP: Command.STOP, R.CMD_ARM: Command.ARM, R.CMD_START: Command.START,
          R.CMD_RECOVER: Command.RECOVER}
 _HEARTBEAT_STALE_NS = 3_000_000_000
+_FINISH_STALE_NS = 15_000_000_000  # the I/O process beats while waiting and closing; 15 s: it is stopped
 _POLL_MASK = 63
 
 
@@ -192,8 +193,8 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
             path.parent.mkdir(parents=True, exist_ok=True)
         tel = run_cfg.telemetry
         telemetry = None
-        if tel.enabled and tel.commands_enabled:
-            _check_commands(zenoh_config, zenoh_overrides)
+        if tel.enabled or zenoh_config is not None:  # a bad --zenoh-config is an error, never "telemetry off"
+            _check_zenoh(zenoh_config, zenoh_overrides, commands=tel.enabled and tel.commands_enabled)
         if tel.enabled:
             telemetry = {"rig_name": tel.rig_name or cfg.rig.name, "batch_ms": tel.batch_ms,
                          "status_hz": tel.status_hz, "commands_enabled": tel.commands_enabled,
@@ -221,7 +222,11 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
         summary.update({"controller": name_s, "scenario": run_cfg.scenario.name, "rig": cfg.rig.name,
                         "backend": cfg.rig.backend.value, "notes": notes, "out": str(path) if path else None,
                         "telemetry": ready.get("telemetry"), "start_time_ns": t0_wall})
-        return _finish(summary, ring, proc, conn)
+        final = _finish(summary, ring, proc, conn)
+        if not final.get("recording_complete") and (final.get("io_dead") or final.get("io_error")):
+            _end_io(proc)  # a stopped or dead I/O process: nothing more will reach the file
+            final["samples_kept"] = count_kept(str(path) if path else None)
+        return final
     finally:
         rig.close()
         if ring is not None and proc is not None and not ring.hdr[R.LOOP_DONE]:
@@ -231,22 +236,32 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
                 conn.send({"summary": {"aborted": True}})
             except OSError:
                 pass  # I/O process already gone
-        if proc is not None and proc.is_alive():
-            proc.join(timeout=5.0)
-            if proc.is_alive():
-                proc.terminate()
-                proc.join(timeout=5.0)
+        if proc is not None:
+            _end_io(proc)
         if conn is not None:
             conn.close()
         if ring is not None:
             ring.close()
 
 
-def _check_commands(zenoh_config: str | None, overrides: dict[str, Any] | None) -> None:
-    """Remote commands need Zenoh access control and authentication (raises ConfigError)."""
+def _end_io(proc: Any, wait_s: float = 5.0) -> None:
+    """Let the I/O process exit, else end it: every wait is bounded (a SIGSTOPped child ignores SIGTERM)."""
+    proc.join(timeout=wait_s)
+    if proc.is_alive():
+        proc.terminate()
+        proc.join(timeout=1.0)
+    if proc.is_alive():
+        proc.kill()  # SIGKILL also ends a stopped process; multiprocessing's exit hook would wait forever
+        proc.join(timeout=1.0)
+
+
+def _check_zenoh(zenoh_config: str | None, overrides: dict[str, Any] | None, *, commands: bool) -> None:
+    """The Zenoh config loads; remote commands also need access control and authentication (ConfigError)."""
     from puncture_rt.telemetry.session import check_command_config, load_config
 
-    check_command_config(load_config(zenoh_config, overrides=overrides), source=zenoh_config or "<zenoh defaults>")
+    zcfg = load_config(zenoh_config, overrides=overrides, role="service")
+    if commands:
+        check_command_config(zcfg, source=zenoh_config or "<zenoh defaults>")
 
 
 def _wait_ready(conn: Any, proc: Any, path: Path | None) -> dict[str, Any]:
@@ -293,6 +308,11 @@ def _finish(summary: dict[str, Any], ring: R.SharedRing, proc: Any, conn: Any) -
         if not proc.is_alive():
             summary["io_error"] = f"I/O process exited (code {proc.exitcode}) before closing the file"
             break
+        if time.monotonic_ns() - ring.hdr[R.IO_HEARTBEAT_NS] > _FINISH_STALE_NS:
+            summary["io_error"] = "I/O process stopped responding while closing the file"
+            break
+    else:
+        summary["io_error"] = "I/O process did not close the file in time"
     summary["recording_complete"] = False
     return summary
 
@@ -331,23 +351,22 @@ def _run_clock(cfg: LoadedConfig, body: Any, rig: Rig, trig: TimedRig | None, ti
                 c.io_dead = f"I/O process died (exit code {code})" if code is not None else \
                     "I/O process stopped responding"
                 c.stop_reason = c.stop_reason or c.io_dead
-        req = hdr[R.STOP_REQ]
-        if req and c.stop_reason is None:
-            c.stop_reason = R.STOP_REASONS.get(req, "stop requested")
-        if hdr[R.CMD_SEQ] != c.cmd_seq:
-            c.cmd_seq = hdr[R.CMD_SEQ]
-            cmd = _CMDS.get(hdr[R.CMD_CODE])
-            ok = cmd is not None and body.lifecycle.allowed(cmd)
+        req = hdr[R.STOP_REQ]  # stop first: no queued command can delay it
+        if req:
+            if c.stop_reason is None:
+                c.stop_reason = R.STOP_REASONS.get(req, "stop requested")
+            hdr[R.STOP_ACK] = req
+        cseq, code = ring.next_command()
+        while cseq:  # drain the (bounded) mailbox at every poll
+            cmd = _CMDS.get(code)
+            ok = cmd is not None and c.stop_reason is None and body.lifecycle.allowed(cmd)
             if ok:
                 c.commands += 1
-                if cmd is Command.STOP and c.stop_reason is None:
-                    c.stop_reason = "remote stop"
-                    c.stop_handled = True
                 body.command(cmd, t_ns=t_ns, seq=seq, reason="remote")
                 if cmd is Command.START:
                     c.k_start = -2  # remote start: window bookkeeping not exact
-            hdr[R.CMD_RESULT] = 1 if ok else 0
-            hdr[R.CMD_ACK_SEQ] = c.cmd_seq
+            ring.ack_command(cseq, ok)
+            cseq, code = ring.next_command()
 
     def tick(seq: int, k: int, t_ns: int, late: int, missed: int) -> bool:
         if trig is not None:

@@ -10,6 +10,19 @@ no blocking. One :class:`multiprocessing.shared_memory.SharedMemory` block holds
 * the event ring: ``event_capacity`` fixed records of :data:`EVENT_RECORD_BYTES` bytes
   (t_ns, seq, kind, JSON detail).
 
+The block is named ``puncture_rt_<pid>_<token>`` (:data:`SEGMENT_PREFIX`, the creator's pid)
+and kept out of :mod:`multiprocessing.resource_tracker`: the creator unlinks it on
+:meth:`SharedRing.close`, the I/O process unlinks it when it finds the creator dead
+(:meth:`SharedRing.unlink`), and :func:`sweep_stale` removes the blocks of dead pids that a
+``kill -9`` of both processes left in ``/dev/shm``. (The tracker would instead print a
+"leaked shared_memory" warning and, in Python 3.11, unlink the block under the I/O process.)
+
+The command mailbox (remote ``arm``/``start``/``recover``) is a bounded queue of
+:data:`MAILBOX_SLOTS` codes in the header; the loop drains it at each poll
+(:meth:`SharedRing.next_command`). ``stop`` never goes through it: it is the
+``STOP_REQ`` slot, which the loop reads first at every poll, so no number of queued
+commands can delay it.
+
 Counters only grow (int64: no wrap in practice). The producer writes a record and then
 publishes it by storing ``head + 1``; the consumer copies records and then stores the new
 tail. A full ring drops the record and counts it; the producer never waits.
@@ -22,6 +35,8 @@ core. Weakly ordered CPUs (ARM) would need a barrier here; that is not handled.
 from __future__ import annotations
 
 import json
+import os
+import secrets
 import struct
 from dataclasses import dataclass
 from multiprocessing import shared_memory
@@ -41,25 +56,34 @@ E_DROPS: Final = 33
 IO_HEARTBEAT_NS: Final = 34   # time.monotonic_ns() of the I/O process's last pass
 LOOP_DONE: Final = 35         # 1 when the loop has emitted its last record
 STOP_REQ: Final = 36          # nonzero: the I/O process asks the loop to stop (a STOP_* code)
-CMD_SEQ: Final = 37           # remote command mailbox: sequence number ...
-CMD_CODE: Final = 38          # ... and command code (CMD_*)
-CMD_ACK_SEQ: Final = 39       # last command the loop handled ...
-CMD_RESULT: Final = 40        # ... 1 accepted, 0 refused
+STOP_ACK: Final = 37          # the STOP_REQ code the loop has acted on (0: none yet)
+IO_ERROR: Final = 38          # nonzero: the I/O process lost its recording (errno, or -1)
 STATE: Final = 41             # lifecycle state (int), updated by the loop now and then
 LAST_SEQ: Final = 42          # last executed tick
 IO_READY: Final = 43          # 1 when the I/O process has opened its outputs
+CMD_HEAD: Final = 44          # remote commands posted by the I/O process (counter) ...
+CMD_TAIL: Final = 45          # ... and taken by the loop (counter)
+MAILBOX_SLOTS: Final = 8      # bounded: a flood of commands is refused, never queued without end
+_CMD_CODES: Final = 46        # MAILBOX_SLOTS command codes
+_CMD_RESULTS: Final = 46 + MAILBOX_SLOTS  # MAILBOX_SLOTS results: seq * 4 + (1 accepted | 2 refused)
 HEADER_SLOTS: Final = 64
 HEADER_BYTES: Final = HEADER_SLOTS * 8
 
 STOP_IO_SIGTERM: Final = 1
 STOP_REMOTE: Final = 2
-STOP_REASONS: Final[dict[int, str]] = {STOP_IO_SIGTERM: "SIGTERM (I/O process)", STOP_REMOTE: "remote stop"}
+STOP_IO_ERROR: Final = 3
+STOP_REASONS: Final[dict[int, str]] = {STOP_IO_SIGTERM: "SIGTERM (I/O process)", STOP_REMOTE: "remote stop",
+                                       STOP_IO_ERROR: "recording failed (I/O process)"}
 
 CMD_STOP: Final = 1
 CMD_ARM: Final = 2
 CMD_START: Final = 3
 CMD_RECOVER: Final = 4
 CMD_NAMES: Final[dict[str, int]] = {"stop": CMD_STOP, "arm": CMD_ARM, "start": CMD_START, "recover": CMD_RECOVER}
+
+#: Shared-memory block names start with this, then ``<creator pid>_``.
+SEGMENT_PREFIX: Final = "puncture_rt_"
+_SHM_DIR: Final = "/dev/shm"
 
 #: One event record: t_ns, seq, kind (32 bytes), detail length, detail JSON.
 EVENT_RECORD_BYTES: Final = 2048
@@ -75,6 +99,55 @@ if SAMPLE_STRUCT.size != SAMPLE_DTYPE.itemsize:  # pragma: no cover - guards a s
 
 def _pow2(n: int) -> int:
     return 1 << max(int(n) - 1, 1).bit_length()
+
+
+def _untrack(shm: shared_memory.SharedMemory) -> None:
+    """Keep the block out of the resource tracker: its lifetime is ours (module docstring)."""
+    from multiprocessing import resource_tracker
+
+    try:
+        resource_tracker.unregister(shm._name, "shared_memory")  # type: ignore[attr-defined]
+    except Exception:  # noqa: BLE001 - no tracker running: nothing to unregister
+        pass
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # exists, owned by someone else
+    return True
+
+
+def sweep_stale(shm_dir: str = _SHM_DIR) -> list[str]:
+    """Unlink the ring blocks whose creating process is gone (left by ``kill -9``).
+
+    A block still mapped by a live I/O process stays valid for it after the unlink.
+
+    Returns
+    -------
+    list of str
+        Names of the blocks removed.
+    """
+    removed: list[str] = []
+    try:
+        names = os.listdir(shm_dir)
+    except OSError:
+        return removed  # no /dev/shm (not Linux): nothing to sweep
+    for entry in names:
+        if not entry.startswith(SEGMENT_PREFIX):
+            continue
+        pid_s = entry[len(SEGMENT_PREFIX):].split("_", 1)[0]
+        if not pid_s.isdigit() or _pid_alive(int(pid_s)):
+            continue
+        try:
+            os.unlink(os.path.join(shm_dir, entry))
+            removed.append(entry)
+        except OSError:
+            pass  # raced with another sweeper, or not ours to remove
+    return removed
 
 
 @dataclass(frozen=True, slots=True)
@@ -121,7 +194,7 @@ class SharedRing:
 
     __slots__ = ("spec", "_shm", "_owner", "hdr", "_hdr_raw", "_buf", "_samples", "_mask", "_emask", "_off_s",
                  "_off_e", "_head", "_tail_cache", "_ehead", "_etail_cache", "_pack", "_size",
-                 "blackbox_samples", "drops", "event_drops")
+                 "blackbox_samples", "drops", "event_drops", "_cmd_head")
 
     def __init__(self, shm: shared_memory.SharedMemory, spec: RingSpec, *, owner: bool) -> None:
         self.spec = spec
@@ -145,22 +218,38 @@ class SharedRing:
         self.blackbox_samples = 0
         self.drops = 0
         self.event_drops = 0
+        self._cmd_head = self.hdr[CMD_HEAD]
 
     # ------------------------------------------------------------------ construction
     @classmethod
     def create(cls, capacity: int, event_capacity: int = 256) -> "SharedRing":
-        """Allocate a zeroed ring (capacity rounded up to a power of two), owned by this process."""
+        """Allocate a zeroed ring (capacity rounded up to a power of two), owned by this process.
+
+        Stale blocks of dead processes are swept first (:func:`sweep_stale`).
+        """
         cap = _pow2(capacity)
         ecap = _pow2(event_capacity)
         size = HEADER_BYTES + cap * SAMPLE_DTYPE.itemsize + ecap * EVENT_RECORD_BYTES
-        shm = shared_memory.SharedMemory(create=True, size=size)
+        sweep_stale()
+        name = f"{SEGMENT_PREFIX}{os.getpid()}_{secrets.token_hex(4)}"
+        shm = shared_memory.SharedMemory(name=name, create=True, size=size)
+        _untrack(shm)
         # a new POSIX shared-memory object is zero-filled (ftruncate): counters start at 0
         return cls(shm, RingSpec(shm.name, cap, ecap), owner=True)
 
     @classmethod
     def attach(cls, spec: RingSpec) -> "SharedRing":
         """Attach to a ring created by another process."""
-        return cls(shared_memory.SharedMemory(name=spec.name), spec, owner=False)
+        shm = shared_memory.SharedMemory(name=spec.name)
+        _untrack(shm)  # Python 3.11 registers attachments too
+        return cls(shm, spec, owner=False)
+
+    def unlink(self) -> None:
+        """Remove the block's name (the I/O process does this when the loop process died)."""
+        try:
+            os.unlink(os.path.join(_SHM_DIR, self.spec.name.lstrip("/")))
+        except OSError:
+            pass  # already gone
 
     def close(self) -> None:
         """Release the mapping; the owner also unlinks the block. Safe to call twice."""
@@ -177,7 +266,7 @@ class SharedRing:
             try:
                 shm.unlink()
             except FileNotFoundError:
-                pass  # already unlinked
+                pass  # already unlinked (e.g. by the I/O process or a sweep)
 
     # ------------------------------------------------------------------ producer (loop)
     def emit(self, rec: tuple[int | float, ...]) -> None:
@@ -255,6 +344,40 @@ class SharedRing:
             out.append({"t_ns": t_ns, "seq": seq, "kind": kind.rstrip(b"\x00").decode(), "detail": detail})
         self.hdr[E_TAIL] = head
         return out
+
+    # ------------------------------------------------------------------ command mailbox
+    def post_command(self, code: int) -> int | None:
+        """I/O side: queue one command code; its sequence number, or None when the mailbox is full."""
+        h = self._cmd_head
+        if h - self.hdr[CMD_TAIL] >= MAILBOX_SLOTS:
+            return None
+        self.hdr[_CMD_CODES + (h % MAILBOX_SLOTS)] = code
+        h += 1
+        self._cmd_head = h
+        self.hdr[CMD_HEAD] = h
+        return h
+
+    def command_result(self, seq: int) -> bool | None:
+        """I/O side: True accepted, False refused, None not handled yet (``seq`` from :meth:`post_command`)."""
+        v = self.hdr[_CMD_RESULTS + ((seq - 1) % MAILBOX_SLOTS)]
+        if v >> 2 != seq:
+            return None
+        return (v & 3) == 1
+
+    def next_command(self) -> tuple[int, int]:
+        """Loop side: ``(seq, code)`` of the oldest queued command, or ``(0, 0)`` when empty.
+
+        The caller answers each with :meth:`ack_command` before taking the next one.
+        """
+        t = self.hdr[CMD_TAIL]
+        if t >= self.hdr[CMD_HEAD]:
+            return 0, 0
+        return t + 1, self.hdr[_CMD_CODES + (t % MAILBOX_SLOTS)]
+
+    def ack_command(self, seq: int, accepted: bool) -> None:
+        """Loop side: publish the outcome of command ``seq`` and free its slot."""
+        self.hdr[_CMD_RESULTS + ((seq - 1) % MAILBOX_SLOTS)] = (seq << 2) | (1 if accepted else 2)
+        self.hdr[CMD_TAIL] = seq
 
     # ------------------------------------------------------------------ counters
     @property

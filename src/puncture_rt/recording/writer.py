@@ -452,11 +452,22 @@ class McapRecorder:
         self._closed = True
 
     def abort(self) -> None:
-        """Flush what was written and close the file without a summary (like a crash)."""
-        if not self._closed:
+        """Flush what was written and close the file without a summary (like a crash).
+
+        Never raises: after a write error (a full disk) the chunk in progress cannot be
+        written either, and the file ends at the last complete record the OS accepted.
+        """
+        if self._closed:
+            return
+        self._closed = True
+        try:
             self._finish_chunk()
-            self._stream.close()
-            self._closed = True
+        except OSError:
+            pass  # the error that brought us here, again
+        try:
+            self._stream.close()  # closes the file even when the final flush fails
+        except OSError:
+            pass
 
     @property
     def message_count(self) -> int:

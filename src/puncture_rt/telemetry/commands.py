@@ -5,18 +5,25 @@ Zenoh access control (see ``configs/zenoh-acl-example.json5``): an unauthorized 
 dropped by Zenoh before it reaches this listener, so it cannot be logged here.
 
 Payload: empty, or a JSON object ``{"cmd": "<name>"?, "id": str?, "from": str?, "reason": str?}``
-(``cmd``, if given, must match the key). Anything else is refused with a
-``command_refused`` event. Whether a valid command is allowed in the current lifecycle
-state is the caller's decision: it calls :meth:`CommandListener.accept` or
-:meth:`CommandListener.refuse`, which publish the outcome as an event.
+(``cmd``, if given, must match the key; strings are valid UTF-8 and at most
+:data:`MAX_FIELD_CHARS` long). Anything else is refused with a ``command_refused`` event;
+no payload can raise out of the listener (``tests/test_telemetry.py`` fuzzes it).
+Whether a valid command is allowed in the current lifecycle state is the caller's
+decision: it calls :meth:`CommandListener.accept` or :meth:`CommandListener.refuse`,
+which publish the outcome as an event.
+
+Stop cannot be starved: ``stop`` commands wait in their own list, which
+:meth:`CommandListener.take_stops` and :meth:`CommandListener.get` serve before anything
+else, and the other commands share a bounded queue (:data:`MAX_QUEUED_COMMANDS`): a
+flood of ``arm`` puts is refused ("command queue full"), never queued without end.
 """
 
 from __future__ import annotations
 
 import json
-import queue
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -30,6 +37,12 @@ from puncture_rt.telemetry.publisher import is_matching
 
 #: Longest command payload accepted, bytes.
 MAX_COMMAND_BYTES = 4096
+#: Longest ``id``/``from``/``reason`` string, characters.
+MAX_FIELD_CHARS = 512
+#: Commands other than stop waiting for the loop; more are refused ("command queue full").
+MAX_QUEUED_COMMANDS = 16
+#: Stops waiting for their outcome event; more still stop the run but share one outcome.
+_MAX_QUEUED_STOPS = 64
 _ALLOWED_FIELDS = {"cmd": str, "id": str, "from": str, "reason": str}
 
 
@@ -87,8 +100,8 @@ def parse_command(key: str, payload: bytes) -> RemoteCommand:
         return RemoteCommand(name=name)
     try:
         body = json.loads(payload.decode("utf-8"))
-    except (UnicodeDecodeError, ValueError) as exc:
-        raise CommandRefused(f"payload is not JSON: {exc}") from exc
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:  # RecursionError: nesting
+        raise CommandRefused(f"payload is not JSON: {_short(exc)}") from None
     if not isinstance(body, dict):
         raise CommandRefused(f"payload must be a JSON object, got {type(body).__name__}")
     for k, v in body.items():
@@ -96,9 +109,20 @@ def parse_command(key: str, payload: bytes) -> RemoteCommand:
             raise CommandRefused(f"unknown field {k!r} (allowed: {', '.join(_ALLOWED_FIELDS)})")
         if not isinstance(v, _ALLOWED_FIELDS[k]):
             raise CommandRefused(f"field {k!r} must be a string")
+        if len(v) > MAX_FIELD_CHARS:
+            raise CommandRefused(f"field {k!r} is {len(v)} characters, limit {MAX_FIELD_CHARS}")
+        try:
+            v.encode("utf-8")
+        except UnicodeEncodeError:  # a lone surrogate from a JSON \ud800 escape
+            raise CommandRefused(f"field {k!r} is not valid UTF-8") from None
     if "cmd" in body and body["cmd"] != name:
         raise CommandRefused(f"payload cmd {body['cmd']!r} does not match key command {name!r}")
     return RemoteCommand(name=name, request_id=body.get("id"), sender=body.get("from"), reason=body.get("reason"))
+
+
+def _short(exc: BaseException | str) -> str:
+    text = str(exc)
+    return text if len(text) <= 120 else text[:117] + "..."
 
 
 class CommandListener:
@@ -117,8 +141,11 @@ class CommandListener:
         Where outcome events go, normally ``TelemetryPublisher.publish_event``; ``None``
         publishes directly on ``puncture/<rig>/events`` with the session.
     callback
-        Called with each valid :class:`RemoteCommand` on a Zenoh thread. ``None``: commands are put
-        on a thread-safe queue read with :meth:`get`.
+        Called with each valid :class:`RemoteCommand` on a Zenoh thread. ``None``: commands wait
+        for :meth:`take_stops` / :meth:`get` (stops apart and first; the rest in a queue of at
+        most ``max_queued``).
+    max_queued
+        Bound of the queue of non-stop commands.
     """
 
     def __init__(
@@ -129,41 +156,84 @@ class CommandListener:
         enabled: bool,
         publish_event: Callable[[dict[str, Any]], None] | None = None,
         callback: Callable[[RemoteCommand], None] | None = None,
+        max_queued: int = MAX_QUEUED_COMMANDS,
     ) -> None:
         self.keys = RigKeys(rig_name)
         self.enabled = enabled
         self._session = session
         self._publish_event = publish_event
         self._callback = callback
-        self._queue: queue.Queue[RemoteCommand] = queue.Queue()
+        self._max_queued = max_queued
+        self._cond = threading.Condition()
+        self._stops: deque[RemoteCommand] = deque()
+        self._queue: deque[RemoteCommand] = deque()
+        #: counters: valid commands received, malformed puts, refused because the queue was full
+        self.stats = {"received": 0, "malformed": 0, "queue_full": 0}
         self._sub = session.declare_subscriber(self.keys.cmd_all, self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        payload = sample.payload.to_bytes()
+        try:
+            self.handle(str(sample.key_expr), sample.payload.to_bytes())
+        except Exception:  # noqa: BLE001 - a put must never take the listener down
+            self.stats["malformed"] += 1
+
+    def handle(self, key: str, payload: bytes) -> RemoteCommand | None:
+        """Validate one put and queue it (what the Zenoh callback does); the command, or None if refused."""
         try:
             cmd = parse_command(key, payload)
         except CommandRefused as exc:
-            self._emit({"kind": "command_refused", "cmd": key.rsplit("/", 1)[-1], "reason": str(exc),
+            self.stats["malformed"] += 1
+            self._emit({"kind": "command_refused", "cmd": _short(key.rsplit("/", 1)[-1]), "reason": str(exc),
                         "payload_bytes": len(payload)})
-            return
+            return None
         if not self.enabled:
             self.refuse(cmd, "remote commands are disabled (telemetry.commands_enabled = false)")
-            return
-        self._emit({"kind": "command_received", **cmd.as_dict()})
+            return None
+        self.stats["received"] += 1
         if self._callback is not None:
+            self._emit({"kind": "command_received", **cmd.as_dict()})
             self._callback(cmd)
-        else:
-            self._queue.put(cmd)
+            return cmd
+        with self._cond:
+            if cmd.name == "stop":
+                full = len(self._stops) >= _MAX_QUEUED_STOPS
+                if not full:
+                    self._stops.append(cmd)
+            else:
+                full = len(self._queue) >= self._max_queued
+                if not full:
+                    self._queue.append(cmd)
+            self._cond.notify_all()
+        if full and cmd.name != "stop":
+            self.stats["queue_full"] += 1
+            self.refuse(cmd, f"command queue full ({self._max_queued} waiting); stop is never queued behind it")
+            return None
+        self._emit({"kind": "command_received", **cmd.as_dict()})
+        return cmd
+
+    def take_stops(self) -> list[RemoteCommand]:
+        """Every stop received since the last call (stop has priority over everything)."""
+        with self._cond:
+            out = list(self._stops)
+            self._stops.clear()
+        return out
+
+    @property
+    def queued(self) -> int:
+        """Commands waiting (stops included)."""
+        with self._cond:
+            return len(self._stops) + len(self._queue)
 
     def get(self, timeout: float | None = None) -> RemoteCommand | None:
-        """Next valid command from the queue (``None`` after ``timeout`` s; ``0`` polls)."""
-        try:
-            if timeout == 0:
-                return self._queue.get_nowait()
-            return self._queue.get(timeout=timeout)
-        except queue.Empty:
-            return None
+        """Next valid command, stops first (``None`` after ``timeout`` s; ``0`` polls)."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        with self._cond:
+            while not self._stops and not self._queue:
+                left = None if deadline is None else deadline - time.monotonic()
+                if left is not None and left <= 0:
+                    return None
+                self._cond.wait(left)
+            return self._stops.popleft() if self._stops else self._queue.popleft()
 
     def accept(self, cmd: RemoteCommand, *, state: str | None = None) -> None:
         """Report that the caller carried out ``cmd`` (publishes ``command_accepted``)."""

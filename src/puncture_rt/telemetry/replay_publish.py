@@ -20,7 +20,7 @@ from puncture_rt.errors import UsageError
 from puncture_rt.recording.schema import SAMPLE_DTYPE
 from puncture_rt.telemetry.keys import RIG_NAME_RE
 from puncture_rt.telemetry.publisher import TelemetryPublisher, software_info
-from puncture_rt.telemetry.session import open_session
+from puncture_rt.telemetry.session import open_service
 
 #: Pacing step of the replay loop, s.
 _STEP_S = 0.001
@@ -218,7 +218,7 @@ def replay_publish(
     rec = read_recording(path)
     rig = rig_name or rig_name_from_metadata(rec.metadata)
     own = session is None
-    sess = open_session(zenoh_config) if session is None else session
+    sess = open_service(zenoh_config)[0] if session is None else session  # publishes as a rig: a service
     try:
         with TelemetryPublisher(sess, rig, batch_ms=batch_ms) as pub:
             pub.set_info({

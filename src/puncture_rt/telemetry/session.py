@@ -1,9 +1,28 @@
-"""Opening a Zenoh session from an optional Zenoh JSON5 config file.
+"""Opening Zenoh sessions: local-only by default, a network only when a config file says so.
 
-Without a file the session is a plain peer: multicast scouting finds other peers on the
-LAN, no router is needed. With ``--zenoh-config FILE`` the file is Zenoh's own JSON5
-configuration (endpoints, router, TLS, usrpwd authentication, access control) and is used
-as is, except that ``mode`` defaults to ``peer`` when the file does not set it.
+Two roles:
+
+* the **service** (``run``, ``replay publish``: whoever publishes as a rig) opens with
+  :func:`open_service`. By default it listens on loopback only, on the fixed endpoint
+  ``tcp/127.0.0.1:7447`` (:data:`LOCAL_PORTS`), with multicast scouting and gossip off:
+  nothing on the LAN can discover it, read its telemetry or spoof its keys. When 7447 is
+  taken (a second service on the same host, or a ``zenohd`` router), it takes the next free
+  port of :data:`LOCAL_PORTS` (7448, 7449, 7450); when all four are taken the service's
+  telemetry cannot open (the run says "telemetry off" and goes on recording).
+* a **client** (``monitor``, ``stop``, ``foxglove``) opens with :func:`open_session`. By
+  default it connects to every port of :data:`LOCAL_PORTS` on 127.0.0.1, so it finds the
+  local services without any file (several services at once are all seen; pick one with
+  ``--rig``). A plain Zenoh program finds the service with that one endpoint, e.g.
+  ``z_sub -e tcp/127.0.0.1:7447 -k 'puncture/**'``; without it a default Zenoh peer looks
+  for peers by multicast, which the service does not answer.
+
+``--zenoh-config FILE`` is Zenoh's own JSON5 configuration (endpoints, router, TLS, usrpwd
+authentication, access control) and is how a service is opened to a network: the file
+must set ``listen.endpoints`` itself (e.g. ``tls/0.0.0.0:7447``). Whatever the file leaves at
+Zenoh's defaults keeps the local-only default above: unset ``listen.endpoints`` stays on
+loopback, unset multicast scouting and gossip stay off, ``mode`` is ``peer``.
+``configs/zenoh-network-example.json5`` is a network service with TLS, authentication
+and access control; the README's security section walks through it.
 """
 
 from __future__ import annotations
@@ -18,10 +37,19 @@ import zenoh
 from puncture_rt.errors import ConfigError
 
 _DEFAULT_SOURCE = "<zenoh defaults>"
+#: Loopback ports a service listens on (the first free one) and clients connect to (all).
+LOCAL_PORTS: tuple[int, ...] = (7447, 7448, 7449, 7450)
+_LOCAL_HOST = "127.0.0.1"
 
 
-def load_config(path: str | Path | None = None, *, overrides: dict[str, Any] | None = None) -> zenoh.Config:
-    """Build a Zenoh config: the file's content (or defaults), peer mode unless set, then overrides.
+def local_endpoints() -> list[str]:
+    """``tcp/127.0.0.1:<port>`` for every port of :data:`LOCAL_PORTS`."""
+    return [f"tcp/{_LOCAL_HOST}:{p}" for p in LOCAL_PORTS]
+
+
+def load_config(path: str | Path | None = None, *, overrides: dict[str, Any] | None = None,
+                role: str = "client") -> zenoh.Config:
+    """Build a Zenoh config: the file's content (or defaults), the local-only defaults, then overrides.
 
     Parameters
     ----------
@@ -30,6 +58,11 @@ def load_config(path: str | Path | None = None, *, overrides: dict[str, Any] | N
     overrides
         ``{"dotted/key": value}`` inserted with ``Config.insert_json5`` after loading, e.g.
         ``{"connect/endpoints": ["tcp/127.0.0.1:7447"]}``. Keys use Zenoh's ``/`` separator.
+    role
+        ``"client"``: an unset ``connect.endpoints`` becomes :func:`local_endpoints` and an
+        unset ``listen.endpoints`` becomes none. ``"service"``: an unset ``listen.endpoints``
+        is left for :func:`open_service` to fill with the first free local port. Both:
+        ``mode`` peer and multicast scouting and gossip off unless set.
 
     Raises
     ------
@@ -37,6 +70,8 @@ def load_config(path: str | Path | None = None, *, overrides: dict[str, Any] | N
         If the file is missing, unreadable or rejected by Zenoh, or an override is invalid;
         the message names the file.
     """
+    if role not in ("client", "service"):
+        raise ValueError(f"role must be 'client' or 'service', not {role!r}")
     source = str(path) if path is not None else _DEFAULT_SOURCE
     if path is None:
         config = zenoh.Config()
@@ -46,19 +81,71 @@ def load_config(path: str | Path | None = None, *, overrides: dict[str, Any] | N
             raise ConfigError(source=source, field="", rule="Zenoh config file not found")
         try:
             config = zenoh.Config.from_file(str(p))
-        except zenoh.ZError as exc:
+        except (zenoh.ZError, OSError, ValueError) as exc:
             raise ConfigError(source=source, field="", rule=f"Zenoh rejected the config: {_one_line(exc)}") from exc
-    if _get(config, "mode") is None:
-        _insert(config, "mode", "peer", source)
     for key, value in (overrides or {}).items():
         _insert(config, key, value, source)
+    defaults = zenoh.Config()
+    if _get(config, "mode") is None:
+        _insert(config, "mode", "peer", source)
+    for key in ("scouting/multicast/enabled", "scouting/gossip/enabled"):
+        if _get(config, key) is None:
+            _insert(config, key, False, source)
+    if role == "client":
+        if _get(config, "connect/endpoints") == _get(defaults, "connect/endpoints"):
+            _insert(config, "connect/endpoints", local_endpoints(), source)
+        if _get(config, "listen/endpoints") == _get(defaults, "listen/endpoints"):
+            _insert(config, "listen/endpoints", [], source)
     return config
+
+
+def listens_by_default(config: zenoh.Config) -> bool:
+    """Whether ``listen.endpoints`` is still Zenoh's default (the service then takes a local port)."""
+    return bool(_get(config, "listen/endpoints") == _get(zenoh.Config(), "listen/endpoints"))
+
+
+def open_service(
+    path: str | Path | None = None, *, overrides: dict[str, Any] | None = None
+) -> tuple[zenoh.Session, list[str]]:
+    """Open the session of a service (a rig's publisher): local-only unless the file says otherwise.
+
+    Parameters
+    ----------
+    path, overrides
+        See :func:`load_config`.
+
+    Returns
+    -------
+    session, endpoints
+        The open session and the endpoints it listens on (for the run's report).
+
+    Raises
+    ------
+    ConfigError
+        The config is invalid, or every port of :data:`LOCAL_PORTS` is taken, or Zenoh
+        cannot open the session.
+    """
+    source = str(path) if path is not None else _DEFAULT_SOURCE
+    config = load_config(path, overrides=overrides, role="service")
+    if not listens_by_default(config):
+        listen = _get(config, "listen/endpoints")
+        return open_config(config, source=source), list(listen) if isinstance(listen, list) else [str(listen)]
+    errors: list[str] = []
+    for endpoint in local_endpoints():
+        _insert(config, "listen/endpoints", [endpoint], source)
+        try:
+            return open_config(config, source=source), [endpoint]
+        except ConfigError as exc:
+            errors.append(f"{endpoint}: {exc.rule}")
+    ports = f"{LOCAL_PORTS[0]}-{LOCAL_PORTS[-1]}"
+    raise ConfigError(source=source, field="listen.endpoints",
+                      rule=f"every local port {ports} is taken (other services running?); last: {errors[-1]}")
 
 
 def open_session(
     path: str | Path | None = None, *, overrides: dict[str, Any] | None = None
 ) -> zenoh.Session:
-    """Open a Zenoh session (peer by default) from an optional JSON5 config file.
+    """Open a client session (``monitor``, ``stop``, ``foxglove``): by default it reaches the local services.
 
     Parameters
     ----------
@@ -109,7 +196,7 @@ def _close_at_exit(session: zenoh.Session) -> None:
 def loopback_overrides(
     *, listen: list[int] | None = None, connect: list[int] | None = None, timeout_ms: int = 2000
 ) -> dict[str, Any]:
-    """Overrides for an isolated loopback session (tests, benchmarks).
+    """Overrides for an isolated loopback session on chosen ports (tests, benchmarks).
 
     Multicast scouting and gossip are off; endpoints are ``tcp/127.0.0.1:<port>``.
 
@@ -146,12 +233,19 @@ def check_command_config(config: zenoh.Config, *, source: str | Path = _DEFAULT_
     Raises
     ------
     ConfigError
-        If ``access_control.enabled`` is not true or no usrpwd ``dictionary_file`` is set.
+        If ``access_control.enabled`` is not true, its ``default_permission`` is ``allow``
+        (every message no rule names would pass, ``cmd/**`` puts included), or no usrpwd
+        ``dictionary_file`` is set.
     """
     if not access_control_enabled(config):
         raise ConfigError(
             source=source, field="access_control.enabled",
             rule="telemetry.commands_enabled needs Zenoh access control (see configs/zenoh-acl-example.json5)",
+        )
+    if str(_get(config, "access_control/default_permission")).lower() != "deny":
+        raise ConfigError(
+            source=source, field="access_control.default_permission",
+            rule="must be \"deny\" when telemetry.commands_enabled (with \"allow\" anyone may put on cmd/**)",
         )
     if not _get(config, "transport/auth/usrpwd/dictionary_file"):
         raise ConfigError(
