@@ -122,7 +122,9 @@ def run_cmd(
             kept = summary.get("samples_kept")
             err_console.print(f"[bold red]error:[/] recording incomplete: {escape(lost)}; "
                               f"{kept if kept is not None else 'no'} of {summary.get('samples_emitted')} samples "
-                              f"kept in {escape(str(summary.get('out')))}", soft_wrap=True)
+                              f"kept in {escape(str(summary.get('out')))} "
+                              f"({(summary.get('ring') or {}).get('samples_read')} taken by the I/O process)",
+                              soft_wrap=True)
         if summary.get("fault"):
             raise typer.Exit(4)
         if lost is not None:

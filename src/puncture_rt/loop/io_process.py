@@ -254,6 +254,19 @@ def _write_error(exc: BaseException) -> tuple[int, str]:
     return -1, str(exc)
 
 
+def max_samples_per_chunk(chunk_size_bytes: int) -> int:
+    """Most samples one MCAP chunk of ``chunk_size_bytes`` holds: the loss bound of a killed I/O process.
+
+    A sample message is at least its record header (31 bytes), the CDR header and the packed
+    sample; the writer closes a chunk once it reaches ``chunk_size_bytes`` (minimum 1024).
+    What the I/O process had taken from the ring but not yet written is at most one
+    chunk in progress.
+    """
+    from puncture_rt.recording.schema import CDR_HEADER, SAMPLE_DTYPE
+
+    return max(int(chunk_size_bytes), 1024) // (31 + len(CDR_HEADER) + SAMPLE_DTYPE.itemsize) + 1
+
+
 def count_kept(path: str | None) -> int | None:
     """Samples a recording on disk holds (read as ``replay`` reads it), or None if unreadable."""
     if path is None or not os.path.exists(path):

@@ -224,7 +224,7 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
                         "telemetry": ready.get("telemetry"), "start_time_ns": t0_wall})
         final = _finish(summary, ring, proc, conn)
         if not final.get("recording_complete") and (final.get("io_dead") or final.get("io_error")):
-            _end_io(proc)  # a stopped or dead I/O process: nothing more will reach the file
+            _end_io(proc, wait_s=1.0)  # a stopped or dead I/O process: nothing more will reach the file
             final["samples_kept"] = count_kept(str(path) if path else None)
         return final
     finally:

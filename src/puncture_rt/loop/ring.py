@@ -263,10 +263,7 @@ class SharedRing:
         self._shm = None  # type: ignore[assignment]
         shm.close()
         if self._owner:
-            try:
-                shm.unlink()
-            except FileNotFoundError:
-                pass  # already unlinked (e.g. by the I/O process or a sweep)
+            self.unlink()  # not shm.unlink(): it would also unregister from the tracker, which never had it
 
     # ------------------------------------------------------------------ producer (loop)
     def emit(self, rec: tuple[int | float, ...]) -> None:
