@@ -152,7 +152,7 @@ def fault_trial(command: str, kind: str, work: Path, rig: Path) -> Trial:
     t = Trial(scenario=f"fault-{command}:{kind}", expected_rc=0 if command == "simulate" else EXIT_FAULT)
     out = work / f"{command}-{kind}.mcap"
     fault = f'faults=[{{kind="{kind}", at_s=0.4, duration_s=0.2, value={value}}}]'
-    args = [command, str(CONFIG), "--rig", str(rig), "--duration", "1.5", "--out", str(out), "--json"]
+    args = [command, str(CONFIG), "--rig", str(rig), "--duration", "0.8", "--out", str(out), "--json"]
     if command == "run":
         args.append("--no-rt")
     t0 = time.monotonic()
