@@ -15,6 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from _net import free_port
 from puncture_rt.errors import ConfigError
@@ -261,18 +263,299 @@ def test_disabled_commands_refused_with_event(pair: tuple[zenoh.Session, zenoh.S
         assert lis.get(timeout=0) is None
 
 
-def test_wrong_state_refusal_path(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
+def _operator_run(tmp_path: Path, tolerant_rig: Path, port: int, duration_s: float = 60.0) -> tuple[threading.Thread,
+                                                                                           dict[str, object]]:
+    """A real ``run`` (loop process + spawned I/O process) with commands enabled behind the example ACL."""
+    from puncture_rt.config.loading import resolve
+    from puncture_rt.config.run import SUPERVISOR_OFF_OVERRIDES
+    from puncture_rt.loop.realtime import run
+
+    cfg = resolve(CONFIGS / "paper-cosine.toml", rig_path=tolerant_rig,
+                  overrides=["telemetry.enabled=true", "telemetry.commands_enabled=true", "telemetry.rig_name=cmdrig",
+                             *SUPERVISOR_OFF_OVERRIDES])
+    out: dict[str, object] = {}
+
+    def target() -> None:
+        try:
+            out["summary"] = run(cfg, duration_s=duration_s, out_path=tmp_path / "cmd.mcap", rt=False,
+                                 zenoh_config=str(CONFIGS / "zenoh-acl-example.json5"), install_signals=False,
+                                 zenoh_overrides={"listen/endpoints": [f"tcp/127.0.0.1:{port}"],
+                                                  "transport/auth/usrpwd/dictionary_file":
+                                                      str(CONFIGS / "zenoh-users-example.txt")})
+        except BaseException as exc:  # noqa: BLE001 - reported by the test
+            out["error"] = exc
+        out["ended"] = time.monotonic()
+
+    th = threading.Thread(target=target, daemon=True)
+    th.start()
+    return th, out
+
+
+def test_wrong_state_refusal_and_stop_beats_a_flood(tmp_path: Path, tolerant_rig: Path) -> None:
+    """Through the real path: the loop's lifecycle refuses recover while running (mailbox answer),
+    then a stop sent behind 2000 queued arm commands still stops the run at once."""
+    port = free_port()
+    th, out = _operator_run(tmp_path, tolerant_rig, port)
+    assert _wait(lambda: _listening(port) or not th.is_alive(), 60) and th.is_alive(), out
+    operator = _client("operator", port, **{"connect/timeout_ms": 5000})
+    try:
+        with TelemetrySubscriber(operator, "cmdrig") as sub:
+            assert sub.wait_for(lambda s: (s.status or {}).get("state") == "running", 60), sub.snapshot()
+            res = send_command(operator, "cmdrig", "recover", request_id="r9", match_timeout=20, outcome_timeout=10)
+            ev = res["outcome"]
+            assert ev is not None and ev["kind"] == "command_refused", res
+            assert ev["state"] == "running" and ev["reason"] == "command 'recover' not allowed in state 'running'"
+            key = RigKeys("cmdrig").cmd("arm")
+            for i in range(2000):
+                operator.put(key, encode_json({"cmd": "arm", "id": f"a{i}"}))
+            t_stop = time.monotonic()
+            res = send_command(operator, "cmdrig", "stop", request_id="s1", outcome_timeout=30)
+            th.join(timeout=60)
+            assert not th.is_alive(), "run did not end after the stop"
+            assert res["outcome"] is not None and res["outcome"]["kind"] == "command_accepted", res
+            refused_full = [e for e in sub.events() if e.get("kind") == "command_refused"
+                            and "queue full" in str(e.get("reason"))]
+    finally:
+        operator.close()
+    assert "error" not in out, out.get("error")
+    summary = out["summary"]
+    assert isinstance(summary, dict) and summary["stop_reason"] == "remote stop", summary
+    # the flood was refused at the door instead of queued ahead of the stop (before: 13 s)
+    assert refused_full, "no arm was refused as queue full"
+    assert float(out["ended"]) - t_stop < 10.0  # type: ignore[arg-type]
+
+
+def _listening(port: int) -> bool:
+    import socket
+
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def test_stop_is_served_before_a_full_queue(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
     rig, remote = pair
-    with TelemetryPublisher(rig, "st") as pub, TelemetrySubscriber(remote, "st") as sub, \
-            CommandListener(rig, "st", enabled=True, publish_event=pub.publish_event) as lis:
-        _ready(pub, sub)
-        send_command(remote, "st", "recover", request_id="r9")
-        cmd = lis.get(timeout=5)
-        assert cmd is not None and cmd.name == "recover"
-        lis.refuse(cmd, "command 'recover' not allowed in state 'running'", state="running")
-        assert sub.wait_for(lambda s: any(e["kind"] == "command_refused" for e in s.events()), 5)
-        ev = [e for e in sub.events() if e["kind"] == "command_refused"][0]
-        assert ev["id"] == "r9" and ev["state"] == "running"
+    events: list[dict[str, object]] = []
+    with CommandListener(rig, "fl", enabled=True, publish_event=events.append, max_queued=4) as lis:
+        for i in range(50):
+            lis.handle("puncture/fl/cmd/arm", encode_json({"id": f"a{i}"}))
+        lis.handle("puncture/fl/cmd/stop", b'{"id": "s"}')
+        assert lis.queued == 5  # 4 arms (the bound) + the stop
+        first = lis.get(0)
+        assert first is not None and (first.name, first.request_id) == ("stop", "s")
+        assert [c.request_id for c in iter(lambda: lis.get(0), None)] == ["a0", "a1", "a2", "a3"]
+    full = [e for e in events if e["kind"] == "command_refused" and "queue full" in str(e["reason"])]
+    assert len(full) == 46 and lis.stats["queue_full"] == 46
+
+
+# ------------------------------------------------------------------------------ security defaults
+def test_acl_with_default_allow_is_refused_for_commands(tmp_path: Path) -> None:
+    cfg = load_config(CONFIGS / "zenoh-acl-example.json5", overrides={"access_control/default_permission": "allow"})
+    with pytest.raises(ConfigError, match="default_permission"):
+        check_command_config(cfg)
+
+
+def test_default_service_is_loopback_only_and_clients_find_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    """No config on either side: the service listens on the first free fixed loopback port, scouting off;
+    a client with no config finds both of two services (the second took the next port)."""
+    import puncture_rt.telemetry.session as S
+
+    ports = (free_port(), free_port(), free_port())
+    monkeypatch.setattr(S, "LOCAL_PORTS", ports)
+    svc1, ep1 = S.open_service()
+    svc2, ep2 = S.open_service()
+    client = S.open_session()
+    try:
+        assert (ep1, ep2) == ([f"tcp/127.0.0.1:{ports[0]}"], [f"tcp/127.0.0.1:{ports[1]}"])
+        for cfg in (S.load_config(role="service"), S.load_config()):
+            assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False
+            assert json.loads(cfg.get_json("scouting/gossip/enabled")) is False
+        assert json.loads(S.load_config().get_json("connect/endpoints")) == S.local_endpoints()
+        seen: set[str] = set()
+        raw = client.declare_subscriber("puncture/**", lambda smp: seen.add(str(smp.key_expr).split("/")[1]))
+        with TelemetryPublisher(svc1, "one") as p1, TelemetryPublisher(svc2, "two") as p2:
+            assert _wait(lambda: p1.has_subscribers() and p2.has_subscribers(), 10)
+            time.sleep(0.05)
+            p1.publish_event({"kind": "hello"})
+            p2.publish_event({"kind": "hello"})
+            assert _wait(lambda: seen >= {"one", "two"}, 5), seen
+        raw.undeclare()
+        # the service is not reachable on any other address of this host
+        other = _non_loopback_ipv4()
+        if other is not None:
+            import socket
+
+            with socket.socket() as s:
+                s.settimeout(1.0)
+                assert s.connect_ex((other, ports[0])) != 0
+    finally:
+        client.close()
+        svc2.close()
+        svc1.close()
+
+
+def test_all_local_ports_taken_is_a_clear_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    import puncture_rt.telemetry.session as S
+
+    monkeypatch.setattr(S, "LOCAL_PORTS", (free_port(),))
+    svc, _ = S.open_service()
+    try:
+        with pytest.raises(ConfigError, match="every local port .* is taken"):
+            S.open_service()
+    finally:
+        svc.close()
+
+
+def test_a_file_opens_the_network_only_by_naming_endpoints(tmp_path: Path) -> None:
+    import puncture_rt.telemetry.session as S
+
+    plain = tmp_path / "plain.json5"
+    plain.write_text("{ mode: 'peer' }")
+    assert S.listens_by_default(S.load_config(plain, role="service"))  # still local-only
+    assert json.loads(S.load_config(plain, role="service").get_json("scouting/multicast/enabled")) is False
+    net = S.load_config(CONFIGS / "zenoh-acl-example.json5", role="service")
+    assert not S.listens_by_default(net)
+    assert all(e.startswith("tls/") for e in json.loads(net.get_json("listen/endpoints")))
+    check_command_config(net, source="zenoh-acl-example.json5")
+
+
+def _tls_certs(d: Path) -> dict[str, Path]:
+    """A throw-away CA and a rig certificate for localhost / 127.0.0.1 (openssl)."""
+    import shutil
+    import subprocess
+
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl not installed")
+    files = {k: d / f"{k}" for k in ("ca.key", "ca.pem", "rig.key", "rig.csr", "rig.pem", "ext.cnf")}
+    files["ext.cnf"].write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
+    for cmd in (["req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", files["ca.key"], "-out", files["ca.pem"],
+                 "-days", "2", "-subj", "/CN=test-lab-ca"],
+                ["req", "-newkey", "rsa:2048", "-nodes", "-keyout", files["rig.key"], "-out", files["rig.csr"],
+                 "-subj", "/CN=localhost"],
+                ["x509", "-req", "-in", files["rig.csr"], "-CA", files["ca.pem"], "-CAkey", files["ca.key"],
+                 "-CAcreateserial", "-out", files["rig.pem"], "-days", "2", "-extfile", files["ext.cnf"]]):
+        subprocess.run(["openssl", *map(str, cmd)], check=True, capture_output=True)
+    return files
+
+
+def test_network_example_with_tls_auth_and_acl(tmp_path: Path) -> None:
+    """The README's network setup, on loopback: TLS + usrpwd + ACL; a plain TCP client cannot connect."""
+    certs = _tls_certs(tmp_path)
+    port = free_port()
+    rig_cfg = load_config(CONFIGS / "zenoh-acl-example.json5", role="service", overrides={
+        "listen/endpoints": [f"tls/127.0.0.1:{port}"],
+        "transport/link/tls/listen_private_key": str(certs["rig.key"]),
+        "transport/link/tls/listen_certificate": str(certs["rig.pem"]),
+        "transport/auth/usrpwd/dictionary_file": str(CONFIGS / "zenoh-users-example.txt"),
+    })
+    check_command_config(rig_cfg)
+    rig = open_config(rig_cfg)
+    try:
+        viewer = open_session(CONFIGS / "zenoh-client-viewer-example.json5", overrides={
+            "connect/endpoints": [f"tls/localhost:{port}"], "transport/link/tls/root_ca_certificate": str(certs["ca.pem"])})
+        try:
+            with TelemetryPublisher(rig, "tls") as pub, TelemetrySubscriber(viewer, "tls") as sub:
+                _ready(pub, sub)
+                pub.publish_status({"state": "running"})
+                assert sub.wait_for(lambda s: s.status is not None, 5)
+        finally:
+            viewer.close()
+        with pytest.raises(ConfigError, match="cannot open Zenoh session"):
+            open_session(overrides={"connect/endpoints": [f"tcp/127.0.0.1:{port}"], "connect/timeout_ms": 1000,
+                                    "connect/exit_on_failure": True})
+    finally:
+        rig.close()
+
+
+def _non_loopback_ipv4() -> str | None:
+    import socket
+
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.connect(("10.255.255.255", 1))  # no packet is sent: picks the outgoing interface
+            ip = str(s.getsockname()[0])
+    except OSError:
+        return None
+    return None if ip.startswith("127.") else ip
+
+
+@pytest.mark.parametrize("content", [None, b"{ nonsense ]]] \x00\xff", b""])
+def test_bad_zenoh_config_one_line_exit_2_for_clients(tmp_path: Path, content: bytes | None) -> None:
+    from typer.testing import CliRunner
+
+    from puncture_rt.cli.main import app
+
+    cfg = tmp_path / "z.json5"
+    if content is not None:
+        cfg.write_bytes(content)
+    for args in (["monitor", "--duration", "0.1"], ["stop", "--rig", "x"], ["foxglove", "--duration", "0.1", "--port", "0"]):
+        res = CliRunner().invoke(app, [*args, "--zenoh-config", str(cfg)])
+        errors = [x for x in res.output.splitlines() if x.startswith("error:")]
+        assert res.exit_code == 2, (args, res.output)
+        assert len(errors) == 1 and "z.json5" in errors[0] and "Traceback" not in res.output, (args, res.output)
+        if args[0] != "foxglove":  # foxglove prints its banner first
+            assert res.output.strip() == errors[0], res.output
+
+
+# ------------------------------------------------------------------------------ payload fuzzing
+_KEYS = st.sampled_from(["puncture/r/cmd/stop", "puncture/r/cmd/arm", "puncture/r/cmd/start",
+                         "puncture/r/cmd/recover", "puncture/r/cmd/reboot", "puncture/r/cmd/", "puncture/r/status"])
+_JSON = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=20),
+                     lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
+                     max_leaves=12)
+_FIELDS = st.dictionaries(st.sampled_from(["cmd", "id", "from", "reason", "volts"]),
+                          st.text(max_size=600) | st.integers() | st.none() | st.just("stop"), max_size=5)
+_PAYLOADS = (st.binary(max_size=5000) | _JSON.map(lambda v: json.dumps(v).encode())
+             | _FIELDS.map(lambda v: json.dumps(v).encode()) | st.integers(1, 5000).map(lambda n: b"[" * n)
+             | st.just(b'{"id": "\\ud800"}'))
+
+
+@settings(max_examples=400, deadline=None)
+@given(key=_KEYS, payload=_PAYLOADS)
+def test_fuzzed_payloads_are_refused_or_accepted_never_raise(key: str, payload: bytes) -> None:
+    """Every put gives exactly one outcome: a valid command queued, or one command_refused event."""
+    events: list[dict[str, object]] = []
+    lis = CommandListener.__new__(CommandListener)  # no session needed for handle()
+    CommandListener.__init__(lis, _NullSession(), "r", enabled=True, publish_event=events.append)  # type: ignore[arg-type]
+    cmd = lis.handle(key, payload)
+    if cmd is None:
+        assert [e["kind"] for e in events] == ["command_refused"], events
+        json.dumps(events[0])  # the event itself is publishable
+        encode_json(events[0])
+    else:
+        assert [e["kind"] for e in events] == ["command_received"]
+        assert cmd.name in ("stop", "arm", "start", "recover") and lis.queued == 1
+        encode_json(events[0])
+
+
+class _NullSession:
+    """Just enough of a zenoh.Session for CommandListener.__init__."""
+
+    def declare_subscriber(self, _key: str, _cb: object) -> "_NullSession":
+        return self
+
+    def undeclare(self) -> None:
+        pass
+
+
+def test_fuzzed_puts_over_zenoh_leave_the_listener_working(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
+    rig, remote = pair
+    events: list[dict[str, object]] = []
+    got = threading.Event()
+    rnd = np.random.default_rng(7)
+    with CommandListener(rig, "fz", enabled=True, publish_event=events.append) as lis:
+        assert _wait(lambda: send_command(remote, "fz", "arm", match_timeout=0.5)["matched"], 10)
+        for i in range(300):
+            n = int(rnd.integers(0, 6000))
+            payload = bytes(rnd.integers(0, 256, size=n, dtype=np.uint8)) if i % 3 else b"[" * n
+            remote.put(f"puncture/fz/cmd/{('stop', 'arm', 'x', 'start')[i % 4]}", payload)
+        send_command(remote, "fz", "stop", request_id="last")
+
+        def seen() -> bool:
+            return any(e.get("id") == "last" for e in events)
+        got.set() if _wait(seen, 10) else None
+        stops = lis.take_stops()
+    assert got.is_set() and stops and stops[-1].request_id == "last"
+    assert lis.stats["malformed"] >= 200
 
 
 # ------------------------------------------------------------------------------ replay

@@ -355,6 +355,10 @@ def _run_clock(cfg: LoadedConfig, body: Any, rig: Rig, trig: TimedRig | None, ti
         if req:
             if c.stop_reason is None:
                 c.stop_reason = R.STOP_REASONS.get(req, "stop requested")
+                if req == R.STOP_REMOTE and body.lifecycle.allowed(Command.STOP):
+                    c.commands += 1
+                    c.stop_handled = True
+                    body.command(Command.STOP, t_ns=t_ns, seq=seq, reason="remote")
             hdr[R.STOP_ACK] = req
         cseq, code = ring.next_command()
         while cseq:  # drain the (bounded) mailbox at every poll

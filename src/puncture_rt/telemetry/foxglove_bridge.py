@@ -117,9 +117,9 @@ def run_foxglove_bridge(
 
     stop = stop or threading.Event()
     fwd = FoxgloveForwarder()
+    session = open_session(zenoh_config)  # first: a bad config must not leave the server bound
     writer = fg.open_mcap(str(mcap_out), allow_overwrite=True) if mcap_out is not None else None
     server = fg.start_server(name="puncture-rt", host=host, port=port)
-    session = open_session(zenoh_config)
     t_end = None if duration_s is None else time.monotonic() + duration_s
     bound_port = int(server.port)
     try:
