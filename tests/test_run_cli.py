@@ -211,7 +211,7 @@ def test_wait_for_start_remote_operator_recovers_and_starts(tmp_path: Path, tole
     # armed from t0; at 1 s a bad position reading trips the (armed) supervisor: FAULT, latched
     cfg = resolve(CONFIG, rig_path=tolerant_rig, overrides=[
         *QUIET, "telemetry.enabled=true", "telemetry.commands_enabled=true", "telemetry.rig_name=waitrig",
-        'faults=[{kind="position_nan", at_s=1.0, duration_s=0.001}]'])
+        'faults=[{kind="position_nan", at_s=1.0, duration_s=0.1}]'])
     out = tmp_path / "wait.mcap"
     outcomes: list[tuple[str, str | None]] = []
 
