@@ -60,7 +60,7 @@ BASE_SETS = ("telemetry.enabled=false", "supervisor.missed_deadlines_max=1000000
 FAULTS: dict[str, tuple[float, tuple[str, ...], tuple[str, ...]]] = {
     "force_nan": (0.0, (), ("force_nan",)),
     "position_nan": (0.0, (), ("position_nan",)),
-    "force_stuck": (0.0, ("supervisor.stuck_samples=1000",), ("force_stuck",)),
+    "force_stuck": (0.0, ("supervisor.stuck_samples=100",), ("force_stuck",)),
     "position_invalid": (0.0, (), ("position_invalid",)),
     "force_offset": (45000.0, ("supervisor.force_max_uN=40000",), ("force_limit", "force_out_of_range")),
     "late_tick": (10.0, ("supervisor.missed_deadlines_max=40",), ("watchdog_missed_deadlines",

@@ -22,11 +22,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
 import crash_campaign as C  # noqa: E402
 
-# simulate does not honour late_tick and its fault events carry no black box: issue 10,
-# fixed by the run driver (branch i10-driver). The run side of the same faults is checked.
-_SIM_KNOWN = {"late_tick"}
-
-
 def _assert_handled(t: C.Trial) -> None:
     assert t.handled, (t.scenario, t.rc, t.problems, t.detail)
 
@@ -37,13 +32,10 @@ def test_fault_kind_in_run(kind: str, tmp_path: Path, tolerant_rig: Path) -> Non
     _assert_handled(C.fault_trial("run", kind, tmp_path, tolerant_rig))
 
 
-@pytest.mark.parametrize("kind", sorted(set(C.FAULTS) - _SIM_KNOWN))
+@pytest.mark.parametrize("kind", sorted(C.FAULTS))
 def test_fault_kind_in_simulate(kind: str, tmp_path: Path, tolerant_rig: Path) -> None:
-    """The same faults in lockstep: a fault is simulate's result (exit 0), with the same check."""
-    t = C.fault_trial("simulate", kind, tmp_path, tolerant_rig)
-    t.problems = [p for p in t.problems if p != "fault event without black box"]  # see _SIM_KNOWN
-    assert t.detail.get("check") in C.FAULTS[kind][2] and t.rc == 0, (t.problems, t.detail)
-    assert not t.problems, t.problems
+    """The same faults in lockstep: a fault is simulate's result (exit 0), same check, black box in the file."""
+    _assert_handled(C.fault_trial("simulate", kind, tmp_path, tolerant_rig))
 
 
 def test_sigkill_of_main_process_leaves_a_closed_file_and_no_shm(tmp_path: Path, tolerant_rig: Path) -> None:
