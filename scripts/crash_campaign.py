@@ -437,6 +437,41 @@ def summarize(trials: list[Trial]) -> dict[str, dict[str, Any]]:
     return out
 
 
+_BEGIN = "<!-- crash_campaign:begin -->"
+_END = "<!-- crash_campaign:end -->"
+_ROWS = {"fault-simulate": "every fault kind, `simulate`", "fault-run": "every fault kind, `run`",
+         "kill-main": "SIGKILL of the `run` process", "kill-io": "SIGKILL of the I/O process",
+         "stop-io": "SIGSTOP of the I/O process", "disk-full": "disk full (tmpfs)",
+         "zenoh-config": "missing / garbage `--zenoh-config`"}
+
+
+def write_doc(path: Path, report: dict[str, Any], command: str) -> None:
+    """Replace the table between the campaign markers of ``path`` with this report's figures."""
+    import platform
+
+    lines = [_BEGIN, "",
+             f"`{command} --doc {path.name}`, seed {report['seed']}, chunk {report['chunk_size_bytes']} bytes "
+             f"(bound {report['summary'].get('kill-io', {}).get('bound')} samples), {report['wall_s']} s on "
+             f"{os.cpu_count()} CPUs, Python {platform.python_version()}, {time.strftime('%Y-%m-%d')}.", "",
+             "| trial | tried | handled | lost samples (total / worst trial) | unrecordable samples |",
+             "|---|---|---|---|---|"]
+    for key, label in _ROWS.items():
+        row = report["summary"].get(key)
+        if row is None:
+            skipped = [t for t in report["skipped"] if t["scenario"].split(":")[0] == key]
+            if skipped:
+                lines.append(f"| {label} | skipped: {skipped[0]['detail'].get('skipped')} | | | |")
+            continue
+        lines.append(f"| {label} | {row['tried']} | {row['handled']} | {row['lost_samples']} / {row['max_lost']} "
+                     f"| {row['unrecordable_samples']} |")
+    bad = report["not_handled"]
+    lines += ["", f"Not handled: {len(bad)}." + "".join(f" {t['scenario']}: {'; '.join(t['problems'])}." for t in bad),
+              "", _END]
+    text = path.read_text()
+    a, b = text.index(_BEGIN), text.index(_END) + len(_END)
+    path.write_text(text[:a] + "\n".join(lines) + text[b:])
+
+
 def main() -> int:
     """Run the campaign and print JSON; exit 1 if any trial was not handled."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -445,6 +480,7 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=1, help="random kill times")
     ap.add_argument("--only", default=None, help="comma list of: fault,kill-main,kill-io,stop-io,disk-full,zenoh")
     ap.add_argument("--keep", default=None, help="keep the recordings in this directory")
+    ap.add_argument("--doc", default=None, help="also rewrite the figures table of this file (docs/reliability.md)")
     args = ap.parse_args()
     rnd = random.Random(args.seed)
     only = set(args.only.split(",")) if args.only else None
@@ -479,6 +515,8 @@ def main() -> int:
               "trials": [asdict(t) for t in trials]}
     json.dump(report, sys.stdout, indent=2)
     sys.stdout.write("\n")
+    if args.doc:
+        write_doc(Path(args.doc), report, " ".join(["scripts/crash_campaign.py", *sys.argv[1:]]))
     return 0 if not report["not_handled"] else 1
 
 
