@@ -450,7 +450,7 @@ def write_doc(path: Path, report: dict[str, Any], command: str) -> None:
     import platform
 
     lines = [_BEGIN, "",
-             f"`{command} --doc {path.name}`, seed {report['seed']}, chunk {report['chunk_size_bytes']} bytes "
+             f"`.venv/bin/python {command}`, seed {report['seed']}, chunk {report['chunk_size_bytes']} bytes "
              f"(bound {report['summary'].get('kill-io', {}).get('bound')} samples), {report['wall_s']} s on "
              f"{os.cpu_count()} CPUs, Python {platform.python_version()}, {time.strftime('%Y-%m-%d')}.", "",
              "| trial | tried | handled | lost samples (total / worst trial) | unrecordable samples |",
@@ -518,6 +518,11 @@ def main() -> int:
     if args.doc:
         write_doc(Path(args.doc), report, " ".join(["scripts/crash_campaign.py", *sys.argv[1:]]))
     return 0 if not report["not_handled"] else 1
+
+
+def doc_from_json(json_path: str, doc: str, command: str) -> None:
+    """Rewrite the doc's table from a saved report (``python -c`` after a long run)."""
+    write_doc(Path(doc), json.loads(Path(json_path).read_text()), command)
 
 
 if __name__ == "__main__":
