@@ -318,8 +318,10 @@ def test_wrong_state_refusal_and_stop_beats_a_flood(tmp_path: Path, tolerant_rig
     finally:
         operator.close()
     assert "error" not in out, out.get("error")
+    from puncture_rt.loop.summary import RunSummary
+
     summary = out["summary"]
-    assert isinstance(summary, dict) and summary["stop_reason"] == "remote stop", summary
+    assert isinstance(summary, RunSummary) and summary.stop_reason == "remote stop", summary
     # the flood was refused at the door instead of queued ahead of the stop (before: 13 s)
     assert refused_full, "no arm was refused as queue full"
     assert float(out["ended"]) - t_stop < 10.0  # type: ignore[arg-type]

@@ -299,8 +299,8 @@ def _serve(args: IoArgs, ring: R.SharedRing, conn: Connection) -> None:
             telem_report["error"] = f"{type(exc).__name__}: {exc}"
     ring.hdr[R.IO_HEARTBEAT_NS] = time.monotonic_ns()
     ring.hdr[R.IO_READY] = 1
-    if not _send(conn, {"ok": True, "telemetry": telem_report, "pid": os.getpid()}):
-        pass  # loop process already gone: drain what it left and close the file below
+    # if the loop process is already gone this returns False; the drain below finds it out
+    _send(conn, {"ok": True, "telemetry": telem_report, "pid": os.getpid()})
 
     from puncture_rt.analysis.metrics import MetricsAccumulator
 
