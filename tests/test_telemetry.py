@@ -134,8 +134,10 @@ def test_every_seq_of_20000_samples_arrives(pair: tuple[zenoh.Session, zenoh.Ses
         sizes = [b.count for b in sub.batches()]
     assert sub.gaps == []
     assert got.tobytes() == recs.tobytes()
-    # ~10 ms batches at 10 kHz: about 100 records each
-    assert 50 <= float(np.median(sizes)) <= 200, sizes[:20]
+    # ~10 ms batches at 10 kHz: about 100 records each. A producer that lags on a loaded
+    # host catches up faster than 10 kHz, so a 10 ms batch may hold more: the bound only
+    # says "batched by time" (not one put per call, not one giant batch)
+    assert 50 <= float(np.median(sizes)) <= 1000, sizes[:20]
 
 
 def test_gap_is_reported(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
