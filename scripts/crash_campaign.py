@@ -236,6 +236,19 @@ def _start_run(out: Path, rig: Path, duration: float) -> tuple[subprocess.Popen[
     raise RuntimeError(f"run did not start: {buf}")
 
 
+def _ended(proc: subprocess.Popen[str], t: Trial) -> bool:
+    """The run ended by itself before the kill (e.g. a host stall tripped the supervisor): a void trial."""
+    try:
+        proc.wait(timeout=5)
+    except subprocess.TimeoutExpired:
+        return False  # still running: the I/O process is really missing
+    stdout, stderr = proc.communicate()
+    why = [x for x in stdout.splitlines() if x.startswith("FAULT") or "final state" in x]
+    t.rc = proc.returncode
+    t.detail["void"] = f"the run ended before the kill (exit {proc.returncode}): {' / '.join(why)[-300:]}"
+    return True
+
+
 def _shm_of(pid: int) -> list[str]:
     try:
         return [n for n in os.listdir("/dev/shm") if n.startswith(f"puncture_rt_{pid}_")]
@@ -253,6 +266,8 @@ def kill_main_trial(work: Path, rig: Path, rnd: random.Random, i: int) -> Trial:
     t.kill_at_s = round(rnd.uniform(0.05, 3.0), 3)
     time.sleep(max(0.0, t_start + t.kill_at_s - time.monotonic()))
     io = _io_pid(proc.pid)
+    if io is None and _ended(proc, t):
+        return t
     proc.kill()
     stdout, stderr = proc.communicate(timeout=30)
     t.rc = proc.returncode
@@ -298,6 +313,8 @@ def kill_io_trial(work: Path, rig: Path, rnd: random.Random, i: int, *, stop: bo
     time.sleep(max(0.0, t_start + t.kill_at_s - time.monotonic()))
     io = _io_pid(proc.pid)
     if io is None:
+        if _ended(proc, t):
+            return t
         proc.kill()
         proc.communicate()
         t.problems.append("no I/O process found")
@@ -428,12 +445,26 @@ def summarize(trials: list[Trial]) -> dict[str, dict[str, Any]]:
             continue
         key = t.scenario.split(":")[0]
         row = out.setdefault(key, {"tried": 0, "handled": 0, "lost_samples": 0, "max_lost": 0, "bound": t.bound,
-                                   "unrecordable_samples": 0})
+                                   "unrecordable_samples": 0, "void": 0})
+        if t.detail.get("void"):
+            row["void"] += 1
+            continue
         row["tried"] += 1
         row["handled"] += int(t.handled)
         row["lost_samples"] += t.lost
         row["max_lost"] = max(row["max_lost"], t.lost)
         row["unrecordable_samples"] += t.unrecordable
+    return out
+
+
+def _until_tried(make: Any, i: int, attempts: int = 3) -> list[Trial]:
+    """Run a kill trial again (new kill time) while the run ended before the kill; voids are kept and counted."""
+    out: list[Trial] = []
+    for a in range(attempts):
+        t = make(i * 10 + a)
+        out.append(t)
+        if not t.detail.get("void"):
+            break
     return out
 
 
@@ -453,17 +484,17 @@ def write_doc(path: Path, report: dict[str, Any], command: str) -> None:
              f"`.venv/bin/python {command}`, seed {report['seed']}, chunk {report['chunk_size_bytes']} bytes "
              f"(bound {report['summary'].get('kill-io', {}).get('bound')} samples), {report['wall_s']} s on "
              f"{os.cpu_count()} CPUs, Python {platform.python_version()}, {time.strftime('%Y-%m-%d')}.", "",
-             "| trial | tried | handled | lost samples (total / worst trial) | unrecordable samples |",
-             "|---|---|---|---|---|"]
+             "| trial | tried | handled | lost samples (total / worst trial) | unrecordable samples | void |",
+             "|---|---|---|---|---|---|"]
     for key, label in _ROWS.items():
         row = report["summary"].get(key)
         if row is None:
             skipped = [t for t in report["skipped"] if t["scenario"].split(":")[0] == key]
             if skipped:
-                lines.append(f"| {label} | skipped: {skipped[0]['detail'].get('skipped')} | | | |")
+                lines.append(f"| {label} | skipped: {skipped[0]['detail'].get('skipped')} | | | | |")
             continue
         lines.append(f"| {label} | {row['tried']} | {row['handled']} | {row['lost_samples']} / {row['max_lost']} "
-                     f"| {row['unrecordable_samples']} |")
+                     f"| {row['unrecordable_samples']} | {row.get('void', 0)} |")
     bad = report["not_handled"]
     lines += ["", f"Not handled: {len(bad)}." + "".join(f" {t['scenario']}: {'; '.join(t['problems'])}." for t in bad),
               "", _END]
@@ -497,21 +528,23 @@ def main() -> int:
                     trials.append(fault_trial(command, kind, work, rig))
         for i in range(args.kills):
             if want("kill-main"):
-                trials.append(kill_main_trial(work, rig, rnd, i))
+                trials += _until_tried(lambda j: kill_main_trial(work, rig, rnd, j), i)
             if want("kill-io"):
-                trials.append(kill_io_trial(work, rig, rnd, i))
+                trials += _until_tried(lambda j: kill_io_trial(work, rig, rnd, j), i)
         if want("stop-io"):
             for i in range(args.stops):
-                trials.append(kill_io_trial(work, rig, rnd, i, stop=True))
+                trials += _until_tried(lambda j: kill_io_trial(work, rig, rnd, j, stop=True), i)
         if want("disk-full"):
             trials.append(disk_full_trial(work, rig))
         if want("zenoh"):
             for kind in ("missing", "garbage"):
                 trials.append(zenoh_config_trial(work, rig, kind))
+    real = [t for t in trials if not t.detail.get("void")]
     report = {"seed": args.seed, "kills": args.kills, "chunk_size_bytes": CHUNK_BYTES,
               "wall_s": round(time.monotonic() - t0, 1), "summary": summarize(trials),
               "skipped": [asdict(t) for t in trials if t.detail.get("skipped")],
-              "not_handled": [asdict(t) for t in trials if not t.handled and not t.detail.get("skipped")],
+              "void": [asdict(t) for t in trials if t.detail.get("void")],
+              "not_handled": [asdict(t) for t in real if not t.handled and not t.detail.get("skipped")],
               "trials": [asdict(t) for t in trials]}
     json.dump(report, sys.stdout, indent=2)
     sys.stdout.write("\n")

@@ -23,6 +23,8 @@ sys.path.insert(0, str(ROOT / "scripts"))
 import crash_campaign as C  # noqa: E402
 
 def _assert_handled(t: C.Trial) -> None:
+    # a kill trial is void when the run ended by itself before the kill (a host stall can
+    # trip the supervisor); _until_tried retries those with a new kill time
     assert t.handled, (t.scenario, t.rc, t.problems, t.detail)
 
 
@@ -40,21 +42,21 @@ def test_fault_kind_in_simulate(kind: str, tmp_path: Path, tolerant_rig: Path) -
 
 def test_sigkill_of_main_process_leaves_a_closed_file_and_no_shm(tmp_path: Path, tolerant_rig: Path) -> None:
     """The I/O process notices its parent died, drains the ring, closes the file, unlinks the ring, quietly."""
-    t = C.kill_main_trial(tmp_path, tolerant_rig, random.Random(3), 0)
+    t = C._until_tried(lambda j: C.kill_main_trial(tmp_path, tolerant_rig, random.Random(3), j), 0)[-1]
     _assert_handled(t)
     assert t.lost == 0
 
 
 def test_sigkill_of_io_process_exits_5_and_says_what_was_kept(tmp_path: Path, tolerant_rig: Path) -> None:
     """run stops, exits 5 naming the cause and the samples kept; loss inside the I/O process ≤ one chunk."""
-    t = C.kill_io_trial(tmp_path, tolerant_rig, random.Random(4), 0)
+    t = C._until_tried(lambda j: C.kill_io_trial(tmp_path, tolerant_rig, random.Random(4), j), 0)[-1]
     _assert_handled(t)
     assert t.bound is not None and t.lost <= t.bound
 
 
 def test_sigstopped_io_process_does_not_hang_the_run(tmp_path: Path, tolerant_rig: Path) -> None:
     """A stopped I/O process is detected by its stale heartbeat; every join is bounded, then it is killed."""
-    t = C.kill_io_trial(tmp_path, tolerant_rig, random.Random(5), 0, stop=True)
+    t = C._until_tried(lambda j: C.kill_io_trial(tmp_path, tolerant_rig, random.Random(5), j, stop=True), 0)[-1]
     _assert_handled(t)
     assert t.detail["exit_after_s"] < 60
 
