@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+from rich.markup import escape
 
 from puncture_rt.cli._common import (check_duration, check_output, check_rate, err_console, handled, out_console,
                                      print_json, unique_path)
@@ -64,8 +65,32 @@ def _print_run(s: RunSummary) -> None:
         for note in rt.notes:
             out_console.print(f"note: {note}")
         _print_rt(rt.rt_setup)
-    if s.out:
+    if s.out and recording_lost(s) is None:
         out_console.print(f"recorded to {s.out}")
+
+
+#: Exit code of a run whose recording was lost part-way (I/O process died, disk full).
+EXIT_RECORDING_LOST = 5
+
+
+def recording_lost(s: RunSummary) -> str | None:
+    """Why the recording of a run is incomplete (the I/O process or its disk failed), or None."""
+    rt = s.realtime
+    if rt is None:
+        return None
+    for why in (rt.recording_error, rt.io_dead, rt.io_error):
+        if why:
+            return str(why)
+    return None
+
+
+def _print_lost(s: RunSummary, why: str) -> None:
+    rt = s.realtime
+    assert rt is not None
+    kept = rt.samples_kept
+    err_console.print(f"[bold red]error:[/] recording incomplete: {escape(why)}; "
+                      f"{kept if kept is not None else 'no'} of {rt.samples_emitted} samples kept in "
+                      f"{escape(str(s.out))} ({rt.ring.get('samples_read')} taken by the I/O process)", soft_wrap=True)
 
 
 def run_cmd(
@@ -111,7 +136,9 @@ def run_cmd(
         def started(info: dict[str, Any]) -> None:
             if not json_out:
                 what = "armed, waiting for a remote start" if wait_for_start else "running"
-                err_console.print(f"{what} at {info['rate_hz']:.0f} Hz, recording to {info['out']} "
+                tel = info.get("telemetry") or {}
+                where = f", telemetry on {', '.join(tel['endpoints'])}" if tel.get("ok") and tel.get("endpoints") else ""
+                err_console.print(f"{what} at {info['rate_hz']:.0f} Hz, recording to {info['out']}{where} "
                                   "(Ctrl-C stops in order) ...")
 
         summary = run(cfg, controller=controller, duration_s=duration, rate_hz=rate, out_path=out,
@@ -122,8 +149,13 @@ def run_cmd(
             print_json(summary.to_dict())
         else:
             _print_run(summary)
+        lost = recording_lost(summary)
+        if lost is not None:
+            _print_lost(summary, lost)
         if summary.ended_in_fault:
             raise typer.Exit(4)
+        if lost is not None:
+            raise typer.Exit(EXIT_RECORDING_LOST)
 
 
 def latency_test_cmd(

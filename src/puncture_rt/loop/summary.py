@@ -94,6 +94,8 @@ class RealtimeReport(BaseModel):
     ring: dict[str, int] = {}
     io: dict[str, Any] | None = None
     io_error: str | None = None
+    recording_error: str | None = None  # the I/O process lost the file (e.g. "No space left on device (ENOSPC)")
+    samples_kept: int | None = None     # samples the file holds after such a loss
     recording_complete: bool | None = None
     loop_lost: bool = False
 

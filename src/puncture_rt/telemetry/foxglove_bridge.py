@@ -165,9 +165,11 @@ def run_foxglove_bridge(
     from puncture_rt.telemetry.foxglove_relay import SubprotocolRelay
 
     stop = stop or threading.Event()
-    try:  # the public port first: a busy port is a one-line error before anything starts
+    session = open_session(zenoh_config, overrides=zenoh_overrides)  # first: a bad config binds no port
+    try:  # then the public port: a busy port is a one-line error before anything starts
         relay = SubprotocolRelay(host, port)
     except OSError as exc:
+        session.close()
         reason = os.strerror(exc.errno) if exc.errno else str(exc)
         if exc.errno == errno.EADDRINUSE:
             reason += " (another Foxglove bridge or server listens there; choose another port)"
@@ -176,13 +178,11 @@ def run_foxglove_bridge(
     fwd = FoxgloveForwarder(context=ctx)
     writer = None
     server = None
-    session = None
     try:
         if mcap_out is not None:
             writer = fg.open_mcap(str(mcap_out), allow_overwrite=True, context=ctx)
         server = fg.start_server(name="puncture-rt", host="127.0.0.1", port=0, context=ctx)
         relay.start(int(server.port))
-        session = open_session(zenoh_config, overrides=zenoh_overrides)
         t_end = None if duration_s is None else time.monotonic() + duration_s
         with TelemetrySubscriber(session, rig_name, on_message=fwd):
             if on_ready is not None:
@@ -193,8 +193,7 @@ def run_foxglove_bridge(
         relay.stop()
         if server is not None:
             server.stop()
-        if session is not None:
-            session.close()
+        session.close()
         if writer is not None:
             writer.close()
     return {"host": host, "port": relay.port, "sample_messages": fwd.sample_messages,

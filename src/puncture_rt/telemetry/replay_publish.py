@@ -20,7 +20,7 @@ from puncture_rt.errors import UsageError
 from puncture_rt.recording.schema import SAMPLE_DTYPE
 from puncture_rt.telemetry.keys import RIG_NAME_RE
 from puncture_rt.telemetry.publisher import TelemetryPublisher, software_info
-from puncture_rt.telemetry.session import open_session
+from puncture_rt.telemetry.session import open_service
 from puncture_rt.telemetry.status import LiveStatus
 from puncture_rt.telemetry.status import state_name as state_name
 
@@ -228,7 +228,7 @@ def replay_publish(
     rec = read_recording(path)
     rig = rig_name or rig_name_from_metadata(rec.metadata)
     own = session is None
-    sess = open_session(zenoh_config) if session is None else session
+    sess = open_service(zenoh_config)[0] if session is None else session  # publishes as a rig: a service
     try:
         with TelemetryPublisher(sess, rig, batch_ms=batch_ms) as pub:
             pub.set_info({
