@@ -88,3 +88,13 @@ class RecordingError(PunctureError, OSError):
     def __init__(self, *, path: str | Path, reason: str) -> None:
         self.path = str(path)
         super().__init__(f"{self.path}: {reason}")
+
+
+class SweepEngineError(PunctureError, RuntimeError):
+    """A sweep engine (the Ray cluster) is not installed, not reachable or lost its tasks."""
+
+    exit_code = 3
+
+    def __init__(self, *, engine: str, reason: str) -> None:
+        self.engine = engine
+        super().__init__(f"{engine} engine: {reason}")

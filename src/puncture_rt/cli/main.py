@@ -9,6 +9,7 @@ from puncture_rt.cli import analyze_cmd, config_cmd, replay_cmd
 from puncture_rt.cli.run_cmd import latency_test_cmd, run_cmd
 from puncture_rt.cli.identify_cmd import identify_cmd
 from puncture_rt.cli.simulate_cmd import simulate_cmd
+from puncture_rt.cli.sweep_cmd import sweep_cmd
 from puncture_rt.cli.tune_cmd import tune_cmd
 from puncture_rt.cli.telemetry_cmd import foxglove_cmd, monitor_cmd, stop_cmd
 
@@ -30,6 +31,7 @@ app.command("stop")(stop_cmd)
 app.command("foxglove")(foxglove_cmd)
 app.command("tune")(tune_cmd)
 app.command("identify")(identify_cmd)
+app.command("sweep")(sweep_cmd)
 
 
 def _version(value: bool) -> None:

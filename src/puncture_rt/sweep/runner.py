@@ -1,8 +1,9 @@
 """Run many lockstep simulations on a local process pool.
 
-A :class:`Task` is plain picklable data (run and rig tables, a patch, seed, controller,
-duration), so the same task can go to another executor (a Ray backend is planned) and
-come back as the same typed :class:`Outcome`. :func:`run_task` is the one place that
+A :class:`Task` is plain picklable data (run and rig tables, patches of each, seed,
+controller, duration), so the same task can go to another executor
+(:class:`~puncture_rt.sweep.ray_runner.RayRunner`) and come back as the same typed
+:class:`Outcome`. :func:`run_task` is the one place that
 turns a task into a simulation and its measurements.
 """
 
@@ -54,25 +55,38 @@ class Task:
         Where the rig table came from (a label for the outcome).
     key
         The caller's identifier, returned in the outcome.
+    rig_patch
+        ``{"sim.stage.resonance_hz": 200.0, ...}``: dotted rig keys set over ``rig``.
+    m_tilde_over_m
+        Sets ``gains.M_tilde`` to this multiple of the (patched) rig's true M = 1/(G·ωn²)
+        (without load); None leaves M̃ as the run and patch give it.
     """
 
     run: Mapping[str, Any]
     rig: Mapping[str, Any]
-    patch: Mapping[str, float] = field(default_factory=dict)
+    patch: Mapping[str, Any] = field(default_factory=dict)
     seed: int = 0
     controller: str | None = None
     duration_s: float | None = None
     rig_source: str = ""
     key: int = 0
+    rig_patch: Mapping[str, Any] = field(default_factory=dict)
+    m_tilde_over_m: float | None = None
 
     def resolved(self) -> LoadedConfig:
         """The task's configuration, validated (raises ConfigError for a bad patch)."""
+        rig = validate(RigConfig, apply_patch(dict(self.rig), self.rig_patch),
+                       source=self.rig_source or "<sweep task rig>")
         data = apply_patch(dict(self.run), self.patch)
+        if self.m_tilde_over_m is not None:
+            if rig.sim is None:
+                raise ConfigError(source=self.rig_source or "<sweep task rig>", field="sim",
+                                  rule="M_tilde_over_M needs a simulated rig (its true M)")
+            data = apply_patch(data, {"gains.M_tilde": self.m_tilde_over_m * rig.sim.stage.M_true()})
         data["seed"] = self.seed
         if self.controller is not None:
             data["controller"] = self.controller
         run = validate(RunConfig, data, source="<sweep task>")
-        rig = validate(RigConfig, dict(self.rig), source=self.rig_source or "<sweep task rig>")
         return LoadedConfig(run=run, rig=rig, run_source="<sweep task>", rig_source=self.rig_source)
 
 
@@ -168,10 +182,9 @@ def run_task(task: Task) -> Outcome:
     res = simulate(cfg, duration_s=task.duration_s)
     wall = time.perf_counter() - t0
     rmse, fmax, prmse, hf, ran = measure(res.samples, cfg.run.gains.dt_s)
-    fault = res.summary.get("fault")
+    fault = res.summary.fault
     return Outcome(task.key, task.rig_source, task.seed, cfg.run.controller.value, rmse, fmax, prmse, hf,
-                   str(fault["check"]) if fault else None,
-                   int(fault["t_ns"]) * 1e-9 if fault else None, ran, planned, wall)
+                   fault.check if fault else None, fault.t_ns * 1e-9 if fault else None, ran, planned, wall)
 
 
 class Runner(Protocol):
@@ -190,6 +203,8 @@ class LocalRunner:
     workers
         Worker processes; None: one per CPU.
     """
+
+    engine = "local"
 
     def __init__(self, workers: int | None = None) -> None:
         self.workers = max(1, workers if workers is not None else (os.cpu_count() or 1))

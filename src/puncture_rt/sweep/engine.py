@@ -1,0 +1,66 @@
+"""Run a planned sweep on an engine (the local process pool or Ray) and tabulate it."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+from puncture_rt.sweep.plan import SweepPlan
+from puncture_rt.sweep.results import Row, git_version, rows, throughput
+from puncture_rt.sweep.runner import LocalRunner, Outcome, Progress, Runner
+
+
+@dataclass(frozen=True, slots=True)
+class SweepResult:
+    """What a sweep produced.
+
+    Attributes
+    ----------
+    rows
+        One row per run (see :mod:`puncture_rt.sweep.results`).
+    outcomes
+        The typed outcomes, in task order.
+    wall_s
+        Wall time of all runs, s.
+    sim_s_per_wall_s
+        Simulated seconds under control per wall second (the throughput).
+    git_version
+        Version of the code that ran (also in every row).
+    engine, workers
+        ``local`` or ``ray``, and the CPUs it used.
+    """
+
+    rows: list[Row]
+    outcomes: list[Outcome]
+    wall_s: float
+    sim_s_per_wall_s: float
+    git_version: str
+    engine: str
+    workers: int
+
+    @property
+    def faulted(self) -> int:
+        """Runs that ended in a fault or could not run."""
+        return sum(1 for o in self.outcomes if not o.ok)
+
+
+def make_runner(*, workers: int | None, ray: bool, address: str | None) -> Runner:
+    """The local process pool, or a Ray runner (``address`` None: Ray's default)."""
+    if ray:
+        from puncture_rt.sweep.ray_runner import RayRunner
+
+        return RayRunner(address=address, workers=workers)
+    return LocalRunner(workers)
+
+
+def run_sweep(plan: SweepPlan, runner: Runner, progress: Progress | None = None) -> SweepResult:
+    """Run every task of ``plan`` on ``runner`` and build the rows."""
+    version = git_version()
+    t0 = time.perf_counter()
+    outcomes = runner.map(plan.tasks, progress)
+    wall = time.perf_counter() - t0
+    points = [plan.point_of(t) for t in plan.tasks]
+    engine = str(getattr(runner, "engine", "local"))
+    return SweepResult(rows=rows(plan.tasks, outcomes, points, version), outcomes=outcomes, wall_s=wall,
+                       sim_s_per_wall_s=throughput(outcomes, wall), git_version=version, engine=engine,
+                       workers=int(getattr(runner, "workers", 1)))
