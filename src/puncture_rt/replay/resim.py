@@ -150,7 +150,7 @@ def resimulate(path: str | Path, *, controller: ControllerName | None = None, ov
 
         res = simulate(cfg, duration_s=duration, out_path=out_path)
         samples = res.samples
-        fault = res.summary.get("fault")
+        fault = res.summary.fault.model_dump() if res.summary.fault else None
         clock_name = "lockstep"
     else:
         samples, fault = _replay_ticks(cfg, rec, duration, out_path)

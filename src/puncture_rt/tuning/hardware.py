@@ -64,15 +64,15 @@ class RigEvaluator:
                           **self.run_kwargs)
             rec = read_recording(path)
             rmse, fmax, prmse, hf, ran = measure(rec.samples, run_cfg.gains.dt_s)
-            fault = summary.get("fault")
+            fault = summary.fault
             planned = self.duration_s or run_cfg.scenario.duration_s
             o = Outcome(self.count, self.cfg.rig_source, run_cfg.seed, self.controller, rmse, fmax, prmse, hf,
-                        str(fault["check"]) if fault else None, int(fault["t_ns"]) * 1e-9 if fault else None,
-                        ran, planned, float(summary.get("wall_s") or 0.0))
+                        fault.check if fault else None, fault.t_ns * 1e-9 if fault else None,
+                        ran, planned, float(summary.wall_s or 0.0))
             sc = score([o], chatter_weight=self.chatter_weight)
             self.count += 1
             self.history.append((p, sc))
             out.append(sc)
             if fault:
-                raise TuningAbortedError(candidate=self.count - 1, check=str(fault["check"]), recording=str(path))
+                raise TuningAbortedError(candidate=self.count - 1, check=fault.check, recording=str(path))
         return out
