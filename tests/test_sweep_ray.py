@@ -1,0 +1,43 @@
+"""A small sweep on a local Ray instance that the test starts and stops: rows equal the process pool's."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from puncture_rt.sweep.engine import run_sweep
+from puncture_rt.sweep.plan import plan
+from puncture_rt.sweep.runner import LocalRunner
+
+ray = pytest.importorskip("ray", reason="ray is not installed (the optional extra 'ray'); "
+                                        "pip install 'puncture-rt[ray]' to run this test")
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.slow
+def test_ray_rows_equal_process_pool_rows(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from puncture_rt.sweep.ray_runner import RayRunner
+
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)   # a fresh local instance, never someone's cluster
+    spec = tmp_path / "s.toml"
+    spec.write_text(f'run = "{ROOT / "configs" / "paper-cosine.toml"}"\n'
+                    'controllers = ["aretdic", "tdic"]\nduration_s = 0.05\nseeds = [0, 3]\n'
+                    'sampling = "lhs"\nsamples = 2\n'
+                    '[params."rig.sim.environment.k_e"]\nmin = 0.3\nmax = 0.8\n'
+                    '[params."gains.M_tilde_over_M"]\nmin = 0.4\nmax = 1.0\n')
+    p = plan(spec)
+    with LocalRunner(2) as pool:
+        local = run_sweep(p, pool)
+    assert not ray.is_initialized()
+    seen: list[int] = []
+    with RayRunner(workers=2) as rr:
+        assert ray.is_initialized()
+        remote = run_sweep(p, rr, progress=seen.append)
+    assert not ray.is_initialized()                     # the runner stopped what it started
+    assert remote.engine == "ray" and local.engine == "local"
+    assert seen == list(range(1, len(p.tasks) + 1))
+    assert len(remote.rows) == len(p.tasks) == 8
+    assert [repr(r) for r in remote.rows] == [repr(r) for r in local.rows]   # NaN-aware equality
+    assert remote.rows[0].keys() == local.rows[0].keys()
