@@ -1,20 +1,24 @@
 #!/usr/bin/env python
-"""Benchmark the fixed-rate loop on the simulated rig against ``cyclictest``.
+"""Benchmark the fixed-rate loop on the simulated rig against a C busy-wait loop and ``cyclictest``.
 
 Runs ``puncture_rt.loop.realtime.run`` for ``--duration`` s at each ``--rates`` (default
-10 kHz and 20 kHz) with recording on and the best-effort real-time setup, then runs
-``cyclictest`` (Debian package ``rt-tests``) at the same interval for the same time and
-prints one JSON document: our lateness p50/p99/p99.9/max, missed deadlines, per-part and
-per-tick compute time, cyclictest's percentiles from its histogram, and the ratio of our
-p99 lateness to cyclictest's p99.
+10, 20 and 50 kHz) with recording on and the best-effort real-time setup; then, on the
+same CPU and at the same period, the C reference loop ``scripts/busywait.c`` (built here
+with ``cc``: absolute deadlines reached by spinning, the same skip-and-count policy as our
+clock) and ``cyclictest`` (Debian package ``rt-tests``). It prints one JSON document: our
+lateness p50/p99/p99.9/max, missed deadlines, per-part and per-tick compute time; the C
+loop's missed fraction and lateness; cyclictest's percentiles from its histogram and the
+fraction of its cycles late by a whole period; and per rate the ratios our missed
+fraction ÷ the C loop's (issue 9: ≤ 2) and our p99 lateness ÷ cyclictest's p99.
 
 The supervisor's watchdogs and limits are opened wide (and the sim's position range
 widened) so that a stall or a controller excursion does not end the benchmark early:
-this measures timing, not control. ``cyclictest`` missing is reported, not fatal.
+this measures timing, not control. ``cc`` or ``cyclictest`` missing is reported, not fatal.
 
 Usage::
 
     .venv/bin/python scripts/bench_loop.py --duration 10
+    .venv/bin/python scripts/bench_loop.py --duration 3 --markdown   # also the README rows (stderr)
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -86,9 +91,55 @@ def run_cyclictest(interval_us: int, duration_s: float, cpu: int | None, hist_us
     total = int(info.get("total", sum(hist.values())))
     overflows = int(info.get("overflows", 0))
     info.update(_percentiles_from_hist(hist, overflows, total))
+    info["late_by_a_period_fraction"] = _late_fraction(info, hist, interval_us)
     if proc.returncode != 0:
         info["stderr"] = proc.stderr.strip()[-500:]
     return info
+
+
+BUSYWAIT_SRC = REPO / "scripts" / "busywait.c"
+
+
+def build_busywait(out_dir: Path) -> tuple[Path | None, dict[str, Any]]:
+    """Compile scripts/busywait.c with ``cc -O2``; (executable or None, how it went)."""
+    cc = shutil.which(os.environ.get("CC", "cc"))
+    if cc is None:
+        return None, {"built": False, "reason": "no C compiler: `cc` not found (set CC or apt-get install gcc)"}
+    exe = out_dir / "busywait"
+    cmd = [cc, "-O2", "-o", str(exe), str(BUSYWAIT_SRC)]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return None, {"built": False, "reason": f"{cc} failed: {exc}", "command": " ".join(cmd)}
+    if proc.returncode != 0:
+        return None, {"built": False, "reason": proc.stderr.strip()[-500:], "command": " ".join(cmd)}
+    ver = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout.splitlines()
+    return exe, {"built": True, "command": " ".join(cmd), "compiler": ver[0] if ver else cc}
+
+
+def run_busywait(exe: Path | None, build: dict[str, Any], rate_hz: float, duration_s: float,
+                 cpu: int | None) -> dict[str, Any]:
+    """One run of the C reference loop; its JSON, or why it did not run."""
+    if exe is None:
+        return {"available": False, **build}
+    cmd = [str(exe), "--rate", str(rate_hz), "--duration", str(duration_s)]
+    if cpu is not None:
+        cmd += ["--cpu", str(cpu)]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=duration_s + 60)
+        out: dict[str, Any] = json.loads(proc.stdout)
+    except (OSError, subprocess.TimeoutExpired, json.JSONDecodeError) as exc:
+        return {"available": True, "ok": False, "reason": str(exc), "command": " ".join(cmd)}
+    return {"available": True, "ok": proc.returncode == 0, "command": " ".join(cmd), **out}
+
+
+def _late_fraction(ct: dict[str, Any], hist: dict[int, int], interval_us: int) -> float | None:
+    """Fraction of cyclictest's cycles late by at least one period (overflows included)."""
+    total = int(ct.get("total") or 0)
+    if total <= 0:
+        return None
+    late = sum(n for us, n in hist.items() if us >= interval_us) + int(ct.get("overflows") or 0)
+    return late / total
 
 
 def run_loop(rate_hz: float, duration_s: float, controller: str, out_dir: Path, rt: bool) -> dict[str, Any]:
@@ -122,10 +173,13 @@ def run_loop(rate_hz: float, duration_s: float, controller: str, out_dir: Path, 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=30.0, help="seconds per rate (default 30)")
-    ap.add_argument("--rates", type=float, nargs="+", default=[10_000.0, 20_000.0], help="loop rates, Hz")
+    ap.add_argument("--rates", type=float, nargs="+", default=[10_000.0, 20_000.0, 50_000.0],
+                    help="loop rates, Hz (default 10, 20 and 50 kHz)")
     ap.add_argument("--controller", default="artdic", help="controller (default artdic)")
     ap.add_argument("--no-rt", action="store_true", help="skip the real-time setup")
     ap.add_argument("--no-cyclictest", action="store_true", help="do not run cyclictest")
+    ap.add_argument("--no-c", action="store_true", help="do not build and run the C busy-wait loop")
+    ap.add_argument("--markdown", action="store_true", help="also print README table rows (on stderr)")
     ap.add_argument("--out-dir", type=Path, default=None, help="keep the recordings here (default: temp dir)")
     args = ap.parse_args(argv)
 
@@ -137,9 +191,16 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         out_dir = args.out_dir or Path(tmp)
         out_dir.mkdir(parents=True, exist_ok=True)
+        exe, build = (None, {"built": False, "reason": "--no-c"}) if args.no_c else build_busywait(Path(tmp))
+        results["c_loop_build"] = build
         for rate in args.rates:
             ours = run_loop(rate, args.duration, args.controller, out_dir, rt=not args.no_rt)
             entry: dict[str, Any] = {"rate_hz": rate, "loop": ours}
+            c = run_busywait(exe, build, rate, args.duration, cpu)
+            entry["c_busywait"] = c
+            entry["missed_ratio_ours_to_c"] = _ratio(ours["missed_fraction"], c.get("missed_fraction"))
+            entry["missed_ratio_target"] = {"target": 2.0, "met": _met(entry["missed_ratio_ours_to_c"],
+                                                                        ours["missed_fraction"], c)}
             if not args.no_cyclictest:
                 ct = run_cyclictest(round(1e6 / rate), args.duration, cpu)
                 entry["cyclictest"] = ct
@@ -160,7 +221,45 @@ def main(argv: list[str] | None = None) -> int:
             results["runs"].append(entry)
     json.dump(results, sys.stdout, indent=2, default=str)
     sys.stdout.write("\n")
+    if args.markdown:
+        _markdown(results, args)
     return 0
+
+
+def _ratio(ours: float, c: float | None) -> float | None:
+    """ours ÷ c, None when the C loop did not run or missed nothing (the ratio is then undefined)."""
+    if c is None or not c > 0:
+        return None
+    return ours / c
+
+
+def _met(ratio: float | None, ours: float, c: dict[str, Any]) -> bool | None:
+    """The ≤ 2× target: None when there is no C figure; a C loop that missed nothing meets it only if we did too."""
+    if c.get("missed_fraction") is None:
+        return None
+    if ratio is None:
+        return ours == 0.0
+    return ratio <= 2.0
+
+
+def _markdown(results: dict[str, Any], args: argparse.Namespace) -> None:
+    """README rows of the missed-fraction comparison (stderr)."""
+    cmd = f"`.venv/bin/python scripts/bench_loop.py --duration {args.duration:g} --markdown`"
+    for e in results["runs"]:
+        c = e["c_busywait"]
+        r = e["missed_ratio_ours_to_c"]
+        met = e["missed_ratio_target"]["met"]
+        ct = e.get("cyclictest") or {}
+        ctl = ct.get("late_by_a_period_fraction")
+        c_txt = (f"C busy-wait {100 * c['missed_fraction']:.2f} %" if c.get("missed_fraction") is not None
+                 else f"C loop not run ({c.get('reason')})")
+        ratio_txt = f"ratio {r:.2f}" if r is not None else "ratio undefined"
+        verdict = {True: "met", False: "**not met**", None: "not measured"}[met]
+        print(f"| missed periods at {e['rate_hz'] / 1000:g} kHz, ours vs C busy-wait, same core, {args.duration:g} s "
+              f"each | ours {100 * e['loop']['missed_fraction']:.2f} %, {c_txt}: {ratio_txt} (target ≤ 2×, {verdict}); "
+              f"cyclictest late by ≥ 1 period: "
+              f"{'%.2f %%' % (100 * ctl) if ctl is not None else ct.get('reason', 'not run')} | {cmd} |",
+              file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,148 @@
+#!/usr/bin/env python3
+"""What recording costs per sample in the I/O process: MCAP with zstd (issue 9: ≤ 0.5 µs/sample).
+
+The samples are real: one lockstep run of the paper's cosine scenario, tiled (seq and t_ns
+continued) to ``--samples``. Two figures per block size, each the median of ``--repeat``:
+
+* ``writer``: ``McapRecorder.write_samples`` on blocks of that size, then ``close`` (the
+  summary, indexes and the last chunk), divided by the samples;
+* ``io_path``: what the I/O process does per poll (``loop/io_process.py``): read the block
+  out of the shared-memory ring, write it, add it to the running metrics. The ring is
+  filled between polls, untimed (that is the loop's side).
+
+Block sizes: the I/O process polls every 2 ms when fewer than 256 samples wait, so at
+10 kHz it sees blocks of about 20; 256 and 2048 are a backlog. zstd is compared with lz4
+and no compression in the same invocation. Prints JSON; ``--markdown`` also prints the
+README rows on stderr. Measures only: the writer is not changed here.
+
+    .venv/bin/python scripts/bench_recording.py --samples 100000 --repeat 3 --markdown
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from puncture_rt.analysis.metrics import MetricsAccumulator
+from puncture_rt.config.loading import resolve
+from puncture_rt.loop.lockstep import simulate
+from puncture_rt.loop.ring import SharedRing
+from puncture_rt.recording.writer import McapRecorder
+
+REPO = Path(__file__).resolve().parents[1]
+TARGET_US = 0.5
+
+
+def _samples(n: int) -> tuple[np.ndarray, list[str]]:
+    """``n`` real samples (a 1 s cosine run tiled, seq and t_ns continued) and the phase names."""
+    cfg = resolve(REPO / "configs" / "paper-cosine.toml")
+    res = simulate(cfg, duration_s=1.0)
+    base = res.samples
+    reps = -(-n // len(base))
+    out = np.concatenate([base] * reps)[:n].copy()
+    out["seq"] = np.arange(n, dtype=out["seq"].dtype)
+    period = int(base["t_ns"][1] - base["t_ns"][0])
+    out["t_ns"] = np.arange(n, dtype=out["t_ns"].dtype) * period
+    return out, list(res.phase_names)
+
+
+def _writer_us(samples: np.ndarray, names: list[str], block: int, compression: str,
+               path: Path) -> tuple[float, float]:
+    """(wall, CPU) µs per sample of writing ``samples`` in blocks and closing the file."""
+    t0, c0 = time.perf_counter_ns(), time.process_time_ns()
+    rec = McapRecorder(path, compression=compression)
+    for i in range(0, len(samples), block):
+        rec.write_samples(samples[i:i + block], names)
+    rec.close()
+    n = len(samples)
+    return (time.perf_counter_ns() - t0) / 1e3 / n, (time.process_time_ns() - c0) / 1e3 / n
+
+
+def _io_path_us(samples: np.ndarray, names: list[str], block: int, compression: str,
+                path: Path) -> tuple[float, float]:
+    """(wall, CPU) µs per sample of the I/O process's per-poll work, the ring fill untimed."""
+    ring = SharedRing.create(max(4 * block, 1024))
+    tuples = [tuple(r) for r in samples.tolist()]
+    try:
+        rec = McapRecorder(path, compression=compression)
+        acc = MetricsAccumulator()
+        timed = cpu = 0
+        pc, pt = time.perf_counter_ns, time.process_time_ns
+        for i in range(0, len(samples), block):
+            for t in tuples[i:i + block]:
+                ring.emit(t)
+            t0, c0 = pc(), pt()
+            got = ring.read_samples()
+            rec.write_samples(got, names)
+            acc.add(got)
+            timed += pc() - t0
+            cpu += pt() - c0
+        t0, c0 = pc(), pt()
+        rec.close()
+        timed += pc() - t0
+        cpu += pt() - c0
+        if ring.drops:
+            raise RuntimeError(f"ring dropped {ring.drops} samples")
+    finally:
+        ring.close()
+    return timed / 1e3 / len(samples), cpu / 1e3 / len(samples)
+
+
+def main() -> int:
+    """Run the measurements and print JSON."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, default=100_000, help="samples per measurement (default 100000)")
+    ap.add_argument("--blocks", type=int, nargs="+", default=[20, 256, 2048], help="block sizes")
+    ap.add_argument("--compressions", nargs="+", default=["zstd", "lz4", "none"])
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--markdown", action="store_true", help="also print README rows (stderr)")
+    args = ap.parse_args()
+    samples, names = _samples(args.samples)
+    results: list[dict[str, object]] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for comp in args.compressions:
+            for block in args.blocks:
+                p = Path(tmp) / f"{comp}-{block}.mcap"
+                w = [_writer_us(samples, names, block, comp, p) for _ in range(args.repeat)]
+                size = p.stat().st_size
+                io = [_io_path_us(samples, names, block, comp, p) for _ in range(args.repeat)]
+                results.append({
+                    "compression": comp, "block": block,
+                    "writer_us_per_sample_median": statistics.median(x for x, _ in w),
+                    "writer_cpu_us_per_sample_median": statistics.median(c for _, c in w),
+                    "io_path_us_per_sample_median": statistics.median(x for x, _ in io),
+                    "io_path_cpu_us_per_sample_median": statistics.median(c for _, c in io),
+                    "io_path_us_per_sample_runs": [x for x, _ in io],
+                    "file_bytes_per_sample": size / len(samples)})
+    zstd = [r for r in results if r["compression"] == "zstd"]
+    blocks = " ".join(str(b) for b in args.blocks)
+    out = {"samples": args.samples, "repeat": args.repeat, "sample_bytes": samples.dtype.itemsize,
+           "loadavg_1min": os.getloadavg()[0], "nproc": os.cpu_count(), "results": results,
+           "target_us_per_sample": TARGET_US,
+           "target_met_zstd_io_path_all_blocks": all(float(r["io_path_us_per_sample_median"]) <= TARGET_US  # type: ignore[arg-type]
+                                                     for r in zstd) if zstd else None}
+    print(json.dumps(out, indent=2))
+    if args.markdown:
+        for r in zstd:
+            io_us = float(r["io_path_us_per_sample_median"])  # type: ignore[arg-type]
+            io_cpu = float(r["io_path_cpu_us_per_sample_median"])  # type: ignore[arg-type]
+            w_cpu = float(r["writer_cpu_us_per_sample_median"])  # type: ignore[arg-type]
+            met = "met" if io_us <= TARGET_US else "**not met**"
+            print(f"| recording cost in the I/O process, MCAP zstd, blocks of {r['block']} | "
+                  f"{io_us:.2f} µs/sample wall, {io_cpu:.2f} µs CPU, ring read + write + metrics (writer alone "
+                  f"{w_cpu:.2f} µs CPU; load average {out['loadavg_1min']:.1f} on {out['nproc']} cores); "
+                  f"target ≤ 0.5, {met} | `.venv/bin/python scripts/bench_recording.py --samples {args.samples} "
+                  f"--repeat {args.repeat} --blocks {blocks} --markdown` |", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
