@@ -187,7 +187,8 @@ def main(argv: list[str] | None = None) -> int:
 
     cpu = max(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
     results: dict[str, Any] = {"duration_s": args.duration, "controller": args.controller, "cpu": cpu,
-                               "nproc": os.cpu_count(), "runs": []}
+                               "nproc": os.cpu_count(), "loadavg_1min": os.getloadavg()[0],
+                               "rt_throttling": _rt_throttling(), "runs": []}
     with tempfile.TemporaryDirectory() as tmp:
         out_dir = args.out_dir or Path(tmp)
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -199,6 +200,9 @@ def main(argv: list[str] | None = None) -> int:
             c = run_busywait(exe, build, rate, args.duration, cpu)
             entry["c_busywait"] = c
             entry["missed_ratio_ours_to_c"] = _ratio(ours["missed_fraction"], c.get("missed_fraction"))
+            if c.get("missed_fraction") == 0 and c.get("deadlines"):
+                # the C loop missed none: the ratio is at least ours ÷ (one missed period of its run)
+                entry["missed_ratio_lower_bound"] = ours["missed_fraction"] * float(c["deadlines"])
             entry["missed_ratio_target"] = {"target": 2.0, "met": _met(entry["missed_ratio_ours_to_c"],
                                                                         ours["missed_fraction"], c)}
             if not args.no_cyclictest:
@@ -224,6 +228,20 @@ def main(argv: list[str] | None = None) -> int:
     if args.markdown:
         _markdown(results, args)
     return 0
+
+
+def _rt_throttling() -> dict[str, Any]:
+    """The kernel's RT throttling: a SCHED_FIFO task that never sleeps (the C loop) gets at most
+    runtime/period of each period and then waits, so it misses at least the rest."""
+    out: dict[str, Any] = {}
+    for name in ("sched_rt_runtime_us", "sched_rt_period_us"):
+        try:
+            out[name] = int(Path(f"/proc/sys/kernel/{name}").read_text())
+        except (OSError, ValueError):
+            out[name] = None
+    rt, per = out["sched_rt_runtime_us"], out["sched_rt_period_us"]
+    out["busy_loop_share_cap"] = rt / per if rt is not None and per and rt >= 0 else None
+    return out
 
 
 def _ratio(ours: float, c: float | None) -> float | None:
@@ -253,7 +271,9 @@ def _markdown(results: dict[str, Any], args: argparse.Namespace) -> None:
         ctl = ct.get("late_by_a_period_fraction")
         c_txt = (f"C busy-wait {100 * c['missed_fraction']:.2f} %" if c.get("missed_fraction") is not None
                  else f"C loop not run ({c.get('reason')})")
-        ratio_txt = f"ratio {r:.2f}" if r is not None else "ratio undefined"
+        lb = e.get("missed_ratio_lower_bound")
+        ratio_txt = (f"ratio {r:.2f}" if r is not None else
+                     f"ratio ≥ {lb:.0f} (the C loop missed none)" if lb else "ratio undefined")
         verdict = {True: "met", False: "**not met**", None: "not measured"}[met]
         print(f"| missed periods at {e['rate_hz'] / 1000:g} kHz, ours vs C busy-wait, same core, {args.duration:g} s "
               f"each | ours {100 * e['loop']['missed_fraction']:.2f} %, {c_txt}: {ratio_txt} (target ≤ 2×, {verdict}); "
