@@ -224,6 +224,9 @@ def _replay_ticks(cfg: LoadedConfig, rec: Recording, duration_s: float | None,
     state = body.state
     body.rig.open()
     try:
+        if state is State.CONFIGURED:   # the run driver arms before the first tick (loop/driver.py)
+            body.command(Command.ARM, t_ns=0, seq=0)
+            state = body.state
         i = 0
         seq, t, lt, ms = 0, 0, 0, 0
         while i < limit:
