@@ -113,3 +113,12 @@ def test_plan_expands_points_controllers_seeds_and_sets_m_tilde_from_the_rig(tmp
 def test_shipped_sweeps_plan(name: str) -> None:
     p = plan(ROOT / "configs" / "sweeps" / name)
     assert p.tasks and all(t.resolved() for t in p.tasks[:3])
+
+
+@pytest.mark.parametrize("sampling", ["grid", "lhs"])
+def test_integer_axes_give_integers(sampling: str) -> None:
+    extra = {"steps": 4} if sampling == "grid" else {}
+    s = SweepSpec(run="x.toml", sampling=sampling, samples=None if sampling == "grid" else 30,
+                  params={"rig.sim.substeps": Axis(min=1.0, max=4.0, integer=True, **extra)})
+    vals = [p["rig.sim.substeps"] for p in s.points()]
+    assert all(isinstance(v, int) for v in vals) and set(vals) == {1, 2, 3, 4}

@@ -64,6 +64,7 @@ class Axis(Model):
     max: float | None = Field(None, description="upper end of the range")
     steps: int | None = Field(None, ge=2, le=10_000, description="grid points over min..max (grid only)")
     scale: Literal["linear", "log"] = Field("linear", description="spacing or draw density over min..max")
+    integer: bool = Field(False, description="round min..max values to integers (e.g. sim.substeps)")
 
     @model_validator(mode="after")
     def _shape(self) -> "Axis":
@@ -77,6 +78,8 @@ class Axis(Model):
             raise ValueError(f"min must be below max (got {self.min!r}, {self.max!r})")
         if self.scale == "log" and not self.min > 0:
             raise ValueError(f"scale 'log' needs min > 0 (got {self.min!r})")
+        if self.integer and math.floor(self.max) < math.ceil(self.min):
+            raise ValueError(f"integer: no integer between {self.min!r} and {self.max!r}")
         return self
 
     def grid(self) -> list[Value]:
@@ -88,13 +91,19 @@ class Axis(Model):
             pts = np.geomspace(self.min, self.max, self.steps)
         else:
             pts = np.linspace(self.min, self.max, self.steps)
-        return [float(v) for v in pts]
+        return [self._num(float(v)) for v in pts]
+
+    def _num(self, v: float) -> Value:
+        return int(round(v)) if self.integer else v
 
     def at(self, u: float) -> Value:
         """The value at the unit-interval coordinate ``u`` ∈ [0, 1)."""
         if self.values is not None:
             return self.values[min(int(u * len(self.values)), len(self.values) - 1)]
         assert self.min is not None and self.max is not None
+        if self.integer:   # each integer in min..max equally likely
+            lo, hi = math.ceil(self.min), math.floor(self.max)
+            return min(lo + int(u * (hi - lo + 1)), hi)
         if self.scale == "log":
             return float(math.exp(math.log(self.min) + u * (math.log(self.max) - math.log(self.min))))
         return float(self.min + u * (self.max - self.min))
@@ -104,6 +113,8 @@ class Axis(Model):
         if self.values is not None:
             return list(self.values)
         assert self.min is not None and self.max is not None
+        if self.integer:
+            return [math.ceil(self.min), math.floor(self.max)]
         return [self.min, self.max]
 
 
