@@ -60,6 +60,9 @@ def plot_summary(path: Path, table: Sequence[Row], keys: Sequence[str], *, metri
                 if _finite(r.get(metric)) and not (r.get("fault") or r.get("error")):
                     by[float(r[k])].append(float(r[metric]))
             xs = sorted(by)
+            if not xs:
+                ax.text(0.5, 0.5, "every run faulted", transform=ax.transAxes, ha="center", va="center")
+                ax.set_yticks([])
             ax.plot(xs, [sum(by[x]) / len(by[x]) for x in xs], "o-", label=f"{metric} (mean over seeds)")
             if faulted:
                 ax.plot([float(r[k]) for r in faulted], [0.0] * len(faulted), "x", color="tab:red",
@@ -67,7 +70,12 @@ def plot_summary(path: Path, table: Sequence[Row], keys: Sequence[str], *, metri
             ax.set_xlabel(k)
             ax.set_ylabel(metric)
             if xs and all(v > 0 for x in xs for v in by[x]):
+                from matplotlib.ticker import FormatStrFormatter
+
                 ax.set_yscale("log")
+                ax.yaxis.set_major_formatter(FormatStrFormatter("%g"))
+                ax.yaxis.set_minor_formatter(FormatStrFormatter("%g"))
+                ax.tick_params(axis="y", which="minor", labelsize=6)
             ax.legend(fontsize=7)
         else:
             kx, ky = nums[0], nums[1]
