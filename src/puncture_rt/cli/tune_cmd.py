@@ -53,6 +53,8 @@ def tune_cmd(
     = False,
     workers: Annotated[int | None, typer.Option("--workers", min=1, help="Parallel simulations (default: CPUs).")]
     = None,
+    ray: Annotated[bool, typer.Option("--ray", help="Score candidates on Ray (the cluster in RAY_ADDRESS, "
+                                      "else a local instance); needs the `ray` extra.")] = False,
     chatter_weight: Annotated[float, typer.Option("--chatter-weight", min=0.0,
                                                   help="Cost per V of u above 500 Hz, µN/V.")] = 10.0,
     m_measured: Annotated[float | None, typer.Option("--M", help="M = 1/(G·ωn²) from `identify`, V·s²/µm "
@@ -69,7 +71,7 @@ def tune_cmd(
     (a non-sim backend) the staircases run through `run` with half-size steps and stop at
     the first fault. Writes a patch that a run file takes with include = ["tuned.toml"].
     """
-    from puncture_rt.sweep.runner import LocalRunner
+    from puncture_rt.sweep.engine import make_runner
     from puncture_rt.tuning.cost import CHATTER_WEIGHT
     from puncture_rt.tuning.evaluate import Evaluator, SimEvaluator
     from puncture_rt.tuning.hardware import RigEvaluator
@@ -109,13 +111,17 @@ def tune_cmd(
                                              rig_source=c.rig_source)) for c in cfgs]
             rigs = [(c.rig_source, c.rig.model_dump(mode="json")) for c in cfgs]
             per = len(rigs) * seeds
-            with LocalRunner(workers) as runner, progress_bar(f"tuning {name}", total=budget * per) as update:
-                sev = SimEvaluator(run=base.run.model_dump(mode="json"), rigs=rigs, seeds=list(range(seeds)),
-                                   controller=name, duration_s=duration, runner=runner,
-                                   chatter_weight=chatter_weight if chatter_weight is not None else CHATTER_WEIGHT,
-                                   progress=lambda n: update(n, budget * per))
-                res = tune(base, sev, controller=name, identified=ids,
-                           settings=TuneSettings(budget=budget, stage2=stage2, batch=max(2, runner.workers)))
+            runner = make_runner(workers=workers, ray=ray, address=None)
+            try:
+                with progress_bar(f"tuning {name}", total=budget * per) as update:
+                    sev = SimEvaluator(run=base.run.model_dump(mode="json"), rigs=rigs, seeds=list(range(seeds)),
+                                       controller=name, duration_s=duration, runner=runner,
+                                       chatter_weight=chatter_weight if chatter_weight is not None else CHATTER_WEIGHT,
+                                       progress=lambda n: update(n, budget * per))
+                    res = tune(base, sev, controller=name, identified=ids,
+                               settings=TuneSettings(budget=budget, stage2=stage2, batch=max(2, runner.workers)))
+            finally:
+                runner.close()
         wall = time.perf_counter() - t0
         command = "puncture-rt " + " ".join(shlex.quote(a) for a in sys.argv[1:])
         header = [f"Gains patch for {name}, written by `puncture-rt tune` (include it from a run file:",

@@ -60,7 +60,6 @@ def run_sweep(plan: SweepPlan, runner: Runner, progress: Progress | None = None)
     outcomes = runner.map(plan.tasks, progress)
     wall = time.perf_counter() - t0
     points = [plan.point_of(t) for t in plan.tasks]
-    engine = str(getattr(runner, "engine", "local"))
     return SweepResult(rows=rows(plan.tasks, outcomes, points, version), outcomes=outcomes, wall_s=wall,
-                       sim_s_per_wall_s=throughput(outcomes, wall), git_version=version, engine=engine,
-                       workers=int(getattr(runner, "workers", 1)))
+                       sim_s_per_wall_s=throughput(outcomes, wall), git_version=version, engine=runner.engine,
+                       workers=runner.workers)

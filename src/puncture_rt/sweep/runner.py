@@ -188,7 +188,13 @@ def run_task(task: Task) -> Outcome:
 
 
 class Runner(Protocol):
-    """Runs tasks somewhere and returns their outcomes in task order."""
+    """Runs tasks somewhere and returns their outcomes in task order.
+
+    ``engine`` names where (``local``, ``ray``); ``workers`` is how many tasks run at once.
+    """
+
+    engine: str
+    workers: int
 
     def map(self, tasks: Sequence[Task], progress: Progress | None = None) -> list[Outcome]: ...
 
