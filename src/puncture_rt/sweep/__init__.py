@@ -1,4 +1,4 @@
-"""Parallel runs of lockstep simulations (tuning today; parameter sweeps later)."""
+"""Parallel lockstep simulations: the runners (process pool, Ray) that tune and sweep share, and sweeps."""
 
 from puncture_rt.sweep.runner import LocalRunner, Outcome, Runner, Task, run_task
 
