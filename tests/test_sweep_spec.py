@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import pytest
 
 from puncture_rt.errors import ConfigError
+from puncture_rt.sweep.engine import run_sweep
 from puncture_rt.sweep.plan import plan
+from puncture_rt.sweep.runner import Outcome, Progress, Task, run_task
 from puncture_rt.sweep.spec import Axis, Sampling, SweepSpec, load_spec, split_point
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -122,3 +125,29 @@ def test_integer_axes_give_integers(sampling: str) -> None:
                   params={"rig.sim.substeps": Axis(min=1.0, max=4.0, integer=True, **extra)})
     vals = [p["rig.sim.substeps"] for p in s.points()]
     assert all(isinstance(v, int) for v in vals) and set(vals) == {1, 2, 3, 4}
+
+
+class _StopsOnSecondChunk:
+    """A runner that runs the first chunk in process and is interrupted in the second."""
+
+    engine = "fake"
+    workers = 1
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def map(self, tasks: Sequence[Task], progress: Progress | None = None) -> list[Outcome]:
+        self.calls += 1
+        if self.calls == 2:
+            raise KeyboardInterrupt
+        return [run_task(t) for t in tasks]
+
+    def close(self) -> None:
+        pass
+
+
+def test_an_interrupted_sweep_keeps_the_chunks_that_finished(tmp_path: Path) -> None:
+    p = plan(_write(tmp_path, 'duration_s = 0.02\nseeds = [0, 1, 2]\n[params."gains.k1"]\nvalues = [1.0, 2.0]\n'))
+    res = run_sweep(p, _StopsOnSecondChunk(), chunk=2)
+    assert res.interrupted and res.planned == 6
+    assert [r["run"] for r in res.rows] == [0, 1] and [r["seed"] for r in res.rows] == [0, 1]

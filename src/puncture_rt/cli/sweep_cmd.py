@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from puncture_rt.cli._common import handled, out_console, print_json, progress_bar
+from puncture_rt.cli._common import err_console, handled, out_console, print_json, progress_bar
 from puncture_rt.errors import UsageError
 
 
@@ -83,13 +83,17 @@ def sweep_cmd(
                 res = run_sweep(p, runner, progress=lambda k: update(k, n))
         finally:
             runner.close()
+        if res.interrupted and not res.rows:
+            err_console.print("interrupted before any run finished; nothing written")
+            raise typer.Exit(130)
         meta = {"spec": spec.read_text(errors="replace"), "spec_path": str(spec), "git_version": res.git_version,
                 "run_file": p.run_source, "rig_file": p.rig_source}
         fmt = write_table(out_path, res.rows, meta)
         if plot_path is not None:
             plot_summary(plot_path, res.rows, list(p.spec.params), metric=metric,
-                         title=f"{spec.name}: {metric}, {res.faulted}/{n} runs faulted")
-        info_out = {"spec": str(spec), "runs": n, "faulted": res.faulted, "engine": res.engine,
+                         title=f"{spec.name}: {metric}, {res.faulted}/{len(res.rows)} runs faulted")
+        info_out = {"spec": str(spec), "runs": len(res.rows), "planned": n, "interrupted": res.interrupted,
+                    "faulted": res.faulted, "engine": res.engine,
                     "workers": res.workers, "wall_s": res.wall_s, "sim_s_per_wall_s": res.sim_s_per_wall_s,
                     "git_version": res.git_version, "out": str(out_path), "format": fmt,
                     "plot": str(plot_path) if plot_path else None, "columns": list(res.rows[0]) if res.rows else [],
@@ -97,6 +101,9 @@ def sweep_cmd(
         if json_out:
             print_json(info_out)
         else:
-            out_console.print(f"{n} runs on {res.engine} ({res.workers} CPUs) in {res.wall_s:.1f} s: "
+            out_console.print(f"{len(res.rows)} runs on {res.engine} ({res.workers} CPUs) in {res.wall_s:.1f} s: "
                               f"{res.sim_s_per_wall_s:.1f} simulated s per s; {res.faulted} faulted")
             out_console.print(f"wrote {out_path} ({fmt})" + (f" and {plot_path}" if plot_path else ""))
+        if res.interrupted:
+            err_console.print(f"interrupted: {len(res.rows)} of {n} runs finished and written")
+            raise typer.Exit(130)

@@ -28,6 +28,10 @@ class SweepResult:
         Version of the code that ran (also in every row).
     engine, workers
         ``local`` or ``ray``, and the CPUs it used.
+    interrupted
+        Ctrl-C stopped the sweep; ``rows`` holds the runs that had finished (whole chunks).
+    planned
+        Runs the plan had.
     """
 
     rows: list[Row]
@@ -37,6 +41,8 @@ class SweepResult:
     git_version: str
     engine: str
     workers: int
+    interrupted: bool = False
+    planned: int = 0
 
     @property
     def faulted(self) -> int:
@@ -53,13 +59,26 @@ def make_runner(*, workers: int | None, ray: bool, address: str | None) -> Runne
     return LocalRunner(workers)
 
 
-def run_sweep(plan: SweepPlan, runner: Runner, progress: Progress | None = None) -> SweepResult:
-    """Run every task of ``plan`` on ``runner`` and build the rows."""
+def run_sweep(plan: SweepPlan, runner: Runner, progress: Progress | None = None,
+              chunk: int | None = None) -> SweepResult:
+    """Run every task of ``plan`` on ``runner`` and build the rows.
+
+    Tasks go to the runner in chunks (default: 4 per worker) so that a Ctrl-C keeps the
+    chunks already finished: the result then says ``interrupted`` and holds their rows.
+    """
     version = git_version()
+    size = max(1, chunk if chunk is not None else 4 * runner.workers)
+    outcomes: list[Outcome] = []
+    interrupted = False
     t0 = time.perf_counter()
-    outcomes = runner.map(plan.tasks, progress)
+    try:
+        for i in range(0, len(plan.tasks), size):
+            outcomes.extend(runner.map(plan.tasks[i:i + size], progress))
+    except KeyboardInterrupt:
+        interrupted = True
     wall = time.perf_counter() - t0
-    points = [plan.point_of(t) for t in plan.tasks]
-    return SweepResult(rows=rows(plan.tasks, outcomes, points, version), outcomes=outcomes, wall_s=wall,
+    done = plan.tasks[:len(outcomes)]
+    points = [plan.point_of(t) for t in done]
+    return SweepResult(rows=rows(done, outcomes, points, version), outcomes=outcomes, wall_s=wall,
                        sim_s_per_wall_s=throughput(outcomes, wall), git_version=version, engine=runner.engine,
-                       workers=runner.workers)
+                       workers=runner.workers, interrupted=interrupted, planned=len(plan.tasks))
