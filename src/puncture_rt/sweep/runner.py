@@ -1,8 +1,9 @@
 """Run many lockstep simulations on a local process pool.
 
-A :class:`Task` is plain picklable data (run and rig tables, a patch, seed, controller,
-duration), so the same task can go to another executor (a Ray backend is planned) and
-come back as the same typed :class:`Outcome`. :func:`run_task` is the one place that
+A :class:`Task` is plain picklable data (run and rig tables, patches of each, seed,
+controller, duration), so the same task can go to another executor
+(:class:`~puncture_rt.sweep.ray_runner.RayRunner`) and come back as the same typed
+:class:`Outcome`. :func:`run_task` is the one place that
 turns a task into a simulation and its measurements.
 """
 
@@ -54,25 +55,38 @@ class Task:
         Where the rig table came from (a label for the outcome).
     key
         The caller's identifier, returned in the outcome.
+    rig_patch
+        ``{"sim.stage.resonance_hz": 200.0, ...}``: dotted rig keys set over ``rig``.
+    m_tilde_over_m
+        Sets ``gains.M_tilde`` to this multiple of the (patched) rig's true M = 1/(G·ωn²)
+        (without load); None leaves M̃ as the run and patch give it.
     """
 
     run: Mapping[str, Any]
     rig: Mapping[str, Any]
-    patch: Mapping[str, float] = field(default_factory=dict)
+    patch: Mapping[str, Any] = field(default_factory=dict)
     seed: int = 0
     controller: str | None = None
     duration_s: float | None = None
     rig_source: str = ""
     key: int = 0
+    rig_patch: Mapping[str, Any] = field(default_factory=dict)
+    m_tilde_over_m: float | None = None
 
     def resolved(self) -> LoadedConfig:
         """The task's configuration, validated (raises ConfigError for a bad patch)."""
+        rig = validate(RigConfig, apply_patch(dict(self.rig), self.rig_patch),
+                       source=self.rig_source or "<sweep task rig>")
         data = apply_patch(dict(self.run), self.patch)
+        if self.m_tilde_over_m is not None:
+            if rig.sim is None:
+                raise ConfigError(source=self.rig_source or "<sweep task rig>", field="sim",
+                                  rule="M_tilde_over_M needs a simulated rig (its true M)")
+            data = apply_patch(data, {"gains.M_tilde": self.m_tilde_over_m * rig.sim.stage.M_true()})
         data["seed"] = self.seed
         if self.controller is not None:
             data["controller"] = self.controller
         run = validate(RunConfig, data, source="<sweep task>")
-        rig = validate(RigConfig, dict(self.rig), source=self.rig_source or "<sweep task rig>")
         return LoadedConfig(run=run, rig=rig, run_source="<sweep task>", rig_source=self.rig_source)
 
 
@@ -175,7 +189,13 @@ def run_task(task: Task) -> Outcome:
 
 
 class Runner(Protocol):
-    """Runs tasks somewhere and returns their outcomes in task order."""
+    """Runs tasks somewhere and returns their outcomes in task order.
+
+    ``engine`` names where (``local``, ``ray``); ``workers`` is how many tasks run at once.
+    """
+
+    engine: str
+    workers: int
 
     def map(self, tasks: Sequence[Task], progress: Progress | None = None) -> list[Outcome]: ...
 
@@ -190,6 +210,8 @@ class LocalRunner:
     workers
         Worker processes; None: one per CPU.
     """
+
+    engine = "local"
 
     def __init__(self, workers: int | None = None) -> None:
         self.workers = max(1, workers if workers is not None else (os.cpu_count() or 1))
