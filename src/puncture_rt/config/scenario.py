@@ -1,4 +1,4 @@
-"""Reference trajectories and phase sequences (section IV; shapes chosen by us, READING-NOTES §7).
+"""Reference trajectories and phase sequences (section IV; shapes chosen by us, docs/reading-decisions.md §7).
 
 Every trajectory is a function of the time since its phase started. Values are µm for
 position and µN for force.
@@ -79,6 +79,11 @@ class Move(Model):
     duration_s: float = Field(..., gt=0.0, description="move duration, s (> 0)")
 
 
+#: How the controller's states pass into a phase (docs/controllers.md, *Phase transfer*):
+#: ``carry`` keeps every state, as the paper prints; ``bumpless`` restarts the objective's
+#: states (force-error filter, z history, manifold integral) from the current measurement.
+Transfer = Literal["carry", "bumpless"]
+
 Trajectory = Annotated[
     Constant | Step | Cosine | Compound | Quadratic | Hold | Move, Field(discriminator="kind")
 ]
@@ -93,6 +98,8 @@ class Phase(Model):
     force: Trajectory = Field(default_factory=Constant, description="desired force f_d, µN")
     position: Trajectory = Field(default_factory=Constant, description="desired position x_d, µm")
     impedance: ImpedanceOverride | None = Field(None, description="impedance change at phase start")
+    transfer: Transfer | None = Field(None, description="controller transfer into this phase: carry | bumpless "
+                                                        "(default: the scenario's)")
     end_on_force_drop_uN: float | None = Field(
         None, gt=0.0,
         description="end the phase early when the measured force falls this far below its peak "
@@ -105,6 +112,8 @@ class Scenario(Model):
 
     name: str = Field("scenario", description="scenario name")
     phases: list[Phase] = Field(..., min_length=1, description="phases, in order")
+    transfer: Transfer = Field("carry", description="controller transfer at phase boundaries: carry (the paper) "
+                                                    "| bumpless; a phase's own transfer wins")
 
     @model_validator(mode="after")
     def _unique(self) -> "Scenario":

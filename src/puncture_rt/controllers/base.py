@@ -74,10 +74,17 @@ class Controller(ABC):
         self.gain = AdaptiveGain(gamma=gains.gamma, mu=gains.mu, k_m=gains.k_m, k0=gains.k_hat_initial, dt_s=dt)
         self.out = ControlOutput(k_hat=self.gain.k_hat)
 
-    def set_impedance(self, impedance: Impedance) -> None:
-        """Change the target impedance at a phase boundary (the states carry over)."""
+    def set_impedance(self, impedance: Impedance, *, bumpless: bool = False) -> None:
+        """Change the target impedance at a phase boundary.
+
+        ``bumpless=False`` carries every state over (the paper). ``bumpless=True`` also
+        restarts the objective's states (:meth:`_restart`); TDE, the differentiator, k̂
+        and the reaching law's ω, which describe the plant, carry over either way.
+        """
         self.impedance = impedance
         self._set_impedance(impedance)
+        if bumpless:
+            self._restart()
 
     def applied(self, u_V: float) -> None:
         """Feed back the voltage that reached the plant (after limits); TDE uses it next step."""
@@ -126,3 +133,7 @@ class Controller(ABC):
     @abstractmethod
     def _set_impedance(self, impedance: Impedance) -> None:
         """Push new impedance parameters into the manifold pieces."""
+
+    @abstractmethod
+    def _restart(self) -> None:
+        """Restart the manifold pieces from the next measurement (bumpless transfer)."""

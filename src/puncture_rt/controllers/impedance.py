@@ -10,7 +10,7 @@ from puncture_rt.config.controller import Impedance
 class ImpedanceFilter:
     """z = ė_p + Υ·e_p + e_fl (eq. 9) with ė_fl + Ω·e_fl = K_f·e_f (eq. 10).
 
-    Root choice (READING-NOTES §2): Υ is the *small* root of λ² − B_d·λ + K_d = 0 and Ω
+    Root choice (docs/reading-decisions.md §2): Υ is the *small* root of λ² − B_d·λ + K_d = 0 and Ω
     the large one (eq. 14 with the lower sign for Υ). With the paper's gains Υ ≈ 1.667 s⁻¹
     and Ω ≈ 2.0e5 s⁻¹; the other assignment would feed back 2e5·ė_p, which a 10 kHz loop
     cannot realize.
@@ -44,6 +44,15 @@ class ImpedanceFilter:
         self.K_f = impedance.k_f / impedance.m_d
         self._a = math.exp(-self.omega * self._dt)
         self._gain = (1.0 - self._a) * self.K_f / self.omega
+
+    def restart(self) -> None:
+        """Start again as at the first sample (a bumpless phase transfer).
+
+        The next :meth:`update` puts e_fl on its forced response (K_f/Ω)·e_f for the
+        impedance now in force, and starts the z history at that z, so ż(t−Δt) = 0 and
+        σ = 2z: no jump of z from the old objective reaches ż(t−Δt) or σ.
+        """
+        self._started = False
 
     def update(self, e_p: float, e_p_dot: float, e_f: float) -> float:
         """Push e_p (µm), ė_p (µm/s), e_f (µN); return z (µm/s)."""

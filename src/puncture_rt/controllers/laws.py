@@ -39,6 +39,9 @@ class TDIC(Controller):
     def _set_impedance(self, impedance: Impedance) -> None:
         self.manifold.set_impedance(m_d=impedance.m_d, b_d=impedance.b_d, k_d=impedance.k_d, k_f=impedance.k_f)
 
+    def _restart(self) -> None:
+        self.manifold.restart()
+
     def _law(self, e_p: float, e_p_dot: float, e_f: float, xd_ddot: float) -> tuple[float, float, float]:
         s = self.manifold.update(e_p, e_p_dot, e_f)
         return xd_ddot - self.manifold.drive, s, e_p_dot
@@ -59,6 +62,9 @@ class _ZController(Controller):
 
     def _set_impedance(self, impedance: Impedance) -> None:
         self.zf.set_impedance(impedance)
+
+    def _restart(self) -> None:
+        self.manifold.restart()
 
     def _law(self, e_p: float, e_p_dot: float, e_f: float, xd_ddot: float) -> tuple[float, float, float]:
         zf = self.zf
@@ -106,7 +112,7 @@ class ARETDIC(_ZController):
 class ARETDIC_NoZdot(ARETDIC):  # noqa: N801
     """**Not in the paper.** ARETDIC with the −ż(t−Δt) term of Q removed; everything else as eq. 24/26.
 
-    READING-NOTES §3 offers the term as the suspect for ARETDIC's high-frequency limit
+    docs/reading-decisions.md §3 offers the term as the suspect for ARETDIC's high-frequency limit
     cycle. With σ = z + z(t−Δt), the closed loop then imposes ż_k ≈ −ż_(k−1) + ..., a
     mode at Nyquist that σ (zero at Nyquist) cannot see. Dropping the term removes that
     recursion, and ṡ then no longer equals the reaching law exactly. The evidence is in

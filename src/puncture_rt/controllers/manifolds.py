@@ -23,7 +23,7 @@ class ItsmManifold:
     """s = v + c1·∫(v + c2·sig(v)^ρ) dt.
 
     With v = σ = z + z(t−Δt) this is the proposed manifold (eq. 17, where the paper
-    prints p for ρ; READING-NOTES §3). With v = z it is the traditional ITSM of [6]
+    prints p for ρ; docs/reading-decisions.md §3). With v = z it is the traditional ITSM of [6]
     used by ARTDIC and ARETDIC_I. The integral is a rectangle rule that includes the
     current sample.
 
@@ -42,6 +42,15 @@ class ItsmManifold:
         self.s = 0.0
         self.drive = 0.0
 
+    def restart(self) -> None:
+        """Zero the integral (a bumpless phase transfer): the next s is v alone.
+
+        The integral holds the history of the previous phase's objective; kept across a
+        change of impedance it demands z = −c1·∫ from the new objective, which the slow
+        position dynamics (Υ ≈ 0.44 s⁻¹ for the embryo's impedance) turn into a drift.
+        """
+        self.integral = 0.0
+
     def update(self, v: float) -> float:
         """Push v; return s."""
         inner = v + self.c2 * sig(v, self.rho)
@@ -53,7 +62,7 @@ class ItsmManifold:
 
 
 class ImpedanceManifold:
-    """TDIC's manifold: s = ė_p + m_d⁻¹·∫(b_d·ė_p + k_d·e_p + k_f·e_f) dt (READING-NOTES §3).
+    """TDIC's manifold: s = ė_p + m_d⁻¹·∫(b_d·ė_p + k_d·e_p + k_f·e_f) dt (docs/reading-decisions.md §3).
 
     Setting ṡ = −k̂·sign(s) reproduces eq. 29. :attr:`drive` is
     m_d⁻¹·(b_d·ė_p + k_d·e_p + k_f·e_f), the term eq. 29 subtracts from ẍ_d.
@@ -75,6 +84,10 @@ class ImpedanceManifold:
         self.b_d = b_d
         self.k_d = k_d
         self.k_f = k_f
+
+    def restart(self) -> None:
+        """Zero the integral (a bumpless phase transfer): the next s is ė_p plus one step."""
+        self.integral = 0.0
 
     def update(self, e_p: float, e_p_dot: float, e_f: float) -> float:
         """Push e_p (µm), ė_p (µm/s), e_f (µN); return s (µm/s)."""

@@ -150,7 +150,7 @@ class LoopBody:
                         self.sink.event(t_ns, seq, "phase_end", {"index": idx - 1, "name": seqn.names[idx - 1],
                                                                  "reason": seqn.end_reason})
                     ph = seqn.enter(idx, t_run_ns=t_run, x_um=m.x_um, f_uN=m.f_uN)
-                    self.ctl.set_impedance(ph.impedance)
+                    self.ctl.set_impedance(ph.impedance, bumpless=ph.bumpless)
                     self._k_f = ph.impedance.k_f
                     self.sink.event(t_ns, seq, "phase", {"index": idx, "name": ph.name,
                                                          "impedance": ph.impedance.model_dump()})

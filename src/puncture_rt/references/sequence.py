@@ -25,6 +25,7 @@ class CompiledPhase:
     position: Reference
     impedance: Impedance
     force_drop_uN: float | None
+    bumpless: bool = False  # restart the controller's objective states on entry (Phase.transfer)
 
 
 class PhaseSequence:
@@ -46,7 +47,8 @@ class PhaseSequence:
             if p.impedance is not None:
                 imp = p.impedance.apply(imp)
             phases.append(CompiledPhase(i, p.name, round(p.duration_s * 1e9), compile_trajectory(p.force),
-                                        compile_trajectory(p.position), imp, p.end_on_force_drop_uN))
+                                        compile_trajectory(p.position), imp, p.end_on_force_drop_uN,
+                                        (p.transfer or scenario.transfer) == "bumpless"))
         self.phases: tuple[CompiledPhase, ...] = tuple(phases)
         self.names: list[str] = [p.name for p in phases]
         #: nominal length (sum of durations), ns; a phase that ends early shortens the run
