@@ -45,15 +45,6 @@ class ImpedanceFilter:
         self._a = math.exp(-self.omega * self._dt)
         self._gain = (1.0 - self._a) * self.K_f / self.omega
 
-    def restart(self) -> None:
-        """Start again as at the first sample (a bumpless phase transfer).
-
-        The next :meth:`update` puts e_fl on its forced response (K_f/Ω)·e_f for the
-        impedance now in force, and starts the z history at that z, so ż(t−Δt) = 0 and
-        σ = 2z: no jump of z from the old objective reaches ż(t−Δt) or σ.
-        """
-        self._started = False
-
     def update(self, e_p: float, e_p_dot: float, e_f: float) -> float:
         """Push e_p (µm), ė_p (µm/s), e_f (µN); return z (µm/s)."""
         if not self._started:
