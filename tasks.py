@@ -3,6 +3,8 @@
 
     python3 tasks.py demo [ARGS...]   create .venv, install, run `puncture-rt simulate ARGS`
     python3 tasks.py test [PYTEST ARGS...]   create .venv, install with test extras, run the suite
+    python3 tasks.py reproduce [ARGS...]     create .venv, install, run `puncture-rt reproduce ARGS`
+                                      (regenerates docs/reproduction.md and docs/figures/)
     python3 tasks.py shell            print the venv's activate command
 
 Each step is skipped when already done (the install is redone when pyproject.toml changes).
@@ -60,11 +62,14 @@ def main(argv: list[str]) -> int:
             _say("type check (mypy)")
             rc = subprocess.run([str(PY), "-m", "mypy", "src/puncture_rt"], cwd=ROOT).returncode
         return rc
+    if task == "reproduce":
+        _ensure_venv("plot")
+        return subprocess.run([str(BIN / "puncture-rt"), "reproduce", "--root", str(ROOT), *rest]).returncode
     if task == "shell":
         _ensure_venv("test")
         print(f"source {BIN / 'activate'}")
         return 0
-    print(f"unknown task {task!r}; try: demo, test, shell", file=sys.stderr)
+    print(f"unknown task {task!r}; try: demo, test, reproduce, shell", file=sys.stderr)
     return 2
 
 

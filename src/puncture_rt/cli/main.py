@@ -6,6 +6,7 @@ import typer
 
 from puncture_rt import __version__
 from puncture_rt.cli import analyze_cmd, config_cmd, replay_cmd
+from puncture_rt.cli.reproduce_cmd import reproduce_cmd
 from puncture_rt.cli.run_cmd import latency_test_cmd, run_cmd
 from puncture_rt.cli.simulate_cmd import simulate_cmd
 from puncture_rt.cli.telemetry_cmd import foxglove_cmd, monitor_cmd, stop_cmd
@@ -26,6 +27,7 @@ app.command("latency-test")(latency_test_cmd)
 app.command("monitor")(monitor_cmd)
 app.command("stop")(stop_cmd)
 app.command("foxglove")(foxglove_cmd)
+app.command("reproduce")(reproduce_cmd)
 
 
 def _version(value: bool) -> None:
