@@ -62,7 +62,7 @@ def test_impedance_roots_paper_values() -> None:
     ups, om = Impedance().roots()
     assert ups + om == pytest.approx(300 / 0.0015, rel=1e-12)   # Υ + Ω = B_d (eq. 11)
     assert ups * om == pytest.approx(500 / 0.0015, rel=1e-12)   # ΥΩ = K_d
-    assert ups == pytest.approx(1.66668, rel=1e-5)             # READING-NOTES §2
+    assert ups == pytest.approx(1.66668, rel=1e-5)             # docs/reading-decisions.md §2
     assert om == pytest.approx(199998.3, rel=1e-6)
 
 
@@ -228,7 +228,7 @@ def test_step_matches_independent_transcription(name: ControllerName) -> None:
     imp = Impedance()
     inputs = [(rnd.uniform(0, 50), rnd.uniform(0, 500), rnd.uniform(0, 60), rnd.uniform(-10, 10),
                rnd.uniform(-100, 100), rnd.uniform(0, 500)) for _ in range(60)]
-    # every third step the loop reports a limited voltage: TDE must use it (READING-NOTES §3)
+    # every third step the loop reports a limited voltage: TDE must use it (docs/reading-decisions.md §3)
     applied = [rnd.uniform(-5, 5) if i % 3 == 0 else math.nan for i in range(60)]
     ctl = make_controller(name, RAW, imp)
     got = []
@@ -242,7 +242,7 @@ def test_step_matches_independent_transcription(name: ControllerName) -> None:
 
 # --- closed loop on a plant with H known exactly ---------------------------------------
 # TDIC with the paper's m_d feeds back b_d/m_d·ė_p = 2e5·ė_p (20 per step at 10 kHz) and
-# chatters between the limits (READING-NOTES §3); the closed-loop check for TDIC uses an
+# chatters between the limits (docs/reading-decisions.md §3); the closed-loop check for TDIC uses an
 # impedance a 10 kHz loop can realize. The others use the paper's impedance.
 # The filtered ARETDIC keeps a ~0.04 µN force bias here (ξ within 10 % of k_d·e_p, not 2 %):
 # k̂ grows while s chatters around 0 and the filtered TDE lags; see docs/controllers.md.
@@ -271,7 +271,7 @@ def test_closed_loop_reaches_target_impedance(name: ControllerName, imp: Impedan
 
 
 def test_aretdic_without_filter_chatters() -> None:
-    """READING-NOTES §3: σ = z + z(t−Δt) with −ż(t−Δt) in Q is poorly damped at high frequency.
+    """docs/reading-decisions.md §3: σ = z + z(t−Δt) with −ż(t−Δt) in Q is poorly damped at high frequency.
 
     With raw derivatives the paper's ARETDIC falls into a limit cycle between the voltage
     limits (observed here at 2 kHz, 5 samples a period). This test keeps that finding

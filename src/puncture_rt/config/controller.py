@@ -1,7 +1,7 @@
 """Controller gains and impedance parameters (paper section III, IV-C).
 
 All gains are in the paper's working units: position µm, force µN, voltage V, time s
-(READING-NOTES §1). Every rule the paper states is enforced here.
+(docs/reading-decisions.md §1). Every rule the paper states is enforced here.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ class ControllerName(str, Enum):
     ARTDIC = "artdic"
     ARETDIC_I = "aretdic_i"
     ARETDIC = "aretdic"
-    #: not the paper's: ARETDIC without the −ż(t−Δt) term of Q (docs/controllers.md, READING-NOTES §3)
+    #: not the paper's: ARETDIC without the −ż(t−Δt) term of Q (docs/controllers.md, docs/reading-decisions.md §3)
     ARETDIC_NOZDOT = "aretdic_nozdot"
 
 
@@ -34,7 +34,7 @@ class FilterKind(str, Enum):
 
 
 class DerivativeFilter(Model):
-    """Filter on a numerical derivative (READING-NOTES §4: raw ẍ amplifies noise by √6·σ/Δt²)."""
+    """Filter on a numerical derivative (docs/reading-decisions.md §4: raw ẍ amplifies noise by √6·σ/Δt²)."""
 
     kind: FilterKind = Field(FilterKind.LOWPASS2, description="filter type")
     cutoff_hz: float = Field(1000.0, gt=0.0, description="cutoff frequency, Hz")
@@ -56,7 +56,7 @@ class Gains(Model):
     gamma: float = Field(0.06, gt=0.0, description="γ, adaptive-gain rate (eq. 27), µm/s³ (> 0)")
     mu: float = Field(0.005, gt=0.0, description="μ, adaptive-gain threshold on |s| (eq. 27) (> 0)")
     k_m: float = Field(3.5, gt=0.0, description="k_m, adaptive-gain floor (eq. 27), µm/s² (> 0)")
-    k_hat0: float | None = Field(None, gt=0.0, description="k̂(0), µm/s²; default k_m (READING-NOTES §3)")
+    k_hat0: float | None = Field(None, gt=0.0, description="k̂(0), µm/s²; default k_m (docs/reading-decisions.md §3)")
     accel_filter: DerivativeFilter = Field(
         default_factory=DerivativeFilter, description="filter on ẍ(t−Δt) used by TDE (eq. 16)"
     )
@@ -92,7 +92,7 @@ class Impedance(Model):
         return self
 
     def roots(self) -> tuple[float, float]:
-        """(Υ, Ω) of eq. 14, Υ the small root (READING-NOTES §2), both 1/s.
+        """(Υ, Ω) of eq. 14, Υ the small root (docs/reading-decisions.md §2), both 1/s.
 
         Computed in the cancellation-free form: Υ = K_d / Ω.
         """

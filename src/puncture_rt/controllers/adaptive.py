@@ -6,7 +6,7 @@ from __future__ import annotations
 class AdaptiveGain:
     """dk̂/dt = γ·(|s|/μ)·sign(|s| − μ) if k̂ > k_m or |s| > μ, else 0  (eq. 27).
 
-    The paper typesets k̂ for its rate (READING-NOTES §3). The gain freezes when
+    The paper typesets k̂ for its rate (docs/reading-decisions.md §3). The gain freezes when
     k̂ ≤ k_m and |s| ≤ μ, so k_m is a floor: a decreasing step never goes below it.
     Integrated with forward Euler (the rate is bounded and slow).
 

@@ -2,7 +2,7 @@
 
 All filters use the matched (zero-order-hold exact) discretization
 y_k = a·y_(k−1) + (1 − a)·x_k with a = exp(−2π·f_c·Δt), which stays stable for any
-f_c·Δt, unlike forward Euler (READING-NOTES §2).
+f_c·Δt, unlike forward Euler (docs/reading-decisions.md §2).
 """
 
 from __future__ import annotations
@@ -60,7 +60,7 @@ class Differentiator:
 
     ẋ_k = (x_k − x_(k−1))/Δt and ẍ_(k−1) = (x_k − 2·x_(k−1) + x_(k−2))/Δt², the central
     difference, which is exactly the ẍ(t−Δt) TDE needs. Each passes through its own
-    configurable low-pass (READING-NOTES §4). The first samples repeat x_0, so the
+    configurable low-pass (docs/reading-decisions.md §4). The first samples repeat x_0, so the
     derivatives start at zero instead of a spike.
     """
 

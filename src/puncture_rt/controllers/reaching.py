@@ -9,7 +9,7 @@ class SuperTwistingReachingLaw:
     """ṡ = −k1·sig(s)^½ − k2·sig(s)^p + ω,  ω̇ = −(k3/2)·sign(s)  (eq. 18).
 
     :meth:`update` returns the right-hand side without the Lipschitz disturbance φ
-    (φ is the plant's, not a controller term: READING-NOTES §3):
+    (φ is the plant's, not a controller term: docs/reading-decisions.md §3):
     −k1·|s|^½·sign(s) − k2·|s|^p·sign(s) − (k3/2)·∫sign(s) dt.
     The integral uses the rectangle rule including the current sample.
     """
