@@ -1,0 +1,106 @@
+"""`puncture-rt reproduce`: the job list, the aggregation over seeds, the report and the README block."""
+
+from __future__ import annotations
+
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from puncture_rt.errors import ConfigError
+from puncture_rt.reproduction import ReproduceOptions, reproduce
+from puncture_rt.reproduction.driver import build_jobs, run_jobs, tuned_patches
+from puncture_rt.reproduction.jobs import Job, JobResult, load_job_config
+from puncture_rt.reproduction.report import build, markdown, update_readme
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _result(job: Job, rmse: float, mx: float, fault: str | None = None) -> JobResult:
+    block = {"force": {"rmse_uN": rmse, "max_uN": mx}, "position": {"rmse_um": 1.0, "max_um": 2.0}}
+    return JobResult(job=job, fault=fault, overall=block, phases={"track": block})
+
+
+def test_jobs_cover_both_rigs_every_seed_and_the_tuned_column(tmp_path: Path) -> None:
+    jobs = build_jobs(ReproduceOptions(root=ROOT, seeds=3))
+    for fig in ("table1", "table2", "fig4", "puncture"):
+        mine = [j for j in jobs if j.figure == fig]
+        assert {j.rig for j in mine} == {"default", "stiff"} and {j.seed for j in mine} == {0, 1, 2}
+    t1 = [j for j in jobs if j.figure == "table1"]
+    assert len(t1) == 2 * 5 * 2 * 3 and all(j.tuned is None for j in t1)  # no configs/tuned/ here
+    root = tmp_path / "repo"
+    shutil.copytree(ROOT / "configs", root / "configs")
+    shutil.copytree(ROOT / "hal", root / "hal")
+    (root / "configs" / "tuned").mkdir(exist_ok=True)
+    (root / "configs" / "tuned" / "aretdic.toml").write_text("[gains]\nM_tilde = 0.5e-6\n")
+    assert tuned_patches(root) == {"aretdic": "configs/tuned/aretdic.toml"}
+    tuned = [j for j in build_jobs(ReproduceOptions(root=root, seeds=1, only=("table1",))) if j.tuned]
+    assert {(j.controller, j.label("gains")) for j in tuned} == {("aretdic", "tuned")} and len(tuned) == 4
+    cfg = load_job_config(tuned[0], root)
+    assert cfg.run.gains.M_tilde == 0.5e-6 and cfg.run.gains.k1 == 30.0  # merged, the rest kept
+
+
+def test_stiff_job_puts_the_160hz_stage_into_the_named_rig() -> None:
+    job = Job("table2", "configs/paper-cosine.toml", "aretdic", "stiff", 2, (("load", "constant"),),
+              rig_file="hal/sim-load-constant.toml")
+    cfg = load_job_config(job, ROOT)
+    assert cfg.rig.sim is not None and cfg.rig.sim.stage.resonance_hz == 160.0
+    assert cfg.rig.sim.load.kind.value == "constant" and cfg.run.seed == 2
+
+
+def test_report_means_spreads_faults_and_reductions() -> None:
+    res = []
+    for seed, (a, t, i) in enumerate(((10.0, 50.0, 20.0), (12.0, 60.0, 22.0), (14.0, 70.0, 24.0))):
+        for c, v in (("aretdic", a), ("tdic", t), ("aretdic_i", i)):
+            job = Job("table1", "configs/paper-cosine.toml", c, "default", seed,
+                      (("gains", "paper"), ("trajectory", "cosine")))
+            res.append(_result(job, v, 2 * v, "force_limit" if c == "tdic" and seed == 1 else None))
+    rep = build(res, seeds=3, tuned={}, root=ROOT, wall_s=1.0, workers=2)
+    row = next(r for r in rep["table1"] if r["controller"] == "aretdic")
+    assert row["rmse_uN"]["mean"] == pytest.approx(12.0) and row["rmse_uN"]["sd"] == pytest.approx(2.0)
+    tdic = next(r for r in rep["table1"] if r["controller"] == "tdic")
+    assert tdic["faults"] == {"force_limit": 1}
+    red = next(r for r in rep["reductions"] if r["pair"] == "aretdic vs tdic")
+    assert red["rmse_pct"] == pytest.approx(80.0) and red["faulted"] == ["tdic"]
+    assert red["paper_pct"] == (81.83, 71.29)
+    order = rep["ordering"][0]
+    assert order["order"] == ["aretdic", "aretdic_i"] and order["faulted"] == ["tdic"]
+    md = markdown(rep)
+    assert "12.0 ± 2.0" in md and "force_limit 1/3" in md and "No tuned gains exist yet" in md
+    assert "81.8 % / 71.3 %" in md and "TDIC with the paper's impedance" in md
+
+
+def test_readme_block_is_rewritten_from_the_runs(tmp_path: Path) -> None:
+    readme = tmp_path / "README.md"
+    readme.write_text("intro\n<!-- demo-result: regenerated -->\nold text\n<!-- /demo-result -->\nrest\n")
+    demo = {c: {"rmse_uN": v, "max_uN": 3 * v, "fault": None} for c, v in
+            (("aretdic", 9.3), ("artdic", 19.1), ("aretdic_i", 17.5))}
+    assert update_readme(readme, demo)
+    text = readme.read_text()
+    assert "9.30 µN RMSE" in text and "27.90 µN MAX" in text and "old text" not in text
+    assert text.startswith("intro\n") and text.endswith("rest\n")
+
+
+def test_bad_root_and_bad_figure_are_config_errors(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="not a puncture-rt checkout"):
+        reproduce(ReproduceOptions(root=tmp_path))
+    with pytest.raises(ConfigError, match="unknown figure"):
+        reproduce(ReproduceOptions(root=ROOT, only=("table9",)))
+    cli = Path(sys.executable).parent / "puncture-rt"
+    r = subprocess.run([str(cli), "reproduce", "--root", str(tmp_path)], capture_output=True, text=True)
+    assert r.returncode == 2 and "not a puncture-rt checkout" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_puncture_job_end_to_end() -> None:
+    """One real run through the pool, the aggregation and the Markdown (seed 0, default rig)."""
+    job = Job("puncture", "configs/cell-puncture.toml", "aretdic", "default", 0, (("transfer", "bumpless"),),
+              sets=('scenario.transfer="bumpless"',), trace=True)
+    [res] = run_jobs([job], ROOT, workers=1)
+    assert res.fault is None and res.trace is not None and len(res.trace["t_s"]) > 1000
+    rep = build([res], seeds=1, tuned={}, root=ROOT, wall_s=1.0, workers=1)
+    row = rep["puncture"][0]
+    assert row["injection_position_rmse_um"]["mean"] <= 1.0 and math.isfinite(row["switch_transient_um"]["mean"])
+    assert "| default | aretdic | bumpless |" in markdown(rep)
