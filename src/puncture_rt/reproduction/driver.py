@@ -19,6 +19,8 @@ Progress = Callable[[int, int], None]
 #: controllers of Table II and Fig. 4 (TDIC does not run with the paper's impedance; Table I shows it)
 ROBUST_CONTROLLERS = ("aretdic", "aretdic_nozdot", "aretdic_i")
 TRANSFERS = ("bumpless", "carry")
+#: length of the extra k_f = 1 runs of Fig. 4, s
+LONG_FIG4_S = 15.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -85,8 +87,14 @@ def build_jobs(opts: ReproduceOptions) -> list[Job]:
             if "fig4" in want:
                 for kf in (1, 10000):
                     for rc in ROBUST_CONTROLLERS:
-                        jobs.append(Job("fig4", "configs/paper-step-kf.toml", rc, rig, seed, (("k_f", kf),),
+                        jobs.append(Job("fig4", "configs/paper-step-kf.toml", rc, rig, seed,
+                                        (("k_f", kf), ("length_s", 3.0)),
                                         sets=(f"impedance.k_f={kf}",), trace=tr, steady_window_s=1.0))
+                if seed == 0:  # k_f = 1 is slow: one long run shows where it is heading
+                    for rc in ("aretdic", "aretdic_i"):
+                        jobs.append(Job("fig4", "configs/paper-step-kf.toml", rc, rig, seed,
+                                        (("k_f", 1), ("length_s", LONG_FIG4_S)), sets=("impedance.k_f=1",),
+                                        steady_window_s=1.0, duration_s=LONG_FIG4_S))
             if "puncture" in want:
                 for transfer in TRANSFERS:
                     for c in ControllerName:
@@ -98,7 +106,7 @@ def build_jobs(opts: ReproduceOptions) -> list[Job]:
 
 def _key(job: Job) -> tuple[Any, ...]:
     """Jobs that are the same run (Table II's no-load row is Table I's cosine row)."""
-    return (job.config, job.controller, job.rig, job.seed, job.sets, job.rig_file, job.tuned)
+    return (job.config, job.controller, job.rig, job.seed, job.sets, job.rig_file, job.tuned, job.duration_s)
 
 
 def run_jobs(jobs: list[Job], root: Path, *, workers: int | None = None,
@@ -147,6 +155,8 @@ def reproduce(opts: ReproduceOptions, *, progress: Progress | None = None) -> di
     wall = time.perf_counter() - t0
     rep = report.build(results, seeds=opts.seeds, tuned=tuned_patches(root), root=root,
                        wall_s=wall, workers=opts.workers or os.cpu_count() or 1)
+    rep["runs"] = len({_key(j) for j in jobs})
+    rep["cpu_s"] = sum({_key(r.job): r.cpu_s for r in results}.values())
     docs.mkdir(parents=True, exist_ok=True)
     figs: list[str] = []
     if opts.figures:

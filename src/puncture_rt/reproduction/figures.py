@@ -59,7 +59,9 @@ def _force_figure(results: list[JobResult], traj: str, path: Path, title: str) -
         for r in runs:
             s = r.trace
             assert s is not None
-            kw = {"color": _COLORS.get(r.job.controller), "lw": 0.8, "label": _label(r)}
+            behind = r.fault is not None or r.job.controller == "tdic"  # chatter would hide the others
+            kw = {"color": _COLORS.get(r.job.controller), "lw": 0.5 if behind else 0.8, "label": _label(r),
+                  "alpha": 0.35 if behind else 1.0, "zorder": 1 if behind else 2}
             a.plot(s["t_s"], s["f_un"], **kw)
             b.plot(s["t_s"], s["f_un"] - s["f_ref_un"], **kw)
             c.plot(s["t_s"], s["f_un"], **kw)

@@ -61,6 +61,8 @@ class Job:
         Keep a decimated trace for the plots.
     steady_window_s
         Also report the mean force/position over the last this many seconds (Fig. 4).
+    duration_s
+        Run length, s (None: the scenario's).
     """
 
     figure: str
@@ -74,6 +76,7 @@ class Job:
     tuned: str | None = None
     trace: bool = False
     steady_window_s: float | None = None
+    duration_s: float | None = None
 
     def label(self, key: str) -> Any:
         """The value of one label (None if the job has none)."""
@@ -91,6 +94,7 @@ class JobResult:
     steady: dict[str, float] | None = None
     trace: dict[str, np.ndarray] | None = None
     wall_s: float = 0.0
+    cpu_s: float = 0.0
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -129,9 +133,9 @@ def run_job(job: Job, root: Path) -> JobResult:
 
     from puncture_rt.loop.lockstep import simulate
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     cfg = load_job_config(job, root)
-    res = simulate(cfg, controller=ControllerName(job.controller))
+    res = simulate(cfg, controller=ControllerName(job.controller), duration_s=job.duration_s)
     s = running_samples(res.samples)
     out = JobResult(job=job, fault=(res.summary["fault"] or {}).get("check"), overall=res.summary["overall"],
                     phases=res.summary["phases"])
@@ -151,4 +155,5 @@ def run_job(job: Job, root: Path) -> JobResult:
             out.extra["switch_transient_um"] = float(np.max(np.abs(first["x_um"] - first["x_ref_um"])))
             out.extra["switch_t_s"] = float(inj["t_s"][0])
     out.wall_s = time.perf_counter() - t0
+    out.cpu_s = time.process_time() - c0
     return out

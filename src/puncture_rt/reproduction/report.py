@@ -71,8 +71,7 @@ def build(results: list[JobResult], *, seeds: int, tuned: dict[str, str], root: 
           workers: int) -> dict[str, Any]:
     """The report as plain data (JSON-ready)."""
     rep: dict[str, Any] = {"seeds": seeds, "wall_s": wall_s, "workers": workers, "root": str(root),
-                           "runs": len({(r.job.config, r.job.controller, r.job.rig, r.job.seed, r.job.sets,
-                                         r.job.rig_file, r.job.tuned) for r in results}),
+                           "runs": len(results), "cpu_s": sum(r.cpu_s for r in results),
                            "tuned": tuned, "table1": [], "reductions": [], "ordering": [], "table2": [],
                            "fig4": [], "puncture": []}
     for (rig, c, gains, traj), rs in _group(results, "table1", "gains", "trajectory").items():
@@ -108,14 +107,16 @@ def build(results: list[JobResult], *, seeds: int, tuned: dict[str, str], root: 
                         "faulted": sorted({c for c, r in ((a, ra), (b, rb)) if r["faults"]}),
                         "paper_pct": paper[traj] if gains == "paper" else None})
     for (rig, c, load), rs in _group(results, "table2", "load").items():
-        rep["table2"].append({"rig": rig, "controller": c, "load": load, "rmse_uN": _metric(rs, None, "force", "rmse"),
+        rep["table2"].append({"rig": rig, "controller": c, "load": load, "runs": len(rs),
+                              "rmse_uN": _metric(rs, None, "force", "rmse"),
                               "max_uN": _metric(rs, None, "force", "max"), "faults": _faults(rs),
                               "paper": PAPER_TABLE2[load] if c == "aretdic" else None})
-    for (rig, c, kf), rs in _group(results, "fig4", "k_f").items():
+    for (rig, c, kf, length), rs in _group(results, "fig4", "k_f", "length_s").items():
         run = load_run(root / rs[0].job.config, overrides=list(rs[0].job.sets))
         assert run.environment is not None
         pred = steady_state(run.impedance, run.environment, f_d_uN=500.0, x_d_um=60.0)
-        rep["fig4"].append({"rig": rig, "controller": c, "k_f": kf, "faults": _faults(rs),
+        rep["fig4"].append({"rig": rig, "controller": c, "k_f": kf, "length_s": length, "runs": len(rs),
+                            "faults": _faults(rs),
                             "force_uN": _stats([(r.steady or {}).get("force_uN", math.nan) for r in rs]),
                             "position_um": _stats([(r.steady or {}).get("position_um", math.nan) for r in rs]),
                             "eq5_6": {"force_uN": pred.f_ss_uN, "position_um": pred.x_ss_um,
@@ -123,7 +124,7 @@ def build(results: list[JobResult], *, seeds: int, tuned: dict[str, str], root: 
                             "paper": PAPER_FIG4[kf]})
     for (rig, c, transfer), rs in _group(results, "puncture", "transfer").items():
         rep["puncture"].append({
-            "rig": rig, "controller": c, "transfer": transfer, "faults": _faults(rs),
+            "rig": rig, "controller": c, "transfer": transfer, "faults": _faults(rs), "runs": len(rs),
             "penetration_force_rmse_uN": _metric(rs, "penetration", "force", "rmse"),
             "penetration_force_max_uN": _metric(rs, "penetration", "force", "max"),
             "injection_position_rmse_um": _metric(rs, "injection", "position", "rmse"),
@@ -208,10 +209,10 @@ def _md_reductions(rep: dict[str, Any]) -> list[str]:
            "against a run that was stopped, or of a run that was stopped, is not a result.\n",
            "| rig | gains | trajectory | pair | ours RMSE / MAX | paper RMSE / MAX |", "|---|---|---|---|---|---|"]
     for r in rep["reductions"]:
-        f = f" (failed: {', '.join(r['faulted'])})" if r["faulted"] else ""
+        ours = (f"not a result: {', '.join(r['faulted'])} failed" if r["faulted"]
+                else f"{r['rmse_pct']:.1f} % / {r['max_pct']:.1f} %")
         p = r["paper_pct"]
-        out.append(f"| {r['rig']} | {r['gains']} | {r['trajectory']} | {r['pair']} | "
-                   f"{r['rmse_pct']:.1f} % / {r['max_pct']:.1f} %{f} | "
+        out.append(f"| {r['rig']} | {r['gains']} | {r['trajectory']} | {r['pair']} | {ours} | "
                    + ("—" if p is None else f"{p[0]:.1f} % / {p[1]:.1f} %") + " |")
     out.append("")
     return out
@@ -270,11 +271,14 @@ def _md_fig4(rep: dict[str, Any]) -> list[str]:
            "`configs/paper-step-kf.toml`: steps of 0.5 mN and 60 µm, m_d = 0.0015, b_d = 300, k_d = 500; k_f = 1 "
            "and 10000. Steady values are the mean over the last 1 s of the 3 s run; eqs. 5–6 are evaluated for "
            "the run file's membrane (`puncture-rt analyze steady-state`).\n",
-           "| rig | controller | k_f | force (µN) | position (µm) | eqs. 5–6 force / position | paper force / position |",
-           "|---|---|---|---|---|---|---|"]
-    for r in sorted(rep["fig4"], key=lambda r: (RIGS.index(r["rig"]), r["k_f"], r["controller"])):
+           "| rig | controller | k_f | run (s) | force (µN) | position (µm) | eqs. 5–6 force / position "
+           "| paper force / position |",
+           "|---|---|---|---|---|---|---|---|"]
+    for r in sorted(rep["fig4"], key=lambda r: (RIGS.index(r["rig"]), r["k_f"], r["length_s"], r["controller"])):
         p, e = r["paper"], r["eq5_6"]
-        out.append(f"| {r['rig']} | {r['controller']}{_fault_tag(r['faults'], rep['seeds'])} | {r['k_f']} | "
+        seeds = "" if r["runs"] == rep["seeds"] else " (seed 0 only)"
+        out.append(f"| {r['rig']} | {r['controller']}{_fault_tag(r['faults'], r['runs'])} | {r['k_f']} | "
+                   f"{r['length_s']:g}{seeds} | "
                    f"{_pm(r['force_uN'])} | {_pm(r['position_um'], 2)} | {e['force_uN']:.1f} / {e['position_um']:.2f} | "
                    f"{p['force_uN']} / {p['position_um']} |")
     out += ["", "![Fig. 4 style](figures/fig4-kf.png)\n"]
@@ -294,7 +298,7 @@ def _md_puncture(rep: dict[str, Any]) -> list[str]:
            "| switch transient (µm) | retraction position RMSE (µm) |",
            "|---|---|---|---|---|---|---|"]
     for r in sorted(rep["puncture"], key=lambda r: (RIGS.index(r["rig"]), r["controller"], r["transfer"])):
-        out.append(f"| {r['rig']} | {r['controller']}{_fault_tag(r['faults'], rep['seeds'])} | {r['transfer']} | "
+        out.append(f"| {r['rig']} | {r['controller']}{_fault_tag(r['faults'], r['runs'])} | {r['transfer']} | "
                    f"{_pm(r['penetration_force_rmse_uN'])} / {_pm(r['penetration_force_max_uN'])} | "
                    f"{_pm(r['injection_position_rmse_um'], 3)} / {_pm(r['injection_position_max_um'], 3)} | "
                    f"{_pm(r['switch_transient_um'], 3)} | {_pm(r['retraction_position_rmse_um'])} |")
@@ -326,8 +330,7 @@ def _md_not_reproduced(rep: dict[str, Any]) -> list[str]:
                    "that is why the default rig is the 100 Hz stage (docs/sim.md, *Choosing the stage*).")
     out += ["- **Absolute numbers.** Our plant, trajectories, sensors and membrane are our own choices "
             "(docs/reading-decisions.md §7); only orderings and ratios are comparable with the paper.",
-            "- **Fig. 4 at k_f = 1** has not settled after 3 s: with K_f/Ω that small, z ≈ ė_p + Υ·e_p and the "
-            "manifold converges at Υ ≈ c1 ≈ 1.6 s⁻¹. The paper does not give Fig. 4's time axis.",
+            *_fig4_kf1(rep),
             "- **Table II.** Our load model is added mass only; the loads lower M̃/M (0.41 → 0.34–0.39) and TDE "
             "absorbs them, so our errors barely move while the paper's grow by 50–85 %.",
             "- **The puncture** is a model of our own (docs/sim.md); the paper switches at 1.5 s, we switch "
@@ -335,12 +338,30 @@ def _md_not_reproduced(rep: dict[str, Any]) -> list[str]:
     return out
 
 
+def _fig4_kf1(rep: dict[str, Any]) -> list[str]:
+    rows = {(r["controller"], r["length_s"]): r for r in rep["fig4"] if r["rig"] == "default" and r["k_f"] == 1}
+    short, long_ = rows.get(("aretdic", 3.0)), [r for (c, n), r in rows.items() if c == "aretdic" and n > 3.0]
+    if short is None or not long_:
+        return []
+    lr, e = long_[0], short["eq5_6"]
+    return [f"- **Fig. 4 at k_f = 1** is slow and underdamped. After 3 s ARETDIC is at "
+            f"{short['force_uN']['mean']:.0f} µN / {short['position_um']['mean']:.1f} µm (the paper's Fig. 4: "
+            f"265 µN / 65.06 µm), but the {lr['length_s']:g} s run is still moving at its end: over its last second "
+            f"{lr['force_uN']['mean']:.0f} µN / {lr['position_um']['mean']:.1f} µm, against eqs. 5–6's "
+            f"{e['force_uN']:.0f} µN / {e['position_um']:.1f} µm. The 3 s values are a transient, so their "
+            "closeness to the paper's may be a coincidence of timing: the paper gives no time axis for Fig. 4. "
+            "With K_f/Ω that small, z ≈ ė_p + Υ·e_p, and the loop converges at Υ ≈ 1.67 s⁻¹ and c1 = 1.6 s⁻¹. "
+            "At k_f = 10000 every stable controller settles on eqs. 5–6 (table above)."]
+
+
 def markdown(rep: dict[str, Any], *, figures_dir: str = "figures") -> str:
     """docs/reproduction.md."""
     root = Path(rep.get("root", "."))
     out = ["# Reproducing the paper on the simulated rig\n",
            "Written by `puncture-rt reproduce` (or `python3 tasks.py reproduce`); do not edit by hand. "
-           f"{rep['runs']} lockstep runs on {rep['workers']} workers took {rep['wall_s']:.0f} s. Every number "
+           f"{rep['runs']} lockstep runs on {rep['workers']} workers took {rep['wall_s']:.0f} s wall "
+           f"({rep.get('cpu_s', 0.0):.0f} s of CPU time in the runs; the wall time grows with whatever else "
+           "the machine is running). Every number "
            "comes from a run of a shipped config. The simulated rig is **not tuned to the paper**: the default "
            "stage is inferred from the paper's tuning procedure (docs/sim.md, *Choosing the stage*), and the "
            "stiff rig (`hal/sim-stiff.toml`, 160 Hz) is the second column. A **named check** in a cell means "
