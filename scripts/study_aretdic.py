@@ -6,7 +6,7 @@ on the default simulated rig and on an idealized one (no noise, hysteresis, ampl
 lag or sensor delay), this prints JSON: force RMSE/MAX, the supervisor's verdict, the
 frequency of u's largest spectral peak and the rms of u above 500 Hz (the chatter).
 
-    .venv/bin/python scripts/study_aretdic.py --duration 6
+    .venv/bin/python scripts/study_aretdic.py --duration 6 --rig hal/sim-stiff.toml
 """
 
 from __future__ import annotations
@@ -34,16 +34,16 @@ IDEAL = ["sim.position_sensor.delay_samples=0", "sim.position_sensor.noise_rms=0
          "sim.quantize=false", "sim.position_sensor.bandwidth_hz=1e6", "sim.force_sensor.bandwidth_hz=1e6"]
 
 
-def _rig(ideal: bool) -> RigConfig:
-    with (ROOT / "hal" / "sim.toml").open("rb") as fh:
+def _rig(ideal: bool, rig_file: Path) -> RigConfig:
+    with rig_file.open("rb") as fh:
         data = tomllib.load(fh)
     return validate(RigConfig, apply_overrides(data, IDEAL if ideal else [], source="study"), source="study")
 
 
-def _one(job: tuple[str, str, bool, float]) -> dict[str, Any]:
-    controller, scenario, ideal, duration = job
+def _one(job: tuple[str, str, bool, float, str]) -> dict[str, Any]:
+    controller, scenario, ideal, duration, rig_file = job
     base = resolve(ROOT / "configs" / f"paper-{scenario}.toml")
-    cfg = LoadedConfig(run=base.run, rig=_rig(ideal), run_source=base.run_source, rig_source="study")
+    cfg = LoadedConfig(run=base.run, rig=_rig(ideal, Path(rig_file)), run_source=base.run_source, rig_source="study")
     res = simulate(cfg, controller=ControllerName(controller), duration_s=duration)
     s = running_samples(res.samples)
     u = s["u_v"][len(s) // 5:]  # past the start transient
@@ -64,12 +64,13 @@ def main() -> int:
     """Run the study and print JSON."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=6.0)
+    ap.add_argument("--rig", default=str(ROOT / "hal" / "sim.toml"), help="rig file (idealized in the second half)")
     args = ap.parse_args()
-    jobs = [(c, sc, ideal, args.duration) for ideal in (False, True) for sc in ("cosine", "compound")
+    jobs = [(c, sc, ideal, args.duration, args.rig) for ideal in (False, True) for sc in ("cosine", "compound")
             for c in ("aretdic", "aretdic_nozdot", "aretdic_i")]
     with ProcessPoolExecutor() as pool:
         rows = list(pool.map(_one, jobs))
-    print(json.dumps({"duration_s": args.duration, "rows": rows}, indent=2))
+    print(json.dumps({"duration_s": args.duration, "rig": args.rig, "rows": rows}, indent=2))
     return 0
 
 

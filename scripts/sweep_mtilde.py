@@ -6,7 +6,7 @@ cosine scenario in lockstep and prints JSON: force RMSE/MAX, whether the supervi
 tripped, and how many ticks hit the voltage/slew limits. It is the evidence behind the
 ARETDIC finding in docs/controllers.md.
 
-    .venv/bin/python scripts/sweep_mtilde.py --duration 2 --ratios 0.25,0.5,0.75,1.0,1.061
+    .venv/bin/python scripts/sweep_mtilde.py --duration 2 --ratios 0.25,0.5,0.75,1.0,1.061 --rig hal/sim-stiff.toml
 """
 
 from __future__ import annotations
@@ -24,17 +24,18 @@ def main() -> int:
     """Run the sweep and print JSON."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default="configs/paper-cosine.toml")
+    ap.add_argument("--rig", default=None, help="rig file (default: the config's)")
     ap.add_argument("--duration", type=float, default=2.0, help="seconds per run")
     ap.add_argument("--ratios", default="0.25,0.5,0.75,0.9,1.0,1.061", help="M̃/M values")
     ap.add_argument("--controllers", default=",".join(c.value for c in ControllerName))
     args = ap.parse_args()
-    base = resolve(args.config)
+    base = resolve(args.config, rig_path=args.rig)
     assert base.rig.sim is not None
     M = base.rig.sim.stage.M_true()
     rows = []
     for name in args.controllers.split(","):
         for ratio in (float(r) for r in args.ratios.split(",")):
-            cfg = resolve(args.config, overrides=[f"gains.M_tilde={ratio * M!r}"])
+            cfg = resolve(args.config, rig_path=args.rig, overrides=[f"gains.M_tilde={ratio * M!r}"])
             res = simulate(cfg, controller=ControllerName(name), duration_s=args.duration)
             o = res.summary["overall"]
             rows.append({
