@@ -344,14 +344,19 @@ def _fig4_kf1(rep: dict[str, Any]) -> list[str]:
     if short is None or not long_:
         return []
     lr, e = long_[0], short["eq5_6"]
+    env = load_run(Path(rep["root"]) / "configs" / "paper-step-kf.toml").environment
+    assert env is not None
+    x = lr["position_um"]["mean"]
+    f_hc = env.k_e * max(x - env.x_e_um, 0.0) ** env.n  # the membrane's own force at that depth
     return [f"- **Fig. 4 at k_f = 1** is slow and underdamped. After 3 s ARETDIC is at "
-            f"{short['force_uN']['mean']:.0f} µN / {short['position_um']['mean']:.1f} µm (the paper's Fig. 4: "
-            f"265 µN / 65.06 µm), but the {lr['length_s']:g} s run is still moving at its end: over its last second "
-            f"{lr['force_uN']['mean']:.0f} µN / {lr['position_um']['mean']:.1f} µm, against eqs. 5–6's "
-            f"{e['force_uN']:.0f} µN / {e['position_um']:.1f} µm. The 3 s values are a transient, so their "
-            "closeness to the paper's may be a coincidence of timing: the paper gives no time axis for Fig. 4. "
-            "With K_f/Ω that small, z ≈ ė_p + Υ·e_p, and the loop converges at Υ ≈ 1.67 s⁻¹ and c1 = 1.6 s⁻¹. "
-            "At k_f = 10000 every stable controller settles on eqs. 5–6 (table above)."]
+            f"{short['force_uN']['mean']:.0f} µN / {short['position_um']['mean']:.1f} µm, near the paper's "
+            f"265 µN / 65.06 µm, but that is a transient: the {lr['length_s']:g} s run ends at "
+            f"{lr['force_uN']['mean']:.0f} µN / {x:.2f} µm. There the position is eq. 5's "
+            f"{e['position_um']:.2f} µm, and the force is the membrane's own force at that depth "
+            f"(k_e·δⁿ = {f_hc:.0f} µN). Eq. 6's {e['force_uN']:.0f} µN is off because eqs. 5–6 linearize the "
+            "membrane at f_d = 500 µN, far from this operating point. The paper gives no time axis for Fig. 4, so "
+            "whether its k_f = 1 point had settled is unknown. At k_f = 10000 every stable controller settles on "
+            "eqs. 5–6 (table above)."]
 
 
 def markdown(rep: dict[str, Any], *, figures_dir: str = "figures") -> str:
