@@ -14,25 +14,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
-from typing import Any
 
 from puncture_rt.reproduction import ReproduceOptions, reproduce
 from puncture_rt.reproduction.jobs import FIGURES
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def _clean(o: Any) -> Any:
-    if isinstance(o, float) and not math.isfinite(o):
-        return str(o)
-    if isinstance(o, dict):
-        return {str(k): _clean(v) for k, v in o.items()}
-    if isinstance(o, list | tuple):
-        return [_clean(v) for v in o]
-    return o
 
 
 def main() -> int:
@@ -48,7 +36,7 @@ def main() -> int:
     rep = reproduce(ReproduceOptions(root=ROOT, seeds=args.seeds, only=only, workers=args.workers,
                                      docs=args.docs, figures=not args.no_figures, readme=not only),
                     progress=lambda n, tot: print(f"{n}/{tot}", file=sys.stderr, end="\r", flush=True))
-    print(json.dumps(_clean(rep), indent=2, ensure_ascii=False))
+    print(json.dumps(rep, indent=2, ensure_ascii=False, allow_nan=False))
     return 0
 
 

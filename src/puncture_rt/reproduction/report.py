@@ -37,10 +37,10 @@ PAPER_ORDER = ["aretdic", "aretdic_i", "artdic", "tdic"]
 RIG_TITLE = {"default": "default rig (100 Hz, M̃/M = 0.41)", "stiff": "stiff rig (160 Hz, M̃/M = 1.06)"}
 
 
-def _stats(vals: list[float]) -> dict[str, float]:
+def _stats(vals: list[float]) -> dict[str, Any]:
     v = [x for x in vals if x is not None and math.isfinite(x)]
-    if not v:
-        return {"mean": math.nan, "sd": math.nan, "n": 0}
+    if not v:  # None, not NaN, so that the report stays valid JSON
+        return {"mean": None, "sd": None, "n": 0}
     m = sum(v) / len(v)
     sd = math.sqrt(sum((x - m) ** 2 for x in v) / (len(v) - 1)) if len(v) > 1 else 0.0
     return {"mean": m, "sd": sd, "n": len(v)}
@@ -91,14 +91,14 @@ def build(results: list[JobResult], *, seeds: int, tuned: dict[str, str], root: 
                 rows = [r for k, r in t1.items() if k[0] == rig and k[2] == gains and k[3] == traj]
                 if not rows:
                     continue
-                ok = sorted((r for r in rows if not r["faults"]), key=lambda r: r["rmse_uN"]["mean"])
-                bad = sorted((r for r in rows if r["faults"]), key=lambda r: r["rmse_uN"]["mean"])
+                ok = sorted((r for r in rows if not r["faults"]), key=lambda r: r["rmse_uN"]["mean"] or math.inf)
+                bad = sorted((r for r in rows if r["faults"]), key=lambda r: r["rmse_uN"]["mean"] or math.inf)
                 rep["ordering"].append({"rig": rig, "gains": gains, "trajectory": traj,
                                         "order": [r["controller"] for r in ok],
                                         "faulted": [r["controller"] for r in bad]})
                 for (a, b), paper in PAPER_REDUCTIONS.items():
                     ra, rb = t1.get((rig, a, gains, traj)), t1.get((rig, b, gains, traj))
-                    if ra is None or rb is None:
+                    if ra is None or rb is None or not (ra["rmse_uN"]["n"] and rb["rmse_uN"]["n"]):
                         continue
                     rep["reductions"].append({
                         "rig": rig, "gains": gains, "trajectory": traj, "pair": f"{a} vs {b}",
@@ -136,7 +136,7 @@ def build(results: list[JobResult], *, seeds: int, tuned: dict[str, str], root: 
 
 
 # --- Markdown -----------------------------------------------------------------------------
-def _pm(s: dict[str, float], digits: int = 1) -> str:
+def _pm(s: dict[str, Any], digits: int = 1) -> str:
     if not s or s["n"] == 0:
         return "—"
     return f"{s['mean']:.{digits}f} ± {s['sd']:.{digits}f}"
