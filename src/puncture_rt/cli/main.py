@@ -6,6 +6,7 @@ import typer
 
 from puncture_rt import __version__
 from puncture_rt.cli import analyze_cmd, config_cmd, replay_cmd
+from puncture_rt.cli.reproduce_cmd import reproduce_cmd
 from puncture_rt.cli.run_cmd import latency_test_cmd, run_cmd
 from puncture_rt.cli.identify_cmd import identify_cmd
 from puncture_rt.cli.simulate_cmd import simulate_cmd
@@ -32,6 +33,7 @@ app.command("foxglove")(foxglove_cmd)
 app.command("tune")(tune_cmd)
 app.command("identify")(identify_cmd)
 app.command("sweep")(sweep_cmd)
+app.command("reproduce")(reproduce_cmd)
 
 
 def _version(value: bool) -> None:

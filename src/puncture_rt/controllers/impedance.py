@@ -10,7 +10,7 @@ from puncture_rt.config.controller import Impedance
 class ImpedanceFilter:
     """z = ė_p + Υ·e_p + e_fl (eq. 9) with ė_fl + Ω·e_fl = K_f·e_f (eq. 10).
 
-    Root choice (READING-NOTES §2): Υ is the *small* root of λ² − B_d·λ + K_d = 0 and Ω
+    Root choice (docs/reading-decisions.md §2): Υ is the *small* root of λ² − B_d·λ + K_d = 0 and Ω
     the large one (eq. 14 with the lower sign for Υ). With the paper's gains Υ ≈ 1.667 s⁻¹
     and Ω ≈ 2.0e5 s⁻¹; the other assignment would feed back 2e5·ė_p, which a 10 kHz loop
     cannot realize.

@@ -6,7 +6,7 @@ only, not list items) and of the rig file (prefixed
 ``rig.sim.load.kind``, ``rig.sim.force_sensor.noise_rms``) over a grid, random draws or
 a Latin hypercube, times a list of controllers, times a list of seeds. One derived key,
 ``gains.M_tilde_over_M``, sets M̃ as a multiple of each run's true M = 1/(G·ωn²) after
-the rig keys are applied (the stability map of READING-NOTES §1).
+the rig keys are applied (the stability map of docs/stability-map.md).
 
 Example::
 
