@@ -30,11 +30,14 @@ def test_jobs_cover_both_rigs_every_seed_and_the_tuned_column(tmp_path: Path) ->
         mine = [j for j in jobs if j.figure == fig]
         assert {j.rig for j in mine} == {"default", "stiff"} and {j.seed for j in mine} == {0, 1, 2}
     t1 = [j for j in jobs if j.figure == "table1"]
-    assert len(t1) == 2 * 5 * 2 * 3 and all(j.tuned is None for j in t1)  # no configs/tuned/ here
+    # the paper's gains for 5 controllers, plus each shipped configs/tuned/ patch, × 2 trajectories × 2 rigs × 3 seeds
+    assert len([j for j in t1 if j.tuned is None]) == 2 * 5 * 2 * 3
+    assert len([j for j in t1 if j.tuned]) == len(tuned_patches(ROOT)) * 2 * 2 * 3
     root = tmp_path / "repo"
     shutil.copytree(ROOT / "configs", root / "configs")
     shutil.copytree(ROOT / "hal", root / "hal")
-    (root / "configs" / "tuned").mkdir(exist_ok=True)
+    shutil.rmtree(root / "configs" / "tuned", ignore_errors=True)  # only the one patch below
+    (root / "configs" / "tuned").mkdir()
     (root / "configs" / "tuned" / "aretdic.toml").write_text("[gains]\nM_tilde = 0.5e-6\n")
     assert tuned_patches(root) == {"aretdic": "configs/tuned/aretdic.toml"}
     tuned = [j for j in build_jobs(ReproduceOptions(root=root, seeds=1, only=("table1",))) if j.tuned]

@@ -88,7 +88,9 @@ def test_example_subscriber_sees_schema_valid_payloads_of_a_faulting_run(tmp_pat
     try:
         assert ready.wait(30), "the example subscriber did not start"
         # status every 5 s only, so a fault status within 1 s of the fault can only be the immediate one
-        cfg = resolve(None, overrides=["telemetry.enabled=true", "telemetry.status_hz=0.2"])
+        # the paper's ARETDIC on the stiff stage limit-cycles into a fault (the default rig runs it through)
+        cfg = resolve(None, rig_path=Path(__file__).resolve().parents[1] / "hal" / "sim-stiff.toml",
+                      overrides=["telemetry.enabled=true", "telemetry.status_hz=0.2"])
         out = tmp_path / "fault.mcap"
         summary = run(cfg, duration_s=3.0, out_path=out, rt=False, arm_s=1.0, install_signals=False,
                       zenoh_overrides=loopback_overrides(connect=[port], timeout_ms=5000))
