@@ -132,8 +132,8 @@ def test_timing_stats_summary_and_window() -> None:
         assert key in s
 
 
-def test_with_rate_sets_dt() -> None:
-    cfg = with_rate(_cfg(), 20_000.0)
+def test_with_rate_sets_dt(tolerant_rig) -> None:
+    cfg = with_rate(_cfg(rig=tolerant_rig), 20_000.0)
     assert cfg.run.gains.dt_s == pytest.approx(5e-5)
 
 

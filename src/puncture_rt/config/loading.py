@@ -77,19 +77,32 @@ def load_run(path: str | Path | None, *, overrides: list[str] | None = None) -> 
 
 
 def check_run_on_rig(run: RunConfig, rig: RigConfig, *, run_source: str | Path) -> None:
-    """The rules that need both files: the supervisor's outputs must be ones the rig can command.
+    """The rules that need both files: the supervisor's output and limits must fit the rig.
 
     Raises
     ------
     ConfigError
         ``supervisor.safe_voltage_V`` lies outside the rig's commandable range (the
-        amplifier's output range ∩ ±ao_range_V·gain).
+        amplifier's output range ∩ ±ao_range_V·gain), or a force or position limit lies
+        beyond the sensor's range.
     """
+    sup = run.supervisor
     lo, hi = rig.output_range_V
-    safe = run.supervisor.safe_voltage_V
+    safe = sup.safe_voltage_V
     if not lo <= safe <= hi:
         raise ConfigError(source=run_source, field="supervisor.safe_voltage_V",
                           rule=f"{safe:g} V is outside the rig's commandable range [{lo:g}, {hi:g}] V")
+    # a limit past the sensor's range could never trip: the check would be silently off
+    f_range = rig.force_sensor.range_uN
+    if sup.force_max_uN > f_range:
+        raise ConfigError(source=run_source, field="supervisor.force_max_uN",
+                          rule=f"{sup.force_max_uN:g} µN is beyond the force sensor's range ±{f_range:g} µN")
+    x_range = rig.position_sensor.range_um
+    for name in ("position_min_um", "position_max_um"):
+        v = getattr(sup, name)
+        if abs(v) > x_range:
+            raise ConfigError(source=run_source, field=f"supervisor.{name}",
+                              rule=f"{v:g} µm is outside the position sensor's range ±{x_range:g} µm")
 
 
 def load_rig(path: str | Path | None, *, named_by: str | Path | None = None) -> RigConfig:

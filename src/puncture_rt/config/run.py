@@ -141,7 +141,8 @@ class FaultInjection(Model):
 #: Pair with :func:`puncture_rt.config.rig.with_sensor_headroom`.
 SUPERVISOR_OFF_OVERRIDES: tuple[str, ...] = (
     "supervisor.missed_deadlines_max=1000000000", "supervisor.success_min=0.0",
-    "supervisor.force_max_uN=1e9", "supervisor.position_min_um=-1e6", "supervisor.position_max_um=1e6",
+    # the widened sensor ranges of with_sensor_headroom: a limit must lie inside the sensor's range
+    "supervisor.force_max_uN=50000", "supervisor.position_min_um=-1000", "supervisor.position_max_um=1000",
 )
 
 
