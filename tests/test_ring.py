@@ -119,3 +119,23 @@ def test_cross_process_lossless() -> None:
         assert count == n and in_order
     finally:
         r.close()
+
+
+def test_a_ring_larger_than_the_free_shared_memory_is_a_one_line_error(monkeypatch) -> None:
+    """tmpfs allocates on first touch: a ring past /dev/shm's free space must fail before the run, not SIGBUS in it."""
+    import os
+
+    import pytest
+
+    from puncture_rt.errors import RecordingError
+    from puncture_rt.loop import ring as R
+
+    class _Full:
+        f_bavail = 1
+        f_frsize = 4096
+
+    monkeypatch.setattr(R.os, "statvfs", lambda _p: _Full())
+    with pytest.raises(RecordingError) as info:
+        R.SharedRing.create(1 << 16)
+    assert "loop.ring_capacity" in str(info.value) and "\n" not in str(info.value)
+    assert not [n for n in os.listdir("/dev/shm") if n.startswith(R.SEGMENT_PREFIX + str(os.getpid()))]

@@ -44,6 +44,7 @@ from typing import Any, Final
 
 import numpy as np
 
+from puncture_rt.errors import RecordingError
 from puncture_rt.recording.schema import FIELDS, SAMPLE_DTYPE
 
 # ---- header slots (int64 each); head and tail counters sit on separate 64-byte lines
@@ -232,7 +233,20 @@ class SharedRing:
         size = HEADER_BYTES + cap * SAMPLE_DTYPE.itemsize + ecap * EVENT_RECORD_BYTES
         sweep_stale()
         name = f"{SEGMENT_PREFIX}{os.getpid()}_{secrets.token_hex(4)}"
-        shm = shared_memory.SharedMemory(name=name, create=True, size=size)
+        where = os.path.join(_SHM_DIR, name)
+        try:
+            st = os.statvfs(_SHM_DIR)
+        except OSError:
+            st = None  # no /dev/shm to ask: the create below reports what is wrong
+        # tmpfs allocates on first touch: a ring larger than the free space would SIGBUS mid-run
+        if st is not None and size > st.f_bavail * st.f_frsize:
+            raise RecordingError(path=where, reason=f"the shared-memory ring needs {size} bytes but "
+                                 f"{_SHM_DIR} has {st.f_bavail * st.f_frsize} free (loop.ring_capacity)")
+        try:
+            shm = shared_memory.SharedMemory(name=name, create=True, size=size)
+        except OSError as exc:
+            raise RecordingError(path=where, reason=f"cannot create the shared-memory ring of {size} bytes: "
+                                 f"{exc.strerror or exc}") from None
         _untrack(shm)
         # a new POSIX shared-memory object is zero-filled (ftruncate): counters start at 0
         return cls(shm, RingSpec(shm.name, cap, ecap), owner=True)
