@@ -126,5 +126,10 @@ def simulate_cmd(
             print_summary(summary)
             if out is not None:
                 out_console.print(recorded_line(summary, out))
+                out_console.print(f"next: puncture-rt replay plot {out} -o plot.png, or open it in Foxglove "
+                                  "(docs/foxglove-layout.json)")
+            else:
+                out_console.print("next: add --out run.mcap to record every sample, --controller aretdic_i "
+                                  "(or tdic, artdic) to compare, configs/cell-puncture.toml for the puncture")
         if summary.interrupted:
             raise typer.Exit(130)
