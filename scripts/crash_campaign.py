@@ -47,14 +47,14 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from puncture_rt.config.run import SUPERVISOR_OFF_OVERRIDES
+
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "paper-cosine.toml"
 #: Chunks small enough that a few seconds of run make many of them.
 CHUNK_BYTES = 65536
 #: --set values of every run: the supervisor's watchdogs relaxed for a shared VM that stalls.
-BASE_SETS = ("telemetry.enabled=false", "supervisor.missed_deadlines_max=1000000000", "supervisor.success_min=0.0",
-             "supervisor.force_max_uN=1e9", "supervisor.position_min_um=-1e6", "supervisor.position_max_um=1e6",
-             f"recording.chunk_size_bytes={CHUNK_BYTES}")
+BASE_SETS = ("telemetry.enabled=false", *SUPERVISOR_OFF_OVERRIDES, f"recording.chunk_size_bytes={CHUNK_BYTES}")
 
 #: kind -> (value, extra --set, supervisor checks that count as the right reaction)
 FAULTS: dict[str, tuple[float, tuple[str, ...], tuple[str, ...]]] = {
