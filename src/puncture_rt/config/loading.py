@@ -34,11 +34,11 @@ class LoadedConfig:
         }
 
 
-def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+def merge_tables(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
     """Tables merge key by key; any other value in ``top`` replaces the one in ``base``."""
     out = dict(base)
     for k, v in top.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        out[k] = merge_tables(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
     return out
 
 
@@ -63,8 +63,8 @@ def read_run_data(path: str | Path, _seen: tuple[Path, ...] = ()) -> dict[str, A
         sub = read_run_data(q, (*_seen, p.resolve()))
         if isinstance(sub.get("rig"), str) and not Path(sub["rig"]).is_absolute():
             sub["rig"] = os.path.relpath(q.parent / sub["rig"], p.parent)
-        merged = _merge(merged, sub)
-    return _merge(merged, data)
+        merged = merge_tables(merged, sub)
+    return merge_tables(merged, data)
 
 
 def load_run(path: str | Path | None, *, overrides: list[str] | None = None) -> RunConfig:

@@ -41,9 +41,9 @@ import numpy as np
 
 from puncture_rt.errors import PunctureError
 from puncture_rt.loop import ring as R
+from puncture_rt.loop.lifecycle import state_name
 
 _IDLE_S = 0.002
-_STATE_NAMES = ("configured", "armed", "running", "stopping", "finished", "fault")
 #: Longest wait for the loop's summary once the loop is done, s (the loop sends it at once).
 SUMMARY_TIMEOUT_S = 30.0
 
@@ -162,7 +162,7 @@ class _Telemetry:
                 hdr[R.STOP_REQ] = R.STOP_REMOTE
             self._stops.append(cmd)
         if self._stops and hdr[R.STOP_ACK]:
-            state = _state_name(hdr[R.STATE])
+            state = state_name(hdr[R.STATE])
             for cmd in self._stops:
                 self.listener.accept(cmd, state=state)
             self._stops.clear()
@@ -171,7 +171,7 @@ class _Telemetry:
             if res is None:
                 continue
             cmd = self._waiting.pop(seq)
-            state = _state_name(hdr[R.STATE])
+            state = state_name(hdr[R.STATE])
             if res:
                 self.listener.accept(cmd, state=state)
             else:
@@ -189,7 +189,7 @@ class _Telemetry:
                 continue
             posted = self._ring.post_command(R.CMD_NAMES[nxt.name])
             if posted is None:  # the loop has not drained the mailbox: refuse rather than queue without end
-                self.listener.refuse(nxt, "command mailbox full", state=_state_name(hdr[R.STATE]))
+                self.listener.refuse(nxt, "command mailbox full", state=state_name(hdr[R.STATE]))
                 break
             self._waiting[posted] = nxt
 
@@ -199,10 +199,6 @@ class _Telemetry:
                 closer()
             except Exception:  # noqa: BLE001 - shutting down a best-effort side channel
                 pass
-
-
-def _state_name(st: int) -> str:
-    return _STATE_NAMES[st] if 0 <= st < len(_STATE_NAMES) else str(st)
 
 
 def _on_sigterm(ring: R.SharedRing) -> Any:

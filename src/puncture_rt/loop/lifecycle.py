@@ -18,6 +18,15 @@ class State(IntEnum):
     FAULT = 5
 
 
+#: Lowercase names of the states, by value: what telemetry, events and replay show.
+STATE_NAMES: tuple[str, ...] = tuple(st.name.lower() for st in State)
+
+
+def state_name(value: int) -> str:
+    """Name of a lifecycle state value (``"state_7"`` if unknown, e.g. from a damaged file)."""
+    return STATE_NAMES[value] if 0 <= value < len(STATE_NAMES) else f"state_{value}"
+
+
 class Command(str, Enum):
     """Lifecycle commands (local or remote)."""
 

@@ -18,7 +18,7 @@ import numpy as np
 from puncture_rt.analysis.metrics import running_samples, summarize
 from puncture_rt.config._base import apply_overrides, read_toml, validate
 from puncture_rt.config.controller import ControllerName
-from puncture_rt.config.loading import LoadedConfig
+from puncture_rt.config.loading import LoadedConfig, merge_tables
 from puncture_rt.config.rig import RigConfig
 from puncture_rt.config.run import RunConfig
 
@@ -98,15 +98,6 @@ class JobResult:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
-def _merge(base: dict[str, Any], patch: dict[str, Any]) -> dict[str, Any]:
-    for k, v in patch.items():
-        if isinstance(v, dict) and isinstance(base.get(k), dict):
-            _merge(base[k], v)
-        else:
-            base[k] = v
-    return base
-
-
 def load_job_config(job: Job, root: Path) -> LoadedConfig:
     """The resolved config of a job: run file + overrides + tuned patch, its rig (+ stiff stage)."""
     run_path = root / job.config
@@ -114,14 +105,14 @@ def load_job_config(job: Job, root: Path) -> LoadedConfig:
     apply_overrides(data, [f"seed={job.seed}", *job.sets], source=str(run_path))
     if job.tuned is not None:
         patch = read_toml(root / job.tuned)
-        _merge(data, {k: patch[k] for k in ("gains", "impedance") if k in patch})
+        data = merge_tables(data, {k: patch[k] for k in ("gains", "impedance") if k in patch})
     run = validate(RunConfig, data, source=run_path)
     rig_path = root / job.rig_file if job.rig_file is not None else run.rig_path(run_path)
     rig_data = read_toml(rig_path) if rig_path is not None else {}
     rig_source = str(rig_path)
     if job.rig == "stiff":
         stiff = read_toml(root / "hal" / "sim-stiff.toml")
-        _merge(rig_data, {"sim": {"stage": stiff["sim"]["stage"]}})
+        rig_data = merge_tables(rig_data, {"sim": {"stage": stiff["sim"]["stage"]}})
         rig_source += " + hal/sim-stiff.toml [sim.stage]"
     rig = validate(RigConfig, rig_data, source=rig_source)
     return LoadedConfig(run=run, rig=rig, run_source=str(run_path), rig_source=rig_source)

@@ -19,18 +19,14 @@ from typing import Any, Final
 
 import numpy as np
 
+from puncture_rt.loop.lifecycle import STATE_NAMES as STATE_NAMES  # re-exported for telemetry.schemas
+from puncture_rt.loop.lifecycle import state_name as state_name
 from puncture_rt.recording.schema import SAMPLE_DTYPE
 
 #: Lifecycle state names, indexed by the samples' ``state`` value (puncture_rt.loop.lifecycle.State).
-STATE_NAMES: Final[tuple[str, ...]] = ("configured", "armed", "running", "stopping", "finished", "fault")
 _RUNNING: Final = 2
 #: queued records that force a fold even when no status is built
 _FOLD_AT: Final = 8192
-
-
-def state_name(value: int) -> str:
-    """Name of a lifecycle state value (``"state_7"`` if unknown)."""
-    return STATE_NAMES[value] if 0 <= value < len(STATE_NAMES) else f"state_{value}"
 
 
 def _num(v: float) -> float | None:
