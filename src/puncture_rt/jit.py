@@ -28,6 +28,9 @@ import numpy as np
 
 F = TypeVar("F", bound=Callable[..., Any])
 
+#: A flat float64 state or parameter container: ndarray (compiled) or list (interpreted).
+FloatBuf = Any
+
 #: Environment variable that selects the path (``0``: interpreted).
 ENV_VAR = "PUNCTURE_RT_JIT"
 
