@@ -23,6 +23,11 @@ ROOT = Path(__file__).resolve().parent
 VENV = Path(os.environ.get("PUNCTURE_RT_VENV", ROOT / ".venv"))
 BIN = VENV / ("Scripts" if os.name == "nt" else "bin")
 PY = BIN / "python"
+#: run a second time on the interpreted path by `test`
+INTERPRETED_TESTS = ["tests/test_controllers.py", "tests/test_transfer.py", "tests/test_hal_sim.py",
+                     "tests/test_hal_drivers.py", "tests/test_hal_rig.py", "tests/test_supervisor.py",
+                     "tests/test_references.py", "tests/test_lifecycle.py", "tests/test_simulate.py",
+                     "tests/test_faults.py"]
 
 
 def _say(msg: str) -> None:
@@ -57,7 +62,16 @@ def main(argv: list[str]) -> int:
         return subprocess.run([str(BIN / "puncture-rt"), "simulate", *rest]).returncode
     if task == "test":
         _ensure_venv("test")
+        # compile the hot path once, so the suite's subprocesses load it from numba's cache
+        _say("compiling the hot path (numba, cached after the first time)")
+        subprocess.run([str(PY), "-c", "from puncture_rt.loop.lockstep import warm_up; warm_up()"], cwd=ROOT,
+                       check=True)
         rc = subprocess.run([str(PY), "-m", "pytest", "-q", *rest], cwd=ROOT).returncode
+        if rc == 0 and not rest:
+            # the same source, interpreted: the component and loop tests once more with PUNCTURE_RT_JIT=0
+            _say("the interpreted path (PUNCTURE_RT_JIT=0)")
+            rc = subprocess.run([str(PY), "-m", "pytest", "-q", *INTERPRETED_TESTS], cwd=ROOT,
+                                env={**os.environ, "PUNCTURE_RT_JIT": "0"}).returncode
         if rc == 0:
             _say("type check (mypy)")
             rc = subprocess.run([str(PY), "-m", "mypy", "src/puncture_rt"], cwd=ROOT).returncode

@@ -10,14 +10,21 @@ The body owns the lifecycle. It does no I/O of its own: samples and events go to
 from __future__ import annotations
 
 import math
-from typing import Protocol
+from typing import Any, Protocol
 
+from puncture_rt import jit
 from puncture_rt.controllers.base import Controller
+from puncture_rt.controllers.kernel import OUT_H_HAT, OUT_K_HAT, OUT_S, OUT_SIGMA, OUT_XI
 from puncture_rt.hal.base import Measurement, Status
+from puncture_rt.hal.sim.daq import AIN_SIZE
+from puncture_rt.hal.rig import M_F_UN, M_F_VALID, M_SIZE, M_T_NS, M_X_UM, M_X_VALID
 from puncture_rt.loop.faults import FaultInjector
 from puncture_rt.loop.lifecycle import Command, Lifecycle, State
 from puncture_rt.loop.supervisor import Fault, Supervisor, blackbox_range
-from puncture_rt.recording.schema import FLAG_F_VALID, FLAG_LIMITED, FLAG_READ_ERROR, FLAG_WRITE_ERROR, FLAG_X_VALID
+from puncture_rt.loop.kernel import (CORE_DUE, CORE_FAULT, EXIT_CORE, EXIT_DONE, EXIT_NOISE, EXIT_WRITE, O_APPLIED,
+                                     O_FAULT, O_LIMITED, O_SIZE, O_U, O_U_RAW, O_XR, O_FR, PH_DROP_UN, PH_DURATION_NS,
+                                     PH_FRC_KIND, PH_INDEX, PH_K_F, PH_LAST_RUNS_ON, PH_LIMIT_NS, PH_POS_KIND, PH_SIZE,
+                                     body_core, lockstep_block, sample_flags)
 from puncture_rt.references.sequence import PhaseSequence
 
 
@@ -93,6 +100,17 @@ class LoopBody:
         self.last_t_ns = 0
         self.gap_policy = gap_policy
         self._last_wst = Status.OK
+        # the kernels' containers (hal.rig M_*, loop.kernel O_* and PH_*); the components keep theirs
+        self._mc = jit.zeros(M_SIZE)
+        self._out = jit.zeros(O_SIZE)
+        self._ph = jit.zeros(PH_SIZE)
+        self._ctl_st, self._ctl_pr = controller.state, controller.params
+        self._sup_st, self._sup_pr = supervisor.state, supervisor.params
+        self._sq_st = sequence.state
+        self._pos_pr: jit.FloatBuf = None
+        self._frc_pr: jit.FloatBuf = None
+        self._ain = jit.zeros(AIN_SIZE)
+        self._load_phase(0)
 
     # --- lifecycle -------------------------------------------------------------------
     @property
@@ -177,57 +195,103 @@ class LoopBody:
     def tick(self, seq: int, t_ns: int, lateness_ns: int = 0, missed: int = 0) -> State:
         """Run one tick at time t_ns (ns since t0). Returns the state after the tick."""
         m = self.m
-        rig = self.rig
-        status = rig.read(t_ns, m)
+        status = self.rig.read(t_ns, m)
         m.t_ns = t_ns
         if self.faults.enabled:
             status = self.faults.on_read(t_ns, m, status)
+        if self.lifecycle.state is State.RUNNING:
+            if missed and self.gap_policy:
+                self.ctl.on_gap(missed)
+            mc = self._mc
+            mc[M_F_UN] = m.f_uN
+            mc[M_X_UM] = m.x_um
+            mc[M_F_VALID] = 1.0 if m.f_valid else 0.0
+            mc[M_X_VALID] = 1.0 if m.x_valid else 0.0
+            mc[M_T_NS] = t_ns
+            r = body_core(0, self._sup_st, self._sup_pr, self._ctl_st, self._ctl_pr, self._sq_st, self._ph,
+                          self._pos_pr, self._frc_pr, mc, seq, t_ns - self._t_run0, missed, int(status), self._out)
+            return self._after_core(seq, t_ns, lateness_ns, status, r)
+        return self._not_running(seq, t_ns, lateness_ns, missed, status)
+
+    def _not_running(self, seq: int, t_ns: int, lateness_ns: int, missed: int, status: Status) -> State:
+        """The tick in ARMED, STOPPING, FAULT or FINISHED (the supervisor's checks, the stop ramp)."""
         state = self.lifecycle.state
         sup = self.sup
         fault: Fault | None = None
-        if state is State.RUNNING or state is State.STOPPING:
+        if state is State.STOPPING:
             fault = sup.check_timing(missed, seq, t_ns)
-        if fault is None and (state is State.RUNNING or state is State.STOPPING or state is State.ARMED):
-            fault = sup.check_inputs(m, status, seq)
+        if fault is None and (state is State.STOPPING or state is State.ARMED):
+            fault = sup.check_inputs(self.m, status, seq)
         if fault is not None:
             self._trip(fault)
             state = State.FAULT
+        return self._output(seq, t_ns, lateness_ns, status, state, self.safe_V, False, 0.0, 0.0)
 
-        ctl_out = self.ctl.out
-        xr = fr = 0.0
-        u_raw = self.safe_V
-        limited = False
-        phase = max(self.seqn.index, 0)
-        if state is State.RUNNING:
-            t_run = t_ns - self._t_run0
-            seqn = self.seqn
-            idx = seqn.index
-            if seqn.due(t_run, m.f_uN):
-                idx += 1
-                if idx < len(seqn.phases):
-                    if idx > 0:
-                        self.sink.event(t_ns, seq, "phase_end", {"index": idx - 1, "name": seqn.names[idx - 1],
-                                                                 "reason": seqn.end_reason})
-                    ph = seqn.enter(idx, t_run_ns=t_run, x_um=m.x_um, f_uN=m.f_uN)
-                    self.ctl.set_impedance(ph.impedance, bumpless=ph.bumpless)
-                    self._k_f = ph.impedance.k_f
-                    self.sink.event(t_ns, seq, "phase", {"index": idx, "name": ph.name,
-                                                         "impedance": ph.impedance.model_dump()})
-            limit = seqn.limit_ns
-            if idx >= len(seqn.phases) or (limit is not None and t_run >= limit):
-                self.command(Command.STOP, t_ns=t_ns, seq=seq, reason="scenario complete")
-                state = State.STOPPING
-            else:
-                ph = seqn.phases[idx]
-                phase = idx
-                tau = (t_run - seqn.entered_ns) * 1e-9
-                xr, xrd, xrdd = ph.position.at(tau)
-                fr, _, _ = ph.force.at(tau)
-                if missed and self.gap_policy:
-                    self.ctl.on_gap(missed)
-                ctl_out = self.ctl.step(m.x_um, m.f_uN, xr, xrd, xrdd, fr)
-                u_raw = ctl_out.u_V
-                self.u_V, limited = sup.limit(u_raw)
+    def _after_core(self, seq: int, t_ns: int, lateness_ns: int, status: Status, r: int) -> State:
+        """Finish a RUNNING tick after :func:`~puncture_rt.loop.kernel.body_core` returned ``r``."""
+        out = self._out
+        state = State.RUNNING
+        if r == CORE_FAULT:
+            self._trip(self.sup.fault_from(int(out[O_FAULT]), t_ns, seq))
+            return self._output(seq, t_ns, lateness_ns, status, State.FAULT, self.safe_V, False, 0.0, 0.0)
+        if r == CORE_DUE:
+            state = self._phase_change(seq, t_ns)
+            if state is State.STOPPING:
+                return self._output(seq, t_ns, lateness_ns, status, state, self.safe_V, False, 0.0, 0.0)
+            body_core(1, self._sup_st, self._sup_pr, self._ctl_st, self._ctl_pr, self._sq_st, self._ph,
+                      self._pos_pr, self._frc_pr, self._mc, seq, t_ns - self._t_run0, 0, int(status), out)
+        self.u_V = out[O_U]
+        return self._output(seq, t_ns, lateness_ns, status, state, out[O_U_RAW], out[O_LIMITED] > 0.5,
+                            out[O_XR], out[O_FR])
+
+    def _phase_change(self, seq: int, t_ns: int) -> State:
+        """The phase is due to end (or the run-length cap is reached): events, the next phase, or the stop."""
+        m = self.m
+        t_run = t_ns - self._t_run0
+        seqn = self.seqn
+        idx = seqn.index
+        if seqn.due(t_run, m.f_uN):
+            idx += 1
+            if idx < len(seqn.phases):
+                if idx > 0:
+                    self.sink.event(t_ns, seq, "phase_end", {"index": idx - 1, "name": seqn.names[idx - 1],
+                                                             "reason": seqn.end_reason})
+                ph = seqn.enter(idx, t_run_ns=t_run, x_um=m.x_um, f_uN=m.f_uN)
+                self.ctl.set_impedance(ph.impedance, bumpless=ph.bumpless)
+                self._k_f = ph.impedance.k_f
+                self._load_phase(idx)
+                self.sink.event(t_ns, seq, "phase", {"index": idx, "name": ph.name,
+                                                     "impedance": ph.impedance.model_dump()})
+        limit = seqn.limit_ns
+        if idx >= len(seqn.phases) or (limit is not None and t_run >= limit):
+            self.command(Command.STOP, t_ns=t_ns, seq=seq, reason="scenario complete")
+            return State.STOPPING
+        return State.RUNNING
+
+    def _load_phase(self, idx: int) -> None:
+        """Point the kernels at phase ``idx``: its end conditions and references."""
+        seqn = self.seqn
+        cp = seqn.phases[idx]
+        ph = self._ph
+        ph[PH_DURATION_NS] = float(cp.duration_ns)
+        ph[PH_DROP_UN] = math.nan if cp.force_drop_uN is None else float(cp.force_drop_uN)
+        ph[PH_LAST_RUNS_ON] = 1.0 if (seqn.limit_ns is not None and idx == len(seqn.phases) - 1) else 0.0
+        ph[PH_LIMIT_NS] = -1.0 if seqn.limit_ns is None else float(seqn.limit_ns)
+        ph[PH_POS_KIND] = float(cp.position.kind)
+        ph[PH_FRC_KIND] = float(cp.force.kind)
+        ph[PH_K_F] = float(cp.impedance.k_f)
+        ph[PH_INDEX] = float(idx)
+        self._pos_pr = cp.position.params
+        self._frc_pr = cp.force.params
+
+    def _output(self, seq: int, t_ns: int, lateness_ns: int, status: Status, state: State, u_raw: float,
+                limited: bool, xr: float, fr: float, written: Status | None = None) -> State:
+        """The tick's write, the stop ramp, a write fault, and the sample.
+
+        ``written``: the write has been made already (by the block kernel) with this status.
+        """
+        rig = self.rig
+        m = self.m
         if state is State.STOPPING:
             u = self.u_V
             d = self.safe_V - u
@@ -240,12 +304,15 @@ class LoopBody:
                 state = State.FINISHED
         elif state is not State.RUNNING:
             self.u_V = self.safe_V
-
-        wst = self._write(self.u_V, t_ns)
+        running = state is State.RUNNING
+        if written is None:
+            wst = self._write(self.u_V, t_ns)
+        else:
+            wst = self._last_wst = written
         applied = rig.applied_u_V
-        if state is State.RUNNING:
+        if running:
             self.ctl.applied(applied)
-        if wst is not Status.OK and (state is State.RUNNING or state is State.STOPPING or state is State.ARMED):
+        if wst is not Status.OK and (running or state is State.STOPPING or state is State.ARMED):
             self._trip(Fault("hal_write_error", float(wst), 0.0, t_ns, seq))
             state = State.FAULT
             self.u_V = self.safe_V
@@ -254,12 +321,96 @@ class LoopBody:
             applied = rig.applied_u_V
         if self._last_wst is not Status.OK:
             wst = self._last_wst
-        flags = ((FLAG_X_VALID if m.x_valid else 0) | (FLAG_F_VALID if m.f_valid else 0)
-                 | (FLAG_READ_ERROR if status is not Status.OK else 0)
-                 | (FLAG_WRITE_ERROR if wst is not Status.OK else 0) | (FLAG_LIMITED if limited else 0))
+        c = self._ctl_st
+        phase = max(self.seqn.index, 0)
+        flags = sample_flags(m.x_valid, m.f_valid, status is not Status.OK, wst is not Status.OK, limited)
         self.sink.emit((seq, t_ns, lateness_ns, t_ns * 1e-9, m.x_um, m.f_uN, xr, fr, applied, u_raw,
-                        ctl_out.s, ctl_out.sigma, ctl_out.k_hat, ctl_out.H_hat, ctl_out.Xi, self._k_f,
+                        c[OUT_S], c[OUT_SIGMA], c[OUT_K_HAT], c[OUT_H_HAT], c[OUT_XI], self._k_f,
                         phase, int(state), flags, 0))
         self.last_seq = seq
         self.last_t_ns = t_ns
         return state
+
+    def _from_kernel(self, t_ns: int) -> None:
+        """After a block stopped inside a tick: the measurement the kernel read, in :attr:`m`."""
+        m = self.m
+        mc = self._mc
+        m.f_uN = mc[M_F_UN]
+        m.x_um = mc[M_X_UM]
+        m.f_valid = mc[M_F_VALID] > 0.5
+        m.x_valid = mc[M_X_VALID] > 0.5
+        m.t_ns = t_ns
+        self.rig.last_t_ns = t_ns
+
+    def _after_write_failed(self, seq: int, t_ns: int) -> State:
+        """Finish a block tick whose write failed (as :meth:`_output` does after a failed write)."""
+        out = self._out
+        self.u_V = out[O_U]
+        return self._output(seq, t_ns, 0, Status.OK, State.RUNNING, out[O_U_RAW], out[O_LIMITED] > 0.5,
+                            out[O_XR], out[O_FR], written=Status.ERROR)
+
+    # --- whole blocks (lockstep) ---------------------------------------------------------
+    @property
+    def block_ready(self) -> bool:
+        """Whether :meth:`run_block` can run now: compiled path, RUNNING, the simulated rig
+        with no injected fault, and a block buffer to write into."""
+        return (jit.ENABLED and self.lifecycle.state is State.RUNNING and not self.faults.enabled
+                and self._block_sink is not None and getattr(self.rig.backend, "fast_ok", False)
+                and self.seqn.index >= 0)
+
+    @property
+    def _block_sink(self) -> Any:
+        """The sink, when it offers its buffer's rows to the block kernel (:class:`~puncture_rt.loop.sinks.BlockSink`)."""
+        return self.sink if hasattr(self.sink, "rows") else None
+
+    def run_block(self, seq0: int, k0: int, period_ns: int, n: int) -> int:
+        """Run up to ``n`` RUNNING lockstep ticks (seq0.., deadline index k0..) in compiled code.
+
+        Only when :attr:`block_ready`. A tick that Python must see (a fault, a phase end,
+        the scenario's end, a failed write) is finished here in Python, exactly as
+        :meth:`tick` would finish it, and the block ends after it.
+
+        Returns
+        -------
+        int
+            Ticks completed (≥ 1 when n ≥ 1).
+        """
+        sink = self._block_sink
+        rig = self.rig
+        daq = rig.backend
+        plant = daq.physics
+        done = 0
+        out = self._out
+        mc = self._mc
+        running = int(State.RUNNING)
+        while done < n:
+            buf, b0 = sink.rows()
+            k, why, detail = lockstep_block(
+                n - done, seq0 + done, k0 + done, period_ns, self._t_run0, running,
+                daq.state, daq.params, plant.state, plant.params, daq.noise_f, daq.noise_x, self._ain,
+                rig.params, mc, self._sup_st, self._sup_pr, self._ctl_st, self._ctl_pr, self._sq_st,
+                self._ph, self._pos_pr, self._frc_pr, out, buf, b0)
+            if k:
+                sink.advance(k)
+                done += k
+                rig.applied_u_V = out[O_APPLIED]
+            if why == EXIT_DONE:
+                break
+            if why == EXIT_NOISE:
+                daq.refill()
+                continue
+            if why == EXIT_CORE or why == EXIT_WRITE:
+                seq = seq0 + done
+                t_ns = (k0 + done) * period_ns
+                self._from_kernel(t_ns)
+                if why == EXIT_CORE:
+                    self._after_core(seq, t_ns, 0, Status.OK, detail)
+                else:
+                    self._after_write_failed(seq, t_ns)
+                done += 1
+                break
+            # EXIT_FULL: advance() has handed the full block on; go on
+        self.last_seq = seq0 + done - 1
+        self.last_t_ns = (k0 + done - 1) * period_ns
+        rig.last_t_ns = self.last_t_ns
+        return done

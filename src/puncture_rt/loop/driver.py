@@ -37,6 +37,8 @@ from puncture_rt.loop.summary import FaultReport, RunSummary
 
 #: tick(seq, k, t_ns, lateness_ns, missed) -> keep going
 TickFn = Callable[[int, int, int, int, int], bool]
+#: block(seq, k, n) -> (ticks done, keep going); (0, True): not now, tick one by one
+BlockFn = Callable[[int, int, int], tuple[int, bool]]
 
 _POLL_MASK = 63
 
@@ -126,6 +128,9 @@ class Run:
     fault_hold_ticks
         After a fault (without ``wait_for_start``), keep ticking at most this many ticks
         until the safe write succeeds: a failed write must not leave the output live.
+    blocks
+        Let a clock that can (the lockstep clock) run whole blocks of ticks in compiled
+        code (:meth:`tick_block`); False ticks one by one (same kernels, same results).
 
     Attributes
     ----------
@@ -136,13 +141,14 @@ class Run:
     """
 
     def __init__(self, body: LoopBody, clock: Clock, *, arm_ticks: int = 0, wait_for_start: bool = False,
-                 commands: CommandPort | None = None, fault_hold_ticks: int = 10_000) -> None:
+                 commands: CommandPort | None = None, fault_hold_ticks: int = 10_000, blocks: bool = True) -> None:
         self.body = body
         self.clock = clock
         self.arm_ticks = arm_ticks
         self.wait_for_start = wait_for_start
         self.commands = commands
         self.fault_hold_ticks = fault_hold_ticks
+        self.blocks = blocks
         self.stop_reason: str | None = None
         self.interrupted = False
         self.remote_commands = 0
@@ -193,8 +199,29 @@ class Run:
     # ------------------------------------------------------------------ the tick
     def tick(self, seq: int, k: int, t_ns: int, late: int, missed: int) -> bool:
         """One clock tick: the body, the fault stall, the mailbox, the automatic commands."""
+        state = self.body.tick(seq, t_ns, late, missed)
+        return self._after_tick(seq, k, t_ns, missed, state)
+
+    def tick_block(self, seq: int, k: int, n: int) -> tuple[int, bool]:
+        """Up to ``n`` lockstep ticks from (seq, k) in one compiled block (:meth:`LoopBody.run_block`).
+
+        Only while nothing needs the per-tick path: RUNNING on the simulated rig with no
+        injected fault, no mailbox, no stop requested. Otherwise returns (0, True) and
+        the clock ticks one by one. The last tick of a block goes through the same
+        bookkeeping as :meth:`tick`.
+        """
         body = self.body
-        state = body.tick(seq, t_ns, late, missed)
+        if n <= 0 or not self.blocks or self.commands is not None or self.stop_reason is not None or not body.block_ready:
+            return 0, True
+        done = body.run_block(seq, k, self.clock.period_ns, n)
+        state = body.state
+        self.running_ticks += done - 1
+        last = seq + done - 1
+        return done, self._after_tick(last, k + done - 1, (k + done - 1) * self.clock.period_ns, 0, state)
+
+    def _after_tick(self, seq: int, k: int, t_ns: int, missed: int, state: State) -> bool:
+        """Everything of a tick after the body: counters, the fault stall, the mailbox, the automatic commands."""
+        body = self.body
         self.ticks = seq + 1
         self.missed_periods += missed
         if state is State.RUNNING:
@@ -241,11 +268,12 @@ class Run:
             if self.arm_ticks <= 0 and not self.wait_for_start:
                 self.k_start = 0
                 body.command(Command.START, t_ns=0, seq=0)
+            run = getattr(self.clock, "run_blocks", None)
             if signals:
                 with stop_signals(self.on_signal):
-                    self.clock.run(self.tick)
+                    run(self.tick, self.tick_block) if run is not None else self.clock.run(self.tick)
             else:
-                self.clock.run(self.tick)
+                run(self.tick, self.tick_block) if run is not None else self.clock.run(self.tick)
         finally:
             body.deactivate()
             self.wall_s = time.perf_counter() - wall0

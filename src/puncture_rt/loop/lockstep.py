@@ -25,7 +25,7 @@ import numpy as np
 from puncture_rt.analysis.metrics import running_samples, summarize
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig
-from puncture_rt.loop.driver import Clock, Run, TickFn, run_metadata
+from puncture_rt.loop.driver import BlockFn, Clock, Run, TickFn, run_metadata
 from puncture_rt.loop.sinks import BlockSink
 from puncture_rt.loop.summary import RunSummary
 from puncture_rt.loop.wiring import build_body
@@ -63,6 +63,14 @@ class LockstepClock:
 
     def run(self, tick: TickFn) -> None:
         """Tick until ``tick`` returns False or ``max_ticks`` ran (see :class:`~puncture_rt.loop.driver.Clock`)."""
+        self.run_blocks(tick, None)
+
+    def run_blocks(self, tick: TickFn, block: BlockFn | None) -> None:
+        """As :meth:`run`, and whole blocks of ticks through ``block`` whenever it takes them.
+
+        A block runs at most up to the next progress report, so reports (and a stop
+        asked for by a signal) come as often as tick by tick would bring them.
+        """
         period = self.period_ns
         progress = self.progress
         total = self.progress_total
@@ -72,6 +80,22 @@ class LockstepClock:
         missed = 0
         seq = 0
         while seq < self.max_ticks:
+            if block is not None and not late and not missed:
+                end = self.max_ticks if progress is None else min(self.max_ticks, (seq // report + 1) * report)
+                n_block = end - seq
+                done, keep = block(seq, k, n_block)
+                if done:
+                    seq += done
+                    k += done
+                    if not keep:
+                        break
+                    if self._stall_ns:  # pragma: no cover - stalls come from fault injection, which keeps per-tick
+                        missed, late = divmod(self._stall_ns, period)
+                        k += missed
+                        self._stall_ns = 0
+                    if progress is not None and seq % report == 0:
+                        progress(min(seq, total), total)
+                    continue
             keep = tick(seq, k, k * period + late, late, missed)
             seq += 1
             if not keep:
@@ -215,6 +239,7 @@ def simulate(
     keep_samples: bool = True,
     tick_schedule: Sequence[TickTime] | None = None,
     arm_ticks: int = 0,
+    block: bool = True,
 ) -> SimResult:
     """Run the configured scenario on the simulated rig in lockstep.
 
@@ -238,6 +263,10 @@ def simulate(
     arm_ticks
         Stay ARMED until deadline index ``arm_ticks`` before the automatic START, as
         ``run`` does for its ``arm_s`` (0: start on the first tick).
+    block
+        Run whole blocks of RUNNING ticks inside compiled code where possible (the
+        default); False ticks one by one through the same kernels (bit-identical
+        results; for tests and benchmarks).
 
     Returns
     -------
@@ -256,11 +285,11 @@ def simulate(
         recorder = McapRecorder(out_path, t0_ns=t0_wall_ns, compression=run.recording.compression,
                                 chunk_size=run.recording.chunk_size_bytes)
 
-    def on_block(block: np.ndarray) -> None:
+    def on_block(chunk: np.ndarray) -> None:
         if keep_samples:
-            blocks.append(block)
+            blocks.append(chunk)
         if recorder is not None:
-            recorder.write_samples(block, phase_names)
+            recorder.write_samples(chunk, phase_names)
 
     def on_event(t_ns: int, seq: int, kind: str, detail: dict[str, object]) -> None:
         sink.flush()
@@ -287,7 +316,7 @@ def simulate(
     resolved, extra = run_metadata(cfg, name, clock.name, start_time_ns=t0_wall_ns)
     if recorder is not None:
         recorder.write_run_metadata(resolved, phase_names, extra)
-    run_obj = Run(body, clock, arm_ticks=arm_ticks)
+    run_obj = Run(body, clock, arm_ticks=arm_ticks, blocks=block)
     body.rig.open()
     try:
         run_obj.execute()
@@ -303,3 +332,18 @@ def simulate(
         recorder.close(summary.to_dict())
     return SimResult(summary=summary, samples=samples, phase_names=phase_names, events=events,
                      out_path=out_path, wall_s=run_obj.wall_s)
+
+
+def warm_up() -> float:
+    """Compile (or load from numba's cache) every kernel of the hot path; return the seconds it took.
+
+    Runs a 10 ms lockstep simulation of the embedded defaults, in blocks and tick by tick,
+    which reaches every kernel of both paths.
+    """
+    from puncture_rt.config.loading import resolve
+
+    t0 = time.perf_counter()
+    cfg = resolve(None)
+    simulate(cfg, duration_s=0.01)
+    simulate(cfg, duration_s=0.01, block=False)
+    return time.perf_counter() - t0

@@ -50,6 +50,19 @@ class BlockSink:
         """Forward an event."""
         self._on_event(t_ns, seq, kind, detail)
 
+    def rows(self) -> tuple[np.ndarray, int]:
+        """The buffer and its first free row, for a kernel that writes samples in place."""
+        return self._buf, self._n
+
+    def advance(self, k: int) -> None:
+        """``k`` rows from the first free one were written in place; hand the block on when full."""
+        n = self._n + k
+        self.count += k
+        if n >= len(self._buf):
+            self._on_block(self._buf.copy())
+            n = 0
+        self._n = n
+
     def flush(self) -> None:
         """Hand on the partial block."""
         if self._n:

@@ -1,0 +1,216 @@
+"""The loop body's arithmetic as compiled kernels: one running tick, and whole lockstep blocks.
+
+:func:`body_core` is the RUNNING part of :meth:`LoopBody.tick
+<puncture_rt.loop.body.LoopBody.tick>` after the HAL read: deadline and input checks
+(the supervisor's kernels), the phase-end test (:func:`~puncture_rt.references.sequence.phase_due`),
+the references, the controller step and the output limits. The Python body calls it once
+per tick, and handles in Python what the kernel hands back: a fault, a phase end or the
+scenario's end (events, lifecycle, impedance changes).
+
+:func:`lockstep_block` runs whole blocks of lockstep ticks on the simulated rig inside
+compiled code: the simulated DAQ read, the drivers' conversion, :func:`body_core`, the
+amplifier command and write, and the sample record. It stops *before* finishing a tick
+that Python must see (a fault, a phase end, the scenario's end, a failed write) and
+returns where it stopped, so the body finishes that tick exactly as the per-tick path
+would; and it stops between ticks when the noise block is used up (Python draws the
+next one, as the per-tick path does).
+
+Every equation used here lives in its own module; this module only composes them.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from puncture_rt.controllers.kernel import (OUT_H_HAT, OUT_K_HAT, OUT_S, OUT_SIGMA, OUT_XI, controller_applied,
+                                            controller_step)
+from puncture_rt.hal.rig import M_F_UN, M_F_VALID, M_T_NS, M_X_UM, M_X_VALID, rig_command, rig_convert, rig_to_daq
+from puncture_rt.hal.sim.daq import NOISE_BLOCK, NOISE_I, daq_read, daq_write
+from puncture_rt.jit import FloatBuf, njit
+from puncture_rt.loop.supervisor import supervisor_check_inputs, supervisor_check_timing, supervisor_limit
+from puncture_rt.recording.schema import FLAG_F_VALID, FLAG_LIMITED, FLAG_READ_ERROR, FLAG_WRITE_ERROR, FLAG_X_VALID
+from puncture_rt.references.sequence import SQ_ENTERED_NS, phase_due
+from puncture_rt.references.trajectory import trajectory_at
+
+# --- the phase container (one per body, rewritten in place at every phase entry) ------------
+PH_DURATION_NS = 0     #: phase duration, ns
+PH_DROP_UN = 1         #: force drop that ends the phase, µN (NaN: none)
+PH_LAST_RUNS_ON = 2    #: 1.0: the last phase runs on past its duration (a --duration cap is set)
+PH_LIMIT_NS = 3        #: run-length cap, ns since START (−1: none)
+PH_POS_KIND = 4        #: position reference kind (references.trajectory)
+PH_FRC_KIND = 5        #: force reference kind
+PH_K_F = 6             #: the phase impedance's k_f (recorded)
+PH_INDEX = 7           #: phase index (recorded)
+PH_SIZE = 8
+
+# --- the per-tick outputs of body_core ---------------------------------------------------------
+O_XR = 0        #: desired position, µm
+O_FR = 1        #: desired force, µN
+O_U_RAW = 2     #: controller output before limits, V
+O_U = 3         #: limited command, V
+O_LIMITED = 4   #: 1.0 when the limits changed the command
+O_FAULT = 5     #: supervisor fault code (supervisor.FAULT_CHECKS)
+O_APPLIED = 6   #: voltage that reached the plant (lockstep_block), V
+O_SIZE = 8
+
+# --- body_core results --------------------------------------------------------------------------
+CORE_OK = 0     #: the command is in out[O_U]
+CORE_FAULT = 1  #: a check tripped: code in out[O_FAULT], value/limit in the supervisor's state
+CORE_DUE = 2    #: the phase is due to end, or the run-length cap is reached: Python takes over
+
+# --- lockstep_block exits ------------------------------------------------------------------------
+EXIT_DONE = 0    #: all requested ticks ran
+EXIT_CORE = 1    #: stopped inside tick i after body_core (its result in the return value)
+EXIT_WRITE = 2   #: stopped inside tick i after a failed write (status returned)
+EXIT_NOISE = 3   #: stopped before tick i: the noise block is used up
+EXIT_FULL = 4    #: the sample buffer is full (before tick i)
+
+
+@njit
+def sample_flags(x_valid: bool, f_valid: bool, read_error: bool, write_error: bool, limited: bool) -> int:
+    """The sample's ``flags`` byte (recording.schema FLAG_*)."""
+    flags = 0
+    if x_valid:
+        flags |= FLAG_X_VALID
+    if f_valid:
+        flags |= FLAG_F_VALID
+    if read_error:
+        flags |= FLAG_READ_ERROR
+    if write_error:
+        flags |= FLAG_WRITE_ERROR
+    if limited:
+        flags |= FLAG_LIMITED
+    return flags
+
+
+@njit
+def body_core(stage: int, sup_st: FloatBuf, sup_pr: FloatBuf, ctl_st: FloatBuf, ctl_pr: FloatBuf,
+              sq_st: FloatBuf, ph: FloatBuf, pos_pr: FloatBuf, frc_pr: FloatBuf, m: FloatBuf,
+              seq: int, t_run_ns: int, missed: int, read_status: int, out: FloatBuf) -> int:
+    """One RUNNING tick after the HAL read.
+
+    Parameters
+    ----------
+    stage
+        0: the whole tick (checks, phase-end test, step); 1: the step only (Python has
+        just handled a phase entry for this tick).
+    sup_st, sup_pr, ctl_st, ctl_pr, sq_st
+        The supervisor's, controller's and phase sequence's containers.
+    ph, pos_pr, frc_pr
+        The current phase (PH_*) and its references' parameters.
+    m
+        The measurement (hal.rig M_*): µN, µm, validity, ns.
+    seq, t_run_ns, missed, read_status
+        Tick index, time since START (ns), periods skipped before this tick, the read's status.
+    out
+        Receives the outputs (O_*).
+
+    Returns
+    -------
+    int
+        CORE_OK, CORE_FAULT or CORE_DUE.
+    """
+    f_uN = m[M_F_UN]
+    x_um = m[M_X_UM]
+    if stage == 0:
+        code = supervisor_check_timing(sup_st, sup_pr, missed, seq)
+        if code == 0:
+            code = supervisor_check_inputs(sup_st, sup_pr, f_uN, x_um, m[M_F_VALID] > 0.5, m[M_X_VALID] > 0.5,
+                                           read_status)
+        if code != 0:
+            out[O_FAULT] = code
+            return CORE_FAULT
+        if phase_due(sq_st, ph[PH_DURATION_NS], ph[PH_DROP_UN], ph[PH_LAST_RUNS_ON] > 0.5, t_run_ns, f_uN) != 0:
+            return CORE_DUE
+        if ph[PH_LIMIT_NS] >= 0.0 and t_run_ns >= ph[PH_LIMIT_NS]:
+            return CORE_DUE
+    tau = (t_run_ns - sq_st[SQ_ENTERED_NS]) * 1e-9
+    xr, xrd, xrdd = trajectory_at(int(ph[PH_POS_KIND]), pos_pr, tau)
+    fr, _fd, _fdd = trajectory_at(int(ph[PH_FRC_KIND]), frc_pr, tau)
+    u_raw = controller_step(ctl_st, ctl_pr, x_um, f_uN, xr, xrd, xrdd, fr)
+    u, limited = supervisor_limit(sup_st, sup_pr, u_raw)
+    out[O_XR] = xr
+    out[O_FR] = fr
+    out[O_U_RAW] = u_raw
+    out[O_U] = u
+    out[O_LIMITED] = 1.0 if limited else 0.0
+    return CORE_OK
+
+
+@njit
+def lockstep_block(n: int, seq0: int, k0: int, period_ns: int, t_start_ns: int, state_code: int,
+                   dst: FloatBuf, dpr: FloatBuf, pst: FloatBuf, ppr: FloatBuf, noise_f: FloatBuf,
+                   noise_x: FloatBuf, ain: FloatBuf, rpr: FloatBuf, m: FloatBuf,
+                   sup_st: FloatBuf, sup_pr: FloatBuf, ctl_st: FloatBuf, ctl_pr: FloatBuf, sq_st: FloatBuf,
+                   ph: FloatBuf, pos_pr: FloatBuf, frc_pr: FloatBuf, out: FloatBuf,
+                   buf: Any, b0: int) -> tuple[int, int, int]:
+    """Up to ``n`` RUNNING lockstep ticks on the simulated rig, samples into ``buf[b0:]``.
+
+    Tick i runs at t = (k0 + i)·Δt with no lateness and no missed period (the lockstep
+    clock's stalls come from fault injection, which keeps the per-tick path).
+
+    Parameters
+    ----------
+    n, seq0, k0, period_ns
+        Ticks at most, the first tick's seq and deadline index, Δt (ns).
+    t_start_ns
+        Time of START, ns (t_run = t − t_start).
+    state_code
+        ``int(State.RUNNING)``, recorded in each sample.
+    dst, dpr, pst, ppr, noise_f, noise_x, ain
+        The simulated DAQ's and plant's containers, the noise block, the raw-input container.
+    rpr, m
+        The rig's calibrations and the measurement container.
+    sup_st, sup_pr, ctl_st, ctl_pr, sq_st, ph, pos_pr, frc_pr, out
+        As :func:`body_core`.
+    buf, b0
+        The structured sample buffer (recording.schema.SAMPLE_DTYPE) and the first free row.
+
+    Returns
+    -------
+    tuple of int
+        (ticks completed, exit reason EXIT_*, detail: body_core's result or the write status).
+    """
+    cap = len(buf) - b0
+    for i in range(n):
+        if i >= cap:
+            return i, EXIT_FULL, 0
+        if dst[NOISE_I] >= NOISE_BLOCK:
+            return i, EXIT_NOISE, 0
+        seq = seq0 + i
+        t_ns = (k0 + i) * period_ns
+        daq_read(dst, dpr, pst, ppr, noise_f, noise_x, t_ns, ain)
+        rig_convert(rpr, ain, m)
+        m[M_T_NS] = t_ns
+        r = body_core(0, sup_st, sup_pr, ctl_st, ctl_pr, sq_st, ph, pos_pr, frc_pr, m, seq,
+                      t_ns - t_start_ns, 0, 0, out)
+        if r != CORE_OK:
+            return i, EXIT_CORE, r
+        u = rig_command(rpr, out[O_U])
+        wst = daq_write(dst, dpr, pst, ppr, rig_to_daq(rpr, u))
+        if wst != 0:
+            return i, EXIT_WRITE, wst
+        out[O_APPLIED] = u
+        controller_applied(ctl_st, ctl_pr, u)
+        rec = buf[b0 + i]
+        rec["seq"] = seq
+        rec["t_ns"] = t_ns
+        rec["lateness_ns"] = 0
+        rec["t_s"] = t_ns * 1e-9
+        rec["x_um"] = m[M_X_UM]
+        rec["f_un"] = m[M_F_UN]
+        rec["x_ref_um"] = out[O_XR]
+        rec["f_ref_un"] = out[O_FR]
+        rec["u_v"] = u
+        rec["u_raw_v"] = out[O_U_RAW]
+        rec["s"] = ctl_st[OUT_S]
+        rec["sigma"] = ctl_st[OUT_SIGMA]
+        rec["k_hat"] = ctl_st[OUT_K_HAT]
+        rec["h_hat"] = ctl_st[OUT_H_HAT]
+        rec["xi"] = ctl_st[OUT_XI]
+        rec["k_f"] = ph[PH_K_F]
+        rec["phase"] = int(ph[PH_INDEX])
+        rec["state"] = state_code
+        rec["flags"] = sample_flags(m[M_X_VALID] > 0.5, m[M_F_VALID] > 0.5, False, False, out[O_LIMITED] > 0.5)
+        rec["pad"] = 0
+    return n, EXIT_DONE, 0
