@@ -1,10 +1,13 @@
-"""The one step interface shared by the four controllers, and the control-law skeleton.
+"""The one step interface shared by the four controllers.
 
 Every controller computes (eqs. 24, 26, 29–31)
 
     u = M̃·(Q − (Ĥ + α·Ξ(t−Δt)) − k̂·sign(s))
 
 and differs only in how s and Q come from the errors (its manifold and reaching law).
+The equations are kernels (:mod:`puncture_rt.controllers.kernel`) over the controller's
+one state and one params container; a step is one call of
+:func:`~puncture_rt.controllers.kernel.controller_step`.
 """
 
 from __future__ import annotations
@@ -13,11 +16,15 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import ClassVar
 
+from puncture_rt import jit
 from puncture_rt.config.controller import ControllerName, Gains, Impedance
 from puncture_rt.controllers.adaptive import AdaptiveGain
 from puncture_rt.controllers.filters import Differentiator
-from puncture_rt.controllers.manifolds import sign
+from puncture_rt.controllers.kernel import (OUT_H_HAT, OUT_K_HAT, OUT_S, OUT_SIGMA, OUT_U_V, OUT_XI,
+                                            P_DIFF, P_GAIN, P_LAW, P_M, P_TDE, PARAMS_SIZE, S_DIFF, S_GAIN,
+                                            S_TDE, STATE_SIZE, controller_applied, controller_step)
 from puncture_rt.controllers.tde import TimeDelayEstimator
+from puncture_rt.jit import FloatBuf
 
 
 @dataclass(slots=True)
@@ -61,19 +68,51 @@ class Controller(ABC):
 
     name: ClassVar[ControllerName]
     uses_alpha: ClassVar[bool] = True
+    #: the law's code in ``params[P_LAW]`` (:mod:`puncture_rt.controllers.kernel`)
+    law: ClassVar[int]
 
     def __init__(self, gains: Gains, impedance: Impedance) -> None:
         self.gains = gains
         self.impedance = impedance
-        dt = gains.dt_s
-        self._M = gains.M_tilde
-        self.diff = Differentiator(dt, velocity=gains.velocity_filter, accel=gains.accel_filter)
-        self.tde = TimeDelayEstimator(
-            gains.M_tilde, gains.alpha if self.uses_alpha else 0.0, accel_filter=gains.accel_filter, dt_s=dt
-        )
-        self.gain = AdaptiveGain(gamma=gains.gamma, mu=gains.mu, k_m=gains.k_m, k0=gains.k_hat_initial, dt_s=dt)
-        self.out = ControlOutput(k_hat=self.gain.k_hat)
+        #: the controller's whole state, one flat float container (outputs at ``OUT_*``)
+        self.state: FloatBuf = jit.zeros(STATE_SIZE)
+        #: the controller's parameters, one flat float container
+        self.params: FloatBuf = jit.zeros(PARAMS_SIZE)
+        self.out = ControlOutput()
         self.active = False
+        self._build()
+
+    def _build(self) -> None:
+        """(Re)write both containers as for a newly built controller, in place.
+
+        The piece wrappers are rebuilt as views onto their slots; the container
+        objects and :attr:`out` keep their identity (the loop holds references to them).
+        """
+        gains = self.gains
+        st, pr = self.state, self.params
+        for i in range(len(st)):
+            st[i] = 0.0
+        for i in range(len(pr)):
+            pr[i] = 0.0
+        dt = gains.dt_s
+        pr[P_LAW] = float(self.law)
+        pr[P_M] = gains.M_tilde
+        self._M = gains.M_tilde
+        self.diff = Differentiator(dt, velocity=gains.velocity_filter, accel=gains.accel_filter,
+                                   at=(st, S_DIFF, pr, P_DIFF))
+        self.tde = TimeDelayEstimator(
+            gains.M_tilde, gains.alpha if self.uses_alpha else 0.0, accel_filter=gains.accel_filter, dt_s=dt,
+            at=(st, S_TDE, pr, P_TDE))
+        self.gain = AdaptiveGain(gamma=gains.gamma, mu=gains.mu, k_m=gains.k_m, k0=gains.k_hat_initial, dt_s=dt,
+                                 at=(st, S_GAIN, pr, P_GAIN))
+        self._build_law(self.impedance)
+        st[OUT_K_HAT] = self.gain.k_hat
+        self._read_out()
+
+    def _read_out(self) -> None:
+        """Copy the six outputs from :attr:`state` into :attr:`out`."""
+        out = self.out
+        out.u_V, out.s, out.sigma, out.k_hat, out.H_hat, out.Xi = self._outputs()
 
     # ------------------------------------------------------------------ lifecycle hooks
     def on_activate(self, u_V: float) -> None:
@@ -82,20 +121,16 @@ class Controller(ABC):
         Integrators (manifold, reaching law) are zero, k̂ = k̂(0) (k_m unless
         ``gains.k_hat0``), and the derivative, z and TDE histories are primed: from the
         first sample of the run, and from ``u_V``, the voltage applied now (the
-        TDE's u(t−Δt), eq. 16). The state is rebuilt by the constructors themselves, so
-        any state a controller adds is reset too; :attr:`out` keeps its identity.
+        TDE's u(t−Δt), eq. 16). Both containers are rewritten in place by the same code
+        that builds a new controller, so any state a controller adds is reset too; the
+        containers and :attr:`out` keep their identity.
 
         Parameters
         ----------
         u_V
             Voltage at the plant when the controller takes over (the safe voltage), V.
         """
-        out = self.out
-        type(self).__init__(self, self.gains, self.impedance)
-        fresh = self.out
-        out.u_V, out.s, out.sigma, out.k_hat, out.H_hat, out.Xi = (
-            fresh.u_V, fresh.s, fresh.sigma, fresh.k_hat, fresh.H_hat, fresh.Xi)
-        self.out = out
+        self._build()
         self.tde.applied(u_V)
         self.active = True
 
@@ -146,11 +181,11 @@ class Controller(ABC):
 
     def applied(self, u_V: float) -> None:
         """Feed back the voltage that reached the plant (after limits); TDE uses it next step."""
-        self.tde.applied(u_V)
+        controller_applied(self.state, self.params, u_V)
 
     def step(self, x_um: float, f_uN: float, xd_um: float, xd_dot: float, xd_ddot: float,
              fd_uN: float) -> ControlOutput:
-        """One control step.
+        """One control step: one call of :func:`~puncture_rt.controllers.kernel.controller_step`.
 
         Parameters
         ----------
@@ -166,31 +201,24 @@ class Controller(ABC):
         ControlOutput
             The command u (V) and internal signals (the same object every step).
         """
-        e_p = x_um - xd_um
-        e_f = f_uN - fd_uN
-        v, a_prev = self.diff.update(x_um)
-        e_p_dot = v - xd_dot
-        comp = self.tde.update(a_prev)
-        q, s, sig_ = self._law(e_p, e_p_dot, e_f, xd_ddot)
-        k = self.gain.update(s)
-        u = self._M * (q - comp - k * sign(s))
-        self.tde.applied(u)  # until the loop reports what was really applied
+        controller_step(self.state, self.params, x_um, f_uN, xd_um, xd_dot, xd_ddot, fd_uN)
         out = self.out
-        out.u_V = u
-        out.s = s
-        out.sigma = sig_
-        out.k_hat = k
-        out.H_hat = self.tde.H_hat
-        out.Xi = self.tde.Xi
+        out.u_V, out.s, out.sigma, out.k_hat, out.H_hat, out.Xi = self._outputs()
         return out
 
+    def _outputs(self) -> tuple[float, float, float, float, float, float]:
+        """The six outputs as Python floats, in ``OUT_*`` order."""
+        st = self.state
+        return (float(st[OUT_U_V]), float(st[OUT_S]), float(st[OUT_SIGMA]), float(st[OUT_K_HAT]),
+                float(st[OUT_H_HAT]), float(st[OUT_XI]))
+
     @abstractmethod
-    def _law(self, e_p: float, e_p_dot: float, e_f: float, xd_ddot: float) -> tuple[float, float, float]:
-        """Return (Q, s, σ-like signal) for this step, Q in µm/s²."""
+    def _build_law(self, impedance: Impedance) -> None:
+        """Build the law's pieces (manifold, ...) as views onto their slots of the containers."""
 
     @abstractmethod
     def _set_impedance(self, impedance: Impedance) -> None:
-        """Push new impedance parameters into the manifold pieces."""
+        """Push new impedance parameters into the manifold pieces (params, in place)."""
 
     @abstractmethod
     def _restart(self) -> None:

@@ -9,7 +9,9 @@ controller     TDE           manifold variable        ż(t−Δt) in Q     equat
 ``aretdic``    enhanced (α)  σ = z + z(t−Δt) (eq. 17)  yes              24, 26
 =============  ============  =======================  ===============  =========
 
-Reading decisions are listed in ``docs/controllers.md``.
+The laws themselves are the kernels of :mod:`puncture_rt.controllers.kernel` (chosen by
+the class's :attr:`~Controller.law` code); the classes build the pieces onto the
+controller's containers. Reading decisions are listed in ``docs/controllers.md``.
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ from __future__ import annotations
 from puncture_rt.config.controller import ControllerName, Gains, Impedance
 from puncture_rt.controllers.base import Controller
 from puncture_rt.controllers.impedance import ImpedanceFilter
+from puncture_rt.controllers.kernel import (LAW_ARETDIC, LAW_ARETDIC_I, LAW_ARETDIC_NOZDOT, LAW_ARTDIC, LAW_TDIC,
+                                            P_IMP, P_ITSM, P_REACH, P_ZF, S_MANIFOLD, S_REACH, S_ZF)
 from puncture_rt.controllers.manifolds import ImpedanceManifold, ItsmManifold
 from puncture_rt.controllers.reaching import SuperTwistingReachingLaw
 
@@ -30,11 +34,12 @@ class TDIC(Controller):
 
     name = ControllerName.TDIC
     uses_alpha = False
+    law = LAW_TDIC
 
-    def __init__(self, gains: Gains, impedance: Impedance) -> None:
+    def _build_law(self, impedance: Impedance) -> None:
         self.manifold = ImpedanceManifold(m_d=impedance.m_d, b_d=impedance.b_d, k_d=impedance.k_d,
-                                          k_f=impedance.k_f, dt_s=gains.dt_s)
-        super().__init__(gains, impedance)
+                                          k_f=impedance.k_f, dt_s=self.gains.dt_s,
+                                          at=(self.state, S_MANIFOLD, self.params, P_IMP))
 
     def _set_impedance(self, impedance: Impedance) -> None:
         self.manifold.set_impedance(m_d=impedance.m_d, b_d=impedance.b_d, k_d=impedance.k_d, k_f=impedance.k_f)
@@ -42,43 +47,27 @@ class TDIC(Controller):
     def _restart(self) -> None:
         self.manifold.restart()
 
-    def _law(self, e_p: float, e_p_dot: float, e_f: float, xd_ddot: float) -> tuple[float, float, float]:
-        s = self.manifold.update(e_p, e_p_dot, e_f)
-        return xd_ddot - self.manifold.drive, s, e_p_dot
-
 
 class _ZController(Controller):
     """Shared composition of the z-based controllers: z filter, ITSM, super-twisting law."""
 
-    proposed_manifold: bool = False
+    proposed_manifold: bool = False  # σ = z + z(t−Δt) (eq. 17), else v = z
     zdot_term: bool = True  # −ż(t−Δt) in Q, with the proposed manifold (eq. 20)
 
-    def __init__(self, gains: Gains, impedance: Impedance) -> None:
-        dt = gains.dt_s
-        self.zf = ImpedanceFilter(impedance, dt)
-        self.manifold = ItsmManifold(c1=gains.c1, c2=gains.c2, rho=gains.rho, dt_s=dt)
-        self.reach = SuperTwistingReachingLaw(k1=gains.k1, k2=gains.k2, k3=gains.k3, p=gains.p, dt_s=dt)
-        super().__init__(gains, impedance)
+    def _build_law(self, impedance: Impedance) -> None:
+        g = self.gains
+        dt = g.dt_s
+        st, pr = self.state, self.params
+        self.zf = ImpedanceFilter(impedance, dt, at=(st, S_ZF, pr, P_ZF))
+        self.manifold = ItsmManifold(c1=g.c1, c2=g.c2, rho=g.rho, dt_s=dt, at=(st, S_MANIFOLD, pr, P_ITSM))
+        self.reach = SuperTwistingReachingLaw(k1=g.k1, k2=g.k2, k3=g.k3, p=g.p, dt_s=dt,
+                                              at=(st, S_REACH, pr, P_REACH))
 
     def _set_impedance(self, impedance: Impedance) -> None:
         self.zf.set_impedance(impedance)
 
     def _restart(self) -> None:
         self.manifold.restart()
-
-    def _law(self, e_p: float, e_p_dot: float, e_f: float, xd_ddot: float) -> tuple[float, float, float]:
-        zf = self.zf
-        z = zf.update(e_p, e_p_dot, e_f)
-        q = xd_ddot - zf.upsilon * e_p_dot - zf.e_fl_dot
-        if self.proposed_manifold:
-            v = z + zf.z_prev          # σ = z + z(t−Δt)
-            if self.zdot_term:
-                q -= zf.z_dot_prev     # −ż(t−Δt), eq. 20
-        else:
-            v = z
-        s = self.manifold.update(v)
-        q += self.reach.update(s) - self.manifold.drive
-        return q, s, v
 
 
 class ARTDIC(_ZController):
@@ -90,12 +79,14 @@ class ARTDIC(_ZController):
 
     name = ControllerName.ARTDIC
     uses_alpha = False
+    law = LAW_ARTDIC
 
 
 class ARETDIC_I(_ZController):  # noqa: N801 - the paper's name
     """Eq. 31: ARTDIC with the enhanced estimate −(1+α)·M̃·Ĥ + α·M̃·Ĥ(t−Δt)."""
 
     name = ControllerName.ARETDIC_I
+    law = LAW_ARETDIC_I
 
 
 class ARETDIC(_ZController):
@@ -107,6 +98,7 @@ class ARETDIC(_ZController):
 
     name = ControllerName.ARETDIC
     proposed_manifold = True
+    law = LAW_ARETDIC
 
 
 class ARETDIC_NoZdot(ARETDIC):  # noqa: N801
@@ -121,6 +113,7 @@ class ARETDIC_NoZdot(ARETDIC):  # noqa: N801
 
     name = ControllerName.ARETDIC_NOZDOT
     zdot_term = False
+    law = LAW_ARETDIC_NOZDOT
 
 
 _REGISTRY: dict[ControllerName, type[Controller]] = {
