@@ -13,6 +13,7 @@ from puncture_rt.config.sim import (
 )
 from puncture_rt.hal.base import AnalogIn, Status
 from puncture_rt.hal.sim import Plant, SimDaq
+from puncture_rt.hal.rig import Rig
 from puncture_rt.hal.sim.physics import expm, zoh
 
 PERIOD_NS = 100_000
@@ -339,3 +340,99 @@ def test_stiff_rig_is_the_default_with_a_160hz_stage() -> None:
         update={"stage": stiff.sim.stage})})
     assert stiff == same
     assert 0.105e-5 / stiff.sim.stage.M_true() == pytest.approx(1.061, abs=1e-3)
+
+
+def _zoh_closed_form(m: float, b: float, k: float, dt: float) -> tuple[float, ...]:
+    """Φ, Γ of the underdamped m·ẍ + b·ẋ + k·x = F in closed form."""
+    wn = math.sqrt(k / m)
+    z = b / (2.0 * math.sqrt(k * m))
+    wd = wn * math.sqrt(1.0 - z * z)
+    e, c, s = math.exp(-z * wn * dt), math.cos(wd * dt), math.sin(wd * dt)
+    p00, p01 = e * (c + z * wn / wd * s), e * s / wd
+    p10, p11 = -e * wn * wn / wd * s, e * (c - z * wn / wd * s)
+    return p00, p01, p10, p11, (1.0 - p00) / k, -p10 / k
+
+
+@pytest.mark.parametrize("m, b, k, dt", [(0.1, 10.0, 1.0e5, 25e-6), (0.122, 3.2, 3.9e4, 1e-4),
+                                         (0.1, 3.1, 3.9e4, 1e-3)])  # 7, 3 and 11 squarings
+def test_zoh_kernel_matches_expm_and_the_closed_form(m: float, b: float, k: float, dt: float) -> None:
+    """The scalar ZOH kernel is the series of `expm` written out for the 2×2 stage: same to ~1e-14."""
+    aug = np.zeros((3, 3))
+    aug[0, 1], aug[1, 0], aug[1, 1], aug[1, 2] = 1.0, -k / m, -b / m, 1.0 / m
+    e = expm(aug * dt)
+    ref = (e[0, 0], e[0, 1], e[1, 0], e[1, 1], e[0, 2], e[1, 2])
+    exact = _zoh_closed_form(m, b, k, dt)
+    got = zoh(m, b, k, dt)
+    scale = (1.0, dt, 1.0 / dt, 1.0, dt * dt / m, dt / m)  # each entry's natural size
+    for g, r, x, s in zip(got, ref, exact, scale):
+        assert abs(g - r) <= 1e-12 * s
+        assert abs(g - x) <= 1e-12 * s
+
+
+# ---------------------------------------------------------------------- compiled vs interpreted
+def _on_lists(d: SimDaq, r: Rig) -> None:
+    """Give a fresh SimDaq + Rig the interpreted path's containers (Python lists of floats)."""
+    def lst(buf: object) -> list[float]:
+        return [float(v) for v in buf]  # type: ignore[attr-defined]
+
+    d.state, d.params, d.noise_f, d.noise_x, d._ain = lst(d.state), lst(d.params), lst(d.noise_f), lst(d.noise_x), lst(d._ain)
+    d._fdrv.pr = d._xdrv.pr = d.params
+    d.physics.state, d.physics.params = lst(d.physics.state), lst(d.physics.params)
+    r.params, r._ainb, r._mb = lst(r.params), lst(r._ainb), lst(r._mb)
+    r.force.pr = r.position.pr = r.amplifier.pr = r.params
+
+
+def _cycles(r: Rig, n: int) -> list[tuple[float, ...]]:
+    from puncture_rt.hal.base import Measurement
+
+    d = r.backend
+    assert isinstance(d, SimDaq)
+    m = Measurement()
+    out = []
+    for k in range(1, n + 1):
+        t = k * PERIOD_NS + (37 * k % 5) * 11_111  # irregular: the plant advances 3..6 substeps
+        r.read(t, m)
+        u = 60.0 + 70.0 * math.sin(k * 3e-3) + (200.0 if k % 997 == 0 else 0.0)  # clamped spikes
+        r.write(math.nan if k % 1500 == 0 else u)
+        ph = d.physics
+        out.append((m.f_uN, m.x_um, float(m.f_valid), float(m.x_valid), float(m.t_ns), r.applied_u_V,
+                    d.last_write_V, ph.x_um, ph.v_um_s, ph.u_piezo_V, ph.h_V, ph.f_contact_uN, ph.t_s,
+                    float(ph.punctured), ph.puncture_t_s, ph.mass_kg))
+        if k == n // 2:
+            assert r.tare(50) is Status.OK
+    return out
+
+
+@pytest.mark.skipif(not __import__("puncture_rt.jit", fromlist=["ENABLED"]).ENABLED, reason="compiled path off")
+@pytest.mark.parametrize("sim", [
+    SimPhysics(),
+    SimPhysics(environment=Embryo()),
+    SimPhysics(load=Load(kind=LoadKind.INCREASING, gravity_axis=True), substeps=7),
+], ids=["default", "embryo", "increasing-load"])
+def test_compiled_and_interpreted_kernels_agree_bitwise(sim: SimPhysics, monkeypatch: pytest.MonkeyPatch) -> None:
+    """20 000 read/write cycles through the compiled kernels and through their `.py_func` on lists: equal."""
+    import puncture_rt.config.sim as config_sim
+    import puncture_rt.hal.drivers as drivers
+    import puncture_rt.hal.rig as rig_mod
+    import puncture_rt.hal.sim.daq as daq
+    import puncture_rt.hal.sim.physics as physics
+
+    cfg = RigConfig(sim=sim)
+    n = 20_000
+    compiled = _cycles(Rig(SimDaq(cfg, PERIOD_NS, 5), cfg), n)
+    kernels = 0
+    for mod in (config_sim, drivers, rig_mod, daq, physics):
+        for name, obj in list(vars(mod).items()):
+            if hasattr(obj, "py_func"):
+                monkeypatch.setattr(mod, name, obj.py_func)
+                kernels += 1
+    assert kernels >= 15
+    d = SimDaq(cfg, PERIOD_NS, 5)
+    r = Rig(d, cfg)
+    _on_lists(d, r)
+    interpreted = _cycles(r, n)
+    assert len(compiled) == len(interpreted) == n
+    for k, (a, b) in enumerate(zip(compiled, interpreted)):
+        assert a == b or all(x == y or (x != x and y != y) for x, y in zip(a, b)), (k, a, b)
+    if sim.environment.kind == "embryo":  # type: ignore[union-attr]
+        assert compiled[-1][13] == 1.0  # the run did puncture: the latch is compared too

@@ -14,6 +14,7 @@ from typing import Literal
 from pydantic import Field, model_validator
 
 from puncture_rt.config._base import Model
+from puncture_rt.jit import njit
 
 
 class Stage(Model):
@@ -110,8 +111,21 @@ class Load(Model):
             return 0.0
         if self.kind is LoadKind.CONSTANT:
             return self.mass_kg
-        frac = min(max(t_s / self.ramp_s, 0.0), 1.0)
-        return self.start_kg + (self.end_kg - self.start_kg) * frac
+        return ramp_mass_kg(self.start_kg, self.end_kg, self.ramp_s, t_s)
+
+
+@njit
+def ramp_mass_kg(start_kg: float, end_kg: float, ramp_s: float, t_s: float) -> float:
+    """The increasing load at time ``t_s``: linear from ``start_kg`` to ``end_kg`` over ``ramp_s``, kg.
+
+    A kernel (:mod:`puncture_rt.jit`): the simulated plant calls it on its hot path.
+    """
+    frac = t_s / ramp_s
+    if 0.0 > frac:  # min(max(frac, 0), 1) with Python's tie rules
+        frac = 0.0
+    if 1.0 < frac:
+        frac = 1.0
+    return start_kg + (end_kg - start_kg) * frac
 
 
 class SensorModel(Model):

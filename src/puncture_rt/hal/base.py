@@ -39,6 +39,14 @@ class AnalogIn:
     t_ns: int = 0                 # sample time on the backend's clock
 
 
+# The same sample as a flat float container (jit.zeros(AIN_SIZE)), for the kernels.
+AIN_FORCE_V = 0
+AIN_POSITION_V = 1
+AIN_ALARM = 2   # 0.0 / 1.0
+AIN_T_NS = 3    # whole ns, as a float
+AIN_SIZE = 4
+
+
 @dataclass(slots=True)
 class Measurement:
     """Converted sample in physical units; mutated in place by ``Rig.read``."""
@@ -48,6 +56,15 @@ class Measurement:
     x_valid: bool = False   # False: LK-H022 invalid / out of range
     f_valid: bool = False   # False: outside the AE081 range or NaN
     t_ns: int = 0
+
+
+# The same measurement as a flat float container (jit.zeros(M_SIZE)), for the kernels.
+M_F_UN = 0
+M_X_UM = 1
+M_F_VALID = 2   # 0.0 / 1.0
+M_X_VALID = 3   # 0.0 / 1.0
+M_T_NS = 4      # whole ns, as a float
+M_SIZE = 5
 
 
 class DaqBackend(ABC):

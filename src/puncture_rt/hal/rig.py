@@ -10,6 +10,14 @@ Backends are built by :func:`make_rig` / :func:`open_rig` from ``rig.backend``:
 * ``nidaq``: imported lazily from ``puncture_rt.hal.nidaq``, which must provide a
   ``NidaqBackend(rig: RigConfig, *, period_ns: int)`` :class:`DaqBackend` (the name
   ``NiDaq`` is accepted too). A missing module or driver raises HardwareError.
+
+Compiled path: the drivers' calibrations (tare included), the rail and the commandable
+interval live in one flat container, :attr:`Rig.params` (blocks at ``R_*``); the
+conversions of a read are the kernel :func:`rig_convert` (``AIN_*`` container → ``M_*``
+container), the command path :func:`rig_command` (the amplifier clamp) and
+:func:`rig_to_daq`. A backend with ``read_buf(t_ns, ain)`` (the simulated DAQ) fills
+the flat container directly; any other (NI-DAQmx) fills an :class:`AnalogIn`, which is
+copied over.
 """
 
 from __future__ import annotations
@@ -18,12 +26,64 @@ import importlib
 import math
 from types import TracebackType
 
+from collections.abc import Callable
+from typing import Any
+
+from puncture_rt import jit
 from puncture_rt.config.rig import Backend, RigConfig
 from puncture_rt.errors import HardwareError
-from puncture_rt.hal.base import AnalogIn, DaqBackend, Measurement, Status
-from puncture_rt.hal.drivers import AmplifierDriver, ForceSensorDriver, PositionSensorDriver
+from puncture_rt.hal.base import (
+    AIN_ALARM, AIN_FORCE_V, AIN_POSITION_V, AIN_SIZE, AIN_T_NS, M_F_UN, M_F_VALID, M_SIZE, M_T_NS, M_X_UM,
+    M_X_VALID, AnalogIn, DaqBackend, Measurement, Status,
+)
+from puncture_rt.hal.drivers import (
+    AD_SIZE, FD_SIZE, PD_SIZE, AmplifierDriver, ForceSensorDriver, PositionSensorDriver, amp_clamp, amp_to_daq_V,
+    force_in_range, force_to_uN, position_to_um, position_valid,
+)
+from puncture_rt.jit import FloatBuf, njit
+
+__all__ = ["M_F_UN", "M_F_VALID", "M_SIZE", "M_T_NS", "M_X_UM", "M_X_VALID", "R_AMP", "R_FORCE", "R_POSITION",
+           "R_RAIL", "R_SIZE", "Rig", "make_rig", "open_rig", "rig_command", "rig_convert", "rig_to_daq"]
 
 _NAN = math.nan
+
+# Rig.params: the drivers' blocks (drivers.FD_*, PD_*, AD_*) and the input rail
+R_FORCE = 0
+R_POSITION = R_FORCE + FD_SIZE
+R_AMP = R_POSITION + PD_SIZE
+R_RAIL = R_AMP + AD_SIZE   # |V| from which an input counts as saturated
+R_SIZE = R_RAIL + 1
+
+
+@njit
+def rig_convert(rpr: FloatBuf, ain: FloatBuf, m: FloatBuf) -> None:
+    """An OK backend sample ``ain`` (``AIN_*``, V) → measurement ``m`` (``M_*``: µN, µm, 0/1 flags, ns).
+
+    Force valid: within the AE081 range and strictly inside the rail; position valid: the
+    LK-H022 checks and strictly inside the rail.
+    """
+    fv = ain[AIN_FORCE_V]
+    f = force_to_uN(rpr, R_FORCE, fv)
+    m[M_F_UN] = f
+    rail = rpr[R_RAIL]
+    m[M_F_VALID] = 1.0 if force_in_range(rpr, R_FORCE, f) and -rail < fv < rail else 0.0
+    pv = ain[AIN_POSITION_V]
+    m[M_X_UM] = position_to_um(rpr, R_POSITION, pv)
+    ok = position_valid(rpr, R_POSITION, pv, ain[AIN_ALARM] != 0.0) and -rail < pv < rail
+    m[M_X_VALID] = 1.0 if ok else 0.0
+    m[M_T_NS] = ain[AIN_T_NS]
+
+
+@njit
+def rig_command(rpr: FloatBuf, u_V: float) -> float:
+    """Piezo command → what :meth:`Rig.write` sends: the amplifier clamp, V."""
+    return amp_clamp(rpr, R_AMP, u_V)
+
+
+@njit
+def rig_to_daq(rpr: FloatBuf, u_V: float) -> float:
+    """Piezo V → DAQ output V."""
+    return amp_to_daq_V(rpr, R_AMP, u_V)
 
 
 class Rig:
@@ -47,22 +107,31 @@ class Rig:
         (after the clamp; the DAQ's quantization is not included).
     last_t_ns
         Time of the last :meth:`read`, ns.
+    params
+        The drivers' calibrations, the rail and the commandable interval (``R_*``), the
+        container the kernels read; never replaced (a tare updates it in place).
     """
 
-    __slots__ = ("backend", "cfg", "force", "position", "amplifier", "applied_u_V", "last_t_ns", "_ain", "_rail_V")
+    __slots__ = ("backend", "cfg", "force", "position", "amplifier", "applied_u_V", "last_t_ns", "params",
+                 "_ain", "_ainb", "_mb", "_read_buf")
 
     def __init__(self, backend: DaqBackend, cfg: RigConfig) -> None:
         self.backend = backend
         self.cfg = cfg
-        self.force = ForceSensorDriver(cfg.force_sensor)
-        self.position = PositionSensorDriver(cfg.position_sensor)
-        self.amplifier = AmplifierDriver(cfg.amplifier, cfg.channels.ao_range_V)
+        self.params: FloatBuf = jit.zeros(R_SIZE)
+        self.force = ForceSensorDriver(cfg.force_sensor, self.params, R_FORCE)
+        self.position = PositionSensorDriver(cfg.position_sensor, self.params, R_POSITION)
+        self.amplifier = AmplifierDriver(cfg.amplifier, cfg.channels.ao_range_V, self.params, R_AMP)
         self.applied_u_V = 0.0
         self.last_t_ns = 0
         self._ain = AnalogIn()
+        self._ainb: FloatBuf = jit.zeros(AIN_SIZE)
+        self._mb: FloatBuf = jit.zeros(M_SIZE)
+        # a backend that fills the flat sample itself (the simulated DAQ) saves the copy
+        self._read_buf: Callable[[int, Any], Status] | None = getattr(backend, "read_buf", None)
         # An input within 1.5 LSB of the converter's rail is saturated: the true value is unknown.
         ch = cfg.channels
-        self._rail_V = ch.ai_range_V - 1.5 * (2.0 * ch.ai_range_V / 2.0**ch.adc_bits)
+        self.params[R_RAIL] = ch.ai_range_V - 1.5 * (2.0 * ch.ai_range_V / 2.0**ch.adc_bits)
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> None:
@@ -117,8 +186,17 @@ class Rig:
         read failed. ``m.t_ns`` is the sample's time on the backend's clock (the sim
         advances in whole substeps, so it may trail ``t_ns`` by less than one substep).
         """
-        ain = self._ain
-        st = self.backend.read(t_ns, ain)
+        ainb = self._ainb
+        rb = self._read_buf
+        if rb is not None:
+            st = rb(t_ns, ainb)
+        else:
+            ain = self._ain
+            st = self.backend.read(t_ns, ain)
+            ainb[AIN_FORCE_V] = ain.force_V
+            ainb[AIN_POSITION_V] = ain.position_V
+            ainb[AIN_ALARM] = 1.0 if ain.position_alarm else 0.0
+            ainb[AIN_T_NS] = float(ain.t_ns)
         self.last_t_ns = t_ns
         if st is not Status.OK:
             m.f_uN = _NAN
@@ -127,24 +205,20 @@ class Rig:
             m.x_valid = False
             m.t_ns = t_ns
             return Status.ERROR
-        fd = self.force
-        f = fd.to_uN(ain.force_V)
-        m.f_uN = f
-        rail = self._rail_V
-        fv = ain.force_V
-        m.f_valid = fd.in_range(f) and -rail < fv < rail
-        pv = ain.position_V
-        pd = self.position
-        m.x_um = pd.to_um(pv)
-        m.x_valid = pd.valid(pv, ain.position_alarm) and -rail < pv < rail
-        m.t_ns = ain.t_ns
+        mb = self._mb
+        rig_convert(self.params, ainb, mb)
+        m.f_uN = float(mb[M_F_UN])
+        m.x_um = float(mb[M_X_UM])
+        m.f_valid = bool(mb[M_F_VALID] != 0.0)
+        m.x_valid = bool(mb[M_X_VALID] != 0.0)
+        m.t_ns = int(mb[M_T_NS])
         return Status.OK
 
     def write(self, u_V: float) -> Status:
         """Command the piezo voltage ``u_V`` (clamped to the commandable interval), V."""
-        amp = self.amplifier
-        u = amp.clamp(u_V)
-        st = self.backend.write(amp.to_daq_V(u))
+        rpr = self.params
+        u = rig_command(rpr, u_V)
+        st = self.backend.write(rig_to_daq(rpr, u))
         if st is Status.OK:
             self.applied_u_V = u
         return st

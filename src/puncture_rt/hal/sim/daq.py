@@ -20,6 +20,17 @@ produces the sensor voltages:
 model (which multiplies by its gain). The run is deterministic for a seed.
 
 Faults for the fault-injection suite can be switched on with :meth:`SimDaq.inject`.
+
+Compiled path
+-------------
+The per-read and per-write arithmetic are the kernels :func:`daq_read` and
+:func:`daq_write` (:mod:`puncture_rt.jit`) over :attr:`SimDaq.state` (indices ``D_*``,
+the two delay rings at their end, the noise index at ``NOISE_I``), :attr:`SimDaq.params`
+(``DP_*``, with the drivers' calibration blocks) and the plant's containers. The noise
+stays numpy's: :attr:`SimDaq.noise_f` and :attr:`SimDaq.noise_x` hold ``NOISE_BLOCK``
+pre-drawn normals, refilled in place, in Python, by the same Generator calls in the same
+order as always, before a read that would run past the block. The injected faults are
+applied in Python after the kernel; :attr:`SimDaq.fast_ok` says none is injected.
 """
 
 from __future__ import annotations
@@ -28,27 +39,177 @@ import math
 
 import numpy as np
 
+from puncture_rt import jit
 from puncture_rt.config.rig import RigConfig
 from puncture_rt.config.run import FaultKind
 from puncture_rt.errors import HardwareError
-from puncture_rt.hal.base import AnalogIn, DaqBackend, Status
-from puncture_rt.hal.drivers import ForceSensorDriver, PositionSensorDriver
-from puncture_rt.hal.sim.physics import Plant
+from puncture_rt.hal.base import (
+    AIN_ALARM, AIN_FORCE_V, AIN_POSITION_V, AIN_SIZE, AIN_T_NS, AnalogIn, DaqBackend, Status,
+)
+from puncture_rt.hal.drivers import (
+    FD_SIZE, PD_INV, PD_RANGE, PD_SIZE, ForceSensorDriver, PositionSensorDriver, force_to_V, position_to_V,
+)
+from puncture_rt.hal.sim.physics import S_F, S_X, Plant, plant_run, plant_set_input
+from puncture_rt.jit import FloatBuf, njit
+
+__all__ = ["AIN_ALARM", "AIN_FORCE_V", "AIN_POSITION_V", "AIN_SIZE", "AIN_T_NS", "NOISE_BLOCK", "NOISE_I",
+           "SimDaq", "daq_read", "daq_write"]
 
 #: Standard normals drawn per block and channel.
 NOISE_BLOCK: int = 4096
 
+# SimDaq.state indices (the delay rings follow at D_RING)
+D_T_NS = 0         # plant clock, ns (whole substeps, float)
+D_FF = 1           # bandwidth-filtered force, µN
+D_XF = 2           # bandwidth-filtered position, µm
+D_RI_F = 3         # ring index of the newest force entry
+D_RI_X = 4         # ring index of the newest position entry
+NOISE_I = 5        # next unused entry of noise_f / noise_x
+D_LAST_WRITE = 6   # last (quantized) output written, DAQ V
+D_RING = 7
 
-class _Quantizer:
+# converter block: Q_LO, Q_HI rails (V), LSB (V) and its inverse
+Q_LO = 0
+Q_HI = 1
+Q_LSB = 2
+Q_INV_LSB = 3
+Q_SIZE = 4
+
+# SimDaq.params indices
+DP_SUB_NS = 0      # substep, ns (float)
+DP_SUBSTEPS = 1
+DP_DT_S = 2        # substep, s
+DP_WF = 3          # force-sensor bandwidth, rad/s
+DP_WX = 4
+DP_AF_NOM = 5      # filter coefficient over one period
+DP_AX_NOM = 6
+DP_BF = 7          # force bias, µN
+DP_BX = 8          # position bias, µm
+DP_QUANTIZE = 9    # 0/1
+DP_RF_O = 10       # force ring: offset into the state, length
+DP_RF_N = 11
+DP_RX_O = 12       # position ring
+DP_RX_N = 13
+DP_AI = 14                 # input converter (Q_SIZE)
+DP_AO = DP_AI + Q_SIZE     # output converter (Q_SIZE)
+DP_FDRV = DP_AO + Q_SIZE   # force-sensor calibration (drivers.FD_*)
+DP_XDRV = DP_FDRV + FD_SIZE  # position-sensor calibration (drivers.PD_*)
+DP_SIZE = DP_XDRV + PD_SIZE
+
+_STATUS = (Status.OK, Status.ERROR)
+
+
+def _set_converter(pr: FloatBuf, o: int, range_V: float, bits: int) -> None:
     """Uniform ``bits``-bit converter over ±``range_V`` (round to nearest, clip at the rails)."""
+    lsb = 2.0 * range_V / (1 << bits)
+    pr[o + Q_LSB] = lsb
+    pr[o + Q_INV_LSB] = 1.0 / lsb
+    pr[o + Q_LO] = -range_V
+    pr[o + Q_HI] = range_V - lsb
 
-    __slots__ = ("lsb_V", "inv_lsb", "lo_V", "hi_V")
 
-    def __init__(self, range_V: float, bits: int) -> None:
-        self.lsb_V = 2.0 * range_V / (1 << bits)
-        self.inv_lsb = 1.0 / self.lsb_V
-        self.lo_V = -range_V
-        self.hi_V = range_V - self.lsb_V
+@njit
+def _convert(pr: FloatBuf, o: int, v: float, quantize: bool) -> float:
+    """Clip ``v`` (V) at the converter's rails and, with ``quantize``, round it to the LSB (NaN stays)."""
+    if v < pr[o + Q_LO]:
+        return pr[o + Q_LO]
+    if v > pr[o + Q_HI]:
+        return pr[o + Q_HI]
+    if quantize and v == v:
+        return math.floor(v * pr[o + Q_INV_LSB] + 0.5) * pr[o + Q_LSB]
+    return v
+
+
+@njit
+def _round_half_even(x: float) -> float:
+    """Python's ``round(x)`` (ties to even), as a float."""
+    r = math.floor(x)
+    diff = x - r
+    if diff > 0.5 or (diff == 0.5 and r % 2 != 0):
+        r += 1
+    return float(r)
+
+
+@njit
+def daq_read(dst: FloatBuf, dpr: FloatBuf, pst: FloatBuf, ppr: FloatBuf, noise_f: FloatBuf, noise_x: FloatBuf,
+             t_ns: float, ain: FloatBuf) -> int:
+    """:meth:`SimDaq.read` without the injected faults: advance the plant to ``t_ns``, sample into ``ain``.
+
+    Precondition: ``dst[NOISE_I] < NOISE_BLOCK`` (the caller refills first). Writes
+    ``ain[AIN_FORCE_V]``, ``ain[AIN_POSITION_V]`` (V), ``ain[AIN_ALARM]`` (0/1) and
+    ``ain[AIN_T_NS]`` (the plant clock, whole ns). Returns 0 (OK), or 1 with nothing done
+    when the precondition is broken (compiled code does not check bounds: this keeps a
+    forgotten refill from reading past the block).
+    """
+    if dst[NOISE_I] >= NOISE_BLOCK:
+        return 1
+    sub_ns = dpr[DP_SUB_NS]
+    n = int((t_ns - dst[D_T_NS]) / sub_ns + 1e-9)
+    rfo = int(dpr[DP_RF_O])
+    rfn = int(dpr[DP_RF_N])
+    rxo = int(dpr[DP_RX_O])
+    rxn = int(dpr[DP_RX_N])
+    if n > 0:
+        plant_run(pst, ppr, n)
+        dst[D_T_NS] += n * sub_ns
+        if n == int(dpr[DP_SUBSTEPS]):
+            af = dpr[DP_AF_NOM]
+            ax = dpr[DP_AX_NOM]
+        else:
+            el = n * dpr[DP_DT_S]
+            af = 1.0 - math.exp(-dpr[DP_WF] * el)
+            ax = 1.0 - math.exp(-dpr[DP_WX] * el)
+        ff = dst[D_FF] + af * (pst[S_F] - dst[D_FF])
+        xf = dst[D_XF] + ax * (pst[S_X] - dst[D_XF])
+        dst[D_FF] = ff
+        dst[D_XF] = xf
+        i = int(dst[D_RI_F]) + 1
+        if i == rfn:
+            i = 0
+        dst[rfo + i] = ff
+        dst[D_RI_F] = float(i)
+        j = int(dst[D_RI_X]) + 1
+        if j == rxn:
+            j = 0
+        dst[rxo + j] = xf
+        dst[D_RI_X] = float(j)
+    # oldest entry of the ring = value delay_samples reads ago
+    i = int(dst[D_RI_F]) + 1
+    f_meas = dst[rfo + (i if i < rfn else 0)]
+    j = int(dst[D_RI_X]) + 1
+    x_meas = dst[rxo + (j if j < rxn else 0)]
+    k = int(dst[NOISE_I])
+    f_meas += noise_f[k] + dpr[DP_BF]
+    x_meas += noise_x[k] + dpr[DP_BX]
+    dst[NOISE_I] = float(k + 1)
+    fv = force_to_V(dpr, DP_FDRV, f_meas)
+    x_range = dpr[DP_XDRV + PD_RANGE]
+    if -x_range <= x_meas <= x_range:
+        xv = position_to_V(dpr, DP_XDRV, x_meas)
+        alarm = 0.0
+    else:
+        xv = dpr[DP_XDRV + PD_INV]
+        alarm = 1.0
+    quantize = dpr[DP_QUANTIZE] != 0.0
+    ain[AIN_FORCE_V] = _convert(dpr, DP_AI, fv, quantize)
+    ain[AIN_POSITION_V] = _convert(dpr, DP_AI, xv, quantize)
+    ain[AIN_ALARM] = alarm
+    ain[AIN_T_NS] = _round_half_even(dst[D_T_NS])
+    return 0
+
+
+@njit
+def daq_write(dst: FloatBuf, dpr: FloatBuf, pst: FloatBuf, ppr: FloatBuf, volts: float) -> int:
+    """:meth:`SimDaq.write` without the injected fault: quantize (DAQ V), set the amplifier input.
+
+    Returns 1 (ERROR, nothing written) for a NaN, else 0.
+    """
+    if volts != volts:
+        return 1
+    v = _convert(dpr, DP_AO, volts, dpr[DP_QUANTIZE] != 0.0)
+    dst[D_LAST_WRITE] = v
+    plant_set_input(pst, ppr, v)
+    return 0
 
 
 class SimDaq(DaqBackend):
@@ -67,6 +228,10 @@ class SimDaq(DaqBackend):
     ----------
     physics
         The :class:`~puncture_rt.hal.sim.physics.Plant` (ground truth for tests).
+    state, params
+        The DAQ's flat containers (``D_*``, ``DP_*``); never replaced.
+    noise_f, noise_x
+        The current block of scaled normals, µN and µm (``NOISE_BLOCK`` each).
     last_write_V
         Last (quantized) output written, DAQ V.
     """
@@ -83,50 +248,66 @@ class SimDaq(DaqBackend):
         self.seed = int(seed)
         self.period_ns = int(period_ns)
         self.substeps = phys.substeps
-        self._sub_ns = self.period_ns / self.substeps  # float: exact for 100 µs / 1..100 mostly
-        dt_s = self._sub_ns * 1e-9
+        sub_ns = self.period_ns / self.substeps  # float: exact for 100 µs / 1..100 mostly
+        dt_s = sub_ns * 1e-9
         self.physics = Plant(phys, out_min_V=rig.amplifier.out_min_V, out_max_V=rig.amplifier.out_max_V,
                              gain=rig.amplifier.gain, dt_s=dt_s)
-        self._fdrv = ForceSensorDriver(rig.force_sensor)
-        self._xdrv = PositionSensorDriver(rig.position_sensor)
+        wf = 2.0 * math.pi * phys.force_sensor.bandwidth_hz
+        wx = 2.0 * math.pi * phys.position_sensor.bandwidth_hz
+        nrf = phys.force_sensor.delay_samples + 1
+        nrx = phys.position_sensor.delay_samples + 1
+        pr = jit.zeros(DP_SIZE)
+        pr[DP_SUB_NS] = sub_ns
+        pr[DP_SUBSTEPS] = float(self.substeps)
+        pr[DP_DT_S] = dt_s
+        pr[DP_WF] = wf
+        pr[DP_WX] = wx
+        pr[DP_AF_NOM] = 1.0 - math.exp(-wf * self.substeps * dt_s)
+        pr[DP_AX_NOM] = 1.0 - math.exp(-wx * self.substeps * dt_s)
+        pr[DP_BF] = float(phys.force_sensor.bias)
+        pr[DP_BX] = float(phys.position_sensor.bias)
+        pr[DP_QUANTIZE] = 1.0 if phys.quantize else 0.0
+        pr[DP_RF_O] = float(D_RING)
+        pr[DP_RF_N] = float(nrf)
+        pr[DP_RX_O] = float(D_RING + nrf)
+        pr[DP_RX_N] = float(nrx)
         ch = rig.channels
-        self._ai = _Quantizer(ch.ai_range_V, ch.adc_bits)
-        self._ao = _Quantizer(ch.ao_range_V, ch.adc_bits)
-        self._quantize = phys.quantize
-        self._wf = 2.0 * math.pi * phys.force_sensor.bandwidth_hz
-        self._wx = 2.0 * math.pi * phys.position_sensor.bandwidth_hz
-        self._af_nom = 1.0 - math.exp(-self._wf * self.substeps * dt_s)
-        self._ax_nom = 1.0 - math.exp(-self._wx * self.substeps * dt_s)
-        self._dt_s = dt_s
+        _set_converter(pr, DP_AI, ch.ai_range_V, ch.adc_bits)
+        _set_converter(pr, DP_AO, ch.ao_range_V, ch.adc_bits)
+        self._fdrv = ForceSensorDriver(rig.force_sensor, pr, DP_FDRV)
+        self._xdrv = PositionSensorDriver(rig.position_sensor, pr, DP_XDRV)
+        self.params: FloatBuf = pr
+        self.state: FloatBuf = jit.zeros(D_RING + nrf + nrx)
+        self.noise_f: FloatBuf = jit.zeros(NOISE_BLOCK)
+        self.noise_x: FloatBuf = jit.zeros(NOISE_BLOCK)
         self._nf = float(phys.force_sensor.noise_rms)
         self._nx = float(phys.position_sensor.noise_rms)
-        self._bf = float(phys.force_sensor.bias)
-        self._bx = float(phys.position_sensor.bias)
-        self._df = phys.force_sensor.delay_samples
-        self._dx = phys.position_sensor.delay_samples
-        self._x_range = float(rig.position_sensor.range_um)
-        self._x_inv_V = float(rig.position_sensor.invalid_V)
+        self._ain = jit.zeros(AIN_SIZE)
         self._opened = False
         self.reset()
 
     # ------------------------------------------------------------------ lifecycle
     def reset(self) -> None:
         """Back to t = 0 with the plant at rest, the noise stream restarted from the seed."""
-        self.physics.reset()
-        self._t_ns = 0.0  # plant clock, ns (advances in whole substeps)
+        ph = self.physics
+        ph.reset()
+        st = self.state
+        pr = self.params
+        st[D_T_NS] = 0.0
         self._rng = np.random.default_rng(self.seed)
-        self._noise_f: list[float] = []
-        self._noise_x: list[float] = []
-        self._ni = NOISE_BLOCK
         self._refill()
-        self._ff = self.physics.f_contact_uN
-        self._xf = self.physics.x_um
-        self._ring_f = [self._ff] * (self._df + 1)
-        self._ring_x = [self._xf] * (self._dx + 1)
-        self._ri_f = 0
-        self._ri_x = 0
-        self.last_write_V = 0.0
-        self.physics.set_amp_input(0.0)
+        ff = ph.f_contact_uN
+        xf = ph.x_um
+        st[D_FF] = ff
+        st[D_XF] = xf
+        for i in range(int(pr[DP_RF_N])):
+            st[int(pr[DP_RF_O]) + i] = ff
+        for i in range(int(pr[DP_RX_N])):
+            st[int(pr[DP_RX_O]) + i] = xf
+        st[D_RI_F] = 0.0
+        st[D_RI_X] = 0.0
+        st[D_LAST_WRITE] = 0.0
+        ph.set_amp_input(0.0)
         self._fault: FaultKind | None = None
         self._fault_value = 0.0
         self._stuck_V = math.nan
@@ -156,89 +337,58 @@ class SimDaq(DaqBackend):
         self._fault_value = float(value)
         self._stuck_V = math.nan
 
+    @property
+    def fast_ok(self) -> bool:
+        """True when no sim fault is injected: :func:`daq_read`/:func:`daq_write` alone are the DAQ."""
+        return self._fault is None
+
     # ------------------------------------------------------------------ helpers
     def _refill(self) -> None:
-        self._noise_f = (self._rng.standard_normal(NOISE_BLOCK) * self._nf).tolist()
-        self._noise_x = (self._rng.standard_normal(NOISE_BLOCK) * self._nx).tolist()
-        self._ni = 0
+        """Draw the next noise block in place (force first, then position: the order of every run so far)."""
+        f = self._rng.standard_normal(NOISE_BLOCK) * self._nf
+        x = self._rng.standard_normal(NOISE_BLOCK) * self._nx
+        if isinstance(self.noise_f, list):
+            self.noise_f[:] = f.tolist()
+            self.noise_x[:] = x.tolist()
+        else:
+            self.noise_f[:] = f
+            self.noise_x[:] = x
+        self.state[NOISE_I] = 0.0
 
     @property
     def t_ns(self) -> int:
         """Plant time, ns (a whole number of substeps)."""
-        return int(round(self._t_ns))
+        return int(round(self.state[D_T_NS]))
+
+    @property
+    def last_write_V(self) -> float:
+        """Last (quantized) output written, DAQ V."""
+        return float(self.state[D_LAST_WRITE])
 
     # ------------------------------------------------------------------ per cycle
+    def read_buf(self, t_ns: int, ain: FloatBuf) -> Status:
+        """:meth:`read` into a flat container ``ain`` (``AIN_*``): one kernel call, then any fault."""
+        if self.state[NOISE_I] >= NOISE_BLOCK:
+            self._refill()
+        daq_read(self.state, self.params, self.physics.state, self.physics.params, self.noise_f, self.noise_x,
+                 t_ns, ain)
+        if self._fault is None:
+            return Status.OK
+        status, fv, xv, alarm = self._apply_fault(float(ain[AIN_FORCE_V]), float(ain[AIN_POSITION_V]),
+                                                  bool(ain[AIN_ALARM] != 0.0))
+        ain[AIN_FORCE_V] = fv
+        ain[AIN_POSITION_V] = xv
+        ain[AIN_ALARM] = 1.0 if alarm else 0.0
+        return status
+
     def read(self, t_ns: int, out: AnalogIn) -> Status:
         """Advance the plant to ``t_ns`` and sample both sensors into ``out`` (volts)."""
-        n = int((t_ns - self._t_ns) / self._sub_ns + 1e-9)
-        ph = self.physics
-        if n > 0:
-            ph.step(n)
-            self._t_ns += n * self._sub_ns
-            if n == self.substeps:
-                af = self._af_nom
-                ax = self._ax_nom
-            else:
-                el = n * self._dt_s
-                af = 1.0 - math.exp(-self._wf * el)
-                ax = 1.0 - math.exp(-self._wx * el)
-            ff = self._ff + af * (ph.f_contact_uN - self._ff)
-            xf = self._xf + ax * (ph.x_um - self._xf)
-            self._ff = ff
-            self._xf = xf
-            rf = self._ring_f
-            i = self._ri_f + 1
-            if i == len(rf):
-                i = 0
-            rf[i] = ff
-            self._ri_f = i
-            rx = self._ring_x
-            j = self._ri_x + 1
-            if j == len(rx):
-                j = 0
-            rx[j] = xf
-            self._ri_x = j
-        # oldest entry of the ring = value delay_samples reads ago
-        rf = self._ring_f
-        i = self._ri_f + 1
-        f_meas = rf[i if i < len(rf) else 0]
-        rx = self._ring_x
-        j = self._ri_x + 1
-        x_meas = rx[j if j < len(rx) else 0]
-        k = self._ni
-        if k >= NOISE_BLOCK:
-            self._refill()
-            k = 0
-        f_meas += self._noise_f[k] + self._bf
-        x_meas += self._noise_x[k] + self._bx
-        self._ni = k + 1
-        fv = self._fdrv.to_V(f_meas)
-        if -self._x_range <= x_meas <= self._x_range:
-            xv = self._xdrv.to_V(x_meas)
-            alarm = False
-        else:
-            xv = self._x_inv_V
-            alarm = True
-        q = self._ai
-        if fv < q.lo_V:
-            fv = q.lo_V
-        elif fv > q.hi_V:
-            fv = q.hi_V
-        elif self._quantize and fv == fv:
-            fv = math.floor(fv * q.inv_lsb + 0.5) * q.lsb_V
-        if xv < q.lo_V:
-            xv = q.lo_V
-        elif xv > q.hi_V:
-            xv = q.hi_V
-        elif self._quantize and xv == xv:
-            xv = math.floor(xv * q.inv_lsb + 0.5) * q.lsb_V
-        status = Status.OK
-        if self._fault is not None:
-            status, fv, xv, alarm = self._apply_fault(fv, xv, alarm)
-        out.force_V = fv
-        out.position_V = xv
-        out.position_alarm = alarm
-        out.t_ns = int(round(self._t_ns))
+        ain = self._ain
+        status = self.read_buf(t_ns, ain)
+        out.force_V = float(ain[AIN_FORCE_V])
+        out.position_V = float(ain[AIN_POSITION_V])
+        out.position_alarm = bool(ain[AIN_ALARM] != 0.0)
+        out.t_ns = int(ain[AIN_T_NS])
         return status
 
     def _apply_fault(self, fv: float, xv: float, alarm: bool) -> tuple[Status, float, float, bool]:
@@ -254,23 +404,14 @@ class SimDaq(DaqBackend):
                 self._stuck_V = fv
             fv = self._stuck_V
         elif kind is FaultKind.POSITION_INVALID:
-            xv = self._x_inv_V
+            xv = self._xdrv.invalid_V
             alarm = True
         elif kind is FaultKind.FORCE_OFFSET:
-            fv += self._fault_value / self._fdrv._k
+            fv += self._fault_value / self._fdrv.uN_per_V
         return Status.OK, fv, xv, alarm
 
     def write(self, volts: float) -> Status:
         """Quantize the output (DAQ V) and set the amplifier input; NaN is refused."""
-        if self._fault is FaultKind.WRITE_ERROR or volts != volts:
+        if self._fault is FaultKind.WRITE_ERROR:
             return Status.ERROR
-        q = self._ao
-        if volts < q.lo_V:
-            volts = q.lo_V
-        elif volts > q.hi_V:
-            volts = q.hi_V
-        elif self._quantize:
-            volts = math.floor(volts * q.inv_lsb + 0.5) * q.lsb_V
-        self.last_write_V = volts
-        self.physics.set_amp_input(volts)
-        return Status.OK
+        return _STATUS[daq_write(self.state, self.params, self.physics.state, self.physics.params, volts)]

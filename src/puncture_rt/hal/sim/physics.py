@@ -16,14 +16,26 @@ Integrator
 Each control period is split into ``substeps`` substeps of length ``dt``. The linear
 stage is advanced with its *exact* zero-order-hold discretization
 ``s⁺ = Φ·s + Γ·F`` (``s = [x, ẋ]``), Φ and Γ taken from the matrix exponential of the
-augmented matrix ``[[A, B], [0, 0]]·dt`` (scaling-and-squaring Taylor series, numpy,
-computed at setup and again whenever the moving mass has changed by more than 0.1 %).
+augmented matrix ``[[A, B], [0, 0]]·dt`` (scaling-and-squaring Taylor series, computed
+at setup and again whenever the moving mass has changed by more than 0.1 %).
 The generalized force ``F`` is held over each substep; its nonlinear parts (contact,
 hysteresis) are evaluated at the start of the substep (Bouc–Wen: Heun's method on the
 voltage increment, its mean over the substep used), the amplifier output enters as its
 exact mean over the substep. With every nonlinear part switched off the scheme is
 exact for a piecewise-constant command; with them on it converges with ``substeps``
 (tests/test_hal_sim.py checks both).
+
+Compiled path
+-------------
+The substep loop, the mass update and the ZOH are kernels (:mod:`puncture_rt.jit`) over
+two flat containers, :attr:`Plant.state` (indices ``S_*``) and :attr:`Plant.params`
+(``P_*``); :func:`plant_run` is :meth:`Plant.step`, :func:`plant_set_input` is
+:meth:`Plant.set_amp_input`, and :class:`Plant` is a thin wrapper whose attributes read
+the state container. :func:`zoh_into` computes Φ, Γ with the same scaling-and-squaring
+Taylor series as :func:`expm`, written out in scalars for the 2×2 stage (the augmented
+matrix's last row is zero). It agrees with the numpy :func:`expm` to a few ulps but not
+bit for bit: numpy's matrix products may sum (or fuse) in another order. Everything
+else is the arithmetic of the interpreted plant, in the same order.
 """
 
 from __future__ import annotations
@@ -32,7 +44,9 @@ import math
 
 import numpy as np
 
-from puncture_rt.config.sim import Embryo, LoadKind, SimPhysics
+from puncture_rt import jit
+from puncture_rt.config.sim import Embryo, LoadKind, SimPhysics, ramp_mass_kg
+from puncture_rt.jit import FloatBuf, njit
 
 #: Standard gravity, µm/s² (9.80665 m/s²).
 G_UM_S2: float = 9.80665e6
@@ -40,10 +54,65 @@ G_UM_S2: float = 9.80665e6
 FRICTION_V_EPS_UM_S: float = 1.0
 #: Relative change of the moving mass that triggers a new Φ, Γ.
 MASS_RTOL: float = 1.0e-3
+#: Substeps between two mass updates when the load grows.
+MASS_CHUNK: int = 16
+
+# Plant.state indices
+S_T = 0            # plant time, s
+S_X = 1            # position, µm
+S_V = 2            # velocity, µm/s
+S_U = 3            # amplifier output, V
+S_H = 4            # Bouc–Wen state, V
+S_F = 5            # contact force, µN
+S_TARGET = 6       # amplifier target output, V
+S_PUNCTURED = 7    # 0/1, latched
+S_PUNCTURE_T = 8   # puncture time, s (NaN before)
+S_M_USED = 9       # mass the ZOH was computed for, kg
+S_WEIGHT = 10      # load weight, µN
+S_ZOH = 11         # Φ00, Φ01, Φ10, Φ11, Γ0, Γ1 (6 slots)
+S_SIZE = 17
+
+# Plant.params indices
+P_DT = 0
+P_GAIN = 1
+P_OUT_MIN = 2
+P_OUT_MAX = 3
+P_K = 4
+P_B = 5
+P_T = 6
+P_M_STAGE = 7
+P_AMP_ON = 8
+P_AMP_A = 9
+P_AMP_MEAN_C = 10
+P_SLEW = 11
+P_HYST_ON = 12
+P_BW_A = 13
+P_BW_B = 14
+P_BW_G = 15
+P_EMBRYO = 16
+P_KE = 17
+P_BE = 18
+P_NE = 19
+P_XE = 20
+P_PF = 21
+P_PD = 22
+P_RES = 23
+P_FRIC = 24
+P_GRAVITY = 25
+P_MASS_VARIES = 26
+P_LOAD_RAMPS = 27    # 1: increasing load (ramp_mass_kg), 0: constant extra mass P_LOAD_KG
+P_LOAD_KG = 28
+P_LOAD_START = 29
+P_LOAD_END = 30
+P_LOAD_RAMP_S = 31
+P_SIZE = 32
 
 
 def expm(a: np.ndarray) -> np.ndarray:
-    """Matrix exponential by scaling and squaring of a Taylor series.
+    """Matrix exponential by scaling and squaring of a Taylor series (general n×n, numpy).
+
+    Not on the hot path: the plant uses :func:`zoh_into`, the same series written out
+    for the 2×2 stage; the tests check one against the other.
 
     Parameters
     ----------
@@ -72,8 +141,71 @@ def expm(a: np.ndarray) -> np.ndarray:
     return result
 
 
+@njit
+def zoh_into(buf: FloatBuf, o: int, mass_kg: float, b: float, k: float, dt_s: float) -> None:
+    """Exact ZOH of ``m·ẍ + b·ẋ + k·x = F`` into ``buf[o:o+6]`` = Φ00, Φ01, Φ10, Φ11, Γ0, Γ1.
+
+    ``exp([[0, 1, 0], [−k/m, −b/m, 1/m], [0, 0, 0]]·dt)`` by scaling and squaring of its
+    Taylor series (the algorithm of :func:`expm`); since the last row is zero, only the
+    top two rows are carried. Units as in :func:`zoh`.
+    """
+    d = dt_s                      # a_01
+    p = (-k / mass_kg) * dt_s     # a_10
+    q = (-b / mass_kg) * dt_s     # a_11
+    r = (1.0 / mass_kg) * dt_s    # a_12
+    norm = abs(p) + abs(q) + abs(r)
+    if abs(d) > norm:
+        norm = abs(d)
+    s = 0
+    if norm > 0.25:
+        s = int(math.ceil(math.log2(norm / 0.25)))
+        if s < 0:
+            s = 0
+    sc = 2.0 ** s
+    d = d / sc
+    p = p / sc
+    q = q / sc
+    r = r / sc
+    # result R and term T: rows 0 and 1 of the 3×3 (row 2 of T is zero after k = 1, R22 = 1)
+    r00, r01, r02, r10, r11, r12 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0
+    t00, t01, t02, t10, t11, t12 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0
+    for kk in range(1, 30):
+        fk = float(kk)
+        n00 = t01 * p / fk
+        n01 = (t00 * d + t01 * q) / fk
+        n02 = t01 * r / fk
+        n10 = t11 * p / fk
+        n11 = (t10 * d + t11 * q) / fk
+        n12 = t11 * r / fk
+        t00, t01, t02, t10, t11, t12 = n00, n01, n02, n10, n11, n12
+        r00 += t00
+        r01 += t01
+        r02 += t02
+        r10 += t10
+        r11 += t11
+        r12 += t12
+        tmax = max(abs(t00), abs(t01), abs(t02), abs(t10), abs(t11), abs(t12))
+        rmax = max(abs(r00), abs(r01), abs(r02), abs(r10), abs(r11), abs(r12), 1.0)
+        if tmax < 1e-18 * rmax:
+            break
+    for _ in range(s):  # [[Φ, Γ], [0, 1]]² = [[Φ², Φ·Γ + Γ], [0, 1]]
+        a00 = r00 * r00 + r01 * r10
+        a01 = r00 * r01 + r01 * r11
+        a02 = r00 * r02 + r01 * r12 + r02
+        a10 = r10 * r00 + r11 * r10
+        a11 = r10 * r01 + r11 * r11
+        a12 = r10 * r02 + r11 * r12 + r12
+        r00, r01, r02, r10, r11, r12 = a00, a01, a02, a10, a11, a12
+    buf[o] = r00
+    buf[o + 1] = r01
+    buf[o + 2] = r10
+    buf[o + 3] = r11
+    buf[o + 4] = r02
+    buf[o + 5] = r12
+
+
 def zoh(mass_kg: float, b: float, k: float, dt_s: float) -> tuple[float, float, float, float, float, float]:
-    """Exact ZOH discretization of ``m·ẍ + b·ẋ + k·x = F``.
+    """Exact ZOH discretization of ``m·ẍ + b·ẋ + k·x = F`` (a wrapper of :func:`zoh_into`).
 
     Parameters
     ----------
@@ -92,17 +224,186 @@ def zoh(mass_kg: float, b: float, k: float, dt_s: float) -> tuple[float, float, 
         ``(Φ00, Φ01, Φ10, Φ11, Γ0, Γ1)`` with ``x⁺ = Φ00·x + Φ01·v + Γ0·F`` and
         ``v⁺ = Φ10·x + Φ11·v + Γ1·F`` (x µm, v µm/s, F µN).
     """
-    aug = np.zeros((3, 3))
-    aug[0, 1] = 1.0
-    aug[1, 0] = -k / mass_kg
-    aug[1, 1] = -b / mass_kg
-    aug[1, 2] = 1.0 / mass_kg
-    e = expm(aug * dt_s)
-    return (float(e[0, 0]), float(e[0, 1]), float(e[1, 0]), float(e[1, 1]), float(e[0, 2]), float(e[1, 2]))
+    buf = jit.zeros(6)
+    zoh_into(buf, 0, float(mass_kg), float(b), float(k), float(dt_s))
+    return (float(buf[0]), float(buf[1]), float(buf[2]), float(buf[3]), float(buf[4]), float(buf[5]))
+
+
+@njit
+def _mass_kg(ppr: FloatBuf, t_s: float) -> float:
+    """Moving mass at ``t_s``: stage plus load, kg."""
+    if ppr[P_LOAD_RAMPS] != 0.0:
+        return ppr[P_M_STAGE] + ramp_mass_kg(ppr[P_LOAD_START], ppr[P_LOAD_END], ppr[P_LOAD_RAMP_S], t_s)
+    return ppr[P_M_STAGE] + ppr[P_LOAD_KG]
+
+
+@njit
+def plant_update_mass(pst: FloatBuf, ppr: FloatBuf) -> None:
+    """Recompute Φ, Γ and the load's weight when the mass moved by more than MASS_RTOL."""
+    m = _mass_kg(ppr, pst[S_T])
+    if not (abs(m - pst[S_M_USED]) <= MASS_RTOL * m):
+        pst[S_M_USED] = m
+        zoh_into(pst, S_ZOH, m, ppr[P_B], ppr[P_K], ppr[P_DT])
+        extra = m - ppr[P_M_STAGE]
+        pst[S_WEIGHT] = extra * G_UM_S2 if ppr[P_GRAVITY] != 0.0 else 0.0
+
+
+@njit
+def _hc_force(ppr: FloatBuf, d: float, v: float) -> float:
+    """Hunt–Crossley force at penetration ``d`` > 0 (µm) and speed ``v`` (µm/s), ≥ 0, µN."""
+    dn = d ** ppr[P_NE]
+    f = ppr[P_KE] * dn + ppr[P_BE] * dn * v
+    if f < 0.0:
+        f = 0.0
+    return f
+
+
+@njit
+def _punctured_force(ppr: FloatBuf, f: float, v: float) -> float:
+    """After the puncture: the residual fraction of the HC force ``f`` plus sliding friction, µN."""
+    fr = v / FRICTION_V_EPS_UM_S
+    fr = 1.0 if fr > 1.0 else (-1.0 if fr < -1.0 else fr)
+    return ppr[P_RES] * f + ppr[P_FRIC] * fr
+
+
+@njit
+def plant_contact(pst: FloatBuf, ppr: FloatBuf, x: float, v: float) -> float:
+    """Contact force at (x, v) without latching a puncture, µN."""
+    d = x - ppr[P_XE]
+    if d <= 0.0:
+        return 0.0
+    f = _hc_force(ppr, d, v)
+    if pst[S_PUNCTURED] != 0.0:
+        f = _punctured_force(ppr, f, v)
+    return f
+
+
+@njit
+def plant_set_input(pst: FloatBuf, ppr: FloatBuf, daq_V: float) -> None:
+    """Amplifier input, DAQ V → saturated target output ``gain·input``, V (NaN → 0 V)."""
+    u = daq_V * ppr[P_GAIN]
+    if u != u:
+        u = 0.0
+    lo = ppr[P_OUT_MIN]
+    hi = ppr[P_OUT_MAX]
+    t = u if u > lo else lo      # max(lo, u)
+    pst[S_TARGET] = t if t < hi else hi  # min(hi, ·)
+
+
+@njit
+def _plant_substeps(pst: FloatBuf, ppr: FloatBuf, n: int) -> None:
+    """``n`` substeps at the present Φ, Γ, holding the amplifier target."""
+    x = pst[S_X]
+    v = pst[S_V]
+    u = pst[S_U]
+    h = pst[S_H]
+    f = pst[S_F]
+    tgt = pst[S_TARGET]
+    p00 = pst[S_ZOH]
+    p01 = pst[S_ZOH + 1]
+    p10 = pst[S_ZOH + 2]
+    p11 = pst[S_ZOH + 3]
+    g0 = pst[S_ZOH + 4]
+    g1 = pst[S_ZOH + 5]
+    T = ppr[P_T]
+    w = pst[S_WEIGHT]
+    amp_on = ppr[P_AMP_ON] != 0.0
+    a_amp = ppr[P_AMP_A]
+    c_mean = ppr[P_AMP_MEAN_C]
+    slew = ppr[P_SLEW]
+    hyst = ppr[P_HYST_ON] != 0.0
+    bw_a = ppr[P_BW_A]
+    bw_b = ppr[P_BW_B]
+    bw_g = ppr[P_BW_G]
+    xe = ppr[P_XE]
+    embryo = ppr[P_EMBRYO] != 0.0
+    punctured = pst[S_PUNCTURED] != 0.0
+    for i in range(n):
+        # amplifier: exact first-order step, then the slew limit
+        if amp_on:
+            e0 = tgt - u
+            u1 = tgt - e0 * a_amp
+            um = tgt - e0 * c_mean
+            du = u1 - u
+            if du > slew:
+                u1 = u + slew
+                um = u + 0.5 * slew
+            elif du < -slew:
+                u1 = u - slew
+                um = u - 0.5 * slew
+        else:
+            u1 = tgt
+            um = tgt
+        # Bouc–Wen on the voltage increment
+        if hyst:
+            # Heun (2nd order) in the voltage increment
+            du = u1 - u
+            adu = abs(du)
+            k1 = bw_a * du - bw_b * adu * h - bw_g * du * abs(h)
+            hp = h + k1
+            h1 = h + 0.5 * (k1 + bw_a * du - bw_b * adu * hp - bw_g * du * abs(hp))
+            hm = 0.5 * (h + h1)
+            h = h1
+        else:
+            hm = 0.0
+        F = T * (um - hm) - f - w
+        x, v = p00 * x + p01 * v + g0 * F, p10 * x + p11 * v + g1 * F
+        u = u1
+        # contact at the new state (held over the next substep)
+        d = x - xe
+        if d > 0.0:
+            f = _hc_force(ppr, d, v)
+            if embryo:
+                if punctured:
+                    f = _punctured_force(ppr, f, v)
+                elif f >= ppr[P_PF] and d >= ppr[P_PD]:
+                    punctured = True
+                    pst[S_PUNCTURED] = 1.0
+                    pst[S_PUNCTURE_T] = pst[S_T] + (i + 1) * ppr[P_DT]
+                    f = _punctured_force(ppr, f, v)
+        else:
+            f = 0.0
+    pst[S_X] = x
+    pst[S_V] = v
+    pst[S_U] = u
+    pst[S_H] = h
+    pst[S_F] = f
+    pst[S_T] += n * ppr[P_DT]
+
+
+@njit
+def plant_run(pst: FloatBuf, ppr: FloatBuf, n: int) -> None:
+    """:meth:`Plant.step`: ``n`` substeps (≤ 0: nothing); a growing load updates Φ, Γ every MASS_CHUNK."""
+    if n <= 0:
+        return
+    if ppr[P_MASS_VARIES] == 0.0:
+        _plant_substeps(pst, ppr, n)
+        return
+    while n > 0:
+        k = MASS_CHUNK if n > MASS_CHUNK else n
+        plant_update_mass(pst, ppr)
+        _plant_substeps(pst, ppr, k)
+        n -= k
+
+
+@njit
+def plant_reset(pst: FloatBuf, ppr: FloatBuf) -> None:
+    """Rest at t = 0: x = v = u = h = 0, intact environment, Φ, Γ for the mass at t = 0."""
+    pst[S_T] = 0.0
+    pst[S_X] = 0.0
+    pst[S_V] = 0.0
+    pst[S_U] = 0.0
+    pst[S_H] = 0.0
+    pst[S_TARGET] = 0.0
+    pst[S_PUNCTURED] = 0.0
+    pst[S_PUNCTURE_T] = math.nan
+    pst[S_M_USED] = math.nan
+    plant_update_mass(pst, ppr)
+    pst[S_F] = plant_contact(pst, ppr, pst[S_X], pst[S_V])
 
 
 class Plant:
-    """The simulated rig's mechanics, advanced in whole substeps.
+    """The simulated rig's mechanics, advanced in whole substeps (a wrapper of the kernels).
 
     Parameters
     ----------
@@ -117,6 +418,8 @@ class Plant:
 
     Attributes
     ----------
+    state, params
+        The flat containers the kernels work on (indices ``S_*``, ``P_*``); never replaced.
     x_um, v_um_s
         True stage position, µm, and velocity, µm/s.
     u_piezo_V
@@ -136,87 +439,97 @@ class Plant:
     def __init__(self, phys: SimPhysics, *, out_min_V: float, out_max_V: float, gain: float, dt_s: float) -> None:
         self.phys = phys
         self.dt_s = float(dt_s)
-        self._gain = float(gain)
-        self._out_min_V = float(out_min_V)
-        self._out_max_V = float(out_max_V)
         st = phys.stage
-        self._k = st.k_uN_per_um
-        self._b = st.b_uN_s_per_um
-        self._T = st.T_em_uN_per_V
-        self._m_stage_kg = st.mass_kg
-        # amplifier
         amp = phys.amplifier
-        self._amp_on = amp.enabled
         wa_dt = 2.0 * math.pi * amp.bandwidth_hz * self.dt_s
-        self._amp_a = math.exp(-wa_dt)
-        self._amp_mean_c = (1.0 - self._amp_a) / wa_dt if wa_dt > 0.0 else 1.0
-        self._slew_step_V = amp.slew_V_per_s * self.dt_s
-        # hysteresis
+        amp_a = math.exp(-wa_dt)
         bw = phys.hysteresis
-        self._hyst_on = bw.enabled
-        self._bw_A, self._bw_beta, self._bw_gamma = bw.A, bw.beta, bw.gamma
-        # environment
         env = phys.environment
-        self._embryo = isinstance(env, Embryo)
-        self._ke, self._be, self._ne, self._xe = env.k_e, env.b_e, env.n, env.x_e_um
         if isinstance(env, Embryo):
-            self._pf = env.puncture_force_uN
-            self._pd = env.puncture_depth_min_um
-            self._res = env.residual_fraction
-            self._fric = env.friction_uN
+            pf, pd, res, fric = env.puncture_force_uN, env.puncture_depth_min_um, env.residual_fraction, env.friction_uN
         else:
-            self._pf = self._pd = self._res = self._fric = 0.0
-        # load
+            pf = pd = res = fric = 0.0
         ld = phys.load
-        self._load_kind = ld.kind
-        self._gravity = ld.gravity_axis
-        self._mass_varies = ld.kind is LoadKind.INCREASING and ld.end_kg != ld.start_kg
+        pr = [0.0] * P_SIZE
+        pr[P_DT] = self.dt_s
+        pr[P_GAIN] = float(gain)
+        pr[P_OUT_MIN] = float(out_min_V)
+        pr[P_OUT_MAX] = float(out_max_V)
+        pr[P_K] = st.k_uN_per_um
+        pr[P_B] = st.b_uN_s_per_um
+        pr[P_T] = st.T_em_uN_per_V
+        pr[P_M_STAGE] = st.mass_kg
+        pr[P_AMP_ON] = 1.0 if amp.enabled else 0.0
+        pr[P_AMP_A] = amp_a
+        pr[P_AMP_MEAN_C] = (1.0 - amp_a) / wa_dt if wa_dt > 0.0 else 1.0
+        pr[P_SLEW] = amp.slew_V_per_s * self.dt_s
+        pr[P_HYST_ON] = 1.0 if bw.enabled else 0.0
+        pr[P_BW_A], pr[P_BW_B], pr[P_BW_G] = bw.A, bw.beta, bw.gamma
+        pr[P_EMBRYO] = 1.0 if isinstance(env, Embryo) else 0.0
+        pr[P_KE], pr[P_BE], pr[P_NE], pr[P_XE] = env.k_e, env.b_e, env.n, env.x_e_um
+        pr[P_PF], pr[P_PD], pr[P_RES], pr[P_FRIC] = pf, pd, res, fric
+        pr[P_GRAVITY] = 1.0 if ld.gravity_axis else 0.0
+        pr[P_MASS_VARIES] = 1.0 if ld.kind is LoadKind.INCREASING and ld.end_kg != ld.start_kg else 0.0
+        pr[P_LOAD_RAMPS] = 1.0 if ld.kind is LoadKind.INCREASING else 0.0
+        pr[P_LOAD_KG] = ld.mass_kg if ld.kind is LoadKind.CONSTANT else 0.0
+        pr[P_LOAD_START], pr[P_LOAD_END], pr[P_LOAD_RAMP_S] = ld.start_kg, ld.end_kg, ld.ramp_s
+        self.params: FloatBuf = jit.floats(pr)
+        self.state: FloatBuf = jit.zeros(S_SIZE)
         self.reset()
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
         """Return to rest at t = 0: x = v = u = h = 0, intact environment."""
-        self.t_s = 0.0
-        self.x_um = 0.0
-        self.v_um_s = 0.0
-        self.u_piezo_V = 0.0
-        self.h_V = 0.0
-        self._target_V = 0.0
-        self.punctured = False
-        self.puncture_t_s = math.nan
-        self._m_used_kg = math.nan
-        self._update_mass()
-        self.f_contact_uN = self._contact(self.x_um, self.v_um_s)
+        plant_reset(self.state, self.params)
 
-    def _update_mass(self) -> None:
-        m = self._m_stage_kg + self.phys.load.mass_at(self.t_s)
-        if not (abs(m - self._m_used_kg) <= MASS_RTOL * m):
-            self._m_used_kg = m
-            self._zoh = zoh(m, self._b, self._k, self.dt_s)
-            extra = m - self._m_stage_kg
-            self._weight_uN = extra * G_UM_S2 if self._gravity else 0.0
+    @property
+    def t_s(self) -> float:
+        """Plant time, s."""
+        return float(self.state[S_T])
+
+    @property
+    def x_um(self) -> float:
+        """True stage position, µm."""
+        return float(self.state[S_X])
+
+    @property
+    def v_um_s(self) -> float:
+        """True stage velocity, µm/s."""
+        return float(self.state[S_V])
+
+    @property
+    def u_piezo_V(self) -> float:
+        """True amplifier output (piezo voltage), V."""
+        return float(self.state[S_U])
+
+    @property
+    def h_V(self) -> float:
+        """Bouc–Wen hysteresis state, V."""
+        return float(self.state[S_H])
+
+    @property
+    def f_contact_uN(self) -> float:
+        """Contact force at the current state, µN."""
+        return float(self.state[S_F])
+
+    @property
+    def punctured(self) -> bool:
+        """Embryo only: the chorion has given way (latched)."""
+        return bool(self.state[S_PUNCTURED] != 0.0)
+
+    @property
+    def puncture_t_s(self) -> float:
+        """Time of the puncture, s (NaN before)."""
+        return float(self.state[S_PUNCTURE_T])
 
     @property
     def mass_kg(self) -> float:
         """Moving mass the integrator currently uses, kg."""
-        return self._m_used_kg
+        return float(self.state[S_M_USED])
 
     def M_true(self) -> float:
         """The plant's true M = m/T_em at the current load, V·s²/µm (compare with M̃)."""
-        return (self._m_stage_kg + self.phys.load.mass_at(self.t_s)) / self._T
-
-    def _contact(self, x: float, v: float) -> float:
-        """Contact force at (x, v) without latching a puncture, µN."""
-        d = x - self._xe
-        if d <= 0.0:
-            return 0.0
-        dn = d ** self._ne
-        f = self._ke * dn + self._be * dn * v
-        if f < 0.0:
-            f = 0.0
-        if self.punctured:
-            f = self._res * f + self._fric * max(-1.0, min(1.0, v / FRICTION_V_EPS_UM_S))
-        return f
+        return float(_mass_kg(self.params, self.state[S_T])) / float(self.params[P_T])
 
     # ------------------------------------------------------------------ input
     def set_amp_input(self, daq_V: float) -> None:
@@ -227,15 +540,12 @@ class Plant:
         daq_V
             Amplifier input, V (a NaN is treated as 0 V).
         """
-        u = daq_V * self._gain
-        if u != u:
-            u = 0.0
-        self._target_V = min(self._out_max_V, max(self._out_min_V, u))
+        plant_set_input(self.state, self.params, float(daq_V))
 
     @property
     def u_target_V(self) -> float:
         """The amplifier's (saturated) target output, piezo V."""
-        return self._target_V
+        return float(self.state[S_TARGET])
 
     # ------------------------------------------------------------------ stepping
     def advance(self, dt_s: float) -> int:
@@ -256,99 +566,11 @@ class Plant:
         return n
 
     def step(self, n: int) -> None:
-        """Advance ``n`` substeps holding the amplifier input.
+        """Advance ``n`` substeps holding the amplifier input (:func:`plant_run`).
 
         Parameters
         ----------
         n
             Number of substeps (≤ 0: nothing).
         """
-        if n <= 0:
-            return
-        if not self._mass_varies:
-            self._run(n)
-            return
-        chunk = 16
-        while n > 0:
-            k = chunk if n > chunk else n
-            self._update_mass()
-            self._run(k)
-            n -= k
-
-    def _run(self, n: int) -> None:
-        x = self.x_um
-        v = self.v_um_s
-        u = self.u_piezo_V
-        h = self.h_V
-        f = self.f_contact_uN
-        tgt = self._target_V
-        p00, p01, p10, p11, g0, g1 = self._zoh
-        T = self._T
-        w = self._weight_uN
-        amp_on = self._amp_on
-        a_amp = self._amp_a
-        c_mean = self._amp_mean_c
-        slew = self._slew_step_V
-        hyst = self._hyst_on
-        bw_a, bw_b, bw_g = self._bw_A, self._bw_beta, self._bw_gamma
-        ke, be, ne, xe = self._ke, self._be, self._ne, self._xe
-        embryo = self._embryo
-        punctured = self.punctured
-        for i in range(n):
-            # amplifier: exact first-order step, then the slew limit
-            if amp_on:
-                e0 = tgt - u
-                u1 = tgt - e0 * a_amp
-                um = tgt - e0 * c_mean
-                du = u1 - u
-                if du > slew:
-                    u1 = u + slew
-                    um = u + 0.5 * slew
-                elif du < -slew:
-                    u1 = u - slew
-                    um = u - 0.5 * slew
-            else:
-                u1 = tgt
-                um = tgt
-            # Bouc–Wen on the voltage increment
-            if hyst:
-                # Heun (2nd order) in the voltage increment
-                du = u1 - u
-                adu = abs(du)
-                k1 = bw_a * du - bw_b * adu * h - bw_g * du * abs(h)
-                hp = h + k1
-                h1 = h + 0.5 * (k1 + bw_a * du - bw_b * adu * hp - bw_g * du * abs(hp))
-                hm = 0.5 * (h + h1)
-                h = h1
-            else:
-                hm = 0.0
-            F = T * (um - hm) - f - w
-            x, v = p00 * x + p01 * v + g0 * F, p10 * x + p11 * v + g1 * F
-            u = u1
-            # contact at the new state (held over the next substep)
-            d = x - xe
-            if d > 0.0:
-                dn = d ** ne
-                f = ke * dn + be * dn * v
-                if f < 0.0:
-                    f = 0.0
-                if embryo:
-                    if punctured:
-                        fr = v / FRICTION_V_EPS_UM_S
-                        fr = 1.0 if fr > 1.0 else (-1.0 if fr < -1.0 else fr)
-                        f = self._res * f + self._fric * fr
-                    elif f >= self._pf and d >= self._pd:
-                        punctured = True
-                        self.punctured = True
-                        self.puncture_t_s = self.t_s + (i + 1) * self.dt_s
-                        fr = v / FRICTION_V_EPS_UM_S
-                        fr = 1.0 if fr > 1.0 else (-1.0 if fr < -1.0 else fr)
-                        f = self._res * f + self._fric * fr
-            else:
-                f = 0.0
-        self.x_um = x
-        self.v_um_s = v
-        self.u_piezo_V = u
-        self.h_V = h
-        self.f_contact_uN = f
-        self.t_s += n * self.dt_s
+        plant_run(self.state, self.params, int(n))
