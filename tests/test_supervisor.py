@@ -158,3 +158,71 @@ def test_overflowing_power_reaches_the_supervisor_as_inf() -> None:
 
     assert sig(1e300, 5.0) == math.inf and sig(-1e300, 5.0) == -math.inf and sig(0.0, 5.0) == 0.0
     assert sig(4.0, 0.5) == 2.0
+
+
+def test_kernels_compiled_equal_python_over_random_inputs() -> None:
+    """The compiled check/limit kernels and their Python source agree, code for code, bit for bit."""
+    import numpy as np
+
+    from puncture_rt import jit
+    from puncture_rt.loop import supervisor as sv
+
+    if not jit.ENABLED:
+        pytest.skip("compiled path off (PUNCTURE_RT_JIT=0 or no numba)")
+    sup = _sup(stuck_samples=3, success_window=10, success_min=0.7, missed_deadlines_max=4,
+               slew_max_V_per_s=2e5, position_min_um=-50.0, position_max_um=200.0)
+    pr = np.asarray(sup.params, dtype=np.float64)
+    st_c = np.array(sup.state, dtype=np.float64)
+    st_p = st_c.copy()
+    rng = np.random.default_rng(7)
+    special = [math.nan, math.inf, -math.inf, 1e9, -1e9, 0.0]
+    codes: set[int] = set()
+    f = x = 0.0
+    for seq in range(4000):
+        r, q = rng.random(), rng.random()
+        if r > 0.35:  # else repeat the last value: a stuck sensor
+            f = float(rng.choice(special)) if r < 0.40 else float(rng.normal(0.0, 900.0))
+        if q > 0.35:
+            x = float(rng.choice(special)) if q < 0.40 else float(rng.normal(60.0, 90.0))
+        fv, xv = bool(rng.random() > 0.03), bool(rng.random() > 0.03)
+        status = int(rng.random() < 0.02)
+        missed = int(rng.integers(1, 3)) if rng.random() < 0.3 else 0
+        u = float(rng.choice(special)) if rng.random() < 0.05 else float(rng.normal(40.0, 80.0))
+        got = (sv.supervisor_check_timing(st_c, pr, missed, seq),
+               sv.supervisor_check_inputs(st_c, pr, f, x, fv, xv, status),
+               sv.supervisor_limit(st_c, pr, u))
+        want = (sv.supervisor_check_timing.py_func(st_p, pr, missed, seq),
+                sv.supervisor_check_inputs.py_func(st_p, pr, f, x, fv, xv, status),
+                sv.supervisor_limit.py_func(st_p, pr, u))
+        assert got == want or (got[:2] == want[:2] and got[2][0] != got[2][0] and want[2][0] != want[2][0])
+        assert np.array_equal(st_c, st_p, equal_nan=True), seq
+        codes.update(got[:2])
+        if got[1] == sv.FAULT_COMMAND_NONFINITE:  # reset_output forgets it, so later checks run
+            st_c[sv._BAD_U_SET] = st_p[sv._BAD_U_SET] = 0.0
+    # the sequence exercised every check the kernels own
+    assert codes >= set(range(len(sv.FAULT_CHECKS) - 1)), sorted(codes)
+
+
+def test_fault_codes_name_the_checks() -> None:
+    from puncture_rt.loop import supervisor as sv
+
+    assert sv.FAULT_CHECKS[sv.FAULT_NONE] == ""
+    assert sv.FAULT_CHECKS[sv.FAULT_FORCE_LIMIT] == "force_limit"
+    assert sv.FAULT_CHECKS[sv.FAULT_COMMAND_NONFINITE] == "command_nonfinite"
+    assert sv.FAULT_CHECKS[sv.FAULT_HAL_WRITE_ERROR] == "hal_write_error"
+    assert len(set(sv.FAULT_CHECKS)) == len(sv.FAULT_CHECKS)
+
+
+def test_containers_are_rewritten_in_place() -> None:
+    from puncture_rt.loop.supervisor import LIMITED_COUNT
+
+    sup = _sup(slew_max_V_per_s=1e5)
+    st, pr = sup.state, sup.params
+    sup.limit(1000.0)
+    assert sup.limited_count == 1 and st[LIMITED_COUNT] == 1.0
+    sup.check_timing(3, 0, 0)
+    assert sup._missed_run == 3 and sup._late_in_window == 1
+    sup.on_activate(0.0)
+    sup.reset_output(1.0)
+    assert sup.state is st and sup.params is pr
+    assert sup._missed_run == 0 and sup._late_in_window == 0 and sup.limited_count == 1  # a run total

@@ -3,6 +3,11 @@
 Every limit comes from the run's ``[supervisor]`` table or the rig file (amplifier
 range). A tripped check returns a :class:`Fault` naming the check, the value and the
 limit; the body then puts the output in the safe state and the run stops.
+
+The checks are kernels over two flat float containers (:attr:`Supervisor.state`,
+:attr:`Supervisor.params`), compiled by :mod:`puncture_rt.jit` or run as Python: a kernel
+returns a fault code (0: none; :data:`FAULT_CHECKS` names it) and stores the offending
+value and the limit at ``state[FAULT_VALUE]``, ``state[FAULT_LIMIT]``.
 """
 
 from __future__ import annotations
@@ -10,9 +15,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from puncture_rt import jit
 from puncture_rt.config.rig import RigConfig
 from puncture_rt.config.run import SupervisorLimits
 from puncture_rt.hal.base import Measurement, Status
+from puncture_rt.jit import FloatBuf
 
 
 @dataclass(frozen=True, slots=True)
@@ -41,8 +48,201 @@ def blackbox_range(seq: int, samples: int) -> dict[str, int]:
     return {"first_seq": max(0, seq - samples), "last_seq": seq, "samples": min(seq, samples) + 1}
 
 
+# --- state container slots (Supervisor.state) --------------------------------------------
+_LAST_U = 0           # the last output, V (the slew limiter's reference)
+_LAST_F = 1           # the previous force and position (stuck-sensor checks)
+_LAST_X = 2
+_SAME_F = 3           # consecutive identical force / position samples
+_SAME_X = 4
+_MISSED_RUN = 5       # consecutive missed deadlines
+_WI = 6               # next slot of the success-rate window
+_LATE_IN_WINDOW = 7   # late ticks in the window
+LIMITED_COUNT = 8     # ticks whose command limit() changed (a run total)
+_SEQ0 = 9             # seq of the first timed tick (−1: none yet)
+_BAD_U_SET = 10       # 1.0: limit() saw a non-finite command; check_inputs trips on it
+_BAD_U = 11           # that command
+FAULT_VALUE = 12      # the tripping check's value and limit
+FAULT_LIMIT = 13
+_WINDOW = 14          # the success-rate window, 1.0 per late tick: slots _WINDOW .. _WINDOW + n − 1
+
+# --- params container slots (Supervisor.params) -------------------------------------------
+_U_MIN = 0            # amplifier output range, V
+_U_MAX = 1
+_DU_MAX = 2           # slew limit per tick, V
+_MISSED_MAX = 3       # consecutive missed deadlines that trip
+_SUCCESS_MIN = 4      # least on-time fraction in the window
+_WINDOW_N = 5         # window length, ticks
+_FORCE_MAX = 6        # |f| limit, µN
+_POS_MIN = 7          # position envelope, µm
+_POS_MAX = 8
+_STUCK_N = 9          # identical samples that trip (0: off)
+_PR_SIZE = 10
+
+# --- fault codes ---------------------------------------------------------------------------
+FAULT_NONE = 0
+FAULT_MISSED_DEADLINES = 1
+FAULT_SUCCESS_RATE = 2
+FAULT_COMMAND_NONFINITE = 3
+FAULT_HAL_READ_ERROR = 4
+FAULT_FORCE_NAN = 5
+FAULT_POSITION_NAN = 6
+FAULT_POSITION_INVALID = 7
+FAULT_FORCE_OUT_OF_RANGE = 8
+FAULT_FORCE_LIMIT = 9
+FAULT_POSITION_ENVELOPE = 10
+FAULT_FORCE_STUCK = 11
+FAULT_POSITION_STUCK = 12
+#: not raised by these kernels: the loop body trips it on a failed HAL write
+FAULT_HAL_WRITE_ERROR = 13
+#: The check name (:attr:`Fault.check`) by fault code.
+FAULT_CHECKS: tuple[str, ...] = (
+    "", "watchdog_missed_deadlines", "watchdog_success_rate", "command_nonfinite", "hal_read_error",
+    "force_nan", "position_nan", "position_invalid", "force_out_of_range", "force_limit",
+    "position_envelope", "force_stuck", "position_stuck", "hal_write_error",
+)
+
+
+@jit.njit
+def _trip(st: FloatBuf, code: int, value: float, limit: float) -> int:
+    st[FAULT_VALUE] = value
+    st[FAULT_LIMIT] = limit
+    return code
+
+
+@jit.njit
+def supervisor_check_timing(st: FloatBuf, pr: FloatBuf, missed: int, seq: int) -> int:
+    """Deadline watchdogs: N consecutive missed ticks, and the on-time rate in a window.
+
+    Parameters
+    ----------
+    st, pr
+        The supervisor's state and params.
+    missed
+        Deadlines missed before this tick.
+    seq
+        This tick's sequence number.
+
+    Returns
+    -------
+    int
+        ``FAULT_NONE``, ``FAULT_MISSED_DEADLINES`` or ``FAULT_SUCCESS_RATE`` (value and
+        limit at ``st[FAULT_VALUE]``, ``st[FAULT_LIMIT]``).
+    """
+    late = 1 if missed > 0 else 0
+    st[_MISSED_RUN] = st[_MISSED_RUN] + missed if late else 0.0
+    n = pr[_WINDOW_N]
+    wi = int(st[_WI])
+    st[_LATE_IN_WINDOW] += late - st[_WINDOW + wi]
+    st[_WINDOW + wi] = float(late)
+    st[_WI] = float((wi + 1) % int(n))
+    if st[_MISSED_RUN] >= pr[_MISSED_MAX]:
+        return _trip(st, FAULT_MISSED_DEADLINES, st[_MISSED_RUN], pr[_MISSED_MAX])
+    if st[_SEQ0] < 0.0:
+        st[_SEQ0] = float(seq)
+    if seq - st[_SEQ0] >= n:
+        ok = 1.0 - st[_LATE_IN_WINDOW] / n
+        if ok < pr[_SUCCESS_MIN]:
+            return _trip(st, FAULT_SUCCESS_RATE, ok, pr[_SUCCESS_MIN])
+    return FAULT_NONE
+
+
+@jit.njit
+def supervisor_check_inputs(st: FloatBuf, pr: FloatBuf, f_uN: float, x_um: float, f_valid: bool,
+                            x_valid: bool, read_status: int) -> int:
+    """Sensor validity, force limit, position envelope, stuck sensors, a non-finite last command.
+
+    Parameters
+    ----------
+    st, pr
+        The supervisor's state and params.
+    f_uN, x_um
+        The measurement, µN and µm.
+    f_valid, x_valid
+        The drivers' validity flags.
+    read_status
+        The HAL read status (0: OK).
+
+    Returns
+    -------
+    int
+        A fault code (``FAULT_NONE``: all checks passed), in the order the checks run;
+        value and limit at ``st[FAULT_VALUE]``, ``st[FAULT_LIMIT]``.
+    """
+    if st[_BAD_U_SET] != 0.0:  # the controller's last command was NaN or ±inf
+        return _trip(st, FAULT_COMMAND_NONFINITE, st[_BAD_U], 0.0)
+    if read_status != 0:
+        return _trip(st, FAULT_HAL_READ_ERROR, float(read_status), 0.0)
+    f = f_uN
+    x = x_um
+    if f != f:
+        return _trip(st, FAULT_FORCE_NAN, f, 0.0)
+    if x != x:
+        return _trip(st, FAULT_POSITION_NAN, x, 0.0)
+    if not x_valid:
+        return _trip(st, FAULT_POSITION_INVALID, x, 0.0)
+    if not f_valid:
+        return _trip(st, FAULT_FORCE_OUT_OF_RANGE, f, 0.0)
+    if abs(f) > pr[_FORCE_MAX]:
+        return _trip(st, FAULT_FORCE_LIMIT, f, pr[_FORCE_MAX])
+    if x < pr[_POS_MIN]:
+        return _trip(st, FAULT_POSITION_ENVELOPE, x, pr[_POS_MIN])
+    if x > pr[_POS_MAX]:
+        return _trip(st, FAULT_POSITION_ENVELOPE, x, pr[_POS_MAX])
+    n = pr[_STUCK_N]
+    if n != 0.0:
+        st[_SAME_F] = st[_SAME_F] + 1.0 if f == st[_LAST_F] else 0.0
+        st[_SAME_X] = st[_SAME_X] + 1.0 if x == st[_LAST_X] else 0.0
+        st[_LAST_F] = f
+        st[_LAST_X] = x
+        if st[_SAME_F] >= n:
+            return _trip(st, FAULT_FORCE_STUCK, st[_SAME_F], n)
+        if st[_SAME_X] >= n:
+            return _trip(st, FAULT_POSITION_STUCK, st[_SAME_X], n)
+    return FAULT_NONE
+
+
+@jit.njit
+def supervisor_limit(st: FloatBuf, pr: FloatBuf, u_V: float) -> tuple[float, bool]:
+    """Apply the slew limit, then the amplifier's voltage range, to the command ``u_V``, V.
+
+    A non-finite command holds the last output and is remembered: the next
+    :func:`supervisor_check_inputs` trips ``command_nonfinite``.
+
+    Returns
+    -------
+    tuple
+        (u, V; whether u differs from ``u_V``). Counts limited ticks at ``st[LIMITED_COUNT]``.
+    """
+    u = u_V
+    last = st[_LAST_U]
+    if not math.isfinite(u):  # NaN/inf command: hold the last output, trip at the next check
+        st[_BAD_U_SET] = 1.0
+        st[_BAD_U] = u
+        u = last
+    lo = last - pr[_DU_MAX]
+    hi = last + pr[_DU_MAX]
+    if u < lo:
+        u = lo
+    elif u > hi:
+        u = hi
+    if u < pr[_U_MIN]:
+        u = pr[_U_MIN]
+    elif u > pr[_U_MAX]:
+        u = pr[_U_MAX]
+    st[_LAST_U] = u
+    limited = u != u_V
+    if limited:
+        st[LIMITED_COUNT] += 1.0
+    return u, limited
+
 class Supervisor:
     """Checks run in a fixed order every tick; the first failing one trips.
+
+    The per-tick state (last output, stuck-sensor counters, the deadline watchdogs'
+    success-rate window, ...) lives in one float container, :attr:`state`; the limits in
+    another, :attr:`params`. The checks are the kernels :func:`supervisor_check_timing`,
+    :func:`supervisor_check_inputs` and :func:`supervisor_limit`, which these methods and
+    the loop's compiled block both call.
 
     Parameters
     ----------
@@ -54,32 +254,52 @@ class Supervisor:
         Control period, s (for the slew limit per tick).
     """
 
-    __slots__ = ("lim", "u_min", "u_max", "du_max", "_last_u", "_last_f", "_last_x", "_same_f",
-                 "_same_x", "_missed_run", "_window", "_wi", "_late_in_window", "limited_count", "_seq0", "_bad_u")
+    __slots__ = ("lim", "u_min", "u_max", "du_max", "state", "params")
 
     def __init__(self, limits: SupervisorLimits, rig: RigConfig, dt_s: float) -> None:
         self.lim = limits
         self.u_min = rig.amplifier.out_min_V
         self.u_max = rig.amplifier.out_max_V
         self.du_max = limits.slew_max_V_per_s * dt_s
-        self._last_u = limits.safe_voltage_V
-        self._last_f = math.nan
-        self._last_x = math.nan
-        self._same_f = 0
-        self._same_x = 0
-        self._missed_run = 0
-        self._window = bytearray(limits.success_window)
-        self._wi = 0
-        self._late_in_window = 0
-        self.limited_count = 0
-        #: a non-finite command seen by :meth:`limit`; :meth:`check_inputs` trips on it next tick
-        self._bad_u: float | None = None
-        self._seq0 = -1
+        pr = [0.0] * _PR_SIZE
+        pr[_U_MIN] = self.u_min
+        pr[_U_MAX] = self.u_max
+        pr[_DU_MAX] = self.du_max
+        pr[_MISSED_MAX] = float(limits.missed_deadlines_max)
+        pr[_SUCCESS_MIN] = limits.success_min
+        pr[_WINDOW_N] = float(limits.success_window)
+        pr[_FORCE_MAX] = limits.force_max_uN
+        pr[_POS_MIN] = limits.position_min_um
+        pr[_POS_MAX] = limits.position_max_um
+        pr[_STUCK_N] = float(limits.stuck_samples)
+        #: the limits (``_U_MIN`` ...); constant for the run
+        self.params: FloatBuf = jit.floats(pr)
+        #: the per-tick state; rewritten in place, never replaced (the compiled block holds it)
+        self.state: FloatBuf = jit.zeros(_WINDOW + limits.success_window)
+        self.state[_LAST_U] = limits.safe_voltage_V
+        self.on_activate(limits.safe_voltage_V)
+
+    @property
+    def limited_count(self) -> int:
+        """Ticks whose command :meth:`limit` changed (a run total)."""
+        return int(self.state[LIMITED_COUNT])
+
+    @property
+    def _missed_run(self) -> int:
+        """Consecutive missed deadlines so far."""
+        return int(self.state[_MISSED_RUN])
+
+    @property
+    def _late_in_window(self) -> int:
+        """Late ticks in the success-rate window."""
+        return int(self.state[_LATE_IN_WINDOW])
 
     def reset_output(self, u_V: float) -> None:
         """Tell the slew limiter what the output currently is (and forget a bad command)."""
-        self._last_u = u_V
-        self._bad_u = None
+        st = self.state
+        st[_LAST_U] = u_V
+        st[_BAD_U_SET] = 0.0
+        st[_BAD_U] = 0.0
 
     def on_activate(self, u_V: float) -> None:
         """Lifecycle hook (ARM, START, RECOVER): start the checks afresh from output ``u_V``, V.
@@ -89,89 +309,36 @@ class Supervisor:
         The limits and ``limited_count`` (a run total) are kept.
         """
         self.reset_output(u_V)
-        self._last_f = math.nan
-        self._last_x = math.nan
-        self._same_f = 0
-        self._same_x = 0
-        self._missed_run = 0
-        self._window[:] = bytes(len(self._window))
-        self._wi = 0
-        self._late_in_window = 0
-        self._seq0 = -1
+        st = self.state
+        st[_LAST_F] = math.nan
+        st[_LAST_X] = math.nan
+        st[_SAME_F] = 0.0
+        st[_SAME_X] = 0.0
+        st[_MISSED_RUN] = 0.0
+        n = len(st) - _WINDOW
+        st[_WINDOW:] = jit.zeros(n)  # in place: same length, same container
+        st[_WI] = 0.0
+        st[_LATE_IN_WINDOW] = 0.0
+        st[_SEQ0] = -1.0
+        st[FAULT_VALUE] = 0.0
+        st[FAULT_LIMIT] = 0.0
+
+    def _fault(self, code: int, t_ns: int, seq: int) -> Fault:
+        st = self.state
+        return Fault(FAULT_CHECKS[code], float(st[FAULT_VALUE]), float(st[FAULT_LIMIT]), t_ns, seq)
 
     def check_timing(self, missed: int, seq: int, t_ns: int) -> Fault | None:
         """Deadline watchdogs: N consecutive missed ticks, and the on-time rate in a window."""
-        late = 1 if missed > 0 else 0
-        self._missed_run = self._missed_run + missed if late else 0
-        w = self._window
-        self._late_in_window += late - w[self._wi]
-        w[self._wi] = late
-        self._wi = (self._wi + 1) % len(w)
-        if self._missed_run >= self.lim.missed_deadlines_max:
-            return Fault("watchdog_missed_deadlines", float(self._missed_run),
-                         float(self.lim.missed_deadlines_max), t_ns, seq)
-        if self._seq0 < 0:
-            self._seq0 = seq
-        if seq - self._seq0 >= len(w):
-            ok = 1.0 - self._late_in_window / len(w)
-            if ok < self.lim.success_min:
-                return Fault("watchdog_success_rate", ok, self.lim.success_min, t_ns, seq)
-        return None
+        code = supervisor_check_timing(self.state, self.params, missed, seq)
+        return None if code == FAULT_NONE else self._fault(code, t_ns, seq)
 
     def check_inputs(self, m: Measurement, status: Status, seq: int) -> Fault | None:
         """Sensor validity, force limit and position envelope."""
-        t = m.t_ns
-        if self._bad_u is not None:  # the controller's last command was NaN or ±inf
-            return Fault("command_nonfinite", self._bad_u, 0.0, t, seq)
-        if status is not Status.OK:
-            return Fault("hal_read_error", float(status), 0.0, t, seq)
-        f = m.f_uN
-        x = m.x_um
-        if f != f:
-            return Fault("force_nan", f, 0.0, t, seq)
-        if x != x:
-            return Fault("position_nan", x, 0.0, t, seq)
-        if not m.x_valid:
-            return Fault("position_invalid", x, 0.0, t, seq)
-        if not m.f_valid:
-            return Fault("force_out_of_range", f, 0.0, t, seq)
-        lim = self.lim
-        if abs(f) > lim.force_max_uN:
-            return Fault("force_limit", f, lim.force_max_uN, t, seq)
-        if x < lim.position_min_um:
-            return Fault("position_envelope", x, lim.position_min_um, t, seq)
-        if x > lim.position_max_um:
-            return Fault("position_envelope", x, lim.position_max_um, t, seq)
-        n = lim.stuck_samples
-        if n:
-            self._same_f = self._same_f + 1 if f == self._last_f else 0
-            self._same_x = self._same_x + 1 if x == self._last_x else 0
-            self._last_f = f
-            self._last_x = x
-            if self._same_f >= n:
-                return Fault("force_stuck", float(self._same_f), float(n), t, seq)
-            if self._same_x >= n:
-                return Fault("position_stuck", float(self._same_x), float(n), t, seq)
-        return None
+        code = supervisor_check_inputs(self.state, self.params, m.f_uN, m.x_um, m.f_valid, m.x_valid,
+                                       0 if status is Status.OK else int(status))
+        return None if code == FAULT_NONE else self._fault(code, m.t_ns, seq)
 
     def limit(self, u_V: float) -> tuple[float, bool]:
         """Apply the voltage range and slew limit; return (u, limited)."""
-        u = u_V
-        if not math.isfinite(u):  # NaN/inf command: hold the last output, trip at the next check
-            self._bad_u = u
-            u = self._last_u
-        lo = self._last_u - self.du_max
-        hi = self._last_u + self.du_max
-        if u < lo:
-            u = lo
-        elif u > hi:
-            u = hi
-        if u < self.u_min:
-            u = self.u_min
-        elif u > self.u_max:
-            u = self.u_max
-        self._last_u = u
-        limited = u != u_V
-        if limited:
-            self.limited_count += 1
+        u, limited = supervisor_limit(self.state, self.params, u_V)
         return u, limited
