@@ -25,11 +25,11 @@ def sig(v: float, a: float) -> float:
     reaches the supervisor as a non-finite command, not a traceback.
     """
     if v > 0.0:
-        if a * math.log(v) > _LOG_MAX:
+        if a > 1.0 and v > 1.0 and a * math.log(v) > _LOG_MAX:
             return math.inf
         return v**a
     if v < 0.0:
-        if a * math.log(-v) > _LOG_MAX:
+        if a > 1.0 and v < -1.0 and a * math.log(-v) > _LOG_MAX:
             return -math.inf
         return -((-v) ** a)
     return 0.0

@@ -16,8 +16,8 @@ from puncture_rt import jit
 from puncture_rt.controllers.base import Controller
 from puncture_rt.controllers.kernel import OUT_H_HAT, OUT_K_HAT, OUT_S, OUT_SIGMA, OUT_XI
 from puncture_rt.hal.base import Measurement, Status
-from puncture_rt.hal.sim.daq import AIN_SIZE
-from puncture_rt.hal.rig import M_F_UN, M_F_VALID, M_SIZE, M_T_NS, M_X_UM, M_X_VALID
+
+from puncture_rt.hal.base import AIN_SIZE, M_F_UN, M_F_VALID, M_SIZE, M_T_NS, M_X_UM, M_X_VALID
 from puncture_rt.loop.faults import FaultInjector
 from puncture_rt.loop.lifecycle import Command, Lifecycle, State
 from puncture_rt.loop.supervisor import Fault, Supervisor, blackbox_range
@@ -232,7 +232,7 @@ class LoopBody:
         out = self._out
         state = State.RUNNING
         if r == CORE_FAULT:
-            self._trip(self.sup.fault_from(int(out[O_FAULT]), t_ns, seq))
+            self._trip(self.sup._fault(int(out[O_FAULT]), t_ns, seq))
             return self._output(seq, t_ns, lateness_ns, status, State.FAULT, self.safe_V, False, 0.0, 0.0)
         if r == CORE_DUE:
             state = self._phase_change(seq, t_ns)
@@ -394,10 +394,11 @@ class LoopBody:
                 sink.advance(k)
                 done += k
                 rig.applied_u_V = out[O_APPLIED]
+                self.u_V = out[O_U]
             if why == EXIT_DONE:
                 break
             if why == EXIT_NOISE:
-                daq.refill()
+                daq._refill()
                 continue
             if why == EXIT_CORE or why == EXIT_WRITE:
                 seq = seq0 + done

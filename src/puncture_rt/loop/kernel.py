@@ -24,7 +24,8 @@ from typing import Any
 
 from puncture_rt.controllers.kernel import (OUT_H_HAT, OUT_K_HAT, OUT_S, OUT_SIGMA, OUT_XI, controller_applied,
                                             controller_step)
-from puncture_rt.hal.rig import M_F_UN, M_F_VALID, M_T_NS, M_X_UM, M_X_VALID, rig_command, rig_convert, rig_to_daq
+from puncture_rt.hal.base import M_F_UN, M_F_VALID, M_T_NS, M_X_UM, M_X_VALID
+from puncture_rt.hal.rig import rig_command, rig_convert, rig_to_daq
 from puncture_rt.hal.sim.daq import NOISE_BLOCK, NOISE_I, daq_read, daq_write
 from puncture_rt.jit import FloatBuf, njit
 from puncture_rt.loop.supervisor import supervisor_check_inputs, supervisor_check_timing, supervisor_limit
