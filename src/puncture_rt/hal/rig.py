@@ -15,9 +15,10 @@ Compiled path: the drivers' calibrations (tare included), the rail and the comma
 interval live in one flat container, :attr:`Rig.params` (blocks at ``R_*``); the
 conversions of a read are the kernel :func:`rig_convert` (``AIN_*`` container → ``M_*``
 container), the command path :func:`rig_command` (the amplifier clamp) and
-:func:`rig_to_daq`. A backend with ``read_buf(t_ns, ain)`` (the simulated DAQ) fills
-the flat container directly; any other (NI-DAQmx) fills an :class:`AnalogIn`, which is
-copied over.
+:func:`rig_to_daq`. A backend with ``rig_read`` and ``rig_write`` (the simulated DAQ) fills
+the flat containers itself, sample and measurement in one kernel call when no fault is
+injected (``rig_read``/``rig_write``); any other (NI-DAQmx) fills an :class:`AnalogIn`,
+which is copied over and converted by :func:`rig_convert`.
 """
 
 from __future__ import annotations
@@ -113,7 +114,7 @@ class Rig:
     """
 
     __slots__ = ("backend", "cfg", "force", "position", "amplifier", "applied_u_V", "last_t_ns", "params",
-                 "_ain", "_ainb", "_mb", "_read_buf")
+                 "_ain", "_ainb", "_mb", "_rig_read", "_rig_write")
 
     def __init__(self, backend: DaqBackend, cfg: RigConfig) -> None:
         self.backend = backend
@@ -127,8 +128,9 @@ class Rig:
         self._ain = AnalogIn()
         self._ainb: FloatBuf = jit.zeros(AIN_SIZE)
         self._mb: FloatBuf = jit.zeros(M_SIZE)
-        # a backend that fills the flat sample itself (the simulated DAQ) saves the copy
-        self._read_buf: Callable[[int, Any], Status] | None = getattr(backend, "read_buf", None)
+        # a backend that runs the rig's kernels itself (the simulated DAQ) saves the copies and dispatches
+        self._rig_read: Callable[[int, Any, Any, Any], Status] | None = getattr(backend, "rig_read", None)
+        self._rig_write: Callable[[Any, float], tuple[Status, float]] | None = getattr(backend, "rig_write", None)
         # An input within 1.5 LSB of the converter's rail is saturated: the true value is unknown.
         ch = cfg.channels
         self.params[R_RAIL] = ch.ai_range_V - 1.5 * (2.0 * ch.ai_range_V / 2.0**ch.adc_bits)
@@ -187,16 +189,19 @@ class Rig:
         advances in whole substeps, so it may trail ``t_ns`` by less than one substep).
         """
         ainb = self._ainb
-        rb = self._read_buf
-        if rb is not None:
-            st = rb(t_ns, ainb)
+        mb = self._mb
+        rr = self._rig_read
+        if rr is not None:
+            st = rr(t_ns, self.params, ainb, mb)
         else:
             ain = self._ain
             st = self.backend.read(t_ns, ain)
-            ainb[AIN_FORCE_V] = ain.force_V
-            ainb[AIN_POSITION_V] = ain.position_V
-            ainb[AIN_ALARM] = 1.0 if ain.position_alarm else 0.0
-            ainb[AIN_T_NS] = float(ain.t_ns)
+            if st is Status.OK:
+                ainb[AIN_FORCE_V] = ain.force_V
+                ainb[AIN_POSITION_V] = ain.position_V
+                ainb[AIN_ALARM] = 1.0 if ain.position_alarm else 0.0
+                ainb[AIN_T_NS] = float(ain.t_ns)
+                rig_convert(self.params, ainb, mb)
         self.last_t_ns = t_ns
         if st is not Status.OK:
             m.f_uN = _NAN
@@ -205,8 +210,6 @@ class Rig:
             m.x_valid = False
             m.t_ns = t_ns
             return Status.ERROR
-        mb = self._mb
-        rig_convert(self.params, ainb, mb)
         m.f_uN = float(mb[M_F_UN])
         m.x_um = float(mb[M_X_UM])
         m.f_valid = bool(mb[M_F_VALID] != 0.0)
@@ -217,8 +220,12 @@ class Rig:
     def write(self, u_V: float) -> Status:
         """Command the piezo voltage ``u_V`` (clamped to the commandable interval), V."""
         rpr = self.params
-        u = rig_command(rpr, u_V)
-        st = self.backend.write(rig_to_daq(rpr, u))
+        rw = self._rig_write
+        if rw is not None:
+            st, u = rw(rpr, u_V)
+        else:
+            u = rig_command(rpr, u_V)
+            st = self.backend.write(rig_to_daq(rpr, u))
         if st is Status.OK:
             self.applied_u_V = u
         return st

@@ -49,11 +49,12 @@ from puncture_rt.hal.base import (
 from puncture_rt.hal.drivers import (
     FD_SIZE, PD_INV, PD_RANGE, PD_SIZE, ForceSensorDriver, PositionSensorDriver, force_to_V, position_to_V,
 )
+from puncture_rt.hal.rig import rig_command, rig_convert, rig_to_daq
 from puncture_rt.hal.sim.physics import S_F, S_X, Plant, plant_run, plant_set_input
 from puncture_rt.jit import FloatBuf, njit
 
 __all__ = ["AIN_ALARM", "AIN_FORCE_V", "AIN_POSITION_V", "AIN_SIZE", "AIN_T_NS", "NOISE_BLOCK", "NOISE_I",
-           "SimDaq", "daq_read", "daq_write"]
+           "SimDaq", "daq_read", "daq_write", "sim_rig_read", "sim_rig_write"]
 
 #: Standard normals drawn per block and channel.
 NOISE_BLOCK: int = 4096
@@ -210,6 +211,24 @@ def daq_write(dst: FloatBuf, dpr: FloatBuf, pst: FloatBuf, ppr: FloatBuf, volts:
     dst[D_LAST_WRITE] = v
     plant_set_input(pst, ppr, v)
     return 0
+
+
+@njit
+def sim_rig_read(dst: FloatBuf, dpr: FloatBuf, pst: FloatBuf, ppr: FloatBuf, noise_f: FloatBuf,
+                 noise_x: FloatBuf, t_ns: float, ain: FloatBuf, rpr: FloatBuf, m: FloatBuf) -> int:
+    """:func:`daq_read` then, when OK, :func:`~puncture_rt.hal.rig.rig_convert` into ``m``: a fault-free Rig.read."""
+    st = daq_read(dst, dpr, pst, ppr, noise_f, noise_x, t_ns, ain)
+    if st == 0:
+        rig_convert(rpr, ain, m)
+    return st
+
+
+@njit
+def sim_rig_write(dst: FloatBuf, dpr: FloatBuf, pst: FloatBuf, ppr: FloatBuf, rpr: FloatBuf,
+                  u_V: float) -> tuple[int, float]:
+    """The rig's clamp and DAQ scaling, then :func:`daq_write`: a fault-free Rig.write → (status, clamped u, V)."""
+    u = rig_command(rpr, u_V)
+    return daq_write(dst, dpr, pst, ppr, rig_to_daq(rpr, u)), u
 
 
 class SimDaq(DaqBackend):
@@ -380,6 +399,29 @@ class SimDaq(DaqBackend):
         ain[AIN_POSITION_V] = xv
         ain[AIN_ALARM] = 1.0 if alarm else 0.0
         return status
+
+    def rig_read(self, t_ns: int, rpr: FloatBuf, ain: FloatBuf, m: FloatBuf) -> Status:
+        """For :meth:`Rig.read <puncture_rt.hal.rig.Rig.read>`: sample into ``ain`` and convert into ``m``
+        with the rig's ``rpr`` (``m`` is filled only when OK); one kernel call when no fault is injected."""
+        if self._fault is not None:
+            st = self.read_buf(t_ns, ain)
+            if st is Status.OK:
+                rig_convert(rpr, ain, m)
+            return st
+        if self.state[NOISE_I] >= NOISE_BLOCK:
+            self._refill()
+        ph = self.physics
+        return _STATUS[sim_rig_read(self.state, self.params, ph.state, ph.params, self.noise_f, self.noise_x,
+                                    t_ns, ain, rpr, m)]
+
+    def rig_write(self, rpr: FloatBuf, u_V: float) -> tuple[Status, float]:
+        """For :meth:`Rig.write <puncture_rt.hal.rig.Rig.write>`: clamp ``u_V`` with the rig's ``rpr``, scale,
+        write; returns (status, the clamped piezo command, V). One kernel call when no fault is injected."""
+        if self._fault is not None:
+            u = float(rig_command(rpr, u_V))
+            return self.write(rig_to_daq(rpr, u)), u
+        code, u = sim_rig_write(self.state, self.params, self.physics.state, self.physics.params, rpr, u_V)
+        return _STATUS[code], u
 
     def read(self, t_ns: int, out: AnalogIn) -> Status:
         """Advance the plant to ``t_ns`` and sample both sensors into ``out`` (volts)."""

@@ -249,21 +249,21 @@ def plant_update_mass(pst: FloatBuf, ppr: FloatBuf) -> None:
 
 
 @njit
-def _hc_force(ppr: FloatBuf, d: float, v: float) -> float:
-    """Hunt–Crossley force at penetration ``d`` > 0 (µm) and speed ``v`` (µm/s), ≥ 0, µN."""
-    dn = d ** ppr[P_NE]
-    f = ppr[P_KE] * dn + ppr[P_BE] * dn * v
+def _hc_force(d: float, v: float, ke: float, be: float, ne: float) -> float:
+    """Hunt–Crossley force ``k_e·dⁿ + b_e·dⁿ·v`` at penetration ``d`` > 0 (µm), speed ``v`` (µm/s), ≥ 0, µN."""
+    dn = d ** ne
+    f = ke * dn + be * dn * v
     if f < 0.0:
         f = 0.0
     return f
 
 
 @njit
-def _punctured_force(ppr: FloatBuf, f: float, v: float) -> float:
+def _punctured_force(f: float, v: float, res: float, fric: float) -> float:
     """After the puncture: the residual fraction of the HC force ``f`` plus sliding friction, µN."""
     fr = v / FRICTION_V_EPS_UM_S
     fr = 1.0 if fr > 1.0 else (-1.0 if fr < -1.0 else fr)
-    return ppr[P_RES] * f + ppr[P_FRIC] * fr
+    return res * f + fric * fr
 
 
 @njit
@@ -272,9 +272,9 @@ def plant_contact(pst: FloatBuf, ppr: FloatBuf, x: float, v: float) -> float:
     d = x - ppr[P_XE]
     if d <= 0.0:
         return 0.0
-    f = _hc_force(ppr, d, v)
+    f = _hc_force(d, v, ppr[P_KE], ppr[P_BE], ppr[P_NE])
     if pst[S_PUNCTURED] != 0.0:
-        f = _punctured_force(ppr, f, v)
+        f = _punctured_force(f, v, ppr[P_RES], ppr[P_FRIC])
     return f
 
 
@@ -315,7 +315,12 @@ def _plant_substeps(pst: FloatBuf, ppr: FloatBuf, n: int) -> None:
     bw_a = ppr[P_BW_A]
     bw_b = ppr[P_BW_B]
     bw_g = ppr[P_BW_G]
+    ke = ppr[P_KE]
+    be = ppr[P_BE]
+    ne = ppr[P_NE]
     xe = ppr[P_XE]
+    res = ppr[P_RES]
+    fric = ppr[P_FRIC]
     embryo = ppr[P_EMBRYO] != 0.0
     punctured = pst[S_PUNCTURED] != 0.0
     for i in range(n):
@@ -352,15 +357,15 @@ def _plant_substeps(pst: FloatBuf, ppr: FloatBuf, n: int) -> None:
         # contact at the new state (held over the next substep)
         d = x - xe
         if d > 0.0:
-            f = _hc_force(ppr, d, v)
+            f = _hc_force(d, v, ke, be, ne)
             if embryo:
                 if punctured:
-                    f = _punctured_force(ppr, f, v)
+                    f = _punctured_force(f, v, res, fric)
                 elif f >= ppr[P_PF] and d >= ppr[P_PD]:
                     punctured = True
                     pst[S_PUNCTURED] = 1.0
                     pst[S_PUNCTURE_T] = pst[S_T] + (i + 1) * ppr[P_DT]
-                    f = _punctured_force(ppr, f, v)
+                    f = _punctured_force(f, v, res, fric)
         else:
             f = 0.0
     pst[S_X] = x
