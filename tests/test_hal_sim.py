@@ -388,7 +388,7 @@ def _cycles(r: Rig, n: int) -> list[tuple[float, ...]]:
     d = r.backend
     assert isinstance(d, SimDaq)
     m = Measurement()
-    out = []
+    out: list[tuple[float, ...]] = []
     for k in range(1, n + 1):
         t = k * PERIOD_NS + (37 * k % 5) * 11_111  # irregular: the plant advances 3..6 substeps
         r.read(t, m)
@@ -416,12 +416,13 @@ def test_compiled_and_interpreted_kernels_agree_bitwise(sim: SimPhysics, monkeyp
     import puncture_rt.hal.rig as rig_mod
     import puncture_rt.hal.sim.daq as daq
     import puncture_rt.hal.sim.physics as physics
+    import puncture_rt.hal.sim.zoh as zoh_mod
 
     cfg = RigConfig(sim=sim)
     n = 20_000
     compiled = _cycles(Rig(SimDaq(cfg, PERIOD_NS, 5), cfg), n)
     kernels = 0
-    for mod in (config_sim, drivers, rig_mod, daq, physics):
+    for mod in (config_sim, drivers, rig_mod, daq, physics, zoh_mod):
         for name, obj in list(vars(mod).items()):
             if hasattr(obj, "py_func"):
                 monkeypatch.setattr(mod, name, obj.py_func)
@@ -434,5 +435,5 @@ def test_compiled_and_interpreted_kernels_agree_bitwise(sim: SimPhysics, monkeyp
     assert len(compiled) == len(interpreted) == n
     for k, (a, b) in enumerate(zip(compiled, interpreted)):
         assert a == b or all(x == y or (x != x and y != y) for x, y in zip(a, b)), (k, a, b)
-    if sim.environment.kind == "embryo":  # type: ignore[union-attr]
+    if sim.environment.kind == "embryo":
         assert compiled[-1][13] == 1.0  # the run did puncture: the latch is compared too
