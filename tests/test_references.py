@@ -14,6 +14,7 @@ import pytest
 from puncture_rt import jit
 from puncture_rt.config.controller import Impedance
 from puncture_rt.config.scenario import Compound, Constant, Cosine, Hold, Move, Quadratic, Scenario, Step
+from puncture_rt.jit import FloatBuf
 from puncture_rt.references import sequence, trajectory
 from puncture_rt.references.sequence import (DUE_DURATION, DUE_FORCE_DROP, DUE_NO, DUE_START, SQ_ENTERED_NS,
                                              SQ_INDEX, SQ_PEAK_F, PhaseSequence, phase_due)
@@ -92,7 +93,8 @@ def test_kernel_compiled_equals_python(name: str) -> None:
         pytest.skip("compiled path off (PUNCTURE_RT_JIT=0 or no numba)")
     ref = _ref(name)
     for tau in TAUS:
-        assert trajectory_at(ref.kind, ref.params, tau) == trajectory_at.py_func(ref.kind, ref.params, tau)
+        py = trajectory_at.py_func(ref.kind, ref.params, tau)  # type: ignore[attr-defined]
+        assert trajectory_at(ref.kind, ref.params, tau) == py
 
 
 def test_start_latches_in_place() -> None:
@@ -108,17 +110,17 @@ def test_start_latches_in_place() -> None:
     assert const.at(1.0) == (5.0, 0.0, 0.0)
 
 
-def _st(index: float, entered_ns: float, peak: float) -> list[float]:
+def _st(index: float, entered_ns: float, peak: float) -> FloatBuf:
     st = jit.zeros(sequence.SQ_SIZE)
     st[SQ_INDEX], st[SQ_ENTERED_NS], st[SQ_PEAK_F] = index, entered_ns, peak
-    return st  # type: ignore[no-any-return]
+    return st
 
 
 @pytest.mark.parametrize("fn", ["kernel", "py_func"])
 def test_phase_due_four_outcomes(fn: str) -> None:
     if fn == "py_func" and not jit.ENABLED:
         pytest.skip("compiled path off")
-    due = phase_due if fn == "kernel" else phase_due.py_func
+    due = phase_due if fn == "kernel" else phase_due.py_func  # type: ignore[attr-defined]
     nan = math.nan
     assert due(_st(-1, 0, 0), 0, nan, False, 0, 0.0) == DUE_START
     assert due(_st(0, 1000, 0), 5000, nan, False, 5999, 0.0) == DUE_NO
@@ -134,7 +136,7 @@ def test_phase_due_four_outcomes(fn: str) -> None:
 
 
 def test_sequence_due_sets_end_reason_and_state() -> None:
-    sc = Scenario(phases=[  # type: ignore[list-item]
+    sc = Scenario(phases=[
         {"name": "approach", "duration_s": 1e-3, "position": {"kind": "move", "target": 30.0, "duration_s": 5e-4}},
         {"name": "push", "duration_s": 1.0, "force": {"kind": "hold"}, "end_on_force_drop_uN": 50.0},
     ])

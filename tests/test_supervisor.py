@@ -191,9 +191,9 @@ def test_kernels_compiled_equal_python_over_random_inputs() -> None:
         got = (sv.supervisor_check_timing(st_c, pr, missed, seq),
                sv.supervisor_check_inputs(st_c, pr, f, x, fv, xv, status),
                sv.supervisor_limit(st_c, pr, u))
-        want = (sv.supervisor_check_timing.py_func(st_p, pr, missed, seq),
-                sv.supervisor_check_inputs.py_func(st_p, pr, f, x, fv, xv, status),
-                sv.supervisor_limit.py_func(st_p, pr, u))
+        want = (sv.supervisor_check_timing.py_func(st_p, pr, missed, seq),  # type: ignore[attr-defined]
+                sv.supervisor_check_inputs.py_func(st_p, pr, f, x, fv, xv, status),  # type: ignore[attr-defined]
+                sv.supervisor_limit.py_func(st_p, pr, u))  # type: ignore[attr-defined]
         assert got == want or (got[:2] == want[:2] and got[2][0] != got[2][0] and want[2][0] != want[2][0])
         assert np.array_equal(st_c, st_p, equal_nan=True), seq
         codes.update(got[:2])
