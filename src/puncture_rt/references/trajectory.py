@@ -62,25 +62,28 @@ def trajectory_at(kind: int, pr: FloatBuf, tau: float) -> tuple[float, float, fl
     tuple of float
         r (µm or µN), ṙ (per s), r̈ (per s²).
     """
+    if kind == KIND_COMPOUND:
+        # r = offset − Σ a·cos(ωτ), ṙ = Σ a·ω·sin(ωτ), r̈ = Σ a·ω²·cos(ωτ)
+        r = pr[0]
+        rd = 0.0
+        rdd = 0.0
+        i = 2
+        end = 2 + 2 * int(pr[1])
+        while i < end:
+            a = pr[i]
+            w = pr[i + 1]
+            c = math.cos(w * tau)
+            r -= a * c
+            rd += a * w * math.sin(w * tau)
+            rdd += a * w * w * c
+            i += 2
+        return r, rd, rdd
     if kind == KIND_CONSTANT or kind == KIND_HOLD:
         return pr[0], 0.0, 0.0
     if kind == KIND_STEP:
         if tau >= pr[2]:
             return pr[1], 0.0, 0.0
         return pr[0], 0.0, 0.0
-    if kind == KIND_COMPOUND:
-        # r = offset − Σ a·cos(ωτ), ṙ = Σ a·ω·sin(ωτ), r̈ = Σ a·ω²·cos(ωτ)
-        r = pr[0]
-        rd = 0.0
-        rdd = 0.0
-        for i in range(int(pr[1])):
-            a = pr[2 + 2 * i]
-            w = pr[3 + 2 * i]
-            c = math.cos(w * tau)
-            r -= a * c
-            rd += a * w * math.sin(w * tau)
-            rdd += a * w * w * c
-        return r, rd, rdd
     if kind == KIND_QUADRATIC:
         # r = start + (end − start)·(τ/T)², then end
         s = pr[0]
@@ -135,8 +138,7 @@ class Reference:
 
     def at(self, tau: float) -> tuple[float, float, float]:
         """(r, ṙ, r̈) at τ seconds into the phase."""
-        r, rd, rdd = trajectory_at(self.kind, self.params, tau)
-        return r, rd, rdd
+        return trajectory_at(self.kind, self.params, tau)
 
     def __repr__(self) -> str:
         return f"Reference({KIND_NAMES[self.kind]}, {[float(v) for v in self.params]})"
