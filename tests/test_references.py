@@ -154,3 +154,38 @@ def test_sequence_due_sets_end_reason_and_state() -> None:
     assert seq.due(1_000_200, 149.0) and seq.end_reason == "force_drop"
     seq.reset()
     assert seq.index == -1 and seq.entered_ns == 0 and seq.state is state
+
+
+@jit.njit
+def _block(kind: int, pr: FloatBuf, sq: FloatBuf, dt_ns: int, n: int, drop_uN: float) -> tuple[float, int, int]:
+    """A loop like the compiled block's: evaluate the reference and the due check each tick."""
+    acc = 0.0
+    for k in range(n):
+        r, rd, rdd = trajectory_at(kind, pr, k * dt_ns * 1e-9)
+        acc += r + 1e-3 * rd + 1e-6 * rdd
+        code = phase_due(sq, 10**12, drop_uN, False, k * dt_ns, r)
+        if code != DUE_NO:
+            return acc, k, code
+    return acc, n, DUE_NO
+
+
+@pytest.mark.parametrize("name", ["cosine", "compound", "move"])
+def test_kernels_run_inside_a_compiled_caller(name: str) -> None:
+    """The kernels are callable from compiled code (the loop's block) and agree with Python there."""
+    ref = _ref(name)
+    drop = 1.0 if name == "cosine" else math.nan  # the cosine falls from its peak: a force-drop end
+    st = _st(0, 0, -math.inf)
+    acc, k, code = _block(ref.kind, ref.params, st, 100_000, 30_000, drop)
+    want_acc, want_k, want_code = 0.0, 30_000, DUE_NO
+    peak = -math.inf
+    for i in range(30_000):
+        r, rd, rdd = ref.at(i * 100_000 * 1e-9)
+        want_acc += r + 1e-3 * rd + 1e-6 * rdd
+        if drop == drop:
+            if r > peak:
+                peak = r
+            elif r < peak - drop:
+                want_k, want_code = i, DUE_FORCE_DROP
+                break
+    assert (acc, k, code) == (want_acc, want_k, want_code)
+    assert (name == "cosine") == (code == DUE_FORCE_DROP)
