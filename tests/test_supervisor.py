@@ -226,3 +226,26 @@ def test_containers_are_rewritten_in_place() -> None:
     sup.reset_output(1.0)
     assert sup.state is st and sup.params is pr
     assert sup._missed_run == 0 and sup._late_in_window == 0 and sup.limited_count == 1  # a run total
+
+
+def test_kernels_run_inside_a_compiled_caller() -> None:
+    """The block calls the checks from compiled code, with float validity flags (1.0/0.0)."""
+    from puncture_rt import jit
+    from puncture_rt.loop import supervisor as sv
+
+    @jit.njit
+    def block(st: object, pr: object, f: float, n: int) -> tuple[int, int, float]:
+        u = 0.0
+        for k in range(n):
+            code = sv.supervisor_check_timing(st, pr, 0, k)
+            if code == sv.FAULT_NONE:
+                code = sv.supervisor_check_inputs(st, pr, f + k, 5.0, 1.0, 1.0 if k < n - 1 else 0.0, 0)
+            if code != sv.FAULT_NONE:
+                return code, k, u
+            u, _ = sv.supervisor_limit(st, pr, 1000.0)
+        return sv.FAULT_NONE, n, u
+
+    sup = _sup(slew_max_V_per_s=1e5)
+    code, k, u = block(sup.state, sup.params, 10.0, 50)
+    assert (sv.FAULT_CHECKS[code], k, u) == ("position_invalid", 49, 150.0)
+    assert sup.limited_count == 49 and sup.state[sv.FAULT_VALUE] == 5.0
