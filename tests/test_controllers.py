@@ -287,3 +287,184 @@ def test_aretdic_without_filter_chatters() -> None:
     peak_hz = np.fft.rfftfreq(len(u), DT)[spectrum.argmax()]
     assert at_limits > 0.3
     assert peak_hz > 1000.0
+
+
+# --- the compiled hot path: one kernel call per step (src/puncture_rt/controllers/kernel.py) ----
+class _KernelLoop:
+    """A controller driven through a step kernel on its containers (for ``linear_plant_run``).
+
+    Records every step's six outputs, read from the state container at ``OUT_*``.
+    """
+
+    def __init__(self, ctl, step_fn, applied_fn, st, pr) -> None:  # type: ignore[no-untyped-def]
+        self.name, self.gains = ctl.name, ctl.gains
+        self._step_fn, self._applied_fn, self.st, self.pr = step_fn, applied_fn, st, pr
+        self.rows: list[tuple[float, ...]] = []
+
+    def step(self, *args: float):  # type: ignore[no-untyped-def]
+        from types import SimpleNamespace
+
+        from puncture_rt.controllers import kernel as K
+
+        u = self._step_fn(self.st, self.pr, *args)
+        st = self.st
+        row = (float(u), float(st[K.OUT_U_V]), float(st[K.OUT_S]), float(st[K.OUT_SIGMA]),
+               float(st[K.OUT_K_HAT]), float(st[K.OUT_H_HAT]), float(st[K.OUT_XI]))
+        self.rows.append(row)
+        return SimpleNamespace(u_V=float(u))
+
+    def applied(self, u_V: float) -> None:
+        self._applied_fn(self.st, self.pr, u_V)
+
+
+def _closed_loop_gains(name: ControllerName) -> tuple[Gains, Impedance]:
+    case = {c[0]: c for c in CASES}[name]
+    return case[2], case[1]
+
+
+def _rows_equal(a: list[tuple[float, ...]], b: list[tuple[float, ...]]) -> None:
+    assert len(a) == len(b)
+    for i, (ra, rb) in enumerate(zip(a, b, strict=True)):
+        for va, vb in zip(ra, rb, strict=True):
+            assert va == vb or abs(va - vb) <= 1e-12 * max(abs(va), abs(vb)) or (va != va and vb != vb), (i, ra, rb)
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_controller_step_compiled_equals_its_python_source(name: ControllerName) -> None:
+    """2 s closed loop: ``controller_step`` compiled and its ``py_func`` give the same outputs."""
+    import numpy as np
+
+    from puncture_rt import jit
+    from puncture_rt.controllers import kernel as K
+
+    if not jit.ENABLED:
+        pytest.skip("interpreted path: nothing compiled to compare with")
+    gains, imp = _closed_loop_gains(name)
+    runs = []
+    for step_fn, applied_fn in ((K.controller_step, K.controller_applied),
+                                (K.controller_step.py_func, K.controller_applied.py_func)):
+        ctl = make_controller(name, gains, imp)
+        ctl.on_activate(0.0)
+        loop = _KernelLoop(ctl, step_fn, applied_fn, np.array(ctl.state), np.array(ctl.params))
+        linear_plant_run(loop, T_s=2.0, f_d=200.0, x_d=30.0, k_e=5.0)  # type: ignore[arg-type]
+        runs.append(loop.rows)
+    assert len(runs[0]) == 20000
+    assert all(r[0] == r[1] for r in runs[0])  # the return value is st[OUT_U_V]
+    _rows_equal(runs[0], runs[1])
+
+
+_SUBPROCESS_LOOP = r"""
+import json, sys
+sys.path.insert(0, {tests!r})
+from _plants import linear_plant_run
+from test_controllers import _KernelLoop, _closed_loop_gains
+from puncture_rt import jit
+from puncture_rt.config.controller import ControllerName
+from puncture_rt.controllers import make_controller
+from puncture_rt.controllers import kernel as K
+out = {{"compiled": jit.ENABLED}}
+for name in ControllerName:
+    gains, imp = _closed_loop_gains(name)
+    ctl = make_controller(name, gains, imp)
+    ctl.on_activate(0.0)
+    loop = _KernelLoop(ctl, K.controller_step, K.controller_applied, ctl.state, ctl.params)
+    linear_plant_run(loop, T_s=0.5, f_d=200.0, x_d=30.0, k_e=5.0)
+    out[name.value] = [list(map(float.hex, r)) for r in loop.rows]
+print(json.dumps(out))
+"""
+
+
+def test_compiled_and_interpreted_paths_agree_bitwise() -> None:
+    """The same closed loops with ``PUNCTURE_RT_JIT=0`` (every kernel interpreted, list containers)
+    and compiled, each in its own process, give bitwise the same outputs."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from puncture_rt import jit
+
+    if not jit.ENABLED:
+        pytest.skip("interpreted path only: nothing compiled to compare with")
+    code = _SUBPROCESS_LOOP.format(tests=str(Path(__file__).resolve().parent))
+    got = {}
+    for flag in ("0", "1"):
+        env = dict(os.environ, PUNCTURE_RT_JIT=flag)
+        proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr
+        got[flag] = json.loads(proc.stdout)
+    assert (got["0"]["compiled"], got["1"]["compiled"]) == (False, True)
+    for name in ALL:
+        assert got["0"][name.value] == got["1"][name.value], name
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_step_is_one_kernel_call(name: ControllerName, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Controller.step makes one call (to controller_step) and never goes through the pieces' wrappers."""
+    from puncture_rt.controllers import kernel as K
+    from puncture_rt.controllers.adaptive import AdaptiveGain as AG
+    from puncture_rt.controllers.filters import Differentiator as D
+    from puncture_rt.controllers.filters import LowPass as LP
+    from puncture_rt.controllers.impedance import ImpedanceFilter as ZF
+    from puncture_rt.controllers.manifolds import ImpedanceManifold as IM
+    from puncture_rt.controllers.manifolds import ItsmManifold as IT
+    from puncture_rt.controllers.reaching import SuperTwistingReachingLaw as R
+    from puncture_rt.controllers.tde import TimeDelayEstimator as T
+
+    rnd = random.Random(3)
+    inputs = [(rnd.uniform(0, 50), rnd.uniform(0, 500), rnd.uniform(0, 60), rnd.uniform(-10, 10),
+               rnd.uniform(-100, 100), rnd.uniform(0, 500)) for _ in range(50)]
+    twin = make_controller(name, Gains(), Impedance())
+    want = []
+    for inp in inputs:
+        o = twin.step(*inp)
+        want.append((o.u_V, o.s, o.sigma, o.k_hat, o.H_hat, o.Xi))
+
+    def boom(*_a: object, **_k: object) -> None:
+        raise AssertionError("a piece's Python method was called during step")
+
+    for cls, meth in ((LP, "__call__"), (LP, "reset"), (D, "update"), (T, "update"), (T, "applied"),
+                      (AG, "update"), (ZF, "update"), (IM, "update"), (IT, "update"), (R, "update")):
+        monkeypatch.setattr(cls, meth, boom)
+    ctl = make_controller(name, Gains(), Impedance())
+    calls = []
+    inner = ctl._step
+
+    def counted(*args: float) -> float:
+        calls.append(args[:2])
+        return inner(*args)  # type: ignore[no-any-return]
+
+    ctl._step = counted
+    got = []
+    for inp in inputs:
+        o = ctl.step(*inp)
+        got.append((o.u_V, o.s, o.sigma, o.k_hat, o.H_hat, o.Xi))
+        assert o.u_V == ctl.state[K.OUT_U_V]
+    assert got == want
+    assert len(calls) == 50 and all(c[0] is ctl.state and c[1] is ctl.params for c in calls)
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_containers_keep_their_identity(name: ControllerName) -> None:
+    """on_activate, on_gap and set_impedance rewrite the containers in place (the loop keeps references)."""
+    from puncture_rt.controllers import kernel as K
+    from puncture_rt.controllers.tde import TDE_U_PREV
+
+    ctl = make_controller(name, Gains(), Impedance())
+    st, pr = ctl.state, ctl.params
+    assert len(st) == K.STATE_SIZE and len(pr) == K.PARAMS_SIZE
+    fresh = list(ctl.state), list(ctl.params)
+    for k in range(100):
+        ctl.step(0.01 * k, 300.0, 0.0, 0.0, 0.0, 500.0)
+    ctl.on_gap(2)
+    ctl.set_impedance(Impedance(m_d=0.0018, b_d=240.0, k_d=106.0, k_f=10000.0), bumpless=True)
+    assert list(ctl.params) != fresh[1]          # the new impedance is in the params
+    ctl.impedance = Impedance()
+    ctl.on_activate(1.25)
+    assert ctl.state is st and ctl.params is pr
+    assert list(ctl.params) == fresh[1]
+    want = list(fresh[0])
+    want[K.S_TDE + TDE_U_PREV] = 1.25              # u(t−Δt) = the voltage applied at START
+    assert list(ctl.state) == want
+    assert ctl.tde.H_hat == 0.0 and ctl.gain.k_hat == Gains().k_hat_initial

@@ -12,17 +12,19 @@ one state and one params container; a step is one call of
 
 from __future__ import annotations
 
+import operator
 from abc import ABC, abstractmethod
+from collections.abc import Callable
+from functools import partial
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 from puncture_rt import jit
 from puncture_rt.config.controller import ControllerName, Gains, Impedance
 from puncture_rt.controllers.adaptive import AdaptiveGain
 from puncture_rt.controllers.filters import Differentiator
-from puncture_rt.controllers.kernel import (OUT_H_HAT, OUT_K_HAT, OUT_S, OUT_SIGMA, OUT_U_V, OUT_XI,
-                                            P_DIFF, P_GAIN, P_LAW, P_M, P_TDE, PARAMS_SIZE, S_DIFF, S_GAIN,
-                                            S_TDE, STATE_SIZE, controller_applied, controller_step)
+from puncture_rt.controllers.kernel import (N_OUT, OUT_K_HAT, P_DIFF, P_GAIN, P_LAW, P_M, P_TDE, PARAMS_SIZE,
+                                            S_DIFF, S_GAIN, S_TDE, STATE_SIZE, controller_applied, step_entry)
 from puncture_rt.controllers.tde import TimeDelayEstimator
 from puncture_rt.jit import FloatBuf
 
@@ -80,6 +82,10 @@ class Controller(ABC):
         self.params: FloatBuf = jit.zeros(PARAMS_SIZE)
         self.out = ControlOutput()
         self.active = False
+        self._step = step_entry()
+        # the outputs as a list in one C call: a view's tolist() (compiled), a slice (interpreted)
+        self._head: Callable[[], Any] = (
+            self.state[:N_OUT].tolist if jit.ENABLED else partial(operator.getitem, self.state, slice(0, N_OUT)))
         self._build()
 
     def _build(self) -> None:
@@ -112,7 +118,7 @@ class Controller(ABC):
     def _read_out(self) -> None:
         """Copy the six outputs from :attr:`state` into :attr:`out`."""
         out = self.out
-        out.u_V, out.s, out.sigma, out.k_hat, out.H_hat, out.Xi = self._outputs()
+        out.u_V, out.s, out.sigma, out.k_hat, out.H_hat, out.Xi = self._head()
 
     # ------------------------------------------------------------------ lifecycle hooks
     def on_activate(self, u_V: float) -> None:
@@ -187,6 +193,8 @@ class Controller(ABC):
              fd_uN: float) -> ControlOutput:
         """One control step: one call of :func:`~puncture_rt.controllers.kernel.controller_step`.
 
+        The call goes to its compiled entry point directly (:func:`~puncture_rt.controllers.kernel.step_entry`).
+
         Parameters
         ----------
         x_um, f_uN
@@ -201,16 +209,10 @@ class Controller(ABC):
         ControlOutput
             The command u (V) and internal signals (the same object every step).
         """
-        controller_step(self.state, self.params, x_um, f_uN, xd_um, xd_dot, xd_ddot, fd_uN)
+        self._step(self.state, self.params, x_um, f_uN, xd_um, xd_dot, xd_ddot, fd_uN)
         out = self.out
-        out.u_V, out.s, out.sigma, out.k_hat, out.H_hat, out.Xi = self._outputs()
+        out.u_V, out.s, out.sigma, out.k_hat, out.H_hat, out.Xi = self._head()
         return out
-
-    def _outputs(self) -> tuple[float, float, float, float, float, float]:
-        """The six outputs as Python floats, in ``OUT_*`` order."""
-        st = self.state
-        return (float(st[OUT_U_V]), float(st[OUT_S]), float(st[OUT_SIGMA]), float(st[OUT_K_HAT]),
-                float(st[OUT_H_HAT]), float(st[OUT_XI]))
 
     @abstractmethod
     def _build_law(self, impedance: Impedance) -> None:

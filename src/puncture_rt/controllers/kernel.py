@@ -17,6 +17,9 @@ and differs only in how s and Q come from the errors (its manifold and reaching 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 from puncture_rt.controllers.adaptive import GAIN_PARAMS, GAIN_STATE, gain_update
 from puncture_rt.controllers.filters import DIFF_PARAMS, DIFF_STATE, diff_update
 from puncture_rt.controllers.impedance import (ZF_E_FL_DOT, ZF_PARAMS, ZF_STATE, ZF_UPSILON, ZF_Z_DOT_PREV,
@@ -25,6 +28,7 @@ from puncture_rt.controllers.manifolds import (IMP_MANIFOLD_PARAMS, ITSM_PARAMS,
                                                impedance_manifold_update, itsm_update, sign)
 from puncture_rt.controllers.reaching import REACH_PARAMS, REACH_STATE, reach_update
 from puncture_rt.controllers.tde import TDE_H_HAT, TDE_PARAMS, TDE_STATE, TDE_XI, tde_applied, tde_update
+from puncture_rt import jit
 from puncture_rt.jit import FloatBuf, njit
 
 # ---- law codes (params[P_LAW]) ---------------------------------------------------------
@@ -74,7 +78,7 @@ def _tdic_law(st: FloatBuf, pr: FloatBuf, e_p: float, e_p_dot: float, e_f: float
 
 @njit
 def _z_law(st: FloatBuf, pr: FloatBuf, e_p: float, e_p_dot: float, e_f: float, xd_ddot: float,
-           law: int) -> tuple[float, float, float]:
+           law: float) -> tuple[float, float, float]:
     """(Q, s, v) of the z-based laws (eqs. 24/26, 30, 31): z filter, ITSM on v, super-twisting."""
     z = zf_update(st, S_ZF, pr, P_ZF, e_p, e_p_dot, e_f)
     q = xd_ddot - pr[P_ZF + ZF_UPSILON] * e_p_dot - st[S_ZF + ZF_E_FL_DOT]
@@ -110,7 +114,7 @@ def controller_step(st: FloatBuf, pr: FloatBuf, x_um: float, f_uN: float, xd_um:
     v, a_prev = diff_update(st, S_DIFF, pr, P_DIFF, x_um)
     e_p_dot = v - xd_dot
     comp = tde_update(st, S_TDE, pr, P_TDE, a_prev)
-    law = int(pr[P_LAW])
+    law = pr[P_LAW]
     if law == LAW_TDIC:
         q, s, sig_ = _tdic_law(st, pr, e_p, e_p_dot, e_f, xd_ddot)
     else:
@@ -131,3 +135,28 @@ def controller_step(st: FloatBuf, pr: FloatBuf, x_um: float, f_uN: float, xd_um:
 def controller_applied(st: FloatBuf, pr: FloatBuf, u_V: float) -> None:
     """Feed back the voltage that reached the plant (``Controller.applied``); TDE uses it next step."""
     tde_applied(st, S_TDE, u_V)
+
+
+_STEP_ENTRY: list[Any] = []
+
+
+def step_entry() -> Callable[..., float]:
+    """:func:`controller_step` as the cheapest callable from Python.
+
+    Compiled: the machine-code entry point of its one signature (two float64 arrays,
+    six floats), which skips the dispatcher's per-call type resolution (about half the
+    cost of a call from Python). Interpreted: the function itself. Compiled (or loaded
+    from numba's cache) on the first call, not at import.
+    """
+    if not _STEP_ENTRY:
+        if jit.ENABLED:
+            import numba
+
+            arr = numba.types.Array(numba.types.float64, 1, "C")
+            f64 = numba.types.float64
+            dispatcher: Any = controller_step
+            _STEP_ENTRY.append(dispatcher.compile((arr, arr, f64, f64, f64, f64, f64, f64)))
+        else:
+            _STEP_ENTRY.append(controller_step)
+    fn: Callable[..., float] = _STEP_ENTRY[0]
+    return fn

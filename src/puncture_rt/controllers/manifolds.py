@@ -22,16 +22,25 @@ def sig(v: float, a: float) -> float:
 
     Python's float ``**`` raises OverflowError instead of returning inf (compiled code
     returns inf); the guard on a·ln|v| makes both paths agree, so that a diverging state
-    reaches the supervisor as a non-finite command, not a traceback.
+    reaches the supervisor as a non-finite command, not a traceback. Since ln|v| < |v|,
+    the logarithm is needed only when a·|v| exceeds the bound too (a cheap test first).
+
+    Parameters
+    ----------
+    v
+        The value.
+    a
+        The exponent, a ≥ 0 (every use: ρ, p, ½).
     """
     if v > 0.0:
-        if a * math.log(v) > _LOG_MAX:
+        if a * v > _LOG_MAX and a * math.log(v) > _LOG_MAX:
             return math.inf
         return v**a
     if v < 0.0:
-        if a * math.log(-v) > _LOG_MAX:
+        w = -v
+        if a * w > _LOG_MAX and a * math.log(w) > _LOG_MAX:
             return -math.inf
-        return -((-v) ** a)
+        return -(w**a)
     return 0.0
 
 

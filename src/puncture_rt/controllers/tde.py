@@ -27,6 +27,7 @@ _INV_M = 2
 _UFP = 3
 TDE_PARAMS = _UFP + LP_PARAMS
 #: public indices into the state slot, for the law kernels
+TDE_U_PREV = _U_PREV
 TDE_H_HAT = _H_HAT
 TDE_XI = _XI
 
