@@ -27,7 +27,8 @@ from puncture_rt.controllers.impedance import (ZF_E_FL_DOT, ZF_PARAMS, ZF_STATE,
 from puncture_rt.controllers.manifolds import (IMP_MANIFOLD_PARAMS, ITSM_PARAMS, MANIFOLD_DRIVE, MANIFOLD_STATE,
                                                impedance_manifold_update, itsm_update, sign)
 from puncture_rt.controllers.reaching import REACH_PARAMS, REACH_STATE, reach_update
-from puncture_rt.controllers.tde import TDE_H_HAT, TDE_PARAMS, TDE_STATE, TDE_XI, tde_applied, tde_update
+from puncture_rt.controllers.tde import (TDE_H_HAT, TDE_PARAMS, TDE_STATE, TDE_U_PREV, TDE_XI, tde_applied,
+                                         tde_update)
 from puncture_rt import jit
 from puncture_rt.jit import FloatBuf, njit
 
@@ -68,35 +69,27 @@ P_REACH = P_ZF + ZF_PARAMS
 PARAMS_SIZE = P_REACH + REACH_PARAMS
 
 
-@njit
-def _tdic_law(st: FloatBuf, pr: FloatBuf, e_p: float, e_p_dot: float, e_f: float,
-              xd_ddot: float) -> tuple[float, float, float]:
-    """(Q, s, ė_p) of eq. 29: Q = ẍ_d − m_d⁻¹(b_d·ė_p + k_d·e_p + k_f·e_f)."""
-    s = impedance_manifold_update(st, S_MANIFOLD, pr, P_IMP, e_p, e_p_dot, e_f)
-    return xd_ddot - st[S_MANIFOLD + MANIFOLD_DRIVE], s, e_p_dot
-
-
-@njit
-def _z_law(st: FloatBuf, pr: FloatBuf, e_p: float, e_p_dot: float, e_f: float, xd_ddot: float,
-           law: float) -> tuple[float, float, float]:
-    """(Q, s, v) of the z-based laws (eqs. 24/26, 30, 31): z filter, ITSM on v, super-twisting."""
-    z = zf_update(st, S_ZF, pr, P_ZF, e_p, e_p_dot, e_f)
-    q = xd_ddot - pr[P_ZF + ZF_UPSILON] * e_p_dot - st[S_ZF + ZF_E_FL_DOT]
-    if law >= LAW_ARETDIC:
-        v = z + st[S_ZF + ZF_Z_PREV]           # σ = z + z(t−Δt)
-        if law == LAW_ARETDIC:
-            q -= st[S_ZF + ZF_Z_DOT_PREV]          # −ż(t−Δt), eq. 20
-    else:
-        v = z
-    s = itsm_update(st, S_MANIFOLD, pr, P_ITSM, v)
-    q += reach_update(st, S_REACH, pr, P_REACH, s) - st[S_MANIFOLD + MANIFOLD_DRIVE]
-    return q, s, v
+# absolute indices the law reads from its pieces' slots
+_DRIVE = S_MANIFOLD + MANIFOLD_DRIVE
+_UPSILON = P_ZF + ZF_UPSILON
+_E_FL_DOT = S_ZF + ZF_E_FL_DOT
+_Z_PREV = S_ZF + ZF_Z_PREV
+_Z_DOT_PREV = S_ZF + ZF_Z_DOT_PREV
+_U_PREV = S_TDE + TDE_U_PREV
+_H_HAT = S_TDE + TDE_H_HAT
+_XI = S_TDE + TDE_XI
 
 
 @njit
 def controller_step(st: FloatBuf, pr: FloatBuf, x_um: float, f_uN: float, xd_um: float, xd_dot: float,
                     xd_ddot: float, fd_uN: float) -> float:
     """One control step (``Controller.step``): return u (V); the outputs go to ``st[OUT_*]``.
+
+    The law is chosen by ``pr[P_LAW]``: TDIC (eq. 29) uses the impedance manifold and
+    Q = ẍ_d − m_d⁻¹(b_d·ė_p + k_d·e_p + k_f·e_f), σ-like output ė_p; the z-based laws
+    (eqs. 24/26, 30, 31) use the z filter, the ITSM on v = z (ARTDIC, ARETDIC_I) or
+    v = σ = z + z(t−Δt) (ARETDIC, with −ż(t−Δt) in Q unless ARETDIC_NoZdot) and the
+    super-twisting reaching law: Q = ẍ_d − Υ·ė_p − ė_fl [− ż(t−Δt)] + reach(s) − drive.
 
     Parameters
     ----------
@@ -116,18 +109,29 @@ def controller_step(st: FloatBuf, pr: FloatBuf, x_um: float, f_uN: float, xd_um:
     comp = tde_update(st, S_TDE, pr, P_TDE, a_prev)
     law = pr[P_LAW]
     if law == LAW_TDIC:
-        q, s, sig_ = _tdic_law(st, pr, e_p, e_p_dot, e_f, xd_ddot)
+        s = impedance_manifold_update(st, S_MANIFOLD, pr, P_IMP, e_p, e_p_dot, e_f)
+        q = xd_ddot - st[_DRIVE]
+        sig_ = e_p_dot
     else:
-        q, s, sig_ = _z_law(st, pr, e_p, e_p_dot, e_f, xd_ddot, law)
+        z = zf_update(st, S_ZF, pr, P_ZF, e_p, e_p_dot, e_f)
+        q = xd_ddot - pr[_UPSILON] * e_p_dot - st[_E_FL_DOT]
+        if law >= LAW_ARETDIC:
+            sig_ = z + st[_Z_PREV]        # σ = z + z(t−Δt)
+            if law == LAW_ARETDIC:
+                q -= st[_Z_DOT_PREV]      # −ż(t−Δt), eq. 20
+        else:
+            sig_ = z
+        s = itsm_update(st, S_MANIFOLD, pr, P_ITSM, sig_)
+        q += reach_update(st, S_REACH, pr, P_REACH, s) - st[_DRIVE]
     k = gain_update(st, S_GAIN, pr, P_GAIN, s)
     u = pr[P_M] * (q - comp - k * sign(s))
-    tde_applied(st, S_TDE, u)  # until the loop reports what was really applied
+    st[_U_PREV] = u  # TDE's u(t−Δt), until the loop reports what was really applied
     st[OUT_U_V] = u
     st[OUT_S] = s
     st[OUT_SIGMA] = sig_
     st[OUT_K_HAT] = k
-    st[OUT_H_HAT] = st[S_TDE + TDE_H_HAT]
-    st[OUT_XI] = st[S_TDE + TDE_XI]
+    st[OUT_H_HAT] = st[_H_HAT]
+    st[OUT_XI] = st[_XI]
     return u
 
 
