@@ -368,7 +368,7 @@ for name in ControllerName:
     ctl = make_controller(name, gains, imp)
     ctl.on_activate(0.0)
     loop = _KernelLoop(ctl, K.controller_step, K.controller_applied, ctl.state, ctl.params)
-    linear_plant_run(loop, T_s=0.5, f_d=200.0, x_d=30.0, k_e=5.0)
+    linear_plant_run(loop, T_s=0.2, f_d=200.0, x_d=30.0, k_e=5.0)
     out[name.value] = [list(map(float.hex, r)) for r in loop.rows]
 print(json.dumps(out))
 """

@@ -58,7 +58,7 @@ class ControlOutput:
 
 
 class Controller(ABC):
-    """A time-delay impedance controller. Pure computation: no I/O, no allocation per step.
+    """A time-delay impedance controller. Pure computation: no I/O; per step one kernel call and one small list.
 
     Parameters
     ----------
@@ -103,7 +103,6 @@ class Controller(ABC):
         dt = gains.dt_s
         pr[P_LAW] = float(self.law)
         pr[P_M] = gains.M_tilde
-        self._M = gains.M_tilde
         self.diff = Differentiator(dt, velocity=gains.velocity_filter, accel=gains.accel_filter,
                                    at=(st, S_DIFF, pr, P_DIFF))
         self.tde = TimeDelayEstimator(

@@ -51,8 +51,8 @@ class TDIC(Controller):
 class _ZController(Controller):
     """Shared composition of the z-based controllers: z filter, ITSM, super-twisting law."""
 
-    proposed_manifold: bool = False  # σ = z + z(t−Δt) (eq. 17), else v = z
-    zdot_term: bool = True  # −ż(t−Δt) in Q, with the proposed manifold (eq. 20)
+    # which manifold variable (v = z, or σ = z + z(t−Δt) of eq. 17) and whether Q has
+    # −ż(t−Δt) (eq. 20) follow from the law code (kernel.controller_step)
 
     def _build_law(self, impedance: Impedance) -> None:
         g = self.gains
@@ -97,7 +97,6 @@ class ARETDIC(_ZController):
     """
 
     name = ControllerName.ARETDIC
-    proposed_manifold = True
     law = LAW_ARETDIC
 
 
@@ -112,7 +111,6 @@ class ARETDIC_NoZdot(ARETDIC):  # noqa: N801
     """
 
     name = ControllerName.ARETDIC_NOZDOT
-    zdot_term = False
     law = LAW_ARETDIC_NOZDOT
 
 
