@@ -78,9 +78,9 @@ def njit(fn: F) -> F:
     if not ENABLED:
         return fn
     try:
-        return _numba.njit(cache=True)(fn)  # type: ignore[no-any-return]
+        return _numba.njit(cache=True)(fn)  # type: ignore[no-any-return, unused-ignore]
     except RuntimeError:  # no cache locator (source not in a file, or no writable place): compile per process
-        return _numba.njit(cache=False)(fn)  # type: ignore[no-any-return]
+        return _numba.njit(cache=False)(fn)  # type: ignore[no-any-return, unused-ignore]
 
 
 def floats(values: Iterable[float] | np.ndarray) -> Any:
