@@ -24,7 +24,7 @@ from puncture_rt.config.controller import ControllerName, Gains, Impedance
 from puncture_rt.controllers.adaptive import AdaptiveGain
 from puncture_rt.controllers.filters import Differentiator
 from puncture_rt.controllers.kernel import (N_OUT, OUT_K_HAT, P_DIFF, P_GAIN, P_LAW, P_M, P_TDE, PARAMS_SIZE,
-                                            S_DIFF, S_GAIN, S_TDE, STATE_SIZE, controller_applied, step_entry)
+                                            S_DIFF, S_GAIN, S_TDE, STATE_SIZE, step_entry)
 from puncture_rt.controllers.tde import TimeDelayEstimator
 from puncture_rt.jit import FloatBuf
 
@@ -82,7 +82,7 @@ class Controller(ABC):
         self.params: FloatBuf = jit.zeros(PARAMS_SIZE)
         self.out = ControlOutput()
         self.active = False
-        self._step = step_entry()
+        self._step, self._applied = step_entry()
         # the outputs as a list in one C call: a view's tolist() (compiled), a slice (interpreted)
         self._head: Callable[[], Any] = (
             self.state[:N_OUT].tolist if jit.ENABLED else partial(operator.getitem, self.state, slice(0, N_OUT)))
@@ -185,8 +185,11 @@ class Controller(ABC):
             self._restart()
 
     def applied(self, u_V: float) -> None:
-        """Feed back the voltage that reached the plant (after limits); TDE uses it next step."""
-        controller_applied(self.state, self.params, u_V)
+        """Feed back the voltage that reached the plant (after limits); TDE uses it next step.
+
+        One call of :func:`~puncture_rt.controllers.kernel.controller_applied`.
+        """
+        self._applied(self.state, self.params, u_V)
 
     def step(self, x_um: float, f_uN: float, xd_um: float, xd_dot: float, xd_ddot: float,
              fd_uN: float) -> ControlOutput:

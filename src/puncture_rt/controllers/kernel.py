@@ -27,8 +27,7 @@ from puncture_rt.controllers.impedance import (ZF_E_FL_DOT, ZF_PARAMS, ZF_STATE,
 from puncture_rt.controllers.manifolds import (IMP_MANIFOLD_PARAMS, ITSM_PARAMS, MANIFOLD_DRIVE, MANIFOLD_STATE,
                                                impedance_manifold_update, itsm_update, sign)
 from puncture_rt.controllers.reaching import REACH_PARAMS, REACH_STATE, reach_update
-from puncture_rt.controllers.tde import (TDE_H_HAT, TDE_PARAMS, TDE_STATE, TDE_U_PREV, TDE_XI, tde_applied,
-                                         tde_update)
+from puncture_rt.controllers.tde import TDE_H_HAT, TDE_PARAMS, TDE_STATE, TDE_U_PREV, TDE_XI, tde_update
 from puncture_rt import jit
 from puncture_rt.jit import FloatBuf, njit
 
@@ -138,29 +137,34 @@ def controller_step(st: FloatBuf, pr: FloatBuf, x_um: float, f_uN: float, xd_um:
 @njit
 def controller_applied(st: FloatBuf, pr: FloatBuf, u_V: float) -> None:
     """Feed back the voltage that reached the plant (``Controller.applied``); TDE uses it next step."""
-    tde_applied(st, S_TDE, u_V)
+    st[_U_PREV] = u_V
 
 
-_STEP_ENTRY: list[Any] = []
+_ENTRIES: dict[str, Any] = {}
 
 
-def step_entry() -> Callable[..., float]:
-    """:func:`controller_step` as the cheapest callable from Python.
+def _entry(dispatcher: Any, n_floats: int) -> Any:
+    """The machine-code entry point of ``dispatcher`` for (float64 array, float64 array, n floats).
 
-    Compiled: the machine-code entry point of its one signature (two float64 arrays,
-    six floats), which skips the dispatcher's per-call type resolution (about half the
-    cost of a call from Python). Interpreted: the function itself. Compiled (or loaded
-    from numba's cache) on the first call, not at import.
+    Calling it skips the dispatcher's per-call type resolution (about half the cost of
+    a call from Python). Compiled, or loaded from numba's cache, on first use.
     """
-    if not _STEP_ENTRY:
-        if jit.ENABLED:
-            import numba
+    import numba
 
-            arr = numba.types.Array(numba.types.float64, 1, "C")
-            f64 = numba.types.float64
-            dispatcher: Any = controller_step
-            _STEP_ENTRY.append(dispatcher.compile((arr, arr, f64, f64, f64, f64, f64, f64)))
+    arr = numba.types.Array(numba.types.float64, 1, "C")
+    return dispatcher.compile((arr, arr) + (numba.types.float64,) * n_floats)
+
+
+def step_entry() -> tuple[Callable[..., float], Callable[..., None]]:
+    """(:func:`controller_step`, :func:`controller_applied`) as the cheapest callables from Python.
+
+    Compiled: their machine-code entry points for the containers' one signature
+    (:func:`_entry`). Interpreted: the functions themselves.
+    """
+    if not _ENTRIES:
+        if jit.ENABLED:
+            _ENTRIES["step"] = _entry(controller_step, 6)
+            _ENTRIES["applied"] = _entry(controller_applied, 1)
         else:
-            _STEP_ENTRY.append(controller_step)
-    fn: Callable[..., float] = _STEP_ENTRY[0]
-    return fn
+            _ENTRIES["step"], _ENTRIES["applied"] = controller_step, controller_applied
+    return _ENTRIES["step"], _ENTRIES["applied"]
