@@ -51,6 +51,20 @@ def _ensure_venv(extras: str) -> None:
     stamp.write_text(want)
 
 
+def _fresh_jit_cache() -> None:
+    """Drop numba's cache when any source changed: it does not notice an edited callee in another file."""
+    src = ROOT / "src" / "puncture_rt"
+    h = hashlib.sha256()
+    for f in sorted(src.rglob("*.py")):
+        h.update(f.read_bytes())
+    stamp = VENV / ".jit-source"
+    if stamp.exists() and stamp.read_text() == h.hexdigest():
+        return
+    for f in [*src.rglob("*.nbi"), *src.rglob("*.nbc")]:
+        f.unlink(missing_ok=True)
+    stamp.write_text(h.hexdigest())
+
+
 def main(argv: list[str]) -> int:
     """Dispatch a task."""
     if not argv or argv[0] in ("-h", "--help", "help"):
@@ -59,9 +73,11 @@ def main(argv: list[str]) -> int:
     task, rest = argv[0], argv[1:]
     if task == "demo":
         _ensure_venv("plot")
+        _fresh_jit_cache()
         return subprocess.run([str(BIN / "puncture-rt"), "simulate", *rest]).returncode
     if task == "test":
         _ensure_venv("test")
+        _fresh_jit_cache()
         # compile the hot path once, so the suite's subprocesses load it from numba's cache
         _say("compiling the hot path (numba, cached after the first time)")
         subprocess.run([str(PY), "-c", "from puncture_rt.loop.lockstep import warm_up; warm_up()"], cwd=ROOT,
@@ -78,6 +94,7 @@ def main(argv: list[str]) -> int:
         return rc
     if task == "reproduce":
         _ensure_venv("plot")
+        _fresh_jit_cache()
         return subprocess.run([str(BIN / "puncture-rt"), "reproduce", "--root", str(ROOT), *rest]).returncode
     if task == "shell":
         _ensure_venv("test")

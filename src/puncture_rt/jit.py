@@ -21,7 +21,9 @@ from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Callable, Iterable
+import threading
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from typing import Any, TypeVar
 
 import numpy as np
@@ -83,17 +85,94 @@ def njit(fn: F) -> F:
         return _numba.njit(cache=False, _nrt=False)(fn)  # type: ignore[no-any-return, unused-ignore]
 
 
+class Arena:
+    """One float64 buffer that the containers of a loop body are views into (compiled path).
+
+    A kernel called from Python pays for every argument it is given (numba types each
+    one: about 0.1 µs an array here). With every container a slice of one arena, a
+    per-tick kernel takes the arena and a small table of offsets instead of twenty
+    arrays, and cuts the slices itself (views, no allocation).
+
+    Parameters
+    ----------
+    capacity
+        Floats in the buffer. Zero-filled pages the body never touches cost no memory.
+    """
+
+    __slots__ = ("buf", "used")
+
+    def __init__(self, capacity: int) -> None:
+        self.buf = np.zeros(int(capacity), dtype=np.float64)
+        self.used = 0
+
+    def take(self, n: int) -> np.ndarray | None:
+        """The next ``n`` floats as a view, or None when the arena is full."""
+        n = int(n)
+        if self.used + n > len(self.buf):
+            return None
+        v = self.buf[self.used:self.used + n]
+        self.used += n
+        return v
+
+    def offset(self, container: Any) -> int:
+        """Where ``container`` starts in the buffer, floats; −1 when it is not a view into it."""
+        if not isinstance(container, np.ndarray) or container.base is not self.buf:
+            return -1
+        return (container.ctypes.data - self.buf.ctypes.data) // 8
+
+
+_local = threading.local()
+
+#: Floats in an arena (:func:`arena`): enough for the largest supervisor window (10⁶).
+ARENA_FLOATS = 1 << 21
+
+
+@contextmanager
+def arena(into: Arena | None = None, capacity: int = ARENA_FLOATS) -> Iterator[Arena | None]:
+    """Make the containers created inside the block views into one :class:`Arena`.
+
+    ``into`` goes on filling an arena made before (a rig built ahead of its body); by
+    default a new one. Yields None on the interpreted path (containers are lists
+    there). A container that does not fit is an array of its own (the body then ticks
+    without the arena).
+    """
+    if not ENABLED:
+        yield None
+        return
+    prev = getattr(_local, "arena", None)
+    a = into if into is not None else Arena(capacity)
+    _local.arena = a
+    try:
+        yield a
+    finally:
+        _local.arena = prev
+
+
+def _take(n: int) -> np.ndarray | None:
+    a: Arena | None = getattr(_local, "arena", None)
+    return a.take(n) if a is not None else None
+
+
 def floats(values: Iterable[float] | np.ndarray) -> Any:
-    """A state or parameter container holding ``values``: float64 array (compiled) or list (interpreted)."""
+    """A state or parameter container holding ``values``: float64 array (compiled) or list (interpreted).
+
+    Inside :func:`arena` the array is a view into the arena.
+    """
     if ENABLED:
-        return np.array(list(values) if not isinstance(values, np.ndarray) else values, dtype=np.float64)
+        arr = np.array(list(values) if not isinstance(values, np.ndarray) else values, dtype=np.float64)
+        v = _take(len(arr))
+        if v is None:
+            return arr
+        v[:] = arr
+        return v
     return [float(v) for v in values]
 
 
 def zeros(n: int) -> Any:
     """A container of ``n`` zeros (see :func:`floats`)."""
     if ENABLED:
-        return np.zeros(int(n), dtype=np.float64)
+        v = _take(n)
+        return v if v is not None else np.zeros(int(n), dtype=np.float64)
     return [0.0] * int(n)
 
 

@@ -12,6 +12,8 @@ from __future__ import annotations
 import math
 from typing import Any, Protocol
 
+import numpy as np
+
 from puncture_rt import jit
 from puncture_rt.controllers.base import Controller
 from puncture_rt.controllers.kernel import OUT_H_HAT, OUT_K_HAT, OUT_S, OUT_SIGMA, OUT_XI
@@ -21,11 +23,17 @@ from puncture_rt.hal.base import AIN_SIZE, M_F_UN, M_F_VALID, M_SIZE, M_T_NS, M_
 from puncture_rt.loop.faults import FaultInjector
 from puncture_rt.loop.lifecycle import Command, Lifecycle, State
 from puncture_rt.loop.supervisor import Fault, Supervisor, blackbox_range
+from puncture_rt.loop.kernel import (C_AIN, C_CTL_PR, C_CTL_ST, C_DPR, C_DST, C_FRC_PR, C_M, C_NOISE_F, C_NOISE_X,
+                                     C_OUT, C_PH, C_POS_PR, C_PPR, C_PST, C_RPR, C_SQ_ST, C_SUP_PR, C_SUP_ST,
+                                     N_CONTAINERS, sim_tick)
 from puncture_rt.loop.kernel import (CORE_DUE, CORE_FAULT, EXIT_CORE, EXIT_DONE, EXIT_NOISE, EXIT_WRITE, O_APPLIED,
                                      O_FAULT, O_LIMITED, O_SIZE, O_U, O_U_RAW, O_XR, O_FR, PH_DROP_UN, PH_DURATION_NS,
                                      PH_FRC_KIND, PH_INDEX, PH_K_F, PH_LAST_RUNS_ON, PH_LIMIT_NS, PH_POS_KIND, PH_SIZE,
                                      body_core, lockstep_block, sample_flags)
+from puncture_rt.recording.schema import SAMPLE_DTYPE
 from puncture_rt.references.sequence import PhaseSequence
+
+_RUNNING = int(State.RUNNING)
 
 
 class RigPort(Protocol):
@@ -45,6 +53,7 @@ class Sink(Protocol):
     """Where the body hands samples (tuples in FIELD_NAMES order) and events."""
 
     def emit(self, rec: tuple[int | float, ...]) -> None: ...
+    def emit_row(self, raw: np.ndarray) -> None: ...
     def event(self, t_ns: int, seq: int, kind: str, detail: dict[str, object]) -> None: ...
 
 
@@ -80,7 +89,8 @@ class LoopBody:
 
     def __init__(self, *, rig: RigPort, controller: Controller, sequence: PhaseSequence,
                  supervisor: Supervisor, faults: FaultInjector, sink: Sink,
-                 safe_voltage_V: float, stop_slew_V_per_s: float, dt_s: float, gap_policy: bool = True) -> None:
+                 safe_voltage_V: float, stop_slew_V_per_s: float, dt_s: float, gap_policy: bool = True,
+                 arena: jit.Arena | None = None) -> None:
         self.rig = rig
         self.ctl = controller
         self.seqn = sequence
@@ -110,6 +120,10 @@ class LoopBody:
         self._pos_pr: jit.FloatBuf = None
         self._frc_pr: jit.FloatBuf = None
         self._ain = jit.zeros(AIN_SIZE)
+        self._arena = arena
+        self._offs = np.full(2 * N_CONTAINERS, -1, dtype=np.int64)
+        self._rows = np.zeros(1, dtype=SAMPLE_DTYPE)
+        self._raw = self._rows.view(np.uint8)
         self._load_phase(0)
 
     # --- lifecycle -------------------------------------------------------------------
@@ -193,7 +207,15 @@ class LoopBody:
 
     # --- one tick ------------------------------------------------------------------
     def tick(self, seq: int, t_ns: int, lateness_ns: int = 0, missed: int = 0) -> State:
-        """Run one tick at time t_ns (ns since t0). Returns the state after the tick."""
+        """Run one tick at time t_ns (ns since t0). Returns the state after the tick.
+
+        A RUNNING tick on the simulated rig without injected faults is one compiled call
+        (:func:`~puncture_rt.loop.kernel.sim_tick`); any other goes through the HAL's
+        ``read``/``write`` around :func:`~puncture_rt.loop.kernel.body_core`.
+        """
+        if self._fast_ok and self.lifecycle.state is State.RUNNING and not self.faults.enabled \
+                and self._backend.fast_ok:
+            return self._fast_tick(seq, t_ns, lateness_ns, missed)
         m = self.m
         status = self.rig.read(t_ns, m)
         m.t_ns = t_ns
@@ -212,6 +234,32 @@ class LoopBody:
                           self._pos_pr, self._frc_pr, mc, seq, t_ns - self._t_run0, missed, int(status), self._out)
             return self._after_core(seq, t_ns, lateness_ns, status, r)
         return self._not_running(seq, t_ns, lateness_ns, missed, status)
+
+    def _fast_tick(self, seq: int, t_ns: int, lateness_ns: int, missed: int) -> State:
+        """A RUNNING tick on the simulated rig in one compiled call; Python finishes what the kernel hands back."""
+        if missed and self.gap_policy:
+            self.ctl.on_gap(missed)
+        why, detail = sim_tick(self._arena.buf, self._offs, self._raw, seq, t_ns, lateness_ns,  # type: ignore[union-attr]
+                               t_ns - self._t_run0, missed, _RUNNING)
+        if why == EXIT_NOISE:
+            self._backend.refill()
+            why, detail = sim_tick(self._arena.buf, self._offs, self._raw, seq, t_ns,  # type: ignore[union-attr]
+                                   lateness_ns, t_ns - self._t_run0, missed, _RUNNING)
+        rig = self._hw
+        rig.last_t_ns = t_ns
+        self.last_seq = seq
+        self.last_t_ns = t_ns
+        if why == EXIT_DONE:
+            out = self._out
+            rig.applied_u_V = out[O_APPLIED]
+            self.u_V = out[O_U]
+            self._last_wst = Status.OK
+            self.sink.emit_row(self._raw)
+            return State.RUNNING
+        self._from_kernel(t_ns)
+        if why == EXIT_CORE:
+            return self._after_core(seq, t_ns, lateness_ns, Status.OK, detail)
+        return self._after_write_failed(seq, t_ns, lateness_ns)
 
     def _not_running(self, seq: int, t_ns: int, lateness_ns: int, missed: int, status: Status) -> State:
         """The tick in ARMED, STOPPING, FAULT or FINISHED (the supervisor's checks, the stop ramp)."""
@@ -232,7 +280,7 @@ class LoopBody:
         out = self._out
         state = State.RUNNING
         if r == CORE_FAULT:
-            self._trip(self.sup._fault(int(out[O_FAULT]), t_ns, seq))
+            self._trip(self.sup.fault_from(int(out[O_FAULT]), t_ns, seq))
             return self._output(seq, t_ns, lateness_ns, status, State.FAULT, self.safe_V, False, 0.0, 0.0)
         if r == CORE_DUE:
             state = self._phase_change(seq, t_ns)
@@ -283,6 +331,28 @@ class LoopBody:
         ph[PH_INDEX] = float(idx)
         self._pos_pr = cp.position.params
         self._frc_pr = cp.force.params
+        self._fast_ok = self._place()
+
+    def _place(self) -> bool:
+        """Fill the offsets table of :func:`~puncture_rt.loop.kernel.sim_tick`; whether every container is in the arena."""
+        ar = self._arena
+        self._hw = getattr(self.rig, "inner", self.rig)   # the rig itself, behind a timing proxy
+        backend = self._backend = getattr(self._hw, "backend", None)
+        if ar is None or not hasattr(backend, "noise_f"):
+            return False
+        parts = {C_DST: backend.state, C_DPR: backend.params, C_PST: backend.physics.state,
+                 C_PPR: backend.physics.params, C_NOISE_F: backend.noise_f, C_NOISE_X: backend.noise_x,
+                 C_AIN: self._ain, C_RPR: self._hw.params, C_M: self._mc, C_SUP_ST: self._sup_st,
+                 C_SUP_PR: self._sup_pr, C_CTL_ST: self._ctl_st, C_CTL_PR: self._ctl_pr, C_SQ_ST: self._sq_st,
+                 C_PH: self._ph, C_POS_PR: self._pos_pr, C_FRC_PR: self._frc_pr, C_OUT: self._out}
+        offs = self._offs
+        for c, buf in parts.items():
+            o = ar.offset(buf)
+            if o < 0:
+                return False
+            offs[2 * c] = o
+            offs[2 * c + 1] = len(buf)
+        return True
 
     def _output(self, seq: int, t_ns: int, lateness_ns: int, status: Status, state: State, u_raw: float,
                 limited: bool, xr: float, fr: float, written: Status | None = None) -> State:
@@ -340,13 +410,13 @@ class LoopBody:
         m.f_valid = mc[M_F_VALID] > 0.5
         m.x_valid = mc[M_X_VALID] > 0.5
         m.t_ns = t_ns
-        self.rig.last_t_ns = t_ns
+        self._hw.last_t_ns = t_ns
 
-    def _after_write_failed(self, seq: int, t_ns: int) -> State:
-        """Finish a block tick whose write failed (as :meth:`_output` does after a failed write)."""
+    def _after_write_failed(self, seq: int, t_ns: int, lateness_ns: int = 0) -> State:
+        """Finish a kernel tick whose write failed (as :meth:`_output` does after a failed write)."""
         out = self._out
         self.u_V = out[O_U]
-        return self._output(seq, t_ns, 0, Status.OK, State.RUNNING, out[O_U_RAW], out[O_LIMITED] > 0.5,
+        return self._output(seq, t_ns, lateness_ns, Status.OK, State.RUNNING, out[O_U_RAW], out[O_LIMITED] > 0.5,
                             out[O_XR], out[O_FR], written=Status.ERROR)
 
     # --- whole blocks (lockstep) ---------------------------------------------------------
@@ -376,7 +446,7 @@ class LoopBody:
             Ticks completed (≥ 1 when n ≥ 1).
         """
         sink = self._block_sink
-        rig = self.rig
+        rig = self._hw
         daq = rig.backend
         plant = daq.physics
         done = 0
@@ -398,7 +468,7 @@ class LoopBody:
             if why == EXIT_DONE:
                 break
             if why == EXIT_NOISE:
-                daq._refill()
+                daq.refill()
                 continue
             if why == EXIT_CORE or why == EXIT_WRITE:
                 seq = seq0 + done

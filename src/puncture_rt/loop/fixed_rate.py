@@ -308,6 +308,11 @@ class TimedRig:
         """The wrapped rig's last applied voltage, V."""
         return float(self._rig.applied_u_V)
 
+    @property
+    def inner(self) -> Any:
+        """The wrapped rig (the body's one-call tick updates it directly)."""
+        return self._rig
+
     def read(self, t_ns: int, m: Measurement) -> Status:
         """Timed ``Rig.read``; the caller sets :attr:`t_start` (perf_counter_ns) at the tick start."""
         st = self._rig.read(t_ns, m)
@@ -346,6 +351,14 @@ class TimedSink:
         """Timed emit."""
         t = self._clock()
         self._sink.emit(rec)
+        t2 = self._clock()
+        self._timer.add(_HANDOFF, t2 - t)
+        self.emit_end = t2
+
+    def emit_row(self, raw: Any) -> None:
+        """Timed emit of a kernel-filled record (its bytes)."""
+        t = self._clock()
+        self._sink.emit_row(raw)
         t2 = self._clock()
         self._timer.add(_HANDOFF, t2 - t)
         self.emit_end = t2

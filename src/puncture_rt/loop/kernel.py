@@ -29,6 +29,7 @@ from puncture_rt.hal.rig import rig_command, rig_convert, rig_to_daq
 from puncture_rt.hal.sim.daq import NOISE_BLOCK, NOISE_I, daq_read, daq_write
 from puncture_rt.jit import FloatBuf, njit
 from puncture_rt.loop.supervisor import supervisor_check_inputs, supervisor_check_timing, supervisor_limit
+from puncture_rt.recording.schema import SAMPLE_DTYPE as _REC
 from puncture_rt.recording.schema import FLAG_F_VALID, FLAG_LIMITED, FLAG_READ_ERROR, FLAG_WRITE_ERROR, FLAG_X_VALID
 from puncture_rt.references.sequence import SQ_ENTERED_NS, phase_due
 from puncture_rt.references.trajectory import trajectory_at
@@ -138,6 +139,96 @@ def body_core(stage: int, sup_st: FloatBuf, sup_pr: FloatBuf, ctl_st: FloatBuf, 
     return CORE_OK
 
 
+# --- the containers of one body, as slices of its arena (sim_tick) --------------------------------
+C_DST, C_DPR, C_PST, C_PPR, C_NOISE_F, C_NOISE_X, C_AIN, C_RPR, C_M = range(9)
+C_SUP_ST, C_SUP_PR, C_CTL_ST, C_CTL_PR, C_SQ_ST, C_PH, C_POS_PR, C_FRC_PR, C_OUT = range(9, 18)
+#: containers in the offsets table (two entries each: start, length)
+N_CONTAINERS = 18
+
+
+@njit
+def _sim_tick(seq: int, t_ns: int, lateness_ns: int, t_run_ns: int, missed: int, state_code: int,
+              dst: FloatBuf, dpr: FloatBuf, pst: FloatBuf, ppr: FloatBuf, noise_f: FloatBuf,
+              noise_x: FloatBuf, ain: FloatBuf, rpr: FloatBuf, m: FloatBuf,
+              sup_st: FloatBuf, sup_pr: FloatBuf, ctl_st: FloatBuf, ctl_pr: FloatBuf, sq_st: FloatBuf,
+              ph: FloatBuf, pos_pr: FloatBuf, frc_pr: FloatBuf, out: FloatBuf, rec: Any) -> tuple[int, int]:
+    """One RUNNING tick on the simulated rig: read, convert, :func:`body_core`, command, write, record.
+
+    Returns (EXIT_DONE, 0) with the sample in ``rec``, or where it stopped inside the tick:
+    (EXIT_CORE, body_core's result) or (EXIT_WRITE, the write status). The caller checks
+    the noise block first.
+    """
+    daq_read(dst, dpr, pst, ppr, noise_f, noise_x, t_ns, ain)
+    rig_convert(rpr, ain, m)
+    m[M_T_NS] = t_ns
+    r = body_core(0, sup_st, sup_pr, ctl_st, ctl_pr, sq_st, ph, pos_pr, frc_pr, m, seq, t_run_ns, missed, 0, out)
+    if r != CORE_OK:
+        return EXIT_CORE, r
+    u = rig_command(rpr, out[O_U])
+    wst = daq_write(dst, dpr, pst, ppr, rig_to_daq(rpr, u))
+    if wst != 0:
+        return EXIT_WRITE, wst
+    out[O_APPLIED] = u
+    controller_applied(ctl_st, ctl_pr, u)
+    rec["seq"] = seq
+    rec["t_ns"] = t_ns
+    rec["lateness_ns"] = lateness_ns
+    rec["t_s"] = t_ns * 1e-9
+    rec["x_um"] = m[M_X_UM]
+    rec["f_un"] = m[M_F_UN]
+    rec["x_ref_um"] = out[O_XR]
+    rec["f_ref_un"] = out[O_FR]
+    rec["u_v"] = u
+    rec["u_raw_v"] = out[O_U_RAW]
+    rec["s"] = ctl_st[OUT_S]
+    rec["sigma"] = ctl_st[OUT_SIGMA]
+    rec["k_hat"] = ctl_st[OUT_K_HAT]
+    rec["h_hat"] = ctl_st[OUT_H_HAT]
+    rec["xi"] = ctl_st[OUT_XI]
+    rec["k_f"] = ph[PH_K_F]
+    rec["phase"] = int(ph[PH_INDEX])
+    rec["state"] = state_code
+    rec["flags"] = sample_flags(m[M_X_VALID] > 0.5, m[M_F_VALID] > 0.5, False, False, out[O_LIMITED] > 0.5)
+    rec["pad"] = 0
+    return EXIT_DONE, 0
+
+
+@njit
+def sim_tick(arena: FloatBuf, offs: Any, raw: Any, seq: int, t_ns: int, lateness_ns: int, t_run_ns: int,
+             missed: int, state_code: int) -> tuple[int, int]:
+    """:func:`_sim_tick` called from Python with few arguments.
+
+    The body's containers are cut from its arena by the offsets table (``C_*``: start,
+    length; views, no allocation; a kernel without NRT cannot return a view, hence the
+    slices written out here). The sample goes to ``raw``, the bytes of one SAMPLE_DTYPE
+    record (numba types a uint8 array far faster than a structured one). Returns
+    EXIT_NOISE (nothing done) when the noise block is used up.
+    """
+    dst = arena[offs[2 * C_DST]:offs[2 * C_DST] + offs[2 * C_DST + 1]]
+    if dst[NOISE_I] >= NOISE_BLOCK:
+        return EXIT_NOISE, 0
+    dpr = arena[offs[2 * C_DPR]:offs[2 * C_DPR] + offs[2 * C_DPR + 1]]
+    pst = arena[offs[2 * C_PST]:offs[2 * C_PST] + offs[2 * C_PST + 1]]
+    ppr = arena[offs[2 * C_PPR]:offs[2 * C_PPR] + offs[2 * C_PPR + 1]]
+    noise_f = arena[offs[2 * C_NOISE_F]:offs[2 * C_NOISE_F] + offs[2 * C_NOISE_F + 1]]
+    noise_x = arena[offs[2 * C_NOISE_X]:offs[2 * C_NOISE_X] + offs[2 * C_NOISE_X + 1]]
+    ain = arena[offs[2 * C_AIN]:offs[2 * C_AIN] + offs[2 * C_AIN + 1]]
+    rpr = arena[offs[2 * C_RPR]:offs[2 * C_RPR] + offs[2 * C_RPR + 1]]
+    m = arena[offs[2 * C_M]:offs[2 * C_M] + offs[2 * C_M + 1]]
+    sup_st = arena[offs[2 * C_SUP_ST]:offs[2 * C_SUP_ST] + offs[2 * C_SUP_ST + 1]]
+    sup_pr = arena[offs[2 * C_SUP_PR]:offs[2 * C_SUP_PR] + offs[2 * C_SUP_PR + 1]]
+    ctl_st = arena[offs[2 * C_CTL_ST]:offs[2 * C_CTL_ST] + offs[2 * C_CTL_ST + 1]]
+    ctl_pr = arena[offs[2 * C_CTL_PR]:offs[2 * C_CTL_PR] + offs[2 * C_CTL_PR + 1]]
+    sq_st = arena[offs[2 * C_SQ_ST]:offs[2 * C_SQ_ST] + offs[2 * C_SQ_ST + 1]]
+    ph = arena[offs[2 * C_PH]:offs[2 * C_PH] + offs[2 * C_PH + 1]]
+    pos_pr = arena[offs[2 * C_POS_PR]:offs[2 * C_POS_PR] + offs[2 * C_POS_PR + 1]]
+    frc_pr = arena[offs[2 * C_FRC_PR]:offs[2 * C_FRC_PR] + offs[2 * C_FRC_PR + 1]]
+    out = arena[offs[2 * C_OUT]:offs[2 * C_OUT] + offs[2 * C_OUT + 1]]
+    return _sim_tick(seq, t_ns, lateness_ns, t_run_ns, missed, state_code, dst, dpr, pst, ppr, noise_f, noise_x,
+                     ain, rpr, m, sup_st, sup_pr, ctl_st, ctl_pr, sq_st, ph, pos_pr, frc_pr, out,
+                     raw.view(_REC)[0])
+
+
 @njit
 def lockstep_block(n: int, seq0: int, k0: int, period_ns: int, t_start_ns: int, state_code: int,
                    dst: FloatBuf, dpr: FloatBuf, pst: FloatBuf, ppr: FloatBuf, noise_f: FloatBuf,
@@ -178,40 +269,10 @@ def lockstep_block(n: int, seq0: int, k0: int, period_ns: int, t_start_ns: int, 
             return i, EXIT_FULL, 0
         if dst[NOISE_I] >= NOISE_BLOCK:
             return i, EXIT_NOISE, 0
-        seq = seq0 + i
         t_ns = (k0 + i) * period_ns
-        daq_read(dst, dpr, pst, ppr, noise_f, noise_x, t_ns, ain)
-        rig_convert(rpr, ain, m)
-        m[M_T_NS] = t_ns
-        r = body_core(0, sup_st, sup_pr, ctl_st, ctl_pr, sq_st, ph, pos_pr, frc_pr, m, seq,
-                      t_ns - t_start_ns, 0, 0, out)
-        if r != CORE_OK:
-            return i, EXIT_CORE, r
-        u = rig_command(rpr, out[O_U])
-        wst = daq_write(dst, dpr, pst, ppr, rig_to_daq(rpr, u))
-        if wst != 0:
-            return i, EXIT_WRITE, wst
-        out[O_APPLIED] = u
-        controller_applied(ctl_st, ctl_pr, u)
-        rec = buf[b0 + i]
-        rec["seq"] = seq
-        rec["t_ns"] = t_ns
-        rec["lateness_ns"] = 0
-        rec["t_s"] = t_ns * 1e-9
-        rec["x_um"] = m[M_X_UM]
-        rec["f_un"] = m[M_F_UN]
-        rec["x_ref_um"] = out[O_XR]
-        rec["f_ref_un"] = out[O_FR]
-        rec["u_v"] = u
-        rec["u_raw_v"] = out[O_U_RAW]
-        rec["s"] = ctl_st[OUT_S]
-        rec["sigma"] = ctl_st[OUT_SIGMA]
-        rec["k_hat"] = ctl_st[OUT_K_HAT]
-        rec["h_hat"] = ctl_st[OUT_H_HAT]
-        rec["xi"] = ctl_st[OUT_XI]
-        rec["k_f"] = ph[PH_K_F]
-        rec["phase"] = int(ph[PH_INDEX])
-        rec["state"] = state_code
-        rec["flags"] = sample_flags(m[M_X_VALID] > 0.5, m[M_F_VALID] > 0.5, False, False, out[O_LIMITED] > 0.5)
-        rec["pad"] = 0
+        why, detail = _sim_tick(seq0 + i, t_ns, 0, t_ns - t_start_ns, 0, state_code, dst, dpr, pst, ppr, noise_f,
+                                noise_x, ain, rpr, m, sup_st, sup_pr, ctl_st, ctl_pr, sq_st, ph, pos_pr, frc_pr,
+                                out, buf[b0 + i])
+        if why != EXIT_DONE:
+            return i, why, detail
     return n, EXIT_DONE, 0

@@ -32,6 +32,7 @@ from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig
 from puncture_rt.config.run import OverrunPolicy
 from puncture_rt.errors import RecordingError, UsageError
+from puncture_rt import jit
 from puncture_rt.hal.rig import Rig, make_rig
 from puncture_rt.loop import ring as R
 from puncture_rt.loop.driver import Run, TickFn, run_metadata
@@ -146,7 +147,8 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
     period_ns = round(run_cfg.gains.dt_s * 1e9)
     loop = run_cfg.loop
 
-    rig: Rig = make_rig(cfg.rig, seed=run_cfg.seed, period_ns=period_ns)
+    with jit.arena() as rig_arena:  # the body's containers join the rig's (build_body)
+        rig: Rig = make_rig(cfg.rig, seed=run_cfg.seed, period_ns=period_ns)
     rig.open()
     ring: R.SharedRing | None = None
     proc: Any = None
@@ -169,7 +171,8 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
         timer = PartTimer(PART_NAMES)
         trig = TimedRig(rig, timer) if timing else None
         sink: Any = TimedSink(ring, timer) if timing else ring
-        body = build_body(cfg, sink, controller=name, rig=trig if trig is not None else rig)  # type: ignore[arg-type]
+        body = build_body(cfg, sink, controller=name, rig=trig if trig is not None else rig,  # type: ignore[arg-type]
+                          arena=rig_arena)
         if duration_s is not None:
             body.seqn.limit_ns = round(duration_s * 1e9)
         phase_names = body.seqn.names

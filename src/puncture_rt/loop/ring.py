@@ -294,6 +294,21 @@ class SharedRing:
         self._head = h
         self.hdr[S_HEAD] = h
 
+    def emit_row(self, raw: np.ndarray) -> None:
+        """Write the sample whose bytes are ``raw`` (one SAMPLE_DTYPE record a kernel filled); as :meth:`emit`."""
+        h = self._head
+        if h - self._tail_cache > self._mask:
+            self._tail_cache = self.hdr[S_TAIL]
+            if h - self._tail_cache > self._mask:
+                self.drops += 1
+                self.hdr[S_DROPS] = self.drops
+                return
+        off = self._off_s + (h & self._mask) * self._size
+        self._buf[off:off + self._size] = raw  # type: ignore[index]  # one memcpy
+        h += 1
+        self._head = h
+        self.hdr[S_HEAD] = h
+
     def event(self, t_ns: int, seq: int, kind: str, detail: dict[str, object]) -> None:
         """Write one event record (detail as JSON, truncated to fit). Never blocks.
 

@@ -26,10 +26,12 @@ class BlockSink:
         Records per block.
     """
 
-    __slots__ = ("_buf", "_n", "_on_block", "_on_event", "count")
+    __slots__ = ("_buf", "_raw", "_size", "_n", "_on_block", "_on_event", "count")
 
     def __init__(self, on_block: BlockFn, on_event: EventFn, *, block: int = 4096) -> None:
         self._buf = np.zeros(block, dtype=SAMPLE_DTYPE)
+        self._raw = self._buf.view(np.uint8)
+        self._size = SAMPLE_DTYPE.itemsize
         self._n = 0
         self._on_block = on_block
         self._on_event = on_event
@@ -39,6 +41,18 @@ class BlockSink:
         """Store one sample."""
         n = self._n
         self._buf[n] = rec
+        n += 1
+        self.count += 1
+        if n == len(self._buf):
+            self._on_block(self._buf.copy())
+            n = 0
+        self._n = n
+
+    def emit_row(self, raw: np.ndarray) -> None:
+        """Store the sample whose bytes are ``raw`` (one SAMPLE_DTYPE record written by a kernel)."""
+        n = self._n
+        size = self._size
+        self._raw[n * size:(n + 1) * size] = raw
         n += 1
         self.count += 1
         if n == len(self._buf):

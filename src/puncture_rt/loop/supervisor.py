@@ -323,20 +323,20 @@ class Supervisor:
         st[FAULT_VALUE] = 0.0
         st[FAULT_LIMIT] = 0.0
 
-    def _fault(self, code: int, t_ns: int, seq: int) -> Fault:
+    def fault_from(self, code: int, t_ns: int, seq: int) -> Fault:
         st = self.state
         return Fault(FAULT_CHECKS[code], float(st[FAULT_VALUE]), float(st[FAULT_LIMIT]), t_ns, seq)
 
     def check_timing(self, missed: int, seq: int, t_ns: int) -> Fault | None:
         """Deadline watchdogs: N consecutive missed ticks, and the on-time rate in a window."""
         code = supervisor_check_timing(self.state, self.params, missed, seq)
-        return None if code == FAULT_NONE else self._fault(code, t_ns, seq)
+        return None if code == FAULT_NONE else self.fault_from(code, t_ns, seq)
 
     def check_inputs(self, m: Measurement, status: Status, seq: int) -> Fault | None:
         """Sensor validity, force limit and position envelope."""
         code = supervisor_check_inputs(self.state, self.params, m.f_uN, m.x_um, m.f_valid, m.x_valid,
                                        0 if status is Status.OK else int(status))
-        return None if code == FAULT_NONE else self._fault(code, m.t_ns, seq)
+        return None if code == FAULT_NONE else self.fault_from(code, m.t_ns, seq)
 
     def limit(self, u_V: float) -> tuple[float, bool]:
         """Apply the voltage range and slew limit; return (u, limited)."""

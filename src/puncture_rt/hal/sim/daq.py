@@ -314,7 +314,7 @@ class SimDaq(DaqBackend):
         pr = self.params
         st[D_T_NS] = 0.0
         self._rng = np.random.default_rng(self.seed)
-        self._refill()
+        self.refill()
         ff = ph.f_contact_uN
         xf = ph.x_um
         st[D_FF] = ff
@@ -362,7 +362,7 @@ class SimDaq(DaqBackend):
         return self._fault is None
 
     # ------------------------------------------------------------------ helpers
-    def _refill(self) -> None:
+    def refill(self) -> None:
         """Draw the next noise block in place (force first, then position: the order of every run so far)."""
         f = self._rng.standard_normal(NOISE_BLOCK) * self._nf
         x = self._rng.standard_normal(NOISE_BLOCK) * self._nx
@@ -388,7 +388,7 @@ class SimDaq(DaqBackend):
     def read_buf(self, t_ns: int, ain: FloatBuf) -> Status:
         """:meth:`read` into a flat container ``ain`` (``AIN_*``): one kernel call, then any fault."""
         if self.state[NOISE_I] >= NOISE_BLOCK:
-            self._refill()
+            self.refill()
         daq_read(self.state, self.params, self.physics.state, self.physics.params, self.noise_f, self.noise_x,
                  t_ns, ain)
         if self._fault is None:
@@ -409,7 +409,7 @@ class SimDaq(DaqBackend):
                 rig_convert(rpr, ain, m)
             return st
         if self.state[NOISE_I] >= NOISE_BLOCK:
-            self._refill()
+            self.refill()
         ph = self.physics
         return _STATUS[sim_rig_read(self.state, self.params, ph.state, ph.params, self.noise_f, self.noise_x,
                                     t_ns, ain, rpr, m)]
