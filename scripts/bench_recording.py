@@ -12,10 +12,14 @@ continued) to ``--samples``. Two figures per block size, each the median of ``--
 
 Block sizes: the I/O process polls every 2 ms when fewer than 256 samples wait, so at
 10 kHz it sees blocks of about 20; 256 and 2048 are a backlog. zstd is compared with lz4
-and no compression in the same invocation. Prints JSON; ``--markdown`` also prints the
-README rows on stderr. Measures only: the writer is not changed here.
+and no compression in the same invocation. ``--baseline REV`` also measures the writer as
+it was at git revision ``REV`` (its ``recording/writer.py`` loaded beside the current
+one), interleaved with the current writer in the same invocation, reports the ratio, and
+checks that both wrote the same bytes. Prints JSON; ``--markdown`` also prints the README
+rows on stderr.
 
     .venv/bin/python scripts/bench_recording.py --samples 100000 --repeat 3 --markdown
+    .venv/bin/python scripts/bench_recording.py --baseline a62f6c9 --compressions zstd
 """
 
 from __future__ import annotations
@@ -24,10 +28,13 @@ import argparse
 import json
 import os
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
+import types
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -54,11 +61,23 @@ def _samples(n: int) -> tuple[np.ndarray, list[str]]:
     return out, list(res.phase_names)
 
 
+def _baseline_writer(rev: str) -> Any:
+    """The ``McapRecorder`` class of ``recording/writer.py`` at git revision ``rev``."""
+    try:
+        src = subprocess.run(["git", "-C", str(REPO), "show", f"{rev}:src/puncture_rt/recording/writer.py"],
+                             capture_output=True, text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError) as exc:
+        raise SystemExit(f"bench_recording.py: cannot read the writer at revision {rev!r}: {exc}") from None
+    mod = types.ModuleType(f"baseline_writer_{rev}")
+    exec(compile(src, f"{rev}:recording/writer.py", "exec"), mod.__dict__)  # noqa: S102 - our own file
+    return mod.McapRecorder
+
+
 def _writer_us(samples: np.ndarray, names: list[str], block: int, compression: str,
-               path: Path) -> tuple[float, float]:
+               path: Path, recorder: Any = McapRecorder) -> tuple[float, float]:
     """(wall, CPU) µs per sample of writing ``samples`` in blocks and closing the file."""
     t0, c0 = time.perf_counter_ns(), time.process_time_ns()
-    rec = McapRecorder(path, compression=compression)
+    rec = recorder(path, compression=compression, t0_ns=1_765_000_000_000_000_000)
     for i in range(0, len(samples), block):
         rec.write_samples(samples[i:i + block], names)
     rec.close()
@@ -67,12 +86,12 @@ def _writer_us(samples: np.ndarray, names: list[str], block: int, compression: s
 
 
 def _io_path_us(samples: np.ndarray, names: list[str], block: int, compression: str,
-                path: Path) -> tuple[float, float]:
+                path: Path, recorder: Any = McapRecorder) -> tuple[float, float]:
     """(wall, CPU) µs per sample of the I/O process's per-poll work, the ring fill untimed."""
     ring = SharedRing.create(max(4 * block, 1024))
     tuples = [tuple(r) for r in samples.tolist()]
     try:
-        rec = McapRecorder(path, compression=compression)
+        rec = recorder(path, compression=compression, t0_ns=1_765_000_000_000_000_000)
         acc = MetricsAccumulator()
         timed = cpu = 0
         pc, pt = time.perf_counter_ns, time.process_time_ns
@@ -104,24 +123,45 @@ def main() -> int:
     ap.add_argument("--compressions", nargs="+", default=["zstd", "lz4", "none"])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--markdown", action="store_true", help="also print README rows (stderr)")
+    ap.add_argument("--baseline", metavar="REV", help="also measure the writer at this git revision, side by side")
     args = ap.parse_args()
     samples, names = _samples(args.samples)
+    base = _baseline_writer(args.baseline) if args.baseline else None
     results: list[dict[str, object]] = []
     with tempfile.TemporaryDirectory() as tmp:
         for comp in args.compressions:
             for block in args.blocks:
                 p = Path(tmp) / f"{comp}-{block}.mcap"
-                w = [_writer_us(samples, names, block, comp, p) for _ in range(args.repeat)]
+                pb = Path(tmp) / f"{comp}-{block}-baseline.mcap"
+                w, wb, io, iob = [], [], [], []
+                for _ in range(args.repeat):  # interleaved, so that both see the same machine load
+                    w.append(_writer_us(samples, names, block, comp, p))
+                    if base is not None:
+                        wb.append(_writer_us(samples, names, block, comp, pb, base))
                 size = p.stat().st_size
-                io = [_io_path_us(samples, names, block, comp, p) for _ in range(args.repeat)]
-                results.append({
+                same = p.read_bytes() == pb.read_bytes() if base is not None else None
+                for _ in range(args.repeat):
+                    io.append(_io_path_us(samples, names, block, comp, p))
+                    if base is not None:
+                        iob.append(_io_path_us(samples, names, block, comp, pb, base))
+                row: dict[str, object] = {
                     "compression": comp, "block": block,
                     "writer_us_per_sample_median": statistics.median(x for x, _ in w),
                     "writer_cpu_us_per_sample_median": statistics.median(c for _, c in w),
                     "io_path_us_per_sample_median": statistics.median(x for x, _ in io),
                     "io_path_cpu_us_per_sample_median": statistics.median(c for _, c in io),
                     "io_path_us_per_sample_runs": [x for x, _ in io],
-                    "file_bytes_per_sample": size / len(samples)})
+                    "file_bytes_per_sample": size / len(samples)}
+                if base is not None:
+                    bw = statistics.median(c for _, c in wb)
+                    bio = statistics.median(c for _, c in iob)
+                    row["baseline"] = {
+                        "rev": args.baseline, "same_file_bytes": same,
+                        "writer_cpu_us_per_sample_median": bw,
+                        "io_path_cpu_us_per_sample_median": bio,
+                        "writer_cpu_speedup": bw / float(row["writer_cpu_us_per_sample_median"]),  # type: ignore[arg-type]
+                        "io_path_cpu_speedup": bio / float(row["io_path_cpu_us_per_sample_median"])}  # type: ignore[arg-type]
+                results.append(row)
     zstd = [r for r in results if r["compression"] == "zstd"]
     blocks = " ".join(str(b) for b in args.blocks)
     out = {"samples": args.samples, "repeat": args.repeat, "sample_bytes": samples.dtype.itemsize,

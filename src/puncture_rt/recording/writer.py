@@ -11,12 +11,15 @@ Layout of a recording (see ``docs/recording.md``)::
     DataEnd, summary section (schemas, channels, statistics, chunk/metadata indexes,
     summary offsets), Footer, magic
 
-Messages are not written through :meth:`mcap.writer.Writer.add_message` (about 10 µs
-per message in Python). A block of records is laid out as MCAP Message records with one
-numpy structured array per run of equal phase (the CDR body is the record's packed
-bytes), so the per-message cost is a few hundred ns. The records around the messages
-(header, schemas, channels, chunks, indexes, footer) are serialised by ``mcap.records``,
-so the file is a plain, fully indexed MCAP file that any MCAP reader opens.
+Messages are not written through :meth:`mcap.writer.Writer.add_message` (microseconds
+per message in Python, and its chunks cannot be fed pre-built records). A block of samples
+is only copied into the chunk in progress (:class:`~puncture_rt.recording.chunk.ChunkBuffer`);
+when the chunk is full, all its samples become MCAP Message records at once (numpy
+structured arrays whose packed bytes are the records; the CDR body is the sample's packed
+bytes), the chunk is compressed once, and its message indexes are written from the same
+arrays. The records around the messages (header, schemas, channels, chunks, indexes,
+footer) are serialised by ``mcap.records``, so the file is a plain, fully indexed MCAP
+file that any MCAP reader opens.
 """
 
 from __future__ import annotations
@@ -30,14 +33,15 @@ from datetime import datetime, timezone
 from io import BufferedWriter
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Final
+from typing import Any
 
 import numpy as np
 
 from puncture_rt.config.run import Compression
 from puncture_rt.errors import RecordingError
-from puncture_rt.recording.layout import (EVENT_CHANNEL_METADATA, EVENT_TOPIC, MCAP_MAGIC, MSG_OPCODE, PROFILE,
-                                          REC_SIZE, SAMPLE_CHANNEL_METADATA, SAMPLE_TOPIC, PhaseLayout)
+from puncture_rt.recording.chunk import ChunkBuffer
+from puncture_rt.recording.layout import (EVENT_CHANNEL_METADATA, EVENT_TOPIC, MCAP_MAGIC, PROFILE,
+                                          SAMPLE_CHANNEL_METADATA, SAMPLE_TOPIC)
 from puncture_rt.recording.schema import (EVENT_ROS2MSG, EVENT_SCHEMA_NAME, ROS2MSG, SAMPLE_DTYPE, SCHEMA_NAME,
                                           SCHEMA_VERSION, encode_event_cdr)
 
@@ -101,15 +105,7 @@ class McapRecorder:
         except OSError as exc:
             raise RecordingError(path=self.path, reason=f"cannot create file: {exc.strerror or exc}") from exc
         self._closed = False
-        self._layouts: dict[str, PhaseLayout] = {}
-        # current chunk
-        self._pieces: list[bytes] = []
-        self._chunk_len = 0
-        self._chunk_times: list[np.ndarray] = []
-        self._chunk_offsets: list[np.ndarray] = []
-        self._event_index: list[tuple[int, int]] = []
-        self._chunk_start_time: int | None = None
-        self._chunk_end_time = 0
+        self._chunk = ChunkBuffer(self._chunk_size, self.t0_ns, channel_id=1)
         # summary material
         self._schemas: list[Any] = []
         self._channels: list[Any] = []
@@ -180,15 +176,11 @@ class McapRecorder:
             raise RecordingError(path=self.path, reason="recorder is closed")
 
     # --------------------------------------------------------------- messages
-    def _layout(self, name: str) -> PhaseLayout:
-        layout = self._layouts.get(name)
-        if layout is None:
-            layout = PhaseLayout(name, channel_id=1)
-            self._layouts[name] = layout
-        return layout
-
     def write_samples(self, records: np.ndarray, phase_names: list[str]) -> None:
         """Write a block of samples, one ``/puncture/sample`` message each.
+
+        The block is copied into the chunk in progress; the chunk is laid out, compressed
+        and written (and the file flushed) once it reaches ``chunk_size``.
 
         Parameters
         ----------
@@ -204,62 +196,30 @@ class McapRecorder:
         RecordingError
             The recorder is closed, a record's phase has no name, or the write fails.
         """
-        self._check_open()
+        if self._closed:
+            self._check_open()
         n = len(records)
         if n == 0:
             return
         if records.dtype != SAMPLE_DTYPE:
             raise RecordingError(path=self.path, reason=f"records have dtype {records.dtype}, expected SAMPLE_DTYPE")
-        recs = np.ascontiguousarray(records)
-        phase = recs["phase"]
-        if int(phase.max()) >= len(phase_names):
-            raise RecordingError(
-                path=self.path, reason=f"phase index {int(phase.max())} has no name (names: {phase_names})"
-            )
-        log_time = recs["t_ns"].astype("<u8") + np.uint64(self.t0_ns)
-        body = recs.view(f"V{REC_SIZE}")
-        seq32 = (recs["seq"] & np.uint64(0xFFFFFFFF)).astype("<u4")
-        cuts = np.flatnonzero(phase[1:] != phase[:-1]) + 1
-        bounds = np.concatenate(([0], cuts, [n]))
-        sizes = np.empty(n, dtype=np.int64)
-        parts: list[bytes] = []
-        for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
-            layout = self._layout(phase_names[int(phase[a])])
-            msgs = np.repeat(layout.template, b - a)
-            msgs["sequence"] = seq32[a:b]
-            msgs["log_time"] = log_time[a:b]
-            msgs["publish_time"] = log_time[a:b]
-            msgs["record"] = body[a:b]
-            parts.append(msgs.tobytes())
-            sizes[a:b] = layout.dtype.itemsize
-        blob = parts[0] if len(parts) == 1 else b"".join(parts)
-        ends = np.cumsum(sizes)
-        starts = ends - sizes
+        chunk = self._chunk
+        if not chunk.names_match(phase_names):
+            if chunk.n:
+                self._finish_chunk()  # the pending samples keep the names they were written with
+            chunk.set_names(phase_names)
+        phase = records["phase"]
+        top = int(phase.max())
+        if top >= chunk.phase_count:
+            raise RecordingError(path=self.path, reason=f"phase index {top} has no name (names: {phase_names})")
         self._counts[1] += n
-        t_lo, t_hi = int(log_time.min()), int(log_time.max())
-        self._start_time = t_lo if self._start_time is None else min(self._start_time, t_lo)
-        self._end_time = max(self._end_time, t_hi)
-        # split the block over chunks of about chunk_size bytes
-        i = 0
-        while i < n:
-            room = self._chunk_size - self._chunk_len
-            base = int(starts[i])
-            k = int(np.searchsorted(ends[i:] - base, room, side="left")) + 1
-            j = min(n, i + k)
-            lo, hi = base, int(ends[j - 1])
-            self._add_to_chunk(blob[lo:hi], starts[i:j] - base, log_time[i:j])
-            if self._chunk_len >= self._chunk_size:
+        while True:
+            taken = chunk.add_samples(records, phase)
+            if chunk.full:
                 self._finish_chunk()
-            i = j
-
-    def _add_to_chunk(self, data: bytes, rel_offsets: np.ndarray, log_time: np.ndarray) -> None:
-        self._chunk_offsets.append(rel_offsets.astype("<u8") + np.uint64(self._chunk_len))
-        self._chunk_times.append(log_time)
-        self._pieces.append(data)
-        self._chunk_len += len(data)
-        t_lo, t_hi = int(log_time[0]), int(log_time[-1])
-        self._chunk_start_time = t_lo if self._chunk_start_time is None else min(self._chunk_start_time, t_lo)
-        self._chunk_end_time = max(self._chunk_end_time, t_hi)
+            if taken == len(records):
+                return
+            records, phase = records[taken:], phase[taken:]
 
     def write_event(self, t_ns: int, seq: int, kind: str, detail: Mapping[str, Any] | None = None) -> None:
         """Write one ``/puncture/event`` message (``puncture_rt/msg/Event``, detail as JSON text).
@@ -285,50 +245,40 @@ class McapRecorder:
         builder = RecordBuilder()
         Message(channel_id=2, log_time=log_time, publish_time=log_time, sequence=int(seq) & 0xFFFFFFFF,
                 data=data).write(builder)
-        raw = builder.end()
-        self._event_index.append((log_time, self._chunk_len))
-        self._pieces.append(raw)
-        self._chunk_len += len(raw)
+        self._chunk.add_event(log_time, builder.end())
         self._counts[2] += 1
-        self._chunk_start_time = log_time if self._chunk_start_time is None else min(self._chunk_start_time, log_time)
-        self._chunk_end_time = max(self._chunk_end_time, log_time)
-        self._start_time = log_time if self._start_time is None else min(self._start_time, log_time)
-        self._end_time = max(self._end_time, log_time)
-        if self._chunk_len >= self._chunk_size:
+        if self._chunk.full:
             self._finish_chunk()
 
     def _finish_chunk(self) -> None:
         """Compress and write the current chunk and its message indexes, then flush."""
-        if not self._pieces:
+        chunk = self._chunk
+        if chunk.empty:
             return
         from mcap.records import Chunk, ChunkIndex
 
-        raw = b"".join(self._pieces)
-        data = self._compress(raw) if self._compress is not None else raw
-        chunk = Chunk(
+        built = chunk.build()
+        raw = built.data.data  # a memoryview of the uint8 array: no copy
+        data = self._compress(raw) if self._compress is not None else bytes(raw)
+        record = Chunk(
             compression=self._compression,
             data=data,
-            message_start_time=self._chunk_start_time or 0,
-            message_end_time=self._chunk_end_time,
+            message_start_time=built.start_time,
+            message_end_time=built.end_time,
             uncompressed_crc=zlib.crc32(raw),
             uncompressed_size=len(raw),
         )
-        chunk_offset, chunk_length = self._write_record(chunk)
+        chunk_offset, chunk_length = self._write_record(record)
         index_offsets: dict[int, int] = {}
         index_start = self._stream.tell()
-        if self._chunk_times:
-            entries = np.empty((sum(len(t) for t in self._chunk_times), 2), dtype="<u8")
-            entries[:, 0] = np.concatenate(self._chunk_times)
-            entries[:, 1] = np.concatenate(self._chunk_offsets)
-            index_offsets[1] = self._stream.tell()
-            self._write_message_index(1, entries.tobytes())
-        if self._event_index:
-            index_offsets[2] = self._stream.tell()
-            self._write_message_index(2, np.asarray(self._event_index, dtype="<u8").tobytes())
+        for channel_id, entries in ((1, built.sample_index), (2, built.event_index)):
+            if len(entries):
+                index_offsets[channel_id] = self._stream.tell()
+                self._write_message_index(channel_id, entries.tobytes())
         self._chunk_indexes.append(
             ChunkIndex(
-                message_start_time=chunk.message_start_time,
-                message_end_time=chunk.message_end_time,
+                message_start_time=built.start_time,
+                message_end_time=built.end_time,
                 chunk_start_offset=chunk_offset,
                 chunk_length=chunk_length,
                 message_index_offsets=index_offsets,
@@ -338,10 +288,14 @@ class McapRecorder:
                 uncompressed_size=len(raw),
             )
         )
+        self._start_time = built.start_time if self._start_time is None else min(self._start_time, built.start_time)
+        self._end_time = max(self._end_time, built.end_time)
         self._chunk_count += 1
-        self._pieces, self._chunk_times, self._chunk_offsets, self._event_index = [], [], [], []
-        self._chunk_len, self._chunk_start_time, self._chunk_end_time = 0, None, 0
-        self._stream.flush()
+        chunk.clear()
+        try:
+            self._stream.flush()
+        except OSError as exc:
+            raise RecordingError(path=self.path, reason=f"write failed: {exc.strerror or exc}") from exc
 
     def _write_message_index(self, channel_id: int, entries: bytes) -> None:
         head = struct.pack("<BQHI", 0x07, 2 + 4 + len(entries), channel_id, len(entries))

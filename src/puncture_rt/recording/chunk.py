@@ -1,0 +1,248 @@
+"""One MCAP chunk in the making: samples and events buffered, laid out in one pass.
+
+:meth:`McapRecorder.write_samples <puncture_rt.recording.writer.McapRecorder.write_samples>`
+is called with small blocks (about 20 samples per poll of the I/O process at 10 kHz), so
+everything per block is kept to a few numpy calls: the records are copied into a
+preallocated buffer and only their message sizes are summed (to close the chunk at the
+same message as before). When the chunk is full the whole buffer becomes MCAP Message
+records at once (:meth:`ChunkBuffer.build`): one numpy structured array per run of equal
+phase, whose packed bytes are the records (opcode, length, channel, sequence, log and
+publish time, then the CDR message: header, the packed sample, the phase name string), with
+the event records spliced in where they were written. That costs tens of ns a sample,
+instead of the microseconds of :meth:`mcap.writer.Writer.add_message` (a Python call and
+a struct pack per message), which is why the recorder lays out its chunks itself.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from puncture_rt.recording.layout import MSG_OPCODE, PhaseLayout
+from puncture_rt.recording.schema import SAMPLE_DTYPE
+
+#: Runs of equal phase up to which a chunk is laid out run by run (else phase by phase, scattered).
+_MAX_RUNS = 64
+_U8: np.dtype = np.dtype("<u8")
+
+
+@dataclass(frozen=True)
+class BuiltChunk:
+    """The uncompressed records of one chunk and what its indexes need.
+
+    Attributes
+    ----------
+    data
+        The chunk's records, in write order (uint8, contiguous).
+    sample_index, event_index
+        MessageIndex entries (log_time, offset in ``data``), shape (n, 2), ``<u8``; one
+        row per message of that channel, in chunk order.
+    start_time, end_time
+        Earliest and latest ``log_time`` in the chunk, ns.
+    """
+
+    data: np.ndarray
+    sample_index: np.ndarray
+    event_index: np.ndarray
+    start_time: int
+    end_time: int
+
+
+class ChunkBuffer:
+    """Samples and event records of the chunk in progress.
+
+    Parameters
+    ----------
+    chunk_size
+        Target uncompressed size, bytes: :meth:`add_samples` takes messages until the
+        chunk reaches it (the message that crosses it is the chunk's last).
+    t0_ns
+        Added to a sample's ``t_ns`` to give its ``log_time`` (ns since the epoch).
+    channel_id
+        MCAP channel of the samples.
+    """
+
+    def __init__(self, chunk_size: int, t0_ns: int, channel_id: int = 1) -> None:
+        self.chunk_size = int(chunk_size)
+        self._t0 = np.uint64(t0_ns)
+        self._channel_id = channel_id
+        # np.empty commits no memory until written: the buffer costs what the chunk holds
+        smallest = PhaseLayout("", channel_id).dtype.itemsize
+        self._samples = np.empty(self.chunk_size // smallest + 2, dtype=SAMPLE_DTYPE)
+        self.n = 0  #: samples pending
+        self.nbytes = 0  #: uncompressed size of the records pending, bytes
+        self._events: list[tuple[int, int, bytes]] = []  # (samples before it, log_time, record)
+        self._names: list[str] | None = None
+        self._layouts: list[PhaseLayout] = []
+        self._sizes = np.zeros(0, dtype=np.int64)  # message size by phase index
+        self._uniform = 0  # the message size when every phase's is the same, else 0
+        self._cache: dict[str, PhaseLayout] = {}
+
+    # ------------------------------------------------------------------ names
+    def names_match(self, phase_names: list[str]) -> bool:
+        """True when ``phase_names`` are the names the pending samples were written with."""
+        return phase_names is self._names or phase_names == self._names
+
+    def set_names(self, phase_names: list[str]) -> None:
+        """Use ``phase_names`` from now on (call on an empty buffer)."""
+        assert self.n == 0, "phase names change only between chunks of samples"
+        self._names = list(phase_names)
+        self._layouts = [self._layout(name) for name in self._names]
+        self._sizes = np.array([lay.dtype.itemsize for lay in self._layouts], dtype=np.int64)
+        self._uniform = int(self._sizes[0]) if len(self._sizes) and (self._sizes == self._sizes[0]).all() else 0
+
+    @property
+    def phase_count(self) -> int:
+        """Number of phase names in use."""
+        return len(self._layouts)
+
+    def _layout(self, name: str) -> PhaseLayout:
+        lay = self._cache.get(name)
+        if lay is None:
+            lay = self._cache[name] = PhaseLayout(name, channel_id=self._channel_id)
+        return lay
+
+    # ------------------------------------------------------------------ adding
+    def add_samples(self, records: np.ndarray, phase: np.ndarray) -> int:
+        """Take samples from the front of ``records`` until the chunk is full.
+
+        Parameters
+        ----------
+        records
+            SAMPLE_DTYPE records, phases already checked against the names.
+        phase
+            ``records["phase"]``.
+
+        Returns
+        -------
+        int
+            How many were taken: all of them, or fewer when the chunk reached
+            ``chunk_size`` (then :attr:`full` is True and the chunk must be written).
+        """
+        n = len(records)
+        size = n * self._uniform if self._uniform else int(self._sizes[phase].sum())
+        if self.nbytes + size >= self.chunk_size:
+            sizes = np.full(n, self._uniform, dtype=np.int64) if self._uniform else self._sizes[phase]
+            ends = np.cumsum(sizes)
+            # the first message whose end reaches the room left is the chunk's last
+            n = int(np.searchsorted(ends, self.chunk_size - self.nbytes, side="left")) + 1
+            n = min(n, len(records))
+            size = int(ends[n - 1])
+        self._samples[self.n:self.n + n] = records[:n]
+        self.n += n
+        self.nbytes += size
+        return n
+
+    def add_event(self, log_time: int, record: bytes) -> None:
+        """Append one serialised Message record (an event) after the samples so far."""
+        self._events.append((self.n, log_time, record))
+        self.nbytes += len(record)
+
+    @property
+    def full(self) -> bool:
+        """The chunk reached ``chunk_size``."""
+        return self.nbytes >= self.chunk_size
+
+    @property
+    def empty(self) -> bool:
+        """Nothing pending."""
+        return self.n == 0 and not self._events
+
+    def clear(self) -> None:
+        """Forget what is pending (after it was written)."""
+        self.n = 0
+        self.nbytes = 0
+        self._events = []
+
+    # ------------------------------------------------------------------ layout
+    def build(self) -> BuiltChunk:
+        """Lay out the pending samples and events as the chunk's records, in write order."""
+        n = self.n
+        recs = self._samples[:n]
+        log_time = recs["t_ns"].astype(_U8) + self._t0
+        seq32 = (recs["seq"] & np.uint64(0xFFFFFFFF)).astype("<u4")
+        phase = recs["phase"]
+        body, starts = self._messages(recs, phase, seq32, log_time)
+        ev_index = np.zeros((len(self._events), 2), dtype=_U8)
+        if self._events:
+            body, starts = self._splice_events(body, starts, ev_index)
+        sample_index = np.empty((n, 2), dtype=_U8)
+        sample_index[:, 0] = log_time
+        sample_index[:, 1] = starts
+        times = [int(log_time.min()), int(log_time.max())] if n else []
+        times += [t for _, t, _ in self._events]
+        return BuiltChunk(body, sample_index, ev_index, min(times, default=0), max(times, default=0))
+
+    def _messages(self, recs: np.ndarray, phase: np.ndarray, seq32: np.ndarray,
+                  log_time: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The sample Message records back to back (uint8) and each one's offset."""
+        n = len(recs)
+        if n == 0:
+            return np.zeros(0, dtype=np.uint8), np.zeros(0, dtype=_U8)
+        cuts = np.flatnonzero(phase[1:] != phase[:-1]) + 1
+        if len(cuts) == 0:  # the common case: one phase for the whole chunk
+            lay = self._layouts[int(phase[0])]
+            size = lay.dtype.itemsize
+            msgs = self._fill(lay, recs, seq32, log_time)
+            return msgs.view(np.uint8), np.arange(n, dtype=_U8) * np.uint64(size)
+        sizes = self._sizes[phase]
+        ends = np.cumsum(sizes)
+        starts = (ends - sizes).astype(_U8)
+        out = np.empty(int(ends[-1]), dtype=np.uint8)
+        if len(cuts) < _MAX_RUNS:
+            bounds = [0, *cuts.tolist(), n]
+            for a, b in zip(bounds[:-1], bounds[1:]):
+                lay = self._layouts[int(phase[a])]
+                lo = int(starts[a])
+                out[lo:lo + (b - a) * lay.dtype.itemsize] = self._fill(lay, recs[a:b], seq32[a:b],
+                                                                      log_time[a:b]).view(np.uint8)
+        else:  # phases alternate often: one array per phase, scattered to its messages' places
+            for p in np.unique(phase).tolist():
+                idx = np.flatnonzero(phase == p)
+                lay = self._layouts[p]
+                size = lay.dtype.itemsize
+                msgs = self._fill(lay, recs[idx], seq32[idx], log_time[idx])
+                where = starts[idx].astype(np.intp)[:, None] + np.arange(size, dtype=np.intp)
+                out[where] = msgs.view(np.uint8).reshape(-1, size)
+        return out, starts
+
+    @staticmethod
+    def _fill(lay: PhaseLayout, recs: np.ndarray, seq32: np.ndarray, log_time: np.ndarray) -> np.ndarray:
+        msgs = np.empty(len(recs), dtype=lay.dtype)
+        tmpl = lay.template[0]
+        msgs["opcode"] = MSG_OPCODE
+        msgs["length"] = tmpl["length"]
+        msgs["channel"] = tmpl["channel"]
+        msgs["sequence"] = seq32
+        msgs["log_time"] = log_time
+        msgs["publish_time"] = log_time
+        msgs["cdr_header"] = tmpl["cdr_header"]
+        msgs["record"] = recs.view(lay.dtype["record"])
+        msgs["phase_name"] = tmpl["phase_name"]
+        return msgs
+
+    def _splice_events(self, body: np.ndarray, starts: np.ndarray,
+                       ev_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Insert the event records where they were written; shift the sample offsets."""
+        n = len(starts)
+        sample_end = np.append(starts, np.uint64(len(body)))  # byte offset of sample i (n: the end)
+        pieces: list[memoryview | bytes] = []
+        view = body.data
+        done = 0  # body bytes already placed
+        extra = 0  # event bytes placed so far
+        for k, (pos, t, rec) in enumerate(self._events):
+            cut = int(sample_end[pos])
+            pieces.append(view[done:cut])
+            done = cut
+            ev_index[k, 0] = t
+            ev_index[k, 1] = cut + extra
+            pieces.append(rec)
+            extra += len(rec)
+        pieces.append(view[done:])
+        data = np.frombuffer(b"".join(pieces), dtype=np.uint8)
+        # sample i comes after every event written once i samples were pending, or fewer
+        ev_pos = np.array([pos for pos, _, _ in self._events], dtype=np.int64)
+        ev_bytes = np.concatenate(([0], np.cumsum([len(rec) for _, _, rec in self._events]))).astype(_U8)
+        shift = ev_bytes[np.searchsorted(ev_pos, np.arange(n), side="right")]
+        return data, starts + shift
