@@ -2,9 +2,10 @@
 
 :meth:`McapRecorder.write_samples <puncture_rt.recording.writer.McapRecorder.write_samples>`
 is called with small blocks (about 20 samples per poll of the I/O process at 10 kHz), so
-everything per block is kept to a few numpy calls: the records are copied into a
-preallocated buffer and only their message sizes are summed (to close the chunk at the
-same message as before). When the chunk is full the whole buffer becomes MCAP Message
+the work per block is kept to a few C-level calls on its bytes (numpy's per-call overhead
+is microseconds, and a structured-array copy walks the fields one by one): the block's
+packed bytes are kept, its phase bytes checked and its message sizes summed (to close the
+chunk at the same message as before). When the chunk is full the whole buffer becomes MCAP Message
 records at once (:meth:`ChunkBuffer.build`): one numpy structured array per run of equal
 phase, whose packed bytes are the records (opcode, length, channel, sequence, log and
 publish time, then the CDR message: header, the packed sample, the phase name string), with
@@ -19,12 +20,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from puncture_rt.recording.layout import MSG_OPCODE, PhaseLayout
+from puncture_rt.recording.layout import MSG_OPCODE, REC_SIZE, PhaseLayout
 from puncture_rt.recording.schema import SAMPLE_DTYPE
 
 #: Runs of equal phase up to which a chunk is laid out run by run (else phase by phase, scattered).
 _MAX_RUNS = 64
 _U8: np.dtype = np.dtype("<u8")
+_FIELDS = SAMPLE_DTYPE.fields
+assert _FIELDS is not None
+#: byte offset of ``phase`` inside a packed sample
+PHASE_OFFSET: int = _FIELDS["phase"][1]
 
 
 @dataclass(frozen=True)
@@ -67,16 +72,16 @@ class ChunkBuffer:
         self.chunk_size = int(chunk_size)
         self._t0 = np.uint64(t0_ns)
         self._channel_id = channel_id
-        # np.empty commits no memory until written: the buffer costs what the chunk holds
-        smallest = PhaseLayout("", channel_id).dtype.itemsize
-        self._samples = np.empty(self.chunk_size // smallest + 2, dtype=SAMPLE_DTYPE)
+        self._blocks: list[bytes] = []  # the packed samples pending, block by block
         self.n = 0  #: samples pending
         self.nbytes = 0  #: uncompressed size of the records pending, bytes
         self._events: list[tuple[int, int, bytes]] = []  # (samples before it, log_time, record)
         self._names: list[str] | None = None
         self._layouts: list[PhaseLayout] = []
         self._sizes = np.zeros(0, dtype=np.int64)  # message size by phase index
+        self._size_list: list[int] = []
         self._uniform = 0  # the message size when every phase's is the same, else 0
+        self._valid = b""  # the phase bytes that have a name
         self._cache: dict[str, PhaseLayout] = {}
 
     # ------------------------------------------------------------------ names
@@ -89,8 +94,10 @@ class ChunkBuffer:
         assert self.n == 0, "phase names change only between chunks of samples"
         self._names = list(phase_names)
         self._layouts = [self._layout(name) for name in self._names]
-        self._sizes = np.array([lay.dtype.itemsize for lay in self._layouts], dtype=np.int64)
-        self._uniform = int(self._sizes[0]) if len(self._sizes) and (self._sizes == self._sizes[0]).all() else 0
+        self._size_list = [lay.dtype.itemsize for lay in self._layouts]
+        self._sizes = np.array(self._size_list, dtype=np.int64)
+        self._uniform = self._size_list[0] if len(set(self._size_list)) == 1 else 0
+        self._valid = bytes(range(min(len(self._names), 256)))
 
     @property
     def phase_count(self) -> int:
@@ -104,15 +111,26 @@ class ChunkBuffer:
         return lay
 
     # ------------------------------------------------------------------ adding
-    def add_samples(self, records: np.ndarray, phase: np.ndarray) -> int:
-        """Take samples from the front of ``records`` until the chunk is full.
+    @staticmethod
+    def phases_of(raw: bytes) -> bytes:
+        """The ``phase`` byte of each packed sample in ``raw``."""
+        return raw[PHASE_OFFSET::REC_SIZE]
+
+    def bad_phase(self, phases: bytes) -> int | None:
+        """A phase index in ``phases`` that has no name, or None."""
+        bad = phases.translate(None, self._valid)
+        return bad[0] if bad else None
+
+    def add_samples(self, raw: bytes, phases: bytes) -> int:
+        """Take packed samples from the front of ``raw`` until the chunk is full.
 
         Parameters
         ----------
-        records
-            SAMPLE_DTYPE records, phases already checked against the names.
-        phase
-            ``records["phase"]``.
+        raw
+            Packed SAMPLE_DTYPE records (``records.tobytes()``), phases checked with
+            :meth:`bad_phase`.
+        phases
+            :meth:`phases_of` ``raw``.
 
         Returns
         -------
@@ -120,16 +138,20 @@ class ChunkBuffer:
             How many were taken: all of them, or fewer when the chunk reached
             ``chunk_size`` (then :attr:`full` is True and the chunk must be written).
         """
-        n = len(records)
-        size = n * self._uniform if self._uniform else int(self._sizes[phase].sum())
+        n = len(phases)
+        if self._uniform:
+            size = n * self._uniform
+        else:
+            size = sum(phases.count(p) * s for p, s in enumerate(self._size_list))
         if self.nbytes + size >= self.chunk_size:
-            sizes = np.full(n, self._uniform, dtype=np.int64) if self._uniform else self._sizes[phase]
+            sizes = self._sizes[np.frombuffer(phases, dtype=np.uint8)]
             ends = np.cumsum(sizes)
             # the first message whose end reaches the room left is the chunk's last
-            n = int(np.searchsorted(ends, self.chunk_size - self.nbytes, side="left")) + 1
-            n = min(n, len(records))
+            n = min(n, int(np.searchsorted(ends, self.chunk_size - self.nbytes, side="left")) + 1)
             size = int(ends[n - 1])
-        self._samples[self.n:self.n + n] = records[:n]
+            if n < len(phases):
+                raw = raw[:n * REC_SIZE]
+        self._blocks.append(raw)
         self.n += n
         self.nbytes += size
         return n
@@ -154,12 +176,13 @@ class ChunkBuffer:
         self.n = 0
         self.nbytes = 0
         self._events = []
+        self._blocks = []
 
     # ------------------------------------------------------------------ layout
     def build(self) -> BuiltChunk:
         """Lay out the pending samples and events as the chunk's records, in write order."""
         n = self.n
-        recs = self._samples[:n]
+        recs = np.frombuffer(b"".join(self._blocks), dtype=SAMPLE_DTYPE)
         log_time = recs["t_ns"].astype(_U8) + self._t0
         seq32 = (recs["seq"] & np.uint64(0xFFFFFFFF)).astype("<u4")
         phase = recs["phase"]

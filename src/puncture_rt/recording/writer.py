@@ -40,7 +40,7 @@ import numpy as np
 from puncture_rt.config.run import Compression
 from puncture_rt.errors import RecordingError
 from puncture_rt.recording.chunk import ChunkBuffer
-from puncture_rt.recording.layout import (EVENT_CHANNEL_METADATA, EVENT_TOPIC, MCAP_MAGIC, PROFILE,
+from puncture_rt.recording.layout import (EVENT_CHANNEL_METADATA, EVENT_TOPIC, MCAP_MAGIC, PROFILE, REC_SIZE,
                                           SAMPLE_CHANNEL_METADATA, SAMPLE_TOPIC)
 from puncture_rt.recording.schema import (EVENT_ROS2MSG, EVENT_SCHEMA_NAME, ROS2MSG, SAMPLE_DTYPE, SCHEMA_NAME,
                                           SCHEMA_VERSION, encode_event_cdr)
@@ -201,25 +201,26 @@ class McapRecorder:
         n = len(records)
         if n == 0:
             return
-        if records.dtype != SAMPLE_DTYPE:
+        if records.dtype is not SAMPLE_DTYPE and records.dtype != SAMPLE_DTYPE:
             raise RecordingError(path=self.path, reason=f"records have dtype {records.dtype}, expected SAMPLE_DTYPE")
         chunk = self._chunk
         if not chunk.names_match(phase_names):
             if chunk.n:
                 self._finish_chunk()  # the pending samples keep the names they were written with
             chunk.set_names(phase_names)
-        phase = records["phase"]
-        top = int(phase.max())
-        if top >= chunk.phase_count:
-            raise RecordingError(path=self.path, reason=f"phase index {top} has no name (names: {phase_names})")
+        raw = records.tobytes()  # a copy: the caller may reuse its block
+        phases = chunk.phases_of(raw)
+        bad = chunk.bad_phase(phases)
+        if bad is not None:
+            raise RecordingError(path=self.path, reason=f"phase index {bad} has no name (names: {phase_names})")
         self._counts[1] += n
         while True:
-            taken = chunk.add_samples(records, phase)
+            taken = chunk.add_samples(raw, phases)
             if chunk.full:
                 self._finish_chunk()
-            if taken == len(records):
+            if taken == len(phases):
                 return
-            records, phase = records[taken:], phase[taken:]
+            raw, phases = raw[taken * REC_SIZE:], phases[taken:]
 
     def write_event(self, t_ns: int, seq: int, kind: str, detail: Mapping[str, Any] | None = None) -> None:
         """Write one ``/puncture/event`` message (``puncture_rt/msg/Event``, detail as JSON text).
@@ -255,20 +256,12 @@ class McapRecorder:
         chunk = self._chunk
         if chunk.empty:
             return
-        from mcap.records import Chunk, ChunkIndex
+        from mcap.records import ChunkIndex
 
         built = chunk.build()
         raw = built.data.data  # a memoryview of the uint8 array: no copy
-        data = self._compress(raw) if self._compress is not None else bytes(raw)
-        record = Chunk(
-            compression=self._compression,
-            data=data,
-            message_start_time=built.start_time,
-            message_end_time=built.end_time,
-            uncompressed_crc=zlib.crc32(raw),
-            uncompressed_size=len(raw),
-        )
-        chunk_offset, chunk_length = self._write_record(record)
+        data = self._compress(raw) if self._compress is not None else raw
+        chunk_offset, chunk_length = self._write_chunk(built.start_time, built.end_time, raw, data)
         index_offsets: dict[int, int] = {}
         index_start = self._stream.tell()
         for channel_id, entries in ((1, built.sample_index), (2, built.event_index)):
@@ -296,6 +289,24 @@ class McapRecorder:
             self._stream.flush()
         except OSError as exc:
             raise RecordingError(path=self.path, reason=f"write failed: {exc.strerror or exc}") from exc
+
+    def _write_chunk(self, start_time: int, end_time: int, raw: memoryview, data: Any) -> tuple[int, int]:
+        """Write one Chunk record (``data`` is ``raw`` compressed); returns (offset, length).
+
+        The same bytes as ``mcap.records.Chunk.write``, without its two copies of the data
+        through a ``BytesIO`` (0.2 µs a sample, as much as laying the chunk out).
+        """
+        comp = self._compression.encode()
+        fields = struct.pack("<QQQI", start_time, end_time, len(raw), zlib.crc32(raw))
+        tail = struct.pack("<I", len(comp)) + comp + struct.pack("<Q", len(data))
+        head = struct.pack("<BQ", 0x06, len(fields) + len(tail) + len(data)) + fields + tail
+        try:
+            offset = self._stream.tell()
+            self._stream.write(head)
+            self._stream.write(data)
+        except OSError as exc:
+            raise RecordingError(path=self.path, reason=f"write failed: {exc.strerror or exc}") from exc
+        return offset, len(head) + len(data)
 
     def _write_message_index(self, channel_id: int, entries: bytes) -> None:
         head = struct.pack("<BQHI", 0x07, 2 + 4 + len(entries), channel_id, len(entries))
