@@ -7,19 +7,23 @@ continued) to ``--samples``. Two figures per block size, each the median of ``--
 * ``writer``: ``McapRecorder.write_samples`` on blocks of that size, then ``close`` (the
   summary, indexes and the last chunk), divided by the samples;
 * ``io_path``: what the I/O process does per poll (``loop/io_process.py``): read the block
-  out of the shared-memory ring, write it, add it to the running metrics. The ring is
-  filled between polls, untimed (that is the loop's side).
+  out of the shared-memory ring, write it, add it to the running metrics (and, at the end,
+  the metrics result and ``close``). The ring is filled between polls, untimed (that is
+  the loop's side).
 
 Block sizes: the I/O process polls every 2 ms when fewer than 256 samples wait, so at
-10 kHz it sees blocks of about 20; 256 and 2048 are a backlog. zstd is compared with lz4
-and no compression in the same invocation. ``--baseline REV`` also measures the writer as
-it was at git revision ``REV`` (its ``recording/writer.py`` loaded beside the current
-one), interleaved with the current writer in the same invocation, reports the ratio, and
-checks that both wrote the same bytes. Prints JSON; ``--markdown`` also prints the README
-rows on stderr.
+10 kHz it sees blocks of about 20; 256 and 2048 are a backlog. Compressions, in the same
+invocation: ``zstd`` (the recorder's default level), ``zstd:LEVEL``, ``lz4`` and ``none``.
+
+``--baseline REV`` also measures the recorder, the ring and the metrics accumulator as they
+were at git revision ``REV`` (their files loaded beside the current ones), interleaved with
+the current ones so that both see the same machine load, gives the speed-up and says
+whether both wrote the same bytes (with ``zstd`` each uses its own default level; compare
+``zstd:3`` for the same level). Prints JSON; ``--markdown`` also prints the README rows on
+stderr.
 
     .venv/bin/python scripts/bench_recording.py --samples 100000 --repeat 3 --markdown
-    .venv/bin/python scripts/bench_recording.py --baseline a62f6c9 --compressions zstd
+    .venv/bin/python scripts/bench_recording.py --baseline a62f6c9 --compressions zstd zstd:3 none
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ import sys
 import tempfile
 import time
 import types
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -61,23 +66,48 @@ def _samples(n: int) -> tuple[np.ndarray, list[str]]:
     return out, list(res.phase_names)
 
 
-def _baseline_writer(rev: str) -> Any:
-    """The ``McapRecorder`` class of ``recording/writer.py`` at git revision ``rev``."""
-    try:
-        src = subprocess.run(["git", "-C", str(REPO), "show", f"{rev}:src/puncture_rt/recording/writer.py"],
-                             capture_output=True, text=True, check=True).stdout
-    except (OSError, subprocess.CalledProcessError) as exc:
-        raise SystemExit(f"bench_recording.py: cannot read the writer at revision {rev!r}: {exc}") from None
-    mod = types.ModuleType(f"baseline_writer_{rev}")
-    exec(compile(src, f"{rev}:recording/writer.py", "exec"), mod.__dict__)  # noqa: S102 - our own file
-    return mod.McapRecorder
+def _recorder_kw(spec: str) -> dict[str, Any]:
+    """Recorder arguments of a ``--compressions`` entry: ``zstd``, ``zstd:LEVEL``, ``lz4`` or ``none``."""
+    name, _, level = spec.partition(":")
+    return {"compression": name, **({"zstd_level": int(level)} if level else {})}
+
+
+@dataclass(frozen=True)
+class _Impl:
+    """The three pieces of the I/O process's sample path, from one revision."""
+
+    recorder: Any
+    ring: Any
+    metrics: Any
+
+
+CURRENT = _Impl(McapRecorder, SharedRing, MetricsAccumulator)
+
+
+def _baseline(rev: str) -> _Impl:
+    """The recorder, ring and metrics accumulator as they were at git revision ``rev``.
+
+    Their files are loaded beside the current ones (the rest of the package is current).
+    """
+    mods: list[Any] = []
+    for rel in ("recording/writer.py", "loop/ring.py", "analysis/metrics.py"):
+        try:
+            src = subprocess.run(["git", "-C", str(REPO), "show", f"{rev}:src/puncture_rt/{rel}"],
+                                 capture_output=True, text=True, check=True).stdout
+        except (OSError, subprocess.CalledProcessError) as exc:
+            raise SystemExit(f"bench_recording.py: cannot read {rel} at revision {rev!r}: {exc}") from None
+        mod = types.ModuleType(f"baseline_{rel.replace('/', '_')[:-3]}")
+        sys.modules[mod.__name__] = mod  # dataclasses look their module up
+        exec(compile(src, f"{rev}:{rel}", "exec"), mod.__dict__)  # noqa: S102 - our own files
+        mods.append(mod)
+    return _Impl(mods[0].McapRecorder, mods[1].SharedRing, mods[2].MetricsAccumulator)
 
 
 def _writer_us(samples: np.ndarray, names: list[str], block: int, compression: str,
-               path: Path, recorder: Any = McapRecorder) -> tuple[float, float]:
+               path: Path, impl: _Impl = CURRENT) -> tuple[float, float]:
     """(wall, CPU) µs per sample of writing ``samples`` in blocks and closing the file."""
     t0, c0 = time.perf_counter_ns(), time.process_time_ns()
-    rec = recorder(path, compression=compression, t0_ns=1_765_000_000_000_000_000)
+    rec = impl.recorder(path, t0_ns=1_765_000_000_000_000_000, **_recorder_kw(compression))
     for i in range(0, len(samples), block):
         rec.write_samples(samples[i:i + block], names)
     rec.close()
@@ -86,13 +116,13 @@ def _writer_us(samples: np.ndarray, names: list[str], block: int, compression: s
 
 
 def _io_path_us(samples: np.ndarray, names: list[str], block: int, compression: str,
-                path: Path, recorder: Any = McapRecorder) -> tuple[float, float]:
+                path: Path, impl: _Impl = CURRENT) -> tuple[float, float]:
     """(wall, CPU) µs per sample of the I/O process's per-poll work, the ring fill untimed."""
-    ring = SharedRing.create(max(4 * block, 1024))
+    ring = impl.ring.create(max(4 * block, 1024))
     tuples = [tuple(r) for r in samples.tolist()]
     try:
-        rec = recorder(path, compression=compression, t0_ns=1_765_000_000_000_000_000)
-        acc = MetricsAccumulator()
+        rec = impl.recorder(path, t0_ns=1_765_000_000_000_000_000, **_recorder_kw(compression))
+        acc = impl.metrics()
         timed = cpu = 0
         pc, pt = time.perf_counter_ns, time.process_time_ns
         for i in range(0, len(samples), block):
@@ -105,6 +135,7 @@ def _io_path_us(samples: np.ndarray, names: list[str], block: int, compression: 
             timed += pc() - t0
             cpu += pt() - c0
         t0, c0 = pc(), pt()
+        acc.result(names)
         rec.close()
         timed += pc() - t0
         cpu += pt() - c0
@@ -120,13 +151,14 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=100_000, help="samples per measurement (default 100000)")
     ap.add_argument("--blocks", type=int, nargs="+", default=[20, 256, 2048], help="block sizes")
-    ap.add_argument("--compressions", nargs="+", default=["zstd", "lz4", "none"])
+    ap.add_argument("--compressions", nargs="+", default=["zstd", "zstd:-3", "lz4", "none"],
+                    help="zstd (the recorder's default level), zstd:LEVEL, lz4, none")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--markdown", action="store_true", help="also print README rows (stderr)")
     ap.add_argument("--baseline", metavar="REV", help="also measure the writer at this git revision, side by side")
     args = ap.parse_args()
     samples, names = _samples(args.samples)
-    base = _baseline_writer(args.baseline) if args.baseline else None
+    base = _baseline(args.baseline) if args.baseline else None
     results: list[dict[str, object]] = []
     with tempfile.TemporaryDirectory() as tmp:
         for comp in args.compressions:
@@ -162,7 +194,7 @@ def main() -> int:
                         "writer_cpu_speedup": bw / float(row["writer_cpu_us_per_sample_median"]),  # type: ignore[arg-type]
                         "io_path_cpu_speedup": bio / float(row["io_path_cpu_us_per_sample_median"])}  # type: ignore[arg-type]
                 results.append(row)
-    zstd = [r for r in results if r["compression"] == "zstd"]
+    zstd = [r for r in results if r["compression"] == "zstd"]  # the default level: what a run records
     blocks = " ".join(str(b) for b in args.blocks)
     out = {"samples": args.samples, "repeat": args.repeat, "sample_bytes": samples.dtype.itemsize,
            "loadavg_1min": os.getloadavg()[0], "nproc": os.cpu_count(), "results": results,

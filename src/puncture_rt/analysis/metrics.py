@@ -145,24 +145,45 @@ class MetricsAccumulator:
     For runs too long to keep in memory (the I/O process of ``run``). Only RUNNING
     samples count, as in :func:`running_samples`. It shares :func:`summarize`'s block
     arithmetic; the values differ only by summation order across blocks (relative 1e-12).
+    Blocks are gathered (as bytes, a copy) to at least :attr:`BATCH` samples before they
+    are added: the arithmetic is some 30 numpy calls whatever the size, about 2.5 µs a
+    sample for the I/O process's blocks of 20.
     """
+
+    BATCH = 2048
 
     def __init__(self) -> None:
         self._overall = _Acc()
         self._phases: dict[int, _Acc] = {}
+        self._pending: list[bytes] = []
+        self._n_pending = 0
 
     def add(self, block: np.ndarray) -> None:
         """Add a block of recorded samples (any states)."""
-        s = running_samples(block)
+        self._pending.append(block.tobytes())
+        self._n_pending += len(block)
+        if self._n_pending >= self.BATCH:
+            self._flush()
+
+    def _flush(self) -> None:
+        if not self._pending:
+            return
+        block = np.frombuffer(b"".join(self._pending), dtype=SAMPLE_DTYPE)
+        self._pending, self._n_pending = [], 0
+        # a structured-array selection copies field by field: skip it when it keeps everything
+        running = block["state"] == int(State.RUNNING)
+        s = block if running.all() else block[running]
         if not len(s):
             return
         self._overall.add(s)
         phase = s["phase"]
-        for idx in np.unique(phase).tolist():
-            self._phases.setdefault(int(idx), _Acc()).add(s[phase == idx])
+        phases = np.flatnonzero(np.bincount(phase)).tolist()  # np.unique sorts: 10x the cost
+        for idx in phases:
+            self._phases.setdefault(int(idx), _Acc()).add(s if len(phases) == 1 else s[phase == idx])
 
     def result(self, phase_names: list[str]) -> dict[str, Any]:
         """The summary, as :func:`summarize` returns it (no windows)."""
+        self._flush()
         phases: dict[str, Any] = {}
         for idx in sorted(self._phases):
             name = phase_names[idx] if idx < len(phase_names) else f"phase{idx}"

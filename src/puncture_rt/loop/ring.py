@@ -335,10 +335,12 @@ class SharedRing:
         cap = self.spec.capacity
         i = tail & self._mask
         first = min(n, cap - i)
-        if first == n:
-            out = self._samples[i:i + n].copy()
-        else:
-            out = np.concatenate((self._samples[i:cap], self._samples[:n - first]))
+        # copied as bytes: a structured .copy() goes field by field (~13 µs for 20 samples)
+        size, base = self._size, self._off_s
+        raw = bytearray(self._buf[base + i * size:base + (i + first) * size])
+        if first < n:
+            raw += self._buf[base:base + (n - first) * size]
+        out = np.frombuffer(raw, dtype=SAMPLE_DTYPE)
         self.hdr[S_TAIL] = tail + n
         return out
 

@@ -78,7 +78,10 @@ class McapRecorder:
         Target uncompressed chunk size, bytes. A chunk is written (and the file flushed)
         when it reaches this size, so a killed process loses at most about one chunk.
     zstd_level
-        zstd compression level.
+        zstd compression level. Default 1, the default of the mcap C++ library (and so of
+        rosbag2's MCAP storage): on recorded samples it compresses as well as zstd's own
+        default 3 (within 0.5 %) for about 60 % of the CPU. -3 (mcap's "fast") costs half
+        as much again for files about 5 % larger (``scripts/bench_recording.py``).
 
     Raises
     ------
@@ -93,7 +96,7 @@ class McapRecorder:
         t0_ns: int | None = None,
         compression: Compression | str = Compression.ZSTD,
         chunk_size: int = 1 << 20,
-        zstd_level: int = 3,
+        zstd_level: int = 1,
     ) -> None:
         self.path = Path(path)
         self.t0_ns: int = time.time_ns() if t0_ns is None else int(t0_ns)
