@@ -268,3 +268,108 @@ def test_read_reports_progress_up_to_the_file_size(tmp_path: Path) -> None:
     size = p.stat().st_size
     assert len(seen) > 3 and all(t == size for _, t in seen)
     assert [d for d, _ in seen] == sorted(d for d, _ in seen) and size * 0.8 < seen[-1][0] <= size
+
+
+# ---------------------------------------------------------------- the chunk builder (recording/chunk.py)
+def _file_order(path: Path) -> list[tuple[int, int, int, bytes]]:
+    """Every message as (channel_id, log_time, sequence, data), in the order the file holds them."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return [(m.channel_id, m.log_time, m.sequence, m.data)
+                for _, _, m in make_reader(f).iter_messages(log_time_order=False)]
+
+
+@pytest.mark.parametrize("block", [1, 20, 333])
+def test_messages_equal_the_per_message_serializer(tmp_path: Path, block: int) -> None:
+    """Each sample message is byte for byte schema.encode_cdr's, events sit where they were written."""
+    from mcap.reader import make_reader
+
+    from puncture_rt.recording.schema import encode_cdr, encode_event_cdr
+
+    s = make_samples(3000, seed=block)
+    s["phase"] = (np.arange(3000) // 250) % 3  # runs of equal phase, three name lengths
+    p = tmp_path / "order.mcap"
+    rec = McapRecorder(p, t0_ns=T0_NS, chunk_size=8 * 1024)
+    want: list[tuple[int, int, int, bytes]] = []
+    cdr = encode_cdr(s, PHASES)
+    for k, a in enumerate(range(0, len(s), block)):
+        rec.write_samples(s[a:a + block], PHASES)
+        want += [(1, T0_NS + int(s["t_ns"][i]), int(s["seq"][i]), cdr[i]) for i in range(a, min(a + block, len(s)))]
+        if k % 5 == 2:  # an event between two blocks, at the time of the block's last sample
+            t, q = int(s["t_ns"][want[-1][2]]), want[-1][2]
+            rec.write_event(t, q, "overrun", {"k": k})
+            want.append((2, T0_NS + t, q, encode_event_cdr(t, q, "overrun", json.dumps({"k": k}, separators=(",", ":")))))
+    rec.close()
+    assert _file_order(p) == want
+    with open(p, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and len(summary.chunk_indexes) > 10
+
+
+def test_chunks_close_at_the_message_that_reaches_chunk_size(tmp_path: Path) -> None:
+    from mcap.reader import make_reader
+
+    s = make_samples(4000)
+    p = tmp_path / "chunks.mcap"
+    write(p, s, block=97, chunk_size=16 * 1024)
+    with open(p, "rb") as f:
+        cis = make_reader(f).get_summary().chunk_indexes  # type: ignore[union-attr]
+    biggest = 4 + SAMPLE_DTYPE.itemsize + 4 + max(len(n) for n in PHASES) + 1 + 31
+    assert all(16 * 1024 <= ci.uncompressed_size < 16 * 1024 + biggest for ci in cis[:-1])
+    assert cis[-1].uncompressed_size < 16 * 1024 + biggest
+
+
+def test_time_range_read_and_message_indexes(tmp_path: Path) -> None:
+    """A time-range read returns exactly that range; every MessageIndex entry points at its message."""
+    import zstandard
+    from mcap.reader import make_reader
+    from mcap.records import Chunk, MessageIndex
+    from mcap.stream_reader import StreamReader
+
+    s = make_samples(20_000)
+    p = tmp_path / "range.mcap"
+    write(p, s, block=20, chunk_size=64 * 1024)
+    lo, hi = T0_NS + int(s["t_ns"][7_321]), T0_NS + int(s["t_ns"][12_345])
+    with open(p, "rb") as f:
+        got = [m.sequence for _, _, m in make_reader(f).iter_messages(topics=[SAMPLE_TOPIC], starting_at=lo,
+                                                                        ending_before=hi)]
+    assert got == list(range(7_321, 12_345))
+    entries = {1: 0, 2: 0}
+    with open(p, "rb") as f:
+        records = list(StreamReader(f, emit_chunks=True).records)
+    for rec in records:
+        if isinstance(rec, Chunk):
+            raw = zstandard.ZstdDecompressor().decompress(rec.data, max_output_size=rec.uncompressed_size)
+        elif isinstance(rec, MessageIndex):
+            for log_time, offset in rec.records:
+                opcode, _, channel, _, t = struct.unpack_from("<BQHIQ", raw, offset)
+                assert (opcode, channel, t) == (0x05, rec.channel_id, log_time)
+                entries[rec.channel_id] += 1
+    assert entries == {1: len(s), 2: 2}
+
+
+def test_block_is_copied_and_names_may_change(tmp_path: Path) -> None:
+    """The caller may reuse its block at once; a new list of names applies from that block on."""
+    s = make_samples(600)
+    s["phase"] = 0
+    keep = s.copy()
+    p = tmp_path / "reuse.mcap"
+    rec = McapRecorder(p, t0_ns=T0_NS)
+    rec.write_samples(s[:300], ["first"])
+    s["f_un"][:300] = -1.0  # the caller overwrites its buffer before the chunk is written
+    rec.write_samples(s[300:], ["renamed"])
+    rec.close()
+    from puncture_rt.recording.schema import decode_cdr
+
+    msgs = [m for m in _file_order(p) if m[0] == 1]
+    assert [decode_cdr(d)[1] for *_, d in msgs] == ["first"] * 300 + ["renamed"] * 300
+    assert np.array_equal(np.array([decode_cdr(d)[0]["f_un"] for *_, d in msgs]),
+                          np.concatenate([keep["f_un"][:300], s["f_un"][300:]]))
+
+
+def test_wrong_dtype_rejected(tmp_path: Path) -> None:
+    rec = McapRecorder(tmp_path / "d.mcap", t0_ns=T0_NS)
+    with pytest.raises(RecordingError, match="expected SAMPLE_DTYPE"):
+        rec.write_samples(np.zeros(3, dtype=[("seq", "<u8")]), PHASES)
+    rec.close()

@@ -87,7 +87,7 @@ class ChunkBuffer:
     # ------------------------------------------------------------------ names
     def names_match(self, phase_names: list[str]) -> bool:
         """True when ``phase_names`` are the names the pending samples were written with."""
-        return phase_names is self._names or phase_names == self._names
+        return phase_names == self._names
 
     def set_names(self, phase_names: list[str]) -> None:
         """Use ``phase_names`` from now on (call on an empty buffer)."""
@@ -98,11 +98,6 @@ class ChunkBuffer:
         self._sizes = np.array(self._size_list, dtype=np.int64)
         self._uniform = self._size_list[0] if len(set(self._size_list)) == 1 else 0
         self._valid = bytes(range(min(len(self._names), 256)))
-
-    @property
-    def phase_count(self) -> int:
-        """Number of phase names in use."""
-        return len(self._layouts)
 
     def _layout(self, name: str) -> PhaseLayout:
         lay = self._cache.get(name)
