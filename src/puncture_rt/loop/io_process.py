@@ -350,8 +350,9 @@ def _serve(args: IoArgs, ring: R.SharedRing, conn: Connection) -> None:
             first = int(seqs[0])
             if last_seq >= 0 and first != last_seq + 1:
                 gaps += 1
-            gaps += int(np.count_nonzero(np.diff(seqs.astype(np.int64)) != 1))
             last_seq = int(seqs[-1])
+            if last_seq - first != n - 1:  # the loop emits seq in order: a block without gaps spans n - 1
+                gaps += int(np.count_nonzero(np.diff(seqs.astype(np.int64)) != 1))
             if recorder is not None:
                 try:
                     recorder.write_samples(block, args.phase_names)

@@ -45,6 +45,12 @@ from puncture_rt.recording.layout import (EVENT_CHANNEL_METADATA, EVENT_TOPIC, M
 from puncture_rt.recording.schema import (EVENT_ROS2MSG, EVENT_SCHEMA_NAME, ROS2MSG, SAMPLE_DTYPE, SCHEMA_NAME,
                                           SCHEMA_VERSION, encode_event_cdr)
 
+try:  # ISA-L's CRC-32: the same value as zlib's, ~25x faster (0.06 µs a sample with zlib)
+    from isal.isal_zlib import crc32 as _crc32
+except ImportError:  # pragma: no cover - isal is a core dependency; zlib is the fallback
+    from zlib import crc32 as _crc32
+
+
 def _json_ready(obj: Any) -> Any:
     """NaN and ±inf as null, so that any JSON parser (JavaScript's too) reads the detail."""
     if isinstance(obj, float):
@@ -300,7 +306,7 @@ class McapRecorder:
         through a ``BytesIO`` (0.2 µs a sample, as much as laying the chunk out).
         """
         comp = self._compression.encode()
-        fields = struct.pack("<QQQI", start_time, end_time, len(raw), zlib.crc32(raw))
+        fields = struct.pack("<QQQI", start_time, end_time, len(raw), _crc32(raw))
         tail = struct.pack("<I", len(comp)) + comp + struct.pack("<Q", len(data))
         head = struct.pack("<BQ", 0x06, len(fields) + len(tail) + len(data)) + fields + tail
         try:
