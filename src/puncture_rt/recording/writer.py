@@ -85,9 +85,9 @@ class McapRecorder:
         when it reaches this size, so a killed process loses at most about one chunk.
     zstd_level
         zstd compression level. Default 1, the default of the mcap C++ library (and so of
-        rosbag2's MCAP storage): on recorded samples it compresses as well as zstd's own
-        default 3 (within 0.5 %) for about 60 % of the CPU. -3 (mcap's "fast") costs half
-        as much again for files about 5 % larger (``scripts/bench_recording.py``).
+        rosbag2's MCAP storage): on recorded samples its files are under 1 % larger than
+        with zstd's own default 3, for about 60 % of the CPU. -3 (mcap's "fast") saves
+        about a third again, for files about 6 % larger (``scripts/bench_recording.py``).
 
     Raises
     ------
@@ -205,8 +205,7 @@ class McapRecorder:
         RecordingError
             The recorder is closed, a record's phase has no name, or the write fails.
         """
-        if self._closed:
-            self._check_open()
+        self._check_open()
         n = len(records)
         if n == 0:
             return
