@@ -8,8 +8,8 @@ continued) to ``--samples``. Two figures per block size, each the median of ``--
   summary, indexes and the last chunk), divided by the samples;
 * ``io_path``: what the I/O process does per poll (``loop/io_process.py``): read the block
   out of the shared-memory ring, write it, add it to the running metrics (and, at the end,
-  the metrics result and ``close``). The ring is filled between polls, untimed (that is
-  the loop's side).
+  the metrics result and ``close``). The ring is filled beforehand, untimed (that is the
+  loop's side), and drained a block per poll.
 
 Block sizes: the I/O process polls every 2 ms when fewer than 256 samples wait, so at
 10 kHz it sees blocks of about 20; 256 and 2048 are a backlog. Compressions, in the same
@@ -117,30 +117,30 @@ def _writer_us(samples: np.ndarray, names: list[str], block: int, compression: s
 
 def _io_path_us(samples: np.ndarray, names: list[str], block: int, compression: str,
                 path: Path, impl: _Impl = CURRENT) -> tuple[float, float]:
-    """(wall, CPU) µs per sample of the I/O process's per-poll work, the ring fill untimed."""
-    ring = impl.ring.create(max(4 * block, 1024))
-    tuples = [tuple(r) for r in samples.tolist()]
+    """(wall, CPU) µs per sample of the I/O process's per-poll work, the ring fill untimed.
+
+    The ring holds every sample, filled before the clock starts; the timed loop then
+    drains it ``block`` samples per poll. (Timing each poll instead would add the clocks'
+    own cost: ``process_time_ns`` is a system call, microseconds in a VM.)
+    """
+    ring = impl.ring.create(len(samples))
     try:
-        rec = impl.recorder(path, t0_ns=1_765_000_000_000_000_000, **_recorder_kw(compression))
-        acc = impl.metrics()
-        timed = cpu = 0
-        pc, pt = time.perf_counter_ns, time.process_time_ns
-        for i in range(0, len(samples), block):
-            for t in tuples[i:i + block]:
-                ring.emit(t)
-            t0, c0 = pc(), pt()
-            got = ring.read_samples()
-            rec.write_samples(got, names)
-            acc.add(got)
-            timed += pc() - t0
-            cpu += pt() - c0
-        t0, c0 = pc(), pt()
-        acc.result(names)
-        rec.close()
-        timed += pc() - t0
-        cpu += pt() - c0
+        for t in samples.tolist():
+            ring.emit(tuple(t))
         if ring.drops:
             raise RuntimeError(f"ring dropped {ring.drops} samples")
+        rec = impl.recorder(path, t0_ns=1_765_000_000_000_000_000, **_recorder_kw(compression))
+        acc = impl.metrics()
+        t0, c0 = time.perf_counter_ns(), time.process_time_ns()
+        while True:
+            got = ring.read_samples(block)
+            if not len(got):
+                break
+            rec.write_samples(got, names)
+            acc.add(got)
+        acc.result(names)
+        rec.close()
+        timed, cpu = time.perf_counter_ns() - t0, time.process_time_ns() - c0
     finally:
         ring.close()
     return timed / 1e3 / len(samples), cpu / 1e3 / len(samples)
@@ -200,7 +200,11 @@ def main() -> int:
            "loadavg_1min": os.getloadavg()[0], "nproc": os.cpu_count(), "results": results,
            "target_us_per_sample": TARGET_US,
            "target_met_zstd_io_path_all_blocks": all(float(r["io_path_us_per_sample_median"]) <= TARGET_US  # type: ignore[arg-type]
-                                                     for r in zstd) if zstd else None}
+                                                     for r in zstd) if zstd else None,
+           # CPU time (process_time, all threads) is what the I/O process takes from the cores;
+           # wall time also counts waiting for a core on a loaded machine
+           "target_met_zstd_io_path_cpu_all_blocks": all(
+               float(r["io_path_cpu_us_per_sample_median"]) <= TARGET_US for r in zstd) if zstd else None}  # type: ignore[arg-type]
     print(json.dumps(out, indent=2))
     if args.markdown:
         for r in zstd:
