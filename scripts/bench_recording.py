@@ -7,15 +7,23 @@ continued) to ``--samples``. Two figures per block size, each the median of ``--
 * ``writer``: ``McapRecorder.write_samples`` on blocks of that size, then ``close`` (the
   summary, indexes and the last chunk), divided by the samples;
 * ``io_path``: what the I/O process does per poll (``loop/io_process.py``): read the block
-  out of the shared-memory ring, write it, add it to the running metrics. The ring is
-  filled between polls, untimed (that is the loop's side).
+  out of the shared-memory ring, write it, add it to the running metrics (and, at the end,
+  the metrics result and ``close``). The ring is filled beforehand, untimed (that is the
+  loop's side), and drained a block per poll.
 
 Block sizes: the I/O process polls every 2 ms when fewer than 256 samples wait, so at
-10 kHz it sees blocks of about 20; 256 and 2048 are a backlog. zstd is compared with lz4
-and no compression in the same invocation. Prints JSON; ``--markdown`` also prints the
-README rows on stderr. Measures only: the writer is not changed here.
+10 kHz it sees blocks of about 20; 256 and 2048 are a backlog. Compressions, in the same
+invocation: ``zstd`` (the recorder's default level), ``zstd:LEVEL``, ``lz4`` and ``none``.
+
+``--baseline REV`` also measures the recorder, the ring and the metrics accumulator as they
+were at git revision ``REV`` (their files loaded beside the current ones), interleaved with
+the current ones so that both see the same machine load, gives the speed-up and says
+whether both wrote the same bytes (with ``zstd`` each uses its own default level; compare
+``zstd:3`` for the same level). Prints JSON; ``--markdown`` also prints the README rows on
+stderr.
 
     .venv/bin/python scripts/bench_recording.py --samples 100000 --repeat 3 --markdown
+    .venv/bin/python scripts/bench_recording.py --baseline a62f6c9 --compressions zstd zstd:3 none
 """
 
 from __future__ import annotations
@@ -24,10 +32,14 @@ import argparse
 import json
 import os
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
+import types
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -54,11 +66,48 @@ def _samples(n: int) -> tuple[np.ndarray, list[str]]:
     return out, list(res.phase_names)
 
 
+def _recorder_kw(spec: str) -> dict[str, Any]:
+    """Recorder arguments of a ``--compressions`` entry: ``zstd``, ``zstd:LEVEL``, ``lz4`` or ``none``."""
+    name, _, level = spec.partition(":")
+    return {"compression": name, **({"zstd_level": int(level)} if level else {})}
+
+
+@dataclass(frozen=True)
+class _Impl:
+    """The three pieces of the I/O process's sample path, from one revision."""
+
+    recorder: Any
+    ring: Any
+    metrics: Any
+
+
+CURRENT = _Impl(McapRecorder, SharedRing, MetricsAccumulator)
+
+
+def _baseline(rev: str) -> _Impl:
+    """The recorder, ring and metrics accumulator as they were at git revision ``rev``.
+
+    Their files are loaded beside the current ones (the rest of the package is current).
+    """
+    mods: list[Any] = []
+    for rel in ("recording/writer.py", "loop/ring.py", "analysis/metrics.py"):
+        try:
+            src = subprocess.run(["git", "-C", str(REPO), "show", f"{rev}:src/puncture_rt/{rel}"],
+                                 capture_output=True, text=True, check=True).stdout
+        except (OSError, subprocess.CalledProcessError) as exc:
+            raise SystemExit(f"bench_recording.py: cannot read {rel} at revision {rev!r}: {exc}") from None
+        mod = types.ModuleType(f"baseline_{rel.replace('/', '_')[:-3]}")
+        sys.modules[mod.__name__] = mod  # dataclasses look their module up
+        exec(compile(src, f"{rev}:{rel}", "exec"), mod.__dict__)  # noqa: S102 - our own files
+        mods.append(mod)
+    return _Impl(mods[0].McapRecorder, mods[1].SharedRing, mods[2].MetricsAccumulator)
+
+
 def _writer_us(samples: np.ndarray, names: list[str], block: int, compression: str,
-               path: Path) -> tuple[float, float]:
+               path: Path, impl: _Impl = CURRENT) -> tuple[float, float]:
     """(wall, CPU) µs per sample of writing ``samples`` in blocks and closing the file."""
     t0, c0 = time.perf_counter_ns(), time.process_time_ns()
-    rec = McapRecorder(path, compression=compression)
+    rec = impl.recorder(path, t0_ns=1_765_000_000_000_000_000, **_recorder_kw(compression))
     for i in range(0, len(samples), block):
         rec.write_samples(samples[i:i + block], names)
     rec.close()
@@ -67,30 +116,31 @@ def _writer_us(samples: np.ndarray, names: list[str], block: int, compression: s
 
 
 def _io_path_us(samples: np.ndarray, names: list[str], block: int, compression: str,
-                path: Path) -> tuple[float, float]:
-    """(wall, CPU) µs per sample of the I/O process's per-poll work, the ring fill untimed."""
-    ring = SharedRing.create(max(4 * block, 1024))
-    tuples = [tuple(r) for r in samples.tolist()]
+                path: Path, impl: _Impl = CURRENT) -> tuple[float, float]:
+    """(wall, CPU) µs per sample of the I/O process's per-poll work, the ring fill untimed.
+
+    The ring holds every sample, filled before the clock starts; the timed loop then
+    drains it ``block`` samples per poll. (Timing each poll instead would add the clocks'
+    own cost: ``process_time_ns`` is a system call, microseconds in a VM.)
+    """
+    ring = impl.ring.create(len(samples))
     try:
-        rec = McapRecorder(path, compression=compression)
-        acc = MetricsAccumulator()
-        timed = cpu = 0
-        pc, pt = time.perf_counter_ns, time.process_time_ns
-        for i in range(0, len(samples), block):
-            for t in tuples[i:i + block]:
-                ring.emit(t)
-            t0, c0 = pc(), pt()
-            got = ring.read_samples()
-            rec.write_samples(got, names)
-            acc.add(got)
-            timed += pc() - t0
-            cpu += pt() - c0
-        t0, c0 = pc(), pt()
-        rec.close()
-        timed += pc() - t0
-        cpu += pt() - c0
+        for t in samples.tolist():
+            ring.emit(tuple(t))
         if ring.drops:
             raise RuntimeError(f"ring dropped {ring.drops} samples")
+        rec = impl.recorder(path, t0_ns=1_765_000_000_000_000_000, **_recorder_kw(compression))
+        acc = impl.metrics()
+        t0, c0 = time.perf_counter_ns(), time.process_time_ns()
+        while True:
+            got = ring.read_samples(block)
+            if not len(got):
+                break
+            rec.write_samples(got, names)
+            acc.add(got)
+        acc.result(names)
+        rec.close()
+        timed, cpu = time.perf_counter_ns() - t0, time.process_time_ns() - c0
     finally:
         ring.close()
     return timed / 1e3 / len(samples), cpu / 1e3 / len(samples)
@@ -101,34 +151,60 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=100_000, help="samples per measurement (default 100000)")
     ap.add_argument("--blocks", type=int, nargs="+", default=[20, 256, 2048], help="block sizes")
-    ap.add_argument("--compressions", nargs="+", default=["zstd", "lz4", "none"])
+    ap.add_argument("--compressions", nargs="+", default=["zstd", "zstd:-3", "lz4", "none"],
+                    help="zstd (the recorder's default level), zstd:LEVEL, lz4, none")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--markdown", action="store_true", help="also print README rows (stderr)")
+    ap.add_argument("--baseline", metavar="REV", help="also measure the writer at this git revision, side by side")
     args = ap.parse_args()
     samples, names = _samples(args.samples)
+    base = _baseline(args.baseline) if args.baseline else None
     results: list[dict[str, object]] = []
     with tempfile.TemporaryDirectory() as tmp:
         for comp in args.compressions:
             for block in args.blocks:
                 p = Path(tmp) / f"{comp}-{block}.mcap"
-                w = [_writer_us(samples, names, block, comp, p) for _ in range(args.repeat)]
+                pb = Path(tmp) / f"{comp}-{block}-baseline.mcap"
+                w, wb, io, iob = [], [], [], []
+                for _ in range(args.repeat):  # interleaved, so that both see the same machine load
+                    w.append(_writer_us(samples, names, block, comp, p))
+                    if base is not None:
+                        wb.append(_writer_us(samples, names, block, comp, pb, base))
                 size = p.stat().st_size
-                io = [_io_path_us(samples, names, block, comp, p) for _ in range(args.repeat)]
-                results.append({
+                same = p.read_bytes() == pb.read_bytes() if base is not None else None
+                for _ in range(args.repeat):
+                    io.append(_io_path_us(samples, names, block, comp, p))
+                    if base is not None:
+                        iob.append(_io_path_us(samples, names, block, comp, pb, base))
+                row: dict[str, object] = {
                     "compression": comp, "block": block,
                     "writer_us_per_sample_median": statistics.median(x for x, _ in w),
                     "writer_cpu_us_per_sample_median": statistics.median(c for _, c in w),
                     "io_path_us_per_sample_median": statistics.median(x for x, _ in io),
                     "io_path_cpu_us_per_sample_median": statistics.median(c for _, c in io),
                     "io_path_us_per_sample_runs": [x for x, _ in io],
-                    "file_bytes_per_sample": size / len(samples)})
-    zstd = [r for r in results if r["compression"] == "zstd"]
+                    "file_bytes_per_sample": size / len(samples)}
+                if base is not None:
+                    bw = statistics.median(c for _, c in wb)
+                    bio = statistics.median(c for _, c in iob)
+                    row["baseline"] = {
+                        "rev": args.baseline, "same_file_bytes": same,
+                        "writer_cpu_us_per_sample_median": bw,
+                        "io_path_cpu_us_per_sample_median": bio,
+                        "writer_cpu_speedup": bw / float(row["writer_cpu_us_per_sample_median"]),  # type: ignore[arg-type]
+                        "io_path_cpu_speedup": bio / float(row["io_path_cpu_us_per_sample_median"])}  # type: ignore[arg-type]
+                results.append(row)
+    zstd = [r for r in results if r["compression"] == "zstd"]  # the default level: what a run records
     blocks = " ".join(str(b) for b in args.blocks)
     out = {"samples": args.samples, "repeat": args.repeat, "sample_bytes": samples.dtype.itemsize,
            "loadavg_1min": os.getloadavg()[0], "nproc": os.cpu_count(), "results": results,
            "target_us_per_sample": TARGET_US,
            "target_met_zstd_io_path_all_blocks": all(float(r["io_path_us_per_sample_median"]) <= TARGET_US  # type: ignore[arg-type]
-                                                     for r in zstd) if zstd else None}
+                                                     for r in zstd) if zstd else None,
+           # CPU time (process_time, all threads) is what the I/O process takes from the cores;
+           # wall time also counts waiting for a core on a loaded machine
+           "target_met_zstd_io_path_cpu_all_blocks": all(
+               float(r["io_path_cpu_us_per_sample_median"]) <= TARGET_US for r in zstd) if zstd else None}  # type: ignore[arg-type]
     print(json.dumps(out, indent=2))
     if args.markdown:
         for r in zstd:
