@@ -1,42 +1,112 @@
 #!/usr/bin/env python3
-"""How many times faster than real time a 6 s lockstep run goes, recording included.
+"""Lockstep speed, JIT start-up and sweep throughput, compiled and interpreted side by side.
 
-Prints JSON: the median over --repeat runs of the real-time factor (simulated s per
-wall s) with MCAP recording on and off, and where the time of one tick goes (the loop
-body's parts, timed separately in the same process).
+Prints one JSON document. Every figure is measured in this invocation, once for the
+compiled path and once for the interpreted one (``PUNCTURE_RT_JIT=0``), each in its own
+subprocess (the path is chosen once per process), one after the other, so that the
+ratios compare runs under the same load:
 
-    .venv/bin/python scripts/bench_sim.py --repeat 5
+* ``lockstep``: the real-time factor (simulated s ÷ wall s, median of ``--repeat`` runs)
+  of the whole ``simulate()`` call on the 6 s paper-cosine run (configs/paper-cosine.toml,
+  its default rig, one core), with MCAP recording (zstd, in-process, as ``simulate --out``
+  records) and without recording; the loop-only factor (``SimResult.wall_s``: set-up and
+  the recorder's close left out) beside it. Each subprocess first runs a 10 ms simulate
+  with and without recording, so the JIT's start-up is not in these figures.
+* ``startup``: a subprocess that imports the package and runs a short simulate
+  (``--startup-duration``, default 10 ms) twice. *warm* (the cache populated): import time
+  plus the extra cost of the first call over the second. *cold*: the same subprocess with
+  an empty, fresh ``NUMBA_CACHE_DIR``; its time from start to the first finished
+  simulate minus the warm one's, i.e. what compiling costs once. The interpreted path's
+  import + first call is given for reference.
+* ``throughput`` (``--throughput``): a batch of whole paper-cosine runs without
+  recording on the sweep runner (:class:`puncture_rt.sweep.runner.LocalRunner`,
+  ``--workers``, default 2), in simulated s per wall s. ``cold_pool`` includes the worker
+  processes' start (imports, JIT cache load); ``warm_pool`` is a second batch on the same
+  pool (the target's figure). The compiled path runs ``--runs`` tasks, the interpreted one
+  ``--runs-interpreted`` (it is ~100× slower); a rate does not depend on the count.
+  ``cpu_bound_estimate`` = workers × simulated s per CPU s: what an idle machine would show.
 
-``--throughput`` adds the sweep throughput: a batch of ``--runs`` whole paper-scenario
-runs without recording on the sweep's process pool (``--workers``, default 2), in
-simulated seconds per wall-clock second (issue 9 aims at ≥ 2000 on 2 cores). It is
-measured twice: from a cold pool (worker start-up and imports included, what a
-``puncture-rt sweep`` of that size sees) and on a pool already warm.
-``--no-lockstep`` skips the single-run part; ``--markdown`` also prints the README row.
+``targets`` lists issue 9's targets with both paths' values and ``met`` (compiled path).
+Numbers on this shared 2-core machine are pessimistic; ``loadavg_1min`` says how busy it was.
+
+    .venv/bin/python scripts/bench_sim.py --repeat 3 --throughput
+
+``--no-lockstep``, ``--no-startup``: skip those parts; ``--paths compiled``: one path only.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
-import statistics
-import sys
-import tempfile
 import time
-from pathlib import Path
 
-from puncture_rt.config.controller import ControllerName
-from puncture_rt.config.loading import resolve
-from puncture_rt.hal.base import Measurement
-from puncture_rt.hal.rig import make_rig
-from puncture_rt.loop.lockstep import simulate
-from puncture_rt.sweep.runner import Outcome, Task
+_T0 = time.perf_counter()  # the start-up stamp: before any puncture_rt (or numpy) import
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import os  # noqa: E402
+import statistics  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_CONFIG = str(REPO / "configs" / "paper-cosine.toml")
+PATHS = ("compiled", "interpreted")
+
+#: issue 9's targets: (key, what, unit, comparison, target)
+TARGETS: tuple[tuple[str, str, str, str, float], ...] = (
+    ("lockstep_recording", "lockstep speed, 6 s paper-cosine, MCAP zstd recording, 1 core", "× real time", ">=",
+     200.0),
+    ("lockstep_no_recording", "lockstep speed, 6 s paper-cosine, no recording, 1 core", "× real time", ">=",
+     1000.0),
+    ("jit_startup_warm", "JIT start-up, warm cache (import + first call)", "s", "<=", 0.5),
+    ("throughput", "sweep throughput, paper-cosine runs, no recording, 2 workers", "sim s / wall s", ">=",
+     2000.0),
+)
 
 
-def _parts(cfg_path: str, controller: ControllerName, n: int) -> dict[str, float]:
-    """Median ns per call of the rig tick and the controller step, measured alone."""
-    cfg = resolve(cfg_path)
+def _env(path: str, **extra: str) -> dict[str, str]:
+    """The environment of a subprocess on ``path`` (compiled / interpreted)."""
+    env = dict(os.environ)
+    env["PUNCTURE_RT_JIT"] = "1" if path == "compiled" else "0"
+    env.update(extra)
+    return env
+
+
+def _child(path: str, args: list[str], **extra_env: str) -> dict[str, Any]:
+    """Run this script in a subprocess on ``path`` with ``args``; its JSON (or why it failed)."""
+    cmd = [sys.executable, str(Path(__file__).resolve()), *args]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=_env(path, **extra_env), cwd=REPO)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        return {"ok": False, "reason": (proc.stderr.strip().splitlines() or ["no output"])[-1],
+                "stderr_tail": proc.stderr.strip()[-2000:]}
+    try:
+        out: dict[str, Any] = json.loads(proc.stdout)
+    except json.JSONDecodeError:
+        return {"ok": False, "reason": "no JSON on stdout", "stdout_tail": proc.stdout[-1000:]}
+    out["ok"] = True
+    out["process_wall_s"] = wall
+    return out
+
+
+# ---------------------------------------------------------------- child side (one path)
+
+
+def _load(cfg_path: str) -> Any:
+    from puncture_rt.config.loading import resolve
+
+    return resolve(cfg_path)
+
+
+def _parts(cfg: Any, controller: Any, n: int) -> dict[str, float]:
+    """Mean µs per call of the rig's read+write and of the controller's step, each alone."""
+    from puncture_rt.controllers import make_controller
+    from puncture_rt.hal.base import Measurement
+    from puncture_rt.hal.rig import make_rig
+
     rig = make_rig(cfg.rig, seed=0, period_ns=100_000)
     rig.open()
     m = Measurement()
@@ -45,120 +115,237 @@ def _parts(cfg_path: str, controller: ControllerName, n: int) -> dict[str, float
         rig.read(k * 100_000, m)
         rig.write(1.0)
     rig_ns = (time.perf_counter_ns() - t0) / n
-    from puncture_rt.controllers import make_controller
-
     ctl = make_controller(controller, cfg.run.gains, cfg.run.impedance)
     t0 = time.perf_counter_ns()
     for k in range(n):
         ctl.step(1.0 + 1e-3 * (k % 7), 2.0, 1.1, 0.0, 0.0, 3.0)
     ctl_ns = (time.perf_counter_ns() - t0) / n
-    return {"rig_read_write_ns": rig_ns, "controller_step_ns": ctl_ns}
+    return {"rig_read_write_us": rig_ns / 1e3, "controller_step_us": ctl_ns / 1e3}
 
 
-THROUGHPUT_TARGET = 2000.0
+def child_lockstep(cfg_path: str, controller: str | None, repeat: int) -> dict[str, Any]:
+    """Real-time factors of the scenario on this process's path (warmed up first)."""
+    from puncture_rt import jit
+    from puncture_rt.config.controller import ControllerName
+    from puncture_rt.loop.lockstep import simulate
+
+    cfg = _load(cfg_path)
+    name = ControllerName(controller or cfg.run.controller)
+    sim_s = cfg.run.scenario.duration_s
+    runs: dict[str, list[float]] = {"recording": [], "no_recording": [], "recording_loop_only": [],
+                                    "no_recording_loop_only": []}
+    faults: set[str] = set()
+    with tempfile.TemporaryDirectory() as tmp:
+        simulate(cfg, controller=name, duration_s=0.01, out_path=Path(tmp) / "warm.mcap", keep_samples=False)
+        simulate(cfg, controller=name, duration_s=0.01, keep_samples=False)
+        for i in range(repeat):
+            for key, out in (("recording", Path(tmp) / f"b{i}.mcap"), ("no_recording", None)):
+                t0 = time.perf_counter()
+                r = simulate(cfg, controller=name, out_path=out, keep_samples=False)
+                wall = time.perf_counter() - t0
+                if r.summary.fault is not None:
+                    faults.add(r.summary.fault.check)
+                runs[key].append(sim_s / wall)
+                runs[key + "_loop_only"].append(sim_s / r.wall_s)
+                if out is not None:
+                    out.unlink()
+    ticks = round(sim_s / cfg.run.gains.dt_s)
+    med = {k: statistics.median(v) for k, v in runs.items()}
+    return {"jit": jit.describe(), "controller": name.value, "simulated_s": sim_s, "ticks": ticks,
+            "repeat": repeat, "faults": sorted(faults),
+            "realtime_factor_median": med, "realtime_factor_all": runs,
+            "us_per_tick_median": {k: 1e6 * sim_s / v / ticks for k, v in med.items()},
+            "parts_us": _parts(cfg, name, 20_000)}
 
 
-def _timed_task(task: Task) -> tuple[Outcome, float]:
-    """run_task plus the CPU time it took in its worker, s."""
-    from puncture_rt.sweep.runner import run_task
+def child_startup(cfg_path: str, duration_s: float) -> dict[str, Any]:
+    """Import + first short simulate, then the same simulate again (s, from this process's start)."""
+    from puncture_rt import jit
+    from puncture_rt.loop.lockstep import simulate
 
-    c0 = time.process_time()
-    o = run_task(task)
-    return o, time.process_time() - c0
+    t_import = time.perf_counter()
+    cfg = _load(cfg_path)
+    t1 = time.perf_counter()
+    simulate(cfg, duration_s=duration_s, keep_samples=False)
+    t2 = time.perf_counter()
+    simulate(cfg, duration_s=duration_s, keep_samples=False)
+    t3 = time.perf_counter()
+    first, second = t2 - t1, t3 - t2
+    return {"jit": jit.describe(), "numba_cache_dir": os.environ.get("NUMBA_CACHE_DIR"),
+            "import_s": t_import - _T0, "load_config_s": t1 - t_import, "first_simulate_s": first,
+            "second_simulate_s": second, "start_to_first_done_s": t2 - _T0,
+            "import_plus_first_call_s": (t_import - _T0) + (first - second)}
 
 
-def _throughput(cfg_path: str, controller: ControllerName, runs: int, workers: int) -> dict[str, object]:
-    """Simulated s per wall s of ``runs`` whole runs (no recording) on a warm pool of ``workers``.
+def child_throughput(cfg_path: str, controller: str | None, runs: int, workers: int) -> dict[str, Any]:
+    """Simulated s per wall s of ``runs`` whole runs on the sweep runner, cold pool then warm pool."""
+    from puncture_rt import jit
+    from puncture_rt.sweep.runner import LocalRunner, Outcome, Task
 
-    The pool is the sweep runner's executor, warmed first by one very short task per worker
-    (process start and imports, reported as ``pool_start_s``). Beside the wall figure, the
-    CPU time of each run gives the figure an idle machine would show: simulated s per CPU s
-    times the workers (``cpu_bound_estimate``), since this machine is shared.
-    """
-    from concurrent.futures import ProcessPoolExecutor
-
-    cfg = resolve(cfg_path)
+    cfg = _load(cfg_path)
+    name = controller or cfg.run.controller.value
     run, rig = cfg.run.model_dump(mode="json"), cfg.rig.model_dump(mode="json")
-    tasks = [Task(run=run, rig=rig, seed=i, controller=controller.value, rig_source=cfg.rig_source, key=i)
-             for i in range(runs)]
-    warmup = [Task(run=run, rig=rig, seed=0, controller=controller.value, duration_s=0.01)] * workers
+
+    def batch(first_seed: int) -> list[Task]:
+        return [Task(run=run, rig=rig, seed=first_seed + i, controller=name, rig_source=cfg.rig_source, key=i)
+                for i in range(runs)]
+
+    def figures(res: list[Outcome], wall: float) -> dict[str, Any]:
+        sim = sum(o.ran_s for o in res)
+        busy = sum(o.wall_s for o in res)  # the simulate calls' own wall time, summed over workers
+        return {"wall_s": wall, "simulated_s": sim, "sim_s_per_wall_s": sim / wall,
+                "sim_s_per_worker_busy_s": sim / busy if busy > 0 else None,
+                "faults": sorted({o.fault or o.error or "" for o in res} - {""})}
+
     load0 = os.getloadavg()[0]
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    c0 = time.process_time()
+    with LocalRunner(workers) as pool:
         t0 = time.perf_counter()
-        list(pool.map(_timed_task, warmup))
-        start_s = time.perf_counter() - t0
+        cold = figures(pool.map(batch(0)), time.perf_counter() - t0)
         t0 = time.perf_counter()
-        res = list(pool.map(_timed_task, tasks))
-        wall = time.perf_counter() - t0
-    sim = sum(o.ran_s for o, _ in res)
-    cpu = sum(c for _, c in res)
-    faults = sorted({o.fault or o.error or "" for o, _ in res} - {""})
-    rate = sim / wall
-    return {"runs": runs, "workers": workers, "simulated_s_per_run": cfg.run.scenario.duration_s,
-            "recording": False, "pool_start_s": start_s, "wall_s": wall, "simulated_s": sim,
-            "sim_s_per_wall_s": rate, "cpu_s": cpu, "sim_s_per_cpu_s": sim / cpu if cpu > 0 else None,
-            "cpu_bound_estimate_sim_s_per_wall_s": workers * sim / cpu if cpu > 0 else None,
-            "loadavg_1min_start_end": [load0, os.getloadavg()[0]], "nproc": os.cpu_count(),
-            "faults": faults, "target_sim_s_per_wall_s": THROUGHPUT_TARGET, "target_met": rate >= THROUGHPUT_TARGET}
+        warm_res = pool.map(batch(runs))
+        warm = figures(warm_res, time.perf_counter() - t0)
+    busy = sum(o.wall_s for o in warm_res)
+    return {"jit": jit.describe(), "controller": name, "runs_per_batch": runs, "workers": workers,
+            "simulated_s_per_run": cfg.run.scenario.duration_s, "recording": False,
+            "cold_pool": cold, "warm_pool": warm,
+            "cpu_bound_estimate_sim_s_per_wall_s": (workers * warm["simulated_s"] / busy) if busy > 0 else None,
+            "parent_cpu_s": time.process_time() - c0,
+            "loadavg_1min_start_end": [load0, os.getloadavg()[0]], "nproc": os.cpu_count()}
 
 
-def main() -> int:
+# ---------------------------------------------------------------- parent side
+
+
+def _side_by_side(name: str, paths: list[str], args: list[str], **env: str) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for p in paths:
+        print(f"bench_sim: {name}, {p} path ...", file=sys.stderr, flush=True)
+        out[p] = _child(p, args, **env)
+    return out
+
+
+def _ratio(a: float | None, b: float | None) -> float | None:
+    return a / b if a is not None and b else None
+
+
+def _get(d: dict[str, Any], *keys: str) -> Any:
+    """``d[k1][k2]...`` or None when a level is missing (a failed or skipped part)."""
+    cur: Any = d
+    for k in keys:
+        if not isinstance(cur, dict) or k not in cur:
+            return None
+        cur = cur[k]
+    return cur
+
+
+def startup_summary(cold: dict[str, Any], warm: dict[str, Any], interp: dict[str, Any]) -> dict[str, Any]:
+    """The start-up figures from the three subprocesses (see the module docstring)."""
+    cold_t, warm_t = _get(cold, "start_to_first_done_s"), _get(warm, "start_to_first_done_s")
+    interp_t = _get(interp, "start_to_first_done_s")
+    return {"cold_s": cold_t - warm_t if cold_t is not None and warm_t is not None else None,
+            "warm_s": _get(warm, "import_plus_first_call_s"),
+            "warm_minus_interpreted_s": warm_t - interp_t if warm_t is not None and interp_t is not None else None,
+            "interpreted_import_plus_first_call_s": _get(interp, "import_plus_first_call_s"),
+            "cold_run": cold, "warm_run": warm, "interpreted_run": interp}
+
+
+def targets(out: dict[str, Any]) -> list[dict[str, Any]]:
+    """issue 9's targets with the value on each path and whether the compiled path meets it."""
+    def value(key: str, path: str) -> float | None:
+        if key == "lockstep_recording":
+            return _get(out, "lockstep", path, "realtime_factor_median", "recording")
+        if key == "lockstep_no_recording":
+            return _get(out, "lockstep", path, "realtime_factor_median", "no_recording")
+        if key == "jit_startup_warm":
+            return _get(out, "startup", "warm_s") if path == "compiled" else None
+        return _get(out, "throughput", path, "warm_pool", "sim_s_per_wall_s")
+
+    rows = []
+    for key, what, unit, cmp, target in TARGETS:
+        vals = {p: value(key, p) for p in PATHS}
+        after = vals["compiled"]
+        met = None if after is None else (after >= target if cmp == ">=" else after <= target)
+        compiled_really = _get(out, "jit", "compiled")
+        rows.append({"key": key, "what": what, "unit": unit, "cmp": cmp, "target": target,
+                     "interpreted": vals["interpreted"], "compiled": after, "met": met,
+                     "compiled_path_active": compiled_really})
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
     """Run the benchmark and print JSON."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--config", default="configs/paper-cosine.toml")
-    ap.add_argument("--controller", default="aretdic_i", choices=[c.value for c in ControllerName])
-    ap.add_argument("--repeat", type=int, default=3)
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    ap.add_argument("--config", default=DEFAULT_CONFIG)
+    ap.add_argument("--controller", default=None, help="controller (default: the config's)")
+    ap.add_argument("--repeat", type=int, default=3, help="lockstep runs per path and mode (median; default 3)")
+    ap.add_argument("--paths", nargs="+", choices=PATHS, default=list(PATHS))
+    ap.add_argument("--no-lockstep", action="store_true", help="skip the lockstep part")
+    ap.add_argument("--no-startup", action="store_true", help="skip the JIT start-up part")
+    ap.add_argument("--startup-duration", type=float, default=0.01, help="the short simulate, s (default 0.01)")
     ap.add_argument("--throughput", action="store_true", help="also measure the sweep throughput")
-    ap.add_argument("--runs", type=int, default=4, help="runs in the throughput batch (default 4)")
-    ap.add_argument("--workers", type=int, default=2, help="pool size for the throughput batch (default 2)")
-    ap.add_argument("--no-lockstep", action="store_true", help="skip the single-run lockstep part")
-    ap.add_argument("--markdown", action="store_true", help="also print the README table rows (on stderr)")
-    args = ap.parse_args()
-    name = ControllerName(args.controller)
-    out: dict[str, object] = {"config": args.config, "controller": name.value}
-    if not args.no_lockstep:
-        out.update(_lockstep(args.config, name, args.repeat))
-    if args.throughput:
-        out["throughput"] = _throughput(args.config, name, args.runs, args.workers)
-    print(json.dumps(out, indent=2))
-    if args.markdown and args.throughput:
-        t = out["throughput"]
-        assert isinstance(t, dict)
-        met = "met" if t["target_met"] else "**not met**"
-        print(f"| sweep throughput, {t['runs']} whole {args.config.rsplit('/', 1)[-1]} runs ({name.value}), "
-              f"no recording, {t['workers']} workers | {t['sim_s_per_wall_s']:.2f} simulated s per wall s "
-              f"(load average {t['loadavg_1min_start_end'][0]:.1f} on {t['nproc']} cores); "
-              f"{t['cpu_bound_estimate_sim_s_per_wall_s']:.1f} with a core per worker (from CPU time); "
-              f"target ≥ 2000, {met}: interpreted, the compiled path is not in yet | "
-              f"`.venv/bin/python scripts/bench_sim.py --throughput --no-lockstep --runs {t['runs']} "
-              f"--workers {t['workers']} --markdown` |", file=sys.stderr)
+    ap.add_argument("--runs", type=int, default=64, help="runs per throughput batch, compiled (default 64)")
+    ap.add_argument("--runs-interpreted", type=int, default=4,
+                    help="runs per throughput batch, interpreted (default 4)")
+    ap.add_argument("--workers", type=int, default=2, help="sweep workers (default 2)")
+    ap.add_argument("--child", choices=("lockstep", "startup", "throughput"), help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.repeat < 1 or a.runs < 1 or a.runs_interpreted < 1 or a.workers < 1 or not a.startup_duration > 0:
+        print("bench_sim: --repeat, --runs, --runs-interpreted and --workers must be >= 1, "
+              "--startup-duration > 0", file=sys.stderr)
+        return 2
+    if not Path(a.config).is_file():
+        print(f"bench_sim: {a.config}: no such config file", file=sys.stderr)
+        return 2
+    if a.child == "lockstep":
+        res = child_lockstep(a.config, a.controller, a.repeat)
+    elif a.child == "startup":
+        res = child_startup(a.config, a.startup_duration)
+    elif a.child == "throughput":
+        res = child_throughput(a.config, a.controller, a.runs, a.workers)
+    else:
+        res = parent(a)
+    json.dump(res, sys.stdout, indent=2, default=str)
+    sys.stdout.write("\n")
     return 0
 
 
-def _lockstep(cfg_path: str, name: ControllerName, repeat: int) -> dict[str, object]:
-    """Real-time factor of one lockstep run, recording on and off, and the tick's parts."""
-    cfg = resolve(cfg_path)
-    sim_s = cfg.run.scenario.duration_s
-    with_rec: list[float] = []
-    without: list[float] = []
-    with tempfile.TemporaryDirectory() as tmp:
-        for i in range(repeat):
-            r = simulate(cfg, controller=name, out_path=Path(tmp) / f"b{i}.mcap", keep_samples=False)
-            with_rec.append(sim_s / r.wall_s)
-            r = simulate(cfg, controller=name, out_path=None, keep_samples=False)
-            without.append(sim_s / r.wall_s)
-    ticks = round(sim_s * cfg.run.rate_hz)
-    rf = statistics.median(with_rec)
-    return {
-        "simulated_s": sim_s, "ticks": ticks,
-        "repeat": repeat,
-        "realtime_factor_recording_median": rf,
-        "realtime_factor_no_recording_median": statistics.median(without),
-        "us_per_tick_recording": 1e6 * sim_s / rf / ticks,
-        "target_realtime_factor": 20.0,
-        "target_met": rf >= 20.0,
-        "parts_us": {k.replace("_ns", "_us"): v / 1000 for k, v in _parts(cfg_path, name, 50_000).items()},
-    }
+def parent(a: argparse.Namespace) -> dict[str, Any]:
+    """Every part on every path, each in subprocesses; the summary, ratios and targets."""
+    common = ["--config", a.config] + (["--controller", a.controller] if a.controller else [])
+    out: dict[str, Any] = {"config": a.config, "controller": a.controller, "nproc": os.cpu_count(),
+                           "loadavg_1min_start": os.getloadavg()[0], "jit": None,
+                           "command": "scripts/bench_sim.py " + " ".join(sys.argv[1:])}
+    if not a.no_lockstep:
+        ls = _side_by_side("lockstep", a.paths, ["--child", "lockstep", "--repeat", str(a.repeat), *common])
+        ls["compiled_over_interpreted"] = {
+            k: _ratio(_get(ls, "compiled", "realtime_factor_median", k),
+                      _get(ls, "interpreted", "realtime_factor_median", k))
+            for k in ("recording", "no_recording", "recording_loop_only", "no_recording_loop_only")}
+        out["lockstep"] = ls
+    if not a.no_startup and "compiled" in a.paths:
+        st = ["--child", "startup", "--config", a.config, "--startup-duration", str(a.startup_duration)]
+        with tempfile.TemporaryDirectory(prefix="bench-numba-cache-") as cache:
+            print("bench_sim: JIT start-up, cold cache ...", file=sys.stderr, flush=True)
+            cold = _child("compiled", st, NUMBA_CACHE_DIR=cache)
+            print("bench_sim: JIT start-up, warm cache ...", file=sys.stderr, flush=True)
+            warm = _child("compiled", st, NUMBA_CACHE_DIR=cache)
+        interp = _child("interpreted", st)
+        out["startup"] = startup_summary(cold, warm, interp)
+    if a.throughput:
+        tp: dict[str, Any] = {}
+        for p in a.paths:
+            n = a.runs if p == "compiled" else a.runs_interpreted
+            print(f"bench_sim: throughput, {p} path, {n} runs x 2 batches ...", file=sys.stderr, flush=True)
+            tp[p] = _child(p, ["--child", "throughput", "--runs", str(n), "--workers", str(a.workers), *common])
+        tp["compiled_over_interpreted"] = _ratio(_get(tp, "compiled", "warm_pool", "sim_s_per_wall_s"),
+                                                 _get(tp, "interpreted", "warm_pool", "sim_s_per_wall_s"))
+        out["throughput"] = tp
+    out["loadavg_1min_end"] = os.getloadavg()[0]
+    for where in (("lockstep", "compiled"), ("startup", "warm_run"), ("throughput", "compiled")):
+        out["jit"] = out["jit"] or _get(out, *where, "jit")  # what the "compiled" subprocesses really ran
+    out["targets"] = targets(out)
+    return out
 
 
 if __name__ == "__main__":

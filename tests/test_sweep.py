@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import pickle
 
@@ -11,7 +12,7 @@ import pytest
 from puncture_rt.analysis.spectrum import band_rms
 from puncture_rt.config.rig import RigConfig
 from puncture_rt.config.run import RunConfig
-from puncture_rt.sweep.runner import LocalRunner, Outcome, Task, run_task, tasks_for
+from puncture_rt.sweep.runner import MAX_BATCH, LocalRunner, Outcome, Task, batches, run_task, tasks_for
 
 RUN = RunConfig().model_dump(mode="json")
 RIG = RigConfig().model_dump(mode="json")
@@ -43,6 +44,28 @@ def test_pool_keeps_task_order_and_matches_in_process_runs() -> None:
     assert seen == [1, 2, 3]
     assert [(o.rig_source, o.seed, o.key) for o in par] == [("a", 0, 0), ("a", 1, 0), ("b", 0, 1)]
     assert [o.force_rmse_uN for o in par] == [o.force_rmse_uN for o in serial]  # deterministic per seed
+
+
+@pytest.mark.parametrize("n", [0, 1, 3, 8, 9, 100, 1000])
+@pytest.mark.parametrize("workers", [1, 2, 5])
+def test_batches_cover_every_task_once_in_order(n: int, workers: int) -> None:
+    b = batches(n, workers)
+    assert [i for r in b for i in r] == list(range(n))
+    assert all(1 <= len(r) <= MAX_BATCH for r in b)
+    assert n < 4 * workers or len(b) >= min(4 * workers, n // MAX_BATCH)  # several batches per worker
+
+
+def test_batched_pool_equals_serial_runs() -> None:
+    tasks = tasks_for(RUN, [("a", RIG)], range(9), {}, controller="artdic", duration_s=0.02)
+    assert len(batches(len(tasks), 2)) < len(tasks)  # the pool really sends batches of several tasks
+    seen: list[int] = []
+    with LocalRunner(2) as pool:
+        par = pool.map(tasks, seen.append)
+        again = pool.map(tasks[:3])  # the same warm workers, a second call
+    serial = LocalRunner(1).map(tasks)
+    assert seen == list(range(1, 10))
+    assert [dataclasses.replace(o, wall_s=0.0) for o in par] == [dataclasses.replace(o, wall_s=0.0) for o in serial]
+    assert [o.force_rmse_uN for o in again] == [o.force_rmse_uN for o in serial[:3]]
 
 
 def test_band_rms_counts_only_content_above_the_cutoff() -> None:

@@ -5,6 +5,12 @@ controller, duration), so the same task can go to another executor
 (:class:`~puncture_rt.sweep.ray_runner.RayRunner`) and come back as the same typed
 :class:`Outcome`. :func:`run_task` is the one place that
 turns a task into a simulation and its measurements.
+
+The pool sends tasks to its workers in batches (:func:`run_batch`, a few per worker),
+and its workers live as long as the runner: a compiled lockstep run of a few ms would
+otherwise be dwarfed by a pickling round trip per run and by each worker importing the
+package and loading the JIT cache again. Batching changes nothing in the results: each
+task is still one :func:`run_task`, outcomes come back in task order.
 """
 
 from __future__ import annotations
@@ -188,6 +194,30 @@ def run_task(task: Task) -> Outcome:
                    fault.t_ns * 1e-9 if fault else None, ran, planned, wall)
 
 
+def run_batch(tasks: Sequence[Task]) -> list[Outcome]:
+    """:func:`run_task` over ``tasks`` in order, in one call (one worker round trip for the batch)."""
+    return [run_task(t) for t in tasks]
+
+
+#: Largest batch sent to one worker at once (progress is reported per finished batch).
+MAX_BATCH = 32
+
+
+def batches(n: int, workers: int) -> list[range]:
+    """Split task indices ``0..n-1`` into consecutive batches, about 4 per worker, at most MAX_BATCH long.
+
+    Several batches per worker keep the load balanced when runs differ in length (a faulting
+    candidate stops early) and keep the progress bar moving.
+    """
+    size = max(1, min(MAX_BATCH, math.ceil(n / (4 * max(1, workers)))))
+    return [range(i, min(n, i + size)) for i in range(0, n, size)]
+
+
+def _warm_worker() -> None:
+    """Pool initializer: import the simulation once per worker process, before its first batch."""
+    import puncture_rt.loop.lockstep  # noqa: F401  (imports the compiled kernels' modules)
+
+
 class Runner(Protocol):
     """Runs tasks somewhere and returns their outcomes in task order.
 
@@ -204,6 +234,9 @@ class Runner(Protocol):
 
 class LocalRunner:
     """A process pool on this machine (``workers=1`` runs in this process, for tests).
+
+    Tasks go to the workers in batches (:func:`batches`); the worker processes are started
+    once, on the first :meth:`map`, and reused until :meth:`close`.
 
     Parameters
     ----------
@@ -232,12 +265,13 @@ class LocalRunner:
                 out[i] = run_task(t)
                 self._tick(progress)
         else:
-            if self._pool is None:
-                self._pool = ProcessPoolExecutor(max_workers=self.workers)
-            futs = {self._pool.submit(run_task, t): i for i, t in enumerate(tasks)}
+            if self._pool is None:  # kept for the runner's life: workers stay warm across map calls
+                self._pool = ProcessPoolExecutor(max_workers=self.workers, initializer=_warm_worker)
+            futs = {self._pool.submit(run_batch, [tasks[i] for i in b]): b for b in batches(len(tasks), self.workers)}
             for fut in as_completed(futs):
-                out[futs[fut]] = fut.result()
-                self._tick(progress)
+                for i, o in zip(futs[fut], fut.result()):
+                    out[i] = o
+                    self._tick(progress)
         return [o for o in out if o is not None]
 
     def _tick(self, progress: Progress | None) -> None:
