@@ -2,14 +2,20 @@
 """Benchmark the fixed-rate loop on the simulated rig against a C busy-wait loop and ``cyclictest``.
 
 Runs ``puncture_rt.loop.realtime.run`` for ``--duration`` s at each ``--rates`` (default
-10, 20 and 50 kHz) with recording on and the best-effort real-time setup; then, on the
-same CPU and at the same period, the C reference loop ``scripts/busywait.c`` (built here
+10, 20 and 50 kHz) with recording on and the best-effort real-time setup, once on the
+compiled path and once on the interpreted one (``PUNCTURE_RT_JIT=0``), each in its own
+subprocess, right after one another; beside them, on the same CPU and at the same
+period, the C reference loop ``scripts/busywait.c`` (built here
 with ``cc``: absolute deadlines reached by spinning, the same skip-and-count policy as our
 clock) and ``cyclictest`` (Debian package ``rt-tests``). It prints one JSON document: our
 lateness p50/p99/p99.9/max, missed deadlines, per-part and per-tick compute time; the C
 loop's missed fraction and lateness; cyclictest's percentiles from its histogram and the
 fraction of its cycles late by a whole period; and per rate the ratios our missed
-fraction ÷ the C loop's (issue 9: ≤ 2) and our p99 lateness ÷ cyclictest's p99.
+fraction ÷ the C loop's (issue 9: ≤ 2) and our p99 lateness ÷ cyclictest's p99, for each
+path. The tick compute time is the loop's own per-tick measurement (``parts.tick`` of
+the run summary: from the tick's start to its return, every tick); issue 9 asks for a
+median ≤ 5 µs and a p99 ≤ 15 µs at 10 kHz. ``targets`` lists the targets with both paths'
+values; ``met`` is the compiled path's.
 
 The supervisor's watchdogs and limits are opened wide (and the sim's position range
 widened) so that a stall or a controller excursion does not end the benchmark early:
@@ -24,7 +30,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import re
@@ -142,21 +147,32 @@ def _late_fraction(ct: dict[str, Any], hist: dict[int, int], interval_us: int) -
     return late / total
 
 
-def run_loop(rate_hz: float, duration_s: float, controller: str, out_dir: Path, rt: bool) -> dict[str, Any]:
-    """One real-time run on the (widened) sim rig with recording; the timing part of its summary."""
+def run_loop(rate_hz: float, duration_s: float, controller: str | None, out_dir: Path, rt: bool) -> dict[str, Any]:
+    """One real-time run on the (widened) sim rig with recording; the timing part of its summary.
+
+    ``tick_compute_us`` is the loop's own measurement (``loop/realtime.py``'s part timer,
+    ``parts.tick``): wall time from the tick's start to its return, every tick, as a
+    0.5 µs-bin histogram (median and p99 to ±0.25 µs).
+    """
+    from puncture_rt import jit
     from puncture_rt.config.controller import ControllerName
-    from puncture_rt.config.loading import resolve
+    from puncture_rt.config.loading import LoadedConfig, check_run_on_rig, load_rig, load_run
     from puncture_rt.config.rig import with_sensor_headroom
     from puncture_rt.loop.realtime import run
 
-    cfg = resolve(REPO / "configs" / "paper-cosine.toml", overrides=_WIDE)
-    cfg = dataclasses.replace(cfg, rig=with_sensor_headroom(cfg.rig), rig_source="sim rig with sensor headroom")
+    path = REPO / "configs" / "paper-cosine.toml"
+    run_cfg = load_run(path, overrides=_WIDE)
+    # the widened limits are checked against the widened sensors (resolve() would check the rig's own)
+    rig = with_sensor_headroom(load_rig(run_cfg.rig_path(path), named_by=path))
+    check_run_on_rig(run_cfg, rig, run_source=str(path))
+    cfg = LoadedConfig(run=run_cfg, rig=rig, run_source=str(path), rig_source="sim rig with sensor headroom")
+    name = ControllerName(controller or cfg.run.controller)
     out = out_dir / f"bench-{int(rate_hz)}.mcap"
-    s = run(cfg, controller=ControllerName(controller), duration_s=duration_s, rate_hz=rate_hz, out_path=out,
-            rt=rt).to_dict()
+    s = run(cfg, controller=name, duration_s=duration_s, rate_hz=rate_hz, out_path=out, rt=rt).to_dict()
     t = s["timing"]
     parts = s.get("parts") or {}
     return {
+        "jit": jit.describe(), "controller": name.value,
         "rate_hz": s["rate_hz"], "duration_s": s["duration_s"], "final_state": s["final_state"],
         "fault": s["fault"], "stop_reason": s["stop_reason"],
         "lateness_us": {"p50": t.get("lateness_p50_us"), "p99": t.get("lateness_p99_us"),
@@ -170,59 +186,131 @@ def run_loop(rate_hz: float, duration_s: float, controller: str, out_dir: Path, 
     }
 
 
+PATHS = ("compiled", "interpreted")
+
+#: issue 9's targets for ``run``
+TICK_MEDIAN_TARGET_US = 5.0
+TICK_P99_TARGET_US = 15.0
+MISSED_RATIO_TARGET = 2.0
+
+
+def run_loop_on(path: str, rate_hz: float, duration_s: float, controller: str | None, out_dir: Path,
+                rt: bool) -> dict[str, Any]:
+    """:func:`run_loop` in a subprocess on ``path`` (``PUNCTURE_RT_JIT`` is read once per process)."""
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--child-loop", str(rate_hz), "--duration", str(duration_s),
+           "--out-dir", str(out_dir)] + (["--controller", controller] if controller else []) + \
+        (["--no-rt"] if not rt else [])
+    env = dict(os.environ, PUNCTURE_RT_JIT="1" if path == "compiled" else "0")
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=REPO, timeout=duration_s + 300)
+    except subprocess.TimeoutExpired:
+        return {"ok": False, "reason": f"no result within {duration_s + 300:g} s"}
+    if proc.returncode != 0:
+        return {"ok": False, "reason": (proc.stderr.strip().splitlines() or ["no output"])[-1],
+                "stderr_tail": proc.stderr.strip()[-2000:]}
+    try:
+        out: dict[str, Any] = json.loads(proc.stdout)
+    except json.JSONDecodeError:
+        return {"ok": False, "reason": "no JSON on stdout", "stdout_tail": proc.stdout[-1000:]}
+    out["ok"] = True
+    return out
+
+
+def _compare(ours: dict[str, Any], c: dict[str, Any]) -> dict[str, Any]:
+    """Our missed fraction against the C loop's: ratio (or its lower bound) and the ≤ 2× target."""
+    if not ours.get("ok"):
+        return {"missed_ratio_ours_to_c": None, "missed_ratio_target": {"target": MISSED_RATIO_TARGET, "met": None}}
+    r = _ratio(ours["missed_fraction"], c.get("missed_fraction"))
+    out: dict[str, Any] = {"missed_ratio_ours_to_c": r}
+    if c.get("missed_fraction") == 0 and c.get("deadlines"):
+        # the C loop missed none: the ratio is at least ours ÷ (one missed period of its run)
+        out["missed_ratio_lower_bound"] = ours["missed_fraction"] * float(c["deadlines"])
+    out["missed_ratio_target"] = {"target": MISSED_RATIO_TARGET, "met": _met(r, ours["missed_fraction"], c)}
+    return out
+
+
+def targets(results: dict[str, Any]) -> list[dict[str, Any]]:
+    """issue 9's ``run`` targets with both paths' values; ``met`` is the compiled path's."""
+    rows: list[dict[str, Any]] = []
+    by_rate = {e["rate_hz"]: e for e in results["runs"]}
+    ten = by_rate.get(10_000.0)
+    if ten is not None:
+        for key, stat, target in (("tick_compute_median", "median_us", TICK_MEDIAN_TARGET_US),
+                                  ("tick_compute_p99", "p99_us", TICK_P99_TARGET_US)):
+            vals = {p: ((ten["loop"].get(p) or {}).get("tick_compute_us") or {}).get(stat) for p in PATHS}
+            after = vals["compiled"]
+            rows.append({"key": key, "what": f"`run` at 10 kHz, tick compute {stat.split('_')[0]}",
+                         "unit": "µs", "cmp": "<=", "target": target, **vals,
+                         "met": None if after is None else after <= target})
+    for rate, e in sorted(by_rate.items()):
+        vals = {p: e["compare"][p]["missed_ratio_ours_to_c"] if p in e["compare"] else None for p in PATHS}
+        rows.append({"key": f"missed_ratio_{int(rate)}", "unit": "× C loop", "cmp": "<=",
+                     "what": f"`run` at {rate / 1000:g} kHz, missed fraction ÷ C busy-wait loop's (same core)",
+                     "target": MISSED_RATIO_TARGET, **vals,
+                     "met": (e["compare"].get("compiled") or {}).get("missed_ratio_target", {}).get("met"),
+                     "c_missed_fraction": e["c_busywait"].get("missed_fraction"),
+                     "missed_fraction": {p: (e["loop"].get(p) or {}).get("missed_fraction") for p in PATHS}})
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--duration", type=float, default=30.0, help="seconds per rate (default 30)")
+    ap.add_argument("--duration", type=float, default=30.0, help="seconds per rate and path (default 30)")
     ap.add_argument("--rates", type=float, nargs="+", default=[10_000.0, 20_000.0, 50_000.0],
                     help="loop rates, Hz (default 10, 20 and 50 kHz)")
-    ap.add_argument("--controller", default="artdic", help="controller (default artdic)")
+    ap.add_argument("--controller", default=None, help="controller (default: paper-cosine's, aretdic)")
+    ap.add_argument("--paths", nargs="+", choices=PATHS, default=list(PATHS),
+                    help="compiled and/or interpreted (PUNCTURE_RT_JIT=0), each in a subprocess (default both)")
     ap.add_argument("--no-rt", action="store_true", help="skip the real-time setup")
     ap.add_argument("--no-cyclictest", action="store_true", help="do not run cyclictest")
     ap.add_argument("--no-c", action="store_true", help="do not build and run the C busy-wait loop")
     ap.add_argument("--markdown", action="store_true", help="also print README table rows (on stderr)")
     ap.add_argument("--out-dir", type=Path, default=None, help="keep the recordings here (default: temp dir)")
+    ap.add_argument("--child-loop", type=float, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if not args.duration > 0 or any(not r > 0 for r in args.rates):
+        print("bench_loop: --duration and --rates must be > 0", file=sys.stderr)
+        return 2
 
-    import os
+    if args.child_loop is not None:  # one run on this process's path (see run_loop_on)
+        with tempfile.TemporaryDirectory() as tmp:
+            res = run_loop(args.child_loop, args.duration, args.controller, args.out_dir or Path(tmp),
+                           rt=not args.no_rt)
+        json.dump(res, sys.stdout, default=str)
+        sys.stdout.write("\n")
+        return 0
 
     cpu = max(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
     results: dict[str, Any] = {"duration_s": args.duration, "controller": args.controller, "cpu": cpu,
                                "nproc": os.cpu_count(), "loadavg_1min": os.getloadavg()[0],
-                               "rt_throttling": _rt_throttling(), "runs": []}
+                               "rt_throttling": _rt_throttling(), "paths": args.paths,
+                               "command": "scripts/bench_loop.py " + " ".join(sys.argv[1:]), "runs": []}
     with tempfile.TemporaryDirectory() as tmp:
         out_dir = args.out_dir or Path(tmp)
         out_dir.mkdir(parents=True, exist_ok=True)
         exe, build = (None, {"built": False, "reason": "--no-c"}) if args.no_c else build_busywait(Path(tmp))
         results["c_loop_build"] = build
         for rate in args.rates:
-            ours = run_loop(rate, args.duration, args.controller, out_dir, rt=not args.no_rt)
-            entry: dict[str, Any] = {"rate_hz": rate, "loop": ours}
+            entry: dict[str, Any] = {"rate_hz": rate, "loop": {}, "compare": {}}
+            print(f"bench_loop: {rate / 1000:g} kHz, C busy-wait loop ...", file=sys.stderr, flush=True)
             c = run_busywait(exe, build, rate, args.duration, cpu)
             entry["c_busywait"] = c
-            entry["missed_ratio_ours_to_c"] = _ratio(ours["missed_fraction"], c.get("missed_fraction"))
-            if c.get("missed_fraction") == 0 and c.get("deadlines"):
-                # the C loop missed none: the ratio is at least ours ÷ (one missed period of its run)
-                entry["missed_ratio_lower_bound"] = ours["missed_fraction"] * float(c["deadlines"])
-            entry["missed_ratio_target"] = {"target": 2.0, "met": _met(entry["missed_ratio_ours_to_c"],
-                                                                        ours["missed_fraction"], c)}
+            for path in args.paths:
+                print(f"bench_loop: {rate / 1000:g} kHz, {path} path ...", file=sys.stderr, flush=True)
+                ours = run_loop_on(path, rate, args.duration, args.controller, out_dir, rt=not args.no_rt)
+                entry["loop"][path] = ours
+                entry["compare"][path] = _compare(ours, c)
             if not args.no_cyclictest:
                 ct = run_cyclictest(round(1e6 / rate), args.duration, cpu)
                 entry["cyclictest"] = ct
-                p99 = ours["lateness_us"]["p99"]
                 ct99 = ct.get("p99_us")
-                entry["p99_ratio_ours_to_cyclictest"] = (p99 / ct99) if p99 is not None and ct99 else None
-            if rate == 10_000.0:  # the issue's targets at 10 kHz
-                tick = ours["tick_compute_us"] or {}
-                ratio = entry.get("p99_ratio_ours_to_cyclictest")
-                entry["targets_10kHz"] = {
-                    "missed_fraction": {"value": ours["missed_fraction"], "target": 1e-4,
-                                        "met": ours["missed_fraction"] <= 1e-4},
-                    "median_tick_compute_us": {"value": tick.get("median_us"), "target": 15.0,
-                                               "met": (tick.get("median_us") or 1e9) <= 15.0},
-                    "p99_ratio_to_cyclictest": {"value": ratio, "target": 2.0,
-                                                "met": ratio is not None and ratio <= 2.0},
-                }
+                entry["p99_ratio_ours_to_cyclictest"] = {
+                    p: (o["lateness_us"]["p99"] / ct99) if o.get("ok") and o["lateness_us"]["p99"] is not None
+                    and ct99 else None for p, o in entry["loop"].items()}
             results["runs"].append(entry)
+    results["jit"] = next((o["jit"] for e in results["runs"] for p, o in e["loop"].items()
+                           if p == "compiled" and o.get("ok")), None)
+    results["targets"] = targets(results)
     json.dump(results, sys.stdout, indent=2, default=str)
     sys.stdout.write("\n")
     if args.markdown:
@@ -261,25 +349,26 @@ def _met(ratio: float | None, ours: float, c: dict[str, Any]) -> bool | None:
 
 
 def _markdown(results: dict[str, Any], args: argparse.Namespace) -> None:
-    """README rows of the missed-fraction comparison (stderr)."""
+    """README rows of the missed-fraction comparison (stderr); scripts/perf_table.py renders the full table."""
     cmd = f"`.venv/bin/python scripts/bench_loop.py --duration {args.duration:g} --markdown`"
     for e in results["runs"]:
         c = e["c_busywait"]
-        r = e["missed_ratio_ours_to_c"]
-        met = e["missed_ratio_target"]["met"]
-        ct = e.get("cyclictest") or {}
-        ctl = ct.get("late_by_a_period_fraction")
         c_txt = (f"C busy-wait {100 * c['missed_fraction']:.2f} %" if c.get("missed_fraction") is not None
                  else f"C loop not run ({c.get('reason')})")
-        lb = e.get("missed_ratio_lower_bound")
-        ratio_txt = (f"ratio {r:.2f}" if r is not None else
-                     f"ratio ≥ {lb:.0f} (the C loop missed none)" if lb else "ratio undefined")
-        verdict = {True: "met", False: "**not met**", None: "not measured"}[met]
-        print(f"| missed periods at {e['rate_hz'] / 1000:g} kHz, ours vs C busy-wait, same core, {args.duration:g} s "
-              f"each | ours {100 * e['loop']['missed_fraction']:.2f} %, {c_txt}: {ratio_txt} (target ≤ 2×, {verdict}); "
-              f"cyclictest late by ≥ 1 period: "
-              f"{'%.2f %%' % (100 * ctl) if ctl is not None else ct.get('reason', 'not run')} | {cmd} |",
-              file=sys.stderr)
+        for path, ours in e["loop"].items():
+            if not ours.get("ok"):
+                print(f"| missed periods at {e['rate_hz'] / 1000:g} kHz, {path} | failed: {ours.get('reason')} "
+                      f"| {cmd} |", file=sys.stderr)
+                continue
+            cmp_ = e["compare"][path]
+            r = cmp_["missed_ratio_ours_to_c"]
+            lb = cmp_.get("missed_ratio_lower_bound")
+            ratio_txt = (f"ratio {r:.2f}" if r is not None else
+                         f"ratio ≥ {lb:.0f} (the C loop missed none)" if lb else "ratio undefined")
+            verdict = {True: "met", False: "**not met**", None: "not measured"}[cmp_["missed_ratio_target"]["met"]]
+            print(f"| missed periods at {e['rate_hz'] / 1000:g} kHz, {path}, ours vs C busy-wait, same core, "
+                  f"{args.duration:g} s each | ours {100 * ours['missed_fraction']:.2f} %, {c_txt}: {ratio_txt} "
+                  f"(target ≤ 2×, {verdict}) | {cmd} |", file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -160,7 +160,18 @@ def child_lockstep(cfg_path: str, controller: str | None, repeat: int) -> dict[s
 
 def child_startup(cfg_path: str, duration_s: float) -> dict[str, Any]:
     """Import + first short simulate, then the same simulate again (s, from this process's start)."""
+    import numpy  # noqa: F401
+
+    t_numpy = time.perf_counter()
+    if os.environ.get("PUNCTURE_RT_JIT") != "0":
+        try:
+            import numba  # noqa: F401
+        except ImportError:
+            pass
+    t_numba = time.perf_counter()
     from puncture_rt import jit
+
+    t_jit = time.perf_counter()
     from puncture_rt.loop.lockstep import simulate
 
     t_import = time.perf_counter()
@@ -172,7 +183,10 @@ def child_startup(cfg_path: str, duration_s: float) -> dict[str, Any]:
     t3 = time.perf_counter()
     first, second = t2 - t1, t3 - t2
     return {"jit": jit.describe(), "numba_cache_dir": os.environ.get("NUMBA_CACHE_DIR"),
-            "import_s": t_import - _T0, "load_config_s": t1 - t_import, "first_simulate_s": first,
+            "import_s": t_import - _T0, "import_parts_s": {"numpy": t_numpy - _T0, "numba": t_numba - t_numpy,
+                                                           "puncture_rt.jit (its probe compile)": t_jit - t_numba,
+                                                           "the rest of puncture_rt": t_import - t_jit},
+            "load_config_s": t1 - t_import, "first_simulate_s": first,
             "second_simulate_s": second, "start_to_first_done_s": t2 - _T0,
             "import_plus_first_call_s": (t_import - _T0) + (first - second)}
 
