@@ -171,8 +171,10 @@ def run_loop(rate_hz: float, duration_s: float, controller: str | None, out_dir:
     s = run(cfg, controller=name, duration_s=duration_s, rate_hz=rate_hz, out_path=out, rt=rt).to_dict()
     t = s["timing"]
     parts = s.get("parts") or {}
+    from bench_sim import compiled_kernels  # this script's directory is on sys.path
+
     return {
-        "jit": jit.describe(), "controller": name.value,
+        "jit": jit.describe(), "compiled_kernels": compiled_kernels(), "controller": name.value,
         "rate_hz": s["rate_hz"], "duration_s": s["duration_s"], "final_state": s["final_state"],
         "fault": s["fault"], "stop_reason": s["stop_reason"],
         "lateness_us": {"p50": t.get("lateness_p50_us"), "p99": t.get("lateness_p99_us"),

@@ -20,11 +20,13 @@ ratios compare runs under the same load:
   import + first call is given for reference.
 * ``throughput`` (``--throughput``): a batch of whole paper-cosine runs without
   recording on the sweep runner (:class:`puncture_rt.sweep.runner.LocalRunner`,
-  ``--workers``, default 2), in simulated s per wall s. ``cold_pool`` includes the worker
-  processes' start (imports, JIT cache load); ``warm_pool`` is a second batch on the same
-  pool (the target's figure). The compiled path runs ``--runs`` tasks, the interpreted one
-  ``--runs-interpreted`` (it is ~100× slower); a rate does not depend on the count.
-  ``cpu_bound_estimate`` = workers × simulated s per CPU s: what an idle machine would show.
+  ``--workers``, default 2), in simulated s per wall s. ``cold_pool`` (1 run per worker)
+  includes the worker processes' start (imports, JIT cache load); ``warm_pool`` is a
+  second batch on the same pool (the target's figure), sized from the cold batch's rate
+  to take about ``--budget`` s (at most ``--runs`` runs), so both paths take a bounded
+  time although one is ~100× slower; a rate does not depend on the count.
+  ``cpu_bound_estimate`` = workers × simulated s per busy worker s: what an idle machine
+  would show.
 
 ``targets`` lists issue 9's targets with both paths' values and ``met`` (compiled path).
 Numbers on this shared 2-core machine are pessimistic; ``loadavg_1min`` says how busy it was.
@@ -95,6 +97,26 @@ def _child(path: str, args: list[str], **extra_env: str) -> dict[str, Any]:
 # ---------------------------------------------------------------- child side (one path)
 
 
+def compiled_kernels() -> list[str]:
+    """The package's ``@njit`` functions that ran compiled in this process (a compiled signature).
+
+    ``jit.ENABLED`` only says numba is on; this says which kernels the measured code
+    really ran compiled (empty: the hot path did not reach any kernel).
+    """
+    try:
+        from numba.core.registry import CPUDispatcher
+    except ImportError:
+        return []
+    names = set()
+    for mod_name, mod in list(sys.modules.items()):
+        if not mod_name.startswith("puncture_rt") or mod is None:
+            continue
+        for attr, obj in list(vars(mod).items()):
+            if isinstance(obj, CPUDispatcher) and obj.signatures:
+                names.add(f"{obj.py_func.__module__}.{obj.py_func.__name__}")
+    return sorted(names)
+
+
 def _load(cfg_path: str) -> Any:
     from puncture_rt.config.loading import resolve
 
@@ -151,7 +173,8 @@ def child_lockstep(cfg_path: str, controller: str | None, repeat: int) -> dict[s
                     out.unlink()
     ticks = round(sim_s / cfg.run.gains.dt_s)
     med = {k: statistics.median(v) for k, v in runs.items()}
-    return {"jit": jit.describe(), "controller": name.value, "simulated_s": sim_s, "ticks": ticks,
+    return {"jit": jit.describe(), "compiled_kernels": compiled_kernels(), "controller": name.value,
+            "simulated_s": sim_s, "ticks": ticks,
             "repeat": repeat, "faults": sorted(faults),
             "realtime_factor_median": med, "realtime_factor_all": runs,
             "us_per_tick_median": {k: 1e6 * sim_s / v / ticks for k, v in med.items()},
@@ -191,40 +214,47 @@ def child_startup(cfg_path: str, duration_s: float) -> dict[str, Any]:
             "import_plus_first_call_s": (t_import - _T0) + (first - second)}
 
 
-def child_throughput(cfg_path: str, controller: str | None, runs: int, workers: int) -> dict[str, Any]:
-    """Simulated s per wall s of ``runs`` whole runs on the sweep runner, cold pool then warm pool."""
+def child_throughput(cfg_path: str, controller: str | None, max_runs: int, workers: int,
+                     budget_s: float) -> dict[str, Any]:
+    """Simulated s per wall s of whole runs on the sweep runner: a cold pool, then the same pool warm.
+
+    The cold batch is 1 run per worker (it includes the workers' start). The warm batch is
+    sized from the cold batch's rate to take about ``budget_s`` (at least 1 run per worker,
+    at most ``max_runs``), so that the same command measures the interpreted path (~1 s a
+    run) and the compiled one (~ms a run) in a bounded time.
+    """
     from puncture_rt import jit
     from puncture_rt.sweep.runner import LocalRunner, Outcome, Task
 
     cfg = _load(cfg_path)
     name = controller or cfg.run.controller.value
     run, rig = cfg.run.model_dump(mode="json"), cfg.rig.model_dump(mode="json")
+    per_run = cfg.run.scenario.duration_s
 
-    def batch(first_seed: int) -> list[Task]:
+    def batch(first_seed: int, n: int) -> list[Task]:
         return [Task(run=run, rig=rig, seed=first_seed + i, controller=name, rig_source=cfg.rig_source, key=i)
-                for i in range(runs)]
+                for i in range(n)]
 
     def figures(res: list[Outcome], wall: float) -> dict[str, Any]:
         sim = sum(o.ran_s for o in res)
         busy = sum(o.wall_s for o in res)  # the simulate calls' own wall time, summed over workers
-        return {"wall_s": wall, "simulated_s": sim, "sim_s_per_wall_s": sim / wall,
+        return {"runs": len(res), "wall_s": wall, "simulated_s": sim, "sim_s_per_wall_s": sim / wall,
                 "sim_s_per_worker_busy_s": sim / busy if busy > 0 else None,
                 "faults": sorted({o.fault or o.error or "" for o in res} - {""})}
 
     load0 = os.getloadavg()[0]
-    c0 = time.process_time()
+    n_cold = workers
     with LocalRunner(workers) as pool:
         t0 = time.perf_counter()
-        cold = figures(pool.map(batch(0)), time.perf_counter() - t0)
+        cold = figures(pool.map(batch(0, n_cold)), time.perf_counter() - t0)
+        n_warm = max(n_cold, min(max_runs, round(budget_s * cold["sim_s_per_wall_s"] / per_run)))
         t0 = time.perf_counter()
-        warm_res = pool.map(batch(runs))
+        warm_res = pool.map(batch(n_cold, n_warm))
         warm = figures(warm_res, time.perf_counter() - t0)
     busy = sum(o.wall_s for o in warm_res)
-    return {"jit": jit.describe(), "controller": name, "runs_per_batch": runs, "workers": workers,
-            "simulated_s_per_run": cfg.run.scenario.duration_s, "recording": False,
-            "cold_pool": cold, "warm_pool": warm,
+    return {"jit": jit.describe(), "controller": name, "workers": workers, "simulated_s_per_run": per_run,
+            "recording": False, "budget_s": budget_s, "max_runs": max_runs, "cold_pool": cold, "warm_pool": warm,
             "cpu_bound_estimate_sim_s_per_wall_s": (workers * warm["simulated_s"] / busy) if busy > 0 else None,
-            "parent_cpu_s": time.process_time() - c0,
             "loadavg_1min_start_end": [load0, os.getloadavg()[0]], "nproc": os.cpu_count()}
 
 
@@ -298,15 +328,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-startup", action="store_true", help="skip the JIT start-up part")
     ap.add_argument("--startup-duration", type=float, default=0.01, help="the short simulate, s (default 0.01)")
     ap.add_argument("--throughput", action="store_true", help="also measure the sweep throughput")
-    ap.add_argument("--runs", type=int, default=64, help="runs per throughput batch, compiled (default 64)")
-    ap.add_argument("--runs-interpreted", type=int, default=4,
-                    help="runs per throughput batch, interpreted (default 4)")
+    ap.add_argument("--runs", type=int, default=1000, help="most runs in the warm throughput batch (default 1000)")
+    ap.add_argument("--budget", type=float, default=10.0,
+                    help="wall time the warm throughput batch aims at, s (default 10; sizes the batch)")
     ap.add_argument("--workers", type=int, default=2, help="sweep workers (default 2)")
     ap.add_argument("--child", choices=("lockstep", "startup", "throughput"), help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
-    if a.repeat < 1 or a.runs < 1 or a.runs_interpreted < 1 or a.workers < 1 or not a.startup_duration > 0:
-        print("bench_sim: --repeat, --runs, --runs-interpreted and --workers must be >= 1, "
-              "--startup-duration > 0", file=sys.stderr)
+    if a.repeat < 1 or a.runs < 1 or a.workers < 1 or not a.startup_duration > 0 or not a.budget > 0:
+        print("bench_sim: --repeat, --runs and --workers must be >= 1, --startup-duration and --budget > 0",
+              file=sys.stderr)
         return 2
     if not Path(a.config).is_file():
         print(f"bench_sim: {a.config}: no such config file", file=sys.stderr)
@@ -316,7 +346,7 @@ def main(argv: list[str] | None = None) -> int:
     elif a.child == "startup":
         res = child_startup(a.config, a.startup_duration)
     elif a.child == "throughput":
-        res = child_throughput(a.config, a.controller, a.runs, a.workers)
+        res = child_throughput(a.config, a.controller, a.runs, a.workers, a.budget)
     else:
         res = parent(a)
     json.dump(res, sys.stdout, indent=2, default=str)
@@ -349,9 +379,9 @@ def parent(a: argparse.Namespace) -> dict[str, Any]:
     if a.throughput:
         tp: dict[str, Any] = {}
         for p in a.paths:
-            n = a.runs if p == "compiled" else a.runs_interpreted
-            print(f"bench_sim: throughput, {p} path, {n} runs x 2 batches ...", file=sys.stderr, flush=True)
-            tp[p] = _child(p, ["--child", "throughput", "--runs", str(n), "--workers", str(a.workers), *common])
+            print(f"bench_sim: throughput, {p} path ...", file=sys.stderr, flush=True)
+            tp[p] = _child(p, ["--child", "throughput", "--runs", str(a.runs), "--workers", str(a.workers),
+                               "--budget", str(a.budget), *common])
         tp["compiled_over_interpreted"] = _ratio(_get(tp, "compiled", "warm_pool", "sim_s_per_wall_s"),
                                                  _get(tp, "interpreted", "warm_pool", "sim_s_per_wall_s"))
         out["throughput"] = tp

@@ -12,7 +12,8 @@ import pytest
 from puncture_rt.analysis.spectrum import band_rms
 from puncture_rt.config.rig import RigConfig
 from puncture_rt.config.run import RunConfig
-from puncture_rt.sweep.runner import MAX_BATCH, LocalRunner, Outcome, Task, batches, run_task, tasks_for
+from puncture_rt.sweep.runner import (MAX_BATCH, LocalRunner, Outcome, Task, batches, run_batch, run_task,
+                                      tasks_for)
 
 RUN = RunConfig().model_dump(mode="json")
 RIG = RigConfig().model_dump(mode="json")
@@ -66,6 +67,18 @@ def test_batched_pool_equals_serial_runs() -> None:
     assert seen == list(range(1, 10))
     assert [dataclasses.replace(o, wall_s=0.0) for o in par] == [dataclasses.replace(o, wall_s=0.0) for o in serial]
     assert [o.force_rmse_uN for o in again] == [o.force_rmse_uN for o in serial[:3]]
+
+
+def test_batch_shares_a_rig_but_a_bad_rig_patch_is_still_that_task_s_error() -> None:
+    good = Task(run=RUN, rig=RIG, seed=1, controller="artdic", duration_s=0.02)
+    bad = dataclasses.replace(good, rig_patch={"sim.stage.resonance_hz": -5.0})
+    other = dataclasses.replace(good, seed=2, rig_patch={"sim.stage.resonance_hz": 110.0})
+    batch = run_batch([good, bad, other, good])
+    assert [o.error is None for o in batch] == [True, False, True, True]
+    assert batch[1].error is not None and "resonance_hz" in batch[1].error
+    alone = [run_task(t) for t in (good, bad, other, good)]
+    assert [(o.force_rmse_uN, o.error) for o in batch] == [(o.force_rmse_uN, o.error) for o in alone]
+    assert batch[2].force_rmse_uN != batch[0].force_rmse_uN  # the patched rig was not shared
 
 
 def test_band_rms_counts_only_content_above_the_cutoff() -> None:

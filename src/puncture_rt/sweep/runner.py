@@ -79,10 +79,18 @@ class Task:
     rig_patch: Mapping[str, Any] = field(default_factory=dict)
     m_tilde_over_m: float | None = None
 
-    def resolved(self) -> LoadedConfig:
-        """The task's configuration, validated (raises ConfigError for a bad patch)."""
-        rig = validate(RigConfig, apply_patch(dict(self.rig), self.rig_patch),
-                       source=self.rig_source or "<sweep task rig>")
+    def resolved_rig(self) -> RigConfig:
+        """The task's rig table with its patch, validated (raises ConfigError)."""
+        return validate(RigConfig, apply_patch(dict(self.rig), self.rig_patch),
+                        source=self.rig_source or "<sweep task rig>")
+
+    def resolved(self, *, rig: RigConfig | None = None) -> LoadedConfig:
+        """The task's configuration, validated (raises ConfigError for a bad patch).
+
+        ``rig``: :meth:`resolved_rig`, already validated (tasks of a batch share it).
+        """
+        if rig is None:
+            rig = self.resolved_rig()
         data = apply_patch(dict(self.run), self.patch)
         if self.m_tilde_over_m is not None:
             if rig.sim is None:
@@ -172,13 +180,16 @@ def measure(samples: Any, dt_s: float) -> tuple[float, float, float, float, floa
             band_rms(u, dt_s), len(s) * dt_s)
 
 
-def run_task(task: Task) -> Outcome:
-    """Simulate one task in lockstep and measure it (never raises for a bad candidate)."""
+def run_task(task: Task, *, rig: RigConfig | None = None) -> Outcome:
+    """Simulate one task in lockstep and measure it (never raises for a bad candidate).
+
+    ``rig``: the task's :meth:`Task.resolved_rig`, when the caller has it already.
+    """
     from puncture_rt.loop.lockstep import simulate
 
     name = str(task.controller or task.run.get("controller", ControllerName.ARETDIC.value))
     try:
-        cfg = task.resolved()
+        cfg = task.resolved(rig=rig)
     except ConfigError as exc:
         nan = math.nan
         return Outcome(task.key, task.rig_source, task.seed, name, nan, nan, nan, nan, None, None, 0.0,
@@ -195,8 +206,24 @@ def run_task(task: Task) -> Outcome:
 
 
 def run_batch(tasks: Sequence[Task]) -> list[Outcome]:
-    """:func:`run_task` over ``tasks`` in order, in one call (one worker round trip for the batch)."""
-    return [run_task(t) for t in tasks]
+    """:func:`run_task` over ``tasks`` in order, in one call (one worker round trip for the batch).
+
+    Tasks on the same rig table and rig patch share one validated (frozen) RigConfig: the
+    validation costs about as much as a short compiled run. A rig that does not validate is
+    left to :func:`run_task`, which turns it into the task's error outcome as usual.
+    """
+    rigs: dict[tuple[int, str, str], RigConfig] = {}  # id() is stable: ``tasks`` holds every table
+    out = []
+    for t in tasks:
+        key = (id(t.rig), t.rig_source, repr(sorted(t.rig_patch.items())))
+        rig = rigs.get(key)
+        if rig is None:
+            try:
+                rig = rigs[key] = t.resolved_rig()
+            except ConfigError:
+                rig = None
+        out.append(run_task(t, rig=rig))
+    return out
 
 
 #: Largest batch sent to one worker at once (progress is reported per finished batch).

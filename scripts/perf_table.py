@@ -1,0 +1,256 @@
+#!/usr/bin/env python3
+"""Regenerate the README's performance table from scripts/bench_sim.py and scripts/bench_loop.py.
+
+Runs both benchmarks once (each measures the compiled and the interpreted path side by
+side, in its own subprocesses), then rewrites the part of README.md between
+``<!-- perf-table:begin -->`` and ``<!-- perf-table:end -->``: one row per issue 9 target
+(what, before = interpreted, after = compiled, target, met?, the command that measured
+it), a few rows of context without a target, and a line saying when, on how many cores
+and under what load it was measured. No figure in it is typed by hand.
+
+The default durations are modest so that the whole run takes a few minutes on this
+2-core machine (more under load):
+
+* bench_sim: ``--repeat 3`` lockstep runs per path and mode (6 s scenario each), the JIT
+  start-up (3 short subprocesses), ``--throughput`` on 2 workers with a warm batch sized to
+  take about 10 s per path;
+* bench_loop: ``--duration 3`` s per rate (10, 20, 50 kHz) and path, plus the C loop and
+  cyclictest for as long.
+
+Usage::
+
+    .venv/bin/python scripts/perf_table.py                 # measure, rewrite README.md
+    .venv/bin/python scripts/perf_table.py --json          # also print everything as JSON
+    .venv/bin/python scripts/perf_table.py --no-write      # print the table, leave README.md
+    .venv/bin/python scripts/perf_table.py --sim-json s.json --loop-json l.json   # render saved output
+
+Exit code 2 with a one-line message when README.md lacks the markers, a saved JSON file
+cannot be read, or a benchmark fails.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[1]
+BEGIN = "<!-- perf-table:begin -->"
+END = "<!-- perf-table:end -->"
+
+SIM_ARGS = ["--repeat", "3", "--throughput", "--budget", "10", "--workers", "2"]
+LOOP_ARGS = ["--duration", "3"]
+
+
+class TableError(Exception):
+    """A one-line reason the table cannot be made (exit code 2)."""
+
+
+# ---------------------------------------------------------------- rendering (pure: tested on canned JSON)
+
+
+def fmt(v: float | None, unit: str = "") -> str:
+    """A figure with 3 significant digits (no exponent below 1e6), or "—"."""
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "—"
+    if math.isinf(v):
+        return "∞"
+    a = abs(v)
+    if a >= 1e6:
+        s = f"{v:.3g}"
+    elif a >= 100:
+        s = f"{v:.0f}"
+    elif a >= 10:
+        s = f"{v:.1f}"
+    elif a >= 1:
+        s = f"{v:.2f}"
+    elif a == 0:
+        s = "0"
+    else:
+        s = f"{v:.3g}"
+    return f"{s} {unit}".strip() if unit else s
+
+
+def _cmp_text(cmp: str, target: float, unit: str) -> str:
+    return f"{'≥' if cmp == '>=' else '≤'} {fmt(target, unit)}"
+
+
+def _met_text(met: bool | None) -> str:
+    return {True: "met", False: "**not met**", None: "not measured"}[met]
+
+
+def _get(d: Any, *keys: str | int) -> Any:
+    cur = d
+    for k in keys:
+        if isinstance(cur, dict) and k in cur:
+            cur = cur[k]
+        elif isinstance(cur, list) and isinstance(k, int) and -len(cur) <= k < len(cur):
+            cur = cur[k]
+        else:
+            return None
+    return cur
+
+
+def _bench_cmd(script: str, args: Sequence[str], src: dict[str, Any]) -> str:
+    """The command that produced ``src``: as it recorded itself, else ``script args``."""
+    cmd = src.get("command") or f"scripts/{script} {' '.join(args)}"
+    return f"`.venv/bin/python {cmd.strip()}`"
+
+
+def rows(sim: dict[str, Any], loop: dict[str, Any], sim_args: Sequence[str] = SIM_ARGS,
+         loop_args: Sequence[str] = LOOP_ARGS) -> list[dict[str, Any]]:
+    """The table's rows, from the two benchmarks' JSON: targets first, then context rows.
+
+    Each row: what, before (interpreted), after (compiled), target, met (bool or None; None
+    for a context row or a figure that was not measured), command.
+    """
+    sim_cmd, loop_cmd = _bench_cmd("bench_sim.py", sim_args, sim), _bench_cmd("bench_loop.py", loop_args, loop)
+    compiled_on = bool(_get(sim, "jit", "compiled")) or bool(_get(loop, "jit", "compiled"))
+    out: list[dict[str, Any]] = []
+    for src, cmd in ((sim, sim_cmd), (loop, loop_cmd)):
+        for t in src.get("targets") or []:
+            unit = t["unit"]
+            after = fmt(t.get("compiled"), unit) if compiled_on else "compiled path off"
+            out.append({"what": t["what"], "before": fmt(t.get("interpreted"), unit), "after": after,
+                        "target": _cmp_text(t["cmp"], t["target"], unit),
+                        "met": t.get("met") if compiled_on else None, "command": cmd, "is_target": True})
+    # context: no target, but what a reader needs to read the targets
+    st = sim.get("startup") or {}
+    if st:
+        out.append({"what": "JIT start-up, cold cache (compiling once: first run minus warm run)",
+                    "before": "—", "after": fmt(st.get("cold_s"), "s"), "target": "report", "met": None,
+                    "command": sim_cmd, "is_target": False})
+        out.append({"what": "start-up, import + first call (the warm JIT figure's interpreted counterpart)",
+                    "before": fmt(st.get("interpreted_import_plus_first_call_s"), "s"),
+                    "after": fmt(st.get("warm_s"), "s"), "target": "—", "met": None, "command": sim_cmd,
+                    "is_target": False})
+    for key, label in (("rig_read_write_us", "rig read + write"), ("controller_step_us", "controller step")):
+        b, a = _get(sim, "lockstep", "interpreted", "parts_us", key), _get(sim, "lockstep", "compiled", "parts_us", key)
+        if b is not None or a is not None:
+            out.append({"what": f"one {label} called from Python, mean", "before": fmt(b, "µs"),
+                        "after": fmt(a, "µs"), "target": "—", "met": None, "command": sim_cmd, "is_target": False})
+    for e in loop.get("runs") or []:
+        rate = f"{e['rate_hz'] / 1000:g} kHz"
+        mf = {p: _get(e, "loop", p, "missed_fraction") for p in ("interpreted", "compiled")}
+        c_mf = _get(e, "c_busywait", "missed_fraction")
+        out.append({"what": f"`run` at {rate}: periods missed (C busy-wait loop: "
+                            f"{fmt(100 * c_mf, '%') if c_mf is not None else 'not run'})",
+                    "before": fmt(100 * mf["interpreted"], "%") if mf["interpreted"] is not None else "—",
+                    "after": fmt(100 * mf["compiled"], "%") if mf["compiled"] is not None else "—",
+                    "target": "—", "met": None, "command": loop_cmd, "is_target": False})
+        p99 = {p: _get(e, "loop", p, "lateness_us", "p99") for p in ("interpreted", "compiled")}
+        ct = _get(e, "cyclictest", "p99_us")
+        out.append({"what": f"`run` at {rate}: lateness p99 (cyclictest p99: "
+                            f"{fmt(ct, 'µs') if ct is not None else 'not run'})",
+                    "before": fmt(p99["interpreted"], "µs"), "after": fmt(p99["compiled"], "µs"),
+                    "target": "—", "met": None, "command": loop_cmd, "is_target": False})
+    return out
+
+
+def _cell(s: str) -> str:
+    return s.replace("|", "\\|").replace("\n", " ")
+
+
+def render(sim: dict[str, Any], loop: dict[str, Any], sim_args: Sequence[str] = SIM_ARGS,
+           loop_args: Sequence[str] = LOOP_ARGS, measured_at: str | None = None) -> str:
+    """The markdown block that goes between the markers (table + provenance line)."""
+    lines = ["| what | before (interpreted) | after (compiled) | target | met? | command |",
+             "|---|---|---|---|---|---|"]
+    for r in rows(sim, loop, sim_args, loop_args):
+        met = _met_text(r["met"]) if r["is_target"] else "—"
+        lines.append("| " + " | ".join(_cell(x) for x in (r["what"], r["before"], r["after"], r["target"], met,
+                                                            r["command"])) + " |")
+    jit = _get(sim, "jit") or _get(loop, "jit") or {}
+    kernels = _get(sim, "lockstep", "compiled", "compiled_kernels")
+    if jit.get("compiled") and kernels == []:
+        path = (f"numba {jit.get('numba')} on, but **no kernel ran compiled** in the lockstep run: "
+                f"the after column measures the interpreted hot path")
+    elif jit.get("compiled"):
+        n = f"; {len(kernels)} kernels ran compiled in the lockstep run" if kernels is not None else ""
+        path = f"compiled with numba {jit.get('numba')}{n}"
+    else:
+        path = f"**the compiled path was off** ({jit.get('reason') or 'unknown'}): the after column is not measured"
+    loads = [x for x in (_get(sim, "loadavg_1min_start"), _get(sim, "loadavg_1min_end"),
+                         _get(loop, "loadavg_1min")) if x is not None]
+    load = f"1-min load average {min(loads):.1f}–{max(loads):.1f}" if loads else "load not recorded"
+    nproc = _get(sim, "nproc") or _get(loop, "nproc")
+    when = f"{measured_at}, " if measured_at else ""
+    lines += ["", f"Generated by `.venv/bin/python scripts/perf_table.py` ({when}{nproc} cores, {load}; "
+              f"{path}). Before and after are measured in the same invocation, one after the other, "
+              f"each path in its own process. \"met?\" judges the compiled path."]
+    return "\n".join(lines)
+
+
+def splice(readme: str, block: str, *, source: str = "README.md") -> str:
+    """``readme`` with the text between the markers replaced by ``block``."""
+    i, j = readme.find(BEGIN), readme.find(END)
+    if i < 0 or j < 0 or j < i:
+        raise TableError(f"{source}: no '{BEGIN}' ... '{END}' markers (add them where the table goes)")
+    return readme[:i + len(BEGIN)] + "\n" + block + "\n" + readme[j:]
+
+
+# ---------------------------------------------------------------- measuring
+
+
+def _run_bench(script: str, args: Sequence[str]) -> dict[str, Any]:
+    cmd = [sys.executable, str(REPO / "scripts" / script), *args]
+    print(f"perf_table: {' '.join(cmd[1:])} ...", file=sys.stderr, flush=True)
+    proc = subprocess.run(cmd, stdout=subprocess.PIPE, text=True, cwd=REPO)  # stderr: its progress, to ours
+    if proc.returncode != 0:
+        raise TableError(f"scripts/{script} failed with exit code {proc.returncode}")
+    try:
+        out: dict[str, Any] = json.loads(proc.stdout)
+    except json.JSONDecodeError as exc:
+        raise TableError(f"scripts/{script} printed no JSON ({exc})") from None
+    return out
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        out: dict[str, Any] = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise TableError(f"{path}: cannot read benchmark JSON ({exc})") from None
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    ap.add_argument("--readme", type=Path, default=REPO / "README.md")
+    ap.add_argument("--json", action="store_true", help="print the benchmarks' JSON and the rows on stdout")
+    ap.add_argument("--no-write", action="store_true", help="print the table instead of rewriting the README")
+    ap.add_argument("--sim-json", type=Path, help="render this saved bench_sim.py output instead of measuring")
+    ap.add_argument("--loop-json", type=Path, help="render this saved bench_loop.py output instead of measuring")
+    a = ap.parse_args(argv)
+    try:
+        if not a.no_write:  # refuse before minutes of measuring, not after
+            if not a.readme.is_file():
+                raise TableError(f"{a.readme}: no such file")
+            splice(a.readme.read_text(encoding="utf-8"), "", source=str(a.readme))
+        sim = _read_json(a.sim_json) if a.sim_json else _run_bench("bench_sim.py", SIM_ARGS)
+        loop = _read_json(a.loop_json) if a.loop_json else _run_bench("bench_loop.py", LOOP_ARGS)
+        block = render(sim, loop, measured_at=time.strftime("%Y-%m-%d", time.gmtime()))
+        if a.no_write:
+            if not a.json:
+                print(block)
+        else:
+            text = a.readme.read_text(encoding="utf-8")
+            a.readme.write_text(splice(text, block, source=str(a.readme)), encoding="utf-8")
+            print(f"perf_table: {a.readme} updated", file=sys.stderr)
+    except TableError as exc:
+        print(f"perf_table: {exc}", file=sys.stderr)
+        return 2
+    if a.json:
+        json.dump({"rows": rows(sim, loop), "bench_sim": sim, "bench_loop": loop, "markdown": block},
+                  sys.stdout, indent=2, default=str)
+        sys.stdout.write("\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
