@@ -199,23 +199,11 @@ MISSED_RATIO_TARGET = 2.0
 def run_loop_on(path: str, rate_hz: float, duration_s: float, controller: str | None, out_dir: Path,
                 rt: bool) -> dict[str, Any]:
     """:func:`run_loop` in a subprocess on ``path`` (``PUNCTURE_RT_JIT`` is read once per process)."""
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--child-loop", str(rate_hz), "--duration", str(duration_s),
-           "--out-dir", str(out_dir)] + (["--controller", controller] if controller else []) + \
-        (["--no-rt"] if not rt else [])
-    env = dict(os.environ, PUNCTURE_RT_JIT="1" if path == "compiled" else "0")
-    try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=REPO, timeout=duration_s + 300)
-    except subprocess.TimeoutExpired:
-        return {"ok": False, "reason": f"no result within {duration_s + 300:g} s"}
-    if proc.returncode != 0:
-        return {"ok": False, "reason": (proc.stderr.strip().splitlines() or ["no output"])[-1],
-                "stderr_tail": proc.stderr.strip()[-2000:]}
-    try:
-        out: dict[str, Any] = json.loads(proc.stdout)
-    except json.JSONDecodeError:
-        return {"ok": False, "reason": "no JSON on stdout", "stdout_tail": proc.stdout[-1000:]}
-    out["ok"] = True
-    return out
+    from bench_sim import run_on_path  # this script's directory is on sys.path
+
+    args = ["--child-loop", str(rate_hz), "--duration", str(duration_s), "--out-dir", str(out_dir)]
+    args += (["--controller", controller] if controller else []) + (["--no-rt"] if not rt else [])
+    return run_on_path(path, args, script=Path(__file__), timeout=duration_s + 300)
 
 
 def _compare(ours: dict[str, Any], c: dict[str, Any]) -> dict[str, Any]:

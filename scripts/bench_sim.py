@@ -13,7 +13,7 @@ ratios compare runs under the same load:
   the recorder's close left out) beside it. Each subprocess first runs a 10 ms simulate
   with and without recording, so the JIT's start-up is not in these figures.
 * ``startup``: a subprocess that imports the package and runs a short simulate
-  (``--startup-duration``, default 10 ms) twice. *warm* (the cache populated): import time
+  (``--startup-duration``, default 10 ms) twice; medians of ``--startup-repeat`` (2). *warm* (the cache populated): import time
   plus the extra cost of the first call over the second. *cold*: the same subprocess with
   an empty, fresh ``NUMBA_CACHE_DIR``; its time from start to the first finished
   simulate minus the warm one's, i.e. what compiling costs once. The interpreted path's
@@ -76,11 +76,19 @@ def _env(path: str, **extra: str) -> dict[str, str]:
     return env
 
 
-def _child(path: str, args: list[str], **extra_env: str) -> dict[str, Any]:
-    """Run this script in a subprocess on ``path`` with ``args``; its JSON (or why it failed)."""
-    cmd = [sys.executable, str(Path(__file__).resolve()), *args]
+def run_on_path(path: str, args: list[str], *, script: Path | None = None, timeout: float | None = None,
+                **extra_env: str) -> dict[str, Any]:
+    """Run ``script`` (default: this one) in a subprocess on ``path`` with ``args``; its JSON or why it failed.
+
+    The path is chosen once per process (``PUNCTURE_RT_JIT``), hence a subprocess per path.
+    """
+    cmd = [sys.executable, str((script or Path(__file__)).resolve()), *args]
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=_env(path, **extra_env), cwd=REPO)
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=_env(path, **extra_env), cwd=REPO,
+                              timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return {"ok": False, "reason": f"no result within {timeout:g} s"}
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         return {"ok": False, "reason": (proc.stderr.strip().splitlines() or ["no output"])[-1],
@@ -261,11 +269,11 @@ def child_throughput(cfg_path: str, controller: str | None, max_runs: int, worke
 # ---------------------------------------------------------------- parent side
 
 
-def _side_by_side(name: str, paths: list[str], args: list[str], **env: str) -> dict[str, Any]:
+def _side_by_side(name: str, paths: list[str], args: list[str]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for p in paths:
         print(f"bench_sim: {name}, {p} path ...", file=sys.stderr, flush=True)
-        out[p] = _child(p, args, **env)
+        out[p] = run_on_path(p, args)
     return out
 
 
@@ -273,25 +281,35 @@ def _ratio(a: float | None, b: float | None) -> float | None:
     return a / b if a is not None and b else None
 
 
-def _get(d: dict[str, Any], *keys: str) -> Any:
+def _get(d: dict[str, Any], *keys: str | int) -> Any:
     """``d[k1][k2]...`` or None when a level is missing (a failed or skipped part)."""
     cur: Any = d
     for k in keys:
-        if not isinstance(cur, dict) or k not in cur:
+        if isinstance(cur, dict) and k in cur:
+            cur = cur[k]
+        elif isinstance(cur, list) and isinstance(k, int) and k < len(cur):
+            cur = cur[k]
+        else:
             return None
-        cur = cur[k]
     return cur
 
 
-def startup_summary(cold: dict[str, Any], warm: dict[str, Any], interp: dict[str, Any]) -> dict[str, Any]:
-    """The start-up figures from the three subprocesses (see the module docstring)."""
-    cold_t, warm_t = _get(cold, "start_to_first_done_s"), _get(warm, "start_to_first_done_s")
-    interp_t = _get(interp, "start_to_first_done_s")
-    return {"cold_s": cold_t - warm_t if cold_t is not None and warm_t is not None else None,
-            "warm_s": _get(warm, "import_plus_first_call_s"),
+def _median_of(runs: list[dict[str, Any]], key: str) -> float | None:
+    vals = [r[key] for r in runs if isinstance(r.get(key), (int, float))]
+    return statistics.median(vals) if vals else None
+
+
+def startup_summary(cold: list[dict[str, Any]], warm: list[dict[str, Any]],
+                    interp: list[dict[str, Any]]) -> dict[str, Any]:
+    """The start-up figures (medians over the repeats) from the subprocesses (see the module docstring)."""
+    cold_t, warm_t = _median_of(cold, "start_to_first_done_s"), _median_of(warm, "start_to_first_done_s")
+    interp_t = _median_of(interp, "start_to_first_done_s")
+    return {"repeat": len(warm),
+            "cold_s": cold_t - warm_t if cold_t is not None and warm_t is not None else None,
+            "warm_s": _median_of(warm, "import_plus_first_call_s"),
             "warm_minus_interpreted_s": warm_t - interp_t if warm_t is not None and interp_t is not None else None,
-            "interpreted_import_plus_first_call_s": _get(interp, "import_plus_first_call_s"),
-            "cold_run": cold, "warm_run": warm, "interpreted_run": interp}
+            "interpreted_import_plus_first_call_s": _median_of(interp, "import_plus_first_call_s"),
+            "cold_runs": cold, "warm_runs": warm, "interpreted_runs": interp}
 
 
 def targets(out: dict[str, Any]) -> list[dict[str, Any]]:
@@ -327,6 +345,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-lockstep", action="store_true", help="skip the lockstep part")
     ap.add_argument("--no-startup", action="store_true", help="skip the JIT start-up part")
     ap.add_argument("--startup-duration", type=float, default=0.01, help="the short simulate, s (default 0.01)")
+    ap.add_argument("--startup-repeat", type=int, default=2,
+                    help="start-up measurements per kind (median; default 2)")
     ap.add_argument("--throughput", action="store_true", help="also measure the sweep throughput")
     ap.add_argument("--runs", type=int, default=1000, help="most runs in the warm throughput batch (default 1000)")
     ap.add_argument("--budget", type=float, default=10.0,
@@ -334,8 +354,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2, help="sweep workers (default 2)")
     ap.add_argument("--child", choices=("lockstep", "startup", "throughput"), help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
-    if a.repeat < 1 or a.runs < 1 or a.workers < 1 or not a.startup_duration > 0 or not a.budget > 0:
-        print("bench_sim: --repeat, --runs and --workers must be >= 1, --startup-duration and --budget > 0",
+    if a.repeat < 1 or a.runs < 1 or a.workers < 1 or a.startup_repeat < 1 or not a.startup_duration > 0 or not a.budget > 0:
+        print("bench_sim: --repeat, --runs, --workers and --startup-repeat must be >= 1, --startup-duration and --budget > 0",
               file=sys.stderr)
         return 2
     if not Path(a.config).is_file():
@@ -369,24 +389,26 @@ def parent(a: argparse.Namespace) -> dict[str, Any]:
         out["lockstep"] = ls
     if not a.no_startup and "compiled" in a.paths:
         st = ["--child", "startup", "--config", a.config, "--startup-duration", str(a.startup_duration)]
-        with tempfile.TemporaryDirectory(prefix="bench-numba-cache-") as cache:
-            print("bench_sim: JIT start-up, cold cache ...", file=sys.stderr, flush=True)
-            cold = _child("compiled", st, NUMBA_CACHE_DIR=cache)
-            print("bench_sim: JIT start-up, warm cache ...", file=sys.stderr, flush=True)
-            warm = _child("compiled", st, NUMBA_CACHE_DIR=cache)
-        interp = _child("interpreted", st)
+        cold, warm, interp = [], [], []
+        for i in range(a.startup_repeat):
+            print(f"bench_sim: JIT start-up {i + 1}/{a.startup_repeat}: cold cache, warm cache, interpreted ...",
+                  file=sys.stderr, flush=True)
+            with tempfile.TemporaryDirectory(prefix="bench-numba-cache-") as cache:  # empty, fresh each time
+                cold.append(run_on_path("compiled", st, NUMBA_CACHE_DIR=cache))
+                warm.append(run_on_path("compiled", st, NUMBA_CACHE_DIR=cache))  # the cache the cold run filled
+            interp.append(run_on_path("interpreted", st))
         out["startup"] = startup_summary(cold, warm, interp)
     if a.throughput:
         tp: dict[str, Any] = {}
         for p in a.paths:
             print(f"bench_sim: throughput, {p} path ...", file=sys.stderr, flush=True)
-            tp[p] = _child(p, ["--child", "throughput", "--runs", str(a.runs), "--workers", str(a.workers),
+            tp[p] = run_on_path(p, ["--child", "throughput", "--runs", str(a.runs), "--workers", str(a.workers),
                                "--budget", str(a.budget), *common])
         tp["compiled_over_interpreted"] = _ratio(_get(tp, "compiled", "warm_pool", "sim_s_per_wall_s"),
                                                  _get(tp, "interpreted", "warm_pool", "sim_s_per_wall_s"))
         out["throughput"] = tp
     out["loadavg_1min_end"] = os.getloadavg()[0]
-    for where in (("lockstep", "compiled"), ("startup", "warm_run"), ("throughput", "compiled")):
+    for where in (("lockstep", "compiled"), ("startup", "warm_runs", 0), ("throughput", "compiled")):
         out["jit"] = out["jit"] or _get(out, *where, "jit")  # what the "compiled" subprocesses really ran
     out["targets"] = targets(out)
     return out

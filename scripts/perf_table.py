@@ -123,8 +123,10 @@ def rows(sim: dict[str, Any], loop: dict[str, Any], sim_args: Sequence[str] = SI
     # context: no target, but what a reader needs to read the targets
     st = sim.get("startup") or {}
     if st:
+        cold = st.get("cold_s")
+        cold_txt = fmt(cold, "s") + (" (noise: the cold runs were faster)" if cold is not None and cold < 0 else "")
         out.append({"what": "JIT start-up, cold cache (compiling once: first run minus warm run)",
-                    "before": "—", "after": fmt(st.get("cold_s"), "s"), "target": "report", "met": None,
+                    "before": "—", "after": cold_txt, "target": "report", "met": None,
                     "command": sim_cmd, "is_target": False})
         out.append({"what": "start-up, import + first call (the warm JIT figure's interpreted counterpart)",
                     "before": fmt(st.get("interpreted_import_plus_first_call_s"), "s"),
