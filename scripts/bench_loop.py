@@ -301,11 +301,15 @@ def main(argv: list[str] | None = None) -> int:
     results["jit"] = next((o["jit"] for e in results["runs"] for p, o in e["loop"].items()
                            if p == "compiled" and o.get("ok")), None)
     results["targets"] = targets(results)
+    results["failed"] = [f"run at {e['rate_hz'] / 1000:g} kHz, {p} path: {o.get('reason')}"
+                         for e in results["runs"] for p, o in e["loop"].items() if not o.get("ok")]
     json.dump(results, sys.stdout, indent=2, default=str)
     sys.stdout.write("\n")
     if args.markdown:
         _markdown(results, args)
-    return 0
+    for f in results["failed"]:
+        print(f"bench_loop: {f}", file=sys.stderr)
+    return 1 if results["failed"] else 0  # the JSON is complete either way; 1 says a part has no figure
 
 
 def _rt_throttling() -> dict[str, Any]:

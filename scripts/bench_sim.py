@@ -371,7 +371,25 @@ def main(argv: list[str] | None = None) -> int:
         res = parent(a)
     json.dump(res, sys.stdout, indent=2, default=str)
     sys.stdout.write("\n")
-    return 0
+    failed = res.get("failed") or []
+    for f in failed:
+        print(f"bench_sim: {f}", file=sys.stderr)
+    return 1 if failed else 0  # the JSON is complete either way; 1 says a part has no figure
+
+
+def failures(out: dict[str, Any]) -> list[str]:
+    """``"<part> <path>: <reason>"`` for every subprocess that did not deliver its JSON."""
+    found: list[str] = []
+    for part in ("lockstep", "throughput"):
+        for p in PATHS:
+            r = _get(out, part, p)
+            if isinstance(r, dict) and r.get("ok") is False:
+                found.append(f"{part}, {p} path: {r.get('reason')}")
+    for kind in ("cold_runs", "warm_runs", "interpreted_runs"):
+        for r in _get(out, "startup", kind) or []:
+            if r.get("ok") is False:
+                found.append(f"start-up, {kind[:-5]}: {r.get('reason')}")
+    return found
 
 
 def parent(a: argparse.Namespace) -> dict[str, Any]:
@@ -411,6 +429,7 @@ def parent(a: argparse.Namespace) -> dict[str, Any]:
     for where in (("lockstep", "compiled"), ("startup", "warm_runs", 0), ("throughput", "compiled")):
         out["jit"] = out["jit"] or _get(out, *where, "jit")  # what the "compiled" subprocesses really ran
     out["targets"] = targets(out)
+    out["failed"] = failures(out)
     return out
 
 

@@ -149,3 +149,14 @@ def test_cli_bad_input_is_one_line_and_exit_2(tmp_path: Path) -> None:
                            str(tmp_path / "bad.json"), "--loop-json", str(tmp_path / "bad.json")],
                           capture_output=True, text=True)
     assert proc.returncode == 2 and "bad.json" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_a_failed_part_is_named_under_the_table_and_gets_no_figure() -> None:
+    sim = _sim()
+    sim["targets"][1]["compiled"] = None
+    sim["targets"][1]["met"] = None
+    sim["failed"] = ["lockstep, compiled path: AttributeError: boom"]
+    block = pt.render(sim, _loop())
+    assert "**No figure, the benchmark failed:** lockstep, compiled path: AttributeError: boom." in block
+    row = next(r for r in _table_rows(block) if r[0] == "lockstep, no recording")
+    assert row[2] == "—" and row[4] == "not measured"
