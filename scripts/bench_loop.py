@@ -13,8 +13,9 @@ loop's missed fraction and lateness; cyclictest's percentiles from its histogram
 fraction of its cycles late by a whole period; and per rate the ratios our missed
 fraction ÷ the C loop's (issue 9: ≤ 2) and our p99 lateness ÷ cyclictest's p99, for each
 path. The tick compute time is the loop's own per-tick measurement (``parts.tick`` of
-the run summary: from the tick's start to its return, every tick); issue 9 asks for a
-median ≤ 5 µs and a p99 ≤ 15 µs at 10 kHz. ``targets`` lists the targets with both paths'
+the run summary: from the tick's start to its return, every tick; the loop times the
+tick alone unless ``--parts`` asks for the parts as well, whose stamps would then count
+in it); issue 9 asks for a median ≤ 5 µs and a p99 ≤ 15 µs at 10 kHz. ``targets`` lists the targets with both paths'
 values; ``met`` is the compiled path's.
 
 The supervisor's watchdogs and limits are opened wide (and the sim's position range
@@ -147,12 +148,16 @@ def _late_fraction(ct: dict[str, Any], hist: dict[int, int], interval_us: int) -
     return late / total
 
 
-def run_loop(rate_hz: float, duration_s: float, controller: str | None, out_dir: Path, rt: bool) -> dict[str, Any]:
+def run_loop(rate_hz: float, duration_s: float, controller: str | None, out_dir: Path, rt: bool,
+             parts: bool = False) -> dict[str, Any]:
     """One real-time run on the (widened) sim rig with recording; the timing part of its summary.
 
     ``tick_compute_us`` is the loop's own measurement (``loop/realtime.py``'s part timer,
     ``parts.tick``): wall time from the tick's start to its return, every tick, as a
-    0.5 µs-bin histogram (median and p99 to ±0.25 µs).
+    0.5 µs-bin histogram (median and p99 to ±0.25 µs). Without ``parts`` the loop times
+    the whole tick alone (``timing="tick"``); with it, the read/control/write/hand-off
+    stamps (about 10 clock reads and 4 histogram updates, interpreted) are inside the
+    tick's figure too.
     """
     from puncture_rt import jit
     from puncture_rt.config.controller import ControllerName
@@ -168,9 +173,10 @@ def run_loop(rate_hz: float, duration_s: float, controller: str | None, out_dir:
     cfg = LoadedConfig(run=run_cfg, rig=rig, run_source=str(path), rig_source="sim rig with sensor headroom")
     name = ControllerName(controller or cfg.run.controller)
     out = out_dir / f"bench-{int(rate_hz)}.mcap"
-    s = run(cfg, controller=name, duration_s=duration_s, rate_hz=rate_hz, out_path=out, rt=rt).to_dict()
+    s = run(cfg, controller=name, duration_s=duration_s, rate_hz=rate_hz, out_path=out, rt=rt,
+            timing=True if parts else "tick").to_dict()
     t = s["timing"]
-    parts = s.get("parts") or {}
+    times = s.get("parts") or {}
     from bench_sim import compiled_kernels  # this script's directory is on sys.path
 
     return {
@@ -182,7 +188,8 @@ def run_loop(rate_hz: float, duration_s: float, controller: str | None, out_dir:
                         "mean": t.get("lateness_mean_us")},
         "ticks": t["ticks"], "missed_deadlines": t["missed_periods"], "late_ticks": t["late_ticks"],
         "missed_fraction": t["missed_periods"] / max(1, t["ticks"] + t["missed_periods"]),
-        "tick_compute_us": parts.get("tick"), "parts_us": {k: v for k, v in parts.items() if k != "tick"},
+        "tick_compute_us": times.get("tick"), "tick_compute_includes_part_stamps": parts,
+        "parts_us": {k: v for k, v in times.items() if k != "tick"} if parts else None,
         "samples_recorded": (s.get("io") or {}).get("samples_written"), "ring_drops": s["ring"]["sample_drops"],
         "recording_complete": s.get("recording_complete"), "rt_setup": s["rt_setup"],
     }
@@ -197,12 +204,13 @@ MISSED_RATIO_TARGET = 2.0
 
 
 def run_loop_on(path: str, rate_hz: float, duration_s: float, controller: str | None, out_dir: Path,
-                rt: bool) -> dict[str, Any]:
+                rt: bool, parts: bool) -> dict[str, Any]:
     """:func:`run_loop` in a subprocess on ``path`` (``PUNCTURE_RT_JIT`` is read once per process)."""
     from bench_sim import run_on_path  # this script's directory is on sys.path
 
     args = ["--child-loop", str(rate_hz), "--duration", str(duration_s), "--out-dir", str(out_dir)]
     args += (["--controller", controller] if controller else []) + (["--no-rt"] if not rt else [])
+    args += ["--parts"] if parts else []
     return run_on_path(path, args, script=Path(__file__), timeout=duration_s + 300)
 
 
@@ -256,6 +264,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-c", action="store_true", help="do not build and run the C busy-wait loop")
     ap.add_argument("--markdown", action="store_true", help="also print README table rows (on stderr)")
     ap.add_argument("--out-dir", type=Path, default=None, help="keep the recordings here (default: temp dir)")
+    ap.add_argument("--parts", action="store_true",
+                    help="also time read/control/write/hand-off (their stamps then count in the tick's time)")
     ap.add_argument("--child-loop", type=float, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if not args.duration > 0 or any(not r > 0 for r in args.rates):
@@ -265,7 +275,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.child_loop is not None:  # one run on this process's path (see run_loop_on)
         with tempfile.TemporaryDirectory() as tmp:
             res = run_loop(args.child_loop, args.duration, args.controller, args.out_dir or Path(tmp),
-                           rt=not args.no_rt)
+                           rt=not args.no_rt, parts=args.parts)
         json.dump(res, sys.stdout, default=str)
         sys.stdout.write("\n")
         return 0
@@ -287,7 +297,8 @@ def main(argv: list[str] | None = None) -> int:
             entry["c_busywait"] = c
             for path in args.paths:
                 print(f"bench_loop: {rate / 1000:g} kHz, {path} path ...", file=sys.stderr, flush=True)
-                ours = run_loop_on(path, rate, args.duration, args.controller, out_dir, rt=not args.no_rt)
+                ours = run_loop_on(path, rate, args.duration, args.controller, out_dir, rt=not args.no_rt,
+                                   parts=args.parts)
                 entry["loop"][path] = ours
                 entry["compare"][path] = _compare(ours, c)
             if not args.no_cyclictest:

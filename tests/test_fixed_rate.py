@@ -259,3 +259,13 @@ def test_remote_stop_over_zenoh_with_access_control(tmp_path, tolerant_rig) -> N
     rec = read_recording(out)
     stops = [e for e in rec.events if e["kind"] == "transition" and e["detail"].get("to") == "stopping"]
     assert stops and stops[0]["detail"]["reason"] == "remote"
+
+
+def test_tick_only_timing_times_the_tick_alone(tmp_path, tolerant_rig) -> None:
+    # scripts/bench_loop.py's tick compute figure: no part stamps inside the measured tick
+    summary = run(_cfg(rig=tolerant_rig), controller=ControllerName("artdic"), duration_s=0.3,
+                  out_path=tmp_path / "tick.mcap", rt=False, timing="tick")
+    assert summary.final_state == "finished", summary.fault
+    parts = summary["parts"]
+    assert parts["tick"]["count"] > 0 and parts["tick"]["median_us"] > 0
+    assert all(parts[p]["count"] == 0 for p in ("read", "control", "write", "handoff"))

@@ -26,7 +26,7 @@ import time
 from collections.abc import Callable
 from datetime import datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig
@@ -77,7 +77,7 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
         rate_hz: float | None = None, out_path: Path | None = None, record: bool = True,
         rt: bool = True, require_rt: bool = False, zenoh_config: str | None = None,
         zenoh_overrides: dict[str, Any] | None = None, arm_s: float = 0.05,
-        timing: bool = True, install_signals: bool = True, start_method: str = "spawn",
+        timing: bool | Literal["tick"] = True, install_signals: bool = True, start_method: str = "spawn",
         on_start: Callable[[dict[str, Any]], None] | None = None, wait_for_start: bool = False) -> RunSummary:
     """Run the scenario in real time and return the typed summary.
 
@@ -106,7 +106,8 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
     arm_s
         Time spent armed (sensors read, output safe) before the start, s.
     timing
-        Stamp per-part times (read, control, write, hand-off).
+        Stamp per-part times (read, control, write, hand-off) and the whole tick's;
+        ``"tick"``: the whole tick's alone, so that its figure holds no stamps of the parts.
     install_signals
         SIGINT/SIGTERM request an orderly stop (main thread only).
     on_start
@@ -167,8 +168,8 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
 
         ring = R.SharedRing.create(loop.ring_capacity, 256)  # the body adds the fault's black box
         timer = PartTimer(PART_NAMES)
-        trig = TimedRig(rig, timer) if timing else None
-        sink: Any = TimedSink(ring, timer) if timing else ring
+        trig = TimedRig(rig, timer) if timing is True else None
+        sink: Any = TimedSink(ring, timer) if timing is True else ring
         body = build_body(cfg, sink, controller=name, rig=trig if trig is not None else rig)  # type: ignore[arg-type]
         if duration_s is not None:
             body.seqn.limit_ns = round(duration_s * 1e9)
@@ -376,14 +377,15 @@ class _FixedRate:
     def run(self, tick: TickFn) -> None:
         trig = self.trig
         timer = self.timer
-        if trig is None or timer is None:
+        if timer is None:
             self.clock.run(tick)
             return
         pc = time.perf_counter_ns
 
         def timed(seq: int, k: int, t_ns: int, late: int, missed: int) -> bool:
             t = pc()
-            trig.t_start = t
+            if trig is not None:  # None: the tick is timed alone (timing="tick")
+                trig.t_start = t
             keep = tick(seq, k, t_ns, late, missed)
             timer.add(4, pc() - t)
             return keep
