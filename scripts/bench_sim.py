@@ -227,7 +227,8 @@ def child_throughput(cfg_path: str, controller: str | None, max_runs: int, worke
     """Simulated s per wall s of whole runs on the sweep runner: a cold pool, then the same pool warm.
 
     The cold batch is 1 run per worker (it includes the workers' start). The warm batch is
-    sized from the cold batch's rate to take about ``budget_s`` (at least 1 run per worker,
+    sized from the cold batch's runs (their own time, workers × simulated s per busy s) to
+    take about ``budget_s`` (at least 1 run per worker,
     at most ``max_runs``), so that the same command measures the interpreted path (~1 s a
     run) and the compiled one (~ms a run) in a bounded time.
     """
@@ -255,7 +256,9 @@ def child_throughput(cfg_path: str, controller: str | None, max_runs: int, worke
     with LocalRunner(workers) as pool:
         t0 = time.perf_counter()
         cold = figures(pool.map(batch(0, n_cold)), time.perf_counter() - t0)
-        n_warm = max(n_cold, min(max_runs, round(budget_s * cold["sim_s_per_wall_s"] / per_run)))
+        # from the runs' own time, not the cold wall (worker start would make a compiled batch far too small)
+        est = workers * (cold["sim_s_per_worker_busy_s"] or cold["sim_s_per_wall_s"])
+        n_warm = max(n_cold, min(max_runs, round(budget_s * est / per_run)))
         t0 = time.perf_counter()
         warm_res = pool.map(batch(n_cold, n_warm))
         warm = figures(warm_res, time.perf_counter() - t0)
