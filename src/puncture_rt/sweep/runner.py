@@ -208,8 +208,8 @@ def run_task(task: Task, *, rig: RigConfig | None = None) -> Outcome:
 def run_batch(tasks: Sequence[Task]) -> list[Outcome]:
     """:func:`run_task` over ``tasks`` in order, in one call (one worker round trip for the batch).
 
-    Tasks on the same rig table and rig patch share one validated (frozen) RigConfig: the
-    validation costs about as much as a short compiled run. A rig that does not validate is
+    Tasks on the same rig table and rig patch share one validated (frozen) RigConfig: its
+    validation takes milliseconds, not negligible beside a compiled run. A rig that does not validate is
     left to :func:`run_task`, which turns it into the task's error outcome as usual.
     """
     rigs: dict[tuple[int, str, str], RigConfig] = {}  # id() is stable: ``tasks`` holds every table
