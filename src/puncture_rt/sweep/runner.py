@@ -5,6 +5,12 @@ controller, duration), so the same task can go to another executor
 (:class:`~puncture_rt.sweep.ray_runner.RayRunner`) and come back as the same typed
 :class:`Outcome`. :func:`run_task` is the one place that
 turns a task into a simulation and its measurements.
+
+The pool sends tasks to its workers in batches (:func:`run_batch`, a few per worker),
+and its workers live as long as the runner: a compiled lockstep run of a few ms would
+otherwise be dwarfed by a pickling round trip per run and by each worker importing the
+package and loading the JIT cache again. Batching changes nothing in the results: each
+task is still one :func:`run_task`, outcomes come back in task order.
 """
 
 from __future__ import annotations
@@ -73,10 +79,18 @@ class Task:
     rig_patch: Mapping[str, Any] = field(default_factory=dict)
     m_tilde_over_m: float | None = None
 
-    def resolved(self) -> LoadedConfig:
-        """The task's configuration, validated (raises ConfigError for a bad patch)."""
-        rig = validate(RigConfig, apply_patch(dict(self.rig), self.rig_patch),
-                       source=self.rig_source or "<sweep task rig>")
+    def resolved_rig(self) -> RigConfig:
+        """The task's rig table with its patch, validated (raises ConfigError)."""
+        return validate(RigConfig, apply_patch(dict(self.rig), self.rig_patch),
+                        source=self.rig_source or "<sweep task rig>")
+
+    def resolved(self, *, rig: RigConfig | None = None) -> LoadedConfig:
+        """The task's configuration, validated (raises ConfigError for a bad patch).
+
+        ``rig``: :meth:`resolved_rig`, already validated (tasks of a batch share it).
+        """
+        if rig is None:
+            rig = self.resolved_rig()
         data = apply_patch(dict(self.run), self.patch)
         if self.m_tilde_over_m is not None:
             if rig.sim is None:
@@ -166,13 +180,16 @@ def measure(samples: Any, dt_s: float) -> tuple[float, float, float, float, floa
             band_rms(u, dt_s), len(s) * dt_s)
 
 
-def run_task(task: Task) -> Outcome:
-    """Simulate one task in lockstep and measure it (never raises for a bad candidate)."""
+def run_task(task: Task, *, rig: RigConfig | None = None) -> Outcome:
+    """Simulate one task in lockstep and measure it (never raises for a bad candidate).
+
+    ``rig``: the task's :meth:`Task.resolved_rig`, when the caller has it already.
+    """
     from puncture_rt.loop.lockstep import simulate
 
     name = str(task.controller or task.run.get("controller", ControllerName.ARETDIC.value))
     try:
-        cfg = task.resolved()
+        cfg = task.resolved(rig=rig)
     except ConfigError as exc:
         nan = math.nan
         return Outcome(task.key, task.rig_source, task.seed, name, nan, nan, nan, nan, None, None, 0.0,
@@ -186,6 +203,46 @@ def run_task(task: Task) -> Outcome:
     return Outcome(task.key, task.rig_source, task.seed, cfg.run.controller.value, rmse, fmax, prmse, hf,
                    fault.check if fault else None,
                    fault.t_ns * 1e-9 if fault else None, ran, planned, wall)
+
+
+def run_batch(tasks: Sequence[Task]) -> list[Outcome]:
+    """:func:`run_task` over ``tasks`` in order, in one call (one worker round trip for the batch).
+
+    Tasks on the same rig table and rig patch share one validated (frozen) RigConfig: its
+    validation takes milliseconds, not negligible beside a compiled run. A rig that does not validate is
+    left to :func:`run_task`, which turns it into the task's error outcome as usual.
+    """
+    rigs: dict[tuple[int, str, str], RigConfig] = {}  # id() is stable: ``tasks`` holds every table
+    out = []
+    for t in tasks:
+        key = (id(t.rig), t.rig_source, repr(sorted(t.rig_patch.items())))
+        rig = rigs.get(key)
+        if rig is None:
+            try:
+                rig = rigs[key] = t.resolved_rig()
+            except ConfigError:
+                rig = None
+        out.append(run_task(t, rig=rig))
+    return out
+
+
+#: Largest batch sent to one worker at once (progress is reported per finished batch).
+MAX_BATCH = 32
+
+
+def batches(n: int, workers: int) -> list[range]:
+    """Split task indices ``0..n-1`` into consecutive batches, about 4 per worker, at most MAX_BATCH long.
+
+    Several batches per worker keep the load balanced when runs differ in length (a faulting
+    candidate stops early) and keep the progress bar moving.
+    """
+    size = max(1, min(MAX_BATCH, math.ceil(n / (4 * max(1, workers)))))
+    return [range(i, min(n, i + size)) for i in range(0, n, size)]
+
+
+def _warm_worker() -> None:
+    """Pool initializer: import the simulation once per worker process, before its first batch."""
+    import puncture_rt.loop.lockstep  # noqa: F401  (imports the compiled kernels' modules)
 
 
 class Runner(Protocol):
@@ -204,6 +261,9 @@ class Runner(Protocol):
 
 class LocalRunner:
     """A process pool on this machine (``workers=1`` runs in this process, for tests).
+
+    Tasks go to the workers in batches (:func:`batches`); the worker processes are started
+    once, on the first :meth:`map`, and reused until :meth:`close`.
 
     Parameters
     ----------
@@ -232,12 +292,13 @@ class LocalRunner:
                 out[i] = run_task(t)
                 self._tick(progress)
         else:
-            if self._pool is None:
-                self._pool = ProcessPoolExecutor(max_workers=self.workers)
-            futs = {self._pool.submit(run_task, t): i for i, t in enumerate(tasks)}
+            if self._pool is None:  # kept for the runner's life: workers stay warm across map calls
+                self._pool = ProcessPoolExecutor(max_workers=self.workers, initializer=_warm_worker)
+            futs = {self._pool.submit(run_batch, [tasks[i] for i in b]): b for b in batches(len(tasks), self.workers)}
             for fut in as_completed(futs):
-                out[futs[fut]] = fut.result()
-                self._tick(progress)
+                for i, o in zip(futs[fut], fut.result()):
+                    out[i] = o
+                    self._tick(progress)
         return [o for o in out if o is not None]
 
     def _tick(self, progress: Progress | None) -> None:
