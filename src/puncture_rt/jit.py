@@ -37,6 +37,11 @@ FloatBuf = Any
 ENV_VAR = "PUNCTURE_RT_JIT"
 
 
+def _twice(x: float) -> float:
+    """The probe function: compiled once, then loaded from numba's cache at every import."""
+    return 2.0 * x
+
+
 def _probe() -> tuple[bool, str, Any]:
     """Decide the path: (compiled, why not, the numba module or None)."""
     if os.environ.get(ENV_VAR, "1").strip() == "0":
@@ -46,10 +51,11 @@ def _probe() -> tuple[bool, str, Any]:
     except Exception as exc:  # noqa: BLE001 - any import failure means: run interpreted
         return False, f"numba cannot be imported ({type(exc).__name__}: {exc})", None
     try:
-        def _twice(x: float) -> float:
-            return 2.0 * x
-
-        if numba.njit(cache=False)(_twice)(1.5) != 3.0:
+        try:
+            probe = numba.njit(cache=True)(_twice)
+        except RuntimeError:  # no writable cache location
+            probe = numba.njit(cache=False)(_twice)
+        if probe(1.5) != 3.0:
             return False, "numba compiled a probe function wrongly", None
     except Exception as exc:  # noqa: BLE001 - a broken LLVM or numba install
         return False, f"numba cannot compile ({type(exc).__name__}: {exc})", None
