@@ -9,6 +9,7 @@ clock with a ``late_tick`` fault).
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import pytest
 
@@ -19,11 +20,12 @@ from puncture_rt.config.run import SupervisorLimits
 from puncture_rt.hal.base import Measurement, Status
 from puncture_rt.loop.lockstep import simulate
 from puncture_rt.loop.supervisor import Supervisor
+from puncture_rt.recording.schema import SAMPLE_DTYPE
 
 
-def _sim(*overrides: str, duration_s: float = 0.6):
+def _sim(*overrides: str, duration_s: float = 0.6, block: bool = True):
     cfg = resolve("configs/paper-cosine.toml", overrides=["telemetry.enabled=false", *overrides])
-    return simulate(cfg, controller=ControllerName("artdic"), duration_s=duration_s)
+    return simulate(cfg, controller=ControllerName("artdic"), duration_s=duration_s, block=block)
 
 
 def _fault(kind: str, at_s: float = 0.2, duration_s: float = 0.05, value: float = 0.0) -> str:
@@ -122,22 +124,48 @@ def test_check_inputs_direct() -> None:
 def test_nonfinite_command_trips_instead_of_holding(monkeypatch: pytest.MonkeyPatch) -> None:
     """A reference (hence a command) that goes NaN at run time faults the run (issue 10).
 
-    Config can no longer give a NaN reference, so the trajectory is patched to turn NaN
-    50 ms into the phase; before, the NaN command was held at the last output every
-    tick and the run reported "finished".
+    Config can no longer give a NaN reference, so the position reference's parameters
+    (which the compiled tick reads) are made NaN 50 ms into the run, from the sink's
+    side; before, the NaN command was held at the last output every tick and the run
+    reported "finished".
     """
-    from puncture_rt.references import trajectory
+    from puncture_rt.loop import wiring
 
-    real_at = trajectory._Constant.at
+    real_build = wiring.build_body
 
-    def nan_later(self: trajectory._Constant, tau: float) -> tuple[float, float, float]:
-        return (math.nan, 0.0, 0.0) if tau > 0.05 else real_at(self, tau)
+    class Poisoner:
+        """The body's sink, which makes the position reference NaN after the sample of seq 500 (50 ms)."""
 
-    monkeypatch.setattr(trajectory._Constant, "at", nan_later)
-    res = _sim('scenario.phases[0].position={kind="constant", value=50.0}', duration_s=0.2)
+        def __init__(self, body: Any) -> None:
+            self.body, self.sink = body, body.sink
+
+        def _after(self, seq: int) -> None:
+            if seq == 500:
+                p = self.body.seqn.phases[0].position.params
+                for k in range(len(p)):
+                    p[k] = math.nan
+
+        def emit_row(self, raw: Any) -> None:
+            self.sink.emit_row(raw)
+            self._after(int(raw.view(SAMPLE_DTYPE)[0]["seq"]))
+
+        def emit(self, rec: tuple[Any, ...]) -> None:
+            self.sink.emit(rec)
+            self._after(int(rec[0]))
+
+        def event(self, *args: Any) -> None:
+            self.sink.event(*args)
+
+    def build(*args: Any, **kwargs: Any) -> Any:
+        body = real_build(*args, **kwargs)
+        body.sink = Poisoner(body)
+        return body
+
+    monkeypatch.setattr("puncture_rt.loop.lockstep.build_body", build)
+    res = _sim('scenario.phases[0].position={kind="constant", value=50.0}', duration_s=0.2, block=False)
     assert res.summary["final_state"] == "fault", res.summary
     assert res.summary["fault"]["check"] == "command_nonfinite"
-    assert res.summary["fault"]["seq"] <= 0.05 / 1e-4 + 3
+    assert 500 < res.summary["fault"]["seq"] <= 500 + 3
 
 
 def test_supervisor_flags_inf_command_at_next_check() -> None:

@@ -86,9 +86,9 @@ def njit(fn: F) -> F:
     if not ENABLED:
         return fn
     try:
-        return _numba.njit(cache=True, _nrt=False)(fn)  # type: ignore[no-any-return, unused-ignore]
+        return _numba.njit(cache=True, _nrt=False)(fn)
     except RuntimeError:  # no cache locator (source not in a file, or no writable place): compile per process
-        return _numba.njit(cache=False, _nrt=False)(fn)  # type: ignore[no-any-return, unused-ignore]
+        return _numba.njit(cache=False, _nrt=False)(fn)
 
 
 class Arena:

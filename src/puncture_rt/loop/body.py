@@ -121,6 +121,8 @@ class LoopBody:
         self._frc_pr: jit.FloatBuf = None
         self._ain = jit.zeros(AIN_SIZE)
         self._arena = arena
+        self._hw: Any = rig          # the rig itself (behind a timing proxy in `run`): see _place
+        self._backend: Any = None    # its DAQ backend
         self._offs = np.full(2 * N_CONTAINERS, -1, dtype=np.int64)
         self._rows = np.zeros(1, dtype=SAMPLE_DTYPE)
         self._raw = self._rows.view(np.uint8)
@@ -336,8 +338,9 @@ class LoopBody:
     def _place(self) -> bool:
         """Fill the offsets table of :func:`~puncture_rt.loop.kernel.sim_tick`; whether every container is in the arena."""
         ar = self._arena
-        self._hw = getattr(self.rig, "inner", self.rig)   # the rig itself, behind a timing proxy
-        backend = self._backend = getattr(self._hw, "backend", None)
+        self._hw = getattr(self.rig, "inner", self.rig)
+        backend: Any = getattr(self._hw, "backend", None)
+        self._backend = backend
         if ar is None or not hasattr(backend, "noise_f"):
             return False
         parts = {C_DST: backend.state, C_DPR: backend.params, C_PST: backend.physics.state,
@@ -425,7 +428,7 @@ class LoopBody:
         """Whether :meth:`run_block` can run now: compiled path, RUNNING, the simulated rig
         with no injected fault, and a block buffer to write into."""
         return (jit.ENABLED and self.lifecycle.state is State.RUNNING and not self.faults.enabled
-                and self._block_sink is not None and getattr(self.rig.backend, "fast_ok", False)
+                and self._block_sink is not None and getattr(self._backend, "fast_ok", False)
                 and self.seqn.index >= 0)
 
     @property
