@@ -297,7 +297,7 @@ def simulate(
         if recorder is not None:
             recorder.write_event(t_ns, seq, kind, detail)
 
-    sink = BlockSink(on_block, on_event)
+    sink = BlockSink(on_block, on_event, copy=keep_samples)
     body = build_body(cfg, sink, controller=name)
     phase_names = body.seqn.names
     run_ns = body.seqn.nominal_ns

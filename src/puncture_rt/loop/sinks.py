@@ -24,11 +24,15 @@ class BlockSink:
         samples (pending samples are flushed first).
     block
         Records per block.
+    copy
+        Hand on copies (the consumer keeps the blocks); False lends the buffer itself,
+        valid until ``on_block`` returns (a recorder that only writes it out).
     """
 
-    __slots__ = ("_buf", "_raw", "_size", "_n", "_on_block", "_on_event", "count")
+    __slots__ = ("_buf", "_raw", "_size", "_copy", "_n", "_on_block", "_on_event", "count")
 
-    def __init__(self, on_block: BlockFn, on_event: EventFn, *, block: int = 4096) -> None:
+    def __init__(self, on_block: BlockFn, on_event: EventFn, *, block: int = 4096, copy: bool = True) -> None:
+        self._copy = copy
         self._buf = np.zeros(block, dtype=SAMPLE_DTYPE)
         self._raw = self._buf.view(np.uint8)
         self._size = SAMPLE_DTYPE.itemsize
@@ -44,7 +48,7 @@ class BlockSink:
         n += 1
         self.count += 1
         if n == len(self._buf):
-            self._on_block(self._buf.copy())
+            self._on_block(self._buf.copy() if self._copy else self._buf)
             n = 0
         self._n = n
 
@@ -56,7 +60,7 @@ class BlockSink:
         n += 1
         self.count += 1
         if n == len(self._buf):
-            self._on_block(self._buf.copy())
+            self._on_block(self._buf.copy() if self._copy else self._buf)
             n = 0
         self._n = n
 
@@ -73,12 +77,12 @@ class BlockSink:
         n = self._n + k
         self.count += k
         if n >= len(self._buf):
-            self._on_block(self._buf.copy())
+            self._on_block(self._buf.copy() if self._copy else self._buf)
             n = 0
         self._n = n
 
     def flush(self) -> None:
         """Hand on the partial block."""
         if self._n:
-            self._on_block(self._buf[: self._n].copy())
+            self._on_block(self._buf[: self._n].copy() if self._copy else self._buf[: self._n])
             self._n = 0
