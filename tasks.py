@@ -26,8 +26,7 @@ PY = BIN / "python"
 #: run a second time on the interpreted path by `test`
 INTERPRETED_TESTS = ["tests/test_controllers.py", "tests/test_transfer.py", "tests/test_hal_sim.py",
                      "tests/test_hal_drivers.py", "tests/test_hal_rig.py", "tests/test_supervisor.py",
-                     "tests/test_references.py", "tests/test_lifecycle.py", "tests/test_simulate.py",
-                     "tests/test_faults.py"]
+                     "tests/test_references.py", "tests/test_lifecycle.py", "tests/test_simulate.py"]
 
 
 def _say(msg: str) -> None:

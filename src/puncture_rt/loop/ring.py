@@ -304,7 +304,7 @@ class SharedRing:
                 self.hdr[S_DROPS] = self.drops
                 return
         off = self._off_s + (h & self._mask) * self._size
-        self._buf[off:off + self._size] = raw  # type: ignore[index]  # one memcpy
+        self._buf[off:off + self._size] = raw.data  # one memcpy
         h += 1
         self._head = h
         self.hdr[S_HEAD] = h
