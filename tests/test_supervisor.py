@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
 import pytest
 
 from puncture_rt.config.controller import ControllerName
@@ -147,7 +148,7 @@ def test_nonfinite_command_trips_instead_of_holding(monkeypatch: pytest.MonkeyPa
 
         def emit_row(self, raw: Any) -> None:
             self.sink.emit_row(raw)
-            self._after(int(raw.view(SAMPLE_DTYPE)[0]["seq"]))
+            self._after(int(np.frombuffer(raw, dtype=SAMPLE_DTYPE)[0]["seq"]))
 
         def emit(self, rec: tuple[Any, ...]) -> None:
             self.sink.emit(rec)

@@ -324,9 +324,12 @@ def test_wrong_state_refusal_and_stop_beats_a_flood(tmp_path: Path, tolerant_rig
 
     summary = out["summary"]
     assert isinstance(summary, RunSummary) and summary.stop_reason == "remote stop", summary
-    # the flood was refused at the door instead of queued ahead of the stop (before: 13 s)
-    assert refused_full, "no arm was refused as queue full"
+    # the stop is not starved by the flood (before the bounded mailbox: 13 s). Whether some arms
+    # are refused as "queue full" here depends on how fast the loop drains the mailbox (the
+    # compiled loop often keeps up); the bound itself is checked deterministically in
+    # test_stop_is_served_before_a_full_queue.
     assert float(out["ended"]) - t_stop < 10.0  # type: ignore[arg-type]
+    assert all("queue full" in str(e.get("reason")) for e in refused_full)
 
 
 def _listening(port: int) -> bool:

@@ -34,6 +34,8 @@ from puncture_rt.recording.schema import SAMPLE_DTYPE
 from puncture_rt.references.sequence import PhaseSequence
 
 _RUNNING = int(State.RUNNING)
+_RUNNING_STATE = State.RUNNING
+_OK = Status.OK
 
 
 class RigPort(Protocol):
@@ -53,7 +55,7 @@ class Sink(Protocol):
     """Where the body hands samples (tuples in FIELD_NAMES order) and events."""
 
     def emit(self, rec: tuple[int | float, ...]) -> None: ...
-    def emit_row(self, raw: np.ndarray) -> None: ...
+    def emit_row(self, raw: memoryview) -> None: ...
     def event(self, t_ns: int, seq: int, kind: str, detail: dict[str, object]) -> None: ...
 
 
@@ -126,6 +128,8 @@ class LoopBody:
         self._offs = np.full(2 * N_CONTAINERS, -1, dtype=np.int64)
         self._rows = np.zeros(1, dtype=SAMPLE_DTYPE)
         self._raw = self._rows.view(np.uint8)
+        self._raw_mv = memoryview(self._raw)   # what the sinks copy from (no buffer export per tick)
+        self._arena_buf: Any = arena.buf if arena is not None else None
         self._load_phase(0)
 
     # --- lifecycle -------------------------------------------------------------------
@@ -215,7 +219,7 @@ class LoopBody:
         (:func:`~puncture_rt.loop.kernel.sim_tick`); any other goes through the HAL's
         ``read``/``write`` around :func:`~puncture_rt.loop.kernel.body_core`.
         """
-        if self._fast_ok and self.lifecycle.state is State.RUNNING and not self.faults.enabled \
+        if self._fast_ok and self.lifecycle.state is _RUNNING_STATE and not self.faults.enabled \
                 and self._backend.fast_ok:
             return self._fast_tick(seq, t_ns, lateness_ns, missed)
         m = self.m
@@ -241,23 +245,22 @@ class LoopBody:
         """A RUNNING tick on the simulated rig in one compiled call; Python finishes what the kernel hands back."""
         if missed and self.gap_policy:
             self.ctl.on_gap(missed)
-        why, detail = sim_tick(self._arena.buf, self._offs, self._raw, seq, t_ns, lateness_ns,  # type: ignore[union-attr]
-                               t_ns - self._t_run0, missed, _RUNNING)
+        why, detail, applied, u = sim_tick(self._arena_buf, self._offs, self._raw, seq, t_ns, lateness_ns,
+                                           t_ns - self._t_run0, missed, _RUNNING)
         if why == EXIT_NOISE:
             self._backend.refill()
-            why, detail = sim_tick(self._arena.buf, self._offs, self._raw, seq, t_ns,  # type: ignore[union-attr]
-                                   lateness_ns, t_ns - self._t_run0, missed, _RUNNING)
+            why, detail, applied, u = sim_tick(self._arena_buf, self._offs, self._raw, seq, t_ns, lateness_ns,
+                                               t_ns - self._t_run0, missed, _RUNNING)
         rig = self._hw
         rig.last_t_ns = t_ns
         self.last_seq = seq
         self.last_t_ns = t_ns
         if why == EXIT_DONE:
-            out = self._out
-            rig.applied_u_V = out[O_APPLIED]
-            self.u_V = out[O_U]
-            self._last_wst = Status.OK
-            self.sink.emit_row(self._raw)
-            return State.RUNNING
+            rig.applied_u_V = applied
+            self.u_V = u
+            self._last_wst = _OK
+            self.sink.emit_row(self._raw_mv)
+            return _RUNNING_STATE
         self._from_kernel(t_ns)
         if why == EXIT_CORE:
             return self._after_core(seq, t_ns, lateness_ns, Status.OK, detail)

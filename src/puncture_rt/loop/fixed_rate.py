@@ -355,7 +355,7 @@ class TimedSink:
         self._timer.add(_HANDOFF, t2 - t)
         self.emit_end = t2
 
-    def emit_row(self, raw: Any) -> None:
+    def emit_row(self, raw: memoryview) -> None:
         """Timed emit of a kernel-filled record (its bytes)."""
         t = self._clock()
         self._sink.emit_row(raw)

@@ -195,7 +195,7 @@ def _sim_tick(seq: int, t_ns: int, lateness_ns: int, t_run_ns: int, missed: int,
 
 @njit
 def sim_tick(arena: FloatBuf, offs: Any, raw: Any, seq: int, t_ns: int, lateness_ns: int, t_run_ns: int,
-             missed: int, state_code: int) -> tuple[int, int]:
+             missed: int, state_code: int) -> tuple[int, int, float, float]:
     """:func:`_sim_tick` called from Python with few arguments.
 
     The body's containers are cut from its arena by the offsets table (``C_*``: start,
@@ -203,10 +203,16 @@ def sim_tick(arena: FloatBuf, offs: Any, raw: Any, seq: int, t_ns: int, lateness
     slices written out here). The sample goes to ``raw``, the bytes of one SAMPLE_DTYPE
     record (numba types a uint8 array far faster than a structured one). Returns
     EXIT_NOISE (nothing done) when the noise block is used up.
+
+    Returns
+    -------
+    tuple
+        (exit, detail) as :func:`_sim_tick`, then the voltage applied and the limited
+        command (V), so the caller need not read them back from ``out``.
     """
     dst = arena[offs[2 * C_DST]:offs[2 * C_DST] + offs[2 * C_DST + 1]]
     if dst[NOISE_I] >= NOISE_BLOCK:
-        return EXIT_NOISE, 0
+        return EXIT_NOISE, 0, 0.0, 0.0
     dpr = arena[offs[2 * C_DPR]:offs[2 * C_DPR] + offs[2 * C_DPR + 1]]
     pst = arena[offs[2 * C_PST]:offs[2 * C_PST] + offs[2 * C_PST + 1]]
     ppr = arena[offs[2 * C_PPR]:offs[2 * C_PPR] + offs[2 * C_PPR + 1]]
@@ -224,9 +230,10 @@ def sim_tick(arena: FloatBuf, offs: Any, raw: Any, seq: int, t_ns: int, lateness
     pos_pr = arena[offs[2 * C_POS_PR]:offs[2 * C_POS_PR] + offs[2 * C_POS_PR + 1]]
     frc_pr = arena[offs[2 * C_FRC_PR]:offs[2 * C_FRC_PR] + offs[2 * C_FRC_PR + 1]]
     out = arena[offs[2 * C_OUT]:offs[2 * C_OUT] + offs[2 * C_OUT + 1]]
-    return _sim_tick(seq, t_ns, lateness_ns, t_run_ns, missed, state_code, dst, dpr, pst, ppr, noise_f, noise_x,
-                     ain, rpr, m, sup_st, sup_pr, ctl_st, ctl_pr, sq_st, ph, pos_pr, frc_pr, out,
-                     raw.view(_REC)[0])
+    why, detail = _sim_tick(seq, t_ns, lateness_ns, t_run_ns, missed, state_code, dst, dpr, pst, ppr, noise_f,
+                            noise_x, ain, rpr, m, sup_st, sup_pr, ctl_st, ctl_pr, sq_st, ph, pos_pr, frc_pr, out,
+                            raw.view(_REC)[0])
+    return why, detail, out[O_APPLIED], out[O_U]
 
 
 @njit

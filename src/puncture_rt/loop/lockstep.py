@@ -337,13 +337,17 @@ def simulate(
 def warm_up() -> float:
     """Compile (or load from numba's cache) every kernel of the hot path; return the seconds it took.
 
-    Runs a 10 ms lockstep simulation of the embedded defaults, in blocks and tick by tick,
-    which reaches every kernel of both paths.
+    Runs 10 ms lockstep simulations of the embedded defaults: in blocks, tick by tick (the
+    one-call tick of ``run`` on the simulated rig), and with a fault injected (the HAL's
+    read and write around ``body_core``, as on any other rig). ``run`` calls it before its
+    clock starts, so no kernel is compiled inside the real-time loop.
     """
     from puncture_rt.config.loading import resolve
 
     t0 = time.perf_counter()
     cfg = resolve(None)
-    simulate(cfg, duration_s=0.01)
-    simulate(cfg, duration_s=0.01, block=False)
+    simulate(cfg, duration_s=0.01, keep_samples=False)
+    simulate(cfg, duration_s=0.01, keep_samples=False, block=False)
+    faulty = resolve(None, overrides=['faults=[{kind="force_offset", at_s=0.0, duration_s=0.005, value=0.0}]'])
+    simulate(faulty, duration_s=0.01, keep_samples=False, block=False)
     return time.perf_counter() - t0

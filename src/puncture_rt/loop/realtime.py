@@ -40,6 +40,7 @@ from puncture_rt.loop.fixed_rate import (PART_NAMES, FixedRateClock, PartTimer, 
                                          spin_ns)
 from puncture_rt.loop.io_process import IoArgs, count_kept, io_main
 from puncture_rt.loop.lifecycle import Command, State
+from puncture_rt.loop.lockstep import warm_up
 from puncture_rt.loop.rt_setup import RealtimeSetup, other_cpus
 from puncture_rt.loop.summary import RunSummary
 from puncture_rt.loop.wiring import build_body
@@ -148,6 +149,8 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
     period_ns = round(run_cfg.gains.dt_s * 1e9)
     loop = run_cfg.loop
 
+    if jit.ENABLED:
+        warm_up()  # compile or load every kernel now: never inside the real-time loop
     with jit.arena() as rig_arena:  # the body's containers join the rig's (build_body)
         rig: Rig = make_rig(cfg.rig, seed=run_cfg.seed, period_ns=period_ns)
     rig.open()

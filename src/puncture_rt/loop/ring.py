@@ -294,7 +294,7 @@ class SharedRing:
         self._head = h
         self.hdr[S_HEAD] = h
 
-    def emit_row(self, raw: np.ndarray) -> None:
+    def emit_row(self, raw: memoryview) -> None:
         """Write the sample whose bytes are ``raw`` (one SAMPLE_DTYPE record a kernel filled); as :meth:`emit`."""
         h = self._head
         if h - self._tail_cache > self._mask:
@@ -304,7 +304,7 @@ class SharedRing:
                 self.hdr[S_DROPS] = self.drops
                 return
         off = self._off_s + (h & self._mask) * self._size
-        self._buf[off:off + self._size] = raw.data  # one memcpy
+        self._buf[off:off + self._size] = raw  # one memcpy
         h += 1
         self._head = h
         self.hdr[S_HEAD] = h

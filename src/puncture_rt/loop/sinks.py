@@ -52,7 +52,7 @@ class BlockSink:
             n = 0
         self._n = n
 
-    def emit_row(self, raw: np.ndarray) -> None:
+    def emit_row(self, raw: memoryview) -> None:
         """Store the sample whose bytes are ``raw`` (one SAMPLE_DTYPE record written by a kernel)."""
         n = self._n
         size = self._size
