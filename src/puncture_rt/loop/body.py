@@ -128,7 +128,7 @@ class LoopBody:
         self._offs = np.full(2 * N_CONTAINERS, -1, dtype=np.int64)
         self._rows = np.zeros(1, dtype=SAMPLE_DTYPE)
         self._raw = self._rows.view(np.uint8)
-        self._raw_mv = memoryview(self._raw)   # what the sinks copy from (no buffer export per tick)
+        self._raw_mv: memoryview = self._raw.data   # what the sinks copy from (no buffer export per tick)
         self._arena_buf: Any = arena.buf if arena is not None else None
         self._load_phase(0)
 

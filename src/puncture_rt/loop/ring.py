@@ -280,34 +280,36 @@ class SharedRing:
             self.unlink()  # not shm.unlink(): it would also unregister from the tracker, which never had it
 
     # ------------------------------------------------------------------ producer (loop)
-    def emit(self, rec: tuple[int | float, ...]) -> None:
-        """Write one sample (FIELD_NAMES order); count a drop if the ring is full. Never blocks."""
+    def _slot(self) -> int:
+        """Byte offset of the next free sample slot, or −1 (a drop is counted) when the ring is full."""
         h = self._head
         if h - self._tail_cache > self._mask:
             self._tail_cache = self.hdr[S_TAIL]
             if h - self._tail_cache > self._mask:
                 self.drops += 1
                 self.hdr[S_DROPS] = self.drops
-                return
-        self._pack(self._buf, self._off_s + (h & self._mask) * self._size, *rec)
-        h += 1
+                return -1
+        return self._off_s + (h & self._mask) * self._size
+
+    def _publish(self) -> None:
+        """The slot from :meth:`_slot` is written: hand it to the consumer."""
+        h = self._head + 1
         self._head = h
         self.hdr[S_HEAD] = h
 
+    def emit(self, rec: tuple[int | float, ...]) -> None:
+        """Write one sample (FIELD_NAMES order); count a drop if the ring is full. Never blocks."""
+        off = self._slot()
+        if off >= 0:
+            self._pack(self._buf, off, *rec)
+            self._publish()
+
     def emit_row(self, raw: memoryview) -> None:
         """Write the sample whose bytes are ``raw`` (one SAMPLE_DTYPE record a kernel filled); as :meth:`emit`."""
-        h = self._head
-        if h - self._tail_cache > self._mask:
-            self._tail_cache = self.hdr[S_TAIL]
-            if h - self._tail_cache > self._mask:
-                self.drops += 1
-                self.hdr[S_DROPS] = self.drops
-                return
-        off = self._off_s + (h & self._mask) * self._size
-        self._buf[off:off + self._size] = raw  # one memcpy
-        h += 1
-        self._head = h
-        self.hdr[S_HEAD] = h
+        off = self._slot()
+        if off >= 0:
+            self._buf[off:off + self._size] = raw  # one memcpy
+            self._publish()
 
     def event(self, t_ns: int, seq: int, kind: str, detail: dict[str, object]) -> None:
         """Write one event record (detail as JSON, truncated to fit). Never blocks.
