@@ -219,8 +219,7 @@ class LoopBody:
         (:func:`~puncture_rt.loop.kernel.sim_tick`); any other goes through the HAL's
         ``read``/``write`` around :func:`~puncture_rt.loop.kernel.body_core`.
         """
-        if self._fast_ok and self.lifecycle.state is _RUNNING_STATE and not self.faults.enabled \
-                and self._backend.fast_ok:
+        if self._in_kernel():
             return self._fast_tick(seq, t_ns, lateness_ns, missed)
         m = self.m
         status = self.rig.read(t_ns, m)
@@ -240,6 +239,12 @@ class LoopBody:
                           self._pos_pr, self._frc_pr, mc, seq, t_ns - self._t_run0, missed, int(status), self._out)
             return self._after_core(seq, t_ns, lateness_ns, status, r)
         return self._not_running(seq, t_ns, lateness_ns, missed, status)
+
+    def _in_kernel(self) -> bool:
+        """Whether a tick runs wholly in compiled code now: RUNNING, on the simulated rig with its
+        containers in the arena (compiled path), and no fault injected (by the run or into the rig)."""
+        return (self._fast_ok and self.lifecycle.state is _RUNNING_STATE and not self.faults.enabled
+                and self._backend.fast_ok)
 
     def _fast_tick(self, seq: int, t_ns: int, lateness_ns: int, missed: int) -> State:
         """A RUNNING tick on the simulated rig in one compiled call; Python finishes what the kernel hands back."""
@@ -428,11 +433,9 @@ class LoopBody:
     # --- whole blocks (lockstep) ---------------------------------------------------------
     @property
     def block_ready(self) -> bool:
-        """Whether :meth:`run_block` can run now: compiled path, RUNNING, the simulated rig
-        with no injected fault, and a block buffer to write into."""
-        return (jit.ENABLED and self.lifecycle.state is State.RUNNING and not self.faults.enabled
-                and self._block_sink is not None and getattr(self._backend, "fast_ok", False)
-                and self.seqn.index >= 0)
+        """Whether :meth:`run_block` can run now: a tick could run in the kernel
+        (:meth:`_in_kernel`), a phase is active, and there is a block buffer to write into."""
+        return self._in_kernel() and self.seqn.index >= 0 and self._block_sink is not None
 
     @property
     def _block_sink(self) -> Any:
