@@ -7,7 +7,8 @@ from typing import Annotated, Any
 
 import typer
 
-from puncture_rt.cli._common import check_duration, check_output, handled, out_console, print_json, progress_bar
+from puncture_rt.cli._common import (check_duration, check_output, err_console, handled, out_console, print_json,
+                                     progress_bar)
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import EMBEDDED, resolve
 from puncture_rt.config.rig import Backend
@@ -103,7 +104,8 @@ def simulate_cmd(
     A supervisor fault is a result of the simulation: it is reported in the summary
     (``final_state``, ``fault``) and the command still exits 0.
     """
-    from puncture_rt.loop.lockstep import simulate
+    from puncture_rt import jit
+    from puncture_rt.loop.lockstep import simulate, warm_up
 
     with handled():
         overrides = list(set_ or [])
@@ -117,6 +119,9 @@ def simulate_cmd(
         check_output(out, option="--out", force=force, create=True,
                      inputs=[config, None if cfg.rig_source == EMBEDDED else cfg.rig_source])
         total_s = duration if duration is not None else cfg.run.scenario.duration_s
+        if jit.ENABLED:  # so that the real-time factor below is the simulation's, not the compiler's
+            with err_console.status("loading the compiled hot path (the very first run compiles it, once)"):
+                warm_up()
         with progress_bar("simulating", total=int(total_s * cfg.run.rate_hz)) as update:
             res = simulate(cfg, controller=controller, duration_s=duration, out_path=out, progress=update)
         summary = res.summary
