@@ -24,7 +24,7 @@ import sys
 import threading
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
-from typing import Any, TypeVar
+from typing import Any, TypeVar, overload
 
 import numpy as np
 
@@ -68,8 +68,18 @@ if not ENABLED and not REASON.startswith(ENV_VAR):
     print(f"puncture-rt: running interpreted: {REASON}", file=sys.stderr)
 
 
-def njit(fn: F) -> F:
+@overload
+def njit(fn: F, /) -> F: ...
+
+
+@overload
+def njit(*, inline: bool = False) -> Callable[[F], F]: ...
+
+
+def njit(fn: F | None = None, /, *, inline: bool = False) -> F | Callable[[F], F]:
     """Compile ``fn`` with ``numba.njit(cache=True)``, or return it unchanged (interpreted path).
+
+    Used bare (``@njit``) or with options (``@njit(inline=True)``).
 
     Parameters
     ----------
@@ -77,18 +87,31 @@ def njit(fn: F) -> F:
         A function in numba's nopython subset: floats, ints, bools, tuples of them,
         1-D float64 containers indexed by int, the ``math`` module; no exceptions,
         no Python objects, no allocation.
+    inline
+        Inline the function into every compiled caller (numba's ``inline="always"``,
+        done on numba's IR before LLVM sees it). A call between kernels passes every
+        array as seven machine words and checks a status word on return; for the
+        small, many-argument glue of the tick this costs more than its arithmetic.
+        Compiling grows with every caller, so it is kept for the few hot edges.
 
     Returns
     -------
     callable
-        The compiled dispatcher, or ``fn`` itself.
+        The compiled dispatcher, or ``fn`` itself (or a decorator, without ``fn``).
     """
+    if fn is None:
+        return lambda f: _compile(f, inline)
+    return _compile(fn, inline)
+
+
+def _compile(fn: F, inline: bool) -> F:
     if not ENABLED:
         return fn
+    how = "always" if inline else "never"
     try:
-        return _numba.njit(cache=True, _nrt=False)(fn)
+        return _numba.njit(cache=True, _nrt=False, inline=how)(fn)
     except RuntimeError:  # no cache locator (source not in a file, or no writable place): compile per process
-        return _numba.njit(cache=False, _nrt=False)(fn)
+        return _numba.njit(cache=False, _nrt=False, inline=how)(fn)
 
 
 class Arena:
