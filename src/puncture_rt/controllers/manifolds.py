@@ -24,6 +24,8 @@ def sig(v: float, a: float) -> float:
     returns inf); the guard on a·ln|v| makes both paths agree, so that a diverging state
     reaches the supervisor as a non-finite command, not a traceback. Since ln|v| < |v|,
     the logarithm is needed only when a·|v| exceeds the bound too (a cheap test first).
+    For a = ½ (the reaching law's first term) the root is ``math.sqrt``: correctly
+    rounded, like the power, at a fifth of its cost.
 
     Parameters
     ----------
@@ -35,12 +37,12 @@ def sig(v: float, a: float) -> float:
     if v > 0.0:
         if a * v > _LOG_MAX and a * math.log(v) > _LOG_MAX:
             return math.inf
-        return v**a
+        return math.sqrt(v) if a == 0.5 else v**a
     if v < 0.0:
         w = -v
         if a * w > _LOG_MAX and a * math.log(w) > _LOG_MAX:
             return -math.inf
-        return -(w**a)
+        return -(math.sqrt(w) if a == 0.5 else w**a)
     return 0.0
 
 

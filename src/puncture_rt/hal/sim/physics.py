@@ -132,8 +132,12 @@ def plant_update_mass(pst: FloatBuf, ppr: FloatBuf) -> None:
 
 @njit
 def _hc_force(d: float, v: float, ke: float, be: float, ne: float) -> float:
-    """Hunt–Crossley force ``k_e·dⁿ + b_e·dⁿ·v`` at penetration ``d`` > 0 (µm), speed ``v`` (µm/s), ≥ 0, µN."""
-    dn = d ** ne
+    """Hunt–Crossley force ``k_e·dⁿ + b_e·dⁿ·v`` at penetration ``d`` > 0 (µm), speed ``v`` (µm/s), ≥ 0, µN.
+
+    For the Hertzian n = 1.5 (the default rigs) dⁿ is d·√d: a fifth of the cost of the
+    power, evaluated four times a tick.
+    """
+    dn = d * math.sqrt(d) if ne == 1.5 else d ** ne
     f = ke * dn + be * dn * v
     if f < 0.0:
         f = 0.0
