@@ -457,18 +457,13 @@ class LoopBody:
         sink = self._block_sink
         rig = self._hw
         daq = rig.backend
-        plant = daq.physics
         done = 0
         out = self._out
-        mc = self._mc
         running = int(State.RUNNING)
         while done < n:
             buf, b0 = sink.rows()
-            k, why, detail = lockstep_block(
-                n - done, seq0 + done, k0 + done, period_ns, self._t_run0, running,
-                daq.state, daq.params, plant.state, plant.params, daq.noise_f, daq.noise_x, self._ain,
-                rig.params, mc, self._sup_st, self._sup_pr, self._ctl_st, self._ctl_pr, self._sq_st,
-                self._ph, self._pos_pr, self._frc_pr, out, buf, b0)
+            k, why, detail = lockstep_block(n - done, seq0 + done, k0 + done, period_ns, self._t_run0, running,
+                                            self._arena_buf, self._offs, buf, b0)
             if k:
                 sink.advance(k)
                 done += k

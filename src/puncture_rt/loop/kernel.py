@@ -85,7 +85,7 @@ def sample_flags(x_valid: bool, f_valid: bool, read_error: bool, write_error: bo
     return flags
 
 
-@njit
+@njit(inline=True)
 def body_core(stage: int, sup_st: FloatBuf, sup_pr: FloatBuf, ctl_st: FloatBuf, ctl_pr: FloatBuf,
               sq_st: FloatBuf, ph: FloatBuf, pos_pr: FloatBuf, frc_pr: FloatBuf, m: FloatBuf,
               seq: int, t_run_ns: int, missed: int, read_status: int, out: FloatBuf) -> int:
@@ -147,17 +147,39 @@ N_CONTAINERS = 18
 
 
 @njit
-def _sim_tick(seq: int, t_ns: int, lateness_ns: int, t_run_ns: int, missed: int, state_code: int,
-              dst: FloatBuf, dpr: FloatBuf, pst: FloatBuf, ppr: FloatBuf, noise_f: FloatBuf,
-              noise_x: FloatBuf, ain: FloatBuf, rpr: FloatBuf, m: FloatBuf,
-              sup_st: FloatBuf, sup_pr: FloatBuf, ctl_st: FloatBuf, ctl_pr: FloatBuf, sq_st: FloatBuf,
-              ph: FloatBuf, pos_pr: FloatBuf, frc_pr: FloatBuf, out: FloatBuf, rec: Any) -> tuple[int, int]:
+def _sim_tick(arena: FloatBuf, offs: Any, seq: int, t_ns: int, lateness_ns: int, t_run_ns: int, missed: int,
+              state_code: int, rec: Any) -> tuple[int, int]:
     """One RUNNING tick on the simulated rig: read, convert, :func:`body_core`, command, write, record.
 
-    Returns (EXIT_DONE, 0) with the sample in ``rec``, or where it stopped inside the tick:
-    (EXIT_CORE, body_core's result) or (EXIT_WRITE, the write status). The caller checks
-    the noise block first.
+    The body's containers are cut from its arena by the offsets table (``C_*``: start,
+    length; views, no allocation: a kernel without NRT cannot return a view, hence the
+    slices written out here). A call between kernels passes every array as seven machine
+    words, so one arena and one table cost less than the eighteen containers.
+
+    Returns (EXIT_DONE, 0) with the sample in ``rec``; (EXIT_NOISE, 0), nothing done, when
+    the noise block is used up; or where it stopped inside the tick: (EXIT_CORE,
+    body_core's result) or (EXIT_WRITE, the write status).
     """
+    dst = arena[offs[2 * C_DST]:offs[2 * C_DST] + offs[2 * C_DST + 1]]
+    if dst[NOISE_I] >= NOISE_BLOCK:
+        return EXIT_NOISE, 0
+    dpr = arena[offs[2 * C_DPR]:offs[2 * C_DPR] + offs[2 * C_DPR + 1]]
+    pst = arena[offs[2 * C_PST]:offs[2 * C_PST] + offs[2 * C_PST + 1]]
+    ppr = arena[offs[2 * C_PPR]:offs[2 * C_PPR] + offs[2 * C_PPR + 1]]
+    noise_f = arena[offs[2 * C_NOISE_F]:offs[2 * C_NOISE_F] + offs[2 * C_NOISE_F + 1]]
+    noise_x = arena[offs[2 * C_NOISE_X]:offs[2 * C_NOISE_X] + offs[2 * C_NOISE_X + 1]]
+    ain = arena[offs[2 * C_AIN]:offs[2 * C_AIN] + offs[2 * C_AIN + 1]]
+    rpr = arena[offs[2 * C_RPR]:offs[2 * C_RPR] + offs[2 * C_RPR + 1]]
+    m = arena[offs[2 * C_M]:offs[2 * C_M] + offs[2 * C_M + 1]]
+    sup_st = arena[offs[2 * C_SUP_ST]:offs[2 * C_SUP_ST] + offs[2 * C_SUP_ST + 1]]
+    sup_pr = arena[offs[2 * C_SUP_PR]:offs[2 * C_SUP_PR] + offs[2 * C_SUP_PR + 1]]
+    ctl_st = arena[offs[2 * C_CTL_ST]:offs[2 * C_CTL_ST] + offs[2 * C_CTL_ST + 1]]
+    ctl_pr = arena[offs[2 * C_CTL_PR]:offs[2 * C_CTL_PR] + offs[2 * C_CTL_PR + 1]]
+    sq_st = arena[offs[2 * C_SQ_ST]:offs[2 * C_SQ_ST] + offs[2 * C_SQ_ST + 1]]
+    ph = arena[offs[2 * C_PH]:offs[2 * C_PH] + offs[2 * C_PH + 1]]
+    pos_pr = arena[offs[2 * C_POS_PR]:offs[2 * C_POS_PR] + offs[2 * C_POS_PR + 1]]
+    frc_pr = arena[offs[2 * C_FRC_PR]:offs[2 * C_FRC_PR] + offs[2 * C_FRC_PR + 1]]
+    out = arena[offs[2 * C_OUT]:offs[2 * C_OUT] + offs[2 * C_OUT + 1]]
     daq_read(dst, dpr, pst, ppr, noise_f, noise_x, t_ns, ain)
     rig_convert(rpr, ain, m)
     m[M_T_NS] = t_ns
@@ -196,13 +218,11 @@ def _sim_tick(seq: int, t_ns: int, lateness_ns: int, t_run_ns: int, missed: int,
 @njit
 def sim_tick(arena: FloatBuf, offs: Any, raw: Any, seq: int, t_ns: int, lateness_ns: int, t_run_ns: int,
              missed: int, state_code: int) -> tuple[int, int, float, float]:
-    """:func:`_sim_tick` called from Python with few arguments.
+    """:func:`_sim_tick` called from Python (the ``run`` tick), the sample into ``raw``.
 
-    The body's containers are cut from its arena by the offsets table (``C_*``: start,
-    length; views, no allocation; a kernel without NRT cannot return a view, hence the
-    slices written out here). The sample goes to ``raw``, the bytes of one SAMPLE_DTYPE
-    record (numba types a uint8 array far faster than a structured one). Returns
-    EXIT_NOISE (nothing done) when the noise block is used up.
+    ``raw`` is the bytes of one SAMPLE_DTYPE record (numba types a uint8 array far faster
+    than a structured one). Returns EXIT_NOISE (nothing done) when the noise block is
+    used up.
 
     Returns
     -------
@@ -210,39 +230,14 @@ def sim_tick(arena: FloatBuf, offs: Any, raw: Any, seq: int, t_ns: int, lateness
         (exit, detail) as :func:`_sim_tick`, then the voltage applied and the limited
         command (V), so the caller need not read them back from ``out``.
     """
-    dst = arena[offs[2 * C_DST]:offs[2 * C_DST] + offs[2 * C_DST + 1]]
-    if dst[NOISE_I] >= NOISE_BLOCK:
-        return EXIT_NOISE, 0, 0.0, 0.0
-    dpr = arena[offs[2 * C_DPR]:offs[2 * C_DPR] + offs[2 * C_DPR + 1]]
-    pst = arena[offs[2 * C_PST]:offs[2 * C_PST] + offs[2 * C_PST + 1]]
-    ppr = arena[offs[2 * C_PPR]:offs[2 * C_PPR] + offs[2 * C_PPR + 1]]
-    noise_f = arena[offs[2 * C_NOISE_F]:offs[2 * C_NOISE_F] + offs[2 * C_NOISE_F + 1]]
-    noise_x = arena[offs[2 * C_NOISE_X]:offs[2 * C_NOISE_X] + offs[2 * C_NOISE_X + 1]]
-    ain = arena[offs[2 * C_AIN]:offs[2 * C_AIN] + offs[2 * C_AIN + 1]]
-    rpr = arena[offs[2 * C_RPR]:offs[2 * C_RPR] + offs[2 * C_RPR + 1]]
-    m = arena[offs[2 * C_M]:offs[2 * C_M] + offs[2 * C_M + 1]]
-    sup_st = arena[offs[2 * C_SUP_ST]:offs[2 * C_SUP_ST] + offs[2 * C_SUP_ST + 1]]
-    sup_pr = arena[offs[2 * C_SUP_PR]:offs[2 * C_SUP_PR] + offs[2 * C_SUP_PR + 1]]
-    ctl_st = arena[offs[2 * C_CTL_ST]:offs[2 * C_CTL_ST] + offs[2 * C_CTL_ST + 1]]
-    ctl_pr = arena[offs[2 * C_CTL_PR]:offs[2 * C_CTL_PR] + offs[2 * C_CTL_PR + 1]]
-    sq_st = arena[offs[2 * C_SQ_ST]:offs[2 * C_SQ_ST] + offs[2 * C_SQ_ST + 1]]
-    ph = arena[offs[2 * C_PH]:offs[2 * C_PH] + offs[2 * C_PH + 1]]
-    pos_pr = arena[offs[2 * C_POS_PR]:offs[2 * C_POS_PR] + offs[2 * C_POS_PR + 1]]
-    frc_pr = arena[offs[2 * C_FRC_PR]:offs[2 * C_FRC_PR] + offs[2 * C_FRC_PR + 1]]
-    out = arena[offs[2 * C_OUT]:offs[2 * C_OUT] + offs[2 * C_OUT + 1]]
-    why, detail = _sim_tick(seq, t_ns, lateness_ns, t_run_ns, missed, state_code, dst, dpr, pst, ppr, noise_f,
-                            noise_x, ain, rpr, m, sup_st, sup_pr, ctl_st, ctl_pr, sq_st, ph, pos_pr, frc_pr, out,
-                            raw.view(_REC)[0])
-    return why, detail, out[O_APPLIED], out[O_U]
+    why, detail = _sim_tick(arena, offs, seq, t_ns, lateness_ns, t_run_ns, missed, state_code, raw.view(_REC)[0])
+    o = offs[2 * C_OUT]
+    return why, detail, arena[o + O_APPLIED], arena[o + O_U]
 
 
 @njit
 def lockstep_block(n: int, seq0: int, k0: int, period_ns: int, t_start_ns: int, state_code: int,
-                   dst: FloatBuf, dpr: FloatBuf, pst: FloatBuf, ppr: FloatBuf, noise_f: FloatBuf,
-                   noise_x: FloatBuf, ain: FloatBuf, rpr: FloatBuf, m: FloatBuf,
-                   sup_st: FloatBuf, sup_pr: FloatBuf, ctl_st: FloatBuf, ctl_pr: FloatBuf, sq_st: FloatBuf,
-                   ph: FloatBuf, pos_pr: FloatBuf, frc_pr: FloatBuf, out: FloatBuf,
-                   buf: Any, b0: int) -> tuple[int, int, int]:
+                   arena: FloatBuf, offs: Any, buf: Any, b0: int) -> tuple[int, int, int]:
     """Up to ``n`` RUNNING lockstep ticks on the simulated rig, samples into ``buf[b0:]``.
 
     Tick i runs at t = (k0 + i)·Δt with no lateness and no missed period (the lockstep
@@ -256,12 +251,8 @@ def lockstep_block(n: int, seq0: int, k0: int, period_ns: int, t_start_ns: int, 
         Time of START, ns (t_run = t − t_start).
     state_code
         ``int(State.RUNNING)``, recorded in each sample.
-    dst, dpr, pst, ppr, noise_f, noise_x, ain
-        The simulated DAQ's and plant's containers, the noise block, the raw-input container.
-    rpr, m
-        The rig's calibrations and the measurement container.
-    sup_st, sup_pr, ctl_st, ctl_pr, sq_st, ph, pos_pr, frc_pr, out
-        As :func:`body_core`.
+    arena, offs
+        The body's arena and its offsets table, as :func:`sim_tick`.
     buf, b0
         The structured sample buffer (recording.schema.SAMPLE_DTYPE) and the first free row.
 
@@ -274,12 +265,8 @@ def lockstep_block(n: int, seq0: int, k0: int, period_ns: int, t_start_ns: int, 
     for i in range(n):
         if i >= cap:
             return i, EXIT_FULL, 0
-        if dst[NOISE_I] >= NOISE_BLOCK:
-            return i, EXIT_NOISE, 0
         t_ns = (k0 + i) * period_ns
-        why, detail = _sim_tick(seq0 + i, t_ns, 0, t_ns - t_start_ns, 0, state_code, dst, dpr, pst, ppr, noise_f,
-                                noise_x, ain, rpr, m, sup_st, sup_pr, ctl_st, ctl_pr, sq_st, ph, pos_pr, frc_pr,
-                                out, buf[b0 + i])
+        why, detail = _sim_tick(arena, offs, seq0 + i, t_ns, 0, t_ns - t_start_ns, 0, state_code, buf[b0 + i])
         if why != EXIT_DONE:
             return i, why, detail
     return n, EXIT_DONE, 0

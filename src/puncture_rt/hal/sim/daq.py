@@ -131,7 +131,7 @@ def _round_half_even(x: float) -> float:
     return float(r)
 
 
-@njit
+@njit(inline=True)
 def daq_read(dst: FloatBuf, dpr: FloatBuf, pst: FloatBuf, ppr: FloatBuf, noise_f: FloatBuf, noise_x: FloatBuf,
              t_ns: float, ain: FloatBuf) -> int:
     """:meth:`SimDaq.read` without the injected faults: advance the plant to ``t_ns``, sample into ``ain``.
