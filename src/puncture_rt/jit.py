@@ -125,13 +125,15 @@ class Arena:
     Parameters
     ----------
     capacity
-        Floats in the buffer. Zero-filled pages the body never touches cost no memory.
+        Floats in the buffer. Pages the body never takes cost no memory.
     """
 
     __slots__ = ("buf", "used")
 
     def __init__(self, capacity: int) -> None:
-        self.buf = np.zeros(int(capacity), dtype=np.float64)
+        # empty, not zeros: a reused heap block would be cleared whole (megabytes per run);
+        # take() clears what it hands out, and untouched pages cost neither time nor memory
+        self.buf = np.empty(int(capacity), dtype=np.float64)
         self.used = 0
 
     def take(self, n: int) -> np.ndarray | None:
@@ -140,6 +142,7 @@ class Arena:
         if self.used + n > len(self.buf):
             return None
         v = self.buf[self.used:self.used + n]
+        v[:] = 0.0
         self.used += n
         return v
 
