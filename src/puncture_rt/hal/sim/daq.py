@@ -364,14 +364,14 @@ class SimDaq(DaqBackend):
     # ------------------------------------------------------------------ helpers
     def refill(self) -> None:
         """Draw the next noise block in place (force first, then position: the order of every run so far)."""
-        f = self._rng.standard_normal(NOISE_BLOCK) * self._nf
-        x = self._rng.standard_normal(NOISE_BLOCK) * self._nx
         if isinstance(self.noise_f, list):
-            self.noise_f[:] = f.tolist()
-            self.noise_x[:] = x.tolist()
-        else:
-            self.noise_f[:] = f
-            self.noise_x[:] = x
+            self.noise_f[:] = (self._rng.standard_normal(NOISE_BLOCK) * self._nf).tolist()
+            self.noise_x[:] = (self._rng.standard_normal(NOISE_BLOCK) * self._nx).tolist()
+        else:  # drawn in place: the same stream, no temporaries
+            self._rng.standard_normal(out=self.noise_f)
+            self.noise_f *= self._nf
+            self._rng.standard_normal(out=self.noise_x)
+            self.noise_x *= self._nx
         self.state[NOISE_I] = 0.0
 
     @property
