@@ -87,20 +87,42 @@ CURRENT = _Impl(McapRecorder, SharedRing, MetricsAccumulator)
 def _baseline(rev: str) -> _Impl:
     """The recorder, ring and metrics accumulator as they were at git revision ``rev``.
 
-    Their files are loaded beside the current ones (the rest of the package is current).
+    Their files are loaded beside the current ones, and so are the recorder's helpers
+    (``recording/layout.py``, ``recording/chunk.py``, where ``rev`` has them): while the
+    old files run their imports, those module names point at the old helpers, so an old
+    writer is measured with its own chunk builder. The rest of the package is current.
     """
-    mods: list[Any] = []
-    for rel in ("recording/writer.py", "loop/ring.py", "analysis/metrics.py"):
+    def source(rel: str) -> str | None:
         try:
-            src = subprocess.run(["git", "-C", str(REPO), "show", f"{rev}:src/puncture_rt/{rel}"],
-                                 capture_output=True, text=True, check=True).stdout
-        except (OSError, subprocess.CalledProcessError) as exc:
-            raise SystemExit(f"bench_recording.py: cannot read {rel} at revision {rev!r}: {exc}") from None
-        mod = types.ModuleType(f"baseline_{rel.replace('/', '_')[:-3]}")
-        sys.modules[mod.__name__] = mod  # dataclasses look their module up
-        exec(compile(src, f"{rev}:{rel}", "exec"), mod.__dict__)  # noqa: S102 - our own files
-        mods.append(mod)
-    return _Impl(mods[0].McapRecorder, mods[1].SharedRing, mods[2].MetricsAccumulator)
+            return subprocess.run(["git", "-C", str(REPO), "show", f"{rev}:src/puncture_rt/{rel}"],
+                                  capture_output=True, text=True, check=True).stdout
+        except (OSError, subprocess.CalledProcessError):
+            return None
+
+    loaded: dict[str, Any] = {}
+    saved = {name: sys.modules.get(name) for name in ("puncture_rt.recording.layout", "puncture_rt.recording.chunk")}
+    try:
+        for rel in ("recording/layout.py", "recording/chunk.py", "recording/writer.py", "loop/ring.py",
+                    "analysis/metrics.py"):
+            src = source(rel)
+            if src is None:
+                if rel.startswith("recording/") and rel != "recording/writer.py":
+                    continue  # that revision's writer did not have this helper
+                raise SystemExit(f"bench_recording.py: cannot read {rel} at revision {rev!r}")
+            mod = types.ModuleType(f"baseline_{rel.replace('/', '_')[:-3]}")
+            sys.modules[mod.__name__] = mod  # dataclasses look their module up
+            exec(compile(src, f"{rev}:{rel}", "exec"), mod.__dict__)  # noqa: S102 - our own files
+            loaded[rel] = mod
+            if rel in ("recording/layout.py", "recording/chunk.py"):
+                sys.modules["puncture_rt." + rel[:-3].replace("/", ".")] = mod
+    finally:
+        for name, mod in saved.items():
+            if mod is not None:
+                sys.modules[name] = mod
+            else:
+                sys.modules.pop(name, None)
+    return _Impl(loaded["recording/writer.py"].McapRecorder, loaded["loop/ring.py"].SharedRing,
+                 loaded["analysis/metrics.py"].MetricsAccumulator)
 
 
 def _writer_us(samples: np.ndarray, names: list[str], block: int, compression: str,

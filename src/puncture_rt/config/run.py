@@ -21,6 +21,11 @@ from puncture_rt.config.scenario import DURATION_MAX_S, Cosine, Phase, Scenario
 RING_CAPACITY_MAX: int = 1 << 22
 #: Largest MCAP chunk, bytes (64 MiB): a chunk is built in memory before it is written.
 CHUNK_SIZE_MAX: int = 1 << 26
+#: zstd levels libzstd accepts (ZSTD_minCLevel() … ZSTD_maxCLevel(); 0 means zstd's default, 3).
+ZSTD_LEVEL_MIN: int = -(1 << 17)
+ZSTD_LEVEL_MAX: int = 22
+#: Default zstd level of a recording (docs/recording.md "Compression level" has the measurements).
+ZSTD_LEVEL_DEFAULT: int = -3
 #: Longest injected late tick, ms.
 LATE_TICK_MAX_MS: float = 1000.0
 
@@ -91,6 +96,8 @@ class Recording(Model):
     out_dir: str = Field("runs", min_length=1, description="folder for timestamped files when --out is not given")
     compression: Compression = Field(Compression.ZSTD, description="chunk compression")
     chunk_size_bytes: int = Field(1 << 20, ge=4096, le=CHUNK_SIZE_MAX, description="target chunk size, bytes (4 KiB … 64 MiB)")
+    zstd_level: int = Field(ZSTD_LEVEL_DEFAULT, ge=ZSTD_LEVEL_MIN, le=ZSTD_LEVEL_MAX,
+                            description="zstd level when compression is zstd (negative: faster, larger files)")
 
     @field_validator("out_dir")
     @classmethod

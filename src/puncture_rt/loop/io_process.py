@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from puncture_rt.config.run import ZSTD_LEVEL_DEFAULT
 from puncture_rt.errors import PunctureError
 from puncture_rt.loop import ring as R
 from puncture_rt.loop.lifecycle import state_name
@@ -60,7 +61,7 @@ class IoArgs:
         MCAP file; None: do not record.
     t0_wall_ns
         Wall-clock run start, ns since the epoch.
-    compression, chunk_size
+    compression, chunk_size, zstd_level
         Recorder settings.
     config
         The resolved configuration (metadata ``"run"``).
@@ -85,6 +86,7 @@ class IoArgs:
     config: dict[str, Any]
     phase_names: list[str]
     run_extra: dict[str, Any] = field(default_factory=dict)
+    zstd_level: int = ZSTD_LEVEL_DEFAULT
     telemetry: dict[str, Any] | None = None
     cpus: set[int] | None = None
     parent_pid: int = 0
@@ -299,7 +301,7 @@ def _serve(args: IoArgs, ring: R.SharedRing, conn: Connection) -> None:
         from puncture_rt.recording.writer import McapRecorder
 
         recorder = McapRecorder(args.out_path, t0_ns=args.t0_wall_ns, compression=args.compression,
-                                chunk_size=args.chunk_size)
+                                chunk_size=args.chunk_size, zstd_level=args.zstd_level)
         recorder.write_run_metadata(args.config, args.phase_names, args.run_extra)
     telem: _Telemetry | None = None
     telem_report: dict[str, Any] = {"enabled": args.telemetry is not None, "ok": False, "error": None}

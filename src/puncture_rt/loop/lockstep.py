@@ -283,7 +283,7 @@ def simulate(
     t0_wall_ns = time.time_ns()
     if out_path is not None:
         recorder = McapRecorder(out_path, t0_ns=t0_wall_ns, compression=run.recording.compression,
-                                chunk_size=run.recording.chunk_size_bytes)
+                                chunk_size=run.recording.chunk_size_bytes, zstd_level=run.recording.zstd_level)
 
     def on_block(chunk: np.ndarray) -> None:
         if keep_samples:

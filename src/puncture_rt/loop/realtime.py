@@ -202,7 +202,8 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
                                            wait_for_start=wait_for_start)
         args = IoArgs(spec=ring.spec, out_path=str(path) if path else None, t0_wall_ns=t0_wall,
                       compression=run_cfg.recording.compression.value,
-                      chunk_size=run_cfg.recording.chunk_size_bytes, config=resolved, phase_names=phase_names,
+                      chunk_size=run_cfg.recording.chunk_size_bytes, zstd_level=run_cfg.recording.zstd_level,
+                      config=resolved, phase_names=phase_names,
                       run_extra=run_extra,
                       telemetry=telemetry, cpus=other_cpus(loop_cpu) if rt else None, parent_pid=os.getpid())
         ctx: Any = mp.get_context(start_method)

@@ -76,28 +76,26 @@ class ChunkBuffer:
         self.n = 0  #: samples pending
         self.nbytes = 0  #: uncompressed size of the records pending, bytes
         self._events: list[tuple[int, int, bytes]] = []  # (samples before it, log_time, record)
-        self._names: list[str] | None = None
+        self.names: list[str] | None = None  #: the phase names the pending samples were written with
         self._layouts: list[PhaseLayout] = []
         self._sizes = np.zeros(0, dtype=np.int64)  # message size by phase index
         self._size_list: list[int] = []
         self._uniform = 0  # the message size when every phase's is the same, else 0
         self._valid = b""  # the phase bytes that have a name
         self._cache: dict[str, PhaseLayout] = {}
+        # (layout, message buffer, index buffer) of the last one-phase chunk, reused
+        self._reuse: tuple[PhaseLayout, np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ names
-    def names_match(self, phase_names: list[str]) -> bool:
-        """True when ``phase_names`` are the names the pending samples were written with."""
-        return phase_names == self._names
-
     def set_names(self, phase_names: list[str]) -> None:
         """Use ``phase_names`` from now on (call on an empty buffer)."""
         assert self.n == 0, "phase names change only between chunks of samples"
-        self._names = list(phase_names)
-        self._layouts = [self._layout(name) for name in self._names]
+        self.names = list(phase_names)
+        self._layouts = [self._layout(name) for name in self.names]
         self._size_list = [lay.dtype.itemsize for lay in self._layouts]
         self._sizes = np.array(self._size_list, dtype=np.int64)
         self._uniform = self._size_list[0] if len(set(self._size_list)) == 1 else 0
-        self._valid = bytes(range(min(len(self._names), 256)))
+        self._valid = bytes(range(min(len(self.names), 256)))
 
     def _layout(self, name: str) -> PhaseLayout:
         lay = self._cache.get(name)
@@ -115,6 +113,35 @@ class ChunkBuffer:
         """A phase index in ``phases`` that has no name, or None."""
         bad = phases.translate(None, self._valid)
         return bad[0] if bad else None
+
+    def add_block(self, records: np.ndarray) -> tuple[bytes, bytes] | int:
+        """Copy a block of samples in; the per-block path of the I/O process, kept to a few C calls.
+
+        Parameters
+        ----------
+        records
+            SAMPLE_DTYPE records, contiguous or not (the caller may reuse them afterwards).
+
+        Returns
+        -------
+        tuple of bytes or int
+            ``(raw, phases)`` of the samples the chunk did not take (it is :attr:`full`:
+            write it, then :meth:`add_samples` the rest), or ``-1`` when all were taken, or
+            the phase index (≥ 0) of a sample whose phase has no name (nothing taken).
+        """
+        raw = records.tobytes()  # a copy: the caller may reuse its block
+        phases = raw[PHASE_OFFSET::REC_SIZE]
+        bad = phases.translate(None, self._valid)
+        if bad:
+            return bad[0]
+        n = len(phases)
+        if self._uniform and self.nbytes + n * self._uniform < self.chunk_size:  # the common case
+            self._blocks.append(raw)
+            self.n += n
+            self.nbytes += n * self._uniform
+            return -1
+        taken = self.add_samples(raw, phases)
+        return -1 if taken == n else (raw[taken * REC_SIZE:], phases[taken:])
 
     def add_samples(self, raw: bytes, phases: bytes) -> int:
         """Take packed samples from the front of ``raw`` until the chunk is full.
@@ -175,12 +202,18 @@ class ChunkBuffer:
 
     # ------------------------------------------------------------------ layout
     def build(self) -> BuiltChunk:
-        """Lay out the pending samples and events as the chunk's records, in write order."""
+        """Lay out the pending samples and events as the chunk's records, in write order.
+
+        The returned arrays may be views of buffers this object reuses for the next chunk:
+        write them out before adding more samples.
+        """
         n = self.n
         recs = np.frombuffer(b"".join(self._blocks), dtype=SAMPLE_DTYPE)
+        phase = recs["phase"]
+        if n and not self._events and phase[0] == phase[-1] and not np.any(phase != phase[0]):
+            return self._build_one_phase(recs, int(phase[0]))
         log_time = recs["t_ns"].astype(_U8) + self._t0
         seq32 = (recs["seq"] & np.uint64(0xFFFFFFFF)).astype("<u4")
-        phase = recs["phase"]
         body, starts = self._messages(recs, phase, seq32, log_time)
         ev_index = np.zeros((len(self._events), 2), dtype=_U8)
         if self._events:
@@ -191,6 +224,37 @@ class ChunkBuffer:
         times = [int(log_time.min()), int(log_time.max())] if n else []
         times += [t for _, t, _ in self._events]
         return BuiltChunk(body, sample_index, ev_index, min(times, default=0), max(times, default=0))
+
+    def _build_one_phase(self, recs: np.ndarray, p: int) -> BuiltChunk:
+        """The common chunk, samples of one phase and no event, laid out in reused buffers.
+
+        The buffers hold a whole chunk's messages with the fields every message shares
+        (opcode, length, channel, CDR header, phase name) and the index's byte offsets
+        already filled, so a chunk writes only sequence, times and the samples into
+        memory that is already mapped (a fresh megabyte costs page faults every chunk).
+        """
+        lay = self._layouts[p]
+        n = len(recs)
+        if self._reuse is None or self._reuse[0] is not lay or len(self._reuse[1]) < n:
+            full = self.chunk_size // lay.dtype.itemsize + 1  # the most samples a chunk takes
+            cap = full if n <= full <= 2 * n else n  # an early, small chunk does not size the buffer
+            msgs = np.empty(cap, dtype=lay.dtype)
+            msgs[:] = lay.template[0]
+            index = np.empty((cap, 2), dtype=_U8)
+            index[:, 1] = np.arange(cap, dtype=_U8) * np.uint64(lay.dtype.itemsize)
+            self._reuse = (lay, msgs, index)
+        _, msgs, index = self._reuse
+        out = msgs[:n]
+        # t_ns ≥ 0 (ns since start): its bits as uint64, plus t0, without a float detour
+        log_time = out["log_time"]
+        np.add(recs["t_ns"].view(_U8), self._t0, out=log_time)
+        out["publish_time"] = log_time
+        out["sequence"] = recs["seq"]  # uint64 to uint32 wraps: the MCAP sequence is seq mod 2**32
+        out["record"] = recs.view(lay.dtype["record"])
+        sample_index = index[:n]
+        sample_index[:, 0] = log_time
+        return BuiltChunk(out.view(np.uint8), sample_index, np.zeros((0, 2), dtype=_U8),
+                          int(log_time.min()), int(log_time.max()))
 
     def _messages(self, recs: np.ndarray, phase: np.ndarray, seq32: np.ndarray,
                   log_time: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

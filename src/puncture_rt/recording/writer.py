@@ -25,6 +25,7 @@ file that any MCAP reader opens.
 from __future__ import annotations
 
 import json
+import operator
 import struct
 import time
 import zlib
@@ -37,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from puncture_rt.config.run import Compression
+from puncture_rt.config.run import ZSTD_LEVEL_DEFAULT, ZSTD_LEVEL_MAX, ZSTD_LEVEL_MIN, Compression
 from puncture_rt.errors import RecordingError
 from puncture_rt.recording.chunk import ChunkBuffer
 from puncture_rt.recording.layout import (EVENT_CHANNEL_METADATA, EVENT_TOPIC, MCAP_MAGIC, PROFILE, REC_SIZE,
@@ -60,6 +61,18 @@ def _json_ready(obj: Any) -> Any:
     if isinstance(obj, list | tuple):
         return [_json_ready(v) for v in obj]
     return obj
+
+
+def _zstd_level(path: Path, level: Any) -> int:
+    """``level`` as a zstd level, or RecordingError naming it."""
+    try:
+        value = None if isinstance(level, bool) else operator.index(level)
+    except TypeError:
+        value = None
+    if value is None or not ZSTD_LEVEL_MIN <= value <= ZSTD_LEVEL_MAX:
+        raise RecordingError(path=path, reason=f"zstd level {level!r} is not an integer in "
+                                               f"{ZSTD_LEVEL_MIN} … {ZSTD_LEVEL_MAX}")
+    return value
 
 
 def _compression_name(compression: Compression | str) -> str:
@@ -102,7 +115,7 @@ class McapRecorder:
         t0_ns: int | None = None,
         compression: Compression | str = Compression.ZSTD,
         chunk_size: int = 1 << 20,
-        zstd_level: int = 1,
+        zstd_level: int = ZSTD_LEVEL_DEFAULT,
     ) -> None:
         self.path = Path(path)
         self.t0_ns: int = time.time_ns() if t0_ns is None else int(t0_ns)
@@ -135,7 +148,8 @@ class McapRecorder:
                 import zstandard
             except ImportError as exc:
                 raise RecordingError(path=path, reason="zstd compression needs 'zstandard'") from exc
-            return zstandard.ZstdCompressor(level=level).compress
+            # one compressor per file: its context (hash tables, window) is reused chunk after chunk
+            return zstandard.ZstdCompressor(level=_zstd_level(path, level)).compress
         if name == "lz4":
             try:
                 import lz4.frame
@@ -205,28 +219,34 @@ class McapRecorder:
         RecordingError
             The recorder is closed, a record's phase has no name, or the write fails.
         """
-        self._check_open()
+        if self._closed:
+            raise RecordingError(path=self.path, reason="recorder is closed")
         n = len(records)
         if n == 0:
             return
         if records.dtype is not SAMPLE_DTYPE and records.dtype != SAMPLE_DTYPE:
             raise RecordingError(path=self.path, reason=f"records have dtype {records.dtype}, expected SAMPLE_DTYPE")
         chunk = self._chunk
-        if not chunk.names_match(phase_names):
+        if phase_names != chunk.names:
             if chunk.n:
                 self._finish_chunk()  # the pending samples keep the names they were written with
             chunk.set_names(phase_names)
-        raw = records.tobytes()  # a copy: the caller may reuse its block
-        phases = chunk.phases_of(raw)
-        bad = chunk.bad_phase(phases)
-        if bad is not None:
-            raise RecordingError(path=self.path, reason=f"phase index {bad} has no name (names: {phase_names})")
-        self._counts[1] += n
-        while True:
-            taken = chunk.add_samples(raw, phases)
-            if chunk.full:
+        rest = chunk.add_block(records)
+        if rest == -1:
+            self._counts[1] += n
+            if chunk.nbytes >= chunk.chunk_size:
                 self._finish_chunk()
+            return
+        if isinstance(rest, int):
+            raise RecordingError(path=self.path, reason=f"phase index {rest} has no name (names: {phase_names})")
+        self._counts[1] += n
+        raw, phases = rest
+        while True:  # a block that fills the chunk: write it, go on with the rest
+            self._finish_chunk()
+            taken = chunk.add_samples(raw, phases)
             if taken == len(phases):
+                if chunk.full:
+                    self._finish_chunk()
                 return
             raw, phases = raw[taken * REC_SIZE:], phases[taken:]
 
@@ -275,7 +295,7 @@ class McapRecorder:
         for channel_id, entries in ((1, built.sample_index), (2, built.event_index)):
             if len(entries):
                 index_offsets[channel_id] = self._stream.tell()
-                self._write_message_index(channel_id, entries.tobytes())
+                self._write_message_index(channel_id, entries)
         self._chunk_indexes.append(
             ChunkIndex(
                 message_start_time=built.start_time,
@@ -316,10 +336,11 @@ class McapRecorder:
             raise RecordingError(path=self.path, reason=f"write failed: {exc.strerror or exc}") from exc
         return offset, len(head) + len(data)
 
-    def _write_message_index(self, channel_id: int, entries: bytes) -> None:
-        head = struct.pack("<BQHI", 0x07, 2 + 4 + len(entries), channel_id, len(entries))
+    def _write_message_index(self, channel_id: int, entries: np.ndarray) -> None:
+        """One MessageIndex record; ``entries`` (log_time, offset) rows, C-contiguous ``<u8``."""
+        head = struct.pack("<BQHI", 0x07, 2 + 4 + entries.nbytes, channel_id, entries.nbytes)
         self._stream.write(head)
-        self._stream.write(entries)
+        self._stream.write(np.ascontiguousarray(entries).data)
 
     def flush(self) -> None:
         """Write the chunk in progress (if any) and flush the file to the OS."""
