@@ -15,15 +15,17 @@ Block sizes: the I/O process polls every 2 ms when fewer than 256 samples wait, 
 10 kHz it sees blocks of about 20; 256 and 2048 are a backlog. Compressions, in the same
 invocation: ``zstd`` (the recorder's default level), ``zstd:LEVEL``, ``lz4`` and ``none``.
 
-``--baseline REV`` also measures the recorder, the ring and the metrics accumulator as they
-were at git revision ``REV`` (their files loaded beside the current ones), interleaved with
-the current ones so that both see the same machine load, gives the speed-up and says
-whether both wrote the same bytes (with ``zstd`` each uses its own default level; compare
-``zstd:3`` for the same level). Prints JSON; ``--markdown`` also prints the README rows on
-stderr.
+``--baseline REV`` also measures the recorder (with its chunk builder), the ring and the
+metrics accumulator as they were at git revision ``REV`` (their files loaded beside the
+current ones), interleaved with the current ones so that both see the same machine load,
+gives the speed-up and says whether both wrote the same bytes (with ``zstd`` each uses its
+own default level, so that is before/after of what a run records; compare ``zstd:1`` for
+the same level). Prints JSON (with the default level and the 1-min load average at start
+and end); ``--markdown`` also prints the README rows on stderr, with the baseline's figures
+when ``--baseline`` is given.
 
-    .venv/bin/python scripts/bench_recording.py --samples 100000 --repeat 3 --markdown
-    .venv/bin/python scripts/bench_recording.py --baseline a62f6c9 --compressions zstd zstd:3 none
+    .venv/bin/python scripts/bench_recording.py --samples 30000 --repeat 3 --blocks 20 256 2048 --markdown
+    .venv/bin/python scripts/bench_recording.py --baseline 6ac4bbf --compressions zstd zstd:1 none
 """
 
 from __future__ import annotations
@@ -116,9 +118,9 @@ def _baseline(rev: str) -> _Impl:
             if rel in ("recording/layout.py", "recording/chunk.py"):
                 sys.modules["puncture_rt." + rel[:-3].replace("/", ".")] = mod
     finally:
-        for name, mod in saved.items():
-            if mod is not None:
-                sys.modules[name] = mod
+        for name, old in saved.items():
+            if old is not None:
+                sys.modules[name] = old
             else:
                 sys.modules.pop(name, None)
     return _Impl(loaded["recording/writer.py"].McapRecorder, loaded["loop/ring.py"].SharedRing,
@@ -168,21 +170,35 @@ def _io_path_us(samples: np.ndarray, names: list[str], block: int, compression: 
     return timed / 1e3 / len(samples), cpu / 1e3 / len(samples)
 
 
+def _default_level(recorder: Any) -> int | None:
+    """The ``zstd_level`` a recorder class uses when none is given (None: it has no such argument)."""
+    import inspect
+
+    param = inspect.signature(recorder).parameters.get("zstd_level")
+    return None if param is None else int(param.default)
+
+
 def main() -> int:
     """Run the measurements and print JSON."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=100_000, help="samples per measurement (default 100000)")
     ap.add_argument("--blocks", type=int, nargs="+", default=[20, 256, 2048], help="block sizes")
-    ap.add_argument("--compressions", nargs="+", default=["zstd", "zstd:-3", "lz4", "none"],
+    ap.add_argument("--compressions", nargs="+", default=["zstd", "zstd:1", "lz4", "none"],
                     help="zstd (the recorder's default level), zstd:LEVEL, lz4, none")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--markdown", action="store_true", help="also print README rows (stderr)")
     ap.add_argument("--baseline", metavar="REV", help="also measure the writer at this git revision, side by side")
     args = ap.parse_args()
+    load_start = os.getloadavg()[0]
     samples, names = _samples(args.samples)
     base = _baseline(args.baseline) if args.baseline else None
     results: list[dict[str, object]] = []
     with tempfile.TemporaryDirectory() as tmp:
+        # untimed: the first recorder imports mcap's records and the compressor (the I/O
+        # process does that once, before the run), which repeat 1 would otherwise count
+        for comp in args.compressions:
+            for impl in (CURRENT, base) if base is not None else (CURRENT,):
+                _writer_us(samples[:4096], names, 256, comp, Path(tmp) / "warm-up.mcap", impl)
         for comp in args.compressions:
             for block in args.blocks:
                 p = Path(tmp) / f"{comp}-{block}.mcap"
@@ -211,6 +227,7 @@ def main() -> int:
                     bio = statistics.median(c for _, c in iob)
                     row["baseline"] = {
                         "rev": args.baseline, "same_file_bytes": same,
+                        "file_bytes_per_sample": pb.stat().st_size / len(samples),
                         "writer_cpu_us_per_sample_median": bw,
                         "io_path_cpu_us_per_sample_median": bio,
                         "writer_cpu_speedup": bw / float(row["writer_cpu_us_per_sample_median"]),  # type: ignore[arg-type]
@@ -219,7 +236,10 @@ def main() -> int:
     zstd = [r for r in results if r["compression"] == "zstd"]  # the default level: what a run records
     blocks = " ".join(str(b) for b in args.blocks)
     out = {"samples": args.samples, "repeat": args.repeat, "sample_bytes": samples.dtype.itemsize,
-           "loadavg_1min": os.getloadavg()[0], "nproc": os.cpu_count(), "results": results,
+           "zstd_level_default": _default_level(McapRecorder),
+           **({"baseline_zstd_level_default": _default_level(base.recorder)} if base is not None else {}),
+           "loadavg_1min_start": load_start, "loadavg_1min": os.getloadavg()[0], "nproc": os.cpu_count(),
+           "results": results,
            "target_us_per_sample": TARGET_US,
            "target_met_zstd_io_path_all_blocks": all(float(r["io_path_us_per_sample_median"]) <= TARGET_US  # type: ignore[arg-type]
                                                      for r in zstd) if zstd else None,
@@ -229,16 +249,26 @@ def main() -> int:
                float(r["io_path_cpu_us_per_sample_median"]) <= TARGET_US for r in zstd) if zstd else None}  # type: ignore[arg-type]
     print(json.dumps(out, indent=2))
     if args.markdown:
+        load = f"load average {out['loadavg_1min_start']:.1f}–{out['loadavg_1min']:.1f} on {out['nproc']} cores"
+        cmd = (f"`.venv/bin/python scripts/bench_recording.py --samples {args.samples} --repeat {args.repeat} "
+               f"--blocks {blocks}{f' --baseline {args.baseline}' if args.baseline else ''} --markdown`")
         for r in zstd:
             io_us = float(r["io_path_us_per_sample_median"])  # type: ignore[arg-type]
             io_cpu = float(r["io_path_cpu_us_per_sample_median"])  # type: ignore[arg-type]
             w_cpu = float(r["writer_cpu_us_per_sample_median"])  # type: ignore[arg-type]
+            size_b = float(r["file_bytes_per_sample"])  # type: ignore[arg-type]
             met = "met" if io_cpu <= TARGET_US else "**not met**"  # CPU: wall counts waiting for a core
-            print(f"| recording cost in the I/O process, MCAP zstd, blocks of {r['block']} | "
-                  f"{io_us:.2f} µs/sample wall, {io_cpu:.2f} µs CPU, ring read + write + metrics (writer alone "
-                  f"{w_cpu:.2f} µs CPU; load average {out['loadavg_1min']:.1f} on {out['nproc']} cores); "
-                  f"target ≤ 0.5 µs CPU, {met} | `.venv/bin/python scripts/bench_recording.py --samples {args.samples} "
-                  f"--repeat {args.repeat} --blocks {blocks} --markdown` |", file=sys.stderr)
+            before = ""
+            b = r.get("baseline")
+            if isinstance(b, dict):
+                before = (f"; before ({b['rev']}, its default level {out['baseline_zstd_level_default']}): "
+                          f"{b['io_path_cpu_us_per_sample_median']:.2f} µs CPU, writer alone "
+                          f"{b['writer_cpu_us_per_sample_median']:.2f} µs, {b['file_bytes_per_sample']:.0f} B/sample, "
+                          f"measured interleaved")
+            print(f"| recording cost in the I/O process, MCAP zstd (level {out['zstd_level_default']}, the default), "
+                  f"blocks of {r['block']} | {io_cpu:.2f} µs/sample CPU ({io_us:.2f} µs wall), ring read + write + "
+                  f"metrics (writer alone {w_cpu:.2f} µs CPU), {size_b:.0f} B/sample on disk{before}; {load}; "
+                  f"target ≤ 0.5 µs CPU, {met} | {cmd} |", file=sys.stderr)
     return 0
 
 

@@ -89,7 +89,12 @@ def test_broken_zstd_frame_skips_one_chunk_and_reads_the_rest(tmp_path: Path) ->
     chunks = _chunks(bytes(b))
     assert len(chunks) >= 4
     at = chunks[1]
-    b[at + 9 + 60:at + 9 + 90] = b"\xff" * 30  # inside the zstd frame
+    # the chunk's fields (times, size, CRC, "zstd", records length), then the frame: break its
+    # header and first block (the magic kept), which fails at any level (a fast level stores
+    # literals raw, so damage further in may decode to wrong bytes and fail the CRC instead)
+    frame = at + 9 + 8 + 8 + 8 + 4 + 4 + len(b"zstd") + 8
+    assert b[frame:frame + 4] == b"\x28\xb5\x2f\xfd"
+    b[frame + 4:frame + 34] = b"\xff" * 30
     p.write_bytes(bytes(b))
     rec = read_recording(p)
     assert [pr.kind for pr in rec.problems] == ["chunk"]
