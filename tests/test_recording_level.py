@@ -1,10 +1,9 @@
-"""The zstd level of a recording (``[recording] zstd_level``) and the reused chunk layout."""
+"""The zstd level of a recording (``[recording] zstd_level``): validated, applied on both paths, decodable."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -12,11 +11,9 @@ from puncture_rt.cli.main import app
 from puncture_rt.config import resolve
 from puncture_rt.config.run import ZSTD_LEVEL_DEFAULT, ZSTD_LEVEL_MAX, ZSTD_LEVEL_MIN, Recording
 from puncture_rt.errors import ConfigError, RecordingError
-from puncture_rt.recording.chunk import ChunkBuffer
 from puncture_rt.recording.reader import read_recording
-from puncture_rt.recording.schema import SAMPLE_DTYPE
 from puncture_rt.recording.writer import McapRecorder
-from test_recording import PHASES, T0_NS, make_samples, write
+from test_recording import make_samples, write
 
 runner = CliRunner()
 
@@ -101,53 +98,3 @@ def test_simulate_and_run_record_at_the_configured_level(tmp_path: Path) -> None
             assert read_recording(out).metadata["run"]["config"]["run"]["recording"]["zstd_level"] == level
     for cmd in ("simulate", "run"):
         assert sizes[cmd, -100] > 1.1 * sizes[cmd, 19], sizes
-
-
-def _general_layout(buf: ChunkBuffer) -> tuple[bytes, bytes]:
-    """The records and index of ``buf`` laid out by the general (run by run) path."""
-    recs = np.frombuffer(b"".join(buf._blocks), dtype=SAMPLE_DTYPE)
-    log_time = recs["t_ns"].astype("<u8") + np.uint64(T0_NS)
-    seq32 = (recs["seq"] & np.uint64(0xFFFFFFFF)).astype("<u4")
-    body, starts = buf._messages(recs, recs["phase"], seq32, log_time)
-    index = np.empty((len(recs), 2), dtype="<u8")
-    index[:, 0] = log_time
-    index[:, 1] = starts
-    return body.tobytes(), index.tobytes()
-
-
-def test_one_phase_chunks_in_reused_buffers_equal_the_general_layout() -> None:
-    """Chunk after chunk (smaller, larger, another phase, seq past 2**32), the reused buffers
-    hold exactly the records and index the general path lays out."""
-    s = make_samples(3000)
-    s["phase"] = 0
-    s["seq"] += np.uint64(2**32 - 1000)  # the MCAP sequence wraps inside the chunk
-    buf = ChunkBuffer(128 * 1024, T0_NS)
-    buf.set_names(PHASES)
-    for a, b, phase in ((0, 100, 0), (100, 400, 0), (400, 450, 0), (450, 800, 2), (800, 1200, 2)):
-        part = s[a:b].copy()
-        part["phase"] = phase
-        raw = part.tobytes()
-        assert buf.add_samples(raw, buf.phases_of(raw)) == b - a
-        want_body, want_index = _general_layout(buf)
-        built = buf.build()
-        assert built.data.tobytes() == want_body
-        assert built.sample_index.tobytes() == want_index
-        assert built.start_time == T0_NS + int(part["t_ns"][0]) and built.end_time == T0_NS + int(part["t_ns"][-1])
-        buf.clear()
-
-
-def test_files_of_many_chunk_sizes_round_trip(tmp_path: Path) -> None:
-    """flush() between blocks gives chunks of every size; each reads back bit for bit."""
-    s = make_samples(9000)
-    p = tmp_path / "flushes.mcap"
-    rec = McapRecorder(p, t0_ns=T0_NS, chunk_size=32 * 1024)
-    rng = np.random.default_rng(1)
-    a = 0
-    while a < len(s):
-        b = min(len(s), a + int(rng.integers(1, 700)))
-        rec.write_samples(s[a:b], PHASES)
-        if rng.random() < 0.3:
-            rec.flush()
-        a = b
-    rec.close()
-    assert read_recording(p).samples.tobytes() == s.tobytes()

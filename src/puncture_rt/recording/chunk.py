@@ -217,7 +217,7 @@ class ChunkBuffer:
         body, starts = self._messages(recs, phase, seq32, log_time)
         ev_index = np.zeros((len(self._events), 2), dtype=_U8)
         if self._events:
-            body, starts = self._splice_events(body, starts, ev_index)
+            body, starts = self._splice_events(body, starts, ev_index, self._event_places(log_time))
         sample_index = np.empty((n, 2), dtype=_U8)
         sample_index[:, 0] = log_time
         sample_index[:, 1] = starts
@@ -304,16 +304,29 @@ class ChunkBuffer:
         msgs["phase_name"] = tmpl["phase_name"]
         return msgs
 
-    def _splice_events(self, body: np.ndarray, starts: np.ndarray,
-                       ev_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Insert the event records where they were written; shift the sample offsets."""
+    def _event_places(self, log_time: np.ndarray) -> np.ndarray:
+        """How many of the chunk's samples go before each event: log-time order where it can.
+
+        An event goes after the samples written before it, except those with a later
+        ``log_time``: the I/O process of ``run`` reads a poll's samples before its events,
+        so an event of tick k may arrive after samples k+1.. of the same poll. Events keep
+        their own order; samples in an earlier chunk stay where they are.
+        """
+        written = np.array([pos for pos, _, _ in self._events], dtype=np.int64)
+        times = np.array([t for _, t, _ in self._events], dtype=_U8)
+        by_time = np.searchsorted(log_time, times, side="right")  # samples arrive in time order
+        return np.maximum.accumulate(np.minimum(written, by_time))
+
+    def _splice_events(self, body: np.ndarray, starts: np.ndarray, ev_index: np.ndarray,
+                       places: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Insert the event records after ``places[k]`` samples; shift the sample offsets."""
         n = len(starts)
         sample_end = np.append(starts, np.uint64(len(body)))  # byte offset of sample i (n: the end)
         pieces: list[memoryview | bytes] = []
         view = body.data
         done = 0  # body bytes already placed
         extra = 0  # event bytes placed so far
-        for k, (pos, t, rec) in enumerate(self._events):
+        for k, ((_, t, rec), pos) in enumerate(zip(self._events, places.tolist())):
             cut = int(sample_end[pos])
             pieces.append(view[done:cut])
             done = cut
@@ -323,8 +336,7 @@ class ChunkBuffer:
             extra += len(rec)
         pieces.append(view[done:])
         data = np.frombuffer(b"".join(pieces), dtype=np.uint8)
-        # sample i comes after every event written once i samples were pending, or fewer
-        ev_pos = np.array([pos for pos, _, _ in self._events], dtype=np.int64)
+        # sample i comes after every event placed before it
         ev_bytes = np.concatenate(([0], np.cumsum([len(rec) for _, _, rec in self._events]))).astype(_U8)
-        shift = ev_bytes[np.searchsorted(ev_pos, np.arange(n), side="right")]
+        shift = ev_bytes[np.searchsorted(places, np.arange(n), side="right")]
         return data, starts + shift
