@@ -53,6 +53,8 @@ from puncture_rt.recording.writer import McapRecorder
 
 REPO = Path(__file__).resolve().parents[1]
 TARGET_US = 0.5
+#: the default level, level 1 (the previous default, mcap's Default preset), lz4 and none
+DEFAULT_COMPRESSIONS = ["zstd", "zstd:1", "lz4", "none"]
 
 
 def _samples(n: int) -> tuple[np.ndarray, list[str]]:
@@ -183,7 +185,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=100_000, help="samples per measurement (default 100000)")
     ap.add_argument("--blocks", type=int, nargs="+", default=[20, 256, 2048], help="block sizes")
-    ap.add_argument("--compressions", nargs="+", default=["zstd", "zstd:1", "lz4", "none"],
+    ap.add_argument("--compressions", nargs="+", default=DEFAULT_COMPRESSIONS,
                     help="zstd (the recorder's default level), zstd:LEVEL, lz4, none")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--markdown", action="store_true", help="also print README rows (stderr)")
@@ -250,8 +252,9 @@ def main() -> int:
     print(json.dumps(out, indent=2))
     if args.markdown:
         load = f"load average {out['loadavg_1min_start']:.1f}–{out['loadavg_1min']:.1f} on {out['nproc']} cores"
+        comps = "" if args.compressions == DEFAULT_COMPRESSIONS else f" --compressions {' '.join(args.compressions)}"
         cmd = (f"`.venv/bin/python scripts/bench_recording.py --samples {args.samples} --repeat {args.repeat} "
-               f"--blocks {blocks}{f' --baseline {args.baseline}' if args.baseline else ''} --markdown`")
+               f"--blocks {blocks}{comps}{f' --baseline {args.baseline}' if args.baseline else ''} --markdown`")
         for r in zstd:
             io_us = float(r["io_path_us_per_sample_median"])  # type: ignore[arg-type]
             io_cpu = float(r["io_path_cpu_us_per_sample_median"])  # type: ignore[arg-type]
