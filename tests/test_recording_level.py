@@ -83,7 +83,7 @@ def test_cli_bad_level_is_one_line_exit_2() -> None:
 
 def test_simulate_and_run_record_at_the_configured_level(tmp_path: Path) -> None:
     """Both recording paths (lockstep in process, `run`'s I/O process) take the level from the config."""
-    sizes: dict[tuple[str, int], int] = {}
+    ratios: dict[tuple[str, int], float] = {}  # compressed / uncompressed: runs differ in length
     for cmd in ("simulate", "run"):
         for level in (-100, 19):
             out = tmp_path / f"{cmd}{level}.mcap"
@@ -94,7 +94,8 @@ def test_simulate_and_run_record_at_the_configured_level(tmp_path: Path) -> None
                          "--set", "supervisor.success_min=0.0"]
             res = runner.invoke(app, args)
             assert res.exit_code == 0, res.output
-            sizes[cmd, level] = _chunk_sizes(out)[0]
+            compressed, uncompressed = _chunk_sizes(out)
+            ratios[cmd, level] = compressed / uncompressed
             assert read_recording(out).metadata["run"]["config"]["run"]["recording"]["zstd_level"] == level
     for cmd in ("simulate", "run"):
-        assert sizes[cmd, -100] > 1.1 * sizes[cmd, 19], sizes
+        assert ratios[cmd, -100] > 1.1 * ratios[cmd, 19], ratios

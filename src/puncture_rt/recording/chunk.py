@@ -6,10 +6,12 @@ the work per block is kept to a few C-level calls on its bytes (numpy's per-call
 is microseconds, and a structured-array copy walks the fields one by one): the block's
 packed bytes are kept, its phase bytes checked and its message sizes summed (to close the
 chunk at the same message as before). When the chunk is full the whole buffer becomes MCAP Message
-records at once (:meth:`ChunkBuffer.build`): one numpy structured array per run of equal
-phase, whose packed bytes are the records (opcode, length, channel, sequence, log and
-publish time, then the CDR message: header, the packed sample, the phase name string), with
-the event records spliced in where they were written. That costs tens of ns a sample,
+records at once (:meth:`ChunkBuffer.build`): numpy structured arrays whose packed bytes are
+the records (opcode, length, channel, sequence, log and publish time, then the CDR message:
+header, the packed sample, the phase name string). A chunk of one phase and no event (nearly
+all) reuses the previous chunk's buffers, constant fields already filled; otherwise there is
+one array per run of equal phase, with the event records spliced in by log time (never after
+where they were written). That costs tens of ns a sample,
 instead of the microseconds of :meth:`mcap.writer.Writer.add_message` (a Python call and
 a struct pack per message), which is why the recorder lays out its chunks itself.
 """

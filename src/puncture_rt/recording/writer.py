@@ -97,15 +97,16 @@ class McapRecorder:
         Target uncompressed chunk size, bytes. A chunk is written (and the file flushed)
         when it reaches this size, so a killed process loses at most about one chunk.
     zstd_level
-        zstd compression level. Default 1, the default of the mcap C++ library (and so of
-        rosbag2's MCAP storage): on recorded samples its files are under 1 % larger than
-        with zstd's own default 3, for about 60 % of the CPU. -3 (mcap's "fast") saves
-        about a third again, for files about 6 % larger (``scripts/bench_recording.py``).
+        zstd compression level, -131072 … 22 (``[recording] zstd_level``). Default -3, the
+        mcap C++ writer's "Fast" preset: on recorded samples about a third less CPU than
+        level 1 (its default preset) for files about 5 % larger; docs/recording.md has
+        every level's size and cost. Any level gives standard zstd frames.
 
     Raises
     ------
     RecordingError
-        The file cannot be created or the compression library is missing.
+        The file cannot be created, the compression library is missing or the zstd level
+        is not an integer in range (checked before the file is created).
     """
 
     def __init__(
