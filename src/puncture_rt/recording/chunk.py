@@ -6,10 +6,12 @@ the work per block is kept to a few C-level calls on its bytes (numpy's per-call
 is microseconds, and a structured-array copy walks the fields one by one): the block's
 packed bytes are kept, its phase bytes checked and its message sizes summed (to close the
 chunk at the same message as before). When the chunk is full the whole buffer becomes MCAP Message
-records at once (:meth:`ChunkBuffer.build`): one numpy structured array per run of equal
-phase, whose packed bytes are the records (opcode, length, channel, sequence, log and
-publish time, then the CDR message: header, the packed sample, the phase name string), with
-the event records spliced in where they were written. That costs tens of ns a sample,
+records at once (:meth:`ChunkBuffer.build`): numpy structured arrays whose packed bytes are
+the records (opcode, length, channel, sequence, log and publish time, then the CDR message:
+header, the packed sample, the phase name string). A chunk of one phase and no event (nearly
+all) reuses the previous chunk's buffers, constant fields already filled; otherwise there is
+one array per run of equal phase, with the event records spliced in by log time (never after
+where they were written). That costs tens of ns a sample,
 instead of the microseconds of :meth:`mcap.writer.Writer.add_message` (a Python call and
 a struct pack per message), which is why the recorder lays out its chunks itself.
 """
@@ -76,28 +78,26 @@ class ChunkBuffer:
         self.n = 0  #: samples pending
         self.nbytes = 0  #: uncompressed size of the records pending, bytes
         self._events: list[tuple[int, int, bytes]] = []  # (samples before it, log_time, record)
-        self._names: list[str] | None = None
+        self.names: list[str] | None = None  #: the phase names the pending samples were written with
         self._layouts: list[PhaseLayout] = []
         self._sizes = np.zeros(0, dtype=np.int64)  # message size by phase index
         self._size_list: list[int] = []
         self._uniform = 0  # the message size when every phase's is the same, else 0
         self._valid = b""  # the phase bytes that have a name
         self._cache: dict[str, PhaseLayout] = {}
+        # (layout, message buffer, index buffer) of the last one-phase chunk, reused
+        self._reuse: tuple[PhaseLayout, np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ names
-    def names_match(self, phase_names: list[str]) -> bool:
-        """True when ``phase_names`` are the names the pending samples were written with."""
-        return phase_names == self._names
-
     def set_names(self, phase_names: list[str]) -> None:
         """Use ``phase_names`` from now on (call on an empty buffer)."""
         assert self.n == 0, "phase names change only between chunks of samples"
-        self._names = list(phase_names)
-        self._layouts = [self._layout(name) for name in self._names]
+        self.names = list(phase_names)
+        self._layouts = [self._layout(name) for name in self.names]
         self._size_list = [lay.dtype.itemsize for lay in self._layouts]
         self._sizes = np.array(self._size_list, dtype=np.int64)
         self._uniform = self._size_list[0] if len(set(self._size_list)) == 1 else 0
-        self._valid = bytes(range(min(len(self._names), 256)))
+        self._valid = bytes(range(min(len(self.names), 256)))
 
     def _layout(self, name: str) -> PhaseLayout:
         lay = self._cache.get(name)
@@ -115,6 +115,35 @@ class ChunkBuffer:
         """A phase index in ``phases`` that has no name, or None."""
         bad = phases.translate(None, self._valid)
         return bad[0] if bad else None
+
+    def add_block(self, records: np.ndarray) -> tuple[bytes, bytes] | int:
+        """Copy a block of samples in; the per-block path of the I/O process, kept to a few C calls.
+
+        Parameters
+        ----------
+        records
+            SAMPLE_DTYPE records, contiguous or not (the caller may reuse them afterwards).
+
+        Returns
+        -------
+        tuple of bytes or int
+            ``(raw, phases)`` of the samples the chunk did not take (it is :attr:`full`:
+            write it, then :meth:`add_samples` the rest), or ``-1`` when all were taken, or
+            the phase index (≥ 0) of a sample whose phase has no name (nothing taken).
+        """
+        raw = records.tobytes()  # a copy: the caller may reuse its block
+        phases = raw[PHASE_OFFSET::REC_SIZE]
+        bad = phases.translate(None, self._valid)
+        if bad:
+            return bad[0]
+        n = len(phases)
+        if self._uniform and self.nbytes + n * self._uniform < self.chunk_size:  # the common case
+            self._blocks.append(raw)
+            self.n += n
+            self.nbytes += n * self._uniform
+            return -1
+        taken = self.add_samples(raw, phases)
+        return -1 if taken == n else (raw[taken * REC_SIZE:], phases[taken:])
 
     def add_samples(self, raw: bytes, phases: bytes) -> int:
         """Take packed samples from the front of ``raw`` until the chunk is full.
@@ -175,22 +204,59 @@ class ChunkBuffer:
 
     # ------------------------------------------------------------------ layout
     def build(self) -> BuiltChunk:
-        """Lay out the pending samples and events as the chunk's records, in write order."""
+        """Lay out the pending samples and events as the chunk's records, in write order.
+
+        The returned arrays may be views of buffers this object reuses for the next chunk:
+        write them out before adding more samples.
+        """
         n = self.n
         recs = np.frombuffer(b"".join(self._blocks), dtype=SAMPLE_DTYPE)
+        phase = recs["phase"]
+        if n and not self._events and phase[0] == phase[-1] and not np.any(phase != phase[0]):
+            return self._build_one_phase(recs, int(phase[0]))
         log_time = recs["t_ns"].astype(_U8) + self._t0
         seq32 = (recs["seq"] & np.uint64(0xFFFFFFFF)).astype("<u4")
-        phase = recs["phase"]
         body, starts = self._messages(recs, phase, seq32, log_time)
         ev_index = np.zeros((len(self._events), 2), dtype=_U8)
         if self._events:
-            body, starts = self._splice_events(body, starts, ev_index)
+            body, starts = self._splice_events(body, starts, ev_index, self._event_places(log_time))
         sample_index = np.empty((n, 2), dtype=_U8)
         sample_index[:, 0] = log_time
         sample_index[:, 1] = starts
         times = [int(log_time.min()), int(log_time.max())] if n else []
         times += [t for _, t, _ in self._events]
         return BuiltChunk(body, sample_index, ev_index, min(times, default=0), max(times, default=0))
+
+    def _build_one_phase(self, recs: np.ndarray, p: int) -> BuiltChunk:
+        """The common chunk, samples of one phase and no event, laid out in reused buffers.
+
+        The buffers hold a whole chunk's messages with the fields every message shares
+        (opcode, length, channel, CDR header, phase name) and the index's byte offsets
+        already filled, so a chunk writes only sequence, times and the samples into
+        memory that is already mapped (a fresh megabyte costs page faults every chunk).
+        """
+        lay = self._layouts[p]
+        n = len(recs)
+        if self._reuse is None or self._reuse[0] is not lay or len(self._reuse[1]) < n:
+            full = self.chunk_size // lay.dtype.itemsize + 1  # the most samples a chunk takes
+            cap = full if n <= full <= 2 * n else n  # an early, small chunk does not size the buffer
+            msgs = np.empty(cap, dtype=lay.dtype)
+            msgs[:] = lay.template[0]
+            index = np.empty((cap, 2), dtype=_U8)
+            index[:, 1] = np.arange(cap, dtype=_U8) * np.uint64(lay.dtype.itemsize)
+            self._reuse = (lay, msgs, index)
+        _, msgs, index = self._reuse
+        out = msgs[:n]
+        # t_ns ≥ 0 (ns since start): its bits as uint64, plus t0, without a float detour
+        log_time = out["log_time"]
+        np.add(recs["t_ns"].view(_U8), self._t0, out=log_time)
+        out["publish_time"] = log_time
+        out["sequence"] = recs["seq"]  # uint64 to uint32 wraps: the MCAP sequence is seq mod 2**32
+        out["record"] = recs.view(lay.dtype["record"])
+        sample_index = index[:n]
+        sample_index[:, 0] = log_time
+        return BuiltChunk(out.view(np.uint8), sample_index, np.zeros((0, 2), dtype=_U8),
+                          int(log_time.min()), int(log_time.max()))
 
     def _messages(self, recs: np.ndarray, phase: np.ndarray, seq32: np.ndarray,
                   log_time: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -240,16 +306,29 @@ class ChunkBuffer:
         msgs["phase_name"] = tmpl["phase_name"]
         return msgs
 
-    def _splice_events(self, body: np.ndarray, starts: np.ndarray,
-                       ev_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Insert the event records where they were written; shift the sample offsets."""
+    def _event_places(self, log_time: np.ndarray) -> np.ndarray:
+        """How many of the chunk's samples go before each event: log-time order where it can.
+
+        An event goes after the samples written before it, except those with a later
+        ``log_time``: the I/O process of ``run`` reads a poll's samples before its events,
+        so an event of tick k may arrive after samples k+1.. of the same poll. Events keep
+        their own order; samples in an earlier chunk stay where they are.
+        """
+        written = np.array([pos for pos, _, _ in self._events], dtype=np.int64)
+        times = np.array([t for _, t, _ in self._events], dtype=_U8)
+        by_time = np.searchsorted(log_time, times, side="right")  # samples arrive in time order
+        return np.maximum.accumulate(np.minimum(written, by_time))
+
+    def _splice_events(self, body: np.ndarray, starts: np.ndarray, ev_index: np.ndarray,
+                       places: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Insert the event records after ``places[k]`` samples; shift the sample offsets."""
         n = len(starts)
         sample_end = np.append(starts, np.uint64(len(body)))  # byte offset of sample i (n: the end)
         pieces: list[memoryview | bytes] = []
         view = body.data
         done = 0  # body bytes already placed
         extra = 0  # event bytes placed so far
-        for k, (pos, t, rec) in enumerate(self._events):
+        for k, ((_, t, rec), pos) in enumerate(zip(self._events, places.tolist())):
             cut = int(sample_end[pos])
             pieces.append(view[done:cut])
             done = cut
@@ -259,8 +338,7 @@ class ChunkBuffer:
             extra += len(rec)
         pieces.append(view[done:])
         data = np.frombuffer(b"".join(pieces), dtype=np.uint8)
-        # sample i comes after every event written once i samples were pending, or fewer
-        ev_pos = np.array([pos for pos, _, _ in self._events], dtype=np.int64)
+        # sample i comes after every event placed before it
         ev_bytes = np.concatenate(([0], np.cumsum([len(rec) for _, _, rec in self._events]))).astype(_U8)
-        shift = ev_bytes[np.searchsorted(ev_pos, np.arange(n), side="right")]
+        shift = ev_bytes[np.searchsorted(places, np.arange(n), side="right")]
         return data, starts + shift
