@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from puncture_rt.analysis.metrics import running_samples, summarize
+from puncture_rt.analysis.metrics import summarize
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig
 from puncture_rt.loop.driver import BlockFn, Clock, Run, TickFn, run_metadata
@@ -240,6 +240,7 @@ def simulate(
     tick_schedule: Sequence[TickTime] | None = None,
     arm_ticks: int = 0,
     block: bool = True,
+    observe: Callable[[np.ndarray], None] | None = None,
 ) -> SimResult:
     """Run the configured scenario on the simulated rig in lockstep.
 
@@ -267,6 +268,11 @@ def simulate(
         Run whole blocks of RUNNING ticks inside compiled code where possible (the
         default); False ticks one by one through the same kernels (bit-identical
         results; for tests and benchmarks).
+    observe
+        Called with every block of samples as it is produced, in order (any states).
+        The block is lent when ``keep_samples`` is False: valid only during the call.
+        For consumers that reduce the samples as they come (the sweep runner's metrics)
+        instead of keeping them.
 
     Returns
     -------
@@ -288,6 +294,8 @@ def simulate(
     def on_block(chunk: np.ndarray) -> None:
         if keep_samples:
             blocks.append(chunk)
+        if observe is not None:
+            observe(chunk)
         if recorder is not None:
             recorder.write_samples(chunk, phase_names)
 
@@ -313,8 +321,8 @@ def simulate(
         clock = ReplayClock(dt_ns, tick_schedule, max_ticks=limit + 10_000)
     else:
         clock = LockstepClock(dt_ns, max_ticks=limit + 10_000, progress=progress, progress_total=total)
-    resolved, extra = run_metadata(cfg, name, clock.name, start_time_ns=t0_wall_ns)
-    if recorder is not None:
+    if recorder is not None:  # the resolved config's dump costs ms: only for a recording
+        resolved, extra = run_metadata(cfg, name, clock.name, start_time_ns=t0_wall_ns)
         recorder.write_run_metadata(resolved, phase_names, extra)
     run_obj = Run(body, clock, arm_ticks=arm_ticks, blocks=block)
     body.rig.open()
@@ -327,7 +335,7 @@ def simulate(
     summary = run_obj.summary(controller=name, scenario=run.scenario.name, rig=cfg.rig.name,
                               samples_recorded=sink.count, out=str(out_path) if out_path is not None else None)
     if keep_samples:
-        summary = summary.with_metrics(summarize(running_samples(samples), phase_names))
+        summary = summary.with_metrics(summarize(samples, phase_names))
     if recorder is not None:
         recorder.close(summary.to_dict())
     return SimResult(summary=summary, samples=samples, phase_names=phase_names, events=events,

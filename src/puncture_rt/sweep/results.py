@@ -39,23 +39,14 @@ def git_version() -> str:
     return f"{__version__}+{desc}" if out.returncode == 0 and desc else __version__
 
 
-def _m_tilde(task: Task) -> float | None:
-    """The M̃ a task ran with (resolving the rig only when M̃ is set from it)."""
-    if task.m_tilde_over_m is not None:
-        return float(task.resolved().run.gains.M_tilde)
-    v = task.patch.get("gains.M_tilde", (task.run.get("gains") or {}).get("M_tilde"))
-    return float(v) if isinstance(v, int | float) else None
-
-
 def rows(tasks: Sequence[Task], outcomes: Sequence[Outcome], points: Sequence[Mapping[str, Any]],
          version: str) -> list[Row]:
     """One row per run (tasks, outcomes and points in the same order)."""
     out: list[Row] = []
     for task, o, point in zip(tasks, outcomes, points, strict=True):
-        m_tilde = _m_tilde(task) if o.error is None else None
         row: Row = {"run": task.key, "controller": o.controller, "seed": o.seed}
         row.update({k: point[k] for k in point})
-        row["M_tilde"] = m_tilde
+        row["M_tilde"] = o.m_tilde
         row.update({c: getattr(o, c) for c in METRIC_COLUMNS})
         row["git_version"] = version
         out.append(row)

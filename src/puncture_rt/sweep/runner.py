@@ -21,9 +21,12 @@ import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Annotated, Any, Protocol
 
-from puncture_rt.analysis.metrics import running_samples
+import numpy as np
+from pydantic import TypeAdapter, ValidationError
+
+from puncture_rt.analysis.metrics import MetricsAccumulator, running_mask
 from puncture_rt.analysis.spectrum import band_rms
 from puncture_rt.config._base import validate
 from puncture_rt.config.controller import ControllerName
@@ -84,13 +87,22 @@ class Task:
         return validate(RigConfig, apply_patch(dict(self.rig), self.rig_patch),
                         source=self.rig_source or "<sweep task rig>")
 
-    def resolved(self, *, rig: RigConfig | None = None) -> LoadedConfig:
+    def resolved(self, *, rig: RigConfig | None = None, like: RunConfig | None = None) -> LoadedConfig:
         """The task's configuration, validated (raises ConfigError for a bad patch).
 
         ``rig``: :meth:`resolved_rig`, already validated (tasks of a batch share it).
+        ``like``: the validated run of a task that differs from this one in its seed
+        alone (:meth:`run_key`); only the seed is then validated, against the same field.
         """
         if rig is None:
             rig = self.resolved_rig()
+        if like is not None and type(self.seed) is int:
+            try:
+                run = like.model_copy(update={"seed": _SEED.validate_python(self.seed)})
+            except ValidationError:
+                pass  # the full validation below names the field
+            else:
+                return LoadedConfig(run=run, rig=rig, run_source="<sweep task>", rig_source=self.rig_source)
         data = apply_patch(dict(self.run), self.patch)
         if self.m_tilde_over_m is not None:
             if rig.sim is None:
@@ -103,6 +115,19 @@ class Task:
         run = validate(RunConfig, data, source="<sweep task>")
         return LoadedConfig(run=run, rig=rig, run_source="<sweep task>", rig_source=self.rig_source)
 
+    def rig_key(self) -> tuple[int, str, str]:
+        """Equal for tasks of one batch whose rigs resolve alike (same table object, source and patch)."""
+        return id(self.rig), self.rig_source, repr(sorted(self.rig_patch.items()))
+
+    def run_key(self) -> tuple[object, ...]:
+        """Equal for tasks of one batch whose runs resolve alike but for the seed."""
+        return (self.rig_key(), id(self.run), repr(sorted(self.patch.items())), self.m_tilde_over_m,
+                self.controller)
+
+
+#: The seed field's own validator (its bounds), for a run copied from a sibling task (Task.resolved).
+_SEED: TypeAdapter[int] = TypeAdapter(Annotated[int, RunConfig.model_fields["seed"]])
+
 
 @dataclass(frozen=True, slots=True)
 class Outcome:
@@ -113,9 +138,10 @@ class Outcome:
     key, rig_source, seed, controller
         Copied from the task.
     force_rmse_uN, force_max_uN
-        RMSE and MAX of f − f_d over the running samples, µN (NaN with no samples).
+        RMSE and MAX of f − f_d over the running samples, µN: the ``overall`` metrics of
+        :func:`~puncture_rt.analysis.metrics.summarize` (finite errors only; NaN with none).
     position_rmse_um
-        RMSE of x − x_d, µm.
+        RMSE of x − x_d, µm (likewise).
     u_hf_rms_V
         rms of the applied command above 500 Hz, past the first 20 % (the chattering), V.
     fault
@@ -128,6 +154,8 @@ class Outcome:
         Wall time of the simulation, s.
     error
         Why the task could not run (an invalid candidate), or None.
+    m_tilde
+        The M̃ the run used (``gains.M_tilde``); None when it could not run.
     """
 
     key: int
@@ -144,6 +172,7 @@ class Outcome:
     planned_s: float
     wall_s: float
     error: str | None = None
+    m_tilde: float | None = None
 
     @property
     def ok(self) -> bool:
@@ -165,19 +194,71 @@ def apply_patch(data: Mapping[str, Any], patch: Mapping[str, Any]) -> dict[str, 
     return out
 
 
-def measure(samples: Any, dt_s: float) -> tuple[float, float, float, float, float]:
-    """(force RMSE µN, force MAX µN, position RMSE µm, u above 500 Hz V, running time s)."""
-    import numpy as np
+class Measure:
+    """The measurements of :class:`Outcome`, taken from blocks of samples as they come.
 
-    s = running_samples(samples)
-    if len(s) == 0:
-        nan = math.nan
-        return nan, nan, nan, 0.0, 0.0
-    ef = s["f_un"] - s["f_ref_un"]
-    ep = s["x_um"] - s["x_ref_um"]
-    u = s["u_v"][int(len(s) * TRANSIENT_FRACTION):]
-    return (float(np.sqrt(np.mean(ef * ef))), float(np.max(np.abs(ef))), float(np.sqrt(np.mean(ep * ep))),
-            band_rms(u, dt_s), len(s) * dt_s)
+    Fed by ``simulate(observe=...)`` (blocks lent, no sample kept) or with a whole
+    recording (:func:`measure`): tracking metrics from
+    :class:`~puncture_rt.analysis.metrics.MetricsAccumulator` (the one place of their
+    equations), and the applied command of the running samples for the chattering.
+    """
+
+    __slots__ = ("_acc", "_u")
+
+    def __init__(self) -> None:
+        self._acc = MetricsAccumulator()
+        self._u: list[np.ndarray] = []
+
+    def __call__(self, block: np.ndarray) -> None:
+        """Take one block of samples (any states; not kept)."""
+        self._acc.add(block)
+        self._u.append(block["u_v"][running_mask(block)])
+
+    def result(self, dt_s: float) -> tuple[float, float, float, float, float]:
+        """(force RMSE µN, force MAX µN, position RMSE µm, u above 500 Hz V, running time s)."""
+        o = self._acc.overall()
+        n = o["samples"]
+        if not n:
+            nan = math.nan
+            return nan, nan, nan, 0.0, 0.0
+        u = np.concatenate(self._u) if len(self._u) != 1 else self._u[0]
+
+        def num(v: float | None) -> float:
+            return math.nan if v is None else float(v)
+
+        return (num(o["force"]["rmse_uN"]), num(o["force"]["max_uN"]), num(o["position"]["rmse_um"]),
+                band_rms(u[int(n * TRANSIENT_FRACTION):], dt_s), n * dt_s)
+
+
+def measure(samples: np.ndarray, dt_s: float) -> tuple[float, float, float, float, float]:
+    """:meth:`Measure.result` of recorded samples (any states)."""
+    m = Measure()
+    m(samples)
+    return m.result(dt_s)
+
+
+def _error_outcome(task: Task, exc: ConfigError) -> Outcome:
+    name = str(task.controller or task.run.get("controller", ControllerName.ARETDIC.value))
+    nan = math.nan
+    return Outcome(task.key, task.rig_source, task.seed, name, nan, nan, nan, nan, None, None, 0.0,
+                   task.duration_s or 0.0, 0.0, error=str(exc))
+
+
+def _simulate(task: Task, cfg: LoadedConfig) -> Outcome:
+    """Simulate ``task``'s resolved configuration in lockstep and measure it."""
+    from puncture_rt.loop.lockstep import simulate
+
+    planned = task.duration_s if task.duration_s is not None else cfg.run.scenario.duration_s
+    m = Measure()
+    t0 = time.perf_counter()
+    res = simulate(cfg, duration_s=task.duration_s, keep_samples=False, observe=m)
+    wall = time.perf_counter() - t0
+    rmse, fmax, prmse, hf, ran = m.result(cfg.run.gains.dt_s)
+    fault = res.summary.fault
+    return Outcome(task.key, task.rig_source, task.seed, cfg.run.controller.value, rmse, fmax, prmse, hf,
+                   fault.check if fault else None,
+                   fault.t_ns * 1e-9 if fault else None, ran, planned, wall,
+                   m_tilde=float(cfg.run.gains.M_tilde))
 
 
 def run_task(task: Task, *, rig: RigConfig | None = None) -> Outcome:
@@ -185,44 +266,45 @@ def run_task(task: Task, *, rig: RigConfig | None = None) -> Outcome:
 
     ``rig``: the task's :meth:`Task.resolved_rig`, when the caller has it already.
     """
-    from puncture_rt.loop.lockstep import simulate
-
-    name = str(task.controller or task.run.get("controller", ControllerName.ARETDIC.value))
     try:
         cfg = task.resolved(rig=rig)
     except ConfigError as exc:
-        nan = math.nan
-        return Outcome(task.key, task.rig_source, task.seed, name, nan, nan, nan, nan, None, None, 0.0,
-                       task.duration_s or 0.0, 0.0, error=str(exc))
-    planned = task.duration_s if task.duration_s is not None else cfg.run.scenario.duration_s
-    t0 = time.perf_counter()
-    res = simulate(cfg, duration_s=task.duration_s)
-    wall = time.perf_counter() - t0
-    rmse, fmax, prmse, hf, ran = measure(res.samples, cfg.run.gains.dt_s)
-    fault = res.summary.fault
-    return Outcome(task.key, task.rig_source, task.seed, cfg.run.controller.value, rmse, fmax, prmse, hf,
-                   fault.check if fault else None,
-                   fault.t_ns * 1e-9 if fault else None, ran, planned, wall)
+        return _error_outcome(task, exc)
+    return _simulate(task, cfg)
 
 
 def run_batch(tasks: Sequence[Task]) -> list[Outcome]:
     """:func:`run_task` over ``tasks`` in order, in one call (one worker round trip for the batch).
 
-    Tasks on the same rig table and rig patch share one validated (frozen) RigConfig: its
-    validation takes milliseconds, not negligible beside a compiled run. A rig that does not validate is
-    left to :func:`run_task`, which turns it into the task's error outcome as usual.
+    Validation is shared where the result would be the same: tasks on the same rig table
+    and rig patch share one validated (frozen) RigConfig, and tasks that differ only in
+    their seed share one validated RunConfig (:meth:`Task.resolved` ``like``): a
+    validation takes milliseconds, not negligible beside a compiled run. A rig that does
+    not validate is left to :func:`run_task`, which turns it into the task's error
+    outcome as usual. The outcomes equal :func:`run_task`'s, task by task.
     """
-    rigs: dict[tuple[int, str, str], RigConfig] = {}  # id() is stable: ``tasks`` holds every table
+    rigs: dict[tuple[int, str, str], RigConfig | None] = {}  # id() is stable: ``tasks`` holds every table
+    runs: dict[tuple[object, ...], RunConfig] = {}
     out = []
     for t in tasks:
-        key = (id(t.rig), t.rig_source, repr(sorted(t.rig_patch.items())))
-        rig = rigs.get(key)
-        if rig is None:
+        key = t.rig_key()
+        if key not in rigs:
             try:
-                rig = rigs[key] = t.resolved_rig()
+                rigs[key] = t.resolved_rig()
             except ConfigError:
-                rig = None
-        out.append(run_task(t, rig=rig))
+                rigs[key] = None
+        rig = rigs[key]
+        if rig is None:
+            out.append(run_task(t))
+            continue
+        rkey = t.run_key()
+        try:
+            cfg = t.resolved(rig=rig, like=runs.get(rkey))
+        except ConfigError as exc:
+            out.append(_error_outcome(t, exc))
+            continue
+        runs.setdefault(rkey, cfg.run)
+        out.append(_simulate(t, cfg))
     return out
 
 
