@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -31,10 +33,29 @@ def test_ray_rows_equal_process_pool_rows(tmp_path: Path, monkeypatch: pytest.Mo
     with LocalRunner(2) as pool:
         local = run_sweep(p, pool)
     assert not ray.is_initialized()
+    many = list(p.tasks) * 3                             # 24 tasks: batches of 3 on 2 CPUs
+    with LocalRunner(2) as pool:
+        local_many = pool.map(many)
     seen: list[int] = []
     with RayRunner(workers=2) as rr:
         assert ray.is_initialized()
         remote = run_sweep(p, rr, progress=seen.append)
+        sent: list[int] = []
+        real = rr._remote
+
+        class Counting:                                  # how many tasks each Ray task carried
+            def remote(self, batch: list[Any]) -> Any:
+                sent.append(len(batch))
+                return real.remote(batch)
+
+        rr._remote = Counting()
+        remote_many = rr.map(many)
+    assert sum(sent) == len(many) and len(sent) < len(many)   # batches, not one Ray task per run
+
+    def timeless(outcomes: list[Any]) -> list[str]:
+        return [repr(dataclasses.replace(o, wall_s=0.0)) for o in outcomes]
+
+    assert timeless(remote_many) == timeless(local_many)
     assert not ray.is_initialized()                     # the runner stopped what it started
     assert remote.engine == "ray" and local.engine == "local"
     assert seen == list(range(1, len(p.tasks) + 1))

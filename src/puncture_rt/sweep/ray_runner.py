@@ -1,4 +1,9 @@
-"""Run sweep tasks on a Ray cluster: the same :func:`~puncture_rt.sweep.runner.run_task`, elsewhere.
+"""Run sweep tasks on a Ray cluster: the same :func:`~puncture_rt.sweep.runner.run_batch`, elsewhere.
+
+Tasks go out in batches, as on the local pool (:func:`~puncture_rt.sweep.runner.batches`,
+a few per CPU, at most ``MAX_BATCH`` tasks each): one Ray task of a few ms per run would
+spend more on scheduling and on (de)serialising the run and rig tables than on the run.
+Outcomes come back in task order, equal to the process pool's.
 
 Ray is the optional extra ``ray``. With no address, ``ray.init()`` does what Ray does by
 default (the ``RAY_ADDRESS`` cluster if that variable is set, else a new local instance,
@@ -13,11 +18,11 @@ from collections.abc import Sequence
 from typing import Any
 
 from puncture_rt.errors import SweepEngineError
-from puncture_rt.sweep.runner import Outcome, Progress, Task, run_task
+from puncture_rt.sweep.runner import Outcome, Progress, Task, batches, run_batch
 
 
 class RayRunner:
-    """A :class:`~puncture_rt.sweep.runner.Runner` on Ray (one CPU per task).
+    """A :class:`~puncture_rt.sweep.runner.Runner` on Ray (one CPU per batch of tasks).
 
     Parameters
     ----------
@@ -51,7 +56,7 @@ class RayRunner:
                                        f"{address or '(local)'}: {type(exc).__name__}: {exc}") from None
             self._started = True
         self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
-        self._remote = ray.remote(num_cpus=1)(run_task)
+        self._remote = ray.remote(num_cpus=1)(run_batch)
 
     def __enter__(self) -> "RayRunner":
         return self
@@ -60,17 +65,25 @@ class RayRunner:
         self.close()
 
     def map(self, tasks: Sequence[Task], progress: Progress | None = None) -> list[Outcome]:
-        """Run ``tasks`` on the cluster; outcomes in task order."""
+        """Run ``tasks`` on the cluster in batches; outcomes in task order.
+
+        ``progress`` hears after each task (counted over this runner's life), a finished
+        batch at a time.
+        """
         ray = self._ray
-        refs = [self._remote.remote(t) for t in tasks]
+        parts = batches(len(tasks), self.workers)
+        refs = [self._remote.remote([tasks[i] for i in b]) for b in parts]
+        size = {r: len(b) for r, b in zip(refs, parts)}
         pending = list(refs)
         try:
             while pending:
                 ready, pending = ray.wait(pending, num_returns=1)
-                self.done += len(ready)
-                if progress is not None:
-                    progress(self.done)
-            out: list[Outcome] = ray.get(refs)
+                for r in ready:
+                    for _ in range(size[r]):
+                        self.done += 1
+                        if progress is not None:
+                            progress(self.done)
+            out: list[Outcome] = [o for part in ray.get(refs) for o in part]
         except ray.exceptions.RayError as exc:
             for r in pending:
                 ray.cancel(r, force=True)
