@@ -19,6 +19,7 @@ needs the other path runs it in a subprocess with the variable set.
 
 from __future__ import annotations
 
+import mmap
 import os
 import sys
 import threading
@@ -131,7 +132,9 @@ class Arena:
     __slots__ = ("buf", "used")
 
     def __init__(self, capacity: int) -> None:
-        self.buf = np.zeros(int(capacity), dtype=np.float64)
+        # an anonymous mapping is zero and lazy; np.zeros of 16 MB memsets it (~2 ms a run)
+        # once glibc's malloc has raised its mmap threshold after the first free
+        self.buf = np.frombuffer(mmap.mmap(-1, 8 * int(capacity)), dtype=np.float64)
         self.used = 0
 
     def take(self, n: int) -> np.ndarray | None:

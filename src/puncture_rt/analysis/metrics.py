@@ -6,8 +6,8 @@ both per phase and over the whole run, from the recorded samples, so that
 ``simulate``'s summary and ``replay metrics`` print the same numbers for the same data.
 
 The sums behind them are one compiled kernel, :func:`metric_sums`: a single pass over
-the samples that skips those not RUNNING and adds each error to the overall sums and to
-its phase's, in sample order. The same kernel serves :func:`summarize` (a whole
+the samples that skips those not RUNNING and adds each error to its phase's sums, in
+sample order; the overall sums are the phases', added in phase order. The same kernel serves :func:`summarize` (a whole
 recording), :class:`MetricsAccumulator` (blocks as they come: the I/O process of ``run``,
 ``simulate``, the sweep runner), so every path gives bit-identical numbers for the same
 samples however they were split into blocks.
@@ -22,7 +22,7 @@ import numpy as np
 
 from puncture_rt import jit
 from puncture_rt.loop.lifecycle import State
-from puncture_rt.recording.schema import SAMPLE_DTYPE
+from puncture_rt.recording.schema import FIELD_NAMES, SAMPLE_DTYPE
 
 # the sums of one block (overall, or one phase), at offset row·_K of the sums container
 _N = 0        # samples
@@ -37,6 +37,15 @@ _MP = 8       # max |e_p|, µm
 _K = 9
 #: Rows of a sums container: the overall row, then one per phase index (uint8).
 _ROWS = 1 + 256
+
+# positions of the fields the kernel reads in a SAMPLE_DTYPE record
+_T_S = FIELD_NAMES.index("t_s")
+_F_UN = FIELD_NAMES.index("f_un")
+_F_REF_UN = FIELD_NAMES.index("f_ref_un")
+_X_UM = FIELD_NAMES.index("x_um")
+_X_REF_UM = FIELD_NAMES.index("x_ref_um")
+_PHASE = FIELD_NAMES.index("phase")
+_STATE = FIELD_NAMES.index("state")
 
 
 def running_mask(samples: np.ndarray) -> np.ndarray:
@@ -53,62 +62,95 @@ def running_samples(samples: np.ndarray) -> np.ndarray:
 
 
 @jit.njit(inline=True)
-def _add(acc: jit.FloatBuf, o: int, e: float) -> None:
-    """One error ``e`` into the (Σe², count, max|e|) at ``acc[o..o+2]``; a non-finite one is skipped."""
+def _err(s: float, c: float, m: float, e: float) -> tuple[float, float, float]:
+    """(Σe², count, max|e|) with the error ``e`` added; a non-finite one is skipped."""
     if math.isfinite(e):
-        acc[o] += e * e
-        acc[o + 1] += 1.0
+        s += e * e
+        c += 1.0
         a = abs(e)
-        if a > acc[o + 2]:
-            acc[o + 2] = a
+        if a > m:
+            m = a
+    return s, c, m
 
 
 @jit.njit(inline=True)
-def _add_row(acc: jit.FloatBuf, o: int, t: float, ef: float, ep: float) -> None:
-    """One sample (time, force error, position error) into the row at offset ``o``."""
-    if acc[o + _N] == 0.0:
-        acc[o + _T0] = t
-    acc[o + _T1] = t
-    acc[o + _N] += 1.0
-    _add(acc, o + _SF, ef)
-    _add(acc, o + _SP, ep)
+def _load(acc: jit.FloatBuf, o: int) -> tuple[float, float, float, float, float, float, float, float, float]:
+    return acc[o], acc[o + 1], acc[o + 2], acc[o + 3], acc[o + 4], acc[o + 5], acc[o + 6], acc[o + 7], acc[o + 8]
+
+
+@jit.njit(inline=True)
+def _store(acc: jit.FloatBuf, o: int, n: float, t0: float, t1: float, sf: float, nf: float, mf: float,
+           sp: float, np_: float, mp: float) -> None:
+    acc[o], acc[o + 1], acc[o + 2], acc[o + 3], acc[o + 4] = n, t0, t1, sf, nf
+    acc[o + 5], acc[o + 6], acc[o + 7], acc[o + 8] = mf, sp, np_, mp
 
 
 @jit.njit
-def metric_sums(t_s: Any, f_un: Any, f_ref_un: Any, x_um: Any, x_ref_um: Any, phase: Any, state: Any,
-                n: int, running: int, acc: jit.FloatBuf) -> None:
-    """Add the RUNNING samples among the first ``n`` to the sums in ``acc`` (overall row and phase rows).
+def metric_sums(samples: Any, n: int, running: int, acc: jit.FloatBuf) -> None:
+    """Add the RUNNING samples among the first ``n`` of ``samples`` to the sums in ``acc``.
 
-    Columns of :data:`~puncture_rt.recording.schema.SAMPLE_DTYPE` (float s, µN, µm; the
-    phase index and lifecycle state). Row r of ``acc`` (offset r·9) holds, in this order:
-    samples, t of the first and of the last, and for e_f = f − f_d then e_p = x − x_d:
-    Σe², count, max |e| over the finite errors. Row 0 is overall, row 1 + p phase p.
+    ``samples``: SAMPLE_DTYPE records (compiled), or tuples of their fields in the same
+    order (interpreted). Row r of ``acc`` (offset r·9) holds, in this order: samples,
+    t_s of the first and of the last, and for e_f = f − f_d then e_p = x − x_d: Σe²,
+    count, max |e| over the finite errors (µN, µm). Row 1 + p is phase p, summed in
+    sample order (the row lives in locals while its phase lasts). Row 0, overall,
+    gets the count and times only: its sums are the phases' (:func:`_overall`).
     """
+    on, ot0, ot1 = acc[_N], acc[_T0], acc[_T1]
+    o = -1
+    pn = pt0 = pt1 = sf = nf = mf = sp = np_ = mp = 0.0
     for i in range(n):
-        if state[i] != running:
+        s = samples[i]
+        if s[_STATE] != running:
             continue
-        t = t_s[i]
-        ef = f_un[i] - f_ref_un[i]
-        ep = x_um[i] - x_ref_um[i]
-        _add_row(acc, 0, t, ef, ep)
-        _add_row(acc, (1 + int(phase[i])) * _K, t, ef, ep)
+        t = s[_T_S]
+        if on == 0.0:
+            ot0 = t
+        on += 1.0
+        ot1 = t
+        po = (1 + int(s[_PHASE])) * _K
+        if po != o:
+            if o >= 0:
+                _store(acc, o, pn, pt0, pt1, sf, nf, mf, sp, np_, mp)
+            o = po
+            pn, pt0, pt1, sf, nf, mf, sp, np_, mp = _load(acc, o)
+        if pn == 0.0:
+            pt0 = t
+        pn += 1.0
+        pt1 = t
+        sf, nf, mf = _err(sf, nf, mf, s[_F_UN] - s[_F_REF_UN])
+        sp, np_, mp = _err(sp, np_, mp, s[_X_UM] - s[_X_REF_UM])
+    acc[_N], acc[_T0], acc[_T1] = on, ot0, ot1
+    if o >= 0:
+        _store(acc, o, pn, pt0, pt1, sf, nf, mf, sp, np_, mp)
 
 
 def _sums(acc: jit.FloatBuf, samples: np.ndarray) -> None:
-    """:func:`metric_sums` over ``samples`` (columns as views when compiled, lists when interpreted)."""
-    cols: list[Any] = [samples[c] for c in ("t_s", "f_un", "f_ref_un", "x_um", "x_ref_um", "phase", "state")]
-    if not jit.ENABLED:
-        cols = [c.tolist() for c in cols]
-    t, f, fr, x, xr, ph, st = cols
-    metric_sums(t, f, fr, x, xr, ph, st, len(samples), int(State.RUNNING), acc)
+    """:func:`metric_sums` over ``samples`` (the records themselves when compiled, tuples when interpreted)."""
+    rows: Any = samples
+    if not jit.ENABLED:  # a numpy record's fields are slow to read one by one in Python
+        rows = list(zip(*(samples[name].tolist() for name in FIELD_NAMES[:_STATE + 1])))
+    metric_sums(rows, len(samples), int(State.RUNNING), acc)
 
 
-def _block(acc: jit.FloatBuf, row: int) -> dict[str, Any]:
-    """The JSON block of row ``row`` of a sums container."""
-    o = row * _K
+def _overall(acc: jit.FloatBuf) -> list[float]:
+    """Row 0 with its sums: the phase rows' in phase order (max of the maxima)."""
+    row = [float(v) for v in acc[0:_K]]
+    for p in range(1, _ROWS):
+        o = p * _K
+        if acc[o + _N]:
+            for j in (_SF, _NF, _SP, _NP):
+                row[j] += acc[o + j]
+            for j in (_MF, _MP):
+                row[j] = max(row[j], float(acc[o + j]))
+    return row
+
+
+def _block(acc: Any, o: int = 0) -> dict[str, Any]:
+    """The JSON block of the row at offset ``o`` of ``acc``."""
     n = int(acc[o + _N])
     nf, np_ = int(acc[o + _NF]), int(acc[o + _NP])
-    rf = (acc[o + _SF] / nf) ** 0.5 if nf else None
+    rf = float((acc[o + _SF] / nf) ** 0.5) if nf else None
     mf = float(acc[o + _MF]) if nf else None
     t0, t1 = float(acc[o + _T0]), float(acc[o + _T1])
     return {
@@ -128,7 +170,7 @@ def _phases(acc: jit.FloatBuf, phase_names: list[str]) -> dict[str, Any]:
     for idx in range(_ROWS - 1):
         if acc[(1 + idx) * _K + _N]:
             name = phase_names[idx] if idx < len(phase_names) else f"phase{idx}"
-            phases[name] = {**_block(acc, 1 + idx), "index": idx}
+            phases[name] = {**_block(acc, (1 + idx) * _K), "index": idx}
     return phases
 
 
@@ -164,7 +206,7 @@ def summarize(
              "windows": {name: {..., "window_s": [t0, t1]}}}
 
         ``e_f = f_uN − f_ref_uN`` (µN; mN = µN·1e-3), ``e_p = x_um − x_ref_um`` (µm);
-        RMSE = sqrt(Σe²/n) (summed in sample order), MAX = max |e|; non-finite errors
+        RMSE = sqrt(Σe²/n) (a phase's Σ in sample order, overall the phases' in phase order), MAX = max |e|; non-finite errors
         are excluded and counted. Phases without samples are omitted. Metrics of an
         empty block are None.
     """
@@ -226,9 +268,9 @@ class MetricsAccumulator:
     def overall(self) -> dict[str, Any]:
         """The ``"overall"`` block of :meth:`result` alone."""
         self._flush()
-        return _block(self._acc, 0)
+        return _block(_overall(self._acc))
 
     def result(self, phase_names: list[str]) -> dict[str, Any]:
         """The summary, as :func:`summarize` returns it (no windows)."""
         self._flush()
-        return {"overall": _block(self._acc, 0), "phases": _phases(self._acc, phase_names)}
+        return {"overall": _block(_overall(self._acc)), "phases": _phases(self._acc, phase_names)}
