@@ -89,3 +89,37 @@ def test_band_rms_counts_only_content_above_the_cutoff() -> None:
     assert band_rms(hi, dt) == pytest.approx(2.0 / math.sqrt(2), rel=1e-3)
     assert band_rms(lo, dt) < 1e-6
     assert band_rms(hi + lo, dt) == pytest.approx(2.0 / math.sqrt(2), rel=1e-3)
+
+
+def test_outcome_measures_equal_those_of_the_kept_samples() -> None:
+    """The runner keeps no samples (it reduces blocks as simulate makes them); its numbers must
+    equal the metrics and the chattering computed afterwards from all the samples of the same run."""
+    from puncture_rt.analysis.metrics import running_samples, summarize
+    from puncture_rt.loop.lockstep import simulate
+    from puncture_rt.sweep.runner import TRANSIENT_FRACTION, measure
+
+    t = Task(run=RUN, rig=RIG, seed=3, controller="aretdic", duration_s=0.6)  # > one 4096-sample block
+    o = run_task(t)
+    cfg = t.resolved()
+    res = simulate(cfg, duration_s=0.6)
+    dt = cfg.run.gains.dt_s
+    overall = summarize(res.samples, res.phase_names)["overall"]
+    s = running_samples(res.samples)
+    assert len(s) == overall["samples"] > 4096 and o.ran_s == len(s) * dt
+    assert o.force_rmse_uN == overall["force"]["rmse_uN"] and o.force_max_uN == overall["force"]["max_uN"]
+    assert o.position_rmse_um == overall["position"]["rmse_um"]
+    assert o.u_hf_rms_V == band_rms(s["u_v"][int(len(s) * TRANSIENT_FRACTION):], dt) > 0.0
+    assert (o.force_rmse_uN, o.force_max_uN, o.position_rmse_um, o.u_hf_rms_V, o.ran_s) == measure(res.samples, dt)
+    assert o.m_tilde == cfg.run.gains.M_tilde
+
+
+def test_seed_siblings_share_a_validated_run_but_not_its_seed() -> None:
+    """run_batch validates a run once per patch; a sibling's seed is still validated, and used."""
+    a = Task(run=RUN, rig=RIG, seed=1, controller="artdic", duration_s=0.02)
+    b = dataclasses.replace(a, seed=2)
+    neg = dataclasses.replace(a, seed=-1)
+    batch = run_batch([a, b, neg])
+    assert [o.seed for o in batch[:2]] == [1, 2] and batch[0].force_rmse_uN != batch[1].force_rmse_uN
+    assert batch[2].error is not None and "seed" in batch[2].error
+    assert [dataclasses.replace(o, wall_s=0.0) for o in batch] == \
+        [dataclasses.replace(run_task(t), wall_s=0.0) for t in (a, b, neg)]

@@ -61,6 +61,21 @@ def running_samples(samples: np.ndarray) -> np.ndarray:
     return samples[running_mask(samples)]
 
 
+@jit.njit
+def running_values(state: Any, values: Any, n: int, running: int, out: Any, k: int) -> int:
+    """Copy ``values[i]`` of the RUNNING samples among the first ``n`` to ``out[k], out[k+1], ...``.
+
+    ``state`` and ``values``: columns of the same samples (views or lists); ``out`` must
+    have room for ``n`` more. Returns the next free index of ``out``. The selection of
+    :func:`running_mask`, without its temporary mask and copy (the sweep's command trace).
+    """
+    for i in range(n):
+        if state[i] == running:
+            out[k] = values[i]
+            k += 1
+    return k
+
+
 @jit.njit(inline=True)
 def _err(s: float, c: float, m: float, e: float) -> tuple[float, float, float]:
     """(Σe², count, max|e|) with the error ``e`` added; a non-finite one is skipped."""

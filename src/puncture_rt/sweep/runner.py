@@ -26,7 +26,8 @@ from typing import Annotated, Any, Protocol
 import numpy as np
 from pydantic import TypeAdapter, ValidationError
 
-from puncture_rt.analysis.metrics import MetricsAccumulator, running_mask
+from puncture_rt import jit
+from puncture_rt.analysis.metrics import MetricsAccumulator, running_values
 from puncture_rt.analysis.spectrum import band_rms
 from puncture_rt.config._base import validate
 from puncture_rt.config.controller import ControllerName
@@ -34,6 +35,7 @@ from puncture_rt.config.loading import LoadedConfig
 from puncture_rt.config.rig import RigConfig
 from puncture_rt.config.run import RunConfig
 from puncture_rt.errors import ConfigError
+from puncture_rt.loop.lifecycle import State
 
 #: Called after each task with the number of tasks the runner has finished so far.
 Progress = Callable[[int], None]
@@ -203,16 +205,25 @@ class Measure:
     equations), and the applied command of the running samples for the chattering.
     """
 
-    __slots__ = ("_acc", "_u")
+    __slots__ = ("_acc", "_u", "_k")
 
     def __init__(self) -> None:
         self._acc = MetricsAccumulator()
-        self._u: list[np.ndarray] = []
+        self._u = np.zeros(0)
+        self._k = 0
 
     def __call__(self, block: np.ndarray) -> None:
         """Take one block of samples (any states; not kept)."""
         self._acc.add(block)
-        self._u.append(block["u_v"][running_mask(block)])
+        n = len(block)
+        if self._k + n > len(self._u):
+            grown = np.zeros(max(2 * len(self._u), self._k + n, 1 << 16))
+            grown[:self._k] = self._u[:self._k]
+            self._u = grown
+        state, u = block["state"], block["u_v"]
+        if not jit.ENABLED:
+            state, u = state.tolist(), u.tolist()
+        self._k = running_values(state, u, n, int(State.RUNNING), self._u, self._k)
 
     def result(self, dt_s: float) -> tuple[float, float, float, float, float]:
         """(force RMSE µN, force MAX µN, position RMSE µm, u above 500 Hz V, running time s)."""
@@ -221,13 +232,12 @@ class Measure:
         if not n:
             nan = math.nan
             return nan, nan, nan, 0.0, 0.0
-        u = np.concatenate(self._u) if len(self._u) != 1 else self._u[0]
 
         def num(v: float | None) -> float:
             return math.nan if v is None else float(v)
 
         return (num(o["force"]["rmse_uN"]), num(o["force"]["max_uN"]), num(o["position"]["rmse_um"]),
-                band_rms(u[int(n * TRANSIENT_FRACTION):], dt_s), n * dt_s)
+                band_rms(self._u[int(n * TRANSIENT_FRACTION):n], dt_s), n * dt_s)
 
 
 def measure(samples: np.ndarray, dt_s: float) -> tuple[float, float, float, float, float]:
