@@ -22,9 +22,13 @@ ratios compare runs under the same load:
   recording on the sweep runner (:class:`puncture_rt.sweep.runner.LocalRunner`,
   ``--workers``, default 2), in simulated s per wall s. ``cold_pool`` (1 run per worker)
   includes the worker processes' start (imports, JIT cache load); ``warm_pool`` is a
-  second batch on the same pool (the target's figure), sized from the cold batch's rate
-  to take about ``--budget`` s (at most ``--runs`` runs), so both paths take a bounded
-  time although one is ~100× slower; a rate does not depend on the count.
+  later batch on the same pool (the target's figure), sized to take about ``--budget`` s
+  (at most ``--runs`` runs) from the rate of a sizing batch of 1 run per worker on the
+  already warm pool (a worker's first runs are slower, so the cold batch would size it
+  far too small), so both paths take a bounded time although one is ~100× slower; a
+  rate does not depend on the count. ``per_run_ms`` splits a warm run's worker time
+  into the ``simulate()`` call and everything around it (task set-up, measurements,
+  the outcome's trip back), as busy-worker ms per run.
   ``cpu_bound_estimate`` = workers × simulated s per busy worker s: what an idle machine
   would show.
 
@@ -226,11 +230,12 @@ def child_throughput(cfg_path: str, controller: str | None, max_runs: int, worke
                      budget_s: float) -> dict[str, Any]:
     """Simulated s per wall s of whole runs on the sweep runner: a cold pool, then the same pool warm.
 
-    The cold batch is 1 run per worker (it includes the workers' start). The warm batch is
-    sized from the cold batch's runs (their own time, workers × simulated s per busy s) to
-    take about ``budget_s`` (at least 1 run per worker,
-    at most ``max_runs``), so that the same command measures the interpreted path (~1 s a
-    run) and the compiled one (~ms a run) in a bounded time.
+    The cold batch is 1 run per worker (it includes the workers' start); then a sizing
+    batch of 1 run per worker on the warm pool. The warm batch is sized from the sizing
+    batch's runs (their own time, workers × simulated s per busy s) to take about
+    ``budget_s`` (at least 1 run per worker, at most ``max_runs``), so that the same
+    command measures the interpreted path (~1 s a run) and the compiled one (~ms a run)
+    in a bounded time.
     """
     from puncture_rt import jit
     from puncture_rt.sweep.runner import LocalRunner, Outcome, Task
@@ -256,15 +261,21 @@ def child_throughput(cfg_path: str, controller: str | None, max_runs: int, worke
     with LocalRunner(workers) as pool:
         t0 = time.perf_counter()
         cold = figures(pool.map(batch(0, n_cold)), time.perf_counter() - t0)
-        # from the runs' own time, not the cold wall (worker start would make a compiled batch far too small)
-        est = workers * (cold["sim_s_per_worker_busy_s"] or cold["sim_s_per_wall_s"])
+        t0 = time.perf_counter()
+        sizing = figures(pool.map(batch(n_cold, n_cold)), time.perf_counter() - t0)
+        # from the runs' own time, not the wall (a worker's start would make a compiled batch far too small)
+        est = workers * (sizing["sim_s_per_worker_busy_s"] or sizing["sim_s_per_wall_s"])
         n_warm = max(n_cold, min(max_runs, round(budget_s * est / per_run)))
         t0 = time.perf_counter()
-        warm_res = pool.map(batch(n_cold, n_warm))
+        warm_res = pool.map(batch(2 * n_cold, n_warm))
         warm = figures(warm_res, time.perf_counter() - t0)
     busy = sum(o.wall_s for o in warm_res)
+    worker_ms = 1e3 * warm["wall_s"] * workers / len(warm_res)
     return {"jit": jit.describe(), "controller": name, "workers": workers, "simulated_s_per_run": per_run,
-            "recording": False, "budget_s": budget_s, "max_runs": max_runs, "cold_pool": cold, "warm_pool": warm,
+            "recording": False, "budget_s": budget_s, "max_runs": max_runs, "cold_pool": cold,
+            "sizing_batch": sizing, "warm_pool": warm,
+            "per_run_ms": {"worker": worker_ms, "simulate": 1e3 * busy / len(warm_res),
+                           "around_simulate": worker_ms - 1e3 * busy / len(warm_res)},
             "cpu_bound_estimate_sim_s_per_wall_s": (workers * warm["simulated_s"] / busy) if busy > 0 else None,
             "loadavg_1min_start_end": [load0, os.getloadavg()[0]], "nproc": os.cpu_count()}
 
