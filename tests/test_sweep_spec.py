@@ -151,3 +151,34 @@ def test_an_interrupted_sweep_keeps_the_chunks_that_finished(tmp_path: Path) -> 
     res = run_sweep(p, _StopsOnSecondChunk(), chunk=2)
     assert res.interrupted and res.planned == 6
     assert [r["run"] for r in res.rows] == [0, 1] and [r["seed"] for r in res.rows] == [0, 1]
+
+
+class _Sizes:
+    """A runner that records the chunk sizes it is given and answers at once (no simulation)."""
+
+    engine = "fake"
+    workers = 1
+
+    def __init__(self) -> None:
+        self.sizes: list[int] = []
+
+    def map(self, tasks: Sequence[Task], progress: Progress | None = None) -> list[Outcome]:
+        self.sizes.append(len(tasks))
+        return [Outcome(t.key, t.rig_source, t.seed, "aretdic", 1.0, 1.0, 1.0, 0.0, None, None, 0.02, 0.02, 0.0)
+                for t in tasks]
+
+    def close(self) -> None:
+        pass
+
+
+def test_chunks_grow_from_four_per_worker_when_they_finish_fast(tmp_path: Path) -> None:
+    """Quick chunks grow (at most 4x a step), so compiled runs are not sent a handful at a time."""
+    seeds = ", ".join(str(i) for i in range(100))
+    p = plan(_write(tmp_path, f'duration_s = 0.02\nseeds = [{seeds}]\n[params."gains.k1"]\nvalues = [1.0, 2.0]\n'))
+    r = _Sizes()
+    res = run_sweep(p, r)
+    assert sum(r.sizes) == 200 and len(res.rows) == 200 and [row["run"] for row in res.rows] == list(range(200))
+    assert r.sizes[:3] == [4, 16, 64] and max(r.sizes) <= 4 * 32
+    fixed = _Sizes()
+    run_sweep(p, fixed, chunk=7)
+    assert set(fixed.sizes[:-1]) == {7}

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 from puncture_rt.sweep.plan import SweepPlan
 from puncture_rt.sweep.results import Row, git_version, rows, throughput
-from puncture_rt.sweep.runner import LocalRunner, Outcome, Progress, Runner
+from puncture_rt.sweep.runner import MAX_BATCH, LocalRunner, Outcome, Progress, Runner
 
 
 @dataclass(frozen=True, slots=True)
@@ -29,7 +29,7 @@ class SweepResult:
     engine, workers
         ``local`` or ``ray``, and the CPUs it used.
     interrupted
-        Ctrl-C stopped the sweep; ``rows`` holds the runs that had finished (whole chunks).
+        Ctrl-C stopped the sweep; ``rows`` holds the runs that had finished (whole chunks, see :func:`run_sweep`).
     planned
         Runs the plan had.
     """
@@ -59,21 +59,40 @@ def make_runner(*, workers: int | None, ray: bool, address: str | None) -> Runne
     return LocalRunner(workers)
 
 
+#: Wall time a chunk of a sweep aims at, s: what a Ctrl-C can lose at most, about.
+CHUNK_S: float = 2.0
+
+
 def run_sweep(plan: SweepPlan, runner: Runner, progress: Progress | None = None,
-              chunk: int | None = None) -> SweepResult:
+              chunk: int | None = None, chunk_s: float = CHUNK_S) -> SweepResult:
     """Run every task of ``plan`` on ``runner`` and build the rows.
 
-    Tasks go to the runner in chunks (default: 4 per worker) so that a Ctrl-C keeps the
-    chunks already finished: the result then says ``interrupted`` and holds their rows.
+    Tasks go to the runner in chunks so that a Ctrl-C keeps the chunks already finished:
+    the result then says ``interrupted`` and holds their rows. ``chunk`` fixes the
+    chunk's size; by default the first is 4 tasks per worker and each next one is sized
+    from the last one's wall time to take about ``chunk_s`` (growing at most 4× a step,
+    at most 4·MAX_BATCH tasks per worker). A chunk ends when its slowest worker is done,
+    and the runner splits it into about 4 batches per worker: chunks of a few compiled
+    runs would leave workers idle at every chunk's end and send one run per batch.
     """
     version = git_version()
-    size = max(1, chunk if chunk is not None else 4 * runner.workers)
+    lo = max(1, 4 * runner.workers)
+    size = max(1, chunk if chunk is not None else lo)
+    most = 4 * MAX_BATCH * max(1, runner.workers)
     outcomes: list[Outcome] = []
     interrupted = False
     t0 = time.perf_counter()
     try:
-        for i in range(0, len(plan.tasks), size):
-            outcomes.extend(runner.map(plan.tasks[i:i + size], progress))
+        i = 0
+        while i < len(plan.tasks):
+            t_chunk = time.perf_counter()
+            part = runner.map(plan.tasks[i:i + size], progress)
+            outcomes.extend(part)
+            i += len(part)
+            wall = time.perf_counter() - t_chunk
+            if chunk is None:
+                grown = 4 * size if wall <= 0 else round(size * chunk_s / wall)
+                size = max(lo, min(most, 4 * size, grown))
     except KeyboardInterrupt:
         interrupted = True
     wall = time.perf_counter() - t0
