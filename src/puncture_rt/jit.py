@@ -19,7 +19,6 @@ needs the other path runs it in a subprocess with the variable set.
 
 from __future__ import annotations
 
-import mmap
 import os
 import sys
 import threading
@@ -126,15 +125,15 @@ class Arena:
     Parameters
     ----------
     capacity
-        Floats in the buffer. Zero-filled pages the body never touches cost no memory.
+        Floats in the buffer. Pages the body never takes cost no memory.
     """
 
     __slots__ = ("buf", "used")
 
     def __init__(self, capacity: int) -> None:
-        # an anonymous mapping is zero and lazy; np.zeros of 16 MB memsets it (~2 ms a run)
-        # once glibc's malloc has raised its mmap threshold after the first free
-        self.buf = np.frombuffer(mmap.mmap(-1, 8 * int(capacity)), dtype=np.float64)
+        # empty, not zeros: a reused heap block would be cleared whole (megabytes per run);
+        # take() clears what it hands out, and untouched pages cost neither time nor memory
+        self.buf = np.empty(int(capacity), dtype=np.float64)
         self.used = 0
 
     def take(self, n: int) -> np.ndarray | None:
@@ -143,6 +142,7 @@ class Arena:
         if self.used + n > len(self.buf):
             return None
         v = self.buf[self.used:self.used + n]
+        v[:] = 0.0
         self.used += n
         return v
 
