@@ -68,7 +68,7 @@ class RigEvaluator:
             planned = self.duration_s or run_cfg.scenario.duration_s
             o = Outcome(self.count, self.cfg.rig_source, run_cfg.seed, self.controller, rmse, fmax, prmse, hf,
                         fault.check if fault else None, fault.t_ns * 1e-9 if fault else None,
-                        ran, planned, summary.wall_s)
+                        ran, planned, summary.wall_s, m_tilde=float(run_cfg.gains.M_tilde))
             sc = score([o], chatter_weight=self.chatter_weight)
             self.count += 1
             self.history.append((p, sc))
