@@ -54,6 +54,9 @@ def test_batches_cover_every_task_once_in_order(n: int, workers: int) -> None:
     assert [i for r in b for i in r] == list(range(n))
     assert all(1 <= len(r) <= MAX_BATCH for r in b)
     assert n < 4 * workers or len(b) >= min(4 * workers, n // MAX_BATCH)  # several batches per worker
+    sizes = [len(r) for r in b]
+    assert sizes == sorted(sizes, reverse=True) and (n == 0 or sizes[-1] == 1)  # shrinking: no long last batch
+    assert len(b) <= max(n // MAX_BATCH, 0) + 4 * workers * (2 + math.ceil(math.log(max(n, 2))))  # few round trips
 
 
 def test_batched_pool_equals_serial_runs() -> None:

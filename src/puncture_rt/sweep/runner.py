@@ -323,13 +323,22 @@ MAX_BATCH = 32
 
 
 def batches(n: int, workers: int) -> list[range]:
-    """Split task indices ``0..n-1`` into consecutive batches, about 4 per worker, at most MAX_BATCH long.
+    """Split task indices ``0..n-1`` into consecutive batches that shrink towards the end.
 
-    Several batches per worker keep the load balanced when runs differ in length (a faulting
-    candidate stops early) and keep the progress bar moving.
+    Each batch is a quarter of the tasks still left per worker (at most MAX_BATCH, at
+    least 1): guided self-scheduling. Big batches first keep the round trips few; the
+    small ones at the end keep a worker from idling while another finishes a long last
+    batch (a loaded machine slows workers unevenly; a faulting candidate stops early),
+    and the progress bar moves to the end.
     """
-    size = max(1, min(MAX_BATCH, math.ceil(n / (4 * max(1, workers)))))
-    return [range(i, min(n, i + size)) for i in range(0, n, size)]
+    per = 4 * max(1, workers)
+    out: list[range] = []
+    i = 0
+    while i < n:
+        size = max(1, min(MAX_BATCH, math.ceil((n - i) / per)))
+        out.append(range(i, i + size))
+        i += size
+    return out
 
 
 def _warm_worker() -> None:
