@@ -1,7 +1,7 @@
 """Run sweep tasks on a Ray cluster: the same :func:`~puncture_rt.sweep.runner.run_batch`, elsewhere.
 
 Tasks go out in batches, as on the local pool (:func:`~puncture_rt.sweep.runner.batches`,
-a few per CPU, at most ``MAX_BATCH`` tasks each): one Ray task of a few ms per run would
+shrinking towards the end, at most ``MAX_BATCH`` tasks each): one Ray task of a few ms per run would
 spend more on scheduling and on (de)serialising the run and rig tables than on the run.
 Outcomes come back in task order, equal to the process pool's.
 

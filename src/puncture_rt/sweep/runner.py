@@ -6,8 +6,8 @@ controller, duration), so the same task can go to another executor
 :class:`Outcome`. :func:`run_task` is the one place that
 turns a task into a simulation and its measurements.
 
-The pool sends tasks to its workers in batches (:func:`run_batch`, a few per worker),
-and its workers live as long as the runner: a compiled lockstep run of a few ms would
+The pool sends tasks to its workers in batches (:func:`run_batch`; :func:`batches`
+shrink towards the end), and its workers live as long as the runner: a compiled lockstep run of a few ms would
 otherwise be dwarfed by a pickling round trip per run and by each worker importing the
 package and loading the JIT cache again. Batching changes nothing in the results: each
 task is still one :func:`run_task`, outcomes come back in task order.
