@@ -4,31 +4,189 @@ The paper reports force tracking as RMSE and MAX of ``e_f = f − f_d`` (in mN) 
 position tracking as RMSE and MAX of ``e_p = x − x_d`` (µm). :func:`summarize` gives
 both per phase and over the whole run, from the recorded samples, so that
 ``simulate``'s summary and ``replay metrics`` print the same numbers for the same data.
+
+The sums behind them are one compiled kernel, :func:`metric_sums`: a single pass over
+the samples that skips those not RUNNING and adds each error to its phase's sums, in
+sample order; the overall sums are the phases', added in phase order. The same kernel serves :func:`summarize` (a whole
+recording), :class:`MetricsAccumulator` (blocks as they come: the I/O process of ``run``,
+``simulate``, the sweep runner), so every path gives bit-identical numbers for the same
+samples however they were split into blocks.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 
+from puncture_rt import jit
 from puncture_rt.loop.lifecycle import State
-from puncture_rt.recording.schema import SAMPLE_DTYPE
+from puncture_rt.recording.schema import FIELD_NAMES, SAMPLE_DTYPE
+
+# the sums of one block (overall, or one phase), at offset row·_K of the sums container
+_N = 0        # samples
+_T0 = 1       # t_s of the first, s
+_T1 = 2       # t_s of the last, s
+_SF = 3       # Σ e_f² over the finite force errors, µN²
+_NF = 4       # finite force errors
+_MF = 5       # max |e_f|, µN
+_SP = 6       # Σ e_p², µm²
+_NP = 7       # finite position errors
+_MP = 8       # max |e_p|, µm
+_K = 9
+#: Rows of a sums container: the overall row, then one per phase index (uint8).
+_ROWS = 1 + 256
+
+# positions of the fields the kernel reads in a SAMPLE_DTYPE record
+_T_S = FIELD_NAMES.index("t_s")
+_F_UN = FIELD_NAMES.index("f_un")
+_F_REF_UN = FIELD_NAMES.index("f_ref_un")
+_X_UM = FIELD_NAMES.index("x_um")
+_X_REF_UM = FIELD_NAMES.index("x_ref_um")
+_PHASE = FIELD_NAMES.index("phase")
+_STATE = FIELD_NAMES.index("state")
 
 
-def running_samples(samples: np.ndarray) -> np.ndarray:
-    """The samples taken while the scenario ran (lifecycle RUNNING): what the metrics cover.
+def running_mask(samples: np.ndarray) -> np.ndarray:
+    """True for the samples taken while the scenario ran (lifecycle RUNNING): what the metrics cover.
 
     Armed, stop-ramp and fault samples are recorded but are not tracking.
     """
-    return samples[samples["state"] == int(State.RUNNING)]
+    return samples["state"] == int(State.RUNNING)
 
 
-def _block(samples: np.ndarray) -> dict[str, Any]:
-    """Metrics of one set of samples (a phase, a window, or the whole run)."""
-    acc = _Acc()
-    acc.add(samples)
-    return acc.block()
+def running_samples(samples: np.ndarray) -> np.ndarray:
+    """The samples of :func:`running_mask` (a copy)."""
+    return samples[running_mask(samples)]
+
+
+@jit.njit
+def running_values(state: Any, values: Any, n: int, running: int, out: Any, k: int) -> int:
+    """Copy ``values[i]`` of the RUNNING samples among the first ``n`` to ``out[k], out[k+1], ...``.
+
+    ``state`` and ``values``: columns of the same samples (views or lists); ``out`` must
+    have room for ``n`` more. Returns the next free index of ``out``. The selection of
+    :func:`running_mask`, without its temporary mask and copy (the sweep's command trace).
+    """
+    for i in range(n):
+        if state[i] == running:
+            out[k] = values[i]
+            k += 1
+    return k
+
+
+@jit.njit(inline=True)
+def _err(s: float, c: float, m: float, e: float) -> tuple[float, float, float]:
+    """(Σe², count, max|e|) with the error ``e`` added; a non-finite one is skipped."""
+    if math.isfinite(e):
+        s += e * e
+        c += 1.0
+        a = abs(e)
+        if a > m:
+            m = a
+    return s, c, m
+
+
+@jit.njit(inline=True)
+def _load(acc: jit.FloatBuf, o: int) -> tuple[float, float, float, float, float, float, float, float, float]:
+    return acc[o], acc[o + 1], acc[o + 2], acc[o + 3], acc[o + 4], acc[o + 5], acc[o + 6], acc[o + 7], acc[o + 8]
+
+
+@jit.njit(inline=True)
+def _store(acc: jit.FloatBuf, o: int, n: float, t0: float, t1: float, sf: float, nf: float, mf: float,
+           sp: float, np_: float, mp: float) -> None:
+    acc[o], acc[o + 1], acc[o + 2], acc[o + 3], acc[o + 4] = n, t0, t1, sf, nf
+    acc[o + 5], acc[o + 6], acc[o + 7], acc[o + 8] = mf, sp, np_, mp
+
+
+@jit.njit
+def metric_sums(samples: Any, n: int, running: int, acc: jit.FloatBuf) -> None:
+    """Add the RUNNING samples among the first ``n`` of ``samples`` to the sums in ``acc``.
+
+    ``samples``: SAMPLE_DTYPE records (compiled), or tuples of their fields in the same
+    order (interpreted). Row r of ``acc`` (offset r·9) holds, in this order: samples,
+    t_s of the first and of the last, and for e_f = f − f_d then e_p = x − x_d: Σe²,
+    count, max |e| over the finite errors (µN, µm). Row 1 + p is phase p, summed in
+    sample order (the row lives in locals while its phase lasts). Row 0, overall,
+    gets the count and times only: its sums are the phases' (:func:`_overall`).
+    """
+    on, ot0, ot1 = acc[_N], acc[_T0], acc[_T1]
+    o = -1
+    pn = pt0 = pt1 = sf = nf = mf = sp = np_ = mp = 0.0
+    for i in range(n):
+        s = samples[i]
+        if s[_STATE] != running:
+            continue
+        t = s[_T_S]
+        if on == 0.0:
+            ot0 = t
+        on += 1.0
+        ot1 = t
+        po = (1 + int(s[_PHASE])) * _K
+        if po != o:
+            if o >= 0:
+                _store(acc, o, pn, pt0, pt1, sf, nf, mf, sp, np_, mp)
+            o = po
+            pn, pt0, pt1, sf, nf, mf, sp, np_, mp = _load(acc, o)
+        if pn == 0.0:
+            pt0 = t
+        pn += 1.0
+        pt1 = t
+        sf, nf, mf = _err(sf, nf, mf, s[_F_UN] - s[_F_REF_UN])
+        sp, np_, mp = _err(sp, np_, mp, s[_X_UM] - s[_X_REF_UM])
+    acc[_N], acc[_T0], acc[_T1] = on, ot0, ot1
+    if o >= 0:
+        _store(acc, o, pn, pt0, pt1, sf, nf, mf, sp, np_, mp)
+
+
+def _sums(acc: jit.FloatBuf, samples: np.ndarray) -> None:
+    """:func:`metric_sums` over ``samples`` (the records themselves when compiled, tuples when interpreted)."""
+    rows: Any = samples
+    if not jit.ENABLED:  # a numpy record's fields are slow to read one by one in Python
+        rows = list(zip(*(samples[name].tolist() for name in FIELD_NAMES[:_STATE + 1])))
+    metric_sums(rows, len(samples), int(State.RUNNING), acc)
+
+
+def _overall(acc: jit.FloatBuf) -> list[float]:
+    """Row 0 with its sums: the phase rows' in phase order (max of the maxima)."""
+    row = [float(v) for v in acc[0:_K]]
+    for p in range(1, _ROWS):
+        o = p * _K
+        if acc[o + _N]:
+            for j in (_SF, _NF, _SP, _NP):
+                row[j] += acc[o + j]
+            for j in (_MF, _MP):
+                row[j] = max(row[j], float(acc[o + j]))
+    return row
+
+
+def _block(acc: Any, o: int = 0) -> dict[str, Any]:
+    """The JSON block of the row at offset ``o`` of ``acc``."""
+    n = int(acc[o + _N])
+    nf, np_ = int(acc[o + _NF]), int(acc[o + _NP])
+    rf = float((acc[o + _SF] / nf) ** 0.5) if nf else None
+    mf = float(acc[o + _MF]) if nf else None
+    t0, t1 = float(acc[o + _T0]), float(acc[o + _T1])
+    return {
+        "samples": n,
+        "duration_s": t1 - t0 if n > 1 else 0.0,
+        "t_start_s": t0 if n else None,
+        "t_end_s": t1 if n else None,
+        "force": {"rmse_uN": rf, "max_uN": mf, "rmse_mN": None if rf is None else rf * 1e-3,
+                  "max_mN": None if mf is None else mf * 1e-3, "non_finite": n - nf},
+        "position": {"rmse_um": float((acc[o + _SP] / np_) ** 0.5) if np_ else None,
+                     "max_um": float(acc[o + _MP]) if np_ else None, "non_finite": n - np_},
+    }
+
+
+def _phases(acc: jit.FloatBuf, phase_names: list[str]) -> dict[str, Any]:
+    phases: dict[str, Any] = {}
+    for idx in range(_ROWS - 1):
+        if acc[(1 + idx) * _K + _N]:
+            name = phase_names[idx] if idx < len(phase_names) else f"phase{idx}"
+            phases[name] = {**_block(acc, (1 + idx) * _K), "index": idx}
+    return phases
 
 
 def summarize(
@@ -37,12 +195,13 @@ def summarize(
     *,
     position_window: dict[str, tuple[float, float]] | None = None,
 ) -> dict[str, Any]:
-    """RMSE and MAX of the force and position errors, per phase and overall.
+    """RMSE and MAX of the force and position errors, per phase and overall, over the RUNNING samples.
 
     Parameters
     ----------
     samples
-        Recorded samples, :data:`~puncture_rt.recording.schema.SAMPLE_DTYPE`.
+        Recorded samples, :data:`~puncture_rt.recording.schema.SAMPLE_DTYPE`; those not
+        RUNNING (:func:`running_mask`) are skipped.
     phase_names
         Phase names indexed by ``samples["phase"]``.
     position_window
@@ -62,104 +221,53 @@ def summarize(
              "windows": {name: {..., "window_s": [t0, t1]}}}
 
         ``e_f = f_uN − f_ref_uN`` (µN; mN = µN·1e-3), ``e_p = x_um − x_ref_um`` (µm);
-        RMSE = sqrt(mean(e²)), MAX = max |e|; non-finite errors are excluded and counted.
-        Phases without samples are omitted. Metrics of an empty block are None.
+        RMSE = sqrt(Σe²/n) (a phase's Σ in sample order, overall the phases' in phase order), MAX = max |e|; non-finite errors
+        are excluded and counted. Phases without samples are omitted. Metrics of an
+        empty block are None.
     """
     if samples.dtype != SAMPLE_DTYPE:
         raise TypeError(f"samples must have SAMPLE_DTYPE, got {samples.dtype}")
-    out: dict[str, Any] = {"overall": _block(samples), "phases": {}}
-    if len(samples):
-        phase = samples["phase"]
-        for idx in np.unique(phase).tolist():
-            name = phase_names[idx] if idx < len(phase_names) else f"phase{idx}"
-            block = _block(samples[phase == idx])
-            block["index"] = int(idx)
-            out["phases"][name] = block
+    acc = MetricsAccumulator()
+    acc.add(samples)
+    out = acc.result(phase_names)
     if position_window:
         windows: dict[str, Any] = {}
         t = samples["t_s"]
         for name, (t0, t1) in position_window.items():
-            block = _block(samples[(t >= t0) & (t < t1)])
+            w = MetricsAccumulator()
+            w.add(samples[(t >= t0) & (t < t1)])
+            block = w.result([])["overall"]
             block["window_s"] = [float(t0), float(t1)]
             windows[name] = block
         out["windows"] = windows
     return out
 
 
-class _Acc:
-    """Running sums for one block (overall, a phase or a window); also what :func:`summarize` uses.
-
-    RMSE = sqrt(Σe²/n) and MAX = max |e| over the finite errors; non-finite ones are counted.
-    """
-
-    __slots__ = ("n", "t0", "t1", "sf", "nf", "mf", "sp", "np_", "mp")
-
-    def __init__(self) -> None:
-        self.n = 0
-        self.t0 = self.t1 = 0.0
-        self.sf = self.sp = 0.0       # Σe²
-        self.nf = self.np_ = 0        # finite count
-        self.mf = self.mp = 0.0       # max |e|
-
-    def add(self, s: np.ndarray) -> None:
-        n = len(s)
-        if not n:
-            return
-        if not self.n:
-            self.t0 = float(s["t_s"][0])
-        self.t1 = float(s["t_s"][-1])
-        self.n += n
-        for kind, e in (("f", s["f_un"] - s["f_ref_un"]), ("p", s["x_um"] - s["x_ref_um"])):
-            fin = e[np.isfinite(e)]
-            if not fin.size:
-                continue
-            sq, mx = float(np.dot(fin, fin)), float(np.max(np.abs(fin)))
-            if kind == "f":
-                self.sf += sq
-                self.nf += int(fin.size)
-                self.mf = max(self.mf, mx)
-            else:
-                self.sp += sq
-                self.np_ += int(fin.size)
-                self.mp = max(self.mp, mx)
-
-    def block(self) -> dict[str, Any]:
-        n = self.n
-        rf = (self.sf / self.nf) ** 0.5 if self.nf else None
-        mf = self.mf if self.nf else None
-        return {
-            "samples": n,
-            "duration_s": self.t1 - self.t0 if n > 1 else 0.0,
-            "t_start_s": self.t0 if n else None,
-            "t_end_s": self.t1 if n else None,
-            "force": {"rmse_uN": rf, "max_uN": mf, "rmse_mN": None if rf is None else rf * 1e-3,
-                      "max_mN": None if mf is None else mf * 1e-3, "non_finite": n - self.nf},
-            "position": {"rmse_um": (self.sp / self.np_) ** 0.5 if self.np_ else None,
-                         "max_um": self.mp if self.np_ else None, "non_finite": n - self.np_},
-        }
-
-
 class MetricsAccumulator:
     """The :func:`summarize` result built block by block, in constant memory.
 
-    For runs too long to keep in memory (the I/O process of ``run``). Only RUNNING
-    samples count, as in :func:`running_samples`. It shares :func:`summarize`'s block
-    arithmetic; the values differ only by summation order across blocks (relative 1e-12).
-    Blocks are gathered (as bytes, a copy) to at least :attr:`BATCH` samples before they
-    are added: the arithmetic is some 30 numpy calls whatever the size, about 2.5 µs a
-    sample for the I/O process's blocks of 20.
+    For runs too long, or too many, to keep their samples (the I/O process of ``run``,
+    ``simulate``, the sweep runner). Only RUNNING samples count. The sums run in sample
+    order whatever the blocks, so the result equals :func:`summarize` of the whole
+    exactly. Small blocks are gathered (as bytes, a copy) to at least :attr:`BATCH`
+    samples before the kernel sees them, so the per-call cost (column views, the call)
+    stays negligible for the I/O process's blocks of 20; a large block goes straight in,
+    uncopied (it may be a lent buffer).
     """
 
     BATCH = 2048
 
     def __init__(self) -> None:
-        self._overall = _Acc()
-        self._phases: dict[int, _Acc] = {}
+        self._acc = jit.zeros(_ROWS * _K)
         self._pending: list[bytes] = []
         self._n_pending = 0
 
     def add(self, block: np.ndarray) -> None:
-        """Add a block of recorded samples (any states)."""
+        """Add a block of recorded samples (any states); it is not kept."""
+        if len(block) >= self.BATCH:
+            self._flush()
+            _sums(self._acc, block)
+            return
         self._pending.append(block.tobytes())
         self._n_pending += len(block)
         if self._n_pending >= self.BATCH:
@@ -170,22 +278,14 @@ class MetricsAccumulator:
             return
         block = np.frombuffer(b"".join(self._pending), dtype=SAMPLE_DTYPE)
         self._pending, self._n_pending = [], 0
-        # a structured-array selection copies field by field: skip it when it keeps everything
-        running = block["state"] == int(State.RUNNING)
-        s = block if running.all() else block[running]
-        if not len(s):
-            return
-        self._overall.add(s)
-        phase = s["phase"]
-        phases = np.flatnonzero(np.bincount(phase)).tolist()  # np.unique sorts: 10x the cost
-        for idx in phases:
-            self._phases.setdefault(int(idx), _Acc()).add(s if len(phases) == 1 else s[phase == idx])
+        _sums(self._acc, block)
+
+    def overall(self) -> dict[str, Any]:
+        """The ``"overall"`` block of :meth:`result` alone."""
+        self._flush()
+        return _block(_overall(self._acc))
 
     def result(self, phase_names: list[str]) -> dict[str, Any]:
         """The summary, as :func:`summarize` returns it (no windows)."""
         self._flush()
-        phases: dict[str, Any] = {}
-        for idx in sorted(self._phases):
-            name = phase_names[idx] if idx < len(phase_names) else f"phase{idx}"
-            phases[name] = {**self._phases[idx].block(), "index": idx}
-        return {"overall": self._overall.block(), "phases": phases}
+        return {"overall": _block(_overall(self._acc)), "phases": _phases(self._acc, phase_names)}
