@@ -13,11 +13,18 @@ ratios compare runs under the same load:
   the recorder's close left out) beside it. Each subprocess first runs a 10 ms simulate
   with and without recording, so the JIT's start-up is not in these figures.
 * ``startup``: a subprocess that imports the package and runs a short simulate
-  (``--startup-duration``, default 10 ms) twice; medians of ``--startup-repeat`` (2). *warm* (the cache populated): import time
-  plus the extra cost of the first call over the second. *cold*: the same subprocess with
-  an empty, fresh ``NUMBA_CACHE_DIR``; its time from start to the first finished
-  simulate minus the warm one's, i.e. what compiling costs once. The interpreted path's
-  import + first call is given for reference.
+  (``--startup-duration``, default 10 ms) twice; medians of ``--startup-repeat`` (2).
+  *warm*: import time plus the extra cost of the first call over the second, with the
+  kernels ready: ``warm_jit_s`` on numba's JIT with its cache populated
+  (``PUNCTURE_RT_AOT=0``), ``warm_aot_s`` with the kernels compiled ahead of time
+  (:mod:`puncture_rt._aot`, no numba import; None when that module is not built for
+  these sources). ``warm_s``, the target's figure, is the compiled path a user gets:
+  the ahead-of-time one when built, else the JIT's (``warm_path`` says which). *cold*:
+  the JIT subprocess with an empty, fresh ``NUMBA_CACHE_DIR``; its time from start to
+  the first finished simulate minus the warm JIT one's, i.e. what compiling costs once
+  (the ahead-of-time build's own compile time, recorded when it was built, is
+  ``aot_build_compile_s``). Each run's ``import_parts_s`` splits its import. The
+  interpreted path's import + first call is given for reference.
 * ``throughput`` (``--throughput``): a batch of whole paper-cosine runs without
   recording on the sweep runner (:class:`puncture_rt.sweep.runner.LocalRunner`,
   ``--workers``, default 2), in simulated s per wall s. ``cold_pool`` (1 run per worker)
@@ -62,7 +69,8 @@ TARGETS: tuple[tuple[str, str, str, str, float], ...] = (
      200.0),
     ("lockstep_no_recording", "lockstep speed, 6 s paper-cosine, no recording, 1 core", "× real time", ">=",
      1000.0),
-    ("jit_startup_warm", "JIT start-up, warm cache (import + first call)", "s", "<=", 0.5),
+    ("jit_startup_warm", "compiled start-up, warm (import + first call; ahead-of-time kernels when built)", "s",
+     "<=", 0.5),
     ("throughput", "sweep throughput, paper-cosine runs, no recording, 2 workers", "sim s / wall s", ">=",
      2000.0),
 )
@@ -109,8 +117,17 @@ def compiled_kernels() -> list[str]:
     """The package's ``@njit`` functions that ran compiled in this process (a compiled signature).
 
     ``jit.ENABLED`` only says numba is on; this says which kernels the measured code
-    really ran compiled (empty: the hot path did not reach any kernel).
+    really ran compiled (empty: the hot path did not reach any kernel). On the
+    ahead-of-time path no call is recorded: the kernels the package's modules hold
+    as exported functions of that module are listed.
     """
+    from puncture_rt import jit
+
+    if jit.describe()["aot"]:
+        aot = {obj.__name__ for m, mod in list(sys.modules.items()) if m.startswith("puncture_rt") and mod is not None
+               for obj in list(vars(mod).values())
+               if type(obj).__name__ == "builtin_function_or_method" and obj.__name__.startswith("puncture_rt__")}
+        return sorted(aot)
     try:
         from numba.core.registry import CPUDispatcher
     except ImportError:
@@ -194,8 +211,8 @@ def child_startup(cfg_path: str, duration_s: float) -> dict[str, Any]:
     import numpy  # noqa: F401
 
     t_numpy = time.perf_counter()
-    if os.environ.get("PUNCTURE_RT_JIT") != "0":
-        try:
+    if os.environ.get("PUNCTURE_RT_JIT") != "0" and os.environ.get("PUNCTURE_RT_AOT") == "0":
+        try:  # on the JIT path, numba's import on its own; the ahead-of-time path does not import it
             import numba  # noqa: F401
         except ImportError:
             pass
@@ -215,7 +232,8 @@ def child_startup(cfg_path: str, duration_s: float) -> dict[str, Any]:
     first, second = t2 - t1, t3 - t2
     return {"jit": jit.describe(), "numba_cache_dir": os.environ.get("NUMBA_CACHE_DIR"),
             "import_s": t_import - _T0, "import_parts_s": {"numpy": t_numpy - _T0, "numba": t_numba - t_numpy,
-                                                           "puncture_rt.jit (its probe compile)": t_jit - t_numba,
+                                                           "puncture_rt.jit (JIT: its probe; AOT: key + load)":
+                                                           t_jit - t_numba,
                                                            "the rest of puncture_rt": t_import - t_jit},
             "load_config_s": t1 - t_import, "first_simulate_s": first,
             "second_simulate_s": second, "start_to_first_done_s": t2 - _T0,
@@ -302,17 +320,54 @@ def _median_of(runs: list[dict[str, Any]], key: str) -> float | None:
     return statistics.median(vals) if vals else None
 
 
-def startup_summary(cold: list[dict[str, Any]], warm: list[dict[str, Any]],
-                    interp: list[dict[str, Any]]) -> dict[str, Any]:
-    """The start-up figures (medians over the repeats) from the subprocesses (see the module docstring)."""
+def _parts_median(runs: list[dict[str, Any]]) -> dict[str, float]:
+    """Median of each import part over ``runs``, then the load-config and first-call extras."""
+    keys = [k for r in runs[:1] for k in (r.get("import_parts_s") or {})]
+    out = {k: statistics.median(r["import_parts_s"][k] for r in runs) for k in keys
+           if all(k in (r.get("import_parts_s") or {}) for r in runs)}
+    extra = [r["first_simulate_s"] - r["second_simulate_s"] for r in runs if "first_simulate_s" in r]
+    if extra:
+        out["first call minus second"] = statistics.median(extra)
+    return out
+
+
+def _aot_build_compile_s() -> float | None:
+    """The ahead-of-time build's compile time as recorded beside the module it built (None: none built)."""
+    for f in sorted((REPO / "src" / "puncture_rt").glob("_aot_kernels_*.json")):
+        try:
+            v = json.loads(f.read_text()).get("compile_s")
+        except (OSError, json.JSONDecodeError):
+            continue
+        return float(v) if isinstance(v, (int, float)) else None
+    return None
+
+
+def startup_summary(cold: list[dict[str, Any]], warm: list[dict[str, Any]], interp: list[dict[str, Any]],
+                    warm_aot: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+    """The start-up figures (medians over the repeats) from the subprocesses (see the module docstring).
+
+    ``warm`` are the JIT's warm runs, ``warm_aot`` the ahead-of-time ones (only those
+    that really ran on the ahead-of-time kernels count).
+    """
+    aot_ok = [r for r in warm_aot or [] if r.get("ok") and _get(r, "jit", "aot")]
     cold_t, warm_t = _median_of(cold, "start_to_first_done_s"), _median_of(warm, "start_to_first_done_s")
     interp_t = _median_of(interp, "start_to_first_done_s")
+    warm_jit = _median_of(warm, "import_plus_first_call_s")
+    warm_aot_s = _median_of(aot_ok, "import_plus_first_call_s") if aot_ok else None
+    why_not = None if aot_ok else next((_get(r, "jit", "aot_reason") for r in warm_aot or []
+                                        if _get(r, "jit", "aot_reason")), "not measured")
     return {"repeat": len(warm),
             "cold_s": cold_t - warm_t if cold_t is not None and warm_t is not None else None,
-            "warm_s": _median_of(warm, "import_plus_first_call_s"),
+            "warm_s": warm_aot_s if warm_aot_s is not None else warm_jit,
+            "warm_path": "aot" if warm_aot_s is not None else "jit",
+            "warm_jit_s": warm_jit, "warm_aot_s": warm_aot_s, "aot_not_used": why_not,
+            "aot_build_compile_s": _aot_build_compile_s(),
             "warm_minus_interpreted_s": warm_t - interp_t if warm_t is not None and interp_t is not None else None,
             "interpreted_import_plus_first_call_s": _median_of(interp, "import_plus_first_call_s"),
-            "cold_runs": cold, "warm_runs": warm, "interpreted_runs": interp}
+            "parts_median_s": {"jit": _parts_median([r for r in warm if r.get("ok")]),
+                               "aot": _parts_median(aot_ok),
+                               "interpreted": _parts_median([r for r in interp if r.get("ok")])},
+            "cold_runs": cold, "warm_runs": warm, "warm_aot_runs": warm_aot or [], "interpreted_runs": interp}
 
 
 def targets(out: dict[str, Any]) -> list[dict[str, Any]]:
@@ -388,7 +443,7 @@ def failures(out: dict[str, Any]) -> list[str]:
             r = _get(out, part, p)
             if isinstance(r, dict) and r.get("ok") is False:
                 found.append(f"{part}, {p} path: {r.get('reason')}")
-    for kind in ("cold_runs", "warm_runs", "interpreted_runs"):
+    for kind in ("cold_runs", "warm_runs", "warm_aot_runs", "interpreted_runs"):
         for r in _get(out, "startup", kind) or []:
             if r.get("ok") is False:
                 found.append(f"start-up, {kind[:-5]}: {r.get('reason')}")
@@ -410,15 +465,17 @@ def parent(a: argparse.Namespace) -> dict[str, Any]:
         out["lockstep"] = ls
     if not a.no_startup and "compiled" in a.paths:
         st = ["--child", "startup", "--config", a.config, "--startup-duration", str(a.startup_duration)]
-        cold, warm, interp = [], [], []
+        cold, warm, warm_aot, interp = [], [], [], []
         for i in range(a.startup_repeat):
-            print(f"bench_sim: JIT start-up {i + 1}/{a.startup_repeat}: cold cache, warm cache, interpreted ...",
-                  file=sys.stderr, flush=True)
+            print(f"bench_sim: start-up {i + 1}/{a.startup_repeat}: JIT cold cache, JIT warm cache, "
+                  "ahead of time, interpreted ...", file=sys.stderr, flush=True)
             with tempfile.TemporaryDirectory(prefix="bench-numba-cache-") as cache:  # empty, fresh each time
-                cold.append(run_on_path("compiled", st, NUMBA_CACHE_DIR=cache))
-                warm.append(run_on_path("compiled", st, NUMBA_CACHE_DIR=cache))  # the cache the cold run filled
+                cold.append(run_on_path("compiled", st, NUMBA_CACHE_DIR=cache, PUNCTURE_RT_AOT="0"))
+                # the cache the cold run filled
+                warm.append(run_on_path("compiled", st, NUMBA_CACHE_DIR=cache, PUNCTURE_RT_AOT="0"))
+            warm_aot.append(run_on_path("compiled", st, PUNCTURE_RT_AOT="1"))
             interp.append(run_on_path("interpreted", st))
-        out["startup"] = startup_summary(cold, warm, interp)
+        out["startup"] = startup_summary(cold, warm, interp, warm_aot)
     if a.throughput:
         tp: dict[str, Any] = {}
         for p in a.paths:

@@ -2,10 +2,17 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
 import pytest
+
+# The suite runs on numba's JIT unless told otherwise: some tests compare a kernel with its
+# `py_func` or compile callers of their own, which the ahead-of-time kernels cannot offer.
+# tasks.py runs the component and loop tests again with PUNCTURE_RT_AOT=1; tests/test_jit.py
+# compares the two paths bit for bit.
+os.environ.setdefault("PUNCTURE_RT_AOT", "0")
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # tests/_plants.py and friends

@@ -117,3 +117,148 @@ def test_blocks_match_ticks(case: str) -> None:
     assert _events(a) == _events(b)
     if case == "force-limit-trip":
         assert a.summary.fault is not None and a.summary.fault.check == "force_limit"
+
+
+# ---------------------------------------------------------------- the kernels compiled ahead of time
+
+from puncture_rt import _aot  # noqa: E402
+
+_AOT_MOD, _AOT_WHY = _aot.load()
+needs_aot = pytest.mark.skipif(_AOT_MOD is None, reason=f"no ahead-of-time kernels: {_AOT_WHY} "
+                                                        "(python -m puncture_rt._aot build)")
+
+#: runs on one path in a child: every controller's 6 s paper-cosine run in blocks, the
+#: first 0.5 s tick by tick (the one-call tick of ``run``), a run with a sim fault (the
+#: HAL's read and write from Python around body_core), a force-drop puncture and a
+#: supervisor trip; then 3000 closed-loop ``Controller.step`` calls from Python.
+_PATH_CHILD = r"""
+import json, sys
+import numpy as np
+from puncture_rt import jit
+from puncture_rt.config.loading import resolve
+from puncture_rt.controllers.laws import make_controller
+from puncture_rt.loop.lockstep import simulate
+from puncture_rt.references.sequence import PhaseSequence
+want, root, out = sys.argv[1], sys.argv[2], sys.argv[3]
+d = jit.describe()
+assert d["compiled"] and (d["aot"] is not None) == (want == "aot"), d
+cos = resolve(f"{root}/configs/paper-cosine.toml")
+runs = {}
+for name in sys.argv[4:]:
+    runs[f"{name}-blocks"] = simulate(cos, controller=name)
+    runs[f"{name}-ticks"] = simulate(cos, controller=name, duration_s=0.5, block=False)
+    seqn = PhaseSequence(cos.run.scenario, cos.run.impedance)
+    ctl = make_controller(name, cos.run.gains, seqn.phases[0].impedance)
+    rows = []
+    x = 0.0
+    for k in range(3000):
+        f = 40.0 * np.sin(k * 1e-3) + 0.5 * x
+        o = ctl.step(x, f, 5.0 * np.sin(k * 2e-3), 0.01 * np.cos(k * 2e-3), -1e-5 * np.sin(k * 2e-3), 30.0)
+        u = max(-10.0, min(10.0, o.u_V))
+        ctl.applied(u)
+        x += 0.05 * u
+        rows.append([o.u_V, o.s, o.sigma, o.k_hat, o.H_hat, o.Xi])
+    np.save(f"{out}/{name}-step.npy", np.array(rows))
+faulty = resolve(None, overrides=['faults=[{kind="force_offset", at_s=0.2, duration_s=0.3, value=3.0}]'])
+runs["fault"] = simulate(faulty, duration_s=1.0, block=False)
+runs["puncture"] = simulate(resolve(f"{root}/configs/cell-puncture.toml"))
+runs["trip"] = simulate(resolve(f"{root}/configs/paper-cosine.toml", overrides=["supervisor.force_max_uN=40"]))
+for k, res in runs.items():
+    np.save(f"{out}/{k}.npy", res.samples)
+    with open(f"{out}/{k}.json", "w") as fh:
+        json.dump({"events": res.events, "final": res.summary.final_state}, fh)
+print(json.dumps(sorted(sys.modules)))
+"""
+
+
+def _run_path(want: str, out: Path) -> list[str]:
+    env = {**os.environ, jit.ENV_VAR: "1", _aot.ENV_VAR: "1" if want == "aot" else "0"}
+    proc = subprocess.run([sys.executable, "-c", _PATH_CHILD, want, str(ROOT), str(out), *ALL], env=env,
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    mods: list[str] = json.loads(proc.stdout)
+    return mods
+
+
+@pytest.fixture(scope="module")
+def two_paths(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, list[str]]:
+    a, j = tmp_path_factory.mktemp("aot"), tmp_path_factory.mktemp("jit")
+    mods = _run_path("aot", a)
+    _run_path("jit", j)
+    return a, j, mods
+
+
+@needs_jit
+@needs_aot
+def test_aot_and_jit_agree_bit_for_bit(two_paths: tuple[Path, Path, list[str]]) -> None:
+    """The ahead-of-time kernels compute what numba's JIT computes, bit for bit, on every kernel path."""
+    a, j, _ = two_paths
+    names = sorted(p.stem for p in j.glob("*.npy"))
+    assert len(names) == 3 * len(ALL) + 3
+    for n in names:
+        x, y = np.load(a / f"{n}.npy"), np.load(j / f"{n}.npy")
+        if x.dtype.names:
+            assert len(x) > 100, n
+            assert_same_samples(x, y, 0.0)
+            assert json.loads((a / f"{n}.json").read_text()) == json.loads((j / f"{n}.json").read_text()), n
+        else:
+            assert x.shape == y.shape and np.array_equal(x, y, equal_nan=True), n
+    assert json.loads((a / "trip.json").read_text())["final"] != "finished"
+
+
+@needs_aot
+def test_aot_path_does_not_import_numba(two_paths: tuple[Path, Path, list[str]]) -> None:
+    """Import, simulate and step on the ahead-of-time path: numba and llvmlite are never loaded."""
+    mods = two_paths[2]
+    assert "puncture_rt.loop.lockstep" in mods
+    assert not [m for m in mods if m.split(".")[0] in ("numba", "llvmlite")]
+
+
+def test_source_key_follows_every_source(tmp_path: Path) -> None:
+    """The key changes with any byte of any package source, and not with where the tree lies."""
+    import shutil
+
+    pkg = Path(_aot.__file__).parent
+    copy = tmp_path / "puncture_rt"
+    shutil.copytree(pkg, copy, ignore=shutil.ignore_patterns("__pycache__", "_aot_kernels_*"))
+    assert _aot.source_key(copy) == _aot.source_key(pkg)
+    f = copy / "references" / "trajectory.py"
+    f.write_text(f.read_text() + "\n")
+    assert _aot.source_key(copy) != _aot.source_key(pkg)
+
+
+@needs_aot
+def test_stale_module_is_refused(tmp_path: Path) -> None:
+    """A module built from other sources is never imported: the JIT is used, and the reason said once."""
+    import shutil
+
+    pkg = Path(_aot.__file__).parent
+    copy = tmp_path / "puncture_rt"
+    shutil.copytree(pkg, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    child = "import json; from puncture_rt import jit; print(json.dumps(jit.describe()))"
+    env = {**os.environ, "PYTHONPATH": str(tmp_path), jit.ENV_VAR: "1", _aot.ENV_VAR: "1"}
+    fresh = subprocess.run([sys.executable, "-c", child], env=env, capture_output=True, text=True, cwd=tmp_path,
+                           timeout=120)
+    assert fresh.returncode == 0, fresh.stderr
+    assert json.loads(fresh.stdout)["aot"] == _AOT_MOD.__name__.rsplit(".", 1)[-1]  # type: ignore[union-attr]
+    assert fresh.stderr == ""
+    k = copy / "controllers" / "kernel.py"
+    k.write_text(k.read_text().replace("    u = pr[P_M] * (q - comp - k * sign(s))",
+                                       "    u = 2.0 * pr[P_M] * (q - comp - k * sign(s))"))
+    stale = subprocess.run([sys.executable, "-c", child], env=env, capture_output=True, text=True, cwd=tmp_path,
+                           timeout=120)
+    assert stale.returncode == 0, stale.stderr
+    d = json.loads(stale.stdout)
+    assert d["compiled"] and d["aot"] is None and "built from other sources" in d["aot_reason"]
+    assert stale.stderr.count("built from other sources") == 1
+    mod, why = _aot.load("0" * 16)
+    assert mod is None and "other sources" in why
+
+
+def test_a_kernel_without_a_known_signature_fails_the_build() -> None:
+    """An argument whose ahead-of-time type is unknown stops the build (no partial module), naming it."""
+    def kernel(st: Any, mystery: Any) -> float:
+        return 0.0
+
+    with pytest.raises(_aot.BuildError, match="'st'.*'Any'"):
+        _aot._signature(kernel, None)

@@ -7,6 +7,11 @@ written in the subset of Python that numba compiles, and decorated with :func:`n
 
 * ``PUNCTURE_RT_JIT`` unset or ``1``: :func:`njit` is ``numba.njit(cache=True)``; the
   containers are float64 numpy arrays (:func:`floats`).
+  When the package's kernels were compiled ahead of time from the current sources
+  (:mod:`puncture_rt._aot`, an extension module keyed to a hash of the sources), each
+  kernel is its exported function from that module instead, and numba is not imported
+  at all (it costs 0.3–0.4 s to import). A missing or stale module is never used: the
+  JIT is, and the reason is said once on stderr. ``PUNCTURE_RT_AOT=0`` asks for the JIT.
 * ``PUNCTURE_RT_JIT=0``, numba missing, or numba unable to compile a probe function:
   :func:`njit` returns the function unchanged, so the very same source runs
   interpreted; the containers are Python lists of floats (faster than numpy scalars
@@ -42,10 +47,24 @@ def _twice(x: float) -> float:
     return 2.0 * x
 
 
+#: the ahead-of-time kernels' module (None: numba's JIT or the interpreter) and why it is not used
+_AOT: Any = None
+AOT_REASON = ""
+
+
 def _probe() -> tuple[bool, str, Any]:
-    """Decide the path: (compiled, why not, the numba module or None)."""
+    """Decide the path: (compiled, why not, the numba module or None); sets ``_AOT``, ``AOT_REASON``."""
+    global _AOT, AOT_REASON
     if os.environ.get(ENV_VAR, "1").strip() == "0":
         return False, f"{ENV_VAR}=0", None
+    from puncture_rt import _aot
+
+    if os.environ.get(_aot.ENV_VAR, "1").strip() == "0":
+        AOT_REASON = f"{_aot.ENV_VAR}=0"
+    else:
+        _AOT, AOT_REASON = _aot.load()
+        if _AOT is not None:
+            return True, "", None
     try:
         import numba
     except Exception as exc:  # noqa: BLE001 - any import failure means: run interpreted
@@ -66,6 +85,12 @@ ENABLED, REASON, _numba = _probe()
 
 if not ENABLED and not REASON.startswith(ENV_VAR):
     print(f"puncture-rt: running interpreted: {REASON}", file=sys.stderr)
+elif ENABLED and _AOT is None and AOT_REASON and not AOT_REASON.startswith("PUNCTURE_RT_AOT"):
+    print(f"puncture-rt: numba's JIT loads the kernels (import ~0.4 s slower): {AOT_REASON}; "
+          "build them with `python -m puncture_rt._aot build`", file=sys.stderr)
+
+#: every kernel given to :func:`njit` on numba's JIT: (the Python function, its dispatcher)
+_KERNELS: list[tuple[Callable[..., Any], Any]] = []
 
 
 @overload
@@ -107,11 +132,25 @@ def njit(fn: F | None = None, /, *, inline: bool = False) -> F | Callable[[F], F
 def _compile(fn: F, inline: bool) -> F:
     if not ENABLED:
         return fn
+    if _AOT is not None:
+        # the package's kernels are all exported (the build refuses otherwise); one defined
+        # elsewhere (a test's) runs as Python, calling the compiled kernels
+        from puncture_rt._aot import symbol
+
+        out: F = getattr(_AOT, symbol(fn), fn)
+        return out
     how = "always" if inline else "never"
     try:
-        return _numba.njit(cache=True, _nrt=False, inline=how)(fn)
+        d = _numba.njit(cache=True, _nrt=False, inline=how)(fn)
     except RuntimeError:  # no cache locator (source not in a file, or no writable place): compile per process
-        return _numba.njit(cache=False, _nrt=False, inline=how)(fn)
+        d = _numba.njit(cache=False, _nrt=False, inline=how)(fn)
+    _KERNELS.append((fn, d))
+    return d
+
+
+def kernels() -> list[tuple[Callable[..., Any], Any]]:
+    """The kernels compiled by numba's JIT in this process so far: (Python function, dispatcher)."""
+    return list(_KERNELS)
 
 
 class Arena:
@@ -208,4 +247,6 @@ def zeros(n: int) -> Any:
 def describe() -> dict[str, object]:
     """The path in use, for run metadata and ``--json`` output."""
     return {"compiled": ENABLED, "numba": getattr(_numba, "__version__", None),
-            "reason": REASON or None}
+            "reason": REASON or None,
+            "aot": None if _AOT is None else _AOT.__name__.rsplit(".", 1)[-1],
+            "aot_reason": (AOT_REASON or None) if ENABLED else None}

@@ -158,11 +158,11 @@ def _entry(dispatcher: Any, n_floats: int) -> Any:
 def step_entry() -> tuple[Callable[..., float], Callable[..., None]]:
     """(:func:`controller_step`, :func:`controller_applied`) as the cheapest callables from Python.
 
-    Compiled: their machine-code entry points for the containers' one signature
-    (:func:`_entry`). Interpreted: the functions themselves.
+    JIT-compiled: their machine-code entry points for the containers' one signature
+    (:func:`_entry`). Compiled ahead of time, or interpreted: the functions themselves.
     """
     if not _ENTRIES:
-        if jit.ENABLED:
+        if jit.ENABLED and hasattr(controller_step, "compile"):  # numba's JIT (not ahead of time)
             _ENTRIES["step"] = _entry(controller_step, 6)
             _ENTRIES["applied"] = _entry(controller_applied, 1)
         else:
