@@ -230,7 +230,12 @@ def child_startup(cfg_path: str, duration_s: float) -> dict[str, Any]:
     simulate(cfg, duration_s=duration_s, keep_samples=False)
     t3 = time.perf_counter()
     first, second = t2 - t1, t3 - t2
-    return {"jit": jit.describe(), "numba_cache_dir": os.environ.get("NUMBA_CACHE_DIR"),
+    # after the start-up figures: what a call from Python costs on this path (µs, mean)
+    calls = _parts(cfg, cfg.run.controller, 20_000)
+    t4 = time.perf_counter()
+    r = simulate(cfg, duration_s=0.2, keep_samples=False, block=False)
+    calls["simulate_tick_by_tick_us_per_tick"] = 1e6 * (time.perf_counter() - t4) / max(1, r.summary.ticks)
+    return {"jit": jit.describe(), "numba_cache_dir": os.environ.get("NUMBA_CACHE_DIR"), "calls_us": calls,
             "import_s": t_import - _T0, "import_parts_s": {"numpy": t_numpy - _T0, "numba": t_numba - t_numpy,
                                                            "puncture_rt.jit (JIT: its probe; AOT: key + load)":
                                                            t_jit - t_numba,
@@ -331,6 +336,12 @@ def _parts_median(runs: list[dict[str, Any]]) -> dict[str, float]:
     return out
 
 
+def _calls_median(runs: list[dict[str, Any]]) -> dict[str, float]:
+    """Median over ``runs`` of each per-call cost (µs)."""
+    ok = [r["calls_us"] for r in runs if r.get("ok") and "calls_us" in r]
+    return {k: statistics.median(c[k] for c in ok) for k in (ok[0] if ok else {})}
+
+
 def _aot_build_compile_s() -> float | None:
     """The ahead-of-time build's compile time as recorded beside the module it built (None: none built)."""
     for f in sorted((REPO / "src" / "puncture_rt").glob("_aot_kernels_*.json")):
@@ -364,6 +375,8 @@ def startup_summary(cold: list[dict[str, Any]], warm: list[dict[str, Any]], inte
             "aot_build_compile_s": _aot_build_compile_s(),
             "warm_minus_interpreted_s": warm_t - interp_t if warm_t is not None and interp_t is not None else None,
             "interpreted_import_plus_first_call_s": _median_of(interp, "import_plus_first_call_s"),
+            "calls_us_median": {k: _calls_median(v) for k, v in (("jit", warm), ("aot", aot_ok),
+                                                                   ("interpreted", interp))},
             "parts_median_s": {"jit": _parts_median([r for r in warm if r.get("ok")]),
                                "aot": _parts_median(aot_ok),
                                "interpreted": _parts_median([r for r in interp if r.get("ok")])},

@@ -36,10 +36,9 @@ from __future__ import annotations
 
 import hashlib
 import importlib
-import json
+import importlib.machinery
 import os
 import sys
-import sysconfig
 import time
 from pathlib import Path
 from types import ModuleType
@@ -50,6 +49,8 @@ PACKAGE_DIR = Path(__file__).resolve().parent
 PREFIX = "_aot_kernels_"
 #: environment variable: ``0`` never uses the ahead-of-time module (numba's JIT instead)
 ENV_VAR = "PUNCTURE_RT_AOT"
+#: this interpreter's extension-module suffix (its ABI tag), e.g. ``.cpython-311-x86_64-linux-gnu.so``
+_SUFFIX = importlib.machinery.EXTENSION_SUFFIXES[0]
 
 
 def _cpu_flags() -> str:
@@ -88,7 +89,7 @@ def source_key(root: Path | None = None) -> str:
                 h.update(p.read_bytes())
                 h.update(b"\0")
     h.update(_cpu_flags().encode())
-    h.update(str(sysconfig.get_config_var("EXT_SUFFIX")).encode())
+    h.update(_SUFFIX.encode())
     return h.hexdigest()[:16]
 
 
@@ -103,7 +104,7 @@ def symbol(fn: Any) -> str:
 
 
 def _built(directory: Path) -> list[Path]:
-    suffix = str(sysconfig.get_config_var("EXT_SUFFIX"))
+    suffix = _SUFFIX
     return sorted(p for p in directory.glob(PREFIX + "*") if p.name.endswith(suffix))
 
 
@@ -115,7 +116,7 @@ def load(key: str | None = None) -> tuple[ModuleType | None, str]:
     """
     key = key or source_key()
     name = module_name(key)
-    suffix = str(sysconfig.get_config_var("EXT_SUFFIX"))
+    suffix = _SUFFIX
     if not (PACKAGE_DIR / (name + suffix)).exists():
         others = _built(PACKAGE_DIR)
         if others:
@@ -196,13 +197,14 @@ def build(force: bool = False, verbose: bool = False) -> Path:
     current key exists (unless ``force``). The module is compiled in a temporary
     directory and moved into place whole; modules of other keys are then removed.
     """
+    import json
     import shutil
     import tempfile
 
     if os.environ.get(ENV_VAR) != "0":
         raise BuildError(f"build() needs {ENV_VAR}=0 in its process (run: python -m puncture_rt._aot build)")
     key = source_key()
-    suffix = str(sysconfig.get_config_var("EXT_SUFFIX"))
+    suffix = _SUFFIX
     target = PACKAGE_DIR / (module_name(key) + suffix)
     if target.exists() and not force:
         return target
@@ -285,6 +287,8 @@ class _quiet:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m puncture_rt._aot build [--force] [--verbose]`` | ``status``."""
+    import json
+
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] not in ("build", "status") or any(a not in ("--force", "--verbose") for a in args[1:]):
         print("usage: python -m puncture_rt._aot build [--force] [--verbose] | status", file=sys.stderr)
