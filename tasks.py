@@ -116,7 +116,7 @@ def main(argv: list[str]) -> int:
         if rc == 0 and not rest:
             _say("the kernels compiled ahead of time (PUNCTURE_RT_AOT=1)")
             rc = subprocess.run([str(PY), "-m", "pytest", "-q", *AOT_TESTS], cwd=ROOT,
-                                env={**os.environ, "PUNCTURE_RT_AOT": "1"}).returncode
+                                env={**os.environ, "PUNCTURE_RT_AOT": "1", "PUNCTURE_RT_AOT_CHECK": "1"}).returncode
         if rc == 0:
             _say("type check (mypy)")
             rc = subprocess.run([str(PY), "-m", "mypy", "src/puncture_rt"], cwd=ROOT).returncode

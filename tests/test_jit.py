@@ -172,7 +172,9 @@ print(json.dumps(sorted(sys.modules)))
 
 
 def _run_path(want: str, out: Path) -> list[str]:
-    env = {**os.environ, jit.ENV_VAR: "1", _aot.ENV_VAR: "1" if want == "aot" else "0"}
+    # the ahead-of-time child checks every call's arguments against its export's signature
+    env = {**os.environ, jit.ENV_VAR: "1", _aot.ENV_VAR: "1" if want == "aot" else "0",
+           _aot.CHECK_VAR: "1" if want == "aot" else "0"}
     proc = subprocess.run([sys.executable, "-c", _PATH_CHILD, want, str(ROOT), str(out), *ALL], env=env,
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -262,3 +264,34 @@ def test_a_kernel_without_a_known_signature_fails_the_build() -> None:
 
     with pytest.raises(_aot.BuildError, match="'st'.*'Any'"):
         _aot._signature(kernel, None)
+
+
+@needs_aot
+def test_checked_calls_refuse_what_the_bare_exports_would_misread() -> None:
+    """With PUNCTURE_RT_AOT_CHECK=1 a list, a strided view or a wrong dtype is a TypeError naming the kernel."""
+    child = r"""
+import numpy as np
+from puncture_rt import jit
+from puncture_rt.controllers import kernel as K
+assert jit.describe()["aot"]
+pr = np.zeros(K.PARAMS_SIZE)
+st = np.zeros(2 * K.STATE_SIZE)
+K.controller_applied(st[:K.STATE_SIZE], pr, 5.0)  # a contiguous float64 view: fine
+for bad in ([0.0] * K.STATE_SIZE, st[::2], np.zeros(K.STATE_SIZE, dtype=np.int64), np.zeros((2, K.STATE_SIZE))):
+    try:
+        K.controller_applied(bad, pr, 5.0)
+    except TypeError as exc:
+        assert "controllers.kernel.controller_applied: argument 0" in str(exc), exc
+    else:
+        raise SystemExit(f"accepted {type(bad).__name__}")
+try:
+    K.controller_applied(st[:K.STATE_SIZE], pr, "5")
+except TypeError as exc:
+    assert "argument 2 must be f8" in str(exc), exc
+else:
+    raise SystemExit("accepted a str")
+print("ok")
+"""
+    env = {**os.environ, jit.ENV_VAR: "1", _aot.ENV_VAR: "1", _aot.CHECK_VAR: "1"}
+    proc = subprocess.run([sys.executable, "-c", child], env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr[-2000:]

@@ -22,8 +22,14 @@ dependency is numpy.
   name (:data:`_ANY_ARGS`: the sample record, the offsets table). A kernel that cannot
   be typed fails the build (no partial module is written): the JIT stays in use.
 * **Calls.** An exported function unboxes its arguments by the signature and does not
-  dispatch on types: a float64 array of another layout, or a list, is refused with
-  TypeError, never recompiled. Kernels calling kernels are compiled together, with the
+  dispatch on types, nor check them: like the JIT's bare entry points
+  (``controllers.kernel.step_entry``), it trusts its caller. A strided view is read as
+  if contiguous, and a list or an array of another dtype can crash the process. The
+  package's call sites pass the containers :func:`puncture_rt.jit.floats` and
+  :func:`~puncture_rt.jit.zeros` make (C-contiguous float64) and ints and floats; with
+  ``PUNCTURE_RT_AOT_CHECK=1`` every call is checked against its signature first
+  (:func:`checked`: a TypeError naming the kernel and the argument), which the test
+  pass on this path turns on. Kernels calling kernels are compiled together, with the
   same inlining as the JIT (``njit(inline=True)``).
 
 Build on demand with ``python -m puncture_rt._aot build`` (``python3 tasks.py aot``;
@@ -49,6 +55,8 @@ PACKAGE_DIR = Path(__file__).resolve().parent
 PREFIX = "_aot_kernels_"
 #: environment variable: ``0`` never uses the ahead-of-time module (numba's JIT instead)
 ENV_VAR = "PUNCTURE_RT_AOT"
+#: environment variable: ``1`` checks every call's arguments against the export's signature
+CHECK_VAR = "PUNCTURE_RT_AOT_CHECK"
 #: this interpreter's extension-module suffix (its ABI tag), e.g. ``.cpython-311-x86_64-linux-gnu.so``
 _SUFFIX = importlib.machinery.EXTENSION_SUFFIXES[0]
 
@@ -130,7 +138,65 @@ def load(key: str | None = None) -> tuple[ModuleType | None, str]:
     return mod, ""
 
 
+def arg_codes(mod: ModuleType) -> dict[str, list[str]]:
+    """Each export's argument codes (``f8``, ``i8``, ``b1``, ``f8[::1]``, ``rec[::1]``, ...), from its manifest."""
+    import json
+
+    path = Path(str(mod.__file__)).with_name(mod.__name__.rsplit(".", 1)[-1] + ".json")
+    codes: dict[str, list[str]] = json.loads(path.read_text())["args"]
+    return codes
+
+
+def checked(f: Any, codes: list[str], name: str) -> Any:
+    """``f`` behind a check of every argument against the export's signature (``codes``).
+
+    Raises TypeError naming the kernel and the argument instead of letting the unchecked
+    entry point misread or crash. Costs a few µs a call: for tests, not for the loop.
+    """
+    import numpy as np
+
+    from puncture_rt.recording.schema import SAMPLE_DTYPE
+
+    dtypes = {"f8": np.dtype(np.float64), "i8": np.dtype(np.int64), "u1": np.dtype(np.uint8), "rec": SAMPLE_DTYPE}
+    scalars: dict[str, tuple[type, ...]] = {"f8": (float, int, np.floating, np.integer),
+                                            "i8": (int, np.integer), "b1": (bool, np.bool_)}
+
+    def call(*args: Any) -> Any:
+        if len(args) != len(codes):
+            raise TypeError(f"{name}: {len(args)} arguments, the export takes {len(codes)}")
+        for i, (a, c) in enumerate(zip(args, codes)):
+            if c.endswith("[::1]"):
+                want = dtypes[c[:-5]]
+                if not (isinstance(a, np.ndarray) and a.ndim == 1 and a.flags.c_contiguous and a.dtype == want):
+                    got = f"{a.dtype} array, ndim {a.ndim}, strides {a.strides}" if isinstance(a, np.ndarray) \
+                        else type(a).__name__
+                    raise TypeError(f"{name}: argument {i} must be a C-contiguous 1-D {want} array, got {got}")
+            elif c in scalars:
+                if not isinstance(a, scalars[c]) or (c != "b1" and isinstance(a, (bool, np.bool_))):
+                    raise TypeError(f"{name}: argument {i} must be {c}, got {type(a).__name__} {a!r}")
+            else:
+                raise TypeError(f"{name}: argument {i} ({c}) cannot be passed from Python")
+        return f(*args)
+
+    call.__name__ = call.__qualname__ = name
+    return call
+
+
 # ---------------------------------------------------------------- build side (imports numba)
+
+def _code(t: Any) -> str:
+    """The argument code of numba type ``t`` (see :func:`arg_codes`)."""
+    from numba import types
+
+    if isinstance(t, types.Array):
+        inner = "rec" if isinstance(t.dtype, types.Record) else t.dtype.name.replace("float", "f").replace(
+            "uint", "u").replace("int", "i")
+        inner = {"f64": "f8", "i64": "i8", "u8": "u1"}.get(inner, inner)
+        return f"{inner}[::1]"
+    if isinstance(t, types.Record):
+        return "rec"
+    return {"float64": "f8", "int64": "i8", "bool": "b1"}.get(str(t), str(t))
+
 
 def _any_args() -> dict[str, Any]:
     """numba types of the ``Any``-annotated kernel arguments, by argument name."""
@@ -226,12 +292,14 @@ def build(force: bool = False, verbose: bool = False) -> Path:
     cc.target_cpu = llvm.get_host_cpu_name()  # as the JIT compiles (the key holds the CPU's flags)
     cc.verbose = verbose
     exports: dict[str, str] = {}
+    codes: dict[str, list[str]] = {}
     for fn, dispatcher in jit.kernels():
         if not fn.__module__.startswith(__package__ + "."):
             continue
         sig = _signature(fn, dispatcher)
         cc.export(symbol(fn), sig)(fn)
         exports[symbol(fn)] = str(sig)
+        codes[symbol(fn)] = [_code(t) for t in sig.args]
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="puncture-rt-aot-") as tmp:
         cc.output_dir = tmp
@@ -248,7 +316,7 @@ def build(force: bool = False, verbose: bool = False) -> Path:
         if old != target:
             old.unlink(missing_ok=True)
     manifest = {"key": key, "numba": numba.__version__, "cpu": cc.target_cpu, "python": sys.version.split()[0],
-                "compile_s": round(time.perf_counter() - t0, 2), "exports": exports}
+                "compile_s": round(time.perf_counter() - t0, 2), "exports": exports, "args": codes}
     target.with_name(module_name(key) + ".json").write_text(json.dumps(manifest, indent=1) + "\n")
     for old in PACKAGE_DIR.glob(PREFIX + "*.json"):
         if old.stem != module_name(key):

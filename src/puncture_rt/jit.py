@@ -135,9 +135,12 @@ def _compile(fn: F, inline: bool) -> F:
     if _AOT is not None:
         # the package's kernels are all exported (the build refuses otherwise); one defined
         # elsewhere (a test's) runs as Python, calling the compiled kernels
-        from puncture_rt._aot import symbol
+        from puncture_rt import _aot
 
-        out: F = getattr(_AOT, symbol(fn), fn)
+        name = _aot.symbol(fn)
+        out: F = getattr(_AOT, name, fn)
+        if out is not fn and os.environ.get(_aot.CHECK_VAR) == "1":
+            out = _aot.checked(out, _aot.arg_codes(_AOT)[name], f"{fn.__module__}.{fn.__qualname__}")
         return out
     how = "always" if inline else "never"
     try:
