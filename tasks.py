@@ -127,7 +127,9 @@ def main(argv: list[str]) -> int:
         _build_aot()
         return subprocess.run([str(BIN / "puncture-rt"), "reproduce", "--root", str(ROOT), *rest]).returncode
     if task == "aot":
-        _ensure_venv("")
+        # whichever install is there already (test, plot or runtime only); else the runtime only
+        have = sorted(VENV.glob(".installed-*"))
+        _ensure_venv(have[0].name.removeprefix(".installed-").replace("base", "") if have else "")
         _fresh_jit_cache()
         return 0 if _build_aot(*rest) else 1
     if task == "shell":
