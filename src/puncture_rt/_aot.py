@@ -309,7 +309,7 @@ def build(force: bool = False, verbose: bool = False) -> Path:
         except Exception as exc:  # noqa: BLE001 - a C compiler or linker failure
             raise BuildError(f"numba.pycc failed ({type(exc).__name__}: {exc})") from exc
         built = Path(tmp, cc.output_file)
-        staged = target.with_name(target.name + ".tmp")
+        staged = target.with_name(f"{target.name}.{os.getpid()}.tmp")  # two builds at once never share it
         shutil.copyfile(built, staged)
         os.replace(staged, target)
     for old in _built(PACKAGE_DIR):
