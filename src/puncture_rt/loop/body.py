@@ -28,13 +28,17 @@ from puncture_rt.loop.kernel import (C_AIN, C_CTL_PR, C_CTL_ST, C_DPR, C_DST, C_
                                      N_CONTAINERS, sim_tick)
 from puncture_rt.loop.kernel import (CORE_DUE, CORE_FAULT, EXIT_CORE, EXIT_DONE, EXIT_NOISE, EXIT_WRITE, O_APPLIED,
                                      O_FAULT, O_LIMITED, O_SIZE, O_U, O_U_RAW, O_XR, O_FR, PH_DROP_UN, PH_DURATION_NS,
-                                     PH_FRC_KIND, PH_INDEX, PH_K_F, PH_LAST_RUNS_ON, PH_LIMIT_NS, PH_POS_KIND, PH_SIZE,
-                                     body_core, lockstep_block, sample_flags)
+                                     PH_FRC_KIND, PH_INDEX, PH_K_F, PH_LAST_RUNS_ON, PH_LIMIT_NS, PH_POS_KIND, PH_SAFE_V,
+                                     PH_SIZE, PH_STOP_STEP, body_core, lockstep_block, sample_flags, stop_ramp)
 from puncture_rt.recording.schema import SAMPLE_DTYPE
 from puncture_rt.references.sequence import PhaseSequence
 
 _RUNNING = int(State.RUNNING)
 _RUNNING_STATE = State.RUNNING
+_ARMED_STATE = State.ARMED
+_STOPPING_STATE = State.STOPPING
+_ARMED = int(State.ARMED)
+_STOPPING = int(State.STOPPING)
 _OK = Status.OK
 
 
@@ -132,6 +136,16 @@ class LoopBody:
         self._arena_buf: Any = arena.buf if arena is not None else None
         self._load_phase(0)
 
+    @property
+    def sink(self) -> Sink:
+        """Where samples and events go."""
+        return self._sink
+
+    @sink.setter
+    def sink(self, sink: Sink) -> None:
+        self._sink = sink
+        self._emit_row = sink.emit_row  # bound once: the per-tick hand-off
+
     # --- lifecycle -------------------------------------------------------------------
     @property
     def stop_ramp_ticks_max(self) -> int:
@@ -219,8 +233,12 @@ class LoopBody:
         (:func:`~puncture_rt.loop.kernel.sim_tick`); any other goes through the HAL's
         ``read``/``write`` around :func:`~puncture_rt.loop.kernel.body_core`.
         """
-        if self._in_kernel():
-            return self._fast_tick(seq, t_ns, lateness_ns, missed)
+        if self._kernel_ok and self._backend.fast_ok:  # _rig_in_kernel, inlined: this is the per-tick path
+            state = self.lifecycle.state
+            if state is _RUNNING_STATE:
+                return self._fast_tick(seq, t_ns, lateness_ns, missed)
+            if state is _ARMED_STATE or state is _STOPPING_STATE:
+                return self._fast_idle_tick(seq, t_ns, lateness_ns, missed, state)
         m = self.m
         status = self.rig.read(t_ns, m)
         m.t_ns = t_ns
@@ -240,11 +258,15 @@ class LoopBody:
             return self._after_core(seq, t_ns, lateness_ns, status, r)
         return self._not_running(seq, t_ns, lateness_ns, missed, status)
 
+    @property
+    def _rig_in_kernel(self) -> bool:
+        """Whether the rig side of a tick can run in compiled code now: the simulated rig with every
+        container in the arena (compiled path), and no fault injected (by the run or into the rig)."""
+        return self._kernel_ok and self._backend.fast_ok
+
     def _in_kernel(self) -> bool:
-        """Whether a tick runs wholly in compiled code now: RUNNING, on the simulated rig with its
-        containers in the arena (compiled path), and no fault injected (by the run or into the rig)."""
-        return (self._fast_ok and self.lifecycle.state is _RUNNING_STATE and not self.faults.enabled
-                and self._backend.fast_ok)
+        """Whether a tick runs wholly in compiled code now: :attr:`_rig_in_kernel`, and RUNNING."""
+        return self._rig_in_kernel and self.lifecycle.state is _RUNNING_STATE
 
     def _fast_tick(self, seq: int, t_ns: int, lateness_ns: int, missed: int) -> State:
         """A RUNNING tick on the simulated rig in one compiled call; Python finishes what the kernel hands back."""
@@ -264,12 +286,44 @@ class LoopBody:
             rig.applied_u_V = applied
             self.u_V = u
             self._last_wst = _OK
-            self.sink.emit_row(self._raw_mv)
+            self._emit_row(self._raw_mv)
             return _RUNNING_STATE
         self._from_kernel(t_ns)
         if why == EXIT_CORE:
             return self._after_core(seq, t_ns, lateness_ns, Status.OK, detail)
         return self._after_write_failed(seq, t_ns, lateness_ns)
+
+    def _fast_idle_tick(self, seq: int, t_ns: int, lateness_ns: int, missed: int, state: State) -> State:
+        """An ARMED or STOPPING tick on the simulated rig in one compiled call (:meth:`_not_running` in the kernel).
+
+        The kernel stops before the write when a check trips or the stop ramp reaches the
+        safe output; Python then finishes the tick as :meth:`_not_running` would.
+        """
+        out = self._out
+        out[O_U] = self.u_V  # the stop ramp's start
+        code = _ARMED if state is _ARMED_STATE else _STOPPING
+        why, detail, applied, u = sim_tick(self._arena_buf, self._offs, self._raw, seq, t_ns, lateness_ns, 0, missed,
+                                           code)
+        if why == EXIT_NOISE:
+            self._backend.refill()
+            why, detail, applied, u = sim_tick(self._arena_buf, self._offs, self._raw, seq, t_ns, lateness_ns, 0,
+                                               missed, code)
+        rig = self._hw
+        rig.last_t_ns = t_ns
+        self.last_seq = seq
+        self.last_t_ns = t_ns
+        if why == EXIT_DONE:
+            rig.applied_u_V = applied
+            self.u_V = u
+            self._last_wst = _OK
+            self._emit_row(self._raw_mv)
+            return state
+        self._from_kernel(t_ns)
+        if why == EXIT_CORE and detail == CORE_FAULT:
+            self._trip(self.sup.fault_from(int(out[O_FAULT]), t_ns, seq))
+            state = State.FAULT
+        return self._output(seq, t_ns, lateness_ns, Status.OK, state, self.safe_V, False, 0.0, 0.0,
+                            written=Status.ERROR if why == EXIT_WRITE else None)
 
     def _not_running(self, seq: int, t_ns: int, lateness_ns: int, missed: int, status: Status) -> State:
         """The tick in ARMED, STOPPING, FAULT or FINISHED (the supervisor's checks, the stop ramp)."""
@@ -339,9 +393,12 @@ class LoopBody:
         ph[PH_FRC_KIND] = float(cp.force.kind)
         ph[PH_K_F] = float(cp.impedance.k_f)
         ph[PH_INDEX] = float(idx)
+        ph[PH_SAFE_V] = self.safe_V
+        ph[PH_STOP_STEP] = self._stop_step
         self._pos_pr = cp.position.params
         self._frc_pr = cp.force.params
         self._fast_ok = self._place()
+        self._kernel_ok = self._fast_ok and not self.faults.enabled  # the injector's faults are fixed at build
 
     def _place(self) -> bool:
         """Fill the offsets table of :func:`~puncture_rt.loop.kernel.sim_tick`; whether every container is in the arena."""
@@ -374,10 +431,7 @@ class LoopBody:
         rig = self.rig
         m = self.m
         if state is State.STOPPING:
-            u = self.u_V
-            d = self.safe_V - u
-            step = self._stop_step
-            u = self.safe_V if abs(d) <= step else u + (step if d > 0 else -step)
+            u = float(stop_ramp(self.u_V, self.safe_V, self._stop_step))
             self.u_V = u
             u_raw = u
             if u == self.safe_V:

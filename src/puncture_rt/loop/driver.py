@@ -41,6 +41,7 @@ TickFn = Callable[[int, int, int, int, int], bool]
 BlockFn = Callable[[int, int, int], tuple[int, bool]]
 
 _POLL_MASK = 63
+_RUNNING = State.RUNNING
 
 
 class Clock(Protocol):
@@ -160,6 +161,7 @@ class Run:
         self.wall_s = 0.0
         self._stop_handled = False
         self._fault_ticks = 0
+        self._plain = not body.faults.enabled  # no injected stall to apply (fixed for the run)
 
     # ------------------------------------------------------------------ requests (any thread / handler)
     def request_stop(self, reason: str) -> None:
@@ -200,6 +202,11 @@ class Run:
     def tick(self, seq: int, k: int, t_ns: int, late: int, missed: int) -> bool:
         """One clock tick: the body, the fault stall, the mailbox, the automatic commands."""
         state = self.body.tick(seq, t_ns, late, missed)
+        if state is _RUNNING and self._plain and not missed and seq & _POLL_MASK and self.stop_reason is None:
+            # the common tick: nothing of _after_tick applies but its two counters
+            self.ticks = seq + 1
+            self.running_ticks += 1
+            return True
         return self._after_tick(seq, k, t_ns, missed, state)
 
     def tick_block(self, seq: int, k: int, n: int) -> tuple[int, bool]:

@@ -31,7 +31,8 @@ from puncture_rt.jit import FloatBuf, njit
 from puncture_rt.loop.supervisor import supervisor_check_inputs, supervisor_check_timing, supervisor_limit
 from puncture_rt.recording.schema import SAMPLE_DTYPE as _REC
 from puncture_rt.recording.schema import FLAG_F_VALID, FLAG_LIMITED, FLAG_READ_ERROR, FLAG_WRITE_ERROR, FLAG_X_VALID
-from puncture_rt.references.sequence import SQ_ENTERED_NS, phase_due
+from puncture_rt.loop.lifecycle import State
+from puncture_rt.references.sequence import SQ_ENTERED_NS, SQ_INDEX, phase_due
 from puncture_rt.references.trajectory import trajectory_at
 
 # --- the phase container (one per body, rewritten in place at every phase entry) ------------
@@ -43,7 +44,9 @@ PH_POS_KIND = 4        #: position reference kind (references.trajectory)
 PH_FRC_KIND = 5        #: force reference kind
 PH_K_F = 6             #: the phase impedance's k_f (recorded)
 PH_INDEX = 7           #: phase index (recorded)
-PH_SIZE = 8
+PH_SAFE_V = 8          #: the body's safe output, V (a body constant, written with every phase)
+PH_STOP_STEP = 9       #: the stop ramp's step per tick, V (a body constant, written with every phase)
+PH_SIZE = 10
 
 # --- the per-tick outputs of body_core ---------------------------------------------------------
 O_XR = 0        #: desired position, µm
@@ -67,6 +70,9 @@ EXIT_WRITE = 2   #: stopped inside tick i after a failed write (status returned)
 EXIT_NOISE = 3   #: stopped before tick i: the noise block is used up
 EXIT_FULL = 4    #: the sample buffer is full (before tick i)
 
+_RUNNING = int(State.RUNNING)
+_STOPPING = int(State.STOPPING)
+
 
 @njit
 def sample_flags(x_valid: bool, f_valid: bool, read_error: bool, write_error: bool, limited: bool) -> int:
@@ -83,6 +89,15 @@ def sample_flags(x_valid: bool, f_valid: bool, read_error: bool, write_error: bo
     if limited:
         flags |= FLAG_LIMITED
     return flags
+
+
+@njit
+def stop_ramp(u_V: float, safe_V: float, step_V: float) -> float:
+    """One tick of the stop ramp: ``u_V`` moved toward ``safe_V`` by at most ``step_V``, V."""
+    d = safe_V - u_V
+    if abs(d) <= step_V:
+        return safe_V
+    return u_V + (step_V if d > 0 else -step_V)
 
 
 @njit
@@ -152,24 +167,54 @@ def _sim_tick(seq: int, t_ns: int, lateness_ns: int, t_run_ns: int, missed: int,
               noise_x: FloatBuf, ain: FloatBuf, rpr: FloatBuf, m: FloatBuf,
               sup_st: FloatBuf, sup_pr: FloatBuf, ctl_st: FloatBuf, ctl_pr: FloatBuf, sq_st: FloatBuf,
               ph: FloatBuf, pos_pr: FloatBuf, frc_pr: FloatBuf, out: FloatBuf, rec: Any) -> tuple[int, int]:
-    """One RUNNING tick on the simulated rig: read, convert, :func:`body_core`, command, write, record.
+    """One tick on the simulated rig: read, convert, :func:`body_core`, command, write, record.
 
-    Returns (EXIT_DONE, 0) with the sample in ``rec``, or where it stopped inside the tick:
-    (EXIT_CORE, body_core's result) or (EXIT_WRITE, the write status). The caller checks
+    RUNNING (``state_code``) runs :func:`body_core`; ARMED and STOPPING run their checks
+    (STOPPING: the deadline watchdogs first, then the inputs, as ``LoopBody._not_running``)
+    and write the safe output, or the stop ramp's next step from ``out[O_U]`` (the
+    body's last command, V). Returns (EXIT_DONE, 0) with the sample in ``rec``, or where
+    it stopped inside the tick, before any write: (EXIT_CORE, body_core's result; CORE_FAULT
+    also for ARMED/STOPPING, CORE_DUE when the stop ramp reaches the safe output, which
+    Python finishes) or, after a failed write, (EXIT_WRITE, the status). The caller checks
     the noise block first.
     """
     daq_read(dst, dpr, pst, ppr, noise_f, noise_x, t_ns, ain)
     rig_convert(rpr, ain, m)
     m[M_T_NS] = t_ns
-    r = body_core(0, sup_st, sup_pr, ctl_st, ctl_pr, sq_st, ph, pos_pr, frc_pr, m, seq, t_run_ns, missed, 0, out)
-    if r != CORE_OK:
-        return EXIT_CORE, r
-    u = rig_command(rpr, out[O_U])
+    running = state_code == _RUNNING
+    if running:
+        r = body_core(0, sup_st, sup_pr, ctl_st, ctl_pr, sq_st, ph, pos_pr, frc_pr, m, seq, t_run_ns, missed, 0,
+                      out)
+        if r != CORE_OK:
+            return EXIT_CORE, r
+        u_cmd = out[O_U]
+    else:
+        code = 0
+        if state_code == _STOPPING:
+            code = supervisor_check_timing(sup_st, sup_pr, missed, seq)
+        if code == 0:
+            code = supervisor_check_inputs(sup_st, sup_pr, m[M_F_UN], m[M_X_UM], m[M_F_VALID] > 0.5,
+                                           m[M_X_VALID] > 0.5, 0)
+        if code != 0:
+            out[O_FAULT] = code
+            return EXIT_CORE, CORE_FAULT
+        u_cmd = ph[PH_SAFE_V]
+        if state_code == _STOPPING:
+            u_cmd = stop_ramp(out[O_U], u_cmd, ph[PH_STOP_STEP])
+            if u_cmd == ph[PH_SAFE_V]:
+                return EXIT_CORE, CORE_DUE  # the ramp is done: the FINISH transition is Python's
+        out[O_XR] = 0.0
+        out[O_FR] = 0.0
+        out[O_U_RAW] = u_cmd
+        out[O_U] = u_cmd
+        out[O_LIMITED] = 0.0
+    u = rig_command(rpr, u_cmd)
     wst = daq_write(dst, dpr, pst, ppr, rig_to_daq(rpr, u))
     if wst != 0:
         return EXIT_WRITE, wst
     out[O_APPLIED] = u
-    controller_applied(ctl_st, ctl_pr, u)
+    if running:
+        controller_applied(ctl_st, ctl_pr, u)
     rec["seq"] = seq
     rec["t_ns"] = t_ns
     rec["lateness_ns"] = lateness_ns
@@ -186,7 +231,7 @@ def _sim_tick(seq: int, t_ns: int, lateness_ns: int, t_run_ns: int, missed: int,
     rec["h_hat"] = ctl_st[OUT_H_HAT]
     rec["xi"] = ctl_st[OUT_XI]
     rec["k_f"] = ph[PH_K_F]
-    rec["phase"] = int(ph[PH_INDEX])
+    rec["phase"] = int(ph[PH_INDEX]) if running else max(int(sq_st[SQ_INDEX]), 0)
     rec["state"] = state_code
     rec["flags"] = sample_flags(m[M_X_VALID] > 0.5, m[M_F_VALID] > 0.5, False, False, out[O_LIMITED] > 0.5)
     rec["pad"] = 0

@@ -194,7 +194,7 @@ class SharedRing:
     """
 
     __slots__ = ("spec", "_shm", "_owner", "hdr", "_hdr_raw", "_buf", "_samples", "_mask", "_emask", "_off_s",
-                 "_off_e", "_head", "_tail_cache", "_ehead", "_etail_cache", "_pack", "_size",
+                 "_off_e", "_head", "_tail_cache", "_ehead", "_etail_cache", "_pack", "_size", "_scratch", "_scratch_mv",
                  "blackbox_samples", "drops", "event_drops", "_cmd_head")
 
     def __init__(self, shm: shared_memory.SharedMemory, spec: RingSpec, *, owner: bool) -> None:
@@ -212,6 +212,8 @@ class SharedRing:
         self._emask = spec.event_capacity - 1
         self._size = SAMPLE_DTYPE.itemsize
         self._pack = SAMPLE_STRUCT.pack_into
+        self._scratch = bytearray(SAMPLE_DTYPE.itemsize)
+        self._scratch_mv = memoryview(self._scratch)
         self._head = self.hdr[S_HEAD]
         self._tail_cache = self.hdr[S_TAIL]
         self._ehead = self.hdr[E_HEAD]
@@ -280,36 +282,38 @@ class SharedRing:
             self.unlink()  # not shm.unlink(): it would also unregister from the tracker, which never had it
 
     # ------------------------------------------------------------------ producer (loop)
-    def _slot(self) -> int:
-        """Byte offset of the next free sample slot, or −1 (a drop is counted) when the ring is full."""
-        h = self._head
+    def _full(self, h: int) -> bool:
+        """The ring looked full at head ``h``: re-read the consumer's tail; count a drop if it still is."""
+        self._tail_cache = self.hdr[S_TAIL]
         if h - self._tail_cache > self._mask:
-            self._tail_cache = self.hdr[S_TAIL]
-            if h - self._tail_cache > self._mask:
-                self.drops += 1
-                self.hdr[S_DROPS] = self.drops
-                return -1
-        return self._off_s + (h & self._mask) * self._size
-
-    def _publish(self) -> None:
-        """The slot from :meth:`_slot` is written: hand it to the consumer."""
-        h = self._head + 1
-        self._head = h
-        self.hdr[S_HEAD] = h
+            self.drops += 1
+            self.hdr[S_DROPS] = self.drops
+            return True
+        return False
 
     def emit(self, rec: tuple[int | float, ...]) -> None:
-        """Write one sample (FIELD_NAMES order); count a drop if the ring is full. Never blocks."""
-        off = self._slot()
-        if off >= 0:
-            self._pack(self._buf, off, *rec)
-            self._publish()
+        """Write one sample (FIELD_NAMES order); count a drop if the ring is full. Never blocks.
+
+        Packed into a scratch record and handed on as :meth:`emit_row`: one slot claim and one
+        publish for both (this is the slow path: ticks outside the compiled one).
+        """
+        self._pack(self._scratch, 0, *rec)
+        self.emit_row(self._scratch_mv)
 
     def emit_row(self, raw: memoryview) -> None:
-        """Write the sample whose bytes are ``raw`` (one SAMPLE_DTYPE record a kernel filled); as :meth:`emit`."""
-        off = self._slot()
-        if off >= 0:
-            self._buf[off:off + self._size] = raw  # one memcpy
-            self._publish()
+        """Write the sample whose bytes are ``raw`` (one SAMPLE_DTYPE record a kernel filled). Never blocks.
+
+        The per-tick hand-off of ``run``: no calls but the one memcpy while the ring has room
+        (the tail is re-read only when the cached one says full), then the head is published.
+        """
+        h = self._head
+        if h - self._tail_cache > self._mask and self._full(h):
+            return
+        off = self._off_s + (h & self._mask) * self._size
+        self._buf[off:off + self._size] = raw  # one memcpy
+        h += 1
+        self._head = h
+        self.hdr[S_HEAD] = h
 
     def event(self, t_ns: int, seq: int, kind: str, detail: dict[str, object]) -> None:
         """Write one event record (detail as JSON, truncated to fit). Never blocks.
