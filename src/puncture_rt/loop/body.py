@@ -25,7 +25,7 @@ from puncture_rt.loop.lifecycle import Command, Lifecycle, State
 from puncture_rt.loop.supervisor import Fault, Supervisor, blackbox_range
 from puncture_rt.loop.kernel import (C_AIN, C_CTL_PR, C_CTL_ST, C_DPR, C_DST, C_FRC_PR, C_M, C_NOISE_F, C_NOISE_X,
                                      C_OUT, C_PH, C_POS_PR, C_PPR, C_PST, C_RPR, C_SQ_ST, C_SUP_PR, C_SUP_ST,
-                                     N_CONTAINERS, sim_tick)
+                                     T_REC, T_RUN0, T_SIZE, sim_tick)
 from puncture_rt.loop.kernel import (CORE_DUE, CORE_FAULT, EXIT_CORE, EXIT_DONE, EXIT_NOISE, EXIT_WRITE, O_APPLIED,
                                      O_FAULT, O_LIMITED, O_SIZE, O_U, O_U_RAW, O_XR, O_FR, PH_DROP_UN, PH_DURATION_NS,
                                      PH_FRC_KIND, PH_INDEX, PH_K_F, PH_LAST_RUNS_ON, PH_LIMIT_NS, PH_POS_KIND, PH_SAFE_V,
@@ -129,9 +129,9 @@ class LoopBody:
         self._arena = arena
         self._hw: Any = rig          # the rig itself (behind a timing proxy in `run`): see _place
         self._backend: Any = None    # its DAQ backend
-        self._offs = np.full(2 * N_CONTAINERS, -1, dtype=np.int64)
-        self._rows = np.zeros(1, dtype=SAMPLE_DTYPE)
-        self._raw = self._rows.view(np.uint8)
+        self._offs = np.full(T_SIZE, -1, dtype=np.int64)  # sim_tick's table: offsets, START time, the sample
+        self._offs[T_RUN0] = 0
+        self._raw = self._offs[T_REC:].view(np.uint8)[:SAMPLE_DTYPE.itemsize]
         self._raw_mv: memoryview = self._raw.data   # what the sinks copy from (no buffer export per tick)
         self._arena_buf: Any = arena.buf if arena is not None else None
         self._load_phase(0)
@@ -187,6 +187,7 @@ class LoopBody:
         self._hooks(old, new)
         if new is State.RUNNING:
             self._t_run0 = t_ns
+            self._offs[T_RUN0] = t_ns
             self.seqn.reset()
         if cmd is Command.STOP:
             self._stop_reason = reason or "stop"
@@ -229,16 +230,39 @@ class LoopBody:
     def tick(self, seq: int, t_ns: int, lateness_ns: int = 0, missed: int = 0) -> State:
         """Run one tick at time t_ns (ns since t0). Returns the state after the tick.
 
-        A RUNNING tick on the simulated rig without injected faults is one compiled call
-        (:func:`~puncture_rt.loop.kernel.sim_tick`); any other goes through the HAL's
-        ``read``/``write`` around :func:`~puncture_rt.loop.kernel.body_core`.
+        A RUNNING, ARMED or STOPPING tick on the simulated rig without injected faults is
+        one compiled call (:func:`~puncture_rt.loop.kernel.sim_tick`), finished in Python
+        only when the kernel stops inside it (:meth:`_kernel_stopped`); any other goes
+        through the HAL's ``read``/``write`` around :func:`~puncture_rt.loop.kernel.body_core`.
         """
         if self._kernel_ok and self._backend.fast_ok:  # _rig_in_kernel, inlined: this is the per-tick path
             state = self.lifecycle.state
+            code = -1
             if state is _RUNNING_STATE:
-                return self._fast_tick(seq, t_ns, lateness_ns, missed)
-            if state is _ARMED_STATE or state is _STOPPING_STATE:
-                return self._fast_idle_tick(seq, t_ns, lateness_ns, missed, state)
+                if missed and self.gap_policy:
+                    self.ctl.on_gap(missed)
+                code = _RUNNING
+            elif state is _ARMED_STATE or state is _STOPPING_STATE:
+                self._out[O_U] = self.u_V  # the stop ramp's start
+                code = _ARMED if state is _ARMED_STATE else _STOPPING
+            if code >= 0:  # one compiled call; Python finishes what the kernel hands back
+                why, detail, applied, u = sim_tick(self._arena_buf, self._offs, seq, t_ns, lateness_ns, missed, code)
+                if why == EXIT_NOISE:
+                    self._backend.refill()
+                    why, detail, applied, u = sim_tick(self._arena_buf, self._offs, seq, t_ns, lateness_ns, missed,
+                                                       code)
+                rig = self._hw
+                rig.last_t_ns = t_ns
+                self.last_seq = seq
+                self.last_t_ns = t_ns
+                if why == EXIT_DONE:
+                    rig.applied_u_V = applied
+                    self.u_V = u
+                    self._last_wst = _OK
+                    self._emit_row(self._raw_mv)
+                    return state
+                self._from_kernel(t_ns)
+                return self._kernel_stopped(seq, t_ns, lateness_ns, state, why, detail)
         m = self.m
         status = self.rig.read(t_ns, m)
         m.t_ns = t_ns
@@ -268,59 +292,19 @@ class LoopBody:
         """Whether a tick runs wholly in compiled code now: :attr:`_rig_in_kernel`, and RUNNING."""
         return self._rig_in_kernel and self.lifecycle.state is _RUNNING_STATE
 
-    def _fast_tick(self, seq: int, t_ns: int, lateness_ns: int, missed: int) -> State:
-        """A RUNNING tick on the simulated rig in one compiled call; Python finishes what the kernel hands back."""
-        if missed and self.gap_policy:
-            self.ctl.on_gap(missed)
-        why, detail, applied, u = sim_tick(self._arena_buf, self._offs, self._raw, seq, t_ns, lateness_ns,
-                                           t_ns - self._t_run0, missed, _RUNNING)
-        if why == EXIT_NOISE:
-            self._backend.refill()
-            why, detail, applied, u = sim_tick(self._arena_buf, self._offs, self._raw, seq, t_ns, lateness_ns,
-                                               t_ns - self._t_run0, missed, _RUNNING)
-        rig = self._hw
-        rig.last_t_ns = t_ns
-        self.last_seq = seq
-        self.last_t_ns = t_ns
-        if why == EXIT_DONE:
-            rig.applied_u_V = applied
-            self.u_V = u
-            self._last_wst = _OK
-            self._emit_row(self._raw_mv)
-            return _RUNNING_STATE
-        self._from_kernel(t_ns)
-        if why == EXIT_CORE:
-            return self._after_core(seq, t_ns, lateness_ns, Status.OK, detail)
-        return self._after_write_failed(seq, t_ns, lateness_ns)
+    def _kernel_stopped(self, seq: int, t_ns: int, lateness_ns: int, state: State, why: int, detail: int) -> State:
+        """Finish a tick that :func:`~puncture_rt.loop.kernel.sim_tick` stopped inside (``why``, ``detail``).
 
-    def _fast_idle_tick(self, seq: int, t_ns: int, lateness_ns: int, missed: int, state: State) -> State:
-        """An ARMED or STOPPING tick on the simulated rig in one compiled call (:meth:`_not_running` in the kernel).
-
-        The kernel stops before the write when a check trips or the stop ramp reaches the
-        safe output; Python then finishes the tick as :meth:`_not_running` would.
+        RUNNING: as after :func:`~puncture_rt.loop.kernel.body_core` or a failed write.
+        ARMED/STOPPING (the kernel ran :meth:`_not_running`'s checks and stopped before the
+        write when one tripped or the stop ramp reached the safe output): as :meth:`_not_running`.
         """
-        out = self._out
-        out[O_U] = self.u_V  # the stop ramp's start
-        code = _ARMED if state is _ARMED_STATE else _STOPPING
-        why, detail, applied, u = sim_tick(self._arena_buf, self._offs, self._raw, seq, t_ns, lateness_ns, 0, missed,
-                                           code)
-        if why == EXIT_NOISE:
-            self._backend.refill()
-            why, detail, applied, u = sim_tick(self._arena_buf, self._offs, self._raw, seq, t_ns, lateness_ns, 0,
-                                               missed, code)
-        rig = self._hw
-        rig.last_t_ns = t_ns
-        self.last_seq = seq
-        self.last_t_ns = t_ns
-        if why == EXIT_DONE:
-            rig.applied_u_V = applied
-            self.u_V = u
-            self._last_wst = _OK
-            self._emit_row(self._raw_mv)
-            return state
-        self._from_kernel(t_ns)
+        if state is _RUNNING_STATE:
+            if why == EXIT_CORE:
+                return self._after_core(seq, t_ns, lateness_ns, Status.OK, detail)
+            return self._after_write_failed(seq, t_ns, lateness_ns)
         if why == EXIT_CORE and detail == CORE_FAULT:
-            self._trip(self.sup.fault_from(int(out[O_FAULT]), t_ns, seq))
+            self._trip(self.sup.fault_from(int(self._out[O_FAULT]), t_ns, seq))
             state = State.FAULT
         return self._output(seq, t_ns, lateness_ns, Status.OK, state, self.safe_V, False, 0.0, 0.0,
                             written=Status.ERROR if why == EXIT_WRITE else None)

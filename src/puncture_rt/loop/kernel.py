@@ -22,6 +22,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
 from puncture_rt.controllers.kernel import (OUT_H_HAT, OUT_K_HAT, OUT_S, OUT_SIGMA, OUT_XI, controller_applied,
                                             controller_step)
 from puncture_rt.hal.base import M_F_UN, M_F_VALID, M_T_NS, M_X_UM, M_X_VALID
@@ -159,6 +161,12 @@ C_DST, C_DPR, C_PST, C_PPR, C_NOISE_F, C_NOISE_X, C_AIN, C_RPR, C_M = range(9)
 C_SUP_ST, C_SUP_PR, C_CTL_ST, C_CTL_PR, C_SQ_ST, C_PH, C_POS_PR, C_FRC_PR, C_OUT = range(9, 18)
 #: containers in the offsets table (two entries each: start, length)
 N_CONTAINERS = 18
+#: the tick table of :func:`sim_tick` (int64): the offsets table, then the time of START (ns)
+#: and the bytes of one sample record; one argument for the three
+T_RUN0 = 2 * N_CONTAINERS
+T_REC = T_RUN0 + 1
+_REC_BYTES = _REC.itemsize
+T_SIZE = T_REC + (_REC_BYTES + 7) // 8
 
 
 @njit
@@ -239,15 +247,17 @@ def _sim_tick(seq: int, t_ns: int, lateness_ns: int, t_run_ns: int, missed: int,
 
 
 @njit
-def sim_tick(arena: FloatBuf, offs: Any, raw: Any, seq: int, t_ns: int, lateness_ns: int, t_run_ns: int,
-             missed: int, state_code: int) -> tuple[int, int, float, float]:
+def sim_tick(arena: FloatBuf, table: Any, seq: int, t_ns: int, lateness_ns: int, missed: int,
+             state_code: int) -> tuple[int, int, float, float]:
     """:func:`_sim_tick` called from Python with few arguments.
 
-    The body's containers are cut from its arena by the offsets table (``C_*``: start,
-    length; views, no allocation; a kernel without NRT cannot return a view, hence the
-    slices written out here). The sample goes to ``raw``, the bytes of one SAMPLE_DTYPE
-    record (numba types a uint8 array far faster than a structured one). Returns
-    EXIT_NOISE (nothing done) when the noise block is used up.
+    The body's containers are cut from its arena by the offsets table at the start of
+    ``table`` (``C_*``: start, length; views, no allocation; a kernel without NRT cannot
+    return a view, hence the slices written out here). The time since START is
+    ``t_ns − table[T_RUN0]``, and the sample goes to ``table[T_REC:]``, the bytes of one
+    SAMPLE_DTYPE record (numba types an int64 array far faster than a structured one;
+    each argument of a call from Python costs about 0.1 µs). Returns EXIT_NOISE (nothing
+    done) when the noise block is used up.
 
     Returns
     -------
@@ -255,6 +265,7 @@ def sim_tick(arena: FloatBuf, offs: Any, raw: Any, seq: int, t_ns: int, lateness
         (exit, detail) as :func:`_sim_tick`, then the voltage applied and the limited
         command (V), so the caller need not read them back from ``out``.
     """
+    offs = table
     dst = arena[offs[2 * C_DST]:offs[2 * C_DST] + offs[2 * C_DST + 1]]
     if dst[NOISE_I] >= NOISE_BLOCK:
         return EXIT_NOISE, 0, 0.0, 0.0
@@ -275,9 +286,10 @@ def sim_tick(arena: FloatBuf, offs: Any, raw: Any, seq: int, t_ns: int, lateness
     pos_pr = arena[offs[2 * C_POS_PR]:offs[2 * C_POS_PR] + offs[2 * C_POS_PR + 1]]
     frc_pr = arena[offs[2 * C_FRC_PR]:offs[2 * C_FRC_PR] + offs[2 * C_FRC_PR + 1]]
     out = arena[offs[2 * C_OUT]:offs[2 * C_OUT] + offs[2 * C_OUT + 1]]
-    why, detail = _sim_tick(seq, t_ns, lateness_ns, t_run_ns, missed, state_code, dst, dpr, pst, ppr, noise_f,
-                            noise_x, ain, rpr, m, sup_st, sup_pr, ctl_st, ctl_pr, sq_st, ph, pos_pr, frc_pr, out,
-                            raw.view(_REC)[0])
+    rec = table[T_REC:].view(np.uint8)[:_REC_BYTES].view(_REC)[0]
+    why, detail = _sim_tick(seq, t_ns, lateness_ns, t_ns - table[T_RUN0], missed, state_code, dst, dpr, pst, ppr,
+                            noise_f, noise_x, ain, rpr, m, sup_st, sup_pr, ctl_st, ctl_pr, sq_st, ph, pos_pr, frc_pr,
+                            out, rec)
     return why, detail, out[O_APPLIED], out[O_U]
 
 

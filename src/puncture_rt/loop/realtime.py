@@ -48,6 +48,10 @@ from puncture_rt.loop.wiring import build_body
 _CMDS = {R.CMD_STOP: Command.STOP, R.CMD_ARM: Command.ARM, R.CMD_START: Command.START,
          R.CMD_RECOVER: Command.RECOVER}
 _HEARTBEAT_STALE_NS = 3_000_000_000
+#: the I/O process's exit code and heartbeat are checked at every 16th poll (every 1024 ticks,
+#: 0.1 s at 10 kHz): a waitpid per poll cost more than the rest of it, and the heartbeat's
+#: own threshold is 3 s; stop requests and commands are still taken at every poll
+_LIVENESS_MASK = 1023
 _FINISH_STALE_NS = 15_000_000_000  # the I/O process beats while waiting and closing; 15 s: it is stopped
 
 
@@ -325,9 +329,9 @@ def _run_ns(body: Any) -> int:
 class _RingCommands:
     """The loop's side of the ring's control block (a :class:`~puncture_rt.loop.driver.CommandPort`).
 
-    Publishes the state and last seq, watches the I/O process (exit code, heartbeat),
-    takes its stop requests and the remote-command mailbox; only header reads/writes
-    and a ``waitpid(WNOHANG)``.
+    Publishes the state and last seq, takes the I/O process's stop requests and the
+    remote-command mailbox (every poll), watches the I/O process (exit code, heartbeat:
+    every 1024 ticks); only header reads/writes and a ``waitpid(WNOHANG)``.
     """
 
     def __init__(self, ring: R.SharedRing, proc: Any) -> None:
@@ -341,8 +345,8 @@ class _RingCommands:
         hdr = self.hdr
         hdr[R.STATE] = int(state)
         hdr[R.LAST_SEQ] = seq
-        if self.io_dead is None:
-            code = self.proc.exitcode
+        if self.io_dead is None and seq & _LIVENESS_MASK == 0:
+            code = self.proc.exitcode  # a waitpid(WNOHANG): the costly part of a poll
             stale = time.monotonic_ns() - hdr[R.IO_HEARTBEAT_NS] > _HEARTBEAT_STALE_NS
             if code is not None or stale:
                 self.io_dead = f"I/O process died (exit code {code})" if code is not None else \
