@@ -202,11 +202,17 @@ class Run:
     def tick(self, seq: int, k: int, t_ns: int, late: int, missed: int) -> bool:
         """One clock tick: the body, the fault stall, the mailbox, the automatic commands."""
         state = self.body.tick(seq, t_ns, late, missed)
-        if state is _RUNNING and self._plain and not missed and seq & _POLL_MASK and self.stop_reason is None:
-            # the common tick: nothing of _after_tick applies but its two counters
+        if state is _RUNNING and self._plain and not missed and self.stop_reason is None:
+            # the common tick: of _after_tick only its two counters apply, and the mailbox poll
             self.ticks = seq + 1
             self.running_ticks += 1
-            return True
+            commands = self.commands
+            if seq & _POLL_MASK or commands is None:
+                return True
+            commands.poll(self, seq, t_ns, state)
+            if self.stop_reason is None and self.body.lifecycle.state is _RUNNING:
+                return True
+            return self._settle(seq, k, t_ns, self.body.state)
         return self._after_tick(seq, k, t_ns, missed, state)
 
     def tick_block(self, seq: int, k: int, n: int) -> tuple[int, bool]:
@@ -243,6 +249,11 @@ class Run:
         if self.commands is not None and seq & _POLL_MASK == 0:
             self.commands.poll(self, seq, t_ns, state)
             state = body.state
+        return self._settle(seq, k, t_ns, state)
+
+    def _settle(self, seq: int, k: int, t_ns: int, state: State) -> bool:
+        """The end of a tick, after the mailbox: a requested stop, the automatic START, the end or the fault hold."""
+        body = self.body
         if self.stop_reason is not None and not self._stop_handled:
             if state is State.RUNNING or state is State.ARMED:
                 self._stop_handled = True

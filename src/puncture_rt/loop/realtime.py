@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import select
 import time
 from collections.abc import Callable
 from datetime import datetime
@@ -48,10 +49,13 @@ from puncture_rt.loop.wiring import build_body
 _CMDS = {R.CMD_STOP: Command.STOP, R.CMD_ARM: Command.ARM, R.CMD_START: Command.START,
          R.CMD_RECOVER: Command.RECOVER}
 _HEARTBEAT_STALE_NS = 3_000_000_000
-#: the I/O process's exit code and heartbeat are checked at every 16th poll (every 1024 ticks,
-#: 0.1 s at 10 kHz): a waitpid per poll cost more than the rest of it, and the heartbeat's
-#: own threshold is 3 s; stop requests and commands are still taken at every poll
+#: the I/O process's exit and heartbeat are checked at every 16th poll (every 1024 ticks,
+#: 0.1 s at 10 kHz): the check is a system call, costlier than the rest of a poll, and the
+#: heartbeat's own threshold is 3 s; stop requests and commands are taken at every poll
 _LIVENESS_MASK = 1023
+# the control block's slots, bound once (the poll reads them at every 64th tick)
+_H_STATE, _H_LAST_SEQ, _H_STOP_REQ = R.STATE, R.LAST_SEQ, R.STOP_REQ
+_H_CMD_HEAD, _H_CMD_TAIL, _H_IO_HEARTBEAT_NS = R.CMD_HEAD, R.CMD_TAIL, R.IO_HEARTBEAT_NS
 _FINISH_STALE_NS = 15_000_000_000  # the I/O process beats while waiting and closing; 15 s: it is stopped
 
 
@@ -330,8 +334,10 @@ class _RingCommands:
     """The loop's side of the ring's control block (a :class:`~puncture_rt.loop.driver.CommandPort`).
 
     Publishes the state and last seq, takes the I/O process's stop requests and the
-    remote-command mailbox (every poll), watches the I/O process (exit code, heartbeat:
-    every 1024 ticks); only header reads/writes and a ``waitpid(WNOHANG)``.
+    remote-command mailbox (every poll), watches the I/O process (its exit, its
+    heartbeat: every 1024 ticks); only header reads/writes, and a ``poll(2)`` of the
+    process's sentinel. A poll with nothing pending is a few header accesses: it runs
+    at 1.6 % of the ticks, often enough to set the tick's p99.
     """
 
     def __init__(self, ring: R.SharedRing, proc: Any) -> None:
@@ -340,32 +346,52 @@ class _RingCommands:
         self.proc = proc
         self.io_dead: str | None = None
         self.stop_taken = 0
+        sentinel = getattr(proc, "sentinel", None)
+        self._exit_poll: Any = None
+        if sentinel is not None:  # readable once the process has exited: cheaper than waitpid via exitcode
+            self._exit_poll = select.poll()
+            self._exit_poll.register(sentinel, select.POLLIN)
 
     def poll(self, run: Run, seq: int, t_ns: int, state: State) -> None:
         hdr = self.hdr
-        hdr[R.STATE] = int(state)
-        hdr[R.LAST_SEQ] = seq
-        if self.io_dead is None and seq & _LIVENESS_MASK == 0:
-            code = self.proc.exitcode  # a waitpid(WNOHANG): the costly part of a poll
-            stale = time.monotonic_ns() - hdr[R.IO_HEARTBEAT_NS] > _HEARTBEAT_STALE_NS
-            if code is not None or stale:
-                self.io_dead = f"I/O process died (exit code {code})" if code is not None else \
-                    "I/O process stopped responding"
-                run.request_stop(self.io_dead)
-        req = hdr[R.STOP_REQ]  # stop first: no queued command can delay it
-        if req and not self.stop_taken:
-            self.stop_taken = req
-            if req == R.STOP_REMOTE:
-                run.remote(Command.STOP, seq=seq, t_ns=t_ns)
-            run.request_stop(R.STOP_REASONS.get(req, "stop requested"))
-            hdr[R.STATE] = int(run.body.state)
-            hdr[R.STOP_ACK] = req
+        hdr[_H_STATE] = state  # an IntEnum: an int
+        hdr[_H_LAST_SEQ] = seq
+        if seq & _LIVENESS_MASK == 0 and self.io_dead is None:
+            self._watch_io(run)
+        if hdr[_H_STOP_REQ] and not self.stop_taken:  # stop first: no queued command can delay it
+            self._take_stop(run, seq, t_ns)
+        if hdr[_H_CMD_HEAD] > hdr[_H_CMD_TAIL]:  # the mailbox holds a command (SharedRing.next_command)
+            self._drain(run, seq, t_ns)
+
+    def _watch_io(self, run: Run) -> None:
+        """The I/O process has exited or its heartbeat is stale: stop the run, saying which."""
+        ep = self._exit_poll
+        exited = bool(ep.poll(0)) if ep is not None else self.proc.exitcode is not None
+        if exited or time.monotonic_ns() - self.hdr[_H_IO_HEARTBEAT_NS] > _HEARTBEAT_STALE_NS:
+            code = self.proc.exitcode
+            self.io_dead = f"I/O process died (exit code {code})" if exited else "I/O process stopped responding"
+            run.request_stop(self.io_dead)
+
+    def _take_stop(self, run: Run, seq: int, t_ns: int) -> None:
+        """The I/O process asks for a stop (its SIGTERM, a remote stop, a lost recording)."""
+        hdr = self.hdr
+        req = hdr[_H_STOP_REQ]
+        self.stop_taken = req
+        if req == R.STOP_REMOTE:
+            run.remote(Command.STOP, seq=seq, t_ns=t_ns)
+        run.request_stop(R.STOP_REASONS.get(req, "stop requested"))
+        hdr[_H_STATE] = int(run.body.state)
+        hdr[R.STOP_ACK] = req
+
+    def _drain(self, run: Run, seq: int, t_ns: int) -> None:
+        """Take every queued remote command (the mailbox is bounded)."""
+        hdr = self.hdr
         ring = self.ring
         cseq, code = ring.next_command()
-        while cseq:  # drain the bounded mailbox at every poll
+        while cseq:
             cmd = _CMDS.get(code)
             ok = cmd is not None and run.stop_reason is None and run.remote(cmd, seq=seq, t_ns=t_ns)
-            hdr[R.STATE] = int(run.body.state)
+            hdr[_H_STATE] = int(run.body.state)
             ring.ack_command(cseq, ok)
             cseq, code = ring.next_command()
 
