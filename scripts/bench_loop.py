@@ -154,7 +154,12 @@ def run_loop(rate_hz: float, duration_s: float, controller: str | None, out_dir:
 
     ``tick_compute_us`` is the loop's own measurement (``loop/realtime.py``'s part timer,
     ``parts.tick``): wall time from the tick's start to its return, every tick, as a
-    0.5 µs-bin histogram (median and p99 to ±0.25 µs). Without ``parts`` the loop times
+    0.5 µs-bin histogram (median and p99 to ±0.25 µs). The span is the driver's whole
+    ``Run.tick``: the body's tick (read, checks, control, write, the sample's hand-off to
+    the ring) and everything after it (counters, the mailbox poll every 64th tick, stop
+    and start handling), for every tick of the run: the armed ticks and the stop ramp
+    count as well as the running ones. Only the clock's own wait and lateness
+    bookkeeping lie outside it. Without ``parts`` the loop times
     the whole tick alone (``timing="tick"``); with it, the read/control/write/hand-off
     stamps (about 10 clock reads and 4 histogram updates, interpreted) are inside the
     tick's figure too.
