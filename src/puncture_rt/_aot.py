@@ -214,17 +214,22 @@ def _any_args() -> dict[str, Any]:
     from puncture_rt.recording.schema import SAMPLE_DTYPE
 
     rec = from_dtype(SAMPLE_DTYPE)
-    return {"offs": types.Array(types.int64, 1, "C"),       # loop.kernel.sim_tick's offsets table
+    return {"offs": types.Array(types.int64, 1, "C"),       # loop.kernel's offsets table
+            "table": types.Array(types.int64, 1, "C"),      # loop.kernel.sim_tick's tick table (T_*)
             "raw": types.Array(types.uint8, 1, "C"),        # the bytes of one sample record
             "buf": types.Array(rec, 1, "C", aligned=False),  # a structured SAMPLE_DTYPE buffer
-            "rec": rec}                                     # one sample record
+            "rec": rec,                                     # one sample record
+            "samples": types.Array(rec, 1, "C", aligned=False),  # analysis.metrics: sample records
+            "state": types.Array(types.uint8, 1, "A"),      # analysis.metrics: a column of them, strided
+            "values": types.Array(types.float64, 1, "A")}   # (the "state" and a float field)
 
 
 #: the annotation of a kernel argument → its numba type (see the module docstring)
 def _annotation_types() -> dict[str, Any]:
     from numba import types
 
-    return {"FloatBuf": types.Array(types.float64, 1, "C"), "int": types.int64, "float": types.float64,
+    return {"FloatBuf": types.Array(types.float64, 1, "C"), "jit.FloatBuf": types.Array(types.float64, 1, "C"),
+            "int": types.int64, "float": types.float64,
             "bool": types.boolean}
 
 

@@ -62,7 +62,7 @@ def running_samples(samples: np.ndarray) -> np.ndarray:
 
 
 @jit.njit
-def running_values(state: Any, values: Any, n: int, running: int, out: Any, k: int) -> int:
+def running_values(state: Any, values: Any, n: int, running: int, out: jit.FloatBuf, k: int) -> int:
     """Copy ``values[i]`` of the RUNNING samples among the first ``n`` to ``out[k], out[k+1], ...``.
 
     ``state`` and ``values``: columns of the same samples (views or lists); ``out`` must
