@@ -239,6 +239,7 @@ def test_stale_module_is_refused(tmp_path: Path) -> None:
     shutil.copytree(pkg, copy, ignore=shutil.ignore_patterns("__pycache__"))
     child = "import json; from puncture_rt import jit; print(json.dumps(jit.describe()))"
     env = {**os.environ, "PYTHONPATH": str(tmp_path), jit.ENV_VAR: "1", _aot.ENV_VAR: "1"}
+    env.pop("PUNCTURE_RT_AOT_HINTED", None)  # said once per run: this child is a run of its own
     fresh = subprocess.run([sys.executable, "-c", child], env=env, capture_output=True, text=True, cwd=tmp_path,
                            timeout=120)
     assert fresh.returncode == 0, fresh.stderr

@@ -83,11 +83,16 @@ def _probe() -> tuple[bool, str, Any]:
 
 ENABLED, REASON, _numba = _probe()
 
+#: set once the missing ahead-of-time module has been mentioned (child processes inherit it)
+_AOT_HINTED = "PUNCTURE_RT_AOT_HINTED"
+
 if not ENABLED and not REASON.startswith(ENV_VAR):
     print(f"puncture-rt: running interpreted: {REASON}", file=sys.stderr)
-elif ENABLED and _AOT is None and AOT_REASON and not AOT_REASON.startswith("PUNCTURE_RT_AOT"):
+elif (ENABLED and _AOT is None and AOT_REASON and not AOT_REASON.startswith("PUNCTURE_RT_AOT")
+      and not os.environ.get(_AOT_HINTED)):
     print(f"puncture-rt: numba's JIT loads the kernels (import ~0.4 s slower): {AOT_REASON}; "
           "build them with `python -m puncture_rt._aot build`", file=sys.stderr)
+    os.environ[_AOT_HINTED] = "1"  # once per run: a sweep's worker processes inherit it
 
 #: every kernel given to :func:`njit` on numba's JIT: (the Python function, its dispatcher)
 _KERNELS: list[tuple[Callable[..., Any], Any]] = []
