@@ -129,10 +129,14 @@ def rows(sim: dict[str, Any], loop: dict[str, Any], sim_args: Sequence[str] = SI
         out.append({"what": "JIT start-up, cold cache (compiling once: first run minus warm run)",
                     "before": "—", "after": cold_txt, "target": "report", "met": None,
                     "command": sim_cmd, "is_target": False})
-        out.append({"what": "start-up, import + first call (the warm JIT figure's interpreted counterpart)",
+        out.append({"what": "start-up, import + first call (the warm figure's interpreted counterpart)",
                     "before": fmt(st.get("interpreted_import_plus_first_call_s"), "s"),
                     "after": fmt(st.get("warm_s"), "s"), "target": "—", "met": None, "command": sim_cmd,
                     "is_target": False})
+        if st.get("warm_aot_s") is not None:
+            out.append({"what": "start-up, import + first call, on numba's JIT (no ahead-of-time kernels)",
+                        "before": "—", "after": fmt(st.get("warm_jit_s"), "s"), "target": "—", "met": None,
+                        "command": sim_cmd, "is_target": False})
     for key, label in (("rig_read_write_us", "rig read + write"), ("controller_step_us", "controller step")):
         b, a = _get(sim, "lockstep", "interpreted", "parts_us", key), _get(sim, "lockstep", "compiled", "parts_us", key)
         if b is not None or a is not None:
