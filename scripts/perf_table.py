@@ -182,7 +182,9 @@ def render(sim: dict[str, Any], loop: dict[str, Any], sim_args: Sequence[str] = 
                 f"the after column measures the interpreted hot path")
     elif jit.get("compiled"):
         n = f"; {len(kernels)} kernels ran compiled" if kernels is not None else ""
-        path = f"compiled with numba {jit.get('numba')}{n}"
+        how = (f"compiled ahead of time by numba {jit.get('numba')} ({jit.get('aot')})" if jit.get("aot")
+               else f"compiled with numba {jit.get('numba')} (JIT)")
+        path = f"{how}{n}"
     else:
         path = f"**the compiled path was off** ({jit.get('reason') or 'unknown'}): the after column is not measured"
     loads = [x for x in (_get(sim, "loadavg_1min_start"), _get(sim, "loadavg_1min_end"),

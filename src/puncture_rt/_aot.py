@@ -156,6 +156,18 @@ def arg_codes(mod: ModuleType) -> dict[str, list[str]]:
     return codes
 
 
+def built_with(mod: ModuleType) -> str | None:
+    """The numba version that built ``mod``, from its manifest (None when unreadable)."""
+    import json
+
+    path = Path(str(mod.__file__)).with_name(mod.__name__.rsplit(".", 1)[-1] + ".json")
+    try:
+        v = json.loads(path.read_text()).get("numba")
+    except (OSError, ValueError):
+        return None
+    return str(v) if v is not None else None
+
+
 def checked(f: Any, codes: list[str], name: str) -> Any:
     """``f`` behind a check of every argument against the export's signature (``codes``).
 

@@ -257,7 +257,12 @@ def zeros(n: int) -> Any:
 
 def describe() -> dict[str, object]:
     """The path in use, for run metadata and ``--json`` output."""
-    return {"compiled": ENABLED, "numba": getattr(_numba, "__version__", None),
+    numba_version = getattr(_numba, "__version__", None)
+    if _AOT is not None:  # numba is not imported: the version that built the module
+        from puncture_rt import _aot
+
+        numba_version = _aot.built_with(_AOT)
+    return {"compiled": ENABLED, "numba": numba_version,
             "reason": REASON or None,
             "aot": None if _AOT is None else _AOT.__name__.rsplit(".", 1)[-1],
             "aot_reason": (AOT_REASON or None) if ENABLED else None}
