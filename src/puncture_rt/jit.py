@@ -161,6 +161,23 @@ def kernels() -> list[tuple[Callable[..., Any], Any]]:
     return list(_KERNELS)
 
 
+def entry_point(kernel: Any, *example: Any) -> Any:
+    """``kernel``'s compiled entry point for the types of ``example``, or ``kernel`` itself.
+
+    A numba dispatcher resolves the types of every argument at every call (about 0.3 µs
+    of the 0.65 µs that a seven-argument call costs here); the entry point of the one
+    signature a per-tick call uses skips that, and runs the same compiled code. It
+    trusts its arguments' types, so it is only taken for a call whose arguments always
+    have the types of ``example``. Anything that is not a dispatcher (the ahead-of-time
+    exports, the interpreted path) is returned as it is.
+    """
+    typeof = getattr(kernel, "typeof_pyval", None)
+    if typeof is None:
+        return kernel
+    # compiled, or loaded from numba's cache, on first use
+    return kernel.compile(tuple(typeof(a) for a in example))
+
+
 class Arena:
     """One float64 buffer that the containers of a loop body are views into (compiled path).
 

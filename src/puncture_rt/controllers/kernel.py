@@ -20,6 +20,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
+
 from puncture_rt.controllers.adaptive import GAIN_PARAMS, GAIN_STATE, gain_update
 from puncture_rt.controllers.filters import DIFF_PARAMS, DIFF_STATE, diff_update
 from puncture_rt.controllers.impedance import (ZF_E_FL_DOT, ZF_PARAMS, ZF_STATE, ZF_UPSILON, ZF_Z_DOT_PREV,
@@ -143,28 +145,15 @@ def controller_applied(st: FloatBuf, pr: FloatBuf, u_V: float) -> None:
 _ENTRIES: dict[str, Any] = {}
 
 
-def _entry(dispatcher: Any, n_floats: int) -> Any:
-    """The machine-code entry point of ``dispatcher`` for (float64 array, float64 array, n floats).
-
-    Calling it skips the dispatcher's per-call type resolution (about half the cost of
-    a call from Python). Compiled, or loaded from numba's cache, on first use.
-    """
-    import numba
-
-    arr = numba.types.Array(numba.types.float64, 1, "C")
-    return dispatcher.compile((arr, arr) + (numba.types.float64,) * n_floats)
-
-
 def step_entry() -> tuple[Callable[..., float], Callable[..., None]]:
     """(:func:`controller_step`, :func:`controller_applied`) as the cheapest callables from Python.
 
     JIT-compiled: their machine-code entry points for the containers' one signature
-    (:func:`_entry`). Compiled ahead of time, or interpreted: the functions themselves.
+    (:func:`puncture_rt.jit.entry_point`). Compiled ahead of time, or interpreted: the
+    functions themselves.
     """
     if not _ENTRIES:
-        if jit.ENABLED and hasattr(controller_step, "compile"):  # numba's JIT (not ahead of time)
-            _ENTRIES["step"] = _entry(controller_step, 6)
-            _ENTRIES["applied"] = _entry(controller_applied, 1)
-        else:
-            _ENTRIES["step"], _ENTRIES["applied"] = controller_step, controller_applied
+        c = np.zeros(1)  # for its type: the containers' (float64, 1-D, C-contiguous); not from an arena
+        _ENTRIES["step"] = jit.entry_point(controller_step, c, c, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        _ENTRIES["applied"] = jit.entry_point(controller_applied, c, c, 0.0)
     return _ENTRIES["step"], _ENTRIES["applied"]

@@ -42,26 +42,6 @@ _STOPPING = int(State.STOPPING)
 _OK = Status.OK
 
 
-def _entry_point(kernel: Any, *example: Any) -> Any:
-    """``kernel``'s compiled entry point for the types of ``example``, or ``kernel`` itself.
-
-    A numba dispatcher resolves the types of every argument at every call (about 0.3 µs
-    of the 0.65 µs that a seven-argument call costs here); the entry point of the one
-    signature the per-tick call uses skips that, and runs the same compiled code. It
-    trusts its arguments' types, so it is only taken for a call whose arguments are
-    always the ones of ``example`` (the same arrays, ints). Anything that is not a
-    dispatcher (the interpreted path) is returned as it is.
-    """
-    typeof = getattr(kernel, "typeof_pyval", None)
-    if typeof is None:
-        return kernel
-    sig = tuple(typeof(a) for a in example)
-    if sig not in kernel.overloads:
-        kernel.compile(sig)  # loaded from numba's cache when it is there
-    cres = kernel.overloads.get(sig)
-    return cres.entry_point if cres is not None else kernel
-
-
 class RigPort(Protocol):
     """What the body needs of a rig (see :class:`puncture_rt.hal.rig.Rig`)."""
 
@@ -405,7 +385,7 @@ class LoopBody:
         self._frc_pr = cp.force.params
         self._fast_ok = self._place()
         if self._fast_ok and self._sim_tick is None:  # the arena and the table stay the same objects
-            self._sim_tick = _entry_point(sim_tick, self._arena_buf, self._offs, 0, 0, 0, 0, _RUNNING)
+            self._sim_tick = jit.entry_point(sim_tick, self._arena_buf, self._offs, 0, 0, 0, 0, _RUNNING)
         self._kernel_ok = self._fast_ok and not self.faults.enabled  # the injector's faults are fixed at build
 
     def _place(self) -> bool:
