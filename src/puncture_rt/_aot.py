@@ -147,22 +147,25 @@ def load(key: str | None = None) -> tuple[ModuleType | None, str]:
     return mod, ""
 
 
-def arg_codes(mod: ModuleType) -> dict[str, list[str]]:
-    """Each export's argument codes (``f8``, ``i8``, ``b1``, ``f8[::1]``, ``rec[::1]``, ...), from its manifest."""
+def _manifest(mod: ModuleType) -> dict[str, Any]:
+    """The manifest written beside the built module ``mod`` (``_aot_kernels_<key>.json``)."""
     import json
 
     path = Path(str(mod.__file__)).with_name(mod.__name__.rsplit(".", 1)[-1] + ".json")
-    codes: dict[str, list[str]] = json.loads(path.read_text())["args"]
+    data: dict[str, Any] = json.loads(path.read_text())
+    return data
+
+
+def arg_codes(mod: ModuleType) -> dict[str, list[str]]:
+    """Each export's argument codes (``f8``, ``i8``, ``b1``, ``f8[::1]``, ``rec[::1]``, ...), from its manifest."""
+    codes: dict[str, list[str]] = _manifest(mod)["args"]
     return codes
 
 
 def built_with(mod: ModuleType) -> str | None:
     """The numba version that built ``mod``, from its manifest (None when unreadable)."""
-    import json
-
-    path = Path(str(mod.__file__)).with_name(mod.__name__.rsplit(".", 1)[-1] + ".json")
     try:
-        v = json.loads(path.read_text()).get("numba")
+        v = _manifest(mod).get("numba")
     except (OSError, ValueError):
         return None
     return str(v) if v is not None else None
@@ -228,7 +231,6 @@ def _any_args() -> dict[str, Any]:
     rec = from_dtype(SAMPLE_DTYPE)
     return {"offs": types.Array(types.int64, 1, "C"),       # loop.kernel's offsets table
             "table": types.Array(types.int64, 1, "C"),      # loop.kernel.sim_tick's tick table (T_*)
-            "raw": types.Array(types.uint8, 1, "C"),        # the bytes of one sample record
             "buf": types.Array(rec, 1, "C", aligned=False),  # a structured SAMPLE_DTYPE buffer
             "rec": rec,                                     # one sample record
             "samples": types.Array(rec, 1, "C", aligned=False),  # analysis.metrics: sample records
