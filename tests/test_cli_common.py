@@ -89,3 +89,22 @@ def test_scenario_name_cannot_escape_out_dir(tmp_path: Path) -> None:
                       "--set", 'scenario.name="x/../../../escaped"'], "scenario.name")
     assert not out_dir.exists() or not any(out_dir.iterdir())
     assert not (tmp_path.parent / "escaped").exists()
+
+
+def test_output_to_a_closed_pipe_ends_quietly() -> None:
+    # `puncture-rt config schema | head -1`: the reader is gone before the write; the
+    # command ends with exit 0 and says nothing (no "error: Broken pipe", no traceback)
+    import os
+    import subprocess
+    import sys
+
+    r, w = os.pipe()
+    os.close(r)
+    env = {**os.environ, "PUNCTURE_RT_AOT_HINTED": "1"}
+    try:
+        res = subprocess.run([sys.executable, "-m", "puncture_rt.cli.main", "config", "schema"], stdout=w,
+                             stderr=subprocess.PIPE, text=True, timeout=120, env=env)
+    finally:
+        os.close(w)
+    assert res.returncode == 0, res.stderr
+    assert res.stderr == "", res.stderr

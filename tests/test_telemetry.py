@@ -716,6 +716,42 @@ def test_monitor_json_and_view(pair: tuple[zenoh.Session, zenoh.Session]) -> Non
     assert "rig mon" in text and "gaps 1 (lost 100)" in text and "transition" in text
 
 
+def test_monitor_json_ends_when_its_reader_goes_away(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
+    # `monitor --json | head -2`: once head exits, the next line cannot be written; the
+    # monitor must stop then (not hang until its duration, not die in Zenoh's thread)
+    import os
+
+    from puncture_rt.telemetry.monitor import run_monitor
+
+    rig, remote = pair
+    r, w = os.pipe()
+    os.close(r)
+    out = os.fdopen(w, "w")
+    stop = threading.Event()
+    with TelemetryPublisher(rig, "mon", batch_ms=10.0) as pub:
+        def feed() -> None:
+            seq = 0
+            while not stop.is_set():
+                pub.publish_samples(_records(20, first=seq), PHASES)
+                seq += 20
+                time.sleep(0.01)
+
+        th = threading.Thread(target=feed, daemon=True)
+        th.start()
+        t0 = time.monotonic()
+        try:
+            with pytest.raises(BrokenPipeError):
+                run_monitor("mon", session=remote, json_output=True, duration_s=20.0, out=out)
+        finally:
+            stop.set()
+            th.join()
+    assert time.monotonic() - t0 < 10.0
+    try:
+        out.close()
+    except BrokenPipeError:
+        pass
+
+
 def test_docs_layout_table_matches_schema() -> None:
     doc = (REPO / "docs" / "telemetry.md").read_text()
     fields = SAMPLE_DTYPE.fields

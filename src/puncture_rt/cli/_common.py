@@ -32,10 +32,24 @@ def handled() -> Iterator[None]:
     except PunctureError as exc:
         err_console.print(f"[bold red]error:[/] {escape(str(exc))}", soft_wrap=True)
         raise typer.Exit(exc.exit_code) from None
+    except BrokenPipeError:
+        # stdout's reader went away (`... --json | head`): that ends the command, as it ends
+        # `git log | head`; stdout goes to /dev/null so that the exit's flush has nowhere to fail
+        _drop_stdout()
+        raise typer.Exit(0) from None
     except OSError as exc:  # a file-system failure no check foresaw: still one line, no traceback
         where = f"{exc.filename}: " if exc.filename else ""
         err_console.print(f"[bold red]error:[/] {escape(where + (exc.strerror or str(exc)))}", soft_wrap=True)
         raise typer.Exit(1) from None
+
+
+def _drop_stdout() -> None:
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):  # stdout without a descriptor (a test's capture): nothing to redirect
+        pass
 
 
 def _clean(obj: Any) -> Any:

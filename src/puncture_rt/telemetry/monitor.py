@@ -7,6 +7,7 @@ events; "no rig seen" until a rig publishes; telemetry gaps (seq jumps) as they 
 
 from __future__ import annotations
 
+import errno
 import json
 import sys
 import threading
@@ -140,7 +141,7 @@ def render(sub: TelemetrySubscriber, *, rig: str | None, width: int = 64) -> Any
     return Panel(Group(*parts), title=f"puncture-rt monitor — rig {snap['rig']}")
 
 
-def _json_printer(out: TextIO, lock: threading.Lock, full_samples: bool) -> Any:
+def _json_printer(out: TextIO, lock: threading.Lock, full_samples: bool, closed: threading.Event) -> Any:
     state: dict[str, int | None] = {"next": None}
 
     def on_message(kind: str, rig: str, payload: Any) -> None:
@@ -159,8 +160,13 @@ def _json_printer(out: TextIO, lock: threading.Lock, full_samples: bool) -> Any:
             line = {"type": kind, "rig": rig, **payload}
         text = json.dumps(line, allow_nan=False, default=str)
         with lock:
-            out.write(text + "\n")
-            out.flush()
+            if closed.is_set():
+                return
+            try:
+                out.write(text + "\n")
+                out.flush()
+            except BrokenPipeError:  # the reader went away (`monitor --json | head`): end the monitor
+                closed.set()
 
     return on_message
 
@@ -205,25 +211,36 @@ def run_monitor(
     -------
     dict
         The subscriber's final :meth:`~TelemetrySubscriber.snapshot` (JSON-ready).
+
+    Raises
+    ------
+    BrokenPipeError
+        With ``json_output``: the reader of ``out`` went away (a pipe closed by ``head``).
+        The monitor stops at the first line it cannot write, closes its subscriptions and
+        raises it here, in the caller's thread, rather than in Zenoh's callback thread.
     """
     stream = out if out is not None else sys.stdout
     own = session is None
     sess = open_session(zenoh_config) if session is None else session
     lock = threading.Lock()
-    callback = _json_printer(stream, lock, full_samples) if json_output else None
+    closed = threading.Event()
+    callback = _json_printer(stream, lock, full_samples, closed) if json_output else None
     deadline = None if duration_s is None else time.monotonic() + duration_s
     try:
         with TelemetrySubscriber(sess, rig, keep_samples=0 if json_output else trace_samples,
                                  on_message=callback) as sub:
             try:
                 if json_output:
-                    while deadline is None or time.monotonic() < deadline:
+                    while (deadline is None or time.monotonic() < deadline) and not closed.is_set():
                         time.sleep(0.05)
                 else:
                     _live(sub, rig, deadline, refresh_hz)
             except KeyboardInterrupt:
                 pass  # Ctrl-C ends the monitor normally
-            return sub.snapshot()
+            snap = sub.snapshot()
+        if closed.is_set():
+            raise BrokenPipeError(errno.EPIPE, "the reader of the monitor's output went away")
+        return snap
     finally:
         if own:
             sess.close()
