@@ -25,6 +25,9 @@ ratios compare runs under the same load:
   (the ahead-of-time build's own compile time, recorded when it was built, is
   ``aot_build_compile_s``). Each run's ``import_parts_s`` splits its import. The
   interpreted path's import + first call is given for reference.
+* ``floor`` (``--floor``): scripts/bench_floor.py's JSON, what the plant, the controller
+  and the references cost alone in compiled code per tick, beside the whole tick: the
+  floor under the lockstep and sweep targets (1000× real time leaves 100 ns a tick).
 * ``throughput`` (``--throughput``): a batch of whole paper-cosine runs without
   recording on the sweep runner (:class:`puncture_rt.sweep.runner.LocalRunner`,
   ``--workers``, default 2), in simulated s per wall s. ``cold_pool`` (1 run per worker)
@@ -434,6 +437,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--budget", type=float, default=10.0,
                     help="wall time the warm throughput batch aims at, s (default 10; sizes the batch)")
     ap.add_argument("--workers", type=int, default=2, help="sweep workers (default 2)")
+    ap.add_argument("--floor", action="store_true",
+                    help="also measure the tick's pieces alone in compiled code (scripts/bench_floor.py)")
     ap.add_argument("--child", choices=("lockstep", "startup", "throughput"), help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.repeat < 1 or a.runs < 1 or a.workers < 1 or a.startup_repeat < 1 or not a.startup_duration > 0 or not a.budget > 0:
@@ -467,6 +472,8 @@ def failures(out: dict[str, Any]) -> list[str]:
             r = _get(out, part, p)
             if isinstance(r, dict) and r.get("ok") is False:
                 found.append(f"{part}, {p} path: {r.get('reason')}")
+    if _get(out, "floor", "ok") is False:
+        found.append(f"floor: {_get(out, 'floor', 'reason')}")
     for kind in ("cold_runs", "warm_runs", "warm_aot_runs", "interpreted_runs"):
         for r in _get(out, "startup", kind) or []:
             if r.get("ok") is False:
@@ -509,6 +516,9 @@ def parent(a: argparse.Namespace) -> dict[str, Any]:
         tp["compiled_over_interpreted"] = _ratio(_get(tp, "compiled", "warm_pool", "sim_s_per_wall_s"),
                                                  _get(tp, "interpreted", "warm_pool", "sim_s_per_wall_s"))
         out["throughput"] = tp
+    if a.floor:
+        print("bench_sim: the tick's pieces alone, compiled (scripts/bench_floor.py) ...", file=sys.stderr, flush=True)
+        out["floor"] = run_on_path("compiled", ["--config", a.config], script=REPO / "scripts" / "bench_floor.py")
     out["loadavg_1min_end"] = os.getloadavg()[0]
     for where in (("lockstep", "compiled"), ("startup", "warm_runs", 0), ("throughput", "compiled")):
         out["jit"] = out["jit"] or _get(out, *where, "jit")  # what the "compiled" subprocesses really ran

@@ -13,7 +13,7 @@ The default durations are modest so that the whole run takes a few minutes on th
 
 * bench_sim: ``--repeat 3`` lockstep runs per path and mode (6 s scenario each), the JIT
   start-up (3 short subprocesses), ``--throughput`` on 2 workers with a warm batch sized to
-  take about 10 s per path;
+  take about 10 s per path, and ``--floor``: the tick's pieces alone in compiled code;
 * bench_loop: ``--duration 3`` s per rate (10, 20, 50 kHz) and path, plus the C loop and
   cyclictest for as long.
 
@@ -45,7 +45,7 @@ REPO = Path(__file__).resolve().parents[1]
 BEGIN = "<!-- perf-table:begin -->"
 END = "<!-- perf-table:end -->"
 
-SIM_ARGS = ["--repeat", "3", "--throughput", "--budget", "10", "--workers", "2"]
+SIM_ARGS = ["--repeat", "3", "--throughput", "--budget", "10", "--workers", "2", "--floor"]
 LOOP_ARGS = ["--duration", "3"]
 
 
@@ -137,6 +137,18 @@ def rows(sim: dict[str, Any], loop: dict[str, Any], sim_args: Sequence[str] = SI
             out.append({"what": "start-up, import + first call, on numba's JIT (no ahead-of-time kernels)",
                         "before": "—", "after": fmt(st.get("warm_jit_s"), "s"), "target": "—", "met": None,
                         "command": sim_cmd, "is_target": False})
+    fl = _get(sim, "floor", "ns_per_tick_median")
+    if isinstance(fl, dict):
+        budget = _get(sim, "floor", "budget_ns_for_1000x")
+        sub = _get(sim, "floor", "plant_substeps_per_tick")
+        why = f"— (1000× real time leaves {fmt(budget, 'ns')} a tick)" if budget is not None else "—"
+        for key, label in (("plant", f"the simulated rig's mechanics ({sub} substeps)"),
+                           ("controller", "the controller's step"), ("references", "the two references"),
+                           ("tick", "the whole lockstep tick (no recording)")):
+            if fl.get(key) is not None:
+                out.append({"what": f"per tick, compiled, alone: {label}", "before": "—",
+                            "after": fmt(fl[key], "ns"), "target": why, "met": None, "command": sim_cmd,
+                            "is_target": False})
     for key, label in (("rig_read_write_us", "rig read + write"), ("controller_step_us", "controller step")):
         b, a = _get(sim, "lockstep", "interpreted", "parts_us", key), _get(sim, "lockstep", "compiled", "parts_us", key)
         if b is not None or a is not None:

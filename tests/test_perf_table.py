@@ -160,3 +160,14 @@ def test_a_failed_part_is_named_under_the_table_and_gets_no_figure() -> None:
     assert "**No figure, the benchmark failed:** lockstep, compiled path: AttributeError: boom." in block
     row = next(r for r in _table_rows(block) if r[0] == "lockstep, no recording")
     assert row[2] == "—" and row[4] == "not measured"
+
+
+def test_floor_rows_give_each_piece_against_the_budget() -> None:
+    sim = _sim()
+    sim["floor"] = {"ok": True, "plant_substeps_per_tick": 4, "budget_ns_for_1000x": 100.0,
+                    "ns_per_tick_median": {"plant": 97.0, "controller": 103.0, "references": 42.0, "tick": 390.0}}
+    rows = {r[0]: r for r in _table_rows(pt.render(sim, _loop()))}
+    plant = rows["per tick, compiled, alone: the simulated rig's mechanics (4 substeps)"]
+    assert plant[2:5] == ["97.0 ns", "— (1000× real time leaves 100 ns a tick)", "—"]
+    assert rows["per tick, compiled, alone: the whole lockstep tick (no recording)"][2] == "390 ns"
+    assert not any(r[0].startswith("per tick, compiled") for r in _table_rows(pt.render(_sim(), _loop())))
