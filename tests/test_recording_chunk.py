@@ -84,3 +84,26 @@ def test_an_event_read_after_later_samples_goes_before_them(tmp_path: Path) -> N
     r = read_recording(p)
     assert r.samples.tobytes() == s.tobytes()
     assert [e["detail"].get("at") for e in r.events] == [None, 605, 1519]
+
+
+def test_unnamed_phase_is_refused_whatever_the_block_and_nothing_is_taken(tmp_path: Path) -> None:
+    """The one-phase shortcut of add_block checks the name too: a block all of an unnamed
+    phase, one that starts with it, and one with it inside are refused, and none is written."""
+    import pytest
+
+    from puncture_rt.errors import RecordingError
+
+    s = make_samples(600)
+    s["phase"] = 1
+    p = tmp_path / "bad.mcap"
+    rec = McapRecorder(p, t0_ns=T0_NS, chunk_size=16 * 1024)
+    rec.write_samples(s[:100], PHASES)
+    for where in (slice(100, 120), slice(100, 101), slice(110, 111)):
+        bad = s[100:120].copy()
+        bad["phase"][where.start - 100:where.stop - 100] = len(PHASES)
+        with pytest.raises(RecordingError, match=f"phase index {len(PHASES)}"):
+            rec.write_samples(bad, PHASES)
+        assert rec.message_count == 100
+    rec.write_samples(s[100:], PHASES)
+    rec.close()
+    assert read_recording(p).samples.tobytes() == s.tobytes()

@@ -175,6 +175,10 @@ class RingSpec:
         return HEADER_BYTES + self.capacity * SAMPLE_DTYPE.itemsize + self.event_capacity * EVENT_RECORD_BYTES
 
 
+#: the empty block :meth:`SharedRing.read_samples` returns views of
+_EMPTY = np.zeros(0, dtype=SAMPLE_DTYPE)
+
+
 class SharedRing:
     """Both ends of the ring over one shared-memory block.
 
@@ -348,22 +352,29 @@ class SharedRing:
         return self.hdr[S_HEAD] - self.hdr[S_TAIL]
 
     def read_samples(self, max_n: int = 1 << 16) -> np.ndarray:
-        """Copy out up to ``max_n`` pending samples (oldest first) and free their slots."""
-        tail = self.hdr[S_TAIL]
-        n = min(self.hdr[S_HEAD] - tail, max_n)
+        """Copy out up to ``max_n`` pending samples (oldest first) and free their slots.
+
+        Called every poll of the I/O process (about 20 samples at 10 kHz), so it is kept to
+        a few C-level calls: one copy as bytes (a structured ``.copy()`` goes field by field,
+        ~13 µs for 20 samples) and one ``frombuffer``.
+        """
+        hdr = self.hdr
+        tail = hdr[S_TAIL]
+        n = hdr[S_HEAD] - tail
+        if n > max_n:
+            n = max_n
         if n <= 0:
-            return np.zeros(0, dtype=SAMPLE_DTYPE)
-        cap = self.spec.capacity
-        i = tail & self._mask
-        first = min(n, cap - i)
-        # copied as bytes: a structured .copy() goes field by field (~13 µs for 20 samples)
+            return _EMPTY[:0]  # a new empty view: np.zeros of a structured dtype costs ~5 µs
         size, base = self._size, self._off_s
-        raw = bytearray(self._buf[base + i * size:base + (i + first) * size])
-        if first < n:
+        i = tail & self._mask
+        first = self._mask + 1 - i  # slots before the end of the ring
+        if n <= first:
+            raw = bytearray(self._buf[base + i * size:base + (i + n) * size])
+        else:
+            raw = bytearray(self._buf[base + i * size:base + (i + first) * size])
             raw += self._buf[base:base + (n - first) * size]
-        out = np.frombuffer(raw, dtype=SAMPLE_DTYPE)
-        self.hdr[S_TAIL] = tail + n
-        return out
+        hdr[S_TAIL] = tail + n
+        return np.frombuffer(raw, SAMPLE_DTYPE)  # positional: the dtype keyword costs ~0.7 µs more
 
     def read_events(self) -> list[dict[str, Any]]:
         """Decode and free every pending event (``t_ns``, ``seq``, ``kind``, ``detail``)."""

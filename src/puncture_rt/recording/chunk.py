@@ -133,15 +133,19 @@ class ChunkBuffer:
         """
         raw = records.tobytes()  # a copy: the caller may reuse its block
         phases = raw[PHASE_OFFSET::REC_SIZE]
-        bad = phases.translate(None, self._valid)
-        if bad:
-            return bad[0]
         n = len(phases)
-        if self._uniform and self.nbytes + n * self._uniform < self.chunk_size:  # the common case
-            self._blocks.append(raw)
-            self.n += n
-            self.nbytes += n * self._uniform
-            return -1
+        p = phases[0]
+        if p < len(self._valid) and not phases.strip(phases[:1]):  # one named phase: the common case
+            size = n * self._size_list[p]
+            if self.nbytes + size < self.chunk_size:
+                self._blocks.append(raw)
+                self.n += n
+                self.nbytes += size
+                return -1
+        else:
+            bad = phases.translate(None, self._valid)
+            if bad:
+                return bad[0]
         taken = self.add_samples(raw, phases)
         return -1 if taken == n else (raw[taken * REC_SIZE:], phases[taken:])
 
