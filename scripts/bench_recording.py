@@ -13,15 +13,19 @@ continued) to ``--samples``. Two figures per block size, each the median of ``--
 
 Block sizes: the I/O process polls every 2 ms when fewer than 256 samples wait, so at
 10 kHz it sees blocks of about 20; 256 and 2048 are a backlog. Compressions, in the same
-invocation: ``zstd`` (the recorder's default level), ``zstd:LEVEL``, ``lz4`` and ``none``.
+invocation: ``zstd`` (the recorder's default level), ``zstd:LEVEL``, ``lz4`` and ``none``;
+``zstd:LEVEL:plain`` is that level with zstd's own parameters for it, without the recorder's
+cap on the fast strategy's hash table (``recording.writer.ZSTD_FAST_HASH_LOG``).
 
 ``--baseline REV`` also measures the recorder (with its chunk builder), the ring and the
 metrics accumulator as they were at git revision ``REV`` (their files loaded beside the
 current ones), interleaved with the current ones so that both see the same machine load,
 gives the speed-up and says whether both wrote the same bytes (with ``zstd`` each uses its
 own default level, so that is before/after of what a run records; compare ``zstd:1`` for
-the same level). Prints JSON (with the default level and the 1-min load average at start
-and end); ``--markdown`` also prints the README rows on stderr, with the baseline's figures
+the same level) and, where the bytes differ, whether they hold the same records (every
+chunk decompressed: ``same_records``; other zstd parameters compress the same records to
+other bytes). Prints JSON (with the default level, the 1-min load average at start and
+end, and ``jit``: whether the metrics' kernel ran ahead of time); ``--markdown`` also prints the README rows on stderr, with the baseline's figures
 when ``--baseline`` is given.
 
     .venv/bin/python scripts/bench_recording.py --samples 30000 --repeat 3 --blocks 20 256 2048 --markdown
@@ -31,6 +35,8 @@ when ``--baseline`` is given.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import importlib
 import json
 import os
 import statistics
@@ -39,6 +45,7 @@ import sys
 import tempfile
 import time
 import types
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -71,9 +78,26 @@ def _samples(n: int) -> tuple[np.ndarray, list[str]]:
 
 
 def _recorder_kw(spec: str) -> dict[str, Any]:
-    """Recorder arguments of a ``--compressions`` entry: ``zstd``, ``zstd:LEVEL``, ``lz4`` or ``none``."""
-    name, _, level = spec.partition(":")
+    """Recorder arguments of a ``--compressions`` entry: ``zstd``, ``zstd:LEVEL[:plain]``, ``lz4`` or ``none``."""
+    name, _, rest = spec.partition(":")
+    level = rest.partition(":")[0]
     return {"compression": name, **({"zstd_level": int(level)} if level else {})}
+
+
+@contextlib.contextmanager
+def _variant(spec: str) -> Iterator[None]:
+    """Around a recorder's construction: ``zstd:LEVEL:plain`` lifts the fast strategy's hash_log cap."""
+    if not spec.endswith(":plain"):
+        yield
+        return
+    from puncture_rt.recording import writer
+
+    saved = writer.ZSTD_FAST_HASH_LOG
+    writer.ZSTD_FAST_HASH_LOG = 99  # no level's hash_log is above it: the level's own parameters
+    try:
+        yield
+    finally:
+        writer.ZSTD_FAST_HASH_LOG = saved
 
 
 @dataclass(frozen=True)
@@ -94,7 +118,9 @@ def _baseline(rev: str) -> _Impl:
     Their files are loaded beside the current ones, and so are the recorder's helpers
     (``recording/layout.py``, ``recording/chunk.py``, where ``rev`` has them): while the
     old files run their imports, those module names point at the old helpers, so an old
-    writer is measured with its own chunk builder. The rest of the package is current.
+    writer is measured with its own chunk builder. A file that ``rev`` has unchanged is the
+    current module itself (so that its compiled kernels are the current ones). The rest of
+    the package is current.
     """
     def source(rel: str) -> str | None:
         try:
@@ -113,6 +139,12 @@ def _baseline(rev: str) -> _Impl:
                 if rel.startswith("recording/") and rel != "recording/writer.py":
                     continue  # that revision's writer did not have this helper
                 raise SystemExit(f"bench_recording.py: cannot read {rel} at revision {rev!r}")
+            if src == (REPO / "src" / "puncture_rt" / rel).read_text():
+                # unchanged: the current module itself. A copy's kernels (metrics' @njit) would
+                # not be the ahead-of-time ones, which are looked up by module name: they
+                # would run interpreted and make the baseline look ten times slower
+                loaded[rel] = importlib.import_module("puncture_rt." + rel[:-3].replace("/", "."))
+                continue
             mod = types.ModuleType(f"baseline_{rel.replace('/', '_')[:-3]}")
             sys.modules[mod.__name__] = mod  # dataclasses look their module up
             exec(compile(src, f"{rev}:{rel}", "exec"), mod.__dict__)  # noqa: S102 - our own files
@@ -133,7 +165,8 @@ def _writer_us(samples: np.ndarray, names: list[str], block: int, compression: s
                path: Path, impl: _Impl = CURRENT) -> tuple[float, float]:
     """(wall, CPU) µs per sample of writing ``samples`` in blocks and closing the file."""
     t0, c0 = time.perf_counter_ns(), time.process_time_ns()
-    rec = impl.recorder(path, t0_ns=1_765_000_000_000_000_000, **_recorder_kw(compression))
+    with _variant(compression):
+        rec = impl.recorder(path, t0_ns=1_765_000_000_000_000_000, **_recorder_kw(compression))
     for i in range(0, len(samples), block):
         rec.write_samples(samples[i:i + block], names)
     rec.close()
@@ -155,7 +188,8 @@ def _io_path_us(samples: np.ndarray, names: list[str], block: int, compression: 
             ring.emit(tuple(t))
         if ring.drops:
             raise RuntimeError(f"ring dropped {ring.drops} samples")
-        rec = impl.recorder(path, t0_ns=1_765_000_000_000_000_000, **_recorder_kw(compression))
+        with _variant(compression):
+            rec = impl.recorder(path, t0_ns=1_765_000_000_000_000_000, **_recorder_kw(compression))
         acc = impl.metrics()
         t0, c0 = time.perf_counter_ns(), time.process_time_ns()
         while True:
@@ -172,6 +206,36 @@ def _io_path_us(samples: np.ndarray, names: list[str], block: int, compression: 
     return timed / 1e3 / len(samples), cpu / 1e3 / len(samples)
 
 
+def _records(path: Path) -> list[Any]:
+    """The file's records with every chunk decompressed: what a reader gets, whatever the compressor.
+
+    Chunk indexes, the summary offsets and the footer are left out: they hold byte offsets in
+    the file, which move with the compressed sizes.
+    """
+    from mcap.records import Chunk, ChunkIndex, Footer, SummaryOffset
+    from mcap.stream_reader import StreamReader
+
+    out: list[Any] = []
+    with open(path, "rb") as f:
+        for r in StreamReader(f, emit_chunks=True).records:
+            if isinstance(r, Chunk):
+                if r.compression == "zstd":
+                    import zstandard
+
+                    data = zstandard.ZstdDecompressor().decompress(r.data)
+                elif r.compression == "lz4":
+                    import lz4.frame
+
+                    data = lz4.frame.decompress(r.data)
+                else:
+                    data = bytes(r.data)
+                out.append(("chunk", r.message_start_time, r.message_end_time, r.uncompressed_size,
+                            r.uncompressed_crc, data))
+            elif not isinstance(r, ChunkIndex | SummaryOffset | Footer):
+                out.append(r)
+    return out
+
+
 def _default_level(recorder: Any) -> int | None:
     """The ``zstd_level`` a recorder class uses when none is given (None: it has no such argument)."""
     import inspect
@@ -186,7 +250,7 @@ def main() -> int:
     ap.add_argument("--samples", type=int, default=100_000, help="samples per measurement (default 100000)")
     ap.add_argument("--blocks", type=int, nargs="+", default=[20, 256, 2048], help="block sizes")
     ap.add_argument("--compressions", nargs="+", default=DEFAULT_COMPRESSIONS,
-                    help="zstd (the recorder's default level), zstd:LEVEL, lz4, none")
+                    help="zstd (the recorder's default level), zstd:LEVEL, zstd:LEVEL:plain, lz4, none")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--markdown", action="store_true", help="also print README rows (stderr)")
     ap.add_argument("--baseline", metavar="REV", help="also measure the writer at this git revision, side by side")
@@ -212,6 +276,9 @@ def main() -> int:
                         wb.append(_writer_us(samples, names, block, comp, pb, base))
                 size = p.stat().st_size
                 same = p.read_bytes() == pb.read_bytes() if base is not None else None
+                # the same messages, indexes and metadata, compressed or not (other zstd
+                # parameters give other bytes for the same records)
+                same_records = same or _records(p) == _records(pb) if base is not None else None
                 for _ in range(args.repeat):
                     io.append(_io_path_us(samples, names, block, comp, p))
                     if base is not None:
@@ -228,7 +295,7 @@ def main() -> int:
                     bw = statistics.median(c for _, c in wb)
                     bio = statistics.median(c for _, c in iob)
                     row["baseline"] = {
-                        "rev": args.baseline, "same_file_bytes": same,
+                        "rev": args.baseline, "same_file_bytes": same, "same_records": same_records,
                         "file_bytes_per_sample": pb.stat().st_size / len(samples),
                         "writer_cpu_us_per_sample_median": bw,
                         "io_path_cpu_us_per_sample_median": bio,
@@ -237,7 +304,10 @@ def main() -> int:
                 results.append(row)
     zstd = [r for r in results if r["compression"] == "zstd"]  # the default level: what a run records
     blocks = " ".join(str(b) for b in args.blocks)
+    from puncture_rt import jit
+
     out = {"samples": args.samples, "repeat": args.repeat, "sample_bytes": samples.dtype.itemsize,
+           "jit": jit.describe(),  # the metrics' kernel: ahead of time (``aot``), numba's JIT or interpreted
            "zstd_level_default": _default_level(McapRecorder),
            **({"baseline_zstd_level_default": _default_level(base.recorder)} if base is not None else {}),
            "loadavg_1min_start": load_start, "loadavg_1min": os.getloadavg()[0], "nproc": os.cpu_count(),

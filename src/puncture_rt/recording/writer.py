@@ -75,6 +75,28 @@ def _zstd_level(path: Path, level: Any) -> int:
     return value
 
 
+#: the largest ``hash_log`` the recorder gives zstd's fast strategy (levels 1 and below); see
+#: :func:`zstd_parameters`
+ZSTD_FAST_HASH_LOG = 11
+
+
+def zstd_parameters(zstandard: Any, level: int, chunk_size: int) -> Any:
+    """The zstd compression parameters of ``level`` for chunks of ``chunk_size`` bytes.
+
+    Those of the level (``ZstdCompressionParameters.from_level``), except that on zstd's
+    fast strategy (every level ≤ 1, the default −3 among them) the hash table has at most
+    2**:data:`ZSTD_FAST_HASH_LOG` entries (8 KiB, instead of the level's 2**13 or 2**14):
+    on recorded samples that takes 5–10 % less CPU for files within 1 % of the size
+    (docs/recording.md, "Compression parameters"). The frames are standard zstd frames,
+    with the content size in their header, as with a plain level.
+    """
+    params = zstandard.ZstdCompressionParameters.from_level(level, source_size=chunk_size)
+    if params.strategy == 1 and params.hash_log > ZSTD_FAST_HASH_LOG:  # ZSTD_fast
+        params = zstandard.ZstdCompressionParameters.from_level(level, source_size=chunk_size,
+                                                                 hash_log=ZSTD_FAST_HASH_LOG)
+    return params
+
+
 def _compression_name(compression: Compression | str) -> str:
     value = Compression(compression)
     return "" if value is Compression.NONE else value.value
@@ -121,8 +143,8 @@ class McapRecorder:
         self.path = Path(path)
         self.t0_ns: int = time.time_ns() if t0_ns is None else int(t0_ns)
         self._compression = _compression_name(compression)
-        self._compress = self._make_compressor(self.path, self._compression, zstd_level)
         self._chunk_size = max(int(chunk_size), 1024)
+        self._compress = self._make_compressor(self.path, self._compression, zstd_level, self._chunk_size)
         try:
             self._stream: BufferedWriter = open(self.path, "wb")  # noqa: SIM115
         except OSError as exc:
@@ -143,14 +165,15 @@ class McapRecorder:
 
     # ------------------------------------------------------------------ setup
     @staticmethod
-    def _make_compressor(path: Path, name: str, level: int) -> Any:
+    def _make_compressor(path: Path, name: str, level: int, chunk_size: int) -> Any:
         if name == "zstd":
             try:
                 import zstandard
             except ImportError as exc:
                 raise RecordingError(path=path, reason="zstd compression needs 'zstandard'") from exc
             # one compressor per file: its context (hash tables, window) is reused chunk after chunk
-            return zstandard.ZstdCompressor(level=_zstd_level(path, level)).compress
+            params = zstd_parameters(zstandard, _zstd_level(path, level), chunk_size)
+            return zstandard.ZstdCompressor(compression_params=params).compress
         if name == "lz4":
             try:
                 import lz4.frame
