@@ -236,6 +236,65 @@ def _records(path: Path) -> list[Any]:
     return out
 
 
+def _zstd_alone(samples: np.ndarray, names: list[str], levels: list[int], rounds: int,
+                tmp: Path) -> list[dict[str, object]]:
+    """The compressor alone on a recording's chunks: each level plain and with the recorder's parameters.
+
+    The chunks are the uncompressed records of ``samples`` as the recorder lays them out (a
+    ``none`` recording, default chunk size). Per round, each compressor compresses every chunk
+    once, plain and ours in alternating order, so that both see the same load; the figure is
+    the median, over rounds, of ours ÷ plain (CPU time), with each one's median µs per sample.
+    """
+    import zstandard
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    from puncture_rt.recording import writer
+
+    p = tmp / "chunks.mcap"
+    _writer_us(samples, names, 2048, "none", p)
+    with open(p, "rb") as f:
+        chunks = [bytes(r.data) for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    chunk_size = int(_param_default(McapRecorder, "chunk_size"))
+    n = len(samples)
+
+    def cpu_us(compress: Any) -> tuple[float, int]:
+        c0 = time.process_time_ns()
+        size = sum(len(compress(c)) for c in chunks)
+        return (time.process_time_ns() - c0) / 1e3 / n, size
+
+    rows: list[dict[str, object]] = []
+    for level in levels:
+        plain = zstandard.ZstdCompressor(level=level).compress  # what the writer used before
+        params = writer.zstd_parameters(zstandard, level, chunk_size)
+        ours = zstandard.ZstdCompressor(compression_params=params).compress
+        cpu_us(plain), cpu_us(ours)  # warm-up (the contexts' tables)
+        tp, to, ratio = [], [], []
+        for r in range(rounds):
+            pair = (plain, ours) if r % 2 == 0 else (ours, plain)
+            (a, sa), (b, sb) = cpu_us(pair[0]), cpu_us(pair[1])
+            (x, size_plain), (y, size_ours) = ((a, sa), (b, sb)) if r % 2 == 0 else ((b, sb), (a, sa))
+            tp.append(x)
+            to.append(y)
+            ratio.append(y / x)
+        rows.append({"level": level, "hash_log_plain": zstandard.ZstdCompressionParameters.from_level(
+                         level, source_size=chunk_size).hash_log, "hash_log_ours": params.hash_log,
+                     "plain_cpu_us_per_sample_median": statistics.median(tp),
+                     "ours_cpu_us_per_sample_median": statistics.median(to),
+                     "cpu_ratio_median": statistics.median(ratio),
+                     "cpu_ratio_quartiles": statistics.quantiles(ratio, n=4) if rounds > 1 else None,
+                     "plain_bytes_per_sample": size_plain / n, "ours_bytes_per_sample": size_ours / n,
+                     "size_ratio": size_ours / size_plain})
+    return rows
+
+
+def _param_default(fn: Any, name: str) -> Any:
+    """The default of parameter ``name`` of ``fn``."""
+    import inspect
+
+    return inspect.signature(fn).parameters[name].default
+
+
 def _default_level(recorder: Any) -> int | None:
     """The ``zstd_level`` a recorder class uses when none is given (None: it has no such argument)."""
     import inspect
@@ -254,6 +313,9 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--markdown", action="store_true", help="also print README rows (stderr)")
     ap.add_argument("--baseline", metavar="REV", help="also measure the writer at this git revision, side by side")
+    ap.add_argument("--zstd-alone", type=int, metavar="ROUNDS", default=0,
+                    help="also time the compressor alone on the recording's chunks, each zstd level of "
+                         "--compressions plain and with the recorder's parameters, ROUNDS interleaved rounds")
     args = ap.parse_args()
     load_start = os.getloadavg()[0]
     samples, names = _samples(args.samples)
@@ -302,6 +364,10 @@ def main() -> int:
                         "writer_cpu_speedup": bw / float(row["writer_cpu_us_per_sample_median"]),  # type: ignore[arg-type]
                         "io_path_cpu_speedup": bio / float(row["io_path_cpu_us_per_sample_median"])}  # type: ignore[arg-type]
                 results.append(row)
+        default = int(_param_default(McapRecorder, "zstd_level"))
+        levels = sorted({int(_recorder_kw(c).get("zstd_level", default)) for c in args.compressions
+                         if c.startswith("zstd")}, reverse=True)
+        alone = _zstd_alone(samples, names, levels, args.zstd_alone, Path(tmp)) if args.zstd_alone else None
     zstd = [r for r in results if r["compression"] == "zstd"]  # the default level: what a run records
     blocks = " ".join(str(b) for b in args.blocks)
     from puncture_rt import jit
@@ -312,6 +378,7 @@ def main() -> int:
            **({"baseline_zstd_level_default": _default_level(base.recorder)} if base is not None else {}),
            "loadavg_1min_start": load_start, "loadavg_1min": os.getloadavg()[0], "nproc": os.cpu_count(),
            "results": results,
+           **({"zstd_alone": alone} if alone is not None else {}),
            "target_us_per_sample": TARGET_US,
            "target_met_zstd_io_path_all_blocks": all(float(r["io_path_us_per_sample_median"]) <= TARGET_US  # type: ignore[arg-type]
                                                      for r in zstd) if zstd else None,
