@@ -139,3 +139,32 @@ def test_a_ring_larger_than_the_free_shared_memory_is_a_one_line_error(monkeypat
         R.SharedRing.create(1 << 16)
     assert "loop.ring_capacity" in str(info.value) and "\n" not in str(info.value)
     assert not [n for n in os.listdir("/dev/shm") if n.startswith(R.SEGMENT_PREFIX + str(os.getpid()))]
+
+
+def test_read_samples_copies_at_every_wrap_offset_and_empty_reads(ring: R.SharedRing) -> None:
+    """Blocks of 1..97 across the ring's end are the records emitted, copies the ring may reuse;
+    an empty read is an empty SAMPLE_DTYPE block, a new object each time."""
+    consumer = R.SharedRing.attach(ring.spec)
+    try:
+        e0, e1 = consumer.read_samples(), consumer.read_samples()
+        assert len(e0) == 0 and e0.dtype == SAMPLE_DTYPE and e0 is not e1
+        i = j = 0
+        kept = []
+        for size in [*range(1, 98), *range(97, 0, -1)] * 3:
+            for _ in range(size):
+                ring.emit(_rec(i))
+                i += 1
+            block = consumer.read_samples(max(1, size - 3))
+            kept.append((j, block))
+            j += len(block)
+            rest = consumer.read_samples()
+            kept.append((j, rest))
+            j += len(rest)
+        assert j == i and ring.drops == 0
+        for start, block in kept:  # every block still holds what it was read as: a copy
+            assert block.flags.writeable
+            assert block["seq"].tolist() == list(range(start, start + len(block)))
+            if len(block):
+                assert tuple(block[-1].tolist()) == _rec(start + len(block) - 1)
+    finally:
+        consumer.close()
