@@ -75,7 +75,7 @@ def _zstd_level(path: Path, level: Any) -> int:
     return value
 
 
-#: the largest ``hash_log`` the recorder gives zstd's fast strategy (levels 1 and below); see
+#: the largest ``hash_log`` the recorder gives zstd's fast strategy (levels 2 and below); see
 #: :func:`zstd_parameters`
 ZSTD_FAST_HASH_LOG = 11
 
@@ -84,11 +84,12 @@ def zstd_parameters(zstandard: Any, level: int, chunk_size: int) -> Any:
     """The zstd compression parameters of ``level`` for chunks of ``chunk_size`` bytes.
 
     Those of the level (``ZstdCompressionParameters.from_level``), except that on zstd's
-    fast strategy (every level ≤ 1, the default −3 among them) the hash table has at most
-    2**:data:`ZSTD_FAST_HASH_LOG` entries (8 KiB, instead of the level's 2**13 or 2**14):
-    on recorded samples that takes 5–10 % less CPU for files within 1 % of the size
-    (docs/recording.md, "Compression parameters"). The frames are standard zstd frames,
-    with the content size in their header, as with a plain level.
+    fast strategy (every level ≤ 2, the default −3 among them) the hash table has at most
+    2**:data:`ZSTD_FAST_HASH_LOG` entries (8 KiB, instead of the level's 2**13 to 2**16):
+    on recorded samples that takes 4–8 % less zstd CPU (a third less at level 2) for
+    files within 1 % of the size (docs/recording.md, "Compression parameters"). The
+    frames are standard zstd frames, with the content size in their header, as with a
+    plain level; with the cap lifted, a full chunk compresses to the plain level's bytes.
     """
     params = zstandard.ZstdCompressionParameters.from_level(level, source_size=chunk_size)
     if params.strategy == 1 and params.hash_log > ZSTD_FAST_HASH_LOG:  # ZSTD_fast
@@ -122,7 +123,8 @@ class McapRecorder:
         zstd compression level, -131072 … 22 (``[recording] zstd_level``). Default -3, the
         mcap C++ writer's "Fast" preset: on recorded samples about a third less CPU than
         level 1 (its default preset) for files about 5 % larger; docs/recording.md has
-        every level's size and cost. Any level gives standard zstd frames.
+        every level's size and cost. Any level gives standard zstd frames; the fast
+        levels (≤ 2) with a smaller hash table than zstd's own (:func:`zstd_parameters`).
 
     Raises
     ------
