@@ -75,6 +75,29 @@ def _zstd_level(path: Path, level: Any) -> int:
     return value
 
 
+#: the largest ``hash_log`` the recorder gives zstd's fast strategy (levels 2 and below); see
+#: :func:`zstd_parameters`
+ZSTD_FAST_HASH_LOG = 11
+
+
+def zstd_parameters(zstandard: Any, level: int, chunk_size: int) -> Any:
+    """The zstd compression parameters of ``level`` for chunks of ``chunk_size`` bytes.
+
+    Those of the level (``ZstdCompressionParameters.from_level``), except that on zstd's
+    fast strategy (every level ≤ 2, the default −3 among them) the hash table has at most
+    2**:data:`ZSTD_FAST_HASH_LOG` entries (8 KiB, instead of the level's 2**13 to 2**16):
+    on recorded samples that takes 4–8 % less zstd CPU (a third less at level 2) for
+    files within 1 % of the size (docs/recording.md, "Compression parameters"). The
+    frames are standard zstd frames, with the content size in their header, as with a
+    plain level; with the cap lifted, a full chunk compresses to the plain level's bytes.
+    """
+    params = zstandard.ZstdCompressionParameters.from_level(level, source_size=chunk_size)
+    if params.strategy == 1 and params.hash_log > ZSTD_FAST_HASH_LOG:  # ZSTD_fast
+        params = zstandard.ZstdCompressionParameters.from_level(level, source_size=chunk_size,
+                                                                 hash_log=ZSTD_FAST_HASH_LOG)
+    return params
+
+
 def _compression_name(compression: Compression | str) -> str:
     value = Compression(compression)
     return "" if value is Compression.NONE else value.value
@@ -100,7 +123,8 @@ class McapRecorder:
         zstd compression level, -131072 … 22 (``[recording] zstd_level``). Default -3, the
         mcap C++ writer's "Fast" preset: on recorded samples about a third less CPU than
         level 1 (its default preset) for files about 5 % larger; docs/recording.md has
-        every level's size and cost. Any level gives standard zstd frames.
+        every level's size and cost. Any level gives standard zstd frames; the fast
+        levels (≤ 2) with a smaller hash table than zstd's own (:func:`zstd_parameters`).
 
     Raises
     ------
@@ -121,8 +145,8 @@ class McapRecorder:
         self.path = Path(path)
         self.t0_ns: int = time.time_ns() if t0_ns is None else int(t0_ns)
         self._compression = _compression_name(compression)
-        self._compress = self._make_compressor(self.path, self._compression, zstd_level)
         self._chunk_size = max(int(chunk_size), 1024)
+        self._compress = self._make_compressor(self.path, self._compression, zstd_level, self._chunk_size)
         try:
             self._stream: BufferedWriter = open(self.path, "wb")  # noqa: SIM115
         except OSError as exc:
@@ -143,14 +167,15 @@ class McapRecorder:
 
     # ------------------------------------------------------------------ setup
     @staticmethod
-    def _make_compressor(path: Path, name: str, level: int) -> Any:
+    def _make_compressor(path: Path, name: str, level: int, chunk_size: int) -> Any:
         if name == "zstd":
             try:
                 import zstandard
             except ImportError as exc:
                 raise RecordingError(path=path, reason="zstd compression needs 'zstandard'") from exc
             # one compressor per file: its context (hash tables, window) is reused chunk after chunk
-            return zstandard.ZstdCompressor(level=_zstd_level(path, level)).compress
+            params = zstd_parameters(zstandard, _zstd_level(path, level), chunk_size)
+            return zstandard.ZstdCompressor(compression_params=params).compress
         if name == "lz4":
             try:
                 import lz4.frame
