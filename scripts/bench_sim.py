@@ -23,8 +23,11 @@ ratios compare runs under the same load:
   the JIT subprocess with an empty, fresh ``NUMBA_CACHE_DIR``; its time from start to
   the first finished simulate minus the warm JIT one's, i.e. what compiling costs once
   (the ahead-of-time build's own compile time, recorded when it was built, is
-  ``aot_build_compile_s``). Each run's ``import_parts_s`` splits its import. The
-  interpreted path's import + first call is given for reference.
+  ``aot_build_compile_s``). Each run's ``import_parts_s`` splits its import; its
+  ``bytecode`` says how many of the package's modules loaded a fresh ``.pyc`` (the rest
+  were compiled from source, as under ``PYTHONDONTWRITEBYTECODE`` with no byte-compiled
+  tree; the ahead-of-time build writes it). The interpreted path's import + first call
+  is given for reference.
 * ``throughput`` (``--throughput``): a batch of whole paper-cosine runs without
   recording on the sweep runner (:class:`puncture_rt.sweep.runner.LocalRunner`,
   ``--workers``, default 2), in simulated s per wall s. ``cold_pool`` (1 run per worker)
@@ -240,13 +243,32 @@ def child_startup(cfg_path: str, duration_s: float) -> dict[str, Any]:
     r = simulate(cfg, duration_s=0.2, keep_samples=False, block=False)
     calls["simulate_tick_by_tick_us_per_tick"] = 1e6 * (time.perf_counter() - t4) / max(1, r.summary.ticks)
     return {"jit": jit.describe(), "numba_cache_dir": os.environ.get("NUMBA_CACHE_DIR"), "calls_us": calls,
-            "import_s": t_import - _T0, "import_parts_s": {"numpy": t_numpy - _T0, "numba": t_numba - t_numpy,
+            "bytecode": _bytecode(), "import_s": t_import - _T0, "import_parts_s": {"numpy": t_numpy - _T0, "numba": t_numba - t_numpy,
                                                            "puncture_rt.jit (JIT: its probe; AOT: key + load)":
                                                            t_jit - t_numba,
                                                            "the rest of puncture_rt": t_import - t_jit},
             "load_config_s": t1 - t_import, "first_simulate_s": first,
             "second_simulate_s": second, "start_to_first_done_s": t2 - _T0,
             "import_plus_first_call_s": (t_import - _T0) + (first - second)}
+
+
+def _bytecode() -> dict[str, int]:
+    """Of the package's modules this process imported, how many had a fresh ``.pyc`` to load.
+
+    The others were compiled from source at import (an editable install under
+    ``PYTHONDONTWRITEBYTECODE`` with no byte-compiled tree: ``python -m puncture_rt._aot
+    build`` writes it); the start-up figures depend on it, so the JSON says which it was.
+    """
+    mods = [m for name, m in list(sys.modules.items()) if name.startswith("puncture_rt") and m is not None
+            and getattr(m, "__file__", "") and str(m.__file__).endswith(".py")]
+    fresh = 0
+    for m in mods:
+        cached = getattr(m, "__cached__", None)
+        try:
+            fresh += bool(cached) and os.stat(cached).st_mtime >= os.stat(str(m.__file__)).st_mtime
+        except OSError:
+            pass
+    return {"modules": len(mods), "from_fresh_pyc": fresh}
 
 
 def child_throughput(cfg_path: str, controller: str | None, max_runs: int, workers: int,
@@ -344,6 +366,9 @@ def _parts_median(runs: list[dict[str, Any]]) -> dict[str, float]:
     extra = [r["first_simulate_s"] - r["second_simulate_s"] for r in runs if "first_simulate_s" in r]
     if extra:
         out["first call minus second"] = statistics.median(extra)
+    load = [r["load_config_s"] for r in runs if "load_config_s" in r]
+    if load:  # beside the figure, not in it: the config's load and validation between import and first call
+        out["load config (not in the figure)"] = statistics.median(load)
     return out
 
 

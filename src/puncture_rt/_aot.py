@@ -402,7 +402,22 @@ def main(argv: list[str] | None = None) -> int:
         print(f"puncture-rt: the ahead-of-time kernels were not built: {exc}", file=sys.stderr)
         return 1
     print(f"puncture-rt: ahead-of-time kernels: {path.name} ({time.perf_counter() - t0:.1f} s)", file=sys.stderr)
+    byte_compile()
     return 0
+
+
+def byte_compile() -> None:
+    """Write the package's bytecode (``__pycache__/*.pyc``), as a non-editable ``pip install`` does.
+
+    The same ahead-of-time idea as the kernels, for the Python modules: an editable
+    install has none, and where ``PYTHONDONTWRITEBYTECODE`` is set (CI runners, shared
+    hosts) every start compiled the ~50 modules of a first ``simulate`` from source, about
+    a quarter of the warm start-up. Only missing or stale files are written; a stale one
+    is harmless, as Python checks each against its source's mtime and size.
+    """
+    import compileall
+
+    compileall.compile_dir(PACKAGE_DIR, quiet=1)
 
 
 if __name__ == "__main__":

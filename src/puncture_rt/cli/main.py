@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import typer
 
-from puncture_rt import __version__
 from puncture_rt.cli import analyze_cmd, config_cmd, replay_cmd
 from puncture_rt.cli.reproduce_cmd import reproduce_cmd
 from puncture_rt.cli.run_cmd import latency_test_cmd, run_cmd
@@ -38,6 +37,8 @@ app.command("reproduce")(reproduce_cmd)
 
 def _version(value: bool) -> None:
     if value:
+        from puncture_rt import __version__  # a metadata lookup: only --version needs it
+
         print(__version__)
         raise typer.Exit()
 

@@ -28,7 +28,6 @@ from contextlib import contextmanager
 from types import FrameType
 from typing import Any, Protocol
 
-from puncture_rt import __version__
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig
 from puncture_rt.loop.body import LoopBody
@@ -105,6 +104,8 @@ def run_metadata(cfg: LoadedConfig, controller: ControllerName, clock: str,
     ``extra`` always has ``clock`` and ``version``; the caller adds the rest
     (``start_time_ns``, ``rate_hz``, ...).
     """
+    from puncture_rt import __version__  # a metadata lookup: only a run that records needs it
+
     resolved = cfg.to_dict()
     resolved["run"]["controller"] = controller.value
     return resolved, {"clock": clock, "version": __version__, **extra}

@@ -18,7 +18,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -30,6 +30,9 @@ from puncture_rt.loop.sinks import BlockSink
 from puncture_rt.loop.summary import RunSummary
 from puncture_rt.loop.wiring import build_body
 from puncture_rt.recording.schema import SAMPLE_DTYPE
+
+if TYPE_CHECKING:
+    from puncture_rt.recording.writer import McapRecorder
 
 Progress = Callable[[int, int], None]
 
@@ -279,8 +282,6 @@ def simulate(
     SimResult
         ``summary`` is the typed :class:`~puncture_rt.loop.summary.RunSummary`.
     """
-    from puncture_rt.recording.writer import McapRecorder
-
     run = cfg.run
     name = ControllerName(controller or run.controller)  # a plain string works too
     blocks: list[np.ndarray] = []
@@ -288,6 +289,8 @@ def simulate(
     recorder: McapRecorder | None = None
     t0_wall_ns = time.time_ns()
     if out_path is not None:
+        from puncture_rt.recording.writer import McapRecorder  # the MCAP writer: only a recording needs it
+
         recorder = McapRecorder(out_path, t0_ns=t0_wall_ns, compression=run.recording.compression,
                                 chunk_size=run.recording.chunk_size_bytes, zstd_level=run.recording.zstd_level)
 
