@@ -15,7 +15,6 @@ from typing import Any
 import typer
 from rich.console import Console
 from rich.markup import escape
-from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
 from puncture_rt.errors import PunctureError, UsageError
 
@@ -57,6 +56,8 @@ def print_json(obj: Any) -> None:
 @contextmanager
 def progress_bar(description: str, *, total: int) -> Iterator[Any]:
     """A rich progress bar on stderr; yields ``update(done, total)``."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn  # long jobs only, not --help
+
     prog = Progress(TextColumn("[progress.description]{task.description}"), BarColumn(),
                     TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(),
                     console=err_console, transient=True)

@@ -119,7 +119,9 @@ def simulate_cmd(
         check_output(out, option="--out", force=force, create=True,
                      inputs=[config, None if cfg.rig_source == EMBEDDED else cfg.rig_source])
         total_s = duration if duration is not None else cfg.run.scenario.duration_s
-        if jit.ENABLED:  # so that the real-time factor below is the simulation's, not the compiler's
+        # so that the real-time factor below is the simulation's, not the compiler's (the
+        # ahead-of-time kernels are machine code already: nothing to compile or load)
+        if jit.ENABLED and not jit.describe()["aot"]:
             with err_console.status("loading the compiled hot path (the very first run compiles it, once)"):
                 warm_up()
         with progress_bar("simulating", total=int(total_s * cfg.run.rate_hz)) as update:
