@@ -395,6 +395,7 @@ def main(argv: list[str] | None = None) -> int:
                           "module": getattr(mod, "__file__", None)}))
         return 0
     os.environ[ENV_VAR] = "0"  # the build compiles with the JIT
+    byte_compile()  # first: numba's JIT path starts faster with it too, should the kernels' build fail
     t0 = time.perf_counter()
     try:
         path = build(force="--force" in args, verbose="--verbose" in args)
@@ -402,7 +403,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"puncture-rt: the ahead-of-time kernels were not built: {exc}", file=sys.stderr)
         return 1
     print(f"puncture-rt: ahead-of-time kernels: {path.name} ({time.perf_counter() - t0:.1f} s)", file=sys.stderr)
-    byte_compile()
     return 0
 
 
