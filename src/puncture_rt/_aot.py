@@ -395,6 +395,7 @@ def main(argv: list[str] | None = None) -> int:
                           "module": getattr(mod, "__file__", None)}))
         return 0
     os.environ[ENV_VAR] = "0"  # the build compiles with the JIT
+    byte_compile()  # first: numba's JIT path starts faster with it too, should the kernels' build fail
     t0 = time.perf_counter()
     try:
         path = build(force="--force" in args, verbose="--verbose" in args)
@@ -403,6 +404,20 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     print(f"puncture-rt: ahead-of-time kernels: {path.name} ({time.perf_counter() - t0:.1f} s)", file=sys.stderr)
     return 0
+
+
+def byte_compile() -> None:
+    """Write the package's bytecode (``__pycache__/*.pyc``), as a non-editable ``pip install`` does.
+
+    The same ahead-of-time idea as the kernels, for the Python modules: an editable
+    install has none, and where ``PYTHONDONTWRITEBYTECODE`` is set (CI runners, shared
+    hosts) every start compiled the ~50 modules of a first ``simulate`` from source, about
+    a quarter of the warm start-up. Only missing or stale files are written; a stale one
+    is harmless, as Python checks each against its source's mtime and size.
+    """
+    import compileall
+
+    compileall.compile_dir(PACKAGE_DIR, quiet=1)
 
 
 if __name__ == "__main__":
