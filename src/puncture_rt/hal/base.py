@@ -110,6 +110,24 @@ class DaqBackend(ABC):
         """
         return Status.OK
 
+    def idle(self, until_ns: int) -> None:
+        """Background work in the loop's slack: called after a tick's work, before the wait for the next deadline.
+
+        The fixed-rate loop calls it once per tick when time is left before the next
+        deadline; lockstep clocks never do, so nothing may depend on it being called: work
+        done here must be work the per-cycle calls would otherwise do themselves (the
+        simulated DAQ draws its next noise block ahead). It runs on the loop thread, under
+        its rules: no I/O, no logging, no allocation, and it returns by ``until_ns`` (in
+        bounded pieces, so a late return is at most one piece late). Never raises. The
+        default has nothing to do (a hardware backend such as NI-DAQmx).
+
+        Parameters
+        ----------
+        until_ns
+            Return by this ``time.monotonic_ns()`` time, ns (the loop's next deadline).
+        """
+        return None
+
     def activate(self) -> Status:
         """Lifecycle hook (ros2_control's on_activate): start streaming; called after :meth:`open`.
 

@@ -135,6 +135,7 @@ class LoopBody:
         self._raw_mv: memoryview = self._raw.data   # what the sinks copy from (no buffer export per tick)
         self._arena_buf: Any = arena.buf if arena is not None else None
         self._sim_tick: Any = None  # sim_tick's entry point (set with the arena, _load_phase)
+        self._noise_offs: dict[int, int] = {}  # id → arena offset of the DAQ's four noise containers (_place)
         self._load_phase(0)
 
     @property
@@ -250,7 +251,7 @@ class LoopBody:
                 why, detail, applied, u = self._sim_tick(self._arena_buf, self._offs, seq, t_ns, lateness_ns, missed,
                                                          code)
                 if why == EXIT_NOISE:
-                    self._backend.refill()
+                    self._next_noise()
                     why, detail, applied, u = self._sim_tick(self._arena_buf, self._offs, seq, t_ns, lateness_ns,
                                                              missed, code)
                 rig = self._hw
@@ -408,7 +409,23 @@ class LoopBody:
                 return False
             offs[2 * c] = o
             offs[2 * c + 1] = len(buf)
+        # the DAQ's two noise pairs change places at every refill: where each one starts
+        noise_offs = {id(buf): ar.offset(buf) for buf in backend.noise_blocks}
+        if min(noise_offs.values()) < 0:
+            return False
+        self._noise_offs = noise_offs
         return True
+
+    def _next_noise(self) -> None:
+        """The kernel found the noise block used up: the DAQ's next one becomes current
+        (:meth:`SimDaq.refill <puncture_rt.hal.sim.daq.SimDaq.refill>`: drawn ahead in the
+        loop's slack, or now), and the tick table points at its pair (two stores)."""
+        backend = self._backend
+        backend.refill()
+        offs = self._offs
+        noise_offs = self._noise_offs
+        offs[2 * C_NOISE_F] = noise_offs[id(backend.noise_f)]
+        offs[2 * C_NOISE_X] = noise_offs[id(backend.noise_x)]
 
     def _output(self, seq: int, t_ns: int, lateness_ns: int, status: Status, state: State, u_raw: float,
                 limited: bool, xr: float, fr: float, written: Status | None = None) -> State:
@@ -498,7 +515,6 @@ class LoopBody:
         """
         sink = self._block_sink
         rig = self._hw
-        daq = rig.backend
         done = 0
         out = self._out
         running = int(State.RUNNING)
@@ -514,7 +530,7 @@ class LoopBody:
             if why == EXIT_DONE:
                 break
             if why == EXIT_NOISE:
-                daq.refill()
+                self._next_noise()
                 continue
             if why == EXIT_CORE or why == EXIT_WRITE:
                 seq = seq0 + done

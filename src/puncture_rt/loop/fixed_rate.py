@@ -24,6 +24,12 @@ Overrun policies (:class:`~puncture_rt.config.run.OverrunPolicy`):
     clock drift does not accumulate. The tick's time is the sample's time on the DAQ clock,
     ``k·period`` since the first edge, so a run lasts a whole number of hardware periods.
 
+Slack: with an ``idle`` function (``DaqBackend.idle``: the simulated DAQ draws its next
+noise block ahead), the clock calls ``idle(deadline)`` after each tick, when the next
+deadline (or, hardware-paced, the next edge's estimate) is still ahead, before it sleeps
+or spins; the time spent there is counted (``idle_*`` in the summary), and so are the
+calls that returned after the deadline.
+
 Also here: :class:`TimingStats` (lateness percentiles) and :class:`PartTimer` (cheap
 per-part ``perf_counter_ns`` stamps around read, control, write and hand-off).
 """
@@ -62,7 +68,8 @@ class TimingStats:
         Ticks kept for percentiles (preallocated; older ticks are overwritten).
     """
 
-    __slots__ = ("lateness", "capacity", "n", "max_ns", "missed", "late_ticks", "pace_errors", "skips", "_skips_max")
+    __slots__ = ("lateness", "capacity", "n", "max_ns", "missed", "late_ticks", "pace_errors", "skips", "_skips_max",
+                 "idle_calls", "idle_ns", "idle_max_ns", "idle_late")
 
     def __init__(self, capacity: int) -> None:
         self.capacity = max(int(capacity), 1)
@@ -74,6 +81,19 @@ class TimingStats:
         self.pace_errors = 0
         self.skips: list[tuple[int, int]] = []
         self._skips_max = 100_000
+        self.idle_calls = 0    # idle() calls in the slack
+        self.idle_ns = 0       # time spent in them, ns
+        self.idle_max_ns = 0
+        self.idle_late = 0     # calls that returned after the deadline they were given
+
+    def add_idle(self, dt_ns: int, late: bool) -> None:
+        """Record one ``idle()`` call that took ``dt_ns`` (``late``: it returned past its deadline)."""
+        self.idle_calls += 1
+        self.idle_ns += dt_ns
+        if dt_ns > self.idle_max_ns:
+            self.idle_max_ns = dt_ns
+        if late:
+            self.idle_late += 1
 
     def add_skip(self, k: int, n: int) -> None:
         """Record that deadlines k..k+n−1 were skipped."""
@@ -86,10 +106,12 @@ class TimingStats:
         return sum(max(0, min(k + n, k1) - max(k, k0)) for k, n in self.skips)
 
     def summary(self) -> dict[str, Any]:
-        """Lateness percentiles p50/p99/p99.9 and max (µs), ticks, missed periods, late ticks."""
+        """Lateness percentiles p50/p99/p99.9 and max (µs), ticks, missed periods, late ticks, the slack's idle calls."""
         n = min(self.n, self.capacity)
         out: dict[str, Any] = {"ticks": self.n, "missed_periods": self.missed, "late_ticks": self.late_ticks,
-                               "pace_errors": self.pace_errors, "lateness_max_us": self.max_ns / 1e3}
+                               "pace_errors": self.pace_errors, "lateness_max_us": self.max_ns / 1e3,
+                               "idle_calls": self.idle_calls, "idle_total_ms": self.idle_ns / 1e6,
+                               "idle_max_us": self.idle_max_ns / 1e3, "idle_late_calls": self.idle_late}
         if n:
             a = np.frombuffer(self.lateness, dtype=np.int64, count=n)
             p = np.percentile(a, [50.0, 99.0, 99.9])
@@ -119,11 +141,15 @@ class FixedRateClock:
         (``DaqBackend.missed_clocks``); None: the backend reports none.
     max_backlog
         ``catch_up`` skips a backlog longer than this many periods.
+    idle
+        Background work for the slack (``DaqBackend.idle``): called with the next
+        deadline (``time.monotonic_ns()`` time) when it is still ahead; None: none.
     """
 
     def __init__(self, period_ns: int, *, policy: OverrunPolicy = OverrunPolicy.SKIP, busy_wait_ns: int = 150_000,
                  stats_capacity: int = 1 << 20, pace: Callable[[], Status] | None = None,
-                 max_backlog: int = 1000, pace_missed: Callable[[], int] | None = None) -> None:
+                 max_backlog: int = 1000, pace_missed: Callable[[], int] | None = None,
+                 idle: Callable[[int], None] | None = None) -> None:
         if period_ns <= 0:
             raise ValueError(f"period_ns must be positive, got {period_ns}")
         if policy is OverrunPolicy.HARDWARE_PACED and pace is None:
@@ -134,6 +160,7 @@ class FixedRateClock:
         self.pace = pace
         self.pace_missed = pace_missed
         self.max_backlog = int(max_backlog)
+        self.idle = idle
         self.stats = TimingStats(stats_capacity)
         self.t0_ns = 0
         self.ticks = 0
@@ -164,6 +191,7 @@ class FixedRateClock:
         paced = self.policy is OverrunPolicy.HARDWARE_PACED
         pace = self.pace
         pace_missed = self.pace_missed
+        idle = self.idle
         win_min = 1 << 62
         win_n = 0
         backlog = self.max_backlog
@@ -174,6 +202,13 @@ class FixedRateClock:
         seq = 0
         while seq < limit:
             if paced:
+                if idle is not None and seq:
+                    edge = t0 + k * period  # the next edge's estimate on the grid
+                    t_i = mono()
+                    if t_i < edge:
+                        idle(edge)
+                        t_e = mono()
+                        st.add_idle(t_e - t_i, t_e > edge)
                 ok = pace() is Status.OK  # type: ignore[misc]
                 now = mono()
                 missed = pace_missed() if pace_missed is not None else 0
@@ -203,6 +238,11 @@ class FixedRateClock:
             else:
                 deadline = t0 + k * period
                 now = mono()
+                if idle is not None and now < deadline:  # the slack: after the tick's work, before the wait
+                    idle(deadline)
+                    t_e = mono()
+                    st.add_idle(t_e - now, t_e > deadline)
+                    now = t_e
                 rem = deadline - now
                 if rem > busy:
                     sleep((rem - busy) * 1e-9)

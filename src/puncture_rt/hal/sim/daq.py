@@ -27,15 +27,21 @@ The per-read and per-write arithmetic are the kernels :func:`daq_read` and
 :func:`daq_write` (:mod:`puncture_rt.jit`) over :attr:`SimDaq.state` (indices ``D_*``,
 the two delay rings at their end, the noise index at ``NOISE_I``), :attr:`SimDaq.params`
 (``DP_*``, with the drivers' calibration blocks) and the plant's containers. The noise
-stays numpy's: :attr:`SimDaq.noise_f` and :attr:`SimDaq.noise_x` hold ``NOISE_BLOCK``
-pre-drawn normals, refilled in place, in Python, by the same Generator calls in the same
-order as always, before a read that would run past the block. The injected faults are
-applied in Python after the kernel; :attr:`SimDaq.fast_ok` says none is injected.
+stays numpy's: :attr:`SimDaq.noise_f` and :attr:`SimDaq.noise_x` hold the current block of
+``NOISE_BLOCK`` pre-drawn normals. A second pair holds the next block, drawn ahead from the
+same Generator in the same order (force block, then position block, block after block),
+in pieces of ``NOISE_PIECE`` normals, by :meth:`SimDaq.idle`, which the fixed-rate loop
+calls in its slack. When a read would run past the block, :meth:`SimDaq.refill` draws
+whatever of the next block is still missing (all of it in lockstep, where there is no
+slack) and swaps the pairs: so the stream, and every sample, is the same however the
+drawing was split. The injected faults are applied in Python after the kernel;
+:attr:`SimDaq.fast_ok` says none is injected.
 """
 
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
@@ -53,11 +59,17 @@ from puncture_rt.hal.rig import rig_command, rig_convert, rig_to_daq
 from puncture_rt.hal.sim.physics import S_F, S_X, Plant, plant_run, plant_set_input
 from puncture_rt.jit import FloatBuf, njit
 
-__all__ = ["AIN_ALARM", "AIN_FORCE_V", "AIN_POSITION_V", "AIN_SIZE", "AIN_T_NS", "NOISE_BLOCK", "NOISE_I",
+__all__ = ["AIN_ALARM", "AIN_FORCE_V", "AIN_POSITION_V", "AIN_SIZE", "AIN_T_NS", "NOISE_BLOCK", "NOISE_I", "NOISE_PIECE",
            "SimDaq", "daq_read", "daq_write", "sim_rig_read", "sim_rig_write"]
 
 #: Standard normals drawn per block and channel.
 NOISE_BLOCK: int = 4096
+#: Normals drawn per piece of the next block in :meth:`SimDaq.idle` (a few µs; divides NOISE_BLOCK).
+NOISE_PIECE: int = 256
+# normals of one block, both channels (force first): how far the next block is drawn runs 0.._BLOCK2
+_BLOCK2 = 2 * NOISE_BLOCK
+# first guess of a piece's cost, ns, until one is measured (SimDaq.idle)
+_PIECE_NS0 = 20_000
 
 # SimDaq.state indices (the delay rings follow at D_RING)
 D_T_NS = 0         # plant clock, ns (whole substeps, float)
@@ -98,6 +110,17 @@ DP_XDRV = DP_FDRV + FD_SIZE  # position-sensor calibration (drivers.PD_*)
 DP_SIZE = DP_XDRV + PD_SIZE
 
 _STATUS = (Status.OK, Status.ERROR)
+
+
+def _normals(rng: np.random.Generator, buf: FloatBuf, a: int, b: int, scale: float) -> None:
+    """``buf[a:b]`` ← the Generator's next ``b − a`` standard normals × ``scale``, in place (an array:
+    no temporary; the interpreted path's list: via one array of the piece)."""
+    if isinstance(buf, list):
+        buf[a:b] = (rng.standard_normal(b - a) * scale).tolist()
+    else:
+        v = buf[a:b]
+        rng.standard_normal(out=v)
+        v *= scale
 
 
 def _set_converter(pr: FloatBuf, o: int, range_V: float, bits: int) -> None:
@@ -250,7 +273,11 @@ class SimDaq(DaqBackend):
     state, params
         The DAQ's flat containers (``D_*``, ``DP_*``); never replaced.
     noise_f, noise_x
-        The current block of scaled normals, µN and µm (``NOISE_BLOCK`` each).
+        The current block of scaled normals, µN and µm (``NOISE_BLOCK`` each). They
+        change places with the spare pair (:attr:`noise_blocks`) at every :meth:`refill`.
+    refills, refills_waited
+        Blocks switched to since :meth:`reset`, and how many of them :meth:`refill`
+        still had to draw some of (the rest came from :meth:`idle`).
     last_write_V
         Last (quantized) output written, DAQ V.
     """
@@ -299,6 +326,12 @@ class SimDaq(DaqBackend):
         self.state: FloatBuf = jit.zeros(D_RING + nrf + nrx)
         self.noise_f: FloatBuf = jit.zeros(NOISE_BLOCK)
         self.noise_x: FloatBuf = jit.zeros(NOISE_BLOCK)
+        self._next_f: FloatBuf = jit.zeros(NOISE_BLOCK)   # the next block, drawn ahead (idle)
+        self._next_x: FloatBuf = jit.zeros(NOISE_BLOCK)
+        self._drawn = 0                 # normals of the next block drawn so far, 0.._BLOCK2 (force first)
+        self._piece_ns = _PIECE_NS0     # a piece's cost, ns (decaying maximum of the measured ones)
+        self.refills = 0
+        self.refills_waited = 0
         self._nf = float(phys.force_sensor.noise_rms)
         self._nx = float(phys.position_sensor.noise_rms)
         self._ain = jit.zeros(AIN_SIZE)
@@ -314,7 +347,12 @@ class SimDaq(DaqBackend):
         pr = self.params
         st[D_T_NS] = 0.0
         self._rng = np.random.default_rng(self.seed)
-        self.refill()
+        self._drawn = 0
+        self._draw(self.noise_f, self.noise_x, _BLOCK2)  # block 0, in place: the current pair stays current
+        self._drawn = 0                                    # the next block: not drawn yet
+        st[NOISE_I] = 0.0
+        self.refills = 0
+        self.refills_waited = 0
         ff = ph.f_contact_uN
         xf = ph.x_um
         st[D_FF] = ff
@@ -362,17 +400,72 @@ class SimDaq(DaqBackend):
         return self._fault is None
 
     # ------------------------------------------------------------------ helpers
+    def _draw(self, f: FloatBuf, x: FloatBuf, n: int) -> None:
+        """Draw the next ``n`` normals of a block into the pair (``f``, ``x``), from where it stands.
+
+        A block is the Generator's next ``NOISE_BLOCK`` normals × the force rms into ``f``,
+        then its next ``NOISE_BLOCK`` × the position rms into ``x`` (the order of every run
+        so far); ``self._drawn`` says how far the block is drawn. numpy's Generator gives
+        the same values drawn in pieces as in one call, so any split gives the same stream.
+        """
+        i = self._drawn
+        end = min(i + n, _BLOCK2)
+        while i < end:
+            if i < NOISE_BLOCK:
+                j = min(end, NOISE_BLOCK)
+                _normals(self._rng, f, i, j, self._nf)
+            else:
+                j = end
+                _normals(self._rng, x, i - NOISE_BLOCK, j - NOISE_BLOCK, self._nx)
+            i = j
+        self._drawn = end
+
+    def idle(self, until_ns: int) -> None:
+        """Draw the next noise block ahead, a piece (``NOISE_PIECE`` normals) at a time, while one fits.
+
+        A piece is started only when ``time.monotonic_ns()`` plus the cost of a piece (the
+        largest measured lately: the estimate decays by 1/16 at every call, so one piece
+        slowed by a host stall does not stop the drawing for good) is still before
+        ``until_ns``. Draws into the spare pair only; no I/O, no buffer allocated.
+
+        Parameters
+        ----------
+        until_ns
+            Return by this ``time.monotonic_ns()`` time, ns (the loop's next deadline).
+        """
+        if self._drawn >= _BLOCK2:
+            return
+        mono = time.monotonic_ns
+        est = self._piece_ns
+        est -= est >> 4
+        t = mono()
+        while t + est <= until_ns and self._drawn < _BLOCK2:
+            self._draw(self._next_f, self._next_x, NOISE_PIECE)
+            t2 = mono()
+            if t2 - t > est:
+                est = t2 - t
+            t = t2
+        self._piece_ns = est
+
     def refill(self) -> None:
-        """Draw the next noise block in place (force first, then position: the order of every run so far)."""
-        if isinstance(self.noise_f, list):
-            self.noise_f[:] = (self._rng.standard_normal(NOISE_BLOCK) * self._nf).tolist()
-            self.noise_x[:] = (self._rng.standard_normal(NOISE_BLOCK) * self._nx).tolist()
-        else:  # drawn in place: the same stream, no temporaries
-            self._rng.standard_normal(out=self.noise_f)
-            self.noise_f *= self._nf
-            self._rng.standard_normal(out=self.noise_x)
-            self.noise_x *= self._nx
+        """Make the next noise block current: draw what :meth:`idle` has not drawn of it, then swap the pairs.
+
+        The swap moves :attr:`noise_f` and :attr:`noise_x` to the other pair (O(1)); a
+        caller that holds their offsets (the loop body's tick table) points them anew.
+        """
+        if self._drawn < _BLOCK2:  # no slack, or not enough of it (lockstep: always): draw the rest now
+            self.refills_waited += 1
+            self._draw(self._next_f, self._next_x, _BLOCK2)
+        self.noise_f, self._next_f = self._next_f, self.noise_f
+        self.noise_x, self._next_x = self._next_x, self.noise_x
+        self._drawn = 0
+        self.refills += 1
         self.state[NOISE_I] = 0.0
+
+    @property
+    def noise_blocks(self) -> tuple[FloatBuf, FloatBuf, FloatBuf, FloatBuf]:
+        """Both pairs of noise containers: the current (force, position), then the spare pair."""
+        return self.noise_f, self.noise_x, self._next_f, self._next_x
 
     @property
     def t_ns(self) -> int:

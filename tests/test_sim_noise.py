@@ -1,0 +1,224 @@
+"""The simulated DAQ's noise drawn ahead in the loop's slack: the same stream, the same samples.
+
+``SimDaq.idle`` draws the next noise block in pieces into a spare pair; ``SimDaq.refill``
+draws whatever is missing at the block boundary and swaps the pairs. Whatever the split,
+the noise stream (and so every sample) must be the one drawn block by block in one call
+each, force then position, as every run so far: each test here compares against that.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from puncture_rt import jit
+from puncture_rt.config.controller import ControllerName
+from puncture_rt.config.loading import resolve
+from puncture_rt.config.rig import RigConfig
+from puncture_rt.config.run import SUPERVISOR_OFF_OVERRIDES
+from puncture_rt.hal.base import AIN_SIZE, DaqBackend
+from puncture_rt.hal.sim.daq import NOISE_BLOCK, NOISE_I, NOISE_PIECE, SimDaq
+from puncture_rt.loop.body import LoopBody
+from puncture_rt.loop.lockstep import simulate
+
+PERIOD_NS = 100_000
+SEED = 11
+QUIET = ["telemetry.enabled=false", *SUPERVISOR_OFF_OVERRIDES]
+
+
+def _reference_blocks(daq: SimDaq, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The first ``n`` noise blocks as every run so far drew them: one call per block and channel."""
+    rng = np.random.default_rng(daq.seed)
+    out = []
+    for _ in range(n):
+        f = rng.standard_normal(NOISE_BLOCK) * daq._nf
+        x = rng.standard_normal(NOISE_BLOCK) * daq._nx
+        out.append((f, x))
+    return out
+
+
+def test_generator_gives_the_same_values_in_pieces_as_in_one_call() -> None:
+    """The property the design rests on (numpy's Generator keeps no state between calls)."""
+    whole = np.random.default_rng(5).standard_normal(3 * NOISE_BLOCK)
+    rng = np.random.default_rng(5)
+    pieces = np.empty_like(whole)
+    i = 0
+    for n in (1, 7, NOISE_PIECE, 1000, 2 * NOISE_BLOCK, 3):
+        rng.standard_normal(out=pieces[i:i + n])
+        i += n
+    rng.standard_normal(out=pieces[i:])
+    assert np.array_equal(whole, pieces)
+
+
+def _sim_daq() -> SimDaq:
+    return SimDaq(RigConfig(), period_ns=PERIOD_NS, seed=SEED)
+
+
+#: pieces drawn ahead before read i: none (all at the boundary), a few (partly drawn), all of it
+PATTERNS = {
+    "synchronous": lambda i: 0,
+    "partial": lambda i: 1 if i % 700 == 0 else 0,
+    "ahead": lambda i: 2 * NOISE_BLOCK // NOISE_PIECE,
+    "irregular": lambda i: (i * 7919) % 5 if i % 3 == 0 else 0,
+}
+
+
+@pytest.mark.parametrize("pattern", list(PATTERNS))
+def test_noise_drawn_ahead_is_the_stream_drawn_in_one_call(pattern: str) -> None:
+    """Blocks drawn in any split equal the reference, and every read equals a synchronous DAQ's."""
+    plan = PATTERNS[pattern]
+    d, ref = _sim_daq(), _sim_daq()
+    n_blocks = 4
+    expect = _reference_blocks(d, n_blocks + 1)
+    seen = [(np.array(d.noise_f), np.array(d.noise_x))]
+    a, b = jit.zeros(AIN_SIZE), jit.zeros(AIN_SIZE)
+    for i in range(n_blocks * NOISE_BLOCK):
+        for _ in range(plan(i)):
+            d._draw(d._next_f, d._next_x, NOISE_PIECE)
+        if d.state[NOISE_I] >= NOISE_BLOCK:
+            d.refill()
+            seen.append((np.array(d.noise_f), np.array(d.noise_x)))
+        d.write(0.3 * math.sin(i * 1e-3))
+        ref.write(0.3 * math.sin(i * 1e-3))
+        d.read_buf((i + 1) * PERIOD_NS, a)
+        ref.read_buf((i + 1) * PERIOD_NS, b)
+        assert list(a) == list(b), i
+    assert len(seen) == n_blocks
+    for (f, x), (ef, ex) in zip(seen, expect):
+        assert np.array_equal(f, ef) and np.array_equal(x, ex)
+    assert d.refills == n_blocks - 1
+    if pattern in ("synchronous", "partial"):
+        assert d.refills_waited == n_blocks - 1  # each block was finished at its boundary
+    elif pattern == "ahead":
+        assert d.refills_waited == 0
+
+
+def test_refill_swaps_the_pairs_and_reset_keeps_the_current_one() -> None:
+    d = _sim_daq()
+    f0, x0, f1, x1 = d.noise_blocks
+    d.state[NOISE_I] = NOISE_BLOCK
+    d.refill()
+    assert d.noise_f is f1 and d.noise_x is x1 and d.noise_blocks[2] is f0 and d.state[NOISE_I] == 0.0
+    d.reset()  # block 0 again, into the pair that is current (a body's tick table stays right)
+    assert d.noise_f is f1 and np.array_equal(d.noise_f, _reference_blocks(d, 1)[0][0])
+    assert d.refills == 0
+
+
+def test_idle_keeps_to_its_deadline_and_finishes_the_block() -> None:
+    d = _sim_daq()
+    d.idle(time.monotonic_ns())  # no time left: nothing is drawn
+    assert d._drawn == 0
+    d.idle(time.monotonic_ns() + 10**10)  # ample time: the whole next block, then it returns
+    assert d._drawn == 2 * NOISE_BLOCK
+    assert 0 < d._piece_ns < 10**9
+    t = time.perf_counter_ns()
+    d.idle(time.monotonic_ns() + 10**10)  # nothing left to do: returns at once
+    assert time.perf_counter_ns() - t < 10**7
+    d.state[NOISE_I] = NOISE_BLOCK
+    d.refill()
+    assert d.refills_waited == 0 and np.array_equal(d.noise_x, _reference_blocks(d, 2)[1][1])
+
+
+def test_other_backends_inherit_a_no_op_idle() -> None:
+    assert SimDaq.idle is not DaqBackend.idle
+    assert DaqBackend.idle(_sim_daq(), 0) is None
+
+
+def _cfg(*extra: str):  # type: ignore[no-untyped-def]
+    return resolve("configs/paper-cosine.toml", overrides=["telemetry.enabled=false", "seed=3", *extra])
+
+
+@pytest.mark.parametrize("pattern", ["partial", "ahead", "idle"])
+def test_lockstep_samples_are_bit_identical_with_noise_drawn_ahead(pattern: str,
+                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """A lockstep run whose ticks draw noise ahead (tick by tick, in the compiled one-call tick or on
+    the interpreted path) gives exactly the samples of the plain block run (refills drawn whole)."""
+    cfg = _cfg()
+    ref = simulate(cfg, controller=ControllerName("aretdic"), duration_s=1.3)
+    tick = LoopBody.tick
+    refills: list[int] = []
+
+    def ticking(self: LoopBody, seq: int, t_ns: int, lateness_ns: int = 0, missed: int = 0):  # type: ignore[no-untyped-def]
+        d = self._backend
+        if pattern == "idle":
+            d.idle(time.monotonic_ns() + 20_000)
+        elif pattern == "ahead" or seq % 1500 == 0:
+            d._draw(d._next_f, d._next_x, NOISE_PIECE if pattern == "partial" else 2 * NOISE_BLOCK)
+        n = d.refills
+        state = tick(self, seq, t_ns, lateness_ns, missed)
+        if d.refills != n:
+            refills.append(d.refills_waited)
+        return state
+
+    monkeypatch.setattr(LoopBody, "tick", ticking)
+    got = simulate(cfg, controller=ControllerName("aretdic"), duration_s=1.3, block=False)
+    assert len(refills) >= 3  # 13 000 running ticks: the blocks ran out three times
+    if pattern == "ahead":
+        assert refills[-1] == 0  # every block was ready at the boundary
+    elif pattern == "partial":
+        assert refills[-1] == len(refills)  # each was finished at the boundary
+    assert got.samples.dtype == ref.samples.dtype and len(got.samples) == len(ref.samples)
+    assert got.samples.tobytes() == ref.samples.tobytes()
+    assert got.events == ref.events
+
+
+def test_run_samples_replay_bit_identically(tmp_path: Path, tolerant_rig: Path,
+                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    """`run` draws its noise ahead in the slack: replayed in lockstep on its own tick times
+    (refills drawn whole at the boundary), every sample comes out the same, bit for bit."""
+    from puncture_rt.loop.realtime import run
+    from puncture_rt.replay.resim import resimulate
+
+    drawn: list[int] = []
+    refill = SimDaq.refill
+
+    def counting(self: SimDaq) -> None:
+        drawn.append(self._drawn)
+        refill(self)
+
+    monkeypatch.setattr(SimDaq, "refill", counting)
+    out = tmp_path / "run.mcap"
+    cfg = resolve("configs/paper-cosine.toml", rig_path=tolerant_rig, overrides=QUIET)
+    s = run(cfg, controller=ControllerName("artdic"), duration_s=1.0, out_path=out, rt=False)
+    assert s.final_state == "finished", s.fault
+    assert s["timing"]["idle_calls"] > 0
+    assert drawn and max(drawn) > 0  # the loop drew ahead in its slack before a block ran out
+    monkeypatch.setattr(SimDaq, "refill", refill)
+    res = resimulate(out)
+    assert res.clock == "recorded ticks"
+    n = min(len(res.samples), len(res.recorded))
+    assert n > 0.9 * len(res.recorded) and n > NOISE_BLOCK + 100  # a refill inside
+    assert res.samples[:n].tobytes() == res.recorded[:n].tobytes()
+
+
+def test_fixed_rate_clock_calls_idle_in_the_slack_with_the_next_deadline() -> None:
+    """After each tick with time left, idle(deadline) of the next tick; never when the deadline has passed."""
+    from puncture_rt.config.run import OverrunPolicy
+    from puncture_rt.loop.fixed_rate import FixedRateClock
+
+    calls: list[tuple[int, int]] = []
+    starts: list[int] = []
+
+    def idle(until_ns: int) -> None:
+        calls.append((time.monotonic_ns(), until_ns))
+
+    clock = FixedRateClock(200_000, policy=OverrunPolicy.SKIP, busy_wait_ns=50_000, idle=idle)
+
+    def tick(seq: int, k: int, t_ns: int, late: int, missed: int) -> bool:
+        starts.append(k)
+        if seq == 20:
+            time.sleep(0.002)  # a tick far past its period: the next deadline has gone, no idle before it
+        return seq < 60
+
+    clock.run(tick)
+    period = clock.period_ns
+    given = {until for _, until in calls}
+    assert calls and all(now < until for now, until in calls)
+    assert all((until - clock.t0_ns) % period == 0 for until in given)  # always a deadline of the grid
+    assert clock.t0_ns + (starts[20] + 1) * period not in given  # passed during the slow tick: no idle for it
+    st = clock.stats.summary()
+    assert st["idle_calls"] == len(calls) and st["idle_late_calls"] >= 0
