@@ -192,6 +192,8 @@ def run_loop(rate_hz: float, duration_s: float, controller: str | None, out_dir:
                         "p999": t.get("lateness_p999_us"), "max": t.get("lateness_max_us"),
                         "mean": t.get("lateness_mean_us")},
         "ticks": t["ticks"], "missed_deadlines": t["missed_periods"], "late_ticks": t["late_ticks"],
+        # the backend's background work in the slack (DaqBackend.idle: the sim's next noise block)
+        "idle": {k: t.get(k) for k in ("idle_calls", "idle_total_ms", "idle_max_us", "idle_late_calls")},
         "missed_fraction": t["missed_periods"] / max(1, t["ticks"] + t["missed_periods"]),
         "tick_compute_us": times.get("tick"), "tick_compute_includes_part_stamps": parts,
         "parts_us": {k: v for k, v in times.items() if k != "tick"} if parts else None,

@@ -97,6 +97,19 @@ def test_noise_drawn_ahead_is_the_stream_drawn_in_one_call(pattern: str) -> None
         assert d.refills_waited == 0
 
 
+def test_interpreted_path_lists_get_the_same_stream() -> None:
+    """The interpreted path's containers are lists: drawn in pieces into them, the same block."""
+    d = _sim_daq()
+    d._next_f, d._next_x = [0.0] * NOISE_BLOCK, [0.0] * NOISE_BLOCK
+    for n in (NOISE_PIECE, 3 * NOISE_PIECE, 5, NOISE_BLOCK):
+        d._draw(d._next_f, d._next_x, n)
+    d.state[NOISE_I] = NOISE_BLOCK
+    d.refill()
+    assert isinstance(d.noise_f, list)
+    f, x = _reference_blocks(d, 2)[1]
+    assert np.array_equal(np.array(d.noise_f), f) and np.array_equal(np.array(d.noise_x), x)
+
+
 def test_refill_swaps_the_pairs_and_reset_keeps_the_current_one() -> None:
     d = _sim_daq()
     f0, x0, f1, x1 = d.noise_blocks
@@ -222,3 +235,55 @@ def test_fixed_rate_clock_calls_idle_in_the_slack_with_the_next_deadline() -> No
     assert clock.t0_ns + (starts[20] + 1) * period not in given  # passed during the slow tick: no idle for it
     st = clock.stats.summary()
     assert st["idle_calls"] == len(calls) and st["idle_late_calls"] >= 0
+
+
+def _latched_run(python_path: bool, monkeypatch: pytest.MonkeyPatch) -> tuple[np.ndarray, list[tuple[object, ...]]]:
+    """ARMED, RUNNING, a latched FAULT held for more than a noise block, RECOVER, ARMED, RUNNING again,
+    ticked one by one (``run --wait-for-start`` does this on the fixed-rate clock)."""
+    from puncture_rt.loop.lifecycle import Command, State
+    from puncture_rt.loop.sinks import BlockSink
+    from puncture_rt.loop.supervisor import Fault
+    from puncture_rt.loop.wiring import build_body
+
+    if python_path:
+        place = LoopBody._place
+
+        def no_arena(self: LoopBody) -> bool:
+            place(self)
+            return False
+
+        monkeypatch.setattr(LoopBody, "_place", no_arena)
+    blocks: list[np.ndarray] = []
+    events: list[tuple[object, ...]] = []
+    sink = BlockSink(blocks.append, lambda t, s, k, d: events.append((t, s, k, repr(d))))
+    body = build_body(_cfg(), sink)
+    assert body._kernel_ok is not python_path
+    body.rig.open()
+    body.activate()
+    body.command(Command.ARM, t_ns=0, seq=0)
+    for seq in range(2 * NOISE_BLOCK + 1500):
+        t = seq * PERIOD_NS
+        if seq in (100, NOISE_BLOCK + 900):
+            body.command(Command.START, t_ns=t, seq=seq)
+        elif seq == 600:
+            body._trip(Fault("test", 1.0, 0.0, t, seq))
+        elif seq == NOISE_BLOCK + 800:
+            body.command(Command.RECOVER, t_ns=t, seq=seq)
+        body.tick(seq, t)
+    sink.flush()
+    body.rig.close()
+    assert body._kernel_ok is not python_path  # every phase entry kept the path
+    monkeypatch.undo()
+    samples = np.concatenate(blocks)
+    assert {int(State.FAULT), int(State.ARMED), int(State.RUNNING)} <= set(samples["state"].tolist())
+    return samples, events
+
+
+@pytest.mark.skipif(not jit.ENABLED, reason="the compiled path is off")
+def test_noise_block_switched_in_a_latched_fault_keeps_the_compiled_tick_right(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A block that runs out while latched in FAULT (not the one-call tick) still leaves the tick
+    table on the current pair: after the recover the compiled ticks equal the Python path's."""
+    fast, fev = _latched_run(False, monkeypatch)
+    slow, sev = _latched_run(True, monkeypatch)
+    assert fast.tobytes() == slow.tobytes()
+    assert fev == sev

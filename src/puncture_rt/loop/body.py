@@ -268,6 +268,8 @@ class LoopBody:
                 return self._kernel_stopped(seq, t_ns, lateness_ns, state, why, detail)
         m = self.m
         status = self.rig.read(t_ns, m)
+        if self._fast_ok:  # the read may have switched noise blocks: the compiled tick must see the new pair
+            self._sync_noise()
         m.t_ns = t_ns
         if self.faults.enabled:
             status = self.faults.on_read(t_ns, m, status)
@@ -420,8 +422,12 @@ class LoopBody:
         """The kernel found the noise block used up: the DAQ's next one becomes current
         (:meth:`SimDaq.refill <puncture_rt.hal.sim.daq.SimDaq.refill>`: drawn ahead in the
         loop's slack, or now), and the tick table points at its pair (two stores)."""
+        self._backend.refill()
+        self._sync_noise()
+
+    def _sync_noise(self) -> None:
+        """Point the tick table's noise entries at the DAQ's current pair (it moves at every refill)."""
         backend = self._backend
-        backend.refill()
         offs = self._offs
         noise_offs = self._noise_offs
         offs[2 * C_NOISE_F] = noise_offs[id(backend.noise_f)]
