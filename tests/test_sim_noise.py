@@ -145,7 +145,7 @@ def _cfg(*extra: str):  # type: ignore[no-untyped-def]
     return resolve("configs/paper-cosine.toml", overrides=["telemetry.enabled=false", "seed=3", *extra])
 
 
-@pytest.mark.parametrize("pattern", ["partial", "ahead", "idle"])
+@pytest.mark.parametrize("pattern", ["partial", "ahead", "idle", "slack"])
 def test_lockstep_samples_are_bit_identical_with_noise_drawn_ahead(pattern: str,
                                                                    monkeypatch: pytest.MonkeyPatch) -> None:
     """A lockstep run whose ticks draw noise ahead (tick by tick, in the compiled one-call tick or on
@@ -154,22 +154,29 @@ def test_lockstep_samples_are_bit_identical_with_noise_drawn_ahead(pattern: str,
     ref = simulate(cfg, controller=ControllerName("aretdic"), duration_s=1.3)
     tick = LoopBody.tick
     refills: list[int] = []
+    switched = [0]
 
     def ticking(self: LoopBody, seq: int, t_ns: int, lateness_ns: int = 0, missed: int = 0):  # type: ignore[no-untyped-def]
         d = self._backend
         if pattern == "idle":
             d.idle(time.monotonic_ns() + 20_000)
+        elif pattern == "slack":  # what the fixed-rate clock calls: the block switch, too, is made here
+            self.idle(time.monotonic_ns() + 20_000)
         elif pattern == "ahead" or seq % 1500 == 0:
             d._draw(d._next_f, d._next_x, NOISE_PIECE if pattern == "partial" else 2 * NOISE_BLOCK)
         n = d.refills
         state = tick(self, seq, t_ns, lateness_ns, missed)
         if d.refills != n:
             refills.append(d.refills_waited)
+        switched[0] = d.refills
         return state
 
     monkeypatch.setattr(LoopBody, "tick", ticking)
     got = simulate(cfg, controller=ControllerName("aretdic"), duration_s=1.3, block=False)
-    assert len(refills) >= 3  # 13 000 running ticks: the blocks ran out three times
+    assert got.summary.final_state == ref.summary.final_state == "finished"
+    assert switched[0] >= 3  # 13 000 running ticks: the blocks ran out three times
+    if pattern == "slack":
+        assert not refills  # every switch was made in the slack, none inside a tick
     if pattern == "ahead":
         assert refills[-1] == 0  # every block was ready at the boundary
     elif pattern == "partial":

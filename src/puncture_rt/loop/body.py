@@ -136,6 +136,7 @@ class LoopBody:
         self._arena_buf: Any = arena.buf if arena is not None else None
         self._sim_tick: Any = None  # sim_tick's entry point (set with the arena, _load_phase)
         self._noise_offs: dict[int, int] = {}  # id → arena offset of the DAQ's four noise containers (_place)
+        self._sim_noise = False  # the backend is the simulated DAQ, with its two noise pairs (_place)
         self._load_phase(0)
 
     @property
@@ -397,7 +398,8 @@ class LoopBody:
         self._hw = getattr(self.rig, "inner", self.rig)
         backend: Any = getattr(self._hw, "backend", None)
         self._backend = backend
-        if ar is None or not hasattr(backend, "noise_f"):
+        self._sim_noise = hasattr(backend, "noise_blocks")  # the simulated DAQ's two noise pairs (idle)
+        if ar is None or not self._sim_noise:
             return False
         parts = {C_DST: backend.state, C_DPR: backend.params, C_PST: backend.physics.state,
                  C_PPR: backend.physics.params, C_NOISE_F: backend.noise_f, C_NOISE_X: backend.noise_x,
@@ -417,6 +419,29 @@ class LoopBody:
             return False
         self._noise_offs = noise_offs
         return True
+
+    def idle(self, until_ns: int) -> None:
+        """The loop's slack: the fixed-rate clock calls this after a tick's work, before its wait.
+
+        First, on the simulated rig, a noise-block switch that the next tick would make,
+        made now when the next block is drawn already (a swap and two stores, off the
+        next tick's path); then the HAL's background work (:meth:`DaqBackend.idle
+        <puncture_rt.hal.base.DaqBackend.idle>`: the simulated DAQ draws the following
+        block in pieces). No I/O, no allocation.
+
+        Parameters
+        ----------
+        until_ns
+            The next deadline, ``time.monotonic_ns()`` time, ns.
+        """
+        backend = self._backend
+        if backend is None:
+            return
+        if self._sim_noise and backend.next_block_ready:
+            backend.refill()
+            if self._fast_ok:
+                self._sync_noise()
+        backend.idle(until_ns)
 
     def _next_noise(self) -> None:
         """The kernel found the noise block used up: the DAQ's next one becomes current

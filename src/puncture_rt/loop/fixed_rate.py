@@ -24,8 +24,9 @@ Overrun policies (:class:`~puncture_rt.config.run.OverrunPolicy`):
     clock drift does not accumulate. The tick's time is the sample's time on the DAQ clock,
     ``k·period`` since the first edge, so a run lasts a whole number of hardware periods.
 
-Slack: with an ``idle`` function (``DaqBackend.idle``: the simulated DAQ draws its next
-noise block ahead), the clock calls ``idle(deadline)`` after each tick, when the next
+Slack: with an ``idle`` function (``run`` passes ``LoopBody.idle``: the HAL's
+``DaqBackend.idle``, where the simulated DAQ draws its next noise block ahead, and that
+block's switch), the clock calls ``idle(deadline)`` after each tick, when the next
 deadline (or, hardware-paced, the next edge's estimate) is still ahead, before it sleeps
 or spins; the time spent there is counted (``idle_*`` in the summary), and so are the
 calls that returned after the deadline.
@@ -241,7 +242,13 @@ class FixedRateClock:
                 if idle is not None and now < deadline:  # the slack: after the tick's work, before the wait
                     idle(deadline)
                     t_e = mono()
-                    st.add_idle(t_e - now, t_e > deadline)
+                    d = t_e - now  # TimingStats.add_idle, inlined: this runs every tick
+                    st.idle_calls += 1
+                    st.idle_ns += d
+                    if d > st.idle_max_ns:
+                        st.idle_max_ns = d
+                    if t_e > deadline:
+                        st.idle_late += 1
                     now = t_e
                 rem = deadline - now
                 if rem > busy:

@@ -439,7 +439,7 @@ def _run_clock(cfg: LoadedConfig, body: Any, rig: Rig, trig: TimedRig | None, ti
                            stats_capacity=min(1 << 22, _run_ns(body) // period_ns + 200_000),
                            pace=rig.wait_sample if policy is OverrunPolicy.HARDWARE_PACED else None,
                            pace_missed=lambda: rig.backend.missed_clocks,  # hardware clocks missed -> periods
-                           idle=rig.backend.idle)  # the slack's background work (the sim's next noise block)
+                           idle=body.idle)  # the slack's work: the HAL's idle hook, the sim's noise-block switch
     hdr = ring.hdr
     n_run = _run_ns(body) // period_ns
     commands = _RingCommands(ring, proc)

@@ -463,6 +463,11 @@ class SimDaq(DaqBackend):
         self.state[NOISE_I] = 0.0
 
     @property
+    def next_block_ready(self) -> bool:
+        """The current block is used up and the next one is drawn: :meth:`refill` is only the swap."""
+        return self._drawn >= _BLOCK2 and self.state[NOISE_I] >= NOISE_BLOCK
+
+    @property
     def noise_blocks(self) -> tuple[FloatBuf, FloatBuf, FloatBuf, FloatBuf]:
         """Both pairs of noise containers: the current (force, position), then the spare pair."""
         return self.noise_f, self.noise_x, self._next_f, self._next_x
