@@ -288,8 +288,9 @@ def _latched_run(python_path: bool, monkeypatch: pytest.MonkeyPatch) -> tuple[np
 
 @pytest.mark.skipif(not jit.ENABLED, reason="the compiled path is off")
 def test_noise_block_switched_in_a_latched_fault_keeps_the_compiled_tick_right(monkeypatch: pytest.MonkeyPatch) -> None:
-    """A block that runs out while latched in FAULT (not the one-call tick) still leaves the tick
-    table on the current pair: after the recover the compiled ticks equal the Python path's."""
+    """Latched FAULT ticks run the one-call compiled tick (the safe output, no checks) and equal the
+    Python path's, sample for sample; and a noise block that runs out on either path leaves the
+    tick table on the current pair, so after the recover the compiled ticks equal them too."""
     fast, fev = _latched_run(False, monkeypatch)
     slow, sev = _latched_run(True, monkeypatch)
     assert fast.tobytes() == slow.tobytes()

@@ -36,6 +36,8 @@ from puncture_rt.references.sequence import PhaseSequence
 _RUNNING = int(State.RUNNING)
 _RUNNING_STATE = State.RUNNING
 _ARMED_STATE = State.ARMED
+_FAULT_STATE = State.FAULT
+_FAULT = int(State.FAULT)
 _STOPPING_STATE = State.STOPPING
 _ARMED = int(State.ARMED)
 _STOPPING = int(State.STOPPING)
@@ -233,7 +235,7 @@ class LoopBody:
     def tick(self, seq: int, t_ns: int, lateness_ns: int = 0, missed: int = 0) -> State:
         """Run one tick at time t_ns (ns since t0). Returns the state after the tick.
 
-        A RUNNING, ARMED or STOPPING tick on the simulated rig without injected faults is
+        A RUNNING, ARMED, STOPPING or FAULT tick on the simulated rig without injected faults is
         one compiled call (:func:`~puncture_rt.loop.kernel.sim_tick`), finished in Python
         only when the kernel stops inside it (:meth:`_kernel_stopped`); any other goes
         through the HAL's ``read``/``write`` around :func:`~puncture_rt.loop.kernel.body_core`.
@@ -248,6 +250,8 @@ class LoopBody:
             elif state is _ARMED_STATE or state is _STOPPING_STATE:
                 self._out[O_U] = self.u_V  # the stop ramp's start
                 code = _ARMED if state is _ARMED_STATE else _STOPPING
+            elif state is _FAULT_STATE:  # latched (run --wait-for-start): the safe output, no checks
+                code = _FAULT
             if code >= 0:  # one compiled call; Python finishes what the kernel hands back
                 why, detail, applied, u = self._sim_tick(self._arena_buf, self._offs, seq, t_ns, lateness_ns, missed,
                                                          code)
@@ -303,7 +307,8 @@ class LoopBody:
 
         RUNNING: as after :func:`~puncture_rt.loop.kernel.body_core` or a failed write.
         ARMED/STOPPING (the kernel ran :meth:`_not_running`'s checks and stopped before the
-        write when one tripped or the stop ramp reached the safe output): as :meth:`_not_running`.
+        write when one tripped or the stop ramp reached the safe output) and FAULT (only a
+        failed write stops it): as :meth:`_not_running`.
         """
         if state is _RUNNING_STATE:
             if why == EXIT_CORE:

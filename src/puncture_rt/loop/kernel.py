@@ -74,6 +74,7 @@ EXIT_FULL = 4    #: the sample buffer is full (before tick i)
 
 _RUNNING = int(State.RUNNING)
 _STOPPING = int(State.STOPPING)
+_FAULT = int(State.FAULT)
 
 
 @njit
@@ -182,7 +183,8 @@ def _sim_tick(arena: FloatBuf, offs: Any, seq: int, t_ns: int, lateness_ns: int,
     RUNNING (``state_code``) runs :func:`body_core`; ARMED and STOPPING run their checks
     (STOPPING: the deadline watchdogs first, then the inputs, as ``LoopBody._not_running``)
     and write the safe output, or the stop ramp's next step from ``out[O_U]`` (the
-    body's last command, V).
+    body's last command, V); FAULT (latched, waiting for a recover) writes the safe
+    output with no checks.
 
     Returns (EXIT_DONE, 0) with the sample in ``rec``; (EXIT_NOISE, 0), nothing done, when
     the noise block is used up; or where it stopped inside the tick, before any write:
@@ -224,7 +226,7 @@ def _sim_tick(arena: FloatBuf, offs: Any, seq: int, t_ns: int, lateness_ns: int,
         code = 0
         if state_code == _STOPPING:
             code = supervisor_check_timing(sup_st, sup_pr, missed, seq)
-        if code == 0:
+        if code == 0 and state_code != _FAULT:
             code = supervisor_check_inputs(sup_st, sup_pr, m[M_F_UN], m[M_X_UM], m[M_F_VALID] > 0.5,
                                            m[M_X_VALID] > 0.5, 0)
         if code != 0:
