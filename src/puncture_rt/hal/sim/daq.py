@@ -65,7 +65,7 @@ __all__ = ["AIN_ALARM", "AIN_FORCE_V", "AIN_POSITION_V", "AIN_SIZE", "AIN_T_NS",
 #: Standard normals drawn per block and channel.
 NOISE_BLOCK: int = 4096
 #: Normals drawn per piece of the next block in :meth:`SimDaq.idle` (a few µs; divides NOISE_BLOCK).
-NOISE_PIECE: int = 256
+NOISE_PIECE: int = 128
 # normals of one block, both channels (force first): how far the next block is drawn runs 0.._BLOCK2
 _BLOCK2 = 2 * NOISE_BLOCK
 # first guess of a piece's cost, ns, until one is measured (SimDaq.idle)
@@ -423,10 +423,11 @@ class SimDaq(DaqBackend):
     def idle(self, until_ns: int) -> None:
         """Draw the next noise block ahead, a piece (``NOISE_PIECE`` normals) at a time, while one fits.
 
-        A piece is started only when ``time.monotonic_ns()`` plus the cost of a piece (the
-        largest measured lately: the estimate decays by 1/16 at every call, so one piece
-        slowed by a host stall does not stop the drawing for good) is still before
-        ``until_ns``. Draws into the spare pair only; no I/O, no buffer allocated.
+        A piece is started only when ``time.monotonic_ns()`` plus twice the cost of a piece
+        (the largest measured lately; twice, for the tail: there are 4096 ticks to draw the
+        block in, so a piece can wait for ample slack; the estimate decays by 1/16 at every
+        call, so one piece slowed by a host stall does not stop the drawing for good) is
+        still before ``until_ns``. Draws into the spare pair only; no I/O, no buffer allocated.
 
         Parameters
         ----------
@@ -439,7 +440,7 @@ class SimDaq(DaqBackend):
         est = self._piece_ns
         est -= est >> 4
         t = mono()
-        while t + est <= until_ns and self._drawn < _BLOCK2:
+        while t + 2 * est <= until_ns and self._drawn < _BLOCK2:
             self._draw(self._next_f, self._next_x, NOISE_PIECE)
             t2 = mono()
             if t2 - t > est:
