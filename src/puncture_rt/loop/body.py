@@ -36,6 +36,8 @@ from puncture_rt.references.sequence import PhaseSequence
 _RUNNING = int(State.RUNNING)
 _RUNNING_STATE = State.RUNNING
 _ARMED_STATE = State.ARMED
+_FAULT_STATE = State.FAULT
+_FAULT = int(State.FAULT)
 _STOPPING_STATE = State.STOPPING
 _ARMED = int(State.ARMED)
 _STOPPING = int(State.STOPPING)
@@ -135,6 +137,8 @@ class LoopBody:
         self._raw_mv: memoryview = self._raw.data   # what the sinks copy from (no buffer export per tick)
         self._arena_buf: Any = arena.buf if arena is not None else None
         self._sim_tick: Any = None  # sim_tick's entry point (set with the arena, _load_phase)
+        self._noise_offs: dict[int, int] = {}  # id → arena offset of the DAQ's four noise containers (_place)
+        self._sim_noise = False  # the backend is the simulated DAQ, with its two noise pairs (_place)
         self._load_phase(0)
 
     @property
@@ -231,7 +235,7 @@ class LoopBody:
     def tick(self, seq: int, t_ns: int, lateness_ns: int = 0, missed: int = 0) -> State:
         """Run one tick at time t_ns (ns since t0). Returns the state after the tick.
 
-        A RUNNING, ARMED or STOPPING tick on the simulated rig without injected faults is
+        A RUNNING, ARMED, STOPPING or FAULT tick on the simulated rig without injected faults is
         one compiled call (:func:`~puncture_rt.loop.kernel.sim_tick`), finished in Python
         only when the kernel stops inside it (:meth:`_kernel_stopped`); any other goes
         through the HAL's ``read``/``write`` around :func:`~puncture_rt.loop.kernel.body_core`.
@@ -246,11 +250,13 @@ class LoopBody:
             elif state is _ARMED_STATE or state is _STOPPING_STATE:
                 self._out[O_U] = self.u_V  # the stop ramp's start
                 code = _ARMED if state is _ARMED_STATE else _STOPPING
+            elif state is _FAULT_STATE:  # latched (run --wait-for-start): the safe output, no checks
+                code = _FAULT
             if code >= 0:  # one compiled call; Python finishes what the kernel hands back
                 why, detail, applied, u = self._sim_tick(self._arena_buf, self._offs, seq, t_ns, lateness_ns, missed,
                                                          code)
                 if why == EXIT_NOISE:
-                    self._backend.refill()
+                    self._next_noise()
                     why, detail, applied, u = self._sim_tick(self._arena_buf, self._offs, seq, t_ns, lateness_ns,
                                                              missed, code)
                 rig = self._hw
@@ -267,6 +273,8 @@ class LoopBody:
                 return self._kernel_stopped(seq, t_ns, lateness_ns, state, why, detail)
         m = self.m
         status = self.rig.read(t_ns, m)
+        if self._fast_ok:  # the read may have switched noise blocks: the compiled tick must see the new pair
+            self._sync_noise()
         m.t_ns = t_ns
         if self.faults.enabled:
             status = self.faults.on_read(t_ns, m, status)
@@ -299,7 +307,8 @@ class LoopBody:
 
         RUNNING: as after :func:`~puncture_rt.loop.kernel.body_core` or a failed write.
         ARMED/STOPPING (the kernel ran :meth:`_not_running`'s checks and stopped before the
-        write when one tripped or the stop ramp reached the safe output): as :meth:`_not_running`.
+        write when one tripped or the stop ramp reached the safe output) and FAULT (only a
+        failed write stops it): as :meth:`_not_running`.
         """
         if state is _RUNNING_STATE:
             if why == EXIT_CORE:
@@ -394,7 +403,8 @@ class LoopBody:
         self._hw = getattr(self.rig, "inner", self.rig)
         backend: Any = getattr(self._hw, "backend", None)
         self._backend = backend
-        if ar is None or not hasattr(backend, "noise_f"):
+        self._sim_noise = hasattr(backend, "noise_blocks")  # the simulated DAQ's two noise pairs (idle)
+        if ar is None or not self._sim_noise:
             return False
         parts = {C_DST: backend.state, C_DPR: backend.params, C_PST: backend.physics.state,
                  C_PPR: backend.physics.params, C_NOISE_F: backend.noise_f, C_NOISE_X: backend.noise_x,
@@ -408,7 +418,50 @@ class LoopBody:
                 return False
             offs[2 * c] = o
             offs[2 * c + 1] = len(buf)
+        # the DAQ's two noise pairs change places at every refill: where each one starts
+        noise_offs = {id(buf): ar.offset(buf) for buf in backend.noise_blocks}
+        if min(noise_offs.values()) < 0:
+            return False
+        self._noise_offs = noise_offs
         return True
+
+    def idle(self, until_ns: int) -> None:
+        """The loop's slack: the fixed-rate clock calls this after a tick's work, before its wait.
+
+        First, on the simulated rig, a noise-block switch that the next tick would make,
+        made now when the next block is drawn already (a swap and two stores, off the
+        next tick's path); then the HAL's background work (:meth:`DaqBackend.idle
+        <puncture_rt.hal.base.DaqBackend.idle>`: the simulated DAQ draws the following
+        block in pieces). No I/O, no allocation.
+
+        Parameters
+        ----------
+        until_ns
+            The next deadline, ``time.monotonic_ns()`` time, ns.
+        """
+        backend = self._backend
+        if backend is None:
+            return
+        if self._sim_noise and backend.next_block_ready:
+            backend.refill()
+            if self._fast_ok:
+                self._sync_noise()
+        backend.idle(until_ns)
+
+    def _next_noise(self) -> None:
+        """The kernel found the noise block used up: the DAQ's next one becomes current
+        (:meth:`SimDaq.refill <puncture_rt.hal.sim.daq.SimDaq.refill>`: drawn ahead in the
+        loop's slack, or now), and the tick table points at its pair (two stores)."""
+        self._backend.refill()
+        self._sync_noise()
+
+    def _sync_noise(self) -> None:
+        """Point the tick table's noise entries at the DAQ's current pair (it moves at every refill)."""
+        backend = self._backend
+        offs = self._offs
+        noise_offs = self._noise_offs
+        offs[2 * C_NOISE_F] = noise_offs[id(backend.noise_f)]
+        offs[2 * C_NOISE_X] = noise_offs[id(backend.noise_x)]
 
     def _output(self, seq: int, t_ns: int, lateness_ns: int, status: Status, state: State, u_raw: float,
                 limited: bool, xr: float, fr: float, written: Status | None = None) -> State:
@@ -498,7 +551,6 @@ class LoopBody:
         """
         sink = self._block_sink
         rig = self._hw
-        daq = rig.backend
         done = 0
         out = self._out
         running = int(State.RUNNING)
@@ -514,7 +566,7 @@ class LoopBody:
             if why == EXIT_DONE:
                 break
             if why == EXIT_NOISE:
-                daq.refill()
+                self._next_noise()
                 continue
             if why == EXIT_CORE or why == EXIT_WRITE:
                 seq = seq0 + done
