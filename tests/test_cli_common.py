@@ -108,3 +108,29 @@ def test_output_to_a_closed_pipe_ends_quietly() -> None:
         os.close(w)
     assert res.returncode == 0, res.stderr
     assert res.stderr == "", res.stderr
+
+
+@pytest.mark.parametrize("cmd", [["monitor", "--duration", "1"], ["foxglove", "--duration", "1"], ["stop"],
+                                 ["replay", "publish", "__FILE__"]])
+def test_a_bad_rig_name_names_the_rig_option(cmd: list[str], tmp_path: Path) -> None:
+    # checked by the command before any session opens; the library's own check names its parameter
+    if "__FILE__" in cmd:
+        f = tmp_path / "x.mcap"
+        f.write_bytes(b"")
+        cmd = [str(f) if c == "__FILE__" else c for c in cmd]
+    _one_line_exit_2([*cmd, "--rig", "bad!name"], "--rig='bad!name'")
+
+
+def test_library_errors_name_parameters_not_cli_flags() -> None:
+    # the CLI checks its options first (with their flags); below it, library code speaks of its own names
+    import re
+
+    src = Path(__file__).resolve().parents[1] / "src" / "puncture_rt"
+    found = []
+    for p in src.rglob("*.py"):
+        if "cli" in p.relative_to(src).parts or p.name == "_aot.py":  # _aot: its own `python -m` command line
+            continue
+        for i, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1):
+            if re.search(r"option\s*[:=]\s*(str\s*=\s*)?\"--", line):
+                found.append(f"{p.relative_to(src)}:{i}: {line.strip()}")
+    assert not found, found

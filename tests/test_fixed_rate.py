@@ -137,6 +137,15 @@ def test_with_rate_sets_dt(tolerant_rig) -> None:
     assert cfg.run.gains.dt_s == pytest.approx(5e-5)
 
 
+@pytest.mark.parametrize("rate", [0.0, -5.0, 50.0, 200_000.0, 3.0e4, float("nan"), float("inf")])
+def test_with_rate_refuses_what_a_run_file_would(tolerant_rig, rate: float) -> None:
+    # the library takes the same range as gains.dt_s (and the CLI's --rate), and names its own parameter
+    from puncture_rt.errors import UsageError
+
+    with pytest.raises(UsageError, match=r"^rate_hz="):
+        with_rate(_cfg(rig=tolerant_rig), rate)
+
+
 def _check_recording(path, summary, rate_hz: float, duration_s: float) -> None:
     rec = read_recording(path)
     assert rec.truncated is False

@@ -97,16 +97,13 @@ def check_duration(duration_s: float | None, *, option: str = "--duration") -> N
 
 def check_rate(rate_hz: float | None, *, option: str = "--rate") -> None:
     """``--rate``: within RATE_MIN_HZ … RATE_MAX_HZ, with a period of whole ns."""
-    from puncture_rt.config.controller import RATE_MAX_HZ, RATE_MIN_HZ, period_problem
+    from puncture_rt.config.controller import rate_problem
 
     if rate_hz is None:
         return
-    if not (math.isfinite(rate_hz) and RATE_MIN_HZ <= rate_hz <= RATE_MAX_HZ):
-        raise UsageError(option=option, value=rate_hz,
-                         rule=f"must be between {RATE_MIN_HZ:g} Hz and {RATE_MAX_HZ:g} Hz")
-    why = period_problem(round(1e9 / rate_hz) * 1e-9)
-    if why is not None or abs(1e9 / rate_hz - round(1e9 / rate_hz)) > 1e-6:
-        raise UsageError(option=option, value=rate_hz, rule="its period must be a whole number of ns")
+    why = rate_problem(rate_hz)
+    if why is not None:
+        raise UsageError(option=option, value=rate_hz, rule=why)
 
 
 def _same_file(a: Path, b: Path) -> bool:

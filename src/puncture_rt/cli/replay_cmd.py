@@ -139,11 +139,14 @@ def publish_cmd(
 ) -> None:
     """Publish a recording on the same Zenoh keys as a live rig (for dashboards and the monitor)."""
     from puncture_rt.errors import UsageError
+    from puncture_rt.telemetry.keys import check_rig_name
     from puncture_rt.telemetry.replay_publish import replay_publish
 
     with handled():
         if not 0 < speed <= 1000:
             raise UsageError(option="--speed", value=speed, rule="must be > 0 and ≤ 1000")
+        if rig is not None:
+            check_rig_name(rig, option="--rig")
         try:
             with progress_bar(f"publishing {file.name}", total=1) as bar:
                 res = replay_publish(file, speed=speed, loop=loop, rig_name=rig, zenoh_config=zenoh_config,

@@ -22,10 +22,13 @@ def monitor_cmd(
     full: Annotated[bool, typer.Option("--full", help="With --json: every record of each batch.")] = False,
 ) -> None:
     """Live view of a rig's telemetry: force, position, references, errors, timing, state, events."""
+    from puncture_rt.telemetry.keys import check_rig_name
     from puncture_rt.telemetry.monitor import run_monitor
 
     with handled():
         check_duration(duration)
+        if rig is not None:
+            check_rig_name(rig, option="--rig")
         try:
             run_monitor(rig, zenoh_config, json_output=json_out, full_samples=full, duration_s=duration)
         except KeyboardInterrupt:
@@ -46,7 +49,7 @@ def stop_cmd(
 
     with handled():
         check_duration(timeout, option="--timeout")
-        check_rig_name(rig)
+        check_rig_name(rig, option="--rig")
         session = open_session(zenoh_config)
         try:
             res = send_command(session, rig, "stop", reason=reason, sender="puncture-rt stop",
@@ -81,6 +84,7 @@ def foxglove_cmd(
 ) -> None:
     """Serve live Zenoh telemetry to the Foxglove app (connect to ws://HOST:PORT); one message per sample."""
     from puncture_rt.telemetry.foxglove_bridge import run_foxglove_bridge
+    from puncture_rt.telemetry.keys import check_rig_name
 
     def ready(where: dict[str, object]) -> None:
         if not json_out:
@@ -89,6 +93,8 @@ def foxglove_cmd(
 
     with handled():
         check_duration(duration)
+        if rig is not None:
+            check_rig_name(rig, option="--rig")
         try:
             res = run_foxglove_bridge(rig_name=rig, zenoh_config=zenoh_config, host=host, port=port,
                                       duration_s=duration, on_ready=ready)

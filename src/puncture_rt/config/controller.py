@@ -35,6 +35,16 @@ def period_problem(dt_s: float) -> str | None:
     return None
 
 
+def rate_problem(rate_hz: float) -> str | None:
+    """Why ``rate_hz`` is not a usable loop rate (None: it is): RATE_MIN_HZ … RATE_MAX_HZ, a period of whole ns."""
+    if not (math.isfinite(rate_hz) and RATE_MIN_HZ <= rate_hz <= RATE_MAX_HZ):
+        return f"must be between {RATE_MIN_HZ:g} Hz and {RATE_MAX_HZ:g} Hz"
+    why = period_problem(round(1e9 / rate_hz) * 1e-9)
+    if why is not None or abs(1e9 / rate_hz - round(1e9 / rate_hz)) > 1e-6:
+        return "its period must be a whole number of ns"
+    return None
+
+
 class ControllerName(str, Enum):
     """The four controllers of the paper (section IV-C), and one documented variant."""
 

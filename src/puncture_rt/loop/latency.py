@@ -9,6 +9,7 @@ from __future__ import annotations
 import signal
 from typing import Any
 
+from puncture_rt.config.controller import rate_problem
 from puncture_rt.config.run import OverrunPolicy
 from puncture_rt.errors import UsageError
 from puncture_rt.loop.driver import stop_signals
@@ -47,10 +48,11 @@ def latency_test(rate_hz: float = 10_000.0, duration_s: float = 10.0, *, busy_wa
     RealtimeSetupError
         ``require_rt`` and a step was refused.
     """
-    if not rate_hz > 0:
-        raise UsageError(option="--rate", value=rate_hz, rule="must be > 0 Hz")
+    why = rate_problem(rate_hz)
+    if why is not None:
+        raise UsageError(option="rate_hz", value=rate_hz, rule=why)
     if not duration_s > 0:
-        raise UsageError(option="--duration", value=duration_s, rule="must be > 0 s")
+        raise UsageError(option="duration_s", value=duration_s, rule="must be > 0 s")
     if policy is OverrunPolicy.HARDWARE_PACED:
         raise UsageError(option="policy", value=policy.value, rule="latency-test has no hardware clock")
     period_ns = round(1e9 / rate_hz)

@@ -29,7 +29,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, Literal
 
-from puncture_rt.config.controller import ControllerName
+from puncture_rt.config.controller import ControllerName, rate_problem
 from puncture_rt.config.loading import LoadedConfig
 from puncture_rt.config.run import OverrunPolicy
 from puncture_rt.errors import RecordingError, UsageError
@@ -65,14 +65,14 @@ def with_rate(cfg: LoadedConfig, rate_hz: float) -> LoadedConfig:
     Raises
     ------
     UsageError
-        The rate is not positive or its period is not a whole number of ns.
+        The rate is outside the controllers' range (config.controller.RATE_MIN_HZ …
+        RATE_MAX_HZ, the range a run file's ``gains.dt_s`` may take) or its period is not
+        a whole number of ns.
     """
-    if not rate_hz > 0:
-        raise UsageError(option="--rate", value=rate_hz, rule="must be > 0 Hz")
-    period = 1e9 / rate_hz
-    if abs(period - round(period)) > 1e-6 or round(period) < 1000:
-        raise UsageError(option="--rate", value=rate_hz, rule="period must be a whole number of ns, ≥ 1 µs")
-    gains = cfg.run.gains.model_copy(update={"dt_s": round(period) * 1e-9})
+    why = rate_problem(rate_hz)
+    if why is not None:
+        raise UsageError(option="rate_hz", value=rate_hz, rule=why)
+    gains = cfg.run.gains.model_copy(update={"dt_s": round(1e9 / rate_hz) * 1e-9})
     run = cfg.run.model_copy(update={"gains": gains})
     return LoadedConfig(run=run, rig=cfg.rig, run_source=cfg.run_source, rig_source=cfg.rig_source)
 
@@ -147,7 +147,7 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
     if rate_hz is not None:
         cfg = with_rate(cfg, rate_hz)
     if duration_s is not None and not duration_s > 0:
-        raise UsageError(option="--duration", value=duration_s, rule="must be > 0 s")
+        raise UsageError(option="duration_s", value=duration_s, rule="must be > 0 s")
     run_cfg = cfg.run
     name = ControllerName(controller or run_cfg.controller)  # a plain string works too
     name_s = name.value
@@ -193,7 +193,7 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
         if record and run_cfg.recording.enabled:
             path = Path(out_path) if out_path is not None else default_out_path(cfg, name_s)
             if path.exists() and path.is_dir():
-                raise UsageError(option="--out", value=str(path), rule="is a directory")
+                raise UsageError(option="out_path", value=str(path), rule="is a directory")
             path.parent.mkdir(parents=True, exist_ok=True)
         tel = run_cfg.telemetry
         telemetry = None

@@ -26,7 +26,7 @@ RIG_NAME_RE: Final = re.compile(r"^[A-Za-z0-9_\-]+$")
 ANY_RIG: Final = "*"
 
 
-def check_rig_name(name: str, *, option: str = "--rig") -> str:
+def check_rig_name(name: str, *, option: str = "rig name") -> str:
     """Return ``name`` if it is a valid rig name (or ``*``), else raise.
 
     Parameters

@@ -83,9 +83,9 @@ def publish_records(
         If ``speed`` is not positive or the records are not SAMPLE_DTYPE.
     """
     if not speed > 0:
-        raise UsageError(option="--speed", value=speed, rule="must be > 0")
+        raise UsageError(option="speed", value=speed, rule="must be > 0")
     if samples.dtype != SAMPLE_DTYPE:
-        raise UsageError(option="FILE", value=str(samples.dtype), rule="samples are not SAMPLE_DTYPE")
+        raise UsageError(option="samples", value=str(samples.dtype), rule="not SAMPLE_DTYPE records")
     names = list(phase_names)
     evs = sorted(events, key=lambda e: int(e.get("t_ns", 0)))
     ev_t = np.asarray([int(e.get("t_ns", 0)) for e in evs], dtype=np.int64)
