@@ -134,3 +134,15 @@ def test_library_errors_name_parameters_not_cli_flags() -> None:
             if re.search(r"option\s*[:=]\s*(str\s*=\s*)?\"--", line):
                 found.append(f"{p.relative_to(src)}:{i}: {line.strip()}")
     assert not found, found
+
+
+def test_a_broken_pipe_that_is_not_stdout_is_an_error() -> None:
+    # a socket or a child's pipe breaking is a failure (exit 1, one line), not the reader of stdout leaving
+    import typer
+
+    from puncture_rt.cli._common import handled
+
+    with pytest.raises(typer.Exit) as ei:
+        with handled():
+            raise BrokenPipeError(32, "Broken pipe")
+    assert ei.value.exit_code == 1

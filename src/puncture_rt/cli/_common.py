@@ -5,12 +5,13 @@ from __future__ import annotations
 import json
 import math
 import os
+import select
 import sys
 import tempfile
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import typer
 from rich.console import Console
@@ -31,15 +32,31 @@ def handled() -> Iterator[None]:
     except PunctureError as exc:
         err_console.print(f"[bold red]error:[/] {escape(str(exc))}", soft_wrap=True)
         raise typer.Exit(exc.exit_code) from None
-    except BrokenPipeError:
+    except BrokenPipeError as exc:
+        if not _stdout_gone():  # another pipe (a socket, a child process): a failure like any OSError
+            _report_os_error(exc)
         # stdout's reader went away (`... --json | head`): that ends the command, as it ends
         # `git log | head`; stdout goes to /dev/null so that the exit's flush has nowhere to fail
         _drop_stdout()
         raise typer.Exit(0) from None
     except OSError as exc:  # a file-system failure no check foresaw: still one line, no traceback
-        where = f"{exc.filename}: " if exc.filename else ""
-        err_console.print(f"[bold red]error:[/] {escape(where + (exc.strerror or str(exc)))}", soft_wrap=True)
-        raise typer.Exit(1) from None
+        _report_os_error(exc)
+
+
+def _report_os_error(exc: OSError) -> NoReturn:
+    where = f"{exc.filename}: " if exc.filename else ""
+    err_console.print(f"[bold red]error:[/] {escape(where + (exc.strerror or str(exc)))}", soft_wrap=True)
+    raise typer.Exit(1) from None
+
+
+def _stdout_gone() -> bool:
+    """Whether stdout is a pipe whose reader has closed it (its write end then polls as an error)."""
+    try:
+        poller = select.poll()
+        poller.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(ev & select.POLLERR for _fd, ev in poller.poll(0))
+    except (OSError, ValueError, AttributeError):  # no descriptor (a test's capture), no poll
+        return False
 
 
 def _drop_stdout() -> None:
