@@ -242,13 +242,7 @@ class FixedRateClock:
                 if idle is not None and now < deadline:  # the slack: after the tick's work, before the wait
                     idle(deadline)
                     t_e = mono()
-                    d = t_e - now  # TimingStats.add_idle, inlined: this runs every tick
-                    st.idle_calls += 1
-                    st.idle_ns += d
-                    if d > st.idle_max_ns:
-                        st.idle_max_ns = d
-                    if t_e > deadline:
-                        st.idle_late += 1
+                    st.add_idle(t_e - now, t_e > deadline)  # in the slack: the call costs no tick time
                     now = t_e
                 rem = deadline - now
                 if rem > busy:
