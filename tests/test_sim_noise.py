@@ -215,16 +215,26 @@ def test_run_samples_replay_bit_identically(tmp_path: Path, tolerant_rig: Path,
     assert res.samples[:n].tobytes() == res.recorded[:n].tobytes()
 
 
-def test_fixed_rate_clock_calls_idle_in_the_slack_with_the_next_deadline() -> None:
+def test_fixed_rate_clock_calls_idle_in_the_slack_with_the_next_deadline(monkeypatch: pytest.MonkeyPatch) -> None:
     """After each tick with time left, idle(deadline) of the next tick; never when the deadline has passed."""
     from puncture_rt.config.run import OverrunPolicy
     from puncture_rt.loop.fixed_rate import FixedRateClock
 
     calls: list[tuple[int, int]] = []
     starts: list[int] = []
+    real_mono = time.monotonic_ns
+    last_read = [0]
+
+    def mono() -> int:  # the clock's own readings: the last one before idle() is the `now` it decided on
+        last_read[0] = real_mono()
+        return last_read[0]
+
+    monkeypatch.setattr(time, "monotonic_ns", mono)
 
     def idle(until_ns: int) -> None:
-        calls.append((time.monotonic_ns(), until_ns))
+        # what the clock read just before calling: reading the time again here would race the
+        # deadline on a loaded host (the call itself takes time), which is no fault of the clock
+        calls.append((last_read[0], until_ns))
 
     clock = FixedRateClock(200_000, policy=OverrunPolicy.SKIP, busy_wait_ns=50_000, idle=idle)
 
