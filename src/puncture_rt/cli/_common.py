@@ -7,7 +7,6 @@ import math
 import os
 import select
 import sys
-import tempfile
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -123,59 +122,40 @@ def check_rate(rate_hz: float | None, *, option: str = "--rate") -> None:
         raise UsageError(option=option, value=rate_hz, rule=why)
 
 
-def _same_file(a: Path, b: Path) -> bool:
-    try:
-        if a.exists() and b.exists():
-            return os.path.samefile(a, b)
-        return a.resolve() == b.resolve()
-    except (OSError, ValueError):
-        return False
-
-
 def output_problem(path: Path, *, force: bool, inputs: Iterable[str | Path | None] = (),
                    create: bool = False) -> str | None:
-    """Why ``path`` must not be written (None: it may).
+    """Why ``path`` must not be written, in a CLI user's words (None: it may); see :mod:`puncture_rt.core.output`."""
+    from puncture_rt.core.output import Refusal, output_problem as _problem
 
-    An input of the command is never overwritten, not even with ``force``; an existing
-    file is overwritten only with ``force``; the folder (or, when it does not exist yet,
-    its nearest existing ancestor) must be writable: a probe file is created there and
-    removed, which also refuses /proc and read-only mounts. With ``create`` the folder
-    is created; otherwise nothing is left behind (``run`` creates it only once the rig
-    has opened).
-    """
-    for inp in inputs:
-        if inp is not None and _same_file(path, Path(inp)):
-            return f"is an input of this command ({inp}); refusing to overwrite it, even with --force"
-    if path.is_dir():
-        return "is a directory"
-    if path.exists() or path.is_symlink():
-        if not force:
-            return "exists; pass --force to overwrite it"
-        if not path.is_file():
-            return "exists and is not a regular file"
-    folder = path.parent
-    try:
-        if create:
-            folder.mkdir(parents=True, exist_ok=True)
-        probe_dir = folder
-        while not probe_dir.exists() and probe_dir != probe_dir.parent:
-            probe_dir = probe_dir.parent
-        if not probe_dir.is_dir():
-            return f"cannot write in folder {str(folder)!r}: {str(probe_dir)!r} is not a folder"
-        with tempfile.NamedTemporaryFile(dir=probe_dir, prefix=".puncture-rt-probe-"):
-            pass
-    except (OSError, ValueError) as exc:
-        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
-        return f"cannot write in folder {str(folder)!r}: {reason}"
-    return None
+    why = _problem(path, force=force, inputs=inputs, create=create)
+    if why is None:
+        return None
+    if why.kind is Refusal.EXISTS:
+        return "exists; pass --force to overwrite it"
+    if why.kind is Refusal.INPUT:
+        return why.reason + ", even with --force"
+    return why.reason
 
 
 def check_output(path: Path | None, *, option: str, force: bool,
                  inputs: Iterable[str | Path | None] = (), create: bool = False) -> None:
-    """Raise UsageError naming ``option`` when ``path`` must not be written (see :func:`output_problem`)."""
+    """Raise UsageError naming ``option`` and the file when ``path`` must not be written.
+
+    Called before the work starts; the writer then goes through
+    :func:`puncture_rt.core.output.atomic_output`, which checks again and writes atomically.
+    """
     if path is None:
         return
     why = output_problem(path, force=force, inputs=inputs, create=create)
+    if why is not None:
+        raise UsageError(option=option, value=str(path), rule=why)
+
+
+def check_figure(path: Path | None, *, option: str) -> None:
+    """Raise UsageError naming ``option`` when ``path`` is not a figure file name (.png, .pdf, .svg)."""
+    from puncture_rt.core.output import figure_problem
+
+    why = None if path is None else figure_problem(path)
     if why is not None:
         raise UsageError(option=option, value=str(path), rule=why)
 

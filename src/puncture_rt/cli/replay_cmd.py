@@ -10,7 +10,9 @@ from typing import Annotated, Any
 import typer
 from rich.markup import escape
 
-from puncture_rt.cli._common import check_output, err_console, handled, out_console, print_json, progress_bar
+from puncture_rt.cli._common import (check_figure, check_output, err_console, handled, out_console, print_json,
+                                     progress_bar)
+from puncture_rt.core.output import same_file
 
 #: files from this size on (about 100,000 samples) get a progress bar while they are read
 _BIG_BYTES = 8 << 20
@@ -99,9 +101,10 @@ def plot_cmd(
     from puncture_rt.replay.plot import plot
 
     with handled():
-        check_output(out, option="--out", force=force, inputs=[file], create=True)
+        check_figure(out, option="--out")
+        check_output(out, option="--out", force=force, inputs=[file])
         with _reading(file) as bar:
-            res = plot(file, out, title=title, progress=bar)
+            res = plot(file, out, title=title, progress=bar, force=force)
         _warn(res)
         out_console.print(f"wrote {out}")
 
@@ -117,10 +120,10 @@ def export_cmd(
     from puncture_rt.replay.export import export_csv
 
     with handled():
-        check_output(csv, option="--csv", force=force, inputs=[file], create=True)
+        check_output(csv, option="--csv", force=force, inputs=[file])
         big = file.is_file() and file.stat().st_size >= _BIG_BYTES
         with _reading(file) as bar, progress_bar(f"writing {csv.name}", total=1) if big else _none() as rows:
-            res = export_csv(file, csv, read_progress=bar, write_progress=rows)
+            res = export_csv(file, csv, read_progress=bar, write_progress=rows, force=force)
         _warn(res)
         if json_out:
             print_json(res)
@@ -169,6 +172,8 @@ def resimulate_cmd(
     out: Annotated[Path | None, typer.Option("--out", "-o", help="MCAP file for the re-simulation.")] = None,
     plot: Annotated[Path | None, typer.Option("--plot", help="PNG: recorded and re-simulated on one figure.")] = None,
     json_out: JsonOpt = False,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite an existing --out or --plot file "
+                                        "(never the recording or the rig file).")] = False,
 ) -> None:
     """Re-run the recorded config and seed on the simulated rig (another controller, other gains)."""
     from puncture_rt.cli.resim_table import print_side_by_side
@@ -182,11 +187,16 @@ def resimulate_cmd(
         except ValueError:
             raise UsageError(option="--controller", value=controller,
                              rule="must be one of " + ", ".join(c.value for c in ControllerName)) from None
-        if out is not None and out.exists() and out.resolve() == file.resolve():
-            raise UsageError(option="--out", value=str(out), rule="is the recording being re-simulated")
+        inputs = [file, rig]
+        if plot is not None:
+            check_figure(plot, option="--plot")
+        if out is not None and plot is not None and same_file(out, plot):
+            raise UsageError(option="--plot", value=str(plot), rule=f"is also --out ({out}); give two files")
+        check_output(out, option="--out", force=force, inputs=inputs)
+        check_output(plot, option="--plot", force=force, inputs=inputs)
         res = resimulate(file, controller=name, overrides=list(set_ or []), rig_path=rig, out_path=out)
         if plot is not None:
-            plot_both(res, plot)
+            plot_both(res, plot, force=force, inputs=[*inputs, out])
         if json_out:
             d = res.to_dict()
             d.update({"out": str(out) if out else None, "plot": str(plot) if plot else None})

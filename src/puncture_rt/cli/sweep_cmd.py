@@ -8,7 +8,9 @@ from typing import Annotated
 
 import typer
 
-from puncture_rt.cli._common import err_console, handled, out_console, print_json, progress_bar
+from puncture_rt.cli._common import (check_figure, check_output, err_console, handled, out_console, print_json,
+                                     progress_bar)
+from puncture_rt.config.numbers import WORKERS_MAX, check_number
 from puncture_rt.errors import UsageError
 
 
@@ -36,6 +38,8 @@ def sweep_cmd(
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Check the sweep and print its size; run nothing.")]
     = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite an existing results table or plot "
+                                        "(never an input).")] = False,
 ) -> None:
     """Run a parameter sweep in lockstep: one row per run (parameters, metrics, fault, seed, version).
 
@@ -52,6 +56,7 @@ def sweep_cmd(
         if address is not None and not ray:
             raise UsageError(option="ADDRESS", value=address, rule="a cluster address goes with --ray "
                              "(sweep SPEC --ray ADDRESS)")
+        check_number("--workers", workers, integer=True, ge=1, le=WORKERS_MAX)
         p = make_plan(spec)
         out_path = out if out is not None else _default_out(spec)
         if out_path.suffix.lower() not in (".parquet", ".csv"):
@@ -63,10 +68,11 @@ def sweep_cmd(
         if metric not in numeric:
             raise UsageError(option="--metric", value=metric, rule=f"one of {', '.join(numeric)}")
         plot_path = None if no_plot else (plot if plot is not None else out_path.with_suffix(".png"))
-        for target, opt in ((out_path, "--out"), (plot_path, "--plot")):
-            if target is not None and any(i.exists() and target.exists() and i.resolve() == target.resolve()
-                                          for i in p.inputs):
-                raise UsageError(option=opt, value=str(target), rule="is an input of this sweep; write elsewhere")
+        inputs = list(p.inputs)
+        check_figure(plot_path, option="--plot")
+        if not dry_run:  # before the runs: not after an hour of them
+            check_output(out_path, option="--out", force=force, inputs=inputs)
+            check_output(plot_path, option="--plot", force=force, inputs=inputs)
         n = len(p.tasks)
         if dry_run:
             info = {"spec": str(spec), "runs": n, "points": len(p.points), "run_file": p.run_source,
@@ -88,10 +94,11 @@ def sweep_cmd(
             raise typer.Exit(130)
         meta = {"spec": spec.read_text(errors="replace"), "spec_path": str(spec), "git_version": res.git_version,
                 "run_file": p.run_source, "rig_file": p.rig_source}
-        fmt = write_table(out_path, res.rows, meta)
+        fmt = write_table(out_path, res.rows, meta, force=force, inputs=inputs)
         if plot_path is not None:
             plot_summary(plot_path, res.rows, list(p.spec.params), metric=metric,
-                         title=f"{spec.name}: {metric}, {res.faulted}/{len(res.rows)} runs faulted")
+                         title=f"{spec.name}: {metric}, {res.faulted}/{len(res.rows)} runs faulted",
+                         force=force, inputs=[*inputs, out_path])
         info_out = {"spec": str(spec), "runs": len(res.rows), "planned": n, "interrupted": res.interrupted,
                     "faulted": res.faulted, "engine": res.engine,
                     "workers": res.workers, "wall_s": res.wall_s, "sim_s_per_wall_s": res.sim_s_per_wall_s,

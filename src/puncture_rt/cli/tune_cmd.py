@@ -11,9 +11,11 @@ from typing import Annotated, Any
 
 import typer
 
-from puncture_rt.cli._common import err_console, handled, out_console, print_json, progress_bar
+from puncture_rt.cli._common import (check_duration, check_output, err_console, handled, out_console, print_json,
+                                     progress_bar)
 from puncture_rt.config.controller import ControllerName
-from puncture_rt.config.loading import LoadedConfig, resolve
+from puncture_rt.config.loading import EMBEDDED, LoadedConfig, resolve
+from puncture_rt.config.numbers import BUDGET_MAX, SEEDS_MAX, WORKERS_MAX, check_number
 from puncture_rt.config.rig import Backend
 from puncture_rt.errors import UsageError
 
@@ -60,9 +62,11 @@ def tune_cmd(
     m_measured: Annotated[float | None, typer.Option("--M", help="M = 1/(G·ωn²) from `identify`, V·s²/µm "
                                                      "(needed on a real rig; the sim is identified here).")] = None,
     set_: Annotated[list[str] | None, typer.Option("--set", help="Override a run field: key.path=value.")] = None,
-    out: Annotated[Path, typer.Option("--out", "-o", help="Gains patch to write ([gains], [impedance]).")]
+    out: Annotated[Path, typer.Option("--out", "-o", help="Gains patch to write (\\[gains], \\[impedance]).")]
     = Path("tuned.toml"),
     json_out: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite an existing --out file (never an input).")]
+    = False,
 ) -> None:
     """Tune a controller's gains by the paper's Note 4 staircases on lockstep simulations.
 
@@ -80,16 +84,20 @@ def tune_cmd(
     from puncture_rt.tuning.tuner import TuneSettings, tune
 
     with handled():
-        if duration is not None and not duration > 0:
-            raise UsageError(option="--duration", value=duration, rule="must be > 0 s")
-        if m_measured is not None and not m_measured > 0:
-            raise UsageError(option="--M", value=m_measured, rule="must be > 0 V·s²/µm")
+        # every number before anything is allocated or run (the number policy, config/numbers.py)
+        check_duration(duration)
+        check_number("--M", m_measured, gt=0.0, le=1e3, unit="V·s²/µm")
+        check_number("--budget", budget, integer=True, ge=2, le=BUDGET_MAX)
+        check_number("--seeds", seeds, integer=True, ge=1, le=SEEDS_MAX)
+        check_number("--workers", workers, integer=True, ge=1, le=WORKERS_MAX)
+        check_number("--chatter-weight", chatter_weight, ge=0.0, le=1e6, unit="µN/V")
         overrides = list(set_ or [])
         cfgs = [resolve(config, rig_path=r, overrides=overrides) for r in (rig or [None])]  # type: ignore[list-item]
         base = cfgs[0]
         name = (controller or base.run.controller).value
         hardware = [c for c in cfgs if c.rig.backend is not Backend.SIM]
-        inputs = [config, *(Path(c.rig_source) for c in cfgs)]
+        inputs = [config, *(Path(c.rig_source) for c in cfgs if c.rig_source != EMBEDDED)]
+        check_output(out, option="--out", force=force, inputs=inputs)  # before the work, not after it
         t0 = time.perf_counter()
         if hardware:
             if len(cfgs) > 1 or seeds > 1 or stage2:
@@ -128,7 +136,7 @@ def tune_cmd(
                   f'include = ["<this file>"]). Produced by:', f"  {command}",
                   f"cost (worst case over {len(cfgs)} rig(s) x {seeds} seed(s)): before {res.before_score.cost:.4g}, "
                   f"after {res.after_score.cost:.4g}; {res.candidates} candidates, {wall:.0f} s wall."]
-        write_patch(out, res.after, header, inputs=inputs)
+        write_patch(out, res.after, header, inputs=inputs, force=force)
         if json_out:
             d = res.to_dict()
             d.update({"out": str(out), "wall_s": wall, "command": command,

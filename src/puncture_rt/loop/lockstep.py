@@ -288,11 +288,6 @@ def simulate(
     events: list[dict[str, Any]] = []
     recorder: McapRecorder | None = None
     t0_wall_ns = time.time_ns()
-    if out_path is not None:
-        from puncture_rt.recording.writer import McapRecorder  # the MCAP writer: only a recording needs it
-
-        recorder = McapRecorder(out_path, t0_ns=t0_wall_ns, compression=run.recording.compression,
-                                chunk_size=run.recording.chunk_size_bytes, zstd_level=run.recording.zstd_level)
 
     def on_block(chunk: np.ndarray) -> None:
         if keep_samples:
@@ -324,6 +319,12 @@ def simulate(
         clock = ReplayClock(dt_ns, tick_schedule, max_ticks=limit + 10_000)
     else:
         clock = LockstepClock(dt_ns, max_ticks=limit + 10_000, progress=progress, progress_total=total)
+    if out_path is not None:  # opened last: a failure before the run leaves no file
+        from puncture_rt.recording.writer import McapRecorder  # the MCAP writer: only a recording needs it
+
+        recorder = McapRecorder(out_path, t0_ns=t0_wall_ns, compression=run.recording.compression,
+                                chunk_size=run.recording.chunk_size_bytes, zstd_level=run.recording.zstd_level,
+                                atomic=True)
     if recorder is not None:  # the resolved config's dump costs ms: only for a recording
         resolved, extra = run_metadata(cfg, name, clock.name, start_time_ns=t0_wall_ns)
         recorder.write_run_metadata(resolved, phase_names, extra)
@@ -332,6 +333,10 @@ def simulate(
     try:
         run_obj.execute()
         sink.flush()
+    except BaseException:
+        if recorder is not None:  # all or nothing: no partial recording (a full disk, a bug)
+            recorder.abort()
+        raise
     finally:
         body.rig.close()
     samples = np.concatenate(blocks) if blocks else np.zeros(0, dtype=SAMPLE_DTYPE)

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from puncture_rt.config.run import ZSTD_LEVEL_DEFAULT, ZSTD_LEVEL_MAX, ZSTD_LEVEL_MIN, Compression
+from puncture_rt.core.output import WriteFailedError, commit, discard, temp_path_for
 from puncture_rt.errors import RecordingError
 from puncture_rt.recording.chunk import ChunkBuffer
 from puncture_rt.recording.layout import (EVENT_CHANNEL_METADATA, EVENT_TOPIC, MCAP_MAGIC, PROFILE, REC_SIZE,
@@ -109,7 +110,7 @@ class McapRecorder:
     Parameters
     ----------
     path
-        Output file (created or overwritten).
+        Output file (created or overwritten; the caller checks the output policy first).
     t0_ns
         Wall-clock time of the run start, ns since the Unix epoch. Each sample's MCAP
         ``log_time`` and ``publish_time`` are ``t0_ns + t_ns`` so that viewers show real
@@ -125,6 +126,10 @@ class McapRecorder:
         level 1 (its default preset) for files about 5 % larger; docs/recording.md has
         every level's size and cost. Any level gives standard zstd frames; the fast
         levels (≤ 2) with a smaller hash table than zstd's own (:func:`zstd_parameters`).
+    atomic
+        Write to a temporary file beside ``path``, renamed onto it by :meth:`close` and
+        removed by :meth:`abort`, so that a failed run leaves no partial file (``simulate``).
+        Off for ``run``, whose recording keeps what it has when the run is lost part-way.
 
     Raises
     ------
@@ -141,6 +146,7 @@ class McapRecorder:
         compression: Compression | str = Compression.ZSTD,
         chunk_size: int = 1 << 20,
         zstd_level: int = ZSTD_LEVEL_DEFAULT,
+        atomic: bool = False,
     ) -> None:
         self.path = Path(path)
         self.t0_ns: int = time.time_ns() if t0_ns is None else int(t0_ns)
@@ -148,7 +154,8 @@ class McapRecorder:
         self._chunk_size = max(int(chunk_size), 1024)
         self._compress = self._make_compressor(self.path, self._compression, zstd_level, self._chunk_size)
         try:
-            self._stream: BufferedWriter = open(self.path, "wb")  # noqa: SIM115
+            self._tmp: Path | None = temp_path_for(self.path) if atomic else None
+            self._stream: BufferedWriter = open(self._tmp or self.path, "wb")  # noqa: SIM115
         except OSError as exc:
             raise RecordingError(path=self.path, reason=f"cannot create file: {exc.strerror or exc}") from exc
         self._closed = False
@@ -217,7 +224,7 @@ class McapRecorder:
             offset = self._stream.tell()
             self._stream.write(data)
         except OSError as exc:
-            raise RecordingError(path=self.path, reason=f"write failed: {exc.strerror or exc}") from exc
+            raise WriteFailedError(path=self.path, reason=exc.strerror or str(exc)) from exc
         return offset, len(data)
 
     def _check_open(self) -> None:
@@ -342,7 +349,7 @@ class McapRecorder:
         try:
             self._stream.flush()
         except OSError as exc:
-            raise RecordingError(path=self.path, reason=f"write failed: {exc.strerror or exc}") from exc
+            raise WriteFailedError(path=self.path, reason=exc.strerror or str(exc)) from exc
 
     def _write_chunk(self, start_time: int, end_time: int, raw: memoryview, data: Any) -> tuple[int, int]:
         """Write one Chunk record (``data`` is ``raw`` compressed); returns (offset, length).
@@ -359,7 +366,7 @@ class McapRecorder:
             self._stream.write(head)
             self._stream.write(data)
         except OSError as exc:
-            raise RecordingError(path=self.path, reason=f"write failed: {exc.strerror or exc}") from exc
+            raise WriteFailedError(path=self.path, reason=exc.strerror or str(exc)) from exc
         return offset, len(head) + len(data)
 
     def _write_message_index(self, channel_id: int, entries: np.ndarray) -> None:
@@ -435,6 +442,16 @@ class McapRecorder:
         """
         if self._closed:
             return
+        try:
+            self._finish(summary)
+        except BaseException:
+            if self._tmp is not None:  # an atomic recording is all or nothing
+                self.abort()
+            raise
+        if self._tmp is not None:
+            commit(self._tmp, self.path)
+
+    def _finish(self, summary: Mapping[str, Any] | None) -> None:
         from mcap.data_stream import RecordBuilder
         from mcap.opcode import Opcode
         from mcap.records import DataEnd, Footer, Statistics, SummaryOffset
@@ -479,11 +496,14 @@ class McapRecorder:
         try:
             self._stream.write(summary_data)
         except OSError as exc:
-            raise RecordingError(path=self.path, reason=f"write failed: {exc.strerror or exc}") from exc
+            raise WriteFailedError(path=self.path, reason=exc.strerror or str(exc)) from exc
         self._write_record(Footer(summary_start=summary_start, summary_offset_start=summary_offset_start,
                                   summary_crc=crc))
-        self._stream.write(MCAP_MAGIC)
-        self._stream.close()
+        try:
+            self._stream.write(MCAP_MAGIC)
+            self._stream.close()
+        except OSError as exc:
+            raise WriteFailedError(path=self.path, reason=exc.strerror or str(exc)) from exc
         self._closed = True
 
     def abort(self) -> None:
@@ -503,6 +523,8 @@ class McapRecorder:
             self._stream.close()  # closes the file even when the final flush fails
         except OSError:
             pass
+        if self._tmp is not None:  # an atomic recording is all or nothing
+            discard(self._tmp)
 
     @property
     def message_count(self) -> int:
@@ -515,4 +537,7 @@ class McapRecorder:
     def __exit__(
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
-        self.close()
+        if exc_type is not None and self._tmp is not None:
+            self.abort()
+        else:
+            self.close()

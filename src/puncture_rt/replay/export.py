@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 
-from puncture_rt.errors import RecordingError
+from puncture_rt.core.output import atomic_output
 from puncture_rt.recording.reader import read_recording
 from puncture_rt.recording.schema import FIELD_NAMES
 
@@ -16,7 +16,7 @@ _BLOCK = 4096
 
 
 def export_csv(path: str | Path, out: str | Path, *, read_progress: Callable[[int, int], None] | None = None,
-               write_progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+               write_progress: Callable[[int, int], None] | None = None, force: bool = False) -> dict[str, Any]:
     """Write every sample of a recording to a CSV file.
 
     The header row is the sample field names (``seq``, ``t_ns``, ..., ``pad``) plus
@@ -32,6 +32,8 @@ def export_csv(path: str | Path, out: str | Path, *, read_progress: Callable[[in
         The CSV file to write.
     read_progress, write_progress
         Called with (bytes read, file size) while reading and (rows written, rows) while writing.
+    force
+        Replace an existing ``out`` (never the recording; see :mod:`puncture_rt.core.output`).
 
     Returns
     -------
@@ -41,26 +43,25 @@ def export_csv(path: str | Path, out: str | Path, *, read_progress: Callable[[in
     Raises
     ------
     RecordingError
-        The recording cannot be read or the CSV cannot be written.
+        The recording cannot be read.
+    OutputError, WriteFailedError
+        ``out`` is refused by the output policy, or writing it failed (no partial file is left).
     """
     rec = read_recording(path, progress=read_progress)
     s = rec.samples
     names = list(rec.phase_names)
     header = [*FIELD_NAMES, "phase_name"]
-    try:
-        with open(out, "w", newline="", encoding="utf-8") as f:
-            w = csv.writer(f, lineterminator="\n")
-            w.writerow(header)
-            for a in range(0, len(s), _BLOCK):
-                block = s[a:a + _BLOCK]
-                cols = [block[name].tolist() for name in FIELD_NAMES]
-                phase = block["phase"].tolist()
-                cols.append([names[p] if p < len(names) else f"phase{p}" for p in phase])
-                w.writerows(zip(*cols))
-                if write_progress is not None:
-                    write_progress(a + len(block), len(s))
-    except OSError as exc:
-        raise RecordingError(path=out, reason=f"cannot write CSV: {exc.strerror or exc}") from exc
+    with atomic_output(out, force=force, inputs=[path]) as tmp, open(tmp, "w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(header)
+        for a in range(0, len(s), _BLOCK):
+            block = s[a:a + _BLOCK]
+            cols = [block[name].tolist() for name in FIELD_NAMES]
+            phase = block["phase"].tolist()
+            cols.append([names[p] if p < len(names) else f"phase{p}" for p in phase])
+            w.writerows(zip(*cols))
+            if write_progress is not None:
+                write_progress(a + len(block), len(s))
     return {
         "path": str(path),
         "out": str(out),

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from puncture_rt.core.output import save_figure
 from puncture_rt.errors import PunctureError, RecordingError
 from puncture_rt.recording.reader import read_recording
 
@@ -49,7 +50,7 @@ def _phase_spans(phase: np.ndarray, t: np.ndarray) -> list[tuple[int, float, flo
 
 
 def plot(path: str | Path, out: str | Path, *, title: str | None = None, dpi: int = 120,
-         progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+         progress: Callable[[int, int], None] | None = None, force: bool = False) -> dict[str, Any]:
     """Plot force/position tracking of a recording to a PNG file.
 
     Parameters
@@ -64,6 +65,8 @@ def plot(path: str | Path, out: str | Path, *, title: str | None = None, dpi: in
         Resolution, dots per inch.
     progress
         Called with (bytes read, file size) while reading.
+    force
+        Replace an existing ``out`` (never the recording itself; see :mod:`puncture_rt.core.output`).
 
     Returns
     -------
@@ -126,10 +129,7 @@ def plot(path: str | Path, out: str | Path, *, title: str | None = None, dpi: in
         if rec.truncated:
             label += " (truncated)"
         fig.suptitle(label)
-        try:
-            fig.savefig(out, dpi=dpi)
-        except OSError as exc:
-            raise RecordingError(path=out, reason=f"cannot write plot: {exc.strerror or exc}") from exc
+        save_figure(fig, out, dpi=dpi, force=force, inputs=[path])
     finally:
         plt.close(fig)
     return {"path": str(path), "out": str(out), "samples": int(len(s)),

@@ -15,6 +15,7 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass, field
 from pathlib import Path
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -25,6 +26,7 @@ from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig, load_rig
 from puncture_rt.config.rig import Backend, RigConfig
 from puncture_rt.config.run import RunConfig
+from puncture_rt.core.output import save_figure
 from puncture_rt.errors import ConfigError, RecordingError
 from puncture_rt.recording.reader import Recording, read_recording
 
@@ -197,8 +199,13 @@ def _replay_ticks(cfg: LoadedConfig, rec: Recording, duration_s: float | None,
     return res.samples, fault.model_dump() if fault is not None else None
 
 
-def plot_both(res: Resimulation, out: Path, *, title: str = "") -> None:
-    """Force, force error and position of the recording and the re-simulation on one figure."""
+def plot_both(res: Resimulation, out: Path, *, title: str = "", force: bool = False,
+              inputs: Sequence[str | Path | None] = ()) -> None:
+    """Force, force error and position of the recording and the re-simulation on one figure.
+
+    Written by the output policy (:func:`~puncture_rt.core.output.save_figure`): never onto
+    one of ``inputs``, an existing file only with ``force``.
+    """
     from puncture_rt.replay.plot import _pyplot
 
     plt = _pyplot()
@@ -222,9 +229,6 @@ def plot_both(res: Resimulation, out: Path, *, title: str = "") -> None:
             ax.grid(True, lw=0.3)
             ax.legend(loc="upper right", fontsize="small")
         fig.suptitle(title or "recorded vs re-simulated" + (f" ({', '.join(res.changes)})" if res.changes else ""))
-        try:
-            fig.savefig(out, dpi=120)
-        except OSError as exc:
-            raise RecordingError(path=out, reason=f"cannot write plot: {exc.strerror or exc}") from exc
+        save_figure(fig, out, dpi=120, force=force, inputs=inputs)
     finally:
         plt.close(fig)

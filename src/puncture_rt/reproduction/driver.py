@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from puncture_rt.config.controller import ControllerName
+from puncture_rt.core.output import OutputError, folder_problem, write_text
 from puncture_rt.errors import ConfigError
 from puncture_rt.reproduction.jobs import FIGURES, RIGS, Job, JobResult, run_job
 
@@ -149,6 +150,10 @@ def reproduce(opts: ReproduceOptions, *, progress: Progress | None = None) -> di
     if bad:
         raise ConfigError(source="<options>", field="only", rule=f"unknown figure {bad[0]!r}; one of {FIGURES}")
     docs = (opts.docs or root / "docs").resolve()
+    for folder in (docs, docs / "figures"):  # before the work: not after an hour of runs
+        why = folder_problem(folder)
+        if why is not None:
+            raise OutputError(path=folder, reason=why.reason)
     jobs = build_jobs(dataclasses.replace(opts, root=root))
     t0 = time.perf_counter()
     results = run_jobs(jobs, root, workers=opts.workers, progress=progress)
@@ -164,7 +169,8 @@ def reproduce(opts: ReproduceOptions, *, progress: Progress | None = None) -> di
 
         figs = figures.draw(results, docs / "figures", rep)
     rep["figures"] = figs
-    (docs / "reproduction.md").write_text(report.markdown(rep, figures_dir="figures"))
+    # the report is regenerated on purpose (force), atomically
+    write_text(docs / "reproduction.md", report.markdown(rep, figures_dir="figures"), force=True)
     if opts.readme and (root / "README.md").is_file() and rep.get("demo"):
         report.update_readme(root / "README.md", rep["demo"])
     return rep

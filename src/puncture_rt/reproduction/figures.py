@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from puncture_rt.core.output import save_figure
 from puncture_rt.reproduction.jobs import RIGS, JobResult
 from puncture_rt.reproduction.report import RIG_TITLE
 
@@ -81,7 +82,7 @@ def _force_figure(results: list[JobResult], traj: str, path: Path, title: str) -
         d.set_ylabel("(d) peak (µN)")
         d.set_xlabel("t (s)")
         a.legend(fontsize=7, loc="upper right")
-    fig.savefig(path, dpi=90)
+    save_figure(fig, path, dpi=90, force=True)  # regenerated docs
     plt.close(fig)
     return True
 
@@ -117,7 +118,7 @@ def _position_figure(results: list[JobResult], path: Path) -> bool:
         c.set_xlabel("t (s)")
         a.legend(fontsize=7)
     if any_:
-        fig.savefig(path, dpi=90)
+        save_figure(fig, path, dpi=90, force=True)  # regenerated docs
     plt.close(fig)
     return any_
 
@@ -154,7 +155,7 @@ def _fig4(results: list[JobResult], rep: dict[str, Any], path: Path) -> bool:
         a.legend(fontsize=7)
         b.legend(fontsize=7)
     if any_:
-        fig.savefig(path, dpi=90)
+        save_figure(fig, path, dpi=90, force=True)  # regenerated docs
     plt.close(fig)
     return any_
 
@@ -195,7 +196,7 @@ def _puncture(results: list[JobResult], path9: Path, path10: Path) -> bool:
                 fontsize=9)
     for ax in (a, b, c):
         ax.legend(fontsize=7)
-    fig.savefig(path9, dpi=90)
+    save_figure(fig, path9, dpi=90, force=True)  # regenerated docs
     plt.close(fig)
 
     fig, axes = plt.subplots(3, 1, figsize=(10, 9), constrained_layout=True)
@@ -220,7 +221,7 @@ def _puncture(results: list[JobResult], path9: Path, path10: Path) -> bool:
     for ax in axes:
         ax.axhline(0.0, color="k", lw=0.5)
         ax.legend(fontsize=7)
-    fig.savefig(path10, dpi=90)
+    save_figure(fig, path10, dpi=90, force=True)  # regenerated docs
     plt.close(fig)
     return True
 

@@ -16,6 +16,7 @@ from typing import Any
 
 from puncture_rt.analysis.steady_state import steady_state
 from puncture_rt.config.loading import load_run
+from puncture_rt.core.output import write_text
 from puncture_rt.reproduction.jobs import RIGS, JobResult
 
 # --- the paper's values (section IV), in µN and µm ------------------------------------
@@ -399,6 +400,6 @@ def update_readme(path: Path, demo: dict[str, Any]) -> bool:
     body = (f"{head} With the same gains, ARTDIC reaches {b['rmse_uN']:.2f} µN\n"
             f"> (`--controller artdic`) and ARETDIC_I {c['rmse_uN']:.2f} µN (`--controller aretdic_i`).\n")
     new = _DEMO.sub(lambda m: m.group(1) + body + m.group(3), text, count=1)
-    if new != text:
-        path.write_text(new)
+    if new != text:  # a regenerated block: the README is rewritten on purpose, atomically
+        write_text(path, new, force=True)
     return True

@@ -81,13 +81,9 @@ def plan(spec_path: str | Path) -> SweepPlan:
     if M_RATIO_KEY in spec.params and (base.rig.sim is None or "gains.M_tilde" in spec.params):
         raise ConfigError(source=path, field=f"params.{M_RATIO_KEY}",
                           rule="needs a simulated rig and no gains.M_tilde axis beside it")
-    points = spec.points()
+    points = spec.points()  # sized by the spec's own check (run_count ≤ max_runs) before it was built
     controllers = [c.value for c in spec.controllers] if spec.controllers else [base.run.controller.value]
     seeds = spec.seed_list
-    total = len(points) * len(controllers) * len(seeds)
-    if total > spec.max_runs:
-        raise ConfigError(source=path, field="max_runs",
-                          rule=f"the sweep makes {total} runs, more than max_runs = {spec.max_runs}")
     tasks: list[Task] = []
     for point in points:
         rp, gp, ratio = split_point(point)

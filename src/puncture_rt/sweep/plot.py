@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from puncture_rt.core.output import save_figure
 from puncture_rt.errors import RecordingError
 from puncture_rt.sweep.results import Row
 
@@ -27,8 +28,11 @@ def _finite(v: Any) -> bool:
 
 
 def plot_summary(path: Path, table: Sequence[Row], keys: Sequence[str], *, metric: str = "force_rmse_uN",
-                 title: str = "") -> None:
+                 title: str = "", force: bool = False, inputs: Sequence[str | Path | None] = ()) -> None:
     """Write the summary plot of ``table`` (swept ``keys``) to ``path`` (PNG, SVG or PDF).
+
+    Written by the output policy (:func:`~puncture_rt.core.output.save_figure`): never onto
+    one of ``inputs``, an existing file only with ``force``, no partial file on a failure.
 
     Raises
     ------
@@ -95,8 +99,6 @@ def plot_summary(path: Path, table: Sequence[Row], keys: Sequence[str], *, metri
         fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     try:
-        fig.savefig(path, dpi=110)
-    except OSError as exc:
-        raise RecordingError(path=path, reason=f"cannot write the plot: {exc.strerror or exc}") from None
+        save_figure(fig, path, dpi=110, force=force, inputs=inputs)
     finally:
         plt.close(fig)

@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 import subprocess
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from puncture_rt.core.output import atomic_output
 from puncture_rt.errors import RecordingError
 from puncture_rt.sweep.runner import Outcome, Task
 
@@ -84,21 +84,27 @@ def _normalized(table: Sequence[Row]) -> tuple[list[str], dict[str, str], list[R
     return cols, kinds, norm
 
 
-def write_table(path: Path, table: Sequence[Row], metadata: Mapping[str, str]) -> str:
-    """Write the rows to ``path`` (``.parquet`` or ``.csv``), atomically; returns the format.
+def write_table(path: Path, table: Sequence[Row], metadata: Mapping[str, str], *, force: bool = False,
+                inputs: Sequence[str | Path | None] = ()) -> str:
+    """Write the rows to ``path`` (``.parquet`` or ``.csv``) by the output policy; returns the format.
+
+    Never onto one of ``inputs``, an existing file only with ``force``, and through a
+    temporary file (:func:`~puncture_rt.core.output.atomic_output`).
 
     Raises
     ------
     RecordingError
-        The format is unknown, pyarrow is missing for Parquet, or the file cannot be written.
+        The format is unknown or pyarrow is missing for Parquet.
+    OutputError, WriteFailedError
+        The policy refuses ``path``, or writing it failed (no partial file is left).
     """
     fmt = path.suffix.lower().lstrip(".")
     if fmt not in ("parquet", "csv"):
         raise RecordingError(path=path, reason="results go to a .parquet or .csv file")
     cols, kinds, norm = _normalized(table)
-    tmp = path.with_name(f".{path.name}.part")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
+    if fmt == "parquet":
+        _pyarrow(path)
+    with atomic_output(path, force=force, inputs=inputs) as tmp:
         if fmt == "parquet":
             _write_parquet(tmp, cols, kinds, norm, metadata)
         else:
@@ -108,22 +114,23 @@ def write_table(path: Path, table: Sequence[Row], metadata: Mapping[str, str]) -
                 for r in norm:
                     w.writerow(["" if r[c] is None else repr(r[c]) if isinstance(r[c], float) else r[c]
                                 for c in cols])
-        os.replace(tmp, path)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise RecordingError(path=path, reason=f"cannot write: {exc.strerror or exc}") from None
     return fmt
+
+
+def _pyarrow(path: Path) -> None:
+    """RecordingError naming ``path`` when pyarrow is missing (checked before a file is created)."""
+    try:
+        import pyarrow  # noqa: F401
+    except ImportError:
+        raise RecordingError(path=path, reason="Parquet needs pyarrow (pip install 'puncture-rt[sweep]'), "
+                                               "or write a .csv") from None
 
 
 def _write_parquet(path: Path, cols: list[str], kinds: dict[str, str], norm: list[Row],
                    metadata: Mapping[str, str]) -> None:
-    try:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-    except ImportError:
-        raise RecordingError(path=path.with_name(path.name.removeprefix(".").removesuffix(".part")),
-                             reason="Parquet needs pyarrow (pip install 'puncture-rt[sweep]'), "
-                                    "or write a .csv") from None
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
     types = {"bool": pa.bool_(), "int": pa.int64(), "float": pa.float64(), "str": pa.string()}
     schema = pa.schema([pa.field(c, types[kinds[c]]) for c in cols],
                        metadata={k.encode(): v.encode() for k, v in metadata.items()})

@@ -36,8 +36,9 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field, model_validator
 
-from puncture_rt.config._base import Model, read_toml, validate
+from puncture_rt.config._base import LocatedValueError, Model, read_toml, validate
 from puncture_rt.config.controller import ControllerName
+from puncture_rt.config.numbers import RUNS_MAX, SEED_MAX, SEEDS_MAX, DurationS, Seed, number_problem
 from puncture_rt.errors import ConfigError
 
 #: The derived key: M̃ as a multiple of the rig's true M (after the rig keys are applied).
@@ -82,6 +83,11 @@ class Axis(Model):
             raise ValueError(f"integer: no integer between {self.min!r} and {self.max!r}")
         return self
 
+    @property
+    def grid_size(self) -> int:
+        """How many grid values :meth:`grid` gives (without building them)."""
+        return len(self.values) if self.values is not None else int(self.steps or 0)
+
     def grid(self) -> list[Value]:
         """The grid values (``steps`` points over min..max, ends included)."""
         if self.values is not None:
@@ -121,8 +127,14 @@ class Axis(Model):
 class Seeds(Model):
     """``count`` consecutive rig seeds from ``start``."""
 
-    count: int = Field(..., ge=1, le=100_000, description="number of seeds")
-    start: int = Field(0, ge=0, description="first seed")
+    count: int = Field(..., ge=1, le=SEEDS_MAX, description="number of seeds")
+    start: int = Field(0, ge=0, le=SEED_MAX, description="first seed")
+
+    @model_validator(mode="after")
+    def _int64(self) -> "Seeds":
+        if self.start + self.count - 1 > SEED_MAX:
+            raise ValueError(f"the last seed, start + count - 1, must be ≤ {SEED_MAX} (int64)")
+        return self
 
 
 class SweepSpec(Model):
@@ -133,13 +145,26 @@ class SweepSpec(Model):
     rig: str | None = Field(None, description="rig file, relative to the sweep file (default: the run's rig)")
     controllers: list[ControllerName] | None = Field(None, min_length=1,
                                                      description="controllers (default: the run's)")
-    duration_s: float | None = Field(None, gt=0.0, description="scenario seconds per run (default: all of it)")
-    seeds: list[int] | Seeds = Field(default_factory=lambda: [0], description="rig seeds: a list or {count, start}")
+    duration_s: DurationS | None = Field(None, description="scenario seconds per run, ≤ 24 h (default: all of it)")
+    seeds: list[Seed] | Seeds = Field(default_factory=lambda: [0], min_length=1, max_length=SEEDS_MAX,
+                                      description="rig seeds (int64 ≥ 0): a list or {count, start}")
     sampling: Sampling = Field(Sampling.GRID, description="grid, random or lhs")
     samples: int | None = Field(None, ge=1, le=1_000_000, description="points to draw (random, lhs)")
     sampler_seed: int = Field(0, ge=0, description="seed of the random / Latin-hypercube draws")
     params: dict[str, Axis] = Field(default_factory=dict, description="swept keys and their axes")
-    max_runs: int = Field(100_000, ge=1, description="refuse a sweep with more runs than this")
+    max_runs: int = Field(100_000, ge=1, le=RUNS_MAX, description="refuse a sweep with more runs than this")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _seed_items(cls, data: Any) -> Any:
+        # one line naming the item (pydantic's union error would name both alternatives)
+        seeds = data.get("seeds") if isinstance(data, dict) else None
+        if isinstance(seeds, list):
+            for i, v in enumerate(seeds):
+                why = number_problem(v, integer=True, ge=0, le=SEED_MAX)
+                if why is not None:
+                    raise LocatedValueError(f"seeds[{i}]", f"a seed is an int64 ≥ 0: {why} (got {v!r})")
+        return data
 
     @model_validator(mode="after")
     def _consistent(self) -> "SweepSpec":
@@ -159,7 +184,31 @@ class SweepSpec(Model):
             raise ValueError(f"sampling = '{self.sampling.value}' needs samples (the number of points)")
         if self.sampling is Sampling.GRID and self.samples is not None:
             raise ValueError("samples is for random/lhs; a grid has every combination")
+        ratio = self.params.get(M_RATIO_KEY)
+        for v in (ratio.extremes() if ratio is not None else []):
+            why = number_problem(v, gt=0.0)
+            if why is not None:
+                raise LocatedValueError(f"params.{M_RATIO_KEY}", f"value {v!r}: {why}")
+        # sized before anything is allocated: a 3 × 10,000 grid is 10^12 points, never built
+        if self.run_count > self.max_runs:
+            raise LocatedValueError("max_runs", f"the sweep makes {self.run_count} runs, more than "
+                                    f"max_runs = {self.max_runs}")
         return self
+
+    @property
+    def point_count(self) -> int:
+        """How many points :meth:`points` gives, computed without building them."""
+        if not self.params:
+            return 1
+        if self.sampling is Sampling.GRID:
+            return math.prod(a.grid_size for a in self.params.values())
+        return int(self.samples or 0)
+
+    @property
+    def run_count(self) -> int:
+        """Points × controllers × seeds (the controllers default to the run file's one)."""
+        seeds = self.seeds.count if isinstance(self.seeds, Seeds) else len(self.seeds)
+        return self.point_count * len(self.controllers or [None]) * seeds
 
     @property
     def seed_list(self) -> list[int]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-from puncture_rt.errors import ConfigError
+from puncture_rt.core.output import write_text
 
 
 def patch_text(patch: Mapping[str, float], header: Sequence[str]) -> str:
@@ -21,12 +21,15 @@ def patch_text(patch: Mapping[str, float], header: Sequence[str]) -> str:
 
 
 def write_patch(path: Path, patch: Mapping[str, float], header: Sequence[str], *,
-                inputs: Sequence[Path] = ()) -> None:
-    """Write the patch; refuses to overwrite one of the run's input files."""
-    for p in inputs:
-        if path.exists() and p.exists() and path.resolve() == p.resolve():
-            raise ConfigError(source=path, field="", rule="is an input of this run; write the patch elsewhere")
-    if path.exists() and path.is_dir():
-        raise ConfigError(source=path, field="", rule="is a directory, expected a file name for the patch")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(patch_text(patch, header))
+                inputs: Sequence[Path] = (), force: bool = False) -> None:
+    """Write the patch by the output policy (:func:`~puncture_rt.core.output.write_text`).
+
+    Never onto one of the run's ``inputs``, an existing file only with ``force``, and
+    atomically: a failure (a full disk) leaves no empty or partial patch.
+
+    Raises
+    ------
+    OutputError, WriteFailedError
+        The policy refuses ``path``, or writing it failed.
+    """
+    write_text(path, patch_text(patch, header), force=force, inputs=inputs)
