@@ -36,6 +36,16 @@ def _kind_of(path: Path) -> Kind:
     return Kind.RIG if _RIG_ONLY & data.keys() else Kind.RUN
 
 
+def _check_out_dir(run: RunConfig, source: Path) -> None:
+    """The folder ``run`` records to without --out must be writable, as ``run`` itself checks."""
+    from puncture_rt.core.output import folder_problem
+
+    if run.recording.enabled:
+        why = folder_problem(Path(run.recording.out_dir))
+        if why is not None:
+            raise ConfigError(source=source, field="recording.out_dir", rule=why.reason)
+
+
 @app.command("check")
 def check(
     files: Annotated[list[Path], typer.Argument(help="Run (configs/*.toml) or rig (hal/*.toml) files.")],
@@ -52,6 +62,7 @@ def check(
             else:
                 run = load_run(f)
                 check_run_on_rig(run, load_rig(run.rig_path(f), named_by=f), run_source=f)
+                _check_out_dir(run, f)
             results.append({"file": str(f), "kind": kind.value, "status": "ok"})
         except ConfigError as exc:
             results.append({"file": str(f), "status": "error", "error": str(exc)})

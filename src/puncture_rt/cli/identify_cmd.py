@@ -10,6 +10,7 @@ import typer
 from puncture_rt.cli._common import handled, out_console, print_json
 from puncture_rt.config.loading import LoadedConfig, resolve
 from puncture_rt.config.rig import Backend
+from puncture_rt.config.numbers import check_number
 from puncture_rt.errors import UsageError
 
 ConfigArg = Annotated[Path | None, typer.Argument(help="Run configuration (its supervisor limits and Δt are used).")]
@@ -30,15 +31,19 @@ def identify_cmd(
     G·(bias + step) µm. On the simulated rig the contact surface is moved out of reach.
     Exit code 4 if a supervisor check trips or contact is seen.
     """
-    from puncture_rt.tuning.identify import identify, out_of_contact
+    from puncture_rt.tuning.identify import identify, out_of_contact, voltage_problem
 
     with handled():
-        if not step > 0:
-            raise UsageError(option="--step-v", value=step, rule="must be > 0 V")
+        check_number("--step-v", step, gt=0.0, le=1e4, unit="V")
+        check_number("--bias-v", bias, ge=-1e4, le=1e4, unit="V")  # the rig's range is checked once it is loaded
         cfg = resolve(config, rig_path=rig)
         if cfg.rig.backend is Backend.SIM:
             cfg = LoadedConfig(run=cfg.run, rig=out_of_contact(cfg.rig), run_source=cfg.run_source,
                                rig_source=cfg.rig_source)
+        why = voltage_problem(cfg, bias, step)
+        if why is not None:
+            raise UsageError(option="--bias-v" if bias is not None else "--step-v",
+                             value=bias if bias is not None else step, rule=why)
         res = identify(cfg, bias_V=bias, step_V=step)
         d = res.to_dict()
         truth = cfg.rig.sim.stage if cfg.rig.sim is not None and cfg.rig.backend is Backend.SIM else None

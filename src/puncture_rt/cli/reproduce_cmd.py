@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from puncture_rt.cli._common import handled, out_console, print_json, progress_bar
+from puncture_rt.config.numbers import WORKERS_MAX, check_number
 
 
 def reproduce_cmd(
@@ -25,11 +26,13 @@ def reproduce_cmd(
     demo-result block (only when every figure is run).
     """
     from puncture_rt.reproduction import ReproduceOptions, reproduce
-    from puncture_rt.reproduction.driver import build_jobs
+    from puncture_rt.reproduction.driver import build_jobs, docs_folder
 
     with handled():
+        check_number("--workers", workers, integer=True, ge=1, le=WORKERS_MAX)
         opts = ReproduceOptions(root=root, seeds=seeds, only=tuple(only or ()), workers=workers, docs=docs,
                                 figures=not no_figures, readme=not only)
+        docs_folder(opts)  # writable, before the progress bar and the runs
         total = len(build_jobs(ReproduceOptions(root=root.resolve(), seeds=seeds, only=opts.only)))
         with progress_bar("reproducing", total=total) as update:
             rep = reproduce(opts, progress=update)

@@ -129,6 +129,9 @@ class Recording:
     schema_version
         Version of the file's sample schema (:data:`~puncture_rt.recording.schema.SCHEMA_VERSION`
         for current files, 1 for files with the old field names).
+    foreign
+        Why this is not a puncture-rt recording (no ``/puncture/sample`` channel with the
+        ``puncture_rt/msg/Sample`` schema), or None when it is one; see :func:`foreign_problem`.
     """
 
     samples: np.ndarray
@@ -140,6 +143,7 @@ class Recording:
     path: str = ""
     problems: list[Problem] = field(default_factory=list)
     schema_version: int = SCHEMA_VERSION
+    foreign: str | None = None
 
 
 @dataclass
@@ -498,6 +502,7 @@ def read_recording(path: str | Path, *, progress: Callable[[int, int], None] | N
         path=str(p),
         problems=problems,
         schema_version=col.schema_version,
+        foreign=_foreign(col),
     )
 
 
@@ -615,6 +620,42 @@ def _checked_metadata(name: str, meta: dict[str, Any]) -> tuple[dict[str, Any], 
         why.append("metadata 'run': 'phase_names' is not a list of strings; ignored")
         meta = {k: v for k, v in meta.items() if k != "phase_names"}
     return meta, why
+
+
+def _foreign(col: _Collector) -> str | None:
+    """Why the records read are not a puncture-rt recording (None: a sample channel of ours was seen)."""
+    if SAMPLE_TOPIC in col.topics.values():
+        return None
+    skipped = [why for why in col.foreign.values() if SAMPLE_TOPIC in why]
+    if skipped:
+        return f"not a puncture-rt recording: {skipped[0]}"
+    seen = sorted(set(col.topics.values()))
+    return ("not a puncture-rt recording: it has no " + SAMPLE_TOPIC + " channel with schema "
+            f"{SCHEMA_NAME!r}" + (f" (its channels: {', '.join(seen[:5])})" if seen else ""))
+
+
+def foreign_problem(rec: Recording) -> str | None:
+    """Why ``rec`` is not a puncture-rt recording (another tool's file, or a foreign sample schema); None if it is.
+
+    ``replay info`` reports it as a warning; every other replay command refuses the file
+    (:func:`read_ours`).
+    """
+    return rec.foreign
+
+
+def read_ours(path: str | Path, *, progress: Callable[[int, int], None] | None = None) -> Recording:
+    """:func:`read_recording`, refusing a file that is not a puncture-rt recording.
+
+    Raises
+    ------
+    RecordingError
+        As :func:`read_recording`, and when :func:`foreign_problem` finds the file foreign.
+    """
+    rec = read_recording(path, progress=progress)
+    why = foreign_problem(rec)
+    if why is not None:
+        raise RecordingError(path=path, reason=why)
+    return rec
 
 
 def _problems_warning(problems: list[Problem], chunks: int) -> str:

@@ -224,8 +224,13 @@ class McapRecorder:
             offset = self._stream.tell()
             self._stream.write(data)
         except OSError as exc:
-            raise WriteFailedError(path=self.path, reason=exc.strerror or str(exc)) from exc
+            raise self._failed(exc) from exc
         return offset, len(data)
+
+    def _failed(self, exc: OSError) -> WriteFailedError:
+        """The error of a failed write, naming the target (an atomic recording also says none was left)."""
+        left = "; the file was left as it was" if self._tmp is not None else ""
+        return WriteFailedError(path=self.path, reason=(exc.strerror or str(exc)) + left)
 
     def _check_open(self) -> None:
         if self._closed:
@@ -349,7 +354,7 @@ class McapRecorder:
         try:
             self._stream.flush()
         except OSError as exc:
-            raise WriteFailedError(path=self.path, reason=exc.strerror or str(exc)) from exc
+            raise self._failed(exc) from exc
 
     def _write_chunk(self, start_time: int, end_time: int, raw: memoryview, data: Any) -> tuple[int, int]:
         """Write one Chunk record (``data`` is ``raw`` compressed); returns (offset, length).
@@ -366,7 +371,7 @@ class McapRecorder:
             self._stream.write(head)
             self._stream.write(data)
         except OSError as exc:
-            raise WriteFailedError(path=self.path, reason=exc.strerror or str(exc)) from exc
+            raise self._failed(exc) from exc
         return offset, len(head) + len(data)
 
     def _write_message_index(self, channel_id: int, entries: np.ndarray) -> None:
@@ -496,14 +501,14 @@ class McapRecorder:
         try:
             self._stream.write(summary_data)
         except OSError as exc:
-            raise WriteFailedError(path=self.path, reason=exc.strerror or str(exc)) from exc
+            raise self._failed(exc) from exc
         self._write_record(Footer(summary_start=summary_start, summary_offset_start=summary_offset_start,
                                   summary_crc=crc))
         try:
             self._stream.write(MCAP_MAGIC)
             self._stream.close()
         except OSError as exc:
-            raise WriteFailedError(path=self.path, reason=exc.strerror or str(exc)) from exc
+            raise self._failed(exc) from exc
         self._closed = True
 
     def abort(self) -> None:

@@ -9,7 +9,7 @@ from typing import Any
 
 
 from puncture_rt.core.output import atomic_output
-from puncture_rt.recording.reader import read_recording
+from puncture_rt.recording.reader import read_ours
 from puncture_rt.recording.schema import FIELD_NAMES
 
 _BLOCK = 4096
@@ -47,7 +47,7 @@ def export_csv(path: str | Path, out: str | Path, *, read_progress: Callable[[in
     OutputError, WriteFailedError
         ``out`` is refused by the output policy, or writing it failed (no partial file is left).
     """
-    rec = read_recording(path, progress=read_progress)
+    rec = read_ours(path, progress=read_progress)
     s = rec.samples
     names = list(rec.phase_names)
     header = [*FIELD_NAMES, "phase_name"]

@@ -109,5 +109,7 @@ def info(path: str | Path, *, progress: Callable[[int, int], None] | None = None
         "metadata_names": sorted(rec.metadata),
         "schema_version": rec.schema_version,
         "truncated": rec.truncated,
-        "warning": rec.warning,
+        # info describes any MCAP file; the other replay commands refuse a foreign one (read_ours)
+        "warning": "; ".join(w for w in (rec.foreign, rec.warning) if w) or None,
+        "foreign": rec.foreign is not None,
     }

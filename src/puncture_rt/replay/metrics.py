@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from puncture_rt.analysis.metrics import running_samples, summarize
-from puncture_rt.recording.reader import Recording, read_recording
+from puncture_rt.recording.reader import Recording, read_ours
 from puncture_rt.replay.info import config_summary
 from puncture_rt.telemetry.status import state_name
 
@@ -59,7 +59,7 @@ def metrics(
     RecordingError
         The file cannot be read.
     """
-    rec = read_recording(path, progress=progress)
+    rec = read_ours(path, progress=progress)
     out = summarize(running_samples(rec.samples), rec.phase_names, position_window=position_window)
     out.update(run_identity(rec))
     out["path"] = str(path)

@@ -16,7 +16,7 @@ import numpy as np
 
 from puncture_rt.core.output import save_figure
 from puncture_rt.errors import PunctureError, RecordingError
-from puncture_rt.recording.reader import read_recording
+from puncture_rt.recording.reader import read_ours
 
 
 class PlotUnavailableError(PunctureError, ImportError):
@@ -81,7 +81,7 @@ def plot(path: str | Path, out: str | Path, *, title: str | None = None, dpi: in
         The recording cannot be read.
     """
     plt = _pyplot()
-    rec = read_recording(path, progress=progress)
+    rec = read_ours(path, progress=progress)
     s = rec.samples
     t = s["t_s"]
     fig, axes = plt.subplots(5, 1, sharex=True, figsize=(9.0, 11.0), constrained_layout=True)

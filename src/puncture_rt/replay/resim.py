@@ -28,7 +28,7 @@ from puncture_rt.config.rig import Backend, RigConfig
 from puncture_rt.config.run import RunConfig
 from puncture_rt.core.output import save_figure
 from puncture_rt.errors import ConfigError, RecordingError
-from puncture_rt.recording.reader import Recording, read_recording
+from puncture_rt.recording.reader import Recording, read_ours
 
 
 @dataclass(frozen=True, slots=True)
@@ -115,7 +115,7 @@ def resimulate(path: str | Path, *, controller: ControllerName | None = None, ov
         An override is invalid, or the rig is not a simulated one.
     """
     p = Path(path)
-    rec = read_recording(p)
+    rec = read_ours(p)
     run_d, rig_d, clock = _config(rec, p)
     changes: list[str] = []
     if controller is not None and controller.value != run_d.get("controller"):

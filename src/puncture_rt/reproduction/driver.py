@@ -62,6 +62,16 @@ def tuned_patches(root: Path) -> dict[str, str]:
             if (d / f"{c.value}.toml").is_file()}
 
 
+def docs_folder(opts: ReproduceOptions) -> Path:
+    """The folder the report goes to, checked writable (OutputError) before any run: not after an hour of them."""
+    docs = (opts.docs or opts.root.resolve() / "docs").resolve()
+    for folder in (docs, docs / "figures"):
+        why = folder_problem(folder)
+        if why is not None:
+            raise OutputError(path=folder, reason=why.reason)
+    return docs
+
+
 def build_jobs(opts: ReproduceOptions) -> list[Job]:
     """Every run the report needs; seed 0 of each result keeps a trace for the plots."""
     want = set(opts.only or FIGURES)
@@ -149,11 +159,7 @@ def reproduce(opts: ReproduceOptions, *, progress: Progress | None = None) -> di
     bad = [f for f in opts.only if f not in FIGURES]
     if bad:
         raise ConfigError(source="<options>", field="only", rule=f"unknown figure {bad[0]!r}; one of {FIGURES}")
-    docs = (opts.docs or root / "docs").resolve()
-    for folder in (docs, docs / "figures"):  # before the work: not after an hour of runs
-        why = folder_problem(folder)
-        if why is not None:
-            raise OutputError(path=folder, reason=why.reason)
+    docs = docs_folder(opts)
     jobs = build_jobs(dataclasses.replace(opts, root=root))
     t0 = time.perf_counter()
     results = run_jobs(jobs, root, workers=opts.workers, progress=progress)

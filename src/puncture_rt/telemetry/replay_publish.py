@@ -223,9 +223,9 @@ def replay_publish(
     dict
         Summary from :func:`publish_records` plus ``file`` and ``rig``.
     """
-    from puncture_rt.recording.reader import read_recording
+    from puncture_rt.recording.reader import read_ours
 
-    rec = read_recording(path)
+    rec = read_ours(path)
     rig = rig_name or rig_name_from_metadata(rec.metadata)
     own = session is None
     sess = open_service(zenoh_config)[0] if session is None else session  # publishes as a rig: a service

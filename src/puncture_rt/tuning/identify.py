@@ -26,7 +26,7 @@ import numpy as np
 
 from puncture_rt.config.loading import LoadedConfig
 from puncture_rt.config.rig import Backend, RigConfig
-from puncture_rt.errors import PunctureError
+from puncture_rt.errors import PunctureError, UsageError
 from puncture_rt.hal.base import Measurement, Status
 from puncture_rt.hal.rig import make_rig
 from puncture_rt.loop.supervisor import Supervisor
@@ -85,6 +85,19 @@ def _plan(u_safe: float, bias: float, step: float, dt: float, ramp_s: float, hol
     return u, n_ramp, n_ramp + n_hold, n_ramp + n_hold + n_ring
 
 
+def voltage_problem(cfg: LoadedConfig, bias_V: float | None, step_V: float) -> str | None:
+    """Why the step from ``bias_V`` by ``step_V`` cannot be commanded on this rig (None: it can).
+
+    Both the bias and bias + step must lie in the amplifier's range (NaN never does).
+    """
+    sup = Supervisor(cfg.run.supervisor, cfg.rig, cfg.run.gains.dt_s)
+    bias = 0.6 * sup.u_max if bias_V is None else bias_V
+    if sup.u_min <= bias <= sup.u_max and sup.u_min <= bias + step_V <= sup.u_max:
+        return None
+    return (f"bias {bias:g} V and bias + step {bias + step_V:g} V must lie in the amplifier's "
+            f"[{sup.u_min:g}, {sup.u_max:g}] V")
+
+
 def identify(cfg: LoadedConfig, *, bias_V: float | None = None, step_V: float = 5.0, ramp_s: float = 0.2,
              hold_s: float = 0.3, ring_s: float = 0.3, contact_uN: float = 20.0) -> Identification:
     """Run the step experiment on the configured rig and fit G, ωn and ζ.
@@ -105,6 +118,8 @@ def identify(cfg: LoadedConfig, *, bias_V: float | None = None, step_V: float = 
 
     Raises
     ------
+    UsageError
+        ``bias_V`` or ``bias_V + step_V`` is outside the amplifier's range (:func:`voltage_problem`).
     IdentificationError
         A supervisor check tripped, contact was seen, or the ring-down could not be fitted.
     """
@@ -113,9 +128,9 @@ def identify(cfg: LoadedConfig, *, bias_V: float | None = None, step_V: float = 
     sup = Supervisor(run.supervisor, cfg.rig, dt)
     u_safe = run.supervisor.safe_voltage_V
     bias = 0.6 * sup.u_max if bias_V is None else bias_V
-    if not sup.u_min <= bias + step_V <= sup.u_max:
-        raise IdentificationError(reason="voltage", detail=f"bias {bias:g} V + step {step_V:g} V is outside "
-                                  f"the amplifier's [{sup.u_min:g}, {sup.u_max:g}] V")
+    why = voltage_problem(cfg, bias_V, step_V)
+    if why is not None:  # bad arguments, not a fault of the experiment: exit 2, not 4
+        raise UsageError(option="bias_V", value=bias, rule=why)
     plan, i_hold, i_step, i_down = _plan(u_safe, bias, step_V, dt, ramp_s, hold_s, ring_s,
                                          run.supervisor.stop_slew_V_per_s)
     period_ns = round(dt * 1e9)
