@@ -175,8 +175,15 @@ def test_channel_with_our_topic_and_another_schema_is_skipped(tmp_path: Path) ->
     rec = read_recording(p)
     assert len(rec.samples) == 0
     assert any(pr.kind == "channel" and "other/Thing" in pr.reason for pr in rec.problems)
+    assert rec.foreign is not None and "other/Thing" in rec.foreign
+    # info describes it and warns; every other replay command refuses it: exit 2, one line, nothing written
     for cmd, code, output in _replay_all(p, tmp_path):
-        assert code == 0, (cmd, output)
+        if cmd == "info":
+            assert code == 0 and "not a puncture-rt recording" in output, (cmd, output)
+        else:
+            assert code == 2 and len(output.strip().splitlines()) == 1, (cmd, output)
+            assert "not a puncture-rt recording" in output, (cmd, output)
+    assert not (tmp_path / "o.csv").exists() and not (tmp_path / "o.png").exists()
 
 
 @pytest.mark.parametrize("config", ['"garbage"', '{"run": 5, "rig": "x"}', "[1, 2]", "{{{"])
@@ -185,9 +192,14 @@ def test_garbage_metadata_is_ignored_with_a_warning(tmp_path: Path, config: str)
 
     p = tmp_path / "meta.mcap"
     rec_ok = read_recording(_record(tmp_path / "ok.mcap"))
+    from puncture_rt.recording.layout import SAMPLE_TOPIC
+    from puncture_rt.recording.schema import ROS2MSG, SCHEMA_NAME
+
     with p.open("wb") as f:
-        w = Writer(f)
+        w = Writer(f, use_chunking=False)
         w.start()
+        # a puncture-rt sample channel (without samples, unchunked: written at once), so that the file is ours
+        w.register_channel(SAMPLE_TOPIC, "cdr", w.register_schema(SCHEMA_NAME, "ros2msg", ROS2MSG.encode()))
         w.add_metadata("run", {"config": config, "phase_names": '[1, {"a": 2}]'})
         w.finish()
     rec = read_recording(p)

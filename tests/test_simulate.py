@@ -151,7 +151,8 @@ def test_sigint_during_simulate_stops_in_order_with_a_finalized_file(tmp_path: P
                              "-c", "artdic", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     deadline = time.monotonic() + 60
-    while not out.exists() and time.monotonic() < deadline:
+    # the recording is written to a temporary file beside --out and renamed once finalized
+    while not list(tmp_path.glob(".int.mcap.*")) and time.monotonic() < deadline:
         time.sleep(0.05)
     time.sleep(1.0)
     proc.send_signal(signal.SIGINT)

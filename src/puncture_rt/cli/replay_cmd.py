@@ -12,7 +12,6 @@ from rich.markup import escape
 
 from puncture_rt.cli._common import (check_figure, check_output, err_console, handled, out_console, print_json,
                                      progress_bar)
-from puncture_rt.core.output import same_file
 
 #: files from this size on (about 100,000 samples) get a progress bar while they are read
 _BIG_BYTES = 8 << 20
@@ -101,8 +100,8 @@ def plot_cmd(
     from puncture_rt.replay.plot import plot
 
     with handled():
-        check_figure(out, option="--out")
         check_output(out, option="--out", force=force, inputs=[file])
+        check_figure(out, option="--out")
         with _reading(file) as bar:
             res = plot(file, out, title=title, progress=bar, force=force)
         _warn(res)
@@ -188,12 +187,9 @@ def resimulate_cmd(
             raise UsageError(option="--controller", value=controller,
                              rule="must be one of " + ", ".join(c.value for c in ControllerName)) from None
         inputs = [file, rig]
-        if plot is not None:
-            check_figure(plot, option="--plot")
-        if out is not None and plot is not None and same_file(out, plot):
-            raise UsageError(option="--plot", value=str(plot), rule=f"is also --out ({out}); give two files")
         check_output(out, option="--out", force=force, inputs=inputs)
         check_output(plot, option="--plot", force=force, inputs=inputs)
+        check_figure(plot, option="--plot")
         res = resimulate(file, controller=name, overrides=list(set_ or []), rig_path=rig, out_path=out)
         if plot is not None:
             plot_both(res, plot, force=force, inputs=[*inputs, out])

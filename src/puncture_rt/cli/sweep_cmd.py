@@ -69,10 +69,10 @@ def sweep_cmd(
             raise UsageError(option="--metric", value=metric, rule=f"one of {', '.join(numeric)}")
         plot_path = None if no_plot else (plot if plot is not None else out_path.with_suffix(".png"))
         inputs = list(p.inputs)
-        check_figure(plot_path, option="--plot")
         if not dry_run:  # before the runs: not after an hour of them
             check_output(out_path, option="--out", force=force, inputs=inputs)
             check_output(plot_path, option="--plot", force=force, inputs=inputs)
+        check_figure(plot_path, option="--plot")
         n = len(p.tasks)
         if dry_run:
             info = {"spec": str(spec), "runs": n, "points": len(p.points), "run_file": p.run_source,

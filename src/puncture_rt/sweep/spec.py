@@ -31,7 +31,7 @@ import itertools
 import math
 from enum import Enum
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import Field, model_validator
@@ -146,8 +146,8 @@ class SweepSpec(Model):
     controllers: list[ControllerName] | None = Field(None, min_length=1,
                                                      description="controllers (default: the run's)")
     duration_s: DurationS | None = Field(None, description="scenario seconds per run, ≤ 24 h (default: all of it)")
-    seeds: list[Seed] | Seeds = Field(default_factory=lambda: [0], min_length=1, max_length=SEEDS_MAX,
-                                      description="rig seeds (int64 ≥ 0): a list or {count, start}")
+    seeds: Annotated[list[Seed], Field(min_length=1, max_length=SEEDS_MAX)] | Seeds = Field(
+        default_factory=lambda: [0], description="rig seeds (int64 ≥ 0): a list or {count, start}")
     sampling: Sampling = Field(Sampling.GRID, description="grid, random or lhs")
     samples: int | None = Field(None, ge=1, le=1_000_000, description="points to draw (random, lhs)")
     sampler_seed: int = Field(0, ge=0, description="seed of the random / Latin-hypercube draws")
@@ -188,7 +188,7 @@ class SweepSpec(Model):
         for v in (ratio.extremes() if ratio is not None else []):
             why = number_problem(v, gt=0.0)
             if why is not None:
-                raise LocatedValueError(f"params.{M_RATIO_KEY}", f"value {v!r}: {why}")
+                raise LocatedValueError(f"params.{M_RATIO_KEY}", f"must be > 0 and finite (got {v!r}: {why})")
         # sized before anything is allocated: a 3 × 10,000 grid is 10^12 points, never built
         if self.run_count > self.max_runs:
             raise LocatedValueError("max_runs", f"the sweep makes {self.run_count} runs, more than "
