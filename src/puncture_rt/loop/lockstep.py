@@ -325,27 +325,28 @@ def simulate(
         recorder = McapRecorder(out_path, t0_ns=t0_wall_ns, compression=run.recording.compression,
                                 chunk_size=run.recording.chunk_size_bytes, zstd_level=run.recording.zstd_level,
                                 atomic=True)
-    if recorder is not None:  # the resolved config's dump costs ms: only for a recording
-        resolved, extra = run_metadata(cfg, name, clock.name, start_time_ns=t0_wall_ns)
-        recorder.write_run_metadata(resolved, phase_names, extra)
-    run_obj = Run(body, clock, arm_ticks=arm_ticks, blocks=block)
-    body.rig.open()
-    try:
-        run_obj.execute()
-        sink.flush()
+    try:  # all or nothing: no partial recording after a failure (a full disk, a bug)
+        if recorder is not None:  # the resolved config's dump costs ms: only for a recording
+            resolved, extra = run_metadata(cfg, name, clock.name, start_time_ns=t0_wall_ns)
+            recorder.write_run_metadata(resolved, phase_names, extra)
+        run_obj = Run(body, clock, arm_ticks=arm_ticks, blocks=block)
+        body.rig.open()
+        try:
+            run_obj.execute()
+            sink.flush()
+        finally:
+            body.rig.close()
+        samples = np.concatenate(blocks) if blocks else np.zeros(0, dtype=SAMPLE_DTYPE)
+        summary = run_obj.summary(controller=name, scenario=run.scenario.name, rig=cfg.rig.name,
+                                  samples_recorded=sink.count, out=str(out_path) if out_path is not None else None)
+        if keep_samples:
+            summary = summary.with_metrics(summarize(samples, phase_names))
+        if recorder is not None:
+            recorder.close(summary.to_dict())
     except BaseException:
-        if recorder is not None:  # all or nothing: no partial recording (a full disk, a bug)
+        if recorder is not None:
             recorder.abort()
         raise
-    finally:
-        body.rig.close()
-    samples = np.concatenate(blocks) if blocks else np.zeros(0, dtype=SAMPLE_DTYPE)
-    summary = run_obj.summary(controller=name, scenario=run.scenario.name, rig=cfg.rig.name,
-                              samples_recorded=sink.count, out=str(out_path) if out_path is not None else None)
-    if keep_samples:
-        summary = summary.with_metrics(summarize(samples, phase_names))
-    if recorder is not None:
-        recorder.close(summary.to_dict())
     return SimResult(summary=summary, samples=samples, phase_names=phase_names, events=events,
                      out_path=out_path, wall_s=run_obj.wall_s)
 

@@ -209,7 +209,7 @@ class McapRecorder:
         self._counts = {1: 0, 2: 0}
         for rec in (*self._schemas, *self._channels):
             self._write_record(rec)
-        self._stream.flush()
+        self._flush()
 
     def _write_record(self, record: Any, *, magic: bool = False) -> tuple[int, int]:
         """Serialise one mcap record to the file; returns (offset, length)."""
@@ -351,10 +351,7 @@ class McapRecorder:
         self._end_time = max(self._end_time, built.end_time)
         self._chunk_count += 1
         chunk.clear()
-        try:
-            self._stream.flush()
-        except OSError as exc:
-            raise self._failed(exc) from exc
+        self._flush()
 
     def _write_chunk(self, start_time: int, end_time: int, raw: memoryview, data: Any) -> tuple[int, int]:
         """Write one Chunk record (``data`` is ``raw`` compressed); returns (offset, length).
@@ -377,14 +374,23 @@ class McapRecorder:
     def _write_message_index(self, channel_id: int, entries: np.ndarray) -> None:
         """One MessageIndex record; ``entries`` (log_time, offset) rows, C-contiguous ``<u8``."""
         head = struct.pack("<BQHI", 0x07, 2 + 4 + entries.nbytes, channel_id, entries.nbytes)
-        self._stream.write(head)
-        self._stream.write(np.ascontiguousarray(entries).data)
+        try:
+            self._stream.write(head)
+            self._stream.write(np.ascontiguousarray(entries).data)
+        except OSError as exc:
+            raise self._failed(exc) from exc
+
+    def _flush(self) -> None:
+        try:
+            self._stream.flush()
+        except OSError as exc:
+            raise self._failed(exc) from exc
 
     def flush(self) -> None:
         """Write the chunk in progress (if any) and flush the file to the OS."""
         self._check_open()
         self._finish_chunk()
-        self._stream.flush()
+        self._flush()
 
     # --------------------------------------------------------------- metadata
     def add_metadata(self, name: str, data: Mapping[str, Any]) -> None:
@@ -406,7 +412,7 @@ class McapRecorder:
         offset, length = self._write_record(Metadata(name=name, metadata=strings))
         self._metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
         self._metadata_count += 1
-        self._stream.flush()
+        self._flush()
 
     def write_run_metadata(
         self, config: Mapping[str, Any], phase_names: list[str], extra: Mapping[str, Any] | None = None
