@@ -6,7 +6,7 @@
     python3 tasks.py reproduce [ARGS...]     create .venv, install, run `puncture-rt reproduce ARGS`
                                       (regenerates docs/reproduction.md and docs/figures/)
     python3 tasks.py aot [--force]    create .venv, install, compile the kernels ahead of time
-                                      (python -m puncture_rt._aot build; a fast start without numba)
+                                      (python -m puncture_rt.core.compile.aot_build build; a fast start without numba)
     python3 tasks.py shell            print the venv's activate command
 
 Each step is skipped when already done (the install is redone when pyproject.toml changes).
@@ -76,11 +76,11 @@ def _build_aot(*extra: str) -> bool:
     The extension module starts in a fraction of the time numba's JIT needs (no numba
     import); without it the package uses the JIT, and says so.
     """
-    probe = subprocess.run([str(PY), "-m", "puncture_rt._aot", "status"], cwd=ROOT, capture_output=True, text=True)
+    probe = subprocess.run([str(PY), "-m", "puncture_rt.core.compile.aot_build", "status"], cwd=ROOT, capture_output=True, text=True)
     if probe.returncode == 0 and '"fresh": true' in probe.stdout and "--force" not in extra:
         return True
     _say("compiling the kernels ahead of time (numba.pycc; once per source change)")
-    rc = subprocess.run([str(PY), "-m", "puncture_rt._aot", "build", *extra], cwd=ROOT,
+    rc = subprocess.run([str(PY), "-m", "puncture_rt.core.compile.aot_build", "build", *extra], cwd=ROOT,
                         env={**os.environ, "PUNCTURE_RT_AOT": "0"}).returncode
     return rc == 0
 
@@ -101,7 +101,7 @@ def main(argv: list[str]) -> int:
         _fresh_jit_cache()
         # compile the hot path once, so the suite's subprocesses load it from numba's cache
         _say("compiling the hot path (numba, cached after the first time)")
-        subprocess.run([str(PY), "-c", "from puncture_rt.loop.lockstep import warm_up; warm_up()"], cwd=ROOT,
+        subprocess.run([str(PY), "-c", "from puncture_rt.run.clocks.lockstep import warm_up; warm_up()"], cwd=ROOT,
                        check=True, env={**os.environ, "PUNCTURE_RT_AOT": "0"})
         # then the same kernels ahead of time, from the cache just filled (tests/test_jit.py compares the two)
         if not _build_aot():

@@ -24,7 +24,7 @@ import numpy as np
 
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.run import RunConfig
-from puncture_rt.controllers import make_controller
+from puncture_rt.blocks.controllers import make_controller
 
 
 def main() -> int:

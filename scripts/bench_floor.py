@@ -10,10 +10,10 @@ driven by the inputs it sees in the real 6 s paper-cosine run:
 * ``plant``: the simulated rig's mechanics (:func:`~puncture_rt.hal.sim.physics.plant_run`,
   its substeps per tick: amplifier, Bouc–Wen hysteresis, the exact ZOH stage and the
   Hunt–Crossley contact), fed the voltages the run applied;
-* ``controller``: :func:`~puncture_rt.controllers.kernel.controller_step` and
-  :func:`~puncture_rt.controllers.kernel.controller_applied`, fed the run's measured
+* ``controller``: :func:`~puncture_rt.blocks.controllers.kernel.controller_step` and
+  :func:`~puncture_rt.blocks.controllers.kernel.controller_applied`, fed the run's measured
   and desired force and position;
-* ``references``: the two :func:`~puncture_rt.references.trajectory.trajectory_at` calls
+* ``references``: the two :func:`~puncture_rt.blocks.references.trajectory.trajectory_at` calls
   of a tick (position and force);
 * ``tick``: the whole lockstep tick, from ``simulate()``'s own loop time
   (``SimResult.wall_s`` ÷ ticks, no recording).
@@ -52,15 +52,15 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=7)
     args = ap.parse_args()
 
-    from puncture_rt import jit
+    from puncture_rt.core.compile import jit
     from puncture_rt.config.loading import resolve
-    from puncture_rt.controllers.kernel import controller_applied, controller_step
-    from puncture_rt.controllers.laws import make_controller
+    from puncture_rt.blocks.controllers.kernel import controller_applied, controller_step
+    from puncture_rt.blocks.controllers.laws import make_controller
     from puncture_rt.hal.sim.daq import SimDaq
     from puncture_rt.hal.sim.physics import P_GAIN, plant_run, plant_set_input
-    from puncture_rt.loop.lockstep import simulate
-    from puncture_rt.references.sequence import PhaseSequence
-    from puncture_rt.references.trajectory import trajectory_at
+    from puncture_rt.run.clocks.lockstep import simulate
+    from puncture_rt.blocks.references.sequence import PhaseSequence
+    from puncture_rt.blocks.references.trajectory import trajectory_at
 
     if not jit.ENABLED:
         print(json.dumps({"error": "numba's JIT is off (PUNCTURE_RT_JIT=0 or numba missing)"}))

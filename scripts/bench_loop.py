@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Benchmark the fixed-rate loop on the simulated rig against a C busy-wait loop and ``cyclictest``.
 
-Runs ``puncture_rt.loop.realtime.run`` for ``--duration`` s at each ``--rates`` (default
+Runs ``puncture_rt.service.realtime.run`` for ``--duration`` s at each ``--rates`` (default
 10, 20 and 50 kHz) with recording on and the best-effort real-time setup, once on the
 compiled path and once on the interpreted one (``PUNCTURE_RT_JIT=0``), each in its own
 subprocess, right after one another; beside them, on the same CPU and at the same
@@ -152,7 +152,7 @@ def run_loop(rate_hz: float, duration_s: float, controller: str | None, out_dir:
              parts: bool = False) -> dict[str, Any]:
     """One real-time run on the (widened) sim rig with recording; the timing part of its summary.
 
-    ``tick_compute_us`` is the loop's own measurement (``loop/realtime.py``'s part timer,
+    ``tick_compute_us`` is the loop's own measurement (``service/realtime.py``'s part timer,
     ``parts.tick``): wall time from the tick's start to its return, every tick, as a
     0.5 µs-bin histogram (median and p99 to ±0.25 µs). The span is the driver's whole
     ``Run.tick``: the body's tick (read, checks, control, write, the sample's hand-off to
@@ -164,11 +164,11 @@ def run_loop(rate_hz: float, duration_s: float, controller: str | None, out_dir:
     stamps (about 10 clock reads and 4 histogram updates, interpreted) are inside the
     tick's figure too.
     """
-    from puncture_rt import jit
+    from puncture_rt.core.compile import jit
     from puncture_rt.config.controller import ControllerName
     from puncture_rt.config.loading import LoadedConfig, check_run_on_rig, load_rig, load_run
     from puncture_rt.config.rig import with_sensor_headroom
-    from puncture_rt.loop.realtime import run
+    from puncture_rt.service.realtime import run
 
     path = REPO / "configs" / "paper-cosine.toml"
     run_cfg = load_run(path, overrides=_WIDE)

@@ -6,7 +6,7 @@ continued) to ``--samples``. Two figures per block size, each the median of ``--
 
 * ``writer``: ``McapRecorder.write_samples`` on blocks of that size, then ``close`` (the
   summary, indexes and the last chunk), divided by the samples;
-* ``io_path``: what the I/O process does per poll (``loop/io_process.py``): read the block
+* ``io_path``: what the I/O process does per poll (``service/io_process.py``): read the block
   out of the shared-memory ring, write it, add it to the running metrics (and, at the end,
   the metrics result and ``close``). The ring is filled beforehand, untimed (that is the
   loop's side), and drained a block per poll.
@@ -54,8 +54,8 @@ import numpy as np
 
 from puncture_rt.analysis.metrics import MetricsAccumulator
 from puncture_rt.config.loading import resolve
-from puncture_rt.loop.lockstep import simulate
-from puncture_rt.loop.ring import SharedRing
+from puncture_rt.run.clocks.lockstep import simulate
+from puncture_rt.service.ring import SharedRing
 from puncture_rt.recording.writer import McapRecorder
 
 REPO = Path(__file__).resolve().parents[1]
@@ -132,7 +132,7 @@ def _baseline(rev: str) -> _Impl:
     loaded: dict[str, Any] = {}
     saved = {name: sys.modules.get(name) for name in ("puncture_rt.recording.layout", "puncture_rt.recording.chunk")}
     try:
-        for rel in ("recording/layout.py", "recording/chunk.py", "recording/writer.py", "loop/ring.py",
+        for rel in ("recording/layout.py", "recording/chunk.py", "recording/writer.py", "service/ring.py",
                     "analysis/metrics.py"):
             src = source(rel)
             if src is None:
@@ -157,7 +157,7 @@ def _baseline(rev: str) -> _Impl:
                 sys.modules[name] = old
             else:
                 sys.modules.pop(name, None)
-    return _Impl(loaded["recording/writer.py"].McapRecorder, loaded["loop/ring.py"].SharedRing,
+    return _Impl(loaded["recording/writer.py"].McapRecorder, loaded["service/ring.py"].SharedRing,
                  loaded["analysis/metrics.py"].MetricsAccumulator)
 
 
@@ -370,7 +370,7 @@ def main() -> int:
         alone = _zstd_alone(samples, names, levels, args.zstd_alone, Path(tmp)) if args.zstd_alone else None
     zstd = [r for r in results if r["compression"] == "zstd"]  # the default level: what a run records
     blocks = " ".join(str(b) for b in args.blocks)
-    from puncture_rt import jit
+    from puncture_rt.core.compile import jit
 
     out = {"samples": args.samples, "repeat": args.repeat, "sample_bytes": samples.dtype.itemsize,
            "jit": jit.describe(),  # the metrics' kernel: ahead of time (``aot``), numba's JIT or interpreted

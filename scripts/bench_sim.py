@@ -17,7 +17,7 @@ ratios compare runs under the same load:
   *warm*: import time plus the extra cost of the first call over the second, with the
   kernels ready: ``warm_jit_s`` on numba's JIT with its cache populated
   (``PUNCTURE_RT_AOT=0``), ``warm_aot_s`` with the kernels compiled ahead of time
-  (:mod:`puncture_rt._aot`, no numba import; None when that module is not built for
+  (:mod:`puncture_rt.core.compile.aot`, no numba import; None when that module is not built for
   these sources). ``warm_s``, the target's figure, is the compiled path a user gets:
   the ahead-of-time one when built, else the JIT's (``warm_path`` says which). *cold*:
   the JIT subprocess with an empty, fresh ``NUMBA_CACHE_DIR``; its time from start to
@@ -32,7 +32,7 @@ ratios compare runs under the same load:
   and the references cost alone in compiled code per tick, beside the whole tick: the
   floor under the lockstep and sweep targets (1000× real time leaves 100 ns a tick).
 * ``throughput`` (``--throughput``): a batch of whole paper-cosine runs without
-  recording on the sweep runner (:class:`puncture_rt.sweep.runner.LocalRunner`,
+  recording on the sweep runner (:class:`puncture_rt.apps.sweep.runner.LocalRunner`,
   ``--workers``, default 2), in simulated s per wall s. ``cold_pool`` (1 run per worker)
   includes the worker processes' start (imports, JIT cache load); ``warm_pool`` is a
   later batch on the same pool (the target's figure), sized to take about ``--budget`` s
@@ -131,7 +131,7 @@ def compiled_kernels() -> list[str]:
     ahead-of-time path no call is recorded: the kernels the package's modules hold
     as exported functions of that module are listed.
     """
-    from puncture_rt import jit
+    from puncture_rt.core.compile import jit
 
     if jit.describe()["aot"]:
         aot = {obj.__name__ for m, mod in list(sys.modules.items()) if m.startswith("puncture_rt") and mod is not None
@@ -160,7 +160,7 @@ def _load(cfg_path: str) -> Any:
 
 def _parts(cfg: Any, controller: Any, n: int) -> dict[str, float]:
     """Mean µs per call of the rig's read+write and of the controller's step, each alone."""
-    from puncture_rt.controllers import make_controller
+    from puncture_rt.blocks.controllers import make_controller
     from puncture_rt.hal.base import Measurement
     from puncture_rt.hal.rig import make_rig
 
@@ -182,9 +182,9 @@ def _parts(cfg: Any, controller: Any, n: int) -> dict[str, float]:
 
 def child_lockstep(cfg_path: str, controller: str | None, repeat: int) -> dict[str, Any]:
     """Real-time factors of the scenario on this process's path (warmed up first)."""
-    from puncture_rt import jit
+    from puncture_rt.core.compile import jit
     from puncture_rt.config.controller import ControllerName
-    from puncture_rt.loop.lockstep import simulate
+    from puncture_rt.run.clocks.lockstep import simulate
 
     cfg = _load(cfg_path)
     name = ControllerName(controller or cfg.run.controller)
@@ -227,10 +227,10 @@ def child_startup(cfg_path: str, duration_s: float) -> dict[str, Any]:
         except ImportError:
             pass
     t_numba = time.perf_counter()
-    from puncture_rt import jit
+    from puncture_rt.core.compile import jit
 
     t_jit = time.perf_counter()
-    from puncture_rt.loop.lockstep import simulate
+    from puncture_rt.run.clocks.lockstep import simulate
 
     t_import = time.perf_counter()
     cfg = _load(cfg_path)
@@ -247,7 +247,7 @@ def child_startup(cfg_path: str, duration_s: float) -> dict[str, Any]:
     calls["simulate_tick_by_tick_us_per_tick"] = 1e6 * (time.perf_counter() - t4) / max(1, r.summary.ticks)
     return {"jit": jit.describe(), "numba_cache_dir": os.environ.get("NUMBA_CACHE_DIR"), "calls_us": calls,
             "bytecode": _bytecode(), "import_s": t_import - _T0, "import_parts_s": {"numpy": t_numpy - _T0, "numba": t_numba - t_numpy,
-                                                           "puncture_rt.jit (JIT: its probe; AOT: key + load)":
+                                                           "puncture_rt.core.compile.jit (JIT: its probe; AOT: key + load)":
                                                            t_jit - t_numba,
                                                            "the rest of puncture_rt": t_import - t_jit},
             "load_config_s": t1 - t_import, "first_simulate_s": first,
@@ -259,7 +259,7 @@ def _bytecode() -> dict[str, int]:
     """Of the package's modules this process imported, how many had a fresh ``.pyc`` to load.
 
     The others were compiled from source at import (an editable install under
-    ``PYTHONDONTWRITEBYTECODE`` with no byte-compiled tree: ``python -m puncture_rt._aot
+    ``PYTHONDONTWRITEBYTECODE`` with no byte-compiled tree: ``python -m puncture_rt.core.compile.aot
     build`` writes it); the start-up figures depend on it, so the JSON says which it was.
     """
     mods = [m for name, m in list(sys.modules.items()) if name.startswith("puncture_rt") and m is not None
@@ -285,8 +285,8 @@ def child_throughput(cfg_path: str, controller: str | None, max_runs: int, worke
     command measures the interpreted path (~1 s a run) and the compiled one (~ms a run)
     in a bounded time.
     """
-    from puncture_rt import jit
-    from puncture_rt.sweep.runner import LocalRunner, Outcome, Task
+    from puncture_rt.core.compile import jit
+    from puncture_rt.apps.sweep.runner import LocalRunner, Outcome, Task
 
     cfg = _load(cfg_path)
     name = controller or cfg.run.controller.value

@@ -11,7 +11,7 @@ clocks agree on one host.
 
     .venv/bin/python scripts/bench_telemetry.py --duration 5
 
-``--loop-lateness`` runs the real service instead (``puncture_rt.loop.realtime.run``:
+``--loop-lateness`` runs the real service instead (``puncture_rt.service.realtime.run``:
 loop process, ring, I/O process publishing on Zenoh) for ``--duration`` s at 10 kHz with
 0, 1 and 10 remote subscriber processes, interleaved over ``--repeat`` rounds, and reports
 the median of the loop's lateness p99 for each N and its ratio to N = 0 (the target is
@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from puncture_rt.config.run import SUPERVISOR_OFF_OVERRIDES
-from puncture_rt.recording.schema import SAMPLE_DTYPE
+from puncture_rt.core.sample import SAMPLE_DTYPE
 from puncture_rt.telemetry.publisher import TelemetryPublisher
 from puncture_rt.telemetry.session import loopback_overrides, open_session
 from puncture_rt.telemetry.subscriber import TelemetrySubscriber
@@ -153,7 +153,7 @@ def _loop_lateness(args: argparse.Namespace) -> dict[str, Any]:
     from puncture_rt.config.controller import ControllerName
     from puncture_rt.config.loading import resolve
     from puncture_rt.config.rig import with_sensor_headroom
-    from puncture_rt.loop.realtime import run
+    from puncture_rt.service.realtime import run
 
     repo = Path(__file__).resolve().parents[1]
     counts = [int(c) for c in args.subscriber_counts.split(",")]

@@ -35,7 +35,7 @@ def main(argv: list[str]) -> int:
     else:
         from puncture_rt.config.controller import ControllerName
         from puncture_rt.config.loading import resolve
-        from puncture_rt.loop.lockstep import simulate
+        from puncture_rt.run.clocks.lockstep import simulate
 
         tmp = tempfile.TemporaryDirectory()
         path = Path(tmp.name) / "cosine.mcap"

@@ -16,7 +16,7 @@ checks what a user would check afterwards:
 * ``kill-io``: SIGKILL of the I/O process at a random time. Handled when ``run`` exits 5,
   names the cause and the samples kept, the recording opens with ``replay info``, and
   the samples the I/O process had taken from the ring but not written are within the
-  chunk bound (:func:`~puncture_rt.loop.io_process.max_samples_per_chunk`). Lost: those
+  chunk bound (:func:`~puncture_rt.service.io_process.max_samples_per_chunk`). Lost: those
   samples. (What the loop emits after the I/O process died cannot be recorded by
   anyone; it is reported as ``unrecordable``, not as lost.)
 * ``stop-io``: SIGSTOP of the I/O process. Handled when ``run`` exits 5 within 60 s
@@ -258,7 +258,7 @@ def _shm_of(pid: int) -> list[str]:
 
 def kill_main_trial(work: Path, rig: Path, rnd: random.Random, i: int) -> Trial:
     """SIGKILL the run process at a random time; its I/O process must close the file by itself."""
-    from puncture_rt.loop.io_process import max_samples_per_chunk
+    from puncture_rt.service.io_process import max_samples_per_chunk
 
     t = Trial(scenario="kill-main", expected_rc=-signal.SIGKILL, bound=max_samples_per_chunk(CHUNK_BYTES))
     out = work / f"kill-main-{i}.mcap"
@@ -303,7 +303,7 @@ def kill_main_trial(work: Path, rig: Path, rnd: random.Random, i: int) -> Trial:
 
 def kill_io_trial(work: Path, rig: Path, rnd: random.Random, i: int, *, stop: bool = False) -> Trial:
     """SIGKILL (or SIGSTOP) the I/O process at a random time; run must stop, exit 5 and say what it kept."""
-    from puncture_rt.loop.io_process import max_samples_per_chunk
+    from puncture_rt.service.io_process import max_samples_per_chunk
 
     t = Trial(scenario="stop-io" if stop else "kill-io", expected_rc=EXIT_RECORDING_LOST,
               bound=max_samples_per_chunk(CHUNK_BYTES))

@@ -17,8 +17,8 @@ import json
 import sys
 from pathlib import Path
 
-from puncture_rt.reproduction import ReproduceOptions, reproduce
-from puncture_rt.reproduction.jobs import FIGURES
+from puncture_rt.apps.reproduction import ReproduceOptions, reproduce
+from puncture_rt.apps.reproduction.jobs import FIGURES
 
 ROOT = Path(__file__).resolve().parent.parent
 

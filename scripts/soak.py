@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Soak test: the real service for a long run, watching memory, drops and the recording.
 
-Runs ``puncture_rt.loop.realtime.run`` (loop process, shared-memory ring, I/O process
+Runs ``puncture_rt.service.realtime.run`` (loop process, shared-memory ring, I/O process
 writing MCAP, Zenoh telemetry on) for --minutes on the simulated rig. It samples the
 resident memory of this process and its children every --every seconds, then reads the
 recording back and checks that every tick is there. Prints JSON; the verdicts compare
@@ -29,7 +29,7 @@ from puncture_rt.config.run import SUPERVISOR_OFF_OVERRIDES
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import resolve
 from puncture_rt.config.rig import with_sensor_headroom
-from puncture_rt.loop.realtime import run
+from puncture_rt.service.realtime import run
 from puncture_rt.recording.reader import read_recording
 
 REPO = Path(__file__).resolve().parents[1]

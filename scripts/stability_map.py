@@ -37,7 +37,7 @@ from puncture_rt.config._base import apply_overrides, validate
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig, resolve
 from puncture_rt.config.rig import RigConfig
-from puncture_rt.loop.lockstep import simulate
+from puncture_rt.run.clocks.lockstep import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 STROKE_NEEDED_UM = 100.0    # the largest position the shipped references command (paper-cosine: 0 → 100 µm)

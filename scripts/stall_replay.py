@@ -1,7 +1,7 @@
 """Host stalls replayed in lockstep: does the run survive bursts of 1–2.5 ms stalls? (JSON)
 
 The method of docs/realtime.md: the tick times a stalling host produced are fed to the
-same loop body under the lockstep clock (:class:`~puncture_rt.loop.lockstep.ReplayClock`),
+same loop body under the lockstep clock (:class:`~puncture_rt.run.clocks.lockstep.ReplayClock`),
 on the simulated rig, which advances its physics by the time that passed, holding the
 last voltage. Each run is made twice, side by side: with ``loop.gap_policy = "off"``
 (the controller is fed as if Δt were constant: the behaviour before the gap policy) and
@@ -61,7 +61,7 @@ def one_run(cfg_path: Path, controller: str, policy: str, rate_hz: float, durati
     from puncture_rt.analysis.metrics import running_samples
     from puncture_rt.config.controller import ControllerName
     from puncture_rt.config.loading import resolve
-    from puncture_rt.loop.lockstep import simulate
+    from puncture_rt.run.clocks.lockstep import simulate
 
     cfg = resolve(cfg_path, overrides=["telemetry.enabled=false", f"loop.gap_policy={policy}",
                                        f"gains.dt_s={1.0 / rate_hz!r}", f"supervisor.missed_deadlines_max={watchdog}"])
@@ -105,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     if not 1 <= args.stalls <= 8:
         ap.error("--stalls must be 1..8")
 
-    from puncture_rt.loop.lockstep import stall_schedule, tick_times
+    from puncture_rt.run.clocks.lockstep import stall_schedule, tick_times
 
     period_ns = round(1e9 / args.rate)
     watchdog = max(1, round(args.watchdog_ms * 1e-3 * args.rate))

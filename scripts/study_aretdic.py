@@ -26,7 +26,7 @@ from puncture_rt.config._base import apply_overrides, validate
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig, resolve
 from puncture_rt.config.rig import RigConfig
-from puncture_rt.loop.lockstep import simulate
+from puncture_rt.run.clocks.lockstep import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 IDEAL = ["sim.position_sensor.delay_samples=0", "sim.position_sensor.noise_rms=0.0",

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from puncture_rt.config.loading import resolve
-from puncture_rt.sweep.runner import LocalRunner, Outcome, Task
+from puncture_rt.apps.sweep.runner import LocalRunner, Outcome, Task
 
 ROOT = Path(__file__).resolve().parent.parent
 CONTROLLERS = ("tdic", "artdic", "aretdic_i", "aretdic", "aretdic_nozdot")

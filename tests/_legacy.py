@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from puncture_rt.recording.schema import SAMPLE_DTYPE, cdr_string
+from puncture_rt.core.sample import SAMPLE_DTYPE
+from puncture_rt.recording.schema import cdr_string
 
 V1_FIELDS = (
     ("seq", "uint64"), ("t_ns", "int64"), ("lateness_ns", "int64"), ("t_s", "float64"), ("x_um", "float64"),

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from puncture_rt.controllers import Controller
+from puncture_rt.blocks.controllers import Controller
 
 
 def linear_plant_run(ctl: Controller, *, T_s: float, f_d: float, x_d: float, k_e: float,

@@ -18,7 +18,7 @@ os.environ.setdefault("PUNCTURE_RT_AOT", "0")
 def pytest_sessionstart(session: pytest.Session) -> None:
     """With PUNCTURE_RT_AOT=1 the kernels must be the ahead-of-time ones: a stale module would test the JIT."""
     if os.environ.get("PUNCTURE_RT_AOT") == "1" and os.environ.get("PUNCTURE_RT_JIT", "1") != "0":
-        from puncture_rt import jit
+        from puncture_rt.core.compile import jit
 
         if jit.describe()["aot"] is None:
             pytest.exit(f"PUNCTURE_RT_AOT=1 but the kernels are not the ahead-of-time ones: {jit.AOT_REASON}", 2)

@@ -128,7 +128,7 @@ def test_library_errors_name_parameters_not_cli_flags() -> None:
     src = Path(__file__).resolve().parents[1] / "src" / "puncture_rt"
     found = []
     for p in src.rglob("*.py"):
-        if "cli" in p.relative_to(src).parts or p.name == "_aot.py":  # _aot: its own `python -m` command line
+        if "cli" in p.relative_to(src).parts or p.name == "core/compile/aot.py":  # _aot: its own `python -m` command line
             continue
         for i, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1):
             if re.search(r"option\s*[:=]\s*(str\s*=\s*)?\"--", line):

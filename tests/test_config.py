@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 from puncture_rt.cli.main import app
 from puncture_rt.config import RigConfig, RunConfig, load_run, resolve
 from puncture_rt.config._base import apply_overrides, validate
-from puncture_rt.errors import ConfigError
+from puncture_rt.core.errors import ConfigError
 
 runner = CliRunner()
 GOOD = (Path(__file__).resolve().parent.parent / "configs" / "paper-cosine.toml").read_text()

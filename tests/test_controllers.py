@@ -12,13 +12,13 @@ from _plants import linear_plant_run
 from puncture_rt.analysis.steady_state import steady_state
 from puncture_rt.config.controller import (ControllerName, DerivativeFilter, Environment, FilterKind,
                                            Gains, Impedance)
-from puncture_rt.controllers import make_controller
-from puncture_rt.controllers.adaptive import AdaptiveGain
-from puncture_rt.controllers.filters import Differentiator, LowPass
-from puncture_rt.controllers.impedance import ImpedanceFilter
-from puncture_rt.controllers.manifolds import ImpedanceManifold, ItsmManifold, sig, sign
-from puncture_rt.controllers.reaching import SuperTwistingReachingLaw
-from puncture_rt.controllers.tde import TimeDelayEstimator
+from puncture_rt.blocks.controllers import make_controller
+from puncture_rt.blocks.controllers.adaptive import AdaptiveGain
+from puncture_rt.blocks.controllers.filters import Differentiator, LowPass
+from puncture_rt.blocks.controllers.impedance import ImpedanceFilter
+from puncture_rt.blocks.controllers.manifolds import ImpedanceManifold, ItsmManifold, sig, sign
+from puncture_rt.blocks.controllers.reaching import SuperTwistingReachingLaw
+from puncture_rt.blocks.controllers.tde import TimeDelayEstimator
 
 NONE = DerivativeFilter(kind=FilterKind.NONE)
 RAW = Gains(accel_filter=NONE, velocity_filter=NONE)
@@ -289,7 +289,7 @@ def test_aretdic_without_filter_chatters() -> None:
     assert peak_hz > 1000.0
 
 
-# --- the compiled hot path: one kernel call per step (src/puncture_rt/controllers/kernel.py) ----
+# --- the compiled hot path: one kernel call per step (src/puncture_rt/blocks/controllers/kernel.py) ----
 class _KernelLoop:
     """A controller driven through a step kernel on its containers (for ``linear_plant_run``).
 
@@ -304,7 +304,7 @@ class _KernelLoop:
     def step(self, *args: float):  # type: ignore[no-untyped-def]
         from types import SimpleNamespace
 
-        from puncture_rt.controllers import kernel as K
+        from puncture_rt.blocks.controllers import kernel as K
 
         u = self._step_fn(self.st, self.pr, *args)
         st = self.st
@@ -334,8 +334,8 @@ def test_controller_step_compiled_equals_its_python_source(name: ControllerName)
     """2 s closed loop: ``controller_step`` compiled and its ``py_func`` give the same outputs."""
     import numpy as np
 
-    from puncture_rt import jit
-    from puncture_rt.controllers import kernel as K
+    from puncture_rt.core.compile import jit
+    from puncture_rt.blocks.controllers import kernel as K
 
     if not jit.ENABLED:
         pytest.skip("interpreted path: nothing compiled to compare with")
@@ -358,10 +358,10 @@ import json, sys
 sys.path.insert(0, {tests!r})
 from _plants import linear_plant_run
 from test_controllers import _KernelLoop, _closed_loop_gains
-from puncture_rt import jit
+from puncture_rt.core.compile import jit
 from puncture_rt.config.controller import ControllerName
-from puncture_rt.controllers import make_controller
-from puncture_rt.controllers import kernel as K
+from puncture_rt.blocks.controllers import make_controller
+from puncture_rt.blocks.controllers import kernel as K
 out = {{"compiled": jit.ENABLED}}
 for name in ControllerName:
     gains, imp = _closed_loop_gains(name)
@@ -383,7 +383,7 @@ def test_compiled_and_interpreted_paths_agree_bitwise() -> None:
     import sys
     from pathlib import Path
 
-    from puncture_rt import jit
+    from puncture_rt.core.compile import jit
 
     if not jit.ENABLED:
         pytest.skip("interpreted path only: nothing compiled to compare with")
@@ -402,15 +402,15 @@ def test_compiled_and_interpreted_paths_agree_bitwise() -> None:
 @pytest.mark.parametrize("name", ALL)
 def test_step_is_one_kernel_call(name: ControllerName, monkeypatch: pytest.MonkeyPatch) -> None:
     """Controller.step makes one call (to controller_step) and never goes through the pieces' wrappers."""
-    from puncture_rt.controllers import kernel as K
-    from puncture_rt.controllers.adaptive import AdaptiveGain as AG
-    from puncture_rt.controllers.filters import Differentiator as D
-    from puncture_rt.controllers.filters import LowPass as LP
-    from puncture_rt.controllers.impedance import ImpedanceFilter as ZF
-    from puncture_rt.controllers.manifolds import ImpedanceManifold as IM
-    from puncture_rt.controllers.manifolds import ItsmManifold as IT
-    from puncture_rt.controllers.reaching import SuperTwistingReachingLaw as R
-    from puncture_rt.controllers.tde import TimeDelayEstimator as T
+    from puncture_rt.blocks.controllers import kernel as K
+    from puncture_rt.blocks.controllers.adaptive import AdaptiveGain as AG
+    from puncture_rt.blocks.controllers.filters import Differentiator as D
+    from puncture_rt.blocks.controllers.filters import LowPass as LP
+    from puncture_rt.blocks.controllers.impedance import ImpedanceFilter as ZF
+    from puncture_rt.blocks.controllers.manifolds import ImpedanceManifold as IM
+    from puncture_rt.blocks.controllers.manifolds import ItsmManifold as IT
+    from puncture_rt.blocks.controllers.reaching import SuperTwistingReachingLaw as R
+    from puncture_rt.blocks.controllers.tde import TimeDelayEstimator as T
 
     rnd = random.Random(3)
     inputs = [(rnd.uniform(0, 50), rnd.uniform(0, 500), rnd.uniform(0, 60), rnd.uniform(-10, 10),
@@ -448,8 +448,8 @@ def test_step_is_one_kernel_call(name: ControllerName, monkeypatch: pytest.Monke
 @pytest.mark.parametrize("name", ALL)
 def test_containers_keep_their_identity(name: ControllerName) -> None:
     """on_activate, on_gap and set_impedance rewrite the containers in place (the loop keeps references)."""
-    from puncture_rt.controllers import kernel as K
-    from puncture_rt.controllers.tde import TDE_U_PREV
+    from puncture_rt.blocks.controllers import kernel as K
+    from puncture_rt.blocks.controllers.tde import TDE_U_PREV
 
     ctl = make_controller(name, Gains(), Impedance())
     st, pr = ctl.state, ctl.params

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import resolve
-from puncture_rt.loop.lockstep import simulate
+from puncture_rt.run.clocks.lockstep import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from puncture_rt.loop import ring as R
-from puncture_rt.loop.io_process import count_kept, max_samples_per_chunk
+from puncture_rt.service import ring as R
+from puncture_rt.service.io_process import count_kept, max_samples_per_chunk
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
@@ -120,7 +120,7 @@ def test_mailbox_is_bounded_and_answers_in_order() -> None:
 
 def test_chunk_bound_and_count_kept(tmp_path: Path) -> None:
     from puncture_rt.recording.writer import McapRecorder
-    from puncture_rt.recording.schema import SAMPLE_DTYPE
+    from puncture_rt.core.sample import SAMPLE_DTYPE
 
     recs = __import__("numpy").zeros(5000, dtype=SAMPLE_DTYPE)
     recs["seq"] = range(5000)

@@ -19,9 +19,9 @@ from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import resolve
 from puncture_rt.config.run import OverrunPolicy
 from puncture_rt.hal.base import Status
-from puncture_rt.loop.fixed_rate import FixedRateClock, TimingStats
-from puncture_rt.loop.lifecycle import State
-from puncture_rt.loop.realtime import run, with_rate
+from puncture_rt.run.clocks.fixed_rate import FixedRateClock, TimingStats
+from puncture_rt.core.lifecycle import State
+from puncture_rt.service.realtime import run, with_rate
 from puncture_rt.recording.reader import read_recording
 
 #: Watchdogs and limits opened wide: a shared 2-core machine stalls now and then, and
@@ -140,7 +140,7 @@ def test_with_rate_sets_dt(tolerant_rig) -> None:
 @pytest.mark.parametrize("rate", [0.0, -5.0, 50.0, 200_000.0, 3.0e4, float("nan"), float("inf")])
 def test_with_rate_refuses_what_a_run_file_would(tolerant_rig, rate: float) -> None:
     # the library takes the same range as gains.dt_s (and the CLI's --rate), and names its own parameter
-    from puncture_rt.errors import UsageError
+    from puncture_rt.core.errors import UsageError
 
     with pytest.raises(UsageError, match=r"^rate_hz="):
         with_rate(_cfg(rig=tolerant_rig), rate)

@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from puncture_rt.recording.schema import SAMPLE_DTYPE, SCHEMA_NAME, decode_cdr
+from puncture_rt.core.sample import SAMPLE_DTYPE
+from puncture_rt.recording.schema import SCHEMA_NAME, decode_cdr
 from puncture_rt.telemetry.payloads import SampleBatch
 
 fg = pytest.importorskip("foxglove", reason="foxglove-sdk (optional extra) not installed")
@@ -62,7 +63,7 @@ from typer.testing import CliRunner  # noqa: E402
 
 from _net import free_port  # noqa: E402
 from _node import require_node_packages  # noqa: E402
-from puncture_rt.recording.schema import FIELD_NAMES  # noqa: E402
+from puncture_rt.core.sample import FIELD_NAMES  # noqa: E402
 from puncture_rt.telemetry.foxglove_relay import LEGACY, SDK, rewrite_request, rewrite_response  # noqa: E402
 
 

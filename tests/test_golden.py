@@ -70,7 +70,7 @@ CASES = _cases()
 
 
 def _run(case: tuple[str, str, list[str], dict[str, object]]) -> str:
-    from puncture_rt.loop.lockstep import TickTime, simulate
+    from puncture_rt.run.clocks.lockstep import TickTime, simulate
 
     _, traj, overrides, kw = case
     kw = dict(kw)
@@ -102,7 +102,7 @@ def test_samples_are_bit_identical_to_the_golden_run(case: tuple[str, str, list[
 
 def test_the_digest_sees_a_one_ulp_change() -> None:
     """The comparison must be able to fail: one value moved by one ulp changes the digest."""
-    from puncture_rt.recording.schema import SAMPLE_DTYPE
+    from puncture_rt.core.sample import SAMPLE_DTYPE
 
     a = np.zeros(4, dtype=SAMPLE_DTYPE)
     a["f_un"] = [1.0, 2.0, 3.0, 4.0]

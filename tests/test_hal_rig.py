@@ -12,7 +12,7 @@ import pytest
 from puncture_rt.config.rig import Backend, RigConfig
 from puncture_rt.config.run import FaultKind
 from puncture_rt.config.sim import Embryo, SensorModel, SimPhysics
-from puncture_rt.errors import HardwareError
+from puncture_rt.core.errors import HardwareError
 from puncture_rt.hal.base import Measurement, Status
 from puncture_rt.hal.rig import Rig, make_rig, open_rig
 from puncture_rt.hal.sim import SimDaq

@@ -403,7 +403,7 @@ def _cycles(r: Rig, n: int) -> list[tuple[float, ...]]:
     return out
 
 
-@pytest.mark.skipif(not __import__("puncture_rt.jit", fromlist=["ENABLED"]).ENABLED, reason="compiled path off")
+@pytest.mark.skipif(not __import__("puncture_rt.core.compile.jit", fromlist=["ENABLED"]).ENABLED, reason="compiled path off")
 @pytest.mark.parametrize("sim", [
     SimPhysics(),
     SimPhysics(environment=Embryo()),
@@ -413,6 +413,7 @@ def test_compiled_and_interpreted_kernels_agree_bitwise(sim: SimPhysics, monkeyp
     """20 000 read/write cycles through the compiled kernels and through their `.py_func` on lists: equal."""
     import puncture_rt.config.sim as config_sim
     import puncture_rt.hal.drivers as drivers
+    import puncture_rt.hal.convert as convert_mod
     import puncture_rt.hal.rig as rig_mod
     import puncture_rt.hal.sim.daq as daq
     import puncture_rt.hal.sim.physics as physics
@@ -422,7 +423,7 @@ def test_compiled_and_interpreted_kernels_agree_bitwise(sim: SimPhysics, monkeyp
     n = 20_000
     compiled = _cycles(Rig(SimDaq(cfg, PERIOD_NS, 5), cfg), n)
     kernels = 0
-    for mod in (config_sim, drivers, rig_mod, daq, physics, zoh_mod):
+    for mod in (config_sim, drivers, convert_mod, rig_mod, daq, physics, zoh_mod):
         for name, obj in list(vars(mod).items()):
             if hasattr(obj, "py_func"):
                 monkeypatch.setattr(mod, name, obj.py_func)

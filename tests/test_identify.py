@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from puncture_rt.cli.main import app
 from puncture_rt.config.loading import LoadedConfig, resolve
-from puncture_rt.tuning.identify import IdentificationError, identify, out_of_contact
+from puncture_rt.apps.tuning.identify import IdentificationError, identify, out_of_contact
 
 ROOT = Path(__file__).resolve().parents[1]
 RIGS = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "hal").glob("sim*.toml")

@@ -1,6 +1,6 @@
 """The warm start-up's import path: what a first short ``simulate`` must not import.
 
-A fresh process imports :mod:`puncture_rt.loop.lockstep`, loads configs/paper-cosine.toml
+A fresh process imports :mod:`puncture_rt.run.clocks.lockstep`, loads configs/paper-cosine.toml
 and runs a 10 ms simulate without recording (the start-up of scripts/bench_sim.py); then
 no module made lazy for it, and no heavy dependency that path does not use, may be in
 ``sys.modules``. A top-level import of any of them anywhere on that path fails this test.
@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 import puncture_rt
-from puncture_rt import _aot
+from puncture_rt.core.compile import aot as _aot
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -33,9 +33,9 @@ HEAVY = ("typer", "rich", "click", "zenoh", "mcap", "zstandard", "matplotlib", "
 _CHILD = r"""
 import json, sys
 import puncture_rt
-from puncture_rt.loop.lockstep import simulate
+from puncture_rt.run.clocks.lockstep import simulate
 from puncture_rt.config.loading import resolve
-from puncture_rt import jit
+from puncture_rt.core.compile import jit
 
 res = simulate(resolve(sys.argv[1]), duration_s=0.01, keep_samples=False)
 assert res.summary.ticks > 0, res.summary
@@ -57,7 +57,7 @@ def test_first_simulate_imports_nothing_it_does_not_use(path: str) -> None:
     """On either path, a first simulate without recording leaves the lazy and heavy modules unloaded."""
     out = _child(PUNCTURE_RT_JIT="0" if path == "interpreted" else "1")
     mods = set(out["modules"])  # type: ignore[call-overload]
-    assert "puncture_rt.loop.lockstep" in mods and "puncture_rt.config.run" in mods
+    assert "puncture_rt.run.clocks.lockstep" in mods and "puncture_rt.config.run" in mods
     loaded = sorted(m for m in mods if m in LAZY or m.split(".")[0] in HEAVY)
     assert loaded == [], f"imported on the start-up path: {loaded}"
     assert out["version_looked_up"] is False, "puncture_rt.__version__ was looked up at start-up"
@@ -82,9 +82,11 @@ def test_byte_compile_writes_the_package_bytecode(tmp_path: Path, monkeypatch: p
     (pkg / "sub").mkdir(parents=True)
     (pkg / "__init__.py").write_text("X = 1\n")
     (pkg / "sub" / "mod.py").write_text("Y = 2\n")
-    monkeypatch.setattr(_aot, "PACKAGE_DIR", pkg)
+    from puncture_rt.core.compile import aot_build
+
+    monkeypatch.setattr(aot_build, "PACKAGE_ROOT", pkg)
     monkeypatch.setattr(sys, "dont_write_bytecode", True)
-    _aot.byte_compile()
+    aot_build.byte_compile()
     tag = sys.implementation.cache_tag
     assert (pkg / "__pycache__" / f"__init__.{tag}.pyc").is_file()
     assert (pkg / "sub" / "__pycache__" / f"mod.{tag}.pyc").is_file()

@@ -24,10 +24,10 @@ import pytest
 
 from _node import require_node_packages
 from puncture_rt.config.loading import resolve
-from puncture_rt.loop.lockstep import simulate
+from puncture_rt.run.clocks.lockstep import simulate
 from puncture_rt.recording.layout import EVENT_TOPIC, SAMPLE_TOPIC
 from puncture_rt.recording.reader import Recording, read_recording
-from puncture_rt.recording.schema import FIELD_NAMES, SAMPLE_DTYPE
+from puncture_rt.core.sample import FIELD_NAMES, SAMPLE_DTYPE
 from puncture_rt.recording.writer import McapRecorder
 
 

@@ -22,11 +22,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from puncture_rt import jit
+from puncture_rt.core.compile import jit
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import resolve
-from puncture_rt.loop.lockstep import SimResult, simulate
-from puncture_rt.recording.schema import SAMPLE_DTYPE
+from puncture_rt.run.clocks.lockstep import SimResult, simulate
+from puncture_rt.core.sample import SAMPLE_DTYPE
 
 ROOT = Path(__file__).resolve().parent.parent
 COSINE = ROOT / "configs" / "paper-cosine.toml"
@@ -39,9 +39,9 @@ needs_jit = pytest.mark.skipif(not jit.ENABLED, reason=f"compiled path off: {jit
 _CHILD = r"""
 import json, sys
 import numpy as np
-from puncture_rt import jit
+from puncture_rt.core.compile import jit
 from puncture_rt.config.loading import resolve
-from puncture_rt.loop.lockstep import simulate
+from puncture_rt.run.clocks.lockstep import simulate
 assert not jit.ENABLED, "the child must run interpreted"
 cfg = resolve(sys.argv[1])
 out = sys.argv[2]
@@ -121,11 +121,11 @@ def test_blocks_match_ticks(case: str) -> None:
 
 # ---------------------------------------------------------------- the kernels compiled ahead of time
 
-from puncture_rt import _aot  # noqa: E402
+from puncture_rt.core.compile import aot as _aot  # noqa: E402
 
 _AOT_MOD, _AOT_WHY = _aot.load()
 needs_aot = pytest.mark.skipif(_AOT_MOD is None, reason=f"no ahead-of-time kernels: {_AOT_WHY} "
-                                                        "(python -m puncture_rt._aot build)")
+                                                        "(python -m puncture_rt.core.compile.aot_build build)")
 
 #: runs on one path in a child: every controller's 6 s paper-cosine run in blocks, the
 #: first 0.5 s tick by tick (the one-call tick of ``run``), a run with a sim fault (the
@@ -134,11 +134,11 @@ needs_aot = pytest.mark.skipif(_AOT_MOD is None, reason=f"no ahead-of-time kerne
 _PATH_CHILD = r"""
 import json, sys
 import numpy as np
-from puncture_rt import jit
+from puncture_rt.core.compile import jit
 from puncture_rt.config.loading import resolve
-from puncture_rt.controllers.laws import make_controller
-from puncture_rt.loop.lockstep import simulate
-from puncture_rt.references.sequence import PhaseSequence
+from puncture_rt.blocks.controllers.laws import make_controller
+from puncture_rt.run.clocks.lockstep import simulate
+from puncture_rt.blocks.references.sequence import PhaseSequence
 want, root, out = sys.argv[1], sys.argv[2], sys.argv[3]
 d = jit.describe()
 assert d["compiled"] and (d["aot"] is not None) == (want == "aot"), d
@@ -212,7 +212,7 @@ def test_aot_and_jit_agree_bit_for_bit(two_paths: tuple[Path, Path, list[str]]) 
 def test_aot_path_does_not_import_numba(two_paths: tuple[Path, Path, list[str]]) -> None:
     """Import, simulate and step on the ahead-of-time path: numba and llvmlite are never loaded."""
     mods = two_paths[2]
-    assert "puncture_rt.loop.lockstep" in mods
+    assert "puncture_rt.run.clocks.lockstep" in mods
     assert not [m for m in mods if m.split(".")[0] in ("numba", "llvmlite")]
 
 
@@ -220,11 +220,11 @@ def test_source_key_follows_every_source(tmp_path: Path) -> None:
     """The key changes with any byte of any package source, and not with where the tree lies."""
     import shutil
 
-    pkg = Path(_aot.__file__).parent
+    pkg = _aot.PACKAGE_ROOT
     copy = tmp_path / "puncture_rt"
     shutil.copytree(pkg, copy, ignore=shutil.ignore_patterns("__pycache__", "_aot_kernels_*"))
     assert _aot.source_key(copy) == _aot.source_key(pkg)
-    f = copy / "references" / "trajectory.py"
+    f = copy / "blocks" / "references" / "trajectory.py"
     f.write_text(f.read_text() + "\n")
     assert _aot.source_key(copy) != _aot.source_key(pkg)
 
@@ -234,10 +234,10 @@ def test_stale_module_is_refused(tmp_path: Path) -> None:
     """A module built from other sources is never imported: the JIT is used, and the reason said once."""
     import shutil
 
-    pkg = Path(_aot.__file__).parent
+    pkg = _aot.PACKAGE_ROOT
     copy = tmp_path / "puncture_rt"
     shutil.copytree(pkg, copy, ignore=shutil.ignore_patterns("__pycache__"))
-    child = "import json; from puncture_rt import jit; print(json.dumps(jit.describe()))"
+    child = "import json; from puncture_rt.core.compile import jit; print(json.dumps(jit.describe()))"
     env = {**os.environ, "PYTHONPATH": str(tmp_path), jit.ENV_VAR: "1", _aot.ENV_VAR: "1"}
     env.pop("PUNCTURE_RT_AOT_HINTED", None)  # said once per run: this child is a run of its own
     fresh = subprocess.run([sys.executable, "-c", child], env=env, capture_output=True, text=True, cwd=tmp_path,
@@ -245,7 +245,7 @@ def test_stale_module_is_refused(tmp_path: Path) -> None:
     assert fresh.returncode == 0, fresh.stderr
     assert json.loads(fresh.stdout)["aot"] == _AOT_MOD.__name__.rsplit(".", 1)[-1]  # type: ignore[union-attr]
     assert fresh.stderr == ""
-    k = copy / "controllers" / "kernel.py"
+    k = copy / "blocks" / "controllers" / "kernel.py"
     k.write_text(k.read_text().replace("    u = pr[P_M] * (q - comp - k * sign(s))",
                                        "    u = 2.0 * pr[P_M] * (q - comp - k * sign(s))"))
     stale = subprocess.run([sys.executable, "-c", child], env=env, capture_output=True, text=True, cwd=tmp_path,
@@ -263,8 +263,10 @@ def test_a_kernel_without_a_known_signature_fails_the_build() -> None:
     def kernel(st: Any, mystery: Any) -> float:
         return 0.0
 
-    with pytest.raises(_aot.BuildError, match="'st'.*'Any'"):
-        _aot._signature(kernel, None)
+    from puncture_rt.core.compile import aot_build
+
+    with pytest.raises(aot_build.BuildError, match="'st'.*'Any'"):
+        aot_build._signature(kernel, None)
 
 
 @needs_aot
@@ -272,8 +274,8 @@ def test_checked_calls_refuse_what_the_bare_exports_would_misread() -> None:
     """With PUNCTURE_RT_AOT_CHECK=1 a list, a strided view or a wrong dtype is a TypeError naming the kernel."""
     child = r"""
 import numpy as np
-from puncture_rt import jit
-from puncture_rt.controllers import kernel as K
+from puncture_rt.core.compile import jit
+from puncture_rt.blocks.controllers import kernel as K
 assert jit.describe()["aot"]
 pr = np.zeros(K.PARAMS_SIZE)
 st = np.zeros(2 * K.STATE_SIZE)

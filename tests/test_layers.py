@@ -1,7 +1,12 @@
-"""The layout rules of ros2_control, enforced on every import in the package (function-level ones too).
+"""The house's floors, enforced on every import in the package (function-level ones too).
 
-controllers/ never imports hal/, hal/ never imports controllers/ (only loop/ wires them),
-and nothing imports cli/.
+Each package imports only packages on floors below its own (docs/architecture.md, "Floors").
+Two packages on one floor never import each other. On top of the order:
+
+* the laws and the references (``blocks/controllers``, ``blocks/references``) never import
+  the HAL: they see numbers, not devices; only the tick wires a law to a backend;
+* nothing imports ``cli``;
+* the module graph has no cycle, also within a package.
 """
 
 from __future__ import annotations
@@ -13,10 +18,33 @@ import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "src" / "puncture_rt"
 
+#: lowest first; the root module (``puncture_rt/__init__.py``, the version) counts as core
+FLOORS: list[set[str]] = [
+    {"core"},
+    {"config"},
+    {"hal", "recording"},
+    {"blocks", "analysis", "telemetry"},
+    {"tick"},
+    {"run"},
+    {"service", "replay"},
+    {"apps"},
+    {"cli"},
+]
+FLOOR = {pkg: i for i, floor in enumerate(FLOORS) for pkg in floor}
+#: (importing area prefix, forbidden module prefix): rules beyond the floor order
+RULES = [("blocks/controllers", "puncture_rt.hal"), ("blocks/references", "puncture_rt.hal")]
+
+
+def _module(path: Path) -> str:
+    return ".".join(("puncture_rt", *path.relative_to(PKG).with_suffix("").parts)).removesuffix(".__init__")
+
+
+MODULES = {_module(p): p for p in PKG.rglob("*.py")}
+
 
 def _imports(path: Path) -> set[str]:
-    """Every module that ``path`` imports, absolute (relative imports resolved)."""
-    mod = ".".join(("puncture_rt", *path.relative_to(PKG).with_suffix("").parts))
+    """Every package module that ``path`` imports, absolute (relative imports resolved)."""
+    mod = _module(path)
     pkg = mod if path.name == "__init__.py" else mod.rsplit(".", 1)[0]
     out: set[str] = set()
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
@@ -27,17 +55,28 @@ def _imports(path: Path) -> set[str]:
             if node.level:
                 parent = pkg.rsplit(".", node.level - 1)[0] if node.level > 1 else pkg
                 base = f"{parent}.{base}" if base else parent
-            out.add(base)
-            out.update(f"{base}.{a.name}" for a in node.names)
-    return out
+            for a in node.names:
+                full = f"{base}.{a.name}"
+                out.add(full if full in MODULES else base)
+    return {m for m in out if m.split(".")[0] == "puncture_rt"}
 
 
-def _area(path: Path) -> str:
-    return path.relative_to(PKG).parts[0] if len(path.relative_to(PKG).parts) > 1 else ""
+def _area(module: str) -> str:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 and (len(parts) > 2 or MODULES[module].name == "__init__.py") else "core"
 
 
-#: (area of the importing module, forbidden prefix)
-RULES = [("controllers", "puncture_rt.hal"), ("hal", "puncture_rt.controllers")]
+GRAPH = {m: {i for i in _imports(p) if i in MODULES and i != m} for m, p in MODULES.items()}
+
+
+def test_every_package_has_a_floor() -> None:
+    assert {_area(m) for m in MODULES} <= set(FLOOR), sorted({_area(m) for m in MODULES} - set(FLOOR))
+
+
+def test_each_package_imports_only_lower_floors() -> None:
+    bad = sorted(f"{m} -> {i}" for m, deps in GRAPH.items() for i in deps
+                 if _area(i) != _area(m) and FLOOR[_area(i)] >= FLOOR[_area(m)])
+    assert not bad
 
 
 @pytest.mark.parametrize("area,forbidden", RULES, ids=[f"{a}-not-{f.split('.')[-1]}" for a, f in RULES])
@@ -49,14 +88,50 @@ def test_area_does_not_import(area: str, forbidden: str) -> None:
     assert not {k: v for k, v in bad.items() if v}
 
 
-def test_nothing_imports_the_cli() -> None:
-    bad = {str(f.relative_to(PKG)): sorted(i for i in _imports(f) if i.startswith("puncture_rt.cli"))
-           for f in PKG.rglob("*.py") if _area(f) != "cli"}
-    assert not {k: v for k, v in bad.items() if v}
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan), each sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    out: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
 
 
-def test_the_checker_sees_imports() -> None:
-    """The rules above must be able to fail: the checker finds the loop's imports of both sides."""
-    seen = set().union(*(_imports(f) for f in (PKG / "loop").rglob("*.py")))
+def test_the_import_graph_has_no_cycle() -> None:
+    assert not _cycles(GRAPH)
+
+
+def test_the_checkers_can_fail() -> None:
+    """The rules above must be able to fail: a cycle is found, an upward import is seen, and the
+    checker sees the tick's imports of both the HAL and the laws."""
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    seen = set().union(*(GRAPH[m] for m in MODULES if _area(m) == "tick"))
     assert any(i.startswith("puncture_rt.hal") for i in seen)
-    assert any(i.startswith("puncture_rt.controllers") for i in seen)
+    assert any(i.startswith("puncture_rt.blocks.controllers") for i in seen)
+    assert FLOOR["hal"] < FLOOR["blocks"] < FLOOR["tick"] < FLOOR["cli"]

@@ -6,10 +6,10 @@ import pytest
 
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import resolve
-from puncture_rt.errors import LifecycleError
-from puncture_rt.loop.lifecycle import Command, Lifecycle, State
-from puncture_rt.loop.sinks import BlockSink
-from puncture_rt.loop.wiring import build_body
+from puncture_rt.core.errors import LifecycleError
+from puncture_rt.core.lifecycle import Command, Lifecycle, State
+from puncture_rt.run.sinks import BlockSink
+from puncture_rt.tick.compose import build_body
 
 
 def test_happy_path() -> None:
@@ -133,7 +133,7 @@ def _drive(ctl, n: int, seed: int, u_feedback: bool = True) -> list[tuple[float,
 def test_controller_on_activate_starts_from_a_fresh_state(name: ControllerName) -> None:
     """START must not carry integrators, k̂ or the TDE history over from the last run."""
     from puncture_rt.config.run import RunConfig
-    from puncture_rt.controllers import make_controller
+    from puncture_rt.blocks.controllers import make_controller
 
     run = RunConfig()
     imp = run.scenario.phases[0].impedance or run.impedance
@@ -205,8 +205,8 @@ class _Operator:
 def _lockstep_run(fault: str, *, script: dict[int, Command] | None = None, wait_for_start: bool = False,
                   arm_ticks: int = 0, limit_s: float | None = None):  # type: ignore[no-untyped-def]
     """A driver Run of the cosine run in lockstep with one injected fault and a scripted operator."""
-    from puncture_rt.loop.driver import Run
-    from puncture_rt.loop.lockstep import LockstepClock
+    from puncture_rt.run.driver import Run
+    from puncture_rt.run.clocks.lockstep import LockstepClock
 
     events: list[tuple[str, dict[str, object]]] = []
     sink = BlockSink(lambda b: None, lambda t, s, k, d: events.append((k, d)))

@@ -16,12 +16,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from puncture_rt import jit
+from puncture_rt.core.compile import jit
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import resolve
-from puncture_rt.loop.body import LoopBody
-from puncture_rt.loop.lockstep import SimResult, simulate
-from puncture_rt.recording.schema import SAMPLE_DTYPE
+from puncture_rt.tick.body import LoopBody
+from puncture_rt.run.clocks.lockstep import SimResult, simulate
+from puncture_rt.core.sample import SAMPLE_DTYPE
 
 pytestmark = pytest.mark.skipif(not jit.ENABLED, reason="the compiled path is off (PUNCTURE_RT_JIT=0 or no numba)")
 
@@ -78,9 +78,9 @@ def test_fault_while_armed_matches_python_path(monkeypatch: pytest.MonkeyPatch) 
 def test_tick_uses_the_compiled_entry_point() -> None:
     """The per-tick call skips numba's dispatcher, and the body falls back to Python without an arena."""
     from puncture_rt.config.loading import resolve as load
-    from puncture_rt.loop.kernel import sim_tick
-    from puncture_rt.loop.sinks import BlockSink
-    from puncture_rt.loop.wiring import build_body
+    from puncture_rt.tick.kernel import sim_tick
+    from puncture_rt.run.sinks import BlockSink
+    from puncture_rt.tick.compose import build_body
 
     cfg = load("configs/paper-cosine.toml", overrides=["telemetry.enabled=false"])
     body = build_body(cfg, BlockSink(lambda b: None, lambda *a: None))

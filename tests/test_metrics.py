@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 
 from puncture_rt.analysis.metrics import running_samples, summarize
-from puncture_rt.loop.lifecycle import State
-from puncture_rt.recording.schema import SAMPLE_DTYPE
+from puncture_rt.core.lifecycle import State
+from puncture_rt.core.sample import SAMPLE_DTYPE
 from puncture_rt.recording.writer import McapRecorder
 from puncture_rt.replay.metrics import metrics
 

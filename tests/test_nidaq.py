@@ -31,7 +31,7 @@ from nidaq_stub import StubDevice, StubLib, installed  # noqa: E402
 from puncture_rt.config.controller import ControllerName  # noqa: E402
 from puncture_rt.config.loading import load_rig, resolve  # noqa: E402
 from puncture_rt.config.rig import RigConfig  # noqa: E402
-from puncture_rt.errors import DaqError, DaqNotFoundError, HardwareError, PunctureError  # noqa: E402
+from puncture_rt.core.errors import DaqError, DaqNotFoundError, HardwareError, PunctureError  # noqa: E402
 from puncture_rt.hal.base import AnalogIn, Status  # noqa: E402
 from puncture_rt.hal.nidaq import NidaqBackend, channel_map, channel_path  # noqa: E402
 from puncture_rt.hal.rig import make_rig  # noqa: E402
@@ -440,7 +440,7 @@ def test_run_daq_error_faults_to_safe(stub: StubLib, tmp_path: Path) -> None:
 
 def test_run_exception_out_of_the_loop_leaves_the_amplifier_safe(stub: StubLib, tmp_path: Path,
                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
-    from puncture_rt.loop.fixed_rate import FixedRateClock
+    from puncture_rt.run.clocks.fixed_rate import FixedRateClock
 
     orig = FixedRateClock.run
 
@@ -456,7 +456,7 @@ def test_run_exception_out_of_the_loop_leaves_the_amplifier_safe(stub: StubLib, 
 
 
 def _run_run(cfg: Any, out: Path, duration_s: float) -> dict[str, Any]:
-    from puncture_rt.loop.realtime import run
+    from puncture_rt.service.realtime import run
 
     return run(cfg, controller=ControllerName("artdic"), duration_s=duration_s, out_path=out, rt=False)
 

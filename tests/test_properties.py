@@ -33,7 +33,7 @@ from typer.testing import CliRunner, Result
 from puncture_rt.cli.main import app
 from puncture_rt.config.loading import resolve
 from puncture_rt.recording.reader import read_recording
-from puncture_rt.recording.schema import SAMPLE_DTYPE
+from puncture_rt.core.sample import SAMPLE_DTYPE
 from puncture_rt.recording.writer import McapRecorder
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -131,8 +131,8 @@ def _all_finite(obj: Any) -> bool:
 
 def _accepted_correctly(run_file: Path | None, rig_file: Path | None, overrides: list[str] | None = None) -> None:
     """What an accepted configuration must be: finite, safe on its rig, and buildable."""
-    from puncture_rt.loop.sinks import BlockSink
-    from puncture_rt.loop.wiring import build_body
+    from puncture_rt.run.sinks import BlockSink
+    from puncture_rt.tick.compose import build_body
 
     cfg = resolve(run_file, rig_path=rig_file, overrides=overrides)
     assert _all_finite(cfg.run.model_dump()) and _all_finite(cfg.rig.model_dump())

@@ -19,7 +19,7 @@ from typer.testing import CliRunner
 
 from puncture_rt.cli.main import app
 from puncture_rt.recording.reader import read_recording
-from puncture_rt.recording.schema import SAMPLE_DTYPE
+from puncture_rt.core.sample import SAMPLE_DTYPE
 from puncture_rt.recording.writer import McapRecorder
 
 runner = CliRunner()

@@ -9,9 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from puncture_rt.errors import RecordingError
+from puncture_rt.core.errors import RecordingError
 from puncture_rt.recording.reader import read_recording
-from puncture_rt.recording.schema import FIELD_NAMES, ROS2MSG, SAMPLE_DTYPE, SCHEMA_NAME, SCHEMA_VERSION, decode_event_cdr
+from puncture_rt.core.sample import FIELD_NAMES, SAMPLE_DTYPE, SCHEMA_VERSION
+from puncture_rt.recording.schema import ROS2MSG, SCHEMA_NAME, decode_event_cdr
 from puncture_rt.recording.writer import EVENT_TOPIC, SAMPLE_TOPIC, McapRecorder
 
 T0_NS = 1_765_000_000_000_000_000

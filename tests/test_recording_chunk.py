@@ -8,7 +8,7 @@ import numpy as np
 
 from puncture_rt.recording.chunk import ChunkBuffer
 from puncture_rt.recording.reader import read_recording
-from puncture_rt.recording.schema import SAMPLE_DTYPE
+from puncture_rt.core.sample import SAMPLE_DTYPE
 from puncture_rt.recording.writer import McapRecorder
 from test_recording import PHASES, T0_NS, make_samples
 
@@ -91,7 +91,7 @@ def test_unnamed_phase_is_refused_whatever_the_block_and_nothing_is_taken(tmp_pa
     phase, one that starts with it, and one with it inside are refused, and none is written."""
     import pytest
 
-    from puncture_rt.errors import RecordingError
+    from puncture_rt.core.errors import RecordingError
 
     s = make_samples(600)
     s["phase"] = 1

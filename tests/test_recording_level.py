@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 from puncture_rt.cli.main import app
 from puncture_rt.config import resolve
 from puncture_rt.config.run import ZSTD_LEVEL_DEFAULT, ZSTD_LEVEL_MAX, ZSTD_LEVEL_MIN, Recording
-from puncture_rt.errors import ConfigError, RecordingError
+from puncture_rt.core.errors import ConfigError, RecordingError
 from puncture_rt.recording.reader import read_recording
 from puncture_rt.recording.writer import McapRecorder
 from test_recording import make_samples, write

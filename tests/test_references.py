@@ -11,14 +11,14 @@ import math
 
 import pytest
 
-from puncture_rt import jit
+from puncture_rt.core.compile import jit
 from puncture_rt.config.controller import Impedance
 from puncture_rt.config.scenario import Compound, Constant, Cosine, Hold, Move, Quadratic, Scenario, Step
-from puncture_rt.jit import FloatBuf
-from puncture_rt.references import sequence, trajectory
-from puncture_rt.references.sequence import (DUE_DURATION, DUE_FORCE_DROP, DUE_NO, DUE_START, SQ_ENTERED_NS,
+from puncture_rt.core.compile.jit import FloatBuf
+from puncture_rt.blocks.references import sequence, trajectory
+from puncture_rt.blocks.references.sequence import (DUE_DURATION, DUE_FORCE_DROP, DUE_NO, DUE_START, SQ_ENTERED_NS,
                                              SQ_INDEX, SQ_PEAK_F, PhaseSequence, phase_due)
-from puncture_rt.references.trajectory import (KIND_COMPOUND, KIND_CONSTANT, KIND_HOLD, KIND_MOVE,
+from puncture_rt.blocks.references.trajectory import (KIND_COMPOUND, KIND_CONSTANT, KIND_HOLD, KIND_MOVE,
                                                KIND_QUADRATIC, KIND_STEP, compile_trajectory, trajectory_at)
 
 TAUS = [0.0, 1e-4, 0.0137, 0.1, 0.25, 0.4999, 0.5, 0.5001, 0.73, 1.0, 1.9999, 2.0, 2.5, 3.7, 10.0, 123.456]

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from puncture_rt.recording.schema import FIELD_NAMES, SAMPLE_DTYPE
+from puncture_rt.core.sample import FIELD_NAMES, SAMPLE_DTYPE
 from puncture_rt.recording.writer import McapRecorder
 from puncture_rt.replay.export import export_csv
 from puncture_rt.replay.info import info, seq_gaps
@@ -101,7 +101,7 @@ def test_plot_writes_png(tmp_path: Path) -> None:
 def test_plot_without_matplotlib(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import sys
 
-    from puncture_rt.errors import PunctureError
+    from puncture_rt.core.errors import PunctureError
     from puncture_rt.replay import plot as plot_mod
 
     monkeypatch.setitem(sys.modules, "matplotlib", None)

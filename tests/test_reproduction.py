@@ -10,11 +10,11 @@ from pathlib import Path
 
 import pytest
 
-from puncture_rt.errors import ConfigError
-from puncture_rt.reproduction import ReproduceOptions, reproduce
-from puncture_rt.reproduction.driver import build_jobs, run_jobs, tuned_patches
-from puncture_rt.reproduction.jobs import Job, JobResult, load_job_config
-from puncture_rt.reproduction.report import build, markdown, update_readme
+from puncture_rt.core.errors import ConfigError
+from puncture_rt.apps.reproduction import ReproduceOptions, reproduce
+from puncture_rt.apps.reproduction.driver import build_jobs, run_jobs, tuned_patches
+from puncture_rt.apps.reproduction.jobs import Job, JobResult, load_job_config
+from puncture_rt.apps.reproduction.report import build, markdown, update_readme
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -7,8 +7,8 @@ import multiprocessing as mp
 import numpy as np
 import pytest
 
-from puncture_rt.loop import ring as R
-from puncture_rt.recording.schema import FIELD_NAMES, SAMPLE_DTYPE
+from puncture_rt.service import ring as R
+from puncture_rt.core.sample import FIELD_NAMES, SAMPLE_DTYPE
 
 
 def _rec(i: int) -> tuple[int | float, ...]:
@@ -127,8 +127,8 @@ def test_a_ring_larger_than_the_free_shared_memory_is_a_one_line_error(monkeypat
 
     import pytest
 
-    from puncture_rt.errors import RecordingError
-    from puncture_rt.loop import ring as R
+    from puncture_rt.core.errors import RecordingError
+    from puncture_rt.service import ring as R
 
     class _Full:
         f_bavail = 1

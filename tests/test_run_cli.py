@@ -20,7 +20,7 @@ from typer.testing import CliRunner
 
 from puncture_rt.config.run import SUPERVISOR_OFF_OVERRIDES
 from puncture_rt.cli.main import app as _app
-from puncture_rt.loop.lifecycle import State
+from puncture_rt.core.lifecycle import State
 from puncture_rt.recording.reader import read_recording
 
 REPO = Path(__file__).resolve().parents[1]
@@ -203,7 +203,7 @@ def test_wait_for_start_remote_operator_recovers_and_starts(tmp_path: Path, tole
     from _net import free_port
     from puncture_rt.config.controller import ControllerName
     from puncture_rt.config.loading import resolve
-    from puncture_rt.loop.realtime import run
+    from puncture_rt.service.realtime import run
     from puncture_rt.telemetry.commands import send_command
     from puncture_rt.telemetry.session import open_session
 

@@ -15,15 +15,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from puncture_rt import jit
+from puncture_rt.core.compile import jit
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import resolve
 from puncture_rt.config.rig import RigConfig
 from puncture_rt.config.run import SUPERVISOR_OFF_OVERRIDES
 from puncture_rt.hal.base import AIN_SIZE, DaqBackend
 from puncture_rt.hal.sim.daq import NOISE_BLOCK, NOISE_I, NOISE_PIECE, SimDaq
-from puncture_rt.loop.body import LoopBody
-from puncture_rt.loop.lockstep import simulate
+from puncture_rt.tick.body import LoopBody
+from puncture_rt.run.clocks.lockstep import simulate
 
 PERIOD_NS = 100_000
 SEED = 11
@@ -190,7 +190,7 @@ def test_run_samples_replay_bit_identically(tmp_path: Path, tolerant_rig: Path,
                                             monkeypatch: pytest.MonkeyPatch) -> None:
     """`run` draws its noise ahead in the slack: replayed in lockstep on its own tick times
     (refills drawn whole at the boundary), every sample comes out the same, bit for bit."""
-    from puncture_rt.loop.realtime import run
+    from puncture_rt.service.realtime import run
     from puncture_rt.replay.resim import resimulate
 
     drawn: list[int] = []
@@ -218,7 +218,7 @@ def test_run_samples_replay_bit_identically(tmp_path: Path, tolerant_rig: Path,
 def test_fixed_rate_clock_calls_idle_in_the_slack_with_the_next_deadline(monkeypatch: pytest.MonkeyPatch) -> None:
     """After each tick with time left, idle(deadline) of the next tick; never when the deadline has passed."""
     from puncture_rt.config.run import OverrunPolicy
-    from puncture_rt.loop.fixed_rate import FixedRateClock
+    from puncture_rt.run.clocks.fixed_rate import FixedRateClock
 
     calls: list[tuple[int, int]] = []
     starts: list[int] = []
@@ -257,10 +257,10 @@ def test_fixed_rate_clock_calls_idle_in_the_slack_with_the_next_deadline(monkeyp
 def _latched_run(python_path: bool, monkeypatch: pytest.MonkeyPatch) -> tuple[np.ndarray, list[tuple[object, ...]]]:
     """ARMED, RUNNING, a latched FAULT held for more than a noise block, RECOVER, ARMED, RUNNING again,
     ticked one by one (``run --wait-for-start`` does this on the fixed-rate clock)."""
-    from puncture_rt.loop.lifecycle import Command, State
-    from puncture_rt.loop.sinks import BlockSink
-    from puncture_rt.loop.supervisor import Fault
-    from puncture_rt.loop.wiring import build_body
+    from puncture_rt.core.lifecycle import Command, State
+    from puncture_rt.run.sinks import BlockSink
+    from puncture_rt.blocks.supervisor import Fault
+    from puncture_rt.tick.compose import build_body
 
     if python_path:
         place = LoopBody._place

@@ -13,8 +13,8 @@ from puncture_rt.analysis.metrics import running_samples
 from puncture_rt.cli.main import app
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import resolve
-from puncture_rt.loop.lifecycle import State
-from puncture_rt.loop.lockstep import simulate
+from puncture_rt.core.lifecycle import State
+from puncture_rt.run.clocks.lockstep import simulate
 from puncture_rt.recording.reader import read_recording
 from puncture_rt.replay.metrics import metrics
 
@@ -188,7 +188,7 @@ def _sim_faulted(*overrides: str, duration_s: float = 0.6):
 def test_late_tick_stalls_the_lockstep_clock_and_trips_the_watchdog(replay: bool) -> None:
     """simulate used to ignore late_tick; now the stall skips deadlines as the fixed-rate clock does
     (on the lockstep clock, and on top of a replayed schedule)."""
-    from puncture_rt.loop.lockstep import stall_schedule
+    from puncture_rt.run.clocks.lockstep import stall_schedule
 
     cfg = resolve(root_cfg("paper-cosine"), overrides=[
         "telemetry.enabled=false", "supervisor.blackbox_samples=500",
@@ -211,7 +211,7 @@ def test_late_tick_stalls_the_lockstep_clock_and_trips_the_watchdog(replay: bool
 
 def test_write_error_leaves_the_output_safe_and_records_the_safe_write() -> None:
     """After a write error the run used to end with its last sample at ~100 V in FAULT."""
-    from puncture_rt.recording.schema import FLAG_WRITE_ERROR
+    from puncture_rt.core.sample import FLAG_WRITE_ERROR
 
     res = _sim_faulted('faults=[{kind="write_error", at_s=0.3, duration_s=0.02}]')
     s = res.summary
@@ -229,7 +229,7 @@ def test_write_error_leaves_the_output_safe_and_records_the_safe_write() -> None
 
 
 def test_summary_is_typed_and_its_json_form_round_trips() -> None:
-    from puncture_rt.loop.summary import RunSummary
+    from puncture_rt.run.summary import RunSummary
 
     res = simulate(resolve(None), controller=ControllerName.ARTDIC, duration_s=0.05)
     s = res.summary
@@ -250,7 +250,7 @@ _BURST = {5000: 1_100_000, 5002: 2_500_000, 5005: 1_800_000, 5007: 2_200_000}
 
 @pytest.mark.parametrize("policy,survives", [("off", False), ("hold", True)])
 def test_a_stall_burst_replayed_in_lockstep(policy: str, survives: bool) -> None:
-    from puncture_rt.loop.lockstep import stall_schedule
+    from puncture_rt.run.clocks.lockstep import stall_schedule
 
     cfg = resolve(root_cfg("paper-cosine"), overrides=["telemetry.enabled=false", f"loop.gap_policy={policy}",
                                                         "supervisor.missed_deadlines_max=120"])
@@ -269,7 +269,7 @@ def test_a_stall_burst_replayed_in_lockstep(policy: str, survives: bool) -> None
 
 
 def test_tick_times_of_a_recording_give_back_its_schedule() -> None:
-    from puncture_rt.loop.lockstep import stall_schedule, tick_times
+    from puncture_rt.run.clocks.lockstep import stall_schedule, tick_times
 
     sched = stall_schedule(100_000, 100, {10: 350_000, 11: 100_000, 50: 1_000_000})
     arr = np.zeros(len(sched), dtype=res_dtype())
@@ -280,7 +280,7 @@ def test_tick_times_of_a_recording_give_back_its_schedule() -> None:
 
 
 def res_dtype():  # type: ignore[no-untyped-def]
-    from puncture_rt.recording.schema import SAMPLE_DTYPE
+    from puncture_rt.core.sample import SAMPLE_DTYPE
 
     return SAMPLE_DTYPE
 

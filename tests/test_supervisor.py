@@ -19,9 +19,9 @@ from puncture_rt.config.loading import resolve
 from puncture_rt.config.rig import RigConfig
 from puncture_rt.config.run import SupervisorLimits
 from puncture_rt.hal.base import Measurement, Status
-from puncture_rt.loop.lockstep import simulate
-from puncture_rt.loop.supervisor import Supervisor
-from puncture_rt.recording.schema import SAMPLE_DTYPE
+from puncture_rt.run.clocks.lockstep import simulate
+from puncture_rt.blocks.supervisor import Supervisor
+from puncture_rt.core.sample import SAMPLE_DTYPE
 
 
 def _sim(*overrides: str, duration_s: float = 0.6, block: bool = True):
@@ -130,7 +130,7 @@ def test_nonfinite_command_trips_instead_of_holding(monkeypatch: pytest.MonkeyPa
     side; before, the NaN command was held at the last output every tick and the run
     reported "finished".
     """
-    from puncture_rt.loop import wiring
+    from puncture_rt.tick import compose as wiring
 
     real_build = wiring.build_body
 
@@ -162,7 +162,7 @@ def test_nonfinite_command_trips_instead_of_holding(monkeypatch: pytest.MonkeyPa
         body.sink = Poisoner(body)
         return body
 
-    monkeypatch.setattr("puncture_rt.loop.lockstep.build_body", build)
+    monkeypatch.setattr("puncture_rt.run.clocks.lockstep.build_body", build)
     res = _sim('scenario.phases[0].position={kind="constant", value=50.0}', duration_s=0.2, block=False)
     assert res.summary["final_state"] == "fault", res.summary
     assert res.summary["fault"]["check"] == "command_nonfinite"
@@ -183,7 +183,7 @@ def test_supervisor_flags_inf_command_at_next_check() -> None:
 
 def test_overflowing_power_reaches_the_supervisor_as_inf() -> None:
     """float ** raises OverflowError; sig() turns it into ±inf, which the supervisor trips on."""
-    from puncture_rt.controllers.manifolds import sig
+    from puncture_rt.blocks.controllers.manifolds import sig
 
     assert sig(1e300, 5.0) == math.inf and sig(-1e300, 5.0) == -math.inf and sig(0.0, 5.0) == 0.0
     assert sig(4.0, 0.5) == 2.0
@@ -193,8 +193,8 @@ def test_kernels_compiled_equal_python_over_random_inputs() -> None:
     """The compiled check/limit kernels and their Python source agree, code for code, bit for bit."""
     import numpy as np
 
-    from puncture_rt import jit
-    from puncture_rt.loop import supervisor as sv
+    from puncture_rt.core.compile import jit
+    from puncture_rt.blocks import supervisor as sv
 
     if not jit.ENABLED:
         pytest.skip("compiled path off (PUNCTURE_RT_JIT=0 or no numba)")
@@ -233,7 +233,7 @@ def test_kernels_compiled_equal_python_over_random_inputs() -> None:
 
 
 def test_fault_codes_name_the_checks() -> None:
-    from puncture_rt.loop import supervisor as sv
+    from puncture_rt.blocks import supervisor as sv
 
     assert sv.FAULT_CHECKS[sv.FAULT_NONE] == ""
     assert sv.FAULT_CHECKS[sv.FAULT_FORCE_LIMIT] == "force_limit"
@@ -243,7 +243,7 @@ def test_fault_codes_name_the_checks() -> None:
 
 
 def test_containers_are_rewritten_in_place() -> None:
-    from puncture_rt.loop.supervisor import LIMITED_COUNT
+    from puncture_rt.blocks.supervisor import LIMITED_COUNT
 
     sup = _sup(slew_max_V_per_s=1e5)
     st, pr = sup.state, sup.params
@@ -259,8 +259,8 @@ def test_containers_are_rewritten_in_place() -> None:
 
 def test_kernels_run_inside_a_compiled_caller() -> None:
     """The block calls the checks from compiled code, with float validity flags (1.0/0.0)."""
-    from puncture_rt import jit
-    from puncture_rt.loop import supervisor as sv
+    from puncture_rt.core.compile import jit
+    from puncture_rt.blocks import supervisor as sv
 
     @jit.njit
     def block(st: object, pr: object, f: float, n: int) -> tuple[int, int, float]:

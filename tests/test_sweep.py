@@ -12,7 +12,7 @@ import pytest
 from puncture_rt.analysis.spectrum import band_rms
 from puncture_rt.config.rig import RigConfig
 from puncture_rt.config.run import RunConfig
-from puncture_rt.sweep.runner import (MAX_BATCH, LocalRunner, Outcome, Task, batches, run_batch, run_task,
+from puncture_rt.apps.sweep.runner import (MAX_BATCH, LocalRunner, Outcome, Task, batches, run_batch, run_task,
                                       tasks_for)
 
 RUN = RunConfig().model_dump(mode="json")
@@ -98,8 +98,8 @@ def test_outcome_measures_equal_those_of_the_kept_samples() -> None:
     """The runner keeps no samples (it reduces blocks as simulate makes them); its numbers must
     equal the metrics and the chattering computed afterwards from all the samples of the same run."""
     from puncture_rt.analysis.metrics import running_samples, summarize
-    from puncture_rt.loop.lockstep import simulate
-    from puncture_rt.sweep.runner import TRANSIENT_FRACTION, measure
+    from puncture_rt.run.clocks.lockstep import simulate
+    from puncture_rt.apps.sweep.runner import TRANSIENT_FRACTION, measure
 
     t = Task(run=RUN, rig=RIG, seed=3, controller="aretdic", duration_s=0.6)  # > one 4096-sample block
     o = run_task(t)

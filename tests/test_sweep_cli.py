@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from puncture_rt.cli.main import app
 from puncture_rt.config.loading import load_rig
-from puncture_rt.sweep.results import read_table
+from puncture_rt.apps.sweep.results import read_table
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN = str(ROOT / "configs" / "paper-cosine.toml")

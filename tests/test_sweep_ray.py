@@ -8,9 +8,9 @@ from typing import Any
 
 import pytest
 
-from puncture_rt.sweep.engine import run_sweep
-from puncture_rt.sweep.plan import plan
-from puncture_rt.sweep.runner import LocalRunner
+from puncture_rt.apps.sweep.engine import run_sweep
+from puncture_rt.apps.sweep.plan import plan
+from puncture_rt.apps.sweep.runner import LocalRunner
 
 ray = pytest.importorskip("ray", reason="ray is not installed (the optional extra 'ray'); "
                                         "pip install 'puncture-rt[ray]' to run this test")
@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.mark.slow
 def test_ray_rows_equal_process_pool_rows(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from puncture_rt.sweep.ray_runner import RayRunner
+    from puncture_rt.apps.sweep.ray_runner import RayRunner
 
     monkeypatch.delenv("RAY_ADDRESS", raising=False)   # a fresh local instance, never someone's cluster
     spec = tmp_path / "s.toml"

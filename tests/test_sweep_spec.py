@@ -7,11 +7,11 @@ from pathlib import Path
 
 import pytest
 
-from puncture_rt.errors import ConfigError
-from puncture_rt.sweep.engine import run_sweep
-from puncture_rt.sweep.plan import plan
-from puncture_rt.sweep.runner import Outcome, Progress, Task, run_task
-from puncture_rt.sweep.spec import Axis, Sampling, SweepSpec, load_spec, split_point
+from puncture_rt.core.errors import ConfigError
+from puncture_rt.apps.sweep.engine import run_sweep
+from puncture_rt.apps.sweep.plan import plan
+from puncture_rt.apps.sweep.runner import Outcome, Progress, Task, run_task
+from puncture_rt.apps.sweep.spec import Axis, Sampling, SweepSpec, load_spec, split_point
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN = str(ROOT / "configs" / "paper-cosine.toml")

@@ -19,8 +19,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from _net import free_port
-from puncture_rt.errors import ConfigError
-from puncture_rt.recording.schema import FIELD_NAMES, FIELDS, SAMPLE_DTYPE
+from puncture_rt.core.errors import ConfigError
+from puncture_rt.core.sample import FIELD_NAMES, FIELDS, SAMPLE_DTYPE
 from puncture_rt.telemetry.commands import CommandListener, RemoteCommand, parse_command, send_command
 from puncture_rt.telemetry.keys import RigKeys, split_key
 from puncture_rt.telemetry.payloads import decode_samples, encode_json, encode_samples
@@ -270,7 +270,7 @@ def _operator_run(tmp_path: Path, tolerant_rig: Path, port: int, duration_s: flo
     """A real ``run`` (loop process + spawned I/O process) with commands enabled behind the example ACL."""
     from puncture_rt.config.loading import resolve
     from puncture_rt.config.run import SUPERVISOR_OFF_OVERRIDES
-    from puncture_rt.loop.realtime import run
+    from puncture_rt.service.realtime import run
 
     cfg = resolve(CONFIGS / "paper-cosine.toml", rig_path=tolerant_rig,
                   overrides=["telemetry.enabled=true", "telemetry.commands_enabled=true", "telemetry.rig_name=cmdrig",
@@ -320,7 +320,7 @@ def test_wrong_state_refusal_and_stop_beats_a_flood(tmp_path: Path, tolerant_rig
     finally:
         operator.close()
     assert "error" not in out, out.get("error")
-    from puncture_rt.loop.summary import RunSummary
+    from puncture_rt.run.summary import RunSummary
 
     summary = out["summary"]
     assert isinstance(summary, RunSummary) and summary.stop_reason == "remote stop", summary

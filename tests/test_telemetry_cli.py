@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 from _net import free_port
 from puncture_rt.cli.main import app
 from puncture_rt.config.loading import resolve
-from puncture_rt.loop.lockstep import simulate
+from puncture_rt.run.clocks.lockstep import simulate
 from puncture_rt.telemetry.session import open_session
 from puncture_rt.telemetry.subscriber import TelemetrySubscriber
 

@@ -14,8 +14,8 @@ from _net import free_port
 from puncture_rt.config.run import SUPERVISOR_OFF_OVERRIDES
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import resolve
-from puncture_rt.loop.lifecycle import State
-from puncture_rt.loop.realtime import run
+from puncture_rt.core.lifecycle import State
+from puncture_rt.service.realtime import run
 from puncture_rt.recording.reader import read_recording
 from puncture_rt.telemetry.session import loopback_overrides, open_session
 from puncture_rt.telemetry.subscriber import TelemetrySubscriber, query_info

@@ -21,9 +21,9 @@ import pytest
 
 from _net import free_port
 from puncture_rt.config.loading import resolve
-from puncture_rt.loop.realtime import run
+from puncture_rt.service.realtime import run
 from puncture_rt.recording.reader import read_recording
-from puncture_rt.recording.schema import SAMPLE_DTYPE
+from puncture_rt.core.sample import SAMPLE_DTYPE
 from puncture_rt.telemetry import schemas
 from puncture_rt.telemetry.session import loopback_overrides
 from puncture_rt.telemetry.status import LiveStatus

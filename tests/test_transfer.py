@@ -9,9 +9,9 @@ import pytest
 from puncture_rt.config.controller import ControllerName, Gains, Impedance
 from puncture_rt.config.loading import resolve
 from puncture_rt.config.scenario import Scenario
-from puncture_rt.controllers import make_controller
-from puncture_rt.loop.lockstep import simulate
-from puncture_rt.references.sequence import PhaseSequence
+from puncture_rt.blocks.controllers import make_controller
+from puncture_rt.run.clocks.lockstep import simulate
+from puncture_rt.blocks.references.sequence import PhaseSequence
 
 ROOT = Path(__file__).resolve().parent.parent
 PUNCTURE = Impedance(m_d=0.0018, b_d=240.0, k_d=106.0, k_f=10000.0)

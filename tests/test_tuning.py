@@ -14,10 +14,10 @@ from typer.testing import CliRunner
 from puncture_rt.cli.main import app
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import resolve
-from puncture_rt.sweep.runner import Outcome
-from puncture_rt.tuning.cost import FAULT_COST, Score, run_cost, score
-from puncture_rt.tuning.space import B_D, K_D, M_D, P, RHO, Param, Patch, note2_ok, params_for
-from puncture_rt.tuning.staircase import Direction, Stair, note4_stairs, note4_start, walk
+from puncture_rt.apps.sweep.runner import Outcome
+from puncture_rt.apps.tuning.cost import FAULT_COST, Score, run_cost, score
+from puncture_rt.apps.tuning.space import B_D, K_D, M_D, P, RHO, Param, Patch, note2_ok, params_for
+from puncture_rt.apps.tuning.staircase import Direction, Stair, note4_stairs, note4_start, walk
 
 ROOT = Path(__file__).resolve().parents[1]
 COSINE = ROOT / "configs" / "paper-cosine.toml"
@@ -110,7 +110,7 @@ def test_budget_is_never_exceeded() -> None:
 
 def test_cma_keeps_the_constraints_and_never_returns_worse() -> None:
     pytest.importorskip("cma")
-    from puncture_rt.tuning.cmaes import cma_stage
+    from puncture_rt.apps.tuning.cmaes import cma_stage
 
     params = list(params_for("aretdic")) + [P]
     start = {**note4_start("aretdic", {"gains.k_m": 3.5, M_D.key: 0.0015, K_D.key: 500.0, B_D.key: 300.0},
@@ -129,7 +129,7 @@ def test_cma_keeps_the_constraints_and_never_returns_worse() -> None:
 
 
 def test_include_takes_a_gains_patch(tmp_path: Path) -> None:
-    from puncture_rt.tuning.patch import patch_text
+    from puncture_rt.apps.tuning.patch import patch_text
 
     (tmp_path / "tuned.toml").write_text(patch_text({"gains.M_tilde": 4e-7, "impedance.k_d": 800.0}, ["test"]))
     run = tmp_path / "run.toml"

@@ -20,9 +20,9 @@ from typing import Any
 
 import numpy as np
 
-from puncture_rt import jit
-from puncture_rt.loop.lifecycle import State
-from puncture_rt.recording.schema import FIELD_NAMES, SAMPLE_DTYPE
+from puncture_rt.core.compile import jit
+from puncture_rt.core.lifecycle import State
+from puncture_rt.core.sample import FIELD_NAMES, SAMPLE_DTYPE
 
 # the sums of one block (overall, or one phase), at offset row·_K of the sums container
 _N = 0        # samples
@@ -200,7 +200,7 @@ def summarize(
     Parameters
     ----------
     samples
-        Recorded samples, :data:`~puncture_rt.recording.schema.SAMPLE_DTYPE`; those not
+        Recorded samples, :data:`~puncture_rt.core.sample.SAMPLE_DTYPE`; those not
         RUNNING (:func:`running_mask`) are skipped.
     phase_names
         Phase names indexed by ``samples["phase"]``.

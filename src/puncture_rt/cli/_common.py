@@ -17,7 +17,7 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from puncture_rt.errors import PunctureError, UsageError
+from puncture_rt.core.errors import PunctureError, UsageError
 
 err_console = Console(stderr=True, highlight=False)
 #: results on stdout; markup off so that data (paths, event details, "[...]") prints as is

@@ -15,7 +15,7 @@ from puncture_rt.config._base import read_toml
 from puncture_rt.config.loading import check_run_on_rig, load_rig, load_run
 from puncture_rt.config.rig import RigConfig
 from puncture_rt.config.run import RunConfig
-from puncture_rt.errors import ConfigError
+from puncture_rt.core.errors import ConfigError
 
 app = typer.Typer(help="Validate configuration files and print their schema.", no_args_is_help=True)
 

@@ -10,7 +10,7 @@ import typer
 from puncture_rt.cli._common import handled, out_console, print_json
 from puncture_rt.config.loading import LoadedConfig, resolve
 from puncture_rt.config.rig import Backend
-from puncture_rt.errors import UsageError
+from puncture_rt.core.errors import UsageError
 
 ConfigArg = Annotated[Path | None, typer.Argument(help="Run configuration (its supervisor limits and Δt are used).")]
 RigOpt = Annotated[Path | None, typer.Option("--rig", help="Rig file (default: the run file's, else embedded sim).")]
@@ -30,7 +30,7 @@ def identify_cmd(
     G·(bias + step) µm. On the simulated rig the contact surface is moved out of reach.
     Exit code 4 if a supervisor check trips or contact is seen.
     """
-    from puncture_rt.tuning.identify import identify, out_of_contact
+    from puncture_rt.apps.tuning.identify import identify, out_of_contact
 
     with handled():
         if not step > 0:

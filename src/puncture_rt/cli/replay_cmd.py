@@ -73,7 +73,7 @@ def info_cmd(file: FileArg, json_out: JsonOpt = False) -> None:
 def metrics_cmd(file: FileArg, json_out: JsonOpt = False) -> None:
     """The simulate/run summary (force and position RMSE and MAX per phase), recomputed from the file."""
     from puncture_rt.cli.simulate_cmd import print_fault, print_identity, print_metrics
-    from puncture_rt.loop.summary import FaultReport
+    from puncture_rt.run.summary import FaultReport
     from puncture_rt.replay.metrics import metrics
 
     with handled():
@@ -138,7 +138,7 @@ def publish_cmd(
     json_out: JsonOpt = False,
 ) -> None:
     """Publish a recording on the same Zenoh keys as a live rig (for dashboards and the monitor)."""
-    from puncture_rt.errors import UsageError
+    from puncture_rt.core.errors import UsageError
     from puncture_rt.telemetry.keys import check_rig_name
     from puncture_rt.telemetry.replay_publish import replay_publish
 
@@ -173,7 +173,7 @@ def resimulate_cmd(
     """Re-run the recorded config and seed on the simulated rig (another controller, other gains)."""
     from puncture_rt.cli.resim_table import print_side_by_side
     from puncture_rt.config.controller import ControllerName
-    from puncture_rt.errors import UsageError
+    from puncture_rt.core.errors import UsageError
     from puncture_rt.replay.resim import plot_both, resimulate
 
     with handled():

@@ -24,8 +24,8 @@ def reproduce_cmd(
     Writes ``docs/reproduction.md`` and ``docs/figures/*.png`` and refreshes the README's
     demo-result block (only when every figure is run).
     """
-    from puncture_rt.reproduction import ReproduceOptions, reproduce
-    from puncture_rt.reproduction.driver import build_jobs
+    from puncture_rt.apps.reproduction import ReproduceOptions, reproduce
+    from puncture_rt.apps.reproduction.driver import build_jobs
 
     with handled():
         opts = ReproduceOptions(root=root, seeds=seeds, only=tuple(only or ()), workers=workers, docs=docs,

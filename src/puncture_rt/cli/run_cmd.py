@@ -13,8 +13,8 @@ from puncture_rt.cli._common import (check_duration, check_output, check_rate, e
 from puncture_rt.cli.simulate_cmd import print_metrics_table, print_outcome
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import EMBEDDED, resolve
-from puncture_rt.errors import UsageError
-from puncture_rt.loop.summary import RunSummary
+from puncture_rt.core.errors import UsageError
+from puncture_rt.run.summary import RunSummary
 
 ConfigArg = Annotated[Path | None, typer.Argument(help="Run configuration (default: embedded paper cosine run).")]
 ControllerOpt = Annotated[ControllerName | None, typer.Option("--controller", "-c", help="Override the controller.")]
@@ -117,7 +117,7 @@ def run_cmd(
     ``start`` (``puncture-rt telemetry`` commands), and after a fault until ``recover``;
     a stop (Ctrl-C, SIGTERM or a remote ``stop``) ends it.
     """
-    from puncture_rt.loop.realtime import run
+    from puncture_rt.service.realtime import run
 
     with handled():
         check_duration(duration)
@@ -129,7 +129,7 @@ def run_cmd(
         if out is not None:
             check_output(out, option="--out", force=force, inputs=inputs)
         elif cfg.run.recording.enabled:
-            from puncture_rt.loop.realtime import default_out_path
+            from puncture_rt.service.realtime import default_out_path
 
             out = unique_path(default_out_path(cfg, (controller or cfg.run.controller).value))
             check_output(out, option="recording.out_dir", force=False, inputs=inputs)
@@ -167,7 +167,7 @@ def latency_test_cmd(
     no_rt: NoRtOpt = False,
 ) -> None:
     """Measure the timing this machine holds: the fixed-rate clock with an empty body."""
-    from puncture_rt.loop.latency import latency_test
+    from puncture_rt.service.latency import latency_test
 
     with handled():
         check_rate(rate)

@@ -12,8 +12,8 @@ from puncture_rt.cli._common import (check_duration, check_output, err_console, 
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import EMBEDDED, resolve
 from puncture_rt.config.rig import Backend
-from puncture_rt.errors import ConfigError
-from puncture_rt.loop.summary import FaultReport, MetricsBlock, RunSummary
+from puncture_rt.core.errors import ConfigError
+from puncture_rt.run.summary import FaultReport, MetricsBlock, RunSummary
 
 ConfigArg = Annotated[Path | None, typer.Argument(help="Run configuration (default: embedded paper cosine run).")]
 ControllerOpt = Annotated[ControllerName | None, typer.Option("--controller", "-c", help="Override the controller.")]
@@ -104,8 +104,8 @@ def simulate_cmd(
     A supervisor fault is a result of the simulation: it is reported in the summary
     (``final_state``, ``fault``) and the command still exits 0.
     """
-    from puncture_rt import jit
-    from puncture_rt.loop.lockstep import simulate, warm_up
+    from puncture_rt.core.compile import jit
+    from puncture_rt.run.clocks.lockstep import simulate, warm_up
 
     with handled():
         overrides = list(set_ or [])

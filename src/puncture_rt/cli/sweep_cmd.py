@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from puncture_rt.cli._common import err_console, handled, out_console, print_json, progress_bar
-from puncture_rt.errors import UsageError
+from puncture_rt.core.errors import UsageError
 
 
 def _default_out(spec: Path) -> Path:
@@ -43,10 +43,10 @@ def sweep_cmd(
     and gains.M_tilde_over_M) on a grid, by random draws or a Latin hypercube, for each
     controller and seed. Runs go to a local process pool, or to Ray with --ray.
     """
-    from puncture_rt.sweep.engine import make_runner, run_sweep
-    from puncture_rt.sweep.plan import plan as make_plan
-    from puncture_rt.sweep.plot import plot_summary
-    from puncture_rt.sweep.results import METRIC_COLUMNS, write_table
+    from puncture_rt.apps.sweep.engine import make_runner, run_sweep
+    from puncture_rt.apps.sweep.plan import plan as make_plan
+    from puncture_rt.apps.sweep.plot import plot_summary
+    from puncture_rt.apps.sweep.results import METRIC_COLUMNS, write_table
 
     with handled():
         if address is not None and not ray:

@@ -15,7 +15,7 @@ from puncture_rt.cli._common import err_console, handled, out_console, print_jso
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig, resolve
 from puncture_rt.config.rig import Backend
-from puncture_rt.errors import UsageError
+from puncture_rt.core.errors import UsageError
 
 
 def _fmt(v: float) -> str:
@@ -71,13 +71,13 @@ def tune_cmd(
     (a non-sim backend) the staircases run through `run` with half-size steps and stop at
     the first fault. Writes a patch that a run file takes with include = ["tuned.toml"].
     """
-    from puncture_rt.sweep.engine import make_runner
-    from puncture_rt.tuning.cost import CHATTER_WEIGHT
-    from puncture_rt.tuning.evaluate import Evaluator, SimEvaluator
-    from puncture_rt.tuning.hardware import RigEvaluator
-    from puncture_rt.tuning.identify import Identification, identify, out_of_contact
-    from puncture_rt.tuning.patch import write_patch
-    from puncture_rt.tuning.tuner import TuneSettings, tune
+    from puncture_rt.apps.sweep.engine import make_runner
+    from puncture_rt.apps.tuning.cost import CHATTER_WEIGHT
+    from puncture_rt.apps.tuning.evaluate import Evaluator, SimEvaluator
+    from puncture_rt.apps.tuning.hardware import RigEvaluator
+    from puncture_rt.apps.tuning.identify import Identification, identify, out_of_contact
+    from puncture_rt.apps.tuning.patch import write_patch
+    from puncture_rt.apps.tuning.tuner import TuneSettings, tune
 
     with handled():
         if duration is not None and not duration > 0:

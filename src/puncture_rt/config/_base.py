@@ -17,7 +17,7 @@ from typing import Any, TypeVar
 
 from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
 
-from puncture_rt.errors import ConfigError
+from puncture_rt.core.errors import ConfigError
 
 M = TypeVar("M", bound=BaseModel)
 

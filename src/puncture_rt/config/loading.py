@@ -10,7 +10,7 @@ from typing import Any
 from puncture_rt.config._base import apply_overrides, read_toml, validate
 from puncture_rt.config.rig import RigConfig
 from puncture_rt.config.run import RunConfig
-from puncture_rt.errors import ConfigError
+from puncture_rt.core.errors import ConfigError
 
 EMBEDDED = "<embedded defaults>"
 

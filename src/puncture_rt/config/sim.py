@@ -14,7 +14,7 @@ from typing import Literal
 from pydantic import Field, model_validator
 
 from puncture_rt.config._base import Model
-from puncture_rt.jit import njit
+from puncture_rt.core.compile.jit import njit
 
 
 class Stage(Model):
@@ -118,7 +118,7 @@ class Load(Model):
 def ramp_mass_kg(start_kg: float, end_kg: float, ramp_s: float, t_s: float) -> float:
     """The increasing load at time ``t_s``: linear from ``start_kg`` to ``end_kg`` over ``ramp_s``, kg.
 
-    A kernel (:mod:`puncture_rt.jit`): the simulated plant calls it on its hot path.
+    A kernel (:mod:`puncture_rt.core.compile.jit`): the simulated plant calls it on its hot path.
     """
     frac = t_s / ramp_s
     if 0.0 > frac:  # min(max(frac, 0), 1) with Python's tie rules

@@ -8,7 +8,7 @@ Two layers, as in ros2_control's hardware interfaces:
   LK-H022, amplifier) and speaks µN, µm and piezo volts. The loop talks only to a Rig.
 
 ``read`` and ``write`` are called every cycle and return a :class:`Status`; they never
-raise. ``open`` (setup) raises :class:`~puncture_rt.errors.HardwareError`. The lifecycle
+raise. ``open`` (setup) raises :class:`~puncture_rt.core.errors.HardwareError`. The lifecycle
 hooks ``activate`` / ``deactivate`` (as ros2_control's hardware components have) bracket
 a run between ``open`` and ``close`` and return a Status. The loop, not
 the backend, decides how to react to an ERROR.

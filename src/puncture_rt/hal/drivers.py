@@ -5,7 +5,7 @@
 * :class:`AmplifierDriver`: piezo amplifier, piezo V ↔ DAQ V, output clamp.
 
 The per-cycle methods take and return Python floats, never raise and allocate nothing.
-Each conversion is a kernel (:mod:`puncture_rt.jit`) over a calibration block at offset
+Each conversion is a kernel (:mod:`puncture_rt.core.compile.jit`) over a calibration block at offset
 ``o`` of a flat parameter container (indices ``FD_*``, ``PD_*``, ``AD_*``); the driver
 classes hold ``(params, offset)`` (their own container, or a block of the rig's
 :attr:`~puncture_rt.hal.rig.Rig.params`) and call the kernels, so the simulated DAQ,
@@ -19,9 +19,9 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 
-from puncture_rt import jit
+from puncture_rt.core.compile import jit
 from puncture_rt.config.rig import Amplifier, ForceSensor, PositionSensor
-from puncture_rt.jit import FloatBuf, njit
+from puncture_rt.core.compile.jit import FloatBuf, njit
 
 #: Half-width of the window around ``invalid_V`` that marks an LK-H022 reading invalid, V.
 INVALID_WINDOW_V: float = 0.05

@@ -7,7 +7,7 @@ and CompactDAQ cannot do HWTSP AO and are refused at open with the DAQmx status 
 
 The 10 kHz cycle, as an NI application engineer would set it up:
 
-* **open** (raises :class:`~puncture_rt.errors.HardwareError`): check the nidaqmx version,
+* **open** (raises :class:`~puncture_rt.core.errors.HardwareError`): check the nidaqmx version,
   the device and its HWTSP support; create the AI task (force, position), set the
   real-time properties (late errors become warnings, missed samples reported, wait
   mode), read back the rate DAQmx accepted; create the AO task clocked by the AI task's
@@ -53,7 +53,7 @@ import warnings
 from typing import Any
 
 from puncture_rt.config.rig import RigConfig, TerminalConfig
-from puncture_rt.errors import DaqError, DaqNotFoundError, HardwareError
+from puncture_rt.core.errors import DaqError, DaqNotFoundError, HardwareError
 from puncture_rt.hal import _nidaq_c as C
 from puncture_rt.hal.base import AnalogIn, DaqBackend, Status
 from puncture_rt.hal.drivers import AmplifierDriver

@@ -2,7 +2,7 @@
 
 The loop talks only to a :class:`Rig`. It reads µN and µm and writes piezo volts; the
 drivers convert, the backend moves volts. ``read``/``write`` never raise and allocate
-nothing; ``open`` raises :class:`~puncture_rt.errors.HardwareError`.
+nothing; ``open`` raises :class:`~puncture_rt.core.errors.HardwareError`.
 
 Backends are built by :func:`make_rig` / :func:`open_rig` from ``rig.backend``:
 
@@ -25,66 +25,51 @@ from __future__ import annotations
 
 import importlib
 import math
-from types import TracebackType
-
 from collections.abc import Callable
+from types import TracebackType
 from typing import Any
 
-from puncture_rt import jit
 from puncture_rt.config.rig import Backend, RigConfig
-from puncture_rt.errors import HardwareError
+from puncture_rt.core.compile import jit
+from puncture_rt.core.compile.jit import FloatBuf
+from puncture_rt.core.errors import HardwareError
 from puncture_rt.hal.base import (
-    AIN_ALARM, AIN_FORCE_V, AIN_POSITION_V, AIN_SIZE, AIN_T_NS, M_F_UN, M_F_VALID, M_SIZE, M_T_NS, M_X_UM,
-    M_X_VALID, AnalogIn, DaqBackend, Measurement, Status,
+    AIN_ALARM,
+    AIN_FORCE_V,
+    AIN_POSITION_V,
+    AIN_SIZE,
+    AIN_T_NS,
+    M_F_UN,
+    M_F_VALID,
+    M_SIZE,
+    M_T_NS,
+    M_X_UM,
+    M_X_VALID,
+    AnalogIn,
+    DaqBackend,
+    Measurement,
+    Status,
+)
+from puncture_rt.hal.convert import (
+    R_AMP,
+    R_FORCE,
+    R_POSITION,
+    R_RAIL,
+    R_SIZE,
+    rig_command,
+    rig_convert,
+    rig_to_daq,
 )
 from puncture_rt.hal.drivers import (
-    AD_SIZE, FD_SIZE, PD_SIZE, AmplifierDriver, ForceSensorDriver, PositionSensorDriver, amp_clamp, amp_to_daq_V,
-    force_in_range, force_to_uN, position_to_um, position_valid,
+    AmplifierDriver,
+    ForceSensorDriver,
+    PositionSensorDriver,
 )
-from puncture_rt.jit import FloatBuf, njit
 
 __all__ = ["M_F_UN", "M_F_VALID", "M_SIZE", "M_T_NS", "M_X_UM", "M_X_VALID", "R_AMP", "R_FORCE", "R_POSITION",
            "R_RAIL", "R_SIZE", "Rig", "make_rig", "open_rig", "rig_command", "rig_convert", "rig_to_daq"]
 
 _NAN = math.nan
-
-# Rig.params: the drivers' blocks (drivers.FD_*, PD_*, AD_*) and the input rail
-R_FORCE = 0
-R_POSITION = R_FORCE + FD_SIZE
-R_AMP = R_POSITION + PD_SIZE
-R_RAIL = R_AMP + AD_SIZE   # |V| from which an input counts as saturated
-R_SIZE = R_RAIL + 1
-
-
-@njit
-def rig_convert(rpr: FloatBuf, ain: FloatBuf, m: FloatBuf) -> None:
-    """An OK backend sample ``ain`` (``AIN_*``, V) → measurement ``m`` (``M_*``: µN, µm, 0/1 flags, ns).
-
-    Force valid: within the AE081 range and strictly inside the rail; position valid: the
-    LK-H022 checks and strictly inside the rail.
-    """
-    fv = ain[AIN_FORCE_V]
-    f = force_to_uN(rpr, R_FORCE, fv)
-    m[M_F_UN] = f
-    rail = rpr[R_RAIL]
-    m[M_F_VALID] = 1.0 if force_in_range(rpr, R_FORCE, f) and -rail < fv < rail else 0.0
-    pv = ain[AIN_POSITION_V]
-    m[M_X_UM] = position_to_um(rpr, R_POSITION, pv)
-    ok = position_valid(rpr, R_POSITION, pv, ain[AIN_ALARM] != 0.0) and -rail < pv < rail
-    m[M_X_VALID] = 1.0 if ok else 0.0
-    m[M_T_NS] = ain[AIN_T_NS]
-
-
-@njit
-def rig_command(rpr: FloatBuf, u_V: float) -> float:
-    """Piezo command → what :meth:`Rig.write` sends: the amplifier clamp, V."""
-    return amp_clamp(rpr, R_AMP, u_V)
-
-
-@njit
-def rig_to_daq(rpr: FloatBuf, u_V: float) -> float:
-    """Piezo V → DAQ output V."""
-    return amp_to_daq_V(rpr, R_AMP, u_V)
 
 
 class Rig:

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from puncture_rt.recording.layout import MSG_OPCODE, REC_SIZE, PhaseLayout
-from puncture_rt.recording.schema import SAMPLE_DTYPE
+from puncture_rt.core.sample import SAMPLE_DTYPE
 
 #: Runs of equal phase up to which a chunk is laid out run by run (else phase by phase, scattered).
 _MAX_RUNS = 64

@@ -6,7 +6,8 @@ from typing import Final
 
 import numpy as np
 
-from puncture_rt.recording.schema import CDR_HEADER, SAMPLE_DTYPE, cdr_string
+from puncture_rt.core.sample import SAMPLE_DTYPE
+from puncture_rt.recording.schema import CDR_HEADER, cdr_string
 
 SAMPLE_TOPIC: Final = "/puncture/sample"
 EVENT_TOPIC: Final = "/puncture/event"

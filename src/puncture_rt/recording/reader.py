@@ -41,10 +41,10 @@ from typing import IO, Any, Final
 
 import numpy as np
 
-from puncture_rt.errors import RecordingError
-from puncture_rt.recording import schema as _schema
-from puncture_rt.recording.schema import (CDR_HEADER, EVENT_SCHEMA_NAME, SAMPLE_DTYPE, SCHEMA_NAME, SCHEMA_VERSION,
-                                          decode_event_cdr, sample_schema_version)
+from puncture_rt.core.errors import RecordingError
+from puncture_rt.core import sample as _sample
+from puncture_rt.core.sample import SAMPLE_DTYPE, SCHEMA_VERSION
+from puncture_rt.recording.schema import CDR_HEADER, EVENT_SCHEMA_NAME, SCHEMA_NAME, decode_event_cdr, sample_schema_version
 from puncture_rt.recording.layout import EVENT_TOPIC, MCAP_MAGIC, SAMPLE_TOPIC
 
 _OP_SCHEMA: Final = 0x03
@@ -65,9 +65,9 @@ _VALID_OPCODES: Final = frozenset(range(0x01, 0x10)) | frozenset(range(0x80, 0x1
 _COMPRESSIONS: Final = ("", "zstd", "lz4")
 #: largest chunk the reader decompresses, bytes (the writer's chunks are ≤ 64 MiB)
 _CHUNK_MAX: Final = 1 << 28
-_FLAGS_ALL: Final = (_schema.FLAG_X_VALID | _schema.FLAG_F_VALID | _schema.FLAG_READ_ERROR
-                     | _schema.FLAG_WRITE_ERROR | _schema.FLAG_LIMITED)
-#: lifecycle states are 0 … 5 (puncture_rt.loop.lifecycle.State; recording does not import loop)
+_FLAGS_ALL: Final = (_sample.FLAG_X_VALID | _sample.FLAG_F_VALID | _sample.FLAG_READ_ERROR
+                     | _sample.FLAG_WRITE_ERROR | _sample.FLAG_LIMITED)
+#: lifecycle states are 0 … 5 (puncture_rt.core.lifecycle.State; recording does not import loop)
 _STATE_MAX: Final = 5
 #: a recorded float beyond this is a flipped exponent bit, not a measurement
 _FLOAT_MAX: Final = 1e30
@@ -110,7 +110,7 @@ class Recording:
     Attributes
     ----------
     samples
-        All samples in file order, :data:`~puncture_rt.recording.schema.SAMPLE_DTYPE`.
+        All samples in file order, :data:`~puncture_rt.core.sample.SAMPLE_DTYPE`.
     phase_names
         Phase names indexed by ``samples["phase"]``.
     events
@@ -127,7 +127,7 @@ class Recording:
     path
         The file read.
     schema_version
-        Version of the file's sample schema (:data:`~puncture_rt.recording.schema.SCHEMA_VERSION`
+        Version of the file's sample schema (:data:`~puncture_rt.core.sample.SCHEMA_VERSION`
         for current files, 1 for files with the old field names).
     """
 

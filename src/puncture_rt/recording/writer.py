@@ -39,12 +39,12 @@ from typing import Any
 import numpy as np
 
 from puncture_rt.config.run import ZSTD_LEVEL_DEFAULT, ZSTD_LEVEL_MAX, ZSTD_LEVEL_MIN, Compression
-from puncture_rt.errors import RecordingError
+from puncture_rt.core.errors import RecordingError
 from puncture_rt.recording.chunk import ChunkBuffer
 from puncture_rt.recording.layout import (EVENT_CHANNEL_METADATA, EVENT_TOPIC, MCAP_MAGIC, PROFILE, REC_SIZE,
                                           SAMPLE_CHANNEL_METADATA, SAMPLE_TOPIC)
-from puncture_rt.recording.schema import (EVENT_ROS2MSG, EVENT_SCHEMA_NAME, ROS2MSG, SAMPLE_DTYPE, SCHEMA_NAME,
-                                          SCHEMA_VERSION, encode_event_cdr)
+from puncture_rt.core.sample import SAMPLE_DTYPE, SCHEMA_VERSION
+from puncture_rt.recording.schema import EVENT_ROS2MSG, EVENT_SCHEMA_NAME, ROS2MSG, SCHEMA_NAME, encode_event_cdr
 
 try:  # ISA-L's CRC-32: the same value as zlib's, ~25x faster (0.06 µs a sample with zlib)
     from isal.isal_zlib import crc32 as _crc32
@@ -234,7 +234,7 @@ class McapRecorder:
         Parameters
         ----------
         records
-            1-D array of :data:`~puncture_rt.recording.schema.SAMPLE_DTYPE` records in
+            1-D array of :data:`~puncture_rt.core.sample.SAMPLE_DTYPE` records in
             time order. ``log_time = publish_time = t0_ns + t_ns`` (ns) and the MCAP
             ``sequence`` is ``seq`` modulo 2**32.
         phase_names

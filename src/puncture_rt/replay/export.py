@@ -8,9 +8,9 @@ from pathlib import Path
 from typing import Any
 
 
-from puncture_rt.errors import RecordingError
+from puncture_rt.core.errors import RecordingError
 from puncture_rt.recording.reader import read_recording
-from puncture_rt.recording.schema import FIELD_NAMES
+from puncture_rt.core.sample import FIELD_NAMES
 
 _BLOCK = 4096
 

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from puncture_rt.errors import PunctureError, RecordingError
+from puncture_rt.core.errors import PunctureError, RecordingError
 from puncture_rt.recording.reader import read_recording
 
 

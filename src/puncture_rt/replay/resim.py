@@ -2,7 +2,7 @@
 
 With another controller or other gains (``--set``), this answers "what would X have done
 on this run?". A ``simulate`` recording (lockstep clock) is re-run through
-:func:`~puncture_rt.loop.lockstep.simulate`; with nothing changed its samples come out
+:func:`~puncture_rt.run.clocks.lockstep.simulate`; with nothing changed its samples come out
 identical. A ``run`` recording (fixed-rate clock) is re-run on its recorded tick times:
 each recorded (seq, t_ns, lateness) goes to the same loop body in order, missed periods
 inferred from the gaps between deadlines, the arm and start commands at the recorded
@@ -25,7 +25,7 @@ from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig, load_rig
 from puncture_rt.config.rig import Backend, RigConfig
 from puncture_rt.config.run import RunConfig
-from puncture_rt.errors import ConfigError, RecordingError
+from puncture_rt.core.errors import ConfigError, RecordingError
 from puncture_rt.recording.reader import Recording, read_recording
 
 
@@ -145,7 +145,7 @@ def resimulate(path: str | Path, *, controller: ControllerName | None = None, ov
         notes.append(f"the recording is truncated ({rec.warning}); its config is re-run in full")
         duration = None
     if clock == "lockstep":
-        from puncture_rt.loop.lockstep import simulate
+        from puncture_rt.run.clocks.lockstep import simulate
 
         res = simulate(cfg, duration_s=duration, out_path=out_path)
         samples = res.samples
@@ -166,7 +166,7 @@ def _recorded_limit_s(rec: Recording) -> float | None:
     """The scenario length that stops a re-run on the recorded stop tick (fixed-rate clock), s."""
     start = _start_event(rec)
     st = rec.samples["state"]
-    from puncture_rt.loop.lifecycle import State
+    from puncture_rt.core.lifecycle import State
 
     run_idx = np.nonzero(st == int(State.RUNNING))[0]
     if start is None or len(run_idx) == 0 or run_idx[-1] + 1 >= len(st):
@@ -183,10 +183,10 @@ def _replay_ticks(cfg: LoadedConfig, rec: Recording, duration_s: float | None,
                   out_path: Path | None) -> tuple[np.ndarray, dict[str, Any] | None]:
     """Run the lockstep driver on the recording's tick times (see the module docstring).
 
-    The run driver's :class:`~puncture_rt.loop.lockstep.ReplayClock` replays them; the
+    The run driver's :class:`~puncture_rt.run.clocks.lockstep.ReplayClock` replays them; the
     automatic START comes at the recorded START's deadline, as ``run``'s arm time put it.
     """
-    from puncture_rt.loop.lockstep import simulate, tick_times
+    from puncture_rt.run.clocks.lockstep import simulate, tick_times
 
     period = round(cfg.run.gains.dt_s * 1e9)
     start = _start_event(rec)

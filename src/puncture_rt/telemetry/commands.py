@@ -30,7 +30,7 @@ from typing import Any
 
 import zenoh
 
-from puncture_rt.errors import PunctureError
+from puncture_rt.core.errors import PunctureError
 from puncture_rt.telemetry.keys import COMMANDS, RigKeys, split_key
 from puncture_rt.telemetry.payloads import encode_json
 from puncture_rt.telemetry.publisher import is_matching

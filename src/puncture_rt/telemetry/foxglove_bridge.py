@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from puncture_rt.errors import PunctureError
+from puncture_rt.core.errors import PunctureError
 from puncture_rt.recording.schema import ROS2MSG, SCHEMA_NAME, encode_cdr
 from puncture_rt.telemetry.payloads import SampleBatch, encode_json
 from puncture_rt.telemetry.schemas import EVENT_SCHEMA, STATUS_SCHEMA

@@ -15,7 +15,7 @@ import re
 from dataclasses import dataclass
 from typing import Final
 
-from puncture_rt.errors import UsageError
+from puncture_rt.core.errors import UsageError
 
 PREFIX: Final = "puncture"
 #: Remote commands a rig understands (``puncture/<rig>/cmd/<name>``).

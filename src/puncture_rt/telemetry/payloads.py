@@ -31,8 +31,8 @@ from typing import Any, Final
 
 import numpy as np
 
-from puncture_rt.errors import PunctureError
-from puncture_rt.recording.schema import SAMPLE_DTYPE
+from puncture_rt.core.errors import PunctureError
+from puncture_rt.core.sample import SAMPLE_DTYPE
 
 #: Version of the samples batch layout (header field ``v``).
 SAMPLES_LAYOUT_VERSION: Final = 1

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from puncture_rt.recording.schema import SAMPLE_DTYPE
+from puncture_rt.core.sample import SAMPLE_DTYPE
 from puncture_rt.telemetry.keys import RigKeys
 from puncture_rt.telemetry.payloads import (JSON_ENCODING, SAMPLES_ENCODING, encode_json, encode_samples,
                                             flatten_event)

@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from puncture_rt.errors import UsageError
-from puncture_rt.recording.schema import SAMPLE_DTYPE
+from puncture_rt.core.errors import UsageError
+from puncture_rt.core.sample import SAMPLE_DTYPE
 from puncture_rt.telemetry.keys import RIG_NAME_RE
 from puncture_rt.telemetry.publisher import TelemetryPublisher, software_info
 from puncture_rt.telemetry.session import open_service

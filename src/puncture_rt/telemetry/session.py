@@ -34,7 +34,7 @@ from typing import Any
 
 import zenoh
 
-from puncture_rt.errors import ConfigError
+from puncture_rt.core.errors import ConfigError
 
 _DEFAULT_SOURCE = "<zenoh defaults>"
 #: Loopback ports a service listens on (the first free one) and clients connect to (all).

@@ -19,11 +19,11 @@ from typing import Any, Final
 
 import numpy as np
 
-from puncture_rt.loop.lifecycle import STATE_NAMES as STATE_NAMES  # re-exported for telemetry.schemas
-from puncture_rt.loop.lifecycle import state_name as state_name
-from puncture_rt.recording.schema import SAMPLE_DTYPE
+from puncture_rt.core.lifecycle import STATE_NAMES as STATE_NAMES  # re-exported for telemetry.schemas
+from puncture_rt.core.lifecycle import state_name as state_name
+from puncture_rt.core.sample import SAMPLE_DTYPE
 
-#: Lifecycle state names, indexed by the samples' ``state`` value (puncture_rt.loop.lifecycle.State).
+#: Lifecycle state names, indexed by the samples' ``state`` value (puncture_rt.core.lifecycle.State).
 _RUNNING: Final = 2
 #: queued records that force a fold even when no status is built
 _FOLD_AT: Final = 8192

@@ -234,7 +234,7 @@ class TelemetrySubscriber:
         with self._cond:
             parts = [b.records for b in self._batches]
         if not parts:
-            from puncture_rt.recording.schema import SAMPLE_DTYPE
+            from puncture_rt.core.sample import SAMPLE_DTYPE
 
             return np.empty(0, dtype=SAMPLE_DTYPE)
         return np.concatenate(parts)

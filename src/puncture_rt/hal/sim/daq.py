@@ -24,7 +24,7 @@ Faults for the fault-injection suite can be switched on with :meth:`SimDaq.injec
 Compiled path
 -------------
 The per-read and per-write arithmetic are the kernels :func:`daq_read` and
-:func:`daq_write` (:mod:`puncture_rt.jit`) over :attr:`SimDaq.state` (indices ``D_*``,
+:func:`daq_write` (:mod:`puncture_rt.core.compile.jit`) over :attr:`SimDaq.state` (indices ``D_*``,
 the two delay rings at their end, the noise index at ``NOISE_I``), :attr:`SimDaq.params`
 (``DP_*``, with the drivers' calibration blocks) and the plant's containers. The noise
 stays numpy's: :attr:`SimDaq.noise_f` and :attr:`SimDaq.noise_x` hold the current block of
@@ -45,19 +45,19 @@ import time
 
 import numpy as np
 
-from puncture_rt import jit
+from puncture_rt.core.compile import jit
 from puncture_rt.config.rig import RigConfig
 from puncture_rt.config.run import FaultKind
-from puncture_rt.errors import HardwareError
+from puncture_rt.core.errors import HardwareError
 from puncture_rt.hal.base import (
     AIN_ALARM, AIN_FORCE_V, AIN_POSITION_V, AIN_SIZE, AIN_T_NS, AnalogIn, DaqBackend, Status,
 )
 from puncture_rt.hal.drivers import (
     FD_SIZE, PD_INV, PD_RANGE, PD_SIZE, ForceSensorDriver, PositionSensorDriver, force_to_V, position_to_V,
 )
-from puncture_rt.hal.rig import rig_command, rig_convert, rig_to_daq
+from puncture_rt.hal.convert import rig_command, rig_convert, rig_to_daq
 from puncture_rt.hal.sim.physics import S_F, S_X, Plant, plant_run, plant_set_input
-from puncture_rt.jit import FloatBuf, njit
+from puncture_rt.core.compile.jit import FloatBuf, njit
 
 __all__ = ["AIN_ALARM", "AIN_FORCE_V", "AIN_POSITION_V", "AIN_SIZE", "AIN_T_NS", "NOISE_BLOCK", "NOISE_I", "NOISE_PIECE",
            "SimDaq", "daq_read", "daq_write", "sim_rig_read", "sim_rig_write"]
@@ -239,7 +239,7 @@ def daq_write(dst: FloatBuf, dpr: FloatBuf, pst: FloatBuf, ppr: FloatBuf, volts:
 @njit
 def sim_rig_read(dst: FloatBuf, dpr: FloatBuf, pst: FloatBuf, ppr: FloatBuf, noise_f: FloatBuf,
                  noise_x: FloatBuf, t_ns: float, ain: FloatBuf, rpr: FloatBuf, m: FloatBuf) -> int:
-    """:func:`daq_read` then, when OK, :func:`~puncture_rt.hal.rig.rig_convert` into ``m``: a fault-free Rig.read."""
+    """:func:`daq_read` then, when OK, :func:`~puncture_rt.hal.convert.rig_convert` into ``m``: a fault-free Rig.read."""
     st = daq_read(dst, dpr, pst, ppr, noise_f, noise_x, t_ns, ain)
     if st == 0:
         rig_convert(rpr, ain, m)

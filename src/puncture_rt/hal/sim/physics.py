@@ -27,7 +27,7 @@ exact for a piecewise-constant command; with them on it converges with ``substep
 
 Compiled path
 -------------
-The substep loop, the mass update and the ZOH are kernels (:mod:`puncture_rt.jit`) over
+The substep loop, the mass update and the ZOH are kernels (:mod:`puncture_rt.core.compile.jit`) over
 two flat containers, :attr:`Plant.state` (indices ``S_*``) and :attr:`Plant.params`
 (``P_*``); :func:`plant_run` is :meth:`Plant.step`, :func:`plant_set_input` is
 :meth:`Plant.set_amp_input`, and :class:`Plant` is a thin wrapper whose attributes read
@@ -43,10 +43,10 @@ from __future__ import annotations
 
 import math
 
-from puncture_rt import jit
+from puncture_rt.core.compile import jit
 from puncture_rt.config.sim import Embryo, LoadKind, SimPhysics, ramp_mass_kg
 from puncture_rt.hal.sim.zoh import expm, zoh, zoh_into
-from puncture_rt.jit import FloatBuf, njit
+from puncture_rt.core.compile.jit import FloatBuf, njit
 
 __all__ = ["FRICTION_V_EPS_UM_S", "G_UM_S2", "MASS_CHUNK", "MASS_RTOL", "Plant", "expm", "plant_contact",
            "plant_reset", "plant_run", "plant_set_input", "plant_update_mass", "zoh", "zoh_into"]

@@ -1,6 +1,6 @@
 """Exact zero-order-hold discretization of the piezo stage ``m·ẍ + b·ẋ + k·x = F``.
 
-:func:`zoh_into` is the kernel the plant calls (:mod:`puncture_rt.jit`): the
+:func:`zoh_into` is the kernel the plant calls (:mod:`puncture_rt.core.compile.jit`): the
 scaling-and-squaring Taylor series of :func:`expm`, written out in scalars for the 2×2
 stage (the augmented matrix's last row is zero, so only its top two rows are carried).
 It agrees with the numpy :func:`expm` to about one ulp, not bit for bit: numpy's matrix
@@ -14,8 +14,8 @@ import math
 
 import numpy as np
 
-from puncture_rt import jit
-from puncture_rt.jit import FloatBuf, njit
+from puncture_rt.core.compile import jit
+from puncture_rt.core.compile.jit import FloatBuf, njit
 
 
 def expm(a: np.ndarray) -> np.ndarray:

@@ -1,0 +1,1 @@
+"""Applications on top of runs: sweeps, tuning and the paper's reproduction."""

@@ -1,6 +1,0 @@
-"""The paper's four controllers and their shared building blocks. Never imports the HAL."""
-
-from puncture_rt.controllers.base import ControlOutput, Controller
-from puncture_rt.controllers.laws import ARETDIC, ARETDIC_I, ARTDIC, TDIC, ARETDIC_NoZdot, make_controller
-
-__all__ = ["ARETDIC", "ARETDIC_I", "ARETDIC_NoZdot", "ARTDIC", "TDIC", "ControlOutput", "Controller", "make_controller"]

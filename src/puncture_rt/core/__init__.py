@@ -1,0 +1,1 @@
+"""The lowest floor: lifecycle, errors, the sample record and the compile machinery."""

@@ -1,0 +1,73 @@
+"""The run lifecycle: configured → armed → running → stopping → finished, or fault (latched)."""
+
+from __future__ import annotations
+
+from enum import Enum, IntEnum
+
+from puncture_rt.core.errors import LifecycleError
+
+
+class State(IntEnum):
+    """Lifecycle state; the value is recorded with every sample."""
+
+    CONFIGURED = 0
+    ARMED = 1
+    RUNNING = 2
+    STOPPING = 3
+    FINISHED = 4
+    FAULT = 5
+
+
+#: Lowercase names of the states, by value: what telemetry, events and replay show.
+STATE_NAMES: tuple[str, ...] = tuple(st.name.lower() for st in State)
+
+
+def state_name(value: int) -> str:
+    """Name of a lifecycle state value (``"state_7"`` if unknown, e.g. from a damaged file)."""
+    return STATE_NAMES[value] if 0 <= value < len(STATE_NAMES) else f"state_{value}"
+
+
+class Command(str, Enum):
+    """Lifecycle commands (local or remote)."""
+
+    ARM = "arm"
+    START = "start"
+    STOP = "stop"
+    RECOVER = "recover"
+    FINISH = "finish"  # internal: the stop ramp reached the safe voltage
+    TRIP = "trip"      # internal: the supervisor found a fault
+
+
+_TRANSITIONS: dict[tuple[State, Command], State] = {
+    (State.CONFIGURED, Command.ARM): State.ARMED,
+    (State.ARMED, Command.START): State.RUNNING,
+    (State.ARMED, Command.STOP): State.FINISHED,
+    (State.RUNNING, Command.STOP): State.STOPPING,
+    (State.STOPPING, Command.FINISH): State.FINISHED,
+    (State.FAULT, Command.RECOVER): State.ARMED,
+    (State.ARMED, Command.TRIP): State.FAULT,
+    (State.RUNNING, Command.TRIP): State.FAULT,
+    (State.STOPPING, Command.TRIP): State.FAULT,
+}
+
+
+class Lifecycle:
+    """A small state machine; every accepted transition is returned so it can be recorded."""
+
+    __slots__ = ("state",)
+
+    def __init__(self) -> None:
+        self.state = State.CONFIGURED
+
+    def allowed(self, command: Command) -> bool:
+        """Whether ``command`` is valid in the current state."""
+        return (self.state, command) in _TRANSITIONS
+
+    def apply(self, command: Command) -> tuple[State, State]:
+        """Apply ``command``; return (old, new). Raises LifecycleError when out of order."""
+        new = _TRANSITIONS.get((self.state, command))
+        if new is None:
+            raise LifecycleError(command=command.value, state=self.state.name.lower())
+        old = self.state
+        self.state = new
+        return old, new

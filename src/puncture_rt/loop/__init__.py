@@ -1,1 +1,0 @@
-"""puncture_rt.loop."""

@@ -1,0 +1,1 @@
+"""The run driver, its typed summary and its clocks."""

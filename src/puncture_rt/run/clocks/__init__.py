@@ -1,0 +1,1 @@
+"""The clocks that drive a tick: lockstep, replay and fixed rate."""

@@ -1,0 +1,1 @@
+"""The real-time service: the shared-memory ring, the I/O process, ``run``."""

@@ -1,5 +1,0 @@
-"""Parallel lockstep simulations: the runners (process pool, Ray) that tune and sweep share, and sweeps."""
-
-from puncture_rt.sweep.runner import LocalRunner, Outcome, Runner, Task, run_task
-
-__all__ = ["LocalRunner", "Outcome", "Runner", "Task", "run_task"]

@@ -1,0 +1,1 @@
+"""The one compiled tick, composed from blocks and a HAL backend."""

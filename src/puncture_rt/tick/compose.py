@@ -1,0 +1,44 @@
+"""Build a loop body from a resolved configuration: the one place controllers meet the HAL."""
+
+from __future__ import annotations
+
+from puncture_rt.core.compile import jit
+from puncture_rt.config.controller import ControllerName
+from puncture_rt.config.loading import LoadedConfig
+from puncture_rt.config.run import GapPolicy
+from puncture_rt.blocks.controllers import make_controller
+from puncture_rt.hal.rig import Rig, make_rig
+from puncture_rt.tick.body import LoopBody, Sink
+from puncture_rt.blocks.faults import FaultInjector
+from puncture_rt.blocks.supervisor import Supervisor
+from puncture_rt.blocks.references.sequence import PhaseSequence
+
+
+def build_body(cfg: LoadedConfig, sink: Sink, *, controller: ControllerName | None = None,
+               rig: Rig | None = None, arena: jit.Arena | None = None) -> LoopBody:
+    """Wire rig, controller, references, supervisor and faults into a :class:`LoopBody`.
+
+    The rig is created (not opened) unless one is passed in. Every component's
+    containers are made inside one :func:`puncture_rt.core.compile.jit.arena` (``arena``: the one a
+    passed-in rig was built in), so that a tick is one kernel call with few arguments.
+    """
+    run = cfg.run
+    name = controller or run.controller
+    with jit.arena(arena) as ar:
+        seqn = PhaseSequence(run.scenario, run.impedance)
+        ctl = make_controller(name, run.gains, seqn.phases[0].impedance)
+        the_rig = rig if rig is not None else make_rig(cfg.rig, seed=run.seed,
+                                                       period_ns=round(run.gains.dt_s * 1e9))
+        return LoopBody(
+            rig=the_rig,
+            controller=ctl,
+            sequence=seqn,
+            supervisor=Supervisor(run.supervisor, cfg.rig, run.gains.dt_s),
+            faults=FaultInjector(run.faults),
+            sink=sink,
+            safe_voltage_V=run.supervisor.safe_voltage_V,
+            stop_slew_V_per_s=run.supervisor.stop_slew_V_per_s,
+            dt_s=run.gains.dt_s,
+            gap_policy=run.loop.gap_policy is GapPolicy.HOLD,
+            arena=ar,
+        )
