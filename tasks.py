@@ -18,6 +18,7 @@ import hashlib
 import os
 import subprocess
 import sys
+import time
 import venv
 from pathlib import Path
 
@@ -40,6 +41,13 @@ def _say(msg: str) -> None:
 
 
 def _ensure_venv(extras: str) -> None:
+    """Create ``.venv`` and install the package with ``extras`` (skipped when done for this pyproject.toml).
+
+    The install goes through uv (itself a wheel from PyPI, installed into the venv first):
+    it resolves and unpacks the dependencies several times faster than pip, which spends
+    most of a fresh install byte-compiling site-packages one file at a time. When uv cannot
+    be had, pip installs as before.
+    """
     if sys.version_info < (3, 11):
         sys.exit(f"puncture-rt needs Python 3.11 or newer; this is {sys.version.split()[0]}")
     if not PY.exists():
@@ -51,9 +59,24 @@ def _ensure_venv(extras: str) -> None:
         return
     target = f"{ROOT}[{extras}]" if extras else str(ROOT)
     _say(f"installing puncture-rt ({extras or 'runtime only'}) into {VENV}")
-    subprocess.run([str(PY), "-m", "pip", "install", "--quiet", "--disable-pip-version-check",
-                    "-e", target], check=True)
+    uv = BIN / "uv"
+    if not uv.exists():
+        subprocess.run([str(PY), "-m", "pip", "install", "--quiet", "--disable-pip-version-check", "uv"],
+                       check=False)
+    done = uv.exists() and subprocess.run([str(uv), "pip", "install", "--quiet", "--python", str(PY),
+                                           "-e", target]).returncode == 0
+    if not done:
+        if uv.exists():
+            _say("uv could not install; trying pip")
+        subprocess.run([str(PY), "-m", "pip", "install", "--quiet", "--disable-pip-version-check",
+                        "-e", target], check=True)
     stamp.write_text(want)
+
+
+def _installed_extras() -> str | None:
+    """The extras of an install already in the venv (the first stamp's), or None when there is none."""
+    have = sorted(VENV.glob(".installed-*"))
+    return have[0].name.removeprefix(".installed-").replace("base", "") if have else None
 
 
 def _fresh_jit_cache() -> None:
@@ -70,19 +93,76 @@ def _fresh_jit_cache() -> None:
     stamp.write_text(h.hexdigest())
 
 
+_AOT_CMD = ["-m", "puncture_rt.core.compile.aot_build"]
+#: the ahead-of-time build started in the background by a first ``demo`` (pid, log)
+_AOT_PID = VENV / "aot-build.pid"
+_AOT_LOG = VENV / "aot-build.log"
+
+
+def _aot_fresh() -> bool:
+    probe = subprocess.run([str(PY), *_AOT_CMD, "status"], cwd=ROOT, capture_output=True, text=True)
+    return probe.returncode == 0 and '"fresh": true' in probe.stdout
+
+
 def _build_aot(*extra: str) -> bool:
     """Compile the kernels ahead of time (skipped when built from these sources); whether it worked.
 
     The extension module starts in a fraction of the time numba's JIT needs (no numba
     import); without it the package uses the JIT, and says so.
     """
-    probe = subprocess.run([str(PY), "-m", "puncture_rt.core.compile.aot_build", "status"], cwd=ROOT, capture_output=True, text=True)
-    if probe.returncode == 0 and '"fresh": true' in probe.stdout and "--force" not in extra:
+    if _aot_fresh() and "--force" not in extra:
         return True
-    _say("compiling the kernels ahead of time (numba.pycc; once per source change)")
-    rc = subprocess.run([str(PY), "-m", "puncture_rt.core.compile.aot_build", "build", *extra], cwd=ROOT,
+    _say("compiling the kernels ahead of time (numba.pycc; once per source change, about 45 s)")
+    rc = subprocess.run([str(PY), *_AOT_CMD, "build", *extra], cwd=ROOT,
                         env={**os.environ, "PUNCTURE_RT_AOT": "0"}).returncode
     return rc == 0
+
+
+def _aot_running() -> int | None:
+    """The pid of the background build a first ``demo`` started, while it runs."""
+    try:
+        pid = int(_AOT_PID.read_text())
+        os.kill(pid, 0)
+    except (OSError, ValueError):
+        return None
+    return pid
+
+
+def _aot_in_background() -> None:
+    """Start the ahead-of-time build in the background, unless one runs already."""
+    if _aot_running() is not None:
+        return
+    with open(_AOT_LOG, "wb") as log:
+        proc = subprocess.Popen([str(PY), *_AOT_CMD, "build"], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, start_new_session=True,
+                                env={**os.environ, "PUNCTURE_RT_AOT": "0"})
+    _AOT_PID.write_text(str(proc.pid))
+
+
+def _demo(rest: list[str]) -> int:
+    """``puncture-rt simulate ARGS``; the first plain demo runs interpreted while the kernels compile.
+
+    A first demo from a fresh clone would otherwise wait about 45 s for the ahead-of-time
+    build. The interpreted path runs the same source and gives bit-identical samples
+    (tests/test_golden.py); the 6 s demo takes a few seconds that way, and the build goes on
+    in the background so that the next command starts compiled. A demo with arguments may
+    be a long run, which interpreted would take ~100 times longer: it waits for the build.
+    """
+    env = dict(os.environ)
+    if "PUNCTURE_RT_JIT" not in env and not _aot_fresh():
+        if not rest:
+            _aot_in_background()
+            _say(f"the kernels are compiling in the background (about 45 s; log: {_AOT_LOG}); "
+                 "this first demo runs interpreted: the same code and the same numbers, slower")
+            env["PUNCTURE_RT_JIT"] = "0"
+        elif (pid := _aot_running()) is not None:
+            _say(f"waiting for the kernels' build that the first demo started (pid {pid}; log: {_AOT_LOG})")
+            while _aot_running() is not None:
+                time.sleep(0.5)
+            _build_aot()  # a no-op when the background build succeeded; else it says why
+        else:
+            _build_aot()
+    return subprocess.run([str(BIN / "puncture-rt"), "simulate", *rest], env=env).returncode
 
 
 def main(argv: list[str]) -> int:
@@ -94,8 +174,7 @@ def main(argv: list[str]) -> int:
     if task == "demo":
         _ensure_venv("plot")
         _fresh_jit_cache()
-        _build_aot()
-        return subprocess.run([str(BIN / "puncture-rt"), "simulate", *rest]).returncode
+        return _demo(rest)
     if task == "test":
         _ensure_venv("test")
         _fresh_jit_cache()
@@ -128,12 +207,12 @@ def main(argv: list[str]) -> int:
         return subprocess.run([str(BIN / "puncture-rt"), "reproduce", "--root", str(ROOT), *rest]).returncode
     if task == "aot":
         # whichever install is there already (test, plot or runtime only); else the runtime only
-        have = sorted(VENV.glob(".installed-*"))
-        _ensure_venv(have[0].name.removeprefix(".installed-").replace("base", "") if have else "")
+        _ensure_venv(_installed_extras() or "")
         _fresh_jit_cache()
         return 0 if _build_aot(*rest) else 1
     if task == "shell":
-        _ensure_venv("test")
+        # the venv as it is (any install will do to activate it); the runtime only when there is none
+        _ensure_venv(_installed_extras() or "")
         print(f"source {BIN / 'activate'}")
         return 0
     print(f"unknown task {task!r}; try: demo, test, reproduce, aot, shell", file=sys.stderr)
