@@ -204,17 +204,17 @@ def test_force_overwrites(name: str, recording: Path, tmp_path: Path) -> None:
 ])
 def test_an_unwritable_output_is_refused_before_the_work(args: list[str], recording: Path, tmp_path: Path,
                                                          monkeypatch: pytest.MonkeyPatch) -> None:
-    import puncture_rt.reproduction
+    import puncture_rt.apps.reproduction
     import puncture_rt.replay.resim
-    import puncture_rt.sweep.engine
-    import puncture_rt.tuning.identify
+    import puncture_rt.apps.sweep.engine
+    import puncture_rt.apps.tuning.identify
 
     def _work(*_a: object, **_k: object) -> None:
         raise AssertionError("the work started before the output was checked")
 
-    monkeypatch.setattr(puncture_rt.tuning.identify, "identify", _work)
-    monkeypatch.setattr(puncture_rt.reproduction, "reproduce", _work)
-    monkeypatch.setattr(puncture_rt.sweep.engine, "make_runner", _work)
+    monkeypatch.setattr(puncture_rt.apps.tuning.identify, "identify", _work)
+    monkeypatch.setattr(puncture_rt.apps.reproduction, "reproduce", _work)
+    monkeypatch.setattr(puncture_rt.apps.sweep.engine, "make_runner", _work)
     monkeypatch.setattr(puncture_rt.replay.resim, "resimulate", _work)
     args = [str(_spec(tmp_path)) if a == "SPEC" else str(recording) if a == "REC" else a for a in args]
     res = runner.invoke(app, args)

@@ -25,8 +25,8 @@ def reproduce_cmd(
     Writes ``docs/reproduction.md`` and ``docs/figures/*.png`` and refreshes the README's
     demo-result block (only when every figure is run).
     """
-    from puncture_rt.reproduction import ReproduceOptions, reproduce
-    from puncture_rt.reproduction.driver import build_jobs, docs_folder
+    from puncture_rt.apps.reproduction import ReproduceOptions, reproduce
+    from puncture_rt.apps.reproduction.driver import build_jobs, docs_folder
 
     with handled():
         check_number("--workers", workers, integer=True, ge=1, le=WORKERS_MAX)

@@ -17,7 +17,7 @@ from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import EMBEDDED, LoadedConfig, resolve
 from puncture_rt.config.numbers import BUDGET_MAX, SEEDS_MAX, WORKERS_MAX, check_number
 from puncture_rt.config.rig import Backend
-from puncture_rt.errors import UsageError
+from puncture_rt.core.errors import UsageError
 
 
 def _fmt(v: float) -> str:
@@ -75,13 +75,13 @@ def tune_cmd(
     (a non-sim backend) the staircases run through `run` with half-size steps and stop at
     the first fault. Writes a patch that a run file takes with include = ["tuned.toml"].
     """
-    from puncture_rt.sweep.engine import make_runner
-    from puncture_rt.tuning.cost import CHATTER_WEIGHT
-    from puncture_rt.tuning.evaluate import Evaluator, SimEvaluator
-    from puncture_rt.tuning.hardware import RigEvaluator
-    from puncture_rt.tuning.identify import Identification, identify, out_of_contact
-    from puncture_rt.tuning.patch import write_patch
-    from puncture_rt.tuning.tuner import TuneSettings, tune
+    from puncture_rt.apps.sweep.engine import make_runner
+    from puncture_rt.apps.tuning.cost import CHATTER_WEIGHT
+    from puncture_rt.apps.tuning.evaluate import Evaluator, SimEvaluator
+    from puncture_rt.apps.tuning.hardware import RigEvaluator
+    from puncture_rt.apps.tuning.identify import Identification, identify, out_of_contact
+    from puncture_rt.apps.tuning.patch import write_patch
+    from puncture_rt.apps.tuning.tuner import TuneSettings, tune
 
     with handled():
         # every number before anything is allocated or run (the number policy, config/numbers.py)

@@ -13,7 +13,7 @@ from typing import Annotated, Any
 from pydantic import Field, TypeAdapter, ValidationError
 
 from puncture_rt.config.scenario import DURATION_MAX_S
-from puncture_rt.errors import UsageError
+from puncture_rt.core.errors import UsageError
 
 #: largest seed: numpy's generators take any int64 ≥ 0
 SEED_MAX: int = 2**63 - 1

@@ -1,1 +1,1 @@
-"""The lowest floor: errors, the output policy and what every other package builds on."""
+"""The lowest floor: lifecycle, errors, the output policy, the sample record and the compile machinery."""

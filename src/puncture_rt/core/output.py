@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from puncture_rt.errors import PunctureError
+from puncture_rt.core.errors import PunctureError
 
 PathLike = str | os.PathLike[str]
 

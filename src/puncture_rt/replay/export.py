@@ -10,7 +10,7 @@ from typing import Any
 
 from puncture_rt.core.output import atomic_output
 from puncture_rt.recording.reader import read_ours
-from puncture_rt.recording.schema import FIELD_NAMES
+from puncture_rt.core.sample import FIELD_NAMES
 
 _BLOCK = 4096
 

@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from puncture_rt.core.errors import PunctureError, RecordingError
 from puncture_rt.core.output import save_figure
-from puncture_rt.errors import PunctureError, RecordingError
 from puncture_rt.recording.reader import read_ours
 
 
