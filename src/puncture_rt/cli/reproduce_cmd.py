@@ -13,9 +13,9 @@ from puncture_rt.config.numbers import WORKERS_MAX, check_number
 
 def reproduce_cmd(
     root: Annotated[Path, typer.Option("--root", help="puncture-rt checkout with configs/, hal/ and docs/.")] = Path("."),
-    seeds: Annotated[int, typer.Option("--seeds", min=1, max=50, help="Seeds per result (mean ± sd).")] = 3,
+    seeds: Annotated[int, typer.Option("--seeds", help="Seeds per result (mean ± sd), 1 … 50.")] = 3,
     only: Annotated[list[str] | None, typer.Option("--only", help="table1 | table2 | fig4 | puncture (repeatable).")] = None,
-    workers: Annotated[int | None, typer.Option("--workers", min=1, help="Process-pool size (default: all cores).")] = None,
+    workers: Annotated[int | None, typer.Option("--workers", help="Process-pool size (default: all cores).")] = None,
     docs: Annotated[Path | None, typer.Option("--docs", help="Output folder (default: ROOT/docs).")] = None,
     no_figures: Annotated[bool, typer.Option("--no-figures", help="Skip the PNG figures.")] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
@@ -30,6 +30,7 @@ def reproduce_cmd(
 
     with handled():
         check_number("--workers", workers, integer=True, ge=1, le=WORKERS_MAX)
+        check_number("--seeds", seeds, integer=True, ge=1, le=50)
         opts = ReproduceOptions(root=root, seeds=seeds, only=tuple(only or ()), workers=workers, docs=docs,
                                 figures=not no_figures, readme=not only)
         docs_folder(opts)  # writable, before the progress bar and the runs

@@ -11,6 +11,7 @@ from puncture_rt.cli._common import (check_duration, check_output, err_console, 
                                      progress_bar)
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import EMBEDDED, resolve
+from puncture_rt.config.numbers import SEED_MAX, check_number
 from puncture_rt.config.rig import Backend
 from puncture_rt.core.errors import ConfigError
 from puncture_rt.run.summary import FaultReport, MetricsBlock, RunSummary
@@ -92,7 +93,7 @@ def simulate_cmd(
     config: ConfigArg = None,
     controller: ControllerOpt = None,
     rig: RigOpt = None,
-    seed: Annotated[int | None, typer.Option("--seed", min=0, help="Random seed of the simulated rig.")] = None,
+    seed: Annotated[int | None, typer.Option("--seed", help="Random seed of the simulated rig, an int64 ≥ 0.")] = None,
     duration: Annotated[float | None, typer.Option("--duration", help="Run length, s (default: the scenario's).")] = None,
     out: Annotated[Path | None, typer.Option("--out", "-o", help="MCAP file to record every sample to.")] = None,
     set_: SetOpt = None,
@@ -109,6 +110,7 @@ def simulate_cmd(
 
     with handled():
         overrides = list(set_ or [])
+        check_number("--seed", seed, integer=True, ge=0, le=SEED_MAX)
         if seed is not None:
             overrides.append(f"seed={seed}")
         cfg = resolve(config, rig_path=rig, overrides=overrides)

@@ -21,7 +21,7 @@ def _default_out(spec: Path) -> Path:
 
 def sweep_cmd(
     spec: Annotated[Path, typer.Argument(help="Sweep file (TOML): run file, axes, controllers, seeds.")],
-    workers: Annotated[int | None, typer.Option("--workers", "-j", min=1,
+    workers: Annotated[int | None, typer.Option("--workers", "-j",
                                                 help="Parallel simulations (default: CPUs).")] = None,
     address: Annotated[str | None, typer.Argument(
         metavar="[ADDRESS]", show_default=False,

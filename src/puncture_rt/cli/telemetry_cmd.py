@@ -9,6 +9,7 @@ import typer
 from rich.markup import escape
 
 from puncture_rt.cli._common import check_duration, err_console, handled, out_console, print_json
+from puncture_rt.config.numbers import check_number
 
 RigOpt = Annotated[str | None, typer.Option("--rig", help="Rig name (default: the first rig seen).")]
 ZenohOpt = Annotated[Path | None, typer.Option("--zenoh-config", help="Zenoh JSON5 config (endpoints, TLS, credentials).")]
@@ -78,7 +79,7 @@ def foxglove_cmd(
     rig: RigOpt = None,
     zenoh_config: ZenohOpt = None,
     host: Annotated[str, typer.Option("--host", help="WebSocket listen address.")] = "127.0.0.1",
-    port: Annotated[int, typer.Option("--port", min=0, max=65535, help="WebSocket port.")] = 8765,
+    port: Annotated[int, typer.Option("--port", help="WebSocket port, 0 … 65535 (0: any free port).")] = 8765,
     duration: Annotated[float | None, typer.Option("--duration", help="Stop after this long, s.")] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the forwarded counts as JSON at the end.")] = False,
 ) -> None:
@@ -93,6 +94,7 @@ def foxglove_cmd(
 
     with handled():
         check_duration(duration)
+        check_number("--port", port, integer=True, ge=0, le=65535)
         if rig is not None:
             check_rig_name(rig, option="--rig")
         try:

@@ -46,18 +46,18 @@ def tune_cmd(
     = None,
     controller: Annotated[ControllerName | None, typer.Option("--controller", "-c", help="Controller to tune.")]
     = None,
-    budget: Annotated[int, typer.Option("--budget", min=2, help="Candidates to score in all (each on every rig and seed).")]
+    budget: Annotated[int, typer.Option("--budget", help="Candidates to score in all (each on every rig and seed).")]
     = 200,
-    seeds: Annotated[int, typer.Option("--seeds", min=1, help="Rig seeds 0..K-1 per candidate.")] = 1,
+    seeds: Annotated[int, typer.Option("--seeds", help="Rig seeds 0..K-1 per candidate.")] = 1,
     duration: Annotated[float | None, typer.Option("--duration", help="Scenario seconds per candidate (default: all).")]
     = None,
     stage2: Annotated[bool, typer.Option("--stage2", help="CMA-ES after the staircases, up to the budget (needs cma).")]
     = False,
-    workers: Annotated[int | None, typer.Option("--workers", min=1, help="Parallel simulations (default: CPUs).")]
+    workers: Annotated[int | None, typer.Option("--workers", help="Parallel simulations (default: CPUs).")]
     = None,
     ray: Annotated[bool, typer.Option("--ray", help="Score candidates on Ray (the cluster in RAY_ADDRESS, "
                                       "else a local instance); needs the `ray` extra.")] = False,
-    chatter_weight: Annotated[float, typer.Option("--chatter-weight", min=0.0,
+    chatter_weight: Annotated[float, typer.Option("--chatter-weight",
                                                   help="Cost per V of u above 500 Hz, µN/V.")] = 10.0,
     m_measured: Annotated[float | None, typer.Option("--M", help="M = 1/(G·ωn²) from `identify`, V·s²/µm "
                                                      "(needed on a real rig; the sim is identified here).")] = None,
