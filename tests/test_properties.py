@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import random
 import re
 import signal
 from collections.abc import Iterator
@@ -26,7 +27,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, given, seed, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner, Result
 
@@ -38,15 +39,31 @@ from puncture_rt.recording.writer import McapRecorder
 
 ROOT = Path(__file__).resolve().parent.parent
 runner = CliRunner()
-#: CI explores the same examples every run (a merge is not blocked by a new random find);
-#: a developer's run draws new ones. PUNCTURE_RT_PROPERTY_SCALE=10 explores ten times more.
-settings.register_profile("ci", derandomize=True)
-if os.environ.get("CI"):
-    settings.load_profile("ci")
+#: Every run, CI included, draws new examples within the same fixed budget; the seed is
+#: printed (the session's first line from this file, and in every failure's report), and
+#: PUNCTURE_RT_PROPERTY_SEED=N replays that run. PUNCTURE_RT_PROPERTY_SCALE=10 explores
+#: ten times more examples.
+SEED = int(os.environ.get("PUNCTURE_RT_PROPERTY_SEED") or random.SystemRandom().randrange(2**32))
 _SCALE = max(1, int(os.environ.get("PUNCTURE_RT_PROPERTY_SCALE", "1")))
 SETTINGS = settings(max_examples=50 * _SCALE, deadline=None, database=None,
                     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 HANG_S = 30
+_printed: list[bool] = []
+
+
+@pytest.fixture(autouse=True)
+def _print_seed(request: pytest.FixtureRequest) -> None:
+    """The seed: once on the terminal, and in the report of any failing test of this file."""
+    again = f"PUNCTURE_RT_PROPERTY_SEED={SEED} replays these examples"
+    request.node.add_report_section("call", "property seed", again)
+    if not _printed:
+        _printed.append(True)
+        reporter = request.config.pluginmanager.get_plugin("terminalreporter")
+        capman = request.config.pluginmanager.get_plugin("capturemanager")
+        if reporter is not None and capman is not None:
+            with capman.global_and_fixture_disabled():  # past the capture, onto the terminal
+                reporter.ensure_newline()
+                reporter.write_line(f"tests/test_properties.py: {again}")
 
 
 @contextmanager
@@ -148,6 +165,7 @@ RIG_TEXT = (ROOT / "hal" / "sim.toml").read_text()
 
 
 @SETTINGS
+@seed(SEED)
 @given(kind=st.sampled_from(["run", "rig"]), line_no=st.integers(min_value=0, max_value=10_000), value=toml_values)
 def test_file_values(tmp_path: Path, kind: str, line_no: int, value: str) -> None:
     """One value of a run file (cell-puncture.toml) or rig file (sim.toml) replaced, through `config check`."""
@@ -188,6 +206,7 @@ def _set_keys() -> list[str]:
 
 
 @settings(max_examples=30 * _SCALE, deadline=None, database=None)
+@seed(SEED)
 @given(key=st.sampled_from(_set_keys()), value=toml_values)
 def test_set_values(key: str, value: str) -> None:
     """``simulate --set key=value``: exit 2 with one line, or a short run that completes."""
@@ -250,6 +269,7 @@ def _apply(data: bytes, muts: list[tuple[str, float, int, int]]) -> bytes:
 
 @settings(max_examples=50 * _SCALE, deadline=None, database=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
+@seed(SEED)
 @given(muts=_mutations)
 def test_mcap_byte_mutations(tmp_path: Path, recording: bytes, muts: list[tuple[str, float, int, int]]) -> None:
     p = tmp_path / "m.mcap"
@@ -266,3 +286,264 @@ def test_mcap_byte_mutations(tmp_path: Path, recording: bytes, muts: list[tuple[
     for extra in (["metrics", str(p)], ["export", str(p), "--csv", str(tmp_path / "o.csv"), "--force"]):
         res = _invoke(["replay", *extra])
         _assert_exit_0_or_one_line_2(res, extra)
+
+
+# --------------------------------------------------------------------------- every command's options
+# Issue 22 item 5: every command, its options drawn from what a careless user or an attacker
+# types. The long work behind a command (a simulation, a tuning, a sweep, a network session)
+# is replaced by a stub that raises _Accepted: the property is about what happens *before*
+# the work, where every check must be. Asserted: no traceback (from the exception, not the
+# text), an exit code in the documented set, one error line for a refusal and no file
+# written or changed by a refusal.
+DOCUMENTED = {0, 2, 3, 4, 5}
+
+
+class _Accepted(Exception):
+    """The command got past its checks and started its work (a stub raised this)."""
+
+
+_STUBS = [("puncture_rt.run.clocks.lockstep", "simulate"), ("puncture_rt.run.clocks.lockstep", "warm_up"),
+          ("puncture_rt.service.realtime", "run"), ("puncture_rt.service.latency", "latency_test"),
+          ("puncture_rt.apps.tuning.identify", "identify"), ("puncture_rt.apps.tuning.tuner", "tune"),
+          ("puncture_rt.apps.sweep.engine", "make_runner"), ("puncture_rt.apps.reproduction", "reproduce"),
+          ("puncture_rt.replay.resim", "resimulate"), ("puncture_rt.telemetry.replay_publish", "replay_publish"),
+          ("puncture_rt.telemetry.monitor", "run_monitor"), ("puncture_rt.telemetry.session", "open_session"),
+          ("puncture_rt.telemetry.foxglove_bridge", "run_foxglove_bridge")]
+
+
+@pytest.fixture
+def no_work(monkeypatch: pytest.MonkeyPatch) -> None:
+    import importlib
+
+    def _stub(*_a: object, **_k: object) -> None:
+        raise _Accepted
+
+    for mod, name in _STUBS:
+        monkeypatch.setattr(importlib.import_module(mod), name, _stub)
+
+
+_numbers = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True).map(repr),
+    st.integers(min_value=-(2**70), max_value=2**70).map(str),
+    st.sampled_from(["0", "-1", "1", "2", "3", "1e300", "1e-300", "86401", "90000", "9223372036854775808",
+                     "true", "", "nan", "-inf", "1_000", "0x10", "1e400", "50", "51", "65536"]),
+)
+#: output names relative to the work folder: an input, links to it, existing files, bad places
+_OUTS = ["in.mcap", "link.png", "hard.csv", "rig.toml", "cfg.toml", "exists.png", "exists.csv", "exists.toml",
+         "new.png", "new.csv", "new.mcap", "new.toml", "new.parquet", "new.txt", "sub/new.png", "folder",
+         "exists.png/x.png", "/proc/puncture-rt-x/o.png", "/proc/x.toml", "", "."]
+#: input names: a recording, another tool's MCAP, a rig, a run file, a sweep file, missing, a folder
+_INS = ["in.mcap", "foreign.mcap", "rig.toml", "cfg.toml", "spec.toml", "missing.mcap", "folder", "exists.png"]
+
+# command → (fixed arguments, {option: kind}); kinds: num, out, in, str, flag
+COMMANDS: dict[str, tuple[list[str], dict[str, str]]] = {
+    "simulate": (["simulate"], {"--duration": "num", "--seed": "num", "--out": "out", "--rig": "in",
+                                "--force": "flag", "CONFIG": "in"}),
+    "run": (["run", "--no-rt"], {"--duration": "num", "--rate": "num", "--out": "out", "--rig": "in",
+                                 "--force": "flag"}),
+    "latency-test": (["latency-test"], {"--rate": "num", "--duration": "num", "--busy-wait-us": "num"}),
+    "tune": (["tune", "cfg.toml"], {"--budget": "num", "--seeds": "num", "--duration": "num", "--M": "num",
+                                    "--chatter-weight": "num", "--workers": "num", "--out": "out", "--rig": "in",
+                                    "--force": "flag"}),
+    "identify": (["identify"], {"--step-v": "num", "--bias-v": "num", "--rig": "in"}),
+    "sweep": (["sweep", "spec.toml"], {"--workers": "num", "--out": "out", "--plot": "out", "--metric": "str",
+                                       "--dry-run": "flag", "--no-plot": "flag", "--force": "flag"}),
+    "reproduce": (["reproduce", "--root", str(ROOT)], {"--seeds": "num", "--workers": "num", "--docs": "out",
+                                                       "--only": "str"}),
+    "analyze": (["analyze", "steady-state", str(ROOT / "configs" / "paper-step-kf.toml")],
+                {"--f-d": "num", "--x-d": "num"}),
+    "replay info": (["replay", "info"], {"FILE": "in"}),
+    "replay metrics": (["replay", "metrics"], {"FILE": "in"}),
+    "replay export": (["replay", "export", "in.mcap"], {"--csv": "out", "--force": "flag"}),
+    "replay plot": (["replay", "plot", "in.mcap"], {"--out": "out", "--force": "flag"}),
+    "replay publish": (["replay", "publish", "in.mcap"], {"--speed": "num", "--rig": "str"}),
+    "replay resimulate": (["replay", "resimulate", "in.mcap"], {"--out": "out", "--plot": "out", "--rig": "in",
+                                                                "-c": "str", "--force": "flag"}),
+    "monitor": (["monitor"], {"--duration": "num", "--rig": "str"}),
+    "stop": (["stop", "--rig", "sim"], {"--timeout": "num", "--rig": "str"}),
+    "foxglove": (["foxglove"], {"--port": "num", "--duration": "num", "--rig": "str"}),
+}
+_strings = st.one_of(st.sampled_from(["aretdic", "pid", "../x", "a/b", "", "force_rmse_uN", "table1", "nope",
+                                      "x" * 300, "sim", "[red]x[/]"]), st.text(max_size=12))
+
+
+@st.composite
+def _command_lines(draw: st.DrawFn) -> tuple[str, list[str]]:
+    name = draw(st.sampled_from(sorted(COMMANDS)))
+    fixed, options = COMMANDS[name]
+    chosen = draw(st.lists(st.sampled_from(sorted(options)), min_size=1, max_size=3, unique=True))
+    args = list(fixed)
+    for opt in chosen:
+        kind = options[opt]
+        value = {"num": _numbers, "out": st.sampled_from(_OUTS), "in": st.sampled_from(_INS),
+                 "str": _strings, "flag": st.none()}[kind]
+        v = draw(value)
+        if kind == "flag":
+            args.append(opt)
+        elif opt.isupper():  # a positional argument
+            args.insert(len(fixed), v)
+        else:
+            args += [opt, v]
+    return name, args
+
+
+def _tree(folder: Path) -> dict[str, tuple[int, int, int]]:
+    out = {}
+    for p in sorted(folder.rglob("*")):
+        st_ = p.lstat()
+        out[str(p.relative_to(folder))] = (st_.st_size, st_.st_mtime_ns, st_.st_ino)
+    return out
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory: pytest.TempPathFactory, recording: bytes) -> Path:
+    """The files the command lines name (relative paths: the commands run in this folder)."""
+    from mcap.writer import Writer
+
+    d = tmp_path_factory.mktemp("work")
+    (d / "in.mcap").write_bytes(recording)
+    (d / "link.png").symlink_to(d / "in.mcap")
+    os.link(d / "in.mcap", d / "hard.csv")
+    (d / "rig.toml").write_text(RIG_TEXT)
+    (d / "cfg.toml").write_text((ROOT / "configs" / "paper-cosine.toml").read_text().replace(
+        'rig = "../hal/sim.toml"', f'rig = "{ROOT / "hal" / "sim.toml"}"'))
+    (d / "spec.toml").write_text(f'run = "{d / "cfg.toml"}"\nduration_s = 0.01\n')
+    for name in ("exists.png", "exists.csv", "exists.toml"):
+        (d / name).write_bytes(b"precious")
+    (d / "folder").mkdir()
+    with (d / "foreign.mcap").open("wb") as f:
+        w = Writer(f)
+        w.start()
+        cid = w.register_channel("/puncture/sample", "json", w.register_schema("other/Msg", "jsonschema", b"{}"))
+        w.add_message(cid, log_time=1, data=b"{}", publish_time=1)
+        w.finish()
+    return d
+
+
+@settings(max_examples=50 * _SCALE, deadline=None, database=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@seed(SEED)
+@given(line=_command_lines())
+def test_every_command_with_random_options(line: tuple[str, list[str]], workdir: Path, no_work: None,
+                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    name, args = line
+    monkeypatch.chdir(workdir)
+    before = _tree(workdir)
+    with _no_hang():
+        res = runner.invoke(app, args)
+    accepted = isinstance(res.exception, _Accepted)
+    if res.exception is not None and not accepted and not isinstance(res.exception, SystemExit):
+        raise AssertionError(f"{args}: uncaught {res.exception!r}") from res.exception
+    assert "Traceback" not in res.output, (args, res.output)
+    if accepted:
+        return
+    assert res.exit_code in DOCUMENTED, (args, res.exit_code, res.output)
+    if res.exit_code != 0:
+        errors = [ln for ln in res.output.splitlines() if ln.startswith("error:")]
+        usage = "Usage:" in res.output  # click's own parse errors (not a number at all, a missing value)
+        assert len(errors) == 1 or (usage and res.exit_code == 2), (args, res.output)
+        after = _tree(workdir)
+        assert after == before, (args, res.output, set(after) ^ set(before))
+    else:
+        for created in set(_tree(workdir)) - set(before):  # an accepted command may write its output
+            path = workdir / created
+            if path.is_file():
+                path.unlink()
+            elif path.is_dir():
+                import shutil
+
+                shutil.rmtree(path)
+
+
+# --------------------------------------------------------------------------- sweep files
+_spec_values = st.one_of(_scalars, st.lists(_scalars, max_size=3).map(lambda xs: "[" + ", ".join(xs) + "]"))
+_AXIS_KEYS = ["values", "min", "max", "steps", "scale", "integer"]
+_PARAM_KEYS = ["gains.k1", "gains.M_tilde_over_M", "rig.sim.stage.resonance_hz", "impedance.k_d", "rig.sim.substeps",
+               "seed", "gains", "x..y", "rig.nope"]
+
+
+@st.composite
+def _spec_text(draw: st.DrawFn) -> str:
+    lines = [f'run = "{ROOT / "configs" / "paper-cosine.toml"}"', "duration_s = 0.01"]
+    for key in draw(st.lists(st.sampled_from(["duration_s", "seeds", "sampling", "samples", "sampler_seed",
+                                              "max_runs", "controllers", "schema_version"]),
+                             max_size=3, unique=True)):
+        if key == "sampling":
+            value = draw(st.sampled_from(['"grid"', '"random"', '"lhs"', '"sobol"', "1"]))
+        elif key == "seeds":
+            value = draw(st.one_of(_spec_values, st.builds(lambda c, s: f"{{count = {c}, start = {s}}}",
+                                                           _numbers, _numbers)))
+        else:
+            value = draw(_spec_values)
+        lines = [ln for ln in lines if not ln.startswith(key + " ")] + [f"{key} = {value}"]
+    for param in draw(st.lists(st.sampled_from(_PARAM_KEYS), max_size=3, unique=True)):
+        lines.append(f'[params."{param}"]')
+        for ak in draw(st.lists(st.sampled_from(_AXIS_KEYS), min_size=1, max_size=3, unique=True)):
+            if ak == "steps":
+                v = draw(st.one_of(st.integers(min_value=-2, max_value=10**6).map(str), _scalars))
+            else:
+                v = draw(_spec_values)
+            lines.append(f"{ak} = {v}")
+    return "\n".join(lines) + "\n"
+
+
+@settings(max_examples=40 * _SCALE, deadline=None, database=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@seed(SEED)
+@given(text=_spec_text())
+def test_sweep_files(tmp_path: Path, text: str) -> None:
+    """A sweep file of random keys and values: a plan within max_runs, or exit 2 naming the file; never a hang."""
+    spec = tmp_path / "spec.toml"
+    spec.write_text(text)
+    before = _tree(tmp_path)
+    args = ["sweep", str(spec), "--dry-run", "--json"]
+    res = _invoke(args)
+    _assert_exit_0_or_one_line_2(res, args)
+    assert _tree(tmp_path) == before
+    if res.exit_code == 2:
+        assert str(spec) in res.output, res.output
+    else:
+        info = json.loads(res.stdout)
+        from puncture_rt.apps.sweep.spec import load_spec
+
+        assert 1 <= info["runs"] <= load_spec(spec).max_runs
+
+
+# --------------------------------------------------------------------------- recordings of other tools
+_TOPICS = ["/puncture/sample", "/puncture/event", "/camera/image", "/tf", ""]
+_SCHEMAS = [("puncture_rt/msg/Sample", "ros2msg"), ("puncture_rt/msg/Event", "ros2msg"), ("other/Msg", "jsonschema"),
+            ("", ""), ("sensor_msgs/msg/Image", "ros2msg")]
+
+
+@settings(max_examples=15 * _SCALE, deadline=None, database=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@seed(SEED)
+@given(channels=st.lists(st.tuples(st.sampled_from(_TOPICS), st.sampled_from(_SCHEMAS),
+                                   st.sampled_from(["cdr", "json", "protobuf", ""]),
+                                   st.binary(max_size=64), st.binary(max_size=200)), min_size=0, max_size=3))
+def test_recordings_of_other_tools(tmp_path: Path, channels: list[tuple[str, tuple[str, str], str, bytes, bytes]]
+                                   ) -> None:
+    """Any MCAP: replay metrics/export/plot refuse it in one line (no file written) unless it is a recording of ours."""
+    from mcap.writer import Writer
+
+    p = tmp_path / "x.mcap"
+    with p.open("wb") as f:
+        w = Writer(f)
+        w.start()
+        for topic, (schema, enc), msg_enc, schema_data, data in channels:
+            cid = w.register_channel(topic, msg_enc, w.register_schema(schema, enc, schema_data))
+            w.add_message(cid, log_time=1, data=data, publish_time=1)
+        w.finish()
+    rec_ok = None
+    try:
+        rec_ok = read_recording(p)
+    except Exception:  # noqa: BLE001 - refused by the reader: every command must refuse it too
+        pass
+    ours = rec_ok is not None and rec_ok.foreign is None
+    for cmd in (["metrics"], ["export", "--csv", str(tmp_path / "o.csv")], ["plot", "--out", str(tmp_path / "o.png")]):
+        args = ["replay", cmd[0], str(p), *cmd[1:]]
+        res = _invoke(args)
+        _assert_exit_0_or_one_line_2(res, args)
+        if not ours:
+            assert res.exit_code == 2, (args, res.output)
+            assert not (tmp_path / "o.csv").exists() and not (tmp_path / "o.png").exists()
