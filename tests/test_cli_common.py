@@ -146,3 +146,33 @@ def test_a_broken_pipe_that_is_not_stdout_is_an_error() -> None:
         with handled():
             raise BrokenPipeError(32, "Broken pipe")
     assert ei.value.exit_code == 1
+
+
+def _commands() -> list[tuple[list[str], object]]:
+    import typer.main
+
+    out: list[tuple[list[str], object]] = []
+
+    def walk(cmd: object, path: list[str]) -> None:
+        out.append((path, cmd))
+        for name, sub in (getattr(cmd, "commands", None) or {}).items():
+            walk(sub, [*path, name])
+
+    walk(typer.main.get_command(app), [])
+    return out
+
+
+@pytest.mark.parametrize("path, cmd", _commands(), ids=lambda v: " ".join(v) if isinstance(v, list) else "")
+def test_help_texts_print_as_written(path: list[str], cmd: object) -> None:
+    """Issue 22: no help text loses brackets to rich markup ("[gains]") or shows RST (``x``, :func:)."""
+    res = runner.invoke(app, [*path, "--help"])
+    assert res.exit_code == 0, res.output
+    flat = " ".join(res.output.split())
+    texts = [getattr(cmd, "help", None) or ""] + [getattr(p, "help", None) or "" for p in getattr(cmd, "params", [])]
+    for text in texts:
+        for para in text.split("\n\n"):
+            words = " ".join(para.split())
+            if words:
+                assert words in flat, (path, words)
+    for markup in ("``", ":func:", ":mod:", ":class:", "[/", "[bold"):
+        assert markup not in res.output, (path, markup)

@@ -18,6 +18,10 @@ from rich.markup import escape
 
 from puncture_rt.core.errors import PunctureError, UsageError
 
+#: help texts are plain text: "[gains]" and 'include = ["tuned.toml"]' print as written, not as
+#: rich markup that swallows them (typer's default); every Typer app of the CLI takes this
+HELP_MARKUP: None = None
+
 err_console = Console(stderr=True, highlight=False)
 #: results on stdout; markup off so that data (paths, event details, "[...]") prints as is
 out_console = Console(highlight=False, markup=False)

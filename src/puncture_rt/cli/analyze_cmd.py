@@ -8,12 +8,13 @@ from typing import Annotated
 import typer
 
 from puncture_rt.analysis.steady_state import steady_state
-from puncture_rt.cli._common import handled, out_console, print_json
+from puncture_rt.cli._common import HELP_MARKUP, handled, out_console, print_json
 from puncture_rt.config.loading import load_run
 from puncture_rt.config.scenario import Constant, Step
 from puncture_rt.core.errors import ConfigError, UsageError
 
-app = typer.Typer(help="Offline analysis of a configuration.", no_args_is_help=True)
+app = typer.Typer(help="Offline analysis of a configuration.", no_args_is_help=True,
+                  rich_markup_mode=HELP_MARKUP)
 
 
 def _final(traj: object) -> float | None:

@@ -10,14 +10,15 @@ from typing import Annotated
 import typer
 from rich.markup import escape
 
-from puncture_rt.cli._common import err_console, handled, out_console, print_json
+from puncture_rt.cli._common import HELP_MARKUP, err_console, handled, out_console, print_json
 from puncture_rt.config._base import read_toml
 from puncture_rt.config.loading import check_run_on_rig, load_rig, load_run
 from puncture_rt.config.rig import RigConfig
 from puncture_rt.config.run import RunConfig
 from puncture_rt.core.errors import ConfigError
 
-app = typer.Typer(help="Validate configuration files and print their schema.", no_args_is_help=True)
+app = typer.Typer(help="Validate configuration files and print their schema.", no_args_is_help=True,
+                  rich_markup_mode=HELP_MARKUP)
 
 
 class Kind(str, Enum):

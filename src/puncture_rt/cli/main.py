@@ -5,6 +5,7 @@ from __future__ import annotations
 import typer
 
 from puncture_rt.cli import analyze_cmd, config_cmd, replay_cmd
+from puncture_rt.cli._common import HELP_MARKUP
 from puncture_rt.cli.reproduce_cmd import reproduce_cmd
 from puncture_rt.cli.run_cmd import latency_test_cmd, run_cmd
 from puncture_rt.cli.identify_cmd import identify_cmd
@@ -19,6 +20,7 @@ app = typer.Typer(
     no_args_is_help=True,
     pretty_exceptions_enable=False,
     add_completion=False,
+    rich_markup_mode=HELP_MARKUP,
 )
 app.add_typer(config_cmd.app, name="config")
 app.add_typer(analyze_cmd.app, name="analyze")

@@ -10,13 +10,15 @@ from typing import Annotated, Any
 import typer
 from rich.markup import escape
 
-from puncture_rt.cli._common import (check_figure, check_output, err_console, handled, out_console, print_json,
+from puncture_rt.cli._common import (HELP_MARKUP, check_figure, check_output, err_console, handled, out_console,
+                                     print_json,
                                      progress_bar)
 
 #: files from this size on (about 100,000 samples) get a progress bar while they are read
 _BIG_BYTES = 8 << 20
 
-app = typer.Typer(help="Inspect, measure, plot, export and re-publish MCAP recordings.", no_args_is_help=True)
+app = typer.Typer(help="Inspect, measure, plot, export and re-publish MCAP recordings.", no_args_is_help=True,
+                  rich_markup_mode=HELP_MARKUP)
 
 FileArg = Annotated[Path, typer.Argument(help="An .mcap recording.")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print as JSON.")]

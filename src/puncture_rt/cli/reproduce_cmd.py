@@ -22,7 +22,7 @@ def reproduce_cmd(
 ) -> None:
     """Run the paper's Fig. 4, Tables I–II and Figs. 9–10 on the default and the stiff rig; write the report.
 
-    Writes ``docs/reproduction.md`` and ``docs/figures/*.png`` and refreshes the README's
+    Writes docs/reproduction.md and docs/figures/*.png and refreshes the README's
     demo-result block (only when every figure is run).
     """
     from puncture_rt.apps.reproduction import ReproduceOptions, reproduce

@@ -114,8 +114,8 @@ def run_cmd(
 
     SIGINT/SIGTERM stop it in order (stop ramp, finalized file). Exit code 4 after a fault.
     With --wait-for-start the service stays up ARMED until a remote operator sends
-    ``start`` (``puncture-rt telemetry`` commands), and after a fault until ``recover``;
-    a stop (Ctrl-C, SIGTERM or a remote ``stop``) ends it.
+    "start" (a Zenoh command, docs/telemetry.md), and after a fault until "recover";
+    a stop (Ctrl-C, SIGTERM or a remote "stop") ends it.
     """
     from puncture_rt.service.realtime import run
 

@@ -103,7 +103,7 @@ def simulate_cmd(
     """Run a scenario in lockstep on the simulated rig (deterministic for a seed) and summarize it.
 
     A supervisor fault is a result of the simulation: it is reported in the summary
-    (``final_state``, ``fault``) and the command still exits 0.
+    (final_state, fault) and the command still exits 0.
     """
     from puncture_rt.core.compile import jit
     from puncture_rt.run.clocks.lockstep import simulate, warm_up

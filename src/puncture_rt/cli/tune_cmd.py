@@ -62,7 +62,7 @@ def tune_cmd(
     m_measured: Annotated[float | None, typer.Option("--M", help="M = 1/(G·ωn²) from `identify`, V·s²/µm "
                                                      "(needed on a real rig; the sim is identified here).")] = None,
     set_: Annotated[list[str] | None, typer.Option("--set", help="Override a run field: key.path=value.")] = None,
-    out: Annotated[Path, typer.Option("--out", "-o", help="Gains patch to write (\\[gains], \\[impedance]).")]
+    out: Annotated[Path, typer.Option("--out", "-o", help="Gains patch to write ([gains], [impedance]).")]
     = Path("tuned.toml"),
     json_out: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
     force: Annotated[bool, typer.Option("--force", help="Overwrite an existing --out file (never an input).")]
