@@ -42,7 +42,7 @@ _SPECS = {
     "day_and_more": "duration_s = 90000",            # 22: a 25 h simulation
     "bool_seed": "seeds = [true]",                   # 22: ran as seed 1
     "big_seed": "seeds = [9223372036854775808]",
-    "huge_grid": "\n".join(f'[params."gains.{k}"]\nmin = 1.0\nmax = 2.0\nsteps = 10000' for k in ("k1", "k2", "rho")),
+    "huge_grid": "\n".join(f'[params."gains.{k}"]\nmin = 1.0\nmax = 2.0\nsteps = 10000' for k in ("k1", "k2", "k3")),
     "string_ratio": '[params."gains.M_tilde_over_M"]\nvalues = ["x"]',  # 22: ValueError
     "too_many_samples": 'sampling = "random"\nsamples = 1000000\n[params."gains.k1"]\nmin = 1.0\nmax = 2.0',
 }
