@@ -387,6 +387,24 @@ def _command_lines(draw: st.DrawFn) -> tuple[str, list[str]]:
     return name, args
 
 
+_DURATION_OPTIONS = {"--duration", "--timeout"}
+
+
+def _accepted_numbers_keep_the_rules(args: list[str]) -> None:
+    """A command that got to its work took only numbers of the number policy: finite, durations ≤ 24 h, int64."""
+    for opt, value in zip(args, args[1:]):
+        if not opt.startswith("-"):
+            continue
+        try:
+            x = float(value)
+        except ValueError:
+            continue  # not a number (a name, a path): other checks
+        assert math.isfinite(x), (args, opt, value)
+        assert abs(x) <= 2**63, (args, opt, value)
+        if opt in _DURATION_OPTIONS:
+            assert 0 < x <= 86_400, (args, opt, value)
+
+
 def _tree(folder: Path) -> dict[str, tuple[int, int, int]]:
     out = {}
     for p in sorted(folder.rglob("*")):
@@ -436,6 +454,7 @@ def test_every_command_with_random_options(line: tuple[str, list[str]], workdir:
         raise AssertionError(f"{args}: uncaught {res.exception!r}") from res.exception
     assert "Traceback" not in res.output, (args, res.output)
     if accepted:
+        _accepted_numbers_keep_the_rules(args)
         return
     assert res.exit_code in DOCUMENTED, (args, res.exit_code, res.output)
     if res.exit_code != 0:
@@ -502,11 +521,15 @@ def test_sweep_files(tmp_path: Path, text: str) -> None:
     assert _tree(tmp_path) == before
     if res.exit_code == 2:
         assert str(spec) in res.output, res.output
-    else:
+    else:  # an accepted sweep keeps the number policy
         info = json.loads(res.stdout)
         from puncture_rt.apps.sweep.spec import load_spec
 
-        assert 1 <= info["runs"] <= load_spec(spec).max_runs
+        sp = load_spec(spec)
+        assert 1 <= info["runs"] <= sp.max_runs
+        assert sp.duration_s is None or 0 < sp.duration_s <= 86_400, text
+        seeds = sp.seed_list
+        assert all(type(x) is int and 0 <= x < 2**63 for x in seeds), text
 
 
 # --------------------------------------------------------------------------- recordings of other tools
