@@ -33,21 +33,24 @@ from puncture_rt.config.loading import load_rig, resolve  # noqa: E402
 from puncture_rt.config.rig import RigConfig  # noqa: E402
 from puncture_rt.errors import DaqError, DaqNotFoundError, HardwareError, PunctureError  # noqa: E402
 from puncture_rt.hal.base import AnalogIn, Status  # noqa: E402
+from puncture_rt.hal import _nidaq_c as C  # noqa: E402
+from puncture_rt.hal import nidaq as nidaq_mod  # noqa: E402
 from puncture_rt.hal.nidaq import NidaqBackend, channel_map, channel_path  # noqa: E402
 from puncture_rt.hal.rig import make_rig  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 EXAMPLE = REPO / "hal" / "nidaq-example.toml"
 AO = "Dev1/ao0"
-RT_CONV_LATE, RT_WAIT_MODE, RT_REPORT_MISSED = 0x22EE, 0x22EF, 0x2319
+RT_CONV_LATE, RT_WAIT_MODE, RT_REPORT_MISSED, RT_WARMUP = 0x22EE, 0x22EF, 0x2319, 0x22ED
 
 
 @pytest.fixture
-def stub() -> Iterator[StubLib]:
+def stub(monkeypatch: pytest.MonkeyPatch) -> Iterator[StubLib]:
     lib = StubLib()
+    monkeypatch.setattr(nidaq_mod, "host_clock_ns", lib.clock_ns)  # the backend's host clock: virtual time
     with installed(lib):
         yield lib
-    assert lib.violations == [], lib.violations  # no call broke a NIDAQmx.h prototype
+    assert lib.violations == [], lib.violations  # no call broke a NIDAQmx.h prototype or NI's enums
 
 
 def _rig(**nidaq: Any) -> RigConfig:
@@ -57,10 +60,14 @@ def _rig(**nidaq: Any) -> RigConfig:
     return rig
 
 
-def _failsafe_rig(timeout_s: float = 0.05) -> RigConfig:
-    from puncture_rt.config.rig import Failsafe
+FS_LINE, HB_LINE = "Dev1/port1/line0", "Dev1/port1/line1"
 
-    return _rig(failsafe=Failsafe(line="port0/line1", enable_level="high", watchdog_timeout_s=timeout_s))
+
+def _failsafe_rig(timeout_s: float = 0.05, heartbeat: bool = False) -> RigConfig:
+    from puncture_rt.config.rig import Failsafe, Heartbeat
+
+    return _rig(failsafe=Failsafe(line="port1/line0", enable_level="high", watchdog_timeout_s=timeout_s),
+                heartbeat=Heartbeat(line="port1/line1", timeout_s=0.001) if heartbeat else None)
 
 
 def _task(stub: StubLib, name: str) -> Any:
@@ -82,8 +89,9 @@ def test_example_rig_channel_map() -> None:
     rig = load_rig(EXAMPLE)
     assert rig.backend.value == "nidaq" and rig.nidaq.failsafe is None  # off unless configured
     assert channel_map(rig) == {"force": "Dev1/ai0", "position": "Dev1/ai1", "command": "Dev1/ao0",
-                                "position_alarm": "Dev1/port0/line0", "failsafe": None}
-    assert channel_map(_failsafe_rig())["failsafe"] == "Dev1/port0/line1"
+                                "position_alarm": "Dev1/port0/line0", "failsafe": None, "heartbeat": None}
+    assert channel_map(_failsafe_rig(heartbeat=True))["failsafe"] == FS_LINE
+    assert channel_map(_failsafe_rig(heartbeat=True))["heartbeat"] == HB_LINE
 
 
 def test_missing_package_is_one_hardware_error(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -173,8 +181,12 @@ def test_open_configures_hwtsp_real_time_and_writes_safe_before_start(stub: Stub
     ai, ao, di = (_task(stub, n) for n in ("puncture-rt-ai", "puncture-rt-ao", "puncture-rt-di"))
     assert ai.chans == ["Dev1/ai0", "Dev1/ai1"] and ai.config == [(10106, -10.0, 10.0)] * 2  # DIFF, ±10 V
     assert ai.mode == ao.mode == 12522 and ai.rate == 10_000.0 and be.accepted_rate_hz == 10_000.0
-    assert ai.rt == {RT_CONV_LATE: 1, RT_REPORT_MISSED: 1, RT_WAIT_MODE: 12523}
+    # no ReportMissedSamp (it does not affect the wait); warm-up set explicitly; WaitMode3
+    assert ai.rt == {RT_CONV_LATE: 1, RT_WARMUP: 0, RT_WAIT_MODE: 12523}
+    assert ai.conv_rate == 250_000.0 == be.conv_rate_hz  # the device's fastest convert clock
     assert ao.source == "/Dev1/ai/SampleClock" and ao.rt.get(RT_CONV_LATE) == 1
+    # AO min/max = the amplifier's commandable interval / gain: [-20, 150] V / 15
+    assert ao.limits == pytest.approx((-20.0 / 15.0, 10.0)) == (be.ao_min_V, be.ao_max_V)
     assert ai.committed and ao.committed
     assert not ai.started and not ao.started and di.started  # the clock starts at the first tick
     assert ao.pending == be.safe_V == 0.0  # written before start, output at the first edge
@@ -183,12 +195,44 @@ def test_open_configures_hwtsp_real_time_and_writes_safe_before_start(stub: Stub
     assert stub.tasks == {} and stub.ao == {AO: 0.0}  # closing without a tick: the backstop wrote safe
 
 
-@pytest.mark.parametrize("mode,value", [("poll", 12524), ("yield", 12525), ("sleep", 12547)])
+@pytest.mark.parametrize("mode,value", [("wait_for_interrupt", 12523), ("poll", 12524)])
 def test_wait_mode_reaches_daqmx(stub: StubLib, mode: str, value: int) -> None:
     be = NidaqBackend(_rig(wait_mode=mode))
     be.open()
     assert _task(stub, "puncture-rt-ai").rt[RT_WAIT_MODE] == value
     be.close()
+
+
+def test_wait_modes_are_exactly_nis_enum() -> None:
+    """The offered modes are WaitMode3 from NI's metadata, the stub's copy of it and nidaqmx's own."""
+    from nidaq_stub import NI_ENUMS
+
+    assert set(C.WAIT_MODE_VALUE.values()) == NI_ENUMS["WaitMode3"] == {12523, 12524}
+    assert {m.value for m in nidaqmx.constants.WaitMode} >= NI_ENUMS["WaitMode3"]
+
+
+@pytest.mark.parametrize("mode", ["yield", "sleep"])
+def test_wait_modes_outside_waitmode3_are_refused_in_the_rig_file(tmp_path: Path, mode: str) -> None:
+    from puncture_rt.errors import ConfigError
+
+    text = EXAMPLE.read_text().replace('wait_mode = "wait_for_interrupt"', f'wait_mode = "{mode}"')
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_rig(bad)
+    assert "wait_mode" in str(err.value) and err.value.exit_code == 2
+
+
+def test_stub_refuses_a_wait_mode_outside_waitmode3(stub: StubLib, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The old value 12525 ("yield") is what a real driver refuses with -200077 at open."""
+    from puncture_rt.config.rig import WaitMode
+
+    monkeypatch.setitem(C.WAIT_MODE_VALUE, WaitMode.POLL, 12525)
+    with pytest.raises(DaqError) as err:
+        NidaqBackend(_rig(wait_mode="poll")).open()
+    assert err.value.code == -200077 and "task puncture-rt-ai" in str(err.value)
+    assert stub.violations and "WaitMode3" in stub.violations[-1]
+    stub.violations.clear()
 
 
 def test_missing_device_is_one_line() -> None:
@@ -218,7 +262,9 @@ def test_open_error_keeps_the_status_code_and_closes_everything(stub: StubLib) -
     stub.fail_next("DAQmxCreateAOVoltageChan", -200170)
     with pytest.raises(DaqError) as err:
         NidaqBackend(load_rig(EXAMPLE)).open()
-    assert err.value.code == -200170 and str(err.value).startswith("nidaq backend: DAQmx -200170: ")
+    assert err.value.code == -200170
+    assert str(err.value).startswith("nidaq backend: DAQmx -200170 (device Dev1, task puncture-rt-ao, "
+                                     "channel Dev1/ao0): ")
     assert "\n" not in str(err.value) and err.value.exit_code == 3
     assert stub.tasks == {}
 
@@ -284,20 +330,58 @@ def test_cycle_read_write_and_what_the_amplifier_sees(stub: StubLib) -> None:
     assert stub.ao[AO] == 0.0 and stub.tasks == {}
 
 
-def test_late_and_missed_clocks_are_counted_not_errors(stub: StubLib) -> None:
-    be = NidaqBackend(load_rig(EXAMPLE))
-    be.open()
-    stub.late(3, 1)   # the wait for edge 3 finds 1 edge passed
-    stub.late(7, 4)   # later, 4 edges lost (DAQmx -209803 without the real-time properties)
+def _check_missed_clocks(stub: StubLib, be: NidaqBackend) -> None:
+    """Late waits counted from isLate and the host clock; the first wait is the baseline."""
+    stub.late(3, 1, late_by_s=5e-6)  # one edge lost, called 5 µs after the next: only isLate tells
+    stub.late(6, 4)                  # 4 edges lost, called 25 µs after: the host clock counts 4
+    stub.late(8, 40)                 # a 4 ms stall
     missed = []
-    for _ in range(6):
+    for _ in range(8):
         assert be.wait_sample() is Status.OK
         missed.append(be.missed_clocks)
-    assert missed == [0, 0, 1, 0, 0, 4]
-    assert be.late_cycles == 2 and be.missed_clocks_total == 5 and stub.edge == 11
-    # without ConvertLateErrorsToWarnings DAQmx returns the error code: still a late clock, not ERROR
-    stub.fail_next("DAQmxWaitForNextSampleClock", -209803)
-    assert be.wait_sample() is Status.OK and be.missed_clocks >= 1 and be.late_cycles == 3
+    assert missed == [0, 0, 1, 0, 0, 4, 0, 40]
+    assert be.late_cycles == 3 and be.missed_clocks_total == 45
+
+
+@pytest.mark.parametrize("late_status", ["silent", "warning"])
+def test_late_and_missed_clocks_are_counted_not_errors(monkeypatch: pytest.MonkeyPatch, late_status: str) -> None:
+    lib = StubLib(late_status=late_status)  # what a late wait returns is a bench question: both
+    monkeypatch.setattr(nidaq_mod, "host_clock_ns", lib.clock_ns)
+    with installed(lib):
+        be = NidaqBackend(load_rig(EXAMPLE))
+        be.open()
+        _check_missed_clocks(lib, be)
+        # without ConvertLateErrorsToWarnings DAQmx returns the error code: still a late clock, not ERROR
+        lib.fail_next("DAQmxWaitForNextSampleClock", -209803)
+        assert be.wait_sample() is Status.OK and be.missed_clocks >= 1 and be.late_cycles == 4
+        be.close()
+    assert lib.violations == []
+
+
+def test_first_wait_is_the_baseline_not_a_burst_of_misses(stub: StubLib) -> None:
+    """AI start to the first wait takes time (start cost, the watchdog start): not counted as missed."""
+    stub.start_cost_s = 2e-3  # 20 periods pass while the tasks start
+    be = NidaqBackend(_failsafe_rig())
+    be.open()
+    assert be.activate() is Status.OK
+    assert stub.edge >= 20
+    assert be.wait_sample() is Status.OK and be.missed_clocks == 0
+    for _ in range(200):
+        assert be.wait_sample() is Status.OK and be.missed_clocks == 0
+    be.close()
+
+
+def test_warmup_is_set_and_the_host_clock_sees_what_it_hides(stub: StubLib) -> None:
+    """DAQmx hides lateness for NumOfWarmupIters waits (100 by default): the host clock does not."""
+    be = NidaqBackend(_rig(warmup_iters=100))
+    be.open()
+    assert _task(stub, "puncture-rt-ai").rt[RT_WARMUP] == 100
+    stub.late(50, 30)  # inside DAQmx's warm-up: isLate stays False
+    got = []
+    for _ in range(60):
+        assert be.wait_sample() is Status.OK
+        got.append(be.missed_clocks)
+    assert got[49] == 30 and sum(got) == 30  # counted once, where it happened, not dumped later
     be.close()
 
 
@@ -344,34 +428,113 @@ def test_close_writes_safe_then_closes_ao_then_ai_then_backstop(stub: StubLib) -
     assert stub.tasks == {}
 
 
+def _check_failsafe_holds(stub: StubLib, be: NidaqBackend, ticks: int = 2000) -> None:
+    """``ticks`` on-time ticks (0.2 s, 4x the watchdog timeout): the watchdog never expires."""
+    for _ in range(ticks):
+        assert be.wait_sample() is Status.OK
+        assert be.write(0.4) is Status.OK
+    assert stub.lines[FS_LINE] is True and not stub.expired and be.fault_check == ""
+
+
 def test_failsafe_line_and_watchdog(stub: StubLib) -> None:
-    line = "Dev1/port0/line1"
     be = NidaqBackend(_failsafe_rig(timeout_s=0.05))
     be.open()
     wdt = _task(stub, "puncture-rt-watchdog")
-    assert wdt.wdt_states == {line: 10214} and wdt.wdt_timeout_s == 0.05  # expires to LOW (inhibit)
-    assert stub.lines == {line: False} and not wdt.started  # inhibited until the loop starts
-    for _ in range(2000):  # 0.2 s of ticks, 4x the timeout: the loop keeps resetting it
-        assert be.wait_sample() is Status.OK
-        be.write(0.4)
-    assert stub.lines[line] is True and not stub.expired
+    assert wdt.wdt_states == {FS_LINE: 10214} and wdt.wdt_timeout_s == 0.05  # expires to LOW (inhibit)
+    assert stub.lines == {FS_LINE: False} and not wdt.started  # inhibited until the loop starts
+    _check_failsafe_holds(stub, be)
     be.close()
-    assert stub.lines[line] is False and stub.ao[AO] == 0.0
+    assert stub.lines[FS_LINE] is False and stub.ao[AO] == 0.0
+    assert not be.watchdog_cleared and be.notes() == []
 
 
-def test_failsafe_inhibits_the_amplifier_when_the_process_dies(stub: StubLib) -> None:
-    line = "Dev1/port0/line1"
-    be = NidaqBackend(_failsafe_rig(timeout_s=0.05))
+def test_watchdog_expiry_mid_run_is_an_immediate_fault(stub: StubLib) -> None:
+    """A stall past the watchdog's timeout: the device inhibits, and the very next tick is ERROR."""
+    be = NidaqBackend(_failsafe_rig(timeout_s=0.001))  # 10 periods
     be.open()
+    stub.late(100, 15)  # 1.5 ms stall: below the 20-deadline trip, past the watchdog
+    for _ in range(99):
+        assert be.wait_sample() is Status.OK and be.write(0.4) is Status.OK
+    assert be.wait_sample() is Status.ERROR  # the stalled wait: the watchdog expired
+    assert stub.expired and stub.lines[FS_LINE] is False
+    assert be.fault_check == "watchdog_expired" and "watchdog_timeout_s" in be.fault_hint
+    assert be.write(0.0) is Status.ERROR and stub.ao_log  # the write is made (safe), the status says fault
+    assert be.wait_sample() is Status.ERROR  # and stays so: never a silent recovery
+    assert any("expired" in n for n in be.notes())
+    be.close()
+
+
+def test_an_expired_watchdog_left_by_a_previous_run_is_cleared_at_open(stub: StubLib) -> None:
+    be = NidaqBackend(_failsafe_rig(timeout_s=0.001))
+    be.open()
+    for _ in range(10):
+        be.wait_sample()
+    stub.kill(driver_cleans_up=False)
+    stub.advance(0.01)
+    assert stub.expired
+    stub.tasks.clear()  # the dead process's handles are gone; the device stays expired
+    stub.killed = False
+    be2 = NidaqBackend(_failsafe_rig())
+    be2.open()  # without the clear, the inhibit write would fail with -200678
+    assert be2.watchdog_cleared and not stub.expired
+    assert be2.notes() and "had expired" in be2.notes()[0]
+    _check_failsafe_holds(stub, be2, ticks=100)
+    be2.close()
+
+
+@pytest.mark.parametrize("driver_cleans_up", [False, True])
+def test_what_holds_the_piezo_after_kill_9(stub: StubLib, driver_cleans_up: bool) -> None:
+    """kill -9 mid-run, both ways the driver may handle it. The DAQmx watchdog alone protects
+    only when the tasks survive; the heartbeat's monostable protects either way."""
+    from nidaq_stub import Monostable
+
+    be = NidaqBackend(_failsafe_rig(timeout_s=0.05, heartbeat=True))
+    be.open()
+    mono = Monostable(stub, HB_LINE, timeout_s=0.001)
     for _ in range(100):
         be.wait_sample()
         be.write(0.9)
+        assert mono.output()  # toggled every tick: the monostable holds the amplifier allowed
     be.wait_sample()
-    assert stub.lines[line] is True and stub.ao[AO] == 0.9
-    stub.advance(0.06)  # the process is killed: nobody calls, the clock and the watchdog go on
-    assert stub.expired and stub.lines[line] is False  # the device inhibited the amplifier by itself
-    assert stub.ao[AO] == 0.9  # ... while the AO still holds the last command: why the line is needed
+    assert stub.lines[FS_LINE] is True and stub.ao[AO] == 0.9
+    stub.kill(driver_cleans_up=driver_cleans_up)
+    stub.advance(0.06)  # nobody calls; the clock (if its task survived) and the watchdog go on
+    assert stub.ao[AO] == 0.9  # the AO holds the last command either way: why the lines are needed
+    watchdog_inhibited = stub.lines[FS_LINE] is False
+    assert watchdog_inhibited is (not driver_cleans_up)  # cleared tasks: the watchdog went with them
+    assert not mono.output()  # the heartbeat stopped: the amplifier is inhibited in both cases
     be.close()
+
+
+def test_heartbeat_toggles_every_tick(stub: StubLib) -> None:
+    be = NidaqBackend(_failsafe_rig(heartbeat=True))
+    be.open()
+    assert _task(stub, "puncture-rt-watchdog").wdt_states == {FS_LINE: 10214, HB_LINE: 10214}
+    n0 = len([1 for _, ch, _ in stub.line_log if ch == HB_LINE])
+    for _ in range(50):
+        assert be.wait_sample() is Status.OK
+    toggles = [v for _, ch, v in stub.line_log if ch == HB_LINE][n0:]
+    assert len(toggles) == 50 and toggles[:4] == [True, False, True, False]
+    be.close()
+
+
+def test_heartbeat_period_must_cover_two_ticks(stub: StubLib) -> None:
+    from puncture_rt.config.rig import Heartbeat
+
+    with pytest.raises(HardwareError, match=r"heartbeat.timeout_s = 0.0001 s is under two loop periods"):
+        NidaqBackend(_rig(heartbeat=Heartbeat(line="port1/line1", timeout_s=1e-4))).open()
+    assert stub.tasks == {}
+
+
+def test_enable_level_low_needs_an_external_pullup() -> None:
+    from pydantic import ValidationError
+
+    from puncture_rt.config.rig import Failsafe
+
+    with pytest.raises(ValidationError, match="external pull-up"):
+        Failsafe(line="port1/line0", enable_level="low")
+    fs = Failsafe(line="port1/line0", enable_level="low", external_pullup=True)
+    assert fs.enable_level == "low"
 
 
 # ---------------------------------------------------------------- the whole `run` path
@@ -402,7 +565,7 @@ def test_run_on_the_example_rig_late_clock_then_missed_clocks_trip_the_watchdog(
     assert s["fault"]["value"] == 30.0
     assert s["timing"]["missed_periods"] == 31 and s["timing"]["late_ticks"] == 2
     assert s["timing"]["pace_errors"] == 0
-    assert s["fault"]["t_ns"] == 3029 * 100_000  # hardware time: edge 3030 is tick time 3029 periods
+    assert s["fault"]["t_ns"] == 3030 * 100_000  # hardware time: wait 3000 is k = 2999 + 1 + 30 periods
     log = _ao_values(stub)
     running = [v for e, v in log if 600 < e < 3000]
     assert running and max(abs(v) for v in running) > 0.0  # the controller did drive the amplifier
@@ -556,4 +719,4 @@ def test_the_example_failsafe_block_is_valid_when_uncommented(tmp_path: Path) ->
     rig = load_rig(rig_file)
     assert rig.nidaq.failsafe is not None
     assert (rig.nidaq.failsafe.line, rig.nidaq.failsafe.enable_level, rig.nidaq.failsafe.watchdog_timeout_s) == \
-        ("port0/line1", "high", 0.05)
+        ("port1/line0", "high", 0.05)

@@ -70,11 +70,21 @@ class DaqError(HardwareError):
         What failed, one line.
     code
         DAQmx status code (negative: error), or None when no DAQmx call failed.
+    device, task, channel
+        Where it failed (NI device, DAQmx task name, physical channel); "" when not known.
     """
 
-    def __init__(self, *, backend: str, reason: str, code: int | None = None) -> None:
+    def __init__(self, *, backend: str, reason: str, code: int | None = None, device: str = "",
+                 task: str = "", channel: str = "") -> None:
         self.code = code
-        super().__init__(backend=backend, reason=f"DAQmx {code}: {reason}" if code is not None else reason)
+        self.device = device
+        self.task = task
+        self.channel = channel
+        where = ", ".join(f"{k} {v}" for k, v in (("device", device), ("task", task), ("channel", channel)) if v)
+        head = f"DAQmx {code}" if code is not None else ""
+        if where:
+            head = f"{head} ({where})" if head else f"{where}"
+        super().__init__(backend=backend, reason=f"{head}: {reason}" if head else reason)
 
 
 class DaqNotFoundError(DaqError):

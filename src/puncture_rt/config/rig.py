@@ -48,28 +48,61 @@ class Channels(Model):
 
 
 class WaitMode(str, Enum):
-    """How DAQmx waits for the next sample clock (``DAQmx_RealTime_WaitForNextSampClkWaitMode``)."""
+    """How DAQmx waits for the next sample clock (``DAQmx_RealTime_WaitForNextSampClkWaitMode``).
+
+    The attribute takes NI's enum ``WaitMode3`` only (WAIT_FOR_INTERRUPT 12523, POLL 12524,
+    from nidaqmx-python's codegen metadata); ``yield``/``sleep`` belong to other DAQmx wait
+    attributes and are refused by the driver here (-200077), so they are not offered.
+    """
 
     WAIT_FOR_INTERRUPT = "wait_for_interrupt"  # sleeps until the clock's interrupt: least CPU, more latency
     POLL = "poll"                              # spins on the device: lowest latency, one core busy
-    YIELD = "yield"                            # spins but yields to other threads
-    SLEEP = "sleep"                            # checks once per the driver's sleep time
 
 
 class Failsafe(Model):
     """Digital fail-safe line into the amplifier's enable/inhibit input, held by a DAQmx watchdog.
 
     While the loop runs, the line sits at ``enable_level``. The device's watchdog timer is
-    reset from the loop; if the process dies, hangs or is killed, the timer expires after
+    reset every tick; if the process hangs or the host stalls, the timer expires after
     ``watchdog_timeout_s`` and the device drives the line to the other level (amplifier
-    inhibited). X-series watchdogs cover DIO/PFI lines only, not AO: without this line a
-    killed process leaves the last AO voltage on the amplifier.
+    inhibited), and the run faults ``watchdog_expired``. This layer depends on the driver:
+    if the driver clears a killed process's tasks, the watchdog goes with them (see
+    :class:`Heartbeat` for the layer that does not). X-series watchdogs cover DIO/PFI lines
+    only, not AO.
+
+    ``enable_level = "low"`` is refused unless ``external_pullup`` says a pull-up resistor
+    holds the line high (inhibit) while nothing drives it: X-series lines power up
+    high-impedance with weak pull-downs, so an undriven active-low line reads "enabled".
     """
 
     line: str = Field(description="digital output line wired to the amplifier's enable input, e.g. 'port0/line1'")
     enable_level: Literal["high", "low"] = Field("high", description="level that enables the amplifier")
+    external_pullup: bool = Field(False, description="an external pull-up holds the line high when undriven "
+                                                     "(required for enable_level = 'low')")
     watchdog_timeout_s: float = Field(0.05, gt=0.0, le=10.0,
-                                      description="watchdog expiration time, s (the loop resets it every few ms)")
+                                      description="watchdog expiration time, s (the loop resets it every tick)")
+
+    @model_validator(mode="after")
+    def _undriven_is_inhibit(self) -> "Failsafe":
+        if self.enable_level == "low" and not self.external_pullup:
+            raise ValueError("enable_level = 'low' enables the amplifier on an undriven line (X-series lines "
+                             "power up with weak pull-downs); wire an external pull-up and set "
+                             "external_pullup = true, or use an active-high enable input")
+        return self
+
+
+class Heartbeat(Model):
+    """A DO line the loop toggles every tick, into an external retriggerable monostable or watchdog.
+
+    The external circuit (docs/realtime.md, "Hardware heartbeat") inhibits the amplifier
+    when the toggling stops for ``timeout_s``: after a kill, a host hang, a driver that
+    cleared the tasks, a cable pulled or the DAQ losing power. It depends on no software.
+    """
+
+    line: str = Field(description="digital output line into the monostable's trigger input, e.g. 'port0/line2'")
+    timeout_s: float = Field(0.001, gt=0.0, le=1.0,
+                             description="the monostable's period (its RC), s: documents the wiring, "
+                                         "checked against the loop period at open")
 
 
 class NidaqOptions(Model):
@@ -77,7 +110,13 @@ class NidaqOptions(Model):
 
     wait_mode: WaitMode = Field(WaitMode.WAIT_FOR_INTERRUPT, description="DAQmx wait-for-next-sample-clock mode")
     timeout_s: float = Field(0.01, gt=0.0, le=10.0, description="timeout of each per-cycle wait/read/write, s")
+    warmup_iters: int = Field(0, ge=0, le=100_000,
+                              description="DAQmx NumOfWarmupIters: waits whose lateness DAQmx hides (its own "
+                                          "default is 100); the loop counts missed clocks from its host "
+                                          "clock either way")
     failsafe: Failsafe | None = Field(None, description="watchdog-held enable line (off unless configured)")
+    heartbeat: Heartbeat | None = Field(None, description="DO line toggled every tick into an external "
+                                                          "monostable (off unless configured)")
 
 
 class ForceSensor(Model):

@@ -17,15 +17,22 @@ from typing import Any
 
 from puncture_rt.config.rig import WaitMode
 
-# NIDAQmx.h attribute ids and values for the calls nidaqmx-python does not wrap.
-RT_CONV_LATE_ERRORS_TO_WARNINGS = 0x22EE
-RT_WAIT_FOR_NEXT_SAMP_CLK_WAIT_MODE = 0x22EF
-RT_REPORT_MISSED_SAMP = 0x2319
-WAIT_MODE_VALUE = {WaitMode.WAIT_FOR_INTERRUPT: 12523, WaitMode.POLL: 12524, WaitMode.YIELD: 12525,
-                   WaitMode.SLEEP: 12547}
+# Attribute ids and enum values, from NI's code-generation metadata in nidaqmx-python
+# (src/codegen/metadata/attributes.py and enums.py, commit cbba5023): RealTime group and
+# the enums the attributes declare. Only these values are valid; DAQmx refuses any other
+# with -200077 at open.
+RT_NUM_OF_WARMUP_ITERS = 0x22ED            # uInt32
+RT_CONV_LATE_ERRORS_TO_WARNINGS = 0x22EE   # bool32
+RT_WAIT_FOR_NEXT_SAMP_CLK_WAIT_MODE = 0x22EF  # int32, enum WaitMode3
+#: enum WaitMode3 (the wait-mode attribute's enum): WAIT_FOR_INTERRUPT, POLL, nothing else
+WAIT_MODE_VALUE = {WaitMode.WAIT_FOR_INTERRUPT: 12523, WaitMode.POLL: 12524}
 #: DAQmx "missed sample clock" status: 209802 (warning, after conversion), −209802/−209803 (errors)
 LATE_CODES = frozenset({209802, -209802, -209803})
-HWTSP = 12522  # DAQmx_Val_HWTimedSinglePoint
+HWTSP = 12522  # AcquisitionType.HW_TIMED_SINGLE_POINT
+#: enum InputTermCfg (AI terminal configuration): RSE, NRSE, DIFF, PSEUDO_DIFF
+TERM_RSE, TERM_NRSE, TERM_DIFF, TERM_PSEUDO_DIFF = 10083, 10078, 10106, 12529
+#: ProductCategory values the backend names
+CATEGORY_X_SERIES, CATEGORY_M_SERIES, CATEGORY_USB = 15858, 14643, 14646
 
 # our own lock: nidaqmx names the per-function one ``arglock`` (1.0) or ``arg_lock`` (1.7)
 _ARGTYPES_LOCK = threading.Lock()

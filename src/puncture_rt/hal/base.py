@@ -77,10 +77,19 @@ class DaqBackend(ABC):
     missed_clocks
         Sample clocks that passed unserved before the edge the last :meth:`wait_sample`
         returned on (0 when on time); the clock turns them into missed periods.
+    fault_check
+        A hard fault the backend detected (e.g. ``watchdog_expired``), "" when none: its
+        ``write`` then returns ERROR and the loop trips this check instead of
+        ``hal_write_error``.
     """
 
     hardware_paced: bool = False
     missed_clocks: int = 0
+    fault_check: str = ""
+
+    def notes(self) -> list[str]:
+        """Lines for the run summary's ``notes`` (what the operator should know; none by default)."""
+        return []
 
     @abstractmethod
     def open(self) -> None:

@@ -489,7 +489,8 @@ class LoopBody:
         if running:
             self.ctl.applied(applied)
         if wst is not Status.OK and (running or state is State.STOPPING or state is State.ARMED):
-            self._trip(Fault("hal_write_error", float(wst), 0.0, t_ns, seq))
+            check = getattr(getattr(self._hw, "backend", None), "fault_check", "") or "hal_write_error"
+            self._trip(Fault(check, float(wst), 0.0, t_ns, seq))  # the backend may name the cause
             state = State.FAULT
             self.u_V = self.safe_V
             # the safe write is checked and recorded: this tick's sample shows what it left

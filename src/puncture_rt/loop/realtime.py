@@ -228,6 +228,7 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
                                      period_ns, arm_s, rt, require_rt, install_signals, wait_for_start)
         core = run_obj.summary(controller=name, scenario=run_cfg.scenario.name, rig=cfg.rig.name,
                                samples_recorded=ring.written, out=str(path) if path else None)
+        notes += rig.backend.notes()  # e.g. a cleared watchdog expiration, a fault's hint
         report.update({"backend": cfg.rig.backend.value, "notes": notes, "telemetry": ready.get("telemetry"),
                        "start_time_ns": t0_wall})
         final = _finish({**core.to_dict(), **report}, ring, proc, conn)
