@@ -618,6 +618,22 @@ def test_run_exception_out_of_the_loop_leaves_the_amplifier_safe(stub: StubLib, 
     _check_amplifier(stub, arm_edges=500)
 
 
+def test_run_watchdog_expiry_is_a_watchdog_expired_fault_with_a_hint(stub: StubLib, tmp_path: Path) -> None:
+    text = EXAMPLE.read_text().replace("# [nidaq.failsafe]\n# line", "[nidaq.failsafe]\nline").replace(
+        "# enable_level", "enable_level").replace("# watchdog_timeout_s = 0.05", "watchdog_timeout_s = 0.001")
+    rig_file = tmp_path / "fs.toml"
+    rig_file.write_text(text)
+    cfg = resolve(str(REPO / "configs" / "paper-cosine.toml"), rig_path=str(rig_file),
+                  overrides=["telemetry.enabled=false"])
+    assert cfg.rig.nidaq.failsafe is not None and cfg.rig.nidaq.failsafe.watchdog_timeout_s == 0.001
+    stub.late(3000, 15)  # 1.5 ms: under the 20-deadline trip, past the 1 ms watchdog
+    s = _run_run(cfg, tmp_path / "w.mcap", 1.0)
+    assert s["final_state"] == "fault" and s["fault"]["check"] == "watchdog_expired"
+    assert any("watchdog_timeout_s" in n for n in s["notes"])
+    assert stub.lines[FS_LINE] is False
+    _check_amplifier(stub, arm_edges=500)
+
+
 def _run_run(cfg: Any, out: Path, duration_s: float) -> dict[str, Any]:
     from puncture_rt.loop.realtime import run
 
@@ -720,3 +736,142 @@ def test_the_example_failsafe_block_is_valid_when_uncommented(tmp_path: Path) ->
     assert rig.nidaq.failsafe is not None
     assert (rig.nidaq.failsafe.line, rig.nidaq.failsafe.enable_level, rig.nidaq.failsafe.watchdog_timeout_s) == \
         ("port1/line0", "high", 0.05)
+
+
+# ---------------------------------------------------------------- mutation tests
+# Each applies one plausible bug to the backend and shows the checks above catch it (the
+# review's suite missed the first, the second and a loader swap). A mutation that the
+# checks did not catch would make its test fail.
+def _first_edges(stub: StubLib, be: NidaqBackend) -> None:
+    """The check of the start order: the safe value reaches the amplifier at the first AI edge."""
+    be.open()
+    assert be.wait_sample() is Status.OK
+    assert stub.ao_log[:1] == [(1, AO, 0.0)], stub.ao_log
+
+
+def test_start_order_check_passes_on_the_backend(stub: StubLib) -> None:
+    be = NidaqBackend(load_rig(EXAMPLE))
+    _first_edges(stub, be)
+    be.close()
+
+
+def test_mutation_ai_started_before_ao_is_caught(stub: StubLib, monkeypatch: pytest.MonkeyPatch) -> None:
+    be = NidaqBackend(load_rig(EXAMPLE))
+    orig_open = be.open
+
+    class Started:  # a task whose start() is replaced (nidaqmx.Task has __slots__)
+        def __init__(self, task: Any, start: Any) -> None:
+            self._task, self.start = task, start
+
+        def __getattr__(self, name: str) -> Any:
+            return getattr(self._task, name)
+
+    def open_then_swap() -> None:
+        orig_open()
+        ai, ao = be._ai, be._ao
+        be._ao = Started(ao, lambda: (ai.start(), ao.start()))  # called first: starts AI, then AO
+        be._ai = Started(ai, lambda: None)
+
+    monkeypatch.setattr(be, "open", open_then_swap)
+    with pytest.raises(AssertionError):
+        _first_edges(stub, be)  # the AO missed the edge that passed while it started
+    be.close()
+
+
+def test_mutation_is_late_ignored_is_caught(stub: StubLib, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(C.ClockWait, "is_late", property(lambda self: False))
+    be = NidaqBackend(load_rig(EXAMPLE))
+    be.open()
+    with pytest.raises(AssertionError):
+        _check_missed_clocks(stub, be)  # the one-edge miss only isLate reports goes uncounted
+    be.close()
+
+
+def test_mutation_watchdog_never_reset_is_caught(stub: StubLib, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(nidaqmx.system.WatchdogTask, "reset_timer", lambda self: None)
+    be = NidaqBackend(_failsafe_rig(timeout_s=0.05))
+    be.open()
+    with pytest.raises(AssertionError):
+        _check_failsafe_holds(stub, be)
+    be.close()
+
+
+@pytest.mark.parametrize("wrong", ["cdll", "float_timeout", "int_is_late"])
+def test_mutation_wrong_wait_prototype_is_caught(stub: StubLib, monkeypatch: pytest.MonkeyPatch, wrong: str) -> None:
+    from nidaqmx._lib import c_bool32, lib_importer
+
+    orig_init = C.ClockWait.__init__
+
+    def mutated(self: C.ClockWait, task: Any, timeout_s: float) -> None:
+        orig_init(self, task, timeout_s)
+        fn = lib_importer.cdll.DAQmxWaitForNextSampleClock if wrong == "cdll" else self._fn
+        types = [lib_importer.task_handle, ctypes.c_double, ctypes.POINTER(c_bool32)]
+        if wrong == "float_timeout":
+            types[1] = ctypes.c_float
+        if wrong == "int_is_late":
+            types[2] = ctypes.POINTER(ctypes.c_int32)
+            self._late = ctypes.c_int32()
+            self._late_p = ctypes.pointer(self._late)
+        fn.argtypes = types
+        self._fn = fn
+
+    monkeypatch.setattr(C.ClockWait, "__init__", mutated)
+    be = NidaqBackend(load_rig(EXAMPLE))
+    with pytest.raises(AssertionError):
+        _first_edges(stub, be)
+    assert stub.violations and "DAQmxWaitForNextSampleClock" in stub.violations[0]
+    stub.violations.clear()
+    be.close()
+
+
+# ---------------------------------------------------------------- per-family validation
+def test_pseudo_differential_is_refused_on_an_x_series_device(stub: StubLib) -> None:
+    rig = load_rig(EXAMPLE)
+    from puncture_rt.config.rig import TerminalConfig
+
+    rig = rig.model_copy(update={"channels": rig.channels.model_copy(
+        update={"ai_terminal": TerminalConfig.PSEUDO_DIFFERENTIAL})})
+    with pytest.raises(DaqError) as err:
+        NidaqBackend(rig).open()
+    msg = str(err.value)
+    assert "pseudo_differential" in msg and "PCIe-6321" in msg and "channel Dev1/ai0" in msg and "\n" not in msg
+    assert stub.tasks == {}
+
+
+def test_ranges_beyond_the_device_are_refused(stub: StubLib) -> None:
+    rig = load_rig(EXAMPLE)
+    rig = rig.model_copy(update={"channels": rig.channels.model_copy(update={"ai_range_V": 20.0})})
+    with pytest.raises(DaqError, match=r"channels.ai_range_V = ±20 V exceeds PCIe-6321's largest AI range ±10 V"):
+        NidaqBackend(rig).open()
+
+
+def test_daqmx_itself_refuses_a_command_past_the_amplifier(stub: StubLib) -> None:
+    be = NidaqBackend(load_rig(EXAMPLE))
+    be.open()
+    be.wait_sample()
+    assert be.write(10.0) is Status.OK  # 150 V at the piezo: the amplifier's top
+    assert be.write(10.5) is Status.ERROR and be.last_error.error_code == -200561  # type: ignore[union-attr]
+    assert be.write(-2.0) is Status.ERROR  # -30 V: below the amplifier's -20 V
+    be.close()
+
+
+def test_late_warning_filter_lives_only_while_open(stub: StubLib) -> None:
+    import warnings
+
+    n0 = len(warnings.filters)
+    be = NidaqBackend(load_rig(EXAMPLE))
+    be.open()
+    assert len(warnings.filters) == n0 + 1
+    be.close()
+    assert len(warnings.filters) == n0
+
+
+def test_switch_interval_is_one_period_while_running(stub: StubLib) -> None:
+    saved = sys.getswitchinterval()
+    be = NidaqBackend(load_rig(EXAMPLE))
+    be.open()
+    assert be.activate() is Status.OK
+    assert sys.getswitchinterval() == pytest.approx(1e-4)
+    assert be.deactivate() is Status.OK
+    assert sys.getswitchinterval() == saved
+    be.close()

@@ -311,8 +311,9 @@ class NidaqBackend(DaqBackend):
         entry, self._filter = self._filter, None
         if entry is None:
             return
+        filters: list[Any] = warnings.filters  # type: ignore[assignment]  # a list at runtime
         try:
-            warnings.filters.remove(entry)
+            filters.remove(entry)
         except ValueError:  # someone reset the filters meanwhile: nothing of ours is left
             return
         mutated = getattr(warnings, "_filters_mutated", None)
