@@ -31,7 +31,7 @@ from nidaq_stub import StubDevice, StubLib, installed  # noqa: E402
 from puncture_rt.config.controller import ControllerName  # noqa: E402
 from puncture_rt.config.loading import load_rig, resolve  # noqa: E402
 from puncture_rt.config.rig import RigConfig  # noqa: E402
-from puncture_rt.errors import DaqError, DaqNotFoundError, HardwareError, PunctureError  # noqa: E402
+from puncture_rt.core.errors import DaqError, DaqNotFoundError, HardwareError, PunctureError  # noqa: E402
 from puncture_rt.hal.base import AnalogIn, Status  # noqa: E402
 from puncture_rt.hal import _nidaq_c as C  # noqa: E402
 from puncture_rt.hal import nidaq as nidaq_mod  # noqa: E402
@@ -213,7 +213,7 @@ def test_wait_modes_are_exactly_nis_enum() -> None:
 
 @pytest.mark.parametrize("mode", ["yield", "sleep"])
 def test_wait_modes_outside_waitmode3_are_refused_in_the_rig_file(tmp_path: Path, mode: str) -> None:
-    from puncture_rt.errors import ConfigError
+    from puncture_rt.core.errors import ConfigError
 
     text = EXAMPLE.read_text().replace('wait_mode = "wait_for_interrupt"', f'wait_mode = "{mode}"')
     bad = tmp_path / "bad.toml"
@@ -603,7 +603,7 @@ def test_run_daq_error_faults_to_safe(stub: StubLib, tmp_path: Path) -> None:
 
 def test_run_exception_out_of_the_loop_leaves_the_amplifier_safe(stub: StubLib, tmp_path: Path,
                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
-    from puncture_rt.loop.fixed_rate import FixedRateClock
+    from puncture_rt.run.clocks.fixed_rate import FixedRateClock
 
     orig = FixedRateClock.run
 
@@ -635,7 +635,7 @@ def test_run_watchdog_expiry_is_a_watchdog_expired_fault_with_a_hint(stub: StubL
 
 
 def _run_run(cfg: Any, out: Path, duration_s: float) -> dict[str, Any]:
-    from puncture_rt.loop.realtime import run
+    from puncture_rt.service.realtime import run
 
     return run(cfg, controller=ControllerName("artdic"), duration_s=duration_s, out_path=out, rt=False)
 

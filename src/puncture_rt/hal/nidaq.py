@@ -8,7 +8,7 @@ and are refused at open with the DAQmx status code.
 
 The 10 kHz cycle, as an NI application engineer would set it up:
 
-* **open** (raises :class:`~puncture_rt.errors.HardwareError`, naming the device, task and
+* **open** (raises :class:`~puncture_rt.core.errors.HardwareError`, naming the device, task and
   channel): check the nidaqmx version, the device, its HWTSP support, the AI terminal
   configuration and the AI/AO ranges against what the device reports; create the AI task
   (force, position) with the convert clock at the device's maximum rate, the real-time
@@ -56,7 +56,7 @@ from collections.abc import Callable
 from typing import Any
 
 from puncture_rt.config.rig import RigConfig, TerminalConfig
-from puncture_rt.errors import DaqError, DaqNotFoundError, HardwareError
+from puncture_rt.core.errors import DaqError, DaqNotFoundError, HardwareError
 from puncture_rt.hal import _nidaq_c as C
 from puncture_rt.hal.base import AnalogIn, DaqBackend, Status
 from puncture_rt.hal.drivers import AmplifierDriver
