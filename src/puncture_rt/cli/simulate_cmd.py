@@ -11,8 +11,6 @@ from puncture_rt.cli._common import (check_duration, check_output, err_console, 
                                      progress_bar)
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import EMBEDDED, resolve
-from puncture_rt.config.rig import Backend
-from puncture_rt.core.errors import ConfigError
 from puncture_rt.run.summary import FaultReport, MetricsBlock, RunSummary
 
 ConfigArg = Annotated[Path | None, typer.Argument(help="Run configuration (default: embedded paper cosine run).")]
@@ -105,16 +103,14 @@ def simulate_cmd(
     (``final_state``, ``fault``) and the command still exits 0.
     """
     from puncture_rt.core.compile import jit
-    from puncture_rt.run.clocks.lockstep import simulate, warm_up
+    from puncture_rt.run.clocks.lockstep import require_simulated, simulate, warm_up
 
     with handled():
         overrides = list(set_ or [])
         if seed is not None:
             overrides.append(f"seed={seed}")
         cfg = resolve(config, rig_path=rig, overrides=overrides)
-        if cfg.rig.backend is not Backend.SIM:
-            raise ConfigError(source=cfg.rig_source, field="backend",
-                              rule=f"simulate needs the 'sim' backend, got {cfg.rig.backend.value!r}; use `run`")
+        require_simulated(cfg, command="simulate")
         check_duration(duration)
         check_output(out, option="--out", force=force, create=True,
                      inputs=[config, None if cfg.rig_source == EMBEDDED else cfg.rig_source])

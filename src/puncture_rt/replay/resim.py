@@ -23,9 +23,9 @@ from puncture_rt.analysis.metrics import running_samples, summarize
 from puncture_rt.config._base import apply_overrides, validate
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig, load_rig
-from puncture_rt.config.rig import Backend, RigConfig
+from puncture_rt.config.rig import RigConfig
 from puncture_rt.config.run import RunConfig
-from puncture_rt.core.errors import ConfigError, RecordingError
+from puncture_rt.core.errors import RecordingError
 from puncture_rt.recording.reader import Recording, read_recording
 
 
@@ -124,9 +124,10 @@ def resimulate(path: str | Path, *, controller: ControllerName | None = None, ov
     apply_overrides(run_d, list(overrides or []), source=str(p))
     run = validate(RunConfig, run_d, source=f"{p} (recorded run config)")
     rig = load_rig(rig_path) if rig_path is not None else validate(RigConfig, rig_d, source=f"{p} (recorded rig)")
-    if rig.backend is not Backend.SIM:
-        raise ConfigError(source=rig_path or p, field="backend",
-                          rule=f"the recorded rig is {rig.backend.value!r}; re-simulation needs a simulated rig file")
+    from puncture_rt.run.clocks.lockstep import require_sim_backend
+
+    require_sim_backend(rig.backend.value, source=str(rig_path) if rig_path is not None else f"{p} (recorded rig)",
+                        command="replay resimulate", hint="give a simulated rig file with --rig")
     if rig_path is not None:
         changes.append(f"rig={rig_path}")
     cfg = LoadedConfig(run=run, rig=rig, run_source=f"{p} (recorded)", rig_source=str(rig_path or f"{p} (recorded)"))

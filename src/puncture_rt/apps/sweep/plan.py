@@ -74,9 +74,15 @@ def plan(spec_path: str | Path) -> SweepPlan:
     run_path = relative_to(path, spec.run)
     rig_path = relative_to(path, spec.rig) if spec.rig is not None else None
     base = resolve(run_path, rig_path=rig_path)
+    from puncture_rt.run.clocks.lockstep import require_simulated  # the kernels' modules: only past the files
+
+    require_simulated(base, command="sweep")  # before any worker starts
     run = base.run.model_dump(mode="json")
     rig = base.rig.model_dump(mode="json")
     for key, axis in spec.params.items():
+        if key == "rig.backend":
+            raise ConfigError(source=path, field=f"params.{key}", rule="a sweep runs lockstep on the simulated "
+                                                                       "rig: its backend is not a sweep axis")
         _check_axis(path, key, axis.extremes(), run, rig)
     if M_RATIO_KEY in spec.params and (base.rig.sim is None or "gains.M_tilde" in spec.params):
         raise ConfigError(source=path, field=f"params.{M_RATIO_KEY}",

@@ -50,6 +50,12 @@ class SimEvaluator:
     count: int = 0
     history: list[tuple[Patch, Score]] = field(default_factory=list)
 
+    def __post_init__(self) -> None:
+        from puncture_rt.run.clocks.lockstep import require_sim_backend
+
+        for source, rig in self.rigs:  # a hardware rig is tuned by RigEvaluator, never in lockstep (an unvalidated table: default sim)
+            require_sim_backend(str(rig.get("backend", "sim")), source=source, command="tune")
+
     @property
     def tasks_per_candidate(self) -> int:
         """Simulations per candidate."""

@@ -25,6 +25,8 @@ import numpy as np
 from puncture_rt.analysis.metrics import summarize
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig
+from puncture_rt.config.rig import Backend
+from puncture_rt.core.errors import ConfigError
 from puncture_rt.run.driver import BlockFn, Clock, Run, TickFn, run_metadata
 from puncture_rt.run.sinks import BlockSink
 from puncture_rt.run.summary import RunSummary
@@ -232,6 +234,23 @@ class SimResult:
     wall_s: float = 0.0
 
 
+def require_simulated(cfg: LoadedConfig, *, command: str) -> None:
+    """Refuse a hardware rig in a lockstep command (``simulate``, ``sweep``, ``tune``, ``reproduce``, ...).
+
+    Lockstep has no real-time pacing: on a hardware rig it would drive the amplifier as
+    fast as the host can write. Raises ConfigError (exit 2) naming the rig file.
+    """
+    require_sim_backend(cfg.rig.backend.value, source=cfg.rig_source, command=command)
+
+
+def require_sim_backend(backend: str, *, source: str, command: str, hint: str = "use `run`") -> None:
+    """:func:`require_simulated` for a rig table not yet validated (its ``backend`` value)."""
+    if backend != Backend.SIM.value:
+        raise ConfigError(source=source, field="backend",
+                          rule=f"{command} runs lockstep and needs the 'sim' backend, got {backend!r} "
+                               f"(a hardware rig never runs in lockstep); {hint}")
+
+
 def simulate(
     cfg: LoadedConfig,
     *,
@@ -282,6 +301,7 @@ def simulate(
     SimResult
         ``summary`` is the typed :class:`~puncture_rt.run.summary.RunSummary`.
     """
+    require_simulated(cfg, command="simulate")  # every lockstep command comes through here
     run = cfg.run
     name = ControllerName(controller or run.controller)  # a plain string works too
     blocks: list[np.ndarray] = []
