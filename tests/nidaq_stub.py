@@ -768,11 +768,14 @@ class StubLib:
             return self._err("READ_NO_INPUT_CHANS_IN_TASK", t.name)
         if int(n) * len(t.chans) > int(size):
             return self._err("READ_BUFFER_TOO_SMALL", t.name)
-        if not t.started:
+        if not t.started and t.timed:  # an on-demand task starts implicitly; an HWTSP one must run
             return self._err("CANNOT_READ_WHEN_AUTO_START_FALSE_HW_TIMED_SINGLE_PT_AND_TASK_NOT_RUNNING", t.name)
-        for i, ch in enumerate(t.chans):
-            arr[i] = self.ai_fn(ch, self.edge, dict(self.ao))
-        _out(read).value = int(n)
+        per = int(n) if int(n) > 0 else 1
+        for i, ch in enumerate(t.chans):  # grouped by channel: n samples of each
+            v = self.ai_fn(ch, self.edge, dict(self.ao))
+            for j in range(per):
+                arr[i * per + j] = v
+        _out(read).value = per
         return 0
 
     def _ReadDigitalLines(self, h: Any, n: int, timeout: float, fill: int, arr: Any, size: int, read: Any,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from puncture_rt.cli import analyze_cmd, config_cmd, replay_cmd
+from puncture_rt.cli import analyze_cmd, config_cmd, daq_cmd, replay_cmd
 from puncture_rt.cli.reproduce_cmd import reproduce_cmd
 from puncture_rt.cli.run_cmd import latency_test_cmd, run_cmd
 from puncture_rt.cli.identify_cmd import identify_cmd
@@ -23,6 +23,8 @@ app = typer.Typer(
 app.add_typer(config_cmd.app, name="config")
 app.add_typer(analyze_cmd.app, name="analyze")
 app.add_typer(replay_cmd.app, name="replay")
+app.add_typer(daq_cmd.daq_app, name="daq")
+app.add_typer(daq_cmd.hw_app, name="hw")
 app.command("simulate")(simulate_cmd)
 app.command("run")(run_cmd)
 app.command("latency-test")(latency_test_cmd)

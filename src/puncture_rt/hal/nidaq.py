@@ -155,6 +155,21 @@ def _import_nidaqmx() -> Any:
     return nidaqmx
 
 
+def daq_error(exc: BaseException, *, device: str = "", task: str = "", channel: str = "",
+              why: str = "") -> HardwareError:
+    """Any failure of a DAQmx call as one line: status code, device, task and channel (``why`` first)."""
+    if isinstance(exc, HardwareError):
+        return exc
+    errors_mod = importlib.import_module("nidaqmx.errors")
+    if isinstance(exc, errors_mod.DaqNotFoundError):
+        return DaqNotFoundError(backend=_BACKEND, reason="the NI-DAQmx driver is not installed (nidaqmx found "
+                                                         "no NI-DAQmx C library; python -m nidaqmx installdriver)")
+    code = getattr(exc, "error_code", None)
+    reason = f"{why}: {_one_line(exc)}" if why else _one_line(exc)
+    return DaqError(backend=_BACKEND, reason=reason, code=int(code) if code is not None else None,
+                    device=device, task=task, channel=channel)
+
+
 #: our TerminalConfig → the nidaqmx.constants.TerminalConfiguration member name
 _NI_TERMINAL: dict[TerminalConfig, str] = {
     TerminalConfig.DEFAULT: "DEFAULT", TerminalConfig.RSE: "RSE", TerminalConfig.NRSE: "NRSE",
@@ -243,6 +258,7 @@ class NidaqBackend(DaqBackend):
         self._do_writer: Any = None
         self._hb_writer: Any = None
         self._hb_level = False
+        self.heartbeat_toggles = 0
         self._wait: C.ClockWait | None = None
         self._buf: Any = None
         self._alarm: Any = None
@@ -288,16 +304,7 @@ class NidaqBackend(DaqBackend):
 
     def _as_daq_error(self, exc: BaseException, where: tuple[str, str], why: str = "") -> HardwareError:
         """Any failure during setup as one line: DAQmx status code, device, task and channel."""
-        if isinstance(exc, HardwareError):
-            return exc
-        errors_mod = importlib.import_module("nidaqmx.errors")
-        if isinstance(exc, errors_mod.DaqNotFoundError):
-            return DaqNotFoundError(backend=_BACKEND, reason="the NI-DAQmx driver is not installed (nidaqmx found "
-                                                             "no NI-DAQmx C library; python -m nidaqmx installdriver)")
-        code = getattr(exc, "error_code", None)
-        reason = f"{why}: {_one_line(exc)}" if why else _one_line(exc)
-        return DaqError(backend=_BACKEND, reason=reason, code=int(code) if code is not None else None,
-                        device=self.device, task=where[0], channel=where[1])
+        return daq_error(exc, device=self.device, task=where[0], channel=where[1], why=why)
 
     def _install_warning_filter(self) -> None:
         """Hide the late warnings (counted by the wait) while this backend is open; removed at close."""
@@ -646,6 +653,7 @@ class NidaqBackend(DaqBackend):
             if self._hb_writer is not None:
                 self._hb_level = not self._hb_level
                 self._hb_writer.write_one_sample_one_line(self._hb_level, timeout=self.timeout_s)
+                self.heartbeat_toggles += 1
         except Exception as exc:  # noqa: BLE001 - the per-cycle contract: a status, never an exception
             self.missed_clocks = 0
             self.errors += 1
@@ -682,6 +690,17 @@ class NidaqBackend(DaqBackend):
             self.last_error = failed
             return False
         return True
+
+    def expire_watchdog(self, sleep: Callable[[float], None]) -> bool:
+        """``hw check``: stop resetting the running watchdog for twice its timeout; True if the device
+        then reports it expired (its lines driven to their expiration states). Clears it after."""
+        if self._wdt is None or not self._started:
+            return False
+        sleep(2 * self._wdt_timeout_ns * 1e-9)
+        expired = bool(self._wdt.expired)
+        if expired:
+            self._wdt.clear_expiration()
+        return expired
 
     def _watchdog_expired(self, gap_ns: int) -> None:
         timeout_ms = self._wdt_timeout_ns / 1e6
