@@ -3,8 +3,9 @@
 
 Opens :class:`puncture_rt.hal.nidaq.NidaqBackend` on ``hal/nidaq-example.toml`` through
 the real ``nidaqmx`` Python layer over the C-library stub of ``tests/nidaq_stub.py`` (no
-NI driver needed). Then the four C functions of a tick (DAQmxWaitForNextSampleClock,
-DAQmxReadAnalogF64, DAQmxReadDigitalLines, DAQmxWriteAnalogScalarF64) are swapped for a
+NI driver needed). Then the C functions of a tick (DAQmxWaitForNextSampleClock,
+DAQmxReadAnalogF64, DAQmxReadDigitalLines, DAQmxWriteAnalogScalarF64, and with the
+fail-safe tables DAQmxControlWatchdogTask and DAQmxWriteDigitalLines) are swapped for a
 native shared library whose functions return 0 at once (built here with ``cc``), and
 ``--cycles`` cycles of what the loop calls each tick are timed in ``--blocks`` blocks:
 ``wait_sample``, ``read`` (two AI channels, and the alarm line when wired) and ``write``.
@@ -41,7 +42,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
 
 _PER_CYCLE = ("DAQmxWaitForNextSampleClock", "DAQmxReadAnalogF64", "DAQmxReadDigitalLines",
-              "DAQmxWriteAnalogScalarF64")
+              "DAQmxWriteAnalogScalarF64", "DAQmxControlWatchdogTask", "DAQmxWriteDigitalLines")
 
 
 def _noop_library(tmp: Path) -> Any | None:
@@ -137,6 +138,10 @@ def main() -> None:
 
     rig = load_rig(REPO / "hal" / "nidaq-example.toml")
     no_alarm = rig.model_copy(update={"channels": rig.channels.model_copy(update={"position_invalid_di": None})})
+    from puncture_rt.config.rig import Failsafe, Heartbeat
+
+    guarded = rig.model_copy(update={"nidaq": rig.nidaq.model_copy(update={  # the watchdog reset + heartbeat
+        "failsafe": Failsafe(line="port1/line0"), "heartbeat": Heartbeat(line="port1/line1")})})
     period_ns = round(1e9 / a.rate)
     load1 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
@@ -148,6 +153,7 @@ def main() -> None:
                "blocks": a.blocks, "load_average_1min": load1, "cpus": os.cpu_count(),
                "with_alarm_line": _measure(rig, period_ns, a.cycles, a.blocks, noop),
                "without_alarm_line": _measure(no_alarm, period_ns, a.cycles, a.blocks, noop),
+               "with_alarm_failsafe_heartbeat": _measure(guarded, period_ns, a.cycles, a.blocks, noop),
                "not_measured": "driver time inside the C calls and the PCIe round trip (no hardware here)"}
     print(json.dumps(out, indent=2))
 

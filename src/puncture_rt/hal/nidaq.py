@@ -217,6 +217,8 @@ class NidaqBackend(DaqBackend):
         What to do about :attr:`fault_check`, one line.
     watchdog_cleared
         True when open found the device's watchdog expired (a previous run) and cleared it.
+    heartbeat_toggles
+        Times the heartbeat line was toggled (once per tick while running).
     """
 
     hardware_paced = True
