@@ -875,3 +875,19 @@ def test_switch_interval_is_one_period_while_running(stub: StubLib) -> None:
     assert be.deactivate() is Status.OK
     assert sys.getswitchinterval() == saved
     be.close()
+
+
+def test_rig_file_refuses_a_low_enable_without_pullup_and_shared_lines(tmp_path: Path) -> None:
+    from puncture_rt.core.errors import ConfigError
+
+    base = EXAMPLE.read_text().replace("# [nidaq.failsafe]\n# line", "[nidaq.failsafe]\nline").replace(
+        "# watchdog_timeout_s = 0.05", "watchdog_timeout_s = 0.05")
+    for text, words in ((base.replace('# enable_level = "high"', 'enable_level = "low"'), "external_pullup"),
+                        (base.replace("# [nidaq.heartbeat]\n# line = \"port1/line1\"",
+                                      "[nidaq.heartbeat]\nline = \"port1/line0\""), "same line")):
+        bad = tmp_path / "bad.toml"
+        bad.write_text(text)
+        with pytest.raises(ConfigError) as err:
+            load_rig(bad)
+        assert words in str(err.value) and str(bad) in str(err.value) and err.value.exit_code == 2
+        assert "\n" not in str(err.value)

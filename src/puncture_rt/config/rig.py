@@ -176,6 +176,14 @@ class RigConfig(Model):
     def _sim_needs_physics(self) -> "RigConfig":
         if self.backend is Backend.SIM and self.sim is None:
             raise ValueError("backend 'sim' needs a [sim] table")
+        lines = [(k, v.strip().lower()) for k, v in (
+            ("channels.position_invalid_di", self.channels.position_invalid_di),
+            ("nidaq.failsafe.line", self.nidaq.failsafe.line if self.nidaq.failsafe else None),
+            ("nidaq.heartbeat.line", self.nidaq.heartbeat.line if self.nidaq.heartbeat else None)) if v]
+        for i, (k, v) in enumerate(lines):
+            for k2, v2 in lines[i + 1:]:
+                if v == v2:
+                    raise ValueError(f"{k} and {k2} are the same line {v!r}: each needs its own")
         lo, hi = self.output_range_V
         if lo >= hi:
             raise ValueError(f"no voltage is commandable: amplifier range ∩ ±ao_range_V·gain is "
