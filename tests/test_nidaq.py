@@ -1,11 +1,14 @@
 """NI-DAQmx backend without hardware: the real nidaqmx Python layer over a stub of the C library.
 
 ``tests/nidaq_stub.py`` replaces only the DAQmx C functions, each checked against its
-NIDAQmx.h prototype, and models a PCIe-6321: a virtual AI sample clock, HWTSP AO latched
-at each edge, on-demand writes, a watchdog. The tests follow what the amplifier sees
-(``stub.ao``) through open, the ticks, a late clock, missed clocks, DAQmx errors, an
-exception out of the loop and close. Nothing here has run on NI hardware; the hardware
-test is skipped without a device (see docs/realtime.md for an NI MAX simulated device).
+NIDAQmx.h prototype, calling convention and NI's enums, and models a PCIe-6321 in virtual
+time (warm-up masking, start cost, late waits, HWTSP AO latched at each edge, the
+watchdog, a kill with or without the driver's cleanup). The tests follow what the
+amplifier sees (``stub.ao``) through open, the ticks, late and missed clocks, DAQmx
+errors, a watchdog expiry, an exception out of the loop and close; the mutation tests at
+the end show the checks catch AI started before AO, ``isLate`` ignored, the watchdog
+never reset and a wrong wait prototype. Nothing here has run on NI hardware; the
+hardware tests skip without a device (docs/realtime.md, "Bench bring-up").
 """
 
 from __future__ import annotations
