@@ -82,3 +82,22 @@ def test_lockstep_tuner_refuses_a_hardware_rig_table() -> None:
     with pytest.raises(ConfigError, match=r"tune runs lockstep"):
         SimEvaluator(run=hw.run.model_dump(mode="json"), rigs=[(str(NI_RIG), hw.rig.model_dump(mode="json"))],
                      seeds=[0], controller="artdic", duration_s=0.05, runner=LocalRunner(workers=1))
+
+
+def test_identify_on_a_hardware_rig_is_paced_by_the_daq_clock(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``identify`` is lockstep only on the simulated rig: on a DAQ it waits on the sample clock every tick."""
+    pytest.importorskip("nidaqmx")
+    from nidaq_stub import StubLib, installed
+
+    from puncture_rt.apps.tuning.identify import IdentificationError, identify
+    from puncture_rt.hal import nidaq as nidaq_mod
+
+    lib = StubLib()
+    monkeypatch.setattr(nidaq_mod, "host_clock_ns", lib.clock_ns)
+    cfg = resolve(str(RUN), rig_path=str(NI_RIG))
+    with installed(lib), pytest.raises(IdentificationError):  # the stub's sensors read 0 V: nothing to fit
+        identify(cfg)
+    waits = lib.calls.count("DAQmxWaitForNextSampleClock")
+    writes = lib.calls.count("DAQmxWriteAnalogScalarF64")
+    assert waits > 1000 and writes <= waits + 5  # one AO write per clock edge at most (+ safe writes at close)
+    assert lib.violations == []
