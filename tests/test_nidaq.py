@@ -791,7 +791,7 @@ def test_mutation_is_late_ignored_is_caught(stub: StubLib, monkeypatch: pytest.M
 
 
 def test_mutation_watchdog_never_reset_is_caught(stub: StubLib, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(nidaqmx.system.WatchdogTask, "reset_timer", lambda self: None)
+    monkeypatch.setattr(C.WatchdogReset, "__call__", lambda self: 0)  # "reset" without calling DAQmx
     be = NidaqBackend(_failsafe_rig(timeout_s=0.05))
     be.open()
     with pytest.raises(AssertionError):

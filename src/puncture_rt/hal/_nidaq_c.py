@@ -78,3 +78,64 @@ def set_real_time(task: Any, attribute: int, value: ctypes._SimpleCData) -> None
         if fn.argtypes is None:
             fn.argtypes = [lib.lib_importer.task_handle, ctypes.c_int32]
     task._interpreter.check_for_error(fn(task._handle, attribute, value))
+
+
+#: WatchdogControlAction.RESET_TIMER, DAQmx_Val_GroupByChannel (NI's metadata)
+WDT_RESET_TIMER = 0
+GROUP_BY_CHANNEL = 0
+
+
+class WatchdogReset:
+    """``DAQmxControlWatchdogTask(task, RESET_TIMER)`` through nidaqmx's loader, once per tick.
+
+    Declared as nidaqmx's generated interpreter declares it; ``__call__`` returns the DAQmx
+    status code (negative: error) and allocates nothing, without the interpreter's
+    per-call error formatting (the backend asks the device when a reset fails).
+    """
+
+    __slots__ = ("_fn", "_handle")
+
+    def __init__(self, watchdog_task: Any) -> None:
+        lib = importlib.import_module("nidaqmx._lib")
+        fn = lib.lib_importer.windll.DAQmxControlWatchdogTask
+        with _ARGTYPES_LOCK:
+            if fn.argtypes is None:
+                fn.argtypes = [lib.lib_importer.task_handle, ctypes.c_int]
+        self._fn = fn
+        self._handle = watchdog_task._handle
+
+    def __call__(self) -> int:
+        return int(self._fn(self._handle, WDT_RESET_TIMER))
+
+
+class LineWrite:
+    """``DAQmxWriteDigitalLines`` of one sample on a one-line, started DO task (the heartbeat), per tick.
+
+    Preallocated data, ``written`` and arguments, declared as nidaqmx's interpreter declares
+    the call; ``__call__(level)`` returns the DAQmx status code.
+    """
+
+    __slots__ = ("_fn", "_handle", "_timeout", "_false", "_data", "_written", "_written_p")
+
+    def __init__(self, task: Any, timeout_s: float) -> None:
+        import numpy as np
+
+        lib = importlib.import_module("nidaqmx._lib")
+        fn = lib.lib_importer.windll.DAQmxWriteDigitalLines
+        with _ARGTYPES_LOCK:
+            if fn.argtypes is None:
+                fn.argtypes = [lib.lib_importer.task_handle, ctypes.c_int, lib.c_bool32, ctypes.c_double,
+                               ctypes.c_int, lib.wrapped_ndpointer(dtype=bool, flags=("C")),
+                               ctypes.POINTER(ctypes.c_int), ctypes.POINTER(lib.c_bool32)]
+        self._fn = fn
+        self._handle = task._handle
+        self._timeout = float(timeout_s)
+        self._false = lib.c_bool32(False)
+        self._data = np.zeros(1, dtype=bool)
+        self._written = ctypes.c_int()
+        self._written_p = ctypes.pointer(self._written)
+
+    def __call__(self, level: bool) -> int:
+        self._data[0] = level
+        return int(self._fn(self._handle, 1, self._false, self._timeout, GROUP_BY_CHANNEL, self._data,
+                            self._written_p, None))

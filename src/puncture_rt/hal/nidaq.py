@@ -260,6 +260,8 @@ class NidaqBackend(DaqBackend):
         self._do_writer: Any = None
         self._hb_writer: Any = None
         self._hb_level = False
+        self._hb_write: C.LineWrite | None = None
+        self._wdt_reset: C.WatchdogReset | None = None
         self.heartbeat_toggles = 0
         self._wait: C.ClockWait | None = None
         self._buf: Any = None
@@ -479,6 +481,7 @@ class NidaqBackend(DaqBackend):
             self._hb_writer = writers.DigitalSingleChannelWriter(task.out_stream, auto_start=False)
             self._hb_level = False
             self._hb_writer.write_one_sample_one_line(False, timeout=self.timeout_s)
+            self._hb_write = C.LineWrite(task, self.timeout_s)  # per tick: direct, preallocated
 
     def _setup_watchdog(self, nidaqmx: Any, const: Any, timeout_s: float, enable_high: bool) -> None:
         """The device watchdog: on expiry it drives the fail-safe (and heartbeat) lines to inhibit/low."""
@@ -502,6 +505,7 @@ class NidaqBackend(DaqBackend):
                                                       expiration_state=const.Level.LOW))
         wdt.cfg_watchdog_do_expir_states(states)
         self._wdt_timeout_ns = round(timeout_s * 1e9)
+        self._wdt_reset = C.WatchdogReset(wdt)  # per tick: direct, no allocation
 
     def notes(self) -> list[str]:
         """What the run summary should say about this backend (a cleared expiration, a fault's hint)."""
@@ -599,6 +603,7 @@ class NidaqBackend(DaqBackend):
             except Exception:  # noqa: BLE001 - closing is best effort; the driver frees the task anyway
                 pass
         self._reader = self._writer = self._di_reader = self._do_writer = self._hb_writer = self._wait = None
+        self._hb_write = self._wdt_reset = None
         if was_open and self._nidaqmx is not None:
             self._backstop()
         self._remove_warning_filter()
@@ -652,9 +657,16 @@ class NidaqBackend(DaqBackend):
             self.missed_clocks = missed
             if self._wdt is not None and not self._reset_watchdog(now):
                 return Status.ERROR
-            if self._hb_writer is not None:
+            hb = self._hb_write
+            if hb is not None:
                 self._hb_level = not self._hb_level
-                self._hb_writer.write_one_sample_one_line(self._hb_level, timeout=self.timeout_s)
+                code = hb(self._hb_level)
+                if code < 0:
+                    self.errors += 1
+                    self.last_error = DaqError(backend=_BACKEND, reason="heartbeat write failed", code=code,
+                                               device=self.device, task="puncture-rt-heartbeat",
+                                               channel=str(self.channels["heartbeat"]))
+                    return Status.ERROR  # the monostable drops: the amplifier is inhibited
                 self.heartbeat_toggles += 1
         except Exception as exc:  # noqa: BLE001 - the per-cycle contract: a status, never an exception
             self.missed_clocks = 0
@@ -672,11 +684,9 @@ class NidaqBackend(DaqBackend):
         if self.fault_check:
             return False
         gap = now - self._t_reset_ns
-        try:
-            self._wdt.reset_timer()
-            failed: Exception | None = None
-        except Exception as exc:  # noqa: BLE001 - the device decides below
-            failed = exc
+        code = self._wdt_reset()  # type: ignore[misc]
+        failed = None if code >= 0 else DaqError(backend=_BACKEND, reason="watchdog reset failed", code=code,
+                                                 device=self.device, task="puncture-rt-watchdog")
         self._t_reset_ns = now
         if failed is None and gap <= self._wdt_timeout_ns:
             return True
