@@ -106,15 +106,20 @@ def _measure(rig: Any, period_ns: int, cycles: int, blocks: int, noop: Any) -> d
             be.write(0.0)
         res["c_calls_per_cycle"] = (len(lib.calls) - n0) / 100
         saved = (lib_importer._windll, lib_importer._cdll)
-        wait_fn = be._wait._fn
         lib_importer._windll = lib_importer._cdll = DaqFunctionImporter(noop)
-        be._wait._fn = noop.DAQmxWaitForNextSampleClock
-        be._wait._fn.argtypes = wait_fn.argtypes
+        # the direct per-tick calls hold their C function from open: point them at the no-op one
+        direct = [(obj, obj._fn, name) for obj, name in ((be._wait, "DAQmxWaitForNextSampleClock"),
+                                                         (be._wdt_reset, "DAQmxControlWatchdogTask"),
+                                                         (be._hb_write, "DAQmxWriteDigitalLines")) if obj is not None]
+        for obj, fn, name in direct:
+            obj._fn = getattr(noop, name)
+            obj._fn.argtypes = fn.argtypes
         try:
             cpu, wall = _time_cycles(be, cycles, blocks)
         finally:
             lib_importer._windll, lib_importer._cdll = saved
-            be._wait._fn = wait_fn
+            for obj, fn, _ in direct:
+                obj._fn = fn
         res["cpu_us"] = statistics.median(cpu)
         res["cpu_us_blocks"] = [round(v, 2) for v in cpu]
         res["wall_us"] = statistics.median(wall)
