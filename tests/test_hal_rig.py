@@ -8,12 +8,12 @@ import tomllib
 from pathlib import Path
 
 import pytest
+from _faulty import FaultyDaq
 
 from puncture_rt.config.rig import Backend, RigConfig
-from puncture_rt.config.run import FaultKind
 from puncture_rt.config.sim import Embryo, SensorModel, SimPhysics
 from puncture_rt.core.errors import HardwareError
-from puncture_rt.hal.base import Measurement, Status
+from puncture_rt.hal.base import DaqBackend, Measurement, Status
 from puncture_rt.hal.rig import Rig, make_rig, open_rig
 from puncture_rt.hal.sim import SimDaq
 
@@ -115,25 +115,27 @@ def test_tare_removes_the_sensor_bias() -> None:
 
 
 def test_read_error_and_invalid_flags() -> None:
-    r = open_rig(RigConfig(), seed=0)
-    daq = r.backend
-    assert isinstance(daq, SimDaq)
+    """The rig's own error paths, under a backend that fails (the run's faults are the tick's, blocks.faults)."""
+    cfg = RigConfig()
+    daq = FaultyDaq(SimDaq(cfg, period_ns=PERIOD_NS, seed=0))
+    r = Rig(daq, cfg)
+    r.open()
     m = Measurement()
-    daq.inject(FaultKind.READ_ERROR)
+    daq.kind = "read_error"
     assert r.read(PERIOD_NS, m) is Status.ERROR
     assert math.isnan(m.f_uN) and math.isnan(m.x_um) and not m.f_valid and not m.x_valid
     assert r.tare(10) is Status.ERROR
-    daq.inject(FaultKind.POSITION_INVALID)
+    daq.kind = "position_invalid"
     assert r.read(2 * PERIOD_NS, m) is Status.OK and not m.x_valid and m.f_valid
-    daq.inject(FaultKind.FORCE_NAN)
+    daq.kind = "force_nan"
     assert r.read(3 * PERIOD_NS, m) is Status.OK and not m.f_valid and m.x_valid
-    daq.inject(FaultKind.FORCE_OFFSET, 5000.0)
+    daq.kind, daq.value = "force_offset", 5000.0 / cfg.force_sensor.uN_per_V
     assert r.read(4 * PERIOD_NS, m) is Status.OK and not m.f_valid  # 5 mN: beyond the ±2 mN range
-    daq.inject(FaultKind.WRITE_ERROR)
+    daq.kind = "write_error"
     r.write(10.0)
     applied = r.applied_u_V
     assert r.write(20.0) is Status.ERROR and r.applied_u_V == applied
-    daq.inject(None)
+    daq.kind = None
     assert r.read(5 * PERIOD_NS, m) is Status.OK and m.f_valid and m.x_valid
     assert r.write(20.0) is Status.OK and r.applied_u_V == 20.0
 
@@ -215,10 +217,8 @@ def test_rig_lifecycle_hooks_start_and_leave_the_output_safe(fail: str) -> None:
     assert daq.calls == ["activate", "write 0", "write 0", "deactivate"]
 
 
-class _RailDaq:
+class _RailDaq(DaqBackend):
     """A backend that returns fixed volts, to drive the rig's saturation check."""
-
-    hardware_paced = False
 
     def __init__(self, force_V: float, position_V: float) -> None:
         self.force_V, self.position_V = force_V, position_V
@@ -247,7 +247,7 @@ class _RailDaq:
 def test_saturated_inputs_are_not_valid(force_V: float, position_V: float, f_ok: bool, x_ok: bool) -> None:
     # with a 2.2 mN sensor range the rail (2.0 mN at 10 V) is inside the range: only saturation can flag it
     cfg = RigConfig.model_validate({"force_sensor": {"range_uN": 2200.0}, "position_sensor": {"range_um": 300.0}})
-    rig = Rig(_RailDaq(force_V, position_V), cfg)  # type: ignore[arg-type]
+    rig = Rig(_RailDaq(force_V, position_V), cfg)
     m = Measurement()
     assert rig.read(0, m) is Status.OK
     assert (m.f_valid, m.x_valid) == (f_ok, x_ok)

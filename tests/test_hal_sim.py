@@ -375,8 +375,10 @@ def _on_lists(d: SimDaq, r: Rig) -> None:
     def lst(buf: object) -> list[float]:
         return [float(v) for v in buf]  # type: ignore[attr-defined]
 
-    d.state, d.params, d.noise_f, d.noise_x, d._ain = lst(d.state), lst(d.params), lst(d.noise_f), lst(d.noise_x), lst(d._ain)
-    d._fdrv.pr = d._xdrv.pr = d.params
+    d.state, d.params, d._ain = lst(d.state), lst(d.params), lst(d._ain)
+    nz = d.noise
+    nz._state = d.state
+    nz.noise_f, nz.noise_x, nz._next_f, nz._next_x = lst(nz.noise_f), lst(nz.noise_x), lst(nz._next_f), lst(nz._next_x)
     d.physics.state, d.physics.params = lst(d.physics.state), lst(d.physics.params)
     r.params, r._ainb, r._mb = lst(r.params), lst(r._ainb), lst(r._mb)
     r.force.pr = r.position.pr = r.amplifier.pr = r.params

@@ -22,6 +22,7 @@ from puncture_rt.config.rig import RigConfig
 from puncture_rt.config.run import SUPERVISOR_OFF_OVERRIDES
 from puncture_rt.hal.base import AIN_SIZE, DaqBackend
 from puncture_rt.hal.sim.daq import NOISE_BLOCK, NOISE_I, NOISE_PIECE, SimDaq
+from puncture_rt.hal.sim.noise import NoiseScheduler
 from puncture_rt.tick.body import LoopBody
 from puncture_rt.run.clocks.lockstep import simulate
 
@@ -35,8 +36,8 @@ def _reference_blocks(daq: SimDaq, n: int) -> list[tuple[np.ndarray, np.ndarray]
     rng = np.random.default_rng(daq.seed)
     out = []
     for _ in range(n):
-        f = rng.standard_normal(NOISE_BLOCK) * daq._nf
-        x = rng.standard_normal(NOISE_BLOCK) * daq._nx
+        f = rng.standard_normal(NOISE_BLOCK) * daq.noise._nf
+        x = rng.standard_normal(NOISE_BLOCK) * daq.noise._nx
         out.append((f, x))
     return out
 
@@ -74,14 +75,14 @@ def test_noise_drawn_ahead_is_the_stream_drawn_in_one_call(pattern: str) -> None
     d, ref = _sim_daq(), _sim_daq()
     n_blocks = 4
     expect = _reference_blocks(d, n_blocks + 1)
-    seen = [(np.array(d.noise_f), np.array(d.noise_x))]
+    seen = [(np.array(d.noise.noise_f), np.array(d.noise.noise_x))]
     a, b = jit.zeros(AIN_SIZE), jit.zeros(AIN_SIZE)
     for i in range(n_blocks * NOISE_BLOCK):
         for _ in range(plan(i)):
-            d._draw(d._next_f, d._next_x, NOISE_PIECE)
+            d.noise._draw(d.noise._next_f, d.noise._next_x, NOISE_PIECE)
         if d.state[NOISE_I] >= NOISE_BLOCK:
-            d.refill()
-            seen.append((np.array(d.noise_f), np.array(d.noise_x)))
+            d.noise.refill()
+            seen.append((np.array(d.noise.noise_f), np.array(d.noise.noise_x)))
         d.write(0.3 * math.sin(i * 1e-3))
         ref.write(0.3 * math.sin(i * 1e-3))
         d.read_buf((i + 1) * PERIOD_NS, a)
@@ -90,50 +91,50 @@ def test_noise_drawn_ahead_is_the_stream_drawn_in_one_call(pattern: str) -> None
     assert len(seen) == n_blocks
     for (f, x), (ef, ex) in zip(seen, expect):
         assert np.array_equal(f, ef) and np.array_equal(x, ex)
-    assert d.refills == n_blocks - 1
+    assert d.noise.refills == n_blocks - 1
     if pattern in ("synchronous", "partial"):
-        assert d.refills_waited == n_blocks - 1  # each block was finished at its boundary
+        assert d.noise.refills_waited == n_blocks - 1  # each block was finished at its boundary
     elif pattern == "ahead":
-        assert d.refills_waited == 0
+        assert d.noise.refills_waited == 0
 
 
 def test_interpreted_path_lists_get_the_same_stream() -> None:
     """The interpreted path's containers are lists: drawn in pieces into them, the same block."""
     d = _sim_daq()
-    d._next_f, d._next_x = [0.0] * NOISE_BLOCK, [0.0] * NOISE_BLOCK
+    d.noise._next_f, d.noise._next_x = [0.0] * NOISE_BLOCK, [0.0] * NOISE_BLOCK
     for n in (NOISE_PIECE, 3 * NOISE_PIECE, 5, NOISE_BLOCK):
-        d._draw(d._next_f, d._next_x, n)
+        d.noise._draw(d.noise._next_f, d.noise._next_x, n)
     d.state[NOISE_I] = NOISE_BLOCK
-    d.refill()
-    assert isinstance(d.noise_f, list)
+    d.noise.refill()
+    assert isinstance(d.noise.noise_f, list)
     f, x = _reference_blocks(d, 2)[1]
-    assert np.array_equal(np.array(d.noise_f), f) and np.array_equal(np.array(d.noise_x), x)
+    assert np.array_equal(np.array(d.noise.noise_f), f) and np.array_equal(np.array(d.noise.noise_x), x)
 
 
 def test_refill_swaps_the_pairs_and_reset_keeps_the_current_one() -> None:
     d = _sim_daq()
-    f0, x0, f1, x1 = d.noise_blocks
+    f0, x0, f1, x1 = d.noise.pairs
     d.state[NOISE_I] = NOISE_BLOCK
-    d.refill()
-    assert d.noise_f is f1 and d.noise_x is x1 and d.noise_blocks[2] is f0 and d.state[NOISE_I] == 0.0
+    d.noise.refill()
+    assert d.noise.noise_f is f1 and d.noise.noise_x is x1 and d.noise.pairs[2] is f0 and d.state[NOISE_I] == 0.0
     d.reset()  # block 0 again, into the pair that is current (a body's tick table stays right)
-    assert d.noise_f is f1 and np.array_equal(d.noise_f, _reference_blocks(d, 1)[0][0])
-    assert d.refills == 0
+    assert d.noise.noise_f is f1 and np.array_equal(d.noise.noise_f, _reference_blocks(d, 1)[0][0])
+    assert d.noise.refills == 0
 
 
 def test_idle_keeps_to_its_deadline_and_finishes_the_block() -> None:
     d = _sim_daq()
     d.idle(time.monotonic_ns())  # no time left: nothing is drawn
-    assert d._drawn == 0
+    assert d.noise._drawn == 0
     d.idle(time.monotonic_ns() + 10**10)  # ample time: the whole next block, then it returns
-    assert d._drawn == 2 * NOISE_BLOCK
-    assert 0 < d._piece_ns < 10**9
+    assert d.noise._drawn == 2 * NOISE_BLOCK
+    assert 0 < d.noise._piece_ns < 10**9
     t = time.perf_counter_ns()
     d.idle(time.monotonic_ns() + 10**10)  # nothing left to do: returns at once
     assert time.perf_counter_ns() - t < 10**7
     d.state[NOISE_I] = NOISE_BLOCK
-    d.refill()
-    assert d.refills_waited == 0 and np.array_equal(d.noise_x, _reference_blocks(d, 2)[1][1])
+    d.noise.refill()
+    assert d.noise.refills_waited == 0 and np.array_equal(d.noise.noise_x, _reference_blocks(d, 2)[1][1])
 
 
 def test_other_backends_inherit_a_no_op_idle() -> None:
@@ -157,18 +158,19 @@ def test_lockstep_samples_are_bit_identical_with_noise_drawn_ahead(pattern: str,
     switched = [0]
 
     def ticking(self: LoopBody, seq: int, t_ns: int, lateness_ns: int = 0, missed: int = 0):  # type: ignore[no-untyped-def]
-        d = self._backend
+        d = self._hw.backend
+        assert isinstance(d, SimDaq)
         if pattern == "idle":
             d.idle(time.monotonic_ns() + 20_000)
         elif pattern == "slack":  # what the fixed-rate clock calls: the block switch, too, is made here
             self.idle(time.monotonic_ns() + 20_000)
         elif pattern == "ahead" or seq % 1500 == 0:
-            d._draw(d._next_f, d._next_x, NOISE_PIECE if pattern == "partial" else 2 * NOISE_BLOCK)
-        n = d.refills
+            d.noise._draw(d.noise._next_f, d.noise._next_x, NOISE_PIECE if pattern == "partial" else 2 * NOISE_BLOCK)
+        n = d.noise.refills
         state = tick(self, seq, t_ns, lateness_ns, missed)
-        if d.refills != n:
-            refills.append(d.refills_waited)
-        switched[0] = d.refills
+        if d.noise.refills != n:
+            refills.append(d.noise.refills_waited)
+        switched[0] = d.noise.refills
         return state
 
     monkeypatch.setattr(LoopBody, "tick", ticking)
@@ -194,20 +196,20 @@ def test_run_samples_replay_bit_identically(tmp_path: Path, tolerant_rig: Path,
     from puncture_rt.replay.resim import resimulate
 
     drawn: list[int] = []
-    refill = SimDaq.refill
+    refill = NoiseScheduler.refill
 
-    def counting(self: SimDaq) -> None:
+    def counting(self: NoiseScheduler) -> None:
         drawn.append(self._drawn)
         refill(self)
 
-    monkeypatch.setattr(SimDaq, "refill", counting)
+    monkeypatch.setattr(NoiseScheduler, "refill", counting)
     out = tmp_path / "run.mcap"
     cfg = resolve("configs/paper-cosine.toml", rig_path=tolerant_rig, overrides=QUIET)
     s = run(cfg, controller=ControllerName("artdic"), duration_s=1.0, out_path=out, rt=False)
     assert s.final_state == "finished", s.fault
     assert s["timing"]["idle_calls"] > 0
     assert drawn and max(drawn) > 0  # the loop drew ahead in its slack before a block ran out
-    monkeypatch.setattr(SimDaq, "refill", refill)
+    monkeypatch.setattr(NoiseScheduler, "refill", refill)
     res = resimulate(out)
     assert res.clock == "recorded ticks"
     n = min(len(res.samples), len(res.recorded))
@@ -274,7 +276,7 @@ def _latched_run(python_path: bool, monkeypatch: pytest.MonkeyPatch) -> tuple[np
     events: list[tuple[object, ...]] = []
     sink = BlockSink(blocks.append, lambda t, s, k, d: events.append((t, s, k, repr(d))))
     body = build_body(_cfg(), sink)
-    assert body._kernel_ok is not python_path
+    assert body._fused is not python_path
     body.rig.open()
     body.activate()
     body.command(Command.ARM, t_ns=0, seq=0)
@@ -289,7 +291,7 @@ def _latched_run(python_path: bool, monkeypatch: pytest.MonkeyPatch) -> tuple[np
         body.tick(seq, t)
     sink.flush()
     body.rig.close()
-    assert body._kernel_ok is not python_path  # every phase entry kept the path
+    assert body._fused is not python_path  # every phase entry kept the path
     monkeypatch.undo()
     samples = np.concatenate(blocks)
     assert {int(State.FAULT), int(State.ARMED), int(State.RUNNING)} <= set(samples["state"].tolist())

@@ -62,7 +62,7 @@ def running_samples(samples: np.ndarray) -> np.ndarray:
 
 
 @jit.njit
-def running_values(state: Any, values: Any, n: int, running: int, out: jit.FloatBuf, k: int) -> int:
+def running_values(state: jit.U8View, values: jit.FloatView, n: int, running: int, out: jit.FloatBuf, k: int) -> int:
     """Copy ``values[i]`` of the RUNNING samples among the first ``n`` to ``out[k], out[k+1], ...``.
 
     ``state`` and ``values``: columns of the same samples (views or lists); ``out`` must
@@ -101,7 +101,7 @@ def _store(acc: jit.FloatBuf, o: int, n: float, t0: float, t1: float, sf: float,
 
 
 @jit.njit
-def metric_sums(samples: Any, n: int, running: int, acc: jit.FloatBuf) -> None:
+def metric_sums(samples: jit.SampleBuf, n: int, running: int, acc: jit.FloatBuf) -> None:
     """Add the RUNNING samples among the first ``n`` of ``samples`` to the sums in ``acc``.
 
     ``samples``: SAMPLE_DTYPE records (compiled), or tuples of their fields in the same

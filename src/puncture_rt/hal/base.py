@@ -20,6 +20,9 @@ import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import Protocol
+
+from puncture_rt.core.compile.jit import FloatBuf
 
 
 class Status(IntEnum):
@@ -67,6 +70,49 @@ M_T_NS = 4      # whole ns, as a float
 M_SIZE = 5
 
 
+class NoiseBlocks(Protocol):
+    """The simulated DAQ's pre-drawn noise, as the compiled tick sees it (:class:`puncture_rt.hal.sim.noise.NoiseScheduler`).
+
+    The tick reads the current block (``current``: force, position) from its offsets
+    table; when the kernel finds it used up, :meth:`refill` makes the next one current,
+    and the pairs change places, so the tick points at the new pair.
+    """
+
+    @property
+    def current(self) -> tuple[FloatBuf, FloatBuf]:
+        """The block in use: (force normals × rms, µN; position normals × rms, µm)."""
+        ...
+
+    @property
+    def pairs(self) -> tuple[FloatBuf, FloatBuf, FloatBuf, FloatBuf]:
+        """Both pairs: the current (force, position), then the spare pair."""
+        ...
+
+    @property
+    def next_block_ready(self) -> bool:
+        """The current block is used up and the next is drawn: :meth:`refill` is only a swap."""
+        ...
+
+    def refill(self) -> None:
+        """Make the next block current (drawing what is missing of it)."""
+        ...
+
+
+class CompiledIO(Protocol):
+    """A backend whose read and write the tick runs in compiled code: the simulated DAQ's kernels
+    (:func:`puncture_rt.hal.sim.daq.daq_read`, :func:`~puncture_rt.hal.sim.daq.daq_write`) over these containers."""
+
+    @property
+    def containers(self) -> tuple[FloatBuf, FloatBuf, FloatBuf, FloatBuf]:
+        """The DAQ's state and parameters, then the plant's (``D_*``, ``DP_*``, ``S_*``, plant parameters)."""
+        ...
+
+    @property
+    def noise(self) -> NoiseBlocks:
+        """The pre-drawn noise the read adds."""
+        ...
+
+
 class DaqBackend(ABC):
     """A DAQ in volts. One instance per run; not thread-safe.
 
@@ -81,6 +127,7 @@ class DaqBackend(ABC):
 
     hardware_paced: bool = False
     missed_clocks: int = 0
+    _ain_sample: AnalogIn | None = None
 
     @abstractmethod
     def open(self) -> None:
@@ -101,6 +148,31 @@ class DaqBackend(ABC):
     @abstractmethod
     def write(self, volts: float) -> Status:
         """Write the analog output, volts (DAQ side, before the amplifier)."""
+
+    def compiled_io(self) -> CompiledIO | None:
+        """The containers of compiled I/O, for a backend whose read and write the tick can run itself.
+
+        None (the default, NI-DAQmx): the tick calls :meth:`read` and :meth:`write` from
+        Python around the same compiled kernel.
+        """
+        return None
+
+    def read_buf(self, t_ns: int, ain: FloatBuf) -> Status:
+        """:meth:`read` into the flat container ``ain`` (``AIN_*``), for the rig's conversion kernel.
+
+        The default reads an :class:`AnalogIn` and copies it; a backend with compiled I/O
+        fills ``ain`` in one kernel call. ``ain`` is written only when OK.
+        """
+        a = self._ain_sample
+        if a is None:  # made on first use: a subclass need not call a base __init__
+            a = self._ain_sample = AnalogIn()
+        st = self.read(t_ns, a)
+        if st is Status.OK:
+            ain[AIN_FORCE_V] = a.force_V
+            ain[AIN_POSITION_V] = a.position_V
+            ain[AIN_ALARM] = 1.0 if a.position_alarm else 0.0
+            ain[AIN_T_NS] = float(a.t_ns)
+        return st
 
     def wait_sample(self) -> Status:
         """Block until the next hardware sample-clock tick (hardware-paced mode only).

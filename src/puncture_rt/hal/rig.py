@@ -15,37 +15,29 @@ Compiled path: the drivers' calibrations (tare included), the rail and the comma
 interval live in one flat container, :attr:`Rig.params` (blocks at ``R_*``); the
 conversions of a read are the kernel :func:`rig_convert` (``AIN_*`` container → ``M_*``
 container), the command path :func:`rig_command` (the amplifier clamp) and
-:func:`rig_to_daq`. A backend with ``rig_read`` and ``rig_write`` (the simulated DAQ) fills
-the flat containers itself, sample and measurement in one kernel call when no fault is
-injected (``rig_read``/``rig_write``); any other (NI-DAQmx) fills an :class:`AnalogIn`,
-which is copied over and converted by :func:`rig_convert`.
+:func:`rig_to_daq` (:mod:`puncture_rt.hal.convert`). The backend fills the ``AIN_*``
+container (:meth:`DaqBackend.read_buf <puncture_rt.hal.base.DaqBackend.read_buf>`). The
+tick on the simulated DAQ calls the same three kernels inside its one compiled call.
 """
 
 from __future__ import annotations
 
 import importlib
 import math
-from collections.abc import Callable
 from types import TracebackType
-from typing import Any
 
 from puncture_rt.config.rig import Backend, RigConfig
 from puncture_rt.core.compile import jit
 from puncture_rt.core.compile.jit import FloatBuf
 from puncture_rt.core.errors import HardwareError
 from puncture_rt.hal.base import (
-    AIN_ALARM,
-    AIN_FORCE_V,
-    AIN_POSITION_V,
     AIN_SIZE,
-    AIN_T_NS,
     M_F_UN,
     M_F_VALID,
     M_SIZE,
     M_T_NS,
     M_X_UM,
     M_X_VALID,
-    AnalogIn,
     DaqBackend,
     Measurement,
     Status,
@@ -99,7 +91,7 @@ class Rig:
     """
 
     __slots__ = ("backend", "cfg", "force", "position", "amplifier", "applied_u_V", "last_t_ns", "params",
-                 "_ain", "_ainb", "_mb", "_rig_read", "_rig_write")
+                 "_ainb", "_mb")
 
     def __init__(self, backend: DaqBackend, cfg: RigConfig) -> None:
         self.backend = backend
@@ -110,12 +102,8 @@ class Rig:
         self.amplifier = AmplifierDriver(cfg.amplifier, cfg.channels.ao_range_V, self.params, R_AMP)
         self.applied_u_V = 0.0
         self.last_t_ns = 0
-        self._ain = AnalogIn()
         self._ainb: FloatBuf = jit.zeros(AIN_SIZE)
         self._mb: FloatBuf = jit.zeros(M_SIZE)
-        # a backend that runs the rig's kernels itself (the simulated DAQ) saves the copies and dispatches
-        self._rig_read: Callable[[int, Any, Any, Any], Status] | None = getattr(backend, "rig_read", None)
-        self._rig_write: Callable[[Any, float], tuple[Status, float]] | None = getattr(backend, "rig_write", None)
         # An input within 1.5 LSB of the converter's rail is saturated: the true value is unknown.
         ch = cfg.channels
         self.params[R_RAIL] = ch.ai_range_V - 1.5 * (2.0 * ch.ai_range_V / 2.0**ch.adc_bits)
@@ -165,6 +153,11 @@ class Rig:
         """Block until the next hardware sample (hardware-paced backends only)."""
         return self.backend.wait_sample()
 
+    @property
+    def inner(self) -> "Rig":
+        """The rig itself (a timing proxy in front of it answers with the rig it wraps)."""
+        return self
+
     # ------------------------------------------------------------------ per cycle
     def read(self, t_ns: int, m: Measurement) -> Status:
         """Sample at ``t_ns`` (ns since t0) and fill ``m`` in µN and µm.
@@ -175,18 +168,9 @@ class Rig:
         """
         ainb = self._ainb
         mb = self._mb
-        rr = self._rig_read
-        if rr is not None:
-            st = rr(t_ns, self.params, ainb, mb)
-        else:
-            ain = self._ain
-            st = self.backend.read(t_ns, ain)
-            if st is Status.OK:
-                ainb[AIN_FORCE_V] = ain.force_V
-                ainb[AIN_POSITION_V] = ain.position_V
-                ainb[AIN_ALARM] = 1.0 if ain.position_alarm else 0.0
-                ainb[AIN_T_NS] = float(ain.t_ns)
-                rig_convert(self.params, ainb, mb)
+        st = self.backend.read_buf(t_ns, ainb)
+        if st is Status.OK:
+            rig_convert(self.params, ainb, mb)
         self.last_t_ns = t_ns
         if st is not Status.OK:
             m.f_uN = _NAN
@@ -205,12 +189,8 @@ class Rig:
     def write(self, u_V: float) -> Status:
         """Command the piezo voltage ``u_V`` (clamped to the commandable interval), V."""
         rpr = self.params
-        rw = self._rig_write
-        if rw is not None:
-            st, u = rw(rpr, u_V)
-        else:
-            u = rig_command(rpr, u_V)
-            st = self.backend.write(rig_to_daq(rpr, u))
+        u = rig_command(rpr, u_V)
+        st = self.backend.write(rig_to_daq(rpr, u))
         if st is Status.OK:
             self.applied_u_V = u
         return st

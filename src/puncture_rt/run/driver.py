@@ -25,12 +25,13 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from types import FrameType
 from typing import Any, Protocol
 
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig
-from puncture_rt.tick.body import LoopBody
+from puncture_rt.tick.body import LoopBody, RowSink
 from puncture_rt.core.lifecycle import Command, State
 from puncture_rt.run.summary import FaultReport, RunSummary
 
@@ -64,6 +65,30 @@ class Clock(Protocol):
     def stall(self, duration_ns: int) -> None:
         """Hold the loop for ``duration_ns`` inside the current tick (the ``late_tick`` fault)."""
         ...
+
+
+class BlockClock(Clock, Protocol):
+    """A clock that can hand whole blocks of ticks to compiled code (the lockstep clock)."""
+
+    def run_blocks(self, tick: TickFn, block: BlockFn | None) -> None:
+        """As :meth:`Clock.run`, and whole blocks through ``block(seq, k, n)`` whenever it takes them."""
+        ...
+
+
+@dataclass(frozen=True, slots=True)
+class Blocks:
+    """Whole lockstep blocks for a :class:`Run`: the clock that offers them and the sink the kernel writes rows into.
+
+    Attributes
+    ----------
+    clock
+        The run's clock (the same object as ``Run.clock``).
+    rows
+        The body's sink (the same object as ``LoopBody.sink``).
+    """
+
+    clock: BlockClock
+    rows: RowSink
 
 
 class CommandPort(Protocol):
@@ -132,7 +157,8 @@ class Run:
         until the safe write succeeds: a failed write must not leave the output live.
     blocks
         Let a clock that can (the lockstep clock) run whole blocks of ticks in compiled
-        code (:meth:`tick_block`); False ticks one by one (same kernels, same results).
+        code (:meth:`tick_block`), rows straight into the sink's buffer; None ticks one
+        by one (same kernels, same results).
 
     Attributes
     ----------
@@ -143,7 +169,8 @@ class Run:
     """
 
     def __init__(self, body: LoopBody, clock: Clock, *, arm_ticks: int = 0, wait_for_start: bool = False,
-                 commands: CommandPort | None = None, fault_hold_ticks: int = 10_000, blocks: bool = True) -> None:
+                 commands: CommandPort | None = None, fault_hold_ticks: int = 10_000,
+                 blocks: Blocks | None = None) -> None:
         self.body = body
         self.clock = clock
         self.arm_ticks = arm_ticks
@@ -225,9 +252,11 @@ class Run:
         bookkeeping as :meth:`tick`.
         """
         body = self.body
-        if n <= 0 or not self.blocks or self.commands is not None or self.stop_reason is not None or not body.block_ready:
+        blocks = self.blocks
+        if (n <= 0 or blocks is None or self.commands is not None or self.stop_reason is not None
+                or not body.block_ready):
             return 0, True
-        done = body.run_block(seq, k, self.clock.period_ns, n)
+        done = body.run_block(blocks.rows, seq, k, self.clock.period_ns, n)
         state = body.state
         self.running_ticks += done - 1
         last = seq + done - 1
@@ -287,15 +316,21 @@ class Run:
             if self.arm_ticks <= 0 and not self.wait_for_start:
                 self.k_start = 0
                 body.command(Command.START, t_ns=0, seq=0)
-            run = getattr(self.clock, "run_blocks", None)
             if signals:
                 with stop_signals(self.on_signal):
-                    run(self.tick, self.tick_block) if run is not None else self.clock.run(self.tick)
+                    self._run_clock()
             else:
-                run(self.tick, self.tick_block) if run is not None else self.clock.run(self.tick)
+                self._run_clock()
         finally:
             body.deactivate()
             self.wall_s = time.perf_counter() - wall0
+
+    def _run_clock(self) -> None:
+        blocks = self.blocks
+        if blocks is not None:
+            blocks.clock.run_blocks(self.tick, self.tick_block)
+        else:
+            self.clock.run(self.tick)
 
     def summary(self, *, controller: ControllerName, scenario: str, rig: str, samples_recorded: int,
                 out: str | None = None) -> RunSummary:

@@ -1,10 +1,22 @@
-"""The loop body, written once for both clocks (lockstep simulation and fixed-rate run).
+"""The loop body: a thin shell around the one compiled tick, for every backend and clock.
 
     HAL.read → faults → supervisor.check → reference(t) → controller.step
-      → supervisor.limit(u) → HAL.write(u) → controller.applied(u) → emit(sample)
+      → supervisor.limit(u) → HAL.write(u) → controller.applied(u) → sample
 
-The body owns the lifecycle. It does no I/O of its own: samples and events go to a
-:class:`Sink` (a block buffer for MCAP in lockstep, the shared-memory ring in ``run``).
+The arithmetic of a tick is one kernel source (:mod:`puncture_rt.tick.kernel`):
+
+* a backend with compiled I/O (the simulated DAQ, :meth:`DaqBackend.compiled_io
+  <puncture_rt.hal.base.DaqBackend.compiled_io>`), with every container in the body's
+  arena: the whole tick is one compiled call (:func:`~puncture_rt.tick.kernel.sim_tick`),
+  and whole lockstep blocks are one more (:func:`~puncture_rt.tick.kernel.lockstep_block`);
+* any other (NI-DAQmx; every backend on the interpreted path): a Python read, the same
+  kernel (:func:`~puncture_rt.tick.kernel.compute`), a Python write, and the same sample
+  assembly (:func:`~puncture_rt.tick.kernel.record`).
+
+Python finishes only what the kernel hands back: a fault, a phase end, the scenario's end,
+a failed write (events, lifecycle, impedance changes). The body owns the lifecycle. It does
+no I/O of its own: samples and events go to a :class:`Sink` (a block buffer for MCAP in
+lockstep, the shared-memory ring in ``run``).
 """
 
 from __future__ import annotations
@@ -14,40 +26,40 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from puncture_rt.core.compile import jit
 from puncture_rt.blocks.controllers.base import Controller
-from puncture_rt.blocks.controllers.kernel import OUT_H_HAT, OUT_K_HAT, OUT_S, OUT_SIGMA, OUT_XI
-from puncture_rt.hal.base import Measurement, Status
-
-from puncture_rt.hal.base import AIN_SIZE, M_F_UN, M_F_VALID, M_SIZE, M_T_NS, M_X_UM, M_X_VALID
 from puncture_rt.blocks.faults import FaultInjector
-from puncture_rt.core.lifecycle import Command, Lifecycle, State
-from puncture_rt.blocks.supervisor import Fault, Supervisor, blackbox_range
-from puncture_rt.tick.kernel import (C_AIN, C_CTL_PR, C_CTL_ST, C_DPR, C_DST, C_FRC_PR, C_M, C_NOISE_F, C_NOISE_X,
-                                     C_OUT, C_PH, C_POS_PR, C_PPR, C_PST, C_RPR, C_SQ_ST, C_SUP_PR, C_SUP_ST,
-                                     T_REC, T_RUN0, T_SIZE, sim_tick)
-from puncture_rt.tick.kernel import (CORE_DUE, CORE_FAULT, EXIT_CORE, EXIT_DONE, EXIT_NOISE, EXIT_WRITE, O_APPLIED,
-                                     O_FAULT, O_LIMITED, O_SIZE, O_U, O_U_RAW, O_XR, O_FR, PH_DROP_UN, PH_DURATION_NS,
-                                     PH_FRC_KIND, PH_INDEX, PH_K_F, PH_LAST_RUNS_ON, PH_LIMIT_NS, PH_POS_KIND, PH_SAFE_V,
-                                     PH_SIZE, PH_STOP_STEP, body_core, lockstep_block, sample_flags, stop_ramp)
-from puncture_rt.core.sample import SAMPLE_DTYPE
 from puncture_rt.blocks.references.sequence import PhaseSequence
+from puncture_rt.blocks.supervisor import Fault, Supervisor, blackbox_range
+from puncture_rt.core.compile import jit
+from puncture_rt.core.lifecycle import Command, Lifecycle, State
+from puncture_rt.hal.base import AIN_SIZE, M_F_UN, M_F_VALID, M_SIZE, M_T_NS, M_X_UM, M_X_VALID, Measurement, Status
+from puncture_rt.hal.base import CompiledIO, NoiseBlocks
+from puncture_rt.hal.rig import Rig
+from puncture_rt.tick.kernel import (C_AIN, C_CTL_PR, C_CTL_ST, C_DPR, C_DST, C_FRC_PR, C_FT, C_M, C_OUT, C_PH,
+                                     C_POS_PR, C_PPR, C_PST, C_RPR, C_SQ_ST, C_SUP_PR, C_SUP_ST, compute, record,
+                                     sim_tick)
+from puncture_rt.tick.kernel import (CORE_DUE, CORE_FAULT, EXIT_CORE, EXIT_DONE, EXIT_NOISE, EXIT_WRITE, O_APPLIED,
+                                     O_FAULT, O_FR, O_LIMITED, O_READ, O_SIZE, O_U, O_U_RAW, O_XR, body_core,
+                                     lockstep_block, stop_ramp)
+from puncture_rt.tick.phase import PhaseTable
+from puncture_rt.tick.table import TickTable
 
 _RUNNING = int(State.RUNNING)
 _RUNNING_STATE = State.RUNNING
 _ARMED_STATE = State.ARMED
-_FAULT_STATE = State.FAULT
-_FAULT = int(State.FAULT)
 _STOPPING_STATE = State.STOPPING
-_ARMED = int(State.ARMED)
-_STOPPING = int(State.STOPPING)
 _OK = Status.OK
 
 
 class RigPort(Protocol):
-    """What the body needs of a rig (see :class:`puncture_rt.hal.rig.Rig`)."""
+    """What the body needs of a rig (:class:`puncture_rt.hal.rig.Rig`, or a timing proxy in front of one)."""
 
     applied_u_V: float
+
+    @property
+    def inner(self) -> Rig:
+        """The rig itself: the one-call tick reads its containers and updates it directly."""
+        ...
 
     def open(self) -> None: ...
     def close(self) -> None: ...
@@ -58,22 +70,28 @@ class RigPort(Protocol):
 
 
 class Sink(Protocol):
-    """Where the body hands samples (tuples in FIELD_NAMES order) and events."""
+    """Where the body hands samples (the bytes of one SAMPLE_DTYPE record) and events."""
 
-    def emit(self, rec: tuple[int | float, ...]) -> None: ...
     def emit_row(self, raw: memoryview) -> None: ...
     def event(self, t_ns: int, seq: int, kind: str, detail: dict[str, object]) -> None: ...
 
 
+class RowSink(Sink, Protocol):
+    """A sink whose buffer the block kernel writes rows into (:class:`~puncture_rt.run.sinks.BlockSink`)."""
+
+    def rows(self) -> tuple[np.ndarray, int]: ...
+    def advance(self, k: int) -> None: ...
+
+
 class LoopBody:
-    """One control tick, any clock.
+    """One control tick, any backend, any clock.
 
     Parameters
     ----------
     rig
         The HAL rig (physical units).
     controller
-        One of the four controllers.
+        The control law.
     sequence
         The scenario's phases.
     supervisor
@@ -87,6 +105,8 @@ class LoopBody:
     gap_policy
         Call :meth:`Controller.on_gap` on a running tick that follows missed periods
         (``loop.gap_policy = "hold"``); False feeds the controller as if Δt were constant.
+    arena
+        The arena every container was made in (None: the interpreted path).
 
     Lifecycle hooks (ros2_control's on_activate / on_deactivate): :meth:`activate` and
     :meth:`deactivate` bracket a run (the rig's output goes live at the safe voltage and
@@ -95,6 +115,7 @@ class LoopBody:
     RUNNING deactivates the controller; ARM and RECOVER re-activate the supervisor.
     """
 
+    # (10 keyword parameters: the components a body is wired from, and its four constants)
     def __init__(self, *, rig: RigPort, controller: Controller, sequence: PhaseSequence,
                  supervisor: Supervisor, faults: FaultInjector, sink: Sink,
                  safe_voltage_V: float, stop_slew_V_per_s: float, dt_s: float, gap_policy: bool = True,
@@ -112,33 +133,26 @@ class LoopBody:
         self.fault: Fault | None = None
         self.u_V = safe_voltage_V
         self._t_run0 = 0
-        self._k_f = sequence.phases[0].impedance.k_f
         self._stop_reason = ""
         self.last_seq = -1
         self.last_t_ns = 0
         self.gap_policy = gap_policy
         self._last_wst = Status.OK
-        # the kernels' containers (hal.rig M_*, loop.kernel O_* and PH_*); the components keep theirs
+        # the kernels' containers (hal.base M_*, tick.kernel O_*, PH_*); the components keep theirs
         self._mc = jit.zeros(M_SIZE)
         self._out = jit.zeros(O_SIZE)
-        self._ph = jit.zeros(PH_SIZE)
-        self._ctl_st, self._ctl_pr = controller.state, controller.params
-        self._sup_st, self._sup_pr = supervisor.state, supervisor.params
-        self._sq_st = sequence.state
-        self._pos_pr: jit.FloatBuf = None
-        self._frc_pr: jit.FloatBuf = None
+        self.phases = PhaseTable(sequence, safe_voltage_V, self._stop_step)
         self._ain = jit.zeros(AIN_SIZE)
+        self._hw: Rig = rig.inner   # the rig itself (behind a timing proxy in `run`)
+        self._io: CompiledIO | None = self._hw.backend.compiled_io()
+        self._noise: NoiseBlocks | None = self._io.noise if self._io is not None else None
         self._arena = arena
-        self._hw: Any = rig          # the rig itself (behind a timing proxy in `run`): see _place
-        self._backend: Any = None    # its DAQ backend
-        self._offs = np.full(T_SIZE, -1, dtype=np.int64)  # sim_tick's table: offsets, START time, the sample
-        self._offs[T_RUN0] = 0
-        self._raw = self._offs[T_REC:].view(np.uint8)[:SAMPLE_DTYPE.itemsize]
-        self._raw_mv: memoryview = self._raw.data   # what the sinks copy from (no buffer export per tick)
         self._arena_buf: Any = arena.buf if arena is not None else None
-        self._sim_tick: Any = None  # sim_tick's entry point (set with the arena, _load_phase)
-        self._noise_offs: dict[int, int] = {}  # id → arena offset of the DAQ's four noise containers (_place)
-        self._sim_noise = False  # the backend is the simulated DAQ, with its two noise pairs (_place)
+        self.table = TickTable()
+        self._fused = False         # the one-call tick runs (compiled I/O, every container in the arena)
+        self._sim_tick: Any = None  # its entry point (set once placed)
+        self._compute: Any = None   # the Python-I/O tick's entry points (set on first use)
+        self._record: Any = None
         self._load_phase(0)
 
     @property
@@ -192,10 +206,12 @@ class LoopBody:
         self._hooks(old, new)
         if new is State.RUNNING:
             self._t_run0 = t_ns
-            self._offs[T_RUN0] = t_ns
+            self.table.set_run0(t_ns)
             self.seqn.reset()
         if cmd is Command.STOP:
             self._stop_reason = reason or "stop"
+        if self._fused and self._noise is not None:  # a read outside the tick (a tare) may have switched blocks
+            self.table.sync_noise(self._noise)
         detail: dict[str, object] = {"from": old.name.lower(), "to": new.name.lower(), "command": cmd.value}
         if reason:
             detail["reason"] = reason
@@ -235,104 +251,104 @@ class LoopBody:
     def tick(self, seq: int, t_ns: int, lateness_ns: int = 0, missed: int = 0) -> State:
         """Run one tick at time t_ns (ns since t0). Returns the state after the tick.
 
-        A RUNNING, ARMED, STOPPING or FAULT tick on the simulated rig without injected faults is
-        one compiled call (:func:`~puncture_rt.tick.kernel.sim_tick`), finished in Python
-        only when the kernel stops inside it (:meth:`_kernel_stopped`); any other goes
-        through the HAL's ``read``/``write`` around :func:`~puncture_rt.tick.kernel.body_core`.
+        One compiled call on a backend with compiled I/O (:func:`~puncture_rt.tick.kernel.sim_tick`);
+        else a Python read, the same kernel, a Python write (:meth:`_io_tick`). Either is
+        finished in Python only when the kernel stops inside it (:meth:`_kernel_stopped`).
         """
-        if self._kernel_ok and self._backend.fast_ok:  # _rig_in_kernel, inlined: this is the per-tick path
-            state = self.lifecycle.state
-            code = -1
-            if state is _RUNNING_STATE:
-                if missed and self.gap_policy:
-                    self.ctl.on_gap(missed)
-                code = _RUNNING
-            elif state is _ARMED_STATE or state is _STOPPING_STATE:
-                self._out[O_U] = self.u_V  # the stop ramp's start
-                code = _ARMED if state is _ARMED_STATE else _STOPPING
-            elif state is _FAULT_STATE:  # latched (run --wait-for-start): the safe output, no checks
-                code = _FAULT
-            if code >= 0:  # one compiled call; Python finishes what the kernel hands back
-                why, detail, applied, u = self._sim_tick(self._arena_buf, self._offs, seq, t_ns, lateness_ns, missed,
-                                                         code)
-                if why == EXIT_NOISE:
-                    self._next_noise()
-                    why, detail, applied, u = self._sim_tick(self._arena_buf, self._offs, seq, t_ns, lateness_ns,
-                                                             missed, code)
-                rig = self._hw
-                rig.last_t_ns = t_ns
-                self.last_seq = seq
-                self.last_t_ns = t_ns
-                if why == EXIT_DONE:
-                    rig.applied_u_V = applied
-                    self.u_V = u
-                    self._last_wst = _OK
-                    self._emit_row(self._raw_mv)
-                    return state
-                self._from_kernel(t_ns)
-                return self._kernel_stopped(seq, t_ns, lateness_ns, state, why, detail)
-        m = self.m
-        status = self.rig.read(t_ns, m)
-        if self._fast_ok:  # the read may have switched noise blocks: the compiled tick must see the new pair
-            self._sync_noise()
-        m.t_ns = t_ns
-        if self.faults.enabled:
-            status = self.faults.on_read(t_ns, m, status)
-        if self.lifecycle.state is State.RUNNING:
+        state = self.lifecycle.state
+        code = int(state)
+        if state is _RUNNING_STATE:
             if missed and self.gap_policy:
                 self.ctl.on_gap(missed)
-            mc = self._mc
-            mc[M_F_UN] = m.f_uN
-            mc[M_X_UM] = m.x_um
-            mc[M_F_VALID] = 1.0 if m.f_valid else 0.0
-            mc[M_X_VALID] = 1.0 if m.x_valid else 0.0
-            mc[M_T_NS] = t_ns
-            r = body_core(0, self._sup_st, self._sup_pr, self._ctl_st, self._ctl_pr, self._sq_st, self._ph,
-                          self._pos_pr, self._frc_pr, mc, seq, t_ns - self._t_run0, missed, int(status), self._out)
-            return self._after_core(seq, t_ns, lateness_ns, status, r)
-        return self._not_running(seq, t_ns, lateness_ns, missed, status)
+        elif state is _ARMED_STATE or state is _STOPPING_STATE:
+            self._out[O_U] = self.u_V  # the stop ramp's start
+        if not self._fused:
+            return self._io_tick(seq, t_ns, lateness_ns, missed, state, code)
+        offs = self.table.offs
+        why, detail, applied, u = self._sim_tick(self._arena_buf, offs, seq, t_ns, lateness_ns, missed, code)
+        if why == EXIT_NOISE:
+            self._next_noise()
+            why, detail, applied, u = self._sim_tick(self._arena_buf, offs, seq, t_ns, lateness_ns, missed, code)
+        rig = self._hw
+        rig.last_t_ns = t_ns
+        self.last_seq = seq
+        self.last_t_ns = t_ns
+        if why == EXIT_DONE:
+            rig.applied_u_V = applied
+            self.u_V = u
+            self._last_wst = _OK
+            self._emit_row(self.table.raw)
+            return state
+        self._from_kernel(t_ns)
+        return self._kernel_stopped(seq, t_ns, lateness_ns, state, why, detail)
 
-    @property
-    def _rig_in_kernel(self) -> bool:
-        """Whether the rig side of a tick can run in compiled code now: the simulated rig with every
-        container in the arena (compiled path), and no fault injected (by the run or into the rig)."""
-        return self._kernel_ok and self._backend.fast_ok
+    def _io_tick(self, seq: int, t_ns: int, lateness_ns: int, missed: int, state: State, code: int) -> State:
+        """The tick of a backend whose read and write are Python's, around the same kernel."""
+        m = self.m
+        status = self.rig.read(t_ns, m)
+        mc = self._mc
+        mc[M_F_UN] = m.f_uN
+        mc[M_X_UM] = m.x_um
+        mc[M_F_VALID] = 1.0 if m.f_valid else 0.0
+        mc[M_X_VALID] = 1.0 if m.x_valid else 0.0
+        mc[M_T_NS] = t_ns
+        if self._compute is None:
+            self._entry_points()
+        ph = self.phases
+        out = self._out
+        why, detail = self._compute(code, seq, t_ns, t_ns - self._t_run0, missed, int(status), mc, self.faults.table,
+                                    self.sup.state, self.sup.params, self.ctl.state, self.ctl.params, self.seqn.state,
+                                    ph.ph, ph.pos_pr, ph.frc_pr, out)
+        self._from_kernel(t_ns)  # the injected faults may have changed the measurement
+        if why != EXIT_DONE:
+            return self._kernel_stopped(seq, t_ns, lateness_ns, state, why, detail)
+        if self._write(out[O_U], t_ns) is not _OK:
+            return self._kernel_stopped(seq, t_ns, lateness_ns, state, EXIT_WRITE, 1)
+        applied = self.rig.applied_u_V
+        if state is _RUNNING_STATE:
+            self.ctl.applied(applied)
+        self.u_V = out[O_U]
+        self._emit(seq, t_ns, lateness_ns, code, applied, False)
+        return state
 
-    def _in_kernel(self) -> bool:
-        """Whether a tick runs wholly in compiled code now: :attr:`_rig_in_kernel`, and RUNNING."""
-        return self._rig_in_kernel and self.lifecycle.state is _RUNNING_STATE
+    def _entry_points(self) -> None:
+        """The Python-I/O tick's kernels, bound to this body's argument types once."""
+        ph = self.phases
+        self._compute = jit.entry_point(compute, 0, 0, 0, 0, 0, 0, self._mc, self.faults.table, self.sup.state,
+                                        self.sup.params, self.ctl.state, self.ctl.params, self.seqn.state, ph.ph,
+                                        ph.pos_pr, ph.frc_pr, self._out)
+        self._record = jit.entry_point(record, self.table.rec, 0, 0, 0, 0, 0, 0.0, False, self._mc, self._out,
+                                       self.ctl.state, ph.ph, self.seqn.state)
+
+    def _emit(self, seq: int, t_ns: int, lateness_ns: int, state_code: int, applied_V: float,
+              write_error: bool) -> None:
+        """The tick's sample, assembled by the kernel's one record (:func:`~puncture_rt.tick.kernel.record`), emitted."""
+        if self._record is None:
+            self._entry_points()
+        self._record(self.table.rec, 0, seq, t_ns, lateness_ns, state_code, applied_V, write_error, self._mc,
+                     self._out, self.ctl.state, self.phases.ph, self.seqn.state)
+        self._emit_row(self.table.raw)
+        self.last_seq = seq
+        self.last_t_ns = t_ns
 
     def _kernel_stopped(self, seq: int, t_ns: int, lateness_ns: int, state: State, why: int, detail: int) -> State:
-        """Finish a tick that :func:`~puncture_rt.tick.kernel.sim_tick` stopped inside (``why``, ``detail``).
+        """Finish a tick that the kernel stopped inside (``why``, ``detail``).
 
         RUNNING: as after :func:`~puncture_rt.tick.kernel.body_core` or a failed write.
-        ARMED/STOPPING (the kernel ran :meth:`_not_running`'s checks and stopped before the
-        write when one tripped or the stop ramp reached the safe output) and FAULT (only a
-        failed write stops it): as :meth:`_not_running`.
+        ARMED/STOPPING (a check tripped, or the stop ramp reached the safe output) and
+        FAULT/FINISHED (only a failed write stops them): the write, the stop ramp's end,
+        the trip and the sample in :meth:`_output`.
         """
+        status = _OK if self._out[O_READ] == 0.0 else Status.ERROR
         if state is _RUNNING_STATE:
             if why == EXIT_CORE:
-                return self._after_core(seq, t_ns, lateness_ns, Status.OK, detail)
-            return self._after_write_failed(seq, t_ns, lateness_ns)
+                return self._after_core(seq, t_ns, lateness_ns, status, detail)
+            return self._after_write_failed(seq, t_ns, lateness_ns, status)
         if why == EXIT_CORE and detail == CORE_FAULT:
             self._trip(self.sup.fault_from(int(self._out[O_FAULT]), t_ns, seq))
             state = State.FAULT
-        return self._output(seq, t_ns, lateness_ns, Status.OK, state, self.safe_V, False, 0.0, 0.0,
+        return self._output(seq, t_ns, lateness_ns, status, state, self.safe_V, False, 0.0, 0.0,
                             written=Status.ERROR if why == EXIT_WRITE else None)
-
-    def _not_running(self, seq: int, t_ns: int, lateness_ns: int, missed: int, status: Status) -> State:
-        """The tick in ARMED, STOPPING, FAULT or FINISHED (the supervisor's checks, the stop ramp)."""
-        state = self.lifecycle.state
-        sup = self.sup
-        fault: Fault | None = None
-        if state is State.STOPPING:
-            fault = sup.check_timing(missed, seq, t_ns)
-        if fault is None and (state is State.STOPPING or state is State.ARMED):
-            fault = sup.check_inputs(self.m, status, seq)
-        if fault is not None:
-            self._trip(fault)
-            state = State.FAULT
-        return self._output(seq, t_ns, lateness_ns, status, state, self.safe_V, False, 0.0, 0.0)
 
     def _after_core(self, seq: int, t_ns: int, lateness_ns: int, status: Status, r: int) -> State:
         """Finish a RUNNING tick after :func:`~puncture_rt.tick.kernel.body_core` returned ``r``."""
@@ -345,8 +361,9 @@ class LoopBody:
             state = self._phase_change(seq, t_ns)
             if state is State.STOPPING:
                 return self._output(seq, t_ns, lateness_ns, status, state, self.safe_V, False, 0.0, 0.0)
-            body_core(1, self._sup_st, self._sup_pr, self._ctl_st, self._ctl_pr, self._sq_st, self._ph,
-                      self._pos_pr, self._frc_pr, self._mc, seq, t_ns - self._t_run0, 0, int(status), out)
+            ph = self.phases
+            body_core(1, self.sup.state, self.sup.params, self.ctl.state, self.ctl.params, self.seqn.state, ph.ph,
+                      ph.pos_pr, ph.frc_pr, self._mc, seq, t_ns - self._t_run0, 0, int(status), out)
         self.u_V = out[O_U]
         return self._output(seq, t_ns, lateness_ns, status, state, out[O_U_RAW], out[O_LIMITED] > 0.5,
                             out[O_XR], out[O_FR])
@@ -365,7 +382,6 @@ class LoopBody:
                                                              "reason": seqn.end_reason})
                 ph = seqn.enter(idx, t_run_ns=t_run, x_um=m.x_um, f_uN=m.f_uN)
                 self.ctl.set_impedance(ph.impedance, bumpless=ph.bumpless)
-                self._k_f = ph.impedance.k_f
                 self._load_phase(idx)
                 self.sink.event(t_ns, seq, "phase", {"index": idx, "name": ph.name,
                                                      "impedance": ph.impedance.model_dump()})
@@ -376,54 +392,24 @@ class LoopBody:
         return State.RUNNING
 
     def _load_phase(self, idx: int) -> None:
-        """Point the kernels at phase ``idx``: its end conditions and references."""
-        seqn = self.seqn
-        cp = seqn.phases[idx]
-        ph = self._ph
-        ph[PH_DURATION_NS] = float(cp.duration_ns)
-        ph[PH_DROP_UN] = math.nan if cp.force_drop_uN is None else float(cp.force_drop_uN)
-        ph[PH_LAST_RUNS_ON] = 1.0 if (seqn.limit_ns is not None and idx == len(seqn.phases) - 1) else 0.0
-        ph[PH_LIMIT_NS] = -1.0 if seqn.limit_ns is None else float(seqn.limit_ns)
-        ph[PH_POS_KIND] = float(cp.position.kind)
-        ph[PH_FRC_KIND] = float(cp.force.kind)
-        ph[PH_K_F] = float(cp.impedance.k_f)
-        ph[PH_INDEX] = float(idx)
-        ph[PH_SAFE_V] = self.safe_V
-        ph[PH_STOP_STEP] = self._stop_step
-        self._pos_pr = cp.position.params
-        self._frc_pr = cp.force.params
-        self._fast_ok = self._place()
-        if self._fast_ok and self._sim_tick is None:  # the arena and the table stay the same objects
-            self._sim_tick = jit.entry_point(sim_tick, self._arena_buf, self._offs, 0, 0, 0, 0, _RUNNING)
-        self._kernel_ok = self._fast_ok and not self.faults.enabled  # the injector's faults are fixed at build
+        """Point the kernels at phase ``idx`` (:meth:`PhaseTable.load`), and place the containers anew."""
+        self.phases.load(idx)
+        self._fused = self._place()
+        if self._fused and self._sim_tick is None:  # the arena and the table stay the same objects
+            self._sim_tick = jit.entry_point(sim_tick, self._arena_buf, self.table.offs, 0, 0, 0, 0, _RUNNING)
 
     def _place(self) -> bool:
-        """Fill the offsets table of :func:`~puncture_rt.tick.kernel.sim_tick`; whether every container is in the arena."""
-        ar = self._arena
-        self._hw = getattr(self.rig, "inner", self.rig)
-        backend: Any = getattr(self._hw, "backend", None)
-        self._backend = backend
-        self._sim_noise = hasattr(backend, "noise_blocks")  # the simulated DAQ's two noise pairs (idle)
-        if ar is None or not self._sim_noise:
+        """Fill the tick table (:meth:`TickTable.place`); whether the one-call tick can run."""
+        io = self._io
+        if io is None:
             return False
-        parts = {C_DST: backend.state, C_DPR: backend.params, C_PST: backend.physics.state,
-                 C_PPR: backend.physics.params, C_NOISE_F: backend.noise_f, C_NOISE_X: backend.noise_x,
-                 C_AIN: self._ain, C_RPR: self._hw.params, C_M: self._mc, C_SUP_ST: self._sup_st,
-                 C_SUP_PR: self._sup_pr, C_CTL_ST: self._ctl_st, C_CTL_PR: self._ctl_pr, C_SQ_ST: self._sq_st,
-                 C_PH: self._ph, C_POS_PR: self._pos_pr, C_FRC_PR: self._frc_pr, C_OUT: self._out}
-        offs = self._offs
-        for c, buf in parts.items():
-            o = ar.offset(buf)
-            if o < 0:
-                return False
-            offs[2 * c] = o
-            offs[2 * c + 1] = len(buf)
-        # the DAQ's two noise pairs change places at every refill: where each one starts
-        noise_offs = {id(buf): ar.offset(buf) for buf in backend.noise_blocks}
-        if min(noise_offs.values()) < 0:
-            return False
-        self._noise_offs = noise_offs
-        return True
+        dst, dpr, pst, ppr = io.containers
+        ph = self.phases
+        parts = {C_DST: dst, C_DPR: dpr, C_PST: pst, C_PPR: ppr, C_AIN: self._ain, C_RPR: self._hw.params,
+                 C_M: self._mc, C_SUP_ST: self.sup.state, C_SUP_PR: self.sup.params, C_CTL_ST: self.ctl.state,
+                 C_CTL_PR: self.ctl.params, C_SQ_ST: self.seqn.state, C_PH: ph.ph, C_POS_PR: ph.pos_pr,
+                 C_FRC_PR: ph.frc_pr, C_OUT: self._out, C_FT: self.faults.table}
+        return self.table.place(self._arena, parts, self._noise)
 
     def idle(self, until_ns: int) -> None:
         """The loop's slack: the fixed-rate clock calls this after a tick's work, before its wait.
@@ -439,38 +425,29 @@ class LoopBody:
         until_ns
             The next deadline, ``time.monotonic_ns()`` time, ns.
         """
-        backend = self._backend
-        if backend is None:
-            return
-        if self._sim_noise and backend.next_block_ready:
-            backend.refill()
-            if self._fast_ok:
-                self._sync_noise()
-        backend.idle(until_ns)
+        noise = self._noise
+        if noise is not None and noise.next_block_ready:
+            noise.refill()
+            if self._fused:
+                self.table.sync_noise(noise)
+        self._hw.backend.idle(until_ns)
 
     def _next_noise(self) -> None:
-        """The kernel found the noise block used up: the DAQ's next one becomes current
-        (:meth:`SimDaq.refill <puncture_rt.hal.sim.daq.SimDaq.refill>`: drawn ahead in the
-        loop's slack, or now), and the tick table points at its pair (two stores)."""
-        self._backend.refill()
-        self._sync_noise()
-
-    def _sync_noise(self) -> None:
-        """Point the tick table's noise entries at the DAQ's current pair (it moves at every refill)."""
-        backend = self._backend
-        offs = self._offs
-        noise_offs = self._noise_offs
-        offs[2 * C_NOISE_F] = noise_offs[id(backend.noise_f)]
-        offs[2 * C_NOISE_X] = noise_offs[id(backend.noise_x)]
+        """The kernel found the noise block used up: the next one becomes current (drawn ahead in
+        the loop's slack, or now), and the tick table points at its pair (two stores)."""
+        noise = self._noise
+        assert noise is not None  # only the one-call tick, on compiled I/O, asks
+        noise.refill()
+        self.table.sync_noise(noise)
 
     def _output(self, seq: int, t_ns: int, lateness_ns: int, status: Status, state: State, u_raw: float,
                 limited: bool, xr: float, fr: float, written: Status | None = None) -> State:
-        """The tick's write, the stop ramp, a write fault, and the sample.
+        """A tick Python finishes: the write, the stop ramp, a write fault, and the sample.
 
-        ``written``: the write has been made already (by the block kernel) with this status.
+        ``written``: the write has been made already (by the kernel, or the Python-I/O
+        tick) with this status.
         """
         rig = self.rig
-        m = self.m
         if state is State.STOPPING:
             u = float(stop_ramp(self.u_V, self.safe_V, self._stop_step))
             self.u_V = u
@@ -497,67 +474,60 @@ class LoopBody:
             applied = rig.applied_u_V
         if self._last_wst is not Status.OK:
             wst = self._last_wst
-        c = self._ctl_st
-        phase = max(self.seqn.index, 0)
-        flags = sample_flags(m.x_valid, m.f_valid, status is not Status.OK, wst is not Status.OK, limited)
-        self.sink.emit((seq, t_ns, lateness_ns, t_ns * 1e-9, m.x_um, m.f_uN, xr, fr, applied, u_raw,
-                        c[OUT_S], c[OUT_SIGMA], c[OUT_K_HAT], c[OUT_H_HAT], c[OUT_XI], self._k_f,
-                        phase, int(state), flags, 0))
-        self.last_seq = seq
-        self.last_t_ns = t_ns
+        out = self._out
+        out[O_XR] = xr
+        out[O_FR] = fr
+        out[O_U_RAW] = u_raw
+        out[O_LIMITED] = 1.0 if limited else 0.0
+        out[O_READ] = 0.0 if status is Status.OK else 1.0
+        self._emit(seq, t_ns, lateness_ns, int(state), applied, wst is not Status.OK)
         return state
 
     def _from_kernel(self, t_ns: int) -> None:
-        """After a block stopped inside a tick: the measurement the kernel read, in :attr:`m`."""
+        """After the kernel: the measurement it read (and the faults changed), in :attr:`m`."""
         m = self.m
         mc = self._mc
-        m.f_uN = mc[M_F_UN]
-        m.x_um = mc[M_X_UM]
+        m.f_uN = float(mc[M_F_UN])
+        m.x_um = float(mc[M_X_UM])
         m.f_valid = mc[M_F_VALID] > 0.5
         m.x_valid = mc[M_X_VALID] > 0.5
         m.t_ns = t_ns
         self._hw.last_t_ns = t_ns
 
-    def _after_write_failed(self, seq: int, t_ns: int, lateness_ns: int = 0) -> State:
-        """Finish a kernel tick whose write failed (as :meth:`_output` does after a failed write)."""
+    def _after_write_failed(self, seq: int, t_ns: int, lateness_ns: int = 0, status: Status = _OK) -> State:
+        """Finish a RUNNING tick whose write failed (as :meth:`_output` does after a failed write)."""
         out = self._out
         self.u_V = out[O_U]
-        return self._output(seq, t_ns, lateness_ns, Status.OK, State.RUNNING, out[O_U_RAW], out[O_LIMITED] > 0.5,
+        return self._output(seq, t_ns, lateness_ns, status, State.RUNNING, out[O_U_RAW], out[O_LIMITED] > 0.5,
                             out[O_XR], out[O_FR], written=Status.ERROR)
 
     # --- whole blocks (lockstep) ---------------------------------------------------------
     @property
     def block_ready(self) -> bool:
-        """Whether :meth:`run_block` can run now: a tick could run in the kernel
-        (:meth:`_in_kernel`), a phase is active, and there is a block buffer to write into."""
-        return self._in_kernel() and self.seqn.index >= 0 and self._block_sink is not None
+        """Whether :meth:`run_block` can run now: the one-call tick, RUNNING in a phase, no injected fault
+        (an injected stall is the clock's, tick by tick)."""
+        return (self._fused and not self.faults.enabled and self.lifecycle.state is _RUNNING_STATE
+                and self.seqn.index >= 0)
 
-    @property
-    def _block_sink(self) -> Any:
-        """The sink, when it offers its buffer's rows to the block kernel (:class:`~puncture_rt.run.sinks.BlockSink`)."""
-        return self.sink if hasattr(self.sink, "rows") else None
+    def run_block(self, sink: RowSink, seq0: int, k0: int, period_ns: int, n: int) -> int:
+        """Run up to ``n`` RUNNING lockstep ticks (seq0.., deadline index k0..) in compiled code, rows into ``sink``.
 
-    def run_block(self, seq0: int, k0: int, period_ns: int, n: int) -> int:
-        """Run up to ``n`` RUNNING lockstep ticks (seq0.., deadline index k0..) in compiled code.
-
-        Only when :attr:`block_ready`. A tick that Python must see (a fault, a phase end,
-        the scenario's end, a failed write) is finished here in Python, exactly as
-        :meth:`tick` would finish it, and the block ends after it.
+        Only when :attr:`block_ready`; ``sink`` is :attr:`sink` itself. A tick that Python
+        must see (a fault, a phase end, the scenario's end, a failed write) is finished
+        here in Python, exactly as :meth:`tick` would finish it, and the block ends after it.
 
         Returns
         -------
         int
             Ticks completed (≥ 1 when n ≥ 1).
         """
-        sink = self._block_sink
         rig = self._hw
         done = 0
         out = self._out
-        running = int(State.RUNNING)
         while done < n:
             buf, b0 = sink.rows()
-            k, why, detail = lockstep_block(n - done, seq0 + done, k0 + done, period_ns, self._t_run0, running,
-                                            self._arena_buf, self._offs, buf, b0)
+            k, why, detail = lockstep_block(n - done, seq0 + done, k0 + done, period_ns, self._t_run0, _RUNNING,
+                                            self._arena_buf, self.table.offs, buf, b0)
             if k:
                 sink.advance(k)
                 done += k

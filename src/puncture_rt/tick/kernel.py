@@ -20,8 +20,6 @@ Every equation used here lives in its own module; this module only composes them
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
 from puncture_rt.blocks.controllers.kernel import (OUT_H_HAT, OUT_K_HAT, OUT_S, OUT_SIGMA, OUT_XI, controller_applied,
@@ -29,7 +27,8 @@ from puncture_rt.blocks.controllers.kernel import (OUT_H_HAT, OUT_K_HAT, OUT_S, 
 from puncture_rt.hal.base import M_F_UN, M_F_VALID, M_T_NS, M_X_UM, M_X_VALID
 from puncture_rt.hal.convert import rig_command, rig_convert, rig_to_daq
 from puncture_rt.hal.sim.daq import NOISE_BLOCK, NOISE_I, daq_read, daq_write
-from puncture_rt.core.compile.jit import FloatBuf, njit
+from puncture_rt.core.compile.jit import FloatBuf, IntBuf, SampleBuf, njit
+from puncture_rt.blocks.faults import FT_N, faults_on_read, faults_write_fails
 from puncture_rt.blocks.supervisor import supervisor_check_inputs, supervisor_check_timing, supervisor_limit
 from puncture_rt.core.sample import SAMPLE_DTYPE as _REC
 from puncture_rt.core.sample import FLAG_F_VALID, FLAG_LIMITED, FLAG_READ_ERROR, FLAG_WRITE_ERROR, FLAG_X_VALID
@@ -58,6 +57,7 @@ O_U = 3         #: limited command, V
 O_LIMITED = 4   #: 1.0 when the limits changed the command
 O_FAULT = 5     #: supervisor fault code (supervisor.FAULT_CHECKS)
 O_APPLIED = 6   #: voltage that reached the plant (lockstep_block), V
+O_READ = 7      #: the read's status after the injected faults (0: OK)
 O_SIZE = 8
 
 # --- body_core results --------------------------------------------------------------------------
@@ -74,6 +74,7 @@ EXIT_FULL = 4    #: the sample buffer is full (before tick i)
 
 _RUNNING = int(State.RUNNING)
 _STOPPING = int(State.STOPPING)
+_ARMED = int(State.ARMED)
 _FAULT = int(State.FAULT)
 
 
@@ -157,11 +158,118 @@ def body_core(stage: int, sup_st: FloatBuf, sup_pr: FloatBuf, ctl_st: FloatBuf, 
     return CORE_OK
 
 
+@njit(inline=True)
+def tick_compute(state_code: int, seq: int, t_ns: int, t_run_ns: int, missed: int, read_status: int,
+                 m: FloatBuf, ft: FloatBuf, sup_st: FloatBuf, sup_pr: FloatBuf, ctl_st: FloatBuf, ctl_pr: FloatBuf,
+                 sq_st: FloatBuf, ph: FloatBuf, pos_pr: FloatBuf, frc_pr: FloatBuf, out: FloatBuf) -> tuple[int, int]:
+    """The tick between the HAL read and the write, for every backend, clock and state.
+
+    (17 parameters: a kernel takes containers, not objects; the one-call tick
+    :func:`_sim_tick` cuts them from an arena, the Python-I/O tick passes them.)
+
+    The injected faults (:func:`~puncture_rt.blocks.faults.faults_on_read`) corrupt ``m``
+    first; the read status after them is left in ``out[O_READ]``. RUNNING
+    (``state_code``) runs :func:`body_core`; ARMED and STOPPING run their checks
+    (STOPPING: the deadline watchdogs first, then the inputs) and command the safe
+    output, or the stop ramp's next step from ``out[O_U]`` (the body's last command, V);
+    FAULT (latched) and FINISHED command the safe output with no checks.
+
+    Returns
+    -------
+    tuple of int
+        (EXIT_DONE, 0): the command is in ``out[O_U]``, to be written; or (EXIT_CORE,
+        body_core's result: CORE_FAULT also for ARMED/STOPPING, CORE_DUE when the stop
+        ramp reaches the safe output), which Python finishes.
+    """
+    if ft[FT_N] > 0.0:
+        read_status = faults_on_read(ft, t_ns, m, read_status)
+    out[O_READ] = float(read_status)
+    if state_code == _RUNNING:
+        r = body_core(0, sup_st, sup_pr, ctl_st, ctl_pr, sq_st, ph, pos_pr, frc_pr, m, seq, t_run_ns, missed,
+                      read_status, out)
+        if r != CORE_OK:
+            return EXIT_CORE, r
+        return EXIT_DONE, 0
+    code = 0
+    if state_code == _STOPPING:
+        code = supervisor_check_timing(sup_st, sup_pr, missed, seq)
+    if code == 0 and (state_code == _STOPPING or state_code == _ARMED):
+        code = supervisor_check_inputs(sup_st, sup_pr, m[M_F_UN], m[M_X_UM], m[M_F_VALID] > 0.5,
+                                       m[M_X_VALID] > 0.5, read_status)
+    if code != 0:
+        out[O_FAULT] = code
+        return EXIT_CORE, CORE_FAULT
+    u_cmd = ph[PH_SAFE_V]
+    if state_code == _STOPPING:
+        u_cmd = stop_ramp(out[O_U], u_cmd, ph[PH_STOP_STEP])
+        if u_cmd == ph[PH_SAFE_V]:
+            return EXIT_CORE, CORE_DUE  # the ramp is done: the FINISH transition is Python's
+    out[O_XR] = 0.0
+    out[O_FR] = 0.0
+    out[O_U_RAW] = u_cmd
+    out[O_U] = u_cmd
+    out[O_LIMITED] = 0.0
+    return EXIT_DONE, 0
+
+
+@njit(inline=True)
+def tick_record(buf: SampleBuf, i: int, seq: int, t_ns: int, lateness_ns: int, state_code: int, applied_V: float,
+                write_error: bool, m: FloatBuf, out: FloatBuf, ctl_st: FloatBuf, ph: FloatBuf,
+                sq_st: FloatBuf) -> None:
+    """The tick's sample, written once for every path: record ``buf[i]`` (core.sample.SAMPLE_DTYPE).
+
+    (13 parameters: the containers the sample is read from, as :func:`tick_compute`.)
+    The command fields come from ``out`` (O_XR, O_FR, O_U_RAW, O_LIMITED, O_READ), the
+    controller's signals from ``ctl_st``, the phase from ``ph`` when RUNNING (else the
+    sequence's index, at least 0); ``applied_V`` is what reached the plant, V.
+    """
+    rec = buf[i]
+    running = state_code == _RUNNING
+    rec["seq"] = seq
+    rec["t_ns"] = t_ns
+    rec["lateness_ns"] = lateness_ns
+    rec["t_s"] = t_ns * 1e-9
+    rec["x_um"] = m[M_X_UM]
+    rec["f_un"] = m[M_F_UN]
+    rec["x_ref_um"] = out[O_XR]
+    rec["f_ref_un"] = out[O_FR]
+    rec["u_v"] = applied_V
+    rec["u_raw_v"] = out[O_U_RAW]
+    rec["s"] = ctl_st[OUT_S]
+    rec["sigma"] = ctl_st[OUT_SIGMA]
+    rec["k_hat"] = ctl_st[OUT_K_HAT]
+    rec["h_hat"] = ctl_st[OUT_H_HAT]
+    rec["xi"] = ctl_st[OUT_XI]
+    rec["k_f"] = ph[PH_K_F]
+    rec["phase"] = int(ph[PH_INDEX]) if running else max(int(sq_st[SQ_INDEX]), 0)
+    rec["state"] = state_code
+    rec["flags"] = sample_flags(m[M_X_VALID] > 0.5, m[M_F_VALID] > 0.5, out[O_READ] != 0.0, write_error,
+                                out[O_LIMITED] > 0.5)
+    rec["pad"] = 0
+
+
+@njit
+def compute(state_code: int, seq: int, t_ns: int, t_run_ns: int, missed: int, read_status: int,
+            m: FloatBuf, ft: FloatBuf, sup_st: FloatBuf, sup_pr: FloatBuf, ctl_st: FloatBuf, ctl_pr: FloatBuf,
+            sq_st: FloatBuf, ph: FloatBuf, pos_pr: FloatBuf, frc_pr: FloatBuf, out: FloatBuf) -> tuple[int, int]:
+    """:func:`tick_compute` called from Python: the tick of a backend whose read and write are Python's
+    (NI-DAQmx; any backend on the interpreted path). (17 parameters: as :func:`tick_compute`.)"""
+    return tick_compute(state_code, seq, t_ns, t_run_ns, missed, read_status, m, ft, sup_st, sup_pr, ctl_st, ctl_pr,
+                        sq_st, ph, pos_pr, frc_pr, out)
+
+
+@njit
+def record(buf: SampleBuf, i: int, seq: int, t_ns: int, lateness_ns: int, state_code: int, applied_V: float,
+           write_error: bool, m: FloatBuf, out: FloatBuf, ctl_st: FloatBuf, ph: FloatBuf, sq_st: FloatBuf) -> None:
+    """:func:`tick_record` called from Python (a tick Python finished). (13 parameters: as :func:`tick_record`.)"""
+    tick_record(buf, i, seq, t_ns, lateness_ns, state_code, applied_V, write_error, m, out, ctl_st, ph, sq_st)
+
+
 # --- the containers of one body, as slices of its arena (sim_tick) --------------------------------
 C_DST, C_DPR, C_PST, C_PPR, C_NOISE_F, C_NOISE_X, C_AIN, C_RPR, C_M = range(9)
-C_SUP_ST, C_SUP_PR, C_CTL_ST, C_CTL_PR, C_SQ_ST, C_PH, C_POS_PR, C_FRC_PR, C_OUT = range(9, 18)
+C_SUP_ST, C_SUP_PR, C_CTL_ST, C_CTL_PR, C_SQ_ST, C_PH, C_POS_PR, C_FRC_PR, C_OUT, C_FT = range(9, 19)
 #: containers in the offsets table (two entries each: start, length)
-N_CONTAINERS = 18
+N_CONTAINERS = 19
 #: the tick table of :func:`sim_tick` (int64): the offsets table, then the time of START (ns)
 #: and the bytes of one sample record; one argument for the three
 T_RUN0 = 2 * N_CONTAINERS
@@ -171,26 +279,20 @@ T_SIZE = T_REC + (_REC_BYTES + 7) // 8
 
 
 @njit
-def _sim_tick(arena: FloatBuf, offs: Any, seq: int, t_ns: int, lateness_ns: int, t_run_ns: int, missed: int,
-              state_code: int, rec: Any) -> tuple[int, int]:
-    """One tick on the simulated rig: read, convert, :func:`body_core`, command, write, record.
+def _sim_tick(arena: FloatBuf, offs: IntBuf, seq: int, t_ns: int, lateness_ns: int, t_run_ns: int, missed: int,
+              state_code: int, buf: SampleBuf, i: int) -> tuple[int, int]:
+    """One tick on a backend whose I/O is compiled (the simulated DAQ): read, :func:`tick_compute`, write, record.
 
+    (10 parameters: the tick's times and the arena's table; see :func:`lockstep_block`.)
     The body's containers are cut from its arena by the offsets table (``C_*``: start,
     length; views, no allocation: a kernel without NRT cannot return a view, hence the
     slices written out here). A call between kernels passes every array as seven machine
-    words, so one arena and one table cost less than the eighteen containers.
+    words, so one arena and one table cost less than the nineteen containers.
 
-    RUNNING (``state_code``) runs :func:`body_core`; ARMED and STOPPING run their checks
-    (STOPPING: the deadline watchdogs first, then the inputs, as ``LoopBody._not_running``)
-    and write the safe output, or the stop ramp's next step from ``out[O_U]`` (the
-    body's last command, V); FAULT (latched, waiting for a recover) writes the safe
-    output with no checks.
-
-    Returns (EXIT_DONE, 0) with the sample in ``rec``; (EXIT_NOISE, 0), nothing done, when
-    the noise block is used up; or where it stopped inside the tick, before any write:
-    (EXIT_CORE, body_core's result; CORE_FAULT also for ARMED/STOPPING, CORE_DUE when the
-    stop ramp reaches the safe output, which Python finishes) or, after a failed write,
-    (EXIT_WRITE, the status).
+    Returns (EXIT_DONE, 0) with the sample in ``buf[i]``; (EXIT_NOISE, 0), nothing done,
+    when the noise block is used up; where :func:`tick_compute` stopped (EXIT_CORE, its
+    result), before any write; or, when the write failed or an injected write error
+    kept it from the DAQ, (EXIT_WRITE, the status).
     """
     dst = arena[offs[2 * C_DST]:offs[2 * C_DST] + offs[2 * C_DST + 1]]
     if dst[NOISE_I] >= NOISE_BLOCK:
@@ -212,68 +314,29 @@ def _sim_tick(arena: FloatBuf, offs: Any, seq: int, t_ns: int, lateness_ns: int,
     pos_pr = arena[offs[2 * C_POS_PR]:offs[2 * C_POS_PR] + offs[2 * C_POS_PR + 1]]
     frc_pr = arena[offs[2 * C_FRC_PR]:offs[2 * C_FRC_PR] + offs[2 * C_FRC_PR + 1]]
     out = arena[offs[2 * C_OUT]:offs[2 * C_OUT] + offs[2 * C_OUT + 1]]
+    ft = arena[offs[2 * C_FT]:offs[2 * C_FT] + offs[2 * C_FT + 1]]
     daq_read(dst, dpr, pst, ppr, noise_f, noise_x, t_ns, ain)
     rig_convert(rpr, ain, m)
     m[M_T_NS] = t_ns
-    running = state_code == _RUNNING
-    if running:
-        r = body_core(0, sup_st, sup_pr, ctl_st, ctl_pr, sq_st, ph, pos_pr, frc_pr, m, seq, t_run_ns, missed, 0,
-                      out)
-        if r != CORE_OK:
-            return EXIT_CORE, r
-        u_cmd = out[O_U]
-    else:
-        code = 0
-        if state_code == _STOPPING:
-            code = supervisor_check_timing(sup_st, sup_pr, missed, seq)
-        if code == 0 and state_code != _FAULT:
-            code = supervisor_check_inputs(sup_st, sup_pr, m[M_F_UN], m[M_X_UM], m[M_F_VALID] > 0.5,
-                                           m[M_X_VALID] > 0.5, 0)
-        if code != 0:
-            out[O_FAULT] = code
-            return EXIT_CORE, CORE_FAULT
-        u_cmd = ph[PH_SAFE_V]
-        if state_code == _STOPPING:
-            u_cmd = stop_ramp(out[O_U], u_cmd, ph[PH_STOP_STEP])
-            if u_cmd == ph[PH_SAFE_V]:
-                return EXIT_CORE, CORE_DUE  # the ramp is done: the FINISH transition is Python's
-        out[O_XR] = 0.0
-        out[O_FR] = 0.0
-        out[O_U_RAW] = u_cmd
-        out[O_U] = u_cmd
-        out[O_LIMITED] = 0.0
-    u = rig_command(rpr, u_cmd)
+    why, detail = tick_compute(state_code, seq, t_ns, t_run_ns, missed, 0, m, ft, sup_st, sup_pr, ctl_st, ctl_pr,
+                               sq_st, ph, pos_pr, frc_pr, out)
+    if why != EXIT_DONE:
+        return why, detail
+    if ft[FT_N] > 0.0 and faults_write_fails(ft, t_ns):
+        return EXIT_WRITE, 1
+    u = rig_command(rpr, out[O_U])
     wst = daq_write(dst, dpr, pst, ppr, rig_to_daq(rpr, u))
     if wst != 0:
         return EXIT_WRITE, wst
     out[O_APPLIED] = u
-    if running:
+    if state_code == _RUNNING:
         controller_applied(ctl_st, ctl_pr, u)
-    rec["seq"] = seq
-    rec["t_ns"] = t_ns
-    rec["lateness_ns"] = lateness_ns
-    rec["t_s"] = t_ns * 1e-9
-    rec["x_um"] = m[M_X_UM]
-    rec["f_un"] = m[M_F_UN]
-    rec["x_ref_um"] = out[O_XR]
-    rec["f_ref_un"] = out[O_FR]
-    rec["u_v"] = u
-    rec["u_raw_v"] = out[O_U_RAW]
-    rec["s"] = ctl_st[OUT_S]
-    rec["sigma"] = ctl_st[OUT_SIGMA]
-    rec["k_hat"] = ctl_st[OUT_K_HAT]
-    rec["h_hat"] = ctl_st[OUT_H_HAT]
-    rec["xi"] = ctl_st[OUT_XI]
-    rec["k_f"] = ph[PH_K_F]
-    rec["phase"] = int(ph[PH_INDEX]) if running else max(int(sq_st[SQ_INDEX]), 0)
-    rec["state"] = state_code
-    rec["flags"] = sample_flags(m[M_X_VALID] > 0.5, m[M_F_VALID] > 0.5, False, False, out[O_LIMITED] > 0.5)
-    rec["pad"] = 0
+    tick_record(buf, i, seq, t_ns, lateness_ns, state_code, u, False, m, out, ctl_st, ph, sq_st)
     return EXIT_DONE, 0
 
 
 @njit
-def sim_tick(arena: FloatBuf, table: Any, seq: int, t_ns: int, lateness_ns: int, missed: int,
+def sim_tick(arena: FloatBuf, table: IntBuf, seq: int, t_ns: int, lateness_ns: int, missed: int,
              state_code: int) -> tuple[int, int, float, float]:
     """:func:`_sim_tick` called from Python with few arguments.
 
@@ -289,15 +352,15 @@ def sim_tick(arena: FloatBuf, table: Any, seq: int, t_ns: int, lateness_ns: int,
         (exit, detail) as :func:`_sim_tick`, then the voltage applied and the limited
         command (V), so the caller need not read them back from ``out``.
     """
-    rec = table[T_REC:].view(np.uint8)[:_REC_BYTES].view(_REC)[0]
-    why, detail = _sim_tick(arena, table, seq, t_ns, lateness_ns, t_ns - table[T_RUN0], missed, state_code, rec)
+    rec = table[T_REC:].view(np.uint8)[:_REC_BYTES].view(_REC)
+    why, detail = _sim_tick(arena, table, seq, t_ns, lateness_ns, t_ns - table[T_RUN0], missed, state_code, rec, 0)
     o = table[2 * C_OUT]
     return why, detail, arena[o + O_APPLIED], arena[o + O_U]
 
 
 @njit
 def lockstep_block(n: int, seq0: int, k0: int, period_ns: int, t_start_ns: int, state_code: int,
-                   arena: FloatBuf, offs: Any, buf: Any, b0: int) -> tuple[int, int, int]:
+                   arena: FloatBuf, offs: IntBuf, buf: SampleBuf, b0: int) -> tuple[int, int, int]:
     """Up to ``n`` RUNNING lockstep ticks on the simulated rig, samples into ``buf[b0:]``.
 
     Tick i runs at t = (k0 + i)·Δt with no lateness and no missed period (the lockstep
@@ -326,7 +389,7 @@ def lockstep_block(n: int, seq0: int, k0: int, period_ns: int, t_start_ns: int, 
         if i >= cap:
             return i, EXIT_FULL, 0
         t_ns = (k0 + i) * period_ns
-        why, detail = _sim_tick(arena, offs, seq0 + i, t_ns, 0, t_ns - t_start_ns, 0, state_code, buf[b0 + i])
+        why, detail = _sim_tick(arena, offs, seq0 + i, t_ns, 0, t_ns - t_start_ns, 0, state_code, buf, b0 + i)
         if why != EXIT_DONE:
             return i, why, detail
     return n, EXIT_DONE, 0

@@ -17,10 +17,11 @@ dependency is numpy.
   numba version that built it is recorded beside it (``_aot_kernels_<key>.json``).
 * **Exports.** Every function the package decorates with :func:`puncture_rt.core.compile.jit.njit`
   is exported under :func:`symbol` with the signature it has when Python calls it, read
-  from its annotations (``FloatBuf``: a C-contiguous float64 array, ``int``: int64,
-  ``float``: float64, ``bool``), and, for the few ``Any`` arguments, from the argument's
-  name (:data:`_ANY_ARGS`: the sample record, the offsets table). A kernel that cannot
-  be typed fails the build (no partial module is written): the JIT stays in use.
+  from its annotations (``int``: int64, ``float``: float64, ``bool``, and the container
+  types declared next to the kernels in :data:`puncture_rt.core.compile.jit.ARG_TYPES`:
+  ``FloatBuf`` a C-contiguous float64 array, ``IntBuf`` an int64 table, ``SampleBuf`` a
+  buffer of sample records, ...). A kernel argument without one of these annotations
+  fails the build (no partial module is written): the JIT stays in use.
 * **Calls.** An exported function unboxes its arguments by the signature and does not
   dispatch on types, nor check them: like the JIT's bare entry points
   (``controllers.kernel.step_entry``), it trusts its caller. A strided view is read as

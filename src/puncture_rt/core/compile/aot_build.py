@@ -36,29 +36,21 @@ def _code(t: Any) -> str:
     return {"float64": "f8", "int64": "i8", "bool": "b1"}.get(str(t), str(t))
 
 
-def _any_args() -> dict[str, Any]:
-    """numba types of the ``Any``-annotated kernel arguments, by argument name."""
+def _annotation_types() -> dict[str, Any]:
+    """numba types of the argument annotations a kernel may carry (:data:`~puncture_rt.core.compile.jit.ARG_TYPES`)."""
     from numba import from_dtype, types
 
+    from puncture_rt.core.compile.jit import ARG_TYPES
     from puncture_rt.core.sample import SAMPLE_DTYPE
 
     rec = from_dtype(SAMPLE_DTYPE)
-    return {"offs": types.Array(types.int64, 1, "C"),       # loop.kernel's offsets table
-            "table": types.Array(types.int64, 1, "C"),      # loop.kernel.sim_tick's tick table (T_*)
-            "buf": types.Array(rec, 1, "C", aligned=False),  # a structured SAMPLE_DTYPE buffer
-            "rec": rec,                                     # one sample record
-            "samples": types.Array(rec, 1, "C", aligned=False),  # analysis.metrics: sample records
-            "state": types.Array(types.uint8, 1, "A"),      # analysis.metrics: a column of them, strided
-            "values": types.Array(types.float64, 1, "A")}   # (the "state" and a float field)
-
-
-#: the annotation of a kernel argument → its numba type (see the module docstring)
-def _annotation_types() -> dict[str, Any]:
-    from numba import types
-
-    return {"FloatBuf": types.Array(types.float64, 1, "C"), "jit.FloatBuf": types.Array(types.float64, 1, "C"),
-            "int": types.int64, "float": types.float64,
-            "bool": types.boolean}
+    out: dict[str, Any] = {"int": types.int64, "float": types.float64, "bool": types.boolean}
+    for name, (elem, layout) in ARG_TYPES.items():
+        # a structured buffer may be a view at any byte offset (a ring slot, a tick table's bytes)
+        t = (types.Array(rec, 1, layout, aligned=False) if elem == "rec"
+             else types.Array(getattr(types, elem), 1, layout))
+        out[name] = out[f"jit.{name}"] = t
+    return out
 
 
 class BuildError(Exception):
@@ -69,18 +61,15 @@ def _signature(fn: Any, dispatcher: Any) -> Any:
     """The signature of ``fn`` when called from Python, with numba's inferred return type."""
     import inspect
 
-    ann, anys = _annotation_types(), _any_args()
+    ann = _annotation_types()
     args = []
     for pname, param in inspect.signature(fn).parameters.items():
         a = param.annotation
         a = a if isinstance(a, str) else getattr(a, "__name__", str(a))
-        if a in ann:
-            args.append(ann[a])
-        elif a in ("Any", "object") and pname in anys:
-            args.append(anys[pname])
-        else:
+        if a not in ann:
             raise BuildError(f"{fn.__module__}.{fn.__qualname__}: argument {pname!r} is annotated {a!r}; "
-                             f"no ahead-of-time type for it (puncture_rt.core.compile.aot._any_args)")
+                             f"declare it with one of puncture_rt.core.compile.jit.ARG_TYPES")
+        args.append(ann[a])
     dispatcher.compile(tuple(args))
     return dispatcher.overloads[tuple(args)].signature
 

@@ -29,7 +29,7 @@ import sys
 import threading
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
-from typing import Any, TypeVar, overload
+from typing import Any, Literal, TypeVar, overload
 
 import numpy as np
 
@@ -37,6 +37,24 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 #: A flat float64 state or parameter container: ndarray (compiled) or list (interpreted).
 FloatBuf = Any
+# The other argument types a kernel may declare (the ahead-of-time build types its exports
+# from these annotations, :data:`ARG_TYPES`; numba's JIT types them from the values):
+#: a C-contiguous int64 array (an offsets or tick table)
+IntBuf = Any
+#: a C-contiguous 1-D array of core.sample.SAMPLE_DTYPE records
+SampleBuf = Any
+#: a 1-D array of SAMPLE_DTYPE records, any stride
+SampleView = Any
+#: a 1-D uint8 array, any stride (a record field's column)
+U8View = Any
+#: a 1-D float64 array, any stride (a record field's column)
+FloatView = Any
+
+#: the declared argument types, by annotation: (numba element type, layout); "rec": SAMPLE_DTYPE
+ARG_TYPES: dict[str, tuple[str, Literal["C", "A"]]] = {
+    "FloatBuf": ("float64", "C"), "IntBuf": ("int64", "C"), "SampleBuf": ("rec", "C"),
+    "SampleView": ("rec", "A"), "U8View": ("uint8", "A"), "FloatView": ("float64", "A"),
+}
 
 #: Environment variable that selects the path (``0``: interpreted).
 ENV_VAR = "PUNCTURE_RT_JIT"

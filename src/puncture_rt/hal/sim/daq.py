@@ -17,59 +17,39 @@ produces the sensor voltages:
    still beyond ``range_um``, so the driver flags it invalid either way).
 
 ``write(volts)`` quantizes the output over ``±ao_range_V`` and hands it to the amplifier
-model (which multiplies by its gain). The run is deterministic for a seed.
-
-Faults for the fault-injection suite can be switched on with :meth:`SimDaq.inject`.
+model (which multiplies by its gain). The run is deterministic for a seed. Injected faults
+are the tick's (:mod:`puncture_rt.blocks.faults`), not the DAQ's.
 
 Compiled path
 -------------
 The per-read and per-write arithmetic are the kernels :func:`daq_read` and
 :func:`daq_write` (:mod:`puncture_rt.core.compile.jit`) over :attr:`SimDaq.state` (indices ``D_*``,
 the two delay rings at their end, the noise index at ``NOISE_I``), :attr:`SimDaq.params`
-(``DP_*``, with the drivers' calibration blocks) and the plant's containers. The noise
-stays numpy's: :attr:`SimDaq.noise_f` and :attr:`SimDaq.noise_x` hold the current block of
-``NOISE_BLOCK`` pre-drawn normals. A second pair holds the next block, drawn ahead from the
-same Generator in the same order (force block, then position block, block after block),
-in pieces of ``NOISE_PIECE`` normals, by :meth:`SimDaq.idle`, which the fixed-rate loop
-calls in its slack. When a read would run past the block, :meth:`SimDaq.refill` draws
-whatever of the next block is still missing (all of it in lockstep, where there is no
-slack) and swaps the pairs: so the stream, and every sample, is the same however the
-drawing was split. The injected faults are applied in Python after the kernel;
-:attr:`SimDaq.fast_ok` says none is injected.
+(``DP_*``, with the drivers' calibration blocks) and the plant's containers, and its noise
+(:class:`~puncture_rt.hal.sim.noise.NoiseScheduler`: blocks drawn ahead in the loop's
+slack). :meth:`SimDaq.compiled_io` hands these containers to the tick, which calls the
+two kernels itself (:func:`puncture_rt.tick.kernel.sim_tick`).
 """
 
 from __future__ import annotations
 
 import math
-import time
-
-import numpy as np
 
 from puncture_rt.core.compile import jit
 from puncture_rt.config.rig import RigConfig
-from puncture_rt.config.run import FaultKind
 from puncture_rt.core.errors import HardwareError
 from puncture_rt.hal.base import (
-    AIN_ALARM, AIN_FORCE_V, AIN_POSITION_V, AIN_SIZE, AIN_T_NS, AnalogIn, DaqBackend, Status,
+    AIN_ALARM, AIN_FORCE_V, AIN_POSITION_V, AIN_SIZE, AIN_T_NS, AnalogIn, CompiledIO, DaqBackend, Status,
 )
 from puncture_rt.hal.drivers import (
     FD_SIZE, PD_INV, PD_RANGE, PD_SIZE, ForceSensorDriver, PositionSensorDriver, force_to_V, position_to_V,
 )
-from puncture_rt.hal.convert import rig_command, rig_convert, rig_to_daq
+from puncture_rt.hal.sim.noise import NOISE_BLOCK, NOISE_I, NOISE_PIECE, NoiseScheduler
 from puncture_rt.hal.sim.physics import S_F, S_X, Plant, plant_run, plant_set_input
 from puncture_rt.core.compile.jit import FloatBuf, njit
 
 __all__ = ["AIN_ALARM", "AIN_FORCE_V", "AIN_POSITION_V", "AIN_SIZE", "AIN_T_NS", "NOISE_BLOCK", "NOISE_I", "NOISE_PIECE",
-           "SimDaq", "daq_read", "daq_write", "sim_rig_read", "sim_rig_write"]
-
-#: Standard normals drawn per block and channel.
-NOISE_BLOCK: int = 4096
-#: Normals drawn per piece of the next block in :meth:`SimDaq.idle` (a few µs; divides NOISE_BLOCK).
-NOISE_PIECE: int = 128
-# normals of one block, both channels (force first): how far the next block is drawn runs 0.._BLOCK2
-_BLOCK2 = 2 * NOISE_BLOCK
-# first guess of a piece's cost, ns, until one is measured (SimDaq.idle)
-_PIECE_NS0 = 20_000
+           "SimDaq", "daq_read", "daq_write"]
 
 # SimDaq.state indices (the delay rings follow at D_RING)
 D_T_NS = 0         # plant clock, ns (whole substeps, float)
@@ -77,7 +57,7 @@ D_FF = 1           # bandwidth-filtered force, µN
 D_XF = 2           # bandwidth-filtered position, µm
 D_RI_F = 3         # ring index of the newest force entry
 D_RI_X = 4         # ring index of the newest position entry
-NOISE_I = 5        # next unused entry of noise_f / noise_x
+# 5: NOISE_I (hal.sim.noise), the next unused entry of the current noise block
 D_LAST_WRITE = 6   # last (quantized) output written, DAQ V
 D_RING = 7
 
@@ -110,17 +90,6 @@ DP_XDRV = DP_FDRV + FD_SIZE  # position-sensor calibration (drivers.PD_*)
 DP_SIZE = DP_XDRV + PD_SIZE
 
 _STATUS = (Status.OK, Status.ERROR)
-
-
-def _normals(rng: np.random.Generator, buf: FloatBuf, a: int, b: int, scale: float) -> None:
-    """``buf[a:b]`` ← the Generator's next ``b − a`` standard normals × ``scale``, in place (an array:
-    no temporary; the interpreted path's list: via one array of the piece)."""
-    if isinstance(buf, list):
-        buf[a:b] = (rng.standard_normal(b - a) * scale).tolist()
-    else:
-        v = buf[a:b]
-        rng.standard_normal(out=v)
-        v *= scale
 
 
 def _set_converter(pr: FloatBuf, o: int, range_V: float, bits: int) -> None:
@@ -236,24 +205,6 @@ def daq_write(dst: FloatBuf, dpr: FloatBuf, pst: FloatBuf, ppr: FloatBuf, volts:
     return 0
 
 
-@njit
-def sim_rig_read(dst: FloatBuf, dpr: FloatBuf, pst: FloatBuf, ppr: FloatBuf, noise_f: FloatBuf,
-                 noise_x: FloatBuf, t_ns: float, ain: FloatBuf, rpr: FloatBuf, m: FloatBuf) -> int:
-    """:func:`daq_read` then, when OK, :func:`~puncture_rt.hal.convert.rig_convert` into ``m``: a fault-free Rig.read."""
-    st = daq_read(dst, dpr, pst, ppr, noise_f, noise_x, t_ns, ain)
-    if st == 0:
-        rig_convert(rpr, ain, m)
-    return st
-
-
-@njit
-def sim_rig_write(dst: FloatBuf, dpr: FloatBuf, pst: FloatBuf, ppr: FloatBuf, rpr: FloatBuf,
-                  u_V: float) -> tuple[int, float]:
-    """The rig's clamp and DAQ scaling, then :func:`daq_write`: a fault-free Rig.write → (status, clamped u, V)."""
-    u = rig_command(rpr, u_V)
-    return daq_write(dst, dpr, pst, ppr, rig_to_daq(rpr, u)), u
-
-
 class SimDaq(DaqBackend):
     """Simulated DAQ in volts.
 
@@ -272,12 +223,8 @@ class SimDaq(DaqBackend):
         The :class:`~puncture_rt.hal.sim.physics.Plant` (ground truth for tests).
     state, params
         The DAQ's flat containers (``D_*``, ``DP_*``); never replaced.
-    noise_f, noise_x
-        The current block of scaled normals, µN and µm (``NOISE_BLOCK`` each). They
-        change places with the spare pair (:attr:`noise_blocks`) at every :meth:`refill`.
-    refills, refills_waited
-        Blocks switched to since :meth:`reset`, and how many of them :meth:`refill`
-        still had to draw some of (the rest came from :meth:`idle`).
+    noise
+        The sensor noise (:class:`~puncture_rt.hal.sim.noise.NoiseScheduler`).
     last_write_V
         Last (quantized) output written, DAQ V.
     """
@@ -320,20 +267,12 @@ class SimDaq(DaqBackend):
         ch = rig.channels
         _set_converter(pr, DP_AI, ch.ai_range_V, ch.adc_bits)
         _set_converter(pr, DP_AO, ch.ao_range_V, ch.adc_bits)
-        self._fdrv = ForceSensorDriver(rig.force_sensor, pr, DP_FDRV)
-        self._xdrv = PositionSensorDriver(rig.position_sensor, pr, DP_XDRV)
+        ForceSensorDriver(rig.force_sensor, pr, DP_FDRV)     # the calibrations, written into pr
+        PositionSensorDriver(rig.position_sensor, pr, DP_XDRV)
         self.params: FloatBuf = pr
         self.state: FloatBuf = jit.zeros(D_RING + nrf + nrx)
-        self.noise_f: FloatBuf = jit.zeros(NOISE_BLOCK)
-        self.noise_x: FloatBuf = jit.zeros(NOISE_BLOCK)
-        self._next_f: FloatBuf = jit.zeros(NOISE_BLOCK)   # the next block, drawn ahead (idle)
-        self._next_x: FloatBuf = jit.zeros(NOISE_BLOCK)
-        self._drawn = 0                 # normals of the next block drawn so far, 0.._BLOCK2 (force first)
-        self._piece_ns = _PIECE_NS0     # a piece's cost, ns (decaying maximum of the measured ones)
-        self.refills = 0
-        self.refills_waited = 0
-        self._nf = float(phys.force_sensor.noise_rms)
-        self._nx = float(phys.position_sensor.noise_rms)
+        self.noise = NoiseScheduler(self.seed, phys.force_sensor.noise_rms, phys.position_sensor.noise_rms,
+                                    self.state)
         self._ain = jit.zeros(AIN_SIZE)
         self._opened = False
         self.reset()
@@ -346,13 +285,7 @@ class SimDaq(DaqBackend):
         st = self.state
         pr = self.params
         st[D_T_NS] = 0.0
-        self._rng = np.random.default_rng(self.seed)
-        self._drawn = 0
-        self._draw(self.noise_f, self.noise_x, _BLOCK2)  # block 0, in place: the current pair stays current
-        self._drawn = 0                                    # the next block: not drawn yet
-        st[NOISE_I] = 0.0
-        self.refills = 0
-        self.refills_waited = 0
+        self.noise.reset()
         ff = ph.f_contact_uN
         xf = ph.x_um
         st[D_FF] = ff
@@ -365,9 +298,6 @@ class SimDaq(DaqBackend):
         st[D_RI_X] = 0.0
         st[D_LAST_WRITE] = 0.0
         ph.set_amp_input(0.0)
-        self._fault: FaultKind | None = None
-        self._fault_value = 0.0
-        self._stuck_V = math.nan
 
     def open(self) -> None:
         """Nothing to acquire; marks the device open."""
@@ -377,101 +307,19 @@ class SimDaq(DaqBackend):
         """Marks the device closed; safe to call twice."""
         self._opened = False
 
-    # ------------------------------------------------------------------ faults
-    def inject(self, kind: FaultKind | None, value: float = 0.0) -> None:
-        """Switch a fault on (``None``: off). ``late_tick`` is the loop's business and ignored.
-
-        Parameters
-        ----------
-        kind
-            Fault to inject.
-        value
-            Magnitude: µN for ``force_offset``.
-        """
-        if kind is FaultKind.LATE_TICK:
-            kind = None
-        self._fault = kind
-        self._fault_value = float(value)
-        self._stuck_V = math.nan
+    def compiled_io(self) -> CompiledIO:
+        """This DAQ: its containers and its noise, for the tick's compiled read and write."""
+        return self
 
     @property
-    def fast_ok(self) -> bool:
-        """True when no sim fault is injected: :func:`daq_read`/:func:`daq_write` alone are the DAQ."""
-        return self._fault is None
-
-    # ------------------------------------------------------------------ helpers
-    def _draw(self, f: FloatBuf, x: FloatBuf, n: int) -> None:
-        """Draw the next ``n`` normals of a block into the pair (``f``, ``x``), from where it stands.
-
-        A block is the Generator's next ``NOISE_BLOCK`` normals × the force rms into ``f``,
-        then its next ``NOISE_BLOCK`` × the position rms into ``x`` (the order of every run
-        so far); ``self._drawn`` says how far the block is drawn. numpy's Generator gives
-        the same values drawn in pieces as in one call, so any split gives the same stream.
-        """
-        i = self._drawn
-        end = min(i + n, _BLOCK2)
-        while i < end:
-            if i < NOISE_BLOCK:
-                j = min(end, NOISE_BLOCK)
-                _normals(self._rng, f, i, j, self._nf)
-            else:
-                j = end
-                _normals(self._rng, x, i - NOISE_BLOCK, j - NOISE_BLOCK, self._nx)
-            i = j
-        self._drawn = end
+    def containers(self) -> tuple[FloatBuf, FloatBuf, FloatBuf, FloatBuf]:
+        """The DAQ's state and parameters, then the plant's (the arguments of :func:`daq_read`)."""
+        return self.state, self.params, self.physics.state, self.physics.params
 
     def idle(self, until_ns: int) -> None:
-        """Draw the next noise block ahead, a piece (``NOISE_PIECE`` normals) at a time, while one fits.
-
-        A piece is started only when ``time.monotonic_ns()`` plus twice the cost of a piece
-        (the largest measured lately; twice, for the tail: there are 4096 ticks to draw the
-        block in, so a piece can wait for ample slack; the estimate decays by 1/16 at every
-        call, so one piece slowed by a host stall does not stop the drawing for good) is
-        still before ``until_ns``. Draws into the spare pair only; no I/O, no buffer allocated.
-
-        Parameters
-        ----------
-        until_ns
-            Return by this ``time.monotonic_ns()`` time, ns (the loop's next deadline).
-        """
-        if self._drawn >= _BLOCK2:
-            return
-        mono = time.monotonic_ns
-        est = self._piece_ns
-        est -= est >> 4
-        t = mono()
-        while t + 2 * est <= until_ns and self._drawn < _BLOCK2:
-            self._draw(self._next_f, self._next_x, NOISE_PIECE)
-            t2 = mono()
-            if t2 - t > est:
-                est = t2 - t
-            t = t2
-        self._piece_ns = est
-
-    def refill(self) -> None:
-        """Make the next noise block current: draw what :meth:`idle` has not drawn of it, then swap the pairs.
-
-        The swap moves :attr:`noise_f` and :attr:`noise_x` to the other pair (O(1)); a
-        caller that holds their offsets (the loop body's tick table) points them anew.
-        """
-        if self._drawn < _BLOCK2:  # no slack, or not enough of it (lockstep: always): draw the rest now
-            self.refills_waited += 1
-            self._draw(self._next_f, self._next_x, _BLOCK2)
-        self.noise_f, self._next_f = self._next_f, self.noise_f
-        self.noise_x, self._next_x = self._next_x, self.noise_x
-        self._drawn = 0
-        self.refills += 1
-        self.state[NOISE_I] = 0.0
-
-    @property
-    def next_block_ready(self) -> bool:
-        """The current block is used up and the next one is drawn: :meth:`refill` is only the swap."""
-        return self._drawn >= _BLOCK2 and self.state[NOISE_I] >= NOISE_BLOCK
-
-    @property
-    def noise_blocks(self) -> tuple[FloatBuf, FloatBuf, FloatBuf, FloatBuf]:
-        """Both pairs of noise containers: the current (force, position), then the spare pair."""
-        return self.noise_f, self.noise_x, self._next_f, self._next_x
+        """The loop's slack: the noise draws its next block ahead (:meth:`NoiseScheduler.idle
+        <puncture_rt.hal.sim.noise.NoiseScheduler.idle>`)."""
+        self.noise.idle(until_ns)
 
     @property
     def t_ns(self) -> int:
@@ -485,42 +333,13 @@ class SimDaq(DaqBackend):
 
     # ------------------------------------------------------------------ per cycle
     def read_buf(self, t_ns: int, ain: FloatBuf) -> Status:
-        """:meth:`read` into a flat container ``ain`` (``AIN_*``): one kernel call, then any fault."""
-        if self.state[NOISE_I] >= NOISE_BLOCK:
-            self.refill()
-        daq_read(self.state, self.params, self.physics.state, self.physics.params, self.noise_f, self.noise_x,
+        """:meth:`read` into a flat container ``ain`` (``AIN_*``): one kernel call."""
+        noise = self.noise
+        if noise.used_up:
+            noise.refill()
+        daq_read(self.state, self.params, self.physics.state, self.physics.params, noise.noise_f, noise.noise_x,
                  t_ns, ain)
-        if self._fault is None:
-            return Status.OK
-        status, fv, xv, alarm = self._apply_fault(float(ain[AIN_FORCE_V]), float(ain[AIN_POSITION_V]),
-                                                  bool(ain[AIN_ALARM] != 0.0))
-        ain[AIN_FORCE_V] = fv
-        ain[AIN_POSITION_V] = xv
-        ain[AIN_ALARM] = 1.0 if alarm else 0.0
-        return status
-
-    def rig_read(self, t_ns: int, rpr: FloatBuf, ain: FloatBuf, m: FloatBuf) -> Status:
-        """For :meth:`Rig.read <puncture_rt.hal.rig.Rig.read>`: sample into ``ain`` and convert into ``m``
-        with the rig's ``rpr`` (``m`` is filled only when OK); one kernel call when no fault is injected."""
-        if self._fault is not None:
-            st = self.read_buf(t_ns, ain)
-            if st is Status.OK:
-                rig_convert(rpr, ain, m)
-            return st
-        if self.state[NOISE_I] >= NOISE_BLOCK:
-            self.refill()
-        ph = self.physics
-        return _STATUS[sim_rig_read(self.state, self.params, ph.state, ph.params, self.noise_f, self.noise_x,
-                                    t_ns, ain, rpr, m)]
-
-    def rig_write(self, rpr: FloatBuf, u_V: float) -> tuple[Status, float]:
-        """For :meth:`Rig.write <puncture_rt.hal.rig.Rig.write>`: clamp ``u_V`` with the rig's ``rpr``, scale,
-        write; returns (status, the clamped piezo command, V). One kernel call when no fault is injected."""
-        if self._fault is not None:
-            u = float(rig_command(rpr, u_V))
-            return self.write(rig_to_daq(rpr, u)), u
-        code, u = sim_rig_write(self.state, self.params, self.physics.state, self.physics.params, rpr, u_V)
-        return _STATUS[code], u
+        return Status.OK
 
     def read(self, t_ns: int, out: AnalogIn) -> Status:
         """Advance the plant to ``t_ns`` and sample both sensors into ``out`` (volts)."""
@@ -532,27 +351,6 @@ class SimDaq(DaqBackend):
         out.t_ns = int(ain[AIN_T_NS])
         return status
 
-    def _apply_fault(self, fv: float, xv: float, alarm: bool) -> tuple[Status, float, float, bool]:
-        kind = self._fault
-        if kind is FaultKind.READ_ERROR:
-            return Status.ERROR, math.nan, math.nan, alarm
-        if kind is FaultKind.FORCE_NAN:
-            fv = math.nan
-        elif kind is FaultKind.POSITION_NAN:
-            xv = math.nan
-        elif kind is FaultKind.FORCE_STUCK:
-            if self._stuck_V != self._stuck_V:
-                self._stuck_V = fv
-            fv = self._stuck_V
-        elif kind is FaultKind.POSITION_INVALID:
-            xv = self._xdrv.invalid_V
-            alarm = True
-        elif kind is FaultKind.FORCE_OFFSET:
-            fv += self._fault_value / self._fdrv.uN_per_V
-        return Status.OK, fv, xv, alarm
-
     def write(self, volts: float) -> Status:
         """Quantize the output (DAQ V) and set the amplifier input; NaN is refused."""
-        if self._fault is FaultKind.WRITE_ERROR:
-            return Status.ERROR
         return _STATUS[daq_write(self.state, self.params, self.physics.state, self.physics.params, volts)]

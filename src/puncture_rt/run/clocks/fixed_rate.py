@@ -47,6 +47,7 @@ import numpy as np
 
 from puncture_rt.config.run import OverrunPolicy
 from puncture_rt.hal.base import Measurement, Status
+from puncture_rt.hal.rig import Rig
 from puncture_rt.run.clocks.rt_setup import RealtimeSetup, spin_budget_ns
 
 #: tick(seq, k, t_ns, lateness_ns, missed) -> keep going
@@ -337,7 +338,7 @@ class TimedRig:
 
     __slots__ = ("_rig", "_timer", "_clock", "t_read_end", "t_start")
 
-    def __init__(self, rig: Any, timer: PartTimer) -> None:
+    def __init__(self, rig: Rig, timer: PartTimer) -> None:
         self._rig = rig
         self._timer = timer
         self._clock = time.perf_counter_ns
@@ -350,7 +351,7 @@ class TimedRig:
         return float(self._rig.applied_u_V)
 
     @property
-    def inner(self) -> Any:
+    def inner(self) -> Rig:
         """The wrapped rig (the body's one-call tick updates it directly)."""
         return self._rig
 
@@ -387,14 +388,6 @@ class TimedSink:
         self._timer = timer
         self._clock = time.perf_counter_ns
         self.emit_end = 0
-
-    def emit(self, rec: tuple[int | float, ...]) -> None:
-        """Timed emit."""
-        t = self._clock()
-        self._sink.emit(rec)
-        t2 = self._clock()
-        self._timer.add(_HANDOFF, t2 - t)
-        self.emit_end = t2
 
     def emit_row(self, raw: memoryview) -> None:
         """Timed emit of a kernel-filled record (its bytes)."""

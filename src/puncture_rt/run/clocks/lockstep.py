@@ -25,7 +25,7 @@ import numpy as np
 from puncture_rt.analysis.metrics import summarize
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig
-from puncture_rt.run.driver import BlockFn, Clock, Run, TickFn, run_metadata
+from puncture_rt.run.driver import BlockFn, Blocks, Clock, Run, TickFn, run_metadata
 from puncture_rt.run.sinks import BlockSink
 from puncture_rt.run.summary import RunSummary
 from puncture_rt.tick.compose import build_body
@@ -320,14 +320,18 @@ def simulate(
     # longest wait for a safe write after a fault
     limit = total + 1 + body.stop_ramp_ticks_max
     clock: Clock
+    whole: Blocks | None = None
     if tick_schedule is not None:
         clock = ReplayClock(dt_ns, tick_schedule, max_ticks=limit + 10_000)
     else:
-        clock = LockstepClock(dt_ns, max_ticks=limit + 10_000, progress=progress, progress_total=total)
+        lockstep = LockstepClock(dt_ns, max_ticks=limit + 10_000, progress=progress, progress_total=total)
+        clock = lockstep
+        if block:  # whole blocks of ticks in compiled code, rows straight into the sink's buffer
+            whole = Blocks(lockstep, sink)
     if recorder is not None:  # the resolved config's dump costs ms: only for a recording
         resolved, extra = run_metadata(cfg, name, clock.name, start_time_ns=t0_wall_ns)
         recorder.write_run_metadata(resolved, phase_names, extra)
-    run_obj = Run(body, clock, arm_ticks=arm_ticks, blocks=block)
+    run_obj = Run(body, clock, arm_ticks=arm_ticks, blocks=whole)
     body.rig.open()
     try:
         run_obj.execute()
