@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 import pytest
+from _fake_time import FakeTime
 
 from puncture_rt.config.run import SUPERVISOR_OFF_OVERRIDES
 from puncture_rt.config.controller import ControllerName
@@ -35,55 +36,76 @@ def _cfg(*extra: str, rig=None):
     return resolve("configs/paper-cosine.toml", rig_path=rig, overrides=[*QUIET, *extra])
 
 
-def _collect(clock: FixedRateClock, n: int, delay_at: int | None = None, delay_s: float = 0.002):
+def _collect(clock: FixedRateClock, fake: FakeTime, n: int, delay_at: int | None = None,
+             delay_ns: int = 2_000_000) -> tuple[list[int], list[int], list[int], list[int]]:
+    """Run ``clock`` on ``fake`` until deadline ``n − 1``; the tick at seq ``delay_at`` takes ``delay_ns``."""
     ks: list[int] = []
     seqs: list[int] = []
     missed: list[int] = []
+    lates: list[int] = []
 
     def tick(seq: int, k: int, t_ns: int, late: int, m: int) -> bool:
         seqs.append(seq)
         ks.append(k)
         missed.append(m)
+        lates.append(late)
         if delay_at is not None and seq == delay_at:
-            time.sleep(delay_s)
+            fake.advance(delay_ns)
         return k < n - 1
 
     clock.run(tick)
-    return seqs, ks, missed
+    return seqs, ks, missed, lates
 
 
 def test_skip_keeps_phase_and_counts_missed() -> None:
-    clock = FixedRateClock(100_000, policy=OverrunPolicy.SKIP, busy_wait_ns=50_000)
-    seqs, ks, missed = _collect(clock, 3000, delay_at=500)
+    fake = FakeTime()
+    clock = FixedRateClock(100_000, policy=OverrunPolicy.SKIP, busy_wait_ns=50_000, time_source=fake)
+    seqs, ks, missed, lates = _collect(clock, fake, 3000, delay_at=500)
     assert seqs == list(range(len(seqs)))
     assert all(b > a for a, b in zip(ks, ks[1:]))
     # every deadline index is either executed or counted as missed
     assert len(ks) + clock.stats.missed == ks[-1] + 1
-    assert ks[-1] >= 2999  # a skip right at the end may overshoot the last index
+    assert ks[-1] == 2999
     assert sum(missed) == clock.stats.missed
-    assert missed[501] >= 10  # the 2 ms stall skipped at least ~19 periods
+    assert missed[501] == 19 and clock.stats.missed == 19  # the 2 ms stall skipped 19 whole periods
+    assert ks[501] == ks[500] + 20 and 0 <= lates[501] < 100_000  # the tick runs as the latest passed deadline
     assert clock.stats.missed_in(0, ks[-1] + 1) == clock.stats.missed
+    assert all(0 <= late <= 2 * fake.read_ns for i, late in enumerate(lates) if i != 501)  # on time but the stall
+    assert fake.slept_s > 0  # the wait slept (on the fake clock) before it spun
 
 
 def test_catch_up_runs_every_deadline() -> None:
-    clock = FixedRateClock(100_000, policy=OverrunPolicy.CATCH_UP, busy_wait_ns=50_000, max_backlog=10**9)
-    _, ks, missed = _collect(clock, 2000, delay_at=300)
+    fake = FakeTime()
+    clock = FixedRateClock(100_000, policy=OverrunPolicy.CATCH_UP, busy_wait_ns=50_000, max_backlog=10**9,
+                           time_source=fake)
+    _, ks, missed, lates = _collect(clock, fake, 2000, delay_at=300)
     assert ks == list(range(2000))
     assert clock.stats.missed == 0 and sum(missed) == 0
-    assert clock.stats.late_ticks >= 10
+    assert clock.stats.late_ticks == 19  # the 2 ms backlog: ticks 301..319 run back to back, late ≥ one period
+    assert lates[301] >= 1_900_000 and lates[330] <= 2 * fake.read_ns  # caught up again
+
+
+def test_catch_up_skips_a_backlog_past_max_backlog() -> None:
+    fake = FakeTime()
+    clock = FixedRateClock(100_000, policy=OverrunPolicy.CATCH_UP, busy_wait_ns=50_000, max_backlog=10,
+                           time_source=fake)
+    _, ks, missed, _ = _collect(clock, fake, 500, delay_at=100)
+    assert missed[101] == 19 and clock.stats.missed == 19 and ks[101] == 120
 
 
 def test_hardware_paced_uses_pace() -> None:
     calls = [0]
+    fake = FakeTime()
 
     def pace() -> Status:
         calls[0] += 1
-        time.sleep(0.0001)
+        fake.advance(100_000)  # the next sample clock edge
         return Status.OK
 
-    clock = FixedRateClock(100_000, policy=OverrunPolicy.HARDWARE_PACED, pace=pace)
+    clock = FixedRateClock(100_000, policy=OverrunPolicy.HARDWARE_PACED, pace=pace, time_source=fake)
     clock.run(lambda *a: True, max_ticks=200)
     assert calls[0] == 200 and clock.ticks == 200
+    assert fake.slept_s == 0.0  # paced by the DAQ: the software wait never ran
 
 
 def test_hardware_paced_missed_clocks_become_missed_periods() -> None:
@@ -103,7 +125,7 @@ def test_hardware_paced_missed_clocks_become_missed_periods() -> None:
         return True
 
     clock = FixedRateClock(100_000, policy=OverrunPolicy.HARDWARE_PACED, pace=pace,
-                           pace_missed=lambda: state["missed"])
+                           pace_missed=lambda: state["missed"], time_source=FakeTime())
     clock.run(tick, max_ticks=40)
     missed = {seq: m for seq, (_, _, m) in enumerate(seen) if m}
     assert missed == {10: 3, 20: 1, 30: 25}
@@ -111,6 +133,21 @@ def test_hardware_paced_missed_clocks_become_missed_periods() -> None:
     assert [k for k, _, _ in seen] == sorted({k for k, _, _ in seen}) and seen[-1][0] == 39 + 29
     assert all(t == k * 100_000 for k, t, _ in seen)  # the DAQ clock's time, not the host's
     assert clock.stats.missed_in(0, 1000) == 29
+
+
+def test_idle_gets_the_next_deadline_and_its_time_is_counted() -> None:
+    fake = FakeTime()
+    given: list[int] = []
+
+    def idle(until_ns: int) -> None:
+        given.append(until_ns)
+        fake.advance(30_000)  # the slack's work
+
+    clock = FixedRateClock(100_000, policy=OverrunPolicy.SKIP, busy_wait_ns=50_000, idle=idle, time_source=fake)
+    clock.run(lambda *a: True, max_ticks=50)
+    assert given and all((u - clock.t0_ns) % 100_000 == 0 for u in given)
+    st = clock.stats
+    assert st.idle_calls == len(given) and st.idle_late == 0 and st.idle_ns >= 30_000 * len(given)
 
 
 def test_hardware_paced_needs_pace() -> None:

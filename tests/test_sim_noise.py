@@ -217,33 +217,26 @@ def test_run_samples_replay_bit_identically(tmp_path: Path, tolerant_rig: Path,
     assert res.samples[:n].tobytes() == res.recorded[:n].tobytes()
 
 
-def test_fixed_rate_clock_calls_idle_in_the_slack_with_the_next_deadline(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_fixed_rate_clock_calls_idle_in_the_slack_with_the_next_deadline() -> None:
     """After each tick with time left, idle(deadline) of the next tick; never when the deadline has passed."""
+    from _fake_time import FakeTime
+
     from puncture_rt.config.run import OverrunPolicy
     from puncture_rt.run.clocks.fixed_rate import FixedRateClock
 
     calls: list[tuple[int, int]] = []
     starts: list[int] = []
-    real_mono = time.monotonic_ns
-    last_read = [0]
-
-    def mono() -> int:  # the clock's own readings: the last one before idle() is the `now` it decided on
-        last_read[0] = real_mono()
-        return last_read[0]
-
-    monkeypatch.setattr(time, "monotonic_ns", mono)
+    fake = FakeTime()
 
     def idle(until_ns: int) -> None:
-        # what the clock read just before calling: reading the time again here would race the
-        # deadline on a loaded host (the call itself takes time), which is no fault of the clock
-        calls.append((last_read[0], until_ns))
+        calls.append((fake.t_ns, until_ns))  # the time the clock read last, before it called
 
-    clock = FixedRateClock(200_000, policy=OverrunPolicy.SKIP, busy_wait_ns=50_000, idle=idle)
+    clock = FixedRateClock(200_000, policy=OverrunPolicy.SKIP, busy_wait_ns=50_000, idle=idle, time_source=fake)
 
     def tick(seq: int, k: int, t_ns: int, late: int, missed: int) -> bool:
         starts.append(k)
         if seq == 20:
-            time.sleep(0.002)  # a tick far past its period: the next deadline has gone, no idle before it
+            fake.advance(2_000_000)  # a tick far past its period: the next deadline has gone, no idle before it
         return seq < 60
 
     clock.run(tick)
@@ -253,7 +246,7 @@ def test_fixed_rate_clock_calls_idle_in_the_slack_with_the_next_deadline(monkeyp
     assert all((until - clock.t0_ns) % period == 0 for until in given)  # always a deadline of the grid
     assert clock.t0_ns + (starts[20] + 1) * period not in given  # passed during the slow tick: no idle for it
     st = clock.stats.summary()
-    assert st["idle_calls"] == len(calls) and st["idle_late_calls"] >= 0
+    assert st["idle_calls"] == len(calls) == 60 and st["idle_late_calls"] == 0
 
 
 def _latched_run(python_path: bool, monkeypatch: pytest.MonkeyPatch) -> tuple[np.ndarray, list[tuple[object, ...]]]:

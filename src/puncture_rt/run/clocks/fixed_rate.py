@@ -31,6 +31,10 @@ deadline (or, hardware-paced, the next edge's estimate) is still ahead, before i
 or spins; the time spent there is counted (``idle_*`` in the summary), and so are the
 calls that returned after the deadline.
 
+Time source: the host's ``time.monotonic_ns`` and ``time.sleep`` by default; a
+:class:`TimeSource` passed in (``time_source``) replaces both, so the clock runs on a fake
+clock in tests (it sleeps for nothing) or on another monotonic base.
+
 Also here: :class:`TimingStats` (lateness percentiles) and :class:`PartTimer` (cheap
 per-part ``perf_counter_ns`` stamps around read, control, write and hand-off).
 """
@@ -41,7 +45,7 @@ import time
 from array import array
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -52,6 +56,18 @@ from puncture_rt.run.clocks.rt_setup import RealtimeSetup, spin_budget_ns
 
 #: tick(seq, k, t_ns, lateness_ns, missed) -> keep going
 TickFn = Callable[[int, int, int, int, int], bool]
+
+
+class TimeSource(Protocol):
+    """Where the fixed-rate clock reads the time and sleeps (default: ``time.monotonic_ns``, ``time.sleep``)."""
+
+    def now_ns(self) -> int:
+        """A monotonic time, ns."""
+        ...
+
+    def sleep_s(self, duration_s: float) -> None:
+        """Sleep about ``duration_s`` (may return early or late, as ``time.sleep``), s."""
+        ...
 
 
 def spin_ns(duration_ns: int) -> None:
@@ -146,12 +162,16 @@ class FixedRateClock:
     idle
         Background work for the slack (``DaqBackend.idle``): called with the next
         deadline (``time.monotonic_ns()`` time) when it is still ahead; None: none.
+    time_source
+        Where the time is read and the wait sleeps (None: ``time.monotonic_ns`` and
+        ``time.sleep``, looked up at :meth:`run`).
     """
 
+    # (9 parameters: the clock's policy, its wait, and the three hooks a backend and a test inject)
     def __init__(self, period_ns: int, *, policy: OverrunPolicy = OverrunPolicy.SKIP, busy_wait_ns: int = 150_000,
                  stats_capacity: int = 1 << 20, pace: Callable[[], Status] | None = None,
                  max_backlog: int = 1000, pace_missed: Callable[[], int] | None = None,
-                 idle: Callable[[int], None] | None = None) -> None:
+                 idle: Callable[[int], None] | None = None, time_source: TimeSource | None = None) -> None:
         if period_ns <= 0:
             raise ValueError(f"period_ns must be positive, got {period_ns}")
         if policy is OverrunPolicy.HARDWARE_PACED and pace is None:
@@ -163,10 +183,12 @@ class FixedRateClock:
         self.pace_missed = pace_missed
         self.max_backlog = int(max_backlog)
         self.idle = idle
+        self.time_source = time_source
         self.stats = TimingStats(stats_capacity)
         self.t0_ns = 0
         self.ticks = 0
 
+    # (over 80 lines: the loop is one frame on purpose, its state in locals, no call per tick but the tick)
     def run(self, tick: TickFn, *, start_delay_ns: int = 1_000_000, max_ticks: int | None = None) -> None:
         """Tick until ``tick`` returns False (or ``max_ticks`` ticks ran).
 
@@ -182,8 +204,9 @@ class FixedRateClock:
         max_ticks
             Stop after this many ticks.
         """
-        mono = time.monotonic_ns
-        sleep = time.sleep
+        src = self.time_source
+        mono: Callable[[], int] = time.monotonic_ns if src is None else src.now_ns
+        sleep: Callable[[float], None] = time.sleep if src is None else src.sleep_s
         period = self.period_ns
         busy = self.busy_wait_ns
         st = self.stats
