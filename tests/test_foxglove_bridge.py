@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 from puncture_rt.core.sample import SAMPLE_DTYPE
-from puncture_rt.recording.schema import SCHEMA_NAME, decode_cdr
+from _cdr import decode_cdr
+
+from puncture_rt.recording.schema import SCHEMA_NAME
 from puncture_rt.telemetry.payloads import SampleBatch
 
 fg = pytest.importorskip("foxglove", reason="foxglove-sdk (optional extra) not installed")

@@ -361,7 +361,7 @@ def test_block_is_copied_and_names_may_change(tmp_path: Path) -> None:
     s["f_un"][:300] = -1.0  # the caller overwrites its buffer before the chunk is written
     rec.write_samples(s[300:], ["renamed"])
     rec.close()
-    from puncture_rt.recording.schema import decode_cdr
+    from _cdr import decode_cdr
 
     msgs = [m for m in _file_order(p) if m[0] == 1]
     assert [decode_cdr(d)[1] for *_, d in msgs] == ["first"] * 300 + ["renamed"] * 300

@@ -110,16 +110,6 @@ def encode_cdr(records: np.ndarray, phase_names: list[str]) -> list[bytes]:
     return [CDR_HEADER + buf[i * size:(i + 1) * size] + suffix[ph] for i, ph in enumerate(phases)]
 
 
-def decode_cdr(data: bytes | memoryview) -> tuple[np.void, str]:
-    """Decode one CDR message into (record, phase name)."""
-    size = SAMPLE_DTYPE.itemsize
-    body = memoryview(data)[4:]
-    rec = np.frombuffer(body[:size], dtype=SAMPLE_DTYPE)[0]
-    n = int.from_bytes(body[size:size + 4], "little")
-    name = bytes(body[size + 4:size + 4 + n - 1]).decode()
-    return rec, name
-
-
 def encode_event_cdr(t_ns: int, seq: int, kind: str, detail_json: str) -> bytes:
     """CDR encoding of one ``puncture_rt/msg/Event`` (:data:`EVENT_ROS2MSG`)."""
     body = int(t_ns).to_bytes(8, "little", signed=True) + int(seq).to_bytes(8, "little", signed=True)

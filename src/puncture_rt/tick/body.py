@@ -54,7 +54,10 @@ _OK = Status.OK
 class RigPort(Protocol):
     """What the body needs of a rig (:class:`puncture_rt.hal.rig.Rig`, or a timing proxy in front of one)."""
 
-    applied_u_V: float
+    @property
+    def applied_u_V(self) -> float:
+        """The piezo voltage the last successful write commanded, V."""
+        ...
 
     @property
     def inner(self) -> Rig:

@@ -397,8 +397,21 @@ class TimedRig:
         self._timer.add(_WRITE, t2 - t)
         return st
 
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._rig, name)
+    def open(self) -> None:
+        """``Rig.open`` (not timed)."""
+        self._rig.open()
+
+    def close(self) -> None:
+        """``Rig.close`` (not timed)."""
+        self._rig.close()
+
+    def activate(self, safe_u_V: float) -> Status:
+        """``Rig.activate`` (not timed)."""
+        return self._rig.activate(safe_u_V)
+
+    def deactivate(self, safe_u_V: float) -> Status:
+        """``Rig.deactivate`` (not timed)."""
+        return self._rig.deactivate(safe_u_V)
 
 
 class TimedSink:
