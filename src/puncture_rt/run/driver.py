@@ -31,7 +31,8 @@ from typing import Any, Protocol
 
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig
-from puncture_rt.tick.body import LoopBody, RowSink
+from puncture_rt.tick.body import LoopBody
+from puncture_rt.tick.ports import RowSink
 from puncture_rt.core.lifecycle import Command, State
 from puncture_rt.run.summary import FaultReport, RunSummary
 

@@ -22,9 +22,7 @@ lockstep, the shared-memory ring in ``run``).
 from __future__ import annotations
 
 import math
-from typing import Any, Protocol
-
-import numpy as np
+from typing import Any
 
 from puncture_rt.blocks.controllers.base import Controller
 from puncture_rt.blocks.faults import FaultInjector
@@ -35,6 +33,7 @@ from puncture_rt.core.lifecycle import Command, Lifecycle, State
 from puncture_rt.hal.base import AIN_SIZE, M_F_UN, M_F_VALID, M_SIZE, M_T_NS, M_X_UM, M_X_VALID, Measurement, Status
 from puncture_rt.hal.base import CompiledIO, NoiseBlocks
 from puncture_rt.hal.rig import Rig
+from puncture_rt.tick.ports import RigPort, RowSink, Sink
 from puncture_rt.tick.kernel import (C_AIN, C_CTL_PR, C_CTL_ST, C_DPR, C_DST, C_FRC_PR, C_FT, C_M, C_OUT, C_PH,
                                      C_POS_PR, C_PPR, C_PST, C_RPR, C_SQ_ST, C_SUP_PR, C_SUP_ST, compute, record,
                                      sim_tick)
@@ -49,41 +48,6 @@ _RUNNING_STATE = State.RUNNING
 _ARMED_STATE = State.ARMED
 _STOPPING_STATE = State.STOPPING
 _OK = Status.OK
-
-
-class RigPort(Protocol):
-    """What the body needs of a rig (:class:`puncture_rt.hal.rig.Rig`, or a timing proxy in front of one)."""
-
-    @property
-    def applied_u_V(self) -> float:
-        """The piezo voltage the last successful write commanded, V."""
-        ...
-
-    @property
-    def inner(self) -> Rig:
-        """The rig itself: the one-call tick reads its containers and updates it directly."""
-        ...
-
-    def open(self) -> None: ...
-    def close(self) -> None: ...
-    def activate(self, safe_u_V: float) -> Status: ...
-    def deactivate(self, safe_u_V: float) -> Status: ...
-    def read(self, t_ns: int, m: Measurement) -> Status: ...
-    def write(self, u_V: float) -> Status: ...
-
-
-class Sink(Protocol):
-    """Where the body hands samples (the bytes of one SAMPLE_DTYPE record) and events."""
-
-    def emit_row(self, raw: memoryview) -> None: ...
-    def event(self, t_ns: int, seq: int, kind: str, detail: dict[str, object]) -> None: ...
-
-
-class RowSink(Sink, Protocol):
-    """A sink whose buffer the block kernel writes rows into (:class:`~puncture_rt.run.sinks.BlockSink`)."""
-
-    def rows(self) -> tuple[np.ndarray, int]: ...
-    def advance(self, k: int) -> None: ...
 
 
 class LoopBody:
@@ -443,6 +407,7 @@ class LoopBody:
         noise.refill()
         self.table.sync_noise(noise)
 
+    # (10 parameters: the tick's times, its state and the command fields of its sample)
     def _output(self, seq: int, t_ns: int, lateness_ns: int, status: Status, state: State, u_raw: float,
                 limited: bool, xr: float, fr: float, written: Status | None = None) -> State:
         """A tick Python finishes: the write, the stop ramp, a write fault, and the sample.

@@ -1,21 +1,20 @@
-"""The loop body's arithmetic as compiled kernels: one running tick, and whole lockstep blocks.
+"""The one tick, as compiled kernels, for every backend, clock and lifecycle state.
 
-:func:`body_core` is the RUNNING part of :meth:`LoopBody.tick
-<puncture_rt.tick.body.LoopBody.tick>` after the HAL read: deadline and input checks
-(the supervisor's kernels), the phase-end test (:func:`~puncture_rt.blocks.references.sequence.phase_due`),
-the references, the controller step and the output limits. The Python body calls it once
-per tick, and handles in Python what the kernel hands back: a fault, a phase end or the
-scenario's end (events, lifecycle, impedance changes).
+* :func:`tick_compute`: the tick between the HAL read and the write: the injected faults
+  (:mod:`puncture_rt.blocks.faults`), the supervisor's checks, the phase-end test, the
+  references, the law and the output limits (:func:`body_core`, RUNNING), or the checks
+  and the stop ramp of the other states.
+* :func:`tick_record`: the tick's sample, the one SAMPLE_DTYPE record.
+* :func:`sim_tick` / :func:`lockstep_block`: one tick, or whole lockstep blocks, on a
+  backend with compiled I/O (the simulated DAQ), read and write included, in one call.
+* :func:`compute` / :func:`record`: the same two kernels called from Python, for a
+  backend whose read and write are Python's (NI-DAQmx; any backend interpreted).
 
-:func:`lockstep_block` runs whole blocks of lockstep ticks on the simulated rig inside
-compiled code: the simulated DAQ read, the drivers' conversion, :func:`body_core`, the
-amplifier command and write, and the sample record. It stops *before* finishing a tick
-that Python must see (a fault, a phase end, the scenario's end, a failed write) and
-returns where it stopped, so the body finishes that tick exactly as the per-tick path
-would; and it stops between ticks when the noise block is used up (Python draws the
-next one, as the per-tick path does).
-
-Every equation used here lives in its own module; this module only composes them.
+Each stops *before* finishing a tick that Python must see (a fault, a phase end, the
+scenario's end, a failed write) and says where it stopped; the body finishes that tick.
+The call into the law is here only (``controller_step`` in :func:`body_core`,
+``controller_applied`` in :func:`_sim_tick`). Every equation used here lives in its own
+module; this module only composes them.
 """
 
 from __future__ import annotations
@@ -104,6 +103,7 @@ def stop_ramp(u_V: float, safe_V: float, step_V: float) -> float:
     return u_V + (step_V if d > 0 else -step_V)
 
 
+# (15 parameters: a kernel takes containers, not objects; inlined into the tick, so they cost nothing)
 @njit(inline=True)
 def body_core(stage: int, sup_st: FloatBuf, sup_pr: FloatBuf, ctl_st: FloatBuf, ctl_pr: FloatBuf,
               sq_st: FloatBuf, ph: FloatBuf, pos_pr: FloatBuf, frc_pr: FloatBuf, m: FloatBuf,
@@ -358,6 +358,7 @@ def sim_tick(arena: FloatBuf, table: IntBuf, seq: int, t_ns: int, lateness_ns: i
     return why, detail, arena[o + O_APPLIED], arena[o + O_U]
 
 
+# (10 parameters: the block's ticks and times, the arena's table and the sample buffer)
 @njit
 def lockstep_block(n: int, seq0: int, k0: int, period_ns: int, t_start_ns: int, state_code: int,
                    arena: FloatBuf, offs: IntBuf, buf: SampleBuf, b0: int) -> tuple[int, int, int]:
