@@ -1,12 +1,11 @@
-"""The per-tick compiled path of the loop body against its Python path, sample for sample.
+"""The one-call tick against the Python-I/O tick, sample for sample.
 
-On the simulated rig a RUNNING, ARMED or STOPPING tick is one compiled call
-(``loop.kernel.sim_tick``, called through its entry point); any other tick, and every
-tick of a body whose containers are not in an arena, goes through the HAL's
-read/write and the supervisor's checks one call at a time. Both run the same
-kernels, so a lockstep run ticked one by one (``block=False``) must record the same
-samples and events either way, including the armed ticks, the stop ramp and its
-FINISH, and a fault tripped while armed.
+On the simulated rig every tick is one compiled call (``tick.kernel.sim_tick``, through
+its entry point); a body whose containers are not in an arena (as on NI-DAQmx) reads and
+writes in Python around the same kernels (``tick.kernel.compute`` and ``record``). Both
+run the same kernel source, so a lockstep run ticked one by one (``block=False``) must
+record the same samples and events either way, including the armed ticks, the stop ramp
+and its FINISH, a fault tripped while armed, and every injected fault.
 """
 
 from __future__ import annotations
@@ -73,6 +72,51 @@ def test_fault_while_armed_matches_python_path(monkeypatch: pytest.MonkeyPatch) 
     for name in SAMPLE_DTYPE.names:
         np.testing.assert_array_equal(fast.samples[name], slow.samples[name], err_msg=name)
     assert _events(fast) == _events(slow)
+
+
+@pytest.mark.parametrize("kind", ["force_nan", "position_nan", "force_stuck", "position_invalid", "force_offset",
+                                  "read_error", "write_error"])
+def test_injected_faults_in_the_one_call_tick_match_the_python_io_tick(monkeypatch: pytest.MonkeyPatch,
+                                                                        kind: str) -> None:
+    """The fault injector is one kernel: the one-call tick and the Python-I/O tick corrupt the same samples."""
+    fault = f'faults=[{{kind="{kind}", at_s=0.05, duration_s=0.01, value=40.0}}]'
+    fast, slow = _both(monkeypatch, ControllerName.ARETDIC, fault)
+    assert fast.summary.final_state == slow.summary.final_state
+    assert fast.summary.fault == slow.summary.fault
+    if kind != "force_offset" and kind != "force_stuck":  # those two may stay inside the limits
+        assert fast.summary.fault is not None
+    for name in SAMPLE_DTYPE.names:
+        np.testing.assert_array_equal(fast.samples[name], slow.samples[name], err_msg=name)
+    assert _events(fast) == _events(slow)
+
+
+def test_fault_injector_kernel() -> None:
+    """faults_on_read / faults_write_fails over the measurement container: windows, the stuck value, read errors."""
+    import math
+
+    from puncture_rt.blocks.faults import FaultInjector, apply_on_read
+    from puncture_rt.config.run import FaultInjection, FaultKind
+    from puncture_rt.hal.base import M_F_UN, M_SIZE, M_X_UM, M_X_VALID
+
+    inj = FaultInjector([FaultInjection(kind=FaultKind.FORCE_STUCK, at_s=1e-3, duration_s=1e-3),
+                         FaultInjection(kind=FaultKind.FORCE_OFFSET, at_s=5e-3, duration_s=1e-3, value=2.5),
+                         FaultInjection(kind=FaultKind.READ_ERROR, at_s=7e-3, duration_s=1e-3),
+                         FaultInjection(kind=FaultKind.POSITION_INVALID, at_s=7e-3, duration_s=1e-3),
+                         FaultInjection(kind=FaultKind.WRITE_ERROR, at_s=9e-3, duration_s=1e-3)])
+    m = jit.zeros(M_SIZE)
+
+    def read(t_ns: int, f_uN: float) -> tuple[int, float]:
+        m[M_F_UN], m[M_X_UM], m[M_X_VALID] = f_uN, 7.0, 1.0
+        return int(apply_on_read(inj.table, t_ns, m, 0)), float(m[M_F_UN])
+
+    assert read(0, 1.0) == (0, 1.0)
+    assert read(1_000_000, 3.0) == (0, 3.0) and read(1_500_000, 4.0) == (0, 3.0)  # stuck at its first value
+    assert read(2_000_000, 5.0) == (0, 5.0)  # the window ended: the stuck value is forgotten
+    assert read(5_000_000, 1.0) == (0, 3.5)  # offset, µN
+    st, _ = read(7_000_000, 1.0)
+    assert st == 1 and m[M_X_VALID] == 0.0 and m[M_X_UM] == 7.0  # the read error keeps what was read
+    assert not inj.write_fails(8_999_999) and inj.write_fails(9_000_000) and not inj.write_fails(10_000_000)
+    assert not math.isnan(m[M_F_UN])
 
 
 def test_tick_uses_the_compiled_entry_point() -> None:
