@@ -374,3 +374,38 @@ def test_wrong_dtype_rejected(tmp_path: Path) -> None:
     with pytest.raises(RecordingError, match="expected SAMPLE_DTYPE"):
         rec.write_samples(np.zeros(3, dtype=[("seq", "<u8")]), PHASES)
     rec.close()
+
+
+# --- recording off the tick's thread (recording/background.py) ------------------------------
+
+def test_a_background_recording_holds_what_a_direct_one_holds(tmp_path: Path) -> None:
+    """simulate records through the writer thread; the file has every sample and event, in order."""
+    from puncture_rt.config.loading import resolve
+    from puncture_rt.recording.reader import read_recording
+    from puncture_rt.run.clocks.lockstep import simulate
+
+    cfg = resolve(None, overrides=["telemetry.enabled=false", "recording.chunk_size_bytes=65536"])
+    res = simulate(cfg, duration_s=0.5, out_path=tmp_path / "a.mcap")
+    rec = read_recording(tmp_path / "a.mcap")
+    assert not rec.truncated
+    assert rec.samples.tobytes() == res.samples.tobytes()
+    assert [(e["t_ns"], e["seq"], e["kind"]) for e in rec.events] == \
+        [(e["t_ns"], e["seq"], e["kind"]) for e in res.events]
+    assert rec.metadata["summary"]["samples_recorded"] == len(res.samples)
+
+
+def test_a_writer_thread_failure_reaches_the_caller(tmp_path: Path) -> None:
+    """A write that fails on the writer thread is raised at the next call, and the file is aborted."""
+    from puncture_rt.core.errors import RecordingError
+    from puncture_rt.core.sample import SAMPLE_DTYPE
+    from puncture_rt.recording.background import BackgroundRecorder
+    from puncture_rt.recording.writer import McapRecorder
+
+    inner = McapRecorder(tmp_path / "b.mcap", t0_ns=0)
+    bg = BackgroundRecorder(inner)
+    recs = np.zeros(3, dtype=SAMPLE_DTYPE)
+    recs["phase"] = 7  # no such phase: write_samples fails in the writer thread
+    bg.write_samples(recs, ["only"])
+    with pytest.raises(RecordingError, match="phase index 7"):
+        bg.close({})
+    assert inner._closed  # aborted, not left open

@@ -32,7 +32,7 @@ from puncture_rt.tick.compose import build_body
 from puncture_rt.core.sample import SAMPLE_DTYPE
 
 if TYPE_CHECKING:
-    from puncture_rt.recording.writer import McapRecorder
+    from puncture_rt.recording.background import BackgroundRecorder
 
 Progress = Callable[[int, int], None]
 
@@ -286,13 +286,17 @@ def simulate(
     name = ControllerName(controller or run.controller)  # a plain string works too
     blocks: list[np.ndarray] = []
     events: list[dict[str, Any]] = []
-    recorder: McapRecorder | None = None
+    recorder: BackgroundRecorder | None = None
     t0_wall_ns = time.time_ns()
     if out_path is not None:
         from puncture_rt.recording.writer import McapRecorder  # the MCAP writer: only a recording needs it
 
-        recorder = McapRecorder(out_path, t0_ns=t0_wall_ns, compression=run.recording.compression,
-                                chunk_size=run.recording.chunk_size_bytes, zstd_level=run.recording.zstd_level)
+        from puncture_rt.recording.background import BackgroundRecorder
+
+        # recording on a writer thread: zstd compresses on the other core while the tick runs
+        recorder = BackgroundRecorder(McapRecorder(
+            out_path, t0_ns=t0_wall_ns, compression=run.recording.compression,
+            chunk_size=run.recording.chunk_size_bytes, zstd_level=run.recording.zstd_level))
 
     def on_block(chunk: np.ndarray) -> None:
         if keep_samples:
@@ -336,6 +340,10 @@ def simulate(
     try:
         run_obj.execute()
         sink.flush()
+    except BaseException:
+        if recorder is not None:  # what the writer thread holds is written before the file is left
+            recorder.abort()
+        raise
     finally:
         body.rig.close()
     samples = np.concatenate(blocks) if blocks else np.zeros(0, dtype=SAMPLE_DTYPE)
