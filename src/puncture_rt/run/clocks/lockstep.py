@@ -25,14 +25,16 @@ import numpy as np
 from puncture_rt.analysis.metrics import summarize
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig
-from puncture_rt.run.driver import BlockFn, Clock, Run, TickFn, run_metadata
+from puncture_rt.config.rig import Backend
+from puncture_rt.core.errors import ConfigError
+from puncture_rt.run.driver import BlockFn, Blocks, Clock, Run, TickFn, run_metadata
 from puncture_rt.run.sinks import BlockSink
 from puncture_rt.run.summary import RunSummary
 from puncture_rt.tick.compose import build_body
 from puncture_rt.core.sample import SAMPLE_DTYPE
 
 if TYPE_CHECKING:
-    from puncture_rt.recording.writer import McapRecorder
+    from puncture_rt.recording.background import BackgroundRecorder
 
 Progress = Callable[[int, int], None]
 
@@ -232,6 +234,23 @@ class SimResult:
     wall_s: float = 0.0
 
 
+def require_simulated(cfg: LoadedConfig, *, command: str) -> None:
+    """Refuse a hardware rig in a lockstep command (``simulate``, ``sweep``, ``tune``, ``reproduce``, ...).
+
+    Lockstep has no real-time pacing: on a hardware rig it would drive the amplifier as
+    fast as the host can write. Raises ConfigError (exit 2) naming the rig file.
+    """
+    require_sim_backend(cfg.rig.backend.value, source=cfg.rig_source, command=command)
+
+
+def require_sim_backend(backend: str, *, source: str, command: str, hint: str = "use `run`") -> None:
+    """:func:`require_simulated` for a rig table not yet validated (its ``backend`` value)."""
+    if backend != Backend.SIM.value:
+        raise ConfigError(source=source, field="backend",
+                          rule=f"{command} runs lockstep and needs the 'sim' backend, got {backend!r} "
+                               f"(a hardware rig never runs in lockstep); {hint}")
+
+
 def simulate(
     cfg: LoadedConfig,
     *,
@@ -282,11 +301,12 @@ def simulate(
     SimResult
         ``summary`` is the typed :class:`~puncture_rt.run.summary.RunSummary`.
     """
+    require_simulated(cfg, command="simulate")  # every lockstep command comes through here
     run = cfg.run
     name = ControllerName(controller or run.controller)  # a plain string works too
     blocks: list[np.ndarray] = []
     events: list[dict[str, Any]] = []
-    recorder: McapRecorder | None = None
+    recorder: BackgroundRecorder | None = None
     t0_wall_ns = time.time_ns()
 
     def on_block(chunk: np.ndarray) -> None:
@@ -315,21 +335,29 @@ def simulate(
     # longest wait for a safe write after a fault
     limit = total + 1 + body.stop_ramp_ticks_max
     clock: Clock
+    whole: Blocks | None = None
     if tick_schedule is not None:
         clock = ReplayClock(dt_ns, tick_schedule, max_ticks=limit + 10_000)
     else:
-        clock = LockstepClock(dt_ns, max_ticks=limit + 10_000, progress=progress, progress_total=total)
+        lockstep = LockstepClock(dt_ns, max_ticks=limit + 10_000, progress=progress, progress_total=total)
+        clock = lockstep
+        if block:  # whole blocks of ticks in compiled code, rows straight into the sink's buffer
+            whole = Blocks(lockstep, sink)
     if out_path is not None:  # opened last: a failure before the run leaves no file
         from puncture_rt.recording.writer import McapRecorder  # the MCAP writer: only a recording needs it
 
-        recorder = McapRecorder(out_path, t0_ns=t0_wall_ns, compression=run.recording.compression,
-                                chunk_size=run.recording.chunk_size_bytes, zstd_level=run.recording.zstd_level,
-                                atomic=True)
+        from puncture_rt.recording.background import BackgroundRecorder
+
+        # recording on a writer thread: zstd compresses on the other core while the tick runs; atomic:
+        # a temporary file beside out_path, renamed by close, removed by abort
+        recorder = BackgroundRecorder(McapRecorder(
+            out_path, t0_ns=t0_wall_ns, compression=run.recording.compression,
+            chunk_size=run.recording.chunk_size_bytes, zstd_level=run.recording.zstd_level, atomic=True))
     try:  # all or nothing: no partial recording after a failure (a full disk, a bug)
         if recorder is not None:  # the resolved config's dump costs ms: only for a recording
             resolved, extra = run_metadata(cfg, name, clock.name, start_time_ns=t0_wall_ns)
             recorder.write_run_metadata(resolved, phase_names, extra)
-        run_obj = Run(body, clock, arm_ticks=arm_ticks, blocks=block)
+        run_obj = Run(body, clock, arm_ticks=arm_ticks, blocks=whole)
         body.rig.open()
         try:
             run_obj.execute()
@@ -344,7 +372,7 @@ def simulate(
         if recorder is not None:
             recorder.close(summary.to_dict())
     except BaseException:
-        if recorder is not None:
+        if recorder is not None:  # the writer thread stops; the temporary file is removed
             recorder.abort()
         raise
     return SimResult(summary=summary, samples=samples, phase_names=phase_names, events=events,
