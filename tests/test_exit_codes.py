@@ -210,9 +210,10 @@ def test_run_exits_4_after_a_fault(tmp_path: Path, tolerant_rig: Path) -> None:
 def test_run_on_a_full_disk_exits_5_keeps_what_it_has_and_says_so(tmp_path: Path, tolerant_rig: Path) -> None:
     out = tmp_path / "r.mcap"
     # the limit applies to the shared-memory ring too: a small ring (1024 samples) fits under it
-    proc = _cli_limited(["run", CFG, "--rig", str(tolerant_rig), "--no-rt", "--duration", "3", "--out", str(out),
+    # ~190 B a sample uncompressed: 6 s pass 1.2 MB even when a loaded host skips two periods in three
+    proc = _cli_limited(["run", CFG, "--rig", str(tolerant_rig), "--no-rt", "--duration", "6", "--out", str(out),
                          "--set", "loop.ring_capacity=1024", "--set", 'recording.compression="none"',
-                         *_sets()], tmp_path, 2_000_000)
+                         *_sets()], tmp_path, 1_200_000)
     assert proc.returncode == 5, (proc.returncode, proc.stderr)
     assert "Traceback" not in proc.stderr
     assert "recording incomplete" in proc.stderr and "kept" in proc.stderr and str(out) in proc.stderr, proc.stderr
