@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 from _net import free_port
 from puncture_rt.errors import ConfigError
 from puncture_rt.recording.schema import FIELD_NAMES, FIELDS, SAMPLE_DTYPE
-from puncture_rt.telemetry.commands import CommandListener, RemoteCommand, parse_command, send_command
+from puncture_rt.telemetry.commands import CommandListener, Outcome, RemoteCommand, parse_command, send_command
 from puncture_rt.telemetry.keys import RigKeys, split_key
 from puncture_rt.telemetry.payloads import decode_samples, encode_json, encode_samples
 from puncture_rt.telemetry.publisher import TelemetryPublisher
@@ -258,7 +258,8 @@ def test_disabled_commands_refused_with_event(pair: tuple[zenoh.Session, zenoh.S
             CommandListener(rig, "off", enabled=False, publish_event=pub.publish_event) as lis:
         _ready(pub, sub)
         res = send_command(remote, "off", "start", request_id="d1", outcome_timeout=3.0)
-        assert res["matched"] and res["outcome"] is not None and res["outcome"]["kind"] == "command_refused"
+        assert res.matched and res.outcome is Outcome.REFUSED and res.event is not None
+        assert "disabled" in str(res.reason) and "refused by off" in res.message()
         assert sub.wait_for(lambda s: len(s.events()) >= 1, 5)
         ev = sub.events()[0]
         assert ev["kind"] == "command_refused" and "disabled" in ev["reason"] and ev["cmd"] == "start"
@@ -304,7 +305,7 @@ def test_wrong_state_refusal_and_stop_beats_a_flood(tmp_path: Path, tolerant_rig
         with TelemetrySubscriber(operator, "cmdrig") as sub:
             assert sub.wait_for(lambda s: (s.status or {}).get("state") == "running", 60), sub.snapshot()
             res = send_command(operator, "cmdrig", "recover", request_id="r9", match_timeout=20, outcome_timeout=10)
-            ev = res["outcome"]
+            ev = res.event
             assert ev is not None and ev["kind"] == "command_refused", res
             assert ev["state"] == "running" and ev["reason"] == "command 'recover' not allowed in state 'running'"
             key = RigKeys("cmdrig").cmd("arm")
@@ -314,7 +315,7 @@ def test_wrong_state_refusal_and_stop_beats_a_flood(tmp_path: Path, tolerant_rig
             res = send_command(operator, "cmdrig", "stop", request_id="s1", outcome_timeout=30)
             th.join(timeout=60)
             assert not th.is_alive(), "run did not end after the stop"
-            assert res["outcome"] is not None and res["outcome"]["kind"] == "command_accepted", res
+            assert res.accepted and res.event is not None and res.event["kind"] == "command_accepted", res
             refused_full = [e for e in sub.events() if e.get("kind") == "command_refused"
                             and "queue full" in str(e.get("reason"))]
     finally:
@@ -361,16 +362,20 @@ def test_acl_with_default_allow_is_refused_for_commands(tmp_path: Path) -> None:
         check_command_config(cfg)
 
 
-def test_default_service_is_loopback_only_and_clients_find_it(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_default_service_is_loopback_only_and_clients_find_it(monkeypatch: pytest.MonkeyPatch,
+                                                               tmp_path: Path) -> None:
     """No config on either side: the service listens on the first free fixed loopback port, scouting off;
-    a client with no config finds both of two services (the second took the next port)."""
+    a client with no config finds both of two services (the second took the next port) in the registry."""
     import puncture_rt.telemetry.session as S
 
+    monkeypatch.setenv("PUNCTURE_RT_REGISTRY", str(tmp_path / "reg"))
     ports = (free_port(), free_port(), free_port())
     monkeypatch.setattr(S, "LOCAL_PORTS", ports)
     svc1, ep1 = S.open_service()
     svc2, ep2 = S.open_service()
-    client = S.open_session()
+    p1 = TelemetryPublisher(svc1, "one", endpoints=ep1)
+    p2 = TelemetryPublisher(svc2, "two", endpoints=ep2)
+    client = S.open_session(wait_s=5.0)
     try:
         assert (ep1, ep2) == ([f"tcp/127.0.0.1:{ports[0]}"], [f"tcp/127.0.0.1:{ports[1]}"])
         for cfg in (S.load_config(role="service"), S.load_config()):
@@ -379,7 +384,7 @@ def test_default_service_is_loopback_only_and_clients_find_it(monkeypatch: pytes
         assert json.loads(S.load_config().get_json("connect/endpoints")) == S.local_endpoints()
         seen: set[str] = set()
         raw = client.declare_subscriber("puncture/**", lambda smp: seen.add(str(smp.key_expr).split("/")[1]))
-        with TelemetryPublisher(svc1, "one") as p1, TelemetryPublisher(svc2, "two") as p2:
+        with p1, p2:
             assert _wait(lambda: p1.has_subscribers() and p2.has_subscribers(), 10)
             time.sleep(0.05)
             p1.publish_event({"kind": "hello"})
@@ -550,7 +555,7 @@ def test_fuzzed_puts_over_zenoh_leave_the_listener_working(pair: tuple[zenoh.Ses
     got = threading.Event()
     rnd = np.random.default_rng(7)
     with CommandListener(rig, "fz", enabled=True, publish_event=events.append) as lis:
-        assert _wait(lambda: send_command(remote, "fz", "arm", match_timeout=0.5)["matched"], 10)
+        assert _wait(lambda: send_command(remote, "fz", "arm", match_timeout=0.5, outcome_timeout=0).matched, 10)
         for i in range(300):
             n = int(rnd.integers(0, 6000))
             payload = bytes(rnd.integers(0, 256, size=n, dtype=np.uint8)) if i % 3 else b"[" * n
@@ -606,7 +611,8 @@ def test_replay_publish_from_mcap_file(tmp_path: Path, pair: tuple[zenoh.Session
         info = query_info(remote, "fromfile", timeout=0.5)
     assert out["samples"] == 2_000 and out["rig"] == "fromfile"
     # nobody listens on cmd/* here: the command is reported as not delivered
-    assert send_command(remote, "fromfile", "stop", match_timeout=0.2)["matched"] is False
+    res = send_command(remote, "fromfile", "stop", match_timeout=0.2)
+    assert res.matched is False and res.outcome is Outcome.NO_RIG and "no rig 'fromfile'" in res.message()
     assert got.tobytes() == recs.tobytes()
     assert info is None  # the queryable is gone once the replay has finished
 

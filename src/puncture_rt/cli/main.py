@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from puncture_rt.cli import analyze_cmd, config_cmd, replay_cmd
+from puncture_rt.cli import analyze_cmd, config_cmd, remote_cmd, replay_cmd
 from puncture_rt.cli.reproduce_cmd import reproduce_cmd
 from puncture_rt.cli.run_cmd import latency_test_cmd, run_cmd
 from puncture_rt.cli.identify_cmd import identify_cmd
@@ -23,11 +23,15 @@ app = typer.Typer(
 app.add_typer(config_cmd.app, name="config")
 app.add_typer(analyze_cmd.app, name="analyze")
 app.add_typer(replay_cmd.app, name="replay")
+app.add_typer(remote_cmd.app, name="cmd")
 app.command("simulate")(simulate_cmd)
 app.command("run")(run_cmd)
 app.command("latency-test")(latency_test_cmd)
 app.command("monitor")(monitor_cmd)
 app.command("stop")(stop_cmd)
+app.command("rigs")(remote_cmd.rigs_cmd)
+app.command("echo")(remote_cmd.echo_cmd)
+app.command("hz")(remote_cmd.hz_cmd)
 app.command("foxglove")(foxglove_cmd)
 app.command("tune")(tune_cmd)
 app.command("identify")(identify_cmd)

@@ -114,7 +114,7 @@ def run_cmd(
 
     SIGINT/SIGTERM stop it in order (stop ramp, finalized file). Exit code 4 after a fault.
     With --wait-for-start the service stays up ARMED until a remote operator sends
-    ``start`` (``puncture-rt telemetry`` commands), and after a fault until ``recover``;
+    ``start`` (``puncture-rt cmd start --rig NAME``), and after a fault until ``recover``;
     a stop (Ctrl-C, SIGTERM or a remote ``stop``) ends it.
     """
     from puncture_rt.loop.realtime import run
@@ -137,7 +137,8 @@ def run_cmd(
             if not json_out:
                 what = "armed, waiting for a remote start" if wait_for_start else "running"
                 tel = info.get("telemetry") or {}
-                where = f", telemetry on {', '.join(tel['endpoints'])}" if tel.get("ok") and tel.get("endpoints") else ""
+                where = (f", rig {cfg.run.telemetry.rig_name or cfg.rig.name} on {', '.join(tel['endpoints'])}"
+                         if tel.get("ok") and tel.get("endpoints") else "")
                 err_console.print(f"{what} at {info['rate_hz']:.0f} Hz, recording to {info['out']}{where} "
                                   "(Ctrl-C stops in order) ...")
 

@@ -1,4 +1,7 @@
-"""``puncture-rt monitor``, ``stop`` and ``foxglove``: the remote operator's side of Zenoh telemetry."""
+"""``puncture-rt monitor``, ``stop`` and ``foxglove``: the remote operator's side of Zenoh telemetry.
+
+``cmd``, ``rigs``, ``echo`` and ``hz`` are in :mod:`puncture_rt.cli.remote_cmd`.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +9,6 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.markup import escape
 
 from puncture_rt.cli._common import check_duration, err_console, handled, out_console, print_json
 
@@ -42,36 +44,10 @@ def stop_cmd(
     timeout: Annotated[float, typer.Option("--timeout", help="Wait this long for the rig's answer, s.")] = 3.0,
     json_out: Annotated[bool, typer.Option("--json", help="Print the outcome as JSON.")] = False,
 ) -> None:
-    """Send the stop command to a rig (needs an operator identity when the rig uses access control)."""
-    from puncture_rt.telemetry.commands import send_command
-    from puncture_rt.telemetry.keys import check_rig_name
-    from puncture_rt.telemetry.session import open_session
+    """Stop a rig: the same as `puncture-rt cmd stop`."""
+    from puncture_rt.cli.remote_cmd import send
 
-    with handled():
-        check_duration(timeout, option="--timeout")
-        check_rig_name(rig, option="--rig")
-        session = open_session(zenoh_config)
-        try:
-            res = send_command(session, rig, "stop", reason=reason, sender="puncture-rt stop",
-                               outcome_timeout=timeout)
-        finally:
-            session.close()
-        if json_out:
-            print_json(res)
-        outcome = res.get("outcome")
-        if not res.get("matched"):
-            err_console.print(f"[bold red]error:[/] no rig {rig!r} is listening for commands "
-                              "(not running, commands disabled, or not reachable)")
-            raise typer.Exit(1)
-        if outcome is None:
-            err_console.print(f"[yellow]no answer from {rig!r} within {timeout:g} s "
-                              "(with access control, this identity may not be allowed to send commands)[/]")
-            raise typer.Exit(1)
-        if outcome.get("kind") == "command_refused":
-            err_console.print(f"[bold red]refused:[/] {escape(str(outcome.get('reason')))}")
-            raise typer.Exit(1)
-        if not json_out:
-            out_console.print(f"stop accepted by {rig}")
+    send("stop", rig, zenoh_config, reason, timeout, json_out)
 
 
 def foxglove_cmd(

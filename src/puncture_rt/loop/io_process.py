@@ -109,7 +109,8 @@ class _Telemetry:
         from puncture_rt.telemetry.status import LiveStatus
 
         self.session, self.endpoints = open_service(cfg.get("zenoh_config"), overrides=cfg.get("zenoh_overrides"))
-        self.pub = TelemetryPublisher(self.session, cfg["rig_name"], batch_ms=cfg["batch_ms"])
+        self.pub = TelemetryPublisher(self.session, cfg["rig_name"], batch_ms=cfg["batch_ms"],
+                                      endpoints=self.endpoints)
         self.listener = CommandListener(self.session, cfg["rig_name"], enabled=cfg["commands_enabled"],
                                         publish_event=self.pub.publish_event)
         # the resolved run + rig, the software version and the start time (wall clock, ns)

@@ -26,6 +26,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from enum import Enum
 from typing import Any
 
 import zenoh
@@ -34,6 +35,7 @@ from puncture_rt.errors import PunctureError
 from puncture_rt.telemetry.keys import COMMANDS, RigKeys, split_key
 from puncture_rt.telemetry.payloads import encode_json
 from puncture_rt.telemetry.publisher import is_matching
+from puncture_rt.telemetry.history import declare_history_subscriber
 
 #: Longest command payload accepted, bytes.
 MAX_COMMAND_BYTES = 4096
@@ -278,6 +280,84 @@ class CommandListener:
         self.close()
 
 
+class Outcome(str, Enum):
+    """What became of a command sent with :func:`send_command`."""
+
+    ACCEPTED = "accepted"
+    """The rig carried it out (``command_accepted``)."""
+    REFUSED = "refused"
+    """The rig refused it and changed nothing (``command_refused``, with the reason)."""
+    NO_ANSWER = "no_answer"
+    """A rig listens on the key but no outcome came in time (with access control: not allowed)."""
+    NO_RIG = "no_rig"
+    """No rig listens on the key: nothing was delivered."""
+
+
+@dataclass(frozen=True)
+class CommandResult:
+    """The outcome of one remote command.
+
+    Attributes
+    ----------
+    rig, command, key, request_id
+        What was sent where, and the ``id`` the rig echoes.
+    outcome
+        :class:`Outcome`.
+    reason
+        The rig's reason for a refusal (``None`` otherwise).
+    state
+        Lifecycle state the rig reported with its outcome, if any.
+    event
+        The rig's outcome event as received, or ``None``.
+    timeout_s
+        How long the answer was awaited, s.
+    """
+
+    rig: str
+    command: str
+    key: str
+    request_id: str
+    outcome: Outcome
+    reason: str | None = None
+    state: str | None = None
+    event: dict[str, Any] | None = None
+    timeout_s: float = 0.0
+
+    @property
+    def matched(self) -> bool:
+        """Whether a rig listened on the command key (the put was delivered to someone)."""
+        return self.outcome is not Outcome.NO_RIG
+
+    @property
+    def accepted(self) -> bool:
+        """Whether the rig carried the command out."""
+        return self.outcome is Outcome.ACCEPTED
+
+    def message(self) -> str:
+        """One line for the operator: accepted, or refused with the reason, or why there is no answer."""
+        if self.outcome is Outcome.ACCEPTED:
+            where = f" (state {self.state})" if self.state else ""
+            return f"{self.command} accepted by {self.rig}{where}"
+        if self.outcome is Outcome.REFUSED:
+            where = f" in state {self.state}" if self.state else ""
+            return f"{self.command} refused by {self.rig}{where}: {self.reason}"
+        if self.outcome is Outcome.NO_RIG:
+            return (f"no rig {self.rig!r} is listening for commands "
+                    "(not running, or not reachable with this Zenoh config)")
+        return (f"no answer from {self.rig!r} to {self.command} within {self.timeout_s:g} s "
+                "(with access control, this identity may not be allowed to send commands)")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (``--json``)."""
+        return {"rig": self.rig, "command": self.command, "key": self.key, "id": self.request_id,
+                "outcome": self.outcome.value, "matched": self.matched, "reason": self.reason,
+                "state": self.state, "event": self.event}
+
+
+#: Default wait for the rig's outcome event, s.
+DEFAULT_OUTCOME_TIMEOUT_S = 3.0
+
+
 def send_command(
     session: zenoh.Session,
     rig_name: str,
@@ -287,9 +367,9 @@ def send_command(
     sender: str | None = None,
     reason: str | None = None,
     match_timeout: float = 2.0,
-    outcome_timeout: float = 0.0,
-) -> dict[str, Any]:
-    """Put one command (``puncture-rt stop --rig NAME`` uses this with ``"stop"``).
+    outcome_timeout: float = DEFAULT_OUTCOME_TIMEOUT_S,
+) -> CommandResult:
+    """Put one command and wait for the rig's answer (``puncture-rt cmd`` uses this).
 
     Parameters
     ----------
@@ -304,18 +384,23 @@ def send_command(
     sender, reason
         Informational fields of the payload.
     match_timeout
-        Wait up to this long for the rig's command subscriber to be known to this session
+        Wait up to this long, s, for the rig's command subscriber to be known to this session
         before putting (right after opening a session the route may not exist yet).
     outcome_timeout
-        If > 0, wait up to this long for the rig's ``command_accepted``/``command_refused``
-        event carrying ``request_id``.
+        Wait up to this long, s, for the rig's ``command_accepted``/``command_refused``
+        event carrying ``request_id``; ``0`` does not wait (outcome ``no_answer``).
 
     Returns
     -------
-    dict
-        ``{"key", "payload", "matched", "outcome"}``: ``matched`` is false when no rig
-        listens on the key (nothing was delivered); ``outcome`` is the outcome event or
-        ``None``. With access control, an unauthorized put looks matched but has no outcome.
+    CommandResult
+        ``outcome`` is ``no_rig`` when no rig listens on the key (nothing was delivered).
+        With access control, an unauthorized put looks matched but gets no answer.
+
+    Notes
+    -----
+    The outcome is looked for with an advanced subscriber with history on the events key,
+    so an answer published before this session's subscription reached the rig is still
+    found in the rig's event cache.
     """
     import uuid
 
@@ -338,7 +423,7 @@ def send_command(
             outcome.append(ev)
             got.set()
 
-    listener = session.declare_subscriber(keys.events, on_event) if outcome_timeout > 0 else None
+    listener = declare_history_subscriber(session, keys.events, on_event) if outcome_timeout > 0 else None
     publisher = session.declare_publisher(key, encoding=zenoh.Encoding("application/json"),
                                           congestion_control=zenoh.CongestionControl.BLOCK,
                                           priority=zenoh.Priority.INTERACTIVE_HIGH)
@@ -347,8 +432,6 @@ def send_command(
         while not is_matching(publisher) and time.monotonic() < deadline:
             time.sleep(0.01)
         matched = is_matching(publisher)
-        if matched and listener is not None:
-            time.sleep(0.05)  # let our events subscription reach the rig
         publisher.put(encode_json(body))
         if matched and listener is not None:
             got.wait(outcome_timeout)
@@ -356,4 +439,15 @@ def send_command(
         publisher.undeclare()
         if listener is not None:
             listener.undeclare()
-    return {"key": key, "payload": body, "matched": matched, "outcome": outcome[0] if outcome else None}
+    ev = outcome[0] if outcome else None
+    if not matched and ev is None:
+        res = Outcome.NO_RIG
+    elif ev is None:
+        res = Outcome.NO_ANSWER
+    else:
+        res = Outcome.ACCEPTED if ev.get("kind") == "command_accepted" else Outcome.REFUSED
+    why = ev.get("reason") if ev is not None and res is Outcome.REFUSED else None
+    st = ev.get("state") if ev is not None else None
+    return CommandResult(rig=rig_name, command=command, key=key, request_id=rid, outcome=res,
+                         reason=str(why) if why is not None else None, state=str(st) if st is not None else None,
+                         event=ev, timeout_s=outcome_timeout)

@@ -5,7 +5,8 @@ Every key lives under ``puncture/<rig>/``::
     puncture/<rig>/samples        every sample, batched (binary, see payloads)
     puncture/<rig>/status         ~10 Hz status (JSON)
     puncture/<rig>/events         transitions, faults, phase changes (JSON)
-    puncture/<rig>/info           queryable: resolved config, version, start time (JSON)
+    puncture/<rig>/info           queryable: resolved config, version, start time, zid, last status (JSON)
+    puncture/<rig>/alive          liveliness token while the rig's telemetry is up
     puncture/<rig>/cmd/<command>  remote commands stop|arm|start|recover (off by default)
 """
 
@@ -85,6 +86,11 @@ class RigKeys:
     def info(self) -> str:
         """Queryable with the resolved configuration."""
         return f"{self.root}/info"
+
+    @property
+    def alive(self) -> str:
+        """Liveliness token of a live rig (``puncture-rt rigs``)."""
+        return f"{self.root}/alive"
 
     @property
     def cmd_all(self) -> str:

@@ -11,6 +11,7 @@ import errno
 import json
 import sys
 import threading
+from collections.abc import Callable
 import time
 from pathlib import Path
 from typing import Any, TextIO
@@ -114,7 +115,12 @@ def render(sub: TelemetrySubscriber, *, rig: str | None, width: int = 64) -> Any
     tel = Text()
     age = snap["age_s"]
     tel.append(f"samples {snap['samples']}  batches {snap['batches']}  next seq {snap['next_seq']}  ")
-    tel.append(f"gaps {snap['gaps']} (lost {snap['lost']})", style="red bold" if snap["gaps"] else "")
+    lost = snap["lost"] + snap["zenoh_missed"]
+    tel.append(f"gaps {snap['gaps']} (lost {snap['lost']})", style="red bold" if lost else "")
+    if snap["missed_start"]:  # joined after the rig's history window: the first seqs never came
+        tel.append(f"  joined at seq {snap['missed_start']}", style="red")
+    if snap["zenoh_missed"]:
+        tel.append(f"  zenoh missed {snap['zenoh_missed']} puts", style="red")
     if snap["last_gap"]:
         tel.append(f"  last gap {snap['last_gap']['expected']}→{snap['last_gap']['got']}", style="red")
     if snap["restarts"]:
@@ -141,10 +147,17 @@ def render(sub: TelemetrySubscriber, *, rig: str | None, width: int = 64) -> Any
     return Panel(Group(*parts), title=f"puncture-rt monitor — rig {snap['rig']}")
 
 
-def _json_printer(out: TextIO, lock: threading.Lock, full_samples: bool, closed: threading.Event) -> Any:
+#: What ``echo`` can print (the kinds TelemetrySubscriber hands on).
+TOPICS = ("samples", "status", "event")
+
+
+def _json_printer(out: TextIO, lock: threading.Lock, full_samples: bool, closed: threading.Event,
+                  topics: tuple[str, ...] = TOPICS) -> Any:
     state: dict[str, int | None] = {"next": None}
 
     def on_message(kind: str, rig: str, payload: Any) -> None:
+        if kind not in topics:
+            return
         if kind == "samples":
             assert isinstance(payload, SampleBatch)
             nxt = state["next"]
@@ -182,6 +195,8 @@ def run_monitor(
     trace_samples: int = 2000,
     session: zenoh.Session | None = None,
     out: TextIO | None = None,
+    topics: tuple[str, ...] = TOPICS,
+    on_wait: Callable[[], None] | None = None,
 ) -> dict[str, Any]:
     """Watch a rig until ``duration_s`` passes or Ctrl-C.
 
@@ -206,6 +221,10 @@ def run_monitor(
         Use this open session instead of opening one.
     out
         Where JSON lines go (default stdout).
+    topics
+        With ``json_output``: print only these kinds (``puncture-rt echo``).
+    on_wait
+        Called if the local default session has to wait for a rig to appear.
 
     Returns
     -------
@@ -221,10 +240,10 @@ def run_monitor(
     """
     stream = out if out is not None else sys.stdout
     own = session is None
-    sess = open_session(zenoh_config) if session is None else session
+    sess = open_session(zenoh_config, rig=rig, wait_s=duration_s, on_wait=on_wait) if session is None else session
     lock = threading.Lock()
     closed = threading.Event()
-    callback = _json_printer(stream, lock, full_samples, closed) if json_output else None
+    callback = _json_printer(stream, lock, full_samples, closed, topics) if json_output else None
     deadline = None if duration_s is None else time.monotonic() + duration_s
     try:
         with TelemetrySubscriber(sess, rig, keep_samples=0 if json_output else trace_samples,

@@ -9,13 +9,19 @@ from __future__ import annotations
 
 import threading
 import time
+from pathlib import Path
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import zenoh
+from zenoh import ext
 
 from puncture_rt.recording.schema import SAMPLE_DTYPE
+from puncture_rt.errors import PunctureError
+from puncture_rt.telemetry.registry import register, unregister
+from puncture_rt.telemetry.history import (EVENT_HISTORY, declare_history_publisher,
+                                           sample_history_batches)
 from puncture_rt.telemetry.keys import RigKeys
 from puncture_rt.telemetry.payloads import (JSON_ENCODING, SAMPLES_ENCODING, encode_json, encode_samples,
                                             flatten_event)
@@ -39,6 +45,10 @@ class TelemetryPublisher:
         Largest batch, records.
     clock
         Monotonic clock in seconds (injectable for tests).
+    endpoints
+        The endpoints the session listens on (from ``open_service``): given in the info
+        reply, and loopback ones are put in the local rig registry
+        (:mod:`~puncture_rt.telemetry.registry`) so that local clients find and verify this rig.
 
     Notes
     -----
@@ -57,25 +67,42 @@ class TelemetryPublisher:
         batch_ms: float = 10.0,
         max_batch: int = MAX_BATCH_RECORDS,
         clock: Callable[[], float] = time.monotonic,
+        endpoints: list[str] | None = None,
     ) -> None:
         self.keys = RigKeys(rig_name)
+        self.endpoints = list(endpoints or [])
         self._session = session
         self._batch_s = batch_ms / 1000.0
         self._max_batch = max(1, int(max_batch))
         self._clock = clock
         drop = zenoh.CongestionControl.DROP
-        self._samples = session.declare_publisher(
-            self.keys.samples, encoding=zenoh.Encoding(SAMPLES_ENCODING), congestion_control=drop,
-            priority=zenoh.Priority.DATA,
+        # zenoh-ext advanced publishers: a late subscriber gets the last SAMPLE_HISTORY_S of
+        # batches, every event and the last status from these caches (docs/telemetry.md, History)
+        self._samples = declare_history_publisher(
+            session, self.keys.samples, history=sample_history_batches(batch_ms), encoding=SAMPLES_ENCODING,
+            congestion_control=drop, priority=zenoh.Priority.DATA,
         )
-        self._status = session.declare_publisher(
-            self.keys.status, encoding=zenoh.Encoding(JSON_ENCODING), congestion_control=drop,
+        self._status = declare_history_publisher(
+            session, self.keys.status, history=1, encoding=JSON_ENCODING, congestion_control=drop,
             priority=zenoh.Priority.DATA_HIGH,
         )
-        self._events = session.declare_publisher(
-            self.keys.events, encoding=zenoh.Encoding(JSON_ENCODING), congestion_control=drop,
+        self._events = declare_history_publisher(
+            session, self.keys.events, history=EVENT_HISTORY, encoding=JSON_ENCODING, congestion_control=drop,
             priority=zenoh.Priority.INTERACTIVE_HIGH,
         )
+        # an AdvancedPublisher has no matching status: a plain publisher that never puts gives it
+        self._match = session.declare_publisher(self.keys.samples)
+        # `puncture-rt rigs` lists these tokens; it disappears when the session closes or dies
+        self._token: Any = session.liveliness().declare_token(self.keys.alive)
+        self.zid = str(session.info.zid())
+        self._last_status: dict[str, Any] | None = None
+        self._registered: Path | None = None
+        self.registry_error: str | None = None
+        if self.endpoints and all(e.startswith("tcp/127.0.0.1:") for e in self.endpoints):
+            try:
+                self._registered = register(rig_name, zid=self.zid, endpoints=self.endpoints)
+            except (PunctureError, OSError) as exc:  # local clients will not find it; say so in the report
+                self.registry_error = str(exc)
         self._pending: list[np.ndarray] = []
         self._pending_n = 0
         self._pending_since = 0.0
@@ -85,7 +112,7 @@ class TelemetryPublisher:
         # puts may come from several threads (events from CommandListener on Zenoh's threads);
         # zenoh-python raises "Already borrowed" if undeclare races a put, so serialize them.
         self._put_lock = threading.Lock()
-        self._info: bytes | None = None
+        self._info: dict[str, Any] | None = None
         self._queryable: zenoh.Queryable[None] | None = None
         self.stats: dict[str, int] = {
             "batches": 0, "samples": 0, "status": 0, "events": 0, "put_errors": 0, "info_queries": 0,
@@ -161,6 +188,8 @@ class TelemetryPublisher:
     def publish_status(self, status: dict[str, Any]) -> None:
         """Publish a status dict (see docs/telemetry.md); adds ``rig`` and ``wall_time_s``."""
         msg = {"rig": self.keys.rig, "wall_time_s": time.time(), **status}
+        with self._info_lock:
+            self._last_status = msg
         if self._put(self._status, encode_json(msg)):
             self.stats["status"] += 1
 
@@ -180,25 +209,26 @@ class TelemetryPublisher:
     def set_info(self, info: dict[str, Any]) -> None:
         """Set (or replace) what the ``puncture/<rig>/info`` queryable answers.
 
-        The first call declares the queryable.
+        The first call declares the queryable. The reply adds ``zid`` (this session's Zenoh id,
+        the ``source_id`` of every sample the rig publishes) and ``status`` (the last status).
         """
-        payload = encode_json({"rig": self.keys.rig, **info})
         with self._info_lock:
-            self._info = payload
+            self._info = {"rig": self.keys.rig, "zid": self.zid, "endpoints": self.endpoints, **info}
         if self._queryable is None:
             self._queryable = self._session.declare_queryable(self.keys.info, self._on_query, complete=True)
 
     def _on_query(self, query: zenoh.Query) -> None:
         with self._info_lock:
-            payload = self._info
+            info = self._info
+            status = self._last_status
         self.stats["info_queries"] += 1
-        if payload is not None:
-            query.reply(self.keys.info, payload, encoding=zenoh.Encoding(JSON_ENCODING))
+        if info is not None:
+            query.reply(self.keys.info, encode_json({**info, "status": status}), encoding=zenoh.Encoding(JSON_ENCODING))
 
     def has_subscribers(self) -> bool:
         """Whether any subscriber currently matches the samples key (Zenoh matching status)."""
         try:
-            return is_matching(self._samples)
+            return is_matching(self._match)
         except zenoh.ZError:
             return False
 
@@ -206,7 +236,7 @@ class TelemetryPublisher:
     def close(self) -> None:
         """Flush pending samples and undeclare everything (the session stays open)."""
         self.flush()
-        for ent in (self._samples, self._status, self._events, self._queryable):
+        for ent in (self._samples, self._status, self._events, self._match, self._queryable, self._token):
             if ent is not None:
                 try:
                     with self._put_lock:
@@ -214,6 +244,9 @@ class TelemetryPublisher:
                 except zenoh.ZError:
                     pass  # session already closed
         self._queryable = None
+        if self._registered is not None:
+            unregister(self._registered)
+            self._registered = None
 
     def __enter__(self) -> "TelemetryPublisher":
         return self
@@ -221,7 +254,7 @@ class TelemetryPublisher:
     def __exit__(self, *_exc: object) -> None:
         self.close()
 
-    def _put(self, publisher: zenoh.Publisher, payload: bytes) -> bool:
+    def _put(self, publisher: ext.AdvancedPublisher, payload: bytes) -> bool:
         try:
             with self._put_lock:
                 publisher.put(payload)

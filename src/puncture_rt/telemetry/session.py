@@ -9,10 +9,13 @@ Two roles:
   taken (a second service on the same host, or a ``zenohd`` router), it takes the next free
   port of :data:`LOCAL_PORTS` (7448, 7449, 7450); when all four are taken the service's
   telemetry cannot open (the run says "telemetry off" and goes on recording).
-* a **client** (``monitor``, ``stop``, ``foxglove``) opens with :func:`open_session`. By
-  default it connects to every port of :data:`LOCAL_PORTS` on 127.0.0.1, so it finds the
-  local services without any file (several services at once are all seen; pick one with
-  ``--rig``). A plain Zenoh program finds the service with that one endpoint, e.g.
+* a **client** (``monitor``, ``cmd``, ``rigs``, ``echo``, ``hz``, ``foxglove``) opens with
+  :func:`open_session`. By default it connects only to the local services that the rig
+  registry (:mod:`~puncture_rt.telemetry.registry`) lists *and* that really hold their
+  port, waiting for one to appear if none runs yet, so a process squatting on a free port
+  of :data:`LOCAL_PORTS` is never connected to (several services at once are all seen;
+  pick one with ``--rig``). Every client retries a lost connection every
+  :data:`CONNECT_RETRY_MAX_MS` ms at most. A plain Zenoh program finds the service with that one endpoint, e.g.
   ``z_sub -e tcp/127.0.0.1:7447 -k 'puncture/**'``; without it a default Zenoh peer looks
   for peers by multicast, which the service does not answer.
 
@@ -29,6 +32,8 @@ from __future__ import annotations
 
 import json
 import threading
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +45,12 @@ _DEFAULT_SOURCE = "<zenoh defaults>"
 #: Loopback ports a service listens on (the first free one) and clients connect to (all).
 LOCAL_PORTS: tuple[int, ...] = (7447, 7448, 7449, 7450)
 _LOCAL_HOST = "127.0.0.1"
+#: Longest wait between a client's connection attempts, ms (Zenoh's default backs off to 4 s,
+#: which made a viewer started before the rig begin seconds late).
+CONNECT_RETRY_MAX_MS = 200
+_CONNECT_RETRY = {"period_init_ms": 50, "period_max_ms": CONNECT_RETRY_MAX_MS, "period_increase_factor": 2}
+#: How often a client waiting for a local rig looks at the registry, s.
+_REGISTRY_POLL_S = 0.1
 
 
 def local_endpoints() -> list[str]:
@@ -91,6 +102,8 @@ def load_config(path: str | Path | None = None, *, overrides: dict[str, Any] | N
     for key in ("scouting/multicast/enabled", "scouting/gossip/enabled"):
         if _get(config, key) is None:
             _insert(config, key, False, source)
+    if _get(config, "connect/retry") is None:
+        _insert(config, "connect/retry", _CONNECT_RETRY, source)
     if role == "client":
         if _get(config, "connect/endpoints") == _get(defaults, "connect/endpoints"):
             _insert(config, "connect/endpoints", local_endpoints(), source)
@@ -143,9 +156,10 @@ def open_service(
 
 
 def open_session(
-    path: str | Path | None = None, *, overrides: dict[str, Any] | None = None
+    path: str | Path | None = None, *, overrides: dict[str, Any] | None = None, rig: str | None = None,
+    wait_s: float | None = 0.0, on_wait: Callable[[], None] | None = None,
 ) -> zenoh.Session:
-    """Open a client session (``monitor``, ``stop``, ``foxglove``): by default it reaches the local services.
+    """Open a client session (``monitor``, ``cmd``, ``foxglove``, ...): by default it reaches the local services.
 
     Parameters
     ----------
@@ -153,6 +167,15 @@ def open_session(
         Zenoh JSON5 config file, or ``None``.
     overrides
         See :func:`load_config`.
+    rig
+        Only with neither ``path`` nor ``overrides`` (the local default): connect to this
+        rig's registered endpoints (``None``: every verified local rig).
+    wait_s
+        Local default only: wait up to this long, s, for a verified rig to appear
+        (``None``: without end; ``0``: do not wait). With none found the session opens
+        with no endpoint: it sees no rig (commands say "no rig listening").
+    on_wait
+        Called once if the client has to wait (e.g. to print "waiting for rig ...").
 
     Raises
     ------
@@ -160,8 +183,41 @@ def open_session(
         If the config is invalid or the session cannot open (e.g. ``connect`` endpoints
         unreachable with ``exit_on_failure``, or authentication refused).
     """
+    source = str(path) if path is not None else _DEFAULT_SOURCE
     config = load_config(path, overrides=overrides)
-    return open_config(config, source=str(path) if path is not None else _DEFAULT_SOURCE)
+    if path is None and overrides is None:
+        # only the verified rigs, never every port of LOCAL_PORTS: a squatter there is not a rig
+        _insert(config, "connect/endpoints", wait_for_local_rigs(rig, wait_s=wait_s, on_wait=on_wait), source)
+    return open_config(config, source=source)
+
+
+def wait_for_local_rigs(rig: str | None = None, *, wait_s: float | None = 0.0,
+                        on_wait: Callable[[], None] | None = None) -> list[str]:
+    """Endpoints of the verified local rigs (:func:`~puncture_rt.telemetry.registry.verified`), waiting for one.
+
+    Parameters
+    ----------
+    rig
+        Rig name, or ``None`` for every rig.
+    wait_s
+        Longest wait, s (``None``: without end).
+    on_wait
+        Called once when the first look finds nothing and the wait begins.
+    """
+    from puncture_rt.telemetry.registry import verified
+
+    deadline = None if wait_s is None else time.monotonic() + wait_s
+    told = False
+    while True:
+        found = verified(rig)
+        if found:
+            return sorted({ep for e in found for ep in e.endpoints})
+        if deadline is not None and time.monotonic() >= deadline:
+            return []
+        if not told and on_wait is not None:
+            on_wait()
+            told = True
+        time.sleep(_REGISTRY_POLL_S)
 
 
 def open_config(config: zenoh.Config, *, source: str = _DEFAULT_SOURCE) -> zenoh.Session:

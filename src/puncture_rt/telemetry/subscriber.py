@@ -1,6 +1,11 @@
 """Subscribe to a rig's telemetry: track seq gaps, latest status, recent events and samples.
 
-Used by ``monitor`` and by tests. Zenoh calls the handlers on its own threads; every
+Used by ``monitor``, ``echo``, ``hz``, the Foxglove bridge and tests. The three topics are
+zenoh-ext advanced subscribers (:mod:`puncture_rt.telemetry.history`): a subscriber opened
+before the rig, or within the rig's history window after it started, gets every batch
+from seq 0 and every event; whatever it still misses is counted: ``lost`` (seq gaps, and
+the samples before the first one received, ``missed_start``) and ``zenoh_missed`` (puts
+Zenoh reported it could not recover). Zenoh calls the handlers on its own threads; every
 public accessor takes the lock, so the object can be read from any thread.
 """
 
@@ -16,6 +21,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from puncture_rt.telemetry.history import MissCounter, declare_history_subscriber
 from puncture_rt.telemetry.keys import ANY_RIG, RigKeys, split_key
 from puncture_rt.telemetry.payloads import PayloadError, SampleBatch, decode_json, decode_samples
 
@@ -45,6 +51,8 @@ class _State:
     gaps: list[Gap] = field(default_factory=list)
     lost: int = 0
     restarts: int = 0
+    missed_start: int = 0
+    source_zid: str | None = None
     decode_errors: int = 0
     status: dict[str, Any] | None = None
     status_count: int = 0
@@ -71,6 +79,9 @@ class TelemetrySubscriber:
     on_message
         Called as ``on_message(kind, rig, payload)`` for each message, on a Zenoh thread;
         ``payload`` is a :class:`SampleBatch` for ``"samples"`` and a dict otherwise.
+    history
+        Advanced subscribers (history from the rig's cache, recovery, miss detection); false:
+        plain live subscribers (``hz``, where a history burst would distort the rate).
     """
 
     def __init__(
@@ -82,6 +93,7 @@ class TelemetrySubscriber:
         keep_events: int = 50,
         collect: bool = False,
         on_message: MessageCallback | None = None,
+        history: bool = True,
     ) -> None:
         self._session = session
         self._want = rig_name
@@ -95,11 +107,13 @@ class TelemetrySubscriber:
         self._collect = collect
         self._batches: list[SampleBatch] = []
         self._on_message = on_message
+        self._misses = MissCounter()
         # One subscriber per topic: access control rules grant these keys one by one.
-        self._subs = [
-            session.declare_subscriber(keys.samples, self._on_samples),
-            session.declare_subscriber(keys.status, self._on_status),
-            session.declare_subscriber(keys.events, self._on_event),
+        topics = ((keys.samples, self._on_samples), (keys.status, self._on_status), (keys.events, self._on_event))
+        self._subs: list[Any] = [
+            declare_history_subscriber(session, key, cb, on_miss=self._misses) if history
+            else session.declare_subscriber(key, cb)
+            for key, cb in topics
         ]
 
     # --------------------------------------------------------------------------- handlers
@@ -110,7 +124,12 @@ class TelemetrySubscriber:
         rig = parts[0]
         if self._st.rig is None:
             self._st.rig = rig
-        return rig if rig == self._st.rig else None
+        if rig != self._st.rig:
+            return None
+        info = sample.source_info
+        if info is not None and info.source_id is not None:
+            self._st.source_zid = str(info.source_id.zid)
+        return rig
 
     def _on_samples(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -132,6 +151,9 @@ class TelemetrySubscriber:
                     st.lost += gap.lost
                 else:
                     st.restarts += 1  # publisher restarted or a replay looped
+            elif st.next_seq is None and batch.first_seq > 0:
+                st.missed_start = batch.first_seq  # joined late, past the history: never seen
+                st.lost += batch.first_seq
             st.next_seq = batch.first_seq + batch.count
             st.samples += batch.count
             st.batches += 1
@@ -261,6 +283,9 @@ class TelemetrySubscriber:
                 "lost": st.lost,
                 "last_gap": None if not st.gaps else {"expected": st.gaps[-1].expected, "got": st.gaps[-1].got},
                 "restarts": st.restarts,
+                "missed_start": st.missed_start,
+                "zenoh_missed": self._misses.missed,
+                "source_zid": st.source_zid,
                 "decode_errors": st.decode_errors,
                 "status_count": st.status_count,
                 "events_count": st.events_count,

@@ -1,0 +1,168 @@
+"""``puncture-rt cmd arm|start|stop|recover``, ``rigs``, ``echo``, ``hz``: a live rig from the command line.
+
+Modelled on ``ros2 lifecycle set``, ``ros2 node list`` and ``ros2 topic echo|hz``.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.markup import escape
+from rich.table import Table
+
+from puncture_rt.cli._common import check_duration, err_console, handled, out_console, print_json
+
+RigReq = Annotated[str, typer.Option("--rig", help="Rig name (see `puncture-rt rigs`).")]
+RigOpt = Annotated[str | None, typer.Option("--rig", help="Rig name (default: the first rig seen).")]
+ZenohOpt = Annotated[Path | None, typer.Option("--zenoh-config", help="Zenoh JSON5 config (endpoints, TLS, credentials).")]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as JSON.")]
+TimeoutOpt = Annotated[float, typer.Option("--timeout", help="Wait this long for the rig's answer, s.")]
+DurationOpt = Annotated[float | None, typer.Option("--duration", help="Stop after this long, s.")]
+
+app = typer.Typer(help="Send a lifecycle command to a live rig and print its answer (accepted, or refused "
+                       "with the reason).", no_args_is_help=True)
+
+
+def _waiting(rig: str | None) -> None:
+    who = f"rig {rig!r}" if rig else "a rig"
+    err_console.print(f"waiting for {who} on this host (start `puncture-rt run`; Ctrl-C gives up) ...")
+
+
+def send(command: str, rig: str, zenoh_config: Path | None, reason: str | None, timeout: float,
+         json_out: bool) -> None:
+    """Send one command and print the outcome; exit 1 unless the rig accepted it."""
+    from puncture_rt.telemetry.commands import send_command
+    from puncture_rt.telemetry.keys import check_rig_name
+    from puncture_rt.telemetry.session import open_session
+
+    with handled():
+        check_duration(timeout, option="--timeout")
+        check_rig_name(rig, option="--rig")
+        session = open_session(zenoh_config, rig=rig, wait_s=min(timeout, 2.0))
+        try:
+            res = send_command(session, rig, command, reason=reason, sender=f"puncture-rt cmd {command}",
+                               outcome_timeout=timeout)
+        finally:
+            session.close()
+        if json_out:
+            print_json(res.to_dict())
+        elif res.accepted:
+            out_console.print(res.message())
+        else:
+            err_console.print(f"[bold red]{res.outcome.value.replace('_', ' ')}:[/] {escape(res.message())}")
+        if not res.accepted:
+            raise typer.Exit(1)
+
+
+def _command(name: str, what: str) -> None:
+    def run(
+        rig: RigReq,
+        zenoh_config: ZenohOpt = None,
+        reason: Annotated[str | None, typer.Option("--reason", help="Recorded with the command's events.")] = None,
+        timeout: TimeoutOpt = 3.0,
+        json_out: JsonOpt = False,
+    ) -> None:
+        send(name, rig, zenoh_config, reason, timeout, json_out)
+
+    run.__doc__ = (f"{what} Prints 'accepted' or 'refused: <reason>'; exit 1 unless accepted "
+                   "(needs an operator identity when the rig uses access control).")
+    app.command(name)(run)
+
+
+_command("arm", "Arm the rig (configured → armed).")
+_command("start", "Start the armed rig's scenario (armed → running).")
+_command("stop", "Stop the rig in order (stop ramp, finalized recording).")
+_command("recover", "Leave the fault state after a fault (fault → configured).")
+
+
+def rigs_cmd(
+    zenoh_config: ZenohOpt = None,
+    timeout: TimeoutOpt = 1.0,
+    json_out: JsonOpt = False,
+) -> None:
+    """List the live rigs (Zenoh liveliness tokens): name, state, controller, endpoint, since when."""
+    from puncture_rt.telemetry.rigs import list_rigs
+    from puncture_rt.telemetry.session import open_session
+
+    with handled():
+        check_duration(timeout, option="--timeout")
+        session = open_session(zenoh_config, wait_s=0.0)
+        try:
+            found = list_rigs(session, timeout_s=timeout)
+        finally:
+            session.close()
+        if json_out:
+            print_json([r.to_dict() for r in found])
+            return
+        if not found:
+            out_console.print("no live rig (none on this host, or none reachable with this Zenoh config)")
+            return
+        table = Table("rig", "state", "controller", "source", "endpoint", "since (UTC)", box=None)
+        for r in found:
+            table.add_row(r.rig, r.state or "?", r.controller or "?", r.source or "?",
+                          ", ".join(r.endpoints) or "?", r.since_iso or "?")
+        out_console.print(table)
+
+
+def echo_cmd(
+    topic: Annotated[str, typer.Argument(help="status, events or samples.")],
+    rig: RigOpt = None,
+    zenoh_config: ZenohOpt = None,
+    duration: DurationOpt = None,
+    full: Annotated[bool, typer.Option("--full", help="samples: every record of each batch, not the last.")] = False,
+) -> None:
+    """Print a rig's messages of one topic as JSON lines, history first (like `ros2 topic echo`)."""
+    from puncture_rt.errors import UsageError
+    from puncture_rt.telemetry.keys import check_rig_name
+    from puncture_rt.telemetry.monitor import run_monitor
+
+    kinds = {"status": "status", "events": "event", "samples": "samples"}
+    with handled():
+        if topic not in kinds:
+            raise UsageError(option="TOPIC", value=topic, rule="must be status, events or samples")
+        check_duration(duration)
+        if rig is not None:
+            check_rig_name(rig, option="--rig")
+        try:
+            run_monitor(rig, zenoh_config, json_output=True, full_samples=full, duration_s=duration,
+                        topics=(kinds[topic],), on_wait=lambda: _waiting(rig))
+        except KeyboardInterrupt:
+            pass
+
+
+def hz_cmd(
+    rig: RigOpt = None,
+    zenoh_config: ZenohOpt = None,
+    duration: DurationOpt = None,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the final rates as JSON.")] = False,
+) -> None:
+    """Print the rate of each topic of a rig every second (like `ros2 topic hz`); samples also in samples/s."""
+    from puncture_rt.telemetry.keys import check_rig_name
+    from puncture_rt.telemetry.rate import RateMeter
+    from puncture_rt.telemetry.session import open_session
+    from puncture_rt.telemetry.subscriber import TelemetrySubscriber
+
+    with handled():
+        check_duration(duration)
+        if rig is not None:
+            check_rig_name(rig, option="--rig")
+        meter = RateMeter()
+        session = open_session(zenoh_config, rig=rig, wait_s=duration, on_wait=lambda: _waiting(rig))
+        deadline = None if duration is None else time.monotonic() + duration
+        try:
+            with TelemetrySubscriber(session, rig, on_message=meter, history=False):
+                try:
+                    while deadline is None or time.monotonic() < deadline:
+                        time.sleep(1.0 if deadline is None else max(0.0, min(1.0, deadline - time.monotonic())))
+                        if not json_out:
+                            for r in meter.rates():
+                                out_console.print(r.line())
+                except KeyboardInterrupt:
+                    pass
+        finally:
+            session.close()
+        if json_out:
+            print_json([r.to_dict() for r in meter.rates()])
