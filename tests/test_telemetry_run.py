@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from pathlib import Path
@@ -73,3 +74,63 @@ def test_subscriber_sees_every_running_seq_status_events_and_info(tmp_path: Path
     assert info, "the info queryable did not answer"
     assert info["source"] == "run" and info["software"]["version"] and info["start_wall_s"] > 0
     assert info["config"]["run"]["controller"] == "artdic" and info["config"]["rig"]["name"] == "sim"
+
+
+def _viewer(port: int) -> Any:
+    """A client session that connects to the rig's port, retrying as every client does (≤ 200 ms)."""
+    from puncture_rt.telemetry.session import CONNECT_RETRY_MAX_MS, load_config, open_config
+
+    ov = loopback_overrides()
+    ov["connect/endpoints"] = [f"tcp/127.0.0.1:{port}"]
+    cfg = load_config(overrides=ov)
+    assert json.loads(cfg.get_json("connect/retry"))["period_max_ms"] <= CONNECT_RETRY_MAX_MS
+    return open_config(cfg)
+
+
+def test_viewers_before_and_after_the_start_get_every_sample_from_seq_0_and_every_event(
+        tmp_path: Path, tolerant_rig: Path) -> None:
+    """One viewer connects before the rig listens, one joins 0.5 s into the run: with the rig's
+    history both get seq 0.. last and every recorded event, and count no loss."""
+    port = free_port()
+    early_session = _viewer(port)  # nothing listens on the port yet: the client keeps retrying
+    late_box: dict[str, Any] = {}
+    cfg = resolve(REPO / "configs" / "paper-cosine.toml", rig_path=tolerant_rig, overrides=OPEN)
+    out = tmp_path / "hist.mcap"
+    try:
+        with TelemetrySubscriber(early_session, "sim", collect=True, keep_events=500) as early:
+
+            def join_late() -> None:
+                # joins once the rig is half a second into its run (waits on what the early viewer saw)
+                if early.wait_for(lambda s: s.samples_received >= 5_000, timeout=60):
+                    sess = _viewer(port)
+                    late_box["session"] = sess
+                    late_box["sub"] = TelemetrySubscriber(sess, "sim", collect=True, keep_events=500)
+
+            joiner = threading.Thread(target=join_late, daemon=True)
+            joiner.start()
+            summary = run(cfg, controller=ControllerName.ARTDIC, duration_s=2.0, out_path=out, rt=False,
+                          zenoh_overrides=loopback_overrides(listen=[port]), arm_s=0.0, install_signals=False)
+            joiner.join(timeout=60)
+            rec = read_recording(out)
+            n = len(rec.samples)
+            late = late_box.get("sub")
+            assert late is not None, "the late viewer never joined"
+            want_events = len(rec.events)
+            for sub in (early, late):
+                assert sub.wait_for(lambda s: s.samples_received >= n and len(s.events()) >= want_events
+                                    and bool((s.status or {}).get("final")), timeout=30), json.dumps([n, want_events, sub.snapshot()])
+            results = [(s.records(), s.snapshot(), s.events()) for s in (early, late)]
+            late.close()
+    finally:
+        if "session" in late_box:
+            late_box["session"].close()
+        early_session.close()
+    assert summary["telemetry"]["ok"] is True, summary["telemetry"]
+    want_seq = rec.samples["seq"]
+    rec_events = [(e["kind"], e["seq"]) for e in rec.events]
+    for got, snap, events in results:
+        assert np.array_equal(got["seq"], want_seq), (got["seq"][:3], snap)   # seq 0 .. last, in order
+        assert got.tobytes() == rec.samples.tobytes()
+        assert snap["lost"] == 0 and snap["gaps"] == 0 and snap["missed_start"] == 0 and snap["zenoh_missed"] == 0
+        seen = [(e["kind"], e.get("seq")) for e in events if "t_ns" in e]
+        assert seen == rec_events, (seen, rec_events)                      # every event, first one included

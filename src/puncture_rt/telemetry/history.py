@@ -92,7 +92,7 @@ def declare_history_subscriber(
         Called with the number of puts Zenoh could not recover (``Miss.nb``).
     """
     sub = ext.declare_advanced_subscriber(
-        session, key, callback,
+        session, key, Backfill(session, key, callback),
         history=ext.HistoryConfig(detect_late_publishers=True),
         recovery=ext.RecoveryConfig(periodic_queries=None, heartbeat=True),
         subscriber_detection=True,
@@ -121,3 +121,103 @@ class MissCounter:
         """Puts (sample batches, statuses or events) reported missed so far."""
         with self._lock:
             return self._n
+
+
+def _source(sample: zenoh.Sample) -> tuple[str, int] | None:
+    info = sample.source_info
+    if info is None or info.source_id is None or info.source_sn is None:
+        return None
+    return str(info.source_id), int(info.source_sn)
+
+
+def fetch_cache(session: zenoh.Session, key: str, *, timeout_s: float = 5.0) -> list[zenoh.Sample]:
+    """Every put the advanced publishers on ``key`` still hold in their caches (any order).
+
+    The caches answer on ``<key>/@adv/**`` with samples on ``<key>`` itself, hence
+    ``accept_replies=ANY``.
+    """
+    out = []
+    for reply in session.get(f"{key}/@adv/**", consolidation=zenoh.ConsolidationMode.NONE,
+                             accept_replies=zenoh.ReplyKeyExpr.ANY, timeout=timeout_s):
+        if reply.ok is not None:
+            out.append(reply.ok)
+    return out
+
+
+class Backfill:
+    """Deliver each publisher's puts in order and from its first, filling a late start from its cache.
+
+    zenoh-ext's AdvancedSubscriber fetches a publisher's history when it learns of it (a
+    liveliness token), but a live put that reaches a fresh connection before that token is
+    delivered at once, and the history before it is then dropped: a viewer that connects
+    while the rig starts loses the first batches (seen on loopback in
+    ``tests/test_telemetry_run.py``). This wrapper notices a publisher whose first put
+    received has ``source_sn > 0``, holds its puts, fetches the missing ones from the
+    publisher's cache (:func:`fetch_cache`, on a worker thread: a Zenoh callback must not
+    block on a query), delivers them, then the held ones. Duplicates (by ``source_sn``) are
+    dropped. Puts without source info (a plain publisher) pass straight through.
+
+    Parameters
+    ----------
+    session
+        Session for the cache query.
+    key
+        The subscribed key expression.
+    deliver
+        The real callback.
+    timeout_s
+        Longest wait for the cache, s.
+    """
+
+    def __init__(self, session: zenoh.Session, key: str, deliver: Callable[[zenoh.Sample], Any], *,
+                 timeout_s: float = 5.0) -> None:
+        self._session = session
+        self._key = key
+        self._deliver = deliver
+        self._timeout_s = timeout_s
+        self._lock = threading.RLock()  # held while delivering: puts reach `deliver` one at a time, in order
+        self._last_sn: dict[str, int] = {}
+        self._held: dict[str, list[zenoh.Sample]] = {}
+        #: puts recovered from caches so far
+        self.recovered = 0
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        src = _source(sample)
+        with self._lock:
+            if src is None:
+                self._deliver(sample)
+                return
+            sid, sn = src
+            if sid in self._held:
+                self._held[sid].append(sample)
+                return
+            if sid not in self._last_sn and sn > 0:
+                self._held[sid] = [sample]
+                threading.Thread(target=self._fill, args=(sid, sn), name="puncture-backfill", daemon=True).start()
+                return
+            self._pass(sid, sn, sample)
+
+    def _pass(self, sid: str, sn: int, sample: zenoh.Sample) -> None:
+        last = self._last_sn.get(sid)
+        if last is not None and sn <= last:
+            return  # already delivered (from the cache and live, or twice from history)
+        self._last_sn[sid] = sn
+        self._deliver(sample)
+
+    def _fill(self, sid: str, first_sn: int) -> None:
+        try:
+            cached = fetch_cache(self._session, self._key, timeout_s=self._timeout_s)
+        except zenoh.ZError:
+            cached = []  # session closing: deliver what is held
+        mine = sorted((s for s in cached if (_source(s) or ("", -1))[0] == sid),
+                      key=lambda s: (_source(s) or ("", -1))[1])
+        with self._lock:
+            for s in mine:
+                src = _source(s)
+                if src is not None and src[1] < first_sn:
+                    self.recovered += 1
+                    self._pass(sid, src[1], s)
+            for s in self._held.pop(sid, []):
+                src = _source(s)
+                if src is not None:
+                    self._pass(sid, src[1], s)

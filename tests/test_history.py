@@ -1,0 +1,86 @@
+"""zenoh-ext history settings and the Backfill that fills a late start from a publisher's cache."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Iterator
+
+import pytest
+import zenoh
+
+from _net import free_port
+from puncture_rt.telemetry.history import (Backfill, declare_history_publisher, fetch_cache,
+                                           sample_history_batches)
+from puncture_rt.telemetry.session import loopback_overrides, open_session
+
+
+def _wait(pred: Callable[[], bool], timeout: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.01)
+    return bool(pred())
+
+
+@pytest.fixture()
+def pair() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
+    port = free_port()
+    rig = open_session(overrides=loopback_overrides(listen=[port]))
+    remote = open_session(overrides=loopback_overrides(connect=[port]))
+    yield rig, remote
+    remote.close()
+    rig.close()
+
+
+def test_sample_history_covers_ten_seconds_of_batches() -> None:
+    assert sample_history_batches(10.0) >= 1000          # 10 ms batches: 100 a second for 10 s
+    assert sample_history_batches(1.0, history_s=2.0) >= 2000
+    with pytest.raises(ValueError):
+        sample_history_batches(0.0)
+
+
+def test_backfill_delivers_a_publisher_from_its_first_put(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
+    """A subscriber whose first put from a publisher is not its first (source_sn > 0) gets the
+    earlier ones from the cache, in order, before the rest; nothing twice."""
+    rig, remote = pair
+    got: list[str] = []
+    lock = threading.Lock()
+
+    def deliver(s: zenoh.Sample) -> None:
+        with lock:
+            got.append(s.payload.to_string())
+
+    pub = declare_history_publisher(rig, "bf/x", history=100, encoding="text/plain", priority=zenoh.Priority.DATA)
+    for i in range(5):
+        pub.put(f"p{i}")  # nobody listens yet: only the cache has them
+    fill = Backfill(remote, "bf/x", deliver)
+    plain = remote.declare_subscriber("bf/x", fill)  # a plain subscriber: no history of its own
+    probe = rig.declare_publisher("bf/x")
+    try:
+        assert _wait(lambda: bool(getattr(probe.matching_status, "matching", False)))
+        for i in range(5, 8):
+            pub.put(f"p{i}")
+        assert _wait(lambda: len(got) >= 8), got
+        time.sleep(0.2)  # a duplicate would arrive now
+    finally:
+        plain.undeclare()
+        probe.undeclare()
+        pub.undeclare()
+    assert got == [f"p{i}" for i in range(8)]
+    assert fill.recovered == 5
+
+
+def test_fetch_cache_returns_what_the_publisher_holds(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
+    rig, remote = pair
+    pub = declare_history_publisher(rig, "bf/y", history=3, encoding="text/plain", priority=zenoh.Priority.DATA)
+    try:
+        for i in range(6):
+            pub.put(f"q{i}")
+        got: list[str] = []
+        assert _wait(lambda: bool(got.extend(s.payload.to_string() for s in fetch_cache(remote, "bf/y",
+                                                                                        timeout_s=1.0)) or got))
+    finally:
+        pub.undeclare()
+    assert sorted(got) == ["q3", "q4", "q5"]  # the last `history` puts
