@@ -115,7 +115,7 @@ def echo_cmd(
     full: Annotated[bool, typer.Option("--full", help="samples: every record of each batch, not the last.")] = False,
 ) -> None:
     """Print a rig's messages of one topic as JSON lines, history first (like `ros2 topic echo`)."""
-    from puncture_rt.errors import UsageError
+    from puncture_rt.core.errors import UsageError
     from puncture_rt.telemetry.keys import check_rig_name
     from puncture_rt.telemetry.monitor import run_monitor
 

@@ -17,11 +17,11 @@ import numpy as np
 import zenoh
 from zenoh import ext
 
-from puncture_rt.recording.schema import SAMPLE_DTYPE
-from puncture_rt.errors import PunctureError
-from puncture_rt.telemetry.registry import register, unregister
+from puncture_rt.core.errors import PunctureError
+from puncture_rt.core.sample import SAMPLE_DTYPE
 from puncture_rt.telemetry.history import (EVENT_HISTORY, declare_history_publisher,
                                            sample_history_batches)
+from puncture_rt.telemetry.registry import register, unregister
 from puncture_rt.telemetry.keys import RigKeys
 from puncture_rt.telemetry.payloads import (JSON_ENCODING, SAMPLES_ENCODING, encode_json, encode_samples,
                                             flatten_event)

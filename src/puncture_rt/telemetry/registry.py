@@ -22,7 +22,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from puncture_rt.errors import ConfigError
+from puncture_rt.core.errors import ConfigError
 from puncture_rt.telemetry.keys import check_rig_name
 
 _PROC = Path("/proc")
