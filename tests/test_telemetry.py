@@ -766,3 +766,17 @@ def test_docs_layout_table_matches_schema() -> None:
         off = fields[name][1]
         assert f"| {off} | `{name}` | `{typ}` | {ros} |" in doc, name
     assert f"`itemsize` {SAMPLE_DTYPE.itemsize} bytes" in doc
+
+
+def test_replay_publish_uses_the_recorded_telemetry_rig_name(tmp_path: Path) -> None:
+    """`replay publish` publishes under the name the live run used: telemetry.rig_name, else the rig's."""
+    from puncture_rt.config.loading import resolve
+    from puncture_rt.recording.reader import read_recording
+    from puncture_rt.run.clocks.lockstep import simulate
+    from puncture_rt.telemetry.replay_publish import rig_name_from_metadata
+
+    named, plain = tmp_path / "named.mcap", tmp_path / "plain.mcap"
+    simulate(resolve(None, overrides=["telemetry.rig_name=bench7"]), duration_s=0.05, out_path=named)
+    simulate(resolve(None), duration_s=0.05, out_path=plain)
+    assert rig_name_from_metadata(read_recording(named).metadata) == "bench7"
+    assert rig_name_from_metadata(read_recording(plain).metadata) == "sim"

@@ -176,7 +176,17 @@ def _recorded_rate(metadata: dict[str, dict[str, Any]], samples: np.ndarray) -> 
 
 
 def rig_name_from_metadata(metadata: dict[str, dict[str, Any]], default: str = "replay") -> str:
-    """Find the recorded rig name in a recording's metadata (``default`` if absent)."""
+    """The rig name the recorded run published under (``default`` if absent).
+
+    That is the run's ``telemetry.rig_name`` when it set one, else the rig file's name
+    (as ``run`` chooses), else an older recording's ``rig_name``/``rig`` entries.
+    """
+    config = (metadata.get("run") or {}).get("config")
+    if isinstance(config, dict):
+        tel = (config.get("run") or {}).get("telemetry") or {}
+        for val in (tel.get("rig_name"), (config.get("rig") or {}).get("name")):
+            if isinstance(val, str) and RIG_NAME_RE.match(val):
+                return val
     for section in ("run", "rig", "summary"):
         meta = metadata.get(section) or {}
         for key in ("rig_name", "rig"):
@@ -210,7 +220,8 @@ def replay_publish(
     speed, loop, max_loops, stop, progress
         See :func:`publish_records`.
     rig_name
-        Rig name in the keys; default: the recorded rig, else ``"replay"``.
+        Rig name in the keys; default: the name the recorded run published under
+        (:func:`rig_name_from_metadata`), else ``"replay"``.
     zenoh_config
         Zenoh JSON5 config file (ignored when ``session`` is given).
     batch_ms
@@ -228,9 +239,13 @@ def replay_publish(
     rec = read_recording(path)
     rig = rig_name or rig_name_from_metadata(rec.metadata)
     own = session is None
-    sess = open_service(zenoh_config)[0] if session is None else session  # publishes as a rig: a service
+    endpoints: list[str] = []
+    if session is None:
+        sess, endpoints = open_service(zenoh_config)  # publishes as a rig: a service
+    else:
+        sess = session
     try:
-        with TelemetryPublisher(sess, rig, batch_ms=batch_ms) as pub:
+        with TelemetryPublisher(sess, rig, batch_ms=batch_ms, endpoints=endpoints) as pub:
             pub.set_info({
                 "source": "replay", "file": str(path), "speed": speed, "loop": loop,
                 "truncated": bool(getattr(rec, "truncated", False)),
