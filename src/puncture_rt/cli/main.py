@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from puncture_rt.cli import analyze_cmd, config_cmd, remote_cmd, replay_cmd
+from puncture_rt.cli import analyze_cmd, config_cmd, remote_cmd, replay_cmd, security_cmd
 from puncture_rt.cli.reproduce_cmd import reproduce_cmd
 from puncture_rt.cli.run_cmd import latency_test_cmd, run_cmd
 from puncture_rt.cli.identify_cmd import identify_cmd
@@ -24,6 +24,7 @@ app.add_typer(config_cmd.app, name="config")
 app.add_typer(analyze_cmd.app, name="analyze")
 app.add_typer(replay_cmd.app, name="replay")
 app.add_typer(remote_cmd.app, name="cmd")
+app.add_typer(security_cmd.app, name="security")
 app.command("simulate")(simulate_cmd)
 app.command("run")(run_cmd)
 app.command("latency-test")(latency_test_cmd)
