@@ -51,6 +51,43 @@ def test_forwarder_one_message_per_sample(tmp_path: Path) -> None:
     assert times == sorted(times) and times[1] - times[0] == 100_000
 
 
+def test_forwarder_runs_never_jump_back_and_are_announced_events_as_recorded(tmp_path: Path) -> None:
+    """A bridge left up across two runs: run 2's seq and t_ns restart at 0; its log times go on
+    after run 1's, a run_start event announces each run, events are the recorded Event message."""
+    from mcap.reader import make_reader
+
+    from puncture_rt.recording.schema import EVENT_SCHEMA_NAME, decode_event_cdr
+    from puncture_rt.telemetry.foxglove_bridge import FoxgloveForwarder, backlog_size
+
+    ctx = fg.Context()
+    out = tmp_path / "runs.mcap"
+    writer = fg.open_mcap(str(out), context=ctx)
+    wall = [10_000_000_000]
+    fwd = FoxgloveForwarder(context=ctx, clock_ns=lambda: wall[0])
+    recs = _records(1000)
+    for run in range(2):
+        for i in range(0, 1000, 100):
+            fwd("samples", "sim", SampleBatch(first_seq=i, records=recs[i:i + 100], phase_names=("a", "b")))
+        fwd("event", "sim", {"kind": "transition", "t_ns": int(recs["t_ns"][500]), "seq": 500, "event_seq": 1,
+                             "from": "armed", "to": "running", "rig": "sim", "wall_time_s": 1.0})
+        fwd("event", "sim", {"kind": "command_received", "cmd": "stop", "event_seq": 2})  # no t_ns: newest sample
+        wall[0] -= 1_470_000_000  # the wall clock of run 2's start lies before run 1's last log time
+    writer.close()
+    assert fwd.runs == 2 and fwd.sample_messages == 2000
+    with out.open("rb") as fh:
+        got = [(sch, ch, m) for sch, ch, m in make_reader(fh).iter_messages(log_time_order=False)]
+    times = [m.log_time for _, ch, m in got if ch.topic == "/puncture/sample"]
+    assert len(times) == 2000 and all(b > a for a, b in zip(times, times[1:]))   # never back, never equal
+    events = [(sch.name, decode_event_cdr(m.data)) for sch, ch, m in got if ch.topic == "/puncture/event"]
+    assert {name for name, _ in events} == {EVENT_SCHEMA_NAME}
+    kinds = [e[2] for _, e in events]
+    assert kinds == ["run_start", "transition", "command_received"] * 2
+    t_ns, seq, kind, detail = events[1][1]
+    assert (seq, kind) == (500, "transition") and json.loads(detail)["to"] == "running"
+    assert events[2][1][1] == 999                                             # at the newest sample
+    assert backlog_size(10_000.0) >= 50_000 > backlog_size(1_000.0) and backlog_size(None) == backlog_size(10_000.0)
+
+
 # ------------------------------------------------------------------ the bridge as a client sees it
 import json  # noqa: E402
 import socket  # noqa: E402
@@ -101,7 +138,7 @@ def test_official_js_client_connects_and_decodes(subprotocol: str, tmp_path: Pat
 
     from puncture_rt.telemetry.foxglove_bridge import run_foxglove_bridge
     from puncture_rt.telemetry.publisher import TelemetryPublisher
-    from puncture_rt.telemetry.schemas import EVENT_SCHEMA, STATUS_SCHEMA
+    from puncture_rt.telemetry.schemas import STATUS_SCHEMA
     from puncture_rt.telemetry.session import loopback_overrides, open_session
     from puncture_rt.telemetry.status import LiveStatus
 
@@ -155,7 +192,7 @@ def test_official_js_client_connects_and_decodes(subprotocol: str, tmp_path: Pat
     schemas = {c["topic"]: (c["schemaName"], c["encoding"], c["schemaEncoding"]) for c in out["channels"]}
     assert schemas == {"/puncture/sample": ("puncture_rt/msg/Sample", "cdr", "ros2msg"),
                        "/puncture/status": ("puncture_rt/Status", "json", "jsonschema"),
-                       "/puncture/event": ("puncture_rt/Event", "json", "jsonschema")}
+                       "/puncture/event": ("puncture_rt/msg/Event", "cdr", "ros2msg")}  # as recorded
     allrecs = np.concatenate(sent)
     by_seq = {int(r["seq"]): r for r in allrecs}
     mismatches = 0
@@ -166,9 +203,13 @@ def test_official_js_client_connects_and_decodes(subprotocol: str, tmp_path: Pat
     assert len(out["samples"]) >= 500 and mismatches == 0
     for st in out["status"]:
         jsonschema.validate(st, STATUS_SCHEMA)
+    kinds = [ev["kind"] for ev in out["events"]]
+    assert kinds[0] == "run_start" or "phase" in kinds
     for ev in out["events"]:
-        jsonschema.validate(ev, EVENT_SCHEMA)
-        assert ev["to"] == "b"
+        assert set(ev) == {"t_ns", "seq", "kind", "detail_json"}, ev         # the recorded Event message
+        detail = json.loads(ev["detail_json"])
+        if ev["kind"] == "phase":
+            assert detail["to"] == "b" and detail["rig"] == "fx" and ev["seq"] % 100 == 0
     assert result["connections"] >= 1
     assert result["legacy_connections"] == (1 if subprotocol == "legacy" else 0)
 

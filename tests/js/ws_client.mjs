@@ -58,6 +58,6 @@ client.on("message", ({ subscriptionId, data }) => {
   } else if (sub.topic === "/puncture/status") {
     out.status.push(m);
   } else {
-    out.events.push(m);
+    out.events.push(Object.fromEntries(Object.entries(m).map(([k, v]) => [k, plain(v)])));
   }
 });

@@ -65,7 +65,19 @@ def foxglove_cmd(
     def ready(where: dict[str, object]) -> None:
         if not json_out:
             out_console.print(f"Foxglove: open a Foxglove WebSocket connection to ws://{where['host']}:{where['port']} "
-                              "(layout: docs/foxglove-layout.json); Ctrl-C stops")
+                              "(layout: docs/foxglove-layout.json); Ctrl-C stops", soft_wrap=True)
+            out_console.print(f"publishing /puncture/sample (puncture_rt/msg/Sample, cdr, one per sample), "
+                              "/puncture/status (json), /puncture/event (puncture_rt/msg/Event, cdr); "
+                              f"backlog {where['backlog']} messages per client", soft_wrap=True)
+
+    def found(rig_info: dict[str, object]) -> None:
+        if not json_out:
+            rate = rig_info.get("rate_hz")
+            at = f" at {rate:.0f} Hz" if isinstance(rate, float) else ""
+            out_console.print(f"found rig {rig_info['rig']}{at}: forwarding", soft_wrap=True)
+
+    def waiting() -> None:
+        err_console.print(f"waiting for {'rig ' + repr(rig) if rig else 'a rig'} on this host ...")
 
     with handled():
         check_duration(duration)
@@ -73,10 +85,11 @@ def foxglove_cmd(
             check_rig_name(rig, option="--rig")
         try:
             res = run_foxglove_bridge(rig_name=rig, zenoh_config=zenoh_config, host=host, port=port,
-                                      duration_s=duration, on_ready=ready)
+                                      duration_s=duration, on_ready=ready, on_rig=found, on_wait=waiting)
         except KeyboardInterrupt:
             return
         if json_out:
             print_json(res)
         else:
-            out_console.print(f"forwarded {res['sample_messages']} samples, {res['other_messages']} status/events")
+            out_console.print(f"forwarded {res['sample_messages']} samples, {res['other_messages']} status/events "
+                              f"over {res['runs']} run(s)")
