@@ -9,6 +9,7 @@ the info reply, the fault status and the terminal status.
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 import threading
@@ -100,7 +101,7 @@ def test_example_subscriber_sees_schema_valid_payloads_of_a_faulting_run(tmp_pat
             time.sleep(0.1)
         time.sleep(0.3)
     finally:
-        proc.terminate()
+        proc.send_signal(signal.SIGINT)  # as Ctrl-C: the example prints its loss count, then exits
         try:
             proc.wait(10)
         except subprocess.TimeoutExpired:
@@ -111,7 +112,11 @@ def test_example_subscriber_sees_schema_valid_payloads_of_a_faulting_run(tmp_pat
     by_type: dict[str, list[dict[str, Any]]] = {}
     for m in got:
         by_type.setdefault(m["type"], []).append(m)
-    assert {"samples", "status", "event", "info"} <= set(by_type), {k: len(v) for k, v in by_type.items()}
+    assert {"samples", "status", "event", "info", "lost"} <= set(by_type), {k: len(v) for k, v in by_type.items()}
+    assert by_type["lost"][-1]["payload"] == {"gap": 0, "before_first": 0, "zenoh_missed": 0}
+    assert by_type["samples"][0]["payload"]["header"]["first_seq"] == 0
+    info = by_type["info"][0]["payload"]
+    assert info["zid"] and isinstance(info["endpoints"], list) and "status" in info
     for kind, schema in (("status", schemas.STATUS_SCHEMA), ("event", schemas.EVENT_SCHEMA),
                          ("info", schemas.INFO_SCHEMA)):
         v = _validator(schema)

@@ -8,9 +8,15 @@ Everything this program knows about the wire comes from docs/telemetry.md:
 * ``puncture/<rig>/status`` and ``puncture/<rig>/events``: UTF-8 JSON objects;
 * ``puncture/<rig>/info``: a queryable answering a JSON object.
 
+With ``zenoh.ext`` (part of eclipse-zenoh 1.x) it subscribes with AdvancedSubscriber: it
+gets the rig's history (the last 10 s of samples, every event, the last status) when it
+starts after the rig, recovers lost batches, and reports what it could not recover; with
+``--plain`` it uses plain subscribers (live only). Either way every loss is counted and
+printed: a seq gap, Zenoh's miss reports, and samples before the first one received.
+
 Usage::
 
-    python3 docs/examples/subscribe.py                          # the rig on this host (tcp/127.0.0.1:7447)
+    python3 docs/examples/subscribe.py                          # rigs on this host (ports 7447-7450)
     python3 docs/examples/subscribe.py -e tcp/10.0.0.5:7447     # a rig elsewhere (its config must listen there)
     python3 docs/examples/subscribe.py --listen tcp/127.0.0.1:7500 --json   # let the rig connect to us
 
@@ -47,18 +53,32 @@ def main() -> int:
     ap.add_argument("--rig", default="*", help="rig name (default: every rig)")
     ap.add_argument("--duration", type=float, default=None, help="stop after this long, s")
     ap.add_argument("--json", action="store_true", help="one JSON object per message")
+    ap.add_argument("--plain", action="store_true", help="plain subscribers: no history, no recovery")
     args = ap.parse_args()
 
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')
     conf.insert_json5("scouting/multicast/enabled", "false")  # the rig does not answer multicast
     conf.insert_json5("listen/endpoints", json.dumps(args.listen))
-    connect = args.connect or ([] if args.listen else ["tcp/127.0.0.1:7447"])
+    # a rig listens on the first free port of 7447-7450: try them all
+    connect = args.connect or ([] if args.listen else [f"tcp/127.0.0.1:{p}" for p in range(7447, 7451)])
     conf.insert_json5("connect/endpoints", json.dumps(connect))
+    # retry a missing rig every 200 ms at most (Zenoh's default backs off to 4 s: a late start)
+    conf.insert_json5("connect/retry", '{"period_init_ms": 50, "period_max_ms": 200, "period_increase_factor": 2}')
+    lost = {"gap": 0, "before_first": 0, "zenoh_missed": 0}
+    next_seq: dict[str, int] = {}
 
     def on_samples(sample: zenoh.Sample) -> None:
         head, body = sample.payload.to_bytes().split(b"\n", 1)
         h = json.loads(head)
+        key = str(sample.key_expr)
+        with lock:  # count every loss: a gap, or the samples before the first one received
+            nxt = next_seq.get(key)
+            if nxt is None and h["first_seq"] > 0:
+                lost["before_first"] += h["first_seq"]
+            elif nxt is not None and h["first_seq"] > nxt:
+                lost["gap"] += h["first_seq"] - nxt
+            next_seq[key] = h["first_seq"] + h["count"]
         dtype = np.dtype([(name, typ) for name, typ in h["dtype"]])
         rec = np.frombuffer(body, dtype=dtype, count=h["count"])
         last = {name: rec[name][-1].item() for name in dtype.names}
@@ -80,11 +100,28 @@ def main() -> int:
         ev = json.loads(sample.payload.to_bytes())
         emit(args, str(sample.key_expr), "event", ev, f"event    #{ev['event_seq']} {ev['kind']} {ev}")
 
+    def on_miss(miss) -> None:  # zenoh.ext: puts the rig published that could not be recovered
+        with lock:
+            lost["zenoh_missed"] += miss.nb
+
+    def subscribe(key: str, callback):
+        try:
+            from zenoh import ext
+        except ImportError:
+            ext = None
+        if args.plain or ext is None:
+            return session.declare_subscriber(key, callback)
+        sub = ext.declare_advanced_subscriber(
+            session, key, callback, history=ext.HistoryConfig(detect_late_publishers=True),
+            recovery=ext.RecoveryConfig(periodic_queries=None, heartbeat=True), subscriber_detection=True)
+        sub.sample_miss_listener(on_miss)
+        return sub
+
     session = zenoh.open(conf)
     try:
-        subs = [session.declare_subscriber(f"puncture/{args.rig}/samples", on_samples),
-                session.declare_subscriber(f"puncture/{args.rig}/status", on_status),
-                session.declare_subscriber(f"puncture/{args.rig}/events", on_event)]
+        subs = [subscribe(f"puncture/{args.rig}/samples", on_samples),
+                subscribe(f"puncture/{args.rig}/status", on_status),
+                subscribe(f"puncture/{args.rig}/events", on_event)]
         emit(args, "", "ready", {}, "listening; Ctrl-C stops")
         t_end = None if args.duration is None else time.monotonic() + args.duration
         asked = False
@@ -102,6 +139,9 @@ def main() -> int:
     except KeyboardInterrupt:
         pass
     finally:
+        with lock:
+            total = sum(lost.values())
+        emit(args, "", "lost", dict(lost), f"lost {total} ({', '.join(f'{k} {v}' for k, v in lost.items())})")
         session.close()  # always: zenoh-python can hang at exit with an open session
     return 0
 

@@ -134,7 +134,10 @@ INFO_SCHEMA: Final[dict[str, Any]] = {
         "file": {"type": "string", "description": "replay: the recording"},
         "speed": {"type": "number"}, "loop": {"type": "boolean"}, "truncated": {"type": "boolean"},
         "metadata": {"type": "object", "description": "replay: the recording's metadata"},
-    }, required=["rig", "source", "software", "phase_names", "start_wall_s"], extra=True,
+        "zid": {"type": "string", "description": "Zenoh id of the rig's session: the source_id of its samples"},
+        "endpoints": {"type": "array", "items": {"type": "string"}, "description": "where the rig listens"},
+        "status": {"type": ["object", "null"], "description": "the last status sent (puncture_rt/Status)"},
+    }, required=["rig", "source", "software", "phase_names", "start_wall_s", "zid", "endpoints"], extra=True,
        title="puncture_rt/Info", description="reply of the puncture/<rig>/info queryable"),
 }
 
