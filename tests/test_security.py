@@ -55,6 +55,9 @@ def test_operator_and_viewer_over_tls_with_auth_the_viewers_command_is_dropped(t
             assert watch.wait_for(lambda s: (s.status or {}).get("state") == "armed" or proc.poll() is not None,
                                   120), (watch.snapshot(), proc.poll())
             assert proc.poll() is None, proc.communicate()
+            r = runner.invoke(app, ["rigs", "--zenoh-config", view, "--json"])
+            assert r.exit_code == 0, r.output
+            assert [(x["rig"], x["state"]) for x in json.loads(r.stdout)] == [("sec", "armed")], r.stdout
             r = runner.invoke(app, ["cmd", "start", "--rig", "sec", "--zenoh-config", view, "--timeout", "3",
                                     "--json"])
             assert r.exit_code == 1 and json.loads(r.stdout)["outcome"] == "no_answer", r.output
