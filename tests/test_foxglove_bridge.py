@@ -88,6 +88,46 @@ def test_forwarder_runs_never_jump_back_and_are_announced_events_as_recorded(tmp
     assert backlog_size(10_000.0) >= 50_000 > backlog_size(1_000.0) and backlog_size(None) == backlog_size(10_000.0)
 
 
+def _ws_frame(op: int, payload: bytes, *, mask: bool = False, fin: bool = True) -> bytes:
+    head = bytes([(0x80 if fin else 0) | op])
+    n = len(payload)
+    m = 0x80 if mask else 0
+    head += bytes([m | n]) if n < 126 else bytes([m | 126]) + n.to_bytes(2, "big")
+    if not mask:
+        return head + payload
+    key = b"\x01\x02\x03\x04"
+    return head + key + bytes(x ^ key[i % 4] for i, x in enumerate(payload))
+
+
+def test_client_tally_counts_what_the_sdk_dropped_for_a_client() -> None:
+    """The relay reads along: advertise, subscribe, then samples with a seq gap of 3 (dropped) and a
+    new run (seq back to 0: not a drop); frames split at odd places and fragmented."""
+    from puncture_rt.telemetry.foxglove_relay import ClientTally, WsFrames
+
+    tally, down, up = ClientTally(1), WsFrames(), WsFrames()
+    adv = json.dumps({"op": "advertise", "channels": [{"id": 7, "topic": "/puncture/sample"},
+                                                      {"id": 8, "topic": "/puncture/status"}]}).encode()
+    sub = json.dumps({"op": "subscribe", "subscriptions": [{"id": 3, "channelId": 7}]}).encode()
+
+    def sample(seq: int) -> bytes:
+        return b"\x01" + (3).to_bytes(4, "little") + (0).to_bytes(8, "little") + b"\x00\x01\x00\x00" + \
+            seq.to_bytes(8, "little") + bytes(120)
+
+    stream = _ws_frame(0x1, adv)
+    for op, p in down.feed(stream[:5]) + down.feed(stream[5:]):
+        tally.from_server(op, p)
+    for op, p in up.feed(_ws_frame(0x1, sub, mask=True)):
+        tally.from_client(op, p)
+    msgs = b"".join(_ws_frame(0x2, sample(s)) for s in (0, 1, 2, 6, 7))
+    big = sample(8)
+    msgs += _ws_frame(0x2, big[:10], fin=False) + _ws_frame(0x0, big[10:])  # fragmented
+    msgs += b"".join(_ws_frame(0x2, sample(s)) for s in (0, 1))              # run 2
+    for i in range(0, len(msgs), 37):
+        for op, p in down.feed(msgs[i:i + 37]):
+            tally.from_server(op, p)
+    assert tally.as_dict() == {"client": 1, "delivered": {"/puncture/sample": 8}, "dropped": 3}
+
+
 # ------------------------------------------------------------------ the bridge as a client sees it
 import json  # noqa: E402
 import socket  # noqa: E402
@@ -212,6 +252,8 @@ def test_official_js_client_connects_and_decodes(subprotocol: str, tmp_path: Pat
             assert detail["to"] == "b" and detail["rig"] == "fx" and ev["seq"] % 100 == 0
     assert result["connections"] >= 1
     assert result["legacy_connections"] == (1 if subprotocol == "legacy" else 0)
+    tally = result["clients"][0]   # read from the relayed bytes: what this client was sent, and dropped
+    assert tally["delivered"]["/puncture/sample"] >= len(out["samples"]) and tally["dropped"] == 0, tally
 
 
 def test_shipped_layout_names_real_fields() -> None:

@@ -76,6 +76,10 @@ def foxglove_cmd(
             at = f" at {rate:.0f} Hz" if isinstance(rate, float) else ""
             out_console.print(f"found rig {rig_info['rig']}{at}: forwarding", soft_wrap=True)
 
+    def drops(d: dict[str, object]) -> None:
+        err_console.print(f"[yellow]Foxglove client {d['client']}: {d['dropped']} messages dropped "
+                          "(it reads slower than the rig publishes)[/]")
+
     def waiting() -> None:
         err_console.print(f"waiting for {'rig ' + repr(rig) if rig else 'a rig'} on this host ...")
 
@@ -85,7 +89,8 @@ def foxglove_cmd(
             check_rig_name(rig, option="--rig")
         try:
             res = run_foxglove_bridge(rig_name=rig, zenoh_config=zenoh_config, host=host, port=port,
-                                      duration_s=duration, on_ready=ready, on_rig=found, on_wait=waiting)
+                                      duration_s=duration, on_ready=ready, on_rig=found, on_wait=waiting,
+                                      on_drops=drops)
         except KeyboardInterrupt:
             return
         if json_out:
@@ -93,3 +98,5 @@ def foxglove_cmd(
         else:
             out_console.print(f"forwarded {res['sample_messages']} samples, {res['other_messages']} status/events "
                               f"over {res['runs']} run(s)")
+            for c in res["clients"]:
+                out_console.print(f"client {c['client']}: delivered {c['delivered']}, dropped {c['dropped']} samples")

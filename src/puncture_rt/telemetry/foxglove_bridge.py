@@ -174,6 +174,7 @@ class FoxgloveForwarder:
         self.events.log(encode_event_cdr(t_ns, seq, kind, detail_json), log_time=max(log_time, 0))
         self.other_messages += 1
 
+
     def _now_log(self) -> int:
         if self._t_offset_ns is None:
             return self._clock_ns()
@@ -197,6 +198,7 @@ def run_foxglove_bridge(
     on_ready: Any | None = None,
     on_rig: Any | None = None,
     on_wait: Any | None = None,
+    on_drops: Any | None = None,
 ) -> dict[str, Any]:
     """Start the Foxglove WebSocket server and forward telemetry until stopped.
 
@@ -222,6 +224,9 @@ def run_foxglove_bridge(
         Called once with ``{"rig", "rate_hz"}`` when the first message of a rig arrives.
     on_wait
         Called if the local default session has to wait for a rig to appear.
+    on_drops
+        Called with ``{"client", "dropped"}`` when the samples the SDK dropped for a client
+        (its queue full: seq gaps in what it was sent) grow.
 
     Returns
     -------
@@ -279,8 +284,10 @@ def run_foxglove_bridge(
             if on_ready is not None:
                 on_ready({"host": host, "port": relay.port, "backlog": backlog,
                           "channels": ["/puncture/sample", "/puncture/status", "/puncture/event"]})
+            reported: dict[int, int] = {}
             while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
                 stop.wait(0.1)
+                _report_drops(relay, reported, on_drops)
     finally:
         relay.stop()
         if server is not None:
@@ -289,7 +296,8 @@ def run_foxglove_bridge(
         if writer is not None:
             writer.close()
     return {"host": host, "port": relay.port, "sample_messages": fwd.sample_messages,
-            "other_messages": fwd.other_messages, "runs": fwd.runs, "backlog": backlog, "connections": relay.connections,
+            "other_messages": fwd.other_messages, "runs": fwd.runs, "backlog": backlog,
+            "clients": [c.as_dict() for c in relay.clients], "connections": relay.connections,
             "legacy_connections": relay.legacy_connections}
 
 
@@ -305,3 +313,13 @@ def _rig_rate_hz(session: Any, rig_name: str | None) -> float | None:
     gains = ((info.get("config") or {}).get("run") or {}).get("gains") or {}
     dt = gains.get("dt_s") if isinstance(gains, dict) else None
     return 1.0 / dt if isinstance(dt, int | float) and dt > 0 else None
+
+
+def _report_drops(relay: Any, reported: dict[int, int], on_drops: Any | None) -> None:
+    """Tell ``on_drops`` about each client whose dropped-sample count grew since the last call."""
+    if on_drops is None:
+        return
+    for c in list(relay.clients):
+        if c.dropped > reported.get(c.client_id, 0):
+            reported[c.client_id] = c.dropped
+            on_drops({"client": c.client_id, "dropped": c.dropped})

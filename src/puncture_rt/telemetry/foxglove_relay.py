@@ -17,7 +17,8 @@ import asyncio
 import re
 import socket
 import threading
-from typing import Final
+from collections.abc import Callable
+from typing import Any, Final
 
 LEGACY: Final = "foxglove.websocket.v1"
 SDK: Final = "foxglove.sdk.v1"
@@ -73,6 +74,8 @@ class SubprotocolRelay:
         self._thread = threading.Thread(target=self._main, name="foxglove-relay", daemon=True)
         self.connections = 0
         self.legacy_connections = 0
+        #: one tally per client connection (see ClientTally)
+        self.clients: list[ClientTally] = []
 
     def start(self, upstream_port: int) -> None:
         """Start relaying to the SDK server at ``127.0.0.1:upstream_port`` (a daemon thread)."""
@@ -136,13 +139,20 @@ class SubprotocolRelay:
             up_w.close()
             return
         writer.write(rewrite_response(answer) if legacy else answer)
-        await asyncio.gather(_pipe(reader, up_w), _pipe(up_r, writer))
+        tally = ClientTally(self.connections)
+        self.clients.append(tally)
+        await asyncio.gather(_pipe(reader, up_w, tally.from_client), _pipe(up_r, writer, tally.from_server))
 
 
-async def _pipe(src: asyncio.StreamReader, dst: asyncio.StreamWriter) -> None:
+async def _pipe(src: asyncio.StreamReader, dst: asyncio.StreamWriter,
+                on_message: Callable[[int, bytes], None] | None = None) -> None:
+    frames = WsFrames()
     try:
         while data := await src.read(1 << 16):
-            dst.write(data)
+            dst.write(data)  # unchanged: the tally only reads along
+            if on_message is not None:
+                for op, payload in frames.feed(data):
+                    on_message(op, payload)
             await dst.drain()
     except (ConnectionError, OSError):
         pass
@@ -151,3 +161,145 @@ async def _pipe(src: asyncio.StreamReader, dst: asyncio.StreamWriter) -> None:
             dst.close()
         except RuntimeError:  # event loop closing
             pass
+
+
+class WsFrames:
+    """Incremental parser of one direction of a WebSocket stream (RFC 6455 frames after the handshake).
+
+    Yields ``(opcode, payload)`` for each complete message (fragments joined; control
+    frames as they come). Masked frames (client → server) are unmasked. The Foxglove
+    server negotiates no compression extension, so payloads are the protocol's own bytes.
+    """
+
+    def __init__(self) -> None:
+        self._buf = bytearray()
+        self._frag_op = 0
+        self._frag: bytearray = bytearray()
+
+    def feed(self, data: bytes) -> list[tuple[int, bytes]]:
+        """Add bytes; return the messages they completed."""
+        self._buf += data
+        out: list[tuple[int, bytes]] = []
+        pos = 0
+        while True:
+            frame = self._frame(pos)
+            if frame is None:
+                break
+            pos, fin, op, payload = frame
+            if op >= 0x8:  # control frames are never fragmented
+                out.append((op, payload))
+            elif op == 0:
+                self._frag += payload
+                if fin:
+                    out.append((self._frag_op, bytes(self._frag)))
+                    self._frag.clear()
+            elif fin:
+                out.append((op, payload))
+            else:
+                self._frag_op, self._frag = op, bytearray(payload)
+        del self._buf[:pos]  # once per feed: deleting per frame would copy the buffer per frame
+        return out
+
+    def _frame(self, start: int) -> tuple[int, bool, int, bytes] | None:
+        b = self._buf
+        if len(b) < start + 2:
+            return None
+        fin, op = bool(b[start] & 0x80), b[start] & 0x0F
+        masked, n = bool(b[start + 1] & 0x80), b[start + 1] & 0x7F
+        pos = start + 2
+        if n == 126:
+            if len(b) < pos + 2:
+                return None
+            n, pos = int.from_bytes(b[pos:pos + 2], "big"), pos + 2
+        elif n == 127:
+            if len(b) < pos + 8:
+                return None
+            n, pos = int.from_bytes(b[pos:pos + 8], "big"), pos + 8
+        key = b""
+        if masked:
+            if len(b) < pos + 4:
+                return None
+            key, pos = bytes(b[pos:pos + 4]), pos + 4
+        if len(b) < pos + n:
+            return None
+        payload = bytes(b[pos:pos + n])
+        if masked:
+            payload = bytes(x ^ key[i % 4] for i, x in enumerate(payload))
+        return pos + n, fin, op, payload
+
+
+#: The sample channel: its CDR messages start with the 4-byte encapsulation header, then ``seq`` (uint64 LE).
+SAMPLE_TOPIC: Final = "/puncture/sample"
+
+
+class ClientTally:
+    """What one Foxglove client was sent, and what the SDK dropped for it, from the relayed bytes.
+
+    Server → client: ``advertise`` (text) maps channel ids to topics; binary opcode 0x01
+    (MessageData: subscription id u32 LE, log time u64, payload) is one delivered message.
+    Client → server: ``subscribe`` (text) maps subscription ids to topics. A delivered
+    sample carries its ``seq``: a forward jump within one subscription is samples the SDK
+    dropped for this client (its queue was full); a jump back is a new run.
+    """
+
+    def __init__(self, client_id: int) -> None:
+        self.client_id = client_id
+        self._topics: dict[int, str] = {}
+        self._subs: dict[int, str] = {}
+        self._last_seq: dict[int, int] = {}
+        self.delivered: dict[str, int] = {}
+        #: samples dropped for this client (seq gaps in what it was sent)
+        self.dropped = 0
+        self._lock = threading.Lock()
+
+    def from_server(self, op: int, payload: bytes) -> None:
+        """A message the server sent."""
+        if op == 0x2 and payload[:1] == b"\x01" and len(payload) >= 13:
+            sub = int.from_bytes(payload[1:5], "little")
+            with self._lock:
+                topic = self._subs.get(sub)
+                if topic is None:
+                    return
+                self.delivered[topic] = self.delivered.get(topic, 0) + 1
+                if topic == SAMPLE_TOPIC and len(payload) >= 13 + 12:
+                    seq = int.from_bytes(payload[13 + 4:13 + 12], "little")
+                    last = self._last_seq.get(sub)
+                    if last is not None and seq > last + 1:
+                        self.dropped += seq - last - 1
+                    self._last_seq[sub] = seq
+        elif op == 0x1:
+            msg = _json(payload)
+            if msg.get("op") == "advertise":
+                with self._lock:
+                    for ch in msg.get("channels") or []:
+                        if isinstance(ch, dict) and isinstance(ch.get("id"), int):
+                            self._topics[ch["id"]] = str(ch.get("topic"))
+
+    def from_client(self, op: int, payload: bytes) -> None:
+        """A message the client sent."""
+        if op != 0x1:
+            return
+        msg = _json(payload)
+        if msg.get("op") != "subscribe":
+            return
+        with self._lock:
+            for sub in msg.get("subscriptions") or []:
+                cid = sub.get("channelId") if isinstance(sub, dict) else None
+                topic = self._topics.get(cid) if isinstance(cid, int) else None
+                if topic is not None and isinstance(sub.get("id"), int):
+                    self._subs[sub["id"]] = topic
+
+    def as_dict(self) -> dict[str, Any]:
+        """``{"client", "delivered", "dropped"}``."""
+        with self._lock:
+            return {"client": self.client_id, "delivered": dict(self.delivered), "dropped": self.dropped}
+
+
+def _json(payload: bytes) -> dict[str, Any]:
+    import json
+
+    try:
+        msg = json.loads(payload)
+    except ValueError:
+        return {}
+    return msg if isinstance(msg, dict) else {}
