@@ -230,7 +230,7 @@ def test_wait_for_start_remote_operator_recovers_and_starts(tmp_path: Path, tole
                 for attempt in range(120):  # also until the rig answers (routes take a moment to propagate)
                     r = send_command(sess, "waitrig", cmd, request_id=f"{cmd}{attempt}", sender="test",
                                      outcome_timeout=1.0)
-                    kind = r["outcome"].get("kind") if r["outcome"] is not None else None
+                    kind = r.event.get("kind") if r.event is not None else None
                     if kind is not None and (not outcomes or outcomes[-1] != (cmd, kind)):
                         outcomes.append((cmd, kind))
                     if kind == want:
