@@ -26,7 +26,8 @@ app = typer.Typer(help="Send a lifecycle command to a live rig and print its ans
                        "with the reason).", no_args_is_help=True)
 
 
-def _waiting(rig: str | None) -> None:
+def waiting_for_rig(rig: str | None) -> None:
+    """Tell the user that a command waits for a local rig to appear (stderr)."""
     who = f"rig {rig!r}" if rig else "a rig"
     err_console.print(f"waiting for {who} on this host (start `puncture-rt run`; Ctrl-C gives up) ...")
 
@@ -128,7 +129,7 @@ def echo_cmd(
             check_rig_name(rig, option="--rig")
         try:
             run_monitor(rig, zenoh_config, json_output=True, full_samples=full, duration_s=duration,
-                        topics=(kinds[topic],), on_wait=lambda: _waiting(rig))
+                        topics=(kinds[topic],), on_wait=lambda: waiting_for_rig(rig))
         except KeyboardInterrupt:
             pass
 
@@ -150,7 +151,7 @@ def hz_cmd(
         if rig is not None:
             check_rig_name(rig, option="--rig")
         meter = RateMeter()
-        session = open_session(zenoh_config, rig=rig, wait_s=duration, on_wait=lambda: _waiting(rig))
+        session = open_session(zenoh_config, rig=rig, wait_s=duration, on_wait=lambda: waiting_for_rig(rig))
         deadline = None if duration is None else time.monotonic() + duration
         try:
             with TelemetrySubscriber(session, rig, on_message=meter, history=False):

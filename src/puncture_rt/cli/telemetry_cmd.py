@@ -11,6 +11,7 @@ from typing import Annotated
 import typer
 
 from puncture_rt.cli._common import check_duration, err_console, handled, out_console, print_json
+from puncture_rt.cli.remote_cmd import waiting_for_rig
 
 RigOpt = Annotated[str | None, typer.Option("--rig", help="Rig name (default: the first rig seen).")]
 ZenohOpt = Annotated[Path | None, typer.Option("--zenoh-config", help="Zenoh JSON5 config (endpoints, TLS, credentials).")]
@@ -32,7 +33,8 @@ def monitor_cmd(
         if rig is not None:
             check_rig_name(rig, option="--rig")
         try:
-            run_monitor(rig, zenoh_config, json_output=json_out, full_samples=full, duration_s=duration)
+            run_monitor(rig, zenoh_config, json_output=json_out, full_samples=full, duration_s=duration,
+                        on_wait=lambda: waiting_for_rig(rig))
         except KeyboardInterrupt:
             pass
 
@@ -81,7 +83,7 @@ def foxglove_cmd(
                           "(it reads slower than the rig publishes)[/]")
 
     def waiting() -> None:
-        err_console.print(f"waiting for {'rig ' + repr(rig) if rig else 'a rig'} on this host ...")
+        waiting_for_rig(rig)
 
     with handled():
         check_duration(duration)
