@@ -100,8 +100,10 @@ def test_viewers_before_and_after_the_start_get_every_sample_from_seq_0_and_ever
         with TelemetrySubscriber(early_session, "sim", collect=True, keep_events=500) as early:
 
             def join_late() -> None:
-                # joins once the rig is half a second into its run (waits on what the early viewer saw)
-                if early.wait_for(lambda s: s.samples_received >= 5_000, timeout=60):
+                # joins once the rig is well into its run (waits on what the early viewer saw; on a
+                # loaded host the loop skips periods, so the count of samples is not a time)
+                if early.wait_for(lambda s: s.samples_received >= 2_000 or bool((s.status or {}).get("final")),
+                                  timeout=120):
                     sess = _viewer(port)
                     late_box["session"] = sess
                     late_box["sub"] = TelemetrySubscriber(sess, "sim", collect=True, keep_events=500)
@@ -110,7 +112,7 @@ def test_viewers_before_and_after_the_start_get_every_sample_from_seq_0_and_ever
             joiner.start()
             summary = run(cfg, controller=ControllerName.ARTDIC, duration_s=2.0, out_path=out, rt=False,
                           zenoh_overrides=loopback_overrides(listen=[port]), arm_s=0.0, install_signals=False)
-            joiner.join(timeout=60)
+            joiner.join(timeout=120)
             rec = read_recording(out)
             n = len(rec.samples)
             late = late_box.get("sub")

@@ -95,6 +95,14 @@ def main() -> int:
              f"status   {st['state']:9s} {st['phase'] or '-':10s} {st['controller'] or '-':8s} "
              f"e_f {force.get('error_un')} µN  missed {st['loop']['missed_deadlines']}  "
              f"ring drops {st['drops']['ring']}  fault {st['fault']}{'  (final)' if st['final'] else ''}")
+        if st["final"]:  # the run ended: say what was lost
+            report_lost()
+
+    def report_lost() -> None:
+        with lock:
+            counts = dict(lost)
+        total = sum(counts.values())
+        emit(args, "", "lost", counts, f"lost {total} ({', '.join(f'{k} {v}' for k, v in counts.items())})")
 
     def on_event(sample: zenoh.Sample) -> None:
         ev = json.loads(sample.payload.to_bytes())
@@ -139,9 +147,7 @@ def main() -> int:
     except KeyboardInterrupt:
         pass
     finally:
-        with lock:
-            total = sum(lost.values())
-        emit(args, "", "lost", dict(lost), f"lost {total} ({', '.join(f'{k} {v}' for k, v in lost.items())})")
+        report_lost()
         session.close()  # always: zenoh-python can hang at exit with an open session
     return 0
 

@@ -19,13 +19,15 @@ from zenoh import ext
 
 from puncture_rt.core.errors import PunctureError
 from puncture_rt.core.sample import SAMPLE_DTYPE
-from puncture_rt.telemetry.history import (EVENT_HISTORY, declare_history_publisher,
+from puncture_rt.telemetry.history import (EVENT_HISTORY, HEARTBEAT_S, declare_history_publisher,
                                            sample_history_batches)
 from puncture_rt.telemetry.registry import register, unregister
 from puncture_rt.telemetry.keys import RigKeys
 from puncture_rt.telemetry.payloads import (JSON_ENCODING, SAMPLES_ENCODING, encode_json, encode_samples,
                                             flatten_event)
 
+#: How long a closing publisher keeps its caches up for late recoveries, s (two heartbeats).
+CLOSE_LINGER_S = 2 * HEARTBEAT_S
 #: Upper bound on records in one batch (~0.5 MB), whatever batch_ms says.
 MAX_BATCH_RECORDS = 4096
 
@@ -233,9 +235,16 @@ class TelemetryPublisher:
             return False
 
     # ----------------------------------------------------------------------------- lifetime
-    def close(self) -> None:
-        """Flush pending samples and undeclare everything (the session stays open)."""
+    def close(self, linger_s: float = CLOSE_LINGER_S) -> None:
+        """Flush pending samples, keep the caches up ``linger_s`` s if anyone listens, undeclare everything.
+
+        The linger lets a subscriber that missed the last puts learn of them from the
+        next miss-detection heartbeat and fetch them from the cache; closing at once
+        would lose the tail of a run without a trace. The session stays open.
+        """
         self.flush()
+        if linger_s > 0 and self.has_subscribers():
+            time.sleep(linger_s)
         for ent in (self._samples, self._status, self._events, self._match, self._queryable, self._token):
             if ent is not None:
                 try:
