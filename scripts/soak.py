@@ -231,6 +231,7 @@ def soak(args: argparse.Namespace) -> int:
         # armed for the soak (reads, records, publishes every tick at 10 kHz), then 1 s of the scenario
         summary = run(cfg, controller=ControllerName(args.controller), duration_s=1.0, out_path=out, rt=False,
                       zenoh_config=str(service), install_signals=False, arm_s=soak_s).to_dict()
+        done.set()  # memory is judged over the run, not while the recording is read back
         n_rec = len(read_recording(out).samples)
         results: dict[str, Any] = {}
         for name, p in procs.items():
