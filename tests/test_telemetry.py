@@ -313,6 +313,7 @@ def test_wrong_state_refusal_and_stop_beats_a_flood(tmp_path: Path, tolerant_rig
                 operator.put(key, encode_json({"cmd": "arm", "id": f"a{i}"}))
             t_stop = time.monotonic()
             res = send_command(operator, "cmdrig", "stop", request_id="s1", outcome_timeout=30)
+            t_accepted = time.monotonic()  # the stop was served (its outcome arrived): the close comes after
             th.join(timeout=60)
             assert not th.is_alive(), "run did not end after the stop"
             assert res.accepted and res.event is not None and res.event["kind"] == "command_accepted", res
@@ -329,7 +330,7 @@ def test_wrong_state_refusal_and_stop_beats_a_flood(tmp_path: Path, tolerant_rig
     # are refused as "queue full" here depends on how fast the loop drains the mailbox (the
     # compiled loop often keeps up); the bound itself is checked deterministically in
     # test_stop_is_served_before_a_full_queue.
-    assert float(out["ended"]) - t_stop < 10.0  # type: ignore[arg-type]
+    assert t_accepted - t_stop < 10.0
     assert all("queue full" in str(e.get("reason")) for e in refused_full)
 
 

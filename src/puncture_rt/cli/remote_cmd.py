@@ -44,8 +44,10 @@ def send(command: str, rig: str, zenoh_config: Path | None, reason: str | None, 
         check_rig_name(rig, option="--rig")
         session = open_session(zenoh_config, rig=rig, wait_s=min(timeout, 2.0))
         try:
+            # --timeout bounds both waits: for the route to the rig (slow on a loaded host or over TLS)
+            # and for its answer
             res = send_command(session, rig, command, reason=reason, sender=f"puncture-rt cmd {command}",
-                               outcome_timeout=timeout)
+                               match_timeout=timeout, outcome_timeout=timeout)
         finally:
             session.close()
         if json_out:
