@@ -25,14 +25,14 @@ import numpy as np
 from puncture_rt.analysis.metrics import summarize
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig
-from puncture_rt.run.driver import BlockFn, Clock, Run, TickFn, run_metadata
+from puncture_rt.run.driver import BlockFn, Blocks, Clock, Run, TickFn, run_metadata
 from puncture_rt.run.sinks import BlockSink
 from puncture_rt.run.summary import RunSummary
 from puncture_rt.tick.compose import build_body
 from puncture_rt.core.sample import SAMPLE_DTYPE
 
 if TYPE_CHECKING:
-    from puncture_rt.recording.writer import McapRecorder
+    from puncture_rt.recording.background import BackgroundRecorder
 
 Progress = Callable[[int, int], None]
 
@@ -286,13 +286,17 @@ def simulate(
     name = ControllerName(controller or run.controller)  # a plain string works too
     blocks: list[np.ndarray] = []
     events: list[dict[str, Any]] = []
-    recorder: McapRecorder | None = None
+    recorder: BackgroundRecorder | None = None
     t0_wall_ns = time.time_ns()
     if out_path is not None:
         from puncture_rt.recording.writer import McapRecorder  # the MCAP writer: only a recording needs it
 
-        recorder = McapRecorder(out_path, t0_ns=t0_wall_ns, compression=run.recording.compression,
-                                chunk_size=run.recording.chunk_size_bytes, zstd_level=run.recording.zstd_level)
+        from puncture_rt.recording.background import BackgroundRecorder
+
+        # recording on a writer thread: zstd compresses on the other core while the tick runs
+        recorder = BackgroundRecorder(McapRecorder(
+            out_path, t0_ns=t0_wall_ns, compression=run.recording.compression,
+            chunk_size=run.recording.chunk_size_bytes, zstd_level=run.recording.zstd_level))
 
     def on_block(chunk: np.ndarray) -> None:
         if keep_samples:
@@ -320,18 +324,26 @@ def simulate(
     # longest wait for a safe write after a fault
     limit = total + 1 + body.stop_ramp_ticks_max
     clock: Clock
+    whole: Blocks | None = None
     if tick_schedule is not None:
         clock = ReplayClock(dt_ns, tick_schedule, max_ticks=limit + 10_000)
     else:
-        clock = LockstepClock(dt_ns, max_ticks=limit + 10_000, progress=progress, progress_total=total)
+        lockstep = LockstepClock(dt_ns, max_ticks=limit + 10_000, progress=progress, progress_total=total)
+        clock = lockstep
+        if block:  # whole blocks of ticks in compiled code, rows straight into the sink's buffer
+            whole = Blocks(lockstep, sink)
     if recorder is not None:  # the resolved config's dump costs ms: only for a recording
         resolved, extra = run_metadata(cfg, name, clock.name, start_time_ns=t0_wall_ns)
         recorder.write_run_metadata(resolved, phase_names, extra)
-    run_obj = Run(body, clock, arm_ticks=arm_ticks, blocks=block)
+    run_obj = Run(body, clock, arm_ticks=arm_ticks, blocks=whole)
     body.rig.open()
     try:
         run_obj.execute()
         sink.flush()
+    except BaseException:
+        if recorder is not None:  # what the writer thread holds is written before the file is left
+            recorder.abort()
+        raise
     finally:
         body.rig.close()
     samples = np.concatenate(blocks) if blocks else np.zeros(0, dtype=SAMPLE_DTYPE)
