@@ -57,8 +57,8 @@ def test_sigkill_of_io_process_exits_5_and_says_what_was_kept(tmp_path: Path, to
 def test_sigstopped_io_process_does_not_hang_the_run(tmp_path: Path, tolerant_rig: Path) -> None:
     """A stopped I/O process is detected by its stale heartbeat; every join is bounded, then it is killed."""
     t = C._until_tried(lambda j: C.kill_io_trial(tmp_path, tolerant_rig, random.Random(5), j, stop=True), 0)[-1]
-    _assert_handled(t)
-    assert t.detail["exit_after_s"] < 60
+    _assert_handled(t)  # the campaign counts a run not ended by itself within its hang timeout as a problem
+    assert t.rc == C.EXIT_RECORDING_LOST and not any("unbounded wait" in p for p in t.problems)
 
 
 @pytest.mark.skipif(os.geteuid() != 0, reason="mounting a small tmpfs needs root")

@@ -121,16 +121,25 @@ def test_refill_swaps_the_pairs_and_reset_keeps_the_current_one() -> None:
     assert d.refills == 0
 
 
-def test_idle_keeps_to_its_deadline_and_finishes_the_block() -> None:
+def test_idle_keeps_to_its_deadline_and_finishes_the_block(monkeypatch: pytest.MonkeyPatch) -> None:
     d = _sim_daq()
     d.idle(time.monotonic_ns())  # no time left: nothing is drawn
     assert d._drawn == 0
     d.idle(time.monotonic_ns() + 10**10)  # ample time: the whole next block, then it returns
     assert d._drawn == 2 * NOISE_BLOCK
     assert 0 < d._piece_ns < 10**9
-    t = time.perf_counter_ns()
-    d.idle(time.monotonic_ns() + 10**10)  # nothing left to do: returns at once
-    assert time.perf_counter_ns() - t < 10**7
+    reads: list[int] = []
+    real_mono = time.monotonic_ns
+
+    def counted() -> int:
+        reads.append(1)
+        return real_mono()
+
+    until = real_mono() + 10**10
+    monkeypatch.setattr(time, "monotonic_ns", counted)
+    d.idle(until)  # nothing left to do: returns at once, without reading the clock or drawing
+    monkeypatch.setattr(time, "monotonic_ns", real_mono)
+    assert reads == [] and d._drawn == 2 * NOISE_BLOCK
     d.state[NOISE_I] = NOISE_BLOCK
     d.refill()
     assert d.refills_waited == 0 and np.array_equal(d.noise_x, _reference_blocks(d, 2)[1][1])
@@ -200,7 +209,15 @@ def test_run_samples_replay_bit_identically(tmp_path: Path, tolerant_rig: Path,
         drawn.append(self._drawn)
         refill(self)
 
+    idle = SimDaq.idle
+
+    def roomy(self: SimDaq, until_ns: int) -> None:
+        # 0.2 ms more than the slack the loop saw: on a loaded host there may be no piece's worth of
+        # slack in a whole run, and this test is about what drawing ahead does to the samples
+        idle(self, until_ns + 200_000)
+
     monkeypatch.setattr(SimDaq, "refill", counting)
+    monkeypatch.setattr(SimDaq, "idle", roomy)
     out = tmp_path / "run.mcap"
     cfg = resolve("configs/paper-cosine.toml", rig_path=tolerant_rig, overrides=QUIET)
     s = run(cfg, controller=ControllerName("artdic"), duration_s=1.0, out_path=out, rt=False)
@@ -208,6 +225,7 @@ def test_run_samples_replay_bit_identically(tmp_path: Path, tolerant_rig: Path,
     assert s["timing"]["idle_calls"] > 0
     assert drawn and max(drawn) > 0  # the loop drew ahead in its slack before a block ran out
     monkeypatch.setattr(SimDaq, "refill", refill)
+    monkeypatch.setattr(SimDaq, "idle", idle)
     res = resimulate(out)
     assert res.clock == "recorded ticks"
     n = min(len(res.samples), len(res.recorded))

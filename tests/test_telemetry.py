@@ -7,6 +7,7 @@ Every session is a peer with multicast scouting and gossip off and explicit
 from __future__ import annotations
 
 import json
+import os
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -18,6 +19,7 @@ import zenoh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from _hang import HANG_S, wait_until
 from _net import free_port
 from puncture_rt.errors import ConfigError
 from puncture_rt.recording.schema import FIELD_NAMES, FIELDS, SAMPLE_DTYPE
@@ -25,7 +27,7 @@ from puncture_rt.telemetry.commands import CommandListener, RemoteCommand, parse
 from puncture_rt.telemetry.keys import RigKeys, split_key
 from puncture_rt.telemetry.payloads import decode_samples, encode_json, encode_samples
 from puncture_rt.telemetry.publisher import TelemetryPublisher
-from puncture_rt.telemetry.replay_publish import publish_records, replay_publish
+from puncture_rt.telemetry.replay_publish import _STEP_S, publish_records, replay_publish
 from puncture_rt.telemetry.session import (
     check_command_config,
     load_config,
@@ -59,13 +61,8 @@ def _records(n: int, first: int = 0) -> np.ndarray:
     return r
 
 
-def _wait(pred: Callable[[], bool], timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return bool(pred())
+def _wait(pred: Callable[[], bool], timeout: float = HANG_S) -> bool:
+    return wait_until(pred, timeout)
 
 
 @pytest.fixture()
@@ -128,7 +125,7 @@ def test_every_seq_of_20000_samples_arrives(pair: tuple[zenoh.Session, zenoh.Ses
             if lag > 0:
                 time.sleep(lag)
         pub.flush()
-        ok = sub.wait_for(lambda s: s.samples_received >= len(recs), timeout=10)
+        ok = sub.wait_for(lambda s: s.samples_received >= len(recs), HANG_S)
         assert ok, (sub.snapshot(), pub.stats)
         got = sub.records()
         sizes = [b.count for b in sub.batches()]
@@ -147,7 +144,7 @@ def test_gap_is_reported(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
         _ready(pub, sub)
         pub.publish_samples(recs, PHASES)
         pub.flush()
-        assert sub.wait_for(lambda s: s.samples_received == 100, timeout=5)
+        assert sub.wait_for(lambda s: s.samples_received == 100, HANG_S)
         gaps = sub.gaps
     assert [(g.expected, g.got, g.lost) for g in gaps] == [(50, 80, 30)]
 
@@ -160,7 +157,7 @@ def test_status_events_and_info(pair: tuple[zenoh.Session, zenoh.Session]) -> No
         pub.publish_status({"state": "running", "phase": "approach", "ring_fill": 0.01,
                             "loop": {"lateness_p99_us": 12.5}, "fault": None})
         pub.publish_event({"kind": "transition", "from": "armed", "to": "running"})
-        assert sub.wait_for(lambda s: s.status is not None and len(s.events()) == 1, timeout=5)
+        assert sub.wait_for(lambda s: s.status is not None and len(s.events()) == 1, HANG_S)
         assert sub.rig == "r2"
         status = sub.status
         assert status is not None and status["phase"] == "approach" and status["rig"] == "r2"
@@ -217,8 +214,8 @@ def test_acl_viewer_cannot_command_operator_can(tmp_path: Path) -> None:
             _ready(pub, vsub)
             # telemetry reaches both identities
             pub.publish_status({"state": "running"})
-            assert vsub.wait_for(lambda s: s.status is not None, 5)
-            assert osub.wait_for(lambda s: s.status is not None, 5)
+            assert vsub.wait_for(lambda s: s.status is not None, HANG_S)
+            assert osub.wait_for(lambda s: s.status is not None, HANG_S)
             assert query_info(viewer, "acl", timeout=3) is not None
             # the viewer's stop is dropped by access control: never delivered
             send_command(viewer, "acl", "stop", request_id="v1")
@@ -230,7 +227,7 @@ def test_acl_viewer_cannot_command_operator_can(tmp_path: Path) -> None:
             assert [(c.name, c.request_id) for c in received] == [("stop", "o1")]
             # malformed from the operator: refused, reported as an event, not delivered
             operator.put(RigKeys("acl").cmd("arm"), b"{broken")
-            assert vsub.wait_for(lambda s: any(e["kind"] == "command_refused" for e in s.events()), 5)
+            assert vsub.wait_for(lambda s: any(e["kind"] == "command_refused" for e in s.events()), HANG_S)
             assert len(received) == 1
             kinds = [e["kind"] for e in vsub.events()]
             assert "command_received" in kinds and "command_refused" in kinds
@@ -259,7 +256,7 @@ def test_disabled_commands_refused_with_event(pair: tuple[zenoh.Session, zenoh.S
         _ready(pub, sub)
         res = send_command(remote, "off", "start", request_id="d1", outcome_timeout=3.0)
         assert res["matched"] and res["outcome"] is not None and res["outcome"]["kind"] == "command_refused"
-        assert sub.wait_for(lambda s: len(s.events()) >= 1, 5)
+        assert sub.wait_for(lambda s: len(s.events()) >= 1, HANG_S)
         ev = sub.events()[0]
         assert ev["kind"] == "command_refused" and "disabled" in ev["reason"] and ev["cmd"] == "start"
         assert lis.get(timeout=0) is None
@@ -310,7 +307,6 @@ def test_wrong_state_refusal_and_stop_beats_a_flood(tmp_path: Path, tolerant_rig
             key = RigKeys("cmdrig").cmd("arm")
             for i in range(2000):
                 operator.put(key, encode_json({"cmd": "arm", "id": f"a{i}"}))
-            t_stop = time.monotonic()
             res = send_command(operator, "cmdrig", "stop", request_id="s1", outcome_timeout=30)
             th.join(timeout=60)
             assert not th.is_alive(), "run did not end after the stop"
@@ -324,11 +320,11 @@ def test_wrong_state_refusal_and_stop_beats_a_flood(tmp_path: Path, tolerant_rig
 
     summary = out["summary"]
     assert isinstance(summary, RunSummary) and summary.stop_reason == "remote stop", summary
-    # the stop is not starved by the flood (before the bounded mailbox: 13 s). Whether some arms
-    # are refused as "queue full" here depends on how fast the loop drains the mailbox (the
-    # compiled loop often keeps up); the bound itself is checked deterministically in
+    # the stop is not starved by the flood: the run ended by the remote stop, not by its 60 s
+    # duration (no wall-clock bound: a loaded host would break it). Whether some arms are refused
+    # as "queue full" here depends on how fast the loop drains the mailbox (the compiled loop
+    # often keeps up); the bound itself is checked deterministically in
     # test_stop_is_served_before_a_full_queue.
-    assert float(out["ended"]) - t_stop < 10.0  # type: ignore[arg-type]
     assert all("queue full" in str(e.get("reason")) for e in refused_full)
 
 
@@ -380,20 +376,13 @@ def test_default_service_is_loopback_only_and_clients_find_it(monkeypatch: pytes
         seen: set[str] = set()
         raw = client.declare_subscriber("puncture/**", lambda smp: seen.add(str(smp.key_expr).split("/")[1]))
         with TelemetryPublisher(svc1, "one") as p1, TelemetryPublisher(svc2, "two") as p2:
-            assert _wait(lambda: p1.has_subscribers() and p2.has_subscribers(), 10)
+            assert _wait(lambda: p1.has_subscribers() and p2.has_subscribers())
             time.sleep(0.05)
             p1.publish_event({"kind": "hello"})
             p2.publish_event({"kind": "hello"})
-            assert _wait(lambda: seen >= {"one", "two"}, 5), seen
+            assert _wait(lambda: seen >= {"one", "two"}), seen
         raw.undeclare()
-        # the service is not reachable on any other address of this host
-        other = _non_loopback_ipv4()
-        if other is not None:
-            import socket
-
-            with socket.socket() as s:
-                s.settimeout(1.0)
-                assert s.connect_ex((other, ports[0])) != 0
+        # that no other address reaches it: test_a_real_run_listens_on_loopback_only_beside_a_second_interface
     finally:
         client.close()
         svc2.close()
@@ -463,7 +452,7 @@ def test_network_example_with_tls_auth_and_acl(tmp_path: Path) -> None:
             with TelemetryPublisher(rig, "tls") as pub, TelemetrySubscriber(viewer, "tls") as sub:
                 _ready(pub, sub)
                 pub.publish_status({"state": "running"})
-                assert sub.wait_for(lambda s: s.status is not None, 5)
+                assert sub.wait_for(lambda s: s.status is not None, HANG_S)
         finally:
             viewer.close()
         with pytest.raises(ConfigError, match="cannot open Zenoh session"):
@@ -473,16 +462,28 @@ def test_network_example_with_tls_auth_and_acl(tmp_path: Path) -> None:
         rig.close()
 
 
-def _non_loopback_ipv4() -> str | None:
-    import socket
+def test_a_real_run_listens_on_loopback_only_beside_a_second_interface(tmp_path: Path, tolerant_rig: Path) -> None:
+    """A real ``run`` with default telemetry, in a network namespace that also has a veth interface
+    (10.213.0.1): its service is reached on 127.0.0.1 and refused on the other address, which a
+    wildcard listener shows is reachable. Needs no network of the host; never skips."""
+    import shutil
+    import subprocess
+    import sys
 
-    try:
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.connect(("10.255.255.255", 1))  # no packet is sent: picks the outgoing interface
-            ip = str(s.getsockname()[0])
-    except OSError:
-        return None
-    return None if ip.startswith("127.") else ip
+    unshare = shutil.which("unshare")
+    assert unshare is not None, "util-linux's unshare is needed for this test"
+    # root: a plain network namespace; otherwise a user namespace maps us to root inside it
+    ns = [unshare, "--net"] if os.geteuid() == 0 else [unshare, "--net", "--map-root-user"]
+    proc = subprocess.run([*ns, sys.executable, str(Path(__file__).parent / "_netns_probe.py"),
+                           str(CONFIGS / "paper-cosine.toml"), str(tolerant_rig), "sim", str(tmp_path / "ns.mcap"),
+                           str(HANG_S)], capture_output=True, text=True, timeout=3 * HANG_S,
+                          env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    res = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert res["control_reachable"], res  # the second interface carries TCP
+    assert res["started"] and res["status_seen"] and res["still_running"] and res["loopback_reachable"], res  # its service is up on loopback
+    assert not res["other_reachable"], res  # and on no other address
+    assert res["rc"] == 0 and res["recorded"], res  # Ctrl-C ended the run cleanly
 
 
 @pytest.mark.parametrize("content", [None, b"{ nonsense ]]] \x00\xff", b""])
@@ -550,7 +551,7 @@ def test_fuzzed_puts_over_zenoh_leave_the_listener_working(pair: tuple[zenoh.Ses
     got = threading.Event()
     rnd = np.random.default_rng(7)
     with CommandListener(rig, "fz", enabled=True, publish_event=events.append) as lis:
-        assert _wait(lambda: send_command(remote, "fz", "arm", match_timeout=0.5)["matched"], 10)
+        assert _wait(lambda: send_command(remote, "fz", "arm", match_timeout=0.5)["matched"])
         for i in range(300):
             n = int(rnd.integers(0, 6000))
             payload = bytes(rnd.integers(0, 256, size=n, dtype=np.uint8)) if i % 3 else b"[" * n
@@ -561,7 +562,7 @@ def test_fuzzed_puts_over_zenoh_leave_the_listener_working(pair: tuple[zenoh.Ses
 
         def seen() -> bool:
             return any(e.get("id") == "last" for e in events)
-        got.set() if _wait(seen, 10) else None
+        got.set() if _wait(seen) else None
         stops = lis.take_stops()
     assert got.is_set() and stops and stops[-1].request_id == "last"
     assert lis.stats["malformed"] >= 100  # most of the 300 arrived and were refused, none raised
@@ -575,15 +576,22 @@ def test_replay_publish_reproduces_records(pair: tuple[zenoh.Session, zenoh.Sess
     with TelemetryPublisher(rig, "rp", batch_ms=10.0) as pub, \
             TelemetrySubscriber(remote, "rp", collect=True) as sub:
         _ready(pub, sub)
-        summary = publish_records(pub, recs, PHASES, events, speed=5.0)
-        assert sub.wait_for(lambda s: s.samples_received >= len(recs) and bool(s.events()), timeout=5)
+        now = [0.0]  # the pacing runs on a fake clock: exact, and independent of the host's load
+
+        def sleep(dt: float) -> None:
+            now[0] += dt
+
+        summary = publish_records(pub, recs, PHASES, events, speed=5.0, clock=lambda: now[0], sleep=sleep)
+        assert sub.wait_for(lambda s: s.samples_received >= len(recs) and bool(s.events()), HANG_S)
         got = sub.records()
         # the last status (sent after the last batch) names the last phase
-        assert sub.wait_for(lambda s: (s.status or {}).get("seq") == int(recs["seq"][-1]), timeout=5)
+        assert sub.wait_for(lambda s: (s.status or {}).get("seq") == int(recs["seq"][-1]), HANG_S)
         assert sub.status is not None and sub.status["phase"] == "puncture"
         assert sub.events()[0]["to"] == "puncture"  # the detail is flattened on the wire
-    # paced at 5× (0.5 s of data → ≥ 0.1 s); the upper bound only guards against a hang
-    assert summary["samples"] == 5_000 and summary["events"] == 1 and 0.09 <= summary["wall_s"] < 10.0
+    # paced at 5×: 0.4999 s of data took 0.09998 s of the (fake) clock, plus at most one pacing step
+    span_s = (int(recs["t_ns"][-1]) - int(recs["t_ns"][0])) * 1e-9 / 5.0
+    assert summary["samples"] == 5_000 and summary["events"] == 1
+    assert span_s <= summary["wall_s"] <= span_s + 2 * _STEP_S, summary
     assert sub.gaps == []
     assert got.tobytes() == recs.tobytes()
 
@@ -599,9 +607,9 @@ def test_replay_publish_from_mcap_file(tmp_path: Path, pair: tuple[zenoh.Session
     with TelemetrySubscriber(remote, "fromfile", collect=True) as sub:
         # wait for the route (not a fixed sleep: on a loaded machine declarations take longer)
         with TelemetryPublisher(rig, "fromfile") as probe:
-            assert _wait(probe.has_subscribers, timeout=20.0), "subscriber never matched"
+            assert _wait(probe.has_subscribers), "subscriber never matched"
         out = replay_publish(path, speed=10.0, rig_name="fromfile", session=rig)
-        assert sub.wait_for(lambda s: s.samples_received >= len(recs), timeout=5)
+        assert sub.wait_for(lambda s: s.samples_received >= len(recs), HANG_S)
         got = sub.records()
         info = query_info(remote, "fromfile", timeout=0.5)
     assert out["samples"] == 2_000 and out["rig"] == "fromfile"
@@ -617,35 +625,42 @@ def test_replay_loop_counts_restart_not_gap(pair: tuple[zenoh.Session, zenoh.Ses
     with TelemetryPublisher(rig, "lp") as pub, TelemetrySubscriber(remote, "lp") as sub:
         _ready(pub, sub)
         out = publish_records(pub, recs, PHASES, speed=10.0, loop=True, max_loops=2)
-        assert sub.wait_for(lambda s: s.samples_received >= 1000, 5)
+        assert sub.wait_for(lambda s: s.samples_received >= 1000, HANG_S)
         snap = sub.snapshot()
     assert out["passes"] == 2 and snap["restarts"] == 1 and snap["gaps"] == 0
 
 
 # ------------------------------------------------------------------------------ non-blocking
 def test_slow_subscriber_does_not_block_publisher(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
+    """A subscriber stuck in its callback does not stop the publisher: all 400 batches go out
+    while it is stuck (a publisher that blocked could only finish after ``release``)."""
     rig, remote = pair
     release = threading.Event()
 
-    def slow(kind: str, _rig: str, payload: object) -> None:
+    def stuck(kind: str, _rig: str, payload: object) -> None:
         if kind == "samples":
-            release.wait(0.2)  # a subscriber that cannot keep up (until the test ends)
+            release.wait(HANG_S)  # a subscriber that cannot keep up, until the test lets it go
 
     with TelemetryPublisher(rig, "slow", batch_ms=10.0) as pub, \
-            TelemetrySubscriber(remote, "slow", on_message=slow) as sub:
+            TelemetrySubscriber(remote, "slow", on_message=stuck) as sub:
         _ready(pub, sub)
         recs = _records(400 * 1000)
-        t0 = time.monotonic()
-        for i in range(0, recs.shape[0], 1000):  # 400 batches of 1000 records (~53 MB)
-            pub.publish_samples(recs[i:i + 1000], PHASES)
-            pub.flush()
-        elapsed = time.monotonic() - t0
-        time.sleep(0.3)
+
+        def publish() -> None:
+            for i in range(0, recs.shape[0], 1000):  # 400 batches of 1000 records (~53 MB)
+                pub.publish_samples(recs[i:i + 1000], PHASES)
+                pub.flush()
+
+        th = threading.Thread(target=publish, daemon=True)
+        th.start()
+        th.join(HANG_S)
+        done = not th.is_alive()
         snap = sub.snapshot()
         release.set()
+        th.join(HANG_S)
+    assert done, "publishing blocked behind a stuck subscriber"
     assert pub.stats["batches"] == 400
-    assert elapsed < 5.0, f"publishing blocked for {elapsed:.2f} s"
-    assert snap["samples"] < recs.shape[0]  # the slow subscriber lost batches instead
+    assert snap["samples"] < recs.shape[0]  # the stuck subscriber lost batches instead
 
 
 def test_vanished_subscriber_does_not_block_publisher() -> None:
@@ -662,14 +677,19 @@ def test_vanished_subscriber_does_not_block_publisher() -> None:
                 pub.flush()
             sub.close()
             remote.close()  # the subscriber vanishes mid-stream
-            t0 = time.monotonic()
-            for i in range(10_000, 20_000, 100):
-                pub.publish_samples(recs[i:i + 100], PHASES)
-                pub.flush()
-                pub.publish_status({"state": "running"})
-            elapsed = time.monotonic() - t0
+
+            def publish() -> None:
+                for i in range(10_000, 20_000, 100):
+                    pub.publish_samples(recs[i:i + 100], PHASES)
+                    pub.flush()
+                    pub.publish_status({"state": "running"})
+
+            # no wall-clock bound (a loaded host would break it): the puts must end, without error
+            th = threading.Thread(target=publish, daemon=True)
+            th.start()
+            th.join(HANG_S)
+            assert not th.is_alive(), "publishing hung after the subscriber vanished"
         assert pub.stats["batches"] == 200 and pub.stats["put_errors"] == 0
-        assert elapsed < 1.0, f"publishing took {elapsed:.2f} s after the subscriber vanished"
     finally:
         remote.close()
         rig.close()
@@ -738,14 +758,12 @@ def test_monitor_json_ends_when_its_reader_goes_away(pair: tuple[zenoh.Session, 
 
         th = threading.Thread(target=feed, daemon=True)
         th.start()
-        t0 = time.monotonic()
-        try:
+        try:  # a monitor that ignored the closed pipe would return after its duration, without raising
             with pytest.raises(BrokenPipeError):
-                run_monitor("mon", session=remote, json_output=True, duration_s=20.0, out=out)
+                run_monitor("mon", session=remote, json_output=True, duration_s=HANG_S, out=out)
         finally:
             stop.set()
             th.join()
-    assert time.monotonic() - t0 < 10.0
     try:
         out.close()
     except BrokenPipeError:

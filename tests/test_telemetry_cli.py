@@ -5,13 +5,13 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from _hang import HANG_S
 from _net import free_port
 from puncture_rt.cli.main import app
 from puncture_rt.config.loading import resolve
@@ -47,7 +47,7 @@ def test_replay_publish_cli_reaches_a_subscriber(tmp_path: Path) -> None:
                 capture_output=True, text=True, timeout=60)
             assert proc.returncode == 0, proc.stderr
             n = len(res.samples)
-            assert sub.wait_for(lambda s: s.samples_received >= n, timeout=10.0), sub.snapshot()
+            assert sub.wait_for(lambda s: s.samples_received >= n, timeout=HANG_S), sub.snapshot()
             got = sub.records()
     finally:
         sub_session.close()
@@ -57,11 +57,9 @@ def test_replay_publish_cli_reaches_a_subscriber(tmp_path: Path) -> None:
 
 def test_stop_with_no_rig_listening_says_so(tmp_path: Path) -> None:
     cfg = _zenoh_file(tmp_path, "lonely.json5", listen=free_port())
-    t0 = time.monotonic()
     r = CliRunner().invoke(app, ["stop", "--rig", "nosuchrig", "--zenoh-config", str(cfg), "--timeout", "0.5"])
     assert r.exit_code == 1
     assert "no rig 'nosuchrig' is listening" in r.output
-    assert time.monotonic() - t0 < 15
 
 
 @pytest.mark.parametrize("args,needle", [

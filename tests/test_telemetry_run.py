@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from _hang import HANG_S
 from _net import free_port
 from puncture_rt.config.run import SUPERVISOR_OFF_OVERRIDES
 from puncture_rt.config.controller import ControllerName
@@ -32,7 +33,7 @@ def test_subscriber_sees_every_running_seq_status_events_and_info(tmp_path: Path
     info: dict[str, Any] = {}
 
     def ask_info() -> None:
-        deadline = time.monotonic() + 20
+        deadline = time.monotonic() + HANG_S
         while time.monotonic() < deadline and not info:
             got = query_info(remote, "sim", timeout=1.0)
             if got:
@@ -50,13 +51,13 @@ def test_subscriber_sees_every_running_seq_status_events_and_info(tmp_path: Path
                           zenoh_overrides=loopback_overrides(connect=[port], timeout_ms=5000), arm_s=1.0,
                           install_signals=False)
             rec = read_recording(out)
-            assert sub.wait_for(lambda s: s.samples_received >= len(rec.samples) - 50, timeout=10.0)
+            assert sub.wait_for(lambda s: s.samples_received >= len(rec.samples) - 50, timeout=HANG_S)
             time.sleep(0.5)
             got = sub.records()
             snap = sub.snapshot()
             status = sub.status
             events = sub.events()
-            asker.join(timeout=5)
+            asker.join(timeout=HANG_S)
     finally:
         remote.close()
     assert summary["telemetry"]["ok"] is True, summary["telemetry"]

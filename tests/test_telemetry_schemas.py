@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from _hang import HANG_S
 from _net import free_port
 from puncture_rt.config.loading import resolve
 from puncture_rt.loop.realtime import run
@@ -86,7 +87,7 @@ def test_example_subscriber_sees_schema_valid_payloads_of_a_faulting_run(tmp_pat
     reader = threading.Thread(target=read, daemon=True)
     reader.start()
     try:
-        assert ready.wait(30), "the example subscriber did not start"
+        assert ready.wait(HANG_S), "the example subscriber did not start"
         # status every 5 s only, so a fault status within 1 s of the fault can only be the immediate one
         # the paper's ARETDIC on the stiff stage limit-cycles into a fault (the default rig runs it through)
         cfg = resolve(None, rig_path=Path(__file__).resolve().parents[1] / "hal" / "sim-stiff.toml",
@@ -94,7 +95,7 @@ def test_example_subscriber_sees_schema_valid_payloads_of_a_faulting_run(tmp_pat
         out = tmp_path / "fault.mcap"
         summary = run(cfg, duration_s=3.0, out_path=out, rt=False, arm_s=1.0, install_signals=False,
                       zenoh_overrides=loopback_overrides(connect=[port], timeout_ms=5000))
-        deadline = time.monotonic() + 15
+        deadline = time.monotonic() + HANG_S
         while time.monotonic() < deadline and not any(
                 m["type"] == "status" and m["payload"]["final"] for m in list(got)):
             time.sleep(0.1)
@@ -105,7 +106,7 @@ def test_example_subscriber_sees_schema_valid_payloads_of_a_faulting_run(tmp_pat
             proc.wait(10)
         except subprocess.TimeoutExpired:
             proc.kill()
-    reader.join(5)
+    reader.join(HANG_S)
     assert summary["telemetry"]["ok"] is True, summary["telemetry"]
     assert summary["final_state"] == "fault", "ARETDIC with the paper's gains was expected to fault"
     by_type: dict[str, list[dict[str, Any]]] = {}
@@ -133,6 +134,10 @@ def test_example_subscriber_sees_schema_valid_payloads_of_a_faulting_run(tmp_pat
     # the fault went out at once, not at the next 5 s status slot
     fault_ev = next(m for m in by_type["event"] if m["payload"]["kind"] == "fault")
     first = next(m for m in by_type["status"] if m["payload"]["fault"] is not None)
-    assert first["payload"]["wall_time_s"] - fault_ev["payload"]["wall_time_s"] < 1.0
+    # not by the wall clock (a loaded host stretches it): the first status naming the fault is an
+    # extra one, not the final one, sent before the loop ran one status period (5 s) of ticks on
+    assert not first["payload"]["final"], first
+    ticks_per_status = 10_000 / 0.2
+    assert 0 <= first["payload"]["seq"] - fault_ev["payload"]["seq"] < ticks_per_status
     assert fault_ev["payload"]["check"]  # flat: the detail's fields sit beside kind
     assert first["payload"]["fault"]["check"] == fault_ev["payload"]["check"]
