@@ -23,7 +23,6 @@ that it grows by no more than 10 %).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import socket
 import subprocess
@@ -151,7 +150,7 @@ def _loop_lateness(args: argparse.Namespace) -> dict[str, Any]:
     from pathlib import Path
 
     from puncture_rt.config.controller import ControllerName
-    from puncture_rt.config.loading import resolve
+    from puncture_rt.config.loading import load_rig, load_run, resolve_on_rig
     from puncture_rt.config.rig import with_sensor_headroom
     from puncture_rt.service.realtime import run
 
@@ -159,9 +158,10 @@ def _loop_lateness(args: argparse.Namespace) -> dict[str, Any]:
     counts = [int(c) for c in args.subscriber_counts.split(",")]
     rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = resolve(repo / "configs" / "paper-cosine.toml", overrides=_OPEN_LIMITS)
-        # wide sensor ranges, so that a host stall cannot end the run
-        cfg = dataclasses.replace(cfg, rig=with_sensor_headroom(cfg.rig), rig_source="sim rig with sensor headroom")
+        # wide sensor ranges, so that a host stall cannot end the run (the opened limits are checked on them)
+        run_file = repo / "configs" / "paper-cosine.toml"
+        cfg = resolve_on_rig(run_file, with_sensor_headroom(load_rig(load_run(run_file).rig_path(run_file))),
+                             rig_source="sim rig with sensor headroom", overrides=_OPEN_LIMITS)
         rig_name = cfg.rig.name
         for rep in range(args.repeat):
             for n in counts:

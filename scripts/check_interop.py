@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Decode a recording with the ecosystem's own tools and count disagreements with our reader.
 
-    .venv/bin/python scripts/check_interop.py [FILE.mcap]
+    .venv/bin/python scripts/check_interop.py [FILE.mcap] [--duration S]
 
 Without FILE, records the paper's cosine run (6 s, ARETDIC_I, so it does not fault) to a
 temporary file first. Prints JSON: for mcap-ros2-support, rosbags and the Foxglove
@@ -13,6 +13,7 @@ ones tests/test_interop.py runs (imported from there, not copied).
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 import tempfile
@@ -29,9 +30,17 @@ from puncture_rt.recording.reader import read_recording  # noqa: E402
 
 
 def main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
+    ap.add_argument("file", nargs="?", type=Path, default=None,
+                    help="recording to check (default: record the paper's cosine run first)")
+    ap.add_argument("--duration", type=float, default=None,
+                    help="length of the run recorded without FILE, s (default: the scenario's, 6 s)")
+    args = ap.parse_args(argv)
     tmp = None
-    if argv:
-        path = Path(argv[0])
+    if args.file is not None:
+        path = args.file
+        if not path.is_file():
+            ap.error(f"{path}: no such file")  # exit 2, one line, like the CLI
     else:
         from puncture_rt.config.controller import ControllerName
         from puncture_rt.config.loading import resolve
@@ -39,7 +48,7 @@ def main(argv: list[str]) -> int:
 
         tmp = tempfile.TemporaryDirectory()
         path = Path(tmp.name) / "cosine.mcap"
-        simulate(resolve(None), controller=ControllerName.ARETDIC_I, out_path=path)
+        simulate(resolve(None), controller=ControllerName.ARETDIC_I, out_path=path, duration_s=args.duration)
     rec = read_recording(path)
     out: dict[str, object] = {"file": str(path), "samples": len(rec.samples), "events": len(rec.events)}
     decoders = {"mcap-ros2-support": lambda: decode_mcap_ros2(path), "rosbags": lambda: decode_rosbags(path)}

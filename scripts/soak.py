@@ -13,7 +13,6 @@ memory growth and drops with the limits given on the command line.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import sys
@@ -27,7 +26,7 @@ import numpy as np
 
 from puncture_rt.config.run import SUPERVISOR_OFF_OVERRIDES
 from puncture_rt.config.controller import ControllerName
-from puncture_rt.config.loading import resolve
+from puncture_rt.config.loading import load_rig, load_run, resolve_on_rig
 from puncture_rt.config.rig import with_sensor_headroom
 from puncture_rt.service.realtime import run
 from puncture_rt.recording.reader import read_recording
@@ -83,9 +82,11 @@ def main() -> int:
 
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "soak.mcap"
-        cfg = resolve(REPO / "configs" / "paper-cosine.toml",
-                      overrides=[*_OPEN, f"telemetry.enabled={'false' if args.no_telemetry else 'true'}"])
-        cfg = dataclasses.replace(cfg, rig=with_sensor_headroom(cfg.rig), rig_source="sim rig with sensor headroom")
+        # the opened limits are checked on the widened sensors (the sim rig's own range is ±2000 µN)
+        run_file = REPO / "configs" / "paper-cosine.toml"
+        cfg = resolve_on_rig(run_file, with_sensor_headroom(load_rig(load_run(run_file).rig_path(run_file))),
+                             rig_source="sim rig with sensor headroom",
+                             overrides=[*_OPEN, f"telemetry.enabled={'false' if args.no_telemetry else 'true'}"])
         watcher = threading.Thread(target=watch, daemon=True)
         watcher.start()
         soak_s = args.minutes * 60.0

@@ -11,7 +11,8 @@ import pytest
 
 from puncture_rt.core.sample import FIELD_NAMES, SAMPLE_DTYPE
 from puncture_rt.recording.writer import McapRecorder
-from puncture_rt.replay.export import export_csv
+from puncture_rt.core.lifecycle import state_name
+from puncture_rt.replay.export import column_header, export_csv
 from puncture_rt.replay.info import info, seq_gaps
 
 PHASES = ["approach", "track"]
@@ -73,16 +74,22 @@ def test_seq_gaps_none() -> None:
 
 def test_export_csv(tmp_path: Path) -> None:
     s = make(3000)
+    s["state"][:100], s["state"][100:2900], s["state"][2900:] = 1, 2, 4  # armed, running, finished
     p = record(tmp_path / "e.mcap", s)
     out_csv = tmp_path / "e.csv"
     res = export_csv(p, out_csv)
     assert res["rows"] == 3000
     with open(out_csv, newline="") as f:
         rows = list(csv.reader(f))
-    assert rows[0] == [*FIELD_NAMES, "phase_name"]
+    names = [n for n in FIELD_NAMES if n != "pad"]  # the layout padding is not the user's business
+    assert rows[0] == [column_header(n) for n in names] + ["phase_name"]
+    assert rows[0][:4] == ["seq", "t_ns [ns]", "lateness_ns [ns]", "t_s [s]"]
+    assert {"f_un [µN]", "x_um [µm]", "u_v [V]", "k_hat [µm/s²]", "state"} <= set(rows[0]) and "pad" not in rows[0]
     assert len(rows) == 3001
     assert rows[1][-1] == "approach" and rows[-1][-1] == "track"
-    assert float(rows[1234][FIELD_NAMES.index("f_un")]) == s["f_un"][1233]
+    assert float(rows[1234][names.index("f_un")]) == s["f_un"][1233]
+    states = {r[names.index("state")] for r in rows[1:]}
+    assert states == {"armed", "running", "finished"} == {state_name(int(v)) for v in np.unique(s["state"])}
     json.dumps(res)
 
 

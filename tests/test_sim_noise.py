@@ -219,7 +219,9 @@ def test_run_samples_replay_bit_identically(tmp_path: Path, tolerant_rig: Path,
     monkeypatch.setattr(SimDaq, "refill", counting)
     monkeypatch.setattr(SimDaq, "idle", roomy)
     out = tmp_path / "run.mcap"
-    cfg = resolve("configs/paper-cosine.toml", rig_path=tolerant_rig, overrides=QUIET)
+    # catch_up: every tick of the second runs (with skip, a loaded host skips most of them, and
+    # then no noise block runs out: nothing to test)
+    cfg = resolve("configs/paper-cosine.toml", rig_path=tolerant_rig, overrides=[*QUIET, "loop.overrun=catch_up"])
     s = run(cfg, controller=ControllerName("artdic"), duration_s=1.0, out_path=out, rt=False)
     assert s.final_state == "finished", s.fault
     assert s["timing"]["idle_calls"] > 0

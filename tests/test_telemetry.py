@@ -12,6 +12,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -26,7 +27,7 @@ from puncture_rt.core.sample import FIELD_NAMES, FIELDS, SAMPLE_DTYPE
 from puncture_rt.telemetry.commands import CommandListener, RemoteCommand, parse_command, send_command
 from puncture_rt.telemetry.keys import RigKeys, split_key
 from puncture_rt.telemetry.payloads import decode_samples, encode_json, encode_samples
-from puncture_rt.telemetry.publisher import TelemetryPublisher
+from puncture_rt.telemetry.publisher import MAX_BATCH_RECORDS, TelemetryPublisher
 from puncture_rt.telemetry.replay_publish import _STEP_S, publish_records, replay_publish
 from puncture_rt.telemetry.session import (
     check_command_config,
@@ -111,7 +112,7 @@ def test_session_config_errors_name_the_file(tmp_path: Path) -> None:
 
 
 # ------------------------------------------------------------------------------ streaming
-def test_every_seq_of_20000_samples_arrives(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
+def test_every_seq_of_20000_samples_arrives_or_is_counted_lost(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
     rig, remote = pair
     recs = _records(20_000)
     with TelemetryPublisher(rig, "bench-1", batch_ms=10.0) as pub, \
@@ -125,16 +126,22 @@ def test_every_seq_of_20000_samples_arrives(pair: tuple[zenoh.Session, zenoh.Ses
             if lag > 0:
                 time.sleep(lag)
         pub.flush()
-        ok = sub.wait_for(lambda s: s.samples_received >= len(recs), HANG_S)
+        # the last batch arrived (or its loss was counted): every seq is accounted for
+        ok = sub.wait_for(lambda s: s.snapshot()["next_seq"] == len(recs), HANG_S)
         assert ok, (sub.snapshot(), pub.stats)
         got = sub.records()
         sizes = [b.count for b in sub.batches()]
-    assert sub.gaps == []
-    assert got.tobytes() == recs.tobytes()
-    # ~10 ms batches at 10 kHz: about 100 records each. A producer that lags on a loaded
-    # host catches up faster than 10 kHz, so a 10 ms batch may hold more: the bound only
-    # says "batched by time" (not one put per call, not one giant batch)
-    assert 50 <= float(np.median(sizes)) <= 1000, sizes[:20]
+        snap = sub.snapshot()
+    # Every put is CongestionControl.DROP (the I/O process must never block): on a quiet host
+    # nothing is lost; a loaded one may drop a batch, and then the subscriber must say so
+    # exactly. What arrives is what was sent, bit for bit, in order.
+    assert snap["samples"] + snap["lost"] == len(recs) and snap["lost"] == sum(g.lost for g in sub.gaps)
+    assert got.tobytes() == recs[np.isin(recs["seq"], got["seq"])].tobytes()
+    assert snap["samples"] > 0
+    # ~10 ms batches at 10 kHz: about 100 records each. A producer that lags on a loaded host
+    # catches up faster than 10 kHz, so a 10 ms batch may hold more, up to the cap: the bound
+    # only says "batched by time" (not one put per call, not one giant batch)
+    assert 50 <= float(np.median(sizes)) <= MAX_BATCH_RECORDS, sizes[:20]
 
 
 def test_gap_is_reported(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
@@ -719,11 +726,26 @@ def test_monitor_json_and_view(pair: tuple[zenoh.Session, zenoh.Session]) -> Non
                                                      "detail": {"to": "running"}}], speed=1.0)
                 done.set()
 
-            th = threading.Thread(target=feed)
+            def lines_now() -> list[dict[str, Any]]:
+                return [json.loads(x) for x in out.getvalue().split("\n")[:-1]]  # whole lines only
+
+            def all_seen() -> bool:
+                got = lines_now()
+                return (sum(x["count"] for x in got if x["type"] == "samples") >= 500
+                        and {"status", "event"} <= {x["type"] for x in got})
+
+            stop = threading.Event()
+
+            def feed_then_stop() -> None:
+                feed()
+                wait_until(all_seen)  # not a fixed duration: a loaded host delivers late, not never
+                stop.set()
+
+            th = threading.Thread(target=feed_then_stop)
             th.start()
-            snap = run_monitor("mon", session=remote, json_output=True, duration_s=0.9, out=out)
+            snap = run_monitor("mon", session=remote, json_output=True, duration_s=3 * HANG_S, out=out, stop=stop)
             th.join()
-        lines = [json.loads(x) for x in out.getvalue().splitlines()]
+        lines = lines_now()
         console = Console(width=100, record=True, file=io.StringIO())
         console.print(render(view, rig=None))
         text = console.export_text()

@@ -44,7 +44,7 @@ def test_replay_publish_cli_reaches_a_subscriber(tmp_path: Path) -> None:
             proc = subprocess.run(
                 [sys.executable, "-m", "puncture_rt.cli.main", "replay", "publish", str(rec), "--speed", "20",
                  "--zenoh-config", str(_zenoh_file(tmp_path, "pub.json5", connect=port)), "--json"],
-                capture_output=True, text=True, timeout=60)
+                capture_output=True, text=True, timeout=5 * HANG_S)  # a loaded host starts it slowly
             assert proc.returncode == 0, proc.stderr
             n = len(res.samples)
             assert sub.wait_for(lambda s: s.samples_received >= n, timeout=HANG_S), sub.snapshot()

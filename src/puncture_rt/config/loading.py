@@ -137,3 +137,31 @@ def resolve(
         run_source=EMBEDDED if run_path is None else str(run_path),
         rig_source=EMBEDDED if chosen is None else str(chosen),
     )
+
+
+def resolve_on_rig(
+    run_path: str | Path,
+    rig: RigConfig,
+    *,
+    rig_source: str,
+    overrides: list[str] | None = None,
+) -> LoadedConfig:
+    """Load a run file onto a rig built in code (e.g. :func:`~puncture_rt.config.rig.with_sensor_headroom`).
+
+    The run's limits are checked against *this* rig, as :func:`resolve` checks them against
+    the rig file: widened supervisor limits need the widened sensors they are checked on.
+
+    Parameters
+    ----------
+    run_path
+        The run file.
+    rig
+        The rig to run on.
+    rig_source
+        How to name the rig in metadata and messages (it has no file).
+    overrides
+        ``key.path=value`` overrides of the run file.
+    """
+    run = load_run(run_path, overrides=overrides)
+    check_run_on_rig(run, rig, run_source=str(run_path))
+    return LoadedConfig(run=run, rig=rig, run_source=str(run_path), rig_source=rig_source)

@@ -42,6 +42,15 @@ FIELDS: Final[tuple[tuple[str, str, str, str], ...]] = (
 
 SAMPLE_DTYPE: Final[np.dtype] = np.dtype([(n, t) for n, t, _, _ in FIELDS])
 FIELD_NAMES: Final[tuple[str, ...]] = tuple(n for n, _, _, _ in FIELDS)
+#: The unit of each field, as a user reads it ("" for counts, indices and dimensionless values):
+#: the column headers of ``replay export`` and the axis labels of plots.
+FIELD_UNITS: Final[dict[str, str]] = {
+    "seq": "", "t_ns": "ns", "lateness_ns": "ns", "t_s": "s", "x_um": "µm", "f_un": "µN", "x_ref_um": "µm",
+    "f_ref_un": "µN", "u_v": "V", "u_raw_v": "V", "s": "", "sigma": "", "k_hat": "µm/s²", "h_hat": "µm/s²",
+    "xi": "µm/s²", "k_f": "", "phase": "", "state": "", "flags": "", "pad": "",
+}
+#: Fields a user never needs to see (layout padding): left out of exports and views.
+HIDDEN_FIELDS: Final[frozenset[str]] = frozenset({"pad"})
 
 FLAG_X_VALID: Final = 1
 FLAG_F_VALID: Final = 2
@@ -58,3 +67,7 @@ SCHEMA_VERSION: Final = 2
 LEGACY_NAMES: Final[dict[str, str]] = {
     "f_uN": "f_un", "f_ref_uN": "f_ref_un", "u_V": "u_v", "u_raw_V": "u_raw_v", "H_hat": "h_hat", "Xi": "xi",
 }
+
+
+if set(FIELD_UNITS) != set(FIELD_NAMES):  # fail at import if a field is added without its unit
+    raise AssertionError("FIELD_UNITS must name every sample field")

@@ -182,8 +182,9 @@ def run_monitor(
     trace_samples: int = 2000,
     session: zenoh.Session | None = None,
     out: TextIO | None = None,
+    stop: threading.Event | None = None,
 ) -> dict[str, Any]:
-    """Watch a rig until ``duration_s`` passes or Ctrl-C.
+    """Watch a rig until ``duration_s`` passes, ``stop`` is set or Ctrl-C.
 
     Parameters
     ----------
@@ -206,6 +207,8 @@ def run_monitor(
         Use this open session instead of opening one.
     out
         Where JSON lines go (default stdout).
+    stop
+        Ends the monitor when set (from another thread), as Ctrl-C does.
 
     Returns
     -------
@@ -226,15 +229,17 @@ def run_monitor(
     closed = threading.Event()
     callback = _json_printer(stream, lock, full_samples, closed) if json_output else None
     deadline = None if duration_s is None else time.monotonic() + duration_s
+    stop = stop if stop is not None else threading.Event()
     try:
         with TelemetrySubscriber(sess, rig, keep_samples=0 if json_output else trace_samples,
                                  on_message=callback) as sub:
             try:
                 if json_output:
                     while (deadline is None or time.monotonic() < deadline) and not closed.is_set():
-                        time.sleep(0.05)
+                        if stop.wait(0.05):
+                            break
                 else:
-                    _live(sub, rig, deadline, refresh_hz)
+                    _live(sub, rig, deadline, refresh_hz, stop)
             except KeyboardInterrupt:
                 pass  # Ctrl-C ends the monitor normally
             snap = sub.snapshot()
@@ -246,13 +251,13 @@ def run_monitor(
             sess.close()
 
 
-def _live(sub: TelemetrySubscriber, rig: str | None, deadline: float | None, refresh_hz: float) -> None:
+def _live(sub: TelemetrySubscriber, rig: str | None, deadline: float | None, refresh_hz: float,
+          stop: threading.Event) -> None:
     from rich.console import Console
     from rich.live import Live
 
     console = Console()
     period = 1.0 / refresh_hz
     with Live(render(sub, rig=rig), console=console, refresh_per_second=refresh_hz, transient=False) as live:
-        while deadline is None or time.monotonic() < deadline:
-            time.sleep(period)
+        while (deadline is None or time.monotonic() < deadline) and not stop.wait(period):
             live.update(render(sub, rig=rig, width=max(20, console.width - 32)))

@@ -1,0 +1,94 @@
+"""Every script under ``scripts/`` runs: each with its smallest arguments, as a user would start it.
+
+A smoke test, not a benchmark: no figure is checked (the scripts' figures are only meaningful
+on a quiet host), only that the script exits 0 and prints the JSON it promises. A new script
+must be added to :data:`SMOKE` (a test checks that every script is listed). Scripts that take
+longer than a few seconds even with their smallest arguments (a real-time run, subprocesses,
+a process pool) carry ``slow``; none is skipped.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from _hang import HANG_S
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPTS = ROOT / "scripts"
+
+
+@dataclass(frozen=True)
+class Smoke:
+    """How to start one script small: its arguments (``{tmp}`` is a scratch directory)."""
+
+    args: tuple[str, ...]
+    #: stdout is one JSON document
+    prints_json: bool = True
+    #: takes more than a few seconds even so (why, in ``why_slow``)
+    why_slow: str = ""
+
+
+SMOKE: dict[str, Smoke] = {
+    "bench_controllers.py": Smoke(("--rounds", "2", "--batch", "10")),
+    "bench_floor.py": Smoke(("--repeat", "1"), why_slow="compiles the per-tick floor kernels"),
+    "bench_loop.py": Smoke(("--duration", "0.2", "--rates", "10000", "--paths", "compiled", "--no-rt",
+                            "--no-cyclictest", "--no-c"), why_slow="a real-time run in a child process"),
+    "bench_nidaq.py": Smoke(("--cycles", "100", "--blocks", "1")),
+    "bench_recording.py": Smoke(("--samples", "1000", "--blocks", "20", "--compressions", "none", "--repeat", "1")),
+    "bench_sim.py": Smoke(("--repeat", "1", "--paths", "compiled", "--no-startup"),
+                          why_slow="each measurement runs in a child process"),
+    "bench_telemetry.py": Smoke(("--duration", "0.2"), why_slow="starts a subscriber process"),
+    "check_interop.py": Smoke(("--duration", "0.05"), why_slow="decodes with three decoders, one in node"),
+    "crash_campaign.py": Smoke(("--only", "zenoh", "--kills", "0", "--stops", "0"),
+                               why_slow="each trial is a CLI subprocess"),
+    "perf_table.py": Smoke(("--sim-json", "{tmp}/sim.json", "--loop-json", "{tmp}/loop.json", "--no-write", "--json")),
+    "reproduce.py": Smoke(("--only", "puncture", "--seeds", "1", "--workers", "1", "--no-figures",
+                           "--docs", "{tmp}/docs"), why_slow="simulates every controller on two rigs"),
+    "soak.py": Smoke(("--minutes", "0.005", "--every", "0.1"), why_slow="a real run: loop and I/O process"),
+    "stability_map.py": Smoke(("--duration", "0.05", "--ratios", "1.0", "--gains", "1.0", "--controllers",
+                               "artdic", "--workers", "1")),
+    "stall_replay.py": Smoke(("--duration", "0.2", "--trials", "1", "--controllers", "artdic")),
+    "study_aretdic.py": Smoke(("--duration", "0.05",)),
+    "sweep_mtilde.py": Smoke(("--duration", "0.05", "--ratios", "1.0", "--controllers", "artdic")),
+    "tuned_vs_paper.py": Smoke(("--seeds", "1", "--rigs", "hal/sim.toml", "--controllers", "artdic",
+                                "--duration", "0.05")),
+}
+
+
+def test_every_script_has_a_smoke_entry() -> None:
+    assert sorted(p.name for p in SCRIPTS.glob("*.py")) == sorted(SMOKE)
+
+
+def _params() -> list[object]:
+    return [pytest.param(name, marks=[pytest.mark.slow] if s.why_slow else [], id=name.removesuffix(".py"))
+            for name, s in sorted(SMOKE.items())]
+
+
+@pytest.mark.parametrize("name", _params())
+def test_script_runs_with_its_smallest_arguments(name: str, tmp_path: Path) -> None:
+    smoke = SMOKE[name]
+    if name == "perf_table.py":  # renders saved benchmark output: the shapes test_perf_table pins
+        from test_perf_table import _loop, _sim
+
+        (tmp_path / "sim.json").write_text(json.dumps(_sim()))
+        (tmp_path / "loop.json").write_text(json.dumps(_loop()))
+    args = [a.replace("{tmp}", str(tmp_path)) for a in smoke.args]
+    proc = subprocess.run([sys.executable, str(SCRIPTS / name), *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=5 * HANG_S, env={**os.environ, "PYTHONPATH": str(ROOT / "src")})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
+    if smoke.prints_json:
+        json.loads(proc.stdout)
+
+
+def test_check_interop_help_is_help_not_a_file_name() -> None:
+    proc = subprocess.run([sys.executable, str(SCRIPTS / "check_interop.py"), "--help"], capture_output=True,
+                          text=True, timeout=HANG_S, env={**os.environ, "PYTHONPATH": str(ROOT / "src")})
+    assert proc.returncode == 0 and "usage: check_interop.py" in proc.stdout, proc.stderr[-2000:]
