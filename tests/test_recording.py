@@ -374,3 +374,21 @@ def test_wrong_dtype_rejected(tmp_path: Path) -> None:
     with pytest.raises(RecordingError, match="expected SAMPLE_DTYPE"):
         rec.write_samples(np.zeros(3, dtype=[("seq", "<u8")]), PHASES)
     rec.close()
+
+
+def test_event_sequence_numbers_are_unique_within_the_channel(tmp_path: Path) -> None:
+    """MCAP wants ``sequence`` unique per channel: events sharing a tick (a fault, its transition,
+    the phase it ended) get 0, 1, 2, ... in file order; the tick index stays in the message."""
+    from mcap.reader import make_reader
+
+    path = tmp_path / "ev.mcap"
+    ticks = [0, 0, 0, 13403, 13403, 20000]
+    with McapRecorder(path, t0_ns=0) as w:
+        w.write_samples(make_samples(100), PHASES)
+        for i, tick in enumerate(ticks):
+            w.write_event(tick * 100_000, tick, "transition", {"i": i})
+    with open(path, "rb") as f:
+        msgs = [m for _, _, m in make_reader(f).iter_messages(topics=[EVENT_TOPIC], log_time_order=False)]
+    assert [m.sequence for m in msgs] == list(range(len(ticks)))
+    assert [decode_event_cdr(m.data)[1] for m in msgs] == ticks
+    assert [e["seq"] for e in read_recording(path).events] == ticks

@@ -173,7 +173,21 @@ def test_replay_commands_read_a_version_1_file(tmp_path: Path) -> None:
     assert res.exit_code == 0, res.output
     with open(tmp_path / "old.csv", newline="") as f:
         rows = list(csv.reader(f))
-    assert rows[0][:6] == ["seq", "t_ns", "lateness_ns", "t_s", "x_um", "f_un"]
-    assert float(rows[100][FIELD_NAMES.index("f_un")]) == s["f_un"][99]
+    assert rows[0][:6] == ["seq", "t_ns [ns]", "lateness_ns [ns]", "t_s [s]", "x_um [µm]", "f_un [µN]"]
+    assert float(rows[100][rows[0].index("f_un [µN]")]) == s["f_un"][99]
     res = CliRunner().invoke(app, ["replay", "metrics", str(p)])
     assert res.exit_code == 0 and "controller aretdic  scenario cosine  rig sim" in res.output, res.output
+
+
+def test_info_text_rounds_its_figures_and_names_their_units(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from puncture_rt.cli.main import app
+
+    s = make(20_040)  # 2.0039 s: (ns * 1e-9) would print 2.0039000000000002
+    p = record(tmp_path / "r.mcap", s)
+    res = CliRunner().invoke(app, ["replay", "info", str(p)])
+    assert res.exit_code == 0, res.output
+    lines = {ln.split()[0]: ln.split(None, 1)[1].strip() for ln in res.output.splitlines() if len(ln.split()) > 1}
+    assert lines["duration_s"] == "2.0039 s" and lines["rate_hz"] == "10000 Hz"
+    assert info(p)["duration_s"] == 2.0039  # the JSON: the exact decimal of the ns count

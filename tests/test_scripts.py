@@ -33,6 +33,8 @@ class Smoke:
     prints_json: bool = True
     #: takes more than a few seconds even so (why, in ``why_slow``)
     why_slow: str = ""
+    #: only ``--help`` runs here, for this stated reason (the script cannot be made small)
+    help_only: str = ""
 
 
 SMOKE: dict[str, Smoke] = {
@@ -48,6 +50,9 @@ SMOKE: dict[str, Smoke] = {
     "check_interop.py": Smoke(("--duration", "0.05"), why_slow="decodes with three decoders, one in node"),
     "crash_campaign.py": Smoke(("--only", "zenoh", "--kills", "0", "--stops", "0"),
                                why_slow="each trial is a CLI subprocess"),
+    "first_result.py": Smoke((), prints_json=False,
+                             help_only="clones the repository and installs a fresh venv from the registry "
+                                       "(minutes, network): its smallest run is the whole first-user path"),
     "perf_table.py": Smoke(("--sim-json", "{tmp}/sim.json", "--loop-json", "{tmp}/loop.json", "--no-write", "--json")),
     "reproduce.py": Smoke(("--only", "puncture", "--seeds", "1", "--workers", "1", "--no-figures",
                            "--docs", "{tmp}/docs"), why_slow="simulates every controller on two rigs"),
@@ -79,12 +84,14 @@ def test_script_runs_with_its_smallest_arguments(name: str, tmp_path: Path) -> N
 
         (tmp_path / "sim.json").write_text(json.dumps(_sim()))
         (tmp_path / "loop.json").write_text(json.dumps(_loop()))
-    args = [a.replace("{tmp}", str(tmp_path)) for a in smoke.args]
+    args = ["--help"] if smoke.help_only else [a.replace("{tmp}", str(tmp_path)) for a in smoke.args]
     proc = subprocess.run([sys.executable, str(SCRIPTS / name), *args], cwd=ROOT, capture_output=True, text=True,
                           timeout=5 * HANG_S, env={**os.environ, "PYTHONPATH": str(ROOT / "src")})
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
-    if smoke.prints_json:
+    if smoke.help_only:
+        assert proc.stdout.startswith("usage:"), proc.stdout[:500]
+    elif smoke.prints_json:
         json.loads(proc.stdout)
 
 

@@ -38,6 +38,15 @@ def _reading(file: Path, what: str = "reading") -> Iterator[Callable[[int, int],
         yield update
 
 
+def _figure(key: str, value: Any) -> str:
+    """A figure of ``replay info`` as a user reads it: rounded, with its unit (the JSON keeps full precision)."""
+    if key == "duration_s" and isinstance(value, float):
+        return f"{value:.4f} s"  # 0.1 ms: a tick at 10 kHz
+    if key == "rate_hz" and isinstance(value, float):
+        return f"{value:.6g} Hz"
+    return str(value)
+
+
 @contextmanager
 def _none() -> Iterator[None]:
     yield None
@@ -58,7 +67,7 @@ def info_cmd(file: FileArg, json_out: JsonOpt = False) -> None:
         for key in ("path", "duration_s", "samples", "rate_hz", "first_seq", "last_seq", "missing_total",
                     "schema_version"):
             if key in res:
-                out_console.print(f"{key:14s} {res[key]}")
+                out_console.print(f"{key:14s} {_figure(key, res[key])}", highlight=False)
         gaps = res.get("gaps") or []
         out_console.print(f"{'gaps':14s} {len(gaps)}" + (f"  first: {gaps[:5]}" if gaps else ""))
         for k, v in (res.get("config") or {}).items():
@@ -91,19 +100,28 @@ def metrics_cmd(file: FileArg, json_out: JsonOpt = False) -> None:
 @app.command("plot")
 def plot_cmd(
     file: FileArg,
-    out: Annotated[Path, typer.Option("--out", "-o", help="PNG file to write.")],
+    out: Annotated[Path | None, typer.Option("--out", "-o",
+                                             help="PNG file to write (default: the recording's name, .png).")] = None,
     title: Annotated[str | None, typer.Option("--title", help="Figure title.")] = None,
     force: ForceOpt = False,
+    json_out: JsonOpt = False,
 ) -> None:
-    """Force and reference, force error, position and its error, and the command u (like the paper's Figs. 5 and 7)."""
-    from puncture_rt.replay.plot import plot
+    """Force and reference, force error, position and its error, and the command u (like the paper's Figs. 5 and 7).
+
+    Phase starts, the chorion giving way and faults are marked.
+    """
+    from puncture_rt.replay.plot import default_out, plot
 
     with handled():
+        out = default_out(file) if out is None else out
         check_output(out, option="--out", force=force, inputs=[file], create=True)
         with _reading(file) as bar:
             res = plot(file, out, title=title, progress=bar)
         _warn(res)
-        out_console.print(f"wrote {out}")
+        if json_out:
+            print_json(res)
+        else:
+            out_console.print(f"wrote {out}")
 
 
 @app.command("export")

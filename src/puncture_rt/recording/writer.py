@@ -284,7 +284,8 @@ class McapRecorder:
         t_ns
             Event time, ns since run start (``log_time = t0_ns + t_ns``).
         seq
-            Tick index at the event.
+            Tick index at the event (in the message; the MCAP ``sequence`` is the event's
+            number in the file, unique within the channel).
         kind
             Event kind, e.g. ``"transition"``, ``"fault"``, ``"overrun"``.
         detail
@@ -298,7 +299,10 @@ class McapRecorder:
         data = encode_event_cdr(int(t_ns), int(seq), str(kind), detail_json)
         log_time = self.t0_ns + int(t_ns)
         builder = RecordBuilder()
-        Message(channel_id=2, log_time=log_time, publish_time=log_time, sequence=int(seq) & 0xFFFFFFFF,
+        # The MCAP sequence is the event's number in this file (0, 1, 2, ...): unique within the
+        # channel, as the spec wants. The tick index ``seq`` is in the message (several events can
+        # share a tick: a fault, its transition, the phase that ended with it).
+        Message(channel_id=2, log_time=log_time, publish_time=log_time, sequence=self._counts[2] & 0xFFFFFFFF,
                 data=data).write(builder)
         self._chunk.add_event(log_time, builder.end())
         self._counts[2] += 1

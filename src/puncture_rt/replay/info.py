@@ -96,7 +96,8 @@ def info(path: str | Path, *, progress: Callable[[int, int], None] | None = None
     return {
         "path": str(path),
         "samples": n,
-        "duration_s": float((t_ns[-1] - t_ns[0]) * 1e-9) if n > 1 else 0.0,
+        # integer ns divided once: 2.0039, not 2.0039000000000002 (ns * 1e-9 rounds twice)
+        "duration_s": int(t_ns[-1] - t_ns[0]) / 1e9 if n > 1 else 0.0,
         "rate_hz": (1e9 / step) if step else None,
         "first_seq": int(s["seq"][0]) if n else None,
         "last_seq": int(s["seq"][-1]) if n else None,

@@ -2,7 +2,11 @@
 
 Five stacked panels sharing the time axis: force and its reference (µN), force error
 (µN), position and its reference (µm), position error (µm), and the piezo command u (V,
-with the controller's output before limits dashed); phases are shaded and named.
+with the controller's output before limits dashed); phases are shaded and named, the armed
+period (before the run starts) is shaded apart, and the recorded events are marked:
+each phase start (thin line), a phase ended by a force drop (the chorion giving way,
+orange) and a fault (red, with its check). The error panels are scaled to the running
+samples: the stop ramp after a fault would otherwise flatten the tracking error.
 matplotlib is imported only here (the ``plot`` extra).
 """
 
@@ -15,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from puncture_rt.core.errors import PunctureError, RecordingError
+from puncture_rt.core.lifecycle import State
 from puncture_rt.recording.reader import read_recording
 
 
@@ -48,7 +53,48 @@ def _phase_spans(phase: np.ndarray, t: np.ndarray) -> list[tuple[int, float, flo
     return [(int(phase[a]), float(t[a]), float(t[b - 1])) for a, b in zip(starts.tolist(), ends.tolist())]
 
 
-def plot(path: str | Path, out: str | Path, *, title: str | None = None, dpi: int = 120,
+def default_out(path: str | Path) -> Path:
+    """The PNG a plot of ``path`` goes to when none is named: beside it, ``run.mcap`` → ``run.png``."""
+    return Path(path).with_suffix(".png")
+
+
+def _limits(values: np.ndarray, keep: np.ndarray) -> tuple[float, float] | None:
+    """y limits (10 % margin) over the finite ``values`` where ``keep``; None when there are none."""
+    v = values[keep & np.isfinite(values)]
+    if not v.size:
+        return None
+    lo, hi = float(v.min()), float(v.max())
+    pad = 0.1 * (hi - lo) or 1.0
+    return lo - pad, hi + pad
+
+
+def _mark_events(axes: Any, events: list[dict[str, Any]]) -> dict[str, int]:
+    """Vertical lines at the recorded phase starts, give-ways and faults; returns how many of each."""
+    counts = {"phase_starts": 0, "give_ways": 0, "faults": 0}
+    top = axes[0]
+    for ev in events:
+        kind, t_s = ev.get("kind"), float(ev.get("t_ns", 0)) / 1e9
+        detail = ev.get("detail") or {}
+        if kind == "phase" and int(detail.get("index", 0)) > 0:
+            counts["phase_starts"] += 1
+            for ax in axes:
+                ax.axvline(t_s, color="0.35", lw=0.6, ls=":")
+        elif kind == "phase_end" and detail.get("reason") == "force_drop":
+            counts["give_ways"] += 1
+            for ax in axes:
+                ax.axvline(t_s, color="C1", lw=1.0)
+            top.annotate("chorion gives way", (t_s, 0.9), xycoords=top.get_xaxis_transform(), xytext=(3, 0),
+                         textcoords="offset points", fontsize="small", color="C1")
+        elif kind == "fault":
+            counts["faults"] += 1
+            for ax in axes:
+                ax.axvline(t_s, color="red", lw=1.2)
+            top.annotate(f"fault: {detail.get('check', '?')}", (t_s, 0.78), xycoords=top.get_xaxis_transform(),
+                         xytext=(3, 0), textcoords="offset points", fontsize="small", color="red")
+    return counts
+
+
+def plot(path: str | Path, out: str | Path | None = None, *, title: str | None = None, dpi: int = 120,
          progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """Plot force/position tracking of a recording to a PNG file.
 
@@ -57,7 +103,7 @@ def plot(path: str | Path, out: str | Path, *, title: str | None = None, dpi: in
     path
         The ``.mcap`` recording.
     out
-        The PNG file to write.
+        The PNG file to write (default: :func:`default_out`, beside the recording).
     title
         Figure title (default: controller and file name).
     dpi
@@ -68,7 +114,8 @@ def plot(path: str | Path, out: str | Path, *, title: str | None = None, dpi: in
     Returns
     -------
     dict
-        JSON-ready: ``{"path", "out", "samples", "truncated", "warning"}``.
+        JSON-ready: ``{"path", "out", "samples", "marks", "truncated", "warning"}``; ``marks``
+        counts the events marked (``phase_starts``, ``give_ways``, ``faults``).
 
     Raises
     ------
@@ -78,34 +125,49 @@ def plot(path: str | Path, out: str | Path, *, title: str | None = None, dpi: in
         The recording cannot be read.
     """
     plt = _pyplot()
+    out = default_out(path) if out is None else out
     rec = read_recording(path, progress=progress)
     s = rec.samples
     t = s["t_s"]
+    running = s["state"] == State.RUNNING
     fig, axes = plt.subplots(5, 1, sharex=True, figsize=(9.0, 11.0), constrained_layout=True)
     try:
         ax_f, ax_ef, ax_x, ax_ex, ax_u = axes
         ax_f.plot(t, s["f_ref_un"], "k--", lw=1.0, label="$f_d$ (reference)")
         ax_f.plot(t, s["f_un"], "C0", lw=0.8, label="$f$ (measured)")
         ax_f.set_ylabel("force (µN)")
-        ax_ef.plot(t, s["f_un"] - s["f_ref_un"], "C3", lw=0.8)
+        e_f = s["f_un"] - s["f_ref_un"]
+        ax_ef.plot(t, e_f, "C3", lw=0.8)
         ax_ef.set_ylabel("$e_f$ (µN)")
         ax_x.plot(t, s["x_ref_um"], "k--", lw=1.0, label="$x_d$ (reference)")
         ax_x.plot(t, s["x_um"], "C2", lw=0.8, label="$x$ (measured)")
         ax_x.set_ylabel("position (µm)")
-        ax_ex.plot(t, s["x_um"] - s["x_ref_um"], "C1", lw=0.8)
+        e_p = s["x_um"] - s["x_ref_um"]
+        ax_ex.plot(t, e_p, "C1", lw=0.8)
         ax_ex.set_ylabel("$e_p$ (µm)")
+        for ax, err in ((ax_ef, e_f), (ax_ex, e_p)):  # the tracking error, not the stop ramp's
+            lim = _limits(err, running)
+            if lim is not None:
+                ax.set_ylim(*lim)
         ax_u.plot(t, s["u_raw_v"], color="C4", ls="--", lw=0.6, label="controller output (before limits)")
         ax_u.plot(t, s["u_v"], "C4", lw=0.8, label="$u$ (written)")
-        u_fin = s["u_v"][np.isfinite(s["u_v"])]
-        if u_fin.size:  # scale to what was written; an unlimited output would flatten it
-            lo, hi = float(u_fin.min()), float(u_fin.max())
-            pad = 0.1 * (hi - lo) or 1.0
-            ax_u.set_ylim(lo - pad, hi + pad)
+        u_lim = _limits(s["u_v"], np.ones(len(s), bool))
+        if u_lim is not None:  # scale to what was written; an unlimited output would flatten it
+            ax_u.set_ylim(*u_lim)
         ax_u.set_ylabel("$u$ (V)")
         ax_u.set_xlabel("time (s)")
         for ax in (ax_f, ax_x, ax_u):
             ax.legend(loc="upper left", fontsize="small")
-        for k, (idx, t0, t1) in enumerate(_phase_spans(s["phase"], t)):
+        armed = np.flatnonzero(s["state"] == State.ARMED)
+        if armed.size:  # the armed wait is not the first phase, whatever its phase index says
+            t_a0, t_a1 = float(t[armed[0]]), float(t[armed[-1]])
+            for ax in axes:
+                ax.axvspan(t_a0, t_a1, color="0.6", alpha=0.15, lw=0)
+            ax_f.text((t_a0 + t_a1) / 2, 1.01, "armed", transform=ax_f.get_xaxis_transform(),
+                      ha="center", va="bottom", fontsize="small", color="0.3")
+        tracked = s["state"] != State.ARMED
+        spans = _phase_spans(s["phase"][tracked], t[tracked]) if tracked.any() else []
+        for k, (idx, t0, t1) in enumerate(spans):
             name = rec.phase_names[idx] if idx < len(rec.phase_names) else f"phase{idx}"
             for ax in axes:
                 ax.axvspan(t0, t1, color=f"C{idx % 10}", alpha=0.08 if k % 2 else 0.14, lw=0)
@@ -118,6 +180,7 @@ def plot(path: str | Path, out: str | Path, *, title: str | None = None, dpi: in
                 ax.axvspan(t_stop, float(t[-1]), facecolor="none", edgecolor="0.5", hatch="//", lw=0)
             ax_f.text(t_stop, 0.98, " stop ramp", transform=ax_f.get_xaxis_transform(), ha="left", va="top",
                       fontsize="small", color="0.3")
+        marks = _mark_events(axes, rec.events)
         for ax in axes:
             ax.grid(True, lw=0.3)
         controller = rec.metadata.get("run", {}).get("config", {})
@@ -132,5 +195,5 @@ def plot(path: str | Path, out: str | Path, *, title: str | None = None, dpi: in
             raise RecordingError(path=out, reason=f"cannot write plot: {exc.strerror or exc}") from exc
     finally:
         plt.close(fig)
-    return {"path": str(path), "out": str(out), "samples": int(len(s)),
+    return {"path": str(path), "out": str(out), "samples": int(len(s)), "marks": marks,
             "truncated": rec.truncated, "warning": rec.warning}
