@@ -294,13 +294,17 @@ def test_messages_equal_the_per_message_serializer(tmp_path: Path, block: int) -
     rec = McapRecorder(p, t0_ns=T0_NS, chunk_size=8 * 1024)
     want: list[tuple[int, int, int, bytes]] = []
     cdr = encode_cdr(s, PHASES)
+    n_events = 0
     for k, a in enumerate(range(0, len(s), block)):
         rec.write_samples(s[a:a + block], PHASES)
         want += [(1, T0_NS + int(s["t_ns"][i]), int(s["seq"][i]), cdr[i]) for i in range(a, min(a + block, len(s)))]
         if k % 5 == 2:  # an event between two blocks, at the time of the block's last sample
             t, q = int(s["t_ns"][want[-1][2]]), want[-1][2]
             rec.write_event(t, q, "overrun", {"k": k})
-            want.append((2, T0_NS + t, q, encode_event_cdr(t, q, "overrun", json.dumps({"k": k}, separators=(",", ":")))))
+            # the event's MCAP sequence is its number in the file; the tick q is in the message
+            want.append((2, T0_NS + t, n_events,
+                         encode_event_cdr(t, q, "overrun", json.dumps({"k": k}, separators=(",", ":")))))
+            n_events += 1
     rec.close()
     assert _file_order(p) == want
     with open(p, "rb") as f:

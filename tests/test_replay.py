@@ -191,3 +191,83 @@ def test_info_text_rounds_its_figures_and_names_their_units(tmp_path: Path) -> N
     lines = {ln.split()[0]: ln.split(None, 1)[1].strip() for ln in res.output.splitlines() if len(ln.split()) > 1}
     assert lines["duration_s"] == "2.0039 s" and lines["rate_hz"] == "10000 Hz"
     assert info(p)["duration_s"] == 2.0039  # the JSON: the exact decimal of the ns count
+
+
+def test_plot_marks_events_and_scales_errors_to_the_running_samples(tmp_path: Path,
+                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    """Phase starts, the chorion's give-way and a fault are marked; the error panels span the
+    running samples' error (±1 µN here), not the 600 µN of the stop ramp; the armed wait is its own span."""
+    pytest.importorskip("matplotlib")
+    import matplotlib.pyplot as plt
+
+    from puncture_rt.replay import plot as plot_mod
+
+    s = make(5000)
+    s["state"][:500], s["state"][500:4000], s["state"][4000:] = 1, 2, 5  # armed, running, fault
+    s["f_un"][4000:] = s["f_ref_un"][4000:] + 600.0  # the stop ramp after the fault: a huge "error"
+    p = tmp_path / "ev.mcap"
+    rec = McapRecorder(p, t0_ns=0, chunk_size=64 * 1024)
+    rec.write_run_metadata(CONFIG, PHASES, {})
+    rec.write_event(int(s["t_ns"][500]), 500, "phase", {"index": 0, "name": PHASES[0]})
+    rec.write_event(int(s["t_ns"][2500]), 2500, "phase_end", {"index": 0, "name": PHASES[0], "reason": "force_drop"})
+    rec.write_event(int(s["t_ns"][2500]), 2500, "phase", {"index": 1, "name": PHASES[1]})
+    rec.write_event(int(s["t_ns"][4000]), 4000, "fault", {"check": "force_limit"})
+    rec.write_samples(s, PHASES)
+    rec.close({"ok": True})
+    seen: list[tuple[tuple[float, float], list[str]]] = []
+    real_close = plt.close
+
+    def spy(fig: object) -> None:
+        ax_ef = fig.axes[1]  # type: ignore[attr-defined]
+        seen.append((ax_ef.get_ylim(), [tx.get_text() for ax in fig.axes for tx in ax.texts]))  # type: ignore[attr-defined]
+        real_close(fig)
+
+    monkeypatch.setattr(plt, "close", spy)
+    res = plot_mod.plot(p)  # no out: beside the recording
+    assert res["out"] == str(tmp_path / "ev.png") and (tmp_path / "ev.png").is_file()
+    assert res["marks"] == {"phase_starts": 1, "give_ways": 1, "faults": 1}
+    (lo, hi), texts = seen[0]
+    assert -5.0 < lo < -0.5 and 0.5 < hi < 5.0, (lo, hi)  # e_f = sin(50 t) while running
+    assert {"armed", "chorion gives way", "fault: force_limit"} <= set(texts), texts
+
+
+def test_compare_puts_two_recordings_side_by_side(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from puncture_rt.cli.main import app
+    from puncture_rt.replay.compare import compare
+    from puncture_rt.replay.metrics import metrics
+
+    s = make(4000)
+    s["state"] = 2
+    worse = s.copy()
+    worse["f_un"] = worse["f_ref_un"] + 3 * np.sin(50 * worse["t_s"])  # three times the force error
+    a, b = record(tmp_path / "a.mcap", s), record(tmp_path / "b.mcap", worse)
+    res = compare(a, b)
+    assert res.a["overall"] == metrics(a)["overall"] and res.b["overall"] == metrics(b)["overall"]
+    d = res.delta()["overall"]
+    ra, rb = res.a["overall"]["force"]["rmse_uN"], res.b["overall"]["force"]["rmse_uN"]
+    assert d["force_rmse_uN"] == pytest.approx(rb - ra) and rb == pytest.approx(3 * ra)
+    assert d["position_rmse_um"] == 0.0
+    run = CliRunner().invoke(app, ["replay", "compare", str(a), str(b), "--json"])
+    assert run.exit_code == 0, run.output
+    got = json.loads(run.output)
+    assert set(got) == {"a", "b", "delta_b_minus_a", "plot"} and got["a"]["path"] == str(a)
+    text = CliRunner().invoke(app, ["replay", "compare", str(a), str(b)])
+    assert text.exit_code == 0 and "A: aretdic" in text.output and "units: force µN" in text.output
+
+
+def test_compare_plot_is_one_png_and_never_an_input(tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")
+    from typer.testing import CliRunner
+
+    from puncture_rt.cli.main import app
+
+    a, b = record(tmp_path / "a.mcap", make(2000)), record(tmp_path / "b.mcap", make(2000))
+    png = tmp_path / "ab.png"
+    r = CliRunner().invoke(app, ["replay", "compare", str(a), str(b), "--plot", str(png)])
+    assert r.exit_code == 0, r.output
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    before = b.read_bytes()
+    r = CliRunner().invoke(app, ["replay", "compare", str(a), str(b), "--plot", str(b), "--force"])
+    assert r.exit_code == 2 and b.read_bytes() == before

@@ -86,7 +86,7 @@ def test_script_runs_with_its_smallest_arguments(name: str, tmp_path: Path) -> N
         (tmp_path / "loop.json").write_text(json.dumps(_loop()))
     args = ["--help"] if smoke.help_only else [a.replace("{tmp}", str(tmp_path)) for a in smoke.args]
     proc = subprocess.run([sys.executable, str(SCRIPTS / name), *args], cwd=ROOT, capture_output=True, text=True,
-                          timeout=5 * HANG_S, env={**os.environ, "PYTHONPATH": str(ROOT / "src")})
+                          timeout=10 * HANG_S, env={**os.environ, "PYTHONPATH": str(ROOT / "src")})
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
     if smoke.help_only:

@@ -146,6 +146,34 @@ def export_cmd(
             out_console.print(f"wrote {res.get('rows', '?')} rows to {csv}")
 
 
+@app.command("compare")
+def compare_cmd(
+    file_a: Annotated[Path, typer.Argument(help="Recording A (.mcap).")],
+    file_b: Annotated[Path, typer.Argument(help="Recording B (.mcap).")],
+    plot: Annotated[Path | None, typer.Option("--plot", help="PNG: A and B on one figure.")] = None,
+    force: ForceOpt = False,
+    json_out: JsonOpt = False,
+) -> None:
+    """Two recordings' force and position RMSE and MAX per phase side by side (B − A in --json)."""
+    from puncture_rt.cli.resim_table import print_pair
+    from puncture_rt.replay.compare import compare, plot_comparison
+
+    with handled():
+        if plot is not None:
+            check_output(plot, option="--plot", force=force, inputs=[file_a, file_b], create=True)
+        res = compare(file_a, file_b)
+        for side in (res.a, res.b):
+            _warn(side)
+        if plot is not None:
+            plot_comparison(res, plot)
+        if json_out:
+            print_json({**res.to_dict(), "plot": str(plot) if plot else None})
+            return
+        print_pair(res.a, res.b, ("A", "B"))
+        if plot is not None:
+            out_console.print(f"wrote {plot}")
+
+
 @app.command("publish")
 def publish_cmd(
     file: FileArg,

@@ -59,7 +59,12 @@ def metrics(
     RecordingError
         The file cannot be read.
     """
-    rec = read_recording(path, progress=progress)
+    return recording_metrics(read_recording(path, progress=progress), path, position_window=position_window)
+
+
+def recording_metrics(rec: Recording, path: str | Path, *,
+                      position_window: dict[str, tuple[float, float]] | None = None) -> dict[str, Any]:
+    """:func:`metrics` of a recording already read (``path``: where it came from, for the result)."""
     out = summarize(running_samples(rec.samples), rec.phase_names, position_window=position_window)
     out.update(run_identity(rec))
     out["path"] = str(path)

@@ -197,3 +197,47 @@ def plot(path: str | Path, out: str | Path | None = None, *, title: str | None =
         plt.close(fig)
     return {"path": str(path), "out": str(out), "samples": int(len(s)), "marks": marks,
             "truncated": rec.truncated, "warning": rec.warning}
+
+
+def plot_overlay(runs: list[tuple[np.ndarray, str]], out: str | Path, *, title: str, dpi: int = 120) -> None:
+    """Force, force error and position of several runs on one figure (their running samples).
+
+    The first run's references are drawn dashed. Used by ``replay resimulate --plot`` and
+    ``replay compare --plot``.
+
+    Raises
+    ------
+    PlotUnavailableError
+        matplotlib is not installed.
+    RecordingError
+        The PNG cannot be written.
+    """
+    from puncture_rt.analysis.metrics import running_samples
+
+    plt = _pyplot()
+    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(9.0, 7.5), constrained_layout=True)
+    try:
+        ax_f, ax_e, ax_x = axes
+        for k, (s, label) in enumerate(runs):
+            r = running_samples(s)
+            style = ("C0", "C3", "C2", "C4")[k % 4]
+            ax_f.plot(r["t_s"], r["f_un"], style, lw=0.8, label=label)
+            ax_e.plot(r["t_s"], r["f_un"] - r["f_ref_un"], style, lw=0.8, label=label)
+            ax_x.plot(r["t_s"], r["x_um"], style, lw=0.8, label=label)
+        r0 = running_samples(runs[0][0])
+        ax_f.plot(r0["t_s"], r0["f_ref_un"], "k--", lw=1.0, label="$f_d$")
+        ax_x.plot(r0["t_s"], r0["x_ref_um"], "k--", lw=1.0, label="$x_d$")
+        ax_f.set_ylabel("force (µN)")
+        ax_e.set_ylabel("$e_f$ (µN)")
+        ax_x.set_ylabel("position (µm)")
+        ax_x.set_xlabel("time (s)")
+        for ax in axes:
+            ax.grid(True, lw=0.3)
+            ax.legend(loc="upper right", fontsize="small")
+        fig.suptitle(title)
+        try:
+            fig.savefig(out, dpi=dpi)
+        except OSError as exc:
+            raise RecordingError(path=out, reason=f"cannot write plot: {exc.strerror or exc}") from exc
+    finally:
+        plt.close(fig)

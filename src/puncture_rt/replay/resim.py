@@ -199,32 +199,8 @@ def _replay_ticks(cfg: LoadedConfig, rec: Recording, duration_s: float | None,
 
 def plot_both(res: Resimulation, out: Path, *, title: str = "") -> None:
     """Force, force error and position of the recording and the re-simulation on one figure."""
-    from puncture_rt.replay.plot import _pyplot
+    from puncture_rt.replay.plot import plot_overlay
 
-    plt = _pyplot()
-    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(9.0, 7.5), constrained_layout=True)
-    try:
-        ax_f, ax_e, ax_x = axes
-        for s, label, style in ((res.recorded, f"recorded ({res.original['controller']})", "C0"),
-                                (res.samples, f"re-simulated ({res.resimulated['controller']})", "C3")):
-            r = running_samples(s)
-            ax_f.plot(r["t_s"], r["f_un"], style, lw=0.8, label=label)
-            ax_e.plot(r["t_s"], r["f_un"] - r["f_ref_un"], style, lw=0.8, label=label)
-            ax_x.plot(r["t_s"], r["x_um"], style, lw=0.8, label=label)
-        r0 = running_samples(res.recorded)
-        ax_f.plot(r0["t_s"], r0["f_ref_un"], "k--", lw=1.0, label="$f_d$")
-        ax_x.plot(r0["t_s"], r0["x_ref_um"], "k--", lw=1.0, label="$x_d$")
-        ax_f.set_ylabel("force (µN)")
-        ax_e.set_ylabel("$e_f$ (µN)")
-        ax_x.set_ylabel("position (µm)")
-        ax_x.set_xlabel("time (s)")
-        for ax in axes:
-            ax.grid(True, lw=0.3)
-            ax.legend(loc="upper right", fontsize="small")
-        fig.suptitle(title or "recorded vs re-simulated" + (f" ({', '.join(res.changes)})" if res.changes else ""))
-        try:
-            fig.savefig(out, dpi=120)
-        except OSError as exc:
-            raise RecordingError(path=out, reason=f"cannot write plot: {exc.strerror or exc}") from exc
-    finally:
-        plt.close(fig)
+    plot_overlay([(res.recorded, f"recorded ({res.original['controller']})"),
+                  (res.samples, f"re-simulated ({res.resimulated['controller']})")], out,
+                 title=title or "recorded vs re-simulated" + (f" ({', '.join(res.changes)})" if res.changes else ""))
