@@ -365,7 +365,7 @@ def test_block_is_copied_and_names_may_change(tmp_path: Path) -> None:
     s["f_un"][:300] = -1.0  # the caller overwrites its buffer before the chunk is written
     rec.write_samples(s[300:], ["renamed"])
     rec.close()
-    from puncture_rt.recording.schema import decode_cdr
+    from _cdr import decode_cdr
 
     msgs = [m for m in _file_order(p) if m[0] == 1]
     assert [decode_cdr(d)[1] for *_, d in msgs] == ["first"] * 300 + ["renamed"] * 300
@@ -396,3 +396,38 @@ def test_event_sequence_numbers_are_unique_within_the_channel(tmp_path: Path) ->
     assert [m.sequence for m in msgs] == list(range(len(ticks)))
     assert [decode_event_cdr(m.data)[1] for m in msgs] == ticks
     assert [e["seq"] for e in read_recording(path).events] == ticks
+
+
+# --- recording off the tick's thread (recording/background.py) ------------------------------
+
+def test_a_background_recording_holds_what_a_direct_one_holds(tmp_path: Path) -> None:
+    """simulate records through the writer thread; the file has every sample and event, in order."""
+    from puncture_rt.config.loading import resolve
+    from puncture_rt.recording.reader import read_recording
+    from puncture_rt.run.clocks.lockstep import simulate
+
+    cfg = resolve(None, overrides=["telemetry.enabled=false", "recording.chunk_size_bytes=65536"])
+    res = simulate(cfg, duration_s=0.5, out_path=tmp_path / "a.mcap")
+    rec = read_recording(tmp_path / "a.mcap")
+    assert not rec.truncated
+    assert rec.samples.tobytes() == res.samples.tobytes()
+    assert [(e["t_ns"], e["seq"], e["kind"]) for e in rec.events] == \
+        [(e["t_ns"], e["seq"], e["kind"]) for e in res.events]
+    assert rec.metadata["summary"]["samples_recorded"] == len(res.samples)
+
+
+def test_a_writer_thread_failure_reaches_the_caller(tmp_path: Path) -> None:
+    """A write that fails on the writer thread is raised at the next call, and the file is aborted."""
+    from puncture_rt.core.errors import RecordingError
+    from puncture_rt.core.sample import SAMPLE_DTYPE
+    from puncture_rt.recording.background import BackgroundRecorder
+    from puncture_rt.recording.writer import McapRecorder
+
+    inner = McapRecorder(tmp_path / "b.mcap", t0_ns=0)
+    bg = BackgroundRecorder(inner)
+    recs = np.zeros(3, dtype=SAMPLE_DTYPE)
+    recs["phase"] = 7  # no such phase: write_samples fails in the writer thread
+    bg.write_samples(recs, ["only"])
+    with pytest.raises(RecordingError, match="phase index 7"):
+        bg.close({})
+    assert inner._closed  # aborted, not left open
