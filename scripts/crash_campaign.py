@@ -7,11 +7,14 @@ checks what a user would check afterwards:
 * ``fault-simulate:<kind>``, ``fault-run:<kind>``: every :class:`FaultKind`, injected at
   0.4 s. Handled when the run ends in ``fault`` with the expected supervisor check, the
   fault event carries a black box, the exit code is right (``simulate`` 0, a fault being
-  its result; ``run`` 4) and the recording opens with ``replay info``.
+  its result; ``run`` 4), the recording opens with ``replay info``, and its last sample
+  has the amplifier at the run file's safe voltage (``supervisor.safe_voltage_V``), written
+  without a write error.
 * ``kill-main``: SIGKILL of the ``run`` process at a random time. Handled when its I/O
   process exits by itself without a traceback, the recording opens with ``replay info``,
   is contiguous and closed with a summary that says ``loop_lost``, and no ``puncture_rt_``
-  shared-memory block of that run is left in /dev/shm. Lost: samples the I/O process
+  shared-memory block of that run is left in /dev/shm (its exit code, −9, is the campaign's
+  own SIGKILL and is not judged). Lost: samples the I/O process
   counted minus samples in the file (expected 0: it drains the ring before closing).
 * ``kill-io``: SIGKILL of the I/O process at a random time. Handled when ``run`` exits 5,
   names the cause and the samples kept, the recording opens with ``replay info``, and
@@ -178,8 +181,39 @@ def fault_trial(command: str, kind: str, work: Path, rig: Path) -> Trial:
             t.problems.append("no fault event in the recording")
         elif not (faults[0].get("detail") or {}).get("blackbox"):
             t.problems.append("fault event without black box")
+        _check_safe_output(rec, t)
     t.handled = not t.problems
     return t
+
+
+def safe_voltage_v() -> float:
+    """The safe voltage the run file promises (``supervisor.safe_voltage_V``), V: the expected
+    amplifier output after every reaction, read from the config, not from what the run did."""
+    from puncture_rt.config.loading import resolve
+
+    return float(resolve(CONFIG).run.supervisor.safe_voltage_V)
+
+
+def _check_safe_output(rec: Any, t: Trial) -> None:
+    """The recording ends with the amplifier at the safe voltage, and that last command was written.
+
+    The last sample's ``u_v`` (the command written, after limits) must equal the run file's
+    safe voltage, and its ``write_error`` flag must be clear: a command that could not be
+    written leaves the amplifier wherever it was.
+    """
+    from puncture_rt.core.sample import FLAG_WRITE_ERROR
+
+    if not len(rec.samples):
+        t.problems.append("no samples: the output after the reaction cannot be checked")
+        return
+    last = rec.samples[-1]
+    want = safe_voltage_v()
+    t.detail["last_u_v"] = float(last["u_v"])
+    t.detail["safe_voltage_v"] = want
+    if not abs(float(last["u_v"]) - want) <= 1e-9:
+        t.problems.append(f"output ends at {float(last['u_v']):.6g} V, not the safe {want:g} V")
+    if int(last["flags"]) & FLAG_WRITE_ERROR:
+        t.problems.append("the last command (the safe voltage) was not written: write_error")
 
 
 # ---------------------------------------------------------------------------- process kills
@@ -260,7 +294,9 @@ def kill_main_trial(work: Path, rig: Path, rnd: random.Random, i: int) -> Trial:
     """SIGKILL the run process at a random time; its I/O process must close the file by itself."""
     from puncture_rt.service.io_process import max_samples_per_chunk
 
-    t = Trial(scenario="kill-main", expected_rc=-signal.SIGKILL, bound=max_samples_per_chunk(CHUNK_BYTES))
+    # no expected exit code: the −9 is the campaign's own SIGKILL, so checking it could never fail;
+    # what is judged is what the I/O process does after its parent is gone
+    t = Trial(scenario="kill-main", expected_rc=None, bound=max_samples_per_chunk(CHUNK_BYTES))
     out = work / f"kill-main-{i}.mcap"
     proc, err0, t_start = _start_run(out, rig, 6.0)
     t.kill_at_s = round(rnd.uniform(0.05, 3.0), 3)
@@ -285,8 +321,6 @@ def kill_main_trial(work: Path, rig: Path, rnd: random.Random, i: int) -> Trial:
     left = _shm_of(proc.pid)
     if left:
         t.problems.append(f"shared memory left behind: {left}")
-    if t.rc != t.expected_rc:
-        t.problems.append(f"exit {t.rc}, expected {t.expected_rc}")
     rec = _recording(out, t)
     if rec is not None:
         summ = rec.metadata.get("summary") or {}
