@@ -253,3 +253,19 @@ def test_wait_for_start_a_remote_stop_ends_a_latched_fault() -> None:
     assert op.results == [(1024, "start", False), (2048, "stop", True)]
     assert run.body.state is State.FAULT and run.body.output_safe and run.ticks == 2049
     assert run.stop_reason == "remote stop"
+
+
+def test_one_command_set_with_its_wire_codes() -> None:
+    # core.lifecycle.Command is the only spelling: the ring's codes and the Zenoh keys read it
+    from puncture_rt.core.lifecycle import REMOTE_COMMANDS, command_from_code
+    from puncture_rt.service import ring as R
+    from puncture_rt.telemetry.keys import COMMANDS
+
+    codes = [c.code for c in REMOTE_COMMANDS]
+    assert len(set(codes)) == len(codes) and 0 not in codes
+    assert all(command_from_code(c.code) is c for c in REMOTE_COMMANDS)
+    assert command_from_code(0) is None and command_from_code(99) is None
+    assert Command.FINISH.code == 0 and Command.TRIP.code == 0 and not Command.TRIP.remote
+    assert COMMANDS == tuple(c.value for c in REMOTE_COMMANDS)
+    assert (R.CMD_STOP, R.CMD_ARM, R.CMD_START, R.CMD_RECOVER) == (
+        Command.STOP.code, Command.ARM.code, Command.START.code, Command.RECOVER.code)

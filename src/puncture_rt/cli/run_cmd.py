@@ -14,7 +14,7 @@ from puncture_rt.cli.simulate_cmd import print_metrics_table, print_outcome
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import EMBEDDED, resolve
 from puncture_rt.core.errors import UsageError
-from puncture_rt.run.summary import RunSummary
+from puncture_rt.run.summary import RtStep, RunSummary, TimingReport
 
 ConfigArg = Annotated[Path | None, typer.Argument(help="Run configuration (default: embedded paper cosine run).")]
 ControllerOpt = Annotated[ControllerName | None, typer.Option("--controller", "-c", help="Override the controller.")]
@@ -30,17 +30,17 @@ def _us(v: object) -> str:
     return f"{v:8.2f}" if isinstance(v, float | int) else f"{'-':>8s}"
 
 
-def _print_timing(t: dict[str, Any]) -> None:
-    out_console.print(f"lateness µs: p50 {_us(t.get('lateness_p50_us'))}  p99 {_us(t.get('lateness_p99_us'))}  "
-                      f"p99.9 {_us(t.get('lateness_p999_us'))}  max {_us(t.get('lateness_max_us'))}")
-    out_console.print(f"ticks {t.get('ticks')}  missed periods {t.get('missed_periods')}  "
-                      f"late ticks {t.get('late_ticks')}")
+def _print_timing(t: TimingReport) -> None:
+    out_console.print(f"lateness µs: p50 {_us(t.lateness_p50_us)}  p99 {_us(t.lateness_p99_us)}  "
+                      f"p99.9 {_us(t.lateness_p999_us)}  max {_us(t.lateness_max_us)}")
+    out_console.print(f"ticks {t.ticks}  missed periods {t.missed_periods} (longest run {t.max_consecutive_missed})  "
+                      f"late ticks {t.late_ticks}")
 
 
-def _print_rt(report: list[dict[str, Any]]) -> None:
+def _print_rt(report: list[RtStep]) -> None:
     for r in report:
-        out_console.print(f"rt {r['step']:10s} {'ok' if r['ok'] else 'refused':7s} {r['detail']}",
-                          style=None if r["ok"] else "yellow")
+        out_console.print(f"rt {r.step:10s} {'ok' if r.ok else 'refused':7s} {r.detail}",
+                          style=None if r.ok else "yellow")
 
 
 def _print_run(s: RunSummary) -> None:
@@ -49,19 +49,22 @@ def _print_run(s: RunSummary) -> None:
     out_console.print(f"controller {s.controller}  scenario {s.scenario}  rig {s.rig}  {rate}"
                       f"final state {s.final_state}" + (f"  ({s.stop_reason})" if s.stop_reason else ""))
     print_outcome(s)
+    if rt is not None and rt.advice:
+        out_console.print(f"next: {rt.advice}", style="yellow", soft_wrap=True)
     print_metrics_table(s)
     if s.remote_commands:
         out_console.print(f"remote commands accepted {s.remote_commands}")
     if rt is not None:
         _print_timing(rt.timing)
-        for name, p in (rt.parts or {}).items():
-            out_console.print(f"  {name:8s} mean {_us(p['mean_us'])} µs  max {_us(p['max_us'])} µs  "
-                              f"last {_us(p['last_us'])} µs")
-        out_console.print(f"samples {rt.ring.get('samples_written')}  drops {rt.ring.get('sample_drops')}  "
+        out_console.print(f"watchdog {rt.watchdog}: trips after {rt.missed_deadlines_max} consecutive missed periods")
+        for name, p in rt.measured_parts().items():  # parts never stamped are not printed as 0 µs
+            out_console.print(f"  {name:8s} mean {_us(p.mean_us)} µs  median {_us(p.median_us)} µs  "
+                              f"max {_us(p.max_us)} µs")
+        out_console.print(f"samples {rt.ring.samples_written}  drops {rt.ring.sample_drops}  "
                           f"recording complete {rt.recording_complete}")
-        tel = rt.telemetry or {}
-        if tel.get("enabled") and not tel.get("ok"):
-            out_console.print(f"telemetry off: {tel.get('error')}", style="yellow")
+        tel = rt.telemetry
+        if tel is not None and tel.enabled and not tel.ok:
+            out_console.print(f"telemetry off: {tel.error}", style="yellow")
         for note in rt.notes:
             out_console.print(f"note: {note}")
         _print_rt(rt.rt_setup)
@@ -90,7 +93,7 @@ def _print_lost(s: RunSummary, why: str) -> None:
     kept = rt.samples_kept
     err_console.print(f"[bold red]error:[/] recording incomplete: {escape(why)}; "
                       f"{kept if kept is not None else 'no'} of {rt.samples_emitted} samples kept in "
-                      f"{escape(str(s.out))} ({rt.ring.get('samples_read')} taken by the I/O process)", soft_wrap=True)
+                      f"{escape(str(s.out))} ({rt.ring.samples_read} taken by the I/O process)", soft_wrap=True)
 
 
 def run_cmd(
@@ -179,8 +182,10 @@ def latency_test_cmd(
         res = latency_test(rate, duration, busy_wait_ns=round(busy_wait_us * 1e3), rt=not no_rt,
                            require_rt=require_rt)
         if json_out:
-            print_json(res)
+            print_json(res.to_dict())
         else:
-            out_console.print(f"{res['rate_hz']:.0f} Hz for {res['duration_s']:.1f} s")
-            _print_timing(res)
-            _print_rt(res["rt_setup"])
+            out_console.print(f"{res.rate_hz:.0f} Hz for {res.duration_s:.1f} s")
+            _print_timing(res.timing)
+            _print_rt(res.rt_setup)
+            out_console.print(f"verdict: {res.verdict.upper()} at {res.rate_hz:.0f} Hz: {res.why}",
+                              style="bold green" if res.verdict == "pass" else "bold red", soft_wrap=True)

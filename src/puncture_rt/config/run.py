@@ -45,6 +45,14 @@ class GapPolicy(str, Enum):
     OFF = "off"    # feed the samples as if Δt were constant (the paper's assumption)
 
 
+class WatchdogPolicy(str, Enum):
+    """How the deadline watchdogs treat missed periods (docs/realtime.md, "Watchdog policy")."""
+
+    AUTO = "auto"          # the backend's: strict on hardware, tolerant on the simulated rig
+    STRICT = "strict"      # the supervisor's limits as configured (missed_deadlines_max, success_min)
+    TOLERANT = "tolerant"  # simulated rig only: trip only on a stall of a whole second; count every miss
+
+
 class LoopSettings(Model):
     """Fixed-rate loop settings (the rate is 1/gains.dt_s)."""
 
@@ -55,6 +63,8 @@ class LoopSettings(Model):
     ring_capacity: int = Field(65536, ge=1024, le=RING_CAPACITY_MAX,
                                description="shared-memory ring size, samples (1024 … 2^22)")
     gap_policy: GapPolicy = Field(GapPolicy.HOLD, description="controller reaction to missed periods")
+    watchdog: WatchdogPolicy = Field(WatchdogPolicy.AUTO, description="deadline watchdog policy: auto (the "
+                                     "backend's), strict, or tolerant (simulated rig only)")
 
 
 class SupervisorLimits(Model):

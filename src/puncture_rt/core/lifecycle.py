@@ -28,7 +28,11 @@ def state_name(value: int) -> str:
 
 
 class Command(str, Enum):
-    """Lifecycle commands (local or remote)."""
+    """Lifecycle commands (local or remote): the one command set.
+
+    The value is the name on the wire (the Zenoh key ``puncture/<rig>/cmd/<name>``);
+    :attr:`code` is the integer the shared-memory ring carries (0: never sent, internal).
+    """
 
     ARM = "arm"
     START = "start"
@@ -36,6 +40,28 @@ class Command(str, Enum):
     RECOVER = "recover"
     FINISH = "finish"  # internal: the stop ramp reached the safe voltage
     TRIP = "trip"      # internal: the supervisor found a fault
+
+    @property
+    def code(self) -> int:
+        """Wire code in the ring's command mailbox and stop slot (0: internal, never sent)."""
+        return _CODES.get(self, 0)
+
+    @property
+    def remote(self) -> bool:
+        """Whether a remote operator may send it."""
+        return self in _CODES
+
+
+#: Wire codes of the remote commands (the ring's mailbox; stop also has the STOP_REQ slot).
+_CODES: dict[Command, int] = {Command.STOP: 1, Command.ARM: 2, Command.START: 3, Command.RECOVER: 4}
+#: The commands a remote operator may send, in wire-code order.
+REMOTE_COMMANDS: tuple[Command, ...] = tuple(sorted(_CODES, key=_CODES.__getitem__))
+_BY_CODE: dict[int, Command] = {code: cmd for cmd, code in _CODES.items()}
+
+
+def command_from_code(code: int) -> Command | None:
+    """The remote command of a wire code, or None for an unknown code."""
+    return _BY_CODE.get(code)
 
 
 _TRANSITIONS: dict[tuple[State, Command], State] = {

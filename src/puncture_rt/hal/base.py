@@ -77,10 +77,17 @@ class DaqBackend(ABC):
     missed_clocks
         Sample clocks that passed unserved before the edge the last :meth:`wait_sample`
         returned on (0 when on time); the clock turns them into missed periods.
+    late_ticks_harmless
+        A late tick cannot hurt what the backend drives: nothing real is driven (the
+        simulated plant advances with the held voltage, which only degrades the simulated
+        result, and the supervisor's other checks still see it). ``run``'s automatic
+        watchdog policy is then tolerant, not strict (docs/realtime.md, "Watchdog
+        policy"). False for every hardware backend.
     """
 
     hardware_paced: bool = False
     missed_clocks: int = 0
+    late_ticks_harmless: bool = False
 
     @abstractmethod
     def open(self) -> None:

@@ -165,6 +165,22 @@ class McapRecorder:
         self._metadata_count = 0
         self._start()
 
+    def start_at(self, t0_ns: int) -> None:
+        """Set the wall time of ``t_ns = 0`` (ns since the epoch), before any message is written.
+
+        ``run`` opens its file before the clock starts and learns the clock's t0 at the
+        first tick; from then ``log_time = t0_ns + t_ns`` is each sample's own wall time.
+
+        Raises
+        ------
+        RecordingError
+            A sample or event was already written (their log times would disagree).
+        """
+        if self._counts.get(1) or self._counts.get(2) or self._chunk.n:
+            raise RecordingError(path=self.path, reason="start time set after the first message")
+        self.t0_ns = int(t0_ns)
+        self._chunk = ChunkBuffer(self._chunk_size, self.t0_ns, channel_id=1)
+
     # ------------------------------------------------------------------ setup
     @staticmethod
     def _make_compressor(path: Path, name: str, level: int, chunk_size: int) -> Any:

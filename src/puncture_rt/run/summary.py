@@ -12,6 +12,10 @@ one flat object, documented in ``docs/realtime.md`` ("Summary"):
 * ``run`` only (``clock = "fixed_rate"``): the :class:`RealtimeReport` fields ``rate_hz,
   overrun, backend, duration_s, timing, parts, rt_setup, notes, telemetry, io_dead,
   start_time_ns, samples_emitted, ring, io, io_error, recording_complete, loop_lost``.
+
+Every part is a typed model (``extra="forbid"``): the loop process builds the summary, the
+I/O process adds the tracking metrics and its own report with :meth:`RunSummary.with_metrics`
+and :meth:`RunSummary.with_realtime`, never by merging dicts.
 """
 
 from __future__ import annotations
@@ -70,34 +74,127 @@ class FaultReport(_Frozen):
     seq: int
 
 
-class RealtimeReport(BaseModel):
-    """What only the fixed-rate clock, the ring and the I/O process report.
+class TimingReport(_Frozen):
+    """The fixed-rate clock's timing (:meth:`~puncture_rt.run.clocks.fixed_rate.TimingStats.summary`).
 
-    The I/O process merges its counters into the summary; keys it adds beyond these are
-    kept (``extra="allow"``) so that a newer I/O process never breaks the end of a run.
+    Lateness is the tick's start after its deadline, µs; the percentiles are absent when
+    no tick ran. ``missed_periods`` counts every skipped deadline, ``running_missed_periods``
+    those inside the running window (None: a remote start, the window is not known ahead),
+    ``max_consecutive_missed`` the longest run of skipped deadlines with no tick between.
     """
 
-    model_config = ConfigDict(extra="allow", frozen=True)
+    ticks: int = 0
+    missed_periods: int = 0
+    late_ticks: int = 0
+    pace_errors: int = 0
+    lateness_max_us: float = 0.0
+    idle_calls: int = 0
+    idle_total_ms: float = 0.0
+    idle_max_us: float = 0.0
+    idle_late_calls: int = 0
+    lateness_p50_us: float | None = None
+    lateness_p99_us: float | None = None
+    lateness_p999_us: float | None = None
+    lateness_mean_us: float | None = None
+    percentile_ticks: int | None = None
+    running_missed_periods: int | None = None
+    running_ticks: int = 0
+    max_consecutive_missed: int = 0
+    period_ns: int = 0
+    busy_wait_ns: int = 0
+
+
+class PartTiming(_Frozen):
+    """One timed part of the tick (read, control, write, handoff, tick), µs; ``count`` stamps."""
+
+    last_us: float
+    mean_us: float
+    median_us: float
+    p99_us: float
+    max_us: float
+    count: int
+
+
+class RtStep(_Frozen):
+    """One real-time setup step (affinity, SCHED_FIFO, mlockall, gc) and its outcome."""
+
+    step: str
+    ok: bool
+    detail: str
+
+
+class TelemetryReport(_Frozen):
+    """The I/O process's Zenoh side: opened or not (``error``), its endpoints."""
+
+    enabled: bool = False
+    ok: bool = False
+    error: str | None = None
+    endpoints: list[str] = []
+
+
+class IoTelemetry(TelemetryReport):
+    """:class:`TelemetryReport` at the end of the run: errors and the publisher's counters."""
+
+    errors: int = 0
+    stats: dict[str, int] | None = None
+
+
+class IoReport(_Frozen):
+    """What the I/O process wrote: samples and events, seq gaps it saw, its telemetry."""
+
+    samples_written: int = 0
+    events_written: int = 0
+    seq_gaps: int = 0
+    telemetry: IoTelemetry = IoTelemetry()
+
+
+class RingCounters(_Frozen):
+    """The shared-memory ring's counters at the end (:meth:`~puncture_rt.service.ring.SharedRing.counters`)."""
+
+    samples_written: int = 0
+    samples_read: int = 0
+    sample_drops: int = 0
+    events_written: int = 0
+    events_read: int = 0
+    event_drops: int = 0
+    capacity: int = 0
+    event_capacity: int = 0
+
+
+class RealtimeReport(_Frozen):
+    """What only the fixed-rate clock, the ring and the I/O process report.
+
+    ``watchdog`` is the deadline watchdog policy the run used (``strict`` or ``tolerant``,
+    see docs/realtime.md, "Watchdog policy"), ``missed_deadlines_max`` its limit and
+    ``advice`` what to do next after a watchdog fault.
+    """
 
     rate_hz: float
     overrun: str
     backend: str = ""
+    watchdog: str = "strict"
+    missed_deadlines_max: int = 0
     duration_s: float = 0.0
-    timing: dict[str, Any] = {}
-    parts: dict[str, dict[str, float]] | None = None
-    rt_setup: list[dict[str, Any]] = []
+    timing: TimingReport = TimingReport()
+    parts: dict[str, PartTiming] | None = None
+    rt_setup: list[RtStep] = []
     notes: list[str] = []
-    telemetry: dict[str, Any] | None = None
+    telemetry: TelemetryReport | None = None
     io_dead: str | None = None
     start_time_ns: int = 0
     samples_emitted: int = 0
-    ring: dict[str, int] = {}
-    io: dict[str, Any] | None = None
+    ring: RingCounters = RingCounters()
+    io: IoReport | None = None
     io_error: str | None = None
     recording_error: str | None = None  # the I/O process lost the file (e.g. "No space left on device (ENOSPC)")
     samples_kept: int | None = None     # samples the file holds after such a loss
     recording_complete: bool | None = None
     loop_lost: bool = False
+    advice: str | None = None  # what to do next after a watchdog fault (the host setup, the setting)
+
+    def measured_parts(self) -> dict[str, PartTiming]:
+        """The tick parts that were timed at least once (a part never stamped is not shown as 0 µs)."""
+        return {k: v for k, v in (self.parts or {}).items() if v.count > 0}
 
 
 class RunSummary(_Frozen):
@@ -174,7 +271,7 @@ class RunSummary(_Frozen):
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "RunSummary":
-        """Parse the JSON form (the inverse of :meth:`to_dict`)."""
+        """Parse the JSON form (the inverse of :meth:`to_dict`); unknown keys are refused."""
         own = set(cls.model_fields) - {"realtime"}
         core = {k: v for k, v in d.items() if k in own}
         rest = {k: v for k, v in d.items() if k not in own}
@@ -183,6 +280,13 @@ class RunSummary(_Frozen):
         if rest:
             core["realtime"] = RealtimeReport.model_validate(rest)
         return cls.model_validate(core)
+
+    def with_realtime(self, **update: Any) -> "RunSummary":
+        """A copy whose :class:`RealtimeReport` has the fields ``update`` names replaced (validated)."""
+        if self.realtime is None:
+            raise ValueError("not a fixed-rate run: no realtime report to update")
+        rt = RealtimeReport.model_validate({**self.realtime.model_dump(), **update})
+        return self.model_copy(update={"realtime": rt})
 
     def __getitem__(self, key: str) -> Any:
         """Read a key of the JSON form (:meth:`to_dict`), for scripts written against it."""

@@ -10,8 +10,13 @@ It is started (``multiprocessing``, spawn) before the loop process goes real-tim
    ``STOP_REQ`` slot (first, always), the others through the bounded mailbox;
 3. drains samples and events until the loop sets ``LOOP_DONE`` and the ring is empty,
    writing every sample, publishing batches, events and a status at ``status_hz``;
-4. waits (bounded) for the loop's summary, adds the tracking metrics and its own counters,
-   closes the file with metadata ``"summary"`` and sends the merged summary back.
+4. waits (bounded) for the loop's typed summary, adds the tracking metrics and its own
+   report (:meth:`~puncture_rt.run.summary.RunSummary.with_metrics`, ``with_realtime``),
+   closes the file with it as metadata ``"summary"`` and sends it back.
+
+The log time of every record is ``t0 + t_ns`` with t0 the wall time of the clock's start,
+which the loop publishes at its first tick (ring slot ``T0_WALL_NS``): nothing is written
+before it, so a sample's log time is the wall time it was taken.
 
 Faults and how this process reacts (docs/reliability.md lists them all):
 
@@ -42,7 +47,8 @@ import numpy as np
 from puncture_rt.config.run import ZSTD_LEVEL_DEFAULT
 from puncture_rt.core.errors import PunctureError
 from puncture_rt.service import ring as R
-from puncture_rt.core.lifecycle import state_name
+from puncture_rt.core.lifecycle import Command, state_name
+from puncture_rt.run.summary import IoReport, IoTelemetry, RealtimeReport, RunSummary
 
 _IDLE_S = 0.002
 #: Longest wait for the loop's summary once the loop is done, s (the loop sends it at once).
@@ -112,18 +118,23 @@ class _Telemetry:
         self.pub = TelemetryPublisher(self.session, cfg["rig_name"], batch_ms=cfg["batch_ms"])
         self.listener = CommandListener(self.session, cfg["rig_name"], enabled=cfg["commands_enabled"],
                                         publish_event=self.pub.publish_event)
-        # the resolved run + rig, the software version and the start time (wall clock, ns)
-        self.pub.set_info({"source": "run", "software": software_info(), "phase_names": phase_names,
-                           "clock": "fixed_rate", "config": config, "start_wall_s": start_time_ns / 1e9,
-                           "start_time_ns": start_time_ns, "start_time_iso": _iso(start_time_ns)})
         self._ring = ring
         self._names = phase_names
+        self._software = software_info()
+        self._config = config
+        self.started(start_time_ns)
         self._status_dt = 1.0 / cfg["status_hz"]
         self._next_status = 0.0
         self._waiting: dict[int, Any] = {}
         self.status = LiveStatus(phase_names, controller=(config.get("run") or {}).get("controller"), rate_hz=rate_hz)
         self._urgent = False
         self._stops: list[Any] = []
+
+    def started(self, start_time_ns: int) -> None:
+        """The info reply: the resolved run + rig, the software version and the start time (wall clock, ns)."""
+        self.pub.set_info({"source": "run", "software": self._software, "phase_names": self._names,
+                           "clock": "fixed_rate", "config": self._config, "start_wall_s": start_time_ns / 1e9,
+                           "start_time_ns": start_time_ns, "start_time_iso": _iso(start_time_ns)})
 
     def samples(self, block: np.ndarray) -> None:
         self.status.add(block)
@@ -189,7 +200,7 @@ class _Telemetry:
                     hdr[R.STOP_REQ] = R.STOP_REMOTE
                 self._stops.append(nxt)
                 continue
-            posted = self._ring.post_command(R.CMD_NAMES[nxt.name])
+            posted = self._ring.post_command(Command(nxt.name).code)
             if posted is None:  # the loop has not drained the mailbox: refuse rather than queue without end
                 self.listener.refuse(nxt, "command mailbox full", state=state_name(hdr[R.STATE]))
                 break
@@ -244,20 +255,33 @@ def _send(conn: Connection, msg: dict[str, Any]) -> bool:
     return True
 
 
-def _wait_summary(args: IoArgs, conn: Connection, hdr: memoryview) -> dict[str, Any] | None:
-    """The loop's summary, or None if the loop process dies or stays silent (bounded)."""
+def _wait_summary(args: IoArgs, conn: Connection, hdr: memoryview) -> RunSummary | None:
+    """The loop's summary, or None if the loop process dies, aborts or stays silent (bounded)."""
     deadline = time.monotonic() + SUMMARY_TIMEOUT_S
     while time.monotonic() < deadline:
         hdr[R.IO_HEARTBEAT_NS] = time.monotonic_ns()
         try:
             if conn.poll(0.1):
                 msg = conn.recv()
-                return dict(msg.get("summary") or {})
+                got = msg.get("summary")
+                return got if isinstance(got, RunSummary) else None
         except (EOFError, OSError):
             return None
         if _parent_gone(args):
             return None
     return None
+
+
+def _lost_summary(args: IoArgs, hdr: memoryview) -> RunSummary:
+    """The summary of a run whose loop process vanished: what the I/O process itself knows."""
+    run = args.config.get("run") or {}
+    rig = args.config.get("rig") or {}
+    rate = args.run_extra.get("rate_hz")
+    return RunSummary(controller=str(run.get("controller", "")), scenario=str((run.get("scenario") or {}).get("name", "")),
+                      rig=str(rig.get("name", "")), clock="fixed_rate", final_state=state_name(int(hdr[R.STATE])),
+                      stop_reason="loop process lost",
+                      realtime=RealtimeReport(rate_hz=float(rate) if rate else 0.0,
+                                              overrun=str(args.run_extra.get("overrun", "")), loop_lost=True))
 
 
 def _write_error(exc: BaseException) -> tuple[int, str]:
@@ -301,9 +325,9 @@ def _serve(args: IoArgs, ring: R.SharedRing, conn: Connection) -> None:
     if args.out_path is not None:
         from puncture_rt.recording.writer import McapRecorder
 
+        # metadata "run" follows once the clock's start is known (its wall time: _start)
         recorder = McapRecorder(args.out_path, t0_ns=args.t0_wall_ns, compression=args.compression,
                                 chunk_size=args.chunk_size, zstd_level=args.zstd_level)
-        recorder.write_run_metadata(args.config, args.phase_names, args.run_extra)
     telem: _Telemetry | None = None
     telem_report: dict[str, Any] = {"enabled": args.telemetry is not None, "ok": False, "error": None}
     if args.telemetry is not None:
@@ -343,9 +367,32 @@ def _serve(args: IoArgs, ring: R.SharedRing, conn: Connection) -> None:
         if bad is not None:
             bad.abort()
 
+    t0_wall = 0
+
+    def start(t0_ns: int) -> None:
+        # the samples' t_ns = 0 on the wall clock: every log time from here is the sample's own
+        if recorder is not None:
+            try:
+                recorder.start_at(t0_ns)
+                recorder.write_run_metadata(args.config, args.phase_names, {**args.run_extra, "start_time_ns": t0_ns})
+            except OSError as exc:
+                lose_recording(exc)
+        if telem is not None:
+            try:
+                telem.started(t0_ns)
+            except Exception:  # noqa: BLE001 - telemetry is best effort
+                pass
+
     while True:
         hdr[R.IO_HEARTBEAT_NS] = time.monotonic_ns()
         done = hdr[R.LOOP_DONE] == 1
+        if not t0_wall:
+            t0_wall = int(hdr[R.T0_WALL_NS])
+            if not t0_wall and not done and not _parent_gone(args):
+                time.sleep(_IDLE_S)  # the first tick publishes t0: nothing is written before it
+                continue
+            t0_wall = t0_wall or args.t0_wall_ns  # the loop ended (or died) before its first poll
+            start(t0_wall)
         block = ring.read_samples()
         n = len(block)
         if n:
@@ -392,35 +439,33 @@ def _serve(args: IoArgs, ring: R.SharedRing, conn: Connection) -> None:
         if n < 256 and not events:
             time.sleep(_IDLE_S)
 
-    summary: dict[str, Any] = {}
     got = None if loop_lost else _wait_summary(args, conn, hdr)
     if got is None:
         loop_lost = True
-        summary["loop_lost"] = True
-    else:
-        summary = got
-    io_stats = {"samples_written": written, "events_written": n_events, "seq_gaps": gaps,
-                "telemetry": {**telem_report, "errors": telem_errors,
-                              "stats": dict(telem.pub.stats) if telem else None}}
-    metrics = metrics_acc.result(args.phase_names) if written else {}
+        got = _lost_summary(args, hdr)
+    io_report = IoReport(samples_written=written, events_written=n_events, seq_gaps=gaps,
+                         telemetry=IoTelemetry.model_validate({
+                             **telem_report, "errors": telem_errors,
+                             "stats": dict(telem.pub.stats) if telem else None}))
     if telem is not None:
         try:
             telem.finish()
         except Exception:  # noqa: BLE001 - telemetry is best effort
             telem_errors += 1
         telem.close()
-    final = {**metrics, **summary, "io": io_stats,
-             "recording_complete": (not loop_lost and rec_error is None and gaps == 0 and hdr[R.S_DROPS] == 0
-                                    and written == hdr[R.S_HEAD] and args.out_path is not None)}
+    final = got.with_metrics(metrics_acc.result(args.phase_names)) if written else got
+    final = final.with_realtime(
+        io=io_report, loop_lost=loop_lost,
+        recording_complete=(not loop_lost and rec_error is None and gaps == 0 and hdr[R.S_DROPS] == 0
+                            and written == hdr[R.S_HEAD] and args.out_path is not None))
     hdr[R.IO_HEARTBEAT_NS] = time.monotonic_ns()
     if recorder is not None:
         try:
-            recorder.close(final)
+            recorder.close(final.to_dict())
         except OSError as exc:  # the disk filled while writing the last chunk or the summary
             lose_recording(exc)
     if rec_error is not None:
-        final["recording_complete"] = False
-        final["recording_error"] = rec_error
-        final["samples_kept"] = count_kept(args.out_path)
+        final = final.with_realtime(recording_complete=False, recording_error=rec_error,
+                                    samples_kept=count_kept(args.out_path))
     hdr[R.IO_HEARTBEAT_NS] = time.monotonic_ns()
     _send(conn, {"ok": True, "summary": final})

@@ -40,14 +40,14 @@ from puncture_rt.run.driver import Run, TickFn, run_metadata
 from puncture_rt.run.clocks.fixed_rate import (PART_NAMES, FixedRateClock, PartTimer, TimedRig, TimedSink, realtime_section,
                                          spin_ns)
 from puncture_rt.service.io_process import IoArgs, count_kept, io_main
-from puncture_rt.core.lifecycle import Command, State
+from puncture_rt.core.lifecycle import Command, State, command_from_code
 from puncture_rt.run.clocks.lockstep import warm_up
 from puncture_rt.run.clocks.rt_setup import RealtimeSetup, other_cpus
-from puncture_rt.run.summary import RunSummary
+from puncture_rt.config.run import WatchdogPolicy
+from puncture_rt.run.summary import PartTiming, RealtimeReport, RingCounters, RtStep, RunSummary, TelemetryReport, TimingReport
+from puncture_rt.service.watchdog import resolve_watchdog, watchdog_advice
 from puncture_rt.tick.compose import build_body
 
-_CMDS = {R.CMD_STOP: Command.STOP, R.CMD_ARM: Command.ARM, R.CMD_START: Command.START,
-         R.CMD_RECOVER: Command.RECOVER}
 _HEARTBEAT_STALE_NS = 3_000_000_000
 #: the I/O process's exit and heartbeat are checked at every 16th poll (every 1024 ticks,
 #: 0.1 s at 10 kHz): the check is a system call, costlier than the rest of a poll, and the
@@ -170,8 +170,13 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
             probe = RealtimeSetup(cpu=loop.cpu, priority=loop.priority, require=True)
             probe.apply()
             probe.undo()
+        cfg, watchdog = resolve_watchdog(cfg, rig.backend)
+        run_cfg = cfg.run
         policy = loop.overrun
         notes: list[str] = []
+        if watchdog.policy is WatchdogPolicy.TOLERANT:
+            notes.append(f"watchdog tolerant (simulated rig): trips after {watchdog.missed_deadlines_max} "
+                         "consecutive missed periods; every missed period is counted")
         if policy is OverrunPolicy.HARDWARE_PACED and not rig.hardware_paced:
             notes.append("overrun=hardware_paced but the rig has no hardware sample clock: using skip")
             policy = OverrunPolicy.SKIP
@@ -228,20 +233,28 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
                                      period_ns, arm_s, rt, require_rt, install_signals, wait_for_start)
         core = run_obj.summary(controller=name, scenario=run_cfg.scenario.name, rig=cfg.rig.name,
                                samples_recorded=ring.written, out=str(path) if path else None)
-        report.update({"backend": cfg.rig.backend.value, "notes": notes, "telemetry": ready.get("telemetry"),
-                       "start_time_ns": t0_wall})
-        final = _finish({**core.to_dict(), **report}, ring, proc, conn)
-        if not final.get("recording_complete") and (final.get("io_dead") or final.get("io_error")):
+        t0_run = int(ring.hdr[R.T0_WALL_NS]) or t0_wall  # 0: the clock never ticked
+        fault = core.fault
+        report = report.model_copy(update={
+            "backend": cfg.rig.backend.value, "notes": notes, "start_time_ns": t0_run,
+            "telemetry": TelemetryReport.model_validate(ready["telemetry"]),
+            "watchdog": watchdog.policy.value, "missed_deadlines_max": watchdog.missed_deadlines_max,
+            "advice": watchdog_advice(fault.check, policy=watchdog.policy.value, limit=fault.limit,
+                                      rate_hz=report.rate_hz) if fault is not None else None})
+        final = _finish(core.model_copy(update={"realtime": report}), ring, proc, conn)
+        rt_final = final.realtime
+        assert rt_final is not None  # _finish keeps the report
+        if not rt_final.recording_complete and (rt_final.io_dead or rt_final.io_error):
             _end_io(proc, wait_s=1.0)  # a stopped or dead I/O process: nothing more will reach the file
-            final["samples_kept"] = count_kept(str(path) if path else None)
-        return RunSummary.from_dict(final)
+            final = final.with_realtime(samples_kept=count_kept(str(path) if path else None))
+        return final
     finally:
         rig.close()
         if ring is not None and proc is not None and not ring.hdr[R.LOOP_DONE]:
             # interrupted before or during the clock: let the I/O process close the file
             ring.hdr[R.LOOP_DONE] = 1
             try:
-                conn.send({"summary": {"aborted": True}})
+                conn.send({"summary": None, "aborted": True})
             except OSError:
                 pass  # I/O process already gone
         if proc is not None:
@@ -290,39 +303,45 @@ def _wait_ready(conn: Any, proc: Any, path: Path | None) -> dict[str, Any]:
                                                        "a script calling run() needs an `if __name__ == '__main__':` guard")
 
 
-def _finish(summary: dict[str, Any], ring: R.SharedRing, proc: Any, conn: Any) -> dict[str, Any]:
-    """Hand the summary to the I/O process and return what it wrote (merged)."""
-    summary["ring"] = ring.counters()
-    if summary.get("io_dead"):
-        summary["recording_complete"] = False
-        return summary
+def _finish(summary: RunSummary, ring: R.SharedRing, proc: Any, conn: Any) -> RunSummary:
+    """Hand the typed summary to the I/O process; return the one it completed and wrote.
+
+    The I/O process adds the tracking metrics and its own report
+    (:meth:`RunSummary.with_metrics`, :meth:`RunSummary.with_realtime`); when it cannot,
+    the summary comes back with ``recording_complete`` False and the reason.
+    """
+    summary = summary.with_realtime(ring=RingCounters.model_validate(ring.counters()))
+    rt = summary.realtime
+    assert rt is not None
+    if rt.io_dead:
+        return summary.with_realtime(recording_complete=False)
     try:
         conn.send({"summary": summary})
     except OSError:
-        summary["recording_complete"] = False
-        return summary
+        return summary.with_realtime(recording_complete=False)
+    io_error: str | None
     deadline = time.monotonic() + 120.0
     while time.monotonic() < deadline:
         if conn.poll(0.1):
             try:
                 msg = conn.recv()
             except EOFError:
+                io_error = "I/O process closed its pipe before sending the summary"
                 break
             if msg.get("ok"):
-                final: dict[str, Any] = dict(msg["summary"])
+                final: RunSummary = msg["summary"]
                 return final
-            summary["io_error"] = msg.get("error")
+            io_error = str(msg.get("error"))
             break
         if not proc.is_alive():
-            summary["io_error"] = f"I/O process exited (code {proc.exitcode}) before closing the file"
+            io_error = f"I/O process exited (code {proc.exitcode}) before closing the file"
             break
         if time.monotonic_ns() - ring.hdr[R.IO_HEARTBEAT_NS] > _FINISH_STALE_NS:
-            summary["io_error"] = "I/O process stopped responding while closing the file"
+            io_error = "I/O process stopped responding while closing the file"
             break
     else:
-        summary["io_error"] = "I/O process did not close the file in time"
-    summary["recording_complete"] = False
-    return summary
+        io_error = "I/O process did not close the file in time"
+    return summary.with_realtime(io_error=io_error, recording_complete=False)
 
 
 def _run_ns(body: Any) -> int:
@@ -341,8 +360,9 @@ class _RingCommands:
     at 1.6 % of the ticks, often enough to set the tick's p99.
     """
 
-    def __init__(self, ring: R.SharedRing, proc: Any) -> None:
+    def __init__(self, ring: R.SharedRing, proc: Any, clock: FixedRateClock | None = None) -> None:
         self.ring = ring
+        self.clock = clock
         self.hdr = ring.hdr
         self.proc = proc
         self.io_dead: str | None = None
@@ -357,12 +377,24 @@ class _RingCommands:
         hdr = self.hdr
         hdr[_H_STATE] = state  # an IntEnum: an int
         hdr[_H_LAST_SEQ] = seq
+        if seq == 0:
+            self._publish_t0()
         if seq & _LIVENESS_MASK == 0 and self.io_dead is None:
             self._watch_io(run)
         if hdr[_H_STOP_REQ] and not self.stop_taken:  # stop first: no queued command can delay it
             self._take_stop(run, seq, t_ns)
         if hdr[_H_CMD_HEAD] > hdr[_H_CMD_TAIL]:  # the mailbox holds a command (SharedRing.next_command)
             self._drain(run, seq, t_ns)
+
+    def _publish_t0(self) -> None:
+        """The wall time of the clock's t0 (the samples' t_ns = 0), for the I/O process's log times.
+
+        The clock sets t0 (monotonic) just before the first tick; the wall time is that
+        instant on the system clock, so a sample's log time is its own wall time.
+        """
+        clock = self.clock
+        if clock is not None and not self.hdr[R.T0_WALL_NS]:
+            self.hdr[R.T0_WALL_NS] = clock.t0_ns + (time.time_ns() - time.monotonic_ns())
 
     def _watch_io(self, run: Run) -> None:
         """The I/O process has exited or its heartbeat is stale: stop the run, saying which."""
@@ -390,7 +422,7 @@ class _RingCommands:
         ring = self.ring
         cseq, code = ring.next_command()
         while cseq:
-            cmd = _CMDS.get(code)
+            cmd = command_from_code(code)
             ok = cmd is not None and run.stop_reason is None and run.remote(cmd, seq=seq, t_ns=t_ns)
             hdr[_H_STATE] = int(run.body.state)
             ring.ack_command(cseq, ok)
@@ -432,7 +464,7 @@ class _FixedRate:
 
 def _run_clock(cfg: LoadedConfig, body: Any, rig: Rig, trig: TimedRig | None, timer: PartTimer | None,
                ring: R.SharedRing, proc: Any, policy: OverrunPolicy, period_ns: int, arm_s: float, rt: bool,
-               require_rt: bool, install_signals: bool, wait_for_start: bool) -> tuple[Run, dict[str, Any]]:
+               require_rt: bool, install_signals: bool, wait_for_start: bool) -> tuple[Run, RealtimeReport]:
     """Real-time part: set up, tick until finished/fault, undo. No I/O in here."""
     loop = cfg.run.loop
     clock = FixedRateClock(period_ns, policy=policy, busy_wait_ns=loop.busy_wait_ns,
@@ -442,7 +474,7 @@ def _run_clock(cfg: LoadedConfig, body: Any, rig: Rig, trig: TimedRig | None, ti
                            idle=body.idle)  # the slack's work: the HAL's idle hook, the sim's noise-block switch
     hdr = ring.hdr
     n_run = _run_ns(body) // period_ns
-    commands = _RingCommands(ring, proc)
+    commands = _RingCommands(ring, proc, clock)
     run_obj = Run(body, _FixedRate(clock, trig, timer), arm_ticks=max(1, round(arm_s * 1e9 / period_ns)),
                   wait_for_start=wait_for_start, commands=commands)
     setup = RealtimeSetup(cpu=loop.cpu, priority=loop.priority, require=require_rt) if rt else None
@@ -453,20 +485,16 @@ def _run_clock(cfg: LoadedConfig, body: Any, rig: Rig, trig: TimedRig | None, ti
         hdr[R.STATE] = int(body.state)
         hdr[R.LAST_SEQ] = body.last_seq
         hdr[R.LOOP_DONE] = 1
-    timing_summary = clock.stats.summary()
-    if run_obj.k_start >= 0:
-        timing_summary["running_missed_periods"] = clock.stats.missed_in(run_obj.k_start, run_obj.k_start + n_run)
-    timing_summary["running_ticks"] = run_obj.running_ticks
-    timing_summary["period_ns"] = period_ns
-    timing_summary["busy_wait_ns"] = clock.busy_wait_ns
-    report = {
-        "rate_hz": 1e9 / period_ns,
-        "overrun": policy.value,
-        "duration_s": _run_ns(body) * 1e-9,
-        "io_dead": commands.io_dead,
-        "timing": timing_summary,
-        "parts": timer.summary() if timer is not None else None,
-        "rt_setup": setup.report if setup is not None else [],
-        "samples_emitted": ring.written,
-    }
+    stats = clock.stats
+    timing = TimingReport.model_validate({
+        **stats.summary(), "running_ticks": run_obj.running_ticks, "period_ns": period_ns,
+        "busy_wait_ns": clock.busy_wait_ns, "max_consecutive_missed": max((n for _k, n in stats.skips), default=0),
+        "running_missed_periods": (stats.missed_in(run_obj.k_start, run_obj.k_start + n_run)
+                                   if run_obj.k_start >= 0 else None)})
+    report = RealtimeReport(
+        rate_hz=1e9 / period_ns, overrun=policy.value, duration_s=_run_ns(body) * 1e-9, io_dead=commands.io_dead,
+        timing=timing,
+        parts=({k: PartTiming.model_validate(v) for k, v in timer.summary().items()} if timer is not None else None),
+        rt_setup=[RtStep.model_validate(r) for r in setup.report] if setup is not None else [],
+        samples_emitted=ring.written)
     return run_obj, report

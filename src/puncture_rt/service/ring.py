@@ -45,6 +45,7 @@ from typing import Any, Final
 import numpy as np
 
 from puncture_rt.core.errors import RecordingError
+from puncture_rt.core.lifecycle import Command
 from puncture_rt.core.sample import FIELDS, SAMPLE_DTYPE
 
 # ---- header slots (int64 each); head and tail counters sit on separate 64-byte lines
@@ -59,6 +60,7 @@ LOOP_DONE: Final = 35         # 1 when the loop has emitted its last record
 STOP_REQ: Final = 36          # nonzero: the I/O process asks the loop to stop (a STOP_* code)
 STOP_ACK: Final = 37          # the STOP_REQ code the loop has acted on (0: none yet)
 IO_ERROR: Final = 38          # nonzero: the I/O process lost its recording (errno, or -1)
+T0_WALL_NS: Final = 39        # wall time (ns since the epoch) of the clock's t0, the samples' t_ns = 0 (0: not yet)
 STATE: Final = 41             # lifecycle state (int), updated by the loop now and then
 LAST_SEQ: Final = 42          # last executed tick
 IO_READY: Final = 43          # 1 when the I/O process has opened its outputs
@@ -76,11 +78,11 @@ STOP_IO_ERROR: Final = 3
 STOP_REASONS: Final[dict[int, str]] = {STOP_IO_SIGTERM: "SIGTERM (I/O process)", STOP_REMOTE: "remote stop",
                                        STOP_IO_ERROR: "recording failed (I/O process)"}
 
-CMD_STOP: Final = 1
-CMD_ARM: Final = 2
-CMD_START: Final = 3
-CMD_RECOVER: Final = 4
-CMD_NAMES: Final[dict[str, int]] = {"stop": CMD_STOP, "arm": CMD_ARM, "start": CMD_START, "recover": CMD_RECOVER}
+# the mailbox's codes are the one command set's (core.lifecycle.Command.code)
+CMD_STOP: Final = Command.STOP.code
+CMD_ARM: Final = Command.ARM.code
+CMD_START: Final = Command.START.code
+CMD_RECOVER: Final = Command.RECOVER.code
 
 #: Shared-memory block names start with this, then ``<creator pid>_``.
 SEGMENT_PREFIX: Final = "puncture_rt_"

@@ -16,10 +16,11 @@ from dataclasses import dataclass
 from typing import Final
 
 from puncture_rt.core.errors import UsageError
+from puncture_rt.core.lifecycle import REMOTE_COMMANDS
 
 PREFIX: Final = "puncture"
-#: Remote commands a rig understands (``puncture/<rig>/cmd/<name>``).
-COMMANDS: Final[tuple[str, ...]] = ("stop", "arm", "start", "recover")
+#: Remote commands a rig understands (``puncture/<rig>/cmd/<name>``): the one command set's.
+COMMANDS: Final[tuple[str, ...]] = tuple(c.value for c in REMOTE_COMMANDS)
 #: A rig name is one key chunk: the same rule as ``Telemetry.rig_name`` and the rig file.
 RIG_NAME_RE: Final = re.compile(r"^[A-Za-z0-9_\-]+$")
 #: Stand-in for "any rig" in subscriptions.

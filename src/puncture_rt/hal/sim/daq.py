@@ -283,6 +283,7 @@ class SimDaq(DaqBackend):
     """
 
     hardware_paced = False
+    late_ticks_harmless = True  # nothing real is driven: a late tick only degrades the simulated result
 
     def __init__(self, rig: RigConfig, period_ns: int = 100_000, seed: int = 0) -> None:
         if rig.sim is None:
