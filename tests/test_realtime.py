@@ -188,3 +188,78 @@ def test_tolerant_watchdog_run_on_a_stall_finishes_and_counts(tolerant_rig: Path
     assert rt.timing.missed_periods >= 50 and rt.timing.max_consecutive_missed >= 50
     meta = read_recording(tmp_path / "t.mcap").metadata["summary"]
     assert meta["timing"]["missed_periods"] == rt.timing.missed_periods
+
+
+# ---------------------------------------------------------------- a session of cycles (run --wait-for-start)
+def test_session_serves_cycles_each_to_its_own_file(tmp_path: Path, tolerant_rig: Path) -> None:
+    """start → a cycle runs to its own file → armed again → start → … ; a stop while armed ends the session."""
+    import threading
+
+    from _net import free_port
+
+    from puncture_rt.core.lifecycle import State
+    from puncture_rt.service.realtime import cycle_path
+    from puncture_rt.telemetry.commands import send_command
+    from puncture_rt.telemetry.session import open_session
+
+    configs = Path("configs")
+    port = free_port()
+    overrides = {"listen/endpoints": [f"tcp/127.0.0.1:{port}"],
+                 "transport/auth/usrpwd/dictionary_file": str(configs / "zenoh-users-example.txt")}
+    cfg = resolve("configs/paper-cosine.toml", rig_path=tolerant_rig, overrides=[
+        *QUIET, "telemetry.enabled=true", "telemetry.commands_enabled=true", "telemetry.rig_name=sessrig"])
+    out = tmp_path / "sess.mcap"
+    outcomes: list[tuple[str, str]] = []
+    cycles: list[RunSummary] = []
+
+    def send_until(sess: Any, cmd: str, want: str) -> None:
+        for attempt in range(240):  # until the rig answers and the lifecycle allows it
+            r = send_command(sess, "sessrig", cmd, request_id=f"{cmd}{len(outcomes)}-{attempt}", sender="test",
+                             outcome_timeout=1.0)
+            kind = r["outcome"].get("kind") if r["outcome"] is not None else None
+            if kind == want:
+                outcomes.append((cmd, kind))
+                return
+            time.sleep(0.25)
+
+    def operator() -> None:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not cycle_path(out, 1).exists():
+            time.sleep(0.1)
+        sess = open_session(configs / "zenoh-client-operator-example.json5",
+                            overrides={"connect/endpoints": [f"tcp/127.0.0.1:{port}"], "connect/timeout_ms": 5000})
+        try:
+            send_until(sess, "start", "command_accepted")          # cycle 1
+            send_until(sess, "start", "command_accepted")          # refused while cycle 1 runs, then cycle 2
+            while time.monotonic() < deadline and len(cycles) < 2:
+                time.sleep(0.1)
+            send_until(sess, "stop", "command_accepted")           # cycle 3 armed: the session ends
+        finally:
+            sess.close()
+
+    th = threading.Thread(target=operator, daemon=True)
+    th.start()
+    last = run(cfg, controller=ControllerName("artdic"), duration_s=0.3, out_path=out, rt=False,
+               zenoh_config=str(configs / "zenoh-acl-example.json5"), zenoh_overrides=overrides,
+               wait_for_start=True, cycles=None, on_cycle=cycles.append)
+    th.join(timeout=10)
+    assert outcomes == [("start", "command_accepted"), ("start", "command_accepted"), ("stop", "command_accepted")]
+    assert [c.realtime.cycle for c in cycles if c.realtime] == [1, 2, 3] and last == cycles[-1]
+    for c in cycles[:2]:
+        assert c.final_state == "finished" and c.stop_reason == "scenario complete", c
+        assert c.overall is not None and c.overall.samples > 0
+    third = cycles[2]
+    assert (third.overall is None or third.overall.samples == 0) and third.stop_reason == "remote stop"
+    for i, c in enumerate(cycles, start=1):
+        f = cycle_path(out, i)
+        assert c.out == str(f)
+        rec = read_recording(f)
+        assert rec.truncated is False and rec.metadata["run"]["cycle"] == i
+        assert rec.samples["seq"].tolist() == list(range(len(rec.samples)))  # each cycle from seq 0
+        tr = [(e["detail"]["from"], e["detail"]["to"]) for e in rec.events if e["kind"] == "transition"]
+        want = [("configured", "armed"), ("armed", "running"), ("running", "stopping"), ("stopping", "finished")]
+        assert tr == (want if i < 3 else [("configured", "armed"), ("armed", "finished")]), (i, tr)
+        assert _blocks(read_recording(f).metadata["summary"]) == _blocks(c.to_dict())
+        assert c.realtime is not None and c.realtime.recording_complete is True
+        assert int(rec.samples["state"][-1]) == int(State.FINISHED if i < 3 else State.ARMED)  # armed → finished: no tick
+    assert not cycle_path(out, 4).exists()

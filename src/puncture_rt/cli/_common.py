@@ -78,9 +78,9 @@ def _clean(obj: Any) -> Any:
     return obj
 
 
-def print_json(obj: Any) -> None:
-    """Print strict JSON (NaN/inf become strings) on stdout."""
-    sys.stdout.write(json.dumps(_clean(obj), indent=2, ensure_ascii=False) + "\n")
+def print_json(obj: Any, *, indent: int | None = 2) -> None:
+    """Print strict JSON (NaN/inf become strings) on stdout (``indent=None``: one line, for JSON Lines)."""
+    sys.stdout.write(json.dumps(_clean(obj), indent=indent, ensure_ascii=False) + "\n")
     sys.stdout.flush()
 
 

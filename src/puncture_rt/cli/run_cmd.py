@@ -110,15 +110,21 @@ def run_cmd(
     no_rt: NoRtOpt = False,
     force: Annotated[bool, typer.Option("--force", help="Overwrite an existing --out file (never an input).")] = False,
     wait_for_start: Annotated[bool, typer.Option(
-        "--wait-for-start", help="Stay up ARMED for a remote start; after a fault wait for a remote recover "
-                                 "(needs telemetry.commands_enabled).")] = False,
+        "--wait-for-start", help="Serve arm/start/stop cycles, one per embryo, each to its own file "
+                                 "(<out>-c001.mcap, ...): stay up ARMED for a remote start; after a fault wait "
+                                 "for a remote recover (needs telemetry.commands_enabled).")] = False,
+    cycles: Annotated[int | None, typer.Option(
+        "--cycles", help="With --wait-for-start: stop after this many cycles (default: until Ctrl-C, SIGTERM "
+                         "or a remote stop while armed).")] = None,
 ) -> None:
     """Run the scenario in real time (fixed-rate clock) on the rig, recording every sample.
 
     SIGINT/SIGTERM stop it in order (stop ramp, finalized file). Exit code 4 after a fault.
-    With --wait-for-start the service stays up ARMED until a remote operator sends
-    ``start`` (``puncture-rt telemetry`` commands), and after a fault until ``recover``;
-    a stop (Ctrl-C, SIGTERM or a remote ``stop``) ends it.
+    With --wait-for-start the service serves cycles, one per embryo: it stays up ARMED
+    until a remote operator sends ``start`` (``puncture-rt cmd start``), runs the
+    scenario to its own file, and arms again for the next; after a fault it waits for
+    ``recover``. A remote ``stop`` while running ends that cycle; Ctrl-C, SIGTERM or a
+    ``stop`` while armed end the session. --json prints one summary line per cycle.
     """
     from puncture_rt.service.realtime import run
 
@@ -127,6 +133,8 @@ def run_cmd(
         check_rate(rate)
         if require_rt and no_rt:
             raise UsageError(option="--no-rt", value=True, rule="cannot be combined with --require-rt")
+        if cycles is not None and (cycles < 1 or not wait_for_start):
+            raise UsageError(option="--cycles", value=cycles, rule="needs --wait-for-start and must be ≥ 1")
         cfg = resolve(config, rig_path=rig, overrides=list(set_ or []))
         inputs = [config, None if cfg.rig_source == EMBEDDED else cfg.rig_source, zenoh_config]
         if out is not None:
@@ -144,14 +152,24 @@ def run_cmd(
                 err_console.print(f"{what} at {info['rate_hz']:.0f} Hz, recording to {info['out']}{where} "
                                   "(Ctrl-C stops in order) ...")
 
+        def cycle_done(s: RunSummary) -> None:
+            if json_out:
+                print_json(s.to_dict(), indent=None)
+            else:
+                cyc = s.realtime.cycle if s.realtime is not None else 1
+                out_console.rule(f"cycle {cyc}")
+                _print_run(s)
+
         summary = run(cfg, controller=controller, duration_s=duration, rate_hz=rate, out_path=out,
                       rt=not no_rt, require_rt=require_rt,
                       zenoh_config=str(zenoh_config) if zenoh_config is not None else None, on_start=started,
-                      wait_for_start=wait_for_start)
-        if json_out:
-            print_json(summary.to_dict())
-        else:
-            _print_run(summary)
+                      wait_for_start=wait_for_start, cycles=cycles if wait_for_start else 1,
+                      on_cycle=cycle_done)
+        if not wait_for_start:  # a session printed each cycle as it ended
+            if json_out:
+                print_json(summary.to_dict())
+            else:
+                _print_run(summary)
         lost = recording_lost(summary)
         if lost is not None:
             _print_lost(summary, lost)

@@ -191,6 +191,7 @@ class RealtimeReport(_Frozen):
     recording_complete: bool | None = None
     loop_lost: bool = False
     advice: str | None = None  # what to do next after a watchdog fault (the host setup, the setting)
+    cycle: int = 1  # the cycle of a session (run --wait-for-start), from 1
 
     def measured_parts(self) -> dict[str, PartTiming]:
         """The tick parts that were timed at least once (a part never stamped is not shown as 0 µs)."""

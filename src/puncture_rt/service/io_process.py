@@ -129,6 +129,7 @@ class _Telemetry:
         self.status = LiveStatus(phase_names, controller=(config.get("run") or {}).get("controller"), rate_hz=rate_hz)
         self._urgent = False
         self._stops: list[Any] = []
+        self._closed = False
 
     def started(self, start_time_ns: int) -> None:
         """The info reply: the resolved run + rig, the software version and the start time (wall clock, ns)."""
@@ -207,6 +208,9 @@ class _Telemetry:
             self._waiting[posted] = nxt
 
     def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
         for closer in (self.listener.close, self.pub.close, self.session.close):
             try:
                 closer()
@@ -255,8 +259,9 @@ def _send(conn: Connection, msg: dict[str, Any]) -> bool:
     return True
 
 
-def _wait_summary(args: IoArgs, conn: Connection, hdr: memoryview) -> RunSummary | None:
-    """The loop's summary, or None if the loop process dies, aborts or stays silent (bounded)."""
+def _wait_summary(args: IoArgs, conn: Connection, hdr: memoryview) -> tuple[RunSummary, _Next | None] | None:
+    """The loop's summary and the cycle that follows (None: the last), or None if the loop
+    process dies, aborts or stays silent (bounded)."""
     deadline = time.monotonic() + SUMMARY_TIMEOUT_S
     while time.monotonic() < deadline:
         hdr[R.IO_HEARTBEAT_NS] = time.monotonic_ns()
@@ -264,7 +269,10 @@ def _wait_summary(args: IoArgs, conn: Connection, hdr: memoryview) -> RunSummary
             if conn.poll(0.1):
                 msg = conn.recv()
                 got = msg.get("summary")
-                return got if isinstance(got, RunSummary) else None
+                if not isinstance(got, RunSummary):
+                    return None
+                nxt = msg.get("next")
+                return got, (_Next(index=int(nxt["index"]), out_path=nxt["out_path"]) if nxt else None)
         except (EOFError, OSError):
             return None
         if _parent_gone(args):
@@ -320,14 +328,19 @@ def count_kept(path: str | None) -> int | None:
         return None
 
 
-def _serve(args: IoArgs, ring: R.SharedRing, conn: Connection) -> None:
-    recorder = None
-    if args.out_path is not None:
-        from puncture_rt.recording.writer import McapRecorder
+def _open_recorder(args: IoArgs, path: str | None) -> Any:
+    """The cycle's recorder (None: not recording); metadata "run" follows once t0 is known."""
+    if path is None:
+        return None
+    from puncture_rt.recording.writer import McapRecorder
 
-        # metadata "run" follows once the clock's start is known (its wall time: _start)
-        recorder = McapRecorder(args.out_path, t0_ns=args.t0_wall_ns, compression=args.compression,
-                                chunk_size=args.chunk_size, zstd_level=args.zstd_level)
+    return McapRecorder(path, t0_ns=args.t0_wall_ns, compression=args.compression,
+                        chunk_size=args.chunk_size, zstd_level=args.zstd_level)
+
+
+def _serve(args: IoArgs, ring: R.SharedRing, conn: Connection) -> None:
+    """Open the outputs, report ready, then serve cycles until the loop says no more follow."""
+    recorder = _open_recorder(args, args.out_path)
     telem: _Telemetry | None = None
     telem_report: dict[str, Any] = {"enabled": args.telemetry is not None, "ok": False, "error": None}
     if args.telemetry is not None:
@@ -342,130 +355,210 @@ def _serve(args: IoArgs, ring: R.SharedRing, conn: Connection) -> None:
     ring.hdr[R.IO_READY] = 1
     # if the loop process is already gone this returns False; the drain below finds it out
     _send(conn, {"ok": True, "telemetry": telem_report, "pid": os.getpid()})
+    cycle = _Cycle(args, ring, recorder, args.out_path, telem, telem_report, index=1)
+    try:
+        while True:
+            nxt = cycle.serve(conn)
+            if nxt is None:
+                break
+            cycle = _Cycle(args, ring, None, nxt.out_path, telem, telem_report, index=nxt.index,
+                           heads=(int(ring.hdr[R.S_HEAD]), int(ring.hdr[R.S_DROPS])))
+    finally:
+        if telem is not None:
+            telem.close()
 
-    from puncture_rt.analysis.metrics import MetricsAccumulator
 
-    metrics_acc = MetricsAccumulator()  # constant memory, any run length
-    written = 0
-    n_events = 0
-    gaps = 0
-    last_seq = -1
-    loop_lost = False
-    telem_errors = 0
-    rec_error: str | None = None
-    hdr = ring.hdr
+@dataclass(frozen=True)
+class _Next:
+    """The cycle that follows (``run --wait-for-start``): its index and file."""
 
-    def lose_recording(exc: BaseException) -> None:
-        # a full disk or an I/O error: keep what is on disk, ask the loop to stop, go on draining
-        nonlocal recorder, rec_error
-        code, rec_error = _write_error(exc)
+    index: int
+    out_path: str | None
+
+
+class _Cycle:
+    """One cycle of a session (one run, one file): drain until the loop is done, close, report."""
+
+    def __init__(self, args: IoArgs, ring: R.SharedRing, recorder: Any, out_path: str | None,
+                 telem: _Telemetry | None, telem_report: dict[str, Any], *, index: int,
+                 heads: tuple[int, int] = (0, 0)) -> None:
+        from puncture_rt.analysis.metrics import MetricsAccumulator
+
+        self.args = args
+        self.ring = ring
+        self.hdr = ring.hdr
+        self.out_path = out_path
+        self.recorder = recorder
+        self.telem = telem
+        self.telem_report = telem_report
+        self.index = index
+        self.head0, self.drops0 = heads  # the ring's counters when the cycle began
+        self.metrics_acc = MetricsAccumulator()  # constant memory, any run length
+        self.written = 0
+        self.n_events = 0
+        self.gaps = 0
+        self.last_seq = -1
+        self.loop_lost = False
+        self.telem_errors = 0
+        self.rec_error: str | None = None
+        self.opened = False  # the recorder of a later cycle is opened once its path is free to take
+
+    def lose_recording(self, exc: BaseException) -> None:
+        """A full disk or an I/O error: keep what is on disk, ask the loop to stop, go on draining."""
+        hdr = self.hdr
+        code, self.rec_error = _write_error(exc)
         hdr[R.IO_ERROR] = code
         if not hdr[R.STOP_REQ]:
             hdr[R.STOP_REQ] = R.STOP_IO_ERROR
-        bad = recorder
-        recorder = None
+        bad = self.recorder
+        self.recorder = None
         if bad is not None:
             bad.abort()
 
-    t0_wall = 0
-
-    def start(t0_ns: int) -> None:
-        # the samples' t_ns = 0 on the wall clock: every log time from here is the sample's own
-        if recorder is not None:
+    def start(self, t0_ns: int) -> None:
+        """The samples' t_ns = 0 on the wall clock: every log time from here is the sample's own."""
+        args = self.args
+        if self.recorder is None and self.out_path is not None and not self.opened:
             try:
-                recorder.start_at(t0_ns)
-                recorder.write_run_metadata(args.config, args.phase_names, {**args.run_extra, "start_time_ns": t0_ns})
+                self.recorder = _open_recorder(args, self.out_path)
             except OSError as exc:
-                lose_recording(exc)
-        if telem is not None:
+                self.lose_recording(exc)
+        self.opened = True
+        extra = {**args.run_extra, "start_time_ns": t0_ns, "cycle": self.index}
+        if self.recorder is not None:
             try:
-                telem.started(t0_ns)
+                self.recorder.start_at(t0_ns)
+                self.recorder.write_run_metadata(args.config, args.phase_names, extra)
+            except OSError as exc:
+                self.lose_recording(exc)
+        if self.telem is not None:
+            try:
+                self.telem.started(t0_ns)
             except Exception:  # noqa: BLE001 - telemetry is best effort
                 pass
 
-    while True:
-        hdr[R.IO_HEARTBEAT_NS] = time.monotonic_ns()
-        done = hdr[R.LOOP_DONE] == 1
-        if not t0_wall:
-            t0_wall = int(hdr[R.T0_WALL_NS])
-            if not t0_wall and not done and not _parent_gone(args):
-                time.sleep(_IDLE_S)  # the first tick publishes t0: nothing is written before it
-                continue
-            t0_wall = t0_wall or args.t0_wall_ns  # the loop ended (or died) before its first poll
-            start(t0_wall)
-        block = ring.read_samples()
-        n = len(block)
-        if n:
-            seqs = block["seq"]
-            first = int(seqs[0])
-            if last_seq >= 0 and first != last_seq + 1:
-                gaps += 1
-            last_seq = int(seqs[-1])
-            if last_seq - first != n - 1:  # the loop emits seq in order: a block without gaps spans n - 1
-                gaps += int(np.count_nonzero(np.diff(seqs.astype(np.int64)) != 1))
-            if recorder is not None:
-                try:
-                    recorder.write_samples(block, args.phase_names)
-                except OSError as exc:  # RecordingError is an OSError
-                    lose_recording(exc)
-            metrics_acc.add(block)
-            written += n
-        events = ring.read_events()
-        for ev in events:
-            if recorder is not None:
-                try:
-                    recorder.write_event(ev["t_ns"], ev["seq"], ev["kind"], ev["detail"])
-                except OSError as exc:
-                    lose_recording(exc)
-            n_events += 1
-        if telem is not None:
-            try:
-                if n:
-                    telem.samples(block)
-                for ev in events:
-                    telem.event(ev)
-                telem.tick(written)
-            except Exception as exc:  # noqa: BLE001 - telemetry is best effort
-                telem_errors += 1
-                telem_report["error"] = f"{type(exc).__name__}: {exc}"
-        if done and ring.pending() == 0 and hdr[R.E_HEAD] == hdr[R.E_TAIL]:
-            break
-        if _parent_gone(args):
-            # the loop process died: what it published is in the ring; take it all, then close
-            loop_lost = True
-            if ring.pending() == 0 and hdr[R.E_HEAD] == hdr[R.E_TAIL]:
-                break
-            continue
-        if n < 256 and not events:
+    def serve(self, conn: Connection) -> _Next | None:
+        """Drain, finish the file with the summary, send it back; the next cycle, or None."""
+        self._drain()
+        got = None if self.loop_lost else _wait_summary(self.args, conn, self.hdr)
+        if got is None:
+            self.loop_lost = True
+            summary = _lost_summary(self.args, self.hdr)
+            nxt = None
+        else:
+            summary, nxt = got
+        final = self._finish(summary, last=nxt is None)
+        _send(conn, {"ok": True, "summary": final})
+        if nxt is None:
+            return None
+        # the loop clears LOOP_DONE (after t0 and the stop slots) once it has this summary
+        deadline = time.monotonic() + SUMMARY_TIMEOUT_S
+        while self.hdr[R.LOOP_DONE] and time.monotonic() < deadline and not _parent_gone(self.args):
+            self.hdr[R.IO_HEARTBEAT_NS] = time.monotonic_ns()
             time.sleep(_IDLE_S)
+        return nxt if not self.hdr[R.LOOP_DONE] else None
 
-    got = None if loop_lost else _wait_summary(args, conn, hdr)
-    if got is None:
-        loop_lost = True
-        got = _lost_summary(args, hdr)
-    io_report = IoReport(samples_written=written, events_written=n_events, seq_gaps=gaps,
-                         telemetry=IoTelemetry.model_validate({
-                             **telem_report, "errors": telem_errors,
-                             "stats": dict(telem.pub.stats) if telem else None}))
-    if telem is not None:
+    def _drain(self) -> None:
+        args = self.args
+        ring = self.ring
+        hdr = self.hdr
+        telem = self.telem
+        t0_wall = 0
+        while True:
+            hdr[R.IO_HEARTBEAT_NS] = time.monotonic_ns()
+            done = hdr[R.LOOP_DONE] == 1
+            if not t0_wall:
+                t0_wall = int(hdr[R.T0_WALL_NS])
+                if not t0_wall and not done and not _parent_gone(args):
+                    if telem is not None:
+                        self._telemetry(None, [])  # commands (a remote start) and status while waiting
+                    time.sleep(_IDLE_S)  # the first tick publishes t0: nothing is written before it
+                    continue
+                t0_wall = t0_wall or args.t0_wall_ns  # the loop ended (or died) before its first poll
+                self.start(t0_wall)
+            block = ring.read_samples()
+            n = len(block)
+            if n:
+                self._samples(block)
+            events = ring.read_events()
+            for ev in events:
+                if self.recorder is not None:
+                    try:
+                        self.recorder.write_event(ev["t_ns"], ev["seq"], ev["kind"], ev["detail"])
+                    except OSError as exc:
+                        self.lose_recording(exc)
+                self.n_events += 1
+            if telem is not None:
+                self._telemetry(block if n else None, events)
+            if done and ring.pending() == 0 and hdr[R.E_HEAD] == hdr[R.E_TAIL]:
+                break
+            if _parent_gone(args):
+                # the loop process died: what it published is in the ring; take it all, then close
+                self.loop_lost = True
+                if ring.pending() == 0 and hdr[R.E_HEAD] == hdr[R.E_TAIL]:
+                    break
+                continue
+            if n < 256 and not events:
+                time.sleep(_IDLE_S)
+
+    def _samples(self, block: np.ndarray) -> None:
+        n = len(block)
+        seqs = block["seq"]
+        first = int(seqs[0])
+        if self.last_seq >= 0 and first != self.last_seq + 1:
+            self.gaps += 1
+        self.last_seq = int(seqs[-1])
+        if self.last_seq - first != n - 1:  # the loop emits seq in order: a block without gaps spans n - 1
+            self.gaps += int(np.count_nonzero(np.diff(seqs.astype(np.int64)) != 1))
+        if self.recorder is not None:
+            try:
+                self.recorder.write_samples(block, self.args.phase_names)
+            except OSError as exc:  # RecordingError is an OSError
+                self.lose_recording(exc)
+        self.metrics_acc.add(block)
+        self.written += n
+
+    def _telemetry(self, block: np.ndarray | None, events: list[dict[str, Any]]) -> None:
+        telem = self.telem
+        assert telem is not None
         try:
-            telem.finish()
-        except Exception:  # noqa: BLE001 - telemetry is best effort
-            telem_errors += 1
-        telem.close()
-    final = got.with_metrics(metrics_acc.result(args.phase_names)) if written else got
-    final = final.with_realtime(
-        io=io_report, loop_lost=loop_lost,
-        recording_complete=(not loop_lost and rec_error is None and gaps == 0 and hdr[R.S_DROPS] == 0
-                            and written == hdr[R.S_HEAD] and args.out_path is not None))
-    hdr[R.IO_HEARTBEAT_NS] = time.monotonic_ns()
-    if recorder is not None:
-        try:
-            recorder.close(final.to_dict())
-        except OSError as exc:  # the disk filled while writing the last chunk or the summary
-            lose_recording(exc)
-    if rec_error is not None:
-        final = final.with_realtime(recording_complete=False, recording_error=rec_error,
-                                    samples_kept=count_kept(args.out_path))
-    hdr[R.IO_HEARTBEAT_NS] = time.monotonic_ns()
-    _send(conn, {"ok": True, "summary": final})
+            if block is not None:
+                telem.samples(block)
+            for ev in events:
+                telem.event(ev)
+            telem.tick(self.written)
+        except Exception as exc:  # noqa: BLE001 - telemetry is best effort
+            self.telem_errors += 1
+            self.telem_report["error"] = f"{type(exc).__name__}: {exc}"
+
+    def _finish(self, got: RunSummary, *, last: bool) -> RunSummary:
+        """The cycle's summary completed (metrics, the I/O report) and the file closed with it."""
+        hdr = self.hdr
+        telem = self.telem
+        io_report = IoReport(samples_written=self.written, events_written=self.n_events, seq_gaps=self.gaps,
+                             telemetry=IoTelemetry.model_validate({
+                                 **self.telem_report, "errors": self.telem_errors,
+                                 "stats": dict(telem.pub.stats) if telem else None}))
+        if telem is not None and last:
+            try:
+                telem.finish()
+            except Exception:  # noqa: BLE001 - telemetry is best effort
+                self.telem_errors += 1
+            telem.close()  # before the file's close, as the loop process waits only so long for the end
+        final = got.with_metrics(self.metrics_acc.result(self.args.phase_names)) if self.written else got
+        final = final.with_realtime(
+            io=io_report, loop_lost=self.loop_lost,
+            recording_complete=(not self.loop_lost and self.rec_error is None and self.gaps == 0
+                                and hdr[R.S_DROPS] == self.drops0 and self.written == hdr[R.S_HEAD] - self.head0
+                                and self.out_path is not None))
+        hdr[R.IO_HEARTBEAT_NS] = time.monotonic_ns()
+        if self.recorder is not None:
+            try:
+                self.recorder.close(final.to_dict())
+            except OSError as exc:  # the disk filled while writing the last chunk or the summary
+                self.lose_recording(exc)
+        if self.rec_error is not None:
+            final = final.with_realtime(recording_complete=False, recording_error=self.rec_error,
+                                        samples_kept=count_kept(self.out_path))
+        hdr[R.IO_HEARTBEAT_NS] = time.monotonic_ns()
+        return final

@@ -88,7 +88,8 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
         rt: bool = True, require_rt: bool = False, zenoh_config: str | None = None,
         zenoh_overrides: dict[str, Any] | None = None, arm_s: float = 0.05,
         timing: bool | Literal["tick"] = True, install_signals: bool = True, start_method: str = "spawn",
-        on_start: Callable[[dict[str, Any]], None] | None = None, wait_for_start: bool = False) -> RunSummary:
+        on_start: Callable[[dict[str, Any]], None] | None = None, wait_for_start: bool = False,
+        cycles: int | None = 1, on_cycle: Callable[[RunSummary], None] | None = None) -> RunSummary:
     """Run the scenario in real time and return the typed summary.
 
     Parameters
@@ -127,6 +128,14 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
         Stay ARMED (sensors read, output safe, recorded and published) until a remote
         ``start``; after a fault stay up, latched, for a remote ``recover``. Only a stop
         (SIGINT/SIGTERM, remote ``stop``, the I/O process) ends the run.
+    cycles
+        With ``wait_for_start``: how many arm/start/stop cycles (one per embryo) the process
+        serves, None: until a stop while armed, a signal or a lost I/O process. Each cycle
+        gets a fresh body (controller, phases, supervisor) on the same rig, ring, I/O
+        process and telemetry, and its own file (:func:`cycle_path`: ``<stem>-c001.mcap``,
+        ...). 1 (the default): one run, recorded to ``out_path`` itself.
+    on_cycle
+        Called with each finished cycle's summary (sessions only); the last is also returned.
     start_method
         multiprocessing start method of the I/O process (``spawn``: the caller's main
         module must be import-safe, i.e. guarded by ``if __name__ == "__main__"``).
@@ -151,6 +160,10 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
     run_cfg = cfg.run
     name = ControllerName(controller or run_cfg.controller)  # a plain string works too
     name_s = name.value
+    if cycles is not None and not cycles >= 1:
+        raise UsageError(option="cycles", value=cycles, rule="must be ≥ 1 (None: until a stop)")
+    if cycles != 1 and not wait_for_start:
+        raise UsageError(option="cycles", value=cycles, rule="needs wait_for_start (each cycle waits for a remote start)")
     if wait_for_start and not (run_cfg.telemetry.enabled and run_cfg.telemetry.commands_enabled):
         raise UsageError(option="wait_for_start", value=True,
                          rule="needs telemetry.enabled and telemetry.commands_enabled (remote start)")
@@ -185,14 +198,10 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
             policy = OverrunPolicy.HARDWARE_PACED
 
         ring = R.SharedRing.create(loop.ring_capacity, 256)  # the body adds the fault's black box
-        timer = PartTimer(PART_NAMES)
-        trig = TimedRig(rig, timer) if timing is True else None
-        sink: Any = TimedSink(ring, timer) if timing is True else ring
-        body = build_body(cfg, sink, controller=name, rig=trig if trig is not None else rig,  # type: ignore[arg-type]
-                          arena=rig_arena)
-        if duration_s is not None:
-            body.seqn.limit_ns = round(duration_s * 1e9)
-        phase_names = body.seqn.names
+        arena_mark = rig_arena.used if rig_arena is not None else 0
+        cyc = _Parts.build(cfg, ring, rig, rig_arena, name, timing, duration_s)
+        phase_names = cyc.body.seqn.names
+        session = wait_for_start and cycles != 1
 
         path: Path | None = None
         if record and run_cfg.recording.enabled:
@@ -200,6 +209,9 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
             if path.exists() and path.is_dir():
                 raise UsageError(option="out_path", value=str(path), rule="is a directory")
             path.parent.mkdir(parents=True, exist_ok=True)
+        base = path  # a session's files are named after it: <stem>-c001.mcap, ...
+        if session and path is not None:
+            path = free_cycle_path(path, 1)
         tel = run_cfg.telemetry
         telemetry = None
         if tel.enabled or zenoh_config is not None:  # a bad --zenoh-config is an error, never "telemetry off"
@@ -229,25 +241,48 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
             on_start({"out": str(path) if path else None, "telemetry": ready.get("telemetry"),
                       "rate_hz": 1e9 / period_ns})
 
-        run_obj, report = _run_clock(cfg, body, rig, trig, timer if timing else None, ring, proc, policy,
-                                     period_ns, arm_s, rt, require_rt, install_signals, wait_for_start)
-        core = run_obj.summary(controller=name, scenario=run_cfg.scenario.name, rig=cfg.rig.name,
-                               samples_recorded=ring.written, out=str(path) if path else None)
-        t0_run = int(ring.hdr[R.T0_WALL_NS]) or t0_wall  # 0: the clock never ticked
-        fault = core.fault
-        report = report.model_copy(update={
-            "backend": cfg.rig.backend.value, "notes": notes, "start_time_ns": t0_run,
-            "telemetry": TelemetryReport.model_validate(ready["telemetry"]),
-            "watchdog": watchdog.policy.value, "missed_deadlines_max": watchdog.missed_deadlines_max,
-            "advice": watchdog_advice(fault.check, policy=watchdog.policy.value, limit=fault.limit,
-                                      rate_hz=report.rate_hz) if fault is not None else None})
-        final = _finish(core.model_copy(update={"realtime": report}), ring, proc, conn)
-        rt_final = final.realtime
-        assert rt_final is not None  # _finish keeps the report
-        if not rt_final.recording_complete and (rt_final.io_dead or rt_final.io_error):
-            _end_io(proc, wait_s=1.0)  # a stopped or dead I/O process: nothing more will reach the file
-            final = final.with_realtime(samples_kept=count_kept(str(path) if path else None))
-        return final
+        index = 1
+        while True:
+            head0 = ring.written
+            run_obj, report, commands = _run_clock(cfg, cyc.body, rig, cyc.trig, cyc.timer if timing else None, ring,
+                                                   proc, policy, period_ns, arm_s, rt, require_rt, install_signals,
+                                                   wait_for_start, head0)
+            core = run_obj.summary(controller=name, scenario=run_cfg.scenario.name, rig=cfg.rig.name,
+                                   samples_recorded=ring.written - head0, out=str(path) if path else None)
+            t0_run = int(ring.hdr[R.T0_WALL_NS]) or t0_wall  # 0: the clock never ticked
+            fault = core.fault
+            report = report.model_copy(update={
+                "backend": cfg.rig.backend.value, "notes": notes, "start_time_ns": t0_run, "cycle": index,
+                "telemetry": TelemetryReport.model_validate(ready["telemetry"]),
+                "watchdog": watchdog.policy.value, "missed_deadlines_max": watchdog.missed_deadlines_max,
+                "advice": watchdog_advice(fault.check, policy=watchdog.policy.value, limit=fault.limit,
+                                          rate_hz=report.rate_hz) if fault is not None else None})
+            more = (session and (cycles is None or index < cycles) and not run_obj.interrupted
+                    and not commands.session_end and commands.io_dead is None and not ring.hdr[R.IO_ERROR])
+            nxt = free_cycle_path(base, index + 1) if more and base is not None else None
+            final = _finish(core.model_copy(update={"realtime": report}), ring, proc, conn,
+                            next_cycle={"index": index + 1, "out_path": str(nxt) if nxt else None} if more else None)
+            rt_final = final.realtime
+            assert rt_final is not None  # _finish keeps the report
+            if not rt_final.recording_complete and (rt_final.io_dead or rt_final.io_error):
+                _end_io(proc, wait_s=1.0)  # a stopped or dead I/O process: nothing more will reach the file
+                final = final.with_realtime(samples_kept=count_kept(str(path) if path else None))
+                more = False
+            if on_cycle is not None and session:
+                on_cycle(final)
+            if not more:
+                return final
+            # the next cycle: a fresh body (controller, phases, supervisor) on the same rig, ring and I/O process
+            hdr = ring.hdr
+            hdr[R.T0_WALL_NS] = 0
+            hdr[R.STOP_REQ] = 0
+            hdr[R.STOP_ACK] = 0
+            hdr[R.LOOP_DONE] = 0  # last: the I/O process waits for it before it drains the next cycle
+            if rig_arena is not None:
+                rig_arena.used = arena_mark  # the old body's containers are given up: reuse their floats
+            cyc = _Parts.build(cfg, ring, rig, rig_arena, name, timing, duration_s)
+            path = nxt
+            index += 1
     finally:
         rig.close()
         if ring is not None and proc is not None and not ring.hdr[R.LOOP_DONE]:
@@ -263,6 +298,41 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
             conn.close()
         if ring is not None:
             ring.close()
+
+
+def cycle_path(path: Path, index: int) -> Path:
+    """The file of cycle ``index`` of a session: ``<stem>-c<index:03d><suffix>`` beside ``path``."""
+    return path.with_name(f"{path.stem}-c{index:03d}{path.suffix}")
+
+
+def free_cycle_path(path: Path, index: int) -> Path:
+    """:func:`cycle_path`, moved on to the next free index when a file is there (never overwritten)."""
+    p = cycle_path(path, index)
+    while p.exists():
+        index += 1
+        p = cycle_path(path, index)
+    return p
+
+
+class _Parts:
+    """A cycle's loop body with its part timing: built anew for each cycle of a session."""
+
+    def __init__(self, body: Any, trig: TimedRig | None, timer: PartTimer) -> None:
+        self.body = body
+        self.trig = trig
+        self.timer = timer
+
+    @classmethod
+    def build(cls, cfg: LoadedConfig, ring: R.SharedRing, rig: Rig, arena: Any, name: ControllerName,
+              timing: bool | Literal["tick"], duration_s: float | None) -> "_Parts":
+        timer = PartTimer(PART_NAMES)
+        trig = TimedRig(rig, timer) if timing is True else None
+        sink: Any = TimedSink(ring, timer) if timing is True else ring
+        body = build_body(cfg, sink, controller=name, rig=trig if trig is not None else rig,  # type: ignore[arg-type]
+                          arena=arena)
+        if duration_s is not None:
+            body.seqn.limit_ns = round(duration_s * 1e9)
+        return cls(body, trig, timer)
 
 
 def _end_io(proc: Any, wait_s: float = 5.0) -> None:
@@ -303,7 +373,8 @@ def _wait_ready(conn: Any, proc: Any, path: Path | None) -> dict[str, Any]:
                                                        "a script calling run() needs an `if __name__ == '__main__':` guard")
 
 
-def _finish(summary: RunSummary, ring: R.SharedRing, proc: Any, conn: Any) -> RunSummary:
+def _finish(summary: RunSummary, ring: R.SharedRing, proc: Any, conn: Any,
+            next_cycle: dict[str, Any] | None = None) -> RunSummary:
     """Hand the typed summary to the I/O process; return the one it completed and wrote.
 
     The I/O process adds the tracking metrics and its own report
@@ -316,7 +387,7 @@ def _finish(summary: RunSummary, ring: R.SharedRing, proc: Any, conn: Any) -> Ru
     if rt.io_dead:
         return summary.with_realtime(recording_complete=False)
     try:
-        conn.send({"summary": summary})
+        conn.send({"summary": summary, "next": next_cycle})
     except OSError:
         return summary.with_realtime(recording_complete=False)
     io_error: str | None
@@ -367,6 +438,7 @@ class _RingCommands:
         self.proc = proc
         self.io_dead: str | None = None
         self.stop_taken = 0
+        self.session_end = False
         sentinel = getattr(proc, "sentinel", None)
         self._exit_poll: Any = None
         if sentinel is not None:  # readable once the process has exited: cheaper than waitpid via exitcode
@@ -410,6 +482,9 @@ class _RingCommands:
         hdr = self.hdr
         req = hdr[_H_STOP_REQ]
         self.stop_taken = req
+        # a stop while no puncture runs (armed, waiting; or a latched fault) ends a session of
+        # cycles; a stop of a running cycle ends that cycle only (run --wait-for-start)
+        self.session_end = req != R.STOP_REMOTE or run.body.state in (State.ARMED, State.FAULT)
         if req == R.STOP_REMOTE:
             run.remote(Command.STOP, seq=seq, t_ns=t_ns)
         run.request_stop(R.STOP_REASONS.get(req, "stop requested"))
@@ -464,7 +539,8 @@ class _FixedRate:
 
 def _run_clock(cfg: LoadedConfig, body: Any, rig: Rig, trig: TimedRig | None, timer: PartTimer | None,
                ring: R.SharedRing, proc: Any, policy: OverrunPolicy, period_ns: int, arm_s: float, rt: bool,
-               require_rt: bool, install_signals: bool, wait_for_start: bool) -> tuple[Run, RealtimeReport]:
+               require_rt: bool, install_signals: bool, wait_for_start: bool,
+               head0: int = 0) -> tuple[Run, RealtimeReport, "_RingCommands"]:
     """Real-time part: set up, tick until finished/fault, undo. No I/O in here."""
     loop = cfg.run.loop
     clock = FixedRateClock(period_ns, policy=policy, busy_wait_ns=loop.busy_wait_ns,
@@ -496,5 +572,5 @@ def _run_clock(cfg: LoadedConfig, body: Any, rig: Rig, trig: TimedRig | None, ti
         timing=timing,
         parts=({k: PartTiming.model_validate(v) for k, v in timer.summary().items()} if timer is not None else None),
         rt_setup=[RtStep.model_validate(r) for r in setup.report] if setup is not None else [],
-        samples_emitted=ring.written)
-    return run_obj, report
+        samples_emitted=ring.written - head0)
+    return run_obj, report, commands
