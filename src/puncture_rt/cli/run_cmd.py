@@ -121,7 +121,7 @@ def run_cmd(
 
     SIGINT/SIGTERM stop it in order (stop ramp, finalized file). Exit code 4 after a fault.
     With --wait-for-start the service serves cycles, one per embryo: it stays up ARMED
-    until a remote operator sends ``start`` (``puncture-rt cmd start``), runs the
+    until a remote operator sends ``start`` (``puncture-rt cmd start --rig NAME``), runs the
     scenario to its own file, and arms again for the next; after a fault it waits for
     ``recover``. A remote ``stop`` while running ends that cycle; Ctrl-C, SIGTERM or a
     ``stop`` while armed end the session. --json prints one summary line per cycle.
@@ -148,7 +148,8 @@ def run_cmd(
             if not json_out:
                 what = "armed, waiting for a remote start" if wait_for_start else "running"
                 tel = info.get("telemetry") or {}
-                where = f", telemetry on {', '.join(tel['endpoints'])}" if tel.get("ok") and tel.get("endpoints") else ""
+                where = (f", rig {cfg.run.telemetry.rig_name or cfg.rig.name} on {', '.join(tel['endpoints'])}"
+                         if tel.get("ok") and tel.get("endpoints") else "")
                 err_console.print(f"{what} at {info['rate_hz']:.0f} Hz, recording to {info['out']}{where} "
                                   "(Ctrl-C stops in order) ...")
 
