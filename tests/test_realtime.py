@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from puncture_rt.config.controller import ControllerName
@@ -216,7 +217,7 @@ def test_session_serves_cycles_each_to_its_own_file(tmp_path: Path, tolerant_rig
         for attempt in range(240):  # until the rig answers and the lifecycle allows it
             r = send_command(sess, "sessrig", cmd, request_id=f"{cmd}{len(outcomes)}-{attempt}", sender="test",
                              outcome_timeout=1.0)
-            kind = r["outcome"].get("kind") if r["outcome"] is not None else None
+            kind = r.event.get("kind") if r.event is not None else None
             if kind == want:
                 outcomes.append((cmd, kind))
                 return
@@ -263,3 +264,8 @@ def test_session_serves_cycles_each_to_its_own_file(tmp_path: Path, tolerant_rig
         assert c.realtime is not None and c.realtime.recording_complete is True
         assert int(rec.samples["state"][-1]) == int(State.FINISHED if i < 3 else State.ARMED)  # armed → finished: no tick
     assert not cycle_path(out, 4).exists()
+    # each cycle a fresh embryo on its own clock: the plant moves in cycle 2 as in cycle 1 (not frozen
+    # until the new clock passes the old one's time)
+    x = [read_recording(cycle_path(out, i)).samples for i in (1, 2)]
+    moved = [float(np.ptp(s["x_um"][s["state"] == int(State.RUNNING)])) for s in x]
+    assert moved[1] > 0.5 * moved[0] > 0, moved

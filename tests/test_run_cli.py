@@ -214,8 +214,8 @@ def test_wait_for_start_remote_operator_recovers_and_starts(tmp_path: Path, tole
     # armed from t0; at 1 s a bad position reading trips the (armed) supervisor: FAULT, latched
     cfg = resolve(CONFIG, rig_path=tolerant_rig, overrides=[
         *QUIET, "telemetry.enabled=true", "telemetry.commands_enabled=true", "telemetry.rig_name=waitrig",
-        # 2000 periods: no host stall skips them all (the sim rig's tolerant watchdog no longer trips on one)
-        'faults=[{kind="position_nan", at_s=1.0, duration_s=0.2}]'])
+        # 200 periods: a host stall that skips them all trips the strict watchdog instead (a fault either way)
+        "loop.watchdog=strict", 'faults=[{kind="position_nan", at_s=1.0, duration_s=0.02}]'])
     out = tmp_path / "wait.mcap"
     outcomes: list[tuple[str, str | None]] = []
 

@@ -189,6 +189,14 @@ class DaqBackend(ABC):
         """
         return Status.OK
 
+    def begin_cycle(self) -> None:
+        """A new cycle of a session starts (``run --wait-for-start``): its clock restarts at ``t_ns = 0``.
+
+        Called between cycles, with no clock running. The default has nothing to do (a
+        hardware backend reads a new embryo as it is); the simulated DAQ starts a fresh
+        embryo at rest on its own clock's t = 0.
+        """
+
     def idle(self, until_ns: int) -> None:
         """Background work in the loop's slack: called after a tick's work, before the wait for the next deadline.
 

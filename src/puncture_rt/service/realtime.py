@@ -278,6 +278,7 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
             hdr[R.STOP_REQ] = 0
             hdr[R.STOP_ACK] = 0
             hdr[R.LOOP_DONE] = 0  # last: the I/O process waits for it before it drains the next cycle
+            rig.backend.begin_cycle()  # the new clock starts at t_ns = 0 (the sim rig: a fresh embryo)
             if rig_arena is not None:
                 rig_arena.used = arena_mark  # the old body's containers are given up: reuse their floats
             cyc = _Parts.build(cfg, ring, rig, rig_arena, name, timing, duration_s)

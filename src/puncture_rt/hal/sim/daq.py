@@ -300,6 +300,11 @@ class SimDaq(DaqBackend):
         st[D_LAST_WRITE] = 0.0
         ph.set_amp_input(0.0)
 
+    def begin_cycle(self) -> None:
+        """A new cycle's clock starts at t = 0: a fresh embryo at rest (:meth:`reset`); else the
+        plant would wait, frozen, until the new clock passed the old one's time."""
+        self.reset()
+
     def open(self) -> None:
         """Nothing to acquire; marks the device open."""
         self._opened = True
