@@ -269,3 +269,53 @@ def test_session_serves_cycles_each_to_its_own_file(tmp_path: Path, tolerant_rig
     x = [read_recording(cycle_path(out, i)).samples for i in (1, 2)]
     moved = [float(np.ptp(s["x_um"][s["state"] == int(State.RUNNING)])) for s in x]
     assert moved[1] > 0.5 * moved[0] > 0, moved
+
+
+def test_live_gain_change_over_zenoh_is_validated_applied_and_recorded(tmp_path: Path, tolerant_rig: Path) -> None:
+    """`cmd set gains.k1=20`: accepted and recorded with old and new; an out-of-bounds value is refused with why."""
+    import threading
+
+    from _net import free_port
+
+    from puncture_rt.telemetry.commands import send_command
+    from puncture_rt.telemetry.session import open_session
+
+    configs = Path("configs")
+    port = free_port()
+    overrides = {"listen/endpoints": [f"tcp/127.0.0.1:{port}"],
+                 "transport/auth/usrpwd/dictionary_file": str(configs / "zenoh-users-example.txt")}
+    cfg = resolve("configs/paper-cosine.toml", rig_path=tolerant_rig, overrides=[
+        *QUIET, "telemetry.enabled=true", "telemetry.commands_enabled=true", "telemetry.rig_name=gainrig"])
+    out = tmp_path / "gain.mcap"
+    results: list[Any] = []
+
+    def operator() -> None:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not out.exists():
+            time.sleep(0.1)
+        sess = open_session(configs / "zenoh-client-operator-example.json5",
+                            overrides={"connect/endpoints": [f"tcp/127.0.0.1:{port}"], "connect/timeout_ms": 5000})
+        try:
+            for cmd, assignment in (("set", "gains.k1=20"), ("set", "gains.k1=-5"), ("start", None)):
+                for attempt in range(240):  # until the rig answers (routes take a moment to propagate)
+                    r = send_command(sess, "gainrig", cmd, request_id=f"{cmd}{len(results)}-{attempt}",
+                                     sender="test", outcome_timeout=1.0, assignment=assignment)
+                    if r.event is not None:
+                        results.append(r)
+                        break
+                    time.sleep(0.25)
+        finally:
+            sess.close()
+
+    th = threading.Thread(target=operator, daemon=True)
+    th.start()
+    s = run(cfg, controller=ControllerName("artdic"), duration_s=0.3, out_path=out, rt=False,
+            zenoh_config=str(configs / "zenoh-acl-example.json5"), zenoh_overrides=overrides, wait_for_start=True)
+    th.join(timeout=10)
+    assert [r.accepted for r in results] == [True, False, True], [r.message() for r in results]
+    assert "greater than 0" in (results[1].reason or "")
+    assert s.final_state == "finished" and s.remote_commands == 2
+    changes = [e for e in read_recording(out).events if e["kind"] == "gain_change"]
+    assert len(changes) == 1
+    d = changes[0]["detail"]
+    assert (d["key"], d["old"], d["new"]) == ("gains.k1", cfg.run.gains.k1, 20.0)

@@ -32,7 +32,7 @@ def _waiting(rig: str | None) -> None:
 
 
 def send(command: str, rig: str, zenoh_config: Path | None, reason: str | None, timeout: float,
-         json_out: bool) -> None:
+         json_out: bool, assignment: str | None = None) -> None:
     """Send one command and print the outcome; exit 1 unless the rig accepted it."""
     from puncture_rt.telemetry.commands import send_command
     from puncture_rt.telemetry.keys import check_rig_name
@@ -44,7 +44,7 @@ def send(command: str, rig: str, zenoh_config: Path | None, reason: str | None, 
         session = open_session(zenoh_config, rig=rig, wait_s=min(timeout, 2.0))
         try:
             res = send_command(session, rig, command, reason=reason, sender=f"puncture-rt cmd {command}",
-                               outcome_timeout=timeout)
+                               outcome_timeout=timeout, assignment=assignment)
         finally:
             session.close()
         if json_out:
@@ -70,6 +70,22 @@ def _command(name: str, what: str) -> None:
     run.__doc__ = (f"{what} Prints 'accepted' or 'refused: <reason>'; exit 1 unless accepted "
                    "(needs an operator identity when the rig uses access control).")
     app.command(name)(run)
+
+
+@app.command("set")
+def set_cmd(
+    assignment: Annotated[str, typer.Argument(help="gains.k1=20 (k1, k2, k3 of eq. 18; the run file's bounds).")],
+    rig: RigReq,
+    zenoh_config: ZenohOpt = None,
+    reason: Annotated[str | None, typer.Option("--reason", help="Recorded with the command's events.")] = None,
+    timeout: TimeoutOpt = 3.0,
+    json_out: JsonOpt = False,
+) -> None:
+    """Change a gain live, between two ticks (validated by the run file's schema, recorded with old and new).
+
+    Prints 'accepted' or 'refused: <reason>'; exit 1 unless accepted (needs an operator identity).
+    """
+    send("set", rig, zenoh_config, reason, timeout, json_out, assignment=assignment)
 
 
 _command("arm", "Arm the rig (configured → armed).")

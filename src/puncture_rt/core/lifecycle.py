@@ -40,6 +40,7 @@ class Command(str, Enum):
     RECOVER = "recover"
     FINISH = "finish"  # internal: the stop ramp reached the safe voltage
     TRIP = "trip"      # internal: the supervisor found a fault
+    SET = "set"        # remote, not a transition: a live gain change (service.gains)
 
     @property
     def code(self) -> int:
@@ -53,7 +54,7 @@ class Command(str, Enum):
 
 
 #: Wire codes of the remote commands (the ring's mailbox; stop also has the STOP_REQ slot).
-_CODES: dict[Command, int] = {Command.STOP: 1, Command.ARM: 2, Command.START: 3, Command.RECOVER: 4}
+_CODES: dict[Command, int] = {Command.STOP: 1, Command.ARM: 2, Command.START: 3, Command.RECOVER: 4, Command.SET: 5}
 #: The commands a remote operator may send, in wire-code order.
 REMOTE_COMMANDS: tuple[Command, ...] = tuple(sorted(_CODES, key=_CODES.__getitem__))
 _BY_CODE: dict[int, Command] = {code: cmd for cmd, code in _CODES.items()}

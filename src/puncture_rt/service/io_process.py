@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from puncture_rt.config.run import ZSTD_LEVEL_DEFAULT
+from puncture_rt.config.run import ZSTD_LEVEL_DEFAULT, RunConfig
 from puncture_rt.core.errors import PunctureError
 from puncture_rt.service import ring as R
 from puncture_rt.core.lifecycle import Command, state_name
@@ -131,6 +131,10 @@ class _Telemetry:
         self._urgent = False
         self._stops: list[Any] = []
         self._closed = False
+        self._changes: dict[int, Any] = {}   # mailbox seq -> the GainChange it carries
+        self._live: dict[str, float] = {}    # gains changed live so far (their current values)
+        self._run_cfg: RunConfig | None = None
+        self.records: list[dict[str, Any]] = []  # events the I/O process itself adds to the recording
 
     def started(self, start_time_ns: int) -> None:
         """The info reply: the resolved run + rig, the software version and the start time (wall clock, ns)."""
@@ -187,6 +191,10 @@ class _Telemetry:
                 continue
             cmd = self._waiting.pop(seq)
             state = state_name(hdr[R.STATE])
+            change = self._changes.pop(seq, None)
+            if change is not None:
+                self._gain_done(cmd, change, res, state)
+                continue
             if res:
                 self.listener.accept(cmd, state=state)
             else:
@@ -202,11 +210,60 @@ class _Telemetry:
                     hdr[R.STOP_REQ] = R.STOP_REMOTE
                 self._stops.append(nxt)
                 continue
+            if nxt.name == Command.SET.value:
+                self._set(nxt)
+                continue
             posted = self._ring.post_command(Command(nxt.name).code)
             if posted is None:  # the loop has not drained the mailbox: refuse rather than queue without end
                 self.listener.refuse(nxt, "command mailbox full", state=state_name(hdr[R.STATE]))
                 break
             self._waiting[posted] = nxt
+
+    def _set(self, cmd: Any) -> None:
+        """A live gain change: validated here by the config schema, applied by the loop between ticks."""
+        from puncture_rt.config.controller import ControllerName
+        from puncture_rt.service.gains import plan_gain_change
+
+        state = state_name(self._ring.hdr[R.STATE])
+        if self._changes:  # one at a time: the value travels in the ring's two SET slots
+            self.listener.refuse(cmd, "a gain change is still being applied", state=state)
+            return
+        try:
+            change = plan_gain_change(self._run_config(), ControllerName(self._config["run"]["controller"]),
+                                      cmd.assignment or "", current=self._live)
+        except PunctureError as exc:
+            self.listener.refuse(cmd, str(exc), state=state)
+            return
+        except Exception as exc:  # noqa: BLE001 - an answer, never a lost command
+            self.listener.refuse(cmd, f"cannot check the change: {type(exc).__name__}: {exc}", state=state)
+            return
+        posted = self._ring.post_set(change.slot, change.new)
+        if posted is None:
+            self.listener.refuse(cmd, "command mailbox full", state=state)
+            return
+        self._waiting[posted] = cmd
+        self._changes[posted] = change
+
+    def _gain_done(self, cmd: Any, change: Any, applied: bool, state: str) -> None:
+        """The loop's answer to a gain change: accepted and recorded (old, new), or refused with why."""
+        if not applied:
+            self.listener.refuse(cmd, f"{change.key} not applied: the run is stopping", state=state)
+            return
+        hdr = self._ring.hdr
+        name = change.key.split(".", 1)[1]
+        self._live[name] = change.new
+        ev = {"t_ns": int(hdr[R.SET_VALUE]), "seq": int(hdr[R.SET_PARAM]), "kind": "gain_change",
+              "detail": {"key": change.key, "old": change.old, "new": change.new, "from": cmd.sender,
+                         "bumpless": name == "k3"}}
+        self.records.append(ev)  # into the recording (the cycle writes it)
+        self.event(ev)
+        self.listener.accept(cmd, state=state)
+
+    def _run_config(self) -> "RunConfig":
+
+        if self._run_cfg is None:
+            self._run_cfg = RunConfig.model_validate(self._config["run"])
+        return self._run_cfg
 
     def close(self) -> None:
         if self._closed:
@@ -531,6 +588,14 @@ class _Cycle:
         except Exception as exc:  # noqa: BLE001 - telemetry is best effort
             self.telem_errors += 1
             self.telem_report["error"] = f"{type(exc).__name__}: {exc}"
+        while telem.records:  # a live gain change: recorded like the loop's own events
+            ev = telem.records.pop(0)
+            if self.recorder is not None:
+                try:
+                    self.recorder.write_event(ev["t_ns"], ev["seq"], ev["kind"], ev["detail"])
+                except OSError as exc:
+                    self.lose_recording(exc)
+            self.n_events += 1
 
     def _finish(self, got: RunSummary, *, last: bool) -> RunSummary:
         """The cycle's summary completed (metrics, the I/O report) and the file closed with it."""

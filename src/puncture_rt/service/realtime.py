@@ -45,6 +45,7 @@ from puncture_rt.run.clocks.lockstep import warm_up
 from puncture_rt.run.clocks.rt_setup import RealtimeSetup, other_cpus
 from puncture_rt.config.run import WatchdogPolicy
 from puncture_rt.run.summary import PartTiming, RealtimeReport, RingCounters, RtStep, RunSummary, TelemetryReport, TimingReport
+from puncture_rt.service.gains import apply_gain
 from puncture_rt.service.watchdog import resolve_watchdog, watchdog_advice
 from puncture_rt.tick.compose import build_body
 
@@ -499,7 +500,14 @@ class _RingCommands:
         cseq, code = ring.next_command()
         while cseq:
             cmd = command_from_code(code)
-            ok = cmd is not None and run.stop_reason is None and run.remote(cmd, seq=seq, t_ns=t_ns)
+            if cmd is Command.SET:  # a live gain change, validated by the I/O process: lands between ticks
+                ok = run.stop_reason is None and apply_gain(run.body.ctl, hdr[R.SET_PARAM], ring.hdr_f[R.SET_VALUE])
+                if ok:
+                    run.remote_commands += 1
+                    hdr[R.SET_PARAM] = seq  # where it landed, for the I/O process's gain_change event
+                    hdr[R.SET_VALUE] = t_ns
+            else:
+                ok = cmd is not None and run.stop_reason is None and run.remote(cmd, seq=seq, t_ns=t_ns)
             hdr[_H_STATE] = int(run.body.state)
             ring.ack_command(cseq, ok)
             cseq, code = ring.next_command()

@@ -69,8 +69,12 @@ CMD_TAIL: Final = 45          # ... and taken by the loop (counter)
 MAILBOX_SLOTS: Final = 8      # bounded: a flood of commands is refused, never queued without end
 _CMD_CODES: Final = 46        # MAILBOX_SLOTS command codes
 _CMD_RESULTS: Final = 46 + MAILBOX_SLOTS  # MAILBOX_SLOTS results: seq * 4 + (1 accepted | 2 refused)
+SET_PARAM: Final = 46 + 2 * MAILBOX_SLOTS      # a live gain change (one at a time): the gain's slot (service.gains),
+SET_VALUE: Final = 47 + 2 * MAILBOX_SLOTS      # ... its value (float64 bits); after applying, the loop puts the tick's seq
+#                                                and t_ns in these two (the I/O process records the change)
 HEADER_SLOTS: Final = 64
 HEADER_BYTES: Final = HEADER_SLOTS * 8
+assert SET_VALUE < HEADER_SLOTS
 
 STOP_IO_SIGTERM: Final = 1
 STOP_REMOTE: Final = 2
@@ -199,7 +203,7 @@ class SharedRing:
         True in the creating process (which unlinks the block on :meth:`close`).
     """
 
-    __slots__ = ("spec", "_shm", "_owner", "hdr", "_hdr_raw", "_buf", "_samples", "_mask", "_emask", "_off_s",
+    __slots__ = ("spec", "_shm", "_owner", "hdr", "hdr_f", "_hdr_raw", "_buf", "_samples", "_mask", "_emask", "_off_s",
                  "_off_e", "_head", "_tail_cache", "_ehead", "_etail_cache", "_pack", "_size", "_scratch", "_scratch_mv",
                  "blackbox_samples", "drops", "event_drops", "_cmd_head")
 
@@ -211,6 +215,7 @@ class SharedRing:
         self._buf: memoryview = buf
         self._hdr_raw = buf[:HEADER_BYTES]
         self.hdr = self._hdr_raw.cast("q")
+        self.hdr_f = self._hdr_raw.cast("d")  # the same slots as float64 (SET_VALUE)
         self._off_s = HEADER_BYTES
         self._off_e = HEADER_BYTES + spec.capacity * SAMPLE_DTYPE.itemsize
         self._samples = np.frombuffer(buf, dtype=SAMPLE_DTYPE, count=spec.capacity, offset=self._off_s)
@@ -278,6 +283,7 @@ class SharedRing:
         if self._shm is None:
             return
         self.hdr.release()
+        self.hdr_f.release()
         self._hdr_raw.release()
         self._samples = None  # type: ignore[assignment]
         self._buf = None  # type: ignore[assignment]
@@ -403,6 +409,15 @@ class SharedRing:
         self._cmd_head = h
         self.hdr[CMD_HEAD] = h
         return h
+
+    def post_set(self, slot: int, value: float) -> int | None:
+        """I/O side: queue a live gain change (``Command.SET``); its sequence number, or None when full.
+
+        One at a time: the caller posts the next only after :meth:`command_result` answered.
+        """
+        self.hdr[SET_PARAM] = int(slot)
+        self.hdr_f[SET_VALUE] = float(value)
+        return self.post_command(Command.SET.code)
 
     def command_result(self, seq: int) -> bool | None:
         """I/O side: True accepted, False refused, None not handled yet (``seq`` from :meth:`post_command`)."""

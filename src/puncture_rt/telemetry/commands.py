@@ -45,7 +45,7 @@ MAX_FIELD_CHARS = 512
 MAX_QUEUED_COMMANDS = 16
 #: Stops waiting for their outcome event; more still stop the run but share one outcome.
 _MAX_QUEUED_STOPS = 64
-_ALLOWED_FIELDS = {"cmd": str, "id": str, "from": str, "reason": str}
+_ALLOWED_FIELDS = {"cmd": str, "id": str, "from": str, "reason": str, "set": str}
 
 
 @dataclass(frozen=True)
@@ -71,11 +71,15 @@ class RemoteCommand:
     sender: str | None = None
     reason: str | None = None
     received_wall_s: float = field(default_factory=time.time)
+    assignment: str | None = None  # ``set``: "gains.k1=20" (payload field "set")
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
-        return {"cmd": self.name, "id": self.request_id, "from": self.sender, "reason": self.reason,
-                "received_wall_s": self.received_wall_s}
+        d: dict[str, Any] = {"cmd": self.name, "id": self.request_id, "from": self.sender, "reason": self.reason,
+                             "received_wall_s": self.received_wall_s}
+        if self.assignment is not None:
+            d["set"] = self.assignment
+        return d
 
 
 class CommandRefused(PunctureError, ValueError):
@@ -119,7 +123,10 @@ def parse_command(key: str, payload: bytes) -> RemoteCommand:
             raise CommandRefused(f"field {k!r} is not valid UTF-8") from None
     if "cmd" in body and body["cmd"] != name:
         raise CommandRefused(f"payload cmd {body['cmd']!r} does not match key command {name!r}")
-    return RemoteCommand(name=name, request_id=body.get("id"), sender=body.get("from"), reason=body.get("reason"))
+    if name == "set" and not body.get("set"):
+        raise CommandRefused("set needs the payload field 'set', e.g. \"gains.k1=20\"")
+    return RemoteCommand(name=name, request_id=body.get("id"), sender=body.get("from"), reason=body.get("reason"),
+                         assignment=body.get("set"))
 
 
 def _short(exc: BaseException | str) -> str:
@@ -368,6 +375,7 @@ def send_command(
     reason: str | None = None,
     match_timeout: float = 2.0,
     outcome_timeout: float = DEFAULT_OUTCOME_TIMEOUT_S,
+    assignment: str | None = None,
 ) -> CommandResult:
     """Put one command and wait for the rig's answer (``puncture-rt cmd`` uses this).
 
@@ -383,6 +391,8 @@ def send_command(
         Echoed in the rig's outcome events; a random one is made if ``None``.
     sender, reason
         Informational fields of the payload.
+    assignment
+        For ``set``: the live change, ``"gains.k1=20"`` (payload field ``set``).
     match_timeout
         Wait up to this long, s, for the rig's command subscriber to be known to this session
         before putting (right after opening a session the route may not exist yet).
@@ -408,7 +418,7 @@ def send_command(
     key = keys.cmd(command)
     rid = request_id if request_id is not None else uuid.uuid4().hex[:12]
     body: dict[str, Any] = {"cmd": command, "id": rid}
-    for k, v in (("from", sender), ("reason", reason)):
+    for k, v in (("from", sender), ("reason", reason), ("set", assignment)):
         if v is not None:
             body[k] = v
     outcome: list[dict[str, Any]] = []
