@@ -528,8 +528,6 @@ class _Cycle:
             if not t0_wall:
                 t0_wall = int(hdr[R.T0_WALL_NS])
                 if not t0_wall and not done and not _parent_gone(args):
-                    if telem is not None:
-                        self._telemetry(None, [])  # commands (a remote start) and status while waiting
                     time.sleep(_IDLE_S)  # the first tick publishes t0: nothing is written before it
                     continue
                 t0_wall = t0_wall or args.t0_wall_ns  # the loop ended (or died) before its first poll
