@@ -129,12 +129,21 @@ class DaqBackend(ABC):
         result, and the supervisor's other checks still see it). ``run``'s automatic
         watchdog policy is then tolerant, not strict (docs/realtime.md, "Watchdog
         policy"). False for every hardware backend.
+    fault_check
+        A hard fault the backend detected (e.g. ``watchdog_expired``), "" when none: its
+        ``write`` then returns ERROR and the loop trips this check instead of
+        ``hal_write_error``.
     """
 
     hardware_paced: bool = False
     missed_clocks: int = 0
     late_ticks_harmless: bool = False
+    fault_check: str = ""
     _ain_sample: AnalogIn | None = None
+
+    def notes(self) -> list[str]:
+        """Lines for the run summary's ``notes`` (what the operator should know; none by default)."""
+        return []
 
     @abstractmethod
     def open(self) -> None:

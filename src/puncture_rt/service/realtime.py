@@ -253,7 +253,8 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
             t0_run = int(ring.hdr[R.T0_WALL_NS]) or t0_wall  # 0: the clock never ticked
             fault = core.fault
             report = report.model_copy(update={
-                "backend": cfg.rig.backend.value, "notes": notes, "start_time_ns": t0_run, "cycle": index,
+                "backend": cfg.rig.backend.value, "start_time_ns": t0_run, "cycle": index,
+                "notes": notes + rig.backend.notes(),  # e.g. a cleared watchdog expiration, a fault's hint
                 "telemetry": TelemetryReport.model_validate(ready["telemetry"]),
                 "watchdog": watchdog.policy.value, "missed_deadlines_max": watchdog.missed_deadlines_max,
                 "advice": watchdog_advice(fault.check, policy=watchdog.policy.value, limit=fault.limit,
