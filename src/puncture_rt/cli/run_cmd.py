@@ -14,7 +14,7 @@ from puncture_rt.cli.simulate_cmd import print_metrics_table, print_outcome
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import EMBEDDED, resolve
 from puncture_rt.core.errors import UsageError
-from puncture_rt.run.summary import RunSummary
+from puncture_rt.run.summary import RtStep, RunSummary, TimingReport
 
 ConfigArg = Annotated[Path | None, typer.Argument(help="Run configuration (default: embedded paper cosine run).")]
 ControllerOpt = Annotated[ControllerName | None, typer.Option("--controller", "-c", help="Override the controller.")]
@@ -30,17 +30,17 @@ def _us(v: object) -> str:
     return f"{v:8.2f}" if isinstance(v, float | int) else f"{'-':>8s}"
 
 
-def _print_timing(t: dict[str, Any]) -> None:
-    out_console.print(f"lateness µs: p50 {_us(t.get('lateness_p50_us'))}  p99 {_us(t.get('lateness_p99_us'))}  "
-                      f"p99.9 {_us(t.get('lateness_p999_us'))}  max {_us(t.get('lateness_max_us'))}")
-    out_console.print(f"ticks {t.get('ticks')}  missed periods {t.get('missed_periods')}  "
-                      f"late ticks {t.get('late_ticks')}")
+def _print_timing(t: TimingReport) -> None:
+    out_console.print(f"lateness µs: p50 {_us(t.lateness_p50_us)}  p99 {_us(t.lateness_p99_us)}  "
+                      f"p99.9 {_us(t.lateness_p999_us)}  max {_us(t.lateness_max_us)}")
+    out_console.print(f"ticks {t.ticks}  missed periods {t.missed_periods} (longest run {t.max_consecutive_missed})  "
+                      f"late ticks {t.late_ticks}")
 
 
-def _print_rt(report: list[dict[str, Any]]) -> None:
+def _print_rt(report: list[RtStep]) -> None:
     for r in report:
-        out_console.print(f"rt {r['step']:10s} {'ok' if r['ok'] else 'refused':7s} {r['detail']}",
-                          style=None if r["ok"] else "yellow")
+        out_console.print(f"rt {r.step:10s} {'ok' if r.ok else 'refused':7s} {r.detail}",
+                          style=None if r.ok else "yellow")
 
 
 def _print_run(s: RunSummary) -> None:
@@ -49,19 +49,22 @@ def _print_run(s: RunSummary) -> None:
     out_console.print(f"controller {s.controller}  scenario {s.scenario}  rig {s.rig}  {rate}"
                       f"final state {s.final_state}" + (f"  ({s.stop_reason})" if s.stop_reason else ""))
     print_outcome(s)
+    if rt is not None and rt.advice:
+        out_console.print(f"next: {rt.advice}", style="yellow", soft_wrap=True)
     print_metrics_table(s)
     if s.remote_commands:
         out_console.print(f"remote commands accepted {s.remote_commands}")
     if rt is not None:
         _print_timing(rt.timing)
-        for name, p in (rt.parts or {}).items():
-            out_console.print(f"  {name:8s} mean {_us(p['mean_us'])} µs  max {_us(p['max_us'])} µs  "
-                              f"last {_us(p['last_us'])} µs")
-        out_console.print(f"samples {rt.ring.get('samples_written')}  drops {rt.ring.get('sample_drops')}  "
+        out_console.print(f"watchdog {rt.watchdog}: trips after {rt.missed_deadlines_max} consecutive missed periods")
+        for name, p in rt.measured_parts().items():  # parts never stamped are not printed as 0 µs
+            out_console.print(f"  {name:8s} mean {_us(p.mean_us)} µs  median {_us(p.median_us)} µs  "
+                              f"max {_us(p.max_us)} µs")
+        out_console.print(f"samples {rt.ring.samples_written}  drops {rt.ring.sample_drops}  "
                           f"recording complete {rt.recording_complete}")
-        tel = rt.telemetry or {}
-        if tel.get("enabled") and not tel.get("ok"):
-            out_console.print(f"telemetry off: {tel.get('error')}", style="yellow")
+        tel = rt.telemetry
+        if tel is not None and tel.enabled and not tel.ok:
+            out_console.print(f"telemetry off: {tel.error}", style="yellow")
         for note in rt.notes:
             out_console.print(f"note: {note}")
         _print_rt(rt.rt_setup)
@@ -90,7 +93,7 @@ def _print_lost(s: RunSummary, why: str) -> None:
     kept = rt.samples_kept
     err_console.print(f"[bold red]error:[/] recording incomplete: {escape(why)}; "
                       f"{kept if kept is not None else 'no'} of {rt.samples_emitted} samples kept in "
-                      f"{escape(str(s.out))} ({rt.ring.get('samples_read')} taken by the I/O process)", soft_wrap=True)
+                      f"{escape(str(s.out))} ({rt.ring.samples_read} taken by the I/O process)", soft_wrap=True)
 
 
 def run_cmd(
@@ -107,15 +110,21 @@ def run_cmd(
     no_rt: NoRtOpt = False,
     force: Annotated[bool, typer.Option("--force", help="Overwrite an existing --out file (never an input).")] = False,
     wait_for_start: Annotated[bool, typer.Option(
-        "--wait-for-start", help="Stay up ARMED for a remote start; after a fault wait for a remote recover "
-                                 "(needs telemetry.commands_enabled).")] = False,
+        "--wait-for-start", help="Serve arm/start/stop cycles, one per embryo, each to its own file "
+                                 "(<out>-c001.mcap, ...): stay up ARMED for a remote start; after a fault wait "
+                                 "for a remote recover (needs telemetry.commands_enabled).")] = False,
+    cycles: Annotated[int | None, typer.Option(
+        "--cycles", help="With --wait-for-start: stop after this many cycles (default: until Ctrl-C, SIGTERM "
+                         "or a remote stop while armed).")] = None,
 ) -> None:
     """Run the scenario in real time (fixed-rate clock) on the rig, recording every sample.
 
     SIGINT/SIGTERM stop it in order (stop ramp, finalized file). Exit code 4 after a fault.
-    With --wait-for-start the service stays up ARMED until a remote operator sends
-    "start" (puncture-rt cmd start --rig NAME), and after a fault until "recover";
-    a stop (Ctrl-C, SIGTERM or a remote "stop") ends it.
+    With --wait-for-start the service serves cycles, one per embryo: it stays up ARMED
+    until a remote operator sends "start" ("puncture-rt cmd start --rig NAME"), runs the
+    scenario to its own file, and arms again for the next; after a fault it waits for
+    "recover". A remote "stop" while running ends that cycle; Ctrl-C, SIGTERM or a
+    "stop" while armed end the session. --json prints one summary line per cycle.
     """
     from puncture_rt.service.realtime import run
 
@@ -124,6 +133,8 @@ def run_cmd(
         check_rate(rate)
         if require_rt and no_rt:
             raise UsageError(option="--no-rt", value=True, rule="cannot be combined with --require-rt")
+        if cycles is not None and (cycles < 1 or not wait_for_start):
+            raise UsageError(option="--cycles", value=cycles, rule="needs --wait-for-start and must be ≥ 1")
         cfg = resolve(config, rig_path=rig, overrides=list(set_ or []))
         inputs = [config, None if cfg.rig_source == EMBEDDED else cfg.rig_source, zenoh_config]
         if out is not None:
@@ -142,14 +153,24 @@ def run_cmd(
                 err_console.print(f"{what} at {info['rate_hz']:.0f} Hz, recording to {info['out']}{where} "
                                   "(Ctrl-C stops in order) ...")
 
+        def cycle_done(s: RunSummary) -> None:
+            if json_out:
+                print_json(s.to_dict(), indent=None)
+            else:
+                cyc = s.realtime.cycle if s.realtime is not None else 1
+                out_console.rule(f"cycle {cyc}")
+                _print_run(s)
+
         summary = run(cfg, controller=controller, duration_s=duration, rate_hz=rate, out_path=out,
                       rt=not no_rt, require_rt=require_rt,
                       zenoh_config=str(zenoh_config) if zenoh_config is not None else None, on_start=started,
-                      wait_for_start=wait_for_start)
-        if json_out:
-            print_json(summary.to_dict())
-        else:
-            _print_run(summary)
+                      wait_for_start=wait_for_start, cycles=cycles if wait_for_start else 1,
+                      on_cycle=cycle_done)
+        if not wait_for_start:  # a session printed each cycle as it ended
+            if json_out:
+                print_json(summary.to_dict())
+            else:
+                _print_run(summary)
         lost = recording_lost(summary)
         if lost is not None:
             _print_lost(summary, lost)
@@ -180,8 +201,10 @@ def latency_test_cmd(
         res = latency_test(rate, duration, busy_wait_ns=round(busy_wait_us * 1e3), rt=not no_rt,
                            require_rt=require_rt)
         if json_out:
-            print_json(res)
+            print_json(res.to_dict())
         else:
-            out_console.print(f"{res['rate_hz']:.0f} Hz for {res['duration_s']:.1f} s")
-            _print_timing(res)
-            _print_rt(res["rt_setup"])
+            out_console.print(f"{res.rate_hz:.0f} Hz for {res.duration_s:.1f} s")
+            _print_timing(res.timing)
+            _print_rt(res.rt_setup)
+            out_console.print(f"verdict: {res.verdict.upper()} at {res.rate_hz:.0f} Hz: {res.why}",
+                              style="bold green" if res.verdict == "pass" else "bold red", soft_wrap=True)
