@@ -125,7 +125,7 @@ def latency_test(rate_hz: float = 10_000.0, duration_s: float = 10.0, *, busy_wa
         clock.run(tick)
     stats = clock.stats
     timing = TimingReport.model_validate({**stats.summary(), "period_ns": period_ns, "busy_wait_ns": clock.busy_wait_ns,
-                                          "max_consecutive_missed": max((m for _k, m in stats.skips), default=0)})
+                                          "max_consecutive_missed": stats.max_consecutive})
     v, why = verdict(timing, period_ns)
     return LatencyReport(rate_hz=1e9 / period_ns, period_us=period_ns / 1e3,
                          duration_s=(clock.ticks + stats.missed) * period_ns / 1e9, policy=policy.value,

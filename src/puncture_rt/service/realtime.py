@@ -574,7 +574,7 @@ def _run_clock(cfg: LoadedConfig, body: Any, rig: Rig, trig: TimedRig | None, ti
     stats = clock.stats
     timing = TimingReport.model_validate({
         **stats.summary(), "running_ticks": run_obj.running_ticks, "period_ns": period_ns,
-        "busy_wait_ns": clock.busy_wait_ns, "max_consecutive_missed": max((n for _k, n in stats.skips), default=0),
+        "busy_wait_ns": clock.busy_wait_ns, "max_consecutive_missed": stats.max_consecutive,
         "running_missed_periods": (stats.missed_in(run_obj.k_start, run_obj.k_start + n_run)
                                    if run_obj.k_start >= 0 else None)})
     report = RealtimeReport(

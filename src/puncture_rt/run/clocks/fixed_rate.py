@@ -77,6 +77,10 @@ def spin_ns(duration_ns: int) -> None:
         pass
 
 
+#: skips kept for :meth:`TimingStats.missed_in` (16 bytes each, preallocated)
+_SKIPS_MAX = 100_000
+
+
 class TimingStats:
     """Lateness of the executed ticks (the last ``capacity`` kept) and skip bookkeeping.
 
@@ -86,8 +90,8 @@ class TimingStats:
         Ticks kept for percentiles (preallocated; older ticks are overwritten).
     """
 
-    __slots__ = ("lateness", "capacity", "n", "max_ns", "missed", "late_ticks", "pace_errors", "skips", "_skips_max",
-                 "idle_calls", "idle_ns", "idle_max_ns", "idle_late")
+    __slots__ = ("lateness", "capacity", "n", "max_ns", "missed", "late_ticks", "pace_errors", "max_consecutive",
+                 "_skip_k", "_skip_n", "_n_skips", "idle_calls", "idle_ns", "idle_max_ns", "idle_late")
 
     def __init__(self, capacity: int) -> None:
         self.capacity = max(int(capacity), 1)
@@ -97,8 +101,13 @@ class TimingStats:
         self.missed = 0
         self.late_ticks = 0
         self.pace_errors = 0
-        self.skips: list[tuple[int, int]] = []
-        self._skips_max = 100_000
+        self.max_consecutive = 0  # the longest run of skipped deadlines, periods (exact, however many skips)
+        # the skips themselves, (first deadline, count), in preallocated arrays: a list of tuples
+        # allocated in the loop thread at every skip, and held the memory (~130 B a skip, 13 MiB
+        # at the cap) that a loaded host's hour-long run then grew by
+        self._skip_k = array("q", bytes(8 * _SKIPS_MAX))
+        self._skip_n = array("q", bytes(8 * _SKIPS_MAX))
+        self._n_skips = 0
         self.idle_calls = 0    # idle() calls in the slack
         self.idle_ns = 0       # time spent in them, ns
         self.idle_max_ns = 0
@@ -116,12 +125,24 @@ class TimingStats:
     def add_skip(self, k: int, n: int) -> None:
         """Record that deadlines k..k+n−1 were skipped."""
         self.missed += n
-        if len(self.skips) < self._skips_max:
-            self.skips.append((k, n))
+        if n > self.max_consecutive:
+            self.max_consecutive = n
+        i = self._n_skips
+        if i < _SKIPS_MAX:
+            self._skip_k[i] = k
+            self._skip_n[i] = n
+            self._n_skips = i + 1
+
+    @property
+    def skips(self) -> list[tuple[int, int]]:
+        """The recorded skips, (first deadline, count), the first ``_SKIPS_MAX`` of them (a copy)."""
+        m = self._n_skips
+        return list(zip(self._skip_k[:m].tolist(), self._skip_n[:m].tolist()))
 
     def missed_in(self, k0: int, k1: int) -> int:
         """Skipped deadlines with index in [k0, k1)."""
-        return sum(max(0, min(k + n, k1) - max(k, k0)) for k, n in self.skips)
+        m = self._n_skips
+        return sum(max(0, min(k + n, k1) - max(k, k0)) for k, n in zip(self._skip_k[:m], self._skip_n[:m]))
 
     def summary(self) -> dict[str, Any]:
         """Lateness percentiles p50/p99/p99.9 and max (µs), ticks, missed periods, late ticks, the slack's idle calls."""
