@@ -11,8 +11,9 @@ import tempfile
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any, NoReturn, cast
 
+import click
 import typer
 from rich.console import Console
 from rich.markup import escape
@@ -189,3 +190,30 @@ def unique_path(path: Path) -> Path:
         if not cand.exists():
             return cand
     return path
+
+
+def _law_name(value: str) -> str:
+    """``--controller``'s parser: a registered law's name (config.laws), else click's bad-parameter error (exit 2)."""
+    from puncture_rt.config import laws
+
+    try:
+        return laws.canonical(value)
+    except laws.LawError as exc:
+        raise typer.BadParameter(exc.rule) from None
+
+
+def _law_names(ctx: click.Context, param: click.Parameter, incomplete: str) -> list[str]:
+    """Shell completion of ``--controller``: the registered laws starting with ``incomplete``."""
+    from puncture_rt.config import laws
+
+    return [n for n in laws.names() if n.startswith(incomplete)]
+
+
+def controller_option(help_text: str) -> Any:
+    """A ``--controller/-c`` option taking a registered law (``puncture-rt config laws`` lists them).
+
+    The names are read from the registry when the option is used or completed, not when the
+    CLI starts: reading them imports every law's module and the installed plugins.
+    """
+    return typer.Option("--controller", "-c", help=help_text + " One of `puncture-rt config laws`.",
+                        parser=_law_name, shell_complete=cast(Any, _law_names), metavar="LAW")

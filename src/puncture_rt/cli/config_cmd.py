@@ -78,3 +78,23 @@ def schema(
     with handled():
         model = RunConfig if kind is Kind.RUN else RigConfig
         print(json.dumps(model.model_json_schema(), indent=2, ensure_ascii=False))
+
+
+@app.command("laws")
+def laws_cmd(
+    json_out: Annotated[bool, typer.Option("--json", help="Print the laws as JSON.")] = False,
+) -> None:
+    """List the registered control laws (the package's and installed plugins'): name, source, recorded signals."""
+    from puncture_rt.config import laws
+
+    with handled():
+        rows = [{"name": x.name, "summary": x.summary, "builtin": x.builtin,
+                 "module": x.controller.__module__, "params": None if x.params is None else f"[controllers.{x.name}]",
+                 "signals": dict(x.signals)} for x in laws.laws()]
+    if json_out:
+        print_json(rows)
+        return
+    for r in rows:
+        where = "package" if r["builtin"] else f"plugin {r['module']}"
+        table = f", parameters {r['params']}" if r["params"] else ", parameters [gains]"
+        out_console.print(f"{r['name']:<16} {escape(str(r['summary']))} ({where}{table})", soft_wrap=True)

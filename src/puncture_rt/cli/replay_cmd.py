@@ -172,16 +172,16 @@ def resimulate_cmd(
 ) -> None:
     """Re-run the recorded config and seed on the simulated rig (another controller, other gains)."""
     from puncture_rt.cli.resim_table import print_side_by_side
-    from puncture_rt.config.controller import ControllerName
+    from puncture_rt.config import laws
     from puncture_rt.core.errors import UsageError
     from puncture_rt.replay.resim import plot_both, resimulate
 
     with handled():
         try:
-            name = ControllerName(controller) if controller is not None else None
-        except ValueError:
+            name = laws.canonical(controller) if controller is not None else None
+        except laws.LawError:
             raise UsageError(option="--controller", value=controller,
-                             rule="must be one of " + ", ".join(c.value for c in ControllerName)) from None
+                             rule="must be one of " + ", ".join(laws.names())) from None
         if out is not None and out.exists() and out.resolve() == file.resolve():
             raise UsageError(option="--out", value=str(out), rule="is the recording being re-simulated")
         res = resimulate(file, controller=name, overrides=list(set_ or []), rig_path=rig, out_path=out)

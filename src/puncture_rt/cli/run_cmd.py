@@ -8,16 +8,15 @@ from typing import Annotated, Any
 import typer
 from rich.markup import escape
 
-from puncture_rt.cli._common import (check_duration, check_output, check_rate, err_console, handled, out_console,
+from puncture_rt.cli._common import (controller_option, check_duration, check_output, check_rate, err_console, handled, out_console,
                                      print_json, unique_path)
 from puncture_rt.cli.simulate_cmd import print_metrics_table, print_outcome
-from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import EMBEDDED, resolve
 from puncture_rt.core.errors import UsageError
 from puncture_rt.run.summary import RunSummary
 
 ConfigArg = Annotated[Path | None, typer.Argument(help="Run configuration (default: embedded paper cosine run).")]
-ControllerOpt = Annotated[ControllerName | None, typer.Option("--controller", "-c", help="Override the controller.")]
+ControllerOpt = Annotated[str | None, controller_option("Override the controller (a registered law).")]
 RigOpt = Annotated[Path | None, typer.Option("--rig", help="Rig file (default: the run file's, else embedded sim).")]
 SetOpt = Annotated[list[str] | None, typer.Option("--set", help="Override a run field: key.path=value (repeatable).")]
 RateOpt = Annotated[float | None, typer.Option("--rate", help="Loop rate, 100 … 100000 Hz (default 1/gains.dt_s; sets gains.dt_s).")]
@@ -131,7 +130,7 @@ def run_cmd(
         elif cfg.run.recording.enabled:
             from puncture_rt.service.realtime import default_out_path
 
-            out = unique_path(default_out_path(cfg, (controller or cfg.run.controller).value))
+            out = unique_path(default_out_path(cfg, (controller or cfg.run.controller)))
             check_output(out, option="recording.out_dir", force=False, inputs=inputs)
         def started(info: dict[str, Any]) -> None:
             if not json_out:

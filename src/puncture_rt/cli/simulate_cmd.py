@@ -7,16 +7,15 @@ from typing import Annotated, Any
 
 import typer
 
-from puncture_rt.cli._common import (check_duration, check_output, err_console, handled, out_console, print_json,
+from puncture_rt.cli._common import (controller_option, check_duration, check_output, err_console, handled, out_console, print_json,
                                      progress_bar)
-from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import EMBEDDED, resolve
 from puncture_rt.config.rig import Backend
 from puncture_rt.core.errors import ConfigError
 from puncture_rt.run.summary import FaultReport, MetricsBlock, RunSummary
 
 ConfigArg = Annotated[Path | None, typer.Argument(help="Run configuration (default: embedded paper cosine run).")]
-ControllerOpt = Annotated[ControllerName | None, typer.Option("--controller", "-c", help="Override the controller.")]
+ControllerOpt = Annotated[str | None, controller_option("Override the controller (a registered law).")]
 RigOpt = Annotated[Path | None, typer.Option("--rig", help="Rig file (default: the run file's, else embedded sim).")]
 SetOpt = Annotated[list[str] | None, typer.Option("--set", help="Override a run field: key.path=value (repeatable).")]
 

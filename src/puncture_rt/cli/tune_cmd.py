@@ -11,8 +11,7 @@ from typing import Annotated, Any
 
 import typer
 
-from puncture_rt.cli._common import err_console, handled, out_console, print_json, progress_bar
-from puncture_rt.config.controller import ControllerName
+from puncture_rt.cli._common import controller_option, err_console, handled, out_console, print_json, progress_bar
 from puncture_rt.config.loading import LoadedConfig, resolve
 from puncture_rt.config.rig import Backend
 from puncture_rt.core.errors import UsageError
@@ -42,7 +41,7 @@ def tune_cmd(
     config: Annotated[Path, typer.Argument(help="Run configuration: scenario, starting gains and impedance.")],
     rig: Annotated[list[Path] | None, typer.Option("--rig", help="Rig file (repeatable: the worst case over all).")]
     = None,
-    controller: Annotated[ControllerName | None, typer.Option("--controller", "-c", help="Controller to tune.")]
+    controller: Annotated[str | None, controller_option("Controller to tune.")]
     = None,
     budget: Annotated[int, typer.Option("--budget", min=2, help="Candidates to score in all (each on every rig and seed).")]
     = 200,
@@ -87,7 +86,7 @@ def tune_cmd(
         overrides = list(set_ or [])
         cfgs = [resolve(config, rig_path=r, overrides=overrides) for r in (rig or [None])]  # type: ignore[list-item]
         base = cfgs[0]
-        name = (controller or base.run.controller).value
+        name = controller or base.run.controller
         hardware = [c for c in cfgs if c.rig.backend is not Backend.SIM]
         inputs = [config, *(Path(c.rig_source) for c in cfgs)]
         t0 = time.perf_counter()

@@ -9,11 +9,12 @@ from __future__ import annotations
 
 from enum import Enum
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, SerializeAsAny, ValidationError, field_validator, model_validator
 
-from puncture_rt.config._base import LocatedValueError, Model, safe_path_string
+from puncture_rt.config._base import LocatedValueError, Model, config_error_from_validation, safe_path_string
+from puncture_rt.config import laws as _laws
 from puncture_rt.config.controller import ControllerName, Environment, Gains, Impedance
 from puncture_rt.config.scenario import DURATION_MAX_S, Cosine, Phase, Scenario
 
@@ -153,14 +154,31 @@ SUPERVISOR_OFF_OVERRIDES: tuple[str, ...] = (
 )
 
 
+def _controller_schema(schema: dict[str, Any]) -> None:
+    """``controller``'s JSON schema: the registered laws' names, each with its summary."""
+    schema["enum"] = _laws.names()
+    schema["description"] = "controller name: " + "; ".join(f"{x.name}: {x.summary}" for x in _laws.laws())
+
+
+def _tables_schema(schema: dict[str, Any]) -> None:
+    """``controllers``' JSON schema: one table per law with a parameter model, that model's schema."""
+    schema.pop("additionalProperties", None)
+    schema["properties"] = {x.name: x.params.model_json_schema() for x in _laws.laws() if x.params is not None}
+    schema["additionalProperties"] = False
+
+
 class RunConfig(Model):
     """A whole run: controller, impedance, scenario, loop, supervisor, recording, faults."""
 
     schema_version: Literal[1] = Field(1, description="run-file format version")
     rig: str | None = Field(None, min_length=1, description="rig file, relative to this file; None: embedded sim rig")
-    controller: ControllerName = Field(ControllerName.ARETDIC, description="controller name")
+    controller: str = Field(ControllerName.ARETDIC.value, description="controller name (a registered law)",
+                            json_schema_extra=lambda schema: _controller_schema(schema))
     seed: int = Field(0, ge=0, le=2**63 - 1, description="random seed of the simulated rig")
     gains: Gains = Field(default_factory=Gains, description="control parameters (section IV-C)")
+    controllers: dict[str, SerializeAsAny[Model]] = Field(
+        default_factory=dict, description="per-law parameter tables, [controllers.<name>] (laws with their own model)",
+        json_schema_extra=lambda schema: _tables_schema(schema))
     impedance: Impedance = Field(default_factory=Impedance, description="initial impedance (eq. 2)")
     environment: Environment | None = Field(
         default_factory=lambda: Environment(k_e=0.5, b_e=1e-4, n=1.5),
@@ -181,6 +199,47 @@ class RunConfig(Model):
     telemetry: Telemetry = Field(default_factory=Telemetry, description="Zenoh telemetry")
     faults: list[FaultInjection] = Field(default_factory=list, max_length=1000,
                                          description="injected faults (off by default)")
+
+    @field_validator("controller", mode="before")
+    @classmethod
+    def _known_law(cls, v: Any) -> Any:
+        v = getattr(v, "value", v)  # a ControllerName
+        if isinstance(v, str):
+            try:
+                _laws.get(v)
+            except _laws.LawError as exc:
+                raise LocatedValueError("", exc.rule) from None
+        return v
+
+    @field_validator("controllers", mode="before")
+    @classmethod
+    def _law_tables(cls, v: Any) -> Any:
+        """Each ``[controllers.<name>]`` table validated by that law's parameter model."""
+        if not isinstance(v, dict):
+            return v
+        out: dict[str, Model] = {}
+        for name, table in v.items():
+            try:
+                law = _laws.get(name)
+            except _laws.LawError as exc:
+                raise LocatedValueError(str(name), exc.rule) from None
+            if law.params is None:
+                raise LocatedValueError(str(name), "this law has no table of its own: it reads [gains]")
+            if isinstance(table, law.params):
+                out[name] = table
+                continue
+            try:
+                out[name] = law.params.model_validate(table)
+            except ValidationError as exc:
+                err = config_error_from_validation(exc, source="")
+                raise LocatedValueError(f"{name}.{err.field}".rstrip("."), err.rule) from None
+        return out
+
+    def law_params(self, name: str | None = None) -> Model | None:
+        """The parameters of law ``name`` (default: this run's): its table, or its model's defaults."""
+        key = str(getattr(name, "value", name)) if name is not None else self.controller
+        law = _laws.get(key)
+        return self.controllers.get(key) if key in self.controllers else law.default_params()
 
     @field_validator("rig")
     @classmethod

@@ -21,7 +21,6 @@ import numpy as np
 
 from puncture_rt.analysis.metrics import running_samples, summarize
 from puncture_rt.config._base import apply_overrides, validate
-from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig, load_rig
 from puncture_rt.config.rig import Backend, RigConfig
 from puncture_rt.config.run import RunConfig
@@ -87,7 +86,7 @@ def _summary(samples: np.ndarray, phase_names: list[str], controller: str,
     return out
 
 
-def resimulate(path: str | Path, *, controller: ControllerName | None = None, overrides: list[str] | None = None,
+def resimulate(path: str | Path, *, controller: str | None = None, overrides: list[str] | None = None,
                rig_path: Path | None = None, out_path: Path | None = None) -> Resimulation:
     """Re-run a recording with the same config and seed, or with the changes given.
 
@@ -116,9 +115,9 @@ def resimulate(path: str | Path, *, controller: ControllerName | None = None, ov
     rec = read_recording(p)
     run_d, rig_d, clock = _config(rec, p)
     changes: list[str] = []
-    if controller is not None and controller.value != run_d.get("controller"):
-        changes.append(f"controller={controller.value}")
-        run_d["controller"] = controller.value
+    if controller is not None and controller != run_d.get("controller"):
+        changes.append(f"controller={controller}")
+        run_d["controller"] = controller
     for o in overrides or []:
         changes.append(o)
     apply_overrides(run_d, list(overrides or []), source=str(p))
@@ -157,7 +156,7 @@ def resimulate(path: str | Path, *, controller: ControllerName | None = None, ov
     identical = samples.shape == recorded.shape and samples.tobytes() == recorded.tobytes()
     recorded_controller = str(_config(rec, p)[0].get("controller"))
     return Resimulation(original=_summary(recorded, rec.phase_names, recorded_controller, orig_fault),
-                        resimulated=_summary(samples, rec.phase_names, run.controller.value, fault),
+                        resimulated=_summary(samples, rec.phase_names, run.controller, fault),
                         clock=clock_name, identical=identical, samples=samples, recorded=recorded,
                         phase_names=rec.phase_names, changes=changes, notes=notes)
 

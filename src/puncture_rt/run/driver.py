@@ -28,7 +28,6 @@ from contextlib import contextmanager
 from types import FrameType
 from typing import Any, Protocol
 
-from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig
 from puncture_rt.tick.body import LoopBody
 from puncture_rt.core.lifecycle import Command, State
@@ -97,7 +96,7 @@ def stop_signals(on_signal: Callable[[str], None],
             signal.signal(s, h)
 
 
-def run_metadata(cfg: LoadedConfig, controller: ControllerName, clock: str,
+def run_metadata(cfg: LoadedConfig, controller: str, clock: str,
                  **extra: object) -> tuple[dict[str, Any], dict[str, Any]]:
     """The resolved config (with the controller actually run) and the run's ``extra`` metadata.
 
@@ -107,7 +106,7 @@ def run_metadata(cfg: LoadedConfig, controller: ControllerName, clock: str,
     from puncture_rt import __version__  # a metadata lookup: only a run that records needs it
 
     resolved = cfg.to_dict()
-    resolved["run"]["controller"] = controller.value
+    resolved["run"]["controller"] = str(getattr(controller, "value", controller))
     return resolved, {"clock": clock, "version": __version__, **extra}
 
 
@@ -297,14 +296,14 @@ class Run:
             body.deactivate()
             self.wall_s = time.perf_counter() - wall0
 
-    def summary(self, *, controller: ControllerName, scenario: str, rig: str, samples_recorded: int,
+    def summary(self, *, controller: str, scenario: str, rig: str, samples_recorded: int,
                 out: str | None = None) -> RunSummary:
         """The typed summary (no tracking metrics yet: see :meth:`RunSummary.with_metrics`)."""
         body = self.body
         st = body.state
         sim_s = (self.ticks + self.missed_periods) * self.clock.period_ns * 1e-9
         return RunSummary(
-            controller=controller.value, scenario=scenario, rig=rig, clock=self.clock.name,
+            controller=str(getattr(controller, "value", controller)), scenario=scenario, rig=rig, clock=self.clock.name,
             final_state=st.name.lower(),
             fault=FaultReport.model_validate(body.fault.to_dict()) if body.fault is not None else None,
             stop_reason=self.stop_reason or ("scenario complete" if st is State.FINISHED else None),

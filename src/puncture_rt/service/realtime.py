@@ -29,7 +29,8 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, Literal
 
-from puncture_rt.config.controller import ControllerName, rate_problem
+from puncture_rt.config.controller import rate_problem
+from puncture_rt.config.laws import canonical
 from puncture_rt.config.loading import LoadedConfig
 from puncture_rt.config.run import OverrunPolicy
 from puncture_rt.core.errors import RecordingError, UsageError
@@ -83,7 +84,7 @@ def default_out_path(cfg: LoadedConfig, controller: str) -> Path:
     return Path(cfg.run.recording.out_dir) / f"{stamp}-{controller}-{cfg.run.scenario.name}.mcap"
 
 
-def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration_s: float | None = None,
+def run(cfg: LoadedConfig, *, controller: str | None = None, duration_s: float | None = None,
         rate_hz: float | None = None, out_path: Path | None = None, record: bool = True,
         rt: bool = True, require_rt: bool = False, zenoh_config: str | None = None,
         zenoh_overrides: dict[str, Any] | None = None, arm_s: float = 0.05,
@@ -149,8 +150,8 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
     if duration_s is not None and not duration_s > 0:
         raise UsageError(option="duration_s", value=duration_s, rule="must be > 0 s")
     run_cfg = cfg.run
-    name = ControllerName(controller or run_cfg.controller)  # a plain string works too
-    name_s = name.value
+    name = canonical(controller or run_cfg.controller)  # a registered law's name (config.laws)
+    name_s = name
     if wait_for_start and not (run_cfg.telemetry.enabled and run_cfg.telemetry.commands_enabled):
         raise UsageError(option="wait_for_start", value=True,
                          rule="needs telemetry.enabled and telemetry.commands_enabled (remote start)")

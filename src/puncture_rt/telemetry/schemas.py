@@ -13,12 +13,19 @@ import sys
 from pathlib import Path
 from typing import Any, Final
 
+from puncture_rt.config import laws
 from puncture_rt.telemetry.status import STATE_NAMES
 
 _ID: Final = "https://puncture-rt.example/schemas/"
 _NUM_OR_NULL: Final = {"type": ["number", "null"]}
 _STATE: Final = {"type": "string", "description": "lifecycle state: " + ", ".join(STATE_NAMES),
                  "pattern": "^(" + "|".join(STATE_NAMES) + r"|state_\d+)$"}
+
+
+#: the controller field's description: the package's laws from the registry (config.laws); a plugin's
+#: law is any other registered name (left out here, so the documents do not depend on what is installed)
+_CONTROLLERS: Final = ("a registered law (config.laws): " + ", ".join(x.name for x in laws.laws() if x.builtin)
+                       + ", or a plugin's")
 
 
 def _obj(props: dict[str, Any], required: list[str] | None = None, *, extra: bool = False,
@@ -42,7 +49,7 @@ STATUS_SCHEMA: Final[dict[str, Any]] = {
         "wall_time_s": {"type": "number", "description": "when the status was sent, Unix time, s"},
         "source": {"enum": ["run", "replay"]},
         "state": _STATE,
-        "controller": {"type": ["string", "null"], "description": "tdic, artdic, aretdic_i, aretdic, aretdic_nozdot"},
+        "controller": {"type": ["string", "null"], "description": _CONTROLLERS},
         "phase": {"type": ["string", "null"], "description": "scenario phase of the newest sample"},
         "phase_index": {"type": ["integer", "null"], "minimum": 0},
         "seq": {"type": ["integer", "null"], "minimum": 0, "description": "tick index of the newest sample"},

@@ -14,7 +14,7 @@ from puncture_rt.blocks.supervisor import Supervisor
 from puncture_rt.blocks.references.sequence import PhaseSequence
 
 
-def build_body(cfg: LoadedConfig, sink: Sink, *, controller: ControllerName | None = None,
+def build_body(cfg: LoadedConfig, sink: Sink, *, controller: ControllerName | str | None = None,
                rig: Rig | None = None, arena: jit.Arena | None = None) -> LoopBody:
     """Wire rig, controller, references, supervisor and faults into a :class:`LoopBody`.
 
@@ -26,7 +26,7 @@ def build_body(cfg: LoadedConfig, sink: Sink, *, controller: ControllerName | No
     name = controller or run.controller
     with jit.arena(arena) as ar:
         seqn = PhaseSequence(run.scenario, run.impedance)
-        ctl = make_controller(name, run.gains, seqn.phases[0].impedance)
+        ctl = make_controller(name, run.gains, seqn.phases[0].impedance, run.law_params(name))
         the_rig = rig if rig is not None else make_rig(cfg.rig, seed=run.seed,
                                                        period_ns=round(run.gains.dt_s * 1e9))
         return LoopBody(

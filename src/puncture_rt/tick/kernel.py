@@ -24,8 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from puncture_rt.blocks.controllers.kernel import (OUT_H_HAT, OUT_K_HAT, OUT_S, OUT_SIGMA, OUT_XI, controller_applied,
-                                            controller_step)
+from puncture_rt.blocks.controllers.dispatch import law_applied, law_step
+from puncture_rt.blocks.controllers.kernel import OUT_H_HAT, OUT_K_HAT, OUT_S, OUT_SIGMA, OUT_XI
 from puncture_rt.hal.base import M_F_UN, M_F_VALID, M_T_NS, M_X_UM, M_X_VALID
 from puncture_rt.hal.convert import rig_command, rig_convert, rig_to_daq
 from puncture_rt.hal.sim.daq import NOISE_BLOCK, NOISE_I, daq_read, daq_write
@@ -147,7 +147,7 @@ def body_core(stage: int, sup_st: FloatBuf, sup_pr: FloatBuf, ctl_st: FloatBuf, 
     tau = (t_run_ns - sq_st[SQ_ENTERED_NS]) * 1e-9
     xr, xrd, xrdd = trajectory_at(int(ph[PH_POS_KIND]), pos_pr, tau)
     fr, _fd, _fdd = trajectory_at(int(ph[PH_FRC_KIND]), frc_pr, tau)
-    u_raw = controller_step(ctl_st, ctl_pr, x_um, f_uN, xr, xrd, xrdd, fr)
+    u_raw = law_step(ctl_st, ctl_pr, x_um, f_uN, xr, xrd, xrdd, fr)
     u, limited = supervisor_limit(sup_st, sup_pr, u_raw)
     out[O_XR] = xr
     out[O_FR] = fr
@@ -248,7 +248,7 @@ def _sim_tick(arena: FloatBuf, offs: Any, seq: int, t_ns: int, lateness_ns: int,
         return EXIT_WRITE, wst
     out[O_APPLIED] = u
     if running:
-        controller_applied(ctl_st, ctl_pr, u)
+        law_applied(ctl_st, ctl_pr, u)
     rec["seq"] = seq
     rec["t_ns"] = t_ns
     rec["lateness_ns"] = lateness_ns

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from puncture_rt.config.controller import ControllerName
+from puncture_rt.config import laws
 from puncture_rt.core.errors import ConfigError
 from puncture_rt.apps.reproduction.jobs import FIGURES, RIGS, Job, JobResult, run_job
 
@@ -54,11 +54,15 @@ class ReproduceOptions:
     readme: bool = True
 
 
+def _controllers() -> list[str]:
+    """The laws the reproduction runs, from the registry (config.laws: ``Law.reproduction``)."""
+    return [x.name for x in laws.reproduction_laws()]
+
+
 def tuned_patches(root: Path) -> dict[str, str]:
     """``configs/tuned/<controller>.toml`` files that exist, by controller (paths relative to root)."""
     d = root / "configs" / "tuned"
-    return {c.value: str((d / f"{c.value}.toml").relative_to(root)) for c in ControllerName
-            if (d / f"{c.value}.toml").is_file()}
+    return {c: str((d / f"{c}.toml").relative_to(root)) for c in _controllers() if (d / f"{c}.toml").is_file()}
 
 
 def build_jobs(opts: ReproduceOptions) -> list[Job]:
@@ -72,12 +76,12 @@ def build_jobs(opts: ReproduceOptions) -> list[Job]:
             tr = seed == 0
             if "table1" in want:
                 for traj in ("cosine", "compound"):
-                    for c in ControllerName:
-                        jobs.append(Job("table1", f"configs/paper-{traj}.toml", c.value, rig, seed,
+                    for c in _controllers():
+                        jobs.append(Job("table1", f"configs/paper-{traj}.toml", c, rig, seed,
                                         (("gains", "paper"), ("trajectory", traj)), trace=tr))
-                        if c.value in tuned:
-                            jobs.append(Job("table1", f"configs/paper-{traj}.toml", c.value, rig, seed,
-                                            (("gains", "tuned"), ("trajectory", traj)), tuned=tuned[c.value]))
+                        if c in tuned:
+                            jobs.append(Job("table1", f"configs/paper-{traj}.toml", c, rig, seed,
+                                            (("gains", "tuned"), ("trajectory", traj)), tuned=tuned[c]))
             if "table2" in want:
                 for load, rig_file in (("none", None), ("increasing", "hal/sim-load-increasing.toml"),
                                        ("constant", "hal/sim-load-constant.toml")):
@@ -97,10 +101,10 @@ def build_jobs(opts: ReproduceOptions) -> list[Job]:
                                         steady_window_s=1.0, duration_s=LONG_FIG4_S))
             if "puncture" in want:
                 for transfer in TRANSFERS:
-                    for c in ControllerName:
-                        jobs.append(Job("puncture", "configs/cell-puncture.toml", c.value, rig, seed,
+                    for c in _controllers():
+                        jobs.append(Job("puncture", "configs/cell-puncture.toml", c, rig, seed,
                                         (("transfer", transfer),), sets=(f'scenario.transfer="{transfer}"',),
-                                        trace=tr and c.value in ("aretdic", "aretdic_nozdot")))
+                                        trace=tr and c in ("aretdic", "aretdic_nozdot")))
     return jobs
 
 

@@ -11,11 +11,13 @@ from typing import Any
 
 import numpy as np
 
+from puncture_rt.config import laws
 from puncture_rt.apps.reproduction.jobs import RIGS, JobResult
 from puncture_rt.apps.reproduction.report import RIG_TITLE
 
-_COLORS = {"tdic": "tab:gray", "artdic": "tab:blue", "aretdic_i": "tab:green", "aretdic": "tab:red",
-           "aretdic_nozdot": "tab:purple"}
+def _color(controller: str) -> str | None:
+    """The law's colour in the figures (config.laws: ``Law.color``; None: matplotlib's next)."""
+    return laws.get(controller).color or None
 
 
 def _traces(results: list[JobResult], figure: str, **labels: Any) -> dict[tuple[str, str], JobResult]:
@@ -60,7 +62,7 @@ def _force_figure(results: list[JobResult], traj: str, path: Path, title: str) -
             s = r.trace
             assert s is not None
             behind = r.fault is not None or r.job.controller == "tdic"  # chatter would hide the others
-            kw = {"color": _COLORS.get(r.job.controller), "lw": 0.5 if behind else 0.8, "label": _label(r),
+            kw = {"color": _color(r.job.controller), "lw": 0.5 if behind else 0.8, "label": _label(r),
                   "alpha": 0.35 if behind else 1.0, "zorder": 1 if behind else 2}
             a.plot(s["t_s"], s["f_un"], **kw)
             b.plot(s["t_s"], s["f_un"] - s["f_ref_un"], **kw)
@@ -106,7 +108,7 @@ def _position_figure(results: list[JobResult], path: Path) -> bool:
         for r in runs:
             s = r.trace
             assert s is not None
-            kw = {"color": _COLORS.get(r.job.controller), "lw": 0.8, "label": _label(r)}
+            kw = {"color": _color(r.job.controller), "lw": 0.8, "label": _label(r)}
             a.plot(s["t_s"], s["x_um"], **kw)
             c.plot(s["t_s"], s["x_um"], **kw)
         lo, hi = _window(t, ref["x_ref_um"], peak=True)
@@ -138,7 +140,7 @@ def _fig4(results: list[JobResult], rep: dict[str, Any], path: Path) -> bool:
         for r in runs:
             s = r.trace
             assert s is not None
-            kw = {"color": _COLORS.get(r.job.controller), "lw": 0.9, "label": _label(r)}
+            kw = {"color": _color(r.job.controller), "lw": 0.9, "label": _label(r)}
             a.plot(s["t_s"], s["f_un"], **kw)
             b.plot(s["t_s"], s["x_um"], **kw)
         e = pred.get(("default", kf))

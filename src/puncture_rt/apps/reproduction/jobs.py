@@ -17,7 +17,6 @@ import numpy as np
 
 from puncture_rt.analysis.metrics import running_samples, summarize
 from puncture_rt.config._base import apply_overrides, read_toml, validate
-from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig, merge_tables
 from puncture_rt.config.rig import RigConfig
 from puncture_rt.config.run import RunConfig
@@ -126,7 +125,7 @@ def run_job(job: Job, root: Path) -> JobResult:
 
     t0, c0 = time.perf_counter(), time.process_time()
     cfg = load_job_config(job, root)
-    res = simulate(cfg, controller=ControllerName(job.controller), duration_s=job.duration_s)
+    res = simulate(cfg, controller=job.controller, duration_s=job.duration_s)
     s = running_samples(res.samples)
     out = JobResult(job=job, fault=(res.summary["fault"] or {}).get("check"), overall=res.summary["overall"],
                     phases=res.summary["phases"])

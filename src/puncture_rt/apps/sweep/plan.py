@@ -82,7 +82,7 @@ def plan(spec_path: str | Path) -> SweepPlan:
         raise ConfigError(source=path, field=f"params.{M_RATIO_KEY}",
                           rule="needs a simulated rig and no gains.M_tilde axis beside it")
     points = spec.points()
-    controllers = [c.value for c in spec.controllers] if spec.controllers else [base.run.controller.value]
+    controllers = list(spec.controllers) if spec.controllers else [base.run.controller]
     seeds = spec.seed_list
     total = len(points) * len(controllers) * len(seeds)
     if total > spec.max_runs:

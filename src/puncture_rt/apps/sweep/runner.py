@@ -30,7 +30,6 @@ from puncture_rt.core.compile import jit
 from puncture_rt.analysis.metrics import MetricsAccumulator, running_values
 from puncture_rt.analysis.spectrum import band_rms
 from puncture_rt.config._base import validate
-from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig
 from puncture_rt.config.rig import RigConfig
 from puncture_rt.config.run import RunConfig
@@ -248,7 +247,7 @@ def measure(samples: np.ndarray, dt_s: float) -> tuple[float, float, float, floa
 
 
 def _error_outcome(task: Task, exc: ConfigError) -> Outcome:
-    name = str(task.controller or task.run.get("controller", ControllerName.ARETDIC.value))
+    name = str(task.controller or task.run.get("controller", RunConfig.model_fields["controller"].default))
     nan = math.nan
     return Outcome(task.key, task.rig_source, task.seed, name, nan, nan, nan, nan, None, None, 0.0,
                    task.duration_s or 0.0, 0.0, error=str(exc))
@@ -265,7 +264,7 @@ def _simulate(task: Task, cfg: LoadedConfig) -> Outcome:
     wall = time.perf_counter() - t0
     rmse, fmax, prmse, hf, ran = m.result(cfg.run.gains.dt_s)
     fault = res.summary.fault
-    return Outcome(task.key, task.rig_source, task.seed, cfg.run.controller.value, rmse, fmax, prmse, hf,
+    return Outcome(task.key, task.rig_source, task.seed, cfg.run.controller, rmse, fmax, prmse, hf,
                    fault.check if fault else None,
                    fault.t_ns * 1e-9 if fault else None, ran, planned, wall,
                    m_tilde=float(cfg.run.gains.M_tilde))

@@ -34,10 +34,10 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
-from puncture_rt.config._base import Model, read_toml, validate
-from puncture_rt.config.controller import ControllerName
+from puncture_rt.config._base import LocatedValueError, Model, read_toml, validate
+from puncture_rt.config import laws
 from puncture_rt.core.errors import ConfigError
 
 #: The derived key: M̃ as a multiple of the rig's true M (after the rig keys are applied).
@@ -131,8 +131,7 @@ class SweepSpec(Model):
     schema_version: int = Field(1, ge=1, le=1, description="sweep-file format version")
     run: str = Field(..., min_length=1, description="run file, relative to the sweep file")
     rig: str | None = Field(None, description="rig file, relative to the sweep file (default: the run's rig)")
-    controllers: list[ControllerName] | None = Field(None, min_length=1,
-                                                     description="controllers (default: the run's)")
+    controllers: list[str] | None = Field(None, min_length=1, description="controllers, registered laws (default: the run's)")
     duration_s: float | None = Field(None, gt=0.0, description="scenario seconds per run (default: all of it)")
     seeds: list[int] | Seeds = Field(default_factory=lambda: [0], description="rig seeds: a list or {count, start}")
     sampling: Sampling = Field(Sampling.GRID, description="grid, random or lhs")
@@ -140,6 +139,18 @@ class SweepSpec(Model):
     sampler_seed: int = Field(0, ge=0, description="seed of the random / Latin-hypercube draws")
     params: dict[str, Axis] = Field(default_factory=dict, description="swept keys and their axes")
     max_runs: int = Field(100_000, ge=1, description="refuse a sweep with more runs than this")
+
+    @field_validator("controllers")
+    @classmethod
+    def _registered(cls, v: list[str] | None) -> list[str] | None:
+        if v is None:
+            return v
+        for i, name in enumerate(v):
+            try:
+                laws.get(name)
+            except laws.LawError as exc:
+                raise LocatedValueError(f"[{i}]", exc.rule) from None
+        return v
 
     @model_validator(mode="after")
     def _consistent(self) -> "SweepSpec":

@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Any
 
 from puncture_rt.config._base import validate
-from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig
 from puncture_rt.config.run import RunConfig
 from puncture_rt.core.errors import PunctureError
@@ -60,7 +59,7 @@ class RigEvaluator:
             cfg = LoadedConfig(run=run_cfg, rig=self.cfg.rig, run_source=self.cfg.run_source,
                                rig_source=self.cfg.rig_source)
             path = self.out_dir / f"tune-{self.count:04d}.mcap"
-            summary = run(cfg, controller=ControllerName(self.controller), duration_s=self.duration_s, out_path=path, install_signals=False,
+            summary = run(cfg, controller=self.controller, duration_s=self.duration_s, out_path=path, install_signals=False,
                           **self.run_kwargs)
             rec = read_recording(path)
             rmse, fmax, prmse, hf, ran = measure(rec.samples, run_cfg.gains.dt_s)

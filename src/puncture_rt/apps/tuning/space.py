@@ -12,7 +12,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import Enum
 
-from puncture_rt.config.controller import ControllerName
+from puncture_rt.config import laws
 
 #: Stands for "0" where the schema wants a positive number (k1..k3, γ at the start of Note 4).
 ZERO: float = 1e-9
@@ -68,26 +68,31 @@ K_M, GAMMA, MU = Param("gains.k_m", "k_m"), Param("gains.gamma", "γ"), Param("g
 ALPHA = Param("gains.alpha", "α", Domain.NONNEG)
 K_D, B_D, M_D = Param("impedance.k_d", "k_d"), Param("impedance.b_d", "b_d"), Param("impedance.m_d", "m_d")
 
-_Z_GAINS = (M_TILDE, C1, C2, RHO, K1, K2, K3, K_M, GAMMA, MU)
-_IMPEDANCE = (K_D, B_D, M_D)
+#: the Param of every key the paper's tuning knows (its symbol and domain); any other key a law
+#: names is searched as a positive number, its symbol the key's last part
+KNOWN: dict[str, Param] = {p.key: p for p in (M_TILDE, C1, C2, RHO, P, K1, K2, K3, K_M, GAMMA, MU, ALPHA, K_D, B_D, M_D)}
 
 
-def params_for(controller: ControllerName | str) -> tuple[Param, ...]:
-    """The parameters ``controller`` uses, in Note 4 order (stage 2 adds p where used).
+def _param(key: str) -> Param:
+    return KNOWN.get(key) or Param(key, key.rsplit(".", 1)[-1])
+
+
+def params_for(controller: str) -> tuple[Param, ...]:
+    """The parameters ``controller`` uses, in its law's order (``Law.tuning``; stage 2 adds p where used).
 
     TDIC has no ITSM manifold or reaching law (eq. 29), ARTDIC no α (eq. 30).
     """
-    name = ControllerName(controller)
-    if name is ControllerName.TDIC:
-        return (M_TILDE, K_M, GAMMA, MU, *_IMPEDANCE)
-    if name is ControllerName.ARTDIC:
-        return (*_Z_GAINS, *_IMPEDANCE)
-    return (*_Z_GAINS, *_IMPEDANCE, ALPHA)
+    return tuple(_param(k) for k in laws.get(controller).tuning)
 
 
-def uses_p(controller: ControllerName | str) -> bool:
-    """Whether the reaching-law exponent p is part of the controller (all but TDIC)."""
-    return ControllerName(controller) is not ControllerName.TDIC
+def uses_p(controller: str) -> bool:
+    """Whether the reaching-law exponent p is part of the controller (the z-based laws: they use c1, the ITSM)."""
+    return C1.key in laws.get(controller).tuning
+
+
+def note4_applies(controller: str) -> bool:
+    """Whether Note 4's staircase tunes ``controller`` (a law with the paper's M̃: the skeleton's laws)."""
+    return M_TILDE.key in laws.get(controller).tuning
 
 
 def note2_ok(patch: Mapping[str, float], base: Mapping[str, float]) -> bool:

@@ -27,7 +27,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from enum import Enum
 
-from puncture_rt.config.controller import ControllerName
 from puncture_rt.apps.tuning.cost import Score
 from puncture_rt.apps.tuning.evaluate import Evaluator
 from puncture_rt.apps.tuning.space import (ALPHA, B_D, C1, C2, GAMMA, K1, K2, K3, K_D, K_M, M_D, M_TILDE, MU, RHO, ZERO,
@@ -85,7 +84,7 @@ def _geom(start: float, ratio: float, n: int) -> tuple[float, ...]:
     return tuple(start * ratio ** k for k in range(n))
 
 
-def note4_stairs(controller: ControllerName | str, *, m_tilde0: float, m_true: float,
+def note4_stairs(controller: str, *, m_tilde0: float, m_true: float,
                  conservative: bool = False) -> list[Stair]:
     """The staircases of Note 4 steps (2)–(7) for ``controller``, in order.
 
@@ -129,7 +128,7 @@ def note4_stairs(controller: ControllerName | str, *, m_tilde0: float, m_true: f
     return [s for s in stairs if s.param in uses]
 
 
-def note4_start(controller: ControllerName | str, base: Mapping[str, float], *, m_tilde0: float) -> Patch:
+def note4_start(controller: str, base: Mapping[str, float], *, m_tilde0: float) -> Patch:
     """Note 4's starting point: step (1)'s impedance, step (2)'s c1 = c2 = 1, k = 0, small M̃.
 
     ρ starts just below 1 (step 3 lowers it from 1), γ at 0 (step 5 raises it), μ at

@@ -6,14 +6,15 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from puncture_rt.config.controller import ControllerName
+from puncture_rt.config.laws import canonical
+from puncture_rt.core.errors import UsageError
 from puncture_rt.config.loading import LoadedConfig
 from puncture_rt.apps.sweep.runner import Outcome
 from puncture_rt.apps.tuning.cmaes import cma_stage
 from puncture_rt.apps.tuning.cost import Score
 from puncture_rt.apps.tuning.evaluate import Evaluator
 from puncture_rt.apps.tuning.identify import Identification
-from puncture_rt.apps.tuning.space import P, Patch, params_for, uses_p
+from puncture_rt.apps.tuning.space import P, Patch, note4_applies, params_for, uses_p
 from puncture_rt.apps.tuning.staircase import Trial, note4_stairs, note4_start, walk
 
 #: M̃ starts at M/32 ("a very small value", Note 4 step 2).
@@ -88,7 +89,7 @@ def _outcome(o: Outcome) -> dict[str, Any]:
             "u_above_500Hz_rms_V": o.u_hf_rms_V, "fault": o.fault, "fault_t_s": o.fault_t_s, "error": o.error}
 
 
-def current_values(cfg: LoadedConfig, controller: ControllerName | str) -> Patch:
+def current_values(cfg: LoadedConfig, controller: str) -> Patch:
     """The run's values of every parameter ``controller`` is tuned over (p included where used)."""
     data = cfg.run.model_dump(mode="json")
     keys = [p.key for p in params_for(controller)] + ([P.key] if uses_p(controller) else [])
@@ -99,7 +100,7 @@ def current_values(cfg: LoadedConfig, controller: ControllerName | str) -> Patch
     return out
 
 
-def tune(cfg: LoadedConfig, evaluator: Evaluator, *, controller: ControllerName | str,
+def tune(cfg: LoadedConfig, evaluator: Evaluator, *, controller: str,
          identified: Sequence[Identification], settings: TuneSettings) -> TuneResult:
     """Tune ``controller``'s gains for the run in ``cfg``.
 
@@ -112,7 +113,10 @@ def tune(cfg: LoadedConfig, evaluator: Evaluator, *, controller: ControllerName 
     identified
         The identification of every rig; M̃ starts at the smallest M / 32.
     """
-    name = ControllerName(controller).value
+    name = canonical(controller)
+    if not note4_applies(name):
+        raise UsageError(option="controller", value=name,
+                         rule="is not tuned by Note 4's staircase (it has no M̃); set its [controllers] table by hand")
     before = current_values(cfg, name)
     m_id = min(i.M for i in identified)
     m0 = m_id * M_TILDE_START_FRACTION

@@ -1,13 +1,22 @@
-"""The one step interface shared by the four controllers.
+"""The one step interface every control law implements.
 
-Every controller computes (eqs. 24, 26, 29–31)
+A controller keeps its whole state in one flat float container (:attr:`Controller.state`)
+and its parameters in another (:attr:`Controller.params`); a step is one call of its law's
+step kernel over them. Its class says how big they are (:attr:`Controller.state_size`,
+:attr:`Controller.params_size`), which kernels step it (:attr:`Controller.step_kernel`,
+:attr:`Controller.applied_kernel`) and how its pieces sit on the containers (its
+``_build_law``). Conventions every law keeps, so that the tick can record any of them:
 
-    u = M̃·(Q − (Ĥ + α·Ξ(t−Δt)) − k̂·sign(s))
+* the first six state slots are the outputs ``u_V, s, sigma, k_hat, H_hat, Xi``
+  (:data:`~puncture_rt.blocks.controllers.kernel.OUT_U_V` …): u first, then the optional
+  signals in the recorded slots ``s, sigma, k_hat, h_hat, xi`` (what they mean for the law
+  is its :attr:`Law.signals <puncture_rt.config.laws.Law.signals>`);
+* ``params[0]`` is the law's code in the package's dispatch
+  (:mod:`puncture_rt.blocks.controllers.dispatch`); a plugin's law leaves it free.
 
-and differs only in how s and Q come from the errors (its manifold and reaching law).
-The equations are kernels (:mod:`puncture_rt.blocks.controllers.kernel`) over the controller's
-one state and one params container; a step is one call of
-:func:`~puncture_rt.blocks.controllers.kernel.controller_step`.
+The paper's four laws and their variant are :class:`TdcController` subclasses
+(:mod:`puncture_rt.blocks.controllers.laws`); the PID law (:mod:`puncture_rt.blocks.controllers.pid`)
+shares only this interface.
 """
 
 from __future__ import annotations
@@ -19,19 +28,38 @@ from functools import partial
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+import numpy as np
+
 from puncture_rt.core.compile import jit
-from puncture_rt.config.controller import ControllerName, Gains, Impedance
-from puncture_rt.blocks.controllers.adaptive import AdaptiveGain
-from puncture_rt.blocks.controllers.filters import Differentiator
-from puncture_rt.blocks.controllers.kernel import (N_OUT, OUT_K_HAT, P_DIFF, P_GAIN, P_LAW, P_M, P_TDE, PARAMS_SIZE,
-                                            S_DIFF, S_GAIN, S_TDE, STATE_SIZE, step_entry)
-from puncture_rt.blocks.controllers.tde import TimeDelayEstimator
+from puncture_rt.config._base import Model
+from puncture_rt.config.controller import Gains, Impedance
+from puncture_rt.blocks.controllers.kernel import N_OUT
 from puncture_rt.core.compile.jit import FloatBuf
+
+#: the controllers' kernels' entry points, by kernel (:func:`step_entry`)
+_ENTRIES: dict[int, tuple[Callable[..., float], Callable[..., None]]] = {}
+
+
+def step_entry(step: Any, applied: Any) -> tuple[Callable[..., float], Callable[..., None]]:
+    """(``step``, ``applied``) as the cheapest callables from Python.
+
+    JIT-compiled: their machine-code entry points for the containers' one signature
+    (:func:`puncture_rt.core.compile.jit.entry_point`). Compiled ahead of time, or interpreted: the
+    functions themselves.
+    """
+    key = id(step)
+    if key not in _ENTRIES:
+        c = np.zeros(1)  # for its type: the containers' (float64, 1-D, C-contiguous); not from an arena
+        _ENTRIES[key] = (jit.entry_point(step, c, c, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), jit.entry_point(applied, c, c, 0.0))
+    return _ENTRIES[key]
 
 
 @dataclass(slots=True)
 class ControlOutput:
     """What one step returns; one instance per controller, overwritten every step.
+
+    The five signals are the recorded slots; what they hold depends on the law (its
+    ``Law.signals``). For the paper's laws:
 
     Attributes
     ----------
@@ -58,31 +86,39 @@ class ControlOutput:
 
 
 class Controller(ABC):
-    """A time-delay impedance controller. Pure computation: no I/O; per step one kernel call and one small list.
+    """A control law's controller. Pure computation: no I/O; per step one kernel call and one small list.
 
     Parameters
     ----------
     gains
-        Control parameters (section IV-C).
+        The shared control parameters (``[gains]``: Δt, the paper's gains).
     impedance
         Initial target impedance (eq. 2).
+    params
+        The law's own parameters (``[controllers.<name>]``), for a law with a parameter model.
     """
 
-    name: ClassVar[ControllerName]
-    uses_alpha: ClassVar[bool] = True
-    #: the law's code in ``params[P_LAW]`` (:mod:`puncture_rt.blocks.controllers.kernel`)
-    law: ClassVar[int]
+    name: ClassVar[str]
+    #: floats in :attr:`state` (outputs first) and in :attr:`params`
+    state_size: ClassVar[int]
+    params_size: ClassVar[int]
+    #: ``step(st, pr, x_um, f_uN, xd_um, xd_dot, xd_ddot, fd_uN) -> u_V`` and ``applied(st, pr, u_V)``, ``@njit``
+    step_kernel: ClassVar[Any]
+    applied_kernel: ClassVar[Any]
+    #: the law's code at ``params[0]`` in the package's dispatch (-1: a plugin's, none)
+    law: ClassVar[int] = -1
 
-    def __init__(self, gains: Gains, impedance: Impedance) -> None:
+    def __init__(self, gains: Gains, impedance: Impedance, params: Model | None = None) -> None:
         self.gains = gains
         self.impedance = impedance
+        self.law_params = params
         #: the controller's whole state, one flat float container (outputs at ``OUT_*``)
-        self.state: FloatBuf = jit.zeros(STATE_SIZE)
+        self.state: FloatBuf = jit.zeros(self.state_size)
         #: the controller's parameters, one flat float container
-        self.params: FloatBuf = jit.zeros(PARAMS_SIZE)
+        self.params: FloatBuf = jit.zeros(self.params_size)
         self.out = ControlOutput()
         self.active = False
-        self._step, self._applied = step_entry()
+        self._step, self._applied = step_entry(self.step_kernel, self.applied_kernel)
         # the outputs as a list in one C call: a view's tolist() (compiled), a slice (interpreted)
         self._head: Callable[[], Any] = (
             self.state[:N_OUT].tolist if jit.ENABLED else partial(operator.getitem, self.state, slice(0, N_OUT)))
@@ -94,24 +130,14 @@ class Controller(ABC):
         The piece wrappers are rebuilt as views onto their slots; the container
         objects and :attr:`out` keep their identity (the loop holds references to them).
         """
-        gains = self.gains
         st, pr = self.state, self.params
         for i in range(len(st)):
             st[i] = 0.0
         for i in range(len(pr)):
             pr[i] = 0.0
-        dt = gains.dt_s
-        pr[P_LAW] = float(self.law)
-        pr[P_M] = gains.M_tilde
-        self.diff = Differentiator(dt, velocity=gains.velocity_filter, accel=gains.accel_filter,
-                                   at=(st, S_DIFF, pr, P_DIFF))
-        self.tde = TimeDelayEstimator(
-            gains.M_tilde, gains.alpha if self.uses_alpha else 0.0, accel_filter=gains.accel_filter, dt_s=dt,
-            at=(st, S_TDE, pr, P_TDE))
-        self.gain = AdaptiveGain(gamma=gains.gamma, mu=gains.mu, k_m=gains.k_m, k0=gains.k_hat_initial, dt_s=dt,
-                                 at=(st, S_GAIN, pr, P_GAIN))
+        if self.law >= 0:
+            pr[0] = float(self.law)
         self._build_law(self.impedance)
-        st[OUT_K_HAT] = self.gain.k_hat
         self._read_out()
 
     def _read_out(self) -> None:
@@ -123,12 +149,10 @@ class Controller(ABC):
     def on_activate(self, u_V: float) -> None:
         """Lifecycle hook (START): begin from the state of a newly built controller.
 
-        Integrators (manifold, reaching law) are zero, k̂ = k̂(0) (k_m unless
-        ``gains.k_hat0``), and the derivative, z and TDE histories are primed: from the
-        first sample of the run, and from ``u_V``, the voltage applied now (the
-        TDE's u(t−Δt), eq. 16). Both containers are rewritten in place by the same code
-        that builds a new controller, so any state a controller adds is reset too; the
-        containers and :attr:`out` keep their identity.
+        Both containers are rewritten in place by the same code that builds a new
+        controller, so any state a controller adds is reset too; the containers and
+        :attr:`out` keep their identity. Then :meth:`_start` tells the law the voltage
+        applied now.
 
         Parameters
         ----------
@@ -136,7 +160,7 @@ class Controller(ABC):
             Voltage at the plant when the controller takes over (the safe voltage), V.
         """
         self._build()
-        self.tde.applied(u_V)
+        self._start(u_V)
         self.active = True
 
     def on_deactivate(self) -> None:
@@ -146,38 +170,11 @@ class Controller(ABC):
         """
         self.active = False
 
-    def on_gap(self, missed: int) -> None:
-        """Gap policy: the next :meth:`step` follows ``missed`` skipped periods.
-
-        The equations assume a constant Δt. Across a gap the finite differences of
-        eq. 16 would mix samples (missed + 1)·Δt apart, and TDE would read the jump as a
-        huge ẍ(t−Δt), so Ĥ (and u) would spike. Instead:
-
-        * the derivative histories are re-primed: the differences restart from the
-          first sample measured after the gap (a sensor's transport delay of one sample
-          is allowed for); the velocity is held until then and ẍ until three samples
-          Δt apart exist again (:meth:`Differentiator.reprime`);
-        * Ĥ is held (Ξ = 0) over the same samples (:meth:`TimeDelayEstimator.hold`);
-        * u stays continuous: it is computed as usual from the held estimates, so only
-          the measured errors (e_p, e_f) move it, never a derivative of the gap.
-
-        Integrators advance by Δt, as at every step. Called by the loop body before
-        :meth:`step` when ``loop.gap_policy = "hold"``.
-
-        Parameters
-        ----------
-        missed
-            Periods skipped just before this step (≥ 1).
-        """
-        self.diff.reprime()
-        self.tde.hold(self.diff.gap_samples)
-
     def set_impedance(self, impedance: Impedance, *, bumpless: bool = False) -> None:
         """Change the target impedance at a phase boundary.
 
         ``bumpless=False`` carries every state over (the paper). ``bumpless=True`` also
-        restarts the objective's states (:meth:`_restart`); TDE, the differentiator, k̂
-        and the reaching law's ω, which describe the plant, carry over either way.
+        restarts the objective's states (:meth:`_restart`).
         """
         self.impedance = impedance
         self._set_impedance(impedance)
@@ -185,17 +182,12 @@ class Controller(ABC):
             self._restart()
 
     def applied(self, u_V: float) -> None:
-        """Feed back the voltage that reached the plant (after limits); TDE uses it next step.
-
-        One call of :func:`~puncture_rt.blocks.controllers.kernel.controller_applied`.
-        """
+        """Feed back the voltage that reached the plant (after limits): one call of the law's applied kernel."""
         self._applied(self.state, self.params, u_V)
 
     def step(self, x_um: float, f_uN: float, xd_um: float, xd_dot: float, xd_ddot: float,
              fd_uN: float) -> ControlOutput:
-        """One control step: one call of :func:`~puncture_rt.blocks.controllers.kernel.controller_step`.
-
-        The call goes to its compiled entry point directly (:func:`~puncture_rt.blocks.controllers.kernel.step_entry`).
+        """One control step: one call of the law's step kernel (its compiled entry point).
 
         Parameters
         ----------
@@ -217,13 +209,21 @@ class Controller(ABC):
         return out
 
     @abstractmethod
+    def on_gap(self, missed: int) -> None:
+        """Gap policy: the next :meth:`step` follows ``missed`` skipped periods (``loop.gap_policy = "hold"``)."""
+
+    @abstractmethod
+    def _start(self, u_V: float) -> None:
+        """START: the voltage applied now, ``u_V`` (V), on a freshly built state."""
+
+    @abstractmethod
     def _build_law(self, impedance: Impedance) -> None:
-        """Build the law's pieces (manifold, ...) as views onto their slots of the containers."""
+        """Write the law's parameters and initial state into the containers (pieces as views onto slots)."""
 
     @abstractmethod
     def _set_impedance(self, impedance: Impedance) -> None:
-        """Push new impedance parameters into the manifold pieces (params, in place)."""
+        """Push new impedance parameters into the law's params, in place."""
 
     @abstractmethod
     def _restart(self) -> None:
-        """Restart the manifold pieces from the next measurement (bumpless transfer)."""
+        """Restart the objective's states from the next measurement (bumpless transfer)."""

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from puncture_rt.analysis.metrics import summarize
-from puncture_rt.config.controller import ControllerName
+from puncture_rt.config.laws import canonical
 from puncture_rt.config.loading import LoadedConfig
 from puncture_rt.run.driver import BlockFn, Clock, Run, TickFn, run_metadata
 from puncture_rt.run.sinks import BlockSink
@@ -235,7 +235,7 @@ class SimResult:
 def simulate(
     cfg: LoadedConfig,
     *,
-    controller: ControllerName | None = None,
+    controller: str | None = None,
     duration_s: float | None = None,
     out_path: Path | None = None,
     progress: Progress | None = None,
@@ -283,7 +283,7 @@ def simulate(
         ``summary`` is the typed :class:`~puncture_rt.run.summary.RunSummary`.
     """
     run = cfg.run
-    name = ControllerName(controller or run.controller)  # a plain string works too
+    name = canonical(controller or run.controller)  # a registered law's name (config.laws)
     blocks: list[np.ndarray] = []
     events: list[dict[str, Any]] = []
     recorder: McapRecorder | None = None
