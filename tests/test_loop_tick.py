@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from puncture_rt.core.compile import jit
+from puncture_rt.config import laws
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import resolve
 from puncture_rt.tick.body import LoopBody
@@ -49,8 +50,8 @@ def _events(res: SimResult) -> list[tuple[Any, ...]]:
     return [(e["t_ns"], e["seq"], e["kind"], repr(e["detail"])) for e in res.events]
 
 
-@pytest.mark.parametrize("controller", list(ControllerName))
-def test_compiled_ticks_match_python_path(monkeypatch: pytest.MonkeyPatch, controller: ControllerName) -> None:
+@pytest.mark.parametrize("controller", laws.names())
+def test_compiled_ticks_match_python_path(monkeypatch: pytest.MonkeyPatch, controller: str) -> None:
     fast, slow = _both(monkeypatch, controller)
     # tdic trips the force limit during its stop ramp here: a fault found by the compiled STOPPING check
     assert fast.summary.final_state == slow.summary.final_state in ("finished", "fault")

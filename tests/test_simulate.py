@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 
 from puncture_rt.analysis.metrics import running_samples
 from puncture_rt.cli.main import app
+from puncture_rt.config import laws
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import resolve
 from puncture_rt.core.lifecycle import State
@@ -104,10 +105,11 @@ def test_deterministic_for_a_seed() -> None:
     assert not np.array_equal(a["f_un"], c["f_un"])
 
 
-@pytest.mark.parametrize("name", list(ControllerName))
-def test_every_controller_runs_on_the_sim_rig(name: ControllerName) -> None:
+@pytest.mark.parametrize("name", laws.names())
+def test_every_controller_runs_on_the_sim_rig(name: str) -> None:
+    """Every registered law (config.laws), the PID included, runs the default scenario to the end."""
     res = simulate(resolve(None), controller=name, duration_s=0.1)
-    assert res.summary["controller"] == name.value
+    assert res.summary["controller"] == name
     assert res.summary["overall"]["samples"] == 1000
 
 

@@ -25,11 +25,11 @@ from puncture_rt.core.lifecycle import Command, Lifecycle, State
 from puncture_rt.blocks.supervisor import Fault, Supervisor, blackbox_range
 from puncture_rt.tick.kernel import (C_AIN, C_CTL_PR, C_CTL_ST, C_DPR, C_DST, C_FRC_PR, C_M, C_NOISE_F, C_NOISE_X,
                                      C_OUT, C_PH, C_POS_PR, C_PPR, C_PST, C_RPR, C_SQ_ST, C_SUP_PR, C_SUP_ST,
-                                     T_REC, T_RUN0, T_SIZE, sim_tick)
+                                     T_REC, T_RUN0, T_SIZE, BUILTIN, TickKernels)
 from puncture_rt.tick.kernel import (CORE_DUE, CORE_FAULT, EXIT_CORE, EXIT_DONE, EXIT_NOISE, EXIT_WRITE, O_APPLIED,
                                      O_FAULT, O_LIMITED, O_SIZE, O_U, O_U_RAW, O_XR, O_FR, PH_DROP_UN, PH_DURATION_NS,
                                      PH_FRC_KIND, PH_INDEX, PH_K_F, PH_LAST_RUNS_ON, PH_LIMIT_NS, PH_POS_KIND, PH_SAFE_V,
-                                     PH_SIZE, PH_STOP_STEP, body_core, lockstep_block, sample_flags, stop_ramp)
+                                     PH_SIZE, PH_STOP_STEP, sample_flags, stop_ramp)
 from puncture_rt.core.sample import SAMPLE_DTYPE
 from puncture_rt.blocks.references.sequence import PhaseSequence
 
@@ -98,8 +98,9 @@ class LoopBody:
     def __init__(self, *, rig: RigPort, controller: Controller, sequence: PhaseSequence,
                  supervisor: Supervisor, faults: FaultInjector, sink: Sink,
                  safe_voltage_V: float, stop_slew_V_per_s: float, dt_s: float, gap_policy: bool = True,
-                 arena: jit.Arena | None = None) -> None:
+                 arena: jit.Arena | None = None, kernels: TickKernels = BUILTIN) -> None:
         self.rig = rig
+        self._k = kernels  # the tick's kernels: the package's, or linked against a plugin's law (tick.compose)
         self.ctl = controller
         self.seqn = sequence
         self.sup = supervisor
@@ -287,7 +288,7 @@ class LoopBody:
             mc[M_F_VALID] = 1.0 if m.f_valid else 0.0
             mc[M_X_VALID] = 1.0 if m.x_valid else 0.0
             mc[M_T_NS] = t_ns
-            r = body_core(0, self._sup_st, self._sup_pr, self._ctl_st, self._ctl_pr, self._sq_st, self._ph,
+            r = self._k.body_core(0, self._sup_st, self._sup_pr, self._ctl_st, self._ctl_pr, self._sq_st, self._ph,
                           self._pos_pr, self._frc_pr, mc, seq, t_ns - self._t_run0, missed, int(status), self._out)
             return self._after_core(seq, t_ns, lateness_ns, status, r)
         return self._not_running(seq, t_ns, lateness_ns, missed, status)
@@ -345,7 +346,7 @@ class LoopBody:
             state = self._phase_change(seq, t_ns)
             if state is State.STOPPING:
                 return self._output(seq, t_ns, lateness_ns, status, state, self.safe_V, False, 0.0, 0.0)
-            body_core(1, self._sup_st, self._sup_pr, self._ctl_st, self._ctl_pr, self._sq_st, self._ph,
+            self._k.body_core(1, self._sup_st, self._sup_pr, self._ctl_st, self._ctl_pr, self._sq_st, self._ph,
                       self._pos_pr, self._frc_pr, self._mc, seq, t_ns - self._t_run0, 0, int(status), out)
         self.u_V = out[O_U]
         return self._output(seq, t_ns, lateness_ns, status, state, out[O_U_RAW], out[O_LIMITED] > 0.5,
@@ -394,7 +395,7 @@ class LoopBody:
         self._frc_pr = cp.force.params
         self._fast_ok = self._place()
         if self._fast_ok and self._sim_tick is None:  # the arena and the table stay the same objects
-            self._sim_tick = jit.entry_point(sim_tick, self._arena_buf, self._offs, 0, 0, 0, 0, _RUNNING)
+            self._sim_tick = jit.entry_point(self._k.sim_tick, self._arena_buf, self._offs, 0, 0, 0, 0, _RUNNING)
         self._kernel_ok = self._fast_ok and not self.faults.enabled  # the injector's faults are fixed at build
 
     def _place(self) -> bool:
@@ -556,7 +557,7 @@ class LoopBody:
         running = int(State.RUNNING)
         while done < n:
             buf, b0 = sink.rows()
-            k, why, detail = lockstep_block(n - done, seq0 + done, k0 + done, period_ns, self._t_run0, running,
+            k, why, detail = self._k.lockstep_block(n - done, seq0 + done, k0 + done, period_ns, self._t_run0, running,
                                             self._arena_buf, self._offs, buf, b0)
             if k:
                 sink.advance(k)

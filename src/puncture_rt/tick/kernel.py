@@ -20,7 +20,7 @@ Every equation used here lives in its own module; this module only composes them
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -330,3 +330,15 @@ def lockstep_block(n: int, seq0: int, k0: int, period_ns: int, t_start_ns: int, 
         if why != EXIT_DONE:
             return i, why, detail
     return n, EXIT_DONE, 0
+
+
+class TickKernels(NamedTuple):
+    """The kernels a loop body calls: the package's (:data:`BUILTIN`), or twins linked against a plugin's law."""
+
+    body_core: Any
+    sim_tick: Any
+    lockstep_block: Any
+
+
+#: the tick of every in-package law (blocks.controllers.dispatch): compiled once, cached, exported ahead of time
+BUILTIN = TickKernels(body_core, sim_tick, lockstep_block)

@@ -118,7 +118,8 @@ class Controller(ABC):
         self.params: FloatBuf = jit.zeros(self.params_size)
         self.out = ControlOutput()
         self.active = False
-        self._step, self._applied = step_entry(self.step_kernel, self.applied_kernel)
+        cls = type(self)  # through the class: a plain function (interpreted) must not bind as a method
+        self._step, self._applied = step_entry(cls.step_kernel, cls.applied_kernel)
         # the outputs as a list in one C call: a view's tolist() (compiled), a slice (interpreted)
         self._head: Callable[[], Any] = (
             self.state[:N_OUT].tolist if jit.ENABLED else partial(operator.getitem, self.state, slice(0, N_OUT)))

@@ -135,6 +135,12 @@ def njit(fn: F | None = None, /, *, inline: bool = False) -> F | Callable[[F], F
 
 
 def _compile(fn: F, inline: bool) -> F:
+    out = _compile_one(fn, inline)
+    _SOURCES[id(out)] = (out, fn, inline)  # for relink(): the source of what the name now holds
+    return out
+
+
+def _compile_one(fn: F, inline: bool) -> F:
     if not ENABLED:
         return fn
     if _AOT is not None:
@@ -154,6 +160,84 @@ def _compile(fn: F, inline: bool) -> F:
         d = _numba.njit(cache=False, _nrt=False, inline=how)(fn)
     _KERNELS.append((fn, d))
     return d
+
+
+#: id(what njit returned) → (it, its Python function, inline): what :func:`relink` compiles from
+_SOURCES: dict[int, tuple[Any, Callable[..., Any], bool]] = {}
+
+
+def relink(kernels: Iterable[Any], replace: dict[str, Any]) -> list[Any]:
+    """Twins of ``kernels`` with the kernels they call by the names in ``replace`` swapped for others.
+
+    The twin is compiled from the same source, on numba's JIT: its globals are the
+    module's, with each name in ``replace`` bound to the given kernel, and every kernel it
+    calls that reaches such a name twinned the same way (on the ahead-of-time path, every
+    kernel it calls: an exported function cannot be called from JIT code). This is how a
+    tick is linked against a plugin's control law (:func:`puncture_rt.tick.compose.tick_kernels`).
+
+    numba cannot cache a twin (its globals are not its module's), so each process compiles
+    it once: seconds, not the fraction of a second a cached kernel loads in. Interpreted
+    (``PUNCTURE_RT_JIT=0``), the twin is the same Python source with the swapped globals.
+
+    Parameters
+    ----------
+    kernels
+        What :func:`njit` returned for some kernels; a kernel they share is twinned once.
+    replace
+        Global name → the kernel (what :func:`njit` returned for it, or a numba dispatcher) to call instead.
+    """
+    global _numba
+    if ENABLED and _numba is None:  # the ahead-of-time path never imported numba
+        import numba
+
+        _numba = numba
+    memo: dict[int, Any] = {}
+    swap = {k: _as_jit(v, memo) for k, v in replace.items()}
+    return [_twin(k, swap, memo) for k in kernels]
+
+
+def _as_jit(obj: Any, memo: dict[int, Any]) -> Any:
+    """``obj`` as something JIT code can call: a dispatcher as it is, an export or a Python kernel compiled."""
+    if not ENABLED or hasattr(obj, "py_func"):
+        return obj
+    src = _SOURCES.get(id(obj))
+    if src is None:
+        return obj
+    return _twin(obj, {}, memo)
+
+
+def _twin(kernel: Any, swap: dict[str, Any], memo: dict[int, Any]) -> Any:
+    import types as _types
+
+    src = _SOURCES.get(id(kernel))
+    if src is None:
+        return kernel
+    _, fn, inline = src
+    if id(fn) in memo:
+        return memo[id(fn)]
+    g = dict(fn.__globals__)
+    changed = False
+    for name in fn.__code__.co_names:
+        if name in swap:
+            g[name] = swap[name]
+            changed = True
+        elif id(g.get(name)) in _SOURCES:
+            t = _twin(g[name], swap, memo)
+            if t is not g[name]:
+                g[name] = t
+                changed = True
+    if not changed and (not ENABLED or hasattr(kernel, "py_func")):  # a dispatcher, or interpreted: as it is
+        memo[id(fn)] = kernel
+        return kernel
+    new = _types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__, fn.__closure__)
+    new.__qualname__, new.__module__, new.__doc__ = fn.__qualname__, fn.__module__, fn.__doc__
+    new.__annotations__ = dict(fn.__annotations__)
+    out: Any = new
+    if ENABLED:
+        out = _numba.njit(cache=False, _nrt=False, inline="always" if inline else "never")(new)
+    memo[id(fn)] = out
+    _SOURCES[id(out)] = (out, new, inline)
+    return out
 
 
 def kernels() -> list[tuple[Callable[..., Any], Any]]:
