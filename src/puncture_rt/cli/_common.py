@@ -11,9 +11,8 @@ import tempfile
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, NoReturn, cast
+from typing import Any, NoReturn
 
-import click
 import typer
 from rich.console import Console
 from rich.markup import escape
@@ -202,7 +201,7 @@ def _law_name(value: str) -> str:
         raise typer.BadParameter(exc.rule) from None
 
 
-def _law_names(ctx: click.Context, param: click.Parameter, incomplete: str) -> list[str]:
+def _law_names(incomplete: str) -> list[str]:
     """Shell completion of ``--controller``: the registered laws starting with ``incomplete``."""
     from puncture_rt.config import laws
 
@@ -216,4 +215,4 @@ def controller_option(help_text: str) -> Any:
     CLI starts: reading them imports every law's module and the installed plugins.
     """
     return typer.Option("--controller", "-c", help=help_text + " One of `puncture-rt config laws`.",
-                        parser=_law_name, shell_complete=cast(Any, _law_names), metavar="LAW")
+                        parser=_law_name, autocompletion=_law_names, metavar="LAW")
