@@ -160,3 +160,19 @@ def test_an_installed_plugin_is_found_by_its_entry_point_compiled_and_interprete
     p = _cli(_plugin_env(tmp_path / "laws"), "config", "laws", "--json")
     rows = {x["name"]: x for x in json.loads(p.stdout)}
     assert rows["ff_p"]["builtin"] is False and rows["ff_p"]["module"] == "my_law"
+
+
+def test_a_registered_plugin_runs_in_run(ff_p, tmp_path: Path, tolerant_rig: Path) -> None:  # type: ignore[no-untyped-def]
+    from puncture_rt.config.run import SUPERVISOR_OFF_OVERRIDES
+    from puncture_rt.recording.reader import read_recording
+    from puncture_rt.service.realtime import run
+
+    out = tmp_path / "ff_p.mcap"
+    cfg = resolve("configs/paper-cosine.toml", rig_path=tolerant_rig,
+                  overrides=["telemetry.enabled=false", *SUPERVISOR_OFF_OVERRIDES])
+    summary = run(cfg, controller="ff_p", duration_s=0.3, out_path=out, rt=False)
+    assert summary.controller == "ff_p" and summary.final_state == "finished", summary.fault
+    s = read_recording(out).samples
+    s = s[s["state"] == 2]
+    assert len(s) > 0
+    np.testing.assert_array_equal(s["u_raw_v"], s["x_ref_um"] * 1.0 + (-0.1 * (s["x_um"] - s["x_ref_um"])))
