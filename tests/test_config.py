@@ -51,7 +51,7 @@ BAD: list[tuple[str, str, str, str]] = [
     ("k_f negative", _set(GOOD, "impedance", "k_f", "-1.0"), "impedance.k_f", "greater than or equal to 0"),
     ("unknown key", GOOD.replace("[gains]", "[gains]\nkappa = 1.0", 1), "gains.kappa", "unknown key"),
     ("unknown table", GOOD + "\n[extras]\na = 1\n", "extras", "unknown key"),
-    ("bad controller", GOOD.replace('controller = "aretdic"', 'controller = "pid"'), "controller", "aretdic"),
+    ("bad controller", GOOD.replace('controller = "aretdic"', 'controller = "pd_x"'), "controller", "aretdic"),
     ("string for float", _set(GOOD, "gains", "c1", '"fast"'), "gains.c1", "valid number"),
     ("unknown trajectory", GOOD.replace('kind = "cosine", offset = 250.0', 'kind = "sawtooth", offset = 250.0'),
      "scenario.phases[0].force", "sawtooth"),
@@ -274,7 +274,7 @@ def test_paper_gains_in_shipped_files(root: Path) -> None:
 def test_overrides_and_rig_resolution(root: Path) -> None:
     cfg = resolve(root / "configs" / "paper-step-kf.toml", overrides=["impedance.k_f=1", 'controller="tdic"'])
     assert cfg.run.impedance.k_f == 1.0
-    assert cfg.run.controller.value == "tdic"
+    assert cfg.run.controller == "tdic"
     assert cfg.rig_source.endswith("hal/sim.toml")
     with pytest.raises(ConfigError, match="impedance.k_f"):
         resolve(root / "configs" / "paper-step-kf.toml", overrides=["impedance.k_f=-3"])

@@ -51,7 +51,7 @@ def test_every_law_keeps_the_conventions(name: str) -> None:
 
 
 def test_unknown_controller_is_one_line_naming_the_field(tmp_path: Path) -> None:
-    with pytest.raises(ConfigError, match=r"controller: no such controller \(one of tdic, .*pid"):
+    with pytest.raises(ConfigError, match=r"controller: no such controller .nope. \(one of tdic, .*pid"):
         resolve(None, overrides=['controller="nope"'])
     f = tmp_path / "bad.toml"
     f.write_text('controller = "nope"\n')
@@ -59,7 +59,7 @@ def test_unknown_controller_is_one_line_naming_the_field(tmp_path: Path) -> None
     assert r.exit_code == 2 and "controller" in r.output and "Traceback" not in r.output
     r = runner.invoke(app, ["simulate", "--controller", "nope", "--duration", "0.1"])
     assert r.exit_code == 2 and "no such controller" in r.output
-    with pytest.raises(ConfigError, match=r"controllers\.nope: no such controller"):
+    with pytest.raises(ConfigError, match=r"controllers\.nope: no such controller .nope."):
         resolve(None, overrides=["controllers.nope.x=1.0"])
 
 

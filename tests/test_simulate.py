@@ -129,7 +129,7 @@ def test_cli_simulate_json(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("args,needle", [
-    (["simulate", "--controller", "pid"], "pid"),
+    (["simulate", "--controller", "pd_x"], "pd_x"),
     (["simulate", "--duration", "-1"], "--duration"),
     (["simulate", "--set", "gains.rho=2"], "gains.rho"),
     (["simulate", "nope.toml"], "file not found"),

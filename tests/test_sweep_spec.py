@@ -66,7 +66,7 @@ def test_split_point_routes_run_rig_and_ratio_keys() -> None:
     ('[params."gains.k1"]\nvalues = [1.0]\nmin = 1.0\n', "not both"),
     ('[params."gains.k1"]\nvalue = [1.0]\n', "params.gains.k1.value: unknown key"),
     ('frobnicate = 1\n', "frobnicate: unknown key"),
-    ('controllers = ["pid"]\n', "controllers[0]"),
+    ('controllers = ["pd_x"]\n', "controllers[0]"),
     ('[params.seed]\nvalues = [1]\n', "set by 'seeds'"),
 ])
 def test_bad_specs_are_one_line_config_errors(tmp_path: Path, body: str, field: str) -> None:

@@ -198,7 +198,7 @@ def _law_name(value: str) -> str:
     try:
         return laws.canonical(value)
     except laws.LawError as exc:
-        raise typer.BadParameter(exc.rule) from None
+        raise typer.BadParameter(str(exc)) from None
 
 
 def _law_names(incomplete: str) -> list[str]:

@@ -53,7 +53,7 @@ class LawError(PunctureError, ValueError):
     def __init__(self, name: str, rule: str) -> None:
         self.name = name
         self.rule = rule
-        super().__init__(f"controller {name!r}: {rule}")
+        super().__init__(rule if repr(name) in rule else f"controller {name!r}: {rule}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -182,7 +182,7 @@ def get(name: str) -> Law:
     discover()
     law = _LAWS.get(str(getattr(name, "value", name)))
     if law is None:
-        raise LawError(str(name), "no such controller (one of " + ", ".join(names()) + ")")
+        raise LawError(str(name), f"no such controller {str(name)!r} (one of " + ", ".join(names()) + ")")
     return law
 
 
