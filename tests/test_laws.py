@@ -176,3 +176,21 @@ def test_a_registered_plugin_runs_in_run(ff_p, tmp_path: Path, tolerant_rig: Pat
     s = s[s["state"] == 2]
     assert len(s) > 0
     np.testing.assert_array_equal(s["u_raw_v"], s["x_ref_um"] * 1.0 + (-0.1 * (s["x_um"] - s["x_ref_um"])))
+
+
+def test_under_the_ahead_of_time_kernels_a_plugin_says_so_in_one_line_and_runs_on_the_jit(tmp_path: Path) -> None:
+    """The ahead-of-time module holds the package's laws only: a plugin's tick is then linked on numba's JIT."""
+    from puncture_rt.core.compile import aot
+
+    if aot.load()[0] is None:
+        pytest.skip("no ahead-of-time kernels built for these sources (python3 tasks.py aot)")
+    got, said = {}, {}
+    for flag in ("1", "0"):
+        p = _cli(_plugin_env(tmp_path / flag, PUNCTURE_RT_AOT=flag), "simulate", "-c", "ff_p", "--duration", "0.2",
+                 "--json")
+        assert p.returncode == 0, p.stderr
+        said[flag] = [x for x in p.stderr.splitlines() if "ahead-of-time" in x]
+        got[flag] = json.loads(p.stdout)["overall"]
+    assert len(said["1"]) == 1 and "'ff_p' is not in the ahead-of-time kernels" in said["1"][0]
+    assert said["0"] == []
+    assert got["1"] == got["0"]  # the JIT-linked tick under the AOT module computes what the JIT alone does
