@@ -53,12 +53,12 @@ def main() -> None:
             res = simulate(cfg, controller=args.controller, duration_s=args.duration)
             w, c = time.perf_counter() - w0, time.process_time() - c0
         finally:
-            compose.tick_kernels = real  # type: ignore[assignment]
+            compose.tick_kernels = real
         return w / ticks * 1e6, c / ticks * 1e6, res.samples
 
     _, _, a = once(BUILTIN)          # warm-up: compile (the twin is not cached) and load
     _, _, b = once(direct)
-    same = all(np.array_equal(a[n], b[n]) for n in a.dtype.names)
+    same = all(np.array_equal(a[n], b[n]) for n in a.dtype.names or ())
     rows: dict[str, list[tuple[float, float]]] = {"dispatch": [], "direct": []}
     for _ in range(args.repeat):
         for name, k in (("dispatch", BUILTIN), ("direct", direct)):
