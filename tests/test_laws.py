@@ -186,8 +186,8 @@ def test_under_the_ahead_of_time_kernels_a_plugin_says_so_in_one_line_and_runs_o
         pytest.skip("no ahead-of-time kernels built for these sources (python3 tasks.py aot)")
     got, said = {}, {}
     for flag in ("1", "0"):
-        p = _cli(_plugin_env(tmp_path / flag, PUNCTURE_RT_AOT=flag), "simulate", "-c", "ff_p", "--duration", "0.2",
-                 "--json")
+        env = _plugin_env(tmp_path / flag, PUNCTURE_RT_AOT=flag, PUNCTURE_RT_JIT="1")
+        p = _cli(env, "simulate", "-c", "ff_p", "--duration", "0.2", "--json")
         assert p.returncode == 0, p.stderr
         said[flag] = [x for x in p.stderr.splitlines() if "ahead-of-time" in x]
         got[flag] = json.loads(p.stdout)["overall"]
