@@ -25,6 +25,8 @@ import numpy as np
 from puncture_rt.analysis.metrics import summarize
 from puncture_rt.config.laws import canonical
 from puncture_rt.config.loading import LoadedConfig
+from puncture_rt.config.rig import Backend
+from puncture_rt.core.errors import ConfigError
 from puncture_rt.run.driver import BlockFn, Blocks, Clock, Run, TickFn, run_metadata
 from puncture_rt.run.sinks import BlockSink
 from puncture_rt.run.summary import RunSummary
@@ -32,7 +34,7 @@ from puncture_rt.tick.compose import build_body
 from puncture_rt.core.sample import SAMPLE_DTYPE
 
 if TYPE_CHECKING:
-    from puncture_rt.recording.writer import McapRecorder
+    from puncture_rt.recording.background import BackgroundRecorder
 
 Progress = Callable[[int, int], None]
 
@@ -232,6 +234,23 @@ class SimResult:
     wall_s: float = 0.0
 
 
+def require_simulated(cfg: LoadedConfig, *, command: str) -> None:
+    """Refuse a hardware rig in a lockstep command (``simulate``, ``sweep``, ``tune``, ``reproduce``, ...).
+
+    Lockstep has no real-time pacing: on a hardware rig it would drive the amplifier as
+    fast as the host can write. Raises ConfigError (exit 2) naming the rig file.
+    """
+    require_sim_backend(cfg.rig.backend.value, source=cfg.rig_source, command=command)
+
+
+def require_sim_backend(backend: str, *, source: str, command: str, hint: str = "use `run`") -> None:
+    """:func:`require_simulated` for a rig table not yet validated (its ``backend`` value)."""
+    if backend != Backend.SIM.value:
+        raise ConfigError(source=source, field="backend",
+                          rule=f"{command} runs lockstep and needs the 'sim' backend, got {backend!r} "
+                               f"(a hardware rig never runs in lockstep); {hint}")
+
+
 def simulate(
     cfg: LoadedConfig,
     *,
@@ -282,17 +301,22 @@ def simulate(
     SimResult
         ``summary`` is the typed :class:`~puncture_rt.run.summary.RunSummary`.
     """
+    require_simulated(cfg, command="simulate")  # every lockstep command comes through here
     run = cfg.run
     name = canonical(controller or run.controller)  # a registered law's name (config.laws)
     blocks: list[np.ndarray] = []
     events: list[dict[str, Any]] = []
-    recorder: McapRecorder | None = None
+    recorder: BackgroundRecorder | None = None
     t0_wall_ns = time.time_ns()
     if out_path is not None:
         from puncture_rt.recording.writer import McapRecorder  # the MCAP writer: only a recording needs it
 
-        recorder = McapRecorder(out_path, t0_ns=t0_wall_ns, compression=run.recording.compression,
-                                chunk_size=run.recording.chunk_size_bytes, zstd_level=run.recording.zstd_level)
+        from puncture_rt.recording.background import BackgroundRecorder
+
+        # recording on a writer thread: zstd compresses on the other core while the tick runs
+        recorder = BackgroundRecorder(McapRecorder(
+            out_path, t0_ns=t0_wall_ns, compression=run.recording.compression,
+            chunk_size=run.recording.chunk_size_bytes, zstd_level=run.recording.zstd_level))
 
     def on_block(chunk: np.ndarray) -> None:
         if keep_samples:
@@ -336,6 +360,10 @@ def simulate(
     try:
         run_obj.execute()
         sink.flush()
+    except BaseException:
+        if recorder is not None:  # what the writer thread holds is written before the file is left
+            recorder.abort()
+        raise
     finally:
         body.rig.close()
     samples = np.concatenate(blocks) if blocks else np.zeros(0, dtype=SAMPLE_DTYPE)
