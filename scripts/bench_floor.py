@@ -135,7 +135,7 @@ def main() -> int:
     budget = 1e9 * cfg.run.gains.dt_s / 1000.0
     out = {
         "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
-        "config": args.config, "controller": str(cfg.run.controller.value), "ticks": ticks,
+        "config": args.config, "controller": str(cfg.run.controller), "ticks": ticks,
         "plant_substeps_per_tick": n_sub,
         "loadavg_1min": os.getloadavg()[0], "numba": numba.__version__, "repeat": args.repeat,
         "ns_per_tick_median": med, "ns_per_tick_all": parts,

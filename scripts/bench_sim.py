@@ -289,7 +289,7 @@ def child_throughput(cfg_path: str, controller: str | None, max_runs: int, worke
     from puncture_rt.apps.sweep.runner import LocalRunner, Outcome, Task
 
     cfg = _load(cfg_path)
-    name = controller or cfg.run.controller.value
+    name = controller or cfg.run.controller
     run, rig = cfg.run.model_dump(mode="json"), cfg.rig.model_dump(mode="json")
     per_run = cfg.run.scenario.duration_s
 
