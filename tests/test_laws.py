@@ -115,7 +115,8 @@ def test_a_registered_plugin_simulates_in_its_own_linked_tick(ff_p) -> None:  # 
     from puncture_rt.tick.kernel import BUILTIN
 
     assert not laws.get("ff_p").builtin and "ff_p" in laws.names()
-    cfg = resolve("configs/paper-cosine.toml", overrides=["telemetry.enabled=false", "controllers.ff_p.kp_V_per_um=0.2"])
+    cfg = resolve("configs/paper-cosine.toml",
+                  overrides=["telemetry.enabled=false", "controllers.ff_p.kp_V_per_um=0.2"])
     res = simulate(cfg, controller="ff_p", duration_s=0.3)
     assert res.summary.controller == "ff_p" and res.summary.final_state == "finished", res.summary.fault
     run = res.samples[res.samples["state"] == 2]
@@ -145,7 +146,7 @@ def _cli(env: dict[str, str], *args: str) -> subprocess.CompletedProcess[str]:
 
 
 def test_an_installed_plugin_is_found_by_its_entry_point_compiled_and_interpreted(tmp_path: Path) -> None:
-    """``pip install -e examples/my_law`` as entry points on the path: ``--controller ff_p`` runs, JIT and interpreted."""
+    """``pip install -e examples/my_law`` as entry points on the path: ``-c ff_p`` runs, JIT and interpreted."""
     got = {}
     for jit in ("1", "0"):
         env = _plugin_env(tmp_path / jit, PUNCTURE_RT_JIT=jit)
@@ -162,7 +163,8 @@ def test_an_installed_plugin_is_found_by_its_entry_point_compiled_and_interprete
     assert rows["ff_p"]["builtin"] is False and rows["ff_p"]["module"] == "my_law"
 
 
-def test_a_registered_plugin_runs_in_run(ff_p, tmp_path: Path, tolerant_rig: Path) -> None:  # type: ignore[no-untyped-def]
+def test_a_registered_plugin_runs_in_run(ff_p, tmp_path: Path,  # type: ignore[no-untyped-def]
+                                         tolerant_rig: Path) -> None:
     from puncture_rt.config.run import SUPERVISOR_OFF_OVERRIDES
     from puncture_rt.recording.reader import read_recording
     from puncture_rt.service.realtime import run
