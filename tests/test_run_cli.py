@@ -214,7 +214,8 @@ def test_wait_for_start_remote_operator_recovers_and_starts(tmp_path: Path, tole
     # armed from t0; at 1 s a bad position reading trips the (armed) supervisor: FAULT, latched
     cfg = resolve(CONFIG, rig_path=tolerant_rig, overrides=[
         *QUIET, "telemetry.enabled=true", "telemetry.commands_enabled=true", "telemetry.rig_name=waitrig",
-        'faults=[{kind="position_nan", at_s=1.0, duration_s=0.02}]'])  # 200 periods: no host stall skips them all
+        # 200 periods: a host stall that skips them all trips the strict watchdog instead (a fault either way)
+        "loop.watchdog=strict", 'faults=[{kind="position_nan", at_s=1.0, duration_s=0.02}]'])
     out = tmp_path / "wait.mcap"
     outcomes: list[tuple[str, str | None]] = []
 
@@ -230,7 +231,7 @@ def test_wait_for_start_remote_operator_recovers_and_starts(tmp_path: Path, tole
                 for attempt in range(120):  # also until the rig answers (routes take a moment to propagate)
                     r = send_command(sess, "waitrig", cmd, request_id=f"{cmd}{attempt}", sender="test",
                                      outcome_timeout=1.0)
-                    kind = r["outcome"].get("kind") if r["outcome"] is not None else None
+                    kind = r.event.get("kind") if r.event is not None else None
                     if kind is not None and (not outcomes or outcomes[-1] != (cmd, kind)):
                         outcomes.append((cmd, kind))
                     if kind == want:

@@ -9,6 +9,7 @@ the info reply, the fault status and the terminal status.
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 import threading
@@ -19,6 +20,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from _hang import HANG_S
 from _net import free_port
 from puncture_rt.config.loading import resolve
 from puncture_rt.service.realtime import run
@@ -86,7 +88,7 @@ def test_example_subscriber_sees_schema_valid_payloads_of_a_faulting_run(tmp_pat
     reader = threading.Thread(target=read, daemon=True)
     reader.start()
     try:
-        assert ready.wait(30), "the example subscriber did not start"
+        assert ready.wait(HANG_S), "the example subscriber did not start"
         # status every 5 s only, so a fault status within 1 s of the fault can only be the immediate one
         # the paper's ARETDIC on the stiff stage limit-cycles into a fault (the default rig runs it through)
         cfg = resolve(None, rig_path=Path(__file__).resolve().parents[1] / "hal" / "sim-stiff.toml",
@@ -94,24 +96,28 @@ def test_example_subscriber_sees_schema_valid_payloads_of_a_faulting_run(tmp_pat
         out = tmp_path / "fault.mcap"
         summary = run(cfg, duration_s=3.0, out_path=out, rt=False, arm_s=1.0, install_signals=False,
                       zenoh_overrides=loopback_overrides(connect=[port], timeout_ms=5000))
-        deadline = time.monotonic() + 15
+        deadline = time.monotonic() + HANG_S
         while time.monotonic() < deadline and not any(
                 m["type"] == "status" and m["payload"]["final"] for m in list(got)):
             time.sleep(0.1)
         time.sleep(0.3)
     finally:
-        proc.terminate()
+        proc.send_signal(signal.SIGINT)  # as Ctrl-C: the example prints its loss count, then exits
         try:
             proc.wait(10)
         except subprocess.TimeoutExpired:
             proc.kill()
-    reader.join(5)
+    reader.join(HANG_S)
     assert summary["telemetry"]["ok"] is True, summary["telemetry"]
     assert summary["final_state"] == "fault", "ARETDIC with the paper's gains was expected to fault"
     by_type: dict[str, list[dict[str, Any]]] = {}
     for m in got:
         by_type.setdefault(m["type"], []).append(m)
-    assert {"samples", "status", "event", "info"} <= set(by_type), {k: len(v) for k, v in by_type.items()}
+    assert {"samples", "status", "event", "info", "lost"} <= set(by_type), {k: len(v) for k, v in by_type.items()}
+    assert by_type["lost"][-1]["payload"] == {"gap": 0, "before_first": 0, "zenoh_missed": 0}
+    assert by_type["samples"][0]["payload"]["header"]["first_seq"] == 0
+    info = by_type["info"][0]["payload"]
+    assert info["zid"] and isinstance(info["endpoints"], list) and "status" in info
     for kind, schema in (("status", schemas.STATUS_SCHEMA), ("event", schemas.EVENT_SCHEMA),
                          ("info", schemas.INFO_SCHEMA)):
         v = _validator(schema)
@@ -133,6 +139,10 @@ def test_example_subscriber_sees_schema_valid_payloads_of_a_faulting_run(tmp_pat
     # the fault went out at once, not at the next 5 s status slot
     fault_ev = next(m for m in by_type["event"] if m["payload"]["kind"] == "fault")
     first = next(m for m in by_type["status"] if m["payload"]["fault"] is not None)
-    assert first["payload"]["wall_time_s"] - fault_ev["payload"]["wall_time_s"] < 1.0
+    # not by the wall clock (a loaded host stretches it): the first status naming the fault is an
+    # extra one, not the final one, sent before the loop ran one status period (5 s) of ticks on
+    assert not first["payload"]["final"], first
+    ticks_per_status = 10_000 / 0.2
+    assert 0 <= first["payload"]["seq"] - fault_ev["payload"]["seq"] < ticks_per_status
     assert fault_ev["payload"]["check"]  # flat: the detail's fields sit beside kind
     assert first["payload"]["fault"]["check"] == fault_ev["payload"]["check"]

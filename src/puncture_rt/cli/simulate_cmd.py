@@ -10,6 +10,7 @@ import typer
 from puncture_rt.cli._common import (controller_option, check_duration, check_output, err_console, handled, out_console, print_json,
                                      progress_bar)
 from puncture_rt.config.loading import EMBEDDED, resolve
+from puncture_rt.config.numbers import SEED_MAX, check_number
 from puncture_rt.run.summary import FaultReport, MetricsBlock, RunSummary
 
 ConfigArg = Annotated[Path | None, typer.Argument(help="Run configuration (default: embedded paper cosine run).")]
@@ -89,7 +90,7 @@ def simulate_cmd(
     config: ConfigArg = None,
     controller: ControllerOpt = None,
     rig: RigOpt = None,
-    seed: Annotated[int | None, typer.Option("--seed", min=0, help="Random seed of the simulated rig.")] = None,
+    seed: Annotated[int | None, typer.Option("--seed", help="Random seed of the simulated rig, an int64 ≥ 0.")] = None,
     duration: Annotated[float | None, typer.Option("--duration", help="Run length, s (default: the scenario's).")] = None,
     out: Annotated[Path | None, typer.Option("--out", "-o", help="MCAP file to record every sample to.")] = None,
     set_: SetOpt = None,
@@ -99,13 +100,14 @@ def simulate_cmd(
     """Run a scenario in lockstep on the simulated rig (deterministic for a seed) and summarize it.
 
     A supervisor fault is a result of the simulation: it is reported in the summary
-    (``final_state``, ``fault``) and the command still exits 0.
+    (final_state, fault) and the command still exits 0.
     """
     from puncture_rt.core.compile import jit
     from puncture_rt.run.clocks.lockstep import require_simulated, simulate, warm_up
 
     with handled():
         overrides = list(set_ or [])
+        check_number("--seed", seed, integer=True, ge=0, le=SEED_MAX)
         if seed is not None:
             overrides.append(f"seed={seed}")
         cfg = resolve(config, rig_path=rig, overrides=overrides)

@@ -40,6 +40,7 @@ import numpy as np
 
 from puncture_rt.config.run import ZSTD_LEVEL_DEFAULT, ZSTD_LEVEL_MAX, ZSTD_LEVEL_MIN, Compression
 from puncture_rt.core.errors import RecordingError
+from puncture_rt.core.output import WriteFailedError, commit, discard, temp_path_for
 from puncture_rt.recording.chunk import ChunkBuffer
 from puncture_rt.recording.layout import (EVENT_CHANNEL_METADATA, EVENT_TOPIC, MCAP_MAGIC, PROFILE, REC_SIZE,
                                           SAMPLE_CHANNEL_METADATA, SAMPLE_TOPIC)
@@ -109,7 +110,7 @@ class McapRecorder:
     Parameters
     ----------
     path
-        Output file (created or overwritten).
+        Output file (created or overwritten; the caller checks the output policy first).
     t0_ns
         Wall-clock time of the run start, ns since the Unix epoch. Each sample's MCAP
         ``log_time`` and ``publish_time`` are ``t0_ns + t_ns`` so that viewers show real
@@ -125,6 +126,10 @@ class McapRecorder:
         level 1 (its default preset) for files about 5 % larger; docs/recording.md has
         every level's size and cost. Any level gives standard zstd frames; the fast
         levels (≤ 2) with a smaller hash table than zstd's own (:func:`zstd_parameters`).
+    atomic
+        Write to a temporary file beside ``path``, renamed onto it by :meth:`close` and
+        removed by :meth:`abort`, so that a failed run leaves no partial file (``simulate``).
+        Off for ``run``, whose recording keeps what it has when the run is lost part-way.
 
     Raises
     ------
@@ -141,6 +146,7 @@ class McapRecorder:
         compression: Compression | str = Compression.ZSTD,
         chunk_size: int = 1 << 20,
         zstd_level: int = ZSTD_LEVEL_DEFAULT,
+        atomic: bool = False,
     ) -> None:
         self.path = Path(path)
         self.t0_ns: int = time.time_ns() if t0_ns is None else int(t0_ns)
@@ -148,7 +154,8 @@ class McapRecorder:
         self._chunk_size = max(int(chunk_size), 1024)
         self._compress = self._make_compressor(self.path, self._compression, zstd_level, self._chunk_size)
         try:
-            self._stream: BufferedWriter = open(self.path, "wb")  # noqa: SIM115
+            self._tmp: Path | None = temp_path_for(self.path) if atomic else None
+            self._stream: BufferedWriter = open(self._tmp or self.path, "wb")  # noqa: SIM115
         except OSError as exc:
             raise RecordingError(path=self.path, reason=f"cannot create file: {exc.strerror or exc}") from exc
         self._closed = False
@@ -164,6 +171,22 @@ class McapRecorder:
         self._chunk_count = 0
         self._metadata_count = 0
         self._start()
+
+    def start_at(self, t0_ns: int) -> None:
+        """Set the wall time of ``t_ns = 0`` (ns since the epoch), before any message is written.
+
+        ``run`` opens its file before the clock starts and learns the clock's t0 at the
+        first tick; from then ``log_time = t0_ns + t_ns`` is each sample's own wall time.
+
+        Raises
+        ------
+        RecordingError
+            A sample or event was already written (their log times would disagree).
+        """
+        if self._counts.get(1) or self._counts.get(2) or self._chunk.n:
+            raise RecordingError(path=self.path, reason="start time set after the first message")
+        self.t0_ns = int(t0_ns)
+        self._chunk = ChunkBuffer(self._chunk_size, self.t0_ns, channel_id=1)
 
     # ------------------------------------------------------------------ setup
     @staticmethod
@@ -202,7 +225,7 @@ class McapRecorder:
         self._counts = {1: 0, 2: 0}
         for rec in (*self._schemas, *self._channels):
             self._write_record(rec)
-        self._stream.flush()
+        self._flush()
 
     def _write_record(self, record: Any, *, magic: bool = False) -> tuple[int, int]:
         """Serialise one mcap record to the file; returns (offset, length)."""
@@ -217,8 +240,13 @@ class McapRecorder:
             offset = self._stream.tell()
             self._stream.write(data)
         except OSError as exc:
-            raise RecordingError(path=self.path, reason=f"write failed: {exc.strerror or exc}") from exc
+            raise self._failed(exc) from exc
         return offset, len(data)
+
+    def _failed(self, exc: OSError) -> WriteFailedError:
+        """The error of a failed write, naming the target (an atomic recording also says none was left)."""
+        left = "; the file was left as it was" if self._tmp is not None else ""
+        return WriteFailedError(path=self.path, reason=(exc.strerror or str(exc)) + left)
 
     def _check_open(self) -> None:
         if self._closed:
@@ -284,7 +312,8 @@ class McapRecorder:
         t_ns
             Event time, ns since run start (``log_time = t0_ns + t_ns``).
         seq
-            Tick index at the event.
+            Tick index at the event (in the message; the MCAP ``sequence`` is the event's
+            number in the file, unique within the channel).
         kind
             Event kind, e.g. ``"transition"``, ``"fault"``, ``"overrun"``.
         detail
@@ -298,7 +327,10 @@ class McapRecorder:
         data = encode_event_cdr(int(t_ns), int(seq), str(kind), detail_json)
         log_time = self.t0_ns + int(t_ns)
         builder = RecordBuilder()
-        Message(channel_id=2, log_time=log_time, publish_time=log_time, sequence=int(seq) & 0xFFFFFFFF,
+        # The MCAP sequence is the event's number in this file (0, 1, 2, ...): unique within the
+        # channel, as the spec wants. The tick index ``seq`` is in the message (several events can
+        # share a tick: a fault, its transition, the phase that ended with it).
+        Message(channel_id=2, log_time=log_time, publish_time=log_time, sequence=self._counts[2] & 0xFFFFFFFF,
                 data=data).write(builder)
         self._chunk.add_event(log_time, builder.end())
         self._counts[2] += 1
@@ -339,10 +371,7 @@ class McapRecorder:
         self._end_time = max(self._end_time, built.end_time)
         self._chunk_count += 1
         chunk.clear()
-        try:
-            self._stream.flush()
-        except OSError as exc:
-            raise RecordingError(path=self.path, reason=f"write failed: {exc.strerror or exc}") from exc
+        self._flush()
 
     def _write_chunk(self, start_time: int, end_time: int, raw: memoryview, data: Any) -> tuple[int, int]:
         """Write one Chunk record (``data`` is ``raw`` compressed); returns (offset, length).
@@ -359,20 +388,29 @@ class McapRecorder:
             self._stream.write(head)
             self._stream.write(data)
         except OSError as exc:
-            raise RecordingError(path=self.path, reason=f"write failed: {exc.strerror or exc}") from exc
+            raise self._failed(exc) from exc
         return offset, len(head) + len(data)
 
     def _write_message_index(self, channel_id: int, entries: np.ndarray) -> None:
         """One MessageIndex record; ``entries`` (log_time, offset) rows, C-contiguous ``<u8``."""
         head = struct.pack("<BQHI", 0x07, 2 + 4 + entries.nbytes, channel_id, entries.nbytes)
-        self._stream.write(head)
-        self._stream.write(np.ascontiguousarray(entries).data)
+        try:
+            self._stream.write(head)
+            self._stream.write(np.ascontiguousarray(entries).data)
+        except OSError as exc:
+            raise self._failed(exc) from exc
+
+    def _flush(self) -> None:
+        try:
+            self._stream.flush()
+        except OSError as exc:
+            raise self._failed(exc) from exc
 
     def flush(self) -> None:
         """Write the chunk in progress (if any) and flush the file to the OS."""
         self._check_open()
         self._finish_chunk()
-        self._stream.flush()
+        self._flush()
 
     # --------------------------------------------------------------- metadata
     def add_metadata(self, name: str, data: Mapping[str, Any]) -> None:
@@ -394,7 +432,7 @@ class McapRecorder:
         offset, length = self._write_record(Metadata(name=name, metadata=strings))
         self._metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
         self._metadata_count += 1
-        self._stream.flush()
+        self._flush()
 
     def write_run_metadata(
         self, config: Mapping[str, Any], phase_names: list[str], extra: Mapping[str, Any] | None = None
@@ -435,6 +473,16 @@ class McapRecorder:
         """
         if self._closed:
             return
+        try:
+            self._finish(summary)
+        except BaseException:
+            if self._tmp is not None:  # an atomic recording is all or nothing
+                self.abort()
+            raise
+        if self._tmp is not None:
+            commit(self._tmp, self.path)
+
+    def _finish(self, summary: Mapping[str, Any] | None) -> None:
         from mcap.data_stream import RecordBuilder
         from mcap.opcode import Opcode
         from mcap.records import DataEnd, Footer, Statistics, SummaryOffset
@@ -479,11 +527,14 @@ class McapRecorder:
         try:
             self._stream.write(summary_data)
         except OSError as exc:
-            raise RecordingError(path=self.path, reason=f"write failed: {exc.strerror or exc}") from exc
+            raise self._failed(exc) from exc
         self._write_record(Footer(summary_start=summary_start, summary_offset_start=summary_offset_start,
                                   summary_crc=crc))
-        self._stream.write(MCAP_MAGIC)
-        self._stream.close()
+        try:
+            self._stream.write(MCAP_MAGIC)
+            self._stream.close()
+        except OSError as exc:
+            raise self._failed(exc) from exc
         self._closed = True
 
     def abort(self) -> None:
@@ -503,6 +554,8 @@ class McapRecorder:
             self._stream.close()  # closes the file even when the final flush fails
         except OSError:
             pass
+        if self._tmp is not None:  # an atomic recording is all or nothing
+            discard(self._tmp)
 
     @property
     def message_count(self) -> int:
@@ -515,4 +568,7 @@ class McapRecorder:
     def __exit__(
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
-        self.close()
+        if exc_type is not None and self._tmp is not None:
+            self.abort()
+        else:
+            self.close()

@@ -96,7 +96,8 @@ def info(path: str | Path, *, progress: Callable[[int, int], None] | None = None
     return {
         "path": str(path),
         "samples": n,
-        "duration_s": float((t_ns[-1] - t_ns[0]) * 1e-9) if n > 1 else 0.0,
+        # integer ns divided once: 2.0039, not 2.0039000000000002 (ns * 1e-9 rounds twice)
+        "duration_s": int(t_ns[-1] - t_ns[0]) / 1e9 if n > 1 else 0.0,
         "rate_hz": (1e9 / step) if step else None,
         "first_seq": int(s["seq"][0]) if n else None,
         "last_seq": int(s["seq"][-1]) if n else None,
@@ -109,5 +110,7 @@ def info(path: str | Path, *, progress: Callable[[int, int], None] | None = None
         "metadata_names": sorted(rec.metadata),
         "schema_version": rec.schema_version,
         "truncated": rec.truncated,
-        "warning": rec.warning,
+        # info describes any MCAP file; the other replay commands refuse a foreign one (read_ours)
+        "warning": "; ".join(w for w in (rec.foreign, rec.warning) if w) or None,
+        "foreign": rec.foreign is not None,
     }
