@@ -27,14 +27,13 @@ from pydantic import ValidationError
 
 from puncture_rt.blocks.controllers.base import Controller
 from puncture_rt.blocks.controllers.laws import ARETDIC, ARETDIC_I, ARTDIC
-from puncture_rt.config.controller import ControllerName
+from puncture_rt.config import laws
 from puncture_rt.config.run import RunConfig
 from puncture_rt.core.errors import UsageError
 
 #: The gains that can change live, by wire slot (the ring's ``SET_PARAM``).
 LIVE_GAINS: Final[tuple[str, ...]] = ("k1", "k2", "k3")
 _K1, _K2, _K3 = range(3)
-_NO_REACHING_LAW: Final = frozenset({ControllerName.TDIC})
 
 
 @dataclass(frozen=True)
@@ -57,7 +56,7 @@ class GainChange:
     new: float
 
 
-def plan_gain_change(run: RunConfig, controller: ControllerName, assignment: str,
+def plan_gain_change(run: RunConfig, controller: str, assignment: str,
                      current: dict[str, float] | None = None) -> GainChange:
     """Validate ``assignment`` (``"gains.k1=20"``) for the running law.
 
@@ -86,8 +85,9 @@ def plan_gain_change(run: RunConfig, controller: ControllerName, assignment: str
     if name not in LIVE_GAINS:
         raise UsageError(option="set", value=key,
                          rule=f"live changes take {', '.join('gains.' + g for g in LIVE_GAINS)} (eq. 18)")
-    if controller in _NO_REACHING_LAW:
-        raise UsageError(option="set", value=key, rule=f"{controller.value} has no reaching law (eq. 18)")
+    law = laws.get(controller)  # the registry's: a law whose controller has the super-twisting reaching law
+    if not (isinstance(law.controller, type) and issubclass(law.controller, (ARTDIC, ARETDIC_I, ARETDIC))):
+        raise UsageError(option="set", value=key, rule=f"{law.name} has no reaching law (eq. 18)")
     try:
         value = float(raw)
     except ValueError:

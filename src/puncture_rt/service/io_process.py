@@ -221,7 +221,6 @@ class _Telemetry:
 
     def _set(self, cmd: Any) -> None:
         """A live gain change: validated here by the config schema, applied by the loop between ticks."""
-        from puncture_rt.config.controller import ControllerName
         from puncture_rt.service.gains import plan_gain_change
 
         state = state_name(self._ring.hdr[R.STATE])
@@ -229,7 +228,7 @@ class _Telemetry:
             self.listener.refuse(cmd, "a gain change is still being applied", state=state)
             return
         try:
-            change = plan_gain_change(self._run_config(), ControllerName(self._config["run"]["controller"]),
+            change = plan_gain_change(self._run_config(), str(self._config["run"]["controller"]),
                                       cmd.assignment or "", current=self._live)
         except PunctureError as exc:
             self.listener.refuse(cmd, str(exc), state=state)
