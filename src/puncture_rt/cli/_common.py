@@ -173,3 +173,30 @@ def unique_path(path: Path) -> Path:
         if not cand.exists():
             return cand
     return path
+
+
+def _law_name(value: str) -> str:
+    """``--controller``'s parser: a registered law's name (config.laws), else click's bad-parameter error (exit 2)."""
+    from puncture_rt.config import laws
+
+    try:
+        return laws.canonical(value)
+    except laws.LawError as exc:
+        raise typer.BadParameter(str(exc)) from None
+
+
+def _law_names(incomplete: str) -> list[str]:
+    """Shell completion of ``--controller``: the registered laws starting with ``incomplete``."""
+    from puncture_rt.config import laws
+
+    return [n for n in laws.names() if n.startswith(incomplete)]
+
+
+def controller_option(help_text: str) -> Any:
+    """A ``--controller/-c`` option taking a registered law (``puncture-rt config laws`` lists them).
+
+    The names are read from the registry when the option is used or completed, not when the
+    CLI starts: reading them imports every law's module and the installed plugins.
+    """
+    return typer.Option("--controller", "-c", help=help_text + " One of `puncture-rt config laws`.",
+                        parser=_law_name, autocompletion=_law_names, metavar="LAW")

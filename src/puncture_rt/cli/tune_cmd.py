@@ -11,9 +11,8 @@ from typing import Annotated, Any
 
 import typer
 
-from puncture_rt.cli._common import (check_duration, check_output, err_console, handled, out_console, print_json,
+from puncture_rt.cli._common import (check_duration, controller_option, check_output, err_console, handled, out_console, print_json,
                                      progress_bar)
-from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import EMBEDDED, LoadedConfig, resolve
 from puncture_rt.config.numbers import BUDGET_MAX, SEEDS_MAX, WORKERS_MAX, check_number
 from puncture_rt.config.rig import Backend
@@ -44,7 +43,7 @@ def tune_cmd(
     config: Annotated[Path, typer.Argument(help="Run configuration: scenario, starting gains and impedance.")],
     rig: Annotated[list[Path] | None, typer.Option("--rig", help="Rig file (repeatable: the worst case over all).")]
     = None,
-    controller: Annotated[ControllerName | None, typer.Option("--controller", "-c", help="Controller to tune.")]
+    controller: Annotated[str | None, controller_option("Controller to tune.")]
     = None,
     budget: Annotated[int, typer.Option("--budget", help="Candidates to score in all (each on every rig and seed).")]
     = 200,
@@ -94,7 +93,7 @@ def tune_cmd(
         overrides = list(set_ or [])
         cfgs = [resolve(config, rig_path=r, overrides=overrides) for r in (rig or [None])]  # type: ignore[list-item]
         base = cfgs[0]
-        name = (controller or base.run.controller).value
+        name = controller or base.run.controller
         hardware = [c for c in cfgs if c.rig.backend is not Backend.SIM]
         inputs = [config, *(Path(c.rig_source) for c in cfgs if c.rig_source != EMBEDDED)]
         check_output(out, option="--out", force=force, inputs=inputs)  # before the work, not after it

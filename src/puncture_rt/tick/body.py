@@ -35,11 +35,10 @@ from puncture_rt.hal.base import CompiledIO, NoiseBlocks
 from puncture_rt.hal.rig import Rig
 from puncture_rt.tick.ports import RigPort, RowSink, Sink
 from puncture_rt.tick.kernel import (C_AIN, C_CTL_PR, C_CTL_ST, C_DPR, C_DST, C_FRC_PR, C_FT, C_M, C_OUT, C_PH,
-                                     C_POS_PR, C_PPR, C_PST, C_RPR, C_SQ_ST, C_SUP_PR, C_SUP_ST, compute, record,
-                                     sim_tick)
+                                     C_POS_PR, C_PPR, C_PST, C_RPR, C_SQ_ST, C_SUP_PR, C_SUP_ST, BUILTIN,
+                                     TickKernels)
 from puncture_rt.tick.kernel import (CORE_DUE, CORE_FAULT, EXIT_CORE, EXIT_DONE, EXIT_NOISE, EXIT_WRITE, O_APPLIED,
-                                     O_FAULT, O_FR, O_LIMITED, O_READ, O_SIZE, O_U, O_U_RAW, O_XR, body_core,
-                                     lockstep_block, stop_ramp)
+                                     O_FAULT, O_FR, O_LIMITED, O_READ, O_SIZE, O_U, O_U_RAW, O_XR, stop_ramp)
 from puncture_rt.tick.phase import PhaseTable
 from puncture_rt.tick.table import TickTable
 
@@ -86,8 +85,9 @@ class LoopBody:
     def __init__(self, *, rig: RigPort, controller: Controller, sequence: PhaseSequence,
                  supervisor: Supervisor, faults: FaultInjector, sink: Sink,
                  safe_voltage_V: float, stop_slew_V_per_s: float, dt_s: float, gap_policy: bool = True,
-                 arena: jit.Arena | None = None) -> None:
+                 arena: jit.Arena | None = None, kernels: TickKernels = BUILTIN) -> None:
         self.rig = rig
+        self._k = kernels  # the tick's kernels: the package's, or linked against a plugin's law (tick.compose)
         self.ctl = controller
         self.seqn = sequence
         self.sup = supervisor
@@ -281,10 +281,10 @@ class LoopBody:
     def _entry_points(self) -> None:
         """The Python-I/O tick's kernels, bound to this body's argument types once."""
         ph = self.phases
-        self._compute = jit.entry_point(compute, 0, 0, 0, 0, 0, 0, self._mc, self.faults.table, self.sup.state,
+        self._compute = jit.entry_point(self._k.compute, 0, 0, 0, 0, 0, 0, self._mc, self.faults.table, self.sup.state,
                                         self.sup.params, self.ctl.state, self.ctl.params, self.seqn.state, ph.ph,
                                         ph.pos_pr, ph.frc_pr, self._out)
-        self._record = jit.entry_point(record, self.table.rec, 0, 0, 0, 0, 0, 0.0, False, self._mc, self._out,
+        self._record = jit.entry_point(self._k.record, self.table.rec, 0, 0, 0, 0, 0, 0.0, False, self._mc, self._out,
                                        self.ctl.state, ph.ph, self.seqn.state)
 
     def _emit(self, seq: int, t_ns: int, lateness_ns: int, state_code: int, applied_V: float,
@@ -329,7 +329,7 @@ class LoopBody:
             if state is State.STOPPING:
                 return self._output(seq, t_ns, lateness_ns, status, state, self.safe_V, False, 0.0, 0.0)
             ph = self.phases
-            body_core(1, self.sup.state, self.sup.params, self.ctl.state, self.ctl.params, self.seqn.state, ph.ph,
+            self._k.body_core(1, self.sup.state, self.sup.params, self.ctl.state, self.ctl.params, self.seqn.state, ph.ph,
                       ph.pos_pr, ph.frc_pr, self._mc, seq, t_ns - self._t_run0, 0, int(status), out)
         self.u_V = out[O_U]
         return self._output(seq, t_ns, lateness_ns, status, state, out[O_U_RAW], out[O_LIMITED] > 0.5,
@@ -363,7 +363,7 @@ class LoopBody:
         self.phases.load(idx)
         self._fused = self._place()
         if self._fused and self._sim_tick is None:  # the arena and the table stay the same objects
-            self._sim_tick = jit.entry_point(sim_tick, self._arena_buf, self.table.offs, 0, 0, 0, 0, _RUNNING)
+            self._sim_tick = jit.entry_point(self._k.sim_tick, self._arena_buf, self.table.offs, 0, 0, 0, 0, _RUNNING)
 
     def _place(self) -> bool:
         """Fill the tick table (:meth:`TickTable.place`); whether the one-call tick can run."""
@@ -495,7 +495,7 @@ class LoopBody:
         out = self._out
         while done < n:
             buf, b0 = sink.rows()
-            k, why, detail = lockstep_block(n - done, seq0 + done, k0 + done, period_ns, self._t_run0, _RUNNING,
+            k, why, detail = self._k.lockstep_block(n - done, seq0 + done, k0 + done, period_ns, self._t_run0, _RUNNING,
                                             self._arena_buf, self.table.offs, buf, b0)
             if k:
                 sink.advance(k)

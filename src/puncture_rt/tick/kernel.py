@@ -19,10 +19,12 @@ module; this module only composes them.
 
 from __future__ import annotations
 
+from typing import Any, NamedTuple
+
 import numpy as np
 
-from puncture_rt.blocks.controllers.kernel import (OUT_H_HAT, OUT_K_HAT, OUT_S, OUT_SIGMA, OUT_XI, controller_applied,
-                                            controller_step)
+from puncture_rt.blocks.controllers.dispatch import law_applied, law_step
+from puncture_rt.blocks.controllers.kernel import OUT_H_HAT, OUT_K_HAT, OUT_S, OUT_SIGMA, OUT_XI
 from puncture_rt.hal.base import M_F_UN, M_F_VALID, M_T_NS, M_X_UM, M_X_VALID
 from puncture_rt.hal.convert import rig_command, rig_convert, rig_to_daq
 from puncture_rt.hal.sim.daq import NOISE_BLOCK, NOISE_I, daq_read, daq_write
@@ -148,7 +150,7 @@ def body_core(stage: int, sup_st: FloatBuf, sup_pr: FloatBuf, ctl_st: FloatBuf, 
     tau = (t_run_ns - sq_st[SQ_ENTERED_NS]) * 1e-9
     xr, xrd, xrdd = trajectory_at(int(ph[PH_POS_KIND]), pos_pr, tau)
     fr, _fd, _fdd = trajectory_at(int(ph[PH_FRC_KIND]), frc_pr, tau)
-    u_raw = controller_step(ctl_st, ctl_pr, x_um, f_uN, xr, xrd, xrdd, fr)
+    u_raw = law_step(ctl_st, ctl_pr, x_um, f_uN, xr, xrd, xrdd, fr)
     u, limited = supervisor_limit(sup_st, sup_pr, u_raw)
     out[O_XR] = xr
     out[O_FR] = fr
@@ -330,7 +332,7 @@ def _sim_tick(arena: FloatBuf, offs: IntBuf, seq: int, t_ns: int, lateness_ns: i
         return EXIT_WRITE, wst
     out[O_APPLIED] = u
     if state_code == _RUNNING:
-        controller_applied(ctl_st, ctl_pr, u)
+        law_applied(ctl_st, ctl_pr, u)
     tick_record(buf, i, seq, t_ns, lateness_ns, state_code, u, False, m, out, ctl_st, ph, sq_st)
     return EXIT_DONE, 0
 
@@ -394,3 +396,17 @@ def lockstep_block(n: int, seq0: int, k0: int, period_ns: int, t_start_ns: int, 
         if why != EXIT_DONE:
             return i, why, detail
     return n, EXIT_DONE, 0
+
+
+class TickKernels(NamedTuple):
+    """The kernels a loop body calls: the package's (:data:`BUILTIN`), or twins linked against a plugin's law."""
+
+    body_core: Any
+    compute: Any
+    record: Any
+    sim_tick: Any
+    lockstep_block: Any
+
+
+#: the tick of every in-package law (blocks.controllers.dispatch): compiled once, cached, exported ahead of time
+BUILTIN = TickKernels(body_core, compute, record, sim_tick, lockstep_block)

@@ -88,7 +88,7 @@ def plan(spec_path: str | Path) -> SweepPlan:
         raise ConfigError(source=path, field=f"params.{M_RATIO_KEY}",
                           rule="needs a simulated rig and no gains.M_tilde axis beside it")
     points = spec.points()  # sized by the spec's own check (run_count ≤ max_runs) before it was built
-    controllers = [c.value for c in spec.controllers] if spec.controllers else [base.run.controller.value]
+    controllers = list(spec.controllers) if spec.controllers else [base.run.controller]
     seeds = spec.seed_list
     tasks: list[Task] = []
     for point in points:

@@ -34,10 +34,10 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from puncture_rt.config._base import LocatedValueError, Model, read_toml, validate
-from puncture_rt.config.controller import ControllerName
+from puncture_rt.config import laws
 from puncture_rt.config.numbers import RUNS_MAX, SEED_MAX, SEEDS_MAX, DurationS, Seed, number_problem
 from puncture_rt.core.errors import ConfigError
 
@@ -143,8 +143,8 @@ class SweepSpec(Model):
     schema_version: int = Field(1, ge=1, le=1, description="sweep-file format version")
     run: str = Field(..., min_length=1, description="run file, relative to the sweep file")
     rig: str | None = Field(None, description="rig file, relative to the sweep file (default: the run's rig)")
-    controllers: list[ControllerName] | None = Field(None, min_length=1,
-                                                     description="controllers (default: the run's)")
+    controllers: list[str] | None = Field(None, min_length=1,
+                                          description="controllers, registered laws (default: the run's)")
     duration_s: DurationS | None = Field(None, description="scenario seconds per run, ≤ 24 h (default: all of it)")
     seeds: Annotated[list[Seed], Field(min_length=1, max_length=SEEDS_MAX)] | Seeds = Field(
         default_factory=lambda: [0], description="rig seeds (int64 ≥ 0): a list or {count, start}")
@@ -165,6 +165,18 @@ class SweepSpec(Model):
                 if why is not None:
                     raise LocatedValueError(f"seeds[{i}]", f"a seed is an int64 ≥ 0: {why} (got {v!r})")
         return data
+
+    @field_validator("controllers")
+    @classmethod
+    def _registered(cls, v: list[str] | None) -> list[str] | None:
+        if v is None:
+            return v
+        for i, name in enumerate(v):
+            try:
+                laws.get(name)
+            except laws.LawError as exc:
+                raise LocatedValueError(f"[{i}]", exc.rule) from None
+        return v
 
     @model_validator(mode="after")
     def _consistent(self) -> "SweepSpec":

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from puncture_rt.analysis.metrics import summarize
-from puncture_rt.config.controller import ControllerName
+from puncture_rt.config.laws import canonical
 from puncture_rt.config.loading import LoadedConfig
 from puncture_rt.config.rig import Backend
 from puncture_rt.core.errors import ConfigError
@@ -254,7 +254,7 @@ def require_sim_backend(backend: str, *, source: str, command: str, hint: str = 
 def simulate(
     cfg: LoadedConfig,
     *,
-    controller: ControllerName | None = None,
+    controller: str | None = None,
     duration_s: float | None = None,
     out_path: Path | None = None,
     progress: Progress | None = None,
@@ -303,7 +303,7 @@ def simulate(
     """
     require_simulated(cfg, command="simulate")  # every lockstep command comes through here
     run = cfg.run
-    name = ControllerName(controller or run.controller)  # a plain string works too
+    name = canonical(controller or run.controller)  # a registered law's name (config.laws)
     blocks: list[np.ndarray] = []
     events: list[dict[str, Any]] = []
     recorder: BackgroundRecorder | None = None
