@@ -128,6 +128,45 @@ def ramp_mass_kg(start_kg: float, end_kg: float, ramp_s: float, t_s: float) -> f
     return start_kg + (end_kg - start_kg) * frac
 
 
+class Disturbance(Model):
+    """What acts on the stage besides the command and the contact (the paper's lumped f_id of eq. 1).
+
+    Every term is zero by default, so a rig file without ``[sim.disturbance]`` computes what
+    it did before. Stage, eq. (1) with these terms::
+
+        m·ẍ + b·ẋ + k·x = g(t)·T_em·(u − h) − f_e − w + f_d(t) − f_c·sat(ẋ/ε)
+
+    with ``f_d(t) = force_bias_uN + force_amplitude_uN·sin(2π·force_freq_hz·t)`` (+x: towards
+    the membrane), ``g(t) = 1 + gain_drift_frac·(1 − exp(−t/gain_drift_tau_s))`` the piezo's
+    gain as the stack warms, and ``f_c`` Coulomb friction in the rod's guide (ε = 1 µm/s).
+    The force sensor measures the contact force only: none of these is seen directly.
+    """
+
+    force_bias_uN: float = Field(0.0, ge=-1e6, le=1e6, description="constant force on the stage, +x towards the membrane, µN")
+    force_amplitude_uN: float = Field(0.0, ge=0.0, le=1e6, description="amplitude of a sinusoidal stage force, µN")
+    force_freq_hz: float = Field(5.0, gt=0.0, le=2e3, description="frequency of the sinusoidal stage force, Hz")
+    gain_drift_frac: float = Field(0.0, gt=-0.5, lt=0.5,
+                                   description="relative change of the piezo gain T_em once warm (0.03: +3 %)")
+    gain_drift_tau_s: float = Field(60.0, gt=0.0, description="time constant of the gain drift (warm-up), s")
+    coulomb_friction_uN: float = Field(0.0, ge=0.0, le=1e6, description="Coulomb friction on the stage, µN")
+
+    @property
+    def active(self) -> bool:
+        """Any term is non-zero (the plant skips them all otherwise)."""
+        return (self.force_bias_uN != 0.0 or self.force_amplitude_uN != 0.0 or self.gain_drift_frac != 0.0
+                or self.coulomb_friction_uN != 0.0)
+
+    def gain_factor(self, t_s: float) -> float:
+        """g(t): the piezo gain at ``t_s`` relative to the cold stack's, dimensionless."""
+        return gain_factor(self.gain_drift_frac, self.gain_drift_tau_s, t_s)
+
+
+@njit
+def gain_factor(drift_frac: float, tau_s: float, t_s: float) -> float:
+    """g(t) = 1 + drift_frac·(1 − exp(−t/τ)): the warming stack's piezo gain, relative (a kernel)."""
+    return 1.0 + drift_frac * (1.0 - math.exp(-t_s / tau_s))
+
+
 class SensorModel(Model):
     """Analog sensor chain: first-order bandwidth, delay in samples, white noise."""
 
@@ -147,6 +186,8 @@ class SimPhysics(Model):
     environment: Membrane | Embryo = Field(default_factory=Membrane, discriminator="kind",
                                            description="contact environment")
     load: Load = Field(default_factory=Load, description="extra load on the rod")
+    disturbance: Disturbance = Field(default_factory=Disturbance,
+                                     description="stage force, piezo gain drift, friction (all off by default)")
     force_sensor: SensorModel = Field(
         default_factory=lambda: SensorModel(bandwidth_hz=5000.0, delay_samples=0, noise_rms=0.5),
         description="AE081 + conditioner: µN rms noise",

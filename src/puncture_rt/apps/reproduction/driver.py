@@ -13,7 +13,7 @@ from typing import Any
 
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.core.errors import ConfigError
-from puncture_rt.apps.reproduction.jobs import FIGURES, RIGS, Job, JobResult, run_job
+from puncture_rt.apps.reproduction.jobs import DISTURBANCE_RIGS, FIGURES, RIGS, Job, JobResult, run_job
 
 Progress = Callable[[int, int], None]
 #: controllers of Table II and Fig. 4 (TDIC does not run with the paper's impedance; Table I shows it)
@@ -81,9 +81,15 @@ def build_jobs(opts: ReproduceOptions) -> list[Job]:
             if "table2" in want:
                 for load, rig_file in (("none", None), ("increasing", "hal/sim-load-increasing.toml"),
                                        ("constant", "hal/sim-load-constant.toml")):
-                    for rc in ROBUST_CONTROLLERS:
+                    for rc in ROBUST_CONTROLLERS:  # seed 0 keeps the trace of Fig. 8
                         jobs.append(Job("table2", "configs/paper-cosine.toml", rc, rig, seed, (("load", load),),
-                                        rig_file=rig_file))
+                                        rig_file=rig_file, trace=tr))
+            if "disturbances" in want and rig == "default":
+                # every law, the paper's gains, Table II's cosine: one disturbance at a time
+                for dist, rig_file in DISTURBANCE_RIGS.items():
+                    for c in ControllerName:
+                        jobs.append(Job("disturbances", "configs/paper-cosine.toml", c.value, rig, seed,
+                                        (("disturbance", dist),), rig_file=rig_file))
             if "fig4" in want:
                 for kf in (1, 10000):
                     for rc in ROBUST_CONTROLLERS:

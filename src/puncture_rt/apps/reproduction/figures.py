@@ -40,6 +40,34 @@ def _label(r: JobResult) -> str:
     return r.job.controller + (f" ({r.fault})" if r.fault else "")
 
 
+def _panels(col: Any, ref: dict[str, np.ndarray], curves: list[tuple[dict[str, np.ndarray], dict[str, Any]]],
+            title: str) -> None:
+    """One column of a Fig. 5/6/8 style figure: (a) tracking, (b) error, (c) trough, (d) peak."""
+    t = ref["t_s"]
+    a, b, c, d = col
+    a.plot(t, ref["f_ref_un"], "k--", lw=1.2, label="desired")
+    for s, kw in curves:
+        a.plot(s["t_s"], s["f_un"], **kw)
+        b.plot(s["t_s"], s["f_un"] - s["f_ref_un"], **kw)
+        c.plot(s["t_s"], s["f_un"], **kw)
+        d.plot(s["t_s"], s["f_un"], **kw)
+    for ax, peak in ((c, False), (d, True)):
+        ax.plot(t, ref["f_ref_un"], "k--", lw=1.2)
+        lo, hi = _window(t, ref["f_ref_un"], peak=peak)
+        sel = (t >= lo) & (t <= hi)
+        ax.set_xlim(lo, hi)
+        yr = ref["f_ref_un"][sel]
+        ax.set_ylim(yr.min() - 60, yr.max() + 60)
+    a.set_title(title, fontsize=9)
+    a.set_ylabel("(a) force (µN)")
+    b.set_ylabel("(b) error (µN)")
+    b.set_ylim(-150, 150)
+    c.set_ylabel("(c) trough (µN)")
+    d.set_ylabel("(d) peak (µN)")
+    d.set_xlabel("t (s)")
+    a.legend(fontsize=7, loc="upper right")
+
+
 def _force_figure(results: list[JobResult], traj: str, path: Path, title: str) -> bool:
     import matplotlib.pyplot as plt
 
@@ -49,38 +77,43 @@ def _force_figure(results: list[JobResult], traj: str, path: Path, title: str) -
     fig, axes = plt.subplots(4, len(RIGS), figsize=(6.5 * len(RIGS), 11), squeeze=False, constrained_layout=True)
     for col, rig in enumerate(RIGS):
         runs = [tr[k] for k in sorted(tr) if k[0] == rig]
-        if not runs:
+        if not runs or runs[0].trace is None:
             continue
-        ref = runs[0].trace
-        assert ref is not None
-        t = ref["t_s"]
-        a, b, c, d = axes[:, col]
-        a.plot(t, ref["f_ref_un"], "k--", lw=1.2, label="desired")
+        curves = []
         for r in runs:
-            s = r.trace
-            assert s is not None
+            assert r.trace is not None
             behind = r.fault is not None or r.job.controller == "tdic"  # chatter would hide the others
-            kw = {"color": _COLORS.get(r.job.controller), "lw": 0.5 if behind else 0.8, "label": _label(r),
-                  "alpha": 0.35 if behind else 1.0, "zorder": 1 if behind else 2}
-            a.plot(s["t_s"], s["f_un"], **kw)
-            b.plot(s["t_s"], s["f_un"] - s["f_ref_un"], **kw)
-            c.plot(s["t_s"], s["f_un"], **kw)
-            d.plot(s["t_s"], s["f_un"], **kw)
-        for ax, peak in ((c, False), (d, True)):
-            ax.plot(t, ref["f_ref_un"], "k--", lw=1.2)
-            lo, hi = _window(t, ref["f_ref_un"], peak=peak)
-            sel = (t >= lo) & (t <= hi)
-            ax.set_xlim(lo, hi)
-            yr = ref["f_ref_un"][sel]
-            ax.set_ylim(yr.min() - 60, yr.max() + 60)
-        a.set_title(f"{title}: {RIG_TITLE[rig]}", fontsize=9)
-        a.set_ylabel("(a) force (µN)")
-        b.set_ylabel("(b) error (µN)")
-        b.set_ylim(-150, 150)
-        c.set_ylabel("(c) trough (µN)")
-        d.set_ylabel("(d) peak (µN)")
-        d.set_xlabel("t (s)")
-        a.legend(fontsize=7, loc="upper right")
+            curves.append((r.trace, {"color": _COLORS.get(r.job.controller), "lw": 0.5 if behind else 0.8,
+                                     "label": _label(r), "alpha": 0.35 if behind else 1.0,
+                                     "zorder": 1 if behind else 2}))
+        _panels(axes[:, col], runs[0].trace, curves, f"{title}: {RIG_TITLE[rig]}")
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return True
+
+
+_LOAD_COLORS = {"none": "tab:red", "increasing": "tab:orange", "constant": "tab:blue"}
+
+
+def _fig8(results: list[JobResult], path: Path) -> bool:
+    """Fig. 8: ARETDIC under no load, the increasing load and the constant load, both rigs."""
+    import matplotlib.pyplot as plt
+
+    runs = {(r.job.rig, r.job.label("load")): r for r in results
+            if r.job.figure == "table2" and r.job.controller == "aretdic" and r.trace is not None and r.job.seed == 0}
+    if not runs:
+        return False
+    fig, axes = plt.subplots(4, len(RIGS), figsize=(6.5 * len(RIGS), 11), squeeze=False, constrained_layout=True)
+    for col, rig in enumerate(RIGS):
+        mine = [(load, runs[(rig, load)]) for load in _LOAD_COLORS if (rig, load) in runs]
+        if not mine or mine[0][1].trace is None:
+            continue
+        curves = []
+        for load, r in mine:
+            assert r.trace is not None
+            curves.append((r.trace, {"color": _LOAD_COLORS[load], "lw": 0.8,
+                                     "label": f"{load} load" + (f" ({r.fault})" if r.fault else "")}))
+        _panels(axes[:, col], mine[0][1].trace, curves, f"Fig. 8 style, ARETDIC under load, cosine: {RIG_TITLE[rig]}")
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return True
@@ -238,6 +271,8 @@ def draw(results: list[JobResult], out_dir: Path, rep: dict[str, Any]) -> list[s
         written.append("fig6-compound.png")
     if _position_figure(results, out_dir / "fig7-position.png"):
         written.append("fig7-position.png")
+    if _fig8(results, out_dir / "fig8-load.png"):
+        written.append("fig8-load.png")
     if _fig4(results, rep, out_dir / "fig4-kf.png"):
         written.append("fig4-kf.png")
     if _puncture(results, out_dir / "fig9-puncture.png", out_dir / "fig10-errors.png"):

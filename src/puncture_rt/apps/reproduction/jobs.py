@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from puncture_rt.analysis.metrics import running_samples, summarize
+from puncture_rt.analysis.spectrum import band_rms
 from puncture_rt.config._base import apply_overrides, read_toml, validate
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig, merge_tables
@@ -23,7 +24,21 @@ from puncture_rt.config.rig import RigConfig
 from puncture_rt.config.run import RunConfig
 
 #: the figures a job can belong to
-FIGURES = ("table1", "table2", "fig4", "puncture")
+FIGURES = ("table1", "table2", "fig4", "puncture", "disturbances")
+#: the disturbance study (issue 19): each rig file switches one disturbance on (docs/sim.md)
+DISTURBANCE_RIGS: dict[str, str | None] = {
+    "none": None,
+    "load constant": "hal/sim-load-constant.toml",
+    "load increasing": "hal/sim-load-increasing.toml",
+    "stage force": "hal/sim-dist-force.toml",
+    "gain drift": "hal/sim-dist-drift.toml",
+    "friction": "hal/sim-dist-friction.toml",
+    "hysteresis wide": "hal/sim-hysteresis-wide.toml",
+    "membrane soft": "hal/sim-membrane-soft.toml",
+    "membrane stiff": "hal/sim-membrane-stiff.toml",
+}
+#: fraction of a run skipped before the chatter is measured (the start transient)
+_CHATTER_SKIP = 0.2
 #: the two rigs every result is shown on
 RIGS = ("default", "stiff")
 #: one sample in TRACE_DECIMATION is kept for the plots (1 ms at 10 kHz)
@@ -138,6 +153,9 @@ def run_job(job: Job, root: Path) -> JobResult:
                       "force_rmse_uN": block["force"]["rmse_uN"], "position_rmse_um": block["position"]["rmse_um"]}
     if job.trace and len(s):
         out.trace = {k: np.ascontiguousarray(s[k][::TRACE_DECIMATION]) for k in _TRACE_FIELDS}
+    if len(s):  # every run: identical runs of two figures are run once (driver.run_jobs)
+        u = s["u_v"][int(len(s) * _CHATTER_SKIP):]
+        out.extra["chatter_V"] = band_rms(u, cfg.run.gains.dt_s)  # rms of u above CHATTER_HZ, V
     if job.figure == "puncture" and len(s):
         # the switch transient: the worst position error in the first 100 ms of the hold
         inj = s[s["phase"] == 1]

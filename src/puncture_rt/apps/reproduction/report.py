@@ -16,7 +16,7 @@ from typing import Any
 
 from puncture_rt.analysis.steady_state import steady_state
 from puncture_rt.config.loading import load_run
-from puncture_rt.apps.reproduction.jobs import RIGS, JobResult
+from puncture_rt.apps.reproduction.jobs import DISTURBANCE_RIGS, RIGS, JobResult
 
 # --- the paper's values (section IV), in µN and µm ------------------------------------
 PAPER_TABLE1 = {  # controller: {trajectory: (RMSE, MAX)}
@@ -73,7 +73,7 @@ def build(results: list[JobResult], *, seeds: int, tuned: dict[str, str], root: 
     rep: dict[str, Any] = {"seeds": seeds, "wall_s": wall_s, "workers": workers, "root": str(root),
                            "runs": len(results), "cpu_s": sum(r.cpu_s for r in results),
                            "tuned": tuned, "table1": [], "reductions": [], "ordering": [], "table2": [],
-                           "fig4": [], "puncture": []}
+                           "fig4": [], "puncture": [], "disturbances": []}
     for (rig, c, gains, traj), rs in _group(results, "table1", "gains", "trajectory").items():
         rep["table1"].append({"rig": rig, "controller": c, "gains": gains, "trajectory": traj,
                               "rmse_uN": _metric(rs, None, "force", "rmse"), "max_uN": _metric(rs, None, "force", "max"),
@@ -111,6 +111,7 @@ def build(results: list[JobResult], *, seeds: int, tuned: dict[str, str], root: 
                               "rmse_uN": _metric(rs, None, "force", "rmse"),
                               "max_uN": _metric(rs, None, "force", "max"), "faults": _faults(rs),
                               "paper": PAPER_TABLE2[load] if c == "aretdic" else None})
+    rep["disturbances"] = disturbance_rows(results)
     for (rig, c, kf, length), rs in _group(results, "fig4", "k_f", "length_s").items():
         run = load_run(root / rs[0].job.config, overrides=list(rs[0].job.sets))
         assert run.environment is not None
@@ -133,6 +134,27 @@ def build(results: list[JobResult], *, seeds: int, tuned: dict[str, str], root: 
             "switch_transient_um": _stats([r.extra.get("switch_transient_um", math.nan) for r in rs]),
             "switch_t_s": _stats([r.extra.get("switch_t_s", math.nan) for r in rs])})
     return rep
+
+
+def disturbance_rows(results: list[JobResult]) -> list[dict[str, Any]]:
+    """Each law on each disturbance rig: RMSE, MAX, chatter, and their ratio to the law's undisturbed run.
+
+    Ratios are of the means over seeds (``rmse_ratio`` = 1.0: the disturbance does not move
+    the law). Chatter is the rms of u above 500 Hz past the first 20 % of the run, V.
+    """
+    rows: list[dict[str, Any]] = []
+    for (rig, c, dist), rs in _group(results, "disturbances", "disturbance").items():
+        rows.append({"rig": rig, "controller": c, "disturbance": dist, "rig_file": DISTURBANCE_RIGS.get(dist),
+                     "runs": len(rs), "faults": _faults(rs),
+                     "rmse_uN": _metric(rs, None, "force", "rmse"), "max_uN": _metric(rs, None, "force", "max"),
+                     "chatter_V": _stats([r.extra.get("chatter_V", math.nan) for r in rs])})
+    base = {(r["rig"], r["controller"]): r for r in rows if r["disturbance"] == "none"}
+    for r in rows:
+        b = base.get((r["rig"], r["controller"]))
+        for key in ("rmse_uN", "max_uN", "chatter_V"):
+            num, den = r[key]["mean"], b[key]["mean"] if b else None
+            r[key.split("_")[0] + "_ratio"] = num / den if num is not None and den else None
+    return rows
 
 
 # --- Markdown -----------------------------------------------------------------------------
@@ -264,6 +286,47 @@ def _md_table2(rep: dict[str, Any]) -> list[str]:
     return out
 
 
+def _md_fig8(rep: dict[str, Any]) -> list[str]:
+    if not any(r["controller"] == "aretdic" for r in rep["table2"]):
+        return []
+    return ["### Fig. 8: force tracking under no load, increasing load and constant load\n",
+            "ARETDIC with the paper's gains on the cosine, seed 0 (panels as the paper's: (a) tracking, "
+            "(b) error, (c) trough, (d) peak; the other robust laws in the Table II rows above). In our plant a "
+            "load is added mass only, so the three traces nearly coincide; the paper's device degrades by "
+            "50–90 % (Table II). The disturbance study below shows which other disturbances do tell the laws "
+            "apart.\n", "![Fig. 8](figures/fig8-load.png)\n"]
+
+
+def _md_disturbances(rep: dict[str, Any]) -> list[str]:
+    rows = rep.get("disturbances") or []
+    if not rows:
+        return []
+    ctrls = list(dict.fromkeys(r["controller"] for r in rows))
+    t = {(r["controller"], r["disturbance"]): r for r in rows}
+    out = ["## Disturbances that tell the laws apart (cosine, paper's gains, default rig)\n",
+           "Each rig switches one disturbance on (docs/sim.md, *Disturbances*); the values are choices argued "
+           f"from the device, not fitted. RMSE / MAX in µN, mean ± sd over {rep['seeds']} seeds, then the ratio of "
+           "the RMSE to the same law's undisturbed run and the chatter (rms of u above 500 Hz, V). Also printed "
+           "by `scripts/disturbance_study.py` (JSON).\n",
+           "| disturbance | rig file | " + " | ".join(ctrls) + " |", "|---|---|" + "---|" * len(ctrls)]
+
+    def cell(r: dict[str, Any] | None) -> str:
+        if r is None:
+            return "—"
+        ratio = f"×{r['rmse_ratio']:.2f}" if r["rmse_ratio"] is not None else "—"
+        chat = f"{r['chatter_V']['mean']:.2f} V" if r["chatter_V"]["n"] else "—"
+        return f"{_cell(r)} ({ratio}; {chat})"
+
+    for dist in DISTURBANCE_RIGS:
+        if not any((c, dist) in t for c in ctrls):
+            continue
+        f = DISTURBANCE_RIGS[dist]
+        out.append(f"| {dist} | {'`' + f + '`' if f else 'hal/sim.toml'} | "
+                   + " | ".join(cell(t.get((c, dist))) for c in ctrls) + " |")
+    out.append("")
+    return out
+
+
 def _md_fig4(rep: dict[str, Any]) -> list[str]:
     if not rep["fig4"]:
         return []
@@ -376,7 +439,7 @@ def markdown(rep: dict[str, Any], *, figures_dir: str = "figures") -> str:
     out += _md_table1(rep) if rep["table1"] else []
     out += _md_reductions(rep) if rep["reductions"] else []
     out += _md_tuned(rep, root) if rep["table1"] else []
-    out += _md_table2(rep) + _md_fig4(rep) + _md_puncture(rep) + _md_not_reproduced(rep)
+    out += _md_table2(rep) + _md_fig8(rep) + _md_disturbances(rep) + _md_fig4(rep) + _md_puncture(rep) + _md_not_reproduced(rep)
     return "\n".join(out).replace("figures/", f"{figures_dir}/")
 
 

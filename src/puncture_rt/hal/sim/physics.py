@@ -5,11 +5,14 @@ in µN unchanged (1 kg·µm/s² = 1 µN), so stiffness is in µN/µm (= N/m).
 
 Stage, eq. (1) of the paper with the hysteresis written out::
 
-    m·ẍ + b·ẋ + k·x = T_em·(u − h) − f_e − w,     m = m_stage + m_load(t)
+    m·ẍ + b·ẋ + k·x = g(t)·T_em·(u − h) − f_e − w + f_d(t) − f_c·sat(ẋ/ε),     m = m_stage + m_load(t)
 
 where ``u`` is the piezo voltage (amplifier output), ``h`` the Bouc–Wen hysteresis
 voltage, ``f_e`` the contact force and ``w`` the load's weight (only when
-``load.gravity_axis``; +x then points against gravity).
+``load.gravity_axis``; +x then points against gravity). ``g``, ``f_d`` and ``f_c`` are
+the ``[sim.disturbance]`` terms (:class:`~puncture_rt.config.sim.Disturbance`): piezo
+gain drift, a force on the stage and Coulomb friction; all off by default, and then the
+plant does not evaluate them (the arithmetic is that of the plant without them).
 
 Integrator
 ----------
@@ -44,7 +47,7 @@ from __future__ import annotations
 import math
 
 from puncture_rt.core.compile import jit
-from puncture_rt.config.sim import Embryo, LoadKind, SimPhysics, ramp_mass_kg
+from puncture_rt.config.sim import Embryo, LoadKind, SimPhysics, gain_factor, ramp_mass_kg
 from puncture_rt.hal.sim.zoh import expm, zoh, zoh_into
 from puncture_rt.core.compile.jit import FloatBuf, njit
 
@@ -108,7 +111,14 @@ P_LOAD_KG = 28
 P_LOAD_START = 29
 P_LOAD_END = 30
 P_LOAD_RAMP_S = 31
-P_SIZE = 32
+P_DIST_ON = 32       # 1: any [sim.disturbance] term is non-zero
+P_DIST_BIAS = 33     # constant stage force, µN
+P_DIST_AMP = 34      # sinusoidal stage force amplitude, µN
+P_DIST_W = 35        # its angular frequency, rad/s
+P_DRIFT_FRAC = 36    # piezo gain drift once warm, relative
+P_DRIFT_TAU = 37     # its time constant, s
+P_COULOMB = 38       # Coulomb friction on the stage, µN
+P_SIZE = 39
 
 
 @njit
@@ -209,6 +219,15 @@ def _plant_substeps(pst: FloatBuf, ppr: FloatBuf, n: int) -> None:
     fric = ppr[P_FRIC]
     embryo = ppr[P_EMBRYO] != 0.0
     punctured = pst[S_PUNCTURED] != 0.0
+    dist = ppr[P_DIST_ON] != 0.0
+    t0 = pst[S_T]
+    d_bias = ppr[P_DIST_BIAS]
+    d_amp = ppr[P_DIST_AMP]
+    d_w = ppr[P_DIST_W]
+    coul = ppr[P_COULOMB]
+    if dist:
+        # the gain drifts over tens of s: held over one call (a control period)
+        T = T * gain_factor(ppr[P_DRIFT_FRAC], ppr[P_DRIFT_TAU], t0)
     for i in range(n):
         # amplifier: exact first-order step, then the slew limit
         if amp_on:
@@ -238,6 +257,10 @@ def _plant_substeps(pst: FloatBuf, ppr: FloatBuf, n: int) -> None:
         else:
             hm = 0.0
         F = T * (um - hm) - f - w
+        if dist:
+            fr = v / FRICTION_V_EPS_UM_S
+            fr = 1.0 if fr > 1.0 else (-1.0 if fr < -1.0 else fr)
+            F += d_bias + d_amp * math.sin(d_w * (t0 + i * ppr[P_DT])) - coul * fr
         x, v = p00 * x + p01 * v + g0 * F, p10 * x + p11 * v + g1 * F
         u = u1
         # contact at the new state (held over the next substep)
@@ -364,6 +387,11 @@ class Plant:
         pr[P_LOAD_RAMPS] = 1.0 if ld.kind is LoadKind.INCREASING else 0.0
         pr[P_LOAD_KG] = ld.mass_kg if ld.kind is LoadKind.CONSTANT else 0.0
         pr[P_LOAD_START], pr[P_LOAD_END], pr[P_LOAD_RAMP_S] = ld.start_kg, ld.end_kg, ld.ramp_s
+        ds = phys.disturbance
+        pr[P_DIST_ON] = 1.0 if ds.active else 0.0
+        pr[P_DIST_BIAS], pr[P_DIST_AMP] = ds.force_bias_uN, ds.force_amplitude_uN
+        pr[P_DIST_W] = 2.0 * math.pi * ds.force_freq_hz
+        pr[P_DRIFT_FRAC], pr[P_DRIFT_TAU], pr[P_COULOMB] = ds.gain_drift_frac, ds.gain_drift_tau_s, ds.coulomb_friction_uN
         self.params: FloatBuf = jit.floats(pr)
         self.state: FloatBuf = jit.zeros(S_SIZE)
         self.reset()
@@ -419,8 +447,10 @@ class Plant:
         return float(self.state[S_M_USED])
 
     def M_true(self) -> float:
-        """The plant's true M = m/T_em at the current load, V·s²/µm (compare with M̃)."""
-        return float(_mass_kg(self.params, self.state[S_T])) / float(self.params[P_T])
+        """The plant's true M = m/(g·T_em) at the current load and gain drift, V·s²/µm (compare with M̃)."""
+        p = self.params
+        g = gain_factor(p[P_DRIFT_FRAC], p[P_DRIFT_TAU], self.state[S_T]) if p[P_DIST_ON] != 0.0 else 1.0
+        return float(_mass_kg(p, self.state[S_T])) / (float(p[P_T]) * float(g))
 
     # ------------------------------------------------------------------ input
     def set_amp_input(self, daq_V: float) -> None:
