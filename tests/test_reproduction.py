@@ -107,3 +107,42 @@ def test_a_puncture_job_end_to_end() -> None:
     row = rep["puncture"][0]
     assert row["injection_position_rmse_um"]["mean"] <= 1.0 and math.isfinite(row["switch_transient_um"]["mean"])
     assert "| default | aretdic | bumpless |" in markdown(rep)
+
+
+def test_disturbance_jobs_run_every_law_on_every_disturbance_rig_and_scale_a_magnitude() -> None:
+    from puncture_rt.apps.reproduction.jobs import DISTURBANCE_RIGS
+
+    jobs = [j for j in build_jobs(ReproduceOptions(root=ROOT, seeds=2, only=("disturbances",)))]
+    assert {j.rig for j in jobs} == {"default"} and {j.seed for j in jobs} == {0, 1}
+    assert {(j.label("disturbance"), j.rig_file) for j in jobs} == set(DISTURBANCE_RIGS.items())
+    assert len(jobs) == len(DISTURBANCE_RIGS) * 5 * 2
+    force = next(j for j in jobs if j.label("disturbance") == "stage force")
+    cfg = load_job_config(Job(**{**{f: getattr(force, f) for f in force.__slots__},  # type: ignore[attr-defined]
+                                 "rig_sets": ("sim.disturbance.force_bias_uN=123.0",)}), ROOT)
+    assert cfg.rig.sim is not None and cfg.rig.sim.disturbance.force_bias_uN == 123.0
+    assert cfg.rig.sim.disturbance.force_amplitude_uN == 5000.0  # the rest of the rig file kept
+
+
+def test_report_has_the_disturbance_table_and_fig8(tmp_path: Path) -> None:
+    import numpy as np
+
+    from puncture_rt.apps.reproduction import figures
+
+    res = []
+    t = np.linspace(0.0, 6.0, 601)
+    f_ref = 250.0 - 250.0 * np.cos(2 * np.pi * t / 3.0)
+    for load, err in (("none", 1.0), ("increasing", 2.0), ("constant", 3.0)):
+        job = Job("table2", "configs/paper-cosine.toml", "aretdic", "default", 0, (("load", load),), trace=True)
+        r = _result(job, 10.0 * err, 30.0 * err)
+        r.trace = {"t_s": t, "f_ref_un": f_ref, "f_un": f_ref + err * np.sin(50 * t)}
+        res.append(r)
+    for dist, v in (("none", 10.0), ("membrane soft", 30.0)):
+        r = _result(Job("disturbances", "configs/paper-cosine.toml", "aretdic", "default", 0,
+                        (("disturbance", dist), ("scale", 1.0))), v, 3 * v)
+        r.extra["chatter_V"] = v / 10.0
+        res.append(r)
+    rep = build(res, seeds=1, tuned={}, root=ROOT, wall_s=1.0, workers=1)
+    md = markdown(rep)
+    assert "## Disturbances that tell the laws apart" in md and "(×3.00; 3.00 V)" in md
+    assert "`hal/sim-membrane-soft.toml`" in md and "figures/fig8-load.png" in md
+    assert "fig8-load.png" in figures.draw(res, tmp_path, rep) and (tmp_path / "fig8-load.png").stat().st_size > 0

@@ -95,8 +95,8 @@ def test_friction_takes_energy_out_of_a_free_oscillation() -> None:
     assert rubbing > 0.0
 
 
-def _result(c: str, dist: str, rmse: float, chatter: float, seed: int = 0) -> JobResult:
-    job = Job("disturbances", "configs/paper-cosine.toml", c, "default", seed, (("disturbance", dist),),
+def _result(c: str, dist: str, rmse: float, chatter: float, scale: float = 1.0) -> JobResult:
+    job = Job("disturbances", "configs/paper-cosine.toml", c, "default", 0, (("disturbance", dist), ("scale", scale)),
               rig_file=DISTURBANCE_RIGS[dist])
     return JobResult(job=job, fault=None, overall={"force": {"rmse_uN": rmse, "max_uN": 3 * rmse}}, phases={},
                      extra={"chatter_V": chatter})
@@ -104,8 +104,11 @@ def _result(c: str, dist: str, rmse: float, chatter: float, seed: int = 0) -> Jo
 
 def test_disturbance_rows_give_each_law_its_own_ratio() -> None:
     res = [_result("aretdic", "none", 10.0, 1.0), _result("aretdic", "stage force", 20.0, 3.0),
-           _result("aretdic_i", "none", 5.0, 0.5), _result("aretdic_i", "stage force", 5.5, 0.5)]
-    rows = {(r["controller"], r["disturbance"]): r for r in disturbance_rows(res)}
+           _result("aretdic_i", "none", 5.0, 0.5), _result("aretdic_i", "stage force", 5.5, 0.5),
+           _result("aretdic", "stage force", 40.0, 3.0, scale=10.0)]
+    rows_10 = [r for r in disturbance_rows(res) if r["scale"] == 10.0]
+    assert [r["rmse_ratio"] for r in rows_10] == [pytest.approx(4.0)]  # against the unscaled undisturbed run
+    rows = {(r["controller"], r["disturbance"]): r for r in disturbance_rows(res) if r["scale"] == 1.0}
     assert rows[("aretdic", "stage force")]["rmse_ratio"] == pytest.approx(2.0)
     assert rows[("aretdic", "stage force")]["chatter_ratio"] == pytest.approx(3.0)
     assert rows[("aretdic_i", "stage force")]["rmse_ratio"] == pytest.approx(1.1)

@@ -13,7 +13,7 @@ from puncture_rt.cli._common import handled, out_console, print_json, progress_b
 def reproduce_cmd(
     root: Annotated[Path, typer.Option("--root", help="puncture-rt checkout with configs/, hal/ and docs/.")] = Path("."),
     seeds: Annotated[int, typer.Option("--seeds", min=1, max=50, help="Seeds per result (mean ± sd).")] = 3,
-    only: Annotated[list[str] | None, typer.Option("--only", help="table1 | table2 | fig4 | puncture (repeatable).")] = None,
+    only: Annotated[list[str] | None, typer.Option("--only", help="table1 | table2 | fig4 | puncture | disturbances (repeatable).")] = None,
     workers: Annotated[int | None, typer.Option("--workers", min=1, help="Process-pool size (default: all cores).")] = None,
     docs: Annotated[Path | None, typer.Option("--docs", help="Output folder (default: ROOT/docs).")] = None,
     no_figures: Annotated[bool, typer.Option("--no-figures", help="Skip the PNG figures.")] = False,

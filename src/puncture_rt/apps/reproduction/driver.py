@@ -89,7 +89,7 @@ def build_jobs(opts: ReproduceOptions) -> list[Job]:
                 for dist, rig_file in DISTURBANCE_RIGS.items():
                     for c in ControllerName:
                         jobs.append(Job("disturbances", "configs/paper-cosine.toml", c.value, rig, seed,
-                                        (("disturbance", dist),), rig_file=rig_file))
+                                        (("disturbance", dist), ("scale", 1.0)), rig_file=rig_file))
             if "fig4" in want:
                 for kf in (1, 10000):
                     for rc in ROBUST_CONTROLLERS:
@@ -112,7 +112,8 @@ def build_jobs(opts: ReproduceOptions) -> list[Job]:
 
 def _key(job: Job) -> tuple[Any, ...]:
     """Jobs that are the same run (Table II's no-load row is Table I's cosine row)."""
-    return (job.config, job.controller, job.rig, job.seed, job.sets, job.rig_file, job.tuned, job.duration_s)
+    return (job.config, job.controller, job.rig, job.seed, job.sets, job.rig_file, job.rig_sets, job.tuned,
+            job.duration_s)
 
 
 def run_jobs(jobs: list[Job], root: Path, *, workers: int | None = None,

@@ -37,6 +37,13 @@ DISTURBANCE_RIGS: dict[str, str | None] = {
     "membrane soft": "hal/sim-membrane-soft.toml",
     "membrane stiff": "hal/sim-membrane-stiff.toml",
 }
+#: the keys a disturbance's magnitude scales (scripts/disturbance_study.py --scales); the others are
+#: a kind of plant, not a magnitude
+DISTURBANCE_MAGNITUDE: dict[str, tuple[str, ...]] = {
+    "stage force": ("sim.disturbance.force_bias_uN", "sim.disturbance.force_amplitude_uN"),
+    "gain drift": ("sim.disturbance.gain_drift_frac",),
+    "friction": ("sim.disturbance.coulomb_friction_uN",),
+}
 #: fraction of a run skipped before the chatter is measured (the start transient)
 _CHATTER_SKIP = 0.2
 #: the two rigs every result is shown on
@@ -69,6 +76,8 @@ class Job:
         ``key.path=value`` overrides of the run file.
     rig_file
         Another rig file than the run file's (Table II loads), relative to the root.
+    rig_sets
+        ``key.path=value`` overrides of the rig file (a disturbance's magnitude).
     tuned
         Gains patch (``configs/tuned/<controller>.toml``) merged into ``[gains]`` and
         ``[impedance]``.
@@ -88,6 +97,7 @@ class Job:
     labels: tuple[tuple[str, Any], ...] = ()
     sets: tuple[str, ...] = ()
     rig_file: str | None = None
+    rig_sets: tuple[str, ...] = ()
     tuned: str | None = None
     trace: bool = False
     steady_window_s: float | None = None
@@ -125,6 +135,9 @@ def load_job_config(job: Job, root: Path) -> LoadedConfig:
     rig_path = root / job.rig_file if job.rig_file is not None else run.rig_path(run_path)
     rig_data = read_toml(rig_path) if rig_path is not None else {}
     rig_source = str(rig_path)
+    if job.rig_sets:
+        apply_overrides(rig_data, list(job.rig_sets), source=rig_source)
+        rig_source += " + " + ", ".join(job.rig_sets)
     if job.rig == "stiff":
         stiff = read_toml(root / "hal" / "sim-stiff.toml")
         rig_data = merge_tables(rig_data, {"sim": {"stage": stiff["sim"]["stage"]}})

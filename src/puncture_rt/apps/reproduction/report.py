@@ -140,15 +140,17 @@ def disturbance_rows(results: list[JobResult]) -> list[dict[str, Any]]:
     """Each law on each disturbance rig: RMSE, MAX, chatter, and their ratio to the law's undisturbed run.
 
     Ratios are of the means over seeds (``rmse_ratio`` = 1.0: the disturbance does not move
-    the law). Chatter is the rms of u above 500 Hz past the first 20 % of the run, V.
+    the law). Chatter is the rms of u above 500 Hz past the first 20 % of the run, V. ``scale``
+    is the factor on the rig file's magnitude (1: the shipped rig).
     """
     rows: list[dict[str, Any]] = []
-    for (rig, c, dist), rs in _group(results, "disturbances", "disturbance").items():
-        rows.append({"rig": rig, "controller": c, "disturbance": dist, "rig_file": DISTURBANCE_RIGS.get(dist),
+    for (rig, c, dist, scale), rs in _group(results, "disturbances", "disturbance", "scale").items():
+        rows.append({"rig": rig, "controller": c, "disturbance": dist, "scale": scale,
+                     "rig_file": DISTURBANCE_RIGS.get(dist),
                      "runs": len(rs), "faults": _faults(rs),
                      "rmse_uN": _metric(rs, None, "force", "rmse"), "max_uN": _metric(rs, None, "force", "max"),
                      "chatter_V": _stats([r.extra.get("chatter_V", math.nan) for r in rs])})
-    base = {(r["rig"], r["controller"]): r for r in rows if r["disturbance"] == "none"}
+    base = {(r["rig"], r["controller"]): r for r in rows if r["disturbance"] == "none" and r["scale"] == 1.0}
     for r in rows:
         b = base.get((r["rig"], r["controller"]))
         for key in ("rmse_uN", "max_uN", "chatter_V"):
@@ -298,7 +300,7 @@ def _md_fig8(rep: dict[str, Any]) -> list[str]:
 
 
 def _md_disturbances(rep: dict[str, Any]) -> list[str]:
-    rows = rep.get("disturbances") or []
+    rows = [r for r in rep.get("disturbances") or [] if r["scale"] == 1.0]
     if not rows:
         return []
     ctrls = list(dict.fromkeys(r["controller"] for r in rows))
