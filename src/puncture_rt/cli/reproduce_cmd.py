@@ -19,7 +19,7 @@ def reproduce_cmd(
     no_figures: Annotated[bool, typer.Option("--no-figures", help="Skip the PNG figures.")] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
 ) -> None:
-    """Run the paper's Fig. 4, Tables I–II and Figs. 9–10 on the default and the stiff rig; write the report.
+    """Run the paper's Fig. 4, Tables I–II, Figs. 8–10 and the disturbance study; write the report.
 
     Writes ``docs/reproduction.md`` and ``docs/figures/*.png`` and refreshes the README's
     demo-result block (only when every figure is run).

@@ -397,7 +397,11 @@ def _md_not_reproduced(rep: dict[str, Any]) -> list[str]:
             "(docs/reading-decisions.md §7); only orderings and ratios are comparable with the paper.",
             *_fig4_kf1(rep),
             "- **Table II.** Our load model is added mass only; the loads lower M̃/M (0.41 → 0.34–0.39) and TDE "
-            "absorbs them, so our errors barely move while the paper's grow by 50–85 %.",
+            "absorbs them, so our errors barely move while the paper's grow by 50–85 %. The other disturbances "
+            "its robust terms are for (a force on the stage, piezo gain drift, friction, a wider hysteresis) do not "
+            "move any law by more than a few % at the magnitudes argued for this device either; of the rigs in the "
+            "disturbance table, only the membrane's stiffness separates the laws. Nothing was scaled to make "
+            "them differ (`scripts/disturbance_study.py --scales` gives the magnitude sweep).",
             "- **The puncture** is a model of our own (docs/sim.md); the paper switches at 1.5 s, we switch "
             "when the force drops after the chorion gives way.", ""]
     return out
