@@ -112,7 +112,7 @@ def _fig8(results: list[JobResult], path: Path) -> bool:
         for load, r in mine:
             assert r.trace is not None
             curves.append((r.trace, {"color": _LOAD_COLORS[load], "lw": 0.8,
-                                     "label": f"{load} load" + (f" ({r.fault})" if r.fault else "")}))
+                                     "label": ("no load" if load == "none" else f"{load} load") + (f" ({r.fault})" if r.fault else "")}))
         _panels(axes[:, col], mine[0][1].trace, curves, f"Fig. 8 style, ARETDIC under load, cosine: {RIG_TITLE[rig]}")
     fig.savefig(path, dpi=90)
     plt.close(fig)
