@@ -142,7 +142,8 @@ class Disturbance(Model):
     The force sensor measures the contact force only: none of these is seen directly.
     """
 
-    force_bias_uN: float = Field(0.0, ge=-1e6, le=1e6, description="constant force on the stage, +x towards the membrane, µN")
+    force_bias_uN: float = Field(0.0, ge=-1e6, le=1e6,
+                                 description="constant force on the stage, +x towards the membrane, µN")
     force_amplitude_uN: float = Field(0.0, ge=0.0, le=1e6, description="amplitude of a sinusoidal stage force, µN")
     force_freq_hz: float = Field(5.0, gt=0.0, le=2e3, description="frequency of the sinusoidal stage force, Hz")
     gain_drift_frac: float = Field(0.0, gt=-0.5, lt=0.5,

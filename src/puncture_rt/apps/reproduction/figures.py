@@ -111,8 +111,9 @@ def _fig8(results: list[JobResult], path: Path) -> bool:
         curves = []
         for load, r in mine:
             assert r.trace is not None
+            name = "no load" if load == "none" else f"{load} load"
             curves.append((r.trace, {"color": _LOAD_COLORS[load], "lw": 0.8,
-                                     "label": ("no load" if load == "none" else f"{load} load") + (f" ({r.fault})" if r.fault else "")}))
+                                     "label": name + (f" ({r.fault})" if r.fault else "")}))
         _panels(axes[:, col], mine[0][1].trace, curves, f"Fig. 8 style, ARETDIC under load, cosine: {RIG_TITLE[rig]}")
     fig.savefig(path, dpi=90)
     plt.close(fig)

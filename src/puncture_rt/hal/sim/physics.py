@@ -391,7 +391,8 @@ class Plant:
         pr[P_DIST_ON] = 1.0 if ds.active else 0.0
         pr[P_DIST_BIAS], pr[P_DIST_AMP] = ds.force_bias_uN, ds.force_amplitude_uN
         pr[P_DIST_W] = 2.0 * math.pi * ds.force_freq_hz
-        pr[P_DRIFT_FRAC], pr[P_DRIFT_TAU], pr[P_COULOMB] = ds.gain_drift_frac, ds.gain_drift_tau_s, ds.coulomb_friction_uN
+        pr[P_DRIFT_FRAC], pr[P_DRIFT_TAU] = ds.gain_drift_frac, ds.gain_drift_tau_s
+        pr[P_COULOMB] = ds.coulomb_friction_uN
         self.params: FloatBuf = jit.floats(pr)
         self.state: FloatBuf = jit.zeros(S_SIZE)
         self.reset()
