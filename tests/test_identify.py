@@ -14,8 +14,10 @@ from puncture_rt.config.loading import LoadedConfig, resolve
 from puncture_rt.apps.tuning.identify import IdentificationError, identify, out_of_contact
 
 ROOT = Path(__file__).resolve().parents[1]
+# the stage alone: not the loads (another mass), nor the sim-dist-* rigs, whose gain drift,
+# stage force or friction the step experiment takes for the stage's (G, ζ off by 5-100 %)
 RIGS = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "hal").glob("sim*.toml")
-              if "embryo" not in p.name and "load" not in p.name)
+              if "embryo" not in p.name and "load" not in p.name and "dist" not in p.name)
 
 
 def _cfg(rig: str, seed: int = 0) -> LoadedConfig:
