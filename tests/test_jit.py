@@ -99,6 +99,7 @@ _CASES: dict[str, tuple[str, list[str], str | None, float | None]] = {
     "cosine-aretdic": ("paper-cosine.toml", [], None, None),
     "puncture-force-drop": ("cell-puncture.toml", [], None, None),
     "increasing-load": ("paper-cosine.toml", [], "sim-load-increasing.toml", None),
+    "stage-disturbance": ("paper-cosine.toml", [], "sim-dist-force.toml", None),
     "force-limit-trip": ("paper-cosine.toml", ["supervisor.force_max_uN=40"], None, None),
     "duration-cap": ("paper-compound.toml", [], None, 1.23),
 }
