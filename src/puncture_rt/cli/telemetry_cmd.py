@@ -1,4 +1,7 @@
-"""``puncture-rt monitor``, ``stop`` and ``foxglove``: the remote operator's side of Zenoh telemetry."""
+"""``puncture-rt monitor``, ``stop`` and ``foxglove``: the remote operator's side of Zenoh telemetry.
+
+``cmd``, ``rigs``, ``echo`` and ``hz`` are in :mod:`puncture_rt.cli.remote_cmd`.
+"""
 
 from __future__ import annotations
 
@@ -6,9 +9,9 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.markup import escape
 
 from puncture_rt.cli._common import check_duration, err_console, handled, out_console, print_json
+from puncture_rt.cli.remote_cmd import waiting_for_rig
 
 RigOpt = Annotated[str | None, typer.Option("--rig", help="Rig name (default: the first rig seen).")]
 ZenohOpt = Annotated[Path | None, typer.Option("--zenoh-config", help="Zenoh JSON5 config (endpoints, TLS, credentials).")]
@@ -30,7 +33,8 @@ def monitor_cmd(
         if rig is not None:
             check_rig_name(rig, option="--rig")
         try:
-            run_monitor(rig, zenoh_config, json_output=json_out, full_samples=full, duration_s=duration)
+            run_monitor(rig, zenoh_config, json_output=json_out, full_samples=full, duration_s=duration,
+                        on_wait=lambda: waiting_for_rig(rig))
         except KeyboardInterrupt:
             pass
 
@@ -42,36 +46,10 @@ def stop_cmd(
     timeout: Annotated[float, typer.Option("--timeout", help="Wait this long for the rig's answer, s.")] = 3.0,
     json_out: Annotated[bool, typer.Option("--json", help="Print the outcome as JSON.")] = False,
 ) -> None:
-    """Send the stop command to a rig (needs an operator identity when the rig uses access control)."""
-    from puncture_rt.telemetry.commands import send_command
-    from puncture_rt.telemetry.keys import check_rig_name
-    from puncture_rt.telemetry.session import open_session
+    """Stop a rig: the same as `puncture-rt cmd stop`."""
+    from puncture_rt.cli.remote_cmd import send
 
-    with handled():
-        check_duration(timeout, option="--timeout")
-        check_rig_name(rig, option="--rig")
-        session = open_session(zenoh_config)
-        try:
-            res = send_command(session, rig, "stop", reason=reason, sender="puncture-rt stop",
-                               outcome_timeout=timeout)
-        finally:
-            session.close()
-        if json_out:
-            print_json(res)
-        outcome = res.get("outcome")
-        if not res.get("matched"):
-            err_console.print(f"[bold red]error:[/] no rig {rig!r} is listening for commands "
-                              "(not running, commands disabled, or not reachable)")
-            raise typer.Exit(1)
-        if outcome is None:
-            err_console.print(f"[yellow]no answer from {rig!r} within {timeout:g} s "
-                              "(with access control, this identity may not be allowed to send commands)[/]")
-            raise typer.Exit(1)
-        if outcome.get("kind") == "command_refused":
-            err_console.print(f"[bold red]refused:[/] {escape(str(outcome.get('reason')))}")
-            raise typer.Exit(1)
-        if not json_out:
-            out_console.print(f"stop accepted by {rig}")
+    send("stop", rig, zenoh_config, reason, timeout, json_out)
 
 
 def foxglove_cmd(
@@ -89,7 +67,23 @@ def foxglove_cmd(
     def ready(where: dict[str, object]) -> None:
         if not json_out:
             out_console.print(f"Foxglove: open a Foxglove WebSocket connection to ws://{where['host']}:{where['port']} "
-                              "(layout: docs/foxglove-layout.json); Ctrl-C stops")
+                              "(layout: docs/foxglove-layout.json); Ctrl-C stops", soft_wrap=True)
+            out_console.print(f"publishing /puncture/sample (puncture_rt/msg/Sample, cdr, one per sample), "
+                              "/puncture/status (json), /puncture/event (puncture_rt/msg/Event, cdr); "
+                              f"backlog {where['backlog']} messages per client", soft_wrap=True)
+
+    def found(rig_info: dict[str, object]) -> None:
+        if not json_out:
+            rate = rig_info.get("rate_hz")
+            at = f" at {rate:.0f} Hz" if isinstance(rate, float) else ""
+            out_console.print(f"found rig {rig_info['rig']}{at}: forwarding", soft_wrap=True)
+
+    def drops(d: dict[str, object]) -> None:
+        err_console.print(f"[yellow]Foxglove client {d['client']}: {d['dropped']} messages dropped "
+                          "(it reads slower than the rig publishes)[/]")
+
+    def waiting() -> None:
+        waiting_for_rig(rig)
 
     with handled():
         check_duration(duration)
@@ -97,10 +91,14 @@ def foxglove_cmd(
             check_rig_name(rig, option="--rig")
         try:
             res = run_foxglove_bridge(rig_name=rig, zenoh_config=zenoh_config, host=host, port=port,
-                                      duration_s=duration, on_ready=ready)
+                                      duration_s=duration, on_ready=ready, on_rig=found, on_wait=waiting,
+                                      on_drops=drops)
         except KeyboardInterrupt:
             return
         if json_out:
             print_json(res)
         else:
-            out_console.print(f"forwarded {res['sample_messages']} samples, {res['other_messages']} status/events")
+            out_console.print(f"forwarded {res['sample_messages']} samples, {res['other_messages']} status/events "
+                              f"over {res['runs']} run(s)")
+            for c in res["clients"]:
+                out_console.print(f"client {c['client']}: delivered {c['delivered']}, dropped {c['dropped']} samples")
