@@ -13,13 +13,14 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from puncture_rt.cli._common import check_duration, check_rate, handled, out_console, print_json, progress_bar
+from puncture_rt.cli._common import HELP_MARKUP, check_duration, check_rate, handled, out_console, print_json, progress_bar
 from puncture_rt.config.loading import load_rig
 from puncture_rt.config.rig import Backend
 from puncture_rt.core.errors import ConfigError
 
-daq_app = typer.Typer(help="NI-DAQmx devices the driver sees.", no_args_is_help=True)
-hw_app = typer.Typer(help="Check a hardware rig before the first closed loop.", no_args_is_help=True)
+daq_app = typer.Typer(help="NI-DAQmx devices the driver sees.", no_args_is_help=True, rich_markup_mode=HELP_MARKUP)
+hw_app = typer.Typer(help="Check a hardware rig before the first closed loop.", no_args_is_help=True,
+                    rich_markup_mode=HELP_MARKUP)
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")]
 

@@ -13,7 +13,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from puncture_rt.cli._common import check_duration, err_console, handled, out_console, print_json
+from puncture_rt.cli._common import HELP_MARKUP, check_duration, err_console, handled, out_console, print_json
 
 RigReq = Annotated[str, typer.Option("--rig", help="Rig name (see `puncture-rt rigs`).")]
 RigOpt = Annotated[str | None, typer.Option("--rig", help="Rig name (default: the first rig seen).")]
@@ -23,7 +23,7 @@ TimeoutOpt = Annotated[float, typer.Option("--timeout", help="Wait this long for
 DurationOpt = Annotated[float | None, typer.Option("--duration", help="Stop after this long, s.")]
 
 app = typer.Typer(help="Send a lifecycle command to a live rig and print its answer (accepted, or refused "
-                       "with the reason).", no_args_is_help=True)
+                       "with the reason).", no_args_is_help=True, rich_markup_mode=HELP_MARKUP)
 
 
 def waiting_for_rig(rig: str | None) -> None:

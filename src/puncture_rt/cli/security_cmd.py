@@ -7,9 +7,10 @@ from typing import Annotated
 
 import typer
 
-from puncture_rt.cli._common import handled, out_console, print_json
+from puncture_rt.cli._common import HELP_MARKUP, handled, out_console, print_json
 
-app = typer.Typer(help="Security helpers for remote telemetry and commands.", no_args_is_help=True)
+app = typer.Typer(help="Security helpers for remote telemetry and commands.", no_args_is_help=True,
+                  rich_markup_mode=HELP_MARKUP)
 
 
 @app.command("init")

@@ -1,1 +1,1 @@
-"""The lowest floor: lifecycle, errors, the sample record and the compile machinery."""
+"""The lowest floor: lifecycle, errors, the output policy, the sample record and the compile machinery."""

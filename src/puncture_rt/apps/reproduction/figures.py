@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from puncture_rt.core.output import save_figure
 from puncture_rt.apps.reproduction.jobs import RIGS, JobResult
 from puncture_rt.apps.reproduction.report import RIG_TITLE
 
@@ -87,7 +88,7 @@ def _force_figure(results: list[JobResult], traj: str, path: Path, title: str) -
                                      "label": _label(r), "alpha": 0.35 if behind else 1.0,
                                      "zorder": 1 if behind else 2}))
         _panels(axes[:, col], runs[0].trace, curves, f"{title}: {RIG_TITLE[rig]}")
-    fig.savefig(path, dpi=90)
+    save_figure(fig, path, dpi=90, force=True)  # regenerated docs
     plt.close(fig)
     return True
 
@@ -115,7 +116,7 @@ def _fig8(results: list[JobResult], path: Path) -> bool:
             curves.append((r.trace, {"color": _LOAD_COLORS[load], "lw": 0.8,
                                      "label": name + (f" ({r.fault})" if r.fault else "")}))
         _panels(axes[:, col], mine[0][1].trace, curves, f"Fig. 8 style, ARETDIC under load, cosine: {RIG_TITLE[rig]}")
-    fig.savefig(path, dpi=90)
+    save_figure(fig, path, dpi=90, force=True)  # regenerated docs
     plt.close(fig)
     return True
 
@@ -151,7 +152,7 @@ def _position_figure(results: list[JobResult], path: Path) -> bool:
         c.set_xlabel("t (s)")
         a.legend(fontsize=7)
     if any_:
-        fig.savefig(path, dpi=90)
+        save_figure(fig, path, dpi=90, force=True)  # regenerated docs
     plt.close(fig)
     return any_
 
@@ -188,7 +189,7 @@ def _fig4(results: list[JobResult], rep: dict[str, Any], path: Path) -> bool:
         a.legend(fontsize=7)
         b.legend(fontsize=7)
     if any_:
-        fig.savefig(path, dpi=90)
+        save_figure(fig, path, dpi=90, force=True)  # regenerated docs
     plt.close(fig)
     return any_
 
@@ -229,7 +230,7 @@ def _puncture(results: list[JobResult], path9: Path, path10: Path) -> bool:
                 fontsize=9)
     for ax in (a, b, c):
         ax.legend(fontsize=7)
-    fig.savefig(path9, dpi=90)
+    save_figure(fig, path9, dpi=90, force=True)  # regenerated docs
     plt.close(fig)
 
     fig, axes = plt.subplots(3, 1, figsize=(10, 9), constrained_layout=True)
@@ -254,7 +255,7 @@ def _puncture(results: list[JobResult], path9: Path, path10: Path) -> bool:
     for ax in axes:
         ax.axhline(0.0, color="k", lw=0.5)
         ax.legend(fontsize=7)
-    fig.savefig(path10, dpi=90)
+    save_figure(fig, path10, dpi=90, force=True)  # regenerated docs
     plt.close(fig)
     return True
 
