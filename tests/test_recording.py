@@ -294,13 +294,17 @@ def test_messages_equal_the_per_message_serializer(tmp_path: Path, block: int) -
     rec = McapRecorder(p, t0_ns=T0_NS, chunk_size=8 * 1024)
     want: list[tuple[int, int, int, bytes]] = []
     cdr = encode_cdr(s, PHASES)
+    n_events = 0
     for k, a in enumerate(range(0, len(s), block)):
         rec.write_samples(s[a:a + block], PHASES)
         want += [(1, T0_NS + int(s["t_ns"][i]), int(s["seq"][i]), cdr[i]) for i in range(a, min(a + block, len(s)))]
         if k % 5 == 2:  # an event between two blocks, at the time of the block's last sample
             t, q = int(s["t_ns"][want[-1][2]]), want[-1][2]
             rec.write_event(t, q, "overrun", {"k": k})
-            want.append((2, T0_NS + t, q, encode_event_cdr(t, q, "overrun", json.dumps({"k": k}, separators=(",", ":")))))
+            # the event's MCAP sequence is its number in the file; the tick q is in the message
+            want.append((2, T0_NS + t, n_events,
+                         encode_event_cdr(t, q, "overrun", json.dumps({"k": k}, separators=(",", ":")))))
+            n_events += 1
     rec.close()
     assert _file_order(p) == want
     with open(p, "rb") as f:
@@ -374,6 +378,24 @@ def test_wrong_dtype_rejected(tmp_path: Path) -> None:
     with pytest.raises(RecordingError, match="expected SAMPLE_DTYPE"):
         rec.write_samples(np.zeros(3, dtype=[("seq", "<u8")]), PHASES)
     rec.close()
+
+
+def test_event_sequence_numbers_are_unique_within_the_channel(tmp_path: Path) -> None:
+    """MCAP wants ``sequence`` unique per channel: events sharing a tick (a fault, its transition,
+    the phase it ended) get 0, 1, 2, ... in file order; the tick index stays in the message."""
+    from mcap.reader import make_reader
+
+    path = tmp_path / "ev.mcap"
+    ticks = [0, 0, 0, 13403, 13403, 20000]
+    with McapRecorder(path, t0_ns=0) as w:
+        w.write_samples(make_samples(100), PHASES)
+        for i, tick in enumerate(ticks):
+            w.write_event(tick * 100_000, tick, "transition", {"i": i})
+    with open(path, "rb") as f:
+        msgs = [m for _, _, m in make_reader(f).iter_messages(topics=[EVENT_TOPIC], log_time_order=False)]
+    assert [m.sequence for m in msgs] == list(range(len(ticks)))
+    assert [decode_event_cdr(m.data)[1] for m in msgs] == ticks
+    assert [e["seq"] for e in read_recording(path).events] == ticks
 
 
 # --- recording off the tick's thread (recording/background.py) ------------------------------

@@ -41,6 +41,15 @@ def _reading(file: Path, what: str = "reading") -> Iterator[Callable[[int, int],
         yield update
 
 
+def _figure(key: str, value: Any) -> str:
+    """A figure of ``replay info`` as a user reads it: rounded, with its unit (the JSON keeps full precision)."""
+    if key == "duration_s" and isinstance(value, float):
+        return f"{value:.4f} s"  # 0.1 ms: a tick at 10 kHz
+    if key == "rate_hz" and isinstance(value, float):
+        return f"{value:.6g} Hz"
+    return str(value)
+
+
 @contextmanager
 def _none() -> Iterator[None]:
     yield None
@@ -61,7 +70,7 @@ def info_cmd(file: FileArg, json_out: JsonOpt = False) -> None:
         for key in ("path", "duration_s", "samples", "rate_hz", "first_seq", "last_seq", "missing_total",
                     "schema_version"):
             if key in res:
-                out_console.print(f"{key:14s} {res[key]}")
+                out_console.print(f"{key:14s} {_figure(key, res[key])}", highlight=False)
         gaps = res.get("gaps") or []
         out_console.print(f"{'gaps':14s} {len(gaps)}" + (f"  first: {gaps[:5]}" if gaps else ""))
         for k, v in (res.get("config") or {}).items():
@@ -94,20 +103,29 @@ def metrics_cmd(file: FileArg, json_out: JsonOpt = False) -> None:
 @app.command("plot")
 def plot_cmd(
     file: FileArg,
-    out: Annotated[Path, typer.Option("--out", "-o", help="PNG file to write.")],
+    out: Annotated[Path | None, typer.Option("--out", "-o",
+                                             help="PNG file to write (default: the recording's name, .png).")] = None,
     title: Annotated[str | None, typer.Option("--title", help="Figure title.")] = None,
     force: ForceOpt = False,
+    json_out: JsonOpt = False,
 ) -> None:
-    """Force and reference, force error, position and its error, and the command u (like the paper's Figs. 5 and 7)."""
-    from puncture_rt.replay.plot import plot
+    """Force and reference, force error, position and its error, and the command u (like the paper's Figs. 5 and 7).
+
+    Phase starts, the chorion giving way and faults are marked.
+    """
+    from puncture_rt.replay.plot import default_out, plot
 
     with handled():
+        out = default_out(file) if out is None else out
         check_output(out, option="--out", force=force, inputs=[file])
         check_figure(out, option="--out")
         with _reading(file) as bar:
             res = plot(file, out, title=title, progress=bar, force=force)
         _warn(res)
-        out_console.print(f"wrote {out}")
+        if json_out:
+            print_json(res)
+        else:
+            out_console.print(f"wrote {out}")
 
 
 @app.command("export")
@@ -130,6 +148,34 @@ def export_cmd(
             print_json(res)
         else:
             out_console.print(f"wrote {res.get('rows', '?')} rows to {csv}")
+
+
+@app.command("compare")
+def compare_cmd(
+    file_a: Annotated[Path, typer.Argument(help="Recording A (.mcap).")],
+    file_b: Annotated[Path, typer.Argument(help="Recording B (.mcap).")],
+    plot: Annotated[Path | None, typer.Option("--plot", help="PNG: A and B on one figure.")] = None,
+    force: ForceOpt = False,
+    json_out: JsonOpt = False,
+) -> None:
+    """Two recordings' force and position RMSE and MAX per phase side by side (B − A in --json)."""
+    from puncture_rt.cli.resim_table import print_pair
+    from puncture_rt.replay.compare import compare, plot_comparison
+
+    with handled():
+        if plot is not None:
+            check_output(plot, option="--plot", force=force, inputs=[file_a, file_b], create=True)
+        res = compare(file_a, file_b)
+        for side in (res.a, res.b):
+            _warn(side)
+        if plot is not None:
+            plot_comparison(res, plot, force=force)
+        if json_out:
+            print_json({**res.to_dict(), "plot": str(plot) if plot else None})
+            return
+        print_pair(res.a, res.b, ("A", "B"))
+        if plot is not None:
+            out_console.print(f"wrote {plot}")
 
 
 @app.command("publish")

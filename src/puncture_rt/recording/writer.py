@@ -172,6 +172,22 @@ class McapRecorder:
         self._metadata_count = 0
         self._start()
 
+    def start_at(self, t0_ns: int) -> None:
+        """Set the wall time of ``t_ns = 0`` (ns since the epoch), before any message is written.
+
+        ``run`` opens its file before the clock starts and learns the clock's t0 at the
+        first tick; from then ``log_time = t0_ns + t_ns`` is each sample's own wall time.
+
+        Raises
+        ------
+        RecordingError
+            A sample or event was already written (their log times would disagree).
+        """
+        if self._counts.get(1) or self._counts.get(2) or self._chunk.n:
+            raise RecordingError(path=self.path, reason="start time set after the first message")
+        self.t0_ns = int(t0_ns)
+        self._chunk = ChunkBuffer(self._chunk_size, self.t0_ns, channel_id=1)
+
     # ------------------------------------------------------------------ setup
     @staticmethod
     def _make_compressor(path: Path, name: str, level: int, chunk_size: int) -> Any:
@@ -296,7 +312,8 @@ class McapRecorder:
         t_ns
             Event time, ns since run start (``log_time = t0_ns + t_ns``).
         seq
-            Tick index at the event.
+            Tick index at the event (in the message; the MCAP ``sequence`` is the event's
+            number in the file, unique within the channel).
         kind
             Event kind, e.g. ``"transition"``, ``"fault"``, ``"overrun"``.
         detail
@@ -310,7 +327,10 @@ class McapRecorder:
         data = encode_event_cdr(int(t_ns), int(seq), str(kind), detail_json)
         log_time = self.t0_ns + int(t_ns)
         builder = RecordBuilder()
-        Message(channel_id=2, log_time=log_time, publish_time=log_time, sequence=int(seq) & 0xFFFFFFFF,
+        # The MCAP sequence is the event's number in this file (0, 1, 2, ...): unique within the
+        # channel, as the spec wants. The tick index ``seq`` is in the message (several events can
+        # share a tick: a fault, its transition, the phase that ended with it).
+        Message(channel_id=2, log_time=log_time, publish_time=log_time, sequence=self._counts[2] & 0xFFFFFFFF,
                 data=data).write(builder)
         self._chunk.add_event(log_time, builder.end())
         self._counts[2] += 1

@@ -40,14 +40,15 @@ from puncture_rt.run.driver import Run, TickFn, run_metadata
 from puncture_rt.run.clocks.fixed_rate import (PART_NAMES, FixedRateClock, PartTimer, TimedRig, TimedSink, realtime_section,
                                          spin_ns)
 from puncture_rt.service.io_process import IoArgs, count_kept, io_main
-from puncture_rt.core.lifecycle import Command, State
+from puncture_rt.core.lifecycle import Command, State, command_from_code
 from puncture_rt.run.clocks.lockstep import warm_up
 from puncture_rt.run.clocks.rt_setup import RealtimeSetup, other_cpus
-from puncture_rt.run.summary import RunSummary
+from puncture_rt.config.run import WatchdogPolicy
+from puncture_rt.run.summary import PartTiming, RealtimeReport, RingCounters, RtStep, RunSummary, TelemetryReport, TimingReport
+from puncture_rt.service.gains import apply_gain
+from puncture_rt.service.watchdog import resolve_watchdog, watchdog_advice
 from puncture_rt.tick.compose import build_body
 
-_CMDS = {R.CMD_STOP: Command.STOP, R.CMD_ARM: Command.ARM, R.CMD_START: Command.START,
-         R.CMD_RECOVER: Command.RECOVER}
 _HEARTBEAT_STALE_NS = 3_000_000_000
 #: the I/O process's exit and heartbeat are checked at every 16th poll (every 1024 ticks,
 #: 0.1 s at 10 kHz): the check is a system call, costlier than the rest of a poll, and the
@@ -88,7 +89,8 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
         rt: bool = True, require_rt: bool = False, zenoh_config: str | None = None,
         zenoh_overrides: dict[str, Any] | None = None, arm_s: float = 0.05,
         timing: bool | Literal["tick"] = True, install_signals: bool = True, start_method: str = "spawn",
-        on_start: Callable[[dict[str, Any]], None] | None = None, wait_for_start: bool = False) -> RunSummary:
+        on_start: Callable[[dict[str, Any]], None] | None = None, wait_for_start: bool = False,
+        cycles: int | None = 1, on_cycle: Callable[[RunSummary], None] | None = None) -> RunSummary:
     """Run the scenario in real time and return the typed summary.
 
     Parameters
@@ -127,6 +129,14 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
         Stay ARMED (sensors read, output safe, recorded and published) until a remote
         ``start``; after a fault stay up, latched, for a remote ``recover``. Only a stop
         (SIGINT/SIGTERM, remote ``stop``, the I/O process) ends the run.
+    cycles
+        With ``wait_for_start``: how many arm/start/stop cycles (one per embryo) the process
+        serves, None: until a stop while armed, a signal or a lost I/O process. Each cycle
+        gets a fresh body (controller, phases, supervisor) on the same rig, ring, I/O
+        process and telemetry, and its own file (:func:`cycle_path`: ``<stem>-c001.mcap``,
+        ...). 1 (the default): one run, recorded to ``out_path`` itself.
+    on_cycle
+        Called with each finished cycle's summary (sessions only); the last is also returned.
     start_method
         multiprocessing start method of the I/O process (``spawn``: the caller's main
         module must be import-safe, i.e. guarded by ``if __name__ == "__main__"``).
@@ -151,6 +161,10 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
     run_cfg = cfg.run
     name = ControllerName(controller or run_cfg.controller)  # a plain string works too
     name_s = name.value
+    if cycles is not None and not cycles >= 1:
+        raise UsageError(option="cycles", value=cycles, rule="must be ≥ 1 (None: until a stop)")
+    if cycles != 1 and not wait_for_start:
+        raise UsageError(option="cycles", value=cycles, rule="needs wait_for_start (each cycle waits for a remote start)")
     if wait_for_start and not (run_cfg.telemetry.enabled and run_cfg.telemetry.commands_enabled):
         raise UsageError(option="wait_for_start", value=True,
                          rule="needs telemetry.enabled and telemetry.commands_enabled (remote start)")
@@ -170,8 +184,13 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
             probe = RealtimeSetup(cpu=loop.cpu, priority=loop.priority, require=True)
             probe.apply()
             probe.undo()
+        cfg, watchdog = resolve_watchdog(cfg, rig.backend)
+        run_cfg = cfg.run
         policy = loop.overrun
         notes: list[str] = []
+        if watchdog.policy is WatchdogPolicy.TOLERANT:
+            notes.append(f"watchdog tolerant (simulated rig): trips after {watchdog.missed_deadlines_max} "
+                         "consecutive missed periods; every missed period is counted")
         if policy is OverrunPolicy.HARDWARE_PACED and not rig.hardware_paced:
             notes.append("overrun=hardware_paced but the rig has no hardware sample clock: using skip")
             policy = OverrunPolicy.SKIP
@@ -180,14 +199,10 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
             policy = OverrunPolicy.HARDWARE_PACED
 
         ring = R.SharedRing.create(loop.ring_capacity, 256)  # the body adds the fault's black box
-        timer = PartTimer(PART_NAMES)
-        trig = TimedRig(rig, timer) if timing is True else None
-        sink: Any = TimedSink(ring, timer) if timing is True else ring
-        body = build_body(cfg, sink, controller=name, rig=trig if trig is not None else rig,  # type: ignore[arg-type]
-                          arena=rig_arena)
-        if duration_s is not None:
-            body.seqn.limit_ns = round(duration_s * 1e9)
-        phase_names = body.seqn.names
+        arena_mark = rig_arena.used if rig_arena is not None else 0
+        cyc = _Parts.build(cfg, ring, rig, rig_arena, name, timing, duration_s)
+        phase_names = cyc.body.seqn.names
+        session = wait_for_start and cycles != 1
 
         path: Path | None = None
         if record and run_cfg.recording.enabled:
@@ -195,6 +210,9 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
             if path.exists() and path.is_dir():
                 raise UsageError(option="out_path", value=str(path), rule="is a directory")
             path.parent.mkdir(parents=True, exist_ok=True)
+        base = path  # a session's files are named after it: <stem>-c001.mcap, ...
+        if session and path is not None:
+            path = free_cycle_path(path, 1)
         tel = run_cfg.telemetry
         telemetry = None
         if tel.enabled or zenoh_config is not None:  # a bad --zenoh-config is an error, never "telemetry off"
@@ -224,25 +242,57 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
             on_start({"out": str(path) if path else None, "telemetry": ready.get("telemetry"),
                       "rate_hz": 1e9 / period_ns})
 
-        run_obj, report = _run_clock(cfg, body, rig, trig, timer if timing else None, ring, proc, policy,
-                                     period_ns, arm_s, rt, require_rt, install_signals, wait_for_start)
-        core = run_obj.summary(controller=name, scenario=run_cfg.scenario.name, rig=cfg.rig.name,
-                               samples_recorded=ring.written, out=str(path) if path else None)
-        notes += rig.backend.notes()  # e.g. a cleared watchdog expiration, a fault's hint
-        report.update({"backend": cfg.rig.backend.value, "notes": notes, "telemetry": ready.get("telemetry"),
-                       "start_time_ns": t0_wall})
-        final = _finish({**core.to_dict(), **report}, ring, proc, conn)
-        if not final.get("recording_complete") and (final.get("io_dead") or final.get("io_error")):
-            _end_io(proc, wait_s=1.0)  # a stopped or dead I/O process: nothing more will reach the file
-            final["samples_kept"] = count_kept(str(path) if path else None)
-        return RunSummary.from_dict(final)
+        index = 1
+        while True:
+            head0 = ring.written
+            run_obj, report, commands = _run_clock(cfg, cyc.body, rig, cyc.trig, cyc.timer if timing else None, ring,
+                                                   proc, policy, period_ns, arm_s, rt, require_rt, install_signals,
+                                                   wait_for_start, head0)
+            core = run_obj.summary(controller=name, scenario=run_cfg.scenario.name, rig=cfg.rig.name,
+                                   samples_recorded=ring.written - head0, out=str(path) if path else None)
+            t0_run = int(ring.hdr[R.T0_WALL_NS]) or t0_wall  # 0: the clock never ticked
+            fault = core.fault
+            report = report.model_copy(update={
+                "backend": cfg.rig.backend.value, "start_time_ns": t0_run, "cycle": index,
+                "notes": notes + rig.backend.notes(),  # e.g. a cleared watchdog expiration, a fault's hint
+                "telemetry": TelemetryReport.model_validate(ready["telemetry"]),
+                "watchdog": watchdog.policy.value, "missed_deadlines_max": watchdog.missed_deadlines_max,
+                "advice": watchdog_advice(fault.check, policy=watchdog.policy.value, limit=fault.limit,
+                                          rate_hz=report.rate_hz) if fault is not None else None})
+            more = (session and (cycles is None or index < cycles) and not run_obj.interrupted
+                    and not commands.session_end and commands.io_dead is None and not ring.hdr[R.IO_ERROR])
+            nxt = free_cycle_path(base, index + 1) if more and base is not None else None
+            final = _finish(core.model_copy(update={"realtime": report}), ring, proc, conn,
+                            next_cycle={"index": index + 1, "out_path": str(nxt) if nxt else None} if more else None)
+            rt_final = final.realtime
+            assert rt_final is not None  # _finish keeps the report
+            if not rt_final.recording_complete and (rt_final.io_dead or rt_final.io_error):
+                _end_io(proc, wait_s=1.0)  # a stopped or dead I/O process: nothing more will reach the file
+                final = final.with_realtime(samples_kept=count_kept(str(path) if path else None))
+                more = False
+            if on_cycle is not None and session:
+                on_cycle(final)
+            if not more:
+                return final
+            # the next cycle: a fresh body (controller, phases, supervisor) on the same rig, ring and I/O process
+            hdr = ring.hdr
+            hdr[R.T0_WALL_NS] = 0
+            hdr[R.STOP_REQ] = 0
+            hdr[R.STOP_ACK] = 0
+            hdr[R.LOOP_DONE] = 0  # last: the I/O process waits for it before it drains the next cycle
+            rig.backend.begin_cycle()  # the new clock starts at t_ns = 0 (the sim rig: a fresh embryo)
+            if rig_arena is not None:
+                rig_arena.used = arena_mark  # the old body's containers are given up: reuse their floats
+            cyc = _Parts.build(cfg, ring, rig, rig_arena, name, timing, duration_s)
+            path = nxt
+            index += 1
     finally:
         rig.close()
         if ring is not None and proc is not None and not ring.hdr[R.LOOP_DONE]:
             # interrupted before or during the clock: let the I/O process close the file
             ring.hdr[R.LOOP_DONE] = 1
             try:
-                conn.send({"summary": {"aborted": True}})
+                conn.send({"summary": None, "aborted": True})
             except OSError:
                 pass  # I/O process already gone
         if proc is not None:
@@ -251,6 +301,41 @@ def run(cfg: LoadedConfig, *, controller: ControllerName | None = None, duration
             conn.close()
         if ring is not None:
             ring.close()
+
+
+def cycle_path(path: Path, index: int) -> Path:
+    """The file of cycle ``index`` of a session: ``<stem>-c<index:03d><suffix>`` beside ``path``."""
+    return path.with_name(f"{path.stem}-c{index:03d}{path.suffix}")
+
+
+def free_cycle_path(path: Path, index: int) -> Path:
+    """:func:`cycle_path`, moved on to the next free index when a file is there (never overwritten)."""
+    p = cycle_path(path, index)
+    while p.exists():
+        index += 1
+        p = cycle_path(path, index)
+    return p
+
+
+class _Parts:
+    """A cycle's loop body with its part timing: built anew for each cycle of a session."""
+
+    def __init__(self, body: Any, trig: TimedRig | None, timer: PartTimer) -> None:
+        self.body = body
+        self.trig = trig
+        self.timer = timer
+
+    @classmethod
+    def build(cls, cfg: LoadedConfig, ring: R.SharedRing, rig: Rig, arena: Any, name: ControllerName,
+              timing: bool | Literal["tick"], duration_s: float | None) -> "_Parts":
+        timer = PartTimer(PART_NAMES)
+        trig = TimedRig(rig, timer) if timing is True else None
+        sink: Any = TimedSink(ring, timer) if timing is True else ring
+        body = build_body(cfg, sink, controller=name, rig=trig if trig is not None else rig,  # type: ignore[arg-type]
+                          arena=arena)
+        if duration_s is not None:
+            body.seqn.limit_ns = round(duration_s * 1e9)
+        return cls(body, trig, timer)
 
 
 def _end_io(proc: Any, wait_s: float = 5.0) -> None:
@@ -291,39 +376,46 @@ def _wait_ready(conn: Any, proc: Any, path: Path | None) -> dict[str, Any]:
                                                        "a script calling run() needs an `if __name__ == '__main__':` guard")
 
 
-def _finish(summary: dict[str, Any], ring: R.SharedRing, proc: Any, conn: Any) -> dict[str, Any]:
-    """Hand the summary to the I/O process and return what it wrote (merged)."""
-    summary["ring"] = ring.counters()
-    if summary.get("io_dead"):
-        summary["recording_complete"] = False
-        return summary
+def _finish(summary: RunSummary, ring: R.SharedRing, proc: Any, conn: Any,
+            next_cycle: dict[str, Any] | None = None) -> RunSummary:
+    """Hand the typed summary to the I/O process; return the one it completed and wrote.
+
+    The I/O process adds the tracking metrics and its own report
+    (:meth:`RunSummary.with_metrics`, :meth:`RunSummary.with_realtime`); when it cannot,
+    the summary comes back with ``recording_complete`` False and the reason.
+    """
+    summary = summary.with_realtime(ring=RingCounters.model_validate(ring.counters()))
+    rt = summary.realtime
+    assert rt is not None
+    if rt.io_dead:
+        return summary.with_realtime(recording_complete=False)
     try:
-        conn.send({"summary": summary})
+        conn.send({"summary": summary, "next": next_cycle})
     except OSError:
-        summary["recording_complete"] = False
-        return summary
+        return summary.with_realtime(recording_complete=False)
+    io_error: str | None
     deadline = time.monotonic() + 120.0
     while time.monotonic() < deadline:
         if conn.poll(0.1):
             try:
                 msg = conn.recv()
             except EOFError:
+                io_error = "I/O process closed its pipe before sending the summary"
                 break
             if msg.get("ok"):
-                final: dict[str, Any] = dict(msg["summary"])
+                final: RunSummary = msg["summary"]
                 return final
-            summary["io_error"] = msg.get("error")
+            io_error = str(msg.get("error"))
             break
         if not proc.is_alive():
-            summary["io_error"] = f"I/O process exited (code {proc.exitcode}) before closing the file"
+            io_error = f"I/O process exited (code {proc.exitcode}) before closing the file"
             break
         if time.monotonic_ns() - ring.hdr[R.IO_HEARTBEAT_NS] > _FINISH_STALE_NS:
-            summary["io_error"] = "I/O process stopped responding while closing the file"
+            io_error = "I/O process stopped responding while closing the file"
             break
     else:
-        summary["io_error"] = "I/O process did not close the file in time"
-    summary["recording_complete"] = False
-    return summary
+        io_error = "I/O process did not close the file in time"
+    return summary.with_realtime(io_error=io_error, recording_complete=False)
 
 
 def _run_ns(body: Any) -> int:
@@ -342,12 +434,14 @@ class _RingCommands:
     at 1.6 % of the ticks, often enough to set the tick's p99.
     """
 
-    def __init__(self, ring: R.SharedRing, proc: Any) -> None:
+    def __init__(self, ring: R.SharedRing, proc: Any, clock: FixedRateClock | None = None) -> None:
         self.ring = ring
+        self.clock = clock
         self.hdr = ring.hdr
         self.proc = proc
         self.io_dead: str | None = None
         self.stop_taken = 0
+        self.session_end = False
         sentinel = getattr(proc, "sentinel", None)
         self._exit_poll: Any = None
         if sentinel is not None:  # readable once the process has exited: cheaper than waitpid via exitcode
@@ -358,12 +452,24 @@ class _RingCommands:
         hdr = self.hdr
         hdr[_H_STATE] = state  # an IntEnum: an int
         hdr[_H_LAST_SEQ] = seq
+        if seq == 0:
+            self._publish_t0()
         if seq & _LIVENESS_MASK == 0 and self.io_dead is None:
             self._watch_io(run)
         if hdr[_H_STOP_REQ] and not self.stop_taken:  # stop first: no queued command can delay it
             self._take_stop(run, seq, t_ns)
         if hdr[_H_CMD_HEAD] > hdr[_H_CMD_TAIL]:  # the mailbox holds a command (SharedRing.next_command)
             self._drain(run, seq, t_ns)
+
+    def _publish_t0(self) -> None:
+        """The wall time of the clock's t0 (the samples' t_ns = 0), for the I/O process's log times.
+
+        The clock sets t0 (monotonic) just before the first tick; the wall time is that
+        instant on the system clock, so a sample's log time is its own wall time.
+        """
+        clock = self.clock
+        if clock is not None and not self.hdr[R.T0_WALL_NS]:
+            self.hdr[R.T0_WALL_NS] = clock.t0_ns + (time.time_ns() - time.monotonic_ns())
 
     def _watch_io(self, run: Run) -> None:
         """The I/O process has exited or its heartbeat is stale: stop the run, saying which."""
@@ -379,6 +485,9 @@ class _RingCommands:
         hdr = self.hdr
         req = hdr[_H_STOP_REQ]
         self.stop_taken = req
+        # a stop while no puncture runs (armed, waiting; or a latched fault) ends a session of
+        # cycles; a stop of a running cycle ends that cycle only (run --wait-for-start)
+        self.session_end = req != R.STOP_REMOTE or run.body.state in (State.ARMED, State.FAULT)
         if req == R.STOP_REMOTE:
             run.remote(Command.STOP, seq=seq, t_ns=t_ns)
         run.request_stop(R.STOP_REASONS.get(req, "stop requested"))
@@ -391,8 +500,15 @@ class _RingCommands:
         ring = self.ring
         cseq, code = ring.next_command()
         while cseq:
-            cmd = _CMDS.get(code)
-            ok = cmd is not None and run.stop_reason is None and run.remote(cmd, seq=seq, t_ns=t_ns)
+            cmd = command_from_code(code)
+            if cmd is Command.SET:  # a live gain change, validated by the I/O process: lands between ticks
+                ok = run.stop_reason is None and apply_gain(run.body.ctl, hdr[R.SET_PARAM], ring.hdr_f[R.SET_VALUE])
+                if ok:
+                    run.remote_commands += 1
+                    hdr[R.SET_PARAM] = seq  # where it landed, for the I/O process's gain_change event
+                    hdr[R.SET_VALUE] = t_ns
+            else:
+                ok = cmd is not None and run.stop_reason is None and run.remote(cmd, seq=seq, t_ns=t_ns)
             hdr[_H_STATE] = int(run.body.state)
             ring.ack_command(cseq, ok)
             cseq, code = ring.next_command()
@@ -433,7 +549,8 @@ class _FixedRate:
 
 def _run_clock(cfg: LoadedConfig, body: Any, rig: Rig, trig: TimedRig | None, timer: PartTimer | None,
                ring: R.SharedRing, proc: Any, policy: OverrunPolicy, period_ns: int, arm_s: float, rt: bool,
-               require_rt: bool, install_signals: bool, wait_for_start: bool) -> tuple[Run, dict[str, Any]]:
+               require_rt: bool, install_signals: bool, wait_for_start: bool,
+               head0: int = 0) -> tuple[Run, RealtimeReport, "_RingCommands"]:
     """Real-time part: set up, tick until finished/fault, undo. No I/O in here."""
     loop = cfg.run.loop
     clock = FixedRateClock(period_ns, policy=policy, busy_wait_ns=loop.busy_wait_ns,
@@ -443,7 +560,7 @@ def _run_clock(cfg: LoadedConfig, body: Any, rig: Rig, trig: TimedRig | None, ti
                            idle=body.idle)  # the slack's work: the HAL's idle hook, the sim's noise-block switch
     hdr = ring.hdr
     n_run = _run_ns(body) // period_ns
-    commands = _RingCommands(ring, proc)
+    commands = _RingCommands(ring, proc, clock)
     run_obj = Run(body, _FixedRate(clock, trig, timer), arm_ticks=max(1, round(arm_s * 1e9 / period_ns)),
                   wait_for_start=wait_for_start, commands=commands)
     setup = RealtimeSetup(cpu=loop.cpu, priority=loop.priority, require=require_rt) if rt else None
@@ -454,20 +571,16 @@ def _run_clock(cfg: LoadedConfig, body: Any, rig: Rig, trig: TimedRig | None, ti
         hdr[R.STATE] = int(body.state)
         hdr[R.LAST_SEQ] = body.last_seq
         hdr[R.LOOP_DONE] = 1
-    timing_summary = clock.stats.summary()
-    if run_obj.k_start >= 0:
-        timing_summary["running_missed_periods"] = clock.stats.missed_in(run_obj.k_start, run_obj.k_start + n_run)
-    timing_summary["running_ticks"] = run_obj.running_ticks
-    timing_summary["period_ns"] = period_ns
-    timing_summary["busy_wait_ns"] = clock.busy_wait_ns
-    report = {
-        "rate_hz": 1e9 / period_ns,
-        "overrun": policy.value,
-        "duration_s": _run_ns(body) * 1e-9,
-        "io_dead": commands.io_dead,
-        "timing": timing_summary,
-        "parts": timer.summary() if timer is not None else None,
-        "rt_setup": setup.report if setup is not None else [],
-        "samples_emitted": ring.written,
-    }
-    return run_obj, report
+    stats = clock.stats
+    timing = TimingReport.model_validate({
+        **stats.summary(), "running_ticks": run_obj.running_ticks, "period_ns": period_ns,
+        "busy_wait_ns": clock.busy_wait_ns, "max_consecutive_missed": max((n for _k, n in stats.skips), default=0),
+        "running_missed_periods": (stats.missed_in(run_obj.k_start, run_obj.k_start + n_run)
+                                   if run_obj.k_start >= 0 else None)})
+    report = RealtimeReport(
+        rate_hz=1e9 / period_ns, overrun=policy.value, duration_s=_run_ns(body) * 1e-9, io_dead=commands.io_dead,
+        timing=timing,
+        parts=({k: PartTiming.model_validate(v) for k, v in timer.summary().items()} if timer is not None else None),
+        rt_setup=[RtStep.model_validate(r) for r in setup.report] if setup is not None else [],
+        samples_emitted=ring.written - head0)
+    return run_obj, report, commands
