@@ -14,13 +14,13 @@ from puncture_rt.config.numbers import WORKERS_MAX, check_number
 def reproduce_cmd(
     root: Annotated[Path, typer.Option("--root", help="puncture-rt checkout with configs/, hal/ and docs/.")] = Path("."),
     seeds: Annotated[int, typer.Option("--seeds", help="Seeds per result (mean ± sd), 1 … 50.")] = 3,
-    only: Annotated[list[str] | None, typer.Option("--only", help="table1 | table2 | fig4 | puncture (repeatable).")] = None,
+    only: Annotated[list[str] | None, typer.Option("--only", help="table1 | table2 | fig4 | puncture | disturbances (repeatable).")] = None,
     workers: Annotated[int | None, typer.Option("--workers", help="Process-pool size (default: all cores).")] = None,
     docs: Annotated[Path | None, typer.Option("--docs", help="Output folder (default: ROOT/docs).")] = None,
     no_figures: Annotated[bool, typer.Option("--no-figures", help="Skip the PNG figures.")] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
 ) -> None:
-    """Run the paper's Fig. 4, Tables I–II and Figs. 9–10 on the default and the stiff rig; write the report.
+    """Run the paper's Fig. 4, Tables I–II, Figs. 8–10 and the disturbance study; write the report.
 
     Writes docs/reproduction.md and docs/figures/*.png and refreshes the README's
     demo-result block (only when every figure is run).

@@ -16,13 +16,35 @@ from typing import Any
 import numpy as np
 
 from puncture_rt.analysis.metrics import running_samples, summarize
+from puncture_rt.analysis.spectrum import band_rms
 from puncture_rt.config._base import apply_overrides, read_toml, validate
 from puncture_rt.config.loading import LoadedConfig, merge_tables
 from puncture_rt.config.rig import RigConfig
 from puncture_rt.config.run import RunConfig
 
 #: the figures a job can belong to
-FIGURES = ("table1", "table2", "fig4", "puncture")
+FIGURES = ("table1", "table2", "fig4", "puncture", "disturbances")
+#: the disturbance study (issue 19): each rig file switches one disturbance on (docs/sim.md)
+DISTURBANCE_RIGS: dict[str, str | None] = {
+    "none": None,
+    "load constant": "hal/sim-load-constant.toml",
+    "load increasing": "hal/sim-load-increasing.toml",
+    "stage force": "hal/sim-dist-force.toml",
+    "gain drift": "hal/sim-dist-drift.toml",
+    "friction": "hal/sim-dist-friction.toml",
+    "hysteresis wide": "hal/sim-hysteresis-wide.toml",
+    "membrane soft": "hal/sim-membrane-soft.toml",
+    "membrane stiff": "hal/sim-membrane-stiff.toml",
+}
+#: the keys a disturbance's magnitude scales (scripts/disturbance_study.py --scales); the others are
+#: a kind of plant, not a magnitude
+DISTURBANCE_MAGNITUDE: dict[str, tuple[str, ...]] = {
+    "stage force": ("sim.disturbance.force_bias_uN", "sim.disturbance.force_amplitude_uN"),
+    "gain drift": ("sim.disturbance.gain_drift_frac",),
+    "friction": ("sim.disturbance.coulomb_friction_uN",),
+}
+#: fraction of a run skipped before the chatter is measured (the start transient)
+_CHATTER_SKIP = 0.2
 #: the two rigs every result is shown on
 RIGS = ("default", "stiff")
 #: one sample in TRACE_DECIMATION is kept for the plots (1 ms at 10 kHz)
@@ -53,6 +75,8 @@ class Job:
         ``key.path=value`` overrides of the run file.
     rig_file
         Another rig file than the run file's (Table II loads), relative to the root.
+    rig_sets
+        ``key.path=value`` overrides of the rig file (a disturbance's magnitude).
     tuned
         Gains patch (``configs/tuned/<controller>.toml``) merged into ``[gains]`` and
         ``[impedance]``.
@@ -72,6 +96,7 @@ class Job:
     labels: tuple[tuple[str, Any], ...] = ()
     sets: tuple[str, ...] = ()
     rig_file: str | None = None
+    rig_sets: tuple[str, ...] = ()
     tuned: str | None = None
     trace: bool = False
     steady_window_s: float | None = None
@@ -109,6 +134,9 @@ def load_job_config(job: Job, root: Path) -> LoadedConfig:
     rig_path = root / job.rig_file if job.rig_file is not None else run.rig_path(run_path)
     rig_data = read_toml(rig_path) if rig_path is not None else {}
     rig_source = str(rig_path)
+    if job.rig_sets:
+        apply_overrides(rig_data, list(job.rig_sets), source=rig_source)
+        rig_source += " + " + ", ".join(job.rig_sets)
     if job.rig == "stiff":
         stiff = read_toml(root / "hal" / "sim-stiff.toml")
         rig_data = merge_tables(rig_data, {"sim": {"stage": stiff["sim"]["stage"]}})
@@ -137,6 +165,9 @@ def run_job(job: Job, root: Path) -> JobResult:
                       "force_rmse_uN": block["force"]["rmse_uN"], "position_rmse_um": block["position"]["rmse_um"]}
     if job.trace and len(s):
         out.trace = {k: np.ascontiguousarray(s[k][::TRACE_DECIMATION]) for k in _TRACE_FIELDS}
+    if len(s):  # every run: identical runs of two figures are run once (driver.run_jobs)
+        u = s["u_v"][int(len(s) * _CHATTER_SKIP):]
+        out.extra["chatter_V"] = band_rms(u, cfg.run.gains.dt_s)  # rms of u above CHATTER_HZ, V
     if job.figure == "puncture" and len(s):
         # the switch transient: the worst position error in the first 100 ms of the hold
         inj = s[s["phase"] == 1]
