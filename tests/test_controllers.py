@@ -7,13 +7,14 @@ import random
 import statistics
 
 import pytest
+import numpy as np
 
 from _plants import linear_plant_run
 from puncture_rt.analysis.steady_state import steady_state
-from puncture_rt.config.controller import (ControllerName, DerivativeFilter, Environment, FilterKind,
+from puncture_rt.config.controller import (Adaptation, ControllerName, DerivativeFilter, Environment, FilterKind,
                                            Gains, Impedance)
 from puncture_rt.blocks.controllers import make_controller
-from puncture_rt.blocks.controllers.adaptive import AdaptiveGain
+from puncture_rt.blocks.controllers.adaptive import ADAPT_LEAKAGE, ADAPT_PAPER, ADAPT_PROJECTION, AdaptiveGain
 from puncture_rt.blocks.controllers.filters import Differentiator, LowPass
 from puncture_rt.blocks.controllers.impedance import ImpedanceFilter
 from puncture_rt.blocks.controllers.manifolds import ImpedanceManifold, ItsmManifold, sig, sign
@@ -21,7 +22,7 @@ from puncture_rt.blocks.controllers.reaching import SuperTwistingReachingLaw
 from puncture_rt.blocks.controllers.tde import TimeDelayEstimator
 
 NONE = DerivativeFilter(kind=FilterKind.NONE)
-RAW = Gains(accel_filter=NONE, velocity_filter=NONE)
+RAW = Gains(accel_filter=NONE, velocity_filter=NONE, adaptation=Adaptation.PAPER)  # the transcription is eq. 27 verbatim
 DT = 1e-4
 ALL = list(ControllerName)
 
@@ -145,6 +146,28 @@ def test_adaptive_gain_eq27() -> None:
         g.update(0.0025)
     assert g.k_hat == 3.5                                                 # never below the floor k_m
     assert g.update(0.001) == 3.5                                         # frozen at k_m
+
+
+@pytest.mark.parametrize("mode", [ADAPT_PAPER, ADAPT_PROJECTION, ADAPT_LEAKAGE])
+def test_adaptive_gain_modes_under_a_persistent_s(mode: int) -> None:
+    """|s| never below μ (what the rigs show, docs/session.md): eq. 27 grows without bound, the others do not."""
+    g = AdaptiveGain(gamma=0.06, mu=0.005, k_m=3.5, k0=3.5, dt_s=DT, mode=mode, k_max=100.0, leak_per_s=2.0)
+    ks = [g.update(1.0) for _ in range(200_000)]  # 20 s at |s| = 1 = 200·μ: rate γ·200 = 12 µm/s³
+    if mode == ADAPT_PAPER:
+        assert ks[-1] == pytest.approx(3.5 + 12.0 * 20.0, rel=1e-6)  # linear growth, never stops
+    elif mode == ADAPT_PROJECTION:
+        assert max(ks) == 100.0 and ks[-1] == 100.0                    # held at k_max
+    else:
+        # σ-modification: dk̂/dt = 12 − 2·(k̂ − k_m) settles at k_m + 6
+        assert ks[-1] == pytest.approx(3.5 + 6.0, rel=1e-3) and max(ks) <= 3.5 + 6.0 + 1e-9
+
+
+def test_adaptive_gain_paper_mode_is_eq27_bit_for_bit() -> None:
+    rng = np.random.default_rng(3)
+    a = AdaptiveGain(gamma=0.06, mu=0.005, k_m=3.5, k0=3.5, dt_s=DT)
+    b = AdaptiveGain(gamma=0.06, mu=0.005, k_m=3.5, k0=3.5, dt_s=DT, mode=ADAPT_PROJECTION, k_max=1e300)
+    for s in rng.normal(0.0, 0.01, 5000):
+        assert a.update(float(s)) == b.update(float(s))
 
 
 def test_tde_plain_and_enhanced() -> None:

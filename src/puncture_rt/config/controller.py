@@ -56,6 +56,17 @@ class ControllerName(str, Enum):
     ARETDIC_NOZDOT = "aretdic_nozdot"
 
 
+class Adaptation(str, Enum):
+    """How k̂ of eq. 27 is kept bounded (docs/session.md has the study, docs/reading-decisions.md §3 the reading)."""
+
+    #: eq. 27 verbatim: k̂ grows for as long as |s| stays above μ
+    PAPER = "paper"
+    #: eq. 27, then k̂ projected onto [k_m, k_max]
+    PROJECTION = "projection"
+    #: eq. 27 − λ·(k̂ − k_m), σ-modification (leakage toward k_m)
+    LEAKAGE = "leakage"
+
+
 class FilterKind(str, Enum):
     """Low-pass used on a numerically differentiated signal."""
 
@@ -90,6 +101,11 @@ class Gains(Model):
     mu: float = Field(0.005, gt=0.0, le=1e9, description="μ, adaptive-gain threshold on |s| (eq. 27) (> 0)")
     k_m: float = Field(3.5, gt=0.0, le=1e9, description="k_m, adaptive-gain floor (eq. 27), µm/s² (> 0)")
     k_hat0: float | None = Field(None, gt=0.0, le=1e9, description="k̂(0), µm/s²; default k_m (docs/reading-decisions.md §3)")
+    adaptation: Adaptation = Field(Adaptation.PAPER, description="k̂'s law: paper (eq. 27 verbatim), projection "
+                                   "(onto [k_m, k_max]) or leakage (σ-modification); docs/session.md")
+    k_max: float = Field(1.0e5, gt=0.0, le=1e12, description="k_max, projection's upper bound on k̂, µm/s² "
+                         "(M̃·k_max is the switching term's amplitude, V; docs/session.md)")
+    leakage_per_s: float = Field(1.0, gt=0.0, le=1e4, description="λ, σ-modification's leakage rate, 1/s")
     accel_filter: DerivativeFilter = Field(
         default_factory=DerivativeFilter, description="filter on ẍ(t−Δt) used by TDE (eq. 16)"
     )
@@ -103,6 +119,16 @@ class Gains(Model):
         why = period_problem(self.dt_s)
         if why is not None:
             raise LocatedValueError("dt_s", f"{why} (got {self.dt_s!r})")
+        return self
+
+    @model_validator(mode="after")
+    def _bounds(self) -> "Gains":
+        if self.adaptation is Adaptation.PROJECTION:
+            if self.k_max <= self.k_m:
+                raise LocatedValueError("k_max", f"must be above k_m = {self.k_m:g} µm/s² (got {self.k_max!r})")
+            if self.k_hat_initial > self.k_max:
+                raise LocatedValueError("k_hat0", f"must not exceed k_max = {self.k_max:g} µm/s² "
+                                        f"(got {self.k_hat_initial!r})")
         return self
 
     @property

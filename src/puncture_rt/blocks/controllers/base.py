@@ -21,7 +21,7 @@ from typing import Any, ClassVar
 
 from puncture_rt.core.compile import jit
 from puncture_rt.config.controller import ControllerName, Gains, Impedance
-from puncture_rt.blocks.controllers.adaptive import AdaptiveGain
+from puncture_rt.blocks.controllers.adaptive import ADAPT_CODES, AdaptiveGain
 from puncture_rt.blocks.controllers.filters import Differentiator
 from puncture_rt.blocks.controllers.kernel import (N_OUT, OUT_K_HAT, P_DIFF, P_GAIN, P_LAW, P_M, P_TDE, PARAMS_SIZE,
                                             S_DIFF, S_GAIN, S_TDE, STATE_SIZE, step_entry)
@@ -109,7 +109,8 @@ class Controller(ABC):
             gains.M_tilde, gains.alpha if self.uses_alpha else 0.0, accel_filter=gains.accel_filter, dt_s=dt,
             at=(st, S_TDE, pr, P_TDE))
         self.gain = AdaptiveGain(gamma=gains.gamma, mu=gains.mu, k_m=gains.k_m, k0=gains.k_hat_initial, dt_s=dt,
-                                 at=(st, S_GAIN, pr, P_GAIN))
+                                 mode=ADAPT_CODES[gains.adaptation.value], k_max=gains.k_max,
+                                 leak_per_s=gains.leakage_per_s, at=(st, S_GAIN, pr, P_GAIN))
         self._build_law(self.impedance)
         st[OUT_K_HAT] = self.gain.k_hat
         self._read_out()
