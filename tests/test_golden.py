@@ -27,6 +27,9 @@ ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = Path(__file__).resolve().parent / "golden" / "samples.json"
 SCHEDULE = Path(__file__).resolve().parent / "golden" / "run-schedule.npz"
 LAWS = ("tdic", "artdic", "aretdic_i", "aretdic", "aretdic_nozdot")
+#: the paper's eq. 27 as printed, and the supervisor of 0cd5528 (no session checks)
+PAPER_LAW = ["gains.adaptation=paper", "supervisor.saturation_share_max=1.0", "supervisor.chatter_max_V=1e9",
+             "supervisor.force_error_max_uN=1e9", "supervisor.k_hat_max_um_s2=1e12"]
 #: fields that carry no value (reserved padding)
 _SKIP = {"pad"}
 
@@ -52,6 +55,12 @@ def _cases() -> list[tuple[str, str, list[str], dict[str, object]]]:
                 out.append((f"{traj}-{law}-seed{seed}", traj, [f"seed={seed}"],
                             {"controller": law, "duration_s": 0.5}))
             out.append((f"{traj}-{law}-per-tick", traj, [], {"controller": law, "duration_s": 0.3, "block": False}))
+    for traj in ("paper-cosine", "paper-compound"):
+        # eq. 27 verbatim with the session checks off: must give the hashes of 0cd5528 (issue 19),
+        # which samples.json holds for these ids, copied from the seed-0 cases before the new default
+        for law in LAWS:
+            out.append((f"{traj}-{law}-seed0-paper-law", traj, ["seed=0", *PAPER_LAW],
+                        {"controller": law, "duration_s": 0.5}))
     out.append(("cell-puncture-aretdic_i", "cell-puncture", [], {"controller": "aretdic_i", "duration_s": 2.0}))
     out.append(("cosine-force-offset-fault", "paper-cosine",
                 ['faults=[{kind="force_offset", at_s=0.1, duration_s=0.05, value=30.0}]'],

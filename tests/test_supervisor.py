@@ -228,8 +228,9 @@ def test_kernels_compiled_equal_python_over_random_inputs() -> None:
         codes.update(got[:2])
         if got[1] == sv.FAULT_COMMAND_NONFINITE:  # reset_output forgets it, so later checks run
             st_c[sv._BAD_U_SET] = st_p[sv._BAD_U_SET] = 0.0
-    # the sequence exercised every check the kernels own
-    assert codes >= set(range(len(sv.FAULT_CHECKS) - 1)), sorted(codes)
+    # the sequence exercised every check these kernels own (the session checks: test_observe_* below)
+    session = {sv.FAULT_SATURATION, sv.FAULT_CHATTER, sv.FAULT_FORCE_ERROR_ENVELOPE, sv.FAULT_K_HAT_BOUND}
+    assert codes >= set(range(len(sv.FAULT_CHECKS))) - session - {sv.FAULT_HAL_WRITE_ERROR}, sorted(codes)
 
 
 def test_fault_codes_name_the_checks() -> None:
@@ -278,3 +279,111 @@ def test_kernels_run_inside_a_compiled_caller() -> None:
     code, k, u = block(sup.state, sup.params, 10.0, 50)
     assert (sv.FAULT_CHECKS[code], k, u) == ("position_invalid", 49, 150.0)
     assert sup.limited_count == 49 and sup.state[sv.FAULT_VALUE] == 5.0
+
+
+# --- session checks (issue 19): saturation, chatter, force-error envelope, k̂ bound --------------
+
+from puncture_rt.blocks import supervisor as _sv  # noqa: E402
+
+#: the session checks off: the supervisor of 0cd5528
+_CLASSIC = ("supervisor.saturation_share_max=1.0", "supervisor.chatter_max_V=1e9",
+            "supervisor.force_error_max_uN=1e9", "supervisor.k_hat_max_um_s2=1e12")
+
+
+def _stiff(law: str, *overrides: str, duration_s: float = 1.0):
+    cfg = resolve("configs/paper-cosine.toml", overrides=["telemetry.enabled=false", "rig=../hal/sim-stiff.toml",
+                                                          "gains.adaptation=paper", *overrides])
+    return simulate(cfg, controller=ControllerName(law), duration_s=duration_s)
+
+
+def test_the_fault_line_gives_check_value_limit_units_time_and_seq() -> None:
+    line = _sv.fault_line("force_limit", 1734.7412109375, 1500.0, 6_000_500_000, 60005)
+    assert line == "FAULT force_limit: 1734.7 µN > 1500 µN at t = 6.0005 s (seq 60005)"
+    assert _sv.fault_line("chatter", 31.25, 10.0, 1_000, 0).startswith("FAULT chatter: 31.25 V > 10 V at t = ")
+    assert "µm/s²" in _sv.fault_line("k_hat_bound", 2e6, 1e6, 0, 0)
+
+
+def test_every_check_has_a_unit_entry() -> None:
+    assert set(_sv.FAULT_CHECKS[1:]) <= set(_sv._CHECK_UNITS)
+
+
+def test_aretdic_limit_cycle_on_the_stiff_rig_trips_within_100_ms_of_its_onset() -> None:
+    """Onset: the first tick the amplifier's range clips the command in the run without session checks."""
+    free = _stiff("aretdic", *_CLASSIC)
+    s = free.samples
+    run = s[s["state"] == 2]
+    limited = np.flatnonzero(run["flags"] & (1 << 4))
+    assert len(limited), "the stiff rig's limit cycle must reach the rails (else the test proves nothing)"
+    onset_seq = int(run["seq"][limited[0]])
+    res = _stiff("aretdic")
+    f = res.summary.fault
+    assert f is not None and f.check in ("chatter", "saturation")
+    assert f.seq - onset_seq <= 1000, (f.line(), onset_seq)  # 100 ms at 10 kHz
+    before = res.samples[res.samples["seq"] < f.seq]["state"]
+    assert (before <= 2).all()  # tripped while RUNNING, not in the stop ramp (STOPPING = 3)
+
+
+def test_tdic_saturation_is_a_fault() -> None:
+    cfg = resolve("configs/paper-cosine.toml", overrides=["telemetry.enabled=false"])
+    res = simulate(cfg, controller=ControllerName("tdic"), duration_s=1.0)
+    f = res.summary.fault
+    # TDIC with the paper's impedance bangs between the rails from the first ticks (docs/session.md)
+    assert f is not None and f.check in ("saturation", "chatter", "force_error_envelope"), res.summary.final_state
+    assert f.t_ns < 0.5e9
+
+
+def test_k_hat_bound_trips_on_the_papers_law() -> None:
+    res = _sim("gains.adaptation=paper", "supervisor.k_hat_max_um_s2=5000", duration_s=0.6)
+    f = res.summary.fault
+    assert f is not None and f.check == "k_hat_bound" and f.limit == 5000.0
+    assert isinstance(f.value, float) and f.value > 5000.0
+    k = res.samples["k_hat"]
+    first = int(np.flatnonzero(k > 5000.0)[0])
+    assert abs(f.seq - int(res.samples["seq"][first])) <= 2  # reported on the next tick
+
+
+def test_the_default_adaptation_keeps_k_hat_under_the_bound() -> None:
+    res = _sim("gains.k_max=5000", "supervisor.k_hat_max_um_s2=5001", duration_s=0.6)
+    assert res.summary.fault is None
+    assert res.samples["k_hat"].max() == 5000.0
+
+
+def test_force_error_envelope_trips_on_a_sustained_offset() -> None:
+    # the offset drives the command onto the lower rail, which the saturation check sees first; here
+    # it is off, so the envelope must catch the force error the rail leaves
+    res = _sim(_fault("force_offset", at_s=0.2, duration_s=0.8, value=1000.0), "supervisor.saturation_share_max=1.0",
+               duration_s=1.1)
+    f = res.summary.fault
+    assert f is not None and f.check == "force_error_envelope" and f.limit == 200.0, res.summary.final_state
+    # ≈ 1000 µN of error against 200 µN rms averaged over 0.5 s: 0.5·ln(1/(1 − 0.04)) ≈ 20 ms after 0.2 s
+    assert 0.21e9 < f.t_ns < 0.26e9, f.line()
+    assert f.value > 200.0
+
+
+@pytest.mark.parametrize("limited", [False, True])
+def test_observe_compiled_equals_interpreted(limited: bool) -> None:
+    lims = SupervisorLimits(saturation_window_s=0.001)
+    rig = RigConfig()
+    a, b = Supervisor(lims, rig, 1e-4), Supervisor(lims, rig, 1e-4)
+    st_a, st_b = a.state, b.state
+    rng = np.random.default_rng(1)
+    for k in range(200):
+        u, e = float(rng.normal(0.0, 20.0)), float(rng.normal(0.0, 300.0))
+        ca = _sv.supervisor_observe(st_a, a.params, u, limited, 1e3 * k, e)
+        cb = _sv.supervisor_observe.py_func(st_b, b.params, u, limited, 1e3 * k, e)  # type: ignore[attr-defined]
+        assert ca == cb
+    assert a.state is st_a  # rewritten in place
+    np.testing.assert_array_equal(st_a, st_b)
+    # the first check that trips is latched: saturation once its ring is full, else the 20 V rms chatter
+    want = _sv.FAULT_SATURATION if limited else _sv.FAULT_CHATTER
+    assert st_a[_sv._PEND_CODE] == want
+
+
+def test_on_activate_forgets_a_latched_session_fault() -> None:
+    sup = Supervisor(SupervisorLimits(k_hat_max_um_s2=10.0), RigConfig(), 1e-4)
+    assert sup.observe(0.0, False, 11.0, 0.0) == _sv.FAULT_K_HAT_BOUND
+    m = Measurement(t_ns=0, f_uN=0.0, x_um=0.0, f_valid=True, x_valid=True)
+    f = sup.check_inputs(m, Status.OK, 5)
+    assert f is not None and f.check == "k_hat_bound" and f.value == 11.0 and f.limit == 10.0
+    sup.on_activate(0.0)
+    assert sup.check_inputs(m, Status.OK, 6) is None

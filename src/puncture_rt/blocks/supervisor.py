@@ -1,4 +1,4 @@
-"""The safety supervisor: per-tick input checks, output limits, deadline watchdogs.
+"""The safety supervisor: per-tick input checks, output limits, deadline watchdogs, session checks.
 
 Every limit comes from the run's ``[supervisor]`` table or the rig file (amplifier
 range). A tripped check returns a :class:`Fault` naming the check, the value and the
@@ -8,6 +8,14 @@ The checks are kernels over two flat float containers (:attr:`Supervisor.state`,
 :attr:`Supervisor.params`), compiled by :mod:`puncture_rt.core.compile.jit` or run as Python: a kernel
 returns a fault code (0: none; :data:`FAULT_CHECKS` names it) and stores the offending
 value and the limit at ``state[FAULT_VALUE]``, ``state[FAULT_LIMIT]``.
+
+The session checks (:func:`supervisor_observe`: sustained saturation, chatter, a force
+tracking-error envelope, a k̂ bound; docs/session.md argues each limit) watch what a person
+watching the scope would see. They run after the command is limited, over windows kept in
+the state container (a ring of limited flags, exponentially weighted mean squares): no
+allocation per tick. A tripped session check is latched and reported by the next tick's
+:func:`supervisor_check_inputs`, like a non-finite command, so the loop has one place
+where a check stops it.
 """
 
 from __future__ import annotations
@@ -32,6 +40,10 @@ class Fault:
     t_ns: int
     seq: int
 
+    def line(self) -> str:
+        """One line a person reads: ``FAULT force_limit: 1734.7 µN > 1500 µN at t = 6.0005 s (seq 60005)``."""
+        return fault_line(self.check, self.value, self.limit, self.t_ns, self.seq)
+
     def to_dict(self) -> dict[str, object]:
         """JSON-ready form (NaN becomes the string "nan")."""
         return {
@@ -41,6 +53,39 @@ class Fault:
             "t_ns": self.t_ns,
             "seq": self.seq,
         }
+
+
+#: per check: (unit of value and limit, how the value compares with the limit when it trips);
+#: a unit of "" prints the bare number, a comparison of "" prints the value alone
+_CHECK_UNITS: dict[str, tuple[str, str]] = {
+    "watchdog_missed_deadlines": ("ticks", "≥"), "watchdog_success_rate": ("", "<"),
+    "command_nonfinite": ("V", ""), "hal_read_error": ("", ""), "force_nan": ("µN", ""), "position_nan": ("µm", ""),
+    "position_invalid": ("µm", ""), "force_out_of_range": ("µN", ""), "force_limit": ("µN", ">"),
+    "position_envelope": ("µm", "outside"), "force_stuck": ("samples", "≥"), "position_stuck": ("samples", "≥"),
+    "hal_write_error": ("", ""), "saturation": ("", ">"), "chatter": ("V", ">"), "force_error_envelope": ("µN", ">"),
+    "k_hat_bound": ("µm/s²", ">"),
+}
+
+
+def fault_line(check: str, value: float | str, limit: float, t_ns: int, seq: int) -> str:
+    """``FAULT <check>: <value> <unit> > <limit> <unit> at t = <s> s (seq <n>)``, the unit per check.
+
+    ``value`` may be the string "nan" (a fault report's JSON form). Values print with 5
+    significant digits; the time in s with 0.1 ms resolution (one tick at 10 kHz).
+    """
+    unit, cmp = _CHECK_UNITS.get(check, ("", ">"))
+    u = f" {unit}" if unit else ""
+
+    def num(v: float | str) -> str:
+        return str(v) if isinstance(v, str) else f"{v:.5g}"
+
+    if check == "position_envelope":
+        what = f"{num(value)}{u} outside the envelope at {num(limit)}{u}"
+    elif cmp:
+        what = f"{num(value)}{u} {cmp} {num(limit)}{u}"
+    else:
+        what = f"{num(value)}{u}"
+    return f"FAULT {check}: {what} at t = {t_ns * 1e-9:.4f} s (seq {seq})"
 
 
 def blackbox_range(seq: int, samples: int) -> dict[str, int]:
@@ -63,7 +108,20 @@ _BAD_U_SET = 10       # 1.0: limit() saw a non-finite command; check_inputs trip
 _BAD_U = 11           # that command
 FAULT_VALUE = 12      # the tripping check's value and limit
 FAULT_LIMIT = 13
-_WINDOW = 14          # the success-rate window, 1.0 per late tick: slots _WINDOW .. _WINDOW + n − 1
+_PEND_CODE = 14       # a session check that tripped (0: none), its value and limit: reported next tick
+_PEND_VALUE = 15
+_PEND_LIMIT = 16
+_SAT_I = 17           # next slot of the saturation ring
+_SAT_COUNT = 18       # limited ticks in the ring
+_SAT_SEEN = 19        # ticks observed since activation (the ring is judged once full)
+_HP1_Y = 20           # chatter: the two high-pass sections' outputs and previous inputs
+_HP1_X = 21
+_HP2_Y = 22
+_HP2_X = 23
+CHATTER_MS = 24       # chatter: exponentially weighted mean square of high-passed u, V²
+ERROR_MS = 25         # envelope: exponentially weighted mean square of the force error, µN²
+_WINDOW = 26          # the success-rate window, 1.0 per late tick: slots _WINDOW .. _WINDOW + n − 1;
+#                       then the saturation ring, 1.0 per limited tick (params[_SAT_RING0] ...)
 
 # --- params container slots (Supervisor.params) -------------------------------------------
 _U_MIN = 0            # amplifier output range, V
@@ -76,7 +134,16 @@ _FORCE_MAX = 6        # |f| limit, µN
 _POS_MIN = 7          # position envelope, µm
 _POS_MAX = 8
 _STUCK_N = 9          # identical samples that trip (0: off)
-_PR_SIZE = 10
+_SAT_MAX = 10         # saturation: largest share of limited ticks in the ring (≥ 1: off)
+_SAT_N = 11           # ring length, ticks
+_SAT_RING0 = 12       # ring's first slot in the state
+_HP_A = 13            # chatter: each high-pass section's pole, τ/(τ + Δt)
+_CH_ALPHA = 14        # chatter: weight of a new sample in the mean square, Δt/τ_w
+_CH_MAX = 15          # chatter: rms limit, V
+_EF_ALPHA = 16        # envelope: weight of a new sample, Δt/τ_w
+_EF_MAX = 17          # envelope: rms limit, µN
+_K_HAT_MAX = 18       # k̂ bound, µm/s²
+_PR_SIZE = 19
 
 # --- fault codes ---------------------------------------------------------------------------
 FAULT_NONE = 0
@@ -94,11 +161,17 @@ FAULT_FORCE_STUCK = 11
 FAULT_POSITION_STUCK = 12
 #: not raised by these kernels: the loop body trips it on a failed HAL write
 FAULT_HAL_WRITE_ERROR = 13
+#: session checks (supervisor_observe), reported by the next supervisor_check_inputs
+FAULT_SATURATION = 14
+FAULT_CHATTER = 15
+FAULT_FORCE_ERROR_ENVELOPE = 16
+FAULT_K_HAT_BOUND = 17
 #: The check name (:attr:`Fault.check`) by fault code.
 FAULT_CHECKS: tuple[str, ...] = (
     "", "watchdog_missed_deadlines", "watchdog_success_rate", "command_nonfinite", "hal_read_error",
     "force_nan", "position_nan", "position_invalid", "force_out_of_range", "force_limit",
     "position_envelope", "force_stuck", "position_stuck", "hal_write_error",
+    "saturation", "chatter", "force_error_envelope", "k_hat_bound",
 )
 
 
@@ -170,6 +243,8 @@ def supervisor_check_inputs(st: FloatBuf, pr: FloatBuf, f_uN: float, x_um: float
     """
     if st[_BAD_U_SET] != 0.0:  # the controller's last command was NaN or ±inf
         return _trip(st, FAULT_COMMAND_NONFINITE, st[_BAD_U], 0.0)
+    if st[_PEND_CODE] != 0.0:  # a session check tripped on the last command
+        return _trip(st, int(st[_PEND_CODE]), st[_PEND_VALUE], st[_PEND_LIMIT])
     if read_status != 0:
         return _trip(st, FAULT_HAL_READ_ERROR, float(read_status), 0.0)
     f = f_uN
@@ -235,6 +310,84 @@ def supervisor_limit(st: FloatBuf, pr: FloatBuf, u_V: float) -> tuple[float, boo
         st[LIMITED_COUNT] += 1.0
     return u, limited
 
+
+@jit.njit
+def _pend(st: FloatBuf, code: int, value: float, limit: float) -> int:
+    if st[_PEND_CODE] == 0.0:  # the first one that tripped is the one reported
+        st[_PEND_CODE] = float(code)
+        st[_PEND_VALUE] = value
+        st[_PEND_LIMIT] = limit
+    return code
+
+
+@jit.njit
+def supervisor_observe(st: FloatBuf, pr: FloatBuf, u_V: float, limited: bool, k_hat: float, e_f_uN: float) -> int:
+    """Session checks on the command just limited: saturation, chatter, force-error envelope, k̂ bound.
+
+    Each check is over a window kept in the state (docs/session.md argues the limits):
+
+    - saturation: the share of limited ticks in the last ``params[_SAT_N]`` ticks (a ring);
+    - chatter: the rms of u through two first-order high-pass sections at the cut-off,
+      exponentially weighted over τ_w (``CHATTER_MS``);
+    - envelope: the rms of the force error, exponentially weighted over τ_w (``ERROR_MS``);
+      the caller passes 0 for phases without force control (k_f = 0);
+    - k̂ bound: k̂ itself.
+
+    A trip is latched (value, limit) and reported by the next :func:`supervisor_check_inputs`.
+
+    Parameters
+    ----------
+    st, pr
+        The supervisor's state and params.
+    u_V
+        The command after :func:`supervisor_limit`, V.
+    limited
+        Whether the limits changed it.
+    k_hat
+        The controller's k̂, µm/s².
+    e_f_uN
+        f − f_d, µN (0 where the phase does not control force).
+
+    Returns
+    -------
+    int
+        The fault code that tripped now, or ``FAULT_NONE``.
+    """
+    # saturation ring
+    n = int(pr[_SAT_N])
+    i = int(st[_SAT_I])
+    slot = int(pr[_SAT_RING0]) + i
+    lim = 1.0 if limited else 0.0
+    st[_SAT_COUNT] += lim - st[slot]
+    st[slot] = lim
+    st[_SAT_I] = float((i + 1) % n)
+    st[_SAT_SEEN] += 1.0
+    # chatter: u through two high-pass sections, then its weighted mean square
+    a = pr[_HP_A]
+    y1 = a * (st[_HP1_Y] + u_V - st[_HP1_X])
+    st[_HP1_X] = u_V
+    st[_HP1_Y] = y1
+    y2 = a * (st[_HP2_Y] + y1 - st[_HP2_X])
+    st[_HP2_X] = y1
+    st[_HP2_Y] = y2
+    st[CHATTER_MS] += pr[_CH_ALPHA] * (y2 * y2 - st[CHATTER_MS])
+    st[ERROR_MS] += pr[_EF_ALPHA] * (e_f_uN * e_f_uN - st[ERROR_MS])
+    if st[_PEND_CODE] != 0.0:
+        return FAULT_NONE  # already latched
+    if st[_SAT_SEEN] >= n:
+        share = st[_SAT_COUNT] / n
+        if share > pr[_SAT_MAX]:
+            return _pend(st, FAULT_SATURATION, share, pr[_SAT_MAX])
+    ch = math.sqrt(st[CHATTER_MS])
+    if ch > pr[_CH_MAX]:
+        return _pend(st, FAULT_CHATTER, ch, pr[_CH_MAX])
+    ef = math.sqrt(st[ERROR_MS])
+    if ef > pr[_EF_MAX]:
+        return _pend(st, FAULT_FORCE_ERROR_ENVELOPE, ef, pr[_EF_MAX])
+    if k_hat > pr[_K_HAT_MAX]:
+        return _pend(st, FAULT_K_HAT_BOUND, k_hat, pr[_K_HAT_MAX])
+    return FAULT_NONE
+
 class Supervisor:
     """Checks run in a fixed order every tick; the first failing one trips.
 
@@ -272,10 +425,21 @@ class Supervisor:
         pr[_POS_MIN] = limits.position_min_um
         pr[_POS_MAX] = limits.position_max_um
         pr[_STUCK_N] = float(limits.stuck_samples)
+        n_sat = limits.saturation_window_ticks(dt_s)
+        pr[_SAT_MAX] = limits.saturation_share_max
+        pr[_SAT_N] = float(n_sat)
+        pr[_SAT_RING0] = float(_WINDOW + limits.success_window)
+        tau = 1.0 / (2.0 * math.pi * limits.chatter_cutoff_hz)
+        pr[_HP_A] = tau / (tau + dt_s)
+        pr[_CH_ALPHA] = min(1.0, dt_s / limits.chatter_window_s)
+        pr[_CH_MAX] = limits.chatter_max_V
+        pr[_EF_ALPHA] = min(1.0, dt_s / limits.force_error_window_s)
+        pr[_EF_MAX] = limits.force_error_max_uN
+        pr[_K_HAT_MAX] = limits.k_hat_max_um_s2
         #: the limits (``_U_MIN`` ...); constant for the run
         self.params: FloatBuf = jit.floats(pr)
         #: the per-tick state; rewritten in place, never replaced (the compiled block holds it)
-        self.state: FloatBuf = jit.zeros(_WINDOW + limits.success_window)
+        self.state: FloatBuf = jit.zeros(_WINDOW + limits.success_window + n_sat)
         self.state[_LAST_U] = limits.safe_voltage_V
         self.on_activate(limits.safe_voltage_V)
 
@@ -316,7 +480,12 @@ class Supervisor:
         st[_SAME_X] = 0.0
         st[_MISSED_RUN] = 0.0
         n = len(st) - _WINDOW
-        st[_WINDOW:] = jit.zeros(n)  # in place: same length, same container
+        st[_WINDOW:] = jit.zeros(n)  # in place: same length, same container (both rings)
+        for k in (_PEND_CODE, _PEND_VALUE, _PEND_LIMIT, _SAT_I, _SAT_COUNT, _SAT_SEEN, _HP1_Y, _HP2_Y,
+                  CHATTER_MS, ERROR_MS):
+            st[k] = 0.0
+        st[_HP1_X] = u_V  # the high-pass starts from the output it is given, not from a step
+        st[_HP2_X] = 0.0
         st[_WI] = 0.0
         st[_LATE_IN_WINDOW] = 0.0
         st[_SEQ0] = -1.0
@@ -342,3 +511,7 @@ class Supervisor:
         """Apply the voltage range and slew limit; return (u, limited)."""
         u, limited = supervisor_limit(self.state, self.params, u_V)
         return u, limited
+
+    def observe(self, u_V: float, limited: bool, k_hat: float, e_f_uN: float) -> int:
+        """The session checks (:func:`supervisor_observe`); a trip is reported by the next :meth:`check_inputs`."""
+        return int(supervisor_observe(self.state, self.params, u_V, limited, k_hat, e_f_uN))

@@ -9,7 +9,7 @@ import typer
 
 from puncture_rt.cli._common import (check_duration, check_output, err_console, handled, out_console, print_json,
                                      progress_bar)
-from puncture_rt.config.controller import ControllerName
+from puncture_rt.config.controller import Adaptation, ControllerName, Gains
 from puncture_rt.config.loading import EMBEDDED, resolve
 from puncture_rt.config.rig import Backend
 from puncture_rt.core.errors import ConfigError
@@ -30,6 +30,29 @@ def print_summary(summary: RunSummary) -> None:
         out_console.print(f"{summary.realtime_factor:.1f}× real time ({summary.wall_s:.2f} s wall)")
 
 
+#: above this share of limited ticks in a run, the summary warns (the saturation check trips on a
+#: sustained share per window; this catches a run that stayed under it yet was limited a lot)
+SATURATION_WARN_SHARE: float = 0.05
+
+
+def adaptation_info(g: Gains) -> dict[str, object]:
+    """Which law of k̂ the run used (gains.adaptation), with its bound, for ``--json``."""
+    return {"law": g.adaptation.value, "k_m_um_s2": g.k_m,
+            "k_max_um_s2": g.k_max if g.adaptation is Adaptation.PROJECTION else None,
+            "leakage_per_s": g.leakage_per_s if g.adaptation is Adaptation.LEAKAGE else None}
+
+
+def adaptation_line(g: Gains) -> str:
+    """The line that says which law of k̂ the run used: eq. 27 verbatim or a bounded one."""
+    if g.adaptation is Adaptation.PAPER:
+        return "adaptation paper: eq. 27 verbatim (k̂ unbounded while |s| > μ; docs/session.md)"
+    if g.adaptation is Adaptation.PROJECTION:
+        return (f"adaptation projection: eq. 27 with k̂ held in [{g.k_m:g}, {g.k_max:g}] µm/s² "
+                f"(not the paper's; gains.adaptation = \"paper\" for eq. 27 verbatim)")
+    return (f"adaptation leakage: eq. 27 − {g.leakage_per_s:g}/s·(k̂ − k_m) "
+            f"(not the paper's; gains.adaptation = \"paper\" for eq. 27 verbatim)")
+
+
 def print_identity(controller: str | None, scenario: str | None, rig: str | None, final_state: str | None) -> None:
     """The line that says which run this is: controller, scenario, rig and final state."""
     out_console.print(f"controller {controller}  scenario {scenario}  rig {rig}  final state {final_state}")
@@ -38,6 +61,10 @@ def print_identity(controller: str | None, scenario: str | None, rig: str | None
 def print_outcome(summary: RunSummary) -> None:
     """The latched fault, and a warning when the output was not left at the safe voltage."""
     print_fault(summary.fault)
+    if summary.ticks and summary.limited_ticks > SATURATION_WARN_SHARE * summary.ticks:
+        out_console.print(f"WARNING: the supervisor limited the command on {summary.limited_ticks} of "
+                          f"{summary.ticks} ticks ({100.0 * summary.limited_ticks / summary.ticks:.1f} %): "
+                          "the loop was not in control", style="bold red", markup=False, highlight=False)
     if not summary.output_safe:
         out_console.print("WARNING: the last write did not leave the output at the safe voltage", style="bold red")
 
@@ -45,7 +72,7 @@ def print_outcome(summary: RunSummary) -> None:
 def print_fault(f: FaultReport | None) -> None:
     """The latched fault, if any."""
     if f is not None:
-        out_console.print(f"FAULT {f.check}: value {f.value} limit {f.limit} at seq {f.seq}", style="bold red")
+        out_console.print(f.line(), style="bold red", markup=False, highlight=False)
 
 
 def print_metrics_table(summary: RunSummary) -> None:
@@ -128,9 +155,10 @@ def simulate_cmd(
             res = simulate(cfg, controller=controller, duration_s=duration, out_path=out, progress=update)
         summary = res.summary
         if json_out:
-            print_json(summary.to_dict())
+            print_json({**summary.to_dict(), "adaptation": adaptation_info(cfg.run.gains)})
         else:
             print_summary(summary)
+            out_console.print(adaptation_line(cfg.run.gains), markup=False, highlight=False)
             if out is not None:
                 out_console.print(recorded_line(summary, out))
                 out_console.print(f"next: puncture-rt replay plot {out} -o plot.png, or open it in Foxglove "

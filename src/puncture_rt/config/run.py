@@ -73,12 +73,29 @@ class SupervisorLimits(Model):
                                                    "commandable range (amplifier range ∩ ±ao_range_V·gain)")
     stop_slew_V_per_s: float = Field(500.0, ge=1.0, le=1e9,
                                      description="ramp rate to the safe voltage, V/s (≥ 1, so a stop ends)")
+    # session checks (issue 19): the limits are argued in docs/session.md
+    saturation_share_max: float = Field(0.5, gt=0.0, le=1.0, description="trip when more than this share of "
+                                        "the ticks in the saturation window were limited (1.0: off)")
+    saturation_window_s: float = Field(0.1, ge=1e-3, le=10.0, description="saturation window, s")
+    chatter_max_V: float = Field(10.0, gt=0.0, le=1e9, description="trip when the rms of u above "
+                                 "chatter_cutoff_hz, over chatter_window_s, exceeds this, V")
+    chatter_cutoff_hz: float = Field(500.0, gt=0.0, le=1e6, description="chatter band's lower edge, Hz")
+    chatter_window_s: float = Field(0.02, ge=1e-4, le=60.0, description="chatter's averaging time, s")
+    force_error_max_uN: float = Field(200.0, gt=0.0, le=1e9, description="trip when the rms force error "
+                                      "over force_error_window_s exceeds this (phases with k_f > 0), µN")
+    force_error_window_s: float = Field(0.5, ge=1e-4, le=60.0, description="force-error envelope's averaging time, s")
+    k_hat_max_um_s2: float = Field(1.0e6, gt=0.0, le=1e12, description="trip when k̂ exceeds this, µm/s² "
+                                   "(M̃·k̂ is the switching term's amplitude, V)")
 
     @model_validator(mode="after")
     def _envelope(self) -> "SupervisorLimits":
         if self.position_min_um >= self.position_max_um:
             raise ValueError("position_min_um must be below position_max_um")
         return self
+
+    def saturation_window_ticks(self, dt_s: float) -> int:
+        """The saturation window in ticks of ``dt_s``."""
+        return max(1, round(self.saturation_window_s / dt_s))
 
 
 class Compression(str, Enum):

@@ -69,6 +69,12 @@ class FaultReport(_Frozen):
     t_ns: int
     seq: int
 
+    def line(self) -> str:
+        """``FAULT force_limit: 1734.7 µN > 1500 µN at t = 6.0005 s (seq 60005)``: check, value, limit, time, seq."""
+        from puncture_rt.blocks.supervisor import fault_line
+
+        return fault_line(self.check, self.value, self.limit, self.t_ns, self.seq)
+
 
 class RealtimeReport(BaseModel):
     """What only the fixed-rate clock, the ring and the I/O process report.

@@ -30,7 +30,8 @@ from puncture_rt.hal.base import M_F_UN, M_F_VALID, M_T_NS, M_X_UM, M_X_VALID
 from puncture_rt.hal.convert import rig_command, rig_convert, rig_to_daq
 from puncture_rt.hal.sim.daq import NOISE_BLOCK, NOISE_I, daq_read, daq_write
 from puncture_rt.core.compile.jit import FloatBuf, njit
-from puncture_rt.blocks.supervisor import supervisor_check_inputs, supervisor_check_timing, supervisor_limit
+from puncture_rt.blocks.supervisor import (supervisor_check_inputs, supervisor_check_timing, supervisor_limit,
+                                          supervisor_observe)
 from puncture_rt.core.sample import SAMPLE_DTYPE as _REC
 from puncture_rt.core.sample import FLAG_F_VALID, FLAG_LIMITED, FLAG_READ_ERROR, FLAG_WRITE_ERROR, FLAG_X_VALID
 from puncture_rt.core.lifecycle import State
@@ -149,6 +150,8 @@ def body_core(stage: int, sup_st: FloatBuf, sup_pr: FloatBuf, ctl_st: FloatBuf, 
     fr, _fd, _fdd = trajectory_at(int(ph[PH_FRC_KIND]), frc_pr, tau)
     u_raw = controller_step(ctl_st, ctl_pr, x_um, f_uN, xr, xrd, xrdd, fr)
     u, limited = supervisor_limit(sup_st, sup_pr, u_raw)
+    # the session checks; a trip is reported by the next tick's supervisor_check_inputs
+    supervisor_observe(sup_st, sup_pr, u, limited, ctl_st[OUT_K_HAT], f_uN - fr if ph[PH_K_F] > 0.0 else 0.0)
     out[O_XR] = xr
     out[O_FR] = fr
     out[O_U_RAW] = u_raw
