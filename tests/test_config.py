@@ -296,3 +296,15 @@ def test_config_check_tells_rig_files_by_content(tmp_path: Path, root: Path) -> 
     res = runner.invoke(app, ["config", "check", "--json", str(rig)])
     assert res.exit_code == 0, res.output
     assert json.loads(res.output)[0]["kind"] == "rig"
+
+
+def test_adaptation_choice_and_its_bounds(root: Path) -> None:
+    """gains.adaptation selects eq. 27 verbatim or a bounded law; k_max must lie above k_m (issue 19)."""
+    c = load_run(root / "configs" / "paper-cosine.toml")
+    assert c.gains.adaptation.value == "projection" and c.gains.k_max == 1e5
+    cfg = resolve(root / "configs" / "paper-cosine.toml", overrides=['gains.adaptation="paper"'])
+    assert cfg.run.gains.adaptation.value == "paper"
+    with pytest.raises(ConfigError, match="gains.k_max"):
+        resolve(root / "configs" / "paper-cosine.toml", overrides=["gains.k_max=3.0"])
+    with pytest.raises(ConfigError, match="gains.adaptation"):
+        resolve(root / "configs" / "paper-cosine.toml", overrides=['gains.adaptation="sigma"'])

@@ -101,7 +101,7 @@ class Gains(Model):
     mu: float = Field(0.005, gt=0.0, le=1e9, description="μ, adaptive-gain threshold on |s| (eq. 27) (> 0)")
     k_m: float = Field(3.5, gt=0.0, le=1e9, description="k_m, adaptive-gain floor (eq. 27), µm/s² (> 0)")
     k_hat0: float | None = Field(None, gt=0.0, le=1e9, description="k̂(0), µm/s²; default k_m (docs/reading-decisions.md §3)")
-    adaptation: Adaptation = Field(Adaptation.PAPER, description="k̂'s law: paper (eq. 27 verbatim), projection "
+    adaptation: Adaptation = Field(Adaptation.PROJECTION, description="k̂'s law: paper (eq. 27 verbatim), projection "
                                    "(onto [k_m, k_max]) or leakage (σ-modification); docs/session.md")
     k_max: float = Field(1.0e5, gt=0.0, le=1e12, description="k_max, projection's upper bound on k̂, µm/s² "
                          "(M̃·k_max is the switching term's amplitude, V; docs/session.md)")
