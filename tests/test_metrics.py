@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from puncture_rt.analysis.metrics import running_samples, summarize
 from puncture_rt.core.lifecycle import State
@@ -132,3 +133,48 @@ def test_streaming_accumulator_equals_summarize() -> None:
             assert a == b
 
     close(got, want)
+
+
+# --- windowed metrics (the session study, issue 19) --------------------------------------------
+
+def _session_samples(n: int, dt: float = 1e-4) -> np.ndarray:
+    s = np.zeros(n, dtype=SAMPLE_DTYPE)
+    t = np.arange(n) * dt
+    s["t_s"] = t
+    s["state"] = int(State.RUNNING)
+    s["f_ref_un"] = 100.0
+    s["f_un"] = 100.0 + np.where(t < n * dt / 2, 1.0, 3.0)   # error 1 µN, then 3 µN
+    s["u_v"] = 10.0 + 2.0 * math.sqrt(2.0) * np.sin(2.0 * np.pi * 2500.0 * t)  # 2 V rms at 2.5 kHz, above 500 Hz
+    s["k_hat"] = np.arange(n, dtype=float)
+    s["flags"] = np.where(np.arange(n) % 4 == 0, 1 << 4, 0)   # a quarter of the ticks limited
+    return s
+
+
+def test_windowed_metrics_by_hand_and_independent_of_blocks() -> None:
+    from puncture_rt.analysis.metrics import WindowedMetrics, span
+
+    s = _session_samples(40_000)
+    a, b = WindowedMetrics(1.0, 1e-4), WindowedMetrics(1.0, 1e-4)
+    a.add(s)
+    for k in range(0, len(s), 777):  # odd blocks across the window edges
+        b.add(s[k:k + 777])
+    wa, wb = a.finish(), b.finish()
+    assert wa == wb and len(wa) == 4
+    assert [round(w.force_rmse_uN, 12) for w in wa] == [1.0, 1.0, 3.0, 3.0]
+    assert all(w.chatter_V == pytest.approx(2.0, rel=1e-9) for w in wa)
+    assert all(w.limited_share == 0.25 for w in wa)
+    assert wa[-1].k_hat_end_um_s2 == 39_999.0
+    whole = span(wa, 0.0, 4.0)
+    assert whole is not None and whole.force_rmse_uN == pytest.approx(math.sqrt(5.0)) and whole.force_max_uN == 3.0
+    assert span(wa, 10.0, 20.0) is None
+
+
+def test_windowed_metrics_skip_samples_not_running() -> None:
+    from puncture_rt.analysis.metrics import WindowedMetrics
+
+    s = _session_samples(20_000)
+    s["state"][:10_000] = int(State.ARMED)
+    w = WindowedMetrics(1.0, 1e-4)
+    w.add(s)
+    out = w.finish()
+    assert len(out) == 1 and out[0].t0_s == pytest.approx(1.0) and out[0].force_rmse_uN == pytest.approx(3.0)

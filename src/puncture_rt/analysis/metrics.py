@@ -16,13 +16,14 @@ samples however they were split into blocks.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from puncture_rt.core.compile import jit
 from puncture_rt.core.lifecycle import State
-from puncture_rt.core.sample import FIELD_NAMES, SAMPLE_DTYPE
+from puncture_rt.core.sample import FIELD_NAMES, FLAG_LIMITED, SAMPLE_DTYPE
 
 # the sums of one block (overall, or one phase), at offset row·_K of the sums container
 _N = 0        # samples
@@ -289,3 +290,117 @@ class MetricsAccumulator:
         """The summary, as :func:`summarize` returns it (no windows)."""
         self._flush()
         return {"overall": _block(_overall(self._acc)), "phases": _phases(self._acc, phase_names)}
+
+
+# --- windowed metrics of a long run (the session study, docs/session.md) ------------------------
+
+
+
+
+@dataclass(frozen=True, slots=True)
+class WindowMetrics:
+    """Tracking, chattering and adaptation over one window (or a span of windows) of RUNNING samples.
+
+    Attributes
+    ----------
+    t0_s, t1_s
+        First and last sample time, s.
+    samples
+        RUNNING samples in it.
+    force_rmse_uN, force_max_uN
+        RMSE and max of |f − f_d|, µN.
+    chatter_V
+        rms of the command u above :data:`~puncture_rt.analysis.spectrum.CHATTER_HZ`, V
+        (over a span: the rms of its windows').
+    k_hat_max_um_s2, k_hat_end_um_s2
+        Largest and last k̂, µm/s².
+    limited_share
+        Share of ticks whose command the supervisor limited, 0 … 1.
+    """
+
+    t0_s: float
+    t1_s: float
+    samples: int
+    force_rmse_uN: float
+    force_max_uN: float
+    chatter_V: float
+    k_hat_max_um_s2: float
+    k_hat_end_um_s2: float
+    limited_share: float
+
+    def to_dict(self) -> dict[str, float | int]:
+        """JSON-ready form."""
+        return {f: getattr(self, f) for f in self.__slots__}
+
+
+def span(windows: list[WindowMetrics], t0_s: float, t1_s: float) -> WindowMetrics | None:
+    """The windows that lie inside [t0_s, t1_s] pooled into one (None: none does).
+
+    RMSE and chatter pool as the rms of the windows' (sample-weighted), MAX and k̂ max as
+    the max, the limited share as the sample-weighted mean.
+    """
+    w = [x for x in windows if x.t0_s >= t0_s - 1e-9 and x.t1_s <= t1_s + 1e-9]
+    if not w:
+        return None
+    n = sum(x.samples for x in w)
+    return WindowMetrics(
+        t0_s=w[0].t0_s, t1_s=w[-1].t1_s, samples=n,
+        force_rmse_uN=math.sqrt(sum(x.force_rmse_uN ** 2 * x.samples for x in w) / n),
+        force_max_uN=max(x.force_max_uN for x in w),
+        chatter_V=math.sqrt(sum(x.chatter_V ** 2 * x.samples for x in w) / n),
+        k_hat_max_um_s2=max(x.k_hat_max_um_s2 for x in w), k_hat_end_um_s2=w[-1].k_hat_end_um_s2,
+        limited_share=sum(x.limited_share * x.samples for x in w) / n)
+
+
+class WindowedMetrics:
+    """:class:`WindowMetrics` of consecutive windows of a run, built block by block in constant memory.
+
+    Feed it every block of samples (``simulate(..., observe=wm.add, keep_samples=False)``);
+    RUNNING samples fill windows of ``window_s`` (a last partial window is kept when it
+    holds at least half a window). Offline analysis, not the loop: plain numpy.
+
+    Parameters
+    ----------
+    window_s
+        Window length, s.
+    dt_s
+        Sample period, s (for the chatter band).
+    """
+
+    def __init__(self, window_s: float, dt_s: float) -> None:
+        self.dt_s = dt_s
+        self.n = max(4, round(window_s / dt_s))
+        self._buf = np.zeros(self.n, dtype=SAMPLE_DTYPE)
+        self._k = 0
+        self.windows: list[WindowMetrics] = []
+
+    def add(self, block: np.ndarray) -> None:
+        """Add a block of recorded samples (any states; the block may be lent)."""
+        run = block[block["state"] == int(State.RUNNING)]
+        i = 0
+        while i < len(run):
+            take = min(self.n - self._k, len(run) - i)
+            self._buf[self._k:self._k + take] = run[i:i + take]
+            self._k += take
+            i += take
+            if self._k == self.n:
+                self._close(self._buf)
+                self._k = 0
+
+    def finish(self) -> list[WindowMetrics]:
+        """Close a last partial window of at least half a window; return all windows."""
+        if self._k >= self.n // 2:
+            self._close(self._buf[:self._k])
+        self._k = 0
+        return self.windows
+
+    def _close(self, w: np.ndarray) -> None:
+        from puncture_rt.analysis.spectrum import band_rms
+
+        e = np.abs(w["f_un"] - w["f_ref_un"])
+        self.windows.append(WindowMetrics(
+            t0_s=float(w["t_s"][0]), t1_s=float(w["t_s"][-1]), samples=len(w),
+            force_rmse_uN=float(np.sqrt(np.mean(e * e))), force_max_uN=float(np.max(e)),
+            chatter_V=band_rms(w["u_v"], self.dt_s),
+            k_hat_max_um_s2=float(np.max(w["k_hat"])), k_hat_end_um_s2=float(w["k_hat"][-1]),
+            limited_share=float(np.mean((w["flags"] & FLAG_LIMITED) != 0))))
