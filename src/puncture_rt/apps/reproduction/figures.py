@@ -51,7 +51,9 @@ def _force_figure(results: list[JobResult], traj: str, path: Path, title: str) -
         runs = [tr[k] for k in sorted(tr) if k[0] == rig]
         if not runs:
             continue
-        ref = runs[0].trace
+        # the longest trace: a run the supervisor stopped early would put the zoom windows of
+        # (c) and (d) on its first few hundred ms (issue 19: Fig. 6's stiff panels at −0.2 … 0.3 s)
+        ref = max(runs, key=lambda r: 0 if r.trace is None else len(r.trace["t_s"])).trace
         assert ref is not None
         t = ref["t_s"]
         a, b, c, d = axes[:, col]
