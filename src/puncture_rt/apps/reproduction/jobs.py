@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from puncture_rt.analysis.metrics import running_samples, summarize
+from puncture_rt.analysis.spectrum import band_rms
 from puncture_rt.config._base import apply_overrides, read_toml, validate
 from puncture_rt.config.controller import ControllerName
 from puncture_rt.config.loading import LoadedConfig, merge_tables
@@ -136,6 +137,9 @@ def run_job(job: Job, root: Path) -> JobResult:
         block = summarize(w, res.phase_names)["overall"]
         out.steady = {"force_uN": float(np.mean(w["f_un"])), "position_um": float(np.mean(w["x_um"])),
                       "force_rmse_uN": block["force"]["rmse_uN"], "position_rmse_um": block["position"]["rmse_um"]}
+    if len(s):
+        # chatter: u above 500 Hz, beside every error (issue 19: a lead in error can be bought with chatter)
+        out.extra["chatter_V"] = band_rms(s["u_v"], cfg.run.gains.dt_s)
     if job.trace and len(s):
         out.trace = {k: np.ascontiguousarray(s[k][::TRACE_DECIMATION]) for k in _TRACE_FIELDS}
     if job.figure == "puncture" and len(s):
@@ -145,6 +149,9 @@ def run_job(job: Job, root: Path) -> JobResult:
             first = inj[inj["t_s"] <= inj["t_s"][0] + 0.1]
             out.extra["switch_transient_um"] = float(np.max(np.abs(first["x_um"] - first["x_ref_um"])))
             out.extra["switch_t_s"] = float(inj["t_s"][0])
+        ret = s[s["phase"] == 2]
+        if len(ret):  # where the retraction ended against its reference's end
+            out.extra["retraction_final_error_um"] = float(ret["x_um"][-1] - ret["x_ref_um"][-1])
     out.wall_s = time.perf_counter() - t0
     out.cpu_s = time.process_time() - c0
     return out

@@ -1,7 +1,8 @@
 """Aggregate the runs over seeds, put the paper's values beside them, and write the Markdown.
 
 Every number in docs/reproduction.md comes from here; none is typed by hand. Results
-are the mean ± sample standard deviation over the seeds. A run the supervisor stopped
+are the mean ± sample standard deviation over the seeds; a seed redraws only the sensor
+noise, so the spread is the sensor noise's, not an uncertainty of the plant. A run the supervisor stopped
 is counted in its cell (``force_limit 3/3``) and still contributes its metrics up to
 the stop, so a faulted cell is a failure, not a number to compare.
 """
@@ -67,6 +68,10 @@ def _metric(rs: list[JobResult], block: str | None, kind: str, stat: str) -> dic
     return _stats(vals)
 
 
+def _extra(rs: list[JobResult], key: str) -> dict[str, Any]:
+    return _stats([r.extra.get(key, math.nan) for r in rs])
+
+
 def build(results: list[JobResult], *, seeds: int, tuned: dict[str, str], root: Path, wall_s: float,
           workers: int) -> dict[str, Any]:
     """The report as plain data (JSON-ready)."""
@@ -77,7 +82,7 @@ def build(results: list[JobResult], *, seeds: int, tuned: dict[str, str], root: 
     for (rig, c, gains, traj), rs in _group(results, "table1", "gains", "trajectory").items():
         rep["table1"].append({"rig": rig, "controller": c, "gains": gains, "trajectory": traj,
                               "rmse_uN": _metric(rs, None, "force", "rmse"), "max_uN": _metric(rs, None, "force", "max"),
-                              "faults": _faults(rs), "runs": len(rs),
+                              "chatter_V": _extra(rs, "chatter_V"), "faults": _faults(rs), "runs": len(rs),
                               "paper": PAPER_TABLE1.get(c, {}).get(traj) if gains == "paper" else None})
         if rig == "default" and gains == "paper" and traj == "cosine":
             r0 = [r for r in rs if r.job.seed == 0]
@@ -110,6 +115,7 @@ def build(results: list[JobResult], *, seeds: int, tuned: dict[str, str], root: 
         rep["table2"].append({"rig": rig, "controller": c, "load": load, "runs": len(rs),
                               "rmse_uN": _metric(rs, None, "force", "rmse"),
                               "max_uN": _metric(rs, None, "force", "max"), "faults": _faults(rs),
+                              "chatter_V": _extra(rs, "chatter_V"),
                               "paper": PAPER_TABLE2[load] if c == "aretdic" else None})
     for (rig, c, kf, length), rs in _group(results, "fig4", "k_f", "length_s").items():
         run = load_run(root / rs[0].job.config, overrides=list(rs[0].job.sets))
@@ -131,7 +137,9 @@ def build(results: list[JobResult], *, seeds: int, tuned: dict[str, str], root: 
             "injection_position_max_um": _metric(rs, "injection", "position", "max"),
             "retraction_position_rmse_um": _metric(rs, "retraction", "position", "rmse"),
             "switch_transient_um": _stats([r.extra.get("switch_transient_um", math.nan) for r in rs]),
-            "switch_t_s": _stats([r.extra.get("switch_t_s", math.nan) for r in rs])})
+            "switch_t_s": _stats([r.extra.get("switch_t_s", math.nan) for r in rs]),
+            "retraction_final_error_um": _extra(rs, "retraction_final_error_um"),
+            "chatter_V": _extra(rs, "chatter_V")})
     return rep
 
 
@@ -150,17 +158,24 @@ def _cell(r: dict[str, Any] | None, digits: int = 1) -> str:
     if r is None:
         return "—"
     runs = r.get("runs") or r["rmse_uN"]["n"]
-    return f"{_pm(r['rmse_uN'], digits)} / {_pm(r['max_uN'], 0)}" + _fault_tag(r["faults"], runs)
+    chatter = f" / {_pm(r['chatter_V'], 2)}" if r.get("chatter_V") else ""
+    return f"{_pm(r['rmse_uN'], digits)} / {_pm(r['max_uN'], 0)}{chatter}" + _fault_tag(r["faults"], runs)
 
 
 def _paper(p: tuple[float, float] | None) -> str:
     return "—" if p is None else f"{p[0]} / {p[1]}"
 
 
+#: appended to every "mean ± sd over seeds" (issue 19)
+_SEEDS_NOTE = " (a seed redraws only the sensor noise: the ± is the sensor noise's spread, not an uncertainty of the plant)"
+
+
 def _md_table1(rep: dict[str, Any]) -> list[str]:
-    out = ["## Table I: force tracking, RMSE / MAX (µN)\n",
+    out = ["## Table I: force tracking, RMSE / MAX (µN) / chatter (V rms of u above 500 Hz)\n",
            f"Configs `configs/paper-cosine.toml` and `configs/paper-compound.toml` (6 s each), the paper's gains. "
-           f"Mean ± sd over {rep['seeds']} seeds. Plots in the style of Figs. 5–7: "
+           "6 s is the first seconds of a run: eq. 27's k̂ keeps rising for as long as a run lasts, so this "
+           "ordering is that of the 0–6 s window only (docs/session.md has the windows in which it holds). "
+           f"Mean ± sd over {rep['seeds']} seeds{_SEEDS_NOTE}. Plots in the style of Figs. 5–7: "
            "[cosine](figures/fig5-cosine.png), [compound](figures/fig6-compound.png), "
            "[position](figures/fig7-position.png).\n"]
     t1 = {(r["rig"], r["controller"], r["gains"], r["trajectory"]): r for r in rep["table1"]}
@@ -249,9 +264,9 @@ def _md_table2(rep: dict[str, Any]) -> list[str]:
         return []
     rows = rep["table2"]
     ctrls = list(dict.fromkeys(r["controller"] for r in rows))
-    out = ["## Table II: robustness to load, cosine, RMSE / MAX (µN)\n",
+    out = ["## Table II: robustness to load, cosine, RMSE / MAX (µN) / chatter (V above 500 Hz)\n",
            "Rigs `hal/sim-load-increasing.toml` and `hal/sim-load-constant.toml` (the stiff column puts the "
-           f"160 Hz stage into the same files). Mean ± sd over {rep['seeds']} seeds.\n",
+           f"160 Hz stage into the same files). Mean ± sd over {rep['seeds']} seeds{_SEEDS_NOTE}.\n",
            "| rig | load | " + " | ".join(ctrls) + " | paper (aretdic) |", "|---|---|" + "---|" * (len(ctrls) + 1)]
     t = {(r["rig"], r["controller"], r["load"]): r for r in rows}
     for rig in RIGS:
@@ -293,18 +308,23 @@ def _md_puncture(rep: dict[str, Any]) -> list[str]:
            "chorion gives way, then the injection hold under position control (k_f = 0), then the retraction. "
            "`bumpless` restarts the manifold integral at each phase entry (docs/controllers.md, *Phase transfer*); "
            "`carry` keeps every state, as the paper prints. The switch transient is the worst position error in "
-           f"the first 100 ms of the hold. Mean ± sd over {rep['seeds']} seeds.\n",
+           f"the first 100 ms of the hold. Mean ± sd over {rep['seeds']} seeds{_SEEDS_NOTE}.\n",
            "| rig | controller | transfer | penetration force RMSE / MAX (µN) | injection position RMSE / MAX (µm) "
-           "| switch transient (µm) | retraction position RMSE (µm) |",
-           "|---|---|---|---|---|---|---|"]
+           "| switch transient (µm) | retraction position RMSE (µm) | retraction end − target (µm) "
+           "| chatter (V above 500 Hz) |",
+           "|---|---|---|---|---|---|---|---|---|"]
     for r in sorted(rep["puncture"], key=lambda r: (RIGS.index(r["rig"]), r["controller"], r["transfer"])):
         out.append(f"| {r['rig']} | {r['controller']}{_fault_tag(r['faults'], r['runs'])} | {r['transfer']} | "
                    f"{_pm(r['penetration_force_rmse_uN'])} / {_pm(r['penetration_force_max_uN'])} | "
                    f"{_pm(r['injection_position_rmse_um'], 3)} / {_pm(r['injection_position_max_um'], 3)} | "
-                   f"{_pm(r['switch_transient_um'], 3)} | {_pm(r['retraction_position_rmse_um'])} |")
+                   f"{_pm(r['switch_transient_um'], 3)} | {_pm(r['retraction_position_rmse_um'])} | "
+                   f"{_pm(r.get('retraction_final_error_um') or {})} | {_pm(r.get('chatter_V') or {}, 2)} |")
     p = PAPER_PUNCTURE
     out += [f"| paper | aretdic | — | {p['force_rmse_uN']} / {p['force_max_uN']} | "
-            f"{p['position_rmse_um']} / {p['position_max_um']} | — | — |", "",
+            f"{p['position_rmse_um']} / {p['position_max_um']} | — | — | — | — |", "",
+            "The retraction does not reach its target: its RMSE is tens of µm and the run ends short of the "
+            "target by the amount in the *retraction end − target* column. The paper reports no retraction "
+            "error, so there is nothing to compare; this is a result of our scenario, not a reproduction.\n",
             "![Fig. 9 style](figures/fig9-puncture.png)\n", "![Fig. 10 style](figures/fig10-errors.png)\n"]
     return out
 
