@@ -294,3 +294,20 @@ def test_a_write_error_that_outlasts_the_wait_is_reported_not_hidden() -> None:
     assert s.output_safe is False and s.to_dict()["output_safe"] is False
     last = res.samples[-1]
     assert int(last["state"]) == int(State.FAULT) and abs(last["u_v"]) > 1.0  # the held output, as it is
+
+
+def test_simulate_says_which_adaptation_it_used() -> None:
+    """The demo runs ARETDIC with the shipped (bounded) adaptation and says so; eq. 27 verbatim is one --set away."""
+    res = runner.invoke(app, ["simulate", "--duration", "0.05"])
+    assert res.exit_code == 0, res.output
+    assert "adaptation projection" in res.output and "final state finished" in res.output
+    res = runner.invoke(app, ["simulate", "--duration", "0.05", "--set", "gains.adaptation=paper", "--json"])
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.output)["adaptation"]["law"] == "paper"
+
+
+def test_a_fault_line_gives_units_time_and_seq() -> None:
+    res = runner.invoke(app, ["simulate", "--duration", "0.2", "--controller", "tdic"])
+    assert res.exit_code == 0, res.output  # a supervisor fault is a result of simulate
+    line = next(x for x in res.output.splitlines() if x.startswith("FAULT "))
+    assert line.startswith("FAULT chatter: ") and " V > 10 V at t = " in line and "(seq " in line
