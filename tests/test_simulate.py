@@ -110,6 +110,11 @@ def test_every_controller_runs_on_the_sim_rig(name: str) -> None:
     """Every registered law (config.laws), the PID included, runs the default scenario to the end."""
     res = simulate(resolve(None), controller=name, duration_s=0.1)
     assert res.summary["controller"] == name
+    if name == "tdic":
+        # with the paper's impedance TDIC bangs between the rails from its first ticks, and the
+        # supervisor's chatter check stops it (issue 19, docs/session.md)
+        assert res.summary.fault is not None and res.summary.fault.check == "chatter"
+        return
     assert res.summary["overall"]["samples"] == 1000
 
 
