@@ -155,6 +155,45 @@ def markdown(results: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def ordering(results: list[dict[str, Any]], order: tuple[str, ...] = ("aretdic", "aretdic_i", "artdic", "tdic")
+             ) -> list[dict[str, Any]]:
+    """Per (trajectory, rig, adaptation): the 2 s windows in which per-window force RMSE follows ``order``.
+
+    Compared over the windows all the laws' runs have (a law stopped by the supervisor counts
+    as worse than any that runs). Returns the intervals [t0, t1] s where the order holds.
+    """
+    out: list[dict[str, Any]] = []
+    groups = {(r["trajectory"], r["rig"], r["adaptation"]) for r in results}
+    for tr, rig, ad in sorted(groups):
+        ser = {r["law"]: r["series"] for r in results
+               if (r["trajectory"], r["rig"], r["adaptation"]) == (tr, rig, ad) and r["law"] in order}
+        if set(ser) != set(order):
+            continue
+        runs = [ser[k] for k in order if len(ser[k])]
+        n = max(len(x) for x in runs)
+        n = min(n, *(len(ser[k]) for k in order if len(ser[k]) >= 30))  # the windows the long runs share
+        e = np.full((len(order), n), np.inf)
+        for i, k in enumerate(order):
+            m = min(n, len(ser[k]))
+            if m:  # a run stopped before its first window has none: worse than any that ran
+                e[i, :m] = np.asarray(ser[k])[:m, 1]
+        t = next(ser[k] for k in order if len(ser[k]) >= n)[:n, 0]
+        ok = np.all(e[:-1] < e[1:], axis=0)
+        iv, i = [], 0
+        while i < n:
+            if ok[i]:
+                j = i
+                while j + 1 < n and ok[j + 1]:
+                    j += 1
+                iv.append([float(t[i]), float(t[j] + (t[1] - t[0] if n > 1 else 0.0))])
+                i = j + 1
+            else:
+                i += 1
+        out.append({"trajectory": tr, "rig": rig, "adaptation": ad, "order": list(order), "holds_s": iv,
+                    "share": float(ok.mean()), "compared_s": float(t[-1] + (t[1] - t[0] if n > 1 else 0.0))})
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="20 s runs of aretdic, both adaptations (smoke test)")
@@ -183,10 +222,12 @@ def main(argv: list[str] | None = None) -> int:
         merged = [c for p in a.from_json for c in json.loads(p.read_text())["cases"]]
         if a.markdown is not None:
             a.markdown.write_text(markdown(merged))
+        for c in merged:
+            c["series"] = _series_of(c, a.from_json)
         if a.figure is not None:
-            for c in merged:
-                c["series"] = _series_of(c, a.from_json)
             _figure([c for c in merged if len(c["series"])], a.figure)
+        print(json.dumps({"ordering": ordering(merged),
+                          "ordering_without_tdic": ordering(merged, ("aretdic", "aretdic_i", "artdic"))}, indent=1))
         return 0
     cases = [{"law": law, "trajectory": tr, "rig": rig, "adaptation": ad, "seed": sd, "duration_s": a.duration,
               "window_s": a.window, "supervisor": a.supervisor, "set": a.set}
