@@ -89,8 +89,11 @@ def interpreted(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_compiled_and_interpreted_agree(name: str, interpreted: Path) -> None:
     res = simulate(resolve(COSINE), controller=name)
     ref = np.load(interpreted / f"{name}.npy")
-    assert res.summary.final_state == "finished"
-    assert len(res.samples) > 60_000
+    if name == "tdic":  # the chatter check stops TDIC with the paper's impedance (docs/session.md): same fault both ways
+        assert res.summary.fault is not None and res.summary.fault.check == "chatter"
+    else:
+        assert res.summary.final_state == "finished"
+        assert len(res.samples) > 60_000
     assert_same_samples(res.samples, ref, 1e-9)
     assert _events(res) == json.loads((interpreted / f"{name}.json").read_text())
 

@@ -51,7 +51,11 @@ def _events(res: SimResult) -> list[tuple[Any, ...]]:
 
 @pytest.mark.parametrize("controller", laws.names())
 def test_compiled_ticks_match_python_path(monkeypatch: pytest.MonkeyPatch, controller: str) -> None:
-    fast, slow = _both(monkeypatch, controller)
+    # TDIC with the paper's impedance is stopped by the chatter check in its first ms; without the
+    # session checks it runs into its stop ramp, which this test also compares
+    off = ("supervisor.saturation_share_max=1.0", "supervisor.chatter_max_V=1e9",
+           "supervisor.force_error_max_uN=1e9", "supervisor.k_hat_max_um_s2=1e12")
+    fast, slow = _both(monkeypatch, controller, *(off if controller == "tdic" else ()))
     # tdic trips the force limit during its stop ramp here: a fault found by the compiled STOPPING check
     assert fast.summary.final_state == slow.summary.final_state in ("finished", "fault")
     assert fast.summary.fault == slow.summary.fault
