@@ -11,8 +11,10 @@ from typing import Annotated, Any
 
 import typer
 
-from puncture_rt.cli._common import controller_option, err_console, handled, out_console, print_json, progress_bar
-from puncture_rt.config.loading import LoadedConfig, resolve
+from puncture_rt.cli._common import (check_duration, check_output, controller_option, err_console, handled, out_console,
+                                     print_json, progress_bar)
+from puncture_rt.config.loading import EMBEDDED, LoadedConfig, resolve
+from puncture_rt.config.numbers import BUDGET_MAX, SEEDS_MAX, WORKERS_MAX, check_number
 from puncture_rt.config.rig import Backend
 from puncture_rt.core.errors import UsageError
 
@@ -43,18 +45,18 @@ def tune_cmd(
     = None,
     controller: Annotated[str | None, controller_option("Controller to tune.")]
     = None,
-    budget: Annotated[int, typer.Option("--budget", min=2, help="Candidates to score in all (each on every rig and seed).")]
+    budget: Annotated[int, typer.Option("--budget", help="Candidates to score in all (each on every rig and seed).")]
     = 200,
-    seeds: Annotated[int, typer.Option("--seeds", min=1, help="Rig seeds 0..K-1 per candidate.")] = 1,
+    seeds: Annotated[int, typer.Option("--seeds", help="Rig seeds 0..K-1 per candidate.")] = 1,
     duration: Annotated[float | None, typer.Option("--duration", help="Scenario seconds per candidate (default: all).")]
     = None,
     stage2: Annotated[bool, typer.Option("--stage2", help="CMA-ES after the staircases, up to the budget (needs cma).")]
     = False,
-    workers: Annotated[int | None, typer.Option("--workers", min=1, help="Parallel simulations (default: CPUs).")]
+    workers: Annotated[int | None, typer.Option("--workers", help="Parallel simulations (default: CPUs).")]
     = None,
     ray: Annotated[bool, typer.Option("--ray", help="Score candidates on Ray (the cluster in RAY_ADDRESS, "
                                       "else a local instance); needs the `ray` extra.")] = False,
-    chatter_weight: Annotated[float, typer.Option("--chatter-weight", min=0.0,
+    chatter_weight: Annotated[float, typer.Option("--chatter-weight",
                                                   help="Cost per V of u above 500 Hz, µN/V.")] = 10.0,
     m_measured: Annotated[float | None, typer.Option("--M", help="M = 1/(G·ωn²) from `identify`, V·s²/µm "
                                                      "(needed on a real rig; the sim is identified here).")] = None,
@@ -62,6 +64,8 @@ def tune_cmd(
     out: Annotated[Path, typer.Option("--out", "-o", help="Gains patch to write ([gains], [impedance]).")]
     = Path("tuned.toml"),
     json_out: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite an existing --out file (never an input).")]
+    = False,
 ) -> None:
     """Tune a controller's gains by the paper's Note 4 staircases on lockstep simulations.
 
@@ -79,16 +83,20 @@ def tune_cmd(
     from puncture_rt.apps.tuning.tuner import TuneSettings, tune
 
     with handled():
-        if duration is not None and not duration > 0:
-            raise UsageError(option="--duration", value=duration, rule="must be > 0 s")
-        if m_measured is not None and not m_measured > 0:
-            raise UsageError(option="--M", value=m_measured, rule="must be > 0 V·s²/µm")
+        # every number before anything is allocated or run (the number policy, config/numbers.py)
+        check_duration(duration)
+        check_number("--M", m_measured, gt=0.0, le=1e3, unit="V·s²/µm")
+        check_number("--budget", budget, integer=True, ge=2, le=BUDGET_MAX)
+        check_number("--seeds", seeds, integer=True, ge=1, le=SEEDS_MAX)
+        check_number("--workers", workers, integer=True, ge=1, le=WORKERS_MAX)
+        check_number("--chatter-weight", chatter_weight, ge=0.0, le=1e6, unit="µN/V")
         overrides = list(set_ or [])
         cfgs = [resolve(config, rig_path=r, overrides=overrides) for r in (rig or [None])]  # type: ignore[list-item]
         base = cfgs[0]
         name = controller or base.run.controller
         hardware = [c for c in cfgs if c.rig.backend is not Backend.SIM]
-        inputs = [config, *(Path(c.rig_source) for c in cfgs)]
+        inputs = [config, *(Path(c.rig_source) for c in cfgs if c.rig_source != EMBEDDED)]
+        check_output(out, option="--out", force=force, inputs=inputs)  # before the work, not after it
         t0 = time.perf_counter()
         if hardware:
             if len(cfgs) > 1 or seeds > 1 or stage2:
@@ -127,7 +135,7 @@ def tune_cmd(
                   f'include = ["<this file>"]). Produced by:', f"  {command}",
                   f"cost (worst case over {len(cfgs)} rig(s) x {seeds} seed(s)): before {res.before_score.cost:.4g}, "
                   f"after {res.after_score.cost:.4g}; {res.candidates} candidates, {wall:.0f} s wall."]
-        write_patch(out, res.after, header, inputs=inputs)
+        write_patch(out, res.after, header, inputs=inputs, force=force)
         if json_out:
             d = res.to_dict()
             d.update({"out": str(out), "wall_s": wall, "command": command,

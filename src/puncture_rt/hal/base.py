@@ -123,6 +123,12 @@ class DaqBackend(ABC):
     missed_clocks
         Sample clocks that passed unserved before the edge the last :meth:`wait_sample`
         returned on (0 when on time); the clock turns them into missed periods.
+    late_ticks_harmless
+        A late tick cannot hurt what the backend drives: nothing real is driven (the
+        simulated plant advances with the held voltage, which only degrades the simulated
+        result, and the supervisor's other checks still see it). ``run``'s automatic
+        watchdog policy is then tolerant, not strict (docs/realtime.md, "Watchdog
+        policy"). False for every hardware backend.
     fault_check
         A hard fault the backend detected (e.g. ``watchdog_expired``), "" when none: its
         ``write`` then returns ERROR and the loop trips this check instead of
@@ -131,6 +137,7 @@ class DaqBackend(ABC):
 
     hardware_paced: bool = False
     missed_clocks: int = 0
+    late_ticks_harmless: bool = False
     fault_check: str = ""
     _ain_sample: AnalogIn | None = None
 
@@ -190,6 +197,14 @@ class DaqBackend(ABC):
         error, closed backend), never raises.
         """
         return Status.OK
+
+    def begin_cycle(self) -> None:
+        """A new cycle of a session starts (``run --wait-for-start``): its clock restarts at ``t_ns = 0``.
+
+        Called between cycles, with no clock running. The default has nothing to do (a
+        hardware backend reads a new embryo as it is); the simulated DAQ starts a fresh
+        embryo at rest on its own clock's t = 0.
+        """
 
     def idle(self, until_ns: int) -> None:
         """Background work in the loop's slack: called after a tick's work, before the wait for the next deadline.

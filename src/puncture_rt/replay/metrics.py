@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from puncture_rt.analysis.metrics import running_samples, summarize
-from puncture_rt.recording.reader import Recording, read_recording
+from puncture_rt.recording.reader import Recording, read_ours
 from puncture_rt.replay.info import config_summary
 from puncture_rt.telemetry.status import state_name
 
@@ -59,7 +59,12 @@ def metrics(
     RecordingError
         The file cannot be read.
     """
-    rec = read_recording(path, progress=progress)
+    return recording_metrics(read_ours(path, progress=progress), path, position_window=position_window)
+
+
+def recording_metrics(rec: Recording, path: str | Path, *,
+                      position_window: dict[str, tuple[float, float]] | None = None) -> dict[str, Any]:
+    """:func:`metrics` of a recording already read (``path``: where it came from, for the result)."""
     out = summarize(running_samples(rec.samples), rec.phase_names, position_window=position_window)
     out.update(run_identity(rec))
     out["path"] = str(path)

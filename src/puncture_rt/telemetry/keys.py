@@ -5,7 +5,8 @@ Every key lives under ``puncture/<rig>/``::
     puncture/<rig>/samples        every sample, batched (binary, see payloads)
     puncture/<rig>/status         ~10 Hz status (JSON)
     puncture/<rig>/events         transitions, faults, phase changes (JSON)
-    puncture/<rig>/info           queryable: resolved config, version, start time (JSON)
+    puncture/<rig>/info           queryable: resolved config, version, start time, zid, last status (JSON)
+    puncture/<rig>/alive          liveliness token while the rig's telemetry is up
     puncture/<rig>/cmd/<command>  remote commands stop|arm|start|recover (off by default)
 """
 
@@ -16,10 +17,11 @@ from dataclasses import dataclass
 from typing import Final
 
 from puncture_rt.core.errors import UsageError
+from puncture_rt.core.lifecycle import REMOTE_COMMANDS
 
 PREFIX: Final = "puncture"
-#: Remote commands a rig understands (``puncture/<rig>/cmd/<name>``).
-COMMANDS: Final[tuple[str, ...]] = ("stop", "arm", "start", "recover")
+#: Remote commands a rig understands (``puncture/<rig>/cmd/<name>``): the one command set's.
+COMMANDS: Final[tuple[str, ...]] = tuple(c.value for c in REMOTE_COMMANDS)
 #: A rig name is one key chunk: the same rule as ``Telemetry.rig_name`` and the rig file.
 RIG_NAME_RE: Final = re.compile(r"^[A-Za-z0-9_\-]+$")
 #: Stand-in for "any rig" in subscriptions.
@@ -85,6 +87,11 @@ class RigKeys:
     def info(self) -> str:
         """Queryable with the resolved configuration."""
         return f"{self.root}/info"
+
+    @property
+    def alive(self) -> str:
+        """Liveliness token of a live rig (``puncture-rt rigs``)."""
+        return f"{self.root}/alive"
 
     @property
     def cmd_all(self) -> str:

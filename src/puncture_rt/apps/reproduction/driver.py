@@ -13,6 +13,7 @@ from typing import Any
 
 from puncture_rt.config import laws
 from puncture_rt.core.errors import ConfigError
+from puncture_rt.core.output import OutputError, folder_problem, write_text
 from puncture_rt.apps.reproduction.jobs import FIGURES, RIGS, Job, JobResult, run_job
 
 Progress = Callable[[int, int], None]
@@ -63,6 +64,16 @@ def tuned_patches(root: Path) -> dict[str, str]:
     """``configs/tuned/<controller>.toml`` files that exist, by controller (paths relative to root)."""
     d = root / "configs" / "tuned"
     return {c: str((d / f"{c}.toml").relative_to(root)) for c in _controllers() if (d / f"{c}.toml").is_file()}
+
+
+def docs_folder(opts: ReproduceOptions) -> Path:
+    """The folder the report goes to, checked writable (OutputError) before any run: not after an hour of them."""
+    docs = (opts.docs or opts.root.resolve() / "docs").resolve()
+    for folder in (docs, docs / "figures"):
+        why = folder_problem(folder)
+        if why is not None:
+            raise OutputError(path=folder, reason=why.reason)
+    return docs
 
 
 def build_jobs(opts: ReproduceOptions) -> list[Job]:
@@ -152,7 +163,7 @@ def reproduce(opts: ReproduceOptions, *, progress: Progress | None = None) -> di
     bad = [f for f in opts.only if f not in FIGURES]
     if bad:
         raise ConfigError(source="<options>", field="only", rule=f"unknown figure {bad[0]!r}; one of {FIGURES}")
-    docs = (opts.docs or root / "docs").resolve()
+    docs = docs_folder(opts)
     jobs = build_jobs(dataclasses.replace(opts, root=root))
     t0 = time.perf_counter()
     results = run_jobs(jobs, root, workers=opts.workers, progress=progress)
@@ -168,7 +179,8 @@ def reproduce(opts: ReproduceOptions, *, progress: Progress | None = None) -> di
 
         figs = figures.draw(results, docs / "figures", rep)
     rep["figures"] = figs
-    (docs / "reproduction.md").write_text(report.markdown(rep, figures_dir="figures"))
+    # the report is regenerated on purpose (force), atomically
+    write_text(docs / "reproduction.md", report.markdown(rep, figures_dir="figures"), force=True)
     if opts.readme and (root / "README.md").is_file() and rep.get("demo"):
         report.update_readme(root / "README.md", rep["demo"])
     return rep

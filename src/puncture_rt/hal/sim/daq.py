@@ -230,6 +230,7 @@ class SimDaq(DaqBackend):
     """
 
     hardware_paced = False
+    late_ticks_harmless = True  # nothing real is driven: a late tick only degrades the simulated result
 
     def __init__(self, rig: RigConfig, period_ns: int = 100_000, seed: int = 0) -> None:
         if rig.sim is None:
@@ -298,6 +299,11 @@ class SimDaq(DaqBackend):
         st[D_RI_X] = 0.0
         st[D_LAST_WRITE] = 0.0
         ph.set_amp_input(0.0)
+
+    def begin_cycle(self) -> None:
+        """A new cycle's clock starts at t = 0: a fresh embryo at rest (:meth:`reset`); else the
+        plant would wait, frozen, until the new clock passed the old one's time."""
+        self.reset()
 
     def open(self) -> None:
         """Nothing to acquire; marks the device open."""

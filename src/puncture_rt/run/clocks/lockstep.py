@@ -308,15 +308,6 @@ def simulate(
     events: list[dict[str, Any]] = []
     recorder: BackgroundRecorder | None = None
     t0_wall_ns = time.time_ns()
-    if out_path is not None:
-        from puncture_rt.recording.writer import McapRecorder  # the MCAP writer: only a recording needs it
-
-        from puncture_rt.recording.background import BackgroundRecorder
-
-        # recording on a writer thread: zstd compresses on the other core while the tick runs
-        recorder = BackgroundRecorder(McapRecorder(
-            out_path, t0_ns=t0_wall_ns, compression=run.recording.compression,
-            chunk_size=run.recording.chunk_size_bytes, zstd_level=run.recording.zstd_level))
 
     def on_block(chunk: np.ndarray) -> None:
         if keep_samples:
@@ -352,27 +343,38 @@ def simulate(
         clock = lockstep
         if block:  # whole blocks of ticks in compiled code, rows straight into the sink's buffer
             whole = Blocks(lockstep, sink)
-    if recorder is not None:  # the resolved config's dump costs ms: only for a recording
-        resolved, extra = run_metadata(cfg, name, clock.name, start_time_ns=t0_wall_ns)
-        recorder.write_run_metadata(resolved, phase_names, extra)
-    run_obj = Run(body, clock, arm_ticks=arm_ticks, blocks=whole)
-    body.rig.open()
-    try:
-        run_obj.execute()
-        sink.flush()
+    if out_path is not None:  # opened last: a failure before the run leaves no file
+        from puncture_rt.recording.writer import McapRecorder  # the MCAP writer: only a recording needs it
+
+        from puncture_rt.recording.background import BackgroundRecorder
+
+        # recording on a writer thread: zstd compresses on the other core while the tick runs; atomic:
+        # a temporary file beside out_path, renamed by close, removed by abort
+        recorder = BackgroundRecorder(McapRecorder(
+            out_path, t0_ns=t0_wall_ns, compression=run.recording.compression,
+            chunk_size=run.recording.chunk_size_bytes, zstd_level=run.recording.zstd_level, atomic=True))
+    try:  # all or nothing: no partial recording after a failure (a full disk, a bug)
+        if recorder is not None:  # the resolved config's dump costs ms: only for a recording
+            resolved, extra = run_metadata(cfg, name, clock.name, start_time_ns=t0_wall_ns)
+            recorder.write_run_metadata(resolved, phase_names, extra)
+        run_obj = Run(body, clock, arm_ticks=arm_ticks, blocks=whole)
+        body.rig.open()
+        try:
+            run_obj.execute()
+            sink.flush()
+        finally:
+            body.rig.close()
+        samples = np.concatenate(blocks) if blocks else np.zeros(0, dtype=SAMPLE_DTYPE)
+        summary = run_obj.summary(controller=name, scenario=run.scenario.name, rig=cfg.rig.name,
+                                  samples_recorded=sink.count, out=str(out_path) if out_path is not None else None)
+        if keep_samples:
+            summary = summary.with_metrics(summarize(samples, phase_names))
+        if recorder is not None:
+            recorder.close(summary.to_dict())
     except BaseException:
-        if recorder is not None:  # what the writer thread holds is written before the file is left
+        if recorder is not None:  # the writer thread stops; the temporary file is removed
             recorder.abort()
         raise
-    finally:
-        body.rig.close()
-    samples = np.concatenate(blocks) if blocks else np.zeros(0, dtype=SAMPLE_DTYPE)
-    summary = run_obj.summary(controller=name, scenario=run.scenario.name, rig=cfg.rig.name,
-                              samples_recorded=sink.count, out=str(out_path) if out_path is not None else None)
-    if keep_samples:
-        summary = summary.with_metrics(summarize(samples, phase_names))
-    if recorder is not None:
-        recorder.close(summary.to_dict())
     return SimResult(summary=summary, samples=samples, phase_names=phase_names, events=events,
                      out_path=out_path, wall_s=run_obj.wall_s)
 
