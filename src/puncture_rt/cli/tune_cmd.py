@@ -11,8 +11,8 @@ from typing import Annotated, Any
 
 import typer
 
-from puncture_rt.cli._common import (check_duration, check_output, controller_option, err_console, handled, out_console,
-                                     print_json, progress_bar)
+from puncture_rt.cli._common import (check_duration, controller_option, check_output, err_console, handled, out_console, print_json,
+                                     progress_bar)
 from puncture_rt.config.loading import EMBEDDED, LoadedConfig, resolve
 from puncture_rt.config.numbers import BUDGET_MAX, SEEDS_MAX, WORKERS_MAX, check_number
 from puncture_rt.config.rig import Backend

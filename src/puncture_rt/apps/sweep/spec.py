@@ -143,7 +143,8 @@ class SweepSpec(Model):
     schema_version: int = Field(1, ge=1, le=1, description="sweep-file format version")
     run: str = Field(..., min_length=1, description="run file, relative to the sweep file")
     rig: str | None = Field(None, description="rig file, relative to the sweep file (default: the run's rig)")
-    controllers: list[str] | None = Field(None, min_length=1, description="controllers, registered laws (default: the run's)")
+    controllers: list[str] | None = Field(None, min_length=1,
+                                          description="controllers, registered laws (default: the run's)")
     duration_s: DurationS | None = Field(None, description="scenario seconds per run, ≤ 24 h (default: all of it)")
     seeds: Annotated[list[Seed], Field(min_length=1, max_length=SEEDS_MAX)] | Seeds = Field(
         default_factory=lambda: [0], description="rig seeds (int64 ≥ 0): a list or {count, start}")
