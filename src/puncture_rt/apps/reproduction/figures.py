@@ -82,6 +82,10 @@ def _force_figure(results: list[JobResult], traj: str, path: Path, title: str) -
         runs = [tr[k] for k in sorted(tr) if k[0] == rig]
         if not runs or runs[0].trace is None:
             continue
+        # the longest trace: a run the supervisor stopped early would put the zoom windows of
+        # (c) and (d) on its first few hundred ms (issue 19: Fig. 6's stiff panels at -0.2 ... 0.3 s)
+        ref = max(runs, key=lambda r: 0 if r.trace is None else len(r.trace["t_s"])).trace
+        assert ref is not None
         curves = []
         for r in runs:
             assert r.trace is not None
@@ -89,7 +93,7 @@ def _force_figure(results: list[JobResult], traj: str, path: Path, title: str) -
             curves.append((r.trace, {"color": _color(r.job.controller), "lw": 0.5 if behind else 0.8,
                                      "label": _label(r), "alpha": 0.35 if behind else 1.0,
                                      "zorder": 1 if behind else 2}))
-        _panels(axes[:, col], runs[0].trace, curves, f"{title}: {RIG_TITLE[rig]}")
+        _panels(axes[:, col], ref, curves, f"{title}: {RIG_TITLE[rig]}")
     save_figure(fig, path, dpi=90, force=True)  # regenerated docs
     plt.close(fig)
     return True

@@ -19,7 +19,7 @@ from __future__ import annotations
 from puncture_rt.config import laws as registry
 from puncture_rt.config._base import Model
 from puncture_rt.config.controller import ControllerName, Gains, Impedance
-from puncture_rt.blocks.controllers.adaptive import AdaptiveGain
+from puncture_rt.blocks.controllers.adaptive import ADAPT_CODES, AdaptiveGain
 from puncture_rt.blocks.controllers.base import Controller
 from puncture_rt.blocks.controllers.filters import Differentiator
 from puncture_rt.blocks.controllers.impedance import ImpedanceFilter
@@ -56,7 +56,8 @@ class TdcController(Controller):
             gains.M_tilde, gains.alpha if self.uses_alpha else 0.0, accel_filter=gains.accel_filter, dt_s=dt,
             at=(st, S_TDE, pr, P_TDE))
         self.gain = AdaptiveGain(gamma=gains.gamma, mu=gains.mu, k_m=gains.k_m, k0=gains.k_hat_initial, dt_s=dt,
-                                 at=(st, S_GAIN, pr, P_GAIN))
+                                 mode=ADAPT_CODES[gains.adaptation.value], k_max=gains.k_max,
+                                 leak_per_s=gains.leakage_per_s, at=(st, S_GAIN, pr, P_GAIN))
         self._build_objective(impedance)
         st[OUT_K_HAT] = self.gain.k_hat
 
