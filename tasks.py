@@ -186,7 +186,7 @@ def main(argv: list[str]) -> int:
         if not _build_aot():
             _say("the ahead-of-time build failed (see above)")
             return 1
-        rc = subprocess.run([str(PY), "-m", "pytest", "-q", *rest], cwd=ROOT).returncode
+        rc = subprocess.run([str(PY), "-m", "pytest", "-q", *(rest or ["--durations=20"])], cwd=ROOT).returncode
         if rc == 0 and not rest:
             # the same source, interpreted: the component and loop tests once more with PUNCTURE_RT_JIT=0
             _say("the interpreted path (PUNCTURE_RT_JIT=0)")

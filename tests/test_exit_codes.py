@@ -104,7 +104,7 @@ TABLE: list[tuple[str, list[str], int]] = [
     ("replay resimulate plot mcap", ["replay", "resimulate", "{rec}", "--plot", "{tmp}/in.mcap"], 2),  # 22
     ("replay resimulate out is rig", ["replay", "resimulate", "{rec}", "--rig", "{rig}", "--out", "{rig}"], 2),  # 22
     ("replay resimulate out exists", ["replay", "resimulate", "{rec}", "--out", "{tmp}/exists.mcap"], 2),  # 22
-    ("replay resimulate controller", ["replay", "resimulate", "{rec}", "-c", "pid"], 2),
+    ("replay resimulate controller", ["replay", "resimulate", "{rec}", "-c", "pd_x"], 2),  # no such law
     ("replay missing file", ["replay", "metrics", "{tmp}/nope.mcap"], 2),
 ]
 

@@ -147,10 +147,15 @@ want, root, out = sys.argv[1], sys.argv[2], sys.argv[3]
 d = jit.describe()
 assert d["compiled"] and (d["aot"] is not None) == (want == "aot"), d
 cos = resolve(f"{root}/configs/paper-cosine.toml")
+# the session checks stop TDIC within ms (its 99 % saturation, issue 19); the paths are
+# compared over whole runs, so they are off here
+classic = resolve(f"{root}/configs/paper-cosine.toml", overrides=[
+    "supervisor.saturation_share_max=1.0", "supervisor.chatter_max_V=1e9",
+    "supervisor.force_error_max_uN=1e9", "supervisor.k_hat_max_um_s2=1e12"])
 runs = {}
 for name in sys.argv[4:]:
-    runs[f"{name}-blocks"] = simulate(cos, controller=name)
-    runs[f"{name}-ticks"] = simulate(cos, controller=name, duration_s=0.5, block=False)
+    runs[f"{name}-blocks"] = simulate(classic, controller=name)
+    runs[f"{name}-ticks"] = simulate(classic, controller=name, duration_s=0.5, block=False)
     seqn = PhaseSequence(cos.run.scenario, cos.run.impedance)
     ctl = make_controller(name, cos.run.gains, seqn.phases[0].impedance)
     rows = []

@@ -186,7 +186,9 @@ def test_tolerant_watchdog_run_on_a_stall_finishes_and_counts(tolerant_rig: Path
         assert s.fault.check == "watchdog_missed_deadlines", s.fault
         return
     assert s.final_state == "finished"
-    assert rt.timing.missed_periods >= 50 and rt.timing.max_consecutive_missed >= 50
+    # a 5 ms stall from inside a tick passes 50 deadlines or, when it starts late in its period,
+    # 49 whole ones before the tick that ends it (which then runs late): never fewer
+    assert rt.timing.missed_periods >= 49 and rt.timing.max_consecutive_missed >= 49
     meta = read_recording(tmp_path / "t.mcap").metadata["summary"]
     assert meta["timing"]["missed_periods"] == rt.timing.missed_periods
 

@@ -39,6 +39,8 @@ class Smoke:
 
 SMOKE: dict[str, Smoke] = {
     "bench_controllers.py": Smoke(("--rounds", "2", "--batch", "10")),
+    "bench_dispatch.py": Smoke(("--duration", "0.05", "--repeat", "1"),
+                               why_slow="compiles a copy of the tick without the law dispatch"),
     "bench_floor.py": Smoke(("--repeat", "1"), why_slow="compiles the per-tick floor kernels"),
     "bench_loop.py": Smoke(("--duration", "0.2", "--rates", "10000", "--paths", "compiled", "--no-rt",
                             "--no-cyclictest", "--no-c"), why_slow="a real-time run in a child process"),
@@ -50,12 +52,16 @@ SMOKE: dict[str, Smoke] = {
     "check_interop.py": Smoke(("--duration", "0.05"), why_slow="decodes with three decoders, one in node"),
     "crash_campaign.py": Smoke(("--only", "zenoh", "--kills", "0", "--stops", "0"),
                                why_slow="each trial is a CLI subprocess"),
+    "disturbance_study.py": Smoke(("--seeds", "1", "--workers", "1"),
+                                  why_slow="every law on each disturbance rig, 6 s each"),
     "first_result.py": Smoke((), prints_json=False,
                              help_only="clones the repository and installs a fresh venv from the registry "
                                        "(minutes, network): its smallest run is the whole first-user path"),
     "perf_table.py": Smoke(("--sim-json", "{tmp}/sim.json", "--loop-json", "{tmp}/loop.json", "--no-write", "--json")),
     "reproduce.py": Smoke(("--only", "puncture", "--seeds", "1", "--workers", "1", "--no-figures",
                            "--docs", "{tmp}/docs"), why_slow="simulates every controller on two rigs"),
+    "session_study.py": Smoke(("--duration", "8", "--laws", "aretdic", "--trajectories", "cosine", "--rigs",
+                               "default", "--adaptations", "projection", "--workers", "1")),
     "soak.py": Smoke(("--minutes", "0.005", "--every", "0.1"), why_slow="a real run: loop and I/O process"),
     "stability_map.py": Smoke(("--duration", "0.05", "--ratios", "1.0", "--gains", "1.0", "--controllers",
                                "artdic", "--workers", "1")),
