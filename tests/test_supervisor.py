@@ -360,6 +360,8 @@ def test_force_error_envelope_trips_on_a_sustained_offset() -> None:
     assert f.value > 200.0
 
 
+@pytest.mark.skipif(not hasattr(_sv.supervisor_observe, "py_func"),
+                    reason="compares numba's JIT kernel with its py_func; interpreted, the kernel is the py_func")
 @pytest.mark.parametrize("limited", [False, True])
 def test_observe_compiled_equals_interpreted(limited: bool) -> None:
     lims = SupervisorLimits(saturation_window_s=0.001)
