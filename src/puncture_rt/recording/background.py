@@ -34,10 +34,14 @@ class BackgroundRecorder:
     ----------
     recorder
         The open recorder; only the writer thread touches it from now on.
+    copy
+        Copy each block handed over (the caller reuses its buffer); False when the caller
+        hands over blocks it never touches again (a structured copy costs ~0.2 µs a sample).
     """
 
-    def __init__(self, recorder: McapRecorder) -> None:
+    def __init__(self, recorder: McapRecorder, *, copy: bool = True) -> None:
         self.recorder = recorder
+        self._copy = copy
         self.path = recorder.path
         self._q: queue.Queue[tuple[str, tuple[Any, ...]]] = queue.Queue(maxsize=_PENDING)
         self._error: BaseException | None = None
@@ -75,9 +79,9 @@ class BackgroundRecorder:
         raise err
 
     def write_samples(self, records: np.ndarray, phase_names: list[str]) -> None:
-        """Queue a copy of ``records`` (the caller may reuse its buffer at once)."""
+        """Queue ``records`` (a copy of them unless built with ``copy=False``)."""
         if len(records):
-            self._put("samples", np.array(records, copy=True), list(phase_names))
+            self._put("samples", records.copy() if self._copy else records, list(phase_names))
 
     def write_event(self, t_ns: int, seq: int, kind: str, detail: Mapping[str, Any] | None = None) -> None:
         """Queue one event, after the samples queued before it."""

@@ -352,7 +352,8 @@ def simulate(
         # a temporary file beside out_path, renamed by close, removed by abort
         recorder = BackgroundRecorder(McapRecorder(
             out_path, t0_ns=t0_wall_ns, compression=run.recording.compression,
-            chunk_size=run.recording.chunk_size_bytes, zstd_level=run.recording.zstd_level, atomic=True))
+            chunk_size=run.recording.chunk_size_bytes, zstd_level=run.recording.zstd_level, atomic=True),
+            copy=not keep_samples)  # kept samples are the sink's own copies, never reused
     try:  # all or nothing: no partial recording after a failure (a full disk, a bug)
         if recorder is not None:  # the resolved config's dump costs ms: only for a recording
             resolved, extra = run_metadata(cfg, name, clock.name, start_time_ns=t0_wall_ns)
