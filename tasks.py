@@ -36,6 +36,10 @@ AOT_TESTS = ["tests/test_transfer.py", "tests/test_hal_drivers.py", "tests/test_
              "tests/test_lifecycle.py", "tests/test_simulate.py"]
 
 
+#: the main pass's pytest-xdist workers: two, or one on a single-CPU host (PUNCTURE_RT_TEST_WORKERS overrides)
+_WORKERS = ["-n", os.environ.get("PUNCTURE_RT_TEST_WORKERS", str(min(2, os.cpu_count() or 1))), "--dist", "loadgroup"]
+
+
 def _say(msg: str) -> None:
     print(f"[tasks] {msg}", file=sys.stderr, flush=True)
 
@@ -186,7 +190,10 @@ def main(argv: list[str]) -> int:
         if not _build_aot():
             _say("the ahead-of-time build failed (see above)")
             return 1
-        rc = subprocess.run([str(PY), "-m", "pytest", "-q", *(rest or ["--durations=20"])], cwd=ROOT).returncode
+        # two workers: most tests wait on a subprocess (a `run`, a CLI, a Zenoh peer), so a second
+        # worker fills the idle core; tests sharing one resource carry @pytest.mark.xdist_group
+        rc = subprocess.run([str(PY), "-m", "pytest", "-q", *(rest or [*_WORKERS, "--durations=20"])],
+                            cwd=ROOT).returncode
         if rc == 0 and not rest:
             # the same source, interpreted: the component and loop tests once more with PUNCTURE_RT_JIT=0
             _say("the interpreted path (PUNCTURE_RT_JIT=0)")

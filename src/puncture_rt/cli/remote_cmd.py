@@ -26,6 +26,10 @@ app = typer.Typer(help="Send a lifecycle command to a live rig and print its ans
                        "with the reason).", no_args_is_help=True, rich_markup_mode=HELP_MARKUP)
 
 
+#: how long `hz --duration` waits for a first message beyond its window, s
+HZ_WAIT_S = 10.0
+
+
 def waiting_for_rig(rig: str | None) -> None:
     """Tell the user that a command waits for a local rig to appear (stderr)."""
     who = f"rig {rig!r}" if rig else "a rig"
@@ -158,7 +162,10 @@ def hz_cmd(
     duration: DurationOpt = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the final rates as JSON.")] = False,
 ) -> None:
-    """Print the rate of each topic of a rig every second (like `ros2 topic hz`); samples also in samples/s."""
+    """Print the rate of each topic of a rig every second (like `ros2 topic hz`); samples also in samples/s.
+
+    With --duration, the window starts at the first message.
+    """
     from puncture_rt.telemetry.keys import check_rig_name
     from puncture_rt.telemetry.rate import RateMeter
     from puncture_rt.telemetry.session import open_session
@@ -170,12 +177,20 @@ def hz_cmd(
             check_rig_name(rig, option="--rig")
         meter = RateMeter()
         session = open_session(zenoh_config, rig=rig, wait_s=duration, on_wait=lambda: waiting_for_rig(rig))
-        deadline = None if duration is None else time.monotonic() + duration
+        # --duration is the measuring window, counted from the first message (as `ros2 topic hz`
+        # starts at its first): a subscriber takes a moment to match, longer on a busy host;
+        # without any message the command gives up HZ_WAIT_S after the window would have ended
+        give_up = None if duration is None else time.monotonic() + duration + HZ_WAIT_S
         try:
             with TelemetrySubscriber(session, rig, on_message=meter, history=False):
                 try:
-                    while deadline is None or time.monotonic() < deadline:
-                        time.sleep(1.0 if deadline is None else max(0.0, min(1.0, deadline - time.monotonic())))
+                    while True:
+                        now = time.monotonic()
+                        first = meter.first_arrival
+                        end = give_up if first is None or duration is None else first + duration
+                        if end is not None and now >= end:
+                            break
+                        time.sleep(1.0 if end is None else max(0.0, min(1.0, end - now)))
                         if not json_out:
                             for r in meter.rates():
                                 out_console.print(r.line())

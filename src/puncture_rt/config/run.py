@@ -178,6 +178,10 @@ SUPERVISOR_OFF_OVERRIDES: tuple[str, ...] = (
     "supervisor.missed_deadlines_max=1000000000", "supervisor.success_min=0.0",
     # the widened sensor ranges of with_sensor_headroom: a limit must lie inside the sensor's range
     "supervisor.force_max_uN=50000", "supervisor.position_min_um=-1000", "supervisor.position_max_um=1000",
+    # the session checks: on a loaded host the missed periods that the tolerant watchdog lets pass
+    # make the law chatter, which is control's business, not the plumbing's these runs test
+    "supervisor.saturation_share_max=1.0", "supervisor.chatter_max_V=1e9", "supervisor.force_error_max_uN=1e9",
+    "supervisor.k_hat_max_um_s2=1e12",
 )
 
 

@@ -74,11 +74,19 @@ class RateMeter:
         self._counts: dict[str, int] = {}
         self._next_seq: int | None = None
         self._lost = 0
+        self._first: float | None = None
+
+    @property
+    def first_arrival(self) -> float | None:
+        """When the first message of any topic arrived (the clock's s), or None before one."""
+        return self._first
 
     def __call__(self, kind: str, _rig: str, payload: Any) -> None:
         now = self._clock()
         n = 1
         with self._lock:
+            if self._first is None:
+                self._first = now
             if kind == "samples" and isinstance(payload, SampleBatch):
                 n = payload.count
                 if self._next_seq is not None and payload.first_seq > self._next_seq:
