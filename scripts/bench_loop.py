@@ -1,17 +1,22 @@
 #!/usr/bin/env python
-"""Benchmark the fixed-rate loop on the simulated rig against a C busy-wait loop and ``cyclictest``.
+"""Benchmark the fixed-rate loop on the simulated rig against a C loop of the same wait strategy and ``cyclictest``.
 
 Runs ``puncture_rt.service.realtime.run`` for ``--duration`` s at each ``--rates`` (default
-10, 20 and 50 kHz) with recording on and the best-effort real-time setup, once on the
-compiled path and once on the interpreted one (``PUNCTURE_RT_JIT=0``), each in its own
-subprocess, right after one another; beside them, on the same CPU and at the same
-period, the C reference loop ``scripts/busywait.c`` (built here
-with ``cc``: absolute deadlines reached by spinning, the same skip-and-count policy as our
-clock) and ``cyclictest`` (Debian package ``rt-tests``). It prints one JSON document: our
+10, 20 and 50 kHz) and each wait strategy ``--strategies`` (``loop.scheduler``: ``other``,
+SCHED_OTHER with a busy-wait on the pinned CPU; ``fifo``, SCHED_FIFO when permitted, whose
+spin is capped at half a period while RT throttling is on) with recording on and the
+best-effort real-time setup, once on the compiled path and once on the interpreted one
+(``PUNCTURE_RT_JIT=0``), each in its own subprocess, right after one another; right after
+them, on the same CPU and at the same period, the C anchor ``scripts/busywait.c`` (built
+here with ``cc``) with the same strategy: the same clock (CLOCK_MONOTONIC), the same
+absolute deadlines and start delay, the same sleep-then-spin split (``loop.busy_wait_ns``
+and its cap), the same scheduling policy, priority, affinity and memory lock, the same
+skip-and-count policy, and per tick a spin of our compiled tick's measured median (its
+``work_ns``); and ``cyclictest`` (Debian package ``rt-tests``). It prints one JSON document: our
 lateness p50/p99/p99.9/max, missed deadlines, per-part and per-tick compute time; the C
 loop's missed fraction and lateness; cyclictest's percentiles from its histogram and the
-fraction of its cycles late by a whole period; and per rate the ratios our missed
-fraction ÷ the C loop's (issue 9: ≤ 2) and our p99 lateness ÷ cyclictest's p99, for each
+fraction of its cycles late by a whole period; ``sched_rt_runtime_us``; and per rate and
+strategy the ratios our missed fraction ÷ the C loop's (issue 23: ≤ 2) and our p99 lateness ÷ cyclictest's p99, for each
 path. The tick compute time is the loop's own per-tick measurement (``parts.tick`` of
 the run summary: from the tick's start to its return, every tick; the loop times the
 tick alone unless ``--parts`` asks for the parts as well, whose stamps would then count
@@ -123,12 +128,22 @@ def build_busywait(out_dir: Path) -> tuple[Path | None, dict[str, Any]]:
     return exe, {"built": True, "command": " ".join(cmd), "compiler": ver[0] if ver else cc}
 
 
+#: the wait strategies (``loop.scheduler``)
+STRATEGIES = ("other", "fifo")
+
+
 def run_busywait(exe: Path | None, build: dict[str, Any], rate_hz: float, duration_s: float,
-                 cpu: int | None) -> dict[str, Any]:
-    """One run of the C reference loop; its JSON, or why it did not run."""
+                 cpu: int | None, *, strategy: str = "other", work_ns: int = 0,
+                 busy_wait_ns: int | None = None) -> dict[str, Any]:
+    """One run of the C anchor with ``strategy`` (the loop's busy-wait default unless given); its JSON."""
     if exe is None:
         return {"available": False, **build}
-    cmd = [str(exe), "--rate", str(rate_hz), "--duration", str(duration_s)]
+    from puncture_rt.config.run import LoopSettings
+
+    busy = LoopSettings().busy_wait_ns if busy_wait_ns is None else busy_wait_ns
+    prio = LoopSettings().priority
+    cmd = [str(exe), "--rate", str(rate_hz), "--duration", str(duration_s), "--policy", strategy,
+           "--priority", str(prio), "--busy-wait-ns", str(busy), "--work-ns", str(max(0, int(work_ns)))]
     if cpu is not None:
         cmd += ["--cpu", str(cpu)]
     try:
@@ -149,7 +164,7 @@ def _late_fraction(ct: dict[str, Any], hist: dict[int, int], interval_us: int) -
 
 
 def run_loop(rate_hz: float, duration_s: float, controller: str | None, out_dir: Path, rt: bool,
-             parts: bool = False) -> dict[str, Any]:
+             parts: bool = False, strategy: str = "fifo") -> dict[str, Any]:
     """One real-time run on the (widened) sim rig with recording; the timing part of its summary.
 
     ``tick_compute_us`` is the loop's own measurement (``service/realtime.py``'s part timer,
@@ -171,7 +186,7 @@ def run_loop(rate_hz: float, duration_s: float, controller: str | None, out_dir:
     from puncture_rt.service.realtime import run
 
     path = REPO / "configs" / "paper-cosine.toml"
-    run_cfg = load_run(path, overrides=_WIDE)
+    run_cfg = load_run(path, overrides=[*_WIDE, f"loop.scheduler={strategy}"])
     # the widened limits are checked against the widened sensors (resolve() would check the rig's own)
     rig = with_sensor_headroom(load_rig(run_cfg.rig_path(path), named_by=path))
     check_run_on_rig(run_cfg, rig, run_source=str(path))
@@ -199,10 +214,15 @@ def run_loop(rate_hz: float, duration_s: float, controller: str | None, out_dir:
         "parts_us": {k: v for k, v in times.items() if k != "tick"} if parts else None,
         "samples_recorded": (s.get("io") or {}).get("samples_written"), "ring_drops": s["ring"]["sample_drops"],
         "recording_complete": s.get("recording_complete"), "rt_setup": s["rt_setup"],
+        "strategy": strategy, "busy_wait_ns": t.get("busy_wait_ns"),
+        "max_consecutive_missed": t.get("max_consecutive_missed"),
     }
 
 
 PATHS = ("compiled", "interpreted")
+
+#: how the table names a strategy
+STRATEGY_LABEL = {"other": "SCHED_OTHER busy-wait", "fifo": "SCHED_FIFO sleep + spin"}
 
 #: issue 9's targets for ``run``
 TICK_MEDIAN_TARGET_US = 5.0
@@ -211,11 +231,12 @@ MISSED_RATIO_TARGET = 2.0
 
 
 def run_loop_on(path: str, rate_hz: float, duration_s: float, controller: str | None, out_dir: Path,
-                rt: bool, parts: bool) -> dict[str, Any]:
+                rt: bool, parts: bool, strategy: str = "fifo") -> dict[str, Any]:
     """:func:`run_loop` in a subprocess on ``path`` (``PUNCTURE_RT_JIT`` is read once per process)."""
     from bench_sim import run_on_path  # this script's directory is on sys.path
 
-    args = ["--child-loop", str(rate_hz), "--duration", str(duration_s), "--out-dir", str(out_dir)]
+    args = ["--child-loop", str(rate_hz), "--duration", str(duration_s), "--out-dir", str(out_dir),
+            "--strategy", strategy]
     args += (["--controller", controller] if controller else []) + (["--no-rt"] if not rt else [])
     args += ["--parts"] if parts else []
     return run_on_path(path, args, script=Path(__file__), timeout=duration_s + 300)
@@ -237,7 +258,8 @@ def _compare(ours: dict[str, Any], c: dict[str, Any]) -> dict[str, Any]:
 def targets(results: dict[str, Any]) -> list[dict[str, Any]]:
     """issue 9's ``run`` targets with both paths' values; ``met`` is the compiled path's."""
     rows: list[dict[str, Any]] = []
-    by_rate = {e["rate_hz"]: e for e in results["runs"]}
+    default = results.get("default_strategy", "fifo")
+    by_rate = {e["rate_hz"]: e for e in results["runs"] if e.get("strategy", default) == default}
     ten = by_rate.get(10_000.0)
     if ten is not None:
         for key, stat, target in (("tick_compute_median", "median_us", TICK_MEDIAN_TARGET_US),
@@ -247,10 +269,13 @@ def targets(results: dict[str, Any]) -> list[dict[str, Any]]:
             rows.append({"key": key, "what": f"`run` at 10 kHz, tick compute {stat.split('_')[0]}",
                          "unit": "µs", "cmp": "<=", "target": target, **vals,
                          "met": None if after is None else after <= target})
-    for rate, e in sorted(by_rate.items()):
+    for e in sorted(results["runs"], key=lambda e: (e["rate_hz"], e.get("strategy", default) != default)):
+        rate, strat = e["rate_hz"], e.get("strategy", default)
         vals = {p: e["compare"][p]["missed_ratio_ours_to_c"] if p in e["compare"] else None for p in PATHS}
-        rows.append({"key": f"missed_ratio_{int(rate)}", "unit": "× C loop", "cmp": "<=",
-                     "what": f"`run` at {rate / 1000:g} kHz, missed fraction ÷ C busy-wait loop's (same core)",
+        label = STRATEGY_LABEL.get(strat, strat) + (" (the default)" if strat == default else "")
+        rows.append({"key": f"missed_ratio_{int(rate)}_{strat}", "unit": "× C loop", "cmp": "<=",
+                     "strategy": strat,
+                     "what": f"`run` at {rate / 1000:g} kHz, {label}: missed fraction ÷ the C loop's, same strategy",
                      "target": MISSED_RATIO_TARGET, **vals,
                      "met": (e["compare"].get("compiled") or {}).get("missed_ratio_target", {}).get("met"),
                      "c_missed_fraction": e["c_busywait"].get("missed_fraction"),
@@ -273,6 +298,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out-dir", type=Path, default=None, help="keep the recordings here (default: temp dir)")
     ap.add_argument("--parts", action="store_true",
                     help="also time read/control/write/hand-off (their stamps then count in the tick's time)")
+    ap.add_argument("--strategies", nargs="+", choices=STRATEGIES, default=list(STRATEGIES),
+                    help="wait strategies (loop.scheduler), each with its C anchor (default: both)")
+    ap.add_argument("--strategy", choices=STRATEGIES, default="fifo", help=argparse.SUPPRESS)  # the child's
     ap.add_argument("--child-loop", type=float, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if not args.duration > 0 or any(not r > 0 for r in args.rates):
@@ -282,7 +310,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.child_loop is not None:  # one run on this process's path (see run_loop_on)
         with tempfile.TemporaryDirectory() as tmp:
             res = run_loop(args.child_loop, args.duration, args.controller, args.out_dir or Path(tmp),
-                           rt=not args.no_rt, parts=args.parts)
+                           rt=not args.no_rt, parts=args.parts, strategy=args.strategy)
         json.dump(res, sys.stdout, default=str)
         sys.stdout.write("\n")
         return 0
@@ -291,6 +319,7 @@ def main(argv: list[str] | None = None) -> int:
     results: dict[str, Any] = {"duration_s": args.duration, "controller": args.controller, "cpu": cpu,
                                "nproc": os.cpu_count(), "loadavg_1min": os.getloadavg()[0],
                                "rt_throttling": _rt_throttling(), "paths": args.paths,
+                               "strategies": args.strategies, "default_strategy": _default_strategy(),
                                "command": "scripts/bench_loop.py " + " ".join(sys.argv[1:]), "runs": []}
     with tempfile.TemporaryDirectory() as tmp:
         out_dir = args.out_dir or Path(tmp)
@@ -298,24 +327,17 @@ def main(argv: list[str] | None = None) -> int:
         exe, build = (None, {"built": False, "reason": "--no-c"}) if args.no_c else build_busywait(Path(tmp))
         results["c_loop_build"] = build
         for rate in args.rates:
-            entry: dict[str, Any] = {"rate_hz": rate, "loop": {}, "compare": {}}
-            print(f"bench_loop: {rate / 1000:g} kHz, C busy-wait loop ...", file=sys.stderr, flush=True)
-            c = run_busywait(exe, build, rate, args.duration, cpu)
-            entry["c_busywait"] = c
-            for path in args.paths:
-                print(f"bench_loop: {rate / 1000:g} kHz, {path} path ...", file=sys.stderr, flush=True)
-                ours = run_loop_on(path, rate, args.duration, args.controller, out_dir, rt=not args.no_rt,
-                                   parts=args.parts)
-                entry["loop"][path] = ours
-                entry["compare"][path] = _compare(ours, c)
+            for strat in args.strategies:
+                results["runs"].append(_one_rate(rate, strat, args, exe, build, cpu, out_dir))
             if not args.no_cyclictest:
                 ct = run_cyclictest(round(1e6 / rate), args.duration, cpu)
-                entry["cyclictest"] = ct
-                ct99 = ct.get("p99_us")
-                entry["p99_ratio_ours_to_cyclictest"] = {
-                    p: (o["lateness_us"]["p99"] / ct99) if o.get("ok") and o["lateness_us"]["p99"] is not None
-                    and ct99 else None for p, o in entry["loop"].items()}
-            results["runs"].append(entry)
+                for e in results["runs"]:
+                    if e["rate_hz"] == rate:
+                        e["cyclictest"] = ct
+                        ct99 = ct.get("p99_us")
+                        e["p99_ratio_ours_to_cyclictest"] = {
+                            p: (o["lateness_us"]["p99"] / ct99) if o.get("ok") and o["lateness_us"]["p99"] is not None
+                            and ct99 else None for p, o in e["loop"].items()}
     results["jit"] = next((o["jit"] for e in results["runs"] for p, o in e["loop"].items()
                            if p == "compiled" and o.get("ok")), None)
     results["targets"] = targets(results)
@@ -328,6 +350,49 @@ def main(argv: list[str] | None = None) -> int:
     for f in results["failed"]:
         print(f"bench_loop: {f}", file=sys.stderr)
     return 1 if results["failed"] else 0  # the JSON is complete either way; 1 says a part has no figure
+
+
+def _one_rate(rate: float, strat: str, args: argparse.Namespace, exe: Path | None, build: dict[str, Any],
+              cpu: int | None, out_dir: Path) -> dict[str, Any]:
+    """Ours on each path, then the C anchor with the same strategy and our compiled tick's median as its work."""
+    entry: dict[str, Any] = {"rate_hz": rate, "strategy": strat, "loop": {}, "compare": {}}
+    for path in args.paths:
+        print(f"bench_loop: {rate / 1000:g} kHz, {strat}, {path} path ...", file=sys.stderr, flush=True)
+        entry["loop"][path] = run_loop_on(path, rate, args.duration, args.controller, out_dir, rt=not args.no_rt,
+                                          parts=args.parts, strategy=strat)
+    first = next((o for p in PATHS if (o := entry["loop"].get(p)) and o.get("ok")), None)
+    median_us = ((first or {}).get("tick_compute_us") or {}).get("median_us")
+    work_ns = round(1e3 * median_us) if median_us else 0
+    print(f"bench_loop: {rate / 1000:g} kHz, {strat}, C anchor (work {work_ns} ns a tick) ...", file=sys.stderr,
+          flush=True)
+    c = run_busywait(exe, build, rate, args.duration, cpu, strategy=strat, work_ns=work_ns)
+    entry["c_busywait"] = c
+    for path, ours in entry["loop"].items():
+        entry["compare"][path] = _compare(ours, c)
+        if ours.get("ok") and c.get("ok"):  # the same strategy, checked: not assumed
+            entry["compare"][path]["same_strategy"] = {
+                "busy_wait_ns": (ours.get("busy_wait_ns"), c.get("busy_wait_ns")),
+                "sched_fifo": (_fifo_granted(ours), bool(c.get("sched_fifo_ok"))),
+                "cpu": (_pinned(ours), c.get("cpu"))}
+    return entry
+
+
+def _fifo_granted(ours: dict[str, Any]) -> bool:
+    return any(r.get("step") == "sched_fifo" and r.get("ok") for r in ours.get("rt_setup") or [])
+
+
+def _pinned(ours: dict[str, Any]) -> int | None:
+    for r in ours.get("rt_setup") or []:
+        m = re.match(r"pinned to CPU (\d+)", str(r.get("detail", ""))) if r.get("step") == "affinity" else None
+        if m:
+            return int(m.group(1))
+    return None
+
+
+def _default_strategy() -> str:
+    from puncture_rt.config.run import LoopSettings
+
+    return LoopSettings().scheduler.value
 
 
 def _rt_throttling() -> dict[str, Any]:
@@ -365,7 +430,7 @@ def _markdown(results: dict[str, Any], args: argparse.Namespace) -> None:
     cmd = f"`.venv/bin/python scripts/bench_loop.py --duration {args.duration:g} --markdown`"
     for e in results["runs"]:
         c = e["c_busywait"]
-        c_txt = (f"C busy-wait {100 * c['missed_fraction']:.2f} %" if c.get("missed_fraction") is not None
+        c_txt = (f"C anchor {100 * c['missed_fraction']:.2f} %" if c.get("missed_fraction") is not None
                  else f"C loop not run ({c.get('reason')})")
         for path, ours in e["loop"].items():
             if not ours.get("ok"):
@@ -378,7 +443,8 @@ def _markdown(results: dict[str, Any], args: argparse.Namespace) -> None:
             ratio_txt = (f"ratio {r:.2f}" if r is not None else
                          f"ratio ≥ {lb:.0f} (the C loop missed none)" if lb else "ratio undefined")
             verdict = {True: "met", False: "**not met**", None: "not measured"}[cmp_["missed_ratio_target"]["met"]]
-            print(f"| missed periods at {e['rate_hz'] / 1000:g} kHz, {path}, ours vs C busy-wait, same core, "
+            print(f"| missed periods at {e['rate_hz'] / 1000:g} kHz, {path}, {e.get('strategy')}, ours vs the C "
+                  "anchor (same strategy, same core), "
                   f"{args.duration:g} s each | ours {100 * ours['missed_fraction']:.2f} %, {c_txt}: {ratio_txt} "
                   f"(target ≤ 2×, {verdict}) | {cmd} |", file=sys.stderr)
 

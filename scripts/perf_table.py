@@ -1,12 +1,24 @@
 #!/usr/bin/env python3
-"""Regenerate the README's performance table from scripts/bench_sim.py and scripts/bench_loop.py.
+"""Regenerate the README's performance table from the scripts that measure each row.
 
-Runs both benchmarks once (each measures the compiled and the interpreted path side by
-side, in its own subprocesses), then rewrites the part of README.md between
-``<!-- perf-table:begin -->`` and ``<!-- perf-table:end -->``: one row per issue 9 target
-(what, before = interpreted, after = compiled, target, met?, the command that measured
-it), a few rows of context without a target, and a line saying when, on how many cores
-and under what load it was measured. No figure in it is typed by hand.
+Row groups (``--rows``, comma-separated; default all of them):
+
+* ``first_result``: ``git clone`` to the demo's table, median of 3 (scripts/first_result.py);
+* ``reproduce``: the wall time of the whole ``reproduce`` (scripts/reproduce.py, the hour-long
+  session study included; target ≤ 5 min);
+* ``tune``: the robust tune's wall time, when ``puncture-rt tune`` has a ``--robust`` mode
+  (else the row says "not measured");
+* ``sim``: scripts/bench_sim.py (lockstep with and without recording, start-up, throughput);
+* ``loop``: scripts/bench_loop.py (the 10 kHz tick, missed periods against the C anchor of
+  the same wait strategy at 10, 20 and 50 kHz).
+
+Each group's last measurement is kept in ``docs/perf-table.json`` (with its command, date
+and the host's 1-min load average before and after), so ``--rows loop`` re-measures the
+loop rows only and renders the others from their last measurement. The table is rewritten
+between ``<!-- perf-table:begin -->`` and ``<!-- perf-table:end -->`` in README.md: one row
+per target (what, before = interpreted, after = compiled, target, met?, the command that
+measured it, the load while it was measured), rows of context without a target, and a line
+saying when and on how many cores. No figure in it is typed by hand.
 
 The default durations are modest so that the whole run takes a few minutes on this
 2-core machine (more under load):
@@ -19,7 +31,8 @@ The default durations are modest so that the whole run takes a few minutes on th
 
 Usage::
 
-    .venv/bin/python scripts/perf_table.py                 # measure, rewrite README.md
+    .venv/bin/python scripts/perf_table.py                 # measure every group, rewrite README.md
+    .venv/bin/python scripts/perf_table.py --rows loop     # re-measure the loop rows only
     .venv/bin/python scripts/perf_table.py --json          # also print everything as JSON
     .venv/bin/python scripts/perf_table.py --no-write      # print the table, leave README.md
     .venv/bin/python scripts/perf_table.py --sim-json s.json --loop-json l.json   # render saved output
@@ -34,6 +47,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import subprocess
 import sys
 import time
@@ -47,6 +61,14 @@ END = "<!-- perf-table:end -->"
 
 SIM_ARGS = ["--repeat", "3", "--throughput", "--budget", "10", "--workers", "2", "--floor"]
 LOOP_ARGS = ["--duration", "3"]
+FIRST_ARGS = ["--repeat", "3"]
+REPRODUCE_ARGS = ["--no-readme"]
+#: the robust tune that the row times once ``tune --robust`` exists (its smallest honest case)
+TUNE_ARGS = ["tune", "configs/paper-cosine.toml", "--robust", "--json"]
+GROUPS = ("first_result", "reproduce", "tune", "sim", "loop")
+STORE = REPO / "docs" / "perf-table.json"
+#: issue 23's targets for the rows that are not a bench's own
+REPRODUCE_TARGET_S = 300.0
 
 
 class TableError(Exception):
@@ -104,23 +126,69 @@ def _bench_cmd(script: str, args: Sequence[str], src: dict[str, Any]) -> str:
     return f"`.venv/bin/python {cmd.strip()}`"
 
 
+def _load(*vals: Any) -> str:
+    """The 1-min load average while a group was measured ("a–b"), or "not recorded"."""
+    v = [float(x) for x in vals if isinstance(x, (int, float))]
+    if not v:
+        return "not recorded"
+    return f"{min(v):.1f}" if round(min(v), 1) == round(max(v), 1) else f"{min(v):.1f}–{max(v):.1f}"
+
+
+def _rec_load(rec: dict[str, Any] | None) -> str:
+    return _load(*((rec or {}).get("load_1min") or []))
+
+
+def extra_rows(store: dict[str, Any]) -> list[dict[str, Any]]:
+    """The rows of the groups that are not a bench's: first result, reproduce, the robust tune."""
+    out: list[dict[str, Any]] = []
+    fr = store.get("first_result")
+    d = (fr or {}).get("data") or {}
+    target = d.get("target_s", 45.0)
+    out.append({"what": "first result from `git clone` (venv, install, first simulation), median of 3",
+                "before": "—", "after": fmt(d.get("median_s"), "s") if d else "not measured",
+                "target": _cmp_text("<=", target, "s"), "met": d.get("met") if d else None,
+                "command": "`python3 scripts/first_result.py --repeat 3`", "is_target": True,
+                "load": _rec_load(fr)})
+    rp = store.get("reproduce")
+    d = (rp or {}).get("data") or {}
+    wall = d.get("process_wall_s")
+    runs = f", {d['runs']} runs, {fmt(d.get('cpu_s'), 's')} CPU" if d.get("runs") else ""
+    out.append({"what": f"`reproduce` wall time (every table, figure and the hour-long sessions{runs})",
+                "before": "—", "after": fmt(wall, "s") if wall is not None else "not measured",
+                "target": _cmp_text("<=", REPRODUCE_TARGET_S, "s"),
+                "met": None if wall is None else wall <= REPRODUCE_TARGET_S,
+                "command": "`.venv/bin/python scripts/reproduce.py` (= `puncture-rt reproduce`)", "is_target": True,
+                "load": _rec_load(rp)})
+    tu = store.get("tune")
+    d = (tu or {}).get("data") or {}
+    after = (fmt(d.get("wall_s"), "s") if d.get("supported") and d.get("wall_s") is not None else
+             "not measured: `puncture-rt tune` has no `--robust` yet" if not d.get("supported") else "failed")
+    out.append({"what": "robust tune wall time", "before": "—", "after": after, "target": "report", "met": None,
+                "command": f"`.venv/bin/puncture-rt {' '.join(TUNE_ARGS)}`", "is_target": False,
+                "load": _rec_load(tu)})
+    return out
+
+
 def rows(sim: dict[str, Any], loop: dict[str, Any], sim_args: Sequence[str] = SIM_ARGS,
-         loop_args: Sequence[str] = LOOP_ARGS) -> list[dict[str, Any]]:
-    """The table's rows, from the two benchmarks' JSON: targets first, then context rows.
+         loop_args: Sequence[str] = LOOP_ARGS, store: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+    """The table's rows, from the benchmarks' JSON (and ``store``'s other groups): targets first, then context.
 
     Each row: what, before (interpreted), after (compiled), target, met (bool or None; None
-    for a context row or a figure that was not measured), command.
+    for a context row or a figure that was not measured), command, load.
     """
     sim_cmd, loop_cmd = _bench_cmd("bench_sim.py", sim_args, sim), _bench_cmd("bench_loop.py", loop_args, loop)
+    sim_load = _load(_get(sim, "loadavg_1min_start"), _get(sim, "loadavg_1min_end"))
+    loop_load = _load(_get(loop, "loadavg_1min"), _get(loop, "loadavg_1min_end"))
     compiled_on = bool(_get(sim, "jit", "compiled")) or bool(_get(loop, "jit", "compiled"))
-    out: list[dict[str, Any]] = []
-    for src, cmd in ((sim, sim_cmd), (loop, loop_cmd)):
+    out: list[dict[str, Any]] = extra_rows(store or {}) if store is not None else []
+    for src, cmd, ld in ((sim, sim_cmd, sim_load), (loop, loop_cmd, loop_load)):
         for t in src.get("targets") or []:
             unit = t["unit"]
             after = fmt(t.get("compiled"), unit) if compiled_on else "compiled path off"
             out.append({"what": t["what"], "before": fmt(t.get("interpreted"), unit), "after": after,
                         "target": _cmp_text(t["cmp"], t["target"], unit),
-                        "met": t.get("met") if compiled_on else None, "command": cmd, "is_target": True})
+                        "met": t.get("met") if compiled_on else None, "command": cmd, "is_target": True,
+                        "load": ld})
     # context: no target, but what a reader needs to read the targets
     st = sim.get("startup") or {}
     if st:
@@ -155,10 +223,10 @@ def rows(sim: dict[str, Any], loop: dict[str, Any], sim_args: Sequence[str] = SI
             out.append({"what": f"one {label} called from Python, mean", "before": fmt(b, "µs"),
                         "after": fmt(a, "µs"), "target": "—", "met": None, "command": sim_cmd, "is_target": False})
     for e in loop.get("runs") or []:
-        rate = f"{e['rate_hz'] / 1000:g} kHz"
+        rate = f"{e['rate_hz'] / 1000:g} kHz" + (f", {e['strategy']}" if e.get("strategy") else "")
         mf = {p: _get(e, "loop", p, "missed_fraction") for p in ("interpreted", "compiled")}
         c_mf = _get(e, "c_busywait", "missed_fraction")
-        out.append({"what": f"`run` at {rate}: periods missed (C busy-wait loop: "
+        out.append({"what": f"`run` at {rate}: periods missed (C anchor, same strategy: "
                             f"{fmt(100 * c_mf, '%') if c_mf is not None else 'not run'})",
                     "before": fmt(100 * mf["interpreted"], "%") if mf["interpreted"] is not None else "—",
                     "after": fmt(100 * mf["compiled"], "%") if mf["compiled"] is not None else "—",
@@ -169,6 +237,8 @@ def rows(sim: dict[str, Any], loop: dict[str, Any], sim_args: Sequence[str] = SI
                             f"{fmt(ct, 'µs') if ct is not None else 'not run'})",
                     "before": fmt(p99["interpreted"], "µs"), "after": fmt(p99["compiled"], "µs"),
                     "target": "—", "met": None, "command": loop_cmd, "is_target": False})
+    for r in out:
+        r.setdefault("load", loop_load if r["command"] == loop_cmd else sim_load)
     return out
 
 
@@ -177,14 +247,15 @@ def _cell(s: str) -> str:
 
 
 def render(sim: dict[str, Any], loop: dict[str, Any], sim_args: Sequence[str] = SIM_ARGS,
-           loop_args: Sequence[str] = LOOP_ARGS, measured_at: str | None = None) -> str:
+           loop_args: Sequence[str] = LOOP_ARGS, measured_at: str | None = None,
+           store: dict[str, Any] | None = None) -> str:
     """The markdown block that goes between the markers (table + provenance line)."""
-    lines = ["| what | before (interpreted) | after (compiled) | target | met? | command |",
-             "|---|---|---|---|---|---|"]
-    for r in rows(sim, loop, sim_args, loop_args):
+    lines = ["| what | before (interpreted) | after (compiled) | target | met? | command | 1-min load |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows(sim, loop, sim_args, loop_args, store):
         met = _met_text(r["met"]) if r["is_target"] else "—"
         lines.append("| " + " | ".join(_cell(x) for x in (r["what"], r["before"], r["after"], r["target"], met,
-                                                            r["command"])) + " |")
+                                                            r["command"], r["load"])) + " |")
     jit = _get(sim, "jit") or _get(loop, "jit") or {}
     kernels = _get(sim, "lockstep", "compiled", "compiled_kernels")
     if kernels is None:
@@ -207,9 +278,12 @@ def render(sim: dict[str, Any], loop: dict[str, Any], sim_args: Sequence[str] = 
     failed = [*(sim.get("failed") or []), *(loop.get("failed") or [])]
     if failed:
         lines += ["", "**No figure, the benchmark failed:** " + "; ".join(_cell(f) for f in failed) + "."]
+    dates = sorted({str(r.get("measured_at")) for r in (store or {}).values() if r.get("measured_at")})
+    when = f"{when}groups measured {', '.join(dates)}; " if len(dates) > 1 else when
     lines += ["", f"Generated by `.venv/bin/python scripts/perf_table.py` ({when}{nproc} cores, {load}; "
               f"{path}). Before and after are measured in the same invocation, one after the other, "
-              f"each path in its own process. \"met?\" judges the compiled path."]
+              f"each path in its own process. \"met?\" judges the compiled path. A figure measured with a "
+              f"1-min load above 1.5 on these 2 cores is not a quiet-host figure."]
     return "\n".join(lines)
 
 
@@ -245,11 +319,74 @@ def _read_json(path: Path) -> dict[str, Any]:
     return out
 
 
+def _timed(cmd: list[str], timeout_s: float) -> tuple[subprocess.CompletedProcess[str], float]:
+    print(f"perf_table: {' '.join(cmd)} ...", file=sys.stderr, flush=True)
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, stdout=subprocess.PIPE, text=True, cwd=REPO, timeout=timeout_s)
+    return proc, time.perf_counter() - t0
+
+
+def _measure_reproduce() -> dict[str, Any]:
+    """The whole ``reproduce`` (figures and report to a temporary folder, the README left alone), timed."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        proc, wall = _timed([sys.executable, str(REPO / "scripts" / "reproduce.py"), *REPRODUCE_ARGS,
+                             "--docs", tmp], 7200.0)
+    if proc.returncode != 0:
+        raise TableError(f"scripts/reproduce.py failed with exit code {proc.returncode}")
+    rep = json.loads(proc.stdout)
+    return {"process_wall_s": wall, "runs_wall_s": rep.get("wall_s"), "runs": rep.get("runs"),
+            "cpu_s": rep.get("cpu_s"), "workers": rep.get("workers"),
+            "sessions_cpu_s": (rep.get("sessions") or {}).get("cpu_s")}
+
+
+def _measure_tune() -> dict[str, Any]:
+    """The robust tune, timed, once ``tune --robust`` exists; else that it does not."""
+    exe = Path(sys.executable).with_name("puncture-rt")
+    helptext = subprocess.run([str(exe), "tune", "--help"], capture_output=True, text=True, cwd=REPO).stdout
+    if "--robust" not in helptext:
+        return {"supported": False}
+    proc, wall = _timed([str(exe), *TUNE_ARGS], 7200.0)
+    return {"supported": True, "ok": proc.returncode == 0, "wall_s": wall if proc.returncode == 0 else None}
+
+
+def measure(group: str) -> dict[str, Any]:
+    """One group's measurement, with the load before and after and the date."""
+    l0 = os.getloadavg()[0]
+    if group == "sim":
+        data = _run_bench("bench_sim.py", SIM_ARGS)
+    elif group == "loop":
+        data = _run_bench("bench_loop.py", LOOP_ARGS)
+    elif group == "first_result":
+        proc, _ = _timed([sys.executable, str(REPO / "scripts" / "first_result.py"), *FIRST_ARGS], 7200.0)
+        data = json.loads(proc.stdout)
+    elif group == "reproduce":
+        data = _measure_reproduce()
+    else:
+        data = _measure_tune()
+    return {"data": data, "load_1min": [l0, os.getloadavg()[0]],
+            "measured_at": time.strftime("%Y-%m-%d", time.gmtime())}
+
+
+def _groups(text: str | None) -> tuple[str, ...]:
+    if text is None:
+        return GROUPS
+    want = tuple(g.strip() for g in text.split(",") if g.strip())
+    bad = [g for g in want if g not in GROUPS]
+    if bad or not want:
+        raise TableError(f"--rows {text!r}: one or more of {', '.join(GROUPS)}, comma-separated")
+    return want
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--readme", type=Path, default=REPO / "README.md")
     ap.add_argument("--json", action="store_true", help="print the benchmarks' JSON and the rows on stdout")
     ap.add_argument("--no-write", action="store_true", help="print the table instead of rewriting the README")
+    ap.add_argument("--rows", default=None, help=f"groups to measure, comma-separated: {', '.join(GROUPS)} "
+                    "(default all; the others are rendered from --store)")
+    ap.add_argument("--store", type=Path, default=STORE, help="each group's last measurement (JSON)")
     ap.add_argument("--sim-json", type=Path, help="render this saved bench_sim.py output instead of measuring")
     ap.add_argument("--loop-json", type=Path, help="render this saved bench_loop.py output instead of measuring")
     a = ap.parse_args(argv)
@@ -258,9 +395,20 @@ def main(argv: list[str] | None = None) -> int:
             if not a.readme.is_file():
                 raise TableError(f"{a.readme}: no such file")
             splice(a.readme.read_text(encoding="utf-8"), "", source=str(a.readme))
-        sim = _read_json(a.sim_json) if a.sim_json else _run_bench("bench_sim.py", SIM_ARGS)
-        loop = _read_json(a.loop_json) if a.loop_json else _run_bench("bench_loop.py", LOOP_ARGS)
-        block = render(sim, loop, measured_at=time.strftime("%Y-%m-%d", time.gmtime()))
+        saved = a.sim_json is not None or a.loop_json is not None
+        store: dict[str, Any] = _read_json(a.store) if a.store.is_file() else {}
+        want = () if saved and a.rows is None else _groups(a.rows)
+        for path, group in ((a.sim_json, "sim"), (a.loop_json, "loop")):
+            if path is not None:
+                data = _read_json(path)
+                store[group] = {"data": data, "load_1min": None, "measured_at": None}
+        for group in want:
+            store[group] = measure(group)
+            if not a.no_write and not saved:  # kept as soon as measured: a later failure loses nothing
+                a.store.write_text(json.dumps(store, indent=1, default=str) + "\n", encoding="utf-8")
+        sim = (store.get("sim") or {}).get("data") or {}
+        loop = (store.get("loop") or {}).get("data") or {}
+        block = render(sim, loop, measured_at=time.strftime("%Y-%m-%d", time.gmtime()), store=store)
         if a.no_write:
             if not a.json:
                 print(block)
@@ -268,12 +416,12 @@ def main(argv: list[str] | None = None) -> int:
             text = a.readme.read_text(encoding="utf-8")
             a.readme.write_text(splice(text, block, source=str(a.readme)), encoding="utf-8")
             print(f"perf_table: {a.readme} updated", file=sys.stderr)
-    except TableError as exc:
+    except (TableError, subprocess.TimeoutExpired, json.JSONDecodeError) as exc:
         print(f"perf_table: {exc}", file=sys.stderr)
         return 2
     failed = [*(sim.get("failed") or []), *(loop.get("failed") or [])]
     if a.json:
-        json.dump({"rows": rows(sim, loop), "bench_sim": sim, "bench_loop": loop, "markdown": block},
+        json.dump({"rows": rows(sim, loop, store=store), "bench_sim": sim, "bench_loop": loop, "markdown": block},
                   sys.stdout, indent=2, default=str)
         sys.stdout.write("\n")
     if failed:

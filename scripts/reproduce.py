@@ -31,10 +31,13 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--no-figures", action="store_true")
     ap.add_argument("--docs", type=Path, default=None, help="output folder (default: docs/)")
+    ap.add_argument("--no-readme", action="store_true", help="leave the README's demo block alone")
+    ap.add_argument("--session-length", type=float, default=3600.0, help="length of each session run, s")
     args = ap.parse_args()
     only = tuple(args.only or ())
     rep = reproduce(ReproduceOptions(root=ROOT, seeds=args.seeds, only=only, workers=args.workers,
-                                     docs=args.docs, figures=not args.no_figures, readme=not only),
+                                     docs=args.docs, figures=not args.no_figures,
+                                     readme=not (only or args.no_readme), session_s=args.session_length),
                     progress=lambda n, tot: print(f"{n}/{tot}", file=sys.stderr, end="\r", flush=True))
     print(json.dumps(rep, indent=2, ensure_ascii=False, allow_nan=False))
     return 0

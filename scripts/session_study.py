@@ -39,64 +39,24 @@ from typing import Any
 
 import numpy as np
 
+from puncture_rt.apps.reproduction import sessions
+
 ROOT = Path(__file__).resolve().parent.parent
 LAWS = ("tdic", "artdic", "aretdic_i", "aretdic", "aretdic_nozdot")
-TRAJECTORIES = ("cosine", "compound")
-RIGS = ("default", "stiff", "mtilde+50", "mtilde-50")
+TRAJECTORIES = sessions.TRAJECTORIES
+RIGS = sessions.VARIANTS
 ADAPTATIONS = ("paper", "projection", "leakage")
-#: the paper's M̃, V·s²/µm (section IV-C)
-M_TILDE_PAPER = 0.105e-5
-#: switches the supervisor's session checks off (``--supervisor classic``)
-CLASSIC = ("supervisor.saturation_share_max=1.0", "supervisor.chatter_max_V=1e9",
-           "supervisor.force_error_max_uN=1e9", "supervisor.k_hat_max_um_s2=1e12")
-
-
-def _sets(rig: str, adaptation: str, supervisor: str, extra: list[str]) -> tuple[str, ...]:
-    sets = [f"gains.adaptation={adaptation}", "telemetry.enabled=false", "recording.enabled=false"]
-    if rig == "mtilde+50":
-        sets.append(f"gains.M_tilde={M_TILDE_PAPER * 1.5!r}")
-    elif rig == "mtilde-50":
-        sets.append(f"gains.M_tilde={M_TILDE_PAPER * 0.5!r}")
-    if supervisor == "classic":
-        sets.extend(CLASSIC)
-    return (*sets, *extra)
 
 
 def _one(case: dict[str, Any]) -> dict[str, Any]:
-    from puncture_rt.analysis.metrics import WindowedMetrics, span
-    from puncture_rt.apps.reproduction.jobs import Job, load_job_config
-    from puncture_rt.config.controller import ControllerName
-    from puncture_rt.run.clocks.lockstep import simulate
-
-    t0, c0 = time.perf_counter(), time.process_time()
-    job = Job(figure="session", config=f"configs/paper-{case['trajectory']}.toml", controller=case["law"],
-              rig="stiff" if case["rig"] == "stiff" else "default", seed=case["seed"],
-              sets=_sets(case["rig"], case["adaptation"], case["supervisor"], case["set"]))
-    cfg = load_job_config(job, ROOT)
-    wm = WindowedMetrics(case["window_s"], cfg.run.gains.dt_s)
-    res = simulate(cfg, controller=ControllerName(case["law"]), duration_s=case["duration_s"],
-                   keep_samples=False, observe=wm.add)
-    windows = wm.finish()
-    T = case["duration_s"]
-    L = min(60.0, max(case["window_s"], (T - 6.0) / 2.0))
-    first, last = span(windows, 6.0, 6.0 + L), span(windows, T - L, T)
-    fault = res.summary.fault
-    out: dict[str, Any] = {k: case[k] for k in ("law", "trajectory", "rig", "adaptation", "seed", "supervisor")}
-    out.update({
-        "duration_s": T, "window_s": case["window_s"], "span_s": L,
-        "fault": None if fault is None else {"check": fault.check, "value": fault.value, "limit": fault.limit,
-                                             "t_s": fault.t_ns * 1e-9, "seq": fault.seq},
-        "ran_s": fault.t_ns * 1e-9 if fault is not None else (windows[-1].t1_s if windows else 0.0),
-        "table1_6s": None if (w := span(windows, 0.0, 6.0)) is None else w.to_dict(),
-        "first": None if first is None else first.to_dict(),
-        "last": None if last is None else last.to_dict(),
-        "ratio_rmse": None if not (first and last) else last.force_rmse_uN / first.force_rmse_uN,
-        "ratio_max": None if not (first and last) else last.force_max_uN / first.force_max_uN,
-        "k_hat_max_um_s2": max((w.k_hat_max_um_s2 for w in windows), default=None),
-        "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
-    })
-    out["series"] = np.array([[w.t0_s, w.force_rmse_uN, w.force_max_uN, w.chatter_V, w.k_hat_max_um_s2,
-                               w.limited_share] for w in windows])
+    """One case: the reproduction's session run (apps.reproduction.sessions.run_case), as this script's JSON."""
+    job = sessions.case_job(case["law"], case["trajectory"], case["rig"], duration_s=case["duration_s"],
+                            window_s=case["window_s"], adaptation=case["adaptation"],
+                            supervisor=case["supervisor"], seed=case["seed"], extra=tuple(case["set"]))
+    res = sessions.run_case(job, ROOT)
+    out = sessions.case_summary(res)
+    out["rig"] = out.pop("variant")
+    out["series"] = res.extra["series"]
     return out
 
 
@@ -155,43 +115,9 @@ def markdown(results: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def ordering(results: list[dict[str, Any]], order: tuple[str, ...] = ("aretdic", "aretdic_i", "artdic", "tdic")
-             ) -> list[dict[str, Any]]:
-    """Per (trajectory, rig, adaptation): the 2 s windows in which per-window force RMSE follows ``order``.
-
-    Compared over the windows all the laws' runs have (a law stopped by the supervisor counts
-    as worse than any that runs). Returns the intervals [t0, t1] s where the order holds.
-    """
-    out: list[dict[str, Any]] = []
-    groups = {(r["trajectory"], r["rig"], r["adaptation"]) for r in results}
-    for tr, rig, ad in sorted(groups):
-        ser = {r["law"]: r["series"] for r in results
-               if (r["trajectory"], r["rig"], r["adaptation"]) == (tr, rig, ad) and r["law"] in order}
-        if set(ser) != set(order):
-            continue
-        runs = [ser[k] for k in order if len(ser[k])]
-        n = max(len(x) for x in runs)
-        n = min(n, *(len(ser[k]) for k in order if len(ser[k]) >= 30))  # the windows the long runs share
-        e = np.full((len(order), n), np.inf)
-        for i, k in enumerate(order):
-            m = min(n, len(ser[k]))
-            if m:  # a run stopped before its first window has none: worse than any that ran
-                e[i, :m] = np.asarray(ser[k])[:m, 1]
-        t = next(ser[k] for k in order if len(ser[k]) >= n)[:n, 0]
-        ok = np.all(e[:-1] < e[1:], axis=0)
-        iv, i = [], 0
-        while i < n:
-            if ok[i]:
-                j = i
-                while j + 1 < n and ok[j + 1]:
-                    j += 1
-                iv.append([float(t[i]), float(t[j] + (t[1] - t[0] if n > 1 else 0.0))])
-                i = j + 1
-            else:
-                i += 1
-        out.append({"trajectory": tr, "rig": rig, "adaptation": ad, "order": list(order), "holds_s": iv,
-                    "share": float(ok.mean()), "compared_s": float(t[-1] + (t[1] - t[0] if n > 1 else 0.0))})
-    return out
+def ordering(results: list[dict[str, Any]], order: tuple[str, ...] = sessions.ORDER) -> list[dict[str, Any]]:
+    """Per (trajectory, rig, adaptation): the windows in which per-window force RMSE follows ``order``."""
+    return sessions.ordering(results, [r["series"] for r in results], order, keys=("trajectory", "rig", "adaptation"))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -86,7 +86,8 @@ def test_one_row_per_target_with_before_after_target_met_and_command() -> None:
     assert by_what["tick median"][1:5] == ["26.8 µs", "3.25 µs", "≤ 5.00 µs", "met"]
     assert by_what["lockstep with MCAP"][5] == "`.venv/bin/python scripts/bench_sim.py --repeat 3 --throughput`"
     assert by_what["tick median"][5] == "`.venv/bin/python scripts/bench_loop.py --duration 3`"
-    assert all(len(r) == 6 for r in rows)
+    assert all(len(r) == 7 for r in rows)
+    assert by_what["lockstep with MCAP"][6] == "1.5–3.2" and by_what["tick median"][6] == "2.0"  # each bench's load
     targets = [r for r in rows if r[3].startswith(("≥", "≤"))]
     assert len(targets) == 6  # 4 from bench_sim + 2 from bench_loop
     assert "2 cores, 1-min load average 1.5–3.2" in block and "compiled with numba 0.68.1" in block
@@ -97,7 +98,7 @@ def test_context_rows_carry_no_verdict() -> None:
     ctx = [r for r in rows if not r[3].startswith(("≥", "≤"))]
     assert ctx and all(r[4] == "—" for r in ctx)
     missed = next(r for r in ctx if "periods missed" in r[0])
-    assert "C busy-wait loop: 5.00 %" in missed[0] and missed[1:3] == ["8.00 %", "6.00 %"]
+    assert "C anchor, same strategy: 5.00 %" in missed[0] and missed[1:3] == ["8.00 %", "6.00 %"]
 
 
 def test_compiled_path_off_is_not_judged() -> None:
@@ -171,3 +172,46 @@ def test_floor_rows_give_each_piece_against_the_budget() -> None:
     assert plant[2:5] == ["97.0 ns", "— (1000× real time leaves 100 ns a tick)", "—"]
     assert rows["per tick, compiled, alone: the whole lockstep tick (no recording)"][2] == "390 ns"
     assert not any(r[0].startswith("per tick, compiled") for r in _table_rows(pt.render(_sim(), _loop())))
+
+
+def test_other_groups_render_from_the_store_or_say_not_measured() -> None:
+    store = {"first_result": {"data": {"median_s": 38.2, "target_s": 45.0, "met": True}, "load_1min": [0.4, 0.9],
+                              "measured_at": "2026-12-20"},
+             "reproduce": {"data": {"process_wall_s": 312.0, "runs": 400, "cpu_s": 590.0}, "load_1min": [1.2, 1.3],
+                           "measured_at": "2026-12-21"},
+             "tune": {"data": {"supported": False}, "load_1min": [1.0, 1.0], "measured_at": "2026-12-21"}}
+    block = pt.render(_sim(), _loop(), store=store)
+    rows = {r[0].split(" (")[0]: r for r in _table_rows(block)}
+    first = rows["first result from `git clone`"]
+    assert first[2:5] == ["38.2 s", "≤ 45.0 s", "met"] and first[6] == "0.4–0.9"
+    rep = next(r for k, r in rows.items() if k.startswith("`reproduce` wall time"))
+    assert rep[2:5] == ["312 s", "≤ 300 s", "**not met**"] and "400 runs" in rep[0] and rep[6] == "1.2–1.3"
+    assert "no `--robust` yet" in rows["robust tune wall time"][2]
+    assert "groups measured 2026-12-20, 2026-12-21" in block
+    empty = {r[0].split(" (")[0]: r for r in _table_rows(pt.render(_sim(), _loop(), store={}))}
+    assert empty["first result from `git clone`"][2] == "not measured"
+    assert empty["first result from `git clone`"][4] == "not measured" and empty["robust tune wall time"][6] == "not recorded"
+
+
+def test_rows_measures_only_the_named_groups_and_keeps_the_others(tmp_path: Path,
+                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    store = tmp_path / "perf.json"
+    store.write_text(json.dumps({"sim": {"data": _sim(), "load_1min": [1.0, 1.1], "measured_at": "old"},
+                                 "loop": {"data": _loop(), "load_1min": [1.0, 1.1], "measured_at": "old"}}))
+    readme = tmp_path / "README.md"
+    readme.write_text(f"{pt.BEGIN}\n{pt.END}\n")
+    asked: list[str] = []
+
+    def fake(group: str) -> dict[str, Any]:
+        asked.append(group)
+        return {"data": {"median_s": 30.0, "target_s": 45.0, "met": True}, "load_1min": [0.5, 0.6],
+                "measured_at": "new"}
+
+    monkeypatch.setattr(pt, "measure", fake)
+    assert pt.main(["--rows", "first_result", "--store", str(store), "--readme", str(readme)]) == 0
+    assert asked == ["first_result"]
+    kept = json.loads(store.read_text())
+    assert kept["sim"]["measured_at"] == "old" and kept["first_result"]["measured_at"] == "new"
+    text = readme.read_text()
+    assert "| lockstep with MCAP |" in text and "30.0 s" in text
+    assert pt.main(["--rows", "nonsense", "--store", str(store), "--readme", str(readme)]) == 2

@@ -146,3 +146,59 @@ def test_report_has_the_disturbance_table_and_fig8(tmp_path: Path) -> None:
     assert "## Disturbances that tell the laws apart" in md and "(×3.00; 3.00 V)" in md
     assert "`hal/sim-membrane-soft.toml`" in md and "figures/fig8-load.png" in md
     assert "fig8-load.png" in figures.draw(res, tmp_path, rep) and (tmp_path / "fig8-load.png").stat().st_size > 0
+
+
+def test_session_jobs_cover_every_law_trajectory_and_variant_for_an_hour() -> None:
+    from puncture_rt.apps.reproduction import sessions
+
+    jobs = [j for j in build_jobs(ReproduceOptions(root=ROOT, seeds=3)) if j.figure == "sessions"]
+    laws = {j.controller for j in build_jobs(ReproduceOptions(root=ROOT, seeds=1, only=("table1",)))}
+    assert {(j.controller, j.label("trajectory"), j.label("variant")) for j in jobs} == {
+        (c, t, v) for c in laws for t in sessions.TRAJECTORIES for v in sessions.VARIANTS}
+    assert len(jobs) == len(laws) * 2 * 4 and {j.seed for j in jobs} == {0} and {j.duration_s for j in jobs} == {3600.0}
+    half = next(j for j in jobs if j.label("variant") == "mtilde-50")
+    cfg = load_job_config(half, ROOT)
+    assert cfg.run.gains.M_tilde == pytest.approx(0.5 * sessions.M_TILDE_PAPER)
+    assert cfg.run.gains.adaptation.value == "projection" and not cfg.run.telemetry.enabled
+    stiff = next(j for j in jobs if j.label("variant") == "stiff")
+    assert load_job_config(stiff, ROOT).rig.sim.stage.resonance_hz == 160.0  # type: ignore[union-attr]
+    short = build_jobs(ReproduceOptions(root=ROOT, only=("sessions",), session_s=120.0, session_variants=("stiff",)))
+    assert {j.duration_s for j in short} == {120.0} and {j.label("variant") for j in short} == {"stiff"}
+    with pytest.raises(ConfigError, match="rig variant"):
+        reproduce(ReproduceOptions(root=ROOT, only=("sessions",), session_variants=("soft",)))
+
+
+def test_a_session_keeps_only_its_windows_and_the_report_names_stops(tmp_path: Path) -> None:
+    from puncture_rt.apps.reproduction import sessions
+
+    ok = sessions.run_case(sessions.case_job("artdic", "cosine", "default", duration_s=12.0), ROOT)
+    stopped = sessions.run_case(sessions.case_job("tdic", "cosine", "default", duration_s=12.0), ROOT)
+    assert ok.extra["series"].shape == (6, len(sessions.SERIES)) and ok.trace is None and ok.fault is None
+    assert stopped.fault == "chatter" and len(stopped.extra["series"]) == 0
+    rep = {"sessions": sessions.build([ok, stopped])}
+    case = rep["sessions"]["cases"][0]
+    assert case["table1_6s"]["force_rmse_uN"] > case["last"]["force_rmse_uN"] > 0  # the error falls after 6 s
+    assert case["ratio_rmse"] == pytest.approx(case["last"]["force_rmse_uN"] / case["first"]["force_rmse_uN"])
+    md = "\n".join(sessions.markdown(rep))
+    assert "| default | cosine | tdic | — | — | — | — | — | chatter at" in md and "figures/sessions.png" in md
+    assert sessions.markdown({"sessions": {"cases": []}}) == []
+
+
+def test_ordering_counts_a_stopped_law_as_worse_than_any_that_runs() -> None:
+    import numpy as np
+
+    from puncture_rt.apps.reproduction import sessions
+
+    t = np.arange(40) * 2.0
+    ser = {"aretdic": 1.0, "aretdic_i": 2.0, "artdic": 3.0}
+    cases, series = [], []
+    for law in sessions.ORDER:
+        cases.append({"law": law, "trajectory": "cosine", "variant": "default"})
+        s = np.zeros((0 if law == "tdic" else 40, 6))
+        if law != "tdic":
+            s[:, 0], s[:, 1] = t, ser[law]
+            if law == "aretdic":
+                s[20:, 1] = 5.0  # worse than the others from 40 s on
+        series.append(s)
+    (o,) = sessions.ordering(cases, series, keys=("trajectory", "variant"))
+    assert o["holds_s"] == [[0.0, 40.0]] and o["share"] == pytest.approx(0.5)

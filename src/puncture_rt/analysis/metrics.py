@@ -367,40 +367,49 @@ class WindowedMetrics:
         Sample period, s (for the chatter band).
     """
 
+    #: the sample fields a window reads; only these are buffered (a whole 132 B record per
+    #: sample cost about as much as the compiled tick itself in an hour-long session)
+    _FIELDS = ("t_s", "f_un", "f_ref_un", "u_v", "k_hat", "flags")
+
     def __init__(self, window_s: float, dt_s: float) -> None:
         self.dt_s = dt_s
         self.n = max(4, round(window_s / dt_s))
-        self._buf = np.zeros(self.n, dtype=SAMPLE_DTYPE)
+        self._buf = {f: np.zeros(self.n, dtype=SAMPLE_DTYPE[f]) for f in self._FIELDS}
         self._k = 0
         self.windows: list[WindowMetrics] = []
 
     def add(self, block: np.ndarray) -> None:
         """Add a block of recorded samples (any states; the block may be lent)."""
-        run = block[block["state"] == int(State.RUNNING)]
+        running = block["state"] == int(State.RUNNING)
+        every = bool(running.all())
+        cols = {f: block[f] if every else block[f][running] for f in self._FIELDS}
+        m = len(cols["t_s"])
         i = 0
-        while i < len(run):
-            take = min(self.n - self._k, len(run) - i)
-            self._buf[self._k:self._k + take] = run[i:i + take]
+        while i < m:
+            take = min(self.n - self._k, m - i)
+            for f in self._FIELDS:
+                self._buf[f][self._k:self._k + take] = cols[f][i:i + take]
             self._k += take
             i += take
             if self._k == self.n:
-                self._close(self._buf)
+                self._close(self._buf, self.n)
                 self._k = 0
 
     def finish(self) -> list[WindowMetrics]:
         """Close a last partial window of at least half a window; return all windows."""
         if self._k >= self.n // 2:
-            self._close(self._buf[:self._k])
+            self._close(self._buf, self._k)
         self._k = 0
         return self.windows
 
-    def _close(self, w: np.ndarray) -> None:
+    def _close(self, buf: dict[str, np.ndarray], k: int) -> None:
         from puncture_rt.analysis.spectrum import band_rms
 
-        e = np.abs(w["f_un"] - w["f_ref_un"])
+        e = np.abs(buf["f_un"][:k] - buf["f_ref_un"][:k])
+        t, kh = buf["t_s"], buf["k_hat"]
         self.windows.append(WindowMetrics(
-            t0_s=float(w["t_s"][0]), t1_s=float(w["t_s"][-1]), samples=len(w),
+            t0_s=float(t[0]), t1_s=float(t[k - 1]), samples=k,
             force_rmse_uN=float(np.sqrt(np.mean(e * e))), force_max_uN=float(np.max(e)),
-            chatter_V=band_rms(w["u_v"], self.dt_s),
-            k_hat_max_um_s2=float(np.max(w["k_hat"])), k_hat_end_um_s2=float(w["k_hat"][-1]),
-            limited_share=float(np.mean((w["flags"] & FLAG_LIMITED) != 0))))
+            chatter_V=band_rms(buf["u_v"][:k], self.dt_s),
+            k_hat_max_um_s2=float(np.max(kh[:k])), k_hat_end_um_s2=float(kh[k - 1]),
+            limited_share=float(np.mean((buf["flags"][:k] & FLAG_LIMITED) != 0))))

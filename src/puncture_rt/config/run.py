@@ -39,6 +39,13 @@ class OverrunPolicy(str, Enum):
     HARDWARE_PACED = "hardware_paced"  # the DAQ sample clock paces the loop
 
 
+class LoopScheduler(str, Enum):
+    """The loop process's scheduling policy (docs/realtime.md, "Wait strategy")."""
+
+    FIFO = "fifo"    # SCHED_FIFO at loop.priority when permitted (else it stays SCHED_OTHER, reported)
+    OTHER = "other"  # SCHED_OTHER: never ask for SCHED_FIFO; a busy-wait on the pinned CPU
+
+
 class GapPolicy(str, Enum):
     """What the controller does on a tick that follows missed periods (see Controller.on_gap)."""
 
@@ -61,6 +68,8 @@ class LoopSettings(Model):
     busy_wait_ns: int = Field(150_000, ge=0, le=10_000_000, description="final part of each wait spent spinning, ns")
     cpu: int | None = Field(None, ge=0, le=4095, description="CPU to pin the loop process to (None: last CPU)")
     priority: int = Field(80, ge=1, le=99, description="SCHED_FIFO priority if allowed")
+    scheduler: LoopScheduler = Field(LoopScheduler.FIFO, description="fifo: ask for SCHED_FIFO at priority "
+                                     "(best effort); other: stay SCHED_OTHER and busy-wait on the pinned CPU")
     ring_capacity: int = Field(65536, ge=1024, le=RING_CAPACITY_MAX,
                                description="shared-memory ring size, samples (1024 … 2^22)")
     gap_policy: GapPolicy = Field(GapPolicy.HOLD, description="controller reaction to missed periods")

@@ -43,7 +43,7 @@ from puncture_rt.run.clocks.fixed_rate import (PART_NAMES, FixedRateClock, PartT
 from puncture_rt.service.io_process import IoArgs, count_kept, io_main
 from puncture_rt.core.lifecycle import Command, State, command_from_code
 from puncture_rt.run.clocks.lockstep import warm_up
-from puncture_rt.run.clocks.rt_setup import RealtimeSetup, other_cpus
+from puncture_rt.run.clocks.rt_setup import RealtimeSetup, loop_steps, other_cpus
 from puncture_rt.config.run import WatchdogPolicy
 from puncture_rt.run.summary import PartTiming, RealtimeReport, RingCounters, RtStep, RunSummary, TelemetryReport, TimingReport
 from puncture_rt.service.gains import apply_gain
@@ -182,7 +182,7 @@ def run(cfg: LoadedConfig, *, controller: str | None = None, duration_s: float |
     conn: Any = None
     try:
         if require_rt:
-            probe = RealtimeSetup(cpu=loop.cpu, priority=loop.priority, require=True)
+            probe = RealtimeSetup(cpu=loop.cpu, priority=loop.priority, require=True, steps=loop_steps(loop.scheduler))
             probe.apply()
             probe.undo()
         cfg, watchdog = resolve_watchdog(cfg, rig.backend)
@@ -564,7 +564,8 @@ def _run_clock(cfg: LoadedConfig, body: Any, rig: Rig, trig: TimedRig | None, ti
     commands = _RingCommands(ring, proc, clock)
     run_obj = Run(body, _FixedRate(clock, trig, timer), arm_ticks=max(1, round(arm_s * 1e9 / period_ns)),
                   wait_for_start=wait_for_start, commands=commands)
-    setup = RealtimeSetup(cpu=loop.cpu, priority=loop.priority, require=require_rt) if rt else None
+    setup = (RealtimeSetup(cpu=loop.cpu, priority=loop.priority, require=require_rt, steps=loop_steps(loop.scheduler))
+             if rt else None)
     try:
         with realtime_section(clock, setup):
             run_obj.execute(signals=install_signals)

@@ -14,6 +14,7 @@ from typing import Any
 from puncture_rt.config import laws
 from puncture_rt.core.errors import ConfigError
 from puncture_rt.core.output import OutputError, folder_problem, write_text
+from puncture_rt.apps.reproduction import sessions
 from puncture_rt.apps.reproduction.jobs import DISTURBANCE_RIGS, FIGURES, RIGS, Job, JobResult, run_job
 
 Progress = Callable[[int, int], None]
@@ -44,6 +45,10 @@ class ReproduceOptions:
         Draw the PNG figures (needs matplotlib).
     readme
         Update the demo-result block of ``root/README.md``.
+    session_s
+        Length of each session run, s (the study of docs/session.md: an hour).
+    session_variants
+        Rig variants of the session study (:data:`~puncture_rt.apps.reproduction.sessions.VARIANTS`).
     """
 
     root: Path
@@ -53,6 +58,8 @@ class ReproduceOptions:
     docs: Path | None = None
     figures: bool = True
     readme: bool = True
+    session_s: float = sessions.SESSION_S
+    session_variants: tuple[str, ...] = sessions.VARIANTS
 
 
 def _controllers() -> list[str]:
@@ -122,6 +129,8 @@ def build_jobs(opts: ReproduceOptions) -> list[Job]:
                         jobs.append(Job("puncture", "configs/cell-puncture.toml", c, rig, seed,
                                         (("transfer", transfer),), sets=(f'scenario.transfer="{transfer}"',),
                                         trace=tr and c in ("aretdic", "aretdic_nozdot")))
+    if "sessions" in want:  # one seed: a seed redraws only the sensor noise (docs/session.md)
+        jobs += sessions.session_jobs(_controllers(), duration_s=opts.session_s, variants=opts.session_variants)
     return jobs
 
 
@@ -141,10 +150,12 @@ def run_jobs(jobs: list[Job], root: Path, *, workers: int | None = None,
         unique[k] = j if prev is None else dataclasses.replace(
             prev, trace=prev.trace or j.trace, steady_window_s=prev.steady_window_s or j.steady_window_s)
     done: dict[tuple[Any, ...], JobResult] = {}
-    # longest first, so the pool does not end on one long run
-    order = sorted(unique.values(), key=lambda j: j.figure != "puncture")
+    # longest first (the hour-long sessions, then all but the short puncture runs), so that the
+    # pool does not end on one long run
+    order = sorted(unique.values(), key=lambda j: (j.figure != "sessions", j.figure == "puncture"))
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        futs = {pool.submit(run_job, j, root): _key(j) for j in order}
+        futs = {pool.submit(sessions.run_case if j.figure == "sessions" else run_job, j, root): _key(j)
+                for j in order}
         for n, fut in enumerate(as_completed(futs), 1):
             done[futs[fut]] = fut.result()
             if progress is not None:
@@ -170,6 +181,10 @@ def reproduce(opts: ReproduceOptions, *, progress: Progress | None = None) -> di
     bad = [f for f in opts.only if f not in FIGURES]
     if bad:
         raise ConfigError(source="<options>", field="only", rule=f"unknown figure {bad[0]!r}; one of {FIGURES}")
+    bad = [v for v in opts.session_variants if v not in sessions.VARIANTS]
+    if bad:
+        raise ConfigError(source="<options>", field="session_variants",
+                          rule=f"unknown rig variant {bad[0]!r}; one of {sessions.VARIANTS}")
     docs = docs_folder(opts)
     jobs = build_jobs(dataclasses.replace(opts, root=root))
     t0 = time.perf_counter()

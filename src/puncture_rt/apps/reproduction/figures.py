@@ -13,6 +13,7 @@ import numpy as np
 
 from puncture_rt.config import laws
 from puncture_rt.core.output import save_figure
+from puncture_rt.apps.reproduction import sessions
 from puncture_rt.apps.reproduction.jobs import RIGS, JobResult
 from puncture_rt.apps.reproduction.report import RIG_TITLE
 
@@ -285,4 +286,6 @@ def draw(results: list[JobResult], out_dir: Path, rep: dict[str, Any]) -> list[s
         written.append("fig4-kf.png")
     if _puncture(results, out_dir / "fig9-puncture.png", out_dir / "fig10-errors.png"):
         written += ["fig9-puncture.png", "fig10-errors.png"]
+    if sessions.figure(results, out_dir / "sessions.png"):
+        written.append("sessions.png")
     return written

@@ -23,7 +23,7 @@ from puncture_rt.config.rig import RigConfig
 from puncture_rt.config.run import RunConfig
 
 #: the figures a job can belong to
-FIGURES = ("table1", "table2", "fig4", "puncture", "disturbances")
+FIGURES = ("table1", "table2", "fig4", "puncture", "disturbances", "sessions")
 #: the disturbance study (issue 19): each rig file switches one disturbance on (docs/sim.md)
 DISTURBANCE_RIGS: dict[str, str | None] = {
     "none": None,

@@ -18,6 +18,7 @@ from typing import Any
 from puncture_rt.analysis.steady_state import steady_state
 from puncture_rt.config.loading import load_run
 from puncture_rt.core.output import write_text
+from puncture_rt.apps.reproduction import sessions
 from puncture_rt.apps.reproduction.jobs import DISTURBANCE_RIGS, RIGS, JobResult
 
 # --- the paper's values (section IV), in µN and µm ------------------------------------
@@ -119,6 +120,7 @@ def build(results: list[JobResult], *, seeds: int, tuned: dict[str, str], root: 
                               "chatter_V": _extra(rs, "chatter_V"),
                               "paper": PAPER_TABLE2[load] if c == "aretdic" else None})
     rep["disturbances"] = disturbance_rows(results)
+    rep["sessions"] = sessions.build(results)
     for (rig, c, kf, length), rs in _group(results, "fig4", "k_f", "length_s").items():
         run = load_run(root / rs[0].job.config, overrides=list(rs[0].job.sets))
         assert run.environment is not None
@@ -466,7 +468,8 @@ def markdown(rep: dict[str, Any], *, figures_dir: str = "figures") -> str:
     out += _md_table1(rep) if rep["table1"] else []
     out += _md_reductions(rep) if rep["reductions"] else []
     out += _md_tuned(rep, root) if rep["table1"] else []
-    out += _md_table2(rep) + _md_fig8(rep) + _md_disturbances(rep) + _md_fig4(rep) + _md_puncture(rep) + _md_not_reproduced(rep)
+    out += _md_table2(rep) + _md_fig8(rep) + _md_disturbances(rep) + _md_fig4(rep) + _md_puncture(rep) + sessions.markdown(rep)
+    out += _md_not_reproduced(rep)
     return "\n".join(out).replace("figures/", f"{figures_dir}/")
 
 

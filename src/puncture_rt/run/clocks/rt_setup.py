@@ -18,6 +18,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+from puncture_rt.config.run import LoopScheduler
 from puncture_rt.core.errors import RealtimeSetupError
 
 _MCL_CURRENT = 1
@@ -58,6 +59,13 @@ def _throttle_note() -> str:
     if value < 0:
         return "; RT throttling off"
     return f"; kernel.sched_rt_runtime_us={value} (RT throttling on: busy-wait capped at half a period)"
+
+
+def loop_steps(scheduler: LoopScheduler) -> tuple[str, ...]:
+    """The setup steps of a loop with ``loop.scheduler``: ``other`` never asks for SCHED_FIFO."""
+    if LoopScheduler(scheduler) is LoopScheduler.OTHER:
+        return tuple(s for s in RealtimeSetup.ALL_STEPS if s != "sched_fifo")
+    return RealtimeSetup.ALL_STEPS
 
 
 class RealtimeSetup:
