@@ -181,6 +181,11 @@ def rows(sim: dict[str, Any], loop: dict[str, Any], sim_args: Sequence[str] = SI
     loop_load = _load(_get(loop, "loadavg_1min"), _get(loop, "loadavg_1min_end"))
     compiled_on = bool(_get(sim, "jit", "compiled")) or bool(_get(loop, "jit", "compiled"))
     out: list[dict[str, Any]] = extra_rows(store or {}) if store is not None else []
+    for src, name, group in ((sim, "bench_sim.py", "sim"), (loop, "bench_loop.py", "loop")):
+        if store is not None and not src:  # a group never measured: said, not left out
+            out.append({"what": f"the rows of scripts/{name}", "before": "—", "after": "not measured",
+                        "target": "—", "met": None, "command": f"`.venv/bin/python scripts/perf_table.py --rows {group}`",
+                        "is_target": True, "load": "not recorded"})
     for src, cmd, ld in ((sim, sim_cmd, sim_load), (loop, loop_cmd, loop_load)):
         for t in src.get("targets") or []:
             unit = t["unit"]

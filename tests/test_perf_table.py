@@ -215,3 +215,9 @@ def test_rows_measures_only_the_named_groups_and_keeps_the_others(tmp_path: Path
     text = readme.read_text()
     assert "| lockstep with MCAP |" in text and "30.0 s" in text
     assert pt.main(["--rows", "nonsense", "--store", str(store), "--readme", str(readme)]) == 2
+
+
+def test_a_bench_never_measured_gets_a_not_measured_row() -> None:
+    rows = _table_rows(pt.render({}, _loop(), store={}))
+    sim = next(r for r in rows if r[0] == "the rows of scripts/bench_sim.py")
+    assert sim[2] == "not measured" and sim[4] == "not measured" and "--rows sim" in sim[5]
