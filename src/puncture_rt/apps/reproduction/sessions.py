@@ -190,6 +190,22 @@ def _dur(t_s: float) -> str:
     return f"{t_s / 3600.0:g} h" if t_s >= 3600.0 else f"{t_s:g} s"
 
 
+def _budget(ses: dict[str, Any], T: float, n: int, workers: int) -> list[str]:
+    """The issue's estimate, from this run's own lockstep speed (simulated s per CPU s)."""
+    if not ses["cpu_s"] > 0:
+        return []
+    speed = ses["sim_s"] / ses["cpu_s"]
+    nominal, actual = n * T / (speed * workers), ses["sim_s"] / (speed * workers)
+    return [f"Budget (issue 23: the whole `reproduce` ≤ 5 min): at this run's {speed:.0f}× real time per core, "
+            f"{n} runs × {_dur(T)} / ({speed:.0f} × {workers} workers) = {nominal:.0f} s if every run went the whole "
+            f"session; the runs the supervisor stops in their first second leave {ses['sim_s']:.0f} simulated s, "
+            f"{actual:.0f} s on {workers} workers. " + (
+                "It fits in 5 min only because of those stops; a change that kept them running would need "
+                "`--session-rig` to drop variants.\n" if nominal > 300.0 >= actual else
+                "It fits in 5 min even without the stops.\n" if nominal <= 300.0 else
+                "**It does not fit in 5 min** on this host; `--session-rig` drops variants.\n")]
+
+
 def markdown(rep: dict[str, Any]) -> list[str]:
     """The *Sessions* section of docs/reproduction.md (empty without session cases)."""
     ses = rep.get("sessions")
@@ -205,6 +221,7 @@ def markdown(rep: dict[str, Any]) -> list[str]:
            "CPU time. Cells: force RMSE / MAX (µN) / chatter (V rms above 500 Hz); \"first\" is the "
            f"{cases[0]['span_s']:g} s after Table I's 6 s, \"last\" the last {cases[0]['span_s']:g} s. A run the "
            "supervisor stopped has no spans; its fault is named.\n",
+           *_budget(ses, T, len(cases), int(rep.get("workers") or 2)),
            "![sessions: force RMSE per window, every law and rig variant](figures/sessions.png)\n",
            "| rig | trajectory | law | 0–6 s | first | last | last/first RMSE, MAX | k̂ max (µm/s²) | fault |",
            "|---|---|---|---|---|---|---|---|---|"]
