@@ -358,6 +358,53 @@ def test_stop_is_served_before_a_full_queue(pair: tuple[zenoh.Session, zenoh.Ses
     assert len(full) == 46 and lis.stats["queue_full"] == 46
 
 
+def test_last_event_survives_a_congested_link() -> None:
+    """The stop's outcome is the last event and the rig closes at once, while its transmit queue
+    is full: the operator still gets it.
+
+    Under load the rig's Zenoh thread does not run for a while and the queue fills (the flood of
+    test_wrong_state_refusal_and_stop_beats_a_flood did it); here the client's reader stalls
+    instead, which fills the queue deterministically. An event put with DROP was lost then, and
+    the publisher was gone before a heartbeat could let the client recover it from the cache.
+    """
+    port = free_port()
+    small = {"transport/link/tcp/so_sndbuf": 65536, "transport/link/tcp/so_rcvbuf": 65536}
+    rig = open_session(overrides={**loopback_overrides(listen=[port]), **small})
+    remote = open_session(overrides={**loopback_overrides(connect=[port]), **small})
+    gate = threading.Event()
+    # on the network thread (indirect=False): while it waits, the client reads nothing off the link
+    stall = remote.declare_subscriber(RigKeys("busy").events,
+                                      zenoh.handlers.Callback(lambda _s: gate.wait(HANG_S), indirect=False))
+    got: dict[str, Any] = {}
+    try:
+        pub = TelemetryPublisher(rig, "busy")
+        lis = CommandListener(rig, "busy", enabled=True, publish_event=pub.publish_event)
+        th = threading.Thread(target=lambda: got.update(res=send_command(
+            remote, "busy", "stop", request_id="s1", match_timeout=HANG_S, outcome_timeout=HANG_S)), daemon=True)
+        th.start()
+        assert _wait(lambda: lis.queued > 0), "the stop never arrived"
+        stops = lis.take_stops()
+        pad = "x" * 60_000
+        for i in range(200):  # 12 MB: far more than the socket buffers and Zenoh's queue hold
+            pub.publish_event({"kind": "filler", "i": i, "pad": pad})
+        lis.accept(stops[0], state="stopped")
+        gate.set()  # after the outcome was handed over: a DROP put has already been refused by then
+        lis.close()
+        pub.close(linger_s=0)  # the run ended right after the stop: no linger, no later heartbeat
+        rig.close()
+        th.join(HANG_S)
+        assert not th.is_alive()
+    finally:
+        gate.set()
+        stall.undeclare()
+        remote.close()
+        if not rig.is_closed():
+            rig.close()
+    res = got["res"]
+    assert res.outcome is Outcome.ACCEPTED and res.event is not None and res.event["id"] == "s1", res
+    assert pub.stats["events_dropped"] == 0 and pub.stats["events"] >= 202, pub.stats
+
+
 # ------------------------------------------------------------------------------ security defaults
 def test_acl_with_default_allow_is_refused_for_commands(tmp_path: Path) -> None:
     cfg = load_config(CONFIGS / "zenoh-acl-example.json5", overrides={"access_control/default_permission": "allow"})

@@ -1,8 +1,11 @@
 """The I/O process's Zenoh publisher: batched samples, status, events, info queryable.
 
-Runs in the I/O process, never in the loop. Every put uses ``CongestionControl.DROP``: when a
-subscriber is slow or gone, Zenoh drops the message instead of blocking the caller, so the
-I/O process keeps draining the ring (the subscriber sees the loss as a seq gap).
+Runs in the I/O process, never in the loop. Samples and status use ``CongestionControl.DROP``:
+when a subscriber is slow or gone, Zenoh drops the message instead of blocking the caller, so
+the I/O process keeps draining the ring (the subscriber sees the loss as a seq gap). Events
+(command outcomes, faults, transitions) must not be lost: they use ``BLOCK``, put by an
+:class:`~puncture_rt.telemetry.outbox.EventOutbox` thread so that no caller waits, and
+:meth:`TelemetryPublisher.close` drains it before anything is undeclared.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from puncture_rt.core.errors import PunctureError
 from puncture_rt.core.sample import SAMPLE_DTYPE
 from puncture_rt.telemetry.history import (EVENT_HISTORY, HEARTBEAT_S, declare_history_publisher,
                                            sample_history_batches)
+from puncture_rt.telemetry.outbox import EventOutbox
 from puncture_rt.telemetry.registry import register, unregister
 from puncture_rt.telemetry.keys import RigKeys
 from puncture_rt.telemetry.payloads import (JSON_ENCODING, SAMPLES_ENCODING, encode_json, encode_samples,
@@ -88,9 +92,10 @@ class TelemetryPublisher:
             session, self.keys.status, history=1, encoding=JSON_ENCODING, congestion_control=drop,
             priority=zenoh.Priority.DATA_HIGH,
         )
+        # events BLOCK (never dropped on a full queue), from the outbox's thread: see telemetry/outbox.py
         self._events = declare_history_publisher(
-            session, self.keys.events, history=EVENT_HISTORY, encoding=JSON_ENCODING, congestion_control=drop,
-            priority=zenoh.Priority.INTERACTIVE_HIGH,
+            session, self.keys.events, history=EVENT_HISTORY, encoding=JSON_ENCODING,
+            congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.INTERACTIVE_HIGH,
         )
         # an AdvancedPublisher has no matching status: a plain publisher that never puts gives it
         self._match = session.declare_publisher(self.keys.samples)
@@ -114,11 +119,16 @@ class TelemetryPublisher:
         # puts may come from several threads (events from CommandListener on Zenoh's threads);
         # zenoh-python raises "Already borrowed" if undeclare races a put, so serialize them.
         self._put_lock = threading.Lock()
+        # the events publisher has its own lock: a blocking event put must not hold up samples
+        self._event_lock = threading.Lock()
+        self._seq_lock = threading.Lock()  # event_seq and the outbox order agree
         self._info: dict[str, Any] | None = None
         self._queryable: zenoh.Queryable[None] | None = None
         self.stats: dict[str, int] = {
             "batches": 0, "samples": 0, "status": 0, "events": 0, "put_errors": 0, "info_queries": 0,
+            "events_dropped": 0,
         }
+        self._outbox = EventOutbox(self._put_event)
 
     # ----------------------------------------------------------------------------- samples
     def publish_samples(self, records: np.ndarray, phase_names: list[str] | tuple[str, ...]) -> int:
@@ -199,14 +209,28 @@ class TelemetryPublisher:
         """Publish an event dict; adds ``rig``, ``wall_time_s`` and a per-publisher ``event_seq``.
 
         A recorded-style event (``kind``, ``t_ns``, ``seq``, ``detail``) is flattened
-        (:func:`~puncture_rt.telemetry.payloads.flatten_event`).
+        (:func:`~puncture_rt.telemetry.payloads.flatten_event`). Never blocks: the event is
+        queued for the outbox thread, which puts it with ``BLOCK``; only a full outbox
+        (:data:`~puncture_rt.telemetry.outbox.OUTBOX_CAPACITY` waiting) drops it, counted in
+        ``stats["events_dropped"]``.
         """
-        with self._put_lock:
+        flat = flatten_event(event)
+        with self._seq_lock:
             self._event_seq += 1
-            seq = self._event_seq
-        msg = {"rig": self.keys.rig, "wall_time_s": time.time(), "event_seq": seq, **flatten_event(event)}
-        if self._put(self._events, encode_json(msg)):
-            self.stats["events"] += 1
+            msg = {"rig": self.keys.rig, "wall_time_s": time.time(), "event_seq": self._event_seq, **flat}
+            if not self._outbox.send(encode_json(msg)):
+                self.stats["events_dropped"] = self._outbox.dropped
+
+    def _put_event(self, payload: bytes) -> bool:
+        """The outbox's put (its thread): blocking, ordered."""
+        try:
+            with self._event_lock:
+                self._events.put(payload)
+        except zenoh.ZError:
+            self.stats["put_errors"] += 1
+            return False
+        self.stats["events"] += 1
+        return True
 
     def set_info(self, info: dict[str, Any]) -> None:
         """Set (or replace) what the ``puncture/<rig>/info`` queryable answers.
@@ -236,22 +260,36 @@ class TelemetryPublisher:
 
     # ----------------------------------------------------------------------------- lifetime
     def close(self, linger_s: float = CLOSE_LINGER_S) -> None:
-        """Flush pending samples, keep the caches up ``linger_s`` s if anyone listens, undeclare everything.
+        """Flush pending samples and events, keep the caches up ``linger_s`` s if anyone listens, undeclare everything.
 
-        The linger lets a subscriber that missed the last puts learn of them from the
-        next miss-detection heartbeat and fetch them from the cache; closing at once
-        would lose the tail of a run without a trace. The session stays open.
+        Every event published so far is put first (the outbox drains, bounded by
+        :data:`~puncture_rt.telemetry.outbox.DRAIN_TIMEOUT_S`; what it could not put is counted
+        in ``stats["events_dropped"]``): the outcome of the stop that ended the run must
+        leave before the session closes. The linger lets a subscriber that missed the last
+        sample batches learn of them from the next miss-detection heartbeat and fetch them
+        from the cache; closing at once would lose the tail of a run without a trace. The
+        session stays open.
         """
         self.flush()
+        drained = self._outbox.close()
+        self.stats["events_dropped"] = self._outbox.dropped
         if linger_s > 0 and self.has_subscribers():
             time.sleep(linger_s)
-        for ent in (self._samples, self._status, self._events, self._match, self._queryable, self._token):
+        for ent in (self._samples, self._status, self._match, self._queryable, self._token):
             if ent is not None:
                 try:
                     with self._put_lock:
                         ent.undeclare()
                 except zenoh.ZError:
                     pass  # session already closed
+        # a put still blocked (the drain timed out) holds the lock: leave that one to session.close
+        if self._event_lock.acquire(timeout=0 if not drained else -1):
+            try:
+                self._events.undeclare()
+            except zenoh.ZError:
+                pass  # session already closed
+            finally:
+                self._event_lock.release()
         self._queryable = None
         if self._registered is not None:
             unregister(self._registered)
