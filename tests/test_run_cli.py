@@ -135,6 +135,22 @@ def test_require_rt_refuses_when_a_step_is_refused(monkeypatch: pytest.MonkeyPat
     assert res.exit_code == 3
 
 
+@pytest.mark.parametrize(("fault", "lost", "code"), [
+    (False, None, 0), (True, None, 4), (False, "io_dead", 5), (True, "io_dead", 5), (True, "io_error", 5),
+    (True, "recording_error", 5),
+])
+def test_a_lost_recording_is_exit_5_even_after_a_fault(fault: bool, lost: str | None, code: int) -> None:
+    """A stopped I/O process while a loaded host made the rig fault first: 5, not 4, whichever came first."""
+    from puncture_rt.cli.run_cmd import run_exit_code
+    from puncture_rt.run.summary import FaultReport, RealtimeReport, RunSummary
+
+    rt = RealtimeReport(rate_hz=10_000.0, overrun="tolerant", **({lost: "I/O process stopped responding"} if lost else {}))
+    s = RunSummary(controller="aretdic", scenario="cosine", rig="sim", clock="fixed_rate",
+                   final_state="fault" if fault else "done", realtime=rt,
+                   fault=FaultReport(check="chatter", value=31.0, limit=10.0, t_ns=0, seq=0) if fault else None)
+    assert run_exit_code(s) == code
+
+
 def test_bad_rate_is_a_usage_error(tmp_path: Path) -> None:
     res = CliRunner().invoke(_app, ["run", CONFIG, "--rate", "-5", "--out", str(tmp_path / "x.mcap"),
                                             "--set", "telemetry.enabled=false"])

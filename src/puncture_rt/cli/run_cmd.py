@@ -86,6 +86,19 @@ def recording_lost(s: RunSummary) -> str | None:
     return None
 
 
+def run_exit_code(s: RunSummary) -> int:
+    """The exit code of a finished ``run``: 5 if its recording was lost, else 4 if it ended in a fault, else 0.
+
+    A lost recording comes first: when both happened (a stopped I/O process while a loaded host
+    made the rig fault before the loop saw the stale heartbeat), the file does not hold the run,
+    nor the fault's black box, and the exit code must not depend on which came first. The FAULT
+    line is printed either way.
+    """
+    if recording_lost(s) is not None:
+        return EXIT_RECORDING_LOST
+    return 4 if s.ended_in_fault else 0
+
+
 def _print_lost(s: RunSummary, why: str) -> None:
     rt = s.realtime
     assert rt is not None
@@ -118,7 +131,8 @@ def run_cmd(
 ) -> None:
     """Run the scenario in real time (fixed-rate clock) on the rig, recording every sample.
 
-    SIGINT/SIGTERM stop it in order (stop ramp, finalized file). Exit code 4 after a fault.
+    SIGINT/SIGTERM stop it in order (stop ramp, finalized file). Exit code 4 after a fault,
+    5 when the recording was lost (also after a fault).
     With --wait-for-start the service serves cycles, one per embryo: it stays up ARMED
     until a remote operator sends "start" ("puncture-rt cmd start --rig NAME"), runs the
     scenario to its own file, and arms again for the next; after a fault it waits for
@@ -173,10 +187,9 @@ def run_cmd(
         lost = recording_lost(summary)
         if lost is not None:
             _print_lost(summary, lost)
-        if summary.ended_in_fault:
-            raise typer.Exit(4)
-        if lost is not None:
-            raise typer.Exit(EXIT_RECORDING_LOST)
+        code = run_exit_code(summary)
+        if code:
+            raise typer.Exit(code)
 
 
 def latency_test_cmd(
