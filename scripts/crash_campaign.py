@@ -364,6 +364,9 @@ def kill_io_trial(work: Path, rig: Path, rnd: random.Random, i: int, *, stop: bo
     t.detail["exit_after_s"] = round(time.monotonic() - t_kill, 2)
     t.rc = proc.returncode
     _traceback(err0 + stderr, t)
+    if t.rc != t.expected_rc and "recorded to" in stdout:  # the file was complete: the run ended before the kill
+        t.detail["void"] = f"the run ended before the kill (exit {t.rc}): {stdout.strip()[-300:]}"
+        return t
     if t.rc != t.expected_rc:
         t.problems.append(f"exit {t.rc}, expected {t.expected_rc}")
     if "recording incomplete" not in stderr or "samples kept" not in stderr:
