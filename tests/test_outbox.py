@@ -10,7 +10,12 @@ from puncture_rt.telemetry.outbox import EventOutbox
 
 def test_puts_in_order_and_close_drains_everything() -> None:
     out: list[bytes] = []
-    box = EventOutbox(lambda p: out.append(p) is None)
+
+    def put(p: bytes) -> bool:
+        out.append(p)
+        return True
+
+    box = EventOutbox(put)
     for i in range(500):
         assert box.send(b"%d" % i)
     assert box.close(HANG_S)

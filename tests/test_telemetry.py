@@ -358,6 +358,19 @@ def test_stop_is_served_before_a_full_queue(pair: tuple[zenoh.Session, zenoh.Ses
     assert len(full) == 46 and lis.stats["queue_full"] == 46
 
 
+def test_no_answer_says_when_the_rigs_events_were_lost() -> None:
+    """If Zenoh reported events lost while the answer was awaited, no_answer says the answer may be among them."""
+    from puncture_rt.telemetry.commands import CommandResult
+
+    def result(missed: int) -> CommandResult:
+        return CommandResult(rig="r", command="stop", key="puncture/r/cmd/stop", request_id="s",
+                             outcome=Outcome.NO_ANSWER, timeout_s=3.0, events_missed=missed)
+
+    assert "access control" in result(0).message()
+    lost = result(2)
+    assert "2 of its events were lost" in lost.message() and lost.to_dict()["events_missed"] == 2
+
+
 def test_last_event_survives_a_congested_link() -> None:
     """The stop's outcome is the last event and the rig closes at once, while its transmit queue
     is full: the operator still gets it.
@@ -372,9 +385,11 @@ def test_last_event_survives_a_congested_link() -> None:
     rig = open_session(overrides={**loopback_overrides(listen=[port]), **small})
     remote = open_session(overrides={**loopback_overrides(connect=[port]), **small})
     gate = threading.Event()
+    def stalled(_s: zenoh.Sample) -> None:
+        gate.wait(HANG_S)
+
     # on the network thread (indirect=False): while it waits, the client reads nothing off the link
-    stall = remote.declare_subscriber(RigKeys("busy").events,
-                                      zenoh.handlers.Callback(lambda _s: gate.wait(HANG_S), indirect=False))
+    stall = remote.declare_subscriber(RigKeys("busy").events, zenoh.handlers.Callback(stalled, indirect=False))
     got: dict[str, Any] = {}
     try:
         pub = TelemetryPublisher(rig, "busy")

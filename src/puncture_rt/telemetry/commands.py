@@ -35,7 +35,7 @@ from puncture_rt.core.errors import PunctureError
 from puncture_rt.telemetry.keys import COMMANDS, RigKeys, split_key
 from puncture_rt.telemetry.payloads import encode_json
 from puncture_rt.telemetry.publisher import is_matching
-from puncture_rt.telemetry.history import declare_history_subscriber
+from puncture_rt.telemetry.history import MissCounter, declare_history_subscriber
 
 #: Longest command payload accepted, bytes.
 MAX_COMMAND_BYTES = 4096
@@ -318,6 +318,9 @@ class CommandResult:
         The rig's outcome event as received, or ``None``.
     timeout_s
         How long the answer was awaited, s.
+    events_missed
+        The rig's events Zenoh reported lost while the answer was awaited: with ``no_answer``,
+        the outcome may be among them (the rig answered, the answer did not arrive).
     """
 
     rig: str
@@ -329,6 +332,7 @@ class CommandResult:
     state: str | None = None
     event: dict[str, Any] | None = None
     timeout_s: float = 0.0
+    events_missed: int = 0
 
     @property
     def matched(self) -> bool:
@@ -351,6 +355,9 @@ class CommandResult:
         if self.outcome is Outcome.NO_RIG:
             return (f"no rig {self.rig!r} is listening for commands "
                     "(not running, or not reachable with this Zenoh config)")
+        if self.events_missed:
+            return (f"no answer from {self.rig!r} to {self.command} within {self.timeout_s:g} s, and "
+                    f"{self.events_missed} of its events were lost on the way: the answer may be among them")
         return (f"no answer from {self.rig!r} to {self.command} within {self.timeout_s:g} s "
                 "(with access control, this identity may not be allowed to send commands)")
 
@@ -358,7 +365,7 @@ class CommandResult:
         """JSON-ready form (``--json``)."""
         return {"rig": self.rig, "command": self.command, "key": self.key, "id": self.request_id,
                 "outcome": self.outcome.value, "matched": self.matched, "reason": self.reason,
-                "state": self.state, "event": self.event}
+                "state": self.state, "event": self.event, "events_missed": self.events_missed}
 
 
 #: Default wait for the rig's outcome event, s.
@@ -433,7 +440,9 @@ def send_command(
             outcome.append(ev)
             got.set()
 
-    listener = declare_history_subscriber(session, keys.events, on_event) if outcome_timeout > 0 else None
+    missed = MissCounter()
+    listener = (declare_history_subscriber(session, keys.events, on_event, on_miss=missed)
+                if outcome_timeout > 0 else None)
     publisher = session.declare_publisher(key, encoding=zenoh.Encoding("application/json"),
                                           congestion_control=zenoh.CongestionControl.BLOCK,
                                           priority=zenoh.Priority.INTERACTIVE_HIGH)
@@ -460,4 +469,4 @@ def send_command(
     st = ev.get("state") if ev is not None else None
     return CommandResult(rig=rig_name, command=command, key=key, request_id=rid, outcome=res,
                          reason=str(why) if why is not None else None, state=str(st) if st is not None else None,
-                         event=ev, timeout_s=outcome_timeout)
+                         event=ev, timeout_s=outcome_timeout, events_missed=missed.missed)
