@@ -38,6 +38,8 @@ class Smoke:
 
 
 SMOKE: dict[str, Smoke] = {
+    "bench_ab.py": Smoke(("--ref", ".", "--rounds", "1", "--repeat", "1"),
+                         why_slow="two bench_sim children (this tree against itself)"),
     "bench_controllers.py": Smoke(("--rounds", "2", "--batch", "10")),
     "bench_dispatch.py": Smoke(("--duration", "0.05", "--repeat", "1"),
                                why_slow="compiles a copy of the tick without the law dispatch"),

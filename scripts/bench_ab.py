@@ -1,0 +1,92 @@
+#!/usr/bin/env python3
+"""Lockstep speed of this tree against another checkout, side by side in one run.
+
+Issue 18's "no slower" compares the code before and after a change in one run of the bench
+scripts. This script runs ``scripts/bench_sim.py --child lockstep`` of each tree (``--ref``,
+for example a ``git worktree`` of the commit before, and this one) in child processes that
+alternate A, B, A, B, ... for ``--rounds``, every child pinned to the same CPU (``--cpu``):
+on this 2-vCPU host a process's speed depends on which CPU it lands on (seen as a
+bimodal spread across processes), so an unpinned A/B compares CPUs as much as code.
+
+Each child runs bench_sim's lockstep part (6 s paper cosine, with and without MCAP
+recording, whole ``simulate()`` and loop only; ``--repeat`` runs each). Printed as JSON:
+per tree, the median and the best of all its runs per mode, and ``ratio`` = this tree ÷
+ref (a ratio < 1 is slower). The 1-min load average before and after says how quiet it was.
+
+    .venv/bin/python scripts/bench_ab.py --ref ../wt/base --rounds 4
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[1]
+MODES = ("no_recording", "no_recording_loop_only", "recording", "recording_loop_only")
+
+
+def _child(tree: Path, cpu: int, repeat: int) -> dict[str, list[float]]:
+    """One bench_sim lockstep child of ``tree``, pinned to ``cpu``: its real-time factors per mode."""
+    env = {**os.environ, "PYTHONPATH": str(tree / "src"), "PUNCTURE_RT_AOT": "0", "PUNCTURE_RT_JIT": "1"}
+    cmd = ["taskset", "-c", str(cpu), sys.executable, str(tree / "scripts" / "bench_sim.py"), "--child",
+           "lockstep", "--repeat", str(repeat), "--config", str(tree / "configs" / "paper-cosine.toml")]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tree, timeout=900)
+    if proc.returncode != 0:
+        raise SystemExit(f"bench_ab: {tree}: bench_sim child failed: "
+                         f"{(proc.stderr.strip().splitlines() or ['no output'])[-1]}")
+    runs: dict[str, list[float]] = json.loads(proc.stdout)["realtime_factor_all"]
+    return runs
+
+
+def _summary(runs: dict[str, list[float]]) -> dict[str, dict[str, float]]:
+    return {m: {"median_x": round(statistics.median(runs[m]), 1), "best_x": round(max(runs[m]), 1),
+                "runs": len(runs[m])} for m in MODES}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--ref", type=Path, required=True, help="the other checkout (its src/ and scripts/bench_sim.py)")
+    ap.add_argument("--rounds", type=int, default=4, help="A/B rounds (default 4)")
+    ap.add_argument("--repeat", type=int, default=3, help="runs per mode in each child (default 3)")
+    ap.add_argument("--cpu", type=int, default=0, help="the CPU every child is pinned to (default 0)")
+    a = ap.parse_args(argv)
+    if a.rounds < 1 or a.repeat < 1:
+        print("bench_ab: --rounds and --repeat must be >= 1", file=sys.stderr)
+        return 2
+    ncpu = os.cpu_count() or 1
+    if not 0 <= a.cpu < ncpu:
+        print(f"bench_ab: --cpu {a.cpu}: this host has CPUs 0 … {ncpu - 1}", file=sys.stderr)
+        return 2
+    ref = a.ref.resolve()
+    if not (ref / "scripts" / "bench_sim.py").is_file() or not (ref / "src" / "puncture_rt").is_dir():
+        print(f"bench_ab: {ref}: not a puncture-rt checkout (no scripts/bench_sim.py or src/puncture_rt)",
+              file=sys.stderr)
+        return 2
+    trees = {"this": REPO, "ref": ref}
+    load0 = os.getloadavg()[0]
+    runs: dict[str, dict[str, list[float]]] = {k: {m: [] for m in MODES} for k in trees}
+    for _ in range(a.rounds):
+        for key, tree in trees.items():
+            for m, v in _child(tree, a.cpu, a.repeat).items():
+                if m in runs[key]:
+                    runs[key][m] += v
+    out: dict[str, Any] = {"this": str(REPO), "ref": str(ref), "cpu": a.cpu, "rounds": a.rounds,
+                           "repeat": a.repeat, "loadavg_1min_before": round(load0, 2),
+                           "loadavg_1min_after": round(os.getloadavg()[0], 2),
+                           "trees": {k: _summary(v) for k, v in runs.items()}}
+    s = out["trees"]
+    out["ratio"] = {m: {"median": round(s["this"][m]["median_x"] / s["ref"][m]["median_x"], 3),
+                        "best": round(s["this"][m]["best_x"] / s["ref"][m]["best_x"], 3)} for m in MODES}
+    json.dump(out, sys.stdout, indent=2)
+    sys.stdout.write("\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
