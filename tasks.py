@@ -56,7 +56,7 @@ def _ensure_venv(extras: str) -> None:
         sys.exit(f"puncture-rt needs Python 3.11 or newer; this is {sys.version.split()[0]}")
     if not PY.exists():
         _say(f"creating virtual environment in {VENV}")
-        venv.EnvBuilder(with_pip=True, clear=False).create(VENV)
+        _create_venv()
     stamp = VENV / f".installed-{extras or 'base'}"
     want = hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()
     if stamp.exists() and stamp.read_text() == want:
@@ -65,6 +65,7 @@ def _ensure_venv(extras: str) -> None:
     _say(f"installing puncture-rt ({extras or 'runtime only'}) into {VENV}")
     uv = BIN / "uv"
     if not uv.exists():
+        _venv_pip()
         subprocess.run([str(PY), "-m", "pip", "install", "--quiet", "--disable-pip-version-check", "uv"],
                        check=False)
     done = uv.exists() and subprocess.run([str(uv), "pip", "install", "--quiet", "--python", str(PY),
@@ -72,9 +73,32 @@ def _ensure_venv(extras: str) -> None:
     if not done:
         if uv.exists():
             _say("uv could not install; trying pip")
+        _venv_pip()
         subprocess.run([str(PY), "-m", "pip", "install", "--quiet", "--disable-pip-version-check",
                         "-e", target], check=True)
     stamp.write_text(want)
+
+
+def _create_venv() -> None:
+    """A venv with uv in it, without pip when this Python's own pip can put uv there.
+
+    ``ensurepip`` (a venv "with pip") spends 3–6 s here installing a pip that uv makes
+    unneeded; pip ≥ 22.3 installs into another interpreter (``--python``). Without a pip
+    here, or when that fails, the venv gets its own pip as before.
+    """
+    venv.EnvBuilder(with_pip=False, clear=False).create(VENV)
+    rc = subprocess.run([sys.executable, "-m", "pip", "--python", str(PY), "install", "--quiet",
+                         "--disable-pip-version-check", "uv"], stdout=subprocess.DEVNULL,
+                        stderr=subprocess.DEVNULL).returncode
+    if rc != 0 or not (BIN / "uv").exists():
+        _venv_pip()
+
+
+def _venv_pip() -> None:
+    """Give the venv its own pip (the fallback installer), when it has none."""
+    if subprocess.run([str(PY), "-c", "import pip"], stderr=subprocess.DEVNULL).returncode != 0:
+        subprocess.run([str(PY), "-m", "ensurepip", "--upgrade", "--default-pip"], check=True,
+                       stdout=subprocess.DEVNULL)
 
 
 def _installed_extras() -> str | None:
