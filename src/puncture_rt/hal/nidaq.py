@@ -45,32 +45,29 @@ hardware; docs/realtime.md ("Bench bring-up") says what the first session must m
 
 from __future__ import annotations
 
-import ctypes
 import importlib
 import importlib.metadata
 import math
 import sys
 import time
-import warnings
 from collections.abc import Callable
 from typing import Any
 
-from puncture_rt.config.rig import RigConfig, TerminalConfig
-from puncture_rt.core.errors import DaqError, DaqNotFoundError, HardwareError
+from puncture_rt.config.rig import RigConfig
+from puncture_rt.core.errors import DaqError, HardwareError
 from puncture_rt.hal import _nidaq_c as C
 from puncture_rt.hal.base import AnalogIn, DaqBackend, Status
 from puncture_rt.hal.drivers import AmplifierDriver
+from puncture_rt.hal.nidaq_channels import FAMILY_TERMINALS, ao_limits_V, channel_map, channel_path
+from puncture_rt.hal.nidaq_device import check_device
+from puncture_rt.hal.nidaq_driver import (SUPPORTED_NIDAQMX, daq_error, hide_late_warnings, import_nidaqmx,
+                                          show_late_warnings)
+from puncture_rt.hal.nidaq_tasks import NidaqTaskSetup
+
+__all__ = ["FAMILY_TERMINALS", "SUPPORTED_NIDAQMX", "WATCHDOG_EXPIRED", "NidaqBackend", "ao_limits_V",
+           "channel_map", "channel_path", "daq_error", "host_clock_ns", "import_nidaqmx"]
 
 _BACKEND = "nidaq"
-_LOCAL_PREFIXES = ("ai", "ao", "port", "ctr", "pfi")
-
-#: nidaqmx-python versions this backend was checked against (it uses ``Task._handle``,
-#: ``Task._interpreter`` and ``nidaqmx._lib.lib_importer``, which are private).
-SUPPORTED_NIDAQMX = ((1, 0), (1, 8))
-
-#: late warnings the read/write calls return under ConvLateErrorsToWarnings; counted by the wait,
-#: so nidaqmx's warnings.warn must not print them from the loop thread
-_LATE_WARNING_RE = r"\s*Warning (209800|209801|209802) occurred"
 
 #: the host clock the missed-clock accounting reads (tests inject the stub's virtual clock)
 host_clock_ns: Callable[[], int] = time.monotonic_ns
@@ -78,106 +75,8 @@ host_clock_ns: Callable[[], int] = time.monotonic_ns
 #: the check name of a watchdog expiry (the loop trips it instead of ``hal_write_error``)
 WATCHDOG_EXPIRED = "watchdog_expired"
 
-#: terminal configurations each product family's AI accepts (the device's own answer, when
-#: it gives one, decides; this table is the fallback and the docs' source)
-FAMILY_TERMINALS: dict[int, frozenset[TerminalConfig]] = {
-    C.CATEGORY_X_SERIES: frozenset({TerminalConfig.DEFAULT, TerminalConfig.RSE, TerminalConfig.NRSE,
-                                    TerminalConfig.DIFFERENTIAL}),
-    C.CATEGORY_M_SERIES: frozenset({TerminalConfig.DEFAULT, TerminalConfig.RSE, TerminalConfig.NRSE,
-                                    TerminalConfig.DIFFERENTIAL}),
-}
 
-
-def channel_path(device: str, name: str) -> str:
-    """Physical channel for ``name`` on ``device``: ``("Dev1", "ai0") -> "Dev1/ai0"``.
-
-    Digital lines get the device too (``"port0/line0" -> "Dev1/port0/line0"``). A name whose
-    first part is a device (``"Dev2/ai3"``, ``"PXI1Slot2/ai0"``) is returned as is.
-    """
-    name = name.strip().lstrip("/")
-    if not name:
-        raise HardwareError(backend=_BACKEND, reason="empty channel name")
-    first = name.split("/", 1)[0].lower()
-    if "/" in name and not first.startswith(_LOCAL_PREFIXES):
-        return name
-    return f"{device}/{name}"
-
-
-def channel_map(rig: RigConfig) -> dict[str, str | None]:
-    """The rig's channels as NI-DAQmx physical channels (``force``, ``position``, ``command``,
-    ``position_alarm``, ``failsafe``, ``heartbeat``)."""
-    ch = rig.channels
-    fs = rig.nidaq.failsafe
-    hb = rig.nidaq.heartbeat
-    return {
-        "force": channel_path(ch.device, ch.force_ai),
-        "position": channel_path(ch.device, ch.position_ai),
-        "command": channel_path(ch.device, ch.command_ao),
-        "position_alarm": channel_path(ch.device, ch.position_invalid_di) if ch.position_invalid_di else None,
-        "failsafe": channel_path(ch.device, fs.line) if fs is not None else None,
-        "heartbeat": channel_path(ch.device, hb.line) if hb is not None else None,
-    }
-
-
-def ao_limits_V(rig: RigConfig) -> tuple[float, float]:
-    """The AO task's min and max, DAQ V: the amplifier's commandable interval over its gain.
-
-    DAQmx refuses a write outside them, so a command past the amplifier's limits never
-    reaches the amplifier even if the software clamp were wrong.
-    """
-    lo, hi = rig.output_range_V
-    gain = rig.amplifier.gain
-    return lo / gain, hi / gain
-
-
-def _one_line(exc: BaseException) -> str:
-    for line in str(exc).strip().splitlines():
-        if line.strip() and not line.strip().startswith("Status Code"):
-            return line.strip()
-    return type(exc).__name__
-
-
-def _import_nidaqmx() -> Any:
-    try:
-        nidaqmx = importlib.import_module("nidaqmx")
-    except ImportError:
-        raise HardwareError(backend=_BACKEND, reason="the 'nidaqmx' package is not installed "
-                                                     "(pip install 'puncture-rt[nidaq]', and the NI-DAQmx driver)") from None
-    try:
-        version = importlib.metadata.version("nidaqmx")
-    except importlib.metadata.PackageNotFoundError:
-        version = str(getattr(nidaqmx, "__version__", "0"))
-    parts = tuple(int(p) for p in (version.split(".") + ["0"])[:2] if p.isdigit())
-    lo, hi = SUPPORTED_NIDAQMX
-    if len(parts) != 2 or not lo <= parts < hi:
-        raise HardwareError(backend=_BACKEND, reason=f"nidaqmx {version} is not supported "
-                                                     f"(need >={lo[0]}.{lo[1]},<{hi[0]}.{hi[1]})")
-    return nidaqmx
-
-
-def daq_error(exc: BaseException, *, device: str = "", task: str = "", channel: str = "",
-              why: str = "") -> HardwareError:
-    """Any failure of a DAQmx call as one line: status code, device, task and channel (``why`` first)."""
-    if isinstance(exc, HardwareError):
-        return exc
-    errors_mod = importlib.import_module("nidaqmx.errors")
-    if isinstance(exc, errors_mod.DaqNotFoundError):
-        return DaqNotFoundError(backend=_BACKEND, reason="the NI-DAQmx driver is not installed (nidaqmx found "
-                                                         "no NI-DAQmx C library; python -m nidaqmx installdriver)")
-    code = getattr(exc, "error_code", None)
-    reason = f"{why}: {_one_line(exc)}" if why else _one_line(exc)
-    return DaqError(backend=_BACKEND, reason=reason, code=int(code) if code is not None else None,
-                    device=device, task=task, channel=channel)
-
-
-#: our TerminalConfig → the nidaqmx.constants.TerminalConfiguration member name
-_NI_TERMINAL: dict[TerminalConfig, str] = {
-    TerminalConfig.DEFAULT: "DEFAULT", TerminalConfig.RSE: "RSE", TerminalConfig.NRSE: "NRSE",
-    TerminalConfig.DIFFERENTIAL: "DIFF", TerminalConfig.PSEUDO_DIFFERENTIAL: "PSEUDO_DIFF",
-}
-
-
-class NidaqBackend(DaqBackend):
+class NidaqBackend(NidaqTaskSetup, DaqBackend):
     """NI-DAQmx DAQ in volts, paced by the AI sample clock.
 
     Parameters
@@ -286,13 +185,13 @@ class NidaqBackend(DaqBackend):
         HardwareError (DaqError with the DAQmx status code, device, task and channel when a
         DAQmx call failed).
         """
-        nidaqmx = _import_nidaqmx()
+        nidaqmx = import_nidaqmx()
         self._nidaqmx = nidaqmx
         self._install_warning_filter()
         unsupported = ""
         try:
             self._at("", "")
-            unsupported = self._check_device(nidaqmx)
+            unsupported = check_device(nidaqmx, self.rig, self.channels)
             self._create_tasks(nidaqmx)
             self._open = True
         except BaseException as exc:
@@ -302,210 +201,19 @@ class NidaqBackend(DaqBackend):
                 raise self._as_daq_error(exc, where, unsupported) from None
             raise
 
-    def _at(self, task: str, channel: str | None = "") -> None:
-        """Name the setup step now running (for the error message)."""
-        self._where = (task, channel or "")
-
     def _as_daq_error(self, exc: BaseException, where: tuple[str, str], why: str = "") -> HardwareError:
         """Any failure during setup as one line: DAQmx status code, device, task and channel."""
         return daq_error(exc, device=self.device, task=where[0], channel=where[1], why=why)
 
     def _install_warning_filter(self) -> None:
         """Hide the late warnings (counted by the wait) while this backend is open; removed at close."""
-        if self._filter is not None:
-            return
-        warnings.filterwarnings("ignore", message=_LATE_WARNING_RE,
-                                category=importlib.import_module("nidaqmx.errors").DaqWarning)
-        self._filter = warnings.filters[0]
+        if self._filter is None:
+            self._filter = hide_late_warnings()
 
     def _remove_warning_filter(self) -> None:
         entry, self._filter = self._filter, None
-        if entry is None:
-            return
-        filters: list[Any] = warnings.filters  # type: ignore[assignment]  # a list at runtime
-        try:
-            filters.remove(entry)
-        except ValueError:  # someone reset the filters meanwhile: nothing of ours is left
-            return
-        mutated = getattr(warnings, "_filters_mutated", None)
-        if mutated is not None:  # invalidate the warnings module's cache, as filterwarnings does
-            mutated()
-
-    def _check_device(self, nidaqmx: Any) -> str:
-        """Device present, terminal configuration and ranges valid; returns why it cannot do HWTSP
-        ("" when its sample modes include it)."""
-        device = self.device
-        names = list(nidaqmx.system.System.local().devices.device_names)
-        if device not in names:
-            raise DaqError(backend=_BACKEND, reason=f"device {device!r} not found (devices: {', '.join(names) or 'none'})")
-        dev = nidaqmx.system.Device(device)
-        product = str(dev.product_type)
-        self._check_terminal(nidaqmx, dev, product)
-        self._check_ranges(dev, product)
-        try:
-            ai_modes = {m.value for m in dev.ai_samp_modes}
-            ao_modes = {m.value for m in dev.ao_samp_modes}
-        except Exception:  # noqa: BLE001 - an older driver without these properties: the commit decides
-            return ""
-        missing = [k for k, modes in (("AI", ai_modes), ("AO", ao_modes)) if C.HWTSP not in modes]
-        if not missing:
-            return ""
-        return (f"device {device!r} ({product}) has no hardware-timed single point on "
-                f"{'/'.join(missing)}; use a PCIe/PXIe X-series (or PCI/PXI M-series) board")
-
-    def _check_terminal(self, nidaqmx: Any, dev: Any, product: str) -> None:
-        """The rig's AI terminal configuration is one the device (else its family) accepts."""
-        term = self.rig.channels.ai_terminal
-        if term is TerminalConfig.DEFAULT:
-            return
-        want = _NI_TERMINAL[term]
-        for key in ("force", "position"):
-            phys = str(self.channels[key])
-            try:
-                allowed = {m.name for m in nidaqmx.system.PhysicalChannel(phys).ai_term_cfgs}
-            except Exception:  # noqa: BLE001 - no answer from the device: the family table decides
-                try:
-                    category = int(dev.product_category.value)
-                except Exception:  # noqa: BLE001 - unknown family: DAQmx decides at commit
-                    return
-                family = FAMILY_TERMINALS.get(category)
-                allowed = {_NI_TERMINAL[t] for t in family} if family is not None else {want}
-            if want not in allowed:
-                raise DaqError(backend=_BACKEND, device=self.device, channel=phys,
-                               reason=f"channels.ai_terminal = {term.value!r} is not supported by {product} "
-                                      f"(it accepts {', '.join(sorted(allowed)).lower()})")
-
-    def _check_ranges(self, dev: Any, product: str) -> None:
-        """channels.ai_range_V / ao_range_V within the device's largest AI / AO range."""
-        ch = self.rig.channels
-        for what, field, value, attr in (("AI", "ai_range_V", ch.ai_range_V, "ai_voltage_rngs"),
-                                         ("AO", "ao_range_V", ch.ao_range_V, "ao_voltage_rngs")):
-            try:
-                ranges = [abs(float(v)) for v in getattr(dev, attr)]
-            except Exception:  # noqa: BLE001 - no answer: DAQmx refuses a bad range at commit
-                continue
-            if ranges and value > max(ranges) + 1e-9:
-                raise DaqError(backend=_BACKEND, device=self.device,
-                               reason=f"channels.{field} = ±{value:g} V exceeds {product}'s largest {what} "
-                                      f"range ±{max(ranges):g} V")
-
-    def _create_tasks(self, nidaqmx: Any) -> None:
-        """The AI and AO tasks (HWTSP, AO on the AI clock), the DI alarm task, watchdog, fail-safe, heartbeat."""
-        import numpy as np
-
-        const = importlib.import_module("nidaqmx.constants")
-        readers = importlib.import_module("nidaqmx.stream_readers")
-        writers = importlib.import_module("nidaqmx.stream_writers")
-        lib = importlib.import_module("nidaqmx._lib")
-        ch = self.rig.channels
-        opts = self.rig.nidaq
-        single = const.AcquisitionType.HW_TIMED_SINGLE_POINT
-        true = lib.c_bool32(True)  # bool32, as nidaqmx's own bool setters pass
-        self._at("puncture-rt-ai")
-        ai = nidaqmx.Task("puncture-rt-ai")
-        self._ai = ai
-        terminal = getattr(const.TerminalConfiguration, _NI_TERMINAL[ch.ai_terminal])
-        for key in ("force", "position"):
-            self._at("puncture-rt-ai", self.channels[key])
-            ai.ai_channels.add_ai_voltage_chan(self.channels[key], terminal_config=terminal,
-                                               min_val=-ch.ai_range_V, max_val=ch.ai_range_V)
-        self._at("puncture-rt-ai")
-        ai.timing.cfg_samp_clk_timing(self.rate_hz, sample_mode=single)
-        # convert clock at the device's fastest: the read completes soonest after the edge
-        # (DAQmx's default adds ~10 µs settling per channel; docs/realtime.md argues the settling)
-        ai.timing.ai_conv_rate = float(ai.timing.ai_conv_max_rate)
-        self.conv_rate_hz = float(ai.timing.ai_conv_rate)
-        C.set_real_time(ai, C.RT_CONV_LATE_ERRORS_TO_WARNINGS, true)
-        C.set_real_time(ai, C.RT_NUM_OF_WARMUP_ITERS, ctypes.c_uint32(opts.warmup_iters))
-        C.set_real_time(ai, C.RT_WAIT_FOR_NEXT_SAMP_CLK_WAIT_MODE, ctypes.c_int32(C.WAIT_MODE_VALUE[opts.wait_mode]))
-        ai.control(const.TaskMode.TASK_COMMIT)
-        accepted = float(ai.timing.samp_clk_rate)
-        self.accepted_rate_hz = accepted
-        if abs(accepted - self.rate_hz) > 1e-6 * self.rate_hz:
-            raise DaqError(backend=_BACKEND, device=self.device, task="puncture-rt-ai",
-                           reason=f"DAQmx accepted a {accepted:.6g} Hz sample clock for the "
-                                  f"{self.rate_hz:.6g} Hz loop; choose a rate the timebase divides")
-        clock_term = str(ai.timing.samp_clk_term)
-        self._at("puncture-rt-ao", self.channels["command"])
-        ao = nidaqmx.Task("puncture-rt-ao")
-        self._ao = ao
-        ao.ao_channels.add_ao_voltage_chan(self.channels["command"], min_val=self.ao_min_V, max_val=self.ao_max_V)
-        self._at("puncture-rt-ao")
-        ao.timing.cfg_samp_clk_timing(accepted, source=clock_term, sample_mode=single)
-        C.set_real_time(ao, C.RT_CONV_LATE_ERRORS_TO_WARNINGS, true)
-        ao.control(const.TaskMode.TASK_COMMIT)
-        self._writer = writers.AnalogSingleChannelWriter(ao.out_stream, auto_start=False)
-        self._writer.write_one_sample(self.safe_V, timeout=self.timeout_s)  # latched by the first AI clock
-        self._reader = readers.AnalogMultiChannelReader(ai.in_stream)
-        self._reader.verify_array_shape = False
-        self._buf = np.zeros(2, dtype=np.float64)
-        if self.channels["position_alarm"]:
-            self._at("puncture-rt-di", self.channels["position_alarm"])
-            di = nidaqmx.Task("puncture-rt-di")
-            self._di = di
-            di.di_channels.add_di_chan(self.channels["position_alarm"])
-            di.start()  # on demand; a started task reads without an implicit start/stop per call
-            self._di_reader = readers.DigitalSingleChannelReader(di.in_stream)
-            self._di_reader.verify_array_shape = False
-            self._alarm = np.zeros(1, dtype=bool)
-        if opts.failsafe is not None or opts.heartbeat is not None:
-            self._setup_lines(nidaqmx, const, writers)
-        self._at("puncture-rt-ai")
-        self._wait = C.ClockWait(ai, self.timeout_s)
-
-    def _setup_lines(self, nidaqmx: Any, const: Any, writers: Any) -> None:
-        """Watchdog first (clearing an old expiration), then the fail-safe and heartbeat DO tasks."""
-        opts = self.rig.nidaq
-        fs, hb = opts.failsafe, opts.heartbeat
-        if hb is not None and hb.timeout_s < 2 * self.period_ns * 1e-9:
-            raise HardwareError(backend=_BACKEND, reason=f"nidaq.heartbeat.timeout_s = {hb.timeout_s:g} s is under "
-                                                         f"two loop periods ({2 * self.period_ns / 1e3:g} µs): "
-                                                         "the monostable would drop on every tick")
-        if fs is not None:
-            self._setup_watchdog(nidaqmx, const, fs.watchdog_timeout_s, fs.enable_level == "high")
-            line = str(self.channels["failsafe"])
-            self._at("puncture-rt-failsafe", line)
-            do = nidaqmx.Task("puncture-rt-failsafe")
-            self._do = do
-            do.do_channels.add_do_chan(line)
-            do.start()
-            self._do_writer = writers.DigitalSingleChannelWriter(do.out_stream, auto_start=False)
-            self._do_writer.write_one_sample_one_line(not self._enable, timeout=self.timeout_s)
-        if hb is not None:
-            line = str(self.channels["heartbeat"])
-            self._at("puncture-rt-heartbeat", line)
-            task = nidaqmx.Task("puncture-rt-heartbeat")
-            self._hb = task
-            task.do_channels.add_do_chan(line)
-            task.start()
-            self._hb_writer = writers.DigitalSingleChannelWriter(task.out_stream, auto_start=False)
-            self._hb_level = False
-            self._hb_writer.write_one_sample_one_line(False, timeout=self.timeout_s)
-            self._hb_write = C.LineWrite(task, self.timeout_s)  # per tick: direct, preallocated
-
-    def _setup_watchdog(self, nidaqmx: Any, const: Any, timeout_s: float, enable_high: bool) -> None:
-        """The device watchdog: on expiry it drives the fail-safe (and heartbeat) lines to inhibit/low."""
-        types_mod = importlib.import_module("nidaqmx.types")
-        self._enable = enable_high
-        inhibit = const.Level.LOW if enable_high else const.Level.HIGH
-        self._at("puncture-rt-watchdog", self.channels["failsafe"])
-        wdt = nidaqmx.system.WatchdogTask(self.device, task_name="puncture-rt-watchdog", timeout=timeout_s)
-        self._wdt = wdt
-        # An expiration a previous run left (a killed process, a host stall) blocks every DO
-        # write with -200678 until cleared. ``expired`` reads only on a running task: start,
-        # look, clear, stop (milliseconds, far below any useful timeout).
-        wdt.start()
-        if bool(wdt.expired):
-            wdt.clear_expiration()
-            self.watchdog_cleared = True
-        wdt.stop()
-        states = [types_mod.DOExpirationState(physical_channel=self.channels["failsafe"], expiration_state=inhibit)]
-        if self.channels["heartbeat"]:
-            states.append(types_mod.DOExpirationState(physical_channel=self.channels["heartbeat"],
-                                                      expiration_state=const.Level.LOW))
-        wdt.cfg_watchdog_do_expir_states(states)
-        self._wdt_timeout_ns = round(timeout_s * 1e9)
-        self._wdt_reset = C.WatchdogReset(wdt)  # per tick: direct, no allocation
+        if entry is not None:
+            show_late_warnings(entry)
 
     def notes(self) -> list[str]:
         """What the run summary should say about this backend (a cleared expiration, a fault's hint)."""

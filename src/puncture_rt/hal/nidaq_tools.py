@@ -24,7 +24,9 @@ from typing import Any, Literal
 from puncture_rt.config.rig import RigConfig
 from puncture_rt.hal import _nidaq_c as C
 from puncture_rt.hal.base import AnalogIn, Status
-from puncture_rt.hal.nidaq import NidaqBackend, _import_nidaqmx, channel_path, daq_error
+from puncture_rt.hal.nidaq import NidaqBackend
+from puncture_rt.hal.nidaq_channels import channel_path
+from puncture_rt.hal.nidaq_driver import daq_error, import_nidaqmx
 
 CheckStatus = Literal["pass", "fail", "skip"]
 
@@ -70,7 +72,7 @@ def _safe(get: Callable[[], Any], default: Any) -> Any:
 
 def list_devices() -> list[DeviceInfo]:
     """Every device the NI-DAQmx driver sees. Raises HardwareError (no package, no driver)."""
-    nidaqmx = _import_nidaqmx()
+    nidaqmx = import_nidaqmx()
     try:
         names = list(nidaqmx.system.System.local().devices.device_names)
         out = []
@@ -283,7 +285,7 @@ def _loopback(rig: RigConfig, be: NidaqBackend, loopback_ai: str, lim: CheckLimi
     """Read the AO (held at the safe voltage by close's backstop) on ``loopback_ai``, on demand."""
     import numpy as np
 
-    nidaqmx = _import_nidaqmx()
+    nidaqmx = import_nidaqmx()
     phys = channel_path(rig.channels.device, loopback_ai)
     try:
         with nidaqmx.Task("puncture-rt-loopback") as task:
