@@ -274,7 +274,7 @@ def _latched_run(python_path: bool, monkeypatch: pytest.MonkeyPatch) -> tuple[np
     ticked one by one (``run --wait-for-start`` does this on the fixed-rate clock)."""
     from puncture_rt.core.lifecycle import Command, State
     from puncture_rt.run.sinks import BlockSink
-    from puncture_rt.blocks.supervisor import Fault
+    from puncture_rt.blocks.fault import Fault
     from puncture_rt.tick.compose import build_body
 
     if python_path:

@@ -283,6 +283,7 @@ def test_kernels_run_inside_a_compiled_caller() -> None:
 
 # --- session checks (issue 19): saturation, chatter, force-error envelope, k̂ bound --------------
 
+from puncture_rt.blocks import fault as _flt  # noqa: E402
 from puncture_rt.blocks import supervisor as _sv  # noqa: E402
 
 #: the session checks off: the supervisor of 0cd5528
@@ -297,14 +298,14 @@ def _stiff(law: str, *overrides: str, duration_s: float = 1.0):
 
 
 def test_the_fault_line_gives_check_value_limit_units_time_and_seq() -> None:
-    line = _sv.fault_line("force_limit", 1734.7412109375, 1500.0, 6_000_500_000, 60005)
+    line = _flt.fault_line("force_limit", 1734.7412109375, 1500.0, 6_000_500_000, 60005)
     assert line == "FAULT force_limit: 1734.7 µN > 1500 µN at t = 6.0005 s (seq 60005)"
-    assert _sv.fault_line("chatter", 31.25, 10.0, 1_000, 0).startswith("FAULT chatter: 31.25 V > 10 V at t = ")
-    assert "µm/s²" in _sv.fault_line("k_hat_bound", 2e6, 1e6, 0, 0)
+    assert _flt.fault_line("chatter", 31.25, 10.0, 1_000, 0).startswith("FAULT chatter: 31.25 V > 10 V at t = ")
+    assert "µm/s²" in _flt.fault_line("k_hat_bound", 2e6, 1e6, 0, 0)
 
 
 def test_every_check_has_a_unit_entry() -> None:
-    assert set(_sv.FAULT_CHECKS[1:]) <= set(_sv._CHECK_UNITS)
+    assert set(_flt.FAULT_CHECKS[1:]) <= set(_flt._CHECK_UNITS)
 
 
 def test_aretdic_limit_cycle_on_the_stiff_rig_trips_within_100_ms_of_its_onset() -> None:

@@ -75,7 +75,7 @@ class FaultReport(_Frozen):
 
     def line(self) -> str:
         """``FAULT force_limit: 1734.7 µN > 1500 µN at t = 6.0005 s (seq 60005)``: check, value, limit, time, seq."""
-        from puncture_rt.blocks.supervisor import fault_line
+        from puncture_rt.blocks.fault import fault_line
 
         return fault_line(self.check, self.value, self.limit, self.t_ns, self.seq)
 

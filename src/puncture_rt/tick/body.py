@@ -27,7 +27,8 @@ from typing import Any
 from puncture_rt.blocks.controllers.base import Controller
 from puncture_rt.blocks.faults import FaultInjector
 from puncture_rt.blocks.references.sequence import PhaseSequence
-from puncture_rt.blocks.supervisor import Fault, Supervisor, blackbox_range
+from puncture_rt.blocks.fault import Fault, blackbox_range
+from puncture_rt.blocks.supervisor import Supervisor
 from puncture_rt.core.compile import jit
 from puncture_rt.core.lifecycle import Command, Lifecycle, State
 from puncture_rt.hal.base import AIN_SIZE, M_F_UN, M_F_VALID, M_SIZE, M_T_NS, M_X_UM, M_X_VALID, Measurement, Status
