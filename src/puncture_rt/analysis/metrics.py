@@ -94,6 +94,8 @@ def _load(acc: jit.FloatBuf, o: int) -> tuple[float, float, float, float, float,
     return acc[o], acc[o + 1], acc[o + 2], acc[o + 3], acc[o + 4], acc[o + 5], acc[o + 6], acc[o + 7], acc[o + 8]
 
 
+# (11 parameters: one phase's nine accumulator slots stored at once from registers, inlined
+# into the metrics kernel: a tuple or array argument would allocate per call)
 @jit.njit(inline=True)
 def _store(acc: jit.FloatBuf, o: int, n: float, t0: float, t1: float, sf: float, nf: float, mf: float,
            sp: float, np_: float, mp: float) -> None:

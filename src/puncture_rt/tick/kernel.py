@@ -163,6 +163,8 @@ def body_core(stage: int, sup_st: FloatBuf, sup_pr: FloatBuf, ctl_st: FloatBuf, 
     return CORE_OK
 
 
+# (17 parameters: the tick's times and status, then its containers as flat arrays: a kernel takes
+# containers, not objects, so that it compiles allocation-free; inlined into the tick)
 @njit(inline=True)
 def tick_compute(state_code: int, seq: int, t_ns: int, t_run_ns: int, missed: int, read_status: int,
                  m: FloatBuf, ft: FloatBuf, sup_st: FloatBuf, sup_pr: FloatBuf, ctl_st: FloatBuf, ctl_pr: FloatBuf,
@@ -217,6 +219,7 @@ def tick_compute(state_code: int, seq: int, t_ns: int, t_run_ns: int, missed: in
     return EXIT_DONE, 0
 
 
+# (13 parameters: the sample's fields and the containers they come from, flat arrays; inlined)
 @njit(inline=True)
 def tick_record(buf: SampleBuf, i: int, seq: int, t_ns: int, lateness_ns: int, state_code: int, applied_V: float,
                 write_error: bool, m: FloatBuf, out: FloatBuf, ctl_st: FloatBuf, ph: FloatBuf,
@@ -253,6 +256,7 @@ def tick_record(buf: SampleBuf, i: int, seq: int, t_ns: int, lateness_ns: int, s
     rec["pad"] = 0
 
 
+# (17 parameters: tick_compute's, the entry point of the Python-I/O tick)
 @njit
 def compute(state_code: int, seq: int, t_ns: int, t_run_ns: int, missed: int, read_status: int,
             m: FloatBuf, ft: FloatBuf, sup_st: FloatBuf, sup_pr: FloatBuf, ctl_st: FloatBuf, ctl_pr: FloatBuf,
@@ -263,6 +267,7 @@ def compute(state_code: int, seq: int, t_ns: int, t_run_ns: int, missed: int, re
                         sq_st, ph, pos_pr, frc_pr, out)
 
 
+# (13 parameters: tick_record's, the entry point of the Python-I/O tick)
 @njit
 def record(buf: SampleBuf, i: int, seq: int, t_ns: int, lateness_ns: int, state_code: int, applied_V: float,
            write_error: bool, m: FloatBuf, out: FloatBuf, ctl_st: FloatBuf, ph: FloatBuf, sq_st: FloatBuf) -> None:
@@ -283,6 +288,7 @@ _REC_BYTES = _REC.itemsize
 T_SIZE = T_REC + (_REC_BYTES + 7) // 8
 
 
+# (10 parameters: the arena and its table, then the tick's times and state as scalars: no object crosses)
 @njit
 def _sim_tick(arena: FloatBuf, offs: IntBuf, seq: int, t_ns: int, lateness_ns: int, t_run_ns: int, missed: int,
               state_code: int, buf: SampleBuf, i: int) -> tuple[int, int]:

@@ -186,6 +186,8 @@ def plant_set_input(pst: FloatBuf, ppr: FloatBuf, daq_V: float) -> None:
     pst[S_TARGET] = t if t < hi else hi  # min(hi, ·)
 
 
+# (96 lines: the plant's substep loop is one compiled kernel, its state held in locals for
+# the whole loop; split, each piece would load and store the state per substep: the hot path)
 @njit
 def _plant_substeps(pst: FloatBuf, ppr: FloatBuf, n: int) -> None:
     """``n`` substeps at the present Φ, Γ, holding the amplifier target."""
