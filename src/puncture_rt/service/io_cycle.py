@@ -113,21 +113,31 @@ class NextCycle:
     out_path: str | None
 
 
+@dataclass(frozen=True)
+class IoShared:
+    """What every cycle of the I/O process shares: its arguments, the ring, the telemetry and its report."""
+
+    args: IoArgs
+    ring: R.SharedRing
+    telem: TelemetryLink | None
+    #: the telemetry's state for the summary (``enabled``, ``ok``, ``error``, ``endpoints``): updated in place
+    telem_report: dict[str, Any]
+
+
 class IoCycle:
     """One cycle of a session (one run, one file): drain until the loop is done, close, report."""
 
-    def __init__(self, args: IoArgs, ring: R.SharedRing, recorder: Any, out_path: str | None,
-                 telem: TelemetryLink | None, telem_report: dict[str, Any], *, index: int,
+    def __init__(self, shared: IoShared, recorder: Any, out_path: str | None, *, index: int,
                  heads: tuple[int, int] = (0, 0)) -> None:
         from puncture_rt.analysis.metrics import MetricsAccumulator
 
-        self.args = args
-        self.ring = ring
-        self.hdr = ring.hdr
+        self.args = shared.args
+        self.ring = shared.ring
+        self.hdr = shared.ring.hdr
         self.out_path = out_path
         self.recorder = recorder
-        self.telem = telem
-        self.telem_report = telem_report
+        self.telem = shared.telem
+        self.telem_report = shared.telem_report
         self.index = index
         self.head0, self.drops0 = heads  # the ring's counters when the cycle began
         self.metrics_acc = MetricsAccumulator()  # constant memory, any run length

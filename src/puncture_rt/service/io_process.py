@@ -43,7 +43,8 @@ from typing import Any
 from puncture_rt.core.errors import PunctureError
 from puncture_rt.service import ring as R
 from puncture_rt.service.io_args import IoArgs
-from puncture_rt.service.io_cycle import SUMMARY_TIMEOUT_S, IoCycle, count_kept, open_recorder, parent_gone, send
+from puncture_rt.service.io_cycle import (SUMMARY_TIMEOUT_S, IoCycle, IoShared, count_kept, open_recorder, parent_gone,
+                                          send)
 from puncture_rt.service.io_telemetry import TelemetryLink
 
 __all__ = ["SUMMARY_TIMEOUT_S", "IoArgs", "count_kept", "io_main", "max_samples_per_chunk"]
@@ -108,14 +109,15 @@ def _serve(args: IoArgs, ring: R.SharedRing, conn: Connection) -> None:
     ring.hdr[R.IO_READY] = 1
     # if the loop process is already gone this returns False; the drain below finds it out
     send(conn, {"ok": True, "telemetry": telem_report, "pid": os.getpid()})
-    cycle = IoCycle(args, ring, recorder, args.out_path, telem, telem_report, index=1)
+    shared = IoShared(args=args, ring=ring, telem=telem, telem_report=telem_report)
+    cycle = IoCycle(shared, recorder, args.out_path, index=1)
     try:
         while True:
             nxt = cycle.serve(conn)
             if nxt is None:
                 break
-            cycle = IoCycle(args, ring, None, nxt.out_path, telem, telem_report, index=nxt.index,
-                           heads=(int(ring.hdr[R.S_HEAD]), int(ring.hdr[R.S_DROPS])))
+            cycle = IoCycle(shared, None, nxt.out_path, index=nxt.index,
+                            heads=(int(ring.hdr[R.S_HEAD]), int(ring.hdr[R.S_DROPS])))
     finally:
         if telem is not None:
             telem.close()
