@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -11,7 +12,7 @@ from rich.markup import escape
 from puncture_rt.cli._common import (controller_option, check_duration, check_output, check_rate, err_console, handled, out_console,
                                      print_json, unique_path)
 from puncture_rt.cli.simulate_cmd import print_metrics_table, print_outcome
-from puncture_rt.config.loading import EMBEDDED, resolve
+from puncture_rt.config.loading import EMBEDDED, LoadedConfig, resolve
 from puncture_rt.core.errors import UsageError
 from puncture_rt.run.summary import RtStep, RunSummary, TimingReport
 
@@ -95,6 +96,7 @@ def _print_lost(s: RunSummary, why: str) -> None:
                       f"{escape(str(s.out))} ({rt.ring.samples_read} taken by the I/O process)", soft_wrap=True)
 
 
+# why: a typer command takes one parameter per CLI option
 def run_cmd(
     config: ConfigArg = None,
     rig: RigOpt = None,
@@ -143,23 +145,8 @@ def run_cmd(
 
             out = unique_path(default_out_path(cfg, (controller or cfg.run.controller)))
             check_output(out, option="recording.out_dir", force=False, inputs=inputs)
-        def started(info: dict[str, Any]) -> None:
-            if not json_out:
-                what = "armed, waiting for a remote start" if wait_for_start else "running"
-                tel = info.get("telemetry") or {}
-                where = (f", rig {cfg.run.telemetry.rig_name or cfg.rig.name} on {', '.join(tel['endpoints'])}"
-                         if tel.get("ok") and tel.get("endpoints") else "")
-                err_console.print(f"{what} at {info['rate_hz']:.0f} Hz, recording to {info['out']}{where} "
-                                  "(Ctrl-C stops in order) ...")
-
-        def cycle_done(s: RunSummary) -> None:
-            if json_out:
-                print_json(s.to_dict(), indent=None)
-            else:
-                cyc = s.realtime.cycle if s.realtime is not None else 1
-                out_console.rule(f"cycle {cyc}")
-                _print_run(s)
-
+        started = _on_start(cfg, wait_for_start=wait_for_start, json_out=json_out)
+        cycle_done = _on_cycle(json_out=json_out)
         summary = run(cfg, controller=controller, duration_s=duration, rate_hz=rate, out_path=out,
                       rt=not no_rt, require_rt=require_rt,
                       zenoh_config=str(zenoh_config) if zenoh_config is not None else None, on_start=started,
@@ -207,3 +194,30 @@ def latency_test_cmd(
             _print_rt(res.rt_setup)
             out_console.print(f"verdict: {res.verdict.upper()} at {res.rate_hz:.0f} Hz: {res.why}",
                               style="bold green" if res.verdict == "pass" else "bold red", soft_wrap=True)
+
+
+def _on_start(cfg: LoadedConfig, *, wait_for_start: bool, json_out: bool) -> Callable[[dict[str, Any]], None]:
+    """The line ``run`` prints once everything is open (none with --json)."""
+    def started(info: dict[str, Any]) -> None:
+        if not json_out:
+            what = "armed, waiting for a remote start" if wait_for_start else "running"
+            tel = info.get("telemetry") or {}
+            where = (f", rig {cfg.run.telemetry.rig_name or cfg.rig.name} on {', '.join(tel['endpoints'])}"
+                     if tel.get("ok") and tel.get("endpoints") else "")
+            err_console.print(f"{what} at {info['rate_hz']:.0f} Hz, recording to {info['out']}{where} "
+                              "(Ctrl-C stops in order) ...")
+
+    return started
+
+
+def _on_cycle(*, json_out: bool) -> Callable[[RunSummary], None]:
+    """What a session prints when a cycle ends: its summary line (--json) or its table."""
+    def cycle_done(s: RunSummary) -> None:
+        if json_out:
+            print_json(s.to_dict(), indent=None)
+        else:
+            cyc = s.realtime.cycle if s.realtime is not None else 1
+            out_console.rule(f"cycle {cyc}")
+            _print_run(s)
+
+    return cycle_done

@@ -114,6 +114,7 @@ def recorded_line(summary: RunSummary, out: Path) -> str:
     return line
 
 
+# why: a typer command takes one parameter per CLI option
 def simulate_cmd(
     config: ConfigArg = None,
     controller: ControllerOpt = None,

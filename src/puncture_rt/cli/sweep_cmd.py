@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
@@ -13,12 +13,17 @@ from puncture_rt.cli._common import (check_figure, check_output, err_console, ha
 from puncture_rt.config.numbers import WORKERS_MAX, check_number
 from puncture_rt.core.errors import UsageError
 
+if TYPE_CHECKING:  # the sweep's modules load when the command runs, not when the CLI starts
+    from puncture_rt.apps.sweep.engine import SweepResult
+    from puncture_rt.apps.sweep.plan import SweepPlan
+
 
 def _default_out(spec: Path) -> Path:
     ext = ".parquet" if importlib.util.find_spec("pyarrow") is not None else ".csv"
     return Path(spec.stem + "-results" + ext)
 
 
+# why: a typer command takes one parameter per CLI option
 def sweep_cmd(
     spec: Annotated[Path, typer.Argument(help="Sweep file (TOML): run file, axes, controllers, seeds.")],
     workers: Annotated[int | None, typer.Option("--workers", "-j",
@@ -50,7 +55,7 @@ def sweep_cmd(
     from puncture_rt.apps.sweep.engine import make_runner, run_sweep
     from puncture_rt.apps.sweep.plan import plan as make_plan
     from puncture_rt.apps.sweep.plot import plot_summary
-    from puncture_rt.apps.sweep.results import METRIC_COLUMNS, write_table
+    from puncture_rt.apps.sweep.results import write_table
 
     with handled():
         if address is not None and not ray:
@@ -58,15 +63,8 @@ def sweep_cmd(
                              "(sweep SPEC --ray ADDRESS)")
         check_number("--workers", workers, integer=True, ge=1, le=WORKERS_MAX)
         p = make_plan(spec)
-        out_path = out if out is not None else _default_out(spec)
-        if out_path.suffix.lower() not in (".parquet", ".csv"):
-            raise UsageError(option="--out", value=str(out_path), rule="must end in .parquet or .csv")
-        if out_path.suffix.lower() == ".parquet" and importlib.util.find_spec("pyarrow") is None:
-            raise UsageError(option="--out", value=str(out_path),
-                             rule="Parquet needs pyarrow (pip install 'puncture-rt[sweep]'); or write .csv")
-        numeric = ("force_rmse_uN", "force_max_uN", "position_rmse_um", "u_hf_rms_V")
-        if metric not in numeric:
-            raise UsageError(option="--metric", value=metric, rule=f"one of {', '.join(numeric)}")
+        out_path = _table_path(out if out is not None else _default_out(spec))
+        _check_metric(metric)
         plot_path = None if no_plot else (plot if plot is not None else out_path.with_suffix(".png"))
         inputs = list(p.inputs)
         if not dry_run:  # before the runs: not after an hour of them
@@ -75,13 +73,7 @@ def sweep_cmd(
         check_figure(plot_path, option="--plot")
         n = len(p.tasks)
         if dry_run:
-            info = {"spec": str(spec), "runs": n, "points": len(p.points), "run_file": p.run_source,
-                    "rig_file": p.rig_source, "params": list(p.spec.params), "sampling": p.spec.sampling.value}
-            if json_out:
-                print_json(info)
-            else:
-                out_console.print(f"{spec}: {n} runs ({len(p.points)} points x controllers x seeds), "
-                                  f"{p.spec.sampling.value} over {', '.join(p.spec.params) or 'nothing'}")
+            _print_plan(spec, p, json_out)
             return
         runner = make_runner(workers=workers, ray=ray, address=address)
         try:
@@ -99,18 +91,54 @@ def sweep_cmd(
             plot_summary(plot_path, res.rows, list(p.spec.params), metric=metric,
                          title=f"{spec.name}: {metric}, {res.faulted}/{len(res.rows)} runs faulted",
                          force=force, inputs=[*inputs, out_path])
-        info_out = {"spec": str(spec), "runs": len(res.rows), "planned": n, "interrupted": res.interrupted,
-                    "faulted": res.faulted, "engine": res.engine,
-                    "workers": res.workers, "wall_s": res.wall_s, "sim_s_per_wall_s": res.sim_s_per_wall_s,
-                    "git_version": res.git_version, "out": str(out_path), "format": fmt,
-                    "plot": str(plot_path) if plot_path else None, "columns": list(res.rows[0]) if res.rows else [],
-                    "metric_columns": list(METRIC_COLUMNS)}
-        if json_out:
-            print_json(info_out)
-        else:
-            out_console.print(f"{len(res.rows)} runs on {res.engine} ({res.workers} CPUs) in {res.wall_s:.1f} s: "
-                              f"{res.sim_s_per_wall_s:.1f} simulated s per s; {res.faulted} faulted")
-            out_console.print(f"wrote {out_path} ({fmt})" + (f" and {plot_path}" if plot_path else ""))
+        _print_result(spec, res, n, out_path, plot_path, fmt, json_out)
         if res.interrupted:
             err_console.print(f"interrupted: {len(res.rows)} of {n} runs finished and written")
             raise typer.Exit(130)
+
+
+def _table_path(out_path: Path) -> Path:
+    """The results table's path, if its suffix is one the sweep writes (UsageError naming --out otherwise)."""
+    if out_path.suffix.lower() not in (".parquet", ".csv"):
+        raise UsageError(option="--out", value=str(out_path), rule="must end in .parquet or .csv")
+    if out_path.suffix.lower() == ".parquet" and importlib.util.find_spec("pyarrow") is None:
+        raise UsageError(option="--out", value=str(out_path),
+                         rule="Parquet needs pyarrow (pip install 'puncture-rt[sweep]'); or write .csv")
+    return out_path
+
+
+def _check_metric(metric: str) -> None:
+    numeric = ("force_rmse_uN", "force_max_uN", "position_rmse_um", "u_hf_rms_V")
+    if metric not in numeric:
+        raise UsageError(option="--metric", value=metric, rule=f"one of {', '.join(numeric)}")
+
+
+def _print_plan(spec: Path, p: SweepPlan, json_out: bool) -> None:
+    """``--dry-run``: the sweep's size, what it varies and how."""
+    n = len(p.tasks)
+    info = {"spec": str(spec), "runs": n, "points": len(p.points), "run_file": p.run_source,
+            "rig_file": p.rig_source, "params": list(p.spec.params), "sampling": p.spec.sampling.value}
+    if json_out:
+        print_json(info)
+    else:
+        out_console.print(f"{spec}: {n} runs ({len(p.points)} points x controllers x seeds), "
+                          f"{p.spec.sampling.value} over {', '.join(p.spec.params) or 'nothing'}")
+
+
+def _print_result(spec: Path, res: SweepResult, n: int, out_path: Path, plot_path: Path | None, fmt: str,
+                  json_out: bool) -> None:
+    """The sweep's outcome: runs, engine, speed, faults, and the files written."""
+    from puncture_rt.apps.sweep.results import METRIC_COLUMNS
+
+    info_out = {"spec": str(spec), "runs": len(res.rows), "planned": n, "interrupted": res.interrupted,
+                "faulted": res.faulted, "engine": res.engine,
+                "workers": res.workers, "wall_s": res.wall_s, "sim_s_per_wall_s": res.sim_s_per_wall_s,
+                "git_version": res.git_version, "out": str(out_path), "format": fmt,
+                "plot": str(plot_path) if plot_path else None, "columns": list(res.rows[0]) if res.rows else [],
+                "metric_columns": list(METRIC_COLUMNS)}
+    if json_out:
+        print_json(info_out)
+    else:
+        out_console.print(f"{len(res.rows)} runs on {res.engine} ({res.workers} CPUs) in {res.wall_s:.1f} s: "
+                          f"{res.sim_s_per_wall_s:.1f} simulated s per s; {res.faulted} faulted")
+        out_console.print(f"wrote {out_path} ({fmt})" + (f" and {plot_path}" if plot_path else ""))
