@@ -251,6 +251,7 @@ def require_sim_backend(backend: str, *, source: str, command: str, hint: str = 
                                f"(a hardware rig never runs in lockstep); {hint}")
 
 
+# why: the library's keyword API (the CLI, apps, scripts and tests call it so): one keyword per option
 def simulate(
     cfg: LoadedConfig,
     *,
@@ -304,28 +305,11 @@ def simulate(
     require_simulated(cfg, command="simulate")  # every lockstep command comes through here
     run = cfg.run
     name = canonical(controller or run.controller)  # a registered law's name (config.laws)
-    blocks: list[np.ndarray] = []
-    events: list[dict[str, Any]] = []
-    recorder: BackgroundRecorder | None = None
     t0_wall_ns = time.time_ns()
-
-    def on_block(chunk: np.ndarray) -> None:
-        if keep_samples:
-            blocks.append(chunk)
-        if observe is not None:
-            observe(chunk)
-        if recorder is not None:
-            recorder.write_samples(chunk, phase_names)
-
-    def on_event(t_ns: int, seq: int, kind: str, detail: dict[str, object]) -> None:
-        sink.flush()
-        events.append({"t_ns": t_ns, "seq": seq, "kind": kind, "detail": detail})
-        if recorder is not None:
-            recorder.write_event(t_ns, seq, kind, detail)
-
-    sink = BlockSink(on_block, on_event, copy=keep_samples)
+    got = _Collected(keep_samples, observe)
+    sink = got.sink
     body = build_body(cfg, sink, controller=name)
-    phase_names = body.seqn.names
+    phase_names = got.phase_names = body.seqn.names
     run_ns = body.seqn.nominal_ns
     if duration_s is not None:
         run_ns = body.seqn.limit_ns = round(duration_s * 1e9)
@@ -344,16 +328,9 @@ def simulate(
         if block:  # whole blocks of ticks in compiled code, rows straight into the sink's buffer
             whole = Blocks(lockstep, sink)
     if out_path is not None:  # opened last: a failure before the run leaves no file
-        from puncture_rt.recording.writer import McapRecorder  # the MCAP writer: only a recording needs it
-
-        from puncture_rt.recording.background import BackgroundRecorder
-
-        # recording on a writer thread: zstd compresses on the other core while the tick runs; atomic:
-        # a temporary file beside out_path, renamed by close, removed by abort
-        recorder = BackgroundRecorder(McapRecorder(
-            out_path, t0_ns=t0_wall_ns, compression=run.recording.compression,
-            chunk_size=run.recording.chunk_size_bytes, zstd_level=run.recording.zstd_level, atomic=True),
-            copy=not keep_samples)  # kept samples are the sink's own copies, never reused
+        got.recorder = _recorder(cfg, out_path, t0_wall_ns, keep_samples)
+    recorder = got.recorder
+    blocks = got.blocks
     try:  # all or nothing: no partial recording after a failure (a full disk, a bug)
         if recorder is not None:  # the resolved config's dump costs ms: only for a recording
             resolved, extra = run_metadata(cfg, name, clock.name, start_time_ns=t0_wall_ns)
@@ -376,8 +353,52 @@ def simulate(
         if recorder is not None:  # the writer thread stops; the temporary file is removed
             recorder.abort()
         raise
-    return SimResult(summary=summary, samples=samples, phase_names=phase_names, events=events,
+    return SimResult(summary=summary, samples=samples, phase_names=phase_names, events=got.events,
                      out_path=out_path, wall_s=run_obj.wall_s)
+
+
+class _Collected:
+    """What a lockstep run produces, as it comes: samples kept and observed, events; both recorded."""
+
+    def __init__(self, keep_samples: bool, observe: Callable[[np.ndarray], None] | None) -> None:
+        self.keep_samples = keep_samples
+        self.observe = observe
+        self.blocks: list[np.ndarray] = []
+        self.events: list[dict[str, Any]] = []
+        self.recorder: BackgroundRecorder | None = None
+        self.phase_names: list[str] = []
+        self.sink = BlockSink(self.on_block, self.on_event, copy=keep_samples)
+
+    def on_block(self, chunk: np.ndarray) -> None:
+        """A block of samples, in order."""
+        if self.keep_samples:
+            self.blocks.append(chunk)
+        if self.observe is not None:
+            self.observe(chunk)
+        if self.recorder is not None:
+            self.recorder.write_samples(chunk, self.phase_names)
+
+    def on_event(self, t_ns: int, seq: int, kind: str, detail: dict[str, object]) -> None:
+        """An event (after the samples before it)."""
+        self.sink.flush()
+        self.events.append({"t_ns": t_ns, "seq": seq, "kind": kind, "detail": detail})
+        if self.recorder is not None:
+            self.recorder.write_event(t_ns, seq, kind, detail)
+
+
+def _recorder(cfg: LoadedConfig, out_path: Path, t0_wall_ns: int, keep_samples: bool) -> BackgroundRecorder:
+    """The run's MCAP recording on a writer thread (atomic: a temporary file beside ``out_path``)."""
+    from puncture_rt.recording.writer import McapRecorder  # the MCAP writer: only a recording needs it
+
+    from puncture_rt.recording.background import BackgroundRecorder
+
+    rec = cfg.run.recording
+    # recording on a writer thread: zstd compresses on the other core while the tick runs; atomic:
+    # a temporary file beside out_path, renamed by close, removed by abort
+    return BackgroundRecorder(McapRecorder(
+        out_path, t0_ns=t0_wall_ns, compression=rec.compression,
+        chunk_size=rec.chunk_size_bytes, zstd_level=rec.zstd_level, atomic=True),
+        copy=not keep_samples)  # kept samples are the sink's own copies, never reused
 
 
 def warm_up() -> float:
