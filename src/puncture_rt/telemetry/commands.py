@@ -365,6 +365,7 @@ class CommandResult:
 DEFAULT_OUTCOME_TIMEOUT_S = 3.0
 
 
+# why: the library's keyword API (`puncture-rt cmd`, apps and tests call it so): one keyword per field or wait
 def send_command(
     session: zenoh.Session,
     rig_name: str,
@@ -421,19 +422,8 @@ def send_command(
     for k, v in (("from", sender), ("reason", reason), ("set", assignment)):
         if v is not None:
             body[k] = v
-    outcome: list[dict[str, Any]] = []
-    got = threading.Event()
-
-    def on_event(sample: zenoh.Sample) -> None:
-        try:
-            ev = json.loads(sample.payload.to_bytes())
-        except ValueError:
-            return
-        if isinstance(ev, dict) and ev.get("id") == rid and ev.get("kind") in ("command_accepted", "command_refused"):
-            outcome.append(ev)
-            got.set()
-
-    listener = declare_history_subscriber(session, keys.events, on_event) if outcome_timeout > 0 else None
+    watch = _AnswerWatch(rid)
+    listener = declare_history_subscriber(session, keys.events, watch.on_event) if outcome_timeout > 0 else None
     publisher = session.declare_publisher(key, encoding=zenoh.Encoding("application/json"),
                                           congestion_control=zenoh.CongestionControl.BLOCK,
                                           priority=zenoh.Priority.INTERACTIVE_HIGH)
@@ -444,12 +434,38 @@ def send_command(
         matched = is_matching(publisher)
         publisher.put(encode_json(body))
         if matched and listener is not None:
-            got.wait(outcome_timeout)
+            watch.got.wait(outcome_timeout)
     finally:
         publisher.undeclare()
         if listener is not None:
             listener.undeclare()
-    ev = outcome[0] if outcome else None
+    ev = watch.outcome[0] if watch.outcome else None
+    return _result(rig_name, command, key, rid, matched, ev, outcome_timeout)
+
+
+class _AnswerWatch:
+    """The rig's ``command_accepted``/``command_refused`` event for request ``rid``, once it comes."""
+
+    def __init__(self, rid: str) -> None:
+        self.rid = rid
+        self.outcome: list[dict[str, Any]] = []
+        self.got = threading.Event()
+
+    def on_event(self, sample: zenoh.Sample) -> None:
+        """A rig event: kept (and ``got`` set) when it answers this request."""
+        try:
+            ev = json.loads(sample.payload.to_bytes())
+        except ValueError:
+            return
+        if isinstance(ev, dict) and ev.get("id") == self.rid and ev.get("kind") in ("command_accepted",
+                                                                                     "command_refused"):
+            self.outcome.append(ev)
+            self.got.set()
+
+
+def _result(rig_name: str, command: str, key: str, rid: str, matched: bool, ev: dict[str, Any] | None,
+            outcome_timeout: float) -> CommandResult:
+    """The command's outcome from whether a rig listened (``matched``) and its answer ``ev``."""
     if not matched and ev is None:
         res = Outcome.NO_RIG
     elif ev is None:

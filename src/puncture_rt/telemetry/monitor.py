@@ -62,7 +62,6 @@ def render(sub: TelemetrySubscriber, *, rig: str | None, width: int = 64) -> Any
     """Build the rich renderable of one frame from the subscriber's state."""
     from rich.console import Group
     from rich.panel import Panel
-    from rich.table import Table
     from rich.text import Text
 
     snap = sub.snapshot()
@@ -70,9 +69,21 @@ def render(sub: TelemetrySubscriber, *, rig: str | None, width: int = 64) -> Any
         who = rig or "any rig"
         return Panel(Text(f"no rig seen (listening for {who} on puncture/{rig or '*'}/...)", style="yellow"),
                      title="puncture-rt monitor")
-    status = sub.status or {}
     trace = sub.trace()
     last = trace[-1] if trace is not None and trace.shape[0] else None
+    parts: list[Any] = [_now_table(last), _status_table(sub.status or {})]
+    if trace is not None and trace.shape[0] > 1:
+        parts.append(_trace_text(trace, width))
+    parts.append(_link_text(snap))
+    events = sub.events()[-8:]
+    if events:
+        parts.append(_events_table(events))
+    return Panel(Group(*parts), title=f"puncture-rt monitor — rig {snap['rig']}")
+
+
+def _now_table(last: Any) -> Any:
+    """The last sample: force, position and command, measured against the reference."""
+    from rich.table import Table
 
     now = Table.grid(padding=(0, 2))
     now.add_column(style="bold")
@@ -86,6 +97,13 @@ def render(sub: TelemetrySubscriber, *, rig: str | None, width: int = 64) -> Any
         now.add_row("position µm", _fmt(float(last["x_um"]), ".3f"), _fmt(float(last["x_ref_um"]), ".3f"),
                     _fmt(float(last["x_um"] - last["x_ref_um"]), ".3f"))
         now.add_row("command V", _fmt(float(last["u_v"]), ".3f"), "", "")
+    return now
+
+
+def _status_table(status: dict[str, Any]) -> Any:
+    """The rig's last status: state, phase, running RMSE, loop and ring figures, drops, a fault."""
+    from rich.table import Table
+    from rich.text import Text
 
     st = Table.grid(padding=(0, 2))
     st.add_column(style="bold")
@@ -95,15 +113,10 @@ def render(sub: TelemetrySubscriber, *, rig: str | None, width: int = 64) -> Any
     for key in ("phase", "controller", "seq", "t_s"):
         if key in status:
             st.add_row(key, _fmt(status[key]))
-    rmse = status.get("rmse") or {}
-    if rmse:
-        st.add_row("running RMSE", "  ".join(f"{k}={_fmt(v, '.3f')}" for k, v in rmse.items()))
-    loop = status.get("loop") or {}
-    if loop:
-        st.add_row("loop", "  ".join(f"{k}={_fmt(v, '.1f')}" for k, v in loop.items()))
-    ring = status.get("ring") or {}
-    if ring:
-        st.add_row("ring", "  ".join(f"{k}={_fmt(v, '.3f')}" for k, v in ring.items()))
+    for key, label, spec in (("rmse", "running RMSE", ".3f"), ("loop", "loop", ".1f"), ("ring", "ring", ".3f")):
+        group = status.get(key) or {}
+        if group:
+            st.add_row(label, "  ".join(f"{k}={_fmt(v, spec)}" for k, v in group.items()))
     drops = status.get("drops")
     if drops:
         st.add_row("drops", json.dumps(drops))
@@ -111,6 +124,12 @@ def render(sub: TelemetrySubscriber, *, rig: str | None, width: int = 64) -> Any
         st.add_row("fault", Text(json.dumps(status["fault"]), style="red"))
     if status.get("final"):
         st.add_row("run", Text("ended (terminal status)", style="bold"))
+    return st
+
+
+def _link_text(snap: dict[str, Any]) -> Any:
+    """What reached this subscriber: samples, batches, gaps and losses, restarts, staleness."""
+    from rich.text import Text
 
     tel = Text()
     age = snap["age_s"]
@@ -127,24 +146,30 @@ def render(sub: TelemetrySubscriber, *, rig: str | None, width: int = 64) -> Any
         tel.append(f"  restarts {snap['restarts']}", style="yellow")
     if age is not None and age > STALE_S:
         tel.append(f"  STALE: nothing for {age:.1f} s", style="yellow bold")
+    return tel
 
-    parts: list[Any] = [now, st]
-    if trace is not None and trace.shape[0] > 1:
-        f, fr = trace["f_un"], trace["f_ref_un"]
-        both = np.concatenate([f, fr])
-        both = both[np.isfinite(both)]
-        lo, hi = (float(both.min()), float(both.max())) if both.size else (0.0, 1.0)
-        parts.append(Text(f"force  {sparkline(f, width, lo, hi)}\nf_ref  {sparkline(fr, width, lo, hi)}\n"
-                          f"x      {sparkline(trace['x_um'], width)}  ({trace.shape[0]} samples)"))
-    parts.append(tel)
-    events = sub.events()[-8:]
-    if events:
-        ev = Table("event", "detail", box=None, show_header=True, header_style="bold")
-        for e in events:
-            detail = {k: v for k, v in e.items() if k not in ("kind", "rig", "wall_time_s", "event_seq")}
-            ev.add_row(str(e.get("kind", "?")), json.dumps(detail)[:100])
-        parts.append(ev)
-    return Panel(Group(*parts), title=f"puncture-rt monitor — rig {snap['rig']}")
+
+def _trace_text(trace: np.ndarray, width: int) -> Any:
+    """Sparklines of force against its reference (one scale) and of position."""
+    from rich.text import Text
+
+    f, fr = trace["f_un"], trace["f_ref_un"]
+    both = np.concatenate([f, fr])
+    both = both[np.isfinite(both)]
+    lo, hi = (float(both.min()), float(both.max())) if both.size else (0.0, 1.0)
+    return Text(f"force  {sparkline(f, width, lo, hi)}\nf_ref  {sparkline(fr, width, lo, hi)}\n"
+                f"x      {sparkline(trace['x_um'], width)}  ({trace.shape[0]} samples)")
+
+
+def _events_table(events: list[dict[str, Any]]) -> Any:
+    """The last events, one line each."""
+    from rich.table import Table
+
+    ev = Table("event", "detail", box=None, show_header=True, header_style="bold")
+    for e in events:
+        detail = {k: v for k, v in e.items() if k not in ("kind", "rig", "wall_time_s", "event_seq")}
+        ev.add_row(str(e.get("kind", "?")), json.dumps(detail)[:100])
+    return ev
 
 
 #: What ``echo`` can print (the kinds TelemetrySubscriber hands on).
@@ -184,6 +209,7 @@ def _json_printer(out: TextIO, lock: threading.Lock, full_samples: bool, closed:
     return on_message
 
 
+# why: the library's keyword API (`monitor`, `echo` and tests call it so): one keyword per option
 def run_monitor(
     rig: str | None = None,
     zenoh_config: str | Path | None = None,

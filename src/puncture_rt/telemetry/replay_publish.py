@@ -10,6 +10,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +29,7 @@ from puncture_rt.telemetry.status import state_name as state_name
 _STEP_S = 0.001
 
 
+# why: the library's keyword API (replay_publish and tests call it so); the replay itself is _Replayer's
 def publish_records(
     publisher: TelemetryPublisher,
     samples: np.ndarray,
@@ -86,73 +88,146 @@ def publish_records(
         raise UsageError(option="speed", value=speed, rule="must be > 0")
     if samples.dtype != SAMPLE_DTYPE:
         raise UsageError(option="samples", value=str(samples.dtype), rule="not SAMPLE_DTYPE records")
-    names = list(phase_names)
-    evs = sorted(events, key=lambda e: int(e.get("t_ns", 0)))
-    ev_t = np.asarray([int(e.get("t_ns", 0)) for e in evs], dtype=np.int64)
-    n = int(samples.shape[0])
-    t = samples["t_ns"].astype(np.int64) if n else np.zeros(0, np.int64)
-    t0 = int(t[0]) if n else (int(ev_t[0]) if len(ev_t) else 0)
-    rel = (t - t0).astype(np.float64) / 1e9 / speed if np.isfinite(speed) else np.zeros(n)
-    ev_rel = (ev_t - t0).astype(np.float64) / 1e9 / speed if np.isfinite(speed) else np.zeros(len(ev_t))
-    live = LiveStatus(names, controller=controller, rate_hz=rate_hz, source="replay")
-
-    def status(final: bool = False) -> None:
-        publisher.publish_status({**live.build(final=final), "replay": {"pass": out["passes"], "speed": speed}})
-
-    status_period = 1.0 / status_hz
-    out: dict[str, Any] = {"samples": 0, "events": 0, "passes": 0, "stopped": False}
+    tl = _Timeline.build(samples, phase_names, events, speed)
+    live = LiveStatus(tl.names, controller=controller, rate_hz=rate_hz, source="replay")
+    rp = _Replayer(publisher, tl, live, speed, 1.0 / status_hz,
+                   _Hooks(stop=stop, clock=clock, sleep=sleep, progress=progress))
+    out = rp.out
     start_wall = clock()
     stopped = False
     while not stopped:
-        pass_start = clock()
-        pos = 0
-        epos = 0
-        next_status = pass_start
-        live.reset()
-        while pos < n or epos < len(evs):
-            if stop is not None and stop.is_set():
-                stopped = True
-                break
-            now = clock() - pass_start
-            due = n if not np.isfinite(speed) else int(np.searchsorted(rel, now, side="right"))
-            due_ev = len(evs) if not np.isfinite(speed) else int(np.searchsorted(ev_rel, now, side="right"))
-            while epos < due_ev:
-                ev_end = int(np.searchsorted(t, ev_t[epos], side="right"))
-                if ev_end > pos:  # samples before the event go out first
-                    live.add(samples[pos:ev_end])
-                    publisher.publish_samples(samples[pos:ev_end], names)
-                    out["samples"] += ev_end - pos
-                    pos = ev_end
-                publisher.flush()
-                publisher.publish_event({**evs[epos], "replay": True})
-                if live.event(evs[epos]):
-                    status()
-                out["events"] += 1
-                epos += 1
-            if due > pos:
-                live.add(samples[pos:due])
-                publisher.publish_samples(samples[pos:due], names)
-                out["samples"] += due - pos
-                pos = due
-            else:
-                publisher.poll()
-            if pos > 0 and clock() >= next_status:
-                status()
-                next_status = clock() + status_period
-            if progress is not None:
-                progress(pos, n)
-            if pos < n or epos < len(evs):
-                sleep(_STEP_S)
+        stopped = rp.one_pass()
         publisher.flush()
         last = not loop or (max_loops is not None and out["passes"] + 1 >= max_loops)
-        if n and not stopped:
-            status(final=last)
+        if tl.n and not stopped:
+            rp.status(final=last)
         out["passes"] += 1
         if last:
             break
     out["stopped"] = stopped
     out["wall_s"] = clock() - start_wall
     return out
+
+
+@dataclass(frozen=True)
+class _Timeline:
+    """The records and the events on one axis: seconds of replay from the first record (``speed`` applied)."""
+
+    samples: np.ndarray
+    names: list[str]
+    t: np.ndarray        # the samples' t_ns, int64
+    rel: np.ndarray      # their replay time, s
+    evs: list[dict[str, Any]]
+    ev_t: np.ndarray     # the events' t_ns, int64
+    ev_rel: np.ndarray   # their replay time, s
+    fast: bool           # speed = inf: everything is due at once
+
+    @property
+    def n(self) -> int:
+        """Samples."""
+        return int(self.samples.shape[0])
+
+    @classmethod
+    def build(cls, samples: np.ndarray, phase_names: Sequence[str], events: Sequence[dict[str, Any]],
+              speed: float) -> "_Timeline":
+        """The timeline of ``samples`` and ``events`` (sorted by ``t_ns``) at ``speed``."""
+        evs = sorted(events, key=lambda e: int(e.get("t_ns", 0)))
+        ev_t = np.asarray([int(e.get("t_ns", 0)) for e in evs], dtype=np.int64)
+        n = int(samples.shape[0])
+        t = samples["t_ns"].astype(np.int64) if n else np.zeros(0, np.int64)
+        t0 = int(t[0]) if n else (int(ev_t[0]) if len(ev_t) else 0)
+        fast = not np.isfinite(speed)
+        rel = (t - t0).astype(np.float64) / 1e9 / speed if not fast else np.zeros(n)
+        ev_rel = (ev_t - t0).astype(np.float64) / 1e9 / speed if not fast else np.zeros(len(ev_t))
+        return cls(samples=samples, names=list(phase_names), t=t, rel=rel, evs=evs, ev_t=ev_t, ev_rel=ev_rel,
+                   fast=fast)
+
+    def due(self, now_s: float) -> tuple[int, int]:
+        """Samples and events due by replay time ``now_s`` (counts from the start)."""
+        if self.fast:
+            return self.n, len(self.evs)
+        return (int(np.searchsorted(self.rel, now_s, side="right")),
+                int(np.searchsorted(self.ev_rel, now_s, side="right")))
+
+
+@dataclass(frozen=True)
+class _Hooks:
+    """The replay's clock, sleep, stop flag and progress callback (tests inject a virtual clock)."""
+
+    stop: threading.Event | None
+    clock: Callable[[], float]
+    sleep: Callable[[float], None]
+    progress: Callable[[int, int], None] | None
+
+
+class _Replayer:
+    """One replay's passes over a :class:`_Timeline`: samples and events at their time, the status between."""
+
+    def __init__(self, publisher: TelemetryPublisher, tl: _Timeline, live: LiveStatus, speed: float,
+                 status_period_s: float, hooks: _Hooks) -> None:
+        self.pub = publisher
+        self.tl = tl
+        self.live = live
+        self.speed = speed
+        self.status_period_s = status_period_s
+        self.hooks = hooks
+        self.out: dict[str, Any] = {"samples": 0, "events": 0, "passes": 0, "stopped": False}
+
+    def status(self, final: bool = False) -> None:
+        """A status message from the samples replayed so far."""
+        self.pub.publish_status({**self.live.build(final=final),
+                                 "replay": {"pass": self.out["passes"], "speed": self.speed}})
+
+    def _samples(self, pos: int, end: int) -> int:
+        """Publish samples ``pos`` up to ``end``; the new position."""
+        block = self.tl.samples[pos:end]
+        self.live.add(block)
+        self.pub.publish_samples(block, self.tl.names)
+        self.out["samples"] += end - pos
+        return end
+
+    def _event(self, epos: int, pos: int) -> int:
+        """Publish event ``epos`` after the samples before it; the new sample position."""
+        tl = self.tl
+        ev_end = int(np.searchsorted(tl.t, tl.ev_t[epos], side="right"))
+        if ev_end > pos:  # samples before the event go out first
+            pos = self._samples(pos, ev_end)
+        self.pub.flush()
+        self.pub.publish_event({**tl.evs[epos], "replay": True})
+        if self.live.event(tl.evs[epos]):
+            self.status()
+        self.out["events"] += 1
+        return pos
+
+    def one_pass(self) -> bool:
+        """Replay everything once, paced; True when stopped early."""
+        tl, h = self.tl, self.hooks
+        clock = h.clock
+        n, n_ev = tl.n, len(tl.evs)
+        pass_start = clock()
+        pos = 0
+        epos = 0
+        next_status = pass_start
+        self.live.reset()
+        while pos < n or epos < n_ev:
+            if h.stop is not None and h.stop.is_set():
+                return True
+            due, due_ev = tl.due(clock() - pass_start)
+            while epos < due_ev:
+                pos = self._event(epos, pos)
+                epos += 1
+            if due > pos:
+                pos = self._samples(pos, due)
+            else:
+                self.pub.poll()
+            if pos > 0 and clock() >= next_status:
+                self.status()
+                next_status = clock() + self.status_period_s
+            if h.progress is not None:
+                h.progress(pos, n)
+            if pos < n or epos < n_ev:
+                h.sleep(_STEP_S)
+        return False
 
 
 def _recorded(metadata: dict[str, dict[str, Any]], key: str) -> str | None:
@@ -198,6 +273,7 @@ def rig_name_from_metadata(metadata: dict[str, dict[str, Any]], default: str = "
     return default
 
 
+# why: the library's keyword API (the CLI and tests call it so): one keyword per option of `replay publish`
 def replay_publish(
     path: str | Path,
     *,
