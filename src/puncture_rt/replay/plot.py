@@ -131,58 +131,10 @@ def plot(path: str | Path, out: str | Path | None = None, *, title: str | None =
     out = default_out(path) if out is None else out
     rec = read_ours(path, progress=progress)
     s = rec.samples
-    t = s["t_s"]
-    running = s["state"] == State.RUNNING
     fig, axes = plt.subplots(5, 1, sharex=True, figsize=(9.0, 11.0), constrained_layout=True)
     try:
-        ax_f, ax_ef, ax_x, ax_ex, ax_u = axes
-        ax_f.plot(t, s["f_ref_un"], "k--", lw=1.0, label="$f_d$ (reference)")
-        ax_f.plot(t, s["f_un"], "C0", lw=0.8, label="$f$ (measured)")
-        ax_f.set_ylabel("force (µN)")
-        e_f = s["f_un"] - s["f_ref_un"]
-        ax_ef.plot(t, e_f, "C3", lw=0.8)
-        ax_ef.set_ylabel("$e_f$ (µN)")
-        ax_x.plot(t, s["x_ref_um"], "k--", lw=1.0, label="$x_d$ (reference)")
-        ax_x.plot(t, s["x_um"], "C2", lw=0.8, label="$x$ (measured)")
-        ax_x.set_ylabel("position (µm)")
-        e_p = s["x_um"] - s["x_ref_um"]
-        ax_ex.plot(t, e_p, "C1", lw=0.8)
-        ax_ex.set_ylabel("$e_p$ (µm)")
-        for ax, err in ((ax_ef, e_f), (ax_ex, e_p)):  # the tracking error, not the stop ramp's
-            lim = _limits(err, running)
-            if lim is not None:
-                ax.set_ylim(*lim)
-        ax_u.plot(t, s["u_raw_v"], color="C4", ls="--", lw=0.6, label="controller output (before limits)")
-        ax_u.plot(t, s["u_v"], "C4", lw=0.8, label="$u$ (written)")
-        u_lim = _limits(s["u_v"], np.ones(len(s), bool))
-        if u_lim is not None:  # scale to what was written; an unlimited output would flatten it
-            ax_u.set_ylim(*u_lim)
-        ax_u.set_ylabel("$u$ (V)")
-        ax_u.set_xlabel("time (s)")
-        for ax in (ax_f, ax_x, ax_u):
-            ax.legend(loc="upper left", fontsize="small")
-        armed = np.flatnonzero(s["state"] == State.ARMED)
-        if armed.size:  # the armed wait is not the first phase, whatever its phase index says
-            t_a0, t_a1 = float(t[armed[0]]), float(t[armed[-1]])
-            for ax in axes:
-                ax.axvspan(t_a0, t_a1, color="0.6", alpha=0.15, lw=0)
-            ax_f.text((t_a0 + t_a1) / 2, 1.01, "armed", transform=ax_f.get_xaxis_transform(),
-                      ha="center", va="bottom", fontsize="small", color="0.3")
-        tracked = s["state"] != State.ARMED
-        spans = _phase_spans(s["phase"][tracked], t[tracked]) if tracked.any() else []
-        for k, (idx, t0, t1) in enumerate(spans):
-            name = rec.phase_names[idx] if idx < len(rec.phase_names) else f"phase{idx}"
-            for ax in axes:
-                ax.axvspan(t0, t1, color=f"C{idx % 10}", alpha=0.08 if k % 2 else 0.14, lw=0)
-            ax_f.text((t0 + t1) / 2, 1.01, name, transform=ax_f.get_xaxis_transform(),
-                      ha="center", va="bottom", fontsize="small")
-        after = np.flatnonzero(s["state"] >= 3)  # stopping, finished, fault: the stop ramp and after
-        if after.size:
-            t_stop = float(t[after[0]])
-            for ax in axes:
-                ax.axvspan(t_stop, float(t[-1]), facecolor="none", edgecolor="0.5", hatch="//", lw=0)
-            ax_f.text(t_stop, 0.98, " stop ramp", transform=ax_f.get_xaxis_transform(), ha="left", va="top",
-                      fontsize="small", color="0.3")
+        _tracking_panels(axes, s)
+        _shade_states(axes, s, rec.phase_names)
         marks = _mark_events(axes, rec.events)
         for ax in axes:
             ax.grid(True, lw=0.3)
@@ -197,6 +149,66 @@ def plot(path: str | Path, out: str | Path | None = None, *, title: str | None =
         plt.close(fig)
     return {"path": str(path), "out": str(out), "samples": int(len(s)), "marks": marks,
             "truncated": rec.truncated, "warning": rec.warning}
+
+
+def _tracking_panels(axes: Any, s: np.ndarray) -> None:
+    """Force, force error, position, position error and the command, each against its reference."""
+    t = s["t_s"]
+    running = s["state"] == State.RUNNING
+    ax_f, ax_ef, ax_x, ax_ex, ax_u = axes
+    ax_f.plot(t, s["f_ref_un"], "k--", lw=1.0, label="$f_d$ (reference)")
+    ax_f.plot(t, s["f_un"], "C0", lw=0.8, label="$f$ (measured)")
+    ax_f.set_ylabel("force (µN)")
+    e_f = s["f_un"] - s["f_ref_un"]
+    ax_ef.plot(t, e_f, "C3", lw=0.8)
+    ax_ef.set_ylabel("$e_f$ (µN)")
+    ax_x.plot(t, s["x_ref_um"], "k--", lw=1.0, label="$x_d$ (reference)")
+    ax_x.plot(t, s["x_um"], "C2", lw=0.8, label="$x$ (measured)")
+    ax_x.set_ylabel("position (µm)")
+    e_p = s["x_um"] - s["x_ref_um"]
+    ax_ex.plot(t, e_p, "C1", lw=0.8)
+    ax_ex.set_ylabel("$e_p$ (µm)")
+    for ax, err in ((ax_ef, e_f), (ax_ex, e_p)):  # the tracking error, not the stop ramp's
+        lim = _limits(err, running)
+        if lim is not None:
+            ax.set_ylim(*lim)
+    ax_u.plot(t, s["u_raw_v"], color="C4", ls="--", lw=0.6, label="controller output (before limits)")
+    ax_u.plot(t, s["u_v"], "C4", lw=0.8, label="$u$ (written)")
+    u_lim = _limits(s["u_v"], np.ones(len(s), bool))
+    if u_lim is not None:  # scale to what was written; an unlimited output would flatten it
+        ax_u.set_ylim(*u_lim)
+    ax_u.set_ylabel("$u$ (V)")
+    ax_u.set_xlabel("time (s)")
+    for ax in (ax_f, ax_x, ax_u):
+        ax.legend(loc="upper left", fontsize="small")
+
+
+def _shade_states(axes: Any, s: np.ndarray, phase_names: Sequence[str]) -> None:
+    """Shade the armed wait, each phase (named on top) and the stop ramp and after (hatched)."""
+    t = s["t_s"]
+    ax_f = axes[0]
+    armed = np.flatnonzero(s["state"] == State.ARMED)
+    if armed.size:  # the armed wait is not the first phase, whatever its phase index says
+        t_a0, t_a1 = float(t[armed[0]]), float(t[armed[-1]])
+        for ax in axes:
+            ax.axvspan(t_a0, t_a1, color="0.6", alpha=0.15, lw=0)
+        ax_f.text((t_a0 + t_a1) / 2, 1.01, "armed", transform=ax_f.get_xaxis_transform(),
+                  ha="center", va="bottom", fontsize="small", color="0.3")
+    tracked = s["state"] != State.ARMED
+    spans = _phase_spans(s["phase"][tracked], t[tracked]) if tracked.any() else []
+    for k, (idx, t0, t1) in enumerate(spans):
+        name = phase_names[idx] if idx < len(phase_names) else f"phase{idx}"
+        for ax in axes:
+            ax.axvspan(t0, t1, color=f"C{idx % 10}", alpha=0.08 if k % 2 else 0.14, lw=0)
+        ax_f.text((t0 + t1) / 2, 1.01, name, transform=ax_f.get_xaxis_transform(),
+                  ha="center", va="bottom", fontsize="small")
+    after = np.flatnonzero(s["state"] >= 3)  # stopping, finished, fault: the stop ramp and after
+    if after.size:
+        t_stop = float(t[after[0]])
+        for ax in axes:
+            ax.axvspan(t_stop, float(t[-1]), facecolor="none", edgecolor="0.5", hatch="//", lw=0)
+        ax_f.text(t_stop, 0.98, " stop ramp", transform=ax_f.get_xaxis_transform(), ha="left", va="top",
+                  fontsize="small", color="0.3")
 
 
 def plot_overlay(runs: list[tuple[np.ndarray, str]], out: str | Path, *, title: str, dpi: int = 120,
