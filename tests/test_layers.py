@@ -135,3 +135,55 @@ def test_the_checkers_can_fail() -> None:
     assert any(i.startswith("puncture_rt.hal") for i in seen)
     assert any(i.startswith("puncture_rt.blocks.controllers") for i in seen)
     assert FLOOR["hal"] < FLOOR["blocks"] < FLOOR["tick"] < FLOOR["cli"]
+
+
+# --------------------------------------------------------------------- sizes (scripts/sizes.py)
+
+#: size-rule entries in modules other engineers own this session (recording, the Foxglove
+#: bridge, tuning): listed so that only a *new* entry fails; remove one once it is fixed
+KNOWN_SIZES = {
+    ("recording/reader.py", ""), ("recording/writer.py", ""),
+    ("apps/tuning/staircase.py", "walk"), ("cli/tune_cmd.py", "tune_cmd"),
+    ("telemetry/foxglove_bridge.py", "run_foxglove_bridge"),
+}
+
+
+def _sizes() -> dict[str, object]:
+    import importlib.util
+
+    path = PKG.parents[1] / "scripts" / "sizes.py"
+    spec = importlib.util.spec_from_file_location("_sizes_script", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    result: dict[str, object] = mod.measure(PKG)
+    return result
+
+
+def test_no_new_file_or_function_breaks_the_size_rules() -> None:
+    """No file over 500 lines, no function over 80 lines or 8 parameters without a comment saying why."""
+    sizes = _sizes()
+    files = sizes["files"]
+    functions = sizes["functions"]
+    assert isinstance(files, list) and isinstance(functions, list)
+    found = {(str(f["path"]), "") for f in files} | {(str(f["path"]), str(f["name"])) for f in functions}
+    new = sorted(found - KNOWN_SIZES)
+    assert not new, [e for e in [*files, *functions] if (e["path"], e.get("name", "")) in new]
+
+
+def test_the_size_rules_catch_a_long_function(tmp_path: Path) -> None:
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    body = "\n".join(f"    x{i} = {i}" for i in range(85))
+    (pkg / "m.py").write_text(f"def long():\n{body}\n\n\ndef many(a, b, c, d, e, f, g, h, i):\n    pass\n\n\n"
+                              f"# why: a reason\ndef kept(a, b, c, d, e, f, g, h, i):\n    pass\n"
+                              + "\n" * 420)
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("_sizes_script", PKG.parents[1] / "scripts" / "sizes.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    got = mod.measure(pkg)
+    assert [(f["name"], f["lines"], f["params"]) for f in got["functions"]] == [("long", 86, 0), ("many", 2, 9)]
+    assert got["files"] == [{"path": "m.py", "lines": len((pkg / "m.py").read_text().splitlines())}]

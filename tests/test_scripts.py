@@ -62,6 +62,7 @@ SMOKE: dict[str, Smoke] = {
                            "--docs", "{tmp}/docs"), why_slow="simulates every controller on two rigs"),
     "session_study.py": Smoke(("--duration", "8", "--laws", "aretdic", "--trajectories", "cosine", "--rigs",
                                "default", "--adaptations", "projection", "--workers", "1")),
+    "sizes.py": Smoke(()),
     "soak.py": Smoke(("--minutes", "0.005", "--every", "0.1"), why_slow="a real run: loop and I/O process"),
     "stability_map.py": Smoke(("--duration", "0.05", "--ratios", "1.0", "--gains", "1.0", "--controllers",
                                "artdic", "--workers", "1")),
