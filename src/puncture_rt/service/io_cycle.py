@@ -227,12 +227,7 @@ class IoCycle:
                 self._samples(block)
             events = ring.read_events()
             for ev in events:
-                if self.recorder is not None:
-                    try:
-                        self.recorder.write_event(ev["t_ns"], ev["seq"], ev["kind"], ev["detail"])
-                    except OSError as exc:
-                        self.lose_recording(exc)
-                self.n_events += 1
+                self._event(ev)
             if telem is not None:
                 self._telemetry(block if n else None, events)
             if done and ring.pending() == 0 and hdr[R.E_HEAD] == hdr[R.E_TAIL]:
@@ -276,13 +271,16 @@ class IoCycle:
             self.telem_errors += 1
             self.telem_report["error"] = f"{type(exc).__name__}: {exc}"
         while telem.records:  # a live gain change: recorded like the loop's own events
-            ev = telem.records.pop(0)
-            if self.recorder is not None:
-                try:
-                    self.recorder.write_event(ev["t_ns"], ev["seq"], ev["kind"], ev["detail"])
-                except OSError as exc:
-                    self.lose_recording(exc)
-            self.n_events += 1
+            self._event(telem.records.pop(0))
+
+    def _event(self, ev: dict[str, Any]) -> None:
+        """Record one event (the loop's, or one the I/O process adds) and count it."""
+        if self.recorder is not None:
+            try:
+                self.recorder.write_event(ev["t_ns"], ev["seq"], ev["kind"], ev["detail"])
+            except OSError as exc:
+                self.lose_recording(exc)
+        self.n_events += 1
 
     def _finish(self, got: RunSummary, *, last: bool) -> RunSummary:
         """The cycle's summary completed (metrics, the I/O report) and the file closed with it."""

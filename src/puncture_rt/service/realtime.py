@@ -94,16 +94,8 @@ timing, install_signals, start_method, on_start, wait_for_start, cycles, on_cycl
 
     Raises
     ------
-    HardwareError
-        The rig cannot be opened.
-    RealtimeSetupError
-        ``require_rt`` and a step was refused.
-    RecordingError
-        The I/O process could not open the recording.
-    ConfigError
-        ``telemetry.commands_enabled`` without Zenoh access control / authentication.
-    UsageError
-        Bad rate or duration.
+    PunctureError
+        As :func:`run_with` says.
     """
     return run_with(cfg, RunOptions(
         controller=controller, duration_s=duration_s, rate_hz=rate_hz, out_path=out_path, record=record, rt=rt,
