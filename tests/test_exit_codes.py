@@ -16,13 +16,11 @@ import shutil
 import signal
 import subprocess
 import sys
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
-from typer.testing import CliRunner
 
+from _cli import invoke, runner
 from puncture_rt.cli.main import app
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -31,7 +29,6 @@ from crash_campaign import BASE_SETS  # noqa: E402  (telemetry off, watchdog for
 
 CFG = str(ROOT / "configs" / "paper-cosine.toml")
 QUICK = ["--duration", "0.01"]
-runner = CliRunner()
 
 #: the codes the README documents (130: interrupted by Ctrl-C)
 DOCUMENTED = {0, 2, 3, 4, 5, 130}
@@ -109,21 +106,6 @@ TABLE: list[tuple[str, list[str], int]] = [
 ]
 
 
-@contextmanager
-def _no_hang(seconds: int = 120) -> Iterator[None]:
-    """Fail instead of hanging the suite (a refusal that comes only after the work, or never); not a timing."""
-    def _alarm(_sig: int, _frame: object) -> None:
-        raise TimeoutError(f"no answer within {seconds} s: a hang")
-
-    old = signal.signal(signal.SIGALRM, _alarm)
-    signal.alarm(seconds)
-    try:
-        yield
-    finally:
-        signal.alarm(0)
-        signal.signal(signal.SIGALRM, old)
-
-
 def _state(folder: Path) -> dict[str, tuple[int, int]]:
     return {str(p.relative_to(folder)): (p.lstat().st_size, p.lstat().st_mtime_ns) for p in sorted(folder.rglob("*"))}
 
@@ -173,8 +155,7 @@ def test_exit_code(row: str, args: list[str], code: int, files: dict[str, Path],
     _prepare(tmp_path, files)
     argv = _expand(args, files, tmp_path)
     before = _state(tmp_path)
-    with _no_hang():
-        res = runner.invoke(app, argv)
+    res = invoke(argv)
     assert res.exception is None or isinstance(res.exception, SystemExit), (row, repr(res.exception))
     assert res.exit_code == code, (row, argv, res.exit_code, res.output)
     if code != 0:

@@ -19,9 +19,6 @@ import math
 import os
 import random
 import re
-import signal
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -29,16 +26,15 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, seed, settings
 from hypothesis import strategies as st
-from typer.testing import CliRunner, Result
+from typer.testing import Result
 
-from puncture_rt.cli.main import app
+from _cli import invoke
 from puncture_rt.config.loading import resolve
 from puncture_rt.recording.reader import read_recording
 from puncture_rt.core.sample import SAMPLE_DTYPE
 from puncture_rt.recording.writer import McapRecorder
 
 ROOT = Path(__file__).resolve().parent.parent
-runner = CliRunner()
 #: Every run, CI included, draws new examples within the same fixed budget; the seed is
 #: printed (the session's first line from this file, and in every failure's report), and
 #: PUNCTURE_RT_PROPERTY_SEED=N replays that run. PUNCTURE_RT_PROPERTY_SCALE=10 explores
@@ -64,26 +60,6 @@ def _print_seed(request: pytest.FixtureRequest) -> None:
             with capman.global_and_fixture_disabled():  # past the capture, onto the terminal
                 reporter.ensure_newline()
                 reporter.write_line(f"tests/test_properties.py: {again}")
-
-
-@contextmanager
-def _no_hang(seconds: int = HANG_S) -> Iterator[None]:
-    """Fail (instead of hanging the suite) when the block runs longer than ``seconds``."""
-    def _alarm(_sig: int, _frame: object) -> None:
-        raise TimeoutError(f"no answer within {seconds} s: a hang")
-
-    old = signal.signal(signal.SIGALRM, _alarm)
-    signal.alarm(seconds)
-    try:
-        yield
-    finally:
-        signal.alarm(0)
-        signal.signal(signal.SIGALRM, old)
-
-
-def _invoke(args: list[str]) -> Result:
-    with _no_hang():
-        return runner.invoke(app, args)
 
 
 def _assert_exit_0_or_one_line_2(res: Result, args: list[str]) -> None:
@@ -172,7 +148,7 @@ def test_file_values(tmp_path: Path, kind: str, line_no: int, value: str) -> Non
     f = tmp_path / f"{kind}.toml"
     f.write_text(_mutate(RUN_TEXT if kind == "run" else RIG_TEXT, line_no, value), encoding="utf-8")
     args = ["config", "check", str(f)]
-    res = _invoke(args)
+    res = invoke(args, HANG_S)
     _assert_exit_0_or_one_line_2(res, args)
     if res.exit_code == 2:
         assert str(f) in res.output
@@ -182,7 +158,7 @@ def test_file_values(tmp_path: Path, kind: str, line_no: int, value: str) -> Non
         if kind == "run" or "nidaq" not in f.read_text():
             sim = ["simulate", *([str(run_file)] if run_file else []), *(["--rig", str(rig_file)] if rig_file else []),
                    "--duration", "0.005"]
-            res = _invoke(sim)
+            res = invoke(sim, HANG_S)
             _assert_exit_0_or_one_line_2(res, sim)
 
 
@@ -212,7 +188,7 @@ def test_set_values(key: str, value: str) -> None:
     """``simulate --set key=value``: exit 2 with one line, or a short run that completes."""
     override = f"{key}={value}"
     args = ["simulate", "--duration", "0.002", "--set", override, "--set", "telemetry.enabled=false"]
-    res = _invoke(args)
+    res = invoke(args, HANG_S)
     _assert_exit_0_or_one_line_2(res, args)
     if res.exit_code == 0:
         _accepted_correctly(None, None, [override, "telemetry.enabled=false"])
@@ -275,7 +251,7 @@ def test_mcap_byte_mutations(tmp_path: Path, recording: bytes, muts: list[tuple[
     p = tmp_path / "m.mcap"
     p.write_bytes(_apply(recording, muts))
     args = ["replay", "info", str(p), "--json"]
-    res = _invoke(args)
+    res = invoke(args, HANG_S)
     _assert_exit_0_or_one_line_2(res, args)
     if res.exit_code == 0:
         info = json.loads(res.stdout)
@@ -284,7 +260,7 @@ def test_mcap_byte_mutations(tmp_path: Path, recording: bytes, muts: list[tuple[
         if len(rec.samples) < 3000 and not rec.truncated:
             assert rec.problems, "samples went missing without a problem being reported"
     for extra in (["metrics", str(p)], ["export", str(p), "--csv", str(tmp_path / "o.csv"), "--force"]):
-        res = _invoke(["replay", *extra])
+        res = invoke(["replay", *extra], HANG_S)
         _assert_exit_0_or_one_line_2(res, extra)
 
 
@@ -447,8 +423,7 @@ def test_every_command_with_random_options(line: tuple[str, list[str]], workdir:
     name, args = line
     monkeypatch.chdir(workdir)
     before = _tree(workdir)
-    with _no_hang():
-        res = runner.invoke(app, args)
+    res = invoke(args, HANG_S)
     accepted = isinstance(res.exception, _Accepted)
     if res.exception is not None and not accepted and not isinstance(res.exception, SystemExit):
         raise AssertionError(f"{args}: uncaught {res.exception!r}") from res.exception
@@ -516,7 +491,7 @@ def test_sweep_files(tmp_path: Path, text: str) -> None:
     spec.write_text(text)
     before = _tree(tmp_path)
     args = ["sweep", str(spec), "--dry-run", "--json"]
-    res = _invoke(args)
+    res = invoke(args, HANG_S)
     _assert_exit_0_or_one_line_2(res, args)
     assert _tree(tmp_path) == before
     if res.exit_code == 2:
@@ -565,7 +540,7 @@ def test_recordings_of_other_tools(tmp_path: Path, channels: list[tuple[str, tup
     ours = rec_ok is not None and rec_ok.foreign is None
     for cmd in (["metrics"], ["export", "--csv", str(tmp_path / "o.csv")], ["plot", "--out", str(tmp_path / "o.png")]):
         args = ["replay", cmd[0], str(p), *cmd[1:]]
-        res = _invoke(args)
+        res = invoke(args, HANG_S)
         _assert_exit_0_or_one_line_2(res, args)
         if not ours:
             assert res.exit_code == 2, (args, res.output)
