@@ -9,29 +9,21 @@ from collections.abc import Callable, Iterator
 import pytest
 import zenoh
 
-from _net import free_port
+from _hang import wait_until
+from _net import loopback_pair
 from puncture_rt.telemetry.history import (Backfill, declare_history_publisher, fetch_cache,
                                            sample_history_batches)
-from puncture_rt.telemetry.session import loopback_overrides, open_session
 
 
 def _wait(pred: Callable[[], bool], timeout: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return bool(pred())
+    return wait_until(pred, timeout)
 
 
 @pytest.fixture()
 def pair() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
-    port = free_port()
-    rig = open_session(overrides=loopback_overrides(listen=[port]))
-    remote = open_session(overrides=loopback_overrides(connect=[port]))
-    yield rig, remote
-    remote.close()
-    rig.close()
+    """(rig session listening on a free port, remote session connected to it)."""
+    with loopback_pair() as sessions:
+        yield sessions
 
 
 def test_sample_history_covers_ten_seconds_of_batches() -> None:

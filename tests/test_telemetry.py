@@ -21,7 +21,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from _hang import HANG_S, wait_until
-from _net import free_port
+from _net import free_port, loopback_pair
 from puncture_rt.core.errors import ConfigError
 from puncture_rt.core.sample import FIELD_NAMES, FIELDS, SAMPLE_DTYPE
 from puncture_rt.telemetry.commands import CommandListener, Outcome, RemoteCommand, parse_command, send_command
@@ -32,7 +32,6 @@ from puncture_rt.telemetry.replay_publish import _STEP_S, publish_records, repla
 from puncture_rt.telemetry.session import (
     check_command_config,
     load_config,
-    loopback_overrides,
     open_config,
     open_session,
 )
@@ -69,12 +68,8 @@ def _wait(pred: Callable[[], bool], timeout: float = HANG_S) -> bool:
 @pytest.fixture()
 def pair() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
     """(rig session listening on a free port, remote session connected to it)."""
-    port = free_port()
-    rig = open_session(overrides=loopback_overrides(listen=[port]))
-    remote = open_session(overrides=loopback_overrides(connect=[port]))
-    yield rig, remote
-    remote.close()
-    rig.close()
+    with loopback_pair() as sessions:
+        yield sessions
 
 
 def _ready(pub: TelemetryPublisher, sub: TelemetrySubscriber) -> None:
@@ -677,10 +672,7 @@ def test_slow_subscriber_does_not_block_publisher(pair: tuple[zenoh.Session, zen
 
 
 def test_vanished_subscriber_does_not_block_publisher() -> None:
-    port = free_port()
-    rig = open_session(overrides=loopback_overrides(listen=[port]))
-    remote = open_session(overrides=loopback_overrides(connect=[port]))
-    try:
+    with loopback_pair() as (rig, remote):
         with TelemetryPublisher(rig, "gone") as pub:
             sub = TelemetrySubscriber(remote, "gone")
             _ready(pub, sub)
@@ -703,9 +695,6 @@ def test_vanished_subscriber_does_not_block_publisher() -> None:
             th.join(HANG_S)
             assert not th.is_alive(), "publishing hung after the subscriber vanished"
         assert pub.stats["batches"] == 200 and pub.stats["put_errors"] == 0
-    finally:
-        remote.close()
-        rig.close()
 
 
 # ------------------------------------------------------------------------------ monitor & docs
