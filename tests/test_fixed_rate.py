@@ -7,7 +7,6 @@ contiguity and the overrun policies' bookkeeping.
 from __future__ import annotations
 
 import multiprocessing as mp
-from pathlib import Path
 import threading
 import time
 
@@ -265,40 +264,26 @@ def test_io_process_death_stops_the_loop_safely(tmp_path, tolerant_rig) -> None:
 
 def test_remote_stop_over_zenoh_with_access_control(tmp_path, tolerant_rig) -> None:
     from _net import free_port
+    from _remote_operator import SERVICE_ZENOH, Operator, service_overrides
     from puncture_rt.telemetry.commands import send_command
-    from puncture_rt.telemetry.session import open_session
 
-    configs = Path(__file__).resolve().parents[1] / "configs"
     port = free_port()
-    overrides = {"listen/endpoints": [f"tcp/127.0.0.1:{port}"],
-                 "transport/auth/usrpwd/dictionary_file": str(configs / "zenoh-users-example.txt")}
     cfg = _cfg("telemetry.enabled=true", "telemetry.commands_enabled=true", "telemetry.rig_name=rtcmd",
                rig=tolerant_rig)
     assert cfg.run.telemetry.enabled  # the later override wins over QUIET's
     out = tmp_path / "remote.mcap"
 
-    def operator() -> None:
-        time.sleep(1.0)
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and not out.exists():
-            time.sleep(0.1)
+    def script(sess) -> None:
         time.sleep(1.5)
-        sess = open_session(configs / "zenoh-client-operator-example.json5",
-                            overrides={"connect/endpoints": [f"tcp/127.0.0.1:{port}"], "connect/timeout_ms": 5000})
-        try:
-            for _ in range(20):  # until the loop reacts (declarations take a moment to propagate)
-                send_command(sess, "rtcmd", "stop", request_id="t1", sender="test")
-                time.sleep(0.25)
-                if not any(p.name == "puncture-rt-io" for p in mp.active_children()):
-                    break
-        finally:
-            sess.close()
+        for _ in range(20):  # until the loop reacts (declarations take a moment to propagate)
+            send_command(sess, "rtcmd", "stop", request_id="t1", sender="test")
+            time.sleep(0.25)
+            if not any(p.name == "puncture-rt-io" for p in mp.active_children()):
+                break
 
-    th = threading.Thread(target=operator, daemon=True)
-    th.start()
-    summary = run(cfg, controller=ControllerName("artdic"), duration_s=20.0, out_path=out, rt=False,
-                  zenoh_config=str(configs / "zenoh-acl-example.json5"), zenoh_overrides=overrides)
-    th.join(timeout=10)
+    with Operator(port, out, script):
+        summary = run(cfg, controller=ControllerName("artdic"), duration_s=20.0, out_path=out, rt=False,
+                      zenoh_config=str(SERVICE_ZENOH), zenoh_overrides=service_overrides(port))
     assert summary["telemetry"]["ok"] is True, summary["telemetry"]
     assert summary["stop_reason"] == "remote stop"
     assert summary["final_state"] == "finished" and summary["remote_commands"] == 1

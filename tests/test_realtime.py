@@ -196,56 +196,37 @@ def test_tolerant_watchdog_run_on_a_stall_finishes_and_counts(tolerant_rig: Path
 # ---------------------------------------------------------------- a session of cycles (run --wait-for-start)
 def test_session_serves_cycles_each_to_its_own_file(tmp_path: Path, tolerant_rig: Path) -> None:
     """start → a cycle runs to its own file → armed again → start → … ; a stop while armed ends the session."""
-    import threading
-
     from _net import free_port
+    from _remote_operator import SERVICE_ZENOH, Operator, outcome, send_until, service_overrides
 
     from puncture_rt.core.lifecycle import State
     from puncture_rt.service.realtime import cycle_path
-    from puncture_rt.telemetry.commands import send_command
-    from puncture_rt.telemetry.session import open_session
 
-    configs = Path("configs")
     port = free_port()
-    overrides = {"listen/endpoints": [f"tcp/127.0.0.1:{port}"],
-                 "transport/auth/usrpwd/dictionary_file": str(configs / "zenoh-users-example.txt")}
     cfg = resolve("configs/paper-cosine.toml", rig_path=tolerant_rig, overrides=[
         *QUIET, "telemetry.enabled=true", "telemetry.commands_enabled=true", "telemetry.rig_name=sessrig"])
     out = tmp_path / "sess.mcap"
     outcomes: list[tuple[str, str]] = []
     cycles: list[RunSummary] = []
 
-    def send_until(sess: Any, cmd: str, want: str) -> None:
-        for attempt in range(240):  # until the rig answers and the lifecycle allows it
-            r = send_command(sess, "sessrig", cmd, request_id=f"{cmd}{len(outcomes)}-{attempt}", sender="test",
-                             outcome_timeout=1.0)
-            kind = r.event.get("kind") if r.event is not None else None
-            if kind == want:
-                outcomes.append((cmd, kind))
-                return
-            time.sleep(0.25)
+    def accepted(sess: Any, cmd: str) -> None:  # until the rig answers and the lifecycle allows it
+        r = send_until(sess, "sessrig", cmd, lambda r: outcome(r) == "command_accepted",
+                       request_id=f"{cmd}{len(outcomes)}")
+        if r is not None and outcome(r) == "command_accepted":
+            outcomes.append((cmd, "command_accepted"))
 
-    def operator() -> None:
+    def script(sess: Any) -> None:
+        accepted(sess, "start")          # cycle 1
+        accepted(sess, "start")          # refused while cycle 1 runs, then cycle 2
         deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and not cycle_path(out, 1).exists():
+        while time.monotonic() < deadline and len(cycles) < 2:
             time.sleep(0.1)
-        sess = open_session(configs / "zenoh-client-operator-example.json5",
-                            overrides={"connect/endpoints": [f"tcp/127.0.0.1:{port}"], "connect/timeout_ms": 5000})
-        try:
-            send_until(sess, "start", "command_accepted")          # cycle 1
-            send_until(sess, "start", "command_accepted")          # refused while cycle 1 runs, then cycle 2
-            while time.monotonic() < deadline and len(cycles) < 2:
-                time.sleep(0.1)
-            send_until(sess, "stop", "command_accepted")           # cycle 3 armed: the session ends
-        finally:
-            sess.close()
+        accepted(sess, "stop")           # cycle 3 armed: the session ends
 
-    th = threading.Thread(target=operator, daemon=True)
-    th.start()
-    last = run(cfg, controller=ControllerName("artdic"), duration_s=0.3, out_path=out, rt=False,
-               zenoh_config=str(configs / "zenoh-acl-example.json5"), zenoh_overrides=overrides,
-               wait_for_start=True, cycles=None, on_cycle=cycles.append)
-    th.join(timeout=10)
+    with Operator(port, cycle_path(out, 1), script):
+        last = run(cfg, controller=ControllerName("artdic"), duration_s=0.3, out_path=out, rt=False,
+                   zenoh_config=str(SERVICE_ZENOH), zenoh_overrides=service_overrides(port),
+                   wait_for_start=True, cycles=None, on_cycle=cycles.append)
     assert outcomes == [("start", "command_accepted"), ("start", "command_accepted"), ("stop", "command_accepted")]
     assert [c.realtime.cycle for c in cycles if c.realtime] == [1, 2, 3] and last == cycles[-1]
     for c in cycles[:2]:
@@ -275,45 +256,25 @@ def test_session_serves_cycles_each_to_its_own_file(tmp_path: Path, tolerant_rig
 
 def test_live_gain_change_over_zenoh_is_validated_applied_and_recorded(tmp_path: Path, tolerant_rig: Path) -> None:
     """`cmd set gains.k1=20`: accepted and recorded with old and new; an out-of-bounds value is refused with why."""
-    import threading
-
     from _net import free_port
+    from _remote_operator import SERVICE_ZENOH, Operator, send_until, service_overrides
 
-    from puncture_rt.telemetry.commands import send_command
-    from puncture_rt.telemetry.session import open_session
-
-    configs = Path("configs")
     port = free_port()
-    overrides = {"listen/endpoints": [f"tcp/127.0.0.1:{port}"],
-                 "transport/auth/usrpwd/dictionary_file": str(configs / "zenoh-users-example.txt")}
     cfg = resolve("configs/paper-cosine.toml", rig_path=tolerant_rig, overrides=[
         *QUIET, "telemetry.enabled=true", "telemetry.commands_enabled=true", "telemetry.rig_name=gainrig"])
     out = tmp_path / "gain.mcap"
     results: list[Any] = []
 
-    def operator() -> None:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and not out.exists():
-            time.sleep(0.1)
-        sess = open_session(configs / "zenoh-client-operator-example.json5",
-                            overrides={"connect/endpoints": [f"tcp/127.0.0.1:{port}"], "connect/timeout_ms": 5000})
-        try:
-            for cmd, assignment in (("set", "gains.k1=20"), ("set", "gains.k1=-5"), ("start", None)):
-                for attempt in range(240):  # until the rig answers (routes take a moment to propagate)
-                    r = send_command(sess, "gainrig", cmd, request_id=f"{cmd}{len(results)}-{attempt}",
-                                     sender="test", outcome_timeout=1.0, assignment=assignment)
-                    if r.event is not None:
-                        results.append(r)
-                        break
-                    time.sleep(0.25)
-        finally:
-            sess.close()
+    def script(sess: Any) -> None:
+        for cmd, assignment in (("set", "gains.k1=20"), ("set", "gains.k1=-5"), ("start", None)):
+            r = send_until(sess, "gainrig", cmd, lambda r: r.event is not None, request_id=f"{cmd}{len(results)}",
+                           assignment=assignment)
+            if r is not None and r.event is not None:
+                results.append(r)
 
-    th = threading.Thread(target=operator, daemon=True)
-    th.start()
-    s = run(cfg, controller=ControllerName("artdic"), duration_s=0.3, out_path=out, rt=False,
-            zenoh_config=str(configs / "zenoh-acl-example.json5"), zenoh_overrides=overrides, wait_for_start=True)
-    th.join(timeout=10)
+    with Operator(port, out, script):
+        s = run(cfg, controller=ControllerName("artdic"), duration_s=0.3, out_path=out, rt=False,
+                zenoh_config=str(SERVICE_ZENOH), zenoh_overrides=service_overrides(port), wait_for_start=True)
     assert [r.accepted for r in results] == [True, False, True], [r.message() for r in results]
     assert "greater than 0" in (results[1].reason or "")
     assert s.final_state == "finished" and s.remote_commands == 2

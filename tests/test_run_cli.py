@@ -198,19 +198,15 @@ def test_wait_for_start_remote_operator_recovers_and_starts(tmp_path: Path, tole
     (That START is refused while the fault is latched is tested in lockstep, in test_lifecycle.)
     """
     import multiprocessing as mp
-    import threading
+    from typing import Any
 
     from _net import free_port
+    from _remote_operator import SERVICE_ZENOH, Operator, outcome, send_until, service_overrides
     from puncture_rt.config.controller import ControllerName
     from puncture_rt.config.loading import resolve
     from puncture_rt.service.realtime import run
-    from puncture_rt.telemetry.commands import send_command
-    from puncture_rt.telemetry.session import open_session
 
-    configs = REPO / "configs"
     port = free_port()
-    overrides = {"listen/endpoints": [f"tcp/127.0.0.1:{port}"],
-                 "transport/auth/usrpwd/dictionary_file": str(configs / "zenoh-users-example.txt")}
     # armed from t0; at 1 s a bad position reading trips the (armed) supervisor: FAULT, latched
     cfg = resolve(CONFIG, rig_path=tolerant_rig, overrides=[
         *QUIET, "telemetry.enabled=true", "telemetry.commands_enabled=true", "telemetry.rig_name=waitrig",
@@ -219,34 +215,23 @@ def test_wait_for_start_remote_operator_recovers_and_starts(tmp_path: Path, tole
     out = tmp_path / "wait.mcap"
     outcomes: list[tuple[str, str | None]] = []
 
-    def operator() -> None:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and not out.exists():
-            time.sleep(0.1)
-        sess = open_session(configs / "zenoh-client-operator-example.json5",
-                            overrides={"connect/endpoints": [f"tcp/127.0.0.1:{port}"], "connect/timeout_ms": 5000})
-        try:
-            # recover is refused until the fault has latched (when depends on the host's load), then accepted
-            for cmd, want in (("recover", "command_accepted"), ("start", "command_accepted")):
-                for attempt in range(120):  # also until the rig answers (routes take a moment to propagate)
-                    r = send_command(sess, "waitrig", cmd, request_id=f"{cmd}{attempt}", sender="test",
-                                     outcome_timeout=1.0)
-                    kind = r.event.get("kind") if r.event is not None else None
-                    if kind is not None and (not outcomes or outcomes[-1] != (cmd, kind)):
-                        outcomes.append((cmd, kind))
-                    if kind == want:
-                        time.sleep(0.5)
-                        break
-                    time.sleep(0.25)
-        finally:
-            sess.close()
+    def script(sess: Any) -> None:
+        # recover is refused until the fault has latched (when depends on the host's load), then accepted
+        for cmd, want in (("recover", "command_accepted"), ("start", "command_accepted")):
+            def seen(r: Any, cmd: str = cmd, want: str = want) -> bool:
+                kind = outcome(r)
+                if kind is not None and (not outcomes or outcomes[-1] != (cmd, kind)):
+                    outcomes.append((cmd, kind))
+                return kind == want
 
-    th = threading.Thread(target=operator, daemon=True)
-    th.start()
-    summary = run(cfg, controller=ControllerName("artdic"), duration_s=0.5, out_path=out, rt=False,
-                  zenoh_config=str(configs / "zenoh-acl-example.json5"), zenoh_overrides=overrides,
-                  wait_for_start=True)
-    th.join(timeout=10)
+            r = send_until(sess, "waitrig", cmd, seen, attempts=120)  # also until the rig answers
+            if r is not None and outcome(r) == want:
+                time.sleep(0.5)
+
+    with Operator(port, out, script):
+        summary = run(cfg, controller=ControllerName("artdic"), duration_s=0.5, out_path=out, rt=False,
+                      zenoh_config=str(SERVICE_ZENOH), zenoh_overrides=service_overrides(port),
+                      wait_for_start=True)
     assert not any(p.name == "puncture-rt-io" for p in mp.active_children())
     # recover is refused while armed, accepted once the fault latched; then start is accepted
     assert outcomes in ([("recover", "command_refused"), ("recover", "command_accepted"), ("start", "command_accepted")],

@@ -270,6 +270,7 @@ def _operator_run(tmp_path: Path, tolerant_rig: Path, port: int, duration_s: flo
     """A real ``run`` (loop process + spawned I/O process) with commands enabled behind the example ACL."""
     from puncture_rt.config.loading import resolve
     from puncture_rt.config.run import SUPERVISOR_OFF_OVERRIDES
+    from _remote_operator import SERVICE_ZENOH, service_overrides
     from puncture_rt.service.realtime import run
 
     cfg = resolve(CONFIGS / "paper-cosine.toml", rig_path=tolerant_rig,
@@ -280,10 +281,8 @@ def _operator_run(tmp_path: Path, tolerant_rig: Path, port: int, duration_s: flo
     def target() -> None:
         try:
             out["summary"] = run(cfg, duration_s=duration_s, out_path=tmp_path / "cmd.mcap", rt=False,
-                                 zenoh_config=str(CONFIGS / "zenoh-acl-example.json5"), install_signals=False,
-                                 zenoh_overrides={"listen/endpoints": [f"tcp/127.0.0.1:{port}"],
-                                                  "transport/auth/usrpwd/dictionary_file":
-                                                      str(CONFIGS / "zenoh-users-example.txt")})
+                                 zenoh_config=str(SERVICE_ZENOH), install_signals=False,
+                                 zenoh_overrides=service_overrides(port))
         except BaseException as exc:  # noqa: BLE001 - reported by the test
             out["error"] = exc
         out["ended"] = time.monotonic()
