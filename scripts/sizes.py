@@ -46,10 +46,18 @@ def _params(fn: ast.FunctionDef | ast.AsyncFunctionDef) -> int:
 def _says_why(fn: ast.FunctionDef | ast.AsyncFunctionDef, lines: list[str]) -> bool:
     """A comment directly above the def (or its decorators), or inside its signature."""
     top = min([fn.lineno, *(d.lineno for d in fn.decorator_list)])  # 1-based
-    if top >= 2 and lines[top - 2].strip().startswith("#"):
+    if top >= 2 and lines[top - 2].strip().startswith("#") and _is_why(lines[top - 2]):
         return True
     body0 = fn.body[0].lineno if fn.body else fn.lineno
-    return any("#" in line for line in lines[fn.lineno - 1:body0 - 1])
+    return any(_is_why(line) for line in lines[fn.lineno - 1:body0 - 1])
+
+
+def _is_why(line: str) -> bool:
+    """A comment on the line that says something (a bare ``noqa``, ``type: ignore`` or banner says no why)."""
+    if "#" not in line:
+        return False
+    text = line.split("#", 1)[1].strip()
+    return bool(text) and not text.startswith(("noqa", "type: ignore", "---", "==="))  # nor a section banner
 
 
 def measure(root: Path = ROOT, *, include_why: bool = False) -> dict[str, object]:

@@ -209,7 +209,8 @@ def _json_printer(out: TextIO, lock: threading.Lock, full_samples: bool, closed:
     return on_message
 
 
-# why: the library's keyword API (`monitor`, `echo` and tests call it so): one keyword per option
+# why: the library's keyword API (`monitor`, `echo` and tests call it so): one keyword per option;
+# over 80 lines with the docstring that documents each (the body is ~30)
 def run_monitor(
     rig: str | None = None,
     zenoh_config: str | Path | None = None,

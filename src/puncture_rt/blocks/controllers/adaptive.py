@@ -101,6 +101,7 @@ class AdaptiveGain(PieceView):
     k_max = param_field(_K_MAX, "k_max, the projection's bound, µm/s².")
     k_hat = state_field(_K_HAT, "k̂ (eq. 27), µm/s².")
 
+    # (10 parameters: the adaptation law's gains and bounds, one keyword each as the run file names them)
     def __init__(self, *, gamma: float, mu: float, k_m: float, k0: float, dt_s: float,  # noqa: PLR0913
                  mode: int = ADAPT_PAPER, k_max: float = float("inf"), leak_per_s: float = 0.0,
                  at: tuple[FloatBuf, int, FloatBuf, int] | None = None) -> None:

@@ -251,7 +251,8 @@ def require_sim_backend(backend: str, *, source: str, command: str, hint: str = 
                                f"(a hardware rig never runs in lockstep); {hint}")
 
 
-# why: the library's keyword API (the CLI, apps, scripts and tests call it so): one keyword per option
+# why: the library's keyword API (the CLI, apps, scripts and tests call it so): one keyword per option;
+# over 80 lines with the docstring that documents each (the body is ~60)
 def simulate(
     cfg: LoadedConfig,
     *,
