@@ -32,6 +32,7 @@ from puncture_rt.telemetry.replay_publish import _STEP_S, publish_records, repla
 from puncture_rt.telemetry.session import (
     check_command_config,
     load_config,
+    loopback_overrides,
     open_config,
     open_session,
 )
