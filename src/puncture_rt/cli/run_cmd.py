@@ -133,13 +133,14 @@ def run_cmd(
 ) -> None:
     """Run the scenario in real time (fixed-rate clock) on the rig, recording every sample.
 
-    SIGINT/SIGTERM stop it in order (stop ramp, finalized file). Exit code 4 after a fault,
-    5 when the recording was lost (also after a fault).
+    SIGINT/SIGTERM stop it in order (stop ramp, finalized file). Exit code 4 after a fault.
     With --wait-for-start the service serves cycles, one per embryo: it stays up ARMED
     until a remote operator sends "start" ("puncture-rt cmd start --rig NAME"), runs the
     scenario to its own file, and arms again for the next; after a fault it waits for
     "recover". A remote "stop" while running ends that cycle; Ctrl-C, SIGTERM or a
     "stop" while armed end the session. --json prints one summary line per cycle.
+
+    Exit code 5 when the recording was lost, even after a fault.
     """
     from puncture_rt.service.realtime import run
 
