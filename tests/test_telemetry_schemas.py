@@ -40,8 +40,51 @@ EXAMPLE = REPO / "docs" / "examples" / "subscribe.py"
 def test_docs_schemas_are_current(name: str) -> None:
     path = REPO / "docs" / "schemas" / name
     assert path.read_text(encoding="utf-8") == schemas.text(schemas.ALL[name]), (
-        f"{path} is stale: python -m puncture_rt.telemetry.schemas docs/schemas")
+        f"{path} is stale: puncture-rt config schema --out docs/schemas")
     jsonschema.Draft202012Validator.check_schema(schemas.ALL[name])
+
+
+def test_docs_schemas_are_exactly_the_generated_set() -> None:
+    on_disk = {p.name for p in (REPO / "docs" / "schemas").glob("*.json")}
+    assert on_disk == set(schemas.ALL), "docs/schemas/ holds a file no model generates, or misses one"
+
+
+def test_config_schema_out_writes_the_generated_documents(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from puncture_rt.cli.main import app
+
+    stale = tmp_path / "status.schema.json"
+    stale.write_text("{}\n", encoding="utf-8")  # a drifted file is replaced, not kept
+    res = CliRunner().invoke(app, ["config", "schema", "--out", str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    for name, doc in schemas.ALL.items():
+        assert (tmp_path / name).read_text(encoding="utf-8") == schemas.text(doc)
+    res = CliRunner().invoke(app, ["config", "schema", "--kind", "event"])
+    assert res.exit_code == 0 and json.loads(res.output) == schemas.EVENT_SCHEMA
+
+
+def test_a_drifted_model_changes_its_document() -> None:
+    """The drift test can fail: a model field renamed gives another document."""
+    from pydantic import create_model
+
+    drifted = create_model("Drops", __base__=schemas.wire.Drops, ring_lost=(int, 0))
+    saved = schemas.MODELS["status"]
+    try:
+        schemas.MODELS["status"] = drifted
+        assert schemas.text(schemas.schema_of("status")) != schemas.text(schemas.STATUS_SCHEMA)
+    finally:
+        schemas.MODELS["status"] = saved
+
+
+@pytest.mark.parametrize("payload", [
+    {"kind": "transition", "seq": -1}, {"cmd": "stop", "extra": 1}, {"v": 2},
+], ids=["negative-seq", "unknown-command-field", "header-version"])
+def test_schemas_refuse_what_the_models_refuse(payload: dict[str, Any]) -> None:
+    doc = {"kind": schemas.EVENT_SCHEMA, "cmd": schemas.COMMAND_SCHEMA, "v": schemas.SAMPLES_HEADER_SCHEMA}[
+        next(iter(payload))]
+    base = {"rig": "r", "wall_time_s": 1.0, "event_seq": 1} if "kind" in payload else {}
+    assert not _validator(doc).is_valid({**base, **payload})
 
 
 def _validator(schema: dict[str, Any]) -> Any:
@@ -63,6 +106,7 @@ def test_live_status_counts_missed_deadlines_and_keeps_the_fault() -> None:
                                                                       "limit": 1.0}})
     st = live.build(state=5, drops_ring=3)
     _validator(schemas.STATUS_SCHEMA).validate({"rig": "r", "wall_time_s": 1.0, **st})
+    schemas.wire.Status.model_validate({"rig": "r", "wall_time_s": 1.0, **st})
     assert st["loop"]["missed_deadlines"] == 4 and st["drops"]["ring"] == 3
     assert st["force"]["error_un"] == 2.0 and st["rmse"]["force_un"] == 2.0
     assert st["fault"]["check"] == "force_limit" and st["state"] == "fault"
@@ -123,9 +167,11 @@ def test_example_subscriber_sees_schema_valid_payloads_of_a_faulting_run(tmp_pat
         v = _validator(schema)
         for m in by_type[kind]:
             v.validate(m["payload"])
+            schemas.MODELS[kind].model_validate(m["payload"])  # the models themselves take the wire
     hv = _validator(schemas.SAMPLES_HEADER_SCHEMA)
     for m in by_type["samples"]:
         hv.validate(m["payload"]["header"])
+        schemas.wire.SamplesHeader.model_validate(m["payload"]["header"])
     statuses = [m["payload"] for m in by_type["status"]]
     assert all(s["controller"] == "aretdic" and s["source"] == "run" for s in statuses)
     final = statuses[-1]

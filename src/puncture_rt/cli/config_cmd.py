@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from enum import Enum
 from pathlib import Path
 from typing import Annotated
@@ -82,14 +81,34 @@ def check(
         raise typer.Exit(2)
 
 
+class SchemaKind(str, Enum):
+    """Which document (puncture_rt.telemetry.schemas.MODELS)."""
+
+    RUN = "run"
+    RIG = "rig"
+    STATUS = "status"
+    EVENT = "event"
+    INFO = "info"
+    COMMAND = "command"
+    SAMPLES_HEADER = "samples-header"
+
+
 @app.command("schema")
 def schema(
-    kind: Annotated[Kind, typer.Option("--kind", help="run (configs/*.toml) or rig (hal/*.toml).")] = Kind.RUN,
+    kind: Annotated[SchemaKind, typer.Option("--kind", help="run (configs/*.toml), rig (hal/*.toml) or a "
+                                                            "telemetry payload.")] = SchemaKind.RUN,
+    out: Annotated[Path | None, typer.Option("--out", help="Write every document into this folder (as "
+                                                           "docs/schemas/) instead of printing one.")] = None,
 ) -> None:
-    """Print the JSON Schema of run or rig files (for editor completion)."""
+    """Print the JSON Schema of run or rig files (for editor completion) or of a telemetry payload."""
+    from puncture_rt.telemetry import schemas
+
     with handled():
-        model = RunConfig if kind is Kind.RUN else RigConfig
-        print(json.dumps(model.model_json_schema(), indent=2, ensure_ascii=False))
+        if out is not None:
+            for path in schemas.write(out):
+                out_console.print(f"wrote  {escape(str(path))}", soft_wrap=True)
+            return
+        print(schemas.text(schemas.schema_of(kind.value)), end="")
 
 
 @app.command("laws")

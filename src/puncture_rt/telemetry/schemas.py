@@ -1,175 +1,76 @@
-"""JSON Schemas (draft 2020-12) of the telemetry payloads, the single source of docs/schemas/.
+"""JSON Schemas (draft 2020-12) generated from the pydantic models: the one source of docs/schemas/.
 
-``python -m puncture_rt.telemetry.schemas docs/schemas`` rewrites the files;
-``tests/test_telemetry_schemas.py`` fails when they differ from these and checks real
-payloads of a ``run`` against them. The Foxglove bridge names its status and event
-channels with the same schemas.
+Every document comes from a model: the telemetry payloads of :mod:`puncture_rt.telemetry.wire`
+(status, event, info, command, the samples batch's header) and the run and rig files of
+:mod:`puncture_rt.config`. ``puncture-rt config schema --out docs/schemas`` rewrites the
+files and ``puncture-rt config schema --kind status`` prints one;
+``tests/test_telemetry_schemas.py`` fails when a committed file differs from what the
+models generate. The Foxglove bridge names its status channel with :data:`STATUS_SCHEMA`.
 """
 
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 from typing import Any, Final
 
-from puncture_rt.config import laws
-from puncture_rt.telemetry.status import STATE_NAMES
+from pydantic import BaseModel
+from pydantic.json_schema import GenerateJsonSchema
+
+from puncture_rt.config.rig import RigConfig
+from puncture_rt.config.run import RunConfig
+from puncture_rt.core.output import write_text
+from puncture_rt.telemetry import wire
 
 _ID: Final = "https://puncture-rt.example/schemas/"
-_NUM_OR_NULL: Final = {"type": ["number", "null"]}
-_STATE: Final = {"type": "string", "description": "lifecycle state: " + ", ".join(STATE_NAMES),
-                 "pattern": "^(" + "|".join(STATE_NAMES) + r"|state_\d+)$"}
+_DRAFT: Final = "https://json-schema.org/draft/2020-12/schema"
 
-
-#: the controller field's description: the package's laws from the registry (config.laws); a plugin's
-#: law is any other registered name (left out here, so the documents do not depend on what is installed)
-_CONTROLLERS: Final = ("a registered law (config.laws): " + ", ".join(x.name for x in laws.laws() if x.builtin)
-                       + ", or a plugin's")
-
-
-def _obj(props: dict[str, Any], required: list[str] | None = None, *, extra: bool = False,
-         title: str | None = None, description: str | None = None) -> dict[str, Any]:
-    out: dict[str, Any] = {"type": "object"}
-    if title:
-        out["title"] = title
-    if description:
-        out["description"] = description
-    out["properties"] = props
-    out["required"] = list(props) if required is None else required
-    out["additionalProperties"] = extra
-    return out
-
-
-STATUS_SCHEMA: Final[dict[str, Any]] = {
-    "$schema": "https://json-schema.org/draft/2020-12/schema",
-    "$id": _ID + "status.schema.json",
-    **_obj({
-        "rig": {"type": "string", "description": "rig name (the key's <rig>)"},
-        "wall_time_s": {"type": "number", "description": "when the status was sent, Unix time, s"},
-        "source": {"enum": ["run", "replay"]},
-        "state": _STATE,
-        "controller": {"type": ["string", "null"], "description": _CONTROLLERS},
-        "phase": {"type": ["string", "null"], "description": "scenario phase of the newest sample"},
-        "phase_index": {"type": ["integer", "null"], "minimum": 0},
-        "seq": {"type": ["integer", "null"], "minimum": 0, "description": "tick index of the newest sample"},
-        "t_s": {**_NUM_OR_NULL, "description": "run time of the newest sample, s"},
-        "samples": {"type": "integer", "minimum": 0, "description": "samples drained from the ring so far"},
-        "force": {"oneOf": [{"type": "null"}, _obj({
-            "f_un": {**_NUM_OR_NULL, "description": "measured force, µN"},
-            "f_ref_un": {**_NUM_OR_NULL, "description": "desired force f_d, µN"},
-            "error_un": {**_NUM_OR_NULL, "description": "f − f_d, µN"},
-        })]},
-        "position": {"oneOf": [{"type": "null"}, _obj({
-            "x_um": {**_NUM_OR_NULL, "description": "measured position, µm"},
-            "x_ref_um": {**_NUM_OR_NULL, "description": "desired position x_d, µm"},
-            "error_um": {**_NUM_OR_NULL, "description": "x − x_d, µm"},
-        })]},
-        "u_v": {**_NUM_OR_NULL, "description": "piezo command of the newest sample, V"},
-        "rmse": _obj({
-            "force_un": {**_NUM_OR_NULL, "description": "running force RMSE over the running samples, µN"},
-            "position_um": {**_NUM_OR_NULL, "description": "running position RMSE, µm"},
-            "samples": {"type": "integer", "minimum": 0, "description": "running samples in the RMSE"},
-        }),
-        "loop": _obj({
-            "rate_hz": _NUM_OR_NULL,
-            "missed_deadlines": {"type": ["integer", "null"], "minimum": 0,
-                                 "description": "deadlines skipped since start (from the samples' deadlines)"},
-            "lateness_max_us": {"type": "number", "description": "largest tick lateness so far, µs"},
-        }),
-        "drops": _obj({
-            "ring": {"type": "integer", "minimum": 0, "description": "samples lost to a full ring"},
-            "telemetry_put_errors": {"type": "integer", "minimum": 0, "description": "failed Zenoh puts"},
-        }),
-        "fault": {"oneOf": [{"type": "null"}, _obj({
-            "check": {"type": "string", "description": "supervisor check that tripped, e.g. force_limit"},
-            "value": {"description": "the measured value (number, or null when not finite)"},
-            "limit": {"description": "the limit it crossed"},
-            "seq": {"type": ["integer", "null"]},
-            "t_ns": {"type": ["integer", "null"]},
-        })]},
-        "final": {"type": "boolean", "description": "true once: the terminal status after the run ended"},
-        "replay": _obj({"pass": {"type": "integer", "minimum": 0}, "speed": {"type": "number"}},
-                       description="replay publish only"),
-    }, required=["rig", "wall_time_s", "source", "state", "controller", "phase", "phase_index", "seq", "t_s",
-                 "samples", "force", "position", "u_v", "rmse", "loop", "drops", "fault", "final"],
-       title="puncture_rt/Status", description="puncture/<rig>/status, ~10 Hz, at once on a transition or fault"),
+#: document name (``<kind>.schema.json``) -> the model it is generated from
+MODELS: Final[dict[str, type[BaseModel]]] = {
+    "status": wire.Status,
+    "event": wire.Event,
+    "info": wire.Info,
+    "command": wire.Command,
+    "samples-header": wire.SamplesHeader,
+    "run": RunConfig,
+    "rig": RigConfig,
 }
 
-EVENT_SCHEMA: Final[dict[str, Any]] = {
-    "$schema": "https://json-schema.org/draft/2020-12/schema",
-    "$id": _ID + "event.schema.json",
-    **_obj({
-        "rig": {"type": "string"},
-        "wall_time_s": {"type": "number", "description": "when the event was sent, Unix time, s"},
-        "event_seq": {"type": "integer", "minimum": 1, "description": "1, 2, ... per publisher: a gap is a lost event"},
-        "kind": {"type": "string", "description": "transition, fault, phase, phase_end, overrun, command_received, "
-                                                  "command_accepted, command_refused, ..."},
-        "t_ns": {"type": "integer", "description": "loop events: run time, ns"},
-        "seq": {"type": "integer", "description": "loop events: tick index"},
-        "from": {"type": ["string", "null"], "description": "transition: previous state; command: sender"},
-        "to": {"type": "string", "description": "transition: new state"},
-        "reason": {"type": ["string", "null"]},
-        "command": {"type": ["string", "null"], "description": "transition: lifecycle command that caused it"},
-        "check": {"type": "string", "description": "fault: the supervisor check"},
-        "value": {"description": "fault: measured value"},
-        "limit": {"description": "fault: limit crossed"},
-        "cmd": {"type": "string", "description": "command events: stop, arm, start, recover"},
-        "id": {"type": ["string", "null"], "description": "command events: the request id"},
-        "state": {"type": ["string", "null"], "description": "command events: lifecycle state then"},
-        "replay": {"type": "boolean", "description": "true for events sent by replay publish"},
-        "detail": {"type": "object", "description": "detail fields whose names collide with the ones above"},
-    }, required=["rig", "wall_time_s", "event_seq", "kind"], extra=True,
-       title="puncture_rt/Event", description="puncture/<rig>/events: the recorded event, its detail fields "
-                                              "flattened beside kind"),
-}
 
-INFO_SCHEMA: Final[dict[str, Any]] = {
-    "$schema": "https://json-schema.org/draft/2020-12/schema",
-    "$id": _ID + "info.schema.json",
-    **_obj({
-        "rig": {"type": "string"},
-        "source": {"enum": ["run", "replay"]},
-        "software": _obj({"software": {"const": "puncture-rt"}, "version": {"type": "string"},
-                          "python": {"type": "string"}, "zenoh": {"type": "string"}}),
-        "phase_names": {"type": "array", "items": {"type": "string"}},
-        "config": {"type": "object", "description": "the resolved run + rig configuration"},
-        "start_wall_s": {"type": "number"},
-        "start_time_ns": {"type": "integer"},
-        "start_time_iso": {"type": "string"},
-        "clock": {"type": "string"},
-        "file": {"type": "string", "description": "replay: the recording"},
-        "speed": {"type": "number"}, "loop": {"type": "boolean"}, "truncated": {"type": "boolean"},
-        "metadata": {"type": "object", "description": "replay: the recording's metadata"},
-        "zid": {"type": "string", "description": "Zenoh id of the rig's session: the source_id of its samples"},
-        "endpoints": {"type": "array", "items": {"type": "string"}, "description": "where the rig listens"},
-        "status": {"type": ["object", "null"], "description": "the last status sent (puncture_rt/Status)"},
-    }, required=["rig", "source", "software", "phase_names", "start_wall_s", "zid", "endpoints"], extra=True,
-       title="puncture_rt/Info", description="reply of the puncture/<rig>/info queryable"),
-}
+class _Generator(GenerateJsonSchema):
+    """pydantic's generator without a title per property (the names say it) or ``default: null``
+    on an optional key (absent is how the payloads leave it out)."""
 
-SAMPLES_HEADER_SCHEMA: Final[dict[str, Any]] = {
-    "$schema": "https://json-schema.org/draft/2020-12/schema",
-    "$id": _ID + "samples-header.schema.json",
-    **_obj({
-        "v": {"const": 1},
-        "first_seq": {"type": "integer", "minimum": 0},
-        "count": {"type": "integer", "minimum": 1, "maximum": 4096},
-        "itemsize": {"type": "integer", "minimum": 1},
-        "dtype": {"type": "array", "items": {"type": "array", "prefixItems": [
-            {"type": "string", "pattern": "^[a-z](?:_?[a-z0-9]+)*$"},
-            {"enum": ["<u8", "<i8", "<f8", "|u1"]}], "minItems": 2, "maxItems": 2}},
-        "phase_names": {"type": "array", "items": {"type": "string"}},
-    }, title="puncture_rt/SamplesHeader",
-       description="the JSON line before the raw records of a puncture/<rig>/samples batch"),
-}
+    def field_title_should_be_set(self, schema: Any) -> bool:
+        return False
 
-ALL: Final[dict[str, dict[str, Any]]] = {
-    "status.schema.json": STATUS_SCHEMA,
-    "event.schema.json": EVENT_SCHEMA,
-    "info.schema.json": INFO_SCHEMA,
-    "samples-header.schema.json": SAMPLES_HEADER_SCHEMA,
-}
+    def default_schema(self, schema: Any) -> Any:
+        out = super().default_schema(schema)
+        if out.get("default", 0) is None:
+            del out["default"]
+        return out
+
+
+def schema_of(kind: str) -> dict[str, Any]:
+    """The JSON Schema of one document.
+
+    Parameters
+    ----------
+    kind
+        A key of :data:`MODELS` (``status``, ``event``, ..., ``run``, ``rig``).
+
+    Raises
+    ------
+    KeyError
+        ``kind`` is not one of them.
+    """
+    body = MODELS[kind].model_json_schema(by_alias=True, schema_generator=_Generator, mode="validation")
+    return {"$schema": _DRAFT, "$id": f"{_ID}{kind}.schema.json", **body}
+
+
+def file_name(kind: str) -> str:
+    """The document's file name under docs/schemas/."""
+    return f"{kind}.schema.json"
 
 
 def text(schema: dict[str, Any]) -> str:
@@ -178,17 +79,20 @@ def text(schema: dict[str, Any]) -> str:
 
 
 def write(directory: str | Path) -> list[Path]:
-    """Write every schema into ``directory``; returns the files written."""
+    """Write every document into ``directory`` (replacing what is there); returns the files written."""
     d = Path(directory)
-    d.mkdir(parents=True, exist_ok=True)
     out = []
-    for name, schema in ALL.items():
-        p = d / name
-        p.write_text(text(schema), encoding="utf-8", newline="\n")
+    for kind in MODELS:
+        p = d / file_name(kind)
+        write_text(p, text(schema_of(kind)), force=True)
         out.append(p)
     return out
 
 
-if __name__ == "__main__":  # python -m puncture_rt.telemetry.schemas docs/schemas
-    for path in write(sys.argv[1] if len(sys.argv) > 1 else "docs/schemas"):
-        print(path)
+#: the documents as dicts, by file name
+ALL: Final[dict[str, dict[str, Any]]] = {file_name(k): schema_of(k) for k in MODELS}
+STATUS_SCHEMA: Final[dict[str, Any]] = ALL["status.schema.json"]
+EVENT_SCHEMA: Final[dict[str, Any]] = ALL["event.schema.json"]
+INFO_SCHEMA: Final[dict[str, Any]] = ALL["info.schema.json"]
+COMMAND_SCHEMA: Final[dict[str, Any]] = ALL["command.schema.json"]
+SAMPLES_HEADER_SCHEMA: Final[dict[str, Any]] = ALL["samples-header.schema.json"]
