@@ -142,7 +142,7 @@ from typer.testing import CliRunner  # noqa: E402
 
 from _net import free_port  # noqa: E402
 from _node import require_node_packages  # noqa: E402
-from puncture_rt.core.sample import FIELD_NAMES  # noqa: E402
+from puncture_rt.core.sample import FIELD_NAMES, HIDDEN_FIELDS  # noqa: E402
 from puncture_rt.telemetry.foxglove_relay import LEGACY, SDK, rewrite_request, rewrite_response  # noqa: E402
 
 
@@ -240,7 +240,8 @@ def test_official_js_client_connects_and_decodes(subprotocol: str, tmp_path: Pat
     mismatches = 0
     for m in out["samples"]:
         r = by_seq[m["seq"]]
-        mismatches += sum(m[n] != r[n].item() for n in FIELD_NAMES)
+        assert not HIDDEN_FIELDS & set(m), "Foxglove shows the padding byte as a field"
+        mismatches += sum(m[n] != r[n].item() for n in FIELD_NAMES if n not in HIDDEN_FIELDS)
         mismatches += m["phase_name"] != ["a", "b"][int(r["phase"])]
     assert len(out["samples"]) >= 500 and mismatches == 0
     for st in out["status"]:
@@ -268,7 +269,7 @@ def test_shipped_layout_names_real_fields() -> None:
 
     placed = leaves(doc["layout"])
     assert sorted(placed) == sorted(doc["configById"])
-    fields = {*FIELD_NAMES, "phase_name"}
+    fields = {*FIELD_NAMES, "phase_name"} - HIDDEN_FIELDS
     paths = [p["value"] for cfg in doc["configById"].values() for p in cfg.get("paths", [])]
     assert paths and all(p.startswith("/puncture/sample.") and p.split(".", 1)[1] in fields for p in paths), paths
     for want in ("f_un", "f_ref_un", "x_um", "x_ref_um", "u_v", "s", "k_hat"):

@@ -27,7 +27,10 @@ from puncture_rt.config.loading import resolve
 from puncture_rt.run.clocks.lockstep import simulate
 from puncture_rt.recording.layout import EVENT_TOPIC, SAMPLE_TOPIC
 from puncture_rt.recording.reader import Recording, read_recording
-from puncture_rt.core.sample import FIELD_NAMES, SAMPLE_DTYPE
+from puncture_rt.core.sample import FIELD_NAMES, HIDDEN_FIELDS, SAMPLE_DTYPE
+
+#: the fields of the .msg: every field but the layout padding, which CDR's alignment keeps
+MSG_NAMES = tuple(n for n in FIELD_NAMES if n not in HIDDEN_FIELDS)
 from puncture_rt.recording.writer import McapRecorder
 
 
@@ -63,7 +66,8 @@ def mismatches(columns: dict[str, list[Any] | np.ndarray], rec: Recording) -> in
     """Number of (message, field) pairs where a decoder disagrees with our reader."""
     s = rec.samples
     bad = 0
-    for name in FIELD_NAMES:
+    assert not HIDDEN_FIELDS & set(columns), "a decoder shows the padding byte as a field"
+    for name in MSG_NAMES:
         got = np.asarray([np.nan if v is None else v for v in columns[name]], dtype=SAMPLE_DTYPE[name]
                          if SAMPLE_DTYPE[name].kind != "f" else np.float64)
         assert len(got) == len(s), name
@@ -90,7 +94,7 @@ def same_events(decoded: list[dict[str, Any]], rec: Recording) -> bool:
 
 
 def _columns() -> dict[str, list[Any]]:
-    return {n: [] for n in (*FIELD_NAMES, "phase_name")}
+    return {n: [] for n in (*MSG_NAMES, "phase_name")}
 
 
 def decode_mcap_ros2(path: Path) -> tuple[dict[str, list[Any]], list[dict[str, Any]]]:
@@ -104,6 +108,7 @@ def decode_mcap_ros2(path: Path) -> tuple[dict[str, list[Any]], list[dict[str, A
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         for _schema, channel, _msg, decoded in reader.iter_decoded_messages():
             if channel.topic == SAMPLE_TOPIC:
+                assert not any(hasattr(decoded, n) for n in HIDDEN_FIELDS)
                 for n in cols:
                     cols[n].append(getattr(decoded, n))
             else:

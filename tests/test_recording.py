@@ -11,7 +11,7 @@ import pytest
 
 from puncture_rt.core.errors import RecordingError
 from puncture_rt.recording.reader import read_recording
-from puncture_rt.core.sample import FIELD_NAMES, SAMPLE_DTYPE, SCHEMA_VERSION
+from puncture_rt.core.sample import FIELD_NAMES, HIDDEN_FIELDS, SAMPLE_DTYPE, SCHEMA_VERSION
 from puncture_rt.recording.schema import ROS2MSG, SCHEMA_NAME, decode_event_cdr
 from puncture_rt.recording.writer import EVENT_TOPIC, SAMPLE_TOPIC, McapRecorder
 
@@ -116,7 +116,10 @@ def test_decodable_without_project_code(tmp_path: Path) -> None:
     got = _independent_cdr(m.data, schema.data.decode())
     want = s[2100]
     for name in FIELD_NAMES:
-        assert got[name] == want[name].item(), name
+        if name in HIDDEN_FIELDS:  # the padding byte is CDR's alignment, not a field of the .msg
+            assert name not in got
+        else:
+            assert got[name] == want[name].item(), name
     assert got["phase_name"] == PHASES[int(want["phase"])]
     assert m.log_time == m.publish_time == T0_NS + int(want["t_ns"])
     assert m.sequence == int(want["seq"])
@@ -237,11 +240,50 @@ def test_version_1_file_is_read_with_current_names(tmp_path: Path) -> None:
     assert r.events == [ev]
 
 
+def test_version_2_file_replays_as_the_current_one(tmp_path: Path) -> None:
+    """A file of version 2 (pad in the .msg, int64 event seq) reads to the same samples and events."""
+    from _legacy import V2_EVENT_ROS2MSG, V2_ROS2MSG, write_v2
+
+    s = make_samples(3000)
+    evs = [{"t_ns": 0, "seq": 0, "kind": "transition", "detail": {"from": "armed", "to": "running"}},
+           {"t_ns": 10**8, "seq": 1000, "kind": "fault", "detail": {"check": "force_limit", "value": 2.0}}]
+    old = write_v2(tmp_path / "v2.mcap", s, PHASES, evs, {"run": {"controller": "tdic"}})
+    assert "uint8 pad" in V2_ROS2MSG and "int64 seq" in V2_EVENT_ROS2MSG
+    new = tmp_path / "v3.mcap"
+    rec = McapRecorder(new, t0_ns=T0_NS)
+    rec.write_run_metadata({"run": {"controller": "tdic"}}, PHASES, {})
+    for ev in evs:
+        rec.write_event(ev["t_ns"], ev["seq"], ev["kind"], ev["detail"])
+    rec.write_samples(s, PHASES)
+    rec.close()
+    a, b = read_recording(old), read_recording(new)
+    assert (a.schema_version, b.schema_version) == (2, SCHEMA_VERSION)
+    assert a.samples.tobytes() == b.samples.tobytes() == s.tobytes()
+    assert a.events == b.events == evs and a.phase_names == b.phase_names == PHASES
+
+
+def test_one_seq_type_and_no_pad_field_in_the_recorded_schemas() -> None:
+    from puncture_rt.recording.schema import EVENT_ROS2MSG
+
+    assert "uint64 seq" in ROS2MSG and "uint64 seq" in EVENT_ROS2MSG and "int64 seq" not in EVENT_ROS2MSG.replace(
+        "uint64 seq", "")
+    assert " pad " not in ROS2MSG and "pad" not in [line.split()[1] for line in ROS2MSG.splitlines()[1:]]
+
+
+def test_event_seq_above_int64_round_trips(tmp_path: Path) -> None:
+    p = tmp_path / "big.mcap"
+    rec = McapRecorder(p, t0_ns=T0_NS)
+    rec.write_run_metadata({}, PHASES, {})
+    rec.write_event(5, 2**63 + 7, "transition", {})
+    rec.close()
+    assert read_recording(p).events[0]["seq"] == 2**63 + 7
+
+
 def test_current_file_carries_schema_version(tmp_path: Path) -> None:
-    p = tmp_path / "v2.mcap"
+    p = tmp_path / "v3.mcap"
     write(p, make_samples(100))
     r = read_recording(p)
-    assert r.schema_version == SCHEMA_VERSION == 2
+    assert r.schema_version == SCHEMA_VERSION == 3
     assert r.metadata["run"]["schema_version"] == SCHEMA_VERSION
     assert r.events[0] == {"t_ns": 0, "seq": 0, "kind": "transition", "detail": {"from": "armed", "to": "running"}}
 

@@ -87,6 +87,16 @@ def test_schemas_refuse_what_the_models_refuse(payload: dict[str, Any]) -> None:
     assert not _validator(doc).is_valid({**base, **payload})
 
 
+def test_sample_dicts_leave_out_the_padding_byte() -> None:
+    from puncture_rt.core.sample import HIDDEN_FIELDS
+    from puncture_rt.telemetry.payloads import records_to_dicts
+
+    r = np.zeros(3, dtype=SAMPLE_DTYPE)
+    r["seq"] = [1, 2, 2**64 - 1]
+    rows = records_to_dicts(r, ["a"])
+    assert rows and not HIDDEN_FIELDS & set(rows[0]) and rows[2]["seq"] == 2**64 - 1 and rows[0]["phase_name"] == "a"
+
+
 def _validator(schema: dict[str, Any]) -> Any:
     return jsonschema.Draft202012Validator(schema)
 

@@ -37,7 +37,7 @@ FIELDS: Final[tuple[tuple[str, str, str, str], ...]] = (
     ("phase", "u1", "uint8", "phase index (names in metadata)"),
     ("state", "u1", "uint8", "lifecycle state (puncture_rt.core.lifecycle.State)"),
     ("flags", "u1", "uint8", "bit0 x_valid, bit1 f_valid, bit2 read_error, bit3 write_error, bit4 limited"),
-    ("pad", "u1", "uint8", "reserved, 0"),
+    ("pad", "u1", "uint8", "layout padding, 0: not in the .msg (CDR aligns the phase_name string to 4 bytes)"),
 )
 
 SAMPLE_DTYPE: Final[np.dtype] = np.dtype([(n, t) for n, t, _, _ in FIELDS])
@@ -49,7 +49,12 @@ FIELD_UNITS: Final[dict[str, str]] = {
     "f_ref_un": "µN", "u_v": "V", "u_raw_v": "V", "s": "", "sigma": "", "k_hat": "µm/s²", "h_hat": "µm/s²",
     "xi": "µm/s²", "k_f": "", "phase": "", "state": "", "flags": "", "pad": "",
 }
-#: Fields a user never needs to see (layout padding): left out of exports and views.
+#: Fields a user never needs to see (layout padding): left out of the ``.msg`` (so of every
+#: MCAP tool and Foxglove view), of exports and of echoes. The byte stays in the record: the
+#: 16 eight-byte and 3 one-byte fields end at 131, and the ``phase_name`` string's uint32
+#: length that follows in CDR is 4-byte aligned, so CDR itself puts one padding byte there;
+#: keeping it in the dtype is what lets the ring's, the Zenoh batch's and the recording's
+#: records be the same 132 bytes (recording/schema.py checks it at import).
 HIDDEN_FIELDS: Final[frozenset[str]] = frozenset({"pad"})
 
 FLAG_X_VALID: Final = 1
@@ -58,11 +63,13 @@ FLAG_READ_ERROR: Final = 4
 FLAG_WRITE_ERROR: Final = 8
 FLAG_LIMITED: Final = 16
 
-#: Version of the sample schema, stored in metadata ``"run"`` as ``schema_version``.
+#: Version of the recorded schemas (Sample and Event), stored in metadata ``"run"`` as ``schema_version``.
 #: 1: field names with upper-case unit letters (f_uN, u_V, H_hat, Xi, ...), up to 0.1.0
-#: before the ROS 2 rename; 2: ROS 2-valid names, unit in the comment. The byte layout
-#: is the same in both, so a version-1 file is read by renaming its fields.
-SCHEMA_VERSION: Final = 2
+#: before the ROS 2 rename; 2: ROS 2-valid names, unit in the comment; 3: ``pad`` left out of
+#: the Sample ``.msg`` (CDR's alignment keeps the byte) and the Event's ``seq`` uint64 like the
+#: Sample's (it was int64). The bytes of a sample are the same in all three, so an older file
+#: is read by renaming its fields; an older event's seq is read as the int64 it was.
+SCHEMA_VERSION: Final = 3
 #: version-1 name -> current name, for reading old recordings
 LEGACY_NAMES: Final[dict[str, str]] = {
     "f_uN": "f_un", "f_ref_uN": "f_ref_un", "u_V": "u_v", "u_raw_V": "u_raw_v", "H_hat": "h_hat", "Xi": "xi",

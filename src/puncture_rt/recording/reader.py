@@ -20,7 +20,7 @@ Damage is read around, as ``mcap recover`` does: every chunk is decoded on its o
 a chunk that cannot be decompressed, fails its CRC, or breaks the record framing is
 reported in :attr:`Recording.problems` while the good chunks are read. A chunk whose CRC
 is zero (not computed) is checked for plausibility instead (``t_s`` must equal
-``t_ns``·1e-9, ``seq`` must rise, state/flags/pad must be valid values, floats must not
+``t_ns``·1e-9, ``seq`` must rise, state/flags must be valid values, floats must not
 be astronomically large); the implausible samples are dropped and reported. A record
 with an invalid opcode in a complete file is skipped to the next well-formed chunk.
 Channels on our topics with another schema, and metadata of the wrong shape, are
@@ -44,7 +44,8 @@ import numpy as np
 from puncture_rt.core.errors import RecordingError
 from puncture_rt.core import sample as _sample
 from puncture_rt.core.sample import SAMPLE_DTYPE, SCHEMA_VERSION
-from puncture_rt.recording.schema import CDR_HEADER, EVENT_SCHEMA_NAME, SCHEMA_NAME, decode_event_cdr, sample_schema_version
+from puncture_rt.recording.schema import (CDR_HEADER, EVENT_SCHEMA_NAME, SCHEMA_NAME, decode_event_cdr, event_seq_signed,
+                                          sample_schema_version)
 from puncture_rt.recording.layout import EVENT_TOPIC, MCAP_MAGIC, SAMPLE_TOPIC
 
 _OP_SCHEMA: Final = 0x03
@@ -293,6 +294,7 @@ class _Collector:
         self.topics: dict[int, str] = {}
         self.encodings: dict[int, str] = {}
         self.schema_version = SCHEMA_VERSION
+        self.event_seq_signed = False  # version 2's Event had an int64 seq
         self.bodies: list[np.ndarray] = []
         self.names: dict[int, str] = {}
         self.events: list[dict[str, Any]] = []
@@ -315,6 +317,8 @@ class _Collector:
                 self.schema_version = sample_schema_version(data.decode(errors="replace"))
             except ValueError as exc:
                 raise _SchemaMismatch(f"schema {SCHEMA_NAME}: {exc}") from exc
+        elif name == EVENT_SCHEMA_NAME and encoding == "ros2msg":
+            self.event_seq_signed = event_seq_signed(data.decode(errors="replace"))
 
     def channel(self, channel_id: int, topic: str, schema_id: int | None = None,
                 message_encoding: str | None = None) -> None:
@@ -336,7 +340,7 @@ class _Collector:
         """Decode one event: CDR ``puncture_rt/msg/Event`` or (version 1 files) JSON."""
         try:
             if self.encodings.get(channel_id) == "cdr":
-                t_ns, seq, kind, detail = decode_event_cdr(data)
+                t_ns, seq, kind, detail = decode_event_cdr(data, seq_signed=self.event_seq_signed)
                 ev: Any = {"t_ns": t_ns, "seq": seq, "kind": kind, "detail": json.loads(detail)}
             else:
                 ev = json.loads(data)
@@ -592,7 +596,8 @@ def _read_chunk(col: _Collector, rec: Any, offset: int, length: int) -> list[Pro
 def _implausible(s: np.ndarray) -> np.ndarray:
     """Samples the writer cannot have written (for chunks without a CRC)."""
     bad = s["t_s"] != s["t_ns"].astype(np.float64) * 1e-9
-    bad |= (s["state"] > _STATE_MAX) | ((s["flags"] & np.uint8(0xFF ^ _FLAGS_ALL)) != 0) | (s["pad"] != 0)
+    # (not the padding byte: since version 3 it is CDR's alignment, whose value a writer may leave unset)
+    bad |= (s["state"] > _STATE_MAX) | ((s["flags"] & np.uint8(0xFF ^ _FLAGS_ALL)) != 0)
     if len(s) > 1:
         seq = s["seq"].astype(np.int64)
         bad[1:] |= np.diff(seq) <= 0

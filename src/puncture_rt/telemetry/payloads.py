@@ -32,7 +32,7 @@ from typing import Any, Final
 import numpy as np
 
 from puncture_rt.core.errors import PunctureError
-from puncture_rt.core.sample import SAMPLE_DTYPE
+from puncture_rt.core.sample import HIDDEN_FIELDS, SAMPLE_DTYPE
 
 #: Version of the samples batch layout (header field ``v``).
 SAMPLES_LAYOUT_VERSION: Final = 1
@@ -238,7 +238,7 @@ def records_to_dicts(records: np.ndarray, phase_names: tuple[str, ...] | list[st
     names = records.dtype.names
     out = []
     for row in records.tolist():
-        d = dict(zip(names, row))
+        d = {n: v for n, v in zip(names, row) if n not in HIDDEN_FIELDS}  # not the layout padding
         ph = d.get("phase")
         d["phase_name"] = phase_names[ph] if isinstance(ph, int) and 0 <= ph < len(phase_names) else None
         out.append(_finite(d))
