@@ -346,5 +346,5 @@ class Run:
             interrupted=self.interrupted, samples_recorded=samples_recorded,
             limited_ticks=body.sup.limited_count, ticks=self.ticks, gap_ticks=self.gap_ticks,
             missed_periods=self.missed_periods, remote_commands=self.remote_commands,
-            output_safe=body.output_safe, wall_s=self.wall_s,
+            output_safe=body.output_safe, output_v=float(body.rig.applied_u_V), wall_s=self.wall_s,
             realtime_factor=sim_s / self.wall_s if self.wall_s > 0 else None, out=out)

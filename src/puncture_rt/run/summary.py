@@ -7,7 +7,7 @@ one flat object, documented in ``docs/realtime.md`` ("Summary"):
 
 * every run: ``controller, scenario, rig, clock, final_state, fault, stop_reason,
   interrupted, samples_recorded, limited_ticks, ticks, gap_ticks, missed_periods,
-  remote_commands, output_safe, wall_s, realtime_factor, out`` and the tracking metrics
+  remote_commands, output_safe, output_v, wall_s, realtime_factor, out`` and the tracking metrics
   ``overall, phases`` (``windows`` when asked for);
 * ``run`` only (``clock = "fixed_rate"``): the :class:`RealtimeReport` fields ``rate_hz,
   overrun, backend, duration_s, timing, parts, rt_setup, notes, telemetry, io_dead,
@@ -224,6 +224,9 @@ class RunSummary(_Frozen):
         ``gap_ticks`` the running ticks that followed a skip (the gap policy's).
     output_safe
         The last write succeeded and put the output at the safe voltage.
+    output_v
+        The amplifier command the rig last applied, V (what a crash test compares with the
+        run file's ``supervisor.safe_voltage_V``).
     realtime
         Fixed-rate clock only.
     """
@@ -243,6 +246,7 @@ class RunSummary(_Frozen):
     missed_periods: int = 0
     remote_commands: int = 0
     output_safe: bool = True
+    output_v: float | None = None
     wall_s: float = 0.0
     realtime_factor: float | None = None
     out: str | None = None
