@@ -15,7 +15,7 @@ Block sizes: the I/O process polls every 2 ms when fewer than 256 samples wait, 
 10 kHz it sees blocks of about 20; 256 and 2048 are a backlog. Compressions, in the same
 invocation: ``zstd`` (the recorder's default level), ``zstd:LEVEL``, ``lz4`` and ``none``;
 ``zstd:LEVEL:plain`` is that level with zstd's own parameters for it, without the recorder's
-cap on the fast strategy's hash table (``recording.writer.ZSTD_FAST_HASH_LOG``).
+cap on the fast strategy's hash table (``recording.compression.ZSTD_FAST_HASH_LOG``).
 
 ``--baseline REV`` also measures the recorder (with its chunk builder), the ring and the
 metrics accumulator as they were at git revision ``REV`` (their files loaded beside the
@@ -90,14 +90,14 @@ def _variant(spec: str) -> Iterator[None]:
     if not spec.endswith(":plain"):
         yield
         return
-    from puncture_rt.recording import writer
+    from puncture_rt.recording import compression as writer_compression
 
-    saved = writer.ZSTD_FAST_HASH_LOG
-    writer.ZSTD_FAST_HASH_LOG = 99  # no level's hash_log is above it: the level's own parameters
+    saved = writer_compression.ZSTD_FAST_HASH_LOG
+    writer_compression.ZSTD_FAST_HASH_LOG = 99  # no level's hash_log is above it: the level's own parameters
     try:
         yield
     finally:
-        writer.ZSTD_FAST_HASH_LOG = saved
+        writer_compression.ZSTD_FAST_HASH_LOG = saved
 
 
 @dataclass(frozen=True)
@@ -130,10 +130,12 @@ def _baseline(rev: str) -> _Impl:
             return None
 
     loaded: dict[str, Any] = {}
-    saved = {name: sys.modules.get(name) for name in ("puncture_rt.recording.layout", "puncture_rt.recording.chunk")}
+    helpers = ("recording/layout.py", "recording/chunk.py", "recording/compression.py",
+               "recording/summary_section.py")  # what a revision's writer imports of its own
+    saved = {"puncture_rt." + rel[:-3].replace("/", "."): None for rel in helpers}
+    saved = {name: sys.modules.get(name) for name in saved}
     try:
-        for rel in ("recording/layout.py", "recording/chunk.py", "recording/writer.py", "service/ring.py",
-                    "analysis/metrics.py"):
+        for rel in (*helpers, "recording/writer.py", "service/ring.py", "analysis/metrics.py"):
             src = source(rel)
             if src is None:
                 if rel.startswith("recording/") and rel != "recording/writer.py":
@@ -149,7 +151,7 @@ def _baseline(rev: str) -> _Impl:
             sys.modules[mod.__name__] = mod  # dataclasses look their module up
             exec(compile(src, f"{rev}:{rel}", "exec"), mod.__dict__)  # noqa: S102 - our own files
             loaded[rel] = mod
-            if rel in ("recording/layout.py", "recording/chunk.py"):
+            if rel in helpers:
                 sys.modules["puncture_rt." + rel[:-3].replace("/", ".")] = mod
     finally:
         for name, old in saved.items():
@@ -249,7 +251,7 @@ def _zstd_alone(samples: np.ndarray, names: list[str], levels: list[int], rounds
     from mcap.records import Chunk
     from mcap.stream_reader import StreamReader
 
-    from puncture_rt.recording import writer
+    from puncture_rt.recording import compression as writer_compression
 
     p = tmp / "chunks.mcap"
     _writer_us(samples, names, 2048, "none", p)
@@ -266,7 +268,7 @@ def _zstd_alone(samples: np.ndarray, names: list[str], levels: list[int], rounds
     rows: list[dict[str, object]] = []
     for level in levels:
         plain = zstandard.ZstdCompressor(level=level).compress  # what the writer used before
-        params = writer.zstd_parameters(zstandard, level, chunk_size)
+        params = writer_compression.zstd_parameters(zstandard, level, chunk_size)
         ours = zstandard.ZstdCompressor(compression_params=params).compress
         cpu_us(plain), cpu_us(ours)  # warm-up (the contexts' tables)
         tp, to, ratio = [], [], []

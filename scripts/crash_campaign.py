@@ -55,7 +55,6 @@ import json
 import os
 import random
 import resource
-import select
 import signal
 import socket
 import subprocess

@@ -107,14 +107,14 @@ def test_zstd_parameters_are_the_levels_with_the_fast_hash_table_capped(level: i
     ZSTD_FAST_HASH_LOG. Lift the cap and a full chunk compresses to exactly the plain level's bytes."""
     import zstandard
 
-    from puncture_rt.recording import writer
+    from puncture_rt.recording import compression as writer_compression
 
     plain = zstandard.ZstdCompressionParameters.from_level(level, source_size=1 << 20)
-    ours = writer.zstd_parameters(zstandard, level, 1 << 20)
+    ours = writer_compression.zstd_parameters(zstandard, level, 1 << 20)
     names = ("strategy", "window_log", "chain_log", "search_log", "min_match", "target_length")
     assert [getattr(ours, k) for k in names] == [getattr(plain, k) for k in names]
     if plain.strategy == 1:
-        assert ours.hash_log == min(plain.hash_log, writer.ZSTD_FAST_HASH_LOG) < plain.hash_log
+        assert ours.hash_log == min(plain.hash_log, writer_compression.ZSTD_FAST_HASH_LOG) < plain.hash_log
     else:
         assert ours.hash_log == plain.hash_log
     data = make_samples(8000).tobytes()[: 1 << 20]
@@ -128,12 +128,12 @@ def test_zstd_parameters_are_the_levels_with_the_fast_hash_table_capped(level: i
 def test_default_recording_uses_the_capped_hash_table(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The recorder compresses with zstd_parameters (the cap changes its chunks), and either way
     every reader gets the same records."""
-    from puncture_rt.recording import writer
+    from puncture_rt.recording import compression as writer_compression
 
     s = make_samples(12000)
     capped, plain = tmp_path / "capped.mcap", tmp_path / "plain.mcap"
     write(capped, s)
-    monkeypatch.setattr(writer, "ZSTD_FAST_HASH_LOG", 99)
+    monkeypatch.setattr(writer_compression, "ZSTD_FAST_HASH_LOG", 99)
     write(plain, s)
     assert capped.read_bytes() != plain.read_bytes()
     assert _chunk_sizes(capped)[1] == _chunk_sizes(plain)[1]

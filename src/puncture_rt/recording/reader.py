@@ -9,12 +9,17 @@ message in ``mcap``) are skipped; channels, chunks and metadata are parsed with
 flagged ``truncated`` with a warning saying what is missing.
 
 Old files: a version-1 recording (field names f_uN, u_V, H_hat, Xi, ...; JSON events)
-has the same sample byte layout, so it is read with the current names; JSON events are
-decoded as JSON, CDR ``puncture_rt/msg/Event`` messages from their ``detail_json``.
+and a version-2 one (``pad`` named in the ``.msg``, int64 event ``seq``) have the same
+sample byte layout, so they are read with the current names; JSON events are decoded as
+JSON, CDR ``puncture_rt/msg/Event`` messages from their ``detail_json``.
 
 Samples are decoded without a per-message Python object: each ``/puncture/sample``
 message is ``CDR_HEADER + packed SAMPLE_DTYPE record + CDR string``, so the fixed parts
 are joined into one buffer and viewed with ``np.frombuffer``.
+
+The framing walk is :mod:`puncture_rt.recording.frames`, the decoding of each chunk
+:mod:`puncture_rt.recording.collector`; this module reads a file with them and says what
+it found.
 
 Damage is read around, as ``mcap recover`` does: every chunk is decoded on its own, and
 a chunk that cannot be decompressed, fails its CRC, or breaks the record framing is
@@ -30,78 +35,23 @@ ignored with a problem entry, never a traceback.
 from __future__ import annotations
 
 import json
-import mmap
-import struct
-import zlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from io import BytesIO
 from pathlib import Path
-from collections.abc import Callable
-from typing import IO, Any, Final
+from typing import IO, Any
 
 import numpy as np
 
 from puncture_rt.core.errors import RecordingError
-from puncture_rt.core import sample as _sample
 from puncture_rt.core.sample import SAMPLE_DTYPE, SCHEMA_VERSION
-from puncture_rt.recording.schema import (CDR_HEADER, EVENT_SCHEMA_NAME, SCHEMA_NAME, decode_event_cdr, event_seq_signed,
-                                          sample_schema_version)
-from puncture_rt.recording.layout import EVENT_TOPIC, MCAP_MAGIC, SAMPLE_TOPIC
+from puncture_rt.recording.collector import PARSE_ERRORS, Collector, SchemaMismatch, read_chunk
+from puncture_rt.recording.frames import (OP_CHANNEL, OP_CHUNK, OP_METADATA, OP_SCHEMA, Problem, truncation_warning,
+                                          walk_frames)
+from puncture_rt.recording.layout import MCAP_MAGIC, SAMPLE_TOPIC
+from puncture_rt.recording.schema import SCHEMA_NAME
 
-_OP_SCHEMA: Final = 0x03
-_OP_CHUNK: Final = 0x06
-_OP_FOOTER: Final = 0x02
-_OP_MESSAGE: Final = 0x05
-_OP_CHANNEL: Final = 0x04
-_OP_METADATA: Final = 0x0C
-_OP_DATA_END: Final = 0x0F
-_REC_SIZE: Final = SAMPLE_DTYPE.itemsize
-#: offset of the CDR body inside a Message record: opcode+length (9) + fixed fields (22)
-_DATA_OFF: Final = 9 + 22
-_BODY_OFF: Final = _DATA_OFF + len(CDR_HEADER)
-#: the shortest sample Message record: header, CDR header, record, string length, NUL
-_SAMPLE_MIN: Final = _BODY_OFF + _REC_SIZE + 4 + 1
-#: MCAP opcodes 0x01–0x0F are defined, 0x80–0xFF are private; anything else is damage
-_VALID_OPCODES: Final = frozenset(range(0x01, 0x10)) | frozenset(range(0x80, 0x100))
-_COMPRESSIONS: Final = ("", "zstd", "lz4")
-#: largest chunk the reader decompresses, bytes (the writer's chunks are ≤ 64 MiB)
-_CHUNK_MAX: Final = 1 << 28
-_FLAGS_ALL: Final = (_sample.FLAG_X_VALID | _sample.FLAG_F_VALID | _sample.FLAG_READ_ERROR
-                     | _sample.FLAG_WRITE_ERROR | _sample.FLAG_LIMITED)
-#: lifecycle states are 0 … 5 (puncture_rt.core.lifecycle.State; recording does not import loop)
-_STATE_MAX: Final = 5
-#: a recorded float beyond this is a flipped exponent bit, not a measurement
-_FLOAT_MAX: Final = 1e30
-
-
-@dataclass(frozen=True, slots=True)
-class Problem:
-    """Damage found while reading, and what was done about it.
-
-    Attributes
-    ----------
-    offset
-        File offset of the record concerned, bytes.
-    kind
-        ``chunk`` (a chunk skipped or partly read), ``record`` (framing), ``channel``,
-        ``schema``, ``metadata`` or ``samples`` (implausible samples dropped).
-    reason
-        What was wrong, in words.
-    samples_lost
-        Samples known to be lost (None: unknown, e.g. an undecodable chunk).
-    """
-
-    offset: int
-    kind: str
-    reason: str
-    samples_lost: int | None = None
-
-    def __str__(self) -> str:
-        return f"{self.kind} at offset {self.offset}: {self.reason}"
-
-
-class _ChunkDamage(ValueError):
-    """A decompressed chunk's record framing is broken (raised inside the collector)."""
+__all__ = ["Problem", "Recording", "foreign_problem", "read_ours", "read_recording"]
 
 
 @dataclass
@@ -147,304 +97,6 @@ class Recording:
     foreign: str | None = None
 
 
-@dataclass
-class _Frame:
-    """Where the complete records end and what follows them."""
-
-    end: int
-    size: int
-    has_footer: bool
-    partial_opcode: int | None = None
-    partial_have: int = 0
-    partial_need: int = 0
-    chunks: int = 0
-    wanted: list[tuple[int, int, int]] = field(default_factory=list)
-    data_end: bool = False
-    problems: list[Problem] = field(default_factory=list)
-
-
-def _walk_frames(f: IO[bytes], size: int) -> _Frame:
-    """Walk the top-level record framing up to the footer or the first incomplete record.
-
-    Returns where the complete records end and the (offset, opcode, length) of the
-    records the reader needs (channels, chunks, metadata); message indexes and the
-    summary section are skipped without being parsed.
-    """
-    pos = len(MCAP_MAGIC)
-    frame = _Frame(pos, size, False)
-    wanted = (_OP_SCHEMA, _OP_CHANNEL, _OP_CHUNK, _OP_METADATA)
-    f.seek(max(size - len(MCAP_MAGIC), 0))
-    complete = size > 2 * len(MCAP_MAGIC) and f.read(len(MCAP_MAGIC)) == MCAP_MAGIC
-    while pos < size:
-        f.seek(pos)
-        head = f.read(9)
-        if len(head) < 9:
-            frame.partial_have, frame.partial_need = len(head), 9
-            break
-        opcode, length = struct.unpack("<BQ", head)
-        end = pos + 9 + length
-        if opcode not in _VALID_OPCODES or (end > size and complete):
-            # damage, not a cut-short tail: skip to the next well-formed chunk, as `mcap recover` does
-            nxt = _resync(f, pos + 1, size)
-            what = f"invalid opcode 0x{opcode:02x}" if opcode not in _VALID_OPCODES else \
-                f"record length {length} runs past the end of the file"
-            skipped = (nxt if nxt is not None else size) - pos
-            frame.problems.append(Problem(pos, "record", f"{what}; {skipped} bytes skipped"
-                                          + ("" if nxt is not None else " (no readable chunk after it)")))
-            if nxt is None:
-                pos = size
-                break
-            pos = nxt
-            continue
-        if end > size:
-            frame.partial_opcode, frame.partial_have, frame.partial_need = opcode, size - pos, 9 + length
-            break
-        if opcode == _OP_FOOTER:
-            frame.has_footer = True
-            pos = end
-            break
-        if opcode in wanted and not _in_summary(opcode, frame):
-            frame.wanted.append((pos, opcode, length))
-        if opcode == _OP_CHUNK:
-            frame.chunks += 1
-        if opcode == _OP_DATA_END:
-            frame.data_end = True
-        pos = end
-    frame.end = pos
-    return frame
-
-
-def _chunk_header_ok(buf: bytes | mmap.mmap, pos: int, size: int) -> bool:
-    """Whether a well-formed Chunk record starts at ``pos`` (used to resynchronise)."""
-    if pos + 9 + 40 > size or buf[pos] != _OP_CHUNK:
-        return False
-    (length,) = struct.unpack_from("<Q", buf, pos + 1)
-    if pos + 9 + length > size:
-        return False
-    body = pos + 9
-    (usize,) = struct.unpack_from("<Q", buf, body + 16)
-    (clen,) = struct.unpack_from("<I", buf, body + 28)
-    if clen > 4 or usize > _CHUNK_MAX or body + 32 + clen + 8 > size:
-        return False
-    if bytes(buf[body + 32:body + 32 + clen]).decode("ascii", "replace") not in _COMPRESSIONS:
-        return False
-    (dlen,) = struct.unpack_from("<Q", buf, body + 32 + clen)
-    return 32 + clen + 8 + dlen == length
-
-
-def _resync(f: IO[bytes], start: int, size: int) -> int | None:
-    """Offset of the next well-formed Chunk record at or after ``start`` (None: none)."""
-    try:
-        mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
-    except (OSError, ValueError):
-        return None
-    with mm:
-        pos = start
-        while True:
-            pos = mm.find(bytes([_OP_CHUNK]), pos, size)
-            if pos < 0:
-                return None
-            if _chunk_header_ok(mm, pos, size):
-                return pos
-            pos += 1
-
-
-def _in_summary(opcode: int, frame: _Frame) -> bool:
-    """Records after DataEnd are summary repeats (channels): not needed again."""
-    return frame.data_end
-
-
-def _decompress(compression: str, data: bytes, size: int) -> bytes:
-    if size > _CHUNK_MAX:
-        raise ValueError(f"implausible uncompressed size {size} bytes")
-    if compression == "":
-        return data
-    if compression == "zstd":
-        import zstandard
-
-        try:
-            return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
-        except zstandard.ZstdError as exc:
-            raise ValueError(f"zstd: {exc}") from None
-    if compression == "lz4":
-        import lz4.frame
-
-        return bytes(lz4.frame.decompress(data))
-    raise ValueError(f"unsupported chunk compression {compression!r}")
-
-
-def _decode_metadata(values: dict[str, str]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, text in values.items():
-        try:
-            out[key] = json.loads(text)
-        except ValueError:
-            out[key] = text
-    return out
-
-
-class _SchemaMismatch(ValueError):
-    """The file's sample schema is not one this reader knows."""
-
-
-class _Collector:
-    """Accumulates decoded chunk contents."""
-
-    def __init__(self) -> None:
-        self.topics: dict[int, str] = {}
-        self.encodings: dict[int, str] = {}
-        self.schema_version = SCHEMA_VERSION
-        self.event_seq_signed = False  # version 2's Event had an int64 seq
-        self.bodies: list[np.ndarray] = []
-        self.names: dict[int, str] = {}
-        self.events: list[dict[str, Any]] = []
-        #: schema id → (name, encoding)
-        self.schemas: dict[int, tuple[str, str]] = {}
-        #: channels on our topics whose schema is not ours: id → why they are skipped
-        self.foreign: dict[int, str] = {}
-
-    def schema(self, schema_id: int, name: str, encoding: str, data: bytes = b"") -> None:
-        """Learn a schema, and the sample schema's version before any sample is decoded.
-
-        Raises
-        ------
-        _SchemaMismatch
-            The sample fields are not a known version's.
-        """
-        self.schemas[schema_id] = (name, encoding)
-        if name == SCHEMA_NAME:
-            try:
-                self.schema_version = sample_schema_version(data.decode(errors="replace"))
-            except ValueError as exc:
-                raise _SchemaMismatch(f"schema {SCHEMA_NAME}: {exc}") from exc
-        elif name == EVENT_SCHEMA_NAME and encoding == "ros2msg":
-            self.event_seq_signed = event_seq_signed(data.decode(errors="replace"))
-
-    def channel(self, channel_id: int, topic: str, schema_id: int | None = None,
-                message_encoding: str | None = None) -> None:
-        """Register a channel; one on our topic with another schema is skipped (recorded in ``foreign``)."""
-        # events: CDR since schema version 2, JSON in version-1 files
-        want = {SAMPLE_TOPIC: (SCHEMA_NAME, ("cdr",)), EVENT_TOPIC: (EVENT_SCHEMA_NAME, ("cdr", "json"))}.get(topic)
-        if want is not None and schema_id is not None:
-            name = self.schemas.get(schema_id, ("?", "?"))[0]
-            if name != want[0] or message_encoding not in want[1]:
-                self.foreign[channel_id] = (f"channel {channel_id} on {topic} has schema {name!r} and encoding "
-                                            f"{message_encoding!r}, not {want[0]!r}/{'|'.join(want[1])!r}: "
-                                            "its messages are skipped")
-                self.topics.pop(channel_id, None)
-                return
-        self.topics[channel_id] = topic
-        self.encodings[channel_id] = message_encoding or ""
-
-    def event(self, channel_id: int, data: bytes) -> None:
-        """Decode one event: CDR ``puncture_rt/msg/Event`` or (version 1 files) JSON."""
-        try:
-            if self.encodings.get(channel_id) == "cdr":
-                t_ns, seq, kind, detail = decode_event_cdr(data, seq_signed=self.event_seq_signed)
-                ev: Any = {"t_ns": t_ns, "seq": seq, "kind": kind, "detail": json.loads(detail)}
-            else:
-                ev = json.loads(data)
-        except (ValueError, UnicodeDecodeError, RecursionError, struct.error, IndexError):
-            ev = None
-        self.events.append(ev if isinstance(ev, dict) else {"kind": "undecodable", "raw": data.hex()})
-
-    def chunk(self, raw: bytes) -> None:
-        """Walk one decompressed chunk and collect its samples and events."""
-        unpack = struct.Struct("<BQH").unpack_from
-        buf = np.frombuffer(raw, dtype=np.uint8)
-        n = len(raw)
-        pos = 0
-        sample_ids, event_ids = self._ids()
-        while pos + 11 <= n:
-            opcode, length, channel_id = unpack(raw, pos)
-            end = pos + 9 + length
-            if end > n:
-                raise _ChunkDamage(f"a record at byte {pos} of the chunk runs past its end")
-            if opcode == _OP_MESSAGE and channel_id in sample_ids:
-                if 9 + length < _SAMPLE_MIN:
-                    raise _ChunkDamage(f"a sample message at byte {pos} of the chunk is {9 + length} bytes, "
-                                       f"shorter than the {_SAMPLE_MIN} of one sample")
-                # a run of same-size sample messages is a strided 2-D view of the chunk
-                k = self._run_length(raw, buf, pos, 9 + length, channel_id)
-                slab = np.lib.stride_tricks.as_strided(
-                    buf[pos:], shape=(k, 9 + length), strides=(9 + length, 1), writeable=False
-                )
-                body = np.ascontiguousarray(slab[:, _BODY_OFF:_BODY_OFF + _REC_SIZE])
-                self.bodies.append(body)
-                self._learn_names(raw, pos, 9 + length, body[:, _REC_SIZE - 4])
-                end = pos + k * (9 + length)
-            elif opcode == _OP_MESSAGE and channel_id in event_ids:
-                self.event(channel_id, raw[pos + _DATA_OFF:end])
-            elif opcode == _OP_CHANNEL:
-                self._inner_channel(raw[pos + 9:end])
-                sample_ids, event_ids = self._ids()
-            elif opcode == _OP_SCHEMA:
-                self._inner_schema(raw[pos + 9:end])
-            elif opcode not in _VALID_OPCODES:
-                raise _ChunkDamage(f"invalid opcode 0x{opcode:02x} at byte {pos} of the chunk")
-            pos = end
-
-    def _ids(self) -> tuple[set[int], set[int]]:
-        return (
-            {cid for cid, t in self.topics.items() if t == SAMPLE_TOPIC},
-            {cid for cid, t in self.topics.items() if t == EVENT_TOPIC},
-        )
-
-    @staticmethod
-    def _run_length(raw: bytes, buf: np.ndarray, pos: int, size: int, channel_id: int) -> int:
-        """How many records from ``pos`` on are sample messages of the same size."""
-        m = (len(raw) - pos) // size
-        if m < 2 or raw[pos + size:pos + size + 11] != raw[pos:pos + 11]:
-            return 1
-        heads = np.lib.stride_tricks.as_strided(buf[pos:], shape=(m, 11), strides=(size, 1), writeable=False)
-        ok = (heads == buf[pos:pos + 11]).all(axis=1)
-        return m if bool(ok.all()) else int(np.argmin(ok))
-
-    def _learn_names(self, raw: bytes, pos: int, size: int, phases: np.ndarray) -> None:
-        """Decode the phase-name string of the first message of each new phase index."""
-        for ph in np.unique(phases).tolist():
-            if ph in self.names:
-                continue
-            k = int(np.argmax(phases == ph))
-            first = pos + k * size + _BODY_OFF + _REC_SIZE
-            slen = int.from_bytes(raw[first:first + 4], "little")
-            if first + 4 + slen > pos + (k + 1) * size:
-                raise _ChunkDamage(f"a phase-name string at byte {first} of the chunk runs past its message")
-            self.names[ph] = raw[first + 4:first + 4 + max(slen - 1, 0)].decode(errors="replace")
-
-    def _inner_channel(self, payload: bytes) -> None:
-        from mcap.records import Channel
-
-        ch = _parse_inner(Channel.read, payload, "channel")
-        self.channel(ch.id, ch.topic, ch.schema_id, ch.message_encoding)
-
-    def _inner_schema(self, payload: bytes) -> None:
-        from mcap.records import Schema
-
-        sc = _parse_inner(Schema.read, payload, "schema")
-        self.schema(sc.id, sc.name, sc.encoding, sc.data)
-
-
-def _parse_inner(read: Callable[[Any], Any], payload: bytes, what: str) -> Any:
-    """Parse a record found inside a chunk; damage becomes :class:`_ChunkDamage`."""
-    from mcap.data_stream import ReadDataStream
-    from mcap.exceptions import McapError
-
-    try:
-        return read(ReadDataStream(BytesIO(payload)))
-    except (McapError, *_PARSE_ERRORS) as exc:
-        raise _ChunkDamage(f"a {what} record in the chunk cannot be parsed: {exc}") from None
-
-
-def _check_phase_layout() -> None:
-    # The reader takes the phase byte at a fixed offset; keep it honest.
-    if SAMPLE_DTYPE.fields is None or SAMPLE_DTYPE.fields["phase"][1] != _REC_SIZE - 4:
-        raise AssertionError("reader assumes 'phase' is the 4th-last byte of SAMPLE_DTYPE")
-
-
-_check_phase_layout()
-
-
 def read_recording(path: str | Path, *, progress: Callable[[int, int], None] | None = None) -> Recording:
     """Read an MCAP recording written by :class:`~puncture_rt.recording.writer.McapRecorder`.
 
@@ -481,9 +133,9 @@ def read_recording(path: str | Path, *, progress: Callable[[int, int], None] | N
             size = p.stat().st_size
             if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
                 raise RecordingError(path=p, reason="not an MCAP file (bad magic)")
-            frame = _walk_frames(f, size)
+            frame = walk_frames(f, size)
             col, metadata, problems = _read_records(f, frame.wanted, progress=progress, size=size)
-        except _SchemaMismatch as exc:
+        except SchemaMismatch as exc:
             raise RecordingError(path=p, reason=str(exc)) from exc
         except OSError as exc:
             raise RecordingError(path=p, reason=f"read failed: {exc.strerror or exc}") from exc
@@ -493,7 +145,7 @@ def read_recording(path: str | Path, *, progress: Callable[[int, int], None] | N
     else:
         samples = np.zeros(0, dtype=SAMPLE_DTYPE)
     names = _phase_names(metadata, col.names)
-    parts = [] if frame.has_footer else [_truncation_warning(frame, len(samples), samples)]
+    parts = [] if frame.has_footer else [truncation_warning(frame, len(samples), samples)]
     if problems:
         parts.append(_problems_warning(problems, frame.chunks))
     return Recording(
@@ -510,30 +162,26 @@ def read_recording(path: str | Path, *, progress: Callable[[int, int], None] | N
     )
 
 
-#: what mcap's record parsers raise on damaged bytes
-_PARSE_ERRORS: Final = (ValueError, struct.error, UnicodeDecodeError, EOFError, IndexError, OverflowError)
-
-
 def _read_records(f: IO[bytes], records: list[tuple[int, int, int]], *,
                   progress: Callable[[int, int], None] | None = None, size: int = 0
-                  ) -> tuple[_Collector, dict[str, dict[str, Any]], list[Problem]]:
+                  ) -> tuple[Collector, dict[str, dict[str, Any]], list[Problem]]:
     """Parse the wanted top-level records (offset, opcode, length); damage is captured per record."""
     from mcap.data_stream import ReadDataStream
     from mcap.exceptions import McapError
     from mcap.records import Channel, Chunk, Metadata, Schema
 
-    col = _Collector()
+    col = Collector()
     metadata: dict[str, dict[str, Any]] = {}
     problems: list[Problem] = []
-    parsers = {_OP_SCHEMA: Schema.read, _OP_CHANNEL: Channel.read, _OP_CHUNK: Chunk.read,
-               _OP_METADATA: Metadata.read}
-    kinds = {_OP_SCHEMA: "schema", _OP_CHANNEL: "channel", _OP_CHUNK: "chunk", _OP_METADATA: "metadata"}
+    parsers = {OP_SCHEMA: Schema.read, OP_CHANNEL: Channel.read, OP_CHUNK: Chunk.read,
+               OP_METADATA: Metadata.read}
+    kinds = {OP_SCHEMA: "schema", OP_CHANNEL: "channel", OP_CHUNK: "chunk", OP_METADATA: "metadata"}
     for offset, opcode, length in records:
         f.seek(offset + 9)
         payload = f.read(length)
         try:
             rec = parsers[opcode](ReadDataStream(BytesIO(payload)))
-        except (McapError, *_PARSE_ERRORS) as exc:
+        except (McapError, *PARSE_ERRORS) as exc:
             problems.append(Problem(offset, kinds[opcode], f"record cannot be parsed ({exc or type(exc).__name__}); skipped"))
             continue
         if isinstance(rec, Schema):
@@ -543,7 +191,7 @@ def _read_records(f: IO[bytes], records: list[tuple[int, int, int]], *,
             if rec.id in col.foreign:
                 problems.append(Problem(offset, "channel", col.foreign[rec.id]))
         elif isinstance(rec, Chunk):
-            problems.extend(_read_chunk(col, rec, offset, length))
+            problems.extend(read_chunk(col, rec, offset, length))
             if progress is not None:
                 progress(offset + 9 + length, size)
         elif isinstance(rec, Metadata):
@@ -553,61 +201,14 @@ def _read_records(f: IO[bytes], records: list[tuple[int, int, int]], *,
     return col, metadata, problems
 
 
-def _read_chunk(col: _Collector, rec: Any, offset: int, length: int) -> list[Problem]:
-    """Decode one chunk into ``col``; returns what was wrong with it (empty: nothing)."""
-    if 32 + len(rec.compression.encode()) + 8 + len(rec.data) != length:
-        return [Problem(offset, "chunk", "chunk record shorter than its declared data; skipped")]
-    try:
-        raw = _decompress(rec.compression, rec.data, rec.uncompressed_size)
-    except (ValueError, RuntimeError, OSError, MemoryError) as exc:
-        return [Problem(offset, "chunk", f"cannot be decompressed ({exc}); skipped")]
-    if len(raw) != rec.uncompressed_size:
-        return [Problem(offset, "chunk", f"decompresses to {len(raw)} bytes, not the declared "
-                                         f"{rec.uncompressed_size}; skipped")]
-    if rec.uncompressed_crc and zlib.crc32(raw) != rec.uncompressed_crc:
-        return [Problem(offset, "chunk", "CRC mismatch (data corrupt); skipped")]
-    first = len(col.bodies)
-    foreign = set(col.foreign)
-    out: list[Problem] = []
-    try:
-        col.chunk(raw)
-    except _SchemaMismatch:
-        raise
-    except (_ChunkDamage, struct.error, IndexError, ValueError) as exc:
-        kept = sum(len(b) for b in col.bodies[first:])
-        out.append(Problem(offset, "chunk", f"{exc}; the {kept} samples before it were kept, the rest of "
-                                            "the chunk skipped"))
-    out.extend(Problem(offset, "channel", col.foreign[cid]) for cid in col.foreign if cid not in foreign)
-    if rec.uncompressed_crc == 0 and len(col.bodies) > first:
-        # no CRC to trust: drop what the writer cannot have written
-        block = np.concatenate(col.bodies[first:]).reshape(-1).view(SAMPLE_DTYPE)
-        bad = _implausible(block)
-        n_bad = int(bad.sum())
-        if n_bad:
-            del col.bodies[first:]
-            if n_bad < len(block):
-                col.bodies.append(block[~bad].view(np.uint8).reshape(-1, _REC_SIZE))
-            out.append(Problem(offset, "samples", f"chunk has no CRC and {n_bad} of {len(block)} samples are "
-                                                  "implausible (corrupt data); they were dropped",
-                               samples_lost=n_bad))
+def _decode_metadata(values: dict[str, str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, text in values.items():
+        try:
+            out[key] = json.loads(text)
+        except ValueError:
+            out[key] = text
     return out
-
-
-def _implausible(s: np.ndarray) -> np.ndarray:
-    """Samples the writer cannot have written (for chunks without a CRC)."""
-    bad = s["t_s"] != s["t_ns"].astype(np.float64) * 1e-9
-    # (not the padding byte: since version 3 it is CDR's alignment, whose value a writer may leave unset)
-    bad |= (s["state"] > _STATE_MAX) | ((s["flags"] & np.uint8(0xFF ^ _FLAGS_ALL)) != 0)
-    if len(s) > 1:
-        seq = s["seq"].astype(np.int64)
-        bad[1:] |= np.diff(seq) <= 0
-    names = SAMPLE_DTYPE.names or ()
-    with np.errstate(invalid="ignore"):
-        for name in names:
-            col = s[name]
-            if col.dtype.kind == "f":
-                bad |= np.abs(col) > _FLOAT_MAX  # NaN compares False: a NaN sensor is a real reading
-    return bad
 
 
 def _checked_metadata(name: str, meta: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
@@ -627,7 +228,7 @@ def _checked_metadata(name: str, meta: dict[str, Any]) -> tuple[dict[str, Any], 
     return meta, why
 
 
-def _foreign(col: _Collector) -> str | None:
+def _foreign(col: Collector) -> str | None:
     """Why the records read are not a puncture-rt recording (None: a sample channel of ours was seen)."""
     if SAMPLE_TOPIC in col.topics.values():
         return None
@@ -684,19 +285,3 @@ def _phase_names(metadata: dict[str, dict[str, Any]], seen: dict[int, str]) -> l
             out.append(f"phase{len(out)}")
         out[idx] = seen[idx]
     return out
-
-
-def _truncation_warning(frame: _Frame, n_samples: int, samples: np.ndarray) -> str:
-    tail = frame.size - frame.end
-    parts = ["file truncated: no footer, so the summary and metadata 'summary' are absent"]
-    if tail:
-        what = "record"
-        if frame.partial_opcode == _OP_CHUNK:
-            what = "chunk"
-        parts.append(
-            f"{tail} bytes after the last complete record at offset {frame.end} are ignored "
-            f"(a partial {what}: {frame.partial_have} of {frame.partial_need} bytes)"
-        )
-    last = f"{float(samples['t_s'][-1]):.4f} s (seq {int(samples['seq'][-1])})" if n_samples else "none"
-    parts.append(f"read {frame.chunks} complete chunks, {n_samples} samples, last sample at {last}")
-    return "; ".join(parts)

@@ -25,10 +25,8 @@ file that any MCAP reader opens.
 from __future__ import annotations
 
 import json
-import operator
 import struct
 import time
-import zlib
 from collections.abc import Mapping
 from datetime import datetime, timezone
 from io import BufferedWriter
@@ -38,13 +36,15 @@ from typing import Any
 
 import numpy as np
 
-from puncture_rt.config.run import ZSTD_LEVEL_DEFAULT, ZSTD_LEVEL_MAX, ZSTD_LEVEL_MIN, Compression
+from puncture_rt.config.run import ZSTD_LEVEL_DEFAULT, Compression
 from puncture_rt.core.errors import RecordingError
 from puncture_rt.core.output import WriteFailedError, commit, discard, temp_path_for
 from puncture_rt.recording.chunk import ChunkBuffer
+from puncture_rt.recording.compression import compression_name, make_compressor
 from puncture_rt.recording.layout import (EVENT_CHANNEL_METADATA, EVENT_TOPIC, MCAP_MAGIC, PROFILE, REC_SIZE,
                                           SAMPLE_CHANNEL_METADATA, SAMPLE_TOPIC)
 from puncture_rt.core.sample import SAMPLE_DTYPE, SCHEMA_VERSION
+from puncture_rt.recording.summary_section import SummaryMaterial, summary_section
 from puncture_rt.recording.schema import EVENT_ROS2MSG, EVENT_SCHEMA_NAME, ROS2MSG, SCHEMA_NAME, encode_event_cdr
 
 try:  # ISA-L's CRC-32: the same value as zlib's, ~25x faster (0.06 µs a sample with zlib)
@@ -62,46 +62,6 @@ def _json_ready(obj: Any) -> Any:
     if isinstance(obj, list | tuple):
         return [_json_ready(v) for v in obj]
     return obj
-
-
-def _zstd_level(path: Path, level: Any) -> int:
-    """``level`` as a zstd level, or RecordingError naming it."""
-    try:
-        value = None if isinstance(level, bool) else operator.index(level)
-    except TypeError:
-        value = None
-    if value is None or not ZSTD_LEVEL_MIN <= value <= ZSTD_LEVEL_MAX:
-        raise RecordingError(path=path, reason=f"zstd level {level!r} is not an integer in "
-                                               f"{ZSTD_LEVEL_MIN} … {ZSTD_LEVEL_MAX}")
-    return value
-
-
-#: the largest ``hash_log`` the recorder gives zstd's fast strategy (levels 2 and below); see
-#: :func:`zstd_parameters`
-ZSTD_FAST_HASH_LOG = 11
-
-
-def zstd_parameters(zstandard: Any, level: int, chunk_size: int) -> Any:
-    """The zstd compression parameters of ``level`` for chunks of ``chunk_size`` bytes.
-
-    Those of the level (``ZstdCompressionParameters.from_level``), except that on zstd's
-    fast strategy (every level ≤ 2, the default −3 among them) the hash table has at most
-    2**:data:`ZSTD_FAST_HASH_LOG` entries (8 KiB, instead of the level's 2**13 to 2**16):
-    on recorded samples that takes 4–8 % less zstd CPU (a third less at level 2) for
-    files within 1 % of the size (docs/recording.md, "Compression parameters"). The
-    frames are standard zstd frames, with the content size in their header, as with a
-    plain level; with the cap lifted, a full chunk compresses to the plain level's bytes.
-    """
-    params = zstandard.ZstdCompressionParameters.from_level(level, source_size=chunk_size)
-    if params.strategy == 1 and params.hash_log > ZSTD_FAST_HASH_LOG:  # ZSTD_fast
-        params = zstandard.ZstdCompressionParameters.from_level(level, source_size=chunk_size,
-                                                                 hash_log=ZSTD_FAST_HASH_LOG)
-    return params
-
-
-def _compression_name(compression: Compression | str) -> str:
-    value = Compression(compression)
-    return "" if value is Compression.NONE else value.value
 
 
 class McapRecorder:
@@ -125,7 +85,8 @@ class McapRecorder:
         mcap C++ writer's "Fast" preset: on recorded samples about a third less CPU than
         level 1 (its default preset) for files about 5 % larger; docs/recording.md has
         every level's size and cost. Any level gives standard zstd frames; the fast
-        levels (≤ 2) with a smaller hash table than zstd's own (:func:`zstd_parameters`).
+        levels (≤ 2) with a smaller hash table than zstd's own
+        (:func:`~puncture_rt.recording.compression.zstd_parameters`).
     atomic
         Write to a temporary file beside ``path``, renamed onto it by :meth:`close` and
         removed by :meth:`abort`, so that a failed run leaves no partial file (``simulate``).
@@ -150,9 +111,9 @@ class McapRecorder:
     ) -> None:
         self.path = Path(path)
         self.t0_ns: int = time.time_ns() if t0_ns is None else int(t0_ns)
-        self._compression = _compression_name(compression)
+        self._compression = compression_name(compression)
         self._chunk_size = max(int(chunk_size), 1024)
-        self._compress = self._make_compressor(self.path, self._compression, zstd_level, self._chunk_size)
+        self._compress = make_compressor(self.path, self._compression, zstd_level, self._chunk_size)
         try:
             self._tmp: Path | None = temp_path_for(self.path) if atomic else None
             self._stream: BufferedWriter = open(self._tmp or self.path, "wb")  # noqa: SIM115
@@ -189,24 +150,6 @@ class McapRecorder:
         self._chunk = ChunkBuffer(self._chunk_size, self.t0_ns, channel_id=1)
 
     # ------------------------------------------------------------------ setup
-    @staticmethod
-    def _make_compressor(path: Path, name: str, level: int, chunk_size: int) -> Any:
-        if name == "zstd":
-            try:
-                import zstandard
-            except ImportError as exc:
-                raise RecordingError(path=path, reason="zstd compression needs 'zstandard'") from exc
-            # one compressor per file: its context (hash tables, window) is reused chunk after chunk
-            params = zstd_parameters(zstandard, _zstd_level(path, level), chunk_size)
-            return zstandard.ZstdCompressor(compression_params=params).compress
-        if name == "lz4":
-            try:
-                import lz4.frame
-            except ImportError as exc:
-                raise RecordingError(path=path, reason="lz4 compression needs 'pip install lz4'") from exc
-            return lz4.frame.compress
-        return None
-
     def _start(self) -> None:
         from puncture_rt import __version__
         from mcap.records import Channel, Header, Schema
@@ -483,53 +426,24 @@ class McapRecorder:
             commit(self._tmp, self.path)
 
     def _finish(self, summary: Mapping[str, Any] | None) -> None:
-        from mcap.data_stream import RecordBuilder
-        from mcap.opcode import Opcode
-        from mcap.records import DataEnd, Footer, Statistics, SummaryOffset
+        from mcap.records import DataEnd, Footer
 
         self._finish_chunk()
         if summary is not None:
             self.add_metadata("summary", summary)
         self._write_record(DataEnd(data_section_crc=0))
         summary_start = self._stream.tell()
-        builder = RecordBuilder()
-        stats = Statistics(
-            message_count=sum(self._counts.values()),
-            schema_count=len(self._schemas),
-            channel_count=len(self._channels),
-            attachment_count=0,
-            metadata_count=self._metadata_count,
-            chunk_count=self._chunk_count,
-            message_start_time=self._start_time or 0,
-            message_end_time=self._end_time,
-            channel_message_counts=dict(self._counts),
-        )
-        groups = (
-            (Opcode.SCHEMA, self._schemas),
-            (Opcode.CHANNEL, self._channels),
-            (Opcode.STATISTICS, [stats]),
-            (Opcode.CHUNK_INDEX, self._chunk_indexes),
-            (Opcode.METADATA_INDEX, self._metadata_indexes),
-        )
-        offsets: list[SummaryOffset] = []
-        for opcode, records in groups:
-            group_start = builder.count
-            for rec in records:
-                rec.write(builder)
-            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + group_start,
-                                         group_length=builder.count - group_start))
-        summary_offset_start = summary_start + builder.count
-        for off in offsets:
-            off.write(builder)
-        summary_data = builder.end()
-        crc = zlib.crc32(summary_data)
-        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start), crc)
+        section = summary_section(SummaryMaterial(
+            schemas=self._schemas, channels=self._channels, chunk_indexes=self._chunk_indexes,
+            metadata_indexes=self._metadata_indexes, counts=dict(self._counts), start_time=self._start_time or 0,
+            end_time=self._end_time, chunk_count=self._chunk_count, metadata_count=self._metadata_count,
+        ), summary_start)
         try:
-            self._stream.write(summary_data)
+            self._stream.write(section.data)
         except OSError as exc:
             raise self._failed(exc) from exc
-        self._write_record(Footer(summary_start=summary_start, summary_offset_start=summary_offset_start,
-                                  summary_crc=crc))
+        self._write_record(Footer(summary_start=summary_start, summary_offset_start=section.offset_start,
+                                  summary_crc=section.crc))
         try:
             self._stream.write(MCAP_MAGIC)
             self._stream.close()
