@@ -93,6 +93,8 @@ FAULTS: dict[str, tuple[float, tuple[str, ...], tuple[str, ...]]] = {
     "write_error": (0.0, (), ("hal_write_error",)),
 }
 EXIT_FAULT = 4
+#: longest a trial's command may take, s (a loaded, shared host runs a 1 s run for minutes)
+TRIAL_TIMEOUT_S = 900
 EXIT_RECORDING_LOST = 5
 EXIT_USAGE = 2
 
@@ -188,8 +190,11 @@ def tolerant_rig(dest: Path) -> Path:
 
 def replay_info(path: Path) -> tuple[int, dict[str, Any] | None, str]:
     """``replay info --json`` of a file: (exit code, parsed JSON or None, stderr)."""
-    p = subprocess.run([sys.executable, "-m", "puncture_rt.cli.main", "replay", "info", str(path), "--json"],
-                       capture_output=True, text=True, env=_env(), timeout=120)
+    try:
+        p = subprocess.run([sys.executable, "-m", "puncture_rt.cli.main", "replay", "info", str(path), "--json"],
+                           capture_output=True, text=True, env=_env(), timeout=TRIAL_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        return -1, None, f"replay info did not end within {TRIAL_TIMEOUT_S} s"
     try:
         res = json.loads(p.stdout) if p.returncode == 0 else None
     except ValueError:
@@ -237,7 +242,11 @@ def fault_trial(command: str, kind: str, work: Path, rig: Path) -> Trial:
     else:
         cmd = _cli("simulate", *args, "--json", sets=(*extra, fault))
     t0 = time.monotonic()
-    p = subprocess.run(cmd, capture_output=True, text=True, env=_env(), timeout=300)
+    try:
+        p = subprocess.run(cmd, capture_output=True, text=True, env=_env(), timeout=TRIAL_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        t.problems.append(f"did not end within {TRIAL_TIMEOUT_S} s")
+        return t
     t.wall_s = time.monotonic() - t0
     t.rc = p.returncode
     _traceback(p.stderr, t)
@@ -329,7 +338,7 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def _wait_running(port: int, proc: subprocess.Popen[str], timeout_s: float = 120.0) -> bool:
+def _wait_running(port: int, proc: subprocess.Popen[str], timeout_s: float = TRIAL_TIMEOUT_S) -> bool:
     """Wait until the rig's telemetry says ``running`` (a status sent at once on the transition).
 
     The run's ``--json`` keeps stdout for the summary and prints no "running at" line, so the
@@ -572,7 +581,11 @@ def disk_full_tmpfs_trial(work: Path, rig: Path) -> Trial:
         cmd, _ = _run_cli(work, "disk-full-tmpfs", str(CONFIG), "--rig", str(rig), "--duration", "4",
                           "--out", str(out))
         t0 = time.monotonic()
-        p = subprocess.run(cmd, capture_output=True, text=True, env=_env(), timeout=300)
+        try:
+            p = subprocess.run(cmd, capture_output=True, text=True, env=_env(), timeout=TRIAL_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            t.problems.append(f"did not end within {TRIAL_TIMEOUT_S} s")
+            return t
         t.wall_s = time.monotonic() - t0
         _judge_disk_full(t, p.returncode, p.stdout, p.stderr, out, "No space left on device")
     finally:
@@ -604,11 +617,11 @@ def disk_full_fsize_trial(work: Path, rig: Path, i: int = 0) -> Trial:
     resource.prlimit(io, resource.RLIMIT_FSIZE, (limit, limit))
     t.detail["fsize_limit_bytes"] = limit
     try:
-        stdout, stderr = proc.communicate(timeout=300)
+        stdout, stderr = proc.communicate(timeout=TRIAL_TIMEOUT_S)
     except subprocess.TimeoutExpired:
         proc.kill()
         stdout, stderr = proc.communicate()
-        t.problems.append("run still running 300 s after its file could not grow")
+        t.problems.append(f"run still running {TRIAL_TIMEOUT_S} s after its file could not grow")
     t.wall_s = time.monotonic() - t0
     t.detail["file_bytes"] = out.stat().st_size if out.exists() else None
     _judge_disk_full(t, proc.returncode, stdout, stderr, out, "File too large")
@@ -625,7 +638,11 @@ def zenoh_config_trial(work: Path, rig: Path, kind: str) -> Trial:
     out = work / f"zenoh-{kind}.mcap"
     cmd = _cli("run", str(CONFIG), "--rig", str(rig), "--duration", "1", "--out", str(out), "--no-rt",
                "--zenoh-config", str(cfg), sets=("telemetry.enabled=true",))
-    p = subprocess.run(cmd, capture_output=True, text=True, env=_env(), timeout=120)
+    try:
+        p = subprocess.run(cmd, capture_output=True, text=True, env=_env(), timeout=TRIAL_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        t.problems.append(f"did not end within {TRIAL_TIMEOUT_S} s")
+        return t
     t.rc = p.returncode
     _traceback(p.stderr, t)
     lines = [x for x in p.stderr.splitlines() if x.strip()]
