@@ -24,7 +24,7 @@ file's ``supervisor.safe_voltage_V`` for the amplifier, the chunk bound of
   ``loop_lost``, and no ``puncture_rt_`` shared-memory block of that run is left in
   /dev/shm (its exit code, −9, is the campaign's own SIGKILL and is not judged). The
   amplifier is not judged: the simulated plant dies with the process that owns the output
-  (docs/reliability.md, "What software cannot do"). Lost: samples the I/O process counted
+  (docs/reliability.md, "When the service dies: what holds the output"). Lost: samples the I/O process counted
   minus samples in the file (expected 0: it drains the ring before closing).
 * ``kill-io``: SIGKILL of the I/O process at a random time. Handled when ``run`` exits 5,
   names the cause and the samples kept, leaves the amplifier at the safe voltage
@@ -725,8 +725,12 @@ def write_doc(path: Path, report: dict[str, Any], command: str) -> None:
         lines.append(f"| {label} | {row['tried']} | {row['handled']} | {row['lost_samples']} / {row['max_lost']} "
                      f"| {row['unrecordable_samples']} | {row.get('void', 0)} |")
     bad = report["not_handled"]
-    lines += ["", f"Not handled: {len(bad)}." + "".join(f" {t['scenario']}: {'; '.join(t['problems'])}." for t in bad),
-              "", _END]
+    lines += ["", f"Not handled: {len(bad)}." + "".join(f" {t['scenario']}: {'; '.join(t['problems'])}." for t in bad)]
+    kio = report["summary"].get("kill-io")
+    if kio and kio["tried"]:
+        lines += ["", f"Worst SIGKILL of the I/O process: {kio['max_lost']} samples lost, against the bound of "
+                      f"{kio['bound']} (one chunk)."]
+    lines += ["", _END]
     text = path.read_text()
     a, b = text.index(_BEGIN), text.index(_END) + len(_END)
     path.write_text(text[:a] + "\n".join(lines) + text[b:])
