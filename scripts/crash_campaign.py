@@ -24,8 +24,9 @@ file's ``supervisor.safe_voltage_V`` for the amplifier, the chunk bound of
   ``loop_lost``, and no ``puncture_rt_`` shared-memory block of that run is left in
   /dev/shm (its exit code, −9, is the campaign's own SIGKILL and is not judged). The
   amplifier is not judged: the simulated plant dies with the process that owns the output
-  (docs/reliability.md, "When the service dies: what holds the output"). Lost: samples the I/O process counted
-  minus samples in the file (expected 0: it drains the ring before closing).
+  (docs/reliability.md, "When the service dies: what holds the output"). Lost: samples
+  the I/O process counted minus samples in the file (expected 0: it drains the ring
+  before closing).
 * ``kill-io``: SIGKILL of the I/O process at a random time. Handled when ``run`` exits 5,
   names the cause and the samples kept, leaves the amplifier at the safe voltage
   (``output_v``, ``output_safe``), the recording opens with ``replay info``, and the
