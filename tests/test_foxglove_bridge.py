@@ -127,7 +127,42 @@ def test_client_tally_counts_what_the_sdk_dropped_for_a_client() -> None:
     for i in range(0, len(msgs), 37):
         for op, p in down.feed(msgs[i:i + 37]):
             tally.from_server(op, p)
-    assert tally.as_dict() == {"client": 1, "delivered": {"/puncture/sample": 8}, "dropped": 3}
+    assert tally.as_dict() == {"client": 1, "connected": True, "delivered": {}, "dropped": 3, "queue_dropped": {},
+                               "sdk_dropped": 3}
+
+
+def test_client_tally_leaves_out_what_the_bridge_never_received() -> None:
+    """A seq gap the bridge's own input had (Zenoh lost it) is not the SDK dropping for this client."""
+    from puncture_rt.telemetry.foxglove_relay import ClientTally
+
+    tally = ClientTally(1, upstream_gaps=lambda last, seq: 2 if (last, seq) == (2, 6) else 0)
+    tally.from_server(0x1, json.dumps({"op": "advertise", "channels": [{"id": 7, "topic": "/puncture/sample"}]}).encode())
+    tally.from_client(0x1, json.dumps({"op": "subscribe", "subscriptions": [{"id": 3, "channelId": 7}]}).encode())
+    for s in (0, 1, 2, 6, 7, 10):
+        tally.from_server(0x2, _sample(s))
+    assert tally.sdk_dropped == 1 + 2          # of 3..5, 2 never reached the bridge; 8, 9 dropped
+
+
+def test_client_queue_drops_oldest_data_never_control_and_counts_it() -> None:
+    from puncture_rt.telemetry.foxglove_relay import ClientQueue, ClientTally
+
+    tally = ClientTally(1)
+    q = ClientQueue(3, tally)
+    adv = json.dumps({"op": "advertise", "channels": [{"id": 7, "topic": "/puncture/sample"}]}).encode()
+    q.put(0x1, adv, b"A")
+    tally.from_client(0x1, json.dumps({"op": "subscribe", "subscriptions": [{"id": 3, "channelId": 7}]}).encode())
+    for s in range(5):
+        q.put(0x2, _sample(s), bytes([s]))
+    q.put(0x1, b"{}", b"B")                    # control: never dropped, does not count
+    assert tally.queue_dropped == {"/puncture/sample": 2} and tally.dropped == 2
+    assert q.take(1) == b"A" and q.take(10) == bytes([2, 3, 4]) + b"B" and q.take(10) == b""
+    assert tally.delivered == {"/puncture/sample": 3}
+
+
+def _sample(seq: int) -> bytes:
+    """A MessageData frame's payload of subscription 3 holding a sample CDR message with ``seq``."""
+    return b"\x01" + (3).to_bytes(4, "little") + (0).to_bytes(8, "little") + b"\x00\x01\x00\x00" + \
+        seq.to_bytes(8, "little") + bytes(120)
 
 
 # ------------------------------------------------------------------ the bridge as a client sees it
@@ -140,6 +175,7 @@ from typing import Any  # noqa: E402
 
 from typer.testing import CliRunner  # noqa: E402
 
+from _hang import HANG_S, wait_until  # noqa: E402
 from _net import free_port  # noqa: E402
 from _node import require_node_packages  # noqa: E402
 from puncture_rt.core.sample import FIELD_NAMES  # noqa: E402
@@ -178,9 +214,9 @@ def test_official_js_client_connects_and_decodes(subprotocol: str, tmp_path: Pat
     """@foxglove/ws-protocol 0.8 (foxglove.websocket.v1) and a foxglove.sdk.v1 client, live."""
     import jsonschema
 
-    from puncture_rt.telemetry.foxglove_bridge import run_foxglove_bridge
+    from puncture_rt.telemetry.foxglove_bridge import BridgeHooks, BridgeOptions, run_foxglove_bridge
     from puncture_rt.telemetry.publisher import TelemetryPublisher
-    from puncture_rt.telemetry.schemas import STATUS_SCHEMA
+    from puncture_rt.telemetry.schemas import BRIDGE_STATUS_SCHEMA, STATUS_SCHEMA
     from puncture_rt.telemetry.session import loopback_overrides, open_session
     from puncture_rt.telemetry.status import LiveStatus
 
@@ -190,9 +226,9 @@ def test_official_js_client_connects_and_decodes(subprotocol: str, tmp_path: Pat
     stop = threading.Event()
     ready: dict[str, Any] = {}
     result: dict[str, Any] = {}
+    options = BridgeOptions(rig_name="fx", port=0, zenoh_overrides=loopback_overrides(connect=[zport], timeout_ms=5000))
     bridge = threading.Thread(target=lambda: result.update(run_foxglove_bridge(
-        rig_name="fx", zenoh_config=None, port=0, stop=stop, on_ready=ready.update,
-        zenoh_overrides=loopback_overrides(connect=[zport], timeout_ms=5000))), daemon=True)
+        options, BridgeHooks(on_ready=lambda r: ready.update(port=r.port)), stop=stop).as_dict()), daemon=True)
     bridge.start()
     sent: list[np.ndarray] = []
     try:
@@ -234,7 +270,8 @@ def test_official_js_client_connects_and_decodes(subprotocol: str, tmp_path: Pat
     schemas = {c["topic"]: (c["schemaName"], c["encoding"], c["schemaEncoding"]) for c in out["channels"]}
     assert schemas == {"/puncture/sample": ("puncture_rt/msg/Sample", "cdr", "ros2msg"),
                        "/puncture/status": ("puncture_rt/Status", "json", "jsonschema"),
-                       "/puncture/event": ("puncture_rt/msg/Event", "cdr", "ros2msg")}  # as recorded
+                       "/puncture/event": ("puncture_rt/msg/Event", "cdr", "ros2msg"),  # as recorded
+                       "/puncture/bridge": ("puncture_rt/BridgeStatus", "json", "jsonschema")}
     allrecs = np.concatenate(sent)
     by_seq = {int(r["seq"]): r for r in allrecs}
     mismatches = 0
@@ -245,6 +282,8 @@ def test_official_js_client_connects_and_decodes(subprotocol: str, tmp_path: Pat
     assert len(out["samples"]) >= 500 and mismatches == 0
     for st in out["status"]:
         jsonschema.validate(st, STATUS_SCHEMA)
+    for st in out["bridge"]:                 # the bridge's own status, if a second passed while connected
+        jsonschema.validate(st, BRIDGE_STATUS_SCHEMA)
     kinds = [ev["kind"] for ev in out["events"]]
     assert kinds[0] == "run_start" or "phase" in kinds
     for ev in out["events"]:
@@ -275,3 +314,86 @@ def test_shipped_layout_names_real_fields() -> None:
         assert f"/puncture/sample.{want}" in paths
     raw = {cfg["topicPath"] for cfg in doc["configById"].values() if "topicPath" in cfg}
     assert raw == {"/puncture/event", "/puncture/status"}
+
+
+def test_a_client_that_stops_reading_is_counted_dropping_a_reading_one_loses_nothing(tmp_path: Path) -> None:
+    """Two official clients (@foxglove/ws-protocol): one reads everything, one stops reading after 200
+    samples. The stalled one is counted as dropping (its tally, /puncture/bridge, one logged episode);
+    the reading one gets every sample, 0 dropped."""
+    from puncture_rt.telemetry.foxglove_bridge import BridgeHooks, BridgeOptions, run_foxglove_bridge
+    from puncture_rt.telemetry.publisher import TelemetryPublisher
+    from puncture_rt.telemetry.session import loopback_overrides, open_session
+
+    js = require_node_packages()
+    zport = free_port()
+    rig = open_session(overrides=loopback_overrides(listen=[zport]))
+    stop = threading.Event()
+    ready: dict[str, Any] = {}
+    episodes: list[Any] = []
+    result: dict[str, Any] = {}
+    # a per-client queue of 0.1 s (11 524 messages) so that the test need not fill 5 s of samples
+    options = BridgeOptions(rig_name="fx", port=0, backlog_s=0.1, status_period_s=0.2, episode_quiet_s=0.5,
+                            zenoh_overrides=loopback_overrides(connect=[zport], timeout_ms=5000))
+    statuses: list[Any] = []
+    hooks = BridgeHooks(on_ready=lambda r: ready.update(port=r.port), on_episode=episodes.append,
+                        on_status=statuses.append)
+    bridge = threading.Thread(target=lambda: result.update(run_foxglove_bridge(options, hooks, stop=stop).as_dict()),
+                              daemon=True)
+    bridge.start()
+    n_total = 0
+    try:
+        deadline = time.monotonic() + HANG_S
+        while not ready and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert ready, "the bridge did not start"
+        url = f"ws://127.0.0.1:{ready['port']}"
+        clients = {}
+        for name, extra in (("reader", []), ("staller", ["200"])):
+            clients[name] = subprocess.Popen(["node", str(js / "ws_count.mjs"), url, str(int(HANG_S * 1000)), *extra],
+                                             stdout=(tmp_path / f"{name}.json").open("w"), stderr=subprocess.PIPE,
+                                             text=True)
+            assert clients[name].stderr is not None
+            assert clients[name].stderr.readline().strip() == "subscribed"
+        progress = [0]
+
+        def follow_reader() -> None:
+            for line in clients["reader"].stderr:  # type: ignore[union-attr]
+                if line.startswith("progress "):
+                    progress.append(int(line.split()[1]))
+
+        threading.Thread(target=follow_reader, daemon=True).start()
+        with TelemetryPublisher(rig, "fx", batch_ms=5.0) as pub:
+            for first in range(0, 60_000, 500):  # 6 s of a 10 kHz rig, at ≤ 10 kHz
+                pub.publish_samples(_records(first + 500)[first:], ["a", "b"])
+                pub.flush()
+                n_total = first + 500
+                time.sleep(0.05)
+        # the reader has read it all; the staller is seen dropping (by the status the bridge publishes)
+        assert wait_until(lambda: progress[-1] >= n_total and _dropping(statuses, 2)), (progress[-1:], statuses[-1:],
+                                                                                        clients["staller"].poll())
+        assert not episodes   # a stalled client keeps dropping (newer messages push out its oldest) ...
+        clients["staller"].terminate()                  # ... until it leaves: the episode ends, logged once
+        assert wait_until(lambda: bool(episodes)), statuses[-1:]
+        clients["reader"].terminate()
+        for p in clients.values():
+            p.wait(HANG_S)
+        out = {name: json.loads((tmp_path / f"{name}.json").read_text()) for name in clients}
+    finally:
+        stop.set()
+        bridge.join(HANG_S)
+        rig.close()
+    reader, staller = out["reader"], out["staller"]
+    assert [(r["first"], r["count"], r["lost"]) for r in reader["runs"]] == [(0, n_total, 0)], reader["runs"]
+    assert staller["stalled"] and staller["messages"] < n_total
+    by_client = {c["client"]: c for c in result["clients"]}
+    assert by_client[1]["dropped"] == 0 and by_client[1]["delivered"]["/puncture/sample"] == n_total
+    assert by_client[2]["dropped"] > 0 and by_client[2]["queue_dropped"]["/puncture/sample"] > 0, by_client[2]
+    # logged once per episode, not per message: one episode, holding every drop of the staller
+    assert [(e.client, e.dropped) for e in episodes] == [(2, by_client[2]["dropped"])], episodes
+    assert result["drop_episodes"] == [e.as_dict() for e in episodes] and result["dropped_samples"] == by_client[2]["dropped"]
+    seen = {c["client"]: c for c in reader["bridge"]["clients"]}    # /puncture/bridge, as the reader got it
+    assert seen[1]["dropped"] == 0 and seen[2]["dropped"] > 0 and seen[2]["episodes"] == 1
+
+
+def _dropping(statuses: list[Any], client: int) -> bool:
+    return bool(statuses) and any(c.client == client and c.dropping for c in statuses[-1].clients)

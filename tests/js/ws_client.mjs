@@ -13,7 +13,7 @@ const { FoxgloveClient } = wsProtocol;
 
 const [url, proto, minSamples, timeoutMs] = process.argv.slice(2);
 const subprotocol = proto === "legacy" ? FoxgloveClient.SUPPORTED_SUBPROTOCOL : proto;
-const out = { subprotocol, negotiated: null, serverInfo: null, channels: [], counts: {}, samples: [], status: [], events: [], error: null };
+const out = { subprotocol, negotiated: null, serverInfo: null, channels: [], counts: {}, samples: [], status: [], events: [], bridge: [], error: null };
 const ws = new WebSocket(url, [subprotocol]);
 ws.on("unexpected-response", (_req, res) => { out.error = `HTTP ${res.statusCode}`; finish(1); });
 ws.on("open", () => { out.negotiated = ws.protocol; });
@@ -57,6 +57,8 @@ client.on("message", ({ subscriptionId, data }) => {
     if (out.samples.length >= Number(minSamples) && out.status.length > 0 && out.events.length > 0) finish(0);
   } else if (sub.topic === "/puncture/status") {
     out.status.push(m);
+  } else if (sub.topic === "/puncture/bridge") {
+    out.bridge.push(m);
   } else {
     out.events.push(Object.fromEntries(Object.entries(m).map(([k, v]) => [k, plain(v)])));
   }

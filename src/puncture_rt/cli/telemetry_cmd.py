@@ -10,7 +10,7 @@ from typing import Annotated
 
 import typer
 
-from puncture_rt.cli._common import check_duration, err_console, handled, out_console, print_json
+from puncture_rt.cli._common import check_duration, handled, print_json
 from puncture_rt.cli.remote_cmd import waiting_for_rig
 from puncture_rt.config.numbers import check_number
 
@@ -59,48 +59,27 @@ def foxglove_cmd(
     host: Annotated[str, typer.Option("--host", help="WebSocket listen address.")] = "127.0.0.1",
     port: Annotated[int, typer.Option("--port", help="WebSocket port, 0 … 65535 (0: any free port).")] = 8765,
     duration: Annotated[float | None, typer.Option("--duration", help="Stop after this long, s.")] = None,
-    json_out: Annotated[bool, typer.Option("--json", help="Print the forwarded counts as JSON at the end.")] = False,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the forwarded counts and each client's drops "
+                                                          "as JSON at the end.")] = False,
 ) -> None:
     """Serve live Zenoh telemetry to the Foxglove app (connect to ws://HOST:PORT); one message per sample."""
-    from puncture_rt.telemetry.foxglove_bridge import run_foxglove_bridge
+    from puncture_rt.cli._foxglove_view import BridgeView
+    from puncture_rt.telemetry.foxglove_bridge import BridgeOptions, run_foxglove_bridge
     from puncture_rt.telemetry.keys import check_rig_name
-
-    def ready(where: dict[str, object]) -> None:
-        if not json_out:
-            out_console.print(f"Foxglove: open a Foxglove WebSocket connection to ws://{where['host']}:{where['port']} "
-                              "(layout: docs/foxglove-layout.json); Ctrl-C stops", soft_wrap=True)
-            out_console.print(f"publishing /puncture/sample (puncture_rt/msg/Sample, cdr, one per sample), "
-                              "/puncture/status (json), /puncture/event (puncture_rt/msg/Event, cdr); "
-                              f"backlog {where['backlog']} messages per client", soft_wrap=True)
-
-    def found(rig_info: dict[str, object]) -> None:
-        if not json_out:
-            rate = rig_info.get("rate_hz")
-            at = f" at {rate:.0f} Hz" if isinstance(rate, float) else ""
-            out_console.print(f"found rig {rig_info['rig']}{at}: forwarding", soft_wrap=True)
-
-    def drops(d: dict[str, object]) -> None:
-        err_console.print(f"[yellow]Foxglove client {d['client']}: {d['dropped']} messages dropped "
-                          "(it reads slower than the rig publishes)[/]")
-
-    def waiting() -> None:
-        waiting_for_rig(rig)
 
     with handled():
         check_duration(duration)
         check_number("--port", port, integer=True, ge=0, le=65535)
         if rig is not None:
             check_rig_name(rig, option="--rig")
+        options = BridgeOptions(rig_name=rig, zenoh_config=zenoh_config, host=host, port=port, duration_s=duration)
+        view = BridgeView(rig, quiet=json_out)
         try:
-            res = run_foxglove_bridge(rig_name=rig, zenoh_config=zenoh_config, host=host, port=port,
-                                      duration_s=duration, on_ready=ready, on_rig=found, on_wait=waiting,
-                                      on_drops=drops)
+            with view:
+                summary = run_foxglove_bridge(options, view.hooks())
         except KeyboardInterrupt:
             return
         if json_out:
-            print_json(res)
+            print_json(summary.as_dict())
         else:
-            out_console.print(f"forwarded {res['sample_messages']} samples, {res['other_messages']} status/events "
-                              f"over {res['runs']} run(s)")
-            for c in res["clients"]:
-                out_console.print(f"client {c['client']}: delivered {c['delivered']}, dropped {c['dropped']} samples")
+            view.print_summary(summary)

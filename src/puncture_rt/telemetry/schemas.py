@@ -164,11 +164,39 @@ SAMPLES_HEADER_SCHEMA: Final[dict[str, Any]] = {
        description="the JSON line before the raw records of a puncture/<rig>/samples batch"),
 }
 
+_CLIENT_DROPS: Final = _obj({
+    "client": {"type": "integer", "minimum": 1, "description": "client number, in connection order"},
+    "connected": {"type": "boolean"},
+    "delivered_samples": {"type": "integer", "minimum": 0, "description": "samples handed to its socket"},
+    "dropped": {"type": "integer", "minimum": 0, "description": "samples not sent to it (it read too slowly)"},
+    "episodes": {"type": "integer", "minimum": 0, "description": "drop episodes so far"},
+    "dropping": {"type": "boolean", "description": "a drop episode is going on"},
+})
+
+BRIDGE_STATUS_SCHEMA: Final[dict[str, Any]] = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "$id": _ID + "bridge-status.schema.json",
+    **_obj({
+        "wall_time_s": {"type": "number", "description": "when the status was sent, Unix time, s"},
+        "uptime_s": {"type": "number", "minimum": 0, "description": "since the bridge started, s"},
+        "rig": {"type": ["string", "null"], "description": "the rig followed (null: none seen yet)"},
+        "backlog": {"type": "integer", "minimum": 1, "description": "data messages each client may have queued"},
+        "sample_messages": {"type": "integer", "minimum": 0, "description": "samples forwarded"},
+        "other_messages": {"type": "integer", "minimum": 0, "description": "status and events forwarded"},
+        "runs": {"type": "integer", "minimum": 0, "description": "runs seen (each announced by a run_start event)"},
+        "upstream_lost": {"type": "integer", "minimum": 0,
+                          "description": "samples the bridge never received from the rig (seq gaps)"},
+        "clients": {"type": "array", "items": _CLIENT_DROPS},
+    }, title="puncture_rt/BridgeStatus",
+       description="/puncture/bridge of the Foxglove bridge, once a second: each client's delivered and dropped samples"),
+}
+
 ALL: Final[dict[str, dict[str, Any]]] = {
     "status.schema.json": STATUS_SCHEMA,
     "event.schema.json": EVENT_SCHEMA,
     "info.schema.json": INFO_SCHEMA,
     "samples-header.schema.json": SAMPLES_HEADER_SCHEMA,
+    "bridge-status.schema.json": BRIDGE_STATUS_SCHEMA,
 }
 
 
