@@ -331,7 +331,7 @@ def test_a_client_that_stops_reading_is_counted_dropping_a_reading_one_loses_not
     ready: dict[str, Any] = {}
     episodes: list[Any] = []
     result: dict[str, Any] = {}
-    # a per-client queue of 0.1 s (11 524 messages) so that the test need not fill 5 s of samples
+    # a per-client queue of 0.1 s (2074 messages at the assumed 10 kHz): the test need not fill 5 s of samples
     options = BridgeOptions(rig_name="fx", port=0, backlog_s=0.1, status_period_s=0.2, episode_quiet_s=0.5,
                             zenoh_overrides=loopback_overrides(connect=[zport], timeout_ms=5000))
     statuses: list[Any] = []
@@ -349,7 +349,8 @@ def test_a_client_that_stops_reading_is_counted_dropping_a_reading_one_loses_not
         url = f"ws://127.0.0.1:{ready['port']}"
         clients = {}
         for name, extra in (("reader", []), ("staller", ["200"])):
-            clients[name] = subprocess.Popen(["node", str(js / "ws_count.mjs"), url, str(int(HANG_S * 1000)), *extra],
+            # the clients' own timeout only ends a hang: the test stops them (at load 13, 60 s were too few)
+            clients[name] = subprocess.Popen(["node", str(js / "ws_count.mjs"), url, str(int(10 * HANG_S * 1000)), *extra],
                                              stdout=(tmp_path / f"{name}.json").open("w"), stderr=subprocess.PIPE,
                                              text=True)
             assert clients[name].stderr is not None
@@ -369,11 +370,11 @@ def test_a_client_that_stops_reading_is_counted_dropping_a_reading_one_loses_not
                 n_total = first + 500
                 time.sleep(0.05)
         # the reader has read it all; the staller is seen dropping (by the status the bridge publishes)
-        assert wait_until(lambda: progress[-1] >= n_total and _dropping(statuses, 2)), (progress[-1:], statuses[-1:],
-                                                                                        clients["staller"].poll())
+        assert wait_until(lambda: progress[-1] >= n_total and _dropping(statuses, 2), timeout=3 * HANG_S), (
+            progress[-1:], statuses[-1:], clients["staller"].poll())
         assert not episodes   # a stalled client keeps dropping (newer messages push out its oldest) ...
         clients["staller"].terminate()                  # ... until it leaves: the episode ends, logged once
-        assert wait_until(lambda: bool(episodes)), statuses[-1:]
+        assert wait_until(lambda: bool(episodes), timeout=3 * HANG_S), statuses[-1:]
         clients["reader"].terminate()
         for p in clients.values():
             p.wait(HANG_S)

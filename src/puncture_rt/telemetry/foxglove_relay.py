@@ -216,7 +216,7 @@ async def _pipe_down(src: asyncio.StreamReader, dst: asyncio.StreamWriter, queue
         wake.set()
         try:
             await asyncio.wait_for(task, 1.0)  # what is queued, if the client still reads
-        except (asyncio.TimeoutError, ConnectionError, OSError):
+        except (TimeoutError, ConnectionError, OSError):
             pass
         try:
             dst.close()
