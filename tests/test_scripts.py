@@ -105,3 +105,30 @@ def test_check_interop_help_is_help_not_a_file_name() -> None:
     proc = subprocess.run([sys.executable, str(SCRIPTS / "check_interop.py"), "--help"], capture_output=True,
                           text=True, timeout=HANG_S, env={**os.environ, "PYTHONPATH": str(ROOT / "src")})
     assert proc.returncode == 0 and "usage: check_interop.py" in proc.stdout, proc.stderr[-2000:]
+
+
+def test_soak_writes_its_docs_table_from_a_saved_json(tmp_path: Path) -> None:
+    """scripts/soak.py --from-json J --docs D: the table between D's soak markers comes from J, the rest stays."""
+    result = {"command": "scripts/soak.py --minutes 60", "minutes": 60, "controller": "artdic",
+              "final_state": "finished", "load_1min": {"start": 0.4, "end": 0.6}, "samples_recorded": 1000,
+              "ring_drops": 0, "rss_warmup_s": 720.0,
+              "viewers": {"sub-early": {"received": 1000, "missing_vs_recording": 0, "own_lost": [0]},
+                          "foxglove-client": {"received": 990, "missing_vs_recording": 10, "own_lost": [10],
+                                              "bridge_dropped": [10], "bridge_upstream_lost": 0}},
+              "foxglove_bridge": {"sample_messages": 1000, "backlog": 53524, "dropped_samples": 10,
+                                  "drop_episodes": [{"client": 1, "dropped": 10, "start_s": 1.0, "end_s": 2.0}]},
+              "rss_mib": {"service": {"warmup_mib": 180.0, "max_after_mib": 181.5, "growth_mib": 1.5}},
+              "verdict": {"no_loss_or_counted": True, "foxglove_drops_counted_by_bridge": True,
+                          "rss_growth_below_5_mib": True}}
+    saved = tmp_path / "soak.json"
+    saved.write_text(json.dumps(result))
+    doc = tmp_path / "reliability.md"
+    doc.write_text("before\n<!-- soak:begin -->\nold table\n<!-- soak:end -->\nafter\n")
+    res = subprocess.run([sys.executable, str(SCRIPTS / "soak.py"), "--from-json", str(saved), "--docs", str(doc)],
+                         capture_output=True, text=True, timeout=HANG_S)
+    assert res.returncode == 0, res.stderr
+    text = doc.read_text()
+    assert text.startswith("before\n<!-- soak:begin -->") and text.endswith("<!-- soak:end -->\nafter\n")
+    assert "old table" not in text and "`scripts/soak.py --minutes 60`" in text
+    assert "| foxglove-client | 990 | 10 | 10 | dropped 10; never received 0 |" in text
+    assert "| service | 180.0 | 181.5 | 1.5 |" in text and "in 1 episode(s)" in text

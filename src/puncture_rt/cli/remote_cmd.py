@@ -173,11 +173,16 @@ def hz_cmd(
         deadline = None if duration is None else time.monotonic() + duration
         try:
             with TelemetrySubscriber(session, rig, on_message=meter, history=False):
+                t0 = time.monotonic()
                 try:
                     while deadline is None or time.monotonic() < deadline:
                         time.sleep(1.0 if deadline is None else max(0.0, min(1.0, deadline - time.monotonic())))
-                        if not json_out:
-                            for r in meter.rates():
+                        rates = meter.rates()
+                        if not rates:  # say so: an empty screen reads as a hang
+                            who = f"rig {rig!r}" if rig else "any rig"
+                            err_console.print(f"no message from {who} yet ({time.monotonic() - t0:.0f} s)")
+                        elif not json_out:
+                            for r in rates:
                                 out_console.print(r.line())
                 except KeyboardInterrupt:
                     pass
