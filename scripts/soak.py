@@ -14,9 +14,11 @@ MCAP, Zenoh telemetry) for --minutes on the simulated rig, on a free loopback po
 Every viewer's loss is counted by both ends: the recording's end (recorded − received) and
 the viewer's own count (seq gaps, Zenoh's miss reports); for the Foxglove client also the
 bridge's count of what it could not send to that client (its per-client drops). The
-resident memory of every process is sampled every --every s: per process, the value at
-warm-up (a fifth of the soak, at least 2 min, at most half), the maximum after it until the
-armed soak ends, and the growth (max − warm-up), MiB.
+resident memory of every process is sampled every --every s over the armed soak (from the
+rig's first samples to its "running" status, as ``monitor`` sees them): per process, the
+value at warm-up (a fifth of the soak, at least 2 min, at most half), the maximum after
+it, and the growth (max − warm-up), MiB. The viewers are stopped by the soak once the run
+is over and ``monitor`` has every recorded sample (Ctrl-C for the commands, SIGTERM else).
 Prints JSON; ``--docs docs/reliability.md`` also rewrites that file's soak table from it
 (``--from-json FILE --docs ...`` does so from a saved JSON, without a new soak).
 
@@ -179,7 +181,7 @@ class _Viewers:
         self.monitor = {"samples": 0, "lost_before": 0, "lines": 0}
         self.fox_ready = threading.Event()
         self.done = threading.Event()
-        #: monotonic (start, end) of the armed soak: the memory samples' window (None: all)
+        #: monotonic (start, end) of the armed soak, from monitor's lines: the memory samples' window
         self.window: tuple[float, float] | None = None
         self._every = args.every
         total = soak_s + 900.0  # a fallback only: the soak stops every viewer itself (stop())
@@ -225,6 +227,12 @@ class _Viewers:
             except ValueError:
                 continue
             self.monitor["lines"] += 1
+            now = time.monotonic()
+            # the armed soak, as the rig's own telemetry dates it: from its first samples to "running"
+            if self.window is None and msg.get("type") == "samples":
+                self.window = (now, now + 1e9)
+            elif self.window is not None and msg.get("type") == "status" and msg.get("state") == "running":
+                self.window = (self.window[0], min(self.window[1], now))
             if msg.get("type") == "samples":
                 self.monitor["samples"] += int(msg["count"])
                 self.monitor["lost_before"] += int(msg["lost_before"])
@@ -239,8 +247,8 @@ class _Viewers:
     def _watch(self) -> None:
         t0 = time.monotonic()
         while not self.done.wait(self._every):
-            if self.window is not None and not self.window[0] <= time.monotonic() <= self.window[1]:
-                continue  # memory is judged over the armed soak: not the viewers' start, not the run's end
+            if self.window is None or not self.window[0] <= time.monotonic() <= self.window[1]:
+                continue  # memory is judged over the armed soak: not the run's start-up, not its end
             pids = {"service": os.getpid(), **{k: p.pid for k, p in self.procs.items()}}
             row = {k: _rss_kib(pid) for k, pid in pids.items()}
             for child in _children(os.getpid()):
@@ -325,7 +333,6 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
         if "foxglove-client" in viewers.procs:  # a Foxglove client gets only what comes after it subscribed
             viewers.fox_ready.wait(60)
         out = tmp / "soak.mcap"
-        viewers.window = (time.monotonic(), time.monotonic() + soak_s)
         summary = _run_service(args, service, out, soak_s)
         load_after = os.getloadavg()
         viewers.done.set()
@@ -361,7 +368,7 @@ def _viewer_losses(n_rec: int, results: dict[str, Any], monitor: dict[str, Any])
 def _rss_table(rss: list[dict[str, Any]], warmup_s: float) -> dict[str, dict[str, float | None]]:
     """Per process: RSS at warm-up (the first sample at or after ``warmup_s``), the max after it, the growth, MiB."""
     names = sorted({k for row in rss for k in row["rss_kib"]})
-    t_first = rss[0]["t_s"] if rss else 0.0
+    t_first = rss[0]["t_s"] if rss else 0.0  # the first sample of the armed soak
     warm = next((i for i, row in enumerate(rss) if row["t_s"] - t_first >= warmup_s), len(rss))
     table: dict[str, dict[str, float | None]] = {}
     for k in names:
