@@ -20,6 +20,7 @@ older Foxglove Studio), are served: see :mod:`puncture_rt.telemetry.foxglove_rel
 from __future__ import annotations
 
 import errno
+import logging
 import os
 import threading
 import time
@@ -290,6 +291,9 @@ def _listen(options: BridgeOptions, session: Any) -> _Served:
 def _start(options: BridgeOptions, session: Any, served: _Served) -> None:
     """The MCAP writer (if asked), the SDK server on a private port, then the relay in front of it."""
     fg = _foxglove()
+    # the SDK's server talks only to the relay: its "connection reset by 127.0.0.1:<relay port>" when a
+    # client leaves names a socket the user never saw; what a client got and lost is the relay's to say
+    logging.getLogger("foxglove.websocket.connected_client").setLevel(logging.CRITICAL)
     if options.mcap_out is not None:
         served.writer = fg.open_mcap(str(options.mcap_out), allow_overwrite=True, context=served.ctx)
     served.server = fg.start_server(name="puncture-rt", host="127.0.0.1", port=0, context=served.ctx,
