@@ -139,9 +139,9 @@ def test_example_subscriber_sees_schema_valid_payloads_of_a_faulting_run(tmp_pat
     # the fault went out at once, not at the next 5 s status slot
     fault_ev = next(m for m in by_type["event"] if m["payload"]["kind"] == "fault")
     first = next(m for m in by_type["status"] if m["payload"]["fault"] is not None)
-    # not by the wall clock (a loaded host stretches it): the first status naming the fault is an
-    # extra one, not the final one, sent before the loop ran one status period (5 s) of ticks on
-    assert not first["payload"]["final"], first
+    # not by the wall clock (a loaded host stretches it): the first status naming the fault is sent
+    # before the loop ran one status period (5 s) of ticks on. It is an extra status, or, when the
+    # I/O process drains the fault and the run's end in one cycle (seen at load 15), the final one
     ticks_per_status = 10_000 / 0.2
     assert 0 <= first["payload"]["seq"] - fault_ev["payload"]["seq"] < ticks_per_status
     assert fault_ev["payload"]["check"]  # flat: the detail's fields sit beside kind
