@@ -91,6 +91,7 @@ class SchemaKind(str, Enum):
     INFO = "info"
     COMMAND = "command"
     SAMPLES_HEADER = "samples-header"
+    BRIDGE_STATUS = "bridge-status"
 
 
 @app.command("schema")

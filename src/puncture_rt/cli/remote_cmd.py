@@ -183,6 +183,7 @@ def hz_cmd(
         give_up = None if duration is None else time.monotonic() + duration + HZ_WAIT_S
         try:
             with TelemetrySubscriber(session, rig, on_message=meter, history=False):
+                t0 = time.monotonic()
                 try:
                     while True:
                         now = time.monotonic()
@@ -191,8 +192,12 @@ def hz_cmd(
                         if end is not None and now >= end:
                             break
                         time.sleep(1.0 if end is None else max(0.0, min(1.0, end - now)))
-                        if not json_out:
-                            for r in meter.rates():
+                        rates = meter.rates()
+                        if not rates:  # say so: an empty screen reads as a hang
+                            who = f"rig {rig!r}" if rig else "any rig"
+                            err_console.print(f"no message from {who} yet ({time.monotonic() - t0:.0f} s)")
+                        elif not json_out:
+                            for r in rates:
                                 out_console.print(r.line())
                 except KeyboardInterrupt:
                     pass

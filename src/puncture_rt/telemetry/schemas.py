@@ -5,7 +5,8 @@ Every document comes from a model: the telemetry payloads of :mod:`puncture_rt.t
 :mod:`puncture_rt.config`. ``puncture-rt config schema --out docs/schemas`` rewrites the
 files and ``puncture-rt config schema --kind status`` prints one;
 ``tests/test_telemetry_schemas.py`` fails when a committed file differs from what the
-models generate. The Foxglove bridge names its status channel with :data:`STATUS_SCHEMA`.
+models generate. The Foxglove bridge names its status channels with :data:`STATUS_SCHEMA` and
+:data:`BRIDGE_STATUS_SCHEMA`.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ MODELS: Final[dict[str, type[BaseModel]]] = {
     "info": wire.Info,
     "command": wire.Command,
     "samples-header": wire.SamplesHeader,
+    "bridge-status": wire.BridgeStatus,
     "run": RunConfig,
     "rig": RigConfig,
 }
@@ -96,3 +98,4 @@ EVENT_SCHEMA: Final[dict[str, Any]] = ALL["event.schema.json"]
 INFO_SCHEMA: Final[dict[str, Any]] = ALL["info.schema.json"]
 COMMAND_SCHEMA: Final[dict[str, Any]] = ALL["command.schema.json"]
 SAMPLES_HEADER_SCHEMA: Final[dict[str, Any]] = ALL["samples-header.schema.json"]
+BRIDGE_STATUS_SCHEMA: Final[dict[str, Any]] = ALL["bridge-status.schema.json"]

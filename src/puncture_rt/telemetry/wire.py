@@ -239,3 +239,32 @@ class SamplesHeader(_Closed):
         description="(name, numpy type) of each field, in order (the records may end in padding: "
                     "itemsize is the stride)")
     phase_names: list[str] = Field(description="phase names, indexed by a record's phase")
+
+
+# --- Foxglove bridge --------------------------------------------------------------------------
+
+class ClientDrops(_Closed):
+    """One Foxglove client of the bridge."""
+
+    client: int = Field(ge=1, description="client number, in connection order")
+    connected: bool = Field(description="still connected")
+    delivered_samples: int = Field(ge=0, description="samples handed to its socket")
+    dropped: int = Field(ge=0, description="samples not sent to it (it read too slowly)")
+    episodes: int = Field(ge=0, description="drop episodes so far")
+    dropping: bool = Field(description="a drop episode is going on")
+
+
+class BridgeStatus(_Closed):
+    """/puncture/bridge of the Foxglove bridge, once a second: each client's delivered and dropped samples."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, title="puncture_rt/BridgeStatus")
+
+    wall_time_s: float = Field(description="when the status was sent, Unix time, s")
+    uptime_s: float = Field(ge=0, description="since the bridge started, s")
+    rig: str | None = Field(description="the rig followed (null: none seen yet)")
+    backlog: int = Field(ge=1, description="data messages each client may have queued")
+    sample_messages: int = Field(ge=0, description="samples forwarded")
+    other_messages: int = Field(ge=0, description="status and events forwarded")
+    runs: int = Field(ge=0, description="runs seen (each announced by a run_start event)")
+    upstream_lost: int = Field(ge=0, description="samples the bridge never received from the rig (seq gaps)")
+    clients: list[ClientDrops] = Field(description="every client so far")
