@@ -12,6 +12,7 @@ from puncture_rt.cli._common import (controller_option, check_duration, check_ou
 from puncture_rt.config.controller import Adaptation, Gains
 from puncture_rt.config.loading import EMBEDDED, resolve
 from puncture_rt.config.numbers import SEED_MAX, check_number
+from puncture_rt.analysis.session import SessionSummary
 from puncture_rt.run.summary import FaultReport, MetricsBlock, RunSummary
 
 ConfigArg = Annotated[Path | None, typer.Argument(help="Run configuration (default: embedded paper cosine run).")]
@@ -25,6 +26,7 @@ def print_summary(summary: RunSummary) -> None:
     print_identity(summary.controller, summary.scenario, summary.rig, summary.final_state)
     print_outcome(summary)
     print_metrics_table(summary)
+    print_session(summary.session)
     if summary.realtime_factor:
         out_console.print(f"{summary.realtime_factor:.1f}× real time ({summary.wall_s:.2f} s wall)")
 
@@ -88,6 +90,32 @@ def print_metrics(metrics: dict[str, Any]) -> None:
     rows += [(k, MetricsBlock.model_validate(v)) for k, v in (metrics.get("phases") or {}).items()]
     rows += [(f"window {k}", MetricsBlock.model_validate(v)) for k, v in (metrics.get("windows") or {}).items()]
     _table(rows)
+    print_session(metrics.get("session"))
+
+
+def print_session(session: SessionSummary | dict[str, Any] | None) -> None:
+    """The per-embryo table of a puncture session (analysis.session), and a warning for each miss."""
+    if session is None:
+        return
+    s = session if isinstance(session, SessionSummary) else SessionSummary.model_validate(session)
+
+    def _f(v: float | None, w: int, p: int) -> str:
+        return f"{v:{w}.{p}f}" if v is not None else f"{'-':>{w}s}"
+
+    out_console.print(f"{'embryo':>6s} {'give-way s':>10s} {'force µN':>9s} {'depth µm':>9s} {'gave way':>8s} "
+                      f"{'hold RMSE µm':>12s} {'retr. RMSE µm':>13s} {'final err µm':>12s} {'settle s':>8s}",
+                      markup=False, highlight=False)
+    for e in s.embryos:
+        gw = "-" if e.gave_way is None else ("yes" if e.gave_way else "NO")
+        out_console.print(f"{e.embryo:6d} {_f(e.give_way_t_s, 10, 3)} {_f(e.give_way_force_uN, 9, 1)} "
+                          f"{_f(e.give_way_depth_um, 9, 2)} {gw:>8s} {_f(e.injection_rmse_um, 12, 3)} "
+                          f"{_f(e.retraction_rmse_um, 13, 2)} {_f(e.retraction_final_error_um, 12, 3)} "
+                          f"{_f(e.settle_s, 8, 2)}", markup=False, highlight=False)
+    n = len(s.embryos)
+    style = "" if s.within_final_error == n and s.gave_way == n else "bold red"
+    out_console.print(f"session: {n} embryos, {s.gave_way} gave way, {s.within_final_error} within "
+                      f"{s.final_error_max_um:g} µm of the retraction target", style=style,
+                      markup=False, highlight=False)
 
 
 def _table(rows: list[tuple[str, MetricsBlock]]) -> None:

@@ -95,6 +95,11 @@ class Move(Model):
 #: states (force-error filter, z history, manifold integral) from the current measurement.
 Transfer = Literal["carry", "bumpless"]
 
+#: A phase's part in a puncture cycle (docs/session.md, *A puncture session*).
+PhaseRole = Literal["approach", "penetration", "injection", "retraction", "settle"]
+#: Most phases a run can record: the sample's phase index is one byte.
+PHASES_MAX: int = 255
+
 Trajectory = Annotated[
     Constant | Step | Cosine | Compound | Quadratic | Hold | Move, Field(discriminator="kind")
 ]
@@ -116,6 +121,24 @@ class Phase(Model):
         description="end the phase early when the measured force falls this far below its peak "
                     "in the phase, µN (puncture detection)",
     )
+    end_on_target_um: float | None = Field(
+        None, gt=0.0, le=REFERENCE_MAX,
+        description="end the phase once the measured position has stayed within this distance of the "
+                    "position reference's end value for target_dwell_s, after the reference got there, µm; "
+                    "duration_s is then a cap, and a phase that reaches it ends off target (a warning)",
+    )
+    target_dwell_s: float = Field(0.1, ge=0.0, le=DURATION_MAX_S,
+                                  description="how long the position must stay within end_on_target_um, s")
+    role: PhaseRole | None = Field(None, description="what the phase is in a puncture cycle, for the per-embryo "
+                                                     "summary: approach | penetration | injection | retraction | "
+                                                     "settle")
+
+    @model_validator(mode="after")
+    def _target_end(self) -> "Phase":
+        if self.end_on_target_um is not None and not isinstance(self.position, (Constant, Hold, Move)):
+            raise LocatedValueError("end_on_target_um", f"needs a position reference with an end value "
+                                                        f"(constant, hold or move), not {self.position.kind}")
+        return self
 
 
 class Scenario(Model):
@@ -124,7 +147,10 @@ class Scenario(Model):
     name: str = Field("scenario",
                       description="scenario name, part of the default recording file name: letters, digits, "
                                   "'_', '-', '.', at most 64, not starting with '.'")
-    phases: list[Phase] = Field(..., min_length=1, max_length=1000, description="phases, in order")
+    phases: list[Phase] = Field(..., min_length=1, max_length=PHASES_MAX, description="phases, in order")
+    repeat: int = Field(1, ge=1, le=PHASES_MAX,
+                        description="run the phases this many times back to back (a puncture session: one "
+                                    "cycle per embryo); each cycle's phases are named <name>-<cycle>")
 
     @field_validator("name")
     @classmethod
@@ -138,6 +164,10 @@ class Scenario(Model):
         names = [p.name for p in self.phases]
         if len(set(names)) != len(names):
             raise ValueError(f"phase names must be unique, got {names}")
+        if self.repeat * len(self.phases) > PHASES_MAX:
+            raise LocatedValueError("repeat", f"{self.repeat} cycles of {len(self.phases)} phases are "
+                                              f"{self.repeat * len(self.phases)} phases, more than the "
+                                              f"{PHASES_MAX} a recording can index")
         if self.duration_s > DURATION_MAX_S:
             raise LocatedValueError("phases", f"the phases last {self.duration_s:g} s in all, "
                                               f"more than {DURATION_MAX_S:g} s (24 h)")
@@ -153,7 +183,7 @@ class Scenario(Model):
         """
         out: list[Impedance] = []
         imp = base
-        for i, p in enumerate(self.phases):
+        for i, p in enumerate(self.run_phases):
             if p.impedance is not None:
                 try:
                     imp = p.impedance.apply(imp)
@@ -165,6 +195,15 @@ class Scenario(Model):
         return out
 
     @property
+    def run_phases(self) -> list[Phase]:
+        """The phases as they run: :attr:`phases` :attr:`repeat` times, named ``<name>-<cycle>`` when repeated."""
+        if self.repeat == 1:
+            return list(self.phases)
+        width = len(str(self.repeat))
+        return [p.model_copy(update={"name": f"{p.name}-{k + 1:0{width}d}"})
+                for k in range(self.repeat) for p in self.phases]
+
+    @property
     def duration_s(self) -> float:
-        """Total duration, s."""
-        return sum(p.duration_s for p in self.phases)
+        """Total duration (the longest, when phases end early), s."""
+        return self.repeat * sum(p.duration_s for p in self.phases)

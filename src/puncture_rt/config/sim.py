@@ -72,6 +72,32 @@ class Membrane(Model):
     x_e_um: float = Field(0.0, description="contact (equilibrium) position x_e, µm")
 
 
+#: Largest relative spread of a dish's chorion strength or stiffness: beyond ±90 % a draw
+#: could be near zero (an embryo that gives way on touch, or no chorion at all).
+SPREAD_MAX: float = 0.9
+#: Most embryos in a dish (each takes two floats of the plant's parameters).
+DISH_MAX: int = 1000
+
+
+class EmbryoDish(Model):
+    """A dish of embryos that differ: each drawn once from the run's seed, one after another under the needle.
+
+    Embryo i has ``puncture_force_uN·(1 + a_i)`` and ``k_e·(1 + b_i)``, with a_i, b_i uniform in
+    ±``chorion_strength_spread`` and ±``stiffness_spread``, drawn from their own generator
+    (``numpy.random.default_rng([seed, 1])``: the sensor noise's stream is unchanged). The next
+    embryo is put under the needle once the chorion has given way and the needle has come out,
+    ``clearance_um`` behind the surface x_e (the dish moves on); after the last, the first again.
+    """
+
+    count: int = Field(20, ge=1, le=DISH_MAX, description="embryos in the dish")
+    chorion_strength_spread: float = Field(0.3, ge=0.0, le=SPREAD_MAX,
+                                           description="relative spread of the puncture force: ±this fraction")
+    stiffness_spread: float = Field(0.3, ge=0.0, le=SPREAD_MAX,
+                                    description="relative spread of the chorion's k_e: ±this fraction")
+    clearance_um: float = Field(5.0, gt=0.0, le=1e4,
+                                description="the next embryo comes once the needle is this far behind x_e, µm")
+
+
 class Embryo(Model):
     """Zebrafish embryo: HC contact on the chorion, which gives way at a puncture force."""
 
@@ -85,6 +111,20 @@ class Embryo(Model):
     residual_fraction: float = Field(0.15, ge=0.0, le=1.0,
                                      description="after puncture, force is this fraction of the intact HC force")
     friction_uN: float = Field(15.0, ge=0.0, description="needle–yolk sliding friction after puncture, µN")
+    dish: EmbryoDish | None = Field(None, description="a dish of embryos that differ, one after another "
+                                                      "(none: the one embryo above)")
+
+    def dish_draws(self, seed: int) -> list[tuple[float, float]]:
+        """(k_e µN/µmⁿ, puncture force µN) of each embryo in the dish, drawn from ``seed``; [] without a dish."""
+        d = self.dish
+        if d is None:
+            return []
+        import numpy as np  # only a dish needs a generator here
+
+        rng = np.random.default_rng([int(seed), 1])
+        a = rng.uniform(-d.chorion_strength_spread, d.chorion_strength_spread, d.count)
+        b = rng.uniform(-d.stiffness_spread, d.stiffness_spread, d.count)
+        return [(self.k_e * (1.0 + float(bi)), self.puncture_force_uN * (1.0 + float(ai))) for ai, bi in zip(a, b)]
 
 
 class LoadKind(str, Enum):

@@ -7,6 +7,8 @@ from pathlib import Path
 from typing import Any
 
 from puncture_rt.analysis.metrics import running_samples, summarize
+from puncture_rt.analysis.session import session_summary
+from puncture_rt.config.scenario import Scenario
 from puncture_rt.recording.reader import Recording, read_ours
 from puncture_rt.replay.info import config_summary
 from puncture_rt.telemetry.status import state_name
@@ -62,10 +64,27 @@ def metrics(
     return recording_metrics(read_ours(path, progress=progress), path, position_window=position_window)
 
 
+def _scenario(rec: Recording) -> Scenario | None:
+    """The recorded run's scenario (metadata ``"run"``'s config), or None when it is missing or unreadable."""
+    run_meta = rec.metadata.get("run", {})
+    cfg = run_meta.get("config", {}) if isinstance(run_meta, dict) else {}
+    run = cfg.get("run") if isinstance(cfg, dict) else None
+    raw = run.get("scenario") if isinstance(run, dict) else None
+    if not isinstance(raw, dict):
+        return None
+    try:
+        return Scenario.model_validate(raw)
+    except ValueError:  # an older or foreign file: no per-embryo summary, the metrics still stand
+        return None
+
+
 def recording_metrics(rec: Recording, path: str | Path, *,
                       position_window: dict[str, tuple[float, float]] | None = None) -> dict[str, Any]:
     """:func:`metrics` of a recording already read (``path``: where it came from, for the result)."""
     out = summarize(running_samples(rec.samples), rec.phase_names, position_window=position_window)
+    scenario = _scenario(rec)
+    session = None if scenario is None else session_summary(rec.samples, rec.phase_names, scenario, out["phases"])
+    out["session"] = None if session is None else session.model_dump(mode="python")
     out.update(run_identity(rec))
     out["path"] = str(path)
     out["truncated"] = rec.truncated

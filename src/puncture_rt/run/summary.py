@@ -24,6 +24,8 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict
 
+from puncture_rt.analysis.session import SessionSummary
+
 
 class _Frozen(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -244,6 +246,7 @@ class RunSummary(_Frozen):
     remote_commands: int = 0
     output_safe: bool = True
     wall_s: float = 0.0
+    session: SessionSummary | None = None  # a puncture session's per-embryo summary (analysis.session)
     realtime_factor: float | None = None
     out: str | None = None
     overall: MetricsBlock | None = None
@@ -256,6 +259,10 @@ class RunSummary(_Frozen):
         """The run ended with a latched fault."""
         return self.fault is not None and self.final_state == "fault"
 
+    def with_session(self, session: SessionSummary | None) -> "RunSummary":
+        """A copy with the per-embryo summary of :func:`~puncture_rt.analysis.session.session_summary`."""
+        return self.model_copy(update={"session": session})
+
     def with_metrics(self, metrics: dict[str, Any]) -> "RunSummary":
         """A copy with the tracking metrics of :func:`~puncture_rt.analysis.metrics.summarize`."""
         return self.model_copy(update={
@@ -266,7 +273,9 @@ class RunSummary(_Frozen):
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON form: one flat object (the fixed-rate report's fields at the top level)."""
-        d = self.model_dump(mode="python", exclude={"realtime", "overall", "phases", "windows"})
+        d = self.model_dump(mode="python", exclude={"realtime", "overall", "phases", "windows", "session"})
+        if self.session is not None:
+            d["session"] = self.session.model_dump(mode="python")
         d["fault"] = self.fault.model_dump() if self.fault is not None else None
         d["overall"] = _block(self.overall) if self.overall is not None else {}
         d["phases"] = {k: _block(v) for k, v in self.phases.items()}

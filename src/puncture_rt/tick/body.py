@@ -341,7 +341,7 @@ class LoopBody:
         t_run = t_ns - self._t_run0
         seqn = self.seqn
         idx = seqn.index
-        if seqn.due(t_run, m.f_uN):
+        if seqn.due(t_run, m.f_uN, m.x_um):
             idx += 1
             if idx < len(seqn.phases):
                 if idx > 0:

@@ -144,7 +144,8 @@ def body_core(stage: int, sup_st: FloatBuf, sup_pr: FloatBuf, ctl_st: FloatBuf, 
         if code != 0:
             out[O_FAULT] = code
             return CORE_FAULT
-        if phase_due(sq_st, ph[PH_DURATION_NS], ph[PH_DROP_UN], ph[PH_LAST_RUNS_ON] > 0.5, t_run_ns, f_uN) != 0:
+        if phase_due(sq_st, ph[PH_DURATION_NS], ph[PH_DROP_UN], ph[PH_LAST_RUNS_ON] > 0.5, t_run_ns, f_uN,
+                     x_um) != 0:
             return CORE_DUE
         if ph[PH_LIMIT_NS] >= 0.0 and t_run_ns >= ph[PH_LIMIT_NS]:
             return CORE_DUE

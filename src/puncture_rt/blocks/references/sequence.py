@@ -2,7 +2,10 @@
 
 A phase ends when its duration has elapsed or, if it sets ``end_on_force_drop_uN``,
 as soon as the measured force falls that far below its peak in the phase (the chorion
-giving way). References are evaluated in the time since the phase was entered.
+giving way), or, if it sets ``end_on_target_um``, once the measured position has stayed
+within that tolerance of the position reference's end value for ``target_dwell_s`` after
+the reference got there (the needle is back at its target; the duration is then a cap).
+References are evaluated in the time since the phase was entered.
 
 The sequence's per-tick state (active index, entry time, the force peak in the phase)
 lives in one float container, :attr:`PhaseSequence.state` (indices ``SQ_*``); the due
@@ -19,27 +22,48 @@ from puncture_rt.core.compile import jit
 from puncture_rt.config.controller import Impedance
 from puncture_rt.config.scenario import Scenario
 from puncture_rt.core.compile.jit import FloatBuf
-from puncture_rt.blocks.references.trajectory import Reference, compile_trajectory
+from puncture_rt.blocks.references.trajectory import Reference, compile_trajectory, reference_end
 
 #: :attr:`PhaseSequence.state` slots: active phase index (−1 before the first),
-#: run time the phase was entered (ns), the largest force measured in the phase (µN).
+#: run time the phase was entered (ns), the largest force measured in the phase (µN);
+#: the on-target end of the active phase: the target (µm), the tolerance (µm, NaN: the
+#: phase has none), the run time from which it is tested (ns), the dwell (ns), and the run
+#: time the position last entered the band (ns, −1: outside).
 SQ_INDEX = 0
 SQ_ENTERED_NS = 1
 SQ_PEAK_F = 2
-SQ_SIZE = 3
+SQ_TARGET_UM = 3
+SQ_TOL_UM = 4
+SQ_TEST_FROM_NS = 5
+SQ_DWELL_NS = 6
+SQ_IN_BAND_NS = 7
+SQ_SIZE = 8
 
 #: :func:`phase_due` results.
 DUE_NO = 0
 DUE_START = 1
 DUE_DURATION = 2
 DUE_FORCE_DROP = 3
+DUE_ON_TARGET = 4
 #: ``end_reason`` by :func:`phase_due` result.
-DUE_REASONS: tuple[str, ...] = ("", "start", "duration", "force_drop")
+DUE_REASONS: tuple[str, ...] = ("", "start", "duration", "force_drop", "on_target")
 
 
 @jit.njit
+def _on_target(sq_st: FloatBuf, t_run_ns: int, x_um: float) -> bool:
+    """The on-target end: ``x_um`` has stayed within the tolerance of the target for the dwell."""
+    if t_run_ns < sq_st[SQ_TEST_FROM_NS] or not abs(x_um - sq_st[SQ_TARGET_UM]) <= sq_st[SQ_TOL_UM]:
+        sq_st[SQ_IN_BAND_NS] = -1.0
+        return False
+    if sq_st[SQ_IN_BAND_NS] < 0.0:
+        sq_st[SQ_IN_BAND_NS] = float(t_run_ns)
+    return t_run_ns - sq_st[SQ_IN_BAND_NS] >= sq_st[SQ_DWELL_NS]
+
+
+# (7 parameters: a kernel takes scalars and containers, not objects)
+@jit.njit
 def phase_due(sq_st: FloatBuf, duration_ns: int, drop_uN: float, last_runs_on: bool,
-              t_run_ns: int, f_uN: float) -> int:
+              t_run_ns: int, f_uN: float, x_um: float) -> int:
     """Whether the active phase is over at ``t_run_ns``, and why.
 
     Parameters
@@ -57,12 +81,15 @@ def phase_due(sq_st: FloatBuf, duration_ns: int, drop_uN: float, last_runs_on: b
         Time since the run started, ns.
     f_uN
         Measured force, µN.
+    x_um
+        Measured position, µm (the on-target end, whose target and tolerance are in ``sq_st``).
 
     Returns
     -------
     int
-        ``DUE_NO`` (0), ``DUE_START`` (1: no phase entered yet), ``DUE_DURATION`` (2) or
-        ``DUE_FORCE_DROP`` (3: the force fell ``drop_uN`` below its peak in the phase).
+        ``DUE_NO`` (0), ``DUE_START`` (1: no phase entered yet), ``DUE_DURATION`` (2),
+        ``DUE_FORCE_DROP`` (3: the force fell ``drop_uN`` below its peak in the phase) or
+        ``DUE_ON_TARGET`` (4: the position stayed within the tolerance for the dwell).
     """
     if sq_st[SQ_INDEX] < 0.0:
         return DUE_START
@@ -73,6 +100,8 @@ def phase_due(sq_st: FloatBuf, duration_ns: int, drop_uN: float, last_runs_on: b
             sq_st[SQ_PEAK_F] = f_uN
         elif f_uN < sq_st[SQ_PEAK_F] - drop_uN:
             return DUE_FORCE_DROP
+    if sq_st[SQ_TOL_UM] == sq_st[SQ_TOL_UM] and _on_target(sq_st, t_run_ns, x_um):  # not NaN: it has one
+        return DUE_ON_TARGET
     return DUE_NO
 
 
@@ -82,6 +111,7 @@ def phase_enter(sq_st: FloatBuf, index: int, t_run_ns: int, f_uN: float) -> None
     sq_st[SQ_INDEX] = float(index)
     sq_st[SQ_ENTERED_NS] = float(t_run_ns)
     sq_st[SQ_PEAK_F] = f_uN
+    sq_st[SQ_IN_BAND_NS] = -1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -101,6 +131,8 @@ class CompiledPhase:
     impedance: Impedance
     force_drop_uN: float | None
     bumpless: bool = False  # restart the controller's objective states on entry (Phase.transfer)
+    target_tol_um: float | None = None  # the on-target end's tolerance, µm (Phase.end_on_target_um)
+    target_dwell_ns: int = 0            # and how long the position must stay within it, ns
 
     @property
     def drop_uN(self) -> float:
@@ -122,10 +154,11 @@ class PhaseSequence:
 
     def __init__(self, scenario: Scenario, impedance: Impedance) -> None:
         phases: list[CompiledPhase] = []
-        for i, (p, imp) in enumerate(zip(scenario.phases, scenario.impedances(impedance))):
+        for i, (p, imp) in enumerate(zip(scenario.run_phases, scenario.impedances(impedance))):
             phases.append(CompiledPhase(i, p.name, round(p.duration_s * 1e9), compile_trajectory(p.force),
                                         compile_trajectory(p.position), imp, p.end_on_force_drop_uN,
-                                        (p.transfer or scenario.transfer) == "bumpless"))
+                                        (p.transfer or scenario.transfer) == "bumpless",
+                                        p.end_on_target_um, round(p.target_dwell_s * 1e9)))
         self.phases: tuple[CompiledPhase, ...] = tuple(phases)
         self.names: list[str] = [p.name for p in phases]
         #: nominal length (sum of durations), ns; a phase that ends early shortens the run
@@ -133,7 +166,7 @@ class PhaseSequence:
         #: optional cap on the run length (``--duration``), ns
         self.limit_ns: int | None = None
         #: the per-tick state (``SQ_*``); rewritten in place, never replaced
-        self.state: FloatBuf = jit.floats([-1.0, 0.0, 0.0])
+        self.state: FloatBuf = jit.floats([-1.0, 0.0, 0.0, 0.0, math.nan, 0.0, 0.0, -1.0])
         self.end_reason = ""
 
     @property
@@ -156,15 +189,15 @@ class PhaseSequence:
         self.state[SQ_INDEX] = -1.0
         self.state[SQ_ENTERED_NS] = 0.0
 
-    def due(self, t_run_ns: int, f_uN: float) -> bool:
+    def due(self, t_run_ns: int, f_uN: float, x_um: float) -> bool:
         """Whether the active phase is over at t_run_ns (sets :attr:`end_reason`)."""
         i = int(self.state[SQ_INDEX])
         if i < 0:
-            code = phase_due(self.state, 0, math.nan, False, t_run_ns, f_uN)
+            code = phase_due(self.state, 0, math.nan, False, t_run_ns, f_uN, x_um)
         else:
             ph = self.phases[i]
             last_runs_on = self.limit_ns is not None and i == len(self.phases) - 1
-            code = phase_due(self.state, ph.duration_ns, ph.drop_uN, last_runs_on, t_run_ns, f_uN)
+            code = phase_due(self.state, ph.duration_ns, ph.drop_uN, last_runs_on, t_run_ns, f_uN, x_um)
         if code == DUE_NO:
             return False
         self.end_reason = DUE_REASONS[code]
@@ -176,4 +209,13 @@ class PhaseSequence:
         ph.position.start(x_um)
         ph.force.start(f_uN)
         phase_enter(self.state, index, t_run_ns, f_uN)
+        st = self.state
+        if ph.target_tol_um is None:
+            st[SQ_TOL_UM] = math.nan
+        else:  # the position reference's end value, tested once the reference is there
+            target_um, settled_s = reference_end(ph.position.kind, ph.position.params)
+            st[SQ_TARGET_UM] = target_um
+            st[SQ_TOL_UM] = ph.target_tol_um
+            st[SQ_TEST_FROM_NS] = float(t_run_ns + round(settled_s * 1e9))
+            st[SQ_DWELL_NS] = float(ph.target_dwell_ns)
         return ph

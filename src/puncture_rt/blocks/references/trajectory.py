@@ -115,6 +115,20 @@ def trajectory_start(kind: int, pr: FloatBuf, measured: float) -> None:
         pr[0] = measured
 
 
+def reference_end(kind: int, pr: FloatBuf) -> tuple[float, float]:
+    """(value, τ in s) from which a constant, hold or move reference stays at its end value.
+
+    Called after :func:`trajectory_start` (a hold's and a move's start are latched). The
+    on-target end of a phase (``Phase.end_on_target_um``) tests the position against it;
+    the config allows that end only on these three shapes.
+    """
+    if kind == KIND_MOVE:
+        return float(pr[1]), float(pr[2])
+    if kind == KIND_CONSTANT or kind == KIND_HOLD:
+        return float(pr[0]), 0.0
+    raise ValueError(f"a {KIND_NAMES[kind]} reference has no end value")
+
+
 class Reference:
     """A trajectory r(τ): a shape code and its parameter container.
 

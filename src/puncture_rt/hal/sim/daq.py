@@ -245,7 +245,7 @@ class SimDaq(DaqBackend):
         sub_ns = self.period_ns / self.substeps  # float: exact for 100 µs / 1..100 mostly
         dt_s = sub_ns * 1e-9
         self.physics = Plant(phys, out_min_V=rig.amplifier.out_min_V, out_max_V=rig.amplifier.out_max_V,
-                             gain=rig.amplifier.gain, dt_s=dt_s)
+                             gain=rig.amplifier.gain, dt_s=dt_s, seed=self.seed)
         wf = 2.0 * math.pi * phys.force_sensor.bandwidth_hz
         wx = 2.0 * math.pi * phys.position_sensor.bandwidth_hz
         nrf = phys.force_sensor.delay_samples + 1

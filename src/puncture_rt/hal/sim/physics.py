@@ -76,7 +76,10 @@ S_PUNCTURE_T = 8   # puncture time, s (NaN before)
 S_M_USED = 9       # mass the ZOH was computed for, kg
 S_WEIGHT = 10      # load weight, µN
 S_ZOH = 11         # Φ00, Φ01, Φ10, Φ11, Γ0, Γ1 (6 slots)
-S_SIZE = 17
+S_EMBRYO = 17      # the embryo under the needle: its index in the dish (0 without one)
+S_KE = 18          # its chorion k_e, µN/µmⁿ (the environment's k_e without a dish)
+S_PF = 19          # its puncture force, µN
+S_SIZE = 20
 
 # Plant.params indices
 P_DT = 0
@@ -118,7 +121,9 @@ P_DIST_W = 35        # its angular frequency, rad/s
 P_DRIFT_FRAC = 36    # piezo gain drift once warm, relative
 P_DRIFT_TAU = 37     # its time constant, s
 P_COULOMB = 38       # Coulomb friction on the stage, µN
-P_SIZE = 39
+P_DISH_N = 39        # embryos in the dish (0: none, the one embryo of P_KE, P_PF)
+P_DISH_CLEAR = 40    # the next embryo comes once the needle is this far behind x_e, µm
+P_SIZE = 41          # the dish follows: (k_e, puncture force) of embryo i at P_SIZE + 2i
 
 
 @njit
@@ -163,12 +168,33 @@ def _punctured_force(f: float, v: float, res: float, fric: float) -> float:
 
 
 @njit
+def _embryo_load(pst: FloatBuf, ppr: FloatBuf, i: int) -> None:
+    """Put embryo ``i`` of the dish (or, without one, the environment's) under the needle, intact."""
+    pst[S_EMBRYO] = float(i)
+    if ppr[P_DISH_N] > 0.0:
+        pst[S_KE] = ppr[P_SIZE + 2 * i]
+        pst[S_PF] = ppr[P_SIZE + 2 * i + 1]
+    else:
+        pst[S_KE] = ppr[P_KE]
+        pst[S_PF] = ppr[P_PF]
+    pst[S_PUNCTURED] = 0.0
+    pst[S_PUNCTURE_T] = math.nan
+
+
+@njit
+def _next_embryo(pst: FloatBuf, ppr: FloatBuf) -> None:
+    """The dish moves on: the next embryo (after the last, the first) comes under the needle."""
+    i = int(pst[S_EMBRYO]) + 1
+    _embryo_load(pst, ppr, 0 if i >= int(ppr[P_DISH_N]) else i)
+
+
+@njit
 def plant_contact(pst: FloatBuf, ppr: FloatBuf, x: float, v: float) -> float:
     """Contact force at (x, v) without latching a puncture, µN."""
     d = x - ppr[P_XE]
     if d <= 0.0:
         return 0.0
-    f = _hc_force(d, v, ppr[P_KE], ppr[P_BE], ppr[P_NE])
+    f = _hc_force(d, v, pst[S_KE], ppr[P_BE], ppr[P_NE])
     if pst[S_PUNCTURED] != 0.0:
         f = _punctured_force(f, v, ppr[P_RES], ppr[P_FRIC])
     return f
@@ -211,7 +237,7 @@ def _plant_substeps(pst: FloatBuf, ppr: FloatBuf, n: int) -> None:
     bw_a = ppr[P_BW_A]
     bw_b = ppr[P_BW_B]
     bw_g = ppr[P_BW_G]
-    ke = ppr[P_KE]
+    ke = pst[S_KE]
     be = ppr[P_BE]
     ne = ppr[P_NE]
     xe = ppr[P_XE]
@@ -270,13 +296,17 @@ def _plant_substeps(pst: FloatBuf, ppr: FloatBuf, n: int) -> None:
             if embryo:
                 if punctured:
                     f = _punctured_force(f, v, res, fric)
-                elif f >= ppr[P_PF] and d >= ppr[P_PD]:
+                elif f >= pst[S_PF] and d >= ppr[P_PD]:
                     punctured = True
                     pst[S_PUNCTURED] = 1.0
                     pst[S_PUNCTURE_T] = pst[S_T] + (i + 1) * ppr[P_DT]
                     f = _punctured_force(f, v, res, fric)
         else:
             f = 0.0
+            if punctured and ppr[P_DISH_N] > 0.0 and d < -ppr[P_DISH_CLEAR]:
+                punctured = False
+                _next_embryo(pst, ppr)
+                ke = pst[S_KE]
     pst[S_X] = x
     pst[S_V] = v
     pst[S_U] = u
@@ -309,8 +339,7 @@ def plant_reset(pst: FloatBuf, ppr: FloatBuf) -> None:
     pst[S_U] = 0.0
     pst[S_H] = 0.0
     pst[S_TARGET] = 0.0
-    pst[S_PUNCTURED] = 0.0
-    pst[S_PUNCTURE_T] = math.nan
+    _embryo_load(pst, ppr, 0)
     pst[S_M_USED] = math.nan
     plant_update_mass(pst, ppr)
     pst[S_F] = plant_contact(pst, ppr, pst[S_X], pst[S_V])
@@ -350,7 +379,8 @@ class Plant:
         Time of the puncture, s (NaN before).
     """
 
-    def __init__(self, phys: SimPhysics, *, out_min_V: float, out_max_V: float, gain: float, dt_s: float) -> None:
+    def __init__(self, phys: SimPhysics, *, out_min_V: float, out_max_V: float, gain: float, dt_s: float,
+                 seed: int = 0) -> None:
         self.phys = phys
         self.dt_s = float(dt_s)
         st = phys.stage
@@ -393,6 +423,12 @@ class Plant:
         pr[P_DIST_W] = 2.0 * math.pi * ds.force_freq_hz
         pr[P_DRIFT_FRAC], pr[P_DRIFT_TAU] = ds.gain_drift_frac, ds.gain_drift_tau_s
         pr[P_COULOMB] = ds.coulomb_friction_uN
+        #: the dish's embryos, (k_e µN/µmⁿ, puncture force µN) each, drawn from the seed ([] without a dish)
+        self.dish: list[tuple[float, float]] = env.dish_draws(seed) if isinstance(env, Embryo) else []
+        if self.dish:
+            pr[P_DISH_N] = float(len(self.dish))
+            pr[P_DISH_CLEAR] = env.dish.clearance_um if isinstance(env, Embryo) and env.dish else 0.0
+            pr += [v for ke_pf in self.dish for v in ke_pf]
         self.params: FloatBuf = jit.floats(pr)
         self.state: FloatBuf = jit.zeros(S_SIZE)
         self.reset()
@@ -441,6 +477,11 @@ class Plant:
     def puncture_t_s(self) -> float:
         """Time of the puncture, s (NaN before)."""
         return float(self.state[S_PUNCTURE_T])
+
+    @property
+    def embryo_index(self) -> int:
+        """The embryo under the needle: its index in the dish (0 without one)."""
+        return int(self.state[S_EMBRYO])
 
     @property
     def mass_kg(self) -> float:

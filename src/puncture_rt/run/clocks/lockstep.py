@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from puncture_rt.analysis.metrics import summarize
+from puncture_rt.analysis.session import session_summary
 from puncture_rt.config.laws import canonical
 from puncture_rt.config.loading import LoadedConfig
 from puncture_rt.config.rig import Backend
@@ -369,7 +370,9 @@ def simulate(
         summary = run_obj.summary(controller=name, scenario=run.scenario.name, rig=cfg.rig.name,
                                   samples_recorded=sink.count, out=str(out_path) if out_path is not None else None)
         if keep_samples:
-            summary = summary.with_metrics(summarize(samples, phase_names))
+            metrics = summarize(samples, phase_names)
+            summary = summary.with_metrics(metrics).with_session(
+                session_summary(samples, phase_names, run.scenario, metrics["phases"]))
         if recorder is not None:
             recorder.close(summary.to_dict())
     except BaseException:
