@@ -113,6 +113,7 @@ def test_start_latches_in_place() -> None:
 def _st(index: float, entered_ns: float, peak: float) -> FloatBuf:
     st = jit.zeros(sequence.SQ_SIZE)
     st[SQ_INDEX], st[SQ_ENTERED_NS], st[SQ_PEAK_F] = index, entered_ns, peak
+    st[sequence.SQ_TOL_UM] = math.nan  # no on-target end
     return st
 
 
@@ -122,17 +123,17 @@ def test_phase_due_four_outcomes(fn: str) -> None:
         pytest.skip("compiled path off")
     due = phase_due if fn == "kernel" else phase_due.py_func  # type: ignore[attr-defined]
     nan = math.nan
-    assert due(_st(-1, 0, 0), 0, nan, False, 0, 0.0) == DUE_START
-    assert due(_st(0, 1000, 0), 5000, nan, False, 5999, 0.0) == DUE_NO
-    assert due(_st(0, 1000, 0), 5000, nan, False, 6000, 0.0) == DUE_DURATION
-    assert due(_st(0, 1000, 0), 5000, nan, True, 6000, 0.0) == DUE_NO  # the last phase runs on to the cap
+    assert due(_st(-1, 0, 0), 0, nan, False, 0, 0.0, 0.0) == DUE_START
+    assert due(_st(0, 1000, 0), 5000, nan, False, 5999, 0.0, 0.0) == DUE_NO
+    assert due(_st(0, 1000, 0), 5000, nan, False, 6000, 0.0, 0.0) == DUE_DURATION
+    assert due(_st(0, 1000, 0), 5000, nan, True, 6000, 0.0, 0.0) == DUE_NO  # the last phase runs on to the cap
     st = _st(0, 0, 10.0)
-    assert due(st, 10**9, 5.0, False, 10, 20.0) == DUE_NO and st[SQ_PEAK_F] == 20.0  # new peak
-    assert due(st, 10**9, 5.0, False, 20, 15.0) == DUE_NO  # exactly the drop: not yet
-    assert due(st, 10**9, 5.0, False, 30, 14.9) == DUE_FORCE_DROP
+    assert due(st, 10**9, 5.0, False, 10, 20.0, 0.0) == DUE_NO and st[SQ_PEAK_F] == 20.0  # new peak
+    assert due(st, 10**9, 5.0, False, 20, 15.0, 0.0) == DUE_NO  # exactly the drop: not yet
+    assert due(st, 10**9, 5.0, False, 30, 14.9, 0.0) == DUE_FORCE_DROP
     st = _st(0, 0, 10.0)
-    assert due(st, 10**9, nan, False, 30, -1e6) == DUE_NO and st[SQ_PEAK_F] == 10.0  # no drop end: no peak kept
-    assert due(st, 100, 5.0, False, 100, -1e6) == DUE_DURATION  # duration is checked first
+    assert due(st, 10**9, nan, False, 30, -1e6, 0.0) == DUE_NO and st[SQ_PEAK_F] == 10.0  # no drop end: no peak kept
+    assert due(st, 100, 5.0, False, 100, -1e6, 0.0) == DUE_DURATION  # duration is checked first
 
 
 def test_sequence_due_sets_end_reason_and_state() -> None:
@@ -143,15 +144,15 @@ def test_sequence_due_sets_end_reason_and_state() -> None:
     seq = PhaseSequence(sc, Impedance())
     assert seq.phases[0].drop_uN != seq.phases[0].drop_uN and seq.phases[1].drop_uN == 50.0
     state = seq.state
-    assert seq.index == -1 and seq.due(0, 0.0) and seq.end_reason == "start"
+    assert seq.index == -1 and seq.due(0, 0.0, 0.0) and seq.end_reason == "start"
     ph = seq.enter(0, t_run_ns=0, x_um=2.0, f_uN=1.0)
     assert seq.index == 0 and seq.entered_ns == 0 and ph.position.at(0.0)[0] == 2.0
-    assert not seq.due(999_999, 0.0)
-    assert seq.due(1_000_000, 0.0) and seq.end_reason == "duration"
+    assert not seq.due(999_999, 0.0, 0.0)
+    assert seq.due(1_000_000, 0.0, 0.0) and seq.end_reason == "duration"
     ph = seq.enter(1, t_run_ns=1_000_000, x_um=30.0, f_uN=100.0)
     assert ph.force.at(0.3) == (100.0, 0.0, 0.0) and seq._peak_f == 100.0
-    assert not seq.due(1_000_100, 200.0) and seq._peak_f == 200.0
-    assert seq.due(1_000_200, 149.0) and seq.end_reason == "force_drop"
+    assert not seq.due(1_000_100, 200.0, 0.0) and seq._peak_f == 200.0
+    assert seq.due(1_000_200, 149.0, 0.0) and seq.end_reason == "force_drop"
     seq.reset()
     assert seq.index == -1 and seq.entered_ns == 0 and seq.state is state
 
@@ -163,7 +164,7 @@ def _block(kind: int, pr: FloatBuf, sq: FloatBuf, dt_ns: int, n: int, drop_uN: f
     for k in range(n):
         r, rd, rdd = trajectory_at(kind, pr, k * dt_ns * 1e-9)
         acc += r + 1e-3 * rd + 1e-6 * rdd
-        code = phase_due(sq, 10**12, drop_uN, False, k * dt_ns, r)
+        code = phase_due(sq, 10**12, drop_uN, False, k * dt_ns, r, 0.0)
         if code != DUE_NO:
             return acc, k, code
     return acc, n, DUE_NO
@@ -189,3 +190,49 @@ def test_kernels_run_inside_a_compiled_caller(name: str) -> None:
                 break
     assert (acc, k, code) == (want_acc, want_k, want_code)
     assert (name == "cosine") == (code == DUE_FORCE_DROP)
+
+
+@pytest.mark.parametrize("fn", ["kernel", "py_func"])
+def test_phase_due_on_target_after_the_dwell(fn: str) -> None:
+    """The on-target end: tested from the reference's end on, and only after the dwell inside the band."""
+    if fn == "py_func" and not jit.ENABLED:
+        pytest.skip("compiled path off")
+    due = phase_due if fn == "kernel" else phase_due.py_func  # type: ignore[attr-defined]
+    nan = math.nan
+    st = _st(0, 0, 0.0)
+    st[sequence.SQ_TARGET_UM], st[sequence.SQ_TOL_UM] = 5.0, 0.5
+    st[sequence.SQ_TEST_FROM_NS], st[sequence.SQ_DWELL_NS] = 1000.0, 100.0
+    assert due(st, 10**9, nan, False, 900, 0.0, 5.0) == DUE_NO          # on target, but before the test starts
+    assert due(st, 10**9, nan, False, 1000, 0.0, 5.4) == DUE_NO         # enters the band
+    assert due(st, 10**9, nan, False, 1050, 0.0, 4.6) == DUE_NO         # in it, not long enough
+    assert due(st, 10**9, nan, False, 1060, 0.0, 5.6) == DUE_NO         # out again: the dwell restarts
+    assert due(st, 10**9, nan, False, 1070, 0.0, 5.0) == DUE_NO
+    assert due(st, 10**9, nan, False, 1169, 0.0, 5.0) == DUE_NO
+    assert due(st, 10**9, nan, False, 1170, 0.0, 5.0) == sequence.DUE_ON_TARGET
+    assert due(st, 10**9, nan, False, 1170, 0.0, nan) == DUE_NO         # a NaN position is never on target
+    assert due(st, 1000, nan, False, 1170, 0.0, 5.0) == DUE_DURATION    # the cap comes first
+
+
+def test_sequence_on_target_tests_the_move_end_from_its_duration() -> None:
+    sc = Scenario(phases=[{"name": "back", "duration_s": 10.0, "end_on_target_um": 0.5, "target_dwell_s": 1e-3,
+                           "position": {"kind": "move", "target": 0.0, "duration_s": 1.0}}])
+    seq = PhaseSequence(sc, Impedance())
+    seq.enter(0, t_run_ns=2_000_000_000, x_um=40.0, f_uN=0.0)
+    assert not seq.due(2_500_000_000, 0.0, 0.0)          # on the target, but the move is not over
+    assert not seq.due(3_000_000_000, 0.0, 0.2)          # the move's end: the dwell starts
+    assert seq.due(3_001_000_000, 0.0, -0.3) and seq.end_reason == "on_target"
+
+
+def test_on_target_end_needs_a_reference_with_an_end_value() -> None:
+    with pytest.raises(ValueError, match="needs a position reference with an end value"):
+        Scenario(phases=[{"name": "x", "duration_s": 1.0, "end_on_target_um": 0.5,
+                          "position": {"kind": "cosine", "offset": 0.0, "amplitude": 1.0, "period_s": 1.0}}])
+
+
+def test_repeat_names_each_cycle_and_bounds_the_phase_count() -> None:
+    sc = Scenario(repeat=12, phases=[{"name": "a", "duration_s": 1.0}, {"name": "b", "duration_s": 2.0}])
+    names = [p.name for p in sc.run_phases]
+    assert names[:3] == ["a-01", "b-01", "a-02"] and names[-1] == "b-12" and sc.duration_s == 36.0
+    assert PhaseSequence(sc, Impedance()).names == names
+    with pytest.raises(ValueError, match="more than the 255"):
+        Scenario(repeat=128, phases=[{"name": "a", "duration_s": 1.0}, {"name": "b", "duration_s": 1.0}])

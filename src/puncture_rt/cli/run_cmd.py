@@ -10,7 +10,7 @@ from rich.markup import escape
 
 from puncture_rt.cli._common import (controller_option, check_duration, check_output, check_rate, err_console, handled, out_console,
                                      print_json, unique_path)
-from puncture_rt.cli.simulate_cmd import print_metrics_table, print_outcome
+from puncture_rt.cli.simulate_cmd import print_metrics_table, print_outcome, print_session
 from puncture_rt.config.loading import EMBEDDED, resolve
 from puncture_rt.core.errors import UsageError
 from puncture_rt.run.summary import RtStep, RunSummary, TimingReport
@@ -51,6 +51,7 @@ def _print_run(s: RunSummary) -> None:
     if rt is not None and rt.advice:
         out_console.print(f"next: {rt.advice}", style="yellow", soft_wrap=True)
     print_metrics_table(s)
+    print_session(s.session)
     if s.remote_commands:
         out_console.print(f"remote commands accepted {s.remote_commands}")
     if rt is not None:
@@ -73,6 +74,16 @@ def _print_run(s: RunSummary) -> None:
 
 #: Exit code of a run whose recording was lost part-way (I/O process died, disk full).
 EXIT_RECORDING_LOST = 5
+
+
+def _with_session(s: RunSummary) -> RunSummary:
+    """The run's per-embryo summary, read back from its complete recording (replay.metrics: the same
+    function on the same samples as ``replay metrics``); the run as it was when there is none."""
+    if not s.out or recording_lost(s) is not None or not Path(s.out).is_file():
+        return s
+    from puncture_rt.replay.metrics import recording_session
+
+    return s.with_session(recording_session(s.out))
 
 
 def recording_lost(s: RunSummary) -> str | None:
@@ -153,6 +164,7 @@ def run_cmd(
                                   "(Ctrl-C stops in order) ...")
 
         def cycle_done(s: RunSummary) -> None:
+            s = _with_session(s)
             if json_out:
                 print_json(s.to_dict(), indent=None)
             else:
@@ -166,6 +178,7 @@ def run_cmd(
                       wait_for_start=wait_for_start, cycles=cycles if wait_for_start else 1,
                       on_cycle=cycle_done)
         if not wait_for_start:  # a session printed each cycle as it ended
+            summary = _with_session(summary)
             if json_out:
                 print_json(summary.to_dict())
             else:

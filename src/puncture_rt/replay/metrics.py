@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from puncture_rt.analysis.metrics import running_samples, summarize
-from puncture_rt.analysis.session import session_summary
+from puncture_rt.analysis.session import SessionSummary, session_summary
 from puncture_rt.config.scenario import Scenario
 from puncture_rt.recording.reader import Recording, read_ours
 from puncture_rt.replay.info import config_summary
@@ -76,6 +76,16 @@ def _scenario(rec: Recording) -> Scenario | None:
         return Scenario.model_validate(raw)
     except ValueError:  # an older or foreign file: no per-embryo summary, the metrics still stand
         return None
+
+
+def recording_session(path: str | Path) -> SessionSummary | None:
+    """The per-embryo summary of a recording (None when its scenario is not a puncture session)."""
+    rec = read_ours(path)
+    scenario = _scenario(rec)
+    if scenario is None:
+        return None
+    phases = summarize(running_samples(rec.samples), rec.phase_names)["phases"]
+    return session_summary(rec.samples, rec.phase_names, scenario, phases)
 
 
 def recording_metrics(rec: Recording, path: str | Path, *,

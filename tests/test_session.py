@@ -1,0 +1,79 @@
+"""The per-embryo summary of a puncture session (analysis/session.py) on configs/puncture-session.toml."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from puncture_rt.analysis.session import FINAL_ERROR_MAX_UM, SessionSummary, session_summary
+from puncture_rt.config.loading import load_rig, resolve
+from puncture_rt.replay.metrics import metrics, recording_session
+from puncture_rt.run.clocks.lockstep import simulate
+
+ROOT = Path(__file__).resolve().parent.parent
+SESSION = ROOT / "configs" / "puncture-session.toml"
+#: embryos in the suite's session: short enough for the suite, more than one so the dish is switched
+N_SUITE = 2
+
+
+@pytest.fixture(scope="module")
+def session_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[object, Path]:
+    out = tmp_path_factory.mktemp("session") / "s.mcap"
+    cfg = resolve(SESSION, overrides=[f"scenario.repeat={N_SUITE}"])
+    return simulate(cfg, out_path=out), out
+
+
+def test_every_embryo_gives_way_and_returns_within_a_micrometre(session_run: tuple[object, Path]) -> None:
+    """ARETDIC on the default dish: no fault, each chorion gives way, each retraction ends ≤ 1 µm off target."""
+    res, _ = session_run
+    s = res.summary  # type: ignore[attr-defined]
+    assert s.fault is None and s.final_state == "finished"
+    sess = s.session
+    assert isinstance(sess, SessionSummary) and len(sess.embryos) == N_SUITE
+    for e in sess.embryos:
+        assert e.gave_way is True
+        assert e.retraction_final_error_um is not None and abs(e.retraction_final_error_um) <= FINAL_ERROR_MAX_UM
+        assert e.settle_s is not None and e.settle_s < 15.0  # ended on target, not at the cap
+        assert e.injection_rmse_um is not None and e.injection_rmse_um < 1.0
+    assert sess.gave_way == N_SUITE and sess.within_final_error == N_SUITE
+
+
+def test_give_way_matches_the_drawn_chorion(session_run: tuple[object, Path]) -> None:
+    """The measured give-way is the embryo's drawn chorion: its strength, and the Hertzian depth of that force.
+
+    Not exactly: the chorion breaks on the true contact force of a substep, which the force loop's
+    ripple and the sensor's 5 kHz filter do not pass whole, and the depth is taken from the sensed
+    contact, 1–2 µm in (embryo 1 of seed 0: 719 µN measured for 802 µN drawn, 66 µm for 71 µm).
+    """
+    res, _ = session_run
+    dish = load_rig(ROOT / "hal" / "sim-embryos.toml").sim.environment.dish_draws(0)  # type: ignore[union-attr]
+    for e, (k_e, pf) in zip(res.summary.session.embryos, dish):  # type: ignore[attr-defined]
+        assert e.give_way_force_uN == pytest.approx(pf, rel=0.15)
+        depth_true = (pf / k_e) ** (1 / 1.5)  # Hertzian chorion: f = k_e·δ^1.5
+        assert e.give_way_depth_um == pytest.approx(depth_true, rel=0.15)
+
+
+def test_simulate_and_replay_metrics_agree(session_run: tuple[object, Path]) -> None:
+    res, out = session_run
+    want = res.summary.session.model_dump()  # type: ignore[attr-defined]
+    assert metrics(out)["session"] == want
+    got = recording_session(out)
+    assert got is not None and got.model_dump() == want
+
+
+def test_no_session_without_a_penetration_role() -> None:
+    cfg = resolve(ROOT / "configs" / "cell-puncture.toml")
+    empty = np.zeros(0, dtype=[("state", "u1")])
+    assert session_summary(empty, [], cfg.run.scenario, {}) is None
+
+
+def test_dish_draws_are_the_seeds_and_inside_the_spread() -> None:
+    env = load_rig(ROOT / "hal" / "sim-embryos.toml").sim.environment  # type: ignore[union-attr]
+    a, b, c = env.dish_draws(0), env.dish_draws(0), env.dish_draws(1)  # type: ignore[union-attr]
+    assert a == b and a != c and len(a) == 20
+    ke = np.array([x[0] for x in a])
+    pf = np.array([x[1] for x in a])
+    assert np.all(np.abs(ke / 1.4 - 1) <= 0.3) and np.all(np.abs(pf / 650.0 - 1) <= 0.15)
+    assert ke.std() > 0.05 and pf.std() > 10.0  # they differ
