@@ -440,3 +440,56 @@ def test_compiled_and_interpreted_kernels_agree_bitwise(sim: SimPhysics, monkeyp
         assert a == b or all(x == y or (x != x and y != y) for x, y in zip(a, b)), (k, a, b)
     if sim.environment.kind == "embryo":
         assert compiled[-1][13] == 1.0  # the run did puncture: the latch is compared too
+
+
+def _ramp_to(p: Plant, u_from_V: float, u_to_V: float, until_x_um: float | None = None) -> float:
+    """Ramp the piezo voltage at 75 V/s (slow against the 100 Hz stage); stop early below ``until_x_um``."""
+    n = max(1, int(abs(u_to_V - u_from_V) / 75.0 * 10_000))
+    u = u_from_V
+    for k in range(1, n + 1):
+        u = u_from_V + (u_to_V - u_from_V) * k / n
+        p.set_amp_input(u / 15.0)
+        p.step(4)
+        if until_x_um is not None and p.x_um < until_x_um:
+            break
+    return u
+
+
+def _puncture_and_withdraw(p: Plant, withdraw_V: float) -> float:
+    """Ramp in until the chorion gives way, then slowly back to ``withdraw_V``; the largest force before."""
+    f_peak = 0.0
+    u = 0.0
+    for k in range(40_000):
+        if p.punctured:
+            break
+        u = min(150.0, 150.0 * k / 20_000)
+        p.set_amp_input(u / 15.0)
+        p.step(4)
+        f_peak = max(f_peak, p.f_contact_uN)
+    assert p.punctured
+    _ramp_to(p, u, withdraw_V)
+    p.advance(0.2)
+    return f_peak
+
+
+def test_dish_puts_the_next_embryo_under_the_needle_once_it_is_out() -> None:
+    from puncture_rt.config.sim import EmbryoDish
+
+    env = Embryo(x_e_um=10.0, dish=EmbryoDish(count=3, clearance_um=5.0))
+    dish = env.dish_draws(7)
+    p = Plant(SimPhysics(environment=env), out_min_V=-20.0, out_max_V=150.0, gain=15.0, dt_s=25e-6, seed=7)
+    assert p.dish == dish and p.embryo_index == 0
+    f0 = _puncture_and_withdraw(p, 30.0)
+    v = _ramp_to(p, 30.0, -20.0, until_x_um=8.0)  # out of contact, but less than 5 µm behind the surface
+    p.set_amp_input(v / 15.0)
+    p.advance(0.2)
+    assert 5.0 < p.x_um < 10.0 and p.f_contact_uN == 0.0
+    assert f0 >= 0.99 * dish[0][1] and p.punctured and p.embryo_index == 0
+    _ramp_to(p, v, -20.0)  # back behind the clearance: the dish moves on
+    p.advance(0.2)
+    assert not p.punctured and p.embryo_index == 1
+    f1 = _puncture_and_withdraw(p, -20.0)
+    assert f1 >= 0.99 * dish[1][1]
+    assert p.embryo_index == 2
+    _puncture_and_withdraw(p, -20.0)
+    assert p.embryo_index == 0  # after the last, the first again

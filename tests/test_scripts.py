@@ -60,6 +60,7 @@ SMOKE: dict[str, Smoke] = {
     "perf_table.py": Smoke(("--sim-json", "{tmp}/sim.json", "--loop-json", "{tmp}/loop.json", "--no-write", "--json")),
     "reproduce.py": Smoke(("--only", "puncture", "--seeds", "1", "--workers", "1", "--no-figures",
                            "--docs", "{tmp}/docs"), why_slow="simulates every controller on two rigs"),
+    "session_table.py": Smoke(("--embryos", "1")),
     "session_study.py": Smoke(("--duration", "8", "--laws", "aretdic", "--trajectories", "cosine", "--rigs",
                                "default", "--adaptations", "projection", "--workers", "1")),
     "soak.py": Smoke(("--minutes", "0.005", "--every", "0.1"), why_slow="a real run: loop and I/O process"),
