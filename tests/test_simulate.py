@@ -38,7 +38,7 @@ def test_round_trip_loses_nothing(puncture_run: tuple[object, Path]) -> None:
     assert len(s) == res.summary["samples_recorded"] == len(res.samples)
     assert np.array_equal(s["seq"], np.arange(len(s)))                  # every seq present
     assert s.tobytes() == res.samples.tobytes()                           # values bit-equal
-    assert rec.phase_names == ["penetration", "injection", "retraction"]
+    assert rec.phase_names == ["penetration", "injection", "retraction", "settle"]
     n_running = int(np.sum(s["state"] == int(State.RUNNING)))
     stop = next(e for e in rec.events if e["kind"] == "transition" and e["detail"]["to"] == "stopping")
     assert n_running == stop["t_ns"] // 100_000                          # rate × running time

@@ -178,9 +178,13 @@ def run_job(job: Job, root: Path) -> JobResult:
             first = inj[inj["t_s"] <= inj["t_s"][0] + 0.1]
             out.extra["switch_transient_um"] = float(np.max(np.abs(first["x_um"] - first["x_ref_um"])))
             out.extra["switch_t_s"] = float(inj["t_s"][0])
-        ret = s[s["phase"] == 2]
-        if len(ret):  # where the retraction ended against its reference's end
-            out.extra["retraction_final_error_um"] = float(ret["x_um"][-1] - ret["x_ref_um"][-1])
+        sess = res.summary.session
+        if sess is not None and sess.embryos:  # the retraction and its settle: analysis.session's final error
+            e = sess.embryos[0]
+            if e.retraction_final_error_um is not None:
+                out.extra["retraction_final_error_um"] = e.retraction_final_error_um
+            if e.settle_s is not None:
+                out.extra["settle_s"] = e.settle_s
     out.wall_s = time.perf_counter() - t0
     out.cpu_s = time.process_time() - c0
     return out

@@ -141,6 +141,7 @@ def build(results: list[JobResult], *, seeds: int, tuned: dict[str, str], root: 
             "switch_transient_um": _stats([r.extra.get("switch_transient_um", math.nan) for r in rs]),
             "switch_t_s": _stats([r.extra.get("switch_t_s", math.nan) for r in rs]),
             "retraction_final_error_um": _extra(rs, "retraction_final_error_um"),
+            "settle_s": _extra(rs, "settle_s"),
             "chatter_V": _extra(rs, "chatter_V")})
     return rep
 
@@ -371,26 +372,31 @@ def _md_puncture(rep: dict[str, Any]) -> list[str]:
         return []
     out = ["## Figs. 9–10: cell puncture, with and without the bumpless transfer\n",
            "`configs/cell-puncture.toml` on `hal/sim-embryo.toml`: penetration under force control until the "
-           "chorion gives way, then the injection hold under position control (k_f = 0), then the retraction. "
+           "chorion gives way, then the injection hold under position control (k_f = 0), then the retraction "
+           "and the settle at its target, which ends once the needle is within 0.5 µm for 0.1 s (cap 15 s). "
            "`bumpless` restarts the manifold integral at each phase entry (docs/controllers.md, *Phase transfer*); "
            "`carry` keeps every state, as the paper prints. The switch transient is the worst position error in "
            f"the first 100 ms of the hold. Mean ± sd over {rep['seeds']} seeds{_SEEDS_NOTE}.\n",
            "| rig | controller | transfer | penetration force RMSE / MAX (µN) | injection position RMSE / MAX (µm) "
-           "| switch transient (µm) | retraction position RMSE (µm) | retraction end − target (µm) "
-           "| chatter (V above 500 Hz) |",
-           "|---|---|---|---|---|---|---|---|---|"]
+           "| switch transient (µm) | retraction position RMSE (µm) | final error after the settle (µm) "
+           "| settle (s) | chatter (V above 500 Hz) |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
     for r in sorted(rep["puncture"], key=lambda r: (RIGS.index(r["rig"]), r["controller"], r["transfer"])):
         out.append(f"| {r['rig']} | {r['controller']}{_fault_tag(r['faults'], r['runs'])} | {r['transfer']} | "
                    f"{_pm(r['penetration_force_rmse_uN'])} / {_pm(r['penetration_force_max_uN'])} | "
                    f"{_pm(r['injection_position_rmse_um'], 3)} / {_pm(r['injection_position_max_um'], 3)} | "
                    f"{_pm(r['switch_transient_um'], 3)} | {_pm(r['retraction_position_rmse_um'])} | "
-                   f"{_pm(r.get('retraction_final_error_um') or {})} | {_pm(r.get('chatter_V') or {}, 2)} |")
+                   f"{_pm(r.get('retraction_final_error_um') or {}, 3)} | {_pm(r.get('settle_s') or {}, 2)} | "
+                   f"{_pm(r.get('chatter_V') or {}, 2)} |")
     p = PAPER_PUNCTURE
     out += [f"| paper | aretdic | — | {p['force_rmse_uN']} / {p['force_max_uN']} | "
-            f"{p['position_rmse_um']} / {p['position_max_um']} | — | — | — | — |", "",
-            "The retraction does not reach its target: its RMSE is tens of µm and the run ends short of the "
-            "target by the amount in the *retraction end − target* column. The paper reports no retraction "
-            "error, so there is nothing to compare; this is a result of our scenario, not a reproduction.\n",
+            f"{p['position_rmse_um']} / {p['position_max_um']} | — | — | — | — | — |", "",
+            "The 1.5 s retraction move alone does not reach its target: its RMSE is tens of µm and the move ends "
+            "about 24 µm short (ARETDIC), because the paper's embryo impedance closes position errors at "
+            "Υ ≈ 0.44 1/s (b_d/k_d ≈ 2.3 s). The settle that follows holds the target until the needle is there: "
+            "the *final error* column is the mean error of its last 10 ms, the *settle* column how long it took "
+            "(docs/session.md, *The retraction*). The paper reports no retraction error, so there is nothing to "
+            "compare; this is a result of our scenario, not a reproduction.\n",
             "![Fig. 9 style](figures/fig9-puncture.png)\n", "![Fig. 10 style](figures/fig10-errors.png)\n"]
     return out
 
