@@ -64,7 +64,7 @@ def test_simulate_and_replay_metrics_agree(session_run: tuple[object, Path]) -> 
 
 
 def test_no_session_without_a_penetration_role() -> None:
-    cfg = resolve(ROOT / "configs" / "cell-puncture.toml")
+    cfg = resolve(ROOT / "configs" / "paper-cosine.toml")
     empty = np.zeros(0, dtype=[("state", "u1")])
     assert session_summary(empty, [], cfg.run.scenario, {}) is None
 

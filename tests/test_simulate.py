@@ -53,9 +53,9 @@ def test_recording_holds_config_events_and_summary(puncture_run: tuple[object, P
     flat = json.dumps(run_md)
     assert "aretdic_i" in flat and "embryo" in flat                      # resolved run + rig
     kinds = [e["kind"] for e in rec.events]
-    assert kinds.count("phase") == 3
+    assert kinds.count("phase") == 4
     ends = [e["detail"]["reason"] for e in rec.events if e["kind"] == "phase_end"]
-    assert ends == ["force_drop", "duration"]                            # the chorion gave way
+    assert ends == ["force_drop", "duration", "duration"]                # the chorion gave way
     assert "transition" in kinds
     assert rec.metadata["summary"]["overall"] == res.summary["overall"]
 
