@@ -14,7 +14,7 @@ from puncture_rt.apps.reproduction.report import disturbance_rows
 from puncture_rt.config.rig import RigConfig
 from puncture_rt.config.sim import AmplifierDynamics, BoucWen, Disturbance, Membrane, SimPhysics
 from puncture_rt.hal.sim import Plant
-from puncture_rt.hal.sim.physics import P_DIST_ON
+from puncture_rt.hal.sim.slots import P_DIST_ON
 
 ROOT = Path(__file__).resolve().parents[1]
 DT_S = 1e-4

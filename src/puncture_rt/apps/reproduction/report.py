@@ -18,6 +18,7 @@ from typing import Any
 from puncture_rt.analysis.steady_state import steady_state
 from puncture_rt.config.loading import load_run
 from puncture_rt.core.output import write_text
+from puncture_rt.apps.reproduction import sessions
 from puncture_rt.apps.reproduction.jobs import DISTURBANCE_RIGS, RIGS, JobResult
 
 # --- the paper's values (section IV), in µN and µm ------------------------------------
@@ -119,6 +120,7 @@ def build(results: list[JobResult], *, seeds: int, tuned: dict[str, str], root: 
                               "chatter_V": _extra(rs, "chatter_V"),
                               "paper": PAPER_TABLE2[load] if c == "aretdic" else None})
     rep["disturbances"] = disturbance_rows(results)
+    rep["sessions"] = sessions.build(results)
     for (rig, c, kf, length), rs in _group(results, "fig4", "k_f", "length_s").items():
         run = load_run(root / rs[0].job.config, overrides=list(rs[0].job.sets))
         assert run.environment is not None
@@ -140,8 +142,7 @@ def build(results: list[JobResult], *, seeds: int, tuned: dict[str, str], root: 
             "retraction_position_rmse_um": _metric(rs, "retraction", "position", "rmse"),
             "switch_transient_um": _stats([r.extra.get("switch_transient_um", math.nan) for r in rs]),
             "switch_t_s": _stats([r.extra.get("switch_t_s", math.nan) for r in rs]),
-            "retraction_final_error_um": _extra(rs, "retraction_final_error_um"),
-            "settle_s": _extra(rs, "settle_s"),
+            "retraction_final_error_um": _extra(rs, "retraction_final_error_um"), "settle_s": _extra(rs, "settle_s"),
             "chatter_V": _extra(rs, "chatter_V")})
     return rep
 
@@ -372,14 +373,13 @@ def _md_puncture(rep: dict[str, Any]) -> list[str]:
         return []
     out = ["## Figs. 9–10: cell puncture, with and without the bumpless transfer\n",
            "`configs/cell-puncture.toml` on `hal/sim-embryo.toml`: penetration under force control until the "
-           "chorion gives way, then the injection hold under position control (k_f = 0), then the retraction "
-           "and the settle at its target, which ends once the needle is within 0.5 µm for 0.1 s (cap 15 s). "
+           "chorion gives way, then the injection hold under position control (k_f = 0), then the retraction and "
+           "the settle at its target, ending once the needle is within 0.5 µm for 0.1 s (cap 15 s). "
            "`bumpless` restarts the manifold integral at each phase entry (docs/controllers.md, *Phase transfer*); "
            "`carry` keeps every state, as the paper prints. The switch transient is the worst position error in "
            f"the first 100 ms of the hold. Mean ± sd over {rep['seeds']} seeds{_SEEDS_NOTE}.\n",
            "| rig | controller | transfer | penetration force RMSE / MAX (µN) | injection position RMSE / MAX (µm) "
-           "| switch transient (µm) | retraction position RMSE (µm) | final error after the settle (µm) "
-           "| settle (s) | chatter (V above 500 Hz) |",
+           "| switch transient (µm) | retraction RMSE (µm) | final error (µm) | settle (s) | chatter (V > 500 Hz) |",
            "|---|---|---|---|---|---|---|---|---|---|"]
     for r in sorted(rep["puncture"], key=lambda r: (RIGS.index(r["rig"]), r["controller"], r["transfer"])):
         out.append(f"| {r['rig']} | {r['controller']}{_fault_tag(r['faults'], r['runs'])} | {r['transfer']} | "
@@ -391,12 +391,10 @@ def _md_puncture(rep: dict[str, Any]) -> list[str]:
     p = PAPER_PUNCTURE
     out += [f"| paper | aretdic | — | {p['force_rmse_uN']} / {p['force_max_uN']} | "
             f"{p['position_rmse_um']} / {p['position_max_um']} | — | — | — | — | — |", "",
-            "The 1.5 s retraction move alone does not reach its target: its RMSE is tens of µm and the move ends "
-            "about 24 µm short (ARETDIC), because the paper's embryo impedance closes position errors at "
-            "Υ ≈ 0.44 1/s (b_d/k_d ≈ 2.3 s). The settle that follows holds the target until the needle is there: "
-            "the *final error* column is the mean error of its last 10 ms, the *settle* column how long it took "
-            "(docs/session.md, *The retraction*). The paper reports no retraction error, so there is nothing to "
-            "compare; this is a result of our scenario, not a reproduction.\n",
+            "The 1.5 s retraction move alone ends about 24 µm short (ARETDIC): the paper's embryo impedance closes "
+            "position errors at Υ ≈ 0.44 1/s (b_d/k_d ≈ 2.3 s). The settle after it holds the target until the "
+            "needle is there: *final error* is the mean error of its last 10 ms, *settle* how long it took "
+            "(docs/session.md, *The retraction*). The paper reports no retraction error to compare with.\n",
             "![Fig. 9 style](figures/fig9-puncture.png)\n", "![Fig. 10 style](figures/fig10-errors.png)\n"]
     return out
 
@@ -472,7 +470,8 @@ def markdown(rep: dict[str, Any], *, figures_dir: str = "figures") -> str:
     out += _md_table1(rep) if rep["table1"] else []
     out += _md_reductions(rep) if rep["reductions"] else []
     out += _md_tuned(rep, root) if rep["table1"] else []
-    out += _md_table2(rep) + _md_fig8(rep) + _md_disturbances(rep) + _md_fig4(rep) + _md_puncture(rep) + _md_not_reproduced(rep)
+    out += _md_table2(rep) + _md_fig8(rep) + _md_disturbances(rep) + _md_fig4(rep) + _md_puncture(rep) + sessions.markdown(rep)
+    out += _md_not_reproduced(rep)
     return "\n".join(out).replace("figures/", f"{figures_dir}/")
 
 

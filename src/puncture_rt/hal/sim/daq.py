@@ -45,7 +45,8 @@ from puncture_rt.hal.drivers import (
     FD_SIZE, PD_INV, PD_RANGE, PD_SIZE, ForceSensorDriver, PositionSensorDriver, force_to_V, position_to_V,
 )
 from puncture_rt.hal.sim.noise import NOISE_BLOCK, NOISE_I, NOISE_PIECE, NoiseScheduler
-from puncture_rt.hal.sim.physics import S_F, S_X, Plant, plant_run, plant_set_input
+from puncture_rt.hal.sim.physics import Plant, plant_run, plant_set_input
+from puncture_rt.hal.sim.slots import S_F, S_X
 from puncture_rt.core.compile.jit import FloatBuf, njit
 
 __all__ = ["AIN_ALARM", "AIN_FORCE_V", "AIN_POSITION_V", "AIN_SIZE", "AIN_T_NS", "NOISE_BLOCK", "NOISE_I", "NOISE_PIECE",
