@@ -157,6 +157,12 @@ class Outcome:
         Why the task could not run (an invalid candidate), or None.
     m_tilde
         The M̃ the run used (``gains.M_tilde``); None when it could not run.
+    k_hat_end
+        The recorded ``k_hat`` slot on the last running sample (the adaptive gain k̂ of eq. 27,
+        µm/s², for the laws that have one); NaN when nothing ran.
+    k_hat_drift
+        |k̂(end) − k̂(¾ of the running time)| / |k̂(end)|: how far k̂ still moved over the last
+        quarter (the robust tuner's "k̂ settled" check); NaN when nothing ran.
     """
 
     key: int
@@ -174,6 +180,8 @@ class Outcome:
     wall_s: float
     error: str | None = None
     m_tilde: float | None = None
+    k_hat_end: float = math.nan
+    k_hat_drift: float = math.nan
 
     @property
     def ok(self) -> bool:
@@ -204,11 +212,12 @@ class Measure:
     equations), and the applied command of the running samples for the chattering.
     """
 
-    __slots__ = ("_acc", "_u", "_k")
+    __slots__ = ("_acc", "_u", "_kh", "_k")
 
     def __init__(self) -> None:
         self._acc = MetricsAccumulator()
         self._u = np.zeros(0)
+        self._kh = np.zeros(0)
         self._k = 0
 
     def __call__(self, block: np.ndarray) -> None:
@@ -216,12 +225,12 @@ class Measure:
         self._acc.add(block)
         n = len(block)
         if self._k + n > len(self._u):
-            grown = np.zeros(max(2 * len(self._u), self._k + n, 1 << 16))
-            grown[:self._k] = self._u[:self._k]
-            self._u = grown
-        state, u = block["state"], block["u_v"]
+            size = max(2 * len(self._u), self._k + n, 1 << 16)
+            self._u, self._kh = _grown(self._u, size, self._k), _grown(self._kh, size, self._k)
+        state, u, kh = block["state"], block["u_v"], block["k_hat"]
         if not jit.ENABLED:
-            state, u = state.tolist(), u.tolist()
+            state, u, kh = state.tolist(), u.tolist(), kh.tolist()
+        running_values(state, kh, n, int(State.RUNNING), self._kh, self._k)
         self._k = running_values(state, u, n, int(State.RUNNING), self._u, self._k)
 
     def result(self, dt_s: float) -> tuple[float, float, float, float, float]:
@@ -237,6 +246,20 @@ class Measure:
 
         return (num(o["force"]["rmse_uN"]), num(o["force"]["max_uN"]), num(o["position"]["rmse_um"]),
                 band_rms(self._u[int(n * TRANSIENT_FRACTION):n], dt_s), n * dt_s)
+
+
+    def k_hat(self) -> tuple[float, float]:
+        """(k̂ on the last running sample, its relative change over the last quarter); NaN if none ran."""
+        if not self._k:
+            return math.nan, math.nan
+        end, then = float(self._kh[self._k - 1]), float(self._kh[(3 * (self._k - 1)) // 4])
+        return end, (abs(end - then) / abs(end) if end != 0.0 else abs(end - then))
+
+
+def _grown(buf: np.ndarray, size: int, k: int) -> np.ndarray:
+    out = np.zeros(size)
+    out[:k] = buf[:k]
+    return out
 
 
 def measure(samples: np.ndarray, dt_s: float) -> tuple[float, float, float, float, float]:
@@ -264,10 +287,11 @@ def _simulate(task: Task, cfg: LoadedConfig) -> Outcome:
     wall = time.perf_counter() - t0
     rmse, fmax, prmse, hf, ran = m.result(cfg.run.gains.dt_s)
     fault = res.summary.fault
+    k_end, k_drift = m.k_hat()
     return Outcome(task.key, task.rig_source, task.seed, cfg.run.controller, rmse, fmax, prmse, hf,
                    fault.check if fault else None,
                    fault.t_ns * 1e-9 if fault else None, ran, planned, wall,
-                   m_tilde=float(cfg.run.gains.M_tilde))
+                   m_tilde=float(cfg.run.gains.M_tilde), k_hat_end=k_end, k_hat_drift=k_drift)
 
 
 def run_task(task: Task, *, rig: RigConfig | None = None) -> Outcome:

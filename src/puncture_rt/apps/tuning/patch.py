@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from puncture_rt.core.errors import PunctureError
 from puncture_rt.core.output import write_text
 
 
@@ -33,3 +34,23 @@ def write_patch(path: Path, patch: Mapping[str, float], header: Sequence[str], *
         The policy refuses ``path``, or writing it failed.
     """
     write_text(path, patch_text(patch, header), force=force, inputs=inputs)
+
+
+class WorseThanStartError(PunctureError, RuntimeError):
+    """The tuned gains score worse than the starting point on the tune's own objective (issue 19: never worse).
+
+    Exit code 1: the tune ran, but its result is not one to write.
+    """
+
+    exit_code = 1
+
+    def __init__(self, *, before: float, after: float) -> None:
+        self.before, self.after = before, after
+        super().__init__(f"the tuned gains score worse than the starting point on the tune's own objective "
+                         f"(cost {after:.4g} > {before:.4g}); no patch written (--accept-worse writes it)")
+
+
+def check_never_worse(*, before: float, after: float, accept_worse: bool) -> None:
+    """Raise :class:`WorseThanStartError` when ``after`` > ``before`` (costs), unless ``accept_worse``."""
+    if after > before and not accept_worse:
+        raise WorseThanStartError(before=before, after=after)

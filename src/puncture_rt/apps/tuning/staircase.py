@@ -30,7 +30,7 @@ from enum import Enum
 from puncture_rt.apps.tuning.cost import Score
 from puncture_rt.apps.tuning.evaluate import Evaluator
 from puncture_rt.apps.tuning.space import (ALPHA, B_D, C1, C2, GAMMA, K1, K2, K3, K_D, K_M, M_D, M_TILDE, MU, RHO, ZERO,
-                                      Param, Patch, note2_ok, params_for)
+                                      P, Param, Patch, note2_ok, params_for, uses_p)
 
 
 #: A rung "improves" only when it lowers the cost by more than this fraction (else: plateau).
@@ -64,8 +64,11 @@ class Stair:
         """The ladder(s) to walk from ``current``."""
         if self.direction is not Direction.BOTH:
             return [list(self.rungs)]
-        return [[current * self.ratio ** k for k in range(1, self.count + 1)],
-                [current / self.ratio ** k for k in range(1, self.count + 1)]]
+        # steps of log(ratio) in the parameter's unbounded coordinate: × and ÷ ratio for a
+        # positive gain, logit steps for ρ, log(p − 1) for p, log(α + 0.001) for α
+        y, step = self.param.to_unbounded(current), math.log(self.ratio)
+        return [[self.param.from_unbounded(y + k * step) for k in range(1, self.count + 1)],
+                [self.param.from_unbounded(y - k * step) for k in range(1, self.count + 1)]]
 
 
 @dataclass(frozen=True, slots=True)
@@ -126,6 +129,17 @@ def note4_stairs(controller: str, *, m_tilde0: float, m_true: float,
               tuple(0.05 * k for k in range(1, 21))),
     ]
     return [s for s in stairs if s.param in uses]
+
+
+def paper_stairs(controller: str, *, ratio: float, count: int) -> list[Stair]:
+    """The robust tune's staircases: every parameter of ``controller`` (p too where used), Note 4's order.
+
+    Each starts from the current (the paper's) value and steps both ways (issue 19: the
+    staircases start from the paper's values and step both ways), ``count`` rungs of
+    ``ratio`` each way (in each parameter's unbounded coordinate, :meth:`Stair.ladders`).
+    """
+    params = list(params_for(controller)) + ([P] if uses_p(controller) else [])
+    return [Stair("paper", p, Direction.BOTH, ratio=ratio, count=count) for p in params]
 
 
 def note4_start(controller: str, base: Mapping[str, float], *, m_tilde0: float) -> Patch:
