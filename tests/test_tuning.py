@@ -146,8 +146,8 @@ def test_include_takes_a_gains_patch(tmp_path: Path) -> None:
 
 def test_cli_tune_end_to_end(tmp_path: Path) -> None:
     out = tmp_path / "tuned.toml"
-    r = CliRunner().invoke(app, ["tune", str(COSINE), "--controller", "artdic", "--duration", "0.3", "--budget", "8",
-                                 "--workers", "1", "--out", str(out), "--json"])
+    r = CliRunner().invoke(app, ["tune", str(COSINE), "--note4", "--controller", "artdic", "--duration", "0.3",
+                                 "--budget", "8", "--workers", "1", "--out", str(out), "--json", "--accept-worse"])
     assert r.exit_code == 0, r.output
     d = json.loads(r.stdout)
     assert d["candidates"] == 8 and d["after_score"]["cost"] <= d["stage1_score"]["cost"]
@@ -177,7 +177,7 @@ def test_cli_refuses_to_overwrite_its_input(tmp_path: Path) -> None:
 def test_hardware_tune_runs_through_run_and_stops_on_fault(tmp_path: Path) -> None:  # pragma: no cover
     """On an attached rig (PUNCTURE_RT_RIG = its rig file, PUNCTURE_RT_M = M from identify)."""
     rig = os.environ["PUNCTURE_RT_RIG"]
-    r = CliRunner().invoke(app, ["tune", str(COSINE), "--rig", rig, "--M", os.environ["PUNCTURE_RT_M"],
+    r = CliRunner().invoke(app, ["tune", str(COSINE), "--note4", "--rig", rig, "--M", os.environ["PUNCTURE_RT_M"],
                                  "--duration", "1", "--budget", "6", "--out", str(tmp_path / "hw.toml"), "--json"])
     assert r.exit_code in (0, 4), r.output
     assert list((tmp_path / "hw-runs").glob("tune-*.mcap"))

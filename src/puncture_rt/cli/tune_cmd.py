@@ -199,10 +199,8 @@ def _robust(cfg: LoadedConfig, *, config: Path, spec_path: Path | None, controll
             duration: float | None, stage2: bool, workers: int | None, ray: bool) -> tuple[Any, list[Path]]:
     """The robust tune (apps/tuning/robust.py) behind a progress bar; returns the result and its input files."""
     from puncture_rt.apps.sweep.engine import make_runner
-    from puncture_rt.apps.tuning.robust import limits_for, plant_sets, robust_tune, trajectories
-    from puncture_rt.apps.tuning.robust_eval import RobustEvaluator
+    from puncture_rt.apps.tuning.robust import robust_evaluator, robust_tune
     from puncture_rt.apps.tuning.robust_spec import load_robust_spec
-    from puncture_rt.apps.tuning.space import M_TILDE, params_for
     from puncture_rt.config.laws import canonical
     from puncture_rt.core.errors import ConfigError
 
@@ -217,17 +215,13 @@ def _robust(cfg: LoadedConfig, *, config: Path, spec_path: Path | None, controll
                           "CONFIG's rig file; name one (rig = \"../hal/sim.toml\") or give --spec")
     else:
         traj_dir, loads_dir = config.parent, Path(cfg.rig_source).parent
-    trajs = trajectories(cfg, spec, traj_dir)
-    tune_set, held = plant_sets(spec, cfg.rig, loads_dir)
     inputs = [traj_dir / t for t in spec.trajectories] + [loads_dir / ld for ld in spec.plant_set.loads]
-    margin = spec.constraints.margin_m_tilde if M_TILDE in params_for(name) else None
     runner = make_runner(workers=workers, ray=ray, address=None)
     try:
-        ev = RobustEvaluator(trajectories=trajs, nominal=cfg.rig.model_dump(mode="json"), plants=tune_set,
-                             controller=name, runner=runner, limits=limits_for(spec, name), margin_factor=margin,
-                             margin_seed=spec.seed)
+        ev, held = robust_evaluator(cfg, spec, controller=name, runner=runner, traj_dir=traj_dir, loads_dir=loads_dir)
         per = ev.tasks_per_candidate
-        total = budget * per + 2 * len(held) * len(trajs) + (2 * len(trajs) if margin else 0)
+        trajs = len(ev.trajectories)
+        total = budget * per + 2 * len(held) * trajs + (2 * trajs if ev.margin_factor else 0)
         with best_bar(f"tuning {name}", total=total) as update:
             ev.progress = lambda n: update(n, ev.best)
             res = robust_tune(cfg, ev, held, controller=name, spec=spec, budget=budget, stage2=stage2,

@@ -22,13 +22,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from puncture_rt.apps.sweep.runner import Outcome
+from puncture_rt.apps.sweep.runner import Outcome, Runner
 from puncture_rt.apps.tuning.cmaes import cma_stage
 from puncture_rt.apps.tuning.objective import Limits, RobustScore
 from puncture_rt.apps.tuning.plants import Plant, draw_plants, read_loads
 from puncture_rt.apps.tuning.robust_eval import RobustEvaluator, Trajectory
 from puncture_rt.apps.tuning.robust_spec import RobustSpec
-from puncture_rt.apps.tuning.space import GAMMA, P, Patch, params_for, uses_p
+from puncture_rt.apps.tuning.space import GAMMA, M_TILDE, P, Patch, params_for, uses_p
 from puncture_rt.apps.tuning.staircase import Trial, paper_stairs, walk
 from puncture_rt.config.loading import LoadedConfig, resolve
 from puncture_rt.config.rig import RigConfig
@@ -138,6 +138,21 @@ def plant_sets(spec: RobustSpec, nominal: RigConfig, loads_folder: Path) -> tupl
     tune, held = draw_plants(spec.plant_set, seed=spec.seed, tuning=spec.plants, held_out=spec.held_out,
                              loads=list(loads))
     return ([(p, p.rig_patch(nominal, loads)) for p in tune], [(p, p.rig_patch(nominal, loads)) for p in held])
+
+
+def robust_evaluator(cfg: LoadedConfig, spec: RobustSpec, *, controller: str, runner: Runner, traj_dir: Path,
+                     loads_dir: Path) -> tuple[RobustEvaluator, list[tuple[Plant, dict[str, Any]]]]:
+    """The evaluator on the tuning set of ``spec`` and the held-out set, for ``controller`` on CONFIG's rig.
+
+    Trajectory files are looked up in ``traj_dir``, load rigs in ``loads_dir`` (absolute names as they are).
+    """
+    trajs = trajectories(cfg, spec, traj_dir)
+    tune_set, held = plant_sets(spec, cfg.rig, loads_dir)
+    margin = spec.constraints.margin_m_tilde if M_TILDE in params_for(controller) else None
+    ev = RobustEvaluator(trajectories=trajs, nominal=cfg.rig.model_dump(mode="json"), plants=tune_set,
+                         controller=controller, runner=runner, limits=limits_for(spec, controller),
+                         margin_factor=margin, margin_seed=spec.seed)
+    return ev, held
 
 
 def current_patch(cfg: LoadedConfig, controller: str) -> Patch:
