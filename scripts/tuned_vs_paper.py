@@ -1,135 +1,147 @@
 #!/usr/bin/env python3
-"""Tuned gains (configs/tuned/<controller>.toml) against the paper's, on both trajectories and rigs.
+"""Robust-tune every law with the same budget; tuned against the paper's gains, tuning set and held-out set apart.
 
-For each controller, trajectory (paper-cosine, paper-compound), rig file and seed, one
-full-length lockstep run with the paper's gains and one with the tuned patch. Prints
-JSON: per cell the mean and spread (min, max) over seeds of force RMSE and MAX (µN) and
-of the rms of u above 500 Hz (V, the chattering), the faults, and the RMSE reduction of
-tuned against paper.
+For each law, runs ``puncture-rt tune CONFIG --controller LAW --budget N --json`` (the
+robust tune, docs/tuning.md) as a user would, writing ``OUT_DIR/LAW.toml`` (the patch,
+unless the never-worse rule refused it) and ``OUT_DIR/LAW.json`` (its ``--json``). Prints
+JSON: per law and set, the paper's and the tuned worst-case force RMSE and MAX (µN),
+the worst chatter (V), the faults, the margin check, the RMSE reduction, the wall time
+of the tune. With ``--docs``, the table between the ``<!-- robust-tune -->`` markers of
+that file is rewritten from this run (never typed by hand).
 
-    .venv/bin/python scripts/tuned_vs_paper.py --seeds 3 --docs docs/tuning.md > tuned.json
+    .venv/bin/python scripts/tuned_vs_paper.py --budget 100 --docs docs/tuning.md > robust.json
 
-With ``--docs``, the table between the ``<!-- tuned-vs-paper -->`` markers of that file is
-rewritten from this run (never typed by hand).
+``--reuse`` takes a law's saved ``OUT_DIR/LAW.json`` instead of tuning it again (a
+long campaign can be run a law at a time).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import statistics
+import math
+import os
+import subprocess
 import sys
-import tomllib
 from pathlib import Path
 from typing import Any
 
-from puncture_rt.config.loading import resolve
-from puncture_rt.apps.sweep.runner import LocalRunner, Outcome, Task
-
 ROOT = Path(__file__).resolve().parent.parent
-CONTROLLERS = ("tdic", "artdic", "aretdic_i", "aretdic", "aretdic_nozdot")
+LAWS = ("tdic", "artdic", "aretdic_i", "aretdic", "aretdic_nozdot")
+MARK_BEGIN, MARK_END = "<!-- robust-tune -->", "<!-- /robust-tune -->"
 
 
-def tuned_patch(path: Path) -> dict[str, float]:
-    """The dotted ``{gains.x: v, impedance.y: v}`` patch of a tuned file."""
-    with path.open("rb") as fh:
-        data = tomllib.load(fh)
-    return {f"{t}.{k}": float(v) for t in ("gains", "impedance") for k, v in data.get(t, {}).items()}
+def tune(law: str, a: argparse.Namespace, out_dir: Path) -> dict[str, Any]:
+    """Run (or, with --reuse, read) one law's robust tune; its --json plus the exit code."""
+    saved = out_dir / f"{law}.json"
+    if a.reuse and saved.exists():
+        return dict(json.loads(saved.read_text()))
+    cmd = [sys.executable, "-c", "from puncture_rt.cli.main import app; app(prog_name='puncture-rt')",
+           "tune", a.config, "--controller", law,
+           "--budget", str(a.budget), "--out", str(out_dir / f"{law}.toml"), "--force", "--json"]
+    cmd += ["--spec", a.spec] if a.spec else []
+    cmd += ["--duration", str(a.window_s)] if a.window_s else []
+    cmd += ["--workers", str(a.workers)] if a.workers else []
+    cmd += ["--ray"] if a.ray else []
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, env={**os.environ})
+    if proc.returncode not in (0, 1) or not proc.stdout.strip():
+        sys.stderr.write(proc.stderr[-3000:])
+        raise SystemExit(f"tune {law} failed with exit code {proc.returncode}")
+    d = dict(json.loads(proc.stdout))
+    d["exit_code"] = proc.returncode
+    if proc.returncode == 1:   # the never-worse rule refused the patch: no earlier patch may stand in for it
+        (out_dir / f"{law}.toml").unlink(missing_ok=True)
+    saved.write_text(json.dumps(d, indent=1) + "\n")
+    return d
 
 
-def _stats(xs: list[float]) -> dict[str, float]:
-    return {"mean": statistics.fmean(xs), "min": min(xs), "max": max(xs)}
+def _common_worst(paper: dict[str, Any], tuned: dict[str, Any]) -> tuple[float | None, float | None]:
+    """Worst force RMSE over the runs both gains finished (like with like), µN: (paper, tuned)."""
+    ok_p = {o["run"]: o["force_rmse_uN"] for o in paper["outcomes"] if o["fault"] is None and o["error"] is None}
+    ok_t = {o["run"]: o["force_rmse_uN"] for o in tuned["outcomes"] if o["fault"] is None and o["error"] is None}
+    both = sorted(set(ok_p) & set(ok_t))
+    if not both:
+        return None, None
+    return max(ok_p[r] for r in both), max(ok_t[r] for r in both)
 
 
-def _cell(outs: list[Outcome]) -> dict[str, Any]:
-    return {"force_rmse_uN": _stats([o.force_rmse_uN for o in outs]),
-            "force_max_uN": _stats([o.force_max_uN for o in outs]),
-            "u_above_500Hz_rms_V": _stats([o.u_hf_rms_V for o in outs]),
-            "faults": [o.fault for o in outs if o.fault]}
+def summary(law: str, d: dict[str, Any]) -> dict[str, Any]:
+    """One law's figures, per set."""
+    out: dict[str, Any] = {"law": law, "candidates": d["candidates"], "wall_s": d.get("wall_s"),
+                           "written": d.get("written"), "exit_code": d.get("exit_code", 0),
+                           "chatter_cap_V": d["limits"]["chatter_cap_V"], "command": d.get("command")}
+    for key in ("tuning", "held_out"):
+        p, t = d[key]["paper"], d[key]["tuned"]
+        cp, ct = _common_worst(p, t)
+        red = None if p["force_rmse_q_uN"] is None or t["force_rmse_q_uN"] is None else \
+            1.0 - t["force_rmse_q_uN"] / p["force_rmse_q_uN"]
+        out[key] = {g: {"worst_rmse_uN": s["force_rmse_q_uN"], "worst_max_uN": s["force_max_q_uN"],
+                        "chatter_max_V": s["chatter_max_V"], "faults": s["faults"], "runs": s["runs"],
+                        "margin_ok": s["margin_ok"], "feasible": s["feasible"], "cost": s["cost"],
+                        "k_hat_end_um_s2": s["k_hat_end_um_s2"]} for g, s in (("paper", p), ("tuned", t))}
+        out[key]["rmse_reduction"] = red
+        out[key]["common_worst_rmse_uN"] = {"paper": cp, "tuned": ct}
+    return out
 
 
-MARK_BEGIN, MARK_END = "<!-- tuned-vs-paper -->", "<!-- /tuned-vs-paper -->"
+def _f(v: float | None, fmt: str = ".3g") -> str:
+    return "–" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, fmt)
 
 
-def _ms(c: dict[str, Any], key: str) -> str:
-    st = c[key]
-    return f"{st['mean']:.3g} ({st['min']:.3g}–{st['max']:.3g})"
-
-
-def markdown(rows: list[dict[str, Any]], seeds: int, command: str) -> str:
-    """The results table: paper vs tuned, mean (min–max) over seeds."""
-    out = [MARK_BEGIN, "", f"Measured with `{command}`: full-length runs, seeds 0–{seeds - 1}; "
-           "mean (min–max) over the seeds. Force in µN; u > 500 Hz is the chattering, V.", "",
-           "| controller | trajectory | rig | paper: f RMSE | tuned: f RMSE | RMSE reduction | paper: f MAX "
-           "| tuned: f MAX | paper: u > 500 Hz | tuned: u > 500 Hz | faults (paper / tuned) |",
-           "|---|---|---|---|---|---|---|---|---|---|---|"]
+def markdown(rows: list[dict[str, Any]], command: str) -> str:
+    """The results table: paper against tuned, held-out set first."""
+    lines = [f"Measured with `{command}`. Worst case over plant × trajectory; force in µN, chatter (rms of u "
+             "above 500 Hz) in V; faults are runs stopped by the supervisor out of all runs of the set; the "
+             "worst RMSE and MAX are over the runs that finished, \"both finished\" over the runs both gains "
+             "finished.", "",
+             "| law | set | paper: worst f RMSE | tuned: worst f RMSE | reduction | both finished: paper / tuned "
+             "| paper: worst f MAX | tuned: worst f MAX | paper: chatter | tuned: chatter | faults paper / tuned "
+             "| margin (M̃×1.5) tuned | tuned feasible | candidates, wall |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        p, t = r["paper"], r["tuned"]
-        red = f"{100 * r['rmse_reduction']:.0f} %" if r["rmse_reduction"] is not None else "-"
-        out.append(f"| {r['controller']} | {r['scenario']} | {r['rig']} | {_ms(p, 'force_rmse_uN')} | "
-                   f"{_ms(t, 'force_rmse_uN')} | {red} | {_ms(p, 'force_max_uN')} | {_ms(t, 'force_max_uN')} | "
-                   f"{_ms(p, 'u_above_500Hz_rms_V')} | {_ms(t, 'u_above_500Hz_rms_V')} | "
-                   f"{len(p['faults'])} / {len(t['faults'])} |")
-    out += ["", MARK_END]
-    return "\n".join(out)
+        for key, label in (("held_out", "held-out"), ("tuning", "tuning")):
+            s = r[key]
+            p, t, c = s["paper"], s["tuned"], s["common_worst_rmse_uN"]
+            red = "–" if s["rmse_reduction"] is None else f"{100 * s['rmse_reduction']:.0f} %"
+            margin = {True: "ok", False: "fault", None: "n/a"}[t["margin_ok"]]
+            lines.append(f"| {r['law']} | {label} | {_f(p['worst_rmse_uN'])} | {_f(t['worst_rmse_uN'])} | {red} | "
+                         f"{_f(c['paper'])} / {_f(c['tuned'])} | {_f(p['worst_max_uN'])} | {_f(t['worst_max_uN'])} | "
+                         f"{_f(p['chatter_max_V'])} | {_f(t['chatter_max_V'])} | {p['faults']}/{p['runs']} / "
+                         f"{t['faults']}/{t['runs']} | {margin} | {'yes' if t['feasible'] else 'no'} | "
+                         f"{r['candidates']}, {_f(r['wall_s'], '.0f')} s |")
+    return "\n".join(lines)
+
+
+def rewrite_docs(path: Path, table: str) -> None:
+    """Replace the text between the markers of ``path`` with ``table``."""
+    text = path.read_text()
+    i, j = text.index(MARK_BEGIN), text.index(MARK_END)
+    path.write_text(text[:i + len(MARK_BEGIN)] + "\n\n" + table + "\n\n" + text[j:])
 
 
 def main() -> int:
-    """Run the comparison and print JSON."""
+    """Tune each law, print the summary JSON, optionally rewrite the docs' table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--rigs", default="hal/sim.toml,hal/sim-stiff.toml")
-    ap.add_argument("--controllers", default=",".join(CONTROLLERS))
-    ap.add_argument("--tuned-dir", default="configs/tuned")
-    ap.add_argument("--duration", type=float, default=None, help="seconds per run (default: the scenario's)")
+    ap.add_argument("--config", default="configs/paper-cosine.toml", help="run file with the paper's gains")
+    ap.add_argument("--laws", default=",".join(LAWS))
+    ap.add_argument("--budget", type=int, default=100, help="candidates per law (the same for every law)")
+    ap.add_argument("--spec", default=None, help="the robust tune's spec (default: its built-in defaults)")
+    ap.add_argument("--window-s", type=float, default=None, help="seconds per run (default: the spec's window_s)")
+    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--ray", action="store_true")
+    ap.add_argument("--out-dir", default="configs/tuned", help="where the patches and each law's JSON go")
+    ap.add_argument("--reuse", action="store_true", help="take a law's saved OUT_DIR/LAW.json instead of tuning")
     ap.add_argument("--docs", default=None, help="markdown file whose marked table to rewrite")
-    ap.add_argument("--variants", action="store_true", help="also <controller>-<variant>.toml patches")
-    args = ap.parse_args()
-    rigs = [r for r in args.rigs.split(",") if (ROOT / r).exists()]
-    tasks: list[Task] = []
-    labels: list[tuple[str, str, str, str]] = []
-    wanted = args.controllers.split(",")
-    # <controller>.toml, and variants such as <controller>-robust.toml
-    files = sorted((f for f in (ROOT / args.tuned_dir).glob("*.toml") if f.stem.split("-")[0] in wanted
-                    and (args.variants or "-" not in f.stem)),
-                   key=lambda f: (wanted.index(f.stem.split("-")[0]), f.stem))
-    for patch_file in files:
-        c, label = patch_file.stem.split("-")[0], patch_file.stem
-        tuned = tuned_patch(patch_file)
-        for scen in ("cosine", "compound"):
-            for rig in rigs:
-                cfg = resolve(ROOT / "configs" / f"paper-{scen}.toml", rig_path=ROOT / rig)
-                run, rig_d = cfg.run.model_dump(mode="json"), cfg.rig.model_dump(mode="json")
-                for gains, patch in (("paper", {}), ("tuned", tuned)):
-                    for seed in range(args.seeds):
-                        tasks.append(Task(run=run, rig=rig_d, patch=patch, seed=seed, controller=c,
-                                          duration_s=args.duration, rig_source=rig, key=len(labels)))
-                    labels.append((label, scen, rig, gains))
-    with LocalRunner() as pool:
-        outs = pool.map(tasks)
-    groups: dict[int, list[Outcome]] = {}
-    for o in outs:
-        groups.setdefault(o.key, []).append(o)
-    rows: list[dict[str, Any]] = []
-    for i in range(0, len(labels), 2):
-        c, scen, rig, _ = labels[i]   # c: the patch's name (controller, or controller-variant)
-        paper, tuned = _cell(groups[i]), _cell(groups[i + 1])
-        p, t = paper["force_rmse_uN"]["mean"], tuned["force_rmse_uN"]["mean"]
-        rows.append({"controller": c, "scenario": scen, "rig": rig, "paper": paper, "tuned": tuned,
-                     "rmse_reduction": (p - t) / p if p > 0 else None})
-    print(json.dumps({"seeds": args.seeds, "duration_s": args.duration, "rows": rows}, indent=2))
-    if args.docs:
-        doc = Path(args.docs)
-        text = doc.read_text()
-        if MARK_BEGIN not in text or MARK_END not in text:
-            print(f"error: {doc}: no {MARK_BEGIN} ... {MARK_END} block", file=sys.stderr)
-            return 2
-        command = "python scripts/tuned_vs_paper.py " + " ".join(sys.argv[1:])
-        head, rest = text.split(MARK_BEGIN, 1)
-        tail = rest.split(MARK_END, 1)[1]
-        doc.write_text(head + markdown(rows, args.seeds, command) + tail)
+    a = ap.parse_args()
+    out_dir = Path(a.out_dir) if Path(a.out_dir).is_absolute() else ROOT / a.out_dir
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows = [summary(law, tune(law, a, out_dir)) for law in a.laws.split(",")]
+    command = "python scripts/tuned_vs_paper.py " + " ".join(sys.argv[1:])
+    print(json.dumps({"command": command, "laws": rows}, indent=1))
+    if a.docs:
+        rewrite_docs(Path(a.docs), markdown(rows, command))
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())

@@ -68,8 +68,8 @@ SMOKE: dict[str, Smoke] = {
     "stall_replay.py": Smoke(("--duration", "0.2", "--trials", "1", "--controllers", "artdic")),
     "study_aretdic.py": Smoke(("--duration", "0.05",)),
     "sweep_mtilde.py": Smoke(("--duration", "0.05", "--ratios", "1.0", "--controllers", "artdic")),
-    "tuned_vs_paper.py": Smoke(("--seeds", "1", "--rigs", "hal/sim.toml", "--controllers", "artdic",
-                                "--duration", "0.05")),
+    "tuned_vs_paper.py": Smoke(("--laws", "artdic", "--budget", "2", "--window-s", "0.05", "--workers", "1",
+                                "--out-dir", "{tmp}"), why_slow="runs `tune` in a subprocess on 24 plants"),
 }
 
 
