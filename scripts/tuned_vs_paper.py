@@ -88,6 +88,11 @@ def _f(v: float | None, fmt: str = ".3g") -> str:
     return "–" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, fmt)
 
 
+def _k(lo_hi: list[float | None]) -> str:
+    lo, hi = lo_hi
+    return "–" if lo is None or hi is None else (f"{lo:.3g}" if lo == hi else f"{lo:.3g}–{hi:.3g}")
+
+
 def markdown(rows: list[dict[str, Any]], command: str) -> str:
     """The results table: paper against tuned, held-out set first."""
     lines = [f"Measured with `{command}`. Worst case over plant × trajectory; force in µN, chatter (rms of u "
@@ -96,8 +101,8 @@ def markdown(rows: list[dict[str, Any]], command: str) -> str:
              "finished.", "",
              "| law | set | paper: worst f RMSE | tuned: worst f RMSE | reduction | both finished: paper / tuned "
              "| paper: worst f MAX | tuned: worst f MAX | paper: chatter | tuned: chatter | faults paper / tuned "
-             "| margin (M̃×1.5) tuned | tuned feasible | candidates, wall |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| tuned: k̂ at end, µm/s² | margin (M̃×1.5) tuned | tuned feasible | candidates, wall |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         for key, label in (("held_out", "held-out"), ("tuning", "tuning")):
             s = r[key]
@@ -107,7 +112,7 @@ def markdown(rows: list[dict[str, Any]], command: str) -> str:
             lines.append(f"| {r['law']} | {label} | {_f(p['worst_rmse_uN'])} | {_f(t['worst_rmse_uN'])} | {red} | "
                          f"{_f(c['paper'])} / {_f(c['tuned'])} | {_f(p['worst_max_uN'])} | {_f(t['worst_max_uN'])} | "
                          f"{_f(p['chatter_max_V'])} | {_f(t['chatter_max_V'])} | {p['faults']}/{p['runs']} / "
-                         f"{t['faults']}/{t['runs']} | {margin} | {'yes' if t['feasible'] else 'no'} | "
+                         f"{t['faults']}/{t['runs']} | {_k(t['k_hat_end_um_s2'])} | {margin} | {'yes' if t['feasible'] else 'no'} | "
                          f"{r['candidates']}, {_f(r['wall_s'], '.0f')} s |")
     return "\n".join(lines)
 
