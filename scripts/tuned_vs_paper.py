@@ -84,6 +84,42 @@ def summary(law: str, d: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def stiff_rig(law: str, a: argparse.Namespace, out_dir: Path, window_s: float) -> dict[str, Any]:
+    """The paper's and the tuned gains on hal/sim-stiff.toml (issue 19: "runs the stiff rig without a fault").
+
+    Both trajectories, each stretched to ``window_s``, seed 0: worst force RMSE over the runs
+    that finished (µN) and the faults.
+    """
+    import tomllib
+
+    from puncture_rt.apps.sweep.runner import LocalRunner, Task
+    from puncture_rt.config.loading import resolve
+
+    patch_file = out_dir / f"{law}.toml"
+    if not patch_file.exists():
+        return {}
+    with patch_file.open("rb") as fh:
+        data = tomllib.load(fh)
+    patch = {f"{t}.{k}": float(v) for t in ("gains", "impedance") for k, v in data.get(t, {}).items()}
+    tasks = []
+    for traj in ("paper-cosine", "paper-compound"):
+        cfg = resolve(ROOT / "configs" / f"{traj}.toml", rig_path=ROOT / "hal" / "sim-stiff.toml")
+        run, rig = cfg.run.model_dump(mode="json"), cfg.rig.model_dump(mode="json")
+        total = sum(ph["duration_s"] for ph in run["scenario"]["phases"])
+        run["scenario"]["phases"][-1]["duration_s"] += max(0.0, window_s - total)
+        tasks += [Task(run=run, rig=rig, patch=p, controller=law, rig_source=traj, key=k)
+                  for k, p in enumerate(({}, patch))]
+    with LocalRunner(a.workers or 1) as pool:
+        outs = pool.map(tasks)
+    res: dict[str, Any] = {}
+    for k, g in enumerate(("paper", "tuned")):
+        mine = [o for o in outs if o.key == k]
+        ok = [o.force_rmse_uN for o in mine if o.ok]
+        res[g] = {"worst_rmse_uN": max(ok) if ok else None, "faults": sum(1 for o in mine if not o.ok),
+                  "runs": len(mine)}
+    return res
+
+
 def _f(v: float | None, fmt: str = ".3g") -> str:
     return "–" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, fmt)
 
@@ -103,6 +139,18 @@ def markdown(rows: list[dict[str, Any]], command: str) -> str:
              "| paper: worst f MAX | tuned: worst f MAX | paper: chatter | tuned: chatter | faults paper / tuned "
              "| tuned: k̂ at end, µm/s² | margin (M̃×1.5) tuned | tuned feasible | candidates, wall |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    stiff = ["", "The stiff rig (`hal/sim-stiff.toml`, 160 Hz; both trajectories, 20 s, seed 0), outside both "
+             "plant sets' draws but at the end of their resonance range:", "",
+             "| law | paper: worst f RMSE, µN | paper: faults | tuned: worst f RMSE, µN | tuned: faults |",
+             "|---|---|---|---|---|"]
+    for r in rows:
+        st = r.get("stiff_rig") or {}
+        if st:
+            stiff.append(f"| {r['law']} | {_f(st['paper']['worst_rmse_uN'])} | {st['paper']['faults']}/"
+                         f"{st['paper']['runs']} | {_f(st['tuned']['worst_rmse_uN'])} | {st['tuned']['faults']}/"
+                         f"{st['tuned']['runs']} |")
+        else:
+            stiff.append(f"| {r['law']} | – | – | no patch written | – |")
     for r in rows:
         for key, label in (("held_out", "held-out"), ("tuning", "tuning")):
             s = r[key]
@@ -114,7 +162,7 @@ def markdown(rows: list[dict[str, Any]], command: str) -> str:
                          f"{_f(p['chatter_max_V'])} | {_f(t['chatter_max_V'])} | {p['faults']}/{p['runs']} / "
                          f"{t['faults']}/{t['runs']} | {_k(t['k_hat_end_um_s2'])} | {margin} | {'yes' if t['feasible'] else 'no'} | "
                          f"{r['candidates']}, {_f(r['wall_s'], '.0f')} s |")
-    return "\n".join(lines)
+    return "\n".join(lines + stiff)
 
 
 def rewrite_docs(path: Path, table: str) -> None:
@@ -140,7 +188,11 @@ def main() -> int:
     a = ap.parse_args()
     out_dir = Path(a.out_dir) if Path(a.out_dir).is_absolute() else ROOT / a.out_dir
     out_dir.mkdir(parents=True, exist_ok=True)
-    rows = [summary(law, tune(law, a, out_dir)) for law in a.laws.split(",")]
+    rows = []
+    for law in a.laws.split(","):
+        row = summary(law, tune(law, a, out_dir))
+        row["stiff_rig"] = stiff_rig(law, a, out_dir, a.window_s or 20.0)
+        rows.append(row)
     command = "python scripts/tuned_vs_paper.py " + " ".join(sys.argv[1:])
     print(json.dumps({"command": command, "laws": rows}, indent=1))
     if a.docs:
