@@ -21,7 +21,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from _hang import HANG_S, wait_until
-from _net import free_port
+from _net import free_port, loopback_pair
 from puncture_rt.core.errors import ConfigError
 from puncture_rt.core.sample import FIELD_NAMES, FIELDS, SAMPLE_DTYPE
 from puncture_rt.telemetry.commands import CommandListener, Outcome, RemoteCommand, parse_command, send_command
@@ -32,7 +32,6 @@ from puncture_rt.telemetry.replay_publish import _STEP_S, publish_records, repla
 from puncture_rt.telemetry.session import (
     check_command_config,
     load_config,
-    loopback_overrides,
     open_config,
     open_session,
 )
@@ -69,12 +68,8 @@ def _wait(pred: Callable[[], bool], timeout: float = HANG_S) -> bool:
 @pytest.fixture()
 def pair() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
     """(rig session listening on a free port, remote session connected to it)."""
-    port = free_port()
-    rig = open_session(overrides=loopback_overrides(listen=[port]))
-    remote = open_session(overrides=loopback_overrides(connect=[port]))
-    yield rig, remote
-    remote.close()
-    rig.close()
+    with loopback_pair() as sessions:
+        yield sessions
 
 
 def _ready(pub: TelemetryPublisher, sub: TelemetrySubscriber) -> None:
@@ -275,6 +270,7 @@ def _operator_run(tmp_path: Path, tolerant_rig: Path, port: int, duration_s: flo
     """A real ``run`` (loop process + spawned I/O process) with commands enabled behind the example ACL."""
     from puncture_rt.config.loading import resolve
     from puncture_rt.config.run import SUPERVISOR_OFF_OVERRIDES
+    from _remote_operator import SERVICE_ZENOH, service_overrides
     from puncture_rt.service.realtime import run
 
     cfg = resolve(CONFIGS / "paper-cosine.toml", rig_path=tolerant_rig,
@@ -285,10 +281,8 @@ def _operator_run(tmp_path: Path, tolerant_rig: Path, port: int, duration_s: flo
     def target() -> None:
         try:
             out["summary"] = run(cfg, duration_s=duration_s, out_path=tmp_path / "cmd.mcap", rt=False,
-                                 zenoh_config=str(CONFIGS / "zenoh-acl-example.json5"), install_signals=False,
-                                 zenoh_overrides={"listen/endpoints": [f"tcp/127.0.0.1:{port}"],
-                                                  "transport/auth/usrpwd/dictionary_file":
-                                                      str(CONFIGS / "zenoh-users-example.txt")})
+                                 zenoh_config=str(SERVICE_ZENOH), install_signals=False,
+                                 zenoh_overrides=service_overrides(port))
         except BaseException as exc:  # noqa: BLE001 - reported by the test
             out["error"] = exc
         out["ended"] = time.monotonic()
@@ -677,10 +671,7 @@ def test_slow_subscriber_does_not_block_publisher(pair: tuple[zenoh.Session, zen
 
 
 def test_vanished_subscriber_does_not_block_publisher() -> None:
-    port = free_port()
-    rig = open_session(overrides=loopback_overrides(listen=[port]))
-    remote = open_session(overrides=loopback_overrides(connect=[port]))
-    try:
+    with loopback_pair() as (rig, remote):
         with TelemetryPublisher(rig, "gone") as pub:
             sub = TelemetrySubscriber(remote, "gone")
             _ready(pub, sub)
@@ -703,9 +694,6 @@ def test_vanished_subscriber_does_not_block_publisher() -> None:
             th.join(HANG_S)
             assert not th.is_alive(), "publishing hung after the subscriber vanished"
         assert pub.stats["batches"] == 200 and pub.stats["put_errors"] == 0
-    finally:
-        remote.close()
-        rig.close()
 
 
 # ------------------------------------------------------------------------------ monitor & docs
