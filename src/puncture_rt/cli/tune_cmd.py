@@ -195,6 +195,8 @@ def tune_cmd(
             out_console.print(f"wrote {out} ({wall:.0f} s)")
 
 
+# keyword options of the command, handed on as they came (its two paths take different ones; a bundle
+# of them would be a second copy of the command's signature)
 def _robust(cfg: LoadedConfig, *, config: Path, spec_path: Path | None, controller: str | None, budget: int,
             duration: float | None, stage2: bool, workers: int | None, ray: bool) -> tuple[Any, list[Path]]:
     """The robust tune (apps/tuning/robust.py) behind a progress bar; returns the result and its input files."""
@@ -231,6 +233,7 @@ def _robust(cfg: LoadedConfig, *, config: Path, spec_path: Path | None, controll
     return res, inputs
 
 
+# keyword options of the command, handed on as they came (see _robust)
 def _note4(cfgs: list[LoadedConfig], *, controller: str | None, budget: int, seeds: int, duration: float | None,
            stage2: bool, workers: int | None, ray: bool, chatter_weight: float | None, m_measured: float | None,
            out: Path) -> tuple[Any, list[Any]]:
