@@ -276,8 +276,26 @@ def entry_point(kernel: Any, *example: Any) -> Any:
     typeof = getattr(kernel, "typeof_pyval", None)
     if typeof is None:
         return kernel
-    # compiled, or loaded from numba's cache, on first use
-    return kernel.compile(tuple(typeof(a) for a in example))
+    # typing an array costs ~35 µs and the dispatcher's compile() lookup more: a body takes its
+    # entry points once, but a simulate() builds a body per run (~1.5 ms of a 6 s cosine's ~28 ms)
+    key = (id(kernel), tuple(_type_key(a) for a in example))
+    found = _ENTRY_POINTS.get(key)
+    if found is None or found[0] is not kernel:  # (an id is reused once its kernel is gone)
+        # compiled, or loaded from numba's cache, on first use
+        found = _ENTRY_POINTS[key] = (kernel, kernel.compile(tuple(typeof(a) for a in example)))
+    return found[1]
+
+
+#: (kernel, entry point) by (the kernel's id, the arguments' type keys)
+_ENTRY_POINTS: dict[tuple[int, tuple[Any, ...]], tuple[Any, Any]] = {}
+
+
+def _type_key(a: Any) -> Any:
+    """What numba's type of ``a`` depends on: an array's dtype, dimensions, layout and flags; else its class."""
+    if isinstance(a, np.ndarray):
+        f = a.flags
+        return (a.dtype, a.ndim, f.c_contiguous, f.f_contiguous, f.writeable, f.aligned)
+    return type(a)
 
 
 class Arena:
