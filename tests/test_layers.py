@@ -139,13 +139,8 @@ def test_the_checkers_can_fail() -> None:
 
 # --------------------------------------------------------------------- sizes (scripts/sizes.py)
 
-#: size-rule entries in modules other engineers own this session (recording, the Foxglove
-#: bridge, tuning): listed so that only a *new* entry fails; remove one once it is fixed
-KNOWN_SIZES = {
-    ("recording/reader.py", ""), ("recording/writer.py", ""),
-    ("apps/tuning/staircase.py", "walk"), ("cli/tune_cmd.py", "tune_cmd"),
-    ("telemetry/foxglove_bridge.py", "run_foxglove_bridge"),
-}
+#: size-rule entries allowed for now (none: every file and function keeps the rules or says why)
+KNOWN_SIZES: set[tuple[str, str]] = set()
 
 
 def _sizes() -> dict[str, object]:

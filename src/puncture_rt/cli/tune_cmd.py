@@ -89,6 +89,7 @@ def best_bar(description: str, *, total: int) -> Iterator[Callable[[int, float],
         yield update
 
 
+# a typer command: one parameter per CLI option
 def tune_cmd(
     config: Annotated[Path, typer.Argument(help="Run configuration: scenario, starting gains and impedance.")],
     controller: Annotated[str | None, controller_option("Controller to tune.")]
@@ -136,8 +137,6 @@ def tune_cmd(
     through `run`, with half-size steps. If the result scores worse than its starting
     point, no patch is written and the exit code is 1, unless --accept-worse.
     """
-    from puncture_rt.apps.tuning.patch import check_never_worse, write_patch
-
     with handled():
         # every number before anything is allocated or run (the number policy, config/numbers.py)
         check_duration(duration)
@@ -159,10 +158,10 @@ def tune_cmd(
                 raise UsageError(option="--spec", value=str(spec), rule="is the robust tune's; not with --note4 "
                                  "or a real rig")
             res, ids = _note4(cfgs, controller=controller, budget=budget, seeds=seeds or 1,
-                                               duration=duration, stage2=stage2, workers=workers, ray=ray,
-                                               chatter_weight=chatter_weight, m_measured=m_measured, out=out)
-            before, after, write = res.before_score.cost, res.after_score.cost, res.after
+                              duration=duration, stage2=stage2, workers=workers, ray=ray,
+                              chatter_weight=chatter_weight, m_measured=m_measured, out=out)
             extra: dict[str, Any] = {"identified": [i.to_dict() for i in ids]}
+            what = f"cost, worst case over {len(cfgs)} rig(s) x {seeds or 1} seed(s)"
         else:
             for opt, given in (("--seeds", seeds), ("--chatter-weight", chatter_weight), ("--M", m_measured)):
                 if given is not None:
@@ -172,27 +171,36 @@ def tune_cmd(
                 raise UsageError(option="--rig", value=str(rig), rule="the robust tune takes one nominal rig")
             res, inputs_more = _robust(cfgs[0], config=config, spec_path=spec, controller=controller,
                                        budget=budget, duration=duration, stage2=stage2, workers=workers, ray=ray)
-            check_output(out, option="--out", force=force, inputs=[*inputs, *inputs_more])
-            before, after, write = res.before_score.cost, res.after_score.cost, res.after
+            inputs = [*inputs, *inputs_more]
+            check_output(out, option="--out", force=force, inputs=inputs)
             extra = {}
-        wall = time.perf_counter() - t0
-        command = "puncture-rt " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-        if json_out:
-            d = res.to_dict()
-            d.update({"out": str(out), "wall_s": wall, "command": command, **extra,
-                      "written": not (after > before) or accept_worse})
-            print_json(d)
-        else:
-            (print_note4 if note4 or hardware else print_robust)(res)
-        check_never_worse(before=before, after=after, accept_worse=accept_worse)
-        what = ("robust cost, worst case over the tuning set" if not (note4 or hardware)
-                else f"cost, worst case over {len(cfgs)} rig(s) x {seeds or 1} seed(s)")
-        header = [f"Gains patch for {res.controller}, written by `puncture-rt tune` (include it from a run file:",
-                  'include = ["<this file>"]). Produced by:', f"  {command}",
-                  f"{what}: before {before:.4g}, after {after:.4g}; {res.candidates} candidates, {wall:.0f} s wall."]
-        write_patch(out, write, header, inputs=inputs, force=force)
-        if not json_out:
-            out_console.print(f"wrote {out} ({wall:.0f} s)")
+            what = "robust cost, worst case over the tuning set"
+        _finish(res, robust=not (note4 or hardware), what=what, wall=time.perf_counter() - t0, out=out,
+                inputs=inputs, force=force, accept_worse=accept_worse, json_out=json_out, extra=extra)
+
+
+# the command's ending, both paths: (keyword options as the command got them)
+def _finish(res: Any, *, robust: bool, what: str, wall: float, out: Path, inputs: list[Path], force: bool,
+            accept_worse: bool, json_out: bool, extra: dict[str, Any]) -> None:
+    """Print the result, apply the never-worse rule, write the patch."""
+    from puncture_rt.apps.tuning.patch import check_never_worse, write_patch
+
+    before, after = res.before_score.cost, res.after_score.cost
+    command = "puncture-rt " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    if json_out:
+        d = res.to_dict()
+        d.update({"out": str(out), "wall_s": wall, "command": command, **extra,
+                  "written": not (after > before) or accept_worse})
+        print_json(d)
+    else:
+        (print_robust if robust else print_note4)(res)
+    check_never_worse(before=before, after=after, accept_worse=accept_worse)
+    header = [f"Gains patch for {res.controller}, written by `puncture-rt tune` (include it from a run file:",
+              'include = ["<this file>"]). Produced by:', f"  {command}",
+              f"{what}: before {before:.4g}, after {after:.4g}; {res.candidates} candidates, {wall:.0f} s wall."]
+    write_patch(out, res.after, header, inputs=inputs, force=force)
+    if not json_out:
+        out_console.print(f"wrote {out} ({wall:.0f} s)")
 
 
 # keyword options of the command, handed on as they came (its two paths take different ones; a bundle

@@ -158,6 +158,7 @@ def note4_start(controller: str, base: Mapping[str, float], *, m_tilde0: float) 
     return start
 
 
+# the walk's knobs are keyword-only with defaults (Note 4's values); a bundle would only rename them
 def walk(stairs: Sequence[Stair], start: Patch, evaluator: Evaluator, *, budget: int, batch: int = 2,
          tol: float = 0.02, backoff: int = 1, patience: int = 4,
          base: Mapping[str, float] | None = None) -> tuple[Patch, Score, list[Trial]]:
