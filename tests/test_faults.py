@@ -64,10 +64,15 @@ def test_sigstopped_io_process_does_not_hang_the_run(tmp_path: Path, tolerant_ri
 @pytest.mark.skipif(os.geteuid() != 0, reason="mounting a small tmpfs needs root")
 def test_full_disk_exits_5_naming_enospc(tmp_path: Path, tolerant_rig: Path) -> None:
     """ENOSPC mid-run: the loop stops, exit 5, 'No space left on device', the kept samples stated and readable."""
-    t = C.disk_full_trial(tmp_path, tolerant_rig)
+    t = C.disk_full_tmpfs_trial(tmp_path, tolerant_rig)
     if t.detail.get("skipped"):
         pytest.skip(t.detail["skipped"])
     _assert_handled(t)
+
+
+def test_file_that_cannot_grow_exits_5_without_root(tmp_path: Path, tolerant_rig: Path) -> None:
+    """The disk-full trial without root: RLIMIT_FSIZE on the running I/O process, exit 5, 'File too large'."""
+    _assert_handled(C.disk_full_fsize_trial(tmp_path, tolerant_rig))
 
 
 @pytest.mark.parametrize("kind", ["missing", "garbage"])
