@@ -44,7 +44,7 @@ def test_operator_and_viewer_over_tls_with_auth_the_viewers_command_is_dropped(t
                         *SUPERVISOR_OFF_OVERRIDES) for a in ("--set", o)]
     proc = subprocess.Popen(
         [sys.executable, "-m", "puncture_rt.cli.main", "run", str(REPO / "configs" / "paper-cosine.toml"),
-         "--rig", str(tolerant_rig), "--duration", "1", "--no-rt", "--out", str(tmp_path / "sec.mcap"),
+         "--rig", str(tolerant_rig), "--duration", "30", "--no-rt", "--out", str(tmp_path / "sec.mcap"),
          "--zenoh-config", str(sec.rig_config), "--wait-for-start", "--cycles", "1", *sets],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
     runner = CliRunner()
