@@ -32,6 +32,7 @@ from puncture_rt.telemetry.replay_publish import _STEP_S, publish_records, repla
 from puncture_rt.telemetry.session import (
     check_command_config,
     load_config,
+    loopback_overrides,
     open_config,
     open_session,
 )
@@ -350,6 +351,68 @@ def test_stop_is_served_before_a_full_queue(pair: tuple[zenoh.Session, zenoh.Ses
         assert [c.request_id for c in iter(lambda: lis.get(0), None)] == ["a0", "a1", "a2", "a3"]
     full = [e for e in events if e["kind"] == "command_refused" and "queue full" in str(e["reason"])]
     assert len(full) == 46 and lis.stats["queue_full"] == 46
+
+
+def test_no_answer_says_when_the_rigs_events_were_lost() -> None:
+    """If Zenoh reported events lost while the answer was awaited, no_answer says the answer may be among them."""
+    from puncture_rt.telemetry.commands import CommandResult
+
+    def result(missed: int) -> CommandResult:
+        return CommandResult(rig="r", command="stop", key="puncture/r/cmd/stop", request_id="s",
+                             outcome=Outcome.NO_ANSWER, timeout_s=3.0, events_missed=missed)
+
+    assert "access control" in result(0).message()
+    lost = result(2)
+    assert "2 of its events were lost" in lost.message() and lost.to_dict()["events_missed"] == 2
+
+
+def test_last_event_survives_a_congested_link() -> None:
+    """The stop's outcome is the last event and the rig closes at once, while its transmit queue
+    is full: the operator still gets it.
+
+    Under load the rig's Zenoh thread does not run for a while and the queue fills (the flood of
+    test_wrong_state_refusal_and_stop_beats_a_flood did it); here the client's reader stalls
+    instead, which fills the queue deterministically. An event put with DROP was lost then, and
+    the publisher was gone before a heartbeat could let the client recover it from the cache.
+    """
+    port = free_port()
+    small = {"transport/link/tcp/so_sndbuf": 65536, "transport/link/tcp/so_rcvbuf": 65536}
+    rig = open_session(overrides={**loopback_overrides(listen=[port]), **small})
+    remote = open_session(overrides={**loopback_overrides(connect=[port]), **small})
+    gate = threading.Event()
+    def stalled(_s: zenoh.Sample) -> None:
+        gate.wait(HANG_S)
+
+    # on the network thread (indirect=False): while it waits, the client reads nothing off the link
+    stall = remote.declare_subscriber(RigKeys("busy").events, zenoh.handlers.Callback(stalled, indirect=False))
+    got: dict[str, Any] = {}
+    try:
+        pub = TelemetryPublisher(rig, "busy")
+        lis = CommandListener(rig, "busy", enabled=True, publish_event=pub.publish_event)
+        th = threading.Thread(target=lambda: got.update(res=send_command(
+            remote, "busy", "stop", request_id="s1", match_timeout=HANG_S, outcome_timeout=HANG_S)), daemon=True)
+        th.start()
+        assert _wait(lambda: lis.queued > 0), "the stop never arrived"
+        stops = lis.take_stops()
+        pad = "x" * 60_000
+        for i in range(200):  # 12 MB: far more than the socket buffers and Zenoh's queue hold
+            pub.publish_event({"kind": "filler", "i": i, "pad": pad})
+        lis.accept(stops[0], state="stopped")
+        gate.set()  # after the outcome was handed over: a DROP put has already been refused by then
+        lis.close()
+        pub.close(linger_s=0)  # the run ended right after the stop: no linger, no later heartbeat
+        rig.close()
+        th.join(HANG_S)
+        assert not th.is_alive()
+    finally:
+        gate.set()
+        stall.undeclare()
+        remote.close()
+        if not rig.is_closed():
+            rig.close()
+    res = got["res"]
+    assert res.outcome is Outcome.ACCEPTED and res.event is not None and res.event["id"] == "s1", res
+    assert pub.stats["events_dropped"] == 0 and pub.stats["events"] >= 202, pub.stats
 
 
 # ------------------------------------------------------------------------------ security defaults

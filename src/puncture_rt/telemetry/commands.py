@@ -25,7 +25,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 from typing import Any
 
@@ -35,7 +35,7 @@ from puncture_rt.core.errors import PunctureError
 from puncture_rt.telemetry.keys import COMMANDS, RigKeys, split_key
 from puncture_rt.telemetry.payloads import encode_json
 from puncture_rt.telemetry.publisher import is_matching
-from puncture_rt.telemetry.history import declare_history_subscriber
+from puncture_rt.telemetry.history import MissCounter, declare_history_subscriber
 
 #: Longest command payload accepted, bytes.
 MAX_COMMAND_BYTES = 4096
@@ -318,6 +318,9 @@ class CommandResult:
         The rig's outcome event as received, or ``None``.
     timeout_s
         How long the answer was awaited, s.
+    events_missed
+        The rig's events Zenoh reported lost while the answer was awaited: with ``no_answer``,
+        the outcome may be among them (the rig answered, the answer did not arrive).
     """
 
     rig: str
@@ -329,6 +332,7 @@ class CommandResult:
     state: str | None = None
     event: dict[str, Any] | None = None
     timeout_s: float = 0.0
+    events_missed: int = 0
 
     @property
     def matched(self) -> bool:
@@ -351,6 +355,9 @@ class CommandResult:
         if self.outcome is Outcome.NO_RIG:
             return (f"no rig {self.rig!r} is listening for commands "
                     "(not running, or not reachable with this Zenoh config)")
+        if self.events_missed:
+            return (f"no answer from {self.rig!r} to {self.command} within {self.timeout_s:g} s, and "
+                    f"{self.events_missed} of its events were lost on the way: the answer may be among them")
         return (f"no answer from {self.rig!r} to {self.command} within {self.timeout_s:g} s "
                 "(with access control, this identity may not be allowed to send commands)")
 
@@ -358,7 +365,7 @@ class CommandResult:
         """JSON-ready form (``--json``)."""
         return {"rig": self.rig, "command": self.command, "key": self.key, "id": self.request_id,
                 "outcome": self.outcome.value, "matched": self.matched, "reason": self.reason,
-                "state": self.state, "event": self.event}
+                "state": self.state, "event": self.event, "events_missed": self.events_missed}
 
 
 #: Default wait for the rig's outcome event, s.
@@ -423,7 +430,9 @@ def send_command(
         if v is not None:
             body[k] = v
     watch = _AnswerWatch(rid)
-    listener = declare_history_subscriber(session, keys.events, watch.on_event) if outcome_timeout > 0 else None
+    missed = MissCounter()
+    listener = (declare_history_subscriber(session, keys.events, watch.on_event, on_miss=missed)
+                if outcome_timeout > 0 else None)
     publisher = session.declare_publisher(key, encoding=zenoh.Encoding("application/json"),
                                           congestion_control=zenoh.CongestionControl.BLOCK,
                                           priority=zenoh.Priority.INTERACTIVE_HIGH)
@@ -440,7 +449,7 @@ def send_command(
         if listener is not None:
             listener.undeclare()
     ev = watch.outcome[0] if watch.outcome else None
-    return _result(rig_name, command, key, rid, matched, ev, outcome_timeout)
+    return replace(_result(rig_name, command, key, rid, matched, ev, outcome_timeout), events_missed=missed.missed)
 
 
 class _AnswerWatch:
