@@ -63,8 +63,11 @@ SIM_ARGS = ["--repeat", "3", "--throughput", "--budget", "10", "--workers", "2",
 LOOP_ARGS = ["--duration", "3"]
 FIRST_ARGS = ["--repeat", "3"]
 REPRODUCE_ARGS = ["--no-readme"]
+#: issue 23 item 3: the robust tune in at most 10 min
+TUNE_TARGET_S = 600.0
 #: the robust tune that the row times once ``tune --robust`` exists (its smallest honest case)
-TUNE_ARGS = ["tune", "configs/paper-cosine.toml", "--robust", "--json"]
+TUNE_ARGS = ["tune", "configs/paper-cosine.toml", "--controller", "aretdic", "--budget", "100", "--json",
+             "--accept-worse", "--force", "--out"]  # + a temporary patch file
 GROUPS = ("first_result", "reproduce", "tune", "sim", "loop")
 STORE = REPO / "docs" / "perf-table.json"
 #: issue 23's targets for the rows that are not a bench's own
@@ -161,10 +164,13 @@ def extra_rows(store: dict[str, Any]) -> list[dict[str, Any]]:
                 "load": _rec_load(rp)})
     tu = store.get("tune")
     d = (tu or {}).get("data") or {}
-    after = (fmt(d.get("wall_s"), "s") if d.get("supported") and d.get("wall_s") is not None else
-             "not measured: `puncture-rt tune` has no `--robust` yet" if not d.get("supported") else "failed")
-    out.append({"what": "robust tune wall time", "before": "—", "after": after, "target": "report", "met": None,
-                "command": f"`.venv/bin/puncture-rt {' '.join(TUNE_ARGS)}`", "is_target": False,
+    wall = d.get("wall_s") if d.get("supported") else None
+    after = (fmt(wall, "s") if wall is not None else "not measured" if not tu
+             else "not measured: this `tune` has no robust tune" if not d.get("supported") else "failed")
+    out.append({"what": "robust tune wall time (ARETDIC, budget 100: plant set × both trajectories × 20 s)",
+                "before": "—", "after": after, "target": _cmp_text("<=", TUNE_TARGET_S, "s"),
+                "met": None if wall is None else wall <= TUNE_TARGET_S,
+                "command": f"`.venv/bin/puncture-rt {' '.join(TUNE_ARGS)} tuned.toml`", "is_target": True,
                 "load": _rec_load(tu)})
     return out
 
@@ -347,12 +353,15 @@ def _measure_reproduce() -> dict[str, Any]:
 
 
 def _measure_tune() -> dict[str, Any]:
-    """The robust tune, timed, once ``tune --robust`` exists; else that it does not."""
+    """The robust tune (``tune``'s default since issue 19; ``--note4`` is the old one), timed."""
+    import tempfile
+
     exe = Path(sys.executable).with_name("puncture-rt")
     helptext = subprocess.run([str(exe), "tune", "--help"], capture_output=True, text=True, cwd=REPO).stdout
-    if "--robust" not in helptext:
+    if "--note4" not in helptext:
         return {"supported": False}
-    proc, wall = _timed([str(exe), *TUNE_ARGS], 7200.0)
+    with tempfile.TemporaryDirectory() as tmp:
+        proc, wall = _timed([str(exe), *TUNE_ARGS, str(Path(tmp) / "tuned.toml")], 7200.0)
     return {"supported": True, "ok": proc.returncode == 0, "wall_s": wall if proc.returncode == 0 else None}
 
 

@@ -186,7 +186,11 @@ def test_other_groups_render_from_the_store_or_say_not_measured() -> None:
     assert first[2:5] == ["38.2 s", "≤ 45.0 s", "met"] and first[6] == "0.4–0.9"
     rep = next(r for k, r in rows.items() if k.startswith("`reproduce` wall time"))
     assert rep[2:5] == ["312 s", "≤ 300 s", "**not met**"] and "400 runs" in rep[0] and rep[6] == "1.2–1.3"
-    assert "no `--robust` yet" in rows["robust tune wall time"][2]
+    assert "has no robust tune" in rows["robust tune wall time"][2]
+    timed = {"tune": {"data": {"supported": True, "ok": True, "wall_s": 700.0}, "load_1min": [1.0, 1.0],
+                      "measured_at": "2026-12-21"}}
+    tune = {r[0].split(" (")[0]: r for r in _table_rows(pt.render(_sim(), _loop(), store=timed))}["robust tune wall time"]
+    assert tune[2:5] == ["700 s", "≤ 600 s", "**not met**"]
     assert "groups measured 2026-12-20, 2026-12-21" in block
     empty = {r[0].split(" (")[0]: r for r in _table_rows(pt.render(_sim(), _loop(), store={}))}
     assert empty["first result from `git clone`"][2] == "not measured"
