@@ -244,7 +244,11 @@ def test_wait_for_start_remote_operator_recovers_and_starts(tmp_path: Path, tole
             if r is not None and outcome(r) == want:
                 time.sleep(0.5)
 
-    with Operator(port, out, script):
+    from _cli import no_hang
+
+    # a run that waits for a start that never comes would stall the suite: fail instead (seen once
+    # at load 6-8 under stress-ng: the run served its cycle past 10 min; cause not found)
+    with Operator(port, out, script), no_hang(600):
         summary = run(cfg, controller=ControllerName("artdic"), duration_s=0.5, out_path=out, rt=False,
                       zenoh_config=str(SERVICE_ZENOH), zenoh_overrides=service_overrides(port),
                       wait_for_start=True)
