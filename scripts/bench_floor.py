@@ -57,7 +57,8 @@ def main() -> int:
     from puncture_rt.blocks.controllers.kernel import controller_applied, controller_step
     from puncture_rt.blocks.controllers.laws import make_controller
     from puncture_rt.hal.sim.daq import SimDaq
-    from puncture_rt.hal.sim.physics import P_GAIN, plant_run, plant_set_input
+    from puncture_rt.hal.sim.physics import plant_run, plant_set_input
+    from puncture_rt.hal.sim.slots import P_GAIN
     from puncture_rt.run.clocks.lockstep import simulate
     from puncture_rt.blocks.references.sequence import PhaseSequence
     from puncture_rt.blocks.references.trajectory import trajectory_at

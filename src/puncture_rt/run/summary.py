@@ -7,7 +7,7 @@ one flat object, documented in ``docs/realtime.md`` ("Summary"):
 
 * every run: ``controller, scenario, rig, clock, final_state, fault, stop_reason,
   interrupted, samples_recorded, limited_ticks, ticks, gap_ticks, missed_periods,
-  remote_commands, output_safe, wall_s, realtime_factor, out`` and the tracking metrics
+  remote_commands, output_safe, output_v, wall_s, realtime_factor, out`` and the tracking metrics
   ``overall, phases`` (``windows`` when asked for);
 * ``run`` only (``clock = "fixed_rate"``): the :class:`RealtimeReport` fields ``rate_hz,
   overrun, backend, duration_s, timing, parts, rt_setup, notes, telemetry, io_dead,
@@ -23,6 +23,8 @@ from __future__ import annotations
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict
+
+from puncture_rt.analysis.session import SessionSummary
 
 
 class _Frozen(BaseModel):
@@ -224,6 +226,9 @@ class RunSummary(_Frozen):
         ``gap_ticks`` the running ticks that followed a skip (the gap policy's).
     output_safe
         The last write succeeded and put the output at the safe voltage.
+    output_v
+        The amplifier command the rig last applied, V (what a crash test compares with the
+        run file's ``supervisor.safe_voltage_V``).
     realtime
         Fixed-rate clock only.
     """
@@ -243,7 +248,9 @@ class RunSummary(_Frozen):
     missed_periods: int = 0
     remote_commands: int = 0
     output_safe: bool = True
+    output_v: float | None = None
     wall_s: float = 0.0
+    session: SessionSummary | None = None  # a puncture session's per-embryo summary (analysis.session)
     realtime_factor: float | None = None
     out: str | None = None
     overall: MetricsBlock | None = None
@@ -256,6 +263,10 @@ class RunSummary(_Frozen):
         """The run ended with a latched fault."""
         return self.fault is not None and self.final_state == "fault"
 
+    def with_session(self, session: SessionSummary | None) -> "RunSummary":
+        """A copy with the per-embryo summary of :func:`~puncture_rt.analysis.session.session_summary`."""
+        return self.model_copy(update={"session": session})
+
     def with_metrics(self, metrics: dict[str, Any]) -> "RunSummary":
         """A copy with the tracking metrics of :func:`~puncture_rt.analysis.metrics.summarize`."""
         return self.model_copy(update={
@@ -266,7 +277,9 @@ class RunSummary(_Frozen):
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON form: one flat object (the fixed-rate report's fields at the top level)."""
-        d = self.model_dump(mode="python", exclude={"realtime", "overall", "phases", "windows"})
+        d = self.model_dump(mode="python", exclude={"realtime", "overall", "phases", "windows", "session"})
+        if self.session is not None:
+            d["session"] = self.session.model_dump(mode="python")
         d["fault"] = self.fault.model_dump() if self.fault is not None else None
         d["overall"] = _block(self.overall) if self.overall is not None else {}
         d["phases"] = {k: _block(v) for k, v in self.phases.items()}

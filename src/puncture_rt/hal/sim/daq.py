@@ -45,7 +45,8 @@ from puncture_rt.hal.drivers import (
     FD_SIZE, PD_INV, PD_RANGE, PD_SIZE, ForceSensorDriver, PositionSensorDriver, force_to_V, position_to_V,
 )
 from puncture_rt.hal.sim.noise import NOISE_BLOCK, NOISE_I, NOISE_PIECE, NoiseScheduler
-from puncture_rt.hal.sim.physics import S_F, S_X, Plant, plant_run, plant_set_input
+from puncture_rt.hal.sim.physics import Plant, plant_run, plant_set_input
+from puncture_rt.hal.sim.slots import S_F, S_X
 from puncture_rt.core.compile.jit import FloatBuf, njit
 
 __all__ = ["AIN_ALARM", "AIN_FORCE_V", "AIN_POSITION_V", "AIN_SIZE", "AIN_T_NS", "NOISE_BLOCK", "NOISE_I", "NOISE_PIECE",
@@ -245,7 +246,7 @@ class SimDaq(DaqBackend):
         sub_ns = self.period_ns / self.substeps  # float: exact for 100 µs / 1..100 mostly
         dt_s = sub_ns * 1e-9
         self.physics = Plant(phys, out_min_V=rig.amplifier.out_min_V, out_max_V=rig.amplifier.out_max_V,
-                             gain=rig.amplifier.gain, dt_s=dt_s)
+                             gain=rig.amplifier.gain, dt_s=dt_s, seed=self.seed)
         wf = 2.0 * math.pi * phys.force_sensor.bandwidth_hz
         wx = 2.0 * math.pi * phys.position_sensor.bandwidth_hz
         nrf = phys.force_sensor.delay_samples + 1

@@ -49,6 +49,13 @@ import math
 from puncture_rt.core.compile import jit
 from puncture_rt.config.sim import Embryo, LoadKind, SimPhysics, gain_factor, ramp_mass_kg
 from puncture_rt.hal.sim.zoh import expm, zoh, zoh_into
+from puncture_rt.hal.sim.slots import (
+    S_T, S_X, S_V, S_U, S_H, S_F, S_TARGET, S_PUNCTURED, S_PUNCTURE_T, S_M_USED, S_WEIGHT, S_ZOH, S_EMBRYO,
+    S_KE, S_PF, S_SIZE, P_DT, P_GAIN, P_OUT_MIN, P_OUT_MAX, P_K, P_B, P_T, P_M_STAGE, P_AMP_ON, P_AMP_A,
+    P_AMP_MEAN_C, P_SLEW, P_HYST_ON, P_BW_A, P_BW_B, P_BW_G, P_EMBRYO, P_KE, P_BE, P_NE, P_XE, P_PF, P_PD,
+    P_RES, P_FRIC, P_GRAVITY, P_MASS_VARIES, P_LOAD_RAMPS, P_LOAD_KG, P_LOAD_START, P_LOAD_END,
+    P_LOAD_RAMP_S, P_DIST_ON, P_DIST_BIAS, P_DIST_AMP, P_DIST_W, P_DRIFT_FRAC, P_DRIFT_TAU, P_COULOMB,
+    P_DISH_N, P_DISH_CLEAR, P_SIZE)
 from puncture_rt.core.compile.jit import FloatBuf, njit
 
 __all__ = ["FRICTION_V_EPS_UM_S", "G_UM_S2", "MASS_CHUNK", "MASS_RTOL", "Plant", "expm", "plant_contact",
@@ -63,62 +70,6 @@ MASS_RTOL: float = 1.0e-3
 #: Substeps between two mass updates when the load grows.
 MASS_CHUNK: int = 16
 
-# Plant.state indices
-S_T = 0            # plant time, s
-S_X = 1            # position, µm
-S_V = 2            # velocity, µm/s
-S_U = 3            # amplifier output, V
-S_H = 4            # Bouc–Wen state, V
-S_F = 5            # contact force, µN
-S_TARGET = 6       # amplifier target output, V
-S_PUNCTURED = 7    # 0/1, latched
-S_PUNCTURE_T = 8   # puncture time, s (NaN before)
-S_M_USED = 9       # mass the ZOH was computed for, kg
-S_WEIGHT = 10      # load weight, µN
-S_ZOH = 11         # Φ00, Φ01, Φ10, Φ11, Γ0, Γ1 (6 slots)
-S_SIZE = 17
-
-# Plant.params indices
-P_DT = 0
-P_GAIN = 1
-P_OUT_MIN = 2
-P_OUT_MAX = 3
-P_K = 4
-P_B = 5
-P_T = 6
-P_M_STAGE = 7
-P_AMP_ON = 8
-P_AMP_A = 9
-P_AMP_MEAN_C = 10
-P_SLEW = 11
-P_HYST_ON = 12
-P_BW_A = 13
-P_BW_B = 14
-P_BW_G = 15
-P_EMBRYO = 16
-P_KE = 17
-P_BE = 18
-P_NE = 19
-P_XE = 20
-P_PF = 21
-P_PD = 22
-P_RES = 23
-P_FRIC = 24
-P_GRAVITY = 25
-P_MASS_VARIES = 26
-P_LOAD_RAMPS = 27    # 1: increasing load (ramp_mass_kg), 0: constant extra mass P_LOAD_KG
-P_LOAD_KG = 28
-P_LOAD_START = 29
-P_LOAD_END = 30
-P_LOAD_RAMP_S = 31
-P_DIST_ON = 32       # 1: any [sim.disturbance] term is non-zero
-P_DIST_BIAS = 33     # constant stage force, µN
-P_DIST_AMP = 34      # sinusoidal stage force amplitude, µN
-P_DIST_W = 35        # its angular frequency, rad/s
-P_DRIFT_FRAC = 36    # piezo gain drift once warm, relative
-P_DRIFT_TAU = 37     # its time constant, s
-P_COULOMB = 38       # Coulomb friction on the stage, µN
-P_SIZE = 39
 
 
 @njit
@@ -163,12 +114,33 @@ def _punctured_force(f: float, v: float, res: float, fric: float) -> float:
 
 
 @njit
+def _embryo_load(pst: FloatBuf, ppr: FloatBuf, i: int) -> None:
+    """Put embryo ``i`` of the dish (or, without one, the environment's) under the needle, intact."""
+    pst[S_EMBRYO] = float(i)
+    if ppr[P_DISH_N] > 0.0:
+        pst[S_KE] = ppr[P_SIZE + 2 * i]
+        pst[S_PF] = ppr[P_SIZE + 2 * i + 1]
+    else:
+        pst[S_KE] = ppr[P_KE]
+        pst[S_PF] = ppr[P_PF]
+    pst[S_PUNCTURED] = 0.0
+    pst[S_PUNCTURE_T] = math.nan
+
+
+@njit
+def _next_embryo(pst: FloatBuf, ppr: FloatBuf) -> None:
+    """The dish moves on: the next embryo (after the last, the first) comes under the needle."""
+    i = int(pst[S_EMBRYO]) + 1
+    _embryo_load(pst, ppr, 0 if i >= int(ppr[P_DISH_N]) else i)
+
+
+@njit
 def plant_contact(pst: FloatBuf, ppr: FloatBuf, x: float, v: float) -> float:
     """Contact force at (x, v) without latching a puncture, µN."""
     d = x - ppr[P_XE]
     if d <= 0.0:
         return 0.0
-    f = _hc_force(d, v, ppr[P_KE], ppr[P_BE], ppr[P_NE])
+    f = _hc_force(d, v, pst[S_KE], ppr[P_BE], ppr[P_NE])
     if pst[S_PUNCTURED] != 0.0:
         f = _punctured_force(f, v, ppr[P_RES], ppr[P_FRIC])
     return f
@@ -213,7 +185,7 @@ def _plant_substeps(pst: FloatBuf, ppr: FloatBuf, n: int) -> None:
     bw_a = ppr[P_BW_A]
     bw_b = ppr[P_BW_B]
     bw_g = ppr[P_BW_G]
-    ke = ppr[P_KE]
+    ke = pst[S_KE]
     be = ppr[P_BE]
     ne = ppr[P_NE]
     xe = ppr[P_XE]
@@ -272,13 +244,17 @@ def _plant_substeps(pst: FloatBuf, ppr: FloatBuf, n: int) -> None:
             if embryo:
                 if punctured:
                     f = _punctured_force(f, v, res, fric)
-                elif f >= ppr[P_PF] and d >= ppr[P_PD]:
+                elif f >= pst[S_PF] and d >= ppr[P_PD]:
                     punctured = True
                     pst[S_PUNCTURED] = 1.0
                     pst[S_PUNCTURE_T] = pst[S_T] + (i + 1) * ppr[P_DT]
                     f = _punctured_force(f, v, res, fric)
         else:
             f = 0.0
+            if punctured and ppr[P_DISH_N] > 0.0 and d < -ppr[P_DISH_CLEAR]:
+                punctured = False
+                _next_embryo(pst, ppr)
+                ke = pst[S_KE]
     pst[S_X] = x
     pst[S_V] = v
     pst[S_U] = u
@@ -311,8 +287,7 @@ def plant_reset(pst: FloatBuf, ppr: FloatBuf) -> None:
     pst[S_U] = 0.0
     pst[S_H] = 0.0
     pst[S_TARGET] = 0.0
-    pst[S_PUNCTURED] = 0.0
-    pst[S_PUNCTURE_T] = math.nan
+    _embryo_load(pst, ppr, 0)
     pst[S_M_USED] = math.nan
     plant_update_mass(pst, ppr)
     pst[S_F] = plant_contact(pst, ppr, pst[S_X], pst[S_V])
@@ -352,7 +327,8 @@ class Plant:
         Time of the puncture, s (NaN before).
     """
 
-    def __init__(self, phys: SimPhysics, *, out_min_V: float, out_max_V: float, gain: float, dt_s: float) -> None:
+    def __init__(self, phys: SimPhysics, *, out_min_V: float, out_max_V: float, gain: float, dt_s: float,
+                 seed: int = 0) -> None:
         self.phys = phys
         self.dt_s = float(dt_s)
         st = phys.stage
@@ -395,6 +371,12 @@ class Plant:
         pr[P_DIST_W] = 2.0 * math.pi * ds.force_freq_hz
         pr[P_DRIFT_FRAC], pr[P_DRIFT_TAU] = ds.gain_drift_frac, ds.gain_drift_tau_s
         pr[P_COULOMB] = ds.coulomb_friction_uN
+        #: the dish's embryos, (k_e µN/µmⁿ, puncture force µN) each, drawn from the seed ([] without a dish)
+        self.dish: list[tuple[float, float]] = env.dish_draws(seed) if isinstance(env, Embryo) else []
+        if self.dish:
+            pr[P_DISH_N] = float(len(self.dish))
+            pr[P_DISH_CLEAR] = env.dish.clearance_um if isinstance(env, Embryo) and env.dish else 0.0
+            pr += [v for ke_pf in self.dish for v in ke_pf]
         self.params: FloatBuf = jit.floats(pr)
         self.state: FloatBuf = jit.zeros(S_SIZE)
         self.reset()
@@ -443,6 +425,11 @@ class Plant:
     def puncture_t_s(self) -> float:
         """Time of the puncture, s (NaN before)."""
         return float(self.state[S_PUNCTURE_T])
+
+    @property
+    def embryo_index(self) -> int:
+        """The embryo under the needle: its index in the dish (0 without one)."""
+        return int(self.state[S_EMBRYO])
 
     @property
     def mass_kg(self) -> float:
