@@ -460,6 +460,16 @@ def kill_main_trial(work: Path, rig: Path, rnd: random.Random, i: int) -> Trial:
     return t
 
 
+def _io_or_give_up(proc: subprocess.Popen[str], t: Trial) -> int | None:
+    """The run's I/O process; None when there is none (the run ended by itself, or it is killed and noted)."""
+    io = _io_pid(proc.pid)
+    if io is None and not _ended(proc, t):
+        proc.kill()
+        proc.communicate()
+        t.problems.append("no I/O process found")
+    return io
+
+
 def kill_io_trial(work: Path, rig: Path, rnd: random.Random, i: int, *, stop: bool = False) -> Trial:
     """SIGKILL (or SIGSTOP) the I/O process at a random time; run must stop, exit 5 and say what it kept."""
     from puncture_rt.service.io_process import max_samples_per_chunk
@@ -470,13 +480,8 @@ def kill_io_trial(work: Path, rig: Path, rnd: random.Random, i: int, *, stop: bo
     proc, t_start = _start_run(work, f"{t.scenario}-{i}", out, rig, 8.0)
     t.kill_at_s = round(rnd.uniform(0.05, 3.0), 3)
     time.sleep(max(0.0, t_start + t.kill_at_s - time.monotonic()))
-    io = _io_pid(proc.pid)
+    io = _io_or_give_up(proc, t)
     if io is None:
-        if _ended(proc, t):
-            return t
-        proc.kill()
-        proc.communicate()
-        t.problems.append("no I/O process found")
         return t
     os.kill(io, signal.SIGSTOP if stop else signal.SIGKILL)
     t_kill = time.monotonic()
@@ -609,13 +614,8 @@ def disk_full_fsize_trial(work: Path, rig: Path, i: int = 0) -> Trial:
     out = work / f"fsize-{i}.mcap"
     t0 = time.monotonic()
     proc, _ = _start_run(work, f"disk-full-fsize-{i}", out, rig, 4.0)
-    io = _io_pid(proc.pid)
+    io = _io_or_give_up(proc, t)
     if io is None:
-        if _ended(proc, t):
-            return t
-        proc.kill()
-        proc.communicate()
-        t.problems.append("no I/O process found")
         return t
     limit = (out.stat().st_size if out.exists() else 0) + FSIZE_ROOM_BYTES
     resource.prlimit(io, resource.RLIMIT_FSIZE, (limit, limit))

@@ -95,23 +95,15 @@ def _figure(results: list[dict[str, Any]], path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
-def _cell(w: dict[str, Any] | None) -> str:
-    if w is None:
-        return "—"
-    return f"{w['force_rmse_uN']:.2f} / {w['force_max_uN']:.1f} / {w['chatter_V']:.2f}"
-
-
 def markdown(results: list[dict[str, Any]]) -> str:
     """The study as a markdown table: per case Table I's 0–6 s, the first and last spans, k̂, the fault."""
     lines = ["| law | trajectory | rig | adaptation | 0–6 s | first span | last span | last/first RMSE, MAX "
              "| k̂ max (µm/s²) | fault |", "|---|---|---|---|---|---|---|---|---|---|"]
+    cell = sessions.cell
     for r in results:
-        f = r["fault"]
-        fault = "—" if f is None else f"{f['check']} at {f['t_s']:.4f} s"
-        ratio = "—" if r["ratio_rmse"] is None else f"{r['ratio_rmse']:.2f}, {r['ratio_max']:.2f}"
-        k = "—" if r["k_hat_max_um_s2"] is None else f"{r['k_hat_max_um_s2']:.3g}"
-        lines.append(f"| {r['law']} | {r['trajectory']} | {r['rig']} | {r['adaptation']} | {_cell(r['table1_6s'])} "
-                     f"| {_cell(r['first'])} | {_cell(r['last'])} | {ratio} | {k} | {fault} |")
+        fault, ratio, k = sessions.case_cells(r)
+        lines.append(f"| {r['law']} | {r['trajectory']} | {r['rig']} | {r['adaptation']} | {cell(r['table1_6s'])} "
+                     f"| {cell(r['first'])} | {cell(r['last'])} | {ratio} | {k} | {fault} |")
     return "\n".join(lines) + "\n"
 
 

@@ -180,10 +180,20 @@ def build(results: list[JobResult]) -> dict[str, Any]:
             "cpu_s": sum(r.cpu_s for r in rs), "sim_s": sum(c["ran_s"] for c in cases)}
 
 
-def _cell(w: dict[str, Any] | None) -> str:
+def cell(w: dict[str, Any] | None) -> str:
+    """One window's table cell: force RMSE / MAX (µN) / chatter (V), or — for none."""
     if w is None:
         return "—"
     return f"{w['force_rmse_uN']:.2f} / {w['force_max_uN']:.1f} / {w['chatter_V']:.2f}"
+
+
+def case_cells(c: dict[str, Any]) -> tuple[str, str, str]:
+    """A case summary's fault, last/first ratio and k̂ max cells (— where there is none)."""
+    f = c["fault"]
+    fault = "—" if f is None else f"{f['check']} at {f['t_s']:.4f} s"
+    ratio = "—" if c["ratio_rmse"] is None else f"{c['ratio_rmse']:.2f}, {c['ratio_max']:.2f}"
+    k = "—" if c["k_hat_max_um_s2"] is None else f"{c['k_hat_max_um_s2']:.3g}"
+    return fault, ratio, k
 
 
 def _dur(t_s: float) -> str:
@@ -226,12 +236,9 @@ def markdown(rep: dict[str, Any]) -> list[str]:
            "| rig | trajectory | law | 0–6 s | first | last | last/first RMSE, MAX | k̂ max (µm/s²) | fault |",
            "|---|---|---|---|---|---|---|---|---|"]
     for c in cases:
-        f = c["fault"]
-        fault = "—" if f is None else f"{f['check']} at {f['t_s']:.4f} s"
-        ratio = "—" if c["ratio_rmse"] is None else f"{c['ratio_rmse']:.2f}, {c['ratio_max']:.2f}"
-        k = "—" if c["k_hat_max_um_s2"] is None else f"{c['k_hat_max_um_s2']:.3g}"
-        out.append(f"| {c['variant']} | {c['trajectory']} | {c['law']} | {_cell(c['table1_6s'])} | {_cell(c['first'])} "
-                   f"| {_cell(c['last'])} | {ratio} | {k} | {fault} |")
+        fault, ratio, k = case_cells(c)
+        out.append(f"| {c['variant']} | {c['trajectory']} | {c['law']} | {cell(c['table1_6s'])} | {cell(c['first'])} "
+                   f"| {cell(c['last'])} | {ratio} | {k} | {fault} |")
     out.append("")
     if ses["ordering"]:
         out += ["The paper's ordering (" + " < ".join(o.upper() for o in ORDER) + ") by per-window force RMSE, "
