@@ -223,7 +223,7 @@ def test_session_serves_cycles_each_to_its_own_file(tmp_path: Path, tolerant_rig
             time.sleep(0.1)
         accepted(sess, "stop")           # cycle 3 armed: the session ends
 
-    with Operator(port, cycle_path(out, 1), script):
+    with Operator(port, cycle_path(out, 1), script, stop_rig="sessrig"):
         last = run(cfg, controller=ControllerName("artdic"), duration_s=0.3, out_path=out, rt=False,
                    zenoh_config=str(SERVICE_ZENOH), zenoh_overrides=service_overrides(port),
                    wait_for_start=True, cycles=None, on_cycle=cycles.append)
@@ -272,7 +272,7 @@ def test_live_gain_change_over_zenoh_is_validated_applied_and_recorded(tmp_path:
             if r is not None and r.event is not None:
                 results.append(r)
 
-    with Operator(port, out, script):
+    with Operator(port, out, script, stop_rig="gainrig"):
         s = run(cfg, controller=ControllerName("artdic"), duration_s=0.3, out_path=out, rt=False,
                 zenoh_config=str(SERVICE_ZENOH), zenoh_overrides=service_overrides(port), wait_for_start=True)
     assert [r.accepted for r in results] == [True, False, True], [r.message() for r in results]

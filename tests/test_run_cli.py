@@ -229,40 +229,55 @@ def test_wait_for_start_remote_operator_recovers_and_starts(tmp_path: Path, tole
         # 200 periods: a host stall that skips them all trips the strict watchdog instead (a fault either way)
         "loop.watchdog=strict", 'faults=[{kind="position_nan", at_s=1.0, duration_s=0.02}]'])
     out = tmp_path / "wait.mcap"
-    outcomes: list[tuple[str, str | None]] = []
+    outcomes: list[tuple[str, str, str | None]] = []  # (command, answer, state)
 
     def script(sess: Any) -> None:
-        # recover is refused until the fault has latched (when depends on the host's load), then accepted
-        for cmd, want in (("recover", "command_accepted"), ("start", "command_accepted")):
-            def seen(r: Any, cmd: str = cmd, want: str = want) -> bool:
-                kind = outcome(r)
-                if kind is not None and (not outcomes or outcomes[-1] != (cmd, kind)):
-                    outcomes.append((cmd, kind))
-                return kind == want
-
-            r = send_until(sess, "waitrig", cmd, seen, attempts=120)  # also until the rig answers
-            if r is not None and outcome(r) == want:
-                time.sleep(0.5)
+        # An operator who reads the rig's answers, each request with its own id (the rig's event
+        # history answers a reused id with the old outcome). Recover is refused while armed, until
+        # the fault has latched (when depends on the host's load); after an accepted recover, start.
+        # A start refused in "fault": the recover landed inside the injected fault's 20 ms, the
+        # reading was still bad and the armed supervisor tripped again: recover again. A start
+        # refused in "running" or later: an earlier start's answer came after its wait (under load).
+        want, unanswered = "recover", False
+        for i in range(400):
+            r = send_until(sess, "waitrig", want, lambda r: outcome(r) is not None, attempts=1,
+                           request_id=f"{want}{i}", outcome_timeout=10.0)
+            kind, state = (outcome(r), r.state) if r is not None else (None, None)
+            if kind is not None:
+                outcomes.append((want, kind, state))
+            if want == "recover" and (kind == "command_accepted" or (unanswered and state == "armed")):
+                time.sleep(0.5)  # past the fault's window before the start
+                want = "start"
+            elif want == "start" and (kind == "command_accepted" or state in ("running", "stopping", "finished")):
+                return
+            elif want == "start" and state == "fault":
+                want = "recover"
+            else:  # refused while armed before the fault, or no answer (a recover's may come late)
+                unanswered = want == "recover" and kind is None
+                time.sleep(0.25)
 
     from _cli import no_hang
 
-    # a run that waits for a start that never comes would stall the suite: fail instead (seen once
-    # at load 6-8 under stress-ng: the run served its cycle past 10 min; cause not found)
-    with Operator(port, out, script), no_hang(600):
+    # the operator's fallback stop ends a service its script left waiting (the assertions then
+    # fail with the outcomes); the hang guard is the last resort
+    with Operator(port, out, script, stop_rig="waitrig") as op, no_hang(600):
         summary = run(cfg, controller=ControllerName("artdic"), duration_s=0.5, out_path=out, rt=False,
                       zenoh_config=str(SERVICE_ZENOH), zenoh_overrides=service_overrides(port),
                       wait_for_start=True)
+    assert not op.stopped, outcomes
     assert not any(p.name == "puncture-rt-io" for p in mp.active_children())
-    # recover is refused while armed, accepted once the fault latched; then start is accepted
-    assert outcomes in ([("recover", "command_refused"), ("recover", "command_accepted"), ("start", "command_accepted")],
-                        [("recover", "command_accepted"), ("start", "command_accepted")]), outcomes
-    assert summary.final_state == "finished" and summary.fault is None and summary.remote_commands == 2
-    assert summary.stop_reason == "scenario complete"
     rec = read_recording(out)
     tr = [(e["detail"]["from"], e["detail"]["to"]) for e in rec.events if e["kind"] == "transition"]
-    assert tr == [("configured", "armed"), ("fault", "armed"), ("armed", "running"), ("running", "stopping"),
-                  ("stopping", "finished")]  # the trip itself is the "fault" event
-    assert [e["kind"] for e in rec.events].count("fault") == 1
+    # recover is refused while armed and accepted once the fault latched (n recoveries: a recover
+    # inside the fault's window trips it again); then the start is accepted
+    n = tr.count(("fault", "armed"))
+    assert n >= 1 and outcomes[0][0] == "recover", (tr, outcomes)
+    assert summary.final_state == "finished" and summary.fault is None and summary.remote_commands == n + 1
+    assert summary.stop_reason == "scenario complete"
+    assert tr == [("configured", "armed"), *[("fault", "armed")] * n, ("armed", "running"), ("running", "stopping"),
+                  ("stopping", "finished")]  # each trip itself is a "fault" event
+    faults = [e["detail"]["check"] for e in rec.events if e["kind"] == "fault"]
+    assert faults == ["position_nan"] * n, faults
     s = rec.samples
     running = s[s["state"] == int(State.RUNNING)]
     assert 0 < len(running) <= 5000 and int(s["state"][-1]) == int(State.FINISHED)
