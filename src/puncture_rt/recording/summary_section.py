@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import struct
 import zlib
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -21,7 +22,8 @@ class SummaryMaterial:
     Attributes
     ----------
     schemas, channels, chunk_indexes, metadata_indexes
-        The records of each summary group, in file order.
+        The records of each summary group, in file order (the chunk indexes may be an
+        iterator, built as they are written).
     counts
         Channel id → messages written.
     start_time, end_time
@@ -32,7 +34,7 @@ class SummaryMaterial:
 
     schemas: list[Any]
     channels: list[Any]
-    chunk_indexes: list[Any]
+    chunk_indexes: Iterable[Any]
     metadata_indexes: list[Any]
     counts: dict[int, int]
     start_time: int

@@ -40,6 +40,7 @@ from puncture_rt.config.run import ZSTD_LEVEL_DEFAULT, Compression
 from puncture_rt.core.errors import RecordingError
 from puncture_rt.core.output import WriteFailedError, commit, discard, temp_path_for
 from puncture_rt.recording.chunk import ChunkBuffer
+from puncture_rt.recording.chunk_index import ChunkIndexes
 from puncture_rt.recording.compression import compression_name, make_compressor
 from puncture_rt.recording.layout import (EVENT_CHANNEL_METADATA, EVENT_TOPIC, MCAP_MAGIC, PROFILE, REC_SIZE,
                                           SAMPLE_CHANNEL_METADATA, SAMPLE_TOPIC)
@@ -124,7 +125,7 @@ class McapRecorder:
         # summary material
         self._schemas: list[Any] = []
         self._channels: list[Any] = []
-        self._chunk_indexes: list[Any] = []
+        self._chunk_indexes = ChunkIndexes(self._compression)
         self._metadata_indexes: list[Any] = []
         self._counts: dict[int, int] = {}
         self._start_time: int | None = None
@@ -285,8 +286,6 @@ class McapRecorder:
         chunk = self._chunk
         if chunk.empty:
             return
-        from mcap.records import ChunkIndex
-
         built = chunk.build()
         raw = built.data.data  # a memoryview of the uint8 array: no copy
         data = self._compress(raw) if self._compress is not None else raw
@@ -297,19 +296,10 @@ class McapRecorder:
             if len(entries):
                 index_offsets[channel_id] = self._stream.tell()
                 self._write_message_index(channel_id, entries)
-        self._chunk_indexes.append(
-            ChunkIndex(
-                message_start_time=built.start_time,
-                message_end_time=built.end_time,
-                chunk_start_offset=chunk_offset,
-                chunk_length=chunk_length,
-                message_index_offsets=index_offsets,
-                message_index_length=self._stream.tell() - index_start,
-                compression=self._compression,
-                compressed_size=len(data),
-                uncompressed_size=len(raw),
-            )
-        )
+        self._chunk_indexes.add(start_time=built.start_time, end_time=built.end_time, chunk_offset=chunk_offset,
+                                chunk_length=chunk_length, index_offsets=index_offsets,
+                                index_length=self._stream.tell() - index_start, compressed=len(data),
+                                uncompressed=len(raw))
         self._start_time = built.start_time if self._start_time is None else min(self._start_time, built.start_time)
         self._end_time = max(self._end_time, built.end_time)
         self._chunk_count += 1
@@ -434,7 +424,7 @@ class McapRecorder:
         self._write_record(DataEnd(data_section_crc=0))
         summary_start = self._stream.tell()
         section = summary_section(SummaryMaterial(
-            schemas=self._schemas, channels=self._channels, chunk_indexes=self._chunk_indexes,
+            schemas=self._schemas, channels=self._channels, chunk_indexes=self._chunk_indexes.records(),
             metadata_indexes=self._metadata_indexes, counts=dict(self._counts), start_time=self._start_time or 0,
             end_time=self._end_time, chunk_count=self._chunk_count, metadata_count=self._metadata_count,
         ), summary_start)
