@@ -36,6 +36,7 @@ class ChunkIndexes:
     def __len__(self) -> int:
         return self._n
 
+    # the ChunkIndex record's own fields, by keyword: a bundle of them would only be unpacked here
     def add(self, *, start_time: int, end_time: int, chunk_offset: int, chunk_length: int,
             index_offsets: dict[int, int], index_length: int, compressed: int, uncompressed: int) -> None:
         """One chunk's index: log times (ns), its offset and length, its message indexes' offsets, bytes."""
