@@ -272,7 +272,8 @@ def supervisor_observe(st: FloatBuf, pr: FloatBuf, u_V: float, limited: bool, k_
     lim = 1.0 if limited else 0.0
     st[_SAT_COUNT] += lim - st[slot]
     st[slot] = lim
-    st[_SAT_I] = float((i + 1) % n)
+    i += 1  # a compare, not a modulo: this runs every tick
+    st[_SAT_I] = float(i if i < n else 0)
     st[_SAT_SEEN] += 1.0
     # chatter: u through two high-pass sections, then its weighted mean square
     a = pr[_HP_A]
@@ -290,12 +291,13 @@ def supervisor_observe(st: FloatBuf, pr: FloatBuf, u_V: float, limited: bool, k_
         share = st[_SAT_COUNT] / n
         if share > pr[_SAT_MAX]:
             return _pend(st, FAULT_SATURATION, share, pr[_SAT_MAX])
-    ch = math.sqrt(st[CHATTER_MS])
-    if ch > pr[_CH_MAX]:
-        return _pend(st, FAULT_CHATTER, ch, pr[_CH_MAX])
-    ef = math.sqrt(st[ERROR_MS])
-    if ef > pr[_EF_MAX]:
-        return _pend(st, FAULT_FORCE_ERROR_ENVELOPE, ef, pr[_EF_MAX])
+    # mean squares against squared limits (both limits > 0): the rms (a sqrt) only on a trip
+    ch_max = pr[_CH_MAX]
+    if st[CHATTER_MS] > ch_max * ch_max:
+        return _pend(st, FAULT_CHATTER, math.sqrt(st[CHATTER_MS]), ch_max)
+    ef_max = pr[_EF_MAX]
+    if st[ERROR_MS] > ef_max * ef_max:
+        return _pend(st, FAULT_FORCE_ERROR_ENVELOPE, math.sqrt(st[ERROR_MS]), ef_max)
     if k_hat > pr[_K_HAT_MAX]:
         return _pend(st, FAULT_K_HAT_BOUND, k_hat, pr[_K_HAT_MAX])
     return FAULT_NONE
