@@ -307,3 +307,13 @@ print("ok")
     env = {**os.environ, jit.ENV_VAR: "1", _aot.ENV_VAR: "1", _aot.CHECK_VAR: "1"}
     proc = subprocess.run([sys.executable, "-c", child], env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr[-2000:]
+
+
+def test_the_lockstep_block_releases_the_gil_on_the_jit() -> None:
+    # a block runs for milliseconds: the recorder's writer thread runs Python meanwhile (issue 23)
+    from puncture_rt.tick.kernel import lockstep_block, sim_tick
+
+    if not hasattr(lockstep_block, "targetoptions"):
+        pytest.skip("not numba's JIT (interpreted, or the ahead-of-time exports, which hold the GIL)")
+    assert lockstep_block.targetoptions.get("nogil") is True
+    assert not sim_tick.targetoptions.get("nogil")  # a per-tick call keeps it: taking it back costs ~0.1 µs

@@ -370,8 +370,9 @@ def sim_tick(arena: FloatBuf, table: IntBuf, seq: int, t_ns: int, lateness_ns: i
     return why, detail, arena[o + O_APPLIED], arena[o + O_U]
 
 
-# (10 parameters: the block's ticks and times, the arena's table and the sample buffer)
-@njit
+# (10 parameters: the block's ticks and times, the arena's table and the sample buffer).
+# nogil: a block runs for milliseconds, and the recorder's writer thread lays chunks out meanwhile
+@njit(nogil=True)
 def lockstep_block(n: int, seq0: int, k0: int, period_ns: int, t_start_ns: int, state_code: int,
                    arena: FloatBuf, offs: IntBuf, buf: SampleBuf, b0: int) -> tuple[int, int, int]:
     """Up to ``n`` RUNNING lockstep ticks on the simulated rig, samples into ``buf[b0:]``.

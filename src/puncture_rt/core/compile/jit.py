@@ -121,10 +121,10 @@ def njit(fn: F, /) -> F: ...
 
 
 @overload
-def njit(*, inline: bool = False) -> Callable[[F], F]: ...
+def njit(*, inline: bool = False, nogil: bool = False) -> Callable[[F], F]: ...
 
 
-def njit(fn: F | None = None, /, *, inline: bool = False) -> F | Callable[[F], F]:
+def njit(fn: F | None = None, /, *, inline: bool = False, nogil: bool = False) -> F | Callable[[F], F]:
     """Compile ``fn`` with ``numba.njit(cache=True)``, or return it unchanged (interpreted path).
 
     Used bare (``@njit``) or with options (``@njit(inline=True)``).
@@ -141,6 +141,12 @@ def njit(fn: F | None = None, /, *, inline: bool = False) -> F | Callable[[F], F
         array as seven machine words and checks a status word on return; for the
         small, many-argument glue of the tick this costs more than its arithmetic.
         Compiling grows with every caller, so it is kept for the few hot edges.
+    nogil
+        Release the GIL while the compiled function runs (numba's ``nogil``), for a
+        kernel called from Python that runs long (a lockstep block: milliseconds), so
+        that another thread (the recorder's) runs Python meanwhile. Acquiring the GIL
+        again costs a call ~0.1 µs: not for the per-tick kernels. The ahead-of-time
+        exports hold the GIL.
 
     Returns
     -------
@@ -148,17 +154,17 @@ def njit(fn: F | None = None, /, *, inline: bool = False) -> F | Callable[[F], F
         The compiled dispatcher, or ``fn`` itself (or a decorator, without ``fn``).
     """
     if fn is None:
-        return lambda f: _compile(f, inline)
-    return _compile(fn, inline)
+        return lambda f: _compile(f, inline, nogil)
+    return _compile(fn, inline, nogil)
 
 
-def _compile(fn: F, inline: bool) -> F:
-    out = _compile_one(fn, inline)
-    _SOURCES[id(out)] = (out, fn, inline)  # for relink(): the source of what the name now holds
+def _compile(fn: F, inline: bool, nogil: bool = False) -> F:
+    out = _compile_one(fn, inline, nogil)
+    _SOURCES[id(out)] = (out, fn, inline, nogil)  # for relink(): the source of what the name now holds
     return out
 
 
-def _compile_one(fn: F, inline: bool) -> F:
+def _compile_one(fn: F, inline: bool, nogil: bool) -> F:
     if not ENABLED:
         return fn
     if _AOT is not None:
@@ -173,15 +179,15 @@ def _compile_one(fn: F, inline: bool) -> F:
         return out
     how = "always" if inline else "never"
     try:
-        d = _numba.njit(cache=True, _nrt=False, inline=how)(fn)
+        d = _numba.njit(cache=True, _nrt=False, inline=how, nogil=nogil)(fn)
     except RuntimeError:  # no cache locator (source not in a file, or no writable place): compile per process
-        d = _numba.njit(cache=False, _nrt=False, inline=how)(fn)
+        d = _numba.njit(cache=False, _nrt=False, inline=how, nogil=nogil)(fn)
     _KERNELS.append((fn, d))
     return d
 
 
-#: id(what njit returned) → (it, its Python function, inline): what :func:`relink` compiles from
-_SOURCES: dict[int, tuple[Any, Callable[..., Any], bool]] = {}
+#: id(what njit returned) → (it, its Python function, inline, nogil): what :func:`relink` compiles from
+_SOURCES: dict[int, tuple[Any, Callable[..., Any], bool, bool]] = {}
 
 
 def relink(kernels: Iterable[Any], replace: dict[str, Any]) -> list[Any]:
@@ -230,7 +236,7 @@ def _twin(kernel: Any, swap: dict[str, Any], memo: dict[int, Any]) -> Any:
     src = _SOURCES.get(id(kernel))
     if src is None:
         return kernel
-    _, fn, inline = src
+    _, fn, inline, nogil = src
     if id(fn) in memo:
         return memo[id(fn)]
     g = dict(fn.__globals__)
@@ -252,9 +258,9 @@ def _twin(kernel: Any, swap: dict[str, Any], memo: dict[int, Any]) -> Any:
     new.__annotations__ = dict(fn.__annotations__)
     out: Any = new
     if ENABLED:
-        out = _numba.njit(cache=False, _nrt=False, inline="always" if inline else "never")(new)
+        out = _numba.njit(cache=False, _nrt=False, inline="always" if inline else "never", nogil=nogil)(new)
     memo[id(fn)] = out
-    _SOURCES[id(out)] = (out, new, inline)
+    _SOURCES[id(out)] = (out, new, inline, nogil)
     return out
 
 
