@@ -313,7 +313,8 @@ def test_the_lockstep_block_releases_the_gil_on_the_jit() -> None:
     # a block runs for milliseconds: the recorder's writer thread runs Python meanwhile (issue 23)
     from puncture_rt.tick.kernel import lockstep_block, sim_tick
 
-    if not hasattr(lockstep_block, "targetoptions"):
+    block_opts = getattr(lockstep_block, "targetoptions", None)
+    if block_opts is None:
         pytest.skip("not numba's JIT (interpreted, or the ahead-of-time exports, which hold the GIL)")
-    assert lockstep_block.targetoptions.get("nogil") is True
-    assert not sim_tick.targetoptions.get("nogil")  # a per-tick call keeps it: taking it back costs ~0.1 µs
+    assert block_opts.get("nogil") is True
+    assert not getattr(sim_tick, "targetoptions", {}).get("nogil")  # a per-tick call keeps it: taking it back costs ~0.1 µs
