@@ -197,8 +197,10 @@ class _Viewers:
                                          "--duration", str(total)])
         js = REPO / "tests" / "js"
         if (js / "node_modules" / "@foxglove" / "ws-protocol").is_dir():
-            self.procs["foxglove-client"] = _spawn(["node", str(js / "ws_count.mjs"), f"ws://127.0.0.1:{fox_port}",
-                                                    str(int(total * 1000))])
+            # V8 grows its young generation with the message rate (up to 16 MiB a semi-space): held
+            # at 1 MiB, the client's RSS growth is what it keeps, not how big V8 lets its nursery get
+            self.procs["foxglove-client"] = _spawn(["node", "--max-semi-space-size=1", str(js / "ws_count.mjs"),
+                                                    f"ws://127.0.0.1:{fox_port}", str(int(total * 1000))])
             threading.Thread(target=self._read_client_stderr, daemon=True).start()
         threading.Thread(target=self._read_monitor, daemon=True).start()
         threading.Thread(target=self._watch, daemon=True).start()
