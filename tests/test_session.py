@@ -15,7 +15,7 @@ from puncture_rt.run.clocks.lockstep import simulate
 ROOT = Path(__file__).resolve().parent.parent
 SESSION = ROOT / "configs" / "puncture-session.toml"
 #: embryos in the suite's session: short enough for the suite, more than one so the dish is switched
-N_SUITE = 2
+N_SUITE = 5  # embryo 4 of seed 0 is where a drop threshold too close to the ringing ended on a false give-way
 
 
 @pytest.fixture(scope="module")
@@ -45,14 +45,17 @@ def test_give_way_matches_the_drawn_chorion(session_run: tuple[object, Path]) ->
 
     Not exactly: the chorion breaks on the true contact force of a substep, which the force loop's
     ripple and the sensor's 5 kHz filter do not pass whole, and the depth is taken from the sensed
-    contact, 1–2 µm in (embryo 1 of seed 0: 719 µN measured for 802 µN drawn, 66 µm for 71 µm).
+    contact, 1–2 µm in (embryo 1 of seed 0: 719 µN measured for 726 µN drawn, 66 µm for 71 µm).
+    The depth is short, never long: the ringing's velocity adds the Hunt–Crossley damping force,
+    so the chorion breaks before the static Hertzian depth. Embryo 4 of seed 0 (the softest and
+    among the strongest, and the one that rings most) breaks 16 % short: 64 µm for 76 µm.
     """
     res, _ = session_run
     dish = load_rig(ROOT / "hal" / "sim-embryos.toml").sim.environment.dish_draws(0)  # type: ignore[union-attr]
     for e, (k_e, pf) in zip(res.summary.session.embryos, dish):  # type: ignore[attr-defined]
         assert e.give_way_force_uN == pytest.approx(pf, rel=0.15)
         depth_true = (pf / k_e) ** (1 / 1.5)  # Hertzian chorion: f = k_e·δ^1.5
-        assert e.give_way_depth_um == pytest.approx(depth_true, rel=0.15)
+        assert 0.8 * depth_true <= e.give_way_depth_um <= 1.02 * depth_true, (e.embryo, depth_true)
 
 
 def test_simulate_and_replay_metrics_agree(session_run: tuple[object, Path]) -> None:
