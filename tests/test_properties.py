@@ -30,6 +30,7 @@ from typer.testing import Result
 
 from _cli import invoke
 from puncture_rt.config.loading import resolve
+from puncture_rt.core.errors import ConfigError
 from puncture_rt.recording.reader import read_recording
 from puncture_rt.core.sample import SAMPLE_DTYPE
 from puncture_rt.recording.writer import McapRecorder
@@ -154,12 +155,22 @@ def test_file_values(tmp_path: Path, kind: str, line_no: int, value: str) -> Non
         assert str(f) in res.output
     else:
         run_file, rig_file = (f, None) if kind == "run" else (None, f)
-        _accepted_correctly(run_file, rig_file)
+        fits = True
+        try:
+            _accepted_correctly(run_file, rig_file)
+        except ConfigError:
+            # a rig file valid on its own that the embedded run's limits do not fit (seen: a force
+            # sensor range of ±1 µN under the default 1500 µN force limit): `config check RIG`
+            # checks the rig alone, and the run on it must refuse in one line (below)
+            if kind == "run":
+                raise
+            fits = False
         if kind == "run" or "nidaq" not in f.read_text():
             sim = ["simulate", *([str(run_file)] if run_file else []), *(["--rig", str(rig_file)] if rig_file else []),
                    "--duration", "0.005"]
             res = invoke(sim, HANG_S)
             _assert_exit_0_or_one_line_2(res, sim)
+            assert fits or res.exit_code == 2, res.output
 
 
 def _set_keys() -> list[str]:
