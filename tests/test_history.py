@@ -11,7 +11,7 @@ import zenoh
 
 from _hang import wait_until
 from _net import loopback_pair
-from puncture_rt.telemetry.history import (Backfill, declare_history_publisher, fetch_cache,
+from puncture_rt.telemetry.history import (Backfill, cache_replies, declare_history_publisher, fetch_cache,
                                            sample_history_batches)
 
 
@@ -76,3 +76,51 @@ def test_fetch_cache_returns_what_the_publisher_holds(pair: tuple[zenoh.Session,
     finally:
         pub.undeclare()
     assert sorted(got) == ["q3", "q4", "q5"]  # the last `history` puts
+
+
+def test_cache_replies_below_sn_streams_only_the_gap_in_order(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
+    """The backfill asks a cache only for the puts below the first one it saw, and they come in
+    the cache's order: a rejoining viewer no longer pulls the whole 10 s cache a second time."""
+    rig, remote = pair
+    pub = declare_history_publisher(rig, "bf/z", history=50, encoding="text/plain", priority=zenoh.Priority.DATA)
+    try:
+        for i in range(60):
+            pub.put(f"r{i}")  # the cache keeps r10..r59 (source_sn 10..59)
+        whole: list[int] = []
+        assert _wait(lambda: bool(whole.extend(int(s.source_info.source_sn) for s in
+                                               cache_replies(remote, "bf/z", timeout_s=1.0)) or whole))
+        gap = [int(s.source_info.source_sn) for s in cache_replies(remote, "bf/z", below_sn=15, timeout_s=1.0)]
+    finally:
+        pub.undeclare()
+    assert sorted(whole) == list(range(10, 60))
+    assert gap == [10, 11, 12, 13, 14]
+
+
+def test_a_late_subscriber_with_a_short_history_gets_the_whole_cache_in_order(
+        pair: tuple[zenoh.Session, zenoh.Session]) -> None:
+    """history_max asks the AdvancedSubscriber for the newest puts only; the Backfill streams the
+    older ones from the cache, so a late viewer still gets every cached put, in order, once."""
+    from puncture_rt.telemetry.history import declare_history_subscriber
+
+    rig, remote = pair
+    got: list[int] = []
+    lock = threading.Lock()
+
+    def deliver(s: zenoh.Sample) -> None:
+        with lock:
+            got.append(int(s.payload.to_string()))
+
+    pub = declare_history_publisher(rig, "bf/late", history=500, encoding="text/plain",
+                                    priority=zenoh.Priority.DATA)
+    for i in range(300):
+        pub.put(str(i))  # before the subscriber: only the cache has them
+    sub = declare_history_subscriber(remote, "bf/late", deliver, history_max=10)
+    try:
+        assert _wait(lambda: len(got) >= 300), len(got)
+        pub.put("300")
+        assert _wait(lambda: len(got) >= 301), len(got)
+        time.sleep(0.2)  # a duplicate would arrive now
+    finally:
+        sub.undeclare()
+        pub.undeclare()
+    assert got == list(range(301))

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import zenoh
@@ -29,6 +29,11 @@ SAMPLE_HISTORY_S = 10.0
 EVENT_HISTORY = 10_000
 #: Miss-detection heartbeat period, s: a subscriber notices a lost last batch within this.
 HEARTBEAT_S = 0.5
+#: Newest sample batches an AdvancedSubscriber asks a publisher for at once: zenoh-ext collects
+#: a publisher's whole history answer before it delivers any of it, so asking for the whole
+#: cache (10 s, 13 MB) stepped a rejoining viewer's RSS by 8–12 MiB (scripts/soak.py). The
+#: :class:`Backfill` then streams the older ones, put by put.
+SAMPLE_HISTORY_AT_ONCE = 64
 #: Slack on the batch count of :data:`SAMPLE_HISTORY_S` (phase changes and seq gaps cut extra batches).
 _BATCH_SLACK = 1.25
 
@@ -77,6 +82,7 @@ def declare_history_subscriber(
     callback: Callable[[zenoh.Sample], Any],
     *,
     on_miss: Callable[[int], None] | None = None,
+    history_max: int | None = None,
 ) -> ext.AdvancedSubscriber[None]:
     """An ``AdvancedSubscriber`` that fetches the publishers' history (late joiners too) and recovers misses.
 
@@ -90,10 +96,14 @@ def declare_history_subscriber(
         Called with every sample (history first, then live) on a Zenoh thread.
     on_miss
         Called with the number of puts Zenoh could not recover (``Miss.nb``).
+    history_max
+        Ask each publisher's history for its newest ``history_max`` puts only (None: all);
+        the :class:`Backfill` streams the older ones still cached, so nothing is lost and
+        the whole history is never held at once (:data:`SAMPLE_HISTORY_AT_ONCE`).
     """
     sub = ext.declare_advanced_subscriber(
         session, key, Backfill(session, key, callback),
-        history=ext.HistoryConfig(detect_late_publishers=True),
+        history=ext.HistoryConfig(detect_late_publishers=True, max_samples=history_max),
         recovery=ext.RecoveryConfig(periodic_queries=None, heartbeat=True),
         subscriber_detection=True,
     )
@@ -130,18 +140,26 @@ def _source(sample: zenoh.Sample) -> tuple[str, int] | None:
     return str(info.source_id), int(info.source_sn)
 
 
-def fetch_cache(session: zenoh.Session, key: str, *, timeout_s: float = 5.0) -> list[zenoh.Sample]:
-    """Every put the advanced publishers on ``key`` still hold in their caches (any order).
+def cache_replies(session: zenoh.Session, key: str, *, below_sn: int | None = None,
+                  timeout_s: float = 5.0) -> Iterator[zenoh.Sample]:
+    """The puts the advanced publishers on ``key`` still hold in their caches, as they arrive.
 
     The caches answer on ``<key>/@adv/**`` with samples on ``<key>`` itself, hence
-    ``accept_replies=ANY``.
+    ``accept_replies=ANY``. ``below_sn`` asks each cache only for its puts with a
+    ``source_sn`` below it (zenoh-ext's ``_sn`` range, both ends inclusive). A generator:
+    a caller that handles each put and drops it never holds the whole cache (10 s of
+    samples is 13 MB), only what Zenoh's reply channel buffers.
     """
-    out = []
-    for reply in session.get(f"{key}/@adv/**", consolidation=zenoh.ConsolidationMode.NONE,
+    selector = f"{key}/@adv/**" if below_sn is None else f"{key}/@adv/**?_sn=..{below_sn - 1}"
+    for reply in session.get(selector, consolidation=zenoh.ConsolidationMode.NONE,
                              accept_replies=zenoh.ReplyKeyExpr.ANY, timeout=timeout_s):
         if reply.ok is not None:
-            out.append(reply.ok)
-    return out
+            yield reply.ok
+
+
+def fetch_cache(session: zenoh.Session, key: str, *, timeout_s: float = 5.0) -> list[zenoh.Sample]:
+    """Every put the advanced publishers on ``key`` still hold in their caches (any order), as a list."""
+    return list(cache_replies(session, key, timeout_s=timeout_s))
 
 
 class Backfill:
@@ -153,8 +171,9 @@ class Backfill:
     while the rig starts loses the first batches (seen on loopback in
     ``tests/test_telemetry_run.py``). This wrapper notices a publisher whose first put
     received has ``source_sn > 0``, holds its puts, fetches the missing ones from the
-    publisher's cache (:func:`fetch_cache`, on a worker thread: a Zenoh callback must not
-    block on a query), delivers them, then the held ones. Duplicates (by ``source_sn``) are
+    publisher's cache (:func:`cache_replies`: only those below that first put, streamed, on a
+    worker thread, since a Zenoh callback must not block on a query), delivers them, then the
+    held ones. Duplicates (by ``source_sn``) are
     dropped. Puts without source info (a plain publisher) pass straight through.
 
     Parameters
@@ -205,18 +224,23 @@ class Backfill:
         self._deliver(sample)
 
     def _fill(self, sid: str, first_sn: int) -> None:
+        # Only the gap below the first put seen, streamed: a viewer that rejoins while the rig
+        # runs is first handed the history by the AdvancedSubscriber itself, so its first put
+        # is the oldest cached one and the gap is empty. Fetching the whole cache into a list
+        # on top of the held history stepped a rejoining viewer's RSS by 12 MiB (the soak).
+        # A cache answers in its insertion order (source_sn rising); `_pass` drops repeats.
         try:
-            cached = fetch_cache(self._session, self._key, timeout_s=self._timeout_s)
-        except zenoh.ZError:
-            cached = []  # session closing: deliver what is held
-        mine = sorted((s for s in cached if (_source(s) or ("", -1))[0] == sid),
-                      key=lambda s: (_source(s) or ("", -1))[1])
-        with self._lock:
-            for s in mine:
+            for s in cache_replies(self._session, self._key, below_sn=first_sn, timeout_s=self._timeout_s):
                 src = _source(s)
-                if src is not None and src[1] < first_sn:
-                    self.recovered += 1
+                if src is None or src[0] != sid or src[1] >= first_sn:
+                    continue
+                with self._lock:  # per put: live puts meanwhile join the held list, delivered after
+                    if self._last_sn.get(sid, -1) < src[1]:
+                        self.recovered += 1
                     self._pass(sid, src[1], s)
+        except zenoh.ZError:
+            pass  # session closing: deliver what is held
+        with self._lock:
             for s in self._held.pop(sid, []):
                 src = _source(s)
                 if src is not None:

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from puncture_rt.telemetry.history import MissCounter, declare_history_subscriber
+from puncture_rt.telemetry.history import SAMPLE_HISTORY_AT_ONCE, MissCounter, declare_history_subscriber
 from puncture_rt.telemetry.keys import ANY_RIG, RigKeys, split_key
 from puncture_rt.telemetry.payloads import PayloadError, SampleBatch, decode_json, decode_samples
 
@@ -111,8 +111,9 @@ class TelemetrySubscriber:
         # One subscriber per topic: access control rules grant these keys one by one.
         topics = ((keys.samples, self._on_samples), (keys.status, self._on_status), (keys.events, self._on_event))
         self._subs: list[Any] = [
-            declare_history_subscriber(session, key, cb, on_miss=self._misses) if history
-            else session.declare_subscriber(key, cb)
+            declare_history_subscriber(session, key, cb, on_miss=self._misses,
+                                       history_max=SAMPLE_HISTORY_AT_ONCE if key == keys.samples else None)
+            if history else session.declare_subscriber(key, cb)
             for key, cb in topics
         ]
 
