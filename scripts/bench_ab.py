@@ -13,7 +13,10 @@ recording, whole ``simulate()`` and loop only; ``--repeat`` runs each). Printed 
 per tree, the median and the best of all its runs per mode, and ``ratio`` = this tree ÷
 ref (a ratio < 1 is slower). The 1-min load average before and after says how quiet it was.
 
-    .venv/bin/python scripts/bench_ab.py --ref ../wt/base --rounds 4
+    .venv/bin/python scripts/bench_ab.py --ref ../wt/base --rounds 4 [--also ../wt/other ...]
+
+``--also`` adds checkouts to the same rounds (A, B, C, A, B, C, ...): ``ratio_vs_ref`` gives each
+tree's median ÷ ref's, so a change can be split into its parts side by side.
 """
 
 from __future__ import annotations
@@ -52,6 +55,8 @@ def _summary(runs: dict[str, list[float]]) -> dict[str, dict[str, float]]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ref", type=Path, required=True, help="the other checkout (its src/ and scripts/bench_sim.py)")
+    ap.add_argument("--also", type=Path, nargs="*", default=[],
+                    help="more checkouts, run in the same rounds (each gets a ratio against --ref)")
     ap.add_argument("--rounds", type=int, default=4, help="A/B rounds (default 4)")
     ap.add_argument("--repeat", type=int, default=3, help="runs per mode in each child (default 3)")
     ap.add_argument("--cpu", type=int, default=0, help="the CPU every child is pinned to (default 0)")
@@ -64,11 +69,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bench_ab: --cpu {a.cpu}: this host has CPUs 0 … {ncpu - 1}", file=sys.stderr)
         return 2
     ref = a.ref.resolve()
-    if not (ref / "scripts" / "bench_sim.py").is_file() or not (ref / "src" / "puncture_rt").is_dir():
-        print(f"bench_ab: {ref}: not a puncture-rt checkout (no scripts/bench_sim.py or src/puncture_rt)",
-              file=sys.stderr)
-        return 2
-    trees = {"this": REPO, "ref": ref}
+    trees = {"this": REPO, "ref": ref, **{p.resolve().name: p.resolve() for p in a.also}}
+    for tree in trees.values():
+        if not (tree / "scripts" / "bench_sim.py").is_file() or not (tree / "src" / "puncture_rt").is_dir():
+            print(f"bench_ab: {tree}: not a puncture-rt checkout (no scripts/bench_sim.py or src/puncture_rt)",
+                  file=sys.stderr)
+            return 2
     load0 = os.getloadavg()[0]
     runs: dict[str, dict[str, list[float]]] = {k: {m: [] for m in MODES} for k in trees}
     for _ in range(a.rounds):
@@ -83,6 +89,8 @@ def main(argv: list[str] | None = None) -> int:
     s = out["trees"]
     out["ratio"] = {m: {"median": round(s["this"][m]["median_x"] / s["ref"][m]["median_x"], 3),
                         "best": round(s["this"][m]["best_x"] / s["ref"][m]["best_x"], 3)} for m in MODES}
+    out["ratio_vs_ref"] = {k: {m: round(s[k][m]["median_x"] / s["ref"][m]["median_x"], 3) for m in MODES}
+                           for k in trees if k != "ref"}
     json.dump(out, sys.stdout, indent=2)
     sys.stdout.write("\n")
     return 0
