@@ -8,6 +8,9 @@ import numpy as np
 import pytest
 
 from puncture_rt.analysis.session import FINAL_ERROR_MAX_UM, SessionSummary, session_summary
+from puncture_rt.blocks.supervisor import CHATTER_MS, Supervisor, supervisor_observe
+from puncture_rt.core.compile import jit
+from puncture_rt.core.lifecycle import State
 from puncture_rt.config.loading import load_rig, resolve
 from puncture_rt.replay.metrics import metrics, recording_session
 from puncture_rt.run.clocks.lockstep import simulate
@@ -48,7 +51,8 @@ def test_give_way_matches_the_drawn_chorion(session_run: tuple[object, Path]) ->
     contact, 1–2 µm in (embryo 1 of seed 0: 719 µN measured for 726 µN drawn, 66 µm for 71 µm).
     The depth is short, never long: the ringing's velocity adds the Hunt–Crossley damping force,
     so the chorion breaks before the static Hertzian depth. Embryo 4 of seed 0 (the softest and
-    among the strongest, and the one that rings most) breaks 16 % short: 64 µm for 76 µm.
+    among the strongest, and the one that rings most) breaks 5 % short: 72 µm for 76 µm (16 %
+    short, 64 µm, with the paper's k_f = 10 000, which rings more).
     """
     res, _ = session_run
     dish = load_rig(ROOT / "hal" / "sim-embryos.toml").sim.environment.dish_draws(0)  # type: ignore[union-attr]
@@ -56,6 +60,29 @@ def test_give_way_matches_the_drawn_chorion(session_run: tuple[object, Path]) ->
         assert e.give_way_force_uN == pytest.approx(pf, rel=0.15)
         depth_true = (pf / k_e) ** (1 / 1.5)  # Hertzian chorion: f = k_e·δ^1.5
         assert 0.8 * depth_true <= e.give_way_depth_um <= 1.02 * depth_true, (e.embryo, depth_true)
+
+
+@jit.njit
+def _chatter_peak_ms(st: np.ndarray, pr: np.ndarray, u_V: np.ndarray) -> float:
+    best = 0.0
+    for k in range(u_V.shape[0]):
+        supervisor_observe(st, pr, u_V[k], False, 0.0, 0.0)  # the chatter check's own filter
+        best = max(best, st[CHATTER_MS])
+    return best
+
+
+def test_the_session_force_loop_stays_far_from_the_chatter_limit(session_run: tuple[object, Path]) -> None:
+    """The session's k_f (7 000) keeps the supervisor's chatter measure under half its limit on every
+    embryo of the suite. With the paper's 10 000 embryo 4 of seed 0 rang to 6.86 V of the 10 V limit
+    in lockstep, and `run`'s missed periods took it over once (docs/session.md, *The force gain*)."""
+    res, _ = session_run
+    cfg = resolve(SESSION, overrides=[f"scenario.repeat={N_SUITE}"])
+    s = res.samples  # type: ignore[attr-defined]
+    u = np.ascontiguousarray(s["u_v"][s["state"] == int(State.RUNNING)], dtype=np.float64)
+    sup = Supervisor(cfg.run.supervisor, cfg.rig, cfg.run.gains.dt_s)
+    sup.on_activate(float(u[0]))
+    peak_V = float(np.sqrt(_chatter_peak_ms(sup.state, sup.params, u)))
+    assert 0.5 < peak_V < 0.5 * cfg.run.supervisor.chatter_max_V, peak_V
 
 
 def test_simulate_and_replay_metrics_agree(session_run: tuple[object, Path]) -> None:
