@@ -309,12 +309,64 @@ print("ok")
     assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr[-2000:]
 
 
-def test_the_lockstep_block_releases_the_gil_on_the_jit() -> None:
-    # a block runs for milliseconds: the recorder's writer thread runs Python meanwhile (issue 23)
-    from puncture_rt.tick.kernel import lockstep_block, sim_tick
+#: a child that simulates 30 s in lockstep blocks while another thread wakes every 0.2 ms, and
+#: counts the wake-ups that happened inside ``lockstep_block`` calls: none while it holds the GIL
+_GIL_CHILD = r"""
+import json, threading, time
+from puncture_rt.tick import compose, kernel
+from puncture_rt.core.compile import jit
+from puncture_rt.config.loading import resolve
+from puncture_rt.run.clocks.lockstep import simulate
+woke, stop = [0], [False]
+def other():
+    while not stop[0]:
+        time.sleep(0.0002)
+        woke[0] += 1
+real = kernel.BUILTIN.lockstep_block
+seen = {"calls": 0, "woke_inside": 0}
+def counted(*args):
+    before = woke[0]
+    out = real(*args)
+    seen["woke_inside"] += woke[0] - before
+    seen["calls"] += 1
+    return out
+compose.BUILTIN = kernel.BUILTIN._replace(lockstep_block=counted)
+cfg = resolve(None)
+simulate(cfg, duration_s=0.05, keep_samples=False)
+threading.Thread(target=other, daemon=True).start()
+simulate(cfg, duration_s=30.0, keep_samples=False)
+stop[0] = True
+print(json.dumps({**seen, "path": jit.describe()}))
+"""
 
-    block_opts = getattr(lockstep_block, "targetoptions", None)
-    if block_opts is None:
-        pytest.skip("not numba's JIT (interpreted, or the ahead-of-time exports, which hold the GIL)")
-    assert block_opts.get("nogil") is True
-    assert not getattr(sim_tick, "targetoptions", {}).get("nogil")  # a per-tick call keeps it: taking it back costs ~0.1 µs
+
+@pytest.mark.parametrize("path", ["jit", pytest.param("aot", marks=needs_aot)])
+def test_the_lockstep_block_releases_the_gil(path: str) -> None:
+    """While a block runs (milliseconds), another thread (the recorder's writer) runs Python (issue 23).
+
+    Both paths: numba's JIT (``njit(nogil=True)``) and the ahead-of-time export, which
+    pycc builds holding the GIL unless the build says otherwise (``aot_build._releasing_gil``).
+    The child's 30 s gave 283 (ahead of time) and 284 (JIT) wake-ups inside its 148 calls,
+    and 0 on an export built holding the GIL (the build before this one).
+    """
+    if not jit.ENABLED:
+        pytest.skip("interpreted: there is no compiled block")
+    env = {**os.environ, jit.ENV_VAR: "1", _aot.ENV_VAR: "1" if path == "aot" else "0"}
+    proc = subprocess.run([sys.executable, "-c", _GIL_CHILD], env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    seen = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert bool(seen["path"]["aot"]) == (path == "aot"), seen
+    assert seen["calls"] > 0, seen
+    # held, it is 0 (a wake-up slips in between the count and the call only if the GIL
+    # changes hands in that one line); released, 30 s of blocks (~0.1 s) see dozens
+    assert seen["woke_inside"] >= 10, seen
+
+
+def test_a_per_tick_kernel_keeps_the_gil() -> None:
+    # taking the GIL back costs a call ~0.1 µs: not for a kernel called every tick
+    from puncture_rt.tick.kernel import sim_tick
+
+    opts = getattr(sim_tick, "targetoptions", None)
+    if opts is None:
+        pytest.skip("not numba's JIT")
+    assert not opts.get("nogil")

@@ -124,6 +124,7 @@ def build(force: bool = False, verbose: bool = False) -> Path:
     cc.verbose = verbose
     exports: dict[str, str] = {}
     codes: dict[str, list[str]] = {}
+    nogil: set[Any] = set()
     for fn, dispatcher in jit.kernels():
         if not fn.__module__.startswith("puncture_rt."):
             continue
@@ -131,11 +132,13 @@ def build(force: bool = False, verbose: bool = False) -> Path:
         cc.export(symbol(fn), sig)(fn)
         exports[symbol(fn)] = str(sig)
         codes[symbol(fn)] = [_code(t) for t in sig.args]
+        if dispatcher.targetoptions.get("nogil"):
+            nogil.add(fn)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="puncture-rt-aot-") as tmp:
         cc.output_dir = tmp
         try:
-            with _quiet(verbose):
+            with _quiet(verbose), _releasing_gil(nogil):
                 cc.compile()
         except Exception as exc:  # noqa: BLE001 - a C compiler or linker failure
             raise BuildError(f"numba.pycc failed ({type(exc).__name__}: {exc})") from exc
@@ -147,12 +150,48 @@ def build(force: bool = False, verbose: bool = False) -> Path:
         if old != target:
             old.unlink(missing_ok=True)
     manifest = {"key": key, "numba": numba.__version__, "cpu": cc.target_cpu, "python": sys.version.split()[0],
-                "compile_s": round(time.perf_counter() - t0, 2), "exports": exports, "args": codes}
+                "compile_s": round(time.perf_counter() - t0, 2), "exports": exports, "args": codes,
+                "release_gil": sorted(symbol(fn) for fn in nogil)}
     target.with_name(module_name(key) + ".json").write_text(json.dumps(manifest, indent=1) + "\n")
     for old in BUILD_DIR.glob(PREFIX + "*.json"):
         if old.stem != module_name(key):
             old.unlink(missing_ok=True)
     return target
+
+
+class _releasing_gil:
+    """Export the kernels in ``fns`` with a wrapper that releases the GIL, as their JIT twins do.
+
+    ``cc.export`` takes no ``nogil`` (numba issue #6382, open): pycc lowers every export with
+    one set of flags. Its wrapper already honours ``flags.release_gil``, so for the duration
+    of the build the one call that lowers an export (``numba.pycc.compiler.compile_extra``)
+    is given a copy of the flags with it set, for these kernels only. The per-tick kernels
+    keep the GIL: taking it back costs a call about 0.1 µs.
+    """
+
+    def __init__(self, fns: set[Any]) -> None:
+        self.fns = fns
+        self._saved: Any = None
+
+    def __enter__(self) -> None:
+        from numba.pycc import compiler
+
+        self._saved = original = compiler.compile_extra
+
+        def compile_extra(typingctx: Any, targetctx: Any, func: Any, args: Any, return_type: Any, flags: Any,
+                          locals: Any, library: Any = None, pipeline_class: Any = None) -> Any:
+            if func in self.fns:
+                flags = flags.copy()
+                flags.release_gil = True
+            kw = {} if pipeline_class is None else {"pipeline_class": pipeline_class}
+            return original(typingctx, targetctx, func, args, return_type, flags, locals, library=library, **kw)
+
+        compiler.compile_extra = compile_extra
+
+    def __exit__(self, *exc: object) -> None:
+        from numba.pycc import compiler
+
+        compiler.compile_extra = self._saved
 
 
 class _quiet:

@@ -146,7 +146,7 @@ def njit(fn: F | None = None, /, *, inline: bool = False, nogil: bool = False) -
         kernel called from Python that runs long (a lockstep block: milliseconds), so
         that another thread (the recorder's) runs Python meanwhile. Acquiring the GIL
         again costs a call ~0.1 µs: not for the per-tick kernels. The ahead-of-time
-        exports hold the GIL.
+        build exports these kernels releasing the GIL too (``aot_build._releasing_gil``).
 
     Returns
     -------
