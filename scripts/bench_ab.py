@@ -16,7 +16,10 @@ ref (a ratio < 1 is slower). The 1-min load average before and after says how qu
     .venv/bin/python scripts/bench_ab.py --ref ../wt/base --rounds 4 [--also ../wt/other ...]
 
 ``--also`` adds checkouts to the same rounds (A, B, C, A, B, C, ...): ``ratio_vs_ref`` gives each
-tree's median ÷ ref's, so a change can be split into its parts side by side.
+tree's median ÷ ref's, so a change can be split into its parts side by side. ``--aot`` runs
+each tree on its ahead-of-time kernels (each checkout must have built them: ``tasks.py aot``;
+a child whose module is stale runs on the JIT, and says so in its JSON's ``path``), and
+``--cpu -1`` leaves the children unpinned, for a change that uses the second CPU.
 """
 
 from __future__ import annotations
@@ -34,17 +37,20 @@ REPO = Path(__file__).resolve().parents[1]
 MODES = ("no_recording", "no_recording_loop_only", "recording", "recording_loop_only")
 
 
-def _child(tree: Path, cpu: int, repeat: int) -> dict[str, list[float]]:
-    """One bench_sim lockstep child of ``tree``, pinned to ``cpu``: its real-time factors per mode."""
-    env = {**os.environ, "PYTHONPATH": str(tree / "src"), "PUNCTURE_RT_AOT": "0", "PUNCTURE_RT_JIT": "1"}
-    cmd = ["taskset", "-c", str(cpu), sys.executable, str(tree / "scripts" / "bench_sim.py"), "--child",
+def _child(tree: Path, cpu: int, repeat: int, aot: bool) -> tuple[dict[str, list[float]], str]:
+    """One bench_sim lockstep child of ``tree``, pinned to ``cpu`` (-1: not pinned): its real-time factors per mode."""
+    env = {**os.environ, "PYTHONPATH": str(tree / "src"), "PUNCTURE_RT_AOT": "1" if aot else "0",
+           "PUNCTURE_RT_JIT": "1"}
+    pin = [] if cpu < 0 else ["taskset", "-c", str(cpu)]
+    cmd = [*pin, sys.executable, str(tree / "scripts" / "bench_sim.py"), "--child",
            "lockstep", "--repeat", str(repeat), "--config", str(tree / "configs" / "paper-cosine.toml")]
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tree, timeout=900)
     if proc.returncode != 0:
         raise SystemExit(f"bench_ab: {tree}: bench_sim child failed: "
                          f"{(proc.stderr.strip().splitlines() or ['no output'])[-1]}")
-    runs: dict[str, list[float]] = json.loads(proc.stdout)["realtime_factor_all"]
-    return runs
+    got = json.loads(proc.stdout)
+    runs: dict[str, list[float]] = got["realtime_factor_all"]
+    return runs, str(got["jit"].get("aot") or "jit")
 
 
 def _summary(runs: dict[str, list[float]]) -> dict[str, dict[str, float]]:
@@ -59,13 +65,17 @@ def main(argv: list[str] | None = None) -> int:
                     help="more checkouts, run in the same rounds (each gets a ratio against --ref)")
     ap.add_argument("--rounds", type=int, default=4, help="A/B rounds (default 4)")
     ap.add_argument("--repeat", type=int, default=3, help="runs per mode in each child (default 3)")
-    ap.add_argument("--cpu", type=int, default=0, help="the CPU every child is pinned to (default 0)")
+    ap.add_argument("--cpu", type=int, default=0,
+                    help="the CPU every child is pinned to (default 0; -1: not pinned, so that the "
+                         "recorder's writer thread may run on the other CPU)")
+    ap.add_argument("--aot", action="store_true",
+                    help="each tree on its ahead-of-time kernels (built in its src/; default: numba's JIT)")
     a = ap.parse_args(argv)
     if a.rounds < 1 or a.repeat < 1:
         print("bench_ab: --rounds and --repeat must be >= 1", file=sys.stderr)
         return 2
     ncpu = os.cpu_count() or 1
-    if not 0 <= a.cpu < ncpu:
+    if not -1 <= a.cpu < ncpu:
         print(f"bench_ab: --cpu {a.cpu}: this host has CPUs 0 … {ncpu - 1}", file=sys.stderr)
         return 2
     ref = a.ref.resolve()
@@ -77,15 +87,19 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     load0 = os.getloadavg()[0]
     runs: dict[str, dict[str, list[float]]] = {k: {m: [] for m in MODES} for k in trees}
+    paths: dict[str, set[str]] = {k: set() for k in trees}
     for _ in range(a.rounds):
         for key, tree in trees.items():
-            for m, v in _child(tree, a.cpu, a.repeat).items():
+            got, path = _child(tree, a.cpu, a.repeat, a.aot)
+            paths[key].add(path)
+            for m, v in got.items():
                 if m in runs[key]:
                     runs[key][m] += v
-    out: dict[str, Any] = {"this": str(REPO), "ref": str(ref), "cpu": a.cpu, "rounds": a.rounds,
+    out: dict[str, Any] = {"this": str(REPO), "ref": str(ref), "cpu": a.cpu, "aot": a.aot, "rounds": a.rounds,
                            "repeat": a.repeat, "loadavg_1min_before": round(load0, 2),
                            "loadavg_1min_after": round(os.getloadavg()[0], 2),
-                           "trees": {k: _summary(v) for k, v in runs.items()}}
+                           "trees": {k: _summary(v) for k, v in runs.items()},
+                           "paths": {k: sorted(v) for k, v in paths.items()}}
     s = out["trees"]
     out["ratio"] = {m: {"median": round(s["this"][m]["median_x"] / s["ref"][m]["median_x"], 3),
                         "best": round(s["this"][m]["best_x"] / s["ref"][m]["best_x"], 3)} for m in MODES}
