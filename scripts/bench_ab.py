@@ -20,6 +20,10 @@ tree's median ÷ ref's, so a change can be split into its parts side by side. ``
 each tree on its ahead-of-time kernels (each checkout must have built them: ``tasks.py aot``;
 a child whose module is stale runs on the JIT, and says so in its JSON's ``path``), and
 ``--cpu -1`` leaves the children unpinned, for a change that uses the second CPU.
+``--loop S`` adds, per tree and round, ``run``'s tick at 10 kHz for S seconds (bench_loop.py's
+child, without the real-time setup): ``run_tick_ratio_vs_ref`` is ref's median ÷ the tree's.
+The loop's tick timer keeps a histogram of 0.25 µs bins, so a median of ~1.25 µs moves in
+steps of a fifth: read a ratio of 1.0 as "within one bin".
 """
 
 from __future__ import annotations
@@ -53,6 +57,24 @@ def _child(tree: Path, cpu: int, repeat: int, aot: bool) -> tuple[dict[str, list
     return runs, str(got["jit"].get("aot") or "jit")
 
 
+def _loop_child(tree: Path, cpu: int, aot: bool, duration_s: float) -> float:
+    """One ``bench_loop.py --child-loop`` of ``tree`` at 10 kHz (no real-time setup): its tick compute median, µs."""
+    env = {**os.environ, "PYTHONPATH": str(tree / "src"), "PUNCTURE_RT_AOT": "1" if aot else "0",
+           "PUNCTURE_RT_JIT": "1"}
+    pin = [] if cpu < 0 else ["taskset", "-c", str(cpu)]
+    cmd = [*pin, sys.executable, str(tree / "scripts" / "bench_loop.py"), "--child-loop", "10000",
+           "--duration", str(duration_s), "--no-rt"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tree, timeout=900)
+    if proc.returncode != 0:
+        raise SystemExit(f"bench_ab: {tree}: bench_loop child failed: "
+                         f"{(proc.stderr.strip().splitlines() or ['no output'])[-1]}")
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    median = (got.get("tick_compute_us") or {}).get("median_us")
+    if median is None:
+        raise SystemExit(f"bench_ab: {tree}: bench_loop child measured no tick ({got.get('reason')})")
+    return float(median)
+
+
 def _summary(runs: dict[str, list[float]]) -> dict[str, dict[str, float]]:
     return {m: {"median_x": round(statistics.median(runs[m]), 1), "best_x": round(max(runs[m]), 1),
                 "runs": len(runs[m])} for m in MODES}
@@ -68,6 +90,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cpu", type=int, default=0,
                     help="the CPU every child is pinned to (default 0; -1: not pinned, so that the "
                          "recorder's writer thread may run on the other CPU)")
+    ap.add_argument("--loop", type=float, default=0.0, metavar="SECONDS",
+                    help="also, in each round, a `run` of SECONDS at 10 kHz per tree (bench_loop.py's child, "
+                         "no real-time setup): the tick compute median, µs, lower is faster")
     ap.add_argument("--aot", action="store_true",
                     help="each tree on its ahead-of-time kernels (built in its src/; default: numba's JIT)")
     a = ap.parse_args(argv)
@@ -88,8 +113,11 @@ def main(argv: list[str] | None = None) -> int:
     load0 = os.getloadavg()[0]
     runs: dict[str, dict[str, list[float]]] = {k: {m: [] for m in MODES} for k in trees}
     paths: dict[str, set[str]] = {k: set() for k in trees}
+    ticks: dict[str, list[float]] = {k: [] for k in trees}
     for _ in range(a.rounds):
         for key, tree in trees.items():
+            if a.loop > 0:
+                ticks[key].append(_loop_child(tree, a.cpu, a.aot, a.loop))
             got, path = _child(tree, a.cpu, a.repeat, a.aot)
             paths[key].add(path)
             for m, v in got.items():
@@ -105,6 +133,12 @@ def main(argv: list[str] | None = None) -> int:
                         "best": round(s["this"][m]["best_x"] / s["ref"][m]["best_x"], 3)} for m in MODES}
     out["ratio_vs_ref"] = {k: {m: round(s[k][m]["median_x"] / s["ref"][m]["median_x"], 3) for m in MODES}
                            for k in trees if k != "ref"}
+    if a.loop > 0:
+        med = {k: statistics.median(v) for k, v in ticks.items()}
+        out["run_tick_compute_median_us"] = {k: {"median_of_runs": round(med[k], 3), "runs": [round(x, 3) for x in v]}
+                                             for k, v in ticks.items()}
+        # a time, not a speed: ref ÷ this, so that < 1 is slower here too
+        out["run_tick_ratio_vs_ref"] = {k: round(med["ref"] / med[k], 3) for k in trees if k != "ref"}
     json.dump(out, sys.stdout, indent=2)
     sys.stdout.write("\n")
     return 0
