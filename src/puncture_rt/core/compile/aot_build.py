@@ -178,13 +178,13 @@ class _releasing_gil:
 
         self._saved = original = compiler.compile_extra
 
-        def compile_extra(typingctx: Any, targetctx: Any, func: Any, args: Any, return_type: Any, flags: Any,
-                          locals: Any, library: Any = None, pipeline_class: Any = None) -> Any:
-            if func in self.fns:
-                flags = flags.copy()
+        def compile_extra(*args: Any, **kw: Any) -> Any:
+            # pycc calls it (typingctx, targetctx, func, args, return_type, flags, locals, library=...)
+            if args[2] in self.fns:
+                flags = args[5].copy()
                 flags.release_gil = True
-            kw = {} if pipeline_class is None else {"pipeline_class": pipeline_class}
-            return original(typingctx, targetctx, func, args, return_type, flags, locals, library=library, **kw)
+                args = (*args[:5], flags, *args[6:])
+            return original(*args, **kw)
 
         compiler.compile_extra = compile_extra
 
