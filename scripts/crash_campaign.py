@@ -6,7 +6,12 @@ checks what a user would check afterwards:
 
 Every ``run`` has telemetry on (Zenoh listening on a free loopback port, multicast off) and
 the run file's own supervisor and watchdog policy (``loop.watchdog = "auto"``: tolerant on
-the simulated rig, trips on a stall of 1 s); nothing is relaxed for the campaign. What a
+the simulated rig, trips on a stall of 1 s). Only the kill, stop and disk-full trials, which
+try the plumbing, run with the session checks off (:data:`PLUMBING_SETS`): on a loaded host
+the missed periods make the simulated law chatter (10.6 V of 10 V at 70 % of the periods
+missed, with ``--no-rt`` at load 4), which ended the run before the kill and voided every
+retry of the trial; the watchdog, the limits and the sensor checks stay as the run file has
+them. What a
 trial expects comes from outside the run: the exit codes of the CLI's contract, the run
 file's ``supervisor.safe_voltage_V`` for the amplifier, the chunk bound of
 :func:`~puncture_rt.service.io_process.max_samples_per_chunk` for the loss.
@@ -66,6 +71,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from puncture_rt.config.run import SESSION_CHECKS_OFF_OVERRIDES
+
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "paper-cosine.toml"
 #: Chunks small enough that a few seconds of run make many of them.
@@ -74,6 +81,8 @@ CHUNK_BYTES = 65536
 BASE_SETS = (f"recording.chunk_size_bytes={CHUNK_BYTES}",)
 #: what ``run`` adds: telemetry on (the Zenoh config of :func:`zenoh_config`)
 RUN_SETS = ("telemetry.enabled=true",)
+#: what the kill, stop and disk-full trials add: the session checks off (see the module's text)
+PLUMBING_SETS = SESSION_CHECKS_OFF_OVERRIDES
 #: the tmpfs's size in the disk-full trial, bytes
 FSIZE_BYTES = 400 * 1024
 #: room left to the recording under RLIMIT_FSIZE, bytes past its size when the limit is set (a
@@ -379,8 +388,9 @@ def _wait_running(port: int, proc: subprocess.Popen[str], timeout_s: float = TRI
 
 def _start_run(work: Path, name: str, out: Path, rig: Path, duration: float,
                sets: tuple[str, ...] = ()) -> tuple[subprocess.Popen[str], float]:
+    """A plumbing trial's ``run`` (:data:`PLUMBING_SETS`), returned once it reports running."""
     cmd, port = _run_cli(work, name, str(CONFIG), "--rig", str(rig), "--duration", str(duration), "--out", str(out),
-                         sets=sets)
+                         sets=(*PLUMBING_SETS, *sets))
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env())
     if _wait_running(port, proc):
         return proc, time.monotonic()
@@ -588,7 +598,7 @@ def disk_full_tmpfs_trial(work: Path, rig: Path) -> Trial:
     try:
         out = mnt / "full.mcap"
         cmd, _ = _run_cli(work, "disk-full-tmpfs", str(CONFIG), "--rig", str(rig), "--duration", "4",
-                          "--out", str(out))
+                          "--out", str(out), sets=PLUMBING_SETS)
         t0 = time.monotonic()
         try:
             p = subprocess.run(cmd, capture_output=True, text=True, env=_env(), timeout=TRIAL_TIMEOUT_S)

@@ -25,7 +25,7 @@ from puncture_rt.cli.main import app
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
-from crash_campaign import BASE_SETS  # noqa: E402  (telemetry off, watchdog for a loaded host: the campaign's)
+from crash_campaign import BASE_SETS, PLUMBING_SETS  # noqa: E402  (the campaign's)
 
 CFG = str(ROOT / "configs" / "paper-cosine.toml")
 QUICK = ["--duration", "0.01"]
@@ -192,9 +192,11 @@ def test_run_on_a_full_disk_exits_5_keeps_what_it_has_and_says_so(tmp_path: Path
     out = tmp_path / "r.mcap"
     # the limit applies to the shared-memory ring too: a small ring (1024 samples) fits under it
     # ~190 B a sample uncompressed: 6 s pass 1.2 MB even when a loaded host skips two periods in three
+    # session checks off, as in the campaign's disk-full trials: a loaded host's missed periods can
+    # make the law chatter (exit 4) before the disk fills
     proc = _cli_limited(["run", CFG, "--rig", str(tolerant_rig), "--no-rt", "--duration", "6", "--out", str(out),
                          "--set", "loop.ring_capacity=1024", "--set", 'recording.compression="none"',
-                         *_sets()], tmp_path, 1_200_000)
+                         *_sets(), *[a for s in PLUMBING_SETS for a in ("--set", s)]], tmp_path, 1_200_000)
     assert proc.returncode == 5, (proc.returncode, proc.stderr)
     assert "Traceback" not in proc.stderr
     assert "recording incomplete" in proc.stderr and "kept" in proc.stderr and str(out) in proc.stderr, proc.stderr

@@ -164,6 +164,18 @@ def test_watchdog_fault_says_what_to_do_next() -> None:
     assert watchdog_advice("force_limit", policy="strict", limit=1.0, rate_hz=10_000) is None
 
 
+@pytest.mark.parametrize("check", ["chatter", "saturation", "force_error_envelope"])
+def test_a_session_check_on_a_starved_loop_names_the_host(check: str) -> None:
+    # measured: `run --no-rt` at load 4 missed 70 % of its periods, and the law chattered to 10.6 V
+    a = watchdog_advice(check, policy="tolerant", limit=10.0, rate_hz=10_000, missed_share=0.7, max_in_row=138)
+    assert a is not None and "70 % of the periods" in a and "138 in a row" in a and "--no-rt" in a
+    assert "Real-time host recipe" in a
+    # a loop that kept its periods: the law's own fault, no host advice
+    assert watchdog_advice(check, policy="tolerant", limit=10.0, rate_hz=10_000, missed_share=0.01,
+                           max_in_row=3) is None
+    assert watchdog_advice("force_limit", policy="tolerant", limit=1.0, rate_hz=10_000, missed_share=0.7) is None
+
+
 def test_strict_watchdog_run_on_a_stall_trips_with_advice(tolerant_rig: Path, tmp_path: Path) -> None:
     # a 5 ms late_tick at 10 kHz is 50 missed periods: past the strict 20, far below the tolerant 10 000
     cfg = resolve("configs/paper-cosine.toml", rig_path=tolerant_rig,

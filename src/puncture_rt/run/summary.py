@@ -174,7 +174,8 @@ class RealtimeReport(_Frozen):
 
     ``watchdog`` is the deadline watchdog policy the run used (``strict`` or ``tolerant``,
     see docs/realtime.md, "Watchdog policy"), ``missed_deadlines_max`` its limit and
-    ``advice`` what to do next after a watchdog fault.
+    ``advice`` what to do next after a watchdog fault, or after a session check's fault
+    when at least 5 % of the periods were missed (the host starved the loop).
     """
 
     rate_hz: float
@@ -198,7 +199,7 @@ class RealtimeReport(_Frozen):
     samples_kept: int | None = None     # samples the file holds after such a loss
     recording_complete: bool | None = None
     loop_lost: bool = False
-    advice: str | None = None  # what to do next after a watchdog fault (the host setup, the setting)
+    advice: str | None = None  # what to do next after a watchdog fault, or a session check's on a starved loop
     cycle: int = 1  # the cycle of a session (run --wait-for-start), from 1
 
     def measured_parts(self) -> dict[str, PartTiming]:

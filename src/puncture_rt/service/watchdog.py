@@ -93,8 +93,15 @@ def resolve_watchdog(cfg: LoadedConfig, backend: DaqBackend) -> tuple[LoadedConf
     return cfg, Watchdog(policy, sup.missed_deadlines_max, sup.success_min)
 
 
-def watchdog_advice(check: str, *, policy: str, limit: float, rate_hz: float) -> str | None:
-    """What to do after a watchdog fault (None for any other check).
+#: the session checks a starved loop can trip: the law, run with gaps, really does chatter
+_SESSION_CHECKS = ("saturation", "chatter", "force_error_envelope")
+#: share of the RUNNING periods missed above which a session check's fault names the host
+STARVED_SHARE = 0.05
+
+
+def watchdog_advice(check: str, *, policy: str, limit: float, rate_hz: float,
+                    missed_share: float = 0.0, max_in_row: int = 0) -> str | None:
+    """What to do after a watchdog fault, or a session check's on a starved loop (else None).
 
     Parameters
     ----------
@@ -106,10 +113,20 @@ def watchdog_advice(check: str, *, policy: str, limit: float, rate_hz: float) ->
         The limit that tripped.
     rate_hz
         The loop rate, Hz.
+    missed_share
+        Share of the RUNNING periods that were missed before the fault (0–1).
+    max_in_row
+        The longest run of missed periods.
     """
     host = ("this host cannot hold {rate:.0f} Hz: set it up as a real-time host (docs/realtime.md, "
             "\"Real-time host recipe\") and check it with `puncture-rt latency-test --rate {rate:.0f}`").format(
         rate=rate_hz)
+    if check in _SESSION_CHECKS and missed_share >= STARVED_SHARE:
+        # the tolerant watchdog let the gaps pass, and the plant moved under a held voltage in each:
+        # the check is right that the law chattered, but the cause is the host
+        return (f"{100 * missed_share:.0f} % of the periods before it were missed (up to {max_in_row} in a row): "
+                f"the loop did not get its CPU, and a law run with such gaps does chatter; run without --no-rt "
+                f"(SCHED_FIFO) or on a quieter host; {host}")
     if check == "watchdog_missed_deadlines":
         knob = (f"or, on the simulated rig only, use --set loop.watchdog=tolerant "
                 f"or raise --set supervisor.missed_deadlines_max (now {limit:.0f})"
