@@ -6,12 +6,13 @@ checks what a user would check afterwards:
 
 Every ``run`` has telemetry on (Zenoh listening on a free loopback port, multicast off) and
 the run file's own supervisor and watchdog policy (``loop.watchdog = "auto"``: tolerant on
-the simulated rig, trips on a stall of 1 s). Only the kill, stop and disk-full trials, which
-try the plumbing, run with the session checks off (:data:`PLUMBING_SETS`): on a loaded host
-the missed periods make the simulated law chatter (10.6 V of 10 V at 70 % of the periods
-missed, with ``--no-rt`` at load 4), which ended the run before the kill and voided every
-retry of the trial; the watchdog, the limits and the sensor checks stay as the run file has
-them. What a
+the simulated rig, trips on a stall of 1 s); nothing of the supervisor is relaxed for the
+campaign. The kill, stop and disk-full trials, which try the plumbing, run ARTDIC
+(:data:`PLUMBING_SETS`, the soak's law too) instead of the run file's ARETDIC: with ``--no-rt``
+on a loaded host (49–70 % of the periods missed) ARETDIC, run with such gaps, chattered past
+the 10 V check, or past the 1500 µN force limit with that check off, about 1 s in, which
+ended the run before the kill and voided every retry of the trial; ARTDIC finished 8 of 8
+such runs. What a
 trial expects comes from outside the run: the exit codes of the CLI's contract, the run
 file's ``supervisor.safe_voltage_V`` for the amplifier, the chunk bound of
 :func:`~puncture_rt.service.io_process.max_samples_per_chunk` for the loss.
@@ -71,8 +72,6 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from puncture_rt.config.run import SESSION_CHECKS_OFF_OVERRIDES
-
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "paper-cosine.toml"
 #: Chunks small enough that a few seconds of run make many of them.
@@ -81,8 +80,8 @@ CHUNK_BYTES = 65536
 BASE_SETS = (f"recording.chunk_size_bytes={CHUNK_BYTES}",)
 #: what ``run`` adds: telemetry on (the Zenoh config of :func:`zenoh_config`)
 RUN_SETS = ("telemetry.enabled=true",)
-#: what the kill, stop and disk-full trials add: the session checks off (see the module's text)
-PLUMBING_SETS = SESSION_CHECKS_OFF_OVERRIDES
+#: what the kill, stop and disk-full trials add: a law that stays stable on a starved loop (the module's text)
+PLUMBING_SETS = ("controller=artdic",)
 #: the tmpfs's size in the disk-full trial, bytes
 FSIZE_BYTES = 400 * 1024
 #: room left to the recording under RLIMIT_FSIZE, bytes past its size when the limit is set (a

@@ -192,8 +192,8 @@ def test_run_on_a_full_disk_exits_5_keeps_what_it_has_and_says_so(tmp_path: Path
     out = tmp_path / "r.mcap"
     # the limit applies to the shared-memory ring too: a small ring (1024 samples) fits under it
     # ~190 B a sample uncompressed: 6 s pass 1.2 MB even when a loaded host skips two periods in three
-    # session checks off, as in the campaign's disk-full trials: a loaded host's missed periods can
-    # make the law chatter (exit 4) before the disk fills
+    # the campaign's plumbing law (ARTDIC): on a loaded host ARETDIC, starved of its periods, can
+    # chatter or overshoot the force limit (exit 4) before the disk fills
     proc = _cli_limited(["run", CFG, "--rig", str(tolerant_rig), "--no-rt", "--duration", "6", "--out", str(out),
                          "--set", "loop.ring_capacity=1024", "--set", 'recording.compression="none"',
                          *_sets(), *[a for s in PLUMBING_SETS for a in ("--set", s)]], tmp_path, 1_200_000)

@@ -260,10 +260,11 @@ def test_session_serves_cycles_each_to_its_own_file(tmp_path: Path, tolerant_rig
         assert int(rec.samples["state"][-1]) == int(State.FINISHED if i < 3 else State.ARMED)  # armed → finished: no tick
     assert not cycle_path(out, 4).exists()
     # each cycle a fresh embryo on its own clock: the plant moves in cycle 2 as in cycle 1 (not frozen
-    # until the new clock passes the old one's time)
+    # until the new clock passes the old one's time, when it moves by the sensor's noise only). Not
+    # "as much": a loaded host starves one cycle more than the other (30.5 against 12.1 µm seen).
     x = [read_recording(cycle_path(out, i)).samples for i in (1, 2)]
     moved = [float(np.ptp(s["x_um"][s["state"] == int(State.RUNNING)])) for s in x]
-    assert moved[1] > 0.5 * moved[0] > 0, moved
+    assert moved[1] > 0.1 * moved[0] > 0, moved
 
 
 def test_live_gain_change_over_zenoh_is_validated_applied_and_recorded(tmp_path: Path, tolerant_rig: Path) -> None:

@@ -180,16 +180,6 @@ class FaultInjection(Model):
         return self
 
 
-#: ``--set`` overrides that switch the supervisor's session checks off (saturation, chatter,
-#: force-error envelope, k̂ bound). On a loaded host the missed periods that the tolerant
-#: watchdog lets pass make the law chatter (at 70 % of the periods missed, 10.6 V of 10 V),
-#: which is control's business, not the plumbing's that tests of kills, stops and full disks
-#: try; the watchdog and the limits stay on. Never for a real cell.
-SESSION_CHECKS_OFF_OVERRIDES: tuple[str, ...] = (
-    "supervisor.saturation_share_max=1.0", "supervisor.chatter_max_V=1e9", "supervisor.force_error_max_uN=1e9",
-    "supervisor.k_hat_max_um_s2=1e12",
-)
-
 #: ``--set`` overrides that switch the supervisor's watchdogs and limits off. For benchmarks
 #: and tests of timing, recording and telemetry on hosts that stall; never for a real cell.
 #: Pair with :func:`puncture_rt.config.rig.with_sensor_headroom`.
@@ -197,7 +187,10 @@ SUPERVISOR_OFF_OVERRIDES: tuple[str, ...] = (
     "supervisor.missed_deadlines_max=1000000000", "supervisor.success_min=0.0",
     # the widened sensor ranges of with_sensor_headroom: a limit must lie inside the sensor's range
     "supervisor.force_max_uN=50000", "supervisor.position_min_um=-1000", "supervisor.position_max_um=1000",
-    *SESSION_CHECKS_OFF_OVERRIDES,
+    # the session checks: on a loaded host the missed periods that the tolerant watchdog lets pass
+    # make the law chatter, which is control's business, not the plumbing's these runs test
+    "supervisor.saturation_share_max=1.0", "supervisor.chatter_max_V=1e9", "supervisor.force_error_max_uN=1e9",
+    "supervisor.k_hat_max_um_s2=1e12",
 )
 
 

@@ -53,11 +53,11 @@ def wait_ready(conn: Any, proc: Any, path: Path | None) -> dict[str, Any]:
     """The I/O process's ready message (its telemetry report), else RecordingError saying why not."""
     deadline = time.monotonic() + 120.0
     while time.monotonic() < deadline:
-        if conn.poll(0.05):
-            try:
-                msg: dict[str, Any] = conn.recv()
-            except EOFError:
-                break
+        try:
+            msg: dict[str, Any] | None = conn.recv() if conn.poll(0.05) else None
+        except (EOFError, OSError):  # closed, or reset by a killed I/O process
+            break
+        if msg is not None:
             if not msg.get("ok"):
                 raise RecordingError(path=path or "<none>", reason=f"I/O process failed: {msg.get('error')}")
             return msg
@@ -88,12 +88,13 @@ def finish(summary: RunSummary, ring: R.SharedRing, proc: Any, conn: Any,
     io_error: str | None
     deadline = time.monotonic() + 120.0
     while time.monotonic() < deadline:
-        if conn.poll(0.1):
-            try:
-                msg = conn.recv()
-            except EOFError:
-                io_error = "I/O process closed its pipe before sending the summary"
-                break
+        try:
+            msg = conn.recv() if conn.poll(0.1) else None
+        except (EOFError, OSError) as exc:  # closed, or reset by a killed I/O process
+            io_error = ("I/O process closed its pipe before sending the summary"
+                        + (f" ({exc.strerror or exc})" if isinstance(exc, OSError) else ""))
+            break
+        if msg is not None:
             if msg.get("ok"):
                 final: RunSummary = msg["summary"]
                 return final
