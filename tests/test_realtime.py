@@ -256,7 +256,8 @@ def test_session_serves_cycles_each_to_its_own_file(tmp_path: Path, tolerant_rig
         want = [("configured", "armed"), ("armed", "running"), ("running", "stopping"), ("stopping", "finished")]
         assert tr == (want if i < 3 else [("configured", "armed"), ("armed", "finished")]), (i, tr)
         assert _blocks(read_recording(f).metadata["summary"]) == _blocks(c.to_dict())
-        assert c.realtime is not None and c.realtime.recording_complete is True
+        assert c.realtime is not None and c.realtime.recording_complete is True, str(c.realtime.model_dump(
+            include={"io", "ring", "io_error", "io_dead", "recording_error", "loop_lost"}))[:3000]
         assert int(rec.samples["state"][-1]) == int(State.FINISHED if i < 3 else State.ARMED)  # armed → finished: no tick
     assert not cycle_path(out, 4).exists()
     # each cycle a fresh embryo on its own clock: the plant moves in cycle 2 as in cycle 1 (not frozen

@@ -149,6 +149,7 @@ class IoCycle:
         self.telem_errors = 0
         self.rec_error: str | None = None
         self.opened = False  # the recorder of a later cycle is opened once its path is free to take
+        self.boundary = (0, 0)  # the ring's (head, drops) when this cycle handed back its summary
 
     def lose_recording(self, exc: BaseException) -> None:
         """A full disk or an I/O error: keep what is on disk, ask the loop to stop, go on draining."""
@@ -195,6 +196,10 @@ class IoCycle:
         else:
             summary, nxt = got
         final = self._finish(summary, last=nxt is None)
+        # where the next cycle's samples begin: the loop writes none until it has this reply, so
+        # read the counters now, not after the send (a loaded host ran the next cycle's first
+        # ticks in between, and that cycle then counted them as not its own: "incomplete")
+        self.boundary = (int(self.hdr[R.S_HEAD]), int(self.hdr[R.S_DROPS]))
         send(conn, {"ok": True, "summary": final})
         if nxt is None:
             return None

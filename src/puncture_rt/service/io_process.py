@@ -116,8 +116,7 @@ def _serve(args: IoArgs, ring: R.SharedRing, conn: Connection) -> None:
             nxt = cycle.serve(conn)
             if nxt is None:
                 break
-            cycle = IoCycle(shared, None, nxt.out_path, index=nxt.index,
-                            heads=(int(ring.hdr[R.S_HEAD]), int(ring.hdr[R.S_DROPS])))
+            cycle = IoCycle(shared, None, nxt.out_path, index=nxt.index, heads=cycle.boundary)
     finally:
         if telem is not None:
             telem.close()
