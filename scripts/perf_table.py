@@ -61,7 +61,7 @@ END = "<!-- perf-table:end -->"
 
 SIM_ARGS = ["--repeat", "3", "--throughput", "--budget", "10", "--workers", "2", "--floor"]
 LOOP_ARGS = ["--duration", "3"]
-FIRST_ARGS = ["--repeat", "3"]
+FIRST_ARGS = ["--repeat", "3", "--cold-cache"]  # issue 23: every package from the registry
 REPRODUCE_ARGS = ["--no-readme"]
 #: issue 23 item 3: the robust tune in at most 10 min
 TUNE_TARGET_S = 600.0
@@ -147,10 +147,13 @@ def extra_rows(store: dict[str, Any]) -> list[dict[str, Any]]:
     fr = store.get("first_result")
     d = (fr or {}).get("data") or {}
     target = d.get("target_s", 45.0)
-    out.append({"what": "first result from `git clone` (venv, install, first simulation), median of 3",
+    cold = bool(d.get("cold_cache"))
+    out.append({"what": "first result from `git clone` (venv, install, first simulation), median of 3"
+                        + (", empty package caches" if cold else ", the machine's package caches"),
                 "before": "—", "after": fmt(d.get("median_s"), "s") if d else "not measured",
                 "target": _cmp_text("<=", target, "s"), "met": d.get("met") if d else None,
-                "command": "`python3 scripts/first_result.py --repeat 3`", "is_target": True,
+                "command": f"`python3 scripts/first_result.py --repeat 3{' --cold-cache' if cold else ''}`",
+                "is_target": True,
                 "load": _rec_load(fr)})
     rp = store.get("reproduce")
     d = (rp or {}).get("data") or {}
