@@ -276,18 +276,36 @@ class _Viewers:
         for name, p in self.procs.items():
             if name in ("foxglove-client", "sub-early"):
                 p.stderr = None  # read by a thread of this class
+            hung: dict[str, Any] = {}
             try:
                 stdout, stderr = p.communicate(timeout=60)
             except subprocess.TimeoutExpired:
+                # it did not end within 60 s of its signal: say so, with its threads' stacks when
+                # py-spy is installed, then end it
+                hung = {"hung_s": 60, "stack": _stack(p.pid)}
                 p.terminate()
                 stdout, stderr = p.communicate(timeout=30)
             if name == "monitor":
-                results[name] = {**self.monitor, "exit": p.returncode}
+                results[name] = {**self.monitor, "exit": p.returncode, **hung}
                 continue
-            results[name] = {**_last_json(stdout), "exit": p.returncode}
-            if len(results[name]) == 1:
+            results[name] = {**_last_json(stdout), "exit": p.returncode, **hung}
+            if len(results[name]) == 1 + len(hung):
                 results[name]["stderr"] = (stderr or "")[-500:]
         return results
+
+
+def _stack(pid: int) -> str | None:
+    """``py-spy dump`` of a process (every thread's Python stack), or None without py-spy."""
+    import shutil
+
+    exe = shutil.which("py-spy")
+    if exe is None:
+        return None
+    try:
+        done = subprocess.run([exe, "dump", "--pid", str(pid)], capture_output=True, text=True, timeout=30)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return f"py-spy failed: {exc}"
+    return (done.stdout or done.stderr)[-6000:]
 
 
 def _last_json(text: str) -> dict[str, Any]:
@@ -409,7 +427,8 @@ def _summarize(args: argparse.Namespace, summary: dict[str, Any], n_rec: int, re
                                                  >= viewers["foxglove-client"]["missing_vs_recording"]),
             "rss_growth_below_5_mib": all(m["growth_mib"] is not None and m["growth_mib"] < 5.0 for m in memory.values()),
         },
-        "processes": {k: {"exit": v.get("exit")} for k, v in results.items()},
+        "processes": {k: {"exit": v.get("exit"), **({"hung_s": v["hung_s"], "stack": v.get("stack")}
+                                                     if "hung_s" in v else {})} for k, v in results.items()},
         "rss_samples": rss if args.keep_rss else rss[-1:],
     }
 
@@ -452,7 +471,14 @@ def docs_section(result: dict[str, Any], command: str) -> str:
     v = result["verdict"]
     lines += ["", f"Verdict: every viewer that stayed lost 0 or counted its loss: {v['no_loss_or_counted']}; "
               f"the bridge counted the Foxglove client's loss: {v['foxglove_drops_counted_by_bridge']}; "
-              f"every process grew < 5 MiB after warm-up: {v['rss_growth_below_5_mib']}.", "", _END]
+              f"every process grew < 5 MiB after warm-up: {v['rss_growth_below_5_mib']}."]
+    procs = result.get("processes") or {}
+    hung = [k for k, p in procs.items() if p.get("hung_s") or (p.get("exit") == -15 and k in ("monitor", "foxglove"))]
+    lines += ["", "Every viewer ended on its signal (Ctrl-C for `monitor` and `foxglove`, SIGTERM else) within 60 s."
+              if procs and not hung else
+              f"**Did not end within 60 s of Ctrl-C, so ended with SIGTERM:** {', '.join(hung)}"
+              + (" (no report from the bridge, so its counts above are missing)." if "foxglove" in hung else ".")
+              if hung else "", "", _END]
     return "\n".join(lines)
 
 
