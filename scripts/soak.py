@@ -164,8 +164,19 @@ def subscriber(args: argparse.Namespace) -> int:
 
 
 # ------------------------------------------------------------------------------ the soak
+def _default_sigint() -> None:
+    # a soak started in the background (`soak.py ... &`, nohup) inherits SIGINT ignored, as every
+    # asynchronous command of a shell without job control does, and passes that on: its viewers
+    # then ignored the Ctrl-C that ends them (the hour's soak ended `monitor` and `foxglove` by
+    # SIGTERM after 60 s, and lost the bridge's report)
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _spawn(cmd: list[str], **kw: Any) -> subprocess.Popen[str]:
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_sigint, **kw)
 
 
 def _me(*a: str) -> list[str]:
