@@ -26,8 +26,8 @@ The default durations are modest so that the whole run takes a few minutes on th
 * bench_sim: ``--repeat 3`` lockstep runs per path and mode (6 s scenario each), the JIT
   start-up (3 short subprocesses), ``--throughput`` on 2 workers with a warm batch sized to
   take about 10 s per path, and ``--floor``: the tick's pieces alone in compiled code;
-* bench_loop: ``--duration 3`` s per rate (10, 20, 50 kHz) and path, plus the C loop and
-  cyclictest for as long.
+* bench_loop: ``--duration 20`` s per rate (10, 20, 50 kHz), strategy and path, plus the C
+  loop and cyclictest for as long (about 8 minutes).
 
 Usage::
 
@@ -60,7 +60,9 @@ BEGIN = "<!-- perf-table:begin -->"
 END = "<!-- perf-table:end -->"
 
 SIM_ARGS = ["--repeat", "3", "--throughput", "--budget", "10", "--workers", "2", "--floor"]
-LOOP_ARGS = ["--duration", "3"]
+# 20 s per rate, strategy and path: at 3 s a 10 kHz run misses a handful of periods, and a
+# ratio of 5 to 1 (seen: "4.61x the C loop") judges the host's luck, not the loop
+LOOP_ARGS = ["--duration", "20"]
 FIRST_ARGS = ["--repeat", "3", "--cold-cache"]  # issue 23: every package from the registry
 REPRODUCE_ARGS = ["--no-readme"]
 #: issue 23 item 3: the robust tune in at most 10 min
