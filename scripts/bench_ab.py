@@ -41,34 +41,31 @@ REPO = Path(__file__).resolve().parents[1]
 MODES = ("no_recording", "no_recording_loop_only", "recording", "recording_loop_only")
 
 
-def _child(tree: Path, cpu: int, repeat: int, aot: bool) -> tuple[dict[str, list[float]], str]:
-    """One bench_sim lockstep child of ``tree``, pinned to ``cpu`` (-1: not pinned): its real-time factors per mode."""
+def _run_child(tree: Path, cpu: int, aot: bool, script: str, args: list[str]) -> str:
+    """``tree``'s ``scripts/<script> ARGS`` on its own src/, pinned to ``cpu`` (-1: not pinned): its stdout."""
     env = {**os.environ, "PYTHONPATH": str(tree / "src"), "PUNCTURE_RT_AOT": "1" if aot else "0",
            "PUNCTURE_RT_JIT": "1"}
     pin = [] if cpu < 0 else ["taskset", "-c", str(cpu)]
-    cmd = [*pin, sys.executable, str(tree / "scripts" / "bench_sim.py"), "--child",
-           "lockstep", "--repeat", str(repeat), "--config", str(tree / "configs" / "paper-cosine.toml")]
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tree, timeout=900)
+    proc = subprocess.run([*pin, sys.executable, str(tree / "scripts" / script), *args], capture_output=True,
+                          text=True, env=env, cwd=tree, timeout=900)
     if proc.returncode != 0:
-        raise SystemExit(f"bench_ab: {tree}: bench_sim child failed: "
+        raise SystemExit(f"bench_ab: {tree}: {script} child failed: "
                          f"{(proc.stderr.strip().splitlines() or ['no output'])[-1]}")
-    got = json.loads(proc.stdout)
+    return proc.stdout
+
+
+def _child(tree: Path, cpu: int, repeat: int, aot: bool) -> tuple[dict[str, list[float]], str]:
+    """One bench_sim lockstep child of ``tree``: its real-time factors per mode, and the path it ran on."""
+    got = json.loads(_run_child(tree, cpu, aot, "bench_sim.py", [
+        "--child", "lockstep", "--repeat", str(repeat), "--config", str(tree / "configs" / "paper-cosine.toml")]))
     runs: dict[str, list[float]] = got["realtime_factor_all"]
     return runs, str(got["jit"].get("aot") or "jit")
 
 
 def _loop_child(tree: Path, cpu: int, aot: bool, duration_s: float) -> float:
     """One ``bench_loop.py --child-loop`` of ``tree`` at 10 kHz (no real-time setup): its tick compute median, µs."""
-    env = {**os.environ, "PYTHONPATH": str(tree / "src"), "PUNCTURE_RT_AOT": "1" if aot else "0",
-           "PUNCTURE_RT_JIT": "1"}
-    pin = [] if cpu < 0 else ["taskset", "-c", str(cpu)]
-    cmd = [*pin, sys.executable, str(tree / "scripts" / "bench_loop.py"), "--child-loop", "10000",
-           "--duration", str(duration_s), "--no-rt"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tree, timeout=900)
-    if proc.returncode != 0:
-        raise SystemExit(f"bench_ab: {tree}: bench_loop child failed: "
-                         f"{(proc.stderr.strip().splitlines() or ['no output'])[-1]}")
-    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    out = _run_child(tree, cpu, aot, "bench_loop.py", ["--child-loop", "10000", "--duration", str(duration_s), "--no-rt"])
+    got = json.loads(out.strip().splitlines()[-1])
     median = (got.get("tick_compute_us") or {}).get("median_us")
     if median is None:
         raise SystemExit(f"bench_ab: {tree}: bench_loop child measured no tick ({got.get('reason')})")
