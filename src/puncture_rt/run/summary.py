@@ -111,6 +111,13 @@ class TimingReport(_Frozen):
     period_ns: int = 0
     busy_wait_ns: int = 0
 
+    @property
+    def running_missed_share(self) -> float:
+        """Share of the RUNNING periods that were missed, 0–1 (0 when none ran)."""
+        missed = self.running_missed_periods or 0
+        total = missed + self.running_ticks
+        return missed / total if total else 0.0
+
 
 class PartTiming(_Frozen):
     """One timed part of the tick (read, control, write, handoff, tick), µs; ``count`` stamps."""

@@ -38,7 +38,7 @@ from puncture_rt.hal.rig import Rig, make_rig
 from puncture_rt.run.clocks.lockstep import warm_up
 from puncture_rt.run.clocks.rt_setup import RealtimeSetup, loop_steps, other_cpus
 from puncture_rt.run.driver import run_metadata
-from puncture_rt.run.summary import RunSummary, TelemetryReport, TimingReport
+from puncture_rt.run.summary import RunSummary, TelemetryReport
 from puncture_rt.service import ring as R
 from puncture_rt.service.cycle import CycleParts, FixedRateDriverClock, LoopEnv, run_cycle
 from puncture_rt.service.io_link import check_zenoh, end_io, finish, start_io, wait_ready
@@ -295,13 +295,6 @@ def _next_path(svc: _Service, index: int) -> Path | None:
     return free_cycle_path(svc.base, index + 1) if svc.base is not None else None
 
 
-def _missed_share(timing: TimingReport) -> float:
-    """Share of the RUNNING periods that were missed (0 when none ran)."""
-    missed = timing.running_missed_periods or 0
-    total = missed + timing.running_ticks
-    return missed / total if total else 0.0
-
-
 def _one_cycle(svc: _Service, io: _IoHandles, parts: CycleParts, path: Path | None,
                index: int) -> tuple[RunSummary, bool]:
     """Run cycle ``index`` and hand its summary to the I/O process; the final summary and whether another follows."""
@@ -320,7 +313,7 @@ def _one_cycle(svc: _Service, io: _IoHandles, parts: CycleParts, path: Path | No
         "telemetry": TelemetryReport.model_validate(svc.telemetry),
         "watchdog": wd.policy.value, "missed_deadlines_max": wd.missed_deadlines_max,
         "advice": watchdog_advice(fault.check, policy=wd.policy.value, limit=fault.limit, rate_hz=report.rate_hz,
-                                  missed_share=_missed_share(report.timing),
+                                  missed_share=report.timing.running_missed_share,
                                   max_in_row=report.timing.max_consecutive_missed) if fault is not None else None})
     more = (opts.session and (opts.cycles is None or index < opts.cycles) and not run_obj.interrupted
             and not commands.session_end and commands.io_dead is None and not ring.hdr[R.IO_ERROR])
